@@ -1,0 +1,3 @@
+"""Configuration for camera (see fishtrack.config)."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""Configuration for features (see fishtrack.config)."""
+
+__all__: list[str] = []

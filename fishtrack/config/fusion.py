@@ -1,0 +1,3 @@
+"""Configuration for fusion (see fishtrack.config)."""
+
+__all__: list[str] = []

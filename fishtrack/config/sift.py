@@ -1,0 +1,3 @@
+"""Configuration for sift (see fishtrack.config)."""
+
+__all__: list[str] = []

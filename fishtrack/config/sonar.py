@@ -1,0 +1,3 @@
+"""Configuration for sonar (see fishtrack.config)."""
+
+__all__: list[str] = []
