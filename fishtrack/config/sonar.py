@@ -1,3 +1,93 @@
-"""Configuration for sonar (see fishtrack.config)."""
+"""Configuration for sonar (see fishtrack.config).
 
-__all__: list[str] = []
+``SonarSettings``: how the driver talks to a Tritech Micron DST head and how the head is set up
+(range, sector, step, bins, gain), with the thesis's field settings as defaults (§1.6.3, §4.4:
+the smallest range, 5 m, a 90° sector straight ahead, one sweep in about 4 s, 700 kHz).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+__all__ = ["SonarSettings"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SonarSettings:
+    """Driver and head settings for a Tritech Micron (SeaNet protocol, DESIGN.md §5).
+
+    Angles are radians, 0 = straight ahead, positive to starboard (converted to the head's
+    1/16-gradian units, 6400 per turn, at the codec boundary). Distances in metres, times in
+    seconds.
+    """
+
+    # --- serial line -----------------------------------------------------------------
+    #: Serial baud rate; the Micron's RS-232 default is 115200 8N1 (DESIGN.md §5).
+    baudrate: int = 115200
+    #: Seconds to wait for one mtHeadData reply after mtSendData before re-sending it.
+    reply_timeout_s: float = 1.0
+    #: Seconds to wait for the head's first mtAlive (it sends one about every second).
+    alive_timeout_s: float = 5.0
+    #: Seconds to wait for each reply during the handshake (version, BBUser, params).
+    handshake_timeout_s: float = 3.0
+    #: Consecutive reply timeouts after which the head parameters are sent again.
+    resend_params_after: int = 3
+    #: Consecutive reply timeouts after which the driver re-does the whole handshake.
+    rehandshake_after: int = 6
+    #: How many times the handshake is tried before giving up with an error.
+    handshake_retries: int = 3
+    #: SeaNet node of the sonar head (the Micron answers as node 2) and of this computer
+    #: (SeaNet's "surface" node 255).
+    head_node: int = 2
+    host_node: int = 255
+
+    # --- head configuration (mtHeadCommand) -----------------------------------------
+    #: Range scale S_r in metres: the thesis sets the Micron's smallest range, 5 m (§1.6.3,
+    #: §4.4; eq. 5.6's S_r).
+    range_m: float = 5.0
+    #: Sector limits (radians, 0 ahead, + starboard): a 90° sector centred ahead (§4.4).
+    left_limit_rad: float = -math.pi / 4
+    right_limit_rad: float = math.pi / 4
+    #: Mechanical step between pings, radians. 16/6400 of a turn (0.9°, SeaNet's "medium"
+    #: resolution) gives 100 pings per 90° sweep, about 4 s a sweep at 5 m (§1.6.3).
+    step_rad: float = 16 * 2 * math.pi / 6400
+    #: Number of range bins per ping (eq. 5.6's N_b). 200 bins over 5 m = 2.5 cm per bin.
+    n_bins: int = 200
+    #: Explicit ADInterval (units of 640 ns) or None to derive it from range_m and n_bins
+    #: (DESIGN.md §4: bin spacing = ADInterval × 640 ns × c / 2, eq. 5.6's better form).
+    ad_interval: int | None = None
+    #: Receiver initial gain as a fraction of full scale, 0–1 (sent as a byte 0–210, SeaNet's
+    #: IGainSet range).
+    gain: float = 0.4
+    #: 8-bit bins (True) or 4-bit bins packed two a byte (False).
+    eight_bit: bool = True
+    #: True: continuous 360° rotation; False: sector scan between the limits.
+    continuous: bool = False
+    #: Sector scan back and forth ("alternate" / ping-pong) rather than always in one direction.
+    ping_pong: bool = True
+    #: Speed of sound in water, m/s, for the bin spacing (§4.2.1 uses 1500 m/s).
+    sound_speed_mps: float = 1500.0
+    #: Transmitter frequency in Hz: the Micron DST chirps 650–750 kHz, centre 700 kHz (§4.4).
+    frequency_hz: float = 700e3
+    #: AD span and low (dB-ish display mapping the head applies to the bins, 0–255).
+    ad_span: int = 38
+    ad_low: int = 8
+    #: Gain slope (SeaNet "Slope" setting, u16), sent as is.
+    slope: int = 115
+
+    def __post_init__(self) -> None:
+        if not 0.1 <= self.range_m <= 1600.0:
+            raise ValueError(f"SonarSettings.range_m must be in [0.1, 1600] m, got {self.range_m}")
+        if not 1 <= self.n_bins <= 1500:
+            raise ValueError(f"SonarSettings.n_bins must be in [1, 1500], got {self.n_bins}")
+        if not 0.0 <= self.gain <= 1.0:
+            raise ValueError(f"SonarSettings.gain must be in [0, 1], got {self.gain}")
+        if not self.step_rad > 0:
+            raise ValueError(f"SonarSettings.step_rad must be positive, got {self.step_rad}")
+        if self.ad_interval is not None and not 1 <= self.ad_interval <= 65535:
+            raise ValueError(f"SonarSettings.ad_interval must be in [1, 65535], got {self.ad_interval}")
+        if self.sound_speed_mps <= 0:
+            raise ValueError(f"SonarSettings.sound_speed_mps must be positive, got {self.sound_speed_mps}")
+        if self.baudrate <= 0:
+            raise ValueError(f"SonarSettings.baudrate must be positive, got {self.baudrate}")
