@@ -1,0 +1,64 @@
+"""``fishtrack bench``: run the benchmarks of a source checkout and print their figures.
+
+Benchmarks live in ``benchmarks/`` beside the package (they compare against peers such
+as OpenCV and kornia, so they are not part of the installed library).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import subprocess
+import sys
+
+
+def _bench_dir() -> pathlib.Path:
+    here = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
+    if not (here / "_common.py").exists():
+        raise FileNotFoundError(
+            f"no benchmarks/ folder beside the package ({here}); run from a source checkout")
+    return here
+
+
+def available() -> list[str]:
+    return sorted(p.stem[len("bench_"):] for p in _bench_dir().glob("bench_*.py"))
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run benchmarks (source checkout) and write JSON results",
+                       description="Run benchmarks/bench_<NAME>.py; each writes "
+                                   "benchmarks/results/<NAME>.json with the machine, versions "
+                                   "and ratios against a peer measured in the same run.")
+    p.add_argument("names", nargs="*", help="benchmarks to run (default: all); --list shows them")
+    p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    names = available()
+    if args.list:
+        print("\n".join(names))
+        return 0
+    chosen = args.names or names
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        raise ValueError(f"unknown benchmark(s) {unknown}; available: {names}")
+    root = _bench_dir().parent
+    failed = []
+    for name in chosen:
+        print(f"== bench {name}", flush=True)
+        rc = subprocess.call([sys.executable, "-m", f"benchmarks.bench_{name}"], cwd=root)
+        if rc != 0:
+            failed.append(name)
+    if failed:
+        raise RuntimeError(f"benchmark(s) failed: {failed}")
+    for name in chosen:
+        res = root / "benchmarks" / "results" / f"{name}.json"
+        if res.exists():
+            doc = json.loads(res.read_text())
+            print(f"{name}: {res}")
+            summary = doc.get("summary")
+            if summary:
+                print(json.dumps(summary, indent=2))
+    return 0
