@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-__all__ = ["SonarSettings"]
+__all__ = ["SonarSettings", "SonarProcessingConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,3 +91,88 @@ class SonarSettings:
             raise ValueError(f"SonarSettings.sound_speed_mps must be positive, got {self.sound_speed_mps}")
         if self.baudrate <= 0:
             raise ValueError(f"SonarSettings.baudrate must be positive, got {self.baudrate}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SonarProcessingConfig:
+    """Scan processing and target identification (thesis §4.3.2, eq. 4.3–4.7, 5.6–5.7).
+
+    Integer fields fix array shapes (kernel radius, capacities, polar image size) and are
+    static under ``jax.jit``; the float fields are thresholds. Intensities are the bins
+    scaled to [0, 1] (byte / 255). Ranges of bin ``i`` (0-based) are taken at the bin centre,
+    ``(i + 0.5) * bin_spacing`` (eq. 5.6 with ``n_b = i + 1`` gives the bin's far edge; the
+    centre is half a bin nearer).
+    """
+
+    # --- special thresholding (eq. 4.3) ------------------------------------------------
+    #: T1: bins farther than this (metres) are dropped: the camera sees < 2 m (§4.3.2).
+    far_cut_m: float = 2.0
+    #: T2: bins nearer than this (metres) are dropped: sonar-head surface ringing (§4.3.2).
+    near_cut_m: float = 0.1
+    #: T3: intensity floor in [0, 1]; weaker bins are dropped (eq. 4.3). The thesis gives no
+    #: value; 0.2 (byte 51) sits above the Micron's speckle floor in our captures and synth.
+    intensity_floor: float = 0.2
+
+    # --- median filter (eq. 4.4) --------------------------------------------------------
+    #: "modified": max(f, median3x3(f)), fills valleys, keeps peaks (§4.3.2);
+    #: "standard": plain 3x3 median; "none": skip.
+    median: str = "modified"
+
+    # --- opening (eq. 4.5–4.7) -----------------------------------------------------------
+    #: Disk radius of the structuring element in polar pixels (rows = bearings, columns =
+    #: bins); the disk is {(m, n): m² + n² <= r²} (scikit-image's ``disk``), 37 pixels at r = 3.
+    opening_radius_px: int = 3
+    #: "grey" opening of the intensities (eq. 4.7 on f) or "binary" opening of f > 0.
+    opening: str = "grey"
+
+    # --- region grouping (§4.3.2) ----------------------------------------------------------
+    #: Pixels at or above this fraction of the scan's maximum form the regions (80 %).
+    region_fraction: float = 0.8
+    #: Capacity: at most this many regions per scan are kept (the largest by area).
+    max_regions: int = 16
+    #: Bound on label-propagation sweeps (min-pool + pointer jumping); 0 = H·W (always
+    #: enough). Each sweep at least doubles the reach of a label, so real scans converge in
+    #: a handful.
+    label_max_iters: int = 0
+
+    # --- target identification (§4.3.2 "Object identification") -----------------------
+    #: Gate radius in metres around the previous sonar position and/or the video estimate;
+    #: regions whose centre lies farther from every valid gate are ignored.
+    gate_radius_m: float = 0.5
+    #: The previous contact is used as a gate only when it is at most this old (seconds);
+    #: about two sweeps at the thesis's 4 s per sweep.
+    gate_max_age_s: float = 9.0
+    #: Multiple echoes: a region whose bearing is within this of a nearer region's ...
+    echo_bearing_tol_rad: float = math.radians(3.0)
+    #: ... and whose range is within this of an integer multiple (2, 3, …) of the nearer
+    #: region's range is an echo of it and is discarded (equal spacing along a bearing).
+    echo_range_tol_m: float = 0.08
+    #: Regions smaller than this (pixels) are abandoned ("too small size", §4.3.2).
+    min_region_px: int = 4
+
+    # --- polar image (batching) --------------------------------------------------------------
+    #: Rows (bearings) of the batched polar image; a 90° sweep at 0.9° steps has 101 pings.
+    n_bearings: int = 128
+    #: Columns (bins) of the batched polar image; only bins nearer than far_cut_m matter, so
+    #: 96 bins cover 2.4 m at the default 2.5 cm spacing. Bins beyond are cropped.
+    n_bins: int = 96
+
+    def __post_init__(self) -> None:
+        if not self.far_cut_m > self.near_cut_m >= 0:
+            raise ValueError(
+                f"SonarProcessingConfig: need far_cut_m > near_cut_m >= 0, got "
+                f"{self.far_cut_m}, {self.near_cut_m}")
+        if not 0.0 <= self.intensity_floor < 1.0:
+            raise ValueError(f"SonarProcessingConfig.intensity_floor must be in [0, 1), got {self.intensity_floor}")
+        if self.median not in ("modified", "standard", "none"):
+            raise ValueError(f"SonarProcessingConfig.median must be 'modified', 'standard' or 'none', got {self.median!r}")
+        if self.opening not in ("grey", "binary"):
+            raise ValueError(f"SonarProcessingConfig.opening must be 'grey' or 'binary', got {self.opening!r}")
+        if not 0 <= self.opening_radius_px <= 15:
+            raise ValueError(f"SonarProcessingConfig.opening_radius_px must be in [0, 15], got {self.opening_radius_px}")
+        if not 0.0 < self.region_fraction <= 1.0:
+            raise ValueError(f"SonarProcessingConfig.region_fraction must be in (0, 1], got {self.region_fraction}")
+        if self.max_regions < 1 or self.n_bearings < 1 or self.n_bins < 1:
+            raise ValueError("SonarProcessingConfig: max_regions, n_bearings and n_bins must be >= 1")
+        if self.label_max_iters < 0 or self.min_region_px < 0:
+            raise ValueError("SonarProcessingConfig: label_max_iters and min_region_px must be >= 0")
