@@ -1,3 +1,122 @@
-"""Configuration for fusion (see fishtrack.config)."""
+"""Configuration for state estimation and fusion (thesis ch. 5, §6.2).
 
-__all__: list[str] = []
+``FusionConfig`` holds every number the estimators of :mod:`fishtrack_jax.estimation` use:
+the measurement noise of the camera (pixel position, eq. 5.1–5.5), of the feature-scaling
+monocular range (eq. 5.10–5.12 with the fish-size priors of §5.4), of the sonar (eq. 5.6–5.7),
+the process noise of the motion model, the Mahalanobis gate, the thesis's hold-last rule
+(§5.3.3) and the EKF's initial state. Defaults are the thesis's values where it gives one; the
+others are chosen and marked "(chosen)".
+
+Units: metres, seconds, radians, pixels. Variances are stored as standard deviations where a
+person would set them by hand (pixel noise, sonar noise) and as variances where the thesis
+states variances (the fish priors).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+__all__ = ["FusionConfig"]
+
+_MOTION_MODELS = ("cv",)
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionConfig:
+    """Noise, gating and motion-model settings of the estimators (thesis ch. 5).
+
+    Frames: body, camera and sonar frames are X forward, Y starboard, Z down; sensor
+    mountings (eq. 5.14) come from the dive metadata (``fishtrack.config.SensorMounting``),
+    not from here.
+    """
+
+    # --- camera: image-plane position (eq. 5.1–5.5, 5.13's σu², σv²) -------------------
+    #: σ_u, standard deviation of the fish's image column (centroid / keypoint centre), px.
+    #: The thesis names σu² (eq. 5.13) without a value (chosen: 2 px at 320×240).
+    pixel_sd_u_px: float = 2.0
+    #: σ_v, standard deviation of the fish's image row, px (chosen, as σ_u).
+    pixel_sd_v_px: float = 2.0
+
+    # --- feature-based scaling (eq. 5.10–5.12, §5.4) -----------------------------------
+    #: L, tail length of the target fish, m (§5.4: 9 cm).
+    tail_length_m: float = 0.09
+    #: σ_L², variance of the tail length prior, m² (§5.4: 0.5 cm²).
+    tail_length_var_m2: float = 0.5e-4
+    #: S, width of the fish's body-line (central pattern), m (§5.4: 0.7 cm).
+    body_line_width_m: float = 0.007
+    #: σ_S², variance of the body-line width prior, m² (§5.4: 0.05 cm²).
+    body_line_width_var_m2: float = 0.05e-4
+    #: σ_l, standard deviation of the measured tail length l, px (eq. 5.13's σ_l²; chosen).
+    tail_length_sd_px: float = 1.0
+    #: σ_s, standard deviation of the measured body-line width s, px (eq. 5.13's σ_s²;
+    #: chosen: a quarter pixel, the width being averaged along a section of the line).
+    body_line_width_sd_px: float = 0.25
+    #: Multiplier on the propagated monocular-range variance (1 = trust eq. 5.13's
+    #: propagation). ``fit_variances`` calibrates it against the sonar where both overlap.
+    mono_range_var_scale: float = 1.0
+
+    # --- sonar (eq. 5.6–5.7) -----------------------------------------------------------
+    #: Standard deviation of a sonar contact's slant range ρ, m (chosen: about one 2.5 cm
+    #: bin of the thesis's 5 m / 200-bin setting, eq. 5.6, plus the fish's extent).
+    sonar_range_sd_m: float = 0.03
+    #: Standard deviation of a sonar contact's bearing φ, rad (chosen: 1.5°, about half the
+    #: Micron's 3° horizontal beam).
+    sonar_bearing_sd_rad: float = math.radians(1.5)
+
+    # --- motion model (§6.2 future work) ----------------------------------------------
+    #: Motion model of the fish relative to the vehicle: "cv" (constant velocity, white
+    #: acceleration). Only "cv" is implemented.
+    motion_model: str = "cv"
+    #: q, spectral density of the white acceleration per axis, m²/s³ (chosen: 0.05, a fish
+    #: changing its relative speed by about 0.2 m/s within a second).
+    accel_psd_m2ps3: float = 0.05
+
+    # --- gating ------------------------------------------------------------------------
+    #: Probability mass of the chi-square gate: a measurement whose squared Mahalanobis
+    #: distance exceeds the chi-square quantile (dof = measurement size) is rejected.
+    gate_probability: float = 0.999
+    #: Whether the EKF gates at all (fitting switches gating off: it is not differentiable).
+    use_gate: bool = True
+
+    # --- hold-last rule (§5.3.3) -------------------------------------------------------
+    #: Seconds a sonar range is held after its contact; after that the rule falls back to
+    #: feature scaling (chosen: two sweeps of the thesis's 4 s sector scan).
+    hold_timeout_s: float = 8.0
+    #: Standard deviation of the rate at which the held range goes stale, m/s: the held
+    #: range's variance grows by (rate · age)² (chosen).
+    hold_range_drift_sd_mps: float = 0.1
+
+    # --- EKF initial state ---------------------------------------------------------------
+    #: Initial fish distance straight ahead of the camera, m (chosen: §5.4's < 2 m).
+    initial_range_m: float = 1.0
+    #: Initial position standard deviation per axis (body frame), m.
+    initial_position_sd_m: float = 1.0
+    #: Initial velocity standard deviation per axis, m/s.
+    initial_velocity_sd_mps: float = 0.5
+    #: A per-frame estimate is reported valid when its largest position standard deviation is
+    #: below this, m (chosen).
+    max_valid_position_sd_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.motion_model not in _MOTION_MODELS:
+            raise ValueError(
+                f"FusionConfig.motion_model must be one of {_MOTION_MODELS}, got {self.motion_model!r}")
+        positive = ("pixel_sd_u_px", "pixel_sd_v_px", "tail_length_m", "tail_length_var_m2",
+                    "body_line_width_m", "body_line_width_var_m2", "tail_length_sd_px",
+                    "body_line_width_sd_px", "mono_range_var_scale", "sonar_range_sd_m",
+                    "sonar_bearing_sd_rad", "accel_psd_m2ps3", "hold_timeout_s",
+                    "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
+                    "max_valid_position_sd_m")
+        for name in positive:
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"FusionConfig.{name} must be positive and finite, got {value}")
+        if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
+            raise ValueError("FusionConfig.hold_range_drift_sd_mps must be >= 0, "
+                             f"got {self.hold_range_drift_sd_mps}")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
