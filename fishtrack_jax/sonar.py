@@ -1,0 +1,518 @@
+"""Sonar scan processing in JAX, batched over scans (thesis §4.3.2, eq. 4.3–4.7, 5.6–5.7).
+
+Stage 1 of the sonar path: polar scan images (B, N_bearing, N_bin), float32 in [0, 1] (rows =
+bearings, columns = range bins), go through special thresholding (eq. 4.3), a 3×3 median or the
+modified median that fills valleys and keeps peaks (eq. 4.4), a grey opening with a disk of
+radius 3 (eq. 4.5–4.7), region grouping at 80 % of each scan's maximum with connected-component
+labelling, and target identification (gate, multiple-echo rejection, minimum size). Everything is
+fixed-shape and jit-compiled; regions come padded to a capacity with a ``valid`` mask.
+
+Border conventions, matched to OpenCV so that the tests can compare:
+
+* median: replicated border (``cv2.medianBlur``, ``scipy.ndimage.median_filter(mode="nearest")``);
+* erosion / dilation: pixels outside the image are ignored (eq. 4.5–4.6 take the min / max over
+  ``(x+m, y+n) ∈ D_f``; OpenCV's default border value does the same);
+* labels: 8-connectivity, numbered 1, 2, … in raster order of each component's first pixel,
+  exactly as ``scipy.ndimage.label(mask, structure=np.ones((3, 3)))``.
+
+The twin is :mod:`fishtrack_torch.sonar` (tensors (B, 1, N_bearing, N_bin)).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from fishtrack.config.sonar import SonarProcessingConfig
+
+__all__ = [
+    "Regions",
+    "Target",
+    "ProcessedScans",
+    "disk_footprint",
+    "special_threshold",
+    "median3x3",
+    "modified_median3x3",
+    "open_disk",
+    "label_regions",
+    "group_regions",
+    "identify_target",
+    "process_scans",
+]
+
+#: Label value of background pixels during propagation (larger than any pixel index + 1).
+_BIG = np.iinfo(np.int32).max
+
+
+class Regions(NamedTuple):
+    """Connected regions per scan, padded to a capacity K (the K largest by area).
+
+    Rows are bearings, columns are bins (pixel units of the polar image).
+
+    Attributes:
+        labels: (B, H, W) int32; 0 background, 1… component number in raster order
+            (scipy.ndimage.label's numbering), covering every component, kept or not.
+        label: (B, K) int32; the component number of each kept region (0 where invalid).
+        area: (B, K) int32 pixel count.
+        centroid: (B, K, 2) float32 (row, col) mean of the region's pixels (its "centroid of
+            object area", §5.2).
+        weighted_centroid: (B, K, 2) float32 (row, col) mean weighted by the weight image
+            (the filtered scan before opening), sub-bin accurate.
+        variance: (B, K, 2) float32 (row, col) second central moment of the pixels (extent).
+        peak: (B, K) float32 maximum of the grouped image inside the region.
+        strength: (B, K) float32 sum of the weight image inside the region.
+        bbox: (B, K, 4) int32 (row_min, col_min, row_max, col_max), inclusive.
+        valid: (B, K) bool.
+    """
+
+    labels: Int[Array, "B H W"]
+    label: Int[Array, "B K"]
+    area: Int[Array, "B K"]
+    centroid: Float[Array, "B K 2"]
+    weighted_centroid: Float[Array, "B K 2"]
+    variance: Float[Array, "B K 2"]
+    peak: Float[Array, "B K"]
+    strength: Float[Array, "B K"]
+    bbox: Int[Array, "B K 4"]
+    valid: Bool[Array, "B K"]
+
+
+class Target(NamedTuple):
+    """The identified target per scan (eq. 5.6–5.7), in the sonar's frame.
+
+    Attributes:
+        range_m: (B,) range of the region's weighted centroid (bin centre convention).
+        bearing_rad: (B,) bearing of the weighted centroid (0 ahead, + starboard).
+        range_var_m2: (B,) variance: region extent along range plus bin quantisation Δ²/12.
+        bearing_var_rad2: (B,) variance: region extent across bearings plus step²/12.
+        row: (B,) fractional row (bearing index) of the weighted centroid, for timing.
+        strength: (B,) peak intensity in [0, 1] of the region.
+        area: (B,) region size in pixels.
+        region: (B,) index into the Regions capacity axis (-1 when invalid).
+        valid: (B,) bool; False when no region passed identification.
+    """
+
+    range_m: Float[Array, " B"]
+    bearing_rad: Float[Array, " B"]
+    range_var_m2: Float[Array, " B"]
+    bearing_var_rad2: Float[Array, " B"]
+    row: Float[Array, " B"]
+    strength: Float[Array, " B"]
+    area: Int[Array, " B"]
+    region: Int[Array, " B"]
+    valid: Bool[Array, " B"]
+
+
+class ProcessedScans(NamedTuple):
+    """Everything :func:`process_scans` produced: the target, the regions, the images."""
+
+    target: Target
+    regions: Regions
+    filtered: Float[Array, "B H W"]
+    opened: Float[Array, "B H W"]
+
+
+def disk_footprint(radius: int) -> np.ndarray:
+    """Disk structuring element {(m, n): m² + n² <= r²}, bool (2r+1, 2r+1) (skimage ``disk``)."""
+    y, x = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    return (x * x + y * y) <= radius * radius
+
+
+def _check_batch(x: jax.Array, name: str) -> None:
+    if x.ndim != 3:
+        raise ValueError(f"{name}: expected a batch of polar scans (B, N_bearing, N_bin), got shape {x.shape}")
+
+
+def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, " B"], *,
+                      far_cut_m: float = 2.0, near_cut_m: float = 0.1,
+                      intensity_floor: float = 0.2) -> Float[Array, "B H W"]:
+    """Special thresholding (eq. 4.3): zero bins beyond T1, nearer than T2 or weaker than T3.
+
+    Args:
+        polar: (B, H, W) float32 in [0, 1]; column j lies at range (j + 0.5) · spacing.
+        bin_spacing_m: (B,) range step of each scan's columns (metres).
+        far_cut_m: T1, metres. near_cut_m: T2, metres. intensity_floor: T3 in [0, 1].
+
+    Returns:
+        (B, H, W) float32, the kept bins unchanged and the rest 0.
+    """
+    _check_batch(polar, "special_threshold")
+    W = polar.shape[2]
+    rng = (jnp.arange(W, dtype=jnp.float32)[None, :] + 0.5) * jnp.asarray(bin_spacing_m, jnp.float32)[:, None]
+    keep_r = (rng <= far_cut_m) & (rng >= near_cut_m)
+    keep = keep_r[:, None, :] & (polar >= intensity_floor)
+    return jnp.where(keep, polar, 0.0).astype(polar.dtype)
+
+
+def _neighbours3x3(x: jax.Array) -> jax.Array:
+    """The 9 replicate-padded 3×3 neighbours of each pixel, stacked on axis 0."""
+    H, W = x.shape[1:]
+    p = jnp.pad(x, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    return jnp.stack([p[:, dy:dy + H, dx:dx + W] for dy in range(3) for dx in range(3)])
+
+
+def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
+    """3×3 median filter (eq. 4.4) with a replicated border, like ``cv2.medianBlur(x, 3)``.
+
+    Args:
+        x: (B, H, W) float32.
+    Returns:
+        (B, H, W) float32.
+    """
+    _check_batch(x, "median3x3")
+    return jnp.sort(_neighbours3x3(x), axis=0)[4]
+
+
+def modified_median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
+    """Modified median (§4.3.2): fills valleys, keeps peaks: ``max(x, median3x3(x))``.
+
+    A pixel below its neighbourhood's median (a valley: a dropout or speckle minimum) is
+    raised to the median; a pixel at or above it (a peak, possibly the target) is left as it
+    is, so the filter never lowers a pixel.
+    """
+    return jnp.maximum(x, median3x3(x))
+
+
+def _shift_reduce(x: jax.Array, footprint: np.ndarray, pad_value: float, op) -> jax.Array:
+    r = footprint.shape[0] // 2
+    H, W = x.shape[1:]
+    p = jnp.pad(x, ((0, 0), (r, r), (r, r)), constant_values=pad_value)
+    out = None
+    for dy, dx in zip(*np.nonzero(footprint)):
+        s = p[:, dy:dy + H, dx:dx + W]
+        out = s if out is None else op(out, s)
+    return out
+
+
+def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False) -> Float[Array, "B H W"]:
+    """Opening with a disk of ``radius`` pixels (eq. 4.5–4.7): erosion, then dilation.
+
+    Out-of-image pixels are ignored by both (eq. 4.5–4.6), as OpenCV's ``morphologyEx`` does
+    by default and as ``scipy.ndimage.grey_opening(mode="nearest")`` does for this symmetric
+    convex footprint.
+
+    Args:
+        x: (B, H, W) float32.
+        radius: disk radius in pixels (static); 0 returns x.
+        binary: open the binary image ``x > 0`` (returned as 0/1 float32) instead of the
+            grey levels.
+    """
+    _check_batch(x, "open_disk")
+    if radius == 0:
+        return (x > 0).astype(x.dtype) if binary else x
+    fp = disk_footprint(radius)
+    v = (x > 0).astype(x.dtype) if binary else x
+    # The disk is symmetric, so dilation needs no reflection of the footprint.
+    eroded = _shift_reduce(v, fp, jnp.inf, jnp.minimum)
+    return _shift_reduce(eroded, fp, -jnp.inf, jnp.maximum)
+
+
+def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[Array, "B H W"], Int[Array, " B"]]:
+    """8-connected component labels, numbered as ``scipy.ndimage.label`` numbers them.
+
+    Label propagation: every foreground pixel starts with its own flat index; each sweep takes
+    the minimum over its 3×3 neighbourhood (a min-pool restricted to the foreground) and then
+    jumps pointers (a pixel takes the label of the pixel its label names), so a label's reach
+    at least doubles per sweep. A bounded ``lax.while_loop`` stops when nothing changes or after
+    ``max_iters`` sweeps (0: H·W, always enough). Roots (pixels that keep their own index) are
+    the first pixel of their component in raster order, so numbering roots by a cumulative sum
+    reproduces scipy's numbering.
+
+    Args:
+        mask: (B, H, W) bool foreground.
+        max_iters: bound on sweeps (static).
+
+    Returns:
+        (labels (B, H, W) int32 with 0 for background, n_labels (B,) int32).
+    """
+    _check_batch(mask, "label_regions")
+    B, H, W = mask.shape
+    HW = H * W
+    bound = HW if max_iters <= 0 else max_iters
+    idx = jnp.broadcast_to(jnp.arange(HW, dtype=jnp.int32).reshape(1, H, W), (B, H, W))
+    lab0 = jnp.where(mask, idx, _BIG)
+
+    def sweep(lab):
+        p = jnp.pad(lab, ((0, 0), (1, 1), (1, 1)), constant_values=_BIG)
+        m = lab
+        for dy in range(3):
+            for dx in range(3):
+                m = jnp.minimum(m, p[:, dy:dy + H, dx:dx + W])
+        m = jnp.where(mask, m, _BIG)
+        flat = m.reshape(B, HW)
+        jumped = jnp.take_along_axis(flat, jnp.clip(flat, 0, HW - 1), axis=1)
+        flat = jnp.where(flat < _BIG, jnp.minimum(flat, jumped), _BIG)
+        return flat.reshape(B, H, W)
+
+    def cond(c):
+        _, changed, it = c
+        return changed & (it < bound)
+
+    def body(c):
+        lab, _, it = c
+        new = sweep(lab)
+        return new, jnp.any(new != lab), it + 1
+
+    lab, _, _ = jax.lax.while_loop(cond, body, (lab0, jnp.array(True), jnp.array(0, jnp.int32)))
+    is_root = mask & (lab == idx)
+    number = jnp.cumsum(is_root.reshape(B, HW).astype(jnp.int32), axis=1)
+    flat = lab.reshape(B, HW)
+    labels = jnp.where(flat < _BIG, jnp.take_along_axis(number, jnp.clip(flat, 0, HW - 1), axis=1), 0)
+    return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
+
+
+def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
+                  fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
+                  weights: Float[Array, "B H W"] | None = None) -> Regions:
+    """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
+
+    Args:
+        image: (B, H, W) float32 (the opened scan).
+        valid: (B, H, W) bool, pixels that hold data (default all).
+        fraction: threshold as a fraction of each scan's maximum (thesis: 0.8). A scan whose
+            maximum is 0 has no regions.
+        max_regions: capacity K (static); the K largest regions by area are kept.
+        max_iters: label-propagation bound (see :func:`label_regions`).
+        weights: (B, H, W) weights for the weighted centroid and strength (default: image).
+
+    Returns:
+        :class:`Regions` with arrays (B, K, …).
+    """
+    _check_batch(image, "group_regions")
+    B, H, W = image.shape
+    HW = H * W
+    img = image if valid is None else jnp.where(valid, image, 0.0)
+    w = img if weights is None else (weights if valid is None else jnp.where(valid, weights, 0.0))
+    vmax = jnp.max(img, axis=(1, 2))
+    mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
+    labels, _ = label_regions(mask, max_iters)
+
+    # Per-component statistics with segment reductions over every possible root (H·W per
+    # scan), then keep the K largest: no component is lost to numbering order.
+    lab_flat = labels.reshape(B, HW)
+    idx = jnp.arange(HW, dtype=jnp.int32)
+    # Segment of each pixel = its component number (1-based) → 0..HW-1, plus one dump segment.
+    seg = jnp.where(lab_flat > 0, lab_flat - 1 + (jnp.arange(B, dtype=jnp.int32) * HW)[:, None], B * HW)
+    seg = seg.reshape(-1)
+    n_seg = B * HW + 1
+    rows = jnp.broadcast_to((idx // W).astype(jnp.float32), (B, HW)).reshape(-1)
+    cols = jnp.broadcast_to((idx % W).astype(jnp.float32), (B, HW)).reshape(-1)
+    wf = w.reshape(-1).astype(jnp.float32)
+    vf = img.reshape(-1).astype(jnp.float32)
+
+    def ssum(v):
+        return jax.ops.segment_sum(v, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+
+    ones = jnp.ones_like(rows)
+    area = ssum(ones)
+    s_r, s_c = ssum(rows), ssum(cols)
+    s_rr, s_cc = ssum(rows * rows), ssum(cols * cols)
+    s_w, s_wr, s_wc = ssum(wf), ssum(wf * rows), ssum(wf * cols)
+    peak = jax.ops.segment_max(vf, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+    rmin = jax.ops.segment_min(rows, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+    rmax = jax.ops.segment_max(rows, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+    cmin = jax.ops.segment_min(cols, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+    cmax = jax.ops.segment_max(cols, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+
+    K = max_regions
+    _, top = jax.lax.top_k(area, K)  # ties: the lower component number first
+
+    def pick(a):
+        return jnp.take_along_axis(a, top, axis=1)
+
+    a_k = pick(area)
+    ok = a_k > 0
+    safe_a = jnp.where(ok, a_k, 1.0)
+    mr, mc = pick(s_r) / safe_a, pick(s_c) / safe_a
+    vr = jnp.maximum(pick(s_rr) / safe_a - mr * mr, 0.0)
+    vc = jnp.maximum(pick(s_cc) / safe_a - mc * mc, 0.0)
+    sw = pick(s_w)
+    w_ok = sw > 0
+    safe_w = jnp.where(w_ok, sw, 1.0)
+    wr = jnp.where(w_ok, pick(s_wr) / safe_w, mr)
+    wc = jnp.where(w_ok, pick(s_wc) / safe_w, mc)
+    z = jnp.zeros_like(mr)
+    bbox = jnp.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], axis=-1)
+    bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)
+    return Regions(
+        labels=labels,
+        label=jnp.where(ok, top + 1, 0).astype(jnp.int32),
+        area=jnp.where(ok, a_k, 0).astype(jnp.int32),
+        centroid=jnp.where(ok[..., None], jnp.stack([mr, mc], -1), 0.0),
+        weighted_centroid=jnp.where(ok[..., None], jnp.stack([wr, wc], -1), 0.0),
+        variance=jnp.where(ok[..., None], jnp.stack([vr, vc], -1), 0.0),
+        peak=jnp.where(ok, pick(peak), z),
+        strength=jnp.where(ok, sw, z),
+        bbox=bbox,
+        valid=ok,
+    )
+
+
+def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
+                    bearing0_rad: Float[Array, " B"], bearing_step_rad: Float[Array, " B"],
+                    gate_range_m: Float[Array, "B G"] | None = None,
+                    gate_bearing_rad: Float[Array, "B G"] | None = None,
+                    gate_valid: Bool[Array, "B G"] | None = None, *,
+                    gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
+                    echo_range_tol_m: float = 0.08, min_region_px: int = 4) -> Target:
+    """Target identification (§4.3.2 "Object identification") and its range/bearing (eq. 5.6–5.7).
+
+    1. Minimum size: regions smaller than ``min_region_px`` are abandoned.
+    2. Multiple echoes: a region lying within ``echo_bearing_tol_rad`` of the bearing of a
+       nearer region, at k = 2, 3, … times that region's range (within ``echo_range_tol_m``),
+       is an echo of it and is discarded ("discarded behind the nearest target along
+       equivalent space of scanline").
+    3. Gate: when any gate is valid (the previous sonar position, the current video estimate),
+       only regions within ``gate_radius_m`` (Cartesian distance) of a valid gate remain, and
+       the one nearest a gate wins; with no gate the largest region (then the strongest) wins.
+
+    Range and bearing come from the region's weighted centroid: ρ = (col + 0.5) · Δ (eq. 5.6
+    with the ADInterval spacing), φ = φ0 + row · step. Their variances add the region's extent
+    (second moment) and the quantisation of a bin / a step (Δ²/12, step²/12).
+
+    Args:
+        regions: from :func:`group_regions`, (B, K).
+        bin_spacing_m, bearing0_rad, bearing_step_rad: (B,) polar grid of each scan.
+        gate_range_m, gate_bearing_rad, gate_valid: (B, G) gates, or None for no gating.
+
+    Returns:
+        :class:`Target`, (B,) arrays.
+    """
+    dr = jnp.asarray(bin_spacing_m, jnp.float32)[:, None]
+    st = jnp.asarray(bearing_step_rad, jnp.float32)[:, None]
+    b0 = jnp.asarray(bearing0_rad, jnp.float32)[:, None]
+    row = regions.weighted_centroid[..., 0]
+    col = regions.weighted_centroid[..., 1]
+    rng = (col + 0.5) * dr
+    brg = b0 + row * st
+    sized = regions.valid & (regions.area >= min_region_px)
+
+    # Multiple echoes: pair (i nearer, j farther).
+    ri, rj = rng[:, :, None], rng[:, None, :]
+    k = jnp.round(rj / jnp.where(ri > 0, ri, 1.0))
+    echo_pair = (sized[:, :, None] & regions.valid[:, None, :] & (k >= 2)
+                 & (jnp.abs(rj - k * ri) <= echo_range_tol_m)
+                 & (jnp.abs(brg[:, None, :] - brg[:, :, None]) <= echo_bearing_tol_rad))
+    is_echo = jnp.any(echo_pair, axis=1)
+    ok = sized & ~is_echo
+
+    x, y = rng * jnp.cos(brg), rng * jnp.sin(brg)
+    if gate_range_m is None:
+        any_gate = jnp.zeros(rng.shape[:1], bool)
+        dist = jnp.full(rng.shape, jnp.inf)
+    else:
+        gv = jnp.asarray(gate_valid, bool)
+        gx = gate_range_m * jnp.cos(gate_bearing_rad)
+        gy = gate_range_m * jnp.sin(gate_bearing_rad)
+        d = jnp.hypot(x[:, :, None] - gx[:, None, :], y[:, :, None] - gy[:, None, :])
+        dist = jnp.min(jnp.where(gv[:, None, :], d, jnp.inf), axis=2)
+        any_gate = jnp.any(gv, axis=1)
+    in_gate = jnp.where(any_gate[:, None], dist <= gate_radius_m, True)
+    ok = ok & in_gate
+    score = jnp.where(any_gate[:, None], -dist,
+                      regions.area.astype(jnp.float32) + 1e-3 * regions.strength)
+    score = jnp.where(ok, score, -jnp.inf)
+    best = jnp.argmax(score, axis=1)
+    found = jnp.any(ok, axis=1)
+
+    def at(a):
+        return jnp.take_along_axis(a, best[:, None], axis=1)[:, 0]
+
+    var = regions.variance
+    r_var = at(var[..., 1]) * dr[:, 0] ** 2 + dr[:, 0] ** 2 / 12.0
+    b_var = at(var[..., 0]) * st[:, 0] ** 2 + st[:, 0] ** 2 / 12.0
+    nan = jnp.float32(jnp.nan)
+    return Target(
+        range_m=jnp.where(found, at(rng), nan),
+        bearing_rad=jnp.where(found, at(brg), nan),
+        range_var_m2=jnp.where(found, r_var, nan),
+        bearing_var_rad2=jnp.where(found, b_var, nan),
+        row=jnp.where(found, at(row), nan),
+        strength=jnp.where(found, at(regions.peak), 0.0),
+        area=jnp.where(found, at(regions.area), 0),
+        region=jnp.where(found, best, -1).astype(jnp.int32),
+        valid=found,
+    )
+
+
+def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
+             gate_range_m, gate_bearing_rad, gate_valid, config: SonarProcessingConfig):
+    x = jnp.where(valid, polar, 0.0).astype(jnp.float32)
+    x = special_threshold(x, bin_spacing_m, far_cut_m=config.far_cut_m,
+                          near_cut_m=config.near_cut_m, intensity_floor=config.intensity_floor)
+    if config.median == "modified":
+        x = modified_median3x3(x)
+    elif config.median == "standard":
+        x = median3x3(x)
+    x = jnp.where(valid, x, 0.0)
+    opened = open_disk(x, config.opening_radius_px, binary=config.opening == "binary")
+    if config.opening == "binary":
+        # A binary opening keeps the shape; the grouping threshold acts on the filtered grey
+        # levels inside it.
+        opened = opened * x
+    opened = jnp.where(valid, opened, 0.0)
+    regions = group_regions(opened, valid, fraction=config.region_fraction,
+                            max_regions=config.max_regions, max_iters=config.label_max_iters,
+                            weights=x)
+    target = identify_target(regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                             gate_range_m, gate_bearing_rad, gate_valid,
+                             gate_radius_m=config.gate_radius_m,
+                             echo_bearing_tol_rad=config.echo_bearing_tol_rad,
+                             echo_range_tol_m=config.echo_range_tol_m,
+                             min_region_px=config.min_region_px)
+    return ProcessedScans(target, regions, x, opened)
+
+
+_process_jit = jax.jit(_process, static_argnames=("config",))
+
+
+def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
+                  bin_spacing_m: Float[Array, " B"], bearing0_rad: Float[Array, " B"],
+                  bearing_step_rad: Float[Array, " B"], config: SonarProcessingConfig | None = None,
+                  *, gate_range_m: Float[Array, "B G"] | None = None,
+                  gate_bearing_rad: Float[Array, "B G"] | None = None,
+                  gate_valid: Bool[Array, "B G"] | None = None) -> ProcessedScans:
+    """The whole §4.3.2 chain on a batch of scans, jit-compiled (config static).
+
+    special threshold (eq. 4.3) → (modified) median (eq. 4.4) → opening, disk r = 3
+    (eq. 4.5–4.7) → region grouping at 80 % of the maximum → target identification → range and
+    bearing with variances (eq. 5.6–5.7).
+
+    Args:
+        polar: (B, H, W) float32 in [0, 1] (``fishtrack.sonar.scans_to_batch``).
+        valid: (B, H, W) bool.
+        bin_spacing_m, bearing0_rad, bearing_step_rad: (B,) the polar grid of each scan.
+        config: :class:`~fishtrack.config.SonarProcessingConfig` (default thesis settings).
+        gate_range_m, gate_bearing_rad, gate_valid: optional (B, G) gates.
+
+    Returns:
+        :class:`ProcessedScans` (target (B,), regions (B, K), filtered and opened images).
+
+    Raises:
+        ValueError: when shapes do not match.
+    """
+    config = config or SonarProcessingConfig()
+    polar = jnp.asarray(polar, jnp.float32)
+    _check_batch(polar, "process_scans")
+    valid = jnp.asarray(valid, bool)
+    if valid.shape != polar.shape:
+        raise ValueError(f"process_scans: valid {valid.shape} does not match polar {polar.shape}")
+    B = polar.shape[0]
+    vecs = [jnp.asarray(v, jnp.float32).reshape(-1) for v in (bin_spacing_m, bearing0_rad, bearing_step_rad)]
+    for v in vecs:
+        if v.shape != (B,):
+            raise ValueError(f"process_scans: per-scan grid arrays must have shape ({B},), got {v.shape}")
+    if gate_range_m is None:
+        gate_range_m = jnp.zeros((B, 1), jnp.float32)
+        gate_bearing_rad = jnp.zeros((B, 1), jnp.float32)
+        gate_valid = jnp.zeros((B, 1), bool)
+    g = [jnp.asarray(gate_range_m, jnp.float32), jnp.asarray(gate_bearing_rad, jnp.float32),
+         jnp.asarray(gate_valid, bool)]
+    if g[0].ndim != 2 or g[0].shape[0] != B or g[1].shape != g[0].shape or g[2].shape != g[0].shape:
+        raise ValueError(f"process_scans: gates must all be shaped ({B}, G), got "
+                         f"{[tuple(a.shape) for a in g]}")
+    return _process_jit(polar, valid, *vecs, *g, config=config)
