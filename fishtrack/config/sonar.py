@@ -62,10 +62,9 @@ class SonarSettings:
     gain: float = 0.4
     #: 8-bit bins (True) or 4-bit bins packed two a byte (False).
     eight_bit: bool = True
-    #: True: continuous 360° rotation; False: sector scan between the limits.
+    #: True: continuous 360° rotation; False: sector scan between the limits, back and forth
+    #: ("ping-pong", the Micron's only sector mode: the scan direction flips at each limit).
     continuous: bool = False
-    #: Sector scan back and forth ("alternate" / ping-pong) rather than always in one direction.
-    ping_pong: bool = True
     #: Speed of sound in water, m/s, for the bin spacing (§4.2.1 uses 1500 m/s).
     sound_speed_mps: float = 1500.0
     #: Transmitter frequency in Hz: the Micron DST chirps 650–750 kHz, centre 700 kHz (§4.4).

@@ -2,3 +2,28 @@
 emulator, scans and target contacts. Backend-neutral (numpy, pyserial)."""
 
 from .ping import SonarPing as SonarPing
+
+# --- protocol half: codec, parser, capture files, driver, emulator ----------------------
+from . import codec as codec
+from .codec import Packet as Packet
+from .codec import HeadData as HeadData
+from .codec import decode_head_data as decode_head_data
+from .codec import encode_packet as encode_packet
+from .codec import decode_packet as decode_packet
+from .codec import head_data_to_ping as head_data_to_ping
+from .codec import head_command_from_settings as head_command_from_settings
+from .codec import bearing_to_rad as bearing_to_rad
+from .codec import rad_to_bearing as rad_to_bearing
+from .parser import SeaNetParser as SeaNetParser
+from .parser import parse_stream as parse_stream
+from .capture import CaptureWriter as CaptureWriter
+from .capture import PingList as PingList
+from .capture import read_capture as read_capture
+from .capture import read_capture_records as read_capture_records
+from .capture import read_udphub_csv as read_udphub_csv
+from .capture import read_udphub_pings as read_udphub_pings
+from .capture import open_pings as open_pings
+from .v4log import read_v4log as read_v4log
+from .v4log import write_v4log as write_v4log
+
+# --- scans, contacts, synthetic sonar (another engineer's modules): add exports below ----

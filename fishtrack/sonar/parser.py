@@ -1,0 +1,166 @@
+"""Streaming SeaNet packet parser: feed it byte chunks of any size, get complete packets.
+
+The stream is scanned with ``bytes.find`` for the next ``@`` and each candidate is validated
+as a whole: the four ASCII hex length digits, the uint16 length equal to them, the length
+bounds, the byte count, the node copy and the line feed at the end (DESIGN.md §5). A failed
+candidate costs exactly one byte: the parser drops the ``@`` and searches again, so a packet
+that starts inside rejected bytes is still found. It never splits on line feeds (0x0A and 0x40
+are ordinary values inside bin data). Decisions only ever depend on the bytes of the stream,
+never on where chunks begin or end, so any chunking yields the same packets.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from .codec import MIN_PACKET_SIZE, PACKET_END, Packet
+
+__all__ = ["SeaNetParser", "Skip", "parse_stream", "DEFAULT_MAX_LENGTH"]
+
+#: Largest length field accepted (bytes after offset 6). A Micron's largest packet is an
+#: mtHeadData of 1500 8-bit bins (≈1545 bytes); 8 KiB leaves room for other SeaNet heads
+#: while bounding how long a corrupt header that claims a huge length can hold up the stream.
+DEFAULT_MAX_LENGTH = 8192
+
+_AT = b"@"
+
+
+class Skip(NamedTuple):
+    """A run of stream bytes that belonged to no valid packet."""
+
+    offset: int  # stream offset of the first skipped byte
+    n_bytes: int
+    reason: str  # why the first byte of the run was rejected
+
+
+class SeaNetParser:
+    """Incremental SeaNet parser.
+
+    Attributes:
+        offset: total number of bytes fed so far.
+        skipped: list of :class:`Skip` runs (adjacent rejections merged into one run).
+        n_packets: packets returned so far.
+
+    Example:
+        >>> p = SeaNetParser()
+        >>> pkts = p.feed(b"junk@000C\\x0c\\x00\\xff\\x02\\x07\\x19\\x80\\x02\\x00\\x00\\x00\\x00\\n")
+        >>> [(k.type, k.offset) for k in pkts], p.skipped_bytes
+        ([(25, 4)], 4)
+    """
+
+    def __init__(self, max_length: int = DEFAULT_MAX_LENGTH) -> None:
+        if not MIN_PACKET_SIZE - 6 <= max_length <= 0xFFFF:
+            raise ValueError(f"max_length must be in [{MIN_PACKET_SIZE - 6}, 65535], got {max_length}")
+        self.max_length = max_length
+        self._buf = bytearray()
+        self._base = 0  # stream offset of self._buf[0]
+        self.offset = 0
+        self.skipped: list[Skip] = []
+        self.n_packets = 0
+
+    # ------------------------------------------------------------------ public
+    @property
+    def skipped_bytes(self) -> int:
+        """Total bytes skipped so far."""
+        return sum(s.n_bytes for s in self.skipped)
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a packet."""
+        return len(self._buf)
+
+    def feed(self, chunk) -> list[Packet]:
+        """Add *chunk* (bytes-like) and return the packets completed by it, in stream order."""
+        if chunk:
+            self._buf += chunk
+            self.offset += len(chunk)
+        return self._scan(final=False)
+
+    def flush(self) -> list[Packet]:
+        """End of stream: resolve the held-back bytes (a partial packet counts as skipped,
+        reason ``"truncated"``, after any complete packet inside it has been recovered)."""
+        return self._scan(final=True)
+
+    # ------------------------------------------------------------------ internals
+    def _skip(self, start: int, n: int, reason: str) -> None:
+        off = self._base + start
+        if self.skipped:
+            last = self.skipped[-1]
+            if last.offset + last.n_bytes == off:
+                self.skipped[-1] = Skip(last.offset, last.n_bytes + n, last.reason)
+                return
+        self.skipped.append(Skip(off, n, reason))
+
+    def _scan(self, final: bool) -> list[Packet]:
+        buf = self._buf
+        n = len(buf)
+        mv = memoryview(buf)
+        out: list[Packet] = []
+        pos = 0
+        max_len = self.max_length
+        find = buf.find
+        base = self._base
+        try:
+            while pos < n:
+                i = find(_AT, pos)
+                if i < 0:
+                    self._skip(pos, n - pos, "no '@'")
+                    pos = n
+                    break
+                if i > pos:
+                    self._skip(pos, i - pos, "no '@'")
+                    pos = i
+                if n - i < 13:
+                    if final:
+                        self._skip(i, 1, "truncated")
+                        pos = i + 1
+                        continue
+                    break  # wait for the header
+                # --- header checks (all on the first 13 bytes) ---
+                length = buf[i + 5] | (buf[i + 6] << 8)
+                hexd = buf[i + 1:i + 5]
+                why = None
+                if hexd != b"%04X" % length and hexd != b"%04x" % length:
+                    why = "length fields disagree"
+                elif length < MIN_PACKET_SIZE - 6 or length > max_len:
+                    why = "length out of range"
+                else:
+                    size = length + 6
+                    bc = buf[i + 9]
+                    if bc != 0 and bc != size - 11:
+                        why = "bad byte count"
+                    else:
+                        node = buf[i + 12]
+                        if node != buf[i + 7] and node != buf[i + 8]:
+                            why = "bad node copy"
+                if why is None:
+                    end = i + size
+                    if end > n:
+                        if final:
+                            why = "truncated"
+                        else:
+                            break  # wait for the body
+                    elif buf[end - 1] != PACKET_END:
+                        why = "no line feed at the end"
+                if why is not None:
+                    self._skip(i, 1, why)
+                    pos = i + 1
+                    continue
+                out.append(Packet(buf[i + 7], buf[i + 8], buf[i + 10], buf[i + 11], buf[i + 12],
+                                  bytes(mv[i + 13:end - 1]), base + i, buf[i + 9]))
+                pos = end
+        finally:
+            mv.release()
+        if pos:
+            del buf[:pos]
+            self._base += pos
+        self.n_packets += len(out)
+        return out
+
+
+def parse_stream(data, max_length: int = DEFAULT_MAX_LENGTH) -> tuple[list[Packet], list[Skip]]:
+    """Parse a complete byte stream: (packets, skipped runs) — ``feed`` then ``flush``."""
+    p = SeaNetParser(max_length)
+    pkts = p.feed(data)
+    pkts += p.flush()
+    return pkts, p.skipped
