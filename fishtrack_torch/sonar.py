@@ -1,0 +1,348 @@
+"""Sonar scan processing in PyTorch (kornia where it fits): the twin of :mod:`fishtrack_jax.sonar`.
+
+Same functions, parameters and output NamedTuples; scans are tensors (B, 1, N_bearing, N_bin)
+float32 in [0, 1] (rows = bearings, columns = range bins); per-region outputs are (B, K, …) and
+per-scan outputs (B,), as in JAX.
+
+Where kornia is used and how its borders were matched (checked against OpenCV in the tests):
+
+* median: ``kornia.filters.median_blur(x, 3, border_type="replicate")``: kornia's default is
+  "reflect", OpenCV's medianBlur and our JAX op replicate the edge, so the border is passed.
+* opening: ``kornia.morphology.opening(x, disk, border_type="geodesic")``: "geodesic" ignores
+  out-of-image pixels, which is eq. 4.5–4.6's (x+m, y+n) ∈ D_f and OpenCV's default.
+* labels: kornia's ``contrib.connected_components`` runs a caller-chosen, fixed number of
+  3×3 max-pool sweeps with no convergence test and no pointer jumping (a snake-shaped component
+  needs up to H·W sweeps; too few leave it split) and names each component by its largest pixel
+  id, not scipy's raster numbering. We write our own: the JAX algorithm (8-connected min-pool
+  propagation with pointer jumping, stopping at convergence, bounded by ``max_iters``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import kornia
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from fishtrack.config.sonar import SonarProcessingConfig
+
+__all__ = [
+    "Regions",
+    "Target",
+    "ProcessedScans",
+    "disk_footprint",
+    "special_threshold",
+    "median3x3",
+    "modified_median3x3",
+    "open_disk",
+    "label_regions",
+    "group_regions",
+    "identify_target",
+    "process_scans",
+]
+
+#: Background value during label propagation (labels are held in int64).
+_BIG = 2 ** 40  # exactly representable in float64, far above any pixel index
+
+
+class Regions(NamedTuple):
+    """Connected regions per scan, padded to capacity K; fields as in fishtrack_jax.sonar.Regions.
+
+    ``labels`` is (B, 1, H, W) int64 here (the image convention); the rest are (B, K, …).
+    """
+
+    labels: torch.Tensor
+    label: torch.Tensor
+    area: torch.Tensor
+    centroid: torch.Tensor
+    weighted_centroid: torch.Tensor
+    variance: torch.Tensor
+    peak: torch.Tensor
+    strength: torch.Tensor
+    bbox: torch.Tensor
+    valid: torch.Tensor
+
+
+class Target(NamedTuple):
+    """The identified target per scan; fields as in fishtrack_jax.sonar.Target, (B,) tensors."""
+
+    range_m: torch.Tensor
+    bearing_rad: torch.Tensor
+    range_var_m2: torch.Tensor
+    bearing_var_rad2: torch.Tensor
+    row: torch.Tensor
+    strength: torch.Tensor
+    area: torch.Tensor
+    region: torch.Tensor
+    valid: torch.Tensor
+
+
+class ProcessedScans(NamedTuple):
+    """Everything :func:`process_scans` produced: the target, the regions, the images."""
+
+    target: Target
+    regions: Regions
+    filtered: torch.Tensor
+    opened: torch.Tensor
+
+
+def disk_footprint(radius: int) -> np.ndarray:
+    """Disk structuring element {(m, n): m² + n² <= r²}, bool (2r+1, 2r+1) (skimage ``disk``)."""
+    y, x = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    return (x * x + y * y) <= radius * radius
+
+
+def _check_batch(x: torch.Tensor, name: str) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    if x.ndim != 4 or x.shape[1] != 1:
+        raise ValueError(f"{name}: expected a batch of polar scans (B, 1, N_bearing, N_bin), got shape {tuple(x.shape)}")
+
+
+def special_threshold(polar: torch.Tensor, bin_spacing_m: torch.Tensor, *, far_cut_m: float = 2.0,
+                      near_cut_m: float = 0.1, intensity_floor: float = 0.2) -> torch.Tensor:
+    """Special thresholding (eq. 4.3); see fishtrack_jax.sonar.special_threshold.
+
+    Args:
+        polar: (B, 1, H, W) float32 in [0, 1]. bin_spacing_m: (B,) metres.
+    """
+    _check_batch(polar, "special_threshold")
+    W = polar.shape[3]
+    dr = torch.as_tensor(bin_spacing_m, dtype=torch.float32, device=polar.device).reshape(-1, 1)
+    rng = (torch.arange(W, dtype=torch.float32, device=polar.device)[None, :] + 0.5) * dr
+    keep_r = (rng <= far_cut_m) & (rng >= near_cut_m)
+    keep = keep_r[:, None, None, :] & (polar >= intensity_floor)
+    return torch.where(keep, polar, torch.zeros_like(polar))
+
+
+def median3x3(x: torch.Tensor) -> torch.Tensor:
+    """3×3 median with a replicated border (kornia ``median_blur``, border passed explicitly)."""
+    _check_batch(x, "median3x3")
+    return kornia.filters.median_blur(x, (3, 3), border_type="replicate")
+
+
+def modified_median3x3(x: torch.Tensor) -> torch.Tensor:
+    """Modified median (§4.3.2): ``max(x, median3x3(x))``: fills valleys, keeps peaks."""
+    return torch.maximum(x, median3x3(x))
+
+
+def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torch.Tensor:
+    """Opening with a disk of ``radius`` px (eq. 4.5–4.7), kornia ``morphology.opening``.
+
+    ``border_type="geodesic"`` ignores out-of-image pixels, as eq. 4.5–4.6 and OpenCV do.
+    """
+    _check_batch(x, "open_disk")
+    v = (x > 0).to(x.dtype) if binary else x
+    if radius == 0:
+        return v
+    kernel = torch.as_tensor(disk_footprint(radius).astype(np.float32), device=x.device)
+    return kornia.morphology.opening(v, kernel, border_type="geodesic")
+
+
+def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """8-connected labels numbered as scipy.ndimage.label (see fishtrack_jax.sonar.label_regions).
+
+    Min-pool propagation with pointer jumping, bounded by ``max_iters`` sweeps (0: H·W). The
+    loop checks convergence on the host every sweep; sweeps are few (each at least doubles a
+    label's reach).
+
+    Args:
+        mask: (B, 1, H, W) bool.
+    Returns:
+        (labels (B, 1, H, W) int64, 0 background; n_labels (B,) int64).
+    """
+    _check_batch(mask, "label_regions")
+    B, _, H, W = mask.shape
+    HW = H * W
+    bound = HW if max_iters <= 0 else max_iters
+    m = mask.reshape(B, HW)
+    idx = torch.arange(HW, device=mask.device, dtype=torch.int64).expand(B, HW)
+    lab = torch.where(m, idx, torch.full_like(idx, _BIG))
+    for _ in range(bound):
+        # Min-pool as max-pool of the negation (max_pool2d needs floats: float64 is exact for
+        # indices far beyond any scan size).
+        neg = -lab.reshape(B, 1, H, W).to(torch.float64)
+        pooled = -F.max_pool2d(F.pad(neg, (1, 1, 1, 1), value=-float(_BIG)), 3, stride=1)
+        new = torch.where(m, pooled.reshape(B, HW).to(torch.int64), torch.full_like(lab, _BIG))
+        jumped = torch.gather(new, 1, new.clamp(0, HW - 1))
+        new = torch.where(new < _BIG, torch.minimum(new, jumped), new)
+        if torch.equal(new, lab):
+            break
+        lab = new
+    is_root = m & (lab == idx)
+    number = torch.cumsum(is_root.to(torch.int64), dim=1)
+    labels = torch.where(lab < _BIG, torch.gather(number, 1, lab.clamp(0, HW - 1)), torch.zeros_like(lab))
+    return labels.reshape(B, 1, H, W), number[:, -1]
+
+
+def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fraction: float = 0.8,
+                  max_regions: int = 16, max_iters: int = 0, weights: torch.Tensor | None = None) -> Regions:
+    """Region grouping (§4.3.2); see fishtrack_jax.sonar.group_regions. Inputs (B, 1, H, W)."""
+    _check_batch(image, "group_regions")
+    B, _, H, W = image.shape
+    HW = H * W
+    dev = image.device
+    img = image if valid is None else torch.where(valid, image, torch.zeros_like(image))
+    w = img if weights is None else (weights if valid is None else torch.where(valid, weights, torch.zeros_like(weights)))
+    vmax = img.amax(dim=(1, 2, 3))
+    mask = (img >= (fraction * vmax)[:, None, None, None]) & (img > 0)
+    labels, _ = label_regions(mask, max_iters)
+    lab = labels.reshape(B, HW)
+    seg = torch.where(lab > 0, lab - 1 + (torch.arange(B, device=dev) * HW)[:, None],
+                      torch.full_like(lab, B * HW)).reshape(-1)
+    n_seg = B * HW + 1
+    idx = torch.arange(HW, device=dev)
+    rows = (idx // W).to(torch.float32).expand(B, HW).reshape(-1)
+    cols = (idx % W).to(torch.float32).expand(B, HW).reshape(-1)
+    wf = w.reshape(-1).to(torch.float32)
+    vf = img.reshape(-1).to(torch.float32)
+
+    def reduce(v, how):
+        init = {"sum": 0.0, "amax": -float("inf"), "amin": float("inf")}[how]
+        out = torch.full((n_seg,), init, dtype=torch.float32, device=dev)
+        out = out.scatter_reduce(0, seg, v, reduce=how, include_self=True)
+        return out[:-1].reshape(B, HW)
+
+    area = reduce(torch.ones_like(rows), "sum")
+    s_r, s_c = reduce(rows, "sum"), reduce(cols, "sum")
+    s_rr, s_cc = reduce(rows * rows, "sum"), reduce(cols * cols, "sum")
+    s_w, s_wr, s_wc = reduce(wf, "sum"), reduce(wf * rows, "sum"), reduce(wf * cols, "sum")
+    peak = reduce(vf, "amax")
+    rmin, rmax = reduce(rows, "amin"), reduce(rows, "amax")
+    cmin, cmax = reduce(cols, "amin"), reduce(cols, "amax")
+
+    K = max_regions
+    # Largest areas first; ties → lower component number (as lax.top_k), via a stable sort.
+    top = torch.sort(area, dim=1, descending=True, stable=True).indices[:, :K]
+
+    def pick(a):
+        return torch.gather(a, 1, top)
+
+    a_k = pick(area)
+    ok = a_k > 0
+    safe_a = torch.where(ok, a_k, torch.ones_like(a_k))
+    mr, mc = pick(s_r) / safe_a, pick(s_c) / safe_a
+    vr = (pick(s_rr) / safe_a - mr * mr).clamp_min(0.0)
+    vc = (pick(s_cc) / safe_a - mc * mc).clamp_min(0.0)
+    sw = pick(s_w)
+    w_ok = sw > 0
+    safe_w = torch.where(w_ok, sw, torch.ones_like(sw))
+    wr = torch.where(w_ok, pick(s_wr) / safe_w, mr)
+    wc = torch.where(w_ok, pick(s_wc) / safe_w, mc)
+    z = torch.zeros_like(mr)
+    okc = ok[..., None]
+    bbox = torch.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], -1)
+    bbox = torch.where(okc, bbox, torch.zeros_like(bbox)).to(torch.int32)
+    return Regions(
+        labels=labels,
+        label=torch.where(ok, top + 1, torch.zeros_like(top)).to(torch.int32),
+        area=torch.where(ok, a_k, z).to(torch.int32),
+        centroid=torch.where(okc, torch.stack([mr, mc], -1), 0.0),
+        weighted_centroid=torch.where(okc, torch.stack([wr, wc], -1), 0.0),
+        variance=torch.where(okc, torch.stack([vr, vc], -1), 0.0),
+        peak=torch.where(ok, pick(peak), z),
+        strength=torch.where(ok, sw, z),
+        bbox=bbox,
+        valid=ok,
+    )
+
+
+def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                    gate_range_m=None, gate_bearing_rad=None, gate_valid=None, *,
+                    gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
+                    echo_range_tol_m: float = 0.08, min_region_px: int = 4) -> Target:
+    """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
+    dev = regions.area.device
+    f32 = dict(dtype=torch.float32, device=dev)
+    dr = torch.as_tensor(bin_spacing_m, **f32).reshape(-1, 1)
+    st = torch.as_tensor(bearing_step_rad, **f32).reshape(-1, 1)
+    b0 = torch.as_tensor(bearing0_rad, **f32).reshape(-1, 1)
+    row = regions.weighted_centroid[..., 0]
+    col = regions.weighted_centroid[..., 1]
+    rng = (col + 0.5) * dr
+    brg = b0 + row * st
+    sized = regions.valid & (regions.area >= min_region_px)
+    ri, rj = rng[:, :, None], rng[:, None, :]
+    k = torch.round(rj / torch.where(ri > 0, ri, torch.ones_like(ri)))
+    echo_pair = (sized[:, :, None] & regions.valid[:, None, :] & (k >= 2)
+                 & ((rj - k * ri).abs() <= echo_range_tol_m)
+                 & ((brg[:, None, :] - brg[:, :, None]).abs() <= echo_bearing_tol_rad))
+    ok = sized & ~echo_pair.any(dim=1)
+    x, y = rng * torch.cos(brg), rng * torch.sin(brg)
+    inf = torch.tensor(float("inf"), **f32)
+    if gate_range_m is None:
+        any_gate = torch.zeros(rng.shape[0], dtype=torch.bool, device=dev)
+        dist = torch.full_like(rng, float("inf"))
+    else:
+        gr = torch.as_tensor(gate_range_m, **f32)
+        gb = torch.as_tensor(gate_bearing_rad, **f32)
+        gv = torch.as_tensor(gate_valid, dtype=torch.bool, device=dev)
+        gx, gy = gr * torch.cos(gb), gr * torch.sin(gb)
+        d = torch.hypot(x[:, :, None] - gx[:, None, :], y[:, :, None] - gy[:, None, :])
+        dist = torch.where(gv[:, None, :], d, inf).amin(dim=2)
+        any_gate = gv.any(dim=1)
+    in_gate = torch.where(any_gate[:, None], dist <= gate_radius_m, torch.ones_like(ok))
+    ok = ok & in_gate
+    score = torch.where(any_gate[:, None], -dist, regions.area.to(torch.float32) + 1e-3 * regions.strength)
+    score = torch.where(ok, score, -inf)
+    best = torch.argmax(score, dim=1)
+    found = ok.any(dim=1)
+
+    def at(a):
+        return torch.gather(a, 1, best[:, None])[:, 0]
+
+    var = regions.variance
+    r_var = at(var[..., 1]) * dr[:, 0] ** 2 + dr[:, 0] ** 2 / 12.0
+    b_var = at(var[..., 0]) * st[:, 0] ** 2 + st[:, 0] ** 2 / 12.0
+    nan = torch.tensor(float("nan"), **f32)
+    return Target(
+        range_m=torch.where(found, at(rng), nan),
+        bearing_rad=torch.where(found, at(brg), nan),
+        range_var_m2=torch.where(found, r_var, nan),
+        bearing_var_rad2=torch.where(found, b_var, nan),
+        row=torch.where(found, at(row), nan),
+        strength=torch.where(found, at(regions.peak), torch.zeros_like(nan)),
+        area=torch.where(found, at(regions.area), torch.zeros_like(best, dtype=torch.int32)),
+        region=torch.where(found, best, torch.full_like(best, -1)).to(torch.int32),
+        valid=found,
+    )
+
+
+@torch.no_grad()
+def process_scans(polar: torch.Tensor, valid: torch.Tensor, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                  config: SonarProcessingConfig | None = None, *, gate_range_m=None,
+                  gate_bearing_rad=None, gate_valid=None) -> ProcessedScans:
+    """The whole §4.3.2 chain on a batch of scans (B, 1, H, W); see fishtrack_jax.sonar.process_scans."""
+    config = config or SonarProcessingConfig()
+    polar = torch.as_tensor(polar, dtype=torch.float32)
+    _check_batch(polar, "process_scans")
+    valid = torch.as_tensor(valid, dtype=torch.bool, device=polar.device)
+    if valid.shape != polar.shape:
+        raise ValueError(f"process_scans: valid {tuple(valid.shape)} does not match polar {tuple(polar.shape)}")
+    B = polar.shape[0]
+    dr, b0, st = (torch.as_tensor(v, dtype=torch.float32, device=polar.device).reshape(-1)
+                  for v in (bin_spacing_m, bearing0_rad, bearing_step_rad))
+    for v in (dr, b0, st):
+        if v.shape != (B,):
+            raise ValueError(f"process_scans: per-scan grid arrays must have shape ({B},), got {tuple(v.shape)}")
+    zero = torch.zeros_like(polar)
+    x = torch.where(valid, polar, zero)
+    x = special_threshold(x, dr, far_cut_m=config.far_cut_m, near_cut_m=config.near_cut_m,
+                          intensity_floor=config.intensity_floor)
+    if config.median == "modified":
+        x = modified_median3x3(x)
+    elif config.median == "standard":
+        x = median3x3(x)
+    x = torch.where(valid, x, zero)
+    opened = open_disk(x, config.opening_radius_px, binary=config.opening == "binary")
+    if config.opening == "binary":
+        opened = opened * x
+    opened = torch.where(valid, opened, zero)
+    regions = group_regions(opened, valid, fraction=config.region_fraction, max_regions=config.max_regions,
+                            max_iters=config.label_max_iters, weights=x)
+    target = identify_target(regions, dr, b0, st, gate_range_m, gate_bearing_rad, gate_valid,
+                             gate_radius_m=config.gate_radius_m, echo_bearing_tol_rad=config.echo_bearing_tol_rad,
+                             echo_range_tol_m=config.echo_range_tol_m, min_region_px=config.min_region_px)
+    return ProcessedScans(target, regions, x, opened)
