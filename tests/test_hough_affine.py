@@ -1,0 +1,214 @@
+"""Hough pose clustering (thesis §3.4) and affine verification, JAX and torch twins.
+
+Synthetic matches with an exactly known similarity / affine plus random outliers; a
+plain-Python dictionary vote count as reference for the vectorised counting.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from fishtrack_jax import affine as aj
+from fishtrack_jax import hough as hj
+from fishtrack_torch import affine as at
+from fishtrack_torch import hough as ht
+
+M = 64  # fixed match capacity: one jit compilation for all cases
+
+
+def _similarity(theta, s, t):
+    c, si = math.cos(theta), math.sin(theta)
+    return np.array([[s * c, -s * si, t[0]], [s * si, s * c, t[1]]])
+
+
+def make_matches(rng, matrix, n_true=20, n_out=30, noise=0.0, angle_shift=None, scale_ratio=None):
+    """Model keypoints in a 60 x 40 box at (100, 80), mapped by ``matrix``; outliers random."""
+    model_xy = rng.uniform([100, 80], [160, 120], size=(M, 2))
+    model_scale = rng.uniform(1.5, 4.0, size=M)
+    model_angle = rng.uniform(-np.pi, np.pi, size=M)
+    a = matrix[:, :2]
+    if angle_shift is None:
+        angle_shift = math.atan2(a[1, 0], a[0, 0])
+    if scale_ratio is None:
+        scale_ratio = math.sqrt(abs(np.linalg.det(a)))
+    frame_xy = model_xy @ a.T + matrix[:, 2] + noise * rng.normal(size=(M, 2))
+    frame_scale = model_scale * scale_ratio
+    frame_angle = model_angle + angle_shift
+    is_true = np.zeros(M, bool)
+    is_true[:n_true] = True
+    out = slice(n_true, n_true + n_out)
+    frame_xy[out] = rng.uniform([0, 0], [320, 240], size=(n_out, 2))
+    frame_scale[out] = rng.uniform(1.0, 8.0, size=n_out)
+    frame_angle[out] = rng.uniform(-np.pi, np.pi, size=n_out)
+    valid = np.zeros(M, bool)
+    valid[: n_true + n_out] = True
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    return dict(
+        model_xy=f32(model_xy), model_scale=f32(model_scale), model_angle=f32(model_angle),
+        frame_xy=f32(frame_xy), frame_scale=f32(frame_scale), frame_angle=f32(frame_angle),
+        valid=valid, model_centre=f32([130.0, 100.0]), model_size=np.float32(60.0),
+    ), is_true
+
+
+def run_hough_jax(d):
+    r = hj.hough_cluster(**{k: jnp.asarray(v) for k, v in d.items()})
+    return [np.asarray(x) for x in r]
+
+
+def run_hough_torch(d):
+    r = ht.hough_cluster(**{k: torch.as_tensor(np.array(v)) for k, v in d.items()})
+    return [x.numpy() for x in r]
+
+
+def reference_votes(d):
+    """Plain-Python 4-D Hough accumulator (float64): bin -> set of match indices."""
+    acc: dict[tuple, set] = {}
+    nbin = 12
+    for i in np.flatnonzero(d["valid"]):
+        dth = (float(d["frame_angle"][i]) - float(d["model_angle"][i])) % (2 * math.pi)
+        s = float(d["frame_scale"][i]) / float(d["model_scale"][i])
+        c, si = math.cos(dth), math.sin(dth)
+        dx, dy = np.asarray(d["model_centre"], float) - d["model_xy"][i]
+        cx = d["frame_xy"][i][0] + s * (c * dx - si * dy)
+        cy = d["frame_xy"][i][1] + s * (si * dx + c * dy)
+        uo, us = dth / (2 * math.pi / nbin), math.log2(s)
+        for o in (math.floor(uo - 0.5), math.floor(uo - 0.5) + 1):
+            for sb in (math.floor(us - 0.5), math.floor(us - 0.5) + 1):
+                w = 0.25 * float(d["model_size"]) * 2.0 ** (sb + 0.5)
+                for xb in (math.floor(cx / w - 0.5), math.floor(cx / w - 0.5) + 1):
+                    for yb in (math.floor(cy / w - 0.5), math.floor(cy / w - 0.5) + 1):
+                        acc.setdefault((o % nbin, sb, xb, yb), set()).add(int(i))
+    return acc
+
+
+CASES = [
+    (0.0, 1.0, (5.0, -3.0)),
+    (math.radians(40), 1.3, (30.0, 10.0)),
+    (math.radians(-100), 0.6, (150.0, 40.0)),
+    (math.radians(179), 2.2, (-150.0, -60.0)),
+]
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_hough_finds_true_cluster_and_matches_reference(case):
+    rng = np.random.default_rng(case)
+    d, is_true = make_matches(rng, _similarity(*CASES[case]), noise=0.5)
+    acc = reference_votes(d)
+    best_ref = max(len(v) for v in acc.values())
+    for members, votes, bin_, ok in (run_hough_jax(d), run_hough_torch(d)):
+        assert ok and votes == best_ref
+        assert set(np.flatnonzero(members)) == acc[tuple(int(b) for b in bin_)]
+        # Most true matches are in the cluster, (almost) no outliers.
+        assert members[is_true].mean() >= 0.9
+        assert members[~is_true].sum() <= 2
+
+
+def test_hough_rejects_clusters_below_three():
+    rng = np.random.default_rng(7)
+    d, _ = make_matches(rng, _similarity(0.3, 1.0, (10, 10)), n_true=2, n_out=0)
+    for members, votes, _, ok in (run_hough_jax(d), run_hough_torch(d)):
+        assert votes == 2 and not ok and not members.any()
+    d["valid"][:] = False
+    for members, votes, _, ok in (run_hough_jax(d), run_hough_torch(d)):
+        assert votes == 0 and not ok and not members.any()
+
+
+def test_hough_orientation_wraps():
+    # Rotation of ~0 with angles straddling ±π must still cluster (mod 2π binning).
+    rng = np.random.default_rng(3)
+    d, is_true = make_matches(rng, _similarity(0.0, 1.0, (0, 0)), n_out=0, angle_shift=0.0)
+    d["model_angle"][:10] = np.float32(math.pi - 0.01)
+    d["frame_angle"][:10] = np.float32(-math.pi + 0.01)  # Δθ = +0.02 after wrapping
+    for members, _, _, ok in (run_hough_jax(d), run_hough_torch(d)):
+        assert ok and members[is_true].all()
+
+
+def _fit_both(src, dst, seed, cand, tol=2.0):
+    rj = aj.fit_affine(jnp.asarray(src), jnp.asarray(dst), jnp.asarray(seed), jnp.asarray(cand), tol)
+    t = lambda x: torch.as_tensor(np.array(x))  # noqa: E731
+    rt = at.fit_affine(t(src), t(dst), t(seed), t(cand), tol)
+    return [np.asarray(x) for x in rj], [x.numpy() for x in rt]
+
+
+@pytest.mark.parametrize(
+    "matrix",
+    [_similarity(math.radians(25), 1.2, (12.0, -7.0)),
+     np.array([[1.1, 0.25, -20.0], [-0.15, 0.9, 35.0]])],  # general affine with shear
+    ids=["similarity", "affine"],
+)
+def test_hough_then_affine_recovers_transform(matrix):
+    rng = np.random.default_rng(11)
+    d, is_true = make_matches(rng, matrix, n_true=20, n_out=30, noise=0.0)
+    for run, fit in ((run_hough_jax, 0), (run_hough_torch, 1)):
+        members = run(d)[0]
+        res = _fit_both(d["model_xy"], d["frame_xy"], members, d["valid"])[fit]
+        mat, inliers, n_in, rms, ok = res
+        assert ok
+        np.testing.assert_allclose(mat, matrix, atol=1e-3)
+        # Every true match is recovered (also those not in the cluster), no outlier.
+        np.testing.assert_array_equal(inliers, is_true)
+        assert n_in == is_true.sum() and rms < 1e-2
+
+
+def test_affine_outlier_removal_from_a_contaminated_seed():
+    rng = np.random.default_rng(2)
+    matrix = _similarity(-0.7, 0.8, (40.0, 60.0))
+    d, is_true = make_matches(rng, matrix, n_true=12, n_out=10, noise=0.3)
+    seed = d["valid"].copy()  # all 22: ~45 % outliers
+    for mat, inliers, _, rms, ok in _fit_both(d["model_xy"], d["frame_xy"], seed, seed, tol=2.0):
+        assert ok
+        # 0.3 px noise: the model box's corners land within 1 px of their true images
+        # (the translation itself extrapolates to the origin, 130 px away).
+        corners = np.array([[100, 80], [160, 80], [160, 120], [100, 120]], np.float64)
+        err = np.linalg.norm(corners @ mat[:, :2].T + mat[:, 2] - (corners @ matrix[:, :2].T + matrix[:, 2]), axis=1)
+        assert err.max() < 1.0
+        np.testing.assert_array_equal(inliers, is_true)
+        assert rms < 1.0
+
+
+def test_affine_rejects_degenerate():
+    src = np.zeros((M, 2), np.float32)
+    src[:, 0] = np.arange(M)
+    src[:, 1] = 2 * np.arange(M)  # collinear
+    dst = src + 5
+    two = np.zeros(M, bool)
+    two[:2] = True
+    for seed in (np.ones(M, bool), two, np.zeros(M, bool)):
+        for mat, inliers, n_in, _, ok in _fit_both(src, dst, seed, seed):
+            assert not ok and not inliers.any() and n_in == 0 and np.all(mat == 0)
+    # NaN rows are ignored, not propagated.
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 100, (M, 2)).astype(np.float32)
+    dst = src @ np.array([[0.9, 0.1], [-0.1, 0.9]], np.float32).T + 3
+    dst[5] = np.nan
+    for mat, inliers, _, _, ok in _fit_both(src, dst, np.ones(M, bool), np.ones(M, bool)):
+        assert ok and np.all(np.isfinite(mat)) and not inliers[5] and inliers.sum() == M - 1
+    with pytest.raises(ValueError, match="min_inliers"):
+        aj.fit_affine(src, dst, np.ones(M, bool), min_inliers=2)
+
+
+def test_apply_affine_matches_numpy():
+    rng = np.random.default_rng(1)
+    mat = rng.normal(size=(2, 3)).astype(np.float32)
+    xy = rng.normal(size=(7, 2)).astype(np.float32)
+    ref = xy @ mat[:, :2].T + mat[:, 2]
+    np.testing.assert_allclose(np.asarray(aj.apply_affine(jnp.asarray(mat), jnp.asarray(xy))), ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(at.apply_affine(torch.as_tensor(mat), torch.as_tensor(xy)).numpy(), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_jax_torch_parity_random():
+    for seed in range(3):
+        rng = np.random.default_rng(100 + seed)
+        d, _ = make_matches(rng, _similarity(rng.uniform(-3, 3), rng.uniform(0.5, 2), (20, 20)), noise=1.0)
+        hj_, ht_ = run_hough_jax(d), run_hough_torch(d)
+        for x, y in zip(hj_, ht_):
+            np.testing.assert_array_equal(x, y)
+        fj, ft = _fit_both(d["model_xy"], d["frame_xy"], hj_[0], d["valid"], tol=3.0)
+        np.testing.assert_array_equal(fj[1], ft[1])
+        np.testing.assert_allclose(fj[0], ft[0], rtol=1e-3, atol=1e-3)
