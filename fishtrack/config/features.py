@@ -1,3 +1,264 @@
-"""Configuration for features (see fishtrack.config)."""
+"""Configuration of the Gabor feature-extraction path (thesis ch. 2, §5.2, §5.3.2).
 
-__all__: list[str] = []
+The path is: grayscale (eq. 2.1) → percentile contrast stretch (eq. 2.3) → histogram
+equalisation (eq. 2.5) → even-symmetric Gabor filter or bank (eq. 2.10–2.12) → response
+normalisation and threshold (§2.4) → projection-curve segmentation (eq. 2.13–2.14) → Canny
+inside the found region (§2.5.1) → centre points and least-squares lines (eq. 2.20–2.21) →
+position (tail/body line intersection plus an offset along the body line, §5.2), orientation,
+tail length and body-line width (§5.3.2).
+
+Shape-determining settings (kernel sizes, bank sizes, loop bounds) are Python ints so that
+changing a float parameter never changes a shape. All dataclasses are frozen and hashable and
+can be passed to ``jax.jit`` as static arguments; the float Gabor parameters can also be passed
+as traced values (see ``fishtrack_jax.gabor.GaborParams``) to take gradients.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+__all__ = [
+    "PreprocessConfig",
+    "GaborConfig",
+    "ProjectionConfig",
+    "CannyConfig",
+    "FeatureConfig",
+]
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Grayscale conversion, contrast stretch and histogram equalisation (§2.2).
+
+    Attributes:
+        gray_weights: (R, G, B) weights of eq. 2.1, thesis 0.30/0.59/0.11 (OpenCV and
+            ITU-R BT.601 use 0.299/0.587/0.114).
+        stretch: apply the linear contrast stretch of eq. 2.3.
+        low_percentile, high_percentile: a and b of eq. 2.3 are these percentiles of the
+            frame's intensities (thesis: 5th and 95th, §2.2.2), mapped to c = 0 and d = 1
+            and clipped outside.
+        percentile_bins: the percentiles are read from a histogram with this many bins
+            (static; an exact sort per frame is several times slower on CPU); the error is
+            at most 1 / percentile_bins.
+        equalize: apply histogram equalisation, eq. 2.5.
+        levels: number of grey levels of eq. 2.5 (thesis: 256, 8-bit).
+        equalize_subtract_min: eq. 2.5 as written maps level k to cdf(k) / N, so the darkest
+            level maps to its own share rather than 0. With True (default) the map is
+            (cdf(k) − cdf(k_min)) / (N − cdf(k_min)), OpenCV's ``equalizeHist``, which spans
+            the full [0, 1]; False gives eq. 2.5 literally.
+        flat_tolerance: a frame whose stretch interval b − a is below this is flat (all
+            black, saturated, or empty water) and gives an invalid observation.
+    """
+
+    # eq. 2.1
+    gray_weights: tuple[float, float, float] = (0.30, 0.59, 0.11)
+    # eq. 2.3
+    stretch: bool = True
+    low_percentile: float = 5.0
+    high_percentile: float = 95.0
+    percentile_bins: int = 4096
+    # eq. 2.5
+    equalize: bool = True
+    levels: int = 256
+    equalize_subtract_min: bool = True
+    flat_tolerance: float = 1.0 / 255.0
+
+    def __post_init__(self) -> None:
+        if len(self.gray_weights) != 3:
+            raise ValueError(f"gray_weights needs 3 values, got {self.gray_weights}")
+        if not 0.0 <= self.low_percentile < self.high_percentile <= 100.0:
+            raise ValueError(
+                "need 0 <= low_percentile < high_percentile <= 100, got "
+                f"{self.low_percentile}, {self.high_percentile}"
+            )
+        if int(self.levels) < 2 or int(self.percentile_bins) < 2:
+            raise ValueError("levels and percentile_bins must be >= 2")
+
+
+@dataclass(frozen=True)
+class GaborConfig:
+    """Even-symmetric Gabor filter or bank (eq. 2.10–2.12, §2.3).
+
+    h(x, y) = exp(−x_φ² / 2σx²) · cos(2π x_φ / T) · exp(−y_φ² / 2σy²), with
+    x_φ = x cos φ + y sin φ, y_φ = −x sin φ + y cos φ (eq. 2.11) in pixel coordinates
+    (x = column, y = row, y down). The thesis's h_y lacks the ½; here it has it, so σy is a
+    true standard deviation (eq. 2.10). The filter blurs along y_φ and is band-pass along x_φ.
+
+    Attributes:
+        sigma_x: σx, pixels, the band-pass axis (thesis 1).
+        sigma_y: σy, pixels, the low-pass axis (thesis 4).
+        period: T, pixels (thesis "T = 1/8" is the frequency, so T = 8 px).
+        orientation: φ, radians (thesis π/3).
+        ksize: kernel side in pixels, odd (static). 31 covers ±3.75 σy.
+        zero_mean: remove the DC gain. With σx = 1, T = 8 the thesis filter passes
+            exp(−2π²σx²/T²) ≈ 0.73 of a flat image — it is nearly an oriented line blur. The
+            zero-mean variant subtracts the envelope times the kernel's mean gain.
+        n_orientations: bank size over orientations (static): φ + kπ / n, k = 0..n−1.
+            1 is the thesis's single filter.
+        periods: extra periods for the bank (T values, px); empty means just ``period``.
+        polarity: +1 keeps bright features, −1 dark ones. The fish's lateral band and the
+            band across the tail are dark on the equalised image, and the even filter has
+            a positive centre, so the default −1 filters the inverted image (1 − I).
+        combine: how the bank's responses are combined into one map: "max" over filters.
+    """
+
+    sigma_x: float = 1.0
+    sigma_y: float = 4.0
+    period: float = 8.0
+    orientation: float = math.pi / 3.0
+    ksize: int = 31
+    zero_mean: bool = False
+    n_orientations: int = 1
+    periods: tuple[float, ...] = ()
+    polarity: int = -1
+    combine: str = "max"
+
+    def __post_init__(self) -> None:
+        if int(self.ksize) < 3 or int(self.ksize) % 2 != 1:
+            raise ValueError(f"ksize must be an odd int >= 3, got {self.ksize}")
+        if self.sigma_x <= 0 or self.sigma_y <= 0 or self.period <= 0:
+            raise ValueError("sigma_x, sigma_y and period must be positive")
+        if int(self.n_orientations) < 1:
+            raise ValueError(f"n_orientations must be >= 1, got {self.n_orientations}")
+        if self.polarity not in (-1, 1):
+            raise ValueError(f"polarity must be +1 or -1, got {self.polarity}")
+        if self.combine != "max":
+            raise ValueError(f"combine must be 'max', got {self.combine!r}")
+
+    @property
+    def bank_periods(self) -> tuple[float, ...]:
+        """The periods T of the bank (px)."""
+        return tuple(self.periods) if self.periods else (float(self.period),)
+
+    @property
+    def bank_orientations(self) -> tuple[float, ...]:
+        """The orientations φ of the bank (radians), φ + kπ/n."""
+        n = int(self.n_orientations)
+        return tuple(self.orientation + k * math.pi / n for k in range(n))
+
+    @property
+    def bank_size(self) -> int:
+        """Number of filters in the bank (orientations × periods)."""
+        return int(self.n_orientations) * len(self.bank_periods)
+
+
+@dataclass(frozen=True)
+class ProjectionConfig:
+    """Threshold and projection-curve segmentation (§2.4, eq. 2.13–2.14).
+
+    The thresholded response is projected onto rows, H_v(y), and columns, H_h(x). The
+    tail interval of rows is the run of rows with H_v > A around the peak y_max of H_v
+    (eq. 2.13–2.14; the thesis's "scan from the top" reads the first such run, which a
+    marine-snow row can capture, so the run holding the largest peak is taken). Inside
+    those rows the column histogram has a spike (the band across the tail) and, adjacent
+    to it, a plateau (the body's lateral band): the spike's run of columns above
+    ``tail_column_fraction`` of its peak is the tail's column interval, the longer
+    adjacent run with at least ``body_min_count`` pixels per column (gaps up to
+    ``body_gap`` columns bridged) is the body interval.
+
+    Attributes:
+        threshold: binary threshold on the normalised response, §2.4 (thesis 0.8).
+        tail_width_a: A of eq. 2.13 in pixels: a tail row must hold more than A
+            above-threshold pixels. The band across the tail is a few pixels wide.
+        slope_window: δ of the slope test (rows), §2.4.
+        slope_max: m_min of §2.4: the mean slopes of H_v over [y_max − δ, y_max] and
+            [y_max, y_max + δ], divided by H_v(y_max), must both have magnitude below it
+            ("it is determined that the fish tail feature is found"). A lone 1-row spike
+            (a horizontal streak) has relative slope 1/δ; default 1.0 disables the test in
+            practice (every relative slope is ≤ 1/δ ≤ 1) — see the tuning notes in
+            ``fishtrack_jax.projection``.
+        min_tail_rows: the tail interval must span at least this many rows.
+        tail_column_fraction: the tail's column run is where H_h exceeds this fraction of
+            its peak.
+        body_min_count: a body column holds at least this many pixels.
+        body_gap: gaps of up to this many columns inside the body run are bridged (static).
+        min_body_cols: the body interval must span at least this many columns.
+        soft_temperature: temperature of the sigmoid twin of the threshold used for
+            fitting (response units); the default path uses the hard threshold.
+    """
+
+    # §2.4
+    threshold: float = 0.8
+    # eq. 2.13
+    tail_width_a: float = 2.0
+    # §2.4 slope test
+    slope_window: int = 3
+    slope_max: float = 1.0
+    min_tail_rows: int = 5
+    tail_column_fraction: float = 0.5
+    body_min_count: float = 1.0
+    body_gap: int = 8
+    min_body_cols: int = 6
+    soft_temperature: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if int(self.slope_window) < 1 or int(self.body_gap) < 0:
+            raise ValueError("slope_window must be >= 1 and body_gap >= 0")
+        if self.soft_temperature <= 0:
+            raise ValueError("soft_temperature must be positive")
+
+
+@dataclass(frozen=True)
+class CannyConfig:
+    """Canny edge detector, §2.5.1 (eq. 2.15–2.19).
+
+    Attributes:
+        sigma: σ of the Gaussian smoothing of eq. 2.15, pixels (0 disables it).
+        ksize: side of the Gaussian kernel, odd (static).
+        low_threshold, high_threshold: T_low < T_high on the gradient magnitude of a [0, 1]
+            image with 3×3 Sobel derivatives (OpenCV's ``Canny`` thresholds on 8-bit images
+            are these × 255). Ridge pixels above T_high are strong, between them weak.
+        max_hysteresis_iters: bound on the 8-connected dilation steps that link weak pixels
+            to strong ones (step 6); the loop stops early once nothing changes.
+    """
+
+    sigma: float = 1.0
+    ksize: int = 5
+    low_threshold: float = 0.1
+    high_threshold: float = 0.3
+    max_hysteresis_iters: int = 64
+
+    def __post_init__(self) -> None:
+        if int(self.ksize) < 1 or int(self.ksize) % 2 != 1:
+            raise ValueError(f"ksize must be an odd int >= 1, got {self.ksize}")
+        if not 0.0 <= self.low_threshold < self.high_threshold:
+            raise ValueError(
+                f"need 0 <= low_threshold < high_threshold, got "
+                f"{self.low_threshold}, {self.high_threshold}"
+            )
+        if int(self.max_hysteresis_iters) < 0:
+            raise ValueError("max_hysteresis_iters must be >= 0")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """The whole feature-extraction path (ch. 2) and the image measurements of §5.2, §5.3.2.
+
+    Attributes:
+        preprocess, gabor, projection, canny: the stages' configs.
+        body_offset_fraction: §5.2 moves the tail/body intersection "along the body line" to
+            the body centre. The offset is this fraction of the fish length estimated as the
+            tail length (§5.3.2) + the body-line length from the intersection to its far end.
+        body_section_fraction: §5.3.2 measures the body-line width on "a section at the
+            centre of the body-line segmented region": the central fraction of the body
+            interval's columns whose pixel area, divided by its length, is the width s.
+        min_line_points: least-squares lines need n ≥ 2 centre points (eq. 2.21); more
+            makes a line from two stray points less likely.
+        min_line_angle: the tail and body lines must cross at least at this angle (rad),
+            else the intersection is ill-conditioned and the observation invalid.
+    """
+
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    gabor: GaborConfig = field(default_factory=GaborConfig)
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    canny: CannyConfig = field(default_factory=CannyConfig)
+    # §5.2
+    body_offset_fraction: float = 0.5
+    # §5.3.2
+    body_section_fraction: float = 0.5
+    # eq. 2.21
+    min_line_points: int = 3
+    min_line_angle: float = math.radians(30.0)

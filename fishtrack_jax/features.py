@@ -1,0 +1,259 @@
+"""The Gabor feature-extraction path end to end (thesis ch. 2, §5.2, §5.3.2), one jit call a batch.
+
+``extract_features(images, config)`` runs: grayscale (eq. 2.1) → percentile stretch (2.3) →
+histogram equalisation (2.5) → Gabor filter / bank (2.10–2.12) → min–max normalisation and
+threshold 0.8 (§2.4) → projection-curve search for the tail and body intervals (2.13–2.14) →
+Canny on the thresholded image, kept inside the found regions (§2.5.1) → centre points and
+least-squares tail and body lines (2.20–2.21) → measurements:
+
+* ``position_xy``: the tail/body line intersection moved along the body line towards the head
+  (§5.2) by ``body_offset_fraction`` × the body-line length (intersection to the body line's
+  far end).
+* ``orientation_rad``: the body-line direction from the intersection towards the head,
+  atan2(dy, dx) in pixel coordinates (x right, y down), so 0 faces +x and +π/2 faces down.
+* ``tail_length_px``: distance from the topmost tail-line point to the intersection (§5.3.2,
+  l in D_t = kf·L / l).
+* ``body_width_px``: area (pixel count of the thresholded body band) of the central
+  ``body_section_fraction`` of the body interval divided by that section's length along the
+  body line — the band's mean width s in D_b = kf·S / s, in pixels, so that S (0.7 cm, the
+  band's width) and s have the same meaning (§5.3.2, §5.4).
+
+Frames with no fish, flat (all-black) frames and frames with NaN/inf give ``valid = False`` and
+zeros in the measurements; they never affect their batch neighbours (every reduction is per
+frame, and non-finite frames are replaced by zeros before any arithmetic).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from fishtrack.config.features import FeatureConfig
+
+from . import canny as _canny
+from . import gabor as _gabor
+from . import lines as _lines
+from . import preprocess as _pre
+from . import projection as _proj
+
+__all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
+
+
+class FishObservation(NamedTuple):
+    """Per-frame fish measurements in pixels (a batch: leading axis B).
+
+    Attributes:
+        valid: (B,) bool, every stage succeeded.
+        position_xy: (B, 2) float32 fish position (x, y) px, §5.2.
+        orientation_rad: (B,) body-line direction, atan2(dy, dx), pixel coordinates.
+        tail_line: (B, 2, 2) endpoints [[x, y] top, [x, y] bottom] of the tail line over the
+            tail interval.
+        body_line: (B, 2, 2) endpoints [[x, y] tail side, [x, y] head side] over the body
+            interval.
+        intersection_xy: (B, 2) tail/body line intersection (§5.2, before the offset).
+        tail_length_px: (B,) l of eq. 5.10, topmost tail point to the intersection.
+        body_width_px: (B,) s of eq. 5.10, the body band's mean width in the central section.
+        roi: (B, 4) int32 x0, y0, x1, y1 (inclusive) of the tail and body regions.
+        tail_valid: (B,) bool, tail interval found and tail line fitted.
+        body_valid: (B,) bool, body interval found and body line fitted.
+    """
+
+    valid: jax.Array
+    position_xy: jax.Array
+    orientation_rad: jax.Array
+    tail_line: jax.Array
+    body_line: jax.Array
+    intersection_xy: jax.Array
+    tail_length_px: jax.Array
+    body_width_px: jax.Array
+    roi: jax.Array
+    tail_valid: jax.Array
+    body_valid: jax.Array
+
+
+class FeatureMaps(NamedTuple):
+    """Intermediate images of the path (for plots, debugging and tests); (B, H, W) each."""
+
+    enhanced: jax.Array
+    response: jax.Array
+    binary: jax.Array
+    edges: jax.Array
+    projection: _proj.ProjectionResult
+
+
+def _as_float_images(images) -> jax.Array:
+    x = jnp.asarray(images)
+    if x.ndim not in (3, 4) or (x.ndim == 4 and x.shape[-1] != 3):
+        raise ValueError(
+            "extract_features: expected gray (B, H, W) or RGB (B, H, W, 3) images, got shape "
+            f"{x.shape}"
+        )
+    if x.dtype == jnp.uint8:
+        return x.astype(jnp.float32) / 255.0
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        raise TypeError(
+            f"extract_features: expected float images in [0, 1] or uint8, got dtype {x.dtype}"
+        )
+    h, w = x.shape[1], x.shape[2]
+    if h < 16 or w < 16:
+        raise ValueError(f"extract_features: frames of {h}x{w} are too small (need >= 16x16)")
+    return x.astype(jnp.float32)
+
+
+def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
+    b = images.shape[0]
+    axes = tuple(range(1, images.ndim))
+    finite = jnp.all(jnp.isfinite(images), axis=axes)
+    images = jnp.where(
+        finite.reshape((b,) + (1,) * (images.ndim - 1)), images, jnp.zeros((), images.dtype)
+    )
+    images = jnp.clip(images, 0.0, 1.0)
+
+    enhanced, spread = _pre.preprocess(images, cfg.preprocess)
+    not_flat = spread > cfg.preprocess.flat_tolerance
+
+    resp = _gabor.gabor_filter(enhanced, cfg.gabor)
+    norm, span = _gabor.normalize_response(resp)
+    binary = _gabor.hard_threshold(norm, cfg.projection.threshold)
+    binary = binary * (not_flat & (span > 1e-6))[:, None, None].astype(binary.dtype)
+
+    proj = _proj.segment(binary, cfg.projection)
+    edges = _canny.canny(binary, cfg.canny).edges
+    h, w = binary.shape[1], binary.shape[2]
+
+    rows = jnp.arange(h, dtype=jnp.int32)[None, :]
+    cols = jnp.arange(w, dtype=jnp.int32)[None, :]
+    ty0, ty1 = proj.tail_rows[:, 0], proj.tail_rows[:, 1]
+    tx0, tx1 = proj.tail_cols[:, 0], proj.tail_cols[:, 1]
+    bx0, bx1 = proj.body_cols[:, 0], proj.body_cols[:, 1]
+    row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
+    tail_col_mask = (cols >= tx0[:, None]) & (cols <= tx1[:, None])
+    body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
+
+    # eq. 2.20: centre points; eq. 2.21: lines.
+    xc, xok = _lines.row_centres(edges, row_mask & proj.tail_found[:, None], tail_col_mask)
+    yc, yok = _lines.col_centres(edges, row_mask, body_col_mask & proj.body_found[:, None])
+    yy = jnp.broadcast_to(rows.astype(jnp.float32), xc.shape)
+    xx = jnp.broadcast_to(cols.astype(jnp.float32), yc.shape)
+    tail = _lines.fit_line(yy, xc, xok.astype(jnp.float32), cfg.min_line_points)
+    body = _lines.fit_line(xx, yc, yok.astype(jnp.float32), cfg.min_line_points)
+    inter, inter_ok = _lines.intersect_tail_body(tail, body)
+
+    f32 = jnp.float32
+    ty0f, ty1f = ty0.astype(f32), ty1.astype(f32)
+    tail_line = jnp.stack(
+        [jnp.stack([tail.a + tail.b * ty0f, ty0f], 1), jnp.stack([tail.a + tail.b * ty1f, ty1f], 1)],
+        axis=1,
+    )
+    side = proj.body_side.astype(f32)
+    near_x = jnp.where(side > 0, bx0, bx1).astype(f32)
+    far_x = jnp.where(side > 0, bx1, bx0).astype(f32)
+    body_line = jnp.stack(
+        [jnp.stack([near_x, body.a + body.b * near_x], 1),
+         jnp.stack([far_x, body.a + body.b * far_x], 1)],
+        axis=1,
+    )
+    far = body_line[:, 1]
+    vec = far - inter
+    body_len = jnp.sqrt(jnp.sum(vec * vec, axis=1) + 1e-12)
+    # Direction along the body line towards the head: (1, b_b) oriented by the body side.
+    dvec = jnp.stack([side, side * body.b], axis=1)
+    dvec = dvec / jnp.sqrt(jnp.sum(dvec * dvec, axis=1, keepdims=True))
+    orientation = jnp.arctan2(dvec[:, 1], dvec[:, 0])
+    position = inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+
+    top = tail_line[:, 0]
+    tail_length = jnp.sqrt(jnp.sum((top - inter) ** 2, axis=1))
+
+    # §5.3.2: area of the central section of the body region / its length along the line.
+    centre = 0.5 * (bx0 + bx1).astype(f32)
+    half = 0.5 * cfg.body_section_fraction * (bx1 - bx0 + 1).astype(f32)
+    sec = (cols.astype(f32) >= (centre - half)[:, None]) & (cols.astype(f32) <= (centre + half)[:, None])
+    sec = sec & body_col_mask
+    sec_mask = row_mask[:, :, None] & sec[:, None, :]
+    area = jnp.sum(binary * sec_mask.astype(f32), axis=(1, 2))
+    sec_len = jnp.sum(sec.astype(f32), axis=1) * jnp.sqrt(1.0 + body.b**2)
+    body_width = area / jnp.maximum(sec_len, 1.0)
+
+    # Lines must cross at a reasonable angle: tail direction (b_t, 1), body (1, b_b).
+    cosang = jnp.abs(tail.b + body.b) / jnp.sqrt((1 + tail.b**2) * (1 + body.b**2))
+    angle_ok = cosang <= jnp.cos(cfg.min_line_angle)
+    in_frame = (
+        (inter[:, 0] >= -0.5 * w) & (inter[:, 0] <= 1.5 * w)
+        & (inter[:, 1] >= -0.5 * h) & (inter[:, 1] <= 1.5 * h)
+    )
+    tail_valid = finite & not_flat & proj.tail_found & tail.valid
+    body_valid = finite & not_flat & proj.body_found & body.valid
+    valid = tail_valid & body_valid & inter_ok & angle_ok & in_frame
+    outs = jnp.concatenate(
+        [position, orientation[:, None], tail_length[:, None], body_width[:, None],
+         tail_line.reshape(b, 4), body_line.reshape(b, 4), inter],
+        axis=1,
+    )
+    valid = valid & jnp.all(jnp.isfinite(outs), axis=1)
+
+    def z(x, ok):
+        return jnp.where(ok.reshape((b,) + (1,) * (x.ndim - 1)), x, jnp.zeros((), x.dtype))
+
+    roi = jnp.stack(
+        [jnp.minimum(tx0, bx0), ty0, jnp.maximum(tx1, bx1), ty1], axis=1
+    ).astype(jnp.int32)
+    obs = FishObservation(
+        valid=valid,
+        position_xy=z(position, valid),
+        orientation_rad=z(orientation, valid),
+        tail_line=z(tail_line, tail_valid),
+        body_line=z(body_line, body_valid),
+        intersection_xy=z(inter, valid),
+        tail_length_px=z(tail_length, valid),
+        body_width_px=z(body_width, body_valid),
+        roi=z(roi, tail_valid | body_valid),
+        tail_valid=tail_valid,
+        body_valid=body_valid,
+    )
+    maps = FeatureMaps(enhanced=enhanced, response=norm, binary=binary, edges=edges, projection=proj)
+    return obs, maps
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _extract_jit(images: jax.Array, config: FeatureConfig) -> FishObservation:
+    return _pipeline(images, config)[0]
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _maps_jit(images: jax.Array, config: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
+    return _pipeline(images, config)
+
+
+def extract_features(images, config: FeatureConfig | None = None) -> FishObservation:
+    """Find the fish in each frame with the Gabor/projection method of ch. 2 (one jit call).
+
+    Args:
+        images: (B, H, W, 3) RGB or (B, H, W) gray; float in [0, 1] or uint8. H, W ≥ 16.
+        config: ``FeatureConfig`` (thesis defaults when None); static — one compile per
+            config and shape.
+
+    Returns:
+        ``FishObservation`` with leading axis B.
+
+    Raises:
+        ValueError: wrong rank/shape. TypeError: a dtype other than float or uint8.
+
+    Example:
+        >>> import numpy as np
+        >>> obs = extract_features(np.zeros((2, 64, 64), np.float32))
+        >>> obs.position_xy.shape, bool(obs.valid.any())
+        ((2, 2), False)
+    """
+    x = _as_float_images(images)
+    return _extract_jit(x, config or FeatureConfig())
+
+
+def feature_maps(images, config: FeatureConfig | None = None) -> tuple[FishObservation, FeatureMaps]:
+    """``extract_features`` plus the intermediate maps (enhanced, response, binary, edges)."""
+    x = _as_float_images(images)
+    return _maps_jit(x, config or FeatureConfig())
+
