@@ -25,5 +25,11 @@ from .capture import read_udphub_pings as read_udphub_pings
 from .capture import open_pings as open_pings
 from .v4log import read_v4log as read_v4log
 from .v4log import write_v4log as write_v4log
+from .driver import MicronDriver as MicronDriver
+from .driver import DriverStats as DriverStats
+from .driver import SonarError as SonarError
+from .emulator import MicronEmulator as MicronEmulator
+from .emulator import BlobScene as BlobScene
+from .emulator import Fault as Fault
 
 # --- scans, contacts, synthetic sonar (another engineer's modules): add exports below ----
