@@ -1,0 +1,547 @@
+"""The recording format ("a dive"): a folder with a video, a metadata file and optional extras.
+
+A dive folder holds::
+
+    metadata.json      what this module reads and writes (schema below)
+    video.mkv          any file OpenCV can read (the name is given in the metadata)
+    sonar.<ext>        the sonar capture, when there is one (metadata "sonar.capture")
+    truth.csv          per-frame ground truth, synthetic dives only
+    sonar_truth.csv    per-ping sonar ground truth, synthetic dives only
+    truth_masks.npz    per-frame fish masks, synthetic dives only
+
+``metadata.json`` schema (version 1)::
+
+    {"format": "fishtrack-dive", "version": 1,
+     "video": "video.mkv",                   # relative to the folder (or absolute)
+     "width": 320, "height": 240, "fps": 30.0,
+     "n_frames": 300,                        # optional: null = take it from the video
+     "camera": {"focal_px": 277.1, "cx": 159.5, "cy": 119.5},   # eq. 5.8; cx, cy optional
+     "mounting": {"camera": {"translation_m": [0.2, 0, 0.05], "rotation_rpy_rad": [0, 0, 0]},
+                  "sonar":  {"translation_m": [0.15, 0, -0.1], "rotation_rpy_rad": [0, 0, 0]}},
+     "fish": {"length_m": 0.3, "tail_length_m": 0.09, ...},     # FishPrior, optional
+     "sonar": {"capture": "sonar.ftsonar" or null, ...settings},  # optional
+     "truth": "truth.csv" or null, "sonar_truth": "sonar_truth.csv" or null,
+     "synthetic": {"scenario": "clear", "seed": 0, "seconds": 10.0} or null}
+
+Only ``video``, ``width``, ``height``, ``fps`` and ``camera.focal_px`` are required, so a
+user's own video works with a short hand-written file (or see `create_dive_from_video`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config.camera import (
+    DEFAULT_CAMERA_MOUNTING,
+    DEFAULT_SONAR_MOUNTING,
+    CameraIntrinsics,
+    FishPrior,
+    SensorMounting,
+)
+from .video import VideoError, VideoReader
+
+__all__ = [
+    "DIVE_FORMAT",
+    "DIVE_VERSION",
+    "METADATA_NAME",
+    "DiveError",
+    "DiveMetadata",
+    "FrameBatch",
+    "Dive",
+    "open_dive",
+    "create_dive_from_video",
+    "read_truth_csv",
+]
+
+DIVE_FORMAT = "fishtrack-dive"
+DIVE_VERSION = 1
+METADATA_NAME = "metadata.json"
+
+#: truth.csv columns read as integers / booleans; every other column is float64.
+_INT_COLUMNS = frozenset({"frame"})
+_BOOL_COLUMNS = frozenset({"visible", "side_on", "fully_visible", "in_beam"})
+
+
+class DiveError(ValueError):
+    """A dive folder or its metadata is missing or malformed; the message names the file
+    and the key or line."""
+
+
+# --------------------------------------------------------------------------- metadata
+
+
+def _require(obj: Mapping, key: str, where: str, file: Path) -> Any:
+    if key not in obj:
+        raise DiveError(f"{file}: missing key '{where}{key}'")
+    return obj[key]
+
+
+def _number(value: Any, key: str, file: Path, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DiveError(f"{file}: key '{key}' must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise DiveError(f"{file}: key '{key}' must be positive, got {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, key: str, file: Path) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value) \
+            or value <= 0:
+        raise DiveError(f"{file}: key '{key}' must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _optional_name(obj: Mapping, key: str, where: str, file: Path) -> str | None:
+    value = obj.get(key)
+    if value is not None and (not isinstance(value, str) or not value):
+        raise DiveError(f"{file}: key '{where}{key}' must be a file name or null, got {value!r}")
+    return value
+
+
+def _mounting(obj: Any, key: str, default: SensorMounting, file: Path) -> SensorMounting:
+    if obj is None:
+        return default
+    if not isinstance(obj, Mapping):
+        raise DiveError(f"{file}: key '{key}' must be an object, got {obj!r}")
+    values = {}
+    for name in ("translation_m", "rotation_rpy_rad"):
+        value = obj.get(name, getattr(default, name) if name == "translation_m" else (0, 0, 0))
+        if not isinstance(value, (list, tuple)) or len(value) != 3:
+            raise DiveError(f"{file}: key '{key}.{name}' must be a list of 3 numbers, "
+                            f"got {value!r}")
+        values[name] = tuple(_number(v, f"{key}.{name}", file) for v in value)
+    return SensorMounting(**values)
+
+
+@dataclass(frozen=True)
+class DiveMetadata:
+    """The contents of a dive's ``metadata.json`` (see the module docstring for the schema).
+
+    Attributes:
+        video: video file name, relative to the dive folder (or absolute).
+        camera: intrinsics, `CameraIntrinsics` (width, height, focal_px = k·f, cx, cy).
+        fps: frames per second; frame i is at time i / fps seconds.
+        n_frames: declared frame count, or None to take it from the video.
+        camera_mounting, sonar_mounting: T of eq. 5.14 for each sensor.
+        fish: the size prior of §5.4.
+        sonar: the "sonar" entry: {"capture": file name or None, ...settings}.
+        truth, sonar_truth: ground-truth CSV file names, or None.
+        synthetic: {"scenario", "seed", "seconds"} for synthetic dives, else None.
+    """
+
+    video: str
+    camera: CameraIntrinsics
+    fps: float
+    n_frames: int | None = None
+    camera_mounting: SensorMounting = DEFAULT_CAMERA_MOUNTING
+    sonar_mounting: SensorMounting = DEFAULT_SONAR_MOUNTING
+    fish: FishPrior = FishPrior()
+    sonar: Mapping[str, Any] = field(default_factory=lambda: {"capture": None})
+    truth: str | None = None
+    sonar_truth: str | None = None
+    synthetic: Mapping[str, Any] | None = None
+
+    @property
+    def width(self) -> int:
+        return self.camera.width
+
+    @property
+    def height(self) -> int:
+        return self.camera.height
+
+    def to_dict(self) -> dict:
+        """The JSON-ready dict, every key of the schema present."""
+        return {
+            "format": DIVE_FORMAT,
+            "version": DIVE_VERSION,
+            "video": self.video,
+            "width": self.camera.width,
+            "height": self.camera.height,
+            "fps": self.fps,
+            "n_frames": self.n_frames,
+            "camera": {"focal_px": self.camera.focal_px, "cx": self.camera.cx,
+                       "cy": self.camera.cy},
+            "mounting": {"camera": self.camera_mounting.to_dict(),
+                         "sonar": self.sonar_mounting.to_dict()},
+            "fish": self.fish.to_dict(),
+            "sonar": dict(self.sonar),
+            "truth": self.truth,
+            "sonar_truth": self.sonar_truth,
+            "synthetic": None if self.synthetic is None else dict(self.synthetic),
+        }
+
+    @classmethod
+    def from_dict(cls, obj: Any, file: Path | str = METADATA_NAME) -> "DiveMetadata":
+        """Validate a parsed metadata dict.
+
+        Raises:
+            DiveError: a key is missing or has the wrong type; the message names *file* and
+                the key (dotted, e.g. ``camera.focal_px``).
+        """
+        file = Path(file)
+        if not isinstance(obj, Mapping):
+            raise DiveError(f"{file}: top level must be a JSON object, got {type(obj).__name__}")
+        fmt = obj.get("format", DIVE_FORMAT)
+        if fmt != DIVE_FORMAT:
+            raise DiveError(f"{file}: key 'format' must be '{DIVE_FORMAT}', got {fmt!r}")
+        version = obj.get("version", DIVE_VERSION)
+        if isinstance(version, bool) or not isinstance(version, int) or \
+                not 1 <= version <= DIVE_VERSION:
+            raise DiveError(f"{file}: key 'version' must be an integer 1..{DIVE_VERSION}, "
+                            f"got {version!r}")
+        video = _require(obj, "video", "", file)
+        if not isinstance(video, str) or not video:
+            raise DiveError(f"{file}: key 'video' must be a file name, got {video!r}")
+        width = _integer(_require(obj, "width", "", file), "width", file)
+        height = _integer(_require(obj, "height", "", file), "height", file)
+        fps = _number(_require(obj, "fps", "", file), "fps", file, positive=True)
+        n_frames = obj.get("n_frames")
+        if n_frames is not None:
+            n_frames = _integer(n_frames, "n_frames", file)
+        cam = _require(obj, "camera", "", file)
+        if not isinstance(cam, Mapping):
+            raise DiveError(f"{file}: key 'camera' must be an object, got {cam!r}")
+        focal = _number(_require(cam, "focal_px", "camera.", file), "camera.focal_px", file,
+                        positive=True)
+        cx = _number(cam.get("cx", (width - 1) / 2.0), "camera.cx", file)
+        cy = _number(cam.get("cy", (height - 1) / 2.0), "camera.cy", file)
+        mounting = obj.get("mounting") or {}
+        if not isinstance(mounting, Mapping):
+            raise DiveError(f"{file}: key 'mounting' must be an object, got {mounting!r}")
+        cam_mount = _mounting(mounting.get("camera"), "mounting.camera",
+                              DEFAULT_CAMERA_MOUNTING, file)
+        sonar_mount = _mounting(mounting.get("sonar"), "mounting.sonar",
+                                DEFAULT_SONAR_MOUNTING, file)
+        fish_obj = obj.get("fish") or {}
+        if not isinstance(fish_obj, Mapping):
+            raise DiveError(f"{file}: key 'fish' must be an object, got {fish_obj!r}")
+        known = FishPrior.__dataclass_fields__
+        for key in fish_obj:
+            if key not in known:
+                raise DiveError(f"{file}: unknown key 'fish.{key}' (known: {sorted(known)})")
+        fish = FishPrior(**{k: _number(v, f"fish.{k}", file, positive=True)
+                            for k, v in fish_obj.items()})
+        sonar = obj.get("sonar")
+        if sonar is None:
+            sonar = {"capture": None}
+        if not isinstance(sonar, Mapping):
+            raise DiveError(f"{file}: key 'sonar' must be an object or null, got {sonar!r}")
+        sonar = dict(sonar)
+        sonar.setdefault("capture", None)
+        _optional_name(sonar, "capture", "sonar.", file)
+        synthetic = obj.get("synthetic")
+        if synthetic is not None and not isinstance(synthetic, Mapping):
+            raise DiveError(f"{file}: key 'synthetic' must be an object or null, "
+                            f"got {synthetic!r}")
+        return cls(
+            video=video,
+            camera=CameraIntrinsics(width, height, focal, cx, cy),
+            fps=fps,
+            n_frames=n_frames,
+            camera_mounting=cam_mount,
+            sonar_mounting=sonar_mount,
+            fish=fish,
+            sonar=sonar,
+            truth=_optional_name(obj, "truth", "", file),
+            sonar_truth=_optional_name(obj, "sonar_truth", "", file),
+            synthetic=None if synthetic is None else dict(synthetic),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> "DiveMetadata":
+        """Read and validate a ``metadata.json`` (or the one inside a dive folder).
+
+        Raises:
+            DiveError: the file is missing, is not valid JSON (the message gives line and
+                column), or fails validation (the message names the key).
+        """
+        path = Path(path)
+        if path.is_dir():
+            path = path / METADATA_NAME
+        if not path.is_file():
+            raise DiveError(f"{path}: metadata file not found")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise DiveError(f"{path}: cannot read metadata: {exc}") from exc
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise DiveError(f"{path}: line {exc.lineno} column {exc.colno}: invalid JSON: "
+                            f"{exc.msg}") from exc
+        return cls.from_dict(obj, path)
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``metadata.json`` (into *path* if it is a folder). Returns the file path."""
+        path = Path(path)
+        if path.is_dir():
+            path = path / METADATA_NAME
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+
+# --------------------------------------------------------------------------- frames
+
+
+@dataclass(frozen=True, eq=False)
+class FrameBatch:
+    """A batch of consecutive frames from a dive.
+
+    Attributes:
+        times: (B,) float64, seconds from the start of the video (index / fps).
+        frames: (B, H, W, 3) uint8 RGB; zeros where ``ok`` is False.
+        index: (B,) int64 frame indices.
+        ok: (B,) bool, False for a frame that could not be decoded.
+
+    Unpacks as ``times, frames = batch``.
+    """
+
+    times: np.ndarray
+    frames: np.ndarray
+    index: np.ndarray
+    ok: np.ndarray
+
+    def __iter__(self):
+        return iter((self.times, self.frames))
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+
+def read_truth_csv(path: str | Path) -> np.ndarray:
+    """Read a ground-truth CSV into a numpy structured array (one field per column).
+
+    ``frame`` is int64; ``visible``, ``side_on``, ``fully_visible``, ``in_beam`` are bool;
+    every other column float64 (empty cells → NaN).
+
+    Raises:
+        DiveError: unreadable file or a malformed row (the message gives the line).
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise DiveError(f"{path}: cannot read: {exc}") from exc
+    if not rows:
+        raise DiveError(f"{path}: line 1: empty file, expected a header")
+    header = rows[0]
+    dtype = [(name, np.int64 if name in _INT_COLUMNS else bool if name in _BOOL_COLUMNS
+              else np.float64) for name in header]
+    out = np.zeros(len(rows) - 1, dtype=dtype)
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise DiveError(f"{path}: line {line}: {len(row)} fields, header has {len(header)}")
+        try:
+            for name, cell in zip(header, row):
+                if name in _INT_COLUMNS:
+                    out[name][line - 2] = int(cell)
+                elif name in _BOOL_COLUMNS:
+                    out[name][line - 2] = cell.strip().lower() in ("1", "true")
+                else:
+                    out[name][line - 2] = float(cell) if cell.strip() else math.nan
+        except ValueError as exc:
+            raise DiveError(f"{path}: line {line}: {exc}") from exc
+    return out
+
+
+class Dive:
+    """An opened dive folder. Use `open_dive`.
+
+    Attributes:
+        path: the dive folder.
+        metadata: `DiveMetadata`.
+        video_path: the video file.
+        n_frames: the declared frame count (metadata, else the video container's).
+        problems: strings describing what was found wrong: frame-count mismatches, frames
+            that could not be decoded (appended while `frames` runs), an early end.
+    """
+
+    def __init__(self, path: str | Path):
+        path = Path(path)
+        if path.is_file() and path.name == METADATA_NAME:
+            path = path.parent
+        if not path.is_dir():
+            raise DiveError(f"{path}: dive folder not found")
+        self.path = path
+        self.metadata = DiveMetadata.load(path / METADATA_NAME)
+        self.video_path = (path / self.metadata.video)
+        if not self.video_path.is_file():
+            raise DiveError(f"{path / METADATA_NAME}: key 'video': file "
+                            f"{self.video_path} not found")
+        self.problems: list[str] = []
+        self._reader = VideoReader(self.video_path)
+        meta = self.metadata
+        if self._reader.size != (meta.width, meta.height):
+            raise DiveError(f"{path / METADATA_NAME}: keys 'width', 'height' say "
+                            f"{meta.width}x{meta.height} but {self.video_path} is "
+                            f"{self._reader.width}x{self._reader.height}")
+        if meta.n_frames is not None:
+            self.n_frames = meta.n_frames
+            if self._reader.n_frames and self._reader.n_frames != meta.n_frames:
+                self.problems.append(f"{path / METADATA_NAME}: key 'n_frames' is "
+                                     f"{meta.n_frames} but the video declares "
+                                     f"{self._reader.n_frames} frames")
+        else:
+            self.n_frames = self._reader.n_frames
+        if self._reader.fps and abs(self._reader.fps - meta.fps) > 1e-3 * meta.fps:
+            self.problems.append(f"{path / METADATA_NAME}: key 'fps' is {meta.fps} but the "
+                                 f"video declares {self._reader.fps}; using {meta.fps}")
+        self._truth: np.ndarray | None = None
+        self._sonar_truth: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        m = self.metadata
+        return (f"Dive({str(self.path)!r}, {m.width}x{m.height} @ {m.fps:g} Hz, "
+                f"{self.n_frames} frames)")
+
+    def frames(self, batch_size: int = 16, start: int = 0, stop: int | None = None
+               ) -> Iterator[FrameBatch]:
+        """Stream the video as `FrameBatch`es of *batch_size* frames (the last may be short).
+
+        Only one batch is held at a time. A frame that cannot be decoded comes as zeros with
+        ``ok=False`` and a line in `problems`; a video that ends early just ends (a line in
+        `problems` says so), earlier frames are delivered.
+
+        Args:
+            batch_size: frames per batch, >= 1.
+            start: first frame index.
+            stop: one past the last frame index; None = to the end.
+
+        Raises:
+            ValueError: batch_size < 1 or a bad range.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        meta = self.metadata
+        shape = (meta.height, meta.width, 3)
+        n_problems = len(self._reader.problems)
+
+        def make(buf_frames, buf_index, buf_ok):
+            index = np.asarray(buf_index, dtype=np.int64)
+            return FrameBatch(times=index.astype(np.float64) / meta.fps,
+                              frames=np.stack(buf_frames) if buf_frames
+                              else np.zeros((0, *shape), np.uint8),
+                              index=index, ok=np.asarray(buf_ok, dtype=bool))
+
+        buf_frames: list[np.ndarray] = []
+        buf_index: list[int] = []
+        buf_ok: list[bool] = []
+        try:
+            for index, frame in self._reader.frames(start, stop):
+                buf_index.append(index)
+                buf_ok.append(frame is not None)
+                buf_frames.append(frame if frame is not None else np.zeros(shape, np.uint8))
+                if len(buf_index) == batch_size:
+                    yield make(buf_frames, buf_index, buf_ok)
+                    buf_frames, buf_index, buf_ok = [], [], []
+            if buf_index:
+                yield make(buf_frames, buf_index, buf_ok)
+        finally:
+            self.problems.extend(self._reader.problems[n_problems:])
+
+    @property
+    def truth(self) -> np.ndarray | None:
+        """Per-frame ground truth (structured array from truth.csv), or None when absent."""
+        if self._truth is None and self.metadata.truth is not None:
+            self._truth = read_truth_csv(self.path / self.metadata.truth)
+        return self._truth
+
+    @property
+    def sonar_truth(self) -> np.ndarray | None:
+        """Per-ping sonar ground truth (structured array), or None when absent."""
+        if self._sonar_truth is None and self.metadata.sonar_truth is not None:
+            self._sonar_truth = read_truth_csv(self.path / self.metadata.sonar_truth)
+        return self._sonar_truth
+
+    @property
+    def sonar_capture_path(self) -> Path | None:
+        """The sonar capture file, or None when the dive has none."""
+        name = self.metadata.sonar.get("capture")
+        return None if name is None else self.path / name
+
+
+def open_dive(path: str | Path) -> Dive:
+    """Open a dive folder (or its ``metadata.json``).
+
+    Raises:
+        DiveError: missing folder, missing or malformed metadata, missing video, a size
+            mismatch between metadata and video.
+        VideoError: the video cannot be opened or its first frame decoded.
+    """
+    return Dive(path)
+
+
+def create_dive_from_video(
+    video_path: str | Path,
+    out_dir: str | Path,
+    *,
+    focal_px: float | None = None,
+    hfov_deg: float | None = None,
+    cx: float | None = None,
+    cy: float | None = None,
+    fps: float | None = None,
+    camera_mounting: SensorMounting = DEFAULT_CAMERA_MOUNTING,
+    sonar_mounting: SensorMounting = DEFAULT_SONAR_MOUNTING,
+    fish: FishPrior = FishPrior(),
+    sonar_capture: str | Path | None = None,
+) -> Path:
+    """Make a dive folder for an existing video: writes ``out_dir/metadata.json``.
+
+    The video is not copied; the metadata refers to it by a path relative to *out_dir*
+    (absolute when no relative path exists, e.g. another drive).
+
+    Args:
+        video_path: any video OpenCV can read.
+        out_dir: the dive folder (created if needed).
+        focal_px: k·f in pixels (eq. 5.8). If None, computed from *hfov_deg*; if both are
+            None, a 60° horizontal field of view is assumed.
+        hfov_deg: horizontal field of view in degrees, used when focal_px is None.
+        cx, cy: principal point; default the image centre.
+        fps: override the container's frame rate (required when it has none).
+        camera_mounting, sonar_mounting, fish: see `DiveMetadata`.
+        sonar_capture: a sonar capture file to refer to, or None.
+
+    Returns:
+        The dive folder path.
+
+    Raises:
+        VideoError: the video cannot be read. DiveError: no frame rate known.
+    """
+    video_path = Path(video_path)
+    out_dir = Path(out_dir)
+    reader = VideoReader(video_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if focal_px is None:
+        cam = (CameraIntrinsics.default(reader.width, reader.height) if hfov_deg is None
+               else CameraIntrinsics.from_fov(reader.width, reader.height,
+                                              math.radians(hfov_deg)))
+        focal_px = cam.focal_px
+    camera = CameraIntrinsics(reader.width, reader.height, float(focal_px),
+                              (reader.width - 1) / 2.0 if cx is None else float(cx),
+                              (reader.height - 1) / 2.0 if cy is None else float(cy))
+    rate = fps if fps is not None else reader.fps
+    if not rate or rate <= 0:
+        raise DiveError(f"{video_path}: the video declares no frame rate; pass fps=")
+
+    def rel(p: Path) -> str:
+        try:
+            return Path(os.path.relpath(p.resolve(), out_dir.resolve())).as_posix()
+        except ValueError:
+            return str(p.resolve())
+
+    sonar = {"capture": None if sonar_capture is None else rel(Path(sonar_capture))}
+    meta = DiveMetadata(video=rel(video_path), camera=camera, fps=float(rate),
+                        n_frames=reader.n_frames or None, camera_mounting=camera_mounting,
+                        sonar_mounting=sonar_mounting, fish=fish, sonar=sonar)
+    meta.save(out_dir / METADATA_NAME)
+    return out_dir

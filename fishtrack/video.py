@@ -1,0 +1,260 @@
+"""Streaming video I/O at the edge of the library: OpenCV in, RGB uint8 frames out.
+
+`VideoReader` decodes one frame at a time with ``cv2.VideoCapture`` (never the whole video),
+converts OpenCV's BGR to RGB, and survives damaged files: a frame that cannot be decoded in
+the middle is reported by index and reading goes on where OpenCV can resynchronise; a file
+that ends early (truncated) delivers the frames before the damage and records a problem.
+`VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
+the synthetic dives are low-contrast and a lossy codec visibly damages them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["VideoError", "VideoReader", "VideoWriter"]
+
+#: After a failed read, how many further reads to try before deciding the video has ended.
+#: FFmpeg resynchronises at the next intact cluster after one failed read in our tests.
+MAX_RECOVERY_READS = 3
+
+#: Codecs tried in order by `VideoWriter` (fourcc, is it lossless). FFV1 is lossless and
+#: intra-only (exact seeking); MJPG is the fallback every OpenCV build writes.
+_CODECS_BY_SUFFIX = {
+    ".mkv": (("FFV1", True), ("MJPG", False)),
+    ".avi": (("FFV1", True), ("MJPG", False)),
+    ".mp4": (("mp4v", False),),
+}
+
+#: JPEG quality (0–100) used when falling back to MJPG.
+MJPG_QUALITY = 100
+
+
+class VideoError(ValueError):
+    """A video file cannot be opened or decoded. The message names the file and frame."""
+
+
+class VideoReader:
+    """Stream frames of a video file, one at a time, as RGB uint8 arrays.
+
+    Args:
+        path: a video file any OpenCV (FFmpeg) build can read.
+
+    Attributes:
+        path: the file.
+        width, height: frame size in pixels.
+        fps: frames per second as stored in the container (0.0 if the container has none).
+        n_frames: the frame count the container declares (may be 0 or wrong for some
+            containers; a damaged file can deliver fewer).
+        problems: strings describing undecodable frames or early ends met while reading.
+
+    Raises:
+        VideoError: the file is missing, OpenCV cannot open it, or its first frame cannot
+            be decoded.
+
+    Example:
+        >>> reader = VideoReader("dive/video.mkv")          # doctest: +SKIP
+        >>> for index, frame in reader.frames():            # doctest: +SKIP
+        ...     print(index, None if frame is None else frame.shape)
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.problems: list[str] = []
+        if not self.path.is_file():
+            raise VideoError(f"{self.path}: no such video file")
+        cap = self._open()
+        try:
+            self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+            self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            self.fps = fps if math.isfinite(fps) and fps > 0 else 0.0
+            count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            self.n_frames = int(count) if math.isfinite(count) and count > 0 else 0
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                raise VideoError(f"{self.path}: frame 0: cannot decode the first frame "
+                                 "(damaged or unsupported video)")
+            if self.width <= 0 or self.height <= 0:
+                self.height, self.width = frame.shape[:2]
+        finally:
+            cap.release()
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return (self.width, self.height)
+
+    def _open(self) -> cv2.VideoCapture:
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            cap.release()
+            raise VideoError(f"{self.path}: OpenCV cannot open this file as a video "
+                             "(not a video, or a codec this OpenCV build lacks)")
+        return cap
+
+    def _index_of(self, cap: cv2.VideoCapture, expected: int) -> int:
+        """Index of the frame just read, from its timestamp when the container has one.
+
+        After a damaged stretch FFmpeg skips frames, and OpenCV's frame counter then drifts;
+        the presentation timestamp does not.
+        """
+        if self.fps <= 0:
+            return expected
+        msec = cap.get(cv2.CAP_PROP_POS_MSEC)
+        if not math.isfinite(msec):
+            return expected
+        index = int(round(msec * self.fps / 1000.0))
+        # A timestamp behind the counter means the container has no usable timestamps.
+        return index if index >= expected else expected
+
+    def frames(self, start: int = 0, stop: int | None = None
+               ) -> Iterator[tuple[int, np.ndarray | None]]:
+        """Yield ``(index, frame)`` for the frames ``start <= index < stop``, in order.
+
+        ``frame`` is (H, W, 3) uint8 RGB, or None for a frame in the middle of the video that
+        could not be decoded (its index is also appended to ``problems``). When the video ends
+        early (a truncated file) the iteration simply stops there, with a problem recorded.
+
+        Args:
+            start: first frame index, >= 0.
+            stop: one past the last index; None reads to the end.
+
+        Raises:
+            ValueError: start < 0 or stop < start.
+        """
+        if start < 0 or (stop is not None and stop < start):
+            raise ValueError(f"bad frame range start={start}, stop={stop}")
+        cap = self._open()
+        try:
+            if start > 0:
+                cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+            next_index = start
+            failures = 0
+            while stop is None or next_index < stop:
+                ok, bgr = cap.read()
+                if not ok or bgr is None:
+                    failures += 1
+                    if failures <= MAX_RECOVERY_READS and next_index < self.n_frames:
+                        continue
+                    if next_index < self.n_frames:
+                        self.problems.append(
+                            f"{self.path}: frame {next_index}: video ends early, "
+                            f"{self.n_frames - next_index} of {self.n_frames} declared frames "
+                            "could not be read (truncated or damaged file)")
+                    return
+                failures = 0
+                index = self._index_of(cap, next_index)
+                if start == 0 or index >= start:
+                    pass
+                else:  # an imprecise seek landed before `start`: skip forward
+                    continue
+                if index > next_index:
+                    missing_stop = index if stop is None else min(index, stop)
+                    self.problems.append(
+                        f"{self.path}: frames {next_index}-{missing_stop - 1}: "
+                        "could not be decoded (damaged stretch), reading resumed after it")
+                    for lost in range(next_index, missing_stop):
+                        yield lost, None
+                    next_index = missing_stop
+                    if stop is not None and next_index >= stop:
+                        return
+                if bgr.shape[:2] != (self.height, self.width) or bgr.ndim != 3:
+                    self.problems.append(f"{self.path}: frame {index}: decoded with shape "
+                                         f"{bgr.shape}, expected ({self.height}, "
+                                         f"{self.width}, 3); frame dropped")
+                    yield index, None
+                else:
+                    yield index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                next_index = index + 1
+        finally:
+            cap.release()
+
+    def __iter__(self) -> Iterator[np.ndarray | None]:
+        """Iterate over frames (RGB uint8, or None where undecodable)."""
+        for _, frame in self.frames():
+            yield frame
+
+
+class VideoWriter:
+    """Write RGB uint8 frames to a video file, losslessly when the OpenCV build allows.
+
+    The codec is chosen from the file suffix: ``.mkv`` / ``.avi`` try FFV1 (lossless) and
+    fall back to MJPG at quality 100; ``.mp4`` uses mp4v (lossy). ``lossless`` tells which.
+
+    Args:
+        path: output file; its folder must exist.
+        fps: frames per second, > 0.
+        size: (width, height) in pixels.
+
+    Raises:
+        VideoError: no codec could be opened for this file.
+
+    Example:
+        >>> with VideoWriter("out.mkv", 30.0, (320, 240)) as w:   # doctest: +SKIP
+        ...     w.write(np.zeros((240, 320, 3), np.uint8))
+    """
+
+    def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
+        self.path = Path(path)
+        self.fps = float(fps)
+        self.size = (int(size[0]), int(size[1]))
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be positive, got {fps}")
+        if self.size[0] <= 0 or self.size[1] <= 0:
+            raise ValueError(f"size must be positive (width, height), got {size}")
+        self.n_written = 0
+        codecs = _CODECS_BY_SUFFIX.get(self.path.suffix.lower(), (("MJPG", False),))
+        self._writer = None
+        for fourcc, lossless in codecs:
+            writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*fourcc),
+                                     self.fps, self.size)
+            if writer.isOpened():
+                if not lossless:
+                    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, MJPG_QUALITY)
+                self._writer, self.fourcc, self.lossless = writer, fourcc, lossless
+                break
+            writer.release()
+        if self._writer is None:
+            raise VideoError(f"{self.path}: OpenCV could not open a video writer "
+                             f"(tried {[c for c, _ in codecs]})")
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one frame: (H, W, 3) RGB or (H, W) gray, uint8.
+
+        Raises:
+            ValueError: wrong shape or dtype, or the writer is closed.
+        """
+        if self._writer is None:
+            raise ValueError(f"{self.path}: writer is closed")
+        frame = np.asarray(frame)
+        w, h = self.size
+        if frame.dtype != np.uint8:
+            raise ValueError(f"{self.path}: frame {self.n_written}: expected uint8, "
+                             f"got {frame.dtype}")
+        if frame.shape == (h, w):
+            bgr = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        elif frame.shape == (h, w, 3):
+            bgr = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)
+        else:
+            raise ValueError(f"{self.path}: frame {self.n_written}: expected shape "
+                             f"({h}, {w}, 3) or ({h}, {w}), got {frame.shape}")
+        self._writer.write(bgr)
+        self.n_written += 1
+
+    def close(self) -> None:
+        """Finish the file. Safe to call twice."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
