@@ -4,7 +4,9 @@ Steps: Gaussian smoothing (eq. 2.15), 3×3 Sobel derivatives (eq. 2.16–2.17, t
 the smoothed image), L2 gradient magnitude (eq. 2.18), direction quantised to four sectors
 (eq. 2.19), non-maximum suppression, double threshold T_low < T_high, and 8-connected
 hysteresis as a bounded ``lax.while_loop`` of 3×3 dilations that stops once nothing changes
-(no host sync; at most ``max_hysteresis_iters`` steps).
+(no host sync; at most ``max_hysteresis_iters`` steps). Derivatives are rounded to multiples of
+``GRADIENT_QUANTUM`` first, so that ties in the suppression are exact (as with OpenCV's integer
+derivatives) and the torch twin agrees pixel for pixel.
 
 Conventions follow ``cv2.Canny(img8, 255·T_low, 255·T_high, apertureSize=3,
 L2gradient=True)`` applied to the smoothed image: Sobel with a replicated border, OpenCV's
@@ -39,6 +41,11 @@ __all__ = [
 TAN_22_5 = math.tan(math.radians(22.5))
 #: tan(67.5°).
 TAN_67_5 = math.tan(math.radians(67.5))
+#: Derivatives are rounded to multiples of this (in [0, 1]-image units) before the magnitude and
+#: the non-maximum suppression. OpenCV's derivatives are integers, so symmetric structures give
+#: exactly equal magnitudes and its tie-breaking is well defined; in float, summation order
+#: (XLA vs torch) would break such ties at random. 2^-12 is far below any edge threshold.
+GRADIENT_QUANTUM = 2.0**-12
 
 
 class CannyResult(NamedTuple):
@@ -206,6 +213,8 @@ def canny(
     if cfg.ksize > 1 and (sigma is not None or cfg.sigma > 0):
         x = gaussian_blur(x, sg, cfg.ksize)
     gx, gy = sobel(x)
+    gx = jnp.round(gx / GRADIENT_QUANTUM) * GRADIENT_QUANTUM
+    gy = jnp.round(gy / GRADIENT_QUANTUM) * GRADIENT_QUANTUM
     mag = jnp.sqrt(gx * gx + gy * gy)
     nms = non_max_suppression(mag, gx, gy)
     weak = nms & (mag > lo)

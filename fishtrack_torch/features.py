@@ -1,0 +1,175 @@
+"""The Gabor feature-extraction path end to end (thesis ch. 2, §5.2, §5.3.2) in PyTorch.
+
+The twin of :mod:`fishtrack_jax.features`: same stages, parameters, ``FishObservation`` fields
+and conventions (see there), with images (B, 1, H, W) gray or (B, 3, H, W) RGB, float in [0, 1]
+or uint8. Runs under ``torch.no_grad``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from fishtrack.config.features import FeatureConfig
+
+from . import canny as _canny
+from . import gabor as _gabor
+from . import lines as _lines
+from . import preprocess as _pre
+from . import projection as _proj
+
+__all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
+
+
+class FishObservation(NamedTuple):
+    """Per-frame fish measurements in pixels; fields as ``fishtrack_jax.features.FishObservation``."""
+
+    valid: torch.Tensor
+    position_xy: torch.Tensor
+    orientation_rad: torch.Tensor
+    tail_line: torch.Tensor
+    body_line: torch.Tensor
+    intersection_xy: torch.Tensor
+    tail_length_px: torch.Tensor
+    body_width_px: torch.Tensor
+    roi: torch.Tensor
+    tail_valid: torch.Tensor
+    body_valid: torch.Tensor
+
+
+class FeatureMaps(NamedTuple):
+    """Intermediate images (B, 1, H, W) and the projection result."""
+
+    enhanced: torch.Tensor
+    response: torch.Tensor
+    binary: torch.Tensor
+    edges: torch.Tensor
+    projection: _proj.ProjectionResult
+
+
+def _as_float_images(images) -> torch.Tensor:
+    x = torch.as_tensor(images)
+    if x.ndim != 4 or x.shape[1] not in (1, 3):
+        raise ValueError(
+            "extract_features: expected gray (B, 1, H, W) or RGB (B, 3, H, W) images, got shape "
+            f"{tuple(x.shape)}"
+        )
+    if x.dtype == torch.uint8:
+        return x.float() / 255.0
+    if not x.is_floating_point():
+        raise TypeError(
+            f"extract_features: expected float images in [0, 1] or uint8, got dtype {x.dtype}"
+        )
+    h, w = x.shape[2], x.shape[3]
+    if h < 16 or w < 16:
+        raise ValueError(f"extract_features: frames of {h}x{w} are too small (need >= 16x16)")
+    return x.float()
+
+
+@torch.no_grad()
+def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
+    b = images.shape[0]
+    finite = torch.isfinite(images).flatten(1).all(dim=1)
+    images = torch.where(finite[:, None, None, None], images, torch.zeros(()))
+    images = images.clamp(0.0, 1.0)
+
+    enhanced, spread = _pre.preprocess(images, cfg.preprocess)
+    not_flat = spread > cfg.preprocess.flat_tolerance
+    resp = _gabor.gabor_filter(enhanced, cfg.gabor)
+    norm, span = _gabor.normalize_response(resp)
+    binary = _gabor.hard_threshold(norm, cfg.projection.threshold)
+    binary = binary * (not_flat & (span > 1e-6))[:, None, None, None].float()
+
+    proj = _proj.segment(binary, cfg.projection)
+    edges = _canny.canny(binary, cfg.canny).edges
+    h, w = binary.shape[2], binary.shape[3]
+    dev = binary.device
+    rows = torch.arange(h, device=dev)[None, :]
+    cols = torch.arange(w, device=dev)[None, :]
+    ty0, ty1 = proj.tail_rows[:, 0], proj.tail_rows[:, 1]
+    tx0, tx1 = proj.tail_cols[:, 0], proj.tail_cols[:, 1]
+    bx0, bx1 = proj.body_cols[:, 0], proj.body_cols[:, 1]
+    row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
+    tail_col_mask = (cols >= tx0[:, None]) & (cols <= tx1[:, None])
+    body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
+
+    xc, xok = _lines.row_centres(edges, row_mask & proj.tail_found[:, None], tail_col_mask)
+    yc, yok = _lines.col_centres(edges, row_mask, body_col_mask & proj.body_found[:, None])
+    yy = rows.float().expand_as(xc)
+    xx = cols.float().expand_as(yc)
+    tail = _lines.fit_line(yy, xc, xok.float(), cfg.min_line_points)
+    body = _lines.fit_line(xx, yc, yok.float(), cfg.min_line_points)
+    inter, inter_ok = _lines.intersect_tail_body(tail, body)
+
+    ty0f, ty1f = ty0.float(), ty1.float()
+    tail_line = torch.stack(
+        [torch.stack([tail.a + tail.b * ty0f, ty0f], 1),
+         torch.stack([tail.a + tail.b * ty1f, ty1f], 1)], dim=1)
+    side = proj.body_side.float()
+    near_x = torch.where(side > 0, bx0, bx1).float()
+    far_x = torch.where(side > 0, bx1, bx0).float()
+    body_line = torch.stack(
+        [torch.stack([near_x, body.a + body.b * near_x], 1),
+         torch.stack([far_x, body.a + body.b * far_x], 1)], dim=1)
+    vec = body_line[:, 1] - inter
+    body_len = torch.sqrt((vec * vec).sum(dim=1) + 1e-12)
+    dvec = torch.stack([side, side * body.b], dim=1)
+    dvec = dvec / torch.sqrt((dvec * dvec).sum(dim=1, keepdim=True))
+    orientation = torch.atan2(dvec[:, 1], dvec[:, 0])
+    position = inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+    tail_length = torch.sqrt(((tail_line[:, 0] - inter) ** 2).sum(dim=1))
+
+    centre = 0.5 * (bx0 + bx1).float()
+    half = 0.5 * cfg.body_section_fraction * (bx1 - bx0 + 1).float()
+    colf = cols.float()
+    sec = (colf >= (centre - half)[:, None]) & (colf <= (centre + half)[:, None]) & body_col_mask
+    sec_mask = row_mask[:, :, None] & sec[:, None, :]
+    area = (binary[:, 0] * sec_mask.float()).sum(dim=(1, 2))
+    sec_len = sec.float().sum(dim=1) * torch.sqrt(1.0 + body.b**2)
+    body_width = area / sec_len.clamp(min=1.0)
+
+    cosang = (tail.b + body.b).abs() / torch.sqrt((1 + tail.b**2) * (1 + body.b**2))
+    angle_ok = cosang <= torch.cos(torch.tensor(cfg.min_line_angle))
+    in_frame = ((inter[:, 0] >= -0.5 * w) & (inter[:, 0] <= 1.5 * w)
+                & (inter[:, 1] >= -0.5 * h) & (inter[:, 1] <= 1.5 * h))
+    tail_valid = finite & not_flat & proj.tail_found & tail.valid
+    body_valid = finite & not_flat & proj.body_found & body.valid
+    valid = tail_valid & body_valid & inter_ok & angle_ok & in_frame
+    outs = torch.cat([position, orientation[:, None], tail_length[:, None], body_width[:, None],
+                      tail_line.reshape(b, 4), body_line.reshape(b, 4), inter], dim=1)
+    valid = valid & torch.isfinite(outs).all(dim=1)
+
+    def z(x, ok):
+        return torch.where(ok.reshape((b,) + (1,) * (x.ndim - 1)), x, torch.zeros((), dtype=x.dtype))
+
+    roi = torch.stack([torch.minimum(tx0, bx0), ty0, torch.maximum(tx1, bx1), ty1], dim=1).int()
+    obs = FishObservation(
+        valid=valid,
+        position_xy=z(position, valid),
+        orientation_rad=z(orientation, valid),
+        tail_line=z(tail_line, tail_valid),
+        body_line=z(body_line, body_valid),
+        intersection_xy=z(inter, valid),
+        tail_length_px=z(tail_length, valid),
+        body_width_px=z(body_width, body_valid),
+        roi=z(roi, tail_valid | body_valid),
+        tail_valid=tail_valid,
+        body_valid=body_valid,
+    )
+    return obs, FeatureMaps(enhanced=enhanced, response=norm, binary=binary, edges=edges,
+                            projection=proj)
+
+
+def extract_features(images, config: FeatureConfig | None = None) -> FishObservation:
+    """Find the fish in each frame (ch. 2); (B, 1|3, H, W) float [0, 1] or uint8 → ``FishObservation``.
+
+    Raises:
+        ValueError: wrong rank/shape. TypeError: a dtype other than float or uint8.
+    """
+    return _pipeline(_as_float_images(images), config or FeatureConfig())[0]
+
+
+def feature_maps(images, config: FeatureConfig | None = None):
+    """``extract_features`` plus the intermediate maps."""
+    return _pipeline(_as_float_images(images), config or FeatureConfig())

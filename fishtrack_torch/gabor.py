@@ -1,0 +1,185 @@
+"""Even-symmetric Gabor kernels, banks and filtering in PyTorch: twin of :mod:`fishtrack_jax.gabor`.
+
+Kernel eq. 2.12 with the ½ in h_y (see the JAX module). Images (B, 1, H, W); ``filter2d``
+returns (B, K, H, W). ``method="direct"`` uses ``kornia.filters.filter2d`` (correlation,
+``border_type="reflect"`` = reflect-101, OpenCV's default); ``method="fft"`` (default, faster
+for 31×31 kernels) is the same batched real-FFT correlation as the JAX twin.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import kornia
+import torch
+import torch.nn.functional as F
+
+from fishtrack.config.features import GaborConfig
+
+__all__ = [
+    "GaborParams",
+    "params_from_config",
+    "gabor_kernel",
+    "gabor_bank",
+    "fft_size",
+    "filter2d",
+    "gabor_filter",
+    "normalize_response",
+    "hard_threshold",
+    "soft_threshold",
+]
+
+
+class GaborParams(NamedTuple):
+    """Float parameters of a bank, each a (K,) tensor: σx, σy, T (px) and φ (rad)."""
+
+    sigma_x: torch.Tensor
+    sigma_y: torch.Tensor
+    period: torch.Tensor
+    orientation: torch.Tensor
+
+
+def params_from_config(config: GaborConfig | None = None) -> GaborParams:
+    """The bank's parameters from a ``GaborConfig`` (orientation varies fastest)."""
+    cfg = config or GaborConfig()
+    phis, ts = [], []
+    for t in cfg.bank_periods:
+        for phi in cfg.bank_orientations:
+            phis.append(phi)
+            ts.append(t)
+    k = len(phis)
+    return GaborParams(
+        sigma_x=torch.full((k,), float(cfg.sigma_x)),
+        sigma_y=torch.full((k,), float(cfg.sigma_y)),
+        period=torch.tensor(ts, dtype=torch.float32),
+        orientation=torch.tensor(phis, dtype=torch.float32),
+    )
+
+
+def gabor_kernel(
+    sigma_x, sigma_y, period, orientation, ksize: int = 31, zero_mean: bool = False
+) -> torch.Tensor:
+    """One even-symmetric Gabor kernel (eq. 2.12), (ksize, ksize) float32; row = y, column = x."""
+    if int(ksize) % 2 != 1 or int(ksize) < 1:
+        raise ValueError(f"gabor_kernel: ksize must be a positive odd int, got {ksize}")
+    r = int(ksize) // 2
+    t = lambda v: torch.as_tensor(v, dtype=torch.float32)  # noqa: E731
+    sx, sy, per, phi = t(sigma_x), t(sigma_y), t(period), t(orientation)
+    coords = torch.arange(-r, r + 1, dtype=torch.float32)
+    y = coords[:, None]
+    x = coords[None, :]
+    c, s = torch.cos(phi), torch.sin(phi)
+    xp = x * c + y * s
+    yp = -x * s + y * c
+    env = torch.exp(-0.5 * (xp**2 / sx**2 + yp**2 / sy**2))
+    h = env * torch.cos(2.0 * math.pi * xp / per)
+    if zero_mean:
+        h = h - env * (h.sum() / env.sum())
+    return h
+
+
+def gabor_bank(
+    params: GaborParams | GaborConfig | None = None, ksize: int = 31, zero_mean: bool = False
+) -> torch.Tensor:
+    """(K, ksize, ksize) bank from ``GaborParams`` or a ``GaborConfig`` (its ksize/zero_mean win)."""
+    if params is None or isinstance(params, GaborConfig):
+        cfg = params or GaborConfig()
+        ksize, zero_mean = cfg.ksize, cfg.zero_mean
+        params = params_from_config(cfg)
+    fields = [torch.atleast_1d(torch.as_tensor(p, dtype=torch.float32)) for p in params]
+    return torch.stack(
+        [gabor_kernel(*vals, ksize=ksize, zero_mean=zero_mean) for vals in zip(*fields)]
+    )
+
+
+def fft_size(n: int) -> int:
+    """Smallest 2^a 3^b 5^c ≥ n."""
+    best = None
+    p2 = 1
+    while p2 < 2 * n:
+        p3 = p2
+        while p3 < 2 * n:
+            p5 = p3
+            while p5 < 2 * n:
+                if p5 >= n and (best is None or p5 < best):
+                    best = p5
+                p5 *= 5
+            p3 *= 3
+        p2 *= 2
+    return int(best)
+
+
+def filter2d(
+    images: torch.Tensor, kernels: torch.Tensor, border: str = "reflect", method: str = "fft"
+) -> torch.Tensor:
+    """Correlation of (B, 1, H, W) images with (K, kh, kw) kernels → (B, K, H, W) (``cv2.filter2D``).
+
+    Borders: "reflect" (reflect-101) or "constant" (zeros).
+    """
+    if images.ndim != 4 or images.shape[1] != 1:
+        raise ValueError(f"filter2d: expected (B, 1, H, W), got shape {tuple(images.shape)}")
+    if kernels.ndim != 3 or kernels.shape[1] % 2 != 1 or kernels.shape[2] % 2 != 1:
+        raise ValueError(f"filter2d: expected (K, kh, kw) with odd sides, got {tuple(kernels.shape)}")
+    if border not in ("reflect", "constant"):
+        raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
+    b, _, h, w = images.shape
+    k, kh, kw = kernels.shape
+    ry, rx = kh // 2, kw // 2
+    images = images.float()
+    kernels = kernels.float().to(images.device)
+    if method == "direct":
+        # kornia applies one kernel to every channel, so the bank is a loop over kernels.
+        return torch.cat(
+            [kornia.filters.filter2d(images, kern[None], border_type=border) for kern in kernels],
+            dim=1,
+        )
+    if method != "fft":
+        raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
+    if border == "reflect" and (ry >= h or rx >= w):
+        raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
+    padded = F.pad(images, (rx, rx, ry, ry), mode="reflect" if border == "reflect" else "constant")
+    ny, nx = fft_size(h + kh - 1), fft_size(w + kw - 1)
+    fp = torch.fft.rfft2(padded[:, 0], s=(ny, nx))
+    fk = torch.conj(torch.fft.rfft2(kernels, s=(ny, nx)))
+    out = torch.fft.irfft2(fp[:, None] * fk[None], s=(ny, nx))[:, :, :h, :w]
+    return out.contiguous()
+
+
+def gabor_filter(
+    images: torch.Tensor,
+    config: GaborConfig | None = None,
+    params: GaborParams | None = None,
+    method: str = "fft",
+) -> torch.Tensor:
+    """Gabor filter / bank response combined by max over the bank: (B, 1, H, W) raw response.
+
+    ``polarity == −1`` filters 1 − I (dark stripes respond).
+    """
+    cfg = config or GaborConfig()
+    if params is None:
+        params = params_from_config(cfg)
+    kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean)
+    x = 1.0 - images if cfg.polarity < 0 else images
+    return filter2d(x, kernels, border="reflect", method=method).amax(dim=1, keepdim=True)
+
+
+def normalize_response(response: torch.Tensor, eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-frame min–max normalisation to [0, 1]; returns (normalised, span (B,))."""
+    lo = response.amin(dim=(1, 2, 3), keepdim=True)
+    hi = response.amax(dim=(1, 2, 3), keepdim=True)
+    span = hi - lo
+    ok = span > eps
+    out = torch.where(ok, (response - lo) / torch.where(ok, span, torch.ones_like(span)),
+                      torch.zeros_like(response))
+    return out, span[:, 0, 0, 0]
+
+
+def hard_threshold(response: torch.Tensor, threshold: float = 0.8) -> torch.Tensor:
+    """Binary image of §2.4 (float32 0/1)."""
+    return (response > threshold).float()
+
+
+def soft_threshold(response: torch.Tensor, threshold=0.8, temperature=0.02) -> torch.Tensor:
+    """sigmoid((response − threshold) / temperature), the differentiable twin."""
+    return torch.sigmoid((response - threshold) / temperature)
