@@ -13,9 +13,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from . import codec
 from .codec import MIN_PACKET_SIZE, PACKET_END, Packet
 
-__all__ = ["SeaNetParser", "Skip", "parse_stream", "DEFAULT_MAX_LENGTH"]
+__all__ = ["SeaNetParser", "Skip", "parse_stream", "DEFAULT_MAX_LENGTH", "FIXED_SIZES"]
 
 #: Largest length field accepted (bytes after offset 6). A Micron's largest packet is an
 #: mtHeadData of 1500 8-bit bins (≈1545 bytes); 8 KiB leaves room for other SeaNet heads
@@ -23,6 +24,15 @@ __all__ = ["SeaNetParser", "Skip", "parse_stream", "DEFAULT_MAX_LENGTH"]
 DEFAULT_MAX_LENGTH = 8192
 
 _AT = b"@"
+
+#: Wire sizes of the fixed-size messages (as seen from Micron heads); with ``check_types`` a
+#: packet of one of these types and another size is rejected. SeaNet has no checksum, so
+#: these cross-checks (and mtHeadData's two inner size fields) are what keeps a damaged
+#: packet whose length happens to end on a 0x0A from swallowing the packet after it.
+FIXED_SIZES = {
+    codec.mtAlive: 22, codec.mtReBoot: 14, codec.mtSendVersion: 14, codec.mtSendBBUser: 14,
+    codec.mtStopAlives: 14, codec.mtSendData: 18, codec.mtVersionData: 25,
+}
 
 
 class Skip(NamedTuple):
@@ -36,6 +46,11 @@ class Skip(NamedTuple):
 class SeaNetParser:
     """Incremental SeaNet parser.
 
+    Args:
+        max_length: largest length field accepted (see :data:`DEFAULT_MAX_LENGTH`).
+        check_types: also check the sizes of fixed-size messages and mtHeadData's inner
+            size fields (:data:`FIXED_SIZES`); turn off for buses with non-Micron devices.
+
     Attributes:
         offset: total number of bytes fed so far.
         skipped: list of :class:`Skip` runs (adjacent rejections merged into one run).
@@ -48,10 +63,11 @@ class SeaNetParser:
         ([(25, 4)], 4)
     """
 
-    def __init__(self, max_length: int = DEFAULT_MAX_LENGTH) -> None:
+    def __init__(self, max_length: int = DEFAULT_MAX_LENGTH, *, check_types: bool = True) -> None:
         if not MIN_PACKET_SIZE - 6 <= max_length <= 0xFFFF:
             raise ValueError(f"max_length must be in [{MIN_PACKET_SIZE - 6}, 65535], got {max_length}")
         self.max_length = max_length
+        self.check_types = check_types
         self._buf = bytearray()
         self._base = 0  # stream offset of self._buf[0]
         self.offset = 0
@@ -100,6 +116,9 @@ class SeaNetParser:
         max_len = self.max_length
         find = buf.find
         base = self._base
+        check_types = self.check_types
+        fixed = FIXED_SIZES
+        mt_head_data = codec.mtHeadData
         try:
             while pos < n:
                 i = find(_AT, pos)
@@ -142,6 +161,15 @@ class SeaNetParser:
                             break  # wait for the body
                     elif buf[end - 1] != PACKET_END:
                         why = "no line feed at the end"
+                    elif check_types:
+                        mt = buf[i + 10]
+                        want = fixed.get(mt)
+                        if want is not None and size != want:
+                            why = "wrong size for its type"
+                        elif mt == mt_head_data and (
+                                size < 45 or (buf[i + 42] | (buf[i + 43] << 8)) != size - 45
+                                or (buf[i + 13] | (buf[i + 14] << 8)) != size - 14):
+                            why = "mtHeadData size fields disagree"
                 if why is not None:
                     self._skip(i, 1, why)
                     pos = i + 1
@@ -158,9 +186,10 @@ class SeaNetParser:
         return out
 
 
-def parse_stream(data, max_length: int = DEFAULT_MAX_LENGTH) -> tuple[list[Packet], list[Skip]]:
+def parse_stream(data, max_length: int = DEFAULT_MAX_LENGTH, *,
+                 check_types: bool = True) -> tuple[list[Packet], list[Skip]]:
     """Parse a complete byte stream: (packets, skipped runs) — ``feed`` then ``flush``."""
-    p = SeaNetParser(max_length)
+    p = SeaNetParser(max_length, check_types=check_types)
     pkts = p.feed(data)
     pkts += p.flush()
     return pkts, p.skipped
