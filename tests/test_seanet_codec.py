@@ -286,3 +286,17 @@ def test_damaged_head_data_ending_on_line_feed_does_not_swallow_next():
     assert [codec.encode_packet(p) for p in pkts] == [nxt]
     pkts_loose, _ = parse_stream(damaged + nxt, check_types=False)
     assert nxt not in [codec.encode_packet(p) for p in pkts_loose]  # what the check prevents
+
+
+@pytest.mark.parametrize("kind", ["senddata", "reboot", "alive", "version", "head"])
+def test_every_single_byte_damage_spares_the_next_packet(kind):
+    # Exhaustive over positions: flip, delete or duplicate each byte of packet A; packet B
+    # right after it is always recovered (a parser that skips more than one byte after a
+    # bad '@', or splits on line feeds, fails this).
+    rnd = np.random.default_rng(5)
+    a = codec.encode_packet(_make(kind, rnd))
+    b = codec.encode_packet(codec.encode_head_data(bins=np.array([0x40, 0x0A] * 20, np.uint8), bearing=3300))
+    for k in range(len(a)):
+        for damaged in (a[:k] + bytes([a[k] ^ 0x5A]) + a[k + 1:], a[:k] + a[k + 1:], a[:k + 1] + a[k:]):
+            pkts, _ = parse_stream(damaged + b)
+            assert codec.encode_packet(pkts[-1]) == b and pkts[-1].offset == len(damaged), (kind, k)
