@@ -148,6 +148,11 @@ def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, 
     return jnp.where(keep, polar, 0.0).astype(polar.dtype)
 
 
+#: Compare-exchange pairs of the median-of-9 network; after them element 4 is the median.
+_MED9_NETWORK = ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8),
+                 (0, 3), (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2))
+
+
 def _neighbours3x3(x: jax.Array) -> jax.Array:
     """The 9 replicate-padded 3×3 neighbours of each pixel, stacked on axis 0."""
     H, W = x.shape[1:]
@@ -164,7 +169,13 @@ def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
         (B, H, W) float32.
     """
     _check_batch(x, "median3x3")
-    return jnp.sort(_neighbours3x3(x), axis=0)[4]
+    n = _neighbours3x3(x)
+    p = [n[i] for i in range(9)]
+    # Median-of-9 selection network (19 compare-exchanges; Paeth / Devillard's opt_med9):
+    # far faster than a sort on CPU and exact (it only moves values).
+    for a, b in _MED9_NETWORK:
+        p[a], p[b] = jnp.minimum(p[a], p[b]), jnp.maximum(p[a], p[b])
+    return p[4]
 
 
 def modified_median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
@@ -177,14 +188,24 @@ def modified_median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     return jnp.maximum(x, median3x3(x))
 
 
-def _shift_reduce(x: jax.Array, footprint: np.ndarray, pad_value: float, op) -> jax.Array:
-    r = footprint.shape[0] // 2
+def _disk_reduce(x: jax.Array, radius: int, pad_value: float, reducer, init) -> jax.Array:
+    """min / max of x over a disk, as rows of a 1-D window: for each row offset dy the disk
+    holds the columns |dx| <= w(dy), so one ``reduce_window`` per distinct half-width and one
+    shifted slice per row offset (11 ops at r = 3 instead of 37 shifted copies)."""
+    fp = disk_footprint(radius)
+    r = radius
     H, W = x.shape[1:]
     p = jnp.pad(x, ((0, 0), (r, r), (r, r)), constant_values=pad_value)
+    half = {dy: int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)}
+    rows = {}
+    for w in sorted(set(half.values())):
+        # Horizontal window of half-width w, centred: output column j covers p[:, :, j-w+r : j+w+r+1].
+        win = jax.lax.reduce_window(p, init, reducer, (1, 1, 2 * w + 1), (1, 1, 1), "VALID")
+        rows[w] = win[:, :, r - w:r - w + W]
     out = None
-    for dy, dx in zip(*np.nonzero(footprint)):
-        s = p[:, dy:dy + H, dx:dx + W]
-        out = s if out is None else op(out, s)
+    for dy in range(-r, r + 1):
+        s = rows[half[dy]][:, r + dy:r + dy + H, :]
+        out = s if out is None else (jnp.minimum(out, s) if reducer is jax.lax.min else jnp.maximum(out, s))
     return out
 
 
@@ -204,11 +225,10 @@ def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False
     _check_batch(x, "open_disk")
     if radius == 0:
         return (x > 0).astype(x.dtype) if binary else x
-    fp = disk_footprint(radius)
     v = (x > 0).astype(x.dtype) if binary else x
     # The disk is symmetric, so dilation needs no reflection of the footprint.
-    eroded = _shift_reduce(v, fp, jnp.inf, jnp.minimum)
-    return _shift_reduce(eroded, fp, -jnp.inf, jnp.maximum)
+    eroded = _disk_reduce(v, radius, jnp.inf, jax.lax.min, jnp.array(jnp.inf, v.dtype))
+    return _disk_reduce(eroded, radius, -jnp.inf, jax.lax.max, jnp.array(-jnp.inf, v.dtype))
 
 
 def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[Array, "B H W"], Int[Array, " B"]]:
@@ -378,6 +398,7 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
         regions: from :func:`group_regions`, (B, K).
         bin_spacing_m, bearing0_rad, bearing_step_rad: (B,) polar grid of each scan.
         gate_range_m, gate_bearing_rad, gate_valid: (B, G) gates, or None for no gating.
+        gate_radius_m: a float or a (B, G) array (e.g. growing with the gate's age).
 
     Returns:
         :class:`Target`, (B,) arrays.
@@ -409,9 +430,11 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
         gx = gate_range_m * jnp.cos(gate_bearing_rad)
         gy = gate_range_m * jnp.sin(gate_bearing_rad)
         d = jnp.hypot(x[:, :, None] - gx[:, None, :], y[:, :, None] - gy[:, None, :])
+        rad = jnp.broadcast_to(jnp.asarray(gate_radius_m, jnp.float32), gv.shape)
+        inside = jnp.any(gv[:, None, :] & (d <= rad[:, None, :]), axis=2)
         dist = jnp.min(jnp.where(gv[:, None, :], d, jnp.inf), axis=2)
         any_gate = jnp.any(gv, axis=1)
-    in_gate = jnp.where(any_gate[:, None], dist <= gate_radius_m, True)
+    in_gate = jnp.where(any_gate[:, None], inside if gate_range_m is not None else True, True)
     ok = ok & in_gate
     score = jnp.where(any_gate[:, None], -dist,
                       regions.area.astype(jnp.float32) + 1e-3 * regions.strength)

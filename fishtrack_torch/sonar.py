@@ -281,9 +281,13 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
         gv = torch.as_tensor(gate_valid, dtype=torch.bool, device=dev)
         gx, gy = gr * torch.cos(gb), gr * torch.sin(gb)
         d = torch.hypot(x[:, :, None] - gx[:, None, :], y[:, :, None] - gy[:, None, :])
+        rad = torch.as_tensor(gate_radius_m, **f32).expand(gv.shape)
+        inside = (gv[:, None, :] & (d <= rad[:, None, :])).any(dim=2)
         dist = torch.where(gv[:, None, :], d, inf).amin(dim=2)
         any_gate = gv.any(dim=1)
-    in_gate = torch.where(any_gate[:, None], dist <= gate_radius_m, torch.ones_like(ok))
+    if gate_range_m is None:
+        inside = torch.ones_like(ok)
+    in_gate = torch.where(any_gate[:, None], inside, torch.ones_like(ok))
     ok = ok & in_gate
     score = torch.where(any_gate[:, None], -dist, regions.area.to(torch.float32) + 1e-3 * regions.strength)
     score = torch.where(ok, score, -inf)

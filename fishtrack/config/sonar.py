@@ -137,7 +137,10 @@ class SonarProcessingConfig:
     # --- target identification (§4.3.2 "Object identification") -----------------------
     #: Gate radius in metres around the previous sonar position and/or the video estimate;
     #: regions whose centre lies farther from every valid gate are ignored.
-    gate_radius_m: float = 0.5
+    gate_radius_m: float = 0.3
+    #: The previous contact's gate grows by this speed times its age (m/s): a bass cruises at
+    #: a few tenths of a metre per second, and a sweep takes 4 s.
+    gate_speed_m_s: float = 0.3
     #: The previous contact is used as a gate only when it is at most this old (seconds);
     #: about two sweeps at the thesis's 4 s per sweep.
     gate_max_age_s: float = 9.0
@@ -150,11 +153,19 @@ class SonarProcessingConfig:
     min_region_px: int = 4
 
     # --- polar image (batching) --------------------------------------------------------------
-    #: Rows (bearings) of the batched polar image; a 90° sweep at 0.9° steps has 101 pings.
-    n_bearings: int = 128
-    #: Columns (bins) of the batched polar image; only bins nearer than far_cut_m matter, so
-    #: 96 bins cover 2.4 m at the default 2.5 cm spacing. Bins beyond are cropped.
-    n_bins: int = 96
+    #: Pixel size of the polar image the chain runs on: rows every this many radians and
+    #: columns every ``polar_bin_m`` metres, resampled bilinearly from the pings (None, None:
+    #: the head's own step and bins). The disk of eq. 4.5–4.7 has a radius in *pixels*; on the
+    #: Micron's own grid (0.9° × 2.5 cm) a 7-pixel disk is wider than a fish's whole echo and
+    #: the opening erases it, so the thesis's radius 3 is applied at 0.3° × 1 cm pixels,
+    #: about the scale of its display images, where a fish echo spans ~15 × 8 pixels.
+    polar_bearing_step_rad: float | None = math.radians(0.3)
+    polar_bin_m: float | None = 0.01
+    #: Rows (bearings) of the batched polar image: a 90° sweep at 0.3° needs 301.
+    n_bearings: int = 304
+    #: Columns (bins) of the batched polar image; only ranges nearer than far_cut_m matter, so
+    #: 208 columns of 1 cm cover 2.08 m. Farther bins are cropped.
+    n_bins: int = 208
 
     def __post_init__(self) -> None:
         if not self.far_cut_m > self.near_cut_m >= 0:
@@ -173,5 +184,9 @@ class SonarProcessingConfig:
             raise ValueError(f"SonarProcessingConfig.region_fraction must be in (0, 1], got {self.region_fraction}")
         if self.max_regions < 1 or self.n_bearings < 1 or self.n_bins < 1:
             raise ValueError("SonarProcessingConfig: max_regions, n_bearings and n_bins must be >= 1")
+        if (self.polar_bearing_step_rad is None) != (self.polar_bin_m is None):
+            raise ValueError("SonarProcessingConfig: set both polar_bearing_step_rad and polar_bin_m, or neither")
+        if self.polar_bin_m is not None and not (self.polar_bin_m > 0 and self.polar_bearing_step_rad > 0):
+            raise ValueError("SonarProcessingConfig: polar_bearing_step_rad and polar_bin_m must be positive")
         if self.label_max_iters < 0 or self.min_region_px < 0:
             raise ValueError("SonarProcessingConfig: label_max_iters and min_region_px must be >= 0")

@@ -204,25 +204,37 @@ def pings_to_scans(pings: Iterable[SonarPing], *, min_pings: int = 2) -> list[Sc
     return scans
 
 
-def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int) -> ScanBatch:
-    """Resample scans onto a per-scan uniform bearing grid of fixed size, for batching.
+def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
+                   bearing_step_rad: float | None = None,
+                   bin_spacing_m: float | None = None) -> ScanBatch:
+    """Resample scans onto a per-scan uniform polar grid of fixed size, for batching.
 
-    Row 0 is the scan's smallest bearing and rows step by the scan's median ping step, so a
-    ping-pong sweep running to port is flipped into ascending bearing order. Each row takes the
-    nearest ping (no interpolation: the bins stay measured values); a row with no ping within
-    half a step, and every row past the scan's end, is invalid. Columns beyond a scan's bins
-    are invalid; bins beyond ``n_bins`` are cropped.
+    Row 0 is the scan's smallest bearing, so a ping-pong sweep running to port is flipped
+    into ascending bearing order. Two modes:
+
+    * native (``bearing_step_rad`` and ``bin_spacing_m`` None): rows step by the scan's median
+      ping step and each row takes the nearest ping (no interpolation: the bins stay measured
+      values); a row with no ping within half a step is invalid; columns are the scan's bins.
+    * resampled: rows step by ``bearing_step_rad`` and columns by ``bin_spacing_m`` (column j
+      centred at (j + 0.5) · bin_spacing_m), bilinear between neighbouring pings and bins.
+      This sets the pixel size the fixed-radius opening (eq. 4.5–4.7) works at.
+
+    Rows past the scan's bearing span and columns past its last bin are invalid (0); a longer
+    scan is cropped at the far bearing, longer pings at the far range.
 
     Args:
         scans: B scans.
-        n_bearings: rows of the batch (capacity); a longer scan is cropped at the far bearing.
+        n_bearings: rows of the batch (capacity).
         n_bins: columns of the batch.
+        bearing_step_rad, bin_spacing_m: the resampled grid, or None for native (both or none).
 
     Returns:
         a :class:`ScanBatch` with arrays shaped (B, n_bearings, n_bins) and (B, n_bearings).
     """
     if n_bearings < 1 or n_bins < 1:
         raise ValueError(f"scans_to_batch: n_bearings and n_bins must be >= 1, got {n_bearings}, {n_bins}")
+    if (bearing_step_rad is None) != (bin_spacing_m is None):
+        raise ValueError("scans_to_batch: give both bearing_step_rad and bin_spacing_m, or neither")
     B = len(scans)
     polar = np.zeros((B, n_bearings, n_bins), np.float32)
     valid = np.zeros((B, n_bearings, n_bins), bool)
@@ -233,21 +245,44 @@ def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int) -> ScanB
     for k, s in enumerate(scans):
         order = np.argsort(s.bearings_rad, kind="stable")
         bs = s.bearings_rad[order]
-        st = s.step_rad if s.step_rad > 0 else 1.0
+        img = s.image[order]
+        ts = s.times_s[order]
+        if bearing_step_rad is None:
+            st = s.step_rad if s.step_rad > 0 else 1.0
+            grid = bs[0] + st * np.arange(n_bearings)
+            j = np.clip(np.searchsorted(bs, grid), 1, max(bs.size - 1, 1))
+            if bs.size > 1:
+                left_closer = np.abs(grid - bs[j - 1]) <= np.abs(bs[j] - grid)
+                nearest = np.where(left_closer, j - 1, j)
+            else:
+                nearest = np.zeros(n_bearings, int)
+            ok = np.abs(bs[nearest] - grid) <= 0.5 * st + 1e-9
+            nb = min(n_bins, img.shape[1])
+            polar[k, :, :nb] = np.where(ok[:, None], img[nearest, :nb], 0.0)
+            valid[k, :, :nb] = ok[:, None]
+            row_t[k] = np.where(ok, ts[nearest], np.nan)
+            b0[k], step[k], dr[k] = bs[0], st, s.bin_spacing_m
+            continue
+        st, sp = float(bearing_step_rad), float(bin_spacing_m)
         grid = bs[0] + st * np.arange(n_bearings)
-        j = np.clip(np.searchsorted(bs, grid), 1, max(bs.size - 1, 1))
-        if bs.size > 1:
-            left_closer = np.abs(grid - bs[j - 1]) <= np.abs(bs[j] - grid)
-            nearest = np.where(left_closer, j - 1, j)
-        else:
-            nearest = np.zeros(n_bearings, int)
-        ok = np.abs(bs[nearest] - grid) <= 0.5 * st + 1e-9
-        nb = min(n_bins, s.image.shape[1])
-        rows = order[nearest]
-        polar[k, :, :nb] = np.where(ok[:, None], s.image[rows, :nb], 0.0)
-        valid[k, :, :nb] = ok[:, None]
-        row_t[k] = np.where(ok, s.times_s[rows], np.nan)
-        b0[k], step[k], dr[k] = bs[0], st, s.bin_spacing_m
+        ok = grid <= bs[-1] + 1e-9
+        fr = np.interp(grid, bs, np.arange(bs.size, dtype=np.float64))
+        r0 = np.clip(np.floor(fr).astype(int), 0, bs.size - 1)
+        r1 = np.minimum(r0 + 1, bs.size - 1)
+        wr = (fr - r0)[:, None]
+        rows = img[r0] * (1 - wr) + img[r1] * wr
+        fc = range_to_bin((np.arange(n_bins) + 0.5) * sp, s.bin_spacing_m)
+        okc = fc <= img.shape[1] - 1 + 1e-9
+        fc = np.clip(fc, 0.0, img.shape[1] - 1)
+        c0 = np.floor(fc).astype(int)
+        c1 = np.minimum(c0 + 1, img.shape[1] - 1)
+        wc = (fc - c0)[None, :]
+        vals = rows[:, c0] * (1 - wc) + rows[:, c1] * wc
+        v = ok[:, None] & okc[None, :]
+        polar[k] = np.where(v, vals, 0.0)
+        valid[k] = v
+        row_t[k] = np.where(ok, np.interp(fr, np.arange(bs.size), ts), np.nan)
+        b0[k], step[k], dr[k] = bs[0], st, sp
     return ScanBatch(polar, valid, row_t, b0, step, dr)
 
 

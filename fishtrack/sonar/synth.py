@@ -1,0 +1,330 @@
+"""Synthetic sonar: a fish (and its seabed) seen by a Tritech Micron's 3° × 35° beam.
+
+:class:`SonarScene` renders one ping at a time (``.ping(time_s, bearing_rad, n_bins,
+bin_spacing_m) -> uint8 (n_bins,)``), the interface the Micron emulator drives; and
+:func:`write_dive_sonar` sweeps a simulated head over a synthetic dive and writes the pings as a
+real SeaNet capture (mtHeadData packets in a ``.ftsonar`` recording, through the protocol
+module's encoder and capture writer) with per-ping truth in ``sonar_truth.csv``.
+
+Echo model (amplitudes in [0, 1] of full scale, bins = round(255 · amplitude)):
+
+* the fish: ``n_scatterers`` points along its body axis (length 0.30 m, elliptical weights), at
+  the fish's true position relative to the sonar (P_sonar = P_cam + T_cam − T_sonar, both
+  mountings unrotated, eq. 5.14), each weighted by the beam pattern (Gaussian with a 3°
+  horizontal × 35° vertical full width at half maximum, §4.2 Table 4.1) and spread in range by
+  ``echo_sigma_m`` (chirp resolution plus body thickness), softly saturating;
+* multiple echoes (§4.3.1: "very strong reflectors may give multiple echoes along a bearing
+  line … equispaced in range"): the fish's echo repeated at 2, 3, … times its range, each
+  ``multiple_gain`` times weaker, on the same bearing;
+* the seabed, flat ``altitude_m`` below the sonar: at range r it is seen at depression
+  asin(h / r), weighted by the vertical beam pattern, with its own speckle;
+* near-field ringing of the transducer face nearer than 10 cm;
+* speckle: the echo amplitude plus a complex Gaussian background, so the bins are Rician
+  (Rayleigh where there is no echo).
+
+Ranges: bin ``i`` is centred at ``(i + 0.5) · spacing`` (``fishtrack.sonar.scans.bin_range_m``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+
+from fishtrack.config.sonar import SonarSettings
+
+__all__ = ["SonarScene", "FishInSonar", "sweep_schedule", "write_dive_sonar",
+           "DEFAULT_CAMERA_T_M", "DEFAULT_SONAR_T_M"]
+
+#: Mounting translations in the body frame (eq. 5.14), metres, both unrotated.
+DEFAULT_CAMERA_T_M = (0.20, 0.0, 0.05)
+DEFAULT_SONAR_T_M = (0.15, 0.0, -0.10)
+#: 4·ln 2: a Gaussian exp(-4 ln2 (x / FWHM)²) is 0.5 at x = ±FWHM / 2.
+_FWHM = 4.0 * math.log(2.0)
+#: Seconds per 90° sweep at the thesis's settings (§1.6.3: about 4 s).
+SWEEP_S = 4.0
+
+
+class FishInSonar(NamedTuple):
+    """Where the fish is relative to the sonar at N times (sonar frame: X fwd, Y stbd, Z down).
+
+    Attributes:
+        position_m: (N, 3). range_m: (N,) Euclidean. bearing_rad: (N,) atan2(Y, X).
+        elevation_rad: (N,) atan2(Z, hypot(X, Y)), positive below the sonar.
+        heading_rad, pitch_rad: (N,) body yaw (snout direction) and pitch.
+    """
+
+    position_m: np.ndarray
+    range_m: np.ndarray
+    bearing_rad: np.ndarray
+    elevation_rad: np.ndarray
+    heading_rad: np.ndarray
+    pitch_rad: np.ndarray
+
+
+def _translation(metadata: Any, which: str, default: Sequence[float]) -> np.ndarray:
+    """Mounting translation from a DiveMetadata-like object or a dict; default when absent."""
+    if metadata is None:
+        return np.asarray(default, float)
+    mount = getattr(metadata, f"{which}_mounting", None)
+    if mount is None and isinstance(metadata, dict):
+        mount = (metadata.get("mounting") or {}).get(which)
+    if mount is None:
+        return np.asarray(default, float)
+    t = mount.get("translation_m") if isinstance(mount, dict) else getattr(mount, "translation_m", None)
+    return np.asarray(default if t is None else t, float)
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class SonarScene:
+    """A synthetic scene for a scanning sonar: one fish trajectory, a seabed, the head itself.
+
+    Args:
+        trajectory: any object with ``state(times_s)`` returning ``position_m`` (N, 3) in the
+            camera frame (X fwd, Y stbd, Z down) and ``heading_rad`` (N,) (``pitch_rad``
+            optional), e.g. ``fishtrack.synth.trajectory.FishTrajectory``; None: no fish.
+        camera_t_m, sonar_t_m: mounting translations in the body frame (eq. 5.14).
+        seed: seeds the speckle.
+        altitude_m: height of the sonar above a flat seabed (None: no seabed).
+        extra_trajectories: other fish (distractors) rendered the same way.
+        fish_length_m: body length (§5.4: about 30 cm).
+        fish_amplitude: echo amplitude of the fish at the beam's centre (0–1).
+        n_scatterers: points along the body axis.
+        echo_sigma_m: range spread of each scatterer's echo (metres).
+        beam_h_rad, beam_v_rad: beam full widths at half maximum (3° × 35°, Table 4.1).
+        multiple_gain: amplitude ratio of each successive multiple echo; n_multiples of them.
+        seabed_amplitude: seabed return amplitude at the beam's centre.
+        ringing_amplitude, ringing_range_m: near-field ringing nearer than ringing_range_m.
+        noise_sigma: scale of the complex Gaussian background (Rayleigh speckle).
+    """
+
+    trajectory: Any = None
+    camera_t_m: Sequence[float] = DEFAULT_CAMERA_T_M
+    sonar_t_m: Sequence[float] = DEFAULT_SONAR_T_M
+    seed: int = 0
+    altitude_m: float | None = 1.2
+    extra_trajectories: Sequence[Any] = ()
+    fish_length_m: float = 0.30
+    fish_amplitude: float = 0.85
+    n_scatterers: int = 31
+    echo_sigma_m: float = 0.02
+    beam_h_rad: float = math.radians(3.0)
+    beam_v_rad: float = math.radians(35.0)
+    multiple_gain: float = 0.45
+    n_multiples: int = 2
+    seabed_amplitude: float = 0.7
+    ringing_amplitude: float = 0.9
+    ringing_range_m: float = 0.10
+    noise_sigma: float = 0.07
+    _rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng([int(self.seed), 0x50AA])
+
+    # --- geometry -----------------------------------------------------------------------
+    def fish_in_sonar(self, times_s, trajectory: Any = None) -> FishInSonar:
+        """The (primary or given) fish relative to the sonar at ``times_s`` (N,)."""
+        traj = self.trajectory if trajectory is None else trajectory
+        t = np.atleast_1d(np.asarray(times_s, float))
+        st = traj.state(t)
+        p = np.asarray(st.position_m, float) + (np.asarray(self.camera_t_m, float)
+                                               - np.asarray(self.sonar_t_m, float))[None, :]
+        rng = np.linalg.norm(p, axis=1)
+        brg = np.arctan2(p[:, 1], p[:, 0])
+        elev = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
+        pitch = np.asarray(getattr(st, "pitch_rad", np.zeros_like(t)), float)
+        return FishInSonar(p, rng, brg, elev, np.asarray(st.heading_rad, float), pitch)
+
+    def seabed_onset_m(self) -> float:
+        """Nearest range where the seabed's return reaches 10 % of its peak (inf: no seabed).
+
+        The vertical beam pattern falls to 0.1 at ±(FWHM/2)·sqrt(log2(10)); the seabed is seen
+        there first, at slant range h / sin(that angle).
+        """
+        if self.altitude_m is None:
+            return math.inf
+        ang = min(0.5 * self.beam_v_rad * math.sqrt(math.log2(10.0)), math.pi / 2)
+        return self.altitude_m / math.sin(ang)
+
+    def _fish_profile(self, fish: FishInSonar, k: int, bearing: float, ranges: np.ndarray) -> np.ndarray:
+        """Echo amplitude profile (n_bins,) of fish sample k on a beam at ``bearing``."""
+        s = np.linspace(-0.5, 0.5, self.n_scatterers) * self.fish_length_m
+        w = np.sqrt(np.clip(1.0 - (2.0 * s / self.fish_length_m) ** 2, 0.0, None)) + 1e-3
+        h, pt = fish.heading_rad[k], fish.pitch_rad[k]
+        u = np.array([math.cos(h) * math.cos(pt), math.sin(h) * math.cos(pt), -math.sin(pt)])
+        pts = fish.position_m[k][None, :] + s[:, None] * u[None, :]
+        r = np.linalg.norm(pts, axis=1)
+        b = np.arctan2(pts[:, 1], pts[:, 0])
+        e = np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1]))
+        g = np.exp(-_FWHM * (_wrap(b - bearing) / self.beam_h_rad) ** 2
+                   - _FWHM * (e / self.beam_v_rad) ** 2) * w
+        # Soft saturation: a fifth of the body in the beam (a side-on fish at 1 m fills about
+        # that much of a 3° beam) reaches ~76 % of fish_amplitude.
+        s0 = 0.2 * w.sum()
+        out = np.zeros_like(ranges)
+        for m in range(self.n_multiples + 1):
+            prof = np.exp(-0.5 * ((ranges[None, :] - (m + 1) * r[:, None]) / self.echo_sigma_m) ** 2)
+            total = (g[:, None] * prof).sum(axis=0)
+            out = out + (self.multiple_gain ** m) * self.fish_amplitude * np.tanh(total / s0)
+        return out
+
+    def ping(self, time_s: float, bearing_rad: float, n_bins: int, bin_spacing_m: float) -> np.ndarray:
+        """One ping's bins, uint8 (n_bins,), bin i centred at (i + 0.5) · bin_spacing_m."""
+        ranges = (np.arange(n_bins) + 0.5) * float(bin_spacing_m)
+        amp = np.zeros(n_bins)
+        trajs = ([self.trajectory] if self.trajectory is not None else []) + list(self.extra_trajectories)
+        for traj in trajs:
+            amp += self._fish_profile(self.fish_in_sonar([time_s], traj), 0, float(bearing_rad), ranges)
+        # Near-field ringing of the transducer face: strong, decaying, oscillating.
+        ring = self.ringing_amplitude * np.exp(-ranges / (0.35 * self.ringing_range_m)) \
+            * (0.75 + 0.25 * np.cos(2 * np.pi * ranges / 0.02))
+        amp += np.where(ranges < self.ringing_range_m, ring, 0.0)
+        noise = self.noise_sigma * (self._rng.standard_normal(n_bins)
+                                    + 1j * self._rng.standard_normal(n_bins)) / math.sqrt(2.0)
+        total = amp + noise
+        if self.altitude_m is not None:
+            h = self.altitude_m
+            dep = np.arcsin(np.clip(h / np.maximum(ranges, 1e-9), 0.0, 1.0))
+            bed = self.seabed_amplitude * np.exp(-_FWHM * (dep / self.beam_v_rad) ** 2)
+            bed = np.where(ranges > h, bed, 0.0)
+            speck = (self._rng.standard_normal(n_bins) + 1j * self._rng.standard_normal(n_bins)) / math.sqrt(2.0)
+            total = total + bed * speck
+        return np.clip(np.rint(255.0 * np.abs(total)), 0, 255).astype(np.uint8)
+
+    def in_beam(self, fish: FishInSonar, bearing_rad) -> np.ndarray:
+        """Fish centre within the beam's half widths (horizontal and vertical)."""
+        return ((np.abs(_wrap(fish.bearing_rad - np.asarray(bearing_rad))) <= 0.5 * self.beam_h_rad)
+                & (np.abs(fish.elevation_rad) <= 0.5 * self.beam_v_rad))
+
+
+def _ping_pong(s: SonarSettings) -> bool:
+    # A sector scan runs back and forth (SonarSettings may carry an explicit switch).
+    return bool(getattr(s, "ping_pong", True))
+
+
+def sweep_schedule(seconds: float, settings: SonarSettings | None = None, *, sweep_s: float = SWEEP_S,
+                   start_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ping times, head bearing codes (1/16 gradian) and directions of a ping-pong sector scan.
+
+    The head steps ``settings.step_rad`` (rounded to whole 1/16 gradians) between the sector
+    limits and turns round at each, taking ``sweep_s`` per sweep (thesis: ~4 s per 90°).
+    With a ``ping_pong`` attribute False on the settings every sweep runs to starboard and the
+    head flies back.
+
+    Returns:
+        (times_s (n,), bearing codes (n,) int, direction (n,) +1 to starboard / -1 to port).
+    """
+    from . import codec
+
+    s = settings or SonarSettings()
+    left = int(codec.rad_to_bearing(s.left_limit_rad))
+    right = int(codec.rad_to_bearing(s.right_limit_rad))
+    step = max(1, int(round(s.step_rad * codec.GRAD16_PER_TURN / (2 * math.pi))))
+    if right <= left:
+        raise ValueError(f"sweep_schedule: left limit {left} must be below right limit {right}")
+    fwd = np.arange(left, right + 1, step)
+    dt = sweep_s / max(len(fwd) - 1, 1)
+    n = int(math.floor(seconds / dt)) + 1
+    codes, dirs = [], []
+    while len(codes) < n:
+        codes.extend(fwd.tolist()); dirs.extend([1] * len(fwd))
+        if _ping_pong(s):
+            back = fwd[::-1][1:-1] if len(fwd) > 2 else fwd[::-1][1:]
+            codes.extend(back.tolist()); dirs.extend([-1] * len(back))
+    times = start_s + dt * np.arange(n)
+    return times, np.asarray(codes[:n], int), np.asarray(dirs[:n], int)
+
+
+def write_dive_sonar(dive_dir: Path, trajectory: Any, metadata: Any, seconds: float, seed: int, *,
+                     settings: SonarSettings | None = None, scene: SonarScene | None = None,
+                     capture_name: str = "sonar.ftsonar", truth_name: str = "sonar_truth.csv",
+                     sweep_s: float = SWEEP_S) -> dict:
+    """Simulate the Micron sweeping over a synthetic dive; write a SeaNet capture and truth.
+
+    The head runs the thesis's settings (5 m range, 90° sector, ~4 s a sweep, ping-pong;
+    ``SonarSettings`` defaults) for ``seconds``; each ping is rendered by a :class:`SonarScene`
+    of ``trajectory`` (mountings from ``metadata``: ``camera_mounting`` / ``sonar_mounting``,
+    or a dict's ``mounting``), encoded as an mtHeadData packet and written, with its time
+    (seconds since the dive start), to ``dive_dir / capture_name`` (``.ftsonar``). Per ping,
+    ``sonar_truth.csv`` gets: ``time_s, bearing_rad, in_beam, range_m`` (fish centre relative
+    to the sonar, Euclidean), then ``fish_bearing_rad, fish_elevation_rad, clear_of_seabed``
+    (fish nearer than the seabed's first return by 0.1 m), ``direction``, ``bin_spacing_m``.
+
+    Args:
+        dive_dir: an existing folder.
+        trajectory: the fish's trajectory (camera frame; ``state(times_s)``).
+        metadata: DiveMetadata-like object or dict (for the mountings), or None.
+        seconds: dive duration.
+        seed: speckle seed.
+        settings, scene: override the head settings / the scene.
+
+    Returns:
+        ``{"capture": capture_name, "sonar_truth": truth_name, "n_pings": n, "range_m": …,
+        "n_bins": …, "bin_spacing_m": …, "left_limit_rad": …, "right_limit_rad": …,
+        "step_rad": …, "sweep_s": …, "ping_pong": …, "altitude_m": …}`` for the dive metadata.
+    """
+    from . import codec
+    from .capture import RX, CaptureWriter
+
+    s = settings or SonarSettings()
+    dive_dir = Path(dive_dir)
+    if scene is None:
+        scene = SonarScene(trajectory=trajectory, seed=seed,
+                           camera_t_m=tuple(_translation(metadata, "camera", DEFAULT_CAMERA_T_M)),
+                           sonar_t_m=tuple(_translation(metadata, "sonar", DEFAULT_SONAR_T_M)))
+    ad = s.ad_interval or codec.ad_interval_for(s.range_m, s.n_bins, s.sound_speed_mps)
+    spacing = codec.ad_interval_to_bin_spacing(ad, s.sound_speed_mps)
+    times, codes, dirs = sweep_schedule(seconds, s, sweep_s=sweep_s)
+    left = int(codec.rad_to_bearing(s.left_limit_rad))
+    right = int(codec.rad_to_bearing(s.right_limit_rad))
+    step = max(1, int(round(s.step_rad * codec.GRAD16_PER_TURN / (2 * math.pi))))
+    base_ctrl = codec.HdCtrl.DEFAULT | (codec.HdCtrl.ADC8ON if s.eight_bit else 0) \
+        | (codec.HdCtrl.PINGPONG if _ping_pong(s) else 0)
+    gain_byte = int(round(s.gain * 210))
+    bearings = np.array([codec.bearing_to_rad(int(c)) for c in codes])
+    fish = scene.fish_in_sonar(times) if scene.trajectory is not None else None
+    meta = {"source": "fishtrack.sonar.synth", "seed": int(seed), "seconds": float(seconds),
+            "settings": {k: getattr(s, k) for k in ("range_m", "left_limit_rad", "right_limit_rad",
+                                                     "step_rad", "n_bins", "gain")}}
+    cap_path = dive_dir / capture_name
+    # Capture times are seconds since the dive start, as SonarPing.time_s documents for
+    # synthetic dives.
+    with CaptureWriter(cap_path, meta) as w:
+        for k in range(times.size):
+            bins = scene.ping(float(times[k]), float(bearings[k]), s.n_bins, spacing)
+            ctrl = base_ctrl | (codec.HdCtrl.SCANRIGHT if dirs[k] > 0 else 0)
+            pkt = codec.encode_head_data(bins=bins, bearing=int(codes[k]), eight_bit=s.eight_bit,
+                                         ad_interval=ad, range_scale=codec.m_to_range_scale(s.range_m),
+                                         left_limit=left, right_limit=right, step=step,
+                                         gain=gain_byte, hd_ctrl=ctrl, slope=s.slope,
+                                         ad_span=s.ad_span, ad_low=s.ad_low)
+            w.write(float(times[k]), RX, codec.encode_packet(pkt))
+    onset = scene.seabed_onset_m()
+    with open(dive_dir / truth_name, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["time_s", "bearing_rad", "in_beam", "range_m", "fish_bearing_rad",
+                     "fish_elevation_rad", "clear_of_seabed", "direction", "bin_spacing_m"])
+        inb = scene.in_beam(fish, bearings) if fish is not None else np.zeros(times.size, bool)
+        for k in range(times.size):
+            if fish is None:
+                r = fb = fe = float("nan")
+                clear = True
+            else:
+                r, fb, fe = fish.range_m[k], fish.bearing_rad[k], fish.elevation_rad[k]
+                clear = bool(r < onset - 0.1)
+            wr.writerow([f"{times[k]:.6f}", f"{bearings[k]:.6f}", int(inb[k]), f"{r:.6f}",
+                         f"{fb:.6f}", f"{fe:.6f}", int(clear), int(dirs[k]), f"{spacing:.6f}"])
+    return {"capture": capture_name, "sonar_truth": truth_name, "n_pings": int(times.size),
+            "range_m": float(s.range_m), "n_bins": int(s.n_bins), "bin_spacing_m": float(spacing),
+            "ad_interval": int(ad), "left_limit_rad": float(s.left_limit_rad),
+            "right_limit_rad": float(s.right_limit_rad), "step_rad": float(step * 2 * math.pi / codec.GRAD16_PER_TURN),
+            "sweep_s": float(sweep_s), "ping_pong": _ping_pong(s),
+            "altitude_m": None if scene.altitude_m is None else float(scene.altitude_m)}
