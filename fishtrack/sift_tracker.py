@@ -1,0 +1,375 @@
+"""SIFT fish tracker: OpenCV-tracker-shaped API and a batched offline entry point.
+
+:class:`SiftTracker` has the shape of OpenCV's trackers — ``init(frame, box) -> bool``,
+``update(frame) -> (ok, box)`` with boxes (x, y, w, h) in pixels — so it drops into code
+written for them. :func:`track_sift` runs a whole recording in two visible stages
+(DESIGN.md §2):
+
+* **stage 1** (parallel, on the accelerator): SIFT keypoints of a whole batch of frames
+  in one ``detect_and_compute`` call;
+* **stage 2** (sequential, cheap): dynamic recognition frame by frame against the
+  continuously refreshed fish model (:class:`fishtrack.recognition.Recogniser`, §3.5).
+
+Frames are H×W×3 uint8 RGB, H×W uint8 gray, or H×W float gray in [0, 1]; they are made
+gray with eq. 2.1's weights (0.30 R + 0.59 G + 0.11 B) and contrast-stretched per frame
+(eq. 2.3, ``RecognitionConfig.contrast_percentiles``) before SIFT. A frame that is not
+finite (NaN, inf) is reported as a failure without running the detector.
+
+
+The keypoint detector is the backend's ``sift.detect_and_compute`` by default
+(``fishtrack_jax.sift`` or ``fishtrack_torch.sift``); ``detector="opencv"`` uses OpenCV's
+SIFT packed into the same fields (:func:`opencv_sift`), and any callable
+``(images (B, H, W) float32 [0, 1]) -> keypoints`` with those fields also works.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Iterable, NamedTuple
+
+import numpy as np
+
+from fishtrack.recognition import Recogniser, Recognition, RecognitionConfig, to_numpy
+
+__all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", "to_gray", "track_sift"]
+
+#: Grayscale weights of eq. 2.1.
+GRAY_WEIGHTS = (0.30, 0.59, 0.11)
+#: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
+DEFAULT_MAX_KEYPOINTS = 1024
+
+
+class OpenCVKeypoints(NamedTuple):
+    """OpenCV SIFT output packed like ``fishtrack_jax.sift.Keypoints`` (numpy).
+
+    Attributes:
+        xy: (B, K, 2) float32 (x = column, y = row), pixel centres at integers.
+        scale: (B, K) σ in input pixels (OpenCV's ``KeyPoint.size`` is 2σ).
+        angle: (B, K) radians, pixel coordinates (OpenCV's ``KeyPoint.angle``).
+        response: (B, K).
+        octave: (B, K) int32 (OpenCV's packed octave, low byte, signed).
+        layer: (B, K) int32.
+        descriptors: (B, K, 128) float32, unit L2 norm.
+        valid: (B, K) bool.
+    """
+
+    xy: np.ndarray
+    scale: np.ndarray
+    angle: np.ndarray
+    response: np.ndarray
+    octave: np.ndarray
+    layer: np.ndarray
+    descriptors: np.ndarray
+    valid: np.ndarray
+
+
+def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKeypoints:
+    """OpenCV's SIFT on a batch of gray images, padded to ``max_keypoints`` per frame.
+
+    Args:
+        images: (B, H, W) float in [0, 1] (quantised to uint8 for OpenCV).
+        max_keypoints: capacity K (OpenCV's ``nfeatures``: strongest K kept).
+
+    Returns:
+        :class:`OpenCVKeypoints`.
+    """
+    import cv2
+
+    images = to_numpy(images)
+    if images.ndim != 3:
+        raise ValueError(f"opencv_sift: expected (B, H, W) gray images, got shape {images.shape}")
+    b, k = images.shape[0], max_keypoints
+    out = OpenCVKeypoints(
+        xy=np.zeros((b, k, 2), np.float32), scale=np.ones((b, k), np.float32),
+        angle=np.zeros((b, k), np.float32), response=np.zeros((b, k), np.float32),
+        octave=np.zeros((b, k), np.int32), layer=np.zeros((b, k), np.int32),
+        descriptors=np.zeros((b, k, 128), np.float32), valid=np.zeros((b, k), bool),
+    )
+    sift = cv2.SIFT_create(nfeatures=k)
+    for i in range(b):
+        img = images[i]
+        if not np.all(np.isfinite(img)):
+            continue
+        u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+        kps, desc = sift.detectAndCompute(u8, None)
+        n = min(len(kps), k)
+        if n == 0 or desc is None:
+            continue
+        kps, desc = kps[:n], desc[:n].astype(np.float32)
+        out.xy[i, :n] = [kp.pt for kp in kps]
+        out.scale[i, :n] = [kp.size / 2.0 for kp in kps]
+        out.angle[i, :n] = np.deg2rad([kp.angle for kp in kps])
+        out.response[i, :n] = [kp.response for kp in kps]
+        packed = np.array([kp.octave for kp in kps], np.int64)
+        out.octave[i, :n] = ((packed & 255) ^ 128) - 128
+        out.layer[i, :n] = (packed >> 8) & 255
+        norm = np.linalg.norm(desc, axis=1, keepdims=True)
+        out.descriptors[i, :n] = desc / np.maximum(norm, 1e-12)
+        out.valid[i, :n] = True
+    return out
+
+
+def to_gray(frame) -> np.ndarray:
+    """One frame → (H, W) float32 gray in [0, 1] (eq. 2.1 weights for RGB).
+
+    Raises:
+        ValueError / TypeError: not H×W, H×W×3 or H×W×1; an unsupported dtype.
+    """
+    f = np.asarray(frame)
+    if f.ndim == 3 and f.shape[-1] == 1:
+        f = f[..., 0]
+    if f.ndim == 3 and f.shape[-1] == 3:
+        if f.dtype == np.uint8:
+            f = f.astype(np.float32) / 255.0
+        elif not np.issubdtype(f.dtype, np.floating):
+            raise TypeError(f"RGB frame must be uint8 or float in [0, 1], got {f.dtype}")
+        f = f.astype(np.float32) @ np.asarray(GRAY_WEIGHTS, np.float32)
+    elif f.ndim == 2:
+        if f.dtype == np.uint8:
+            f = f.astype(np.float32) / 255.0
+        elif np.issubdtype(f.dtype, np.floating):
+            f = f.astype(np.float32)
+        else:
+            raise TypeError(f"gray frame must be uint8 or float in [0, 1], got {f.dtype}")
+    else:
+        raise ValueError(f"frame must be H×W gray or H×W×3 RGB, got shape {f.shape}")
+    return f
+
+
+def contrast_stretch(gray: np.ndarray, percentiles: tuple[float, float] | None) -> np.ndarray:
+    """Per-frame percentile stretch to [0, 1] (eq. 2.3) of (..., H, W) float gray frames."""
+    if percentiles is None:
+        return gray
+    lo, hi = np.percentile(gray, percentiles, axis=(-2, -1))
+    span = np.where(hi - lo > 1e-6, hi - lo, 1.0)
+    out = (gray - lo[..., None, None]) / span[..., None, None]
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
+
+
+def _slice(keypoints: Any, i: int) -> Any:
+    """Frame ``i`` of batched keypoints, as numpy, same field names."""
+    fields = getattr(keypoints, "_fields", None)
+    if fields is None:
+        raise TypeError(f"keypoints must be a NamedTuple with fields xy, scale, ...; got {type(keypoints)}")
+    return type(keypoints)(*(to_numpy(getattr(keypoints, f))[i] for f in fields))
+
+
+def _make_detector(backend: str, detector, max_keypoints: int) -> Callable[[np.ndarray], Any]:
+    """A function (B, H, W) float32 numpy → batched keypoints."""
+    if callable(detector):
+        return detector
+    if detector == "opencv":
+        return lambda images: opencv_sift(images, max_keypoints)
+    if detector is not None:
+        raise ValueError(f"detector must be None, 'opencv' or a callable, got {detector!r}")
+    if backend == "jax":
+        import jax.numpy as jnp
+
+        from fishtrack_jax.sift import detect_and_compute
+
+        return lambda images: detect_and_compute(jnp.asarray(images), max_keypoints=max_keypoints)
+    if backend == "torch":
+        import torch
+
+        from fishtrack_torch.sift import detect_and_compute
+
+        return lambda images: detect_and_compute(torch.as_tensor(images)[:, None], max_keypoints=max_keypoints)
+    raise ValueError(f"backend must be 'jax' or 'torch', got {backend!r}")
+
+
+class SiftTracker:
+    """Follow one fish by SIFT dynamic recognition (thesis §3.5); OpenCV-tracker API.
+
+    Example::
+
+        tracker = SiftTracker()
+        tracker.init(first_frame, (x, y, w, h))
+        for frame in frames:
+            ok, box = tracker.update(frame)
+
+    Args:
+        backend: ``"jax"`` or ``"torch"``: the SIFT detector (unless ``detector`` says
+            otherwise) and the matching / Hough / affine ops.
+        config: :class:`fishtrack.recognition.RecognitionConfig`.
+        detector: None (the backend's SIFT), ``"opencv"`` or a callable
+            (B, H, W) float32 [0, 1] → keypoints.
+        max_keypoints: keypoint capacity per frame.
+
+    Attributes:
+        last: the :class:`fishtrack.recognition.Recognition` of the last update (None
+            after init or on a non-finite frame).
+    """
+
+    def __init__(self, backend: str = "jax", config: RecognitionConfig | None = None, *,
+                 detector=None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS):
+        self._detect = _make_detector(backend, detector, max_keypoints)
+        self._recogniser = Recogniser(backend, config)
+        self.backend = backend
+        self.last: Recognition | None = None
+
+    def detect(self, grays: np.ndarray) -> Any:
+        """Stage 1: keypoints of a batch of finite gray frames (B, H, W) float32 [0, 1]."""
+        return self._detect(contrast_stretch(grays, self.config.contrast_percentiles))
+
+    @property
+    def config(self) -> RecognitionConfig:
+        return self._recogniser.config
+
+    @property
+    def model(self):
+        """The current :class:`fishtrack.recognition.FishModel`."""
+        return self._recogniser.model
+
+    def init(self, frame, box) -> bool:
+        """Take the fish inside ``box`` (x, y, w, h), pixels, of ``frame`` as the model.
+
+        Returns:
+            True if the box holds at least 3 keypoints (enough to recognise it).
+
+        Raises:
+            ValueError: a bad box or frame shape; a non-finite frame.
+        """
+        gray = to_gray(frame)
+        if not np.all(np.isfinite(gray)):
+            raise ValueError("SiftTracker.init: the frame has non-finite pixels")
+        kps = _slice(self.detect(gray[None]), 0)
+        self.last = None
+        return self._recogniser.init(kps, box)
+
+    def update(self, frame) -> tuple[bool, tuple[float, float, float, float]]:
+        """Find the fish in the next frame.
+
+        Returns:
+            (ok, box): box (x, y, w, h) in pixels; when not ok, the last known box.
+
+        Raises:
+            RuntimeError: before :meth:`init`.
+        """
+        if self._recogniser.model is None:
+            raise RuntimeError("SiftTracker.update called before init")
+        gray = to_gray(frame)
+        if not np.all(np.isfinite(gray)):
+            self.last = self._recogniser.update(None)
+        else:
+            self.last = self._recogniser.update(_slice(self.detect(gray[None]), 0))
+        return self.last.ok, tuple(float(v) for v in self._recogniser.box)
+
+    def update_keypoints(self, keypoints) -> Recognition:
+        """Stage-2 step on precomputed keypoints of one frame (None = unusable frame)."""
+        if self._recogniser.model is None:
+            raise RuntimeError("SiftTracker.update_keypoints called before init")
+        self.last = self._recogniser.update(keypoints)
+        return self.last
+
+    def init_keypoints(self, keypoints, box) -> bool:
+        """:meth:`init` on precomputed keypoints of one frame."""
+        self.last = None
+        return self._recogniser.init(keypoints, box)
+
+    @property
+    def box(self) -> tuple[float, float, float, float] | None:
+        b = self._recogniser.box
+        return None if b is None else tuple(float(v) for v in b)
+
+
+def _batches(frames: Any, batch_size: int) -> Iterable[tuple[np.ndarray | None, np.ndarray]]:
+    """Normalise the input to (times or None, frames (B, H, W[, 3])) batches."""
+    if isinstance(frames, np.ndarray):
+        if frames.ndim not in (3, 4):
+            raise ValueError(f"an array of frames must be (N, H, W) or (N, H, W, 3), got {frames.shape}")
+        for s in range(0, len(frames), batch_size):
+            yield None, frames[s:s + batch_size]
+        return
+    for item in frames:
+        if isinstance(item, tuple) or hasattr(item, "times"):
+            times, fr = item
+            yield np.asarray(times, np.float64), np.asarray(fr)
+        else:
+            yield None, np.asarray(item)[None]
+
+
+def track_sift(
+    frames: Any,
+    init_box,
+    *,
+    backend: str = "jax",
+    config: RecognitionConfig | None = None,
+    detector=None,
+    batch_size: int = 16,
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    fps: float | None = None,
+):
+    """Track the fish through a recording by SIFT dynamic recognition (§3.5).
+
+    Stage 1 computes the keypoints of each batch of frames in one detector call
+    (batched on the accelerator); stage 2 runs the sequential recognition loop over the
+    batch. The fish model is taken from the first frame inside ``init_box``.
+
+    Args:
+        frames: an iterable of (times, frames) batches (e.g. ``dive.frames(16)``), of
+            single frames, or an array (N, H, W[, 3]) of frames.
+        init_box: (x, y, w, h) of the fish in the first frame, pixels.
+        backend: ``"jax"`` or ``"torch"``.
+        config: :class:`fishtrack.recognition.RecognitionConfig`.
+        detector: None (backend SIFT), ``"opencv"`` or a callable (see :class:`SiftTracker`).
+        batch_size: frames per stage-1 batch when ``frames`` is an array.
+        max_keypoints: keypoint capacity per frame.
+        fps: frame rate for ``time_s`` when the input carries no times (else NaN).
+
+    Returns:
+        :class:`fishtrack.track.Track` (method "sift") with columns ``frame, time_s,
+        valid, x_px, y_px`` (the box centre), ``bbox_x, bbox_y, bbox_w, bbox_h``,
+        ``centroid_x_px, centroid_y_px`` (eq. 5.1–5.4 over the matched keypoints),
+        ``n_matches, n_inliers``.
+
+    Raises:
+        ValueError: no frames, a bad box, or the first frame holds < 3 keypoints in the box.
+    """
+    from fishtrack.track import Track
+
+    tracker = SiftTracker(backend, config, detector=detector, max_keypoints=max_keypoints)
+    detect = tracker.detect
+    rows: dict[str, list] = {k: [] for k in (
+        "frame", "time_s", "valid", "x_px", "y_px", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
+        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers")}
+    problems: list[str] = []
+    index = 0
+    started = False
+    for times, batch in _batches(frames, batch_size):
+        grays = np.stack([to_gray(f) for f in batch])
+        finite = np.all(np.isfinite(grays), axis=(1, 2))
+        # ---- stage 1: one batched detector call for the whole batch.
+        keypoints = detect(np.where(finite[:, None, None], grays, 0.0).astype(np.float32))
+        # ---- stage 2: sequential dynamic recognition.
+        for j in range(len(batch)):
+            kps = _slice(keypoints, j) if finite[j] else None
+            t = float(times[j]) if times is not None else (index / fps if fps else np.nan)
+            if not started:
+                if kps is None or not tracker.init_keypoints(kps, init_box):
+                    raise ValueError(f"frame {index}: the initial box {tuple(init_box)} holds fewer than 3 keypoints")
+                started = True
+                ok, box, res = True, np.asarray(init_box, np.float64), None
+            else:
+                res = tracker.update_keypoints(kps)
+                ok, box = res.ok, np.asarray(tracker.box)
+                if not finite[j]:
+                    problems.append(f"frame {index}: non-finite pixels, skipped")
+            rows["frame"].append(index)
+            rows["time_s"].append(t)
+            rows["valid"].append(bool(ok))
+            rows["x_px"].append(box[0] + box[2] / 2 - 0.5 if ok else np.nan)
+            rows["y_px"].append(box[1] + box[3] / 2 - 0.5 if ok else np.nan)
+            for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box):
+                rows[k].append(v if ok else np.nan)
+            cen = res.centroid if res is not None else [np.nan, np.nan]
+            rows["centroid_x_px"].append(cen[0])
+            rows["centroid_y_px"].append(cen[1])
+            rows["n_matches"].append(res.n_matches if res is not None else 0)
+            rows["n_inliers"].append(res.n_inliers if res is not None else 0)
+            index += 1
+    if not started:
+        raise ValueError("track_sift: no frames")
+    columns = {k: np.asarray(v) for k, v in rows.items()}
+    columns["frame"] = columns["frame"].astype(np.int64)
+    columns["valid"] = columns["valid"].astype(bool)
+    return Track(columns=columns, method="sift", backend=backend, problems=problems,
+                 info={"recognition_config": tracker.config})
