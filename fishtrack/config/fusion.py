@@ -19,7 +19,7 @@ import math
 
 __all__ = ["FusionConfig"]
 
-_MOTION_MODELS = ("cv",)
+_MOTION_MODELS = ("cv", "cv_image")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,12 +65,19 @@ class FusionConfig:
     sonar_bearing_sd_rad: float = math.radians(1.5)
 
     # --- motion model (§6.2 future work) ----------------------------------------------
-    #: Motion model of the fish relative to the vehicle: "cv" (constant velocity, white
-    #: acceleration). Only "cv" is implemented.
-    motion_model: str = "cv"
-    #: q, spectral density of the white acceleration per axis, m²/s³ (chosen: 0.05, a fish
-    #: changing its relative speed by about 0.2 m/s within a second).
-    accel_psd_m2ps3: float = 0.05
+    #: Motion model and state coordinates of the fish relative to the vehicle (see
+    #: fishtrack_jax.estimation.motion): "cv", constant velocity in the body frame, or
+    #: "cv_image", constant rates of the normalised image coordinates and forward distance in
+    #: the camera frame (no spurious range information from bearing-only video updates).
+    motion_model: str = "cv_image"
+    #: q, spectral density of the white acceleration per axis, m²/s³ (chosen: 0.02, a fish
+    #: changing its relative speed by about 0.15 m/s within a second; synthetic dives of a
+    #: followed fish give consistent NEES with it).
+    accel_psd_m2ps3: float = 0.02
+    #: τ, time constant with which the relative velocity decays, s (an integrated
+    #: Ornstein–Uhlenbeck model: the vehicle follows the fish); None = constant velocity.
+    #: Between sonar contacts 4 s apart, a persistent range rate extrapolates badly (chosen: 4 s).
+    velocity_tau_s: float | None = 4.0
 
     # --- gating ------------------------------------------------------------------------
     #: Probability mass of the chi-square gate: a measurement whose squared Mahalanobis
@@ -78,6 +85,11 @@ class FusionConfig:
     gate_probability: float = 0.999
     #: Whether the EKF gates at all (fitting switches gating off: it is not differentiable).
     use_gate: bool = True
+    #: After this many consecutive gated sonar contacts the next one is applied anyway with
+    #: the prediction's covariance inflated (the filter is lost, not the sonar); 0 = never.
+    reacquire_after_sonar: int = 2
+    #: The same for video frames (30 = one second of rejected frames).
+    reacquire_after_camera: int = 30
 
     # --- hold-last rule (§5.3.3) -------------------------------------------------------
     #: Seconds a sonar range is held after its contact; after that the rule falls back to
@@ -115,6 +127,11 @@ class FusionConfig:
         if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
             raise ValueError("FusionConfig.hold_range_drift_sd_mps must be >= 0, "
                              f"got {self.hold_range_drift_sd_mps}")
+        if self.velocity_tau_s is not None and not (math.isfinite(self.velocity_tau_s) and self.velocity_tau_s > 0):
+            raise ValueError(f"FusionConfig.velocity_tau_s must be positive or None, got {self.velocity_tau_s}")
+        for name in ("reacquire_after_sonar", "reacquire_after_camera"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"FusionConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
 

@@ -1,0 +1,376 @@
+"""Extended Kalman filter and Rauch–Tung–Striebel smoother of the fish's position relative to
+the vehicle (thesis §6.2's future work; asynchronous camera + sonar fusion).
+
+State: x = (X_b, Y_b, Z_b, V_x, V_y, V_z) in the body frame (``motion``: constant velocity,
+white acceleration q). Each row of a ``MeasurementStream`` is taken at its own time with its own
+covariance and measurement function (``sensor_models``: camera projection or monocular range
+via the camera mounting, sonar range/bearing via the sonar mounting): predict to the row's
+time, then update. The whole recording is one ``jax.lax.scan``.
+
+What happens to awkward rows (each sets a bit in ``FilterOutput.flags``):
+
+* ``FLAG_INVALID``: the row's ``valid`` is False (no fish in that frame): predict only.
+* ``FLAG_NAN``: a used value of z, R or the time is not finite: skipped (no predict if the time
+  is NaN).
+* ``FLAG_GATED``: the squared Mahalanobis distance yᵀS⁻¹y exceeds the chi-square quantile
+  (dof = measurement size, ``gate_probability``): rejected, the prediction is kept.
+* ``FLAG_REACQUIRED``: the row failed the gate, but it is the ``reacquire_after``-th gated row
+  in a row from its sensor (sonar, camera): the filter, not the sensor, is taken to be lost;
+  the predicted covariance is scaled up until the row just passes the gate, and the row is
+  applied.
+* ``FLAG_CLOCK_BACKWARDS``: the row's time is earlier than the filter's clock. The filter does
+  not predict backwards (Δt = 0); it updates with the row and takes its time as the new clock,
+  so a clock that jumped back goes on from there. Out-of-order rows from two sensors are best
+  handled by sorting the stream (``build_stream(sort=True)``, the default); this flag is for
+  what is left after sorting (a recording fed unsorted, or a logger's clock jump).
+
+The update is the Joseph form P = (I − KH)P(I − KH)ᵀ + KRKᵀ, as filterpy's, and the innovation
+log-likelihood −½(yᵀS⁻¹y + log det S + m log 2π) of each accepted row is returned for fitting.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve
+from jaxtyping import Array, Bool, Float, Int
+
+from .frames import SensorGeometry, body_to_sensor
+from .measurements import MeasurementStream
+from .motion import STATE_DIM, cv_transition, initial_state_for, process_noise, state_to_body
+from .params import FusionParams, chi2_quantile, params_from_config
+from .propagation import propagate
+from .sensor_models import KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_mask, measure_body, wrap_angle
+
+__all__ = ["FilterOutput", "SmootherOutput", "FrameEstimate", "ekf_filter", "rts_smooth",
+           "frame_estimates", "initial_state", "run_ekf", "FLAG_INVALID", "FLAG_NAN",
+           "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
+
+FLAG_INVALID = 1
+FLAG_NAN = 2
+FLAG_GATED = 4
+FLAG_CLOCK_BACKWARDS = 8
+FLAG_REACQUIRED = 16
+
+SENSOR_CAMERA = 1
+SENSOR_MONO = 2
+SENSOR_SONAR = 4
+
+
+class FilterOutput(NamedTuple):
+    """Per-row results of ``ekf_filter`` (N rows).
+
+    Attributes:
+        times: (N,) the filter clock after the row, s.
+        dt: (N,) the prediction interval used before the row, s (≥ 0).
+        F: (N, 6, 6) the transition used to predict to the row (for the smoother).
+        x_pred, P_pred: (N, 6), (N, 6, 6) predicted state and covariance at the row's time.
+        x, P: (N, 6), (N, 6, 6) state and covariance after the row (= prediction if skipped).
+        innovation: (N, 3) z − h(x_pred), padded with zeros (bearing wrapped to (−π, π]).
+        S: (N, 3, 3) innovation covariance (identity in padded slots).
+        nis: (N,) squared Mahalanobis distance yᵀS⁻¹y (0 where not computed).
+        dof: (N,) measurement size m of the row.
+        kind: (N,) the row's kind (which sensor).
+        accepted: (N,) bool, the update was applied.
+        flags: (N,) int32 bit set of FLAG_*.
+        loglik: (N,) innovation log-likelihood of the accepted rows (0 elsewhere).
+    """
+
+    times: Float[Array, " N"]
+    dt: Float[Array, " N"]
+    F: Float[Array, "N 6 6"]
+    x_pred: Float[Array, "N 6"]
+    P_pred: Float[Array, "N 6 6"]
+    x: Float[Array, "N 6"]
+    P: Float[Array, "N 6 6"]
+    innovation: Float[Array, "N 3"]
+    S: Float[Array, "N 3 3"]
+    nis: Float[Array, " N"]
+    dof: Int[Array, " N"]
+    kind: Int[Array, " N"]
+    accepted: Bool[Array, " N"]
+    flags: Int[Array, " N"]
+    loglik: Float[Array, " N"]
+
+
+class SmootherOutput(NamedTuple):
+    """RTS-smoothed state per row: x (N, 6), P (N, 6, 6)."""
+
+    x: Float[Array, "N 6"]
+    P: Float[Array, "N 6 6"]
+
+
+class FrameEstimate(NamedTuple):
+    """The fused state per video frame (F frames).
+
+    Position in the body frame; range, bearing and depth relative to the camera (camera frame,
+    the same definitions as a synthetic dive's truth: range = |P_c|, bearing = atan2(Y_c, X_c),
+    depth = Z_c), each with its standard deviation (first-order, eq. 5.13).
+
+    Attributes:
+        time: (F,) s.
+        position_b: (F, 3) X_b, Y_b, Z_b, m.
+        position_cov_b: (F, 3, 3).
+        position_sd_b: (F, 3).
+        velocity_b: (F, 3) m/s (NaN where the estimator has no velocity).
+        velocity_sd_b: (F, 3).
+        range_m, bearing_rad, depth_m: (F,).
+        range_sd_m, bearing_sd_rad, depth_sd_m: (F,).
+        sensors: (F,) int32 bits: SENSOR_CAMERA (the frame's pixel position was used),
+            SENSOR_MONO (its monocular range was used), SENSOR_SONAR (a sonar range was used
+            since the previous frame, or is held, for the hold-last rule).
+        valid: (F,) bool, the estimate is usable (largest position sd below
+            ``FusionConfig.max_valid_position_sd_m``, values finite).
+    """
+
+    time: Float[Array, " F"]
+    position_b: Float[Array, "F 3"]
+    position_cov_b: Float[Array, "F 3 3"]
+    position_sd_b: Float[Array, "F 3"]
+    velocity_b: Float[Array, "F 3"]
+    velocity_sd_b: Float[Array, "F 3"]
+    range_m: Float[Array, " F"]
+    bearing_rad: Float[Array, " F"]
+    depth_m: Float[Array, " F"]
+    range_sd_m: Float[Array, " F"]
+    bearing_sd_rad: Float[Array, " F"]
+    depth_sd_m: Float[Array, " F"]
+    sensors: Int[Array, " F"]
+    valid: Bool[Array, " F"]
+
+
+def initial_state(geometry: SensorGeometry, config, model: str | None = None) -> tuple[Array, Array]:
+    """x0, P0 from a ``FusionConfig``: the fish ``initial_range_m`` ahead of the camera, at rest."""
+    return initial_state_for(geometry, config, config.motion_model if model is None else model)
+
+
+def _gate_table(gate_probability: float, dtype):
+    return jnp.asarray([chi2_quantile(gate_probability, m) for m in (1, 2, 3)], dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
+                                               "velocity_tau_s", "reacquire_after"))
+def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
+               x0: Float[Array, " 6"], P0: Float[Array, "6 6"], *, gate_probability: float = 0.999,
+               use_gate: bool = True, measure_fn: Callable | None = None,
+               model: str = "cv", velocity_tau_s: float | None = None,
+               reacquire_after: tuple[int, int] = (2, 30)) -> FilterOutput:
+    """Filter a measurement stream forward in time (one ``lax.scan``).
+
+    Args:
+        stream: ``MeasurementStream`` (N rows), normally time-sorted.
+        geometry: ``SensorGeometry`` (intrinsics and mountings).
+        params: ``FusionParams``; q drives the prediction, ``mono_var_scale`` multiplies
+            R[:, 2, 2] of monocular rows. R of the other rows is taken from the stream.
+        x0, P0: prior state and covariance at the time of the first row.
+        gate_probability: chi-square gate mass (static).
+        use_gate: gate or not (static; fitting needs False: the gate is not differentiable).
+        measure_fn: optional measurement function ``(x, kind, geometry) -> (3,)`` replacing
+            the sensor models (static; tests use a linear one).
+        model: motion model / state coordinates, "cv" or "cv_image" (``motion``; static).
+        velocity_tau_s: velocity time constant τ, s, or None for constant velocity (static).
+        reacquire_after: (sonar, camera) number of consecutive gated rows of that sensor after
+            which the row is applied anyway (``FLAG_REACQUIRED``); 0 never (static).
+
+    Returns:
+        ``FilterOutput`` (N rows).
+    """
+    if measure_fn is None:
+        def h_fn(x, kind, g):
+            return measure_body(state_to_body(x, g, model)[0], kind, g)
+    else:
+        h_fn = measure_fn
+    dtype = x0.dtype
+    gate = _gate_table(gate_probability, dtype)
+    eye_m = jnp.eye(M_MAX, dtype=dtype)
+    eye_n = jnp.eye(STATE_DIM, dtype=dtype)
+    first_t = stream.times[0]
+    t_init = jnp.where(jnp.isfinite(first_t), first_t, 0.0).astype(dtype)
+
+    re_sonar, re_camera = reacquire_after
+
+    def step(carry, row):
+        x, P, t_clock, n_gated = carry
+        t, kind, z, R, valid = row
+        t_ok = jnp.isfinite(t)
+        back = t_ok & (t < t_clock)
+        dt = jnp.where(t_ok & ~back, t - t_clock, 0.0).astype(dtype)
+        F = cv_transition(dt, velocity_tau_s)
+        Q = process_noise(dt, params.accel_psd, x, model, velocity_tau_s)
+        x_pred = F @ x
+        P_pred = F @ P @ F.T + Q
+        P_pred = 0.5 * (P_pred + P_pred.T)
+
+        mask = dim_mask(kind)
+        mask2 = mask[:, None] & mask[None, :]
+        scale = jnp.where((kind == KIND_CAMERA_RANGE) & (jnp.arange(M_MAX) == 2), params.mono_var_scale, 1.0)
+        R_eff = jnp.where(mask2, R * jnp.sqrt(scale)[:, None] * jnp.sqrt(scale)[None, :], eye_m)
+        finite = jnp.all(jnp.where(mask, jnp.isfinite(z), True)) & jnp.all(jnp.where(mask2, jnp.isfinite(R), True)) & t_ok
+        z_safe = jnp.where(mask & finite, z, 0.0)
+        R_eff = jnp.where(finite, R_eff, eye_m)
+
+        hx = h_fn(x_pred, kind, geometry)
+        H = jax.jacfwd(h_fn)(x_pred, kind, geometry)
+        H = jnp.where(mask[:, None], H, 0.0)
+        y = z_safe - hx
+        y = jnp.where((kind == KIND_SONAR) & (jnp.arange(M_MAX) == 1), wrap_angle(y), y)
+        y = jnp.where(mask & finite, y, 0.0)
+        S = H @ P_pred @ H.T + R_eff
+        S = 0.5 * (S + S.T)
+        L = jnp.linalg.cholesky(S)
+        s_inv_y = cho_solve((L, True), y)
+        nis = y @ s_inv_y
+        dof = jnp.asarray(KIND_DIMS)[kind]
+        threshold = gate[dof - 1]
+        try_update = valid & finite
+        is_sonar = kind == KIND_SONAR
+        sensor = jnp.where(is_sonar, 0, 1)
+        if use_gate:
+            over = try_update & (nis > threshold)
+            limit = jnp.where(is_sonar, re_sonar, re_camera)
+            reacq = over & (limit > 0) & (n_gated[sensor] + 1 >= limit)
+            gated = over & ~reacq
+            # Re-acquisition: inflate the prediction so that the row sits on the gate.
+            alpha = jnp.where(reacq, nis / threshold, 1.0)
+            P_pred = P_pred * alpha
+            S = H @ P_pred @ H.T + R_eff
+            S = 0.5 * (S + S.T)
+            L = jnp.linalg.cholesky(S)
+            n_gated = jnp.where(try_update, n_gated.at[sensor].set(jnp.where(gated, n_gated[sensor] + 1, 0)), n_gated)
+        else:
+            gated = reacq = jnp.zeros((), bool)
+        accept = try_update & ~gated
+        K = cho_solve((L, True), H @ P_pred).T  # P Hᵀ S⁻¹ (S symmetric)
+        x_upd = x_pred + K @ y
+        ikh = eye_n - K @ H
+        P_upd = ikh @ P_pred @ ikh.T + K @ R_eff @ K.T
+        P_upd = 0.5 * (P_upd + P_upd.T)
+        x_new = jnp.where(accept, x_upd, x_pred)
+        P_new = jnp.where(accept, P_upd, P_pred)
+        logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
+        ll = -0.5 * (nis + logdet + dof * jnp.log(2.0 * jnp.pi).astype(dtype))
+        flags = (jnp.where(~valid, 1, 0) | jnp.where(valid & ~finite, 2, 0) | jnp.where(gated, 4, 0)
+                 | jnp.where(back, 8, 0) | jnp.where(reacq, 16, 0)).astype(jnp.int32)
+        t_new = jnp.where(t_ok, t, t_clock).astype(dtype)
+        out = FilterOutput(t_new, dt, F, x_pred, P_pred, x_new, P_new, y, S,
+                           jnp.where(try_update, nis, 0.0), dof.astype(jnp.int32), kind, accept, flags,
+                           jnp.where(accept, ll, 0.0))
+        return (x_new, P_new, t_new, n_gated), out
+
+    rows = (stream.times.astype(dtype), stream.kind, stream.z.astype(dtype), stream.R.astype(dtype),
+            stream.valid)
+    _, out = jax.lax.scan(step, (x0, P0, t_init, jnp.zeros(2, jnp.int32)), rows)
+    return out
+
+
+@jax.jit
+def rts_smooth(filtered: FilterOutput) -> SmootherOutput:
+    """Rauch–Tung–Striebel smoother over a ``FilterOutput`` (one reverse ``lax.scan``).
+
+    For each row k (from the second-last back): C = P_k F_{k+1}ᵀ P_{k+1|k}⁻¹,
+    x_k^s = x_k + C (x_{k+1}^s − x_{k+1|k}), P_k^s = P_k + C (P_{k+1}^s − P_{k+1|k}) Cᵀ, with
+    F_{k+1} the transition the filter used into row k+1 (``FilterOutput.F``).
+    """
+    def step(carry, inp):
+        xs_next, Ps_next = carry
+        x, P, x_pred_next, P_pred_next, F = inp
+        C = jnp.linalg.solve(P_pred_next, F @ P).T  # P Fᵀ P_pred⁻¹ (P_pred symmetric)
+        xs = x + C @ (xs_next - x_pred_next)
+        Ps = P + C @ (Ps_next - P_pred_next) @ C.T
+        Ps = 0.5 * (Ps + Ps.T)
+        return (xs, Ps), (xs, Ps)
+
+    inp = (filtered.x[:-1], filtered.P[:-1], filtered.x_pred[1:], filtered.P_pred[1:], filtered.F[1:])
+    _, (xs, Ps) = jax.lax.scan(step, (filtered.x[-1], filtered.P[-1]), inp, reverse=True)
+    return SmootherOutput(jnp.concatenate([xs, filtered.x[-1:]]), jnp.concatenate([Ps, filtered.P[-1:]]))
+
+
+def _readout(x, geometry: SensorGeometry, model: str):
+    # (p_b, v_b, range, bearing, depth) as one vector, for one Jacobian (eq. 5.13).
+    p_b, v_b = state_to_body(x, geometry, model)
+    p = body_to_sensor(p_b, geometry.camera)
+    rbd = jnp.stack([jnp.sqrt(jnp.sum(p ** 2)), jnp.arctan2(p[1], p[0]), p[2]])
+    return jnp.concatenate([p_b, v_b, rbd])
+
+
+@functools.partial(jax.jit, static_argnames=("n_frames", "max_valid_sd", "model"))
+def frame_estimates(stream: MeasurementStream, filtered: FilterOutput, geometry: SensorGeometry,
+                    state: SmootherOutput | None = None, *, n_frames: int,
+                    max_valid_sd: float = 0.5, model: str = "cv") -> FrameEstimate:
+    """Read the filter (or smoother) back per video frame.
+
+    Args:
+        stream: the stream that was filtered (its ``frame`` column maps rows to frames).
+        filtered: ``ekf_filter``'s output.
+        geometry: ``SensorGeometry`` (for range, bearing, depth relative to the camera).
+        state: optional ``SmootherOutput`` to report instead of the filtered state.
+        n_frames: F, the number of video frames (static).
+        max_valid_sd: validity threshold on the largest position sd, m (static).
+        model: the motion model the filter ran with (static).
+
+    Returns:
+        ``FrameEstimate`` (F frames); frames with no row get valid False and zeros. Covariances
+        of everything derived from the state are first-order (J P Jᵀ, J by ``jax.jacfwd``).
+    """
+    n = stream.times.shape[0]
+    x_all = filtered.x if state is None else state.x
+    P_all = filtered.P if state is None else state.P
+    target = jnp.where(stream.frame >= 0, stream.frame, n_frames)
+    rows = jnp.full((n_frames,), -1, jnp.int32).at[target].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+    has = rows >= 0
+    r = jnp.maximum(rows, 0)
+    x = x_all[r]
+    P = P_all[r]
+    # Sonar rows accepted since the previous frame's row: difference of a running count.
+    sonar_acc = jnp.cumsum((filtered.accepted & (stream.kind == KIND_SONAR)).astype(jnp.int32))
+    prev = jnp.concatenate([jnp.zeros(1, jnp.int32), sonar_acc[r][:-1]])
+    sonar_new = (sonar_acc[r] - prev) > 0
+    cam = filtered.accepted[r]
+    mono = cam & (stream.kind[r] == KIND_CAMERA_RANGE)
+    sensors = (jnp.where(cam, SENSOR_CAMERA, 0) | jnp.where(mono, SENSOR_MONO, 0)
+               | jnp.where(sonar_new, SENSOR_SONAR, 0)).astype(jnp.int32)
+    val, cov = jax.vmap(lambda xi, pi: propagate(lambda q: _readout(q, geometry, model), xi, pi))(x, P)
+    sd = jnp.sqrt(jnp.maximum(jnp.diagonal(cov, axis1=1, axis2=2), 0.0))
+    pos_cov = cov[:, :3, :3]
+    finite = jnp.all(jnp.isfinite(val), axis=1) & jnp.all(jnp.isfinite(sd), axis=1)
+    valid = has & finite & (jnp.max(sd[:, :3], axis=1) < max_valid_sd)
+    def zero(a):
+        return jnp.where(has.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)
+    times = jnp.where(has, stream.times[r], jnp.nan)
+    return FrameEstimate(times, zero(val[:, :3]), zero(pos_cov), zero(sd[:, :3]), zero(val[:, 3:6]),
+                         zero(sd[:, 3:6]), zero(val[:, 6]), zero(val[:, 7]), zero(val[:, 8]),
+                         zero(sd[:, 6]), zero(sd[:, 7]), zero(sd[:, 8]), jnp.where(has, sensors, 0), valid)
+
+
+def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,
+            smooth: bool = False, params: FusionParams | None = None):
+    """Filter (and optionally smooth) a stream with a ``FusionConfig``; per-frame estimates.
+
+    Args:
+        stream: ``MeasurementStream``.
+        geometry: ``SensorGeometry``.
+        config: ``FusionConfig`` (default: the defaults).
+        n_frames: number of video frames (the stream's ``frame`` column indexes them).
+        smooth: report the RTS-smoothed state (offline) instead of the filtered one (online).
+        params: ``FusionParams`` overriding the config's noise values (e.g. fitted ones).
+
+    Returns:
+        (FrameEstimate, FilterOutput, SmootherOutput or None).
+    """
+    from fishtrack.config import FusionConfig
+
+    config = FusionConfig() if config is None else config
+    dtype = geometry.focal_px.dtype
+    params = params_from_config(config, dtype) if params is None else params
+    model = config.motion_model
+    x0, P0 = initial_state(geometry, config)
+    out = ekf_filter(stream, geometry, params, x0, P0, gate_probability=config.gate_probability,
+                     use_gate=config.use_gate, model=model, velocity_tau_s=config.velocity_tau_s,
+                     reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera))
+    sm = rts_smooth(out) if smooth else None
+    est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
+                          max_valid_sd=config.max_valid_position_sd_m, model=model)
+    return est, out, sm

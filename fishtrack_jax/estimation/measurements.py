@@ -1,0 +1,138 @@
+"""A fixed-shape, time-sorted stream of camera and sonar measurements for the filters.
+
+Each row is one measurement at its own time with its own covariance: a video frame (the fish's
+pixel position, optionally with a monocular range) or a sonar contact (slant range and bearing).
+Every video frame gets a row, visible or not (``valid`` False where the fish was not seen), so
+the filter's output can be read back per frame.
+
+Padding: z is (N, 3) and R (N, 3, 3); a camera row without range and a sonar row use the first
+two values; the rest is zero and ignored by the filter (see ``sensor_models.dim_mask``).
+
+Monocular-range variance: R[:, 2, 2] holds the propagated variance of eq. 5.10–5.13 as given;
+the filter multiplies it by ``FusionParams.mono_var_scale`` (fitted against the sonar).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .sensor_models import KIND_CAMERA, KIND_CAMERA_RANGE, KIND_SONAR, M_MAX
+
+__all__ = ["MeasurementStream", "build_stream", "KIND_CAMERA", "KIND_CAMERA_RANGE", "KIND_SONAR",
+           "M_MAX"]
+
+
+class MeasurementStream(NamedTuple):
+    """Measurements in time order (a pytree of arrays).
+
+    Attributes:
+        times: (N,) seconds.
+        kind: (N,) int32, ``KIND_CAMERA`` / ``KIND_CAMERA_RANGE`` / ``KIND_SONAR``.
+        z: (N, 3) padded measurement values (u px, v px[, D m]) or (ρ m, φ rad).
+        R: (N, 3, 3) padded measurement covariances.
+        valid: (N,) bool, False for frames without a fish (and anything to be skipped).
+        frame: (N,) int32 video-frame index of the row, −1 for sonar rows.
+        contact: (N,) int32 sonar-contact index of the row, −1 for video rows.
+    """
+
+    times: Float[Array, " N"]
+    kind: Int[Array, " N"]
+    z: Float[Array, "N 3"]
+    R: Float[Array, "N 3 3"]
+    valid: Bool[Array, " N"]
+    frame: Int[Array, " N"]
+    contact: Int[Array, " N"]
+
+
+def _vec(name, a, n, dtype=np.float64):
+    a = np.asarray(a, dtype)
+    if a.ndim == 0:
+        a = np.full(n, a, dtype)
+    if a.shape != (n,):
+        raise ValueError(f"build_stream: {name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_range=(),
+                 sonar_bearing=(), sonar_range_sd=0.03, sonar_bearing_sd=np.radians(1.5), *,
+                 mono_range=None, mono_range_var=None, mono_valid=None,
+                 pixel_sd=(2.0, 2.0), sort: bool = True, dtype=jnp.float32) -> MeasurementStream:
+    """Merge per-frame video observations and sonar contacts into one stream.
+
+    Args:
+        video_times: (F,) frame times, s.
+        video_xy: (F, 2) fish pixel position (u, v) per frame (NaN allowed where not seen).
+        video_valid: (F,) bool, the fish was found; default: xy finite.
+        sonar_times, sonar_range, sonar_bearing: (C,) contact times (s), slant ranges (m),
+            bearings (rad, 0 ahead, + starboard).
+        sonar_range_sd, sonar_bearing_sd: (C,) or scalar standard deviations (m, rad).
+        mono_range: optional (F,) monocular plane distance D (eq. 5.10–5.12), m.
+        mono_range_var: (F,) its propagated variance, m² (required with ``mono_range``).
+        mono_valid: (F,) bool; default: mono_range finite and > 0.
+        pixel_sd: (σu, σv) in pixels, scalars or (F,) arrays.
+        sort: stable-sort the rows by time (merging the two sensors; within one sensor the
+            given order is kept for equal times). ``sort=False`` keeps the given order
+            (video rows then sonar rows unless already interleaved): use it to feed a
+            recording exactly as it was logged, clock jumps included.
+        dtype: float dtype of the stream.
+
+    Returns:
+        ``MeasurementStream`` with F + C rows.
+
+    Raises:
+        ValueError: on inconsistent shapes or a monocular range without its variance.
+    """
+    vt = np.asarray(video_times, np.float64).reshape(-1)
+    f = vt.shape[0]
+    xy = np.asarray(video_xy, np.float64)
+    if xy.shape != (f, 2):
+        raise ValueError(f"build_stream: video_xy must be ({f}, 2), got {xy.shape}")
+    vv = np.all(np.isfinite(xy), axis=1) if video_valid is None else _vec("video_valid", video_valid, f, bool)
+    su = _vec("pixel_sd[0]", pixel_sd[0], f)
+    sv = _vec("pixel_sd[1]", pixel_sd[1], f)
+    if mono_range is not None:
+        if mono_range_var is None:
+            raise ValueError("build_stream: mono_range needs mono_range_var")
+        md = _vec("mono_range", mono_range, f)
+        mv = _vec("mono_range_var", mono_range_var, f)
+        mok = (np.isfinite(md) & (md > 0) & np.isfinite(mv) & (mv > 0)) if mono_valid is None \
+            else _vec("mono_valid", mono_valid, f, bool) & np.isfinite(md) & np.isfinite(mv)
+    else:
+        md = np.zeros(f)
+        mv = np.ones(f)
+        mok = np.zeros(f, bool)
+    st = np.asarray(sonar_times, np.float64).reshape(-1)
+    c = st.shape[0]
+    sr = _vec("sonar_range", sonar_range, c)
+    sb = _vec("sonar_bearing", sonar_bearing, c)
+    srs = _vec("sonar_range_sd", sonar_range_sd, c)
+    sbs = _vec("sonar_bearing_sd", sonar_bearing_sd, c)
+
+    n = f + c
+    z = np.zeros((n, M_MAX))
+    r = np.zeros((n, M_MAX, M_MAX))
+    kind = np.empty(n, np.int32)
+    z[:f, 0], z[:f, 1] = np.where(vv, xy[:, 0], 0.0), np.where(vv, xy[:, 1], 0.0)
+    z[:f, 2] = np.where(mok, md, 0.0)
+    r[:f, 0, 0], r[:f, 1, 1] = su ** 2, sv ** 2
+    r[:f, 2, 2] = np.where(mok, mv, 1.0)
+    kind[:f] = np.where(mok, KIND_CAMERA_RANGE, KIND_CAMERA)
+    z[f:, 0], z[f:, 1] = sr, sb
+    r[f:, 0, 0], r[f:, 1, 1], r[f:, 2, 2] = srs ** 2, sbs ** 2, 1.0
+    kind[f:] = KIND_SONAR
+    times = np.concatenate([vt, st])
+    valid = np.concatenate([vv & np.isfinite(vt), np.isfinite(st) & np.isfinite(sr) & np.isfinite(sb)
+                            & np.isfinite(srs) & np.isfinite(sbs) & (sr > 0)])
+    frame = np.concatenate([np.arange(f), np.full(c, -1)]).astype(np.int32)
+    contact = np.concatenate([np.full(f, -1), np.arange(c)]).astype(np.int32)
+    if sort:
+        # NaN times sort last; the filter skips them (flagged) without moving its clock.
+        order = np.argsort(np.where(np.isfinite(times), times, np.inf), kind="stable")
+        times, kind, z, r, valid, frame, contact = (a[order] for a in (times, kind, z, r, valid, frame, contact))
+    return MeasurementStream(jnp.asarray(times, dtype), jnp.asarray(kind), jnp.asarray(z, dtype),
+                             jnp.asarray(r, dtype), jnp.asarray(valid), jnp.asarray(frame),
+                             jnp.asarray(contact))

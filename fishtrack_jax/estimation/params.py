@@ -1,0 +1,70 @@
+"""The float parameters the estimators take as traced values (so they can be fitted).
+
+``FusionParams`` is a NamedTuple of scalars (a pytree): changing a value never recompiles, and
+``fitting.fit_variances`` differentiates the innovation likelihood with respect to them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["FusionParams", "params_from_config", "chi2_quantile"]
+
+
+class FusionParams(NamedTuple):
+    """Noise parameters of the EKF (all variances, all > 0).
+
+    Attributes:
+        pixel_var_u: σu², px² (eq. 5.13).
+        pixel_var_v: σv², px².
+        mono_var_scale: multiplier on each frame's propagated monocular-range variance.
+        sonar_range_var: σρ², m².
+        sonar_bearing_var: σφ², rad².
+        accel_psd: q, white-acceleration spectral density per axis, m²/s³.
+    """
+
+    pixel_var_u: Float[Array, ""]
+    pixel_var_v: Float[Array, ""]
+    mono_var_scale: Float[Array, ""]
+    sonar_range_var: Float[Array, ""]
+    sonar_bearing_var: Float[Array, ""]
+    accel_psd: Float[Array, ""]
+
+
+def params_from_config(config, dtype=jnp.float32) -> FusionParams:
+    """``FusionParams`` from a ``fishtrack.config.FusionConfig`` (sds squared)."""
+    a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return FusionParams(a(config.pixel_sd_u_px ** 2), a(config.pixel_sd_v_px ** 2),
+                        a(config.mono_range_var_scale), a(config.sonar_range_sd_m ** 2),
+                        a(config.sonar_bearing_sd_rad ** 2), a(config.accel_psd_m2ps3))
+
+
+def _chi2_cdf(x: float, dof: int) -> float:
+    # Closed forms for the small dofs the measurements have (1, 2, 3).
+    if dof == 1:
+        return math.erf(math.sqrt(x / 2))
+    if dof == 2:
+        return 1.0 - math.exp(-x / 2)
+    if dof == 3:
+        return math.erf(math.sqrt(x / 2)) - math.sqrt(2 * x / math.pi) * math.exp(-x / 2)
+    raise ValueError(f"chi-square dof must be 1, 2 or 3, got {dof}")
+
+
+def chi2_quantile(prob: float, dof: int) -> float:
+    """The chi-square quantile for dof 1–3 (bisection on the closed-form CDF)."""
+    if not 0.0 < prob < 1.0:
+        raise ValueError(f"chi2_quantile: prob must be in (0, 1), got {prob}")
+    lo, hi = 0.0, 1.0
+    while _chi2_cdf(hi, dof) < prob:
+        hi *= 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _chi2_cdf(mid, dof) < prob:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)

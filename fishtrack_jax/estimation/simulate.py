@@ -1,0 +1,196 @@
+"""Synthetic camera + sonar measurements of a swimming fish with exact truth.
+
+For the estimation tests and the lead's integration: a smooth trajectory of the fish relative
+to the vehicle (sums of slow sinusoids: 1.1–1.6 m ahead, ±0.36 m to the side, ±0.16 m in
+depth; range rate ≤ 0.07 m/s, as a vehicle that follows the fish keeps its range), video at 30 Hz (pixel position with Gaussian noise; a monocular range), and a sonar
+that sweeps a 90° sector back and forth (4 s a sweep, pings every 1/30 s, half a video frame
+after each frame, so the two clocks interleave) and reports one contact each time its beam
+crosses the fish, at the ping's time, with Gaussian range and bearing noise about the truth.
+
+Truth definitions are the project's: camera frame P_c, range = |P_c|, bearing =
+atan2(Y_c, X_c), depth = Z_c; sonar ρ = |P_s|, φ = atan2(Y_s, X_s).
+
+Monocular range modes:
+* ``"features"``: tail length l = d·L_true/X_c and body-line width s = d·S_true/X_c with pixel
+  noise σ_l, σ_s; the range and variance then come from ``scaling.monocular_range`` with the
+  priors (L_true, S_true = the prior means unless ``fish_size_scale`` ≠ 1: a bias, as in a
+  real dive with a fish of unknown size).
+* ``"white"``: D = X_c + N(0, scale · var), var the propagated variance of the noise-free
+  features; an exactly known white noise, for checking that fitting recovers ``scale``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["SyntheticDive", "simulate_dive", "smooth_trajectory"]
+
+
+class SyntheticDive(NamedTuple):
+    """Measurements and truth (numpy float64).
+
+    Video (F frames): ``video_times``, ``video_xy`` (F, 2) noisy pixels (NaN where not
+    visible), ``video_valid``, ``mono_range`` (F,), ``mono_range_var`` (F,), ``tail_px``,
+    ``width_px``; truth ``truth_p_b`` (F, 3), ``truth_v_b`` (F, 3), ``truth_uv`` (F, 2),
+    ``truth_range``, ``truth_bearing``, ``truth_depth`` (F,) relative to the camera.
+    Sonar (C contacts): ``sonar_times``, ``sonar_range``, ``sonar_bearing``,
+    ``sonar_truth_range``, ``sonar_truth_bearing``, ``sonar_range_sd``, ``sonar_bearing_sd``.
+    Setup: ``focal_px``, ``cx``, ``cy``, ``camera_T``, ``sonar_T``, ``pixel_sd``.
+    """
+
+    video_times: np.ndarray
+    video_xy: np.ndarray
+    video_valid: np.ndarray
+    mono_range: np.ndarray
+    mono_range_var: np.ndarray
+    tail_px: np.ndarray
+    width_px: np.ndarray
+    truth_p_b: np.ndarray
+    truth_v_b: np.ndarray
+    truth_uv: np.ndarray
+    truth_range: np.ndarray
+    truth_bearing: np.ndarray
+    truth_depth: np.ndarray
+    sonar_times: np.ndarray
+    sonar_range: np.ndarray
+    sonar_bearing: np.ndarray
+    sonar_truth_range: np.ndarray
+    sonar_truth_bearing: np.ndarray
+    sonar_range_sd: float
+    sonar_bearing_sd: float
+    focal_px: float
+    cx: float
+    cy: float
+    camera_T: tuple
+    sonar_T: tuple
+    pixel_sd: tuple
+
+
+def smooth_trajectory(t, seed: int = 0):
+    """Body-frame fish position and velocity at times t: (p (T, 3), v (T, 3)), analytic."""
+    rng = np.random.default_rng(seed + 7919)
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    # (amplitude m, period s, phase) per component; slow enough for a CV model.
+    terms = [
+        [(1.35, None, 0), (0.20, 31.0, ph[0]), (0.04, 9.0, ph[1])],
+        [(0.0, None, 0), (0.28, 17.0, ph[2]), (0.08, 5.1, ph[3])],
+        [(0.05, None, 0), (0.12, 29.0, ph[4]), (0.04, 6.7, ph[5])],
+    ]
+    t = np.asarray(t, np.float64)
+    p = np.zeros(t.shape + (3,))
+    v = np.zeros(t.shape + (3,))
+    for i, comp in enumerate(terms):
+        for a, period, phase in comp:
+            if period is None:
+                p[..., i] += a
+            else:
+                w = 2 * np.pi / period
+                p[..., i] += a * np.sin(w * t + phase)
+                v[..., i] += a * w * np.cos(w * t + phase)
+    return p, v
+
+
+def _triangle(k, n_half):
+    # Position in [0, 1] of a ping-pong sweep, n_half pings per direction.
+    m = np.mod(k, 2 * n_half)
+    return np.where(m < n_half, m / n_half, 2 - m / n_half)
+
+
+def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.0,
+                  sweep_s: float = 4.0, sector_rad: float = math.pi / 2, width: int = 320,
+                  height: int = 240, hfov_rad: float = math.radians(60.0),
+                  camera_T=(0.20, 0.0, 0.05), sonar_T=(0.15, 0.0, -0.10),
+                  pixel_sd=(2.0, 2.0), sonar_range_sd: float = 0.03,
+                  sonar_bearing_sd: float = math.radians(1.5), mono: str = "features",
+                  mono_var_scale: float = 1.0, fish_size_scale: float = 1.0,
+                  tail_sd_px: float = 1.0, width_sd_px: float = 0.25,
+                  tail_length_m: float = 0.09, tail_length_var_m2: float = 0.5e-4,
+                  body_width_m: float = 0.007, body_width_var_m2: float = 0.05e-4,
+                  dropout: float = 0.0) -> SyntheticDive:
+    """Simulate a dive (see the module docstring).
+
+    Args:
+        seconds: duration.
+        seed: random seed (trajectory phases and all noise).
+        video_hz: frame rate.
+        sweep_s: seconds per one-way sweep of the sonar sector.
+        sector_rad: sonar sector width, centred ahead.
+        width, height, hfov_rad: camera image size and horizontal field of view.
+        camera_T, sonar_T: sensor translations in the body frame (unrotated mountings).
+        pixel_sd: (σu, σv) of the video pixel noise.
+        sonar_range_sd, sonar_bearing_sd: sonar noise.
+        mono: "features" or "white" (see the module docstring).
+        mono_var_scale: "white" mode: multiplier on the propagated variance of the noise.
+        fish_size_scale: true fish size / prior mean ("features" mode).
+        tail_sd_px, width_sd_px: pixel noise of the tail length and body-line width.
+        tail_length_m ... body_width_var_m2: the priors (as ``FusionConfig``).
+        dropout: probability that a frame misses the fish (besides leaving the image).
+
+    Returns:
+        ``SyntheticDive``.
+    """
+    if mono not in ("features", "white"):
+        raise ValueError(f"simulate_dive: mono must be 'features' or 'white', got {mono!r}")
+    rng = np.random.default_rng(seed)
+    focal = (width / 2.0) / math.tan(hfov_rad / 2.0)
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    cam_t = np.asarray(camera_T, np.float64)
+    son_t = np.asarray(sonar_T, np.float64)
+    n = int(round(seconds * video_hz))
+    vt = np.arange(n) / video_hz
+    p_b, v_b = smooth_trajectory(vt, seed)
+    pc = p_b - cam_t
+    uv = np.stack([cx + focal * pc[:, 1] / pc[:, 0], cy + focal * pc[:, 2] / pc[:, 0]], axis=1)
+    visible = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
+    visible &= rng.uniform(size=n) >= dropout
+    xy = uv + rng.normal(size=(n, 2)) * np.asarray(pixel_sd)
+    xy[~visible] = np.nan
+
+    # Monocular range (eq. 5.10–5.13), numpy float64 independent of the JAX code.
+    l_true = focal * tail_length_m * fish_size_scale / pc[:, 0]
+    s_true = focal * body_width_m * fish_size_scale / pc[:, 0]
+    def propagated(l, s):
+        d_t = focal * tail_length_m / l
+        d_b = focal * body_width_m / s
+        var_t = d_t ** 2 * (tail_length_var_m2 / tail_length_m ** 2 + tail_sd_px ** 2 / l ** 2)
+        var_b = d_b ** 2 * (body_width_var_m2 / body_width_m ** 2 + width_sd_px ** 2 / s ** 2)
+        k = var_t / (var_t + var_b)
+        return d_t + k * (d_b - d_t), var_t * var_b / (var_t + var_b)
+    if mono == "features":
+        l_meas = l_true + rng.normal(size=n) * tail_sd_px
+        s_meas = np.maximum(s_true + rng.normal(size=n) * width_sd_px, 0.05)
+        mono_d, mono_var = propagated(l_meas, s_meas)
+    else:
+        l_meas, s_meas = l_true, s_true
+        _, mono_var = propagated(l_true, s_true)
+        mono_d = pc[:, 0] + rng.normal(size=n) * np.sqrt(mono_var_scale * mono_var)
+    mono_d = np.where(visible, mono_d, np.nan)
+    mono_var = np.where(visible, mono_var, np.nan)
+
+    # Sonar: pings half a frame after each video frame, sweeping ping-pong across the sector.
+    n_half = int(round(sweep_s * video_hz))
+    k = np.arange(n)
+    ping_t = (k + 0.5) / video_hz
+    beam = -sector_rad / 2 + sector_rad * _triangle(k, n_half)
+    ps, _ = smooth_trajectory(ping_t, seed)
+    ps = ps - son_t
+    phi = np.arctan2(ps[:, 1], ps[:, 0])
+    rho = np.linalg.norm(ps, axis=1)
+    diff = beam - phi
+    cross = np.nonzero(np.sign(diff[1:]) != np.sign(diff[:-1]))[0]
+    # The ping of each crossing nearer to the fish's bearing.
+    idx = np.where(np.abs(diff[cross]) <= np.abs(diff[cross + 1]), cross, cross + 1)
+    idx = np.unique(idx)
+    st = ping_t[idx]
+    s_rho = rho[idx] + rng.normal(size=idx.size) * sonar_range_sd
+    s_phi = phi[idx] + rng.normal(size=idx.size) * sonar_bearing_sd
+
+    rng_true = np.linalg.norm(pc, axis=1)
+    return SyntheticDive(vt, xy, visible, mono_d, mono_var, np.where(visible, l_meas, np.nan),
+                         np.where(visible, s_meas, np.nan), p_b, v_b, uv, rng_true,
+                         np.arctan2(pc[:, 1], pc[:, 0]), pc[:, 2], st, s_rho, s_phi, rho[idx],
+                         phi[idx], float(sonar_range_sd), float(sonar_bearing_sd), float(focal), cx, cy,
+                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd))
