@@ -43,10 +43,6 @@ __all__ = [
     "process_scans",
 ]
 
-#: Background value during label propagation (labels are held in int64).
-_BIG = 2 ** 40  # exactly representable in float64, far above any pixel index
-
-
 class Regions(NamedTuple):
     """Connected regions per scan, padded to capacity K; fields as in fishtrack_jax.sonar.Regions.
 
@@ -156,24 +152,26 @@ def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor,
     _check_batch(mask, "label_regions")
     B, _, H, W = mask.shape
     HW = H * W
+    if HW >= 2 ** 24:
+        raise ValueError(f"label_regions: {H}x{W} scans exceed the 2**24-pixel float32 label range")
     bound = HW if max_iters <= 0 else max_iters
     m = mask.reshape(B, HW)
-    idx = torch.arange(HW, device=mask.device, dtype=torch.int64).expand(B, HW)
-    lab = torch.where(m, idx, torch.full_like(idx, _BIG))
+    # Labels are held as float32 (exact below 2**24) so that the min-pool is a max_pool2d
+    # of the negation with no dtype round trips; background is 2**24.
+    big = float(2 ** 24)
+    idx = torch.arange(HW, device=mask.device, dtype=torch.float32).expand(B, HW)
+    lab = torch.where(m, idx, torch.full_like(idx, big))
     for _ in range(bound):
-        # Min-pool as max-pool of the negation (max_pool2d needs floats: float64 is exact for
-        # indices far beyond any scan size).
-        neg = -lab.reshape(B, 1, H, W).to(torch.float64)
-        pooled = -F.max_pool2d(F.pad(neg, (1, 1, 1, 1), value=-float(_BIG)), 3, stride=1)
-        new = torch.where(m, pooled.reshape(B, HW).to(torch.int64), torch.full_like(lab, _BIG))
-        jumped = torch.gather(new, 1, new.clamp(0, HW - 1))
-        new = torch.where(new < _BIG, torch.minimum(new, jumped), new)
+        pooled = -F.max_pool2d(F.pad(-lab.reshape(B, 1, H, W), (1, 1, 1, 1), value=-big), 3, stride=1)
+        new = torch.where(m, pooled.reshape(B, HW), lab)
+        jumped = torch.gather(new, 1, new.clamp(0, HW - 1).long())
+        new = torch.where(m, torch.minimum(new, jumped), new)
         if torch.equal(new, lab):
             break
         lab = new
     is_root = m & (lab == idx)
     number = torch.cumsum(is_root.to(torch.int64), dim=1)
-    labels = torch.where(lab < _BIG, torch.gather(number, 1, lab.clamp(0, HW - 1)), torch.zeros_like(lab))
+    labels = torch.where(m, torch.gather(number, 1, lab.clamp(0, HW - 1).long()), torch.zeros_like(number))
     return labels.reshape(B, 1, H, W), number[:, -1]
 
 
@@ -190,28 +188,31 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     mask = (img >= (fraction * vmax)[:, None, None, None]) & (img > 0)
     labels, _ = label_regions(mask, max_iters)
     lab = labels.reshape(B, HW)
-    seg = torch.where(lab > 0, lab - 1 + (torch.arange(B, device=dev) * HW)[:, None],
-                      torch.full_like(lab, B * HW)).reshape(-1)
-    n_seg = B * HW + 1
-    idx = torch.arange(HW, device=dev)
-    rows = (idx // W).to(torch.float32).expand(B, HW).reshape(-1)
-    cols = (idx % W).to(torch.float32).expand(B, HW).reshape(-1)
-    wf = w.reshape(-1).to(torch.float32)
-    vf = img.reshape(-1).to(torch.float32)
+    # Eager torch may use data-dependent sizes: reduce over the foreground pixels only (few,
+    # after the 80 % threshold), with bincount for the sums. Segment = b·HW + component − 1.
+    bi, pi = torch.nonzero(lab > 0, as_tuple=True)
+    seg = bi * HW + lab[bi, pi] - 1
+    n_seg = B * HW
+    rows = (pi // W).to(torch.float32)
+    cols = (pi % W).to(torch.float32)
+    wf = w.reshape(B, HW)[bi, pi].to(torch.float32)
+    vf = img.reshape(B, HW)[bi, pi].to(torch.float32)
 
-    def reduce(v, how):
-        init = {"sum": 0.0, "amax": -float("inf"), "amin": float("inf")}[how]
+    def ssum(v):
+        return torch.bincount(seg, weights=v.to(torch.float64), minlength=n_seg).to(torch.float32).reshape(B, HW)
+
+    def sext(v, how):
+        init = float("inf") if how == "amin" else -float("inf")
         out = torch.full((n_seg,), init, dtype=torch.float32, device=dev)
-        out = out.scatter_reduce(0, seg, v, reduce=how, include_self=True)
-        return out[:-1].reshape(B, HW)
+        return out.scatter_reduce(0, seg, v, reduce=how, include_self=True).reshape(B, HW)
 
-    area = reduce(torch.ones_like(rows), "sum")
-    s_r, s_c = reduce(rows, "sum"), reduce(cols, "sum")
-    s_rr, s_cc = reduce(rows * rows, "sum"), reduce(cols * cols, "sum")
-    s_w, s_wr, s_wc = reduce(wf, "sum"), reduce(wf * rows, "sum"), reduce(wf * cols, "sum")
-    peak = reduce(vf, "amax")
-    rmin, rmax = reduce(rows, "amin"), reduce(rows, "amax")
-    cmin, cmax = reduce(cols, "amin"), reduce(cols, "amax")
+    area = ssum(torch.ones_like(rows))
+    s_r, s_c = ssum(rows), ssum(cols)
+    s_rr, s_cc = ssum(rows * rows), ssum(cols * cols)
+    s_w, s_wr, s_wc = ssum(wf), ssum(wf * rows), ssum(wf * cols)
+    peak = sext(vf, "amax")
+    rmin, rmax = sext(rows, "amin"), sext(rows, "amax")
+    cmin, cmax = sext(cols, "amin"), sext(cols, "amax")
 
     K = max_regions
     # Largest areas first; ties → lower component number (as lax.top_k), via a stable sort.
