@@ -101,7 +101,10 @@ def gabor_kernel(
     if int(ksize) % 2 != 1 or int(ksize) < 1:
         raise ValueError(f"gabor_kernel: ksize must be a positive odd int, got {ksize}")
     r = int(ksize) // 2
-    coords = jnp.arange(-r, r + 1, dtype=jnp.float32)
+    # float32 normally; float64 when the parameters are (x64 gradient checks).
+    dt = jnp.result_type(*(jnp.asarray(v) for v in (sigma_x, sigma_y, period, orientation)))
+    dt = dt if jnp.issubdtype(dt, jnp.floating) else jnp.float32
+    coords = jnp.arange(-r, r + 1, dtype=dt)
     y = coords[:, None]
     x = coords[None, :]
     c = jnp.cos(orientation)
@@ -112,7 +115,7 @@ def gabor_kernel(
     h = env * jnp.cos(2.0 * math.pi * xp / period)  # eq. 2.12
     if zero_mean:
         h = h - env * (jnp.sum(h) / jnp.sum(env))
-    return h.astype(jnp.float32)
+    return h
 
 
 def gabor_bank(
@@ -126,7 +129,7 @@ def gabor_bank(
         ksize, zero_mean: as in ``gabor_kernel`` when params is ``GaborParams``.
 
     Returns:
-        (K, ksize, ksize) float32.
+        (K, ksize, ksize) float32 (float64 for float64 params).
     """
     if params is None or isinstance(params, GaborConfig):
         cfg = params or GaborConfig()
@@ -178,7 +181,7 @@ def filter2d(
             kernels) or "direct" (``lax.conv_general_dilated``).
 
     Returns:
-        (B, K, H, W) float32.
+        (B, K, H, W), float32 (float64 when both inputs are float64).
     """
     if images.ndim != 3:
         raise ValueError(f"filter2d: expected (B, H, W), got shape {images.shape}")
@@ -195,8 +198,9 @@ def filter2d(
         padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)))
     else:
         raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
-    padded = padded.astype(jnp.float32)
-    kernels = kernels.astype(jnp.float32)
+    dt = jnp.result_type(padded.dtype, kernels.dtype, jnp.float32)
+    padded = padded.astype(dt)
+    kernels = kernels.astype(dt)
     if method == "direct":
         out = jax.lax.conv_general_dilated(
             padded[:, None], kernels[:, None], (1, 1), "VALID",
@@ -213,7 +217,7 @@ def filter2d(
     fk = jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))  # (K, ny, nx//2+1)
     prod = fp[:, None, :, :] * fk[None, :, :, :]
     out = jnp.fft.irfft2(prod, s=(ny, nx))[:, :, :h, :w]
-    return out.astype(jnp.float32)
+    return out.astype(dt)
 
 
 def gabor_filter(

@@ -1,0 +1,195 @@
+"""Gabor kernels, banks, filtering and thresholds (thesis §2.3–2.4, eq. 2.10–2.12).
+
+References: an independent float64 evaluation of eq. 2.12, ``cv2.getGaborKernel``,
+``skimage.filters.gabor_kernel``, ``cv2.filter2D``; gradients against finite differences in
+float64; the torch twin.
+"""
+
+import math
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import skimage.data
+import skimage.filters
+import torch
+
+from fishtrack.config.features import GaborConfig
+from fishtrack_jax import gabor as gj
+from fishtrack_torch import gabor as gt
+
+PARAMS = [
+    (1.0, 4.0, 8.0, math.pi / 3),  # the thesis filter
+    (2.0, 3.0, 6.0, 0.0),
+    (1.5, 5.0, 10.0, 2.3),
+    (3.0, 3.0, 5.0, -0.7),
+]
+
+
+def eq_2_12_float64(sx, sy, t, phi, ksize):
+    """Independent evaluation: loops over pixels, float64, with the ½ in h_y."""
+    r = ksize // 2
+    out = np.empty((ksize, ksize))
+    for i in range(ksize):
+        for j in range(ksize):
+            x, y = j - r, i - r
+            xp = x * math.cos(phi) + y * math.sin(phi)
+            yp = -x * math.sin(phi) + y * math.cos(phi)
+            hx = math.exp(-xp * xp / (2 * sx * sx)) * math.cos(2 * math.pi * xp / t)
+            hy = math.exp(-yp * yp / (2 * sy * sy))
+            out[i, j] = hx * hy
+    return out
+
+
+@pytest.fixture(scope="module")
+def camera_small() -> np.ndarray:
+    return cv2.resize(skimage.data.camera(), (96, 80), interpolation=cv2.INTER_AREA) / 255.0
+
+
+@pytest.mark.parametrize("p", PARAMS)
+def test_kernel_matches_eq_2_12_float64(p):
+    ref = eq_2_12_float64(*p, 31)
+    np.testing.assert_allclose(np.asarray(gj.gabor_kernel(*p, ksize=31)), ref, atol=2e-6)
+    np.testing.assert_allclose(gt.gabor_kernel(*p, ksize=31).numpy(), ref, atol=2e-6)
+
+
+@pytest.mark.parametrize("p", PARAMS)
+def test_kernel_matches_cv2_getGaborKernel(p):
+    sx, sy, t, phi = p
+    # OpenCV: sigma = σx on x', gamma = σx/σy (σy = σ/γ), lambda = T, psi = 0 (even).
+    ref = cv2.getGaborKernel((31, 31), sx, phi, t, sx / sy, 0, ktype=cv2.CV_64F)
+    np.testing.assert_allclose(np.asarray(gj.gabor_kernel(*p, ksize=31)), ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("p", PARAMS)
+def test_kernel_matches_skimage_gabor_kernel(p):
+    sx, sy, t, phi = p
+    g = skimage.filters.gabor_kernel(1.0 / t, theta=phi, sigma_x=sx, sigma_y=sy, n_stds=3)
+    ref = np.real(g) * (2 * math.pi * sx * sy)  # undo skimage's normalisation
+    r = min(g.shape[0], g.shape[1], 31) // 2
+    cy, cx = g.shape[0] // 2, g.shape[1] // 2
+    ref = ref[cy - r : cy + r + 1, cx - r : cx + r + 1]
+    ours = np.asarray(gj.gabor_kernel(*p, ksize=2 * r + 1))
+    np.testing.assert_allclose(ours, ref, atol=1e-5)
+
+
+def test_zero_mean_and_thesis_dc_gain():
+    k = np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, math.pi / 3, 31), np.float64)
+    env = np.abs(np.asarray(gj.gabor_kernel(1.0, 4.0, 1e9, math.pi / 3, 31), np.float64))
+    # DESIGN §4: the thesis filter passes exp(−2π²σx²/T²) ≈ 0.73 of a flat image.
+    assert abs(k.sum() / env.sum() - math.exp(-2 * math.pi**2 / 64)) < 2e-3
+    k0 = np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, math.pi / 3, 31, zero_mean=True))
+    assert abs(k0.sum()) < 1e-4
+
+
+def test_bank_orientations_and_shape():
+    cfg = GaborConfig(n_orientations=8, periods=(6.0, 8.0))
+    bank = np.asarray(gj.gabor_bank(cfg))
+    assert bank.shape == (16, 31, 31) and cfg.bank_size == 16
+    # filter k: orientation φ + (k % 8)·π/8, period index k // 8
+    ref = eq_2_12_float64(1.0, 4.0, 8.0, math.pi / 3 + 3 * math.pi / 8, 31)
+    np.testing.assert_allclose(bank[8 + 3], ref, atol=2e-6)
+    np.testing.assert_allclose(gt.gabor_bank(cfg).numpy(), bank, atol=2e-6)
+
+
+@pytest.mark.parametrize("border,cvb", [("reflect", cv2.BORDER_REFLECT_101),
+                                        ("constant", cv2.BORDER_CONSTANT)])
+@pytest.mark.parametrize("method", ["fft", "direct"])
+def test_filter2d_matches_cv2(camera_small, border, cvb, method):
+    rng = np.random.default_rng(0)
+    # An asymmetric kernel pins correlation (OpenCV) vs convolution.
+    kernels = np.stack([np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, 1.0, 15)),
+                        rng.standard_normal((15, 15)).astype(np.float32)])
+    img = camera_small.astype(np.float32)
+    out = np.asarray(gj.filter2d(jnp.asarray(img[None]), jnp.asarray(kernels), border, method))
+    out_t = gt.filter2d(torch.tensor(img[None, None]), torch.tensor(kernels), border, method)
+    for k in range(2):
+        ref = cv2.filter2D(img, cv2.CV_32F, kernels[k], borderType=cvb)
+        np.testing.assert_allclose(out[0, k], ref, atol=1e-4)
+        np.testing.assert_allclose(out_t[0, k].numpy(), ref, atol=1e-4)
+
+
+def test_gabor_filter_polarity_and_bank_max(camera_small):
+    x = jnp.asarray(camera_small[None], jnp.float32)
+    cfg = GaborConfig(n_orientations=4)
+    resp = np.asarray(gj.gabor_filter(x, cfg))
+    per = np.asarray(gj.filter2d(1.0 - x, gj.gabor_bank(cfg)))
+    np.testing.assert_allclose(resp, per.max(axis=1), atol=1e-6)
+    pos = np.asarray(gj.gabor_filter(x, GaborConfig(polarity=1)))
+    ref = cv2.filter2D(camera_small.astype(np.float32), cv2.CV_32F,
+                       np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, math.pi / 3)))
+    np.testing.assert_allclose(pos[0], ref, atol=1e-4)
+    tt = gt.gabor_filter(torch.tensor(camera_small[None, None], dtype=torch.float32), cfg)
+    np.testing.assert_allclose(tt[:, 0].numpy(), resp, atol=1e-4)
+
+
+def test_normalize_and_thresholds():
+    r = jnp.asarray(np.random.default_rng(1).normal(size=(3, 20, 30)), jnp.float32)
+    r = r.at[1].set(2.0)  # a flat frame
+    n, span = gj.normalize_response(r)
+    n = np.asarray(n)
+    assert n[0].min() == 0.0 and abs(n[0].max() - 1.0) < 1e-6
+    assert float(span[1]) == 0.0 and np.all(n[1] == 0.0)
+    hard = np.asarray(gj.hard_threshold(jnp.asarray(n), 0.8))
+    np.testing.assert_array_equal(hard, (n > 0.8).astype(np.float32))
+    soft = np.asarray(gj.soft_threshold(jnp.asarray(n), 0.8, 1e-4))
+    far = np.abs(n - 0.8) > 1e-2
+    np.testing.assert_allclose(soft[far], hard[far], atol=1e-6)
+    g = jax.grad(lambda t: jnp.sum(gj.soft_threshold(jnp.asarray(n), 0.8, t)))(0.05)
+    assert np.isfinite(float(g))
+    nt, _ = gt.normalize_response(torch.tensor(np.asarray(r))[:, None])
+    np.testing.assert_allclose(nt[:, 0].numpy(), n, atol=1e-6)
+
+
+def test_grad_wrt_gabor_parameters_matches_finite_differences(camera_small):
+    img = camera_small[:48, :56]
+    cfg = GaborConfig(ksize=15)
+    names = ["sigma_x", "sigma_y", "period", "orientation"]
+    with jax.enable_x64(True):
+        x = jnp.asarray(img[None], jnp.float64)
+        w = jnp.asarray(np.random.default_rng(2).standard_normal((1,) + img.shape))
+        theta0 = jnp.asarray([1.3, 3.5, 7.0, 0.9], jnp.float64)
+
+        def loss(theta):
+            p = gj.GaborParams(*(theta[i : i + 1] for i in range(4)))
+            r = gj.gabor_filter(x, cfg, params=p)
+            return jnp.sum(w * r) + 0.1 * jnp.sum(r**2)
+
+        g = np.asarray(jax.jit(jax.grad(loss))(theta0))
+        loss = jax.jit(loss)
+        assert g.dtype == np.float64
+        for i, name in enumerate(names):
+            e = np.zeros(4)
+            e[i] = 1e-5
+            fd = (float(loss(theta0 + e)) - float(loss(theta0 - e))) / 2e-5
+            assert abs(g[i] - fd) <= 1e-5 * max(1.0, abs(fd)), (name, g[i], fd)
+
+
+def test_changing_float_parameters_does_not_recompile(camera_small):
+    traces = []
+
+    @jax.jit
+    def run(x, p):
+        traces.append(1)
+        return gj.gabor_filter(x, GaborConfig(ksize=15), params=p)
+
+    x = jnp.asarray(camera_small[None], jnp.float32)
+    for s in (1.0, 1.5, 2.0):
+        p = gj.GaborParams(*(jnp.asarray([v], jnp.float32) for v in (s, 4.0, 8.0, 0.3)))
+        run(x, p).block_until_ready()
+    assert len(traces) == 1
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        gj.gabor_kernel(1.0, 4.0, 8.0, 0.0, ksize=30)
+    with pytest.raises(ValueError):
+        GaborConfig(ksize=4)
+    with pytest.raises(ValueError):
+        gj.filter2d(jnp.zeros((8, 8)), jnp.zeros((1, 3, 3)))
+    with pytest.raises(ValueError):
+        gj.filter2d(jnp.zeros((1, 8, 8)), jnp.zeros((1, 3, 3)), border="wrap")
+    with pytest.raises(ValueError):
+        gt.filter2d(torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 3))
