@@ -4,6 +4,8 @@
 converts OpenCV's BGR to RGB, and survives damaged files: a frame that cannot be decoded in
 the middle is reported by index and reading goes on where OpenCV can resynchronise; a file
 that ends early (truncated) delivers the frames before the damage and records a problem.
+A damaged frame that FFmpeg conceals (returns without an error, e.g. after an FFV1 slice
+CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded.
 `VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
 the synthetic dives are low-contrast and a lossy codec visibly damages them.
 """

@@ -35,11 +35,14 @@ from ..config.camera import CameraIntrinsics, FishPrior
 from .scenarios import Scenario
 from .trajectory import FishState, FishTrajectory
 
-__all__ = ["SUPERSAMPLE", "FishGeometry", "FishPose", "FrameTruth", "DiveRenderer",
+__all__ = ["SUPERSAMPLE", "supersample_for", "FishGeometry", "FishPose", "FrameTruth", "DiveRenderer",
            "fish_axes", "SIDE_ON_MIN_ABS_SIN"]
 
-#: Rays per pixel along each axis (antialiasing of the thin body line and the mask edges).
+#: Rays per pixel along each axis (antialiasing of the thin body line and the mask edges):
+#: 3 for images up to `_SUPERSAMPLE_WIDTH` columns, where the 0.7 cm body line is about
+#: two pixels wide, 2 above (the line is wider there and rays cost more).
 SUPERSAMPLE = 3
+_SUPERSAMPLE_WIDTH = 400
 
 #: side_on: |sin(heading)| > cos(30°), i.e. the fish swims within 30° of straight across.
 SIDE_ON_MIN_ABS_SIN = math.cos(math.radians(30.0))
@@ -55,8 +58,8 @@ _FIN_RGB = np.array([0.26, 0.32, 0.17])
 #: Albedo factor inside the dark bands (body line, tail line).
 _BAND_DARKNESS = 0.18
 _KELP_RGB = np.array([0.10, 0.16, 0.06])
-_WEED_RGB = np.array([0.08, 0.20, 0.06])
-_FLOOR_RGB = np.array([0.22, 0.22, 0.14])
+_WEED_RGB = np.array([0.05, 0.12, 0.04])
+_FLOOR_RGB = np.array([0.30, 0.30, 0.18])
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,11 @@ class FishGeometry:
     def tail_line_s(self) -> float:
         """s of the tail line's centre line."""
         return 0.5 * (self.tail_band[0] + self.tail_band[1])
+
+
+def supersample_for(width: int) -> int:
+    """Rays per pixel along each axis for an image *width* pixels wide."""
+    return SUPERSAMPLE if width <= _SUPERSAMPLE_WIDTH else 2
 
 
 class FishPose(NamedTuple):
@@ -194,37 +202,38 @@ def _render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_ga
     hit = body_hit | fin_hit
     depth = np.minimum(t_body, t_fin)
 
-    # Body shading at the ellipsoid hit point.
-    tb = np.where(body_hit, t_body, 0.0)[..., None]
-    q = tb * a - c                       # (h, w, 3) fish-local hit point
-    s_b, z_b = q[..., 0], q[..., 2]
-    A = np.where(s_b[..., None] >= 0.0, A_front, A_back)  # per-ray semi-axes of its half
-    zn = np.clip(z_b / A[..., 2], -1.0, 1.0)  # −1 back … +1 belly
-    w_belly = _smoothstep((zn - 0.15) / 0.6)[..., None]
-    w_back = _smoothstep((-zn - 0.1) / 0.7)[..., None]
+    # Shading, only where a ray hits: body rays (b) and fin rays (f).
+    rgb = np.zeros(a.shape)
+    sel_b = hit & use_body
+    sel_f = hit & ~use_body
+    a_b = a[sel_b]
+    q = t_body[sel_b][:, None] * a_b - c   # (n, 3) fish-local hit points on the body
+    s_b, z_b = q[:, 0], q[:, 2]
+    A = np.where(s_b[:, None] >= 0.0, A_front, A_back)  # semi-axes of the half that was hit
+    zn = np.clip(z_b / A[:, 2], -1.0, 1.0)  # −1 back … +1 belly
+    w_belly = _smoothstep((zn - 0.15) / 0.6)[:, None]
+    w_back = _smoothstep((-zn - 0.1) / 0.7)[:, None]
     body_rgb = _FLANK_RGB * (1 - w_back - w_belly) + _BACK_RGB * w_back + _BELLY_RGB * w_belly
-    normal_f = q / (A * A)               # ellipsoid normal in fish axes
-    normal = normal_f @ R                # in camera axes
+    normal = (q / (A * A)) @ R           # ellipsoid normal, camera axes
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-    view = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+    d_b = dirs[sel_b]
+    view = d_b / np.linalg.norm(d_b, axis=-1, keepdims=True)
     facing = np.abs(np.sum(normal * view, axis=-1))          # 1 at the centre of the flank
-    from_above = np.maximum(-normal[..., 2], 0.0)            # light comes from −Z (up)
-    shade = (0.55 + 0.30 * facing + 0.25 * from_above)[..., None]
+    from_above = np.maximum(-normal[:, 2], 0.0)              # light comes from −Z (up)
+    shade = (0.55 + 0.30 * facing + 0.25 * from_above)[:, None]
     band = (np.abs(z_b) <= geom.body_band_half_width) & (s_b <= geom.body_band_front_s)
     # A bass's lateral band is a row of merging blotches: modulate its darkness along s.
     blotch = 1.0 + 0.5 * (0.5 + 0.5 * np.cos(2 * math.pi * s_b / (0.1 * geom.snout_s / 0.33)))
-    body_rgb = np.where(band[..., None], body_rgb * (_BAND_DARKNESS * blotch)[..., None],
-                        body_rgb)
-    body_rgb = body_rgb * shade
+    body_rgb = np.where(band[:, None], body_rgb * (_BAND_DARKNESS * blotch)[:, None], body_rgb)
+    rgb[sel_b] = body_rgb * shade * albedo_gain
 
     # Fin shading: flat, with the tail band and the body line continued along the peduncle.
-    tail_band = (s_f >= geom.tail_band[0]) & (s_f <= geom.tail_band[1])
-    ped_line = (np.abs(z_f) <= geom.body_band_half_width) & (s_f >= geom.tail_band[1])
-    fin_rgb = np.broadcast_to(_FIN_RGB, a.shape).copy()
-    fin_rgb *= (0.9 - 0.25 * _smoothstep((-z_f / H + 0.2) / 1.2))[..., None]  # darker top
-    fin_rgb = np.where((tail_band | ped_line)[..., None], fin_rgb * _BAND_DARKNESS, fin_rgb)
-
-    rgb = np.where(use_body[..., None], body_rgb, fin_rgb) * albedo_gain
+    s_fh, z_fh = s_f[sel_f], z_f[sel_f]
+    tail_band = (s_fh >= geom.tail_band[0]) & (s_fh <= geom.tail_band[1])
+    ped_line = (np.abs(z_fh) <= geom.body_band_half_width) & (s_fh >= geom.tail_band[1])
+    fin_rgb = _FIN_RGB[None, :] * (0.9 - 0.25 * _smoothstep((-z_fh / H + 0.2) / 1.2))[:, None]
+    fin_rgb = np.where((tail_band | ped_line)[:, None], fin_rgb * _BAND_DARKNESS, fin_rgb)
+    rgb[sel_f] = fin_rgb * albedo_gain
     return _Layer(hit, np.where(hit, depth, np.inf), rgb)
 
 
@@ -267,6 +276,7 @@ class DiveRenderer:
         self.trajectory: FishTrajectory = scenario.primary_trajectory(self.seed)
         self.second: FishTrajectory | None = scenario.second_trajectory(self.seed)
         self.scale = camera.width / _REFERENCE_WIDTH
+        self.S = supersample_for(camera.width)
         H, W = camera.height, camera.width
         rng = np.random.default_rng([self.seed, 0x5EED, 1])
         water = scenario.water
@@ -286,7 +296,7 @@ class DiveRenderer:
         self.veiling = gain[..., None] * np.asarray(water.veiling_rgb)[None, None, :]
         self.beta = np.asarray(water.attenuation_per_m, dtype=np.float64)
         # Rays through every supersample of the image, (H·S, W·S, 3), built once.
-        S = SUPERSAMPLE
+        S = self.S
         us = (np.arange(W * S) + 0.5) / S - 0.5
         vs = (np.arange(H * S) + 0.5) / S - 0.5
         self._ray_x = (us - camera.cx) / camera.focal_px
@@ -302,10 +312,10 @@ class DiveRenderer:
         if scenario.seaweed:
             m = max(8, int(30 * self.scale))
             self._weed = np.stack([rng.uniform(-0.05, 1.05, m) * W,
-                                   rng.uniform(0.12, 0.38, m) * H,
-                                   rng.uniform(2.0, 5.0, m) * self.scale,
+                                   rng.uniform(0.18, 0.45, m) * H,
+                                   rng.uniform(3.0, 7.0, m) * self.scale,
                                    rng.uniform(0, 2 * math.pi, m),
-                                   rng.uniform(1.8, 2.6, m)], axis=1)
+                                   rng.uniform(1.0, 1.7, m)], axis=1)
             floor_tex = cv2.resize(rng.standard_normal((12, 16)), (W, H),
                                    interpolation=cv2.INTER_CUBIC)
             self._floor_tex = 1.0 + 0.25 * floor_tex / max(np.abs(floor_tex).max(), 1e-9)
@@ -320,7 +330,7 @@ class DiveRenderer:
         if np.any(pts_cam[:, 0] <= 0.05):
             return None
         uv = self.camera.project(pts_cam)
-        S = SUPERSAMPLE
+        S = self.S
         W, H = self.camera.width, self.camera.height
         c0 = int(math.floor((uv[:, 0].min() - margin_px + 0.5) * S))
         c1 = int(math.ceil((uv[:, 0].max() + margin_px + 0.5) * S))
@@ -349,15 +359,16 @@ class DiveRenderer:
         bg = self.veiling * flicker
         if not self.scenario.seaweed:
             return bg
-        # Sediment floor: bottom 30 %, at 2.5 m near the horizon to 1.2 m at the bottom row.
+        # Sediment floor: bottom 30 %, at 2.5 m near the (soft) horizon to 1.0 m at the
+        # bottom row.
         v = np.arange(H, dtype=np.float64)
         horizon = 0.70 * H
         frac = np.clip((v - horizon) / (H - horizon), 0.0, 1.0)
-        floor_dist = (2.5 - 1.3 * frac)[:, None, None]
-        floor = (v >= horizon)[:, None, None] & np.ones((1, W, 1), bool)
+        floor_dist = (2.5 - 1.5 * frac)[:, None, None]
+        floor_w = _smoothstep((v - horizon + 0.04 * H) / (0.08 * H))[:, None, None]
         t_floor = np.exp(-self.beta * floor_dist)
-        floor_rgb = _FLOOR_RGB * self._floor_tex[..., None] * 0.6
-        bg = np.where(floor, floor_rgb * t_floor + bg * (1 - t_floor), bg)
+        floor_rgb = _FLOOR_RGB * self._floor_tex[..., None]
+        bg = floor_w * (floor_rgb * t_floor + bg * (1 - t_floor)) + (1 - floor_w) * bg
         # Seaweed strands: swaying bands rising from the bottom row.
         weed = self._weed
         rows = np.arange(H, dtype=np.float64)
@@ -377,25 +388,31 @@ class DiveRenderer:
         weed_rgb = _WEED_RGB * stripes
         return np.where(any_weed[..., None], weed_rgb * t_w + self.veiling * (1 - t_w), bg)
 
-    def _occluder(self, t: float, roi_full) -> _Layer | None:
-        """A kelp blade at X = 0.45 m sweeping across the target's image position."""
-        W = self.camera.width
+    #: The kelp blade of the "occluded" scenario: distance and width, metres.
+    _KELP_X_M = 0.45
+    _KELP_WIDTH_M = 0.07
+
+    def _kelp_centre(self, t: float, v: np.ndarray) -> np.ndarray:
+        """Column of the kelp blade's centre line at rows *v* (it sweeps across the target's
+        image position, passing it at mid-dive)."""
         u_fish = self.camera.project(self.trajectory.state(np.array([t])).position_m)[0, 0]
         phase = t / max(self.seconds, 1e-6) - 0.5
-        u_c = u_fish + 1.6 * W * phase
-        half_w = 0.5 * self.camera.focal_px * 0.07 / 0.45
-        r0, r1, c0, c1 = roi_full
-        S = SUPERSAMPLE
-        us = (np.arange(c0, c1) + 0.5) / S - 0.5
-        vs = (np.arange(r0, r1) + 0.5) / S - 0.5
-        centre = u_c + 5.0 * self.scale * np.sin(vs / (25.0 * self.scale) + t)
-        hit = np.abs(us[None, :] - centre[:, None]) <= half_w
-        if not hit.any():
-            return None
-        rib = 0.8 + 0.2 * np.cos((us[None, :] - centre[:, None]) / half_w * math.pi)
-        rgb = _KELP_RGB[None, None, :] * rib[..., None]
-        depth = np.where(hit, 0.45, np.inf)
-        return _Layer(hit, depth, np.broadcast_to(rgb, hit.shape + (3,)))
+        u_c = u_fish + 1.6 * self.camera.width * phase
+        return u_c + 5.0 * self.scale * np.sin(v / (25.0 * self.scale) + t)
+
+    def _kelp(self, t: float, u: np.ndarray, v: np.ndarray, antialias: bool
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Kelp coverage (len(v), len(u)) in [0, 1] and its lit albedo (…, 3) at pixel
+        coordinates *u* (columns) and *v* (rows). With *antialias* the coverage is the
+        analytic fraction of a pixel inside the blade, else 0/1 (for supersamples)."""
+        half_w = 0.5 * self.camera.focal_px * self._KELP_WIDTH_M / self._KELP_X_M
+        offset = u[None, :] - self._kelp_centre(t, v)[:, None]
+        if antialias:
+            cover = np.clip(half_w - np.abs(offset) + 0.5, 0.0, 1.0)
+        else:
+            cover = (np.abs(offset) <= half_w).astype(np.float64)
+        rib = 0.8 + 0.2 * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
+        return cover, _KELP_RGB[None, None, :] * rib[..., None]
 
     def _snow(self, t: float, index: int) -> np.ndarray:
         """Additive marine-snow image (H, W, 3)."""
@@ -438,9 +455,19 @@ class DiveRenderer:
         """
         t = index / self.fps
         cam = self.camera
-        H, W, S = cam.height, cam.width, SUPERSAMPLE
+        H, W, S = cam.height, cam.width, self.S
         geom = self.geometry
-        bg = self._background(t)                                   # (H, W, 3)
+        img = self._background(t)                                  # (H, W, 3)
+        kelp = self.scenario.occluder
+        if kelp:
+            # The kelp blade, at pixel resolution with analytic edge coverage; the fish
+            # ROI below redoes it per supersample.
+            cover, rgb = self._kelp(t, np.arange(W, dtype=np.float64),
+                                    np.arange(H, dtype=np.float64), antialias=True)
+            trans = np.exp(-self.beta * self._KELP_X_M * np.sqrt(
+                1.0 + self._ray_at_pixels_sq()))
+            seen = rgb * trans + self.veiling * (1.0 - trans)
+            img = cover[..., None] * seen + (1.0 - cover[..., None]) * img
         pose, state = self._pose(self.trajectory, t)
         corners = _fish_bbox_points(geom)
         fishes = [(pose, self._roi(_fish_points(geom, pose, corners)))]
@@ -448,80 +475,56 @@ class DiveRenderer:
             pose2, _ = self._pose(self.second, t)
             fishes.append((pose2, self._roi(_fish_points(geom, pose2, corners))))
         rois = [r for _, r in fishes if r is not None]
-        roi_occ = None
-        if self.scenario.occluder:
-            roi_occ = (0, H * S, 0, W * S)
-        if roi_occ is not None:
-            rois.append(roi_occ)
-        img = bg.copy()
         full_mask = np.zeros((H, W), bool)
         vis_mask = np.zeros((H, W), bool)
         if rois:
-            # Union ROI over the supersampled grid; each layer fills its own part.
-            R0 = min(r[0] for r in rois); R1 = max(r[1] for r in rois)
-            C0 = min(r[2] for r in rois); C1 = max(r[3] for r in rois)
-            if roi_occ is not None:
-                # The occluder spans all rows but few columns: trim to the fish ROIs
-                # plus the occluder's own columns.
-                occ = self._occluder(t, roi_occ)
-                if occ is not None:
-                    cols = np.nonzero(occ.hit.any(axis=0))[0]
-                    oc0 = (cols[0] // S) * S
-                    oc1 = -(-(cols[-1] + 1) // S) * S
-                    fr = [r for _, r in fishes if r is not None]
-                    R0, R1 = 0, H * S
-                    C0 = min([oc0] + [r[2] for r in fr])
-                    C1 = max([oc1] + [r[3] for r in fr])
-                else:
-                    fr = [r for _, r in fishes if r is not None]
-                    if fr:
-                        R0 = min(r[0] for r in fr); R1 = max(r[1] for r in fr)
-                        C0 = min(r[2] for r in fr); C1 = max(r[3] for r in fr)
-                    else:
-                        R0 = R1 = C0 = C1 = 0
-            else:
-                occ = None
-            if R1 > R0 and C1 > C0:
-                shape = (R1 - R0, C1 - C0)
-                depth = np.full(shape, np.inf)
-                rgb = np.zeros(shape + (3,))
-                owner = np.full(shape, -1, np.int8)
-                target_full = np.zeros(shape, bool)
-                for k, (p, roi) in enumerate(fishes):
-                    if roi is None:
-                        continue
-                    r0, r1, c0, c1 = roi
-                    layer = _render_fish(geom, p, self._dirs(roi),
-                                         self.scenario.water.fish_albedo_gain)
-                    sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
-                    closer = layer.depth < depth[sl]
-                    depth[sl] = np.where(closer, layer.depth, depth[sl])
-                    rgb[sl] = np.where(closer[..., None], layer.rgb, rgb[sl])
-                    owner[sl] = np.where(closer, k, owner[sl])
-                    if k == 0:
-                        target_full[sl] = layer.hit
-                if occ is not None:
-                    o = _Layer(occ.hit[R0:R1, C0:C1], occ.depth[R0:R1, C0:C1],
-                               occ.rgb[R0:R1, C0:C1])
-                    closer = o.depth < depth
-                    depth = np.where(closer, o.depth, depth)
-                    rgb = np.where(closer[..., None], o.rgb, rgb)
-                    owner = np.where(closer, 9, owner)
-                hit = np.isfinite(depth)
-                # Water between the camera and the hit: distance along the ray.
-                rr = self._ray_x[C0:C1][None, :] ** 2 + self._ray_y[R0:R1][:, None] ** 2
-                dist = np.where(hit, depth, 0.0) * np.sqrt(1.0 + rr)
-                trans = np.exp(-dist[..., None] * self.beta)
-                pr0, pr1, pc0, pc1 = R0 // S, R1 // S, C0 // S, C1 // S
-                veil = np.repeat(np.repeat(self.veiling[pr0:pr1, pc0:pc1], S, 0), S, 1)
-                back = np.repeat(np.repeat(bg[pr0:pr1, pc0:pc1], S, 0), S, 1)
-                seen = np.where(hit[..., None], rgb * trans + veil * (1.0 - trans), back)
-                ph, pw = pr1 - pr0, pc1 - pc0
-                img[pr0:pr1, pc0:pc1] = seen.reshape(ph, S, pw, S, 3).mean(axis=(1, 3))
-                cover_full = target_full.reshape(ph, S, pw, S).mean(axis=(1, 3))
-                cover_vis = (owner == 0).reshape(ph, S, pw, S).mean(axis=(1, 3))
-                full_mask[pr0:pr1, pc0:pc1] = cover_full >= 0.5
-                vis_mask[pr0:pr1, pc0:pc1] = cover_vis >= 0.5
+            # Union of the fish ROIs on the supersampled grid: a z-buffer over the fish (and
+            # the kelp, where it crosses them).
+            R0 = min(r[0] for r in rois)
+            R1 = max(r[1] for r in rois)
+            C0 = min(r[2] for r in rois)
+            C1 = max(r[3] for r in rois)
+            shape = (R1 - R0, C1 - C0)
+            depth = np.full(shape, np.inf)
+            rgb = np.zeros(shape + (3,))
+            owner = np.full(shape, -1, np.int8)
+            target_full = np.zeros(shape, bool)
+            for k, (p, roi) in enumerate(fishes):
+                if roi is None:
+                    continue
+                r0, r1, c0, c1 = roi
+                layer = _render_fish(geom, p, self._dirs(roi),
+                                     self.scenario.water.fish_albedo_gain)
+                sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
+                closer = layer.depth < depth[sl]
+                depth[sl] = np.where(closer, layer.depth, depth[sl])
+                rgb[sl] = np.where(closer[..., None], layer.rgb, rgb[sl])
+                owner[sl] = np.where(closer, k, owner[sl])
+                if k == 0:
+                    target_full[sl] = layer.hit
+            if kelp:
+                us = (np.arange(C0, C1) + 0.5) / S - 0.5
+                vs = (np.arange(R0, R1) + 0.5) / S - 0.5
+                cover, kelp_rgb = self._kelp(t, us, vs, antialias=False)
+                closer = (cover > 0.5) & (self._KELP_X_M < depth)
+                depth = np.where(closer, self._KELP_X_M, depth)
+                rgb = np.where(closer[..., None], kelp_rgb, rgb)
+                owner = np.where(closer, 9, owner)
+            hit = np.isfinite(depth)
+            # Water between the camera and the hit: distance along the ray.
+            rr = self._ray_x[C0:C1][None, :] ** 2 + self._ray_y[R0:R1][:, None] ** 2
+            dist = np.where(hit, depth, 0.0) * np.sqrt(1.0 + rr)
+            trans = np.exp(-dist[..., None] * self.beta)
+            pr0, pr1, pc0, pc1 = R0 // S, R1 // S, C0 // S, C1 // S
+            veil = np.repeat(np.repeat(self.veiling[pr0:pr1, pc0:pc1], S, 0), S, 1)
+            back = np.repeat(np.repeat(img[pr0:pr1, pc0:pc1], S, 0), S, 1)
+            seen = np.where(hit[..., None], rgb * trans + veil * (1.0 - trans), back)
+            ph, pw = pr1 - pr0, pc1 - pc0
+            img[pr0:pr1, pc0:pc1] = seen.reshape(ph, S, pw, S, 3).mean(axis=(1, 3))
+            cover_full = target_full.reshape(ph, S, pw, S).mean(axis=(1, 3))
+            cover_vis = (owner == 0).reshape(ph, S, pw, S).mean(axis=(1, 3))
+            full_mask[pr0:pr1, pc0:pc1] = cover_full >= 0.5
+            vis_mask[pr0:pr1, pc0:pc1] = cover_vis >= 0.5
         water = self.scenario.water
         img = img + self._snow(t, index)
         sigma = water.blur_sigma_px * self.scale
@@ -533,6 +536,13 @@ class DiveRenderer:
         image = np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
         row = self._truth_row(index, t, pose, state, full_mask, vis_mask)
         return image, FrameTruth(row, vis_mask)
+
+    def _ray_at_pixels_sq(self) -> np.ndarray:
+        """(H, W, 1) squared lateral ray slopes at pixel centres: |d|² − 1."""
+        cam = self.camera
+        u = (np.arange(cam.width) - cam.cx) / cam.focal_px
+        v = (np.arange(cam.height) - cam.cy) / cam.focal_px
+        return (u[None, :] ** 2 + v[:, None] ** 2)[..., None]
 
     def _truth_row(self, index: int, t: float, pose: FishPose, state: FishState,
                    full_mask: np.ndarray, vis_mask: np.ndarray) -> dict:
