@@ -1,0 +1,151 @@
+"""128-d SIFT descriptors (thesis §3.2.4; Lowe 2004 §6.1) on a rotated sample grid.
+
+The descriptor of a keypoint at octave position p, σ_oct and orientation θ covers
+(d + 1) × (d + 1) cells of width w = 3 σ_oct in the keypoint frame (x-axis along θ, y-axis
+θ + 90° in the y-down pixel frame, as OpenCV's rotated grid). It is integrated on a fixed
+grid of ``m = desc_samples_per_cell`` samples per cell side: n = (d + 1)·m samples per axis at
+cell coordinates u = −(d + 1)/2 + (i + ½)/m. At each sample the gradient (gx, gy) is
+interpolated bilinearly from the Gaussian level of the keypoint's layer, its orientation is
+taken relative to θ, and its magnitude votes trilinearly: tent weights into the 2 nearest
+cells along each spatial axis and the 2 nearest of the 8 orientation bins, times a Gaussian
+window of σ = d/2 cells (Lowe's "half the descriptor window width").
+
+Because the sample grid is fixed in keypoint-frame units, the spatial tent × Gaussian weights
+are one constant (n, d) matrix per axis, and the trilinear vote is two small contractions
+(no scatter): hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] mag[i, j] tent_o(i, j)[o].
+
+Layout (OpenCV's): index (r·d + c)·bins + o, r the cell row (along the keypoint y-axis), c the
+cell column, o the orientation bin of (θ − θ_gradient) mod 2π — OpenCV bins its y-up angle
+difference, which is this. Then L2-normalise, clamp at ``desc_clamp``, renormalise
+(optionally RootSIFT). Differentiable in the image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from fishtrack.config.sift import SiftConfig
+
+from ._flat import FlatLayout, gather
+
+__all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
+
+_EPS = 1e-12
+
+
+def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Sample coordinates (n,) in cells and the (n, d) tent × Gaussian weights of one axis."""
+    d = config.desc_width
+    m = config.desc_samples_per_cell
+    n = (d + 1) * m
+    u = -(d + 1) / 2 + (np.arange(n) + 0.5) / m  # cell units, keypoint at 0
+    ubin = u + d / 2 - 0.5  # cell centres at 0 … d − 1
+    tent = np.maximum(0.0, 1.0 - np.abs(ubin[:, None] - np.arange(d)[None, :]))
+    gauss = np.exp(-(u * u) / (2.0 * (d / 2) ** 2))
+    return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
+
+
+def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
+                          octave: Int[Array, "B K"], layer: Int[Array, "B K"],
+                          pos: Float[Array, "B K 2"], sigma_oct: Float[Array, "B K"],
+                          angle: Float[Array, "B K"], valid: Bool[Array, "B K"],
+                          config: SiftConfig) -> Float[Array, "B K D"]:
+    """Raw (unnormalised) descriptor histograms ``(B, K, d·d·bins)``.
+
+    Args:
+        grad_flat: ``(B, T, 2)`` flat gradients of Gaussian levels 1 … S.
+        layout: its layout.
+        octave, layer: ``(B, K)`` int, layer 1 … S.
+        pos: ``(B, K, 2)`` float (x, y) in octave samples.
+        sigma_oct: ``(B, K)`` σ in octave samples.
+        angle: ``(B, K)`` orientation θ, radians, y-down frame.
+        valid: ``(B, K)``; invalid slots give zeros.
+    """
+    d = config.desc_width
+    nb = config.desc_bins
+    u, w1 = spatial_weights(config)
+    n = u.shape[0]
+    uu = jnp.asarray(u)
+    w1 = jnp.asarray(w1)
+    base = jnp.asarray(layout.base.astype(np.int32))[octave]
+    hh = jnp.asarray(layout.heights.astype(np.int32))[octave]
+    ww = jnp.asarray(layout.widths.astype(np.int32))[octave]
+    cell = config.desc_scale_factor * sigma_oct  # (B, K)
+    cos_t = jnp.cos(angle)
+    sin_t = jnp.sin(angle)
+    # sample (i = row along keypoint y-axis, j = column along keypoint x-axis)
+    cu = uu[None, None, None, :]  # column coordinate (cells)
+    ru = uu[None, None, :, None]  # row coordinate (cells)
+    sc = (cell * cos_t)[..., None, None]
+    ss = (cell * sin_t)[..., None, None]
+    x = pos[..., 0][..., None, None] + cu * sc - ru * ss  # (B, K, n, n)
+    y = pos[..., 1][..., None, None] + cu * ss + ru * sc
+    x0f = jnp.floor(x)
+    y0f = jnp.floor(y)
+    fx = x - x0f
+    fy = y - y0f
+    x0 = x0f.astype(jnp.int32)
+    y0 = y0f.astype(jnp.int32)
+    wq = ww[..., None, None]
+    hq = hh[..., None, None]
+    inside = ((x0 >= 0) & (x0 + 1 <= wq - 1) & (y0 >= 0) & (y0 + 1 <= hq - 1)
+              & valid[..., None, None])
+    x0 = jnp.where(inside, x0, 0)
+    y0 = jnp.where(inside, y0, 0)
+    i00 = base[..., None, None] + ((layer[..., None, None] - 1) * hq + y0) * wq + x0
+    g00 = gather(grad_flat, i00)
+    g01 = gather(grad_flat, i00 + 1)
+    g10 = gather(grad_flat, i00 + wq)
+    g11 = gather(grad_flat, i00 + wq + 1)
+    fx = fx[..., None]
+    fy = fy[..., None]
+    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
+    gx, gy = g[..., 0], g[..., 1]
+    sq = gx * gx + gy * gy
+    # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
+    nz = sq > 0
+    mag = jnp.where(nz, jnp.sqrt(jnp.where(nz, sq, 1.0)), 0.0)
+    mag = jnp.where(inside, mag, 0.0)
+    theta_g = jnp.arctan2(jnp.where(nz, gy, 0.0), jnp.where(nz, gx, 1.0))
+    rel = jnp.mod(angle[..., None, None] - theta_g, 2 * math.pi)
+    obin = rel * (nb / (2 * math.pi))
+    o0f = jnp.floor(obin)
+    fo = obin - o0f
+    o0 = o0f.astype(jnp.int32) % nb
+    o1 = (o0 + 1) % nb
+    bins = jnp.arange(nb, dtype=jnp.int32)
+    tent_o = (jnp.where(o0[..., None] == bins, (1 - fo)[..., None], 0.0)
+              + jnp.where(o1[..., None] == bins, fo[..., None], 0.0))  # (B, K, n, n, nb)
+    m_o = mag[..., None] * tent_o
+    # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, j, o]
+    a = jnp.einsum("bkijo,jc->bkico", m_o, w1)
+    hist = jnp.einsum("bkico,ir->bkrco", a, w1)
+    b, k = octave.shape
+    return hist.reshape(b, k, d * d * nb)
+
+
+def normalize_descriptors(hist: Float[Array, "B K D"], config: SiftConfig) -> Float[Array, "B K D"]:
+    """L2-normalise, clamp at ``desc_clamp``, renormalise (Lowe §6.1); RootSIFT optional.
+
+    All-zero histograms stay zero. Gradient-safe at zero (double ``where``).
+    """
+    def l2(v):
+        sq = jnp.sum(v * v, axis=-1, keepdims=True)
+        ok = sq > _EPS
+        return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+
+    v = l2(hist)
+    v = jnp.minimum(v, config.desc_clamp)
+    v = l2(v)
+    if config.root_sift:
+        s1 = jnp.sum(jnp.abs(v), axis=-1, keepdims=True)
+        ok = s1 > _EPS
+        v = jnp.where(ok, v / jnp.where(ok, s1, 1.0), 0.0)
+        pos = v > 0
+        v = jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)
+    return v
+

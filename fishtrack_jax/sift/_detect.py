@@ -1,0 +1,280 @@
+"""The SIFT pipeline: detect and describe, batched and jit-compiled (thesis §3.2).
+
+Stages and shapes for a batch of B frames (S scales per octave, O octaves, K = capacity):
+
+1. ``build_gaussian_pyramid`` → O × ``(B, S + 3, H_o, W_o)``; ``build_dog_pyramid`` →
+   O × ``(B, S + 2, H_o, W_o)``.
+2. ``find_extrema`` per octave → ``C_o`` candidate slots; concatenated over octaves into
+   ``(B, C)`` (slot ranges per octave are static).
+3. ``refine_extrema`` on the flat DoG buffer → accepted slots ``(B, C)``.
+4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
+5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations; the K
+   (location, orientation) pairs with the largest response (ties: lower index
+   ``slot·P + peak`` first) become the keypoints.
+6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``.
+
+Coordinates: the doubled image's sample u is the input's u/2 − 0.25 (half-pixel bilinear
+doubling), octave o's sample p is the base's 2^o·p, so a keypoint at octave position p has
+input position x = 2^(o + o_min)·p + δ with o_min = −1, δ = −0.25 when doubling (else 0, 0).
+OpenCV reports ``pt`` = 2^(o + o_min)·p, i.e. our x + 0.25 (see :mod:`fishtrack.keypoints`).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jaxtyping import Array, Bool, Float, Int
+
+from fishtrack.config.sift import SiftConfig
+
+from ._descriptor import descriptor_histograms, normalize_descriptors
+from ._extrema import find_extrema
+from ._flat import flatten_octaves
+from ._orientation import gradient_levels, orientation_histograms, orientation_peaks
+from ._refine import refine_extrema
+from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shapes
+
+__all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
+
+
+class Keypoints(NamedTuple):
+    """Fixed-capacity SIFT keypoints of a batch, padded, with a ``valid`` mask.
+
+    Attributes:
+        xy: ``(B, K, 2)`` float32 (x = column, y = row) in input pixels, pixel centres at
+            integers.
+        scale: ``(B, K)`` float32 σ in input pixels (OpenCV ``KeyPoint.size`` = 2σ).
+        angle: ``(B, K)`` float32 radians in [0, 2π): direction of the dominant gradient,
+            atan2(gy, gx) with y down (clockwise on screen) — equal to OpenCV's
+            ``KeyPoint.angle`` in degrees.
+        response: ``(B, K)`` float32 |D(x̂)| (eq. 3.9), image in [0, 1].
+        octave: ``(B, K)`` int32 octave relative to the input (−1 = the doubled image), as
+            the low byte of OpenCV's packed ``KeyPoint.octave``.
+        layer: ``(B, K)`` int32 DoG layer 1 … S.
+        descriptors: ``(B, K, 128)`` float32, unit L2 norm (zeros where invalid).
+        valid: ``(B, K)`` bool.
+    """
+
+    xy: Float[Array, "B K 2"]
+    scale: Float[Array, "B K"]
+    angle: Float[Array, "B K"]
+    response: Float[Array, "B K"]
+    octave: Int[Array, "B K"]
+    layer: Int[Array, "B K"]
+    descriptors: Float[Array, "B K D"]
+    valid: Bool[Array, "B K"]
+
+
+def input_offset(config: SiftConfig) -> tuple[int, float]:
+    """(o_min, δ): octave 0's index relative to the input and the half-pixel offset."""
+    return (-1, -0.25) if config.double_image else (0, 0.0)
+
+
+def _check_images(images) -> jnp.ndarray:
+    shape = getattr(images, "shape", None)
+    if shape is None or len(shape) != 3:
+        raise ValueError(f"images must be shaped (B, H, W), got shape {shape}")
+    if not jnp.issubdtype(jnp.asarray(images).dtype, jnp.floating):
+        raise TypeError(f"images must be float32 in [0, 1], got dtype {images.dtype}")
+    if shape[0] == 0 or shape[1] == 0 or shape[2] == 0:
+        raise ValueError(f"images must be non-empty, got shape {tuple(shape)}")
+    return jnp.asarray(images, jnp.float32)
+
+
+def _empty(b: int, k: int, config: SiftConfig) -> Keypoints:
+    z = jnp.zeros((b, k), jnp.float32)
+    zi = jnp.zeros((b, k), jnp.int32)
+    return Keypoints(xy=jnp.zeros((b, k, 2), jnp.float32), scale=z, angle=z, response=z,
+                     octave=zi, layer=zi,
+                     descriptors=jnp.zeros((b, k, config.descriptor_size), jnp.float32),
+                     valid=jnp.zeros((b, k), bool))
+
+
+def _sanitize(images):
+    """Non-finite frames are computed as zeros and flagged (no keypoints)."""
+    ok = jnp.all(jnp.isfinite(images), axis=(1, 2))
+    return jnp.where(ok[:, None, None], jnp.nan_to_num(images), 0.0), ok
+
+
+def _top_k_stable(score: Float[Array, "B N"], k: int) -> Int[Array, "B K"]:
+    """Indices of the k largest scores per row, ties broken by lower index (deterministic)."""
+    n = score.shape[1]
+    order = jnp.argsort(-score, axis=1, stable=True)
+    if k <= n:
+        return order[:, :k]
+    return jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (score.shape[0], k - n))], 1)
+
+
+def _flatten_gradients(grads):
+    """O × ``(B, S, H_o, W_o, 2)`` → flat ``(B, T, 2)`` and its (per-sample) layout."""
+    b = grads[0].shape[0]
+    flat, layout = flatten_octaves([g.reshape(g.shape[:3] + (g.shape[3] * 2,)) for g in grads])
+    return flat.reshape(b, -1, 2), layout._replace(base=layout.base // 2,
+                                                  widths=layout.widths // 2)
+
+
+def _describe_per_frame(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
+    """Descriptors one frame at a time (bounds the (K, n, n, bins) intermediate)."""
+
+    def one(args):
+        g, o, l, p, s, a, v = args
+        h = descriptor_histograms(g[None], layout, o[None], l[None], p[None], s[None], a[None],
+                                  v[None], config)
+        return normalize_descriptors(h, config)[0]
+
+    return lax.map(one, (grad_flat, octave, layer, pos, sigma_oct, angle, valid))
+
+
+@functools.partial(jax.jit, static_argnames=("config", "max_keypoints"))
+def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
+    b = images.shape[0]
+    k = max_keypoints
+    s = config.n_scales_per_octave
+    images, frame_ok = _sanitize(images)
+    gauss = build_gaussian_pyramid(images, config)
+    dogs = build_dog_pyramid(gauss)
+    cands = [find_extrema(d, config) for d in dogs]
+    slot_octave = np.concatenate([np.full(c.layer.shape[1], o, np.int32)
+                                  for o, c in enumerate(cands)])
+    layer = jnp.concatenate([c.layer for c in cands], axis=1)
+    row = jnp.concatenate([c.row for c in cands], axis=1)
+    col = jnp.concatenate([c.col for c in cands], axis=1)
+    valid = jnp.concatenate([c.valid for c in cands], axis=1) & frame_ok[:, None]
+    dog_flat, dog_layout = flatten_octaves(dogs)
+    ref = refine_extrema(dog_flat, dog_layout, slot_octave, layer, row, col, valid, config)
+
+    # Stage 4: the K strongest accepted locations.
+    score = jnp.where(ref.valid, jnp.abs(ref.contrast), -jnp.inf)
+    sel = _top_k_stable(score, k)
+    take = functools.partial(jnp.take_along_axis, indices=sel, axis=1)
+    octave, layer, row, col = take(ref.octave), take(ref.layer), take(ref.row), take(ref.col)
+    off = jnp.take_along_axis(ref.offset, sel[..., None], axis=1)
+    contrast, loc_ok = take(ref.contrast), take(ref.valid)
+    sigma_oct = config.sigma0 * 2.0 ** ((layer.astype(jnp.float32) + off[..., 2]) / s)
+
+    # Stage 5: orientations.
+    grads = gradient_levels(gauss, config)
+    grad_flat, grad_layout = _flatten_gradients(grads)
+    hist = orientation_histograms(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
+                                  loc_ok, config)
+    angles, peak_ok = orientation_peaks(hist, config)
+    p = angles.shape[-1]
+    pair_ok = peak_ok & loc_ok[..., None]
+    pair_score = jnp.where(pair_ok, jnp.abs(contrast)[..., None], -jnp.inf).reshape(b, k * p)
+    sel2 = _top_k_stable(pair_score, k)
+    loc = sel2 // p
+    t2 = functools.partial(jnp.take_along_axis, indices=loc, axis=1)
+    octave, layer, row, col = t2(octave), t2(layer), t2(row), t2(col)
+    off = jnp.take_along_axis(off, loc[..., None], axis=1)
+    contrast, sigma_oct = t2(contrast), t2(sigma_oct)
+    angle = jnp.take_along_axis(angles.reshape(b, k * p), sel2, axis=1)
+    ok = jnp.take_along_axis(pair_ok.reshape(b, k * p), sel2, axis=1)
+
+    # Stage 6: descriptors.
+    pos = jnp.stack([col + off[..., 0], row + off[..., 1]], axis=-1)
+    desc = _describe_per_frame(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok,
+                               config)
+    o_min, delta = input_offset(config)
+    factor = 2.0 ** (octave + o_min).astype(jnp.float32)
+    xy = pos * factor[..., None] + delta
+    return Keypoints(
+        xy=jnp.where(ok[..., None], xy, 0.0),
+        scale=jnp.where(ok, sigma_oct * factor, 0.0),
+        angle=jnp.where(ok, angle, 0.0),
+        response=jnp.where(ok, jnp.abs(contrast), 0.0),
+        octave=jnp.where(ok, octave + o_min, 0).astype(jnp.int32),
+        layer=jnp.where(ok, layer, 0).astype(jnp.int32),
+        descriptors=jnp.where(ok[..., None], desc, 0.0),
+        valid=ok,
+    )
+
+
+def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None = None,
+                       max_keypoints: int | None = None) -> Keypoints:
+    """Detect SIFT keypoints and compute their descriptors, batched (thesis §3.2).
+
+    Args:
+        images: ``(B, H, W)`` float32 grey images in [0, 1], one size per batch.
+        config: :class:`~fishtrack.config.SiftConfig` (static: one compile per config and
+            image shape); default the thesis's settings.
+        max_keypoints: capacity K per frame (top-K by response); default
+            ``config.max_keypoints``.
+
+    Returns:
+        :class:`Keypoints` with ``(B, K, …)`` fields; frames too small for one octave, and
+        frames with non-finite pixels, have no valid keypoints.
+
+    Raises:
+        ValueError: images not shaped (B, H, W) or empty. TypeError: non-float images.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> kp = detect_and_compute(jnp.zeros((2, 64, 64)), max_keypoints=16)
+        >>> kp.xy.shape, kp.descriptors.shape, int(kp.valid.sum())
+        ((2, 16, 2), (2, 16, 128), 0)
+    """
+    config = config if config is not None else SiftConfig()
+    k = int(max_keypoints if max_keypoints is not None else config.max_keypoints)
+    if k < 1:
+        raise ValueError(f"max_keypoints must be >= 1, got {k}")
+    images = _check_images(images)
+    if not octave_shapes(images.shape[1], images.shape[2], config):
+        return _empty(images.shape[0], k, config)
+    return _detect_and_compute(images, config, k)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _compute_descriptors(images, xy, scale, angle, octave, layer, valid, config: SiftConfig):
+    images, frame_ok = _sanitize(images)
+    gauss = build_gaussian_pyramid(images, config)
+    n_oct = len(gauss)
+    s = config.n_scales_per_octave
+    grads = gradient_levels(gauss, config)
+    b = images.shape[0]
+    grad_flat, grad_layout = _flatten_gradients(grads)
+    o_min, delta = input_offset(config)
+    o = octave.astype(jnp.int32) - o_min
+    ok = valid & (o >= 0) & (o < n_oct) & (layer >= 1) & (layer <= s) & frame_ok[:, None]
+    ok = ok & jnp.all(jnp.isfinite(xy), -1) & jnp.isfinite(scale) & jnp.isfinite(angle)
+    o = jnp.clip(o, 0, n_oct - 1)
+    l = jnp.clip(layer.astype(jnp.int32), 1, s)
+    factor = 2.0 ** (o + o_min).astype(jnp.float32)
+    pos = (jnp.where(ok[..., None], xy, 0.0) - delta) / factor[..., None]
+    sigma_oct = jnp.where(ok, scale, 1.0) / factor
+    desc = _describe_per_frame(grad_flat, grad_layout, o, l, pos, sigma_oct,
+                               jnp.where(ok, angle, 0.0), ok, config)
+    return jnp.where(ok[..., None], desc, 0.0)
+
+
+def compute_descriptors(images: Float[Array, "B H W"], keypoints: Keypoints,
+                        config: SiftConfig | None = None) -> Float[Array, "B K D"]:
+    """Descriptors of the given keypoints (e.g. OpenCV's), differentiable in ``images``.
+
+    Uses each keypoint's ``xy``, ``scale``, ``angle``, ``octave`` and ``layer`` (the
+    Gaussian level sampled) and ``valid``; ``descriptors`` and ``response`` are ignored.
+
+    Args:
+        images: ``(B, H, W)`` float32 in [0, 1].
+        keypoints: :class:`Keypoints` with ``(B, K)`` fields.
+        config: SIFT settings (static).
+
+    Returns:
+        ``(B, K, 128)`` float32 unit-norm descriptors; zeros for invalid keypoints or
+        keypoints outside the octaves built for this image size.
+    """
+    config = config if config is not None else SiftConfig()
+    images = _check_images(images)
+    k = keypoints.xy.shape[1]
+    if not octave_shapes(images.shape[1], images.shape[2], config):
+        return jnp.zeros((images.shape[0], k, config.descriptor_size), jnp.float32)
+    return _compute_descriptors(images, jnp.asarray(keypoints.xy, jnp.float32),
+                                jnp.asarray(keypoints.scale, jnp.float32),
+                                jnp.asarray(keypoints.angle, jnp.float32),
+                                jnp.asarray(keypoints.octave, jnp.int32),
+                                jnp.asarray(keypoints.layer, jnp.int32),
+                                jnp.asarray(keypoints.valid, bool), config)

@@ -1,0 +1,54 @@
+"""Flat per-frame buffers over all octaves, so that one gather serves keypoints of any octave.
+
+Octave images differ in shape, so the stages after extremum detection index a flat
+``(B, T)`` buffer that concatenates every octave's ``(L, H_o, W_o)`` stack; a sample of
+octave o, level l, row r, column c sits at ``base[o] + (l·H_o + r)·W_o + c``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+
+class FlatLayout(NamedTuple):
+    """Static (numpy) layout of a flat buffer: per octave, base offset, levels, rows, cols."""
+
+    base: np.ndarray  # (O,) int
+    levels: np.ndarray  # (O,)
+    heights: np.ndarray  # (O,)
+    widths: np.ndarray  # (O,)
+
+
+def flatten_octaves(stacks: list[Float[Array, "B L Ho Wo"]]) -> tuple[Float[Array, "B T"], FlatLayout]:
+    """Concatenate ``(B, L, H_o, W_o)`` stacks into ``(B, T)`` and return the layout."""
+    b = stacks[0].shape[0]
+    sizes = [int(np.prod(s.shape[1:])) for s in stacks]
+    base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    layout = FlatLayout(base=base,
+                        levels=np.array([s.shape[1] for s in stacks]),
+                        heights=np.array([s.shape[2] for s in stacks]),
+                        widths=np.array([s.shape[3] for s in stacks]))
+    flat = jnp.concatenate([s.reshape(b, -1) for s in stacks], axis=1)
+    return flat, layout
+
+
+def octave_table(layout: FlatLayout, octave: Int[Array, "..."]):
+    """Per-element (base, H, W) of the given octave indices (traced), int32 arrays."""
+    base = jnp.asarray(layout.base, jnp.int32)[octave]
+    h = jnp.asarray(layout.heights, jnp.int32)[octave]
+    w = jnp.asarray(layout.widths, jnp.int32)[octave]
+    return base, h, w
+
+
+def gather(flat: Float[Array, "B T ..."], index: Int[Array, "B ..."]) -> Array:
+    """``flat[b, index[b, ...]]`` for every frame b (indices must be in range)."""
+    b = flat.shape[0]
+    idx = index.reshape(b, -1)
+    out = jnp.take_along_axis(flat, idx.reshape(idx.shape + (1,) * (flat.ndim - 2)), axis=1,
+                              mode="clip") if flat.ndim > 2 else jnp.take_along_axis(
+                                  flat, idx, axis=1, mode="clip")
+    return out.reshape(index.shape + flat.shape[2:])

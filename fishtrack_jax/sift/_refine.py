@@ -1,0 +1,184 @@
+"""Sub-sample refinement and rejection of extrema (thesis §3.2.2, eq. 3.7-3.13).
+
+For every candidate slot, vectorised: fit the quadratic of eq. 3.7 in X = (x, y, σ) with
+central differences on the 3×3×3 DoG cube, x̂ = −H⁻¹∇D (eq. 3.8). If any |x̂_i| > 0.5 the
+sample moves to the neighbour (rounded offset, half to even as OpenCV's ``cvRound``) and
+the fit is repeated, at most ``max_interp_steps`` times (a bounded ``lax.fori_loop``,
+STYLE.md §6); points that leave layers 1 … S or the border, or that do not converge, are
+rejected. Then the contrast test |D(x̂)| = |D + ½∇Dᵀx̂| ≥ ``contrast_threshold`` (eq. 3.9)
+and the edge test on the 2×2 spatial Hessian, Det > 0 and Tr²/Det < (t + 1)²/t
+(eq. 3.12-3.13; the Hessian holds second derivatives — eq. 3.10's products of first
+derivatives are a slip of the text). Finally duplicates (several extrema converging to the
+same sample) keep only their first slot, as OpenCV's ``removeDuplicatedSorted``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jaxtyping import Array, Bool, Float, Int
+
+from fishtrack.config.sift import SiftConfig
+
+from ._flat import FlatLayout, gather
+
+__all__ = ["Refined", "refine_extrema"]
+
+# Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
+_MAX_OFFSET = 1e6
+
+
+class Refined(NamedTuple):
+    """Refined candidate slots (same slots as the input candidates).
+
+    Attributes:
+        octave: ``(B, C)`` int32 octave index (0 = the base image).
+        layer, row, col: ``(B, C)`` int32 final sample (after moves).
+        offset: ``(B, C, 3)`` float32 x̂ = (dx, dy, dσ-layer) in octave samples / layers.
+        contrast: ``(B, C)`` float32 D(x̂) (eq. 3.9), image units in [0, 1].
+        valid: ``(B, C)`` bool, accepted by every test.
+    """
+
+    octave: Int[Array, "B C"]
+    layer: Int[Array, "B C"]
+    row: Int[Array, "B C"]
+    col: Int[Array, "B C"]
+    offset: Float[Array, "B C 3"]
+    contrast: Float[Array, "B C"]
+    valid: Bool[Array, "B C"]
+
+
+def _cube_offsets(heights: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """(C, 27) flat offsets of the 3×3×3 cube, order (dl, dr, dc) raster."""
+    d = np.arange(-1, 2)
+    dl, dr, dc = np.meshgrid(d, d, d, indexing="ij")
+    hw = (heights * widths)[:, None]
+    return (dl.reshape(1, -1) * hw + dr.reshape(1, -1) * widths[:, None]
+            + dc.reshape(1, -1)).astype(np.int32)
+
+
+def _derivatives(v: Float[Array, "... 27"]):
+    """Value, gradient (x, y, σ) and Hessian of the cube (central differences)."""
+    def at(dl, dr, dc):
+        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
+
+    c = at(0, 0, 0)
+    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
+    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
+    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
+    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
+    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
+    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
+    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
+    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
+    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
+    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+
+
+def _solve3(g, h):
+    """x̂ = −H⁻¹ g by the adjugate (H symmetric); non-finite where H is singular."""
+    dx, dy, ds = g
+    a, e, i, b, c, f = h  # dxx, dyy, dss, dxy, dxs, dys
+    # H = [[a, b, c], [b, e, f], [c, f, i]]
+    A = e * i - f * f
+    B = c * f - b * i
+    C = b * f - c * e
+    E = a * i - c * c
+    F = b * c - a * f
+    I = a * e - b * b  # noqa: E741
+    det = a * A + b * B + c * C
+    bad = jnp.abs(det) < 1e-30
+    det = jnp.where(bad, 1.0, det)
+    x = -(A * dx + B * dy + C * ds) / det
+    y = -(B * dx + E * dy + F * ds) / det
+    s = -(C * dx + F * dy + I * ds) / det
+    nan = jnp.float32(jnp.nan)
+    return jnp.where(bad, nan, x), jnp.where(bad, nan, y), jnp.where(bad, nan, s)
+
+
+def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
+                   slot_octave: np.ndarray, layer: Int[Array, "B C"], row: Int[Array, "B C"],
+                   col: Int[Array, "B C"], valid: Bool[Array, "B C"],
+                   config: SiftConfig) -> Refined:
+    """Taylor refinement (eq. 3.7-3.8) with moves, contrast and edge rejection (3.9-3.13).
+
+    Args:
+        dog_flat: ``(B, T)`` flat DoG buffer of all octaves (see ``_flat``).
+        layout: its static layout.
+        slot_octave: ``(C,)`` numpy int, the (static) octave of each candidate slot.
+        layer, row, col, valid: ``(B, C)`` candidate samples (from ``find_extrema``).
+        config: SIFT settings.
+
+    Returns:
+        :class:`Refined` over the same ``(B, C)`` slots.
+    """
+    s_layers = config.n_scales_per_octave
+    bd = config.border
+    heights = layout.heights[slot_octave].astype(np.int32)
+    widths = layout.widths[slot_octave].astype(np.int32)
+    base = jnp.asarray(layout.base[slot_octave].astype(np.int32))[None]
+    hh = jnp.asarray(heights)[None]
+    ww = jnp.asarray(widths)[None]
+    cube = jnp.asarray(_cube_offsets(heights, widths))[None]
+
+    def sample(l, r, c):
+        centre = base + (l * hh + r) * ww + c
+        return _derivatives(gather(dog_flat, centre[..., None] + cube))
+
+    # status: 0 = still iterating, 1 = converged, 2 = rejected
+    def step(_, state):
+        l, r, c, off, status = state
+        _, g, h = sample(l, r, c)
+        xc, xr, xi = _solve3(g, h)
+        active = status == 0
+        finite = (jnp.isfinite(xc) & jnp.isfinite(xr) & jnp.isfinite(xi)
+                  & (jnp.abs(xc) < _MAX_OFFSET) & (jnp.abs(xr) < _MAX_OFFSET)
+                  & (jnp.abs(xi) < _MAX_OFFSET))
+        small = (jnp.abs(xc) < 0.5) & (jnp.abs(xr) < 0.5) & (jnp.abs(xi) < 0.5)
+        conv = active & finite & small
+        move = active & finite & ~small
+        xc0 = jnp.where(finite, xc, 0.0)
+        xr0 = jnp.where(finite, xr, 0.0)
+        xi0 = jnp.where(finite, xi, 0.0)
+        nc = c + jnp.where(move, jnp.round(xc0), 0).astype(jnp.int32)
+        nr = r + jnp.where(move, jnp.round(xr0), 0).astype(jnp.int32)
+        nl = l + jnp.where(move, jnp.round(xi0), 0).astype(jnp.int32)
+        outside = ((nl < 1) | (nl > s_layers) | (nc < bd) | (nc >= ww - bd)
+                   | (nr < bd) | (nr >= hh - bd))
+        reject = active & (~finite | (move & outside))
+        new_status = jnp.where(conv, 1, jnp.where(reject, 2, status))
+        keep = reject  # a rejected slot keeps its last in-range sample
+        nc = jnp.where(keep, c, nc)
+        nr = jnp.where(keep, r, nr)
+        nl = jnp.where(keep, l, nl)
+        new_off = jnp.where(conv[..., None], jnp.stack([xc0, xr0, xi0], -1), off)
+        return nl, nr, nc, new_off, new_status
+
+    status0 = jnp.where(valid, 0, 2).astype(jnp.int32)
+    off0 = jnp.zeros(layer.shape + (3,), jnp.float32)
+    l, r, c, off, status = lax.fori_loop(0, config.max_interp_steps, step,
+                                         (layer, row, col, off0, status0))
+    ok = status == 1
+    v, g, h = sample(l, r, c)
+    contrast = v + 0.5 * (g[0] * off[..., 0] + g[1] * off[..., 1] + g[2] * off[..., 2])
+    dxx, dyy, _, dxy, _, _ = h
+    tr = dxx + dyy
+    det = dxx * dyy - dxy * dxy
+    t = config.edge_ratio
+    ok = ok & (jnp.abs(contrast) >= config.contrast_threshold)
+    ok = ok & (det > 0) & (tr * tr * t < (t + 1) ** 2 * det)
+    ok = ok & jnp.isfinite(contrast)
+    # Duplicates: the same final sample reached from several extrema keeps its first slot.
+    key = base + (l * hh + r) * ww + c
+    key = jnp.where(ok, key, -1 - jnp.arange(key.shape[1], dtype=jnp.int32)[None])
+    order = jnp.argsort(key, axis=1, stable=True)
+    sk = jnp.take_along_axis(key, order, axis=1)
+    dup_sorted = jnp.concatenate([jnp.zeros_like(sk[:, :1], bool), sk[:, 1:] == sk[:, :-1]], 1)
+    dup = jnp.zeros_like(ok).at[jnp.arange(ok.shape[0])[:, None], order].set(dup_sorted)
+    ok = ok & ~dup
+    octave = jnp.broadcast_to(jnp.asarray(slot_octave.astype(np.int32))[None], l.shape)
+    return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
+                   contrast=jnp.where(ok, contrast, 0.0), valid=ok)
