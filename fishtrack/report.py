@@ -1,0 +1,139 @@
+"""What a person would rather look at than read: track plots and annotated video."""
+
+from __future__ import annotations
+
+import pathlib
+
+import cv2
+import numpy as np
+
+from .dive import Dive
+from .progress import progress
+from .track import Track
+
+
+def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
+               title: str = "") -> pathlib.Path:
+    """PNG: image-plane track against truth, and (when fused) range / bearing / depth ± 2σ."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = pathlib.Path(path)
+    fused = track.has_fused_state
+    n_rows = 2 if fused else 1
+    fig, axes = plt.subplots(n_rows, 3, figsize=(15, 4.2 * n_rows), squeeze=False)
+    t = track["time_s"]
+    tr = truth[track["frame"]] if truth is not None else None
+    ax = axes[0, 0]
+    if tr is not None:
+        vis = tr["visible"].astype(bool)
+        ax.plot(np.where(vis, tr["x_px"], np.nan), np.where(vis, tr["y_px"], np.nan), "-",
+                color="0.6", lw=2, label="truth")
+    ax.plot(track["x_px"], track["y_px"], ".", ms=3, color="C0", label="track")
+    ax.invert_yaxis()
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    ax.set_title("image plane")
+    ax.legend(loc="best")
+    for j, name in ((1, "x_px"), (2, "y_px")):
+        ax = axes[0, j]
+        if tr is not None:
+            ax.plot(t, np.where(tr["visible"].astype(bool), tr[name], np.nan), "-", color="0.6",
+                    lw=2, label="truth")
+        ax.plot(t, track[name], ".", ms=3, color="C0", label="track")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(name)
+        ax.legend(loc="best")
+    if fused:
+        for j, (name, unit, scale) in enumerate((("range_m", "m", 1.0),
+                                                 ("bearing_rad", "deg", 180 / np.pi),
+                                                 ("depth_m", "m", 1.0))):
+            ax = axes[1, j]
+            v = track[name] * scale
+            sd = track[f"{name}_sd"] * scale
+            ok = track["state_valid"]
+            ax.fill_between(t, np.where(ok, v - 2 * sd, np.nan), np.where(ok, v + 2 * sd, np.nan),
+                            color="C1", alpha=0.25, label="±2σ")
+            ax.plot(t, np.where(ok, v, np.nan), "-", color="C1", label="estimate")
+            if tr is not None:
+                ax.plot(t, tr[name] * scale, "--", color="k", lw=1, label="truth")
+            if name == "range_m" and len(track.contacts):
+                ct = np.array([c.time_s for c in track.contacts])
+                cr = np.array([c.range_m for c in track.contacts])
+                ax.plot(ct, cr, "v", color="C3", ms=6, label="sonar (slant, sonar frame)")
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel(f"{name.split('_')[0]} ({unit})")
+            ax.legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _pt(x: float, y: float) -> tuple[int, int]:
+    return int(round(x)), int(round(y))
+
+
+def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
+                   show_progress: bool = True) -> pathlib.Path:
+    """Write the dive's frames with the track drawn on them (``.mp4``, mp4v).
+
+    Drawn: tail line (magenta), body line (cyan), fish position (yellow square), the
+    orientation (an arrow along the body line), the truth position (small white cross, when
+    synthetic), and a caption with time, range, bearing and depth when fused.
+    """
+    from .video import VideoWriter
+
+    path = pathlib.Path(path)
+    meta = dive.metadata
+    truth = dive.truth
+    cols = track.columns
+    has_lines = "tail_x0" in cols
+    scale = 2 if meta.width <= 400 else 1  # small frames are drawn at 2× so text stays legible
+    size = (meta.width * scale, meta.height * scale)
+    bar = progress(len(track), "annotate", enabled=show_progress)
+    row_of = {int(f): i for i, f in enumerate(cols["frame"])}
+    with VideoWriter(path, meta.fps, size) as writer:
+        for batch in dive.frames(32):
+            for frame, idx in zip(batch.frames, batch.index):
+                img = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST) if scale > 1 else frame.copy()
+                img = np.ascontiguousarray(img)
+                i = row_of.get(int(idx))
+                s = float(scale)
+                if truth is not None and truth["visible"][idx]:
+                    tx, ty = truth["x_px"][idx] * s, truth["y_px"][idx] * s
+                    cv2.drawMarker(img, _pt(tx, ty), (255, 255, 255), cv2.MARKER_CROSS, 8, 1)
+                if i is not None and cols["valid"][i]:
+                    if has_lines:
+                        cv2.line(img, _pt(cols["tail_x0"][i] * s, cols["tail_y0"][i] * s),
+                                 _pt(cols["tail_x1"][i] * s, cols["tail_y1"][i] * s),
+                                 (255, 0, 255), 2)
+                        cv2.line(img, _pt(cols["body_x0"][i] * s, cols["body_y0"][i] * s),
+                                 _pt(cols["body_x1"][i] * s, cols["body_y1"][i] * s),
+                                 (0, 255, 255), 2)
+                    x, y = cols["x_px"][i] * s, cols["y_px"][i] * s
+                    cv2.rectangle(img, _pt(x - 4, y - 4), _pt(x + 4, y + 4), (255, 255, 0), 2)
+                    if "orientation_rad" in cols and np.isfinite(cols["orientation_rad"][i]):
+                        a = cols["orientation_rad"][i]
+                        cv2.arrowedLine(img, _pt(x, y), _pt(x + 25 * np.cos(a), y + 25 * np.sin(a)),
+                                        (255, 255, 0), 1, tipLength=0.3)
+                    if "box_w" in cols and np.isfinite(cols["box_w"][i]):
+                        cv2.rectangle(img, _pt(cols["box_x"][i] * s, cols["box_y"][i] * s),
+                                      _pt((cols["box_x"][i] + cols["box_w"][i]) * s,
+                                          (cols["box_y"][i] + cols["box_h"][i]) * s),
+                                      (0, 255, 0), 1)
+                caption = f"t={idx / meta.fps:6.2f}s"
+                if i is not None and track.has_fused_state and cols["state_valid"][i]:
+                    caption += (f"  range {cols['range_m'][i]:.2f}±{cols['range_m_sd'][i]:.2f} m"
+                                f"  bearing {np.degrees(cols['bearing_rad'][i]):+.1f} deg"
+                                f"  depth {cols['depth_m'][i]:+.2f} m")
+                cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                            cv2.LINE_AA)
+                writer.write(img)
+                bar.update(1)
+    bar.close()
+    return path

@@ -1,0 +1,368 @@
+"""The engine that runs a recording: ``fishtrack.track`` and ``fishtrack run``.
+
+Two stages, kept apart on purpose (DESIGN.md §2):
+
+1. **Per-frame perception, batched.** Frames stream from the dive in batches of a fixed
+   size (the last one padded, so one jit compile serves the whole recording) through the
+   Gabor feature path (``method="gabor"``, thesis ch. 2) or SIFT recognition
+   (``method="sift"``, ch. 3) in the chosen backend; sonar scans go through the scan
+   processing chain (ch. 4) into contacts.
+2. **Sequential estimation, cheap.** The per-frame image positions, the monocular feature
+   ranges (eq. 5.10–5.12) and the sonar contacts are merged into one time-sorted measurement
+   stream and fused by the extended Kalman filter (forward, or RTS-smoothed for batch
+   reprocessing) into range, bearing and depth with standard deviations (ch. 5, §6.2).
+   The thesis's own hold-last rule is available as ``estimator="hold-last"``.
+
+Nothing computed is lost to bad input: an unreadable frame becomes an invalid row and a line
+in ``Track.problems``; a sonar capture that cannot be read leaves a video-only track and a
+line saying why.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+from typing import Any, Iterable
+
+import numpy as np
+
+from .dive import Dive, open_dive
+from .progress import progress
+from .track import Track
+
+METHODS = ("gabor", "sift")
+BACKENDS = ("jax", "torch")
+ESTIMATORS = ("ekf", "hold-last", "none")
+
+
+def _load_backend_features(backend: str):
+    if backend == "jax":
+        from fishtrack_jax import features
+    elif backend == "torch":
+        try:
+            from fishtrack_torch import features
+        except ImportError as exc:  # torch is an optional extra
+            raise ImportError("backend='torch' needs the optional extra: "
+                              "pip install 'fishtrack[torch]'") from exc
+    else:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+    return features
+
+
+def _pad_batch(frames: np.ndarray, batch_size: int) -> np.ndarray:
+    """Pad a short last batch with black frames so every call has the same shape."""
+    n = frames.shape[0]
+    if n == batch_size:
+        return frames
+    pad = np.zeros((batch_size - n,) + frames.shape[1:], frames.dtype)
+    return np.concatenate([frames, pad], axis=0)
+
+
+def _features_batch(features_mod, backend: str, frames: np.ndarray, config) -> dict[str, np.ndarray]:
+    if backend == "jax":
+        obs = features_mod.extract_features(frames, config)
+        return {k: np.asarray(v) for k, v in obs._asdict().items()}
+    import torch
+
+    x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)
+    obs = features_mod.extract_features(x, config)
+    return {k: v.detach().cpu().numpy() for k, v in obs._asdict().items()}
+
+
+def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progress: bool,
+                 problems: list[str]) -> dict[str, np.ndarray]:
+    features_mod = _load_backend_features(backend)
+    n = dive.n_frames
+    rows: dict[str, list[np.ndarray]] = {}
+    index_parts, ok_parts = [], []
+    bar = progress(n, f"gabor/{backend}", enabled=show_progress)
+    t0 = time.perf_counter()
+    for batch in dive.frames(batch_size):
+        m = len(batch)
+        obs = _features_batch(features_mod, backend, _pad_batch(batch.frames, batch_size), config)
+        for k, v in obs.items():
+            rows.setdefault(k, []).append(v[:m])
+        index_parts.append(batch.index)
+        ok_parts.append(batch.ok)
+        bar.update(m)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    if not index_parts:
+        raise ValueError(f"{dive.path}: the video yielded no frames")
+    out = {k: np.concatenate(v, axis=0) for k, v in rows.items()}
+    out["frame"] = np.concatenate(index_parts)
+    out["frame_ok"] = np.concatenate(ok_parts)
+    out["valid"] = out["valid"] & out["frame_ok"]
+    out["_elapsed_s"] = np.array(elapsed)
+    return out
+
+
+def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
+                problems: list[str]) -> dict[str, np.ndarray]:
+    from .sift_tracker import track_sift
+
+    if init_box is None:
+        truth = dive.truth
+        if truth is None:
+            raise ValueError("method='sift' needs an initial box (x, y, w, h): pass init_box= "
+                             "(or --init-box) for a dive without truth")
+        first = np.flatnonzero(truth["visible"].astype(bool))
+        if first.size == 0:
+            raise ValueError(f"{dive.path}: the fish is never visible in truth.csv")
+        r = truth[first[0]]
+        init_box = (float(r["bbox_x"]), float(r["bbox_y"]), float(r["bbox_w"]), float(r["bbox_h"]))
+        init_frame = int(first[0])
+    else:
+        init_frame = 0
+    t0 = time.perf_counter()
+    result = track_sift(dive.frames(batch_size, start=init_frame), init_box, backend=backend,
+                        batch_size=batch_size, fps=dive.metadata.fps)
+    elapsed = time.perf_counter() - t0
+    cols = result.columns
+    n_before = init_frame
+    def _pre(a, fill):
+        a = np.asarray(a)
+        return np.concatenate([np.full((n_before,) + a.shape[1:], fill, dtype=a.dtype), a])
+    out = {
+        "frame": np.concatenate([np.arange(n_before, dtype=np.int64),
+                                 np.asarray(cols["frame"], np.int64)]),
+        "valid": _pre(np.asarray(cols["valid"], bool), False),
+        "position_xy": _pre(np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64),
+                            np.nan),
+    }
+    for src, dst in (("bbox_x", "box_x"), ("bbox_y", "box_y"), ("bbox_w", "box_w"),
+                     ("bbox_h", "box_h"), ("n_matches", "n_matches"), ("n_inliers", "n_inliers")):
+        if src in cols:
+            out[dst] = _pre(np.asarray(cols[src], np.float64), np.nan)
+    problems.extend(result.problems)
+    out["_elapsed_s"] = np.array(elapsed)
+    return out
+
+
+def _sonar_stage(dive: Dive, backend: str, problems: list[str]) -> list:
+    path = dive.sonar_capture_path
+    if path is None:
+        return []
+    from .sonar.contacts import find_contacts
+
+    try:
+        contacts = find_contacts(path, backend=backend)
+    except Exception as exc:  # noqa: BLE001 - keep the video track, say why sonar is missing
+        problems.append(f"{path}: sonar capture not used: {exc}")
+        return []
+    offset = float((dive.metadata.sonar or {}).get("time_offset_s", 0.0))
+    if offset:
+        contacts = [c._replace(time_s=c.time_s - offset) for c in contacts]
+    return contacts
+
+
+def _geometry(dive: Dive):
+    from fishtrack_jax.estimation import make_geometry, mounting
+
+    meta = dive.metadata
+    cam = meta.camera
+    return make_geometry(
+        cam.focal_px, cam.cx, cam.cy,
+        camera_mounting=mounting(meta.camera_mounting.translation_m,
+                                 meta.camera_mounting.rotation_rpy_rad),
+        sonar_mounting=mounting(meta.sonar_mounting.translation_m,
+                                meta.sonar_mounting.rotation_rpy_rad))
+
+
+def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[np.ndarray, np.ndarray]:
+    from fishtrack_jax.estimation import monocular_range
+
+    fish = dive.metadata.fish
+    mono = monocular_range(
+        obs["tail_length_px"], obs["body_width_px"], dive.metadata.camera.focal_px,
+        tail_valid=obs["tail_valid"] & obs["valid"], width_valid=obs["body_valid"] & obs["valid"],
+        tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
+        body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
+    return np.asarray(mono.range_m, np.float64), np.asarray(mono.var_m2, np.float64)
+
+
+def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
+              mono: tuple[np.ndarray, np.ndarray] | None, contacts: list, estimator: str,
+              smooth: bool, fusion_config, fusion_params) -> dict[str, np.ndarray]:
+    from fishtrack_jax import estimation as est
+
+    geometry = _geometry(dive)
+    c_t = np.array([c.time_s for c in contacts], np.float64)
+    c_r = np.array([c.range_m for c in contacts], np.float64)
+    c_b = np.array([c.bearing_rad for c in contacts], np.float64)
+    c_rsd = np.array([c.range_sd_m for c in contacts], np.float64)
+    c_bsd = np.array([c.bearing_sd_rad for c in contacts], np.float64)
+    kwargs: dict[str, Any] = {}
+    if mono is not None:
+        kwargs.update(mono_range=mono[0], mono_range_var=mono[1])
+    if fusion_params is not None and getattr(fusion_params, "pixel_sd", None) is not None:
+        kwargs["pixel_sd"] = fusion_params.pixel_sd
+    if len(contacts):
+        kwargs.update(sonar_range_sd=c_rsd, sonar_bearing_sd=c_bsd)
+    stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
+                              c_t, c_r, c_b, **kwargs)
+    n = len(times)
+    if estimator == "ekf":
+        frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth,
+                                   params=fusion_params)
+    else:
+        from fishtrack_jax.estimation import hold_last
+
+        frames = hold_last.hold_last(stream, geometry, fusion_config, n_frames=n)
+    f = {k: np.asarray(v) for k, v in frames._asdict().items()}
+    out = {
+        "range_m": f["range_m"], "bearing_rad": f["bearing_rad"], "depth_m": f["depth_m"],
+        "x_b_m": f["position_b"][:, 0], "y_b_m": f["position_b"][:, 1],
+        "z_b_m": f["position_b"][:, 2],
+        "range_m_sd": f["range_sd_m"], "bearing_rad_sd": f["bearing_sd_rad"],
+        "depth_m_sd": f["depth_sd_m"],
+        "x_b_m_sd": f["position_sd_b"][:, 0], "y_b_m_sd": f["position_sd_b"][:, 1],
+        "z_b_m_sd": f["position_sd_b"][:, 2],
+        "vx_b_m_s": f["velocity_b"][:, 0], "vy_b_m_s": f["velocity_b"][:, 1],
+        "vz_b_m_s": f["velocity_b"][:, 2],
+        "sensors": f["sensors"].astype(np.int64), "state_valid": f["valid"].astype(bool),
+    }
+    return out
+
+
+def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method: str = "gabor",
+          *, batch_size: int = 16, feature_config=None, fusion_config=None,
+          fusion_params=None, estimator: str = "ekf", smooth: bool = True,
+          use_sonar: bool = True, init_box=None, show_progress: bool = True) -> Track:
+    """Track the fish through a whole recording (the engine behind ``fishtrack run``).
+
+    Args:
+        dive_or_path: a :class:`~fishtrack.dive.Dive` or a dive folder path.
+        backend: "jax" (core) or "torch" (optional extra) for the perception ops.
+        method: "gabor" (feature extraction, thesis ch. 2) or "sift" (recognition, ch. 3).
+        batch_size: frames per perception call; the last batch is padded to this size.
+        feature_config: ``fishtrack.config.FeatureConfig`` for the Gabor path (thesis
+            defaults when None), e.g. one written by ``fishtrack tune-gabor``.
+        fusion_config: ``fishtrack.config.FusionConfig`` (defaults when None).
+        fusion_params: fitted ``FusionParams`` (``fishtrack fit-fusion``) or None.
+        estimator: "ekf" (extended Kalman filter), "hold-last" (the thesis's rule, §5.3.3)
+            or "none" (image positions only).
+        smooth: with the EKF, report the RTS-smoothed state (offline reprocessing); False
+            reports the forward (online) filter.
+        use_sonar: use the dive's sonar capture when it has one.
+        init_box: (x, y, w, h) of the fish in the first frame for ``method="sift"``
+            (default: the truth box of the first visible frame of a synthetic dive).
+        show_progress: progress bar (frames, fps, ETA) on stderr.
+
+    Returns:
+        :class:`~fishtrack.track.Track`, one row per frame.
+
+    Raises:
+        ValueError: unknown backend, method or estimator; a dive that cannot be opened
+            (:class:`~fishtrack.dive.DiveError` names the file and key).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    dive = dive_or_path if isinstance(dive_or_path, Dive) else open_dive(dive_or_path)
+    problems: list[str] = []
+
+    if method == "gabor":
+        obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems)
+    else:
+        obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems)
+    problems.extend(dive.problems)
+    elapsed = float(obs.pop("_elapsed_s"))
+
+    frame = obs["frame"].astype(np.int64)
+    times = frame.astype(np.float64) / dive.metadata.fps
+    valid = obs["valid"].astype(bool)
+    xy = np.asarray(obs["position_xy"], np.float64)
+    columns: dict[str, np.ndarray] = {
+        "frame": frame, "time_s": times, "valid": valid,
+        "x_px": np.where(valid, xy[:, 0], np.nan), "y_px": np.where(valid, xy[:, 1], np.nan),
+    }
+    mono = None
+    if method == "gabor":
+        columns["orientation_rad"] = np.where(valid, obs["orientation_rad"], np.nan)
+        columns["tail_length_px"] = np.where(obs["tail_valid"] & valid, obs["tail_length_px"], np.nan)
+        columns["body_width_px"] = np.where(obs["body_valid"] & valid, obs["body_width_px"], np.nan)
+        for name, k in (("tail_x0", (0, 0)), ("tail_y0", (0, 1)), ("tail_x1", (1, 0)),
+                        ("tail_y1", (1, 1))):
+            columns[name] = np.where(valid, obs["tail_line"][:, k[0], k[1]], np.nan)
+        for name, k in (("body_x0", (0, 0)), ("body_y0", (0, 1)), ("body_x1", (1, 0)),
+                        ("body_y1", (1, 1))):
+            columns[name] = np.where(valid, obs["body_line"][:, k[0], k[1]], np.nan)
+        mono = _monocular(dive, obs, fusion_config)
+        columns["mono_range_m"] = mono[0]
+        columns["mono_range_m_sd"] = np.sqrt(mono[1])
+    else:
+        for name in ("box_x", "box_y", "box_w", "box_h", "n_matches", "n_inliers"):
+            if name in obs:
+                columns[name] = obs[name]
+
+    contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
+    if estimator != "none":
+        columns.update(_estimate(dive, times, xy, valid, mono, contacts, estimator, smooth,
+                                 fusion_config, fusion_params))
+    info = {"frames": int(len(frame)), "perception_s": elapsed,
+            "perception_fps": len(frame) / elapsed if elapsed > 0 else float("nan"),
+            "n_contacts": len(contacts), "estimator": estimator, "smooth": bool(smooth)}
+    return Track(columns=columns, method=method, backend=backend, problems=problems,
+                 contacts=contacts, info=info)
+
+
+def evaluate(track_: Track, dive: Dive) -> dict[str, float]:
+    """Compare a track with a synthetic dive's truth: detection rate, image and 3-D errors.
+
+    Returns a dict: ``detection_rate`` (valid frames among side-on, fully visible ones),
+    ``false_positive_rate`` (valid frames where the fish is not visible), image-position error
+    median and 90th percentile in pixels and as a fraction of the fish length, and, when
+    the track has a fused state, range / bearing / depth RMSE and the fraction of frames
+    whose truth lies inside the reported 2σ interval of each.
+    """
+    truth = dive.truth
+    if truth is None:
+        raise ValueError(f"{dive.path}: no truth.csv to evaluate against")
+    frames = track_["frame"]
+    t = truth[frames]
+    visible = t["visible"].astype(bool)
+    good = visible & t["side_on"].astype(bool) & t["fully_visible"].astype(bool)
+    valid = track_["valid"]
+    err = np.hypot(track_["x_px"] - t["x_px"], track_["y_px"] - t["y_px"])
+    rel = err / np.maximum(t["length_px"], 1e-6)
+    hit = valid & good
+    out: dict[str, float] = {
+        "frames": float(len(frames)),
+        "eligible_frames": float(good.sum()),
+        "detection_rate": float(hit.sum() / max(good.sum(), 1)),
+        "detection_within_10pct_rate": float((hit & (rel <= 0.10)).sum() / max(good.sum(), 1)),
+        "false_positive_rate": float((valid & ~visible).sum() / max((~visible).sum(), 1)),
+        "position_err_px_median": float(np.nanmedian(err[hit])) if hit.any() else float("nan"),
+        "position_err_px_p90": float(np.nanpercentile(err[hit], 90)) if hit.any() else float("nan"),
+        "position_err_rel_median": float(np.nanmedian(rel[hit])) if hit.any() else float("nan"),
+    }
+    if track_.has_fused_state:
+        sv = track_["state_valid"] & visible
+        for name in ("range_m", "bearing_rad", "depth_m"):
+            e = track_[name] - t[name]
+            sd = track_[f"{name}_sd"]
+            ok = sv & np.isfinite(e)
+            out[f"{name}_rmse"] = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
+            out[f"{name}_within_2sd"] = (float(np.mean(np.abs(e[ok]) <= 2 * sd[ok]))
+                                         if ok.any() else float("nan"))
+        out["state_valid_rate"] = float(sv.sum() / max(visible.sum(), 1))
+    return out
+
+
+def write_summary(path: str | pathlib.Path, summary: dict[str, Any]) -> pathlib.Path:
+    path = pathlib.Path(path)
+    path.write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    return path
+
+
+def iter_rows(track_: Track) -> Iterable[dict[str, Any]]:
+    names = track_.ordered_names()
+    for i in range(len(track_)):
+        yield {n: track_[n][i] for n in names}
