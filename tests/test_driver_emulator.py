@@ -1,0 +1,175 @@
+"""The Micron driver against the emulator over a real pseudo-terminal (the code path used with
+hardware), plus a socket:// run: handshake, configuration, a full sweep at the thesis's
+settings, and every injected fault survived with nothing lost from the recording."""
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+from fishtrack.config.sonar import SonarSettings
+from fishtrack.sonar import MicronDriver, MicronEmulator, SonarError, codec, read_capture, read_capture_records
+from fishtrack.sonar.capture import RX
+from fishtrack.sonar.emulator import BlobScene, Fault, ping_duration_s
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
+
+# Short protocol timeouts: the emulator runs 10× faster than real time in these tests.
+FAST = dict(reply_timeout_s=0.25, alive_timeout_s=1.5, handshake_timeout_s=0.6)
+TS = 10.0
+
+
+def _recorded_packets(path):
+    return [codec.encode_packet(p) for _, p in read_capture(path).packets]
+
+
+def _check_nothing_lost(em, path, t_opened, t_closed):
+    """Every packet the head sent while the driver had the port open is in the recording, in
+    order. (Opening a port flushes its input, so what came before is not the driver's.)"""
+    rec = _recorded_packets(path)
+    sent = [w for _, w in em.sent]
+    k = sent.index(rec[0])
+    assert all(t < t_opened for t, _ in em.sent[:k])
+    assert rec == sent[k:k + len(rec)]
+    after = sum(1 for t, _ in em.sent[k + len(rec):] if t < t_closed - 0.1)
+    assert after == 0
+
+
+def test_handshake_and_configuration(tmp_path):
+    s = SonarSettings(range_m=5.0, left_limit_rad=-math.radians(30), right_limit_rad=math.radians(60),
+                      step_rad=8 * 2 * math.pi / 6400, n_bins=150, gain=0.5, **FAST)
+    with MicronEmulator(time_scale=TS) as em:
+        port = em.open_pty()
+        assert port.startswith("/dev/")
+        with MicronDriver(port, s, capture_path=tmp_path / "h.ftsonar") as drv:
+            pings = list(drv.pings(max_pings=30))
+        # the protocol's order of commands
+        types = [p.type for p in em.received]
+        i = types.index(codec.mtReBoot)
+        assert types[i:i + 4] == [codec.mtReBoot, codec.mtSendVersion, codec.mtSendBBUser, codec.mtHeadCommand]
+        assert set(types[i + 4:-1]) == {codec.mtSendData} and types[-1] == codec.mtStopAlives
+        # the head got exactly the settings
+        assert em.command == codec.head_command_from_settings(s)
+        assert (em.command.left_limit, em.command.right_limit, em.command.step) == (2667, 4267, 8)  # 3200 ∓ 30°·6400/360, step 8
+    assert drv.version is not None and drv.version.node_id == 2
+    assert drv.bbuser is not None and len(drv.bbuser.data) == 250
+    assert len(pings) == 30 and drv.stats.handshakes == 1 and drv.stats.timeouts == 0
+    for p in pings:
+        assert p.bins.shape == (150,) and p.bins.dtype == np.uint8
+        assert p.bin_spacing_m == pytest.approx(codec.ad_interval_for(5.0, 150) * 640e-9 * 750)
+        assert p.range_scale_m == 5.0
+        assert -math.radians(30) - 1e-9 <= p.bearing_rad <= math.radians(60) + 1e-9
+        assert p.left_limit_rad == pytest.approx(-math.radians(30), abs=1e-3)
+        assert p.step_rad == pytest.approx(math.radians(0.45))
+    steps = np.abs(np.diff([p.bearing_rad for p in pings]))
+    assert np.allclose(steps[steps > 0], math.radians(0.45), atol=1e-6)
+    # the head stopped its alives on the clean shutdown
+    assert not em._alives
+
+
+def test_full_sweep_at_thesis_settings(tmp_path):
+    s = SonarSettings(**FAST)  # 5 m, ±45°, 0.9° steps, 200 bins
+    cmd = codec.head_command_from_settings(s)
+    modelled = 100 * ping_duration_s(cmd)  # 1600 / 16 steps a sweep
+    assert 3.6 < modelled < 4.4  # "about 4 s" a sweep (§1.6.3)
+    scene = BlobScene(target_range_m=1.5, target_bearing_rad=0.2, seed=1)
+    ts = 4.0
+    with MicronEmulator(scene, time_scale=ts) as em:
+        port = em.open_pty()
+        with MicronDriver(port, s, capture_path=tmp_path / "s.ftsonar") as drv:
+            pings = list(drv.pings(max_pings=160))
+    b = np.array([codec.rad_to_bearing(p.bearing_rad) for p in pings])
+    t = np.array([p.time_s for p in pings])
+    at_limit = np.flatnonzero((b == 2400) | (b == 4000))
+    assert len(at_limit) >= 2, "no complete sweep"
+    i, j = at_limit[0], at_limit[1]
+    assert j - i == 100 and {b[i], b[j]} == {2400, 4000}  # one full sweep, limit to limit
+    sweep_s = (t[j] - t[i]) * ts
+    assert 0.9 * modelled < sweep_s < 2.0 * modelled
+    # the scene flowed through: the strongest echo is the target, at its range and bearing
+    k = int(np.argmax([p.bins.max() for p in pings]))
+    r = (np.argmax(pings[k].bins) + 0.5) * pings[k].bin_spacing_m
+    assert abs(r - 1.5) < 0.1 and abs(pings[k].bearing_rad - 0.2) < math.radians(3)
+
+
+FAULTS = [
+    Fault("garbage", at_ping=10, n_bytes=64),
+    Fault("drop", at_ping=10),
+    Fault("split", at_ping=10, delay_s=1.0),
+    Fault("reboot", at_ping=10),
+    Fault("silence", at_ping=10, duration_s=4.0),
+    Fault("moterr", at_ping=10),
+]
+
+
+@pytest.mark.parametrize("fault", FAULTS, ids=[f.kind for f in FAULTS])
+def test_fault_survived_nothing_lost(tmp_path, fault):
+    s = SonarSettings(**FAST)
+    path = tmp_path / f"{fault.kind}.ftsonar"
+    with MicronEmulator(time_scale=TS, faults=[fault], seed=4) as em:
+        port = em.open_pty()
+        drv = MicronDriver(port, s, capture_path=path).open()
+        t_opened = time.time()
+        with drv:
+            pings = list(drv.pings(max_pings=40))
+        t_closed = time.time()
+    st = drv.stats
+    assert len(pings) == 40
+    _check_nothing_lost(em, path, t_opened, t_closed)
+    # each ping is one step (0.9° = 16) from the one before, or two where a reply was dropped
+    # or withheld (drop, MotErr); a reboot restarts the head at the centre
+    codes = np.array([codec.rad_to_bearing(p.bearing_rad) for p in pings])
+    assert np.all(np.isin(np.abs(np.diff(codes)), [16, 32]) | (fault.kind == "reboot"))
+    if fault.kind == "garbage":
+        assert st.bytes_skipped == 64 and len(st.skipped) == 1
+        (sk,) = st.skipped
+        rx = b"".join(r.data for r in read_capture_records(path).records if r.direction == RX)
+        assert rx[sk.offset:sk.offset + 64] == em.garbage[0][1]
+        assert st.timeouts == 0
+    elif fault.kind == "drop":
+        assert st.timeouts == 1 and st.resends == 1
+    elif fault.kind == "split":
+        assert st.bytes_skipped == 0
+        assert st.timeouts == 0  # the second half came within the reply timeout
+    elif fault.kind == "reboot":
+        assert st.reboots == 1 and st.handshakes == 2
+    elif fault.kind == "silence":
+        assert st.timeouts >= 1 and st.resends >= 1
+    elif fault.kind == "moterr":
+        assert st.moterr == 1 and st.param_resends >= 1
+        assert em.n_pings == 41  # the MotErr ping was recorded but not yielded
+
+
+def test_socket_url(tmp_path):
+    with MicronEmulator(time_scale=TS) as em:
+        url = em.serve_socket()
+        assert url.startswith("socket://127.0.0.1:")
+        with MicronDriver(url, SonarSettings(n_bins=64, **FAST), capture_path=tmp_path / "k.ftsonar") as drv:
+            pings = list(drv.pings(max_pings=8))
+    assert len(pings) == 8 and all(p.bins.shape == (64,) for p in pings)
+    assert len(read_capture(tmp_path / "k.ftsonar")) == 8
+
+
+def test_no_head_raises(tmp_path):
+    master, slave = os.openpty()
+    import tty
+
+    tty.setraw(slave)
+    try:
+        s = SonarSettings(alive_timeout_s=0.1, handshake_timeout_s=0.1, handshake_retries=2)
+        with MicronDriver(os.ttyname(slave), s, capture_path=tmp_path / "n.ftsonar") as drv:
+            with pytest.raises(SonarError, match="handshake failed after 2 tries"):
+                drv.handshake()
+        # what the driver sent is in the recording
+        recs = read_capture_records(tmp_path / "n.ftsonar").records
+        assert any(codec.mtReBoot == r.data[10] for r in recs if r.direction == 1)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_bad_port():
+    with pytest.raises(SonarError, match="cannot open sonar port"):
+        MicronDriver("/dev/this-does-not-exist").open()
