@@ -73,6 +73,7 @@ class SeaNetParser:
         self.offset = 0
         self.skipped: list[Skip] = []
         self.n_packets = 0
+        self._need = 0  # buffer length below which a rescan cannot complete anything
 
     # ------------------------------------------------------------------ public
     @property
@@ -90,6 +91,8 @@ class SeaNetParser:
         if chunk:
             self._buf += chunk
             self.offset += len(chunk)
+        if len(self._buf) < self._need:
+            return []  # still inside the packet we are waiting for: nothing to rescan
         return self._scan(final=False)
 
     def flush(self) -> list[Packet]:
@@ -110,8 +113,8 @@ class SeaNetParser:
     def _scan(self, final: bool) -> list[Packet]:
         buf = self._buf
         n = len(buf)
-        mv = memoryview(buf)
         out: list[Packet] = []
+        need = 0
         pos = 0
         max_len = self.max_length
         find = buf.find
@@ -119,66 +122,66 @@ class SeaNetParser:
         check_types = self.check_types
         fixed = FIXED_SIZES
         mt_head_data = codec.mtHeadData
-        try:
-            while pos < n:
-                i = find(_AT, pos)
-                if i < 0:
-                    self._skip(pos, n - pos, "no '@'")
-                    pos = n
-                    break
-                if i > pos:
-                    self._skip(pos, i - pos, "no '@'")
-                    pos = i
-                if n - i < 13:
-                    if final:
-                        self._skip(i, 1, "truncated")
-                        pos = i + 1
-                        continue
-                    break  # wait for the header
-                # --- header checks (all on the first 13 bytes) ---
-                length = buf[i + 5] | (buf[i + 6] << 8)
-                hexd = buf[i + 1:i + 5]
-                why = None
-                if hexd != b"%04X" % length and hexd != b"%04x" % length:
-                    why = "length fields disagree"
-                elif length < MIN_PACKET_SIZE - 6 or length > max_len:
-                    why = "length out of range"
-                else:
-                    size = length + 6
-                    bc = buf[i + 9]
-                    if bc != 0 and bc != size - 11:
-                        why = "bad byte count"
-                    else:
-                        node = buf[i + 12]
-                        if node != buf[i + 7] and node != buf[i + 8]:
-                            why = "bad node copy"
-                if why is None:
-                    end = i + size
-                    if end > n:
-                        if final:
-                            why = "truncated"
-                        else:
-                            break  # wait for the body
-                    elif buf[end - 1] != PACKET_END:
-                        why = "no line feed at the end"
-                    elif check_types:
-                        mt = buf[i + 10]
-                        want = fixed.get(mt)
-                        if want is not None and size != want:
-                            why = "wrong size for its type"
-                        elif mt == mt_head_data and (
-                                size < 45 or (buf[i + 42] | (buf[i + 43] << 8)) != size - 45
-                                or (buf[i + 13] | (buf[i + 14] << 8)) != size - 14):
-                            why = "mtHeadData size fields disagree"
-                if why is not None:
-                    self._skip(i, 1, why)
+        while pos < n:
+            i = find(_AT, pos)
+            if i < 0:
+                self._skip(pos, n - pos, "no '@'")
+                pos = n
+                break
+            if i > pos:
+                self._skip(pos, i - pos, "no '@'")
+                pos = i
+            if n - i < 13:
+                if final:
+                    self._skip(i, 1, "truncated")
                     pos = i + 1
                     continue
-                out.append(Packet(buf[i + 7], buf[i + 8], buf[i + 10], buf[i + 11], buf[i + 12],
-                                  bytes(mv[i + 13:end - 1]), base + i, buf[i + 9]))
-                pos = end
-        finally:
-            mv.release()
+                need = i + 13
+                break  # wait for the header
+            # --- header checks (all on the first 13 bytes) ---
+            length = buf[i + 5] | (buf[i + 6] << 8)
+            hexd = buf[i + 1:i + 5]
+            why = None
+            if hexd != b"%04X" % length and hexd != b"%04x" % length:
+                why = "length fields disagree"
+            elif length < MIN_PACKET_SIZE - 6 or length > max_len:
+                why = "length out of range"
+            else:
+                size = length + 6
+                bc = buf[i + 9]
+                if bc != 0 and bc != size - 11:
+                    why = "bad byte count"
+                else:
+                    node = buf[i + 12]
+                    if node != buf[i + 7] and node != buf[i + 8]:
+                        why = "bad node copy"
+            if why is None:
+                end = i + size
+                if end > n:
+                    if final:
+                        why = "truncated"
+                    else:
+                        need = end
+                        break  # wait for the body
+                elif buf[end - 1] != PACKET_END:
+                    why = "no line feed at the end"
+                elif check_types:
+                    mt = buf[i + 10]
+                    want = fixed.get(mt)
+                    if want is not None and size != want:
+                        why = "wrong size for its type"
+                    elif mt == mt_head_data and (
+                            size < 45 or (buf[i + 42] | (buf[i + 43] << 8)) != size - 45
+                            or (buf[i + 13] | (buf[i + 14] << 8)) != size - 14):
+                        why = "mtHeadData size fields disagree"
+            if why is not None:
+                self._skip(i, 1, why)
+                pos = i + 1
+                continue
+            out.append(Packet(buf[i + 7], buf[i + 8], buf[i + 10], buf[i + 11], buf[i + 12],
+                              bytes(buf[i + 13:end - 1]), base + i, buf[i + 9]))
+            pos = end
+        self._need = need - pos if need else 0
         if pos:
             del buf[:pos]
             self._base += pos
