@@ -5,7 +5,7 @@ bearings, columns = range bins), go through special thresholding (eq. 4.3), a 3�
 modified median that fills valleys and keeps peaks (eq. 4.4), a grey opening with a disk of
 radius 3 (eq. 4.5–4.7), region grouping at 80 % of each scan's maximum with connected-component
 labelling, and target identification (gate, multiple-echo rejection, minimum size). Everything is
-fixed-shape and jit-compiled; regions come padded to a capacity with a ``valid`` mask.
+fixed-shape and jit-compiled (every public op is ``jax.jit``-wrapped, shape settings static); regions come padded to a capacity with a ``valid`` mask.
 
 Border conventions, matched to OpenCV so that the tests can compare:
 
@@ -20,6 +20,7 @@ The twin is :mod:`fishtrack_torch.sonar` (tensors (B, 1, N_bearing, N_bin)).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -127,6 +128,7 @@ def _check_batch(x: jax.Array, name: str) -> None:
         raise ValueError(f"{name}: expected a batch of polar scans (B, N_bearing, N_bin), got shape {x.shape}")
 
 
+@jax.jit
 def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, " B"], *,
                       far_cut_m: float = 2.0, near_cut_m: float = 0.1,
                       intensity_floor: float = 0.2) -> Float[Array, "B H W"]:
@@ -160,6 +162,7 @@ def _neighbours3x3(x: jax.Array) -> jax.Array:
     return jnp.stack([p[:, dy:dy + H, dx:dx + W] for dy in range(3) for dx in range(3)])
 
 
+@jax.jit
 def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     """3×3 median filter (eq. 4.4) with a replicated border, like ``cv2.medianBlur(x, 3)``.
 
@@ -178,6 +181,7 @@ def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     return p[4]
 
 
+@jax.jit
 def modified_median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     """Modified median (§4.3.2): fills valleys, keeps peaks: ``max(x, median3x3(x))``.
 
@@ -209,6 +213,7 @@ def _disk_reduce(x: jax.Array, radius: int, pad_value: float, reducer, init) -> 
     return out
 
 
+@functools.partial(jax.jit, static_argnames=("radius", "binary"))
 def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False) -> Float[Array, "B H W"]:
     """Opening with a disk of ``radius`` pixels (eq. 4.5–4.7): erosion, then dilation.
 
@@ -231,6 +236,7 @@ def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False
     return _disk_reduce(eroded, radius, -jnp.inf, jax.lax.max, jnp.array(-jnp.inf, v.dtype))
 
 
+@functools.partial(jax.jit, static_argnames=("max_iters",))
 def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[Array, "B H W"], Int[Array, " B"]]:
     """8-connected component labels, numbered as ``scipy.ndimage.label`` numbers them.
 
@@ -285,6 +291,7 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[A
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
 
 
+@functools.partial(jax.jit, static_argnames=("max_regions", "max_iters"))
 def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
                   fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
                   weights: Float[Array, "B H W"] | None = None) -> Regions:
@@ -372,6 +379,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     )
 
 
+@functools.partial(jax.jit, static_argnames=("min_region_px",))
 def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
                     bearing0_rad: Float[Array, " B"], bearing_step_rad: Float[Array, " B"],
                     gate_range_m: Float[Array, "B G"] | None = None,

@@ -10,7 +10,6 @@ beam crossed the target (the ping times interpolated at the target's bearing row
 
 from __future__ import annotations
 
-import functools
 import importlib
 import math
 import os
@@ -64,15 +63,6 @@ def _backend(name: str):
     return importlib.import_module(f"fishtrack_{name}.sonar")
 
 
-@functools.lru_cache(maxsize=2)
-def _jax_identify() -> Callable:
-    import jax
-
-    # Only the size threshold fixes anything static; the float settings are traced, so gates
-    # of any radius reuse one compilation.
-    return jax.jit(_backend("jax").identify_target, static_argnames=("min_region_px",))
-
-
 def _stage1(batch: ScanBatch, config: SonarProcessingConfig, backend: str):
     """Regions for a batch of scans (numpy arrays out)."""
     mod = _backend(backend)
@@ -97,7 +87,7 @@ def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: Sonar
     kw = dict(gate_radius_m=rad, echo_bearing_tol_rad=np.float32(config.echo_bearing_tol_rad),
               echo_range_tol_m=np.float32(config.echo_range_tol_m), min_region_px=config.min_region_px)
     if backend == "jax":
-        t = _jax_identify()(regs, dr, b0, st, gr, gb, gv, **kw)
+        t = mod.identify_target(regs, dr, b0, st, gr, gb, gv, **kw)  # jit-compiled
         return type(t)(*[np.asarray(a)[0] for a in t])
     import torch
 
