@@ -28,7 +28,10 @@ _VELOCITY_STEP_S = 1e-4
 #: Number of sinusoids summed per coordinate.
 _N_TERMS = 3
 #: Sinusoid periods are drawn from this band (seconds): slow, fish-like wandering.
-_PERIOD_RANGE_S = (4.0, 16.0)
+_PERIOD_RANGE_S = (6.0, 20.0)
+#: Gain inside the tanh squash: larger fills the band more evenly, but moves faster through
+#: its middle. 1.2 keeps the relative speed below about 0.5 m/s.
+_SQUASH_GAIN = 1.2
 
 #: Nominal heading per scenario kind: "side" swims across the view, "head_on" at the camera.
 SCENARIO_HEADINGS = {"side": math.pi / 2, "head_on": math.pi}
@@ -119,11 +122,12 @@ class FishTrajectory:
 
     def _position(self, t: np.ndarray) -> np.ndarray:
         sx, sb, se = self._series[:3]
-        frac = 0.5 + 0.5 * np.tanh(1.5 * _evaluate(sx, t))
+        frac = 0.5 + 0.5 * np.tanh(_SQUASH_GAIN * _evaluate(sx, t))
         x = self.x_min_m + (self.x_max_m - self.x_min_m) * frac
-        bearing = self.bearing_offset_rad + self.max_bearing_rad * np.tanh(1.5 * _evaluate(sb, t))
+        bearing = self.bearing_offset_rad + self.max_bearing_rad * np.tanh(
+            _SQUASH_GAIN * _evaluate(sb, t))
         elev = self.elevation_offset_rad + self.max_elevation_rad * np.tanh(
-            1.5 * _evaluate(se, t))
+            _SQUASH_GAIN * _evaluate(se, t))
         return np.stack([x, x * np.tan(bearing), x * np.tan(elev)], axis=1)
 
     def state(self, times_s: np.ndarray) -> FishState:
@@ -146,7 +150,7 @@ class FishTrajectory:
         nominal = SCENARIO_HEADINGS[self.kind]
         if self.kind == "side":
             nominal = self.direction * nominal
-        heading = nominal + self.heading_wobble_rad * np.tanh(1.5 * _evaluate(sh, t))
+        heading = nominal + self.heading_wobble_rad * np.tanh(_SQUASH_GAIN * _evaluate(sh, t))
         heading = np.angle(np.exp(1j * heading))  # wrap to (-pi, pi]
-        pitch = self.max_pitch_rad * np.tanh(1.5 * _evaluate(sp, t))
+        pitch = self.max_pitch_rad * np.tanh(_SQUASH_GAIN * _evaluate(sp, t))
         return FishState(position, velocity, heading, pitch)
