@@ -173,3 +173,39 @@ def test_no_head_raises(tmp_path):
 def test_bad_port():
     with pytest.raises(SonarError, match="cannot open sonar port"):
         MicronDriver("/dev/this-does-not-exist").open()
+
+
+def test_cli_emulate_and_record(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from fishtrack.sonar.cli import main
+
+    proc = subprocess.Popen([sys.executable, "-m", "fishtrack.sonar.cli", "emulate", "--time-scale", "10",
+                             "--duration", "60", "--fault", "garbage@5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = proc.stdout.readline().strip()
+        assert port.startswith("/dev/"), port
+        out = tmp_path / "cli.ftsonar"
+        rc = main(["record", "--port", port, "--out", str(out), "--max-pings", "20", "--bins", "64",
+                   "--sector", "60", "--quiet"])
+        assert rc == 0
+        pings = read_capture(out)
+        assert len(pings) == 20 and pings[0].bins.shape == (64,)
+        assert all(abs(p.bearing_rad) <= math.radians(30) + 1e-9 for p in pings)
+        assert sum(s.n_bytes for s in pings.skipped) == 64  # the garbage, reported
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "answered" in err
+
+
+def test_cli_rejects_bad_arguments():
+    from fishtrack.sonar.cli import main, parse_fault
+
+    with pytest.raises(ValueError, match="bad --fault"):
+        parse_fault("explode@3")
+    with pytest.raises(ValueError, match="--sector"):
+        main(["record", "--port", "loop://", "--out", "/dev/null", "--sector", "400"])

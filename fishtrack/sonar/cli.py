@@ -1,0 +1,143 @@
+"""``fishtrack sonar record`` and ``fishtrack sonar emulate``.
+
+``add_parsers(subparsers)`` adds both to the ``sonar`` command's subparsers; each sets
+``func`` to a handler taking the parsed arguments and returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+
+__all__ = ["add_parsers", "record_main", "emulate_main", "parse_fault"]
+
+
+def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``record`` and ``emulate`` under the ``sonar`` command."""
+    from ..config.sonar import SonarSettings
+
+    d = SonarSettings()
+    r = subparsers.add_parser(
+        "record", help="record a Micron over a serial port to a .ftsonar capture",
+        description="Handshake with a Tritech Micron, configure it and record every byte it "
+                    "sends (with receive times) to a .ftsonar file, written as it arrives. "
+                    "--port takes anything pyserial's serial_for_url accepts: /dev/ttyUSB0, "
+                    "a pty path, socket://host:port, loop://. Stop with Ctrl-C or --duration.")
+    r.add_argument("--port", required=True, help="serial device or pyserial URL")
+    r.add_argument("--out", required=True, help="capture file to write (.ftsonar)")
+    r.add_argument("--range", type=float, default=d.range_m, help="range scale in metres (default %(default)s, §4.4)")
+    r.add_argument("--sector", type=float, default=math.degrees(d.right_limit_rad - d.left_limit_rad),
+                   help="sector width in degrees, centred ahead (default %(default)s); 360 = continuous")
+    r.add_argument("--step", type=float, default=math.degrees(d.step_rad),
+                   help="mechanical step in degrees (default %(default).2f: 16/6400 of a turn)")
+    r.add_argument("--bins", type=int, default=d.n_bins, help="bins per ping (default %(default)s)")
+    r.add_argument("--gain", type=float, default=d.gain, help="initial gain 0–1 (default %(default)s)")
+    r.add_argument("--4bit", dest="four_bit", action="store_true", help="4-bit bins (default 8-bit)")
+    r.add_argument("--baud", type=int, default=d.baudrate, help="baud rate (default %(default)s, 8N1)")
+    r.add_argument("--sound-speed", type=float, default=d.sound_speed_mps, help="m/s (default %(default)s)")
+    r.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
+    r.add_argument("--max-pings", type=int, default=None, help="stop after this many pings")
+    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.set_defaults(func=record_main)
+
+    e = subparsers.add_parser(
+        "emulate", help="emulate a Micron on a pseudo-terminal or TCP socket",
+        description="Speak the head's side of the SeaNet protocol, driven by a small synthetic "
+                    "scene. Prints the port to connect to, then runs until Ctrl-C or --duration.")
+    g = e.add_mutually_exclusive_group()
+    g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
+    g.add_argument("--socket", type=int, metavar="PORT", default=None,
+                   help="serve socket://127.0.0.1:PORT instead (0 picks a free port)")
+    e.add_argument("--time-scale", type=float, default=1.0, help="speed-up of all timings (default 1)")
+    e.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
+    e.add_argument("--fault", action="append", default=[], metavar="KIND@PING",
+                   help="inject a fault at the given ping: garbage, drop, split, reboot, silence, "
+                        "moterr (e.g. --fault reboot@200); repeatable")
+    e.add_argument("--seed", type=int, default=0, help="scene and garbage seed")
+    e.set_defaults(func=emulate_main)
+
+
+def parse_fault(text: str):
+    """``"kind@ping"`` → :class:`~fishtrack.sonar.emulator.Fault`."""
+    from .emulator import FAULT_KINDS, Fault
+
+    kind, _, at = text.partition("@")
+    if kind not in FAULT_KINDS or not at.isdigit():
+        raise ValueError(f"bad --fault {text!r}: expected KIND@PING with KIND one of {', '.join(FAULT_KINDS)}")
+    return Fault(kind, int(at))
+
+
+def _settings_from_args(a):
+    from ..config.sonar import SonarSettings
+
+    if not 0 < a.sector <= 360:
+        raise ValueError(f"--sector must be in (0, 360] degrees, got {a.sector}")
+    half = math.radians(a.sector) / 2
+    continuous = a.sector >= 360
+    return SonarSettings(range_m=a.range, left_limit_rad=-half if not continuous else -math.pi,
+                         right_limit_rad=half if not continuous else math.pi - 1e-9,
+                         step_rad=math.radians(a.step), n_bins=a.bins, gain=a.gain,
+                         eight_bit=not a.four_bit, continuous=continuous, baudrate=a.baud,
+                         sound_speed_mps=a.sound_speed)
+
+
+def record_main(a: argparse.Namespace) -> int:
+    """Handler of ``fishtrack sonar record``."""
+    from .driver import MicronDriver
+
+    s = _settings_from_args(a)
+    say = (lambda m: None) if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    t0 = time.monotonic()
+    n = 0
+    drv = MicronDriver(a.port, s, capture_path=a.out, log=lambda m: say(f"sonar: {m}"))
+    try:
+        with drv:
+            for _ in drv.pings(duration_s=a.duration, max_pings=a.max_pings):
+                n += 1
+                if n % 100 == 0:
+                    say(f"sonar: {n} pings, {drv.stats.timeouts} timeouts, "
+                        f"{drv.stats.bytes_skipped} bytes skipped, {time.monotonic() - t0:.0f} s")
+    except KeyboardInterrupt:
+        say("sonar: stopped")
+    st = dataclasses.asdict(drv.stats)
+    st.pop("skipped")
+    print(f"recorded {n} pings to {a.out} ({', '.join(f'{k} {v}' for k, v in st.items())})")
+    return 0
+
+
+def emulate_main(a: argparse.Namespace) -> int:
+    """Handler of ``fishtrack sonar emulate``."""
+    from .emulator import MicronEmulator
+
+    faults = [parse_fault(f) for f in a.fault]
+    em = MicronEmulator(time_scale=a.time_scale, faults=faults, seed=a.seed)
+    port = em.serve_socket(a.socket) if a.socket is not None else em.open_pty()
+    print(port, flush=True)
+    try:
+        end = None if a.duration is None else time.monotonic() + a.duration
+        while end is None or time.monotonic() < end:
+            time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        em.close()
+    print(f"emulator: answered {em.n_pings} pings, sent {len(em.sent)} packets", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (``python -m fishtrack.sonar.cli record|emulate …``); the console
+    script ``fishtrack sonar …`` reaches the same handlers."""
+    p = argparse.ArgumentParser(prog="fishtrack sonar")
+    sub = p.add_subparsers(dest="sonar_command", metavar="SONAR_COMMAND")
+    sub.required = True
+    add_parsers(sub)
+    a = p.parse_args(argv)
+    return int(a.func(a) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
