@@ -53,3 +53,4 @@ from .sensor_models import (KIND_CAMERA as KIND_CAMERA, KIND_CAMERA_RANGE as KIN
                             KIND_SONAR as KIND_SONAR, M_MAX as M_MAX, camera_h as camera_h,
                             measure_body as measure_body, sonar_h as sonar_h)
 from .simulate import SyntheticDive as SyntheticDive, simulate_dive as simulate_dive
+from .hold_last import hold_last as hold_last, hold_last_estimates as hold_last_estimates

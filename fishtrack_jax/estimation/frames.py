@@ -76,14 +76,19 @@ def mounting(translation_m=(0.0, 0.0, 0.0), rotation_rpy_rad=(0.0, 0.0, 0.0),
     return Mounting(r.astype(dtype), jnp.asarray(translation_m, dtype))
 
 
+def _lift(t, p):
+    # Explicit broadcast of a (3,) translation over p's leading axes (rank promotion is off).
+    return jnp.reshape(t, (1,) * (jnp.ndim(p) - 1) + (3,))
+
+
 def sensor_to_body(p_sensor: Float[Array, "... 3"], m: Mounting) -> Float[Array, "... 3"]:
     """P_b = R P_i + T (eq. 5.14 with rotation)."""
-    return jnp.einsum("ij,...j->...i", m.R, p_sensor) + m.T
+    return jnp.einsum("ij,...j->...i", m.R, p_sensor) + _lift(m.T, p_sensor)
 
 
 def body_to_sensor(p_body: Float[Array, "... 3"], m: Mounting) -> Float[Array, "... 3"]:
     """P_i = Rᵀ (P_b − T), the inverse of eq. 5.14."""
-    return jnp.einsum("ji,...j->...i", m.R, p_body - m.T)
+    return jnp.einsum("ji,...j->...i", m.R, p_body - _lift(m.T, p_body))
 
 
 def make_geometry(focal_px: float, cx: float, cy: float, camera_mounting=None,

@@ -58,8 +58,11 @@ def _decay_factors(dt, tau):
     em1, em2 = -jnp.expm1(-xs), -jnp.expm1(-2 * xs)
     exact = (em1 / xs, jnp.exp(-xs), (xs - 2 * em1 + em2 / 2) / xs ** 3, em1 ** 2 / (2 * xs ** 2),
              em2 / (2 * xs))
-    series = (1 - x / 2 + x ** 2 / 6, jnp.exp(-x), 1 / 3 - x / 4 + 7 * x ** 2 / 60,
-              0.5 - x / 2 + 7 * x ** 2 / 24, 1 - x + 2 * x ** 2 / 3)
+    # Taylor series to x⁴ (error below 1e-10 at the switch): float32-safe near x = 0.
+    series = (1 - x / 2 + x ** 2 / 6 - x ** 3 / 24 + x ** 4 / 120, jnp.exp(-x),
+              1 / 3 - x / 4 + 7 * x ** 2 / 60 - x ** 3 / 24 + 31 * x ** 4 / 2520,
+              0.5 - x / 2 + 7 * x ** 2 / 24 - x ** 3 / 8 + 31 * x ** 4 / 720,
+              1 - x + 2 * x ** 2 / 3 - x ** 3 / 3 + 2 * x ** 4 / 15)
     return tuple(jnp.where(x < _SERIES_X, s, e) for s, e in zip(series, exact))
 
 
