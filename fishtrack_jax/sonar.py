@@ -337,7 +337,12 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     ones = jnp.ones_like(rows)
     area = ssum(ones)
     s_r, s_c = ssum(rows), ssum(cols)
-    s_rr, s_cc = ssum(rows * rows), ssum(cols * cols)
+    # Second moments about each component's mean (a second pass; E[x²] − E[x]² in float32
+    # loses digits for columns in the hundreds).
+    safe_area = jnp.maximum(area, 1.0)
+    mean_r = jnp.concatenate([(s_r / safe_area).reshape(-1), jnp.zeros(1)])[seg]
+    mean_c = jnp.concatenate([(s_c / safe_area).reshape(-1), jnp.zeros(1)])[seg]
+    m_rr, m_cc = ssum((rows - mean_r) ** 2), ssum((cols - mean_c) ** 2)
     s_w, s_wr, s_wc = ssum(wf), ssum(wf * rows), ssum(wf * cols)
     peak = jax.ops.segment_max(vf, seg, num_segments=n_seg)[:-1].reshape(B, HW)
     rmin = jax.ops.segment_min(rows, seg, num_segments=n_seg)[:-1].reshape(B, HW)
@@ -355,8 +360,8 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     ok = a_k > 0
     safe_a = jnp.where(ok, a_k, 1.0)
     mr, mc = pick(s_r) / safe_a, pick(s_c) / safe_a
-    vr = jnp.maximum(pick(s_rr) / safe_a - mr * mr, 0.0)
-    vc = jnp.maximum(pick(s_cc) / safe_a - mc * mc, 0.0)
+    vr = pick(m_rr) / safe_a
+    vc = pick(m_cc) / safe_a
     sw = pick(s_w)
     w_ok = sw > 0
     safe_w = jnp.where(w_ok, sw, 1.0)

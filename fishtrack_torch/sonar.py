@@ -208,7 +208,10 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
 
     area = ssum(torch.ones_like(rows))
     s_r, s_c = ssum(rows), ssum(cols)
-    s_rr, s_cc = ssum(rows * rows), ssum(cols * cols)
+    # Second moments about each component's mean (see the JAX twin).
+    safe_area = area.clamp_min(1.0).reshape(-1)
+    mean_r, mean_c = (s_r.reshape(-1) / safe_area)[seg], (s_c.reshape(-1) / safe_area)[seg]
+    m_rr, m_cc = ssum((rows - mean_r) ** 2), ssum((cols - mean_c) ** 2)
     s_w, s_wr, s_wc = ssum(wf), ssum(wf * rows), ssum(wf * cols)
     peak = sext(vf, "amax")
     rmin, rmax = sext(rows, "amin"), sext(rows, "amax")
@@ -225,8 +228,8 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     ok = a_k > 0
     safe_a = torch.where(ok, a_k, torch.ones_like(a_k))
     mr, mc = pick(s_r) / safe_a, pick(s_c) / safe_a
-    vr = (pick(s_rr) / safe_a - mr * mr).clamp_min(0.0)
-    vc = (pick(s_cc) / safe_a - mc * mc).clamp_min(0.0)
+    vr = pick(m_rr) / safe_a
+    vc = pick(m_cc) / safe_a
     sw = pick(s_w)
     w_ok = sw > 0
     safe_w = torch.where(w_ok, sw, torch.ones_like(sw))

@@ -1,0 +1,107 @@
+"""JAX ↔ torch parity for every sonar scan op (fishtrack_jax.sonar vs fishtrack_torch.sonar)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.ndimage as ndi
+
+torch = pytest.importorskip("torch")
+
+from fishtrack.config import SonarProcessingConfig  # noqa: E402
+from fishtrack_jax import sonar as SJ  # noqa: E402
+from fishtrack_torch import sonar as ST  # noqa: E402
+
+SHAPE = (3, 90, 100)
+
+
+@pytest.fixture(scope="module")
+def scans():
+    rng = np.random.default_rng(7)
+    x = 0.3 * rng.random(SHAPE).astype(np.float32)
+    yy, xx = np.mgrid[0:SHAPE[1], 0:SHAPE[2]]
+    for b in range(SHAPE[0]):
+        for _ in range(3):
+            cy, cx = rng.uniform(10, SHAPE[1] - 10), rng.uniform(10, SHAPE[2] - 10)
+            x[b] += rng.uniform(0.5, 0.8) * np.exp(-((yy - cy) ** 2 / 40 + (xx - cx) ** 2 / 12))
+    return np.clip(x, 0, 1).astype(np.float32)
+
+
+def _t(x):
+    return torch.from_numpy(np.ascontiguousarray(x))[:, None]
+
+
+def _j(x):
+    return np.asarray(x)
+
+
+def test_public_names_match():
+    assert SJ.__all__ == ST.__all__
+    for name in ("Regions", "Target", "ProcessedScans"):
+        assert getattr(SJ, name)._fields == getattr(ST, name)._fields
+
+
+def test_special_threshold(scans):
+    dr = np.array([0.01, 0.02, 0.03], np.float32)
+    a = _j(SJ.special_threshold(jnp.asarray(scans), jnp.asarray(dr), far_cut_m=1.5, near_cut_m=0.1, intensity_floor=0.25))
+    b = ST.special_threshold(_t(scans), torch.from_numpy(dr), far_cut_m=1.5, near_cut_m=0.1, intensity_floor=0.25)
+    np.testing.assert_array_equal(a, b[:, 0].numpy())
+
+
+@pytest.mark.parametrize("op", ["median3x3", "modified_median3x3"])
+def test_medians(scans, op):
+    a = _j(getattr(SJ, op)(jnp.asarray(scans)))
+    b = getattr(ST, op)(_t(scans))[:, 0].numpy()
+    np.testing.assert_array_equal(a, b)
+    # and both against scipy (replicated border) for the plain median
+    if op == "median3x3":
+        np.testing.assert_array_equal(b, np.stack([ndi.median_filter(s, 3, mode="nearest") for s in scans]))
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_open_disk(scans, binary):
+    a = _j(SJ.open_disk(jnp.asarray(scans), 3, binary=binary))
+    b = ST.open_disk(_t(scans), 3, binary=binary)[:, 0].numpy()
+    np.testing.assert_array_equal(a, b)
+
+
+def test_label_regions(scans):
+    rng = np.random.default_rng(3)
+    mask = rng.random(SHAPE) < 0.5
+    la, na = SJ.label_regions(jnp.asarray(mask))
+    lb, nb = ST.label_regions(_t(mask))
+    np.testing.assert_array_equal(_j(la), lb[:, 0].numpy())
+    np.testing.assert_array_equal(_j(na), nb.numpy())
+
+
+def test_group_regions(scans):
+    ra = SJ.group_regions(jnp.asarray(scans), fraction=0.8, max_regions=8)
+    rb = ST.group_regions(_t(scans), fraction=0.8, max_regions=8)
+    np.testing.assert_array_equal(_j(ra.labels), rb.labels[:, 0].numpy())
+    for f in ("label", "area", "bbox", "valid"):
+        np.testing.assert_array_equal(_j(getattr(ra, f)), getattr(rb, f).numpy(), err_msg=f)
+    for f in ("centroid", "weighted_centroid", "variance", "peak", "strength"):
+        np.testing.assert_allclose(_j(getattr(ra, f)), getattr(rb, f).numpy(), rtol=1e-5, atol=1e-4, err_msg=f)
+
+
+def test_process_and_identify_with_gates(scans):
+    B = SHAPE[0]
+    cfg = SonarProcessingConfig(intensity_floor=0.35)
+    dr = np.full(B, 0.02)
+    b0 = np.full(B, -0.7)
+    stp = np.full(B, 0.0157)
+    valid = np.ones(SHAPE, bool)
+    valid[1, 80:] = False
+    gr = np.array([[1.0, 0.0], [0.5, 1.2], [0.0, 0.0]], np.float32)
+    gb = np.array([[0.1, 0.0], [-0.2, 0.3], [0.0, 0.0]], np.float32)
+    gv = np.array([[True, False], [True, True], [False, False]])
+    pa = SJ.process_scans(scans, valid, dr, b0, stp, cfg, gate_range_m=gr, gate_bearing_rad=gb, gate_valid=gv)
+    pb = ST.process_scans(_t(scans), _t(valid), dr, b0, stp, cfg, gate_range_m=torch.from_numpy(gr),
+                          gate_bearing_rad=torch.from_numpy(gb), gate_valid=torch.from_numpy(gv))
+    np.testing.assert_allclose(_j(pa.filtered), pb.filtered[:, 0].numpy(), atol=1e-6)
+    np.testing.assert_allclose(_j(pa.opened), pb.opened[:, 0].numpy(), atol=1e-6)
+    ta, tb = pa.target, pb.target
+    np.testing.assert_array_equal(_j(ta.valid), tb.valid.numpy())
+    np.testing.assert_array_equal(_j(ta.region), tb.region.numpy())
+    for f in ("range_m", "bearing_rad", "range_var_m2", "bearing_var_rad2", "row", "strength"):
+        np.testing.assert_allclose(_j(getattr(ta, f)), getattr(tb, f).numpy(), rtol=1e-5, atol=1e-6, err_msg=f)
+    assert bool(_j(ta.valid).any())
