@@ -207,9 +207,14 @@ def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth,
                                    params=fusion_params)
     else:
-        from fishtrack_jax.estimation import hold_last
+        from fishtrack_jax.estimation.hold_last import hold_last_estimates
 
-        frames = hold_last.hold_last(stream, geometry, fusion_config, n_frames=n)
+        hl: dict[str, Any] = {}
+        if mono is not None:
+            hl.update(mono_range=mono[0], mono_range_var=mono[1])
+        frames = hold_last_estimates(times, np.where(valid[:, None], xy, np.nan), valid,
+                                     c_t, c_r, c_rsd if len(contacts) else 0.03,
+                                     geometry=geometry, config=fusion_config, **hl)
     f = {k: np.asarray(v) for k, v in frames._asdict().items()}
     out = {
         "range_m": f["range_m"], "bearing_rad": f["bearing_rad"], "depth_m": f["depth_m"],
