@@ -30,6 +30,7 @@ imports torch at top level). The model bookkeeping is numpy.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -243,39 +244,44 @@ class Recognition(NamedTuple):
     reason: str
 
 
+@functools.cache
+def _jax_step():
+    """The per-frame ops as one jit-compiled JAX function (built on first use, so that
+    importing this module does not import JAX's op modules); ``cfg`` is static, so one
+    compilation serves every recogniser with the same config and capacities."""
+    import jax
+    import jax.numpy as jnp
+
+    from fishtrack_jax.affine import fit_affine
+    from fishtrack_jax.hough import hough_cluster
+    from fishtrack_jax.matching import match_descriptors
+
+    def step(cfg, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
+             centre, size, tol):
+        matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, cfg.ratio, mutual=cfg.mutual)
+        idx = jnp.clip(matches.index, 0, None)
+        g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
+        cluster = hough_cluster(
+            m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, centre, size,
+            orientation_bins=cfg.orientation_bins, scale_bin_octaves=cfg.scale_bin_octaves,
+            location_bin_fraction=cfg.location_bin_fraction, min_votes=cfg.min_votes,
+        )
+        fit = fit_affine(m_xy, g_xy, cluster.members, matches.valid, tol,
+                         max_iter=cfg.max_iter, min_inliers=cfg.min_inliers)
+        return matches.index, matches.valid, cluster.votes, cluster.ok, fit
+
+    return jax.jit(step, static_argnums=0)
+
+
 class _JaxOps:
-    """The per-frame ops as one jit-compiled JAX call (matching → Hough → affine)."""
+    """The per-frame ops (matching → Hough → affine) as one jit-compiled JAX call."""
 
     def __init__(self, config: RecognitionConfig):
-        import jax
-        import jax.numpy as jnp
-
-        from fishtrack_jax.affine import fit_affine
-        from fishtrack_jax.hough import hough_cluster
-        from fishtrack_jax.matching import match_descriptors
-
-        cfg = config
-
-        def step(m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
-                 centre, size, tol):
-            matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, cfg.ratio, mutual=cfg.mutual)
-            idx = jnp.clip(matches.index, 0, None)
-            g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
-            cluster = hough_cluster(
-                m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, centre, size,
-                orientation_bins=cfg.orientation_bins, scale_bin_octaves=cfg.scale_bin_octaves,
-                location_bin_fraction=cfg.location_bin_fraction, min_votes=cfg.min_votes,
-            )
-            fit = fit_affine(m_xy, g_xy, cluster.members, matches.valid, tol,
-                             max_iter=cfg.max_iter, min_inliers=cfg.min_inliers)
-            return matches.index, matches.valid, cluster.votes, cluster.ok, fit
-
-        self._step = jax.jit(step)
-        self._jnp = jnp
+        self._cfg = config
+        self._step = _jax_step()
 
     def __call__(self, *arrays):
-        out = self._step(*(self._jnp.asarray(a) for a in arrays))
-        index, mvalid, votes, hok, fit = out
+        index, mvalid, votes, hok, fit = self._step(self._cfg, *arrays)
         return (np.asarray(index), np.asarray(mvalid), int(votes), bool(hok),
                 np.asarray(fit.matrix, np.float64), np.asarray(fit.inliers), int(fit.n_inliers), bool(fit.ok))
 

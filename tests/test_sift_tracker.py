@@ -1,0 +1,256 @@
+"""SIFT dynamic recognition (§3.5), SiftTracker and track_sift.
+
+Truth: a real photograph patch (scikit-image ``astronaut``) moved, rotated and scaled by
+known similarities over a textured background, and a short synthetic dive
+(``fishtrack.synth.make_dive``) with per-frame ground truth. The keypoints come from
+OpenCV's SIFT packed into the ``Keypoints`` fields (``detector="opencv"``), so these tests
+exercise this module, not the JAX SIFT's compile time; a slow test runs the backend SIFT.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+
+from fishtrack.recognition import (
+    FishModel,
+    Recogniser,
+    RecognitionConfig,
+    fit_similarity,
+    keypoints_in_box,
+)
+from fishtrack.sift_tracker import SiftTracker, _slice, opencv_sift, to_gray, track_sift
+
+SIZE = (160, 120)  # (W, H): small frames
+PATCH = 60
+N_FRAMES = 10
+MAX_KP = 512
+
+
+def _similarity(i):
+    """Known pose of the patch in frame i: rotation 4°/frame, scale +2 %/frame, drift."""
+    return math.radians(4 * i), 1 + 0.02 * i, np.array([50.0 + 4 * i, 55.0 + 1.5 * i])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    w, h = SIZE
+    bg = cv2.resize(skimage.data.grass(), (w, h)).astype(np.float32) / 255
+    bg = 0.3 + 0.2 * cv2.GaussianBlur(bg, (0, 0), 2)  # low-contrast textured background
+    face = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)[30:230, 130:330]
+    patch = cv2.resize(face.astype(np.float32) / 255, (PATCH, PATCH), interpolation=cv2.INTER_AREA)
+    frames, centres, boxes = [], [], []
+    for i in range(N_FRAMES):
+        th, s, c = _similarity(i)
+        r = s * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+        half = (PATCH - 1) / 2
+        m = np.hstack([r, (c - r @ np.array([half, half]))[:, None]])
+        warped = cv2.warpAffine(patch, m, (w, h), flags=cv2.INTER_LINEAR)
+        mask = cv2.warpAffine(np.ones_like(patch), m, (w, h), flags=cv2.INTER_LINEAR)
+        frames.append(np.clip(bg * (1 - mask) + warped * mask, 0, 1).astype(np.float32))
+        centres.append(c)
+        side = PATCH * s
+        boxes.append((c[0] - side / 2 + 0.5, c[1] - side / 2 + 0.5, side, side))
+    return dict(frames=np.stack(frames), centres=np.array(centres), boxes=boxes, background=bg.astype(np.float32))
+
+
+def _centre(box):
+    x, y, w, h = box
+    return np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
+
+
+@pytest.mark.parametrize("backend", ["jax", "torch"])
+def test_tracks_known_similarity_sequence(scene, backend):
+    tracker = SiftTracker(backend, detector="opencv", max_keypoints=MAX_KP)
+    as_u8 = (scene["frames"] * 255).round().astype(np.uint8)
+    assert tracker.init(as_u8[0], scene["boxes"][0])
+    for i in range(1, N_FRAMES):
+        ok, box = tracker.update(as_u8[i])
+        assert ok, tracker.last.reason
+        assert isinstance(box, tuple) and len(box) == 4 and all(isinstance(v, float) for v in box)
+        # Sub-pixel on a rigid patch: centre within 1 px of the exact truth.
+        assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.0
+        assert tracker.last.n_inliers >= 10
+        # The recovered affine is the true frame-to-frame similarity.
+        th0, s0, _ = _similarity(i - 1)
+        th1, s1, _ = _similarity(i)
+        a = tracker.last.affine[:, :2]
+        assert abs(math.atan2(a[1, 0], a[0, 0]) - (th1 - th0)) < math.radians(1.5)
+        assert abs(math.sqrt(np.linalg.det(a)) - s1 / s0) < 0.02
+
+
+def test_box_scale_follows_with_full_gain(scene):
+    cfg = RecognitionConfig(scale_gain=1.0)
+    tracker = SiftTracker("jax", cfg, detector="opencv", max_keypoints=MAX_KP)
+    assert tracker.init(scene["frames"][0], scene["boxes"][0])
+    for i in range(1, N_FRAMES):
+        ok, box = tracker.update(scene["frames"][i])
+        assert ok
+    # After 9 frames the patch is 18 % larger; the box within 4 % of it.
+    assert abs(box[2] / scene["boxes"][-1][2] - 1) < 0.04
+    assert abs(box[3] / scene["boxes"][-1][3] - 1) < 0.04
+
+
+def test_frame_formats_and_api(scene):
+    rgb = np.repeat((scene["frames"][:2, ..., None] * 255).astype(np.uint8), 3, axis=-1)
+    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP)
+    assert t.init(rgb[0], scene["boxes"][0])
+    ok, _ = t.update(rgb[1])
+    assert ok
+    assert t.init(scene["frames"][0], scene["boxes"][0])  # float gray
+    ok, _ = t.update((scene["frames"][1] * 255).astype(np.uint8))  # uint8 gray
+    assert ok
+    # Gray conversion is eq. 2.1.
+    px = np.array([[[200, 100, 50]]], np.uint8)
+    assert to_gray(px)[0, 0] == pytest.approx((0.30 * 200 + 0.59 * 100 + 0.11 * 50) / 255, abs=1e-6)
+    # A box on flat background holds no keypoints: init says False.
+    flat = np.full((SIZE[1], SIZE[0]), 0.5, np.float32)
+    assert not t.init(flat, (10, 10, 30, 30))
+    with pytest.raises(ValueError, match="box"):
+        t.init(scene["frames"][0], (0, 0, -5, 10))
+    with pytest.raises(ValueError, match="frame must be"):
+        t.update(np.zeros((4, 4, 4, 4)))
+    with pytest.raises(RuntimeError, match="before init"):
+        SiftTracker("jax", detector="opencv").update(scene["frames"][0])
+    with pytest.raises(ValueError, match="backend"):
+        SiftTracker("numpy", detector="opencv")
+
+
+def test_no_fish_nan_and_black_frames_then_recovery(scene):
+    fr = scene["frames"]
+    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP)
+    assert t.init(fr[0], scene["boxes"][0])
+    assert t.update(fr[1])[0]
+    # The fish leaves: background only for three frames -> not ok, no crash.
+    for _ in range(3):
+        ok, box = t.update(scene["background"])
+        assert not ok
+        assert np.allclose(box, t.box)  # the last known box is reported
+    # It comes back two frames on (elsewhere): found again by a whole-frame search.
+    ok, box = t.update(fr[3])
+    assert ok and np.linalg.norm(_centre(box) - scene["centres"][3]) < 1.5
+    # A NaN frame and a black frame: not ok, then recovery.
+    nan = fr[4].copy()
+    nan[10:20, 10:20] = np.nan
+    assert not t.update(nan)[0]
+    assert t.last.reason
+    assert not t.update(np.zeros_like(fr[4]))[0]
+    ok, box = t.update(fr[5])
+    assert ok and np.linalg.norm(_centre(box) - scene["centres"][5]) < 1.5
+
+
+def test_jax_torch_recogniser_parity(scene):
+    kps = opencv_sift(scene["frames"][:4], MAX_KP)
+    out = {}
+    for backend in ("jax", "torch"):
+        r = Recogniser(backend)
+        assert r.init(_slice(kps, 0), scene["boxes"][0])
+        out[backend] = [r.update(_slice(kps, i)) for i in range(1, 4)]
+    for a, b in zip(out["jax"], out["torch"]):
+        assert a.ok and b.ok
+        np.testing.assert_array_equal(a.match_index, b.match_index)
+        np.testing.assert_array_equal(a.inliers, b.inliers)
+        np.testing.assert_allclose(a.box, b.box, atol=1e-3)
+
+
+def test_track_sift_batched_equals_frame_by_frame(scene, tmp_path):
+    fr = scene["frames"]
+    track = track_sift(fr, scene["boxes"][0], detector="opencv", batch_size=4, max_keypoints=MAX_KP, fps=30.0)
+    assert track.method == "sift" and len(track) == N_FRAMES
+    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP)
+    t.init(fr[0], scene["boxes"][0])
+    for i in range(1, N_FRAMES):
+        ok, box = t.update(fr[i])
+        assert track["valid"][i] == ok
+        np.testing.assert_allclose([track[k][i] for k in ("bbox_x", "bbox_y", "bbox_w", "bbox_h")], box, atol=1e-6)
+        np.testing.assert_allclose([track["x_px"][i], track["y_px"][i]], _centre(box), atol=1e-6)
+    np.testing.assert_allclose(track["time_s"], np.arange(N_FRAMES) / 30.0)
+    # The centroid of the matched keypoints (eq. 5.1-5.4) lies on the patch.
+    cen = np.c_[track["centroid_x_px"], track["centroid_y_px"]][1:]
+    assert np.all(np.linalg.norm(cen - scene["centres"][1:], axis=1) < PATCH / 2)
+    path = track.to_csv(tmp_path / "t.csv")
+    assert path.read_text().splitlines()[0].startswith("frame,time_s,valid,x_px,y_px")
+    with pytest.raises(ValueError, match="fewer than 3 keypoints"):
+        track_sift(fr, (0, 0, 3, 3), detector="opencv", max_keypoints=MAX_KP)
+
+
+def test_model_from_keypoints_and_similarity():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 100, (50, 2)).astype(np.float32)
+    kps = type("K", (), {})()
+    kps.xy, kps.valid = xy, np.arange(50) % 5 != 0
+    kps.scale, kps.angle = np.ones(50, np.float32), np.zeros(50, np.float32)
+    kps.descriptors = rng.normal(size=(50, 128)).astype(np.float32)
+    kps.response = rng.random(50).astype(np.float32)
+    box = (20, 30, 40, 25)
+    model = FishModel.from_keypoints(kps, box, capacity=8)
+    inside = keypoints_in_box(xy, kps.valid, box)
+    assert model.size == min(8, inside.sum()) and model.valid.shape == (8,)
+    # The strongest keypoints inside the box, strongest first.
+    best = np.flatnonzero(inside)[np.argsort(-kps.response[inside])][: model.size]
+    np.testing.assert_array_equal(model.xy[: model.size], xy[best])
+    np.testing.assert_allclose(model.centre, [20 + 20 - 0.5, 30 + 12.5 - 0.5])
+    # Closed-form similarity recovers a known one exactly.
+    th, s, t = 0.3, 1.4, np.array([5.0, -2.0])
+    r = s * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    m, scale = fit_similarity(xy, xy @ r.T + t)
+    np.testing.assert_allclose(m, np.hstack([r, t[:, None]]), atol=1e-9)
+    assert scale == pytest.approx(s)
+    with pytest.raises(ValueError, match="ratio"):
+        RecognitionConfig(ratio=1.5)
+    with pytest.raises(ValueError, match="contrast_percentiles"):
+        RecognitionConfig(contrast_percentiles=(90.0, 10.0))
+
+
+def test_modules_do_not_import_torch():
+    code = ("import sys, fishtrack.recognition, fishtrack.sift_tracker, fishtrack.kdtree; "
+            "sys.exit('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def dive(tmp_path_factory):
+    from fishtrack.dive import open_dive
+    from fishtrack.synth import make_dive
+
+    path = make_dive(tmp_path_factory.mktemp("dive") / "clear", scenario="clear", seconds=1.5, seed=0,
+                     size=(320, 240), sonar=False)
+    return open_dive(path)
+
+
+def test_synthetic_dive(dive):
+    truth = dive.truth
+    vis = truth["visible"].astype(bool)
+    first = int(np.flatnonzero(vis)[0])
+    box0 = tuple(float(truth[k][first]) for k in ("bbox_x", "bbox_y", "bbox_w", "bbox_h"))
+    frames = np.concatenate([b.frames for b in dive.frames(16)])[first:]
+    track = track_sift(frames, box0, detector="opencv", max_keypoints=MAX_KP)
+    ok = track["valid"]
+    centre = np.c_[truth["bbox_x"] + truth["bbox_w"] / 2 - 0.5, truth["bbox_y"] + truth["bbox_h"] / 2 - 0.5][first:]
+    err = np.linalg.norm(np.c_[track["x_px"], track["y_px"]] - centre, axis=1)
+    v = vis[first:]
+    # The fish is ~100 px long; the box centre within 15 px of the truth box centre in
+    # at least 80 % of the visible frames, and never a success on an invisible frame.
+    good = ok & (np.nan_to_num(err, nan=np.inf) < 15.0)
+    assert good[v].mean() >= 0.8, (ok.mean(), np.nanmedian(err))
+    assert not ok[~v].any()
+    assert np.nanmedian(err[ok]) < 8.0
+
+
+@pytest.mark.slow
+def test_backend_sift_tracks_known_sequence(scene, request):
+    """The tracker with its default detector (fishtrack_jax.sift); slow: SIFT compile."""
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow (compiles the JAX SIFT, ~1 min on 2 cores): run with -m slow")
+    tracker = SiftTracker("jax", max_keypoints=MAX_KP)
+    assert tracker.init(scene["frames"][0], scene["boxes"][0])
+    for i in range(1, N_FRAMES):
+        ok, box = tracker.update(scene["frames"][i])
+        assert ok, tracker.last.reason
+        assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.5
