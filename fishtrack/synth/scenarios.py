@@ -49,8 +49,8 @@ class WaterParams:
 
     attenuation_per_m: tuple[float, float, float] = (0.80, 0.30, 0.45)
     veiling_rgb: tuple[float, float, float] = (0.10, 0.24, 0.20)
-    veiling_top_gain: float = 0.6
-    glow_gain: float = 0.35
+    veiling_top_gain: float = 0.35
+    glow_gain: float = 0.25
     glow_sigma_frac: float = 0.35
     veiling_texture: float = 0.04
     snow_count: int = 120
@@ -86,10 +86,13 @@ class Scenario:
         return FishTrajectory(seed=int(seed), **dict(self.trajectory))
 
     def second_trajectory(self, seed: int) -> FishTrajectory | None:
-        """The second fish's trajectory (its own seed stream), or None."""
+        """The second fish's trajectory (its own seed stream, swimming the other way as the
+        target, so the two cross), or None."""
         if self.second_fish is None:
             return None
-        return FishTrajectory(seed=int(seed) * 7919 + 104729, **dict(self.second_fish))
+        primary = self.primary_trajectory(seed)
+        kwargs = {"direction": -primary.direction, **dict(self.second_fish)}
+        return FishTrajectory(seed=int(seed) * 7919 + 104729, **kwargs)
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -98,10 +101,10 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("clear"),
         Scenario(
             "murky",
-            water=WaterParams(attenuation_per_m=(1.6, 0.75, 0.95),
+            water=WaterParams(attenuation_per_m=(2.0, 0.95, 1.15),
                               veiling_rgb=(0.11, 0.23, 0.19), snow_count=400,
                               snow_brightness=0.3, blur_sigma_px=1.1, read_noise=0.012,
-                              glow_gain=0.45),
+                              veiling_top_gain=0.6, glow_gain=0.45),
         ),
         Scenario(
             "seaweed",
@@ -111,8 +114,8 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             "two_fish",
-            second_fish=(("x_min_m", 0.9), ("x_max_m", 1.9),
-                         ("bearing_offset_rad", math.radians(-5.0))),
+            second_fish=(("x_min_m", 0.7), ("x_max_m", 1.6),
+                         ("max_bearing_rad", math.radians(20.0))),
         ),
         Scenario("occluded", occluder=True),
         Scenario(
