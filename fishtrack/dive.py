@@ -364,6 +364,8 @@ class Dive:
         n_frames: the declared frame count (metadata, else the video container's).
         problems: strings describing what was found wrong: frame-count mismatches, frames
             that could not be decoded (appended while `frames` runs), an early end.
+
+    Also: `frames` (batches), `truth`, `sonar_truth`, `sonar_capture_path`, `sonar_pings`.
     """
 
     def __init__(self, path: str | Path):
@@ -468,6 +470,23 @@ class Dive:
         """The sonar capture file, or None when the dive has none."""
         name = self.metadata.sonar.get("capture")
         return None if name is None else self.path / name
+
+    def sonar_pings(self):
+        """The sonar capture's pings (`fishtrack.sonar.open_pings`), or None without one.
+
+        Raises:
+            DiveError: the metadata names a capture file that does not exist.
+            ValueError: the capture is unreadable (the sonar reader names the file).
+        """
+        path = self.sonar_capture_path
+        if path is None:
+            return None
+        if not path.is_file():
+            raise DiveError(f"{self.path / METADATA_NAME}: key 'sonar.capture': file {path} "
+                            "not found")
+        from .sonar import open_pings
+
+        return open_pings(path)
 
 
 def open_dive(path: str | Path) -> Dive:

@@ -256,6 +256,22 @@ def test_sonar_hook_is_called_and_recorded(tmp_path, monkeypatch):
         "capture": None}
 
 
+def test_real_sonar_half_when_available(tmp_path):
+    # Integration with the sonar engineer's writer (fishtrack.sonar.synth), when present.
+    pytest.importorskip("fishtrack.sonar.synth")
+    dive = open_dive(make_dive(tmp_path / "s", seconds=1.0, seed=2))
+    assert dive.sonar_capture_path is not None and dive.sonar_capture_path.is_file()
+    assert dive.sonar_truth is not None and len(dive.sonar_truth) > 0
+    pings = dive.sonar_pings()
+    assert len(pings) > 0
+
+
+def test_no_sonar_means_no_pings(clear_data):
+    dive = clear_data[0]
+    assert dive.sonar_capture_path is None and dive.sonar_pings() is None
+    assert dive.sonar_truth is None
+
+
 def test_cli_synth(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="fishtrack")
     sub = parser.add_subparsers(dest="command")
