@@ -134,7 +134,7 @@ class MicronDriver:
                     self._send(codec.encode_simple(codec.mtStopAlives, rx_node=self.settings.head_node,
                                                    tx_node=self.settings.host_node))
                     self._ser.flush()
-                    self._pump(0.05)  # keep what is still in flight in the recording
+                    self._drain()  # keep what is still in flight in the recording
                 except (serial.SerialException, OSError):
                     pass
         finally:
@@ -185,6 +185,12 @@ class MicronDriver:
                 return got
             if time.monotonic() >= end:
                 return got
+
+    def _drain(self, quiet_s: float = 0.2, max_s: float = 1.0) -> None:
+        """Read until the line has been quiet for *quiet_s* (at most *max_s* in all)."""
+        end = time.monotonic() + max_s
+        while time.monotonic() < end and self._pump(quiet_s):
+            pass
 
     def _note(self, t: float, p: Packet) -> None:
         """Bookkeeping for any received packet (mtAlive state, reboots)."""

@@ -135,7 +135,7 @@ class MicronEmulator:
         seed: seeds the garbage bytes.
 
     Attributes:
-        sent: every packet sent, as (time, wire bytes), in order.
+        sent: every packet sent, as (time its write began, wire bytes), in order.
         garbage: (time, bytes) of every garbage burst sent.
         received: every packet received (Packet).
         n_pings: mtSendData requests answered with mtHeadData.
@@ -433,8 +433,8 @@ class MicronEmulator:
                 self._queue.sort(key=lambda q: q.due)  # stable: equal times keep their order
                 while self._queue and self._queue[0].due <= now:
                     item = self._queue.pop(0)
+                    t = time.time()  # when the write began
                     self._write(item.data)
-                    t = time.time()
                     if item.kind == "packet":
                         self.sent.append((t, item.data))
                     elif item.kind == "last":
