@@ -1,0 +1,162 @@
+"""128-d SIFT descriptors in PyTorch (thesis §3.2.4; Lowe 2004 §6.1) on a rotated grid.
+
+Twin of :mod:`fishtrack_jax.sift._descriptor`, written here rather than taken from kornia:
+``kornia.feature.SIFTDescriptor`` describes pre-extracted, resampled 32×32 patches with
+its own (square, unrotated-bin) weighting, which neither matches OpenCV/Lowe numerically nor
+lets the image gradient flow through the sampling positions the way this does.
+
+The descriptor of a keypoint at octave position p, σ_oct and orientation θ covers
+(d + 1) × (d + 1) cells of width w = 3 σ_oct in the keypoint frame (x-axis along θ). It is
+integrated on a fixed grid of ``m = desc_samples_per_cell`` samples per cell side: at each
+sample the gradient (gx, gy) is interpolated bilinearly from the keypoint's Gaussian level,
+its orientation taken relative to θ, and its magnitude votes trilinearly: tent weights into
+the 2 nearest cells along each spatial axis and the 2 nearest of the 8 orientation bins,
+times a Gaussian window of σ = d/2 cells. Because the grid is fixed in keypoint units the
+spatial tent × Gaussian weights are one constant (n, d) matrix per axis, and the trilinear
+soft vote is two small contractions (no Python loop, no scatter).
+
+Layout (OpenCV's): index (r·d + c)·bins + o. Then L2-normalise, clamp at ``desc_clamp``,
+renormalise (optionally RootSIFT). Differentiable in the image (autograd).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from fishtrack.config.sift import SiftConfig
+
+from ._flat import FlatLayout, gather_rows
+from ._math import fast_atan2
+
+__all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
+
+_EPS = 1e-12
+# Keypoints per chunk of the (N, n, bins, n) intermediate (about 13 k floats each).
+_CHUNK = 512
+
+
+def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Sample coordinates (n,) in cells and the (n, d) tent × Gaussian weights of one axis."""
+    d = config.desc_width
+    m = config.desc_samples_per_cell
+    n = (d + 1) * m
+    u = -(d + 1) / 2 + (np.arange(n) + 0.5) / m  # cell units, keypoint at 0
+    ubin = u + d / 2 - 0.5  # cell centres at 0 … d − 1
+    tent = np.maximum(0.0, 1.0 - np.abs(ubin[:, None] - np.arange(d)[None, :]))
+    gauss = np.exp(-(u * u) / (2.0 * (d / 2) ** 2))
+    return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
+
+
+def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, pos, sigma_oct,
+                        angle, config: SiftConfig) -> torch.Tensor:
+    """Raw histograms ``(N, d·d·bins)`` of N keypoints (frame index per keypoint)."""
+    d = config.desc_width
+    nb = config.desc_bins
+    dt = grad_flat.dtype
+    dev = grad_flat.device
+    u, w1 = spatial_weights(config)
+    uu = torch.as_tensor(u, dtype=dt, device=dev)
+    w1 = torch.as_tensor(w1, dtype=dt, device=dev)
+    base, hh, ww = layout.table(octave)
+    cell = config.desc_scale_factor * sigma_oct  # (N,)
+    cos_t = torch.cos(angle)
+    sin_t = torch.sin(angle)
+    cu = uu[None, None, :]  # column coordinate (cells)
+    ru = uu[None, :, None]  # row coordinate (cells)
+    sc = (cell * cos_t)[:, None, None]
+    ss = (cell * sin_t)[:, None, None]
+    x = pos[:, 0, None, None] + cu * sc - ru * ss  # (N, n, n)
+    y = pos[:, 1, None, None] + cu * ss + ru * sc
+    x0f = torch.floor(x.detach())
+    y0f = torch.floor(y.detach())
+    fx = x - x0f
+    fy = y - y0f
+    x0 = x0f.long()
+    y0 = y0f.long()
+    wq = ww[:, None, None]
+    hq = hh[:, None, None]
+    inside = (x0 >= 0) & (x0 + 1 <= wq - 1) & (y0 >= 0) & (y0 + 1 <= hq - 1)
+    x0 = torch.where(inside, x0, torch.zeros_like(x0))
+    y0 = torch.where(inside, y0, torch.zeros_like(y0))
+    i00 = base[:, None, None] + ((layer[:, None, None] - 1) * hq + y0) * wq + x0
+    g00 = gather_rows(grad_flat, frame, i00)
+    g01 = gather_rows(grad_flat, frame, i00 + 1)
+    g10 = gather_rows(grad_flat, frame, i00 + wq)
+    g11 = gather_rows(grad_flat, frame, i00 + wq + 1)
+    fx = fx[..., None]
+    fy = fy[..., None]
+    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
+    gx, gy = g[..., 0], g[..., 1]
+    sq = gx * gx + gy * gy
+    nz = sq > 0  # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
+    mag = torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
+                      torch.zeros_like(sq))
+    mag = torch.where(inside, mag, torch.zeros_like(mag))
+    theta_g = fast_atan2(gy, gx)
+    rel = torch.remainder(angle[:, None, None] - theta_g, 2 * math.pi)
+    obin = rel * (nb / (2 * math.pi))
+    # Circular tent over the orientation bins, laid out (N, i, o, j).
+    bins = torch.arange(nb, dtype=dt, device=dev)[:, None]
+    dist = torch.abs(torch.remainder(obin[:, :, None, :] - bins + nb / 2, nb) - nb / 2)
+    m_o = mag[:, :, None, :] * torch.clamp(1.0 - dist, min=0.0)  # (N, n, nb, n)
+    # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
+    a = torch.matmul(m_o, w1)  # (N, n, nb, d): contraction over the column j
+    hist = torch.einsum("nioc,ir->nrco", a, w1)
+    return hist.reshape(-1, d * d * nb)
+
+
+def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
+                          layer: torch.Tensor, pos: torch.Tensor, sigma_oct: torch.Tensor,
+                          angle: torch.Tensor, valid: torch.Tensor,
+                          config: SiftConfig) -> torch.Tensor:
+    """Raw (unnormalised) descriptor histograms ``(B, K, d·d·bins)``.
+
+    Args:
+        grad_flat: ``(B, T, 2)`` flat gradients of Gaussian levels 1 … S.
+        layout: its layout.
+        octave, layer: ``(B, K)`` int, layer 1 … S.
+        pos: ``(B, K, 2)`` float (x, y) in octave samples.
+        sigma_oct: ``(B, K)`` σ in octave samples.
+        angle: ``(B, K)`` orientation θ, radians, y-down frame.
+        valid: ``(B, K)``; invalid slots give zeros. Only valid slots are computed, in
+            chunks of ``_CHUNK`` keypoints (bounds memory; the loop is over chunks).
+    """
+    b, k = valid.shape
+    dsize = config.descriptor_size
+    fr, slot = valid.nonzero(as_tuple=True)
+    out = grad_flat.new_zeros((b, k, dsize))
+    parts = []
+    for s0 in range(0, fr.shape[0], _CHUNK):
+        f, sl = fr[s0:s0 + _CHUNK], slot[s0:s0 + _CHUNK]
+        parts.append(_histograms_compact(grad_flat, layout, f, octave[f, sl], layer[f, sl],
+                                         pos[f, sl], sigma_oct[f, sl], angle[f, sl], config))
+    if parts:
+        out = out.index_put((fr, slot), torch.cat(parts, 0))
+    return out
+
+
+def normalize_descriptors(hist: torch.Tensor, config: SiftConfig) -> torch.Tensor:
+    """L2-normalise, clamp at ``desc_clamp``, renormalise (Lowe §6.1); RootSIFT optional.
+
+    All-zero histograms stay zero. Gradient-safe at zero (double ``where``).
+    """
+    def l2(v):
+        sq = torch.sum(v * v, dim=-1, keepdim=True)
+        ok = sq > _EPS
+        return torch.where(ok, v / torch.sqrt(torch.where(ok, sq, torch.ones_like(sq))),
+                           torch.zeros_like(v))
+
+    v = l2(hist)
+    v = torch.clamp(v, max=config.desc_clamp)
+    v = l2(v)
+    if config.root_sift:
+        s1 = torch.sum(torch.abs(v), dim=-1, keepdim=True)
+        ok = s1 > _EPS
+        v = torch.where(ok, v / torch.where(ok, s1, torch.ones_like(s1)), torch.zeros_like(v))
+        pos = v > 0
+        v = torch.where(pos, torch.sqrt(torch.where(pos, v, torch.ones_like(v))),
+                        torch.zeros_like(v))
+    return v

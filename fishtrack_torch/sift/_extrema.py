@@ -1,0 +1,98 @@
+"""26-neighbour scale-space extrema in PyTorch (thesis §3.2.1, Fig. 3.2), fixed capacity.
+
+Twin of :mod:`fishtrack_jax.sift._extrema`: a DoG sample of layers 1 … S, at least
+``border`` samples from the edges, is a candidate when |D| > pre-threshold and D is ≥ (max)
+or ≤ (min) all 26 neighbours (non-strict, as OpenCV). The cube max / min are
+a 3×3×3 max-pool with no padding (max is exact, so the mask is the JAX twin's bit for bit on the same DoG) computed separably: three passes of a 3-wide max over
+columns, rows and layers (``F.max_pool3d`` gives the same numbers but was 8× slower on this
+CPU).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+
+from fishtrack.config.sift import SiftConfig
+
+__all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
+
+
+class Candidates(NamedTuple):
+    """Fixed-capacity candidate slots of one octave, ordered by (layer, row, col) raster.
+
+    Attributes:
+        layer: ``(B, C)`` int64, DoG layer 1 … S.
+        row: ``(B, C)`` int64.
+        col: ``(B, C)`` int64.
+        valid: ``(B, C)`` bool; padding slots are False (and hold layer 1, row/col = border).
+        count: ``(B,)`` int64, number of extrema found (may exceed C: overflow).
+    """
+
+    layer: torch.Tensor
+    row: torch.Tensor
+    col: torch.Tensor
+    valid: torch.Tensor
+    count: torch.Tensor
+
+
+def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:
+    """Static candidate capacity of an octave of ``height × width`` samples (as JAX)."""
+    if config.extrema_capacity is not None:
+        return int(config.extrema_capacity)
+    n = config.n_scales_per_octave * height * width
+    return int(max(64, min(n, -(-n // 160))))
+
+
+def _max3(x: torch.Tensor, axis: int, op) -> torch.Tensor:
+    """3-wide running max (or min) along ``axis``, no padding (length n − 2)."""
+    n = x.shape[axis]
+    return op(op(x.narrow(axis, 0, n - 2), x.narrow(axis, 1, n - 2)), x.narrow(axis, 2, n - 2))
+
+
+def extrema_mask(dog: torch.Tensor, config: SiftConfig) -> torch.Tensor:
+    """Candidate mask over layers 1 … S of one DoG octave ``(B, S + 2, H, W)``.
+
+    Returns ``(B, S, H, W)`` bool (layer index 0 of the result is DoG layer 1).
+    """
+    b, l, h, w = dog.shape
+    bd = config.border
+    d = dog.detach()
+    cmax = _max3(_max3(_max3(d, 3, torch.maximum), 2, torch.maximum), 1, torch.maximum)
+    cmin = _max3(_max3(_max3(d, 3, torch.minimum), 2, torch.minimum), 1, torch.minimum)
+    centre = dog.detach()[:, 1:-1, 1:-1, 1:-1]
+    thr = config.effective_pre_threshold
+    is_ext = ((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin))
+    rows = torch.arange(1, h - 1, device=dog.device)
+    cols = torch.arange(1, w - 1, device=dog.device)
+    inside = (((rows >= bd) & (rows < h - bd))[:, None]
+              & ((cols >= bd) & (cols < w - bd))[None, :])
+    is_ext = is_ext & inside[None, None]
+    return F.pad(is_ext, (1, 1, 1, 1))
+
+
+def find_extrema(dog: torch.Tensor, config: SiftConfig, capacity: int | None = None) -> Candidates:
+    """Fixed-capacity 26-neighbour extrema of one DoG octave ``(B, S + 2, H, W)``.
+
+    Returns:
+        :class:`Candidates`: the first ``capacity`` extrema of each frame in raster order
+        (layer, row, col), as ``jnp.nonzero(size=capacity)`` in the JAX twin.
+    """
+    b, _, h, w = dog.shape
+    cap = capacity if capacity is not None else extrema_capacity(h, w, config)
+    mask = extrema_mask(dog, config).reshape(b, -1)
+    bd = config.border
+    fill = bd * w + bd
+    fr, idx = mask.nonzero(as_tuple=True)  # row-major: sorted by (frame, index)
+    count = mask.sum(dim=1)
+    start = torch.cumsum(count, 0) - count
+    rank = torch.arange(fr.shape[0], device=dog.device) - start[fr]
+    keep = rank < cap
+    out = torch.full((b, cap), fill, dtype=torch.int64, device=dog.device)
+    out[fr[keep], rank[keep]] = idx[keep]
+    valid = torch.arange(cap, device=dog.device)[None, :] < count[:, None]
+    hw = h * w
+    rem = out % hw
+    return Candidates(layer=out // hw + 1, row=rem // w, col=rem % w, valid=valid, count=count)

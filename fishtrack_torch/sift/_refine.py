@@ -1,0 +1,179 @@
+"""Sub-sample refinement and rejection of extrema in PyTorch (thesis §3.2.2, eq. 3.7-3.13).
+
+Twin of :mod:`fishtrack_jax.sift._refine` (kornia has no counterpart: its
+``ConvQuadInterp3d`` makes one soft, non-iterated step and ``SIFTFeature`` applies no contrast
+or edge test). For every candidate slot, vectorised: fit the quadratic of eq. 3.7 with central
+differences on the 3×3×3 DoG cube, x̂ = −H⁻¹∇D (eq. 3.8); if any |x̂_i| > 0.5 move to the
+neighbour (rounded offset, half to even) and refit, at most ``max_interp_steps`` times (a
+bounded loop over steps, not over points); reject points that leave layers 1 … S or the
+border or do not converge. Then |D(x̂)| = |D + ½∇Dᵀx̂| ≥ ``contrast_threshold`` (eq. 3.9)
+and Det > 0, Tr²/Det < (t + 1)²/t on the 2×2 spatial Hessian of second derivatives
+(eq. 3.12-3.13). Duplicates (several extrema converging to one sample) keep their first slot.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from fishtrack.config.sift import SiftConfig
+
+from ._flat import FlatLayout, gather
+
+__all__ = ["Refined", "refine_extrema"]
+
+# Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
+_MAX_OFFSET = 1e6
+
+
+class Refined(NamedTuple):
+    """Refined candidate slots (same slots as the input candidates).
+
+    Attributes:
+        octave: ``(B, C)`` int64 octave index (0 = the base image).
+        layer, row, col: ``(B, C)`` int64 final sample (after moves).
+        offset: ``(B, C, 3)`` float x̂ = (dx, dy, dσ-layer) in octave samples / layers.
+        contrast: ``(B, C)`` float D(x̂) (eq. 3.9), image units in [0, 1].
+        valid: ``(B, C)`` bool, accepted by every test.
+    """
+
+    octave: torch.Tensor
+    layer: torch.Tensor
+    row: torch.Tensor
+    col: torch.Tensor
+    offset: torch.Tensor
+    contrast: torch.Tensor
+    valid: torch.Tensor
+
+
+def _cube_offsets(heights: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """(C, 27) flat offsets of the 3×3×3 cube, order (dl, dr, dc) raster."""
+    d = np.arange(-1, 2)
+    dl, dr, dc = np.meshgrid(d, d, d, indexing="ij")
+    hw = (heights * widths)[:, None]
+    return (dl.reshape(1, -1) * hw + dr.reshape(1, -1) * widths[:, None]
+            + dc.reshape(1, -1)).astype(np.int64)
+
+
+def _derivatives(v: torch.Tensor):
+    """Value, gradient (x, y, σ) and Hessian of the ``(..., 27)`` cube (central differences)."""
+    def at(dl, dr, dc):
+        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
+
+    c = at(0, 0, 0)
+    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
+    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
+    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
+    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
+    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
+    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
+    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
+    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
+    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
+    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+
+
+def _solve3(g, h):
+    """x̂ = −H⁻¹ g by the adjugate (H symmetric); NaN where H is singular."""
+    dx, dy, ds = g
+    a, e, i, b, c, f = h  # dxx, dyy, dss, dxy, dxs, dys
+    A = e * i - f * f
+    B = c * f - b * i
+    C = b * f - c * e
+    E = a * i - c * c
+    F = b * c - a * f
+    I = a * e - b * b  # noqa: E741
+    det = a * A + b * B + c * C
+    bad = torch.abs(det) < 1e-30
+    det = torch.where(bad, torch.ones_like(det), det)
+    x = -(A * dx + B * dy + C * ds) / det
+    y = -(B * dx + E * dy + F * ds) / det
+    s = -(C * dx + F * dy + I * ds) / det
+    nan = torch.full_like(x, float("nan"))
+    return torch.where(bad, nan, x), torch.where(bad, nan, y), torch.where(bad, nan, s)
+
+
+def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, slot_octave: np.ndarray,
+                   layer: torch.Tensor, row: torch.Tensor, col: torch.Tensor,
+                   valid: torch.Tensor, config: SiftConfig) -> Refined:
+    """Taylor refinement (eq. 3.7-3.8) with moves, contrast and edge rejection (3.9-3.13).
+
+    Args:
+        dog_flat: ``(B, T)`` flat DoG buffer of all octaves (see ``_flat``).
+        layout: its layout.
+        slot_octave: ``(C,)`` numpy int, the octave of each candidate slot.
+        layer, row, col, valid: ``(B, C)`` candidate samples (from ``find_extrema``).
+        config: SIFT settings.
+
+    Returns:
+        :class:`Refined` over the same ``(B, C)`` slots.
+    """
+    dev = dog_flat.device
+    s_layers = config.n_scales_per_octave
+    bd = config.border
+    heights = layout.heights[slot_octave].astype(np.int64)
+    widths = layout.widths[slot_octave].astype(np.int64)
+    base = torch.as_tensor(layout.base[slot_octave].astype(np.int64), device=dev)[None]
+    hh = torch.as_tensor(heights, device=dev)[None]
+    ww = torch.as_tensor(widths, device=dev)[None]
+    cube = torch.as_tensor(_cube_offsets(heights, widths), device=dev)[None]
+
+    def sample(l, r, c):
+        centre = base + (l * hh + r) * ww + c
+        return _derivatives(gather(dog_flat, centre[..., None] + cube))
+
+    l, r, c = layer, row, col
+    off = dog_flat.new_zeros(layer.shape + (3,))
+    # status: 0 = still iterating, 1 = converged, 2 = rejected
+    status = torch.where(valid, 0, 2)
+    for _ in range(config.max_interp_steps):  # bounded, as OpenCV's SIFT_MAX_INTERP_STEPS
+        _, g, h = sample(l, r, c)
+        xc, xr, xi = _solve3(g, h)
+        active = status == 0
+        finite = (torch.isfinite(xc) & torch.isfinite(xr) & torch.isfinite(xi)
+                  & (torch.abs(xc) < _MAX_OFFSET) & (torch.abs(xr) < _MAX_OFFSET)
+                  & (torch.abs(xi) < _MAX_OFFSET))
+        small = (torch.abs(xc) < 0.5) & (torch.abs(xr) < 0.5) & (torch.abs(xi) < 0.5)
+        conv = active & finite & small
+        move = active & finite & ~small
+        zero = torch.zeros_like(xc)
+        xc0 = torch.where(finite, xc, zero)
+        xr0 = torch.where(finite, xr, zero)
+        xi0 = torch.where(finite, xi, zero)
+        nc = c + torch.where(move, torch.round(xc0.detach()), zero.detach()).long()
+        nr = r + torch.where(move, torch.round(xr0.detach()), zero.detach()).long()
+        nl = l + torch.where(move, torch.round(xi0.detach()), zero.detach()).long()
+        outside = ((nl < 1) | (nl > s_layers) | (nc < bd) | (nc >= ww - bd)
+                   | (nr < bd) | (nr >= hh - bd))
+        reject = active & (~finite | (move & outside))
+        status = torch.where(conv, 1, torch.where(reject, 2, status))
+        # a rejected slot keeps its last in-range sample
+        c = torch.where(reject, c, nc)
+        r = torch.where(reject, r, nr)
+        l = torch.where(reject, l, nl)
+        off = torch.where(conv[..., None], torch.stack([xc0, xr0, xi0], -1), off)
+    ok = status == 1
+    v, g, h = sample(l, r, c)
+    contrast = v + 0.5 * (g[0] * off[..., 0] + g[1] * off[..., 1] + g[2] * off[..., 2])
+    dxx, dyy, _, dxy, _, _ = h
+    tr = dxx + dyy
+    det = dxx * dyy - dxy * dxy
+    t = config.edge_ratio
+    ok = ok & (torch.abs(contrast) >= config.contrast_threshold)
+    ok = ok & (det > 0) & (tr * tr * t < (t + 1) ** 2 * det)
+    ok = ok & torch.isfinite(contrast)
+    # Duplicates: the same final sample reached from several extrema keeps its first slot.
+    n_slots = layer.shape[1]
+    key = base + (l * hh + r) * ww + c
+    key = torch.where(ok, key, -1 - torch.arange(n_slots, device=dev)[None])
+    order = torch.argsort(key, dim=1, stable=True)
+    sk = torch.gather(key, 1, order)
+    dup_sorted = torch.cat([torch.zeros_like(sk[:, :1], dtype=torch.bool),
+                            sk[:, 1:] == sk[:, :-1]], 1)
+    dup = torch.zeros_like(ok).scatter(1, order, dup_sorted)
+    ok = ok & ~dup
+    octave = torch.as_tensor(slot_octave.astype(np.int64), device=dev)[None].expand_as(l)
+    return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
+                   contrast=torch.where(ok, contrast, torch.zeros_like(contrast)), valid=ok)

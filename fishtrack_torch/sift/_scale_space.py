@@ -1,0 +1,201 @@
+"""Gaussian and difference-of-Gaussian scale space in PyTorch (thesis §3.2.1, eq. 3.1-3.6).
+
+Twin of :mod:`fishtrack_jax.sift._scale_space`; the same shapes with tensors:
+
+* input images ``(B, H, W)`` (the public functions take kornia's ``(B, 1, H, W)`` and drop
+  the channel);
+* Gaussian octave ``o``: ``(B, S + 3, H_o, W_o)``; DoG octave ``o``: ``(B, S + 2, H_o, W_o)``.
+
+The blurs are OpenCV's (kernel ``round(8σ + 1) | 1``, reflect-101 borders, incremental
+σ's). Why not ``kornia.filters.gaussian_blur2d`` / ``filter2d_separable``: they give the same
+numbers but run single-channel ``conv2d``, which on this CPU is about 4× slower than the tiled
+banded matmul below (measured in ``/tmp`` on one 1280×960 frame, σ = 2.45, under load:
+conv2d 450-690 ms, kornia 560 ms, tiled matmul 125-140 ms, cv2 13 ms). The tiled form
+multiplies 32-sample tiles of each row (plus the kernel's reach) by a constant
+``(32 + 2r, 32)`` band matrix, so it is a batched GEMM; reflect-101 padding is an index
+gather, valid for any kernel radius (torch's ``F.pad(mode="reflect")`` is not, and small
+octaves need radii above their side).
+
+The ×2 expansion is ``kornia.geometry.resize(..., "bilinear", align_corners=False)``, which
+is the exact half-pixel mapping (output u samples input (u + 0.5)/2 − 0.5, clamped): equal to
+``cv2.resize(INTER_LINEAR)`` and to the JAX twin within 1.2e-7 (checked in the tests).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import kornia
+import numpy as np
+import torch
+
+from fishtrack.config.sift import SiftConfig
+
+__all__ = [
+    "gaussian_kernel_1d",
+    "upsample2x",
+    "gaussian_blur",
+    "octave_shapes",
+    "level_sigmas",
+    "build_gaussian_pyramid",
+    "build_dog_pyramid",
+]
+
+# Extrema need a 3×3 neighbourhood `border` samples away from every edge; smaller octaves
+# cannot hold one and are not built (as the JAX twin).
+_MIN_EXTRA = 3
+# Output samples per tile of the banded-matmul blur (fastest of 32/64/128 here).
+_TILE = 32
+
+
+def gaussian_kernel_1d(sigma: float) -> np.ndarray:
+    """OpenCV's ``getGaussianKernel(round(8σ + 1) | 1, σ)`` for float images, float64."""
+    ksize = int(round(sigma * 8 + 1)) | 1
+    x = np.arange(ksize, dtype=np.float64) - (ksize - 1) / 2
+    k = np.exp(-(x * x) / (2.0 * sigma * sigma))
+    return k / k.sum()
+
+
+@functools.lru_cache(maxsize=256)
+def _reflect101_index(n: int, r: int) -> np.ndarray:
+    """Source indices of a reflect-101 padded axis of length n + 2r (any r)."""
+    idx = np.arange(-r, n + r)
+    if n == 1:
+        return np.zeros_like(idx)
+    period = 2 * (n - 1)
+    idx = np.mod(idx, period)
+    return np.where(idx >= n, period - idx, idx)
+
+
+@functools.lru_cache(maxsize=64)
+def _band_matrix(sigma: float, tile: int) -> np.ndarray:
+    """(tile + 2r, tile) matrix M with M[t + j, t] = k[j]: one tile of the 1-D correlation."""
+    k = gaussian_kernel_1d(sigma)
+    r = len(k) // 2
+    m = np.zeros((tile + 2 * r, tile))
+    for t in range(tile):
+        m[t:t + 2 * r + 1, t] = k
+    return m
+
+
+def _padded(x: torch.Tensor, axis: int, r: int, n_out: int) -> torch.Tensor:
+    """Reflect-101 pad ``axis`` by r, then zero-pad to n_out + 2r samples (whole tiles)."""
+    n = x.shape[axis]
+    idx = torch.as_tensor(_reflect101_index(n, r), device=x.device)
+    xp = x.index_select(axis, idx)
+    extra = n_out - n
+    if extra:
+        shape = list(xp.shape)
+        shape[axis] = extra
+        xp = torch.cat([xp, xp.new_zeros(shape)], dim=axis)
+    return xp
+
+
+def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of the last two axes (eq. 3.4-3.5), reflect-101 borders.
+
+    Args:
+        x: images ``(..., H, W)``, float32 or float64.
+        sigma: standard deviation in samples (Python float).
+
+    Returns:
+        The blurred images, same shape and dtype; matches ``cv2.GaussianBlur(x, (0, 0), σ)``.
+    """
+    k = gaussian_kernel_1d(float(sigma))
+    r = len(k) // 2
+    band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=x.dtype, device=x.device)
+    lead = x.shape[:-2]
+    h, w = x.shape[-2:]
+    x3 = x.reshape((-1, h, w))
+    # Along W: (N, H, nT, T + 2r) overlapping windows (a strided view) @ band.
+    n_t = -(-w // _TILE)
+    xp = _padded(x3, 2, r, n_t * _TILE)
+    win = xp.unfold(2, _TILE + 2 * r, _TILE)
+    y = torch.matmul(win, band).reshape(x3.shape[0], h, n_t * _TILE)[..., :w]
+    # Along H: bandᵀ @ (N, nT, T + 2r, W) windows, so rows stay contiguous (no transpose).
+    n_t = -(-h // _TILE)
+    yp = _padded(y, 1, r, n_t * _TILE).contiguous()
+    hp = yp.shape[1]
+    win = yp.as_strided((yp.shape[0], n_t, _TILE + 2 * r, w), (hp * w, _TILE * w, w, 1))
+    z = torch.matmul(band.t(), win).reshape(x3.shape[0], n_t * _TILE, w)[:, :h]
+    return z.reshape(lead + (h, w))
+
+
+def upsample2x(images: torch.Tensor) -> torch.Tensor:
+    """Bilinear ×2 expansion of ``(B, H, W)`` with the exact half-pixel mapping (§3.2.1).
+
+    Output sample u takes the input at (u + 0.5)/2 − 0.5, clamped at the edges (=
+    ``cv2.resize(INTER_LINEAR)``); kornia's resize with ``align_corners=False`` is exactly
+    this mapping.
+    """
+    h, w = images.shape[-2:]
+    up = kornia.geometry.resize(images[:, None], (2 * h, 2 * w), interpolation="bilinear",
+                                align_corners=False, antialias=False)
+    return up[:, 0]
+
+
+def octave_shapes(height: int, width: int, config: SiftConfig) -> list[tuple[int, int]]:
+    """Static ``(H_o, W_o)`` of every octave for an input of ``height × width``.
+
+    OpenCV's count, round(log2(min side of the base image)) − 2 (+1 for the doubled base),
+    limited to octaves with at least ``2·border + 3`` samples per side. May be empty.
+    """
+    h0, w0 = (2 * height, 2 * width) if config.double_image else (height, width)
+    if min(h0, w0) < 1:
+        return []
+    if config.n_octaves is not None:
+        n = config.n_octaves
+    else:
+        n = int(round(math.log2(min(h0, w0)) - 2)) + (1 if config.double_image else 0)
+    shapes = []
+    h, w = h0, w0
+    for _ in range(max(n, 0)):
+        if min(h, w) < 2 * config.border + _MIN_EXTRA:
+            break
+        shapes.append((h, w))
+        h, w = h // 2, w // 2
+    return shapes
+
+
+def level_sigmas(config: SiftConfig) -> tuple[float, list[float]]:
+    """(blur of the base image, incremental blurs of levels 1 … S + 2), in samples.
+
+    The base blur is sqrt(max(σ0² − b², 0.01)) with b = 2·assumed_blur for a doubled image
+    (OpenCV's ``createInitialImage``); level i adds sqrt(σ_i² − σ_{i−1}²), σ_i = σ0·2^(i/S).
+    """
+    s = config.n_scales_per_octave
+    b = config.assumed_blur * (2.0 if config.double_image else 1.0)
+    base = math.sqrt(max(config.sigma0**2 - b * b, 0.01))
+    k = 2.0 ** (1.0 / s)
+    inc = []
+    for i in range(1, s + 3):
+        prev = config.sigma0 * k ** (i - 1)
+        inc.append(math.sqrt((prev * k) ** 2 - prev**2))
+    return base, inc
+
+
+def build_gaussian_pyramid(images: torch.Tensor, config: SiftConfig) -> list[torch.Tensor]:
+    """Gaussian scale space f(x, y, σ(o, s)) (eq. 3.1-3.2) of ``(B, H, W)`` images: a list
+    over octaves of ``(B, S + 3, H_o, W_o)`` tensors (level s has blur σ0·2^(s/S) in octave
+    samples; each octave starts from level S of the previous one, every second sample)."""
+    shapes = octave_shapes(images.shape[-2], images.shape[-1], config)
+    s = config.n_scales_per_octave
+    base_sigma, inc = level_sigmas(config)
+    x = upsample2x(images) if config.double_image else images
+    octaves: list[torch.Tensor] = []
+    for o, (h, w) in enumerate(shapes):
+        if o == 0:
+            x = gaussian_blur(x, base_sigma)
+        else:
+            x = octaves[-1][:, s, ::2, ::2][:, :h, :w]
+        levels = [x]
+        for sig in inc:
+            levels.append(gaussian_blur(levels[-1], sig))
+        octaves.append(torch.stack(levels, dim=1))
+    return octaves
+
+
+def build_dog_pyramid(gaussians: list[torch.Tensor]) -> list[torch.Tensor]:
+    """D(x, y, σ(s, o)) = f(σ(s + 1, o)) − f(σ(s, o)) (eq. 3.6): ``(B, S + 2, H_o, W_o)``."""
+    return [g[:, 1:] - g[:, :-1] for g in gaussians]
