@@ -52,7 +52,8 @@ __all__ = [
     "bearing_to_rad", "rad_to_bearing", "GRAD16_PER_TURN", "BEARING_AHEAD",
     "ad_interval_to_bin_spacing", "bin_spacing_to_ad_interval", "ad_interval_for",
     "range_scale_to_m", "m_to_range_scale", "bin_spacing_from_range_scale",
-    "head_data_to_ping", "AD_INTERVAL_UNIT_S", "DEFAULT_SOUND_SPEED",
+    "head_data_to_ping", "AD_INTERVAL_UNIT_S", "DEFAULT_SOUND_SPEED", "header_problem",
+    "V3B_NORMAL", "V3B_EXTENDED", "GAIN_FULL_SCALE",
 ]
 
 # --- message types (DESIGN.md §5) ---------------------------------------------------------
@@ -428,7 +429,9 @@ def encode_head_data(*, bins, bearing: int, eight_bit: bool = True, ad_interval:
                      ad_span: int = 38, ad_low: int = 8, heading_offset: int = 0,
                      tx_node: int = NODE_SONAR, rx_node: int = NODE_SURFACE,
                      byte_count: int = 0) -> Packet:
-    """Build an mtHeadData packet (what the head sends); ``byte_count`` 0 as real heads do."""
+    """Build an mtHeadData packet as a Micron sends it (used by the emulator, synthetic dives
+    and tests). ``bins`` uint8 (n,); codes in the head's units; ``byte_count`` 0 as real
+    heads send it. Defaults are the thesis's settings (5 m, ±45°, step 16, ADInterval 52)."""
     data = pack_bins(bins, eight_bit)
     if hd_ctrl is None:
         hd_ctrl = HdCtrl.DEFAULT | (HdCtrl.ADC8ON if eight_bit else 0)
@@ -518,6 +521,11 @@ class Alive(NamedTuple):
 
 
 def decode_alive(packet: Packet) -> Alive:
+    """mtAlive packet → :class:`Alive`.
+
+    Raises:
+        ValueError: wrong type or short payload (naming the stream offset).
+    """
     if packet.type != mtAlive:
         raise ValueError(f"packet at byte offset {packet.offset} is {packet.name}, not mtAlive")
     if len(packet.payload) < 8:
@@ -526,6 +534,7 @@ def decode_alive(packet: Packet) -> Alive:
 
 
 def encode_alive(alive: Alive, *, tx_node: int = NODE_SONAR, rx_node: int = NODE_SURFACE) -> Packet:
+    """:class:`Alive` → mtAlive packet (22 bytes on the wire), as the head sends it."""
     return make_packet(mtAlive, struct.pack(_ALIVE_FMT, *alive), tx_node=tx_node, rx_node=rx_node)
 
 
@@ -546,6 +555,11 @@ class VersionData(NamedTuple):
 
 
 def decode_version(packet: Packet) -> VersionData:
+    """mtVersionData packet → :class:`VersionData`.
+
+    Raises:
+        ValueError: wrong type or short payload.
+    """
     if packet.type != mtVersionData:
         raise ValueError(f"packet at byte offset {packet.offset} is {packet.name}, not mtVersionData")
     if len(packet.payload) < 11:
@@ -554,6 +568,7 @@ def decode_version(packet: Packet) -> VersionData:
 
 
 def encode_version(v: VersionData, *, tx_node: int = NODE_SONAR, rx_node: int = NODE_SURFACE) -> Packet:
+    """:class:`VersionData` → mtVersionData packet (25 bytes on the wire)."""
     return make_packet(mtVersionData, struct.pack(_VER_FMT, *v), tx_node=tx_node, rx_node=rx_node)
 
 
@@ -567,12 +582,18 @@ class BBUserData(NamedTuple):
 
 
 def decode_bbuser(packet: Packet) -> BBUserData:
+    """mtBBUserData packet → :class:`BBUserData` (the payload, opaque).
+
+    Raises:
+        ValueError: wrong type.
+    """
     if packet.type != mtBBUserData:
         raise ValueError(f"packet at byte offset {packet.offset} is {packet.name}, not mtBBUserData")
     return BBUserData(bytes(packet.payload))
 
 
 def encode_bbuser(b: BBUserData, *, tx_node: int = NODE_SONAR, rx_node: int = NODE_SURFACE) -> Packet:
+    """:class:`BBUserData` → mtBBUserData packet."""
     return make_packet(mtBBUserData, b.data, tx_node=tx_node, rx_node=rx_node)
 
 
@@ -595,7 +616,12 @@ GAIN_FULL_SCALE = 210  # initial gain byte of a gain fraction 1.0
 
 
 class HeadCommand(NamedTuple):
-    """mtHeadCommand parameter block."""
+    """mtHeadCommand parameter block (offsets 13–64; defaults = the thesis's settings).
+
+    Limits and step in 1/16 gradian, ADInterval in 640 ns units, gains 0–210, the range
+    scale a label (the bins' spacing is set by ADInterval). ``v3b`` 0x01 is the normal block;
+    0x1D appends ``v3b_extra`` (16 bytes of per-channel gain parameters, kept opaque).
+    """
 
     v3b: int = V3B_NORMAL
     hd_ctrl: int = HdCtrl.DEFAULT | HdCtrl.ADC8ON
@@ -641,6 +667,11 @@ class HeadCommand(NamedTuple):
 
 def encode_head_command(cmd: HeadCommand, *, tx_node: int = NODE_SURFACE,
                         rx_node: int = NODE_SONAR) -> Packet:
+    """:class:`HeadCommand` → mtHeadCommand packet (66 bytes, or 82 with the V3B block).
+
+    Raises:
+        ValueError: a field out of its range, or a V3B block of the wrong size.
+    """
     fields = tuple(cmd)[:-1]
     payload = struct.pack(_HC_FMT, *fields)
     if cmd.v3b == V3B_EXTENDED:
@@ -652,6 +683,11 @@ def encode_head_command(cmd: HeadCommand, *, tx_node: int = NODE_SURFACE,
 
 
 def decode_head_command(packet: Packet) -> HeadCommand:
+    """mtHeadCommand packet → :class:`HeadCommand` (the V3B block kept as bytes).
+
+    Raises:
+        ValueError: wrong type or a payload shorter than the 52-byte block.
+    """
     if packet.type != mtHeadCommand:
         raise ValueError(f"packet at byte offset {packet.offset} is {packet.name}, not mtHeadCommand")
     p = packet.payload
@@ -708,6 +744,11 @@ def encode_send_data(time_ms: int, *, tx_node: int = NODE_SURFACE, rx_node: int 
 
 
 def decode_send_data(packet: Packet) -> int:
+    """mtSendData packet → the surface time of day it carries (ms).
+
+    Raises:
+        ValueError: wrong type or short payload.
+    """
     if packet.type != mtSendData or len(packet.payload) < 4:
         raise ValueError(f"packet at byte offset {packet.offset} is not a valid mtSendData")
     return struct.unpack_from("<I", packet.payload, 0)[0]
