@@ -209,3 +209,14 @@ def test_cli_rejects_bad_arguments():
         parse_fault("explode@3")
     with pytest.raises(ValueError, match="--sector"):
         main(["record", "--port", "loop://", "--out", "/dev/null", "--sector", "400"])
+
+
+def test_loop_url_is_accepted(tmp_path):
+    # loop:// echoes what is written: the driver opens it, hears only its own mtReBoot etc.,
+    # and fails the handshake cleanly; the echoes are in the recording as received bytes.
+    s = SonarSettings(alive_timeout_s=0.05, handshake_timeout_s=0.05, handshake_retries=1)
+    with MicronDriver("loop://", s, capture_path=tmp_path / "l.ftsonar") as drv:
+        with pytest.raises(SonarError, match="handshake failed"):
+            drv.handshake()
+    pkts = read_capture(tmp_path / "l.ftsonar").packets
+    assert codec.mtReBoot in [p.type for _, p in pkts]
