@@ -20,6 +20,7 @@ The twin is :mod:`fishtrack_torch.sonar` (tensors (B, 1, N_bearing, N_bin)).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -45,6 +46,10 @@ __all__ = [
     "process_scans",
 ]
 
+#: Orders of multiple echoes looked for behind a region (§4.3.1: equispaced along a bearing).
+_ECHO_ORDERS = (2, 3)
+#: Half-size (pixels) of the window searched for the echo's source and at the region itself.
+_ECHO_WINDOW = 3
 #: Label value of background pixels during propagation (larger than any pixel index + 1).
 _BIG = np.iinfo(np.int32).max
 
@@ -67,6 +72,9 @@ class Regions(NamedTuple):
         peak: (B, K) float32 maximum of the grouped image inside the region.
         strength: (B, K) float32 sum of the weight image inside the region.
         bbox: (B, K, 4) int32 (row_min, col_min, row_max, col_max), inclusive.
+        echo_ratio: (B, K) float32; the strongest weight-image return at 1/2 or 1/3 of the
+            region's range on its bearing (a 7×7 window), relative to the return at the region
+            itself: near 1 when the region is a multiple echo of something nearer.
         valid: (B, K) bool.
     """
 
@@ -79,6 +87,7 @@ class Regions(NamedTuple):
     peak: Float[Array, "B K"]
     strength: Float[Array, "B K"]
     bbox: Int[Array, "B K 4"]
+    echo_ratio: Float[Array, "B K"]
     valid: Bool[Array, "B K"]
 
 
@@ -370,6 +379,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     z = jnp.zeros_like(mr)
     bbox = jnp.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], axis=-1)
     bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)
+    echo = _echo_ratio(w, wr, wc)
     return Regions(
         labels=labels,
         label=jnp.where(ok, top + 1, 0).astype(jnp.int32),
@@ -380,8 +390,30 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
         peak=jnp.where(ok, pick(peak), z),
         strength=jnp.where(ok, sw, z),
         bbox=bbox,
+        echo_ratio=jnp.where(ok, echo, 0.0),
         valid=ok,
     )
+
+
+def _window_max(img: jax.Array, row: jax.Array, col: jax.Array) -> jax.Array:
+    """Max of img (B, H, W) over a (2w+1)² window around (row, col) (B, ...) (rounded, clipped)."""
+    B, H, W = img.shape
+    w = _ECHO_WINDOW
+    d = jnp.arange(-w, w + 1, dtype=jnp.int32)
+    n = 2 * w + 1
+    rr = jnp.clip(jnp.round(row).astype(jnp.int32)[..., None, None] + d.reshape(1, 1, n, 1), 0, H - 1)
+    cc = jnp.clip(jnp.round(col).astype(jnp.int32)[..., None, None] + d.reshape(1, 1, 1, n), 0, W - 1)
+    flat = img.reshape(B, H * W)
+    ix = (rr * W + cc).reshape(B, -1)
+    vals = jnp.take_along_axis(flat, ix, axis=1).reshape(rr.shape[:-2] + (2 * w + 1, 2 * w + 1))
+    return jnp.max(vals, axis=(-2, -1))
+
+
+def _echo_ratio(img: jax.Array, row: jax.Array, col: jax.Array) -> jax.Array:
+    """Return at range/k (k in _ECHO_ORDERS) on the region's bearing over the return at it."""
+    own = _window_max(img, row, col)
+    src = jnp.max(jnp.stack([_window_max(img, row, (col + 0.5) / k - 0.5) for k in _ECHO_ORDERS]), axis=0)
+    return jnp.where(own > 0, src / jnp.where(own > 0, own, 1.0), 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("min_region_px",))
@@ -391,14 +423,18 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
                     gate_bearing_rad: Float[Array, "B G"] | None = None,
                     gate_valid: Bool[Array, "B G"] | None = None, *,
                     gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
-                    echo_range_tol_m: float = 0.08, min_region_px: int = 4) -> Target:
+                    echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
+                    min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2 "Object identification") and its range/bearing (eq. 5.6–5.7).
 
     1. Minimum size: regions smaller than ``min_region_px`` are abandoned.
     2. Multiple echoes: a region lying within ``echo_bearing_tol_rad`` of the bearing of a
        nearer region, at k = 2, 3, … times that region's range (within ``echo_range_tol_m``),
        is an echo of it and is discarded ("discarded behind the nearest target along
-       equivalent space of scanline").
+       equivalent space of scanline"). A region is also an echo when the filtered scan holds
+       a return of at least ``echo_source_fraction`` of its own at 1/2 or 1/3 of its range on
+       its bearing (``Regions.echo_ratio``): the source may be too weak after the opening to be
+       a region itself while its echo is.
     3. Gate: when any gate is valid (the previous sonar position, the current video estimate),
        only regions within ``gate_radius_m`` (Cartesian distance) of a valid gate remain, and
        the one nearest a gate wins; with no gate the largest region (then the strongest) wins.
@@ -431,7 +467,7 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
     echo_pair = (sized[:, :, None] & regions.valid[:, None, :] & (k >= 2)
                  & (jnp.abs(rj - k * ri) <= echo_range_tol_m)
                  & (jnp.abs(brg[:, None, :] - brg[:, :, None]) <= echo_bearing_tol_rad))
-    is_echo = jnp.any(echo_pair, axis=1)
+    is_echo = jnp.any(echo_pair, axis=1) | (regions.echo_ratio >= echo_source_fraction)
     ok = sized & ~is_echo
 
     x, y = rng * jnp.cos(brg), rng * jnp.sin(brg)
@@ -475,11 +511,22 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
     )
 
 
+#: Config fields that only enter arithmetic: passed traced, so changing them never recompiles.
+_TRACED_FIELDS = ("far_cut_m", "near_cut_m", "intensity_floor", "region_fraction", "gate_radius_m",
+                  "echo_bearing_tol_rad", "echo_range_tol_m", "echo_source_fraction")
+
+
+def _static_config(config: SonarProcessingConfig) -> SonarProcessingConfig:
+    """The config with its traced fields reset, as the jit cache key."""
+    defaults = SonarProcessingConfig()
+    return dataclasses.replace(config, **{f: getattr(defaults, f) for f in _TRACED_FIELDS})
+
+
 def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
-             gate_range_m, gate_bearing_rad, gate_valid, config: SonarProcessingConfig):
+             gate_range_m, gate_bearing_rad, gate_valid, floats, config: SonarProcessingConfig):
     x = jnp.where(valid, polar, 0.0).astype(jnp.float32)
-    x = special_threshold(x, bin_spacing_m, far_cut_m=config.far_cut_m,
-                          near_cut_m=config.near_cut_m, intensity_floor=config.intensity_floor)
+    x = special_threshold(x, bin_spacing_m, far_cut_m=floats["far_cut_m"],
+                          near_cut_m=floats["near_cut_m"], intensity_floor=floats["intensity_floor"])
     if config.median == "modified":
         x = modified_median3x3(x)
     elif config.median == "standard":
@@ -491,14 +538,15 @@ def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
         # levels inside it.
         opened = opened * x
     opened = jnp.where(valid, opened, 0.0)
-    regions = group_regions(opened, valid, fraction=config.region_fraction,
+    regions = group_regions(opened, valid, fraction=floats["region_fraction"],
                             max_regions=config.max_regions, max_iters=config.label_max_iters,
                             weights=x)
     target = identify_target(regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                              gate_range_m, gate_bearing_rad, gate_valid,
-                             gate_radius_m=config.gate_radius_m,
-                             echo_bearing_tol_rad=config.echo_bearing_tol_rad,
-                             echo_range_tol_m=config.echo_range_tol_m,
+                             gate_radius_m=floats["gate_radius_m"],
+                             echo_bearing_tol_rad=floats["echo_bearing_tol_rad"],
+                             echo_range_tol_m=floats["echo_range_tol_m"],
+                             echo_source_fraction=floats["echo_source_fraction"],
                              min_region_px=config.min_region_px)
     return ProcessedScans(target, regions, x, opened)
 
@@ -512,7 +560,10 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
                   *, gate_range_m: Float[Array, "B G"] | None = None,
                   gate_bearing_rad: Float[Array, "B G"] | None = None,
                   gate_valid: Bool[Array, "B G"] | None = None) -> ProcessedScans:
-    """The whole §4.3.2 chain on a batch of scans, jit-compiled (config static).
+    """The whole §4.3.2 chain on a batch of scans, jit-compiled.
+
+    The config's shape and mode fields are static; its thresholds are traced, so tuning them
+    never recompiles.
 
     special threshold (eq. 4.3) → (modified) median (eq. 4.4) → opening, disk r = 3
     (eq. 4.5–4.7) → region grouping at 80 % of the maximum → target identification → range and
@@ -551,4 +602,5 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
     if g[0].ndim != 2 or g[0].shape[0] != B or g[1].shape != g[0].shape or g[2].shape != g[0].shape:
         raise ValueError(f"process_scans: gates must all be shaped ({B}, G), got "
                          f"{[tuple(a.shape) for a in g]}")
-    return _process_jit(polar, valid, *vecs, *g, config=config)
+    floats = {f: jnp.float32(getattr(config, f)) for f in _TRACED_FIELDS}
+    return _process_jit(polar, valid, *vecs, *g, floats, config=_static_config(config))

@@ -43,6 +43,11 @@ __all__ = [
     "process_scans",
 ]
 
+#: Orders of multiple echoes looked for behind a region, and the search window half-size.
+_ECHO_ORDERS = (2, 3)
+_ECHO_WINDOW = 3
+
+
 class Regions(NamedTuple):
     """Connected regions per scan, padded to capacity K; fields as in fishtrack_jax.sonar.Regions.
 
@@ -58,6 +63,7 @@ class Regions(NamedTuple):
     peak: torch.Tensor
     strength: torch.Tensor
     bbox: torch.Tensor
+    echo_ratio: torch.Tensor
     valid: torch.Tensor
 
 
@@ -239,6 +245,7 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     okc = ok[..., None]
     bbox = torch.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], -1)
     bbox = torch.where(okc, bbox, torch.zeros_like(bbox)).to(torch.int32)
+    echo = _echo_ratio(w.reshape(B, H, W), wr, wc)
     return Regions(
         labels=labels,
         label=torch.where(ok, top + 1, torch.zeros_like(top)).to(torch.int32),
@@ -249,14 +256,36 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
         peak=torch.where(ok, pick(peak), z),
         strength=torch.where(ok, sw, z),
         bbox=bbox,
+        echo_ratio=torch.where(ok, echo, z),
         valid=ok,
     )
+
+
+def _window_max(img: torch.Tensor, row: torch.Tensor, col: torch.Tensor) -> torch.Tensor:
+    """Max of img (B, H, W) over a (2w+1)² window around (row, col) (B, K) (rounded, clipped)."""
+    B, H, W = img.shape
+    w = _ECHO_WINDOW
+    d = torch.arange(-w, w + 1, device=img.device)
+    # torch.round and jnp.round both round half to even.
+    rr = (torch.round(row).long()[..., None, None] + d[:, None]).clamp(0, H - 1)
+    cc = (torch.round(col).long()[..., None, None] + d[None, :]).clamp(0, W - 1)
+    ix2 = rr * W + cc  # (B, K, 2w+1, 2w+1)
+    vals = torch.gather(img.reshape(B, H * W), 1, ix2.reshape(B, -1)).reshape(ix2.shape)
+    return vals.amax(dim=(-2, -1))
+
+
+def _echo_ratio(img: torch.Tensor, row: torch.Tensor, col: torch.Tensor) -> torch.Tensor:
+    """Return at range/k (k in _ECHO_ORDERS) on the region's bearing over the return at it."""
+    own = _window_max(img, row, col)
+    src = torch.stack([_window_max(img, row, (col + 0.5) / k - 0.5) for k in _ECHO_ORDERS]).amax(dim=0)
+    return torch.where(own > 0, src / torch.where(own > 0, own, torch.ones_like(own)), torch.zeros_like(own))
 
 
 def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                     gate_range_m=None, gate_bearing_rad=None, gate_valid=None, *,
                     gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
-                    echo_range_tol_m: float = 0.08, min_region_px: int = 4) -> Target:
+                    echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
+                    min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
     dev = regions.area.device
     f32 = dict(dtype=torch.float32, device=dev)
@@ -273,7 +302,7 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
     echo_pair = (sized[:, :, None] & regions.valid[:, None, :] & (k >= 2)
                  & ((rj - k * ri).abs() <= echo_range_tol_m)
                  & ((brg[:, None, :] - brg[:, :, None]).abs() <= echo_bearing_tol_rad))
-    ok = sized & ~echo_pair.any(dim=1)
+    ok = sized & ~(echo_pair.any(dim=1) | (regions.echo_ratio >= echo_source_fraction))
     x, y = rng * torch.cos(brg), rng * torch.sin(brg)
     inf = torch.tensor(float("inf"), **f32)
     if gate_range_m is None:
@@ -352,5 +381,6 @@ def process_scans(polar: torch.Tensor, valid: torch.Tensor, bin_spacing_m, beari
                             max_iters=config.label_max_iters, weights=x)
     target = identify_target(regions, dr, b0, st, gate_range_m, gate_bearing_rad, gate_valid,
                              gate_radius_m=config.gate_radius_m, echo_bearing_tol_rad=config.echo_bearing_tol_rad,
-                             echo_range_tol_m=config.echo_range_tol_m, min_region_px=config.min_region_px)
+                             echo_range_tol_m=config.echo_range_tol_m,
+                             echo_source_fraction=config.echo_source_fraction, min_region_px=config.min_region_px)
     return ProcessedScans(target, regions, x, opened)

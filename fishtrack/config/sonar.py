@@ -149,6 +149,10 @@ class SonarProcessingConfig:
     #: ... and whose range is within this of an integer multiple (2, 3, …) of the nearer
     #: region's range is an echo of it and is discarded (equal spacing along a bearing).
     echo_range_tol_m: float = 0.08
+    #: A region is also an echo when the filtered scan, on its bearing at 1/2 or 1/3 of its
+    #: range, holds a return at least this fraction of the region's own (the source may be
+    #: too weak after the opening to form a region of its own).
+    echo_source_fraction: float = 0.5
     #: Regions smaller than this (pixels) are abandoned ("too small size", §4.3.2).
     min_region_px: int = 4
 

@@ -85,7 +85,8 @@ def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: Sonar
     gr, gb, gv = (np.asarray(a)[None, :] for a in gate)
     gr, gb, rad = gr.astype(np.float32), gb.astype(np.float32), np.asarray(radius, np.float32)[None, :]
     kw = dict(gate_radius_m=rad, echo_bearing_tol_rad=np.float32(config.echo_bearing_tol_rad),
-              echo_range_tol_m=np.float32(config.echo_range_tol_m), min_region_px=config.min_region_px)
+              echo_range_tol_m=np.float32(config.echo_range_tol_m),
+              echo_source_fraction=np.float32(config.echo_source_fraction), min_region_px=config.min_region_px)
     if backend == "jax":
         t = mod.identify_target(regs, dr, b0, st, gr, gb, gv, **kw)  # jit-compiled
         return type(t)(*[np.asarray(a)[0] for a in t])
@@ -95,6 +96,7 @@ def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: Sonar
     kw["gate_radius_m"] = torch.from_numpy(rad)
     kw["echo_bearing_tol_rad"] = float(config.echo_bearing_tol_rad)
     kw["echo_range_tol_m"] = float(config.echo_range_tol_m)
+    kw["echo_source_fraction"] = float(config.echo_source_fraction)
     t = mod.identify_target(regs, dr, b0, st, torch.from_numpy(gr), torch.from_numpy(gb), torch.from_numpy(gv), **kw)
     return type(t)(*[a.numpy()[0] for a in t])
 

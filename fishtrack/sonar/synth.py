@@ -100,7 +100,8 @@ class SonarScene:
         n_scatterers: points along the body axis.
         echo_sigma_m: range spread of each scatterer's echo (metres).
         beam_h_rad, beam_v_rad: beam full widths at half maximum (3° × 35°, Table 4.1).
-        multiple_gain: amplitude ratio of each successive multiple echo; n_multiples of them.
+        multiple_gain: amplitude ratio of each successive multiple echo; n_multiples of them;
+            the m-th multiple's range spread is echo_sigma_m · (1 + multiple_spread · m).
         seabed_amplitude: seabed return amplitude at the beam's centre.
         ringing_amplitude, ringing_range_m: near-field ringing nearer than ringing_range_m.
         noise_sigma: scale of the complex Gaussian background (Rayleigh speckle).
@@ -120,6 +121,7 @@ class SonarScene:
     beam_v_rad: float = math.radians(35.0)
     multiple_gain: float = 0.45
     n_multiples: int = 2
+    multiple_spread: float = 1.0
     seabed_amplitude: float = 0.7
     ringing_amplitude: float = 0.9
     ringing_range_m: float = 0.10
@@ -171,7 +173,9 @@ class SonarScene:
         s0 = 0.2 * w.sum()
         out = np.zeros_like(ranges)
         for m in range(self.n_multiples + 1):
-            prof = np.exp(-0.5 * ((ranges[None, :] - (m + 1) * r[:, None]) / self.echo_sigma_m) ** 2)
+            # The m-th multiple has travelled the path m + 1 times: it is smeared as much.
+            sig = self.echo_sigma_m * (1.0 + self.multiple_spread * m)
+            prof = np.exp(-0.5 * ((ranges[None, :] - (m + 1) * r[:, None]) / sig) ** 2)
             total = (g[:, None] * prof).sum(axis=0)
             out = out + (self.multiple_gain ** m) * self.fish_amplitude * np.tanh(total / s0)
         return out
