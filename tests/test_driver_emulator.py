@@ -220,3 +220,18 @@ def test_loop_url_is_accepted(tmp_path):
             drv.handshake()
     pkts = read_capture(tmp_path / "l.ftsonar").packets
     assert codec.mtReBoot in [p.type for _, p in pkts]
+
+
+def test_four_bit_continuous_configuration(tmp_path):
+    s = SonarSettings(eight_bit=False, continuous=True, n_bins=120, step_rad=32 * 2 * math.pi / 6400, **FAST)
+    with MicronEmulator(time_scale=TS) as em:
+        port = em.open_pty()
+        with MicronDriver(port, s) as drv:
+            pings = list(drv.pings(max_pings=210))
+        assert not em.command.eight_bit and em.command.continuous
+    assert all(p.bins.shape == (120,) for p in pings)
+    assert all(np.all(p.bins % 17 == 0) for p in pings)  # 4-bit values, expanded ×17
+    assert not pings[0].hd_ctrl & codec.HdCtrl.ADC8ON and pings[0].hd_ctrl & codec.HdCtrl.CONT
+    codes = np.array([codec.rad_to_bearing(p.bearing_rad) for p in pings])
+    assert np.all(np.diff(codes) % 6400 == 32)  # always the same way round, through 360°
+    assert len(np.unique(codes)) == 200  # a whole turn of 0.9°·2 steps
