@@ -3,7 +3,7 @@
 The thesis finds each keypoint's nearest neighbour with a Best-Bin-First k-d tree
 (:mod:`fishtrack.kdtree`, the reference algorithm). On an accelerator the exhaustive
 search is faster than any tree: all squared distances come out of one batched matrix
-product, ``|a|^2 + |b|^2 - 2 a.b``, and the two smallest per row from ``lax.top_k``.
+product, ``|a|^2 + |b|^2 - 2 a.b``, and the two smallest per row from two arg-min passes.
 The result is exact (up to float32 rounding of the distances), fixed-size and
 batched over frames.
 
@@ -116,18 +116,27 @@ def _match(desc_a, valid_a, desc_b, valid_b, ratio, mutual):
     # Squared distances from one matrix product; clamp the float32 cancellation at 0.
     na = jnp.sum(desc_a * desc_a, axis=-1)
     nb = jnp.sum(desc_b * desc_b, axis=-1)
-    dot = jnp.matmul(desc_a, jnp.swapaxes(desc_b, -1, -2), precision=jax.lax.Precision.HIGHEST)
+    dot = jnp.matmul(desc_a, jnp.swapaxes(desc_b, -1, -2))
     d2 = jnp.maximum(na[:, :, None] + nb[:, None, :] - 2.0 * dot, 0.0)
     d2_ab = jnp.where(valid_b[:, None, :], d2, jnp.inf)
-    neg_top, idx = jax.lax.top_k(-d2_ab, 2)
-    has_two = jnp.isfinite(neg_top[..., 1])
-    nn = idx[..., 0].astype(jnp.int32)
+    # Two nearest by two arg-min passes: XLA on CPU lowers lax.top_k here to a full sort
+    # of every row (50x slower); two reductions fuse with the distance computation.
+    kb = d2_ab.shape[-1]
+    i1 = jnp.argmin(d2_ab, axis=-1).astype(jnp.int32)
+    first = jnp.arange(kb, dtype=jnp.int32)[None, None, :] == i1[..., None]
+    d2_rest = jnp.where(first, jnp.inf, d2_ab)
+    i2 = jnp.argmin(d2_rest, axis=-1).astype(jnp.int32)
+    top1 = jnp.min(d2_ab, axis=-1)
+    top2 = jnp.min(d2_rest, axis=-1)
+    idx = jnp.stack([i1, i2], axis=-1)
+    has_two = jnp.isfinite(top2)
+    nn = i1
     # The product form loses precision for close pairs (cancellation); recompute the two
     # chosen distances directly from differences, which costs only (B, Ka, 2, D).
     nb_b = jnp.broadcast_to(desc_b, (idx.shape[0],) + desc_b.shape[1:])
-    cand = jax.vmap(lambda db, ib: db[ib])(nb_b, idx)  # (B, Ka, 2, D)
+    cand = jnp.take_along_axis(nb_b[:, None, :, :], idx[..., None], axis=2)  # (B, Ka, 2, D)
     exact = jnp.sqrt(jnp.sum((cand - desc_a[:, :, None, :]) ** 2, axis=-1))
-    d1 = jnp.where(jnp.isfinite(neg_top[..., 0]), exact[..., 0], jnp.inf)
+    d1 = jnp.where(jnp.isfinite(top1), exact[..., 0], jnp.inf)
     d2nd = jnp.where(has_two, exact[..., 1], jnp.inf)
     # Double where: 0/0 (two neighbours at distance 0) is an ambiguous match, ratio 1.
     safe_d2 = jnp.where(d2nd > 0, d2nd, 1.0)
