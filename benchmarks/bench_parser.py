@@ -12,6 +12,7 @@ The target (issue 4) is ≥ 50 MB/s; a 115200-baud line carries 0.0115 MB/s.
 
 from __future__ import annotations
 
+import os
 import pathlib
 import sys
 
@@ -97,9 +98,9 @@ def main() -> int:
     for name, ch, size in cases:
         n = len(_feed(data, ch, size))
         t = time_call(lambda: _feed(data, ch, size), repeats=7, warmup=1)
-        results[name] = {"packets": n, **t, "mb_per_s": mb / t["median_s"]}
+        results[name] = {"packets": n, **t, "mb_per_s": mb / t["median_s"], "mb_per_s_best": mb / t["min_s"]}
     t_ref = time_call(lambda: per_byte_parse(data), repeats=3, warmup=0)
-    ref = {"packets": n_ref, **t_ref, "mb_per_s": mb / t_ref["median_s"]}
+    ref = {"packets": n_ref, **t_ref, "mb_per_s": mb / t_ref["median_s"], "mb_per_s_best": mb / t_ref["min_s"]}
     payload = {
         "benchmark": "SeaNet parser throughput",
         "source": source,
@@ -109,12 +110,16 @@ def main() -> int:
         "peer_per_byte_loop": ref,
         "speedup_vs_per_byte_loop": {k: v["mb_per_s"] / ref["mb_per_s"] for k, v in results.items()},
         "meets_target": all(v["mb_per_s"] >= TARGET_MB_S for v in results.values()),
+        # The machine is shared: the load average at the start says how much to trust medians.
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "machine": machine_info(),
     }
     path = write_result("parser", payload)
     for k, v in results.items():
-        print(f"SeaNetParser {k:12s}: {v['mb_per_s']:8.1f} MB/s  ({v['packets']} packets)")
-    print(f"per-byte loop          : {ref['mb_per_s']:8.2f} MB/s  ({ref['packets']} packets)")
+        print(f"SeaNetParser {k:12s}: {v['mb_per_s']:8.1f} MB/s median, {v['mb_per_s_best']:8.1f} best "
+              f"({v['packets']} packets)")
+    print(f"per-byte loop          : {ref['mb_per_s']:8.2f} MB/s median, {ref['mb_per_s_best']:8.2f} best "
+          f"({ref['packets']} packets)")
     print(f"wrote {path}")
     return 0
 
