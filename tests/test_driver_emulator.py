@@ -65,6 +65,10 @@ def test_handshake_and_configuration(tmp_path):
         assert -math.radians(30) - 1e-9 <= p.bearing_rad <= math.radians(60) + 1e-9
         assert p.left_limit_rad == pytest.approx(-math.radians(30), abs=1e-3)
         assert p.step_rad == pytest.approx(math.radians(0.45))
+    # the recording re-read gives the very pings the driver delivered, with the same times
+    again = read_capture(tmp_path / "h.ftsonar")
+    assert [(p.time_s, p.bearing_rad, p.offset) for p in again] == [(p.time_s, p.bearing_rad, p.offset) for p in pings]
+    assert all(np.array_equal(a.bins, b.bins) for a, b in zip(again, pings))
     steps = np.abs(np.diff([p.bearing_rad for p in pings]))
     assert np.allclose(steps[steps > 0], math.radians(0.45), atol=1e-6)
     # the head stopped its alives on the clean shutdown

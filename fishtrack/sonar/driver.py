@@ -318,7 +318,9 @@ class MicronDriver:
                                           tx_node=s.host_node, rx_node=s.head_node))
         self.stats.requests += 1
         self._reboot_seen = False
-        r = self._wait_for(self._is(codec.mtHeadData), s.reply_timeout_s, watch_reboot=True)
+        head = s.head_node
+        r = self._wait_for(lambda p: p.type == codec.mtHeadData and p.tx_node == head,
+                           s.reply_timeout_s, watch_reboot=True)
         if self._reboot_seen:
             self.stats.reboots += 1
             self._consecutive_timeouts = 0
