@@ -237,7 +237,7 @@ def _render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_ga
     return _Layer(hit, np.where(hit, depth, np.inf), rgb)
 
 
-def _fish_points(geom: FishGeometry, pose: FishPose, q: np.ndarray) -> np.ndarray:
+def _fish_points(pose: FishPose, q: np.ndarray) -> np.ndarray:
     """Fish-local points (N, 3) → camera frame (N, 3)."""
     R = fish_axes(pose.heading, pose.pitch)
     return pose.centre[None, :] + q @ R
@@ -295,7 +295,8 @@ class DiveRenderer:
         gain = gradient * (1.0 + glow) * (1.0 + water.veiling_texture * texture)
         self.veiling = gain[..., None] * np.asarray(water.veiling_rgb)[None, None, :]
         self.beta = np.asarray(water.attenuation_per_m, dtype=np.float64)
-        # Rays through every supersample of the image, (H·S, W·S, 3), built once.
+        # Ray slopes (u − cx) / f and (v − cy) / f of every supersample column and row;
+        # the ray through supersample (r, c) is (1, _ray_x[c], _ray_y[r]).
         S = self.S
         us = (np.arange(W * S) + 0.5) / S - 0.5
         vs = (np.arange(H * S) + 0.5) / S - 0.5
@@ -414,11 +415,18 @@ class DiveRenderer:
         rib = 0.8 + 0.2 * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
         return cover, _KELP_RGB[None, None, :] * rib[..., None]
 
-    def _snow(self, t: float, index: int) -> np.ndarray:
-        """Additive marine-snow image (H, W, 3)."""
+    #: Marine snow: particles nearer than this (m) are out of focus and drawn as wide blobs.
+    _SNOW_NEAR_M = 0.5
+    #: Blob standard deviations (px at 320 wide) for in-focus and out-of-focus particles.
+    _SNOW_SIGMA_PX = (0.7, 1.8)
+    #: Out-of-focus blobs carry this fraction of an in-focus blob's light, spread wider.
+    _SNOW_NEAR_ENERGY = 0.8
+
+    def _snow(self, t: float) -> np.ndarray:
+        """Additive marine-snow image (H, W, 3): bright particles, dimmer with distance
+        (attenuated, and less lit by backscatter), drifting and sinking slowly."""
         H, W = self.camera.height, self.camera.width
         water = self.scenario.water
-        out = np.zeros((H, W), np.float32)
         if water.snow_count == 0:
             return np.zeros((H, W, 3))
         pos = self._snow_pos + self._snow_vel * t
@@ -428,21 +436,26 @@ class DiveRenderer:
         pos[:, 1:] *= pos[:, 0:1] * 0.7  # spread over the frustum
         uv = self.camera.project(pos)
         dist = np.linalg.norm(pos, axis=1)
-        val = water.snow_brightness * self._snow_gain * np.exp(-0.5 * self.beta[1] * dist) \
-            * np.clip(0.3 / dist, 0.2, 1.0) * 3.0
+        # snow_brightness is the peak at 0.3 m; brightness falls as 1 / distance (less of the
+        # lamp and veiling light reaches it) and with attenuation.
+        val = water.snow_brightness * self._snow_gain * np.clip(0.3 / dist, 0.3, 1.0) \
+            * np.exp(-0.5 * self.beta[1] * (dist - 0.3))
         ui = np.round(uv[:, 0]).astype(np.int64)
         vi = np.round(uv[:, 1]).astype(np.int64)
         inside = (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
-        near = pos[:, 0] < 0.5
+        near = pos[:, 0] < self._SNOW_NEAR_M
         far_img = np.zeros((H, W), np.float32)
         sel = inside & ~near
         np.add.at(far_img, (vi[sel], ui[sel]), val[sel].astype(np.float32))
         near_img = np.zeros((H, W), np.float32)
         sel = inside & near
         np.add.at(near_img, (vi[sel], ui[sel]), val[sel].astype(np.float32))
-        s = self.scale
-        out = cv2.GaussianBlur(far_img, (0, 0), 0.7 * s) * (2 * math.pi * 0.49 * s * s)
-        out += cv2.GaussianBlur(near_img, (0, 0), 1.8 * s) * (2 * math.pi * 0.8 * s * s)
+        # A blurred delta peaks at 1 / (2πσ²): scale in-focus blobs to peak at `val`, and
+        # let out-of-focus ones spread `_SNOW_NEAR_ENERGY` of the in-focus energy.
+        s_far, s_near = (sig * self.scale for sig in self._SNOW_SIGMA_PX)
+        peak = 2 * math.pi * s_far * s_far
+        out = cv2.GaussianBlur(far_img, (0, 0), s_far) * peak
+        out += cv2.GaussianBlur(near_img, (0, 0), s_near) * (peak * self._SNOW_NEAR_ENERGY)
         snow_rgb = np.array([0.9, 1.0, 0.95])
         return out[..., None].astype(np.float64) * snow_rgb
 
@@ -470,10 +483,10 @@ class DiveRenderer:
             img = cover[..., None] * seen + (1.0 - cover[..., None]) * img
         pose, state = self._pose(self.trajectory, t)
         corners = _fish_bbox_points(geom)
-        fishes = [(pose, self._roi(_fish_points(geom, pose, corners)))]
+        fishes = [(pose, self._roi(_fish_points(pose, corners)))]
         if self.second is not None:
             pose2, _ = self._pose(self.second, t)
-            fishes.append((pose2, self._roi(_fish_points(geom, pose2, corners))))
+            fishes.append((pose2, self._roi(_fish_points(pose2, corners))))
         rois = [r for _, r in fishes if r is not None]
         full_mask = np.zeros((H, W), bool)
         vis_mask = np.zeros((H, W), bool)
@@ -526,7 +539,7 @@ class DiveRenderer:
             full_mask[pr0:pr1, pc0:pc1] = cover_full >= 0.5
             vis_mask[pr0:pr1, pc0:pc1] = cover_vis >= 0.5
         water = self.scenario.water
-        img = img + self._snow(t, index)
+        img = img + self._snow(t)
         sigma = water.blur_sigma_px * self.scale
         if sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), sigma)
@@ -565,7 +578,7 @@ class DiveRenderer:
             [geom.snout_s, 0.0, 0.0],                 # snout
             [geom.tail_tip_s, 0.0, 0.0],              # tail tip
         ])
-        cam_pts = _fish_points(geom, pose, pts)
+        cam_pts = _fish_points(pose, pts)
         uv = cam.project(cam_pts)
         length_px = float(np.linalg.norm(uv[4] - uv[5]))
         tail_length_px = float(np.linalg.norm(uv[0] - uv[1]))

@@ -54,7 +54,7 @@ class WaterParams:
     glow_sigma_frac: float = 0.35
     veiling_texture: float = 0.04
     snow_count: int = 120
-    snow_brightness: float = 0.25
+    snow_brightness: float = 1.0
     blur_sigma_px: float = 0.6
     read_noise: float = 0.008
     shot_noise: float = 0.0004
@@ -103,7 +103,7 @@ SCENARIOS: dict[str, Scenario] = {
             "murky",
             water=WaterParams(attenuation_per_m=(2.0, 0.95, 1.15),
                               veiling_rgb=(0.11, 0.23, 0.19), snow_count=400,
-                              snow_brightness=0.3, blur_sigma_px=1.1, read_noise=0.012,
+                              snow_brightness=1.0, blur_sigma_px=1.1, read_noise=0.012,
                               veiling_top_gain=0.6, glow_gain=0.45),
         ),
         Scenario(
