@@ -1,0 +1,214 @@
+"""``fishtrack sonar show CAPTURE --out DIR``: PNGs of a sonar capture for people to look at.
+
+Writes, with matplotlib's Agg backend (no display needed):
+
+* ``fans.png``: a grid of the scans' Cartesian fan images (plan view, forward up), each with
+  the contact found in it (if any) circled;
+* ``waterfall.png``: every ping in time order (rows) against range (columns), with the contact
+  times and ranges marked;
+* ``polar_NNN.png`` for the first few scans: the polar image, the filtered and opened images
+  and the regions, side by side (what the §4.3.2 chain saw);
+* ``contacts.csv``: the contacts found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .scans import Scan, bin_range_m, fan_pixel, pings_to_scans, polar_to_fan, scans_to_batch, waterfall
+
+__all__ = ["show_capture", "add_show_parser", "run_show"]
+
+#: At most this many scans in the fan grid (the first ones), and this many polar panels.
+_MAX_FANS = 24
+_MAX_POLAR = 3
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *, backend: str = "jax",
+                 config=None, max_range_m: float | None = None) -> list[Path]:
+    """Write PNG views of a sonar capture (and its detections) into ``out_dir``.
+
+    Args:
+        capture_path: anything ``fishtrack.sonar.open_pings`` reads.
+        out_dir: output folder (created).
+        backend: "jax" or "torch" for the detection chain.
+        config: ``SonarProcessingConfig`` (default thesis settings).
+        max_range_m: range shown in the fan images (default: the configured far cut T1 ×
+            1.5, at most the pings' full range).
+
+    Returns:
+        the paths written.
+
+    Raises:
+        ValueError: the capture holds no pings.
+    """
+    from fishtrack.config.sonar import SonarProcessingConfig
+
+    from . import open_pings
+    from .contacts import contacts_from_scans
+
+    cfg = config or SonarProcessingConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pings = list(open_pings(capture_path))
+    if not pings:
+        raise ValueError(f"{capture_path}: no sonar pings in the capture")
+    scans = pings_to_scans(pings)
+    contacts = contacts_from_scans(scans, cfg, backend) if scans else []
+    by_scan = {c.scan_index: c for c in contacts}
+    plt = _plt()
+    written: list[Path] = []
+
+    # --- fans ----------------------------------------------------------------------------
+    if scans:
+        full = max(s.image.shape[1] * s.bin_spacing_m for s in scans)
+        rmax = min(full, max_range_m or 1.5 * cfg.far_cut_m)
+        shown = scans[:_MAX_FANS]
+        n = len(shown)
+        cols = min(6, n)
+        rows = int(math.ceil(n / cols))
+        fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.3 * rows), squeeze=False)
+        for ax in axes.ravel():
+            ax.axis("off")
+        for k, s in enumerate(shown):
+            ax = axes.ravel()[k]
+            fan, geom = polar_to_fan(s.image, s.bearings_rad, s.bin_spacing_m, width=240, max_range_m=rmax)
+            ax.imshow(fan, cmap="magma", vmin=0, vmax=1)
+            c = by_scan.get(k)
+            if c is not None:
+                x, y = fan_pixel(c.range_m, c.bearing_rad, geom)
+                ax.add_patch(plt.Circle((x, y), 8, fill=False, color="cyan", lw=1.2))
+            ax.set_title(f"scan {k}  t={s.times_s[0]:.1f}s", fontsize=7)
+        fig.suptitle(f"{Path(capture_path).name}: {len(scans)} scans, {len(contacts)} contacts "
+                     f"(fan to {rmax:.1f} m)", fontsize=9)
+        fig.tight_layout()
+        p = out / "fans.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+
+    # --- waterfall -------------------------------------------------------------------------
+    img, times, _ = waterfall(pings)
+    spacing = float(pings[0].bin_spacing_m)
+    fig, ax = plt.subplots(figsize=(6, 8))
+    ax.imshow(img, aspect="auto", cmap="magma", vmin=0, vmax=1,
+              extent=(0, img.shape[1] * spacing, times[-1] - times[0], 0))
+    if contacts:
+        ax.scatter([c.range_m for c in contacts], [c.time_s - times[0] for c in contacts], s=14,
+                   facecolors="none", edgecolors="cyan", label="contacts")
+        ax.legend(loc="lower right", fontsize=7)
+    ax.set_xlabel("range (m)")
+    ax.set_ylabel("time since first ping (s)")
+    ax.set_title("waterfall (one row per ping)", fontsize=9)
+    fig.tight_layout()
+    p = out / "waterfall.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    written.append(p)
+
+    # --- polar panels: what the chain saw ------------------------------------------------------
+    if scans:
+        written += _polar_panels(scans[:_MAX_POLAR], cfg, backend, out, by_scan)
+
+    # --- contacts.csv -------------------------------------------------------------------------
+    p = out / "contacts.csv"
+    with open(p, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "range_m", "bearing_rad", "range_sd_m", "bearing_sd_rad", "strength", "scan_index"])
+        for c in contacts:
+            w.writerow([f"{c.time_s:.6f}", f"{c.range_m:.4f}", f"{c.bearing_rad:.5f}", f"{c.range_sd_m:.4f}",
+                        f"{c.bearing_sd_rad:.5f}", f"{c.strength:.3f}", c.scan_index])
+    written.append(p)
+    return written
+
+
+def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: dict) -> list[Path]:
+    batch = scans_to_batch(scans, cfg.n_bearings, cfg.n_bins, bearing_step_rad=cfg.polar_bearing_step_rad,
+                           bin_spacing_m=cfg.polar_bin_m)
+    if backend == "torch":
+        import torch
+
+        from fishtrack_torch import sonar as mod
+
+        res = mod.process_scans(torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None],
+                                batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad, cfg)
+        filt, opened, labels = (res.filtered[:, 0].numpy(), res.opened[:, 0].numpy(),
+                                res.regions.labels[:, 0].numpy())
+    else:
+        from fishtrack_jax import sonar as mod
+
+        res = mod.process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
+                                batch.bearing_step_rad, cfg)
+        filt, opened, labels = np.asarray(res.filtered), np.asarray(res.opened), np.asarray(res.regions.labels)
+    plt = _plt()
+    paths = []
+    for k in range(len(scans)):
+        n_rows = int(batch.valid[k, :, 0].sum()) or batch.polar.shape[1]
+        ext = (0, batch.polar.shape[2] * batch.bin_spacing_m[k],
+               math.degrees(batch.bearing0_rad[k] + n_rows * batch.bearing_step_rad[k]),
+               math.degrees(batch.bearing0_rad[k]))
+        fig, axes = plt.subplots(1, 4, figsize=(12, 3.4))
+        for ax, im, title in zip(axes, (batch.polar[k], filt[k], opened[k], labels[k]),
+                                 ("polar (bins / 255)", "thresholded + median", "opened (disk)", "regions")):
+            ax.imshow(im[:n_rows], aspect="auto", extent=ext, cmap="tab20" if title == "regions" else "magma",
+                      interpolation="nearest")
+            ax.set_title(title, fontsize=8)
+            ax.set_xlabel("range (m)", fontsize=7)
+        axes[0].set_ylabel("bearing (deg)", fontsize=7)
+        c = by_scan.get(k)
+        if c is not None:
+            for ax in axes:
+                ax.plot(c.range_m, math.degrees(c.bearing_rad), "c+", ms=10)
+        fig.tight_layout()
+        p = out / f"polar_{k:03d}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def add_show_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``show`` to a ``fishtrack sonar`` sub-parser set; the handler is :func:`run_show`."""
+    p = subparsers.add_parser("show", help="write PNG views (fans, waterfall, detections) of a sonar capture",
+                              description="Write PNGs of a sonar capture: a grid of fan images with the "
+                                          "contacts found, a waterfall, and the processing stages of the "
+                                          "first scans; plus contacts.csv.")
+    p.add_argument("capture", help="capture file (.ftsonar, SeaNet .V4LOG, UDP-hub CSV)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
+    p.add_argument("--max-range", type=float, default=None, help="range shown in the fans (m)")
+    p.set_defaults(func=run_show)
+    return p
+
+
+def run_show(args: argparse.Namespace) -> int:
+    """Handler for ``fishtrack sonar show``; returns the exit code (prints a one-line reason)."""
+    import sys
+
+    path = Path(args.capture)
+    if not path.exists():
+        print(f"fishtrack sonar show: no such capture: {path}", file=sys.stderr)
+        return 2
+    try:
+        written = show_capture(path, args.out, backend=args.backend, max_range_m=args.max_range)
+    except (ValueError, OSError) as e:
+        print(f"fishtrack sonar show: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
