@@ -105,10 +105,8 @@ def match_descriptors(
     # The product form loses precision for close pairs; recompute the two chosen
     # distances directly from differences, (B, Ka, 2, D) only.
     nb_b = desc_b.expand(idx.shape[0], -1, -1)
-    cand = torch.gather(
-        nb_b[:, None, :, :].expand(-1, idx.shape[1], -1, -1), 2,
-        idx[..., None].expand(-1, -1, -1, desc_b.shape[-1]),
-    )  # (B, Ka, 2, D)
+    rows = torch.arange(idx.shape[0], device=idx.device)[:, None, None]
+    cand = nb_b[rows, idx]  # (B, Ka, 2, D)
     exact = ((cand - desc_a[:, :, None, :]) ** 2).sum(-1).sqrt()
     d1 = torch.where(torch.isfinite(top[..., 0]), exact[..., 0], inf)
     d2nd = torch.where(has_two, exact[..., 1], inf)
