@@ -254,6 +254,8 @@ class MicronDriver:
         Raises:
             SonarError: the head did not answer after ``settings.handshake_retries`` tries.
         """
+        if self._ser is None:
+            self.open()
         s = self.settings
         why = "no attempt"
         for attempt in range(1, s.handshake_retries + 1):
