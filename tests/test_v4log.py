@@ -107,3 +107,12 @@ def test_bad_files(tmp_path):
     path.write_bytes(bytes(raw))
     with pytest.raises(ValueError, match="record at byte offset 80"):
         read_v4log(path)
+
+
+def test_unfinalised_header_reads_all_records(tmp_path):
+    path, _ = _hand_built_file(tmp_path)
+    raw = bytearray(path.read_bytes())
+    raw[44:48] = struct.pack("<I", 0)  # number of records never written
+    path.write_bytes(bytes(raw))
+    pings = read_v4log(path)
+    assert len(pings) == 2 and pings.truncated_at is None

@@ -95,7 +95,8 @@ def read_v4log_packets(path) -> tuple[dict, list[tuple[float, Packet]], int | No
     stop = min(ends + [len(raw)])
     out: list[tuple[float, Packet]] = []
     truncated_at = None
-    n_want = header["n_records"]
+    # A log whose header was never finalised (logger killed) may say 0 records: read them all.
+    n_want = header["n_records"] or float("inf")
     while pos < stop and len(out) < n_want:
         if pos + _REC.size > stop:
             truncated_at = pos
@@ -114,7 +115,7 @@ def read_v4log_packets(path) -> tuple[dict, list[tuple[float, Packet]], int | No
             raise ValueError(f"{path}: record at byte offset {pos}: {e}") from None
         out.append((ole_days_to_unix(days), pkt))
         pos = body + n
-    if truncated_at is None and len(out) < n_want:
+    if truncated_at is None and header["n_records"] and len(out) < n_want:
         truncated_at = pos
     return header, out, truncated_at
 
