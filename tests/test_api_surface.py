@@ -1,0 +1,59 @@
+"""The public surface: names pinned (DESIGN.md §7) and the two backends kept as twins."""
+
+import importlib
+import inspect
+
+import pytest
+
+import fishtrack
+
+PUBLIC = ["Dive", "DiveError", "SiftTracker", "Track", "evaluate", "find_contacts", "make_dive",
+          "open_dive", "track"]
+
+# Modules that exist in both backends with the same public functions and parameters.
+TWIN_MODULES = ["preprocess", "gabor", "canny", "projection", "lines", "features", "sonar",
+                "matching", "hough", "affine", "sift"]
+
+
+def test_fishtrack_public_names():
+    for name in PUBLIC:
+        assert name in fishtrack.__all__
+        assert getattr(fishtrack, name) is not None
+
+
+def test_import_fishtrack_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, fishtrack, fishtrack.dive, fishtrack.sonar, fishtrack.tracker, "
+            "fishtrack.synth, fishtrack.cli; fishtrack.track; fishtrack.SiftTracker; "
+            "print('torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False", "backend-neutral code imported torch"
+
+
+def _public_functions(mod):
+    names = getattr(mod, "__all__", None) or [n for n in dir(mod) if not n.startswith("_")]
+    out = {}
+    for n in names:
+        obj = getattr(mod, n, None)
+        if inspect.isfunction(obj) and obj.__module__.startswith(mod.__name__.split(".")[0]):
+            out[n] = obj
+        elif callable(obj) and hasattr(obj, "__wrapped__"):
+            out[n] = obj
+    return out
+
+
+@pytest.mark.parametrize("name", TWIN_MODULES)
+def test_backends_are_twins(name):
+    pytest.importorskip("torch")
+    jmod = importlib.import_module(f"fishtrack_jax.{name}")
+    tmod = importlib.import_module(f"fishtrack_torch.{name}")
+    jf, tf = _public_functions(jmod), _public_functions(tmod)
+    missing = sorted(set(jf) - set(tf))
+    assert not missing, f"fishtrack_torch.{name} lacks {missing}"
+    for fname, fn in jf.items():
+        jp = list(inspect.signature(inspect.unwrap(fn)).parameters)
+        tp = list(inspect.signature(inspect.unwrap(tf[fname])).parameters)
+        assert jp == tp, f"{name}.{fname}: jax params {jp} != torch params {tp}"
