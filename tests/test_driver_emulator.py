@@ -239,3 +239,25 @@ def test_four_bit_continuous_configuration(tmp_path):
     codes = np.array([codec.rad_to_bearing(p.bearing_rad) for p in pings])
     assert np.all(np.diff(codes) % 6400 == 32)  # always the same way round, through 360°
     assert len(np.unique(codes)) == 200  # a whole turn of 0.9°·2 steps
+
+
+def test_emulator_sector_motion():
+    # Pure head model, no line: a sector through bearing 0 (astern), entered from outside.
+    em = MicronEmulator()
+    cmd = codec.HeadCommand(left_limit=6000, right_limit=400, step=100)
+    em._bearing, em._dir = 3200, 1
+    em._sector_offset(cmd)
+    seq = []
+    for _ in range(20):
+        seq.append(em._bearing)
+        em._step(cmd)
+    assert seq == [400, 300, 200, 100, 0, 6300, 6200, 6100, 6000, 6100, 6200, 6300, 0, 100, 200, 300,
+                   400, 300, 200, 100]
+    # a step that does not divide the sector lands on the limit, then turns
+    cmd = codec.HeadCommand(left_limit=3000, right_limit=3250, step=100)
+    em._bearing, em._dir = 3000, 1
+    seq = []
+    for _ in range(7):
+        seq.append(em._bearing)
+        em._step(cmd)
+    assert seq == [3000, 3100, 3200, 3250, 3150, 3050, 3000]

@@ -312,14 +312,23 @@ class MicronEmulator:
         # 250 bytes like a DST head's block; deliberately includes '@' and LF values.
         return codec.BBUserData(bytes((i * 37 + 0x40) % 256 for i in range(250)))
 
+    def _sector_offset(self, cmd: HeadCommand) -> tuple[int, int]:
+        """(offset of the transducer from the left limit, sector width), moving it onto the
+        nearer limit first if it lies outside the sector (new limits)."""
+        width = (cmd.right_limit - cmd.left_limit) % codec.GRAD16_PER_TURN
+        off = (self._bearing - cmd.left_limit) % codec.GRAD16_PER_TURN
+        if off > width:
+            off = 0 if off - width > (codec.GRAD16_PER_TURN - off) else width
+            self._bearing = (cmd.left_limit + off) % codec.GRAD16_PER_TURN
+        return off, width
+
     def _step(self, cmd: HeadCommand) -> None:
         if cmd.continuous:
             self._bearing = (self._bearing + self._dir * cmd.step) % codec.GRAD16_PER_TURN
             return
-        width = (cmd.right_limit - cmd.left_limit) % codec.GRAD16_PER_TURN
-        off = (self._bearing - cmd.left_limit) % codec.GRAD16_PER_TURN
-        if off > width:  # outside the sector (e.g. limits changed): go to the nearer limit
-            off = 0 if off - width > (codec.GRAD16_PER_TURN - off) else width
+        off, width = self._sector_offset(cmd)
+        if (off >= width and self._dir > 0) or (off <= 0 and self._dir < 0):
+            self._dir = -self._dir  # parked on a limit, facing out: turn round first
         off += self._dir * cmd.step
         if off >= width:
             off, self._dir = width, -1
@@ -377,6 +386,8 @@ class MicronEmulator:
             self.command = cmd
             self._moterr = False
             self._dir = 1 if cmd.hd_ctrl & HdCtrl.SCANRIGHT else -1
+            if not cmd.continuous:
+                self._sector_offset(cmd)
             self._next_alive = min(self._next_alive, now + self._scaled(0.05))
         elif mt == codec.mtStopAlives:
             self._alives = False
