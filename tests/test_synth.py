@@ -164,7 +164,7 @@ def test_low_contrast_underwater_look(clear_data):
     assert np.all(p95 - p5 < 0.35)
     assert np.all((p50 > 0.1) & (p50 < 0.3))
     # Veiling light is non-uniform: the top of the frame is brighter than the bottom.
-    assert np.all(g[:, :40].mean(axis=(1, 2)) > g[:, -40:].mean(axis=(1, 2)) + 0.03)
+    assert np.all(g[:, :40].mean(axis=(1, 2)) > g[:, -40:].mean(axis=(1, 2)) + 0.015)
 
 
 def test_tail_and_body_bands_are_dark(clear_data):

@@ -49,8 +49,8 @@ class WaterParams:
 
     attenuation_per_m: tuple[float, float, float] = (0.80, 0.30, 0.45)
     veiling_rgb: tuple[float, float, float] = (0.10, 0.24, 0.20)
-    veiling_top_gain: float = 0.35
-    glow_gain: float = 0.25
+    veiling_top_gain: float = 0.12
+    glow_gain: float = 0.12
     glow_sigma_frac: float = 0.35
     veiling_texture: float = 0.04
     snow_count: int = 120
