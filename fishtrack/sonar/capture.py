@@ -34,7 +34,7 @@ import numpy as np
 
 from . import codec
 from .codec import Packet
-from .parser import DEFAULT_MAX_LENGTH, SeaNetParser, Skip
+from .parser import DEFAULT_MAX_LENGTH, SeaNetParser
 from .ping import SonarPing
 
 __all__ = [
