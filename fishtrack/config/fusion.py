@@ -135,5 +135,10 @@ class FusionConfig:
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
 
+    @property
+    def pixel_sd(self) -> tuple[float, float]:
+        """(σ_u, σ_v) in pixels, as ``build_stream(pixel_sd=...)`` takes them."""
+        return (self.pixel_sd_u_px, self.pixel_sd_v_px)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

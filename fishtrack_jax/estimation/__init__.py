@@ -54,3 +54,6 @@ from .sensor_models import (KIND_CAMERA as KIND_CAMERA, KIND_CAMERA_RANGE as KIN
                             measure_body as measure_body, sonar_h as sonar_h)
 from .simulate import SyntheticDive as SyntheticDive, simulate_dive as simulate_dive
 from .hold_last import hold_last as hold_last, hold_last_estimates as hold_last_estimates
+from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult,
+                      apply_variances as apply_variances, config_with_params as config_with_params,
+                      fit_variances as fit_variances, negative_log_likelihood as negative_log_likelihood)

@@ -355,16 +355,27 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
         config: ``FusionConfig`` (default: the defaults).
         n_frames: number of video frames (the stream's ``frame`` column indexes them).
         smooth: report the RTS-smoothed state (offline) instead of the filtered one (online).
-        params: ``FusionParams`` overriding the config's noise values (e.g. fitted ones).
+        params: ``FusionParams`` (e.g. ``fit_variances(...).params``): they replace every row's
+            variances (``fitting.apply_variances``) and the config's q. A ``FusionConfig`` here
+            (what ``fishtrack.estimation_io.load_fusion_params`` returns) is used as ``config``.
+            None: the stream's own R and the config's q and monocular scale.
 
     Returns:
         (FrameEstimate, FilterOutput, SmootherOutput or None).
     """
     from fishtrack.config import FusionConfig
 
+    from .fitting import apply_variances
+
+    if isinstance(params, FusionConfig):
+        config, params = params, None
     config = FusionConfig() if config is None else config
     dtype = geometry.focal_px.dtype
-    params = params_from_config(config, dtype) if params is None else params
+    if params is None:
+        params = params_from_config(config, dtype)
+    else:
+        params = FusionParams(*[jnp.asarray(v, dtype) for v in params])
+        stream = apply_variances(stream, params)
     model = config.motion_model
     x0, P0 = initial_state(geometry, config)
     out = ekf_filter(stream, geometry, params, x0, P0, gate_probability=config.gate_probability,

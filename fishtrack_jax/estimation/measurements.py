@@ -58,9 +58,10 @@ def _vec(name, a, n, dtype=np.float64):
 
 
 def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_range=(),
-                 sonar_bearing=(), sonar_range_sd=0.03, sonar_bearing_sd=np.radians(1.5), *,
+                 sonar_bearing=(), sonar_range_sd=None, sonar_bearing_sd=None, *,
                  mono_range=None, mono_range_var=None, mono_valid=None,
-                 pixel_sd=(2.0, 2.0), sort: bool = True, dtype=jnp.float32) -> MeasurementStream:
+                 pixel_sd=None, config=None, sort: bool = True,
+                 dtype=jnp.float32) -> MeasurementStream:
     """Merge per-frame video observations and sonar contacts into one stream.
 
     Args:
@@ -69,11 +70,13 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         video_valid: (F,) bool, the fish was found; default: xy finite.
         sonar_times, sonar_range, sonar_bearing: (C,) contact times (s), slant ranges (m),
             bearings (rad, 0 ahead, + starboard).
-        sonar_range_sd, sonar_bearing_sd: (C,) or scalar standard deviations (m, rad).
+        sonar_range_sd, sonar_bearing_sd: (C,) or scalar standard deviations (m, rad);
+            default: the config's.
         mono_range: optional (F,) monocular plane distance D (eq. 5.10–5.12), m.
         mono_range_var: (F,) its propagated variance, m² (required with ``mono_range``).
         mono_valid: (F,) bool; default: mono_range finite and > 0.
-        pixel_sd: (σu, σv) in pixels, scalars or (F,) arrays.
+        pixel_sd: (σu, σv) in pixels, scalars or (F,) arrays; default: the config's.
+        config: ``FusionConfig`` for the defaults (default ``FusionConfig()``).
         sort: stable-sort the rows by time (merging the two sensors; within one sensor the
             given order is kept for equal times). ``sort=False`` keeps the given order
             (video rows then sonar rows unless already interleaved): use it to feed a
@@ -86,6 +89,12 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
     Raises:
         ValueError: on inconsistent shapes or a monocular range without its variance.
     """
+    from fishtrack.config import FusionConfig
+
+    config = FusionConfig() if config is None else config
+    pixel_sd = (config.pixel_sd_u_px, config.pixel_sd_v_px) if pixel_sd is None else pixel_sd
+    sonar_range_sd = config.sonar_range_sd_m if sonar_range_sd is None else sonar_range_sd
+    sonar_bearing_sd = config.sonar_bearing_sd_rad if sonar_bearing_sd is None else sonar_bearing_sd
     vt = np.asarray(video_times, np.float64).reshape(-1)
     f = vt.shape[0]
     xy = np.asarray(video_xy, np.float64)
