@@ -247,8 +247,8 @@ class Recognition(NamedTuple):
 @functools.cache
 def _jax_step():
     """The per-frame ops as one jit-compiled JAX function (built on first use, so that
-    importing this module does not import JAX's op modules); ``cfg`` is static, so one
-    compilation serves every recogniser with the same config and capacities."""
+    importing this module does not import JAX's op modules); ``static`` is static, so one
+    compilation serves every recogniser with the same integer settings and capacities."""
     import jax
     import jax.numpy as jnp
 
@@ -256,32 +256,38 @@ def _jax_step():
     from fishtrack_jax.hough import hough_cluster
     from fishtrack_jax.matching import match_descriptors
 
-    def step(cfg, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
-             centre, size, tol):
-        matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, cfg.ratio, mutual=cfg.mutual)
+    def step(static, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
+             centre, size, tol, ratio, scale_bin_octaves, location_bin_fraction):
+        mutual, orientation_bins, min_votes, max_iter, min_inliers = static
+        matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, ratio, mutual=mutual)
         idx = jnp.clip(matches.index, 0, None)
         g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
         cluster = hough_cluster(
             m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, centre, size,
-            orientation_bins=cfg.orientation_bins, scale_bin_octaves=cfg.scale_bin_octaves,
-            location_bin_fraction=cfg.location_bin_fraction, min_votes=cfg.min_votes,
+            orientation_bins=orientation_bins, scale_bin_octaves=scale_bin_octaves,
+            location_bin_fraction=location_bin_fraction, min_votes=min_votes,
         )
         fit = fit_affine(m_xy, g_xy, cluster.members, matches.valid, tol,
-                         max_iter=cfg.max_iter, min_inliers=cfg.min_inliers)
+                         max_iter=max_iter, min_inliers=min_inliers)
         return matches.index, matches.valid, cluster.votes, cluster.ok, fit
 
     return jax.jit(step, static_argnums=0)
 
 
 class _JaxOps:
-    """The per-frame ops (matching → Hough → affine) as one jit-compiled JAX call."""
+    """The per-frame ops (matching → Hough → affine) as one jit-compiled JAX call.
+
+    Only the shape- and loop-determining settings are static; the float settings are
+    traced, so changing them does not recompile."""
 
     def __init__(self, config: RecognitionConfig):
-        self._cfg = config
+        c = config
+        self._static = (c.mutual, c.orientation_bins, c.min_votes, c.max_iter, c.min_inliers)
+        self._floats = tuple(np.float32(v) for v in (c.ratio, c.scale_bin_octaves, c.location_bin_fraction))
         self._step = _jax_step()
 
     def __call__(self, *arrays):
-        index, mvalid, votes, hok, fit = self._step(self._cfg, *arrays)
+        index, mvalid, votes, hok, fit = self._step(self._static, *arrays, *self._floats)
         return (np.asarray(index), np.asarray(mvalid), int(votes), bool(hok),
                 np.asarray(fit.matrix, np.float64), np.asarray(fit.inliers), int(fit.n_inliers), bool(fit.ok))
 

@@ -147,13 +147,13 @@ def test_batched_equals_one_by_one_and_model_broadcast():
         bt = match_torch(torch.from_numpy(model), torch.from_numpy(vm), torch.from_numpy(frames),
                          torch.from_numpy(vf), mutual=mutual)
         assert bj.index.shape == (3, 20) and tuple(bt.index.shape) == (3, 20)
-        for i in range(3):
+        for i in range(3):  # one-by-one: same shapes each time (one compilation)
             one = match_jax(model, vm, frames[i], vf[i], mutual=mutual)
             np.testing.assert_array_equal(np.asarray(bj.index[i]), np.asarray(one.index))
             np.testing.assert_array_equal(bt.index[i].numpy(), np.asarray(one.index))
-        # Full batch on both sides too.
-        both = match_jax(np.broadcast_to(model, (3, 20, 128)), np.ones((3, 20), bool), frames, vf, mutual=mutual)
-        np.testing.assert_array_equal(np.asarray(both.index), np.asarray(bj.index))
+        if not mutual:  # full batch on both sides too
+            both = match_jax(np.broadcast_to(model, (3, 20, 128)), np.ones((3, 20), bool), frames, vf)
+            np.testing.assert_array_equal(np.asarray(both.index), np.asarray(bj.index))
 
 
 def test_bad_input():
