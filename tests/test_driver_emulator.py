@@ -261,3 +261,29 @@ def test_emulator_sector_motion():
         seq.append(em._bearing)
         em._step(cmd)
     assert seq == [3000, 3100, 3200, 3250, 3150, 3050, 3000]
+
+
+def test_pulled_cable_loses_nothing_received(tmp_path):
+    # The head vanishes mid-scan (the pty's far end closes): the driver reports the lost line
+    # and the recording holds every packet the head had sent.
+    path = tmp_path / "cut.ftsonar"
+    em = MicronEmulator(time_scale=TS)
+    port = em.open_pty()
+    got = []
+
+    def on_ping(p):
+        got.append(p)
+        if len(got) == 15:
+            em.close()
+
+    drv = MicronDriver(port, SonarSettings(**FAST), capture_path=path, on_ping=on_ping)
+    with pytest.raises(SonarError, match="lost"):
+        with drv:
+            for _ in drv.pings(max_pings=100):
+                pass
+    assert len(got) == 15
+    rec = _recorded_packets(path)
+    sent = [w for _, w in em.sent]
+    k = sent.index(rec[0])
+    assert rec == sent[k:]
+    assert len(read_capture(path)) >= 15

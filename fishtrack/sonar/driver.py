@@ -135,8 +135,8 @@ class MicronDriver:
                                                    tx_node=self.settings.host_node))
                     self._ser.flush()
                     self._drain()  # keep what is still in flight in the recording
-                except (serial.SerialException, OSError):
-                    pass
+                except (SonarError, serial.SerialException, OSError):
+                    pass  # the line is gone: nothing more to say or to record
         finally:
             if self._ser is not None:
                 try:
@@ -159,7 +159,10 @@ class MicronDriver:
     # ------------------------------------------------------------------ I/O
     def _send(self, pkt: Packet) -> None:
         data = codec.encode_packet(pkt)
-        self._ser.write(data)
+        try:
+            self._ser.write(data)
+        except (serial.SerialException, OSError) as e:
+            raise SonarError(f"sonar line on {self.port_url} lost while writing: {e}") from e
         self.stats.bytes_tx += len(data)
         if self._writer is not None:
             self._writer.write(time.time(), TX, data)
@@ -169,8 +172,12 @@ class MicronDriver:
         end = time.monotonic() + timeout
         got = 0
         while True:
-            n = self._ser.in_waiting
-            data = self._ser.read(n if n > 0 else 1)
+            try:
+                n = self._ser.in_waiting
+                data = self._ser.read(n if n > 0 else 1)
+            except (serial.SerialException, OSError) as e:
+                # A pulled cable: everything read so far is already in the recording.
+                raise SonarError(f"sonar line on {self.port_url} lost: {e}") from e
             if data:
                 t = time.time()
                 if self._writer is not None:
