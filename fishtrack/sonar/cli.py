@@ -102,10 +102,17 @@ def record_main(a: argparse.Namespace) -> int:
                         f"{drv.stats.bytes_skipped} bytes skipped, {time.monotonic() - t0:.0f} s")
     except KeyboardInterrupt:
         say("sonar: stopped")
+    except Exception:
+        _summary(drv, n, a.out)  # what is on disk, before the one-line error
+        raise
+    _summary(drv, n, a.out)
+    return 0
+
+
+def _summary(drv, n: int, out) -> None:
     st = dataclasses.asdict(drv.stats)
     st.pop("skipped")
-    print(f"recorded {n} pings to {a.out} ({', '.join(f'{k} {v}' for k, v in st.items())})")
-    return 0
+    print(f"recorded {n} pings to {out} ({', '.join(f'{k} {v}' for k, v in st.items())})", flush=True)
 
 
 def emulate_main(a: argparse.Namespace) -> int:
