@@ -13,7 +13,8 @@ z down; origin at the **body centre**, the centre of the body ellipsoid):
   ``FishPrior.tail_length_m`` (9 cm), reached at s = −0.52 L, with a dark band across it
   (the tail line) between s = −0.57 L and −0.52 L; the tail tip is at s = −0.67 L, the snout
   at +0.33 L, so the total length is L and the body centre lies 0.17 L ahead of the
-  length's midpoint.
+  length's midpoint;
+- a notched dorsal fin and an anal fin in the mid-plane, and an eye near the snout.
 
 Each pixel is supersampled (``SUPERSAMPLE``² rays through the pinhole, eq. 5.8), rays are
 intersected with the ellipsoid and the fin plane in closed form, the nearest hit wins, and
@@ -57,6 +58,8 @@ _BELLY_RGB = np.array([0.45, 0.46, 0.35])
 _FIN_RGB = np.array([0.26, 0.32, 0.17])
 #: Albedo factor inside the dark bands (body line, tail line).
 _BAND_DARKNESS = 0.18
+_IRIS_RGB = np.array([0.40, 0.34, 0.12])
+_PUPIL_RGB = np.array([0.03, 0.03, 0.03])
 _KELP_RGB = np.array([0.10, 0.16, 0.06])
 _WEED_RGB = np.array([0.05, 0.12, 0.04])
 _FLOOR_RGB = np.array([0.30, 0.30, 0.18])
@@ -79,6 +82,9 @@ class FishGeometry:
     tail_band: tuple[float, float]   # s interval of the tail line band
     body_band_front_s: float     # front end of the body line
     body_band_half_width: float  # S / 2
+    dorsal_fin: tuple[float, float, float]   # s start, s end, height (spiny + soft, notched)
+    anal_fin: tuple[float, float, float]     # s start, s end, height
+    eye: tuple[float, float, float]          # s, z of the centre, radius
 
     @classmethod
     def from_prior(cls, fish: FishPrior) -> "FishGeometry":
@@ -97,7 +103,15 @@ class FishGeometry:
             tail_band=(-0.57 * L, -0.52 * L),
             body_band_front_s=0.20 * L,
             body_band_half_width=fish.body_line_width_m / 2.0,
+            dorsal_fin=(-0.24 * L, 0.12 * L, 0.075 * L),
+            anal_fin=(-0.28 * L, -0.15 * L, 0.05 * L),
+            eye=(0.24 * L, -0.035 * L, 0.022 * L),
         )
+
+    def body_half_height(self, s: np.ndarray) -> np.ndarray:
+        """Half-height of the body at s (0 beyond the ends)."""
+        a = np.where(s >= 0.0, self.body_semi_axes[0], self.body_back_semi_axis)
+        return self.body_semi_axes[2] * np.sqrt(np.clip(1.0 - (s / a) ** 2, 0.0, 1.0))
 
     @property
     def tail_line_s(self) -> float:
@@ -194,8 +208,20 @@ def _render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_ga
                     h1 + (H - h1) * (fin0 - s_f) / (fin0 - full))
     half = np.where(s_f < full, H, half)
     fork_cut = s_f < tip + geom.fork_depth * (1.0 - np.abs(z_f) / H)
-    fin_hit = (np.isfinite(t_fin) & (s_f <= ped0) & (s_f >= tip) & (np.abs(z_f) <= half)
-               & ~fork_cut)
+    caudal = np.isfinite(t_fin) & (s_f <= ped0) & (s_f >= tip) & (np.abs(z_f) <= half) \
+        & ~fork_cut
+    # Dorsal (spiny front, soft rear, a notch between) and anal fins, on the back and belly.
+    c_s = geom.body_half_height(s_f)
+    d0, d1, dh = geom.dorsal_fin
+    ud = (s_f - d0) / (d1 - d0)
+    dorsal_h = dh * np.sin(np.pi * np.clip(ud, 0.0, 1.0)) ** 0.7 \
+        * (1.0 - 0.55 * np.exp(-(((ud - 0.45) / 0.08) ** 2)))
+    dorsal = (ud >= 0.0) & (ud <= 1.0) & (z_f <= -0.5 * c_s) & (z_f >= -c_s - dorsal_h)
+    a0, a1, ah = geom.anal_fin
+    ua = (s_f - a0) / (a1 - a0)
+    anal_h = ah * np.sin(np.pi * np.clip(ua, 0.0, 1.0)) ** 0.7
+    anal = (ua >= 0.0) & (ua <= 1.0) & (z_f >= 0.5 * c_s) & (z_f <= c_s + anal_h)
+    fin_hit = np.isfinite(t_fin) & (caudal | dorsal | anal)
     t_fin = np.where(fin_hit, t_fin, np.inf)
 
     use_body = t_body <= t_fin
@@ -225,13 +251,21 @@ def _render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_ga
     # A bass's lateral band is a row of merging blotches: modulate its darkness along s.
     blotch = 1.0 + 0.5 * (0.5 + 0.5 * np.cos(2 * math.pi * s_b / (0.1 * geom.snout_s / 0.33)))
     body_rgb = np.where(band[:, None], body_rgb * (_BAND_DARKNESS * blotch)[:, None], body_rgb)
+    # The eye: a dark pupil in a brassy iris.
+    es, ez, er = geom.eye
+    r_eye = np.hypot(s_b - es, z_b - ez)
+    body_rgb = np.where((r_eye <= er)[:, None], _IRIS_RGB, body_rgb)
+    body_rgb = np.where((r_eye <= 0.6 * er)[:, None], _PUPIL_RGB, body_rgb)
     rgb[sel_b] = body_rgb * shade * albedo_gain
 
     # Fin shading: flat, with the tail band and the body line continued along the peduncle.
     s_fh, z_fh = s_f[sel_f], z_f[sel_f]
-    tail_band = (s_fh >= geom.tail_band[0]) & (s_fh <= geom.tail_band[1])
-    ped_line = (np.abs(z_fh) <= geom.body_band_half_width) & (s_fh >= geom.tail_band[1])
+    on_caudal = caudal[sel_f]
+    tail_band = on_caudal & (s_fh >= geom.tail_band[0]) & (s_fh <= geom.tail_band[1])
+    ped_line = on_caudal & (np.abs(z_fh) <= geom.body_band_half_width) \
+        & (s_fh >= geom.tail_band[1])
     fin_rgb = _FIN_RGB[None, :] * (0.9 - 0.25 * _smoothstep((-z_fh / H + 0.2) / 1.2))[:, None]
+    fin_rgb = np.where(on_caudal[:, None], fin_rgb, _FIN_RGB * 0.8)  # dorsal and anal fins
     fin_rgb = np.where((tail_band | ped_line)[:, None], fin_rgb * _BAND_DARKNESS, fin_rgb)
     rgb[sel_f] = fin_rgb * albedo_gain
     return _Layer(hit, np.where(hit, depth, np.inf), rgb)
@@ -247,7 +281,8 @@ def _fish_bbox_points(geom: FishGeometry) -> np.ndarray:
     A = geom.body_semi_axes
     s = np.array([geom.snout_s, geom.tail_tip_s])
     l_ = np.array([-A[1], A[1]])
-    z = np.array([-max(A[2], geom.tail_half_height), max(A[2], geom.tail_half_height)])
+    z = np.array([-max(A[2] + geom.dorsal_fin[2], geom.tail_half_height),
+                  max(A[2] + geom.anal_fin[2], geom.tail_half_height)])
     return np.array(np.meshgrid(s, l_, z, indexing="ij")).reshape(3, -1).T
 
 
