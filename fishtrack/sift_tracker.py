@@ -272,19 +272,20 @@ class SiftTracker:
 
 
 def _batches(frames: Any, batch_size: int) -> Iterable[tuple[np.ndarray | None, np.ndarray]]:
-    """Normalise the input to (times or None, frames (B, H, W[, 3])) batches."""
+    """Normalise the input to (times or None, frames (B, H, W[, 3]), decoded-ok or None)."""
     if isinstance(frames, np.ndarray):
         if frames.ndim not in (3, 4):
             raise ValueError(f"an array of frames must be (N, H, W) or (N, H, W, 3), got {frames.shape}")
         for s in range(0, len(frames), batch_size):
-            yield None, frames[s:s + batch_size]
+            yield None, frames[s:s + batch_size], None
         return
     for item in frames:
         if isinstance(item, tuple) or hasattr(item, "times"):
             times, fr = item
-            yield np.asarray(times, np.float64), np.asarray(fr)
+            ok = getattr(item, "ok", None)  # fishtrack.dive.FrameBatch: undecodable frames
+            yield np.asarray(times, np.float64), np.asarray(fr), ok
         else:
-            yield None, np.asarray(item)[None]
+            yield None, np.asarray(item)[None], None
 
 
 def track_sift(
@@ -305,8 +306,9 @@ def track_sift(
     batch. The fish model is taken from the first frame inside ``init_box``.
 
     Args:
-        frames: an iterable of (times, frames) batches (e.g. ``dive.frames(16)``), of
-            single frames, or an array (N, H, W[, 3]) of frames.
+        frames: an iterable of (times, frames) batches (e.g. ``dive.frames(16)``; a
+            batch's ``ok`` flags mark undecodable frames, which are skipped as failures),
+            of single frames, or an array (N, H, W[, 3]) of frames.
         init_box: (x, y, w, h) of the fish in the first frame, pixels.
         backend: ``"jax"`` or ``"torch"``.
         config: :class:`fishtrack.recognition.RecognitionConfig`.
@@ -334,9 +336,11 @@ def track_sift(
     problems: list[str] = []
     index = 0
     started = False
-    for times, batch in _batches(frames, batch_size):
+    for times, batch, decoded in _batches(frames, batch_size):
         grays = np.stack([to_gray(f) for f in batch])
         finite = np.all(np.isfinite(grays), axis=(1, 2))
+        if decoded is not None:
+            finite &= np.asarray(decoded, bool)
         # ---- stage 1: one batched detector call for the whole batch.
         keypoints = detect(np.where(finite[:, None, None], grays, 0.0).astype(np.float32))
         # ---- stage 2: sequential dynamic recognition.
@@ -352,7 +356,7 @@ def track_sift(
                 res = tracker.update_keypoints(kps)
                 ok, box = res.ok, np.asarray(tracker.box)
                 if not finite[j]:
-                    problems.append(f"frame {index}: non-finite pixels, skipped")
+                    problems.append(f"frame {index}: not decoded or non-finite pixels, skipped")
             rows["frame"].append(index)
             rows["time_s"].append(t)
             rows["valid"].append(bool(ok))

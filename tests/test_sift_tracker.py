@@ -229,8 +229,9 @@ def test_synthetic_dive(dive):
     vis = truth["visible"].astype(bool)
     first = int(np.flatnonzero(vis)[0])
     box0 = tuple(float(truth[k][first]) for k in ("bbox_x", "bbox_y", "bbox_w", "bbox_h"))
-    frames = np.concatenate([b.frames for b in dive.frames(16)])[first:]
-    track = track_sift(frames, box0, detector="opencv", max_keypoints=MAX_KP)
+    # Straight from the dive's batches (FrameBatch: times, frames, ok flags).
+    track = track_sift(dive.frames(16, start=first), box0, detector="opencv", max_keypoints=MAX_KP)
+    np.testing.assert_allclose(track["time_s"], truth["time_s"][first:], atol=1e-9)
     ok = track["valid"]
     centre = np.c_[truth["bbox_x"] + truth["bbox_w"] / 2 - 0.5, truth["bbox_y"] + truth["bbox_h"] / 2 - 0.5][first:]
     err = np.linalg.norm(np.c_[track["x_px"], track["y_px"]] - centre, axis=1)
