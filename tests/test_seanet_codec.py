@@ -300,3 +300,10 @@ def test_every_single_byte_damage_spares_the_next_packet(kind):
         for damaged in (a[:k] + bytes([a[k] ^ 0x5A]) + a[k + 1:], a[:k] + a[k + 1:], a[:k + 1] + a[k:]):
             pkts, _ = parse_stream(damaged + b)
             assert codec.encode_packet(pkts[-1]) == b and pkts[-1].offset == len(damaged), (kind, k)
+
+
+@pytest.mark.parametrize("bad", [dict(range_m=0.0), dict(n_bins=0), dict(n_bins=2000), dict(gain=1.5),
+                                 dict(step_rad=0.0), dict(ad_interval=0), dict(sound_speed_mps=-1.0)])
+def test_settings_validation(bad):
+    with pytest.raises(ValueError, match="SonarSettings"):
+        SonarSettings(**bad)

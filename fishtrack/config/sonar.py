@@ -58,7 +58,8 @@ class SonarSettings:
     #: (DESIGN.md §4: bin spacing = ADInterval × 640 ns × c / 2, eq. 5.6's better form).
     ad_interval: int | None = None
     #: Receiver initial gain as a fraction of full scale, 0–1 (sent as a byte 0–210, SeaNet's
-    #: IGainSet range).
+    #: IGainSet range). The thesis gives no value: 0.4 is a middle setting (the field capture
+    #: in shared/data/seanet ran at 58/210 ≈ 0.28).
     gain: float = 0.4
     #: 8-bit bins (True) or 4-bit bins packed two a byte (False).
     eight_bit: bool = True
@@ -68,8 +69,10 @@ class SonarSettings:
     #: Speed of sound in water, m/s, for the bin spacing (§4.2.1 uses 1500 m/s).
     sound_speed_mps: float = 1500.0
     #: Transmitter frequency in Hz: the Micron DST chirps 650–750 kHz, centre 700 kHz (§4.4).
+    #: Informational (recorded with captures): a DST head takes no frequency parameter.
     frequency_hz: float = 700e3
-    #: AD span and low (dB-ish display mapping the head applies to the bins, 0–255).
+    #: AD span and low: the head's mapping of echo amplitude onto the 0–255 bin values (not
+    #: given in the thesis; common SeaNet defaults).
     ad_span: int = 38
     ad_low: int = 8
     #: Gain slope (SeaNet "Slope" setting, u16), sent as is.
