@@ -287,3 +287,18 @@ def test_pulled_cable_loses_nothing_received(tmp_path):
     k = sent.index(rec[0])
     assert rec == sent[k:]
     assert len(read_capture(path)) >= 15
+
+
+@pytest.mark.slow
+def test_real_time_sweep_takes_about_four_seconds(tmp_path):
+    # Real time (time_scale 1), thesis settings: limit to limit in ≈ 4 s (§1.6.3).
+    s = SonarSettings()
+    with MicronEmulator(time_scale=1.0) as em:
+        port = em.open_pty()
+        with MicronDriver(port, s, capture_path=tmp_path / "rt.ftsonar") as drv:
+            pings = list(drv.pings(max_pings=160))
+    b = np.array([codec.rad_to_bearing(p.bearing_rad) for p in pings])
+    t = np.array([p.time_s for p in pings])
+    i, j = np.flatnonzero((b == 2400) | (b == 4000))[:2]
+    assert j - i == 100
+    assert 3.6 < t[j] - t[i] < 4.8
