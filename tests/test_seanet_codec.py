@@ -307,3 +307,17 @@ def test_every_single_byte_damage_spares_the_next_packet(kind):
 def test_settings_validation(bad):
     with pytest.raises(ValueError, match="SonarSettings"):
         SonarSettings(**bad)
+
+
+def test_public_protocol_names():
+    # The names DESIGN.md §7 and the other sonar modules rely on.
+    import fishtrack.sonar as sonar
+
+    for name in ["SonarPing", "SeaNetParser", "Packet", "read_v4log", "write_v4log", "read_capture",
+                 "CaptureWriter", "read_udphub_csv", "open_pings", "MicronDriver", "MicronEmulator",
+                 "head_data_to_ping", "PingList"]:
+        assert hasattr(sonar, name), name
+    assert sonar.SeaNetParser().feed(b"") == []
+    import inspect
+
+    assert list(inspect.signature(codec.head_data_to_ping).parameters) == ["packet", "time_s", "sound_speed"]
