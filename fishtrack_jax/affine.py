@@ -131,6 +131,12 @@ def fit_affine(
 
     Raises:
         ValueError: if ``min_inliers < 3`` (an affine needs three points).
+
+    Example:
+        >>> src = jnp.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+        >>> fit = fit_affine(src, 2.0 * src + 5.0, jnp.ones(4, bool))
+        >>> bool(fit.ok), int(fit.n_inliers), fit.matrix.round(3).tolist()
+        (True, 4, [[2.0, 0.0, 5.0], [0.0, 2.0, 5.0]])
     """
     if min_inliers < 3:
         raise ValueError(f"min_inliers must be >= 3 for an affine, got {min_inliers}")

@@ -87,7 +87,7 @@ def match_descriptors(
         >>> a = jnp.eye(4, 8); b = jnp.eye(6, 8)
         >>> m = match_descriptors(a, jnp.ones(4, bool), b, jnp.ones(6, bool))
         >>> m.index.shape, m.index.tolist()
-        ((4,), [-1, -1, -1, -1])
+        ((4,), [0, 1, 2, 3])
     """
     desc_a = jnp.asarray(desc_a, jnp.float32)
     desc_b = jnp.asarray(desc_b, jnp.float32)
