@@ -321,3 +321,20 @@ def test_public_protocol_names():
     import inspect
 
     assert list(inspect.signature(codec.head_data_to_ping).parameters) == ["packet", "time_s", "sound_speed"]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.one_of(st.binary(max_size=60), st.sampled_from([b"@", b"@0008", b"\x08\x00", b"\n",
+                                                                  b"@000C\x0c\x00\xff\x02\x07"])),
+                max_size=60),
+       st.integers(1, 50))
+def test_parser_never_raises_on_garbage(parts, chunk):
+    data = b"".join(parts)
+    p = SeaNetParser()
+    got = []
+    for k in range(0, len(data), chunk):
+        got += p.feed(data[k:k + chunk])
+    got += p.flush()
+    assert sum(q.size for q in got) + p.skipped_bytes == len(data)
+    for q in got:  # whatever it accepts is a well-formed packet at the offset it reports
+        assert codec.decode_packet(data[q.offset:q.offset + q.size]) == q._replace(offset=-1)
