@@ -282,7 +282,11 @@ class AliveInfo:
 # =========================================================================================
 def bearing_to_rad(code):
     """Head bearing (1/16 gradian, 0–6399, 3200 ahead) → radians, 0 ahead, + starboard,
-    wrapped to [-π, π). Works on scalars and numpy arrays."""
+    wrapped to [-π, π). Works on scalars and numpy arrays.
+
+    >>> bearing_to_rad(3200), bearing_to_rad(4800)
+    (0.0, 1.5707963267948966)
+    """
     turn = np.mod(np.asarray(code, dtype=np.float64) - BEARING_AHEAD + GRAD16_PER_TURN / 2,
                   GRAD16_PER_TURN) - GRAD16_PER_TURN / 2
     out = turn * (2.0 * math.pi / GRAD16_PER_TURN)
@@ -298,7 +302,11 @@ def rad_to_bearing(rad) -> int | np.ndarray:
 
 def ad_interval_to_bin_spacing(ad_interval: int, sound_speed: float = DEFAULT_SOUND_SPEED) -> float:
     """Bin spacing in metres: ADInterval × 640 ns × c / 2 (DESIGN.md §4, the better form of
-    eq. 5.6)."""
+    eq. 5.6).
+
+    >>> round(ad_interval_to_bin_spacing(133), 5)  # the field capture's setting
+    0.06384
+    """
     return ad_interval * AD_INTERVAL_UNIT_S * sound_speed / 2.0
 
 
