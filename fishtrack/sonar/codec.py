@@ -289,7 +289,7 @@ def bearing_to_rad(code):
     """
     turn = np.mod(np.asarray(code, dtype=np.float64) - BEARING_AHEAD + GRAD16_PER_TURN / 2,
                   GRAD16_PER_TURN) - GRAD16_PER_TURN / 2
-    out = turn * (2.0 * math.pi / GRAD16_PER_TURN)
+    out = turn * (2.0 * math.pi) / GRAD16_PER_TURN
     return float(out) if np.ndim(out) == 0 else out
 
 
