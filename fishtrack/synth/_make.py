@@ -35,7 +35,7 @@ TRUTH_COLUMNS = (
     "side_on", "fully_visible", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
     "x_cam_m", "y_cam_m", "z_cam_m",
     "tail_x0", "tail_y0", "tail_x1", "tail_y1", "body_x0", "body_y0", "body_x1", "body_y1",
-    "tail_length_px", "body_width_px", "pitch_rad",
+    "tail_length_px", "body_width_px", "pitch_rad", "tail_beat_rad",
 )
 
 #: Frame-rate presets by image size (the thesis's cameras): 320×240 at 30 Hz, 640×480 at 20 Hz.
@@ -119,7 +119,9 @@ def make_dive(
       on the flank facing the camera), front end → where it meets the tail line;
     - ``tail_length_px``: projected tail-line length (l in eq. 5.10, real length L = 9 cm);
     - ``body_width_px``: f·S / X of the body line's midpoint (s in eq. 5.10, S = 0.7 cm);
-    - ``pitch_rad``: body pitch, positive nose up.
+    - ``pitch_rad``: body pitch, positive nose up;
+    - ``tail_beat_rad``: yaw of the caudal fin about the peduncle (±15° at 2 Hz); the tail
+      line and tail tip above include it.
 
     Args:
         path: the dive folder to create (may exist; its files are overwritten).

@@ -14,7 +14,9 @@ z down; origin at the **body centre**, the centre of the body ellipsoid):
   (the tail line) between s = −0.57 L and −0.52 L; the tail tip is at s = −0.67 L, the snout
   at +0.33 L, so the total length is L and the body centre lies 0.17 L ahead of the
   length's midpoint;
-- a notched dorsal fin and an anal fin in the mid-plane, and an eye near the snout.
+- a notched dorsal fin and an anal fin in the mid-plane, and an eye near the snout;
+- the caudal fin and peduncle lie in their own plane through s = −0.30 L, yawed by the tail
+  beat (±15° at 2 Hz).
 
 Each pixel is supersampled (``SUPERSAMPLE``² rays through the pinhole, eq. 5.8), rays are
 intersected with the ellipsoid and the fin plane in closed form, the nearest hit wins, and
@@ -44,6 +46,11 @@ __all__ = ["SUPERSAMPLE", "supersample_for", "FishGeometry", "FishPose", "FrameT
 #: two pixels wide, 2 above (the line is wider there and rays cost more).
 SUPERSAMPLE = 3
 _SUPERSAMPLE_WIDTH = 400
+
+#: Tail beat: the caudal fin yaws about the peduncle by ±this angle at this rate (a bass
+#: cruising: about 2 beats a second).
+TAIL_BEAT_AMPLITUDE_RAD = math.radians(15.0)
+TAIL_BEAT_HZ = 2.0
 
 #: side_on: |sin(heading)| > cos(30°), i.e. the fish swims within 30° of straight across.
 SIDE_ON_MIN_ABS_SIN = math.cos(math.radians(30.0))
@@ -125,11 +132,13 @@ def supersample_for(width: int) -> int:
 
 
 class FishPose(NamedTuple):
-    """A fish's pose for one frame: body centre (3,) in the camera frame, heading, pitch."""
+    """A fish's pose for one frame: body centre (3,) in the camera frame, heading, pitch,
+    and the tail-beat yaw of the caudal fin about the peduncle (radians)."""
 
     centre: np.ndarray
     heading: float
     pitch: float
+    tail_beat: float = 0.0
 
 
 def fish_axes(heading: float, pitch: float) -> np.ndarray:
@@ -190,39 +199,55 @@ def _render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_ga
         ok &= (t_half > 0.0) & ((s_hit >= 0.0) if front else (s_hit <= 0.0))
         t_body = np.where(ok & (t_half < t_body), t_half, t_body)
     body_hit = np.isfinite(t_body)
-    # Fin plane l = 0: t a_l − c_l = 0.
-    a_l = a[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_fin = np.where(np.abs(a_l) > 1e-12, c[1] / a_l, np.inf)
-    t_fin = np.where(t_fin > 0.0, t_fin, np.inf)
-    s_f = t_fin * a[..., 0] - c[0]
-    z_f = t_fin * a[..., 2] - c[2]
-    s_f = np.where(np.isfinite(t_fin), s_f, 0.0)
-    z_f = np.where(np.isfinite(t_fin), z_f, 0.0)
-    # Fin half-height profile along s (peduncle, widening fin, full fin).
+    def plane_hit(normal, point):
+        """Ray parameter t of the plane through *point* with *normal* (fish axes)."""
+        den = a @ normal
+        num = float(np.dot(c + point, normal))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(np.abs(den) > 1e-12, num / den, np.inf)
+        return np.where(t > 0.0, t, np.inf)
+
+    # Caudal fin and peduncle: a plane through the peduncle's start, yawed by the tail beat.
     ped0, fin0, full, tip = geom.peduncle_start_s, geom.fin_start_s, geom.fin_full_s, \
         geom.tail_tip_s
+    beat = pose.tail_beat
+    e_t = np.array([math.cos(beat), math.sin(beat), 0.0])   # along the fin, towards the head
+    pivot = np.array([ped0, 0.0, 0.0])
+    t_tail = plane_hit(np.array([-math.sin(beat), math.cos(beat), 0.0]), pivot)
+    fin_t = np.isfinite(t_tail)
+    q_t = np.where(fin_t, t_tail, 0.0)[..., None] * a - c
+    s_t = ped0 + (q_t - pivot) @ e_t            # s measured along the (yawed) tail plane
+    z_t = q_t[..., 2]
     h0, h1 = geom.peduncle_half_heights
     H = geom.tail_half_height
-    half = np.where(s_f > fin0, h0 + (h1 - h0) * (ped0 - s_f) / (ped0 - fin0),
-                    h1 + (H - h1) * (fin0 - s_f) / (fin0 - full))
-    half = np.where(s_f < full, H, half)
-    fork_cut = s_f < tip + geom.fork_depth * (1.0 - np.abs(z_f) / H)
-    caudal = np.isfinite(t_fin) & (s_f <= ped0) & (s_f >= tip) & (np.abs(z_f) <= half) \
-        & ~fork_cut
-    # Dorsal (spiny front, soft rear, a notch between) and anal fins, on the back and belly.
-    c_s = geom.body_half_height(s_f)
+    half = np.where(s_t > fin0, h0 + (h1 - h0) * (ped0 - s_t) / (ped0 - fin0),
+                    h1 + (H - h1) * (fin0 - s_t) / (fin0 - full))
+    half = np.where(s_t < full, H, half)
+    fork_cut = s_t < tip + geom.fork_depth * (1.0 - np.abs(z_t) / H)
+    caudal = fin_t & (s_t <= ped0) & (s_t >= tip) & (np.abs(z_t) <= half) & ~fork_cut
+    t_tail = np.where(caudal, t_tail, np.inf)
+    # Dorsal (spiny front, soft rear, a notch between) and anal fins in the mid-plane l = 0.
+    t_mid = plane_hit(np.array([0.0, 1.0, 0.0]), np.zeros(3))
+    fin_m = np.isfinite(t_mid)
+    q_m = np.where(fin_m, t_mid, 0.0)[..., None] * a - c
+    s_m, z_m = q_m[..., 0], q_m[..., 2]
+    c_s = geom.body_half_height(s_m)
     d0, d1, dh = geom.dorsal_fin
-    ud = (s_f - d0) / (d1 - d0)
+    ud = (s_m - d0) / (d1 - d0)
     dorsal_h = dh * np.sin(np.pi * np.clip(ud, 0.0, 1.0)) ** 0.7 \
         * (1.0 - 0.55 * np.exp(-(((ud - 0.45) / 0.08) ** 2)))
-    dorsal = (ud >= 0.0) & (ud <= 1.0) & (z_f <= -0.5 * c_s) & (z_f >= -c_s - dorsal_h)
+    dorsal = (ud >= 0.0) & (ud <= 1.0) & (z_m <= -0.5 * c_s) & (z_m >= -c_s - dorsal_h)
     a0, a1, ah = geom.anal_fin
-    ua = (s_f - a0) / (a1 - a0)
+    ua = (s_m - a0) / (a1 - a0)
     anal_h = ah * np.sin(np.pi * np.clip(ua, 0.0, 1.0)) ** 0.7
-    anal = (ua >= 0.0) & (ua <= 1.0) & (z_f >= 0.5 * c_s) & (z_f <= c_s + anal_h)
-    fin_hit = np.isfinite(t_fin) & (caudal | dorsal | anal)
-    t_fin = np.where(fin_hit, t_fin, np.inf)
+    anal = (ua >= 0.0) & (ua <= 1.0) & (z_m >= 0.5 * c_s) & (z_m <= c_s + anal_h)
+    t_mid = np.where(fin_m & (dorsal | anal), t_mid, np.inf)
+    caudal = t_tail <= t_mid                      # which fin a fin ray sees
+    t_fin = np.minimum(t_tail, t_mid)
+    fin_hit = np.isfinite(t_fin)
+    caudal &= fin_hit
+    s_f = np.where(caudal, s_t, s_m)
+    z_f = np.where(caudal, z_t, z_m)
 
     use_body = t_body <= t_fin
     hit = body_hit | fin_hit
@@ -344,6 +369,7 @@ class DiveRenderer:
         self._snow_vel = np.stack([rng.normal(0, 0.01, n), rng.normal(0, 0.02, n),
                                    rng.normal(0.015, 0.01, n)], axis=1)
         self._snow_gain = rng.uniform(0.3, 1.0, n)
+        self._beat_phase = rng.uniform(0.0, 2 * math.pi, 2)
         # Seaweed strands: base column, height fraction, width, sway phase.
         if scenario.seaweed:
             m = max(8, int(30 * self.scale))
@@ -357,9 +383,13 @@ class DiveRenderer:
             self._floor_tex = 1.0 + 0.25 * floor_tex / max(np.abs(floor_tex).max(), 1e-9)
 
     # ------------------------------------------------------------------ scene parts
-    def _pose(self, traj: FishTrajectory, t: float) -> tuple[FishPose, FishState]:
+    def _pose(self, traj: FishTrajectory, t: float, which: int
+              ) -> tuple[FishPose, FishState]:
         st = traj.state(np.array([t]))
-        return FishPose(st.position_m[0], float(st.heading_rad[0]), float(st.pitch_rad[0])), st
+        beat = TAIL_BEAT_AMPLITUDE_RAD * math.sin(
+            2 * math.pi * TAIL_BEAT_HZ * t + self._beat_phase[which])
+        return FishPose(st.position_m[0], float(st.heading_rad[0]), float(st.pitch_rad[0]),
+                        beat), st
 
     def _roi(self, pts_cam: np.ndarray, margin_px: float = 3.0):
         """Supersampled-grid ROI (r0, r1, c0, c1) covering the projected points, or None."""
@@ -516,11 +546,11 @@ class DiveRenderer:
                 1.0 + self._ray_at_pixels_sq()))
             seen = rgb * trans + self.veiling * (1.0 - trans)
             img = cover[..., None] * seen + (1.0 - cover[..., None]) * img
-        pose, state = self._pose(self.trajectory, t)
+        pose, state = self._pose(self.trajectory, t, 0)
         corners = _fish_bbox_points(geom)
         fishes = [(pose, self._roi(_fish_points(pose, corners)))]
         if self.second is not None:
-            pose2, _ = self._pose(self.second, t)
+            pose2, _ = self._pose(self.second, t, 1)
             fishes.append((pose2, self._roi(_fish_points(pose2, corners))))
         rois = [r for _, r in fishes if r is not None]
         full_mask = np.zeros((H, W), bool)
@@ -605,13 +635,20 @@ class DiveRenderer:
         s_front = geom.body_band_front_s
         l_front = side * A[1] * math.sqrt(max(0.0, 1.0 - (s_front / A[0]) ** 2))
         s_tl = geom.tail_line_s
+        beat = pose.tail_beat
+
+        def on_tail(s_: float, z_: float) -> list[float]:
+            """Fish-local point at (s_, z_) of the yawed tail plane."""
+            ds = s_ - geom.peduncle_start_s
+            return [geom.peduncle_start_s + ds * math.cos(beat), ds * math.sin(beat), z_]
+
         pts = np.array([
-            [s_tl, 0.0, -geom.tail_half_height],      # tail line top
-            [s_tl, 0.0, geom.tail_half_height],       # tail line bottom
-            [s_front, l_front, 0.0],                  # body line front end
-            [s_tl, 0.0, 0.0],                         # body line rear end (meets tail line)
-            [geom.snout_s, 0.0, 0.0],                 # snout
-            [geom.tail_tip_s, 0.0, 0.0],              # tail tip
+            on_tail(s_tl, -geom.tail_half_height),   # tail line top
+            on_tail(s_tl, geom.tail_half_height),    # tail line bottom
+            [s_front, l_front, 0.0],                 # body line front end
+            on_tail(s_tl, 0.0),                      # body line rear end (meets tail line)
+            [geom.snout_s, 0.0, 0.0],                # snout
+            on_tail(geom.tail_tip_s, 0.0),           # tail tip
         ])
         cam_pts = _fish_points(pose, pts)
         uv = cam.project(cam_pts)
@@ -655,4 +692,5 @@ class DiveRenderer:
             "tail_length_px": tail_length_px,
             "body_width_px": body_width_px,
             "pitch_rad": float(state.pitch_rad[0]),
+            "tail_beat_rad": beat,
         }
