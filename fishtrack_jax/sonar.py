@@ -50,6 +50,8 @@ __all__ = [
 _ECHO_ORDERS = (2, 3)
 #: Half-size (pixels) of the window searched for the echo's source and at the region itself.
 _ECHO_WINDOW = 3
+#: Foreground pixels per scan that region statistics (all but the area) are summed over.
+_FG_CAPACITY = 8192
 #: Label value of background pixels during propagation (larger than any pixel index + 1).
 _BIG = np.iinfo(np.int32).max
 
@@ -327,58 +329,62 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
     labels, _ = label_regions(mask, max_iters)
 
-    # Per-component statistics with segment reductions over every possible root (H·W per
-    # scan), then keep the K largest: no component is lost to numbering order.
+    # Areas of every component with one segment sum over every possible component number
+    # (H·W per scan), so the K largest are kept whatever their numbering. The other statistics
+    # are summed over the foreground pixels only, compacted to a fixed capacity
+    # (_FG_CAPACITY per scan, raster order): after the 80 % threshold the foreground is a few
+    # hundred pixels, and scattering those into B·K segments is far cheaper than a dozen
+    # scatters over every pixel.
     lab_flat = labels.reshape(B, HW)
-    idx = jnp.arange(HW, dtype=jnp.int32)
-    # Segment of each pixel = its component number (1-based) → 0..HW-1, plus one dump segment.
-    seg = jnp.where(lab_flat > 0, lab_flat - 1 + (jnp.arange(B, dtype=jnp.int32) * HW)[:, None], B * HW)
-    seg = seg.reshape(-1)
-    n_seg = B * HW + 1
-    rows = jnp.broadcast_to((idx // W).astype(jnp.float32), (B, HW)).reshape(-1)
-    cols = jnp.broadcast_to((idx % W).astype(jnp.float32), (B, HW)).reshape(-1)
-    wf = w.reshape(-1).astype(jnp.float32)
-    vf = img.reshape(-1).astype(jnp.float32)
+    seg_all = jnp.where(lab_flat > 0, lab_flat - 1 + (jnp.arange(B, dtype=jnp.int32) * HW)[:, None], B * HW)
+    area_all = jax.ops.segment_sum(jnp.ones((B * HW,), jnp.float32), seg_all.reshape(-1),
+                                   num_segments=B * HW + 1)[:-1].reshape(B, HW)
+    K = max_regions
+    a_k, top = jax.lax.top_k(area_all, K)  # ties: the lower component number first
+    ok = a_k > 0
+    cap = min(HW, _FG_CAPACITY)
+    pix = jax.vmap(lambda m: jnp.nonzero(m, size=cap, fill_value=HW)[0])(lab_flat > 0)  # (B, cap)
+    pad0 = jnp.zeros((B, 1), jnp.int32)
+    lab_fg = jnp.take_along_axis(jnp.concatenate([lab_flat, pad0], 1), pix, axis=1)
+    slot_table = jnp.full((B, HW + 1), -1, jnp.int32)
+    slot_table = slot_table.at[jnp.arange(B)[:, None], jnp.where(ok, top + 1, 0)].set(
+        jnp.where(ok, jnp.arange(K, dtype=jnp.int32)[None, :], -1))
+    slot_table = slot_table.at[:, 0].set(-1)
+    slot = jnp.take_along_axis(slot_table, lab_fg, axis=1)
+    seg = jnp.where(slot >= 0, slot + (jnp.arange(B, dtype=jnp.int32) * K)[:, None], B * K).reshape(-1)
+    n_seg = B * K + 1
+    rows = (pix // W).astype(jnp.float32).reshape(-1)
+    cols = (pix % W).astype(jnp.float32).reshape(-1)
+    wf = jnp.take_along_axis(jnp.concatenate([w.reshape(B, HW), pad0.astype(w.dtype)], 1), pix, axis=1)
+    vf = jnp.take_along_axis(jnp.concatenate([img.reshape(B, HW), pad0.astype(img.dtype)], 1), pix, axis=1)
+    wf = wf.reshape(-1).astype(jnp.float32)
+    vf = vf.reshape(-1).astype(jnp.float32)
 
     def ssum(v):
-        return jax.ops.segment_sum(v, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+        return jax.ops.segment_sum(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
 
-    ones = jnp.ones_like(rows)
-    area = ssum(ones)
-    s_r, s_c = ssum(rows), ssum(cols)
-    # Second moments about each component's mean (a second pass; E[x²] − E[x]² in float32
-    # loses digits for columns in the hundreds).
-    safe_area = jnp.maximum(area, 1.0)
-    mean_r = jnp.concatenate([(s_r / safe_area).reshape(-1), jnp.zeros(1)])[seg]
-    mean_c = jnp.concatenate([(s_c / safe_area).reshape(-1), jnp.zeros(1)])[seg]
-    m_rr, m_cc = ssum((rows - mean_r) ** 2), ssum((cols - mean_c) ** 2)
-    s_w, s_wr, s_wc = ssum(wf), ssum(wf * rows), ssum(wf * cols)
-    peak = jax.ops.segment_max(vf, seg, num_segments=n_seg)[:-1].reshape(B, HW)
-    rmin = jax.ops.segment_min(rows, seg, num_segments=n_seg)[:-1].reshape(B, HW)
-    rmax = jax.ops.segment_max(rows, seg, num_segments=n_seg)[:-1].reshape(B, HW)
-    cmin = jax.ops.segment_min(cols, seg, num_segments=n_seg)[:-1].reshape(B, HW)
-    cmax = jax.ops.segment_max(cols, seg, num_segments=n_seg)[:-1].reshape(B, HW)
+    def sred(op, v):
+        return op(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
 
-    K = max_regions
-    _, top = jax.lax.top_k(area, K)  # ties: the lower component number first
-
-    def pick(a):
-        return jnp.take_along_axis(a, top, axis=1)
-
-    a_k = pick(area)
-    ok = a_k > 0
-    safe_a = jnp.where(ok, a_k, 1.0)
-    mr, mc = pick(s_r) / safe_a, pick(s_c) / safe_a
-    vr = pick(m_rr) / safe_a
-    vc = pick(m_cc) / safe_a
-    sw = pick(s_w)
+    n_k = ssum(jnp.ones_like(rows))  # = a_k unless the capacity bound bit
+    safe_n = jnp.where(n_k > 0, n_k, 1.0)
+    mr, mc = ssum(rows) / safe_n, ssum(cols) / safe_n
+    # Second moments about the mean (E[x²] − E[x]² in float32 loses digits at columns ~200).
+    mean_r = jnp.concatenate([mr.reshape(-1), jnp.zeros(1)])[seg]
+    mean_c = jnp.concatenate([mc.reshape(-1), jnp.zeros(1)])[seg]
+    vr, vc = ssum((rows - mean_r) ** 2) / safe_n, ssum((cols - mean_c) ** 2) / safe_n
+    sw = ssum(wf)
     w_ok = sw > 0
     safe_w = jnp.where(w_ok, sw, 1.0)
-    wr = jnp.where(w_ok, pick(s_wr) / safe_w, mr)
-    wc = jnp.where(w_ok, pick(s_wc) / safe_w, mc)
+    wr = jnp.where(w_ok, ssum(wf * rows) / safe_w, mr)
+    wc = jnp.where(w_ok, ssum(wf * cols) / safe_w, mc)
+    peak = sred(jax.ops.segment_max, vf)
+    rmin, rmax = sred(jax.ops.segment_min, rows), sred(jax.ops.segment_max, rows)
+    cmin, cmax = sred(jax.ops.segment_min, cols), sred(jax.ops.segment_max, cols)
     z = jnp.zeros_like(mr)
-    bbox = jnp.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], axis=-1)
+    bbox = jnp.stack([rmin, cmin, rmax, cmax], axis=-1)
     bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)
+
     echo = _echo_ratio(w, wr, wc)
     return Regions(
         labels=labels,
@@ -387,7 +393,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
         centroid=jnp.where(ok[..., None], jnp.stack([mr, mc], -1), 0.0),
         weighted_centroid=jnp.where(ok[..., None], jnp.stack([wr, wc], -1), 0.0),
         variance=jnp.where(ok[..., None], jnp.stack([vr, vc], -1), 0.0),
-        peak=jnp.where(ok, pick(peak), z),
+        peak=jnp.where(ok, peak, z),
         strength=jnp.where(ok, sw, z),
         bbox=bbox,
         echo_ratio=jnp.where(ok, echo, 0.0),

@@ -1,0 +1,119 @@
+"""Sonar scan processing throughput: scans per second, batched, JAX and torch, against the same
+chain in OpenCV (threshold, medianBlur, morphologyEx open, connectedComponentsWithStats) on the
+same input in the same run.
+
+Input: synthetic Micron sweeps (``fishtrack.sonar.synth.SonarScene``, thesis settings: 90°,
+0.9° steps, 200 bins of 2.5 cm) resampled onto the processing grid of
+``SonarProcessingConfig`` (0.3° × 1 cm, 304 × 208 pixels per scan).
+
+Run: ``python -m benchmarks.bench_sonar_scans`` → ``benchmarks/results/sonar_scans.json``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from benchmarks._common import time_call, write_result
+from fishtrack.config import SonarProcessingConfig
+from fishtrack.sonar import SonarPing, codec
+from fishtrack.sonar.scans import pings_to_scans, scans_to_batch
+from fishtrack.sonar.synth import SonarScene, sweep_schedule
+
+BATCH = 16
+
+
+class _Fish:
+    """A fish drifting slowly in front of the vehicle (camera frame)."""
+
+    def state(self, t):
+        from types import SimpleNamespace
+
+        t = np.atleast_1d(np.asarray(t, float))
+        x = 1.0 + 0.3 * np.sin(t / 7.0)
+        p = np.stack([x, x * np.tan(0.3 * np.sin(t / 9.0)), 0.02 * np.sin(t)], 1)
+        return SimpleNamespace(position_m=p, heading_rad=np.full(t.size, 1.2), pitch_rad=np.zeros(t.size))
+
+
+def make_batch(cfg: SonarProcessingConfig):
+    scene = SonarScene(trajectory=_Fish(), seed=0)
+    times, codes, _ = sweep_schedule(4.0 * BATCH + 0.01)
+    sp = codec.ad_interval_to_bin_spacing(codec.ad_interval_for(5.0, 200))
+    pings = [SonarPing(float(t), codec.bearing_to_rad(int(c)), scene.ping(float(t), codec.bearing_to_rad(int(c)), 200, sp),
+                       sp, 5.0) for t, c in zip(times, codes)]
+    scans = pings_to_scans(pings)[:BATCH]
+    return scans_to_batch(scans, cfg.n_bearings, cfg.n_bins, bearing_step_rad=cfg.polar_bearing_step_rad,
+                          bin_spacing_m=cfg.polar_bin_m)
+
+
+def opencv_chain(batch, cfg: SonarProcessingConfig):
+    """The same §4.3.2 chain per scan with OpenCV; returns (range_m, bearing_rad) of the largest region."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.opening_radius_px + 1,) * 2)
+    y, x = np.mgrid[-cfg.opening_radius_px:cfg.opening_radius_px + 1, -cfg.opening_radius_px:cfg.opening_radius_px + 1]
+    kernel = ((x * x + y * y) <= cfg.opening_radius_px ** 2).astype(np.uint8)  # same disk as ours
+    out = []
+    W = batch.polar.shape[2]
+    for k in range(batch.polar.shape[0]):
+        img = np.where(batch.valid[k], batch.polar[k], 0).astype(np.float32)
+        rng = (np.arange(W) + 0.5) * batch.bin_spacing_m[k]
+        keep = ((rng <= cfg.far_cut_m) & (rng >= cfg.near_cut_m))[None, :] & (img >= cfg.intensity_floor)
+        img = np.where(keep, img, 0).astype(np.float32)
+        img = np.maximum(img, cv2.medianBlur(img, 3))
+        opened = cv2.morphologyEx(img, cv2.MORPH_OPEN, kernel)
+        mask = ((opened >= cfg.region_fraction * opened.max()) & (opened > 0)).astype(np.uint8)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if n <= 1:
+            out.append((math.nan, math.nan))
+            continue
+        j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        cx, cy = cents[j]
+        out.append(((cx + 0.5) * batch.bin_spacing_m[k], batch.bearing0_rad[k] + cy * batch.bearing_step_rad[k]))
+    return out
+
+
+def main() -> None:
+    import jax
+    import torch
+
+    from fishtrack_jax import sonar as SJ
+    from fishtrack_torch import sonar as ST
+
+    cfg = SonarProcessingConfig()
+    batch = make_batch(cfg)
+    B, H, W = batch.polar.shape
+    args = (batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad, cfg)
+
+    jx = time_call(lambda: SJ.process_scans(*args), repeats=5, warmup=1, block=jax.block_until_ready)
+    tp, tv = torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None]
+    th = time_call(lambda: ST.process_scans(tp, tv, *args[2:]), repeats=3, warmup=1)
+    cv = time_call(lambda: opencv_chain(batch, cfg), repeats=5, warmup=1)
+
+    # The three chains agree on the target where they find one (sanity, not timing).
+    tj = SJ.process_scans(*args).target
+    ref = opencv_chain(batch, cfg)
+    agree = [abs(float(tj.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref) if np.isfinite(r) and bool(tj.valid[k])]
+
+    def rate(t):
+        return B / t["median_s"]
+
+    payload = {
+        "input": {"scans": B, "bearings": H, "bins": W, "pixel": "0.3 deg x 1 cm", "source": "SonarScene synthetic sweeps"},
+        "jax": {**jx, "scans_per_s": rate(jx)},
+        "torch": {**th, "scans_per_s": rate(th), "threads": torch.get_num_threads()},
+        "opencv": {**cv, "scans_per_s": rate(cv)},
+        "ratio_jax_over_opencv": rate(jx) / rate(cv),
+        "ratio_torch_over_opencv": rate(th) / rate(cv),
+        "targets_agree_with_opencv": f"{sum(agree)}/{len(agree)}",
+        "note": "OpenCV chain: same threshold, modified median (max(x, medianBlur)), disk opening, "
+                "80 % grouping, 8-connected connectedComponentsWithStats, largest region; ours adds the "
+                "echo rules and region statistics for the top-16 regions.",
+    }
+    write_result("sonar_scans", payload)
+    for k in ("jax", "torch", "opencv"):
+        print(f"{k:7s} {payload[k]['scans_per_s']:8.1f} scans/s")
+
+
+if __name__ == "__main__":
+    main()
