@@ -82,6 +82,9 @@ class VideoReader:
             if not ok or frame is None:
                 raise VideoError(f"{self.path}: frame 0: cannot decode the first frame "
                                  "(damaged or unsupported video)")
+            # Containers may start their clock above zero (edit lists, stream offsets).
+            t0 = cap.get(cv2.CAP_PROP_POS_MSEC)
+            self._t0_ms = float(t0) if math.isfinite(t0) else 0.0
             if self.width <= 0 or self.height <= 0:
                 self.height, self.width = frame.shape[:2]
         finally:
@@ -111,7 +114,7 @@ class VideoReader:
         msec = cap.get(cv2.CAP_PROP_POS_MSEC)
         if not math.isfinite(msec):
             return expected
-        index = int(round(msec * self.fps / 1000.0))
+        index = int(round((msec - self._t0_ms) * self.fps / 1000.0))
         # A timestamp behind the counter means the container has no usable timestamps.
         return index if index >= expected else expected
 

@@ -357,3 +357,28 @@ def test_truth_csv_reader(tmp_path):
     p.write_text("frame,time_s\n0\n")
     with pytest.raises(DiveError, match="line 2"):
         read_truth_csv(p)
+
+
+@pytest.mark.parametrize("name,fourcc", [("clip.mp4", "mp4v"), ("clip.avi", "MJPG")])
+def test_lossy_containers_index_and_seek(tmp_path, name, fourcc):
+    # Smooth, distinct frames stay identifiable through a lossy codec: each delivered frame
+    # must be closest to the original of its own index, also after seeking.
+    h, w, n = 48, 64, 30
+    yy, xx = np.mgrid[0:h, 0:w]
+    frames = np.stack([np.stack([np.sin(xx / 6 + i * 0.7) * 100 + 128,
+                                 np.cos(yy / 5 + i * 0.3) * 100 + 128,
+                                 np.full((h, w), i * 8.0)], -1).astype(np.uint8)
+                       for i in range(n)])
+    path = tmp_path / name
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 25.0, (w, h))
+    for f in frames:
+        writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    writer.release()
+    reader = VideoReader(path)
+    for start in (0, 10, 17):
+        got = list(reader.frames(start=start, stop=start + 5))
+        assert [i for i, _ in got] == list(range(start, start + 5))
+        for i, f in got:
+            err = np.abs(frames.astype(int) - f.astype(int)).mean(axis=(1, 2, 3))
+            assert int(np.argmin(err)) == i
+    assert reader.problems == []
