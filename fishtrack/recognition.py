@@ -95,6 +95,10 @@ class RecognitionConfig:
     keep_initial_model: bool = True
     #: Smallest box side in pixels (a box never collapses below it).
     min_box_px: float = 8.0
+    #: Which fit moves the box: "similarity" (least squares over the verified inliers;
+    #: default, steadier with few matches on one part of the fish) or "affine" (the
+    #: verified affine itself, as Lowe maps the model outline).
+    box_transform: str = "similarity"
     #: How much of each frame's measured scale change the box takes (box side ×
     #: s^gain). A few matches on one part of the fish measure scale poorly, and the box
     #: is a product of all past steps; 1 takes the measurement as it is.
@@ -113,6 +117,8 @@ class RecognitionConfig:
             raise ValueError(f"model_capacity must be >= 3, got {self.model_capacity}")
         if self.max_scale_step < 1.0 or self.max_anisotropy < 1.0 or self.search_window <= 0:
             raise ValueError("max_scale_step and max_anisotropy must be >= 1, search_window > 0")
+        if self.box_transform not in ("similarity", "affine"):
+            raise ValueError(f"box_transform must be 'similarity' or 'affine', got {self.box_transform!r}")
         if not 0.0 <= self.scale_gain <= 1.0:
             raise ValueError(f"scale_gain must be in [0, 1], got {self.scale_gain}")
         if self.contrast_percentiles is not None:
@@ -217,8 +223,8 @@ class Recognition(NamedTuple):
     Attributes:
         ok: the fish was found and the pose passed verification and the safeguards.
         box: (4,) (x, y, w, h): the model box moved with the inliers' least-squares
-            similarity (centre mapped; sides scaled by its scale to the power
-            ``scale_gain``); the model's own box when not ok.
+            similarity or the affine (``box_transform``; centre mapped, sides scaled by
+            its scale to the power ``scale_gain``); the model's own box when not ok.
         centre: (2,) mapped box centre (x, y), pixels; NaN when not ok.
         centroid: (2,) centroid of the inlier frame keypoints (eq. 5.1–5.4); NaN when
             not ok.
@@ -425,10 +431,13 @@ class Recogniser:
         # matches on one part of the fish, the affine's extra freedom (shear, stretch)
         # extrapolates badly to the box; rotation + scale + shift does not.
         fx = f_xy[np.clip(index, 0, None)]
-        sim, scale = fit_similarity(model.xy[inliers], fx[inliers])
+        if cfg.box_transform == "affine":
+            move, scale = matrix, math.sqrt(det)
+        else:
+            move, scale = fit_similarity(model.xy[inliers], fx[inliers])
         if not (1.0 / cfg.max_scale_step <= scale <= cfg.max_scale_step):
             return fail(f"scale step {scale:.2f} out of bounds", **info)
-        centre = sim[:, :2] @ model.centre + sim[:, 2]
+        centre = move[:, :2] @ model.centre + move[:, 2]
         grow = scale**cfg.scale_gain
         w = max(model.box[2] * grow, cfg.min_box_px)
         h = max(model.box[3] * grow, cfg.min_box_px)

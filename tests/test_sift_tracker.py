@@ -206,6 +206,8 @@ def test_model_from_keypoints_and_similarity():
         RecognitionConfig(ratio=1.5)
     with pytest.raises(ValueError, match="contrast_percentiles"):
         RecognitionConfig(contrast_percentiles=(90.0, 10.0))
+    with pytest.raises(ValueError, match="box_transform"):
+        RecognitionConfig(box_transform="homography")
 
 
 def test_modules_do_not_import_torch():
@@ -242,6 +244,29 @@ def test_synthetic_dive(dive):
     assert good[v].mean() >= 0.8, (ok.mean(), np.nanmedian(err))
     assert not ok[~v].any()
     assert np.nanmedian(err[ok]) < 8.0
+
+
+def test_synthetic_dive_fish_removed_then_back(dive):
+    """Frames with the fish painted out (truth masks + inpainting): no detection."""
+    from fishtrack.synth import load_truth_masks
+
+    truth = dive.truth
+    masks = load_truth_masks(dive.path)
+    frames = np.concatenate([b.frames for b in dive.frames(16, stop=12)])
+    kernel = np.ones((9, 9), np.uint8)
+    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP)
+    box0 = tuple(float(truth[k][0]) for k in ("bbox_x", "bbox_y", "bbox_w", "bbox_h"))
+    assert t.init(frames[0], box0)
+    for i in range(1, 4):
+        assert t.update(frames[i])[0]
+    for i in range(4, 8):
+        hole = cv2.dilate(masks[i].astype(np.uint8), kernel)
+        empty = cv2.inpaint(frames[i], hole, 5, cv2.INPAINT_TELEA)
+        ok, _ = t.update(empty)
+        assert not ok, f"frame {i}: found a fish that was painted out"
+    ok, box = t.update(frames[9])
+    centre = np.array([truth["bbox_x"][9] + truth["bbox_w"][9] / 2, truth["bbox_y"][9] + truth["bbox_h"][9] / 2]) - 0.5
+    assert ok and np.linalg.norm(_centre(box) - centre) < 15.0
 
 
 @pytest.mark.slow
