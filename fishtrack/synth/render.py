@@ -604,14 +604,16 @@ class DiveRenderer:
             full_mask[pr0:pr1, pc0:pc1] = cover_full >= 0.5
             vis_mask[pr0:pr1, pc0:pc1] = cover_vis >= 0.5
         water = self.scenario.water
-        img = img + self._snow(t)
+        # Whole-frame stages in float32 (8-bit output; halves the memory traffic).
+        img = (img + self._snow(t)).astype(np.float32)
         sigma = water.blur_sigma_px * self.scale
         if sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), sigma)
         rng = np.random.default_rng([self.seed, 0x5EED, 2, index])
-        noise_sd = np.sqrt(water.read_noise ** 2 + water.shot_noise * np.clip(img, 0, 1))
-        img = img + noise_sd * rng.standard_normal(img.shape)
-        image = np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+        noise_sd = np.sqrt(np.float32(water.read_noise ** 2)
+                           + np.float32(water.shot_noise) * np.clip(img, 0, 1))
+        img += noise_sd * rng.standard_normal(img.shape, dtype=np.float32)
+        image = np.clip(np.rint(img * np.float32(255.0)), 0, 255).astype(np.uint8)
         row = self._truth_row(index, t, pose, state, full_mask, vis_mask)
         return image, FrameTruth(row, vis_mask)
 
