@@ -85,13 +85,15 @@ def test_tracks_known_similarity_sequence(scene, backend):
         assert abs(math.sqrt(np.linalg.det(a)) - s1 / s0) < 0.02
 
 
-def test_box_scale_follows_with_full_gain(scene):
-    cfg = RecognitionConfig(scale_gain=1.0)
+@pytest.mark.parametrize("transform", ["similarity", "affine"])
+def test_box_scale_follows_with_full_gain(scene, transform):
+    cfg = RecognitionConfig(scale_gain=1.0, box_transform=transform)
     tracker = SiftTracker("jax", cfg, detector="opencv", max_keypoints=MAX_KP)
     assert tracker.init(scene["frames"][0], scene["boxes"][0])
     for i in range(1, N_FRAMES):
         ok, box = tracker.update(scene["frames"][i])
         assert ok
+        assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.0
     # After 9 frames the patch is 18 % larger; the box within 4 % of it.
     assert abs(box[2] / scene["boxes"][-1][2] - 1) < 0.04
     assert abs(box[3] / scene["boxes"][-1][3] - 1) < 0.04
