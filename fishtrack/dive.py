@@ -114,7 +114,7 @@ def _mounting(obj: Any, key: str, default: SensorMounting, file: Path) -> Sensor
         raise DiveError(f"{file}: key '{key}' must be an object, got {obj!r}")
     values = {}
     for name in ("translation_m", "rotation_rpy_rad"):
-        value = obj.get(name, getattr(default, name) if name == "translation_m" else (0, 0, 0))
+        value = obj.get(name, getattr(default, name))
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise DiveError(f"{file}: key '{key}.{name}' must be a list of 3 numbers, "
                             f"got {value!r}")
@@ -449,7 +449,10 @@ class Dive:
             if buf_index:
                 yield make(buf_frames, buf_index, buf_ok)
         finally:
-            self.problems.extend(self._reader.problems[n_problems:])
+            # Reading the same stretch twice finds the same damage: report it once.
+            for problem in self._reader.problems[n_problems:]:
+                if problem not in self.problems:
+                    self.problems.append(problem)
 
     @property
     def truth(self) -> np.ndarray | None:

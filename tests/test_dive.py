@@ -382,3 +382,24 @@ def test_lossy_containers_index_and_seek(tmp_path, name, fourcc):
             err = np.abs(frames.astype(int) - f.astype(int)).mean(axis=(1, 2, 3))
             assert int(np.argmin(err)) == i
     assert reader.problems == []
+
+
+def test_dive_marks_undecodable_frames_not_ok(tmp_path, known_video):
+    src, frames = known_video
+    data = bytearray(src.read_bytes())
+    mid = len(data) // 2
+    data[mid: mid + 3000] = bytes(3000)
+    (tmp_path / "video.mkv").write_bytes(bytes(data))
+    (tmp_path / "metadata.json").write_text(json.dumps(_GOOD))
+    dive = open_dive(tmp_path)
+    for _ in range(2):  # a second pass reports the same damage once
+        batches = list(dive.frames(batch_size=7))
+    index = np.concatenate([b.index for b in batches])
+    ok = np.concatenate([b.ok for b in batches])
+    got = np.concatenate([b.frames for b in batches])
+    np.testing.assert_array_equal(index, np.arange(N))
+    assert 0 < (~ok).sum() < N
+    assert not got[~ok].any()                      # undecodable frames come as zeros
+    np.testing.assert_array_equal(got[:5], frames[:5])
+    np.testing.assert_array_equal(got[-3:], frames[-3:])
+    assert len(dive.problems) == len(set(dive.problems)) >= 1
