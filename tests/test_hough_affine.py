@@ -212,3 +212,20 @@ def test_jax_torch_parity_random():
         fj, ft = _fit_both(d["model_xy"], d["frame_xy"], hj_[0], d["valid"], tol=3.0)
         np.testing.assert_array_equal(fj[1], ft[1])
         np.testing.assert_allclose(fj[0], ft[0], rtol=1e-3, atol=1e-3)
+
+
+def test_vmap_over_frames_equals_one_by_one():
+    import jax
+
+    rng = np.random.default_rng(21)
+    cases = [make_matches(rng, _similarity(*c), noise=0.3)[0] for c in CASES[:3]]
+    stacked = {k: jnp.stack([jnp.asarray(c[k]) for c in cases]) for k in cases[0]}
+    hv = jax.vmap(lambda d: hj.hough_cluster(**d))(stacked)
+    fv = jax.vmap(lambda s, t, m, c: aj.fit_affine(s, t, m, c, 2.0))(
+        stacked["model_xy"], stacked["frame_xy"], hv.members, stacked["valid"])
+    for i, d in enumerate(cases):
+        one = hj.hough_cluster(**{k: jnp.asarray(v) for k, v in d.items()})
+        np.testing.assert_array_equal(np.asarray(hv.members[i]), np.asarray(one.members))
+        f1 = aj.fit_affine(d["model_xy"], d["frame_xy"], one.members, d["valid"], 2.0)
+        np.testing.assert_array_equal(np.asarray(fv.inliers[i]), np.asarray(f1.inliers))
+        np.testing.assert_allclose(np.asarray(fv.matrix[i]), np.asarray(f1.matrix), atol=1e-4)

@@ -147,6 +147,21 @@ def test_no_fish_nan_and_black_frames_then_recovery(scene):
     assert ok and np.linalg.norm(_centre(box) - scene["centres"][5]) < 1.5
 
 
+def test_float_settings_do_not_recompile(scene):
+    from fishtrack.recognition import _jax_step
+
+    kps = opencv_sift(scene["frames"][:3], MAX_KP)
+    r = Recogniser("jax")
+    r.init(_slice(kps, 0), scene["boxes"][0])
+    r.update(_slice(kps, 1))
+    n = _jax_step()._cache_size()
+    r2 = Recogniser("jax", RecognitionConfig(ratio=0.7, residual_tol_px=2.0, scale_gain=0.3,
+                                             location_bin_fraction=0.3))
+    r2.init(_slice(kps, 0), scene["boxes"][0])
+    assert r2.update(_slice(kps, 1)).ok and r.update(_slice(kps, 2)).ok
+    assert _jax_step()._cache_size() == n
+
+
 def test_jax_torch_recogniser_parity(scene):
     kps = opencv_sift(scene["frames"][:4], MAX_KP)
     out = {}
