@@ -72,8 +72,7 @@ def apply_variances(stream: MeasurementStream, params: FusionParams) -> Measurem
     d0 = jnp.where(sonar, params.sonar_range_var, params.pixel_var_u).astype(dtype)
     d1 = jnp.where(sonar, params.sonar_bearing_var, params.pixel_var_v).astype(dtype)
     d2 = jnp.where(sonar, 1.0, stream.R[:, 2, 2]).astype(dtype)
-    eye = jnp.eye(3, dtype=dtype)
-    r = jnp.stack([d0, d1, d2], axis=-1)[:, :, None] * eye
+    r = jax.vmap(jnp.diag)(jnp.stack([d0, d1, d2], axis=-1))
     return stream._replace(R=r)
 
 

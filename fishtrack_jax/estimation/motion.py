@@ -87,7 +87,7 @@ def process_noise(dt, q, x, model: str, tau=None):
     """Q(Δt) of ``model`` at state x (the image model's q/X_c² depends on the estimate)."""
     if model == "cv":
         return cv_process_noise(dt, q, tau)
-    xc = jnp.maximum(jax.lax.stop_gradient(x[2]), _MIN_FORWARD_M)
+    xc = jnp.maximum(x[2], _MIN_FORWARD_M)
     return cv_process_noise(dt, jnp.stack([q / xc ** 2, q / xc ** 2, q]), tau)
 
 

@@ -1,0 +1,138 @@
+"""``fishtrack fit-fusion DIVE --out params.json``: fit the fusion variances of a recording.
+
+The dive is tracked first (``fishtrack.track`` with ``estimator="none"``: per-frame image
+positions, the monocular feature-scaling range of the Gabor path, and the sonar contacts); the
+measurement noise and process noise are then fitted by maximising the EKF's innovation
+likelihood (``fishtrack_jax.estimation.fit_variances``), and the fitted ``FusionConfig`` is
+written with ``fishtrack.estimation_io.save_fusion_params`` for ``fishtrack run
+--fusion-params params.json``.
+
+Inputs ``fit_fusion_from_track`` needs (arrays per video frame, then per sonar contact):
+video times (s), fish pixel position (u, v), a validity mask, optionally the monocular range
+(m) and its propagated variance (m²); contact times (s), slant ranges (m), bearings (rad, +
+starboard); the camera intrinsics and sensor mountings (a ``SensorGeometry``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+import numpy as np
+
+__all__ = ["add_fit_fusion_parser", "fit_fusion_from_track", "run_fit_fusion"]
+
+_SONAR_PARAMS = ("sonar_range_var", "sonar_bearing_var")
+
+
+def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), sonar_range=(),
+                          sonar_bearing=(), *, geometry, mono_range=None, mono_range_var=None,
+                          init=None, fit=None, max_steps: int = 100):
+    """Fit the fusion variances from a track's observations and the sonar contacts.
+
+    Args:
+        video_times: (F,) s. video_xy: (F, 2) pixels (NaN where not seen). video_valid: (F,).
+        sonar_times, sonar_range, sonar_bearing: (C,) contacts (may be empty).
+        geometry: ``fishtrack_jax.estimation.SensorGeometry``.
+        mono_range, mono_range_var: optional (F,) monocular range (m) and variance (m²).
+        init: starting ``FusionConfig`` (default ``FusionConfig()``).
+        fit: parameter names to fit (``fishtrack_jax.estimation.PARAM_NAMES``); default: all
+            that the data can inform (no sonar variances without contacts, no monocular scale
+            without monocular ranges).
+        max_steps: BFGS iteration limit.
+
+    Returns:
+        (config, diagnostics): the fitted ``FusionConfig`` and a dict for the JSON file.
+
+    Raises:
+        ValueError: when there is nothing to fit (no valid video frame).
+    """
+    from fishtrack.config import FusionConfig
+    from fishtrack_jax import estimation as est
+
+    init = FusionConfig() if init is None else init
+    valid = np.asarray(video_valid, bool)
+    if not valid.any():
+        raise ValueError("fit-fusion: the track has no valid video frame to fit on")
+    n_contacts = int(np.sum(np.isfinite(np.asarray(sonar_range, np.float64))))
+    has_mono = mono_range is not None and bool(np.any(np.isfinite(np.asarray(mono_range, np.float64)) & valid))
+    if fit is None:
+        fit = tuple(n for n in est.PARAM_NAMES
+                    if not (n in _SONAR_PARAMS and n_contacts < 2) and not (n == "mono_var_scale" and not has_mono))
+    stream = est.build_stream(video_times, video_xy, valid, sonar_times, sonar_range, sonar_bearing,
+                              mono_range=mono_range if has_mono else None,
+                              mono_range_var=mono_range_var if has_mono else None, config=init)
+    res = est.fit_variances(stream, geometry, init, fit=tuple(fit), max_steps=max_steps)
+    diag = {"nll": res.nll, "nll_init": res.nll_init, "grad_norm": res.grad_norm, "steps": res.steps,
+            "converged": res.converged, "rows": res.rows, "fitted": list(fit), "frames": int(valid.size),
+            "valid_frames": int(valid.sum()), "contacts": n_contacts,
+            "note": "sonar variances from fewer than ~100 contacts are poorly determined" if n_contacts < 100 else ""}
+    return res.config, diag
+
+
+def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", init=None,
+                   fit=None, max_steps: int = 100) -> pathlib.Path:
+    """Track ``dive``, fit its fusion variances, write them to ``out``; returns the path."""
+    import fishtrack
+    from fishtrack.estimation_io import save_fusion_params
+    from fishtrack_jax.estimation import make_geometry, monocular_range, mounting
+
+    dive_obj = fishtrack.open_dive(dive)
+    track = fishtrack.track(dive_obj, backend=backend, method=method, estimator="none", show_progress=False)
+    cols = track.columns
+    meta = dive_obj.metadata
+    cam = meta.camera
+    geometry = make_geometry(cam.focal_px, cam.cx, cam.cy,
+                             camera_mounting=mounting(meta.camera_mounting.translation_m,
+                                                      meta.camera_mounting.rotation_rpy_rad),
+                             sonar_mounting=mounting(meta.sonar_mounting.translation_m,
+                                                     meta.sonar_mounting.rotation_rpy_rad))
+    valid = np.asarray(cols["valid"], bool)
+    xy = np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64)
+    mono_r = mono_v = None
+    if "tail_length_px" in cols:
+        fish = meta.fish
+        m = monocular_range(np.nan_to_num(cols["tail_length_px"], nan=0.0), np.nan_to_num(cols["body_width_px"], nan=0.0),
+                            cam.focal_px, tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
+                            body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
+        mono_r = np.where(np.asarray(m.valid) & valid, np.asarray(m.range_m, np.float64), np.nan)
+        mono_v = np.asarray(m.var_m2, np.float64)
+    c = track.contacts
+    config, diag = fit_fusion_from_track(
+        np.asarray(cols["time_s"], np.float64), xy, valid,
+        np.array([k.time_s for k in c], np.float64), np.array([k.range_m for k in c], np.float64),
+        np.array([k.bearing_rad for k in c], np.float64), geometry=geometry, mono_range=mono_r,
+        mono_range_var=mono_v, init=init, fit=fit, max_steps=max_steps)
+    diag["dive"] = str(dive)
+    diag["method"] = method
+    return pathlib.Path(save_fusion_params(out, config, diag))
+
+
+def _handle(args: argparse.Namespace) -> int:
+    from fishtrack.estimation_io import load_fusion_params
+
+    init = load_fusion_params(args.init) if args.init is not None else None
+    fit = tuple(s.strip() for s in args.fit.split(",") if s.strip()) if args.fit else None
+    path = run_fit_fusion(args.dive, args.out, method=args.method, backend=args.backend, init=init,
+                          fit=fit, max_steps=args.max_steps)
+    print(f"fit-fusion: wrote {path}")
+    return 0
+
+
+def add_fit_fusion_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``fit-fusion`` on an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "fit-fusion", help="fit the fusion variances of a dive (innovation likelihood, BFGS)",
+        description="Track a dive, then fit the EKF's measurement and process noise by maximising "
+                    "the innovation likelihood; writes a JSON file for 'fishtrack run --fusion-params'.")
+    p.add_argument("dive", type=pathlib.Path, help="dive folder")
+    p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON path")
+    p.add_argument("--init", type=pathlib.Path, default=None, help="start from a fusion-params JSON")
+    p.add_argument("--method", choices=("gabor", "sift"), default="gabor", help="perception path")
+    p.add_argument("--backend", choices=("jax", "torch"), default="jax", help="perception backend")
+    p.add_argument("--fit", default=None,
+                   help="comma-separated parameters to fit (pixel_var_u, pixel_var_v, mono_var_scale, "
+                        "sonar_range_var, sonar_bearing_var, accel_psd); default: all the data informs")
+    p.add_argument("--max-steps", type=int, default=100, help="BFGS iteration limit")
+    p.set_defaults(func=_handle)
+    return p

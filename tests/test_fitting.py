@@ -1,0 +1,121 @@
+"""Fitting the fusion variances by the innovation likelihood: gradients, recovery, file io."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from fishtrack.config import FusionConfig
+from fishtrack.estimation_cli import fit_fusion_from_track
+from fishtrack.estimation_io import load_fusion_params, save_fusion_params
+from fishtrack_jax import estimation as E
+from fishtrack_jax.estimation.fitting import objective_and_grad
+
+TRUE_PIXEL_SD = (1.5, 2.5)
+TRUE_MONO_SCALE = 2.0
+
+
+def test_gradient_matches_finite_differences():
+    with jax.enable_x64(True):
+        d = E.simulate_dive(20.0, seed=7, video_hz=10.0, mono="white", mono_var_scale=TRUE_MONO_SCALE)
+        g = E.make_geometry(d.focal_px, d.cx, d.cy, dtype=jnp.float64)
+        s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                           d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var,
+                           dtype=jnp.float64)
+        cfg = FusionConfig()
+        x0, p0 = E.initial_state(g, cfg)
+        log_base = jnp.log(jnp.stack(list(E.params_from_config(cfg, jnp.float64))))
+        idx = jnp.arange(6, dtype=jnp.int32)
+        args = (s, g, x0, p0, log_base, idx, cfg.motion_model, cfg.velocity_tau_s)
+        theta = log_base + jnp.asarray([0.3, -0.2, 0.5, 0.4, -0.3, 0.2])
+        _, grad = objective_and_grad(theta, args)
+        f = jax.jit(lambda th: E.negative_log_likelihood(th, s, g, x0, p0, model=cfg.motion_model,
+                                                         velocity_tau_s=cfg.velocity_tau_s))
+        h = 1e-5
+        fd = np.array([(float(f(theta.at[i].add(h))) - float(f(theta.at[i].add(-h)))) / (2 * h)
+                       for i in range(6)])
+        np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-4, atol=1e-7)
+        assert np.all(np.abs(fd) > 1e-5)  # every parameter matters to this likelihood
+
+
+@pytest.fixture(scope="module")
+def fitted60():
+    """A 60 s dive whose noise differs from the defaults; pixel, monocular and process noise fitted."""
+    d = E.simulate_dive(60.0, seed=2, mono="white", mono_var_scale=TRUE_MONO_SCALE, pixel_sd=TRUE_PIXEL_SD)
+    g = E.make_geometry(d.focal_px, d.cx, d.cy)
+    init = FusionConfig()  # σu = σv = 2 px, monocular scale 1
+    # Sonar variances stay at their (true) values: 15 contacts in 60 s cannot pin them to 10 %
+    # (a variance from n residuals has a relative sd of √(2/n) ≈ 37 %); the slow test fits
+    # them on a long dive.
+    fit = ("pixel_var_u", "pixel_var_v", "mono_var_scale", "accel_psd")
+    config, diag = fit_fusion_from_track(d.video_times, d.video_xy, d.video_valid, d.sonar_times,
+                                         d.sonar_range, d.sonar_bearing, geometry=g, mono_range=d.mono_range,
+                                         mono_range_var=d.mono_range_var, init=init, fit=fit)
+    return d, g, config, diag
+
+
+def test_fit_recovers_variances_60s(fitted60):
+    d, g, config, diag = fitted60
+    assert diag["converged"] and diag["nll"] < diag["nll_init"]
+    assert abs(config.pixel_sd_u_px ** 2 / TRUE_PIXEL_SD[0] ** 2 - 1) <= 0.10
+    assert abs(config.pixel_sd_v_px ** 2 / TRUE_PIXEL_SD[1] ** 2 - 1) <= 0.10
+    # The sonar calibrates the monocular variance (both range the fish).
+    assert abs(config.mono_range_var_scale / TRUE_MONO_SCALE - 1) <= 0.10
+    assert config.accel_psd_m2ps3 > 0
+
+
+def test_nees_consistent_with_fitted_variances(fitted60):
+    d, g, config, _ = fitted60
+    s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                       d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var, config=config)
+    est, _, _ = E.run_ekf(s, g, config, n_frames=d.video_times.size)
+    start = 150
+    e = np.asarray(est.position_b, np.float64)[start:] - d.truth_p_b[start:]
+    nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(np.asarray(est.position_cov_b, np.float64)[start:]), e)
+    frac = float(np.mean(nees <= chi2.ppf(0.95, 3)))
+    assert 0.90 <= frac <= 0.99, frac
+    r = np.asarray(est.range_m)[start:] - d.truth_range[start:]
+    assert float(np.sqrt(np.mean(r ** 2))) <= 0.05
+
+
+@pytest.mark.slow
+def test_fit_recovers_sonar_variances_long_dive(request):
+    # 20 minutes of measurements (36,000 rows, 300 contacts): minutes of CPU. `make test` does
+    # not deselect slow tests, so this one runs only when asked for with `-m slow`.
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow: run with -m slow")
+    d = E.simulate_dive(1200.0, seed=4, mono="white", mono_var_scale=TRUE_MONO_SCALE, pixel_sd=TRUE_PIXEL_SD)
+    g = E.make_geometry(d.focal_px, d.cx, d.cy)
+    s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                       d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var)
+    init = FusionConfig(sonar_range_sd_m=0.05, sonar_bearing_sd_rad=math.radians(3.0))
+    res = E.fit_variances(s, g, init, rtol=1e-4, atol=1e-4, max_steps=80)
+    assert d.sonar_times.size >= 250
+    ratio = np.array([float(v) for v in res.params[:5]]) / np.array(
+        [TRUE_PIXEL_SD[0] ** 2, TRUE_PIXEL_SD[1] ** 2, TRUE_MONO_SCALE, 0.03 ** 2, math.radians(1.5) ** 2])
+    assert np.all(np.abs(ratio - 1) <= 0.10), ratio
+
+
+def test_fusion_params_file_round_trip(tmp_path):
+    cfg = FusionConfig(pixel_sd_u_px=1.25, sonar_range_sd_m=0.02, velocity_tau_s=None)
+    path = save_fusion_params(tmp_path / "p.json", cfg, {"nll": float("nan"), "steps": 3})
+    assert load_fusion_params(path) == cfg
+    doc = json.loads((tmp_path / "p.json").read_text())
+    assert doc["fit"]["nll"] is None and doc["config"]["pixel_sd_u_px"] == 1.25
+    doc["config"]["pixel_sd_uu_px"] = 1.0
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="bad.json.*unknown"):
+        load_fusion_params(tmp_path / "bad.json")
+    (tmp_path / "neg.json").write_text(json.dumps({"format": "fishtrack-fusion-params", "version": 1,
+                                                   "config": {"pixel_sd_u_px": -1.0}}))
+    with pytest.raises(ValueError, match="neg.json"):
+        load_fusion_params(tmp_path / "neg.json")
+    (tmp_path / "junk.json").write_text("{")
+    with pytest.raises(ValueError, match="junk.json"):
+        load_fusion_params(tmp_path / "junk.json")
+    with pytest.raises(TypeError):
+        save_fusion_params(tmp_path / "x.json", {"pixel_sd_u_px": 1.0})
