@@ -121,9 +121,15 @@ def hough_cluster(
 
     Returns:
         :class:`HoughCluster`; with no valid match, ``members`` all False, ``ok`` False.
+
+    Raises:
+        ValueError: ``orientation_bins`` outside [2, 63] (the packed key is int32), or a
+            capacity M < 1.
     """
     if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
         raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
+    if model_xy.ndim != 2 or model_xy.shape[0] < 1:
+        raise ValueError(f"model_xy must be (M, 2) with M >= 1 (a fixed match capacity), got {model_xy.shape}")
     dtheta, log_s, centre = match_poses(
         model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, model_centre
     )
