@@ -34,6 +34,10 @@ __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", 
 
 #: Grayscale weights of eq. 2.1.
 GRAY_WEIGHTS = (0.30, 0.59, 0.11)
+#: OpenCV's ``KeyPoint.pt`` minus the keypoint's position with pixel centres at integers:
+#: OpenCV doubles the image with the half-pixel mapping but halves coordinates without
+#: the offset (see ``fishtrack.keypoints``).
+OPENCV_PT_OFFSET = 0.25
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 
@@ -42,9 +46,10 @@ class OpenCVKeypoints(NamedTuple):
     """OpenCV SIFT output packed like ``fishtrack_jax.sift.Keypoints`` (numpy).
 
     Attributes:
-        xy: (B, K, 2) float32 (x = column, y = row), pixel centres at integers.
+        xy: (B, K, 2) float32 (x = column, y = row), pixel centres at integers
+            (OpenCV's ``pt`` − 0.25).
         scale: (B, K) σ in input pixels (OpenCV's ``KeyPoint.size`` is 2σ).
-        angle: (B, K) radians, pixel coordinates (OpenCV's ``KeyPoint.angle``).
+        angle: (B, K) radians in [0, 2π), pixel coordinates (OpenCV's ``KeyPoint.angle``).
         response: (B, K).
         octave: (B, K) int32 (OpenCV's packed octave, low byte, signed).
         layer: (B, K) int32.
@@ -95,9 +100,9 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
         if n == 0 or desc is None:
             continue
         kps, desc = kps[:n], desc[:n].astype(np.float32)
-        out.xy[i, :n] = [kp.pt for kp in kps]
+        out.xy[i, :n] = np.array([kp.pt for kp in kps], np.float32) - OPENCV_PT_OFFSET
         out.scale[i, :n] = [kp.size / 2.0 for kp in kps]
-        out.angle[i, :n] = np.deg2rad([kp.angle for kp in kps])
+        out.angle[i, :n] = np.deg2rad(np.mod([kp.angle for kp in kps], 360.0))
         out.response[i, :n] = [kp.response for kp in kps]
         packed = np.array([kp.octave for kp in kps], np.int64)
         out.octave[i, :n] = ((packed & 255) ^ 128) - 128

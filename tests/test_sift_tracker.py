@@ -197,6 +197,20 @@ def test_track_sift_batched_equals_frame_by_frame(scene, tmp_path):
         track_sift(fr, (0, 0, 3, 3), detector="opencv", max_keypoints=MAX_KP)
 
 
+def test_opencv_adapter_packs_opencv_sift(scene):
+    img = scene["frames"][0]
+    u8 = np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
+    kp, desc = cv2.SIFT_create(nfeatures=64).detectAndCompute(u8, None)
+    packed = opencv_sift(np.stack([img, np.full_like(img, np.nan)]), 64)
+    n = len(kp)
+    assert packed.valid[0].sum() == n and not packed.valid[1].any()  # NaN frame: none
+    np.testing.assert_allclose(packed.xy[0, :n], np.array([k.pt for k in kp]) - 0.25, atol=1e-5)
+    np.testing.assert_allclose(packed.scale[0, :n], [k.size / 2 for k in kp], rtol=1e-6)
+    np.testing.assert_allclose(packed.angle[0, :n], np.deg2rad([k.angle for k in kp]) % (2 * np.pi), atol=1e-5)
+    np.testing.assert_allclose(packed.descriptors[0, :n], desc / np.linalg.norm(desc, axis=1, keepdims=True),
+                               atol=1e-6)
+
+
 def test_model_from_keypoints_and_similarity():
     rng = np.random.default_rng(0)
     xy = rng.uniform(0, 100, (50, 2)).astype(np.float32)
