@@ -79,7 +79,8 @@ class SiftConfig:
         desc_bins: orientation bins per cell (8); the descriptor has d·d·bins = 128 entries.
         desc_scale_factor: a cell is this × σ_octave samples wide (Lowe, OpenCV: 3).
         desc_samples_per_cell: gradient samples per cell side on the rotated grid that the
-            descriptor integrates over (static; 8 ⇒ (d + 1)·8 = 40 × 40 samples).
+            descriptor integrates over (static; 4 ⇒ (d + 1)·4 = 20 × 20 samples; cosine
+            similarity with OpenCV at its keypoints is the same at 4, 6 and 8).
         desc_clamp: after L2 normalisation entries are clamped at this and the vector is
             renormalised (Lowe: 0.2; the thesis's "no larger than" read as Lowe's clamp).
         root_sift: apply RootSIFT (Arandjelović & Zisserman 2012: L1-normalise, square
@@ -114,7 +115,7 @@ class SiftConfig:
     desc_width: int = 4
     desc_bins: int = 8
     desc_scale_factor: float = 3.0
-    desc_samples_per_cell: int = 8
+    desc_samples_per_cell: int = 4
     desc_clamp: float = 0.2
     root_sift: bool = False
 

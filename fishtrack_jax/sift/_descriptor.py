@@ -31,6 +31,7 @@ from jaxtyping import Array, Bool, Float, Int
 from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather
+from ._math import fast_atan2
 
 __all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
 
@@ -110,20 +111,18 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     nz = sq > 0
     mag = jnp.where(nz, jnp.sqrt(jnp.where(nz, sq, 1.0)), 0.0)
     mag = jnp.where(inside, mag, 0.0)
-    theta_g = jnp.arctan2(jnp.where(nz, gy, 0.0), jnp.where(nz, gx, 1.0))
+    theta_g = fast_atan2(gy, gx)
     rel = jnp.mod(angle[..., None, None] - theta_g, 2 * math.pi)
     obin = rel * (nb / (2 * math.pi))
-    o0f = jnp.floor(obin)
-    fo = obin - o0f
-    o0 = o0f.astype(jnp.int32) % nb
-    o1 = (o0 + 1) % nb
-    bins = jnp.arange(nb, dtype=jnp.int32)
-    tent_o = (jnp.where(o0[..., None] == bins, (1 - fo)[..., None], 0.0)
-              + jnp.where(o1[..., None] == bins, fo[..., None], 0.0))  # (B, K, n, n, nb)
-    m_o = mag[..., None] * tent_o
-    # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, j, o]
-    a = jnp.einsum("bkijo,jc->bkico", m_o, w1)
-    hist = jnp.einsum("bkico,ir->bkrco", a, w1)
+    # Circular tent over the orientation bins, laid out (…, i, o, j) so that the
+    # contraction over the sample column j is on the last axis (no transpose of the big
+    # intermediate).
+    bins = jnp.arange(nb, dtype=jnp.float32)[:, None]
+    dist = jnp.abs(jnp.mod(obin[..., :, None, :] - bins + nb / 2, nb) - nb / 2)
+    m_o = mag[..., :, None, :] * jnp.maximum(0.0, 1.0 - dist)  # (B, K, n, nb, n)
+    # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
+    a = jnp.einsum("bkioj,jc->bkioc", m_o, w1)
+    hist = jnp.einsum("bkioc,ir->bkrco", a, w1)
     b, k = octave.shape
     return hist.reshape(b, k, d * d * nb)
 

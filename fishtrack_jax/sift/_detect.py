@@ -4,8 +4,7 @@ Stages and shapes for a batch of B frames (S scales per octave, O octaves, K = c
 
 1. ``build_gaussian_pyramid`` → O × ``(B, S + 3, H_o, W_o)``; ``build_dog_pyramid`` →
    O × ``(B, S + 2, H_o, W_o)``.
-2. ``find_extrema`` per octave → ``C_o`` candidate slots; concatenated over octaves into
-   ``(B, C)`` (slot ranges per octave are static).
+2. ``find_extrema`` over all octaves → ``(B, C)`` candidate slots (raster order).
 3. ``refine_extrema`` on the flat DoG buffer → accepted slots ``(B, C)``.
 4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
 5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations; the K
@@ -138,15 +137,11 @@ def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypo
     images, frame_ok = _sanitize(images)
     gauss = build_gaussian_pyramid(images, config)
     dogs = build_dog_pyramid(gauss)
-    cands = [find_extrema(d, config) for d in dogs]
-    slot_octave = np.concatenate([np.full(c.layer.shape[1], o, np.int32)
-                                  for o, c in enumerate(cands)])
-    layer = jnp.concatenate([c.layer for c in cands], axis=1)
-    row = jnp.concatenate([c.row for c in cands], axis=1)
-    col = jnp.concatenate([c.col for c in cands], axis=1)
-    valid = jnp.concatenate([c.valid for c in cands], axis=1) & frame_ok[:, None]
+    cand = find_extrema(dogs, config)
+    valid = cand.valid & frame_ok[:, None]
     dog_flat, dog_layout = flatten_octaves(dogs)
-    ref = refine_extrema(dog_flat, dog_layout, slot_octave, layer, row, col, valid, config)
+    ref = refine_extrema(dog_flat, dog_layout, cand.octave, cand.layer, cand.row, cand.col,
+                         valid, config)
 
     # Stage 4: the K strongest accepted locations.
     score = jnp.where(ref.valid, jnp.abs(ref.contrast), -jnp.inf)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
@@ -22,9 +23,10 @@ __all__ = ["Candidates", "extrema_capacity", "find_extrema"]
 
 
 class Candidates(NamedTuple):
-    """Fixed-capacity candidate slots of one octave, ordered by (layer, row, col) raster.
+    """Fixed-capacity candidate slots, ordered by (octave, layer, row, col) raster.
 
     Attributes:
+        octave: ``(B, C)`` int32 octave index (0 = the base image).
         layer: ``(B, C)`` int32, DoG layer 1 … S.
         row: ``(B, C)`` int32.
         col: ``(B, C)`` int32.
@@ -32,6 +34,7 @@ class Candidates(NamedTuple):
         count: ``(B,)`` int32, number of extrema found (may exceed C: overflow).
     """
 
+    octave: Int[Array, "B C"]
     layer: Int[Array, "B C"]
     row: Int[Array, "B C"]
     col: Int[Array, "B C"]
@@ -76,32 +79,47 @@ def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array
     return jnp.pad(is_ext, ((0, 0), (0, 0), (1, 1), (1, 1)))
 
 
-def find_extrema(dog: Float[Array, "B L H W"], config: SiftConfig,
+def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
                  capacity: int | None = None) -> Candidates:
-    """Fixed-capacity 26-neighbour extrema of one DoG octave.
+    """Fixed-capacity 26-neighbour extrema of all DoG octaves.
+
+    One ``nonzero`` over the concatenated masks of every octave (one op to compile, not
+    one per octave).
 
     Args:
-        dog: ``(B, S + 2, H, W)`` DoG octave (eq. 3.6).
+        dogs: O × ``(B, S + 2, H_o, W_o)`` DoG octaves (eq. 3.6).
         config: SIFT settings (pre-threshold, border).
-        capacity: slots per frame; default :func:`extrema_capacity`.
+        capacity: slots per frame; default the sum of :func:`extrema_capacity` over octaves.
 
     Returns:
-        :class:`Candidates`; the first ``capacity`` extrema in raster order (layer, row, col).
+        :class:`Candidates`; the first ``capacity`` extrema in raster order (octave, layer,
+        row, col).
     """
-    b, _, h, w = dog.shape
-    cap = capacity if capacity is not None else extrema_capacity(h, w, config)
-    mask = extrema_mask(dog, config).reshape(b, -1)
-    bd = config.border
-    fill = bd * w + bd
+    b = dogs[0].shape[0]
+    shapes = [d.shape[2:] for d in dogs]
+    cap = capacity if capacity is not None else sum(extrema_capacity(h, w, config)
+                                                    for h, w in shapes)
+    sizes = np.array([config.n_scales_per_octave * h * w for h, w in shapes], np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    mask = jnp.concatenate([extrema_mask(d, config).reshape(b, -1) for d in dogs], axis=1)
 
     def one(m):
-        (idx,) = jnp.nonzero(m, size=cap, fill_value=fill)
+        (idx,) = jnp.nonzero(m, size=cap, fill_value=0)
         return idx.astype(jnp.int32), jnp.sum(m, dtype=jnp.int32)
 
     idx, count = jax.vmap(one)(mask)
     valid = jnp.arange(cap)[None, :] < count[:, None]
-    hw = h * w
-    layer = idx // hw + 1
-    rem = idx % hw
-    return Candidates(layer=layer.astype(jnp.int32), row=(rem // w).astype(jnp.int32),
-                      col=(rem % w).astype(jnp.int32), valid=valid, count=count)
+    octave = (jnp.searchsorted(jnp.asarray(starts[1:], jnp.int32), idx, side="right")
+              .astype(jnp.int32))
+    start = jnp.asarray(starts, jnp.int32)[octave]
+    hs = jnp.asarray([h for h, _ in shapes], jnp.int32)[octave]
+    ws = jnp.asarray([w for _, w in shapes], jnp.int32)[octave]
+    local = idx - start
+    layer = local // (hs * ws) + 1
+    rem = local % (hs * ws)
+    bd = config.border
+    row = jnp.where(valid, rem // ws, bd)
+    col = jnp.where(valid, rem % ws, bd)
+    return Candidates(octave=octave, layer=jnp.where(valid, layer, 1).astype(jnp.int32),
+                      row=row.astype(jnp.int32), col=col.astype(jnp.int32), valid=valid,
+                      count=count)

@@ -26,6 +26,7 @@ from jaxtyping import Array, Bool, Float, Int
 from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather
+from ._math import fast_atan2
 
 __all__ = ["gradient_levels", "orientation_histograms", "orientation_peaks"]
 
@@ -86,7 +87,7 @@ def orientation_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     g = gather(grad_flat, idx)  # (B, K, P, 2)
     gx, gy = g[..., 0], g[..., 1]
     mag = jnp.sqrt(gx * gx + gy * gy)
-    theta = jnp.arctan2(gy, gx)
+    theta = fast_atan2(gy, gx)
     sig = config.ori_sigma_factor * sigma_oct
     wgt = jnp.exp(-(di * di + dj * dj).astype(jnp.float32) / (2.0 * sig * sig)[..., None])
     wgt = jnp.where(inside, wgt * mag, 0.0)

@@ -23,7 +23,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather
+from ._flat import FlatLayout, gather, octave_table
 
 __all__ = ["Refined", "refine_extrema"]
 
@@ -49,15 +49,6 @@ class Refined(NamedTuple):
     offset: Float[Array, "B C 3"]
     contrast: Float[Array, "B C"]
     valid: Bool[Array, "B C"]
-
-
-def _cube_offsets(heights: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """(C, 27) flat offsets of the 3×3×3 cube, order (dl, dr, dc) raster."""
-    d = np.arange(-1, 2)
-    dl, dr, dc = np.meshgrid(d, d, d, indexing="ij")
-    hw = (heights * widths)[:, None]
-    return (dl.reshape(1, -1) * hw + dr.reshape(1, -1) * widths[:, None]
-            + dc.reshape(1, -1)).astype(np.int32)
 
 
 def _derivatives(v: Float[Array, "... 27"]):
@@ -100,7 +91,7 @@ def _solve3(g, h):
 
 
 def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
-                   slot_octave: np.ndarray, layer: Int[Array, "B C"], row: Int[Array, "B C"],
+                   octave: Int[Array, "B C"], layer: Int[Array, "B C"], row: Int[Array, "B C"],
                    col: Int[Array, "B C"], valid: Bool[Array, "B C"],
                    config: SiftConfig) -> Refined:
     """Taylor refinement (eq. 3.7-3.8) with moves, contrast and edge rejection (3.9-3.13).
@@ -108,8 +99,7 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     Args:
         dog_flat: ``(B, T)`` flat DoG buffer of all octaves (see ``_flat``).
         layout: its static layout.
-        slot_octave: ``(C,)`` numpy int, the (static) octave of each candidate slot.
-        layer, row, col, valid: ``(B, C)`` candidate samples (from ``find_extrema``).
+        octave, layer, row, col, valid: ``(B, C)`` candidate samples (``find_extrema``).
         config: SIFT settings.
 
     Returns:
@@ -117,12 +107,10 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     """
     s_layers = config.n_scales_per_octave
     bd = config.border
-    heights = layout.heights[slot_octave].astype(np.int32)
-    widths = layout.widths[slot_octave].astype(np.int32)
-    base = jnp.asarray(layout.base[slot_octave].astype(np.int32))[None]
-    hh = jnp.asarray(heights)[None]
-    ww = jnp.asarray(widths)[None]
-    cube = jnp.asarray(_cube_offsets(heights, widths))[None]
+    base, hh, ww = octave_table(layout, octave)
+    d = np.arange(-1, 2)
+    dl, dr, dc = [jnp.asarray(a.reshape(-1), jnp.int32) for a in np.meshgrid(d, d, d, indexing="ij")]
+    cube = dl * (hh * ww)[..., None] + dr * ww[..., None] + dc  # (B, C, 27)
 
     def sample(l, r, c):
         centre = base + (l * hh + r) * ww + c
@@ -179,6 +167,5 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     dup_sorted = jnp.concatenate([jnp.zeros_like(sk[:, :1], bool), sk[:, 1:] == sk[:, :-1]], 1)
     dup = jnp.zeros_like(ok).at[jnp.arange(ok.shape[0])[:, None], order].set(dup_sorted)
     ok = ok & ~dup
-    octave = jnp.broadcast_to(jnp.asarray(slot_octave.astype(np.int32))[None], l.shape)
     return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
                    contrast=jnp.where(ok, contrast, 0.0), valid=ok)

@@ -14,9 +14,10 @@ blurred by sqrt(σ_i² − σ_{i−1}²), σ_i = σ0·2^(i/S) (incremental, eq. 
 separable Gaussian (eq. 3.4-3.5) with OpenCV's kernel size ``round(8σ + 1) | 1`` and
 reflect-101 borders.
 
-The separable blur is written as a sum of shifted slices (one fused XLA loop per axis).
-Measured on this 2-core CPU (``/tmp`` bench, σ = 2.45): 15 ms per 1280×960 frame and 6 ms per
-640×480 frame in a batch of 16, against 146 ms / 44 ms for ``lax.conv_general_dilated``.
+Each 1-D pass of the separable blur is a block-Toeplitz matrix product (see ``_blur_axis``).
+Measured on this 2-core CPU (σ = 3.09, CPU time per 1280×960 frame): 14-22 ms, like a fused
+sum of shifted slices (12-18 ms) and far faster than ``lax.conv_general_dilated`` (~10×
+slower), while the whole pyramid compiles in ~3 s instead of ~40 s.
 """
 
 from __future__ import annotations
@@ -63,22 +64,34 @@ def _reflect101_index(n: int, r: int) -> np.ndarray:
     return np.where(idx >= n, period - idx, idx)
 
 
+def _toeplitz_block(k: np.ndarray, block: int) -> np.ndarray:
+    """(2·block, block) matrix T with T[q + t, q] = k[t]: one output block from two input blocks."""
+    t = np.zeros((2 * block, block), np.float32)
+    for q in range(block):
+        t[q:q + len(k), q] = k
+    return t
+
+
 def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
+    """1-D convolution along ``axis`` (reflect-101) as a block-Toeplitz matrix product.
+
+    The padded axis is cut into blocks of ``block`` ≥ 2r samples; output block j is
+    [input block j, input block j + 1] @ T. A GEMM per axis is as fast as a fused shifted-
+    slice sum on this CPU and compiles in a fraction of the time (XLA fuses chains of
+    shifted-slice blurs into huge kernels: 40 s vs 3 s to compile a pyramid).
+    """
     r = len(k) // 2
     n = x.shape[axis]
-    if r <= n - 1:
-        pad = [(0, 0)] * x.ndim
-        pad[axis] = (r, r)
-        xp = jnp.pad(x, pad, mode="reflect")  # numpy "reflect" is OpenCV's reflect-101
-    else:
-        xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
-    # Symmetric kernel: one multiply per tap pair.
-    out = float(k[r]) * lax.slice_in_dim(xp, r, r + n, axis=axis)
-    for i in range(1, r + 1):
-        pair = lax.slice_in_dim(xp, r - i, r - i + n, axis=axis) + lax.slice_in_dim(
-            xp, r + i, r + i + n, axis=axis)
-        out = out + float(k[r + i]) * pair
-    return out
+    block = max(32, -(-2 * r // 8) * 8)
+    x = jnp.moveaxis(x, axis, -1)
+    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=-1)
+    nb = -(-n // block)
+    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
+    a = xp.reshape(x.shape[:-1] + (nb + 1, block))
+    pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
+    out = pairs @ jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
+    out = out.reshape(x.shape[:-1] + (nb * block,))[..., :n]
+    return jnp.moveaxis(out, -1, axis)
 
 
 def gaussian_blur(x: Float[Array, "... H W"], sigma: float) -> Float[Array, "... H W"]:
