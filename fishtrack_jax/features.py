@@ -13,10 +13,13 @@ least-squares tail and body lines (2.20–2.21) → measurements:
   atan2(dy, dx) in pixel coordinates (x right, y down), so 0 faces +x and +π/2 faces down.
 * ``tail_length_px``: distance from the topmost tail-line point to the intersection (§5.3.2,
   l in D_t = kf·L / l).
-* ``body_width_px``: area (pixel count of the thresholded body band) of the central
-  ``body_section_fraction`` of the body interval divided by that section's length along the
-  body line — the band's mean width s in D_b = kf·S / s, in pixels, so that S (0.7 cm, the
-  band's width) and s have the same meaning (§5.3.2, §5.4).
+* ``tail_span_px``: the whole fitted tail line (top to bottom end).
+* ``body_width_px``: area (pixel count) of the thresholded body band — in each column the run
+  of thresholded pixels that the fitted body line crosses — over the central
+  ``body_section_fraction`` of the body interval, divided by that section's length along the
+  body line: the band's mean width s in D_b = kf·S / s, in pixels, so that S (0.7 cm, the
+  band's width) and s have the same meaning (§5.3.2, §5.4). The band as thresholded is wider
+  than the painted band by the filter's blur; calibrate S or its variance accordingly.
 
 Frames with no fish, flat (all-black) frames and frames with NaN/inf give ``valid = False`` and
 zeros in the measurements; they never affect their batch neighbours (every reduction is per
@@ -54,8 +57,12 @@ class FishObservation(NamedTuple):
         body_line: (B, 2, 2) endpoints [[x, y] tail side, [x, y] head side] over the body
             interval.
         intersection_xy: (B, 2) tail/body line intersection (§5.2, before the offset).
-        tail_length_px: (B,) l of eq. 5.10, topmost tail point to the intersection.
-        body_width_px: (B,) s of eq. 5.10, the body band's mean width in the central section.
+        tail_length_px: (B,) l of eq. 5.10 as §5.3.2 defines it: the topmost tail-line point
+            to the intersection (about half the tail's height for a side-on fish).
+        tail_span_px: (B,) the whole fitted tail line, top to bottom end (the tail's
+            height; what a synthetic dive's truth calls ``tail_length_px``).
+        body_width_px: (B,) s of eq. 5.10, the body band's mean width in the central section
+            (pixel area / section length along the body line).
         roi: (B, 4) int32 x0, y0, x1, y1 (inclusive) of the tail and body regions.
         tail_valid: (B,) bool, tail interval found and tail line fitted.
         body_valid: (B,) bool, body interval found and body line fitted.
@@ -68,6 +75,7 @@ class FishObservation(NamedTuple):
     body_line: jax.Array
     intersection_xy: jax.Array
     tail_length_px: jax.Array
+    tail_span_px: jax.Array
     body_width_px: jax.Array
     roi: jax.Array
     tail_valid: jax.Array
@@ -138,8 +146,18 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     yc, yok = _lines.col_centres(edges, row_mask, body_col_mask & proj.body_found[:, None])
     yy = jnp.broadcast_to(rows.astype(jnp.float32), xc.shape)
     xx = jnp.broadcast_to(cols.astype(jnp.float32), yc.shape)
-    tail = _lines.fit_line(yy, xc, xok.astype(jnp.float32), cfg.min_line_points)
-    body = _lines.fit_line(xx, yc, yok.astype(jnp.float32), cfg.min_line_points)
+    tail, _ = _lines.fit_line_refined(yy, xc, xok.astype(jnp.float32), cfg.min_line_points,
+                                      cfg.line_inlier_px, cfg.line_refits)
+    body, body_w = _lines.fit_line_refined(xx, yc, yok.astype(jnp.float32), cfg.min_line_points,
+                                           cfg.line_inlier_px, cfg.line_refits)
+    # The body line ends at its extreme inlier centre points (stray columns do not stretch it).
+    inl = body_w > 0
+    ex0 = jnp.min(jnp.where(inl, cols, w), axis=1)
+    ex1 = jnp.max(jnp.where(inl, cols, -1), axis=1)
+    has_inl = ex1 >= ex0
+    bx0 = jnp.where(has_inl, ex0, bx0)
+    bx1 = jnp.where(has_inl, ex1, bx1)
+    body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
     inter, inter_ok = _lines.intersect_tail_body(tail, body)
 
     f32 = jnp.float32
@@ -168,15 +186,22 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     top = tail_line[:, 0]
     tail_length = jnp.sqrt(jnp.sum((top - inter) ** 2, axis=1))
 
-    # §5.3.2: area of the central section of the body region / its length along the line.
+    # §5.3.2: the body band's area in the central section of the body interval divided by
+    # the section's length along the line. The band's pixels in a column are the run of
+    # thresholded pixels that the fitted body line crosses (other stripes in the region —
+    # a dark back, the belly outline — are not the band).
     centre = 0.5 * (bx0 + bx1).astype(f32)
     half = 0.5 * cfg.body_section_fraction * (bx1 - bx0 + 1).astype(f32)
-    sec = (cols.astype(f32) >= (centre - half)[:, None]) & (cols.astype(f32) <= (centre + half)[:, None])
-    sec = sec & body_col_mask
-    sec_mask = row_mask[:, :, None] & sec[:, None, :]
-    area = jnp.sum(binary * sec_mask.astype(f32), axis=(1, 2))
+    colsf = cols.astype(f32)
+    sec = (colsf >= (centre - half)[:, None]) & (colsf <= (centre + half)[:, None]) & body_col_mask
+    line_row = jnp.clip(jnp.round(body.a[:, None] + body.b[:, None] * colsf), 0, h - 1)
+    col_on = jnp.swapaxes(binary > 0.5, 1, 2).reshape(b * w, h)  # (B·W, H) columns
+    r0, r1, on = _proj.run_around(col_on, line_row.astype(jnp.int32).reshape(b * w))
+    run_len = jnp.where(on, r1 - r0 + 1, 0).reshape(b, w).astype(f32)
+    area = jnp.sum(jnp.where(sec, run_len, 0.0), axis=1)
     sec_len = jnp.sum(sec.astype(f32), axis=1) * jnp.sqrt(1.0 + body.b**2)
     body_width = area / jnp.maximum(sec_len, 1.0)
+    tail_span = jnp.sqrt(jnp.sum((tail_line[:, 1] - tail_line[:, 0]) ** 2, axis=1))
 
     # Lines must cross at a reasonable angle: tail direction (b_t, 1), body (1, b_b).
     cosang = jnp.abs(tail.b + body.b) / jnp.sqrt((1 + tail.b**2) * (1 + body.b**2))
@@ -209,6 +234,7 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
         body_line=z(body_line, body_valid),
         intersection_xy=z(inter, valid),
         tail_length_px=z(tail_length, valid),
+        tail_span_px=z(tail_span, tail_valid),
         body_width_px=z(body_width, body_valid),
         roi=z(roi, tail_valid | body_valid),
         tail_valid=tail_valid,

@@ -22,6 +22,7 @@ __all__ = [
     "row_centres",
     "col_centres",
     "fit_line",
+    "fit_line_refined",
     "intersect_tail_body",
 ]
 
@@ -97,6 +98,35 @@ def fit_line(
     b = jnp.where(valid, sts / jnp.where(valid, stt, 1.0), 0.0)
     a = jnp.where(valid, sm - b * tm, 0.0)
     return Line(a=a, b=b, n=n, valid=valid)
+
+
+def fit_line_refined(
+    t: Float[Array, "B N"], s: Float[Array, "B N"], weights: Float[Array, "B N"],
+    min_points: int = 2, inlier_px: float = 3.0, refits: int = 2,
+) -> tuple[Line, Float[Array, "B N"]]:
+    """``fit_line``, then ``refits`` times again on the points within ``inlier_px`` of the line.
+
+    Centre points from a stray edge (marine snow inside the region, a second stripe) pull a
+    plain least-squares line; dropping points far from the previous fit is a fixed number of
+    reweighting steps (static), not a data-dependent loop. If a refit has too few points the
+    previous line is kept.
+
+    Returns:
+        (line, final 0/1 weights (B, N)).
+    """
+    line = fit_line(t, s, weights, min_points)
+    w = weights
+    for _ in range(int(refits)):
+        res = jnp.abs(s - (line.a[:, None] + line.b[:, None] * t))
+        w_new = weights * (res <= inlier_px).astype(weights.dtype)
+        cand = fit_line(t, s, w_new, min_points)
+        keep = cand.valid
+        line = Line(
+            a=jnp.where(keep, cand.a, line.a), b=jnp.where(keep, cand.b, line.b),
+            n=jnp.where(keep, cand.n, line.n), valid=line.valid,
+        )
+        w = jnp.where(keep[:, None], w_new, w)
+    return line, w
 
 
 def intersect_tail_body(

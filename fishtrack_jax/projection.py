@@ -206,6 +206,17 @@ def segment(
 
     col_t = _in_interval(w, tx0, tx1)
     col_b = _in_interval(w, bx0, bx1)
+    # Refinement: the tail's rows are where the tail's column strip holds pixels (bridged
+    # over short gaps), around the peak row — the rows' own search sees the tail band's
+    # 1–2 px per row against marine-snow rows, the strip sees the tail alone.
+    strip = jnp.sum(binary * col_t[:, None, :].astype(binary.dtype), axis=2)  # (B, H)
+    strip_on = close_1d(strip >= 1.0, int(cfg.tail_gap))
+    centre = jnp.where(jnp.take_along_axis(strip_on, peak[:, None], axis=1)[:, 0],
+                       peak, jnp.argmax(strip, axis=1).astype(jnp.int32))
+    sy0, sy1, s_ok = run_around(strip_on, centre)
+    ty0 = jnp.where(s_ok & tail_found, jnp.minimum(ty0, sy0), ty0)
+    ty1 = jnp.where(s_ok & tail_found, jnp.maximum(ty1, sy1), ty1)
+    row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
     tail_mask = row_mask[:, :, None] & col_t[:, None, :] & tail_found[:, None, None]
     body_mask = row_mask[:, :, None] & col_b[:, None, :] & body_found[:, None, None]
     return ProjectionResult(

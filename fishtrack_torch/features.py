@@ -32,6 +32,7 @@ class FishObservation(NamedTuple):
     body_line: torch.Tensor
     intersection_xy: torch.Tensor
     tail_length_px: torch.Tensor
+    tail_span_px: torch.Tensor
     body_width_px: torch.Tensor
     roi: torch.Tensor
     tail_valid: torch.Tensor
@@ -98,8 +99,17 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     yc, yok = _lines.col_centres(edges, row_mask, body_col_mask & proj.body_found[:, None])
     yy = rows.float().expand_as(xc)
     xx = cols.float().expand_as(yc)
-    tail = _lines.fit_line(yy, xc, xok.float(), cfg.min_line_points)
-    body = _lines.fit_line(xx, yc, yok.float(), cfg.min_line_points)
+    tail, _ = _lines.fit_line_refined(yy, xc, xok.float(), cfg.min_line_points,
+                                      cfg.line_inlier_px, cfg.line_refits)
+    body, body_w = _lines.fit_line_refined(xx, yc, yok.float(), cfg.min_line_points,
+                                           cfg.line_inlier_px, cfg.line_refits)
+    inl = body_w > 0
+    ex0 = torch.where(inl, cols, torch.full_like(cols, w)).amin(dim=1)
+    ex1 = torch.where(inl, cols, torch.full_like(cols, -1)).amax(dim=1)
+    has_inl = ex1 >= ex0
+    bx0 = torch.where(has_inl, ex0, bx0)
+    bx1 = torch.where(has_inl, ex1, bx1)
+    body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
     inter, inter_ok = _lines.intersect_tail_body(tail, body)
 
     ty0f, ty1f = ty0.float(), ty1.float()
@@ -124,10 +134,14 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     half = 0.5 * cfg.body_section_fraction * (bx1 - bx0 + 1).float()
     colf = cols.float()
     sec = (colf >= (centre - half)[:, None]) & (colf <= (centre + half)[:, None]) & body_col_mask
-    sec_mask = row_mask[:, :, None] & sec[:, None, :]
-    area = (binary[:, 0] * sec_mask.float()).sum(dim=(1, 2))
+    line_row = torch.round(body.a[:, None] + body.b[:, None] * colf).clamp(0, h - 1)
+    col_on = (binary[:, 0] > 0.5).transpose(1, 2).reshape(b * w, h)
+    r0, r1, on = _proj.run_around(col_on, line_row.long().reshape(b * w))
+    run_len = torch.where(on, r1 - r0 + 1, torch.zeros_like(r0)).reshape(b, w).float()
+    area = torch.where(sec, run_len, torch.zeros_like(run_len)).sum(dim=1)
     sec_len = sec.float().sum(dim=1) * torch.sqrt(1.0 + body.b**2)
     body_width = area / sec_len.clamp(min=1.0)
+    tail_span = torch.sqrt(((tail_line[:, 1] - tail_line[:, 0]) ** 2).sum(dim=1))
 
     cosang = (tail.b + body.b).abs() / torch.sqrt((1 + tail.b**2) * (1 + body.b**2))
     angle_ok = cosang <= torch.cos(torch.tensor(cfg.min_line_angle))
@@ -152,6 +166,7 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
         body_line=z(body_line, body_valid),
         intersection_xy=z(inter, valid),
         tail_length_px=z(tail_length, valid),
+        tail_span_px=z(tail_span, tail_valid),
         body_width_px=z(body_width, body_valid),
         roi=z(roi, tail_valid | body_valid),
         tail_valid=tail_valid,

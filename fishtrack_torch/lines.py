@@ -10,7 +10,8 @@ from typing import NamedTuple
 
 import torch
 
-__all__ = ["Line", "row_centres", "col_centres", "fit_line", "intersect_tail_body"]
+__all__ = ["Line", "row_centres", "col_centres", "fit_line", "fit_line_refined",
+           "intersect_tail_body"]
 
 
 class Line(NamedTuple):
@@ -60,6 +61,21 @@ def fit_line(t: torch.Tensor, s: torch.Tensor, weights: torch.Tensor,
     b = torch.where(valid, sts / torch.where(valid, stt, torch.ones_like(stt)), zero)
     a = torch.where(valid, sm - b * tm, zero)
     return Line(a=a, b=b, n=n, valid=valid)
+
+
+def fit_line_refined(t, s, weights, min_points: int = 2, inlier_px: float = 3.0, refits: int = 2):
+    """``fit_line`` plus ``refits`` inlier refits (see the JAX twin): (line, weights)."""
+    line = fit_line(t, s, weights, min_points)
+    w = weights
+    for _ in range(int(refits)):
+        res = (s - (line.a[:, None] + line.b[:, None] * t)).abs()
+        w_new = weights * (res <= inlier_px).to(weights.dtype)
+        cand = fit_line(t, s, w_new, min_points)
+        keep = cand.valid
+        line = Line(a=torch.where(keep, cand.a, line.a), b=torch.where(keep, cand.b, line.b),
+                    n=torch.where(keep, cand.n, line.n), valid=line.valid)
+        w = torch.where(keep[:, None], w_new, w)
+    return line, w
 
 
 def intersect_tail_body(tail: Line, body: Line, eps: float = 1e-6):

@@ -141,6 +141,14 @@ def segment(binary: torch.Tensor, config: ProjectionConfig | None = None) -> Pro
 
     col_t = _in_interval(w, tx0, tx1)
     col_b = _in_interval(w, bx0, bx1)
+    # Refinement of the tail rows within the tail's column strip (see the JAX twin).
+    strip = (img * col_t[:, None, :].to(img.dtype)).sum(dim=2)
+    strip_on = close_1d(strip >= 1.0, int(cfg.tail_gap))
+    centre = torch.where(torch.gather(strip_on, 1, peak[:, None])[:, 0], peak, strip.argmax(dim=1))
+    sy0, sy1, s_ok = run_around(strip_on, centre)
+    ty0 = torch.where(s_ok & tail_found, torch.minimum(ty0, sy0), ty0)
+    ty1 = torch.where(s_ok & tail_found, torch.maximum(ty1, sy1), ty1)
+    row_mask = _in_interval(h, ty0, ty1)
     tail_mask = row_mask[:, :, None] & col_t[:, None, :] & tail_found[:, None, None]
     body_mask = row_mask[:, :, None] & col_b[:, None, :] & body_found[:, None, None]
     return ProjectionResult(

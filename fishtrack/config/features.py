@@ -160,7 +160,8 @@ class ProjectionConfig:
     Attributes:
         threshold: binary threshold on the normalised response, §2.4 (thesis 0.8).
         tail_width_a: A of eq. 2.13 in pixels: a tail row must hold more than A
-            above-threshold pixels. The band across the tail is a few pixels wide.
+            above-threshold pixels. The band across the tail is a few pixels wide; 1 (two
+            pixels or more) was tuned on synthetic clear dives (the thesis gives no value).
         slope_window: δ of the slope test (rows), §2.4.
         slope_max: m_min of §2.4: the mean slopes of H_v over [y_max − δ, y_max] and
             [y_max, y_max + δ], divided by H_v(y_max), must both have magnitude below it
@@ -170,9 +171,13 @@ class ProjectionConfig:
             ``fishtrack_jax.projection``.
         min_tail_rows: the tail interval must span at least this many rows.
         tail_column_fraction: the tail's column run is where H_h exceeds this fraction of
-            its peak.
+            its peak (0.3 tuned on synthetic clear dives: a zero-mean filter splits a wide
+            band into its two edges, and the run must hold both).
         body_min_count: a body column holds at least this many pixels.
-        body_gap: gaps of up to this many columns inside the body run are bridged (static).
+        body_gap: gaps of up to 2·body_gap columns inside the body run are bridged (static).
+        tail_gap: the tail's rows are refined inside the tail's column strip: the run of
+            rows holding a pixel there (gaps up to 2·tail_gap rows bridged) around the peak
+            is added to the tail interval (static).
         min_body_cols: the body interval must span at least this many columns.
         soft_temperature: temperature of the sigmoid twin of the threshold used for
             fitting (response units); the default path uses the hard threshold.
@@ -181,14 +186,15 @@ class ProjectionConfig:
     # §2.4
     threshold: float = 0.8
     # eq. 2.13
-    tail_width_a: float = 2.0
+    tail_width_a: float = 1.0
     # §2.4 slope test
     slope_window: int = 3
     slope_max: float = 1.0
     min_tail_rows: int = 5
-    tail_column_fraction: float = 0.5
+    tail_column_fraction: float = 0.3
     body_min_count: float = 1.0
-    body_gap: int = 8
+    body_gap: int = 4
+    tail_gap: int = 2
     min_body_cols: int = 6
     soft_temperature: float = 0.02
 
@@ -240,8 +246,8 @@ class FeatureConfig:
     Attributes:
         preprocess, gabor, projection, canny: the stages' configs.
         body_offset_fraction: §5.2 moves the tail/body intersection "along the body line" to
-            the body centre. The offset is this fraction of the fish length estimated as the
-            tail length (§5.3.2) + the body-line length from the intersection to its far end.
+            the body centre. The offset is this fraction of the body-line length from the
+            intersection to the line's far (head-side) end.
         body_section_fraction: §5.3.2 measures the body-line width on "a section at the
             centre of the body-line segmented region": the central fraction of the body
             interval's columns whose pixel area, divided by its length, is the width s.
@@ -249,16 +255,43 @@ class FeatureConfig:
             makes a line from two stray points less likely.
         min_line_angle: the tail and body lines must cross at least at this angle (rad),
             else the intersection is ill-conditioned and the observation invalid.
+        line_inlier_px, line_refits: after the least-squares fit (eq. 2.21) each line is
+            refitted ``line_refits`` times (static) on the centre points within
+            ``line_inlier_px`` of it; the body line's far end is its farthest inlier.
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     gabor: GaborConfig = field(default_factory=GaborConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     canny: CannyConfig = field(default_factory=CannyConfig)
-    # §5.2
-    body_offset_fraction: float = 0.5
+    # §5.2 (no value in the thesis; tuned on synthetic clear dives, seeds 0 and 1)
+    body_offset_fraction: float = 0.62
     # §5.3.2
     body_section_fraction: float = 0.5
     # eq. 2.21
     min_line_points: int = 3
     min_line_angle: float = math.radians(30.0)
+    line_inlier_px: float = 3.0
+    line_refits: int = 2
+
+    @classmethod
+    def thesis(cls) -> "FeatureConfig":
+        """The thesis's settings where it gives them (the defaults): the single even Gabor
+        filter σx = 1, σy = 4, T = 8, φ = π/3 with its DC gain, threshold 0.8."""
+        return cls()
+
+    @classmethod
+    def tuned(cls) -> "FeatureConfig":
+        """Settings tuned on synthetic clear dives (``fishtrack.synth``, seeds 0 and 1).
+
+        The thesis filter is nearly an oriented blur (DC gain 0.73), so after a global
+        equalisation the darkest *region* — a veiling-light gradient, the image's dark
+        bottom — passes the 0.8 threshold instead of the fish's stripes. The tuned path uses
+        the zero-mean variant with σx = 2, T = 8 (a band-pass matched to 2–5 px stripes), a
+        bank of 4 orientations (the tail band is near vertical, the lateral band near
+        horizontal; one orientation cannot keep both) and threshold 0.55.
+        """
+        return cls(
+            gabor=GaborConfig(zero_mean=True, n_orientations=4, sigma_x=2.0, period=8.0),
+            projection=ProjectionConfig(threshold=0.55),
+        )
