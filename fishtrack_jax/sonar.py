@@ -69,7 +69,9 @@ class Regions(NamedTuple):
         centroid: (B, K, 2) float32 (row, col) mean of the region's pixels (its "centroid of
             object area", §5.2).
         weighted_centroid: (B, K, 2) float32 (row, col) mean weighted by the weight image
-            (the filtered scan before opening), sub-bin accurate.
+            (the filtered scan before opening) over the region's support: the connected
+            pixels of the weight image (> 0) that contain the region (the whole echo).
+            Sub-bin accurate; the target's range and bearing come from it.
         variance: (B, K, 2) float32 (row, col) second central moment of the pixels (extent).
         peak: (B, K) float32 maximum of the grouped image inside the region.
         strength: (B, K) float32 sum of the weight image inside the region.
@@ -342,45 +344,82 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     K = max_regions
     a_k, top = jax.lax.top_k(area_all, K)  # ties: the lower component number first
     ok = a_k > 0
-    cap = min(HW, _FG_CAPACITY)
-    pix = jax.vmap(lambda m: jnp.nonzero(m, size=cap, fill_value=HW)[0])(lab_flat > 0)  # (B, cap)
-    pad0 = jnp.zeros((B, 1), jnp.int32)
-    lab_fg = jnp.take_along_axis(jnp.concatenate([lab_flat, pad0], 1), pix, axis=1)
-    slot_table = jnp.full((B, HW + 1), -1, jnp.int32)
-    slot_table = slot_table.at[jnp.arange(B)[:, None], jnp.where(ok, top + 1, 0)].set(
-        jnp.where(ok, jnp.arange(K, dtype=jnp.int32)[None, :], -1))
-    slot_table = slot_table.at[:, 0].set(-1)
-    slot = jnp.take_along_axis(slot_table, lab_fg, axis=1)
-    seg = jnp.where(slot >= 0, slot + (jnp.arange(B, dtype=jnp.int32) * K)[:, None], B * K).reshape(-1)
-    n_seg = B * K + 1
-    rows = (pix // W).astype(jnp.float32).reshape(-1)
-    cols = (pix % W).astype(jnp.float32).reshape(-1)
-    wf = jnp.take_along_axis(jnp.concatenate([w.reshape(B, HW), pad0.astype(w.dtype)], 1), pix, axis=1)
-    vf = jnp.take_along_axis(jnp.concatenate([img.reshape(B, HW), pad0.astype(img.dtype)], 1), pix, axis=1)
-    wf = wf.reshape(-1).astype(jnp.float32)
-    vf = vf.reshape(-1).astype(jnp.float32)
+    sup_labels, _ = label_regions(w > 0, max_iters)
+    sup_flat = jnp.concatenate([sup_labels.reshape(B, HW), jnp.zeros((B, 1), jnp.int32)], 1)
 
-    def ssum(v):
-        return jax.ops.segment_sum(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
+    def stats(cap):
+        pix = jax.vmap(lambda m: jnp.nonzero(m, size=cap, fill_value=HW)[0])(lab_flat > 0)  # (B, cap)
+        pad0 = jnp.zeros((B, 1), jnp.int32)
+        lab_fg = jnp.take_along_axis(jnp.concatenate([lab_flat, pad0], 1), pix, axis=1)
+        slot_table = jnp.full((B, HW + 1), -1, jnp.int32)
+        slot_table = slot_table.at[jnp.arange(B)[:, None], jnp.where(ok, top + 1, 0)].set(
+            jnp.where(ok, jnp.arange(K, dtype=jnp.int32)[None, :], -1))
+        slot_table = slot_table.at[:, 0].set(-1)
+        slot = jnp.take_along_axis(slot_table, lab_fg, axis=1)
+        seg = jnp.where(slot >= 0, slot + (jnp.arange(B, dtype=jnp.int32) * K)[:, None], B * K).reshape(-1)
+        n_seg = B * K + 1
+        rows = (pix // W).astype(jnp.float32).reshape(-1)
+        cols = (pix % W).astype(jnp.float32).reshape(-1)
+        wf = jnp.take_along_axis(jnp.concatenate([w.reshape(B, HW), pad0.astype(w.dtype)], 1), pix, axis=1)
+        vf = jnp.take_along_axis(jnp.concatenate([img.reshape(B, HW), pad0.astype(img.dtype)], 1), pix, axis=1)
+        wf = wf.reshape(-1).astype(jnp.float32)
+        vf = vf.reshape(-1).astype(jnp.float32)
 
-    def sred(op, v):
-        return op(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
+        def ssum(v):
+            return jax.ops.segment_sum(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
 
-    n_k = ssum(jnp.ones_like(rows))  # = a_k unless the capacity bound bit
-    safe_n = jnp.where(n_k > 0, n_k, 1.0)
-    mr, mc = ssum(rows) / safe_n, ssum(cols) / safe_n
-    # Second moments about the mean (E[x²] − E[x]² in float32 loses digits at columns ~200).
-    mean_r = jnp.concatenate([mr.reshape(-1), jnp.zeros(1)])[seg]
-    mean_c = jnp.concatenate([mc.reshape(-1), jnp.zeros(1)])[seg]
-    vr, vc = ssum((rows - mean_r) ** 2) / safe_n, ssum((cols - mean_c) ** 2) / safe_n
-    sw = ssum(wf)
-    w_ok = sw > 0
-    safe_w = jnp.where(w_ok, sw, 1.0)
-    wr = jnp.where(w_ok, ssum(wf * rows) / safe_w, mr)
-    wc = jnp.where(w_ok, ssum(wf * cols) / safe_w, mc)
-    peak = sred(jax.ops.segment_max, vf)
-    rmin, rmax = sred(jax.ops.segment_min, rows), sred(jax.ops.segment_max, rows)
-    cmin, cmax = sred(jax.ops.segment_min, cols), sred(jax.ops.segment_max, cols)
+        def sred(op, v):
+            return op(v, seg, num_segments=n_seg)[:-1].reshape(B, K)
+
+        n_k = ssum(jnp.ones_like(rows))  # = a_k unless the capacity bound bit
+        safe_n = jnp.where(n_k > 0, n_k, 1.0)
+        mr, mc = ssum(rows) / safe_n, ssum(cols) / safe_n
+        # Second moments about the mean (E[x²] − E[x]² in float32 loses digits at columns ~200).
+        mean_r = jnp.concatenate([mr.reshape(-1), jnp.zeros(1)])[seg]
+        mean_c = jnp.concatenate([mc.reshape(-1), jnp.zeros(1)])[seg]
+        vr, vc = ssum((rows - mean_r) ** 2) / safe_n, ssum((cols - mean_c) ** 2) / safe_n
+        sw = ssum(wf)
+        w_ok = sw > 0
+        safe_w = jnp.where(w_ok, sw, 1.0)
+        wr = jnp.where(w_ok, ssum(wf * rows) / safe_w, mr)
+        wc = jnp.where(w_ok, ssum(wf * cols) / safe_w, mc)
+        # The weighted centroid over the region's *support*: the connected pixels of the weight
+        # image (> 0) that hold the region, i.e. the whole echo rather than its top 20 % after the
+        # opening, which on a long fish is often a patch off its centre (§4.3.2: range and bearing
+        # come "from the scanline through the centre of this area").
+        root = sred(jax.ops.segment_min, pix.reshape(-1).astype(jnp.float32)).astype(jnp.int32)
+        sup_k = jnp.take_along_axis(sup_flat, jnp.clip(root, 0, HW), axis=1)  # (B, K), 0 = none
+        spix = jax.vmap(lambda m: jnp.nonzero(m, size=cap, fill_value=HW)[0])(sup_flat[:, :HW] > 0)
+        slab = jnp.take_along_axis(sup_flat, spix, axis=1)
+        sseg = jnp.where(slab > 0, slab - 1 + (jnp.arange(B, dtype=jnp.int32) * HW)[:, None], B * HW).reshape(-1)
+        sw_f = jnp.take_along_axis(jnp.concatenate([w.reshape(B, HW), pad0.astype(w.dtype)], 1), spix, axis=1)
+        sw_f = sw_f.reshape(-1).astype(jnp.float32)
+        s_rows = (spix // W).astype(jnp.float32).reshape(-1)
+        s_cols = (spix % W).astype(jnp.float32).reshape(-1)
+
+        def sup_sum(v):
+            tot = jax.ops.segment_sum(v, sseg, num_segments=B * HW + 1)[:-1].reshape(B, HW)
+            return jnp.take_along_axis(tot, jnp.clip(sup_k - 1, 0, HW - 1), axis=1)
+
+        s_w = sup_sum(sw_f)
+        s_ok = (sup_k > 0) & (s_w > 0)
+        safe_sw = jnp.where(s_ok, s_w, 1.0)
+        wr = jnp.where(s_ok, sup_sum(sw_f * s_rows) / safe_sw, wr)
+        wc = jnp.where(s_ok, sup_sum(sw_f * s_cols) / safe_sw, wc)
+        peak = sred(jax.ops.segment_max, vf)
+        rmin, rmax = sred(jax.ops.segment_min, rows), sred(jax.ops.segment_max, rows)
+        cmin, cmax = sred(jax.ops.segment_min, cols), sred(jax.ops.segment_max, cols)
+        return mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax
+
+    # Compact to _FG_CAPACITY pixels per scan; when a scan holds more foreground (or
+    # support) pixels than that, take the exact full-size path instead (lax.cond runs one).
+    n_fg = jnp.maximum(jnp.max(jnp.sum(lab_flat > 0, axis=1)), jnp.max(jnp.sum(sup_flat > 0, axis=1)))
+    small = min(HW, _FG_CAPACITY)
+    if small < HW:
+        res = jax.lax.cond(n_fg > small, lambda: stats(HW), lambda: stats(small))
+    else:
+        res = stats(HW)
+    mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
     z = jnp.zeros_like(mr)
     bbox = jnp.stack([rmin, cmin, rmax, cmax], axis=-1)
     bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)
@@ -442,8 +481,8 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
        its bearing (``Regions.echo_ratio``): the source may be too weak after the opening to be
        a region itself while its echo is.
     3. Gate: when any gate is valid (the previous sonar position, the current video estimate),
-       only regions within ``gate_radius_m`` (Cartesian distance) of a valid gate remain, and
-       the one nearest a gate wins; with no gate the largest region (then the strongest) wins.
+       only regions within ``gate_radius_m`` (Cartesian distance) of a valid gate remain.
+    4. Of the remaining regions the largest (then the strongest) wins.
 
     Range and bearing come from the region's weighted centroid: ρ = (col + 0.5) · Δ (eq. 5.6
     with the ADInterval spacing), φ = φ0 + row · step. Their variances add the region's extent
@@ -491,8 +530,9 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
         any_gate = jnp.any(gv, axis=1)
     in_gate = jnp.where(any_gate[:, None], inside if gate_range_m is not None else True, True)
     ok = ok & in_gate
-    score = jnp.where(any_gate[:, None], -dist,
-                      regions.area.astype(jnp.float32) + 1e-3 * regions.strength)
+    # The gate filters ("we only consider those objects that fall into this region"); among
+    # what is left the largest region wins (then the strongest).
+    score = regions.area.astype(jnp.float32) + 1e-3 * regions.strength
     score = jnp.where(ok, score, -jnp.inf)
     best = jnp.argmax(score, axis=1)
     found = jnp.any(ok, axis=1)

@@ -241,6 +241,27 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     safe_w = torch.where(w_ok, sw, torch.ones_like(sw))
     wr = torch.where(w_ok, pick(s_wr) / safe_w, mr)
     wc = torch.where(w_ok, pick(s_wc) / safe_w, mc)
+    # Weighted centroid over the region's support (the connected weight > 0 pixels holding
+    # it: the whole echo); see the JAX twin.
+    sup_labels, _ = label_regions((w > 0), max_iters)
+    sup = sup_labels.reshape(B, HW)
+    pix_f = pi.to(torch.float32)
+    root = pick(sext(pix_f, "amin"))  # first pixel of each kept region (inf where none)
+    root = torch.where(ok, root, torch.zeros_like(root)).long()
+    sup_k = torch.where(ok, torch.gather(sup, 1, root), torch.zeros_like(root))
+    sbi, spi = torch.nonzero(sup > 0, as_tuple=True)
+    sseg = sbi * HW + sup[sbi, spi] - 1
+    sw_f = w.reshape(B, HW)[sbi, spi].to(torch.float64)
+
+    def sup_sum(v):
+        tot = torch.bincount(sseg, weights=v, minlength=n_seg).to(torch.float32).reshape(B, HW)
+        return torch.gather(tot, 1, (sup_k - 1).clamp(0, HW - 1))
+
+    s_w = sup_sum(sw_f)
+    s_ok = (sup_k > 0) & (s_w > 0)
+    safe_sw = torch.where(s_ok, s_w, torch.ones_like(s_w))
+    wr = torch.where(s_ok, sup_sum(sw_f * (spi // W).to(torch.float64)) / safe_sw, wr)
+    wc = torch.where(s_ok, sup_sum(sw_f * (spi % W).to(torch.float64)) / safe_sw, wc)
     z = torch.zeros_like(mr)
     okc = ok[..., None]
     bbox = torch.stack([pick(rmin), pick(cmin), pick(rmax), pick(cmax)], -1)
@@ -322,7 +343,8 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
         inside = torch.ones_like(ok)
     in_gate = torch.where(any_gate[:, None], inside, torch.ones_like(ok))
     ok = ok & in_gate
-    score = torch.where(any_gate[:, None], -dist, regions.area.to(torch.float32) + 1e-3 * regions.strength)
+    # The gate filters; of what is left the largest (then strongest) region wins.
+    score = regions.area.to(torch.float32) + 1e-3 * regions.strength
     score = torch.where(ok, score, -inf)
     best = torch.argmax(score, dim=1)
     found = ok.any(dim=1)

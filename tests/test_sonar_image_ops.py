@@ -124,7 +124,8 @@ def test_labels_of_a_long_snake_converge():
 
 
 def test_group_regions_stats_match_scipy(scans):
-    regs = S.group_regions(jnp.asarray(scans), fraction=0.8, max_regions=8)
+    weights = (scans * (scans > 0.55)).astype(np.float32)
+    regs = S.group_regions(jnp.asarray(scans), fraction=0.8, max_regions=8, weights=jnp.asarray(weights))
     for b in range(SHAPE[0]):
         img = scans[b]
         mask = img >= 0.8 * img.max()
@@ -138,8 +139,15 @@ def test_group_regions_stats_match_scipy(scans):
         np.testing.assert_array_equal(np.asarray(regs.label[b][:k]), idx[order][:k])
         cents = np.array(ndi.center_of_mass(np.ones_like(img), ref, idx[order][:k]))
         np.testing.assert_allclose(np.asarray(regs.centroid[b][:k]), cents, atol=1e-3)
-        wcents = np.array(ndi.center_of_mass(img, ref, idx[order][:k]))
-        np.testing.assert_allclose(np.asarray(regs.weighted_centroid[b][:k]), wcents, atol=1e-3)
+        # Weighted centroid: of the weights over the region's support (the 8-connected
+        # weights > 0 component holding the region).
+        sup, _ = ndi.label(weights[b] > 0, structure=np.ones((3, 3)))
+        for j, lab in enumerate(idx[order][:k]):
+            s_lab = sup[ref == lab][0]
+            assert np.all(sup[ref == lab] == s_lab)
+            wc = ndi.center_of_mass(weights[b], sup, s_lab)
+            np.testing.assert_allclose(np.asarray(regs.weighted_centroid[b, j]), wc, atol=1e-3)
+            np.testing.assert_allclose(float(regs.strength[b, j]), weights[b][ref == lab].sum(), rtol=1e-5)
         peaks = ndi.maximum(img, ref, idx[order][:k])
         np.testing.assert_allclose(np.asarray(regs.peak[b][:k]), peaks, rtol=1e-6)
         for j, lab in enumerate(idx[order][:k]):
