@@ -91,7 +91,16 @@ def make_dive(
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
-    Deterministic: the same arguments give byte-identical frames and truth.
+    Writes ``video.mkv`` (FFV1, lossless), ``metadata.json`` (`fishtrack.dive`),
+    ``truth.csv`` (below), ``truth_masks.npz`` (the target fish's visible pixels per frame;
+    read with `load_truth_masks`), and, when the sonar simulator is installed and *sonar* is
+    True, the sonar capture and ``sonar_truth.csv`` written by
+    ``fishtrack.sonar.synth.write_dive_sonar`` (its returned dict becomes the metadata's
+    "sonar" entry). Frames are rendered and written one at a time.
+
+    Deterministic: the same arguments give byte-identical frames and truth, and frame k
+    depends only on (scenario, seed, k) — a shorter dive is a prefix of a longer one (the
+    "occluded" kelp sweep is timed by *seconds*, the one exception).
 
     ``truth.csv`` has one row per frame, with these columns (camera frame: X forward along
     the optical axis, Y starboard, Z down; pixels: x = column, y = row, origin top-left):

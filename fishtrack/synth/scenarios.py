@@ -2,9 +2,11 @@
 
 Presets (`SCENARIOS`):
 
-- ``clear``: open, fairly clear green lake water, one fish swimming side-on across the view.
-  The thesis's assumptions hold: the detector is tuned on this one.
-- ``murky``: stronger attenuation and backscatter, more marine snow, more blur and noise.
+- ``clear``: open, fairly clear green lake water, one fish swimming side-on across the view,
+  a mildly non-uniform veiling light. The thesis's assumptions hold: the detector is tuned
+  on this one.
+- ``murky``: stronger attenuation and backscatter, a strongly non-uniform veiling light
+  (bright towards the surface, a glow patch), more marine snow, more blur and noise.
 - ``seaweed``: a sediment floor with swaying seaweed in the bottom third; the fish swims
   low, just above it (the weed's stripes survive a Gabor filter, as the thesis warns).
 - ``two_fish``: a second bass of the same size in the view (the thesis assumes one).
