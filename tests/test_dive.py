@@ -403,3 +403,40 @@ def test_dive_marks_undecodable_frames_not_ok(tmp_path, known_video):
     np.testing.assert_array_equal(got[:5], frames[:5])
     np.testing.assert_array_equal(got[-3:], frames[-3:])
     assert len(dive.problems) == len(set(dive.problems)) >= 1
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-5, 10**6) | st.floats(allow_nan=True)
+    | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
+                                                                max_size=4),
+    max_leaves=8,
+)
+_KEYS = ["format", "version", "video", "width", "height", "fps", "n_frames", "camera",
+         "mounting", "fish", "sonar", "truth", "sonar_truth", "synthetic"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(key=st.sampled_from(_KEYS + ["camera.focal_px", "camera.cx", "mounting.camera",
+                                     "fish.length_m", "sonar.capture"]),
+       value=_JSON_VALUES)
+def test_fuzzed_metadata_gives_dive_error_or_valid_metadata(key, value):
+    # Any value anywhere: either valid metadata or a DiveError naming the file — never a
+    # TypeError, KeyError or AttributeError from deep inside.
+    obj = json.loads(json.dumps(_GOOD))
+    if "." in key:
+        outer, inner = key.split(".")
+        if not isinstance(obj.get(outer), dict):
+            obj[outer] = {}
+        obj[outer][inner] = value
+    else:
+        obj[key] = value
+    try:
+        meta = DiveMetadata.from_dict(obj, "fuzz/metadata.json")
+    except DiveError as exc:
+        assert "fuzz/metadata.json" in str(exc)
+    else:
+        assert meta.fps > 0 and meta.camera.focal_px > 0
+        DiveMetadata.from_dict(json.loads(json.dumps(meta.to_dict())), "again.json")
