@@ -12,6 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fishtrack.config.camera import CameraIntrinsics, FishPrior, SensorMounting
 from fishtrack.dive import (
@@ -404,8 +406,6 @@ def test_dive_marks_undecodable_frames_not_ok(tmp_path, known_video):
     np.testing.assert_array_equal(got[-3:], frames[-3:])
     assert len(dive.problems) == len(set(dive.problems)) >= 1
 
-
-from hypothesis import given, settings, strategies as st  # noqa: E402
 
 _JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers(-5, 10**6) | st.floats(allow_nan=True)
