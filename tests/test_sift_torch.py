@@ -3,7 +3,7 @@
 References: ``cv2.SIFT_create`` with matched parameters (``SiftConfig.opencv_matched``, see
 DESIGN.md §4), ``cv2.resize`` / ``cv2.GaussianBlur`` for the scale-space pieces, known
 homographies for repeatability and matching score (Mikolajczyk & Schmid; a correspondence
-is a reprojection error ≤ 3 px), ``torch.autograd.gradcheck`` in float64. Images are
+is a reprojection error ≤ 3 px; helpers shared with the JAX tests in ``_sift_eval``), ``torch.autograd.gradcheck`` in float64. Images are
 scikit-image photographs downscaled to 160-256 px.
 """
 
@@ -17,7 +17,9 @@ import pytest
 import skimage.data
 import torch
 
+from _sift_eval import matching_score, random_pair, repeatability
 from fishtrack.config.sift import SiftConfig
+from fishtrack.keypoints import from_cv2_keypoints, stack_keypoints
 
 ts = pytest.importorskip("fishtrack_torch.sift")
 
@@ -50,18 +52,9 @@ def _opencv_sift():
                            edgeThreshold=10, sigma=1.6)
 
 
-def _from_cv2(kps) -> "ts.Keypoints":
-    """cv2.KeyPoint list → a batch-of-one Keypoints (OpenCV's pt = our xy + 0.25)."""
-    n = len(kps)
-    packed = np.array([k.octave for k in kps], np.int64)
-    octave = (packed & 255).astype(np.int8).astype(np.int32)  # signed low byte
-    layer = ((packed >> 8) & 255).astype(np.int32)
-    f = lambda a: torch.tensor(np.asarray(a, np.float32))[None]  # noqa: E731
-    return ts.Keypoints(
-        xy=f([[k.pt[0] - 0.25, k.pt[1] - 0.25] for k in kps]), scale=f([k.size / 2 for k in kps]),
-        angle=f(np.radians([k.angle for k in kps])), response=f([k.response for k in kps]),
-        octave=torch.tensor(octave)[None], layer=torch.tensor(layer)[None],
-        descriptors=torch.zeros(1, n, 128), valid=torch.ones(1, n, dtype=torch.bool))
+def _from_cv2(kps):
+    """cv2.KeyPoint list → batch-of-one keypoints (numpy; OpenCV's pt = our xy + 0.25)."""
+    return stack_keypoints([from_cv2_keypoints(kps)])
 
 
 def _ours(u8: np.ndarray, config=CV_CFG):
@@ -79,69 +72,24 @@ def _theirs(u8: np.ndarray):
                                                                           keepdims=True)
 
 
-# --------------------------------------------------------------- repeatability helpers
-def _project(h: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    p = np.c_[xy, np.ones(len(xy))] @ h.T
-    return p[:, :2] / p[:, 2:]
+def _scores(u8: np.ndarray, seed: int, detect, **kw) -> tuple[float, float]:
+    """(repeatability, matching score) of ``detect`` on ``u8`` and a random known warp of it
+    (tests/_sift_eval.py: Mikolajczyk & Schmid, correct = reprojection error ≤ 3 px)."""
+    warped, h = random_pair(u8, np.random.default_rng(seed), **kw)
+    xy1, _, d1 = detect(u8)
+    xy2, _, d2 = detect(warped)
+    return (repeatability(xy1, xy2, h, u8.shape, warped.shape),
+            matching_score(xy1, d1, xy2, d2, h, u8.shape, warped.shape))
 
 
-def _inside(xy: np.ndarray, shape, margin: float = 4.0) -> np.ndarray:
-    hgt, wid = shape
-    return ((xy[:, 0] >= margin) & (xy[:, 0] <= wid - 1 - margin)
-            & (xy[:, 1] >= margin) & (xy[:, 1] <= hgt - 1 - margin))
-
-
-def _scores(a, b, h: np.ndarray, shape, tol: float = 3.0) -> tuple[float, float]:
-    """(repeatability, matching score) of detections a in image 1, b in image 2 = H(image 1).
-
-    Both restricted to the common region. Repeatability: fraction of min(n1, n2) points of
-    image 1 with a point of image 2 within ``tol`` px of their projection (one-to-one,
-    greedy by distance). Matching score: fraction of min(n1, n2) whose descriptor nearest
-    neighbour in image 2 is within ``tol`` px of the projection.
-    """
-    xa, _, da = a
-    xb, _, db = b
-    pa = _project(h, xa)
-    ka = _inside(pa, shape) & _inside(xa, shape)
-    kb = _inside(_project(np.linalg.inv(h), xb), shape) & _inside(xb, shape)
-    pa, da = pa[ka], da[ka]
-    xb, db = xb[kb], db[kb]
-    n = min(len(pa), len(xb))
-    if n == 0:
-        return 0.0, 0.0
-    dist = np.linalg.norm(pa[:, None] - xb[None], axis=-1)
-    used_a, used_b, rep = set(), set(), 0
-    for flat in np.argsort(dist, axis=None):
-        i, j = np.unravel_index(flat, dist.shape)
-        if dist[i, j] > tol:
-            break
-        if i in used_a or j in used_b:
-            continue
-        used_a.add(i)
-        used_b.add(j)
-        rep += 1
-    nn = np.argmax(da @ db.T, axis=1)
-    correct = dist[np.arange(len(pa)), nn] <= tol
-    return rep / n, float(correct.sum()) / n
-
-
-def _homographies(shape):
-    hgt, wid = shape
-    c = np.array([[1, 0, -wid / 2], [0, 1, -hgt / 2], [0, 0, 1.0]])
-    def rot_scale(deg, s):
-        a = math.radians(deg)
-        r = np.array([[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0],
-                      [0, 0, 1.0]])
-        return np.linalg.inv(c) @ r @ c
-    persp = np.array([[0.95, 0.06, 4.0], [-0.04, 1.02, 2.0], [2e-4, -1.5e-4, 1.0]])
-    return {"rot25_s0.8": rot_scale(25, 0.8), "perspective": persp,
-            "rot60_s1.5": rot_scale(60, 1.5), "s0.6": rot_scale(0, 0.6)}
-
-
-def _pair(u8, h):
-    hgt, wid = u8.shape
-    return cv2.warpPerspective(u8, h, (wid, hgt), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REFLECT_101)
+def _check_vs_opencv(u8: np.ndarray, seed: int, **kw):
+    ours = _scores(u8, seed, _ours, **kw)
+    theirs = _scores(u8, seed, _theirs, **kw)
+    # within 5 % of OpenCV's on the same pair, or better
+    assert ours[0] >= 0.95 * theirs[0], (seed, kw, ours, theirs)
+    assert ours[1] >= 0.95 * theirs[1], (seed, kw, ours, theirs)
+    assert theirs[0] > 0.2 and theirs[1] > 0.05, (ours, theirs)  # a meaningful pair
+    return ours, theirs
 
 
 # --------------------------------------------------------------------- scale space
@@ -185,41 +133,24 @@ def test_descriptors_at_opencv_keypoints(camera256):
     assert np.percentile(cos, 10) >= 0.9
 
 
-def _check_vs_opencv(u8, name, h):
-    warped = _pair(u8, h)
-    ours = _scores(_ours(u8), _ours(warped), h, u8.shape)
-    theirs = _scores(_theirs(u8), _theirs(warped), h, u8.shape)
-    # within 5 % of OpenCV's on the same pair, or better
-    assert ours[0] >= 0.95 * theirs[0], (name, ours, theirs)
-    assert ours[1] >= 0.95 * theirs[1], (name, ours, theirs)
-    assert theirs[0] > 0.3  # the pair is a meaningful test
-    return ours, theirs
-
-
-@pytest.mark.parametrize("hname", ["rot25_s0.8", "perspective"])
-def test_repeatability_and_matching_vs_opencv(camera256, hname):
-    _check_vs_opencv(camera256, hname, _homographies(camera256.shape)[hname])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_repeatability_and_matching_vs_opencv(camera256, seed):
+    _check_vs_opencv(camera256, seed)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("image", ["astronaut", "coffee", "chelsea", "brick", "camera"])
-@pytest.mark.parametrize("hname", ["rot25_s0.8", "perspective", "rot60_s1.5", "s0.6"])
-def test_repeatability_sweep_vs_opencv(image, hname):
-    u8 = _gray_u8(image, (256, 192))
-    _check_vs_opencv(u8, (image, hname), _homographies(u8.shape)[hname])
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_repeatability_sweep_vs_opencv(image, seed):
+    _check_vs_opencv(_gray_u8(image, (256, 192)), seed)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("change", ["blur", "brightness"])
-def test_photometric_vs_opencv(camera256, change):
-    if change == "blur":
-        other = cv2.GaussianBlur(camera256, (0, 0), 1.5)
-    else:
-        other = np.clip(camera256.astype(np.float32) * 0.7 + 20, 0, 255).astype(np.uint8)
-    h = np.eye(3)
-    ours = _scores(_ours(camera256), _ours(other), h, camera256.shape)
-    theirs = _scores(_theirs(camera256), _theirs(other), h, camera256.shape)
-    assert ours[0] >= 0.95 * theirs[0] and ours[1] >= 0.95 * theirs[1], (ours, theirs)
+@pytest.mark.parametrize("kw", [dict(blur=1.5), dict(gain=0.7, bias=20.0),
+                                dict(scale=(0.5, 0.6)), dict(scale=(1.8, 2.0))],
+                         ids=["blur", "brightness", "scale0.5", "scale2"])
+def test_photometric_and_scale_vs_opencv(camera256, kw):
+    _check_vs_opencv(camera256, 5, **kw)
 
 
 # --------------------------------------------------------------- batch and bad input

@@ -4,7 +4,7 @@ Twin of :mod:`fishtrack_jax.sift._detect` (same stages, capacities, tie-breaking
 
 1. ``build_gaussian_pyramid`` / ``build_dog_pyramid`` → O octaves of ``(B, S + 3 | S + 2, H_o,
    W_o)``.
-2. ``find_extrema`` per octave → ``C_o`` candidate slots, concatenated into ``(B, C)``.
+2. ``find_extrema`` over all octaves → ``(B, C)`` candidate slots (raster order).
 3. ``refine_extrema`` on the flat DoG buffer → accepted slots ``(B, C)``.
 4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
 5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)``; the K (location,
@@ -138,15 +138,11 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     images, frame_ok = _sanitize(images)
     gauss = build_gaussian_pyramid(images, config)
     dogs = build_dog_pyramid(gauss)
-    cands = [find_extrema(d, config) for d in dogs]
-    slot_octave = np.concatenate([np.full(c.layer.shape[1], o, np.int64)
-                                  for o, c in enumerate(cands)])
-    layer = torch.cat([c.layer for c in cands], dim=1)
-    row = torch.cat([c.row for c in cands], dim=1)
-    col = torch.cat([c.col for c in cands], dim=1)
-    valid = torch.cat([c.valid for c in cands], dim=1) & frame_ok[:, None]
+    cand = find_extrema(dogs, config)
+    valid = cand.valid & frame_ok[:, None]
     dog_flat, dog_layout = flatten_octaves(dogs)
-    ref = refine_extrema(dog_flat, dog_layout, slot_octave, layer, row, col, valid, config)
+    ref = refine_extrema(dog_flat, dog_layout, cand.octave, cand.layer, cand.row, cand.col,
+                         valid, config)
 
     # Stage 4: the K strongest accepted locations.
     neg_inf = torch.full_like(ref.contrast, -np.inf)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -21,9 +22,10 @@ __all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
 
 
 class Candidates(NamedTuple):
-    """Fixed-capacity candidate slots of one octave, ordered by (layer, row, col) raster.
+    """Fixed-capacity candidate slots, ordered by (octave, layer, row, col) raster.
 
     Attributes:
+        octave: ``(B, C)`` int64 octave index (0 = the base image).
         layer: ``(B, C)`` int64, DoG layer 1 … S.
         row: ``(B, C)`` int64.
         col: ``(B, C)`` int64.
@@ -31,6 +33,7 @@ class Candidates(NamedTuple):
         count: ``(B,)`` int64, number of extrema found (may exceed C: overflow).
     """
 
+    octave: torch.Tensor
     layer: torch.Tensor
     row: torch.Tensor
     col: torch.Tensor
@@ -73,26 +76,46 @@ def extrema_mask(dog: torch.Tensor, config: SiftConfig) -> torch.Tensor:
     return F.pad(is_ext, (1, 1, 1, 1))
 
 
-def find_extrema(dog: torch.Tensor, config: SiftConfig, capacity: int | None = None) -> Candidates:
-    """Fixed-capacity 26-neighbour extrema of one DoG octave ``(B, S + 2, H, W)``.
+def find_extrema(dogs: list[torch.Tensor], config: SiftConfig,
+                 capacity: int | None = None) -> Candidates:
+    """Fixed-capacity 26-neighbour extrema of all DoG octaves ``O × (B, S + 2, H_o, W_o)``.
+
+    As the JAX twin: the masks of every octave are concatenated and the first ``capacity``
+    extrema of each frame are kept in raster order (octave, layer, row, col) (one
+    ``nonzero``, as ``jnp.nonzero(size=capacity)``).
+
+    Args:
+        dogs: the DoG octaves (eq. 3.6).
+        config: SIFT settings (pre-threshold, border).
+        capacity: slots per frame; default the sum of :func:`extrema_capacity` over octaves.
 
     Returns:
-        :class:`Candidates`: the first ``capacity`` extrema of each frame in raster order
-        (layer, row, col), as ``jnp.nonzero(size=capacity)`` in the JAX twin.
+        :class:`Candidates`; padding slots hold octave 0, layer 1, row = col = border.
     """
-    b, _, h, w = dog.shape
-    cap = capacity if capacity is not None else extrema_capacity(h, w, config)
-    mask = extrema_mask(dog, config).reshape(b, -1)
-    bd = config.border
-    fill = bd * w + bd
+    b = dogs[0].shape[0]
+    dev = dogs[0].device
+    shapes = [tuple(d.shape[2:]) for d in dogs]
+    cap = capacity if capacity is not None else sum(extrema_capacity(h, w, config)
+                                                    for h, w in shapes)
+    sizes = np.array([config.n_scales_per_octave * h * w for h, w in shapes], np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    mask = torch.cat([extrema_mask(d, config).reshape(b, -1) for d in dogs], dim=1)
     fr, idx = mask.nonzero(as_tuple=True)  # row-major: sorted by (frame, index)
     count = mask.sum(dim=1)
-    start = torch.cumsum(count, 0) - count
-    rank = torch.arange(fr.shape[0], device=dog.device) - start[fr]
+    first = torch.cumsum(count, 0) - count
+    rank = torch.arange(fr.shape[0], device=dev) - first[fr]
     keep = rank < cap
-    out = torch.full((b, cap), fill, dtype=torch.int64, device=dog.device)
-    out[fr[keep], rank[keep]] = idx[keep]
-    valid = torch.arange(cap, device=dog.device)[None, :] < count[:, None]
-    hw = h * w
-    rem = out % hw
-    return Candidates(layer=out // hw + 1, row=rem // w, col=rem % w, valid=valid, count=count)
+    flat = torch.zeros((b, cap), dtype=torch.int64, device=dev)
+    flat[fr[keep], rank[keep]] = idx[keep]
+    valid = torch.arange(cap, device=dev)[None, :] < count[:, None]
+    octave = torch.searchsorted(torch.as_tensor(starts[1:], device=dev), flat, right=True)
+    start = torch.as_tensor(starts, device=dev)[octave]
+    hs = torch.as_tensor([h for h, _ in shapes], device=dev)[octave]
+    ws = torch.as_tensor([w for _, w in shapes], device=dev)[octave]
+    local = flat - start
+    layer = local // (hs * ws) + 1
+    rem = local % (hs * ws)
+    bd = config.border
+    return Candidates(octave=octave, layer=torch.where(valid, layer, 1),
+                      row=torch.where(valid, rem // ws, bd), col=torch.where(valid, rem % ws, bd),
+                      valid=valid, count=count)

@@ -48,15 +48,6 @@ class Refined(NamedTuple):
     valid: torch.Tensor
 
 
-def _cube_offsets(heights: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """(C, 27) flat offsets of the 3×3×3 cube, order (dl, dr, dc) raster."""
-    d = np.arange(-1, 2)
-    dl, dr, dc = np.meshgrid(d, d, d, indexing="ij")
-    hw = (heights * widths)[:, None]
-    return (dl.reshape(1, -1) * hw + dr.reshape(1, -1) * widths[:, None]
-            + dc.reshape(1, -1)).astype(np.int64)
-
-
 def _derivatives(v: torch.Tensor):
     """Value, gradient (x, y, σ) and Hessian of the ``(..., 27)`` cube (central differences)."""
     def at(dl, dr, dc):
@@ -95,7 +86,7 @@ def _solve3(g, h):
     return torch.where(bad, nan, x), torch.where(bad, nan, y), torch.where(bad, nan, s)
 
 
-def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, slot_octave: np.ndarray,
+def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
                    layer: torch.Tensor, row: torch.Tensor, col: torch.Tensor,
                    valid: torch.Tensor, config: SiftConfig) -> Refined:
     """Taylor refinement (eq. 3.7-3.8) with moves, contrast and edge rejection (3.9-3.13).
@@ -103,8 +94,7 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, slot_octave: np.n
     Args:
         dog_flat: ``(B, T)`` flat DoG buffer of all octaves (see ``_flat``).
         layout: its layout.
-        slot_octave: ``(C,)`` numpy int, the octave of each candidate slot.
-        layer, row, col, valid: ``(B, C)`` candidate samples (from ``find_extrema``).
+        octave, layer, row, col, valid: ``(B, C)`` candidate samples (``find_extrema``).
         config: SIFT settings.
 
     Returns:
@@ -113,12 +103,11 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, slot_octave: np.n
     dev = dog_flat.device
     s_layers = config.n_scales_per_octave
     bd = config.border
-    heights = layout.heights[slot_octave].astype(np.int64)
-    widths = layout.widths[slot_octave].astype(np.int64)
-    base = torch.as_tensor(layout.base[slot_octave].astype(np.int64), device=dev)[None]
-    hh = torch.as_tensor(heights, device=dev)[None]
-    ww = torch.as_tensor(widths, device=dev)[None]
-    cube = torch.as_tensor(_cube_offsets(heights, widths), device=dev)[None]
+    base, hh, ww = layout.table(octave)
+    d = np.arange(-1, 2)
+    dl, dr, dc = [torch.as_tensor(a.reshape(-1), device=dev)
+                  for a in np.meshgrid(d, d, d, indexing="ij")]
+    cube = dl * (hh * ww)[..., None] + dr * ww[..., None] + dc  # (B, C, 27)
 
     def sample(l, r, c):
         centre = base + (l * hh + r) * ww + c
@@ -174,6 +163,5 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, slot_octave: np.n
                             sk[:, 1:] == sk[:, :-1]], 1)
     dup = torch.zeros_like(ok).scatter(1, order, dup_sorted)
     ok = ok & ~dup
-    octave = torch.as_tensor(slot_octave.astype(np.int64), device=dev)[None].expand_as(l)
     return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
                    contrast=torch.where(ok, contrast, torch.zeros_like(contrast)), valid=ok)
