@@ -68,6 +68,9 @@ class RecognitionConfig:
     location_bin_fraction: float = 0.25
     #: Clusters with fewer votes are rejected (§3.4: 3).
     min_votes: int = 3
+    #: Pose clusters verified per frame, largest first (disjoint); the verified one with
+    #: the most inliers wins (Lowe 2004 §7.4 verifies every cluster, not only the top).
+    max_clusters: int = 3
     #: Matches that must agree with the affine to accept the pose (§3.4: 3).
     min_inliers: int = 3
     #: Affine residual bound in pixels (Lowe 2004 §7.4 uses half the Hough location bin;
@@ -111,8 +114,8 @@ class RecognitionConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.ratio <= 1.0:
             raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
-        if self.min_inliers < 3 or self.min_votes < 1:
-            raise ValueError("min_inliers must be >= 3 and min_votes >= 1")
+        if self.min_inliers < 3 or self.min_votes < 1 or self.max_clusters < 1:
+            raise ValueError("min_inliers must be >= 3, min_votes >= 1 and max_clusters >= 1")
         if self.model_capacity < 3:
             raise ValueError(f"model_capacity must be >= 3, got {self.model_capacity}")
         if self.max_scale_step < 1.0 or self.max_anisotropy < 1.0 or self.search_window <= 0:
@@ -230,7 +233,8 @@ class Recognition(NamedTuple):
             not ok.
         affine: (2, 3) model → frame affine; zeros when not verified.
         n_matches: matches that passed the ratio test.
-        n_votes: votes in the best Hough bin.
+        n_votes: votes in the chosen pose cluster (the verified one with the most
+            inliers; the largest when none verifies).
         n_inliers: matches agreeing with the affine.
         inliers: (C,) bool over the model slots.
         match_index: (C,) int index of each model keypoint's match in the frame, -1 none.
@@ -259,23 +263,26 @@ def _jax_step():
     import jax.numpy as jnp
 
     from fishtrack_jax.affine import fit_affine
-    from fishtrack_jax.hough import hough_cluster
+    from fishtrack_jax.hough import hough_clusters
     from fishtrack_jax.matching import match_descriptors
 
     def step(static, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
              centre, size, tol, ratio, scale_bin_octaves, location_bin_fraction):
-        mutual, orientation_bins, min_votes, max_iter, min_inliers = static
+        mutual, orientation_bins, min_votes, max_iter, min_inliers, n_clusters = static
         matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, ratio, mutual=mutual)
         idx = jnp.clip(matches.index, 0, None)
         g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
-        cluster = hough_cluster(
+        clusters = hough_clusters(
             m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, centre, size,
-            orientation_bins=orientation_bins, scale_bin_octaves=scale_bin_octaves,
+            n_clusters=n_clusters, orientation_bins=orientation_bins, scale_bin_octaves=scale_bin_octaves,
             location_bin_fraction=location_bin_fraction, min_votes=min_votes,
         )
-        fit = fit_affine(m_xy, g_xy, cluster.members, matches.valid, tol,
-                         max_iter=max_iter, min_inliers=min_inliers)
-        return matches.index, matches.valid, cluster.votes, cluster.ok, fit
+        fits = jax.vmap(lambda seed: fit_affine(m_xy, g_xy, seed, matches.valid, tol,
+                                                max_iter=max_iter, min_inliers=min_inliers))(clusters.members)
+        # The verified cluster with the most inliers (ties: the larger cluster).
+        best = jnp.argmax(jnp.where(fits.ok & clusters.ok, fits.n_inliers, -1))
+        fit = jax.tree_util.tree_map(lambda x: x[best], fits)
+        return matches.index, matches.valid, clusters.votes[best], clusters.ok[0], fit
 
     return jax.jit(step, static_argnums=0)
 
@@ -288,7 +295,7 @@ class _JaxOps:
 
     def __init__(self, config: RecognitionConfig):
         c = config
-        self._static = (c.mutual, c.orientation_bins, c.min_votes, c.max_iter, c.min_inliers)
+        self._static = (c.mutual, c.orientation_bins, c.min_votes, c.max_iter, c.min_inliers, c.max_clusters)
         self._floats = tuple(np.float32(v) for v in (c.ratio, c.scale_bin_octaves, c.location_bin_fraction))
         self._step = _jax_step()
 
@@ -305,18 +312,18 @@ class _TorchOps:
         import torch
 
         from fishtrack_torch.affine import fit_affine
-        from fishtrack_torch.hough import hough_cluster
+        from fishtrack_torch.hough import hough_clusters
         from fishtrack_torch.matching import match_descriptors
 
         self._torch = torch
         self._device = torch.device(device or "cpu")
-        self._fns = (match_descriptors, hough_cluster, fit_affine)
+        self._fns = (match_descriptors, hough_clusters, fit_affine)
         self._cfg = config
 
     def __call__(self, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
                  centre, size, tol):
         torch, cfg = self._torch, self._cfg
-        match_descriptors, hough_cluster, fit_affine = self._fns
+        match_descriptors, hough_clusters, fit_affine = self._fns
         t = lambda a: torch.as_tensor(np.array(a), device=self._device)  # noqa: E731
         with torch.no_grad():
             m_xy, m_scale, m_angle, m_desc, m_valid = map(t, (m_xy, m_scale, m_angle, m_desc, m_valid))
@@ -324,15 +331,20 @@ class _TorchOps:
             matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, cfg.ratio, mutual=cfg.mutual)
             idx = matches.index.clamp_min(0).long()
             g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
-            cluster = hough_cluster(
+            clusters = hough_clusters(
                 m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, t(np.float32(centre)),
-                float(size), orientation_bins=cfg.orientation_bins, scale_bin_octaves=cfg.scale_bin_octaves,
-                location_bin_fraction=cfg.location_bin_fraction, min_votes=cfg.min_votes,
+                float(size), n_clusters=cfg.max_clusters, orientation_bins=cfg.orientation_bins,
+                scale_bin_octaves=cfg.scale_bin_octaves, location_bin_fraction=cfg.location_bin_fraction,
+                min_votes=cfg.min_votes,
             )
-            fit = fit_affine(m_xy, g_xy, cluster.members, matches.valid, float(tol),
-                             max_iter=cfg.max_iter, min_inliers=cfg.min_inliers)
+            fits = [fit_affine(m_xy, g_xy, seed, matches.valid, float(tol), max_iter=cfg.max_iter,
+                               min_inliers=cfg.min_inliers) for seed in clusters.members]
+            score = [int(f.n_inliers) if bool(f.ok) and bool(c_ok) else -1 for f, c_ok in zip(fits, clusters.ok)]
+            best = int(np.argmax(score))  # first maximum, as jnp.argmax
+            fit = fits[best]
+            cluster_votes, cluster_ok = clusters.votes[best], clusters.ok[0]
         n = lambda x: x.cpu().numpy()  # noqa: E731
-        return (n(matches.index), n(matches.valid), int(cluster.votes), bool(cluster.ok),
+        return (n(matches.index), n(matches.valid), int(cluster_votes), bool(cluster_ok),
                 n(fit.matrix).astype(np.float64), n(fit.inliers), int(fit.n_inliers), bool(fit.ok))
 
 

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["HoughCluster", "hough_cluster", "match_poses"]
+__all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
 #: Orientation bin width, 30° (thesis §3.4).
 ORIENTATION_BIN = math.pi / 6
@@ -85,6 +85,47 @@ def match_poses(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame
     return dtheta, log_s, centre
 
 
+def _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+               model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction):
+    """(M, 16) packed int32 keys of every match's 16 votes (invalid: ``_INVALID_KEY``)."""
+    dtheta, log_s, centre = match_poses(
+        model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, model_centre
+    )
+    ok_pose = valid & (model_scale > 0) & (frame_scale > 0) & jnp.all(jnp.isfinite(centre), axis=-1)
+
+    # Continuous bin coordinates; the two closest bins of u are floor(u - 1/2) and +1.
+    uo = dtheta / (2 * jnp.pi / orientation_bins)
+    us = log_s / scale_bin_octaves
+    o0 = jnp.floor(uo - 0.5).astype(jnp.int32)
+    s0 = jnp.floor(us - 0.5).astype(jnp.int32)
+    two = jnp.arange(2, dtype=jnp.int32)
+    ob = jnp.mod(o0[:, None] + two[None, :], orientation_bins)  # (M, 2)
+    sb = s0[:, None] + two[None, :]  # (M, 2)
+    # Location bins at each candidate scale bin's own (geometric centre) scale, so all
+    # votes in one scale bin share one location grid.
+    loc_w = location_bin_fraction * model_size * jnp.exp2((sb.astype(jnp.float32) + 0.5) * scale_bin_octaves)
+    ux = centre[:, 0:1] / loc_w  # (M, 2)
+    uy = centre[:, 1:2] / loc_w
+    xb = jnp.floor(ux - 0.5).astype(jnp.int32)[:, :, None] + two[None, None, :]  # (M, S, 2)
+    yb = jnp.floor(uy - 0.5).astype(jnp.int32)[:, :, None] + two[None, None, :]
+
+    # All 16 combinations (o, s, x, y), x and y indexed by their scale bin.
+    o16 = jnp.broadcast_to(ob[:, :, None, None, None], (ob.shape[0], 2, 2, 2, 2))
+    s16 = jnp.broadcast_to(sb[:, None, :, None, None], o16.shape)
+    x16 = jnp.broadcast_to(xb[:, None, :, :, None], o16.shape)
+    y16 = jnp.broadcast_to(yb[:, None, :, None, :], o16.shape)
+    in_range = (
+        (jnp.abs(s16 + 0.5) < _SCALE_HALF) & (jnp.abs(x16 + 0.5) < _LOC_HALF) & (jnp.abs(y16 + 0.5) < _LOC_HALF)
+    )
+    key = ((o16 * (2 * _SCALE_HALF) + (s16 + _SCALE_HALF)) * (2 * _LOC_HALF) + (x16 + _LOC_HALF)) * (
+        2 * _LOC_HALF
+    ) + (y16 + _LOC_HALF)
+    vote_ok = in_range & ok_pose[:, None, None, None, None]
+    key = jnp.where(vote_ok, key, _INVALID_KEY).reshape(ob.shape[0], 16)
+
+    return key
+
+
 @functools.partial(jax.jit, static_argnames=("orientation_bins", "min_votes"))
 def hough_cluster(
     model_xy: Float[Array, "M 2"],
@@ -130,41 +171,14 @@ def hough_cluster(
         raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
     if model_xy.ndim != 2 or model_xy.shape[0] < 1:
         raise ValueError(f"model_xy must be (M, 2) with M >= 1 (a fixed match capacity), got {model_xy.shape}")
-    dtheta, log_s, centre = match_poses(
-        model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, model_centre
-    )
-    ok_pose = valid & (model_scale > 0) & (frame_scale > 0) & jnp.all(jnp.isfinite(centre), axis=-1)
+    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
+    return _best_bin(key, jnp.zeros(key.shape[0], bool), min_votes)
 
-    # Continuous bin coordinates; the two closest bins of u are floor(u - 1/2) and +1.
-    uo = dtheta / (2 * jnp.pi / orientation_bins)
-    us = log_s / scale_bin_octaves
-    o0 = jnp.floor(uo - 0.5).astype(jnp.int32)
-    s0 = jnp.floor(us - 0.5).astype(jnp.int32)
-    two = jnp.arange(2, dtype=jnp.int32)
-    ob = jnp.mod(o0[:, None] + two[None, :], orientation_bins)  # (M, 2)
-    sb = s0[:, None] + two[None, :]  # (M, 2)
-    # Location bins at each candidate scale bin's own (geometric centre) scale, so all
-    # votes in one scale bin share one location grid.
-    loc_w = location_bin_fraction * model_size * jnp.exp2((sb.astype(jnp.float32) + 0.5) * scale_bin_octaves)
-    ux = centre[:, 0:1] / loc_w  # (M, 2)
-    uy = centre[:, 1:2] / loc_w
-    xb = jnp.floor(ux - 0.5).astype(jnp.int32)[:, :, None] + two[None, None, :]  # (M, S, 2)
-    yb = jnp.floor(uy - 0.5).astype(jnp.int32)[:, :, None] + two[None, None, :]
 
-    # All 16 combinations (o, s, x, y), x and y indexed by their scale bin.
-    o16 = jnp.broadcast_to(ob[:, :, None, None, None], (ob.shape[0], 2, 2, 2, 2))
-    s16 = jnp.broadcast_to(sb[:, None, :, None, None], o16.shape)
-    x16 = jnp.broadcast_to(xb[:, None, :, :, None], o16.shape)
-    y16 = jnp.broadcast_to(yb[:, None, :, None, :], o16.shape)
-    in_range = (
-        (jnp.abs(s16 + 0.5) < _SCALE_HALF) & (jnp.abs(x16 + 0.5) < _LOC_HALF) & (jnp.abs(y16 + 0.5) < _LOC_HALF)
-    )
-    key = ((o16 * (2 * _SCALE_HALF) + (s16 + _SCALE_HALF)) * (2 * _LOC_HALF) + (x16 + _LOC_HALF)) * (
-        2 * _LOC_HALF
-    ) + (y16 + _LOC_HALF)
-    vote_ok = in_range & ok_pose[:, None, None, None, None]
-    key = jnp.where(vote_ok, key, _INVALID_KEY).reshape(ob.shape[0], 16)
-
+def _best_bin(key, taken, min_votes):
+    """The fullest bin among the votes of matches not yet ``taken``."""
+    key = jnp.where(taken[:, None], _INVALID_KEY, key)
     flat = key.reshape(-1)
     srt = jnp.sort(flat)
     count = jnp.searchsorted(srt, flat, side="right") - jnp.searchsorted(srt, flat, side="left")
@@ -173,8 +187,9 @@ def hough_cluster(
     best_key = flat[best]
     votes = count[best]
     members = jnp.any(key == best_key, axis=1) & (votes > 0)
-    o_best = best_key // ((2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2)
-    rest = best_key % ((2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2)
+    per_o = (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2
+    o_best = best_key // per_o
+    rest = best_key % per_o
     s_best = rest // (2 * _LOC_HALF) ** 2 - _SCALE_HALF
     rest = rest % (2 * _LOC_HALF) ** 2
     x_best = rest // (2 * _LOC_HALF) - _LOC_HALF
@@ -182,3 +197,45 @@ def hough_cluster(
     bin_ = jnp.stack([o_best, s_best, x_best, y_best]).astype(jnp.int32)
     ok = votes >= min_votes
     return HoughCluster(members=members & ok, votes=votes, bin=bin_, ok=ok)
+
+
+@functools.partial(jax.jit, static_argnames=("n_clusters", "orientation_bins", "min_votes"))
+def hough_clusters(
+    model_xy: Float[Array, "M 2"],
+    model_scale: Float[Array, " M"],
+    model_angle: Float[Array, " M"],
+    frame_xy: Float[Array, "M 2"],
+    frame_scale: Float[Array, " M"],
+    frame_angle: Float[Array, " M"],
+    valid: Bool[Array, " M"],
+    model_centre: Float[Array, "2"],
+    model_size: Float[Array, ""],
+    *,
+    n_clusters: int = 3,
+    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
+    scale_bin_octaves: float = SCALE_BIN_OCTAVES,
+    location_bin_fraction: float = LOCATION_BIN_FRACTION,
+    min_votes: int = MIN_VOTES,
+) -> HoughCluster:
+    """The ``n_clusters`` fullest pose clusters, largest first, with disjoint members.
+
+    Lowe (2004 §7.3–7.4) verifies every cluster of ≥ 3 in turn, so a background cluster
+    that outvotes the object does not hide it. Each round takes the fullest bin among
+    the votes of matches not in an earlier cluster (so the clusters are disjoint, not
+    the same matches seen through a neighbouring bin). Arguments as
+    :func:`hough_cluster`; ``n_clusters`` (≥ 1) is static.
+
+    Returns:
+        :class:`HoughCluster` with a leading (n_clusters,) axis on every field.
+    """
+    if n_clusters < 1:
+        raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
+    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
+    taken = jnp.zeros(key.shape[0], bool)
+    out = []
+    for _ in range(n_clusters):  # static, small
+        c = _best_bin(key, taken, min_votes)
+        taken = taken | c.members
+        out.append(c)
+    return HoughCluster(*(jnp.stack(f) for f in zip(*out)))

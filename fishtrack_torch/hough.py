@@ -15,7 +15,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-__all__ = ["HoughCluster", "hough_cluster", "match_poses"]
+__all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
 ORIENTATION_BIN = math.pi / 6
 SCALE_BIN_OCTAVES = 1.0
@@ -71,7 +71,16 @@ def hough_cluster(
     """
     if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
         raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
-    f = lambda t: torch.as_tensor(t, dtype=torch.float32, device=model_xy.device)  # noqa: E731
+    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
+    return _best_bin(key, torch.zeros(key.shape[0], dtype=torch.bool, device=key.device), min_votes)
+
+
+def _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+               model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction):
+    """(M, 16) packed int64 keys of every match's 16 votes (invalid: ``_INVALID_KEY``)."""
+    dev = model_xy.device if isinstance(model_xy, torch.Tensor) else None
+    f = lambda t: torch.as_tensor(t, dtype=torch.float32, device=dev)  # noqa: E731
     model_xy, model_scale, model_angle = f(model_xy), f(model_scale), f(model_angle)
     frame_xy, frame_scale, frame_angle = f(frame_xy), f(frame_scale), f(frame_angle)
     model_centre, model_size = f(model_centre), f(model_size)
@@ -109,12 +118,18 @@ def hough_cluster(
     vote_ok = in_range & ok_pose[:, None, None, None, None]
     key = torch.where(vote_ok, key, torch.full_like(key, _INVALID_KEY)).reshape(m, 16)
 
+    return key
+
+
+def _best_bin(key, taken, min_votes):
+    """The fullest bin among the votes of matches not yet ``taken``."""
+    key = torch.where(taken[:, None], torch.full_like(key, _INVALID_KEY), key)
     flat = key.reshape(-1)
     srt, _ = torch.sort(flat)
     count = torch.searchsorted(srt, flat, right=True) - torch.searchsorted(srt, flat, right=False)
     count = torch.where(flat == _INVALID_KEY, torch.zeros_like(count), count)
     if flat.numel() == 0:
-        z = torch.zeros((), dtype=torch.int32, device=model_xy.device)
+        z = torch.zeros((), dtype=torch.int32, device=key.device)
         return HoughCluster(torch.zeros(0, dtype=torch.bool), z, torch.zeros(4, dtype=torch.int32), z > 0)
     best = torch.argmax(count)  # first maximum, as jnp.argmax
     best_key = flat[best]
@@ -130,3 +145,39 @@ def hough_cluster(
     bin_ = torch.stack([o_best, s_best, x_best, y_best]).to(torch.int32)
     ok = votes >= min_votes
     return HoughCluster(members=members & ok, votes=votes.to(torch.int32), bin=bin_, ok=ok)
+
+
+def hough_clusters(
+    model_xy: Float[Tensor, "M 2"],
+    model_scale: Float[Tensor, " M"],
+    model_angle: Float[Tensor, " M"],
+    frame_xy: Float[Tensor, "M 2"],
+    frame_scale: Float[Tensor, " M"],
+    frame_angle: Float[Tensor, " M"],
+    valid: Bool[Tensor, " M"],
+    model_centre: Float[Tensor, "2"],
+    model_size: float | Float[Tensor, ""],
+    *,
+    n_clusters: int = 3,
+    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
+    scale_bin_octaves: float = SCALE_BIN_OCTAVES,
+    location_bin_fraction: float = LOCATION_BIN_FRACTION,
+    min_votes: int = MIN_VOTES,
+) -> HoughCluster:
+    """The ``n_clusters`` fullest disjoint pose clusters, largest first.
+
+    Same arguments and result as :func:`fishtrack_jax.hough.hough_clusters`.
+    """
+    if n_clusters < 1:
+        raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
+    if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
+        raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
+    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
+                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
+    taken = torch.zeros(key.shape[0], dtype=torch.bool, device=key.device)
+    out = []
+    for _ in range(n_clusters):
+        c = _best_bin(key, taken, min_votes)
+        taken = taken | c.members
+        out.append(c)
+    return HoughCluster(*(torch.stack(list(f)) for f in zip(*out)))

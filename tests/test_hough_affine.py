@@ -229,3 +229,27 @@ def test_vmap_over_frames_equals_one_by_one():
         f1 = aj.fit_affine(d["model_xy"], d["frame_xy"], one.members, d["valid"], 2.0)
         np.testing.assert_array_equal(np.asarray(fv.inliers[i]), np.asarray(f1.inliers))
         np.testing.assert_allclose(np.asarray(fv.matrix[i]), np.asarray(f1.matrix), atol=1e-4)
+
+
+def test_multiple_clusters_are_disjoint_and_find_the_second_object():
+    # Two objects: 14 matches on one pose, 10 on another, plus clutter.
+    rng = np.random.default_rng(4)
+    d, first = make_matches(rng, _similarity(0.5, 1.2, (20.0, 10.0)), n_true=14, n_out=30)
+    d2, _ = make_matches(rng, _similarity(-1.0, 0.8, (150.0, 60.0)), n_true=10, n_out=0)
+    second = np.zeros(M, bool)
+    second[14:24] = True
+    for k in ("model_xy", "model_scale", "model_angle", "frame_xy", "frame_scale", "frame_angle"):
+        d[k][14:24] = d2[k][:10]
+    for out in (
+        [np.asarray(x) for x in hj.hough_clusters(**{k: jnp.asarray(v) for k, v in d.items()}, n_clusters=3)],
+        [x.numpy() for x in ht.hough_clusters(**{k: torch.as_tensor(np.array(v)) for k, v in d.items()},
+                                              n_clusters=3)],
+    ):
+        members, votes, _, ok = out
+        assert members.shape == (3, M) and ok[0] and ok[1]
+        assert votes[0] >= votes[1] >= votes[2]
+        assert (members.sum(axis=0) <= 1).all()  # disjoint
+        assert members[0][first].mean() >= 0.9 and members[1][second].mean() >= 0.9
+    single = run_hough_jax(d)
+    np.testing.assert_array_equal(single[0], np.asarray(hj.hough_clusters(
+        **{k: jnp.asarray(v) for k, v in d.items()}, n_clusters=1).members[0]))
