@@ -562,10 +562,14 @@ _TRACED_FIELDS = ("far_cut_m", "near_cut_m", "intensity_floor", "region_fraction
                   "echo_bearing_tol_rad", "echo_range_tol_m", "echo_source_fraction")
 
 
+#: Config fields the jitted chain depends on statically (modes, kernel size, capacities).
+_STATIC_FIELDS = ("median", "opening", "opening_radius_px", "max_regions", "label_max_iters", "min_region_px")
+
+
 def _static_config(config: SonarProcessingConfig) -> SonarProcessingConfig:
-    """The config with its traced fields reset, as the jit cache key."""
-    defaults = SonarProcessingConfig()
-    return dataclasses.replace(config, **{f: getattr(defaults, f) for f in _TRACED_FIELDS})
+    """The jit cache key: the defaults with only the static fields taken from ``config``
+    (thresholds are traced; gating ages and the polar grid never enter the jitted chain)."""
+    return dataclasses.replace(SonarProcessingConfig(), **{f: getattr(config, f) for f in _STATIC_FIELDS})
 
 
 def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,

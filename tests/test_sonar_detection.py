@@ -205,3 +205,58 @@ def test_identify_gate_picks_the_region_near_the_gate():
     t = SJ.identify_target(regs, *args, jnp.array([[3.0]]), jnp.array([[0.0]]), jnp.array([[True]]),
                            gate_radius_m=0.3, min_region_px=4)
     assert not bool(t.valid[0])  # nothing inside the gate
+
+
+def test_show_capture_writes_pngs(dive, tmp_path):
+    from fishtrack.sonar.show import show_capture
+
+    d, _, info = dive
+    written = show_capture(d / info["capture"], tmp_path / "show")
+    names = {p.name for p in written}
+    assert {"fans.png", "waterfall.png", "contacts.csv", "polar_000.png"} <= names
+    for p in written:
+        assert p.stat().st_size > 100
+        if p.suffix == ".png":
+            assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_real_micron_capture_runs_through(seanet_capture_path):
+    """The field capture (50 m range, ADInterval 133 ≈ 6.4 cm bins): the chain runs, and every
+    contact lies inside the special-threshold band, in time order."""
+    cfg = SonarProcessingConfig()
+    cs = find_contacts(seanet_capture_path, cfg)
+    assert [c.time_s for c in cs] == sorted(c.time_s for c in cs)
+    for c in cs:
+        assert cfg.near_cut_m <= c.range_m <= cfg.far_cut_m
+        assert -math.pi / 2 < c.bearing_rad < math.pi / 2
+
+
+@pytest.mark.slow
+def test_detection_on_synth_fish_trajectories(tmp_path):
+    """The dive generator's own trajectories (faster, wandering fish): ≥ 90 % within 5 cm / 2°."""
+    from fishtrack.sonar.scans import pings_to_scans
+    from fishtrack.synth.trajectory import FishTrajectory
+
+    cfg = SonarProcessingConfig()
+    good = total = 0
+    for seed in range(3):
+        d = tmp_path / f"d{seed}"
+        d.mkdir()
+        traj = FishTrajectory(seed=seed)
+        info = write_dive_sonar(d, traj, None, 60.0, seed)
+        scene = SonarScene(trajectory=traj)
+        scans = pings_to_scans(open_pings(d / info["capture"]))
+        cs = {c.scan_index: c for c in find_contacts(d / info["capture"], cfg)}
+        for k, s in enumerate(scans):
+            f = scene.fish_in_sonar(s.times_s)
+            j = int(np.argmin(np.abs(f.bearing_rad - s.bearings_rad)))
+            if not (s.bearings_rad.min() + 0.1 < f.bearing_rad[j] < s.bearings_rad.max() - 0.1
+                    and abs(f.elevation_rad[j]) < 0.4 * scene.beam_v_rad and 0.3 < f.range_m[j] < 1.8):
+                continue
+            total += 1
+            c = cs.get(k)
+            if c is not None:
+                ft = scene.fish_in_sonar([c.time_s])
+                good += (abs(c.range_m - ft.range_m[0]) <= 0.05
+                         and abs(c.bearing_rad - ft.bearing_rad[0]) <= math.radians(2.0))
+    assert total >= 30 and good >= 0.9 * total, f"{good}/{total}"

@@ -22,7 +22,7 @@ from fishtrack.config.sonar import SonarProcessingConfig
 from .ping import SonarPing
 from .scans import Scan, ScanBatch, pings_to_scans, polar_to_cartesian, scans_to_batch
 
-__all__ = ["SonarContact", "find_contacts", "contacts_from_scans", "contact_xy"]
+__all__ = ["SonarContact", "find_contacts", "contacts_from_scans", "contact_xy", "batch_for_processing"]
 
 #: Scans per batch of stage 1; the last batch is padded with empty scans so that every batch
 #: has the same shape (one compilation).
@@ -61,6 +61,20 @@ def _backend(name: str):
         raise ValueError(f"find_contacts: backend must be 'jax' or 'torch', got {name!r}")
     # Imported on demand: fishtrack itself never imports torch; the caller asked for it.
     return importlib.import_module(f"fishtrack_{name}.sonar")
+
+
+def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *, pad: bool = True) -> ScanBatch:
+    """``scans_to_batch`` on the config's processing grid; with ``pad``, padded with empty
+    scans to a multiple of the fixed batch size (so that jit compiles once)."""
+    batch = scans_to_batch(scans, config.n_bearings, config.n_bins, bearing_step_rad=config.polar_bearing_step_rad,
+                           bin_spacing_m=config.polar_bin_m)
+    n = len(scans)
+    if pad and n % _BATCH:
+        extra = _BATCH - n % _BATCH
+        batch = ScanBatch(*[np.concatenate([a, np.zeros((extra,) + a.shape[1:], a.dtype)]) for a in batch])
+        batch = batch._replace(bin_spacing_m=np.where(batch.bin_spacing_m > 0, batch.bin_spacing_m, 1.0),
+                               bearing_step_rad=np.where(batch.bearing_step_rad > 0, batch.bearing_step_rad, 1.0))
+    return batch
 
 
 def _stage1(batch: ScanBatch, config: SonarProcessingConfig, backend: str):
@@ -120,13 +134,7 @@ def contacts_from_scans(scans: Sequence[Scan], config: SonarProcessingConfig | N
     for start in range(0, len(scans), _BATCH):
         chunk = list(scans[start:start + _BATCH])
         n_real = len(chunk)
-        batch = scans_to_batch(chunk, cfg.n_bearings, cfg.n_bins, bearing_step_rad=cfg.polar_bearing_step_rad,
-                               bin_spacing_m=cfg.polar_bin_m)
-        if n_real < _BATCH:  # pad to the fixed batch size: one compilation for every batch
-            pad = _BATCH - n_real
-            batch = ScanBatch(*[np.concatenate([a, np.zeros((pad,) + a.shape[1:], a.dtype)]) for a in batch])
-            batch = batch._replace(bin_spacing_m=np.where(batch.bin_spacing_m > 0, batch.bin_spacing_m, 1.0),
-                                   bearing_step_rad=np.where(batch.bearing_step_rad > 0, batch.bearing_step_rad, 1.0))
+        batch = batch_for_processing(chunk, cfg, pad=backend == "jax")
         regions = _stage1(batch, cfg, backend)
         for k in range(n_real):
             scan_t = float(np.nanmean(batch.row_times_s[k]))

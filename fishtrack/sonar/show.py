@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .scans import Scan, bin_range_m, fan_pixel, pings_to_scans, polar_to_fan, scans_to_batch, waterfall
+from .scans import Scan, fan_pixel, pings_to_scans, polar_to_fan, waterfall
 
 __all__ = ["show_capture", "add_show_parser", "run_show"]
 
@@ -139,8 +139,10 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
 
 
 def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: dict) -> list[Path]:
-    batch = scans_to_batch(scans, cfg.n_bearings, cfg.n_bins, bearing_step_rad=cfg.polar_bearing_step_rad,
-                           bin_spacing_m=cfg.polar_bin_m)
+    from .contacts import batch_for_processing
+
+    # Padded like find_contacts' batches, so the JAX chain compiled there is reused.
+    batch = batch_for_processing(scans, cfg, pad=backend == "jax")
     if backend == "torch":
         import torch
 
