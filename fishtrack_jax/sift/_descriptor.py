@@ -117,7 +117,7 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     # Circular tent over the orientation bins, laid out (…, i, o, j) so that the
     # contraction over the sample column j is on the last axis (no transpose of the big
     # intermediate).
-    bins = jnp.arange(nb, dtype=jnp.float32)[:, None]
+    bins = jnp.arange(nb, dtype=jnp.float32).reshape(1, 1, 1, nb, 1)
     dist = jnp.abs(jnp.mod(obin[..., :, None, :] - bins + nb / 2, nb) - nb / 2)
     m_o = mag[..., :, None, :] * jnp.maximum(0.0, 1.0 - dist)  # (B, K, n, nb, n)
     # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]

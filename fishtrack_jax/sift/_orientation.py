@@ -71,8 +71,8 @@ def orientation_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     rmax = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
     d = np.arange(-rmax, rmax + 1)
     di, dj = [a.reshape(-1) for a in np.meshgrid(d, d, indexing="ij")]  # (P,) row, col
-    di = jnp.asarray(di, jnp.int32)
-    dj = jnp.asarray(dj, jnp.int32)
+    di = jnp.asarray(di, jnp.int32)[None, None]  # (1, 1, P)
+    dj = jnp.asarray(dj, jnp.int32)[None, None]
     base = jnp.asarray(layout.base.astype(np.int32))[octave]
     hh = jnp.asarray(layout.heights.astype(np.int32))[octave]
     ww = jnp.asarray(layout.widths.astype(np.int32))[octave]

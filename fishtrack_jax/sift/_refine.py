@@ -110,7 +110,8 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     base, hh, ww = octave_table(layout, octave)
     d = np.arange(-1, 2)
     dl, dr, dc = [jnp.asarray(a.reshape(-1), jnp.int32) for a in np.meshgrid(d, d, d, indexing="ij")]
-    cube = dl * (hh * ww)[..., None] + dr * ww[..., None] + dc  # (B, C, 27)
+    cube = (dl[None, None] * (hh * ww)[..., None] + dr[None, None] * ww[..., None]
+            + dc[None, None])  # (B, C, 27)
 
     def sample(l, r, c):
         centre = base + (l * hh + r) * ww + c
