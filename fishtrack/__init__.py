@@ -28,7 +28,7 @@ _LAZY = {
     "make_dive": ("fishtrack.synth", "make_dive"),
     "track": ("fishtrack.tracker", "track"),
     "evaluate": ("fishtrack.tracker", "evaluate"),
-    "Track": ("fishtrack.track", "Track"),
+    "Track": ("fishtrack.tracks", "Track"),
     "SiftTracker": ("fishtrack.sift_tracker", "SiftTracker"),
     "find_contacts": ("fishtrack.sonar.contacts", "find_contacts"),
 }

@@ -9,7 +9,7 @@ import numpy as np
 
 from .dive import Dive
 from .progress import progress
-from .track import Track
+from .tracks import Track
 
 
 def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,

@@ -323,7 +323,7 @@ def track_sift(
         fps: frame rate for ``time_s`` when the input carries no times (else NaN).
 
     Returns:
-        :class:`fishtrack.track.Track` (method "sift") with columns ``frame, time_s,
+        :class:`fishtrack.tracks.Track` (method "sift") with columns ``frame, time_s,
         valid, x_px, y_px`` (the box centre), ``bbox_x, bbox_y, bbox_w, bbox_h``,
         ``centroid_x_px, centroid_y_px`` (eq. 5.1–5.4 over the matched keypoints),
         ``n_matches, n_inliers``.
@@ -331,7 +331,7 @@ def track_sift(
     Raises:
         ValueError: no frames, a bad box, or the first frame holds < 3 keypoints in the box.
     """
-    from fishtrack.track import Track
+    from fishtrack.tracks import Track
 
     tracker = SiftTracker(backend, config, detector=detector, max_keypoints=max_keypoints)
     detect = tracker.detect

@@ -29,7 +29,7 @@ import numpy as np
 
 from .dive import Dive, open_dive
 from .progress import progress
-from .track import Track
+from .tracks import Track
 
 METHODS = ("gabor", "sift")
 BACKENDS = ("jax", "torch")
@@ -256,7 +256,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         show_progress: progress bar (frames, fps, ETA) on stderr.
 
     Returns:
-        :class:`~fishtrack.track.Track`, one row per frame.
+        :class:`~fishtrack.tracks.Track`, one row per frame.
 
     Raises:
         ValueError: unknown backend, method or estimator; a dive that cannot be opened

@@ -7,7 +7,7 @@ import json
 import pathlib
 import sys
 
-from .track import Track
+from .tracks import Track
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:

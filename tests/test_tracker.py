@@ -10,7 +10,7 @@ import pytest
 
 import fishtrack
 from fishtrack.dive import DiveError, open_dive
-from fishtrack.track import BASE_COLUMNS, FUSED_COLUMNS, Track
+from fishtrack.tracks import BASE_COLUMNS, FUSED_COLUMNS, Track
 
 SIZE = (160, 120)
 
