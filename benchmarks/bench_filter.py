@@ -40,10 +40,10 @@ def _np_models(focal, cx, cy, cam_t, son_t):
             return np.array([math.sqrt(p @ p), math.atan2(p[1], p[0])])
         p = x[:3] - cam_t
         out = [cx + focal * p[1] / p[0], cy + focal * p[2] / p[0]]
-        return np.array(out + ([p[0]] if kind == E.KIND_CAMERA_RANGE else []))
+        return np.array(out + ([p[0] * math.exp(-x[6])] if kind == E.KIND_CAMERA_RANGE else []))
 
     def jac(x, kind):
-        j = np.zeros((3 if kind == E.KIND_CAMERA_RANGE else 2, 6))
+        j = np.zeros((3 if kind == E.KIND_CAMERA_RANGE else 2, 7))
         if kind == E.KIND_SONAR:
             p = x[:3] - son_t
             rho, r2 = math.sqrt(p @ p), p[0] ** 2 + p[1] ** 2
@@ -53,8 +53,9 @@ def _np_models(focal, cx, cy, cam_t, son_t):
             X, Y, Z = x[:3] - cam_t
             j[0, :3] = (-focal * Y / X ** 2, focal / X, 0.0)
             j[1, :3] = (-focal * Z / X ** 2, 0.0, focal / X)
-            if kind == E.KIND_CAMERA_RANGE:
-                j[2, 0] = 1.0
+            if kind == E.KIND_CAMERA_RANGE:  # D = X_c e^(−s), s the log fish-size scale
+                j[2, 0] = math.exp(-x[6])
+                j[2, 6] = -X * math.exp(-x[6])
         return j
     return h, jac
 
@@ -67,19 +68,20 @@ def _wrap_residual(a, b):
 
 def filterpy_run(stream_np, x0, p0, q, h, jac, n_rows):
     t, kind, z, r, ok = stream_np
-    ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+    ekf = ExtendedKalmanFilter(dim_x=7, dim_z=3)
     ekf.x, ekf.P = x0.copy(), p0.copy()
-    xs, ps, fs, qs = (np.empty((n_rows, 6)), np.empty((n_rows, 6, 6)), np.empty((n_rows, 6, 6)),
-                      np.empty((n_rows, 6, 6)))
+    xs, ps, fs, qs = (np.empty((n_rows, 7)), np.empty((n_rows, 7, 7)), np.empty((n_rows, 7, 7)),
+                      np.empty((n_rows, 7, 7)))
     clock = t[0]
     eye = np.eye(3)
     t0 = time.perf_counter()
     for k in range(n_rows):
         dt = max(t[k] - clock, 0.0)
         clock = t[k]
-        f = np.eye(6)
-        f[:3, 3:] = dt * eye
-        qm = q * np.block([[dt ** 3 / 3 * eye, dt ** 2 / 2 * eye], [dt ** 2 / 2 * eye, dt * eye]])
+        f = np.eye(7)
+        f[:3, 3:6] = dt * eye
+        qm = np.zeros((7, 7))
+        qm[:6, :6] = q * np.block([[dt ** 3 / 3 * eye, dt ** 2 / 2 * eye], [dt ** 2 / 2 * eye, dt * eye]])
         ekf.F, ekf.Q = f, qm
         ekf.predict()
         if ok[k]:
@@ -100,7 +102,7 @@ def main() -> None:
     d = E.simulate_dive(SECONDS, seed=0)
     g = E.make_geometry(d.focal_px, d.cx, d.cy)
     stream = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
-                            d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var)
+                            d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var_pixel)
     n = int(stream.times.shape[0])
     results = {"frames": int(d.video_times.size), "sonar_contacts": int(d.sonar_times.size), "rows": n,
                "jax": {}, "peer": "filterpy.kalman.ExtendedKalmanFilter loop + KalmanFilter.rts_smoother"}

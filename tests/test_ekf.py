@@ -28,14 +28,16 @@ def _rot(rpy):
 
 
 def _np_F(dt):
-    f = np.eye(6)
-    f[:3, 3:] = dt * np.eye(3)
+    f = np.eye(7)  # position, velocity, log fish-size scale (constant)
+    f[:3, 3:6] = dt * np.eye(3)
     return f
 
 
 def _np_Q(dt, q):
-    return q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
-                         [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
+    out = np.zeros((7, 7))
+    out[:6, :6] = q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
+                                [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
+    return out
 
 
 class _NumpyModel:
@@ -49,21 +51,24 @@ class _NumpyModel:
             return np.array([np.linalg.norm(p), math.atan2(p[1], p[0])])
         p = self.rc.T @ (x[:3] - CAM_T)
         out = [self.cx + self.f * p[1] / p[0], self.cy + self.f * p[2] / p[0]]
-        return np.array(out + ([p[0]] if kind == E.KIND_CAMERA_RANGE else []))
+        return np.array(out + ([p[0] * math.exp(-x[6])] if kind == E.KIND_CAMERA_RANGE else []))
 
     def H(self, x, kind):
         if kind == E.KIND_SONAR:
             p = self.rs.T @ (x[:3] - SON_T)
             rho, r2 = np.linalg.norm(p), p[0] ** 2 + p[1] ** 2
             j = np.array([p / rho, [-p[1] / r2, p[0] / r2, 0.0]]) @ self.rs.T
+            ds = np.zeros((2, 1))
         else:
             p = self.rc.T @ (x[:3] - CAM_T)
             X, Y, Z = p
             rows = [[-self.f * Y / X ** 2, self.f / X, 0.0], [-self.f * Z / X ** 2, 0.0, self.f / X]]
-            if kind == E.KIND_CAMERA_RANGE:
-                rows.append([1.0, 0.0, 0.0])
+            ds = np.zeros((2, 1))
+            if kind == E.KIND_CAMERA_RANGE:  # D = X_c e^(−s)
+                rows.append([math.exp(-x[6]), 0.0, 0.0])
+                ds = np.array([[0.0], [0.0], [-X * math.exp(-x[6])]])
             j = np.array(rows) @ self.rc.T
-        return np.concatenate([j, np.zeros((j.shape[0], 3))], axis=1)
+        return np.concatenate([j, np.zeros((j.shape[0], 3)), ds], axis=1)
 
 
 def _residual(kind):
@@ -91,8 +96,8 @@ def test_linear_cv_matches_filterpy_kalman_filter_and_rts():
     r = a @ np.transpose(a, (0, 2, 1)) + 0.2 * np.eye(3)
     valid = rng.uniform(size=n) > 0.1
     q = 0.3
-    x0 = np.array([1.0, 0.0, 0.0, 0.0, 0.1, 0.0])
-    p0 = np.diag([1.0, 1.0, 1.0, 0.5, 0.5, 0.5])
+    x0 = np.array([1.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0])
+    p0 = np.diag([1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.01])
     with jax.enable_x64(True):
         stream = E.MeasurementStream(jnp.asarray(times), jnp.full(n, E.KIND_CAMERA_RANGE, jnp.int32),
                                      jnp.asarray(z), jnp.asarray(r), jnp.asarray(valid),
@@ -105,8 +110,8 @@ def test_linear_cv_matches_filterpy_kalman_filter_and_rts():
         xs, ps = np.asarray(out.x), np.asarray(out.P)
         xsm, psm = np.asarray(sm.x), np.asarray(sm.P)
         ll = float(jnp.sum(out.loglik))
-    kf = KalmanFilter(dim_x=6, dim_z=3)
-    kf.x, kf.P, kf.H = x0.copy(), p0.copy(), np.hstack([np.eye(3), np.zeros((3, 3))])
+    kf = KalmanFilter(dim_x=7, dim_z=3)
+    kf.x, kf.P, kf.H = x0.copy(), p0.copy(), np.hstack([np.eye(3), np.zeros((3, 4))])
     t = times[0]
     ref_x, ref_p, fs, qs, ref_ll = [], [], [], [], 0.0
     for k in range(n):
@@ -141,16 +146,16 @@ def test_ekf_matches_filterpy_extended_kalman_filter(dive60):
         xy = np.where(valid[:, None], d.video_xy, np.nan)
         s = E.build_stream(d.video_times, xy, valid, d.sonar_times, d.sonar_range, d.sonar_bearing,
                            mono_range=np.where(np.arange(xy.shape[0]) % 3 == 0, d.mono_range, np.nan),
-                           mono_range_var=d.mono_range_var, dtype=jnp.float64)
+                           mono_range_var=d.mono_range_var_pixel, dtype=jnp.float64)
         params = E.params_from_config(cfg, jnp.float64)
         x0, p0 = E.initial_state(g, cfg)
-        x0 = x0.at[:3].set(jnp.asarray(d.truth_p_b[0]) + 0.1)
+        x0 = x0.at[:3].set(jnp.asarray(d.truth_p_b[0]) + 0.1).at[6].set(0.05)
         out = E.ekf_filter(s, g, params, x0, p0, use_gate=False, model="cv")
         got_x, got_p = np.asarray(out.x), np.asarray(out.P)
         t, kind, z, r, ok = (np.asarray(a) for a in (s.times, s.kind, s.z, s.R, s.valid))
         x0, p0 = np.asarray(x0), np.asarray(p0)
     assert (kind == E.KIND_SONAR).sum() >= 2 and (kind == E.KIND_CAMERA_RANGE).sum() > 50
-    ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+    ekf = ExtendedKalmanFilter(dim_x=7, dim_z=3)
     ekf.x, ekf.P = x0.copy(), p0.copy()
     clock = t[0]
     ref_x, ref_p = [], []
@@ -190,13 +195,24 @@ def ekf_runs(dive60):
     d = dive60
     g = E.make_geometry(d.focal_px, d.cx, d.cy)
     n = d.video_times.size
+    # The EKF carries the size prior as its log-size state: it takes the pixel part of the
+    # monocular variance (scaling.MonocularRange.var_pixel_m2).
     full = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
-                          d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var)
+                          d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var_pixel)
+    # A fish 8 % larger than the size prior (about 1σ of §5.4's tail prior): a monocular bias.
+    big = E.simulate_dive(60.0, seed=1, fish_size_scale=1.08)
+    full_big = full._replace(z=jnp.asarray(E.build_stream(
+        big.video_times, big.video_xy, big.video_valid, big.sonar_times, big.sonar_range, big.sonar_bearing,
+        mono_range=big.mono_range, mono_range_var=big.mono_range_var_pixel).z))
+    assert np.array_equal(big.sonar_times, d.sonar_times)
     # Same shapes for every case (one compilation): drop a sensor by its rows' kind / valid.
+    no_sonar = full.valid & (full.kind != E.KIND_SONAR)
     streams = {
         "sonar+mono": full,
         "sonar": full._replace(kind=jnp.where(full.kind == E.KIND_CAMERA_RANGE, E.KIND_CAMERA, full.kind)),
-        "mono": full._replace(valid=full.valid & (full.kind != E.KIND_SONAR)),
+        "mono": full._replace(valid=no_sonar),
+        "big sonar+mono": full_big,
+        "big mono": full_big._replace(valid=no_sonar),
     }
     runs = {}
     for name, s in streams.items():
@@ -220,12 +236,16 @@ def test_ekf_rmse_targets_and_consistency(ekf_runs):
     assert r <= 0.05 and b <= deg, (r, b)
     r, b, _ = _rmse(runs["sonar"][0], d, start)  # online, sonar the only range: stale between sweeps
     assert r <= 0.15 and b <= deg, (r, b)
-    # Monocular only: ≤ 15 % of the range.
-    for est in runs["mono"][:2]:
-        r, b, _ = _rmse(est, d, start)
-        assert r <= 0.15 * float(np.mean(d.truth_range)) and b <= deg
+    # Monocular only: ≤ 15 % of the range (also for a fish 8 % off the size prior).
+    for name in ("mono", "big mono"):
+        for est in runs[name][:2]:
+            r, b, _ = _rmse(est, d, start)
+            assert r <= 0.15 * float(np.mean(d.truth_range)) and b <= deg, (name, r)
+    # With the sonar, the fish's size (the monocular bias) is estimated: back to the target.
+    r, _, _ = _rmse(runs["big sonar+mono"][0], d, start)
+    assert r <= 0.05, r
     # Consistency: the truth inside the 95 % region about 95 % of the time.
-    for name in ("sonar+mono", "sonar", "mono"):
+    for name in ("sonar+mono", "sonar", "mono", "big sonar+mono", "big mono"):
         frac, mean = _nees_fraction(runs[name][0], d, start)
         assert 0.90 <= frac <= 0.995 and 1.0 <= mean <= 5.0, (name, frac, mean)
 

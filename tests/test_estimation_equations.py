@@ -81,6 +81,7 @@ def test_camera_eq_5_9_axes_and_slant_range():
     np.testing.assert_allclose(np.asarray(E.project(jnp.asarray(p, jnp.float32), FOCAL, CX, CY)), uv, rtol=1e-5)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the numpy reference divides by s = 0
 def test_feature_scaling_eq_5_10_to_5_12():
     l = np.array([20.0, 35.0, 12.0, np.nan, 15.0])
     s = np.array([1.6, 2.5, np.nan, 2.0, 0.0])
@@ -95,6 +96,8 @@ def test_feature_scaling_eq_5_10_to_5_12():
     both = np.array([True, True, False, False, False])
     np.testing.assert_allclose(np.asarray(m.range_m)[both], (d_t + k * (d_b - d_t))[both], rtol=1e-5)
     np.testing.assert_allclose(np.asarray(m.var_m2)[both], (v_t * v_b / (v_t + v_b))[both], rtol=1e-5)
+    pix = (1 - k) ** 2 * d_t ** 2 * 1.0 / l ** 2 + k ** 2 * d_b ** 2 * 0.25 ** 2 / s ** 2
+    np.testing.assert_allclose(np.asarray(m.var_pixel_m2)[both], pix[both], rtol=1e-5)
     # Only one feature: that feature's range (Fig. 5.8's note); none: invalid.
     np.testing.assert_allclose(float(m.range_m[2]), d_t[2], rtol=1e-5)
     np.testing.assert_allclose(float(m.var_m2[2]), v_t[2], rtol=1e-5)

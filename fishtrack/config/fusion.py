@@ -55,6 +55,10 @@ class FusionConfig:
     #: Multiplier on the propagated monocular-range variance (1 = trust eq. 5.13's
     #: propagation). ``fit_variances`` calibrates it against the sonar where both overlap.
     mono_range_var_scale: float = 1.0
+    #: Prior sd of log κ, κ = the fish's true size / the size prior (the EKF's seventh state,
+    #: a per-dive bias of the monocular range that the sonar calibrates). Default: the tail
+    #: prior's relative sd, √0.5 cm² / 9 cm = 0.079 (§5.4).
+    mono_scale_sd: float = math.sqrt(0.5e-4) / 0.09
 
     # --- sonar (eq. 5.6–5.7) -----------------------------------------------------------
     #: Standard deviation of a sonar contact's slant range ρ, m (chosen: about one 2.5 cm
@@ -116,7 +120,7 @@ class FusionConfig:
                 f"FusionConfig.motion_model must be one of {_MOTION_MODELS}, got {self.motion_model!r}")
         positive = ("pixel_sd_u_px", "pixel_sd_v_px", "tail_length_m", "tail_length_var_m2",
                     "body_line_width_m", "body_line_width_var_m2", "tail_length_sd_px",
-                    "body_line_width_sd_px", "mono_range_var_scale", "sonar_range_sd_m",
+                    "body_line_width_sd_px", "mono_range_var_scale", "mono_scale_sd", "sonar_range_sd_m",
                     "sonar_bearing_sd_rad", "accel_psd_m2ps3", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
                     "max_valid_position_sd_m")

@@ -1,8 +1,10 @@
 """Extended Kalman filter and Rauch–Tung–Striebel smoother of the fish's position relative to
 the vehicle (thesis §6.2's future work; asynchronous camera + sonar fusion).
 
-State: x = (X_b, Y_b, Z_b, V_x, V_y, V_z) in the body frame (``motion``: constant velocity,
-white acceleration q). Each row of a ``MeasurementStream`` is taken at its own time with its own
+State (``motion``): the fish's position and velocity relative to the vehicle — in the body
+frame (``model="cv"``) or as image coordinates and forward distance in the camera frame
+(``"cv_image"``, the default) — plus the log fish-size scale that the monocular range depends on;
+constant velocity with white acceleration q, optionally decaying with τ. Each row of a ``MeasurementStream`` is taken at its own time with its own
 covariance and measurement function (``sensor_models``: camera projection or monocular range
 via the camera mounting, sonar range/bearing via the sonar mounting): predict to the row's
 time, then update. The whole recording is one ``jax.lax.scan``.
@@ -40,7 +42,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .frames import SensorGeometry, body_to_sensor
 from .measurements import MeasurementStream
-from .motion import STATE_DIM, cv_transition, initial_state_for, process_noise, state_to_body
+from .motion import SCALE_INDEX, STATE_DIM, cv_transition, initial_state_for, process_noise, state_to_body
 from .params import FusionParams, chi2_quantile, params_from_config
 from .propagation import propagate
 from .sensor_models import KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_mask, measure_body, wrap_angle
@@ -66,9 +68,9 @@ class FilterOutput(NamedTuple):
     Attributes:
         times: (N,) the filter clock after the row, s.
         dt: (N,) the prediction interval used before the row, s (≥ 0).
-        F: (N, 6, 6) the transition used to predict to the row (for the smoother).
-        x_pred, P_pred: (N, 6), (N, 6, 6) predicted state and covariance at the row's time.
-        x, P: (N, 6), (N, 6, 6) state and covariance after the row (= prediction if skipped).
+        F: (N, 7, 7) the transition used to predict to the row (for the smoother).
+        x_pred, P_pred: (N, 7), (N, 7, 7) predicted state and covariance at the row's time.
+        x, P: (N, 7), (N, 7, 7) state and covariance after the row (= prediction if skipped).
         innovation: (N, 3) z − h(x_pred), padded with zeros (bearing wrapped to (−π, π]).
         S: (N, 3, 3) innovation covariance (identity in padded slots).
         nis: (N,) squared Mahalanobis distance yᵀS⁻¹y (0 where not computed).
@@ -81,11 +83,11 @@ class FilterOutput(NamedTuple):
 
     times: Float[Array, " N"]
     dt: Float[Array, " N"]
-    F: Float[Array, "N 6 6"]
-    x_pred: Float[Array, "N 6"]
-    P_pred: Float[Array, "N 6 6"]
-    x: Float[Array, "N 6"]
-    P: Float[Array, "N 6 6"]
+    F: Float[Array, "N 7 7"]
+    x_pred: Float[Array, "N 7"]
+    P_pred: Float[Array, "N 7 7"]
+    x: Float[Array, "N 7"]
+    P: Float[Array, "N 7 7"]
     innovation: Float[Array, "N 3"]
     S: Float[Array, "N 3 3"]
     nis: Float[Array, " N"]
@@ -97,10 +99,10 @@ class FilterOutput(NamedTuple):
 
 
 class SmootherOutput(NamedTuple):
-    """RTS-smoothed state per row: x (N, 6), P (N, 6, 6)."""
+    """RTS-smoothed state per row: x (N, 7), P (N, 7, 7)."""
 
-    x: Float[Array, "N 6"]
-    P: Float[Array, "N 6 6"]
+    x: Float[Array, "N 7"]
+    P: Float[Array, "N 7 7"]
 
 
 class FrameEstimate(NamedTuple):
@@ -154,7 +156,7 @@ def _gate_table(gate_probability: float, dtype):
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
                                                "velocity_tau_s", "reacquire_after"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
-               x0: Float[Array, " 6"], P0: Float[Array, "6 6"], *, gate_probability: float = 0.999,
+               x0: Float[Array, " 7"], P0: Float[Array, "7 7"], *, gate_probability: float = 0.999,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
                reacquire_after: tuple[int, int] = (2, 30)) -> FilterOutput:
@@ -180,7 +182,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
     """
     if measure_fn is None:
         def h_fn(x, kind, g):
-            return measure_body(state_to_body(x, g, model)[0], kind, g)
+            hb = measure_body(state_to_body(x, g, model)[0], kind, g)
+            # The monocular range sees X_c / κ (a fish larger than the prior looks nearer).
+            return hb.at[2].multiply(jnp.exp(-x[SCALE_INDEX]))
     else:
         h_fn = measure_fn
     dtype = x0.dtype

@@ -5,7 +5,12 @@ interval Δt the exact discretisation of one axis with spectral density q is
 
     F = [[1, Δt], [0, 1]],   Q = q [[Δt³/3, Δt²/2], [Δt²/2, Δt]],
 
-stacked as x = (position (3), velocity (3)). Optionally the velocity decays with a time
+stacked as x = (position (3), velocity (3), s), where the seventh state s = log κ is the
+log of the fish's size relative to the size prior (§5.4): the monocular feature-scaling range
+(eq. 5.10) measures X_c/κ, so a fish larger than the prior looks nearer by the factor κ for the
+whole dive. κ is constant (no process noise) with the prior's spread as its initial sd; the
+sonar, where it overlaps the video, estimates it (the "external reference measurement" that fixes
+the length scale, §5.3.2). Optionally the velocity decays with a time
 constant τ (an integrated Ornstein–Uhlenbeck / Singer-type model: the vehicle follows the fish,
 so their relative velocity does not persist for ever): dv = −v/τ dt + dW, with, for x = Δt/τ,
 
@@ -21,11 +26,14 @@ which tends to the constant-velocity model as τ → ∞ (``velocity_tau_s=None`
   contacts the range is unobserved; an EKF in these Cartesian coordinates then gains spurious
   range information from re-linearising the projection (the classic bearings-only EKF
   problem) and grows overconfident along the viewing ray.
-* ``"cv_image"``: x = (a, b, X_c, ȧ, ḃ, Ẋ_c) in the camera frame, a = Y_c/X_c and b = Z_c/X_c
-  the normalised image coordinates, X_c the forward distance (modified-spherical / inverse-
-  depth style). The pixel measurement is linear in (a, b), so video updates do not invent range
-  information. Process noise: q/X_c² on a and b (a lateral acceleration q seen at the current
-  distance), q on X_c.
+* ``"cv_image"``: x = (a, b, X′, ȧ, ḃ, Ẋ′, s) in the camera frame, a = Y_c/X_c and b = Z_c/X_c
+  the normalised image coordinates, X′ = X_c/κ the forward distance in the monocular range's own
+  length scale (modified-spherical / inverse-depth style), so X_c = κ X′. The pixel measurement
+  is linear in (a, b) and the monocular range is X′ itself, so video updates invent neither
+  range nor size information; only the sonar, which sees κ X′, informs κ. Process noise: q/X′²
+  on a and b (a lateral acceleration q seen at the current distance), q on X′.
+  In ``"cv"`` the monocular range is X_c e^(−s): without a sonar, re-linearising that product
+  lets the filter drift s (a reason to prefer ``"cv_image"``).
 """
 
 from __future__ import annotations
@@ -35,11 +43,13 @@ import jax.numpy as jnp
 
 from .frames import SensorGeometry
 
-__all__ = ["STATE_DIM", "MOTION_MODELS", "cv_transition", "cv_process_noise", "process_noise",
+__all__ = ["STATE_DIM", "SCALE_INDEX", "MOTION_MODELS", "cv_transition", "cv_process_noise", "process_noise",
            "state_to_body", "initial_state_for"]
 
-#: Length of the state vector (position-like, velocity-like).
-STATE_DIM = 6
+#: Length of the state vector (position-like (3), velocity-like (3), log fish-size scale).
+STATE_DIM = 7
+#: Index of the log fish-size scale s = log κ in the state.
+SCALE_INDEX = 6
 MOTION_MODELS = ("cv", "cv_image")
 _MIN_FORWARD_M = 1e-2
 
@@ -67,20 +77,26 @@ def _decay_factors(dt, tau):
 
 
 def cv_transition(dt, tau=None):
-    """F(Δt), (6, 6); ``tau`` the velocity time constant in s (None: constant velocity)."""
+    """F(Δt), (7, 7); ``tau`` the velocity time constant in s (None: constant velocity)."""
     dt = jnp.asarray(dt)
     fpv, fvv, _, _, _ = _decay_factors(dt, tau)
     eye = jnp.eye(3, dtype=dt.dtype)
     zero = jnp.zeros((3, 3), dt.dtype)
-    return jnp.block([[eye, dt * fpv * eye], [zero, fvv * eye]])
+    return _with_scale(jnp.block([[eye, dt * fpv * eye], [zero, fvv * eye]]), 1.0)
+
+
+def _with_scale(m6, corner):
+    # Append the (constant) log-size state as a seventh row and column.
+    out = jnp.zeros((STATE_DIM, STATE_DIM), m6.dtype).at[:6, :6].set(m6)
+    return out.at[SCALE_INDEX, SCALE_INDEX].set(corner)
 
 
 def cv_process_noise(dt, q, tau=None):
-    """Q(Δt), (6, 6); q a scalar or a (3,) per-axis vector (m²/s³), ``tau`` as above."""
+    """Q(Δt), (7, 7); q a scalar or a (3,) per-axis vector (m²/s³), ``tau`` as above."""
     dt = jnp.asarray(dt)
     _, _, g, h, k = _decay_factors(dt, tau)
     qd = jnp.diag(jnp.broadcast_to(jnp.asarray(q, dt.dtype), (3,)))
-    return jnp.block([[dt ** 3 * g * qd, dt ** 2 * h * qd], [dt ** 2 * h * qd, dt * k * qd]])
+    return _with_scale(jnp.block([[dt ** 3 * g * qd, dt ** 2 * h * qd], [dt ** 2 * h * qd, dt * k * qd]]), 0.0)
 
 
 def process_noise(dt, q, x, model: str, tau=None):
@@ -94,13 +110,15 @@ def process_noise(dt, q, x, model: str, tau=None):
 def state_to_body(x, g: SensorGeometry, model: str):
     """(p_b (3,), v_b (3,)): the fish position and velocity in the body frame for a state."""
     if model == "cv":
-        return x[:3], x[3:]
+        return x[:3], x[3:6]
+
+    scale = jnp.exp(x[SCALE_INDEX])
 
     def pos(s):
-        p_c = s[2] * jnp.stack([jnp.ones((), s.dtype), s[0], s[1]])
+        p_c = scale * s[2] * jnp.stack([jnp.ones((), s.dtype), s[0], s[1]])
         return g.camera.R @ p_c + g.camera.T
 
-    p, v = jax.jvp(pos, (x[:3],), (x[3:],))
+    p, v = jax.jvp(pos, (x[:3],), (x[3:6],))
     return p, v
 
 
@@ -111,9 +129,9 @@ def initial_state_for(g: SensorGeometry, config, model: str):
     psd, vsd = config.initial_position_sd_m, config.initial_velocity_sd_mps
     if model == "cv":
         p0 = g.camera.R @ jnp.asarray([r0, 0.0, 0.0], dtype) + g.camera.T
-        x0 = jnp.concatenate([p0, jnp.zeros(3, dtype)])
-        sd = jnp.asarray([psd] * 3 + [vsd] * 3, dtype)
+        x0 = jnp.concatenate([p0, jnp.zeros(4, dtype)])
+        sd = jnp.asarray([psd] * 3 + [vsd] * 3 + [config.mono_scale_sd], dtype)
     else:
-        x0 = jnp.asarray([0.0, 0.0, r0, 0.0, 0.0, 0.0], dtype)
-        sd = jnp.asarray([psd / r0, psd / r0, psd, vsd / r0, vsd / r0, vsd], dtype)
+        x0 = jnp.asarray([0.0, 0.0, r0, 0.0, 0.0, 0.0, 0.0], dtype)
+        sd = jnp.asarray([psd / r0, psd / r0, psd, vsd / r0, vsd / r0, vsd, config.mono_scale_sd], dtype)
     return x0, jnp.diag(sd ** 2)

@@ -39,12 +39,18 @@ class MonocularRange(NamedTuple):
         var_m2: (...) its propagated variance, m²; 1 where not valid.
         gain: (...) K of eq. 5.12 (0: tail only, 1: body only).
         valid: (...) bool, at least one of the two features was measured.
+        var_pixel_m2: (...) the part of ``var_m2`` due to the pixel measurements alone,
+            (1 − K)² D_t² σ_l²/l² + K² D_b² σ_s²/s²: the frame-to-frame noise. The size prior's
+            part is one error for the whole dive; the EKF carries it as its log-size state,
+            so feed it this variance (``var_m2`` counts the prior twice there; the hold-last
+            rule, which has no such state, takes ``var_m2``).
     """
 
     range_m: Float[Array, "..."]
     var_m2: Float[Array, "..."]
     gain: Float[Array, "..."]
     valid: Bool[Array, "..."]
+    var_pixel_m2: Float[Array, "..."]
 
 
 def range_from_tail(tail_px, focal_px, tail_length_m=0.09):
@@ -114,4 +120,8 @@ def monocular_range(tail_px: Float[Array, "..."], width_px: Float[Array, "..."],
     rng = jnp.where(both, d_f, jnp.where(ok_t, d_t, jnp.where(ok_b, d_b, 0.0)))
     var = jnp.where(both, var_f, jnp.where(ok_t, var_t, jnp.where(ok_b, var_b, 1.0)))
     gain = jnp.where(both, k, jnp.where(ok_b, 1.0, 0.0))
-    return MonocularRange(rng, var, gain, ok_t | ok_b)
+    pix_t = d_t ** 2 * tail_sd_px ** 2 / l ** 2
+    pix_b = d_b ** 2 * width_sd_px ** 2 / s ** 2
+    var_pix = jnp.where(ok_t | ok_b, (1 - gain) ** 2 * jnp.where(ok_t, pix_t, 0.0)
+                        + gain ** 2 * jnp.where(ok_b, pix_b, 0.0), 1.0)
+    return MonocularRange(rng, var, gain, ok_t | ok_b, var_pix)

@@ -39,6 +39,8 @@ class SyntheticDive(NamedTuple):
     Sonar (C contacts): ``sonar_times``, ``sonar_range``, ``sonar_bearing``,
     ``sonar_truth_range``, ``sonar_truth_bearing``, ``sonar_range_sd``, ``sonar_bearing_sd``.
     Setup: ``focal_px``, ``cx``, ``cy``, ``camera_T``, ``sonar_T``, ``pixel_sd``.
+    ``mono_range_var_pixel`` (F,): the pixel-noise part of ``mono_range_var`` (what the EKF,
+    which carries the size prior as a state, takes; see ``scaling.MonocularRange``).
     """
 
     video_times: np.ndarray
@@ -67,6 +69,7 @@ class SyntheticDive(NamedTuple):
     camera_T: tuple
     sonar_T: tuple
     pixel_sd: tuple
+    mono_range_var_pixel: np.ndarray
 
 
 def smooth_trajectory(t, seed: int = 0):
@@ -158,17 +161,20 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
         var_t = d_t ** 2 * (tail_length_var_m2 / tail_length_m ** 2 + tail_sd_px ** 2 / l ** 2)
         var_b = d_b ** 2 * (body_width_var_m2 / body_width_m ** 2 + width_sd_px ** 2 / s ** 2)
         k = var_t / (var_t + var_b)
-        return d_t + k * (d_b - d_t), var_t * var_b / (var_t + var_b)
+        pix = (1 - k) ** 2 * d_t ** 2 * tail_sd_px ** 2 / l ** 2 + k ** 2 * d_b ** 2 * width_sd_px ** 2 / s ** 2
+        return d_t + k * (d_b - d_t), var_t * var_b / (var_t + var_b), pix
     if mono == "features":
         l_meas = l_true + rng.normal(size=n) * tail_sd_px
         s_meas = np.maximum(s_true + rng.normal(size=n) * width_sd_px, 0.05)
-        mono_d, mono_var = propagated(l_meas, s_meas)
+        mono_d, mono_var, mono_pix = propagated(l_meas, s_meas)
     else:
         l_meas, s_meas = l_true, s_true
-        _, mono_var = propagated(l_true, s_true)
+        _, mono_var, _ = propagated(l_true, s_true)
         mono_d = pc[:, 0] + rng.normal(size=n) * np.sqrt(mono_var_scale * mono_var)
+        mono_pix = mono_var  # white mode: all of the noise is per frame
     mono_d = np.where(visible, mono_d, np.nan)
     mono_var = np.where(visible, mono_var, np.nan)
+    mono_pix = np.where(visible, mono_pix, np.nan)
 
     # Sonar: pings half a frame after each video frame, sweeping ping-pong across the sector.
     n_half = int(round(sweep_s * video_hz))
@@ -193,4 +199,4 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                          np.where(visible, s_meas, np.nan), p_b, v_b, uv, rng_true,
                          np.arctan2(pc[:, 1], pc[:, 0]), pc[:, 2], st, s_rho, s_phi, rho[idx],
                          phi[idx], float(sonar_range_sd), float(sonar_bearing_sd), float(focal), cx, cy,
-                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd))
+                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd), mono_pix)
