@@ -19,6 +19,10 @@ def test_fishtrack_public_names():
     for name in PUBLIC:
         assert name in fishtrack.__all__
         assert getattr(fishtrack, name) is not None
+    import fishtrack.tracker  # noqa: F401 - importing submodules must not shadow the functions
+    import fishtrack.tracks  # noqa: F401
+
+    assert callable(fishtrack.track) and not inspect.ismodule(fishtrack.track)
 
 
 def test_import_fishtrack_does_not_import_torch():
