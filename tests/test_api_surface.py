@@ -19,8 +19,9 @@ def test_fishtrack_public_names():
     for name in PUBLIC:
         assert name in fishtrack.__all__
         assert getattr(fishtrack, name) is not None
-    import fishtrack.tracker  # noqa: F401 - importing submodules must not shadow the functions
-    import fishtrack.tracks  # noqa: F401
+    # importing the submodules must not shadow the functions of the same stem
+    importlib.import_module("fishtrack.tracker")
+    importlib.import_module("fishtrack.tracks")
 
     assert callable(fishtrack.track) and not inspect.ismodule(fishtrack.track)
 
