@@ -242,8 +242,13 @@ def test_ekf_rmse_targets_and_consistency(ekf_runs):
             r, b, _ = _rmse(est, d, start)
             assert r <= 0.15 * float(np.mean(d.truth_range)) and b <= deg, (name, r)
     # With the sonar, the fish's size (the monocular bias) is estimated: back to the target.
-    r, _, _ = _rmse(runs["big sonar+mono"][0], d, start)
+    big = runs["big sonar+mono"][0]
+    r, _, _ = _rmse(big, d, start)
     assert r <= 0.05, r
+    k = np.asarray(big.size_scale)[-1]
+    assert abs(k - 1.08) <= 3 * float(np.asarray(big.size_scale_sd)[-1]) and abs(k - 1.08) < 0.03, k
+    k = np.asarray(runs["big mono"][0].size_scale)[-1]
+    assert abs(k - 1.0) < 1e-3  # nothing informs the size without the sonar
     # Consistency: the truth inside the 95 % region about 95 % of the time.
     for name in ("sonar+mono", "sonar", "mono", "big sonar+mono", "big mono"):
         frac, mean = _nees_fraction(runs[name][0], d, start)

@@ -39,7 +39,7 @@ from .image_plane import (Centroid as Centroid, from_image_frame as from_image_f
                           image_centre as image_centre, keypoint_centroid as keypoint_centroid,
                           region_centroid as region_centroid, to_image_frame as to_image_frame)
 from .measurements import MeasurementStream as MeasurementStream, build_stream as build_stream
-from .motion import (MOTION_MODELS as MOTION_MODELS, cv_process_noise as cv_process_noise,
+from .motion import (MOTION_MODELS as MOTION_MODELS, SCALE_INDEX as SCALE_INDEX, STATE_DIM as STATE_DIM, cv_process_noise as cv_process_noise,
                      cv_transition as cv_transition, state_to_body as state_to_body)
 from .params import (FusionParams as FusionParams, chi2_quantile as chi2_quantile,
                      params_from_config as params_from_config)

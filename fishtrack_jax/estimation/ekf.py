@@ -126,6 +126,9 @@ class FrameEstimate(NamedTuple):
             since the previous frame, or is held, for the hold-last rule).
         valid: (F,) bool, the estimate is usable (largest position sd below
             ``FusionConfig.max_valid_position_sd_m``, values finite).
+        size_scale, size_scale_sd: (F,) κ, the fish's size relative to the size prior (§5.4)
+            as the EKF has estimated it (1 ± the prior's spread until a sonar range and a
+            monocular range overlap); NaN for the hold-last rule.
     """
 
     time: Float[Array, " F"]
@@ -142,6 +145,8 @@ class FrameEstimate(NamedTuple):
     depth_sd_m: Float[Array, " F"]
     sensors: Int[Array, " F"]
     valid: Bool[Array, " F"]
+    size_scale: Float[Array, " F"]
+    size_scale_sd: Float[Array, " F"]
 
 
 def initial_state(geometry: SensorGeometry, config, model: str | None = None) -> tuple[Array, Array]:
@@ -296,7 +301,7 @@ def _readout(x, geometry: SensorGeometry, model: str):
     # (p_b, v_b, range, bearing, depth) as one vector, for one Jacobian (eq. 5.13).
     p_b, v_b = state_to_body(x, geometry, model)
     p = body_to_sensor(p_b, geometry.camera)
-    rbd = jnp.stack([jnp.sqrt(jnp.sum(p ** 2)), jnp.arctan2(p[1], p[0]), p[2]])
+    rbd = jnp.stack([jnp.sqrt(jnp.sum(p ** 2)), jnp.arctan2(p[1], p[0]), p[2], jnp.exp(x[SCALE_INDEX])])
     return jnp.concatenate([p_b, v_b, rbd])
 
 
@@ -346,7 +351,8 @@ def frame_estimates(stream: MeasurementStream, filtered: FilterOutput, geometry:
     times = jnp.where(has, stream.times[r], jnp.nan)
     return FrameEstimate(times, zero(val[:, :3]), zero(pos_cov), zero(sd[:, :3]), zero(val[:, 3:6]),
                          zero(sd[:, 3:6]), zero(val[:, 6]), zero(val[:, 7]), zero(val[:, 8]),
-                         zero(sd[:, 6]), zero(sd[:, 7]), zero(sd[:, 8]), jnp.where(has, sensors, 0), valid)
+                         zero(sd[:, 6]), zero(sd[:, 7]), zero(sd[:, 8]), jnp.where(has, sensors, 0), valid,
+                         zero(val[:, 9]), zero(sd[:, 9]))
 
 
 def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,

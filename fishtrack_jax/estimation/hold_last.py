@@ -16,7 +16,7 @@ plane distance along the optical axis (``camera.point_from_plane_distance``).
 Uncertainty: Σ = J C Jᵀ (eq. 5.13) with J from ``jax.jacfwd`` of (u, v, range) → outputs and
 C = diag(σu², σv², σ_range²); a held sonar range's variance grows as σρ² + (r·age)², r =
 ``hold_range_drift_sd_mps`` (the fish keeps moving while the range is held). This rule has no
-velocity: ``velocity_b`` and its sd are NaN.
+velocity: ``velocity_b`` and its sd are NaN (and so are ``size_scale`` and its sd).
 """
 
 from __future__ import annotations
@@ -105,9 +105,10 @@ def hold_last(video_times, video_xy, video_valid, mono_range, mono_var, mono_val
     sensors = (jnp.where(ok, SENSOR_CAMERA, 0) | jnp.where(ok & use_sonar, SENSOR_SONAR, 0)
                | jnp.where(ok & use_mono, SENSOR_MONO, 0)).astype(jnp.int32)
     nan3 = jnp.full((n, 3), jnp.nan, dtype)
+    nan1 = jnp.full((n,), jnp.nan, dtype)
     return FrameEstimate(video_times, val[:, :3], cv[:, :3, :3], sd[:, :3], nan3, nan3, val[:, 3], val[:, 4],
                          val[:, 5], sd[:, 3], sd[:, 4], sd[:, 5], sensors,
-                         ok & jnp.all(jnp.isfinite(val), axis=1))
+                         ok & jnp.all(jnp.isfinite(val), axis=1), nan1, nan1)
 
 
 def hold_last_estimates(video_times, video_xy, video_valid=None, sonar_times=(), sonar_range=(),
