@@ -4,12 +4,16 @@ Same functions, parameters and output NamedTuples; scans are tensors (B, 1, N_be
 float32 in [0, 1] (rows = bearings, columns = range bins); per-region outputs are (B, K, …) and
 per-scan outputs (B,), as in JAX.
 
-Where kornia is used and how its borders were matched (checked against OpenCV in the tests):
+kornia and our own ops (both checked against kornia and OpenCV in the tests):
 
-* median: ``kornia.filters.median_blur(x, 3, border_type="replicate")``: kornia's default is
-  "reflect", OpenCV's medianBlur and our JAX op replicate the edge, so the border is passed.
-* opening: ``kornia.morphology.opening(x, disk, border_type="geodesic")``: "geodesic" ignores
-  out-of-image pixels, which is eq. 4.5–4.6's (x+m, y+n) ∈ D_f and OpenCV's default.
+* median: kornia's ``median_blur`` fits once its border is set (``border_type="replicate"``:
+  kornia defaults to "reflect", OpenCV's medianBlur and our JAX op replicate the edge), but its
+  CPU path is ~30× slower on scan batches, so we run a median-of-9 selection network and test
+  it against kornia.
+* opening: ``kornia.morphology.opening(x, disk, border_type="geodesic")`` fits ("geodesic"
+  ignores out-of-image pixels, eq. 4.5–4.6's (x+m, y+n) ∈ D_f, OpenCV's default), but its
+  per-cell ``index_select`` takes seconds per batch; we decompose the disk into max-pools and
+  test against kornia.
 * labels: kornia's ``contrib.connected_components`` runs a caller-chosen, fixed number of
   3×3 max-pool sweeps with no convergence test and no pointer jumping (a snake-shaped component
   needs up to H·W sweeps; too few leave it split) and names each component by its largest pixel
@@ -21,7 +25,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -119,10 +122,25 @@ def special_threshold(polar: torch.Tensor, bin_spacing_m: torch.Tensor, *, far_c
     return torch.where(keep, polar, torch.zeros_like(polar))
 
 
+#: Compare-exchange pairs of the median-of-9 network (as in fishtrack_jax.sonar).
+_MED9_NETWORK = ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8),
+                 (0, 3), (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2))
+
+
 def median3x3(x: torch.Tensor) -> torch.Tensor:
-    """3×3 median with a replicated border (kornia ``median_blur``, border passed explicitly)."""
+    """3×3 median with a replicated border (== ``kornia.filters.median_blur(x, 3,
+    border_type="replicate")``, which the tests check).
+
+    Our own selection network (19 min/max on shifted views) rather than kornia's: kornia's
+    CPU path is ~30× slower on scan batches (1 s for 16 scans of 304 × 208 on this machine).
+    """
     _check_batch(x, "median3x3")
-    return kornia.filters.median_blur(x, (3, 3), border_type="replicate")
+    H, W = x.shape[2:]
+    p = F.pad(x, (1, 1, 1, 1), mode="replicate")
+    v = [p[:, :, dy:dy + H, dx:dx + W] for dy in range(3) for dx in range(3)]
+    for a, b in _MED9_NETWORK:
+        v[a], v[b] = torch.minimum(v[a], v[b]), torch.maximum(v[a], v[b])
+    return v[4]
 
 
 def modified_median3x3(x: torch.Tensor) -> torch.Tensor:
@@ -130,17 +148,35 @@ def modified_median3x3(x: torch.Tensor) -> torch.Tensor:
     return torch.maximum(x, median3x3(x))
 
 
-def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torch.Tensor:
-    """Opening with a disk of ``radius`` px (eq. 4.5–4.7), kornia ``morphology.opening``.
+def _disk_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Max of x over a disk ignoring out-of-image pixels: a 1-D max-pool per distinct row
+    half-width, then one shifted slice per row offset (the JAX twin's decomposition)."""
+    fp = disk_footprint(radius)
+    r = radius
+    H, W = x.shape[2:]
+    p = F.pad(x, (r, r, r, r), value=-float("inf"))
+    half = {dy: int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)}
+    rows = {w: F.max_pool2d(p, (1, 2 * w + 1), stride=1)[:, :, :, r - w:r - w + W] for w in set(half.values())}
+    out = None
+    for dy in range(-r, r + 1):
+        sl = rows[half[dy]][:, :, r + dy:r + dy + H, :]
+        out = sl if out is None else torch.maximum(out, sl)
+    return out
 
-    ``border_type="geodesic"`` ignores out-of-image pixels, as eq. 4.5–4.6 and OpenCV do.
+
+def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torch.Tensor:
+    """Opening with a disk of ``radius`` px (eq. 4.5–4.7); out-of-image pixels are ignored.
+
+    Equal to ``kornia.morphology.opening(x, disk, border_type="geodesic")`` (the tests check:
+    "geodesic" ignores outside pixels as eq. 4.5–4.6 and OpenCV do), computed with max-pools
+    because kornia's per-cell ``index_select`` path takes ~5 s for 16 scans on this CPU.
     """
     _check_batch(x, "open_disk")
     v = (x > 0).to(x.dtype) if binary else x
     if radius == 0:
         return v
-    kernel = torch.as_tensor(disk_footprint(radius).astype(np.float32), device=x.device)
-    return kornia.morphology.opening(v, kernel, border_type="geodesic")
+    eroded = -_disk_max(-v, radius)
+    return _disk_max(eroded, radius)
 
 
 def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

@@ -57,6 +57,18 @@ def test_medians(scans, op):
         np.testing.assert_array_equal(b, np.stack([ndi.median_filter(s, 3, mode="nearest") for s in scans]))
 
 
+def test_torch_ops_equal_kornia(scans):
+    """Our torch median and opening are kornia's, with the borders OpenCV uses."""
+    import kornia
+
+    x = _t(scans)
+    np.testing.assert_array_equal(ST.median3x3(x).numpy(),
+                                  kornia.filters.median_blur(x, (3, 3), border_type="replicate").numpy())
+    disk = torch.from_numpy(ST.disk_footprint(3).astype(np.float32))
+    np.testing.assert_array_equal(ST.open_disk(x, 3).numpy(),
+                                  kornia.morphology.opening(x, disk, border_type="geodesic").numpy())
+
+
 @pytest.mark.parametrize("binary", [False, True])
 def test_open_disk(scans, binary):
     a = _j(SJ.open_disk(jnp.asarray(scans), 3, binary=binary))
