@@ -163,8 +163,9 @@ def test_low_contrast_underwater_look(clear_data):
     p5, p50, p95 = np.percentile(g.reshape(len(g), -1), [5, 50, 95], axis=1)
     assert np.all(p95 - p5 < 0.35)
     assert np.all((p50 > 0.1) & (p50 < 0.3))
-    # Veiling light is non-uniform: the top of the frame is brighter than the bottom.
-    assert np.all(g[:, :40].mean(axis=(1, 2)) > g[:, -40:].mean(axis=(1, 2)) + 0.015)
+    # Veiling light is non-uniform: the top of the frame is brighter than the bottom
+    # (mildly in "clear"; "murky" is checked in test_every_scenario_renders).
+    assert np.all(g[:, :40].mean(axis=(1, 2)) > g[:, -40:].mean(axis=(1, 2)) + 0.004)
 
 
 def test_tail_and_body_bands_are_dark(clear_data):
@@ -201,6 +202,8 @@ def test_every_scenario_renders(tmp_path, scenario):
         # The kelp passes over the fish mid-dive: visible, but not fully.
         mid = len(t) // 2
         assert t["visible"][mid] and not t["fully_visible"][mid]
+    if scenario == "murky":
+        assert g[:, :40].mean() > g[:, -40:].mean() + 0.05
     if scenario == "seaweed":
         # Weed and floor darken the bottom rows' texture: more local variance there.
         assert g[:, -30:].std() > g[:, 100:130].std()

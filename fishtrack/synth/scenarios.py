@@ -51,10 +51,10 @@ class WaterParams:
 
     attenuation_per_m: tuple[float, float, float] = (0.80, 0.30, 0.45)
     veiling_rgb: tuple[float, float, float] = (0.10, 0.24, 0.20)
-    veiling_top_gain: float = 0.12
-    glow_gain: float = 0.12
+    veiling_top_gain: float = 0.06
+    glow_gain: float = 0.06
     glow_sigma_frac: float = 0.35
-    veiling_texture: float = 0.04
+    veiling_texture: float = 0.015
     snow_count: int = 120
     snow_brightness: float = 1.0
     blur_sigma_px: float = 0.6
@@ -106,7 +106,7 @@ SCENARIOS: dict[str, Scenario] = {
             water=WaterParams(attenuation_per_m=(2.0, 0.95, 1.15),
                               veiling_rgb=(0.11, 0.23, 0.19), snow_count=400,
                               snow_brightness=1.0, blur_sigma_px=1.1, read_noise=0.012,
-                              veiling_top_gain=0.6, glow_gain=0.45),
+                              veiling_top_gain=0.6, glow_gain=0.45, veiling_texture=0.04),
         ),
         Scenario(
             "seaweed",
