@@ -215,9 +215,12 @@ def ekf_runs(dive60):
         "big mono": full_big._replace(valid=no_sonar),
     }
     runs = {}
+    compiled_before = E.ekf_filter._cache_size()
     for name, s in streams.items():
         f, out, sm = E.run_ekf(s, g, FusionConfig(), n_frames=n, smooth=False)
         runs[name] = (f, E.frame_estimates(s, out, g, E.rts_smooth(out), n_frames=n, model="cv_image"), out)
+    # Five streams of one shape, different values and sensors: at most one compilation.
+    assert E.ekf_filter._cache_size() - compiled_before <= 1
     return d, g, runs
 
 

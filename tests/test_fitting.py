@@ -100,6 +100,23 @@ def test_fit_recovers_sonar_variances_long_dive(request):
     assert np.all(np.abs(ratio - 1) <= 0.10), ratio
 
 
+def test_fit_fusion_cli_pieces():
+    import argparse
+
+    from fishtrack.estimation_cli import add_fit_fusion_parser
+
+    parser = argparse.ArgumentParser(prog="fishtrack")
+    add_fit_fusion_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["fit-fusion", "dive0", "--out", "p.json", "--fit", "pixel_var_u,accel_psd"])
+    assert str(args.dive) == "dive0" and str(args.out) == "p.json" and callable(args.func)
+    g = E.make_geometry(277.0, 159.5, 119.5)
+    with pytest.raises(ValueError, match="no valid video frame"):
+        fit_fusion_from_track(np.arange(5) / 30.0, np.full((5, 2), np.nan), np.zeros(5, bool), geometry=g)
+    with pytest.raises(ValueError, match="unknown parameters"):
+        s = E.build_stream(np.arange(3) / 30.0, np.full((3, 2), 100.0))
+        E.fit_variances(s, g, fit=("pixel_sd",))
+
+
 def test_fusion_params_file_round_trip(tmp_path):
     cfg = FusionConfig(pixel_sd_u_px=1.25, sonar_range_sd_m=0.02, velocity_tau_s=None)
     path = save_fusion_params(tmp_path / "p.json", cfg, {"nll": float("nan"), "steps": 3})

@@ -184,7 +184,18 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
 
     Returns:
         ``FilterOutput`` (N rows).
+
+    Raises:
+        ValueError: (while tracing) an empty stream, or x0 / P0 not shaped (7,) / (7, 7).
     """
+    if stream.times.shape[0] == 0:
+        raise ValueError("ekf_filter: the measurement stream is empty")
+    if x0.shape != (STATE_DIM,) or P0.shape != (STATE_DIM, STATE_DIM):
+        raise ValueError(f"ekf_filter: x0 must be ({STATE_DIM},) and P0 ({STATE_DIM}, {STATE_DIM}), "
+                         f"got {x0.shape} and {P0.shape}")
+    if stream.z.shape[1:] != (M_MAX,) or stream.R.shape[1:] != (M_MAX, M_MAX):
+        raise ValueError(f"ekf_filter: stream z must be (N, {M_MAX}) and R (N, {M_MAX}, {M_MAX}), "
+                         f"got {stream.z.shape} and {stream.R.shape}")
     if measure_fn is None:
         def h_fn(x, kind, g):
             hb = measure_body(state_to_body(x, g, model)[0], kind, g)
