@@ -158,7 +158,8 @@ def test_group_regions_stats_match_scipy(scans):
 
 
 def test_group_regions_empty_scan_has_no_regions():
-    regs = S.group_regions(jnp.zeros(SHAPE, jnp.float32), fraction=0.8, max_regions=8)
+    z = jnp.zeros(SHAPE, jnp.float32)
+    regs = S.group_regions(z, fraction=0.8, max_regions=8, weights=z)
     assert not bool(np.any(np.asarray(regs.valid)))
 
 
@@ -167,3 +168,21 @@ def test_bad_rank_raises():
         S.median3x3(jnp.zeros((20, 30)))
     with pytest.raises(ValueError, match="valid"):
         S.process_scans(np.zeros((1, 8, 9)), np.zeros((1, 8, 8), bool), [0.01], [0.0], [0.01])
+
+
+def test_changing_thresholds_does_not_recompile():
+    """Thresholds are traced (STYLE §10/§11): a new T3 or gate tolerance reuses the compilation."""
+    from fishtrack.config import SonarProcessingConfig
+
+    rng = np.random.default_rng(1)
+    x = rng.random(SHAPE).astype(np.float32)
+    valid = np.ones(SHAPE, bool)
+    grid = (np.full(3, 0.02), np.full(3, -0.7), np.full(3, 0.0157))
+    S.process_scans(x, valid, *grid, SonarProcessingConfig(intensity_floor=0.3))
+    n = S._process_jit._cache_size()
+    for cfg in (SonarProcessingConfig(intensity_floor=0.5, far_cut_m=1.5),
+                SonarProcessingConfig(echo_range_tol_m=0.02, gate_radius_m=1.0, gate_max_age_s=1.0)):
+        S.process_scans(x, valid, *grid, cfg)
+    assert S._process_jit._cache_size() == n
+    # ... while a shape setting is part of the key.
+    assert S._static_config(SonarProcessingConfig(opening_radius_px=2)) != S._static_config(SonarProcessingConfig())
