@@ -237,6 +237,10 @@ def test_ekf_rmse_targets_and_consistency(ekf_runs):
         assert np.any(np.asarray(filt.sensors) & E.SENSOR_SONAR)
     r, b, z = _rmse(runs["sonar+mono"][0], d, start)  # online filter
     assert r <= 0.05 and b <= deg, (r, b)
+    # Velocity (body frame) is estimated too.
+    for est, bound in ((runs["sonar+mono"][0], 0.05), (runs["sonar+mono"][1], 0.03)):
+        v = np.asarray(est.velocity_b)[start:] - d.truth_v_b[start:]
+        assert np.all(np.sqrt(np.mean(v ** 2, axis=0)) <= bound), np.sqrt(np.mean(v ** 2, axis=0))
     r, b, _ = _rmse(runs["sonar"][0], d, start)  # online, sonar the only range: stale between sweeps
     assert r <= 0.15 and b <= deg, (r, b)
     # Monocular only: ≤ 15 % of the range (also for a fish 8 % off the size prior).
