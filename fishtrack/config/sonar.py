@@ -168,7 +168,8 @@ class SonarProcessingConfig:
     #: about the scale of its display images, where a fish echo spans ~15 × 8 pixels.
     polar_bearing_step_rad: float | None = math.radians(0.3)
     polar_bin_m: float | None = 0.01
-    #: Rows (bearings) of the batched polar image: a 90° sweep at 0.3° needs 301.
+    #: Rows (bearings) of the batched polar image: a 90° sweep at 0.3° needs 301. find_contacts
+    #: takes more (a multiple of 64) when a recording's sector is wider.
     n_bearings: int = 304
     #: Columns (bins) of the batched polar image; only ranges nearer than far_cut_m matter, so
     #: 208 columns of 1 cm cover 2.08 m. Farther bins are cropped.

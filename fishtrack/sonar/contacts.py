@@ -66,7 +66,16 @@ def _backend(name: str):
 def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *, pad: bool = True) -> ScanBatch:
     """``scans_to_batch`` on the config's processing grid; with ``pad``, padded with empty
     scans to a multiple of the fixed batch size (so that jit compiles once)."""
-    batch = scans_to_batch(scans, config.n_bearings, config.n_bins, bearing_step_rad=config.polar_bearing_step_rad,
+    n_rows = config.n_bearings
+    if scans:
+        # Wider sectors than the config's capacity (e.g. a 200° field sector, or 360°) get more
+        # rows, rounded up to a multiple of 64 so that few shapes (compilations) occur.
+        step = config.polar_bearing_step_rad or min(s.step_rad for s in scans if s.step_rad > 0)
+        span = max(float(s.bearings_rad.max() - s.bearings_rad.min()) for s in scans)
+        need = int(math.ceil(span / step - 1e-6)) + 1
+        if need > n_rows:
+            n_rows = 64 * int(math.ceil(need / 64))
+    batch = scans_to_batch(scans, n_rows, config.n_bins, bearing_step_rad=config.polar_bearing_step_rad,
                            bin_spacing_m=config.polar_bin_m)
     n = len(scans)
     if pad and n % _BATCH:

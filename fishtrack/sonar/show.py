@@ -80,6 +80,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
         full = max(s.image.shape[1] * s.bin_spacing_m for s in scans)
         rmax = min(full, max_range_m or 1.5 * cfg.far_cut_m)
         shown = scans[:_MAX_FANS]
+        t0 = float(pings[0].time_s)
         n = len(shown)
         cols = min(6, n)
         rows = int(math.ceil(n / cols))
@@ -94,7 +95,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
             if c is not None:
                 x, y = fan_pixel(c.range_m, c.bearing_rad, geom)
                 ax.add_patch(plt.Circle((x, y), 8, fill=False, color="cyan", lw=1.2))
-            ax.set_title(f"scan {k}  t={s.times_s[0]:.1f}s", fontsize=7)
+            ax.set_title(f"scan {k}  t={s.times_s[0] - t0:.1f}s", fontsize=7)
         fig.suptitle(f"{Path(capture_path).name}: {len(scans)} scans, {len(contacts)} contacts "
                      f"(fan to {rmax:.1f} m)", fontsize=9)
         fig.tight_layout()
