@@ -9,7 +9,8 @@ written with ``fishtrack.estimation_io.save_fusion_params`` for ``fishtrack run
 
 Inputs ``fit_fusion_from_track`` needs (arrays per video frame, then per sonar contact):
 video times (s), fish pixel position (u, v), a validity mask, optionally the monocular range
-(m) and its propagated variance (m²); contact times (s), slant ranges (m), bearings (rad, +
+(m) and its per-frame variance (m²; ``scaling.MonocularRange.var_pixel_m2``: the EKF carries
+the size prior's part as its log-size state); contact times (s), slant ranges (m), bearings (rad, +
 starboard); the camera intrinsics and sensor mountings (a ``SensorGeometry``).
 """
 
@@ -34,7 +35,8 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
         video_times: (F,) s. video_xy: (F, 2) pixels (NaN where not seen). video_valid: (F,).
         sonar_times, sonar_range, sonar_bearing: (C,) contacts (may be empty).
         geometry: ``fishtrack_jax.estimation.SensorGeometry``.
-        mono_range, mono_range_var: optional (F,) monocular range (m) and variance (m²).
+        mono_range, mono_range_var: optional (F,) monocular range (m) and its per-frame
+            variance (m², ``MonocularRange.var_pixel_m2``).
         init: starting ``FusionConfig`` (default ``FusionConfig()``).
         fit: parameter names to fit (``fishtrack_jax.estimation.PARAM_NAMES``); default: all
             that the data can inform (no sonar variances without contacts, no monocular scale
@@ -96,7 +98,8 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
                             cam.focal_px, tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
                             body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
         mono_r = np.where(np.asarray(m.valid) & valid, np.asarray(m.range_m, np.float64), np.nan)
-        mono_v = np.asarray(m.var_m2, np.float64)
+        # The EKF carries the size prior as a state: it takes the per-frame (pixel) variance.
+        mono_v = np.asarray(m.var_pixel_m2, np.float64)
     c = track.contacts
     config, diag = fit_fusion_from_track(
         np.asarray(cols["time_s"], np.float64), xy, valid,

@@ -8,8 +8,9 @@ the filter's output can be read back per frame.
 Padding: z is (N, 3) and R (N, 3, 3); a camera row without range and a sonar row use the first
 two values; the rest is zero and ignored by the filter (see ``sensor_models.dim_mask``).
 
-Monocular-range variance: R[:, 2, 2] holds the propagated variance of eq. 5.10–5.13 as given;
-the filter multiplies it by ``FusionParams.mono_var_scale`` (fitted against the sonar).
+Monocular-range variance: R[:, 2, 2] holds the variance as given (for the EKF, the per-frame
+pixel part of eq. 5.10–5.13); the filter multiplies it by ``FusionParams.mono_var_scale``
+(fitted against the sonar).
 """
 
 from __future__ import annotations
@@ -73,7 +74,10 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         sonar_range_sd, sonar_bearing_sd: (C,) or scalar standard deviations (m, rad);
             default: the config's.
         mono_range: optional (F,) monocular plane distance D (eq. 5.10–5.12), m.
-        mono_range_var: (F,) its propagated variance, m² (required with ``mono_range``).
+        mono_range_var: (F,) its variance, m² (required with ``mono_range``). For the EKF pass
+            the per-frame part, ``scaling.MonocularRange.var_pixel_m2``: the EKF carries the
+            size prior's error as its log-size state (passing ``var_m2`` counts it twice,
+            which is conservative, not wrong).
         mono_valid: (F,) bool; default: mono_range finite and > 0.
         pixel_sd: (σu, σv) in pixels, scalars or (F,) arrays; default: the config's.
         config: ``FusionConfig`` for the defaults (default ``FusionConfig()``).
