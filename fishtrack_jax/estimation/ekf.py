@@ -4,8 +4,9 @@ the vehicle (thesis §6.2's future work; asynchronous camera + sonar fusion).
 State (``motion``): the fish's position and velocity relative to the vehicle — in the body
 frame (``model="cv"``) or as image coordinates and forward distance in the camera frame
 (``"cv_image"``, the default) — plus the log fish-size scale that the monocular range depends on;
-constant velocity with white acceleration q, optionally decaying with τ. Each row of a ``MeasurementStream`` is taken at its own time with its own
-covariance and measurement function (``sensor_models``: camera projection or monocular range
+constant velocity with white acceleration q, optionally decaying with τ (7 states). Each row
+of a ``MeasurementStream`` is taken at its own time with its own covariance and measurement
+function (``sensor_models``: camera projection or monocular range
 via the camera mounting, sonar range/bearing via the sonar mounting): predict to the row's
 time, then update. The whole recording is one ``jax.lax.scan``.
 
@@ -272,8 +273,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         P_new = jnp.where(accept, P_upd, P_pred)
         logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
         ll = -0.5 * (nis + logdet + dof * jnp.log(2.0 * jnp.pi).astype(dtype))
-        flags = (jnp.where(~valid, 1, 0) | jnp.where(valid & ~finite, 2, 0) | jnp.where(gated, 4, 0)
-                 | jnp.where(back, 8, 0) | jnp.where(reacq, 16, 0)).astype(jnp.int32)
+        flags = (jnp.where(~valid, FLAG_INVALID, 0) | jnp.where(valid & ~finite, FLAG_NAN, 0)
+                 | jnp.where(gated, FLAG_GATED, 0) | jnp.where(back, FLAG_CLOCK_BACKWARDS, 0)
+                 | jnp.where(reacq, FLAG_REACQUIRED, 0)).astype(jnp.int32)
         t_new = jnp.where(t_ok, t, t_clock).astype(dtype)
         out = FilterOutput(t_new, dt, F, x_pred, P_pred, x_new, P_new, y, S,
                            jnp.where(try_update, nis, 0.0), dof.astype(jnp.int32), kind, accept, flags,
