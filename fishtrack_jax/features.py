@@ -138,7 +138,9 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     tx0, tx1 = proj.tail_cols[:, 0], proj.tail_cols[:, 1]
     bx0, bx1 = proj.body_cols[:, 0], proj.body_cols[:, 1]
     row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
-    tail_col_mask = (cols >= tx0[:, None]) & (cols <= tx1[:, None])
+    # Edge pixels of a thin tail band straddle its thresholded columns: widen the search.
+    m = int(cfg.tail_margin_px)
+    tail_col_mask = (cols >= (tx0 - m)[:, None]) & (cols <= (tx1 + m)[:, None])
     body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
 
     # eq. 2.20: centre points; eq. 2.21: lines.

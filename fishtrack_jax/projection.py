@@ -6,7 +6,8 @@ vertical and the lateral band along the body nearly horizontal, so
 
 * H_v has a run of rows above the tail-width threshold A spanning the tail's height, with a
   peak where the body band crosses it: the **tail interval** [y_tailstart, y_tailstop]
-  (eq. 2.13) is the run of rows with H_v > A holding the peak y_max (eq. 2.14). The thesis
+  (eq. 2.13) is the run of rows with H_v > A (gaps of ≤ 2·``tail_gap`` rows bridged) holding
+  the peak y_max (eq. 2.14), then widened to the rows the tail's column strip covers. The thesis
   scans from the top and takes the first run; here the run around the global peak is taken so
   that a single speck of marine snow above the fish cannot capture the search.
 * The slope test of §2.4: the mean slopes of H_v over [y_max − δ, y_max] and
@@ -170,9 +171,9 @@ def segment(
     hv, _ = projection_histograms(binary)
     # eq. 2.14: the peak; eq. 2.13: the run of rows above A that holds it.
     peak = jnp.argmax(hv, axis=1).astype(jnp.int32)
-    ty0, ty1, ok_rows = run_around(hv > cfg.tail_width_a, peak)
+    ty0, ty1, ok_rows = run_around(close_1d(hv > cfg.tail_width_a, int(cfg.tail_gap)), peak)
     slope_ok = slope_test(hv, peak, int(cfg.slope_window), cfg.slope_max)
-    tail_found = ok_rows & slope_ok & ((ty1 - ty0 + 1) >= cfg.min_tail_rows)
+    tail_found = ok_rows & slope_ok  # the row count is tested after the refinement
 
     rows = jnp.arange(h, dtype=jnp.int32)[None, :]
     row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])  # (B, H)
@@ -217,6 +218,10 @@ def segment(
     ty0 = jnp.where(s_ok & tail_found, jnp.minimum(ty0, sy0), ty0)
     ty1 = jnp.where(s_ok & tail_found, jnp.maximum(ty1, sy1), ty1)
     row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
+    n_rows = ty1 - ty0 + 1
+    # A "tail" taller than max_tail_fraction of the frame is texture (noise, weed), not a fish.
+    tail_found = tail_found & (n_rows >= cfg.min_tail_rows) & (n_rows <= cfg.max_tail_fraction * h)
+    body_found = body_found & tail_found
     tail_mask = row_mask[:, :, None] & col_t[:, None, :] & tail_found[:, None, None]
     body_mask = row_mask[:, :, None] & col_b[:, None, :] & body_found[:, None, None]
     return ProjectionResult(

@@ -92,7 +92,8 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     tx0, tx1 = proj.tail_cols[:, 0], proj.tail_cols[:, 1]
     bx0, bx1 = proj.body_cols[:, 0], proj.body_cols[:, 1]
     row_mask = (rows >= ty0[:, None]) & (rows <= ty1[:, None])
-    tail_col_mask = (cols >= tx0[:, None]) & (cols <= tx1[:, None])
+    m = int(cfg.tail_margin_px)
+    tail_col_mask = (cols >= (tx0 - m)[:, None]) & (cols <= (tx1 + m)[:, None])
     body_col_mask = (cols >= bx0[:, None]) & (cols <= bx1[:, None])
 
     xc, xok = _lines.row_centres(edges, row_mask & proj.tail_found[:, None], tail_col_mask)

@@ -109,9 +109,9 @@ def segment(binary: torch.Tensor, config: ProjectionConfig | None = None) -> Pro
     img = binary[:, 0]
     hv = img.sum(dim=2)
     peak = hv.argmax(dim=1)
-    ty0, ty1, ok_rows = run_around(hv > cfg.tail_width_a, peak)
+    ty0, ty1, ok_rows = run_around(close_1d(hv > cfg.tail_width_a, int(cfg.tail_gap)), peak)
     slope_ok = slope_test(hv, peak, int(cfg.slope_window), cfg.slope_max)
-    tail_found = ok_rows & slope_ok & ((ty1 - ty0 + 1) >= cfg.min_tail_rows)
+    tail_found = ok_rows & slope_ok  # the row count is tested after the refinement
 
     row_mask = _in_interval(h, ty0, ty1)
     hh = (img * row_mask[:, :, None].to(img.dtype)).sum(dim=1)
@@ -149,6 +149,10 @@ def segment(binary: torch.Tensor, config: ProjectionConfig | None = None) -> Pro
     ty0 = torch.where(s_ok & tail_found, torch.minimum(ty0, sy0), ty0)
     ty1 = torch.where(s_ok & tail_found, torch.maximum(ty1, sy1), ty1)
     row_mask = _in_interval(h, ty0, ty1)
+    n_rows = ty1 - ty0 + 1
+    # A "tail" taller than max_tail_fraction of the frame is texture (noise, weed), not a fish.
+    tail_found = tail_found & (n_rows >= cfg.min_tail_rows) & (n_rows <= cfg.max_tail_fraction * h)
+    body_found = body_found & tail_found
     tail_mask = row_mask[:, :, None] & col_t[:, None, :] & tail_found[:, None, None]
     body_mask = row_mask[:, :, None] & col_b[:, None, :] & body_found[:, None, None]
     return ProjectionResult(

@@ -170,14 +170,18 @@ class ProjectionConfig:
             practice (every relative slope is ≤ 1/δ ≤ 1) — see the tuning notes in
             ``fishtrack_jax.projection``.
         min_tail_rows: the tail interval must span at least this many rows.
+        max_tail_fraction: ... and at most this fraction of the frame height: on a frame
+            of noise or texture every row holds above-threshold pixels and the run spans the
+            frame (min–max normalisation always leaves something above the threshold).
         tail_column_fraction: the tail's column run is where H_h exceeds this fraction of
             its peak (0.3 tuned on synthetic clear dives: a zero-mean filter splits a wide
             band into its two edges, and the run must hold both).
         body_min_count: a body column holds at least this many pixels.
         body_gap: gaps of up to 2·body_gap columns inside the body run are bridged (static).
-        tail_gap: the tail's rows are refined inside the tail's column strip: the run of
-            rows holding a pixel there (gaps up to 2·tail_gap rows bridged) around the peak
-            is added to the tail interval (static).
+        tail_gap: gaps of up to 2·tail_gap rows are bridged in the row search (a band-pass
+            filter's response to the tail band breaks where the body band meets it), and the
+            tail's rows are refined inside the tail's column strip: the run of rows holding a
+            pixel there, gaps bridged alike, around the peak is added to the interval (static).
         min_body_cols: the body interval must span at least this many columns.
         soft_temperature: temperature of the sigmoid twin of the threshold used for
             fitting (response units); the default path uses the hard threshold.
@@ -191,9 +195,10 @@ class ProjectionConfig:
     slope_window: int = 3
     slope_max: float = 1.0
     min_tail_rows: int = 5
+    max_tail_fraction: float = 0.5
     tail_column_fraction: float = 0.3
     body_min_count: float = 1.0
-    body_gap: int = 4
+    body_gap: int = 6
     tail_gap: int = 2
     min_body_cols: int = 6
     soft_temperature: float = 0.02
@@ -258,6 +263,9 @@ class FeatureConfig:
         line_inlier_px, line_refits: after the least-squares fit (eq. 2.21) each line is
             refitted ``line_refits`` times (static) on the centre points within
             ``line_inlier_px`` of it; the body line's far end is its farthest inlier.
+        tail_margin_px: the tail's centre points (eq. 2.20) are searched in the tail columns
+            widened by this many pixels each side (static): the Canny edges of a thin
+            thresholded band lie just outside it.
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -273,6 +281,7 @@ class FeatureConfig:
     min_line_angle: float = math.radians(30.0)
     line_inlier_px: float = 3.0
     line_refits: int = 2
+    tail_margin_px: int = 2
 
     @classmethod
     def thesis(cls) -> "FeatureConfig":
