@@ -28,8 +28,9 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather_rows
+from ._flat import FlatLayout
 from ._math import fast_atan2
+from ._orientation import buffer_sampler
 
 __all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
 
@@ -50,13 +51,13 @@ def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
     return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
 
 
-def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, pos, sigma_oct,
+def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, pos, sigma_oct,
                         angle, config: SiftConfig) -> torch.Tensor:
     """Raw histograms ``(N, d·d·bins)`` of N keypoints (frame index per keypoint)."""
     d = config.desc_width
     nb = config.desc_bins
-    dt = grad_flat.dtype
-    dev = grad_flat.device
+    dt = pos.dtype
+    dev = pos.device
     u, w1 = spatial_weights(config)
     uu = torch.as_tensor(u, dtype=dt, device=dev)
     w1 = torch.as_tensor(w1, dtype=dt, device=dev)
@@ -82,14 +83,14 @@ def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, pos
     x0 = torch.where(inside, x0, torch.zeros_like(x0))
     y0 = torch.where(inside, y0, torch.zeros_like(y0))
     i00 = base[:, None, None] + ((layer[:, None, None] - 1) * hq + y0) * wq + x0
-    g00 = gather_rows(grad_flat, frame, i00)
-    g01 = gather_rows(grad_flat, frame, i00 + 1)
-    g10 = gather_rows(grad_flat, frame, i00 + wq)
-    g11 = gather_rows(grad_flat, frame, i00 + wq + 1)
-    fx = fx[..., None]
-    fy = fy[..., None]
-    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
-    gx, gy = g[..., 0], g[..., 1]
+    x1 = x0 + 1
+    y1 = y0 + 1
+    gx00, gy00 = grad(frame, i00, x0, y0, wq, hq)
+    gx01, gy01 = grad(frame, i00 + 1, x1, y0, wq, hq)
+    gx10, gy10 = grad(frame, i00 + wq, x0, y1, wq, hq)
+    gx11, gy11 = grad(frame, i00 + wq + 1, x1, y1, wq, hq)
+    gx = (gx00 * (1 - fx) + gx01 * fx) * (1 - fy) + (gx10 * (1 - fx) + gx11 * fx) * fy
+    gy = (gy00 * (1 - fx) + gy01 * fx) * (1 - fy) + (gy10 * (1 - fx) + gy11 * fx) * fy
     sq = gx * gx + gy * gy
     nz = sq > 0  # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
     mag = torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
@@ -98,10 +99,16 @@ def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, pos
     theta_g = fast_atan2(gy, gx)
     rel = torch.remainder(angle[:, None, None] - theta_g, 2 * math.pi)
     obin = rel * (nb / (2 * math.pi))
-    # Circular tent over the orientation bins, laid out (N, i, o, j).
-    bins = torch.arange(nb, dtype=dt, device=dev)[:, None]
-    dist = torch.abs(torch.remainder(obin[:, :, None, :] - bins + nb / 2, nb) - nb / 2)
-    m_o = mag[:, :, None, :] * torch.clamp(1.0 - dist, min=0.0)  # (N, n, nb, n)
+    # Linear (circular) vote into the 2 nearest orientation bins, laid out (N, i, o, j) for
+    # the contraction over j: two scatter-adds into zeros instead of evaluating the tent on
+    # all 8 bins (the JAX twin's form; equal up to rounding, 3× less work here).
+    o0f = torch.floor(obin.detach())
+    fo = obin - o0f
+    o0 = o0f.long() % nb
+    o1 = (o0 + 1) % nb
+    m_o = mag.new_zeros(mag.shape[:2] + (nb,) + mag.shape[2:])  # (N, n, nb, n)
+    m_o = m_o.scatter_add(2, o0[:, :, None, :], (mag * (1 - fo))[:, :, None, :])
+    m_o = m_o.scatter_add(2, o1[:, :, None, :], (mag * fo)[:, :, None, :])
     # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
     a = torch.matmul(m_o, w1)  # (N, n, nb, d): contraction over the column j
     hist = torch.einsum("nioc,ir->nrco", a, w1)
@@ -110,8 +117,8 @@ def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, pos
 
 def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
                           layer: torch.Tensor, pos: torch.Tensor, sigma_oct: torch.Tensor,
-                          angle: torch.Tensor, valid: torch.Tensor,
-                          config: SiftConfig) -> torch.Tensor:
+                          angle: torch.Tensor, valid: torch.Tensor, config: SiftConfig, *,
+                          sampler=None) -> torch.Tensor:
     """Raw (unnormalised) descriptor histograms ``(B, K, d·d·bins)``.
 
     Args:
@@ -123,15 +130,18 @@ def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: t
         angle: ``(B, K)`` orientation θ, radians, y-down frame.
         valid: ``(B, K)``; invalid slots give zeros. Only valid slots are computed, in
             chunks of ``_CHUNK`` keypoints (bounds memory; the loop is over chunks).
+        sampler: optional ``grad(frame, idx, x, y, w, h)`` replacing reads of ``grad_flat``
+            (the pipeline passes ``gradient_sampler`` over the Gaussian levels).
     """
+    grad = sampler if sampler is not None else buffer_sampler(grad_flat)
     b, k = valid.shape
     dsize = config.descriptor_size
     fr, slot = valid.nonzero(as_tuple=True)
-    out = grad_flat.new_zeros((b, k, dsize))
+    out = pos.new_zeros((b, k, dsize))
     parts = []
     for s0 in range(0, fr.shape[0], _CHUNK):
         f, sl = fr[s0:s0 + _CHUNK], slot[s0:s0 + _CHUNK]
-        parts.append(_histograms_compact(grad_flat, layout, f, octave[f, sl], layer[f, sl],
+        parts.append(_histograms_compact(grad, layout, f, octave[f, sl], layer[f, sl],
                                          pos[f, sl], sigma_oct[f, sl], angle[f, sl], config))
     if parts:
         out = out.index_put((fr, slot), torch.cat(parts, 0))

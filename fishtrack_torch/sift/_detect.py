@@ -31,7 +31,7 @@ from fishtrack.config.sift import SiftConfig
 from ._descriptor import descriptor_histograms, normalize_descriptors
 from ._extrema import find_extrema
 from ._flat import flatten_octaves
-from ._orientation import gradient_levels, orientation_histograms, orientation_peaks
+from ._orientation import gradient_sampler, orientation_histograms, orientation_peaks
 from ._refine import refine_extrema
 from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shapes
 
@@ -111,17 +111,9 @@ def _top_k_stable(score: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat([order, order[:, :1].expand(score.shape[0], k - n)], 1)
 
 
-def _flatten_gradients(grads: list[torch.Tensor]):
-    """O × ``(B, S, H_o, W_o, 2)`` → flat ``(B, T, 2)`` and its (per-sample) layout."""
-    b = grads[0].shape[0]
-    flat, layout = flatten_octaves([g.reshape(g.shape[:3] + (g.shape[3] * 2,)) for g in grads])
-    return flat.reshape(b, -1, 2), layout._replace(base=layout.base // 2,
-                                                  widths=layout.widths // 2)
-
-
-def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
-    hist = descriptor_histograms(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid,
-                                 config)
+def _describe(sampler, layout, octave, layer, pos, sigma_oct, angle, valid, config):
+    hist = descriptor_histograms(None, layout, octave, layer, pos, sigma_oct, angle, valid,
+                                 config, sampler=sampler)
     return normalize_descriptors(hist, config)
 
 
@@ -155,10 +147,12 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     sigma_oct = config.sigma0 * 2.0 ** ((layer.to(off.dtype) + off[..., 2]) / s)
 
     # Stage 5: orientations.
-    grads = gradient_levels(gauss, config)
-    grad_flat, grad_layout = _flatten_gradients(grads)
-    hist = orientation_histograms(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
-                                  loc_ok, config)
+    # Gradients are read on demand from Gaussian levels 1 … S (gradient_sampler): the same
+    # numbers as the JAX twin's gradient images, computed only where they are used.
+    gauss_flat, grad_layout = flatten_octaves([g[:, 1:s + 1] for g in gauss])
+    sampler = gradient_sampler(gauss_flat)
+    hist = orientation_histograms(None, grad_layout, octave, layer, row, col, sigma_oct,
+                                  loc_ok, config, sampler=sampler)
     angles, peak_ok = orientation_peaks(hist, config)
     p = angles.shape[-1]
     pair_ok = peak_ok & loc_ok[..., None]
@@ -174,7 +168,7 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
 
     # Stage 6: descriptors.
     pos = torch.stack([col + off[..., 0], row + off[..., 1]], dim=-1)
-    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
+    desc = _describe(sampler, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).to(pos.dtype)
     xy = pos * factor[..., None] + delta
@@ -259,7 +253,7 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     gauss = build_gaussian_pyramid(images, config)
     n_oct = len(gauss)
     s = config.n_scales_per_octave
-    grad_flat, grad_layout = _flatten_gradients(gradient_levels(gauss, config))
+    gauss_flat, grad_layout = flatten_octaves([g[:, 1:s + 1] for g in gauss])
     o_min, delta = input_offset(config)
     o = octave - o_min
     ok = valid & (o >= 0) & (o < n_oct) & (layer >= 1) & (layer <= s) & frame_ok[:, None]
@@ -269,6 +263,6 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     factor = 2.0 ** (o + o_min).to(dt)
     pos = (torch.where(ok[..., None], xy, torch.zeros_like(xy)) - delta) / factor[..., None]
     sigma_oct = torch.where(ok, scale, torch.ones_like(scale)) / factor
-    desc = _describe(grad_flat, grad_layout, o, lay, pos, sigma_oct,
+    desc = _describe(gradient_sampler(gauss_flat), grad_layout, o, lay, pos, sigma_oct,
                      torch.where(ok, angle, torch.zeros_like(angle)), ok, config)
     return torch.where(ok[..., None], desc, torch.zeros_like(desc))

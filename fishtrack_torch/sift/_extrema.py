@@ -49,6 +49,10 @@ def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:
     return int(max(64, min(n, -(-n // 160))))
 
 
+# Output rows per band of the cube max / min.
+_ROWS = 128
+
+
 def _max3(x: torch.Tensor, axis: int, op) -> torch.Tensor:
     """3-wide running max (or min) along ``axis``, no padding (length n − 2)."""
     n = x.shape[axis]
@@ -62,17 +66,22 @@ def extrema_mask(dog: torch.Tensor, config: SiftConfig) -> torch.Tensor:
     """
     b, l, h, w = dog.shape
     bd = config.border
-    d = dog.detach()
-    cmax = _max3(_max3(_max3(d, 3, torch.maximum), 2, torch.maximum), 1, torch.maximum)
-    cmin = _max3(_max3(_max3(d, 3, torch.minimum), 2, torch.minimum), 1, torch.minimum)
-    centre = dog.detach()[:, 1:-1, 1:-1, 1:-1]
     thr = config.effective_pre_threshold
-    is_ext = ((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin))
+    d = dog.detach()
     rows = torch.arange(1, h - 1, device=dog.device)
     cols = torch.arange(1, w - 1, device=dog.device)
     inside = (((rows >= bd) & (rows < h - bd))[:, None]
               & ((cols >= bd) & (cols < w - bd))[None, :])
-    is_ext = is_ext & inside[None, None]
+    parts = []
+    # Bands of _ROWS output rows: the temporaries stay in cache (2.5× faster than whole
+    # octaves at 1280×960 here); the loop is over row bands, not pixels.
+    for r0 in range(0, h - 2, _ROWS):
+        band = d[:, :, r0:min(h, r0 + _ROWS + 2)]
+        cmax = _max3(_max3(_max3(band, 3, torch.maximum), 2, torch.maximum), 1, torch.maximum)
+        cmin = _max3(_max3(_max3(band, 3, torch.minimum), 2, torch.minimum), 1, torch.minimum)
+        centre = band[:, 1:-1, 1:-1, 1:-1]
+        parts.append(((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin)))
+    is_ext = torch.cat(parts, dim=2) & inside[None, None]
     return F.pad(is_ext, (1, 1, 1, 1))
 
 
@@ -101,7 +110,7 @@ def find_extrema(dogs: list[torch.Tensor], config: SiftConfig,
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     mask = torch.cat([extrema_mask(d, config).reshape(b, -1) for d in dogs], dim=1)
     fr, idx = mask.nonzero(as_tuple=True)  # row-major: sorted by (frame, index)
-    count = mask.sum(dim=1)
+    count = torch.bincount(fr, minlength=b)  # (a bool row sum is slower)
     first = torch.cumsum(count, 0) - count
     rank = torch.arange(fr.shape[0], device=dev) - first[fr]
     keep = rank < cap

@@ -30,7 +30,8 @@ from fishtrack.config.sift import SiftConfig
 from ._flat import FlatLayout, gather_rows
 from ._math import fast_atan2
 
-__all__ = ["gradient_levels", "max_octave_sigma", "orientation_histograms", "orientation_peaks"]
+__all__ = ["gradient_levels", "gradient_sampler", "buffer_sampler", "max_octave_sigma",
+           "orientation_histograms", "orientation_peaks"]
 
 
 def gradient_levels(gaussians: list[torch.Tensor], config: SiftConfig) -> list[torch.Tensor]:
@@ -48,17 +49,54 @@ def gradient_levels(gaussians: list[torch.Tensor], config: SiftConfig) -> list[t
     return out
 
 
+def gradient_sampler(gauss_flat: torch.Tensor):
+    """Gradients on demand from a flat buffer of Gaussian levels 1 … S (not precomputed).
+
+    Returns ``grad(frame, idx, x, y, w, h) -> (gx, gy)``: the pixel differences of
+    :func:`gradient_levels` at flat sample indices ``idx`` (frame ``frame``, octave sample
+    (x, y) of a ``h × w`` level), zero on the outermost samples. Same numbers as gathering
+    from ``gradient_levels`` (the same two subtractions), but only at the samples that the
+    orientation windows and descriptor grids touch: building and flattening the gradient
+    images was a fifth of the time per 640×480 frame. The buffer is read as one 1-D tensor
+    with a zero margin, so the four neighbour reads are plain ``take``s (no clamping).
+    """
+    b, t = gauss_flat.shape[:2]
+    margin = t  # ≥ any level width: idx ± w stays inside the padded buffer
+    flat1d = torch.cat([gauss_flat.new_zeros(margin), gauss_flat.reshape(-1),
+                        gauss_flat.new_zeros(margin)])
+
+    def grad(frame, idx, x, y, w, h):
+        interior = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
+        fr = frame.reshape(frame.shape + (1,) * (idx.ndim - frame.ndim))
+        gi = torch.where(interior, idx, torch.zeros_like(idx)) + fr * t + margin
+        gx = flat1d.take(gi + 1) - flat1d.take(gi - 1)
+        gy = flat1d.take(gi + w) - flat1d.take(gi - w)
+        zero = torch.zeros_like(gx)
+        return torch.where(interior, gx, zero), torch.where(interior, gy, zero)
+
+    return grad
+
+
+def buffer_sampler(grad_flat: torch.Tensor):
+    """``grad(frame, idx, …)`` reading a precomputed flat ``(B, T, 2)`` gradient buffer."""
+    def grad(frame, idx, x, y, w, h):
+        g = gather_rows(grad_flat, frame, idx)
+        return g[..., 0], g[..., 1]
+
+    return grad
+
+
 def max_octave_sigma(config: SiftConfig) -> float:
     """Largest σ in octave samples a keypoint can have (layer S, offset +0.5)."""
     s = config.n_scales_per_octave
     return config.sigma0 * 2.0 ** ((s + 0.5) / s)
 
 
-def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, row, col,
+def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, row, col,
                         sigma_oct, config: SiftConfig) -> torch.Tensor:
     """Smoothed histograms ``(N, ori_bins)`` of N keypoints (frame index per keypoint)."""
     nb = config.ori_bins
-    dev = grad_flat.device
+    dev = row.device
     rmax = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
     d = np.arange(-rmax, rmax + 1)
     di, dj = [torch.as_tensor(a.reshape(-1), device=dev)
@@ -69,22 +107,25 @@ def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, row
     x = col[:, None] + dj
     inside = ((di.abs() <= radius[:, None]) & (dj.abs() <= radius[:, None])
               & (y > 0) & (y < hh[:, None] - 1) & (x > 0) & (x < ww[:, None] - 1))
-    idx = base[:, None] + ((layer[:, None] - 1) * hh[:, None] + y) * ww[:, None] + x
-    idx = torch.where(inside, idx, torch.zeros_like(idx))
-    g = gather_rows(grad_flat, frame, idx)  # (N, P, 2)
-    gx, gy = g[..., 0], g[..., 1]
+    # Only the window samples inside the keypoint's radius and the image are computed (a
+    # compacted list in (keypoint, offset) raster order, so the index_add sums in the same
+    # order as over the full window: skipped samples would add exact zeros).
+    kp, p = inside.nonzero(as_tuple=True)
+    yk, xk = y[kp, p], x[kp, p]
+    hk, wk = hh[kp], ww[kp]
+    idx = base[kp] + ((layer[kp] - 1) * hk + yk) * wk + xk
+    gx, gy = grad(frame[kp], idx, xk, yk, wk, hk)  # (M,) each
     sq = gx * gx + gy * gy
     nz = sq > 0  # double-where: sqrt's gradient is infinite at 0
     mag = torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
                       torch.zeros_like(sq))
     theta = fast_atan2(gy, gx)
     sig = config.ori_sigma_factor * sigma_oct
-    wgt = torch.exp(-(di * di + dj * dj).to(g.dtype) / (2.0 * sig * sig)[:, None])
-    wgt = torch.where(inside, wgt * mag, torch.zeros_like(mag))
+    r2 = (di * di + dj * dj).to(gx.dtype)[p]
+    wgt = torch.exp(-r2 / (2.0 * sig * sig)[kp]) * mag
     bins = torch.round(theta.detach() * (nb / (2 * math.pi))).long() % nb
     n = row.shape[0]
-    seg = (torch.arange(n, device=dev)[:, None] * nb + bins).reshape(-1)
-    hist = g.new_zeros(n * nb).index_add(0, seg, wgt.reshape(-1)).reshape(n, nb)
+    hist = gx.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
     for _ in range(config.ori_smooth_passes):
         hist = ((torch.roll(hist, 2, -1) + torch.roll(hist, -2, -1)) * (1.0 / 16.0)
                 + (torch.roll(hist, 1, -1) + torch.roll(hist, -1, -1)) * (4.0 / 16.0)
@@ -94,8 +135,8 @@ def _histograms_compact(grad_flat, layout: FlatLayout, frame, octave, layer, row
 
 def orientation_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
                            layer: torch.Tensor, row: torch.Tensor, col: torch.Tensor,
-                           sigma_oct: torch.Tensor, valid: torch.Tensor,
-                           config: SiftConfig) -> torch.Tensor:
+                           sigma_oct: torch.Tensor, valid: torch.Tensor, config: SiftConfig,
+                           *, sampler=None) -> torch.Tensor:
     """Smoothed orientation histograms ``(B, K, ori_bins)`` (§3.2.3).
 
     Args:
@@ -104,14 +145,17 @@ def orientation_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: 
         octave, layer, row, col: ``(B, K)`` int keypoint samples (layer 1 … S).
         sigma_oct: ``(B, K)`` keypoint σ in octave samples.
         valid: ``(B, K)``; invalid slots get all-zero histograms.
+        sampler: optional ``grad(frame, idx, x, y, w, h)`` replacing reads of ``grad_flat``
+            (the pipeline passes :func:`gradient_sampler` over the Gaussian levels).
     """
+    grad = sampler if sampler is not None else buffer_sampler(grad_flat)
     b, k = row.shape
     fr, slot = valid.nonzero(as_tuple=True)
-    hist = grad_flat.new_zeros((b, k, config.ori_bins))
+    hist = sigma_oct.new_zeros((b, k, config.ori_bins))
     if fr.numel():
         hist = hist.index_put((fr, slot), _histograms_compact(
-            grad_flat, layout, fr, octave[fr, slot], layer[fr, slot], row[fr, slot],
-            col[fr, slot], sigma_oct[fr, slot], config))
+            grad, layout, fr, octave[fr, slot], layer[fr, slot], row[fr, slot], col[fr, slot],
+            sigma_oct[fr, slot], config))
     return hist
 
 

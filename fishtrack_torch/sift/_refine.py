@@ -20,7 +20,7 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather
+from ._flat import FlatLayout, gather_rows
 
 __all__ = ["Refined", "refine_extrema"]
 
@@ -101,22 +101,27 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
         :class:`Refined` over the same ``(B, C)`` slots.
     """
     dev = dog_flat.device
+    # Only the valid slots are refined (a compacted list over the batch; torch runs eagerly,
+    # so padding slots cost nothing); results are scattered back to the (B, C) slots.
+    fr, slot = valid.nonzero(as_tuple=True)
+    n = fr.shape[0]
+    octave_n = octave[fr, slot]
+    l, r, c = layer[fr, slot], row[fr, slot], col[fr, slot]
     s_layers = config.n_scales_per_octave
     bd = config.border
-    base, hh, ww = layout.table(octave)
+    base, hh, ww = layout.table(octave_n)
     d = np.arange(-1, 2)
     dl, dr, dc = [torch.as_tensor(a.reshape(-1), device=dev)
                   for a in np.meshgrid(d, d, d, indexing="ij")]
-    cube = dl * (hh * ww)[..., None] + dr * ww[..., None] + dc  # (B, C, 27)
+    cube = dl * (hh * ww)[:, None] + dr * ww[:, None] + dc  # (N, 27)
 
     def sample(l, r, c):
         centre = base + (l * hh + r) * ww + c
-        return _derivatives(gather(dog_flat, centre[..., None] + cube))
+        return _derivatives(gather_rows(dog_flat, fr, centre[:, None] + cube))
 
-    l, r, c = layer, row, col
-    off = dog_flat.new_zeros(layer.shape + (3,))
+    off = dog_flat.new_zeros((n, 3))
     # status: 0 = still iterating, 1 = converged, 2 = rejected
-    status = torch.where(valid, 0, 2)
+    status = torch.zeros(n, dtype=torch.int64, device=dev)
     for _ in range(config.max_interp_steps):  # bounded, as OpenCV's SIFT_MAX_INTERP_STEPS
         _, g, h = sample(l, r, c)
         xc, xr, xi = _solve3(g, h)
@@ -142,10 +147,10 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
         c = torch.where(reject, c, nc)
         r = torch.where(reject, r, nr)
         l = torch.where(reject, l, nl)
-        off = torch.where(conv[..., None], torch.stack([xc0, xr0, xi0], -1), off)
+        off = torch.where(conv[:, None], torch.stack([xc0, xr0, xi0], -1), off)
     ok = status == 1
     v, g, h = sample(l, r, c)
-    contrast = v + 0.5 * (g[0] * off[..., 0] + g[1] * off[..., 1] + g[2] * off[..., 2])
+    contrast = v + 0.5 * (g[0] * off[:, 0] + g[1] * off[:, 1] + g[2] * off[:, 2])
     dxx, dyy, _, dxy, _, _ = h
     tr = dxx + dyy
     det = dxx * dyy - dxy * dxy
@@ -153,15 +158,21 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
     ok = ok & (torch.abs(contrast) >= config.contrast_threshold)
     ok = ok & (det > 0) & (tr * tr * t < (t + 1) ** 2 * det)
     ok = ok & torch.isfinite(contrast)
-    # Duplicates: the same final sample reached from several extrema keeps its first slot.
-    n_slots = layer.shape[1]
-    key = base + (l * hh + r) * ww + c
-    key = torch.where(ok, key, -1 - torch.arange(n_slots, device=dev)[None])
-    order = torch.argsort(key, dim=1, stable=True)
-    sk = torch.gather(key, 1, order)
-    dup_sorted = torch.cat([torch.zeros_like(sk[:, :1], dtype=torch.bool),
-                            sk[:, 1:] == sk[:, :-1]], 1)
-    dup = torch.zeros_like(ok).scatter(1, order, dup_sorted)
+    # Duplicates: the same final sample reached from several extrema keeps its first slot
+    # (compacted entries keep the slot order within each frame).
+    key = fr * dog_flat.shape[1] + base + (l * hh + r) * ww + c
+    key = torch.where(ok, key, -1 - torch.arange(n, device=dev))
+    order = torch.argsort(key, stable=True)
+    sk = key[order]
+    dup_sorted = torch.cat([torch.zeros_like(sk[:1], dtype=torch.bool), sk[1:] == sk[:-1]])
+    dup = torch.zeros_like(ok).scatter(0, order, dup_sorted)
     ok = ok & ~dup
-    return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
-                   contrast=torch.where(ok, contrast, torch.zeros_like(contrast)), valid=ok)
+
+    def back(full, part):
+        return full.index_put((fr, slot), part)
+
+    return Refined(octave=octave, layer=back(layer, l), row=back(row, r), col=back(col, c),
+                   offset=back(dog_flat.new_zeros(layer.shape + (3,)), off),
+                   contrast=back(dog_flat.new_zeros(layer.shape),
+                                 torch.where(ok, contrast, torch.zeros_like(contrast))),
+                   valid=back(torch.zeros_like(valid), ok))

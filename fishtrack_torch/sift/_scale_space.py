@@ -8,11 +8,11 @@ Twin of :mod:`fishtrack_jax.sift._scale_space`; the same shapes with tensors:
 
 The blurs are OpenCV's (kernel ``round(8σ + 1) | 1``, reflect-101 borders, incremental
 σ's). Why not ``kornia.filters.gaussian_blur2d`` / ``filter2d_separable``: they give the same
-numbers but run single-channel ``conv2d``, which on this CPU is about 4× slower than the tiled
-banded matmul below (measured in ``/tmp`` on one 1280×960 frame, σ = 2.45, under load:
-conv2d 450-690 ms, kornia 560 ms, tiled matmul 125-140 ms, cv2 13 ms). The tiled form
-multiplies 32-sample tiles of each row (plus the kernel's reach) by a constant
-``(32 + 2r, 32)`` band matrix, so it is a batched GEMM; reflect-101 padding is an index
+numbers but run single-channel ``conv2d``, which on this CPU is about 4× slower than banded
+matrix products (measured in ``/tmp`` on one 1280×960 frame, σ = 2.45, under load, wall
+time: conv2d 450-690 ms, kornia 560 ms, tiled matmul 125-140 ms, cv2 13 ms; after removing
+copies, 11-13 ms of CPU time per blur against cv2's 4 ms). Each 1-D pass is GEMMs with
+constant Toeplitz blocks (see :func:`gaussian_blur`); reflect-101 padding is one index
 gather, valid for any kernel radius (torch's ``F.pad(mode="reflect")`` is not, and small
 octaves need radii above their side).
 
@@ -58,14 +58,19 @@ def gaussian_kernel_1d(sigma: float) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=256)
-def _reflect101_index(n: int, r: int) -> np.ndarray:
-    """Source indices of a reflect-101 padded axis of length n + 2r (any r)."""
+def _reflect101_index(n: int, r: int, n_out: int | None = None) -> np.ndarray:
+    """Source indices of a reflect-101 padded axis of length n + 2r (any r), extended to
+    n_out + 2r entries by repeating index 0 (those outputs are cut off after the blur)."""
     idx = np.arange(-r, n + r)
     if n == 1:
-        return np.zeros_like(idx)
-    period = 2 * (n - 1)
-    idx = np.mod(idx, period)
-    return np.where(idx >= n, period - idx, idx)
+        idx = np.zeros_like(idx)
+    else:
+        period = 2 * (n - 1)
+        idx = np.mod(idx, period)
+        idx = np.where(idx >= n, period - idx, idx)
+    if n_out is not None and n_out > n:
+        idx = np.concatenate([idx, np.zeros(n_out - n, idx.dtype)])
+    return idx
 
 
 @functools.lru_cache(maxsize=64)
@@ -79,17 +84,21 @@ def _band_matrix(sigma: float, tile: int) -> np.ndarray:
     return m
 
 
+@functools.lru_cache(maxsize=64)
+def _pair_blocks(sigma: float, blk: int) -> tuple[np.ndarray, np.ndarray]:
+    """Top and bottom (blk, blk) halves of the (2·blk, blk) matrix M[q + t, q] = k[t]."""
+    k = gaussian_kernel_1d(sigma)
+    m = np.zeros((2 * blk, blk))
+    for q in range(blk):
+        m[q:q + len(k), q] = k
+    return m[:blk], m[blk:]
+
+
 def _padded(x: torch.Tensor, axis: int, r: int, n_out: int) -> torch.Tensor:
-    """Reflect-101 pad ``axis`` by r, then zero-pad to n_out + 2r samples (whole tiles)."""
-    n = x.shape[axis]
-    idx = torch.as_tensor(_reflect101_index(n, r), device=x.device)
-    xp = x.index_select(axis, idx)
-    extra = n_out - n
-    if extra:
-        shape = list(xp.shape)
-        shape[axis] = extra
-        xp = torch.cat([xp, xp.new_zeros(shape)], dim=axis)
-    return xp
+    """Reflect-101 pad ``axis`` by r and fill up to n_out + 2r samples (whole tiles), in one
+    ``index_select`` (no concatenation: the fill samples only feed outputs that are cut)."""
+    idx = torch.as_tensor(_reflect101_index(x.shape[axis], r, n_out), device=x.device)
+    return x.index_select(axis, idx)
 
 
 def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -104,21 +113,29 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     """
     k = gaussian_kernel_1d(float(sigma))
     r = len(k) // 2
-    band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=x.dtype, device=x.device)
+    dt, dev = x.dtype, x.device
     lead = x.shape[:-2]
     h, w = x.shape[-2:]
     x3 = x.reshape((-1, h, w))
-    # Along W: (N, H, nT, T + 2r) overlapping windows (a strided view) @ band.
-    n_t = -(-w // _TILE)
-    xp = _padded(x3, 2, r, n_t * _TILE)
-    win = xp.unfold(2, _TILE + 2 * r, _TILE)
-    y = torch.matmul(win, band).reshape(x3.shape[0], h, n_t * _TILE)[..., :w]
-    # Along H: bandᵀ @ (N, nT, T + 2r, W) windows, so rows stay contiguous (no transpose).
+    n = x3.shape[0]
+    # Along W: the padded rows cut into blocks of `blk` ≥ 2r samples; output block j is
+    # block j @ top + block j + 1 @ bottom of the (2·blk, blk) Toeplitz matrix: two plain
+    # GEMMs over the contiguous buffer (no overlapping-window copy).
+    blk = max(_TILE, -(-2 * r // 8) * 8)
+    top, bottom = (torch.as_tensor(m, dtype=dt, device=dev) for m in _pair_blocks(float(sigma), blk))
+    nb = -(-w // blk)
+    xp = _padded(x3, 2, r, (nb + 1) * blk - 2 * r).reshape(-1, blk)
+    p = (xp @ top).reshape(n * h, nb + 1, blk)
+    q = (xp @ bottom).reshape(n * h, nb + 1, blk)
+    y = (p[:, :-1] + q[:, 1:]).reshape(n, h, nb * blk)[..., :w]
+    # Along H: bandᵀ @ (N, nT, T + 2r, W) windows, a strided view, so rows stay contiguous
+    # (no transpose, no copy).
+    band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=dt, device=dev)
     n_t = -(-h // _TILE)
     yp = _padded(y, 1, r, n_t * _TILE).contiguous()
     hp = yp.shape[1]
-    win = yp.as_strided((yp.shape[0], n_t, _TILE + 2 * r, w), (hp * w, _TILE * w, w, 1))
-    z = torch.matmul(band.t(), win).reshape(x3.shape[0], n_t * _TILE, w)[:, :h]
+    win = yp.as_strided((n, n_t, _TILE + 2 * r, w), (hp * w, _TILE * w, w, 1))
+    z = torch.matmul(band.t(), win).reshape(n, n_t * _TILE, w)[:, :h]
     return z.reshape(lead + (h, w))
 
 
