@@ -298,7 +298,8 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[A
 
     lab, _, _ = jax.lax.while_loop(cond, body, (lab0, jnp.array(True), jnp.array(0, jnp.int32)))
     is_root = mask & (lab == idx)
-    number = jnp.cumsum(is_root.reshape(B, HW).astype(jnp.int32), axis=1)
+    # associative_scan: XLA's CPU cumsum is ~5x slower on rows of 10⁴–10⁵ elements.
+    number = jax.lax.associative_scan(jnp.add, is_root.reshape(B, HW).astype(jnp.int32), axis=1)
     flat = lab.reshape(B, HW)
     labels = jnp.where(flat < _BIG, jnp.take_along_axis(number, jnp.clip(flat, 0, HW - 1), axis=1), 0)
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
