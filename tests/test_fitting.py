@@ -19,39 +19,44 @@ TRUE_PIXEL_SD = (1.5, 2.5)
 TRUE_MONO_SCALE = 2.0
 
 
-def test_gradient_matches_finite_differences():
-    with jax.enable_x64(True):
-        d = E.simulate_dive(20.0, seed=7, video_hz=10.0, mono="white", mono_var_scale=TRUE_MONO_SCALE)
-        g = E.make_geometry(d.focal_px, d.cx, d.cy, dtype=jnp.float64)
-        s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
-                           d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var,
-                           dtype=jnp.float64)
-        cfg = FusionConfig()
-        x0, p0 = E.initial_state(g, cfg)
-        log_base = jnp.log(jnp.stack(list(E.params_from_config(cfg, jnp.float64))))
-        idx = jnp.arange(6, dtype=jnp.int32)
-        args = (s, g, x0, p0, log_base, idx, cfg.motion_model, cfg.velocity_tau_s)
-        theta = log_base + jnp.asarray([0.3, -0.2, 0.5, 0.4, -0.3, 0.2])
-        _, grad = objective_and_grad(theta, args)
-        f = jax.jit(lambda th: E.negative_log_likelihood(th, s, g, x0, p0, model=cfg.motion_model,
-                                                         velocity_tau_s=cfg.velocity_tau_s))
-        h = 1e-5
-        fd = np.array([(float(f(theta.at[i].add(h))) - float(f(theta.at[i].add(-h)))) / (2 * h)
-                       for i in range(6)])
-        np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-4, atol=1e-7)
-        assert np.all(np.abs(fd) > 1e-5)  # every parameter matters to this likelihood
+#: Fitted in the 60 s test. Sonar variances stay at their (true) values: 15 contacts in 60 s
+#: cannot pin them to 10 % (a variance from n residuals has a relative sd of √(2/n) ≈ 37 %);
+#: the slow test fits them on a long dive.
+FIT60 = ("pixel_var_u", "pixel_var_v", "mono_var_scale", "accel_psd")
 
 
 @pytest.fixture(scope="module")
-def fitted60():
-    """A 60 s dive whose noise differs from the defaults; pixel, monocular and process noise fitted."""
+def dive60():
+    """A 60 s dive whose noise differs from the defaults (σu = σv = 2 px, monocular scale 1)."""
     d = E.simulate_dive(60.0, seed=2, mono="white", mono_var_scale=TRUE_MONO_SCALE, pixel_sd=TRUE_PIXEL_SD)
-    g = E.make_geometry(d.focal_px, d.cx, d.cy)
-    init = FusionConfig()  # σu = σv = 2 px, monocular scale 1
-    # Sonar variances stay at their (true) values: 15 contacts in 60 s cannot pin them to 10 %
-    # (a variance from n residuals has a relative sd of √(2/n) ≈ 37 %); the slow test fits
-    # them on a long dive.
-    fit = ("pixel_var_u", "pixel_var_v", "mono_var_scale", "accel_psd")
+    return d, E.make_geometry(d.focal_px, d.cx, d.cy)
+
+
+def test_gradient_matches_finite_differences(dive60):
+    """∂nll/∂log-variances (reverse mode through the whole scan) vs central differences."""
+    d, g = dive60
+    init = FusionConfig()
+    s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                       d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var, config=init)
+    x0, p0 = E.initial_state(g, init)
+    log_base = jnp.log(jnp.stack(list(E.params_from_config(init))))
+    idx = jnp.asarray([E.PARAM_NAMES.index(n) for n in FIT60], jnp.int32)
+    args = (s, g, x0, p0, log_base, idx, init.motion_model, init.velocity_tau_s)  # as fit_variances
+    theta = log_base[idx] + jnp.asarray([0.3, -0.2, 0.4, 0.5])
+    _, grad = objective_and_grad(theta, args)
+    h = 2e-2  # float32: the difference must stand well above the objective's rounding
+    fd = np.array([(float(objective_and_grad(theta.at[i].add(h), args)[0])
+                    - float(objective_and_grad(theta.at[i].add(-h), args)[0])) / (2 * h) for i in range(4)])
+    np.testing.assert_allclose(np.asarray(grad), fd, rtol=2e-2, atol=2e-4)
+    assert np.all(np.abs(fd) > 1e-3)
+
+
+@pytest.fixture(scope="module")
+def fitted60(dive60):
+    """Pixel, monocular and process noise fitted on the 60 s dive."""
+    d, g = dive60
+    init = FusionConfig()
+    fit = FIT60
     config, diag = fit_fusion_from_track(d.video_times, d.video_xy, d.video_valid, d.sonar_times,
                                          d.sonar_range, d.sonar_bearing, geometry=g, mono_range=d.mono_range,
                                          mono_range_var=d.mono_range_var, init=init, fit=fit)
@@ -80,6 +85,34 @@ def test_nees_consistent_with_fitted_variances(fitted60):
     assert 0.90 <= frac <= 0.99, frac
     r = np.asarray(est.range_m)[start:] - d.truth_range[start:]
     assert float(np.sqrt(np.mean(r ** 2))) <= 0.05
+
+
+@pytest.mark.slow
+def test_gradient_matches_finite_differences_float64(request):
+    # Its own float64 compilation costs ~20 s here; the default run checks the float32
+    # gradient that the 60 s fit compiles anyway.
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow: run with -m slow")
+    with jax.enable_x64(True):
+        d = E.simulate_dive(20.0, seed=7, video_hz=10.0, mono="white", mono_var_scale=TRUE_MONO_SCALE)
+        g = E.make_geometry(d.focal_px, d.cx, d.cy, dtype=jnp.float64)
+        s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                           d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var,
+                           dtype=jnp.float64)
+        cfg = FusionConfig()
+        x0, p0 = E.initial_state(g, cfg)
+        log_base = jnp.log(jnp.stack(list(E.params_from_config(cfg, jnp.float64))))
+        idx = jnp.arange(6, dtype=jnp.int32)
+        args = (s, g, x0, p0, log_base, idx, cfg.motion_model, cfg.velocity_tau_s)
+        theta = log_base + jnp.asarray([0.3, -0.2, 0.5, 0.4, -0.3, 0.2])
+        _, grad = objective_and_grad(theta, args)
+        f = jax.jit(lambda th: E.negative_log_likelihood(th, s, g, x0, p0, model=cfg.motion_model,
+                                                         velocity_tau_s=cfg.velocity_tau_s))
+        h = 1e-5
+        fd = np.array([(float(f(theta.at[i].add(h))) - float(f(theta.at[i].add(-h)))) / (2 * h)
+                       for i in range(6)])
+        np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-4, atol=1e-7)
+        assert np.all(np.abs(fd) > 1e-5)  # every parameter matters to this likelihood
 
 
 @pytest.mark.slow
