@@ -252,7 +252,7 @@ def gabor_filter(
 
 
 def normalize_response(
-    response: Float[Array, "B H W"], eps: float = 1e-6
+    response: Float[Array, "B H W"], eps: float = 1e-4
 ) -> tuple[Float[Array, "B H W"], Float[Array, "B"]]:
     """Min–max normalise each frame's response to [0, 1] (§2.4: "the normalised response").
 

@@ -80,7 +80,7 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     resp = _gabor.gabor_filter(enhanced, cfg.gabor)
     norm, span = _gabor.normalize_response(resp)
     binary = _gabor.hard_threshold(norm, cfg.projection.threshold)
-    binary = binary * (not_flat & (span > 1e-6))[:, None, None, None].float()
+    binary = binary * (not_flat & (span > 1e-4))[:, None, None, None].float()
 
     proj = _proj.segment(binary, cfg.projection)
     edges = _canny.canny(binary, cfg.canny).edges

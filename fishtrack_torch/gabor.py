@@ -164,7 +164,7 @@ def gabor_filter(
     return filter2d(x, kernels, border="reflect", method=method).amax(dim=1, keepdim=True)
 
 
-def normalize_response(response: torch.Tensor, eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+def normalize_response(response: torch.Tensor, eps: float = 1e-4) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-frame min–max normalisation to [0, 1]; returns (normalised, span (B,))."""
     lo = response.amin(dim=(1, 2, 3), keepdim=True)
     hi = response.amax(dim=(1, 2, 3), keepdim=True)
