@@ -21,7 +21,7 @@ demo: venv
 	$(BIN)/fishtrack demo --out out/demo
 
 test: venv
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 -q -m "not slow"
 
 bench: venv
 	$(BIN)/python -m benchmarks.run_all

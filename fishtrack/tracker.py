@@ -179,7 +179,10 @@ def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[n
         tail_valid=obs["tail_valid"] & obs["valid"], width_valid=obs["body_valid"] & obs["valid"],
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
-    return np.asarray(mono.range_m, np.float64), np.asarray(mono.var_m2, np.float64)
+    # var_m2 includes the fish-size prior's variance (one bias for the whole dive); the EKF
+    # estimates that bias as a state and wants only the per-frame part, var_pixel_m2.
+    return (np.asarray(mono.range_m, np.float64), np.asarray(mono.var_m2, np.float64),
+            np.asarray(mono.var_pixel_m2, np.float64))
 
 
 def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
@@ -195,17 +198,20 @@ def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
     c_bsd = np.array([c.bearing_sd_rad for c in contacts], np.float64)
     kwargs: dict[str, Any] = {}
     if mono is not None:
-        kwargs.update(mono_range=mono[0], mono_range_var=mono[1])
-    if fusion_params is not None and getattr(fusion_params, "pixel_sd", None) is not None:
-        kwargs["pixel_sd"] = fusion_params.pixel_sd
-    if len(contacts):
+        kwargs.update(mono_range=mono[0], mono_range_var=mono[2])
+    if fusion_params is not None:
+        # fitted values (``fishtrack fit-fusion`` writes a whole FusionConfig) replace the
+        # configured ones everywhere: pixel noise, sonar noise, process noise.
+        fusion_config = fusion_params
+    kwargs["config"] = fusion_config
+    if len(contacts) and fusion_params is None:
+        # each contact's own sds (from its echo's extent); fitted values replace them
         kwargs.update(sonar_range_sd=c_rsd, sonar_bearing_sd=c_bsd)
     stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
                               c_t, c_r, c_b, **kwargs)
     n = len(times)
     if estimator == "ekf":
-        frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth,
-                                   params=fusion_params)
+        frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth)
     else:
         from fishtrack_jax.estimation.hold_last import hold_last_estimates
 
@@ -245,7 +251,8 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         feature_config: ``fishtrack.config.FeatureConfig`` for the Gabor path (thesis
             defaults when None), e.g. one written by ``fishtrack tune-gabor``.
         fusion_config: ``fishtrack.config.FusionConfig`` (defaults when None).
-        fusion_params: fitted ``FusionParams`` (``fishtrack fit-fusion``) or None.
+        fusion_params: a fitted ``FusionConfig`` (``fishtrack fit-fusion``, read with
+            ``fishtrack.estimation_io.load_fusion_params``) that replaces ``fusion_config``.
         estimator: "ekf" (extended Kalman filter), "hold-last" (the thesis's rule, §5.3.3)
             or "none" (image positions only).
         smooth: with the EKF, report the RTS-smoothed state (offline reprocessing); False
