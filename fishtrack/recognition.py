@@ -44,6 +44,7 @@ __all__ = [
     "Recogniser",
     "fit_similarity",
     "keypoints_in_box",
+    "keypoints_in_ellipse",
     "to_numpy",
 ]
 
@@ -96,6 +97,20 @@ class RecognitionConfig:
     search_window: float = 3.0
     #: Try the initial model when the current one fails (re-detection after a loss).
     keep_initial_model: bool = True
+    #: Which keypoints of a box form the model: "ellipse" (inside the ellipse inscribed
+    #: in the box: a fish's bounding box corners are background, and background
+    #: keypoints in the model drag the box) or "box" (all inside the box).
+    model_region: str = "ellipse"
+    #: Drop keypoints that move with the background rather than with the fish (matched
+    #: to the previous frame, their displacement is nearer the background's — the median
+    #: displacement of keypoints outside the box — than the fish's last velocity). Static
+    #: water texture inside the box otherwise drags the box behind a swimming fish.
+    reject_background: bool = True
+    #: ... only when the fish's velocity differs from the background's by this much
+    #: (pixels per frame); below it the two cannot be told apart, and need not be.
+    background_separation_px: float = 1.0
+    #: ... and only when at least this many keypoints outside the box are matched.
+    min_background_matches: int = 5
     #: Smallest box side in pixels (a box never collapses below it).
     min_box_px: float = 8.0
     #: Which fit moves the box: "similarity" (least squares over the verified inliers;
@@ -120,6 +135,8 @@ class RecognitionConfig:
             raise ValueError(f"model_capacity must be >= 3, got {self.model_capacity}")
         if self.max_scale_step < 1.0 or self.max_anisotropy < 1.0 or self.search_window <= 0:
             raise ValueError("max_scale_step and max_anisotropy must be >= 1, search_window > 0")
+        if self.model_region not in ("ellipse", "box"):
+            raise ValueError(f"model_region must be 'ellipse' or 'box', got {self.model_region!r}")
         if self.box_transform not in ("similarity", "affine"):
             raise ValueError(f"box_transform must be 'similarity' or 'affine', got {self.box_transform!r}")
         if not 0.0 <= self.scale_gain <= 1.0:
@@ -146,6 +163,15 @@ def keypoints_in_box(xy: np.ndarray, valid: np.ndarray, box) -> np.ndarray:
         & (xy[:, 0] >= x - 0.5) & (xy[:, 0] < x + w - 0.5)
         & (xy[:, 1] >= y - 0.5) & (xy[:, 1] < y + h - 0.5)
     )
+
+
+def keypoints_in_ellipse(xy: np.ndarray, valid: np.ndarray, box) -> np.ndarray:
+    """(K,) bool: valid keypoints inside the ellipse inscribed in box (x, y, w, h)."""
+    x, y, w, h = (float(v) for v in box)
+    cx, cy = x + w / 2 - 0.5, y + h / 2 - 0.5
+    u = (xy[:, 0] - cx) / max(w / 2, 1e-6)
+    v = (xy[:, 1] - cy) / max(h / 2, 1e-6)
+    return valid & (u * u + v * v <= 1.0)
 
 
 class FishModel(NamedTuple):
@@ -179,7 +205,8 @@ class FishModel(NamedTuple):
         return np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
 
     @classmethod
-    def from_keypoints(cls, keypoints: Any, box, capacity: int = 256) -> "FishModel":
+    def from_keypoints(cls, keypoints: Any, box, capacity: int = 256, region: str = "box",
+                       exclude: np.ndarray | None = None) -> "FishModel":
         """Model from one frame's keypoints inside ``box`` (the strongest ``capacity``).
 
         Args:
@@ -187,6 +214,9 @@ class FishModel(NamedTuple):
                 ``descriptors`` (K, D), ``valid``, optional ``response``).
             box: (x, y, w, h) of the fish, pixels.
             capacity: fixed number of model slots (padding has ``valid`` False).
+            region: "box" (all keypoints inside the box) or "ellipse" (inside the
+                ellipse inscribed in it).
+            exclude: optional (K,) bool, keypoints never to take (e.g. background).
 
         Returns:
             The model; it may hold no valid keypoint (check :attr:`size`).
@@ -196,7 +226,14 @@ class FishModel(NamedTuple):
         desc = to_numpy(keypoints.descriptors).astype(np.float32)
         if xy.ndim != 2 or desc.ndim != 2:
             raise ValueError(f"expected one frame's keypoints (K, 2) / (K, D), got {xy.shape} / {desc.shape}")
-        inside = keypoints_in_box(xy, valid, box)
+        if exclude is not None:
+            valid = valid & ~np.asarray(exclude, bool)
+        if region == "ellipse":
+            inside = keypoints_in_ellipse(xy, valid, box)
+        elif region == "box":
+            inside = keypoints_in_box(xy, valid, box)
+        else:
+            raise ValueError(f"region must be 'box' or 'ellipse', got {region!r}")
         resp = getattr(keypoints, "response", None)
         resp = np.abs(to_numpy(resp).astype(np.float64)) if resp is not None else np.zeros(len(xy))
         order = np.flatnonzero(inside)
@@ -299,6 +336,13 @@ class _JaxOps:
         self._floats = tuple(np.float32(v) for v in (c.ratio, c.scale_bin_octaves, c.location_bin_fraction))
         self._step = _jax_step()
 
+    def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
+        """Plain ratio-test matching a → b: (index, valid) numpy."""
+        from fishtrack_jax.matching import match_descriptors
+
+        m = match_descriptors(desc_a, valid_a, desc_b, valid_b, ratio, mutual=self._static[0])
+        return np.asarray(m.index), np.asarray(m.valid)
+
     def __call__(self, *arrays):
         index, mvalid, votes, hok, fit = self._step(self._static, *arrays, *self._floats)
         return (np.asarray(index), np.asarray(mvalid), int(votes), bool(hok),
@@ -319,6 +363,14 @@ class _TorchOps:
         self._device = torch.device(device or "cpu")
         self._fns = (match_descriptors, hough_clusters, fit_affine)
         self._cfg = config
+
+    def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
+        """Plain ratio-test matching a → b: (index, valid) numpy."""
+        torch = self._torch
+        t = lambda a: torch.as_tensor(np.array(a), device=self._device)  # noqa: E731
+        with torch.no_grad():
+            m = self._fns[0](t(desc_a), t(valid_a), t(desc_b), t(valid_b), float(ratio), mutual=self._cfg.mutual)
+        return m.index.cpu().numpy(), m.valid.cpu().numpy()
 
     def __call__(self, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
                  centre, size, tol):
@@ -378,25 +430,32 @@ class Recogniser:
         #: Last known box (x, y, w, h) of the fish (the model's own box may be older).
         self.box: np.ndarray | None = None
         self.tracking = False
+        # Previous frame's keypoints and box, and the fish's last velocity (pixels per
+        # frame), for the background rejection.
+        self._prev: tuple[Any, np.ndarray] | None = None
+        self._velocity: np.ndarray | None = None
 
     # ------------------------------------------------------------------ model
     def init(self, keypoints: Any, box) -> bool:
         """Set the model from one frame's keypoints inside ``box``; False if < 3 keypoints."""
         box = _check_box(box)
-        model = FishModel.from_keypoints(keypoints, box, self.config.model_capacity)
+        model = FishModel.from_keypoints(keypoints, box, self.config.model_capacity, self.config.model_region)
         self.model = self.initial_model = model
         self.box = box
         self.tracking = model.size >= 3
+        self._prev = (_numpy_keypoints(keypoints), box)
+        self._velocity = None
         return self.tracking
 
     # ------------------------------------------------------------------ step
-    def recognise(self, model: FishModel, keypoints: Any, window=None) -> Recognition:
+    def recognise(self, model: FishModel, keypoints: Any, window=None, exclude=None) -> Recognition:
         """Recognise ``model`` in one frame's keypoints (no state change).
 
         Args:
             model: the model.
             keypoints: the frame's keypoints (one frame).
             window: optional (x, y, w, h): only frame keypoints inside it are searched.
+            exclude: optional (K,) bool: frame keypoints not to use.
 
         Returns:
             :class:`Recognition`.
@@ -407,6 +466,8 @@ class Recogniser:
         f_valid = f_valid & np.all(np.isfinite(f_xy), axis=1)
         if window is not None:
             f_valid = keypoints_in_box(f_xy, f_valid, window)
+        if exclude is not None:
+            f_valid = f_valid & ~np.asarray(exclude, bool)
         c = model.valid.shape[0]
         fail = lambda why, **kw: Recognition(  # noqa: E731
             ok=False, box=model.box.copy(), centre=np.full(2, np.nan), centroid=np.full(2, np.nan),
@@ -476,14 +537,17 @@ class Recogniser:
         cfg = self.config
         if keypoints is None:
             self.tracking = False
+            self._prev, self._velocity = None, None
             return self.recognise(self.model, _NO_KEYPOINTS, None)
+        keypoints = _numpy_keypoints(keypoints)
+        background = self.background_keypoints(keypoints)
         window = None
         x, y, w, h = self.box
         last_centre = np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
         if self.tracking:
             g = cfg.search_window
             window = (x + w / 2 - g * w / 2, y + h / 2 - g * h / 2, g * w, g * h)
-        res = self.recognise(self.model, keypoints, window)
+        res = self.recognise(self.model, keypoints, window, background)
         if res.ok and self.tracking:
             jump = np.linalg.norm(res.centre - last_centre) / max(w, h)
             if jump > cfg.max_jump:
@@ -493,15 +557,56 @@ class Recogniser:
             if alt.ok:
                 res = alt
         if res.ok:
+            self._velocity = (res.centre - last_centre) if self.tracking else None
             self.box = res.box
             # Refresh only on a confident match; otherwise keep the model (its keypoints
             # and box stay together, from the frame they came from).
             if res.n_inliers >= cfg.refresh_min_inliers:
-                new = FishModel.from_keypoints(keypoints, res.box, cfg.model_capacity)
+                new = FishModel.from_keypoints(keypoints, res.box, cfg.model_capacity, cfg.model_region,
+                                               exclude=background)
                 if new.size >= 3:
                     self.model = new
+        else:
+            self._velocity = None
+        self._prev = (keypoints, self.box)
         self.tracking = bool(res.ok)
         return res
+
+    def background_keypoints(self, keypoints: Any) -> np.ndarray | None:
+        """(K,) bool: keypoints moving with the background, not the fish; None if unknown.
+
+        Each keypoint is matched to the previous frame's; the background displacement is
+        the median over matches lying outside the (grown) previous box. When the fish's
+        last velocity differs from it by at least ``background_separation_px``, keypoints
+        whose displacement is nearer the background's are flagged.
+        """
+        cfg = self.config
+        if not cfg.reject_background or self._prev is None or self._velocity is None:
+            return None
+        prev, prev_box = self._prev
+        cur_xy = to_numpy(keypoints.xy).astype(np.float32)
+        cur_valid = to_numpy(keypoints.valid).astype(bool)
+        p_xy = to_numpy(prev.xy).astype(np.float32)
+        index, ok = self._ops.match(to_numpy(keypoints.descriptors), cur_valid,
+                                    to_numpy(prev.descriptors), to_numpy(prev.valid).astype(bool), cfg.ratio)
+        src = p_xy[np.clip(index, 0, None)]
+        disp = cur_xy - src
+        x, y, w, h = prev_box
+        g = _BACKGROUND_MARGIN
+        grown = (x - g * w, y - g * h, (1 + 2 * g) * w, (1 + 2 * g) * h)
+        outside = ok & ~keypoints_in_box(src, ok, grown)
+        if outside.sum() < cfg.min_background_matches:
+            return None
+        bg = np.median(disp[outside], axis=0)
+        sep = float(np.linalg.norm(self._velocity - bg))
+        if sep < cfg.background_separation_px:
+            return None
+        return ok & (np.linalg.norm(disp - bg, axis=1) < sep / 2)
+
+
+#: Background keypoints are those outside the previous box grown by this fraction of its
+#: size on each side (so the fish's own edge keypoints do not count as background).
+_BACKGROUND_MARGIN = 0.1
 
 
 class _Empty(NamedTuple):
@@ -514,6 +619,29 @@ class _Empty(NamedTuple):
 
 _NO_KEYPOINTS = _Empty(np.zeros((2, 2), np.float32), np.ones(2, np.float32), np.zeros(2, np.float32),
                        np.zeros((2, 128), np.float32), np.zeros(2, bool))
+
+
+def _numpy_keypoints(keypoints: Any) -> "_Keypoints":
+    """One frame's keypoint fields as numpy (the fields the recogniser uses)."""
+    resp = getattr(keypoints, "response", None)
+    out = _Keypoints(
+        xy=to_numpy(keypoints.xy).astype(np.float32),
+        scale=to_numpy(keypoints.scale).astype(np.float32),
+        angle=to_numpy(keypoints.angle).astype(np.float32),
+        descriptors=to_numpy(keypoints.descriptors).astype(np.float32),
+        valid=to_numpy(keypoints.valid).astype(bool),
+        response=None if resp is None else to_numpy(resp).astype(np.float32),
+    )
+    return out
+
+
+class _Keypoints(NamedTuple):
+    xy: np.ndarray
+    scale: np.ndarray
+    angle: np.ndarray
+    descriptors: np.ndarray
+    valid: np.ndarray
+    response: np.ndarray | None
 
 
 def fit_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, float]:

@@ -40,12 +40,16 @@ def _similarity(i):
 
 @pytest.fixture(scope="module")
 def scene():
-    w, h = SIZE
+    return _make_scene(SIZE, blur=2.0, contrast=0.2)
+
+
+def _make_scene(size, blur, contrast):
+    w, h = size
     bg = cv2.resize(skimage.data.grass(), (w, h)).astype(np.float32) / 255
-    bg = 0.3 + 0.2 * cv2.GaussianBlur(bg, (0, 0), 2)  # low-contrast textured background
+    bg = 0.3 + contrast * cv2.GaussianBlur(bg, (0, 0), blur)  # low-contrast textured background
     face = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)[30:230, 130:330]
     patch = cv2.resize(face.astype(np.float32) / 255, (PATCH, PATCH), interpolation=cv2.INTER_AREA)
-    frames, centres, boxes = [], [], []
+    frames, centres, boxes, masks = [], [], [], []
     for i in range(N_FRAMES):
         th, s, c = _similarity(i)
         r = s * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
@@ -54,10 +58,12 @@ def scene():
         warped = cv2.warpAffine(patch, m, (w, h), flags=cv2.INTER_LINEAR)
         mask = cv2.warpAffine(np.ones_like(patch), m, (w, h), flags=cv2.INTER_LINEAR)
         frames.append(np.clip(bg * (1 - mask) + warped * mask, 0, 1).astype(np.float32))
+        masks.append(mask > 0.5)
         centres.append(c)
         side = PATCH * s
         boxes.append((c[0] - side / 2 + 0.5, c[1] - side / 2 + 0.5, side, side))
-    return dict(frames=np.stack(frames), centres=np.array(centres), boxes=boxes, background=bg.astype(np.float32))
+    return dict(frames=np.stack(frames), centres=np.array(centres), boxes=boxes, background=bg.astype(np.float32),
+                masks=np.stack(masks))
 
 
 def _centre(box):
@@ -160,6 +166,32 @@ def test_float_settings_do_not_recompile(scene):
     r2.init(_slice(kps, 0), scene["boxes"][0])
     assert r2.update(_slice(kps, 1)).ok and r.update(_slice(kps, 2)).ok
     assert _jax_step()._cache_size() == n
+
+
+@pytest.mark.parametrize("backend", ["jax", "torch"])
+def test_background_keypoints_are_the_static_ones(backend):
+    # A wider frame with a sharper static background; a box larger than the moving
+    # patch: its margin shows the static background.
+    scene = _make_scene((240, 160), blur=1.0, contrast=0.4)
+    kps = opencv_sift(scene["frames"][:4], MAX_KP)
+    x, y, w, h = scene["boxes"][0]
+    r = Recogniser(backend, RecognitionConfig(model_region="box"))
+    assert r.init(_slice(kps, 0), (x - 6, y - 6, w + 12, h + 12))
+    assert r.background_keypoints(_slice(kps, 1)) is None  # no velocity yet
+    for i in (1, 2):
+        assert r.update(_slice(kps, i)).ok
+    k3 = _slice(kps, 3)
+    flagged = r.background_keypoints(k3)
+    assert flagged is not None and flagged.sum() >= 5
+    # The patch's core (its edge keypoints see both motions and may go either way).
+    core = cv2.erode(scene["masks"][3].astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    col, row = np.rint(k3.xy[flagged]).astype(int).T
+    on_patch = core[np.clip(row, 0, 159), np.clip(col, 0, 239)]
+    assert on_patch.mean() < 0.1  # flagged keypoints lie on the static background
+    # ... and the patch's own keypoints are not flagged.
+    col, row = np.rint(k3.xy[k3.valid]).astype(int).T
+    patch_kp = core[np.clip(row, 0, 159), np.clip(col, 0, 239)]
+    assert patch_kp.sum() >= 10 and flagged[k3.valid][patch_kp].mean() < 0.1
 
 
 def test_jax_torch_recogniser_parity(scene):
