@@ -12,10 +12,15 @@ rigid, so the fish found in frame f_i is the model for frame f_{i+1}:
    the affine;
 4. take the keypoints inside the new box as the next model (step 5 of §3.5).
 
-Safeguards beyond the thesis: a failed or implausible verification (reflection, strong
-shear, scale jump, centre jump) keeps the old model; the search is limited to a window
-around the last box while tracking (the thesis's step 4) and widened to the whole frame
-when lost; the initial model is kept as a fallback for re-detection after a loss.
+Safeguards beyond the thesis, against losing the fish and against drift: a failed or
+implausible verification (reflection, strong shear, scale jump, centre jump) keeps the
+old model; up to ``max_clusters`` pose clusters are verified (Lowe), not only the
+largest; the box moves with the inliers' least-squares similarity and takes only part
+of each measured scale change; the model is taken from the ellipse inscribed in the box
+(a fish's box corners are background); keypoints that move with the background rather
+than with the fish are dropped from matching and from the model; the search is limited
+to a window around the last box while tracking (the thesis's step 4) and widened to the
+whole frame when lost; the initial model is kept as a fallback for re-detection.
 
 Everything here takes keypoints as any structure with the fields of
 ``fishtrack_jax.sift.Keypoints`` for one frame — ``xy`` (K, 2), ``scale`` (K,),
