@@ -524,12 +524,11 @@ class Recogniser:
         return Recognition(ok=True, box=box, centre=centre, centroid=centroid, affine=matrix,
                            reason="", inliers=inliers, **info)
 
-    def update(self, keypoints: Any, image_size: tuple[int, int] | None = None) -> Recognition:
+    def update(self, keypoints: Any) -> Recognition:
         """One step of dynamic recognition: recognise, check, refresh the model (§3.5).
 
         Args:
             keypoints: the frame's keypoints (one frame), or None for an unusable frame.
-            image_size: (width, height), to clip the search window; optional.
 
         Returns:
             :class:`Recognition`; on failure the model is kept and ``tracking`` is False.
