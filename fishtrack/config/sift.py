@@ -57,12 +57,14 @@ class SiftConfig:
             ``SIFT_MAX_INTERP_STEPS``); not converged → rejected.
         border: samples closer than this to an octave image's edge are neither extrema
             nor accepted after a move (OpenCV ``SIFT_IMG_BORDER``).
-        extrema_capacity: fixed number of candidate slots per octave and frame (static);
-            ``None`` = one per 48 samples of the octave's S DoG layers (at least 64). On
-            overflow, candidates are kept in raster order (layer, row, column).
-        keypoint_capacity: fixed number of refined, accepted keypoints per octave and frame
-            before orientation assignment; ``None`` = a quarter of ``extrema_capacity``.
-            On overflow the strongest |D(x̂)| are kept (ties by slot index).
+        extrema_capacity: fixed number of candidate slots per frame over all octaves
+            (static); ``None`` = one per 256 samples of each octave's S DoG layers (at least
+            64 per octave; natural photographs fill about a fifth). On overflow,
+            candidates are kept in raster order (octave, layer, row, column).
+
+        After refinement the ``max_keypoints`` strongest accepted locations (|D(x̂)|, ties by
+        slot index) get orientations, and the ``max_keypoints`` strongest (location,
+        orientation) pairs are described: the same top-K as describing everything first.
 
     Orientation (§3.2.3, eq. 3.14)
         ori_bins: bins of the orientation histogram (36, 10° each).
@@ -103,7 +105,6 @@ class SiftConfig:
     max_interp_steps: int = 5
     border: int = 5
     extrema_capacity: int | None = None
-    keypoint_capacity: int | None = None
 
     ori_bins: int = 36
     ori_sigma_factor: float = 1.5

@@ -7,7 +7,8 @@ Stages and shapes for a batch of B frames (S scales per octave, O octaves, K = c
 2. ``find_extrema`` over all octaves → ``(B, C)`` candidate slots (raster order).
 3. ``refine_extrema`` on the flat DoG buffer → accepted slots ``(B, C)``.
 4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
-5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations; the K
+5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations (in
+   chunks of 128 slots; chunks without a valid slot are skipped by ``lax.cond``); the K
    (location, orientation) pairs with the largest response (ties: lower index
    ``slot·P + peak`` first) become the keypoints.
 6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``.
@@ -117,20 +118,83 @@ def _flatten_gradients(grads):
                                                   widths=layout.widths // 2)
 
 
-def _describe_per_frame(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
-    """Descriptors one frame at a time (bounds the (K, n, n, bins) intermediate)."""
+# Keypoint slots are processed in chunks of this many; a chunk with no valid slot is skipped
+# (``lax.cond``), so the cost follows the number of keypoints found, not the capacity.
+_CHUNK = 128
 
-    def one(args):
-        g, o, l, p, s, a, v = args
-        h = descriptor_histograms(g[None], layout, o[None], l[None], p[None], s[None], a[None],
-                                  v[None], config)
-        return normalize_descriptors(h, config)[0]
 
-    return lax.map(one, (grad_flat, octave, layer, pos, sigma_oct, angle, valid))
+def _chunked(fn, args, valid, out_like):
+    """Apply ``fn(*args)`` (each ``(B, K, …)``) over chunks of K, skipping empty chunks.
+
+    Slots are sorted by response with the valid ones first, so trailing chunks are empty.
+    ``out_like``: a pytree of ``jax.ShapeDtypeStruct`` for one ``(B, chunk, …)`` call.
+    """
+    b, k = valid.shape
+    ch = min(_CHUNK, k)
+    nc = -(-k // ch)
+    pad = nc * ch - k
+
+    def split(a):
+        a = jnp.pad(a, [(0, 0), (0, pad)] + [(0, 0)] * (a.ndim - 2))
+        return jnp.moveaxis(a.reshape((b, nc, ch) + a.shape[2:]), 1, 0)
+
+    def zeros(*_):
+        return jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), out_like)
+
+    def body(xs):
+        v, a = xs
+        return lax.cond(jnp.any(v), fn, zeros, *a)
+
+    out = lax.map(body, (split(valid), tuple(split(a) for a in args)))
+
+    def merge(a):
+        a = jnp.moveaxis(a, 0, 1)
+        return a.reshape((b, nc * ch) + a.shape[3:])[:, :k]
+
+    return jax.tree_util.tree_map(merge, out)
+
+
+def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
+    """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K."""
+    b, k = valid.shape
+    ch = min(_CHUNK, k)
+
+    def fn(o, l, p, s, a, v):
+        h = descriptor_histograms(grad_flat, layout, o, l, p, s, a, v, config)
+        return normalize_descriptors(h, config)
+
+    like = jax.ShapeDtypeStruct((b, ch, config.descriptor_size), jnp.float32)
+    return _chunked(fn, (octave, layer, pos, sigma_oct, angle, valid), valid, like)
+
+
+def _orient(grad_flat, layout, octave, layer, row, col, sigma_oct, valid, config):
+    """Orientation peaks ``(B, K, P)`` (angles, ok) of the given slots, chunked over K."""
+    b, k = valid.shape
+    ch = min(_CHUNK, k)
+    p = min(config.max_orientations, config.ori_bins)
+
+    def fn(o, l, r, c, s, v):
+        hist = orientation_histograms(grad_flat, layout, o, l, r, c, s, v, config)
+        return orientation_peaks(hist, config)
+
+    like = (jax.ShapeDtypeStruct((b, ch, p), jnp.float32),
+            jax.ShapeDtypeStruct((b, ch, p), jnp.bool_))
+    return _chunked(fn, (octave, layer, row, col, sigma_oct, valid), valid, like)
 
 
 @functools.partial(jax.jit, static_argnames=("config", "max_keypoints"))
 def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
+    # On CPU, frames run one after another inside the compiled program (``lax.map``): the
+    # per-frame working set stays in cache, and a batch of 16 measured slower per frame
+    # than one frame when vectorised. On accelerators the batch is vectorised.
+    if jax.default_backend() == "cpu" and images.shape[0] > 1:
+        out = lax.map(lambda im: _pipeline(im[None], config, max_keypoints), images)
+        return jax.tree_util.tree_map(lambda a: a[:, 0], out)
+    return _pipeline(images, config, max_keypoints)
+
+
+def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
+    """The batched pipeline (stages 1-6 of the module docstring)."""
     b = images.shape[0]
     k = max_keypoints
     s = config.n_scales_per_octave
@@ -155,9 +219,8 @@ def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypo
     # Stage 5: orientations.
     grads = gradient_levels(gauss, config)
     grad_flat, grad_layout = _flatten_gradients(grads)
-    hist = orientation_histograms(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
-                                  loc_ok, config)
-    angles, peak_ok = orientation_peaks(hist, config)
+    angles, peak_ok = _orient(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
+                              loc_ok, config)
     p = angles.shape[-1]
     pair_ok = peak_ok & loc_ok[..., None]
     pair_score = jnp.where(pair_ok, jnp.abs(contrast)[..., None], -jnp.inf).reshape(b, k * p)
@@ -172,8 +235,7 @@ def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypo
 
     # Stage 6: descriptors.
     pos = jnp.stack([col + off[..., 0], row + off[..., 1]], axis=-1)
-    desc = _describe_per_frame(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok,
-                               config)
+    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).astype(jnp.float32)
     xy = pos * factor[..., None] + delta
@@ -241,8 +303,8 @@ def _compute_descriptors(images, xy, scale, angle, octave, layer, valid, config:
     factor = 2.0 ** (o + o_min).astype(jnp.float32)
     pos = (jnp.where(ok[..., None], xy, 0.0) - delta) / factor[..., None]
     sigma_oct = jnp.where(ok, scale, 1.0) / factor
-    desc = _describe_per_frame(grad_flat, grad_layout, o, l, pos, sigma_oct,
-                               jnp.where(ok, angle, 0.0), ok, config)
+    desc = _describe(grad_flat, grad_layout, o, l, pos, sigma_oct, jnp.where(ok, angle, 0.0),
+                     ok, config)
     return jnp.where(ok[..., None], desc, 0.0)
 
 

@@ -1,0 +1,131 @@
+"""SIFT detect-and-describe time per frame: fishtrack JAX (batch 1 and 16) vs OpenCV and kornia.
+
+Frames: scikit-image photographs (grey) resized to 640×480 and 320×240 with small shifts
+so the 16 frames of a batch differ. Peers on the same frames in the same run:
+``cv2.SIFT_create().detectAndCompute`` (one frame at a time, uint8, its defaults) and
+``kornia.feature.SIFTFeature(num_features=2048)`` (batch 1, CPU). fishtrack's JAX SIFT runs
+with ``SiftConfig.opencv_matched()`` (OpenCV's thresholds) and K = 2048. If the torch twin
+``fishtrack_torch.sift.detect_and_compute`` is importable it is timed too.
+
+Run: ``python -m benchmarks.bench_sift`` → ``benchmarks/results/sift.json``.
+Target (issue 3): JAX per-frame time in batches of 16 ≤ 1.5 × OpenCV's one-frame time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from benchmarks._common import machine_info, time_call, write_result
+
+SIZES = {"640x480": (480, 640), "320x240": (240, 320)}
+K = 2048
+
+
+def make_frames(hw: tuple[int, int], n: int) -> np.ndarray:
+    """n distinct uint8 grey frames of size hw from scikit-image photographs."""
+    import skimage.data
+
+    names = ["astronaut", "coffee", "chelsea", "camera", "brick", "rocket", "coins", "moon"]
+    out = []
+    h, w = hw
+    for i in range(n):
+        img = getattr(skimage.data, names[i % len(names)])()
+        if img.ndim == 3:
+            img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
+        img = cv2.resize(img, (w + 16, h + 16), interpolation=cv2.INTER_AREA)
+        dy, dx = (i // len(names)) * 3 % 16, (i // len(names)) * 5 % 16
+        out.append(np.ascontiguousarray(img[dy:dy + h, dx:dx + w]))
+    return np.stack(out)
+
+
+def bench_opencv(frames: np.ndarray, repeats: int) -> dict:
+    sift = cv2.SIFT_create()
+    counts = [len(sift.detectAndCompute(f, None)[0]) for f in frames]
+    t = time_call(lambda: [sift.detectAndCompute(f, None) for f in frames], repeats=repeats)
+    return {"per_frame_s": t["median_s"] / len(frames), "keypoints_mean": float(np.mean(counts)),
+            **t}
+
+
+def bench_jax(frames: np.ndarray, batch: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from fishtrack.config import SiftConfig
+    from fishtrack_jax.sift import detect_and_compute
+
+    cfg = SiftConfig.opencv_matched()
+    x = jnp.asarray(frames[:batch].astype(np.float32) / 255.0)
+    t0 = time.perf_counter()
+    kp = jax.block_until_ready(detect_and_compute(x, cfg, K))
+    first = time.perf_counter() - t0
+    t = time_call(lambda: detect_and_compute(x, cfg, K), repeats=repeats,
+                  block=jax.block_until_ready)
+    return {"batch": batch, "per_frame_s": t["median_s"] / batch, "first_call_s": first,
+            "keypoints_mean": float(np.asarray(kp.valid).sum(1).mean()), **t}
+
+
+def bench_kornia(frames: np.ndarray, repeats: int) -> dict | None:
+    try:
+        import kornia.feature as KF
+        import torch
+    except ImportError:
+        return None
+    feat = KF.SIFTFeature(num_features=K)
+    x = torch.from_numpy(frames[:1].astype(np.float32) / 255.0)[:, None]
+    with torch.inference_mode():
+        t = time_call(lambda: feat(x), repeats=repeats, warmup=1)
+    return {"batch": 1, "per_frame_s": t["median_s"], **t}
+
+
+def bench_torch_twin(frames: np.ndarray, batch: int, repeats: int) -> dict | None:
+    try:
+        import torch
+
+        from fishtrack_torch.sift import detect_and_compute as tdc
+    except Exception:  # noqa: BLE001 - the twin is optional
+        return None
+    x = torch.from_numpy(frames[:batch].astype(np.float32) / 255.0)[:, None]
+    with torch.inference_mode():
+        t = time_call(lambda: tdc(x, max_keypoints=K), repeats=repeats, warmup=1)
+    return {"batch": batch, "per_frame_s": t["median_s"] / batch, **t}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sizes", nargs="*", default=list(SIZES))
+    ap.add_argument("--no-kornia", action="store_true")
+    args = ap.parse_args(argv)
+    results = {}
+    for name in args.sizes:
+        frames = make_frames(SIZES[name], 16)
+        r: dict = {"opencv": bench_opencv(frames, args.repeats)}
+        r["jax_b1"] = bench_jax(frames, 1, args.repeats)
+        r["jax_b16"] = bench_jax(frames, 16, max(1, args.repeats - 1))
+        if not args.no_kornia:
+            r["kornia_b1"] = bench_kornia(frames, max(1, args.repeats - 1))
+        for b in (1, 16):
+            tw = bench_torch_twin(frames, b, max(1, args.repeats - 1))
+            if tw is not None:
+                r[f"torch_b{b}"] = tw
+        cv = r["opencv"]["per_frame_s"]
+        r["ratios_vs_opencv_frame"] = {
+            k: v["per_frame_s"] / cv for k, v in r.items()
+            if isinstance(v, dict) and "per_frame_s" in v and k != "opencv"}
+        r["target_jax_b16_within_1.5x_opencv"] = r["ratios_vs_opencv_frame"]["jax_b16"] <= 1.5
+        results[name] = r
+        print(name, {k: round(v, 2) for k, v in r["ratios_vs_opencv_frame"].items()},
+              f"opencv {cv * 1e3:.1f} ms/frame", flush=True)
+    payload = {"benchmark": "sift detect+describe", "max_keypoints": K, "results": results,
+               "note": "per_frame_s = median wall time of one call / batch; the machine is "
+                       "shared, so ratios measured in the same run are the figures to quote"}
+    write_result("sift", payload)
+    return payload
+
+
+if __name__ == "__main__":
+    main()
