@@ -220,6 +220,7 @@ def test_show_capture_writes_pngs(dive, tmp_path):
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow  # a 160° sector: its own (wider) batch shape, so its own compilation
 def test_real_micron_capture_runs_through(seanet_capture_path):
     """The field capture (50 m range, ADInterval 133 ≈ 6.4 cm bins): the chain runs, and every
     contact lies inside the special-threshold band, in time order."""

@@ -178,11 +178,14 @@ def test_changing_thresholds_does_not_recompile():
     x = rng.random(SHAPE).astype(np.float32)
     valid = np.ones(SHAPE, bool)
     grid = (np.full(3, 0.02), np.full(3, -0.7), np.full(3, 0.0157))
-    S.process_scans(x, valid, *grid, SonarProcessingConfig(intensity_floor=0.3))
+    # Two gates per scan, as in test_sonar_parity (the same shapes: one compilation for both).
+    gates = dict(gate_range_m=np.ones((3, 2), np.float32), gate_bearing_rad=np.zeros((3, 2), np.float32),
+                 gate_valid=np.array([[True, False]] * 3))
+    S.process_scans(x, valid, *grid, SonarProcessingConfig(intensity_floor=0.3), **gates)
     n = S._process_jit._cache_size()
     for cfg in (SonarProcessingConfig(intensity_floor=0.5, far_cut_m=1.5),
                 SonarProcessingConfig(echo_range_tol_m=0.02, gate_radius_m=1.0, gate_max_age_s=1.0)):
-        S.process_scans(x, valid, *grid, cfg)
+        S.process_scans(x, valid, *grid, cfg, **gates)
     assert S._process_jit._cache_size() == n
     # ... while a shape setting is part of the key.
     assert S._static_config(SonarProcessingConfig(opening_radius_px=2)) != S._static_config(SonarProcessingConfig())

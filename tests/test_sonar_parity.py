@@ -86,8 +86,10 @@ def test_label_regions(scans):
 
 
 def test_group_regions(scans):
-    ra = SJ.group_regions(jnp.asarray(scans), fraction=0.8, max_regions=8)
-    rb = ST.group_regions(_t(scans), fraction=0.8, max_regions=8)
+    # The same call signature as test_sonar_image_ops (one compilation for both).
+    weights = (scans * (scans > 0.55)).astype(np.float32)
+    ra = SJ.group_regions(jnp.asarray(scans), fraction=0.8, max_regions=8, weights=jnp.asarray(weights))
+    rb = ST.group_regions(_t(scans), fraction=0.8, max_regions=8, weights=_t(weights))
     np.testing.assert_array_equal(_j(ra.labels), rb.labels[:, 0].numpy())
     for f in ("label", "area", "bbox", "valid"):
         np.testing.assert_array_equal(_j(getattr(ra, f)), getattr(rb, f).numpy(), err_msg=f)
