@@ -261,3 +261,20 @@ def test_detection_on_synth_fish_trajectories(tmp_path):
                 good += (abs(c.range_m - ft.range_m[0]) <= 0.05
                          and abs(c.bearing_rad - ft.bearing_rad[0]) <= math.radians(2.0))
     assert total >= 30 and good >= 0.9 * total, f"{good}/{total}"
+
+
+def test_video_estimate_gates_the_search(dive, contacts):
+    """§4.3.2: only regions near the previous sonar fix or the current video estimate count."""
+    d, traj, info = dive
+    scene = SonarScene(trajectory=traj)
+
+    def at_fish(t):
+        f = scene.fish_in_sonar([t])
+        return float(f.range_m[0]), float(f.bearing_rad[0])
+
+    gated = find_contacts(d / info["capture"], video_estimates=at_fish)
+    assert [c.scan_index for c in gated] == [c.scan_index for c in contacts]
+    # A video estimate far from the fish (and no earlier sonar fix): nothing is accepted.
+    assert find_contacts(d / info["capture"], video_estimates=lambda t: (1.9, -0.7)) == []
+    # No estimate at some times (None) is no gate then.
+    assert len(find_contacts(d / info["capture"], video_estimates=lambda t: None)) == len(contacts)
