@@ -88,6 +88,9 @@ def main() -> None:
     payload = {
         "input": {"model_descriptors": ka, "frame_descriptors": kb, "dim": 128,
                   "source": "OpenCV SIFT on skimage astronaut 512x512, rotated 20 deg, scale 0.9"},
+        "torch_num_threads": torch.get_num_threads(),
+        "note": ("shared 2-core CPU under load from other jobs; torch's intra-op threads "
+                 "suffer most from oversubscription (1 thread was ~10x faster than 2 here)"),
         "timings": results,
         "ratios_time_vs_peer": ratios,
     }
