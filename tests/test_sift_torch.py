@@ -154,7 +154,12 @@ def test_photometric_and_scale_vs_opencv(camera256, kw):
 
 
 # --------------------------------------------------------------- batch and bad input
-def test_batch_equals_one_by_one():
+@pytest.mark.parametrize("chunked", [False, True])
+def test_batch_equals_one_by_one(chunked, monkeypatch):
+    from fishtrack_torch.sift import _detect
+
+    if chunked:  # CPU batches are processed in chunks of frames: here 2 + 1
+        monkeypatch.setattr(_detect, "_CPU_CHUNK_PIXELS", 2 * 160 * 120)
     imgs = [_gray_u8("camera", (160, 120)), _gray_u8("coffee", (160, 120)),
             _gray_u8("brick", (160, 120))]
     batch = ts.detect_and_compute(torch.cat([_t(u) for u in imgs]), max_keypoints=256)

@@ -37,6 +37,9 @@ from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shap
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 
+# Input pixels per chunk of frames on a CPU (see detect_and_compute).
+_CPU_CHUNK_PIXELS = 400_000
+
 
 class Keypoints(NamedTuple):
     """Fixed-capacity SIFT keypoints of a batch, padded, with a ``valid`` mask (tensors).
@@ -216,9 +219,20 @@ def detect_and_compute(images: torch.Tensor, config: SiftConfig | None = None,
     if k < 1:
         raise ValueError(f"max_keypoints must be >= 1, got {k}")
     images = _check_images(images)
-    if not octave_shapes(images.shape[1], images.shape[2], config):
-        return _empty(images.shape[0], k, config, images.device, images.dtype)
-    return _detect_and_compute(images, config, k)
+    b, h, w = images.shape
+    if not octave_shapes(h, w, config):
+        return _empty(b, k, config, images.device, images.dtype)
+    if images.device.type != "cpu":
+        return _detect_and_compute(images, config, k)
+    # On a CPU, frames are processed in chunks of about _CPU_CHUNK_PIXELS input pixels: a
+    # batch of 16 doubled 640×480 pyramids (≈ 0.5 GB of temporaries) runs out of cache and
+    # was 1.9× slower per frame than one frame at a time here. Frames are independent, so
+    # the outputs are the same as one call on the whole batch.
+    step = max(1, _CPU_CHUNK_PIXELS // (h * w))
+    if b <= step:
+        return _detect_and_compute(images, config, k)
+    parts = [_detect_and_compute(images[i:i + step], config, k) for i in range(0, b, step)]
+    return Keypoints(*[torch.cat(f, 0) for f in zip(*parts)])
 
 
 def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
