@@ -468,7 +468,7 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
                     gate_range_m: Float[Array, "B G"] | None = None,
                     gate_bearing_rad: Float[Array, "B G"] | None = None,
                     gate_valid: Bool[Array, "B G"] | None = None, *,
-                    gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
+                    gate_radius_m: float = 0.3, echo_bearing_tol_rad: float = 0.0524,
                     echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
                     min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2 "Object identification") and its range/bearing (eq. 5.6–5.7).

@@ -340,7 +340,7 @@ def _echo_ratio(img: torch.Tensor, row: torch.Tensor, col: torch.Tensor) -> torc
 
 def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                     gate_range_m=None, gate_bearing_rad=None, gate_valid=None, *,
-                    gate_radius_m: float = 0.5, echo_bearing_tol_rad: float = 0.0524,
+                    gate_radius_m: float = 0.3, echo_bearing_tol_rad: float = 0.0524,
                     echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
                     min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
