@@ -33,3 +33,11 @@ from .emulator import BlobScene as BlobScene
 from .emulator import Fault as Fault
 
 # --- scans, contacts, synthetic sonar (another engineer's modules): add exports below ----
+from .contacts import SonarContact as SonarContact
+from .contacts import find_contacts as find_contacts
+from .scans import Scan as Scan
+from .scans import pings_to_scans as pings_to_scans
+from .scans import scans_to_batch as scans_to_batch
+from .scans import polar_to_fan as polar_to_fan
+from .synth import SonarScene as SonarScene
+from .synth import write_dive_sonar as write_dive_sonar
