@@ -1,7 +1,9 @@
 """Parity of the two SIFT twins: fishtrack_jax.sift ↔ fishtrack_torch.sift.
 
-The same batch (two scikit-image photographs and a synthetic dive frame, 192 × 192, one
-JAX compile) goes through both backends with the thesis's default config. The twins run the
+Two batches of two frames (scikit-image photographs and a synthetic dive frame, 160 × 160)
+go through both backends with ``SiftConfig.opencv_matched()`` and K = 512: the shape, config
+and capacity of ``test_sift_jax.py``, so in one pytest process the JAX jit cache is shared
+(one compile for both files). The twins run the
 same algorithm with the same capacities and tie-breaking, but their float32 sums are ordered
 differently (XLA's shifted-slice blur vs torch's banded matmul, segment-sum vs index_add),
 so values agree to a few ulps and a keypoint whose test sits within ulps of a threshold
@@ -25,15 +27,19 @@ ts = pytest.importorskip("fishtrack_torch.sift")
 jnp = pytest.importorskip("jax.numpy")
 js = pytest.importorskip("fishtrack_jax.sift")
 
-SIZE = 192
+SIZE = 160
 K = 512
-CFG = SiftConfig()
+CFG = SiftConfig.opencv_matched()
 
 
 def _photo(name: str) -> np.ndarray:
+    """Centre square, resized (as test_sift_jax.py)."""
     img = getattr(skimage.data, name)()
     if img.ndim == 3:
         img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
+    h, w = img.shape
+    s = min(h, w)
+    img = img[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
     return cv2.resize(img, (SIZE, SIZE), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
 
 
@@ -48,10 +54,10 @@ def frames(tmp_path_factory) -> np.ndarray:
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[:, 40:280]  # 240 × 240 centre
     dive = cv2.resize(gray, (SIZE, SIZE), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
     # The thesis's percentile contrast stretch (eq. 2.3): the raw underwater frame is too
-    # flat (std 0.02) to hold extrema above the 0.02 contrast threshold.
+    # flat (std 0.02) to hold many extrema above the contrast threshold.
     lo, hi = np.percentile(dive, [5, 95])
     dive = np.clip((dive - lo) / (hi - lo), 0.0, 1.0).astype(np.float32)
-    return np.stack([_photo("camera"), _photo("astronaut"), dive])
+    return np.stack([_photo("camera"), _photo("astronaut"), dive, _photo("chelsea")])
 
 
 @pytest.fixture(scope="module")
@@ -62,13 +68,10 @@ def both(frames):
         kt = ts.detect_and_compute(torch.from_numpy(frames)[:, None], CFG, max_keypoints=K)
     finally:
         torch.set_num_threads(old)
-    import jax
-
-    # The JAX pipeline (another engineer's, in progress) still relies on implicit rank
-    # promotion in places; conftest sets it to "raise". Allowed here only for this call.
-    with jax.numpy_rank_promotion("allow"):
-        kj = js.detect_and_compute(jnp.asarray(frames), CFG, max_keypoints=K)
-    j = {f: np.asarray(getattr(kj, f)) for f in kj._fields}
+    # two calls of B = 2 (the JAX tests' batch shape: one compile)
+    kj = [js.detect_and_compute(jnp.asarray(frames[i:i + 2]), CFG, max_keypoints=K)
+          for i in (0, 2)]
+    j = {f: np.concatenate([np.asarray(getattr(x, f)) for x in kj]) for f in kj[0]._fields}
     t = {f: getattr(kt, f).detach().numpy() for f in kt._fields}
     return j, t
 
@@ -91,7 +94,7 @@ def _match(j, t, b):
     return vj, np.where(ok, vt[best], -1), dxy[np.arange(len(vj)), best]
 
 
-@pytest.mark.parametrize("b", [0, 1, 2], ids=["camera", "astronaut", "dive"])
+@pytest.mark.parametrize("b", [0, 1, 2, 3], ids=["camera", "astronaut", "dive", "chelsea"])
 def test_keypoints_and_descriptors_match(both, b):
     j, t = both
     nj, nt = int(j["valid"][b].sum()), int(t["valid"][b].sum())
