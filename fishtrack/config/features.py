@@ -291,16 +291,17 @@ class FeatureConfig:
 
     @classmethod
     def tuned(cls) -> "FeatureConfig":
-        """Settings tuned on synthetic clear dives (``fishtrack.synth``, seeds 0 and 1).
+        """Settings tuned on synthetic clear dives (``fishtrack.synth``, seeds 0–3).
 
         The thesis filter is nearly an oriented blur (DC gain 0.73), so after a global
         equalisation the darkest *region* — a veiling-light gradient, the image's dark
         bottom — passes the 0.8 threshold instead of the fish's stripes. The tuned path uses
         the zero-mean variant with σx = 2, T = 8 (a band-pass matched to 2–5 px stripes), a
         bank of 4 orientations (the tail band is near vertical, the lateral band near
-        horizontal; one orientation cannot keep both) and threshold 0.55.
+        horizontal; one orientation cannot keep both), threshold 0.6 and A = 2 (marine snow
+        leaves single pixels in many rows).
         """
         return cls(
             gabor=GaborConfig(zero_mean=True, n_orientations=4, sigma_x=2.0, period=8.0),
-            projection=ProjectionConfig(threshold=0.55),
+            projection=ProjectionConfig(threshold=0.6, tail_width_a=2.0),
         )
