@@ -46,7 +46,7 @@ def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:
     if config.extrema_capacity is not None:
         return int(config.extrema_capacity)
     n = config.n_scales_per_octave * height * width
-    return int(max(64, min(n, -(-n // 160))))
+    return int(max(64, min(n, -(-n // 256))))
 
 
 # Output rows per band of the cube max / min.
