@@ -89,8 +89,8 @@ def main(argv=None) -> dict:
                                       for k in ("torch_b1", "torch_b16", "kornia_SIFTFeature_b1")}
         r["target_3x_faster_than_kornia"] = min(r["speedup_vs_kornia"].values()) >= 3.0
         results[name] = r
-        print(name, "speedup vs kornia", {k: round(v, 2) for k, v in r["speedup_vs_kornia"].items()},
-              "vs opencv", {k: round(v, 2) for k, v in r["ratio_vs_opencv_frame"].items()},
+        print(name, "speedup vs kornia",
+              {k: round(v, 2) for k, v in r["speedup_vs_kornia"].items()}, "vs opencv", {k: round(v, 2) for k, v in r["ratio_vs_opencv_frame"].items()},
               f"opencv {cv * 1e3:.1f} ms/frame", flush=True)
     payload = {"benchmark": "sift detect+describe, torch twin", "max_keypoints": K,
                "torch_threads": args.threads, "config": "SiftConfig.opencv_matched()",

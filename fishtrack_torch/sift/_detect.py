@@ -163,7 +163,8 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
                              torch.full_like(angles, -np.inf)).reshape(b, k * p)
     sel2 = _top_k_stable(pair_score, k)
     loc = sel2 // p
-    octave, layer, row, col = _take(octave, loc), _take(layer, loc), _take(row, loc), _take(col, loc)
+    octave, layer = _take(octave, loc), _take(layer, loc)
+    row, col = _take(row, loc), _take(col, loc)
     off = _take(off, loc)
     contrast, sigma_oct = _take(contrast, loc), _take(sigma_oct, loc)
     angle = _take(angles.reshape(b, k * p), sel2)

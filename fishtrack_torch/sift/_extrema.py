@@ -2,10 +2,10 @@
 
 Twin of :mod:`fishtrack_jax.sift._extrema`: a DoG sample of layers 1 … S, at least
 ``border`` samples from the edges, is a candidate when |D| > pre-threshold and D is ≥ (max)
-or ≤ (min) all 26 neighbours (non-strict, as OpenCV). The cube max / min are
-a 3×3×3 max-pool with no padding (max is exact, so the mask is the JAX twin's bit for bit on the same DoG) computed separably: three passes of a 3-wide max over
-columns, rows and layers (``F.max_pool3d`` gives the same numbers but was 8× slower on this
-CPU).
+or ≤ (min) all 26 neighbours (non-strict, as OpenCV). The cube max / min are a 3×3×3
+max-pool with no padding (max is exact, so the mask is the JAX twin's bit for bit on the same
+DoG), computed separably: three passes of a 3-wide max over columns, rows and layers, in
+bands of rows (``F.max_pool3d`` gives the same numbers but was 8× slower on this CPU).
 """
 
 from __future__ import annotations

@@ -122,7 +122,8 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     # block j @ top + block j + 1 @ bottom of the (2·blk, blk) Toeplitz matrix: two plain
     # GEMMs over the contiguous buffer (no overlapping-window copy).
     blk = max(_TILE, -(-2 * r // 8) * 8)
-    top, bottom = (torch.as_tensor(m, dtype=dt, device=dev) for m in _pair_blocks(float(sigma), blk))
+    top, bottom = (torch.as_tensor(m, dtype=dt, device=dev)
+                   for m in _pair_blocks(float(sigma), blk))
     nb = -(-w // blk)
     xp = _padded(x3, 2, r, (nb + 1) * blk - 2 * r).reshape(-1, blk)
     p = (xp @ top).reshape(n * h, nb + 1, blk)
