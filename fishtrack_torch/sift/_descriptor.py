@@ -13,7 +13,8 @@ its orientation taken relative to θ, and its magnitude votes trilinearly: tent 
 the 2 nearest cells along each spatial axis and the 2 nearest of the 8 orientation bins,
 times a Gaussian window of σ = d/2 cells. Because the grid is fixed in keypoint units the
 spatial tent × Gaussian weights are one constant (n, d) matrix per axis, and the trilinear
-soft vote is two small contractions (no Python loop, no scatter).
+soft vote is two scatter-adds over the orientation bins and two small contractions over
+the spatial axes (no Python loop).
 
 Layout (OpenCV's): index (r·d + c)·bins + o. Then L2-normalise, clamp at ``desc_clamp``,
 renormalise (optionally RootSIFT). Differentiable in the image (autograd).

@@ -57,7 +57,7 @@ def gradient_sampler(gauss_flat: torch.Tensor):
     (x, y) of a ``h × w`` level), zero on the outermost samples. Same numbers as gathering
     from ``gradient_levels`` (the same two subtractions), but only at the samples that the
     orientation windows and descriptor grids touch: building and flattening the gradient
-    images was a fifth of the time per 640×480 frame. The buffer is read as one 1-D tensor
+    images took about a sixth of the time per 640×480 frame. The buffer is read as one 1-D tensor
     with a zero margin, so the four neighbour reads are plain ``take``s (no clamping).
     """
     b, t = gauss_flat.shape[:2]
