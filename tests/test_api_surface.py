@@ -60,5 +60,10 @@ def test_backends_are_twins(name):
     assert not missing, f"fishtrack_torch.{name} lacks {missing}"
     for fname, fn in jf.items():
         jp = list(inspect.signature(inspect.unwrap(fn)).parameters)
-        tp = list(inspect.signature(inspect.unwrap(tf[fname])).parameters)
-        assert jp == tp, f"{name}.{fname}: jax params {jp} != torch params {tp}"
+        tsig = inspect.signature(inspect.unwrap(tf[fname])).parameters
+        tp = list(tsig)
+        # Same parameters in the same order; torch may add trailing optional ones that tune
+        # its own execution (e.g. a precomputed sampler), never required ones.
+        assert tp[: len(jp)] == jp, f"{name}.{fname}: jax params {jp} != torch params {tp}"
+        extra = [p for p in tp[len(jp):] if tsig[p].default is inspect.Parameter.empty]
+        assert not extra, f"{name}.{fname}: torch-only required params {extra}"
