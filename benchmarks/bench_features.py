@@ -1,0 +1,110 @@
+"""Throughput of the whole Gabor feature path (thesis ch. 2): frames per second.
+
+Run: ``python -m benchmarks.bench_features``. Writes ``benchmarks/results/features.json``.
+
+Input: frames of a synthetic clear dive (``fishtrack.synth.make_dive``, seed 0), RGB uint8,
+at 320×240 and 640×480, batch sizes 1, 16 and 64 (the 8-orientation bank at 640×480 stops at
+16: its FFT buffers for 64 frames need several GB). Configurations: the thesis's single filter
+(``FeatureConfig.thesis()``), an 8-orientation bank of it, and the tuned preset
+(``FeatureConfig.tuned()``: 4-orientation zero-mean bank). fishtrack: ``extract_features`` in
+JAX (one jit call a batch; compile time reported apart) and in torch (batch 16). Peer, same
+process and frames: an OpenCV per-frame pipeline of the same front half — ``cvtColor``,
+percentile stretch with ``numpy.percentile``, ``equalizeHist``, ``filter2D`` with the same
+kernel(s), threshold, ``Canny`` — without the projection search and line fits (OpenCV has
+none), so the ratio flatters OpenCV slightly.
+Target (issue 2): ≥ 150 frames/s at 320×240 with the single filter on this CPU.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import tempfile
+import time
+
+import cv2
+import jax
+import numpy as np
+import torch
+
+from benchmarks._common import time_call, write_result
+from fishtrack.config.features import FeatureConfig, GaborConfig
+from fishtrack.dive import open_dive
+from fishtrack.synth import make_dive
+from fishtrack_jax import features as fj
+from fishtrack_jax import gabor as gj
+from fishtrack_torch import features as ft
+
+SIZES = ((320, 240), (640, 480))
+BATCHES = (1, 16, 64)
+REPEATS = 2
+
+
+def dive_frames(size, n=64) -> np.ndarray:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = make_dive(pathlib.Path(tmp) / "d", "clear", seconds=n / 30.0 + 0.1, seed=0,
+                         size=size, fps=30.0, sonar=False)
+        out = []
+        for b in open_dive(path).frames(32):
+            out.append(np.asarray(b.frames))
+    return np.concatenate(out)[:n]
+
+
+def cv2_pipeline(frames: np.ndarray, kernels: np.ndarray, thr: float) -> None:
+    for f in frames:
+        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        a, b = np.percentile(g, (5, 95))
+        g = np.clip((g - a) / max(b - a, 1e-6), 0, 1)
+        g = cv2.equalizeHist((g * 255 + 0.5).astype(np.uint8)).astype(np.float32) / 255.0
+        r = np.max([cv2.filter2D(1.0 - g, cv2.CV_32F, k) for k in kernels], axis=0)
+        r = (r - r.min()) / max(float(r.max() - r.min()), 1e-6)
+        binary = (r > thr).astype(np.uint8) * 255
+        cv2.Canny(cv2.GaussianBlur(binary, (5, 5), 1.0), 25, 76, L2gradient=True)
+
+
+def main() -> None:
+    configs = {
+        "thesis_single": FeatureConfig.thesis(),
+        "thesis_bank8": FeatureConfig(gabor=GaborConfig(n_orientations=8)),
+        "tuned_bank4": FeatureConfig.tuned(),
+    }
+    results = []
+    for size in SIZES:
+        frames_all = dive_frames(size)
+        for name, cfg in configs.items():
+            kernels = np.asarray(gj.gabor_bank(cfg.gabor))
+            for b in BATCHES:
+                if size == (640, 480) and cfg.gabor.bank_size > 4 and b > 16:
+                    continue
+                x = np.ascontiguousarray(frames_all[:b])
+                t0 = time.perf_counter()
+                obs = fj.extract_features(x, cfg)
+                jax.block_until_ready(obs)
+                compile_s = time.perf_counter() - t0
+                tj = time_call(lambda: fj.extract_features(x, cfg), repeats=REPEATS,
+                               block=jax.block_until_ready)
+                row = {"size": list(size), "config": name, "batch": b,
+                       "filters": cfg.gabor.bank_size, "jax_compile_s": compile_s,
+                       "jax_fps": b / tj["median_s"], "jax_seconds": tj,
+                       "valid_fraction": float(np.asarray(obs.valid).mean())}
+                if b == 16:
+                    xt = torch.from_numpy(x).permute(0, 3, 1, 2).contiguous()
+                    tt = time_call(lambda: ft.extract_features(xt, cfg), repeats=REPEATS)
+                    tc = time_call(lambda: cv2_pipeline(x, kernels, cfg.projection.threshold),
+                                   repeats=REPEATS)
+                    row.update({"torch_fps": b / tt["median_s"], "cv2_front_half_fps": b / tc["median_s"],
+                                "jax_ratio_vs_cv2": tc["median_s"] / tj["median_s"],
+                                "torch_ratio_vs_cv2": tc["median_s"] / tt["median_s"]})
+                print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()
+                       if k != "jax_seconds"}, flush=True)
+                results.append(row)
+    write_result("features", {
+        "what": "extract_features frames/s (RGB uint8 synthetic clear dive frames)",
+        "target": ">= 150 frames/s at 320x240, thesis single filter",
+        "cv2_threads": cv2.getNumThreads(),
+        "torch_threads": torch.get_num_threads(),
+        "results": results,
+    })
+
+
+if __name__ == "__main__":
+    main()
