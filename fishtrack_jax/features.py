@@ -99,19 +99,21 @@ def _as_float_images(images) -> jax.Array:
             "extract_features: expected gray (B, H, W) or RGB (B, H, W, 3) images, got shape "
             f"{x.shape}"
         )
+    h, w = x.shape[1], x.shape[2]
+    if h < 16 or w < 16:
+        raise ValueError(f"extract_features: frames of {h}x{w} are too small (need >= 16x16)")
     if x.dtype == jnp.uint8:
-        return x.astype(jnp.float32) / 255.0
+        return x  # converted to float inside the jit call (one fused pass)
     if not jnp.issubdtype(x.dtype, jnp.floating):
         raise TypeError(
             f"extract_features: expected float images in [0, 1] or uint8, got dtype {x.dtype}"
         )
-    h, w = x.shape[1], x.shape[2]
-    if h < 16 or w < 16:
-        raise ValueError(f"extract_features: frames of {h}x{w} are too small (need >= 16x16)")
     return x.astype(jnp.float32)
 
 
 def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
+    if images.dtype == jnp.uint8:
+        images = images.astype(jnp.float32) / 255.0
     b = images.shape[0]
     axes = tuple(range(1, images.ndim))
     finite = jnp.all(jnp.isfinite(images), axis=axes)

@@ -51,8 +51,9 @@ def grayscale(
         raise ValueError(f"grayscale: expected (B, H, W, 3) RGB, got shape {images.shape}")
     if not jnp.issubdtype(images.dtype, jnp.floating):
         raise TypeError(f"grayscale: expected float images in [0, 1], got {images.dtype}")
-    w = jnp.asarray(weights, dtype=jnp.float32)
-    return jnp.einsum("bhwc,c->bhw", images.astype(jnp.float32), w)
+    x = images.astype(jnp.float32)
+    # An elementwise weighted sum fuses with its neighbours; an einsum becomes a slow dot.
+    return x[..., 0] * weights[0] + x[..., 1] * weights[1] + x[..., 2] * weights[2]
 
 
 def histogram(images: Float[Array, "B H W"], bins: int) -> Float[Array, "B L"]:
