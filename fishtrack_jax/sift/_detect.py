@@ -323,6 +323,14 @@ def compute_descriptors(images: Float[Array, "B H W"], keypoints: Keypoints,
     Returns:
         ``(B, K, 128)`` float32 unit-norm descriptors; zeros for invalid keypoints or
         keypoints outside the octaves built for this image size.
+
+    Note:
+        Forward-mode derivatives (``jax.jvp``, ``jax.jacfwd``) are checked against finite
+        differences. Known issue: ``jax.grad`` of this jit-compiled function on XLA CPU
+        (jax 0.10.2) disagrees with forward mode — by a few to tens of percent, and it
+        depends on how the program is fused — while, in our check of the descriptor stage,
+        reverse mode run eagerly agreed with forward mode. Cause not yet found (XLA CPU
+        miscompilation suspected, not proven); use forward mode until it is resolved.
     """
     config = config if config is not None else SiftConfig()
     images = _check_images(images)
