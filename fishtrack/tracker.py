@@ -174,15 +174,24 @@ def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[n
     from fishtrack_jax.estimation import monocular_range
 
     fish = dive.metadata.fish
+    # §5.3.2 measures l from the tail's topmost point to the tail/body intersection, but the
+    # prior it divides (L = 9 cm, §5.4) is the tail's whole length; l and L must describe
+    # the same segment, so the whole fitted tail line (``tail_span_px``) is used.
+    tail_px = obs["tail_span_px"] if "tail_span_px" in obs else obs["tail_length_px"]
+    width_px = obs["body_width_px"]
+    tail_ok = obs["tail_valid"] & obs["valid"] & np.isfinite(tail_px) & (tail_px > 0)
+    width_ok = obs["body_valid"] & obs["valid"] & np.isfinite(width_px) & (width_px > 0)
     mono = monocular_range(
-        obs["tail_length_px"], obs["body_width_px"], dive.metadata.camera.focal_px,
-        tail_valid=obs["tail_valid"] & obs["valid"], width_valid=obs["body_valid"] & obs["valid"],
+        np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
+        dive.metadata.camera.focal_px, tail_valid=tail_ok, width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
     # var_m2 includes the fish-size prior's variance (one bias for the whole dive); the EKF
     # estimates that bias as a state and wants only the per-frame part, var_pixel_m2.
-    return (np.asarray(mono.range_m, np.float64), np.asarray(mono.var_m2, np.float64),
-            np.asarray(mono.var_pixel_m2, np.float64))
+    ok = np.asarray(mono.valid, bool)
+    return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
 
 
 def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
@@ -248,8 +257,11 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         backend: "jax" (core) or "torch" (optional extra) for the perception ops.
         method: "gabor" (feature extraction, thesis ch. 2) or "sift" (recognition, ch. 3).
         batch_size: frames per perception call; the last batch is padded to this size.
-        feature_config: ``fishtrack.config.FeatureConfig`` for the Gabor path (thesis
-            defaults when None), e.g. one written by ``fishtrack tune-gabor``.
+        feature_config: ``fishtrack.config.FeatureConfig`` for the Gabor path, e.g. one
+            written by ``fishtrack tune-gabor``. None takes ``FeatureConfig.tuned()`` (a
+            zero-mean 4-orientation bank): the thesis's literal single filter,
+            ``FeatureConfig.thesis()``, is nearly an oriented blur and on our synthetic dives
+            segments the darkest background region instead of the fish.
         fusion_config: ``fishtrack.config.FusionConfig`` (defaults when None).
         fusion_params: a fitted ``FusionConfig`` (``fishtrack fit-fusion``, read with
             ``fishtrack.estimation_io.load_fusion_params``) that replaces ``fusion_config``.
@@ -281,6 +293,10 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     problems: list[str] = []
 
     if method == "gabor":
+        if feature_config is None:
+            from .config.features import FeatureConfig
+
+            feature_config = FeatureConfig.tuned()
         obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems)
     else:
         obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems)
@@ -299,6 +315,8 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     if method == "gabor":
         columns["orientation_rad"] = np.where(valid, obs["orientation_rad"], np.nan)
         columns["tail_length_px"] = np.where(obs["tail_valid"] & valid, obs["tail_length_px"], np.nan)
+        if "tail_span_px" in obs:
+            columns["tail_span_px"] = np.where(obs["tail_valid"] & valid, obs["tail_span_px"], np.nan)
         columns["body_width_px"] = np.where(obs["body_valid"] & valid, obs["body_width_px"], np.nan)
         for name, k in (("tail_x0", (0, 0)), ("tail_y0", (0, 1)), ("tail_x1", (1, 0)),
                         ("tail_y1", (1, 1))):

@@ -21,8 +21,12 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--online", action="store_true",
                    help="report the forward (online) filter instead of the RTS smoother")
     p.add_argument("--no-sonar", action="store_true", help="ignore the dive's sonar capture")
+    p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
+                   help="Gabor-path preset: 'tuned' (zero-mean 4-orientation bank, default) or "
+                        "'thesis' (the thesis's single filter, sigma_x=1, sigma_y=4, T=8, phi=pi/3)")
     p.add_argument("--gabor-config", type=pathlib.Path,
-                   help="JSON written by 'fishtrack tune-gabor' (default: thesis parameters)")
+                   help="JSON written by 'fishtrack tune-gabor'; its Gabor settings replace "
+                        "the preset's")
     p.add_argument("--fusion-params", type=pathlib.Path,
                    help="JSON written by 'fishtrack fit-fusion' (default: configured variances)")
     p.add_argument("--init-box", type=float, nargs=4, metavar=("X", "Y", "W", "H"),
@@ -47,11 +51,14 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
     kw: dict = {"backend": args.backend, "method": args.method, "batch_size": args.batch_size,
                 "estimator": args.estimator, "smooth": not args.online,
                 "use_sonar": not args.no_sonar, "show_progress": not args.quiet}
+    from .config.features import FeatureConfig
+
+    base = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
+    kw["feature_config"] = base
     if args.gabor_config is not None:
-        from .config.features import FeatureConfig
         from .tune_gabor import load_feature_config
 
-        kw["feature_config"] = load_feature_config(args.gabor_config, FeatureConfig())
+        kw["feature_config"] = load_feature_config(args.gabor_config, base)
     if args.fusion_params is not None:
         from .estimation_io import load_fusion_params
 

@@ -32,12 +32,14 @@ def _fisher_loss(log_sx, log_sy, log_t, phi, enhanced, masks, gabor_cfg):
 
     from fishtrack_jax import gabor
 
-    k = gabor_cfg.bank_size
+    # A bank keeps its layout: every filter's σ scale together, the periods scale by the
+    # fitted factor, and the orientations rotate together with φ (φ + kπ/n, GaborConfig).
+    base = gabor.params_from_config(gabor_cfg)
     params = gabor.GaborParams(
-        sigma_x=jnp.broadcast_to(jnp.exp(log_sx), (k,)),
-        sigma_y=jnp.broadcast_to(jnp.exp(log_sy), (k,)),
-        period=jnp.broadcast_to(jnp.exp(log_t), (k,)),
-        orientation=jnp.broadcast_to(phi, (k,)))
+        sigma_x=jnp.exp(log_sx) * base.sigma_x / gabor_cfg.sigma_x,
+        sigma_y=jnp.exp(log_sy) * base.sigma_y / gabor_cfg.sigma_y,
+        period=jnp.exp(log_t) * base.period / gabor_cfg.period,
+        orientation=base.orientation + (phi - gabor_cfg.orientation))
     resp = gabor.gabor_filter(enhanced, gabor_cfg, params)
     norm, _ = gabor.normalize_response(resp)
     m = masks.astype(norm.dtype)
@@ -68,8 +70,10 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
     Args:
         frames: (N, H, W, 3) uint8 RGB or (N, H, W) float frames.
         masks: (N, H, W) bool, True on fish pixels.
-        config: the starting ``FeatureConfig`` (thesis values when None); its static
-            settings (kernel size, bank layout, polarity) are kept.
+        config: the starting ``FeatureConfig`` (``FeatureConfig.tuned()`` when None, the
+            tracker's default); its static settings (kernel size, bank layout, polarity) are
+            kept. A bank's filters keep their layout: σ and periods scale together and the
+            orientations rotate together.
         max_steps, rtol, atol: BFGS settings.
 
     Returns:
@@ -86,7 +90,7 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
 
     from fishtrack_jax import preprocess
 
-    cfg = config or FeatureConfig()
+    cfg = config or FeatureConfig.tuned()
     frames = np.asarray(frames)
     masks = np.asarray(masks, bool)
     if frames.shape[:3] != masks.shape:
@@ -108,8 +112,10 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
     th = np.asarray(sol.value, np.float64)
     if not np.all(np.isfinite(th)):
         th = np.asarray(theta0, np.float64)
+    t_scale = math.exp(th[2]) / g.period
     fitted = dataclasses.replace(g, sigma_x=float(math.exp(th[0])), sigma_y=float(math.exp(th[1])),
                                  period=float(math.exp(th[2])),
+                                 periods=tuple(float(t * t_scale) for t in g.periods),
                                  orientation=float(math.remainder(th[3], math.pi)))
     return {
         "gabor": fitted,
@@ -165,6 +171,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON")
     p.add_argument("--frames", type=int, default=16, help="frames to fit on (default 16)")
     p.add_argument("--max-steps", type=int, default=60)
+    p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
+                   help="the preset to start from (default: tuned, the tracker's default)")
     p.set_defaults(func=run)
 
 
@@ -193,12 +201,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.dive}: no truth_masks.npz (tune-gabor needs fish masks)") from exc
     train_f, train_m = _sample_frames(dive, args.frames, masks, 0)
     test_f, test_m = _sample_frames(dive, args.frames, masks, 1)
-    res = tune_gabor(train_f, train_m, max_steps=args.max_steps)
+    cfg = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
+    res = tune_gabor(train_f, train_m, cfg, max_steps=args.max_steps)
     import jax.numpy as jnp
 
     from fishtrack_jax import preprocess
 
-    cfg = FeatureConfig()
     enh, _ = preprocess.preprocess(jnp.asarray(test_f.astype(np.float32) / 255.0), cfg.preprocess)
     held_initial = fisher_score(enh, test_m, cfg.gabor)
     held_fitted = fisher_score(enh, test_m, res["gabor"])

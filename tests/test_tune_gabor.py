@@ -77,3 +77,15 @@ def test_bad_input():
         tune_gabor(frames, masks[:, :10])
     with pytest.raises(ValueError, match="no fish pixel"):
         tune_gabor(frames, np.zeros_like(masks))
+
+
+def test_bank_keeps_its_layout_and_does_not_get_worse():
+    frames, masks = _striped_frames(0.5, n=2)
+    cfg = FeatureConfig.tuned()
+    res = tune_gabor(frames, masks, cfg, max_steps=15)
+    g = res["gabor"]
+    assert g.n_orientations == cfg.gabor.n_orientations and g.zero_mean == cfg.gabor.zero_mean
+    assert res["fitted_score"] >= res["initial_score"]
+    # the bank's orientations stay evenly spread, rotated together
+    diffs = np.diff(np.asarray(g.bank_orientations))
+    np.testing.assert_allclose(diffs, math.pi / g.n_orientations, atol=1e-9)
