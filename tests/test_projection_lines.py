@@ -22,7 +22,7 @@ from fishtrack_torch import projection as pt
 segment_jit = jax.jit(pj.segment, static_argnums=1)
 
 
-def fish_mask(h=60, w=80, tail=(10, 40, 20, 23), body=(26, 28, 24, 70), facing=1):
+def fish_mask(h=80, w=80, tail=(10, 40, 20, 23), body=(26, 28, 24, 70), facing=1):
     """A vertical tail band rows y0..y1, cols x0..x1 and a horizontal body band (inclusive)."""
     m = np.zeros((h, w), np.float32)
     y0, y1, x0, x1 = tail
@@ -35,7 +35,7 @@ def fish_mask(h=60, w=80, tail=(10, 40, 20, 23), body=(26, 28, 24, 70), facing=1
 
 
 def test_segment_finds_exact_intervals():
-    m = np.stack([fish_mask(), fish_mask(facing=-1), np.zeros((60, 80), np.float32)])
+    m = np.stack([fish_mask(), fish_mask(facing=-1), np.zeros((80, 80), np.float32)])
     r = segment_jit(jnp.asarray(m), ProjectionConfig())
     np.testing.assert_array_equal(np.asarray(r.tail_rows[0]), [10, 40])
     np.testing.assert_array_equal(np.asarray(r.tail_cols[0]), [20, 23])
@@ -60,6 +60,14 @@ def test_segment_bridges_gap_and_ignores_speck_above():
     np.testing.assert_array_equal(np.asarray(r.body_cols[0]), [30, 70])
     r = segment_jit(jnp.asarray(m[None]), ProjectionConfig(body_gap=2))
     assert not bool(r.body_found[0])  # 6 columns cannot be bridged with gap 2
+
+
+def test_texture_spanning_the_frame_is_not_a_tail():
+    m = fish_mask(tail=(2, 70, 20, 23))  # 69 of 80 rows: more than max_tail_fraction
+    r = segment_jit(jnp.asarray(m[None]), ProjectionConfig())
+    assert not bool(r.tail_found[0]) and not bool(r.body_found[0])
+    r = segment_jit(jnp.asarray(m[None]), ProjectionConfig(max_tail_fraction=0.9))
+    assert bool(r.tail_found[0])
 
 
 def test_slope_test():
@@ -145,7 +153,7 @@ def test_centres_and_intersection():
 
 def test_torch_segment_parity():
     rng = np.random.default_rng(5)
-    m = np.stack([fish_mask(), fish_mask(facing=-1), (rng.random((60, 80)) < 0.05)]).astype(np.float32)
+    m = np.stack([fish_mask(), fish_mask(facing=-1), (rng.random((80, 80)) < 0.05)]).astype(np.float32)
     cfg = ProjectionConfig()
     rj = segment_jit(jnp.asarray(m), cfg)
     rt = pt.segment(torch.tensor(m[:, None]), cfg)
