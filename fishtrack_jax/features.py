@@ -264,7 +264,10 @@ def extract_features(images, config: FeatureConfig | None = None) -> FishObserva
     Args:
         images: (B, H, W, 3) RGB or (B, H, W) gray; float in [0, 1] or uint8. H, W ≥ 16.
         config: ``FeatureConfig`` (thesis defaults when None); static — one compile per
-            config and shape.
+            config and shape. The thesis's single filter is nearly an oriented blur and finds
+            the darkest *region* of a frame with a veiling-light gradient; on the synthetic
+            dives use ``FeatureConfig.tuned()`` (zero-mean 4-orientation bank), which finds
+            the fish in ≥ 90 % of side-on frames of the clear preset.
 
     Returns:
         ``FishObservation`` with leading axis B.
