@@ -25,6 +25,20 @@ SIZES = {"640x480": (480, 640), "320x240": (240, 320)}
 K = 2048
 
 
+def _cpu(fn, n: int, repeats: int, block=None) -> float:
+    """Process CPU seconds (all threads) per call, after one warm call: robust to the load
+    of other users of a shared machine, unlike wall time."""
+    out = fn()
+    if block is not None:
+        block(out)
+    t0 = time.process_time()
+    for _ in range(repeats):
+        out = fn()
+        if block is not None:
+            block(out)
+    return (time.process_time() - t0) / repeats / n
+
+
 def make_frames(hw: tuple[int, int], n: int) -> np.ndarray:
     """n distinct uint8 grey frames of size hw from scikit-image photographs."""
     import skimage.data
@@ -45,9 +59,10 @@ def make_frames(hw: tuple[int, int], n: int) -> np.ndarray:
 def bench_opencv(frames: np.ndarray, repeats: int) -> dict:
     sift = cv2.SIFT_create()
     counts = [len(sift.detectAndCompute(f, None)[0]) for f in frames]
-    t = time_call(lambda: [sift.detectAndCompute(f, None) for f in frames], repeats=repeats)
+    run = lambda: [sift.detectAndCompute(f, None) for f in frames]  # noqa: E731
+    t = time_call(run, repeats=repeats)
     return {"per_frame_s": t["median_s"] / len(frames), "keypoints_mean": float(np.mean(counts)),
-            **t}
+            "cpu_per_frame_s": _cpu(run, len(frames), 1), **t}
 
 
 def bench_jax(frames: np.ndarray, batch: int, repeats: int) -> dict:
@@ -64,7 +79,9 @@ def bench_jax(frames: np.ndarray, batch: int, repeats: int) -> dict:
     first = time.perf_counter() - t0
     t = time_call(lambda: detect_and_compute(x, cfg, K), repeats=repeats,
                   block=jax.block_until_ready)
+    cpu = _cpu(lambda: detect_and_compute(x, cfg, K), batch, 1, jax.block_until_ready)
     return {"batch": batch, "per_frame_s": t["median_s"] / batch, "first_call_s": first,
+            "cpu_per_frame_s": cpu,
             "keypoints_mean": float(np.asarray(kp.valid).sum(1).mean()), **t}
 
 
@@ -78,7 +95,8 @@ def bench_kornia(frames: np.ndarray, repeats: int) -> dict | None:
     x = torch.from_numpy(frames[:1].astype(np.float32) / 255.0)[:, None]
     with torch.inference_mode():
         t = time_call(lambda: feat(x), repeats=repeats, warmup=1)
-    return {"batch": 1, "per_frame_s": t["median_s"], **t}
+        cpu = _cpu(lambda: feat(x), 1, 1)
+    return {"batch": 1, "per_frame_s": t["median_s"], "cpu_per_frame_s": cpu, **t}
 
 
 def bench_torch_twin(frames: np.ndarray, batch: int, repeats: int) -> dict | None:
@@ -91,7 +109,8 @@ def bench_torch_twin(frames: np.ndarray, batch: int, repeats: int) -> dict | Non
     x = torch.from_numpy(frames[:batch].astype(np.float32) / 255.0)[:, None]
     with torch.inference_mode():
         t = time_call(lambda: tdc(x, max_keypoints=K), repeats=repeats, warmup=1)
-    return {"batch": batch, "per_frame_s": t["median_s"] / batch, **t}
+        cpu = _cpu(lambda: tdc(x, max_keypoints=K), batch, 1)
+    return {"batch": batch, "per_frame_s": t["median_s"] / batch, "cpu_per_frame_s": cpu, **t}
 
 
 def main(argv=None) -> dict:
@@ -116,13 +135,19 @@ def main(argv=None) -> dict:
         r["ratios_vs_opencv_frame"] = {
             k: v["per_frame_s"] / cv for k, v in r.items()
             if isinstance(v, dict) and "per_frame_s" in v and k != "opencv"}
+        cvc = r["opencv"]["cpu_per_frame_s"]
+        r["cpu_ratios_vs_opencv_frame"] = {
+            k: v["cpu_per_frame_s"] / cvc for k, v in r.items()
+            if isinstance(v, dict) and "cpu_per_frame_s" in v and k != "opencv"}
         r["target_jax_b16_within_1.5x_opencv"] = r["ratios_vs_opencv_frame"]["jax_b16"] <= 1.5
         results[name] = r
         print(name, {k: round(v, 2) for k, v in r["ratios_vs_opencv_frame"].items()},
-              f"opencv {cv * 1e3:.1f} ms/frame", flush=True)
+              f"opencv {cv * 1e3:.1f} ms/frame", "cpu:",
+              {k: round(v, 2) for k, v in r["cpu_ratios_vs_opencv_frame"].items()}, flush=True)
     payload = {"benchmark": "sift detect+describe", "max_keypoints": K, "results": results,
-               "note": "per_frame_s = median wall time of one call / batch; the machine is "
-                       "shared, so ratios measured in the same run are the figures to quote"}
+               "note": "per_frame_s = median wall time of one call / batch; cpu_per_frame_s = "
+                       "process CPU time (all threads) per frame, less sensitive to other "
+                       "users of the shared machine; ratios are against OpenCV in the same run"}
     write_result("sift", payload)
     return payload
 
