@@ -18,6 +18,14 @@ vertical and the lateral band along the body nearly horizontal, so
   its height, the **body interval** the longer of the two adjacent runs with at least
   ``body_min_count`` pixels per column (gaps up to ``body_gap`` columns bridged).
 
+Tuning notes (the thesis gives no values for A, δ, m_min): on synthetic clear dives the tail
+band is 4–6 px wide and 25–30 rows tall and the lateral band 2 px; A = 1–2 px, a bridged row
+search and the strip refinement keep the whole tail; the slope test as written ("magnitudes
+below m_min") is kept but off by default (``slope_max = 1``; relative slopes never exceed
+1/δ): the body band's spike sits inside the tail's rows, so a steep peak is the normal case
+for a fish, and no m_min separated fish from snow on those dives. A tail interval taller
+than ``max_tail_fraction`` of the frame is rejected (texture or noise fills every row).
+
 Rows outside the tail interval and columns outside tail and body are background (§2.4,
 Fig. 2.10 c–d). Everything is computed with masks and argmax over fixed-size arrays; a frame
 where a search fails gets ``tail_found`` / ``body_found`` False, never an exception.
