@@ -248,14 +248,26 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     return obs, maps
 
 
+def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool):
+    # The batch is walked frame by frame inside the one compiled call (``lax.map``): every
+    # stage is written batched, but on CPU one frame's intermediates stay in cache, which
+    # measured ~1.8× faster than the fully vectorised batch at 320×240; results are identical.
+    def one(frame):
+        obs, maps = _pipeline(frame[None], config)
+        out = (obs, maps) if with_maps else obs
+        return jax.tree.map(lambda a: a[0], out)
+
+    return jax.lax.map(one, images)
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
 def _extract_jit(images: jax.Array, config: FeatureConfig) -> FishObservation:
-    return _pipeline(images, config)[0]
+    return _per_frame(images, config, False)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _maps_jit(images: jax.Array, config: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
-    return _pipeline(images, config)
+    return _per_frame(images, config, True)
 
 
 def extract_features(images, config: FeatureConfig | None = None) -> FishObservation:
