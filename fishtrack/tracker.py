@@ -173,6 +173,9 @@ def _geometry(dive: Dive):
 def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[np.ndarray, np.ndarray]:
     from fishtrack_jax.estimation import monocular_range
 
+    from .config.fusion import FusionConfig
+
+    fc = fusion_config or FusionConfig()
     fish = dive.metadata.fish
     # §5.3.2 measures l from the tail's topmost point to the tail/body intersection, but the
     # prior it divides (L = 9 cm, §5.4) is the tail's whole length; l and L must describe
@@ -185,7 +188,8 @@ def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[n
         np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
         dive.metadata.camera.focal_px, tail_valid=tail_ok, width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
-        body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
+        body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
+        tail_sd_px=fc.tail_length_sd_px, width_sd_px=fc.body_line_width_sd_px)
     # var_m2 includes the fish-size prior's variance (one bias for the whole dive); the EKF
     # estimates that bias as a state and wants only the per-frame part, var_pixel_m2.
     ok = np.asarray(mono.valid, bool)
@@ -262,7 +266,10 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             zero-mean 4-orientation bank): the thesis's literal single filter,
             ``FeatureConfig.thesis()``, is nearly an oriented blur and on our synthetic dives
             segments the darkest background region instead of the fish.
-        fusion_config: ``fishtrack.config.FusionConfig`` (defaults when None).
+        fusion_config: ``fishtrack.config.FusionConfig``; None takes
+            ``FusionConfig.video_tracking()``, the measurement noise of the video path as
+            measured on synthetic dives (correlated errors inflated so that the reported
+            uncertainty stays honest).
         fusion_params: a fitted ``FusionConfig`` (``fishtrack fit-fusion``, read with
             ``fishtrack.estimation_io.load_fusion_params``) that replaces ``fusion_config``.
         estimator: "ekf" (extended Kalman filter), "hold-last" (the thesis's rule, §5.3.3)
@@ -292,6 +299,10 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     dive = dive_or_path if isinstance(dive_or_path, Dive) else open_dive(dive_or_path)
     problems: list[str] = []
 
+    if fusion_config is None and fusion_params is None:
+        from .config.fusion import FusionConfig
+
+        fusion_config = FusionConfig.video_tracking()
     if method == "gabor":
         if feature_config is None:
             from .config.features import FeatureConfig
@@ -324,7 +335,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         for name, k in (("body_x0", (0, 0)), ("body_y0", (0, 1)), ("body_x1", (1, 0)),
                         ("body_y1", (1, 1))):
             columns[name] = np.where(valid, obs["body_line"][:, k[0], k[1]], np.nan)
-        mono = _monocular(dive, obs, fusion_config)
+        mono = _monocular(dive, obs, fusion_params or fusion_config)
         columns["mono_range_m"] = mono[0]
         columns["mono_range_m_sd"] = np.sqrt(mono[1])
     else:

@@ -139,6 +139,27 @@ class FusionConfig:
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
 
+    @classmethod
+    def video_tracking(cls, **overrides) -> "FusionConfig":
+        """Noise settings for the Gabor video path as the tracker measures it (its default).
+
+        The defaults above describe white measurement noise, the model the filter assumes
+        (and the one ``simulate`` draws). The tuned Gabor path's errors are not white: on
+        synthetic clear dives at 320×240 its image position has an RMS error of 4.5 px
+        (column) and 2.9 px (row), mostly a bias that lasts seconds (the §5.2
+        intersection-plus-offset is not the body centre), and its tail length an RMS error of
+        4.3 px of ~28 px that follows the tail beat and the pose for ~3 s. A filter fed 30
+        such frames a second as if independent is overconfident (truth inside the reported
+        2σ band for 33 % of frames in range, 40 % in bearing). These values are the measured
+        errors, inflated (pixels ×2.2; monocular variance ×100 ≈ the frames in 3 s) until the
+        2σ coverage on those dives is ~95 % or more; ``fishtrack fit-fusion`` refits them
+        for a recording.
+        """
+        values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
+        values.update(overrides)
+        return cls(**values)
+
     @property
     def pixel_sd(self) -> tuple[float, float]:
         """(σ_u, σ_v) in pixels, as ``build_stream(pixel_sd=...)`` takes them."""
