@@ -1,0 +1,44 @@
+"""The whole engine against synthetic truth on a held-out seed (the video-path presets were
+set on seed 0): detection, image error, and fused range/bearing/depth with honest 2σ."""
+
+import numpy as np
+import pytest
+
+import fishtrack
+
+
+@pytest.fixture(scope="module")
+def clear_run(tmp_path_factory):
+    path = fishtrack.make_dive(tmp_path_factory.mktemp("q") / "clear", scenario="clear",
+                               seconds=9.0, seed=7, size=(320, 240))
+    dive = fishtrack.open_dive(path)
+    tr = fishtrack.track(dive, batch_size=16, show_progress=False)
+    return dive, tr, fishtrack.evaluate(tr, dive)
+
+
+def test_clear_dive_detection_and_image_error(clear_run):
+    _, _, ev = clear_run
+    assert ev["eligible_frames"] > 100
+    assert ev["detection_within_10pct_rate"] >= 0.90, ev
+    assert ev["false_positive_rate"] <= 0.05, ev
+
+
+def test_clear_dive_fused_state(clear_run):
+    _, tr, ev = clear_run
+    assert len(tr.contacts) >= 2, "the sonar should cross the fish about every 4 s"
+    # Sonar contacts are sparse here (two in 9 s while the fish swims 1.25 → 0.72 → 1.34 m),
+    # so the monocular range carries much of it; the estimation module's own tests check the
+    # 5 cm target with a contact every sweep.
+    assert ev["range_m_rmse"] <= 0.10, ev
+    assert np.degrees(ev["bearing_rad_rmse"]) <= 1.0, ev
+    assert ev["depth_m_rmse"] <= 0.05, ev
+    # honest uncertainty: the truth inside the reported 2σ band most of the time
+    for name in ("range_m", "bearing_rad", "depth_m"):
+        assert ev[f"{name}_within_2sd"] >= 0.70, (name, ev)
+
+
+def test_thesis_hold_last_rule_runs_and_is_reported(clear_run):
+    dive, _, _ = clear_run
+    tr = fishtrack.track(dive, batch_size=16, estimator="hold-last", show_progress=False)
+    ev = fishtrack.evaluate(tr, dive)
+    assert np.isfinite(ev["range_m_rmse"]) and ev["range_m_rmse"] < 0.5, ev
