@@ -3,8 +3,8 @@
 Run: ``python -m benchmarks.bench_features``. Writes ``benchmarks/results/features.json``.
 
 Input: frames of a synthetic clear dive (``fishtrack.synth.make_dive``, seed 0), RGB uint8,
-at 320×240 and 640×480, batch sizes 1, 16 and 64 (the 8-orientation bank at 640×480 stops at
-16: its FFT buffers for 64 frames need several GB). Configurations: the thesis's single filter
+at 320×240 and 640×480, batch sizes 1, 16 and 64 (the banks stop at 16 to keep the run
+short). Configurations: the thesis's single filter
 (``FeatureConfig.thesis()``), an 8-orientation bank of it, and the tuned preset
 (``FeatureConfig.tuned()``: 4-orientation zero-mean bank). fishtrack: ``extract_features`` in
 JAX (one jit call a batch; compile time reported apart) and in torch (batch 16). Peer, same
@@ -73,7 +73,8 @@ def main() -> None:
         for name, cfg in configs.items():
             kernels = np.asarray(gj.gabor_bank(cfg.gabor))
             for b in BATCHES:
-                if size == (640, 480) and cfg.gabor.bank_size > 4 and b > 16:
+                # Keep the run modest (< 3 min on the 2-core CPU): banks stop at batch 16.
+                if cfg.gabor.bank_size > 1 and b > 16:
                     continue
                 x = np.ascontiguousarray(frames_all[:b])
                 t0 = time.perf_counter()
