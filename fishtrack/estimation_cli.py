@@ -72,6 +72,13 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     return res.config, diag
 
 
+def _video_tracking():
+    from fishtrack.config.fusion import FusionConfig
+
+    # the tracker's default, so that the fields not fitted keep the tracker's values
+    return FusionConfig.video_tracking()
+
+
 def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", init=None,
                    fit=None, max_steps: int = 100) -> pathlib.Path:
     """Track ``dive``, fit its fusion variances, write them to ``out``; returns the path."""
@@ -92,20 +99,20 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
     valid = np.asarray(cols["valid"], bool)
     xy = np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64)
     mono_r = mono_v = None
-    if "tail_length_px" in cols:
-        fish = meta.fish
-        m = monocular_range(np.nan_to_num(cols["tail_length_px"], nan=0.0), np.nan_to_num(cols["body_width_px"], nan=0.0),
-                            cam.focal_px, tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
-                            body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2)
-        mono_r = np.where(np.asarray(m.valid) & valid, np.asarray(m.range_m, np.float64), np.nan)
-        # The EKF carries the size prior as a state: it takes the per-frame (pixel) variance.
-        mono_v = np.asarray(m.var_pixel_m2, np.float64)
+    if "tail_span_px" in cols:
+        from fishtrack.config.fusion import FusionConfig
+        from fishtrack.tracker import monocular_ranges
+
+        # the same feature-scaling ranges as the tracker's (whole tail line, pixel sds of
+        # the starting config); the EKF takes the per-frame part of the variance
+        mono_r, _, mono_v = monocular_ranges(dive_obj, cols["tail_span_px"], cols["body_width_px"],
+                                             valid, init or FusionConfig.video_tracking())
     c = track.contacts
     config, diag = fit_fusion_from_track(
         np.asarray(cols["time_s"], np.float64), xy, valid,
         np.array([k.time_s for k in c], np.float64), np.array([k.range_m for k in c], np.float64),
         np.array([k.bearing_rad for k in c], np.float64), geometry=geometry, mono_range=mono_r,
-        mono_range_var=mono_v, init=init, fit=fit, max_steps=max_steps)
+        mono_range_var=mono_v, init=init or _video_tracking(), fit=fit, max_steps=max_steps)
     diag["dive"] = str(dive)
     diag["method"] = method
     return pathlib.Path(save_fusion_params(out, config, diag))

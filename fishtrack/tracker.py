@@ -170,32 +170,55 @@ def _geometry(dive: Dive):
                                 meta.sonar_mounting.rotation_rpy_rad))
 
 
-def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config) -> tuple[np.ndarray, np.ndarray]:
+def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.ndarray,
+                     valid: np.ndarray, fusion_config=None):
+    """Feature-scaling ranges of every frame (eq. 5.10–5.12) with the dive's fish prior.
+
+    Args:
+        dive: the dive (intrinsics and fish-size prior from its metadata).
+        tail_span_px, body_width_px: (F,) the whole fitted tail line and the body-line width
+            in pixels, NaN (or ≤ 0) where not measured.
+        valid: (F,) the frame's observation is valid.
+        fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
+
+    Returns:
+        (range_m, var_m2, var_pixel_m2), each (F,), NaN where no feature was measured:
+        ``var_m2`` includes the size prior's variance, ``var_pixel_m2`` only the per-frame
+        measurement part (what the EKF takes, as it estimates the size bias as a state).
+
+    §5.3.2 measures l from the tail's topmost point to the tail/body intersection, but the
+    prior it divides (L = 9 cm, §5.4) is the tail's whole length; l and L must describe the
+    same segment, so the whole fitted tail line is used.
+    """
     from fishtrack_jax.estimation import monocular_range
 
     from .config.fusion import FusionConfig
 
-    fc = fusion_config or FusionConfig()
+    fc = fusion_config or FusionConfig.video_tracking()
     fish = dive.metadata.fish
-    # §5.3.2 measures l from the tail's topmost point to the tail/body intersection, but the
-    # prior it divides (L = 9 cm, §5.4) is the tail's whole length; l and L must describe
-    # the same segment, so the whole fitted tail line (``tail_span_px``) is used.
-    tail_px = obs["tail_span_px"] if "tail_span_px" in obs else obs["tail_length_px"]
-    width_px = obs["body_width_px"]
-    tail_ok = obs["tail_valid"] & obs["valid"] & np.isfinite(tail_px) & (tail_px > 0)
-    width_ok = obs["body_valid"] & obs["valid"] & np.isfinite(width_px) & (width_px > 0)
+    tail_px = np.asarray(tail_span_px, np.float64)
+    width_px = np.asarray(body_width_px, np.float64)
+    valid = np.asarray(valid, bool)
+    tail_ok = valid & np.isfinite(tail_px) & (np.nan_to_num(tail_px) > 0)
+    width_ok = valid & np.isfinite(width_px) & (np.nan_to_num(width_px) > 0)
     mono = monocular_range(
         np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
         dive.metadata.camera.focal_px, tail_valid=tail_ok, width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
         tail_sd_px=fc.tail_length_sd_px, width_sd_px=fc.body_line_width_sd_px)
-    # var_m2 includes the fish-size prior's variance (one bias for the whole dive); the EKF
-    # estimates that bias as a state and wants only the per-frame part, var_pixel_m2.
     ok = np.asarray(mono.valid, bool)
     return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
             np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
             np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
+
+
+def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config):
+    tail_px = obs["tail_span_px"] if "tail_span_px" in obs else obs["tail_length_px"]
+    v = obs["valid"].astype(bool)
+    return monocular_ranges(dive, np.where(obs["tail_valid"] & v, tail_px, np.nan),
+                            np.where(obs["body_valid"] & v, obs["body_width_px"], np.nan), v,
+                            fusion_config)
 
 
 def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,

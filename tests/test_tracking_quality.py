@@ -42,3 +42,18 @@ def test_thesis_hold_last_rule_runs_and_is_reported(clear_run):
     tr = fishtrack.track(dive, batch_size=16, estimator="hold-last", show_progress=False)
     ev = fishtrack.evaluate(tr, dive)
     assert np.isfinite(ev["range_m_rmse"]) and ev["range_m_rmse"] < 0.5, ev
+
+
+def test_fit_fusion_end_to_end_feeds_back_into_run(clear_run, tmp_path):
+    from fishtrack.estimation_cli import run_fit_fusion
+    from fishtrack.estimation_io import load_fusion_params
+
+    dive, _, ev0 = clear_run
+    path = run_fit_fusion(dive.path, tmp_path / "fusion.json", max_steps=30)
+    fitted = load_fusion_params(path)
+    for v in (fitted.pixel_sd_u_px, fitted.pixel_sd_v_px, fitted.mono_range_var_scale):
+        assert np.isfinite(v) and v > 0
+    tr = fishtrack.track(dive, batch_size=16, fusion_params=fitted, show_progress=False)
+    ev = fishtrack.evaluate(tr, dive)
+    assert np.isfinite(ev["range_m_rmse"]) and ev["range_m_rmse"] <= 0.15, ev
+    assert np.degrees(ev["bearing_rad_rmse"]) <= 1.5, ev
