@@ -27,7 +27,38 @@ import numpy as np
 from .config.features import FeatureConfig, GaborConfig
 
 
-def _fisher_loss(log_sx, log_sy, log_t, phi, enhanced, masks, gabor_cfg):
+#: Search bounds (px) for σx, σy and the period T. Unbounded, the Fisher criterion on a
+#: fish silhouette drifts towards huge blurs (σy ≫ the 31-px kernel) that fill the
+#: silhouette but erase the stripes the projection search needs; the bounds keep the filter
+#: a stripe detector that fits its kernel.
+BOUNDS = {"sigma_x": (0.5, 4.0), "sigma_y": (1.0, 10.0), "period": (3.0, 24.0)}
+
+
+def _to_unbounded(value: float, name: str) -> float:
+    lo, hi = BOUNDS[name]
+    if not lo < value < hi:
+        raise ValueError(f"tune_gabor: starting {name}={value} lies outside the search bounds "
+                         f"{BOUNDS[name]}")
+    u = (value - lo) / (hi - lo)
+    return math.log(u / (1.0 - u))
+
+
+def _to_bounded(z, name: str):
+    import jax
+
+    lo, hi = BOUNDS[name]
+    return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+
+def _fisher_loss(z_sx, z_sy, z_t, phi, enhanced, masks, gabor_cfg):
+    import jax.numpy as jnp
+
+    return _fisher_loss_params(jnp.log(_to_bounded(z_sx, "sigma_x")),
+                               jnp.log(_to_bounded(z_sy, "sigma_y")),
+                               jnp.log(_to_bounded(z_t, "period")), phi, enhanced, masks, gabor_cfg)
+
+
+def _fisher_loss_params(log_sx, log_sy, log_t, phi, enhanced, masks, gabor_cfg):
     import jax.numpy as jnp
 
     from fishtrack_jax import gabor
@@ -57,7 +88,7 @@ def fisher_score(enhanced, masks, gabor_cfg: GaborConfig) -> float:
     """The Fisher criterion J of one Gabor configuration on pre-processed frames."""
     import jax.numpy as jnp
 
-    loss = _fisher_loss(jnp.log(gabor_cfg.sigma_x), jnp.log(gabor_cfg.sigma_y),
+    loss = _fisher_loss_params(jnp.log(gabor_cfg.sigma_x), jnp.log(gabor_cfg.sigma_y),
                         jnp.log(gabor_cfg.period), jnp.asarray(gabor_cfg.orientation),
                         jnp.asarray(enhanced), jnp.asarray(masks), gabor_cfg)
     return float(np.exp(-float(loss)))
@@ -105,16 +136,17 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
     def loss(theta, _args):
         return _fisher_loss(theta[0], theta[1], theta[2], theta[3], enhanced, m, g)
 
-    theta0 = jnp.array([math.log(g.sigma_x), math.log(g.sigma_y), math.log(g.period),
+    theta0 = jnp.array([_to_unbounded(g.sigma_x, "sigma_x"), _to_unbounded(g.sigma_y, "sigma_y"),
+                        _to_unbounded(g.period, "period"),
                         g.orientation], jnp.float32)
     solver = optx.BFGS(rtol=rtol, atol=atol)
     sol = optx.minimise(jax.jit(loss), solver, theta0, max_steps=max_steps, throw=False)
     th = np.asarray(sol.value, np.float64)
     if not np.all(np.isfinite(th)):
         th = np.asarray(theta0, np.float64)
-    t_scale = math.exp(th[2]) / g.period
-    fitted = dataclasses.replace(g, sigma_x=float(math.exp(th[0])), sigma_y=float(math.exp(th[1])),
-                                 period=float(math.exp(th[2])),
+    sx, sy, t = (float(_to_bounded(th[i], n)) for i, n in enumerate(("sigma_x", "sigma_y", "period")))
+    t_scale = t / g.period
+    fitted = dataclasses.replace(g, sigma_x=sx, sigma_y=sy, period=t,
                                  periods=tuple(float(t * t_scale) for t in g.periods),
                                  orientation=float(math.remainder(th[3], math.pi)))
     return {
@@ -176,7 +208,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _sample_frames(dive, n: int, masks: np.ndarray, offset: int) -> tuple[np.ndarray, np.ndarray]:
+def _sample_frames(dive, n: int, masks: np.ndarray, offset: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     visible = np.flatnonzero(masks.reshape(masks.shape[0], -1).any(axis=1))
     if visible.size == 0:
         raise ValueError(f"{dive.path}: no frame shows the fish")
@@ -187,10 +220,24 @@ def _sample_frames(dive, n: int, masks: np.ndarray, offset: int) -> tuple[np.nda
         for f, i in zip(batch.frames, batch.index):
             if int(i) in wanted:
                 frames.append(f)
-    return np.stack(frames), masks[pick]
+    return np.stack(frames), masks[pick], pick
+
+
+def heldout_detection(frames: np.ndarray, truth_rows: np.ndarray, config: FeatureConfig) -> float:
+    """Fraction of frames where the whole feature path puts the fish within 10 % of its
+    length of the truth (the issue's acceptance measure), with ``config``."""
+    from fishtrack_jax import features
+
+    obs = features.extract_features(frames, config)
+    xy = np.asarray(obs.position_xy, np.float64)
+    err = np.hypot(xy[:, 0] - truth_rows["x_px"], xy[:, 1] - truth_rows["y_px"])
+    hit = np.asarray(obs.valid) & (err <= 0.10 * truth_rows["length_px"])
+    return float(hit.mean())
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+
     from .dive import open_dive
     from .synth import load_truth_masks
 
@@ -199,8 +246,8 @@ def run(args: argparse.Namespace) -> int:
         masks = load_truth_masks(args.dive)
     except FileNotFoundError as exc:
         raise ValueError(f"{args.dive}: no truth_masks.npz (tune-gabor needs fish masks)") from exc
-    train_f, train_m = _sample_frames(dive, args.frames, masks, 0)
-    test_f, test_m = _sample_frames(dive, args.frames, masks, 1)
+    train_f, train_m, _ = _sample_frames(dive, args.frames, masks, 0)
+    test_f, test_m, test_idx = _sample_frames(dive, args.frames, masks, 1)
     cfg = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
     res = tune_gabor(train_f, train_m, cfg, max_steps=args.max_steps)
     import jax.numpy as jnp
@@ -210,13 +257,32 @@ def run(args: argparse.Namespace) -> int:
     enh, _ = preprocess.preprocess(jnp.asarray(test_f.astype(np.float32) / 255.0), cfg.preprocess)
     held_initial = fisher_score(enh, test_m, cfg.gabor)
     held_fitted = fisher_score(enh, test_m, res["gabor"])
-    extra = {"fisher_train_thesis": res["initial_score"], "fisher_train_fitted": res["fitted_score"],
-             "fisher_heldout_thesis": held_initial, "fisher_heldout_fitted": held_fitted,
-             "steps": res["steps"], "result": res["result"], "dive": str(args.dive)}
-    save_feature_config(args.out, res["gabor"], extra)
+    # The Fisher criterion is a proxy; what matters is the whole path finding the fish. Keep
+    # the fitted filter only if it does at least as well on held-out frames.
+    extra: dict[str, Any] = {
+        "start": args.features, "fisher_train_start": res["initial_score"],
+        "fisher_train_fitted": res["fitted_score"], "fisher_heldout_start": held_initial,
+        "fisher_heldout_fitted": held_fitted, "steps": res["steps"], "result": res["result"],
+        "dive": str(args.dive)}
     g = res["gabor"]
+    kept = g
+    if dive.truth is not None:
+        rows = dive.truth[test_idx]
+        det0 = heldout_detection(test_f, rows, cfg)
+        det1 = heldout_detection(test_f, rows, dc.replace(cfg, gabor=g))
+        extra.update(heldout_detection_start=det0, heldout_detection_fitted=det1)
+        if det1 < det0:
+            kept = cfg.gabor
+        print(f"held-out detection within 10% of length: {args.features} {det0:.1%} -> "
+              f"fitted {det1:.1%}")
+    extra["kept"] = "fitted" if kept is g else "start"
+    save_feature_config(args.out, kept, extra)
     print(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
-          f"orientation={g.orientation:.3f} rad ({res['steps']} steps, {res['result']})")
-    print(f"Fisher separation, held-out frames: thesis {held_initial:.4f} -> fitted {held_fitted:.4f}")
+          f"orientation={g.orientation:.3f} rad ({res['steps']} steps)")
+    print(f"Fisher separation, held-out frames: {args.features} {held_initial:.4f} -> fitted "
+          f"{held_fitted:.4f}")
+    if kept is not g:
+        print(f"the fitted filter finds the fish less often than the '{args.features}' preset on "
+              "held-out frames: kept the preset's Gabor settings")
     print(f"wrote {args.out}")
     return 0

@@ -57,3 +57,24 @@ def test_fit_fusion_end_to_end_feeds_back_into_run(clear_run, tmp_path):
     ev = fishtrack.evaluate(tr, dive)
     assert np.isfinite(ev["range_m_rmse"]) and ev["range_m_rmse"] <= 0.15, ev
     assert np.degrees(ev["bearing_rad_rmse"]) <= 1.5, ev
+
+
+def test_tune_gabor_cli_never_writes_a_worse_filter(clear_run, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from fishtrack.tune_gabor import load_feature_config
+
+    dive, _, _ = clear_run
+    out = tmp_path / "gabor.json"
+    r = subprocess.run([sys.executable, "-m", "fishtrack.cli", "tune-gabor", str(dive.path),
+                        "--out", str(out), "--frames", "4", "--max-steps", "8"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["kept"] in ("fitted", "start")
+    assert doc["fisher_train_fitted"] >= doc["fisher_train_start"]
+    if doc["kept"] == "fitted":
+        assert doc["heldout_detection_fitted"] >= doc["heldout_detection_start"]
+    load_feature_config(out)  # what run --gabor-config reads
