@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from fishtrack._fft import fft_size
 from fishtrack.config.features import GaborConfig
 
 __all__ = [
@@ -142,23 +143,6 @@ def gabor_bank(
         jnp.atleast_1d(params.period),
         jnp.atleast_1d(params.orientation),
     )
-
-
-def fft_size(n: int) -> int:
-    """Smallest 2^a 3^b 5^c ≥ n (fast FFT lengths)."""
-    best = None
-    p2 = 1
-    while p2 < 2 * n:
-        p3 = p2
-        while p3 < 2 * n:
-            p5 = p3
-            while p5 < 2 * n:
-                if p5 >= n and (best is None or p5 < best):
-                    best = p5
-                p5 *= 5
-            p3 *= 3
-        p2 *= 2
-    return int(best)
 
 
 def filter2d(

@@ -15,6 +15,7 @@ import kornia
 import torch
 import torch.nn.functional as F
 
+from fishtrack._fft import fft_size
 from fishtrack.config.features import GaborConfig
 
 __all__ = [
@@ -91,23 +92,6 @@ def gabor_bank(
     return torch.stack(
         [gabor_kernel(*vals, ksize=ksize, zero_mean=zero_mean) for vals in zip(*fields)]
     )
-
-
-def fft_size(n: int) -> int:
-    """Smallest 2^a 3^b 5^c ≥ n."""
-    best = None
-    p2 = 1
-    while p2 < 2 * n:
-        p3 = p2
-        while p3 < 2 * n:
-            p5 = p3
-            while p5 < 2 * n:
-                if p5 >= n and (best is None or p5 < best):
-                    best = p5
-                p5 *= 5
-            p3 *= 3
-        p2 *= 2
-    return int(best)
 
 
 def filter2d(

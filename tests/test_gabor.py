@@ -193,3 +193,15 @@ def test_bad_arguments():
         gj.filter2d(jnp.zeros((1, 8, 8)), jnp.zeros((1, 3, 3)), border="wrap")
     with pytest.raises(ValueError):
         gt.filter2d(torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 3))
+
+
+def test_fft_size_matches_scipy_next_fast_len():
+    import scipy.fft
+
+    from fishtrack._fft import fft_size
+
+    for n in list(range(1, 300)) + [1001, 4097, 12345]:
+        assert fft_size(n) == scipy.fft.next_fast_len(n, real=True), n
+    assert gj.fft_size is fft_size and gt.fft_size is fft_size
+    with pytest.raises(ValueError):
+        fft_size(0)
