@@ -24,10 +24,11 @@ SIFT packed into the same fields (:func:`opencv_sift`), and any callable
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, NamedTuple
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
 from fishtrack.recognition import Recogniser, Recognition, RecognitionConfig, to_numpy
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", "to_gray", "track_sift"]
@@ -37,38 +38,23 @@ GRAY_WEIGHTS = (0.30, 0.59, 0.11)
 #: OpenCV's ``KeyPoint.pt`` minus the keypoint's position with pixel centres at integers:
 #: OpenCV doubles the image with the half-pixel mapping but halves coordinates without
 #: the offset (see ``fishtrack.keypoints``).
+#: OpenCV's ``pt`` minus fishtrack's ``xy`` (``fishtrack.keypoints.CV2_OFFSET``).
 OPENCV_PT_OFFSET = 0.25
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 
 
-class OpenCVKeypoints(NamedTuple):
-    """OpenCV SIFT output packed like ``fishtrack_jax.sift.Keypoints`` (numpy).
-
-    Attributes:
-        xy: (B, K, 2) float32 (x = column, y = row), pixel centres at integers
-            (OpenCV's ``pt`` − 0.25).
-        scale: (B, K) σ in input pixels (OpenCV's ``KeyPoint.size`` is 2σ).
-        angle: (B, K) radians in [0, 2π), pixel coordinates (OpenCV's ``KeyPoint.angle``).
-        response: (B, K).
-        octave: (B, K) int32 (OpenCV's packed octave, low byte, signed).
-        layer: (B, K) int32.
-        descriptors: (B, K, 128) float32, unit L2 norm.
-        valid: (B, K) bool.
-    """
-
-    xy: np.ndarray
-    scale: np.ndarray
-    angle: np.ndarray
-    response: np.ndarray
-    octave: np.ndarray
-    layer: np.ndarray
-    descriptors: np.ndarray
-    valid: np.ndarray
+#: The OpenCV adapter's output: the numpy keypoint structure of ``fishtrack.keypoints``
+#: (same fields as ``fishtrack_jax.sift.Keypoints``), shaped (B, K, …).
+OpenCVKeypoints = SiftKeypoints
 
 
 def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKeypoints:
     """OpenCV's SIFT on a batch of gray images, padded to ``max_keypoints`` per frame.
+
+    The conversion is ``fishtrack.keypoints.from_cv2_keypoints`` (position = ``pt`` − 0.25,
+    σ = size / 2, angle in radians, unit-norm descriptors). Padded slots have ``valid``
+    False and σ = 1 (so log-scale votes stay finite); a frame that is not finite gets none.
 
     Args:
         images: (B, H, W) float in [0, 1] (quantised to uint8 for OpenCV).
@@ -82,35 +68,21 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
     images = to_numpy(images)
     if images.ndim != 3:
         raise ValueError(f"opencv_sift: expected (B, H, W) gray images, got shape {images.shape}")
-    b, k = images.shape[0], max_keypoints
-    out = OpenCVKeypoints(
-        xy=np.zeros((b, k, 2), np.float32), scale=np.ones((b, k), np.float32),
-        angle=np.zeros((b, k), np.float32), response=np.zeros((b, k), np.float32),
-        octave=np.zeros((b, k), np.int32), layer=np.zeros((b, k), np.int32),
-        descriptors=np.zeros((b, k, 128), np.float32), valid=np.zeros((b, k), bool),
-    )
+    k = max_keypoints
     sift = cv2.SIFT_create(nfeatures=k)
-    for i in range(b):
-        img = images[i]
-        if not np.all(np.isfinite(img)):
-            continue
-        u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
-        kps, desc = sift.detectAndCompute(u8, None)
-        n = min(len(kps), k)
-        if n == 0 or desc is None:
-            continue
-        kps, desc = kps[:n], desc[:n].astype(np.float32)
-        out.xy[i, :n] = np.array([kp.pt for kp in kps], np.float32) - OPENCV_PT_OFFSET
-        out.scale[i, :n] = [kp.size / 2.0 for kp in kps]
-        out.angle[i, :n] = np.deg2rad(np.mod([kp.angle for kp in kps], 360.0))
-        out.response[i, :n] = [kp.response for kp in kps]
-        packed = np.array([kp.octave for kp in kps], np.int64)
-        out.octave[i, :n] = ((packed & 255) ^ 128) - 128
-        out.layer[i, :n] = (packed >> 8) & 255
-        norm = np.linalg.norm(desc, axis=1, keepdims=True)
-        out.descriptors[i, :n] = desc / np.maximum(norm, 1e-12)
-        out.valid[i, :n] = True
-    return out
+    frames = []
+    for img in images:  # OpenCV takes one image per call
+        kps, desc = [], None
+        if np.all(np.isfinite(img)):
+            u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+            kps, desc = sift.detectAndCompute(u8, None)
+            kps = list(kps)[:k]
+            desc = None if desc is None or not kps else desc[: len(kps)]
+            if desc is None:
+                kps = []
+        frames.append(from_cv2_keypoints(kps, desc, k, offset=OPENCV_PT_OFFSET))
+    out = stack_keypoints(frames)
+    return out._replace(scale=np.where(out.valid, out.scale, np.float32(1.0)).astype(np.float32))
 
 
 def to_gray(frame) -> np.ndarray:
