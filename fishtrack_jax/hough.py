@@ -11,7 +11,7 @@ votes. The fullest bin is the cluster; one with fewer than 3 entries is rejected
 Vectorised without a hash table: each vote's 4 integer bin coordinates are packed into
 one int32 key, the keys are sorted, and each key's count is the width of its run
 (``searchsorted`` left/right). Exact (no collisions), fixed-size, jit- and vmap-able.
-The twin is :func:`fishtrack_torch.hough.hough_cluster`.
+The twin is :func:`fishtrack_torch.hough.hough_clusters`.
 
 Angles must be measured in pixel coordinates (x right, y down: ``atan2(dy, dx)`` of the
 image gradient, which is OpenCV's ``KeyPoint.angle`` in radians) so that a rotation of
@@ -126,54 +126,17 @@ def _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_
     return key
 
 
-@functools.partial(jax.jit, static_argnames=("orientation_bins", "min_votes"))
-def hough_cluster(
-    model_xy: Float[Array, "M 2"],
-    model_scale: Float[Array, " M"],
-    model_angle: Float[Array, " M"],
-    frame_xy: Float[Array, "M 2"],
-    frame_scale: Float[Array, " M"],
-    frame_angle: Float[Array, " M"],
-    valid: Bool[Array, " M"],
-    model_centre: Float[Array, "2"],
-    model_size: Float[Array, ""],
-    *,
-    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
-    scale_bin_octaves: float = SCALE_BIN_OCTAVES,
-    location_bin_fraction: float = LOCATION_BIN_FRACTION,
-    min_votes: int = MIN_VOTES,
-) -> HoughCluster:
+def hough_cluster(*args, **kwargs) -> HoughCluster:
     """Find the largest cluster of matches that agree on a model pose (thesis §3.4).
 
-    Args:
-        model_xy: (M, 2) model keypoint of each match, pixels.
-        model_scale: (M,) its σ, pixels.
-        model_angle: (M,) its orientation, radians.
-        frame_xy: (M, 2) frame keypoint of each match, pixels.
-        frame_scale: (M,) its σ, pixels.
-        frame_angle: (M,) its orientation, radians.
-        valid: (M,) bool, which rows are real matches.
-        model_centre: (2,) model reference point (box centre), pixels.
-        model_size: () maximum model dimension (box width or height), pixels, > 0.
-        orientation_bins: number of orientation bins over 2π (12 ↔ 30°), static.
-        scale_bin_octaves: scale bin width in octaves (1 ↔ factor 2).
-        location_bin_fraction: location bin width / (model_size × predicted scale).
-        min_votes: clusters with fewer votes are rejected, static.
+    :func:`hough_clusters` with ``n_clusters=1`` and the cluster axis dropped: same
+    arguments (the 9 arrays, then ``orientation_bins``, ``scale_bin_octaves``,
+    ``location_bin_fraction``, ``min_votes``), jit- and vmap-able.
 
     Returns:
         :class:`HoughCluster`; with no valid match, ``members`` all False, ``ok`` False.
-
-    Raises:
-        ValueError: ``orientation_bins`` outside [2, 63] (the packed key is int32), or a
-            capacity M < 1.
     """
-    if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
-        raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
-    if model_xy.ndim != 2 or model_xy.shape[0] < 1:
-        raise ValueError(f"model_xy must be (M, 2) with M >= 1 (a fixed match capacity), got {model_xy.shape}")
-    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
-                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
-    return _best_bin(key, jnp.zeros(key.shape[0], bool), min_votes)
+    return HoughCluster(*(f[0] for f in hough_clusters(*args, n_clusters=1, **kwargs)))
 
 
 def _best_bin(key, taken, min_votes):
@@ -225,11 +188,36 @@ def hough_clusters(
     the same matches seen through a neighbouring bin). Arguments as
     :func:`hough_cluster`; ``n_clusters`` (≥ 1) is static.
 
+    Args:
+        model_xy: (M, 2) model keypoint of each match, pixels.
+        model_scale: (M,) its σ, pixels.
+        model_angle: (M,) its orientation, radians.
+        frame_xy: (M, 2) frame keypoint of each match, pixels.
+        frame_scale: (M,) its σ, pixels.
+        frame_angle: (M,) its orientation, radians.
+        valid: (M,) bool, which rows are real matches.
+        model_centre: (2,) model reference point (box centre), pixels.
+        model_size: () maximum model dimension (box width or height), pixels, > 0.
+        n_clusters: number of rounds (clusters returned), static.
+        orientation_bins: number of orientation bins over 2π (12 ↔ 30°), static.
+        scale_bin_octaves: scale bin width in octaves (1 ↔ factor 2).
+        location_bin_fraction: location bin width / (model_size × predicted scale).
+        min_votes: clusters with fewer votes are rejected, static.
+
     Returns:
-        :class:`HoughCluster` with a leading (n_clusters,) axis on every field.
+        :class:`HoughCluster` with a leading (n_clusters,) axis on every field; a round
+        with no valid match left has ``members`` all False, ``ok`` False.
+
+    Raises:
+        ValueError: ``n_clusters`` < 1, ``orientation_bins`` outside [2, 63] (the packed
+            key is int32), or a capacity M < 1.
     """
     if n_clusters < 1:
         raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
+    if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
+        raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
+    if model_xy.ndim != 2 or model_xy.shape[0] < 1:
+        raise ValueError(f"model_xy must be (M, 2) with M >= 1 (a fixed match capacity), got {model_xy.shape}")
     key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
                      model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
     taken = jnp.zeros(key.shape[0], bool)

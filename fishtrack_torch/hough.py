@@ -49,31 +49,13 @@ def match_poses(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame
     return dtheta, log_s, centre
 
 
-def hough_cluster(
-    model_xy: Float[Tensor, "M 2"],
-    model_scale: Float[Tensor, " M"],
-    model_angle: Float[Tensor, " M"],
-    frame_xy: Float[Tensor, "M 2"],
-    frame_scale: Float[Tensor, " M"],
-    frame_angle: Float[Tensor, " M"],
-    valid: Bool[Tensor, " M"],
-    model_centre: Float[Tensor, "2"],
-    model_size: float | Float[Tensor, ""],
-    *,
-    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
-    scale_bin_octaves: float = SCALE_BIN_OCTAVES,
-    location_bin_fraction: float = LOCATION_BIN_FRACTION,
-    min_votes: int = MIN_VOTES,
-) -> HoughCluster:
+def hough_cluster(*args, **kwargs) -> HoughCluster:
     """Find the largest cluster of matches that agree on a model pose (thesis §3.4).
 
-    Same arguments and result as :func:`fishtrack_jax.hough.hough_cluster`.
+    :func:`hough_clusters` with ``n_clusters=1`` and the cluster axis dropped; same
+    arguments and result as :func:`fishtrack_jax.hough.hough_cluster`.
     """
-    if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
-        raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
-    key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
-                     model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
-    return _best_bin(key, torch.zeros(key.shape[0], dtype=torch.bool, device=key.device), min_votes)
+    return HoughCluster(*(f[0] for f in hough_clusters(*args, n_clusters=1, **kwargs)))
 
 
 def _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,

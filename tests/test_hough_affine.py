@@ -253,3 +253,19 @@ def test_multiple_clusters_are_disjoint_and_find_the_second_object():
     single = run_hough_jax(d)
     np.testing.assert_array_equal(single[0], np.asarray(hj.hough_clusters(
         **{k: jnp.asarray(v) for k, v in d.items()}, n_clusters=1).members[0]))
+
+
+def test_bad_arguments_raise_in_both_twins():
+    d, _ = make_matches(np.random.default_rng(0), _similarity(0.0, 1.0, (0.0, 0.0)))
+    dj = {k: jnp.asarray(v) for k, v in d.items()}
+    dt = {k: torch.as_tensor(np.array(v)) for k, v in d.items()}
+    for fn, args in ((hj.hough_clusters, dj), (ht.hough_clusters, dt), (hj.hough_cluster, dj),
+                     (ht.hough_cluster, dt)):
+        with pytest.raises(ValueError, match="orientation_bins"):
+            fn(**args, orientation_bins=64)
+    for fn, args in ((hj.hough_clusters, dj), (ht.hough_clusters, dt)):
+        with pytest.raises(ValueError, match="n_clusters"):
+            fn(**args, n_clusters=0)
+    with pytest.raises(ValueError, match="M >= 1"):
+        hj.hough_clusters(**{k: (v[:0] if v.ndim else v) for k, v in dj.items() if k != "model_centre"},
+                          model_centre=dj["model_centre"])
