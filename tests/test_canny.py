@@ -125,3 +125,10 @@ def test_bad_input():
         ct.canny(torch.zeros(1, 8, 8))
     with pytest.raises(ValueError):
         CannyConfig(low_threshold=0.5, high_threshold=0.2)
+
+
+@pytest.mark.parametrize("sigma,ksize", [(0.8, 3), (1.4, 5), (2.0, 7)])
+def test_gaussian_kernel1d_matches_opencv_both_backends(sigma, ksize):
+    ref = cv2.getGaussianKernel(ksize, sigma, cv2.CV_64F).ravel()
+    np.testing.assert_allclose(np.asarray(cj.gaussian_kernel1d(sigma, ksize)), ref, atol=1e-6)
+    np.testing.assert_allclose(ct.gaussian_kernel1d(sigma, ksize).numpy(), ref, atol=1e-6)
