@@ -172,3 +172,30 @@ def test_bad_input():
         pt.segment(torch.zeros(1, 8, 8))
     with pytest.raises(ValueError):
         ProjectionConfig(threshold=1.5)
+
+
+def test_fit_line_refined_drops_outliers_both_backends():
+    """Points on s = 2 + 0.3 t with small noise plus far outliers: the refit line is the
+    float64 polyfit of the true inliers (synthetic truth); too few inliers keeps the first fit."""
+    rng = np.random.default_rng(3)
+    n = 40
+    t = np.tile(np.arange(n, dtype=np.float32), (2, 1))
+    s = (2.0 + 0.3 * t + rng.uniform(-0.5, 0.5, t.shape)).astype(np.float32)
+    outl = np.zeros_like(t, bool)
+    outl[0, [3, 11, 27]] = True
+    s[outl] += 25.0
+    w = np.ones_like(t)
+    w[1, 3:] = 0.0  # frame 1: three points, refit with min_points=4 is invalid
+    s[1, :3] = [0.0, 10.0, 1.0]
+    b_ref, a_ref = np.polyfit(t[0, ~outl[0]].astype(np.float64), s[0, ~outl[0]].astype(np.float64), 1)
+    first = lj.fit_line(jnp.asarray(t), jnp.asarray(s), jnp.asarray(w), min_points=3)
+    for line, wf in (
+        lj.fit_line_refined(jnp.asarray(t), jnp.asarray(s), jnp.asarray(w), 3, 3.0, 2),
+        lt.fit_line_refined(torch.tensor(t), torch.tensor(s), torch.tensor(w), 3, 3.0, 2),
+    ):
+        a, b, wf = np.asarray(line.a), np.asarray(line.b), np.asarray(wf)
+        np.testing.assert_allclose([a[0], b[0]], [a_ref, b_ref], atol=1e-4)
+        np.testing.assert_array_equal(wf[0], (~outl[0]).astype(np.float32))
+        # frame 1: the inlier refit keeps < 3 points, so the plain fit stays.
+        np.testing.assert_allclose([a[1], b[1]], [float(first.a[1]), float(first.b[1])], atol=1e-5)
+        np.testing.assert_array_equal(wf[1], w[1])
