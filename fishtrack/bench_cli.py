@@ -7,7 +7,6 @@ as OpenCV and kornia, so they are not part of the installed library).
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import subprocess
 import sys
@@ -56,9 +55,5 @@ def run(args: argparse.Namespace) -> int:
     for name in chosen:
         res = root / "benchmarks" / "results" / f"{name}.json"
         if res.exists():
-            doc = json.loads(res.read_text())
             print(f"{name}: {res}")
-            summary = doc.get("summary")
-            if summary:
-                print(json.dumps(summary, indent=2))
     return 0

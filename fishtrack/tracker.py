@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import pathlib
 import time
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -243,10 +243,10 @@ def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
     if len(contacts) and fusion_params is None:
         # each contact's own sds (from its echo's extent); fitted values replace them
         kwargs.update(sonar_range_sd=c_rsd, sonar_bearing_sd=c_bsd)
-    stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
-                              c_t, c_r, c_b, **kwargs)
     n = len(times)
     if estimator == "ekf":
+        stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
+                                  c_t, c_r, c_b, **kwargs)
         frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth)
     else:
         from fishtrack_jax.estimation.hold_last import hold_last_estimates
@@ -390,16 +390,28 @@ def evaluate(track_: Track, dive: Dive) -> dict[str, float]:
     if truth is None:
         raise ValueError(f"{dive.path}: no truth.csv to evaluate against")
     frames = track_["frame"]
+    if len(frames) and int(frames.max()) >= len(truth):
+        raise ValueError(f"{dive.path}: truth.csv has {len(truth)} rows but the track reaches "
+                         f"frame {int(frames.max())}")
     t = truth[frames]
+    names = t.dtype.names or ()
+    missing = [c for c in ("frame", "visible", "x_px", "y_px", "length_px") if c not in names]
+    if missing:
+        raise ValueError(f"{dive.path}: truth.csv lacks the columns {missing}")
     visible = t["visible"].astype(bool)
-    good = visible & t["side_on"].astype(bool) & t["fully_visible"].astype(bool)
+    good = visible.copy()
+    # synthetic dives mark the frames the thesis's assumptions hold in; a hand-made truth
+    # file may not, and then every visible frame counts
+    for flag in ("side_on", "fully_visible"):
+        if flag in names:
+            good &= t[flag].astype(bool)
     valid = track_["valid"]
     err = np.hypot(track_["x_px"] - t["x_px"], track_["y_px"] - t["y_px"])
     rel = err / np.maximum(t["length_px"], 1e-6)
     hit = valid & good
     out: dict[str, float] = {
         "frames": float(len(frames)),
-        "eligible_frames": float(good.sum()),
+        "eligible_frames": float(good.sum()),  # side-on, fully visible (where marked)
         "detection_rate": float(hit.sum() / max(good.sum(), 1)),
         "detection_within_10pct_rate": float((hit & (rel <= 0.10)).sum() / max(good.sum(), 1)),
         "false_positive_rate": float((valid & ~visible).sum() / max((~visible).sum(), 1)),
@@ -410,6 +422,8 @@ def evaluate(track_: Track, dive: Dive) -> dict[str, float]:
     if track_.has_fused_state:
         sv = track_["state_valid"] & visible
         for name in ("range_m", "bearing_rad", "depth_m"):
+            if name not in names:
+                continue
             e = track_[name] - t[name]
             sd = track_[f"{name}_sd"]
             ok = sv & np.isfinite(e)
@@ -424,9 +438,3 @@ def write_summary(path: str | pathlib.Path, summary: dict[str, Any]) -> pathlib.
     path = pathlib.Path(path)
     path.write_text(json.dumps(summary, indent=2, default=float) + "\n")
     return path
-
-
-def iter_rows(track_: Track) -> Iterable[dict[str, Any]]:
-    names = track_.ordered_names()
-    for i in range(len(track_)):
-        yield {n: track_[n][i] for n in names}

@@ -112,3 +112,21 @@ def test_cli_run_writes_outputs(tiny_dive, tmp_path):
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
     assert "evaluation" in summary and "detection_rate" in summary["evaluation"]
+
+
+def test_evaluate_rejects_truth_that_does_not_fit(tiny_dive, tiny_track, tmp_path):
+    dive = open_dive(tiny_dive)
+    short = shutil.copytree(tiny_dive, tmp_path / "short")
+    lines = (short / "truth.csv").read_text().splitlines()
+    (short / "truth.csv").write_text("\n".join(lines[:5]) + "\n")
+    with pytest.raises(ValueError, match="truth.csv has 4 rows"):
+        fishtrack.evaluate(tiny_track, open_dive(short))
+    # a truth file without the synthetic-only flags still evaluates (all visible frames count)
+    cols = lines[0].split(",")
+    keep = [i for i, c in enumerate(cols) if c not in ("side_on", "fully_visible")]
+    bare = shutil.copytree(tiny_dive, tmp_path / "bare")
+    (bare / "truth.csv").write_text("\n".join(",".join(r.split(",")[i] for i in keep)
+                                              for r in lines) + "\n")
+    ev = fishtrack.evaluate(tiny_track, open_dive(bare))
+    visible = dive.truth["visible"].astype(bool).sum()
+    assert ev["eligible_frames"] == visible
