@@ -78,6 +78,11 @@ def test_config_opencv_mapping():
     hash(d)  # static jit argument
     with pytest.raises(ValueError):
         SiftConfig(n_scales_per_octave=0)
+    for bad in (dict(ori_peak_ratio=0.0), dict(ori_peak_ratio=1.5), dict(desc_clamp=0.0),
+                dict(ori_radius_factor=-1.0), dict(ori_smooth_passes=-1), dict(extrema_capacity=0),
+                dict(desc_scale_factor=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SiftConfig(**bad)
 
 
 # --- building blocks against OpenCV ----------------------------------------------------------

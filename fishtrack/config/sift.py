@@ -143,6 +143,15 @@ class SiftConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.ori_bins < 3:
             raise ValueError(f"ori_bins must be >= 3, got {self.ori_bins}")
+        for name in ("ori_sigma_factor", "ori_radius_factor", "desc_scale_factor", "desc_clamp"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.ori_peak_ratio <= 1:
+            raise ValueError(f"ori_peak_ratio must be in (0, 1], got {self.ori_peak_ratio}")
+        if self.ori_smooth_passes < 0:
+            raise ValueError(f"ori_smooth_passes must be >= 0, got {self.ori_smooth_passes}")
+        if self.extrema_capacity is not None and self.extrema_capacity < 1:
+            raise ValueError(f"extrema_capacity must be None or >= 1, got {self.extrema_capacity}")
 
     # -- derived values ------------------------------------------------------------------
     @property
