@@ -81,7 +81,8 @@ def match_descriptors(
         :class:`Matches` shaped (Ka,) or (B, Ka).
 
     Raises:
-        ValueError: on ranks other than 2 or 3, mismatched masks or descriptor lengths.
+        ValueError: on ranks other than 2 or 3, mismatched masks or descriptor lengths,
+            a capacity Kb < 2, or a Python-number ``ratio`` outside (0, 1].
 
     Example:
         >>> a = jnp.eye(4, 8); b = jnp.eye(6, 8)
@@ -89,6 +90,8 @@ def match_descriptors(
         >>> m.index.shape, m.index.tolist()
         ((4,), [0, 1, 2, 3])
     """
+    if isinstance(ratio, (int, float)) and not 0.0 < ratio <= 1.0:
+        raise ValueError(f"ratio must be in (0, 1], got {ratio}")
     desc_a = jnp.asarray(desc_a, jnp.float32)
     desc_b = jnp.asarray(desc_b, jnp.float32)
     valid_a = jnp.asarray(valid_a, bool)

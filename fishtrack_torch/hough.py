@@ -110,9 +110,6 @@ def _best_bin(key, taken, min_votes):
     srt, _ = torch.sort(flat)
     count = torch.searchsorted(srt, flat, right=True) - torch.searchsorted(srt, flat, right=False)
     count = torch.where(flat == _INVALID_KEY, torch.zeros_like(count), count)
-    if flat.numel() == 0:
-        z = torch.zeros((), dtype=torch.int32, device=key.device)
-        return HoughCluster(torch.zeros(0, dtype=torch.bool), z, torch.zeros(4, dtype=torch.int32), z > 0)
     best = torch.argmax(count)  # first maximum, as jnp.argmax
     best_key = flat[best]
     votes = count[best]
@@ -154,6 +151,9 @@ def hough_clusters(
         raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
     if orientation_bins < 2 or orientation_bins * (2 * _SCALE_HALF) * (2 * _LOC_HALF) ** 2 >= 2**31:
         raise ValueError(f"orientation_bins must be in [2, 63], got {orientation_bins}")
+    shape = tuple(torch.as_tensor(model_xy).shape)
+    if len(shape) != 2 or shape[0] < 1:
+        raise ValueError(f"model_xy must be (M, 2) with M >= 1 (a fixed match capacity), got {shape}")
     key = _vote_keys(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, valid,
                      model_centre, model_size, orientation_bins, scale_bin_octaves, location_bin_fraction)
     taken = torch.zeros(key.shape[0], dtype=torch.bool, device=key.device)

@@ -75,8 +75,11 @@ def match_descriptors(
         :class:`Matches` shaped (Ka,) or (B, Ka), on the descriptors' device.
 
     Raises:
-        ValueError: on ranks other than 2 or 3, mismatched masks or descriptor lengths.
+        ValueError: on ranks other than 2 or 3, mismatched masks or descriptor lengths,
+            a capacity Kb < 2, or a Python-number ``ratio`` outside (0, 1].
     """
+    if isinstance(ratio, (int, float)) and not 0.0 < ratio <= 1.0:
+        raise ValueError(f"ratio must be in (0, 1], got {ratio}")
     desc_a = torch.as_tensor(desc_a).float()
     desc_b = torch.as_tensor(desc_b, device=desc_a.device).float()
     valid_a = torch.as_tensor(valid_a, device=desc_a.device).bool()

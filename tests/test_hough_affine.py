@@ -266,6 +266,7 @@ def test_bad_arguments_raise_in_both_twins():
     for fn, args in ((hj.hough_clusters, dj), (ht.hough_clusters, dt)):
         with pytest.raises(ValueError, match="n_clusters"):
             fn(**args, n_clusters=0)
-    with pytest.raises(ValueError, match="M >= 1"):
-        hj.hough_clusters(**{k: (v[:0] if v.ndim else v) for k, v in dj.items() if k != "model_centre"},
-                          model_centre=dj["model_centre"])
+    for fn, args in ((hj.hough_clusters, dj), (ht.hough_clusters, dt)):
+        with pytest.raises(ValueError, match="M >= 1"):
+            fn(**{k: (v[:0] if v.ndim else v) for k, v in args.items() if k != "model_centre"},
+               model_centre=args["model_centre"])

@@ -166,3 +166,8 @@ def test_bad_input():
         match_jax(np.zeros((3, 64)), np.ones(3, bool), np.zeros((4, 128)), np.ones(4, bool))
     with pytest.raises(ValueError, match="at least 2"):
         match_jax(np.zeros((3, 8)), np.ones(3, bool), np.zeros((1, 8)), np.ones(1, bool))
+    for match, arr in ((match_jax, np.asarray), (match_torch, torch.as_tensor)):
+        for bad in (0.0, 1.5, float("nan")):
+            with pytest.raises(ValueError, match="ratio"):
+                match(arr(np.zeros((3, 8), np.float32)), arr(np.ones(3, bool)),
+                      arr(np.zeros((4, 8), np.float32)), arr(np.ones(4, bool)), bad)
