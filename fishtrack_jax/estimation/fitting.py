@@ -76,11 +76,6 @@ def apply_variances(stream: MeasurementStream, params: FusionParams) -> Measurem
     return stream._replace(R=r)
 
 
-def _params_from_theta(theta, base: FusionParams, free: tuple[bool, ...]) -> FusionParams:
-    vals = [jnp.exp(theta[i]) if f else b for i, (f, b) in enumerate(zip(free, base))]
-    return FusionParams(*vals)
-
-
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,
                             x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = 4.0):
     """Mean negative innovation log-likelihood per row, as a function of log-variances.
