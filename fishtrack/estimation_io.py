@@ -61,8 +61,8 @@ def load_fusion_params(path: str | os.PathLike) -> FusionConfig:
     try:
         with open(path, encoding="utf-8") as fh:
             doc = json.load(fh)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid UTF-8 JSON ({exc})") from exc
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise ValueError(f"{path}: not a fishtrack fusion-parameter file (format {FORMAT_NAME!r} expected)")
     if doc.get("version") != FORMAT_VERSION:

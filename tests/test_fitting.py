@@ -167,5 +167,8 @@ def test_fusion_params_file_round_trip(tmp_path):
     (tmp_path / "junk.json").write_text("{")
     with pytest.raises(ValueError, match="junk.json"):
         load_fusion_params(tmp_path / "junk.json")
+    (tmp_path / "latin.json").write_bytes(b'{"format": "\xe9"}')  # not UTF-8
+    with pytest.raises(ValueError, match="latin.json.*UTF-8"):
+        load_fusion_params(tmp_path / "latin.json")
     with pytest.raises(TypeError):
         save_fusion_params(tmp_path / "x.json", {"pixel_sd_u_px": 1.0})
