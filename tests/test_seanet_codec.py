@@ -111,6 +111,10 @@ def test_head_data_inconsistent_raises():
     p[29] = 11  # data-bytes field (offset 42 − 13)
     with pytest.raises(ValueError, match="data-bytes"):
         codec.decode_head_data(pkt._replace(payload=bytes(p), offset=99))
+    p = bytearray(pkt.payload)
+    p[20:22] = b"\0\0"  # ADInterval (offset 33 − 13): zero bin spacing
+    with pytest.raises(ValueError, match="byte offset 77.*ADInterval"):
+        codec.head_data_to_ping(pkt._replace(payload=bytes(p), offset=77), 0.0)
 
 
 # --- units -------------------------------------------------------------------------------

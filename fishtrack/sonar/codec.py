@@ -411,8 +411,8 @@ def decode_head_data(packet: Packet) -> HeadData:
     """Decode an mtHeadData packet.
 
     Raises:
-        ValueError: wrong type, payload too short, or data-byte count inconsistent with the
-            packet length (naming the packet's stream offset).
+        ValueError: wrong type, payload too short, data-byte count inconsistent with the
+            packet length, or an ADInterval of 0 (naming the packet's stream offset).
     """
     where = f"mtHeadData at byte offset {packet.offset}"
     if packet.type != mtHeadData:
@@ -426,7 +426,10 @@ def decode_head_data(packet: Packet) -> HeadData:
     if data_bytes != len(data):
         raise ValueError(f"{where}: data-bytes field says {data_bytes}, packet carries {len(data)}")
     eight = bool(f[2] & HeadStatus.ADC8ON)
-    return HeadData(*f, data, unpack_bins(data, eight))
+    hd = HeadData(*f, data, unpack_bins(data, eight))
+    if hd.ad_interval == 0:  # would give every bin range 0 (and a division by zero later)
+        raise ValueError(f"{where}: ADInterval field (packet byte 33) is 0, so the bin spacing would be 0")
+    return hd
 
 
 def encode_head_data(*, bins, bearing: int, eight_bit: bool = True, ad_interval: int = 52,
