@@ -631,7 +631,7 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
         :class:`ProcessedScans` (target (B,), regions (B, K), filtered and opened images).
 
     Raises:
-        ValueError: when shapes do not match.
+        ValueError: when shapes do not match, or only some of the gate arrays are given.
     """
     config = config or SonarProcessingConfig()
     polar = jnp.asarray(polar, jnp.float32)
@@ -644,6 +644,9 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
     for v in vecs:
         if v.shape != (B,):
             raise ValueError(f"process_scans: per-scan grid arrays must have shape ({B},), got {v.shape}")
+    n_given = sum(a is not None for a in (gate_range_m, gate_bearing_rad, gate_valid))
+    if n_given not in (0, 3):
+        raise ValueError("process_scans: gate_range_m, gate_bearing_rad and gate_valid must be given together")
     if gate_range_m is None:
         gate_range_m = jnp.zeros((B, 1), jnp.float32)
         gate_bearing_rad = jnp.zeros((B, 1), jnp.float32)

@@ -422,6 +422,14 @@ def process_scans(polar: torch.Tensor, valid: torch.Tensor, bin_spacing_m, beari
     for v in (dr, b0, st):
         if v.shape != (B,):
             raise ValueError(f"process_scans: per-scan grid arrays must have shape ({B},), got {tuple(v.shape)}")
+    gates = (gate_range_m, gate_bearing_rad, gate_valid)
+    n_given = sum(a is not None for a in gates)
+    if n_given not in (0, 3):
+        raise ValueError("process_scans: gate_range_m, gate_bearing_rad and gate_valid must be given together")
+    if n_given:
+        shapes = [tuple(torch.as_tensor(a).shape) for a in gates]
+        if len(shapes[0]) != 2 or shapes[0][0] != B or shapes[1] != shapes[0] or shapes[2] != shapes[0]:
+            raise ValueError(f"process_scans: gates must all be shaped ({B}, G), got {shapes}")
     zero = torch.zeros_like(polar)
     x = torch.where(valid, polar, zero)
     x = special_threshold(x, dr, far_cut_m=config.far_cut_m, near_cut_m=config.near_cut_m,

@@ -119,3 +119,17 @@ def test_process_and_identify_with_gates(scans):
     for f in ("range_m", "bearing_rad", "range_var_m2", "bearing_var_rad2", "row", "strength"):
         np.testing.assert_allclose(_j(getattr(ta, f)), getattr(tb, f).numpy(), rtol=1e-5, atol=1e-6, err_msg=f)
     assert bool(_j(ta.valid).any())
+
+
+def test_process_scans_gate_errors_match(scans):
+    # Both twins reject a partial set of gates and gates of the wrong batch size alike.
+    B = SHAPE[0]
+    grid = (np.full(B, 0.02), np.full(B, -0.7), np.full(B, 0.0157))
+    valid = np.ones(SHAPE, bool)
+    g = np.zeros((B, 2), np.float32)
+    for mod, x, v in ((SJ, scans, valid), (ST, _t(scans), _t(valid))):
+        with pytest.raises(ValueError, match="given together"):
+            mod.process_scans(x, v, *grid, gate_range_m=g, gate_bearing_rad=g)
+        with pytest.raises(ValueError, match="shaped"):
+            mod.process_scans(x, v, *grid, gate_range_m=g[:1], gate_bearing_rad=g[:1],
+                              gate_valid=np.zeros((1, 2), bool))
