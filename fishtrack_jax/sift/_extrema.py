@@ -3,8 +3,8 @@
 A DoG sample is a candidate when |D| > pre-threshold and D is ≥ (maximum) or ≤ (minimum)
 all 26 neighbours in the 3×3×3 cube spanning the scales above and below (non-strict, as
 OpenCV), in DoG layers 1 … S and at least ``border`` samples from the edges. The cube max/min
-are separable (3 passes of a 3-wide max over columns, rows and layers: max-pool style, one
-fused XLA loop each).
+are separable (3 passes of a 3-wide max over columns, rows and layers, fused by XLA into
+one loop).
 """
 
 from __future__ import annotations
@@ -58,33 +58,52 @@ def _max3(x: Array, axis: int, op) -> Array:
     return op(op(a, b), c)
 
 
+# Candidates are compacted in chunks of this many columns: one cumsum over the chunk counts
+# and a search per slot, then the slot's bit inside its chunk (a tiny triangular matmul).
+_CHUNK = 32
+_INCLUSIVE = np.triu(np.ones((_CHUNK, _CHUNK), np.float32))  # x @ T = inclusive prefix count
+
+
+def _mask(dog: Float[Array, "B L H W"], config: SiftConfig, width: int) -> Bool[Array, "B S H Wp"]:
+    """Candidate mask of DoG layers 1 … S on a grid ``width`` ≥ W columns wide.
+
+    The DoG is edge-padded so that the 3×3×3 cube max/min are computed at every sample of
+    the output grid directly (no pad or reshape of the fused mask afterwards: on XLA CPU a
+    reshape of the fused mask to a flat index cost 3× the mask itself). Samples within
+    ``border`` of the edges, and the padding columns, are False.
+    """
+    b, l, h, w = dog.shape
+    bd = config.border
+    dp = jnp.pad(dog, ((0, 0), (0, 0), (1, 1), (1, 1 + width - w)), mode="edge")
+    cmax = _max3(_max3(_max3(dp, 3, jnp.maximum), 2, jnp.maximum), 1, jnp.maximum)
+    cmin = _max3(_max3(_max3(dp, 3, jnp.minimum), 2, jnp.minimum), 1, jnp.minimum)
+    centre = dp[:, 1:-1, 1:-1, 1:-1]
+    thr = config.effective_pre_threshold
+    is_ext = ((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin))
+    rows = np.arange(h)
+    cols = np.arange(width)
+    inside = (((rows >= bd) & (rows < h - bd))[:, None]
+              & ((cols >= bd) & (cols < w - bd))[None, :])
+    return is_ext & jnp.asarray(inside)[None, None]
+
+
 def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array, "B S H W"]:
     """Candidate mask over layers 1 … S of one DoG octave ``(B, S + 2, H, W)``.
 
     Returns ``(B, S, H, W)`` bool (layer index 0 of the result is DoG layer 1).
     """
-    b, l, h, w = dog.shape
-    bd = config.border
-    cmax = _max3(_max3(_max3(dog, 3, jnp.maximum), 2, jnp.maximum), 1, jnp.maximum)
-    cmin = _max3(_max3(_max3(dog, 3, jnp.minimum), 2, jnp.minimum), 1, jnp.minimum)
-    centre = dog[:, 1:-1, 1:-1, 1:-1]
-    thr = config.effective_pre_threshold
-    is_ext = ((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin))
-    rows = jnp.arange(1, h - 1)
-    cols = jnp.arange(1, w - 1)
-    inside = (((rows >= bd) & (rows < h - bd))[:, None]
-              & ((cols >= bd) & (cols < w - bd))[None, :])
-    is_ext = is_ext & inside[None, None]
-    # Back to full (H, W) with a one-sample frame of False.
-    return jnp.pad(is_ext, ((0, 0), (0, 0), (1, 1), (1, 1)))
+    return _mask(dog, config, dog.shape[3])
 
 
 def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
                  capacity: int | None = None) -> Candidates:
     """Fixed-capacity 26-neighbour extrema of all DoG octaves.
 
-    One ``nonzero`` over the concatenated masks of every octave (one op to compile, not
-    one per octave).
+    Each octave's mask is computed on a width padded to a multiple of ``_CHUNK`` and viewed
+    as chunks of ``_CHUNK`` columns. Slot k (the k-th extremum in raster order) finds its
+    chunk by a binary search in the cumulative chunk counts and its column by the inclusive
+    count inside the chunk — O(chunks + C·log) work instead of ``nonzero``'s scatter over
+    every sample.
 
     Args:
         dogs: O × ``(B, S + 2, H_o, W_o)`` DoG octaves (eq. 3.6).
@@ -96,30 +115,45 @@ def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
         row, col).
     """
     b = dogs[0].shape[0]
+    s = config.n_scales_per_octave
     shapes = [d.shape[2:] for d in dogs]
     cap = capacity if capacity is not None else sum(extrema_capacity(h, w, config)
                                                     for h, w in shapes)
-    sizes = np.array([config.n_scales_per_octave * h * w for h, w in shapes], np.int64)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    mask = jnp.concatenate([extrema_mask(d, config).reshape(b, -1) for d in dogs], axis=1)
+    wcs = [-(-w // _CHUNK) for _, w in shapes]  # chunks per row
+    nchunks = np.array([s * h * wc for (h, _), wc in zip(shapes, wcs)], np.int64)
+    starts = np.concatenate([[0], np.cumsum(nchunks)[:-1]])
+    bits, counts = [], []
+    for d, wc in zip(dogs, wcs):
+        m = _mask(d, config, wc * _CHUNK).reshape(b, -1, _CHUNK)
+        bits.append(m)
+        counts.append(jnp.sum(m, axis=-1, dtype=jnp.int32))
+    bits = jnp.concatenate(bits, axis=1)  # (B, NC, CHUNK)
+    counts = jnp.concatenate(counts, axis=1)  # (B, NC)
+    n_total = bits.shape[1]
+    slots = jnp.arange(cap, dtype=jnp.int32)
+    tri = jnp.asarray(_INCLUSIVE)
 
-    def one(m):
-        (idx,) = jnp.nonzero(m, size=cap, fill_value=0)
-        return idx.astype(jnp.int32), jnp.sum(m, dtype=jnp.int32)
+    def one(bits_f, counts_f):
+        csum = jnp.cumsum(counts_f)
+        chunk = jnp.searchsorted(csum, slots, side="right", method="scan").astype(jnp.int32)
+        chunk = jnp.minimum(chunk, n_total - 1)
+        rank = slots - (csum[chunk] - counts_f[chunk])  # rank of the slot inside its chunk
+        inclusive = bits_f[chunk].astype(jnp.float32) @ tri  # (cap, CHUNK), exact small ints
+        pos = jnp.argmax(inclusive > rank[:, None].astype(jnp.float32), axis=1)
+        return chunk, pos.astype(jnp.int32), csum[-1]
 
-    idx, count = jax.vmap(one)(mask)
-    valid = jnp.arange(cap)[None, :] < count[:, None]
-    octave = (jnp.searchsorted(jnp.asarray(starts[1:], jnp.int32), idx, side="right")
+    chunk, pos, count = jax.vmap(one)(bits, counts)
+    valid = slots[None, :] < count[:, None]
+    octave = (jnp.searchsorted(jnp.asarray(starts[1:], jnp.int32), chunk, side="right")
               .astype(jnp.int32))
-    start = jnp.asarray(starts, jnp.int32)[octave]
+    local = chunk - jnp.asarray(starts, jnp.int32)[octave]
     hs = jnp.asarray([h for h, _ in shapes], jnp.int32)[octave]
-    ws = jnp.asarray([w for _, w in shapes], jnp.int32)[octave]
-    local = idx - start
-    layer = local // (hs * ws) + 1
-    rem = local % (hs * ws)
+    wc = jnp.asarray(wcs, jnp.int32)[octave]
+    layer = local // (hs * wc) + 1
+    rem = local % (hs * wc)
     bd = config.border
-    row = jnp.where(valid, rem // ws, bd)
-    col = jnp.where(valid, rem % ws, bd)
+    row = jnp.where(valid, rem // wc, bd)
+    col = jnp.where(valid, (rem % wc) * _CHUNK + pos, bd)
     return Candidates(octave=octave, layer=jnp.where(valid, layer, 1).astype(jnp.int32),
                       row=row.astype(jnp.int32), col=col.astype(jnp.int32), valid=valid,
-                      count=count)
+                      count=count.astype(jnp.int32))
