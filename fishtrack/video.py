@@ -2,8 +2,10 @@
 
 `VideoReader` decodes one frame at a time with ``cv2.VideoCapture`` (never the whole video),
 converts OpenCV's BGR to RGB, and survives damaged files: a frame that cannot be decoded in
-the middle is reported by index and reading goes on where OpenCV can resynchronise; a file
-that ends early (truncated) delivers the frames before the damage and records a problem.
+the middle is reported by index and reading goes on where OpenCV can resynchronise, also in
+containers that declare no frame count; a file that ends early (truncated) delivers the frames
+before the damage and records a problem. A seek that lands on the wrong frame (OpenCV's seek
+stops short at a damaged frame) is detected from the timestamps and corrected.
 A damaged frame that FFmpeg conceals (returns without an error, e.g. after an FFV1 slice
 CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded.
 `VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
@@ -103,20 +105,49 @@ class VideoReader:
                              "(not a video, or a codec this OpenCV build lacks)")
         return cap
 
-    def _index_of(self, cap: cv2.VideoCapture, expected: int) -> int:
-        """Index of the frame just read, from its timestamp when the container has one.
+    def _stamp_index(self, cap: cv2.VideoCapture) -> int | None:
+        """Index of the frame just read, from its presentation timestamp; None without one.
 
         After a damaged stretch FFmpeg skips frames, and OpenCV's frame counter then drifts;
         the presentation timestamp does not.
         """
         if self.fps <= 0:
-            return expected
+            return None
         msec = cap.get(cv2.CAP_PROP_POS_MSEC)
         if not math.isfinite(msec):
-            return expected
-        index = int(round((msec - self._t0_ms) * self.fps / 1000.0))
+            return None
+        return int(round((msec - self._t0_ms) * self.fps / 1000.0))
+
+    def _index_of(self, cap: cv2.VideoCapture, expected: int) -> int:
+        """Index of the frame just read: its timestamp's, or *expected* without a usable one."""
+        index = self._stamp_index(cap)
         # A timestamp behind the counter means the container has no usable timestamps.
-        return index if index >= expected else expected
+        return index if index is not None and index >= expected else expected
+
+    def _seek(self, start: int) -> tuple[cv2.VideoCapture, int, np.ndarray | None]:
+        """Open the video positioned for reading frame *start*.
+
+        OpenCV's seek decodes forward from up to 16 frames before the target and counts the
+        frames it decodes, so a damaged frame in that window makes it stop short (seen with
+        MJPG), and a container without a frame count makes it go to frame 0; the timestamp
+        of the frame it lands on tells. Landing early is fixed by reading on;
+        landing late, on a failed read or without timestamps, by decoding from frame 0.
+
+        Returns:
+            (capture, index of the next frame it delivers, that frame already read as BGR or
+            None when nothing was read yet).
+        """
+        cap = self._open()
+        if self.fps > 0:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+            ok, bgr = cap.read()
+            landed = self._stamp_index(cap) if ok and bgr is not None else None
+            # Landing on frame 0 may also mean timestamps that do not count frames.
+            if landed is not None and 0 < landed <= start:
+                return cap, landed, bgr
+            cap.release()
+            cap = self._open()
+        return cap, 0, None
 
     def frames(self, start: int = 0, stop: int | None = None
                ) -> Iterator[tuple[int, np.ndarray | None]]:
@@ -125,6 +156,12 @@ class VideoReader:
         ``frame`` is (H, W, 3) uint8 RGB, or None for a frame in the middle of the video that
         could not be decoded (its index is also appended to ``problems``). When the video ends
         early (a truncated file) the iteration simply stops there, with a problem recorded.
+        A container that declares no frame count (``n_frames == 0``) cannot tell a truncation
+        or a damaged last frame from the end, so there the iteration just stops.
+
+        A ``start > 0`` seeks, and a seek that lands on the wrong frame is corrected (by
+        reading on, or by decoding from frame 0 and discarding), so every frame comes under
+        its own index.
 
         Args:
             start: first frame index, >= 0.
@@ -135,17 +172,23 @@ class VideoReader:
         """
         if start < 0 or (stop is not None and stop < start):
             raise ValueError(f"bad frame range start={start}, stop={stop}")
-        cap = self._open()
+        if start > 0:
+            cap, next_index, pending = self._seek(start)
+        else:
+            cap, next_index, pending = self._open(), 0, None
         try:
-            if start > 0:
-                cap.set(cv2.CAP_PROP_POS_FRAMES, start)
-            next_index = start
             failures = 0
             while stop is None or next_index < stop:
-                ok, bgr = cap.read()
+                if pending is not None:
+                    ok, bgr, pending = True, pending, None
+                else:
+                    ok, bgr = cap.read()
                 if not ok or bgr is None:
+                    # A damaged frame fails one read and the next one resumes after it; only
+                    # several failures in a row mean the end. Retry also when the declared
+                    # count is 0 (unknown) or already reached (it may be wrong).
                     failures += 1
-                    if failures <= MAX_RECOVERY_READS and next_index < self.n_frames:
+                    if failures <= MAX_RECOVERY_READS:
                         continue
                     if next_index < self.n_frames:
                         self.problems.append(
@@ -153,22 +196,33 @@ class VideoReader:
                             f"{self.n_frames - next_index} of {self.n_frames} declared frames "
                             "could not be read (truncated or damaged file)")
                     return
-                failures = 0
                 index = self._index_of(cap, next_index)
-                if start == 0 or index >= start:
-                    pass
-                else:  # an imprecise seek landed before `start`: skip forward
-                    continue
                 if index > next_index:
-                    missing_stop = index if stop is None else min(index, stop)
-                    self.problems.append(
-                        f"{self.path}: frames {next_index}-{missing_stop - 1}: "
-                        "could not be decoded (damaged stretch), reading resumed after it")
-                    for lost in range(next_index, missing_stop):
-                        yield lost, None
-                    next_index = missing_stop
-                    if stop is not None and next_index >= stop:
+                    # Frames [next_index, index) were never delivered: report the part the
+                    # caller asked for.
+                    lo = max(next_index, start)
+                    hi = index if stop is None else min(index, stop)
+                    if lo < hi:
+                        which = f"frame {lo}" if hi - lo == 1 else f"frames {lo}-{hi - 1}"
+                        self.problems.append(
+                            f"{self.path}: {which}: could not be decoded (damaged stretch), "
+                            "reading resumed after it")
+                        for lost in range(lo, hi):
+                            yield lost, None
+                    if stop is not None and index >= stop:
                         return
+                elif failures and index >= start:
+                    # Reads failed yet no frame is missing by the timestamps; without
+                    # timestamps the indices from here on may be too low.
+                    self.problems.append(
+                        f"{self.path}: frame {index}: {failures} read(s) failed just before "
+                        "this frame (damaged data), reading resumed"
+                        + ("" if self.fps > 0 else "; the container has no timestamps, so "
+                           "this and later frames may carry too low an index"))
+                failures = 0
+                next_index = index + 1
+                if index < start:
+                    continue  # still decoding up to `start` after a seek fell short
                 if bgr.shape[:2] != (self.height, self.width) or bgr.ndim != 3:
                     self.problems.append(f"{self.path}: frame {index}: decoded with shape "
                                          f"{bgr.shape}, expected ({self.height}, "
@@ -176,7 +230,6 @@ class VideoReader:
                     yield index, None
                 else:
                     yield index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-                next_index = index + 1
         finally:
             cap.release()
 
