@@ -342,3 +342,41 @@ def test_parser_never_raises_on_garbage(parts, chunk):
     assert sum(q.size for q in got) + p.skipped_bytes == len(data)
     for q in got:  # whatever it accepts is a well-formed packet at the offset it reports
         assert codec.decode_packet(data[q.offset:q.offset + q.size]) == q._replace(offset=-1)
+
+
+def test_parser_header_rules_are_the_codecs(monkeypatch):
+    # One definition of the header rules: the parser must apply codec.header_problem, so a
+    # rule added there (here: tx node 0x99 is refused) takes effect in the parser too. An
+    # inline copy in the parser would accept the packet.
+    wire = codec.encode_packet(codec.make_packet(codec.mtReBoot, tx_node=0x99, rx_node=2))
+    assert parse_stream(wire)[0] != []
+    original = codec.header_problem
+
+    def stricter(buf, i, max_length=0xFFFF):
+        if buf[i + 7] == 0x99:
+            return 0, "test rule: tx node 0x99"
+        return original(buf, i, max_length)
+
+    monkeypatch.setattr(codec, "header_problem", stricter)
+    pkts, skipped = parse_stream(wire)
+    assert pkts == [] and skipped[0].reason == "test rule: tx node 0x99"
+    with pytest.raises(ValueError, match="test rule"):
+        codec.decode_packet(wire)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 12), st.integers(0, 255))
+def test_parser_and_decode_packet_agree_on_headers(k, value):
+    # A header with one byte set to anything (and the '@' kept): the parser's reason for
+    # rejecting it is decode_packet's, word for word; a header both accept gives one packet.
+    good = bytearray(codec.encode_packet(codec.encode_send_data(0x01020304)))
+    good[k] = value
+    good[0] = 0x40
+    wire = bytes(good)
+    pkts, skipped = parse_stream(wire, check_types=False)
+    try:
+        codec.decode_packet(wire)
+    except ValueError as err:
+        assert pkts == [] and skipped and str(err).endswith(skipped[0].reason)
+    else:
+        assert [codec.encode_packet(p) for p in pkts] == [wire]

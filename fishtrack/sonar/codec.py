@@ -186,12 +186,14 @@ def header_problem(buf, i: int, max_length: int = 0xFFFF) -> tuple[int, str | No
 
     Checks the ``@``, the four ASCII hex digits, that the binary length equals them, the
     length bounds, the byte count (0 or size − 11) and that the node copy equals the tx or
-    rx node. ``buf`` must hold at least 13 bytes from ``i``.
+    rx node. ``buf`` must hold at least 13 bytes from ``i``. The streaming parser calls
+    this for every ``@`` candidate, so it is the one definition of the header rules; keep
+    it free of copies and allocations (it sets the parser's throughput).
     """
     if buf[i] != PACKET_START:
         return 0, "no '@'"
     length = buf[i + 5] | (buf[i + 6] << 8)
-    hexd = bytes(buf[i + 1:i + 5])
+    hexd = buf[i + 1:i + 5]  # a bytes-like slice compares equal to bytes: no copy
     if hexd != b"%04X" % length and hexd != b"%04x" % length:
         return 0, "length fields disagree"
     if length < MIN_PACKET_SIZE - 6 or length > max_length:

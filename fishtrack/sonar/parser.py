@@ -2,7 +2,8 @@
 
 The stream is scanned with ``bytes.find`` for the next ``@`` and each candidate is validated
 as a whole: the four ASCII hex length digits, the uint16 length equal to them, the length
-bounds, the byte count, the node copy and the line feed at the end (DESIGN.md §5). A failed
+bounds, the byte count, the node copy (all by :func:`codec.header_problem`, the rules'
+single definition) and the line feed at the end (DESIGN.md §5). A failed
 candidate costs exactly one byte: the parser drops the ``@`` and searches again, so a packet
 that starts inside rejected bytes is still found. It never splits on line feeds (0x0A and 0x40
 are ordinary values inside bin data). Decisions only ever depend on the bytes of the stream,
@@ -122,6 +123,7 @@ class SeaNetParser:
         check_types = self.check_types
         fixed = FIXED_SIZES
         mt_head_data = codec.mtHeadData
+        header_problem = codec.header_problem
         while pos < n:
             i = find(_AT, pos)
             if i < 0:
@@ -138,23 +140,8 @@ class SeaNetParser:
                     continue
                 need = i + 13
                 break  # wait for the header
-            # --- header checks (all on the first 13 bytes) ---
-            length = buf[i + 5] | (buf[i + 6] << 8)
-            hexd = buf[i + 1:i + 5]
-            why = None
-            if hexd != b"%04X" % length and hexd != b"%04x" % length:
-                why = "length fields disagree"
-            elif length < MIN_PACKET_SIZE - 6 or length > max_len:
-                why = "length out of range"
-            else:
-                size = length + 6
-                bc = buf[i + 9]
-                if bc != 0 and bc != size - 11:
-                    why = "bad byte count"
-                else:
-                    node = buf[i + 12]
-                    if node != buf[i + 7] and node != buf[i + 8]:
-                        why = "bad node copy"
+            # --- header checks (all on the first 13 bytes): the codec's, the one definition
+            size, why = header_problem(buf, i, max_len)
             if why is None:
                 end = i + size
                 if end > n:
