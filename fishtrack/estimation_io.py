@@ -32,11 +32,7 @@ def save_fusion_params(path: str | os.PathLike, config: FusionConfig, diagnostic
     """
     if not isinstance(config, FusionConfig):
         raise TypeError(f"save_fusion_params: config must be a FusionConfig, got {type(config).__name__}")
-    diag = {}
-    for k, v in (diagnostics or {}).items():
-        if isinstance(v, float) and not math.isfinite(v):
-            v = None  # JSON has no NaN
-        diag[k] = v
+    diag = _json_safe(dict(diagnostics or {}))
     doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "config": dataclasses.asdict(config), "fit": diag}
     path = os.fspath(path)
     tmp = path + ".tmp"
@@ -47,15 +43,29 @@ def save_fusion_params(path: str | os.PathLike, config: FusionConfig, diagnostic
     return path
 
 
+def _json_safe(v):
+    # JSON has no NaN / inf: write null (nested dicts and lists too, e.g. standard errors)
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
 def load_fusion_params(path: str | os.PathLike) -> FusionConfig:
     """Read a file written by ``save_fusion_params`` back into a ``FusionConfig``.
 
     Unknown keys are rejected (a typo would otherwise be silently ignored); missing keys take
-    the defaults.
+    the defaults. Values of a hand-edited file are coerced to each field's type: numbers given
+    as strings ("2.5"), booleans as true/false/yes/no/on/off/1/0, an optional number as null
+    or "none" (``FusionConfig.from_dict``).
 
     Raises:
         ValueError: if the file is not valid JSON of this format, names unknown fields, or holds
-            values ``FusionConfig`` rejects. The message names the file.
+            values that cannot be coerced or that ``FusionConfig`` rejects. The message names the
+            file and the field.
     """
     path = os.fspath(path)
     try:
@@ -70,11 +80,5 @@ def load_fusion_params(path: str | os.PathLike) -> FusionConfig:
     cfg = doc.get("config")
     if not isinstance(cfg, dict):
         raise ValueError(f"{path}: 'config' must be an object")
-    known = {f.name for f in dataclasses.fields(FusionConfig)}
-    unknown = sorted(set(cfg) - known)
-    if unknown:
-        raise ValueError(f"{path}: unknown FusionConfig fields {unknown}")
-    try:
-        return FusionConfig(**cfg)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: {exc}") from exc
+    # from_dict coerces hand-edited strings ("2.5", "true", "none") and names file and field
+    return FusionConfig.from_dict(cfg, source=path)

@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 __all__ = ["FusionConfig"]
 
-_MOTION_MODELS = ("cv", "cv_image")
+_MOTION_MODELS = ("cv", "cv_image", "ct")
+_TRUE = ("true", "yes", "on", "1")
+_FALSE = ("false", "no", "off", "0")
+_NONE = ("none", "null", "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,8 +76,14 @@ class FusionConfig:
     #: Motion model and state coordinates of the fish relative to the vehicle (see
     #: fishtrack_jax.estimation.motion): "cv", constant velocity in the body frame, or
     #: "cv_image", constant rates of the normalised image coordinates and forward distance in
-    #: the camera frame (no spurious range information from bearing-only video updates).
+    #: the camera frame (no spurious range information from bearing-only video updates), or
+    #: "ct", a nearly-constant turn in the body frame (a turn-rate state; for a fish circling).
     motion_model: str = "cv_image"
+    #: q_ω, random-walk spectral density of the turn rate ("ct"), rad²/s³ (chosen: the turn
+    #: rate changes by about 0.1 rad/s within a second).
+    turn_rate_psd_rad2ps3: float = 0.01
+    #: Initial turn-rate standard deviation ("ct"), rad/s (chosen).
+    initial_turn_rate_sd_radps: float = 0.5
     #: q, spectral density of the white acceleration per axis, m²/s³ (chosen: 0.02, a fish
     #: changing its relative speed by about 0.15 m/s within a second; synthetic dives of a
     #: followed fish give consistent NEES with it).
@@ -82,6 +92,25 @@ class FusionConfig:
     #: Ornstein–Uhlenbeck model: the vehicle follows the fish); None = constant velocity.
     #: Between sonar contacts 4 s apart, a persistent range rate extrapolates badly (chosen: 4 s).
     velocity_tau_s: float | None = 4.0
+
+    # --- correlated video errors: Gauss–Markov bias states (motion.StateLayout) --------
+    #: Model the image position's error as white noise plus a first-order Gauss–Markov bias
+    #: (b_u, b_v) with the sds and time constant below (two extra states, fitted by
+    #: ``fit_variances``).
+    pixel_bias: bool = False
+    #: Stationary sd of the column bias b_u, px (chosen).
+    pixel_bias_sd_u_px: float = 3.0
+    #: Stationary sd of the row bias b_v, px (chosen).
+    pixel_bias_sd_v_px: float = 2.0
+    #: Time constant of the pixel biases, s (chosen: "a bias that lasts seconds").
+    pixel_bias_tau_s: float = 2.0
+    #: Model the monocular range's error as white noise plus a Gauss–Markov log-range bias b_m
+    #: (D = X_c e^(−s − b_m)), one extra state.
+    mono_bias: bool = False
+    #: Stationary sd of b_m (relative range error; chosen: 10 %).
+    mono_bias_sd: float = 0.1
+    #: Time constant of b_m, s (chosen: the ~3 s of the tail-length error).
+    mono_bias_tau_s: float = 3.0
 
     # --- gating ------------------------------------------------------------------------
     #: Probability mass of the chi-square gate: a measurement whose squared Mahalanobis
@@ -115,17 +144,22 @@ class FusionConfig:
     max_valid_position_sd_m: float = 0.5
 
     def __post_init__(self) -> None:
+        # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _coerce(f.name, f.type, getattr(self, f.name)))
         if self.motion_model not in _MOTION_MODELS:
             raise ValueError(
                 f"FusionConfig.motion_model must be one of {_MOTION_MODELS}, got {self.motion_model!r}")
         positive = ("pixel_sd_u_px", "pixel_sd_v_px", "tail_length_m", "tail_length_var_m2",
                     "body_line_width_m", "body_line_width_var_m2", "tail_length_sd_px",
                     "body_line_width_sd_px", "mono_range_var_scale", "mono_scale_sd", "sonar_range_sd_m",
-                    "sonar_bearing_sd_rad", "accel_psd_m2ps3", "hold_timeout_s",
+                    "sonar_bearing_sd_rad", "accel_psd_m2ps3", "turn_rate_psd_rad2ps3",
+                    "initial_turn_rate_sd_radps", "pixel_bias_sd_u_px", "pixel_bias_sd_v_px",
+                    "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
                     "max_valid_position_sd_m")
         for name in positive:
-            value = float(getattr(self, name))
+            value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name} must be positive and finite, got {value}")
         if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
@@ -134,7 +168,7 @@ class FusionConfig:
         if self.velocity_tau_s is not None and not (math.isfinite(self.velocity_tau_s) and self.velocity_tau_s > 0):
             raise ValueError(f"FusionConfig.velocity_tau_s must be positive or None, got {self.velocity_tau_s}")
         for name in ("reacquire_after_sonar", "reacquire_after_camera"):
-            if int(getattr(self, name)) < 0:
+            if getattr(self, name) < 0:
                 raise ValueError(f"FusionConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
@@ -167,3 +201,76 @@ class FusionConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict, source: str | None = None) -> "FusionConfig":
+        """A ``FusionConfig`` from a mapping (e.g. a JSON object), strings coerced.
+
+        Args:
+            values: field name → value; numbers may be given as strings ("2.5"), booleans as
+                true/false/yes/no/on/off/1/0 (any case), an optional field as null/"none".
+            source: where the values come from (a file name), put at the start of errors.
+
+        Raises:
+            ValueError: on an unknown field name or a value that cannot be coerced or is out of
+                range; the message names ``source`` and the field.
+        """
+        prefix = f"{source}: " if source else ""
+        if not isinstance(values, dict):
+            raise ValueError(f"{prefix}FusionConfig values must be an object/dict, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{prefix}unknown FusionConfig fields {unknown}")
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{prefix}{exc}") from exc
+
+
+def _is_bool(value) -> bool:
+    # numpy's bool is no subclass of bool (and no number either)
+    return isinstance(value, bool) or (type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"))
+
+
+def _coerce(name: str, annotation, value):
+    """``value`` as the field's type (annotation string: float, int, bool, str, float | None)."""
+    kind = str(annotation).replace(" ", "")
+    where = f"FusionConfig.{name}"
+    if kind == "float|None":
+        if value is None or (isinstance(value, str) and value.strip().lower() in _NONE):
+            return None
+        kind = "float"
+    if kind == "float":
+        if _is_bool(value) or not isinstance(value, (numbers.Real, str)):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        try:
+            return float(value)
+        except ValueError:
+            raise ValueError(f"{where} must be a number, got {value!r}") from None
+    if kind == "int":
+        if _is_bool(value):
+            raise ValueError(f"{where} must be an integer, got {value!r}")
+        if isinstance(value, str):
+            try:
+                value = float(value.strip())
+            except ValueError:
+                raise ValueError(f"{where} must be an integer, got {value!r}") from None
+        if isinstance(value, numbers.Integral):
+            return int(value)
+        if isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer():
+            return int(value)
+        raise ValueError(f"{where} must be an integer, got {value!r}")
+    if kind == "bool":
+        if _is_bool(value):
+            return bool(value)
+        if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+            return value.strip().lower() in _TRUE
+        if isinstance(value, numbers.Real) and value in (0, 1):
+            return bool(value)
+        raise ValueError(f"{where} must be true or false, got {value!r}")
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ValueError(f"{where} must be a string, got {value!r}")
+        return value.strip()
+    return value

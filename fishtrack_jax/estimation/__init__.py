@@ -9,8 +9,9 @@ Modules, one concept each:
 * ``scaling``: feature-based monocular range and its variance-weighted fusion (eq. 5.10–5.12).
 * ``propagation``: Σ = J C Jᵀ with J from ``jax.jacfwd`` (eq. 5.13).
 * ``frames``: sensor → body frame with mounting rotations (eq. 5.14).
-* ``sensor_models``, ``motion``, ``params``: measurement functions, the constant-velocity model,
-  the fitted parameters.
+* ``sensor_models``, ``motion``, ``params``: measurement functions, the motion models
+  (constant velocity, nearly-constant turn) with optional Gauss–Markov bias states, the fitted
+  parameters.
 * ``measurements``: the fixed-shape, time-sorted measurement stream.
 * ``hold_last``: the thesis's rule (§5.3.3).
 * ``ekf``: extended Kalman filter (``lax.scan``), RTS smoother, per-frame read-out.
@@ -39,8 +40,12 @@ from .image_plane import (Centroid as Centroid, from_image_frame as from_image_f
                           image_centre as image_centre, keypoint_centroid as keypoint_centroid,
                           region_centroid as region_centroid, to_image_frame as to_image_frame)
 from .measurements import MeasurementStream as MeasurementStream, build_stream as build_stream
-from .motion import (MOTION_MODELS as MOTION_MODELS, SCALE_INDEX as SCALE_INDEX, STATE_DIM as STATE_DIM, cv_process_noise as cv_process_noise,
-                     cv_transition as cv_transition, state_to_body as state_to_body)
+from .motion import (MOTION_MODELS as MOTION_MODELS, SCALE_INDEX as SCALE_INDEX, STATE_DIM as STATE_DIM,
+                     TURN_INDEX as TURN_INDEX, StateLayout as StateLayout,
+                     ct_transition as ct_transition, cv_process_noise as cv_process_noise,
+                     cv_transition as cv_transition, process_noise as process_noise,
+                     state_layout as state_layout, state_to_body as state_to_body,
+                     transition as transition)
 from .params import (FusionParams as FusionParams, chi2_quantile as chi2_quantile,
                      params_from_config as params_from_config)
 from .propagation import (camera_state as camera_state,
@@ -52,7 +57,8 @@ from .scaling import (MonocularRange as MonocularRange, fuse_ranges as fuse_rang
 from .sensor_models import (KIND_CAMERA as KIND_CAMERA, KIND_CAMERA_RANGE as KIND_CAMERA_RANGE,
                             KIND_SONAR as KIND_SONAR, M_MAX as M_MAX, camera_h as camera_h,
                             measure_body as measure_body, sonar_h as sonar_h)
-from .simulate import SyntheticDive as SyntheticDive, simulate_dive as simulate_dive
+from .simulate import (SyntheticDive as SyntheticDive, ar1 as ar1, simulate_dive as simulate_dive,
+                       turning_trajectory as turning_trajectory)
 from .hold_last import hold_last as hold_last, hold_last_estimates as hold_last_estimates
 from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult,
                       apply_variances as apply_variances, config_with_params as config_with_params,

@@ -4,7 +4,9 @@ the vehicle (thesis §6.2's future work; asynchronous camera + sonar fusion).
 State (``motion``): the fish's position and velocity relative to the vehicle — in the body
 frame (``model="cv"``) or as image coordinates and forward distance in the camera frame
 (``"cv_image"``, the default) — plus the log fish-size scale that the monocular range depends on;
-constant velocity with white acceleration q, optionally decaying with τ (7 states). Each row
+constant velocity with white acceleration q, optionally decaying with τ (7 states), or a
+nearly-constant turn (``"ct"``, an eighth state ω), optionally with Gauss–Markov bias states of
+the video's pixel position and monocular range (``motion.StateLayout``). Each row
 of a ``MeasurementStream`` is taken at its own time with its own covariance and measurement
 function (``sensor_models``: camera projection or monocular range
 via the camera mounting, sonar range/bearing via the sonar mounting): predict to the row's
@@ -43,7 +45,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .frames import SensorGeometry, body_to_sensor
 from .measurements import MeasurementStream
-from .motion import SCALE_INDEX, STATE_DIM, cv_transition, initial_state_for, process_noise, state_to_body
+from .motion import (SCALE_INDEX, StateLayout, initial_state_for, process_noise, state_layout, state_to_body,
+                     transition)
 from .params import FusionParams, chi2_quantile, params_from_config
 from .propagation import propagate
 from .sensor_models import KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_mask, measure_body, wrap_angle
@@ -67,11 +70,12 @@ class FilterOutput(NamedTuple):
     """Per-row results of ``ekf_filter`` (N rows).
 
     Attributes:
+        (n: the state length, 7 for "cv" / "cv_image", 8 for "ct", plus the bias states.)
         times: (N,) the filter clock after the row, s.
         dt: (N,) the prediction interval used before the row, s (≥ 0).
-        F: (N, 7, 7) the transition used to predict to the row (for the smoother).
-        x_pred, P_pred: (N, 7), (N, 7, 7) predicted state and covariance at the row's time.
-        x, P: (N, 7), (N, 7, 7) state and covariance after the row (= prediction if skipped).
+        F: (N, n, n) the transition used to predict to the row (for the smoother).
+        x_pred, P_pred: (N, n), (N, n, n) predicted state and covariance at the row's time.
+        x, P: (N, n), (N, n, n) state and covariance after the row (= prediction if skipped).
         innovation: (N, 3) z − h(x_pred), padded with zeros (bearing wrapped to (−π, π]).
         S: (N, 3, 3) innovation covariance (identity in padded slots).
         nis: (N,) squared Mahalanobis distance yᵀS⁻¹y (0 where not computed).
@@ -84,11 +88,11 @@ class FilterOutput(NamedTuple):
 
     times: Float[Array, " N"]
     dt: Float[Array, " N"]
-    F: Float[Array, "N 7 7"]
-    x_pred: Float[Array, "N 7"]
-    P_pred: Float[Array, "N 7 7"]
-    x: Float[Array, "N 7"]
-    P: Float[Array, "N 7 7"]
+    F: Float[Array, "N n n"]
+    x_pred: Float[Array, "N n"]
+    P_pred: Float[Array, "N n n"]
+    x: Float[Array, "N n"]
+    P: Float[Array, "N n n"]
     innovation: Float[Array, "N 3"]
     S: Float[Array, "N 3 3"]
     nis: Float[Array, " N"]
@@ -100,10 +104,10 @@ class FilterOutput(NamedTuple):
 
 
 class SmootherOutput(NamedTuple):
-    """RTS-smoothed state per row: x (N, 7), P (N, 7, 7)."""
+    """RTS-smoothed state per row: x (N, n), P (N, n, n)."""
 
-    x: Float[Array, "N 7"]
-    P: Float[Array, "N 7 7"]
+    x: Float[Array, "N n"]
+    P: Float[Array, "N n n"]
 
 
 class FrameEstimate(NamedTuple):
@@ -155,17 +159,42 @@ def initial_state(geometry: SensorGeometry, config, model: str | None = None) ->
     return initial_state_for(geometry, config, config.motion_model if model is None else model)
 
 
+def _measure(x, kind, g: SensorGeometry, layout: StateLayout):
+    # The padded prediction h(x) of a row of ``kind`` for a state of ``layout``.
+    hb = measure_body(state_to_body(x, g, layout.model)[0], kind, g)
+    camera = kind != KIND_SONAR
+    # The monocular range sees X_c / κ (a fish larger than the prior looks nearer), times the
+    # Gauss–Markov log-range bias e^(−b_m) when modelled.
+    log_scale = x[SCALE_INDEX] + (x[layout.bias_m] if layout.bias_m >= 0 else 0.0)
+    hb = hb.at[2].multiply(jnp.exp(-log_scale))
+    if layout.bias_u >= 0:
+        hb = hb.at[0].add(jnp.where(camera, x[layout.bias_u], 0.0)).at[1].add(
+            jnp.where(camera, x[layout.bias_v], 0.0))
+    return hb
+
+
+def _stationary_bias_prior(P0, layout: StateLayout, params: FusionParams):
+    if layout.bias_u >= 0:
+        P0 = P0.at[layout.bias_u, layout.bias_u].set(params.pixel_bias_var_u)
+        P0 = P0.at[layout.bias_v, layout.bias_v].set(params.pixel_bias_var_v)
+    if layout.bias_m >= 0:
+        P0 = P0.at[layout.bias_m, layout.bias_m].set(params.mono_bias_var)
+    return P0
+
+
 def _gate_table(gate_probability: float, dtype):
     return jnp.asarray([chi2_quantile(gate_probability, m) for m in (1, 2, 3)], dtype)
 
 
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
-                                               "velocity_tau_s", "reacquire_after"))
+                                               "velocity_tau_s", "reacquire_after", "pixel_bias",
+                                               "mono_bias"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
-               x0: Float[Array, " 7"], P0: Float[Array, "7 7"], *, gate_probability: float = 0.999,
+               x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = 0.999,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
-               reacquire_after: tuple[int, int] = (2, 30)) -> FilterOutput:
+               reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,
+               mono_bias: bool = False) -> FilterOutput:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -173,41 +202,48 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         geometry: ``SensorGeometry`` (intrinsics and mountings).
         params: ``FusionParams``; q drives the prediction, ``mono_var_scale`` multiplies
             R[:, 2, 2] of monocular rows. R of the other rows is taken from the stream.
-        x0, P0: prior state and covariance at the time of the first row.
+        x0, P0: prior state and covariance at the time of the first row, shaped
+            (n,), (n, n) with n = ``motion.state_layout(model, pixel_bias, mono_bias).dim``
+            (``initial_state`` builds them). The bias states' prior variances are replaced by
+            their stationary variances from ``params`` (so that fitting those stays consistent).
         gate_probability: chi-square gate mass (static).
         use_gate: gate or not (static; fitting needs False: the gate is not differentiable).
         measure_fn: optional measurement function ``(x, kind, geometry) -> (3,)`` replacing
             the sensor models (static; tests use a linear one).
-        model: motion model / state coordinates, "cv" or "cv_image" (``motion``; static).
+        model: motion model / state coordinates, "cv", "cv_image" or "ct" (``motion``; static).
         velocity_tau_s: velocity time constant τ, s, or None for constant velocity (static).
         reacquire_after: (sonar, camera) number of consecutive gated rows of that sensor after
             which the row is applied anyway (``FLAG_REACQUIRED``); 0 never (static).
+        pixel_bias: add Gauss–Markov pixel-bias states b_u, b_v to camera rows (static).
+        mono_bias: add a Gauss–Markov log-range bias b_m to monocular ranges (static).
 
     Returns:
         ``FilterOutput`` (N rows).
 
     Raises:
-        ValueError: (while tracing) an empty stream, or x0 / P0 not shaped (7,) / (7, 7).
+        ValueError: (while tracing) an empty stream, an unknown model, or x0 / P0 not shaped
+            (n,) / (n, n).
     """
     if stream.times.shape[0] == 0:
         raise ValueError("ekf_filter: the measurement stream is empty")
-    if x0.shape != (STATE_DIM,) or P0.shape != (STATE_DIM, STATE_DIM):
-        raise ValueError(f"ekf_filter: x0 must be ({STATE_DIM},) and P0 ({STATE_DIM}, {STATE_DIM}), "
-                         f"got {x0.shape} and {P0.shape}")
+    layout = state_layout(model, pixel_bias, mono_bias)
+    n_x = layout.dim
+    if x0.shape != (n_x,) or P0.shape != (n_x, n_x):
+        raise ValueError(f"ekf_filter: x0 must be ({n_x},) and P0 ({n_x}, {n_x}) for model {model!r} "
+                         f"(pixel_bias={pixel_bias}, mono_bias={mono_bias}), got {x0.shape} and {P0.shape}")
     if stream.z.shape[1:] != (M_MAX,) or stream.R.shape[1:] != (M_MAX, M_MAX):
         raise ValueError(f"ekf_filter: stream z must be (N, {M_MAX}) and R (N, {M_MAX}, {M_MAX}), "
                          f"got {stream.z.shape} and {stream.R.shape}")
     if measure_fn is None:
         def h_fn(x, kind, g):
-            hb = measure_body(state_to_body(x, g, model)[0], kind, g)
-            # The monocular range sees X_c / κ (a fish larger than the prior looks nearer).
-            return hb.at[2].multiply(jnp.exp(-x[SCALE_INDEX]))
+            return _measure(x, kind, g, layout)
     else:
         h_fn = measure_fn
     dtype = x0.dtype
+    P0 = _stationary_bias_prior(P0, layout, params)
     gate = _gate_table(gate_probability, dtype)
     eye_m = jnp.eye(M_MAX, dtype=dtype)
-    eye_n = jnp.eye(STATE_DIM, dtype=dtype)
+    eye_n = jnp.eye(n_x, dtype=dtype)
     first_t = stream.times[0]
     t_init = jnp.where(jnp.isfinite(first_t), first_t, 0.0).astype(dtype)
 
@@ -219,9 +255,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         t_ok = jnp.isfinite(t)
         back = t_ok & (t < t_clock)
         dt = jnp.where(t_ok & ~back, t - t_clock, 0.0).astype(dtype)
-        F = cv_transition(dt, velocity_tau_s)
-        Q = process_noise(dt, params.accel_psd, x, model, velocity_tau_s)
-        x_pred = F @ x
+        x_pred, F = transition(x, dt, layout, params, velocity_tau_s)
+        Q = process_noise(dt, params.accel_psd, x, layout, velocity_tau_s, params)
         P_pred = F @ P @ F.T + Q
         P_pred = 0.5 * (P_pred + P_pred.T)
 
@@ -403,7 +438,8 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
     x0, P0 = initial_state(geometry, config)
     out = ekf_filter(stream, geometry, params, x0, P0, gate_probability=config.gate_probability,
                      use_gate=config.use_gate, model=model, velocity_tau_s=config.velocity_tau_s,
-                     reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera))
+                     reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
+                     pixel_bias=config.pixel_bias, mono_bias=config.mono_bias)
     sm = rts_smooth(out) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)

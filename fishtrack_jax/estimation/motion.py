@@ -34,23 +34,90 @@ which tends to the constant-velocity model as τ → ∞ (``velocity_tau_s=None`
   on a and b (a lateral acceleration q seen at the current distance), q on X′.
   In ``"cv"`` the monocular range is X_c e^(−s): without a sonar, re-linearising that product
   lets the filter drift s (a reason to prefer ``"cv_image"``).
+* ``"ct"``: nearly-constant (coordinated) turn, x = (X_b, Y_b, Z_b, V_x, V_y, V_z, s, ω) in the
+  body frame, ω the turn rate of the horizontal velocity (rad/s, + towards starboard, i.e. about
+  the body's Z-down axis). With λ = iω − 1/τ (1/τ = 0 without decay) and the horizontal
+  velocity as the complex number c = V_x + iV_y, over Δt:
+
+      c′ = e^(λΔt) c,   (X, Y)′ = (X, Y) + [(e^(λΔt) − 1)/λ] c,   Z, V_z: as ``"cv"``,  ω′ = ω,
+
+  which is ``"cv"`` at ω = 0 (the classic CT model of Bar-Shalom, Li & Kirubarajan §11.7 for
+  τ = ∞). The transition is nonlinear in (V, ω); the EKF linearises it with ``jax.jacfwd``.
+  Process noise: the white-acceleration Q of ``"cv"`` on (p, v) (the usual approximation, which
+  ignores how the turn rotates the noise within one step) and a random walk q_ω Δt on ω.
+
+Correlated measurement errors (optional bias states, ``StateLayout``): the video path's errors
+are not white (a centroid offset that lasts seconds, a tail-length error that follows the
+pose). Each can be modelled as a first-order Gauss–Markov (AR(1) in discrete time) state b with
+time constant τ_b and stationary variance σ_b²: b′ = e^(−Δt/τ_b) b, Q_b = σ_b²(1 − e^(−2Δt/τ_b)).
+``pixel_bias`` adds b_u, b_v (px, added to the predicted pixel), ``mono_bias`` adds b_m (the log
+of a multiplicative error of the monocular range, D = X_c e^(−s − b_m)). τ_b and σ_b² are
+``FusionParams`` (fitted by the likelihood); the filter starts the biases at 0 with their
+stationary variance.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from .frames import SensorGeometry
 
-__all__ = ["STATE_DIM", "SCALE_INDEX", "MOTION_MODELS", "cv_transition", "cv_process_noise", "process_noise",
-           "state_to_body", "initial_state_for"]
+__all__ = ["STATE_DIM", "SCALE_INDEX", "TURN_INDEX", "MOTION_MODELS", "StateLayout", "state_layout",
+           "cv_transition", "cv_process_noise", "ct_transition", "transition", "process_noise",
+           "bias_transition", "state_to_body", "initial_state_for"]
 
-#: Length of the state vector (position-like (3), velocity-like (3), log fish-size scale).
+#: Length of the base state vector (position-like (3), velocity-like (3), log fish-size scale);
+#: ``"ct"`` and the bias states append to it (``StateLayout.dim``).
 STATE_DIM = 7
 #: Index of the log fish-size scale s = log κ in the state.
 SCALE_INDEX = 6
-MOTION_MODELS = ("cv", "cv_image")
+#: Index of the turn rate ω in a ``"ct"`` state.
+TURN_INDEX = 7
+MOTION_MODELS = ("cv", "cv_image", "ct")
+#: Models whose state is the body-frame position and velocity.
+_CARTESIAN = ("cv", "ct")
+
+
+class StateLayout(NamedTuple):
+    """Where each part of the state lives (static: hashable, for jit).
+
+    Attributes:
+        model: the motion model.
+        dim: the state length.
+        turn: index of ω (``"ct"``), −1 if absent.
+        bias_u, bias_v: indices of the pixel biases b_u, b_v (px), −1 if absent.
+        bias_m: index of the monocular log-range bias b_m, −1 if absent.
+    """
+
+    model: str
+    dim: int
+    turn: int
+    bias_u: int
+    bias_v: int
+    bias_m: int
+
+
+def state_layout(model: str, pixel_bias: bool = False, mono_bias: bool = False) -> StateLayout:
+    """The ``StateLayout`` of a motion model with the chosen bias states.
+
+    Raises:
+        ValueError: on an unknown model.
+    """
+    if model not in MOTION_MODELS:
+        raise ValueError(f"motion model must be one of {MOTION_MODELS}, got {model!r}")
+    n = STATE_DIM
+    turn = -1
+    if model == "ct":
+        turn, n = n, n + 1
+    bu = bv = bm = -1
+    if pixel_bias:
+        bu, bv, n = n, n + 1, n + 2
+    if mono_bias:
+        bm, n = n, n + 1
+    return StateLayout(model, n, turn, bu, bv, bm)
 _MIN_FORWARD_M = 1e-2
 
 
@@ -99,17 +166,107 @@ def cv_process_noise(dt, q, tau=None):
     return _with_scale(jnp.block([[dt ** 3 * g * qd, dt ** 2 * h * qd], [dt ** 2 * h * qd, dt * k * qd]]), 0.0)
 
 
-def process_noise(dt, q, x, model: str, tau=None):
-    """Q(Δt) of ``model`` at state x (the image model's q/X_c² depends on the estimate)."""
-    if model == "cv":
-        return cv_process_noise(dt, q, tau)
-    xc = jnp.maximum(x[2], _MIN_FORWARD_M)
-    return cv_process_noise(dt, jnp.stack([q / xc ** 2, q / xc ** 2, q]), tau)
+#: Below this |ωΔt| (and without decay) (e^(λΔt) − 1)/λ uses its Taylor series.
+_SERIES_WT = 1e-3
+
+
+def _turn_integral(dt, w, tau):
+    # (Re, Im) of (e^(λΔt) − 1)/λ, λ = iω − 1/τ, and of e^(λΔt), in real arithmetic.
+    wt = w * dt
+    cs, sn = jnp.cos(wt), jnp.sin(wt)
+    if tau is None:
+        small = jnp.abs(wt) < _SERIES_WT
+        ws = jnp.where(small, 1.0, w)  # double-where: the exact branch never divides by ω ≈ 0
+        wts = ws * dt
+        exact = (jnp.sin(wts) / ws, 2 * jnp.sin(wts / 2) ** 2 / ws)
+        series = (dt * (1 - wt ** 2 / 6 + wt ** 4 / 120), dt * (wt / 2 - wt ** 3 / 24))
+        a_re, a_im = (jnp.where(small, s_, e_) for s_, e_ in zip(series, exact))
+        return a_re, a_im, cs, sn
+    e = jnp.exp(-dt / tau)
+    # a = e cos ωΔt − 1 without cancellation; c = −1/τ, d = ω; (a + ib)/(c + id).
+    a = jnp.expm1(-dt / tau) * cs - 2 * jnp.sin(wt / 2) ** 2
+    b = e * sn
+    c = -1.0 / tau
+    den = c ** 2 + w ** 2
+    return (a * c + b * w) / den, (b * c - a * w) / den, e * cs, e * sn
+
+
+def ct_transition(x, dt, tau=None):
+    """The coordinated-turn prediction f(x) of the position, velocity and ω part of a ``"ct"``
+    state (the first 8 entries; the rest is returned unchanged)."""
+    w = x[TURN_INDEX]
+    a_re, a_im, e_re, e_im = _turn_integral(dt, w, tau)
+    vx, vy, vz = x[3], x[4], x[5]
+    fpv_z, fvv_z, _, _, _ = _decay_factors(dt, tau)
+    px = x[0] + a_re * vx - a_im * vy
+    py = x[1] + a_im * vx + a_re * vy
+    pz = x[2] + dt * fpv_z * vz
+    return x.at[:6].set(jnp.stack([px, py, pz, e_re * vx - e_im * vy, e_im * vx + e_re * vy, fvv_z * vz]))
+
+
+def bias_transition(dt, tau_b):
+    """e^(−Δt/τ_b), the one-step decay of a Gauss–Markov bias."""
+    return jnp.exp(-dt / tau_b)
+
+
+def transition(x, dt, layout: StateLayout, params=None, tau=None):
+    """(f(x), F): the predicted state and the transition's Jacobian at x.
+
+    Linear models give F x and F; ``"ct"`` gives the coordinated-turn prediction and its
+    Jacobian by ``jax.jacfwd``. Bias states decay with their τ_b (``params``: ``FusionParams``).
+    """
+    dtype = x.dtype
+    n = layout.dim
+    if layout.model == "ct":
+        F = jax.jacfwd(ct_transition)(x[:8], dt, tau)
+        F = jnp.zeros((n, n), dtype).at[:8, :8].set(F)
+        xp = ct_transition(x[:8], dt, tau)
+    else:
+        F = jnp.zeros((n, n), dtype).at[:STATE_DIM, :STATE_DIM].set(cv_transition(dt, tau).astype(dtype))
+        xp = None
+    for idx, _, tau_b in _bias_terms(layout, params):
+        F = F.at[idx, idx].set(bias_transition(dt, tau_b))
+    k = STATE_DIM if xp is None else xp.shape[0]
+    base = F[:k, :k] @ x[:k] if xp is None else xp
+    if n == k:
+        return base, F
+    return jnp.concatenate([base, F[k:, k:] @ x[k:]]), F
+
+
+def _bias_terms(layout: StateLayout, params):
+    out = []
+    if layout.bias_u >= 0:
+        out += [(layout.bias_u, params.pixel_bias_var_u, params.pixel_bias_tau),
+                (layout.bias_v, params.pixel_bias_var_v, params.pixel_bias_tau)]
+    if layout.bias_m >= 0:
+        out.append((layout.bias_m, params.mono_bias_var, params.mono_bias_tau))
+    return out
+
+
+def process_noise(dt, q, x, model, tau=None, params=None):
+    """Q(Δt) of ``model`` (a name or a ``StateLayout``) at state x (the image model's q/X_c²
+    depends on the estimate); with a layout, ω's random walk (``params.turn_rate_psd``) and the
+    bias states' Q_b = σ_b²(1 − e^(−2Δt/τ_b)) are included."""
+    layout = model if isinstance(model, StateLayout) else None
+    name = layout.model if layout is not None else model
+    if name in _CARTESIAN:
+        q7 = cv_process_noise(dt, q, tau)
+    else:
+        xc = jnp.maximum(x[2], _MIN_FORWARD_M)
+        q7 = cv_process_noise(dt, jnp.stack([q / xc ** 2, q / xc ** 2, q]), tau)
+    if layout is None or layout.dim == STATE_DIM:
+        return q7
+    out = jnp.zeros((layout.dim, layout.dim), q7.dtype).at[:STATE_DIM, :STATE_DIM].set(q7)
+    if layout.turn >= 0:
+        out = out.at[layout.turn, layout.turn].set(params.turn_rate_psd * dt)
+    for idx, var, tau_b in _bias_terms(layout, params):
+        out = out.at[idx, idx].set(var * -jnp.expm1(-2 * dt / tau_b))
+    return out
 
 
 def state_to_body(x, g: SensorGeometry, model: str):
     """(p_b (3,), v_b (3,)): the fish position and velocity in the body frame for a state."""
-    if model == "cv":
+    if model in _CARTESIAN:
         return x[:3], x[3:6]
 
     scale = jnp.exp(x[SCALE_INDEX])
@@ -123,15 +280,25 @@ def state_to_body(x, g: SensorGeometry, model: str):
 
 
 def initial_state_for(g: SensorGeometry, config, model: str):
-    """x0, P0 for ``model`` from a ``FusionConfig`` (fish ``initial_range_m`` ahead, at rest)."""
+    """x0, P0 for ``model`` from a ``FusionConfig`` (fish ``initial_range_m`` ahead, at rest;
+    ω = 0 with sd ``initial_turn_rate_sd_radps``; biases 0 with their stationary sds when the
+    config's ``pixel_bias`` / ``mono_bias`` are on)."""
     dtype = g.focal_px.dtype
     r0 = config.initial_range_m
     psd, vsd = config.initial_position_sd_m, config.initial_velocity_sd_mps
-    if model == "cv":
+    layout = state_layout(model, getattr(config, "pixel_bias", False), getattr(config, "mono_bias", False))
+    if model in _CARTESIAN:
         p0 = g.camera.R @ jnp.asarray([r0, 0.0, 0.0], dtype) + g.camera.T
         x0 = jnp.concatenate([p0, jnp.zeros(4, dtype)])
-        sd = jnp.asarray([psd] * 3 + [vsd] * 3 + [config.mono_scale_sd], dtype)
+        sd = [psd] * 3 + [vsd] * 3 + [config.mono_scale_sd]
     else:
         x0 = jnp.asarray([0.0, 0.0, r0, 0.0, 0.0, 0.0, 0.0], dtype)
-        sd = jnp.asarray([psd / r0, psd / r0, psd, vsd / r0, vsd / r0, vsd, config.mono_scale_sd], dtype)
-    return x0, jnp.diag(sd ** 2)
+        sd = [psd / r0, psd / r0, psd, vsd / r0, vsd / r0, vsd, config.mono_scale_sd]
+    if layout.turn >= 0:
+        sd.append(config.initial_turn_rate_sd_radps)
+    if layout.bias_u >= 0:
+        sd += [config.pixel_bias_sd_u_px, config.pixel_bias_sd_v_px]
+    if layout.bias_m >= 0:
+        sd.append(config.mono_bias_sd)
+    x0 = jnp.concatenate([x0, jnp.zeros(layout.dim - STATE_DIM, dtype)])
+    return x0, jnp.diag(jnp.asarray(sd, dtype) ** 2)

@@ -16,7 +16,10 @@ __all__ = ["FusionParams", "params_from_config", "chi2_quantile"]
 
 
 class FusionParams(NamedTuple):
-    """Noise parameters of the EKF (all variances, all > 0).
+    """Noise parameters of the EKF (all > 0).
+
+    The last six have defaults so that the six-value form of earlier versions still builds;
+    they are used only by the models that have the matching states (``motion.StateLayout``).
 
     Attributes:
         pixel_var_u: σu², px² (eq. 5.13).
@@ -25,6 +28,12 @@ class FusionParams(NamedTuple):
         sonar_range_var: σρ², m².
         sonar_bearing_var: σφ², rad².
         accel_psd: q, white-acceleration spectral density per axis, m²/s³.
+        turn_rate_psd: q_ω, random-walk spectral density of the turn rate ("ct"), rad²/s³.
+        pixel_bias_var_u, pixel_bias_var_v: stationary variances of the Gauss–Markov pixel
+            biases b_u, b_v, px².
+        pixel_bias_tau: their time constant τ_b, s.
+        mono_bias_var: stationary variance of the monocular log-range bias b_m (dimensionless).
+        mono_bias_tau: its time constant, s.
     """
 
     pixel_var_u: Float[Array, ""]
@@ -33,6 +42,12 @@ class FusionParams(NamedTuple):
     sonar_range_var: Float[Array, ""]
     sonar_bearing_var: Float[Array, ""]
     accel_psd: Float[Array, ""]
+    turn_rate_psd: Float[Array, ""] = 0.01
+    pixel_bias_var_u: Float[Array, ""] = 9.0
+    pixel_bias_var_v: Float[Array, ""] = 4.0
+    pixel_bias_tau: Float[Array, ""] = 2.0
+    mono_bias_var: Float[Array, ""] = 0.01
+    mono_bias_tau: Float[Array, ""] = 3.0
 
 
 def params_from_config(config, dtype=jnp.float32) -> FusionParams:
@@ -40,7 +55,10 @@ def params_from_config(config, dtype=jnp.float32) -> FusionParams:
     a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     return FusionParams(a(config.pixel_sd_u_px ** 2), a(config.pixel_sd_v_px ** 2),
                         a(config.mono_range_var_scale), a(config.sonar_range_sd_m ** 2),
-                        a(config.sonar_bearing_sd_rad ** 2), a(config.accel_psd_m2ps3))
+                        a(config.sonar_bearing_sd_rad ** 2), a(config.accel_psd_m2ps3),
+                        a(config.turn_rate_psd_rad2ps3), a(config.pixel_bias_sd_u_px ** 2),
+                        a(config.pixel_bias_sd_v_px ** 2), a(config.pixel_bias_tau_s),
+                        a(config.mono_bias_sd ** 2), a(config.mono_bias_tau_s))
 
 
 def _chi2_cdf(x: float, dof: int) -> float:

@@ -17,6 +17,17 @@ Monocular range modes:
   real dive with a fish of unknown size).
 * ``"white"``: D = X_c + N(0, scale · var), var the propagated variance of the noise-free
   features; an exactly known white noise, for checking that fitting recovers ``scale``.
+
+Trajectories: ``"smooth"`` (sums of slow sinusoids, above) or ``"turning"``: a figure eight in
+the horizontal plane, two tangent circles of radius 0.25 m at a constant speed, the turn rate
+switching between +ω and −ω each full circle (a fish circling in front of the vehicle; the
+constant-turn model's case), with a slow depth sinusoid.
+
+Correlated errors (optional, for the Gauss–Markov bias states): ``pixel_bias_sd`` /
+``pixel_bias_tau_s`` add a stationary AR(1) bias per image axis to the pixel positions
+(b_k+1 = e^(−Δt/τ) b_k + √(σ²(1 − e^(−2Δt/τ))) w_k on the frame clock), ``mono_bias_sd`` /
+``mono_bias_tau_s`` an AR(1) log-range bias b_m with D ← D e^(−b_m). They are drawn from their own
+random stream, so the other noise of a seed is the same with and without them.
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["SyntheticDive", "simulate_dive", "smooth_trajectory"]
+__all__ = ["SyntheticDive", "simulate_dive", "smooth_trajectory", "turning_trajectory", "ar1"]
 
 
 class SyntheticDive(NamedTuple):
@@ -41,6 +52,8 @@ class SyntheticDive(NamedTuple):
     Setup: ``focal_px``, ``cx``, ``cy``, ``camera_T``, ``sonar_T``, ``pixel_sd``.
     ``mono_range_var_pixel`` (F,): the pixel-noise part of ``mono_range_var`` (what the EKF,
     which carries the size prior as a state, takes; see ``scaling.MonocularRange``).
+    ``truth_pixel_bias`` (F, 2), ``truth_mono_bias`` (F,): the AR(1) errors added (zeros when
+    none were asked for).
     """
 
     video_times: np.ndarray
@@ -70,6 +83,41 @@ class SyntheticDive(NamedTuple):
     sonar_T: tuple
     pixel_sd: tuple
     mono_range_var_pixel: np.ndarray
+    truth_pixel_bias: np.ndarray | None = None
+    truth_mono_bias: np.ndarray | None = None
+
+
+def ar1(n: int, dt: float, sd: float, tau: float, rng) -> np.ndarray:
+    """A stationary AR(1) (sampled first-order Gauss–Markov) sequence of length n, step dt,
+    stationary sd ``sd`` and time constant ``tau``."""
+    phi = math.exp(-dt / tau)
+    w = rng.normal(size=n)
+    out = np.empty(n)
+    out[0] = sd * w[0]
+    innov = sd * math.sqrt(1.0 - phi ** 2)
+    for k in range(1, n):
+        out[k] = phi * out[k - 1] + innov * w[k]
+    return out
+
+
+#: Figure-eight turning trajectory: circle radius (m), turn rate (rad/s), centre distance (m).
+_TURN_RADIUS_M, _TURN_RATE, _TURN_X0_M = 0.25, 0.8, 1.3
+
+
+def turning_trajectory(t, seed: int = 0):
+    """Body-frame position and velocity of the figure eight (module docstring), (T, 3) each."""
+    t = np.asarray(t, np.float64)
+    r, w, x0 = _TURN_RADIUS_M, _TURN_RATE, _TURN_X0_M
+    period = 2 * np.pi / w
+    k = np.floor(t / period)
+    sgn = np.where(np.mod(k, 2) == 0, 1.0, -1.0)  # + : turning to starboard (+Y)
+    th = -sgn * np.pi / 2 + sgn * w * (t - k * period)
+    ph = np.random.default_rng(seed + 7919).uniform(0, 2 * np.pi)
+    p = np.stack([x0 + r * np.cos(th), sgn * r + r * np.sin(th),
+                  0.05 + 0.08 * np.sin(2 * np.pi * t / 23.0 + ph)], axis=-1)
+    v = np.stack([-r * sgn * w * np.sin(th), r * sgn * w * np.cos(th),
+                  0.08 * 2 * np.pi / 23.0 * np.cos(2 * np.pi * t / 23.0 + ph)], axis=-1)
+    return p, v
 
 
 def smooth_trajectory(t, seed: int = 0):
@@ -112,7 +160,9 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                   tail_sd_px: float = 1.0, width_sd_px: float = 0.25,
                   tail_length_m: float = 0.09, tail_length_var_m2: float = 0.5e-4,
                   body_width_m: float = 0.007, body_width_var_m2: float = 0.05e-4,
-                  dropout: float = 0.0) -> SyntheticDive:
+                  dropout: float = 0.0, trajectory: str = "smooth",
+                  pixel_bias_sd=(0.0, 0.0), pixel_bias_tau_s: float = 2.0,
+                  mono_bias_sd: float = 0.0, mono_bias_tau_s: float = 3.0) -> SyntheticDive:
     """Simulate a dive (see the module docstring).
 
     Args:
@@ -131,12 +181,20 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
         tail_sd_px, width_sd_px: pixel noise of the tail length and body-line width.
         tail_length_m ... body_width_var_m2: the priors (as ``FusionConfig``).
         dropout: probability that a frame misses the fish (besides leaving the image).
+        trajectory: "smooth" or "turning" (module docstring).
+        pixel_bias_sd, pixel_bias_tau_s: stationary sds (σ_bu, σ_bv) px and time constant s of
+            the AR(1) pixel biases (0: none).
+        mono_bias_sd, mono_bias_tau_s: the same for the monocular log-range bias.
 
     Returns:
         ``SyntheticDive``.
     """
     if mono not in ("features", "white"):
         raise ValueError(f"simulate_dive: mono must be 'features' or 'white', got {mono!r}")
+    trajectories = {"smooth": smooth_trajectory, "turning": turning_trajectory}
+    if trajectory not in trajectories:
+        raise ValueError(f"simulate_dive: trajectory must be one of {sorted(trajectories)}, got {trajectory!r}")
+    path = trajectories[trajectory]
     rng = np.random.default_rng(seed)
     focal = (width / 2.0) / math.tan(hfov_rad / 2.0)
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
@@ -144,12 +202,20 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
     son_t = np.asarray(sonar_T, np.float64)
     n = int(round(seconds * video_hz))
     vt = np.arange(n) / video_hz
-    p_b, v_b = smooth_trajectory(vt, seed)
+    p_b, v_b = path(vt, seed)
     pc = p_b - cam_t
     uv = np.stack([cx + focal * pc[:, 1] / pc[:, 0], cy + focal * pc[:, 2] / pc[:, 0]], axis=1)
     visible = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
     visible &= rng.uniform(size=n) >= dropout
     xy = uv + rng.normal(size=(n, 2)) * np.asarray(pixel_sd)
+    # AR(1) errors from their own stream: the white noise of a seed stays the same.
+    brng = np.random.default_rng([seed, 104729])
+    pix_bias = np.zeros((n, 2))
+    for i in range(2):
+        if pixel_bias_sd[i] > 0:
+            pix_bias[:, i] = ar1(n, 1.0 / video_hz, float(pixel_bias_sd[i]), pixel_bias_tau_s, brng)
+    mono_bias = ar1(n, 1.0 / video_hz, mono_bias_sd, mono_bias_tau_s, brng) if mono_bias_sd > 0 else np.zeros(n)
+    xy = xy + pix_bias
     xy[~visible] = np.nan
 
     # Monocular range (eq. 5.10–5.13), numpy float64 independent of the JAX code.
@@ -172,7 +238,7 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
         _, mono_var, _ = propagated(l_true, s_true)
         mono_d = pc[:, 0] + rng.normal(size=n) * np.sqrt(mono_var_scale * mono_var)
         mono_pix = mono_var  # white mode: all of the noise is per frame
-    mono_d = np.where(visible, mono_d, np.nan)
+    mono_d = np.where(visible, mono_d * np.exp(-mono_bias), np.nan)
     mono_var = np.where(visible, mono_var, np.nan)
     mono_pix = np.where(visible, mono_pix, np.nan)
 
@@ -181,7 +247,7 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
     k = np.arange(n)
     ping_t = (k + 0.5) / video_hz
     beam = -sector_rad / 2 + sector_rad * _triangle(k, n_half)
-    ps, _ = smooth_trajectory(ping_t, seed)
+    ps, _ = path(ping_t, seed)
     ps = ps - son_t
     phi = np.arctan2(ps[:, 1], ps[:, 0])
     rho = np.linalg.norm(ps, axis=1)
@@ -199,4 +265,4 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                          np.where(visible, s_meas, np.nan), p_b, v_b, uv, rng_true,
                          np.arctan2(pc[:, 1], pc[:, 0]), pc[:, 2], st, s_rho, s_phi, rho[idx],
                          phi[idx], float(sonar_range_sd), float(sonar_bearing_sd), float(focal), cx, cy,
-                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd), mono_pix)
+                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd), mono_pix, pix_bias, mono_bias)
