@@ -24,6 +24,7 @@ import numpy as np
 __all__ = ["add_fit_fusion_parser", "fit_fusion_from_track", "run_fit_fusion"]
 
 _SONAR_PARAMS = ("sonar_range_var", "sonar_bearing_var")
+_MONO_PARAMS = ("mono_var_scale", "mono_bias_var", "mono_bias_tau")
 
 
 def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), sonar_range=(),
@@ -39,12 +40,14 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
             variance (m², ``MonocularRange.var_pixel_m2``).
         init: starting ``FusionConfig`` (default ``FusionConfig()``).
         fit: parameter names to fit (``fishtrack_jax.estimation.PARAM_NAMES``); default: all
-            that the data can inform (no sonar variances without contacts, no monocular scale
-            without monocular ranges).
+            that the config's filter uses and the data can inform (no sonar variances without
+            contacts, no monocular parameters without monocular ranges).
         max_steps: BFGS iteration limit.
 
     Returns:
-        (config, diagnostics): the fitted ``FusionConfig`` and a dict for the JSON file.
+        (config, diagnostics): the fitted ``FusionConfig`` and a dict for the JSON file, with
+        the fitted ``values`` (variances, s), their ``std_errors`` and ``relative_std_errors``
+        (Cramér–Rao: the observed information at the fit; NaN → null where it is singular).
 
     Raises:
         ValueError: when there is nothing to fit (no valid video frame).
@@ -59,8 +62,9 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     n_contacts = int(np.sum(np.isfinite(np.asarray(sonar_range, np.float64))))
     has_mono = mono_range is not None and bool(np.any(np.isfinite(np.asarray(mono_range, np.float64)) & valid))
     if fit is None:
-        fit = tuple(n for n in est.PARAM_NAMES
-                    if not (n in _SONAR_PARAMS and n_contacts < 2) and not (n == "mono_var_scale" and not has_mono))
+        fit = tuple(n for n in est.active_params(init)
+                    if not (n in _SONAR_PARAMS and n_contacts < 2)
+                    and not (n in _MONO_PARAMS and not has_mono))
     stream = est.build_stream(video_times, video_xy, valid, sonar_times, sonar_range, sonar_bearing,
                               mono_range=mono_range if has_mono else None,
                               mono_range_var=mono_range_var if has_mono else None, config=init)
@@ -68,6 +72,10 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     diag = {"nll": res.nll, "nll_init": res.nll_init, "grad_norm": res.grad_norm, "steps": res.steps,
             "converged": res.converged, "rows": res.rows, "fitted": list(fit), "frames": int(valid.size),
             "valid_frames": int(valid.sum()), "contacts": n_contacts,
+            "values": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.params) if n in fit},
+            # Cramér–Rao: √diag of the inverse Hessian of −log-likelihood at the fit
+            "std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.std_errors) if n in fit},
+            "relative_std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit},
             "note": "sonar variances from fewer than ~100 contacts are poorly determined" if n_contacts < 100 else ""}
     return res.config, diag
 
@@ -142,7 +150,9 @@ def add_fit_fusion_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("jax", "torch"), default="jax", help="perception backend")
     p.add_argument("--fit", default=None,
                    help="comma-separated parameters to fit (pixel_var_u, pixel_var_v, mono_var_scale, "
-                        "sonar_range_var, sonar_bearing_var, accel_psd); default: all the data informs")
+                        "sonar_range_var, sonar_bearing_var, accel_psd; turn_rate_psd with motion model "
+                        "ct; pixel_bias_var_u, pixel_bias_var_v, pixel_bias_tau, mono_bias_var, "
+                        "mono_bias_tau with the bias states); default: all the data informs")
     p.add_argument("--max-steps", type=int, default=100, help="BFGS iteration limit")
     p.set_defaults(func=_handle)
     return p

@@ -19,10 +19,13 @@ TRUE_PIXEL_SD = (1.5, 2.5)
 TRUE_MONO_SCALE = 2.0
 
 
-#: Fitted in the 60 s test. Sonar variances stay at their (true) values: 15 contacts in 60 s
-#: cannot pin them to 10 % (a variance from n residuals has a relative sd of √(2/n) ≈ 37 %);
-#: the slow test fits them on a long dive.
+#: The gradient check's parameters.
 FIT60 = ("pixel_var_u", "pixel_var_v", "mono_var_scale", "accel_psd")
+#: Fitted in the 60 s test: all six. The sonar variances come out, but only to their
+#: Cramér–Rao standard errors: 15 contacts in 60 s cannot pin them to 10 % (a variance from n
+#: residuals has a relative sd of √(2/n) ≈ 37 %); the slow test fits them on a long dive.
+FIT60_ALL = E.PARAM_NAMES[:6]
+TRUE_SONAR_VAR = (0.03 ** 2, math.radians(1.5) ** 2)  # simulate_dive's defaults
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +56,10 @@ def test_gradient_matches_finite_differences(dive60):
 
 @pytest.fixture(scope="module")
 def fitted60(dive60):
-    """Pixel, monocular and process noise fitted on the 60 s dive."""
+    """All six noise parameters fitted on the 60 s dive (with their standard errors)."""
     d, g = dive60
     init = FusionConfig()
-    fit = FIT60
+    fit = FIT60_ALL
     config, diag = fit_fusion_from_track(d.video_times, d.video_xy, d.video_valid, d.sonar_times,
                                          d.sonar_range, d.sonar_bearing, geometry=g, mono_range=d.mono_range,
                                          mono_range_var=d.mono_range_var, init=init, fit=fit)
@@ -71,6 +74,52 @@ def test_fit_recovers_variances_60s(fitted60):
     # The sonar calibrates the monocular variance (both range the fish).
     assert abs(config.mono_range_var_scale / TRUE_MONO_SCALE - 1) <= 0.10
     assert config.accel_psd_m2ps3 > 0
+
+
+def test_fit_standard_errors_cramer_rao_60s(fitted60):
+    """Every fitted parameter within 3 standard errors of the truth; pixel and monocular
+    variances are pinned to a few %, the sonar's (15 contacts) to no better than ~35 %."""
+    d, g, config, diag = fitted60
+    truth = {"pixel_var_u": TRUE_PIXEL_SD[0] ** 2, "pixel_var_v": TRUE_PIXEL_SD[1] ** 2,
+             "mono_var_scale": TRUE_MONO_SCALE, "sonar_range_var": TRUE_SONAR_VAR[0],
+             "sonar_bearing_var": TRUE_SONAR_VAR[1]}  # accel_psd: the path is no random process
+    rel = diag["relative_std_errors"]
+    assert d.sonar_times.size <= 16
+    for name, t in truth.items():
+        v = diag["values"][name]
+        assert abs(math.log(v / t)) <= 3 * rel[name], (name, v, t, rel[name])
+    for name in ("pixel_var_u", "pixel_var_v", "mono_var_scale"):
+        assert rel[name] < 0.05, rel  # √(2/1800) ≈ 3.3 %: the 10 % target is within reach
+        assert abs(diag["values"][name] / truth[name] - 1) <= 0.10
+    for name in ("sonar_range_var", "sonar_bearing_var"):
+        # ≥ √(2/15) ≈ 37 % (less information than 15 direct residuals): 10 % is out of reach
+        assert rel[name] > 0.10 * 3, rel
+    assert 0 < rel["accel_psd"] < 1
+    for name in FIT60_ALL:
+        assert math.isclose(diag["std_errors"][name], rel[name] * diag["values"][name], rel_tol=1e-6)
+
+
+def test_fit_hessian_matches_finite_differences_of_the_gradient(fitted60):
+    """The observed information (jax.hessian through the scan) vs central differences of the
+    reverse-mode gradient, at the fit."""
+    from fishtrack_jax.estimation.fitting import _hessian
+
+    d, g, config, diag = fitted60
+    init = FusionConfig()
+    s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,
+                       d.sonar_bearing, mono_range=d.mono_range, mono_range_var=d.mono_range_var, config=init)
+    x0, p0 = E.initial_state(g, init)
+    log_base = jnp.log(jnp.stack(list(E.params_from_config(init))))
+    idx = jnp.arange(6, dtype=jnp.int32)
+    args = (s, g, x0, p0, log_base, idx, init.motion_model, init.velocity_tau_s, (False, False))
+    theta = jnp.log(jnp.asarray([diag["values"][n] for n in FIT60_ALL], jnp.float32))
+    hess, n_rows = _hessian(theta, args)
+    hess = np.asarray(hess, np.float64) / float(n_rows)  # per row, as objective_and_grad
+    h = 5e-2
+    for i in (0, 2, 3):
+        gp = np.asarray(objective_and_grad(theta.at[i].add(h), args)[1], np.float64)
+        gm = np.asarray(objective_and_grad(theta.at[i].add(-h), args)[1], np.float64)
+        np.testing.assert_allclose(hess[:, i], (gp - gm) / (2 * h), rtol=0.05, atol=2e-4)
 
 
 def test_nees_consistent_with_fitted_variances(fitted60):

@@ -60,6 +60,6 @@ from .sensor_models import (KIND_CAMERA as KIND_CAMERA, KIND_CAMERA_RANGE as KIN
 from .simulate import (SyntheticDive as SyntheticDive, ar1 as ar1, simulate_dive as simulate_dive,
                        turning_trajectory as turning_trajectory)
 from .hold_last import hold_last as hold_last, hold_last_estimates as hold_last_estimates
-from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult,
+from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult, active_params as active_params,
                       apply_variances as apply_variances, config_with_params as config_with_params,
                       fit_variances as fit_variances, negative_log_likelihood as negative_log_likelihood)

@@ -9,6 +9,18 @@ whole ``lax.scan``. The sonar calibrates the monocular range where the two overl
 measure the same range, so the likelihood prefers the monocular variance scale under which the
 video's ranges agree with the sonar's as often as they should.
 
+With the Gauss–Markov bias states on (``FusionConfig.pixel_bias`` / ``mono_bias``), their
+stationary variances and time constants are fitted the same way (log-parameterised).
+
+Standard errors (the Cramér–Rao bound): at the optimum the observed Fisher information of the
+free log-parameters θ is the Hessian of the total negative log-likelihood, I = ∂²(−ℓ)/∂θ²
+(``jax.hessian`` through the scan); ``FitResult.log_std_errors`` are √diag(I⁻¹), the standard
+errors of log σ², i.e. the relative standard errors of the variances (delta method), and
+``std_errors`` those of the values themselves. A variance estimated from n independent
+residuals has a relative standard error of about √(2/n): the ~15 sonar contacts of a 60 s
+dive (one per 4 s sweep) give ≈ 37 %, so a 10 % recovery of the sonar variances needs a dive of
+some 15–20 minutes (≈ 200+ contacts), whatever the optimiser.
+
 While fitting, the gate is off (a hard gate is not differentiable): fit on a recording without
 gross outliers, or clean it first. Every row's R is rebuilt from the parameters: the camera's
 pixel variances and the sonar's variances are the same for every row; the monocular rows keep
@@ -34,7 +46,7 @@ from .params import FusionParams, params_from_config
 from .sensor_models import KIND_SONAR
 
 __all__ = ["FitResult", "PARAM_NAMES", "apply_variances", "negative_log_likelihood",
-           "fit_variances", "config_with_params", "objective_and_grad"]
+           "fit_variances", "config_with_params", "objective_and_grad", "active_params"]
 
 #: The fitted parameters, in ``FusionParams`` order.
 PARAM_NAMES = FusionParams._fields
@@ -52,6 +64,11 @@ class FitResult(NamedTuple):
         steps: BFGS iterations used.
         converged: optimistix reported success.
         rows: number of rows that entered the likelihood.
+        fitted: names of the fitted parameters.
+        log_std_errors: ``FusionParams`` of the standard errors of the log-parameters (the
+            relative standard errors), from the Hessian at the fit; NaN for parameters not
+            fitted or where the Hessian is not positive definite (not at a minimum).
+        std_errors: ``FusionParams`` of the standard errors of the values (value × the above).
     """
 
     params: FusionParams
@@ -62,6 +79,9 @@ class FitResult(NamedTuple):
     steps: int
     converged: bool
     rows: int
+    fitted: tuple = ()
+    log_std_errors: FusionParams | None = None
+    std_errors: FusionParams | None = None
 
 
 def apply_variances(stream: MeasurementStream, params: FusionParams) -> MeasurementStream:
@@ -77,35 +97,55 @@ def apply_variances(stream: MeasurementStream, params: FusionParams) -> Measurem
 
 
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,
-                            x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = 4.0):
+                            x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = 4.0,
+                            pixel_bias: bool = False, mono_bias: bool = False):
     """Mean negative innovation log-likelihood per row, as a function of log-variances.
 
     Args:
-        log_params: (6,) log of the ``FusionParams`` values (in ``PARAM_NAMES`` order).
+        log_params: (k,) log of the first k ``FusionParams`` values (in ``PARAM_NAMES`` order;
+            the rest take their defaults).
         stream, geometry, x0, P0: as for ``ekf_filter``.
-        model, velocity_tau_s: motion model (static settings).
+        model, velocity_tau_s, pixel_bias, mono_bias: the filter's static settings.
 
     Returns:
         Scalar; differentiable with respect to ``log_params``.
     """
     params = FusionParams(*jnp.exp(log_params))
     out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
-                     model=model, velocity_tau_s=velocity_tau_s)
+                     model=model, velocity_tau_s=velocity_tau_s, pixel_bias=pixel_bias,
+                     mono_bias=mono_bias)
     n = jnp.maximum(jnp.sum(out.accepted), 1)
     return -jnp.sum(out.loglik) / n
 
 
 def config_with_params(config, params: FusionParams):
     """A ``FusionConfig`` with the values of ``params`` (variances → sds)."""
-    p = [float(v) for v in params]
-    return dataclasses.replace(config, pixel_sd_u_px=math.sqrt(p[0]), pixel_sd_v_px=math.sqrt(p[1]),
-                               mono_range_var_scale=p[2], sonar_range_sd_m=math.sqrt(p[3]),
-                               sonar_bearing_sd_rad=math.sqrt(p[4]), accel_psd_m2ps3=p[5])
+    p = FusionParams(*[float(v) for v in params])
+    return dataclasses.replace(
+        config, pixel_sd_u_px=math.sqrt(p.pixel_var_u), pixel_sd_v_px=math.sqrt(p.pixel_var_v),
+        mono_range_var_scale=p.mono_var_scale, sonar_range_sd_m=math.sqrt(p.sonar_range_var),
+        sonar_bearing_sd_rad=math.sqrt(p.sonar_bearing_var), accel_psd_m2ps3=p.accel_psd,
+        turn_rate_psd_rad2ps3=p.turn_rate_psd, pixel_bias_sd_u_px=math.sqrt(p.pixel_bias_var_u),
+        pixel_bias_sd_v_px=math.sqrt(p.pixel_bias_var_v), pixel_bias_tau_s=p.pixel_bias_tau,
+        mono_bias_sd=math.sqrt(p.mono_bias_var), mono_bias_tau_s=p.mono_bias_tau)
+
+
+def active_params(config) -> tuple[str, ...]:
+    """The ``PARAM_NAMES`` a ``FusionConfig``'s filter uses (the turn rate's only with "ct",
+    the bias parameters only with ``pixel_bias`` / ``mono_bias``)."""
+    out = list(PARAM_NAMES[:6])
+    if config.motion_model == "ct":
+        out.append("turn_rate_psd")
+    if config.pixel_bias:
+        out += ["pixel_bias_var_u", "pixel_bias_var_v", "pixel_bias_tau"]
+    if config.mono_bias:
+        out += ["mono_bias_var", "mono_bias_tau"]
+    return tuple(out)
 
 
 def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None, *,
-                  fit: tuple[str, ...] = PARAM_NAMES, max_steps: int = 100,
-                  rtol: float = 1e-5, atol: float = 1e-5) -> FitResult:
+                  fit: tuple[str, ...] | None = None, max_steps: int = 100,
+                  rtol: float = 1e-5, atol: float = 1e-5, std_errors: bool = True) -> FitResult:
     """Fit the fusion variances of a recording by BFGS on the innovation likelihood.
 
     Args:
@@ -115,21 +155,31 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
             model, τ and initial state are used as they are.
         fit: names (from ``PARAM_NAMES``) of the parameters to fit; the others stay at init.
             Leave out what the recording cannot inform (no sonar rows → no sonar variances).
+            Default: all that the config's filter uses (``active_params``).
         max_steps: BFGS iteration limit.
         rtol, atol: optimistix BFGS tolerances (on the log-variances and the objective).
+        std_errors: compute the standard errors (one Hessian: a second compilation).
 
     Returns:
         ``FitResult``.
 
     Raises:
-        ValueError: on an unknown parameter name or an empty stream.
+        ValueError: on an unknown parameter name, one the config's filter does not use (its
+            likelihood would be flat in it), or an empty stream.
     """
     from fishtrack.config import FusionConfig
 
     config = FusionConfig() if init is None else init
+    active = active_params(config)
+    fit = active if fit is None else tuple(fit)
     unknown = set(fit) - set(PARAM_NAMES)
     if unknown:
         raise ValueError(f"fit_variances: unknown parameters {sorted(unknown)}; choose from {PARAM_NAMES}")
+    unused = [n for n in fit if n not in active]
+    if unused:
+        raise ValueError(f"fit_variances: {unused} are not used by this config's filter "
+                         f"(motion_model={config.motion_model!r}, pixel_bias={config.pixel_bias}, "
+                         f"mono_bias={config.mono_bias}); it uses {active}")
     if stream.times.shape[0] == 0:
         raise ValueError("fit_variances: the measurement stream is empty")
     dtype = geometry.focal_px.dtype
@@ -140,7 +190,8 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
     idx = jnp.asarray([i for i, f in enumerate(free) if f], jnp.int32)
     # Python values in args are static under optimistix's filter_jit; the objective is one
     # module-level function, so a second fit with the same shapes reuses the compilation.
-    args = (stream, geometry, x0, P0, log_base, idx, config.motion_model, config.velocity_tau_s)
+    args = (stream, geometry, x0, P0, log_base, idx, config.motion_model, config.velocity_tau_s,
+            (config.pixel_bias, config.mono_bias))
     y0 = log_base[idx]
     nll_init, _ = objective_and_grad(y0, args)
     solver = optx.BFGS(rtol=rtol, atol=atol)
@@ -149,17 +200,52 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
     nll, grad = objective_and_grad(theta, args)
     params = FusionParams(*jnp.exp(log_base.at[idx].set(theta)))
     n_rows = int(np.sum(np.asarray(stream.valid)))
+    names = tuple(n for n in PARAM_NAMES if n in fit)
+    log_se = se = None
+    if std_errors:
+        log_se_free = _log_std_errors(theta, args)
+        full = np.full(len(PARAM_NAMES), np.nan)
+        full[np.asarray(idx)] = log_se_free
+        log_se = FusionParams(*[float(v) for v in full])
+        se = FusionParams(*[float(v) * float(p) for v, p in zip(full, params)])
     return FitResult(params, config_with_params(config, params), float(nll), float(nll_init),
                      float(jnp.linalg.norm(grad)), int(sol.stats["num_steps"]),
-                     bool(sol.result == optx.RESULTS.successful), n_rows)
+                     bool(sol.result == optx.RESULTS.successful), n_rows, names, log_se, se)
+
+
+def _log_std_errors(theta, args) -> np.ndarray:
+    h, _ = _hessian(theta, args)
+    h = np.asarray(h, np.float64)
+    h = 0.5 * (h + h.T)
+    try:
+        np.linalg.cholesky(h)
+    except np.linalg.LinAlgError:
+        return np.full(h.shape[0], np.nan)  # not at a minimum: no bound to report
+    return np.sqrt(np.diag(np.linalg.inv(h)))
 
 
 def _objective(theta_free, args):
-    stream, geometry, x0, P0, log_base, idx, model, tau = args
+    # args: (stream, geometry, x0, P0, log_base, idx, model, tau[, (pixel_bias, mono_bias)])
+    stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
+    pixel_bias, mono_bias = rest[0] if rest else (False, False)
     return negative_log_likelihood(log_base.at[idx].set(theta_free), stream, geometry, x0, P0,
-                                   model=model, velocity_tau_s=tau)
+                                   model=model, velocity_tau_s=tau, pixel_bias=pixel_bias,
+                                   mono_bias=mono_bias)
+
+
+def _total_objective(theta_free, args):
+    # (the sum of −log-likelihood over the accepted rows, their number), for the information
+    stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
+    pixel_bias, mono_bias = rest[0] if rest else (False, False)
+    params = FusionParams(*jnp.exp(log_base.at[idx].set(theta_free)))
+    out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
+                     model=model, velocity_tau_s=tau, pixel_bias=pixel_bias, mono_bias=mono_bias)
+    return -jnp.sum(out.loglik), jnp.sum(out.accepted)
 
 
 #: (value, gradient) of the fitting objective with respect to the free log-variances, jitted
 #: (``args`` as built by ``fit_variances``).
 objective_and_grad = eqx.filter_jit(jax.value_and_grad(_objective))
+#: The Hessian of the total negative log-likelihood (forward over reverse), for the standard
+#: errors: (Hessian, accepted rows).
+_hessian = eqx.filter_jit(jax.jacfwd(jax.jacrev(_total_objective, has_aux=True), has_aux=True))
