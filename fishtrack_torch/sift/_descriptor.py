@@ -30,7 +30,7 @@ import torch
 from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout
-from ._math import fast_atan2
+from ._math import fast_atan2, safe_sqrt
 from ._orientation import buffer_sampler
 
 __all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
@@ -52,8 +52,8 @@ def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
     return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
 
 
-def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, pos, sigma_oct,
-                        angle, config: SiftConfig) -> torch.Tensor:
+def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, pos,
+                        sigma_oct, angle, config: SiftConfig) -> torch.Tensor:
     """Raw histograms ``(N, d·d·bins)`` of N keypoints (frame index per keypoint)."""
     d = config.desc_width
     nb = config.desc_bins
@@ -74,28 +74,22 @@ def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, pos, sig
     y = pos[:, 1, None, None] + cu * ss + ru * sc
     x0f = torch.floor(x.detach())
     y0f = torch.floor(y.detach())
-    fx = x - x0f
-    fy = y - y0f
-    x0 = x0f.long()
-    y0 = y0f.long()
+    fx = (x - x0f)[..., None]
+    fy = (y - y0f)[..., None]
     wq = ww[:, None, None]
-    hq = hh[:, None, None]
-    inside = (x0 >= 0) & (x0 + 1 <= wq - 1) & (y0 >= 0) & (y0 + 1 <= hq - 1)
-    x0 = torch.where(inside, x0, torch.zeros_like(x0))
-    y0 = torch.where(inside, y0, torch.zeros_like(y0))
-    i00 = base[:, None, None] + ((layer[:, None, None] - 1) * hq + y0) * wq + x0
-    x1 = x0 + 1
-    y1 = y0 + 1
-    gx00, gy00 = grad(frame, i00, x0, y0, wq, hq)
-    gx01, gy01 = grad(frame, i00 + 1, x1, y0, wq, hq)
-    gx10, gy10 = grad(frame, i00 + wq, x0, y1, wq, hq)
-    gx11, gy11 = grad(frame, i00 + wq + 1, x1, y1, wq, hq)
-    gx = (gx00 * (1 - fx) + gx01 * fx) * (1 - fy) + (gx10 * (1 - fx) + gx11 * fx) * fy
-    gy = (gy00 * (1 - fx) + gy01 * fx) * (1 - fy) + (gy10 * (1 - fx) + gy11 * fx) * fy
-    sq = gx * gx + gy * gy
-    nz = sq > 0  # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
-    mag = torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
-                      torch.zeros_like(sq))
+    inside = ((x0f >= 0) & (x0f <= (wq - 2)) & (y0f >= 0) & (y0f <= (hh[:, None, None] - 2)))
+    # global buffer index of corner (x0, y0); outside samples read the level's first sample
+    # (their magnitude is masked to zero below)
+    start = (frame * t + base + (layer - 1) * hh * ww)[:, None, None]
+    i00 = torch.where(inside, start + y0f.long() * wq + x0f.long(), start)
+    # (gx, gy) pairs of the four corners, interpolated together (…, 2)
+    g00 = read(i00)
+    g01 = read(i00 + 1)
+    g10 = read(i00 + wq)
+    g11 = read(i00 + (wq + 1))
+    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
+    gx, gy = g[..., 0], g[..., 1]
+    mag = safe_sqrt(gx * gx + gy * gy)
     mag = torch.where(inside, mag, torch.zeros_like(mag))
     theta_g = fast_atan2(gy, gx)
     rel = torch.remainder(angle[:, None, None] - theta_g, 2 * math.pi)
@@ -118,12 +112,13 @@ def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, pos, sig
 
 def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
                           layer: torch.Tensor, pos: torch.Tensor, sigma_oct: torch.Tensor,
-                          angle: torch.Tensor, valid: torch.Tensor, config: SiftConfig, *,
-                          sampler=None) -> torch.Tensor:
+                          angle: torch.Tensor, valid: torch.Tensor, config: SiftConfig
+                          ) -> torch.Tensor:
     """Raw (unnormalised) descriptor histograms ``(B, K, d·d·bins)``.
 
     Args:
-        grad_flat: ``(B, T, 2)`` flat gradients of Gaussian levels 1 … S.
+        grad_flat: ``(B, T, 2)`` flat gradients of Gaussian levels 1 … S
+            (``gradient_buffer``).
         layout: its layout.
         octave, layer: ``(B, K)`` int, layer 1 … S.
         pos: ``(B, K, 2)`` float (x, y) in octave samples.
@@ -131,10 +126,9 @@ def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: t
         angle: ``(B, K)`` orientation θ, radians, y-down frame.
         valid: ``(B, K)``; invalid slots give zeros. Only valid slots are computed, in
             chunks of ``_CHUNK`` keypoints (bounds memory; the loop is over chunks).
-        sampler: optional ``grad(frame, idx, x, y, w, h)`` replacing reads of ``grad_flat``
-            (the pipeline passes ``gradient_sampler`` over the Gaussian levels).
     """
-    grad = sampler if sampler is not None else buffer_sampler(grad_flat)
+    read = buffer_sampler(grad_flat)
+    t = grad_flat.shape[1]
     b, k = valid.shape
     dsize = config.descriptor_size
     fr, slot = valid.nonzero(as_tuple=True)
@@ -142,7 +136,7 @@ def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: t
     parts = []
     for s0 in range(0, fr.shape[0], _CHUNK):
         f, sl = fr[s0:s0 + _CHUNK], slot[s0:s0 + _CHUNK]
-        parts.append(_histograms_compact(grad, layout, f, octave[f, sl], layer[f, sl],
+        parts.append(_histograms_compact(read, t, layout, f, octave[f, sl], layer[f, sl],
                                          pos[f, sl], sigma_oct[f, sl], angle[f, sl], config))
     if parts:
         out = out.index_put((fr, slot), torch.cat(parts, 0))

@@ -30,10 +30,9 @@ from fishtrack.config.sift import SiftConfig
 
 from ._descriptor import descriptor_histograms, normalize_descriptors
 from ._extrema import find_extrema
-from ._flat import flatten_octaves
-from ._orientation import gradient_sampler, orientation_histograms, orientation_peaks
+from ._orientation import gradient_buffer, orientation_histograms, orientation_peaks
 from ._refine import refine_extrema
-from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shapes
+from ._scale_space import build_dog_flat, build_gaussian_pyramid, octave_shapes
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 
@@ -114,9 +113,9 @@ def _top_k_stable(score: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat([order, order[:, :1].expand(score.shape[0], k - n)], 1)
 
 
-def _describe(sampler, layout, octave, layer, pos, sigma_oct, angle, valid, config):
-    hist = descriptor_histograms(None, layout, octave, layer, pos, sigma_oct, angle, valid,
-                                 config, sampler=sampler)
+def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
+    hist = descriptor_histograms(grad_flat, layout, octave, layer, pos, sigma_oct, angle,
+                                 valid, config)
     return normalize_descriptors(hist, config)
 
 
@@ -132,10 +131,13 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     s = config.n_scales_per_octave
     images, frame_ok = _sanitize(images)
     gauss = build_gaussian_pyramid(images, config)
-    dogs = build_dog_pyramid(gauss)
+    # DoG and gradients go straight into the flat buffers the later stages index (no
+    # concatenation copies); the Gaussian levels are not needed after that.
+    dog_flat, dogs, dog_layout = build_dog_flat(gauss)
+    grad_flat, grad_layout = gradient_buffer(gauss, config)
+    del gauss
     cand = find_extrema(dogs, config)
     valid = cand.valid & frame_ok[:, None]
-    dog_flat, dog_layout = flatten_octaves(dogs)
     ref = refine_extrema(dog_flat, dog_layout, cand.octave, cand.layer, cand.row, cand.col,
                          valid, config)
 
@@ -149,13 +151,9 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     contrast, loc_ok = _take(ref.contrast, sel), _take(ref.valid, sel)
     sigma_oct = config.sigma0 * 2.0 ** ((layer.to(off.dtype) + off[..., 2]) / s)
 
-    # Stage 5: orientations.
-    # Gradients are read on demand from Gaussian levels 1 … S (gradient_sampler): the same
-    # numbers as the JAX twin's gradient images, computed only where they are used.
-    gauss_flat, grad_layout = flatten_octaves([g[:, 1:s + 1] for g in gauss])
-    sampler = gradient_sampler(gauss_flat)
-    hist = orientation_histograms(None, grad_layout, octave, layer, row, col, sigma_oct,
-                                  loc_ok, config, sampler=sampler)
+    # Stage 5: orientations (gradients of Gaussian levels 1 … S, as the JAX twin's).
+    hist = orientation_histograms(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
+                                  loc_ok, config)
     angles, peak_ok = orientation_peaks(hist, config)
     p = angles.shape[-1]
     pair_ok = peak_ok & loc_ok[..., None]
@@ -172,7 +170,7 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
 
     # Stage 6: descriptors.
     pos = torch.stack([col + off[..., 0], row + off[..., 1]], dim=-1)
-    desc = _describe(sampler, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
+    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).to(pos.dtype)
     xy = pos * factor[..., None] + delta
@@ -268,7 +266,7 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     gauss = build_gaussian_pyramid(images, config)
     n_oct = len(gauss)
     s = config.n_scales_per_octave
-    gauss_flat, grad_layout = flatten_octaves([g[:, 1:s + 1] for g in gauss])
+    grad_flat, grad_layout = gradient_buffer(gauss, config)
     o_min, delta = input_offset(config)
     o = octave - o_min
     ok = valid & (o >= 0) & (o < n_oct) & (layer >= 1) & (layer <= s) & frame_ok[:, None]
@@ -278,6 +276,6 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     factor = 2.0 ** (o + o_min).to(dt)
     pos = (torch.where(ok[..., None], xy, torch.zeros_like(xy)) - delta) / factor[..., None]
     sigma_oct = torch.where(ok, scale, torch.ones_like(scale)) / factor
-    desc = _describe(gradient_sampler(gauss_flat), grad_layout, o, lay, pos, sigma_oct,
+    desc = _describe(grad_flat, grad_layout, o, lay, pos, sigma_oct,
                      torch.where(ok, angle, torch.zeros_like(angle)), ok, config)
     return torch.where(ok[..., None], desc, torch.zeros_like(desc))

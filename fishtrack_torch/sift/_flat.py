@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-__all__ = ["FlatLayout", "flatten_octaves", "gather", "gather_rows"]
+__all__ = ["FlatLayout", "flatten_octaves", "flat_buffer", "layout_of", "gather", "gather_rows"]
 
 
 class FlatLayout(NamedTuple):
@@ -43,6 +43,39 @@ def flatten_octaves(stacks: list[torch.Tensor]) -> tuple[torch.Tensor, FlatLayou
                         widths=np.array([s.shape[3] for s in stacks]))
     flat = torch.cat([s.reshape(b, -1) for s in stacks], dim=1)
     return flat, layout
+
+
+def layout_of(shapes: list[tuple[int, int, int]]) -> FlatLayout:
+    """Layout of octaves of ``(L, H_o, W_o)`` samples concatenated in order."""
+    sizes = [l * h * w for l, h, w in shapes]
+    base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    return FlatLayout(base=base, levels=np.array([l for l, _, _ in shapes]),
+                      heights=np.array([h for _, h, _ in shapes]),
+                      widths=np.array([w for _, _, w in shapes]))
+
+
+def flat_buffer(b: int, shapes: list[tuple[int, int, int]], like: torch.Tensor,
+                trailing: tuple[int, ...] = ()) -> tuple[torch.Tensor, list[torch.Tensor],
+                                                         FlatLayout]:
+    """An uninitialised flat ``(B, T, *trailing)`` buffer and its per-octave views.
+
+    Args:
+        b: frames.
+        shapes: per octave ``(L, H_o, W_o)``.
+        like: dtype and device.
+        trailing: extra trailing axes per sample (``(2,)`` for gradient pairs).
+
+    Returns:
+        ``(flat, views, layout)``: ``views[o]`` is ``(B, L, H_o, W_o, *trailing)``, a view of
+        ``flat``, so stages can write octaves in place (no ``flatten_octaves`` copy).
+    """
+    layout = layout_of(shapes)
+    sizes = [l * h * w for l, h, w in shapes]
+    base = layout.base
+    flat = like.new_empty((b, int(sum(sizes))) + tuple(trailing))
+    views = [flat[:, int(o0):int(o0) + n].view((b,) + tuple(sh) + tuple(trailing))
+             for o0, n, sh in zip(base, sizes, shapes)]
+    return flat, views, layout
 
 
 def gather(flat: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

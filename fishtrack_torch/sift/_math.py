@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["fast_atan2"]
+__all__ = ["fast_atan2", "safe_sqrt"]
 
 # atan on [0, 1] by a 7th-order odd polynomial (max error 0.012° over the circle); the same
 # coefficients as the JAX twin so both backends bin gradient orientations identically.
@@ -31,3 +31,17 @@ def fast_atan2(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     r = torch.where(ay > ax, _HALF_PI - r, r)
     r = torch.where(x < 0, _PI - r, r)
     return torch.where(y < 0, -r, r)
+
+
+def safe_sqrt(sq: torch.Tensor) -> torch.Tensor:
+    """sqrt of a non-negative tensor with a finite gradient (0) at 0.
+
+    The double ``where`` (STYLE.md §9: sqrt's gradient is infinite at 0) is only built
+    when autograd records; without it ``sqrt`` alone gives the same values (sqrt(0) = 0)
+    in one pass instead of four.
+    """
+    if torch.is_grad_enabled() and sq.requires_grad:
+        nz = sq > 0
+        return torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
+                           torch.zeros_like(sq))
+    return torch.sqrt(sq)

@@ -27,10 +27,10 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather_rows
-from ._math import fast_atan2
+from ._flat import FlatLayout, flat_buffer, layout_of
+from ._math import fast_atan2, safe_sqrt
 
-__all__ = ["gradient_levels", "gradient_sampler", "buffer_sampler", "max_octave_sigma",
+__all__ = ["gradient_levels", "gradient_buffer", "buffer_sampler", "max_octave_sigma",
            "orientation_histograms", "orientation_peaks"]
 
 
@@ -49,41 +49,52 @@ def gradient_levels(gaussians: list[torch.Tensor], config: SiftConfig) -> list[t
     return out
 
 
-def gradient_sampler(gauss_flat: torch.Tensor):
-    """Gradients on demand from a flat buffer of Gaussian levels 1 … S (not precomputed).
+def gradient_buffer(gaussians: list[torch.Tensor], config: SiftConfig
+                    ) -> tuple[torch.Tensor, FlatLayout]:
+    """:func:`gradient_levels` written straight into one flat ``(B, T, 2)`` buffer.
 
-    Returns ``grad(frame, idx, x, y, w, h) -> (gx, gy)``: the pixel differences of
-    :func:`gradient_levels` at flat sample indices ``idx`` (frame ``frame``, octave sample
-    (x, y) of a ``h × w`` level), zero on the outermost samples. Same numbers as gathering
-    from ``gradient_levels`` (the same two subtractions), but only at the samples that the
-    orientation windows and descriptor grids touch: building and flattening the gradient
-    images took about a sixth of the time per 640×480 frame. The buffer is read as one 1-D tensor
-    with a zero margin, so the four neighbour reads are plain ``take``s (no clamping).
+    Same numbers (the same two subtractions, zero on the outermost samples) and the same
+    layout as ``flatten_octaves(gradient_levels(...))``, without the stacking and
+    concatenation copies. The interleaved (gx, gy) pairs let :func:`buffer_sampler` read
+    both with one complex ``take`` per sample (the on-demand sampler needed four reads and
+    four masks per sample, and the pipeline's flat Gaussian copy cost as much as this).
     """
-    b, t = gauss_flat.shape[:2]
-    margin = t  # ≥ any level width: idx ± w stays inside the padded buffer
-    flat1d = torch.cat([gauss_flat.new_zeros(margin), gauss_flat.reshape(-1),
-                        gauss_flat.new_zeros(margin)])
-
-    def grad(frame, idx, x, y, w, h):
-        interior = (x > 0) & (x < w - 1) & (y > 0) & (y < h - 1)
-        fr = frame.reshape(frame.shape + (1,) * (idx.ndim - frame.ndim))
-        gi = torch.where(interior, idx, torch.zeros_like(idx)) + fr * t + margin
-        gx = flat1d.take(gi + 1) - flat1d.take(gi - 1)
-        gy = flat1d.take(gi + w) - flat1d.take(gi - w)
-        zero = torch.zeros_like(gx)
-        return torch.where(interior, gx, zero), torch.where(interior, gy, zero)
-
-    return grad
+    if torch.is_grad_enabled() and gaussians[0].requires_grad:
+        # out= is not differentiable: build the levels, then concatenate.
+        levels = gradient_levels(gaussians, config)
+        b = levels[0].shape[0]
+        return (torch.cat([g.reshape(b, -1, 2) for g in levels], 1),
+                layout_of([tuple(g.shape[1:4]) for g in levels]))
+    s = config.n_scales_per_octave
+    b = gaussians[0].shape[0]
+    shapes = [(s,) + tuple(g.shape[2:]) for g in gaussians]
+    flat, views, layout = flat_buffer(b, shapes, gaussians[0], trailing=(2,))
+    for g, v in zip(gaussians, views):
+        f = g[:, 1:s + 1]
+        torch.sub(f[..., 1:-1, 2:], f[..., 1:-1, :-2], out=v[..., 1:-1, 1:-1, 0])
+        torch.sub(f[..., 2:, 1:-1], f[..., :-2, 1:-1], out=v[..., 1:-1, 1:-1, 1])
+        # OpenCV skips the outermost samples: zero gradients there.
+        v[..., 0, :, :] = 0
+        v[..., -1, :, :] = 0
+        v[..., :, 0, :] = 0
+        v[..., :, -1, :] = 0
+    return flat, layout
 
 
 def buffer_sampler(grad_flat: torch.Tensor):
-    """``grad(frame, idx, …)`` reading a precomputed flat ``(B, T, 2)`` gradient buffer."""
-    def grad(frame, idx, x, y, w, h):
-        g = gather_rows(grad_flat, frame, idx)
-        return g[..., 0], g[..., 1]
+    """Reader of a flat ``(B, T, 2)`` gradient buffer at global indices ``frame·T + idx``.
 
-    return grad
+    Returns ``read(gidx) -> (…, 2)`` (gx, gy). The buffer is read as complex numbers
+    (gx + i·gy, a view, no copy), so one ``take`` fetches both components (four reads and
+    masks per sample before); ``take`` and ``view_as_complex`` are differentiable. Indices
+    must lie in [0, B·T) (the callers mask their samples).
+    """
+    flat1d = torch.view_as_complex(grad_flat.contiguous()).reshape(-1)
+
+    def read(gidx: torch.Tensor) -> torch.Tensor:
+        return torch.view_as_real(flat1d.take(gidx))
+
+    return read
 
 
 def max_octave_sigma(config: SiftConfig) -> float:
@@ -92,40 +103,40 @@ def max_octave_sigma(config: SiftConfig) -> float:
     return config.sigma0 * 2.0 ** ((s + 0.5) / s)
 
 
-def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, row, col,
+def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, row, col,
                         sigma_oct, config: SiftConfig) -> torch.Tensor:
     """Smoothed histograms ``(N, ori_bins)`` of N keypoints (frame index per keypoint)."""
     nb = config.ori_bins
     dev = row.device
     rmax = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
-    d = np.arange(-rmax, rmax + 1)
-    di, dj = [torch.as_tensor(a.reshape(-1), device=dev)
-              for a in np.meshgrid(d, d, indexing="ij")]  # (P,) row, col offsets
+    nd = 2 * rmax + 1
+    d = torch.arange(-rmax, rmax + 1, device=dev)
     base, hh, ww = layout.table(octave)
-    radius = torch.round(config.ori_radius_factor * sigma_oct.detach()).long()
-    y = row[:, None] + di
-    x = col[:, None] + dj
-    inside = ((di.abs() <= radius[:, None]) & (dj.abs() <= radius[:, None])
-              & (y > 0) & (y < hh[:, None] - 1) & (x > 0) & (x < ww[:, None] - 1))
+    radius = torch.round(config.ori_radius_factor * sigma_oct.detach()).long()[:, None]
+    # The window is separable: offsets inside the radius and the image interior per axis
+    # (N, nd), then one outer AND (N, nd, nd); fewer passes over the full window than
+    # testing every (row, col) offset.
+    r_ok = (d.abs() <= radius) & (row[:, None] + d > 0) & (row[:, None] + d < hh[:, None] - 1)
+    c_ok = (d.abs() <= radius) & (col[:, None] + d > 0) & (col[:, None] + d < ww[:, None] - 1)
+    inside = r_ok[:, :, None] & c_ok[:, None, :]
     # Only the window samples inside the keypoint's radius and the image are computed (a
     # compacted list in (keypoint, offset) raster order, so the index_add sums in the same
     # order as over the full window: skipped samples would add exact zeros).
-    kp, p = inside.nonzero(as_tuple=True)
-    yk, xk = y[kp, p], x[kp, p]
-    hk, wk = hh[kp], ww[kp]
-    idx = base[kp] + ((layer[kp] - 1) * hk + yk) * wk + xk
-    gx, gy = grad(frame[kp], idx, xk, yk, wk, hk)  # (M,) each
-    sq = gx * gx + gy * gy
-    nz = sq > 0  # double-where: sqrt's gradient is infinite at 0
-    mag = torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))),
-                      torch.zeros_like(sq))
+    kp, p = inside.reshape(-1, nd * nd).nonzero(as_tuple=True)
+    di = torch.arange(nd * nd, device=dev) // nd - rmax
+    dj = torch.arange(nd * nd, device=dev) % nd - rmax
+    # global buffer index of the window centre; a sample is start + di·W + dj
+    start = frame * t + base + ((layer - 1) * hh + row) * ww + col
+    g = read(start[kp] + di[p] * ww[kp] + dj[p])  # (M, 2)
+    gx, gy = g[:, 0], g[:, 1]
+    mag = safe_sqrt(gx * gx + gy * gy)
     theta = fast_atan2(gy, gx)
     sig = config.ori_sigma_factor * sigma_oct
-    r2 = (di * di + dj * dj).to(gx.dtype)[p]
-    wgt = torch.exp(-r2 / (2.0 * sig * sig)[kp]) * mag
+    r2 = (di * di + dj * dj).to(g.dtype)
+    wgt = torch.exp(-r2[p] / (2.0 * sig * sig)[kp]) * mag
     bins = torch.round(theta.detach() * (nb / (2 * math.pi))).long() % nb
     n = row.shape[0]
-    hist = gx.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
+    hist = g.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
     for _ in range(config.ori_smooth_passes):
         hist = ((torch.roll(hist, 2, -1) + torch.roll(hist, -2, -1)) * (1.0 / 16.0)
                 + (torch.roll(hist, 1, -1) + torch.roll(hist, -1, -1)) * (4.0 / 16.0)
@@ -135,27 +146,25 @@ def _histograms_compact(grad, layout: FlatLayout, frame, octave, layer, row, col
 
 def orientation_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
                            layer: torch.Tensor, row: torch.Tensor, col: torch.Tensor,
-                           sigma_oct: torch.Tensor, valid: torch.Tensor, config: SiftConfig,
-                           *, sampler=None) -> torch.Tensor:
+                           sigma_oct: torch.Tensor, valid: torch.Tensor, config: SiftConfig
+                           ) -> torch.Tensor:
     """Smoothed orientation histograms ``(B, K, ori_bins)`` (§3.2.3).
 
     Args:
-        grad_flat: ``(B, T, 2)`` flat gradients of levels 1 … S (``gradient_levels``).
+        grad_flat: ``(B, T, 2)`` flat gradients of levels 1 … S (``gradient_buffer``, or
+            ``flatten_octaves(gradient_levels(...))``).
         layout: its layout.
         octave, layer, row, col: ``(B, K)`` int keypoint samples (layer 1 … S).
         sigma_oct: ``(B, K)`` keypoint σ in octave samples.
         valid: ``(B, K)``; invalid slots get all-zero histograms.
-        sampler: optional ``grad(frame, idx, x, y, w, h)`` replacing reads of ``grad_flat``
-            (the pipeline passes :func:`gradient_sampler` over the Gaussian levels).
     """
-    grad = sampler if sampler is not None else buffer_sampler(grad_flat)
     b, k = row.shape
     fr, slot = valid.nonzero(as_tuple=True)
     hist = sigma_oct.new_zeros((b, k, config.ori_bins))
     if fr.numel():
         hist = hist.index_put((fr, slot), _histograms_compact(
-            grad, layout, fr, octave[fr, slot], layer[fr, slot], row[fr, slot], col[fr, slot],
-            sigma_oct[fr, slot], config))
+            buffer_sampler(grad_flat), grad_flat.shape[1], layout, fr, octave[fr, slot],
+            layer[fr, slot], row[fr, slot], col[fr, slot], sigma_oct[fr, slot], config))
     return hist
 
 

@@ -20,7 +20,7 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather_rows
+from ._flat import FlatLayout
 
 __all__ = ["Refined", "refine_extrema"]
 
@@ -115,9 +115,16 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
                   for a in np.meshgrid(d, d, d, indexing="ij")]
     cube = dl * (hh * ww)[:, None] + dr * ww[:, None] + dc  # (N, 27)
 
+    # One 1-D ``take`` on the flattened batch (an index into (B, T) with a frame index per
+    # row was 4× slower here); indices clipped to the frame's buffer as ``gather_rows``.
+    t = dog_flat.shape[1]
+    flat1d = dog_flat.reshape(-1)
+    frame_off = (fr * t)[:, None]
+
     def sample(l, r, c):
         centre = base + (l * hh + r) * ww + c
-        return _derivatives(gather_rows(dog_flat, fr, centre[:, None] + cube))
+        idx = (centre[:, None] + cube).clamp(0, t - 1) + frame_off
+        return _derivatives(flat1d.take(idx))
 
     off = dog_flat.new_zeros((n, 3))
     # status: 0 = still iterating, 1 = converged, 2 = rejected

@@ -32,6 +32,8 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
+from ._flat import FlatLayout, flat_buffer, flatten_octaves
+
 __all__ = [
     "gaussian_kernel_1d",
     "upsample2x",
@@ -40,6 +42,7 @@ __all__ = [
     "level_sigmas",
     "build_gaussian_pyramid",
     "build_dog_pyramid",
+    "build_dog_flat",
 ]
 
 # Extrema need a 3×3 neighbourhood `border` samples away from every edge; smaller octaves
@@ -95,18 +98,40 @@ def _pair_blocks(sigma: float, blk: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _padded(x: torch.Tensor, axis: int, r: int, n_out: int) -> torch.Tensor:
-    """Reflect-101 pad ``axis`` by r and fill up to n_out + 2r samples (whole tiles), in one
-    ``index_select`` (no concatenation: the fill samples only feed outputs that are cut)."""
-    idx = torch.as_tensor(_reflect101_index(x.shape[axis], r, n_out), device=x.device)
-    return x.index_select(axis, idx)
+    """Reflect-101 pad ``axis`` (1 or 2 of a 3-D tensor) by r and fill up to n_out + 2r
+    samples (whole tiles); the fill samples only feed outputs that are cut, but must be
+    finite (a GEMM multiplies them by zero weights).
+
+    When r < n this is one copy of x plus two small flipped edge copies: an
+    ``index_select`` along the last axis (a gather) was 12× slower here (7.2 vs 0.6 ms
+    for one 1280×960 image, r = 12) and was the largest cost of the pyramid. Radii at or
+    above the side (tiny octaves) fall back to the gather, valid for any r.
+    """
+    n = x.shape[axis]
+    if r >= n:
+        idx = torch.as_tensor(_reflect101_index(n, r, n_out), device=x.device)
+        return x.index_select(axis, idx)
+    shape = list(x.shape)
+    shape[axis] = max(n_out, n) + 2 * r
+    out = x.new_empty(shape)
+    out.narrow(axis, r, n).copy_(x)
+    if r:
+        out.narrow(axis, 0, r).copy_(x.narrow(axis, 1, r).flip(axis))
+        out.narrow(axis, r + n, r).copy_(x.narrow(axis, n - r - 1, r).flip(axis))
+    if n_out > n:
+        out.narrow(axis, n + 2 * r, n_out - n).zero_()
+    return out
 
 
-def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+def gaussian_blur(x: torch.Tensor, sigma: float, *, out: torch.Tensor | None = None
+                  ) -> torch.Tensor:
     """Separable Gaussian blur of the last two axes (eq. 3.4-3.5), reflect-101 borders.
 
     Args:
-        x: images ``(..., H, W)``, float32 or float64.
+        x: images ``(..., H, W)``, float32 or float64 (any strides).
         sigma: standard deviation in samples (Python float).
+        out: optional tensor of x's shape to write the result into (any strides; the
+            pyramid passes its level views, which saves a stacking copy).
 
     Returns:
         The blurred images, same shape and dtype; matches ``cv2.GaussianBlur(x, (0, 0), σ)``.
@@ -120,23 +145,28 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     n = x3.shape[0]
     # Along W: the padded rows cut into blocks of `blk` ≥ 2r samples; output block j is
     # block j @ top + block j + 1 @ bottom of the (2·blk, blk) Toeplitz matrix: two plain
-    # GEMMs over the contiguous buffer (no overlapping-window copy).
+    # GEMMs over the contiguous buffer (no overlapping-window copy). The second GEMM
+    # accumulates into the first's output shifted by one block (addmm_, beta = 1) instead
+    # of a separate add pass; the block after each row's last is garbage and cut.
     blk = max(_TILE, -(-2 * r // 8) * 8)
     top, bottom = (torch.as_tensor(m, dtype=dt, device=dev)
                    for m in _pair_blocks(float(sigma), blk))
     nb = -(-w // blk)
     xp = _padded(x3, 2, r, (nb + 1) * blk - 2 * r).reshape(-1, blk)
-    p = (xp @ top).reshape(n * h, nb + 1, blk)
-    q = (xp @ bottom).reshape(n * h, nb + 1, blk)
-    y = (p[:, :-1] + q[:, 1:]).reshape(n, h, nb * blk)[..., :w]
+    q = xp @ bottom
+    q[1:].addmm_(xp[:-1], top)
+    y = q.reshape(n, h, (nb + 1) * blk)[..., blk:blk + w]
     # Along H: bandᵀ @ (N, nT, T + 2r, W) windows, a strided view, so rows stay contiguous
     # (no transpose, no copy).
     band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=dt, device=dev)
     n_t = -(-h // _TILE)
-    yp = _padded(y, 1, r, n_t * _TILE).contiguous()
+    yp = _padded(y, 1, r, n_t * _TILE)
     hp = yp.shape[1]
     win = yp.as_strided((n, n_t, _TILE + 2 * r, w), (hp * w, _TILE * w, w, 1))
     z = torch.matmul(band.t(), win).reshape(n, n_t * _TILE, w)[:, :h]
+    if out is not None:
+        out.copy_(z.reshape(lead + (h, w)))
+        return out
     return z.reshape(lead + (h, w))
 
 
@@ -203,17 +233,40 @@ def build_gaussian_pyramid(images: torch.Tensor, config: SiftConfig) -> list[tor
     x = upsample2x(images) if config.double_image else images
     octaves: list[torch.Tensor] = []
     for o, (h, w) in enumerate(shapes):
+        # Levels are written straight into the octave's stack (no torch.stack copy).
+        oct_ = x.new_empty((x.shape[0], s + 3, h, w))
         if o == 0:
-            x = gaussian_blur(x, base_sigma)
+            gaussian_blur(x, base_sigma, out=oct_[:, 0])
         else:
-            x = octaves[-1][:, s, ::2, ::2][:, :h, :w]
-        levels = [x]
-        for sig in inc:
-            levels.append(gaussian_blur(levels[-1], sig))
-        octaves.append(torch.stack(levels, dim=1))
+            oct_[:, 0] = octaves[-1][:, s, ::2, ::2][:, :h, :w]
+        for i, sig in enumerate(inc):
+            gaussian_blur(oct_[:, i], sig, out=oct_[:, i + 1])
+        octaves.append(oct_)
     return octaves
 
 
 def build_dog_pyramid(gaussians: list[torch.Tensor]) -> list[torch.Tensor]:
     """D(x, y, σ(s, o)) = f(σ(s + 1, o)) − f(σ(s, o)) (eq. 3.6): ``(B, S + 2, H_o, W_o)``."""
     return [g[:, 1:] - g[:, :-1] for g in gaussians]
+
+
+def build_dog_flat(gaussians: list[torch.Tensor]
+                   ) -> tuple[torch.Tensor, list[torch.Tensor], FlatLayout]:
+    """:func:`build_dog_pyramid` written into one flat ``(B, T)`` buffer.
+
+    Returns ``(flat, octaves, layout)``; the octaves are views of ``flat`` with the same
+    values as ``build_dog_pyramid`` and ``flatten_octaves`` of them (no concatenation).
+    """
+    if torch.is_grad_enabled() and gaussians[0].requires_grad:
+        # out= is not differentiable (and in-place writes into views of one buffer
+        # confuse autograd's view tracking): concatenate, then view.
+        flat, layout = flatten_octaves(build_dog_pyramid(gaussians))
+        views = [flat[:, int(o0):int(o0) + int(l * h * w)].view(-1, int(l), int(h), int(w))
+                 for o0, l, h, w in zip(*layout)]
+        return flat, views, layout
+    b = gaussians[0].shape[0]
+    shapes = [(g.shape[1] - 1,) + tuple(g.shape[2:]) for g in gaussians]
+    flat, views, layout = flat_buffer(b, shapes, gaussians[0])
+    for g, v in zip(gaussians, views):
+        torch.sub(g[:, 1:], g[:, :-1], out=v)
+    return flat, views, layout
