@@ -36,7 +36,7 @@ from ._descriptor import descriptor_histograms, normalize_descriptors
 from ._extrema import find_extrema
 from ._flat import flatten_octaves
 from ._orientation import gradient_levels, orientation_histograms, orientation_peaks
-from ._refine import refine_extrema
+from ._refine import Refined, refine_slots, remove_duplicates
 from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shapes
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
@@ -121,6 +121,7 @@ def _flatten_gradients(grads):
 # Keypoint slots are processed in chunks of this many; a chunk with no valid slot is skipped
 # (``lax.cond``), so the cost follows the number of keypoints found, not the capacity.
 _CHUNK = 128
+_REFINE_CHUNK = 512
 
 
 def _chunked(fn, args, valid, out_like):
@@ -154,6 +155,41 @@ def _chunked(fn, args, valid, out_like):
     return jax.tree_util.tree_map(merge, out)
 
 
+def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
+    """Like :func:`_chunked`, for forward-only stages: a ``while_loop`` over the non-empty
+    chunks only.
+
+    ``lax.map`` + ``lax.cond`` visits every chunk, and on XLA CPU each visit copied the
+    flat gradient buffer into the conditional (~0.5-1 ms a chunk at 320×240, whether or
+    not the chunk was empty). Valid slots come first, so the loop stops after
+    ceil(n_valid / chunk) chunks. Not reverse-differentiable (``while_loop``).
+    """
+    b, k = valid.shape
+    ch = min(chunk, k)
+    nc = -(-k // ch)
+    pad = nc * ch - k
+
+    def split(a):
+        return jnp.pad(a, [(0, 0), (0, pad)] + [(0, 0)] * (a.ndim - 2))
+
+    args = tuple(split(a) for a in args)
+    n_needed = (jnp.max(jnp.sum(valid, axis=1)) + ch - 1) // ch
+    out0 = jax.tree_util.tree_map(
+        lambda t: jnp.zeros((t.shape[0], nc * ch) + t.shape[2:], t.dtype), out_like)
+
+    def body(state):
+        i, out = state
+        start = i * ch
+        chunk = tuple(lax.dynamic_slice_in_dim(a, start, ch, axis=1) for a in args)
+        res = fn(*chunk)
+        out = jax.tree_util.tree_map(
+            lambda o, r: lax.dynamic_update_slice_in_dim(o, r, start, axis=1), out, res)
+        return i + 1, out
+
+    _, out = lax.while_loop(lambda st: st[0] < n_needed, body, (jnp.int32(0), out0))
+    return jax.tree_util.tree_map(lambda a: a[:, :k], out)
+
+
 def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
     """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K."""
     b, k = valid.shape
@@ -179,7 +215,7 @@ def _orient(grad_flat, layout, octave, layer, row, col, sigma_oct, valid, config
 
     like = (jax.ShapeDtypeStruct((b, ch, p), jnp.float32),
             jax.ShapeDtypeStruct((b, ch, p), jnp.bool_))
-    return _chunked(fn, (octave, layer, row, col, sigma_oct, valid), valid, like)
+    return _chunked_forward(fn, (octave, layer, row, col, sigma_oct, valid), valid, like)
 
 
 @functools.partial(jax.jit, static_argnames=("config", "max_keypoints"))
@@ -204,8 +240,21 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     cand = find_extrema(dogs, config)
     valid = cand.valid & frame_ok[:, None]
     dog_flat, dog_layout = flatten_octaves(dogs)
-    ref = refine_extrema(dog_flat, dog_layout, cand.octave, cand.layer, cand.row, cand.col,
-                         valid, config)
+    # Refinement is per slot: only the chunks holding candidates (valid slots come first)
+    # are refined; the capacity is typically ~10× the number found.
+    c = valid.shape[1]
+    like = Refined(octave=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.int32),
+                   layer=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.int32),
+                   row=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.int32),
+                   col=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.int32),
+                   offset=jax.ShapeDtypeStruct((b, _REFINE_CHUNK, 3), jnp.float32),
+                   contrast=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.float32),
+                   valid=jax.ShapeDtypeStruct((b, _REFINE_CHUNK), jnp.bool_))
+    ref = _chunked_forward(
+        lambda o, l, r, cc, v: refine_slots(dog_flat, dog_layout, o, l, r, cc, v, config),
+        (cand.octave, cand.layer, cand.row, cand.col, valid), valid, like,
+        chunk=min(_REFINE_CHUNK, c))
+    ref = remove_duplicates(ref, dog_layout)
 
     # Stage 4: the K strongest accepted locations.
     score = jnp.where(ref.valid, jnp.abs(ref.contrast), -jnp.inf)

@@ -25,7 +25,7 @@ from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather, octave_table
 
-__all__ = ["Refined", "refine_extrema"]
+__all__ = ["Refined", "refine_extrema", "refine_slots", "remove_duplicates"]
 
 # Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
 _MAX_OFFSET = 1e6
@@ -105,6 +105,16 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     Returns:
         :class:`Refined` over the same ``(B, C)`` slots.
     """
+    ref = refine_slots(dog_flat, layout, octave, layer, row, col, valid, config)
+    return remove_duplicates(ref, layout)
+
+
+def refine_slots(dog_flat: Float[Array, "B T"], layout: FlatLayout,
+                 octave: Int[Array, "B C"], layer: Int[Array, "B C"], row: Int[Array, "B C"],
+                 col: Int[Array, "B C"], valid: Bool[Array, "B C"],
+                 config: SiftConfig) -> Refined:
+    """:func:`refine_extrema` slot by slot, without the duplicate removal (which compares
+    slots with each other): independent per slot, so it can run on chunks of slots."""
     s_layers = config.n_scales_per_octave
     bd = config.border
     base, hh, ww = octave_table(layout, octave)
@@ -160,7 +170,15 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     ok = ok & (jnp.abs(contrast) >= config.contrast_threshold)
     ok = ok & (det > 0) & (tr * tr * t < (t + 1) ** 2 * det)
     ok = ok & jnp.isfinite(contrast)
-    # Duplicates: the same final sample reached from several extrema keeps its first slot.
+    return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
+                   contrast=jnp.where(ok, contrast, 0.0), valid=ok)
+
+
+def remove_duplicates(ref: Refined, layout: FlatLayout) -> Refined:
+    """The same final sample reached from several extrema keeps only its first slot (as
+    OpenCV's ``removeDuplicatedSorted``)."""
+    base, hh, ww = octave_table(layout, ref.octave)
+    l, r, c, ok = ref.layer, ref.row, ref.col, ref.valid
     key = base + (l * hh + r) * ww + c
     key = jnp.where(ok, key, -1 - jnp.arange(key.shape[1], dtype=jnp.int32)[None])
     order = jnp.argsort(key, axis=1, stable=True)
@@ -168,5 +186,4 @@ def refine_extrema(dog_flat: Float[Array, "B T"], layout: FlatLayout,
     dup_sorted = jnp.concatenate([jnp.zeros_like(sk[:, :1], bool), sk[:, 1:] == sk[:, :-1]], 1)
     dup = jnp.zeros_like(ok).at[jnp.arange(ok.shape[0])[:, None], order].set(dup_sorted)
     ok = ok & ~dup
-    return Refined(octave=octave, layer=l, row=r, col=c, offset=off,
-                   contrast=jnp.where(ok, contrast, 0.0), valid=ok)
+    return ref._replace(contrast=jnp.where(ok, ref.contrast, 0.0), valid=ok)
