@@ -31,9 +31,10 @@ from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout
 from ._math import fast_atan2, safe_sqrt
-from ._orientation import buffer_sampler
+from ._orientation import gradient_planes, plane_reader
 
-__all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
+__all__ = ["spatial_weights", "descriptor_histograms", "histograms_from_planes",
+           "normalize_descriptors"]
 
 _EPS = 1e-12
 # Keypoints per chunk of the (N, n, bins, n) intermediate (about 13 k floats each).
@@ -50,6 +51,17 @@ def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
     tent = np.maximum(0.0, 1.0 - np.abs(ubin[:, None] - np.arange(d)[None, :]))
     gauss = np.exp(-(u * u) / (2.0 * (d / 2) ** 2))
     return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
+
+
+def _mod_2pi(a: torch.Tensor) -> torch.Tensor:
+    """``torch.remainder(a, 2π)`` for a in (−2π, 4π), bit for bit, without ``fmod``.
+
+    In that range fmod(a, 2π) is a, or a − 2π (exact, Sterbenz), so remainder is a + 2π for
+    a < 0, a − 2π for a ≥ 2π, else a; the compares are several times cheaper than fmod.
+    Here a = θ_keypoint − θ_gradient with θ_keypoint in [0, 2π], θ_gradient in [−π, π].
+    """
+    two_pi = 2 * math.pi
+    return torch.where(a < 0, a + two_pi, torch.where(a >= two_pi, a - two_pi, a))
 
 
 def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, pos,
@@ -74,36 +86,44 @@ def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, 
     y = pos[:, 1, None, None] + cu * ss + ru * sc
     x0f = torch.floor(x.detach())
     y0f = torch.floor(y.detach())
-    fx = (x - x0f)[..., None]
-    fy = (y - y0f)[..., None]
+    fx = x - x0f
+    fy = y - y0f
     wq = ww[:, None, None]
     inside = ((x0f >= 0) & (x0f <= (wq - 2)) & (y0f >= 0) & (y0f <= (hh[:, None, None] - 2)))
     # global buffer index of corner (x0, y0); outside samples read the level's first sample
     # (their magnitude is masked to zero below)
     start = (frame * t + base + (layer - 1) * hh * ww)[:, None, None]
     i00 = torch.where(inside, start + y0f.long() * wq + x0f.long(), start)
-    # (gx, gy) pairs of the four corners, interpolated together (…, 2)
-    g00 = read(i00)
-    g01 = read(i00 + 1)
-    g10 = read(i00 + wq)
-    g11 = read(i00 + (wq + 1))
-    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
-    gx, gy = g[..., 0], g[..., 1]
+    gx00, gy00 = read(i00)
+    gx01, gy01 = read(i00 + 1)
+    gx10, gy10 = read(i00 + wq)
+    gx11, gy11 = read(i00 + (wq + 1))
+    ofx, ofy = 1 - fx, 1 - fy
+    gx = (gx00 * ofx + gx01 * fx) * ofy + (gx10 * ofx + gx11 * fx) * fy
+    gy = (gy00 * ofx + gy01 * fx) * ofy + (gy10 * ofx + gy11 * fx) * fy
     mag = safe_sqrt(gx * gx + gy * gy)
     mag = torch.where(inside, mag, torch.zeros_like(mag))
     theta_g = fast_atan2(gy, gx)
-    rel = torch.remainder(angle[:, None, None] - theta_g, 2 * math.pi)
+    # the keypoint angle wrapped to [0, 2π) first (a no-op for detected keypoints; callers
+    # of compute_descriptors may pass any angle) keeps the difference in _mod_2pi's range
+    rel = _mod_2pi(torch.remainder(angle, 2 * math.pi)[:, None, None] - theta_g)
     obin = rel * (nb / (2 * math.pi))
     # Linear (circular) vote into the 2 nearest orientation bins, laid out (N, i, o, j) for
     # the contraction over j: two scatter-adds into zeros instead of evaluating the tent on
     # all 8 bins (the JAX twin's form; equal up to rounding, 3× less work here).
     o0f = torch.floor(obin.detach())
     fo = obin - o0f
-    o0 = o0f.long() % nb
-    o1 = (o0 + 1) % nb
+    # o0f is in [0, nb] (rel may round up to 2π): the wraps of ``% nb`` as two compares
+    # (int64 ``%`` is a division per element, the slowest op of this stage)
+    o0 = torch.where(o0f >= nb, o0f - nb, o0f).long()
+    o1 = torch.where(o0 >= nb - 1, o0 - (nb - 1), o0 + 1)
     m_o = mag.new_zeros(mag.shape[:2] + (nb,) + mag.shape[2:])  # (N, n, nb, n)
-    m_o = m_o.scatter_add(2, o0[:, :, None, :], (mag * (1 - fo))[:, :, None, :])
-    m_o = m_o.scatter_add(2, o1[:, :, None, :], (mag * fo)[:, :, None, :])
+    # o1 ≠ o0 when nb > 1, so each vote has its own slot and a plain scatter into zeros
+    # gives the same numbers as scatter_add (2× faster here).
+    put = m_o.scatter if nb > 1 else m_o.scatter_add
+    m_o = put(2, o0[:, :, None, :], (mag * (1 - fo))[:, :, None, :])
+    put = m_o.scatter if nb > 1 else m_o.scatter_add
+    m_o = put(2, o1[:, :, None, :], (mag * fo)[:, :, None, :])
     # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
     a = torch.matmul(m_o, w1)  # (N, n, nb, d): contraction over the column j
     hist = torch.einsum("nioc,ir->nrco", a, w1)
@@ -118,17 +138,29 @@ def descriptor_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: t
 
     Args:
         grad_flat: ``(B, T, 2)`` flat gradients of Gaussian levels 1 … S
-            (``gradient_buffer``).
+            (``flatten_octaves(gradient_levels(...))``, the JAX twin's layout).
         layout: its layout.
         octave, layer: ``(B, K)`` int, layer 1 … S.
         pos: ``(B, K, 2)`` float (x, y) in octave samples.
         sigma_oct: ``(B, K)`` σ in octave samples.
         angle: ``(B, K)`` orientation θ, radians, y-down frame.
-        valid: ``(B, K)``; invalid slots give zeros. Only valid slots are computed, in
-            chunks of ``_CHUNK`` keypoints (bounds memory; the loop is over chunks).
+        valid: ``(B, K)``; invalid slots give zeros.
     """
-    read = buffer_sampler(grad_flat)
-    t = grad_flat.shape[1]
+    return histograms_from_planes(gradient_planes(grad_flat), layout, octave, layer, pos,
+                                  sigma_oct, angle, valid, config)
+
+
+def histograms_from_planes(planes: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
+                           layer: torch.Tensor, pos: torch.Tensor, sigma_oct: torch.Tensor,
+                           angle: torch.Tensor, valid: torch.Tensor, config: SiftConfig
+                           ) -> torch.Tensor:
+    """:func:`descriptor_histograms` on ``(2, B, T)`` planes (``gradient_buffer``).
+
+    Only valid slots are computed, in chunks of ``_CHUNK`` keypoints (bounds memory; the
+    loop is over chunks).
+    """
+    read = plane_reader(planes)
+    t = planes.shape[2]
     b, k = valid.shape
     dsize = config.descriptor_size
     fr, slot = valid.nonzero(as_tuple=True)

@@ -28,9 +28,11 @@ import torch
 
 from fishtrack.config.sift import SiftConfig
 
-from ._descriptor import descriptor_histograms, normalize_descriptors
+from ._descriptor import histograms_from_planes as descriptor_histograms
+from ._descriptor import normalize_descriptors
 from ._extrema import find_extrema
-from ._orientation import gradient_buffer, orientation_histograms, orientation_peaks
+from ._orientation import gradient_buffer, orientation_peaks
+from ._orientation import histograms_from_planes as orientation_histograms
 from ._refine import refine_extrema
 from ._scale_space import build_dog_flat, build_gaussian_pyramid, octave_shapes
 
@@ -113,8 +115,8 @@ def _top_k_stable(score: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat([order, order[:, :1].expand(score.shape[0], k - n)], 1)
 
 
-def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
-    hist = descriptor_histograms(grad_flat, layout, octave, layer, pos, sigma_oct, angle,
+def _describe(planes, layout, octave, layer, pos, sigma_oct, angle, valid, config):
+    hist = descriptor_histograms(planes, layout, octave, layer, pos, sigma_oct, angle,
                                  valid, config)
     return normalize_descriptors(hist, config)
 
@@ -134,7 +136,7 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     # DoG and gradients go straight into the flat buffers the later stages index (no
     # concatenation copies); the Gaussian levels are not needed after that.
     dog_flat, dogs, dog_layout = build_dog_flat(gauss)
-    grad_flat, grad_layout = gradient_buffer(gauss, config)
+    grad_planes, grad_layout = gradient_buffer(gauss, config)
     del gauss
     cand = find_extrema(dogs, config)
     valid = cand.valid & frame_ok[:, None]
@@ -152,7 +154,7 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
     sigma_oct = config.sigma0 * 2.0 ** ((layer.to(off.dtype) + off[..., 2]) / s)
 
     # Stage 5: orientations (gradients of Gaussian levels 1 … S, as the JAX twin's).
-    hist = orientation_histograms(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
+    hist = orientation_histograms(grad_planes, grad_layout, octave, layer, row, col, sigma_oct,
                                   loc_ok, config)
     angles, peak_ok = orientation_peaks(hist, config)
     p = angles.shape[-1]
@@ -170,7 +172,7 @@ def _detect_and_compute(images: torch.Tensor, config: SiftConfig, k: int) -> Key
 
     # Stage 6: descriptors.
     pos = torch.stack([col + off[..., 0], row + off[..., 1]], dim=-1)
-    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
+    desc = _describe(grad_planes, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).to(pos.dtype)
     xy = pos * factor[..., None] + delta
@@ -266,7 +268,7 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     gauss = build_gaussian_pyramid(images, config)
     n_oct = len(gauss)
     s = config.n_scales_per_octave
-    grad_flat, grad_layout = gradient_buffer(gauss, config)
+    grad_planes, grad_layout = gradient_buffer(gauss, config)
     o_min, delta = input_offset(config)
     o = octave - o_min
     ok = valid & (o >= 0) & (o < n_oct) & (layer >= 1) & (layer <= s) & frame_ok[:, None]
@@ -276,6 +278,6 @@ def compute_descriptors(images: torch.Tensor, keypoints: Keypoints,
     factor = 2.0 ** (o + o_min).to(dt)
     pos = (torch.where(ok[..., None], xy, torch.zeros_like(xy)) - delta) / factor[..., None]
     sigma_oct = torch.where(ok, scale, torch.ones_like(scale)) / factor
-    desc = _describe(grad_flat, grad_layout, o, lay, pos, sigma_oct,
+    desc = _describe(grad_planes, grad_layout, o, lay, pos, sigma_oct,
                      torch.where(ok, angle, torch.zeros_like(angle)), ok, config)
     return torch.where(ok[..., None], desc, torch.zeros_like(desc))

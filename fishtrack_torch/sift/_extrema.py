@@ -4,7 +4,7 @@ Twin of :mod:`fishtrack_jax.sift._extrema`: a DoG sample of layers 1 … S, at l
 ``border`` samples from the edges, is a candidate when |D| > pre-threshold and D is ≥ (max)
 or ≤ (min) all 26 neighbours (non-strict, as OpenCV). The cube max / min are a 3×3×3
 max-pool with no padding (max is exact, so the mask is the JAX twin's bit for bit on the same
-DoG), computed separably: three passes of a 3-wide max over columns, rows and layers, in
+DoG), computed separably: three passes of a 3-wide max over layers, columns and rows, in
 bands of rows (``F.max_pool3d`` gives the same numbers but was 8× slower on this CPU).
 """
 
@@ -49,8 +49,9 @@ def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:
     return int(max(64, min(n, -(-n // 256))))
 
 
-# Output rows per band of the cube max / min.
-_ROWS = 128
+# Output rows per band of the cube max / min: 32 rows of a 1280-wide octave keep the
+# temporaries in L2 (16-32 rows: 46-49 ms per 1280×960 octave here, 128 rows: 62 ms).
+_ROWS = 32
 
 
 def _max3(x: torch.Tensor, axis: int, op) -> torch.Tensor:
@@ -68,21 +69,25 @@ def extrema_mask(dog: torch.Tensor, config: SiftConfig) -> torch.Tensor:
     bd = config.border
     thr = config.effective_pre_threshold
     d = dog.detach()
-    rows = torch.arange(1, h - 1, device=dog.device)
-    cols = torch.arange(1, w - 1, device=dog.device)
-    inside = (((rows >= bd) & (rows < h - bd))[:, None]
-              & ((cols >= bd) & (cols < w - bd))[None, :])
-    parts = []
-    # Bands of _ROWS output rows: the temporaries stay in cache (2.5× faster than whole
-    # octaves at 1280×960 here); the loop is over row bands, not pixels.
-    for r0 in range(0, h - 2, _ROWS):
-        band = d[:, :, r0:min(h, r0 + _ROWS + 2)]
-        cmax = _max3(_max3(_max3(band, 3, torch.maximum), 2, torch.maximum), 1, torch.maximum)
-        cmin = _max3(_max3(_max3(band, 3, torch.minimum), 2, torch.minimum), 1, torch.minimum)
+    out = torch.zeros((b, l - 2, h, w), dtype=torch.bool, device=dog.device)
+    # Only samples at least `border` from the edges can be candidates: the bands cover
+    # rows and columns bd … size − bd − 1 (plus their 1-sample neighbourhood) and write
+    # straight into the mask (no border mask, concatenation or padding pass).
+    r_end, c0, c1 = h - bd, bd - 1, w - bd + 1
+    if r_end <= bd or c1 - c0 < 3:
+        return out
+    dc = d[..., c0:c1]
+    # Bands of _ROWS output rows: the loop is over row bands, not pixels.
+    for r0 in range(bd, r_end, _ROWS):
+        r1 = min(r_end, r0 + _ROWS)
+        band = dc[:, :, r0 - 1:r1 + 1]
+        # layers first: 5 → 3 layers before the spatial passes (max is exact, any order)
+        cmax = _max3(_max3(_max3(band, 1, torch.maximum), 3, torch.maximum), 2, torch.maximum)
+        cmin = _max3(_max3(_max3(band, 1, torch.minimum), 3, torch.minimum), 2, torch.minimum)
         centre = band[:, 1:-1, 1:-1, 1:-1]
-        parts.append(((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin)))
-    is_ext = torch.cat(parts, dim=2) & inside[None, None]
-    return F.pad(is_ext, (1, 1, 1, 1))
+        out[:, :, r0:r1, bd:w - bd] = (((centre > thr) & (centre >= cmax))
+                                       | ((centre < -thr) & (centre <= cmin)))
+    return out
 
 
 def find_extrema(dogs: list[torch.Tensor], config: SiftConfig,

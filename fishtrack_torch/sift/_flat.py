@@ -55,26 +55,26 @@ def layout_of(shapes: list[tuple[int, int, int]]) -> FlatLayout:
 
 
 def flat_buffer(b: int, shapes: list[tuple[int, int, int]], like: torch.Tensor,
-                trailing: tuple[int, ...] = ()) -> tuple[torch.Tensor, list[torch.Tensor],
-                                                         FlatLayout]:
-    """An uninitialised flat ``(B, T, *trailing)`` buffer and its per-octave views.
+                leading: tuple[int, ...] = ()) -> tuple[torch.Tensor, list[torch.Tensor],
+                                                        FlatLayout]:
+    """An uninitialised flat ``(*leading, B, T)`` buffer and its per-octave views.
 
     Args:
         b: frames.
         shapes: per octave ``(L, H_o, W_o)``.
         like: dtype and device.
-        trailing: extra trailing axes per sample (``(2,)`` for gradient pairs).
+        leading: extra leading axes (``(2,)`` for the gx and gy planes).
 
     Returns:
-        ``(flat, views, layout)``: ``views[o]`` is ``(B, L, H_o, W_o, *trailing)``, a view of
+        ``(flat, views, layout)``: ``views[o]`` is ``(*leading, B, L, H_o, W_o)``, a view of
         ``flat``, so stages can write octaves in place (no ``flatten_octaves`` copy).
     """
     layout = layout_of(shapes)
     sizes = [l * h * w for l, h, w in shapes]
-    base = layout.base
-    flat = like.new_empty((b, int(sum(sizes))) + tuple(trailing))
-    views = [flat[:, int(o0):int(o0) + n].view((b,) + tuple(sh) + tuple(trailing))
-             for o0, n, sh in zip(base, sizes, shapes)]
+    lead = tuple(leading)
+    flat = like.new_empty(lead + (b, int(sum(sizes))))
+    views = [flat[..., int(o0):int(o0) + n].view(lead + (b,) + tuple(sh))
+             for o0, n, sh in zip(layout.base, sizes, shapes)]
     return flat, views, layout
 
 

@@ -30,7 +30,8 @@ from fishtrack.config.sift import SiftConfig
 from ._flat import FlatLayout, flat_buffer, layout_of
 from ._math import fast_atan2, safe_sqrt
 
-__all__ = ["gradient_levels", "gradient_buffer", "buffer_sampler", "max_octave_sigma",
+__all__ = ["gradient_levels", "gradient_buffer", "gradient_planes", "plane_reader",
+           "max_octave_sigma", "histograms_from_planes",
            "orientation_histograms", "orientation_peaks"]
 
 
@@ -51,48 +52,54 @@ def gradient_levels(gaussians: list[torch.Tensor], config: SiftConfig) -> list[t
 
 def gradient_buffer(gaussians: list[torch.Tensor], config: SiftConfig
                     ) -> tuple[torch.Tensor, FlatLayout]:
-    """:func:`gradient_levels` written straight into one flat ``(B, T, 2)`` buffer.
+    """:func:`gradient_levels` written straight into flat gx and gy planes ``(2, B, T)``.
 
     Same numbers (the same two subtractions, zero on the outermost samples) and the same
-    layout as ``flatten_octaves(gradient_levels(...))``, without the stacking and
-    concatenation copies. The interleaved (gx, gy) pairs let :func:`buffer_sampler` read
-    both with one complex ``take`` per sample (the on-demand sampler needed four reads and
-    four masks per sample, and the pipeline's flat Gaussian copy cost as much as this).
+    per-frame layout as ``flatten_octaves(gradient_levels(...))``, without the stacking and
+    concatenation copies. Planes rather than (gx, gy) pairs: the samplers then read and
+    interpolate contiguous float tensors (arithmetic on interleaved pairs with broadcast
+    weights ran 7× slower per element here, and the pair writes are strided).
     """
     if torch.is_grad_enabled() and gaussians[0].requires_grad:
         # out= is not differentiable: build the levels, then concatenate.
         levels = gradient_levels(gaussians, config)
         b = levels[0].shape[0]
-        return (torch.cat([g.reshape(b, -1, 2) for g in levels], 1),
+        return (torch.cat([g.movedim(-1, 0).reshape(2, b, -1) for g in levels], 2),
                 layout_of([tuple(g.shape[1:4]) for g in levels]))
     s = config.n_scales_per_octave
     b = gaussians[0].shape[0]
     shapes = [(s,) + tuple(g.shape[2:]) for g in gaussians]
-    flat, views, layout = flat_buffer(b, shapes, gaussians[0], trailing=(2,))
+    planes, views, layout = flat_buffer(b, shapes, gaussians[0], leading=(2,))
     for g, v in zip(gaussians, views):
         f = g[:, 1:s + 1]
-        torch.sub(f[..., 1:-1, 2:], f[..., 1:-1, :-2], out=v[..., 1:-1, 1:-1, 0])
-        torch.sub(f[..., 2:, 1:-1], f[..., :-2, 1:-1], out=v[..., 1:-1, 1:-1, 1])
+        torch.sub(f[..., 1:-1, 2:], f[..., 1:-1, :-2], out=v[0, ..., 1:-1, 1:-1])
+        torch.sub(f[..., 2:, 1:-1], f[..., :-2, 1:-1], out=v[1, ..., 1:-1, 1:-1])
         # OpenCV skips the outermost samples: zero gradients there.
-        v[..., 0, :, :] = 0
-        v[..., -1, :, :] = 0
-        v[..., :, 0, :] = 0
-        v[..., :, -1, :] = 0
-    return flat, layout
+        v[..., 0, :] = 0
+        v[..., -1, :] = 0
+        v[..., :, 0] = 0
+        v[..., :, -1] = 0
+    return planes, layout
 
 
-def buffer_sampler(grad_flat: torch.Tensor):
-    """Reader of a flat ``(B, T, 2)`` gradient buffer at global indices ``frame·T + idx``.
+def gradient_planes(grad_flat: torch.Tensor) -> torch.Tensor:
+    """A flat ``(B, T, 2)`` gradient buffer (the JAX twin's layout) as ``(2, B, T)``."""
+    return grad_flat.permute(2, 0, 1).contiguous()
 
-    Returns ``read(gidx) -> (…, 2)`` (gx, gy). The buffer is read as complex numbers
-    (gx + i·gy, a view, no copy), so one ``take`` fetches both components (four reads and
-    masks per sample before); ``take`` and ``view_as_complex`` are differentiable. Indices
-    must lie in [0, B·T) (the callers mask their samples).
+
+def plane_reader(planes: torch.Tensor):
+    """Reader of ``(2, B, T)`` gradient planes at global indices ``frame·T + idx``.
+
+    Returns ``read(gidx) -> (gx, gy)``, each shaped like ``gidx``: two 1-D
+    ``index_select``s (faster than ``take`` or a (frame, index) gather here; differentiable).
+    Indices must lie in [0, B·T) (the callers mask their samples).
     """
-    flat1d = torch.view_as_complex(grad_flat.contiguous()).reshape(-1)
+    px = planes[0].reshape(-1)
+    py = planes[1].reshape(-1)
 
-    def read(gidx: torch.Tensor) -> torch.Tensor:
-        return torch.view_as_real(flat1d.take(gidx))
+    def read(gidx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        i = gidx.reshape(-1)
+        return px.index_select(0, i).view(gidx.shape), py.index_select(0, i).view(gidx.shape)
 
     return read
 
@@ -127,16 +134,25 @@ def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, 
     dj = torch.arange(nd * nd, device=dev) % nd - rmax
     # global buffer index of the window centre; a sample is start + di·W + dj
     start = frame * t + base + ((layer - 1) * hh + row) * ww + col
-    g = read(start[kp] + di[p] * ww[kp] + dj[p])  # (M, 2)
-    gx, gy = g[:, 0], g[:, 1]
+
+    def at_kp(v):  # 1-D index_select: faster than v[kp] here
+        return v.index_select(0, kp)
+
+    def at_p(v):
+        return v.index_select(0, p)
+
+    gx, gy = read(at_kp(start) + at_p(di) * at_kp(ww) + at_p(dj))  # (M,) each
     mag = safe_sqrt(gx * gx + gy * gy)
     theta = fast_atan2(gy, gx)
     sig = config.ori_sigma_factor * sigma_oct
-    r2 = (di * di + dj * dj).to(g.dtype)
-    wgt = torch.exp(-r2[p] / (2.0 * sig * sig)[kp]) * mag
-    bins = torch.round(theta.detach() * (nb / (2 * math.pi))).long() % nb
+    r2 = (di * di + dj * dj).to(gx.dtype)
+    wgt = torch.exp(-at_p(r2) / at_kp(2.0 * sig * sig)) * mag
+    # round(θ·nb/2π) is in [−nb/2, nb/2] (θ in (−π, π]): ``% nb`` is one wrap of the
+    # negatives (int64 ``%`` divides per element)
+    bins = torch.round(theta.detach() * (nb / (2 * math.pi)))
+    bins = torch.where(bins < 0, bins + nb, bins).long()
     n = row.shape[0]
-    hist = g.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
+    hist = gx.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
     for _ in range(config.ori_smooth_passes):
         hist = ((torch.roll(hist, 2, -1) + torch.roll(hist, -2, -1)) * (1.0 / 16.0)
                 + (torch.roll(hist, 1, -1) + torch.roll(hist, -1, -1)) * (4.0 / 16.0)
@@ -151,19 +167,28 @@ def orientation_histograms(grad_flat: torch.Tensor, layout: FlatLayout, octave: 
     """Smoothed orientation histograms ``(B, K, ori_bins)`` (§3.2.3).
 
     Args:
-        grad_flat: ``(B, T, 2)`` flat gradients of levels 1 … S (``gradient_buffer``, or
-            ``flatten_octaves(gradient_levels(...))``).
+        grad_flat: ``(B, T, 2)`` flat gradients of levels 1 … S
+            (``flatten_octaves(gradient_levels(...))``, the JAX twin's layout).
         layout: its layout.
         octave, layer, row, col: ``(B, K)`` int keypoint samples (layer 1 … S).
         sigma_oct: ``(B, K)`` keypoint σ in octave samples.
         valid: ``(B, K)``; invalid slots get all-zero histograms.
     """
+    return histograms_from_planes(gradient_planes(grad_flat), layout, octave, layer, row,
+                                  col, sigma_oct, valid, config)
+
+
+def histograms_from_planes(planes: torch.Tensor, layout: FlatLayout, octave: torch.Tensor,
+                           layer: torch.Tensor, row: torch.Tensor, col: torch.Tensor,
+                           sigma_oct: torch.Tensor, valid: torch.Tensor, config: SiftConfig
+                           ) -> torch.Tensor:
+    """:func:`orientation_histograms` on ``(2, B, T)`` planes (``gradient_buffer``)."""
     b, k = row.shape
     fr, slot = valid.nonzero(as_tuple=True)
     hist = sigma_oct.new_zeros((b, k, config.ori_bins))
     if fr.numel():
         hist = hist.index_put((fr, slot), _histograms_compact(
-            buffer_sampler(grad_flat), grad_flat.shape[1], layout, fr, octave[fr, slot],
+            plane_reader(planes), planes.shape[2], layout, fr, octave[fr, slot],
             layer[fr, slot], row[fr, slot], col[fr, slot], sigma_oct[fr, slot], config))
     return hist
 
