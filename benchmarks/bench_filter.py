@@ -106,7 +106,7 @@ def main() -> None:
     n = int(stream.times.shape[0])
     results = {"frames": int(d.video_times.size), "sonar_contacts": int(d.sonar_times.size), "rows": n,
                "jax": {}, "peer": "filterpy.kalman.ExtendedKalmanFilter loop + KalmanFilter.rts_smoother"}
-    for model, tau in (("cv", None), ("cv_image", 4.0)):
+    for model, tau in (("cv", None), ("cv_image", 4.0), ("ct", None)):
         cfg = FusionConfig(motion_model=model, velocity_tau_s=tau, use_gate=False)
         params = E.params_from_config(cfg)
         x0, p0 = E.initial_state(g, cfg)

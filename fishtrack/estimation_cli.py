@@ -76,7 +76,9 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
             # Cramér–Rao: √diag of the inverse Hessian of −log-likelihood at the fit
             "std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.std_errors) if n in fit},
             "relative_std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit},
-            "note": "sonar variances from fewer than ~100 contacts are poorly determined" if n_contacts < 100 else ""}
+            "note": ("sonar variances from fewer than ~200 contacts are poorly determined: their relative "
+                     "standard error is at least sqrt(2/contacts), 37 % for the ~15 contacts of a 60 s dive; "
+                     "see relative_std_errors") if n_contacts < 200 else ""}
     return res.config, diag
 
 

@@ -188,6 +188,12 @@ class FusionConfig:
         errors, inflated (pixels ×2.2; monocular variance ×100 ≈ the frames in 3 s) until the
         2σ coverage on those dives is ~95 % or more; ``fishtrack fit-fusion`` refits them
         for a recording.
+
+        The principled alternative is ``pixel_bias=True`` / ``mono_bias=True`` (Gauss–Markov
+        bias states, fitted by ``fit-fusion``): on synthetic measurements with AR(1) errors it
+        gives ~95 % 2σ coverage at the white-noise sds, where this inflation does not (see
+        tests/test_estimation_bias.py). It is not this preset's default: it has not yet been
+        shown better on the tracker's synthetic dives.
         """
         values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
@@ -251,16 +257,17 @@ def _coerce(name: str, annotation, value):
     if kind == "int":
         if _is_bool(value):
             raise ValueError(f"{where} must be an integer, got {value!r}")
+        given = value
         if isinstance(value, str):
             try:
                 value = float(value.strip())
             except ValueError:
-                raise ValueError(f"{where} must be an integer, got {value!r}") from None
+                raise ValueError(f"{where} must be an integer, got {given!r}") from None
         if isinstance(value, numbers.Integral):
             return int(value)
         if isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer():
             return int(value)
-        raise ValueError(f"{where} must be an integer, got {value!r}")
+        raise ValueError(f"{where} must be an integer, got {given!r}")
     if kind == "bool":
         if _is_bool(value):
             return bool(value)

@@ -16,7 +16,7 @@ Standard errors (the Cramér–Rao bound): at the optimum the observed Fisher in
 free log-parameters θ is the Hessian of the total negative log-likelihood, I = ∂²(−ℓ)/∂θ²
 (``jax.hessian`` through the scan); ``FitResult.log_std_errors`` are √diag(I⁻¹), the standard
 errors of log σ², i.e. the relative standard errors of the variances (delta method), and
-``std_errors`` those of the values themselves. A variance estimated from n independent
+``std_errors`` those of the values themselves. The Hessian is evaluated in float64. A variance estimated from n independent
 residuals has a relative standard error of about √(2/n): the ~15 sonar contacts of a 60 s
 dive (one per 4 s sweep) give ≈ 37 %, so a 10 % recovery of the sonar variances needs a dive of
 some 15–20 minutes (≈ 200+ contacts), whatever the optimiser.
@@ -214,8 +214,17 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
 
 
 def _log_std_errors(theta, args) -> np.ndarray:
-    h, _ = _hessian(theta, args)
-    h = np.asarray(h, np.float64)
+    # In float64 whatever the fit's dtype: the information of strongly correlated parameters
+    # (a bias's σ² and τ) is a small difference of large sums over the scan, and float32
+    # rounding can make a positive-definite Hessian look indefinite.
+    def f64(a):
+        if isinstance(a, jax.Array) and jnp.issubdtype(a.dtype, jnp.floating):
+            return a.astype(jnp.float64)
+        return a
+
+    with jax.enable_x64(True):
+        h, _ = _hessian(f64(theta), jax.tree.map(f64, args))
+        h = np.asarray(h, np.float64)
     h = 0.5 * (h + h.T)
     try:
         np.linalg.cholesky(h)
