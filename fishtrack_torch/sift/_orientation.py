@@ -112,47 +112,44 @@ def max_octave_sigma(config: SiftConfig) -> float:
 
 def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, row, col,
                         sigma_oct, config: SiftConfig) -> torch.Tensor:
-    """Smoothed histograms ``(N, ori_bins)`` of N keypoints (frame index per keypoint)."""
+    """Smoothed histograms ``(N, ori_bins)`` of N keypoints (frame index per keypoint).
+
+    Keypoints are grouped by window radius (round(4.5 σ_oct): about 9 values, a loop over
+    groups, not keypoints) and each group's (2r + 1)² windows are computed densely, the
+    samples outside the image interior masked to weight 0. A compacted list of the
+    inside samples (``nonzero`` over the largest window) needed six gathers per sample and
+    was slower. The histogram sums stay in (keypoint, offset) raster order, and masked
+    samples add exact zeros, so the sums are those over the inside samples alone.
+    """
     nb = config.ori_bins
     dev = row.device
-    rmax = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
-    nd = 2 * rmax + 1
-    d = torch.arange(-rmax, rmax + 1, device=dev)
-    base, hh, ww = layout.table(octave)
-    radius = torch.round(config.ori_radius_factor * sigma_oct.detach()).long()[:, None]
-    # The window is separable: offsets inside the radius and the image interior per axis
-    # (N, nd), then one outer AND (N, nd, nd); fewer passes over the full window than
-    # testing every (row, col) offset.
-    r_ok = (d.abs() <= radius) & (row[:, None] + d > 0) & (row[:, None] + d < hh[:, None] - 1)
-    c_ok = (d.abs() <= radius) & (col[:, None] + d > 0) & (col[:, None] + d < ww[:, None] - 1)
-    inside = r_ok[:, :, None] & c_ok[:, None, :]
-    # Only the window samples inside the keypoint's radius and the image are computed (a
-    # compacted list in (keypoint, offset) raster order, so the index_add sums in the same
-    # order as over the full window: skipped samples would add exact zeros).
-    kp, p = inside.reshape(-1, nd * nd).nonzero(as_tuple=True)
-    di = torch.arange(nd * nd, device=dev) // nd - rmax
-    dj = torch.arange(nd * nd, device=dev) % nd - rmax
-    # global buffer index of the window centre; a sample is start + di·W + dj
-    start = frame * t + base + ((layer - 1) * hh + row) * ww + col
-
-    def at_kp(v):  # 1-D index_select: faster than v[kp] here
-        return v.index_select(0, kp)
-
-    def at_p(v):
-        return v.index_select(0, p)
-
-    gx, gy = read(at_kp(start) + at_p(di) * at_kp(ww) + at_p(dj))  # (M,) each
-    mag = safe_sqrt(gx * gx + gy * gy)
-    theta = fast_atan2(gy, gx)
-    sig = config.ori_sigma_factor * sigma_oct
-    r2 = (di * di + dj * dj).to(gx.dtype)
-    wgt = torch.exp(-at_p(r2) / at_kp(2.0 * sig * sig)) * mag
-    # round(θ·nb/2π) is in [−nb/2, nb/2] (θ in (−π, π]): ``% nb`` is one wrap of the
-    # negatives (int64 ``%`` divides per element)
-    bins = torch.round(theta.detach() * (nb / (2 * math.pi)))
-    bins = torch.where(bins < 0, bins + nb, bins).long()
     n = row.shape[0]
-    hist = gx.new_zeros(n * nb).index_add(0, kp * nb + bins, wgt).reshape(n, nb)
+    base, hh, ww = layout.table(octave)
+    radius = torch.round(config.ori_radius_factor * sigma_oct.detach()).long()
+    start = frame * t + base + ((layer - 1) * hh + row) * ww + col  # window centre
+    sig2 = 2.0 * (config.ori_sigma_factor * sigma_oct) ** 2
+    hist = sigma_oct.new_zeros(n * nb)
+    for rad in torch.unique(radius).tolist():
+        sel = (radius == rad).nonzero().squeeze(1)
+        d = torch.arange(-rad, rad + 1, device=dev)
+        rs, cs = row[sel][:, None] + d, col[sel][:, None] + d  # (G, D)
+        hs, ws = hh[sel][:, None], ww[sel][:, None]
+        inside = (((rs > 0) & (rs < hs - 1))[:, :, None]
+                  & ((cs > 0) & (cs < ws - 1))[:, None, :])  # (G, D, D)
+        st = start[sel][:, None, None]
+        idx = torch.where(inside, st + d[None, :, None] * ws[:, :, None] + d, st)
+        gx, gy = read(idx)
+        mag = safe_sqrt(gx * gx + gy * gy)
+        theta = fast_atan2(gy, gx)
+        r2 = (d[:, None] * d[:, None] + d * d).to(gx.dtype)  # (D, D)
+        wgt = torch.exp(-r2 / sig2[sel][:, None, None]) * mag
+        wgt = torch.where(inside, wgt, torch.zeros_like(wgt))
+        # round(θ·nb/2π) is in [−nb/2, nb/2] (θ in (−π, π]): ``% nb`` is one wrap of
+        # the negatives (int64 ``%`` divides per element)
+        bins = torch.round(theta.detach() * (nb / (2 * math.pi)))
+        bins = torch.where(bins < 0, bins + nb, bins).long()
+        hist = hist.index_add(0, (sel[:, None, None] * nb + bins).reshape(-1), wgt.reshape(-1))
+    hist = hist.reshape(n, nb)
     for _ in range(config.ori_smooth_passes):
         hist = ((torch.roll(hist, 2, -1) + torch.roll(hist, -2, -1)) * (1.0 / 16.0)
                 + (torch.roll(hist, 1, -1) + torch.roll(hist, -1, -1)) * (4.0 / 16.0)
