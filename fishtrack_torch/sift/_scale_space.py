@@ -97,29 +97,33 @@ def _pair_blocks(sigma: float, blk: int) -> tuple[np.ndarray, np.ndarray]:
     return m[:blk], m[blk:]
 
 
-def _padded(x: torch.Tensor, axis: int, r: int, n_out: int) -> torch.Tensor:
-    """Reflect-101 pad ``axis`` (1 or 2 of a 3-D tensor) by r and fill up to n_out + 2r
-    samples (whole tiles); the fill samples only feed outputs that are cut, but must be
-    finite (a GEMM multiplies them by zero weights).
+def _pad2d(x: torch.Tensor, r: int, rows: int, cols: int) -> torch.Tensor:
+    """Reflect-101 pad the last two axes of ``(N, H, W)`` by r into ``(N, rows, cols)``
+    (rows ≥ H + 2r, cols ≥ W + 2r; the fill beyond is zeros: it only feeds outputs that are
+    cut, but must be finite, as a GEMM multiplies it by zero weights).
 
-    When r < n this is one copy of x plus two small flipped edge copies: an
-    ``index_select`` along the last axis (a gather) was 12× slower here (7.2 vs 0.6 ms
-    for one 1280×960 image, r = 12) and was the largest cost of the pyramid. Radii at or
-    above the side (tiny octaves) fall back to the gather, valid for any r.
+    One copy of x plus small flipped edge copies (an ``index_select`` along the last axis,
+    a gather, was 12× slower here: 7.2 vs 0.6 ms for a 1280×960 image, r = 12). The row
+    padding is done on the padded rows, so the W pass blurs it too (row reflection and a
+    row-wise blur commute), and the H pass reads its windows straight from the W pass's
+    output. Radii at or above a side (tiny octaves) use an index gather (any r).
     """
-    n = x.shape[axis]
-    if r >= n:
-        idx = torch.as_tensor(_reflect101_index(n, r, n_out), device=x.device)
-        return x.index_select(axis, idx)
-    shape = list(x.shape)
-    shape[axis] = max(n_out, n) + 2 * r
-    out = x.new_empty(shape)
-    out.narrow(axis, r, n).copy_(x)
+    n, h, w = x.shape
+    if r >= h or r >= w:
+        rix = torch.as_tensor(_reflect101_index(h, r, rows - 2 * r), device=x.device)
+        cix = torch.as_tensor(_reflect101_index(w, r, cols - 2 * r), device=x.device)
+        return x.index_select(1, rix).index_select(2, cix)
+    out = x.new_empty((n, rows, cols))
+    mid = out[:, r:r + h]
+    mid[:, :, r:r + w] = x
     if r:
-        out.narrow(axis, 0, r).copy_(x.narrow(axis, 1, r).flip(axis))
-        out.narrow(axis, r + n, r).copy_(x.narrow(axis, n - r - 1, r).flip(axis))
-    if n_out > n:
-        out.narrow(axis, n + 2 * r, n_out - n).zero_()
+        mid[:, :, :r] = x[:, :, 1:r + 1].flip(2)
+        mid[:, :, r + w:r + w + r] = x[:, :, w - r - 1:w - 1].flip(2)
+    mid[:, :, w + 2 * r:] = 0
+    if r:
+        out[:, :r] = out[:, r + 1:2 * r + 1].flip(1)
+        out[:, r + h:2 * r + h] = out[:, h - 1:r + h - 1].flip(1)
+    out[:, h + 2 * r:] = 0
     return out
 
 
@@ -143,31 +147,38 @@ def gaussian_blur(x: torch.Tensor, sigma: float, *, out: torch.Tensor | None = N
     h, w = x.shape[-2:]
     x3 = x.reshape((-1, h, w))
     n = x3.shape[0]
-    # Along W: the padded rows cut into blocks of `blk` ≥ 2r samples; output block j is
-    # block j @ top + block j + 1 @ bottom of the (2·blk, blk) Toeplitz matrix: two plain
-    # GEMMs over the contiguous buffer (no overlapping-window copy). The second GEMM
-    # accumulates into the first's output shifted by one block (addmm_, beta = 1) instead
-    # of a separate add pass; the block after each row's last is garbage and cut.
+    # Layout of the padded buffer: rows of `cols` samples = (nb + 1) blocks of `blk`
+    # (W pass), and n_t2 whole tiles of _TILE rows per image, n_t of which are output
+    # tiles (H pass).
     blk = max(_TILE, -(-2 * r // 8) * 8)
+    nb = -(-w // blk)
+    cols = (nb + 1) * blk
+    n_t = -(-h // _TILE)
+    n_t2 = -(-(n_t * _TILE + 2 * r) // _TILE)
+    rows = n_t2 * _TILE
+    xp = _pad2d(x3, r, rows, cols).reshape(-1, blk)
+    # Along W: output block j is block j @ top + block j + 1 @ bottom of the (2·blk, blk)
+    # Toeplitz matrix: two plain GEMMs over the contiguous buffer (no overlapping-window
+    # copy). The second accumulates into the first's output shifted by one block (addmm_,
+    # beta = 1) instead of a separate add pass; the block after each row's last is garbage
+    # and cut. Output column c of a row sits at q[row, blk + c].
     top, bottom = (torch.as_tensor(m, dtype=dt, device=dev)
                    for m in _pair_blocks(float(sigma), blk))
-    nb = -(-w // blk)
-    xp = _padded(x3, 2, r, (nb + 1) * blk - 2 * r).reshape(-1, blk)
     q = xp @ bottom
     q[1:].addmm_(xp[:-1], top)
-    y = q.reshape(n, h, (nb + 1) * blk)[..., blk:blk + w]
-    # Along H: bandᵀ @ (N, nT, T + 2r, W) windows, a strided view, so rows stay contiguous
-    # (no transpose, no copy).
+    # Along H: bandᵀ @ (T + 2r, W) windows, strided views of q, one every _TILE rows over
+    # all images at once (each image holds n_t2 tiles, so the window stride is uniform);
+    # windows that start in an image's fill rows are garbage and dropped.
     band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=dt, device=dev)
-    n_t = -(-h // _TILE)
-    yp = _padded(y, 1, r, n_t * _TILE)
-    hp = yp.shape[1]
-    win = yp.as_strided((n, n_t, _TILE + 2 * r, w), (hp * w, _TILE * w, w, 1))
-    z = torch.matmul(band.t(), win).reshape(n, n_t * _TILE, w)[:, :h]
+    m = (n - 1) * n_t2 + n_t
+    win = q.as_strided((m, _TILE + 2 * r, w), (_TILE * cols, cols, 1), blk)
+    z = q.new_empty((n * n_t2, _TILE, w))
+    torch.matmul(band.t(), win, out=z[:m])
+    res = z.view(n, n_t2 * _TILE, w)[:, :h].view(lead + (h, w))
     if out is not None:
-        out.copy_(z.reshape(lead + (h, w)))
+        out.copy_(res)
         return out
-    return z.reshape(lead + (h, w))
+    return res.contiguous()
 
 
 def upsample2x(images: torch.Tensor) -> torch.Tensor:
