@@ -51,6 +51,7 @@ __all__ = [
     "keypoints_in_box",
     "keypoints_in_ellipse",
     "to_numpy",
+    "verify_similarity",
 ]
 
 
@@ -102,6 +103,12 @@ class RecognitionConfig:
     search_window: float = 3.0
     #: Try the initial model when the current one fails (re-detection after a loss).
     keep_initial_model: bool = True
+    #: Also match the initial model (the anchor) in every frame's search window, and
+    #: take its pose instead of the current model's when it verifies with at least
+    #: ``anchor_min_inliers`` matches: the refreshed model's pose is a product of every
+    #: frame's step, so its errors add up (a random walk of the box); the anchor's
+    #: does not drift. 0: the anchor only re-detects after a loss.
+    anchor_min_inliers: int = 4
     #: Which keypoints of a box form the model: "ellipse" (inside the ellipse inscribed
     #: in the box: a fish's bounding box corners are background, and background
     #: keypoints in the model drag the box) or "box" (all inside the box).
@@ -122,10 +129,34 @@ class RecognitionConfig:
     #: default, steadier with few matches on one part of the fish) or "affine" (the
     #: verified affine itself, as Lowe maps the model outline).
     box_transform: str = "similarity"
-    #: How much of each frame's measured scale change the box takes (box side ×
-    #: s^gain). A few matches on one part of the fish measure scale poorly, and the box
-    #: is a product of all past steps; 1 takes the measurement as it is.
+    #: Gain of a single recognition without a scale prediction (:meth:`Recogniser.recognise`
+    #: called on its own): the box side is the model's × s^gain for a measured model →
+    #: frame scale s. 1 takes the measurement as it is. The tracking loop instead filters
+    #: the log scale (a Kalman filter with a rate state, below): a gain alone lags on an
+    #: approach, as the box is a product of all past steps (it takes only s^gain of a
+    #: growth s).
     scale_gain: float = 0.5
+    #: Scale filter's process noise: standard deviation of the change of the log-scale
+    #: rate per frame (chosen: a fish doubling its image size over ~3 s changes the rate
+    #: by ~0.01 per frame within a second).
+    scale_rate_sd: float = 0.003
+    #: Scale filter's measurement noise: the measured log scale's variance is
+    #: (``keypoint_sd_px`` or the inliers' RMS residual, the larger)² over the inliers'
+    #: spread Σ|x − x̄|² in the model (least squares); a few matches close together
+    #: measure the scale poorly and move the box little.
+    keypoint_sd_px: float = 1.5
+    #: When no pose cluster's affine verifies (or it fails the reflection / anisotropy
+    #: checks), verify a least-squares similarity on each cluster instead (same residual
+    #: bound, same outlier removal). A fish is long and thin and its few keypoints lie
+    #: near one line, so the affine's extra freedom is often unconstrained where a
+    #: similarity (shift, rotation, scale: what a swimming fish mostly does) is not.
+    similarity_fallback: bool = True
+    #: Centre the search window on the position predicted from the fish's last velocity
+    #: (and size it with the predicted scale), not on the last box.
+    predict_motion: bool = True
+    #: Largest scale accepted when re-detecting with the initial model after a loss (the
+    #: fish may have approached or retreated by far more than one frame's step since).
+    redetect_max_scale: float = 3.0
     #: Contrast stretch of each frame before SIFT: these percentiles → [0, 1] (eq. 2.3;
     #: the thesis's 5/95 clips a small bright fish in open water, so 1/99 by default;
     #: §3.6: SIFT ran on pre-processed frames). None: no stretch.
@@ -146,6 +177,10 @@ class RecognitionConfig:
             raise ValueError(f"box_transform must be 'similarity' or 'affine', got {self.box_transform!r}")
         if not 0.0 <= self.scale_gain <= 1.0:
             raise ValueError(f"scale_gain must be in [0, 1], got {self.scale_gain}")
+        if not (self.scale_rate_sd >= 0 and self.keypoint_sd_px > 0):
+            raise ValueError("scale_rate_sd must be >= 0 and keypoint_sd_px > 0")
+        if self.redetect_max_scale < 1.0:
+            raise ValueError(f"redetect_max_scale must be >= 1, got {self.redetect_max_scale}")
         if self.contrast_percentiles is not None:
             lo, hi = self.contrast_percentiles
             if not 0.0 <= lo < hi <= 100.0:
@@ -189,6 +224,9 @@ class FishModel(NamedTuple):
         descriptors: (C, D) float32.
         valid: (C,) bool; C = ``RecognitionConfig.model_capacity``.
         box: (4,) float64 (x, y, w, h) of the fish in that frame, pixels.
+        point: (2,) float64 the reference point (x, y) in that frame, pixels: the point
+            of the fish the tracker reports (default the box centre; a fish's box centre
+            is not its body centre, which lies 0.17 L ahead of the length's midpoint).
     """
 
     xy: np.ndarray
@@ -197,6 +235,7 @@ class FishModel(NamedTuple):
     descriptors: np.ndarray
     valid: np.ndarray
     box: np.ndarray
+    point: np.ndarray
 
     @property
     def size(self) -> int:
@@ -211,7 +250,7 @@ class FishModel(NamedTuple):
 
     @classmethod
     def from_keypoints(cls, keypoints: Any, box, capacity: int = 256, region: str = "box",
-                       exclude: np.ndarray | None = None) -> "FishModel":
+                       exclude: np.ndarray | None = None, point=None) -> "FishModel":
         """Model from one frame's keypoints inside ``box`` (the strongest ``capacity``).
 
         Args:
@@ -222,6 +261,7 @@ class FishModel(NamedTuple):
             region: "box" (all keypoints inside the box) or "ellipse" (inside the
                 ellipse inscribed in it).
             exclude: optional (K,) bool, keypoints never to take (e.g. background).
+            point: optional (x, y) reference point; default the box centre.
 
         Returns:
             The model; it may hold no valid keypoint (check :attr:`size`).
@@ -252,13 +292,17 @@ class FishModel(NamedTuple):
 
         v = np.zeros(capacity, bool)
         v[:n] = True
+        box = np.asarray(box, np.float64).reshape(4)
+        if point is None:
+            point = (box[0] + box[2] / 2 - 0.5, box[1] + box[3] / 2 - 0.5)
         return cls(
             xy=pad(xy),
             scale=pad(to_numpy(keypoints.scale).astype(np.float32), 1.0),
             angle=pad(to_numpy(keypoints.angle).astype(np.float32)),
             descriptors=pad(desc),
             valid=v,
-            box=np.asarray(box, np.float64).reshape(4),
+            box=box,
+            point=np.asarray(point, np.float64).reshape(2),
         )
 
 
@@ -273,7 +317,15 @@ class Recognition(NamedTuple):
         centre: (2,) mapped box centre (x, y), pixels; NaN when not ok.
         centroid: (2,) centroid of the inlier frame keypoints (eq. 5.1–5.4); NaN when
             not ok.
-        affine: (2, 3) model → frame affine; zeros when not verified.
+        point: (2,) the model's reference point mapped like the centre (the fish
+            position the tracker reports); NaN when not ok.
+        scale: measured model → frame scale of the verified pose (NaN when not ok).
+        log_scale_var: variance of log(scale) from the inliers' spread (NaN when not ok).
+        affine: (2, 3) model → frame affine (the similarity when ``pose`` is
+            "similarity"); zeros when not verified.
+        pose: "affine" or "similarity": which verification accepted the pose ("" if none).
+        source: which model was recognised: "model" (the refreshed one, from the last
+            refresh's frame) or "initial" (the anchor, from the init frame).
         n_matches: matches that passed the ratio test.
         n_votes: votes in the chosen pose cluster (the verified one with the most
             inliers; the largest when none verifies).
@@ -287,13 +339,33 @@ class Recognition(NamedTuple):
     box: np.ndarray
     centre: np.ndarray
     centroid: np.ndarray
+    point: np.ndarray
+    scale: float
+    log_scale_var: float
     affine: np.ndarray
+    pose: str
+    source: str
     n_matches: int
     n_votes: int
     n_inliers: int
     inliers: np.ndarray
     match_index: np.ndarray
     reason: str
+
+
+class _PoseCandidates(NamedTuple):
+    """What the backend ops return for one frame (numpy), every pose cluster kept so the
+    host chooses among them (n = ``max_clusters``, C = model capacity)."""
+
+    index: np.ndarray  # (C,) int: frame keypoint matched to each model slot, -1 none
+    match_valid: np.ndarray  # (C,) bool: passed the ratio test
+    votes: np.ndarray  # (n,) int
+    cluster_ok: np.ndarray  # (n,) bool: >= min_votes
+    members: np.ndarray  # (n, C) bool
+    matrix: np.ndarray  # (n, 2, 3) float64 affine of each cluster
+    inliers: np.ndarray  # (n, C) bool
+    n_inliers: np.ndarray  # (n,) int
+    fit_ok: np.ndarray  # (n,) bool
 
 
 @functools.cache
@@ -321,10 +393,8 @@ def _jax_step():
         )
         fits = jax.vmap(lambda seed: fit_affine(m_xy, g_xy, seed, matches.valid, tol,
                                                 max_iter=max_iter, min_inliers=min_inliers))(clusters.members)
-        # The verified cluster with the most inliers (ties: the larger cluster).
-        best = jnp.argmax(jnp.where(fits.ok & clusters.ok, fits.n_inliers, -1))
-        fit = jax.tree_util.tree_map(lambda x: x[best], fits)
-        return matches.index, matches.valid, clusters.votes[best], clusters.ok[0], fit
+        return (matches.index, matches.valid, clusters.votes, clusters.ok, clusters.members,
+                fits.matrix, fits.inliers, fits.n_inliers, fits.ok)
 
     return jax.jit(step, static_argnums=0)
 
@@ -333,7 +403,7 @@ class _JaxOps:
     """The per-frame ops (matching → Hough → affine) as one jit-compiled JAX call.
 
     Only the shape- and loop-determining settings are static; the float settings are
-    traced, so changing them does not recompile."""
+    traced, so changing them does not recompile. One device → host transfer per frame."""
 
     def __init__(self, config: RecognitionConfig):
         c = config
@@ -343,19 +413,25 @@ class _JaxOps:
 
     def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
         """Plain ratio-test matching a → b: (index, valid) numpy."""
+        import jax
+
         from fishtrack_jax.matching import match_descriptors
 
         m = match_descriptors(desc_a, valid_a, desc_b, valid_b, ratio, mutual=self._static[0])
-        return np.asarray(m.index), np.asarray(m.valid)
+        index, valid = jax.device_get((m.index, m.valid))
+        return np.asarray(index), np.asarray(valid)
 
-    def __call__(self, *arrays):
-        index, mvalid, votes, hok, fit = self._step(self._static, *arrays, *self._floats)
-        return (np.asarray(index), np.asarray(mvalid), int(votes), bool(hok),
-                np.asarray(fit.matrix, np.float64), np.asarray(fit.inliers), int(fit.n_inliers), bool(fit.ok))
+    def __call__(self, *arrays) -> _PoseCandidates:
+        import jax
+
+        out = jax.device_get(self._step(self._static, *arrays, *self._floats))
+        out = _PoseCandidates(*(np.asarray(a) for a in out))
+        return out._replace(matrix=out.matrix.astype(np.float64))
 
 
 class _TorchOps:
-    """The per-frame ops in torch (eager), on ``device``."""
+    """The per-frame ops in torch (eager), on ``device``; the clusters' fits are stacked
+    on the device and read back once per frame (no per-cluster host syncs)."""
 
     def __init__(self, config: RecognitionConfig, device: str | None = None):
         import torch
@@ -369,19 +445,20 @@ class _TorchOps:
         self._fns = (match_descriptors, hough_clusters, fit_affine)
         self._cfg = config
 
+    def _t(self, a):
+        return self._torch.as_tensor(np.array(a), device=self._device)
+
     def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
         """Plain ratio-test matching a → b: (index, valid) numpy."""
-        torch = self._torch
-        t = lambda a: torch.as_tensor(np.array(a), device=self._device)  # noqa: E731
+        torch, t = self._torch, self._t
         with torch.no_grad():
             m = self._fns[0](t(desc_a), t(valid_a), t(desc_b), t(valid_b), float(ratio), mutual=self._cfg.mutual)
         return m.index.cpu().numpy(), m.valid.cpu().numpy()
 
     def __call__(self, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
-                 centre, size, tol):
-        torch, cfg = self._torch, self._cfg
+                 centre, size, tol) -> _PoseCandidates:
+        torch, cfg, t = self._torch, self._cfg, self._t
         match_descriptors, hough_clusters, fit_affine = self._fns
-        t = lambda a: torch.as_tensor(np.array(a), device=self._device)  # noqa: E731
         with torch.no_grad():
             m_xy, m_scale, m_angle, m_desc, m_valid = map(t, (m_xy, m_scale, m_angle, m_desc, m_valid))
             f_xy, f_scale, f_angle, f_desc, f_valid = map(t, (f_xy, f_scale, f_angle, f_desc, f_valid))
@@ -394,22 +471,23 @@ class _TorchOps:
                 scale_bin_octaves=cfg.scale_bin_octaves, location_bin_fraction=cfg.location_bin_fraction,
                 min_votes=cfg.min_votes,
             )
+            # The residual bound is a Python float already (host value, no sync).
             fits = [fit_affine(m_xy, g_xy, seed, matches.valid, float(tol), max_iter=cfg.max_iter,
                                min_inliers=cfg.min_inliers) for seed in clusters.members]
-            score = [int(f.n_inliers) if bool(f.ok) and bool(c_ok) else -1 for f, c_ok in zip(fits, clusters.ok)]
-            best = int(np.argmax(score))  # first maximum, as jnp.argmax
-            fit = fits[best]
-            cluster_votes, cluster_ok = clusters.votes[best], clusters.ok[0]
-        n = lambda x: x.cpu().numpy()  # noqa: E731
-        return (n(matches.index), n(matches.valid), int(cluster_votes), bool(cluster_ok),
-                n(fit.matrix).astype(np.float64), n(fit.inliers), int(fit.n_inliers), bool(fit.ok))
+            stacked = (matches.index, matches.valid, clusters.votes, clusters.ok, clusters.members,
+                       torch.stack([f.matrix for f in fits]), torch.stack([f.inliers for f in fits]),
+                       torch.stack([f.n_inliers for f in fits]), torch.stack([f.ok for f in fits]))
+        out = _PoseCandidates(*(a.cpu().numpy() for a in stacked))
+        return out._replace(matrix=out.matrix.astype(np.float64))
 
 
 class Recogniser:
     """Dynamic recognition (§3.5): recognise the model in each frame, then refresh it.
 
-    Stateful only in the models it holds (current and initial) and whether the last
-    frame was a success; the per-frame ops are pure backend functions.
+    Stateful only in the models it holds (current and initial), the fish's last position,
+    velocity and rate of scale change (the prediction of where, and how large, the fish
+    is in the next frame), and whether the last frame was a success; the per-frame ops
+    are pure backend functions.
 
     Args:
         backend: ``"jax"`` or ``"torch"`` for the matching, Hough and affine ops.
@@ -434,26 +512,74 @@ class Recogniser:
         self.initial_model: FishModel | None = None
         #: Last known box (x, y, w, h) of the fish (the model's own box may be older).
         self.box: np.ndarray | None = None
+        #: Last known reference point (x, y) of the fish, pixels.
+        self.point: np.ndarray | None = None
         self.tracking = False
-        # Previous frame's keypoints and box, and the fish's last velocity (pixels per
-        # frame), for the background rejection.
+        # Previous frame's keypoints and box, and the fish's velocity over the last frame
+        # (pixels per frame; None after a failure), for the background rejection.
         self._prev: tuple[Any, np.ndarray] | None = None
         self._velocity: np.ndarray | None = None
+        self._reset_motion()
+
+    def _reset_motion(self) -> None:
+        # Frame counter since init, the frame the current model and the last success came
+        # from, the reference point's velocity (px/frame, kept through short losses) and
+        # the log-scale rate per frame: the prediction for the next frame.
+        # The scale filter: state (log box width, its rate per frame), covariance.
+        self._frame = 0
+        self._model_frame = 0
+        self._last_ok_frame = 0
+        self._motion: np.ndarray | None = None
+        w = float(self.box[2]) if self.box is not None else 1.0
+        self._scale_x = np.array([math.log(w), 0.0])
+        self._scale_p = np.diag([0.0, _INITIAL_LOG_RATE_SD**2])
+
+    def _predict_scale(self) -> None:
+        """One frame of the scale filter's constant-rate prediction."""
+        q = self.config.scale_rate_sd ** 2
+        f = np.array([[1.0, 1.0], [0.0, 1.0]])
+        self._scale_x = f @ self._scale_x
+        self._scale_p = f @ self._scale_p @ f.T + q * np.array([[1 / 3, 1 / 2], [1 / 2, 1.0]])
+
+    def _update_scale(self, model: FishModel, res: Recognition) -> None:
+        """Kalman update of the scale filter with the measured log width log w_model + log s."""
+        z = math.log(float(model.box[2])) + math.log(res.scale)
+        p = self._scale_p
+        s = p[0, 0] + res.log_scale_var
+        k = p[:, 0] / s
+        self._scale_x = self._scale_x + k * (z - self._scale_x[0])
+        self._scale_p = p - np.outer(k, k) * s
 
     # ------------------------------------------------------------------ model
-    def init(self, keypoints: Any, box) -> bool:
-        """Set the model from one frame's keypoints inside ``box``; False if < 3 keypoints."""
+    def init(self, keypoints: Any, box, point=None) -> bool:
+        """Set the model from one frame's keypoints inside ``box``; False if < 3 keypoints.
+
+        Args:
+            keypoints: the frame's keypoints (one frame).
+            box: (x, y, w, h) of the fish, pixels.
+            point: optional (x, y) reference point to report (e.g. the fish's body
+                centre); default the box centre. It moves with the fish's pose.
+        """
         box = _check_box(box)
-        model = FishModel.from_keypoints(keypoints, box, self.config.model_capacity, self.config.model_region)
+        if point is not None:
+            point = np.asarray(point, np.float64).reshape(-1)
+            if point.shape != (2,) or not np.all(np.isfinite(point)):
+                raise ValueError(f"point must be a finite (x, y), got {point!r}")
+        model = FishModel.from_keypoints(keypoints, box, self.config.model_capacity, self.config.model_region,
+                                         point=point)
         self.model = self.initial_model = model
         self.box = box
+        self.point = model.point.copy()
         self.tracking = model.size >= 3
         self._prev = (_numpy_keypoints(keypoints), box)
         self._velocity = None
+        self._reset_motion()
         return self.tracking
 
     # ------------------------------------------------------------------ step
-    def recognise(self, model: FishModel, keypoints: Any, window=None, exclude=None) -> Recognition:
+    def recognise(self, model: FishModel, keypoints: Any, window=None, exclude=None, *,
+                  log_scale_prior: float = 0.0, log_scale_prior_var: float | None = None,
+                  max_scale: float | None = None) -> Recognition:
         """Recognise ``model`` in one frame's keypoints (no state change).
 
         Args:
@@ -461,6 +587,12 @@ class Recogniser:
             keypoints: the frame's keypoints (one frame).
             window: optional (x, y, w, h): only frame keypoints inside it are searched.
             exclude: optional (K,) bool: frame keypoints not to use.
+            log_scale_prior: predicted log scale model → frame (the scale filter's p).
+            log_scale_prior_var: its variance P: the box takes p + P / (P + R) (log s
+                − p), R the measurement's variance; None: the fixed gain
+                ``config.scale_gain`` (inf: the measurement as it is).
+            max_scale: bound on the measured scale and its inverse (default
+                ``config.max_scale_step``).
 
         Returns:
             :class:`Recognition`.
@@ -476,7 +608,8 @@ class Recogniser:
         c = model.valid.shape[0]
         fail = lambda why, **kw: Recognition(  # noqa: E731
             ok=False, box=model.box.copy(), centre=np.full(2, np.nan), centroid=np.full(2, np.nan),
-            affine=np.zeros((2, 3)), n_matches=kw.get("n_matches", 0), n_votes=kw.get("n_votes", 0),
+            point=np.full(2, np.nan), scale=float("nan"), log_scale_var=float("nan"), affine=np.zeros((2, 3)), pose="", source="model",
+            n_matches=kw.get("n_matches", 0), n_votes=kw.get("n_votes", 0),
             n_inliers=kw.get("n_inliers", 0), inliers=np.zeros(c, bool),
             match_index=kw.get("match_index", np.full(c, -1)), reason=why)
         if model.size < 3:
@@ -485,47 +618,99 @@ class Recogniser:
             return fail("fewer than 2 keypoints in the frame")
         size = float(max(model.box[2], model.box[3]))
         tol = max(cfg.residual_tol_px, cfg.residual_tol_fraction * size)
-        index, mvalid, votes, hok, matrix, inliers, n_in, fok = self._ops(
+        cand = self._ops(
             model.xy, model.scale, model.angle, model.descriptors, model.valid,
             f_xy, to_numpy(keypoints.scale).astype(np.float32), to_numpy(keypoints.angle).astype(np.float32),
             to_numpy(keypoints.descriptors).astype(np.float32), f_valid,
             model.centre.astype(np.float32), np.float32(size), np.float32(tol),
         )
-        info = dict(n_matches=int(mvalid.sum()), n_votes=votes, n_inliers=n_in, match_index=index)
-        if not mvalid.any():
+        fx = f_xy[np.clip(cand.index, 0, None)].astype(np.float64)
+        chosen, why, k = self._select_pose(model, fx, cand, tol)
+        info = dict(n_matches=int(cand.match_valid.sum()), match_index=cand.index,
+                    n_votes=int(cand.votes[k]), n_inliers=int(chosen[2].sum()) if chosen else 0)
+        if not cand.match_valid.any():
             return fail("no match passed the ratio test", **info)
-        if not hok:
-            return fail(f"largest pose cluster has {votes} < {cfg.min_votes} votes", **info)
-        if not fok:
-            return fail("affine verification failed", **info)
-        a = matrix[:, :2]
-        det = float(np.linalg.det(a))
-        sv = np.linalg.svd(a, compute_uv=False)
-        if det <= 0 or not np.all(np.isfinite(sv)) or sv[1] <= 0:
-            return fail("affine reflects or collapses the model", **info)
-        if sv[0] / sv[1] > cfg.max_anisotropy:
-            return fail(f"affine too anisotropic ({sv[0] / sv[1]:.2f})", **info)
+        if not cand.cluster_ok[0]:
+            return fail(f"largest pose cluster has {int(cand.votes[0])} < {cfg.min_votes} votes", **info)
+        if chosen is None:
+            return fail(why, **info)
+        pose, matrix, inliers = chosen
         # The box follows the least-squares similarity of the verified inliers: with few
         # matches on one part of the fish, the affine's extra freedom (shear, stretch)
         # extrapolates badly to the box; rotation + scale + shift does not.
-        fx = f_xy[np.clip(index, 0, None)]
-        if cfg.box_transform == "affine":
-            move, scale = matrix, math.sqrt(det)
+        if cfg.box_transform == "affine" and pose == "affine":
+            move, scale = matrix, math.sqrt(float(np.linalg.det(matrix[:, :2])))
         else:
             move, scale = fit_similarity(model.xy[inliers], fx[inliers])
-        if not (1.0 / cfg.max_scale_step <= scale <= cfg.max_scale_step):
+        bound = cfg.max_scale_step if max_scale is None else max_scale
+        if not (1.0 / bound <= scale <= bound):
             return fail(f"scale step {scale:.2f} out of bounds", **info)
+        # Scale filter: the prediction p plus a gain times the measurement's difference
+        # from it; the measurement's variance from least squares: σ² / Σ|x − x̄|².
+        src = model.xy[inliers].astype(np.float64)
+        spread = float(np.sum((src - src.mean(axis=0)) ** 2))
+        rms = float(np.sqrt(np.mean(np.sum((src @ move[:, :2].T + move[:, 2] - fx[inliers]) ** 2, axis=1))))
+        sd = max(cfg.keypoint_sd_px, rms)
+        log_var = sd * sd / max(spread, 1e-6) / (scale * scale)  # var of log s ≈ var(s) / s²
+        if log_scale_prior_var is None:
+            gain = cfg.scale_gain
+        else:
+            gain = 1.0 if not math.isfinite(log_scale_prior_var) else log_scale_prior_var / (log_scale_prior_var + log_var)
+        grow = math.exp(log_scale_prior + gain * (math.log(scale) - log_scale_prior))
         centre = move[:, :2] @ model.centre + move[:, 2]
-        grow = scale**cfg.scale_gain
+        # The reference point moves with the box: the pose's rotation, the box's scale.
+        lin = move[:, :2] * (grow / scale)
+        point = centre + lin @ (model.point - model.centre)
         w = max(model.box[2] * grow, cfg.min_box_px)
         h = max(model.box[3] * grow, cfg.min_box_px)
         box = np.array([centre[0] - w / 2 + 0.5, centre[1] - h / 2 + 0.5, w, h])
-        centroid = fx[inliers].mean(axis=0).astype(np.float64)
-        return Recognition(ok=True, box=box, centre=centre, centroid=centroid, affine=matrix,
-                           reason="", inliers=inliers, **info)
+        centroid = fx[inliers].mean(axis=0)
+        return Recognition(ok=True, box=box, centre=centre, centroid=centroid, point=point, scale=float(scale),
+                           log_scale_var=log_var,
+                           affine=np.asarray(matrix, np.float64), pose=pose, source="model", reason="", inliers=inliers, **info)
+
+    def _select_pose(self, model: FishModel, fx: np.ndarray, cand: _PoseCandidates, tol: float):
+        """The verified pose with the most inliers over the clusters (Lowe 2004 §7.4).
+
+        Each cluster's affine is accepted when it verified, keeps orientation and is not
+        too anisotropic; else (``similarity_fallback``) a similarity is verified on the
+        cluster. Returns ((pose, (2, 3) matrix, (C,) inliers) or None, why not, the
+        chosen cluster's index (0 when none)).
+        """
+        cfg = self.config
+        best, best_k, why = None, 0, "affine verification failed"
+        for k in range(len(cand.votes)):
+            if not cand.cluster_ok[k]:
+                continue
+            found = None
+            if cand.fit_ok[k]:
+                a = cand.matrix[k, :, :2]
+                det = float(np.linalg.det(a))
+                sv = np.linalg.svd(a, compute_uv=False)
+                if det <= 0 or not np.all(np.isfinite(sv)) or sv[1] <= 0:
+                    why = "affine reflects or collapses the model"
+                elif sv[0] / sv[1] > cfg.max_anisotropy:
+                    why = f"affine too anisotropic ({sv[0] / sv[1]:.2f})"
+                else:
+                    found = ("affine", cand.matrix[k], cand.inliers[k].astype(bool))
+            if found is None and cfg.similarity_fallback:
+                sim = verify_similarity(model.xy, fx, cand.members[k], cand.match_valid, tol,
+                                        max_iter=cfg.max_iter, min_inliers=cfg.min_inliers)
+                if sim is not None:
+                    found = ("similarity", sim[0], sim[1])
+                else:
+                    why += "; similarity verification failed"
+            if found is not None and (best is None or found[2].sum() > best[2].sum()):
+                best, best_k = found, k
+        return best, why, best_k
 
     def update(self, keypoints: Any) -> Recognition:
-        """One step of dynamic recognition: recognise, check, refresh the model (§3.5).
+        """One step of dynamic recognition: predict, recognise, check, refresh (§3.5).
+
+        The search window is centred where the fish's last velocity puts it and sized
+        with its predicted scale; the box's scale is filtered (``scale_gain``,
+        ``scale_rate_gain``). When the current model fails, the initial model is tried
+        over the whole frame (re-detection, with ``redetect_max_scale``).
 
         Args:
             keypoints: the frame's keypoints (one frame), or None for an unusable frame.
@@ -539,37 +724,65 @@ class Recogniser:
         if self.model is None:
             raise RuntimeError("Recogniser.update called before init")
         cfg = self.config
+        self._frame += 1
+        self._predict_scale()
         if keypoints is None:
             self.tracking = False
             self._prev, self._velocity = None, None
             return self.recognise(self.model, _NO_KEYPOINTS, None)
         keypoints = _numpy_keypoints(keypoints)
         background = self.background_keypoints(keypoints)
-        window = None
+        gap = self._frame - self._last_ok_frame
+        age = self._frame - self._model_frame
         x, y, w, h = self.box
         last_centre = np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
+        shift = np.zeros(2)
+        if cfg.predict_motion and self._motion is not None and gap <= _MAX_PREDICT_FRAMES:
+            shift = self._motion * gap
+        grow = math.exp(self._scale_x[0] - math.log(w)) if cfg.predict_motion else 1.0
+        predicted = last_centre + shift
+        window = None
         if self.tracking:
-            g = cfg.search_window
-            window = (x + w / 2 - g * w / 2, y + h / 2 - g * h / 2, g * w, g * h)
-        res = self.recognise(self.model, keypoints, window, background)
+            g = cfg.search_window * grow
+            window = (predicted[0] - g * w / 2 + 0.5, predicted[1] - g * h / 2 + 0.5, g * w, g * h)
+        def prior(model):  # the scale filter's prediction relative to the model's box
+            return dict(log_scale_prior=float(self._scale_x[0] - math.log(model.box[2])),
+                        log_scale_prior_var=float(self._scale_p[0, 0]))
+
+        res = self.recognise(self.model, keypoints, window, background, **prior(self.model))
         if res.ok and self.tracking:
-            jump = np.linalg.norm(res.centre - last_centre) / max(w, h)
+            jump = np.linalg.norm(res.centre - predicted) / max(w, h)
             if jump > cfg.max_jump:
                 res = res._replace(ok=False, reason=f"centre jump {jump:.2f} box sizes")
+        from_initial = False
+        if (cfg.anchor_min_inliers > 0 and self.tracking and self.initial_model is not self.model):
+            anchor = self.recognise(self.initial_model, keypoints, window, background,
+                                    max_scale=cfg.redetect_max_scale, **prior(self.initial_model))
+            if (anchor.ok and anchor.n_inliers >= cfg.anchor_min_inliers
+                    and np.linalg.norm(anchor.centre - predicted) / max(w, h) <= cfg.max_jump):
+                res, from_initial = anchor._replace(source="initial"), True
         if not res.ok and cfg.keep_initial_model and self.initial_model is not self.model:
-            alt = self.recognise(self.initial_model, keypoints, None)
+            alt = self.recognise(self.initial_model, keypoints, None, max_scale=cfg.redetect_max_scale,
+                                 **prior(self.initial_model))
             if alt.ok:
-                res = alt
+                res, from_initial = alt._replace(source="initial"), True
         if res.ok:
-            self._velocity = (res.centre - last_centre) if self.tracking else None
-            self.box = res.box
+            self._velocity = (res.point - self.point) if self.tracking else None
+            if gap <= _MAX_PREDICT_FRAMES and not from_initial:
+                self._motion = (res.point - self.point) / gap
+            else:
+                self._motion = None
+            self._update_scale(self.initial_model if from_initial else self.model, res)
+            self.box, self.point = res.box, res.point
+            self._last_ok_frame = self._frame
             # Refresh only on a confident match; otherwise keep the model (its keypoints
             # and box stay together, from the frame they came from).
             if res.n_inliers >= cfg.refresh_min_inliers:
                 new = FishModel.from_keypoints(keypoints, res.box, cfg.model_capacity, cfg.model_region,
-                                               exclude=background)
+                                               exclude=background, point=res.point)
                 if new.size >= 3:
                     self.model = new
+                    self._model_frame = self._frame
         else:
             self._velocity = None
         self._prev = (keypoints, self.box)
@@ -611,6 +824,12 @@ class Recogniser:
 #: Background keypoints are those outside the previous box grown by this fraction of its
 #: size on each side (so the fish's own edge keypoints do not count as background).
 _BACKGROUND_MARGIN = 0.1
+#: The motion prediction is used for at most this many frames after the last success
+#: (beyond it the fish's velocity says little about where it is).
+_MAX_PREDICT_FRAMES = 5
+#: Initial standard deviation of the scale filter's log-scale rate per frame (1 %/frame:
+#: a fish doubling its image size in ~2 s).
+_INITIAL_LOG_RATE_SD = 0.01
 
 
 class _Empty(NamedTuple):
@@ -668,6 +887,56 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, float]
     b = float(np.sum(xs[:, 0] * xd[:, 1] - xs[:, 1] * xd[:, 0])) / den
     m = np.array([[a, -b], [b, a]])
     return np.hstack([m, (md - m @ ms)[:, None]]), math.hypot(a, b)
+
+
+def verify_similarity(src: np.ndarray, dst: np.ndarray, seed: np.ndarray, candidates: np.ndarray,
+                      residual_tol: float, *, max_iter: int = 8, min_inliers: int = 3):
+    """Fit, clean and verify a similarity pose from matches (the twin of ``fit_affine``).
+
+    Starting from the ``seed`` matches (a Hough cluster), each iteration refits the
+    least-squares similarity and drops the matches whose residual exceeds
+    ``max(residual_tol, half the largest residual)``; then every candidate within
+    ``residual_tol`` joins, the similarity is refitted, and the inliers are the
+    candidates within ``residual_tol`` of it.
+
+    Args:
+        src, dst: (M, 2) model and frame positions of the matches, pixels.
+        seed: (M,) bool, the cluster's members.
+        candidates: (M,) bool, matches allowed to join (the valid ones).
+        residual_tol: residual bound, pixels.
+        max_iter: bound on the outlier-removal iterations.
+        min_inliers: matches needed to accept.
+
+    Returns:
+        ((2, 3) similarity matrix, (M,) bool inliers), or None when not verified.
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    candidates = np.asarray(candidates, bool) & np.all(np.isfinite(src), 1) & np.all(np.isfinite(dst), 1)
+    mask = np.asarray(seed, bool) & candidates
+
+    def residuals(m):
+        return np.linalg.norm(src @ m[:, :2].T + m[:, 2] - dst, axis=1)
+
+    for _ in range(max_iter):
+        if mask.sum() < 2:
+            return None
+        m, _s = fit_similarity(src[mask], dst[mask])
+        r = residuals(m)
+        keep = mask & (r <= max(residual_tol, 0.5 * float(r[mask].max())))
+        if np.array_equal(keep, mask):
+            break
+        mask = keep
+    if mask.sum() < 2:
+        return None
+    m, _s = fit_similarity(src[mask], dst[mask])
+    join = candidates & (residuals(m) <= residual_tol)
+    if join.sum() >= 2:
+        m, _s = fit_similarity(src[join], dst[join])
+    inliers = candidates & (residuals(m) <= residual_tol)
+    if inliers.sum() < min_inliers or _s <= 0:
+        return None
+    return m, inliers
 
 
 def _check_box(box) -> np.ndarray:

@@ -196,8 +196,14 @@ class SiftTracker:
         """The current :class:`fishtrack.recognition.FishModel`."""
         return self._recogniser.model
 
-    def init(self, frame, box) -> bool:
+    def init(self, frame, box, point=None) -> bool:
         """Take the fish inside ``box`` (x, y, w, h), pixels, of ``frame`` as the model.
+
+        Args:
+            frame: H×W×3 uint8 RGB, H×W uint8 gray or H×W float gray in [0, 1].
+            box: (x, y, w, h) of the fish, pixels.
+            point: optional (x, y) reference point of the fish to follow (:attr:`point`),
+                e.g. its body centre; default the box centre.
 
         Returns:
             True if the box holds at least 3 keypoints (enough to recognise it).
@@ -210,7 +216,7 @@ class SiftTracker:
             raise ValueError("SiftTracker.init: the frame has non-finite pixels")
         kps = _slice(self.detect(gray[None]), 0)
         self.last = None
-        return self._recogniser.init(kps, box)
+        return self._recogniser.init(kps, box, point)
 
     def update(self, frame) -> tuple[bool, tuple[float, float, float, float]]:
         """Find the fish in the next frame.
@@ -237,15 +243,21 @@ class SiftTracker:
         self.last = self._recogniser.update(keypoints)
         return self.last
 
-    def init_keypoints(self, keypoints, box) -> bool:
+    def init_keypoints(self, keypoints, box, point=None) -> bool:
         """:meth:`init` on precomputed keypoints of one frame."""
         self.last = None
-        return self._recogniser.init(keypoints, box)
+        return self._recogniser.init(keypoints, box, point)
 
     @property
     def box(self) -> tuple[float, float, float, float] | None:
         b = self._recogniser.box
         return None if b is None else tuple(float(v) for v in b)
+
+    @property
+    def point(self) -> tuple[float, float] | None:
+        """Last known reference point (x, y), pixels (the box centre unless init set one)."""
+        p = self._recogniser.point
+        return None if p is None else (float(p[0]), float(p[1]))
 
 
 def _batches(frames: Any, batch_size: int) -> Iterable[tuple[np.ndarray | None, np.ndarray]]:
@@ -275,6 +287,7 @@ def track_sift(
     batch_size: int = 16,
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     fps: float | None = None,
+    init_point=None,
 ):
     """Track the fish through a recording by SIFT dynamic recognition (§3.5).
 
@@ -293,10 +306,14 @@ def track_sift(
         batch_size: frames per stage-1 batch when ``frames`` is an array.
         max_keypoints: keypoint capacity per frame.
         fps: frame rate for ``time_s`` when the input carries no times (else NaN).
+        init_point: optional (x, y) reference point of the fish in the first frame (e.g.
+            its body centre), reported as ``x_px, y_px``; default the box centre. A
+            fish's box centre lies 0.17 L behind its body centre (the tail widens the
+            box), so a box alone gives a biased body position.
 
     Returns:
         :class:`fishtrack.tracks.Track` (method "sift") with columns ``frame, time_s,
-        valid, x_px, y_px`` (the box centre), ``bbox_x, bbox_y, bbox_w, bbox_h``,
+        valid, x_px, y_px`` (the reference point), ``bbox_x, bbox_y, bbox_w, bbox_h``,
         ``centroid_x_px, centroid_y_px`` (eq. 5.1–5.4 over the matched keypoints),
         ``n_matches, n_inliers``.
 
@@ -325,7 +342,7 @@ def track_sift(
             kps = _slice(keypoints, j) if finite[j] else None
             t = float(times[j]) if times is not None else (index / fps if fps else np.nan)
             if not started:
-                if kps is None or not tracker.init_keypoints(kps, init_box):
+                if kps is None or not tracker.init_keypoints(kps, init_box, init_point):
                     raise ValueError(f"frame {index}: the initial box {tuple(init_box)} holds fewer than 3 keypoints")
                 started = True
                 ok, box, res = True, np.asarray(init_box, np.float64), None
@@ -334,11 +351,12 @@ def track_sift(
                 ok, box = res.ok, np.asarray(tracker.box)
                 if not finite[j]:
                     problems.append(f"frame {index}: not decoded or non-finite pixels, skipped")
+            point = tracker.point
             rows["frame"].append(index)
             rows["time_s"].append(t)
             rows["valid"].append(bool(ok))
-            rows["x_px"].append(box[0] + box[2] / 2 - 0.5 if ok else np.nan)
-            rows["y_px"].append(box[1] + box[3] / 2 - 0.5 if ok else np.nan)
+            rows["x_px"].append(point[0] if ok else np.nan)
+            rows["y_px"].append(point[1] if ok else np.nan)
             for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box):
                 rows[k].append(v if ok else np.nan)
             cen = res.centroid if res is not None else [np.nan, np.nan]

@@ -20,6 +20,7 @@ line saying why.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
@@ -32,6 +33,30 @@ from .progress import progress
 from .tracks import Track
 
 METHODS = ("gabor", "sift")
+
+
+def _sift_video_tracking():
+    from .config.fusion import FusionConfig
+
+    return dataclasses.replace(FusionConfig.video_tracking(), pixel_sd_u_px=SIFT_PIXEL_SD_PX[0],
+                               pixel_sd_v_px=SIFT_PIXEL_SD_PX[1])
+
+
+#: (σ_u, σ_v) of the SIFT path's image position (the tracked body-centre point), pixels.
+#: Measured on the training dives (synthetic "clear", seeds 0, 1, 2, 9 s, 320×240, JAX
+#: SIFT; 799 tracked frames): RMS error 3.64 px (column) and 1.12 px (row), heavy-tailed
+#: (median |error| 1.3 / 0.4 px: frames located through the anchor model are exact to a
+#: pixel or two, those through the refreshed model drift by up to ~10 px along the body).
+#: A filter fed 30 such frames a second as if independent is overconfident (bearing 2σ
+#: coverage 30–74 % on those dives), so they are inflated ×2.2, as the Gabor preset's are,
+#: which gives ≥ 95 % coverage there. Held-out dives (seed 7 and others) were not used.
+SIFT_PIXEL_SD_PX = (8.0, 2.5)
+#: Measurement noise for ``method="sift"`` (the default ``fusion_config`` of
+#: :func:`track` for it): ``FusionConfig.video_tracking()`` with :data:`SIFT_PIXEL_SD_PX`
+#: (its monocular-range fields are unused: the SIFT path measures no fish size). It
+#: belongs in ``FusionConfig`` as a preset of its own (``FusionConfig.sift_tracking()``);
+#: kept here until the owner of ``fishtrack/config/fusion.py`` moves it.
+SIFT_VIDEO_TRACKING = _sift_video_tracking()
 BACKENDS = ("jax", "torch")
 ESTIMATORS = ("ekf", "hold-last", "none")
 
@@ -99,7 +124,7 @@ def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progres
 
 
 def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
-                problems: list[str]) -> dict[str, np.ndarray]:
+                problems: list[str], init_point=None) -> dict[str, np.ndarray]:
     from .sift_tracker import track_sift
 
     if init_box is None:
@@ -112,12 +137,15 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
             raise ValueError(f"{dive.path}: the fish is never visible in truth.csv")
         r = truth[first[0]]
         init_box = (float(r["bbox_x"]), float(r["bbox_y"]), float(r["bbox_w"]), float(r["bbox_h"]))
+        if init_point is None:
+            # truth's x_px, y_px is the body centre, not the box centre (0.17 L apart)
+            init_point = (float(r["x_px"]), float(r["y_px"]))
         init_frame = int(first[0])
     else:
         init_frame = 0
     t0 = time.perf_counter()
     result = track_sift(dive.frames(batch_size, start=init_frame), init_box, backend=backend,
-                        batch_size=batch_size, fps=dive.metadata.fps)
+                        batch_size=batch_size, fps=dive.metadata.fps, init_point=init_point)
     elapsed = time.perf_counter() - t0
     cols = result.columns
     n_before = init_frame
@@ -276,7 +304,8 @@ def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
 def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method: str = "gabor",
           *, batch_size: int = 16, feature_config=None, fusion_config=None,
           fusion_params=None, estimator: str = "ekf", smooth: bool = True,
-          use_sonar: bool = True, init_box=None, show_progress: bool = True) -> Track:
+          use_sonar: bool = True, init_box=None, init_point=None,
+          show_progress: bool = True) -> Track:
     """Track the fish through a whole recording (the engine behind ``fishtrack run``).
 
     Args:
@@ -290,9 +319,10 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             ``FeatureConfig.thesis()``, is nearly an oriented blur and on our synthetic dives
             segments the darkest background region instead of the fish.
         fusion_config: ``fishtrack.config.FusionConfig``; None takes
-            ``FusionConfig.video_tracking()``, the measurement noise of the video path as
-            measured on synthetic dives (correlated errors inflated so that the reported
-            uncertainty stays honest).
+            ``FusionConfig.video_tracking()`` for ``method="gabor"`` and
+            :data:`SIFT_VIDEO_TRACKING` for ``method="sift"``: the measurement noise of
+            each video path as measured on synthetic dives (correlated errors inflated so
+            that the reported uncertainty stays honest).
         fusion_params: a fitted ``FusionConfig`` (``fishtrack fit-fusion``, read with
             ``fishtrack.estimation_io.load_fusion_params``) that replaces ``fusion_config``.
         estimator: "ekf" (extended Kalman filter), "hold-last" (the thesis's rule, §5.3.3)
@@ -302,6 +332,9 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         use_sonar: use the dive's sonar capture when it has one.
         init_box: (x, y, w, h) of the fish in the first frame for ``method="sift"``
             (default: the truth box of the first visible frame of a synthetic dive).
+        init_point: (x, y) of the fish's body centre in that frame for ``method="sift"``,
+            the point the track reports (default: truth's body centre when the box comes
+            from truth, else the box centre, which lies 0.17 L behind the body centre).
         show_progress: progress bar (frames, fps, ETA) on stderr.
 
     Returns:
@@ -325,7 +358,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     if fusion_config is None and fusion_params is None:
         from .config.fusion import FusionConfig
 
-        fusion_config = FusionConfig.video_tracking()
+        fusion_config = SIFT_VIDEO_TRACKING if method == "sift" else FusionConfig.video_tracking()
     if method == "gabor":
         if feature_config is None:
             from .config.features import FeatureConfig
@@ -333,7 +366,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             feature_config = FeatureConfig.tuned()
         obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems)
     else:
-        obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems)
+        obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems, init_point)
     problems.extend(dive.problems)
     elapsed = float(obs.pop("_elapsed_s"))
 

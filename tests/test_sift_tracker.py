@@ -83,8 +83,10 @@ def test_tracks_known_similarity_sequence(scene, backend):
         # Sub-pixel on a rigid patch: centre within 1 px of the exact truth.
         assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.0
         assert tracker.last.n_inliers >= 10
-        # The recovered affine is the true frame-to-frame similarity.
-        th0, s0, _ = _similarity(i - 1)
+        # The recovered affine is the true similarity from the recognised model's frame:
+        # the previous one (refreshed model) or the first (the anchor, initial model).
+        assert tracker.last.source in ("model", "initial")
+        th0, s0, _ = _similarity(i - 1 if tracker.last.source == "model" else 0)
         th1, s1, _ = _similarity(i)
         a = tracker.last.affine[:, :2]
         assert abs(math.atan2(a[1, 0], a[0, 0]) - (th1 - th0)) < math.radians(1.5)
@@ -183,8 +185,9 @@ def test_background_keypoints_are_the_static_ones(backend):
     k3 = _slice(kps, 3)
     flagged = r.background_keypoints(k3)
     assert flagged is not None and flagged.sum() >= 5
-    # The patch's core (its edge keypoints see both motions and may go either way).
-    core = cv2.erode(scene["masks"][3].astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    # The patch's core: keypoints within ~7 px of its edge see both motions in their
+    # descriptor window and may go either way.
+    core = cv2.erode(scene["masks"][3].astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
     col, row = np.rint(k3.xy[flagged]).astype(int).T
     on_patch = core[np.clip(row, 0, 159), np.clip(col, 0, 239)]
     assert on_patch.mean() < 0.1  # flagged keypoints lie on the static background
