@@ -172,8 +172,11 @@ def gaussian_blur(x: torch.Tensor, sigma: float, *, out: torch.Tensor | None = N
     band = torch.as_tensor(_band_matrix(float(sigma), _TILE), dtype=dt, device=dev)
     m = (n - 1) * n_t2 + n_t
     win = q.as_strided((m, _TILE + 2 * r, w), (_TILE * cols, cols, 1), blk)
-    z = q.new_empty((n * n_t2, _TILE, w))
-    torch.matmul(band.t(), win, out=z[:m])
+    if torch.is_grad_enabled() and q.requires_grad:  # out= is not differentiable
+        z = torch.cat([torch.matmul(band.t(), win), q.new_zeros((n_t2 - n_t, _TILE, w))])
+    else:
+        z = q.new_empty((n * n_t2, _TILE, w))
+        torch.matmul(band.t(), win, out=z[:m])
     res = z.view(n, n_t2 * _TILE, w)[:, :h].view(lead + (h, w))
     if out is not None:
         out.copy_(res)
