@@ -15,12 +15,19 @@ rigid, so the fish found in frame f_i is the model for frame f_{i+1}:
 Safeguards beyond the thesis, against losing the fish and against drift: a failed or
 implausible verification (reflection, strong shear, scale jump, centre jump) keeps the
 old model; up to ``max_clusters`` pose clusters are verified (Lowe), not only the
-largest; the box moves with the inliers' least-squares similarity and takes only part
-of each measured scale change; the model is taken from the ellipse inscribed in the box
-(a fish's box corners are background); keypoints that move with the background rather
-than with the fish are dropped from matching and from the model; the search is limited
-to a window around the last box while tracking (the thesis's step 4) and widened to the
-whole frame when lost; the initial model is kept as a fallback for re-detection.
+largest, and a cluster whose affine is degenerate (a fish's few keypoints lie near one
+line) is verified as a similarity instead; the box moves with the inliers' least-squares
+similarity, its size through a Kalman filter of the log scale with a rate state (the
+fish approaches or retreats steadily; each measurement weighted by the inliers' spread);
+the model is taken from the ellipse inscribed in the box (a fish's box corners are
+background); keypoints that move with the background rather than with the fish are
+dropped from matching and from the model; the search is limited to a window around the
+position and size predicted from the fish's motion while tracking (the thesis's step 4)
+and widened to the whole frame when lost; the initial model is kept as an anchor,
+matched in every frame (a pose found through it does not carry the refreshed model's
+accumulated drift) and used to re-detect the fish after a loss. The tracker reports a
+reference point (default the box centre; better the fish's body centre, given at init)
+carried with the pose.
 
 Everything here takes keypoints as any structure with the fields of
 ``fishtrack_jax.sift.Keypoints`` for one frame — ``xy`` (K, 2), ``scale`` (K,),
@@ -522,12 +529,10 @@ class Recogniser:
         self._reset_motion()
 
     def _reset_motion(self) -> None:
-        # Frame counter since init, the frame the current model and the last success came
-        # from, the reference point's velocity (px/frame, kept through short losses) and
-        # the log-scale rate per frame: the prediction for the next frame.
-        # The scale filter: state (log box width, its rate per frame), covariance.
+        # Frame counter since init, the frame of the last success, the reference point's
+        # velocity (px/frame, kept through short losses) and the scale filter (state: log
+        # box width and its rate per frame; covariance): the prediction for the next frame.
         self._frame = 0
-        self._model_frame = 0
         self._last_ok_frame = 0
         self._motion: np.ndarray | None = None
         w = float(self.box[2]) if self.box is not None else 1.0
@@ -733,7 +738,6 @@ class Recogniser:
         keypoints = _numpy_keypoints(keypoints)
         background = self.background_keypoints(keypoints)
         gap = self._frame - self._last_ok_frame
-        age = self._frame - self._model_frame
         x, y, w, h = self.box
         last_centre = np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
         shift = np.zeros(2)
@@ -782,7 +786,6 @@ class Recogniser:
                                                exclude=background, point=res.point)
                 if new.size >= 3:
                     self.model = new
-                    self._model_frame = self._frame
         else:
             self._velocity = None
         self._prev = (keypoints, self.box)

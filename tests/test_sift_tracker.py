@@ -346,3 +346,50 @@ def test_backend_sift_tracks_known_sequence(scene, request):
         ok, box = tracker.update(scene["frames"][i])
         assert ok, tracker.last.reason
         assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.5
+
+
+def test_verify_similarity_recovers_pose_and_rejects_outliers():
+    from fishtrack.recognition import verify_similarity
+
+    rng = np.random.default_rng(3)
+    src = rng.uniform(0, 60, (20, 2))
+    th, s, t = 0.2, 1.3, np.array([30.0, -5.0])
+    r = s * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    dst = src @ r.T + t + rng.normal(0, 0.3, src.shape)
+    dst[:5] += rng.uniform(15, 40, (5, 2))  # five gross outliers, two of them in the seed
+    seed = np.zeros(20, bool)
+    seed[3:12] = True
+    m, inliers = verify_similarity(src, dst, seed, np.ones(20, bool), 2.0)
+    np.testing.assert_array_equal(inliers, np.arange(20) >= 5)  # outliers out, the rest joined
+    # 0.3 px noise on 15 points: the linear part within 0.02, the shift (at the origin,
+    # outside the points) within 0.2 px.
+    np.testing.assert_allclose(m[:, :2], r, atol=0.02)
+    np.testing.assert_allclose(m[:, 2], t, atol=0.2)
+    # Too few agreeing matches: not verified.
+    assert verify_similarity(src, dst, seed, np.arange(20) < 7, 2.0, min_inliers=3) is None
+
+
+def test_collinear_matches_verify_as_similarity():
+    # A thin fish: keypoints on one line. The affine is unconstrained across the line, so
+    # its verification fails; the similarity (shift, rotation, scale) is fully determined.
+    n = 6
+    xy = np.c_[np.linspace(40, 100, n), np.full(n, 60.0)].astype(np.float32)
+    rng = np.random.default_rng(1)
+    desc = rng.random((n, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    model_kp = type("K", (), dict(xy=xy, scale=np.full(n, 2.0, np.float32), angle=np.zeros(n, np.float32),
+                                 descriptors=desc, valid=np.ones(n, bool)))
+    moved = type("K", (), dict(xy=(xy * 1.1 + np.array([5.0, 3.0])).astype(np.float32),
+                               scale=np.full(n, 2.2, np.float32), angle=np.zeros(n, np.float32),
+                               descriptors=desc, valid=np.ones(n, bool)))
+    box = (35, 50, 70, 20)
+    for fallback in (True, False):
+        r = Recogniser("jax", RecognitionConfig(similarity_fallback=fallback, model_region="box"))
+        model = FishModel.from_keypoints(model_kp, box, 16, "box")
+        res = r.recognise(model, moved)
+        if fallback:
+            assert res.ok and res.pose == "similarity" and res.n_inliers == n, res.reason
+            assert res.scale == pytest.approx(1.1, abs=1e-4)
+            np.testing.assert_allclose(res.centre, 1.1 * model.centre + [5.0, 3.0], atol=1e-3)
+        else:
+            assert not res.ok
