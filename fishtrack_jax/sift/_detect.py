@@ -34,10 +34,11 @@ from fishtrack.config.sift import SiftConfig
 
 from ._descriptor import descriptor_histograms, normalize_descriptors
 from ._extrema import find_extrema
-from ._flat import flatten_octaves
-from ._orientation import gradient_levels, orientation_histograms, orientation_peaks
+from ._flat import FlatLayout, flatten_octaves
+from ._orientation import (gradient_levels, level_gradients, orientation_histograms,
+                           orientation_peaks)
 from ._refine import Refined, refine_slots, remove_duplicates
-from ._scale_space import build_dog_pyramid, build_gaussian_pyramid, octave_shapes
+from ._scale_space import build_gaussian_pyramid, gaussian_levels, octave_shapes
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 
@@ -108,6 +109,15 @@ def _top_k_stable(score: Float[Array, "B N"], k: int) -> Int[Array, "B K"]:
     if k <= n:
         return order[:, :k]
     return jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (score.shape[0], k - n))], 1)
+
+
+def _layout(shapes: list[tuple[int, int, int]]) -> FlatLayout:
+    """:class:`FlatLayout` of per-octave ``(L, H_o, W_o)`` stacks (as ``flatten_octaves``)."""
+    sizes = [l * h * w for l, h, w in shapes]
+    return FlatLayout(base=np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64),
+                      levels=np.array([l for l, _, _ in shapes]),
+                      heights=np.array([h for _, h, _ in shapes]),
+                      widths=np.array([w for _, _, w in shapes]))
 
 
 def _flatten_gradients(grads):
@@ -235,11 +245,17 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     k = max_keypoints
     s = config.n_scales_per_octave
     images, frame_ok = _sanitize(images)
-    gauss = build_gaussian_pyramid(images, config)
-    dogs = build_dog_pyramid(gauss)
+    levels = gaussian_levels(images, config)
+    # The DoG is written once, straight into the flat buffer that refinement gathers from;
+    # the extrema search reads each octave back as a (B, S + 2, H_o, W_o) view of it.
+    dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
+                                for lv in levels for i in range(len(lv) - 1)], axis=1)
+    dog_layout = _layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
+    dogs = [dog_flat[:, int(o0):int(o0) + n * h * w].reshape(b, n, h, w)
+            for o0, n, h, w in zip(dog_layout.base, dog_layout.levels, dog_layout.heights,
+                                   dog_layout.widths)]
     cand = find_extrema(dogs, config)
     valid = cand.valid & frame_ok[:, None]
-    dog_flat, dog_layout = flatten_octaves(dogs)
     # Refinement is per slot: only the chunks holding candidates (valid slots come first)
     # are refined; the capacity is typically ~10× the number found.
     c = valid.shape[1]
@@ -266,7 +282,7 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     sigma_oct = config.sigma0 * 2.0 ** ((layer.astype(jnp.float32) + off[..., 2]) / s)
 
     # Stage 5: orientations.
-    grads = gradient_levels(gauss, config)
+    grads = [level_gradients(jnp.stack(lv[1:s + 1], axis=1)) for lv in levels]
     grad_flat, grad_layout = _flatten_gradients(grads)
     angles, peak_ok = _orient(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
                               loc_ok, config)
@@ -374,12 +390,11 @@ def compute_descriptors(images: Float[Array, "B H W"], keypoints: Keypoints,
         keypoints outside the octaves built for this image size.
 
     Note:
-        Forward-mode derivatives (``jax.jvp``, ``jax.jacfwd``) are checked against finite
-        differences. Known issue: ``jax.grad`` of this jit-compiled function on XLA CPU
-        (jax 0.10.2) disagrees with forward mode — by a few to tens of percent, and it
-        depends on how the program is fused — while, in our check of the descriptor stage,
-        reverse mode run eagerly agreed with forward mode. Cause not yet found (XLA CPU
-        miscompilation suspected, not proven); use forward mode until it is resolved.
+        Forward and reverse mode (``jax.jvp``, ``jax.grad``, under ``jit``) are checked
+        against each other and against finite differences. The differentiable path avoids
+        ``jnp.minimum``/``jnp.maximum``: their JVP picks the tangent by exact equality with
+        the result, which XLA CPU's differently-rounded recomputation in separate fused
+        kernels breaks (it used to drop part of the reverse-mode gradient).
     """
     config = config if config is not None else SiftConfig()
     images = _check_images(images)

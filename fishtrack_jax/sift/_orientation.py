@@ -28,23 +28,24 @@ from fishtrack.config.sift import SiftConfig
 from ._flat import FlatLayout, gather
 from ._math import fast_atan2
 
-__all__ = ["gradient_levels", "orientation_histograms", "orientation_peaks"]
+__all__ = ["gradient_levels", "level_gradients", "orientation_histograms", "orientation_peaks"]
 
 
 def gradient_levels(gaussians: list[Float[Array, "B L Ho Wo"]],
                     config: SiftConfig) -> list[Float[Array, "B S Ho Wo 2"]]:
     """(gx, gy) of Gaussian levels 1 … S of every octave, ``(B, S, H_o, W_o, 2)``."""
     s = config.n_scales_per_octave
-    out = []
-    for g in gaussians:
-        f = g[:, 1:s + 1]
-        gx = jnp.pad(f[..., :, 2:] - f[..., :, :-2], ((0, 0), (0, 0), (0, 0), (1, 1)))
-        gy = jnp.pad(f[..., 2:, :] - f[..., :-2, :], ((0, 0), (0, 0), (1, 1), (0, 0)))
-        # Zero on the outermost rows/cols (OpenCV skips those samples).
-        gx = gx.at[..., 0, :].set(0.0).at[..., -1, :].set(0.0)
-        gy = gy.at[..., :, 0].set(0.0).at[..., :, -1].set(0.0)
-        out.append(jnp.stack([gx, gy], axis=-1))
-    return out
+    return [level_gradients(g[:, 1:s + 1]) for g in gaussians]
+
+
+def level_gradients(f: Float[Array, "B S Ho Wo"]) -> Float[Array, "B S Ho Wo 2"]:
+    """(gx, gy) of a stack of Gaussian levels, zero on the outermost rows and columns."""
+    gx = jnp.pad(f[..., :, 2:] - f[..., :, :-2], ((0, 0), (0, 0), (0, 0), (1, 1)))
+    gy = jnp.pad(f[..., 2:, :] - f[..., :-2, :], ((0, 0), (0, 0), (1, 1), (0, 0)))
+    # Zero on the outermost rows/cols (OpenCV skips those samples).
+    gx = gx.at[..., 0, :].set(0.0).at[..., -1, :].set(0.0)
+    gy = gy.at[..., :, 0].set(0.0).at[..., :, -1].set(0.0)
+    return jnp.stack([gx, gy], axis=-1)
 
 
 def max_octave_sigma(config: SiftConfig) -> float:

@@ -37,6 +37,7 @@ __all__ = [
     "gaussian_blur",
     "octave_shapes",
     "level_sigmas",
+    "gaussian_levels",
     "build_gaussian_pyramid",
     "build_dog_pyramid",
 ]
@@ -78,20 +79,30 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     The padded axis is cut into blocks of ``block`` ≥ 2r samples; output block j is
     [input block j, input block j + 1] @ T. A GEMM per axis is as fast as a fused shifted-
     slice sum on this CPU and compiles in a fraction of the time (XLA fuses chains of
-    shifted-slice blurs into huge kernels: 40 s vs 3 s to compile a pyramid).
+    shifted-slice blurs into huge kernels: 40 s vs 3 s to compile a pyramid). Along the
+    rows (axis −2) the product contracts the block's row axis in place: moving the axis
+    last and back made every consumer of the level read it transposed.
     """
     r = len(k) // 2
     n = x.shape[axis]
     block = max(32, -(-2 * r // 8) * 8)
-    x = jnp.moveaxis(x, axis, -1)
-    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=-1)
+    t = jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
     nb = -(-n // block)
-    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
-    a = xp.reshape(x.shape[:-1] + (nb + 1, block))
-    pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
-    out = pairs @ jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
-    out = out.reshape(x.shape[:-1] + (nb * block,))[..., :n]
-    return jnp.moveaxis(out, -1, axis)
+    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
+    if axis in (-1, x.ndim - 1):
+        xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
+        a = xp.reshape(x.shape[:-1] + (nb + 1, block))
+        pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
+        out = pairs @ t
+        return out.reshape(x.shape[:-1] + (nb * block,))[..., :n]
+    if axis not in (-2, x.ndim - 2):
+        raise ValueError(f"_blur_axis blurs one of the last two axes, got axis {axis}")
+    w = x.shape[-1]
+    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 2) + [(0, (nb + 1) * block - xp.shape[-2]), (0, 0)])
+    a = xp.reshape(x.shape[:-2] + (nb + 1, block, w))
+    pairs = jnp.concatenate([a[..., :-1, :, :], a[..., 1:, :, :]], axis=-2)  # (…, nb, 2B, W)
+    out = jnp.einsum("tq,...jtw->...jqw", t, pairs)
+    return out.reshape(x.shape[:-2] + (nb * block, w))[..., :n, :]
 
 
 def gaussian_blur(x: Float[Array, "... H W"], sigma: float) -> Float[Array, "... H W"]:
@@ -171,25 +182,33 @@ def level_sigmas(config: SiftConfig) -> tuple[float, list[float]]:
     return base, inc
 
 
-def build_gaussian_pyramid(images: Float[Array, "B H W"],
-                           config: SiftConfig) -> list[Float[Array, "B L Ho Wo"]]:
-    """Gaussian scale space f(x, y, σ(o, s)) (eq. 3.1-3.2): a list over octaves of
-    ``(B, S + 3, H_o, W_o)`` arrays (level s has blur σ0·2^(s/S) in octave samples)."""
+def gaussian_levels(images: Float[Array, "B H W"],
+                    config: SiftConfig) -> list[list[Float[Array, "B Ho Wo"]]]:
+    """The levels of :func:`build_gaussian_pyramid`, unstacked: a list over octaves of S + 3
+    ``(B, H_o, W_o)`` arrays. The detector reads them unstacked, because a stack is a copy of
+    every level (and XLA materialised it once more for each shifted slice of it)."""
     shapes = octave_shapes(images.shape[-2], images.shape[-1], config)
     s = config.n_scales_per_octave
     base_sigma, inc = level_sigmas(config)
     x = upsample2x(images) if config.double_image else images
-    octaves = []
+    octaves: list[list[Array]] = []
     for o, (h, w) in enumerate(shapes):
         if o == 0:
             x = gaussian_blur(x, base_sigma)
         else:
-            x = octaves[-1][:, s, ::2, ::2][:, :h, :w]
+            x = octaves[-1][s][:, ::2, ::2][:, :h, :w]
         levels = [x]
         for sig in inc:
             levels.append(gaussian_blur(levels[-1], sig))
-        octaves.append(jnp.stack(levels, axis=1))
+        octaves.append(levels)
     return octaves
+
+
+def build_gaussian_pyramid(images: Float[Array, "B H W"],
+                           config: SiftConfig) -> list[Float[Array, "B L Ho Wo"]]:
+    """Gaussian scale space f(x, y, σ(o, s)) (eq. 3.1-3.2): a list over octaves of
+    ``(B, S + 3, H_o, W_o)`` arrays (level s has blur σ0·2^(s/S) in octave samples)."""
+    return [jnp.stack(levels, axis=1) for levels in gaussian_levels(images, config)]
 
 
 def build_dog_pyramid(gaussians: list[Float[Array, "B L Ho Wo"]]
