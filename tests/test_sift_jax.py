@@ -8,6 +8,8 @@ photographs, finite differences for gradients. Every default test uses 160 × 16
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import jax
 import jax.numpy as jnp
@@ -282,19 +284,55 @@ def test_descriptor_gradient_matches_finite_differences(photos):
     assert abs(float(an) - float(fd)) <= 0.03 * abs(float(fd)) + 1e-3, (float(an), float(fd))
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="known: jit-compiled reverse mode of the descriptor stage disagrees "
-                          "with forward mode / eager reverse mode on XLA CPU (jax 0.10.2); "
-                          "eager grad and jvp agree with finite differences", strict=False)
-def test_descriptor_reverse_mode_gradient(photos, request):
-    """Reverse mode agrees with forward mode and is finite (its compile costs ~20 s)."""
-    if "slow" not in (request.config.getoption("markexpr") or ""):
-        pytest.skip("slow: run with -m slow")
-    loss, x, v = _gradient_case(photos)
-    _, an = jax.jvp(loss, (x,), (v,))
+def _smooth_case():
+    """A descriptor loss on a smooth 32 × 32 image at 8 given keypoints, and 3 directions.
+
+    The keypoints sit on the doubled octave (−1) and only that octave is built, so the
+    reverse-mode program compiles in seconds.
+    """
+    cfg = dataclasses.replace(CFG, n_octaves=1)
+    rng = np.random.default_rng(5)
+    s, k = 32, 8
+    img = cv2.GaussianBlur(rng.random((s, s)).astype(np.float32), (0, 0), 2.0)
+    img = 0.1 + 0.8 * (img - img.min()) / (img.max() - img.min())
+    kp = Keypoints(xy=jnp.asarray(rng.uniform(12, 20, (1, k, 2)).astype(np.float32)),
+                   scale=jnp.asarray(rng.uniform(1.0, 2.0, (1, k)).astype(np.float32)),
+                   angle=jnp.asarray(rng.uniform(0, 2 * np.pi, (1, k)).astype(np.float32)),
+                   response=jnp.zeros((1, k)), octave=jnp.full((1, k), -1, jnp.int32),
+                   layer=jnp.asarray(rng.integers(1, 4, (1, k)).astype(np.int32)),
+                   descriptors=jnp.zeros((1, k, 128)), valid=jnp.ones((1, k), bool))
+    w = jnp.asarray(rng.standard_normal((1, k, 128)).astype(np.float32))
+
+    def loss(im):
+        return jnp.sum(compute_descriptors(im, kp, cfg) * w)
+
+    dirs = []
+    for _ in range(3):
+        v = cv2.GaussianBlur(rng.standard_normal((s, s)).astype(np.float32), (0, 0), 2.0)
+        dirs.append(jnp.asarray(v / np.linalg.norm(v))[None])
+    return loss, jnp.asarray(img[None]), dirs
+
+
+def test_descriptor_reverse_mode_gradient():
+    """``jax.grad`` (the jit-compiled reverse program) vs forward mode and central differences.
+
+    Both modes differentiate the same piecewise-smooth function at the same point, so
+    <∇L, v> must equal the JVP along v to float rounding for every direction — including
+    v = ∇L itself, which catches a gradient missing components. (XLA CPU used to drop the
+    tangent of ``jnp.minimum``/``maximum`` in reverse mode: tens of percent off.) Central
+    differences in float32 agree to a few 1e-3 absolute: float32 rounding and the curvature of
+    the orientation tent / clamp kinks inside the step (measured ≤ 5e-3 at eps = 3e-4).
+    """
+    loss, x, dirs = _smooth_case()
     g = jax.grad(loss)(x)
     assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g).max()) > 0
-    assert float(jnp.sum(g * v)) == pytest.approx(float(an), rel=1e-3, abs=1e-4)
+    eps = 3e-4
+    for v in dirs + [g / jnp.linalg.norm(g)]:
+        fwd = float(jax.jvp(loss, (x,), (v,))[1])
+        rev = float(jnp.sum(g * v))
+        assert rev == pytest.approx(fwd, rel=1e-4, abs=1e-5), (rev, fwd)
+        fd = float((loss(x + eps * v) - loss(x - eps * v)) / (2 * eps))
+        assert abs(rev - fd) <= 0.05 * abs(fd) + 5e-3, (rev, fd)
 
 
 # --- bad input -------------------------------------------------------------------------------

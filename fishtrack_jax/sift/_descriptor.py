@@ -119,7 +119,9 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     # intermediate).
     bins = jnp.arange(nb, dtype=jnp.float32).reshape(1, 1, 1, nb, 1)
     dist = jnp.abs(jnp.mod(obin[..., :, None, :] - bins + nb / 2, nb) - nb / 2)
-    m_o = mag[..., :, None, :] * jnp.maximum(0.0, 1.0 - dist)  # (B, K, n, nb, n)
+    # ``where``, not ``jnp.maximum``: max's JVP tests ``x == max(x, 0)`` exactly, which fails
+    # under jit when XLA recomputes x in differently-rounded fused kernels (see fast_atan2).
+    m_o = mag[..., :, None, :] * jnp.where(dist < 1.0, 1.0 - dist, 0.0)  # (B, K, n, nb, n)
     # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
     a = jnp.einsum("bkioj,jc->bkioc", m_o, w1)
     hist = jnp.einsum("bkioc,ir->bkrco", a, w1)
@@ -138,7 +140,7 @@ def normalize_descriptors(hist: Float[Array, "B K D"], config: SiftConfig) -> Fl
         return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
     v = l2(hist)
-    v = jnp.minimum(v, config.desc_clamp)
+    v = jnp.where(v > config.desc_clamp, config.desc_clamp, v)  # not jnp.minimum (see the tent above)
     v = l2(v)
     if config.root_sift:
         s1 = jnp.sum(jnp.abs(v), axis=-1, keepdims=True)
