@@ -192,8 +192,15 @@ class FusionConfig:
         The principled alternative is ``pixel_bias=True`` / ``mono_bias=True`` (Gauss–Markov
         bias states, fitted by ``fit-fusion``): on synthetic measurements with AR(1) errors it
         gives ~95 % 2σ coverage at the white-noise sds, where this inflation does not (see
-        tests/test_estimation_bias.py). It is not this preset's default: it has not yet been
-        shown better on the tracker's synthetic dives.
+        tests/test_estimation_bias.py). It is not this preset's default, as it is not better on
+        every one of the tracker's synthetic dives. With bias parameters derived from the
+        error autocorrelation on training dives (clear seeds 0–2; pixels white 5.2/1.5 px +
+        bias 2.9/2.6 px, τ 3 s; log monocular range bias 0.21, τ 0.8 s, propagated variance
+        ×0.25), the RTS-smoothed range RMSE is 0.096/0.059/0.207 m on seeds 0/1/2 against this
+        preset's 0.102/0.005/0.352 m (worse on seed 1), and on held-out seed 7 range 0.039 m
+        against 0.083 m, bearing 0.51° against 0.53°, but depth 0.013 m against 0.011 m; 2σ
+        coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
+        bearing is overcovered by either). See tests/test_tracking_bias.py.
         """
         values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
