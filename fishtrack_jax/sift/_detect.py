@@ -33,7 +33,7 @@ from jaxtyping import Array, Bool, Float, Int
 from fishtrack.config.sift import SiftConfig
 
 from ._descriptor import descriptor_histograms, normalize_descriptors
-from ._extrema import find_extrema
+from ._extrema import find_extrema_flat
 from ._flat import FlatLayout, flatten_octaves
 from ._orientation import (gradient_levels, level_gradients, orientation_histograms,
                            orientation_peaks)
@@ -246,15 +246,13 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     s = config.n_scales_per_octave
     images, frame_ok = _sanitize(images)
     levels = gaussian_levels(images, config)
-    # The DoG is written once, straight into the flat buffer that refinement gathers from;
-    # the extrema search reads each octave back as a (B, S + 2, H_o, W_o) view of it.
+    # The DoG is written once, straight into the flat buffer that the extrema search and
+    # the refinement read.
     dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
                                 for lv in levels for i in range(len(lv) - 1)], axis=1)
     dog_layout = _layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
-    dogs = [dog_flat[:, int(o0):int(o0) + n * h * w].reshape(b, n, h, w)
-            for o0, n, h, w in zip(dog_layout.base, dog_layout.levels, dog_layout.heights,
-                                   dog_layout.widths)]
-    cand = find_extrema(dogs, config)
+    cand = find_extrema_flat(dog_flat, [tuple(int(v) for v in t) for t in zip(
+        dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)], config)
     valid = cand.valid & frame_ok[:, None]
     # Refinement is per slot: only the chunks holding candidates (valid slots come first)
     # are refined; the capacity is typically ~10× the number found.

@@ -19,7 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-__all__ = ["Candidates", "extrema_capacity", "find_extrema"]
+__all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema", "find_extrema_flat"]
 
 
 class Candidates(NamedTuple):
@@ -95,15 +95,48 @@ def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array
     return _mask(dog, config, dog.shape[3])
 
 
+def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w: int,
+               config: SiftConfig) -> Bool[Array, "B N"]:
+    """Candidate mask of one octave's layers 1 … S, read straight from the flat DoG buffer.
+
+    In the flat (layer, row, col) order the 26 neighbours sit at offsets ±1, ±W and ±H·W, so
+    the separable cube max/min are 1-D shifted slices of the buffer: no padding copy of the
+    octave, and the mask comes out in raster order. Samples whose neighbourhood would wrap
+    across a row or layer are within ``border`` ≥ 1 of an edge and are excluded.
+    """
+    hw = h * w
+    s = levels - 2
+    n = s * hw
+    bd = config.border
+    # Centres from the second row of layer 1 to the second-last row of layer S (everything
+    # else is within the border): all their neighbours lie inside this octave's buffer.
+    a, e = start + hw + w + 1, start + (s + 1) * hw - w - 1
+    nc = e - a
+    x = lax.slice_in_dim(dog_flat, start, start + levels * hw, axis=1)
+
+    def cube(op):
+        def shifted(v, step, length):
+            return op(op(lax.slice_in_dim(v, 0, length, axis=1),
+                         lax.slice_in_dim(v, step, step + length, axis=1)),
+                      lax.slice_in_dim(v, 2 * step, 2 * step + length, axis=1))
+        m = shifted(x, 1, nc + 2 * hw + 2 * w)  # columns
+        m = shifted(m, w, nc + 2 * hw)  # rows
+        return shifted(m, hw, nc)  # layers
+
+    centre = lax.slice_in_dim(x, a - start, e - start, axis=1)
+    thr = config.effective_pre_threshold
+    is_ext = (((centre > thr) & (centre >= cube(jnp.maximum)))
+              | ((centre < -thr) & (centre <= cube(jnp.minimum))))
+    i = lax.broadcasted_iota(jnp.int32, (1, nc), 1) + (w + 1)  # raster index in layers 1 … S
+    r = (i % hw) // w
+    c = i % w
+    inside = (r >= bd) & (r < h - bd) & (c >= bd) & (c < w - bd)
+    return is_ext & inside  # raster positions w + 1 … n − w − 2
+
+
 def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
                  capacity: int | None = None) -> Candidates:
     """Fixed-capacity 26-neighbour extrema of all DoG octaves.
-
-    Each octave's mask is computed on a width padded to a multiple of ``_CHUNK`` and viewed
-    as chunks of ``_CHUNK`` columns. Slot k (the k-th extremum in raster order) finds its
-    chunk by a binary search in the cumulative chunk counts and its column by the inclusive
-    count inside the chunk — O(chunks + C·log) work instead of ``nonzero``'s scatter over
-    every sample.
 
     Args:
         dogs: O × ``(B, S + 2, H_o, W_o)`` DoG octaves (eq. 3.6).
@@ -115,16 +148,42 @@ def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
         row, col).
     """
     b = dogs[0].shape[0]
+    flat = jnp.concatenate([d.reshape(b, -1) for d in dogs], axis=1)
+    sizes = [int(np.prod(d.shape[1:])) for d in dogs]
+    base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    return find_extrema_flat(flat, [(int(o0),) + tuple(d.shape[1:]) for o0, d in zip(base, dogs)],
+                             config, capacity)
+
+
+def find_extrema_flat(dog_flat: Float[Array, "B T"], octaves: list[tuple[int, int, int, int]],
+                      config: SiftConfig, capacity: int | None = None) -> Candidates:
+    """:func:`find_extrema` on the flat DoG buffer (``_flat``) the detector builds.
+
+    Each octave's mask (flat raster order) is cut into chunks of ``_CHUNK`` samples. Slot k
+    (the k-th extremum in raster order) finds its chunk by a binary search in the
+    cumulative chunk counts and its position by the inclusive count inside the chunk —
+    O(samples / chunk + C·log) work instead of ``nonzero``'s scatter over every sample.
+
+    Args:
+        dog_flat: ``(B, T)`` DoG of all octaves.
+        octaves: per octave, static (offset in the buffer, levels S + 2, H_o, W_o).
+        config: SIFT settings.
+        capacity: slots per frame; default the sum of :func:`extrema_capacity`.
+    """
+    if config.border < 1:
+        raise ValueError(f"SiftConfig.border must be >= 1 for the 3×3×3 test, got {config.border}")
+    b = dog_flat.shape[0]
     s = config.n_scales_per_octave
-    shapes = [d.shape[2:] for d in dogs]
+    shapes = [(h, w) for _, _, h, w in octaves]
     cap = capacity if capacity is not None else sum(extrema_capacity(h, w, config)
                                                     for h, w in shapes)
-    wcs = [-(-w // _CHUNK) for _, w in shapes]  # chunks per row
-    nchunks = np.array([s * h * wc for (h, _), wc in zip(shapes, wcs)], np.int64)
+    sizes = [s * h * w for h, w in shapes]
+    nchunks = np.array([-(-n // _CHUNK) for n in sizes], np.int64)
     starts = np.concatenate([[0], np.cumsum(nchunks)[:-1]])
     bits, counts = [], []
-    for d, wc in zip(dogs, wcs):
-        m = _mask(d, config, wc * _CHUNK).reshape(b, -1, _CHUNK)
+    for (o0, levels, h, w), n, nc in zip(octaves, sizes, nchunks):
+        m = _flat_mask(dog_flat, o0, levels, h, w, config)
+        m = jnp.pad(m, ((0, 0), (w + 1, int(nc) * _CHUNK - n + w + 1))).reshape(b, -1, _CHUNK)
         bits.append(m)
         counts.append(jnp.sum(m, axis=-1, dtype=jnp.int32))
     bits = jnp.concatenate(bits, axis=1)  # (B, NC, CHUNK)
@@ -146,14 +205,14 @@ def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
     valid = slots[None, :] < count[:, None]
     octave = (jnp.searchsorted(jnp.asarray(starts[1:], jnp.int32), chunk, side="right")
               .astype(jnp.int32))
-    local = chunk - jnp.asarray(starts, jnp.int32)[octave]
+    local = (chunk - jnp.asarray(starts, jnp.int32)[octave]) * _CHUNK + pos  # raster index
     hs = jnp.asarray([h for h, _ in shapes], jnp.int32)[octave]
-    wc = jnp.asarray(wcs, jnp.int32)[octave]
-    layer = local // (hs * wc) + 1
-    rem = local % (hs * wc)
+    ws = jnp.asarray([w for _, w in shapes], jnp.int32)[octave]
+    layer = local // (hs * ws) + 1
+    rem = local % (hs * ws)
     bd = config.border
-    row = jnp.where(valid, rem // wc, bd)
-    col = jnp.where(valid, (rem % wc) * _CHUNK + pos, bd)
+    row = jnp.where(valid, rem // ws, bd)
+    col = jnp.where(valid, rem % ws, bd)
     return Candidates(octave=octave, layer=jnp.where(valid, layer, 1).astype(jnp.int32),
                       row=row.astype(jnp.int32), col=col.astype(jnp.int32), valid=valid,
                       count=count.astype(jnp.int32))
