@@ -200,8 +200,13 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     return jax.tree_util.tree_map(lambda a: a[:, :k], out)
 
 
-def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config):
-    """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K."""
+def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config,
+              differentiable: bool = True):
+    """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K.
+
+    ``differentiable=False`` (the detector) visits only the non-empty chunks with a
+    ``while_loop``; the default keeps ``lax.map``, which reverse mode can differentiate.
+    """
     b, k = valid.shape
     ch = min(_CHUNK, k)
 
@@ -210,7 +215,8 @@ def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, co
         return normalize_descriptors(h, config)
 
     like = jax.ShapeDtypeStruct((b, ch, config.descriptor_size), jnp.float32)
-    return _chunked(fn, (octave, layer, pos, sigma_oct, angle, valid), valid, like)
+    chunker = _chunked if differentiable else _chunked_forward
+    return chunker(fn, (octave, layer, pos, sigma_oct, angle, valid), valid, like)
 
 
 def _orient(grad_flat, layout, octave, layer, row, col, sigma_oct, valid, config):
@@ -298,7 +304,8 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
 
     # Stage 6: descriptors.
     pos = jnp.stack([col + off[..., 0], row + off[..., 1]], axis=-1)
-    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config)
+    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config,
+                     differentiable=False)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).astype(jnp.float32)
     xy = pos * factor[..., None] + delta
@@ -331,6 +338,11 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
 
     Raises:
         ValueError: images not shaped (B, H, W) or empty. TypeError: non-float images.
+
+    Note:
+        The detector skips empty keypoint chunks with ``while_loop``s, which reverse mode
+        cannot differentiate: to differentiate descriptors with respect to the image, pass
+        the keypoints found here to :func:`compute_descriptors`.
 
     Example:
         >>> import jax.numpy as jnp
