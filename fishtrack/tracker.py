@@ -20,7 +20,6 @@ line saying why.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pathlib
 import time
@@ -35,28 +34,6 @@ from .tracks import Track
 METHODS = ("gabor", "sift")
 
 
-def _sift_video_tracking():
-    from .config.fusion import FusionConfig
-
-    return dataclasses.replace(FusionConfig.video_tracking(), pixel_sd_u_px=SIFT_PIXEL_SD_PX[0],
-                               pixel_sd_v_px=SIFT_PIXEL_SD_PX[1])
-
-
-#: (σ_u, σ_v) of the SIFT path's image position (the tracked body-centre point), pixels.
-#: Measured on the training dives (synthetic "clear", seeds 0, 1, 2, 9 s, 320×240, JAX
-#: SIFT; 799 tracked frames): RMS error 3.64 px (column) and 1.12 px (row), heavy-tailed
-#: (median |error| 1.3 / 0.4 px: frames located through the anchor model are exact to a
-#: pixel or two, those through the refreshed model drift by up to ~10 px along the body).
-#: A filter fed 30 such frames a second as if independent is overconfident (bearing 2σ
-#: coverage 30–74 % on those dives), so they are inflated ×2.2, as the Gabor preset's are,
-#: which gives ≥ 95 % coverage there. Held-out dives (seed 7 and others) were not used.
-SIFT_PIXEL_SD_PX = (8.0, 2.5)
-#: Measurement noise for ``method="sift"`` (the default ``fusion_config`` of
-#: :func:`track` for it): ``FusionConfig.video_tracking()`` with :data:`SIFT_PIXEL_SD_PX`
-#: (its monocular-range fields are unused: the SIFT path measures no fish size). It
-#: belongs in ``FusionConfig`` as a preset of its own (``FusionConfig.sift_tracking()``);
-#: kept here until the owner of ``fishtrack/config/fusion.py`` moves it.
-SIFT_VIDEO_TRACKING = _sift_video_tracking()
 BACKENDS = ("jax", "torch")
 ESTIMATORS = ("ekf", "hold-last", "none")
 
@@ -320,7 +297,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             segments the darkest background region instead of the fish.
         fusion_config: ``fishtrack.config.FusionConfig``; None takes
             ``FusionConfig.video_tracking()`` for ``method="gabor"`` and
-            :data:`SIFT_VIDEO_TRACKING` for ``method="sift"``: the measurement noise of
+            ``FusionConfig.sift_tracking()`` for ``method="sift"``: the measurement noise of
             each video path as measured on synthetic dives (correlated errors inflated so
             that the reported uncertainty stays honest).
         fusion_params: a fitted ``FusionConfig`` (``fishtrack fit-fusion``, read with
@@ -358,7 +335,8 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     if fusion_config is None and fusion_params is None:
         from .config.fusion import FusionConfig
 
-        fusion_config = SIFT_VIDEO_TRACKING if method == "sift" else FusionConfig.video_tracking()
+        fusion_config = (FusionConfig.sift_tracking() if method == "sift"
+                         else FusionConfig.video_tracking())
     if method == "gabor":
         if feature_config is None:
             from .config.features import FeatureConfig

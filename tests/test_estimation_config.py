@@ -1,6 +1,7 @@
 """FusionConfig from a hand-edited JSON file: strings coerced to the fields' types, clear errors
 naming the file and the field."""
 
+import dataclasses
 import json
 import math
 
@@ -65,3 +66,11 @@ def test_from_dict_errors():
     with pytest.raises(ValueError, match="must be an object"):
         FusionConfig.from_dict([1, 2], source="cfg.json")
     assert FusionConfig.from_dict({"pixel_sd_u_px": "1e0"}).pixel_sd_u_px == 1.0
+
+
+def test_sift_tracking_preset_is_video_tracking_with_the_sift_pixel_noise():
+    sift, video = FusionConfig.sift_tracking(), FusionConfig.video_tracking()
+    assert sift.pixel_sd == (8.0, 2.5)
+    assert dataclasses.replace(sift, pixel_sd_u_px=video.pixel_sd_u_px,
+                               pixel_sd_v_px=video.pixel_sd_v_px) == video
+    assert FusionConfig.sift_tracking(pixel_sd_v_px=3.0).pixel_sd == (8.0, 3.0)

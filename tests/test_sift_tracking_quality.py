@@ -1,7 +1,7 @@
 """SIFT tracking (``method="sift"``) against synthetic truth on a held-out dive.
 
 Seed 7 of the "clear" scenario was not used to set anything on the SIFT path (the pixel
-noise preset ``fishtrack.tracker.SIFT_PIXEL_SD_PX`` comes from seeds 0, 1, 2). Over its
+noise preset ``FusionConfig.sift_tracking()`` comes from seeds 0, 1, 2). Over its
 9 s the fish approaches from ~60 px to ~117 px long and retreats again — the scale change
 that a recognition loop refreshing its model frame by frame has to follow.
 

@@ -207,6 +207,26 @@ class FusionConfig:
         values.update(overrides)
         return cls(**values)
 
+    @classmethod
+    def sift_tracking(cls, **overrides) -> "FusionConfig":
+        """Noise settings for the SIFT video path as the tracker measures it (its default
+        for ``method="sift"``): :meth:`video_tracking` with the SIFT path's pixel sds.
+
+        The SIFT path's image position (the tracked body-centre point) was measured on the
+        training dives (synthetic "clear", seeds 0, 1, 2, 9 s, 320×240, JAX SIFT; 799
+        tracked frames): RMS error 3.64 px (column) and 1.12 px (row), heavy-tailed (median
+        |error| 1.3 / 0.4 px: frames located through the anchor model are exact to a pixel
+        or two, those through the refreshed model drift by up to ~10 px along the body). A
+        filter fed 30 such frames a second as if independent is overconfident (bearing 2σ
+        coverage 30–74 % on those dives), so they are inflated ×2.2, as the Gabor preset's
+        are, to 8.0 / 2.5 px, which gives ≥ 95 % coverage there. Held-out dives (seed 7 and
+        others) were not used. The monocular-range fields are unused: the SIFT path measures
+        no fish size.
+        """
+        values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5)
+        values.update(overrides)
+        return cls.video_tracking(**values)
+
     @property
     def pixel_sd(self) -> tuple[float, float]:
         """(σ_u, σ_v) in pixels, as ``build_stream(pixel_sd=...)`` takes them."""
