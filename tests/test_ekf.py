@@ -12,21 +12,10 @@ from scipy.stats import chi2
 from fishtrack.config import FusionConfig
 from fishtrack_jax import estimation as E
 
-CAM_T = np.array([0.20, 0.02, 0.05])
-SON_T = np.array([0.15, 0.0, -0.10])
-CAM_RPY = (0.02, -0.05, 0.03)
-SON_RPY = (0.0, 0.04, -0.02)
+from _ekf_reference import CAM_RPY, CAM_T, SON_RPY, SON_T, NumpySensors
 
 
-# --- independent numpy float64 models ---------------------------------------------------------
-def _rot(rpy):
-    r, p, y = rpy
-    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
+# --- independent numpy float64 models (measurements: tests/_ekf_reference.py) ---
 def _np_F(dt):
     f = np.eye(7)  # position, velocity, log fish-size scale (constant)
     f[:3, 3:6] = dt * np.eye(3)
@@ -38,37 +27,6 @@ def _np_Q(dt, q):
     out[:6, :6] = q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
                                 [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
     return out
-
-
-class _NumpyModel:
-    def __init__(self, focal, cx, cy):
-        self.f, self.cx, self.cy = focal, cx, cy
-        self.rc, self.rs = _rot(CAM_RPY), _rot(SON_RPY)
-
-    def h(self, x, kind):
-        if kind == E.KIND_SONAR:
-            p = self.rs.T @ (x[:3] - SON_T)
-            return np.array([np.linalg.norm(p), math.atan2(p[1], p[0])])
-        p = self.rc.T @ (x[:3] - CAM_T)
-        out = [self.cx + self.f * p[1] / p[0], self.cy + self.f * p[2] / p[0]]
-        return np.array(out + ([p[0] * math.exp(-x[6])] if kind == E.KIND_CAMERA_RANGE else []))
-
-    def H(self, x, kind):
-        if kind == E.KIND_SONAR:
-            p = self.rs.T @ (x[:3] - SON_T)
-            rho, r2 = np.linalg.norm(p), p[0] ** 2 + p[1] ** 2
-            j = np.array([p / rho, [-p[1] / r2, p[0] / r2, 0.0]]) @ self.rs.T
-            ds = np.zeros((2, 1))
-        else:
-            p = self.rc.T @ (x[:3] - CAM_T)
-            X, Y, Z = p
-            rows = [[-self.f * Y / X ** 2, self.f / X, 0.0], [-self.f * Z / X ** 2, 0.0, self.f / X]]
-            ds = np.zeros((2, 1))
-            if kind == E.KIND_CAMERA_RANGE:  # D = X_c e^(−s)
-                rows.append([math.exp(-x[6]), 0.0, 0.0])
-                ds = np.array([[0.0], [0.0], [-X * math.exp(-x[6])]])
-            j = np.array(rows) @ self.rc.T
-        return np.concatenate([j, np.zeros((j.shape[0], 3)), ds], axis=1)
 
 
 def _residual(kind):
@@ -136,7 +94,7 @@ def test_linear_cv_matches_filterpy_kalman_filter_and_rts():
 
 def test_ekf_matches_filterpy_extended_kalman_filter(dive60):
     d = E.simulate_dive(12.0, seed=3, camera_T=tuple(CAM_T))
-    model = _NumpyModel(d.focal_px, d.cx, d.cy)
+    model = NumpySensors(d.focal_px, d.cx, d.cy)
     cfg = FusionConfig(motion_model="cv", velocity_tau_s=None, use_gate=False)
     with jax.enable_x64(True):
         g = E.make_geometry(d.focal_px, d.cx, d.cy, E.mounting(tuple(CAM_T), CAM_RPY, jnp.float64),

@@ -14,10 +14,8 @@ from scipy.stats import chi2
 from fishtrack.config import FusionConfig
 from fishtrack_jax import estimation as E
 
-CAM_T = np.array([0.20, 0.02, 0.05])
-SON_T = np.array([0.15, 0.0, -0.10])
-CAM_RPY = (0.02, -0.05, 0.03)
-SON_RPY = (0.0, 0.04, -0.02)
+from _ekf_reference import CAM_RPY, CAM_T, SON_RPY, SON_T, NumpySensors
+
 
 
 # --- independent numpy float64 model -----------------------------------------------------------
@@ -62,46 +60,6 @@ def np_Q(dt, q, qw):
                                 [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
     out[7, 7] = qw * dt
     return out
-
-
-def _rot(rpy):
-    r, p, y = rpy
-    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-class _NumpySensors:
-    """h and H of camera, monocular range (X_c e^(−s)) and sonar for an 8-state "ct" x."""
-
-    def __init__(self, focal, cx, cy):
-        self.f, self.cx, self.cy = focal, cx, cy
-        self.rc, self.rs = _rot(CAM_RPY), _rot(SON_RPY)
-
-    def h(self, x, kind):
-        if kind == E.KIND_SONAR:
-            p = self.rs.T @ (x[:3] - SON_T)
-            return np.array([np.linalg.norm(p), math.atan2(p[1], p[0])])
-        p = self.rc.T @ (x[:3] - CAM_T)
-        out = [self.cx + self.f * p[1] / p[0], self.cy + self.f * p[2] / p[0]]
-        return np.array(out + ([p[0] * math.exp(-x[6])] if kind == E.KIND_CAMERA_RANGE else []))
-
-    def H(self, x, kind):
-        if kind == E.KIND_SONAR:
-            p = self.rs.T @ (x[:3] - SON_T)
-            rho, r2 = np.linalg.norm(p), p[0] ** 2 + p[1] ** 2
-            j = np.array([p / rho, [-p[1] / r2, p[0] / r2, 0.0]]) @ self.rs.T
-            ds = np.zeros((2, 1))
-        else:
-            X, Y, Z = self.rc.T @ (x[:3] - CAM_T)
-            rows = [[-self.f * Y / X ** 2, self.f / X, 0.0], [-self.f * Z / X ** 2, 0.0, self.f / X]]
-            ds = np.zeros((2, 1))
-            if kind == E.KIND_CAMERA_RANGE:
-                rows.append([math.exp(-x[6]), 0.0, 0.0])
-                ds = np.array([[0.0], [0.0], [-X * math.exp(-x[6])]])
-            j = np.array(rows) @ self.rc.T
-        return np.concatenate([j, np.zeros((j.shape[0], 3)), ds, np.zeros((j.shape[0], 1))], axis=1)
 
 
 def _residual(kind):
@@ -177,7 +135,7 @@ def ct_filterpy_case():
 
 def test_ct_ekf_and_smoother_match_filterpy_float64(ct_filterpy_case):
     d, cfg, (got_x, got_p, got_xs, got_ps), (t, kind, z, r, ok), x0, p0 = ct_filterpy_case
-    sensors = _NumpySensors(d.focal_px, d.cx, d.cy)
+    sensors = NumpySensors(d.focal_px, d.cx, d.cy, extra=1)
     assert (kind == E.KIND_SONAR).sum() >= 1 and (kind == E.KIND_CAMERA_RANGE).sum() > 50
     ekf = _TurnEKF(dim_x=8, dim_z=3)
     ekf.x, ekf.P = x0.copy(), p0.copy()

@@ -19,7 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-__all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema", "find_extrema_flat"]
+__all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
 
 
 class Candidates(NamedTuple):

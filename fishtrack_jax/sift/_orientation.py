@@ -28,7 +28,7 @@ from fishtrack.config.sift import SiftConfig
 from ._flat import FlatLayout, gather
 from ._math import fast_atan2
 
-__all__ = ["gradient_levels", "level_gradients", "orientation_histograms", "orientation_peaks"]
+__all__ = ["gradient_levels", "orientation_histograms", "orientation_peaks"]
 
 
 def gradient_levels(gaussians: list[Float[Array, "B L Ho Wo"]],

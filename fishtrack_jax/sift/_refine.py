@@ -25,7 +25,7 @@ from fishtrack.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather, octave_table
 
-__all__ = ["Refined", "refine_extrema", "refine_slots", "remove_duplicates"]
+__all__ = ["Refined", "refine_extrema"]
 
 # Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
 _MAX_OFFSET = 1e6

@@ -37,7 +37,6 @@ __all__ = [
     "gaussian_blur",
     "octave_shapes",
     "level_sigmas",
-    "gaussian_levels",
     "build_gaussian_pyramid",
     "build_dog_pyramid",
 ]
