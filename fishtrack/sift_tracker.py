@@ -24,6 +24,7 @@ SIFT packed into the same fields (:func:`opencv_sift`), and any callable
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Iterable
 
 import numpy as np
@@ -254,6 +255,14 @@ class SiftTracker:
         return None if b is None else tuple(float(v) for v in b)
 
     @property
+    def log_scale_var(self) -> float:
+        """Variance of the scale filter's log box width (its posterior after the last
+        update, the prediction after a failure), the box size's relative variance; 0 right
+        after :meth:`init` (the initial box is taken as exact)."""
+        p = self._recogniser._scale_p
+        return float(p[0, 0])
+
+    @property
     def point(self) -> tuple[float, float] | None:
         """Last known reference point (x, y), pixels (the box centre unless init set one)."""
         p = self._recogniser.point
@@ -315,7 +324,8 @@ def track_sift(
         :class:`fishtrack.tracks.Track` (method "sift") with columns ``frame, time_s,
         valid, x_px, y_px`` (the reference point), ``bbox_x, bbox_y, bbox_w, bbox_h``,
         ``centroid_x_px, centroid_y_px`` (eq. 5.1–5.4 over the matched keypoints),
-        ``n_matches, n_inliers``.
+        ``n_matches, n_inliers`` and ``log_scale_sd``, the scale filter's sd of log box
+        width (the box size's relative sd; NaN where not valid).
 
     Raises:
         ValueError: no frames, a bad box, or the first frame holds < 3 keypoints in the box.
@@ -326,7 +336,7 @@ def track_sift(
     detect = tracker.detect
     rows: dict[str, list] = {k: [] for k in (
         "frame", "time_s", "valid", "x_px", "y_px", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
-        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers")}
+        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers", "log_scale_sd")}
     problems: list[str] = []
     index = 0
     started = False
@@ -364,6 +374,7 @@ def track_sift(
             rows["centroid_y_px"].append(cen[1])
             rows["n_matches"].append(res.n_matches if res is not None else 0)
             rows["n_inliers"].append(res.n_inliers if res is not None else 0)
+            rows["log_scale_sd"].append(math.sqrt(tracker.log_scale_var) if ok else np.nan)
             index += 1
     if not started:
         raise ValueError("track_sift: no frames")

@@ -137,10 +137,12 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
                             np.nan),
     }
     for src, dst in (("bbox_x", "box_x"), ("bbox_y", "box_y"), ("bbox_w", "box_w"),
-                     ("bbox_h", "box_h"), ("n_matches", "n_matches"), ("n_inliers", "n_inliers")):
+                     ("bbox_h", "box_h"), ("n_matches", "n_matches"), ("n_inliers", "n_inliers"),
+                     ("log_scale_sd", "log_scale_sd")):
         if src in cols:
             out[dst] = _pre(np.asarray(cols[src], np.float64), np.nan)
     problems.extend(result.problems)
+    out["_init_box"] = np.asarray(init_box, np.float64)
     out["_elapsed_s"] = np.array(elapsed)
     return out
 
@@ -224,6 +226,55 @@ def _monocular(dive: Dive, obs: dict[str, np.ndarray], fusion_config):
     return monocular_ranges(dive, np.where(obs["tail_valid"] & v, tail_px, np.nan),
                             np.where(obs["body_valid"] & v, obs["body_width_px"], np.nan), v,
                             fusion_config)
+
+
+def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndarray,
+                         init_box, valid: np.ndarray, fusion_config=None):
+    """Monocular ranges of the SIFT path from its tracked box scale (eq. 5.10 on the whole fish).
+
+    The fish's apparent length is the initial box's length (its longer side: a side-on
+    fish) times the tracked scale (box width / initial box width), and D = d·L/l with the
+    fish's body length prior L (``dive.metadata.fish.length_m``), through the same scaling
+    function as the Gabor path (``fishtrack_jax.estimation.monocular_range``, tail term
+    only). The size prior's relative variance is the tail prior's (σ_L/L of §5.4: the
+    fish's size, one ratio κ for all its parts). The per-frame length sd is the scale
+    filter's relative sd times l, plus ``fusion_config.tail_length_sd_px`` in quadrature
+    (the box's own pixel error; the filter's variance is 0 right after init).
+
+    Args:
+        dive: the dive (focal length and fish prior from its metadata).
+        box_w_px: (F,) tracked box width, px; NaN where not tracked.
+        log_scale_sd: (F,) the scale filter's sd of log box width.
+        init_box: (x, y, w, h) the track started from.
+        valid: (F,) the frame's observation is valid.
+        fusion_config: ``FusionConfig`` (``tail_length_sd_px``); None takes
+            ``FusionConfig.sift_tracking()``.
+
+    Returns:
+        (range_m, var_m2, var_pixel_m2) as :func:`monocular_ranges`; the EKF takes
+        ``var_pixel_m2`` (× ``mono_range_var_scale``) as for the Gabor path.
+    """
+    from fishtrack_jax.estimation import monocular_range
+
+    from .config.fusion import FusionConfig
+
+    fc = fusion_config or FusionConfig.sift_tracking()
+    fish = dive.metadata.fish
+    _, _, w0, h0 = (float(v) for v in init_box)
+    length_px = max(w0, h0) * np.asarray(box_w_px, np.float64) / w0
+    rel_sd = np.nan_to_num(np.asarray(log_scale_sd, np.float64), nan=0.0)
+    ok = np.asarray(valid, bool) & np.isfinite(length_px) & (np.nan_to_num(length_px) > 0)
+    l = np.where(ok, length_px, 1.0)
+    sd_px = np.sqrt((l * rel_sd) ** 2 + fc.tail_length_sd_px ** 2)
+    rel_prior_var = fish.tail_length_var_m2 / fish.tail_length_m ** 2
+    mono = monocular_range(
+        l, np.ones_like(l), dive.metadata.camera.focal_px, tail_valid=ok,
+        width_valid=np.zeros_like(ok), tail_length_m=fish.length_m,
+        tail_length_var_m2=rel_prior_var * fish.length_m ** 2, tail_sd_px=sd_px)
+    ok = np.asarray(mono.valid, bool)
+    return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
 
 
 def _estimate(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
@@ -347,6 +398,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems, init_point)
     problems.extend(dive.problems)
     elapsed = float(obs.pop("_elapsed_s"))
+    sift_init_box = obs.pop("_init_box", None)
 
     frame = obs["frame"].astype(np.int64)
     times = frame.astype(np.float64) / dive.metadata.fps
@@ -376,6 +428,11 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         for name in ("box_x", "box_y", "box_w", "box_h", "n_matches", "n_inliers"):
             if name in obs:
                 columns[name] = obs[name]
+        if "log_scale_sd" in obs:
+            mono = box_monocular_ranges(dive, obs["box_w"], obs["log_scale_sd"], sift_init_box,
+                                        valid, fusion_params or fusion_config)
+            columns["mono_range_m"] = mono[0]
+            columns["mono_range_m_sd"] = np.sqrt(mono[1])
 
     contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
     if estimator != "none":

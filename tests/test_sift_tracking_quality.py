@@ -9,14 +9,20 @@ that a recognition loop refreshing its model frame by frame has to follow.
   size) with OpenCV's SIFT as the detector (seconds, no JAX SIFT compile): detection, the
   body-centre error and the box's scale.
 * ``-m slow`` runs the whole engine (JAX SIFT, sonar, EKF) on the 9 s dive and checks
-  detection, image error and honest 2σ coverage of bearing, range and depth.
+  detection, image error and honest 2σ coverage of bearing, range and depth, and the range
+  RMSE that the box-scale monocular range brings (0.26 m without it, between contacts 4 s
+  apart).
+* The box-scale monocular range itself (``box_monocular_ranges``) against the truth's
+  camera-frame distance and a float64 numpy propagation, on truth boxes.
 """
 
 import numpy as np
 import pytest
 
 import fishtrack
+from fishtrack.config.fusion import FusionConfig
 from fishtrack.sift_tracker import track_sift
+from fishtrack.tracker import box_monocular_ranges
 
 
 def _truth_init(truth):
@@ -49,6 +55,33 @@ def test_sift_loop_follows_an_approaching_fish(tmp_path):
     assert 0.8 <= np.median(ratio) <= 1.2, np.median(ratio)
 
 
+def test_box_monocular_range_on_truth_boxes(tmp_path):
+    """Truth boxes as the tracked box: D = d·L/(box length) ≈ the fish's camera distance."""
+    path = fishtrack.make_dive(tmp_path / "clear", scenario="clear", seconds=1.0, seed=3,
+                               size=(320, 240), sonar=False)
+    dive = fishtrack.open_dive(path)
+    t = dive.truth
+    first, box, _ = _truth_init(t)
+    visible = t["visible"].astype(bool)
+    rel_sd = np.linspace(0.0, 0.05, len(t))
+    fc = FusionConfig.sift_tracking()
+    rng, var, var_pix = box_monocular_ranges(dive, t["bbox_w"], rel_sd, box, visible, fc)
+    assert np.all(np.isnan(rng[~visible]))
+    ok = visible & t["side_on"].astype(bool)
+    assert ok.sum() > 20
+    ratio = rng[ok] / t["x_cam_m"][ok]
+    assert np.all(np.abs(ratio - 1.0) <= 0.05), ratio
+    # float64 propagation (eq. 5.13): relative prior variance + relative length variance
+    fish = dive.metadata.fish
+    l = max(box[2], box[3]) * t["bbox_w"] / box[2]
+    d = dive.metadata.camera.focal_px * fish.length_m / l
+    rel_len_var = rel_sd ** 2 + fc.tail_length_sd_px ** 2 / l ** 2
+    prior = fish.tail_length_var_m2 / fish.tail_length_m ** 2
+    np.testing.assert_allclose(rng[visible], d[visible], rtol=1e-5)
+    np.testing.assert_allclose(var_pix[visible], (d ** 2 * rel_len_var)[visible], rtol=1e-4)
+    np.testing.assert_allclose(var[visible], (d ** 2 * (rel_len_var + prior))[visible], rtol=1e-4)
+
+
 @pytest.mark.slow
 def test_sift_engine_on_held_out_clear_dive(tmp_path, request):
     """The whole engine, JAX SIFT; slow (SIFT on 270 frames, ~3 min on 2 cores)."""
@@ -64,5 +97,6 @@ def test_sift_engine_on_held_out_clear_dive(tmp_path, request):
     assert ev["false_positive_rate"] <= 0.05, ev
     assert ev["position_err_px_median"] <= 5.0, ev
     assert np.degrees(ev["bearing_rad_rmse"]) <= 1.5, ev
+    assert ev["range_m_rmse"] <= 0.10, ev  # 0.26 m without the box-scale monocular range
     for name in ("range_m", "bearing_rad", "depth_m"):
         assert ev[f"{name}_within_2sd"] >= 0.70, (name, ev)

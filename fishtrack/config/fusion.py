@@ -220,8 +220,21 @@ class FusionConfig:
         filter fed 30 such frames a second as if independent is overconfident (bearing 2σ
         coverage 30–74 % on those dives), so they are inflated ×2.2, as the Gabor preset's
         are, to 8.0 / 2.5 px, which gives ≥ 95 % coverage there. Held-out dives (seed 7 and
-        others) were not used. The monocular-range fields are unused: the SIFT path measures
-        no fish size.
+        others) were not used.
+
+        Monocular range: the SIFT path's fish length is the initial box's length times the
+        tracked box scale (``fishtrack.tracker.box_monocular_ranges``: eq. 5.10 with the body
+        length prior). Its pixel sd is the scale filter's relative sd × l and
+        ``tail_length_sd_px`` (inherited, 4.3 px: a floor, the filter's variance being 0
+        right after init) in quadrature, the variance × ``mono_range_var_scale`` (inherited,
+        100). On the training dives (OpenCV keypoints, 806 frames) the log-range error, less
+        each dive's size bias (+0.07/+0.01/+0.04, which the EKF's κ state takes), has
+        0.24–0.54 × that propagated variance and is correlated over 8–37 frames
+        (integrated autocorrelation time; the scale is itself filtered), so variance ratio
+        × correlation time asks for ×3–9: the inherited ×100 is conservative (range 2σ
+        coverage 1.00 there; RTS-smoothed range RMSE 0.019/0.019/0.059 m against
+        0.046/0.069/0.219 m without the monocular range). A 1 px floor with ×60 (the same
+        derivation) gives 0.027/0.020/0.026 m, also at coverage 1.00.
         """
         values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5)
         values.update(overrides)
