@@ -539,6 +539,12 @@ class Recogniser:
         self._scale_x = np.array([math.log(w), 0.0])
         self._scale_p = np.diag([0.0, _INITIAL_LOG_RATE_SD**2])
 
+    @property
+    def log_scale_var(self) -> float:
+        """Variance of the scale filter's log box width: its posterior after the last update,
+        its prediction after a failure; 0 right after :meth:`init` (the box taken as exact)."""
+        return float(self._scale_p[0, 0])
+
     def _predict_scale(self) -> None:
         """One frame of the scale filter's constant-rate prediction."""
         q = self.config.scale_rate_sd ** 2

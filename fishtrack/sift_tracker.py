@@ -259,8 +259,7 @@ class SiftTracker:
         """Variance of the scale filter's log box width (its posterior after the last
         update, the prediction after a failure), the box size's relative variance; 0 right
         after :meth:`init` (the initial box is taken as exact)."""
-        p = self._recogniser._scale_p
-        return float(p[0, 0])
+        return self._recogniser.log_scale_var
 
     @property
     def point(self) -> tuple[float, float] | None:

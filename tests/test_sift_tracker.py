@@ -98,9 +98,11 @@ def test_box_scale_follows_with_full_gain(scene, transform):
     cfg = RecognitionConfig(scale_gain=1.0, box_transform=transform)
     tracker = SiftTracker("jax", cfg, detector="opencv", max_keypoints=MAX_KP)
     assert tracker.init(scene["frames"][0], scene["boxes"][0])
+    assert tracker.log_scale_var == 0.0  # the initial box is taken as exact
     for i in range(1, N_FRAMES):
         ok, box = tracker.update(scene["frames"][i])
         assert ok
+        assert 0.0 < tracker.log_scale_var < 0.05 ** 2  # a few % relative sd, not more
         assert np.linalg.norm(_centre(box) - scene["centres"][i]) < 1.0
     # After 9 frames the patch is 18 % larger; the box within 4 % of it.
     assert abs(box[2] / scene["boxes"][-1][2] - 1) < 0.04
