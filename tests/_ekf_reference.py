@@ -60,3 +60,21 @@ class NumpySensors:
             j = np.array(rows) @ self.rc.T
         n = j.shape[0]
         return np.concatenate([j, np.zeros((n, 3)), ds, np.zeros((n, self.extra))], axis=1)
+
+
+def float64_stream(d, cfg):
+    """The float64 geometry, measurement stream (a 10-frame video gap, a monocular range on
+    every third frame), parameters and initial state both filterpy comparisons run on."""
+    import jax.numpy as jnp
+
+    g = E.make_geometry(d.focal_px, d.cx, d.cy, E.mounting(tuple(CAM_T), CAM_RPY, jnp.float64),
+                        E.mounting(tuple(SON_T), SON_RPY, jnp.float64), dtype=jnp.float64)
+    valid = d.video_valid.copy()
+    valid[50:60] = False
+    xy = np.where(valid[:, None], d.video_xy, np.nan)
+    s = E.build_stream(d.video_times, xy, valid, d.sonar_times, d.sonar_range, d.sonar_bearing,
+                       mono_range=np.where(np.arange(xy.shape[0]) % 3 == 0, d.mono_range, np.nan),
+                       mono_range_var=d.mono_range_var_pixel, dtype=jnp.float64)
+    params = E.params_from_config(cfg, jnp.float64)
+    x0, p0 = E.initial_state(g, cfg)
+    return g, s, params, x0, p0

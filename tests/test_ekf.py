@@ -12,7 +12,7 @@ from scipy.stats import chi2
 from fishtrack.config import FusionConfig
 from fishtrack_jax import estimation as E
 
-from _ekf_reference import CAM_RPY, CAM_T, SON_RPY, SON_T, NumpySensors
+from _ekf_reference import CAM_T, NumpySensors, float64_stream
 
 
 # --- independent numpy float64 models (measurements: tests/_ekf_reference.py) ---
@@ -97,16 +97,7 @@ def test_ekf_matches_filterpy_extended_kalman_filter(dive60):
     model = NumpySensors(d.focal_px, d.cx, d.cy)
     cfg = FusionConfig(motion_model="cv", velocity_tau_s=None, use_gate=False)
     with jax.enable_x64(True):
-        g = E.make_geometry(d.focal_px, d.cx, d.cy, E.mounting(tuple(CAM_T), CAM_RPY, jnp.float64),
-                            E.mounting(tuple(SON_T), SON_RPY, jnp.float64), dtype=jnp.float64)
-        valid = d.video_valid.copy()
-        valid[50:60] = False
-        xy = np.where(valid[:, None], d.video_xy, np.nan)
-        s = E.build_stream(d.video_times, xy, valid, d.sonar_times, d.sonar_range, d.sonar_bearing,
-                           mono_range=np.where(np.arange(xy.shape[0]) % 3 == 0, d.mono_range, np.nan),
-                           mono_range_var=d.mono_range_var_pixel, dtype=jnp.float64)
-        params = E.params_from_config(cfg, jnp.float64)
-        x0, p0 = E.initial_state(g, cfg)
+        g, s, params, x0, p0 = float64_stream(d, cfg)
         x0 = x0.at[:3].set(jnp.asarray(d.truth_p_b[0]) + 0.1).at[6].set(0.05)
         out = E.ekf_filter(s, g, params, x0, p0, use_gate=False, model="cv")
         got_x, got_p = np.asarray(out.x), np.asarray(out.P)
