@@ -2,16 +2,19 @@
 
 Stages and shapes for a batch of B frames (S scales per octave, O octaves, K = capacity):
 
-1. ``build_gaussian_pyramid`` → O × ``(B, S + 3, H_o, W_o)``; ``build_dog_pyramid`` →
-   O × ``(B, S + 2, H_o, W_o)``.
-2. ``find_extrema`` over all octaves → ``(B, C)`` candidate slots (raster order).
-3. ``refine_extrema`` on the flat DoG buffer → accepted slots ``(B, C)``.
+1. ``gaussian_levels`` → O × (S + 3) levels ``(B, H_o, W_o)`` (``build_gaussian_pyramid``
+   stacks them); the DoG (eq. 3.6) is written straight into one flat ``(B, T)`` buffer.
+2. ``find_extrema_flat`` on that buffer → ``(B, C)`` candidate slots (raster order, valid
+   first).
+3. ``refine_slots`` on the chunks of slots that hold candidates, then
+   ``remove_duplicates`` → accepted slots ``(B, C)``.
 4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
 5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations (in
-   chunks of 128 slots; chunks without a valid slot are skipped by ``lax.cond``); the K
+   chunks of 128 slots, a ``while_loop`` over the non-empty chunks only); the K
    (location, orientation) pairs with the largest response (ties: lower index
    ``slot·P + peak`` first) become the keypoints.
-6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``.
+6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``, chunked the same
+   way (``compute_descriptors`` keeps a reverse-differentiable ``lax.map`` instead).
 
 Coordinates: the doubled image's sample u is the input's u/2 − 0.25 (half-pixel bilinear
 doubling), octave o's sample p is the base's 2^o·p, so a keypoint at octave position p has

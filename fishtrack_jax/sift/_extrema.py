@@ -3,8 +3,8 @@
 A DoG sample is a candidate when |D| > pre-threshold and D is ≥ (maximum) or ≤ (minimum)
 all 26 neighbours in the 3×3×3 cube spanning the scales above and below (non-strict, as
 OpenCV), in DoG layers 1 … S and at least ``border`` samples from the edges. The cube max/min
-are separable (3 passes of a 3-wide max over columns, rows and layers, fused by XLA into
-one loop).
+are separable: 3 passes of a 3-wide max over columns, rows and layers (on the flat DoG
+buffer, shifts of ±1, ±W and ±H·W samples).
 """
 
 from __future__ import annotations
@@ -64,35 +64,26 @@ _CHUNK = 32
 _INCLUSIVE = np.triu(np.ones((_CHUNK, _CHUNK), np.float32))  # x @ T = inclusive prefix count
 
 
-def _mask(dog: Float[Array, "B L H W"], config: SiftConfig, width: int) -> Bool[Array, "B S H Wp"]:
-    """Candidate mask of DoG layers 1 … S on a grid ``width`` ≥ W columns wide.
+def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array, "B S H W"]:
+    """Candidate mask over layers 1 … S of one DoG octave ``(B, S + 2, H, W)``.
 
-    The DoG is edge-padded so that the 3×3×3 cube max/min are computed at every sample of
-    the output grid directly (no pad or reshape of the fused mask afterwards: on XLA CPU a
-    reshape of the fused mask to a flat index cost 3× the mask itself). Samples within
-    ``border`` of the edges, and the padding columns, are False.
+    Returns ``(B, S, H, W)`` bool (layer index 0 of the result is DoG layer 1). The DoG is
+    edge-padded so that the cube max/min exist at every sample; samples within ``border``
+    of the edges are False. (The detector uses the flat-buffer form, :func:`find_extrema`.)
     """
     b, l, h, w = dog.shape
     bd = config.border
-    dp = jnp.pad(dog, ((0, 0), (0, 0), (1, 1), (1, 1 + width - w)), mode="edge")
+    dp = jnp.pad(dog, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
     cmax = _max3(_max3(_max3(dp, 3, jnp.maximum), 2, jnp.maximum), 1, jnp.maximum)
     cmin = _max3(_max3(_max3(dp, 3, jnp.minimum), 2, jnp.minimum), 1, jnp.minimum)
     centre = dp[:, 1:-1, 1:-1, 1:-1]
     thr = config.effective_pre_threshold
     is_ext = ((centre > thr) & (centre >= cmax)) | ((centre < -thr) & (centre <= cmin))
     rows = np.arange(h)
-    cols = np.arange(width)
+    cols = np.arange(w)
     inside = (((rows >= bd) & (rows < h - bd))[:, None]
               & ((cols >= bd) & (cols < w - bd))[None, :])
     return is_ext & jnp.asarray(inside)[None, None]
-
-
-def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array, "B S H W"]:
-    """Candidate mask over layers 1 … S of one DoG octave ``(B, S + 2, H, W)``.
-
-    Returns ``(B, S, H, W)`` bool (layer index 0 of the result is DoG layer 1).
-    """
-    return _mask(dog, config, dog.shape[3])
 
 
 def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w: int,
