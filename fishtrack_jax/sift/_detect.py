@@ -194,7 +194,10 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
         i, out = state
         start = i * ch
         chunk = tuple(lax.dynamic_slice_in_dim(a, start, ch, axis=1) for a in args)
-        res = fn(*chunk)
+        # The cond (always taken) hands ``fn`` materialised chunks: with ``fn`` inline, XLA
+        # fused the dynamic slices into every elementwise loop and lost vectorisation (4×).
+        res = lax.cond(i < n_needed, fn, lambda *_: jax.tree_util.tree_map(
+            lambda t: jnp.zeros((t.shape[0], ch) + t.shape[2:], t.dtype), out_like), *chunk)
         out = jax.tree_util.tree_map(
             lambda o, r: lax.dynamic_update_slice_in_dim(o, r, start, axis=1), out, res)
         return i + 1, out
