@@ -30,10 +30,11 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather
+from ._flat import FlatLayout, gather, gather_windows, octave_table
 from ._math import fast_atan2
 
-__all__ = ["spatial_weights", "descriptor_histograms", "normalize_descriptors"]
+__all__ = ["spatial_weights", "descriptor_histograms", "descriptor_histograms_from_levels",
+           "normalize_descriptors"]
 
 _EPS = 1e-12
 
@@ -66,23 +67,71 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
         angle: ``(B, K)`` orientation θ, radians, y-down frame.
         valid: ``(B, K)``; invalid slots give zeros.
     """
-    d = config.desc_width
-    nb = config.desc_bins
-    u, w1 = spatial_weights(config)
-    n = u.shape[0]
+    x0, y0, fx, fy, inside, i00, wq, _ = _grid(layout, octave, layer, pos, sigma_oct, angle,
+                                                valid, config)
+    g00 = gather(grad_flat, i00)
+    g01 = gather(grad_flat, i00 + 1)
+    g10 = gather(grad_flat, i00 + wq)
+    g11 = gather(grad_flat, i00 + wq + 1)
+    fx = fx[..., None]
+    fy = fy[..., None]
+    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
+    return _vote(g[..., 0], g[..., 1], inside, angle, config)
+
+
+def descriptor_histograms_from_levels(level_flat: Float[Array, "B T"], layout: FlatLayout,
+                                      octave: Int[Array, "B K"], layer: Int[Array, "B K"],
+                                      pos: Float[Array, "B K 2"], sigma_oct: Float[Array, "B K"],
+                                      angle: Float[Array, "B K"], valid: Bool[Array, "B K"],
+                                      config: SiftConfig) -> Float[Array, "B K D"]:
+    """:func:`descriptor_histograms` from the Gaussian levels 1 … S themselves.
+
+    Bilinear interpolation commutes with the central differences, so the interpolated
+    gradient at a sample is the difference of the level interpolated one sample either
+    side. The 12 level samples around the sample's cell are read as 4 windows of 4 (rows
+    y0 − 1 … y0 + 2, columns x0 − 1 … x0 + 2), the gradients of the 4 corners formed from
+    them (zero on the level's outermost samples, as ``level_gradients``), then interpolated:
+    no gradient buffer of every level is built. Equal to :func:`descriptor_histograms` up
+    to float rounding, and differentiable in the levels.
+
+    Args:
+        level_flat: ``(B, T)`` flat Gaussian levels 1 … S with a margin of zeros before and
+            after (``_detect._flatten_levels``).
+        layout: its layout (bases include the margin).
+        octave, layer, pos, sigma_oct, angle, valid: as :func:`descriptor_histograms`.
+    """
+    x0, y0, fx, fy, inside, i00, wq, hq = _grid(layout, octave, layer, pos, sigma_oct, angle,
+                                                 valid, config)
+    rows = jnp.arange(-1, 3, dtype=jnp.int32).reshape(1, 1, 1, 1, 4)
+    p = gather_windows(level_flat, i00[..., None] - 1 + rows * wq[..., None], 4)
+
+    def corner(a: int, c: int):
+        yy = y0 + a
+        xx = x0 + c
+        ok = (yy > 0) & (yy < hq - 1) & (xx > 0) & (xx < wq - 1)
+        gx = p[..., 1 + a, 2 + c] - p[..., 1 + a, c]
+        gy = p[..., 2 + a, 1 + c] - p[..., a, 1 + c]
+        return jnp.where(ok, gx, 0.0), jnp.where(ok, gy, 0.0)
+
+    (gx00, gy00), (gx01, gy01) = corner(0, 0), corner(0, 1)
+    (gx10, gy10), (gx11, gy11) = corner(1, 0), corner(1, 1)
+    gx = (gx00 * (1 - fx) + gx01 * fx) * (1 - fy) + (gx10 * (1 - fx) + gx11 * fx) * fy
+    gy = (gy00 * (1 - fx) + gy01 * fx) * (1 - fy) + (gy10 * (1 - fx) + gy11 * fx) * fy
+    return _vote(gx, gy, inside, angle, config)
+
+
+def _grid(layout, octave, layer, pos, sigma_oct, angle, valid, config: SiftConfig):
+    """The rotated sample grid ``(B, K, n, n)``: its cells' top-left samples (x0, y0), the
+    bilinear fractions, the inside mask, the flat index of (y0, x0) and the level's W, H."""
+    u, _ = spatial_weights(config)
     uu = jnp.asarray(u)
-    w1 = jnp.asarray(w1)
-    base = jnp.asarray(layout.base.astype(np.int32))[octave]
-    hh = jnp.asarray(layout.heights.astype(np.int32))[octave]
-    ww = jnp.asarray(layout.widths.astype(np.int32))[octave]
+    base, hh, ww = octave_table(layout, octave)
     cell = config.desc_scale_factor * sigma_oct  # (B, K)
-    cos_t = jnp.cos(angle)
-    sin_t = jnp.sin(angle)
     # sample (i = row along keypoint y-axis, j = column along keypoint x-axis)
     cu = uu[None, None, None, :]  # column coordinate (cells)
     ru = uu[None, None, :, None]  # row coordinate (cells)
-    sc = (cell * cos_t)[..., None, None]
-    ss = (cell * sin_t)[..., None, None]
+    sc = (cell * jnp.cos(angle))[..., None, None]
+    ss = (cell * jnp.sin(angle))[..., None, None]
     x = pos[..., 0][..., None, None] + cu * sc - ru * ss  # (B, K, n, n)
     y = pos[..., 1][..., None, None] + cu * ss + ru * sc
     x0f = jnp.floor(x)
@@ -98,14 +147,15 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     x0 = jnp.where(inside, x0, 0)
     y0 = jnp.where(inside, y0, 0)
     i00 = base[..., None, None] + ((layer[..., None, None] - 1) * hq + y0) * wq + x0
-    g00 = gather(grad_flat, i00)
-    g01 = gather(grad_flat, i00 + 1)
-    g10 = gather(grad_flat, i00 + wq)
-    g11 = gather(grad_flat, i00 + wq + 1)
-    fx = fx[..., None]
-    fy = fy[..., None]
-    g = (g00 * (1 - fx) + g01 * fx) * (1 - fy) + (g10 * (1 - fx) + g11 * fx) * fy
-    gx, gy = g[..., 0], g[..., 1]
+    return x0, y0, fx, fy, inside, i00, wq, hq
+
+
+def _vote(gx, gy, inside, angle, config: SiftConfig):
+    """Trilinear votes of the sample gradients ``(B, K, n, n)`` into ``(B, K, d·d·bins)``."""
+    d = config.desc_width
+    nb = config.desc_bins
+    _, w1 = spatial_weights(config)
+    w1 = jnp.asarray(w1)
     sq = gx * gx + gy * gy
     # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
     nz = sq > 0
@@ -125,7 +175,7 @@ def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
     # hist[r, c, o] = Σ_i Σ_j Wr[i, r] Wc[j, c] M[i, o, j]
     a = jnp.einsum("bkioj,jc->bkioc", m_o, w1)
     hist = jnp.einsum("bkioc,ir->bkrco", a, w1)
-    b, k = octave.shape
+    b, k = gx.shape[:2]
     return hist.reshape(b, k, d * d * nb)
 
 

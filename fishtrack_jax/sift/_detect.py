@@ -25,6 +25,7 @@ OpenCV reports ``pt`` = 2^(o + o_min)·p, i.e. our x + 0.25 (see :mod:`fishtrack
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -35,13 +36,12 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-from ._descriptor import descriptor_histograms, normalize_descriptors
+from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
 from ._extrema import find_extrema_flat
-from ._flat import FlatLayout, flatten_octaves
-from ._orientation import (gradient_levels, level_gradients, orientation_histograms,
-                           orientation_peaks)
+from ._flat import FlatLayout
+from ._orientation import max_octave_sigma, orientation_histograms_from_levels, orientation_peaks
 from ._refine import Refined, refine_slots, remove_duplicates
-from ._scale_space import build_gaussian_pyramid, gaussian_levels, octave_shapes
+from ._scale_space import gaussian_levels, octave_shapes
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 
@@ -123,12 +123,21 @@ def _layout(shapes: list[tuple[int, int, int]]) -> FlatLayout:
                       widths=np.array([w for _, _, w in shapes]))
 
 
-def _flatten_gradients(grads):
-    """O × ``(B, S, H_o, W_o, 2)`` → flat ``(B, T, 2)`` and its (per-sample) layout."""
-    b = grads[0].shape[0]
-    flat, layout = flatten_octaves([g.reshape(g.shape[:3] + (g.shape[3] * 2,)) for g in grads])
-    return flat.reshape(b, -1, 2), layout._replace(base=layout.base // 2,
-                                                  widths=layout.widths // 2)
+def _flatten_levels(levels, config: SiftConfig):
+    """Gaussian levels 1 … S of every octave in one flat ``(B, T)`` buffer, and its layout.
+
+    Orientation and descriptors read it (they difference the levels themselves instead of a
+    gradient buffer). A margin of zeros before and after keeps every patch-row window they
+    read in range (see ``gather_windows``): ⌈ori_radius_factor·σ_max⌉ + 2 samples.
+    """
+    s = config.n_scales_per_octave
+    b = levels[0][0].shape[0]
+    margin = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config))) + 2
+    pad = jnp.zeros((b, margin), jnp.float32)
+    flat = jnp.concatenate([pad] + [lv[i].reshape(b, -1) for lv in levels
+                                    for i in range(1, s + 1)] + [pad], axis=1)
+    layout = _layout([(s,) + lv[0].shape[1:] for lv in levels])
+    return flat, layout._replace(base=layout.base + margin)
 
 
 # Keypoint slots are processed in chunks of this many; a chunk with no valid slot is skipped
@@ -173,7 +182,7 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     chunks only.
 
     ``lax.map`` + ``lax.cond`` visits every chunk, and on XLA CPU each visit copied the
-    flat gradient buffer into the conditional (~0.5-1 ms a chunk at 320×240, whether or
+    flat level buffer into the conditional (~0.5-1 ms a chunk at 320×240, whether or
     not the chunk was empty). Valid slots come first, so the loop stops after
     ceil(n_valid / chunk) chunks. Not reverse-differentiable (``while_loop``).
     """
@@ -206,7 +215,7 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     return jax.tree_util.tree_map(lambda a: a[:, :k], out)
 
 
-def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config,
+def _describe(level_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config,
               differentiable: bool = True):
     """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K.
 
@@ -217,7 +226,7 @@ def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, co
     ch = min(_CHUNK, k)
 
     def fn(o, l, p, s, a, v):
-        h = descriptor_histograms(grad_flat, layout, o, l, p, s, a, v, config)
+        h = descriptor_histograms_from_levels(level_flat, layout, o, l, p, s, a, v, config)
         return normalize_descriptors(h, config)
 
     like = jax.ShapeDtypeStruct((b, ch, config.descriptor_size), jnp.float32)
@@ -225,14 +234,14 @@ def _describe(grad_flat, layout, octave, layer, pos, sigma_oct, angle, valid, co
     return chunker(fn, (octave, layer, pos, sigma_oct, angle, valid), valid, like)
 
 
-def _orient(grad_flat, layout, octave, layer, row, col, sigma_oct, valid, config):
+def _orient(level_flat, layout, octave, layer, row, col, sigma_oct, valid, config):
     """Orientation peaks ``(B, K, P)`` (angles, ok) of the given slots, chunked over K."""
     b, k = valid.shape
     ch = min(_CHUNK, k)
     p = min(config.max_orientations, config.ori_bins)
 
     def fn(o, l, r, c, s, v):
-        hist = orientation_histograms(grad_flat, layout, o, l, r, c, s, v, config)
+        hist = orientation_histograms_from_levels(level_flat, layout, o, l, r, c, s, v, config)
         return orientation_peaks(hist, config)
 
     like = (jax.ShapeDtypeStruct((b, ch, p), jnp.float32),
@@ -292,9 +301,8 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     sigma_oct = config.sigma0 * 2.0 ** ((layer.astype(jnp.float32) + off[..., 2]) / s)
 
     # Stage 5: orientations.
-    grads = [level_gradients(jnp.stack(lv[1:s + 1], axis=1)) for lv in levels]
-    grad_flat, grad_layout = _flatten_gradients(grads)
-    angles, peak_ok = _orient(grad_flat, grad_layout, octave, layer, row, col, sigma_oct,
+    level_flat, level_layout = _flatten_levels(levels, config)
+    angles, peak_ok = _orient(level_flat, level_layout, octave, layer, row, col, sigma_oct,
                               loc_ok, config)
     p = angles.shape[-1]
     pair_ok = peak_ok & loc_ok[..., None]
@@ -310,7 +318,7 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
 
     # Stage 6: descriptors.
     pos = jnp.stack([col + off[..., 0], row + off[..., 1]], axis=-1)
-    desc = _describe(grad_flat, grad_layout, octave, layer, pos, sigma_oct, angle, ok, config,
+    desc = _describe(level_flat, level_layout, octave, layer, pos, sigma_oct, angle, ok, config,
                      differentiable=False)
     o_min, delta = input_offset(config)
     factor = 2.0 ** (octave + o_min).astype(jnp.float32)
@@ -369,12 +377,10 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _compute_descriptors(images, xy, scale, angle, octave, layer, valid, config: SiftConfig):
     images, frame_ok = _sanitize(images)
-    gauss = build_gaussian_pyramid(images, config)
-    n_oct = len(gauss)
+    levels = gaussian_levels(images, config)
+    n_oct = len(levels)
     s = config.n_scales_per_octave
-    grads = gradient_levels(gauss, config)
-    b = images.shape[0]
-    grad_flat, grad_layout = _flatten_gradients(grads)
+    level_flat, level_layout = _flatten_levels(levels, config)
     o_min, delta = input_offset(config)
     o = octave.astype(jnp.int32) - o_min
     ok = valid & (o >= 0) & (o < n_oct) & (layer >= 1) & (layer <= s) & frame_ok[:, None]
@@ -384,7 +390,7 @@ def _compute_descriptors(images, xy, scale, angle, octave, layer, valid, config:
     factor = 2.0 ** (o + o_min).astype(jnp.float32)
     pos = (jnp.where(ok[..., None], xy, 0.0) - delta) / factor[..., None]
     sigma_oct = jnp.where(ok, scale, 1.0) / factor
-    desc = _describe(grad_flat, grad_layout, o, l, pos, sigma_oct, jnp.where(ok, angle, 0.0),
+    desc = _describe(level_flat, level_layout, o, l, pos, sigma_oct, jnp.where(ok, angle, 0.0),
                      ok, config)
     return jnp.where(ok[..., None], desc, 0.0)
 

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Float, Int
 
 
@@ -52,3 +54,24 @@ def gather(flat: Float[Array, "B T ..."], index: Int[Array, "B ..."]) -> Array:
                               mode="clip") if flat.ndim > 2 else jnp.take_along_axis(
                                   flat, idx, axis=1, mode="clip")
     return out.reshape(index.shape + flat.shape[2:])
+
+
+def gather_windows(flat: Float[Array, "B T"], starts: Int[Array, "B ..."],
+                   length: int) -> Float[Array, "B ... L"]:
+    """``flat[b, s : s + length]`` for every start s of frame b: contiguous windows.
+
+    One gather with a ``length``-sample window per start, instead of ``length`` scalar
+    gathers: a row of an image patch is one window. Starts are clamped so that the window
+    fits the buffer (XLA's rule), which shifts a window's data: callers keep a margin of
+    zeros around the levels they read (see ``_detect._flatten_levels``) so that every
+    window they use is in range, and mask the samples outside the level.
+    """
+    b = flat.shape[0]
+    dn = lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(),
+                                    start_index_map=(0,))
+
+    def one(f, st):
+        return lax.gather(f, st[:, None], dn, slice_sizes=(length,), mode="clip")
+
+    out = jax.vmap(one)(flat, starts.reshape(b, -1))
+    return out.reshape(starts.shape + (length,))

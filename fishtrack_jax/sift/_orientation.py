@@ -25,10 +25,11 @@ from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
 
-from ._flat import FlatLayout, gather
+from ._flat import FlatLayout, gather, gather_windows, octave_table
 from ._math import fast_atan2
 
-__all__ = ["gradient_levels", "orientation_histograms", "orientation_peaks"]
+__all__ = ["gradient_levels", "level_gradients", "orientation_histograms",
+           "orientation_histograms_from_levels", "orientation_peaks"]
 
 
 def gradient_levels(gaussians: list[Float[Array, "B L Ho Wo"]],
@@ -68,33 +69,86 @@ def orientation_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,
         sigma_oct: ``(B, K)`` keypoint σ in octave samples.
         valid: ``(B, K)``; invalid slots get all-zero histograms.
     """
-    nb = config.ori_bins
-    rmax = int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
+    rmax = _radius_max(config)
     d = np.arange(-rmax, rmax + 1)
     di, dj = [a.reshape(-1) for a in np.meshgrid(d, d, indexing="ij")]  # (P,) row, col
     di = jnp.asarray(di, jnp.int32)[None, None]  # (1, 1, P)
     dj = jnp.asarray(dj, jnp.int32)[None, None]
-    base = jnp.asarray(layout.base.astype(np.int32))[octave]
-    hh = jnp.asarray(layout.heights.astype(np.int32))[octave]
-    ww = jnp.asarray(layout.widths.astype(np.int32))[octave]
-    radius = jnp.round(config.ori_radius_factor * sigma_oct).astype(jnp.int32)
+    base, hh, ww = octave_table(layout, octave)
     y = row[..., None] + di
     x = col[..., None] + dj
-    inside = ((jnp.abs(di) <= radius[..., None]) & (jnp.abs(dj) <= radius[..., None])
-              & (y > 0) & (y < hh[..., None] - 1) & (x > 0) & (x < ww[..., None] - 1)
-              & valid[..., None])
+    inside = _inside(di, dj, y, x, hh[..., None], ww[..., None], sigma_oct[..., None],
+                     valid[..., None], config)
     idx = base[..., None] + ((layer[..., None] - 1) * hh[..., None] + y) * ww[..., None] + x
-    idx = jnp.where(inside, idx, 0)
-    g = gather(grad_flat, idx)  # (B, K, P, 2)
-    gx, gy = g[..., 0], g[..., 1]
+    g = gather(grad_flat, jnp.where(inside, idx, 0))  # (B, K, P, 2)
+    return _histogram(g[..., 0], g[..., 1], di, dj, inside, sigma_oct[..., None], config)
+
+
+def orientation_histograms_from_levels(level_flat: Float[Array, "B T"], layout: FlatLayout,
+                                       octave: Int[Array, "B K"], layer: Int[Array, "B K"],
+                                       row: Int[Array, "B K"], col: Int[Array, "B K"],
+                                       sigma_oct: Float[Array, "B K"],
+                                       valid: Bool[Array, "B K"],
+                                       config: SiftConfig) -> Float[Array, "B K N"]:
+    """:func:`orientation_histograms` from the Gaussian levels 1 … S themselves.
+
+    The detector's form: each keypoint's square patch is read as one window per row
+    (``gather_windows``) and differenced in place, so no gradient buffer of every level is
+    built (that buffer cost more than all the histograms on a 640×480 frame). Equal to
+    :func:`orientation_histograms` on ``gradient_levels`` of the same levels, bit for bit.
+
+    Args:
+        level_flat: ``(B, T)`` flat Gaussian levels 1 … S, with a margin of at least
+            ``round(ori_radius_factor · σ_max) + 2`` samples before and after the levels
+            (``_detect._flatten_levels``).
+        layout: its layout (bases include the margin).
+        octave, layer, row, col, sigma_oct, valid: as :func:`orientation_histograms`.
+    """
+    rmax = _radius_max(config)
+    n = 2 * rmax + 3  # the patch, one sample wider on each side for the differences
+    base, hh, ww = octave_table(layout, octave)
+    d = np.arange(-rmax - 1, rmax + 2)
+    rows = jnp.asarray(d, jnp.int32)[None, None, :]
+    starts = (base[..., None] + ((layer[..., None] - 1) * hh[..., None] + row[..., None] + rows)
+              * ww[..., None] + col[..., None] - (rmax + 1))
+    patch = gather_windows(level_flat, jnp.where(valid[..., None], starts, base[..., None]), n)
+    gx = patch[..., 1:-1, 2:] - patch[..., 1:-1, :-2]  # (B, K, 2r + 1, 2r + 1)
+    gy = patch[..., 2:, 1:-1] - patch[..., :-2, 1:-1]
+    di = jnp.asarray(d[1:-1], jnp.int32).reshape(1, 1, -1, 1)
+    dj = jnp.asarray(d[1:-1], jnp.int32).reshape(1, 1, 1, -1)
+    e = (Ellipsis, None, None)
+    inside = _inside(di, dj, row[e] + di, col[e] + dj, hh[e], ww[e], sigma_oct[e], valid[e],
+                     config)
+    return _histogram(gx, gy, di, dj, inside, sigma_oct[e], config)
+
+
+def _radius_max(config: SiftConfig) -> int:
+    return int(math.ceil(config.ori_radius_factor * max_octave_sigma(config)))
+
+
+def _inside(di, dj, y, x, h, w, sigma_oct, valid, config):
+    """Samples within the keypoint's radius and off the level's outermost rows/columns."""
+    radius = jnp.round(config.ori_radius_factor * sigma_oct).astype(jnp.int32)
+    return ((jnp.abs(di) <= radius) & (jnp.abs(dj) <= radius)
+            & (y > 0) & (y < h - 1) & (x > 0) & (x < w - 1) & valid)
+
+
+def _histogram(gx, gy, di, dj, inside, sigma_oct, config: SiftConfig):
+    """Gaussian-weighted magnitude votes into hard bins (a scatter-add), then smoothing.
+
+    ``gx``, ``gy``, ``inside``: ``(B, K, …)`` samples at integer offsets ``di``, ``dj``
+    (broadcastable); ``sigma_oct`` broadcastable to them. Returns ``(B, K, ori_bins)``.
+    """
+    nb = config.ori_bins
+    b, k = gx.shape[:2]
     mag = jnp.sqrt(gx * gx + gy * gy)
     theta = fast_atan2(gy, gx)
     sig = config.ori_sigma_factor * sigma_oct
-    wgt = jnp.exp(-(di * di + dj * dj).astype(jnp.float32) / (2.0 * sig * sig)[..., None])
+    wgt = jnp.exp(-(di * di + dj * dj).astype(jnp.float32) / (2.0 * sig * sig))
     wgt = jnp.where(inside, wgt * mag, 0.0)
     bins = jnp.round(theta * (nb / (2 * math.pi))).astype(jnp.int32) % nb
-    b, k = row.shape
-    seg = (jnp.arange(b * k, dtype=jnp.int32).reshape(b, k, 1) * nb + bins).reshape(-1)
+    slot = jnp.arange(b * k, dtype=jnp.int32).reshape((b, k) + (1,) * (gx.ndim - 2))
+    seg = (slot * nb + bins).reshape(-1)
     hist = jax.ops.segment_sum(wgt.reshape(-1), seg, num_segments=b * k * nb)
     hist = hist.reshape(b, k, nb)
     for _ in range(config.ori_smooth_passes):
