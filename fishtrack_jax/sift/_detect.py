@@ -199,19 +199,22 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     out0 = jax.tree_util.tree_map(
         lambda t: jnp.zeros((t.shape[0], nc * ch) + t.shape[2:], t.dtype), out_like)
 
-    def body(state):
-        i, out = state
-        start = i * ch
-        chunk = tuple(lax.dynamic_slice_in_dim(a, start, ch, axis=1) for a in args)
-        # The cond (always taken) hands ``fn`` materialised chunks: with ``fn`` inline, XLA
-        # fused the dynamic slices into every elementwise loop and lost vectorisation (4×).
-        res = lax.cond(i < n_needed, fn, lambda *_: jax.tree_util.tree_map(
-            lambda t: jnp.zeros((t.shape[0], ch) + t.shape[2:], t.dtype), out_like), *chunk)
-        out = jax.tree_util.tree_map(
-            lambda o, r: lax.dynamic_update_slice_in_dim(o, r, start, axis=1), out, res)
-        return i + 1, out
+    def take(i):
+        return tuple(lax.dynamic_slice_in_dim(a, i * ch, ch, axis=1) for a in args)
 
-    _, out = lax.while_loop(lambda st: st[0] < n_needed, body, (jnp.int32(0), out0))
+    # Each iteration slices the *next* chunk into the loop state, so ``fn`` reads its inputs
+    # from loop-carried buffers. Sliced in the same iteration, XLA fused the dynamic slices
+    # into every elementwise loop of ``fn`` and lost vectorisation (4× slower); a ``cond``
+    # materialised them but copied the flat level buffer into the branch on every chunk.
+    def body(state):
+        i, out, chunk = state
+        res = fn(*chunk)
+        out = jax.tree_util.tree_map(
+            lambda o, r: lax.dynamic_update_slice_in_dim(o, r, i * ch, axis=1), out, res)
+        return i + 1, out, take(jnp.minimum(i + 1, nc - 1))
+
+    _, out, _ = lax.while_loop(lambda st: st[0] < n_needed, body,
+                               (jnp.int32(0), out0, take(jnp.int32(0))))
     return jax.tree_util.tree_map(lambda a: a[:, :k], out)
 
 
