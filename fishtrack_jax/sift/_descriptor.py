@@ -37,6 +37,8 @@ __all__ = ["spatial_weights", "descriptor_histograms", "descriptor_histograms_fr
            "normalize_descriptors"]
 
 _EPS = 1e-12
+_TINY = np.float32(1e-30)  # below any squared gradient of a level, above f32's min normal
+_SQRT_TINY = np.sqrt(_TINY)  # float32, so that the magnitude of a zero gradient is exactly 0
 
 
 def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -156,11 +158,16 @@ def _vote(gx, gy, inside, angle, config: SiftConfig):
     nb = config.desc_bins
     _, w1 = spatial_weights(config)
     w1 = jnp.asarray(w1)
+    gx = jnp.where(inside, gx, 0.0)
+    gy = jnp.where(inside, gy, 0.0)
     sq = gx * gx + gy * gy
-    # double-where: sqrt's gradient is infinite at 0 (STYLE.md §9)
-    nz = sq > 0
-    mag = jnp.where(nz, jnp.sqrt(jnp.where(nz, sq, 1.0)), 0.0)
-    mag = jnp.where(inside, mag, 0.0)
+    # |g| as sqrt(sq + ε) − sqrt(ε): equal to sqrt(sq) for any real gradient (ε is far below
+    # its last bit) and exactly 0 at 0, with a finite derivative there (sqrt's is infinite:
+    # STYLE.md §9). Only the sqrt's result feeds the final subtraction. The usual double
+    # ``where`` ended in a select on ``sq > 0``, which XLA fused into the (…, n, bins, n)
+    # vote below, recomputing the whole sample grid (sin, cos, floor, bounds,
+    # interpolation) once per orientation bin: 8× the work.
+    mag = jnp.sqrt(sq + _TINY) - _SQRT_TINY
     theta_g = fast_atan2(gy, gx)
     rel = jnp.mod(angle[..., None, None] - theta_g, 2 * math.pi)
     obin = rel * (nb / (2 * math.pi))

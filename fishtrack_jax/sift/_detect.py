@@ -107,10 +107,12 @@ def _sanitize(images):
 
 def _top_k_stable(score: Float[Array, "B N"], k: int) -> Int[Array, "B K"]:
     """Indices of the k largest scores per row, ties broken by lower index (deterministic)."""
+    # ``lax.top_k`` breaks ties by lower index (documented), as a stable argsort would, and
+    # costs ~5× less than sorting every candidate (1 vs 5 ms for 20 000 on this CPU).
     n = score.shape[1]
-    order = jnp.argsort(-score, axis=1, stable=True)
+    _, order = lax.top_k(score, min(k, n))
     if k <= n:
-        return order[:, :k]
+        return order
     return jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (score.shape[0], k - n))], 1)
 
 
