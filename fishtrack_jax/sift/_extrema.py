@@ -3,7 +3,7 @@
 A DoG sample is a candidate when |D| > pre-threshold and D is ≥ (maximum) or ≤ (minimum)
 all 26 neighbours in the 3×3×3 cube spanning the scales above and below (non-strict, as
 OpenCV), in DoG layers 1 … S and at least ``border`` samples from the edges. The cube max/min
-are separable: 3 passes of a 3-wide max over columns, rows and layers (on the flat DoG
+are separable: 3 passes of a 3-wide max over layers, rows and columns (on the flat DoG
 buffer, shifts of ±1, ±W and ±H·W samples).
 """
 
@@ -110,9 +110,12 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
             return op(op(lax.slice_in_dim(v, 0, length, axis=1),
                          lax.slice_in_dim(v, step, step + length, axis=1)),
                       lax.slice_in_dim(v, 2 * step, 2 * step + length, axis=1))
-        m = shifted(x, 1, nc + 2 * hw + 2 * w)  # columns
-        m = shifted(m, w, nc + 2 * hw)  # rows
-        return shifted(m, hw, nc)  # layers
+        # Layers first: XLA copies the three shifted slices of the first pass out of the
+        # buffer, and over layers they span 3 layers of the octave rather than all S + 2
+        # (~5-9 % of the 640×480 detector).
+        m = shifted(x, hw, nc + 2 * w + 2)  # layers
+        m = shifted(m, w, nc + 2)  # rows
+        return shifted(m, 1, nc)  # columns
 
     centre = lax.slice_in_dim(x, a - start, e - start, axis=1)
     thr = config.effective_pre_threshold
