@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -67,11 +66,9 @@ def gather_windows(flat: Float[Array, "B T"], starts: Int[Array, "B ..."],
     window they use is in range, and mask the samples outside the level.
     """
     b = flat.shape[0]
-    dn = lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(),
-                                    start_index_map=(0,))
-
-    def one(f, st):
-        return lax.gather(f, st[:, None], dn, slice_sizes=(length,), mode="clip")
-
-    out = jax.vmap(one)(flat, starts.reshape(b, -1))
+    dn = lax.GatherDimensionNumbers(offset_dims=(2,), collapsed_slice_dims=(),
+                                    start_index_map=(1,), operand_batching_dims=(0,),
+                                    start_indices_batching_dims=(0,))
+    out = lax.gather(flat, starts.reshape(b, -1, 1), dn, slice_sizes=(1, length),
+                     mode="clip")
     return out.reshape(starts.shape + (length,))
