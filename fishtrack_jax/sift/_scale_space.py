@@ -100,7 +100,12 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 2) + [(0, (nb + 1) * block - xp.shape[-2]), (0, 0)])
     a = xp.reshape(x.shape[:-2] + (nb + 1, block, w))
     pairs = jnp.concatenate([a[..., :-1, :, :], a[..., 1:, :, :]], axis=-2)  # (…, nb, 2B, W)
-    out = jnp.einsum("tq,...jtw->...jqw", t, pairs)
+    # One (B × 2B) @ (2B × W) product per block, batched over the blocks: written as an
+    # einsum, XLA made it a single GEMM over (blocks · W) rows, transposing the pairs in and
+    # the result out (two copies of the level; ~5 % of the 640×480 detector).
+    pairs = pairs.reshape((-1, 2 * block, w))
+    tq = jnp.broadcast_to(t.T, (pairs.shape[0], block, 2 * block))
+    out = lax.dot_general(tq, pairs, (((2,), (1,)), ((0,), (0,))))  # (…·nb, B, W)
     return out.reshape(x.shape[:-2] + (nb * block, w))[..., :n, :]
 
 
