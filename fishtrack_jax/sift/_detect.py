@@ -9,12 +9,16 @@ Stages and shapes for a batch of B frames (S scales per octave, O octaves, K = c
 3. ``refine_slots`` on the chunks of slots that hold candidates, then
    ``remove_duplicates`` → accepted slots ``(B, C)``.
 4. The K accepted slots with the largest |D(x̂)| (ties: lower slot index first).
-5. ``orientation_histograms`` / ``orientation_peaks`` → ``(B, K, P)`` orientations (in
-   chunks of 128 slots, a ``while_loop`` over the non-empty chunks only); the K
-   (location, orientation) pairs with the largest response (ties: lower index
+5. Gaussian levels 1 … S are written into a second flat buffer (``_flatten_levels``);
+   ``orientation_histograms_from_levels`` / ``orientation_peaks`` → ``(B, K, P)``
+   orientations (in chunks of 128 slots, a ``while_loop`` over the non-empty chunks only);
+   the K (location, orientation) pairs with the largest response (ties: lower index
    ``slot·P + peak`` first) become the keypoints.
-6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``, chunked the same
-   way (``compute_descriptors`` keeps a reverse-differentiable ``lax.map`` instead).
+6. ``descriptor_histograms_from_levels`` + ``normalize_descriptors`` → ``(B, K, 128)``,
+   chunked the same way (``compute_descriptors`` keeps a reverse-differentiable ``lax.map``
+   instead). Both stages difference the levels themselves; the gradient-buffer forms
+   (``orientation_histograms``, ``descriptor_histograms``) are the torch twin's and the
+   tests' reference.
 
 Coordinates: the doubled image's sample u is the input's u/2 − 0.25 (half-pixel bilinear
 doubling), octave o's sample p is the base's 2^o·p, so a keypoint at octave position p has
