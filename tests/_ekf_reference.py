@@ -19,6 +19,25 @@ CAM_RPY = (0.02, -0.05, 0.03)
 SON_RPY = (0.0, 0.04, -0.02)
 
 
+def cv_process_noise(dt: float, q: float, n: int) -> np.ndarray:
+    """(n, n) process noise with the continuous white-acceleration block of a constant-velocity
+    position/velocity state (PSD q) in its first 6 rows and columns, zeros elsewhere."""
+    out = np.zeros((n, n))
+    out[:6, :6] = q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
+                                [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
+    return out
+
+
+def residual(kind):
+    """filterpy residual z − h(x) for a measurement kind, the sonar bearing wrapped to (−π, π]."""
+    def res(a, b):
+        y = a - b
+        if kind == E.KIND_SONAR:
+            y[1] = (y[1] + np.pi) % (2 * np.pi) - np.pi
+        return y
+    return res
+
+
 def rot(rpy):
     """R = Rz(yaw) Ry(pitch) Rx(roll)."""
     r, p, y = rpy

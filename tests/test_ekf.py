@@ -12,7 +12,7 @@ from scipy.stats import chi2
 from fishtrack.config import FusionConfig
 from fishtrack_jax import estimation as E
 
-from _ekf_reference import CAM_T, NumpySensors, float64_stream
+from _ekf_reference import CAM_T, NumpySensors, cv_process_noise, float64_stream, residual
 
 
 # --- independent numpy float64 models (measurements: tests/_ekf_reference.py) ---
@@ -23,19 +23,7 @@ def _np_F(dt):
 
 
 def _np_Q(dt, q):
-    out = np.zeros((7, 7))
-    out[:6, :6] = q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
-                                [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
-    return out
-
-
-def _residual(kind):
-    def res(a, b):
-        y = a - b
-        if kind == E.KIND_SONAR:
-            y[1] = (y[1] + np.pi) % (2 * np.pi) - np.pi
-        return y
-    return res
+    return cv_process_noise(dt, q, 7)
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +104,7 @@ def test_ekf_matches_filterpy_extended_kalman_filter(dive60):
         if ok[k]:
             m = 3 if kind[k] == E.KIND_CAMERA_RANGE else 2
             ekf.update(z[k, :m], lambda x, kk=kind[k]: model.H(x, kk), lambda x, kk=kind[k]: model.h(x, kk),
-                       R=r[k, :m, :m], residual=_residual(kind[k]))
+                       R=r[k, :m, :m], residual=residual(kind[k]))
         ref_x.append(ekf.x.copy())
         ref_p.append(ekf.P.copy())
     np.testing.assert_allclose(got_x, np.array(ref_x), rtol=1e-6, atol=1e-8)

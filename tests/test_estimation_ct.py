@@ -14,7 +14,7 @@ from scipy.stats import chi2
 from fishtrack.config import FusionConfig
 from fishtrack_jax import estimation as E
 
-from _ekf_reference import CAM_T, NumpySensors, float64_stream
+from _ekf_reference import CAM_T, NumpySensors, cv_process_noise, float64_stream, residual
 
 
 
@@ -55,20 +55,9 @@ def np_ct(x, dt, tau):
 
 
 def np_Q(dt, q, qw):
-    out = np.zeros((8, 8))
-    out[:6, :6] = q * np.block([[dt ** 3 / 3 * np.eye(3), dt ** 2 / 2 * np.eye(3)],
-                                [dt ** 2 / 2 * np.eye(3), dt * np.eye(3)]])
+    out = cv_process_noise(dt, q, 8)
     out[7, 7] = qw * dt
     return out
-
-
-def _residual(kind):
-    def res(a, b):
-        y = a - b
-        if kind == E.KIND_SONAR:
-            y[1] = (y[1] + np.pi) % (2 * np.pi) - np.pi
-        return y
-    return res
 
 
 class _TurnEKF(ExtendedKalmanFilter):
@@ -144,7 +133,7 @@ def test_ct_ekf_and_smoother_match_filterpy_float64(ct_filterpy_case):
         if ok[k]:
             m = 3 if kind[k] == E.KIND_CAMERA_RANGE else 2
             ekf.update(z[k, :m], lambda x, kk=kind[k]: sensors.H(x, kk), lambda x, kk=kind[k]: sensors.h(x, kk),
-                       R=r[k, :m, :m], residual=_residual(kind[k]))
+                       R=r[k, :m, :m], residual=residual(kind[k]))
         xs.append(ekf.x.copy())
         ps.append(ekf.P.copy())
     np.testing.assert_allclose(got_x, np.array(xs), rtol=1e-6, atol=1e-8)

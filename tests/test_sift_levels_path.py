@@ -67,31 +67,31 @@ def _j(a, dtype):
     return jnp.asarray(np.asarray(a)[None], dtype)
 
 
+def _both(ref_fn, new_fn, buffers, args):
+    """(reference on the gradient buffer, level-reading stage on the levels), jit-compiled."""
+    grad_flat, grad_layout, level_flat, level_layout = buffers
+    ref = jax.jit(lambda g, *a: ref_fn(g, grad_layout, *a, CFG))(grad_flat, *args)
+    new = jax.jit(lambda g, *a: new_fn(g, level_layout, *a, CFG))(level_flat, *args)
+    return np.asarray(ref), np.asarray(new)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_orientation_from_levels_equals_gradient_buffer(buffers, seed):
-    grad_flat, grad_layout, level_flat, level_layout = buffers
-    k = _slots(grad_layout, seed)
+    k = _slots(buffers[1], seed)
     args = (_j(k["octave"], jnp.int32), _j(k["layer"], jnp.int32), _j(k["row"], jnp.int32),
             _j(k["col"], jnp.int32), _j(k["sigma"], jnp.float32), _j(k["valid"], bool))
-    ref = jax.jit(lambda g, *a: orientation_histograms(g, grad_layout, *a, CFG))(grad_flat, *args)
-    got = jax.jit(lambda g, *a: orientation_histograms_from_levels(g, level_layout, *a, CFG))(
-        level_flat, *args)
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
-    assert float(jnp.abs(ref).max()) > 0  # the slots do see gradients
-    assert not np.asarray(got[0, ~k["valid"]]).any()
+    ref, got = _both(orientation_histograms, orientation_histograms_from_levels, buffers, args)
+    np.testing.assert_array_equal(got, ref)
+    assert np.abs(ref).max() > 0  # the slots do see gradients
+    assert not got[0, ~k["valid"]].any()
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_descriptor_from_levels_matches_gradient_buffer(buffers, seed):
-    grad_flat, grad_layout, level_flat, level_layout = buffers
-    k = _slots(grad_layout, seed)
+    k = _slots(buffers[1], seed)
     args = (_j(k["octave"], jnp.int32), _j(k["layer"], jnp.int32), _j(k["pos"], jnp.float32),
             _j(k["sigma"], jnp.float32), _j(k["angle"], jnp.float32), _j(k["valid"], bool))
-    ref = np.asarray(jax.jit(lambda g, *a: descriptor_histograms(g, grad_layout, *a, CFG))(
-        grad_flat, *args))
-    got = np.asarray(jax.jit(
-        lambda g, *a: descriptor_histograms_from_levels(g, level_layout, *a, CFG))(
-            level_flat, *args))
+    ref, got = _both(descriptor_histograms, descriptor_histograms_from_levels, buffers, args)
     scale = np.abs(ref).max()
     assert scale > 0
     # Interpolating differences and differencing interpolations agree to float rounding.

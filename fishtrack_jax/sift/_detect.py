@@ -188,8 +188,8 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     chunks only.
 
     ``lax.map`` + ``lax.cond`` visits every chunk, and on XLA CPU each visit copied the
-    flat level buffer into the conditional (~0.5-1 ms a chunk at 320×240, whether or
-    not the chunk was empty). Valid slots come first, so the loop stops after
+    flat buffer the stage reads into the conditional (measured with the former gradient
+    buffer: ~0.5-1 ms a chunk at 320×240, whether or not the chunk was empty). Valid slots come first, so the loop stops after
     ceil(n_valid / chunk) chunks. Not reverse-differentiable (``while_loop``).
     """
     b, k = valid.shape
