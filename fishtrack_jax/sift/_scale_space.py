@@ -14,10 +14,11 @@ blurred by sqrt(σ_i² − σ_{i−1}²), σ_i = σ0·2^(i/S) (incremental, eq. 
 separable Gaussian (eq. 3.4-3.5) with OpenCV's kernel size ``round(8σ + 1) | 1`` and
 reflect-101 borders.
 
-Each 1-D pass of the separable blur is a block-Toeplitz matrix product (see ``_blur_axis``).
-Measured on this 2-core CPU (σ = 3.09, CPU time per 1280×960 frame): 14-22 ms, like a fused
-sum of shifted slices (12-18 ms) and far faster than ``lax.conv_general_dilated`` (~10×
-slower), while the whole pyramid compiles in ~3 s instead of ~40 s.
+The x pass of the separable blur is a block-Toeplitz matrix product, the y pass a sum of
+row-shifted slices (see ``_blur_axis``). On this 2-core CPU one σ = 3.09 blur of a
+1280×960 frame takes ~3.3 ms this way, ~4.7 ms as two products, ~10× that with
+``lax.conv_general_dilated``; with both passes as shifted sums XLA fuses the chain of blurs
+into huge kernels (40 s to compile a pyramid instead of ~4 s).
 """
 
 from __future__ import annotations
@@ -73,40 +74,40 @@ def _toeplitz_block(k: np.ndarray, block: int) -> np.ndarray:
 
 
 def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
-    """1-D convolution along ``axis`` (reflect-101) as a block-Toeplitz matrix product.
+    """1-D convolution along ``axis`` (one of the last two), reflect-101 borders.
 
-    The padded axis is cut into blocks of ``block`` ≥ 2r samples; output block j is
-    [input block j, input block j + 1] @ T. A GEMM per axis is as fast as a fused shifted-
-    slice sum on this CPU and compiles in a fraction of the time (XLA fuses chains of
-    shifted-slice blurs into huge kernels: 40 s vs 3 s to compile a pyramid). Along the
-    rows (axis −2) the product contracts the block's row axis in place: moving the axis
-    last and back made every consumer of the level read it transposed.
+    * Along x (axis −1, the minor axis) a block-Toeplitz matrix product: the padded axis is
+      cut into blocks of ``block`` ≥ 2r samples and output block j is
+      [input block j, input block j + 1] @ T. A shifted-slice sum along the minor axis
+      reads unaligned vectors and measured slower.
+    * Along y (axis −2), a sum of row-shifted slices of the reflect-padded input, the symmetric
+      taps folded (k[r + t]·(x[i − t] + x[i + t])). Every slice is whole rows apart, so the
+      sum is one vectorised loop with ~r + 1 multiply-adds per sample instead of the
+      product's 2·block (≥ 64), and there is no pairs copy: ~30 % faster than the block
+      product on a 1280×960 frame, ~13 % faster for the 640×480 detector (in-process A/B).
+      The x-pass product in between keeps XLA from fusing successive blurs into one huge
+      kernel (which took 40 s to compile).
     """
     r = len(k) // 2
     n = x.shape[axis]
+    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
+    if axis in (-2, x.ndim - 2):
+        kf = k.astype(np.float32)
+        acc = float(kf[r]) * lax.slice_in_dim(xp, r, r + n, axis=-2)
+        for t in range(1, r + 1):
+            acc = acc + float(kf[r + t]) * (lax.slice_in_dim(xp, r - t, r - t + n, axis=-2)
+                                            + lax.slice_in_dim(xp, r + t, r + t + n, axis=-2))
+        return acc
+    if axis not in (-1, x.ndim - 1):
+        raise ValueError(f"_blur_axis blurs one of the last two axes, got axis {axis}")
     block = max(32, -(-2 * r // 8) * 8)
     t = jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
     nb = -(-n // block)
-    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
-    if axis in (-1, x.ndim - 1):
-        xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
-        a = xp.reshape(x.shape[:-1] + (nb + 1, block))
-        pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
-        out = pairs @ t
-        return out.reshape(x.shape[:-1] + (nb * block,))[..., :n]
-    if axis not in (-2, x.ndim - 2):
-        raise ValueError(f"_blur_axis blurs one of the last two axes, got axis {axis}")
-    w = x.shape[-1]
-    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 2) + [(0, (nb + 1) * block - xp.shape[-2]), (0, 0)])
-    a = xp.reshape(x.shape[:-2] + (nb + 1, block, w))
-    pairs = jnp.concatenate([a[..., :-1, :, :], a[..., 1:, :, :]], axis=-2)  # (…, nb, 2B, W)
-    # One (B × 2B) @ (2B × W) product per block, batched over the blocks: written as an
-    # einsum, XLA made it a single GEMM over (blocks · W) rows, transposing the pairs in and
-    # the result out (two copies of the level; ~5 % of the 640×480 detector).
-    pairs = pairs.reshape((-1, 2 * block, w))
-    tq = jnp.broadcast_to(t.T, (pairs.shape[0], block, 2 * block))
-    out = lax.dot_general(tq, pairs, (((2,), (1,)), ((0,), (0,))))  # (…·nb, B, W)
-    return out.reshape(x.shape[:-2] + (nb * block, w))[..., :n, :]
+    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
+    a = xp.reshape(x.shape[:-1] + (nb + 1, block))
+    pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
+    out = pairs @ t
+    return out.reshape(x.shape[:-1] + (nb * block,))[..., :n]
 
 
 def gaussian_blur(x: Float[Array, "... H W"], sigma: float) -> Float[Array, "... H W"]:
