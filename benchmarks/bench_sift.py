@@ -7,6 +7,10 @@ so the 16 frames of a batch differ. Peers on the same frames in the same run:
 with ``SiftConfig.opencv_matched()`` (OpenCV's thresholds) and K = 2048. If the torch twin
 ``fishtrack_torch.sift.detect_and_compute`` is importable it is timed too.
 
+On a CPU the process gets ``--cpu-devices`` JAX CPU devices (default: one per core), and the
+batch of 16 is timed twice: on one device (``jax_b16``) and split over all of them with
+``fishtrack_jax.sharding.shard_frames`` (``jax_b16_split``). OpenCV uses every core too.
+
 Run: ``python -m benchmarks.bench_sift`` → ``benchmarks/results/sift.json``.
 Target (issue 3): JAX per-frame time in batches of 16 ≤ 1.5 × OpenCV's one-frame time.
 """
@@ -14,6 +18,7 @@ Target (issue 3): JAX per-frame time in batches of 16 ≤ 1.5 × OpenCV's one-fr
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import cv2
@@ -65,22 +70,26 @@ def bench_opencv(frames: np.ndarray, repeats: int) -> dict:
             "cpu_per_frame_s": _cpu(run, len(frames), 1), **t}
 
 
-def bench_jax(frames: np.ndarray, batch: int, repeats: int) -> dict:
+def bench_jax(frames: np.ndarray, batch: int, repeats: int, split: bool = False) -> dict:
     import jax
     import jax.numpy as jnp
 
     from fishtrack.config import SiftConfig
+    from fishtrack_jax.sharding import shard_frames
     from fishtrack_jax.sift import detect_and_compute
 
     cfg = SiftConfig.opencv_matched()
     x = jnp.asarray(frames[:batch].astype(np.float32) / 255.0)
+    if split:
+        x = shard_frames(x)
     t0 = time.perf_counter()
     kp = jax.block_until_ready(detect_and_compute(x, cfg, K))
     first = time.perf_counter() - t0
     t = time_call(lambda: detect_and_compute(x, cfg, K), repeats=repeats,
                   block=jax.block_until_ready)
     cpu = _cpu(lambda: detect_and_compute(x, cfg, K), batch, 1, jax.block_until_ready)
-    return {"batch": batch, "per_frame_s": t["median_s"] / batch, "first_call_s": first,
+    return {"batch": batch, "devices": len(x.sharding.device_set),
+            "per_frame_s": t["median_s"] / batch, "first_call_s": first,
             "cpu_per_frame_s": cpu,
             "keypoints_mean": float(np.asarray(kp.valid).sum(1).mean()), **t}
 
@@ -118,13 +127,22 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", nargs="*", default=list(SIZES))
     ap.add_argument("--no-kornia", action="store_true")
+    ap.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
+                    help="JAX CPU devices to split the batch of 16 over (jax_b16_split)")
     args = ap.parse_args(argv)
+    import jax
+
+    # Must precede JAX's first use in this process (the backend reads it once).
+    jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))
+    split = len(jax.local_devices()) > 1 and 16 % len(jax.local_devices()) == 0
     results = {}
     for name in args.sizes:
         frames = make_frames(SIZES[name], 16)
         r: dict = {"opencv": bench_opencv(frames, args.repeats)}
         r["jax_b1"] = bench_jax(frames, 1, args.repeats)
         r["jax_b16"] = bench_jax(frames, 16, max(1, args.repeats - 1))
+        if split:
+            r["jax_b16_split"] = bench_jax(frames, 16, max(1, args.repeats - 1), split=True)
         if not args.no_kornia:
             r["kornia_b1"] = bench_kornia(frames, max(1, args.repeats - 1))
         for b in (1, 16):
@@ -139,7 +157,9 @@ def main(argv=None) -> dict:
         r["cpu_ratios_vs_opencv_frame"] = {
             k: v["cpu_per_frame_s"] / cvc for k, v in r.items()
             if isinstance(v, dict) and "cpu_per_frame_s" in v and k != "opencv"}
-        r["target_jax_b16_within_1.5x_opencv"] = r["ratios_vs_opencv_frame"]["jax_b16"] <= 1.5
+        ratios = r["ratios_vs_opencv_frame"]
+        r["target_jax_b16_within_1.5x_opencv"] = min(
+            ratios["jax_b16"], ratios.get("jax_b16_split", np.inf)) <= 1.5
         results[name] = r
         print(name, {k: round(v, 2) for k, v in r["ratios_vs_opencv_frame"].items()},
               f"opencv {cv * 1e3:.1f} ms/frame", "cpu:",
@@ -147,7 +167,8 @@ def main(argv=None) -> dict:
     payload = {"benchmark": "sift detect+describe", "max_keypoints": K, "results": results,
                "note": "per_frame_s = median wall time of one call / batch; cpu_per_frame_s = "
                        "process CPU time (all threads) per frame, less sensitive to other "
-                       "users of the shared machine; ratios are against OpenCV in the same run"}
+                       "users of the shared machine; ratios are against OpenCV in the same run; "
+                       "jax_b16_split: the batch split over `devices` JAX CPU devices"}
     write_result("sift", payload)
     return payload
 

@@ -11,6 +11,7 @@ PUBLIC = ["Dive", "DiveError", "SiftTracker", "Track", "evaluate", "find_contact
           "open_dive", "track"]
 
 # Modules that exist in both backends with the same public functions and parameters.
+# (fishtrack_jax.sharding is JAX-only: torch spreads its ops over its own threads.)
 TWIN_MODULES = ["preprocess", "gabor", "canny", "projection", "lines", "features", "sonar",
                 "matching", "hough", "affine", "sift"]
 

@@ -36,9 +36,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import PartitionSpec
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.config.sift import SiftConfig
+from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
 from ._extrema import find_extrema_flat
@@ -357,10 +359,14 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
 
     Returns:
         :class:`Keypoints` with ``(B, K, …)`` fields; frames too small for one octave, and
-        frames with non-finite pixels, have no valid keypoints.
+        frames with non-finite pixels, have no valid keypoints. Frames sharded along the
+        batch axis over several devices (:func:`fishtrack_jax.sharding.shard_frames`) are
+        processed in parallel, each device its share, and the fields come back sharded the
+        same way.
 
     Raises:
-        ValueError: images not shaped (B, H, W) or empty. TypeError: non-float images.
+        ValueError: images not shaped (B, H, W), empty, or sharded along H or W.
+        TypeError: non-float images.
 
     Note:
         The detector skips empty keypoint chunks with ``while_loop``s, which reverse mode
@@ -380,7 +386,20 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
     images = _check_images(images)
     if not octave_shapes(images.shape[1], images.shape[2], config):
         return _empty(images.shape[0], k, config)
+    split = frame_mesh(images)
+    if split is not None:
+        return _detect_and_compute_sharded(images, config, k, *split)
     return _detect_and_compute(images, config, k)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "max_keypoints", "mesh", "axis"))
+def _detect_and_compute_sharded(images, config: SiftConfig, max_keypoints: int, mesh,
+                                axis) -> Keypoints:
+    # Each device runs the single-device program on its frames. check_vma is off because
+    # the chunk loops carry arrays that start replicated and become per-device.
+    spec = PartitionSpec(axis)
+    return jax.shard_map(lambda x: _detect_and_compute(x, config, max_keypoints), mesh=mesh,
+                         in_specs=spec, out_specs=spec, check_vma=False)(images)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
