@@ -103,3 +103,22 @@ def test_no_extrema_gives_no_valid_slot():
     dogs = [np.zeros((1, CFG.n_scales_per_octave + 2, h, w), np.float32) for h, w in SHAPES]
     cand = find_extrema(dogs, CFG, capacity=8)
     assert int(cand.count[0]) == 0 and not bool(cand.valid.any())
+
+
+def test_find_extrema_is_non_strict_on_plateaus():
+    # Quantised DoG values tie often: a sample equal to its largest (smallest) neighbour is
+    # still a maximum (minimum), as in OpenCV; both signs are exercised.
+    dogs = [np.round(d / 0.02) * 0.02 for d in _dogs(3)]
+    dogs = [d.astype(np.float32) for d in dogs]
+    ref = _reference(dogs)
+    cand = find_extrema(dogs, CFG, capacity=2048)
+    ties = 0
+    for f, r in enumerate(ref):
+        n = int(cand.count[f])
+        got = list(zip(*(np.asarray(a[f])[:n].tolist() for a in
+                         (cand.octave, cand.layer, cand.row, cand.col))))
+        assert got == r
+        for o, l, row, col in r:
+            cube = dogs[o][f, l - 1:l + 2, row - 1:row + 2, col - 1:col + 2].ravel()
+            ties += int(np.sum(cube == dogs[o][f, l, row, col]) > 1)
+    assert ties > 0  # the case under test occurred

@@ -2,9 +2,10 @@
 
 A DoG sample is a candidate when |D| > pre-threshold and D is ≥ (maximum) or ≤ (minimum)
 all 26 neighbours in the 3×3×3 cube spanning the scales above and below (non-strict, as
-OpenCV), in DoG layers 1 … S and at least ``border`` samples from the edges. The cube max/min
-are separable: 3 passes of a 3-wide max over layers, rows and columns (on the flat DoG
-buffer, shifts of ±1, ±W and ±H·W samples).
+OpenCV), in DoG layers 1 … S and at least ``border`` samples from the edges. The detector
+compares each sample with its 26 neighbours on the flat DoG buffer (shifts of ±1, ±W and
+±H·W samples, see ``_flat_mask``); :func:`extrema_mask` is the separable cube max/min form
+(3 passes of a 3-wide max over layers, rows and columns) on a 4-D octave.
 """
 
 from __future__ import annotations
@@ -91,8 +92,8 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
     """Candidate mask of one octave's layers 1 … S, read straight from the flat DoG buffer.
 
     In the flat (layer, row, col) order the 26 neighbours sit at offsets ±1, ±W and ±H·W, so
-    the separable cube max/min are 1-D shifted slices of the buffer: no padding copy of the
-    octave, and the mask comes out in raster order. Samples whose neighbourhood would wrap
+    the comparisons read 1-D shifted slices of the buffer: no padding copy of the octave,
+    and the mask comes out in raster order. Samples whose neighbourhood would wrap
     across a row or layer are within ``border`` ≥ 1 of an edge and are excluded.
     """
     hw = h * w
@@ -104,23 +105,22 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
     a, e = start + hw + w + 1, start + (s + 1) * hw - w - 1
     nc = e - a
     x = lax.slice_in_dim(dog_flat, start, start + levels * hw, axis=1)
-
-    def cube(op):
-        def shifted(v, step, length):
-            return op(op(lax.slice_in_dim(v, 0, length, axis=1),
-                         lax.slice_in_dim(v, step, step + length, axis=1)),
-                      lax.slice_in_dim(v, 2 * step, 2 * step + length, axis=1))
-        # Layers first: XLA copies the three shifted slices of the first pass out of the
-        # buffer, and over layers they span 3 layers of the octave rather than all S + 2
-        # (~5-9 % of the 640×480 detector).
-        m = shifted(x, hw, nc + 2 * w + 2)  # layers
-        m = shifted(m, w, nc + 2)  # rows
-        return shifted(m, 1, nc)  # columns
-
     centre = lax.slice_in_dim(x, a - start, e - start, axis=1)
-    thr = config.effective_pre_threshold
-    is_ext = (((centre > thr) & (centre >= cube(jnp.maximum)))
-              | ((centre < -thr) & (centre <= cube(jnp.minimum))))
+    # Minima are maxima of −D: with σ = sign(D), a sample is kept when σ·D > threshold and
+    # σ·D ≥ σ·D(n) for all 26 neighbours n. One chain of 26 comparisons against shifted
+    # slices of the buffer, instead of a separable cube max and min, which XLA recomputed
+    # at 9 offsets inside one fusion after copying 3 shifted slabs of the octave: the
+    # octave-0 mask 24 → 11 ms, the 640×480 detector ~8 % faster (identical keypoints).
+    sign = jnp.where(centre >= 0, 1.0, -1.0)
+    folded = centre * sign
+    is_ext = folded > config.effective_pre_threshold
+    for dl in (-hw, 0, hw):
+        for dr in (-w, 0, w):
+            for dc in (-1, 0, 1):
+                o = dl + dr + dc
+                if o:
+                    nb = lax.slice_in_dim(x, a - start + o, e - start + o, axis=1)
+                    is_ext = is_ext & (folded >= sign * nb)
     i = lax.broadcasted_iota(jnp.int32, (1, nc), 1) + (w + 1)  # raster index in layers 1 … S
     r = (i % hw) // w
     c = i % w
