@@ -282,6 +282,10 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     # the refinement read.
     dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
                                 for lv in levels for i in range(len(lv) - 1)], axis=1)
+    # The barrier keeps XLA from rewriting the extrema search's shifted slices of the buffer
+    # into concatenations of slices of the DoG layers, which it then materialised (three
+    # octave-sized copies; ~6 % of the 640×480 detector).
+    dog_flat = lax.optimization_barrier(dog_flat)
     dog_layout = _layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
     cand = find_extrema_flat(dog_flat, [tuple(int(v) for v in t) for t in zip(
         dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)], config)
