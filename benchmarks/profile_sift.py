@@ -11,8 +11,9 @@ to the SIFT module whose source line produced it, from the compiled HLO's stack 
 * ``_detect`` — the glue: DoG and level buffers, top-K selections, chunk loops.
 
 Gather helpers (``_flat``) and ``_math`` are charged to their caller where the HLO records
-one; gathers whose caller it dropped are listed as ``_flat (caller not recorded)``. Op times are summed
-over XLA's threads, so their total exceeds the wall time; the wall time per frame and
+one; gathers whose caller it dropped are listed as ``_flat (caller not recorded)``. A loop's
+own event (it spans the ops it runs) is not counted. Op times are summed over XLA's threads,
+so their total can exceed the wall time; the wall time per frame and
 OpenCV's, on the same frames in the same run, are reported beside them. Use it to see which
 stage a change moved: wall times on a shared 2-core machine drift by ±5 %.
 
@@ -37,6 +38,7 @@ from benchmarks._common import write_result
 from benchmarks.bench_sift import K, SIZES, make_frames
 
 _CHARGE_TO_CALLER = ("_flat.py", "_math.py")
+_CONTAINER = re.compile(r"^(while|conditional|call)(\.\d+)?$")
 
 
 def _op_modules(hlo: str) -> dict[str, str]:
@@ -136,7 +138,9 @@ def main(argv=None) -> dict:
     by_module: collections.Counter = collections.Counter()
     ops = []
     for name, t in times.items():
-        if name in modules:
+        # A loop's or conditional's event spans the ops it runs, which have events of their
+        # own: counting it too would count those ops twice.
+        if name in modules and not _CONTAINER.match(name):
             by_module[modules[name]] += t / per_frame
             ops.append((t / per_frame, name, modules[name]))
     ops.sort(reverse=True)
