@@ -132,8 +132,12 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     import jax
 
-    # Must precede JAX's first use in this process (the backend reads it once).
-    jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))
+    # Must precede JAX's first use in this process (the backend reads it once); when JAX
+    # already runs here, the batch is split over the devices it has.
+    try:
+        jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))
+    except RuntimeError as err:
+        print(f"--cpu-devices ignored ({err})", flush=True)
     split = len(jax.local_devices()) > 1 and 16 % len(jax.local_devices()) == 0
     results = {}
     for name in args.sizes:
