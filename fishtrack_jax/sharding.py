@@ -12,8 +12,9 @@ helps only when the frames are split between two CPU *devices*, each running its
 Functions that accept sharded frames (:func:`fishtrack_jax.sift.detect_and_compute`) follow
 the data: a batch sharded along its first axis is processed with ``jax.shard_map`` over that
 mesh, and the results come back sharded the same way. Per-frame results are identical to an
-unsharded run. On this 2-core machine two CPU devices took the 640×480 SIFT batch from
-~97 to ~77 ms per frame (see ``benchmarks/bench_sift.py --cpu-devices``).
+unsharded run. On this project's 2-core machine two CPU devices took a batch of 16 SIFT
+frames from 66 to 55 ms per frame at 640×480 and from 22 to 15 ms at 320×240
+(``benchmarks/bench_sift.py``, ``jax_b16`` vs ``jax_b16_split``).
 
 The torch backend has no counterpart: torch already spreads its ops over
 ``torch.get_num_threads()`` cores.
