@@ -98,7 +98,6 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
     """
     hw = h * w
     s = levels - 2
-    n = s * hw
     bd = config.border
     # Centres from the second row of layer 1 to the second-last row of layer S (everything
     # else is within the border): all their neighbours lie inside this octave's buffer.
@@ -125,7 +124,7 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
     r = (i % hw) // w
     c = i % w
     inside = (r >= bd) & (r < h - bd) & (c >= bd) & (c < w - bd)
-    return is_ext & inside  # raster positions w + 1 … n − w − 2
+    return is_ext & inside  # raster positions w + 1 … s·h·w − w − 2
 
 
 def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
