@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from benchmarks._common import time_call, write_result
-from fishtrack.config.features import FeatureConfig, GaborConfig
+from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.dive import open_dive
 from fishtrack.synth import make_dive
 from fishtrack_jax import features as fj

@@ -25,7 +25,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
 from benchmarks._common import time_call, write_result
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack_jax import estimation as E
 
 SECONDS = 3600.0

@@ -20,7 +20,7 @@ import skimage.data
 import torch
 
 from benchmarks._common import time_call, write_result
-from fishtrack.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig
 from fishtrack_jax import gabor as gj
 from fishtrack_torch import gabor as gt
 

@@ -74,7 +74,7 @@ def bench_jax(frames: np.ndarray, batch: int, repeats: int, split: bool = False)
     import jax
     import jax.numpy as jnp
 
-    from fishtrack.config import SiftConfig
+    from fishtrack.core.config import SiftConfig
     from fishtrack_jax.sharding import shard_frames
     from fishtrack_jax.sift import detect_and_compute
 

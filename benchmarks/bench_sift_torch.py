@@ -68,7 +68,7 @@ def bench_size(name: str, repeats: int) -> dict:
     import kornia.feature as KF
     import torch
 
-    from fishtrack.config.sift import SiftConfig
+    from fishtrack.core.config.sift import SiftConfig
     from fishtrack_torch.sift import detect_and_compute
 
     frames = make_frames(SIZES[name], 16)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from benchmarks._common import time_call, write_result
-from fishtrack.config import SonarProcessingConfig
+from fishtrack.core.config import SonarProcessingConfig
 from fishtrack.sonar import SonarPing, codec
 from fishtrack.sonar.scans import pings_to_scans, scans_to_batch
 from fishtrack.sonar.synth import SonarScene, sweep_schedule

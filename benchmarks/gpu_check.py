@@ -73,7 +73,7 @@ def main() -> int:
     report: dict = {"device": str(accel), "device_kind": getattr(accel, "device_kind", ""),
                     "machine": machine_info(), "checks": {}, "timings_s": {}}
 
-    from fishtrack.config.features import FeatureConfig
+    from fishtrack.core.config.features import FeatureConfig
     from fishtrack_jax import features
 
     frames = _frames(64)

@@ -110,7 +110,7 @@ def main(argv=None) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from fishtrack.config import SiftConfig
+    from fishtrack.core.config import SiftConfig
     from fishtrack_jax.sift import detect_and_compute
     from fishtrack_jax.sift._detect import _detect_and_compute
 

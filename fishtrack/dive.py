@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from .config.camera import (
+from .core.config.camera import (
     DEFAULT_CAMERA_MOUNTING,
     DEFAULT_SONAR_MOUNTING,
     CameraIntrinsics,

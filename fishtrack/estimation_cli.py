@@ -52,7 +52,7 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     Raises:
         ValueError: when there is nothing to fit (no valid video frame).
     """
-    from fishtrack.config import FusionConfig
+    from fishtrack.core.config import FusionConfig
     from fishtrack_jax import estimation as est
 
     init = FusionConfig() if init is None else init
@@ -83,7 +83,7 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
 
 
 def _video_tracking():
-    from fishtrack.config.fusion import FusionConfig
+    from fishtrack.core.config.fusion import FusionConfig
 
     # the tracker's default, so that the fields not fitted keep the tracker's values
     return FusionConfig.video_tracking()
@@ -110,7 +110,7 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
     xy = np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64)
     mono_r = mono_v = None
     if "tail_span_px" in cols:
-        from fishtrack.config.fusion import FusionConfig
+        from fishtrack.core.config.fusion import FusionConfig
         from fishtrack.tracker import monocular_ranges
 
         # the same feature-scaling ranges as the tracker's (whole tail line, pixel sds of

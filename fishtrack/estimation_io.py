@@ -16,7 +16,7 @@ import json
 import math
 import os
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 
 __all__ = ["save_fusion_params", "load_fusion_params", "FORMAT_NAME", "FORMAT_VERSION"]
 

@@ -27,7 +27,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 __all__ = [
     "SiftKeypoints",

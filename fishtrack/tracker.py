@@ -199,7 +199,7 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
     """
     from fishtrack_jax.estimation import monocular_range
 
-    from .config.fusion import FusionConfig
+    from .core.config.fusion import FusionConfig
 
     fc = fusion_config or FusionConfig.video_tracking()
     fish = dive.metadata.fish
@@ -256,7 +256,7 @@ def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndar
     """
     from fishtrack_jax.estimation import monocular_range
 
-    from .config.fusion import FusionConfig
+    from .core.config.fusion import FusionConfig
 
     fc = fusion_config or FusionConfig.sift_tracking()
     fish = dive.metadata.fish
@@ -341,12 +341,12 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         backend: "jax" (core) or "torch" (optional extra) for the perception ops.
         method: "gabor" (feature extraction, thesis ch. 2) or "sift" (recognition, ch. 3).
         batch_size: frames per perception call; the last batch is padded to this size.
-        feature_config: ``fishtrack.config.FeatureConfig`` for the Gabor path, e.g. one
+        feature_config: ``fishtrack.core.config.FeatureConfig`` for the Gabor path, e.g. one
             written by ``fishtrack tune-gabor``. None takes ``FeatureConfig.tuned()`` (a
             zero-mean 4-orientation bank): the thesis's literal single filter,
             ``FeatureConfig.thesis()``, is nearly an oriented blur and on our synthetic dives
             segments the darkest background region instead of the fish.
-        fusion_config: ``fishtrack.config.FusionConfig``; None takes
+        fusion_config: ``fishtrack.core.config.FusionConfig``; None takes
             ``FusionConfig.video_tracking()`` for ``method="gabor"`` and
             ``FusionConfig.sift_tracking()`` for ``method="sift"``: the measurement noise of
             each video path as measured on synthetic dives (correlated errors inflated so
@@ -384,13 +384,13 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     problems: list[str] = []
 
     if fusion_config is None and fusion_params is None:
-        from .config.fusion import FusionConfig
+        from .core.config.fusion import FusionConfig
 
         fusion_config = (FusionConfig.sift_tracking() if method == "sift"
                          else FusionConfig.video_tracking())
     if method == "gabor":
         if feature_config is None:
-            from .config.features import FeatureConfig
+            from .core.config.features import FeatureConfig
 
             feature_config = FeatureConfig.tuned()
         obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems)

@@ -51,7 +51,7 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
     kw: dict = {"backend": args.backend, "method": args.method, "batch_size": args.batch_size,
                 "estimator": args.estimator, "smooth": not args.online,
                 "use_sonar": not args.no_sonar, "show_progress": not args.quiet}
-    from .config.features import FeatureConfig
+    from .core.config.features import FeatureConfig
 
     base = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
     kw["feature_config"] = base

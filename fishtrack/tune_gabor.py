@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .config.features import FeatureConfig, GaborConfig
+from .core.config.features import FeatureConfig, GaborConfig
 
 
 #: Search bounds (px) for σx, σy and the period T. Unbounded, the Fisher criterion on a

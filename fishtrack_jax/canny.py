@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from fishtrack.config.features import CannyConfig
+from fishtrack.core.config.features import CannyConfig
 
 __all__ = [
     "CannyResult",

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 
 from . import canny as _canny
 from . import gabor as _gabor

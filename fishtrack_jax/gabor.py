@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from fishtrack._fft import fft_size
-from fishtrack.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig
 
 __all__ = [
     "GaborParams",

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from fishtrack.config.features import PreprocessConfig
+from fishtrack.core.config.features import PreprocessConfig
 
 __all__ = [
     "grayscale",

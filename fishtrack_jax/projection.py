@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from fishtrack.config.features import ProjectionConfig
+from fishtrack.core.config.features import ProjectionConfig
 
 __all__ = [
     "ProjectionResult",

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from fishtrack.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.sonar import SonarProcessingConfig
 
 __all__ = [
     "Regions",
@@ -624,7 +624,7 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
         polar: (B, H, W) float32 in [0, 1] (``fishtrack.sonar.scans_to_batch``).
         valid: (B, H, W) bool.
         bin_spacing_m, bearing0_rad, bearing_step_rad: (B,) the polar grid of each scan.
-        config: :class:`~fishtrack.config.SonarProcessingConfig` (default thesis settings).
+        config: :class:`~fishtrack.core.config.SonarProcessingConfig` (default thesis settings).
         gate_range_m, gate_bearing_rad, gate_valid: optional (B, G) gates.
 
     Returns:

@@ -17,7 +17,7 @@ import kornia
 import torch
 import torch.nn.functional as F
 
-from fishtrack.config.features import CannyConfig
+from fishtrack.core.config.features import CannyConfig
 
 __all__ = [
     "CannyResult",

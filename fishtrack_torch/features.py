@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import torch
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 
 from . import canny as _canny
 from . import gabor as _gabor

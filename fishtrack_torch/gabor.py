@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from fishtrack._fft import fft_size
-from fishtrack.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig
 
 __all__ = [
     "GaborParams",

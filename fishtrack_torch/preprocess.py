@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from fishtrack.config.features import PreprocessConfig
+from fishtrack.core.config.features import PreprocessConfig
 
 __all__ = [
     "grayscale",

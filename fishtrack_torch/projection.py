@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import torch
 
-from fishtrack.config.features import ProjectionConfig
+from fishtrack.core.config.features import ProjectionConfig
 
 __all__ = [
     "ProjectionResult",

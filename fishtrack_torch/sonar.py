@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fishtrack.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.sonar import SonarProcessingConfig
 
 __all__ = [
     "Regions",

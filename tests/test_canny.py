@@ -9,7 +9,7 @@ import pytest
 import skimage.data
 import torch
 
-from fishtrack.config.features import CannyConfig
+from fishtrack.core.config.features import CannyConfig
 from fishtrack_jax import canny as cj
 from fishtrack_torch import canny as ct
 

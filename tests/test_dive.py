@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fishtrack.config.camera import CameraIntrinsics, FishPrior, SensorMounting
+from fishtrack.core.config.camera import CameraIntrinsics, FishPrior, SensorMounting
 from fishtrack.dive import (
     DiveError,
     DiveMetadata,

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from fishtrack.config.sonar import SonarSettings
+from fishtrack.core.config.sonar import SonarSettings
 from fishtrack.sonar import MicronDriver, MicronEmulator, SonarError, codec, read_capture, read_capture_records
 from fishtrack.sonar.capture import RX
 from fishtrack.sonar.emulator import BlobScene, Fault, ping_duration_s

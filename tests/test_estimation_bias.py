@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack_jax import estimation as E
 
 WHITE_PX = 1.0

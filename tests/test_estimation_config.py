@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack.estimation_io import load_fusion_params, save_fusion_params
 from fishtrack_jax import estimation as E
 

@@ -11,7 +11,7 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack_jax import estimation as E
 
 from _ekf_reference import CAM_T, NumpySensors, cv_process_noise, float64_stream, residual

@@ -10,7 +10,7 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack_jax import estimation as E
 import importlib
 

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 from fishtrack_jax import features as fj
 
 H, W = 120, 160

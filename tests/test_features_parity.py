@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 from fishtrack_jax import features as fj
 from fishtrack_torch import features as ft
 from test_features import CASES, make_fish

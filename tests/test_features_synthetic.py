@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 from fishtrack.dive import open_dive
 from fishtrack.synth import make_dive
 from fishtrack_jax import features as fj

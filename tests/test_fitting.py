@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack.estimation_cli import fit_fusion_from_track
 from fishtrack.estimation_io import load_fusion_params, save_fusion_params
 from fishtrack_jax import estimation as E

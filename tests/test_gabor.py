@@ -16,7 +16,7 @@ import skimage.data
 import skimage.filters
 import torch
 
-from fishtrack.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig
 from fishtrack_jax import gabor as gj
 from fishtrack_torch import gabor as gt
 

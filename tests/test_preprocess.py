@@ -12,7 +12,7 @@ import pytest
 import skimage.data
 import torch
 
-from fishtrack.config.features import PreprocessConfig
+from fishtrack.core.config.features import PreprocessConfig
 from fishtrack_jax import preprocess as pj
 from fishtrack_torch import preprocess as pt
 

@@ -13,7 +13,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fishtrack.config.features import ProjectionConfig
+from fishtrack.core.config.features import ProjectionConfig
 from fishtrack_jax import lines as lj
 from fishtrack_jax import projection as pj
 from fishtrack_torch import lines as lt

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from fishtrack.config.sonar import SonarSettings
+from fishtrack.core.config.sonar import SonarSettings
 from fishtrack.sonar import codec
 from fishtrack.sonar.codec import Packet
 from fishtrack.sonar.parser import SeaNetParser, parse_stream

@@ -23,7 +23,7 @@ _CHILD = textwrap.dedent("""
     jax.config.update("jax_num_cpu_devices", 2)
     import cv2, numpy as np, jax.numpy as jnp, pytest, skimage.data
     from jax.sharding import NamedSharding, Mesh, PartitionSpec as P
-    from fishtrack.config import SiftConfig
+    from fishtrack.core.config import SiftConfig
     from fishtrack_jax.sharding import shard_frames, frame_mesh
     from fishtrack_jax.sift import detect_and_compute
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from fishtrack.config import SiftConfig
+from fishtrack.core.config import SiftConfig
 from fishtrack_jax.sift import extrema_mask, find_extrema
 
 CFG = SiftConfig(border=2)

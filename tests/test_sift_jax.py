@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import skimage.data
 
-from fishtrack.config import SiftConfig
+from fishtrack.core.config import SiftConfig
 from fishtrack.keypoints import (from_cv2_descriptors, from_cv2_keypoints, stack_keypoints,
                                  to_cv2_descriptors, to_cv2_keypoints)
 from fishtrack_jax.sift import (Keypoints, compute_descriptors, detect_and_compute,

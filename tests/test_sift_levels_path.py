@@ -21,7 +21,7 @@ import skimage.data
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fishtrack.config import SiftConfig
+from fishtrack.core.config import SiftConfig
 from fishtrack_jax.sift import descriptor_histograms, gradient_levels, orientation_histograms
 from fishtrack_jax.sift._descriptor import descriptor_histograms_from_levels
 from fishtrack_jax.sift._detect import _flatten_levels

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import skimage.data
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 torch = pytest.importorskip("torch")
 ts = pytest.importorskip("fishtrack_torch.sift")

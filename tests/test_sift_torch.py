@@ -19,7 +19,7 @@ import skimage.data
 import torch
 
 from _sift_eval import matching_score, random_pair, repeatability
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 from fishtrack.keypoints import from_cv2_keypoints, stack_keypoints
 
 ts = pytest.importorskip("fishtrack_torch.sift")

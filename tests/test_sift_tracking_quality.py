@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import fishtrack
-from fishtrack.config.fusion import FusionConfig
+from fishtrack.core.config.fusion import FusionConfig
 from fishtrack.sift_tracker import track_sift
 from fishtrack.tracker import box_monocular_ranges
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fishtrack.config import SonarProcessingConfig
+from fishtrack.core.config import SonarProcessingConfig
 from fishtrack.sonar import open_pings
 from fishtrack.sonar.contacts import SonarContact, find_contacts
 from fishtrack.sonar.synth import SonarScene, write_dive_sonar

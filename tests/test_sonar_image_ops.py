@@ -172,7 +172,7 @@ def test_bad_rank_raises():
 
 def test_changing_thresholds_does_not_recompile():
     """Thresholds are traced (STYLE §10/§11): a new T3 or gate tolerance reuses the compilation."""
-    from fishtrack.config import SonarProcessingConfig
+    from fishtrack.core.config import SonarProcessingConfig
 
     rng = np.random.default_rng(1)
     x = rng.random(SHAPE).astype(np.float32)

@@ -7,7 +7,7 @@ import scipy.ndimage as ndi
 
 torch = pytest.importorskip("torch")
 
-from fishtrack.config import SonarProcessingConfig  # noqa: E402
+from fishtrack.core.config import SonarProcessingConfig  # noqa: E402
 from fishtrack_jax import sonar as SJ  # noqa: E402
 from fishtrack_torch import sonar as ST  # noqa: E402
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fishtrack.config.camera import FishPrior
+from fishtrack.core.config.camera import FishPrior
 from fishtrack.dive import open_dive
 from fishtrack.synth import (
     SCENARIOS,

@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 
 import fishtrack
-from fishtrack.config import FusionConfig
+from fishtrack.core.config import FusionConfig
 from fishtrack.tracker import _estimate, monocular_ranges
 
 #: The bias preset derived on the training dives (see the module docstring).

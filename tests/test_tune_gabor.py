@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fishtrack.config.features import FeatureConfig
+from fishtrack.core.config.features import FeatureConfig
 from fishtrack.tune_gabor import fisher_score, load_feature_config, save_feature_config, tune_gabor
 
 H = W = 64

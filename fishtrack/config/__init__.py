@@ -1,13 +1,8 @@
-"""Frozen configuration dataclasses, one module per area, defaults from the thesis.
+"""Public alias of :mod:`fishtrack.core.config`: ``from fishtrack.config import FusionConfig``.
 
-Every tunable number of fishtrack lives in one of these dataclasses; each field's
-docstring (the comment above it) names the equation or section of the thesis it comes
-from. Configs are frozen and hashable, so they can be passed as static arguments to
-``jax.jit``.
+The configuration's one home is :mod:`fishtrack.core.config`; this module only re-exports
+its public names so that user code keeps the short import path.
 """
 
-from .camera import *  # noqa: F401,F403
-from .features import *  # noqa: F401,F403
-from .fusion import *  # noqa: F401,F403
-from .sift import *  # noqa: F401,F403
-from .sonar import *  # noqa: F401,F403
+from fishtrack.core.config import *  # noqa: F401,F403
+from fishtrack.core.config import __all__  # noqa: F401

@@ -17,7 +17,7 @@ __all__ = ["add_parsers", "record_main", "emulate_main", "parse_fault"]
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     """Register ``record`` and ``emulate`` under the ``sonar`` command."""
-    from ..config.sonar import SonarSettings
+    from ..core.config.sonar import SonarSettings
 
     d = SonarSettings()
     r = subparsers.add_parser(
@@ -71,7 +71,7 @@ def parse_fault(text: str):
 
 
 def _settings_from_args(a):
-    from ..config.sonar import SonarSettings
+    from ..core.config.sonar import SonarSettings
 
     if not 0 < a.sector <= 360:
         raise ValueError(f"--sector must be in (0, 360] degrees, got {a.sector}")

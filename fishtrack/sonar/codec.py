@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..config.sonar import SonarSettings
+from ..core.config.sonar import SonarSettings
 from .ping import SonarPing
 
 __all__ = [

@@ -17,7 +17,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from fishtrack.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.sonar import SonarProcessingConfig
 
 from .ping import SonarPing
 from .scans import Scan, ScanBatch, pings_to_scans, polar_to_cartesian, scans_to_batch
@@ -181,7 +181,7 @@ def find_contacts(source: str | os.PathLike | Sequence[SonarPing], config: Sonar
     Args:
         source: a capture path (anything ``fishtrack.sonar.open_pings`` reads: ``.ftsonar``,
             SeaNet ``.V4LOG``, the UDP-hub CSV) or a sequence of :class:`SonarPing`.
-        config: :class:`~fishtrack.config.SonarProcessingConfig` (default: thesis settings).
+        config: :class:`~fishtrack.core.config.SonarProcessingConfig` (default: thesis settings).
         backend: "jax" or "torch" for stage 1 and identification.
         video_estimates: optional callable ``time_s -> (range_m, bearing_rad)`` in the sonar
             frame, or None when the video has no estimate then; used as a gate (§4.3.2:

@@ -33,7 +33,7 @@ from typing import Callable, Iterator
 
 import serial
 
-from ..config.sonar import SonarSettings
+from ..core.config.sonar import SonarSettings
 from . import codec
 from .capture import RX, TX, CaptureWriter
 from .codec import HeadStatus, Packet

@@ -58,7 +58,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     Raises:
         ValueError: the capture holds no pings.
     """
-    from fishtrack.config.sonar import SonarProcessingConfig
+    from fishtrack.core.config.sonar import SonarProcessingConfig
 
     from . import open_pings
     from .contacts import contacts_from_scans

@@ -35,7 +35,7 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from fishtrack.config.sonar import SonarSettings
+from fishtrack.core.config.sonar import SonarSettings
 
 __all__ = ["SonarScene", "FishInSonar", "sweep_schedule", "write_dive_sonar",
            "DEFAULT_CAMERA_T_M", "DEFAULT_SONAR_T_M"]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config.camera import (
+from ..core.config.camera import (
     DEFAULT_CAMERA_MOUNTING,
     DEFAULT_SONAR_MOUNTING,
     CameraIntrinsics,

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ..config.camera import CameraIntrinsics, FishPrior
+from ..core.config.camera import CameraIntrinsics, FishPrior
 from .scenarios import Scenario
 from .trajectory import FishState, FishTrajectory
 

@@ -1,7 +1,7 @@
 """Smooth, seeded 3-D fish trajectories relative to the camera.
 
 Frames: X forward along the optical axis, Y starboard (right in the image), Z down — the
-camera frame of `fishtrack.config.camera`. The fish's heading is the yaw of its snout
+camera frame of `fishtrack.core.config.camera`. The fish's heading is the yaw of its snout
 direction in the camera's X–Y plane: ``(cos h, sin h, 0)``, so h = +90° swims to the right
 across the view (side-on), h = ±180° swims straight at the camera (head-on), h = 0 swims away.
 Pitch p tilts the snout up (positive = nose up, i.e. towards −Z).

@@ -421,7 +421,7 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
     Returns:
         (FrameEstimate, FilterOutput, SmootherOutput or None).
     """
-    from fishtrack.config import FusionConfig
+    from fishtrack.core.config import FusionConfig
 
     from .fitting import apply_variances
 

@@ -167,7 +167,7 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
         ValueError: on an unknown parameter name, one the config's filter does not use (its
             likelihood would be flat in it), or an empty stream.
     """
-    from fishtrack.config import FusionConfig
+    from fishtrack.core.config import FusionConfig
 
     config = FusionConfig() if init is None else init
     active = active_params(config)

@@ -128,7 +128,7 @@ def hold_last_estimates(video_times, video_xy, video_valid=None, sonar_times=(),
     Returns:
         ``FrameEstimate`` per video frame.
     """
-    from fishtrack.config import FusionConfig
+    from fishtrack.core.config import FusionConfig
 
     config = FusionConfig() if config is None else config
     vt = np.asarray(video_times, np.float64)

@@ -93,7 +93,7 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
     Raises:
         ValueError: on inconsistent shapes or a monocular range without its variance.
     """
-    from fishtrack.config import FusionConfig
+    from fishtrack.core.config import FusionConfig
 
     config = FusionConfig() if config is None else config
     pixel_sd = (config.pixel_sd_u_px, config.pixel_sd_v_px) if pixel_sd is None else pixel_sd

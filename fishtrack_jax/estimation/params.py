@@ -51,7 +51,7 @@ class FusionParams(NamedTuple):
 
 
 def params_from_config(config, dtype=jnp.float32) -> FusionParams:
-    """``FusionParams`` from a ``fishtrack.config.FusionConfig`` (sds squared)."""
+    """``FusionParams`` from a ``fishtrack.core.config.FusionConfig`` (sds squared)."""
     a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     return FusionParams(a(config.pixel_sd_u_px ** 2), a(config.pixel_sd_v_px ** 2),
                         a(config.mono_range_var_scale), a(config.sonar_range_sd_m ** 2),

@@ -39,7 +39,7 @@ from jax import lax
 from jax.sharding import PartitionSpec
 from jaxtyping import Array, Bool, Float, Int
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
@@ -356,7 +356,7 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
 
     Args:
         images: ``(B, H, W)`` float32 grey images in [0, 1], one size per batch.
-        config: :class:`~fishtrack.config.SiftConfig` (static: one compile per config and
+        config: :class:`~fishtrack.core.config.SiftConfig` (static: one compile per config and
             image shape); default the thesis's settings.
         max_keypoints: capacity K per frame (top-K by response); default
             ``config.max_keypoints``.

@@ -21,7 +21,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather, octave_table
 

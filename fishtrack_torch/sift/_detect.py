@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 from ._descriptor import histograms_from_planes as descriptor_histograms
 from ._descriptor import normalize_descriptors
@@ -196,7 +196,7 @@ def detect_and_compute(images: torch.Tensor, config: SiftConfig | None = None,
     Args:
         images: ``(B, 1, H, W)`` float32 grey images in [0, 1], one size per batch (float64
             is computed in float64).
-        config: :class:`~fishtrack.config.SiftConfig`; default the thesis's settings.
+        config: :class:`~fishtrack.core.config.SiftConfig`; default the thesis's settings.
         max_keypoints: capacity K per frame (top-K by response); default
             ``config.max_keypoints``.
 

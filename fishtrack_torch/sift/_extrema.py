@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 __all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
 

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import torch
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, flat_buffer, layout_of
 from ._math import fast_atan2, safe_sqrt

@@ -30,7 +30,7 @@ import kornia
 import numpy as np
 import torch
 
-from fishtrack.config.sift import SiftConfig
+from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, flat_buffer, flatten_octaves
 

@@ -1,4 +1,4 @@
-"""Configuration for sonar (see fishtrack.config).
+"""Configuration for sonar (see fishtrack.core.config).
 
 ``SonarSettings``: how the driver talks to a Tritech Micron DST head and how the head is set up
 (range, sector, step, bins, gain), with the thesis's field settings as defaults (§1.6.3, §4.4:

@@ -31,7 +31,7 @@ class FusionConfig:
     """Noise, gating and motion-model settings of the estimators (thesis ch. 5).
 
     Frames: body, camera and sonar frames are X forward, Y starboard, Z down; sensor
-    mountings (eq. 5.14) come from the dive metadata (``fishtrack.config.SensorMounting``),
+    mountings (eq. 5.14) come from the dive metadata (``fishtrack.core.config.SensorMounting``),
     not from here.
     """
 

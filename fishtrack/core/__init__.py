@@ -1,0 +1,8 @@
+"""The bottom layer of fishtrack: configuration, shared result types, constants and static plans.
+
+Everything above it (the backends :mod:`fishtrack_jax` and :mod:`fishtrack_torch`, and the
+application layer in :mod:`fishtrack`) may import from here; this package imports no backend
+and nothing from the rest of :mod:`fishtrack`.
+
+* :mod:`fishtrack.core.config` — frozen, validated configuration dataclasses (thesis defaults).
+"""

@@ -1,0 +1,16 @@
+"""Frozen configuration dataclasses, one module per area, defaults from the thesis.
+
+Every tunable number of fishtrack lives in one of these dataclasses; each field's
+docstring (the comment above it) names the equation or section of the thesis it comes
+from. Configs are frozen and hashable, so they can be passed as static arguments to
+``jax.jit``.
+"""
+
+from .camera import *  # noqa: F401,F403
+from .features import *  # noqa: F401,F403
+from .fusion import *  # noqa: F401,F403
+from .sift import *  # noqa: F401,F403
+from .sonar import *  # noqa: F401,F403
+from . import camera as _camera, features as _features, fusion as _fusion, sift as _sift, sonar as _sonar
+
+__all__ = [*_camera.__all__, *_features.__all__, *_fusion.__all__, *_sift.__all__, *_sonar.__all__]
