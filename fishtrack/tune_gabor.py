@@ -24,74 +24,34 @@ from typing import Any
 
 import numpy as np
 
+from .backends import get as get_backend
 from .core.config.features import FeatureConfig, GaborConfig
 
 
-#: Search bounds (px) for σx, σy and the period T. Unbounded, the Fisher criterion on a
-#: fish silhouette drifts towards huge blurs (σy ≫ the 31-px kernel) that fill the
-#: silhouette but erase the stripes the projection search needs; the bounds keep the filter
-#: a stripe detector that fits its kernel.
-BOUNDS = {"sigma_x": (0.5, 4.0), "sigma_y": (1.0, 10.0), "period": (3.0, 24.0)}
+def _fisher(norm: np.ndarray, masks: np.ndarray) -> float:
+    """J = (μ_fish − μ_background)² / (σ²_fish + σ²_background) of normalised responses."""
+    m = np.asarray(masks, bool)
+    norm = np.asarray(norm, np.float64)
+    n_in = max(int(m.sum()), 1)
+    n_out = max(int((~m).sum()), 1)
+    mu_in = float(norm[m].sum()) / n_in
+    mu_out = float(norm[~m].sum()) / n_out
+    var_in = float(((norm[m] - mu_in) ** 2).sum()) / n_in
+    var_out = float(((norm[~m] - mu_out) ** 2).sum()) / n_out
+    return (mu_in - mu_out) ** 2 / (var_in + var_out + 1e-8)
 
 
-def _to_unbounded(value: float, name: str) -> float:
-    lo, hi = BOUNDS[name]
-    if not lo < value < hi:
-        raise ValueError(f"tune_gabor: starting {name}={value} lies outside the search bounds "
-                         f"{BOUNDS[name]}")
-    u = (value - lo) / (hi - lo)
-    return math.log(u / (1.0 - u))
+def fisher_score(enhanced, masks, gabor_cfg: GaborConfig, backend: str = "jax") -> float:
+    """The Fisher criterion J of one Gabor configuration on pre-processed frames.
 
-
-def _to_bounded(z, name: str):
-    import jax
-
-    lo, hi = BOUNDS[name]
-    return lo + (hi - lo) * jax.nn.sigmoid(z)
-
-
-def _fisher_loss(z_sx, z_sy, z_t, phi, enhanced, masks, gabor_cfg):
-    import jax.numpy as jnp
-
-    return _fisher_loss_params(jnp.log(_to_bounded(z_sx, "sigma_x")),
-                               jnp.log(_to_bounded(z_sy, "sigma_y")),
-                               jnp.log(_to_bounded(z_t, "period")), phi, enhanced, masks, gabor_cfg)
-
-
-def _fisher_loss_params(log_sx, log_sy, log_t, phi, enhanced, masks, gabor_cfg):
-    import jax.numpy as jnp
-
-    from fishtrack_jax import gabor
-
-    # A bank keeps its layout: every filter's σ scale together, the periods scale by the
-    # fitted factor, and the orientations rotate together with φ (φ + kπ/n, GaborConfig).
-    base = gabor.params_from_config(gabor_cfg)
-    params = gabor.GaborParams(
-        sigma_x=jnp.exp(log_sx) * base.sigma_x / gabor_cfg.sigma_x,
-        sigma_y=jnp.exp(log_sy) * base.sigma_y / gabor_cfg.sigma_y,
-        period=jnp.exp(log_t) * base.period / gabor_cfg.period,
-        orientation=base.orientation + (phi - gabor_cfg.orientation))
-    resp = gabor.gabor_filter(enhanced, gabor_cfg, params)
-    norm, _ = gabor.normalize_response(resp)
-    m = masks.astype(norm.dtype)
-    n_in = jnp.maximum(m.sum(), 1.0)
-    n_out = jnp.maximum((1.0 - m).sum(), 1.0)
-    mu_in = (norm * m).sum() / n_in
-    mu_out = (norm * (1.0 - m)).sum() / n_out
-    var_in = (((norm - mu_in) ** 2) * m).sum() / n_in
-    var_out = (((norm - mu_out) ** 2) * (1.0 - m)).sum() / n_out
-    fisher = (mu_in - mu_out) ** 2 / (var_in + var_out + 1e-8)
-    return -jnp.log(fisher + 1e-12)
-
-
-def fisher_score(enhanced, masks, gabor_cfg: GaborConfig) -> float:
-    """The Fisher criterion J of one Gabor configuration on pre-processed frames."""
-    import jax.numpy as jnp
-
-    loss = _fisher_loss_params(jnp.log(gabor_cfg.sigma_x), jnp.log(gabor_cfg.sigma_y),
-                        jnp.log(gabor_cfg.period), jnp.asarray(gabor_cfg.orientation),
-                        jnp.asarray(enhanced), jnp.asarray(masks), gabor_cfg)
-    return float(np.exp(-float(loss)))
+    Args:
+        enhanced: (N, H, W) pre-processed frames (``backends.get(...).preprocess``).
+        masks: (N, H, W) bool, True on fish pixels.
+        gabor_cfg: the Gabor stage to score.
+        backend: "jax" or "torch" for the filter bank.
+    """
+    norm, _ = get_backend(backend).gabor_response(np.asarray(enhanced, np.float32), gabor_cfg)
+    return _fisher(norm, masks)
 
 
 def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | None = None, *,
@@ -115,12 +75,6 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
     Raises:
         ValueError: shapes that disagree, or masks with no fish pixel.
     """
-    import jax
-    import jax.numpy as jnp
-    import optimistix as optx
-
-    from fishtrack_jax import preprocess
-
     cfg = config or FeatureConfig.tuned()
     frames = np.asarray(frames)
     masks = np.asarray(masks, bool)
@@ -129,33 +83,11 @@ def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | No
     if not masks.any():
         raise ValueError("tune_gabor: the masks contain no fish pixel")
     x = frames.astype(np.float32) / 255.0 if frames.dtype == np.uint8 else frames.astype(np.float32)
-    enhanced, _ = preprocess.preprocess(jnp.asarray(x), cfg.preprocess)
-    m = jnp.asarray(masks)
-    g = cfg.gabor
-
-    def loss(theta, _args):
-        return _fisher_loss(theta[0], theta[1], theta[2], theta[3], enhanced, m, g)
-
-    theta0 = jnp.array([_to_unbounded(g.sigma_x, "sigma_x"), _to_unbounded(g.sigma_y, "sigma_y"),
-                        _to_unbounded(g.period, "period"),
-                        g.orientation], jnp.float32)
-    solver = optx.BFGS(rtol=rtol, atol=atol)
-    sol = optx.minimise(jax.jit(loss), solver, theta0, max_steps=max_steps, throw=False)
-    th = np.asarray(sol.value, np.float64)
-    if not np.all(np.isfinite(th)):
-        th = np.asarray(theta0, np.float64)
-    sx, sy, t = (float(_to_bounded(th[i], n)) for i, n in enumerate(("sigma_x", "sigma_y", "period")))
-    t_scale = t / g.period
-    fitted = dataclasses.replace(g, sigma_x=sx, sigma_y=sy, period=t,
-                                 periods=tuple(float(t * t_scale) for t in g.periods),
-                                 orientation=float(math.remainder(th[3], math.pi)))
-    return {
-        "gabor": fitted,
-        "initial_score": float(np.exp(-float(loss(theta0, None)))),
-        "fitted_score": float(np.exp(-float(loss(jnp.asarray(th, jnp.float32), None)))),
-        "steps": int(sol.stats.get("num_steps", -1)),
-        "result": str(sol.result),
-    }
+    # The fit needs gradients through the filter bank: a JAX-only entry point of the backend.
+    jax_backend = get_backend("jax")
+    enhanced, _ = jax_backend.preprocess(x, cfg.preprocess)
+    return jax_backend.fit_gabor(enhanced, masks, cfg.gabor, max_steps=max_steps, rtol=rtol,
+                                 atol=atol)
 
 
 def save_feature_config(path: str | pathlib.Path, gabor_cfg: GaborConfig,
@@ -226,12 +158,10 @@ def _sample_frames(dive, n: int, masks: np.ndarray, offset: int
 def heldout_detection(frames: np.ndarray, truth_rows: np.ndarray, config: FeatureConfig) -> float:
     """Fraction of frames where the whole feature path puts the fish within 10 % of its
     length of the truth (the issue's acceptance measure), with ``config``."""
-    from fishtrack_jax import features
-
-    obs = features.extract_features(frames, config)
+    obs = get_backend("jax").extract_features(frames, config)
     xy = np.asarray(obs.position_xy, np.float64)
     err = np.hypot(xy[:, 0] - truth_rows["x_px"], xy[:, 1] - truth_rows["y_px"])
-    hit = np.asarray(obs.valid) & (err <= 0.10 * truth_rows["length_px"])
+    hit = obs.valid & (err <= 0.10 * truth_rows["length_px"])
     return float(hit.mean())
 
 
@@ -250,11 +180,7 @@ def run(args: argparse.Namespace) -> int:
     test_f, test_m, test_idx = _sample_frames(dive, args.frames, masks, 1)
     cfg = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
     res = tune_gabor(train_f, train_m, cfg, max_steps=args.max_steps)
-    import jax.numpy as jnp
-
-    from fishtrack_jax import preprocess
-
-    enh, _ = preprocess.preprocess(jnp.asarray(test_f.astype(np.float32) / 255.0), cfg.preprocess)
+    enh, _ = get_backend("jax").preprocess(test_f.astype(np.float32) / 255.0, cfg.preprocess)
     held_initial = fisher_score(enh, test_m, cfg.gabor)
     held_fitted = fisher_score(enh, test_m, res["gabor"])
     # The Fisher criterion is a proxy; what matters is the whole path finding the fish. Keep

@@ -22,6 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
+from fishtrack.core.types import AffineFit  # one definition for both backends
 
 __all__ = ["AffineFit", "apply_affine", "fit_affine", "fit_affine_lstsq"]
 
@@ -32,24 +33,6 @@ MAX_ITER = 8
 #: Minimum determinant of the normalised 3 × 3 normal matrix (per point); smaller means
 #: the points are (nearly) collinear and the affine is not determined.
 MIN_NORMALISED_DET = 1e-4
-
-
-class AffineFit(NamedTuple):
-    """A verified (or rejected) affine pose.
-
-    Attributes:
-        matrix: (2, 3) float32 affine ``[A | t]`` mapping model (x, y) to frame (x, y).
-        inliers: (M,) bool, matches that agree with it within the residual bound.
-        n_inliers: () int32.
-        rms: () float32 root-mean-square residual of the inliers, pixels.
-        ok: () bool, pose accepted (≥ min_inliers agree, well conditioned, finite).
-    """
-
-    matrix: Float[Array, "2 3"]
-    inliers: Bool[Array, " M"]
-    n_inliers: Int[Array, ""]
-    rms: Float[Array, ""]
-    ok: Bool[Array, ""]
 
 
 def apply_affine(matrix: Float[Array, "*B 2 3"], xy: Float[Array, "*B N 2"]) -> Float[Array, "*B N 2"]:

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from fishtrack.core.config.features import CannyConfig
+from fishtrack.core.types import CannyResult  # one definition for both backends
 
 __all__ = [
     "CannyResult",
@@ -46,23 +47,6 @@ TAN_67_5 = math.tan(math.radians(67.5))
 #: exactly equal magnitudes and its tie-breaking is well defined; in float, summation order
 #: (XLA vs torch) would break such ties at random. 2^-12 is far below any edge threshold.
 GRADIENT_QUANTUM = 2.0**-12
-
-
-class CannyResult(NamedTuple):
-    """Canny outputs.
-
-    Attributes:
-        edges: (B, H, W) bool edge map.
-        magnitude: (B, H, W) float32 gradient magnitude (eq. 2.18).
-        gx, gy: (B, H, W) float32 Sobel derivatives along x (columns) and y (rows).
-        iterations: () int32, hysteresis steps taken.
-    """
-
-    edges: jax.Array
-    magnitude: jax.Array
-    gx: jax.Array
-    gy: jax.Array
-    iterations: jax.Array
 
 
 def gaussian_kernel1d(sigma: float | jax.Array, ksize: int) -> Float[Array, "k"]:

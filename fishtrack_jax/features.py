@@ -41,55 +41,9 @@ from . import gabor as _gabor
 from . import lines as _lines
 from . import preprocess as _pre
 from . import projection as _proj
+from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 __all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
-
-
-class FishObservation(NamedTuple):
-    """Per-frame fish measurements in pixels (a batch: leading axis B).
-
-    Attributes:
-        valid: (B,) bool, every stage succeeded.
-        position_xy: (B, 2) float32 fish position (x, y) px, §5.2.
-        orientation_rad: (B,) body-line direction, atan2(dy, dx), pixel coordinates.
-        tail_line: (B, 2, 2) endpoints [[x, y] top, [x, y] bottom] of the tail line over the
-            tail interval.
-        body_line: (B, 2, 2) endpoints [[x, y] tail side, [x, y] head side] over the body
-            interval.
-        intersection_xy: (B, 2) tail/body line intersection (§5.2, before the offset).
-        tail_length_px: (B,) l of eq. 5.10 as §5.3.2 defines it: the topmost tail-line point
-            to the intersection (about half the tail's height for a side-on fish).
-        tail_span_px: (B,) the whole fitted tail line, top to bottom end (the tail's
-            height; what a synthetic dive's truth calls ``tail_length_px``).
-        body_width_px: (B,) s of eq. 5.10, the body band's mean width in the central section
-            (pixel area / section length along the body line).
-        roi: (B, 4) int32 x0, y0, x1, y1 (inclusive) of the tail and body regions.
-        tail_valid: (B,) bool, tail interval found and tail line fitted.
-        body_valid: (B,) bool, body interval found and body line fitted.
-    """
-
-    valid: jax.Array
-    position_xy: jax.Array
-    orientation_rad: jax.Array
-    tail_line: jax.Array
-    body_line: jax.Array
-    intersection_xy: jax.Array
-    tail_length_px: jax.Array
-    tail_span_px: jax.Array
-    body_width_px: jax.Array
-    roi: jax.Array
-    tail_valid: jax.Array
-    body_valid: jax.Array
-
-
-class FeatureMaps(NamedTuple):
-    """Intermediate images of the path (for plots, debugging and tests); (B, H, W) each."""
-
-    enhanced: jax.Array
-    response: jax.Array
-    binary: jax.Array
-    edges: jax.Array
-    projection: _proj.ProjectionResult
 
 
 def _as_float_images(images) -> jax.Array:

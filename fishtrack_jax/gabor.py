@@ -27,6 +27,7 @@ from jaxtyping import Array, Float
 
 from fishtrack._fft import fft_size
 from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.types import GaborParams  # one definition for both backends
 
 __all__ = [
     "GaborParams",
@@ -40,20 +41,6 @@ __all__ = [
     "hard_threshold",
     "soft_threshold",
 ]
-
-
-class GaborParams(NamedTuple):
-    """Traced float parameters of a Gabor bank; each field has shape (K,) (one per filter).
-
-    Attributes:
-        sigma_x: σx (px), band-pass axis. sigma_y: σy (px), low-pass axis.
-        period: T (px). orientation: φ (rad).
-    """
-
-    sigma_x: jax.Array
-    sigma_y: jax.Array
-    period: jax.Array
-    orientation: jax.Array
 
 
 def params_from_config(config: GaborConfig | None = None) -> GaborParams:

@@ -27,6 +27,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
+from fishtrack.core.plans import HOUGH_INVALID_KEY, HOUGH_LOCATION_HALF, HOUGH_SCALE_HALF
+from fishtrack.core.types import HoughCluster  # one definition for both backends
 
 __all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
@@ -39,27 +41,10 @@ SCALE_BIN_OCTAVES = 1.0
 LOCATION_BIN_FRACTION = 0.25
 #: Clusters with fewer entries are rejected (thesis §3.4: "as few as 3 features").
 MIN_VOTES = 3
-#: Packed-key layout: scale bins in [-16, 16), location bins in [-512, 512) per axis.
-#: Votes outside these ranges are dropped (a prediction > 512 bins away is an outlier).
-_SCALE_HALF = 16
-_LOC_HALF = 512
-_INVALID_KEY = 2**31 - 1
-
-
-class HoughCluster(NamedTuple):
-    """The fullest pose bin and the matches that voted into it.
-
-    Attributes:
-        members: (M,) bool, matches with one of their 16 votes in the winning bin.
-        votes: () int32, number of votes in that bin (≤ number of members).
-        bin: (4,) int32 bin coordinates (orientation, scale, x, y) of the winner.
-        ok: () bool, ``votes >= min_votes``.
-    """
-
-    members: Bool[Array, " M"]
-    votes: Int[Array, ""]
-    bin: Int[Array, "4"]
-    ok: Bool[Array, ""]
+# The packed-key layout is a static plan shared with the twin backend.
+_SCALE_HALF = HOUGH_SCALE_HALF
+_LOC_HALF = HOUGH_LOCATION_HALF
+_INVALID_KEY = HOUGH_INVALID_KEY
 
 
 def match_poses(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, model_centre):

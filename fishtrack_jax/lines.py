@@ -16,6 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
+from fishtrack.core.types import Line  # one definition for both backends
 
 __all__ = [
     "Line",
@@ -25,20 +26,6 @@ __all__ = [
     "fit_line_refined",
     "intersect_tail_body",
 ]
-
-
-class Line(NamedTuple):
-    """A fitted line s = a + b·t per frame.
-
-    Attributes:
-        a, b: (B,) intercept and slope. n: (B,) number of points used.
-        valid: (B,) bool, at least the minimum number of points and a non-degenerate spread.
-    """
-
-    a: jax.Array
-    b: jax.Array
-    n: jax.Array
-    valid: jax.Array
 
 
 def row_centres(

@@ -18,31 +18,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
+from fishtrack.core.types import Matches  # one definition for both backends
 
 __all__ = ["Matches", "match_descriptors"]
 
 #: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
 DEFAULT_RATIO = 0.8
-
-
-class Matches(NamedTuple):
-    """Best match in ``b`` of every descriptor of ``a``; fixed size, masked.
-
-    Attributes:
-        index: (..., Ka) int32 index into ``b`` of the nearest neighbour, -1 where
-            ``valid`` is False.
-        distance: (..., Ka) float32 Euclidean distance to the nearest neighbour
-            (+inf where there is none).
-        ratio: (..., Ka) float32 nearest / second-nearest distance (Lowe's ratio;
-            +inf where there is no second neighbour, 1 where both distances are 0).
-        valid: (..., Ka) bool: ``a`` valid, two valid neighbours in ``b``, ratio test
-            passed (and, with ``mutual=True``, ``a`` is also the nearest of its match).
-    """
-
-    index: Int[Array, "*B Ka"]
-    distance: Float[Array, "*B Ka"]
-    ratio: Float[Array, "*B Ka"]
-    valid: Bool[Array, "*B Ka"]
 
 
 def _check(desc: Array, valid: Array, name: str) -> None:

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.features import ProjectionConfig
+from fishtrack.core.types import ProjectionResult  # one definition for both backends
 
 __all__ = [
     "ProjectionResult",
@@ -49,37 +50,6 @@ __all__ = [
     "slope_test",
     "segment",
 ]
-
-
-class ProjectionResult(NamedTuple):
-    """Outputs of the projection search; intervals are inclusive [start, stop] indices.
-
-    Attributes:
-        row_hist: (B, H) H_v(y). col_hist: (B, W) H_h(x) restricted to the tail rows.
-        peak_row: (B,) y_max, eq. 2.14.
-        tail_rows: (B, 2) int32 [y_tailstart, y_tailstop], eq. 2.13.
-        tail_cols: (B, 2) int32 columns of the tail spike.
-        body_cols: (B, 2) int32 body interval (columns).
-        body_side: (B,) int32, +1 when the body lies right of the tail (the fish faces +x),
-            −1 when left.
-        slope_ok: (B,) bool, the §2.4 slope test.
-        tail_found: (B,) bool: the tail interval is long enough and the slope test passed.
-        body_found: (B,) bool: the body interval is long enough.
-        tail_mask, body_mask: (B, H, W) bool regions (tail rows × tail / body columns).
-    """
-
-    row_hist: jax.Array
-    col_hist: jax.Array
-    peak_row: jax.Array
-    tail_rows: jax.Array
-    tail_cols: jax.Array
-    body_cols: jax.Array
-    body_side: jax.Array
-    slope_ok: jax.Array
-    tail_found: jax.Array
-    body_found: jax.Array
-    tail_mask: jax.Array
-    body_mask: jax.Array
 
 
 def projection_histograms(

@@ -12,22 +12,13 @@ from typing import NamedTuple
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
+from fishtrack.core.types import AffineFit  # one definition for both backends
 
 __all__ = ["AffineFit", "apply_affine", "fit_affine", "fit_affine_lstsq"]
 
 MIN_INLIERS = 3
 MAX_ITER = 8
 MIN_NORMALISED_DET = 1e-4
-
-
-class AffineFit(NamedTuple):
-    """A verified (or rejected) affine pose (fields as in :class:`fishtrack_jax.affine.AffineFit`)."""
-
-    matrix: Float[Tensor, "2 3"]
-    inliers: Bool[Tensor, " M"]
-    n_inliers: Int[Tensor, ""]
-    rms: Float[Tensor, ""]
-    ok: Bool[Tensor, ""]
 
 
 def apply_affine(matrix: Float[Tensor, "*B 2 3"], xy: Float[Tensor, "*B N 2"]) -> Float[Tensor, "*B N 2"]:

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from fishtrack.core.config.features import CannyConfig
+from fishtrack.core.types import CannyResult  # one definition for both backends
 
 __all__ = [
     "CannyResult",
@@ -35,16 +36,6 @@ TAN_67_5 = math.tan(math.radians(67.5))
 GRADIENT_QUANTUM = 2.0**-12
 #: The hysteresis loop tests convergence every this many steps (a host read on GPU).
 _CHECK_EVERY = 4
-
-
-class CannyResult(NamedTuple):
-    """edges (B, 1, H, W) bool, magnitude/gx/gy (B, 1, H, W) float32, iterations (int)."""
-
-    edges: torch.Tensor
-    magnitude: torch.Tensor
-    gx: torch.Tensor
-    gy: torch.Tensor
-    iterations: torch.Tensor
 
 
 def gaussian_kernel1d(sigma: float, ksize: int) -> torch.Tensor:

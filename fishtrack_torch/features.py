@@ -18,35 +18,9 @@ from . import gabor as _gabor
 from . import lines as _lines
 from . import preprocess as _pre
 from . import projection as _proj
+from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 __all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
-
-
-class FishObservation(NamedTuple):
-    """Per-frame fish measurements in pixels; fields as ``fishtrack_jax.features.FishObservation``."""
-
-    valid: torch.Tensor
-    position_xy: torch.Tensor
-    orientation_rad: torch.Tensor
-    tail_line: torch.Tensor
-    body_line: torch.Tensor
-    intersection_xy: torch.Tensor
-    tail_length_px: torch.Tensor
-    tail_span_px: torch.Tensor
-    body_width_px: torch.Tensor
-    roi: torch.Tensor
-    tail_valid: torch.Tensor
-    body_valid: torch.Tensor
-
-
-class FeatureMaps(NamedTuple):
-    """Intermediate images (B, 1, H, W) and the projection result."""
-
-    enhanced: torch.Tensor
-    response: torch.Tensor
-    binary: torch.Tensor
-    edges: torch.Tensor
-    projection: _proj.ProjectionResult
 
 
 def _as_float_images(images) -> torch.Tensor:

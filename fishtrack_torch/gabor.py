@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from fishtrack._fft import fft_size
 from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.types import GaborParams  # one definition for both backends
 
 __all__ = [
     "GaborParams",
@@ -30,15 +31,6 @@ __all__ = [
     "hard_threshold",
     "soft_threshold",
 ]
-
-
-class GaborParams(NamedTuple):
-    """Float parameters of a bank, each a (K,) tensor: σx, σy, T (px) and φ (rad)."""
-
-    sigma_x: torch.Tensor
-    sigma_y: torch.Tensor
-    period: torch.Tensor
-    orientation: torch.Tensor
 
 
 def params_from_config(config: GaborConfig | None = None) -> GaborParams:

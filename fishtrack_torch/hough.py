@@ -14,6 +14,8 @@ from typing import NamedTuple
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
+from fishtrack.core.plans import HOUGH_INVALID_KEY, HOUGH_LOCATION_HALF, HOUGH_SCALE_HALF
+from fishtrack.core.types import HoughCluster  # one definition for both backends
 
 __all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
@@ -21,18 +23,10 @@ ORIENTATION_BIN = math.pi / 6
 SCALE_BIN_OCTAVES = 1.0
 LOCATION_BIN_FRACTION = 0.25
 MIN_VOTES = 3
-_SCALE_HALF = 16
-_LOC_HALF = 512
-_INVALID_KEY = 2**31 - 1
-
-
-class HoughCluster(NamedTuple):
-    """The fullest pose bin and the matches that voted into it (fields as in JAX)."""
-
-    members: Bool[Tensor, " M"]
-    votes: Int[Tensor, ""]
-    bin: Int[Tensor, "4"]
-    ok: Bool[Tensor, ""]
+# The packed-key layout is a static plan shared with the twin backend.
+_SCALE_HALF = HOUGH_SCALE_HALF
+_LOC_HALF = HOUGH_LOCATION_HALF
+_INVALID_KEY = HOUGH_INVALID_KEY
 
 
 def match_poses(model_xy, model_scale, model_angle, frame_xy, frame_scale, frame_angle, model_centre):

@@ -9,18 +9,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+from fishtrack.core.types import Line  # one definition for both backends
 
 __all__ = ["Line", "row_centres", "col_centres", "fit_line", "fit_line_refined",
            "intersect_tail_body"]
-
-
-class Line(NamedTuple):
-    """s = a + b·t per frame: a, b, n (B,) float, valid (B,) bool."""
-
-    a: torch.Tensor
-    b: torch.Tensor
-    n: torch.Tensor
-    valid: torch.Tensor
 
 
 def _row_centres(e: torch.Tensor, row_mask: torch.Tensor, col_mask: torch.Tensor):

@@ -12,31 +12,12 @@ from typing import NamedTuple
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
+from fishtrack.core.types import Matches  # one definition for both backends
 
 __all__ = ["Matches", "match_descriptors"]
 
 #: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
 DEFAULT_RATIO = 0.8
-
-
-class Matches(NamedTuple):
-    """Best match in ``b`` of every descriptor of ``a``; fixed size, masked.
-
-    Attributes:
-        index: (..., Ka) int32 index into ``b`` of the nearest neighbour, -1 where
-            ``valid`` is False.
-        distance: (..., Ka) float32 Euclidean distance to the nearest neighbour
-            (+inf where there is none).
-        ratio: (..., Ka) float32 nearest / second-nearest distance (+inf where there
-            is no second neighbour, 1 where both distances are 0).
-        valid: (..., Ka) bool: ``a`` valid, two valid neighbours in ``b``, ratio test
-            passed (and, with ``mutual=True``, ``a`` is also the nearest of its match).
-    """
-
-    index: Int[Tensor, "*B Ka"]
-    distance: Float[Tensor, "*B Ka"]
-    ratio: Float[Tensor, "*B Ka"]
-    valid: Bool[Tensor, "*B Ka"]
 
 
 def _check(desc: Tensor, valid: Tensor, name: str) -> None:

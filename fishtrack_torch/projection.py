@@ -11,6 +11,7 @@ from typing import NamedTuple
 import torch
 
 from fishtrack.core.config.features import ProjectionConfig
+from fishtrack.core.types import ProjectionResult  # one definition for both backends
 
 __all__ = [
     "ProjectionResult",
@@ -20,23 +21,6 @@ __all__ = [
     "slope_test",
     "segment",
 ]
-
-
-class ProjectionResult(NamedTuple):
-    """Same fields as ``fishtrack_jax.projection.ProjectionResult`` (masks (B, 1, H, W))."""
-
-    row_hist: torch.Tensor
-    col_hist: torch.Tensor
-    peak_row: torch.Tensor
-    tail_rows: torch.Tensor
-    tail_cols: torch.Tensor
-    body_cols: torch.Tensor
-    body_side: torch.Tensor
-    slope_ok: torch.Tensor
-    tail_found: torch.Tensor
-    body_found: torch.Tensor
-    tail_mask: torch.Tensor
-    body_mask: torch.Tensor
 
 
 def projection_histograms(binary: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -32,6 +32,7 @@ from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather, gather_windows, octave_table
 from ._math import fast_atan2
+from fishtrack.core.plans import spatial_weights  # shared static plan
 
 __all__ = ["spatial_weights", "descriptor_histograms", "descriptor_histograms_from_levels",
            "normalize_descriptors"]
@@ -39,18 +40,6 @@ __all__ = ["spatial_weights", "descriptor_histograms", "descriptor_histograms_fr
 _EPS = 1e-12
 _TINY = np.float32(1e-30)  # below any squared gradient of a level, above f32's min normal
 _SQRT_TINY = np.sqrt(_TINY)  # float32, so that the magnitude of a zero gradient is exactly 0
-
-
-def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Sample coordinates (n,) in cells and the (n, d) tent × Gaussian weights of one axis."""
-    d = config.desc_width
-    m = config.desc_samples_per_cell
-    n = (d + 1) * m
-    u = -(d + 1) / 2 + (np.arange(n) + 0.5) / m  # cell units, keypoint at 0
-    ubin = u + d / 2 - 0.5  # cell centres at 0 … d − 1
-    tent = np.maximum(0.0, 1.0 - np.abs(ubin[:, None] - np.arange(d)[None, :]))
-    gauss = np.exp(-(u * u) / (2.0 * (d / 2) ** 2))
-    return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
 
 
 def descriptor_histograms(grad_flat: Float[Array, "B T 2"], layout: FlatLayout,

@@ -44,40 +44,13 @@ from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
 from ._extrema import find_extrema_flat
-from ._flat import FlatLayout
+from fishtrack.core.plans import FlatLayout, flat_layout
 from ._orientation import max_octave_sigma, orientation_histograms_from_levels, orientation_peaks
 from ._refine import Refined, refine_slots, remove_duplicates
 from ._scale_space import gaussian_levels, octave_shapes
+from fishtrack.core.types import Keypoints  # one definition for both backends
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
-
-
-class Keypoints(NamedTuple):
-    """Fixed-capacity SIFT keypoints of a batch, padded, with a ``valid`` mask.
-
-    Attributes:
-        xy: ``(B, K, 2)`` float32 (x = column, y = row) in input pixels, pixel centres at
-            integers.
-        scale: ``(B, K)`` float32 σ in input pixels (OpenCV ``KeyPoint.size`` = 2σ).
-        angle: ``(B, K)`` float32 radians in [0, 2π): direction of the dominant gradient,
-            atan2(gy, gx) with y down (clockwise on screen) — equal to OpenCV's
-            ``KeyPoint.angle`` in degrees.
-        response: ``(B, K)`` float32 |D(x̂)| (eq. 3.9), image in [0, 1].
-        octave: ``(B, K)`` int32 octave relative to the input (−1 = the doubled image), as
-            the low byte of OpenCV's packed ``KeyPoint.octave``.
-        layer: ``(B, K)`` int32 DoG layer 1 … S.
-        descriptors: ``(B, K, 128)`` float32, unit L2 norm (zeros where invalid).
-        valid: ``(B, K)`` bool.
-    """
-
-    xy: Float[Array, "B K 2"]
-    scale: Float[Array, "B K"]
-    angle: Float[Array, "B K"]
-    response: Float[Array, "B K"]
-    octave: Int[Array, "B K"]
-    layer: Int[Array, "B K"]
-    descriptors: Float[Array, "B K D"]
-    valid: Bool[Array, "B K"]
 
 
 def input_offset(config: SiftConfig) -> tuple[int, float]:
@@ -122,15 +95,6 @@ def _top_k_stable(score: Float[Array, "B N"], k: int) -> Int[Array, "B K"]:
     return jnp.concatenate([order, jnp.broadcast_to(order[:, :1], (score.shape[0], k - n))], 1)
 
 
-def _layout(shapes: list[tuple[int, int, int]]) -> FlatLayout:
-    """:class:`FlatLayout` of per-octave ``(L, H_o, W_o)`` stacks (as ``flatten_octaves``)."""
-    sizes = [l * h * w for l, h, w in shapes]
-    return FlatLayout(base=np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64),
-                      levels=np.array([l for l, _, _ in shapes]),
-                      heights=np.array([h for _, h, _ in shapes]),
-                      widths=np.array([w for _, _, w in shapes]))
-
-
 def _flatten_levels(levels, config: SiftConfig):
     """Gaussian levels 1 … S of every octave in one flat ``(B, T)`` buffer, and its layout.
 
@@ -144,7 +108,7 @@ def _flatten_levels(levels, config: SiftConfig):
     pad = jnp.zeros((b, margin), jnp.float32)
     flat = jnp.concatenate([pad] + [lv[i].reshape(b, -1) for lv in levels
                                     for i in range(1, s + 1)] + [pad], axis=1)
-    layout = _layout([(s,) + lv[0].shape[1:] for lv in levels])
+    layout = flat_layout([(s,) + lv[0].shape[1:] for lv in levels])
     return flat, layout._replace(base=layout.base + margin)
 
 
@@ -286,7 +250,7 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     # into concatenations of slices of the DoG layers, which it then materialised (three
     # octave-sized copies; ~6 % of the 640×480 detector).
     dog_flat = lax.optimization_barrier(dog_flat)
-    dog_layout = _layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
+    dog_layout = flat_layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
     cand = find_extrema_flat(dog_flat, [tuple(int(v) for v in t) for t in zip(
         dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)], config)
     valid = cand.valid & frame_ok[:, None]

@@ -19,28 +19,9 @@ from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Candidates  # one definition for both backends
 
 __all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
-
-
-class Candidates(NamedTuple):
-    """Fixed-capacity candidate slots, ordered by (octave, layer, row, col) raster.
-
-    Attributes:
-        octave: ``(B, C)`` int32 octave index (0 = the base image).
-        layer: ``(B, C)`` int32, DoG layer 1 … S.
-        row: ``(B, C)`` int32.
-        col: ``(B, C)`` int32.
-        valid: ``(B, C)`` bool; padding slots are False (and hold layer 1, row/col = border).
-        count: ``(B,)`` int32, number of extrema found (may exceed C: overflow).
-    """
-
-    octave: Int[Array, "B C"]
-    layer: Int[Array, "B C"]
-    row: Int[Array, "B C"]
-    col: Int[Array, "B C"]
-    valid: Bool[Array, "B C"]
-    count: Int[Array, " B"]
 
 
 def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:

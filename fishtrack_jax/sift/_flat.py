@@ -13,15 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Float, Int
-
-
-class FlatLayout(NamedTuple):
-    """Static (numpy) layout of a flat buffer: per octave, base offset, levels, rows, cols."""
-
-    base: np.ndarray  # (O,) int
-    levels: np.ndarray  # (O,)
-    heights: np.ndarray  # (O,)
-    widths: np.ndarray  # (O,)
+from fishtrack.core.plans import FlatLayout  # one definition for both backends
 
 
 def flatten_octaves(stacks: list[Float[Array, "B L Ho Wo"]]) -> tuple[Float[Array, "B T"], FlatLayout]:

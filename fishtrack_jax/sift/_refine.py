@@ -24,31 +24,12 @@ from jaxtyping import Array, Bool, Float, Int
 from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, gather, octave_table
+from fishtrack.core.types import Refined  # one definition for both backends
 
 __all__ = ["Refined", "refine_extrema"]
 
 # Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
 _MAX_OFFSET = 1e6
-
-
-class Refined(NamedTuple):
-    """Refined candidate slots (same slots as the input candidates).
-
-    Attributes:
-        octave: ``(B, C)`` int32 octave index (0 = the base image).
-        layer, row, col: ``(B, C)`` int32 final sample (after moves).
-        offset: ``(B, C, 3)`` float32 x̂ = (dx, dy, dσ-layer) in octave samples / layers.
-        contrast: ``(B, C)`` float32 D(x̂) (eq. 3.9), image units in [0, 1].
-        valid: ``(B, C)`` bool, accepted by every test.
-    """
-
-    octave: Int[Array, "B C"]
-    layer: Int[Array, "B C"]
-    row: Int[Array, "B C"]
-    col: Int[Array, "B C"]
-    offset: Float[Array, "B C 3"]
-    contrast: Float[Array, "B C"]
-    valid: Bool[Array, "B C"]
 
 
 def _derivatives(v: Float[Array, "... 27"]):

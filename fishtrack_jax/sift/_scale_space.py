@@ -31,6 +31,7 @@ from jax import lax
 from jaxtyping import Array, Float
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import level_sigmas, octave_shapes  # shared static plan
 
 __all__ = [
     "gaussian_kernel_1d",
@@ -41,11 +42,6 @@ __all__ = [
     "build_gaussian_pyramid",
     "build_dog_pyramid",
 ]
-
-# Extrema need a 3×3 neighbourhood `border` samples away from every edge; smaller octaves
-# cannot hold one and are not built.
-_MIN_EXTRA = 3
-
 
 def gaussian_kernel_1d(sigma: float) -> np.ndarray:
     """OpenCV's ``getGaussianKernel(round(8σ + 1) | 1, σ)`` for float images, float64."""
@@ -144,47 +140,6 @@ def upsample2x(images: Float[Array, "B H W"]) -> Float[Array, "B 2H 2W"]:
         return y.reshape(shape)
 
     return up(up(images, images.ndim - 1), images.ndim - 2)
-
-
-def octave_shapes(height: int, width: int, config: SiftConfig) -> list[tuple[int, int]]:
-    """Static ``(H_o, W_o)`` of every octave for an input of ``height × width``.
-
-    OpenCV's count, round(log2(min side of the base)) − 2 (+1 for the doubled base), limited
-    to octaves with at least ``2·border + 3`` samples per side (smaller ones cannot hold an
-    accepted extremum). May be empty for tiny inputs.
-    """
-    h0, w0 = (2 * height, 2 * width) if config.double_image else (height, width)
-    if min(h0, w0) < 1:
-        return []
-    if config.n_octaves is not None:
-        n = config.n_octaves
-    else:
-        n = int(round(math.log2(min(h0, w0)) - 2)) + (1 if config.double_image else 0)
-    shapes = []
-    h, w = h0, w0
-    for _ in range(max(n, 0)):
-        if min(h, w) < 2 * config.border + _MIN_EXTRA:
-            break
-        shapes.append((h, w))
-        h, w = h // 2, w // 2
-    return shapes
-
-
-def level_sigmas(config: SiftConfig) -> tuple[float, list[float]]:
-    """(blur of the base image, incremental blurs of levels 1 … S + 2), in samples.
-
-    The base blur is sqrt(max(σ0² − b², 0.01)) with b = 2·assumed_blur for a doubled image
-    (OpenCV's ``createInitialImage``); level i adds sqrt(σ_i² − σ_{i−1}²), σ_i = σ0·2^(i/S).
-    """
-    s = config.n_scales_per_octave
-    b = config.assumed_blur * (2.0 if config.double_image else 1.0)
-    base = math.sqrt(max(config.sigma0**2 - b * b, 0.01))
-    k = 2.0 ** (1.0 / s)
-    inc = []
-    for i in range(1, s + 3):
-        prev = config.sigma0 * k ** (i - 1)
-        inc.append(math.sqrt((prev * k) ** 2 - prev**2))
-    return base, inc
 
 
 def gaussian_levels(images: Float[Array, "B H W"],

@@ -29,9 +29,10 @@ import torch
 
 from fishtrack.core.config.sift import SiftConfig
 
-from ._flat import FlatLayout
+from ._flat import FlatLayout, octave_table
 from ._math import fast_atan2, safe_sqrt
 from ._orientation import gradient_planes, plane_reader
+from fishtrack.core.plans import spatial_weights  # shared static plan
 
 __all__ = ["spatial_weights", "descriptor_histograms", "histograms_from_planes",
            "normalize_descriptors"]
@@ -39,18 +40,6 @@ __all__ = ["spatial_weights", "descriptor_histograms", "histograms_from_planes",
 _EPS = 1e-12
 # Keypoints per chunk of the (N, n, bins, n) intermediate (about 13 k floats each).
 _CHUNK = 512
-
-
-def spatial_weights(config: SiftConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Sample coordinates (n,) in cells and the (n, d) tent × Gaussian weights of one axis."""
-    d = config.desc_width
-    m = config.desc_samples_per_cell
-    n = (d + 1) * m
-    u = -(d + 1) / 2 + (np.arange(n) + 0.5) / m  # cell units, keypoint at 0
-    ubin = u + d / 2 - 0.5  # cell centres at 0 … d − 1
-    tent = np.maximum(0.0, 1.0 - np.abs(ubin[:, None] - np.arange(d)[None, :]))
-    gauss = np.exp(-(u * u) / (2.0 * (d / 2) ** 2))
-    return u.astype(np.float32), (tent * gauss[:, None]).astype(np.float32)
 
 
 def _mod_2pi(a: torch.Tensor) -> torch.Tensor:
@@ -74,7 +63,7 @@ def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, 
     u, w1 = spatial_weights(config)
     uu = torch.as_tensor(u, dtype=dt, device=dev)
     w1 = torch.as_tensor(w1, dtype=dt, device=dev)
-    base, hh, ww = layout.table(octave)
+    base, hh, ww = octave_table(layout, octave)
     cell = config.desc_scale_factor * sigma_oct  # (N,)
     cos_t = torch.cos(angle)
     sin_t = torch.sin(angle)

@@ -35,37 +35,12 @@ from ._orientation import gradient_buffer, orientation_peaks
 from ._orientation import histograms_from_planes as orientation_histograms
 from ._refine import refine_extrema
 from ._scale_space import build_dog_flat, build_gaussian_pyramid, octave_shapes
+from fishtrack.core.types import Keypoints  # one definition for both backends
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 
 # Input pixels per chunk of frames on a CPU (see detect_and_compute).
 _CPU_CHUNK_PIXELS = 400_000
-
-
-class Keypoints(NamedTuple):
-    """Fixed-capacity SIFT keypoints of a batch, padded, with a ``valid`` mask (tensors).
-
-    Attributes:
-        xy: ``(B, K, 2)`` float32 (x = column, y = row) in input pixels, pixel centres at
-            integers.
-        scale: ``(B, K)`` float32 σ in input pixels (OpenCV ``KeyPoint.size`` = 2σ).
-        angle: ``(B, K)`` float32 radians in [0, 2π), atan2(gy, gx) with y down (= OpenCV's
-            ``KeyPoint.angle`` in degrees).
-        response: ``(B, K)`` float32 |D(x̂)| (eq. 3.9), image in [0, 1].
-        octave: ``(B, K)`` int32 octave relative to the input (−1 = the doubled image).
-        layer: ``(B, K)`` int32 DoG layer 1 … S.
-        descriptors: ``(B, K, 128)`` float32, unit L2 norm (zeros where invalid).
-        valid: ``(B, K)`` bool.
-    """
-
-    xy: torch.Tensor
-    scale: torch.Tensor
-    angle: torch.Tensor
-    response: torch.Tensor
-    octave: torch.Tensor
-    layer: torch.Tensor
-    descriptors: torch.Tensor
-    valid: torch.Tensor
 
 
 def input_offset(config: SiftConfig) -> tuple[int, float]:

@@ -17,28 +17,9 @@ import torch
 import torch.nn.functional as F
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Candidates  # one definition for both backends
 
 __all__ = ["Candidates", "extrema_capacity", "extrema_mask", "find_extrema"]
-
-
-class Candidates(NamedTuple):
-    """Fixed-capacity candidate slots, ordered by (octave, layer, row, col) raster.
-
-    Attributes:
-        octave: ``(B, C)`` int64 octave index (0 = the base image).
-        layer: ``(B, C)`` int64, DoG layer 1 … S.
-        row: ``(B, C)`` int64.
-        col: ``(B, C)`` int64.
-        valid: ``(B, C)`` bool; padding slots are False (and hold layer 1, row/col = border).
-        count: ``(B,)`` int64, number of extrema found (may exceed C: overflow).
-    """
-
-    octave: torch.Tensor
-    layer: torch.Tensor
-    row: torch.Tensor
-    col: torch.Tensor
-    valid: torch.Tensor
-    count: torch.Tensor
 
 
 def extrema_capacity(height: int, width: int, config: SiftConfig) -> int:

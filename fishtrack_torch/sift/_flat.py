@@ -11,25 +11,12 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+from fishtrack.core.plans import FlatLayout, flat_layout  # one definition for both backends
 
-__all__ = ["FlatLayout", "flatten_octaves", "flat_buffer", "layout_of", "gather", "gather_rows"]
+#: the shared plan, under this module's former name
+layout_of = flat_layout
 
-
-class FlatLayout(NamedTuple):
-    """Static (numpy) layout of a flat buffer: per octave, base offset, levels, rows, cols."""
-
-    base: np.ndarray  # (O,) int
-    levels: np.ndarray  # (O,)
-    heights: np.ndarray  # (O,)
-    widths: np.ndarray  # (O,)
-
-    def table(self, octave: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Per-element (base, H, W) int64 tensors of the given octave indices."""
-        dev = octave.device
-        base = torch.as_tensor(self.base, dtype=torch.int64, device=dev)[octave]
-        h = torch.as_tensor(self.heights, dtype=torch.int64, device=dev)[octave]
-        w = torch.as_tensor(self.widths, dtype=torch.int64, device=dev)[octave]
-        return base, h, w
+__all__ = ["FlatLayout", "flatten_octaves", "flat_buffer", "layout_of", "octave_table", "gather", "gather_rows"]
 
 
 def flatten_octaves(stacks: list[torch.Tensor]) -> tuple[torch.Tensor, FlatLayout]:
@@ -45,13 +32,14 @@ def flatten_octaves(stacks: list[torch.Tensor]) -> tuple[torch.Tensor, FlatLayou
     return flat, layout
 
 
-def layout_of(shapes: list[tuple[int, int, int]]) -> FlatLayout:
-    """Layout of octaves of ``(L, H_o, W_o)`` samples concatenated in order."""
-    sizes = [l * h * w for l, h, w in shapes]
-    base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    return FlatLayout(base=base, levels=np.array([l for l, _, _ in shapes]),
-                      heights=np.array([h for _, h, _ in shapes]),
-                      widths=np.array([w for _, _, w in shapes]))
+def octave_table(layout: FlatLayout, octave: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-element (base, H, W) int64 tensors of the given octave indices."""
+    dev = octave.device
+    base = torch.as_tensor(layout.base, dtype=torch.int64, device=dev)[octave]
+    h = torch.as_tensor(layout.heights, dtype=torch.int64, device=dev)[octave]
+    w = torch.as_tensor(layout.widths, dtype=torch.int64, device=dev)[octave]
+    return base, h, w
 
 
 def flat_buffer(b: int, shapes: list[tuple[int, int, int]], like: torch.Tensor,

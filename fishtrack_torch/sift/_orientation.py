@@ -27,7 +27,7 @@ import torch
 
 from fishtrack.core.config.sift import SiftConfig
 
-from ._flat import FlatLayout, flat_buffer, layout_of
+from ._flat import FlatLayout, flat_buffer, layout_of, octave_table
 from ._math import fast_atan2, safe_sqrt
 
 __all__ = ["gradient_levels", "gradient_buffer", "gradient_planes", "plane_reader",
@@ -124,7 +124,7 @@ def _histograms_compact(read, t: int, layout: FlatLayout, frame, octave, layer, 
     nb = config.ori_bins
     dev = row.device
     n = row.shape[0]
-    base, hh, ww = layout.table(octave)
+    base, hh, ww = octave_table(layout, octave)
     radius = torch.round(config.ori_radius_factor * sigma_oct.detach()).long()
     start = frame * t + base + ((layer - 1) * hh + row) * ww + col  # window centre
     sig2 = 2.0 * (config.ori_sigma_factor * sigma_oct) ** 2

@@ -20,32 +20,13 @@ import torch
 
 from fishtrack.core.config.sift import SiftConfig
 
-from ._flat import FlatLayout
+from ._flat import FlatLayout, octave_table
+from fishtrack.core.types import Refined  # one definition for both backends
 
 __all__ = ["Refined", "refine_extrema"]
 
 # Offsets beyond this are numerically meaningless (OpenCV: INT_MAX / 3).
 _MAX_OFFSET = 1e6
-
-
-class Refined(NamedTuple):
-    """Refined candidate slots (same slots as the input candidates).
-
-    Attributes:
-        octave: ``(B, C)`` int64 octave index (0 = the base image).
-        layer, row, col: ``(B, C)`` int64 final sample (after moves).
-        offset: ``(B, C, 3)`` float x̂ = (dx, dy, dσ-layer) in octave samples / layers.
-        contrast: ``(B, C)`` float D(x̂) (eq. 3.9), image units in [0, 1].
-        valid: ``(B, C)`` bool, accepted by every test.
-    """
-
-    octave: torch.Tensor
-    layer: torch.Tensor
-    row: torch.Tensor
-    col: torch.Tensor
-    offset: torch.Tensor
-    contrast: torch.Tensor
-    valid: torch.Tensor
 
 
 def _derivatives(v: torch.Tensor):
@@ -109,7 +90,7 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
     l, r, c = layer[fr, slot], row[fr, slot], col[fr, slot]
     s_layers = config.n_scales_per_octave
     bd = config.border
-    base, hh, ww = layout.table(octave_n)
+    base, hh, ww = octave_table(layout, octave_n)
     d = np.arange(-1, 2)
     dl, dr, dc = [torch.as_tensor(a.reshape(-1), device=dev)
                   for a in np.meshgrid(d, d, d, indexing="ij")]

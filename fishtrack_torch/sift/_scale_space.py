@@ -33,6 +33,7 @@ import torch
 from fishtrack.core.config.sift import SiftConfig
 
 from ._flat import FlatLayout, flat_buffer, flatten_octaves
+from fishtrack.core.plans import level_sigmas, octave_shapes  # shared static plan
 
 __all__ = [
     "gaussian_kernel_1d",
@@ -45,9 +46,6 @@ __all__ = [
     "build_dog_flat",
 ]
 
-# Extrema need a 3×3 neighbourhood `border` samples away from every edge; smaller octaves
-# cannot hold one and are not built (as the JAX twin).
-_MIN_EXTRA = 3
 # Output samples per tile of the banded-matmul blur (fastest of 32/64/128 here).
 _TILE = 32
 
@@ -195,46 +193,6 @@ def upsample2x(images: torch.Tensor) -> torch.Tensor:
     up = kornia.geometry.resize(images[:, None], (2 * h, 2 * w), interpolation="bilinear",
                                 align_corners=False, antialias=False)
     return up[:, 0]
-
-
-def octave_shapes(height: int, width: int, config: SiftConfig) -> list[tuple[int, int]]:
-    """Static ``(H_o, W_o)`` of every octave for an input of ``height × width``.
-
-    OpenCV's count, round(log2(min side of the base image)) − 2 (+1 for the doubled base),
-    limited to octaves with at least ``2·border + 3`` samples per side. May be empty.
-    """
-    h0, w0 = (2 * height, 2 * width) if config.double_image else (height, width)
-    if min(h0, w0) < 1:
-        return []
-    if config.n_octaves is not None:
-        n = config.n_octaves
-    else:
-        n = int(round(math.log2(min(h0, w0)) - 2)) + (1 if config.double_image else 0)
-    shapes = []
-    h, w = h0, w0
-    for _ in range(max(n, 0)):
-        if min(h, w) < 2 * config.border + _MIN_EXTRA:
-            break
-        shapes.append((h, w))
-        h, w = h // 2, w // 2
-    return shapes
-
-
-def level_sigmas(config: SiftConfig) -> tuple[float, list[float]]:
-    """(blur of the base image, incremental blurs of levels 1 … S + 2), in samples.
-
-    The base blur is sqrt(max(σ0² − b², 0.01)) with b = 2·assumed_blur for a doubled image
-    (OpenCV's ``createInitialImage``); level i adds sqrt(σ_i² − σ_{i−1}²), σ_i = σ0·2^(i/S).
-    """
-    s = config.n_scales_per_octave
-    b = config.assumed_blur * (2.0 if config.double_image else 1.0)
-    base = math.sqrt(max(config.sigma0**2 - b * b, 0.01))
-    k = 2.0 ** (1.0 / s)
-    inc = []
-    for i in range(1, s + 3):
-        prev = config.sigma0 * k ** (i - 1)
-        inc.append(math.sqrt((prev * k) ** 2 - prev**2))
-    return base, inc
 
 
 def build_gaussian_pyramid(images: torch.Tensor, config: SiftConfig) -> list[torch.Tensor]:

@@ -1,0 +1,223 @@
+"""The JAX backend at the numpy seam: :data:`backend`, a :class:`JaxBackend`.
+
+Implements :class:`fishtrack.backends.protocol.Backend` by wrapping the jit-compiled ops of
+this package: numpy (or anything ``jnp.asarray`` takes) in, the result NamedTuples of
+:mod:`fishtrack.core.types` holding numpy arrays out (one ``jax.device_get`` per call).
+Obtain it with ``fishtrack.backends.get("jax")``; ``get("jax", device="gpu")`` places the
+inputs on that platform's first device.
+
+JAX-only entry points (no torch twin, not part of the protocol): :meth:`JaxBackend.fit_gabor`
+(gradient fit of the Gabor stage). Estimation (stage 2) is :mod:`fishtrack_jax.estimation`,
+which the application imports directly (README, "Architecture").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fishtrack.core.config.features import FeatureConfig, GaborConfig, PreprocessConfig
+from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.config.sonar import SonarProcessingConfig
+from fishtrack.core.types import (
+    AffineFit,
+    FeatureMaps,
+    FishObservation,
+    HoughCluster,
+    Keypoints,
+    Matches,
+    PoseCandidates,
+    ProcessedScans,
+    Regions,
+    Target,
+)
+
+__all__ = ["JaxBackend", "backend", "make"]
+
+
+def _host(tree):
+    """A pytree of device arrays → the same structure of numpy arrays (one transfer)."""
+    return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
+
+
+def _as(cls, tree):
+    """Rebuild a backend-module NamedTuple as the core type of the same fields (numpy)."""
+    return cls(*tree)
+
+
+class JaxBackend:
+    """Perception ops in JAX, numpy at the edge (see :mod:`fishtrack.backends.protocol`).
+
+    Args:
+        device: None (JAX's default device), a platform name ("cpu", "gpu", "tpu") or a
+            ``jax.Device``; inputs are placed there, so the jit-compiled ops run there.
+    """
+
+    name = "jax"
+
+    def __init__(self, device: Any = None):
+        if isinstance(device, str):
+            device = jax.devices(device)[0]
+        self.device = device
+
+    def __repr__(self) -> str:
+        return f"JaxBackend(device={self.device!r})"
+
+    def _put(self, x, dtype=None):
+        a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
+        return a if self.device is None else jax.device_put(a, self.device)
+
+    # --- Gabor feature path ---------------------------------------------------------------
+
+    def extract_features(self, images, config: FeatureConfig | None = None) -> FishObservation:
+        from . import features
+
+        return _host(features.extract_features(self._put(images), config))
+
+    def feature_maps(self, images, config: FeatureConfig | None = None
+                     ) -> tuple[FishObservation, FeatureMaps]:
+        from . import features
+
+        obs, maps = _host(features.feature_maps(self._put(images), config))
+        return obs, maps
+
+    def preprocess(self, images, config: PreprocessConfig | None = None):
+        from . import preprocess
+
+        return _host(preprocess.preprocess(self._put(images, jnp.float32), config))
+
+    def gabor_response(self, enhanced, config: GaborConfig | None = None):
+        from . import gabor
+
+        resp = gabor.gabor_filter(self._put(enhanced, jnp.float32), config)
+        return _host(gabor.normalize_response(resp))
+
+    def fit_gabor(self, enhanced, masks, gabor_config: GaborConfig, *, max_steps: int,
+                  rtol: float, atol: float) -> dict[str, Any]:
+        """JAX-only: fit σx, σy, T, φ of the Gabor stage to fish masks (Fisher criterion,
+        BFGS); see :func:`fishtrack_jax.gabor_fit.fit_gabor`."""
+        from .gabor_fit import fit_gabor
+
+        return fit_gabor(self._put(enhanced, jnp.float32), self._put(masks, bool), gabor_config,
+                         max_steps=max_steps, rtol=rtol, atol=atol)
+
+    # --- SIFT recognition ------------------------------------------------------------------
+
+    def detect_and_compute(self, images, config: SiftConfig | None = None,
+                           max_keypoints: int | None = None) -> Keypoints:
+        from .sift import detect_and_compute
+
+        return _host(detect_and_compute(self._put(images, jnp.float32), config,
+                                        max_keypoints=max_keypoints))
+
+    def compute_descriptors(self, images, keypoints: Keypoints,
+                            config: SiftConfig | None = None) -> np.ndarray:
+        from .sift import compute_descriptors
+
+        kp = Keypoints(*(self._put(a) for a in keypoints))
+        return _host(compute_descriptors(self._put(images, jnp.float32), kp, config))
+
+    def match_descriptors(self, desc_a, valid_a, desc_b, valid_b, ratio: float, *,
+                          mutual: bool = False) -> Matches:
+        from .matching import match_descriptors
+
+        p = self._put
+        return _host(match_descriptors(p(desc_a, jnp.float32), p(valid_a, bool),
+                                       p(desc_b, jnp.float32), p(valid_b, bool),
+                                       np.float32(ratio), mutual=mutual))
+
+    def hough_clusters(self, model_xy, model_scale, model_angle, frame_xy, frame_scale,
+                       frame_angle, valid, model_centre, model_size, *, n_clusters: int,
+                       orientation_bins: int, scale_bin_octaves: float,
+                       location_bin_fraction: float, min_votes: int) -> HoughCluster:
+        from .hough import hough_clusters
+
+        f = lambda a: self._put(a, jnp.float32)  # noqa: E731
+        return _host(hough_clusters(
+            f(model_xy), f(model_scale), f(model_angle), f(frame_xy), f(frame_scale),
+            f(frame_angle), self._put(valid, bool), f(model_centre), f(model_size),
+            n_clusters=n_clusters, orientation_bins=orientation_bins,
+            scale_bin_octaves=scale_bin_octaves, location_bin_fraction=location_bin_fraction,
+            min_votes=min_votes))
+
+    def fit_affine(self, src, dst, seed, candidates=None, residual_tol: float = 3.0, *,
+                   max_iter: int | None = None, min_inliers: int | None = None) -> AffineFit:
+        from .affine import fit_affine
+
+        kw = {k: v for k, v in (("max_iter", max_iter), ("min_inliers", min_inliers))
+              if v is not None}
+        cand = None if candidates is None else self._put(candidates, bool)
+        return _host(fit_affine(self._put(src, jnp.float32), self._put(dst, jnp.float32),
+                                self._put(seed, bool), cand, np.float32(residual_tol), **kw))
+
+    def pose_candidates(self, model, frame, model_centre, model_size: float,
+                        residual_tol: float, settings) -> PoseCandidates:
+        from .pose import pose_candidates
+
+        f = lambda a: self._put(a, jnp.float32)  # noqa: E731
+        b = lambda a: self._put(a, bool)  # noqa: E731
+        s = settings
+        out = _host(pose_candidates(
+            f(model.xy), f(model.scale), f(model.angle), f(model.descriptors), b(model.valid),
+            f(frame.xy), f(frame.scale), f(frame.angle), f(frame.descriptors), b(frame.valid),
+            f(model_centre), np.float32(model_size), np.float32(residual_tol),
+            np.float32(s.ratio), np.float32(s.scale_bin_octaves),
+            np.float32(s.location_bin_fraction), mutual=bool(s.mutual),
+            orientation_bins=int(s.orientation_bins), min_votes=int(s.min_votes),
+            max_iter=int(s.max_iter), min_inliers=int(s.min_inliers),
+            n_clusters=int(s.max_clusters)))
+        return out._replace(matrix=out.matrix.astype(np.float64))
+
+    # --- sonar ---------------------------------------------------------------------------
+
+    def process_scans(self, polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                      config: SonarProcessingConfig | None = None, *, gate_range_m=None,
+                      gate_bearing_rad=None, gate_valid=None) -> ProcessedScans:
+        from . import sonar
+
+        p = self._put
+        gates = {}
+        if gate_range_m is not None or gate_bearing_rad is not None or gate_valid is not None:
+            gates = dict(gate_range_m=None if gate_range_m is None else p(gate_range_m, jnp.float32),
+                         gate_bearing_rad=None if gate_bearing_rad is None
+                         else p(gate_bearing_rad, jnp.float32),
+                         gate_valid=None if gate_valid is None else p(gate_valid, bool))
+        out = _host(sonar.process_scans(
+            p(polar, jnp.float32), p(valid, bool), p(bin_spacing_m, jnp.float32),
+            p(bearing0_rad, jnp.float32), p(bearing_step_rad, jnp.float32), config, **gates))
+        return ProcessedScans(Target(*out.target), Regions(*out.regions), out.filtered,
+                              out.opened)
+
+    def identify_target(self, regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                        gate_range_m=None, gate_bearing_rad=None, gate_valid=None,
+                        config: SonarProcessingConfig | None = None, *,
+                        gate_radius_m=None) -> Target:
+        from . import sonar
+
+        cfg = config or SonarProcessingConfig()
+        p = self._put
+        regs = sonar.Regions(*(p(a) for a in regions))
+        radius = cfg.gate_radius_m if gate_radius_m is None else gate_radius_m
+        g = lambda a, dt: None if a is None else p(a, dt)  # noqa: E731
+        out = _host(sonar.identify_target(
+            regs, p(bin_spacing_m, jnp.float32), p(bearing0_rad, jnp.float32),
+            p(bearing_step_rad, jnp.float32), g(gate_range_m, jnp.float32),
+            g(gate_bearing_rad, jnp.float32), g(gate_valid, bool),
+            gate_radius_m=p(radius, jnp.float32),
+            echo_bearing_tol_rad=np.float32(cfg.echo_bearing_tol_rad),
+            echo_range_tol_m=np.float32(cfg.echo_range_tol_m),
+            echo_source_fraction=np.float32(cfg.echo_source_fraction),
+            min_region_px=cfg.min_region_px))
+        return Target(*out)
+
+
+def make(**options) -> JaxBackend:
+    """A JAX backend with options (``device=``); :data:`backend` is the default one."""
+    return JaxBackend(**options)
+
+
+#: The default JAX backend (JAX's default device).
+backend = JaxBackend()
