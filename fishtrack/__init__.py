@@ -27,7 +27,7 @@ _LAZY = {
     "DiveError": ("fishtrack.dive", "DiveError"),
     "make_dive": ("fishtrack.synth", "make_dive"),
     "track": ("fishtrack.tracker", "track"),
-    "evaluate": ("fishtrack.tracker", "evaluate"),
+    "evaluate": ("fishtrack.evaluation", "evaluate"),
     "Track": ("fishtrack.tracks", "Track"),
     "SiftTracker": ("fishtrack.sift_tracker", "SiftTracker"),
     "find_contacts": ("fishtrack.sonar.contacts", "find_contacts"),

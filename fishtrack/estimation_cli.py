@@ -21,6 +21,8 @@ import pathlib
 
 import numpy as np
 
+from .backends import BACKENDS
+
 __all__ = ["add_fit_fusion_parser", "fit_fusion_from_track", "run_fit_fusion"]
 
 _SONAR_PARAMS = ("sonar_range_var", "sonar_bearing_var")
@@ -53,7 +55,7 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
         ValueError: when there is nothing to fit (no valid video frame).
     """
     from fishtrack.core.config import FusionConfig
-    from fishtrack_jax import estimation as est
+    from fishtrack_jax import estimation as est  # stage 2 is JAX-only (README, Architecture)
 
     init = FusionConfig() if init is None else init
     valid = np.asarray(video_valid, bool)
@@ -94,24 +96,18 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
     """Track ``dive``, fit its fusion variances, write them to ``out``; returns the path."""
     import fishtrack
     from fishtrack.estimation_io import save_fusion_params
-    from fishtrack_jax.estimation import make_geometry, monocular_range, mounting
+    from fishtrack.fusion import dive_geometry
 
     dive_obj = fishtrack.open_dive(dive)
     track = fishtrack.track(dive_obj, backend=backend, method=method, estimator="none", show_progress=False)
     cols = track.columns
-    meta = dive_obj.metadata
-    cam = meta.camera
-    geometry = make_geometry(cam.focal_px, cam.cx, cam.cy,
-                             camera_mounting=mounting(meta.camera_mounting.translation_m,
-                                                      meta.camera_mounting.rotation_rpy_rad),
-                             sonar_mounting=mounting(meta.sonar_mounting.translation_m,
-                                                     meta.sonar_mounting.rotation_rpy_rad))
+    geometry = dive_geometry(dive_obj)
     valid = np.asarray(cols["valid"], bool)
     xy = np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64)
     mono_r = mono_v = None
     if "tail_span_px" in cols:
         from fishtrack.core.config.fusion import FusionConfig
-        from fishtrack.tracker import monocular_ranges
+        from fishtrack.monocular import monocular_ranges
 
         # the same feature-scaling ranges as the tracker's (whole tail line, pixel sds of
         # the starting config); the EKF takes the per-frame part of the variance
@@ -149,7 +145,7 @@ def add_fit_fusion_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON path")
     p.add_argument("--init", type=pathlib.Path, default=None, help="start from a fusion-params JSON")
     p.add_argument("--method", choices=("gabor", "sift"), default="gabor", help="perception path")
-    p.add_argument("--backend", choices=("jax", "torch"), default="jax", help="perception backend")
+    p.add_argument("--backend", choices=BACKENDS, default="jax", help="perception backend")
     p.add_argument("--fit", default=None,
                    help="comma-separated parameters to fit (pixel_var_u, pixel_var_v, mono_var_scale, "
                         "sonar_range_var, sonar_bearing_var, accel_psd; turn_rate_psd with motion model "

@@ -1,6 +1,7 @@
 """Exact conversions between fishtrack's SIFT keypoints and OpenCV's (numpy, backend-neutral).
 
-Conventions (see :mod:`fishtrack_jax.sift`):
+Conventions (the keypoints of :class:`fishtrack.core.types.Keypoints`, what every backend's
+``detect_and_compute`` returns):
 
 * Position: fishtrack's ``xy`` puts pixel centres at integers with the exact half-pixel
   doubling, so the doubled image's sample u is the input's u/2 − 0.25. OpenCV's SIFT
@@ -23,11 +24,12 @@ Conventions (see :mod:`fishtrack_jax.sift`):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Keypoints
 
 __all__ = [
     "SiftKeypoints",
@@ -45,17 +47,9 @@ CV2_OFFSET = 0.25
 _INT_DESCR_FACTOR = 512.0
 
 
-class SiftKeypoints(NamedTuple):
-    """numpy twin of ``fishtrack_jax.sift.Keypoints`` (same fields), shaped (K, …) or (B, K, …)."""
-
-    xy: np.ndarray
-    scale: np.ndarray
-    angle: np.ndarray
-    response: np.ndarray
-    octave: np.ndarray
-    layer: np.ndarray
-    descriptors: np.ndarray
-    valid: np.ndarray
+#: The keypoint type holding numpy arrays, shaped (K, …) or (B, K, …): the one definition in
+#: :mod:`fishtrack.core.types` (what both backends return), under this module's former name.
+SiftKeypoints = Keypoints
 
 
 def _pack_octave(octave: int, layer: int, xi: float) -> int:
@@ -131,7 +125,7 @@ def from_cv2_keypoints(keypoints: Sequence, descriptors=None, capacity: int | No
 
     Returns:
         :class:`SiftKeypoints` with (K, …) fields; pass ``stack_keypoints([...])`` for
-        (B, K, …), e.g. to ``fishtrack_jax.sift.compute_descriptors``.
+        (B, K, …), e.g. to ``fishtrack.backends.get(name).compute_descriptors``.
     """
     n = len(keypoints)
     k = n if capacity is None else int(capacity)

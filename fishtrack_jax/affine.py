@@ -17,11 +17,11 @@ The twin is :func:`fishtrack_torch.affine.fit_affine`.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
+
 from fishtrack.core.types import AffineFit  # one definition for both backends
 
 __all__ = ["AffineFit", "apply_affine", "fit_affine", "fit_affine_lstsq"]

@@ -43,11 +43,6 @@ def _host(tree):
     return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
 
 
-def _as(cls, tree):
-    """Rebuild a backend-module NamedTuple as the core type of the same fields (numpy)."""
-    return cls(*tree)
-
-
 class JaxBackend:
     """Perception ops in JAX, numpy at the edge (see :mod:`fishtrack.backends.protocol`).
 

@@ -19,7 +19,6 @@ here the input is float and the linking is bounded (an edge chain longer than th
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

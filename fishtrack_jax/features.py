@@ -29,19 +29,18 @@ frame, and non-finite frames are replaced by zeros before any arithmetic).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from fishtrack.core.config.features import FeatureConfig
+from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 from . import canny as _canny
 from . import gabor as _gabor
 from . import lines as _lines
 from . import preprocess as _pre
 from . import projection as _proj
-from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 __all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
 

@@ -19,7 +19,6 @@ convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
+
 from fishtrack.core.plans import HOUGH_INVALID_KEY, HOUGH_LOCATION_HALF, HOUGH_SCALE_HALF
 from fishtrack.core.types import HoughCluster  # one definition for both backends
 

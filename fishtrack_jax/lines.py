@@ -11,11 +11,9 @@ varies most keeps the fit well conditioned.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
+
 from fishtrack.core.types import Line  # one definition for both backends
 
 __all__ = [

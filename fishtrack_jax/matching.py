@@ -13,11 +13,11 @@ The twin is :func:`fishtrack_torch.matching.match_descriptors`.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
+
 from fishtrack.core.types import Matches  # one definition for both backends
 
 __all__ = ["Matches", "match_descriptors"]

@@ -33,8 +33,6 @@ where a search fails gets ``tail_found`` / ``body_found`` False, never an except
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int

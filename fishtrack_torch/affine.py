@@ -7,11 +7,10 @@ agreeing candidates, acceptance with ≥ 3 inliers within the residual bound.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
-from jaxtyping import Bool, Float, Int
+from jaxtyping import Bool, Float
 from torch import Tensor
+
 from fishtrack.core.types import AffineFit  # one definition for both backends
 
 __all__ = ["AffineFit", "apply_affine", "fit_affine", "fit_affine_lstsq"]

@@ -11,7 +11,6 @@ loop of 8-connected dilations (``max_hysteresis_iters``) that stops once nothing
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import kornia
 import torch

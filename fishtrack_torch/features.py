@@ -7,18 +7,16 @@ or uint8. Runs under ``torch.no_grad``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 
 from fishtrack.core.config.features import FeatureConfig
+from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 from . import canny as _canny
 from . import gabor as _gabor
 from . import lines as _lines
 from . import preprocess as _pre
 from . import projection as _proj
-from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 __all__ = ["FishObservation", "FeatureMaps", "extract_features", "feature_maps"]
 

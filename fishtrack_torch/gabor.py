@@ -9,7 +9,6 @@ for 31×31 kernels) is the same batched real-FFT correlation as the JAX twin.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import kornia
 import torch

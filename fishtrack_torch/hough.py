@@ -9,11 +9,11 @@ sorted and counted by ``searchsorted``, and the fullest bin wins if it holds ≥
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import torch
-from jaxtyping import Bool, Float, Int
+from jaxtyping import Bool, Float
 from torch import Tensor
+
 from fishtrack.core.plans import HOUGH_INVALID_KEY, HOUGH_LOCATION_HALF, HOUGH_SCALE_HALF
 from fishtrack.core.types import HoughCluster  # one definition for both backends
 

@@ -6,9 +6,8 @@ lines ``s = a + b·t`` per frame.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
+
 from fishtrack.core.types import Line  # one definition for both backends
 
 __all__ = ["Line", "row_centres", "col_centres", "fit_line", "fit_line_refined",

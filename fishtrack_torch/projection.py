@@ -6,8 +6,6 @@ The twin of :mod:`fishtrack_jax.projection` (see there for the algorithm). Binar
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 
 from fishtrack.core.config.features import ProjectionConfig

@@ -43,8 +43,10 @@ import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve
 from jaxtyping import Array, Bool, Float, Int
 
+from fishtrack.core.config import FusionConfig
+
 from .frames import SensorGeometry, body_to_sensor
-from .measurements import MeasurementStream
+from .measurements import MeasurementStream, apply_variances
 from .motion import (SCALE_INDEX, StateLayout, initial_state_for, process_noise, state_layout, state_to_body,
                      transition)
 from .params import FusionParams, chi2_quantile, params_from_config
@@ -414,17 +416,13 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
         n_frames: number of video frames (the stream's ``frame`` column indexes them).
         smooth: report the RTS-smoothed state (offline) instead of the filtered one (online).
         params: ``FusionParams`` (e.g. ``fit_variances(...).params``): they replace every row's
-            variances (``fitting.apply_variances``) and the config's q. A ``FusionConfig`` here
+            variances (``measurements.apply_variances``) and the config's q. A ``FusionConfig`` here
             (what ``fishtrack.estimation_io.load_fusion_params`` returns) is used as ``config``.
             None: the stream's own R and the config's q and monocular scale.
 
     Returns:
         (FrameEstimate, FilterOutput, SmootherOutput or None).
     """
-    from fishtrack.core.config import FusionConfig
-
-    from .fitting import apply_variances
-
     if isinstance(params, FusionConfig):
         config, params = params, None
     config = FusionConfig() if config is None else config

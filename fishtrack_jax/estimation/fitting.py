@@ -41,9 +41,8 @@ import optimistix as optx
 
 from .ekf import ekf_filter, initial_state
 from .frames import SensorGeometry
-from .measurements import MeasurementStream
+from .measurements import MeasurementStream, apply_variances
 from .params import FusionParams, params_from_config
-from .sensor_models import KIND_SONAR
 
 __all__ = ["FitResult", "PARAM_NAMES", "apply_variances", "negative_log_likelihood",
            "fit_variances", "config_with_params", "objective_and_grad", "active_params"]
@@ -82,18 +81,6 @@ class FitResult(NamedTuple):
     fitted: tuple = ()
     log_std_errors: FusionParams | None = None
     std_errors: FusionParams | None = None
-
-
-def apply_variances(stream: MeasurementStream, params: FusionParams) -> MeasurementStream:
-    """The stream with every row's R rebuilt from ``params`` (monocular variance kept; the
-    filter scales it by ``params.mono_var_scale``)."""
-    dtype = stream.R.dtype
-    sonar = stream.kind == KIND_SONAR
-    d0 = jnp.where(sonar, params.sonar_range_var, params.pixel_var_u).astype(dtype)
-    d1 = jnp.where(sonar, params.sonar_bearing_var, params.pixel_var_v).astype(dtype)
-    d2 = jnp.where(sonar, 1.0, stream.R[:, 2, 2]).astype(dtype)
-    r = jax.vmap(jnp.diag)(jnp.stack([d0, d1, d2], axis=-1))
-    return stream._replace(R=r)
 
 
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,

@@ -17,13 +17,15 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .params import FusionParams
 from .sensor_models import KIND_CAMERA, KIND_CAMERA_RANGE, KIND_SONAR, M_MAX
 
-__all__ = ["MeasurementStream", "build_stream", "KIND_CAMERA", "KIND_CAMERA_RANGE", "KIND_SONAR",
+__all__ = ["MeasurementStream", "build_stream", "apply_variances", "KIND_CAMERA", "KIND_CAMERA_RANGE", "KIND_SONAR",
            "M_MAX"]
 
 
@@ -149,3 +151,15 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
     return MeasurementStream(jnp.asarray(times, dtype), jnp.asarray(kind), jnp.asarray(z, dtype),
                              jnp.asarray(r, dtype), jnp.asarray(valid), jnp.asarray(frame),
                              jnp.asarray(contact))
+
+
+def apply_variances(stream: MeasurementStream, params: FusionParams) -> MeasurementStream:
+    """The stream with every row's R rebuilt from ``params`` (monocular variance kept; the
+    filter scales it by ``params.mono_var_scale``)."""
+    dtype = stream.R.dtype
+    sonar = stream.kind == KIND_SONAR
+    d0 = jnp.where(sonar, params.sonar_range_var, params.pixel_var_u).astype(dtype)
+    d1 = jnp.where(sonar, params.sonar_bearing_var, params.pixel_var_v).astype(dtype)
+    d2 = jnp.where(sonar, 1.0, stream.R[:, 2, 2]).astype(dtype)
+    r = jax.vmap(jnp.diag)(jnp.stack([d0, d1, d2], axis=-1))
+    return stream._replace(R=r)

@@ -29,10 +29,10 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import spatial_weights  # shared static plan
 
 from ._flat import FlatLayout, gather, gather_windows, octave_table
 from ._math import fast_atan2
-from fishtrack.core.plans import spatial_weights  # shared static plan
 
 __all__ = ["spatial_weights", "descriptor_histograms", "descriptor_histograms_from_levels",
            "normalize_descriptors"]

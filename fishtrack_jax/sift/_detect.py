@@ -30,25 +30,23 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 from jax.sharding import PartitionSpec
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
 from ._extrema import find_extrema_flat
-from fishtrack.core.plans import FlatLayout, flat_layout
+from fishtrack.core.plans import flat_layout
+from fishtrack.core.types import Keypoints  # one definition for both backends
 from ._orientation import max_octave_sigma, orientation_histograms_from_levels, orientation_peaks
 from ._refine import Refined, refine_slots, remove_duplicates
 from ._scale_space import gaussian_levels, octave_shapes
-from fishtrack.core.types import Keypoints  # one definition for both backends
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 

@@ -10,13 +10,11 @@ compares each sample with its 26 neighbours on the flat DoG buffer (shifts of ±
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import numpy as np
 import jax.numpy as jnp
 from jax import lax
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
 
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack.core.types import Candidates  # one definition for both backends

@@ -7,12 +7,11 @@ octave o, level l, row r, column c sits at ``base[o] + (l·H_o + r)·W_o + c``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Float, Int
+
 from fishtrack.core.plans import FlatLayout  # one definition for both backends
 
 

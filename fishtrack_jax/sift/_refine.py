@@ -14,17 +14,15 @@ same sample) keep only their first slot, as OpenCV's ``removeDuplicatedSorted``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Refined  # one definition for both backends
 
 from ._flat import FlatLayout, gather, octave_table
-from fishtrack.core.types import Refined  # one definition for both backends
 
 __all__ = ["Refined", "refine_extrema"]
 

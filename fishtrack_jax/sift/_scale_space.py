@@ -23,8 +23,6 @@ into huge kernels (40 s to compile a pyramid instead of ~4 s).
 
 from __future__ import annotations
 
-import math
-
 import jax.numpy as jnp
 import numpy as np
 from jax import lax

@@ -24,15 +24,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import spatial_weights  # shared static plan
 
 from ._flat import FlatLayout, octave_table
 from ._math import fast_atan2, safe_sqrt
 from ._orientation import gradient_planes, plane_reader
-from fishtrack.core.plans import spatial_weights  # shared static plan
 
 __all__ = ["spatial_weights", "descriptor_histograms", "histograms_from_planes",
            "normalize_descriptors"]

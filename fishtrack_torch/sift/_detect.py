@@ -21,12 +21,11 @@ o_min = −1, δ = −0.25 when doubling (else 0, 0); OpenCV's ``pt`` is our x +
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Keypoints  # one definition for both backends
 
 from ._descriptor import histograms_from_planes as descriptor_histograms
 from ._descriptor import normalize_descriptors
@@ -35,7 +34,6 @@ from ._orientation import gradient_buffer, orientation_peaks
 from ._orientation import histograms_from_planes as orientation_histograms
 from ._refine import refine_extrema
 from ._scale_space import build_dog_flat, build_gaussian_pyramid, octave_shapes
-from fishtrack.core.types import Keypoints  # one definition for both backends
 
 __all__ = ["Keypoints", "detect_and_compute", "compute_descriptors", "input_offset"]
 

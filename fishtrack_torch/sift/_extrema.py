@@ -10,8 +10,6 @@ bands of rows (``F.max_pool3d`` gives the same numbers but was 8× slower on thi
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
 import torch.nn.functional as F

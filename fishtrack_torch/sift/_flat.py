@@ -7,10 +7,9 @@ octave o, level l, row r, column c sits at ``base[o] + (l·H_o + r)·W_o + c``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
+
 from fishtrack.core.plans import FlatLayout, flat_layout  # one definition for both backends
 
 #: the shared plan, under this module's former name

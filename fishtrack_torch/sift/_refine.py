@@ -13,15 +13,13 @@ and Det > 0, Tr²/Det < (t + 1)²/t on the 2×2 spatial Hessian of second deriva
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.types import Refined  # one definition for both backends
 
 from ._flat import FlatLayout, octave_table
-from fishtrack.core.types import Refined  # one definition for both backends
 
 __all__ = ["Refined", "refine_extrema"]
 

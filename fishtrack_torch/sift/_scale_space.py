@@ -24,16 +24,15 @@ is the exact half-pixel mapping (output u samples input (u + 0.5)/2 − 0.5, cla
 from __future__ import annotations
 
 import functools
-import math
 
 import kornia
 import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import level_sigmas, octave_shapes  # shared static plan
 
 from ._flat import FlatLayout, flat_buffer, flatten_octaves
-from fishtrack.core.plans import level_sigmas, octave_shapes  # shared static plan
 
 __all__ = [
     "gaussian_kernel_1d",

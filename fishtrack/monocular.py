@@ -1,0 +1,116 @@
+"""Monocular feature-scaling ranges of a dive's track (thesis eq. 5.10–5.12).
+
+The adapters between a track's per-frame image measurements and the scaling estimator
+:func:`fishtrack_jax.estimation.monocular_range`, with the dive's camera and fish-size prior:
+the Gabor path measures the tail line and the body-line width; the SIFT path measures the
+tracked box, whose scale stands for the whole fish's length. Both return numpy ranges and
+variances, NaN where nothing was measured, for the EKF (``fishtrack.fusion``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .core.config.fusion import FusionConfig
+from .dive import Dive
+
+__all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges"]
+
+
+def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.ndarray,
+                     valid: np.ndarray, fusion_config=None):
+    """Feature-scaling ranges of every frame (eq. 5.10–5.12) with the dive's fish prior.
+
+    Args:
+        dive: the dive (intrinsics and fish-size prior from its metadata).
+        tail_span_px, body_width_px: (F,) the whole fitted tail line and the body-line width
+            in pixels, NaN (or ≤ 0) where not measured.
+        valid: (F,) the frame's observation is valid.
+        fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
+
+    Returns:
+        (range_m, var_m2, var_pixel_m2), each (F,), NaN where no feature was measured:
+        ``var_m2`` includes the size prior's variance, ``var_pixel_m2`` only the per-frame
+        measurement part (what the EKF takes, as it estimates the size bias as a state).
+
+    §5.3.2 measures l from the tail's topmost point to the tail/body intersection, but the
+    prior it divides (L = 9 cm, §5.4) is the tail's whole length; l and L must describe the
+    same segment, so the whole fitted tail line is used.
+    """
+    from fishtrack_jax.estimation import monocular_range  # stage 2: JAX (README)
+
+    fc = fusion_config or FusionConfig.video_tracking()
+    fish = dive.metadata.fish
+    tail_px = np.asarray(tail_span_px, np.float64)
+    width_px = np.asarray(body_width_px, np.float64)
+    valid = np.asarray(valid, bool)
+    tail_ok = valid & np.isfinite(tail_px) & (np.nan_to_num(tail_px) > 0)
+    width_ok = valid & np.isfinite(width_px) & (np.nan_to_num(width_px) > 0)
+    mono = monocular_range(
+        np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
+        dive.metadata.camera.focal_px, tail_valid=tail_ok, width_valid=width_ok,
+        tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
+        body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
+        tail_sd_px=fc.tail_length_sd_px, width_sd_px=fc.body_line_width_sd_px)
+    ok = np.asarray(mono.valid, bool)
+    return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
+
+
+def gabor_monocular_ranges(dive: Dive, obs: dict[str, np.ndarray], fusion_config):
+    """:func:`monocular_ranges` of the Gabor path's per-frame observation columns (``obs``:
+    ``tail_span_px`` (or ``tail_length_px``), ``body_width_px``, ``valid``, ``tail_valid``,
+    ``body_valid``)."""
+    tail_px = obs["tail_span_px"] if "tail_span_px" in obs else obs["tail_length_px"]
+    v = obs["valid"].astype(bool)
+    return monocular_ranges(dive, np.where(obs["tail_valid"] & v, tail_px, np.nan),
+                            np.where(obs["body_valid"] & v, obs["body_width_px"], np.nan), v,
+                            fusion_config)
+
+
+def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndarray,
+                         init_box, valid: np.ndarray, fusion_config=None):
+    """Monocular ranges of the SIFT path from its tracked box scale (eq. 5.10 on the whole fish).
+
+    The fish's apparent length is the initial box's length (its longer side: a side-on
+    fish) times the tracked scale (box width / initial box width), and D = d·L/l with the
+    fish's body length prior L (``dive.metadata.fish.length_m``), through the same scaling
+    function as the Gabor path (``fishtrack_jax.estimation.monocular_range``, tail term
+    only). The size prior's relative variance is the tail prior's (σ_L/L of §5.4: the
+    fish's size, one ratio κ for all its parts). The per-frame length sd is the scale
+    filter's relative sd times l, plus ``fusion_config.tail_length_sd_px`` in quadrature
+    (the box's own pixel error; the filter's variance is 0 right after init).
+
+    Args:
+        dive: the dive (focal length and fish prior from its metadata).
+        box_w_px: (F,) tracked box width, px; NaN where not tracked.
+        log_scale_sd: (F,) the scale filter's sd of log box width.
+        init_box: (x, y, w, h) the track started from.
+        valid: (F,) the frame's observation is valid.
+        fusion_config: ``FusionConfig`` (``tail_length_sd_px``); None takes
+            ``FusionConfig.sift_tracking()``.
+
+    Returns:
+        (range_m, var_m2, var_pixel_m2) as :func:`monocular_ranges`; the EKF takes
+        ``var_pixel_m2`` (× ``mono_range_var_scale``) as for the Gabor path.
+    """
+    from fishtrack_jax.estimation import monocular_range  # stage 2: JAX (README)
+
+    fc = fusion_config or FusionConfig.sift_tracking()
+    fish = dive.metadata.fish
+    _, _, w0, h0 = (float(v) for v in init_box)
+    length_px = max(w0, h0) * np.asarray(box_w_px, np.float64) / w0
+    rel_sd = np.nan_to_num(np.asarray(log_scale_sd, np.float64), nan=0.0)
+    ok = np.asarray(valid, bool) & np.isfinite(length_px) & (np.nan_to_num(length_px) > 0)
+    l = np.where(ok, length_px, 1.0)
+    sd_px = np.sqrt((l * rel_sd) ** 2 + fc.tail_length_sd_px ** 2)
+    rel_prior_var = fish.tail_length_var_m2 / fish.tail_length_m ** 2
+    mono = monocular_range(
+        l, np.ones_like(l), dive.metadata.camera.focal_px, tail_valid=ok,
+        width_valid=np.zeros_like(ok), tail_length_m=fish.length_m,
+        tail_length_var_m2=rel_prior_var * fish.length_m ** 2, tail_sd_px=sd_px)
+    ok = np.asarray(mono.valid, bool)
+    return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
+            np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
