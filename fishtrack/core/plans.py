@@ -6,6 +6,10 @@ Python numbers, never a traced or device array), so that :mod:`fishtrack_jax` an
 shapes and blur schedule (thesis §3.2, OpenCV's ``createInitialImage`` / ``buildGaussianPyramid``),
 the flat octave buffer layout, the descriptor's spatial weights (§3.2.4), the sonar opening's
 disk footprint (eq. 4.5–4.7) and the packed-key layout of the Hough pose vote (§3.4).
+
+:func:`cube_derivatives` is the one piece of traced math here: the SIFT refinement's central
+differences (eq. 3.7–3.8), written with indexing and arithmetic only, so that the same code
+runs on JAX arrays and torch tensors.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ __all__ = [
     "level_sigmas",
     "spatial_weights",
     "disk_footprint",
+    "cube_derivatives",
     "HOUGH_SCALE_HALF",
     "HOUGH_LOCATION_HALF",
     "HOUGH_INVALID_KEY",
@@ -119,3 +124,31 @@ def disk_footprint(radius: int) -> np.ndarray:
     """Disk structuring element {(m, n): m² + n² <= r²}, bool (2r+1, 2r+1) (skimage ``disk``)."""
     y, x = np.mgrid[-radius:radius + 1, -radius:radius + 1]
     return (x * x + y * y) <= radius * radius
+
+
+def cube_derivatives(v):
+    """Value, gradient (x, y, σ) and Hessian of 3×3×3 DoG cubes (central differences).
+
+    Args:
+        v: (..., 27) samples of each cube, index ``(dl + 1)·9 + (dr + 1)·3 + (dc + 1)`` for the
+            offsets dl (layer), dr (row), dc (column) in {−1, 0, 1}; any array type with
+            ``...`` indexing and arithmetic (JAX, torch, numpy).
+
+    Returns:
+        (D, (dx, dy, dσ), (dxx, dyy, dσσ, dxy, dxσ, dyσ)), each (...) — the Taylor terms of
+        eq. 3.7–3.8 in octave samples and layers.
+    """
+    def at(dl, dr, dc):
+        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
+
+    c = at(0, 0, 0)
+    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
+    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
+    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
+    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
+    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
+    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
+    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
+    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
+    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
+    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)

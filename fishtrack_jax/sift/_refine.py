@@ -20,6 +20,7 @@ from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import cube_derivatives
 from fishtrack.core.types import Refined  # one definition for both backends
 
 from ._flat import FlatLayout, gather, octave_table
@@ -30,22 +31,8 @@ __all__ = ["Refined", "refine_extrema"]
 _MAX_OFFSET = 1e6
 
 
-def _derivatives(v: Float[Array, "... 27"]):
-    """Value, gradient (x, y, σ) and Hessian of the cube (central differences)."""
-    def at(dl, dr, dc):
-        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
-
-    c = at(0, 0, 0)
-    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
-    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
-    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
-    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
-    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
-    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
-    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
-    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
-    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
-    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+# the central differences are shared, backend-neutral math
+_derivatives = cube_derivatives
 
 
 def _solve3(g, h):

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import cube_derivatives
 from fishtrack.core.types import Refined  # one definition for both backends
 
 from ._flat import FlatLayout, octave_table
@@ -27,22 +28,8 @@ __all__ = ["Refined", "refine_extrema"]
 _MAX_OFFSET = 1e6
 
 
-def _derivatives(v: torch.Tensor):
-    """Value, gradient (x, y, σ) and Hessian of the ``(..., 27)`` cube (central differences)."""
-    def at(dl, dr, dc):
-        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
-
-    c = at(0, 0, 0)
-    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
-    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
-    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
-    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
-    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
-    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
-    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
-    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
-    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
-    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+# the central differences are shared, backend-neutral math
+_derivatives = cube_derivatives
 
 
 def _solve3(g, h):
