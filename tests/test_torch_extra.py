@@ -63,7 +63,7 @@ def test_backend_registry_without_torch_names_the_extra_and_jax_still_works():
         print("app ok")
     """)
     assert r.returncode == 0, r.stderr
-    assert "ERROR: backend 'torch' needs PyTorch and kornia" in r.stdout, r.stdout
+    assert "ERROR: backend 'torch' is not available" in r.stdout, r.stdout
     assert "pip install 'fishtrack[torch]'" in r.stdout
     assert "jax ok jax" in r.stdout and "app ok" in r.stdout
 

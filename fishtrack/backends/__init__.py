@@ -42,10 +42,11 @@ def _load(name: str):
     try:
         return importlib.import_module(module_name)
     except ImportError as exc:
-        if name == "torch" and (exc.name == "torch" or exc.name is None
-                                or "torch" in str(exc)):
-            raise ImportError(f"backend 'torch' needs PyTorch and kornia, the optional extra: "
-                              f"{TORCH_EXTRA_HINT} ({exc})") from exc
+        if name == "torch" and (exc.name in ("torch", "kornia") or TORCH_EXTRA_HINT in str(exc)):
+            if TORCH_EXTRA_HINT in str(exc):  # fishtrack_torch's own message names the extra
+                raise ImportError(f"backend 'torch' is not available: {exc}") from exc
+            raise ImportError(f"backend 'torch' is not available ({exc.name} is not installed): "
+                              f"install the optional extra: {TORCH_EXTRA_HINT}") from exc
         raise
 
 

@@ -281,7 +281,8 @@ class FishObservation(NamedTuple):
 
 
 class FeatureMaps(NamedTuple):
-    """Intermediate images of the path (for plots, debugging and tests); (B, H, W) each."""
+    """Intermediate images of the path (for plots, debugging and tests); (B, H, W) each
+    ((B, 1, H, W) in torch), and the projection search's result."""
 
     enhanced: AnyArray
     response: AnyArray
@@ -296,7 +297,7 @@ class Regions(NamedTuple):
     Rows are bearings, columns are bins (pixel units of the polar image).
 
     Attributes:
-        labels: (B, H, W) int32; 0 background, 1… component number in raster order
+        labels: (B, H, W) int32 ((B, 1, H, W) int64 in torch); 0 background, 1… component number in raster order
             (scipy.ndimage.label's numbering), covering every component, kept or not.
         label: (B, K) int32; the component number of each kept region (0 where invalid).
         area: (B, K) int32 pixel count.
