@@ -51,9 +51,9 @@ def _public_functions(mod):
     return out
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("name", TWIN_MODULES)
 def test_backends_are_twins(name):
-    pytest.importorskip("torch")
     jmod = importlib.import_module(f"fishtrack_jax.{name}")
     tmod = importlib.import_module(f"fishtrack_torch.{name}")
     jf, tf = _public_functions(jmod), _public_functions(tmod)

@@ -7,11 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import skimage.data
-import torch
 
 from fishtrack.core.config.features import CannyConfig
 from fishtrack_jax import canny as cj
-from fishtrack_torch import canny as ct
+from _optional import torch_module
+
+torch = torch_module("torch")
+ct = torch_module("fishtrack_torch.canny")
 
 #: Edge-map agreement with OpenCV on the same smoothed 8-bit image (measured ≈ 0.997).
 F_MIN_SAME_INPUT = 0.98
@@ -78,6 +80,7 @@ def _chain_image() -> np.ndarray:
     return img
 
 
+@pytest.mark.torch
 def test_hysteresis_is_bounded_and_8_connected():
     strong = np.zeros((1, 12, 12), bool)
     weak = np.zeros((1, 12, 12), bool)
@@ -108,6 +111,7 @@ def test_weak_chain_linked_only_through_strong_end():
     assert not np.asarray(canny_jit(jnp.asarray(img[None]), no_strong).edges).any()
 
 
+@pytest.mark.torch
 def test_torch_parity(photos):
     cfg = CannyConfig()
     x = np.stack([p[:120, :160] / 255.0 for p in photos]).astype(np.float32)
@@ -118,6 +122,7 @@ def test_torch_parity(photos):
     assert agree >= 0.9999
 
 
+@pytest.mark.torch
 def test_bad_input():
     with pytest.raises(ValueError):
         canny_jit(jnp.zeros((8, 8)))
@@ -127,6 +132,7 @@ def test_bad_input():
         CannyConfig(low_threshold=0.5, high_threshold=0.2)
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("sigma,ksize", [(0.8, 3), (1.4, 5), (2.0, 7)])
 def test_gaussian_kernel1d_matches_opencv_both_backends(sigma, ksize):
     ref = cv2.getGaussianKernel(ksize, sigma, cv2.CV_64F).ravel()

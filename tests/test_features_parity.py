@@ -8,12 +8,15 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
+from _optional import torch_module
 from fishtrack.core.config.features import FeatureConfig
 from fishtrack_jax import features as fj
-from fishtrack_torch import features as ft
 from test_features import CASES, make_fish
+
+pytestmark = pytest.mark.torch
+torch = torch_module("torch")
+ft = torch_module("fishtrack_torch.features")
 
 
 @pytest.fixture(scope="module")

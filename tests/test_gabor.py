@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 import skimage.data
 import skimage.filters
-import torch
 
 from fishtrack.core.config.features import GaborConfig
 from fishtrack_jax import gabor as gj
-from fishtrack_torch import gabor as gt
+from _optional import torch_module
+
+torch = torch_module("torch")
+gt = torch_module("fishtrack_torch.gabor")
 
 PARAMS = [
     (1.0, 4.0, 8.0, math.pi / 3),  # the thesis filter
@@ -48,6 +50,7 @@ def camera_small() -> np.ndarray:
     return cv2.resize(skimage.data.camera(), (96, 80), interpolation=cv2.INTER_AREA) / 255.0
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("p", PARAMS)
 def test_kernel_matches_eq_2_12_float64(p):
     ref = eq_2_12_float64(*p, 31)
@@ -84,6 +87,7 @@ def test_zero_mean_and_thesis_dc_gain():
     assert abs(k0.sum()) < 1e-4
 
 
+@pytest.mark.torch
 def test_bank_orientations_and_shape():
     cfg = GaborConfig(n_orientations=8, periods=(6.0, 8.0))
     bank = np.asarray(gj.gabor_bank(cfg))
@@ -94,6 +98,7 @@ def test_bank_orientations_and_shape():
     np.testing.assert_allclose(gt.gabor_bank(cfg).numpy(), bank, atol=2e-6)
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("border,cvb", [("reflect", cv2.BORDER_REFLECT_101),
                                         ("constant", cv2.BORDER_CONSTANT)])
 @pytest.mark.parametrize("method", ["fft", "direct"])
@@ -111,6 +116,7 @@ def test_filter2d_matches_cv2(camera_small, border, cvb, method):
         np.testing.assert_allclose(out_t[0, k].numpy(), ref, atol=1e-4)
 
 
+@pytest.mark.torch
 def test_gabor_filter_polarity_and_bank_max(camera_small):
     x = jnp.asarray(camera_small[None], jnp.float32)
     cfg = GaborConfig(n_orientations=4)
@@ -125,6 +131,7 @@ def test_gabor_filter_polarity_and_bank_max(camera_small):
     np.testing.assert_allclose(tt[:, 0].numpy(), resp, atol=1e-4)
 
 
+@pytest.mark.torch
 def test_normalize_and_thresholds():
     r = jnp.asarray(np.random.default_rng(1).normal(size=(3, 20, 30)), jnp.float32)
     r = r.at[1].set(2.0)  # a flat frame
@@ -182,6 +189,7 @@ def test_changing_float_parameters_does_not_recompile(camera_small):
     assert len(traces) == 1
 
 
+@pytest.mark.torch
 def test_bad_arguments():
     with pytest.raises(ValueError):
         gj.gabor_kernel(1.0, 4.0, 8.0, 0.0, ksize=30)
@@ -195,6 +203,7 @@ def test_bad_arguments():
         gt.filter2d(torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 3))
 
 
+@pytest.mark.torch
 def test_fft_size_matches_scipy_next_fast_len():
     import scipy.fft
 

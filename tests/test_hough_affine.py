@@ -12,12 +12,14 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import torch
 
 from fishtrack_jax import affine as aj
 from fishtrack_jax import hough as hj
-from fishtrack_torch import affine as at
-from fishtrack_torch import hough as ht
+from _optional import torch_module
+
+torch = torch_module("torch")
+at = torch_module("fishtrack_torch.affine")
+ht = torch_module("fishtrack_torch.hough")
 
 M = 64  # fixed match capacity: one jit compilation for all cases
 
@@ -95,6 +97,7 @@ CASES = [
 ]
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("case", range(len(CASES)))
 def test_hough_finds_true_cluster_and_matches_reference(case):
     rng = np.random.default_rng(case)
@@ -109,6 +112,7 @@ def test_hough_finds_true_cluster_and_matches_reference(case):
         assert members[~is_true].sum() <= 2
 
 
+@pytest.mark.torch
 def test_hough_rejects_clusters_below_three():
     rng = np.random.default_rng(7)
     d, _ = make_matches(rng, _similarity(0.3, 1.0, (10, 10)), n_true=2, n_out=0)
@@ -119,6 +123,7 @@ def test_hough_rejects_clusters_below_three():
         assert votes == 0 and not ok and not members.any()
 
 
+@pytest.mark.torch
 def test_hough_orientation_wraps():
     # Rotation of ~0 with angles straddling ±π must still cluster (mod 2π binning).
     rng = np.random.default_rng(3)
@@ -136,6 +141,7 @@ def _fit_both(src, dst, seed, cand, tol=2.0):
     return [np.asarray(x) for x in rj], [x.numpy() for x in rt]
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize(
     "matrix",
     [_similarity(math.radians(25), 1.2, (12.0, -7.0)),
@@ -156,6 +162,7 @@ def test_hough_then_affine_recovers_transform(matrix):
         assert n_in == is_true.sum() and rms < 1e-2
 
 
+@pytest.mark.torch
 def test_affine_outlier_removal_from_a_contaminated_seed():
     rng = np.random.default_rng(2)
     matrix = _similarity(-0.7, 0.8, (40.0, 60.0))
@@ -172,6 +179,7 @@ def test_affine_outlier_removal_from_a_contaminated_seed():
         assert rms < 1.0
 
 
+@pytest.mark.torch
 def test_affine_rejects_degenerate():
     src = np.zeros((M, 2), np.float32)
     src[:, 0] = np.arange(M)
@@ -193,6 +201,7 @@ def test_affine_rejects_degenerate():
         aj.fit_affine(src, dst, np.ones(M, bool), min_inliers=2)
 
 
+@pytest.mark.torch
 def test_apply_affine_matches_numpy():
     rng = np.random.default_rng(1)
     mat = rng.normal(size=(2, 3)).astype(np.float32)
@@ -202,6 +211,7 @@ def test_apply_affine_matches_numpy():
     np.testing.assert_allclose(at.apply_affine(torch.as_tensor(mat), torch.as_tensor(xy)).numpy(), ref, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.torch
 def test_jax_torch_parity_random():
     for seed in range(3):
         rng = np.random.default_rng(100 + seed)
@@ -231,6 +241,7 @@ def test_vmap_over_frames_equals_one_by_one():
         np.testing.assert_allclose(np.asarray(fv.matrix[i]), np.asarray(f1.matrix), atol=1e-4)
 
 
+@pytest.mark.torch
 def test_multiple_clusters_are_disjoint_and_find_the_second_object():
     # Two objects: 14 matches on one pose, 10 on another, plus clutter.
     rng = np.random.default_rng(4)
@@ -255,6 +266,7 @@ def test_multiple_clusters_are_disjoint_and_find_the_second_object():
         **{k: jnp.asarray(v) for k, v in d.items()}, n_clusters=1).members[0]))
 
 
+@pytest.mark.torch
 def test_bad_arguments_raise_in_both_twins():
     d, _ = make_matches(np.random.default_rng(0), _similarity(0.0, 1.0, (0.0, 0.0)))
     dj = {k: jnp.asarray(v) for k, v in d.items()}

@@ -12,10 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import skimage.data
-import torch
 
 from fishtrack_jax.matching import match_descriptors as match_jax
-from fishtrack_torch.matching import match_descriptors as match_torch
+from _optional import torch_module
+
+torch = torch_module("torch")
+_torch_matching = torch_module("fishtrack_torch.matching")
 
 RATIO = 0.8
 #: Cases this close to a decision boundary may flip under float32 rounding; skipped.
@@ -55,10 +57,11 @@ def photo_pair(request):
 
 def _both(a, va, b, vb, **kw):
     mj = match_jax(jnp.asarray(a), jnp.asarray(va), jnp.asarray(b), jnp.asarray(vb), **kw)
-    mt = match_torch(torch.from_numpy(a), torch.from_numpy(va), torch.from_numpy(b), torch.from_numpy(vb), **kw)
+    mt = _torch_matching.match_descriptors(torch.from_numpy(a), torch.from_numpy(va), torch.from_numpy(b), torch.from_numpy(vb), **kw)
     return [np.asarray(f) for f in mj], [f.numpy() for f in mt]
 
 
+@pytest.mark.torch
 def test_against_opencv_bfmatcher(photo_pair):
     da, db = photo_pair
     knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
@@ -77,6 +80,7 @@ def test_against_opencv_bfmatcher(photo_pair):
         np.testing.assert_allclose(ratio, cv_d1 / cv_d2, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.torch
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_against_float64_bruteforce_with_masks(seed):
     rng = np.random.default_rng(seed)
@@ -98,6 +102,7 @@ def test_against_float64_bruteforce_with_masks(seed):
         assert np.all(vb[index[valid]])
 
 
+@pytest.mark.torch
 def test_ratio_semantics_and_edge_cases():
     # a0: d1 = 0.5 (b0), d2 = 1.0 (b1) -> ratio 0.5 passes;
     # a1: d1 = 0.7 (b1), d2 = 0.8 (b0) -> ratio 0.875 fails at 0.8.
@@ -123,6 +128,7 @@ def test_ratio_semantics_and_edge_cases():
         assert ratio[0] == 1.0 and not valid[0]
 
 
+@pytest.mark.torch
 def test_mutual_check():
     # b0 is nearest to both a0 and a1, but a1 is nearer to b0 than a0 is.
     a = np.array([[0.0, 0.0], [0.1, 0.0]], np.float32)
@@ -135,6 +141,7 @@ def test_mutual_check():
         np.testing.assert_array_equal(index, [-1, 0])
 
 
+@pytest.mark.torch
 def test_batched_equals_one_by_one_and_model_broadcast():
     rng = np.random.default_rng(5)
     model = rng.normal(size=(20, 128)).astype(np.float32)
@@ -144,7 +151,7 @@ def test_batched_equals_one_by_one_and_model_broadcast():
     vf = rng.random((3, 30)) > 0.1
     for mutual in (False, True):
         bj = match_jax(model, vm, frames, vf, mutual=mutual)
-        bt = match_torch(torch.from_numpy(model), torch.from_numpy(vm), torch.from_numpy(frames),
+        bt = _torch_matching.match_descriptors(torch.from_numpy(model), torch.from_numpy(vm), torch.from_numpy(frames),
                          torch.from_numpy(vf), mutual=mutual)
         assert bj.index.shape == (3, 20) and tuple(bt.index.shape) == (3, 20)
         for i in range(3):  # one-by-one: same shapes each time (one compilation)
@@ -156,17 +163,18 @@ def test_batched_equals_one_by_one_and_model_broadcast():
             np.testing.assert_array_equal(np.asarray(both.index), np.asarray(bj.index))
 
 
+@pytest.mark.torch
 def test_bad_input():
     with pytest.raises(ValueError, match="desc_a"):
         match_jax(np.zeros(128, np.float32), np.ones((), bool), np.zeros((4, 128)), np.ones(4, bool))
     with pytest.raises(ValueError, match="valid mask"):
-        match_torch(torch.zeros(3, 128), torch.ones(4, dtype=torch.bool), torch.zeros(4, 128),
+        _torch_matching.match_descriptors(torch.zeros(3, 128), torch.ones(4, dtype=torch.bool), torch.zeros(4, 128),
                     torch.ones(4, dtype=torch.bool))
     with pytest.raises(ValueError, match="lengths"):
         match_jax(np.zeros((3, 64)), np.ones(3, bool), np.zeros((4, 128)), np.ones(4, bool))
     with pytest.raises(ValueError, match="at least 2"):
         match_jax(np.zeros((3, 8)), np.ones(3, bool), np.zeros((1, 8)), np.ones(1, bool))
-    for match, arr in ((match_jax, np.asarray), (match_torch, torch.as_tensor)):
+    for match, arr in ((match_jax, np.asarray), (_torch_matching.match_descriptors, torch.as_tensor)):
         for bad in (0.0, 1.5, float("nan")):
             with pytest.raises(ValueError, match="ratio"):
                 match(arr(np.zeros((3, 8), np.float32)), arr(np.ones(3, bool)),

@@ -10,11 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import skimage.data
-import torch
 
 from fishtrack.core.config.features import PreprocessConfig
 from fishtrack_jax import preprocess as pj
-from fishtrack_torch import preprocess as pt
+from _optional import torch_module
+
+torch = torch_module("torch")
+pt = torch_module("fishtrack_torch.preprocess")
 
 CV2_WEIGHTS = (0.299, 0.587, 0.114)
 
@@ -31,6 +33,7 @@ def gray_photos(coffee_small) -> list[np.ndarray]:
     return [cam, cv2.cvtColor(coffee_small, cv2.COLOR_RGB2GRAY), skimage.data.moon()[::2, ::2]]
 
 
+@pytest.mark.torch
 def test_grayscale_matches_float64_thesis_weights():
     rng = np.random.default_rng(0)
     rgb = rng.random((3, 40, 50, 3))
@@ -80,6 +83,7 @@ def test_contrast_stretch_eq_2_3(gray_photos):
     assert abs(float(spread[0]) - (b - a)) < 1e-3
 
 
+@pytest.mark.torch
 def test_equalize_matches_cv2_on_photographs(gray_photos):
     for g in gray_photos:
         ref = cv2.equalizeHist(g)
@@ -118,6 +122,7 @@ def test_preprocess_flat_frame_reports_zero_spread_and_batch_is_independent(gray
     assert np.all(np.isfinite(np.asarray(out)))
 
 
+@pytest.mark.torch
 def test_preprocess_jit_and_torch_parity(coffee_small):
     rgb = coffee_small[None] / 255.0
     cfg = PreprocessConfig()
@@ -132,6 +137,7 @@ def test_preprocess_jit_and_torch_parity(coffee_small):
     np.testing.assert_allclose(st.numpy(), np.asarray(s1), atol=1e-6)
 
 
+@pytest.mark.torch
 def test_bad_input_raises():
     with pytest.raises(ValueError, match="RGB"):
         pj.grayscale(jnp.zeros((2, 8, 8)))

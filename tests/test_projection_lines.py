@@ -9,15 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.ndimage as ndi
-import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fishtrack.core.config.features import ProjectionConfig
 from fishtrack_jax import lines as lj
 from fishtrack_jax import projection as pj
-from fishtrack_torch import lines as lt
-from fishtrack_torch import projection as pt
+from _optional import torch_module
+
+torch = torch_module("torch")
+lt = torch_module("fishtrack_torch.lines")
+pt = torch_module("fishtrack_torch.projection")
 
 segment_jit = jax.jit(pj.segment, static_argnums=1)
 
@@ -70,6 +72,7 @@ def test_texture_spanning_the_frame_is_not_a_tail():
     assert bool(r.tail_found[0])
 
 
+@pytest.mark.torch
 def test_slope_test():
     hv = np.zeros((2, 30), np.float32)
     hv[0, 10:20] = 5.0  # a plateau: flat around the peak
@@ -81,6 +84,7 @@ def test_slope_test():
     assert list(okt.numpy()) == [True, False]
 
 
+@pytest.mark.torch
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.booleans(), min_size=20, max_size=20), st.integers(0, 3))
 def test_close_1d_matches_scipy(bits, gap):
@@ -104,6 +108,7 @@ def test_run_around():
     assert list(np.asarray(ok)) == [True, False]
 
 
+@pytest.mark.torch
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_fit_line_matches_polyfit(seed):
@@ -128,6 +133,7 @@ def test_fit_line_matches_polyfit(seed):
     np.testing.assert_allclose(lt_.a.numpy(), np.asarray(line.a), atol=1e-3)
 
 
+@pytest.mark.torch
 def test_centres_and_intersection():
     e = np.zeros((1, 20, 30), bool)
     e[0, 5, [3, 9]] = True  # row 5: left 3, right 9 -> centre 6
@@ -151,6 +157,7 @@ def test_centres_and_intersection():
     assert bool(ok[0])
 
 
+@pytest.mark.torch
 def test_torch_segment_parity():
     rng = np.random.default_rng(5)
     m = np.stack([fish_mask(), fish_mask(facing=-1), (rng.random((80, 80)) < 0.05)]).astype(np.float32)
@@ -165,6 +172,7 @@ def test_torch_segment_parity():
         np.testing.assert_array_equal(a, b, err_msg=f)
 
 
+@pytest.mark.torch
 def test_bad_input():
     with pytest.raises(ValueError):
         pj.segment(jnp.zeros((8, 8)))
@@ -174,6 +182,7 @@ def test_bad_input():
         ProjectionConfig(threshold=1.5)
 
 
+@pytest.mark.torch
 def test_fit_line_refined_drops_outliers_both_backends():
     """Points on s = 2 + 0.3 t with small noise plus far outliers: the refit line is the
     float64 polyfit of the true inliers (synthetic truth); too few inliers keeps the first fit."""

@@ -20,12 +20,15 @@ import numpy as np
 import pytest
 import skimage.data
 
+import jax.numpy as jnp
+
+import fishtrack_jax.sift as js
+from _optional import torch_module
 from fishtrack.core.config.sift import SiftConfig
 
-torch = pytest.importorskip("torch")
-ts = pytest.importorskip("fishtrack_torch.sift")
-jnp = pytest.importorskip("jax.numpy")
-js = pytest.importorskip("fishtrack_jax.sift")
+pytestmark = pytest.mark.torch
+torch = torch_module("torch")
+ts = torch_module("fishtrack_torch.sift")
 
 SIZE = 160
 K = 512

@@ -16,13 +16,16 @@ import cv2
 import numpy as np
 import pytest
 import skimage.data
-import torch
 
+import fishtrack_jax.sift as js
+from _optional import torch_module
 from _sift_eval import matching_score, random_pair, repeatability
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack.keypoints import from_cv2_keypoints, stack_keypoints
 
-ts = pytest.importorskip("fishtrack_torch.sift")
+pytestmark = pytest.mark.torch
+torch = torch_module("torch")
+ts = torch_module("fishtrack_torch.sift")
 
 CV_CFG = SiftConfig.opencv_matched()  # OpenCV's defaults: 0.04 / S, edge 10, σ 1.6
 K = 1024
@@ -267,7 +270,6 @@ def test_gradients_flow_from_detection():
 
 # -------------------------------------------------------------------------- API surface
 def test_public_names_match_jax_twin():
-    js = pytest.importorskip("fishtrack_jax.sift")
     assert sorted(ts.__all__) == sorted(js.__all__)
     assert ts.Keypoints._fields == js.Keypoints._fields
     import inspect

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import skimage.data
 
+from _optional import BACKENDS
 from fishtrack.recognition import (
     FishModel,
     Recogniser,
@@ -71,7 +72,7 @@ def _centre(box):
     return np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
 
 
-@pytest.mark.parametrize("backend", ["jax", "torch"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_tracks_known_similarity_sequence(scene, backend):
     tracker = SiftTracker(backend, detector="opencv", max_keypoints=MAX_KP)
     as_u8 = (scene["frames"] * 255).round().astype(np.uint8)
@@ -172,7 +173,7 @@ def test_float_settings_do_not_recompile(scene):
     assert _jax_step()._cache_size() == n
 
 
-@pytest.mark.parametrize("backend", ["jax", "torch"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_background_keypoints_are_the_static_ones(backend):
     # A wider frame with a sharper static background; a box larger than the moving
     # patch: its margin shows the static background.
@@ -199,6 +200,7 @@ def test_background_keypoints_are_the_static_ones(backend):
     assert patch_kp.sum() >= 10 and flagged[k3.valid][patch_kp].mean() < 0.1
 
 
+@pytest.mark.torch
 def test_jax_torch_recogniser_parity(scene):
     kps = opencv_sift(scene["frames"][:4], MAX_KP)
     out = {}

@@ -121,6 +121,7 @@ def test_contacts_in_time_order_with_sane_uncertainty(contacts):
         assert 0 < c.strength <= 1
 
 
+@pytest.mark.torch
 def test_same_contacts_from_pings_and_from_torch(dive, contacts):
     d, _, info = dive
     pings = open_pings(d / info["capture"])[:250]  # the first sweeps keep torch quick

@@ -5,11 +5,13 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
-torch = pytest.importorskip("torch")
+from _optional import torch_module
+from fishtrack.core.config import SonarProcessingConfig
+from fishtrack_jax import sonar as SJ
 
-from fishtrack.core.config import SonarProcessingConfig  # noqa: E402
-from fishtrack_jax import sonar as SJ  # noqa: E402
-from fishtrack_torch import sonar as ST  # noqa: E402
+pytestmark = pytest.mark.torch
+torch = torch_module("torch")
+ST = torch_module("fishtrack_torch.sonar")
 
 SHAPE = (3, 90, 100)
 
