@@ -8,6 +8,7 @@ import scipy.ndimage as ndi
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from _optional import BACKENDS, torch_module
 from fishtrack_jax import sonar as S
 
 SHAPE = (3, 90, 100)  # (scans, bearings, bins): small, shared so jit caches hit
@@ -72,14 +73,24 @@ def test_opening_matches_opencv_and_scipy(scans):
     np.testing.assert_array_equal(out, ref_nd)
 
 
-def test_opening_matches_opencv_ellipse_kernel_for_its_footprint(scans):
-    """OpenCV's MORPH_ELLIPSE 7×7 is a different (wider) footprint than the r = 3 disk; with the
-    same footprint passed to both the results agree, so the border handling is the same."""
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_opening_matches_opencv_ellipse_kernel_for_its_footprint(scans, backend):
+    """Our opening (each backend) equals OpenCV's ``morphologyEx`` given our r = 3 disk, and
+    differs from OpenCV's MORPH_ELLIPSE 7×7, a different (wider) footprint: the footprint, not
+    the border handling, is what separates the two."""
+    if backend == "jax":
+        out = np.asarray(S.open_disk(jnp.asarray(scans), 3))
+    else:
+        ST = torch_module("fishtrack_torch.sonar")
+        torch = torch_module("torch")
+        out = ST.open_disk(torch.from_numpy(scans)[:, None], 3)[:, 0].numpy()
+    disk = S.disk_footprint(3).astype(np.uint8)
+    ref_disk = np.stack([cv2.morphologyEx(s, cv2.MORPH_OPEN, disk) for s in scans])
+    np.testing.assert_array_equal(out, ref_disk)
     ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
-    ref = np.stack([cv2.morphologyEx(s, cv2.MORPH_OPEN, ell) for s in scans])
-    ref_nd = np.stack([ndi.grey_opening(s, footprint=ell.astype(bool), mode="nearest") for s in scans])
-    np.testing.assert_array_equal(ref, ref_nd)
     assert not np.array_equal(ell.astype(bool), S.disk_footprint(3))
+    ref_ell = np.stack([cv2.morphologyEx(s, cv2.MORPH_OPEN, ell) for s in scans])
+    assert not np.array_equal(out, ref_ell)
 
 
 def test_binary_opening_matches_scipy(scans):

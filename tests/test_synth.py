@@ -260,8 +260,7 @@ def test_sonar_hook_is_called_and_recorded(tmp_path, monkeypatch):
 
 
 def test_real_sonar_half_when_available(tmp_path):
-    # Integration with the sonar engineer's writer (fishtrack.sonar.synth), when present.
-    pytest.importorskip("fishtrack.sonar.synth")
+    # Integration with the sonar writer (fishtrack.sonar.synth), which ships with the package.
     dive = open_dive(make_dive(tmp_path / "s", seconds=1.0, seed=2))
     assert dive.sonar_capture_path is not None and dive.sonar_capture_path.is_file()
     assert dive.sonar_truth is not None and len(dive.sonar_truth) > 0

@@ -59,11 +59,35 @@ def test_fit_fusion_end_to_end_feeds_back_into_run(clear_run, tmp_path):
     assert np.degrees(ev["bearing_rad_rmse"]) <= 1.5, ev
 
 
+def _heldout_detection_rate(dive, config) -> float:
+    """The test's own measure on the CLI's documented held-out frames (every other frame that
+    shows the fish, from the second; the first 4): fish found within 10 % of its true length."""
+    from fishtrack.synth import load_truth_masks
+    from fishtrack_jax import features
+
+    masks = load_truth_masks(dive.path)
+    visible = np.flatnonzero(masks.reshape(masks.shape[0], -1).any(axis=1))
+    held = visible[1::2][:4]
+    frames = {}
+    for batch in dive.frames(32):
+        for f, i in zip(batch.frames, batch.index):
+            if int(i) in set(held.tolist()):
+                frames[int(i)] = f
+    obs = features.extract_features(np.stack([frames[int(i)] for i in held]), config)
+    truth = dive.truth[held]
+    xy = np.asarray(obs.position_xy, np.float64)
+    err = np.hypot(xy[:, 0] - truth["x_px"], xy[:, 1] - truth["y_px"])
+    return float(np.mean(np.asarray(obs.valid) & (err <= 0.10 * truth["length_px"])))
+
+
 def test_tune_gabor_cli_never_writes_a_worse_filter(clear_run, tmp_path):
+    """The written filter finds the fish on the held-out frames at least as often as the
+    preset it started from, measured here against the dive's truth (not the CLI's report)."""
     import json
     import subprocess
     import sys
 
+    from fishtrack.core.config import FeatureConfig
     from fishtrack.tune_gabor import load_feature_config
 
     dive, _, _ = clear_run
@@ -73,8 +97,8 @@ def test_tune_gabor_cli_never_writes_a_worse_filter(clear_run, tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
-    assert doc["kept"] in ("fitted", "start")
-    assert doc["fisher_train_fitted"] >= doc["fisher_train_start"]
-    if doc["kept"] == "fitted":
-        assert doc["heldout_detection_fitted"] >= doc["heldout_detection_start"]
-    load_feature_config(out)  # what run --gabor-config reads
+    preset = FeatureConfig.tuned()  # the CLI's default --features
+    written = load_feature_config(out, preset)  # what run --gabor-config reads
+    # The file says which filter it holds, and holds that one.
+    assert (written.gabor == preset.gabor) == (doc["kept"] == "start"), (doc, written.gabor)
+    assert _heldout_detection_rate(dive, written) >= _heldout_detection_rate(dive, preset), doc
