@@ -1,10 +1,20 @@
-"""The public surface: names pinned (DESIGN.md §7) and the two backends kept as twins."""
+"""The public surface: names and signatures pinned, and the two backends kept as twins.
 
+``tests/api_surface.json`` pins every public name and signature of ``fishtrack``,
+``fishtrack.core.config``, ``fishtrack_jax.*`` and ``fishtrack_torch.*``. After an intended
+API change, regenerate it with one command from the repository root and commit the diff:
+
+    PYTHONPATH=$PWD .venv/bin/python tests/_api_surface.py --write
+"""
+
+import difflib
 import importlib
 import inspect
+import json
 
 import pytest
 
+import _api_surface
 import fishtrack
 
 PUBLIC = ["Dive", "DiveError", "SiftTracker", "Track", "evaluate", "find_contacts", "make_dive",
@@ -68,3 +78,17 @@ def test_backends_are_twins(name):
         assert tp[: len(jp)] == jp, f"{name}.{fname}: jax params {jp} != torch params {tp}"
         extra = [p for p in tp[len(jp):] if tsig[p].default is inspect.Parameter.empty]
         assert not extra, f"{name}.{fname}: torch-only required params {extra}"
+
+
+@pytest.mark.parametrize("package", [pytest.param(p, marks=pytest.mark.torch) if p == "fishtrack_torch"
+                                     else p for p in _api_surface.PACKAGES])
+def test_api_surface_is_pinned(package):
+    """The public names and signatures equal the pinned file (see the module docstring)."""
+    pinned = json.loads(_api_surface.SURFACE_FILE.read_text())[package]
+    now = _api_surface.surface(package)
+    if now != pinned:
+        dump = lambda d: json.dumps(d, indent=1, sort_keys=True, ensure_ascii=False).splitlines()  # noqa: E731
+        diff = "\n".join(difflib.unified_diff(dump(pinned), dump(now), "api_surface.json", "now",
+                                               lineterm="", n=1))
+        pytest.fail(f"the public API of {package} changed; if intended, regenerate with "
+                    f"`PYTHONPATH=$PWD .venv/bin/python tests/_api_surface.py --write`:\n{diff}")
