@@ -6,8 +6,8 @@ Measures, on SIFT descriptors of real photographs (OpenCV SIFT on scikit-image
 * exhaustive NN + ratio test: ``fishtrack_jax.matching.match_descriptors`` (one frame and a
   batch of 16 frames against one model), ``fishtrack_torch`` twin, vs
   ``cv2.BFMatcher.knnMatch(k=2)`` per frame;
-* approximate NN: ``fishtrack.kdtree`` BBF (200 checks; the thesis's reference, pure
-  Python queue) vs ``cv2.FlannBasedMatcher`` (randomised k-d trees, 200 checks);
+* k-d trees, the thesis's search (§3.3): scipy's ``cKDTree`` (exact, k = 2) vs
+  ``cv2.FlannBasedMatcher`` (randomised k-d trees, 200 checks: Best-Bin-First-like);
 * one full recognition step (match → Hough → affine) of ``fishtrack.recognition``.
 
 Run: ``python -m benchmarks.bench_matching``; writes ``benchmarks/results/matching.json``.
@@ -38,7 +38,8 @@ def _descriptors():
 def main() -> None:
     import torch
 
-    from fishtrack.kdtree import bbf_match
+    from scipy.spatial import cKDTree
+
     from fishtrack.recognition import Recogniser
     from fishtrack.sift_tracker import _slice, opencv_sift
     from fishtrack_jax.matching import match_descriptors as match_jax
@@ -63,8 +64,7 @@ def main() -> None:
     results["torch_exhaustive_16"] = time_call(lambda: match_torch(tm, tva, tb, tvbb), repeats=5)
     flann = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=200))
     results["opencv_flann_200"] = time_call(lambda: flann.knnMatch(model, frame, k=2), repeats=5)
-    results["bbf_kdtree_200"] = time_call(lambda: bbf_match(model, va, frame, vb, max_checks=200), repeats=2,
-                                          warmup=0)
+    results["scipy_ckdtree_exact"] = time_call(lambda: cKDTree(frame).query(model, k=2), repeats=5)
 
     # One recognition step (match -> Hough -> affine) on the same pair, JAX and torch.
     kps = opencv_sift(np.stack([img, img2]).astype(np.float32) / 255.0, 1024)
@@ -83,7 +83,7 @@ def main() -> None:
         "jax_16_per_frame_vs_opencv_bf": results["jax_exhaustive_16"]["median_s"] / 16 / bf1,
         "torch_1_vs_opencv_bf": results["torch_exhaustive_1"]["median_s"] / bf1,
         "torch_16_per_frame_vs_opencv_bf": results["torch_exhaustive_16"]["median_s"] / 16 / bf1,
-        "bbf_vs_opencv_flann": results["bbf_kdtree_200"]["median_s"] / results["opencv_flann_200"]["median_s"],
+        "ckdtree_vs_opencv_flann": results["scipy_ckdtree_exact"]["median_s"] / results["opencv_flann_200"]["median_s"],
     }
     payload = {
         "input": {"model_descriptors": ka, "frame_descriptors": kb, "dim": 128,

@@ -21,11 +21,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import cv2
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from fishtrack._fft import fft_size
 from fishtrack.core.config.features import GaborConfig
 
 __all__ = [
@@ -33,7 +33,6 @@ __all__ = [
     "params_from_config",
     "gabor_kernel",
     "gabor_bank",
-    "fft_size",
     "filter2d",
     "gabor_filter",
     "normalize_response",
@@ -194,7 +193,8 @@ def filter2d(
         return out
     if method != "fft":
         raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
-    ny, nx = fft_size(h + kh - 1), fft_size(w + kw - 1)
+    # Fast FFT lengths (2^a 3^b 5^c >= n), as OpenCV's own DFT-based filters pad.
+    ny, nx = cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
     # Correlation through the FFT: corr = IFFT(F(P) · conj(F(K))). Indices i + u stay below
     # h + kh − 1 ≤ ny, so the circular wrap never reaches the kept (h, w) corner.
     fp = jnp.fft.rfft2(padded, s=(ny, nx))  # (B, ny, nx//2+1)

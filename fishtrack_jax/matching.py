@@ -1,7 +1,8 @@
 """Exact nearest-neighbour descriptor matching with Lowe's ratio test (thesis §3.3).
 
-The thesis finds each keypoint's nearest neighbour with a Best-Bin-First k-d tree
-(:mod:`fishtrack.kdtree`, the reference algorithm). On an accelerator the exhaustive
+The thesis finds each keypoint's nearest neighbour with a Best-Bin-First k-d tree (the
+library answers are scipy's ``cKDTree``, exact, and OpenCV's FLANN, approximate;
+``benchmarks/bench_matching.py`` times both). On an accelerator the exhaustive
 search is faster than any tree: all squared distances come out of one batched matrix
 product, ``|a|^2 + |b|^2 - 2 a.b``, and the two smallest per row from two arg-min passes.
 The result is exact (up to float32 rounding of the distances), fixed-size and

@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import cv2
 import kornia
 import torch
 import torch.nn.functional as F
 
-from fishtrack._fft import fft_size
 from fishtrack.core.config.features import GaborConfig
 
 __all__ = [
@@ -23,7 +23,6 @@ __all__ = [
     "params_from_config",
     "gabor_kernel",
     "gabor_bank",
-    "fft_size",
     "filter2d",
     "gabor_filter",
     "normalize_response",
@@ -123,7 +122,8 @@ def filter2d(
     if border == "reflect" and (ry >= h or rx >= w):
         raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
     padded = F.pad(images, (rx, rx, ry, ry), mode="reflect" if border == "reflect" else "constant")
-    ny, nx = fft_size(h + kh - 1), fft_size(w + kw - 1)
+    # Fast FFT lengths (2^a 3^b 5^c >= n), as OpenCV's own DFT-based filters pad.
+    ny, nx = cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
     fp = torch.fft.rfft2(padded[:, 0], s=(ny, nx))
     fk = torch.conj(torch.fft.rfft2(kernels, s=(ny, nx)))
     out = torch.fft.irfft2(fp[:, None] * fk[None], s=(ny, nx))[:, :, :h, :w]

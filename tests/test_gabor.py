@@ -203,14 +203,9 @@ def test_bad_arguments():
         gt.filter2d(torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 3))
 
 
-@pytest.mark.torch
-def test_fft_size_matches_scipy_next_fast_len():
+def test_optimal_dft_size_is_scipy_next_fast_len():
+    """The FFT path pads to ``cv2.getOptimalDFTSize``; it is scipy's fast real-FFT length."""
     import scipy.fft
 
-    from fishtrack._fft import fft_size
-
     for n in list(range(1, 300)) + [1001, 4097, 12345]:
-        assert fft_size(n) == scipy.fft.next_fast_len(n, real=True), n
-    assert gj.fft_size is fft_size and gt.fft_size is fft_size
-    with pytest.raises(ValueError):
-        fft_size(0)
+        assert cv2.getOptimalDFTSize(n) == scipy.fft.next_fast_len(n, real=True), n

@@ -61,6 +61,24 @@ def _both(a, va, b, vb, **kw):
     return [np.asarray(f) for f in mj], [f.numpy() for f in mt]
 
 
+def test_nearest_neighbours_are_scipy_ckdtree(photo_pair):
+    """The exhaustive search finds the neighbours an exact k-d tree finds (the thesis's BBF
+    tree with no check limit), on real SIFT descriptors."""
+    from scipy.spatial import cKDTree
+
+    da, db = photo_pair
+    d, idx = cKDTree(db.astype(np.float64)).query(da.astype(np.float64), k=2)
+    clear = (d[:, 1] - d[:, 0]) > TIE_EPS * d[:, 1]  # no near-tie for the nearest
+    va, vb = np.ones(len(da), bool), np.ones(len(db), bool)
+    m = match_jax(jnp.asarray(da), jnp.asarray(va), jnp.asarray(db), jnp.asarray(vb))
+    kept = np.asarray(m.valid)  # index is -1 where the ratio test rejects
+    assert kept[clear].any()
+    np.testing.assert_array_equal(np.asarray(m.index)[clear & kept], idx[clear & kept, 0])
+    np.testing.assert_array_equal(kept[clear], (d[:, 0] < RATIO * d[:, 1])[clear])
+    np.testing.assert_allclose(np.asarray(m.distance), d[:, 0], rtol=1e-4, atol=1e-2)
+    np.testing.assert_allclose(np.asarray(m.ratio)[clear], (d[:, 0] / d[:, 1])[clear], rtol=1e-4)
+
+
 @pytest.mark.torch
 def test_against_opencv_bfmatcher(photo_pair):
     da, db = photo_pair

@@ -281,7 +281,7 @@ def test_model_from_keypoints_and_similarity():
 
 
 def test_modules_do_not_import_torch():
-    code = ("import sys, fishtrack.recognition, fishtrack.sift_tracker, fishtrack.kdtree; "
+    code = ("import sys, fishtrack.recognition, fishtrack.sift_tracker; "
             "sys.exit('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
