@@ -15,15 +15,12 @@ from .tracks import Track
 def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
                title: str = "") -> pathlib.Path:
     """PNG: image-plane track against truth, and (when fused) range / bearing / depth ± 2σ."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .figures import agg_subplots
 
     path = pathlib.Path(path)
     fused = track.has_fused_state
     n_rows = 2 if fused else 1
-    fig, axes = plt.subplots(n_rows, 3, figsize=(15, 4.2 * n_rows), squeeze=False)
+    fig, axes = agg_subplots(n_rows, 3, figsize=(15, 4.2 * n_rows), squeeze=False)
     t = track["time_s"]
     tr = truth[track["frame"]] if truth is not None else None
     ax = axes[0, 0]
@@ -70,7 +67,6 @@ def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
         fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 

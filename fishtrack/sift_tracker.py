@@ -3,7 +3,7 @@
 :class:`SiftTracker` has the shape of OpenCV's trackers — ``init(frame, box) -> bool``,
 ``update(frame) -> (ok, box)`` with boxes (x, y, w, h) in pixels — so it drops into code
 written for them. :func:`track_sift` runs a whole recording in two visible stages
-(DESIGN.md §2):
+(README, Architecture):
 
 * **stage 1** (parallel, on the accelerator): SIFT keypoints of a whole batch of frames
   in one ``detect_and_compute`` call;

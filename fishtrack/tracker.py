@@ -1,6 +1,6 @@
 """The engine that runs a recording: ``fishtrack.track`` and ``fishtrack run``.
 
-Two stages, kept apart on purpose (DESIGN.md §2):
+Two stages, kept apart on purpose (README, Architecture):
 
 1. **Per-frame perception, batched.** Frames stream from the dive in batches of a fixed
    size (the last one padded, so one jit compile serves the whole recording) through the

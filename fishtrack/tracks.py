@@ -2,7 +2,7 @@
 
 Columns begin ``frame,time_s,valid,x_px,y_px`` (the fish's image position). When a fused
 state exists they go on with ``range_m,bearing_rad,depth_m,x_b_m,y_b_m,z_b_m`` and a
-``_sd`` standard deviation for each (DESIGN.md §7). ``range_m``, ``bearing_rad`` and
+``_sd`` standard deviation for each (the README's track columns). ``range_m``, ``bearing_rad`` and
 ``depth_m`` are relative to the camera (as in a synthetic dive's ``truth.csv``: Euclidean
 range, bearing atan2(Y, X) positive to starboard, depth Z positive down); ``x_b_m``,
 ``y_b_m``, ``z_b_m`` are the fish's position in the vehicle's body frame (X forward,

@@ -22,7 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3: 0.8, Lowe 2004).
 DEFAULT_RATIO = 0.8
 
 

@@ -15,7 +15,7 @@ from torch import Tensor
 
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3: 0.8, Lowe 2004).
 DEFAULT_RATIO = 0.8
 
 

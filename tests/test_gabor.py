@@ -81,7 +81,7 @@ def test_kernel_matches_skimage_gabor_kernel(p):
 def test_zero_mean_and_thesis_dc_gain():
     k = np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, math.pi / 3, 31), np.float64)
     env = np.abs(np.asarray(gj.gabor_kernel(1.0, 4.0, 1e9, math.pi / 3, 31), np.float64))
-    # DESIGN §4: the thesis filter passes exp(−2π²σx²/T²) ≈ 0.73 of a flat image.
+    # Thesis eq. 2.12 / §2.3: the thesis filter passes exp(−2π²σx²/T²) ≈ 0.73 of a flat image.
     assert abs(k.sum() / env.sum() - math.exp(-2 * math.pi**2 / 64)) < 2e-3
     k0 = np.asarray(gj.gabor_kernel(1.0, 4.0, 8.0, math.pi / 3, 31, zero_mean=True))
     assert abs(k0.sum()) < 1e-4

@@ -12,7 +12,7 @@ from fishtrack.sonar import codec
 from fishtrack.sonar.codec import Packet
 from fishtrack.sonar.parser import SeaNetParser, parse_stream
 
-# --- literal packets, written out by hand from the layout in DESIGN.md §5 -----------------
+# --- literal packets, written out by hand from the SeaNet layout ----------------------------
 # mtSendData: length 12 (0x000C), tx 255, rx 2, byte count 7 (= 18 − 11), type 25, seq 0x80,
 # node 2, time 0x04030201, LF.
 SEND_DATA = b"@000C\x0c\x00\xff\x02\x07\x19\x80\x02\x01\x02\x03\x04\n"
@@ -314,7 +314,7 @@ def test_settings_validation(bad):
 
 
 def test_public_protocol_names():
-    # The names DESIGN.md §7 and the other sonar modules rely on.
+    # The names the README and the other sonar modules rely on.
     import fishtrack.sonar as sonar
 
     for name in ["SonarPing", "SeaNetParser", "Packet", "read_v4log", "write_v4log", "read_capture",

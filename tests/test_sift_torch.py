@@ -1,7 +1,7 @@
 """Tests of the torch SIFT (fishtrack_torch.sift) against OpenCV, kornia and exact facts.
 
 References: ``cv2.SIFT_create`` with matched parameters (``SiftConfig.opencv_matched``, see
-DESIGN.md §4), ``cv2.resize`` / ``cv2.GaussianBlur`` for the scale-space pieces, known
+thesis §3.2), ``cv2.resize`` / ``cv2.GaussianBlur`` for the scale-space pieces, known
 homographies for repeatability and matching score (Mikolajczyk & Schmid; a correspondence
 is a reprojection error ≤ 3 px; helpers shared with the JAX tests in ``_sift_eval``),
 ``torch.autograd.gradcheck`` in float64. Images are scikit-image photographs downscaled to

@@ -1,5 +1,5 @@
 """SeaNet .V4LOG reader and writer: a header and records built by hand from the layout in
-DESIGN.md §5, round trips through our writer, truncation and bad files."""
+the SeaNet V4 layout, round trips through our writer, truncation and bad files."""
 
 import struct
 

@@ -1,6 +1,6 @@
 """SeaNet (Tritech Micron) message codec: packet framing, message layouts, unit conversions.
 
-A SeaNet packet (DESIGN.md §5) is::
+A SeaNet packet (Tritech's protocol, as the Micron speaks it) is::
 
     offset  size  field
     0       1     '@' (0x40)
@@ -56,7 +56,7 @@ __all__ = [
     "V3B_NORMAL", "V3B_EXTENDED", "GAIN_FULL_SCALE",
 ]
 
-# --- message types (DESIGN.md §5) ---------------------------------------------------------
+# --- message types (SeaNet) ---------------------------------------------------------------
 mtVersionData = 1
 mtHeadData = 2
 mtAlive = 4
@@ -89,8 +89,8 @@ NODE_SURFACE = 255  # the surface computer's node
 
 # --- units ------------------------------------------------------------------------------
 GRAD16_PER_TURN = 6400  # the head's bearing unit: 1/16 gradian
-BEARING_AHEAD = 3200  # bearing code of "straight ahead" (DESIGN.md §3)
-AD_INTERVAL_UNIT_S = 640e-9  # ADInterval counts 640 ns (DESIGN.md §4, eq. 5.6)
+BEARING_AHEAD = 3200  # bearing code of "straight ahead" (README, Conventions)
+AD_INTERVAL_UNIT_S = 640e-9  # ADInterval counts 640 ns (thesis eq. 5.6)
 DEFAULT_SOUND_SPEED = 1500.0  # m/s, thesis §4.2.1
 # Range-scale unit codes (top 2 bits of the range-scale word) → metres per unit.
 _RANGE_UNITS_M = (1.0, 0.3048, 1.8288, 0.9144)  # metres, feet, fathoms, yards
@@ -303,7 +303,7 @@ def rad_to_bearing(rad) -> int | np.ndarray:
 
 
 def ad_interval_to_bin_spacing(ad_interval: int, sound_speed: float = DEFAULT_SOUND_SPEED) -> float:
-    """Bin spacing in metres: ADInterval × 640 ns × c / 2 (DESIGN.md §4, the better form of
+    """Bin spacing in metres: ADInterval × 640 ns × c / 2 (the better form of thesis
     eq. 5.6).
 
     >>> round(ad_interval_to_bin_spacing(133), 5)  # the field capture's setting
@@ -349,7 +349,7 @@ assert _HD_LEN == 31
 
 
 class HeadData(NamedTuple):
-    """mtHeadData fields (offsets from ``@`` in DESIGN.md §5) and the bins.
+    """mtHeadData fields (offsets from ``@``, as in this module's docstring) and the bins.
 
     ``bins`` is uint8 (n_bins,): 8-bit data one bin a byte; 4-bit data two bins a byte,
     low nibble first, each expanded ×17 to 0–255. ``data`` keeps the raw data bytes.

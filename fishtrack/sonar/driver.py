@@ -2,7 +2,7 @@
 
 ``MicronDriver(port_url, settings)`` opens anything ``serial.serial_for_url`` does (a device
 such as ``/dev/ttyUSB0``, a pty path, ``socket://host:port``, ``loop://``) at 115200 8N1 by
-default and speaks the surface side of SeaNet (DESIGN.md §5):
+default and speaks the surface side of SeaNet (packets: :mod:`fishtrack.sonar.codec`):
 
 handshake
     wait for an mtAlive → mtReBoot (and wait for the rebooted head's mtAlive) →

@@ -3,7 +3,7 @@
 The stream is scanned with ``bytes.find`` for the next ``@`` and each candidate is validated
 as a whole: the four ASCII hex length digits, the uint16 length equal to them, the length
 bounds, the byte count, the node copy (all by :func:`codec.header_problem`, the rules'
-single definition) and the line feed at the end (DESIGN.md §5). A failed
+single definition) and the line feed at the end (:mod:`fishtrack.sonar.codec`). A failed
 candidate costs exactly one byte: the parser drops the ``@`` and searches again, so a packet
 that starts inside rejected bytes is still found. It never splits on line feeds (0x0A and 0x40
 are ordinary values inside bin data). Decisions only ever depend on the bytes of the stream,

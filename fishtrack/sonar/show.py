@@ -32,12 +32,15 @@ _MAX_POLAR = 3
 
 
 def _plt():
-    import matplotlib
+    """pyplot's few calls used here, on off-screen figures (fishtrack.figures): no global
+    backend switch."""
+    import types
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
-    return plt
+    from ..figures import agg_subplots
+
+    return types.SimpleNamespace(subplots=agg_subplots, Circle=Circle, close=lambda fig: None)
 
 
 def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *, backend: str = "jax",

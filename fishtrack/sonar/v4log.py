@@ -1,6 +1,6 @@
 """SeaNet ``.V4LOG`` log files (Tritech's own logger): reader and a writer for round trips.
 
-Layout (DESIGN.md §5), little-endian::
+Layout (Tritech SeaNet V4 logs), little-endian::
 
     0    32 s  signature text "SeaNetV4 Log File V1", NUL-padded
     32   u32   version
@@ -20,7 +20,7 @@ Layout (DESIGN.md §5), little-endian::
                payload) without the byte-count byte and without the line feed
 
 No real ``.V4LOG`` file was available when this was written: the record-length meaning and
-the time-stamp unit follow DESIGN.md's description and are the assumptions stated above. The
+the time-stamp unit follow the layout above and are the assumptions stated above. The
 packet is rebuilt (``@``, both length fields, byte count, line feed) and decoded as if read
 from the line.
 """

@@ -28,7 +28,7 @@ __all__ = ["make_dive", "load_truth_masks", "TRUTH_COLUMNS", "default_fps",
 TRUTH_NAME = "truth.csv"
 MASKS_NAME = "truth_masks.npz"
 
-#: truth.csv columns, in order (the first ten are the public contract of DESIGN.md §7).
+#: truth.csv columns, in order (the first ten are the public contract in the README's Conventions).
 TRUTH_COLUMNS = (
     "frame", "time_s", "visible", "x_px", "y_px", "range_m", "bearing_rad", "depth_m",
     "heading_rad", "length_px",

@@ -10,7 +10,7 @@ Two ways to place the fish from a range:
 * **Plane distance** (what the thesis does, eq. 5.9): D is "the distance between the target
   plane and the camera", i.e. X. Then Y = x_i/d · D and Z = −y_i/d · D. The thesis prints
   Y_v = y_i/(kf)·D and Z_v = x_i/(kf)·D, pairing image x with depth; that is a slip (image x is
-  lateral, image y vertical, DESIGN.md §4) and it also loses the sign of y (y up, Z down). The
+  lateral, image y vertical; README, Conventions) and it also loses the sign of y (y up, Z down). The
   thesis feeds the sonar's slant range in as D, which over-states X by a factor
   √(1 + (x_i² + y_i²)/d²) (3 % at 14° off axis).
 * **Slant range along the ray** (exact pinhole): ρ = |P|; P = ρ · (d, x_i, −y_i)/√(d² + x_i² +

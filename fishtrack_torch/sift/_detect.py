@@ -11,7 +11,7 @@ Twin of :mod:`fishtrack_jax.sift._detect` (same stages, capacities, tie-breaking
    orientation) pairs with the largest response (ties: lower ``slot·P + peak``) are kept.
 6. ``descriptor_histograms`` + ``normalize_descriptors`` → ``(B, K, 128)``.
 
-Differences from ``kornia.feature.SIFTFeature`` (DESIGN.md §4): it has no contrast or edge
+Differences from ``kornia.feature.SIFTFeature`` (it keeps one orientation per keypoint): it has no contrast or edge
 rejection, no iterated Taylor refinement and one orientation per keypoint, so only the
 Gaussian blur building blocks and the bilinear ×2 resize come from kornia here.
 

@@ -15,7 +15,7 @@ __all__ = ["SonarSettings", "SonarProcessingConfig"]
 
 @dataclasses.dataclass(frozen=True)
 class SonarSettings:
-    """Driver and head settings for a Tritech Micron (SeaNet protocol, DESIGN.md §5).
+    """Driver and head settings for a Tritech Micron (SeaNet protocol, :mod:`fishtrack.sonar.codec`).
 
     Angles are radians, 0 = straight ahead, positive to starboard (converted to the head's
     1/16-gradian units, 6400 per turn, at the codec boundary). Distances in metres, times in
@@ -23,7 +23,7 @@ class SonarSettings:
     """
 
     # --- serial line -----------------------------------------------------------------
-    #: Serial baud rate; the Micron's RS-232 default is 115200 8N1 (DESIGN.md §5).
+    #: Serial baud rate; the Micron's RS-232 default is 115200 8N1.
     baudrate: int = 115200
     #: Seconds to wait for one mtHeadData reply after mtSendData before re-sending it.
     reply_timeout_s: float = 1.0
@@ -55,7 +55,7 @@ class SonarSettings:
     #: Number of range bins per ping (eq. 5.6's N_b). 200 bins over 5 m = 2.5 cm per bin.
     n_bins: int = 200
     #: Explicit ADInterval (units of 640 ns) or None to derive it from range_m and n_bins
-    #: (DESIGN.md §4: bin spacing = ADInterval × 640 ns × c / 2, eq. 5.6's better form).
+    #: (bin spacing = ADInterval × 640 ns × c / 2, thesis eq. 5.6's better form).
     ad_interval: int | None = None
     #: Receiver initial gain as a fraction of full scale, 0–1 (sent as a byte 0–210, SeaNet's
     #: IGainSet range). The thesis gives no value: 0.4 is a middle setting (the field capture
