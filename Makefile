@@ -23,8 +23,10 @@ demo: venv
 test: venv
 	$(BIN)/python -m pytest -n 2 -q -m "not slow"
 
+# make bench: every benchmarks/bench_*.py, figures into benchmarks/results/;
+# make bench QUICK=1: one repeat, small sizes, into benchmarks/results/quick/ (a smoke run).
 bench: venv
-	$(BIN)/python -m benchmarks.run_all
+	$(BIN)/fishtrack bench $(if $(QUICK),--quick)
 
 clean:
 	rm -rf $(VENV) out

@@ -15,7 +15,10 @@ import statistics
 import time
 from typing import Any, Callable
 
-RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+#: ``FISHTRACK_BENCH_QUICK=1`` (``fishtrack bench --quick``, ``make bench QUICK=1``): one
+#: timed repeat per case, results under ``results/quick/`` so the committed figures stay.
+QUICK = os.environ.get("FISHTRACK_BENCH_QUICK") == "1"
+RESULTS = pathlib.Path(__file__).resolve().parent / "results" / ("quick" if QUICK else "")
 
 
 def _version(module: str) -> str | None:
@@ -60,7 +63,10 @@ def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1,
 
     ``block`` is applied to the result before the clock stops (e.g. ``jax.block_until_ready``
     or ``torch.cuda.synchronize``) so asynchronous dispatch is not mistaken for speed.
+    In a quick run (``QUICK``) one warm-up and one timed call.
     """
+    if QUICK:
+        repeats, warmup = 1, min(warmup, 1)
     for _ in range(warmup):
         out = fn()
         if block is not None:

@@ -7,9 +7,15 @@ as OpenCV and kornia, so they are not part of the installed library).
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import subprocess
 import sys
+
+#: Extra arguments of a quick run, for the benchmarks that take their own repeat counts and
+#: sizes (the others read ``FISHTRACK_BENCH_QUICK`` through ``benchmarks._common``).
+QUICK_ARGS = {"sift": ["--repeats", "1", "--sizes", "320x240"],
+              "sift_torch": ["--repeats", "1", "--sizes", "320x240", "--threads", "1"]}
 
 
 def _bench_dir() -> pathlib.Path:
@@ -31,6 +37,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "and ratios against a peer measured in the same run.")
     p.add_argument("names", nargs="*", help="benchmarks to run (default: all); --list shows them")
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--quick", action="store_true",
+                   help="one repeat and the small sizes, results under benchmarks/results/quick/ "
+                        "(checks that every benchmark runs; the figures are not for reporting)")
     p.set_defaults(func=run)
 
 
@@ -44,16 +53,21 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise ValueError(f"unknown benchmark(s) {unknown}; available: {names}")
     root = _bench_dir().parent
+    quick = getattr(args, "quick", False)
+    env = dict(os.environ, FISHTRACK_BENCH_QUICK="1" if quick else "0")
+    results = root / "benchmarks" / "results" / ("quick" if quick else "")
     failed = []
     for name in chosen:
         print(f"== bench {name}", flush=True)
-        rc = subprocess.call([sys.executable, "-m", f"benchmarks.bench_{name}"], cwd=root)
+        extra = QUICK_ARGS.get(name, []) if quick else []
+        rc = subprocess.call([sys.executable, "-m", f"benchmarks.bench_{name}", *extra], cwd=root,
+                             env=env)
         if rc != 0:
             failed.append(name)
     if failed:
         raise RuntimeError(f"benchmark(s) failed: {failed}")
     for name in chosen:
-        res = root / "benchmarks" / "results" / f"{name}.json"
+        res = results / f"{name}.json"
         if res.exists():
             print(f"{name}: {res}")
     return 0
