@@ -26,7 +26,7 @@ import jax
 import numpy as np
 import torch
 
-from benchmarks._common import time_call, write_result
+from benchmarks._common import QUICK, time_call, write_result
 from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.dive import open_dive
 from fishtrack.synth import make_dive
@@ -37,6 +37,8 @@ from fishtrack_torch import features as ft
 SIZES = ((320, 240), (640, 480))
 BATCHES = (1, 16, 64)
 REPEATS = 2
+if QUICK:  # a smoke run: the small size at the batch the peers are timed at
+    SIZES, BATCHES = SIZES[:1], (16,)
 
 
 def dive_frames(size, n=64) -> np.ndarray:

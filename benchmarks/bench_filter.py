@@ -24,13 +24,15 @@ import jax.numpy as jnp
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 
-from benchmarks._common import time_call, write_result
+from benchmarks._common import QUICK, time_call, write_result
 from fishtrack.core.config import FusionConfig
 from fishtrack_jax import estimation as E
 
 SECONDS = 3600.0
 SLICE_ROWS = 10_000
 MAX_PEER_S = 120.0
+if QUICK:  # a smoke run: two minutes of dive, the peer timed on a slice
+    SECONDS, SLICE_ROWS, MAX_PEER_S = 120.0, 1_000, 5.0
 
 
 def _np_models(focal, cx, cy, cam_t, son_t):

@@ -49,6 +49,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from fishtrack.core import equations
+
 __all__ = [
     "FishModel",
     "Recognition",
@@ -70,18 +72,18 @@ class RecognitionConfig:
     """
 
     #: Lowe's ratio test threshold d1/d2 (thesis §3.3: 0.8, Lowe 2004).
-    ratio: float = 0.8
+    ratio: float = equations.LOWE_RATIO
     #: Also require the match to be mutual (not in the thesis; off by default).
     mutual: bool = False
     #: Orientation bins over 2π: 12 ↔ 30° (§3.4).
-    orientation_bins: int = 12
+    orientation_bins: int = equations.HOUGH_ORIENTATION_BINS
     #: Scale bin width in octaves: 1 ↔ a factor 2 (§3.4).
-    scale_bin_octaves: float = 1.0
+    scale_bin_octaves: float = equations.HOUGH_SCALE_BIN_OCTAVES
     #: Location bin width as a fraction of the max model dimension at the predicted
     #: scale (§3.4: 0.25).
-    location_bin_fraction: float = 0.25
+    location_bin_fraction: float = equations.HOUGH_LOCATION_BIN_FRACTION
     #: Clusters with fewer votes are rejected (§3.4: 3).
-    min_votes: int = 3
+    min_votes: int = equations.HOUGH_MIN_VOTES
     #: Pose clusters verified per frame, largest first (disjoint); the verified one with
     #: the most inliers wins (Lowe 2004 §7.4 verifies every cluster, not only the top).
     max_clusters: int = 3

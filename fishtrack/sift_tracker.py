@@ -29,13 +29,14 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
 from fishtrack.recognition import Recogniser, Recognition, RecognitionConfig, to_numpy
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", "to_gray", "track_sift"]
 
 #: Grayscale weights of eq. 2.1.
-GRAY_WEIGHTS = (0.30, 0.59, 0.11)
+GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
 #: OpenCV's ``KeyPoint.pt`` minus the keypoint's position with pixel centres at integers:
 #: OpenCV doubles the image with the half-pixel mapping but halves coordinates without
 #: the offset (see ``fishtrack.keypoints``).

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig, ProjectionConfig
 
 __all__ = [
     "GaborParams",
@@ -252,13 +252,13 @@ def normalize_response(
     return out, span[:, 0, 0]
 
 
-def hard_threshold(response: jax.Array, threshold: float = 0.8) -> jax.Array:
+def hard_threshold(response: jax.Array, threshold: float = ProjectionConfig.threshold) -> jax.Array:
     """Binary image of §2.4: 1 where response > threshold, else 0 (float32)."""
     return (response > threshold).astype(jnp.float32)
 
 
 def soft_threshold(
-    response: jax.Array, threshold: float | jax.Array = 0.8, temperature: float | jax.Array = 0.02
+    response: jax.Array, threshold: float | jax.Array = ProjectionConfig.threshold, temperature: float | jax.Array = 0.02
 ) -> jax.Array:
     """Differentiable twin of ``hard_threshold``: sigmoid((response − threshold) / temperature).
 

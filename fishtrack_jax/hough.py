@@ -28,17 +28,16 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from fishtrack.core.equations import (HOUGH_LOCATION_BIN_FRACTION, HOUGH_MIN_VOTES, HOUGH_ORIENTATION_BIN_RAD,
+                                     HOUGH_ORIENTATION_BINS, HOUGH_SCALE_BIN_OCTAVES)
+
 __all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
-#: Orientation bin width, 30° (thesis §3.4).
-ORIENTATION_BIN = math.pi / 6
-#: Scale bin width in octaves: one bin per factor 2 (thesis §3.4).
-SCALE_BIN_OCTAVES = 1.0
-#: Location bin width as a fraction of the maximum model dimension at the predicted
-#: scale (thesis §3.4).
-LOCATION_BIN_FRACTION = 0.25
-#: Clusters with fewer entries are rejected (thesis §3.4: "as few as 3 features").
-MIN_VOTES = 3
+#: Thesis §3.4's bins and vote floor; their one home is fishtrack.core.equations.
+ORIENTATION_BIN = HOUGH_ORIENTATION_BIN_RAD
+SCALE_BIN_OCTAVES = HOUGH_SCALE_BIN_OCTAVES
+LOCATION_BIN_FRACTION = HOUGH_LOCATION_BIN_FRACTION
+MIN_VOTES = HOUGH_MIN_VOTES
 #: Packed-key layout: scale bins in [-16, 16), location bins in [-512, 512) per axis.
 #: Votes outside these ranges are dropped (a prediction > 512 bins away is an outlier).
 _SCALE_HALF = 16
@@ -175,7 +174,7 @@ def hough_clusters(
     model_size: Float[Array, ""],
     *,
     n_clusters: int = 3,
-    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
+    orientation_bins: int = HOUGH_ORIENTATION_BINS,
     scale_bin_octaves: float = SCALE_BIN_OCTAVES,
     location_bin_fraction: float = LOCATION_BIN_FRACTION,
     min_votes: int = MIN_VOTES,

@@ -20,10 +20,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from fishtrack.core.equations import LOWE_RATIO
+
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3: 0.8, Lowe 2004).
-DEFAULT_RATIO = 0.8
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3); its one home is fishtrack.core.equations.
+DEFAULT_RATIO = LOWE_RATIO
 
 
 class Matches(NamedTuple):

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from fishtrack.core.config.features import PreprocessConfig
+from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 
 __all__ = [
     "grayscale",
@@ -22,7 +23,6 @@ __all__ = [
     "preprocess",
 ]
 
-THESIS_GRAY_WEIGHTS = (0.30, 0.59, 0.11)
 
 
 def _check_gray(images: jax.Array, name: str) -> None:
@@ -117,8 +117,8 @@ def percentiles(
 
 def contrast_stretch(
     images: Float[Array, "B H W"],
-    low_percentile: float = 5.0,
-    high_percentile: float = 95.0,
+    low_percentile: float = PreprocessConfig.low_percentile,
+    high_percentile: float = PreprocessConfig.high_percentile,
     bins: int = 4096,
     eps: float = 1e-6,
 ) -> tuple[Float[Array, "B H W"], Float[Array, "B"]]:

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from fishtrack.core import equations
 from fishtrack.core.config.sonar import SonarProcessingConfig
 
 __all__ = [
@@ -143,8 +144,9 @@ def _check_batch(x: jax.Array, name: str) -> None:
 
 @jax.jit
 def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, " B"], *,
-                      far_cut_m: float = 2.0, near_cut_m: float = 0.1,
-                      intensity_floor: float = 0.2) -> Float[Array, "B H W"]:
+                      far_cut_m: float = SonarProcessingConfig.far_cut_m,
+                      near_cut_m: float = SonarProcessingConfig.near_cut_m,
+                      intensity_floor: float = SonarProcessingConfig.intensity_floor) -> Float[Array, "B H W"]:
     """Special thresholding (eq. 4.3): zero bins beyond T1, nearer than T2 or weaker than T3.
 
     Args:
@@ -157,7 +159,7 @@ def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, 
     """
     _check_batch(polar, "special_threshold")
     W = polar.shape[2]
-    rng = (jnp.arange(W, dtype=jnp.float32)[None, :] + 0.5) * jnp.asarray(bin_spacing_m, jnp.float32)[:, None]
+    rng = equations.bin_range_m(jnp.arange(W, dtype=jnp.float32)[None, :], jnp.asarray(bin_spacing_m, jnp.float32)[:, None])
     keep_r = (rng <= far_cut_m) & (rng >= near_cut_m)
     keep = keep_r[:, None, :] & (polar >= intensity_floor)
     return jnp.where(keep, polar, 0.0).astype(polar.dtype)
@@ -468,8 +470,10 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
                     gate_range_m: Float[Array, "B G"] | None = None,
                     gate_bearing_rad: Float[Array, "B G"] | None = None,
                     gate_valid: Bool[Array, "B G"] | None = None, *,
-                    gate_radius_m: float = 0.3, echo_bearing_tol_rad: float = 0.0524,
-                    echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
+                    gate_radius_m: float = SonarProcessingConfig.gate_radius_m,
+                    echo_bearing_tol_rad: float = SonarProcessingConfig.echo_bearing_tol_rad,
+                    echo_range_tol_m: float = SonarProcessingConfig.echo_range_tol_m,
+                    echo_source_fraction: float = SonarProcessingConfig.echo_source_fraction,
                     min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2 "Object identification") and its range/bearing (eq. 5.6–5.7).
 
@@ -503,7 +507,7 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
     b0 = jnp.asarray(bearing0_rad, jnp.float32)[:, None]
     row = regions.weighted_centroid[..., 0]
     col = regions.weighted_centroid[..., 1]
-    rng = (col + 0.5) * dr
+    rng = equations.bin_range_m(col, dr)
     brg = b0 + row * st
     sized = regions.valid & (regions.area >= min_region_px)
 

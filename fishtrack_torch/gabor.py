@@ -16,7 +16,7 @@ import kornia
 import torch
 import torch.nn.functional as F
 
-from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig, ProjectionConfig
 
 __all__ = [
     "GaborParams",
@@ -159,11 +159,11 @@ def normalize_response(response: torch.Tensor, eps: float = 1e-4) -> tuple[torch
     return out, span[:, 0, 0, 0]
 
 
-def hard_threshold(response: torch.Tensor, threshold: float = 0.8) -> torch.Tensor:
+def hard_threshold(response: torch.Tensor, threshold: float = ProjectionConfig.threshold) -> torch.Tensor:
     """Binary image of §2.4 (float32 0/1)."""
     return (response > threshold).float()
 
 
-def soft_threshold(response: torch.Tensor, threshold=0.8, temperature=0.02) -> torch.Tensor:
+def soft_threshold(response: torch.Tensor, threshold=ProjectionConfig.threshold, temperature=0.02) -> torch.Tensor:
     """sigmoid((response − threshold) / temperature), the differentiable twin."""
     return torch.sigmoid((response - threshold) / temperature)

@@ -15,12 +15,16 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
+from fishtrack.core.equations import (HOUGH_LOCATION_BIN_FRACTION, HOUGH_MIN_VOTES, HOUGH_ORIENTATION_BIN_RAD,
+                                     HOUGH_ORIENTATION_BINS, HOUGH_SCALE_BIN_OCTAVES)
+
 __all__ = ["HoughCluster", "hough_cluster", "hough_clusters", "match_poses"]
 
-ORIENTATION_BIN = math.pi / 6
-SCALE_BIN_OCTAVES = 1.0
-LOCATION_BIN_FRACTION = 0.25
-MIN_VOTES = 3
+#: Thesis §3.4's bins and vote floor; their one home is fishtrack.core.equations.
+ORIENTATION_BIN = HOUGH_ORIENTATION_BIN_RAD
+SCALE_BIN_OCTAVES = HOUGH_SCALE_BIN_OCTAVES
+LOCATION_BIN_FRACTION = HOUGH_LOCATION_BIN_FRACTION
+MIN_VOTES = HOUGH_MIN_VOTES
 _SCALE_HALF = 16
 _LOC_HALF = 512
 _INVALID_KEY = 2**31 - 1
@@ -138,7 +142,7 @@ def hough_clusters(
     model_size: float | Float[Tensor, ""],
     *,
     n_clusters: int = 3,
-    orientation_bins: int = round(2 * math.pi / ORIENTATION_BIN),
+    orientation_bins: int = HOUGH_ORIENTATION_BINS,
     scale_bin_octaves: float = SCALE_BIN_OCTAVES,
     location_bin_fraction: float = LOCATION_BIN_FRACTION,
     min_votes: int = MIN_VOTES,

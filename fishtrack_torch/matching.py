@@ -13,10 +13,12 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
+from fishtrack.core.equations import LOWE_RATIO
+
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3: 0.8, Lowe 2004).
-DEFAULT_RATIO = 0.8
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3); its one home is fishtrack.core.equations.
+DEFAULT_RATIO = LOWE_RATIO
 
 
 class Matches(NamedTuple):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 
 from fishtrack.core.config.features import PreprocessConfig
+from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 
 __all__ = [
     "grayscale",
@@ -23,7 +24,6 @@ __all__ = [
     "preprocess",
 ]
 
-THESIS_GRAY_WEIGHTS = (0.30, 0.59, 0.11)
 
 
 def _check_gray(images: torch.Tensor, name: str) -> None:
@@ -80,8 +80,8 @@ def percentiles(images: torch.Tensor, qs: tuple[float, ...], bins: int = 4096) -
 
 def contrast_stretch(
     images: torch.Tensor,
-    low_percentile: float = 5.0,
-    high_percentile: float = 95.0,
+    low_percentile: float = PreprocessConfig.low_percentile,
+    high_percentile: float = PreprocessConfig.high_percentile,
     bins: int = 4096,
     eps: float = 1e-6,
 ) -> tuple[torch.Tensor, torch.Tensor]:

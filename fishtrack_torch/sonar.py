@@ -29,6 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fishtrack.core import equations
 from fishtrack.core.config.sonar import SonarProcessingConfig
 
 __all__ = [
@@ -106,8 +107,10 @@ def _check_batch(x: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name}: expected a batch of polar scans (B, 1, N_bearing, N_bin), got shape {tuple(x.shape)}")
 
 
-def special_threshold(polar: torch.Tensor, bin_spacing_m: torch.Tensor, *, far_cut_m: float = 2.0,
-                      near_cut_m: float = 0.1, intensity_floor: float = 0.2) -> torch.Tensor:
+def special_threshold(polar: torch.Tensor, bin_spacing_m: torch.Tensor, *,
+                      far_cut_m: float = SonarProcessingConfig.far_cut_m,
+                      near_cut_m: float = SonarProcessingConfig.near_cut_m,
+                      intensity_floor: float = SonarProcessingConfig.intensity_floor) -> torch.Tensor:
     """Special thresholding (eq. 4.3); see fishtrack_jax.sonar.special_threshold.
 
     Args:
@@ -116,7 +119,7 @@ def special_threshold(polar: torch.Tensor, bin_spacing_m: torch.Tensor, *, far_c
     _check_batch(polar, "special_threshold")
     W = polar.shape[3]
     dr = torch.as_tensor(bin_spacing_m, dtype=torch.float32, device=polar.device).reshape(-1, 1)
-    rng = (torch.arange(W, dtype=torch.float32, device=polar.device)[None, :] + 0.5) * dr
+    rng = equations.bin_range_m(torch.arange(W, dtype=torch.float32, device=polar.device)[None, :], dr)
     keep_r = (rng <= far_cut_m) & (rng >= near_cut_m)
     keep = keep_r[:, None, None, :] & (polar >= intensity_floor)
     return torch.where(keep, polar, torch.zeros_like(polar))
@@ -340,8 +343,10 @@ def _echo_ratio(img: torch.Tensor, row: torch.Tensor, col: torch.Tensor) -> torc
 
 def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                     gate_range_m=None, gate_bearing_rad=None, gate_valid=None, *,
-                    gate_radius_m: float = 0.3, echo_bearing_tol_rad: float = 0.0524,
-                    echo_range_tol_m: float = 0.08, echo_source_fraction: float = 0.5,
+                    gate_radius_m: float = SonarProcessingConfig.gate_radius_m,
+                    echo_bearing_tol_rad: float = SonarProcessingConfig.echo_bearing_tol_rad,
+                    echo_range_tol_m: float = SonarProcessingConfig.echo_range_tol_m,
+                    echo_source_fraction: float = SonarProcessingConfig.echo_source_fraction,
                     min_region_px: int = 4) -> Target:
     """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
     dev = regions.area.device
@@ -351,7 +356,7 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
     b0 = torch.as_tensor(bearing0_rad, **f32).reshape(-1, 1)
     row = regions.weighted_centroid[..., 0]
     col = regions.weighted_centroid[..., 1]
-    rng = (col + 0.5) * dr
+    rng = equations.bin_range_m(col, dr)
     brg = b0 + row * st
     sized = regions.valid & (regions.area >= min_region_px)
     ri, rj = rng[:, :, None], rng[:, None, :]

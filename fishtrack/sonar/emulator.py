@@ -27,6 +27,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from ..core import equations
+from ..core.config.sonar import SonarSettings
 from . import codec
 from .codec import AliveInfo, HdCtrl, HeadCommand, HeadStatus
 from .parser import SeaNetParser
@@ -45,7 +47,7 @@ EMULATOR_SOUND_SPEED = 1500.0
 FAULT_KINDS = ("garbage", "drop", "split", "reboot", "silence", "moterr")
 
 
-def ping_duration_s(cmd: HeadCommand, baudrate: int = 115200,
+def ping_duration_s(cmd: HeadCommand, baudrate: int = SonarSettings.baudrate,
                     sound_speed: float = EMULATOR_SOUND_SPEED) -> float:
     """Real-time seconds one ping takes (before ``time_scale``): round trip to the last bin,
     one motor step, and the mtSendData request plus the mtHeadData reply on the line (10 bits
@@ -83,7 +85,7 @@ class BlobScene:
         self._rng = np.random.default_rng(seed)
 
     def ping(self, time_s: float, bearing_rad: float, n_bins: int, bin_spacing_m: float) -> np.ndarray:
-        r = (np.arange(n_bins) + 0.5) * bin_spacing_m
+        r = equations.bin_range_m(np.arange(n_bins), bin_spacing_m)
         out = self._rng.rayleigh(self.noise / math.sqrt(math.pi / 2), n_bins)
         # Target: Gaussian in range (its radius) and in bearing (its angular size ⊕ the beam).
         ang = math.hypot(self.target_size_m / max(self.target_range_m, 1e-3), self.beam_width_rad / 2)
@@ -146,7 +148,7 @@ class MicronEmulator:
     """
 
     def __init__(self, scene=None, *, time_scale: float = 1.0, faults: Sequence[Fault] = (),
-                 alive_period_s: float = 1.0, baudrate: int = 115200, seed: int = 0,
+                 alive_period_s: float = 1.0, baudrate: int = SonarSettings.baudrate, seed: int = 0,
                  node: int = codec.NODE_SONAR) -> None:
         if time_scale <= 0:
             raise ValueError(f"time_scale must be positive, got {time_scale}")

@@ -18,6 +18,7 @@ from typing import Iterable, NamedTuple, Sequence
 import cv2
 import numpy as np
 
+from ..core import equations
 from .ping import SonarPing
 
 __all__ = [
@@ -47,7 +48,7 @@ def bin_range_m(index: np.ndarray | float, bin_spacing_m: np.ndarray | float) ->
     spacing from ADInterval (ADInterval × 640 ns × c / 2) the centre of 0-based bin ``i`` is
     ``(i + 0.5) * spacing``.
     """
-    return (np.asarray(index, dtype=np.float64) + 0.5) * np.asarray(bin_spacing_m, dtype=np.float64)
+    return equations.bin_range_m(np.asarray(index, dtype=np.float64), np.asarray(bin_spacing_m, dtype=np.float64))
 
 
 def range_to_bin(range_m: np.ndarray | float, bin_spacing_m: np.ndarray | float) -> np.ndarray:
@@ -271,7 +272,7 @@ def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
         r1 = np.minimum(r0 + 1, bs.size - 1)
         wr = (fr - r0)[:, None]
         rows = img[r0] * (1 - wr) + img[r1] * wr
-        fc = range_to_bin((np.arange(n_bins) + 0.5) * sp, s.bin_spacing_m)
+        fc = range_to_bin(equations.bin_range_m(np.arange(n_bins), sp), s.bin_spacing_m)
         okc = fc <= img.shape[1] - 1 + 1e-9
         fc = np.clip(fc, 0.0, img.shape[1] - 1)
         c0 = np.floor(fc).astype(int)

@@ -35,6 +35,7 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
+from fishtrack.core import equations
 from fishtrack.core.config.sonar import SonarSettings
 
 __all__ = ["SonarScene", "FishInSonar", "sweep_schedule", "write_dive_sonar",
@@ -182,7 +183,7 @@ class SonarScene:
 
     def ping(self, time_s: float, bearing_rad: float, n_bins: int, bin_spacing_m: float) -> np.ndarray:
         """One ping's bins, uint8 (n_bins,), bin i centred at (i + 0.5) · bin_spacing_m."""
-        ranges = (np.arange(n_bins) + 0.5) * float(bin_spacing_m)
+        ranges = equations.bin_range_m(np.arange(n_bins), float(bin_spacing_m))
         amp = np.zeros(n_bins)
         trajs = ([self.trajectory] if self.trajectory is not None else []) + list(self.extra_trajectories)
         for traj in trajs:

@@ -43,6 +43,8 @@ import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve
 from jaxtyping import Array, Bool, Float, Int
 
+from fishtrack.core.config import FusionConfig
+
 from .frames import SensorGeometry, body_to_sensor
 from .measurements import MeasurementStream
 from .motion import (SCALE_INDEX, StateLayout, initial_state_for, process_noise, state_layout, state_to_body,
@@ -190,7 +192,7 @@ def _gate_table(gate_probability: float, dtype):
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
                                                "mono_bias"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
-               x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = 0.999,
+               x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
                reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,

@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from fishtrack.core.config import FusionConfig
+
 from .ekf import ekf_filter, initial_state
 from .frames import SensorGeometry
 from .measurements import MeasurementStream
@@ -97,7 +99,7 @@ def apply_variances(stream: MeasurementStream, params: FusionParams) -> Measurem
 
 
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,
-                            x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = 4.0,
+                            x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = FusionConfig.velocity_tau_s,
                             pixel_bias: bool = False, mono_bias: bool = False):
     """Mean negative innovation log-likelihood per row, as a function of log-variances.
 

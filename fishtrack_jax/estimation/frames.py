@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from fishtrack.core.config import SensorMounting
+
 __all__ = ["Mounting", "SensorGeometry", "rotation_from_rpy", "mounting", "sensor_to_body",
            "body_to_sensor", "make_geometry", "DEFAULT_CAMERA_T", "DEFAULT_SONAR_T"]
 
@@ -65,7 +67,7 @@ def rotation_from_rpy(roll, pitch, yaw) -> Float[Array, "3 3"]:
     ])
 
 
-def mounting(translation_m=(0.0, 0.0, 0.0), rotation_rpy_rad=(0.0, 0.0, 0.0),
+def mounting(translation_m=SensorMounting.translation_m, rotation_rpy_rad=SensorMounting.rotation_rpy_rad,
              dtype=jnp.float32) -> Mounting:
     """A ``Mounting`` from a translation and roll/pitch/yaw (or a ``SensorMounting``-like)."""
     if hasattr(translation_m, "translation_m"):

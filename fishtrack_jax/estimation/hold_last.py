@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fishtrack.core.config import FusionConfig
+
 from .camera import point_from_plane_distance, ray_direction
 from .ekf import SENSOR_CAMERA, SENSOR_MONO, SENSOR_SONAR, FrameEstimate
 from .frames import SensorGeometry, body_to_sensor, sensor_to_body
@@ -59,7 +61,7 @@ def _from_mono(m, g: SensorGeometry):
 @functools.partial(jax.jit, static_argnames=("hold_timeout_s", "drift_sd"))
 def hold_last(video_times, video_xy, video_valid, mono_range, mono_var, mono_valid, sonar_times,
               sonar_range, sonar_range_var, geometry: SensorGeometry, pixel_var, *,
-              hold_timeout_s: float = 8.0, drift_sd: float = 0.1) -> FrameEstimate:
+              hold_timeout_s: float = FusionConfig.hold_timeout_s, drift_sd: float = 0.1) -> FrameEstimate:
     """The hold-last rule on arrays (jit; see ``hold_last_estimates`` for the friendly form).
 
     Args:

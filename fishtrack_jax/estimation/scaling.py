@@ -27,6 +27,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from fishtrack.core.config import FishPrior
+
 __all__ = ["MonocularRange", "range_from_tail", "range_from_body", "scaled_range_variance",
            "fuse_ranges", "monocular_range"]
 
@@ -53,7 +55,7 @@ class MonocularRange(NamedTuple):
     var_pixel_m2: Float[Array, "..."]
 
 
-def range_from_tail(tail_px, focal_px, tail_length_m=0.09):
+def range_from_tail(tail_px, focal_px, tail_length_m=FishPrior.tail_length_m):
     """D_t = d·L/l (eq. 5.10): plane distance from a tail l pixels long, m."""
     return focal_px * tail_length_m / tail_px
 
@@ -81,8 +83,9 @@ def fuse_ranges(d_t, var_t, d_b, var_b):
 def monocular_range(tail_px: Float[Array, "..."], width_px: Float[Array, "..."], focal_px, *,
                     tail_valid: Bool[Array, "..."] | None = None,
                     width_valid: Bool[Array, "..."] | None = None,
-                    tail_length_m=0.09, tail_length_var_m2=0.5e-4,
-                    body_width_m=0.007, body_width_var_m2=0.05e-4,
+                    tail_length_m=FishPrior.tail_length_m, tail_length_var_m2=FishPrior.tail_length_var_m2,
+                    body_width_m=FishPrior.body_line_width_m,
+                    body_width_var_m2=FishPrior.body_line_width_var_m2,
                     tail_sd_px=1.0, width_sd_px=0.25) -> MonocularRange:
     """Fused feature-scaling range with its variance (eq. 5.10–5.13).
 

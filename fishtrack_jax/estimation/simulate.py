@@ -37,6 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fishtrack.core.config import FishPrior, FusionConfig
+
 __all__ = ["SyntheticDive", "simulate_dive", "smooth_trajectory", "turning_trajectory", "ar1"]
 
 
@@ -158,11 +160,12 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                   sonar_bearing_sd: float = math.radians(1.5), mono: str = "features",
                   mono_var_scale: float = 1.0, fish_size_scale: float = 1.0,
                   tail_sd_px: float = 1.0, width_sd_px: float = 0.25,
-                  tail_length_m: float = 0.09, tail_length_var_m2: float = 0.5e-4,
+                  tail_length_m: float = FishPrior.tail_length_m,
+                  tail_length_var_m2: float = FishPrior.tail_length_var_m2,
                   body_width_m: float = 0.007, body_width_var_m2: float = 0.05e-4,
                   dropout: float = 0.0, trajectory: str = "smooth",
-                  pixel_bias_sd=(0.0, 0.0), pixel_bias_tau_s: float = 2.0,
-                  mono_bias_sd: float = 0.0, mono_bias_tau_s: float = 3.0) -> SyntheticDive:
+                  pixel_bias_sd=(0.0, 0.0), pixel_bias_tau_s: float = FusionConfig.pixel_bias_tau_s,
+                  mono_bias_sd: float = 0.0, mono_bias_tau_s: float = FusionConfig.mono_bias_tau_s) -> SyntheticDive:
     """Simulate a dive (see the module docstring).
 
     Args:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ..equations import THESIS_GRAY_WEIGHTS, THESIS_STRETCH_PERCENTILES
+
 __all__ = [
     "PreprocessConfig",
     "GaborConfig",
@@ -52,11 +54,11 @@ class PreprocessConfig:
     """
 
     # eq. 2.1
-    gray_weights: tuple[float, float, float] = (0.30, 0.59, 0.11)
+    gray_weights: tuple[float, float, float] = THESIS_GRAY_WEIGHTS
     # eq. 2.3
     stretch: bool = True
-    low_percentile: float = 5.0
-    high_percentile: float = 95.0
+    low_percentile: float = THESIS_STRETCH_PERCENTILES[0]
+    high_percentile: float = THESIS_STRETCH_PERCENTILES[1]
     percentile_bins: int = 4096
     # eq. 2.5
     equalize: bool = True

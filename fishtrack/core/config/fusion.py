@@ -18,6 +18,8 @@ import dataclasses
 import math
 import numbers
 
+from .camera import FishPrior
+
 __all__ = ["FusionConfig"]
 
 _MOTION_MODELS = ("cv", "cv_image", "ct")
@@ -44,13 +46,13 @@ class FusionConfig:
 
     # --- feature-based scaling (eq. 5.10–5.12, §5.4) -----------------------------------
     #: L, tail length of the target fish, m (§5.4: 9 cm).
-    tail_length_m: float = 0.09
+    tail_length_m: float = FishPrior.tail_length_m
     #: σ_L², variance of the tail length prior, m² (§5.4: 0.5 cm²).
-    tail_length_var_m2: float = 0.5e-4
+    tail_length_var_m2: float = FishPrior.tail_length_var_m2
     #: S, width of the fish's body-line (central pattern), m (§5.4: 0.7 cm).
-    body_line_width_m: float = 0.007
+    body_line_width_m: float = FishPrior.body_line_width_m
     #: σ_S², variance of the body-line width prior, m² (§5.4: 0.05 cm²).
-    body_line_width_var_m2: float = 0.05e-4
+    body_line_width_var_m2: float = FishPrior.body_line_width_var_m2
     #: σ_l, standard deviation of the measured tail length l, px (eq. 5.13's σ_l²; chosen).
     tail_length_sd_px: float = 1.0
     #: σ_s, standard deviation of the measured body-line width s, px (eq. 5.13's σ_s²;
