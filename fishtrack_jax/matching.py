@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from fishtrack.core.equations import LOWE_RATIO
 
@@ -56,10 +56,10 @@ def _check(desc: Array, valid: Array, name: str) -> None:
 
 
 def match_descriptors(
-    desc_a: Float[Array, "*Ba Ka D"],
-    valid_a: Bool[Array, "*Ba Ka"],
-    desc_b: Float[Array, "*Bb Kb D"],
-    valid_b: Bool[Array, "*Bb Kb"],
+    desc_a: Float[ArrayLike, "*Ba Ka D"],
+    valid_a: Bool[ArrayLike, "*Ba Ka"],
+    desc_b: Float[ArrayLike, "*Bb Kb D"],
+    valid_b: Bool[ArrayLike, "*Bb Kb"],
     ratio: float | Float[Array, ""] = DEFAULT_RATIO,
     *,
     mutual: bool = False,
