@@ -7,7 +7,7 @@ fish's distance X, yaw (lateral) Y, depth Z and bearing ψ, with their covarianc
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
