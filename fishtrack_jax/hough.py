@@ -21,7 +21,6 @@ the image content by +φ adds +φ to every keypoint angle.
 from __future__ import annotations
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
