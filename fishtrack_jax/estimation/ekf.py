@@ -36,7 +36,8 @@ log-likelihood −½(yᵀS⁻¹y + log det S + m log 2π) of each accepted row i
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
