@@ -1,7 +1,8 @@
 """Exact nearest-neighbour descriptor matching with Lowe's ratio test (thesis §3.3).
 
-The thesis finds each keypoint's nearest neighbour with a Best-Bin-First k-d tree
-(:mod:`fishtrack.kdtree`, the reference algorithm). On an accelerator the exhaustive
+The thesis finds each keypoint's nearest neighbour with a Best-Bin-First k-d tree (the
+library answers are scipy's ``cKDTree``, exact, and OpenCV's FLANN, approximate;
+``benchmarks/bench_matching.py`` times both). On an accelerator the exhaustive
 search is faster than any tree: all squared distances come out of one batched matrix
 product, ``|a|^2 + |b|^2 - 2 a.b``, and the two smallest per row from two arg-min passes.
 The result is exact (up to float32 rounding of the distances), fixed-size and
@@ -16,14 +17,15 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
+from fishtrack.core.equations import LOWE_RATIO
 from fishtrack.core.types import Matches  # one definition for both backends
 
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
-DEFAULT_RATIO = 0.8
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3); its one home is fishtrack.core.equations.
+DEFAULT_RATIO = LOWE_RATIO
 
 
 def _check(desc: Array, valid: Array, name: str) -> None:
@@ -34,10 +36,10 @@ def _check(desc: Array, valid: Array, name: str) -> None:
 
 
 def match_descriptors(
-    desc_a: Float[Array, "*Ba Ka D"],
-    valid_a: Bool[Array, "*Ba Ka"],
-    desc_b: Float[Array, "*Bb Kb D"],
-    valid_b: Bool[Array, "*Bb Kb"],
+    desc_a: Float[ArrayLike, "*Ba Ka D"],
+    valid_a: Bool[ArrayLike, "*Ba Ka"],
+    desc_b: Float[ArrayLike, "*Bb Kb D"],
+    valid_b: Bool[ArrayLike, "*Bb Kb"],
     ratio: float | Float[Array, ""] = DEFAULT_RATIO,
     *,
     mutual: bool = False,

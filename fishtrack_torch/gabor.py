@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import kornia
 import torch
 import torch.nn.functional as F
 
-from fishtrack._fft import fft_size
-from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.config.features import GaborConfig, ProjectionConfig
 from fishtrack.core.types import GaborParams  # one definition for both backends
 
 __all__ = [
@@ -23,7 +23,6 @@ __all__ = [
     "params_from_config",
     "gabor_kernel",
     "gabor_bank",
-    "fft_size",
     "filter2d",
     "gabor_filter",
     "normalize_response",
@@ -114,7 +113,8 @@ def filter2d(
     if border == "reflect" and (ry >= h or rx >= w):
         raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
     padded = F.pad(images, (rx, rx, ry, ry), mode="reflect" if border == "reflect" else "constant")
-    ny, nx = fft_size(h + kh - 1), fft_size(w + kw - 1)
+    # Fast FFT lengths (2^a 3^b 5^c >= n), as OpenCV's own DFT-based filters pad.
+    ny, nx = cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
     fp = torch.fft.rfft2(padded[:, 0], s=(ny, nx))
     fk = torch.conj(torch.fft.rfft2(kernels, s=(ny, nx)))
     out = torch.fft.irfft2(fp[:, None] * fk[None], s=(ny, nx))[:, :, :h, :w]
@@ -150,11 +150,11 @@ def normalize_response(response: torch.Tensor, eps: float = 1e-4) -> tuple[torch
     return out, span[:, 0, 0, 0]
 
 
-def hard_threshold(response: torch.Tensor, threshold: float = 0.8) -> torch.Tensor:
+def hard_threshold(response: torch.Tensor, threshold: float = ProjectionConfig.threshold) -> torch.Tensor:
     """Binary image of §2.4 (float32 0/1)."""
     return (response > threshold).float()
 
 
-def soft_threshold(response: torch.Tensor, threshold=0.8, temperature=0.02) -> torch.Tensor:
+def soft_threshold(response: torch.Tensor, threshold=ProjectionConfig.threshold, temperature=0.02) -> torch.Tensor:
     """sigmoid((response − threshold) / temperature), the differentiable twin."""
     return torch.sigmoid((response - threshold) / temperature)

@@ -11,12 +11,13 @@ import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
+from fishtrack.core.equations import LOWE_RATIO
 from fishtrack.core.types import Matches  # one definition for both backends
 
 __all__ = ["Matches", "match_descriptors"]
 
-#: Lowe's ratio threshold d1 / d2 (thesis §3.3, DESIGN.md §4: 0.8).
-DEFAULT_RATIO = 0.8
+#: Lowe's ratio threshold d1 / d2 (thesis §3.3); its one home is fishtrack.core.equations.
+DEFAULT_RATIO = LOWE_RATIO
 
 
 def _check(desc: Tensor, valid: Tensor, name: str) -> None:

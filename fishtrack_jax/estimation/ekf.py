@@ -36,7 +36,8 @@ log-likelihood −½(yᵀS⁻¹y + log det S + m log 2π) of each accepted row i
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -192,7 +193,7 @@ def _gate_table(gate_probability: float, dtype):
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
                                                "mono_bias"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
-               x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = 0.999,
+               x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
                reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,
