@@ -249,9 +249,33 @@ def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False
     return _disk_reduce(eroded, radius, -jnp.inf, jax.lax.max, jnp.array(-jnp.inf, v.dtype))
 
 
-@functools.partial(jax.jit, static_argnames=("max_iters",))
-def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[Array, "B H W"], Int[Array, " B"]]:
+def _host_label(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy.ndimage.label per scan (a scan-line / union-find labelling), on the host."""
+    from scipy import ndimage
+
+    m = np.asarray(mask, bool)
+    labels = np.zeros(m.shape, np.int32)
+    counts = np.zeros(m.shape[0], np.int32)
+    for b in range(m.shape[0]):  # one C call per scan
+        labels[b], counts[b] = ndimage.label(m[b], structure=np.ones((3, 3), bool))
+    return labels, counts
+
+
+def _use_host(method: str) -> bool:
+    if method not in ("auto", "host", "propagate"):
+        raise ValueError(f"label_regions: method must be 'auto', 'host' or 'propagate', got {method!r}")
+    return method == "host" or (method == "auto" and jax.default_backend() == "cpu")
+
+
+@functools.partial(jax.jit, static_argnames=("max_iters", "method"))
+def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0,
+                  method: str = "auto") -> tuple[Int[Array, "B H W"], Int[Array, " B"]]:
     """8-connected component labels, numbered as ``scipy.ndimage.label`` numbers them.
+
+    ``method``: "host" runs scipy.ndimage.label (scan-line labelling, linear in the pixels) on
+    the host through ``jax.pure_callback``; "propagate" the fixed-shape propagation below,
+    which suits an accelerator; "auto" (default) picks the host on a CPU backend. Both give
+    the same labels.
 
     Label propagation: every foreground pixel starts with its own flat index; each sweep takes
     the minimum over its 3×3 neighbourhood (a min-pool restricted to the foreground) and then
@@ -270,6 +294,9 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[A
     """
     _check_batch(mask, "label_regions")
     B, H, W = mask.shape
+    if _use_host(method):
+        shapes = (jax.ShapeDtypeStruct((B, H, W), jnp.int32), jax.ShapeDtypeStruct((B,), jnp.int32))
+        return jax.pure_callback(_host_label, shapes, mask)
     HW = H * W
     bound = HW if max_iters <= 0 else max_iters
     idx = jnp.broadcast_to(jnp.arange(HW, dtype=jnp.int32).reshape(1, H, W), (B, H, W))
@@ -305,10 +332,10 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[A
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
 
 
-@functools.partial(jax.jit, static_argnames=("max_regions", "max_iters"))
+@functools.partial(jax.jit, static_argnames=("max_regions", "max_iters", "labelling"))
 def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
                   fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
-                  weights: Float[Array, "B H W"] | None = None) -> Regions:
+                  weights: Float[Array, "B H W"] | None = None, labelling: str = "auto") -> Regions:
     """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
 
     Args:
@@ -319,6 +346,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
         max_regions: capacity K (static); the K largest regions by area are kept.
         max_iters: label-propagation bound (see :func:`label_regions`).
         weights: (B, H, W) weights for the weighted centroid and strength (default: image).
+        labelling: :func:`label_regions`' method (static).
 
     Returns:
         :class:`Regions` with arrays (B, K, …).
@@ -330,7 +358,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     w = img if weights is None else (weights if valid is None else jnp.where(valid, weights, 0.0))
     vmax = jnp.max(img, axis=(1, 2))
     mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
-    labels, _ = label_regions(mask, max_iters)
+    labels, _ = label_regions(mask, max_iters, labelling)
 
     # Areas of every component with one segment sum over every possible component number
     # (H·W per scan), so the K largest are kept whatever their numbering. The other statistics
@@ -345,7 +373,7 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     K = max_regions
     a_k, top = jax.lax.top_k(area_all, K)  # ties: the lower component number first
     ok = a_k > 0
-    sup_labels, _ = label_regions(w > 0, max_iters)
+    sup_labels, _ = label_regions(w > 0, max_iters, labelling)
     sup_flat = jnp.concatenate([sup_labels.reshape(B, HW), jnp.zeros((B, 1), jnp.int32)], 1)
 
     def stats(cap):
@@ -564,7 +592,8 @@ _TRACED_FIELDS = ("far_cut_m", "near_cut_m", "intensity_floor", "region_fraction
 
 
 #: Config fields the jitted chain depends on statically (modes, kernel size, capacities).
-_STATIC_FIELDS = ("median", "opening", "opening_radius_px", "max_regions", "label_max_iters", "min_region_px")
+_STATIC_FIELDS = ("median", "opening", "opening_radius_px", "max_regions", "label_max_iters", "min_region_px",
+                  "labelling")
 
 
 def _static_config(config: SonarProcessingConfig) -> SonarProcessingConfig:
@@ -591,7 +620,7 @@ def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
     opened = jnp.where(valid, opened, 0.0)
     regions = group_regions(opened, valid, fraction=floats["region_fraction"],
                             max_regions=config.max_regions, max_iters=config.label_max_iters,
-                            weights=x)
+                            weights=x, labelling=config.labelling)
     target = identify_target(regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                              gate_range_m, gate_bearing_rad, gate_valid,
                              gate_radius_m=floats["gate_radius_m"],
@@ -656,5 +685,6 @@ def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
     if g[0].ndim != 2 or g[0].shape[0] != B or g[1].shape != g[0].shape or g[2].shape != g[0].shape:
         raise ValueError(f"process_scans: gates must all be shaped ({B}, G), got "
                          f"{[tuple(a.shape) for a in g]}")
-    floats = {f: jnp.float32(getattr(config, f)) for f in _TRACED_FIELDS}
+    floats = {f: jnp.float32(getattr(config, f)) for f in _TRACED_FIELDS if f != "far_cut_m"}
+    floats["far_cut_m"] = jnp.float32(config.effective_far_cut_m())
     return _process_jit(polar, valid, *vecs, *g, floats, config=_static_config(config))

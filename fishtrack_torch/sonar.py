@@ -179,8 +179,24 @@ def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torc
     return _disk_max(eroded, radius)
 
 
-def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def _host_label(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """scipy.ndimage.label per scan (scan-line / union-find labelling) on the host."""
+    from scipy import ndimage
+
+    m = mask[:, 0].detach().cpu().numpy().astype(bool)
+    labels = np.zeros(m.shape, np.int64)
+    counts = np.zeros(m.shape[0], np.int64)
+    for b in range(m.shape[0]):  # one C call per scan
+        labels[b], counts[b] = ndimage.label(m[b], structure=np.ones((3, 3), bool))
+    return (torch.from_numpy(labels)[:, None].to(mask.device), torch.from_numpy(counts).to(mask.device))
+
+
+def label_regions(mask: torch.Tensor, max_iters: int = 0,
+                  method: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
     """8-connected labels numbered as scipy.ndimage.label (see fishtrack_jax.sonar.label_regions).
+
+    ``method``: "host" (scipy.ndimage.label), "propagate" (below), "auto": host when the mask
+    is on the CPU. Same labels either way.
 
     Min-pool propagation with pointer jumping, bounded by ``max_iters`` sweeps (0: H·W). The
     loop checks convergence on the host every sweep; sweeps are few (each at least doubles a
@@ -192,6 +208,10 @@ def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor,
         (labels (B, 1, H, W) int64, 0 background; n_labels (B,) int64).
     """
     _check_batch(mask, "label_regions")
+    if method not in ("auto", "host", "propagate"):
+        raise ValueError(f"label_regions: method must be 'auto', 'host' or 'propagate', got {method!r}")
+    if method == "host" or (method == "auto" and mask.device.type == "cpu"):
+        return _host_label(mask)
     B, _, H, W = mask.shape
     HW = H * W
     if HW >= 2 ** 24:
@@ -218,7 +238,8 @@ def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor,
 
 
 def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fraction: float = 0.8,
-                  max_regions: int = 16, max_iters: int = 0, weights: torch.Tensor | None = None) -> Regions:
+                  max_regions: int = 16, max_iters: int = 0, weights: torch.Tensor | None = None,
+                  labelling: str = "auto") -> Regions:
     """Region grouping (§4.3.2); see fishtrack_jax.sonar.group_regions. Inputs (B, 1, H, W)."""
     _check_batch(image, "group_regions")
     B, _, H, W = image.shape
@@ -228,7 +249,7 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     w = img if weights is None else (weights if valid is None else torch.where(valid, weights, torch.zeros_like(weights)))
     vmax = img.amax(dim=(1, 2, 3))
     mask = (img >= (fraction * vmax)[:, None, None, None]) & (img > 0)
-    labels, _ = label_regions(mask, max_iters)
+    labels, _ = label_regions(mask, max_iters, labelling)
     lab = labels.reshape(B, HW)
     # Eager torch may use data-dependent sizes: reduce over the foreground pixels only (few,
     # after the 80 % threshold), with bincount for the sums. Segment = b·HW + component − 1.
@@ -279,7 +300,7 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fra
     wc = torch.where(w_ok, pick(s_wc) / safe_w, mc)
     # Weighted centroid over the region's support (the connected weight > 0 pixels holding
     # it: the whole echo); see the JAX twin.
-    sup_labels, _ = label_regions((w > 0), max_iters)
+    sup_labels, _ = label_regions((w > 0), max_iters, labelling)
     sup = sup_labels.reshape(B, HW)
     pix_f = pi.to(torch.float32)
     root = pick(sext(pix_f, "amin"))  # first pixel of each kept region (inf where none)
@@ -432,7 +453,7 @@ def process_scans(polar: torch.Tensor, valid: torch.Tensor, bin_spacing_m, beari
             raise ValueError(f"process_scans: gates must all be shaped ({B}, G), got {shapes}")
     zero = torch.zeros_like(polar)
     x = torch.where(valid, polar, zero)
-    x = special_threshold(x, dr, far_cut_m=config.far_cut_m, near_cut_m=config.near_cut_m,
+    x = special_threshold(x, dr, far_cut_m=config.effective_far_cut_m(), near_cut_m=config.near_cut_m,
                           intensity_floor=config.intensity_floor)
     if config.median == "modified":
         x = modified_median3x3(x)
@@ -444,7 +465,7 @@ def process_scans(polar: torch.Tensor, valid: torch.Tensor, bin_spacing_m, beari
         opened = opened * x
     opened = torch.where(valid, opened, zero)
     regions = group_regions(opened, valid, fraction=config.region_fraction, max_regions=config.max_regions,
-                            max_iters=config.label_max_iters, weights=x)
+                            max_iters=config.label_max_iters, weights=x, labelling=config.labelling)
     target = identify_target(regions, dr, b0, st, gate_range_m, gate_bearing_rad, gate_valid,
                              gate_radius_m=config.gate_radius_m, echo_bearing_tol_rad=config.echo_bearing_tol_rad,
                              echo_range_tol_m=config.echo_range_tol_m,

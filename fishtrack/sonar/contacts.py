@@ -10,10 +10,11 @@ beam crossed the target (the ping times interpolated at the target's bearing row
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
 import os
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
@@ -22,7 +23,8 @@ from fishtrack.core.config.sonar import SonarProcessingConfig
 from .ping import SonarPing
 from .scans import Scan, ScanBatch, pings_to_scans, polar_to_cartesian, scans_to_batch
 
-__all__ = ["SonarContact", "find_contacts", "contacts_from_scans", "contact_xy", "batch_for_processing"]
+__all__ = ["SonarContact", "ScanResult", "find_contacts", "contacts_from_scans", "track_scans", "contact_xy",
+           "batch_for_processing", "processing_grid", "ProcessingGrid", "backend_config", "prepare_batches"]
 
 #: Scans per batch of stage 1; the last batch is padded with empty scans so that every batch
 #: has the same shape (one compilation).
@@ -63,20 +65,68 @@ def _backend(name: str):
     return importlib.import_module(f"fishtrack_{name}.sonar")
 
 
-def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *, pad: bool = True) -> ScanBatch:
-    """``scans_to_batch`` on the config's processing grid; with ``pad``, padded with empty
-    scans to a multiple of the fixed batch size (so that jit compiles once)."""
-    n_rows = config.n_bearings
-    if scans:
-        # Wider sectors than the config's capacity (e.g. a 200° field sector, or 360°) get more
-        # rows, rounded up to a multiple of 64 so that few shapes (compilations) occur.
-        step = config.polar_bearing_step_rad or min(s.step_rad for s in scans if s.step_rad > 0)
+class ProcessingGrid(NamedTuple):
+    """The polar grid a capture's scans are processed on (one for the whole capture).
+
+    Attributes:
+        n_rows, n_cols: image shape (multiples of 64 beyond the config's capacity).
+        bearing_step_rad, bin_m: pixel size.
+        bearing_origin_rad: bearing of row 0 in every scan, or None (each scan's own start).
+        far_cut_m: T1 in force (inf: the whole range).
+    """
+
+    n_rows: int
+    n_cols: int
+    bearing_step_rad: float | None
+    bin_m: float | None
+    bearing_origin_rad: float | None
+    far_cut_m: float
+
+
+def _round64(n: int) -> int:
+    return 64 * int(math.ceil(n / 64))
+
+
+def processing_grid(scans: Sequence[Scan], config: SonarProcessingConfig, *,
+                    feeds_video: bool = False) -> ProcessingGrid:
+    """The grid for ``scans``: rows cover the widest sector, columns the range kept (T1 or the
+    whole range); a common bearing origin when the background model compares sweeps."""
+    far = config.effective_far_cut_m(feeds_video)
+    step = config.polar_bearing_step_rad
+    bin_m = config.polar_bin_m
+    if not scans:
+        return ProcessingGrid(config.n_bearings, config.n_bins, step, bin_m, None, far)
+    native = max(s.bin_spacing_m for s in scans)
+    if bin_m is not None and config.polar_bin_per_native is not None:
+        bin_m = max(bin_m, config.polar_bin_per_native * native)
+    row_step = step or min(s.step_rad for s in scans if s.step_rad > 0)
+    common = (step is not None and config.threshold == "relative" and config.background_sweeps > 0)
+    if common:
+        lo = min(float(s.bearings_rad.min()) for s in scans)
+        hi = max(float(s.bearings_rad.max()) for s in scans)
+        span = hi - lo
+    else:
+        lo = None
         span = max(float(s.bearings_rad.max() - s.bearings_rad.min()) for s in scans)
-        need = int(math.ceil(span / step - 1e-6)) + 1
-        if need > n_rows:
-            n_rows = 64 * int(math.ceil(need / 64))
-    batch = scans_to_batch(scans, n_rows, config.n_bins, bearing_step_rad=config.polar_bearing_step_rad,
-                           bin_spacing_m=config.polar_bin_m)
+    need_rows = int(math.ceil(span / row_step - 1e-6)) + 1
+    n_rows = config.n_bearings if need_rows <= config.n_bearings else _round64(need_rows)
+    reach = min(far, max(s.image.shape[1] * s.bin_spacing_m for s in scans))
+    need_cols = int(math.ceil(reach / (bin_m or native) - 1e-6))
+    n_cols = config.n_bins if need_cols <= config.n_bins else _round64(need_cols)
+    return ProcessingGrid(n_rows, n_cols, step, bin_m, lo, far)
+
+
+def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *, pad: bool = True,
+                         grid: ProcessingGrid | None = None) -> ScanBatch:
+    """``scans_to_batch`` on the processing grid (default: :func:`processing_grid` of these
+    scans); with ``pad``, padded with empty scans to a multiple of the fixed batch size (so
+    that jit compiles once)."""
+    g = grid or processing_grid(scans, config)
+    if g.bin_m is None:
+        batch = scans_to_batch(scans, g.n_rows, g.n_cols)
+    else:
+        batch = scans_to_batch(scans, g.n_rows, g.n_cols, bearing_step_rad=g.bearing_step_rad,
+                               bin_spacing_m=g.bin_m, bearing_origin_rad=g.bearing_origin_rad)
     n = len(scans)
     if pad and n % _BATCH:
         extra = _BATCH - n % _BATCH
@@ -84,6 +134,46 @@ def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *
         batch = batch._replace(bin_spacing_m=np.where(batch.bin_spacing_m > 0, batch.bin_spacing_m, 1.0),
                                bearing_step_rad=np.where(batch.bearing_step_rad > 0, batch.bearing_step_rad, 1.0))
     return batch
+
+
+def backend_config(config: SonarProcessingConfig, grid: ProcessingGrid) -> SonarProcessingConfig:
+    """The config the backend chain runs with: T1 in force; in relative mode the image is the
+    foreground contrast (already thresholded), so T3 only drops exact zeros."""
+    cfg = dataclasses.replace(config, far_cut_m=grid.far_cut_m)
+    if config.threshold == "relative":
+        cfg = dataclasses.replace(cfg, intensity_floor=1e-6)
+    return cfg
+
+
+def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: ProcessingGrid, *,
+                    pad: bool) -> Iterator[tuple[int, int, ScanBatch]]:
+    """Yield ``(start, n_real, batch)`` per chunk of ``_BATCH`` scans, the batch holding what the
+    backend chain runs on: the raw intensities (absolute mode) or the foreground contrast with
+    the background learned over the capture's sweeps taken off (relative mode)."""
+    from . import foreground as fg
+
+    chunks = [(s, list(scans[s:s + _BATCH])) for s in range(0, len(scans), _BATCH)]
+    relative = config.threshold == "relative"
+    use_bg = relative and config.background_sweeps > 0 and grid.bearing_origin_rad is not None and len(scans) > 1
+    cells = fg.cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, config)
+    cells_all = None
+    if use_bg:
+        parts = []
+        for _, chunk in chunks:
+            b = batch_for_processing(chunk, config, pad=False, grid=grid)
+            parts.append(fg.background_cells(fg.contrast(b, config), b.valid, cells))
+        cells_all = np.concatenate(parts)
+    for start, chunk in chunks:
+        batch = batch_for_processing(chunk, config, pad=pad, grid=grid)
+        if relative:
+            n = len(chunk)
+            z = fg.contrast(batch, config)
+            bg = None
+            if cells_all is not None:
+                bg = np.zeros((batch.polar.shape[0],) + cells_all.shape[1:], np.float32)
+                bg[:n] = fg.background_for(cells_all, range(start, start + n), config.background_sweeps)
+            batch = batch._replace(polar=fg.foreground(z, batch.valid, bg, cells, config))
+        yield start, len(chunk), batch
 
 
 def _stage1(batch: ScanBatch, config: SonarProcessingConfig, backend: str):
@@ -132,19 +222,52 @@ def _row_time(row_times: np.ndarray, row: float) -> float:
     return float(np.interp(row, rows, row_times[ok]))
 
 
-def contacts_from_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
-                        backend: str = "jax", *,
-                        video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
-                        scan_offset: int = 0) -> list[SonarContact]:
-    """Contacts for scans already grouped (see :func:`find_contacts`)."""
+class ScanResult(NamedTuple):
+    """What one sweep gave: its contact, or explicitly none ("no target").
+
+    Attributes:
+        scan_index: index of the scan in the source.
+        time_s: mean time of the scan's rows.
+        contact: the target contact, or None when nothing stood out (or nothing in the gate).
+        n_regions: regions that passed the size and extent checks (before gating).
+        gated: whether a gate (previous contact or video estimate) was in force.
+    """
+
+    scan_index: int
+    time_s: float
+    contact: SonarContact | None
+    n_regions: int
+    gated: bool
+
+    @property
+    def status(self) -> str:
+        return "target" if self.contact is not None else "no target"
+
+
+def _drop_long_regions(regions, batch: ScanBatch, config: SonarProcessingConfig):
+    """Regions longer along range than ``max_target_extent_m`` are not a fish (invalid)."""
+    if config.max_target_extent_m is None:
+        return regions
+    bbox = np.asarray(regions.bbox)
+    ext = (bbox[..., 3] - bbox[..., 1] + 1) * np.asarray(batch.bin_spacing_m)[:, None]
+    valid = np.asarray(regions.valid) & (ext <= config.max_target_extent_m)
+    return regions._replace(valid=valid)
+
+
+def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
+                backend: str = "jax", *,
+                video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
+                feeds_video: bool = False, scan_offset: int = 0,
+                progress: Callable[[int, int], None] | None = None) -> list[ScanResult]:
+    """One :class:`ScanResult` per scan (see :func:`find_contacts`); ``progress(done, total)``
+    is called after each batch."""
     cfg = config or SonarProcessingConfig()
-    contacts: list[SonarContact] = []
+    grid = processing_grid(scans, cfg, feeds_video=feeds_video or video_estimates is not None)
+    bcfg = backend_config(cfg, grid)
+    results: list[ScanResult] = []
     last: SonarContact | None = None
-    for start in range(0, len(scans), _BATCH):
-        chunk = list(scans[start:start + _BATCH])
-        n_real = len(chunk)
-        batch = batch_for_processing(chunk, cfg, pad=backend == "jax")
-        regions = _stage1(batch, cfg, backend)
+    for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax"):
+        regions = _drop_long_regions(_stage1(batch, bcfg, backend), batch, cfg)
         for k in range(n_real):
             scan_t = float(np.nanmean(batch.row_times_s[k]))
             gr, gb, gv = [0.0, 0.0], [0.0, 0.0], [False, False]
@@ -156,26 +279,40 @@ def contacts_from_scans(scans: Sequence[Scan], config: SonarProcessingConfig | N
                 est = video_estimates(scan_t)
                 if est is not None and all(np.isfinite(est)):
                     gr[1], gb[1], gv[1] = float(est[0]), float(est[1]), True
-            grid = (batch.bin_spacing_m[k], batch.bearing0_rad[k], batch.bearing_step_rad[k])
-            t = _stage2_one(regions, k, grid, (np.array(gr), np.array(gb), np.array(gv)), radius, cfg, backend)
-            if not bool(t.valid):
-                continue
-            c = SonarContact(
-                time_s=_row_time(batch.row_times_s[k], float(t.row)),
-                range_m=float(t.range_m), bearing_rad=float(t.bearing_rad),
-                range_sd_m=float(math.sqrt(max(float(t.range_var_m2), 0.0))),
-                bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
-                strength=float(t.strength), scan_index=scan_offset + start + k)
-            contacts.append(c)
-            last = c
+            g = (batch.bin_spacing_m[k], batch.bearing0_rad[k], batch.bearing_step_rad[k])
+            t = _stage2_one(regions, k, g, (np.array(gr), np.array(gb), np.array(gv)), radius, cfg, backend)
+            n_reg = int(np.sum(np.asarray(regions.valid[k]) & (np.asarray(regions.area[k]) >= cfg.min_region_px)))
+            c = None
+            if bool(t.valid):
+                c = SonarContact(
+                    time_s=_row_time(batch.row_times_s[k], float(t.row)),
+                    range_m=float(t.range_m), bearing_rad=float(t.bearing_rad),
+                    range_sd_m=float(math.sqrt(max(float(t.range_var_m2), 0.0))),
+                    bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
+                    strength=float(t.strength), scan_index=scan_offset + start + k)
+                last = c
+            results.append(ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv)))
+        if progress is not None:
+            progress(start + n_real, len(scans))
+    return results
+
+
+def contacts_from_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
+                        backend: str = "jax", *,
+                        video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
+                        feeds_video: bool = False, scan_offset: int = 0) -> list[SonarContact]:
+    """Contacts for scans already grouped (see :func:`find_contacts`)."""
+    res = track_scans(scans, config, backend, video_estimates=video_estimates, feeds_video=feeds_video,
+                      scan_offset=scan_offset)
+    contacts = [r.contact for r in res if r.contact is not None]
     contacts.sort(key=lambda c: c.time_s)
     return contacts
 
 
 def find_contacts(source: str | os.PathLike | Sequence[SonarPing], config: SonarProcessingConfig | None = None,
                   backend: str = "jax", *,
-                  video_estimates: Callable[[float], tuple[float, float] | None] | None = None
-                  ) -> list[SonarContact]:
+                  video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
+                  feeds_video: bool = False) -> list[SonarContact]:
     """Find the target fish in every scan of a sonar recording (thesis §4.3.2, eq. 5.6–5.7).
 
     Args:
@@ -186,6 +323,9 @@ def find_contacts(source: str | os.PathLike | Sequence[SonarPing], config: Sonar
         video_estimates: optional callable ``time_s -> (range_m, bearing_rad)`` in the sonar
             frame, or None when the video has no estimate then; used as a gate (§4.3.2:
             "according to the fish position … in the current video image frame").
+        feeds_video: the contacts feed the video tracker: the far cut T1 defaults to the
+            camera's reach (``camera_reach_m``) instead of the whole range (also implied by
+            ``video_estimates``).
 
     Returns:
         the contacts, in time order (at most one per scan).
@@ -204,4 +344,5 @@ def find_contacts(source: str | os.PathLike | Sequence[SonarPing], config: Sonar
             bad = next(type(p).__name__ for p in pings if not isinstance(p, SonarPing))
             raise TypeError(f"find_contacts: source must be a capture path or SonarPings, got a {bad}")
     _backend(backend)
-    return contacts_from_scans(pings_to_scans(pings), config, backend, video_estimates=video_estimates)
+    return contacts_from_scans(pings_to_scans(pings), config, backend, video_estimates=video_estimates,
+                               feeds_video=feeds_video)

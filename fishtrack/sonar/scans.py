@@ -206,7 +206,8 @@ def pings_to_scans(pings: Iterable[SonarPing], *, min_pings: int = 2) -> list[Sc
 
 def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
                    bearing_step_rad: float | None = None,
-                   bin_spacing_m: float | None = None) -> ScanBatch:
+                   bin_spacing_m: float | None = None,
+                   bearing_origin_rad: float | None = None) -> ScanBatch:
     """Resample scans onto a per-scan uniform polar grid of fixed size, for batching.
 
     Row 0 is the scan's smallest bearing, so a ping-pong sweep running to port is flipped
@@ -227,6 +228,10 @@ def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
         n_bearings: rows of the batch (capacity).
         n_bins: columns of the batch.
         bearing_step_rad, bin_spacing_m: the resampled grid, or None for native (both or none).
+        bearing_origin_rad: resampled mode only: row 0 of *every* scan lies at this bearing
+            (rows outside a scan's span are invalid), so that a row is the same bearing in every
+            scan (the background model compares scans pixel by pixel). Default: each scan's own
+            smallest bearing.
 
     Returns:
         a :class:`ScanBatch` with arrays shaped (B, n_bearings, n_bins) and (B, n_bearings).
@@ -264,8 +269,9 @@ def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
             b0[k], step[k], dr[k] = bs[0], st, s.bin_spacing_m
             continue
         st, sp = float(bearing_step_rad), float(bin_spacing_m)
-        grid = bs[0] + st * np.arange(n_bearings)
-        ok = grid <= bs[-1] + 1e-9
+        origin = bs[0] if bearing_origin_rad is None else float(bearing_origin_rad)
+        grid = origin + st * np.arange(n_bearings)
+        ok = (grid <= bs[-1] + 1e-9) & (grid >= bs[0] - 1e-9)
         fr = np.interp(grid, bs, np.arange(bs.size, dtype=np.float64))
         r0 = np.clip(np.floor(fr).astype(int), 0, bs.size - 1)
         r1 = np.minimum(r0 + 1, bs.size - 1)
@@ -282,7 +288,7 @@ def scans_to_batch(scans: Sequence[Scan], n_bearings: int, n_bins: int, *,
         polar[k] = np.where(v, vals, 0.0)
         valid[k] = v
         row_t[k] = np.where(ok, np.interp(fr, np.arange(bs.size), ts), np.nan)
-        b0[k], step[k], dr[k] = bs[0], st, sp
+        b0[k], step[k], dr[k] = origin, st, sp
     return ScanBatch(polar, valid, row_t, b0, step, dr)
 
 

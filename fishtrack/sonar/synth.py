@@ -37,7 +37,8 @@ import numpy as np
 
 from fishtrack.core.config.sonar import SonarSettings
 
-__all__ = ["SonarScene", "FishInSonar", "sweep_schedule", "write_dive_sonar",
+__all__ = ["SonarScene", "FishInSonar", "sweep_schedule", "write_dive_sonar", "sea_scene",
+           "fit_noise_profile", "SEA_NOISE_PROFILE", "TurningFish",
            "DEFAULT_CAMERA_T_M", "DEFAULT_SONAR_T_M"]
 
 #: Mounting translations in the body frame (eq. 5.14), metres, both unrotated.
@@ -105,6 +106,21 @@ class SonarScene:
         seabed_amplitude: seabed return amplitude at the beam's centre.
         ringing_amplitude, ringing_range_m: near-field ringing nearer than ringing_range_m.
         noise_sigma: scale of the complex Gaussian background (Rayleigh speckle).
+        noise_profile: the sea (:func:`sea_scene`): ((range fraction, sigma, offset), …) —
+            the background's scale and the offset subtracted before quantising, as functions
+            of range / range scale, interpolated; it replaces ``noise_sigma`` (time-varied
+            gain and spreading loss bend the raw level with range). None: ``noise_sigma``.
+        ad_low: amplitude subtracted before quantising (the head's AD low) besides the
+            profile's offset: weak returns read 0, as on real scans.
+        gain: overall receiver gain, multiplying every amplitude.
+        ping_gain_sd: standard deviation of a per-ping log-gain (interference, gain steps:
+            radial streaks on real fans).
+        seabed_texture: 0–1 static roughness of the seabed's return (a fixed random field
+            of position, the same in every sweep).
+        structures: static reflectors ((x_m, y_m, radius_m, amplitude), …) in the sonar
+            frame: piles, a wall's corner, a moored object.
+        range_scale_m: the range the noise profile's fractions refer to (None: the ping's
+            own length).
     """
 
     trajectory: Any = None
@@ -126,10 +142,31 @@ class SonarScene:
     ringing_amplitude: float = 0.9
     ringing_range_m: float = 0.10
     noise_sigma: float = 0.07
+    noise_profile: Sequence[tuple[float, float]] | None = None
+    ad_low: float = 0.0
+    gain: float = 1.0
+    ping_gain_sd: float = 0.0
+    seabed_texture: float = 0.0
+    structures: Sequence[tuple[float, float, float, float]] = ()
+    range_scale_m: float | None = None
     _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng([int(self.seed), 0x50AA])
+        # The seabed's static texture: a sum of plane waves with fixed random directions,
+        # wavelengths 0.2–1.5 m and phases (a function of position only: the same every sweep).
+        tex = np.random.default_rng([int(self.seed), 0x7E47])
+        n = 24
+        ang = tex.uniform(0, 2 * np.pi, n)
+        k = 2 * np.pi / tex.uniform(0.2, 1.5, n)
+        self._tex_k = np.stack([k * np.cos(ang), k * np.sin(ang)], 1)
+        self._tex_phase = tex.uniform(0, 2 * np.pi, n)
+
+    def _texture(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Static seabed texture in [0, 2] (mean 1) at sonar-frame positions."""
+        arg = x[:, None] * self._tex_k[None, :, 0] + y[:, None] * self._tex_k[None, :, 1] + self._tex_phase
+        f = np.cos(arg).sum(axis=1) * math.sqrt(2.0 / self._tex_k.shape[0])  # ~N(0, 1)
+        return np.clip(1.0 + self.seabed_texture * f, 0.0, 2.0)
 
     # --- geometry -----------------------------------------------------------------------
     def fish_in_sonar(self, times_s, trajectory: Any = None) -> FishInSonar:
@@ -191,17 +228,37 @@ class SonarScene:
         ring = self.ringing_amplitude * np.exp(-ranges / (0.35 * self.ringing_range_m)) \
             * (0.75 + 0.25 * np.cos(2 * np.pi * ranges / 0.02))
         amp += np.where(ranges < self.ringing_range_m, ring, 0.0)
-        noise = self.noise_sigma * (self._rng.standard_normal(n_bins)
-                                    + 1j * self._rng.standard_normal(n_bins)) / math.sqrt(2.0)
+        # Static structures: each a blob of scatterers seen through the horizontal beam.
+        for (sx, sy, srad, samp) in self.structures:
+            r0, b0 = math.hypot(sx, sy), math.atan2(sy, sx)
+            g = math.exp(-_FWHM * (float(_wrap(b0 - bearing_rad)) / (self.beam_h_rad + srad / max(r0, 1e-6))) ** 2)
+            amp += samp * g * np.exp(-0.5 * ((ranges - r0) / max(srad, self.echo_sigma_m)) ** 2)
+        offset = self.ad_low
+        if self.noise_profile is None:
+            sigma = self.noise_sigma
+        else:
+            prof = np.asarray(self.noise_profile, float)
+            full = self.range_scale_m or n_bins * float(bin_spacing_m)
+            sigma = np.interp(ranges / full, prof[:, 0], prof[:, 1])
+            offset = offset + np.interp(ranges / full, prof[:, 0], prof[:, 2])
+        noise = sigma * (self._rng.standard_normal(n_bins)
+                         + 1j * self._rng.standard_normal(n_bins)) / math.sqrt(2.0)
         total = amp + noise
         if self.altitude_m is not None:
             h = self.altitude_m
             dep = np.arcsin(np.clip(h / np.maximum(ranges, 1e-9), 0.0, 1.0))
             bed = self.seabed_amplitude * np.exp(-_FWHM * (dep / self.beam_v_rad) ** 2)
             bed = np.where(ranges > h, bed, 0.0)
+            if self.seabed_texture > 0:
+                ground = np.sqrt(np.maximum(ranges ** 2 - h * h, 0.0))
+                bed = bed * self._texture(ground * math.cos(bearing_rad), ground * math.sin(bearing_rad))
             speck = (self._rng.standard_normal(n_bins) + 1j * self._rng.standard_normal(n_bins)) / math.sqrt(2.0)
             total = total + bed * speck
-        return np.clip(np.rint(255.0 * np.abs(total)), 0, 255).astype(np.uint8)
+        level = np.abs(total) * self.gain
+        if self.ping_gain_sd > 0:
+            level = level * math.exp(self.ping_gain_sd * float(self._rng.standard_normal()))
+        level = level - offset
+        return np.clip(np.rint(255.0 * level), 0, 255).astype(np.uint8)
 
     def in_beam(self, fish: FishInSonar, bearing_rad) -> np.ndarray:
         """Fish centre within the beam's half widths (horizontal and vertical)."""
@@ -332,3 +389,97 @@ def write_dive_sonar(dive_dir: Path, trajectory: Any, metadata: Any, seconds: fl
             "right_limit_rad": float(s.right_limit_rad), "step_rad": float(step * 2 * math.pi / codec.GRAD16_PER_TURN),
             "sweep_s": float(sweep_s), "ping_pong": _ping_pong(s),
             "altitude_m": None if scene.altitude_m is None else float(scene.altitude_m)}
+
+
+# --- the sea --------------------------------------------------------------------------------
+
+#: Rayleigh quantiles: q_p = sigma * sqrt(-2 ln(1 - p)), before the AD-low offset.
+_FIT_P = np.array([0.5, 0.75, 0.9, 0.95, 0.99])
+
+
+def fit_noise_profile(images: Sequence[np.ndarray], *, n_bands: int = 10
+                      ) -> list[tuple[float, float, float]]:
+    """Fit the sea's background: per range band (equal fractions of the range), the Rayleigh
+    scale sigma and the offset (AD low) that, subtracted and clipped at 0, best match the
+    band's quantiles (p50, p75, p90, p95, p99) of the bins / 255 (least squares on a grid).
+
+    Args:
+        images: scan images (n_pings, n_bins) in [0, 1] (``Scan.image``), all of one range.
+        n_bands: range bands.
+
+    Returns:
+        ((band centre fraction, sigma, offset), …) — :class:`SonarScene`'s ``noise_profile``.
+    """
+    img = np.concatenate([np.asarray(i, np.float64) for i in images])
+    W = img.shape[1]
+    edges = np.linspace(0, W, n_bands + 1).astype(int)
+    # |sigma (n1 + i n2) / sqrt 2| is Rayleigh with scale sigma / sqrt 2: q_p = sigma sqrt(-ln(1-p)).
+    unit = np.sqrt(-np.log(1.0 - _FIT_P))
+    sig, low = np.meshgrid(np.linspace(0.005, 0.5, 200), np.linspace(0.0, 0.3, 121), indexing="ij")
+    model = np.maximum(sig[..., None] * unit - low[..., None], 0.0)  # (S, L, P)
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        q = np.quantile(img[:, a:b], _FIT_P)
+        err = ((model - q) ** 2).sum(-1)
+        i, j = np.unravel_index(int(np.argmin(err)), err.shape)
+        out.append((float((a + b) / 2.0 / W), float(sig[i, j]), float(low[i, j])))
+    return out
+
+
+#: The background fitted (``fit_noise_profile(n_bands=10)``) to the real Micron DST capture in
+#: shared/data/seanet (50 m range, gain 58/210, 794 bins, 10 sweeps): (range fraction, Rayleigh
+#: scale, offset). ``test_sea_histograms_match_the_real_capture`` compares the histograms.
+SEA_NOISE_PROFILE = ((0.05, 0.2264, 0.1100), (0.15, 0.2164, 0.2200), (0.25, 0.2314, 0.2275),
+                     (0.35, 0.2065, 0.1900), (0.45, 0.1717, 0.1175), (0.55, 0.1592, 0.0825),
+                     (0.65, 0.1393, 0.0425), (0.75, 0.1319, 0.0425), (0.85, 0.1343, 0.0550),
+                     (0.95, 0.1194, 0.0500))
+
+
+def sea_scene(trajectory: Any = None, seed: int = 0, *, range_scale_m: float = 5.0,
+              altitude_m: float | None = 1.2, fish_amplitude: float = 0.6, **kw) -> SonarScene:
+    """A scene with the sea in it: the real capture's background level per range band (as
+    fractions of the range scale, since SeaNet's time-varied gain is set for the range),
+    AD low, a textured seabed, two piles, near-field ringing over the first 0.3 m, per-ping
+    gain jitter, speckle. ``kw`` overrides any :class:`SonarScene` field."""
+    args = dict(trajectory=trajectory, seed=seed, altitude_m=altitude_m, fish_amplitude=fish_amplitude,
+                noise_profile=SEA_NOISE_PROFILE, range_scale_m=range_scale_m,
+                ping_gain_sd=0.15, seabed_texture=0.6, seabed_amplitude=0.5,
+                ringing_amplitude=0.9, ringing_range_m=0.3,
+                structures=((3.2, -1.6, 0.15, 0.8), (4.2, 1.0, 0.25, 0.6)))
+    args.update(kw)
+    return SonarScene(**args)
+
+
+class _FishState(NamedTuple):
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    heading_rad: np.ndarray
+    pitch_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class TurningFish:
+    """A fish swimming at ``speed_m_s`` on a circle (it turns all the time), camera frame.
+
+    Centre (``centre_x_m``, ``centre_y_m``), radius ``radius_m``, depth ``z_m`` with a small
+    bob; one lap takes 2π·radius / speed.
+    """
+
+    speed_m_s: float = 1.0
+    radius_m: float = 0.8
+    centre_x_m: float = 2.2
+    centre_y_m: float = 0.0
+    z_m: float = 0.1
+    phase: float = 0.0
+
+    def _pos(self, t):
+        w = self.speed_m_s / self.radius_m
+        a = w * t + self.phase
+        return np.stack([self.centre_x_m + self.radius_m * np.cos(a), self.centre_y_m + self.radius_m * np.sin(a),
+                         self.z_m + 0.05 * np.sin(0.7 * t)], 1)
+
+    def state(self, times_s):
+        t = np.atleast_1d(np.asarray(times_s, float))
+        p = self._pos(t)
+        v = (self._pos(t + 1e-4) - self._pos(t - 1e-4)) / 2e-4
+        return _FishState(p, v, np.arctan2(v[:, 1], v[:, 0]), np.zeros_like(t))

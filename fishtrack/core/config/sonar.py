@@ -97,23 +97,81 @@ class SonarSettings:
 
 @dataclasses.dataclass(frozen=True)
 class SonarProcessingConfig:
-    """Scan processing and target identification (thesis §4.3.2, eq. 4.3–4.7, 5.6–5.7).
+    """Scan processing and target identification (thesis §4.3.2, eq. 4.3–4.7, 5.6–5.7), tuned
+    for real scans; :meth:`thesis` gives the thesis's own chain.
 
     Integer fields fix array shapes (kernel radius, capacities, polar image size) and are
     static under ``jax.jit``; the float fields are thresholds. Intensities are the bins
     scaled to [0, 1] (byte / 255). Ranges of bin ``i`` (0-based) are taken at the bin centre,
     ``(i + 0.5) * bin_spacing`` (eq. 5.6 with ``n_b = i + 1`` gives the bin's far edge; the
     centre is half a bin nearer).
+
+    Two ways to threshold (``threshold``):
+
+    * ``"relative"`` (default, real scans): each scan is first turned into a *contrast* image,
+      robust standard deviations above the scan's own level at that range (the median over its
+      bearings; gain and range change the raw levels, spreading loss weakens far echoes, so one
+      byte threshold cannot fit every range or setting), less the ping's own level (a ping
+      brighter along its whole length is a radial streak, not a target), less the *background*
+      learned over neighbouring sweeps per bearing and range cell (seabed, piles, walls, the
+      near-field ring stay where they are; a fish moves). The §4.3.2 chain (median, opening,
+      regions, identification) then runs on that contrast image, and a scan whose contrast
+      nowhere reaches ``detect_sigma`` has explicitly no target.
+    * ``"absolute"`` (thesis): eq. 4.3's byte floor T3 and grouping at 80 % of each scan's
+      maximum, on the raw intensities.
     """
 
     # --- special thresholding (eq. 4.3) ------------------------------------------------
-    #: T1: bins farther than this (metres) are dropped: the camera sees < 2 m (§4.3.2).
-    far_cut_m: float = 2.0
+    #: T1: bins farther than this (metres) are dropped. None (default): the whole range, for
+    #: sonar-only tracking. The thesis cuts at the camera's reach (< 2 m, §4.3.2); that cut
+    #: (``camera_reach_m``) is applied when the contacts feed the video tracker (find_contacts'
+    #: ``feeds_video``), and ``thesis()`` sets it here.
+    far_cut_m: float | None = None
+    #: T1 when the contacts feed the video tracker: the camera sees < 2 m (§4.3.2).
+    camera_reach_m: float = 2.0
     #: T2: bins nearer than this (metres) are dropped: sonar-head surface ringing (§4.3.2).
     near_cut_m: float = 0.1
-    #: T3: intensity floor in [0, 1]; weaker bins are dropped (eq. 4.3). The thesis gives no
-    #: value; 0.2 (byte 51) sits above the Micron's speckle floor in our captures and synth.
+    #: T3 (absolute mode): intensity floor in [0, 1]; weaker bins are dropped (eq. 4.3). The
+    #: thesis gives no value; 0.2 (byte 51) sits above the Micron's speckle floor in the
+    #: thesis-like synthetic scans. Unused in relative mode.
     intensity_floor: float = 0.2
+
+    # --- relative thresholds (real scans) -------------------------------------------------
+    #: "relative" or "absolute" (see the class notes).
+    threshold: str = "relative"
+    #: Contrast (robust standard deviations above the scan's level at that range) a pixel
+    #: needs to be foreground. Rayleigh speckle exceeds its median + 5 MAD-sigmas with
+    #: probability ~1e-5 per pixel; the opening then removes what is smaller than a fish.
+    detect_sigma: float = 5.0
+    #: The scan's level and spread at a range are pooled over this many metres of range (so
+    #: that a target filling most bearings at one range cannot raise its own level), and the
+    #: range-dependent threshold follows spreading loss and time-varied gain band by band.
+    level_window_m: float = 0.5
+    #: Spread floor in intensity units (1/255 = one byte): a scan region that is all zeros
+    #: (below the head's AD low) has no spread; one byte of contrast is then one sigma.
+    min_spread: float = 0.03
+    #: Subtract each ping's own median contrast: a ping whose whole length is brighter
+    #: (interference, a gain step) paints a radial streak, not a target.
+    ping_normalise: bool = True
+    #: Contrast that maps to 1.0 in the image the §4.3.2 chain runs on (relative mode);
+    #: contrasts above it saturate. Only the target's weighted centroid depends on it.
+    contrast_full_scale: float = 20.0
+
+    # --- background (static returns) ---------------------------------------------------------
+    #: Sweeps the background of each bearing/range cell is the median of (the nearest other
+    #: sweeps in time, earlier ones first); 0 switches the model off. Seabed, piles, tank
+    #: walls and the near-field ring return in every sweep at the same place; a fish that
+    #: moves its own length between sweeps is at a cell in few of them, so the median of 8
+    #: ignores it unless it stays put for more than ~4 sweeps (16 s at the thesis's rate).
+    background_sweeps: int = 8
+    #: A pixel is foreground only when its contrast also exceeds the background of its cell
+    #: by this many sigmas (speckle on the seabed fluctuates from sweep to sweep).
+    background_margin_sigma: float = 4.0
+    #: Background cells in degrees of bearing × metres of range: a little wider than the
+    #: beam (3°) and a fish's echo, so that the head's bearing jitter between sweeps (a step)
+    #: does not expose a static return; the cell holds the maximum contrast inside it.
+    background_cell_deg: float = 6.0
+    background_cell_m: float = 0.5
 
     # --- median filter (eq. 4.4) --------------------------------------------------------
     #: "modified": max(f, median3x3(f)), fills valleys, keeps peaks (§4.3.2);
@@ -128,24 +186,31 @@ class SonarProcessingConfig:
     opening: str = "grey"
 
     # --- region grouping (§4.3.2) ----------------------------------------------------------
-    #: Pixels at or above this fraction of the scan's maximum form the regions (80 %).
-    region_fraction: float = 0.8
+    #: Pixels at or above this fraction of the scan's maximum form the regions (thesis: 80 %).
+    #: Relative mode: every pixel that survived the contrast threshold and the opening
+    #: counts (0.01 of the maximum), since "the strongest thing in the scan" is not a target
+    #: when nothing stands out.
+    region_fraction: float = 0.01
     #: Capacity: at most this many regions per scan are kept (the largest by area).
     max_regions: int = 16
     #: Bound on label-propagation sweeps (min-pool + pointer jumping); 0 = H·W (always
     #: enough). Each sweep at least doubles the reach of a label, so real scans converge in
     #: a handful.
     label_max_iters: int = 0
+    #: Connected-component labelling: "auto" (scan-line labelling on the host,
+    #: scipy.ndimage.label, when the backend runs on a CPU; fixed-shape label propagation on
+    #: an accelerator, where it pays), "host" or "propagate". Same labels either way.
+    labelling: str = "auto"
 
     # --- target identification (§4.3.2 "Object identification") -----------------------
     #: Gate radius in metres around the previous sonar position and/or the video estimate;
     #: regions whose centre lies farther from every valid gate are ignored.
     gate_radius_m: float = 0.3
-    #: The previous contact's gate grows by this speed times its age (m/s): a bass cruises at
-    #: a few tenths of a metre per second, and a sweep takes 4 s.
-    gate_speed_m_s: float = 0.3
+    #: The previous contact's gate grows by this speed times its age (m/s): a fish swims at up
+    #: to ~1 m/s in bursts (the thesis's 0.3 m/s loses it), and a sweep takes ~4 s.
+    gate_speed_m_s: float = 1.0
     #: The previous contact is used as a gate only when it is at most this old (seconds);
-    #: about two sweeps at the thesis's 4 s per sweep.
+    #: about two sweeps at the thesis's 4 s per sweep. Older: acquisition without a prior.
     gate_max_age_s: float = 9.0
     #: Multiple echoes: a region whose bearing is within this of a nearer region's ...
     echo_bearing_tol_rad: float = math.radians(3.0)
@@ -158,6 +223,10 @@ class SonarProcessingConfig:
     echo_source_fraction: float = 0.5
     #: Regions smaller than this (pixels) are abandoned ("too small size", §4.3.2).
     min_region_px: int = 4
+    #: Regions longer than this along range (metres, bounding box) are not a fish: a 30 cm
+    #: fish's echo spans well under a metre, while seabed patches and radial streaks on real
+    #: scans run for metres. None: no limit (thesis).
+    max_target_extent_m: float | None = 1.0
 
     # --- polar image (batching) --------------------------------------------------------------
     #: Pixel size of the polar image the chain runs on: rows every this many radians and
@@ -168,20 +237,57 @@ class SonarProcessingConfig:
     #: about the scale of its display images, where a fish echo spans ~15 × 8 pixels.
     polar_bearing_step_rad: float | None = math.radians(0.3)
     polar_bin_m: float | None = 0.01
+    #: Columns are at least this fraction of the head's own bin spacing (None: always
+    #: polar_bin_m): upsampling a 6.4 cm bin (50 m range) to 1 cm only multiplies the pixels
+    #: by 6 for nothing, while two columns per bin keep a fish's echo wider than the disk.
+    polar_bin_per_native: float | None = 0.5
     #: Rows (bearings) of the batched polar image: a 90° sweep at 0.3° needs 301. find_contacts
     #: takes more (a multiple of 64) when a recording's sector is wider.
     n_bearings: int = 304
-    #: Columns (bins) of the batched polar image; only ranges nearer than far_cut_m matter, so
-    #: 208 columns of 1 cm cover 2.08 m. Farther bins are cropped.
+    #: Columns (bins) of the batched polar image; 208 columns of 1 cm cover the thesis's
+    #: 2.08 m. find_contacts takes more (a multiple of 64) when the range kept is longer.
     n_bins: int = 208
 
+    @classmethod
+    def thesis(cls) -> "SonarProcessingConfig":
+        """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
+        the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
+        a 0.3 m/s gate, no extent limit, 1 cm columns."""
+        return cls(far_cut_m=2.0, threshold="absolute", region_fraction=0.8, background_sweeps=0,
+                   ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
+                   polar_bin_per_native=None)
+
+    def effective_far_cut_m(self, feeds_video: bool = False) -> float:
+        """T1 in force: ``far_cut_m``, else the camera's reach when the contacts feed the video
+        tracker, else infinity (the whole range)."""
+        if self.far_cut_m is not None:
+            return float(self.far_cut_m)
+        return float(self.camera_reach_m) if feeds_video else math.inf
+
     def __post_init__(self) -> None:
-        if not self.far_cut_m > self.near_cut_m >= 0:
+        if self.far_cut_m is not None and not self.far_cut_m > self.near_cut_m:
             raise ValueError(
-                f"SonarProcessingConfig: need far_cut_m > near_cut_m >= 0, got "
-                f"{self.far_cut_m}, {self.near_cut_m}")
+                f"SonarProcessingConfig: need far_cut_m > near_cut_m, got {self.far_cut_m}, {self.near_cut_m}")
+        if not self.near_cut_m >= 0 or not self.camera_reach_m > self.near_cut_m:
+            raise ValueError(
+                f"SonarProcessingConfig: need camera_reach_m > near_cut_m >= 0, got "
+                f"{self.camera_reach_m}, {self.near_cut_m}")
         if not 0.0 <= self.intensity_floor < 1.0:
             raise ValueError(f"SonarProcessingConfig.intensity_floor must be in [0, 1), got {self.intensity_floor}")
+        if self.threshold not in ("relative", "absolute"):
+            raise ValueError(f"SonarProcessingConfig.threshold must be 'relative' or 'absolute', got {self.threshold!r}")
+        if self.labelling not in ("auto", "host", "propagate"):
+            raise ValueError(f"SonarProcessingConfig.labelling must be 'auto', 'host' or 'propagate', got {self.labelling!r}")
+        for name in ("detect_sigma", "level_window_m", "min_spread", "contrast_full_scale",
+                     "background_cell_deg", "background_cell_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SonarProcessingConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.background_sweeps < 0 or self.background_margin_sigma < 0:
+            raise ValueError("SonarProcessingConfig: background_sweeps and background_margin_sigma must be >= 0")
+        if self.max_target_extent_m is not None and not self.max_target_extent_m > 0:
+            raise ValueError(f"SonarProcessingConfig.max_target_extent_m must be positive or None, got {self.max_target_extent_m}")
+        if self.polar_bin_per_native is not None and not self.polar_bin_per_native > 0:
+            raise ValueError(f"SonarProcessingConfig.polar_bin_per_native must be positive or None, got {self.polar_bin_per_native}")
         if self.median not in ("modified", "standard", "none"):
             raise ValueError(f"SonarProcessingConfig.median must be 'modified', 'standard' or 'none', got {self.median!r}")
         if self.opening not in ("grey", "binary"):

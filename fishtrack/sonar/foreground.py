@@ -1,0 +1,137 @@
+"""What stands out of a real scan: contrast relative to the scan's own statistics, less the
+static background learned over sweeps (``SonarProcessingConfig(threshold="relative")``).
+
+Backend-neutral numpy, vectorised over a batch of scans on a common polar grid (row r of every
+scan at the same bearing, ``scans_to_batch(..., bearing_origin_rad=...)``):
+
+1. :func:`contrast` — each pixel in robust standard deviations above its scan's level at that
+   range (median over the scan's bearings, pooled over ``level_window_m`` of range; spread from
+   the median absolute deviation). Gain scales the levels and spreading loss / time-varied
+   gain bend them with range; the contrast is free of both. Then each ping's own median
+   contrast is taken off (a ping brighter along its whole length is a radial streak).
+2. :func:`background_cells` — per sweep, the maximum contrast in each bearing × range cell;
+   :func:`background_for` — per sweep, the median of those cells over the nearest other sweeps.
+3. :func:`foreground` — the image the §4.3.2 chain runs on: contrast / full scale where the
+   contrast reaches ``detect_sigma`` and exceeds the background by ``background_margin_sigma``,
+   0 elsewhere (so a scan with nothing standing out has no region and no target).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from fishtrack.core.config.sonar import SonarProcessingConfig
+
+from .scans import ScanBatch
+
+__all__ = ["contrast", "cell_shape", "background_cells", "background_for", "foreground"]
+
+#: MAD → standard deviation for Gaussian data (1 / Φ⁻¹(3/4)).
+_MAD_TO_SD = 1.4826
+
+
+def _quiet_nan(fn, *a, **k):
+    # All-NaN slices (rows or columns with no data) are expected here; they give NaN.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fn(*a, **k)
+
+
+def _scan_level(p: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Median and MAD over the valid rows of one scan, per column (NaN where no data).
+
+    Validity is row × column on the processing grid (rows outside the sweep, columns past the
+    pings' range), so the median runs over a dense slice of valid rows."""
+    W = p.shape[1]
+    level = np.full(W, np.nan, np.float32)
+    mad = np.full(W, np.nan, np.float32)
+    rows = valid.any(axis=1)
+    cols = valid.any(axis=0)
+    if rows.any() and cols.any():
+        sub = p[rows][:, cols]
+        m = np.median(sub, axis=0)
+        level[cols] = m
+        mad[cols] = np.median(np.abs(sub - m[None, :]), axis=0)
+    return level, mad
+
+
+def contrast(batch: ScanBatch, config: SonarProcessingConfig) -> np.ndarray:
+    """(B, H, W) float32 contrast in robust sigmas (0 on invalid pixels)."""
+    p = np.asarray(batch.polar, np.float32)
+    B, H, W = p.shape
+    level = np.empty((B, W), np.float32)
+    mad = np.empty((B, W), np.float32)
+    for b in range(B):  # per scan: a median over its valid rows (vectorised over columns)
+        level[b], mad[b] = _scan_level(p[b], batch.valid[b])
+    col_m = np.asarray(batch.bin_spacing_m, np.float64)
+    win = max(1, int(round(config.level_window_m / float(np.min(col_m)))))
+    has = np.isfinite(level)
+    # Pool along range (NaN-aware running mean), so the level follows the range trend.
+    num = uniform_filter1d(np.where(has, level, 0.0), win, axis=1, mode="nearest")
+    den = uniform_filter1d(has.astype(np.float64), win, axis=1, mode="nearest")
+    lev = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0).astype(np.float32)
+    snum = uniform_filter1d(np.where(has, mad, 0.0), win, axis=1, mode="nearest")
+    spread = np.maximum(np.where(den > 0, snum / np.maximum(den, 1e-12), 0.0) * _MAD_TO_SD,
+                        config.min_spread).astype(np.float32)
+    z = (p - lev[:, None, :]) / spread[:, None, :]
+    z = np.where(batch.valid, z, 0.0)
+    if config.ping_normalise:
+        # Each ping's median contrast over its valid bins (rows are whole pings).
+        n = np.maximum(batch.valid.sum(axis=2), 1)
+        srt = np.sort(np.where(batch.valid, z, np.inf), axis=2)
+        mid = np.take_along_axis(srt, ((n - 1) // 2)[:, :, None], axis=2)[:, :, 0]
+        row = np.where(batch.valid.any(axis=2), mid, 0.0)
+        z = np.where(batch.valid, z - np.maximum(row, 0.0)[:, :, None], 0.0)
+    return z.astype(np.float32)
+
+
+def cell_shape(bearing_step_rad: float, bin_m: float, config: SonarProcessingConfig) -> tuple[int, int]:
+    """Background cell size in pixels (rows, columns) on a grid of this pixel size."""
+    st, dr = float(bearing_step_rad), float(bin_m)
+    return (max(1, int(round(math.radians(config.background_cell_deg) / st))),
+            max(1, int(round(config.background_cell_m / dr))))
+
+
+def background_cells(z: np.ndarray, valid: np.ndarray, cells: tuple[int, int]) -> np.ndarray:
+    """(B, H/ch, W/cw) float32 maximum contrast per cell (NaN where the cell holds no data)."""
+    B, H, W = z.shape
+    ch, cw = cells
+    Hp, Wp = -(-H // ch) * ch, -(-W // cw) * cw
+    v = np.full((B, Hp, Wp), np.nan, np.float32)
+    v[:, :H, :W] = np.where(valid, z, np.nan)
+    v = v.reshape(B, Hp // ch, ch, Wp // cw, cw)
+    return _quiet_nan(np.nanmax, v, axis=(2, 4)).astype(np.float32)
+
+
+def _neighbours(i: int, n: int, k: int) -> list[int]:
+    """The k sweeps nearest to sweep i in time (earlier first on ties), i itself excluded."""
+    order = sorted((j for j in range(n) if j != i), key=lambda j: (abs(j - i), j > i))
+    return order[:k]
+
+
+def background_for(cells: np.ndarray, indices, k: int) -> np.ndarray:
+    """Background cells for the sweeps ``indices``: the median of ``cells`` (all sweeps, (N, …))
+    over each one's k nearest other sweeps; 0 where unknown (fewer than two sweeps, no data)."""
+    n = cells.shape[0]
+    out = np.zeros((len(indices),) + cells.shape[1:], np.float32)
+    if k <= 0 or n < 2:
+        return out
+    for o, i in enumerate(indices):  # one median per sweep over (k, cells): vectorised inside
+        bg = _quiet_nan(np.nanmedian, cells[_neighbours(int(i), n, k)], axis=0)
+        out[o] = np.nan_to_num(bg, nan=0.0)
+    return out
+
+
+def foreground(z: np.ndarray, valid: np.ndarray, background: np.ndarray | None,
+               cells: tuple[int, int], config: SonarProcessingConfig) -> np.ndarray:
+    """(B, H, W) float32 in [0, 1]: the contrast image for the §4.3.2 chain (see module notes)."""
+    keep = valid & (z >= config.detect_sigma)
+    if background is not None:
+        B, H, W = z.shape
+        up = np.repeat(np.repeat(background, cells[0], axis=1), cells[1], axis=2)[:, :H, :W]
+        keep &= (z - np.maximum(up, 0.0)) >= config.background_margin_sigma
+    return np.where(keep, np.clip(z / config.contrast_full_scale, 0.0, 1.0), 0.0).astype(np.float32)
