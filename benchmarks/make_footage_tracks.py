@@ -112,6 +112,15 @@ FISH: tuple[FishSpec, ...] = (
         bridges=((264, 276),),
         pick={276: (245.0, 160.0)},
     ),
+    FishSpec(
+        track_id=5,
+        note=("slim fish that emerges from behind track 2 at 87, swims up, then right, and "
+              "leaves the frame at the right edge (a sliver until 169); out of view from 170"),
+        seed_frame=89, seed_point=(375, 195), last_frame=305,
+        hand={168: (618.0, 145.0, 640.0, 165.0), 169: (630.0, 148.0, 640.0, 162.0)},
+        # to 305: at 309 a fish enters at the right edge, maybe this one (not decidable by eye)
+        out_of_view=((170, 305),),
+    ),
 )
 
 

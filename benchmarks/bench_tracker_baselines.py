@@ -1,0 +1,145 @@
+"""OpenCV's trackers (and today's fishtrack.SiftTracker) on the checked real-footage tracks.
+
+Each tracker starts from the same box on each track of ``tests/fixtures/aquarium_tracks.csv``
+(the track's first visible frame, the true box rounded to whole pixels) and runs to the track's
+last frame through :func:`fishtrack.tracking.evaluate.evaluate_tracker`; the scores and the
+``update`` rate go to ``benchmarks/results/tracker_baselines.json``.
+
+OpenCV's MIL comes with ``opencv-python-headless`` (the project's venv); KCF and CSRT need
+``opencv-contrib-python-headless``, which replaces ``cv2`` and so lives in a separate venv.
+Run it in both; each run updates only its own trackers' entries in the JSON::
+
+    PYTHONPATH=$PWD /work/main/.venv/bin/python benchmarks/bench_tracker_baselines.py
+    PYTHONPATH=$PWD /work/venv-contrib/bin/python benchmarks/bench_tracker_baselines.py
+
+Default trackers: every one this environment has (MIL, KCF, CSRT where cv2 has them; ``sift``,
+``fishtrack.SiftTracker`` with the JAX backend, where fishtrack's dependencies import).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+from typing import Any, Callable
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from benchmarks._common import RESULTS, machine_info  # noqa: E402
+from fishtrack.tracking.evaluate import VideoFrames, evaluate_tracker, read_truth_csv  # noqa: E402
+
+FIXTURE = REPO / "tests" / "fixtures" / "aquarium_tracks.csv"
+VIDEO = REPO.parent / "shared" / "data" / "footage" / "aquarium" / "aquarium_640x360.mp4"
+RESULT = RESULTS / "tracker_baselines.json"
+
+
+def _opencv(name: str) -> Callable[[], Any] | None:
+    import cv2
+
+    cls = getattr(cv2, name, None)
+    return None if cls is None else cls.create
+
+
+def _sift() -> Callable[[], Any] | None:
+    try:
+        import jax  # noqa: F401 - SiftTracker imports it only when built
+
+        from fishtrack import SiftTracker
+    except Exception:  # noqa: BLE001 - fishtrack's deps (jax) absent in the contrib venv
+        return None
+    return lambda: SiftTracker(backend="jax")
+
+
+# name -> (factory maker, colour order the tracker takes)
+TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
+    "MIL": (lambda: _opencv("TrackerMIL"), "bgr"),
+    "KCF": (lambda: _opencv("TrackerKCF"), "bgr"),
+    "CSRT": (lambda: _opencv("TrackerCSRT"), "bgr"),
+    "sift": (_sift, "rgb"),
+}
+
+
+def environment() -> dict[str, Any]:
+    import cv2
+
+    info = {"python_executable": sys.executable, "cv2": cv2.__version__,
+            "cv2_package": ("opencv-contrib-python-headless" if hasattr(cv2, "TrackerCSRT")
+                            else "opencv-python-headless")}
+    try:
+        import jax
+
+        info["jax"] = jax.__version__
+    except Exception:  # noqa: BLE001
+        pass
+    return info
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trackers", nargs="*", choices=sorted(TRACKERS),
+                    help="default: all this environment has")
+    ap.add_argument("--tracks", nargs="*", type=int, help="default: all in the fixture")
+    ap.add_argument("--out", type=pathlib.Path, default=RESULT)
+    args = ap.parse_args(argv)
+    if not VIDEO.exists():
+        print(f"field data not present: {VIDEO} (shared/ lies beside the clone)", file=sys.stderr)
+        return 2
+    truth = read_truth_csv(FIXTURE)
+    track_ids = args.tracks or sorted(truth)
+    names = args.trackers or list(TRACKERS)
+    factories = {}
+    for name in names:
+        make, color = TRACKERS[name]
+        factory = make()
+        if factory is None:
+            if args.trackers:
+                print(f"{name}: not available in this environment ({sys.executable})",
+                      file=sys.stderr)
+                return 2
+            continue
+        factories[name] = (factory, color)
+    video = VideoFrames(VIDEO)
+    doc: dict[str, Any] = {}
+    if args.out.exists():
+        doc = json.loads(args.out.read_text())
+    doc.setdefault("benchmark", "tracker_baselines")
+    doc["fixture"] = str(FIXTURE.relative_to(REPO))
+    doc["video"] = "../shared/data/footage/aquarium/aquarium_640x360.mp4"
+    doc["protocol"] = ("each tracker starts on each track's first visible frame from the true "
+                       "box rounded to whole pixels, and updates on every frame to the track's "
+                       "last; fps = update calls per second (decoding excluded), measured on a "
+                       "shared, loaded machine")
+    doc.setdefault("machines", {})
+    doc.setdefault("results", {})
+    env = environment()
+    doc["machines"][env["cv2_package"]] = {**machine_info(), **env}
+    for name, (factory, color) in factories.items():
+        entry = {"environment": env["cv2_package"], "color": color, "tracks": {}}
+        for tid in track_ids:
+            t = truth[tid]
+            t0 = time.perf_counter()
+            run = evaluate_tracker(factory(), video.iter(int(t.frames[0]), int(t.frames[-1]),
+                                                         color=color), t)
+            s = run.score.as_dict()
+            s["wall_s"] = round(time.perf_counter() - t0, 2)
+            entry["tracks"][str(tid)] = s
+            lost = s["lost_reported_rate"]
+            print(f"{name:5s} track {tid}: centre inside {s['centre_inside_rate']:.3f} "
+                  f"({s['visible_frames']} visible), lost reported "
+                  f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
+                  f"IoU {s['mean_iou']:.3f}, first loss {s['frames_to_first_loss']}, "
+                  f"{s['fps']:.1f} fps", flush=True)
+        doc["results"][name] = entry
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
