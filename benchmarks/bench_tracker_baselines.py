@@ -79,13 +79,74 @@ def environment() -> dict[str, Any]:
     return info
 
 
+def markdown_table(doc: dict[str, Any]) -> str:
+    """Rows: track; columns: each tracker's centre-inside / lost-reported / IoU / fps."""
+    names = list(doc["results"])
+    tracks = sorted({int(t) for r in doc["results"].values() for t in r["tracks"]})
+
+    def cell(s):
+        if s is None:
+            return "–"
+        lost = s["lost_reported_rate"]
+        lost = "–" if lost is None else f"{100 * lost:.0f} %"
+        return (f"{100 * s['centre_inside_rate']:.0f} % / {lost} / {s['mean_iou']:.2f} / "
+                f"{s['fps']:.0f}")
+
+    head = "| track (visible / out of view) | " + " | ".join(names) + " |"
+    rows = [head, "|---" * (len(names) + 1) + "|"]
+    for t in tracks:
+        first = next(r["tracks"][str(t)] for r in doc["results"].values() if str(t) in r["tracks"])
+        rows.append(f"| {t} ({first['visible_frames']} / {first['hidden_frames']}) | "
+                    + " | ".join(cell(doc["results"][n]["tracks"].get(str(t))) for n in names)
+                    + " |")
+    return "\n".join(rows)
+
+
+SHEET_STRIDE = 10   # frames between tiles of a run's sheet (a track of 400 frames: 40 tiles)
+
+
+def write_sheet(video: VideoFrames, truth, run, path: pathlib.Path) -> None:
+    """Whole frames at half size, every SHEET_STRIDE-th scored frame: truth and tracker boxes."""
+    import cv2
+    import numpy as np
+
+    wanted = {int(f): i for i, f in enumerate(run.frames) if i % SHEET_STRIDE == 0}
+    tiles = []
+    for number, bgr in video.iter(int(run.frames[0]), int(run.frames[-1]), color="bgr"):
+        if number not in wanted:
+            continue
+        i = wanted[number]
+        img = bgr.copy()
+        tb = truth.boxes[truth.index_of(number)]
+        if truth.visible[truth.index_of(number)]:
+            cv2.rectangle(img, (int(tb[0]), int(tb[1])), (int(tb[2]), int(tb[3])), (0, 255, 0), 2)
+        if run.ok[i]:
+            b = run.boxes[i]
+            cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (0, 0, 255), 2)
+        label = f"f{number} {'ok' if run.ok[i] else 'LOST'}"
+        cv2.putText(img, label, (5, 30), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (255, 255, 255), 2)
+        tiles.append(cv2.resize(img, (320, 180)))
+    while len(tiles) % 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)]))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trackers", nargs="*", choices=sorted(TRACKERS),
                     help="default: all this environment has")
     ap.add_argument("--tracks", nargs="*", type=int, help="default: all in the fixture")
     ap.add_argument("--out", type=pathlib.Path, default=RESULT)
+    ap.add_argument("--sheets", action="store_true",
+                    help="also write out/tracker_baselines/<tracker>_track<id>.png: every "
+                         "SHEET_STRIDE-th frame, truth green, the tracker's box red")
+    ap.add_argument("--table", action="store_true",
+                    help="print the results file as a Markdown table and stop")
     args = ap.parse_args(argv)
+    if args.table:
+        print(markdown_table(json.loads(args.out.read_text())))
+        return 0
     if not VIDEO.exists():
         print(f"field data not present: {VIDEO} (shared/ lies beside the clone)", file=sys.stderr)
         return 2
@@ -128,6 +189,9 @@ def main(argv=None) -> int:
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
             entry["tracks"][str(tid)] = s
+            if args.sheets:
+                write_sheet(video, t, run, REPO / "out" / "tracker_baselines" /
+                            f"{name}_track{tid}.png")
             lost = s["lost_reported_rate"]
             print(f"{name:5s} track {tid}: centre inside {s['centre_inside_rate']:.3f} "
                   f"({s['visible_frames']} visible), lost reported "

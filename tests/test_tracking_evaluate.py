@@ -297,3 +297,25 @@ def test_video_frames_bad_input(tmp_path):
         VideoFrames(bad, color="hsv")
     with pytest.raises(ValueError, match="bad.mp4: OpenCV cannot open this video"):
         list(VideoFrames(bad).iter())
+
+
+def test_opencv_mil_through_the_harness_follows_a_moving_textured_square():
+    """OpenCV's own (x, y, w, h) convention end to end: a real tracker on exact synthetic truth."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    background = rng.integers(0, 60, (96, 128, 3), dtype=np.uint8)
+    patch = rng.integers(150, 255, (20, 20, 3), dtype=np.uint8)
+    n = 12
+    boxes = [(10.0 + 3 * k, 30.0 + k, 30.0 + 3 * k, 50.0 + k) for k in range(n)]
+
+    def frames():
+        for k, (x0, y0, x1, y1) in enumerate(boxes):
+            img = background.copy()
+            img[int(y0):int(y1), int(x0):int(x1)] = patch
+            yield k, img
+
+    truth = _truth(0, boxes, [True] * n)
+    run = evaluate_tracker(cv2.TrackerMIL.create(), frames(), truth)
+    assert run.score.centre_inside_rate == 1.0
+    assert run.score.mean_iou > 0.3  # MIL lags a few px behind the 3 px/frame square
