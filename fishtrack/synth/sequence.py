@@ -621,9 +621,12 @@ class TrackingScene:
         return bg
 
     # ------------------------------------------------------------------ rendering
-    def render(self, k: int, layers: bool = False
+    def render(self, k: int, layers: bool = False, hide: tuple[int, ...] = ()
                ) -> np.ndarray | tuple[np.ndarray, FrameLayers]:
         """Render frame *k*: (H, W, 3) uint8 RGB (and its `FrameLayers` with *layers*).
+
+        *hide* lists fish ids left out of the image (a background plate, or a frame to
+        compare with: the truth and the layers still describe every fish).
 
         Raises:
             IndexError: *k* outside 0 … n_frames − 1.
@@ -637,6 +640,8 @@ class TrackingScene:
                            self._veil_wall)
         exposure = p.camera.exposure
         for i in np.argsort(self.depths, kind="stable"):       # far to near
+            if i in hide:
+                continue
             kernel = None
             if exposure > 0:
                 # The fish's image motion (its own and the camera's) while the shutter is open.

@@ -39,7 +39,8 @@ def _normalise(img: np.ndarray) -> np.ndarray:
     exposure; the presets set contrast themselves)."""
     img = img.astype(np.float32)
     lo, hi = np.percentile(img, (1.0, 99.0))
-    return np.clip((img - lo) / max(float(hi - lo), 1e-6), 0.0, 1.0)
+    out = (img - np.float32(lo)) / np.float32(max(float(hi - lo), 1e-6))
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 
 def _procedural(name: str) -> np.ndarray:
