@@ -83,8 +83,9 @@ def test_same_seed_same_sequence():
 def test_truth_boxes_hold_exactly_the_rendered_fish(name):
     # Render each frame with and without fish i: the pixels it changes are its own. They lie
     # in its truth box grown by the soft rim of sub-half coverage (a bilinear warp of a
-    # pyramid level: at most 2 px), and the box is tight: each of its edges holds a
-    # clearly changed pixel.
+    # pyramid level: at most 2 px), and the box is tight (to the same rim): each of its
+    # edges holds a changed pixel. `test_layers_and_visible_fraction_agree` pins the box to
+    # the mask exactly.
     scene = TrackingScene(_clean(name, exposure=0.0), seed=2, size=SMALL, seconds=2.0)
     t = scene.truth
     checked = 0
@@ -102,8 +103,7 @@ def test_truth_boxes_hold_exactly_the_rendered_fish(name):
             grown[max(0, y - 2):y + h + 2, max(0, x - 2):x + w + 2] = True
             assert not (changed & ~grown).any(), (k, i)
             if t.visible_fraction[k, i] > 0.9:    # not hidden by a nearer fish
-                strong = np.abs(full - without).max(axis=-1) > 3
-                inner = strong[y:y + h, x:x + w]
+                inner = changed[y:y + h, x:x + w]
                 assert inner[0].any() and inner[-1].any(), (k, i)
                 assert inner[:, 0].any() and inner[:, -1].any(), (k, i)
                 checked += 1

@@ -164,13 +164,13 @@ class TrackingWater:
         noise_sd: sensor noise standard deviation, [0, 1] units.
     """
 
-    veil_rgb: tuple[float, float, float] = (0.12, 0.40, 0.46)
+    veil_rgb: tuple[float, float, float] = (0.06, 0.32, 0.40)
     veil_top_gain: float = 0.35
     wall_transmission: float = 0.75
     fish_transmission: Pair = (0.55, 0.85)
     fish_gain: float = 1.0
     vignette: float = 0.25
-    blur_sigma_px: float = 0.6
+    blur_sigma_px: float = 0.4
     noise_sd: float = 0.012
 
 
@@ -181,11 +181,13 @@ class WallLook:
     Attributes:
         kind: "rock_wall" (a wall the camera looks at) or "seagrass" (a bed seen from the
             side, open water above it, waving).
-        textures: (skimage texture name, weight, tile size as a fraction of the width).
+        textures: (skimage texture name, weight, tile size as a fraction of the width); a
+            name may come twice, at a coarse and a fine scale.
         rock_rgb, moss_rgb: albedo of bare rock and of moss/algae patches (linear RGB).
         moss_cover: fraction of the wall under moss (mixed by a smooth random map).
-        relief: contrast of the large-scale shading (slabs and crevices).
-        contrast: contrast of the photographs' fine texture.
+        relief: contrast of the large-scale shading (slabs and shadowed hollows): the
+            shading is exp(relief · smooth noise), so hollows go deep.
+        contrast: contrast of the photographs' fine texture (1 = ±20 % standard deviation).
         branches: dark branches drawn across the wall (like the real aquarium's).
         branch_width: their width, fraction of the image width.
         branch_rgb: their albedo.
@@ -197,16 +199,17 @@ class WallLook:
     """
 
     kind: str = "rock_wall"
-    textures: tuple[tuple[str, float, float], ...] = (("gravel", 0.6, 0.9),
-                                                      ("brick", 0.4, 1.8))
-    rock_rgb: tuple[float, float, float] = (0.42, 0.45, 0.40)
-    moss_rgb: tuple[float, float, float] = (0.30, 0.42, 0.16)
-    moss_cover: float = 0.45
-    relief: float = 0.7
-    contrast: float = 1.3
+    textures: tuple[tuple[str, float, float], ...] = (("gravel", 0.45, 0.9),
+                                                      ("brick", 0.3, 1.8),
+                                                      ("gravel", 0.35, 0.2))
+    rock_rgb: tuple[float, float, float] = (0.08, 0.23, 0.31)
+    moss_rgb: tuple[float, float, float] = (0.12, 0.24, 0.14)
+    moss_cover: float = 0.35
+    relief: float = 0.9
+    contrast: float = 2.2
     branches: int = 2
-    branch_width: float = 0.035
-    branch_rgb: tuple[float, float, float] = (0.22, 0.15, 0.11)
+    branch_width: float = 0.05
+    branch_rgb: tuple[float, float, float] = (0.12, 0.10, 0.08)
     grass_top: float = 0.35
     sway_px: float = 4.0
     sway_period_s: float = 2.6
@@ -217,10 +220,10 @@ class WallLook:
             raise ValueError(f"WallLook.kind must be 'rock_wall' or 'seagrass', got {self.kind!r}")
 
 
-#: Silvery trout-like fish (the real aquarium's): blue-grey back, pale flank, a faint band.
+#: Trout-like fish (the real aquarium's): dark grey back, pinkish-grey flank, a faint band.
 SILVER_LOOK = FishLook(
-    back_rgb=(0.30, 0.38, 0.42), flank_rgb=(0.62, 0.66, 0.68), belly_rgb=(0.82, 0.82, 0.80),
-    fin_rgb=(0.46, 0.50, 0.50), band_darkness=0.72, iris_rgb=(0.55, 0.50, 0.35),
+    back_rgb=(0.22, 0.24, 0.26), flank_rgb=(0.50, 0.46, 0.46), belly_rgb=(0.68, 0.66, 0.64),
+    fin_rgb=(0.38, 0.35, 0.34), band_darkness=0.8, iris_rgb=(0.45, 0.40, 0.30),
     shade=(0.60, 0.30, 0.25),
 )
 #: A slimmer body than the bass's (salmonid), low dorsal fin.
@@ -338,7 +341,8 @@ TRACKING_PRESETS: dict[str, TrackingPreset] = {
                 length=0.15, depth=0.5),
             distractors=Distractors(crossing_times_s=(0.5, 1.3, 3.3),
                                     depths=(0.3, 0.7, 0.7)),
-            wall=WallLook(textures=(("brick", 0.6, 0.7), ("gravel", 0.4, 0.4)), branches=1,
+            wall=WallLook(textures=(("brick", 0.5, 0.7), ("gravel", 0.3, 0.4),
+                                    ("gravel", 0.2, 0.15)), branches=1,
                           moss_cover=0.3),
         ),
     )

@@ -70,6 +70,8 @@ _MASK_LEVEL = 0.5
 _FISH_GAIN_RANGE = (0.9, 1.1)
 #: Background canvas margin beyond what the camera sees, fraction of the width.
 _CANVAS_MARGIN = 0.06
+#: Standard deviation of the mixed photographs' fine texture before `WallLook.contrast`.
+_FINE_SD = 0.2
 #: Amplitude of the background texture's smooth random displacement, fraction of the width.
 _DOMAIN_WARP = 0.05
 #: Display gamma of the written video (the scene is rendered in linear light).
@@ -530,18 +532,17 @@ class TrackingScene:
         wall = self.preset.wall
         rng = np.random.default_rng([self.seed, self._texture_rng_seed])
         fine = np.zeros((ch, cw), np.float32)
-        total = 0.0
         for name, weight, tile_frac in wall.textures:
             tex = natural_texture(name).image
-            if name == "brick":   # its mortar lines lie horizontal: ledges, as in a rock wall
-                tex = tex.T
+            if name == "brick":   # mortar lines horizontal and dark: ledges and crevices
+                tex = 1.0 - tex.T
             tile = max(8, int(round(tile_frac * W)))
             tex = cv2.resize(tex, (tile, tile), interpolation=cv2.INTER_AREA
                              if tile < tex.shape[0] else cv2.INTER_LINEAR)
             off = (int(rng.integers(2 * tile)), int(rng.integers(2 * tile)))
             fine += np.float32(weight) * _mirror_tile(tex, (ch, cw), off)
-            total += weight
-        fine = fine / np.float32(max(total, 1e-6)) - np.float32(0.5)
+        # Zero mean and a fixed spread (_FINE_SD): mixing photographs must not flatten them.
+        fine = (fine - fine.mean()) * np.float32(_FINE_SD / max(float(fine.std()), 1e-6))
         # A smooth random displacement breaks the mirror tiling's straight symmetry lines
         # into organic shapes.
         warp = _DOMAIN_WARP * W
@@ -555,7 +556,9 @@ class TrackingScene:
         moss = 1.0 / (1.0 + np.exp(-(moss_field - thresh) / 0.08))
         rgb = (np.asarray(wall.rock_rgb, np.float32) * (1 - moss[..., None])
                + np.asarray(wall.moss_rgb, np.float32) * moss[..., None])
-        shade = (1.0 + wall.relief * relief) * (1.0 + wall.contrast * fine)
+        # Median shading 1: lit slabs brighten, hollows darken (multiplicatively: they go deep).
+        relief = relief - np.float32(np.median(relief[::7, ::7]))
+        shade = np.exp(np.float32(wall.relief) * relief) * (1.0 + wall.contrast * fine)
         canvas = rgb * np.clip(shade, 0.05, None)[..., None]
         if wall.kind == "seagrass":
             # Open water above the bed: the bed's ragged top edge, a soft fade.
@@ -566,12 +569,16 @@ class TrackingScene:
         for _ in range(wall.branches):
             # A dark branch across the wall: a thick anti-aliased line, textured.
             mask = np.zeros((ch, cw), np.float32)
-            x_a, x_b = rng.uniform(0.1, 0.9, 2) * cw
+            x_a = rng.uniform(0.1, 0.9) * cw
+            x_b = x_a + rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 0.8) * ch  # diagonal
             p0 = (int(x_a), int(-0.1 * ch))
             p1 = (int(x_b), int(1.1 * ch))
             thick = max(2, int(wall.branch_width * W * rng.uniform(0.7, 1.3)))
             cv2.line(mask, p0, p1, 1.0, thick, cv2.LINE_AA)
-            bark = np.asarray(wall.branch_rgb, np.float32) * (1.0 + 1.2 * fine)[..., None]
+            # A round branch: lit along its middle, dark at its sides; rough bark.
+            round_ = cv2.GaussianBlur(mask, (0, 0), thick / 4.0)
+            bark = np.asarray(wall.branch_rgb, np.float32) \
+                * ((0.4 + 1.2 * round_) * (1.0 + 1.5 * fine))[..., None]
             canvas = canvas * (1 - mask[..., None]) + bark * mask[..., None]
         self._canvas = np.ascontiguousarray(canvas, dtype=np.float32)
         # Veiling light and vignette in image coordinates.
