@@ -179,7 +179,7 @@ class DiveRenderer:
                     continue
                 r0, r1, c0, c1 = roi
                 layer = render_fish(geom, p, self._dirs(roi),
-                                     self.scenario.water.fish_albedo_gain)
+                                    self.scenario.water.fish_albedo_gain, self.config.look)
                 sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
                 closer = layer.depth < depth[sl]
                 depth[sl] = np.where(closer, layer.depth, depth[sl])

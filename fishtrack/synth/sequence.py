@@ -70,6 +70,8 @@ _MASK_LEVEL = 0.5
 _FISH_GAIN_RANGE = (0.9, 1.1)
 #: Background canvas margin beyond what the camera sees, fraction of the width.
 _CANVAS_MARGIN = 0.06
+#: Softness of the moss patches' edges (in units of the smooth noise's range).
+_MOSS_EDGE = 0.08
 #: Standard deviation of the mixed photographs' fine texture before `WallLook.contrast`.
 _FINE_SD = 0.2
 #: Amplitude of the background texture's smooth random displacement, fraction of the width.
@@ -552,8 +554,8 @@ class TrackingScene:
                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         relief = _smooth_noise(rng, (ch, cw), 0.22 * W)
         moss_field = _smooth_noise(rng, (ch, cw), 0.15 * W)
-        thresh = np.quantile(moss_field[::7, ::7], 1.0 - wall.moss_cover)
-        moss = 1.0 / (1.0 + np.exp(-(moss_field - thresh) / 0.08))
+        thresh = np.float32(np.quantile(moss_field[::7, ::7], 1.0 - wall.moss_cover))
+        moss = 1.0 / (1.0 + np.exp((thresh - moss_field) / np.float32(_MOSS_EDGE)))
         rgb = (np.asarray(wall.rock_rgb, np.float32) * (1 - moss[..., None])
                + np.asarray(wall.moss_rgb, np.float32) * moss[..., None])
         # Median shading 1: lit slabs brighten, hollows darken (multiplicatively: they go deep).
@@ -575,8 +577,11 @@ class TrackingScene:
             p1 = (int(x_b), int(1.1 * ch))
             thick = max(2, int(wall.branch_width * W * rng.uniform(0.7, 1.3)))
             cv2.line(mask, p0, p1, 1.0, thick, cv2.LINE_AA)
-            # A round branch: lit along its middle, dark at its sides; rough bark.
-            round_ = cv2.GaussianBlur(mask, (0, 0), thick / 4.0)
+            # A round branch: lit along its middle, dark at its sides (a cylinder's profile
+            # from the distance to its edge); rough bark.
+            inside = cv2.distanceTransform((mask > 0.5).astype(np.uint8), cv2.DIST_L2, 3)
+            r = np.clip(inside / np.float32(0.5 * thick), 0.0, 1.0)
+            round_ = np.sqrt(1.0 - (1.0 - r) ** 2)
             bark = np.asarray(wall.branch_rgb, np.float32) \
                 * ((0.4 + 1.2 * round_) * (1.0 + 1.5 * fine))[..., None]
             canvas = canvas * (1 - mask[..., None]) + bark * mask[..., None]
