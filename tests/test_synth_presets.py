@@ -169,9 +169,10 @@ def test_approach_box_doubles_in_two_seconds():
     np.testing.assert_allclose(truth.lengths_px[b, 0] / truth.lengths_px[a, 0], 2.0)
 
 
+@pytest.mark.parametrize("seed", [0, 7])
 @pytest.mark.parametrize("name", sorted(TRACKING_PRESETS))
-def test_similar_fish_cross_the_target(name):
-    truth = TrackingScene(name, seed=0, size=SMALL, seconds=4.0).truth
+def test_similar_fish_cross_the_target(name, seed):
+    truth = TrackingScene(name, seed=seed, size=SMALL, seconds=4.0).truth
     tgt = truth.target_boxes
     crossed = 0
     for i in range(truth.n_fish):
@@ -186,6 +187,11 @@ def test_similar_fish_cross_the_target(name):
         # Similar fish: within 15 % of the target's length (before any approach).
         assert abs(truth.lengths_px[0, i] / truth.lengths_px[0, 0] - 1) <= 0.15
     assert crossed >= 3, crossed
+    # Nearer crossing fish hide part of the target: where the target stays wholly inside the
+    # frame (its visible fraction then drops only by occlusion), it must drop.
+    inside = (tgt[:, 0] > 0) & (tgt[:, 1] > 0) & (tgt[:, 0] + tgt[:, 2] < SMALL[0]) \
+        & (tgt[:, 1] + tgt[:, 3] < SMALL[1])
+    assert (truth.visible_fraction[inside, 0] < 0.9).any()
 
 
 def test_diagonal_target_box_is_mostly_background():

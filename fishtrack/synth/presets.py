@@ -226,10 +226,12 @@ SILVER_LOOK = FishLook(
     fin_rgb=(0.38, 0.35, 0.34), band_darkness=0.8, iris_rgb=(0.45, 0.40, 0.30),
     shade=(0.60, 0.30, 0.25),
 )
-#: A slimmer body than the bass's (salmonid), low dorsal fin.
+#: A slimmer body than the bass's (salmonid) tapering into a slender peduncle, a low dorsal
+#: fin, a forked tail without the bass's dark tail band.
 TROUT_PROPORTIONS = FishProportions(
-    body_front=(0.33, 0.055, 0.10), dorsal_fin=(-0.12, 0.06, 0.05),
-    anal_fin=(-0.30, -0.18, 0.04), eye=(0.25, -0.025, 0.018),
+    body_front=(0.33, 0.055, 0.10), body_back_s=0.47, peduncle_half_heights=(0.045, 0.03),
+    fin_start_s=-0.46, fin_full_s=-0.58, fork_depth=0.07, tail_band=(-0.585, -0.58),
+    dorsal_fin=(-0.12, 0.06, 0.05), anal_fin=(-0.32, -0.20, 0.04), eye=(0.25, -0.025, 0.018),
 )
 
 
@@ -294,7 +296,7 @@ TRACKING_PRESETS: dict[str, TrackingPreset] = {
             camera=CameraMotion(pan_px_s=(22.0, -6.0), zoom_per_s=0.01, shake_px=1.5,
                                 shake_roll_deg=0.25, shake_tilt=0.01, exposure=0.5),
             target=_AQUARIUM_TARGET,
-            distractors=Distractors(crossing_times_s=(0.45, 1.1, 1.75, 3.45),
+            distractors=Distractors(crossing_times_s=(0.45, 1.1, 1.75, 3.6),
                                     depths=(0.3, 0.7, 0.3, 0.7)),
         ),
         TrackingPreset(
@@ -339,7 +341,7 @@ TRACKING_PRESETS: dict[str, TrackingPreset] = {
                            (-0.18, 0.30), (0.20, 0.25), (0.50, 0.20)),
                 durations_s=(0.9, 0.9, 0.8, 0.7, 0.7, 0.9, 1.0),
                 length=0.15, depth=0.5),
-            distractors=Distractors(crossing_times_s=(0.5, 1.3, 3.3),
+            distractors=Distractors(crossing_times_s=(0.4, 1.1, 1.8),
                                     depths=(0.3, 0.7, 0.7)),
             wall=WallLook(textures=(("brick", 0.5, 0.7), ("gravel", 0.3, 0.4),
                                     ("gravel", 0.2, 0.15)), branches=1,
