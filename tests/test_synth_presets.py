@@ -86,15 +86,24 @@ def test_truth_boxes_hold_exactly_the_rendered_fish(name):
     # pyramid level: at most 2 px), and the box is tight (to the same rim): each of its
     # edges holds a changed pixel. `test_layers_and_visible_fraction_agree` pins the box to
     # the mask exactly.
+    # Occlusion: the pixels the truth calls hidden by a nearer fish (away from its soft
+    # edge) do not change, and those it calls visible do.
     scene = TrackingScene(_clean(name, exposure=0.0), seed=2, size=SMALL, seconds=2.0)
     t = scene.truth
     checked = 0
-    for k in (0, 20, 45):
-        full = scene.render(k).astype(np.int16)
+    kernel = np.ones((5, 5), np.uint8)
+    for k in (0, 20, 33, 45):
+        full, layers = scene.render(k, layers=True)
+        full = full.astype(np.int16)
         for i in range(t.n_fish):
             box = t.boxes[k, i]
             without = scene.render(k, hide=(i,)).astype(np.int16)
             changed = np.abs(full - without).max(axis=-1) > 0
+            hidden = cv2.erode((layers.full[i] & ~layers.visible[i]).astype(np.uint8), kernel)
+            assert not changed[hidden > 0].any(), (k, i)
+            shown = cv2.erode(layers.visible[i].astype(np.uint8), kernel) > 0
+            if shown.any():
+                assert changed[shown].mean() > 0.95, (k, i)
             if not np.isfinite(box[0]):
                 assert not changed.any(), (k, i)
                 continue
@@ -108,6 +117,28 @@ def test_truth_boxes_hold_exactly_the_rendered_fish(name):
                 assert inner[:, 0].any() and inner[:, -1].any(), (k, i)
                 checked += 1
     assert checked >= 5
+
+
+def test_occlusion_among_fish_of_equal_depth():
+    # Two crossing fish of the same depth meet at the same place and time: the truth's
+    # visible masks must follow the drawing order there too.
+    p = _clean("aquarium_crossing", exposure=0.0)
+    p = dataclasses.replace(p, distractors=Distractors(crossing_times_s=(1.0, 1.0),
+                                                       depths=(0.7, 0.7), offset=(0.0, 0.0)))
+    scene = TrackingScene(p, seed=0, size=SMALL, seconds=1.2)
+    full, layers = scene.render(30, layers=True)
+    overlap = layers.full[1] & layers.full[2]
+    assert overlap.sum() > 20
+    kernel = np.ones((5, 5), np.uint8)
+    for i in (1, 2):
+        changed = np.abs(full.astype(int) - scene.render(30, hide=(i,))).max(-1) > 0
+        hidden = cv2.erode((layers.full[i] & ~layers.visible[i]).astype(np.uint8), kernel)
+        shown = cv2.erode((layers.visible[i] & overlap).astype(np.uint8), kernel) > 0
+        assert not changed[hidden > 0].any(), i
+        if shown.any():                         # the one drawn on top there
+            assert changed[shown].mean() > 0.9, i    # similar fish: a few pixels coincide
+    assert ((layers.full[1] & ~layers.visible[1]) | (layers.full[2] & ~layers.visible[2])
+            )[overlap].all()                    # the overlap is hidden in one of them
 
 
 def test_layers_and_visible_fraction_agree():

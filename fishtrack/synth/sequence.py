@@ -383,6 +383,8 @@ class TrackingScene:
         self._beat_phase = rng.uniform(0.0, 1.0, p.n_fish)
         self._gain = rng.uniform(*_FISH_GAIN_RANGE, p.n_fish) * p.water.fish_gain
         self.depths = np.array([p.target.depth, *dist.depths], dtype=np.float64)
+        # Drawing order; among equal depths the later fish is drawn over the earlier one.
+        self._far_to_near = np.argsort(self.depths, kind="stable")
         self.target_id = 0
 
     def _target_path(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -485,7 +487,7 @@ class TrackingScene:
                 frame_mask[ys0:ys1, xs0:xs1] = mask[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0]
                 full[i] = frame_mask
         visible: list = [None] * F
-        order = np.argsort(-self.depths, kind="stable")   # near to far
+        order = self._far_to_near[::-1]                  # near to far
         cover = np.zeros((H, W), bool)
         for i in order:
             if full[i] is not None:
@@ -651,7 +653,7 @@ class TrackingScene:
         img = cv2.scaleAdd(self._background(k), float(water.wall_transmission),
                            self._veil_wall)
         exposure = p.camera.exposure
-        for i in np.argsort(self.depths, kind="stable"):       # far to near
+        for i in self._far_to_near:
             if i in hide:
                 continue
             kernel = None
