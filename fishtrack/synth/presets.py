@@ -326,7 +326,7 @@ TRACKING_PRESETS: dict[str, TrackingPreset] = {
             distractors=Distractors(crossing_times_s=(0.8, 1.8, 2.8),
                                     depths=(0.3, 0.7, 0.3)),
             wall=WallLook(kind="seagrass", textures=(("grass", 0.8, 0.5), ("gravel", 0.2, 0.6)),
-                          rock_rgb=(0.25, 0.38, 0.16), moss_rgb=(0.35, 0.45, 0.18),
+                          rock_rgb=(0.08, 0.20, 0.09), moss_rgb=(0.13, 0.25, 0.09),
                           moss_cover=0.5, relief=0.35, branches=0),
             water=TrackingWater(veil_rgb=(0.12, 0.38, 0.42), wall_transmission=0.6),
         ),
