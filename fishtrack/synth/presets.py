@@ -34,7 +34,7 @@ from .config import FishLook, FishProportions
 
 __all__ = ["CameraMotion", "FishPath", "Distractors", "TrackingWater", "WallLook",
            "TrackingPreset", "TRACKING_PRESETS", "get_tracking_preset", "REFERENCE_WIDTH",
-           "SILVER_LOOK", "TROUT_PROPORTIONS", "SIZE_RANGE"]
+           "SILVER_LOOK", "TROUT_PROPORTIONS", "SIZE_RANGE", "SequenceRender"]
 
 #: Image width at which the presets' pixel amounts (shake, blur, speeds) are given.
 REFERENCE_WIDTH = 640
@@ -220,6 +220,46 @@ class WallLook:
             raise ValueError(f"WallLook.kind must be 'rock_wall' or 'seagrass', got {self.kind!r}")
 
 
+@dataclass(frozen=True)
+class SequenceRender:
+    """How a tracking sequence is rendered (not what it shows).
+
+    Attributes:
+        sprite_length_px: bounds of the fish sprite's length, pixels: fish larger than the
+            cap are warped up from it (a little soft; the render's blur hides it); a sprite
+            costs about length² rays per phase.
+        sprite_phases: tail-beat phases pre-rendered per sprite.
+        beat_amplitude_deg: the caudal fin's yaw amplitude.
+        mask_level: the alpha at which a pixel belongs to a fish's mask (half covered).
+        fish_gain_range: similar, not identical fish: each one's brightness is the
+            preset's times a factor drawn from this range.
+        canvas_margin: background canvas beyond what the camera sees, fraction of the width.
+        fine_sd: standard deviation of the mixed photographs' fine texture before
+            `WallLook.contrast` (mixing photographs must not flatten them).
+        domain_warp: amplitude of the texture's smooth random displacement (it breaks the
+            mirror tiling's straight symmetry lines), fraction of the width.
+        moss_edge: softness of the moss patches' edges (units of the smooth noise's range).
+        display_gamma: gamma of the written video (the scene is rendered in linear light).
+        noise_pad_px: sensor noise is cropped at a per-frame offset from two fields drawn
+            once, this much larger than the frame (a fresh draw per frame cost more than the
+            rest of the frame).
+        sway_grid_step: the seagrass's waving is computed on a grid this many pixels apart.
+    """
+
+    sprite_length_px: tuple[int, int] = (24, 320)
+    sprite_phases: int = 6
+    beat_amplitude_deg: float = 18.0
+    mask_level: float = 0.5
+    fish_gain_range: Pair = (0.9, 1.1)
+    canvas_margin: float = 0.06
+    fine_sd: float = 0.2
+    domain_warp: float = 0.05
+    moss_edge: float = 0.08
+    display_gamma: float = 2.2
+    noise_pad_px: int = 64
+    sway_grid_step: int = 8
+
+
 #: Trout-like fish (the real aquarium's): dark grey back, pinkish-grey flank, a faint band.
 SILVER_LOOK = FishLook(
     back_rgb=(0.22, 0.24, 0.26), flank_rgb=(0.50, 0.46, 0.46), belly_rgb=(0.68, 0.66, 0.64),
@@ -255,6 +295,7 @@ class TrackingPreset:
         min_visible_fraction: a fish is ``visible`` in the truth where at least this
             fraction of its silhouette is in the frame and not hidden by a nearer fish (a
             sliver at the border or behind another fish is not followable).
+        render: `SequenceRender`, how it is rendered.
     """
 
     name: str
@@ -270,6 +311,7 @@ class TrackingPreset:
     tail_beat_hz: float = 2.5
     fps: float = 30.0
     min_visible_fraction: float = 0.3
+    render: SequenceRender = field(default_factory=SequenceRender)
 
     @property
     def n_fish(self) -> int:

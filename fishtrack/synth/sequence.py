@@ -57,32 +57,6 @@ __all__ = ["SequenceTruth", "TrackingScene", "FrameLayers", "tracking_sequence",
            "write_tracking_sequence", "validate_size", "TRACK_TRUTH_COLUMNS",
            "CAMERA_COLUMNS"]
 
-#: Sprite level-0 length bounds, pixels: fish larger than the cap are warped up from it
-#: (a little soft; the render's blur hides it); the sprite costs ~ length² rays per phase.
-_SPRITE_LENGTH_PX = (24, 320)
-#: Tail-beat phases pre-rendered per sprite.
-_SPRITE_PHASES = 6
-#: Caudal fin yaw amplitude of the tail beat.
-_BEAT_AMPLITUDE_RAD = math.radians(18.0)
-#: The alpha level that makes a pixel part of a fish's mask.
-_MASK_LEVEL = 0.5
-#: Similar fish: each fish's brightness is the preset's times a factor from this range.
-_FISH_GAIN_RANGE = (0.9, 1.1)
-#: Background canvas margin beyond what the camera sees, fraction of the width.
-_CANVAS_MARGIN = 0.06
-#: Softness of the moss patches' edges (in units of the smooth noise's range).
-_MOSS_EDGE = 0.08
-#: Standard deviation of the mixed photographs' fine texture before `WallLook.contrast`.
-_FINE_SD = 0.2
-#: Amplitude of the background texture's smooth random displacement, fraction of the width.
-_DOMAIN_WARP = 0.05
-#: Display gamma of the written video (the scene is rendered in linear light).
-_DISPLAY_GAMMA = 2.2
-#: Sensor noise is cropped from pre-drawn fields this much larger than the frame.
-_NOISE_PAD_PX = 64
-#: The seagrass's waving is computed on a grid this many times coarser than the image.
-_SWAY_GRID_STEP = 8
-
 #: Columns of the sequence's truth.csv (one row per frame and fish).
 TRACK_TRUTH_COLUMNS = ("frame", "time_s", "fish_id", "is_target", "visible",
                        "visible_fraction", "box_x", "box_y", "box_w", "box_h",
@@ -317,10 +291,12 @@ class TrackingScene:
         self._shutter_s = self.preset.camera.exposure / self.fps
         self._paths_open = self._fish_paths(self.times - self._shutter_s)
         max_len = float(np.max(self._paths["length"]))
-        lo, hi = _SPRITE_LENGTH_PX
+        settings = self.preset.render
+        lo, hi = settings.sprite_length_px
         self.sprite: FishSprite = fish_sprite(self.preset.look, self.preset.proportions,
                                               int(min(hi, max(lo, math.ceil(max_len)))),
-                                              _SPRITE_PHASES, _BEAT_AMPLITUDE_RAD,
+                                              settings.sprite_phases,
+                                              math.radians(settings.beat_amplitude_deg),
                                               self.preset.fish_prior)
         self._H = np.stack([self._world_to_image(t) for t in self.times])
         self._canvas: np.ndarray | None = None
@@ -381,7 +357,7 @@ class TrackingScene:
             * np.where(rng.uniform(size=n) < 0.5, -1.0, 1.0)
         self._dist_length = rng.uniform(*dist.length, n)
         self._beat_phase = rng.uniform(0.0, 1.0, p.n_fish)
-        self._gain = rng.uniform(*_FISH_GAIN_RANGE, p.n_fish) * p.water.fish_gain
+        self._gain = rng.uniform(*p.render.fish_gain_range, p.n_fish) * p.water.fish_gain
         self.depths = np.array([p.target.depth, *dist.depths], dtype=np.float64)
         # Drawing order; among equal depths the later fish is drawn over the earlier one.
         self._far_to_near = np.argsort(self.depths, kind="stable")
@@ -478,7 +454,7 @@ class TrackingScene:
             if warped is None:
                 continue
             alpha, (x0, y0) = warped
-            mask = alpha >= _MASK_LEVEL
+            mask = alpha >= self.preset.render.mask_level
             area[i] = mask.sum()
             frame_mask = np.zeros((H, W), bool)
             xs0, ys0 = max(0, x0), max(0, y0)
@@ -528,7 +504,8 @@ class TrackingScene:
         W, H = self.width, self.height
         corners = np.array([[0, 0], [W - 1, 0], [W - 1, H - 1], [0, H - 1]], np.float64)
         seen = np.concatenate([_apply(np.linalg.inv(h), corners) for h in self._H])
-        margin = _CANVAS_MARGIN * W
+        settings = self.preset.render
+        margin = settings.canvas_margin * W
         lo = np.floor(seen.min(axis=0) - margin)
         hi = np.ceil(seen.max(axis=0) + margin)
         self._canvas_origin = lo
@@ -545,11 +522,12 @@ class TrackingScene:
                              if tile < tex.shape[0] else cv2.INTER_LINEAR)
             off = (int(rng.integers(2 * tile)), int(rng.integers(2 * tile)))
             fine += np.float32(weight) * _mirror_tile(tex, (ch, cw), off)
-        # Zero mean and a fixed spread (_FINE_SD): mixing photographs must not flatten them.
-        fine = (fine - fine.mean()) * np.float32(_FINE_SD / max(float(fine.std()), 1e-6))
+        # Zero mean and a fixed spread: mixing photographs must not flatten them.
+        fine = (fine - fine.mean()) * np.float32(settings.fine_sd
+                                                 / max(float(fine.std()), 1e-6))
         # A smooth random displacement breaks the mirror tiling's straight symmetry lines
         # into organic shapes.
-        warp = _DOMAIN_WARP * W
+        warp = settings.domain_warp * W
         gx, gy = np.meshgrid(np.arange(cw, dtype=np.float32), np.arange(ch, dtype=np.float32))
         fine = cv2.remap(fine, gx + np.float32(warp) * _smooth_noise(rng, (ch, cw), 0.2 * W),
                          gy + np.float32(warp) * _smooth_noise(rng, (ch, cw), 0.2 * W),
@@ -557,7 +535,7 @@ class TrackingScene:
         relief = _smooth_noise(rng, (ch, cw), 0.22 * W)
         moss_field = _smooth_noise(rng, (ch, cw), 0.15 * W)
         thresh = np.float32(np.quantile(moss_field[::7, ::7], 1.0 - wall.moss_cover))
-        moss = 1.0 / (1.0 + np.exp((thresh - moss_field) / np.float32(_MOSS_EDGE)))
+        moss = 1.0 / (1.0 + np.exp((thresh - moss_field) / np.float32(settings.moss_edge)))
         rgb = (np.asarray(wall.rock_rgb, np.float32) * (1 - moss[..., None])
                + np.asarray(wall.moss_rgb, np.float32) * moss[..., None])
         # Median shading 1: lit slabs brighten, hollows darken (multiplicatively: they go deep).
@@ -601,7 +579,8 @@ class TrackingScene:
         self._vignette = np.ascontiguousarray(np.repeat(
             (1.0 - water.vignette * r2).astype(np.float32)[..., None], 3, axis=2))
         if wall.kind == "seagrass":
-            gy, gx = np.mgrid[0:H:_SWAY_GRID_STEP, 0:W:_SWAY_GRID_STEP].astype(np.float32)
+            step = settings.sway_grid_step
+            gy, gx = np.mgrid[0:H:step, 0:W:step].astype(np.float32)
             self._sway_grid = (gx, gy)
             self._base_map = np.meshgrid(np.arange(W, dtype=np.float32),
                                          np.arange(H, dtype=np.float32))
@@ -692,7 +671,7 @@ class TrackingScene:
         # Display gamma: the scene is linear light, the video sRGB-like; 8-bit with rounding
         # and saturation at 1.
         np.maximum(img, 0.0, out=img)
-        image = cv2.convertScaleAbs(cv2.pow(img, 1.0 / _DISPLAY_GAMMA), alpha=255.0)
+        image = cv2.convertScaleAbs(cv2.pow(img, 1.0 / p.render.display_gamma), alpha=255.0)
         if not layers:
             return image
         full, visible, _ = self._masks(k)
@@ -705,7 +684,7 @@ class TrackingScene:
         (a fresh draw per frame costs more than the rest of the frame); the crop's offset is
         drawn per frame, so consecutive frames' noise is unrelated."""
         W, H = self.width, self.height
-        pad = _NOISE_PAD_PX
+        pad = self.preset.render.noise_pad_px
         if self._noise_bank is None:
             rng = np.random.default_rng([self.seed, 0x7AC4, 2])
             self._noise_bank = np.float32(self.preset.water.noise_sd) * rng.standard_normal(
