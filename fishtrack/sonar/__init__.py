@@ -17,7 +17,7 @@ from .codec import rad_to_bearing as rad_to_bearing
 from .parser import SeaNetParser as SeaNetParser
 from .parser import parse_stream as parse_stream
 from .capture import CaptureWriter as CaptureWriter
-from .capture import PingList as PingList
+from .pinglist import PingList as PingList
 from .capture import read_capture as read_capture
 from .capture import read_capture_records as read_capture_records
 from .capture import read_udphub_csv as read_udphub_csv

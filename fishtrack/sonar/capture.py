@@ -35,7 +35,8 @@ import numpy as np
 from . import codec
 from .codec import Packet
 from .parser import DEFAULT_MAX_LENGTH, SeaNetParser
-from .ping import SonarPing
+from .pinglist import PingList, pings_from_packets
+from .v4log import V4LOG_SIGNATURE, read_v4log
 
 __all__ = [
     "FTSONAR_MAGIC", "RX", "TX", "CaptureRecord", "CaptureContents", "CaptureWriter",
@@ -62,31 +63,6 @@ class CaptureContents(NamedTuple):
     meta: dict
     records: list[CaptureRecord]
     truncated_at: int | None  # file offset of an incomplete final record, None if complete
-
-
-class PingList(list):
-    """A list of :class:`SonarPing` with where they came from.
-
-    Attributes:
-        source: the file read.
-        packets: (receive time, :class:`Packet`) for every packet in the received stream.
-        skipped: the parser's skipped-byte runs (stream offsets into the received bytes).
-        truncated_at: where the data end early, or None: for ``.ftsonar`` and ``.V4LOG`` the
-            file offset of an incomplete final record; for a raw stream (UDP-hub CSV) the
-            stream offset of an incomplete final packet.
-        bad_packets: (stream offset, reason) of mtHeadData packets that did not decode.
-        meta: header metadata of the file (settings, times), {} when it has none.
-    """
-
-    def __init__(self, pings=(), *, source="", packets=None, skipped=None, truncated_at=None,
-                 bad_packets=None, meta=None):
-        super().__init__(pings)
-        self.source = str(source)
-        self.packets = packets if packets is not None else []
-        self.skipped = skipped if skipped is not None else []
-        self.truncated_at = truncated_at
-        self.bad_packets = bad_packets if bad_packets is not None else []
-        self.meta = meta if meta is not None else {}
 
 
 # =========================================================================================
@@ -213,17 +189,10 @@ def pings_from_chunks(chunks: Iterable[tuple[float, bytes]], *, sound_speed: flo
             packets.append((t, p))
     for p in parser.flush():
         packets.append((t_last, p))
-    pings, bad = [], []
-    for t, p in packets:
-        if p.type != codec.mtHeadData:
-            continue
-        try:
-            pings.append(codec.head_data_to_ping(p, t, sound_speed))
-        except ValueError as e:
-            bad.append((p.offset, str(e)))
+    pings, bad, rejected = pings_from_packets(packets, sound_speed)
     truncated = next((s.offset for s in parser.skipped if s.reason == "truncated"), None)
     return PingList(pings, source=source, packets=packets, skipped=list(parser.skipped),
-                    truncated_at=truncated, bad_packets=bad)
+                    truncated_at=truncated, bad_packets=bad, rejected=rejected)
 
 
 def read_capture(path, *, sound_speed: float | None = None) -> PingList:
@@ -334,8 +303,6 @@ def open_pings(path, *, sound_speed: float | None = None) -> PingList:
         head = f.read(32)
     if head.startswith(FTSONAR_MAGIC):
         return read_capture(path, sound_speed=sound_speed)
-    from .v4log import V4LOG_SIGNATURE, read_v4log
-
     if head.startswith(V4LOG_SIGNATURE):
         return read_v4log(path, sound_speed=sound_speed or codec.DEFAULT_SOUND_SPEED)
     if path.suffix.lower() == ".csv":

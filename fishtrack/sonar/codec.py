@@ -52,7 +52,7 @@ __all__ = [
     "bearing_to_rad", "rad_to_bearing", "GRAD16_PER_TURN", "BEARING_AHEAD",
     "ad_interval_to_bin_spacing", "bin_spacing_to_ad_interval", "ad_interval_for",
     "range_scale_to_m", "m_to_range_scale", "bin_spacing_from_range_scale",
-    "head_data_to_ping", "AD_INTERVAL_UNIT_S", "DEFAULT_SOUND_SPEED", "header_problem",
+    "head_data_to_ping", "head_data_rejection", "AD_INTERVAL_UNIT_S", "DEFAULT_SOUND_SPEED", "header_problem",
     "V3B_NORMAL", "V3B_EXTENDED", "GAIN_FULL_SCALE",
 ]
 
@@ -484,6 +484,20 @@ def head_data_to_ping(packet: Packet | HeadData, time_s: float,
         hd_ctrl=hd.hd_ctrl,
         offset=offset,
     )
+
+
+def head_data_rejection(hd: HeadData) -> str | None:
+    """Why a ping is not to be used, from its head-status byte, or None when it is good.
+
+    MotErr: the motor lost sync, so the bearing is not to be trusted (the driver re-sends the
+    parameters); HdPwrLoss: the head is in its reset state (the driver handshakes again).
+    The single definition used by the driver and by every capture reader.
+    """
+    if hd.head_status & HeadStatus.MOTERR:
+        return "MotErr: the head's motor lost sync, bearing not trusted"
+    if hd.head_status & HeadStatus.HDPWRLOSS:
+        return "HdPwrLoss: the head is in its reset state"
+    return None
 
 
 # =========================================================================================
