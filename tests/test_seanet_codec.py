@@ -289,7 +289,8 @@ def test_damaged_head_data_ending_on_line_feed_does_not_swallow_next():
     pkts, _ = parse_stream(damaged + nxt)
     assert [codec.encode_packet(p) for p in pkts] == [nxt]
     pkts_loose, _ = parse_stream(damaged + nxt, check_types=False)
-    assert nxt not in [codec.encode_packet(p) for p in pkts_loose]  # what the check prevents
+    # without the type checks the inner-packet rule still keeps ``nxt``
+    assert [codec.encode_packet(p) for p in pkts_loose] == [nxt]
 
 
 @pytest.mark.parametrize("kind", ["senddata", "reboot", "alive", "version", "head"])

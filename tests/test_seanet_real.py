@@ -107,3 +107,81 @@ def test_byte_at_a_time_start(stream, parsed):
         got += p.feed(data[i:i + 1])
     want = [q for q in parsed[0] if q.offset + q.size <= 5000]
     assert got == want
+
+
+# ----------------------------------------------------------------------------- torn packets
+def _cut_cases(data, packets, rng, n_random, n_targeted):
+    """(a, b) byte ranges to remove: random ones, and targeted ones where the torn packet's
+    claimed end lands on a 0x0A with the next intact packet starting before it (the case a
+    framing-only resync gets wrong)."""
+    cases = []
+    for _ in range(n_random):
+        a = int(rng.integers(0, len(data) - 1))
+        cases.append((a, min(len(data), a + int(rng.integers(1, 2000)))))
+    starts = np.array([p.offset for p in packets])
+    tries = 0
+    while sum(1 for c in cases if c[2:] == ("targeted",)) < n_targeted and tries < 200 * n_targeted:
+        tries += 1
+        k = int(rng.integers(0, len(packets) - 3))
+        A = packets[k]
+        a = A.offset + int(rng.integers(45, A.size - 1))  # header and size fields intact
+        q = A.offset + A.size - 1  # where A's claimed line feed lands after the cut
+        for b in range(a + 1, a + 3 * A.size):
+            land = b + (q - a)
+            if land >= len(data) or data[land] != 0x0A:
+                continue
+            nxt = starts[np.searchsorted(starts, b)] if np.searchsorted(starts, b) < len(starts) else None
+            if nxt is not None and nxt < land:
+                cases.append((a, b, "targeted"))
+                break
+    assert sum(1 for c in cases if c[2:] == ("targeted",)) == n_targeted
+    return [c[:2] for c in cases]
+
+
+def _check_cuts(data, packets, cases):
+    """After removing data[a:b], every packet that did not overlap [a, b) is still decoded
+    at its shifted offset. Each cut is parsed in a window of a few packets around it."""
+    starts = np.array([p.offset for p in packets])
+    wires = {p.offset: data[p.offset:p.offset + p.size] for p in packets}
+    lost = []
+    for a, b in cases:
+        k0 = max(0, int(np.searchsorted(starts, a)) - 3)
+        k1 = min(len(packets) - 1, int(np.searchsorted(starts, b)) + 3)
+        w0 = packets[k0].offset
+        w1 = packets[k1].offset + packets[k1].size
+        window = data[w0:a] + data[b:w1] if a < w1 else data[w0:w1]
+        got = {(p.offset, codec.encode_packet(p)) for p in parse_stream(window)[0]}
+        for p in packets[k0:k1 + 1]:
+            if p.offset + p.size <= a:
+                new = p.offset - w0
+            elif p.offset >= b:
+                new = p.offset - (b - a) - w0
+            else:
+                continue  # touched by the cut
+            if (new, wires[p.offset]) not in got:
+                lost.append((a, b, p.offset))
+    assert not lost, f"{len(lost)} untouched packets lost, e.g. cut {lost[0][:2]} lost the packet at {lost[0][2]}"
+
+
+def test_cuts_in_the_real_capture_lose_no_untouched_packet(stream, parsed):
+    packets = parsed[0]
+    rng = np.random.default_rng(13)
+    _check_cuts(stream.data, packets, _cut_cases(stream.data, packets, rng, 400, 30))
+
+
+def test_cuts_in_the_emulator_stream_lose_no_untouched_packet():
+    from fishtrack.core.config.sonar import SonarSettings
+    from fishtrack.sonar import MicronEmulator
+
+    em = MicronEmulator(seed=2)
+    cmd = codec.head_command_from_settings(SonarSettings())
+    em.command, em._bearing, em._dir = cmd, cmd.left_limit, 1
+    wires = []
+    for _ in range(200):
+        wires.append(codec.encode_packet(em._head_data(cmd)))
+        em._step(cmd)
+    data = b"".join(wires)
+    packets, skipped = parse_stream(data)
+    assert [codec.encode_packet(p) for p in packets] == wires and not skipped
+    rng = np.random.default_rng(14)
+    _check_cuts(data, packets, _cut_cases(data, packets, rng, 400, 30))

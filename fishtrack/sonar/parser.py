@@ -5,8 +5,11 @@ as a whole: the four ASCII hex length digits, the uint16 length equal to them, t
 bounds, the byte count, the node copy (all by :func:`codec.header_problem`, the rules'
 single definition) and the line feed at the end (DESIGN.md §5). A failed
 candidate costs exactly one byte: the parser drops the ``@`` and searches again, so a packet
-that starts inside rejected bytes is still found. It never splits on line feeds (0x0A and 0x40
-are ordinary values inside bin data). Decisions only ever depend on the bytes of the stream,
+that starts inside rejected bytes is still found. SeaNet has no checksum, so a torn packet (its
+tail lost on the line) whose claimed end happens to land on a 0x0A passes all of these; a
+candidate is therefore accepted only when no valid packet starts inside it, else it is
+rejected like any other and the intact inner packet is found next. It never splits on line
+feeds (0x0A and 0x40 are ordinary values inside bin data). Decisions only ever depend on the bytes of the stream,
 never on where chunks begin or end, so any chunking yields the same packets.
 """
 
@@ -73,14 +76,15 @@ class SeaNetParser:
         self._base = 0  # stream offset of self._buf[0]
         self.offset = 0
         self.skipped: list[Skip] = []
+        self._skipped_bytes = 0  # running total of self.skipped (O(1) to read)
         self.n_packets = 0
         self._need = 0  # buffer length below which a rescan cannot complete anything
 
     # ------------------------------------------------------------------ public
     @property
     def skipped_bytes(self) -> int:
-        """Total bytes skipped so far."""
-        return sum(s.n_bytes for s in self.skipped)
+        """Total bytes skipped so far (a running count, not a sum over ``skipped``)."""
+        return self._skipped_bytes
 
     @property
     def pending(self) -> int:
@@ -103,6 +107,7 @@ class SeaNetParser:
 
     # ------------------------------------------------------------------ internals
     def _skip(self, start: int, n: int, reason: str) -> None:
+        self._skipped_bytes += n
         off = self._base + start
         if self.skipped:
             last = self.skipped[-1]
@@ -111,19 +116,64 @@ class SeaNetParser:
                 return
         self.skipped.append(Skip(off, n, reason))
 
+    def _check(self, buf, i: int, n: int) -> tuple[int, str | None]:
+        """Validate the candidate at ``buf[i]`` (an ``@``) → (wire size, reason or None).
+
+        Reason ``"wait"``: the header or the body is not all in the buffer yet (``size`` is
+        then the buffer length needed, relative to ``i``); ``"truncated"`` is for the caller
+        to decide at the end of the stream.
+        """
+        if n - i < 13:
+            return 13, "wait"
+        # --- header checks (all on the first 13 bytes): the codec's, the one definition
+        size, why = codec.header_problem(buf, i, self.max_length)
+        if why is not None:
+            return size, why
+        end = i + size
+        if end > n:
+            return size, "wait"
+        if buf[end - 1] != PACKET_END:
+            return size, "no line feed at the end"
+        if self.check_types:
+            mt = buf[i + 10]
+            want = FIXED_SIZES.get(mt)
+            if want is not None and size != want:
+                return size, "wrong size for its type"
+            if mt == codec.mtHeadData and (
+                    size < 45 or (buf[i + 42] | (buf[i + 43] << 8)) != size - 45
+                    or (buf[i + 13] | (buf[i + 14] << 8)) != size - 14):
+                return size, "mtHeadData size fields disagree"
+        return size, None
+
+    def _inner_packet(self, buf, i: int, end: int, n: int, final: bool) -> tuple[int, str | None]:
+        """Look for an intact packet starting inside the candidate ``buf[i:end]``.
+
+        A torn packet (its tail lost) whose claimed end happens to land on a 0x0A byte passes
+        every framing check, and would swallow the intact packet that follows the tear. So a
+        candidate is only accepted when no valid packet starts inside it. Returns (j, None)
+        for the first inner packet found, (need, "wait") when an inner candidate needs bytes
+        not yet fed (at the end of the stream such a candidate is simply not a packet),
+        (-1, None) when there is none.
+        """
+        find = buf.find
+        j = find(_AT, i + 1, end)
+        while j >= 0:
+            size, why = self._check(buf, j, n)
+            if why is None:
+                return j, None
+            if why == "wait" and not final:
+                return j + size, "wait"
+            j = find(_AT, j + 1, end)
+        return -1, None
+
     def _scan(self, final: bool) -> list[Packet]:
         buf = self._buf
         n = len(buf)
         out: list[Packet] = []
         need = 0
         pos = 0
-        max_len = self.max_length
         find = buf.find
         base = self._base
-        check_types = self.check_types
-        fixed = FIXED_SIZES
-        mt_head_data = codec.mtHeadData
-        header_problem = codec.header_problem
         while pos < n:
             i = find(_AT, pos)
             if i < 0:
@@ -133,34 +183,21 @@ class SeaNetParser:
             if i > pos:
                 self._skip(pos, i - pos, "no '@'")
                 pos = i
-            if n - i < 13:
-                if final:
-                    self._skip(i, 1, "truncated")
-                    pos = i + 1
-                    continue
-                need = i + 13
-                break  # wait for the header
-            # --- header checks (all on the first 13 bytes): the codec's, the one definition
-            size, why = header_problem(buf, i, max_len)
+            size, why = self._check(buf, i, n)
+            if why == "wait":
+                if not final:
+                    need = i + size
+                    break  # wait for the header or the body
+                why = "truncated"
+            end = i + size
             if why is None:
-                end = i + size
-                if end > n:
-                    if final:
-                        why = "truncated"
-                    else:
-                        need = end
-                        break  # wait for the body
-                elif buf[end - 1] != PACKET_END:
-                    why = "no line feed at the end"
-                elif check_types:
-                    mt = buf[i + 10]
-                    want = fixed.get(mt)
-                    if want is not None and size != want:
-                        why = "wrong size for its type"
-                    elif mt == mt_head_data and (
-                            size < 45 or (buf[i + 42] | (buf[i + 43] << 8)) != size - 45
-                            or (buf[i + 13] | (buf[i + 14] << 8)) != size - 14):
-                        why = "mtHeadData size fields disagree"
+                j, inner = self._inner_packet(buf, i, end, n, final)
+                if inner == "wait":
+                    if not final:
+                        need = j
+                        break  # an inner candidate decides: wait for its end
+                elif j >= 0:
+                    why = "an intact packet starts inside it"
             if why is not None:
                 self._skip(i, 1, why)
                 pos = i + 1
