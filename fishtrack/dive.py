@@ -19,12 +19,19 @@ A dive folder holds::
      "mounting": {"camera": {"translation_m": [0.2, 0, 0.05], "rotation_rpy_rad": [0, 0, 0]},
                   "sonar":  {"translation_m": [0.15, 0, -0.1], "rotation_rpy_rad": [0, 0, 0]}},
      "fish": {"length_m": 0.3, "tail_length_m": 0.09, ...},     # FishPrior, optional
-     "sonar": {"capture": "sonar.ftsonar" or null, ...settings},  # optional
+     "sonar": {"capture": "sonar.ftsonar" or null,              # optional
+               "time_offset_s": 1797768000.0, ...settings},
      "truth": "truth.csv" or null, "sonar_truth": "sonar_truth.csv" or null,
      "synthetic": {"scenario": "clear", "seed": 0, "seconds": 10.0} or null}
 
 Only ``video``, ``width``, ``height``, ``fps`` and ``camera.focal_px`` are required, so a
 user's own video works with a short hand-written file (or see `create_dive_from_video`).
+
+``sonar.time_offset_s`` aligns the two clocks: the sonar clock's reading (seconds) at video
+time 0, so a ping stamped t on the sonar clock happened at video time t − time_offset_s. Our
+recorder (``fishtrack sonar record``) and SeaNet's logs stamp POSIX / wall-clock times
+(~1.8e9 s) while video time starts at 0; synthetic dives stamp video time (offset 0, the
+default when the key is absent). A finite number; `create_dive_from_video` sets it.
 """
 
 from __future__ import annotations
@@ -133,7 +140,8 @@ class DiveMetadata:
         n_frames: declared frame count, or None to take it from the video.
         camera_mounting, sonar_mounting: T of eq. 5.14 for each sensor.
         fish: the size prior of §5.4.
-        sonar: the "sonar" entry: {"capture": file name or None, ...settings}.
+        sonar: the "sonar" entry: {"capture": file name or None, "time_offset_s": the sonar
+            clock at video time 0 (optional, default 0), ...settings}.
         truth, sonar_truth: ground-truth CSV file names, or None.
         synthetic: {"scenario", "seed", "seconds"} for synthetic dives, else None.
     """
@@ -153,6 +161,11 @@ class DiveMetadata:
     @property
     def width(self) -> int:
         return self.camera.width
+
+    @property
+    def sonar_time_offset_s(self) -> float:
+        """The sonar clock's reading at video time 0 (``sonar.time_offset_s``, default 0)."""
+        return float(self.sonar.get("time_offset_s", 0.0))
 
     @property
     def height(self) -> int:
@@ -238,6 +251,8 @@ class DiveMetadata:
         sonar = dict(sonar)
         sonar.setdefault("capture", None)
         _optional_name(sonar, "capture", "sonar.", file)
+        if "time_offset_s" in sonar:
+            sonar["time_offset_s"] = _number(sonar["time_offset_s"], "sonar.time_offset_s", file)
         synthetic = obj.get("synthetic")
         if synthetic is not None and not isinstance(synthetic, Mapping):
             raise DiveError(f"{file}: key 'synthetic' must be an object or null, "
@@ -516,6 +531,8 @@ def create_dive_from_video(
     sonar_mounting: SensorMounting = DEFAULT_SONAR_MOUNTING,
     fish: FishPrior = FishPrior(),
     sonar_capture: str | Path | None = None,
+    sonar_time_offset_s: float | None = None,
+    video_start_unix: float | None = None,
 ) -> Path:
     """Make a dive folder for an existing video: writes ``out_dir/metadata.json``.
 
@@ -532,6 +549,12 @@ def create_dive_from_video(
         fps: override the container's frame rate (required when it has none).
         camera_mounting, sonar_mounting, fish: see `DiveMetadata`.
         sonar_capture: a sonar capture file to refer to, or None.
+        sonar_time_offset_s: ``sonar.time_offset_s``, the sonar clock at video time 0.
+        video_start_unix: when the video started, POSIX seconds (the clock our recorder and
+            SeaNet stamp pings with): the offset when ``sonar_time_offset_s`` is not given.
+            With neither, a capture whose times are clock times (after 1973) gets the time
+            of its first ping: the video is assumed to start with the sonar recording (and
+            ``sonar.time_offset_source`` says so); one stamped from 0 gets 0.
 
     Returns:
         The dive folder path.
@@ -561,9 +584,41 @@ def create_dive_from_video(
         except ValueError:
             return str(p.resolve())
 
-    sonar = {"capture": None if sonar_capture is None else rel(Path(sonar_capture))}
+    sonar: dict[str, Any] = {"capture": None if sonar_capture is None else rel(Path(sonar_capture))}
+    if sonar_time_offset_s is not None:
+        sonar["time_offset_s"] = float(sonar_time_offset_s)
+        sonar["time_offset_source"] = "given"
+    elif video_start_unix is not None:
+        sonar["time_offset_s"] = float(video_start_unix)
+        sonar["time_offset_source"] = "video start time given (POSIX s)"
+    elif sonar_capture is not None:
+        sonar.update(_offset_from_capture(Path(sonar_capture)))
+    if "time_offset_s" in sonar:
+        _number(sonar["time_offset_s"], "sonar.time_offset_s", out_dir / METADATA_NAME)
     meta = DiveMetadata(video=rel(video_path), camera=camera, fps=float(rate),
                         n_frames=reader.n_frames or None, camera_mounting=camera_mounting,
                         sonar_mounting=sonar_mounting, fish=fish, sonar=sonar)
     meta.save(out_dir / METADATA_NAME)
     return out_dir
+
+
+#: Times above this (seconds; 1973-03-03 as POSIX time) are clock readings, not seconds since a
+#: recording's start: no recording lasts 3 years.
+_CLOCK_TIME_MIN_S = 1e8
+
+
+def _offset_from_capture(path: Path) -> dict[str, Any]:
+    """``sonar.time_offset_s`` guessed from a capture: its first ping's time when that is a
+    clock time (the video assumed to start with the sonar recording), else 0."""
+    import warnings
+
+    from .sonar import open_pings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # damage is reported when the dive is used
+        pings = open_pings(path)
+    t0 = min((p.time_s for p in pings if math.isfinite(p.time_s)), default=0.0)
+    if t0 > _CLOCK_TIME_MIN_S:
+        return {"time_offset_s": float(t0),
+                "time_offset_source": "assumed: the video starts with the capture's first ping"}
+    return {"time_offset_s": 0.0, "time_offset_source": "capture stamped from 0 (video time)"}

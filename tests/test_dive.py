@@ -440,3 +440,55 @@ def test_fuzzed_metadata_gives_dive_error_or_valid_metadata(key, value):
     else:
         assert meta.fps > 0 and meta.camera.focal_px > 0
         DiveMetadata.from_dict(json.loads(json.dumps(meta.to_dict())), "again.json")
+
+
+# --------------------------------------------------------------------------- sonar clock
+def _posix_capture(path: Path, t0: float) -> Path:
+    from fishtrack.sonar import CaptureWriter, codec
+    from fishtrack.sonar.capture import RX
+
+    with CaptureWriter(path) as w:
+        for k in range(3):
+            w.write(t0 + 0.1 * k, RX, codec.encode_packet(codec.encode_head_data(bins=np.zeros(20), bearing=3200 + 16 * k)))
+    return path
+
+
+def test_create_dive_sets_the_sonar_clock_offset(tmp_path, known_video):
+    video, _ = known_video
+    cap = _posix_capture(tmp_path / "rec.ftsonar", 1_797_768_000.25)
+    # nothing given: a clock-stamped capture's first ping (the video assumed to start with it)
+    dive = open_dive(create_dive_from_video(video, tmp_path / "a", sonar_capture=cap))
+    assert dive.metadata.sonar_time_offset_s == 1_797_768_000.25
+    assert "assumed" in dive.metadata.sonar["time_offset_source"]
+    assert json.loads((tmp_path / "a" / "metadata.json").read_text())["sonar"]["time_offset_s"] == 1_797_768_000.25
+    # the video's start given on the POSIX clock, or the offset itself
+    dive = open_dive(create_dive_from_video(video, tmp_path / "b", sonar_capture=cap, video_start_unix=1_797_767_990.0))
+    assert dive.metadata.sonar_time_offset_s == 1_797_767_990.0
+    dive = open_dive(create_dive_from_video(video, tmp_path / "c", sonar_capture=cap, sonar_time_offset_s=12.5))
+    assert dive.metadata.sonar_time_offset_s == 12.5
+    # a capture stamped from 0 (like the synthetic dives'): offset 0
+    cap0 = _posix_capture(tmp_path / "rec0.ftsonar", 0.0)
+    assert open_dive(create_dive_from_video(video, tmp_path / "d", sonar_capture=cap0)).metadata.sonar_time_offset_s == 0.0
+    # no key: 0
+    assert open_dive(create_dive_from_video(video, tmp_path / "e")).metadata.sonar_time_offset_s == 0.0
+
+
+@pytest.mark.parametrize("bad", ["soon", None, float("nan"), True])
+def test_sonar_time_offset_validated(known_dive, bad):
+    meta = json.loads((known_dive / "metadata.json").read_text())
+    meta["sonar"] = {"capture": None, "time_offset_s": bad}
+    (known_dive / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(DiveError, match=r"metadata\.json: key 'sonar\.time_offset_s' must be a finite number"):
+        open_dive(known_dive)
+
+
+def test_dive_with_a_v4log_capture(known_dive):
+    real = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "seanet" / "micron_v4log_first12.V4LOG"
+    if not real.exists():
+        pytest.skip(f"field data not present: {real}")
+    meta = json.loads((known_dive / "metadata.json").read_text())
+    meta["sonar"] = {"capture": str(real)}
+    (known_dive / "metadata.json").write_text(json.dumps(meta))
+    with pytest.warns(UserWarning, match="truncated"):
+        pings = open_dive(known_dive).sonar_pings()
+    assert len(pings) == 12

@@ -144,6 +144,13 @@ def test_fault_survived_nothing_lost(tmp_path, fault):
     elif fault.kind == "moterr":
         assert st.moterr == 1 and st.param_resends >= 1
         assert em.n_pings == 41  # the MotErr ping was recorded but not yielded
+    # the recording re-read gives exactly the pings the driver delivered; the MotErr one is
+    # flagged, not passed off as a normal ping
+    again = read_capture(path)
+    assert [(p.time_s, p.offset) for p in again] == [(p.time_s, p.offset) for p in pings]
+    assert len(again.rejected) == (1 if fault.kind == "moterr" else 0)
+    if fault.kind == "moterr":
+        assert again.rejected[0][1].startswith("MotErr")
 
 
 def test_socket_url(tmp_path):
@@ -302,3 +309,104 @@ def test_real_time_sweep_takes_about_four_seconds(tmp_path):
     i, j = np.flatnonzero((b == 2400) | (b == 4000))[:2]
     assert j - i == 100
     assert 3.6 < t[j] - t[i] < 4.8
+
+
+# --------------------------------------------------------------------------- silence, record
+SILENT_HEAD = dict(reply_timeout_s=0.3, alive_timeout_s=0.2, handshake_timeout_s=0.2, handshake_retries=1,
+                   rehandshake_after=2, reconnect_backoff_s=0.1, reconnect_backoff_max_s=0.4)
+
+
+def test_long_silence_is_survived(tmp_path):
+    # The head goes quiet for ≈ 3 s, far longer than one handshake's tries (≈ 0.4 s here):
+    # the driver keeps handshaking with backoff and carries on when the head is back.
+    fault = Fault("silence", at_ping=5, duration_s=30.0)  # 30 s of head time = 3 s at ×10
+    path = tmp_path / "quiet.ftsonar"
+    log = []
+    with MicronEmulator(time_scale=TS, faults=[fault], seed=4) as em:
+        port = em.open_pty()
+        with MicronDriver(port, SonarSettings(**SILENT_HEAD), capture_path=path, log=log.append) as drv:
+            t0 = time.monotonic()
+            pings = list(drv.pings(max_pings=15))
+            took = time.monotonic() - t0
+    assert len(pings) == 15 and took > 2.5
+    assert drv.stats.handshake_failures >= 2 and drv.stats.handshakes >= 2
+    assert any("head silent for" in m and "handshaking again" in m for m in log)
+    assert len(read_capture(path)) == 15
+
+
+def _silent_port():
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    return master, slave
+
+
+def test_silent_head_until_duration_or_give_up(tmp_path):
+    master, slave = _silent_port()
+    try:
+        # no give-up configured: tries until the run's duration is over, then ends quietly
+        with MicronDriver(os.ttyname(slave), SonarSettings(**SILENT_HEAD)) as drv:
+            t0 = time.monotonic()
+            assert list(drv.pings(duration_s=1.5)) == []
+            assert 1.4 < time.monotonic() - t0 < 4.0
+        assert drv.stats.handshake_failures >= 3
+        # a configured give-up: an error that says so
+        s = SonarSettings(**SILENT_HEAD, give_up_after_s=1.0)
+        with MicronDriver(os.ttyname(slave), s) as drv:
+            t0 = time.monotonic()
+            with pytest.raises(SonarError, match=r"no answer from the head for 1\.\d s, giving up \(give_up_after_s = 1\)"):
+                list(drv.pings())
+            assert time.monotonic() - t0 < 3.0
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_skipped_count_is_not_resummed():
+    from fishtrack.sonar import SeaNetParser
+
+    class NoIteration(list):
+        def __iter__(self):
+            raise AssertionError("the skipped runs were iterated (re-summed)")
+
+    wire = codec.encode_packet(codec.encode_simple(codec.mtReBoot))
+    p = SeaNetParser()
+    p.skipped = NoIteration()
+    for _ in range(500):
+        assert len(p.feed(b"xyz" + wire)) == 1
+        assert p.skipped_bytes % 3 == 0
+    assert p.skipped_bytes == 1500 and len(p.skipped) == 500
+
+
+def test_record_refuses_existing_file_before_opening_the_port(tmp_path, capsys):
+    from fishtrack.sonar.cli import main
+
+    out = tmp_path / "old.ftsonar"
+    out.write_bytes(b"precious recording")
+    # the port does not exist: reaching it would be a SonarError, not the refusal
+    rc = main(["record", "--port", "/dev/this-does-not-exist", "--out", str(out), "--quiet"])
+    assert rc == 2 and "exists; pass --overwrite" in capsys.readouterr().err
+    assert out.read_bytes() == b"precious recording"
+    rc = main(["record", "--port", "/dev/this-does-not-exist", "--out", str(out), "--append", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot append" in err and "not a .ftsonar" in err
+    assert out.read_bytes() == b"precious recording"
+    with pytest.raises(SonarError, match="cannot open sonar port"):
+        main(["record", "--port", "/dev/this-does-not-exist", "--out", str(out), "--overwrite", "--quiet"])
+
+
+def test_append_to_a_capture(tmp_path):
+    path = tmp_path / "two.ftsonar"
+    got = []
+    with MicronEmulator(time_scale=TS) as em:
+        port = em.open_pty()
+        for existing in ("fail", "append"):
+            with MicronDriver(port, SonarSettings(n_bins=32, **FAST), capture_path=path,
+                              capture_existing=existing) as drv:
+                got += list(drv.pings(max_pings=6))
+        with pytest.raises(FileExistsError, match="refusing to overwrite"):
+            MicronDriver(port, SonarSettings(**FAST), capture_path=path, capture_existing="fail").open().close()
+    again = read_capture(path)
+    assert [(p.time_s, p.bearing_rad) for p in again] == [(p.time_s, p.bearing_rad) for p in got]
+    assert len(again) == 12 and again.problems == []

@@ -381,3 +381,14 @@ def test_parser_and_decode_packet_agree_on_headers(k, value):
         assert pkts == [] and skipped and str(err).endswith(skipped[0].reason)
     else:
         assert [codec.encode_packet(p) for p in pkts] == [wire]
+
+
+@pytest.mark.parametrize("tail", [b"@", b"@0", b"@00", b"@0000", b"@@@@@@@@@@@@", b"@1", b"@3"])
+def test_packet_is_delivered_at_once_whatever_its_last_bytes(tail):
+    # A live line is request/response: a reply must come out of feed() as soon as its line
+    # feed arrives, even with '@' bytes near its end (a parser that waits to see whether an
+    # inner packet starts there would hold it until the next reply).
+    bins = np.frombuffer((b"\x05" * 30 + tail)[-30:], np.uint8)
+    wire = codec.encode_packet(codec.encode_head_data(bins=bins, bearing=3200))
+    p = SeaNetParser()
+    assert [codec.encode_packet(q) for q in p.feed(wire)] == [wire]

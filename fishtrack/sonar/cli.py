@@ -25,9 +25,20 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
         description="Handshake with a Tritech Micron, configure it and record every byte it "
                     "sends (with receive times) to a .ftsonar file, written as it arrives. "
                     "--port takes anything pyserial's serial_for_url accepts: /dev/ttyUSB0, "
-                    "a pty path, socket://host:port, loop://. Stop with Ctrl-C or --duration.")
+                    "a pty path, socket://host:port, loop://. Stop with Ctrl-C or --duration. "
+                    "An existing --out file is refused (before the port is opened) unless "
+                    "--overwrite or --append is given. A head that falls silent is handshaken "
+                    "again with backoff until it answers, --give-up-after seconds pass, or you stop.")
     r.add_argument("--port", required=True, help="serial device or pyserial URL")
     r.add_argument("--out", required=True, help="capture file to write (.ftsonar)")
+    ex = r.add_mutually_exclusive_group()
+    ex.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    ex.add_argument("--append", action="store_true",
+                    help="add to an existing .ftsonar --out file (its header is kept; an "
+                         "incomplete last record left by a killed recorder is cut first)")
+    r.add_argument("--give-up-after", type=float, default=d.give_up_after_s, metavar="SECONDS",
+                   help="stop with an error after this long without a word from the head "
+                        "(default: keep trying until stopped)")
     r.add_argument("--range", type=float, default=d.range_m, help="range scale in metres (default %(default)s, §4.4)")
     r.add_argument("--sector", type=float, default=math.degrees(d.right_limit_rad - d.left_limit_rad),
                    help="sector width in degrees, centred ahead (default %(default)s); 360 = continuous")
@@ -77,7 +88,8 @@ def _settings_from_args(a):
         raise ValueError(f"--sector must be in (0, 360] degrees, got {a.sector}")
     half = math.radians(a.sector) / 2
     continuous = a.sector >= 360
-    return SonarSettings(range_m=a.range, left_limit_rad=-half if not continuous else -math.pi,
+    return SonarSettings(give_up_after_s=a.give_up_after,
+                         range_m=a.range, left_limit_rad=-half if not continuous else -math.pi,
                          right_limit_rad=half if not continuous else math.pi - 1e-9,
                          step_rad=math.radians(a.step), n_bins=a.bins, gain=a.gain,
                          eight_bit=not a.four_bit, continuous=continuous, baudrate=a.baud,
@@ -86,13 +98,31 @@ def _settings_from_args(a):
 
 def record_main(a: argparse.Namespace) -> int:
     """Handler of ``fishtrack sonar record``."""
+    import pathlib
+
+    from .capture import read_capture_records
     from .driver import MicronDriver
 
     s = _settings_from_args(a)
+    out = pathlib.Path(a.out)
+    # Checked before the port is opened and the head handshaken: a capture is never
+    # truncated by accident.
+    if out.exists() and not (a.overwrite or a.append):
+        print(f"fishtrack sonar record: {out} exists; pass --overwrite to replace it or --append "
+              "to add to it", file=sys.stderr)
+        return 2
+    if a.append and out.exists():
+        try:
+            read_capture_records(out, warn=False)
+        except (ValueError, OSError) as e:
+            print(f"fishtrack sonar record: cannot append: {e}", file=sys.stderr)
+            return 2
+    existing = "append" if a.append else "overwrite"
     say = (lambda m: None) if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     t0 = time.monotonic()
     n = 0
-    drv = MicronDriver(a.port, s, capture_path=a.out, log=lambda m: say(f"sonar: {m}"))
+    drv = MicronDriver(a.port, s, capture_path=a.out, capture_existing=existing,
+                       log=lambda m: say(f"sonar: {m}"))
     try:
         with drv:
             for _ in drv.pings(duration_s=a.duration, max_pings=a.max_pings):

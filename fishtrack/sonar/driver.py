@@ -13,8 +13,17 @@ ping loop
     ``reply_timeout_s``; after ``resend_params_after`` consecutive timeouts the head command
     is sent again, after ``rehandshake_after`` the whole handshake is redone. An mtHeadData
     with the MotErr flag makes the driver re-send the parameters (its bearing is not trusted
-    and the ping is not yielded); an mtAlive with "no params" during the loop (the head
-    rebooted) or a HdPwrLoss flag makes it redo the handshake.
+    and the ping is not yielded; capture readers apply the same rule,
+    ``codec.head_data_rejection``, and list it in ``PingList.rejected``); an mtAlive with
+    "no params" during the loop (the head rebooted) or a HdPwrLoss flag makes it redo the
+    handshake.
+silence
+    a head that stays silent through a whole failed handshake (a cable fault, a power cut)
+    does not end the session: the handshake is tried again after ``reconnect_backoff_s``,
+    doubling up to ``reconnect_backoff_max_s``, reading (and recording) all the while, until
+    the head answers, the caller's ``duration_s`` is over, or the head has been silent for
+    ``give_up_after_s`` (then :class:`SonarError` says so). A port that fails (a pulled USB
+    adapter) is an immediate :class:`SonarError`.
 recording
     every read from the port and every write to it goes to a :class:`CaptureWriter` record
     with its time, flushed at once, so nothing already received is lost if the cable is
@@ -40,7 +49,7 @@ from .codec import HeadStatus, Packet
 from .parser import SeaNetParser
 from .ping import SonarPing
 
-__all__ = ["MicronDriver", "DriverStats", "SonarError"]
+__all__ = ["MicronDriver", "DriverStats", "SonarError", "HeadSilent"]
 
 #: How long one read from the port blocks at most (seconds); short, so timeouts are precise.
 _READ_SLICE_S = 0.02
@@ -48,6 +57,10 @@ _READ_SLICE_S = 0.02
 
 class SonarError(RuntimeError):
     """The head did not answer as the protocol requires (after the configured retries)."""
+
+
+class HeadSilent(SonarError):
+    """A handshake got no answer from the head (the line may come back: see ``pings``)."""
 
 
 @dataclasses.dataclass
@@ -60,13 +73,14 @@ class DriverStats:
     resends: int = 0  # mtSendData sent again after a timeout
     param_resends: int = 0  # mtHeadCommand sent again (timeouts or MotErr)
     handshakes: int = 0  # handshakes completed
+    handshake_failures: int = 0  # handshakes that got no answer (retried with backoff)
     reboots: int = 0  # head reboots noticed mid-scan
     moterr: int = 0  # mtHeadData with MotErr
     packets: int = 0  # packets received
     bytes_rx: int = 0
     bytes_tx: int = 0
-    bytes_skipped: int = 0  # received bytes that belonged to no valid packet
-    skipped: list = dataclasses.field(default_factory=list)  # parser's Skip runs
+    bytes_skipped: int = 0  # received bytes that belonged to no valid packet (running count)
+    skipped: list = dataclasses.field(default_factory=list)  # the parser's Skip runs (its list)
 
 
 class MicronDriver:
@@ -76,6 +90,8 @@ class MicronDriver:
         port_url: a serial device, pty path or pyserial URL (``socket://``, ``loop://`` …).
         settings: :class:`SonarSettings` (thesis defaults).
         capture_path: if given, a ``.ftsonar`` recording of everything read and written.
+        capture_existing: what to do when *capture_path* exists: "overwrite", "fail" or
+            "append" (see :class:`~fishtrack.sonar.capture.CaptureWriter`).
         on_ping: called with each :class:`SonarPing` as it arrives.
         log: called with one-line status messages (default: silent).
 
@@ -88,6 +104,7 @@ class MicronDriver:
 
     def __init__(self, port_url: str, settings: SonarSettings | None = None, *,
                  capture_path=None, capture_meta: dict | None = None,
+                 capture_existing: str = "overwrite",
                  on_ping: Callable[[SonarPing], None] | None = None,
                  log: Callable[[str], None] | None = None) -> None:
         self.port_url = str(port_url)
@@ -95,6 +112,7 @@ class MicronDriver:
         self.command = codec.head_command_from_settings(self.settings)
         self.capture_path = capture_path
         self._capture_meta = capture_meta or {}
+        self._capture_existing = capture_existing
         self.on_ping = on_ping
         self._log = log or (lambda msg: None)
         self.stats = DriverStats()
@@ -107,6 +125,8 @@ class MicronDriver:
         self._inbox: collections.deque[tuple[float, Packet]] = collections.deque()
         self._reboot_seen = False
         self._consecutive_timeouts = 0
+        self._last_heard = time.monotonic()  # when a packet last arrived
+        self._deadline: float | None = None  # end of the current ``pings`` run (monotonic)
 
     # ------------------------------------------------------------------ port
     def open(self) -> "MicronDriver":
@@ -123,7 +143,13 @@ class MicronDriver:
                     "head_command": self.command._asdict()}
             meta["head_command"]["v3b_extra"] = meta["head_command"]["v3b_extra"].hex()
             meta.update(self._capture_meta)
-            self._writer = CaptureWriter(self.capture_path, meta)
+            try:
+                self._writer = CaptureWriter(self.capture_path, meta, existing=self._capture_existing)
+            except BaseException:
+                self._ser.close()
+                self._ser = None
+                raise
+        self._last_heard = time.monotonic()
         return self
 
     def close(self, *, stop_alives: bool = True) -> None:
@@ -187,6 +213,8 @@ class MicronDriver:
                 for p in self._parser.feed(data):
                     self.stats.packets += 1
                     self._inbox.append((t, p))
+                    self._last_heard = time.monotonic()
+                # O(1): the parser's own list and running count, nothing re-summed
                 self.stats.skipped = self._parser.skipped
                 self.stats.bytes_skipped = self._parser.skipped_bytes
                 return got
@@ -259,7 +287,8 @@ class MicronDriver:
         """Bring the head from power-up (or any state) to configured and ready to ping.
 
         Raises:
-            SonarError: the head did not answer after ``settings.handshake_retries`` tries.
+            HeadSilent: (a :class:`SonarError`) the head did not answer after
+                ``settings.handshake_retries`` tries. ``pings`` retries it with backoff.
         """
         if self._ser is None:
             self.open()
@@ -296,8 +325,44 @@ class MicronDriver:
             self.stats.handshakes += 1
             self._log("handshake complete")
             return
-        raise SonarError(f"Micron on {self.port_url}: handshake failed after {s.handshake_retries} "
+        raise HeadSilent(f"Micron on {self.port_url}: handshake failed after {s.handshake_retries} "
                          f"tries ({why})")
+
+    def _handshake_until_answer(self, *, reboot: bool = True) -> bool:
+        """Handshake, retried with backoff while the head is silent (module docstring).
+
+        Returns True when the head is configured, False when the current ``pings`` run's
+        duration ended first.
+
+        Raises:
+            SonarError: silent for ``settings.give_up_after_s``, or the port failed.
+        """
+        s = self.settings
+        wait = s.reconnect_backoff_s
+        while True:
+            try:
+                self.handshake(reboot=reboot)
+                return True
+            except HeadSilent as e:
+                self.stats.handshake_failures += 1
+                now = time.monotonic()
+                silent = now - self._last_heard
+                if s.give_up_after_s is not None and silent >= s.give_up_after_s:
+                    raise SonarError(f"Micron on {self.port_url}: no answer from the head for {silent:.1f} s, "
+                                     f"giving up (give_up_after_s = {s.give_up_after_s:g}); last: {e}") from e
+                if self._deadline is not None and now >= self._deadline:
+                    self._log(f"head silent for {silent:.1f} s when the run's duration ended")
+                    return False
+                pause = wait
+                if self._deadline is not None:
+                    pause = min(pause, self._deadline - now)
+                if s.give_up_after_s is not None:
+                    pause = min(pause, s.give_up_after_s - silent)
+                self._log(f"head silent for {silent:.1f} s ({e}); handshaking again in {pause:.1f} s")
+                # Keep reading (and recording); any packet means the head is back: go at once.
+                self._wait_for(lambda p: True, max(pause, 0.0))
+                wait = min(wait * 2, s.reconnect_backoff_max_s)
+                reboot = True
 
     def configure(self, settings: SonarSettings | None = None) -> bool:
         """Send the mtHeadCommand (for *settings*, or the current ones) and wait for an mtAlive
@@ -334,7 +399,7 @@ class MicronDriver:
             self.stats.reboots += 1
             self._consecutive_timeouts = 0
             self._log("head rebooted mid-scan: handshaking again")
-            self.handshake(reboot=False)
+            self._handshake_until_answer(reboot=False)
             return None
         if r is None:
             self.stats.timeouts += 1
@@ -343,7 +408,7 @@ class MicronDriver:
             if n >= s.rehandshake_after:
                 self._log(f"{n} timeouts in a row: handshaking again")
                 self._consecutive_timeouts = 0
-                self.handshake()
+                self._handshake_until_answer()
             elif n % s.resend_params_after == 0:
                 self._resend_params()
             self.stats.resends += 1
@@ -355,13 +420,14 @@ class MicronDriver:
         except ValueError as e:
             self._log(f"bad mtHeadData: {e}")
             return None
-        if hd.head_status & HeadStatus.HDPWRLOSS:
-            self.stats.reboots += 1
-            self.handshake()
-            return None
-        if hd.head_status & HeadStatus.MOTERR:
+        why = codec.head_data_rejection(hd)  # the rule the capture readers apply too
+        if why is not None and hd.head_status & HeadStatus.MOTERR:
             self.stats.moterr += 1
             self._resend_params()
+            return None
+        if why is not None:  # HdPwrLoss: the head is in its reset state
+            self.stats.reboots += 1
+            self._handshake_until_answer()
             return None
         ping = codec.head_data_to_ping(hd, t, s.sound_speed_mps)._replace(offset=p.offset)
         self.stats.pings += 1
@@ -372,19 +438,29 @@ class MicronDriver:
     def pings(self, *, duration_s: float | None = None, max_pings: int | None = None,
               handshake: bool = True) -> Iterator[SonarPing]:
         """Handshake (unless told not to), then yield pings until *duration_s* seconds have
-        passed or *max_pings* pings were delivered (forever if neither is given)."""
+        passed or *max_pings* pings were delivered (forever if neither is given).
+
+        A silent head is retried with backoff (module docstring) within the duration.
+
+        Raises:
+            SonarError: the port failed, or the head was silent for ``give_up_after_s``.
+        """
         if self._ser is None:
             self.open()
-        if handshake:
-            self.handshake()
-        self._consecutive_timeouts = 0
         end = None if duration_s is None else time.monotonic() + duration_s
-        n = 0
-        while (end is None or time.monotonic() < end) and (max_pings is None or n < max_pings):
-            p = self.ping()
-            if p is not None:
-                n += 1
-                yield p
+        self._deadline = end
+        try:
+            if handshake and not self._handshake_until_answer():
+                return
+            self._consecutive_timeouts = 0
+            n = 0
+            while (end is None or time.monotonic() < end) and (max_pings is None or n < max_pings):
+                p = self.ping()
+                if p is not None:
+                    n += 1
+                    yield p
+        finally:
+            self._deadline = None
 
     def run(self, *, duration_s: float | None = None, max_pings: int | None = None) -> int:
         """Like :meth:`pings`, discarding them (``on_ping`` and the recording still get them);

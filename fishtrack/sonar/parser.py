@@ -28,6 +28,8 @@ __all__ = ["SeaNetParser", "Skip", "parse_stream", "DEFAULT_MAX_LENGTH", "FIXED_
 DEFAULT_MAX_LENGTH = 8192
 
 _AT = b"@"
+_HEX_UPPER = frozenset(b"0123456789ABCDEF")
+_HEX_LOWER = frozenset(b"0123456789abcdef")
 
 #: Wire sizes of the fixed-size messages (as seen from Micron heads); with ``check_types`` a
 #: packet of one of these types and another size is rejected. SeaNet has no checksum, so
@@ -45,6 +47,23 @@ class Skip(NamedTuple):
     offset: int  # stream offset of the first skipped byte
     n_bytes: int
     reason: str  # why the first byte of the run was rejected
+
+
+def _could_be_header(buf, j: int, n: int, max_length: int) -> bool:
+    """Whether the incomplete header at ``buf[j:n]`` (fewer than 13 bytes) can still become
+    a valid one: four hex digits of one case giving a length in bounds, and the binary
+    length's bytes that are here equal to it."""
+    digits = bytes(buf[j + 1:min(j + 5, n)])
+    if not (all(c in _HEX_UPPER for c in digits) or all(c in _HEX_LOWER for c in digits)):
+        return False
+    if len(digits) < 4:
+        return True
+    length = int(digits, 16)
+    if not MIN_PACKET_SIZE - 6 <= length <= max_length:
+        return False
+    if n - j >= 6 and buf[j + 5] != length & 0xFF:
+        return False
+    return n - j < 7 or buf[j + 6] == length >> 8
 
 
 class SeaNetParser:
@@ -151,19 +170,27 @@ class SeaNetParser:
         A torn packet (its tail lost) whose claimed end happens to land on a 0x0A byte passes
         every framing check, and would swallow the intact packet that follows the tear. So a
         candidate is only accepted when no valid packet starts inside it. Returns (j, None)
-        for the first inner packet found, (need, "wait") when an inner candidate needs bytes
-        not yet fed (at the end of the stream such a candidate is simply not a packet),
+        for the first inner packet found, (need, "wait") when an inner candidate could still
+        be one but needs bytes not yet fed (at the end of the stream it simply is not one),
         (-1, None) when there is none.
+
+        Waiting is rare, so a reply is not held back on a live line: an inner packet must put
+        a byte that can be 0x0A (offset ≥ 5, past the ``@`` and the 4 hex digits) at the
+        candidate's end, so the inner ``@`` lies at least 6 bytes before that end, its four
+        length digits are already here, and ASCII hex digits after an ``@`` are rare in data.
         """
         find = buf.find
-        j = find(_AT, i + 1, end)
+        j = find(_AT, i + 1, end - 5)
         while j >= 0:
-            size, why = self._check(buf, j, n)
-            if why is None:
-                return j, None
-            if why == "wait" and not final:
-                return j + size, "wait"
-            j = find(_AT, j + 1, end)
+            if n - j >= 13:
+                size, why = self._check(buf, j, n)
+                if why is None:
+                    return j, None
+                if why == "wait" and not final:
+                    return j + size, "wait"
+            elif not final and _could_be_header(buf, j, n, self.max_length):
+                return j + 13, "wait"
+            j = find(_AT, j + 1, end - 5)
         return -1, None
 
     def _scan(self, final: bool) -> list[Packet]:

@@ -40,6 +40,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import cho_solve
 from jaxtyping import Array, Bool, Float, Int
 
@@ -419,7 +420,13 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
             None: the stream's own R and the config's q and monocular scale.
 
     Returns:
-        (FrameEstimate, FilterOutput, SmootherOutput or None).
+        (FrameEstimate, FilterOutput, SmootherOutput or None). ``FrameEstimate.time`` is on
+        the caller's clock (float64 numpy: the stream's ``time_origin_s`` added back); the
+        per-row ``FilterOutput.times`` stay relative to that origin.
+
+    Raises:
+        ValueError: every frame's estimate is NaN, with the likely cause (clocks of video
+            and sonar not aligned, non-finite inputs, where the state first became NaN).
     """
     from fishtrack.core.config import FusionConfig
 
@@ -443,4 +450,54 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
     sm = rts_smooth(out) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)
+    est = with_time_origin(est, stream.time_origin_s)
+    require_finite_estimates(est, "run_ekf", lambda: _nan_cause(stream, out, sm))
     return est, out, sm
+
+
+def with_time_origin(est: FrameEstimate, time_origin_s: float) -> FrameEstimate:
+    """Per-frame times back on the caller's clock: relative float32 + origin, in float64."""
+    return est._replace(time=np.asarray(est.time, np.float64) + float(time_origin_s))
+
+
+def require_finite_estimates(est: FrameEstimate, who: str, cause) -> None:
+    """Raise ``ValueError`` when no frame that has an estimate has a finite one.
+
+    ``cause()`` returns the explanation (called only then). A partly-NaN track is left to
+    the caller's ``valid`` mask; an all-NaN one is always a bug or bad input, never a track.
+    """
+    has = np.isfinite(np.asarray(est.time))
+    if not has.any():
+        return
+    pos = np.asarray(est.position_b)[has]
+    if np.isfinite(pos).all(axis=1).any():
+        return
+    raise ValueError(f"{who}: every estimate is NaN ({int(has.sum())} frames): {cause()}")
+
+
+def _nan_cause(stream: MeasurementStream, out: FilterOutput, sm: SmootherOutput | None) -> str:
+    t = np.asarray(stream.times, np.float64) + stream.time_origin_s
+    kind = np.asarray(stream.kind)
+    valid = np.asarray(stream.valid)
+    why = []
+    sonar = valid & (kind == KIND_SONAR) & np.isfinite(t)
+    video = valid & (kind != KIND_SONAR) & np.isfinite(t)
+    if sonar.any() and video.any():
+        s0, s1, v0, v1 = t[sonar].min(), t[sonar].max(), t[video].min(), t[video].max()
+        if s0 > v1 or s1 < v0:
+            why.append(f"the sonar rows span {s0:.6g}..{s1:.6g} s but the video rows {v0:.6g}..{v1:.6g} s: "
+                       "the two clocks are not aligned (a dive sets the offset in its metadata key "
+                       "'sonar.time_offset_s', the sonar clock's reading at video time 0)")
+    x = np.asarray(out.x)
+    bad = ~np.isfinite(x).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        name = "sonar" if kind[k] == KIND_SONAR else "camera"
+        why.append(f"the filtered state first became NaN at row {k} ({name}, time {t[k]:.6g} s, "
+                   f"after a prediction over {float(np.asarray(out.dt)[k]):.6g} s)")
+    elif sm is not None:
+        why.append("the filter stayed finite but the RTS smoother did not (a near-singular "
+                   "predicted covariance, typically after a very long gap between rows)")
+    if not np.isfinite(np.asarray(stream.z)).all() or not np.isfinite(np.asarray(stream.R)).all():
+        why.append("the stream holds non-finite measurement values or covariances")
+    return "; ".join(why) if why else "no cause found in the stream (check the geometry and the config)"

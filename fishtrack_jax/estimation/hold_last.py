@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .camera import point_from_plane_distance, ray_direction
-from .ekf import SENSOR_CAMERA, SENSOR_MONO, SENSOR_SONAR, FrameEstimate
+from .ekf import (SENSOR_CAMERA, SENSOR_MONO, SENSOR_SONAR, FrameEstimate, require_finite_estimates,
+                  with_time_origin)
 from .frames import SensorGeometry, body_to_sensor, sensor_to_body
 from .image_plane import to_image_frame
 from .propagation import propagate
@@ -126,7 +127,12 @@ def hold_last_estimates(video_times, video_xy, video_valid=None, sonar_times=(),
         config: ``FusionConfig`` (pixel sds, hold timeout, drift rate).
 
     Returns:
-        ``FrameEstimate`` per video frame.
+        ``FrameEstimate`` per video frame; ``time`` float64 on the caller's clock. Times are
+        computed relative to the earliest finite video or sonar time (subtracted in float64
+        before the float32 cast: POSIX clock times would lose whole minutes).
+
+    Raises:
+        ValueError: every frame's estimate is NaN (naming the likely cause).
     """
     from fishtrack.core.config import FusionConfig
 
@@ -148,10 +154,17 @@ def hold_last_estimates(video_times, video_xy, video_valid=None, sonar_times=(),
     keep = np.isfinite(st) & np.isfinite(sr) & (sr > 0) & np.isfinite(ss)
     order = np.argsort(st[keep], kind="stable")
     st, sr, ss = st[keep][order], sr[keep][order], ss[keep][order]
+    finite = np.concatenate([vt[np.isfinite(vt)], st])
+    origin = float(finite.min()) if finite.size else 0.0
+    vt_rel, st = vt - origin, st - origin  # float64, before the cast
     if st.size == 0:
         st, sr, ss = np.array([np.inf]), np.array([1.0]), np.array([1.0])
     a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     pix = a([config.pixel_sd_u_px ** 2, config.pixel_sd_v_px ** 2])
-    return hold_last(a(vt), a(np.where(vv[:, None], xy, 0.0)), jnp.asarray(vv), a(md), a(mv), jnp.asarray(mok),
-                     a(st), a(sr), a(ss ** 2), geometry, pix, hold_timeout_s=float(config.hold_timeout_s),
-                     drift_sd=float(config.hold_range_drift_sd_mps))
+    est = hold_last(a(vt_rel), a(np.where(vv[:, None], xy, 0.0)), jnp.asarray(vv), a(md), a(mv),
+                    jnp.asarray(mok), a(st), a(sr), a(ss ** 2), geometry, pix,
+                    hold_timeout_s=float(config.hold_timeout_s), drift_sd=float(config.hold_range_drift_sd_mps))
+    est = with_time_origin(est, origin)
+    require_finite_estimates(est, "hold_last_estimates", lambda: (
+        "non-finite pixel positions, ranges or geometry (the rule has no state to diverge)"))
+    return est

@@ -8,6 +8,14 @@ the filter's output can be read back per frame.
 Padding: z is (N, 3) and R (N, 3, 3); a camera row without range and a sonar row use the first
 two values; the rest is zero and ignored by the filter (see ``sensor_models.dim_mask``).
 
+Times: the filters run in float32, whose 24-bit mantissa cannot hold POSIX clock times
+(~1.8e9 s: a 128 s step) or their differences. ``build_stream`` therefore subtracts a time
+origin in float64 before casting — by default the earliest finite time of the stream — and
+keeps it in ``MeasurementStream.time_origin_s``; ``times`` and everything the filters return
+per row are seconds since that origin. ``run_ekf`` and ``hold_last_estimates`` add it back to
+their per-frame times (float64 numpy). Over a recording of T seconds the relative times keep
+a resolution of T·6e-8 s (0.2 ms at an hour).
+
 Monocular-range variance: R[:, 2, 2] holds the variance as given (for the EKF, the per-frame
 pixel part of eq. 5.10–5.13); the filter multiplies it by ``FusionParams.mono_var_scale``
 (fitted against the sonar).
@@ -15,6 +23,7 @@ pixel part of eq. 5.10–5.13); the filter multiplies it by ``FusionParams.mono_
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -31,13 +40,15 @@ class MeasurementStream(NamedTuple):
     """Measurements in time order (a pytree of arrays).
 
     Attributes:
-        times: (N,) seconds.
+        times: (N,) seconds since ``time_origin_s`` (see the module docstring).
         kind: (N,) int32, ``KIND_CAMERA`` / ``KIND_CAMERA_RANGE`` / ``KIND_SONAR``.
         z: (N, 3) padded measurement values (u px, v px[, D m]) or (ρ m, φ rad).
         R: (N, 3, 3) padded measurement covariances.
         valid: (N,) bool, False for frames without a fish (and anything to be skipped).
         frame: (N,) int32 video-frame index of the row, −1 for sonar rows.
         contact: (N,) int32 sonar-contact index of the row, −1 for video rows.
+        time_origin_s: the time origin, seconds on the callers' clock (a Python float, held
+            in float64; the filters never use it).
     """
 
     times: Float[Array, " N"]
@@ -47,6 +58,7 @@ class MeasurementStream(NamedTuple):
     valid: Bool[Array, " N"]
     frame: Int[Array, " N"]
     contact: Int[Array, " N"]
+    time_origin_s: float = 0.0
 
 
 def _vec(name, a, n, dtype=np.float64):
@@ -62,7 +74,7 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
                  sonar_bearing=(), sonar_range_sd=None, sonar_bearing_sd=None, *,
                  mono_range=None, mono_range_var=None, mono_valid=None,
                  pixel_sd=None, config=None, sort: bool = True,
-                 dtype=jnp.float32) -> MeasurementStream:
+                 dtype=jnp.float32, time_origin_s: float | None = None) -> MeasurementStream:
     """Merge per-frame video observations and sonar contacts into one stream.
 
     Args:
@@ -86,6 +98,8 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
             (video rows then sonar rows unless already interleaved): use it to feed a
             recording exactly as it was logged, clock jumps included.
         dtype: float dtype of the stream.
+        time_origin_s: the origin subtracted (in float64) from every time before the cast;
+            default: the earliest finite time of all rows (0 if none is finite).
 
     Returns:
         ``MeasurementStream`` with F + C rows.
@@ -138,6 +152,12 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
     r[f:, 0, 0], r[f:, 1, 1], r[f:, 2, 2] = srs ** 2, sbs ** 2, 1.0
     kind[f:] = KIND_SONAR
     times = np.concatenate([vt, st])
+    if time_origin_s is None:
+        finite = times[np.isfinite(times)]
+        time_origin_s = float(finite.min()) if finite.size else 0.0
+    elif not math.isfinite(time_origin_s):
+        raise ValueError(f"build_stream: time_origin_s must be finite, got {time_origin_s}")
+    times = times - float(time_origin_s)  # float64, before any cast to the stream's dtype
     valid = np.concatenate([vv & np.isfinite(vt), np.isfinite(st) & np.isfinite(sr) & np.isfinite(sb)
                             & np.isfinite(srs) & np.isfinite(sbs) & (sr > 0)])
     frame = np.concatenate([np.arange(f), np.full(c, -1)]).astype(np.int32)
@@ -148,4 +168,4 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         times, kind, z, r, valid, frame, contact = (a[order] for a in (times, kind, z, r, valid, frame, contact))
     return MeasurementStream(jnp.asarray(times, dtype), jnp.asarray(kind), jnp.asarray(z, dtype),
                              jnp.asarray(r, dtype), jnp.asarray(valid), jnp.asarray(frame),
-                             jnp.asarray(contact))
+                             jnp.asarray(contact), float(time_origin_s))

@@ -35,8 +35,17 @@ class SonarSettings:
     resend_params_after: int = 3
     #: Consecutive reply timeouts after which the driver re-does the whole handshake.
     rehandshake_after: int = 6
-    #: How many times the handshake is tried before giving up with an error.
+    #: How many times one handshake is tried before it fails (``MicronDriver.handshake``).
     handshake_retries: int = 3
+    #: While pinging, a head that stays silent through a whole failed handshake is tried
+    #: again (a cable fault must not end a recording for good): the first wait between
+    #: handshakes, seconds, doubled after each failure up to ``reconnect_backoff_max_s``
+    #: (so a dead line is not flooded with reboots, and a restored one is found within 30 s).
+    reconnect_backoff_s: float = 1.0
+    reconnect_backoff_max_s: float = 30.0
+    #: Seconds of silence from the head after which the driver gives up with an error;
+    #: None keeps trying until the user stops it (Ctrl-C, ``duration_s``, ``max_pings``).
+    give_up_after_s: float | None = None
     #: SeaNet node of the sonar head (the Micron answers as node 2) and of this computer
     #: (SeaNet's "surface" node 255).
     head_node: int = 2
@@ -93,6 +102,12 @@ class SonarSettings:
             raise ValueError(f"SonarSettings.sound_speed_mps must be positive, got {self.sound_speed_mps}")
         if self.baudrate <= 0:
             raise ValueError(f"SonarSettings.baudrate must be positive, got {self.baudrate}")
+        if not 0 < self.reconnect_backoff_s <= self.reconnect_backoff_max_s:
+            raise ValueError("SonarSettings.reconnect_backoff_s must be positive and at most "
+                             f"reconnect_backoff_max_s, got {self.reconnect_backoff_s} and "
+                             f"{self.reconnect_backoff_max_s}")
+        if self.give_up_after_s is not None and not self.give_up_after_s > 0:
+            raise ValueError(f"SonarSettings.give_up_after_s must be positive or None, got {self.give_up_after_s}")
 
 
 @dataclasses.dataclass(frozen=True)
