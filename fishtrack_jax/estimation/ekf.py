@@ -460,13 +460,14 @@ def with_time_origin(est: FrameEstimate, time_origin_s: float) -> FrameEstimate:
     return est._replace(time=np.asarray(est.time, np.float64) + float(time_origin_s))
 
 
-def require_finite_estimates(est: FrameEstimate, who: str, cause) -> None:
+def require_finite_estimates(est: FrameEstimate, who: str, cause, has=None) -> None:
     """Raise ``ValueError`` when no frame that has an estimate has a finite one.
 
-    ``cause()`` returns the explanation (called only then). A partly-NaN track is left to
-    the caller's ``valid`` mask; an all-NaN one is always a bug or bad input, never a track.
+    ``has``: (F,) bool, the frames with an estimate (default: a finite time). ``cause()``
+    returns the explanation (called only then). A partly-NaN track is left to the caller's
+    ``valid`` mask; an all-NaN one is always a bug or bad input, never a track.
     """
-    has = np.isfinite(np.asarray(est.time))
+    has = np.isfinite(np.asarray(est.time)) if has is None else np.asarray(has, bool)
     if not has.any():
         return
     pos = np.asarray(est.position_b)[has]

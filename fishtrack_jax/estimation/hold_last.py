@@ -166,5 +166,6 @@ def hold_last_estimates(video_times, video_xy, video_valid=None, sonar_times=(),
                     hold_timeout_s=float(config.hold_timeout_s), drift_sd=float(config.hold_range_drift_sd_mps))
     est = with_time_origin(est, origin)
     require_finite_estimates(est, "hold_last_estimates", lambda: (
-        "non-finite pixel positions, ranges or geometry (the rule has no state to diverge)"))
+        "non-finite pixel positions, ranges or geometry (the rule has no state to diverge)"),
+        has=np.asarray(est.sensors) != 0)
     return est

@@ -24,6 +24,7 @@ pixel part of eq. 5.10–5.13); the filter multiplies it by ``FusionParams.mono_
 from __future__ import annotations
 
 import math
+import warnings
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -70,6 +71,17 @@ def _vec(name, a, n, dtype=np.float64):
     return a
 
 
+def _warn_if_clocks_disjoint(video_t: np.ndarray, sonar_t: np.ndarray) -> None:
+    # Video and sonar that never overlap in time are almost always two clocks that were not
+    # aligned (a POSIX-stamped capture against video time from 0): the filter then runs the
+    # sonar rows long after the last frame and the track gets nothing from them.
+    if video_t.size and sonar_t.size and (sonar_t.min() > video_t.max() or sonar_t.max() < video_t.min()):
+        warnings.warn(f"build_stream: the sonar times ({sonar_t.min():.6g}..{sonar_t.max():.6g} s) do not "
+                      f"overlap the video times ({video_t.min():.6g}..{video_t.max():.6g} s): the two "
+                      "clocks are not aligned (a dive sets the offset in its metadata key "
+                      "'sonar.time_offset_s', the sonar clock's reading at video time 0)", stacklevel=3)
+
+
 def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_range=(),
                  sonar_bearing=(), sonar_range_sd=None, sonar_bearing_sd=None, *,
                  mono_range=None, mono_range_var=None, mono_valid=None,
@@ -103,6 +115,9 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
 
     Returns:
         ``MeasurementStream`` with F + C rows.
+
+    Warns:
+        UserWarning: the sonar and video times do not overlap at all (unaligned clocks).
 
     Raises:
         ValueError: on inconsistent shapes or a monocular range without its variance.
@@ -151,6 +166,7 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
     z[f:, 0], z[f:, 1] = sr, sb
     r[f:, 0, 0], r[f:, 1, 1], r[f:, 2, 2] = srs ** 2, sbs ** 2, 1.0
     kind[f:] = KIND_SONAR
+    _warn_if_clocks_disjoint(vt[vv & np.isfinite(vt)], st[np.isfinite(st)])
     times = np.concatenate([vt, st])
     if time_origin_s is None:
         finite = times[np.isfinite(times)]
