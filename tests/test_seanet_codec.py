@@ -392,3 +392,38 @@ def test_packet_is_delivered_at_once_whatever_its_last_bytes(tail):
     wire = codec.encode_packet(codec.encode_head_data(bins=bins, bearing=3200))
     p = SeaNetParser()
     assert [codec.encode_packet(q) for q in p.feed(wire)] == [wire]
+
+
+def test_protocol_modules_have_no_import_cycle():
+    # Every import between the protocol modules, lazy ones inside functions included (a lazy
+    # import hides a cycle from the interpreter, not from the design).
+    import ast
+    import pathlib
+
+    pkg = pathlib.Path(codec.__file__).parent
+    mine = {"codec", "parser", "ping", "pinglist", "capture", "v4log", "driver", "emulator", "cli"}
+    graph = {}
+    for name in mine:
+        deps = set()
+        for node in ast.walk(ast.parse((pkg / f"{name}.py").read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                if node.module:
+                    deps.add(node.module.split(".")[0])
+                else:
+                    deps.update(a.name for a in node.names)
+        graph[name] = deps & mine
+    assert "capture" in graph["v4log"] or "pinglist" in graph["v4log"]  # the parse sees imports
+
+    def cycle_from(start, node, path):
+        for nxt in graph[node]:
+            if nxt == start:
+                return path + [nxt]
+            if nxt not in path:
+                found = cycle_from(start, nxt, path + [nxt])
+                if found:
+                    return found
+        return None
+
+    for name in sorted(mine):
+        cyc = cycle_from(name, name, [name])
+        assert cyc is None, " -> ".join(cyc)
