@@ -376,11 +376,13 @@ def test_parser_and_decode_packet_agree_on_headers(k, value):
     wire = bytes(good)
     pkts, skipped = parse_stream(wire, check_types=False)
     try:
-        codec.decode_packet(wire)
+        want = codec.decode_packet(wire, offset=0)
     except ValueError as err:
         assert pkts == [] and skipped and str(err).endswith(skipped[0].reason)
     else:
-        assert [codec.encode_packet(p) for p in pkts] == [wire]
+        # (compared as packets: lower-case length digits are accepted, re-encoding writes
+        # upper case)
+        assert pkts == [want]
 
 
 @pytest.mark.parametrize("tail", [b"@", b"@0", b"@00", b"@0000", b"@@@@@@@@@@@@", b"@1", b"@3"])

@@ -28,6 +28,7 @@ from .v4log import write_v4log as write_v4log
 from .driver import MicronDriver as MicronDriver
 from .driver import DriverStats as DriverStats
 from .driver import SonarError as SonarError
+from .driver import HeadSilent as HeadSilent
 from .emulator import MicronEmulator as MicronEmulator
 from .emulator import BlobScene as BlobScene
 from .emulator import Fault as Fault
