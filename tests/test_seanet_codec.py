@@ -289,7 +289,8 @@ def test_damaged_head_data_ending_on_line_feed_does_not_swallow_next():
     pkts, _ = parse_stream(damaged + nxt)
     assert [codec.encode_packet(p) for p in pkts] == [nxt]
     pkts_loose, _ = parse_stream(damaged + nxt, check_types=False)
-    assert nxt not in [codec.encode_packet(p) for p in pkts_loose]  # what the check prevents
+    # without the type checks the inner-packet rule still keeps ``nxt``
+    assert [codec.encode_packet(p) for p in pkts_loose] == [nxt]
 
 
 @pytest.mark.parametrize("kind", ["senddata", "reboot", "alive", "version", "head"])
@@ -375,8 +376,56 @@ def test_parser_and_decode_packet_agree_on_headers(k, value):
     wire = bytes(good)
     pkts, skipped = parse_stream(wire, check_types=False)
     try:
-        codec.decode_packet(wire)
+        want = codec.decode_packet(wire, offset=0)
     except ValueError as err:
         assert pkts == [] and skipped and str(err).endswith(skipped[0].reason)
     else:
-        assert [codec.encode_packet(p) for p in pkts] == [wire]
+        # (compared as packets: lower-case length digits are accepted, re-encoding writes
+        # upper case)
+        assert pkts == [want]
+
+
+@pytest.mark.parametrize("tail", [b"@", b"@0", b"@00", b"@0000", b"@@@@@@@@@@@@", b"@1", b"@3"])
+def test_packet_is_delivered_at_once_whatever_its_last_bytes(tail):
+    # A live line is request/response: a reply must come out of feed() as soon as its line
+    # feed arrives, even with '@' bytes near its end (a parser that waits to see whether an
+    # inner packet starts there would hold it until the next reply).
+    bins = np.frombuffer((b"\x05" * 30 + tail)[-30:], np.uint8)
+    wire = codec.encode_packet(codec.encode_head_data(bins=bins, bearing=3200))
+    p = SeaNetParser()
+    assert [codec.encode_packet(q) for q in p.feed(wire)] == [wire]
+
+
+def test_protocol_modules_have_no_import_cycle():
+    # Every import between the protocol modules, lazy ones inside functions included (a lazy
+    # import hides a cycle from the interpreter, not from the design).
+    import ast
+    import pathlib
+
+    pkg = pathlib.Path(codec.__file__).parent
+    mine = {"codec", "parser", "ping", "pinglist", "capture", "v4log", "driver", "emulator", "cli"}
+    graph = {}
+    for name in mine:
+        deps = set()
+        for node in ast.walk(ast.parse((pkg / f"{name}.py").read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                if node.module:
+                    deps.add(node.module.split(".")[0])
+                else:
+                    deps.update(a.name for a in node.names)
+        graph[name] = deps & mine
+    assert "capture" in graph["v4log"] or "pinglist" in graph["v4log"]  # the parse sees imports
+
+    def cycle_from(start, node, path):
+        for nxt in graph[node]:
+            if nxt == start:
+                return path + [nxt]
+            if nxt not in path:
+                found = cycle_from(start, nxt, path + [nxt])
+                if found:
+                    return found
+        return None
+
+    for name in sorted(mine):
+        cyc = cycle_from(name, name, [name])
+        assert cyc is None, " -> ".join(cyc)

@@ -17,7 +17,7 @@ from .codec import rad_to_bearing as rad_to_bearing
 from .parser import SeaNetParser as SeaNetParser
 from .parser import parse_stream as parse_stream
 from .capture import CaptureWriter as CaptureWriter
-from .capture import PingList as PingList
+from .pinglist import PingList as PingList
 from .capture import read_capture as read_capture
 from .capture import read_capture_records as read_capture_records
 from .capture import read_udphub_csv as read_udphub_csv
@@ -28,6 +28,7 @@ from .v4log import write_v4log as write_v4log
 from .driver import MicronDriver as MicronDriver
 from .driver import DriverStats as DriverStats
 from .driver import SonarError as SonarError
+from .driver import HeadSilent as HeadSilent
 from .emulator import MicronEmulator as MicronEmulator
 from .emulator import BlobScene as BlobScene
 from .emulator import Fault as Fault
