@@ -158,7 +158,7 @@ def test_no_fish_nan_and_black_frames_then_recovery(scene):
 
 
 def test_float_settings_do_not_recompile(scene):
-    from fishtrack.recognition import _jax_step
+    from fishtrack.tracking.recogniser import _jax_step
 
     kps = opencv_sift(scene["frames"][:3], MAX_KP)
     r = Recogniser("jax")

@@ -9,8 +9,11 @@ from. Configs are frozen and hashable, so they can be passed as static arguments
 from .camera import *  # noqa: F401,F403
 from .features import *  # noqa: F401,F403
 from .fusion import *  # noqa: F401,F403
+from .recognition import *  # noqa: F401,F403
 from .sift import *  # noqa: F401,F403
 from .sonar import *  # noqa: F401,F403
-from . import camera as _camera, features as _features, fusion as _fusion, sift as _sift, sonar as _sonar
+from . import camera as _camera, features as _features, fusion as _fusion, recognition as _recognition
+from . import sift as _sift, sonar as _sonar
 
-__all__ = [*_camera.__all__, *_features.__all__, *_fusion.__all__, *_sift.__all__, *_sonar.__all__]
+__all__ = [*_camera.__all__, *_features.__all__, *_fusion.__all__, *_recognition.__all__, *_sift.__all__,
+           *_sonar.__all__]

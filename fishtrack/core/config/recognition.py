@@ -1,0 +1,144 @@
+"""Settings of SIFT recognition and the dynamic fish model (thesis §3.3–§3.5).
+
+:class:`RecognitionConfig` sets the keypoint identity step (matching, Hough pose, verification,
+model refresh, scale filter): :mod:`fishtrack.tracking.recogniser`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["RecognitionConfig"]
+
+
+@dataclass(frozen=True)
+class RecognitionConfig:
+    """Settings of SIFT recognition and the dynamic model (thesis §3.3–§3.5).
+
+    Frozen and hashable. Integer fields fix array shapes or loop bounds.
+    """
+
+    #: Lowe's ratio test threshold d1/d2 (§3.3; DESIGN.md §4: 0.8).
+    ratio: float = 0.8
+    #: Also require the match to be mutual (not in the thesis; off by default).
+    mutual: bool = False
+    #: Orientation bins over 2π: 12 ↔ 30° (§3.4).
+    orientation_bins: int = 12
+    #: Scale bin width in octaves: 1 ↔ a factor 2 (§3.4).
+    scale_bin_octaves: float = 1.0
+    #: Location bin width as a fraction of the max model dimension at the predicted
+    #: scale (§3.4: 0.25).
+    location_bin_fraction: float = 0.25
+    #: Clusters with fewer votes are rejected (§3.4: 3).
+    min_votes: int = 3
+    #: Pose clusters verified per frame, largest first (disjoint); the verified one with
+    #: the most inliers wins (Lowe 2004 §7.4 verifies every cluster, not only the top).
+    max_clusters: int = 3
+    #: Matches that must agree with the affine to accept the pose (§3.4: 3).
+    min_inliers: int = 3
+    #: Affine residual bound in pixels (Lowe 2004 §7.4 uses half the Hough location bin;
+    #: a fixed bound, raised by ``residual_tol_fraction``, suits small fish better).
+    residual_tol_px: float = 3.0
+    #: ... or this fraction of the model's larger box side, whichever is larger.
+    residual_tol_fraction: float = 0.05
+    #: Bound on the affine outlier-removal iterations.
+    max_iter: int = 8
+    #: Model capacity: the model keeps at most this many keypoints (largest response).
+    model_capacity: int = 256
+    #: Refresh the model only when at least this many matches verify the pose (§3.5,
+    #: with a margin over ``min_inliers`` so a marginal detection cannot replace it).
+    refresh_min_inliers: int = 4
+    #: Largest accepted scale change of the fish between two frames (factor).
+    max_scale_step: float = 1.5
+    #: Largest accepted ratio of the affine's singular values (shear/stretch bound).
+    max_anisotropy: float = 2.0
+    #: Largest accepted centre jump while tracking, in units of the box's larger side.
+    max_jump: float = 1.5
+    #: Search window while tracking: the last box grown by this factor (§3.5 step 4);
+    #: when lost, the whole frame is searched.
+    search_window: float = 3.0
+    #: Try the initial model when the current one fails (re-detection after a loss).
+    keep_initial_model: bool = True
+    #: Also match the initial model (the anchor) in every frame's search window, and
+    #: take its pose instead of the current model's when it verifies with at least
+    #: ``anchor_min_inliers`` matches: the refreshed model's pose is a product of every
+    #: frame's step, so its errors add up (a random walk of the box); the anchor's
+    #: does not drift. 0: the anchor only re-detects after a loss.
+    anchor_min_inliers: int = 4
+    #: Which keypoints of a box form the model: "ellipse" (inside the ellipse inscribed
+    #: in the box: a fish's bounding box corners are background, and background
+    #: keypoints in the model drag the box) or "box" (all inside the box).
+    model_region: str = "ellipse"
+    #: Drop keypoints that move with the background rather than with the fish (matched
+    #: to the previous frame, their displacement is nearer the background's — the median
+    #: displacement of keypoints outside the box — than the fish's last velocity). Static
+    #: water texture inside the box otherwise drags the box behind a swimming fish.
+    reject_background: bool = True
+    #: ... only when the fish's velocity differs from the background's by this much
+    #: (pixels per frame); below it the two cannot be told apart, and need not be.
+    background_separation_px: float = 1.0
+    #: ... and only when at least this many keypoints outside the box are matched.
+    min_background_matches: int = 5
+    #: Smallest box side in pixels (a box never collapses below it).
+    min_box_px: float = 8.0
+    #: Which fit moves the box: "similarity" (least squares over the verified inliers;
+    #: default, steadier with few matches on one part of the fish) or "affine" (the
+    #: verified affine itself, as Lowe maps the model outline).
+    box_transform: str = "similarity"
+    #: Gain of a single recognition without a scale prediction (:meth:`Recogniser.recognise`
+    #: called on its own): the box side is the model's × s^gain for a measured model →
+    #: frame scale s. 1 takes the measurement as it is. The tracking loop instead filters
+    #: the log scale (a Kalman filter with a rate state, below): a gain alone lags on an
+    #: approach, as the box is a product of all past steps (it takes only s^gain of a
+    #: growth s).
+    scale_gain: float = 0.5
+    #: Scale filter's process noise: standard deviation of the change of the log-scale
+    #: rate per frame (chosen: a fish doubling its image size over ~3 s changes the rate
+    #: by ~0.01 per frame within a second).
+    scale_rate_sd: float = 0.003
+    #: Scale filter's measurement noise: the measured log scale's variance is
+    #: (``keypoint_sd_px`` or the inliers' RMS residual, the larger)² over the inliers'
+    #: spread Σ|x − x̄|² in the model (least squares); a few matches close together
+    #: measure the scale poorly and move the box little.
+    keypoint_sd_px: float = 1.5
+    #: When no pose cluster's affine verifies (or it fails the reflection / anisotropy
+    #: checks), verify a least-squares similarity on each cluster instead (same residual
+    #: bound, same outlier removal). A fish is long and thin and its few keypoints lie
+    #: near one line, so the affine's extra freedom is often unconstrained where a
+    #: similarity (shift, rotation, scale: what a swimming fish mostly does) is not.
+    similarity_fallback: bool = True
+    #: Centre the search window on the position predicted from the fish's last velocity
+    #: (and size it with the predicted scale), not on the last box.
+    predict_motion: bool = True
+    #: Largest scale accepted when re-detecting with the initial model after a loss (the
+    #: fish may have approached or retreated by far more than one frame's step since).
+    redetect_max_scale: float = 3.0
+    #: Contrast stretch of each frame before SIFT: these percentiles → [0, 1] (eq. 2.3;
+    #: the thesis's 5/95 clips a small bright fish in open water, so 1/99 by default;
+    #: §3.6: SIFT ran on pre-processed frames). None: no stretch.
+    contrast_percentiles: tuple[float, float] | None = (1.0, 99.0)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.ratio <= 1.0:
+            raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
+        if self.min_inliers < 3 or self.min_votes < 1 or self.max_clusters < 1:
+            raise ValueError("min_inliers must be >= 3, min_votes >= 1 and max_clusters >= 1")
+        if self.model_capacity < 3:
+            raise ValueError(f"model_capacity must be >= 3, got {self.model_capacity}")
+        if self.max_scale_step < 1.0 or self.max_anisotropy < 1.0 or self.search_window <= 0:
+            raise ValueError("max_scale_step and max_anisotropy must be >= 1, search_window > 0")
+        if self.model_region not in ("ellipse", "box"):
+            raise ValueError(f"model_region must be 'ellipse' or 'box', got {self.model_region!r}")
+        if self.box_transform not in ("similarity", "affine"):
+            raise ValueError(f"box_transform must be 'similarity' or 'affine', got {self.box_transform!r}")
+        if not 0.0 <= self.scale_gain <= 1.0:
+            raise ValueError(f"scale_gain must be in [0, 1], got {self.scale_gain}")
+        if not (self.scale_rate_sd >= 0 and self.keypoint_sd_px > 0):
+            raise ValueError("scale_rate_sd must be >= 0 and keypoint_sd_px > 0")
+        if self.redetect_max_scale < 1.0:
+            raise ValueError(f"redetect_max_scale must be >= 1, got {self.redetect_max_scale}")
+        if self.contrast_percentiles is not None:
+            lo, hi = self.contrast_percentiles
+            if not 0.0 <= lo < hi <= 100.0:
+                raise ValueError(f"contrast_percentiles must satisfy 0 <= lo < hi <= 100, got {self.contrast_percentiles}")
+

@@ -1,0 +1,1 @@
+"""Following one fish through video: the fish model, recognition, camera motion, appearance."""
