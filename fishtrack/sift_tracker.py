@@ -30,7 +30,13 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
-from fishtrack.recognition import Recogniser, Recognition, RecognitionConfig, to_numpy
+from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
+from fishtrack.tracking.appearance import AppearanceModel
+from fishtrack.tracking.camera_motion import apply_homography, estimate_camera_motion
+from fishtrack.tracking.fish_model import FishModel, to_numpy
+from fishtrack.tracking.motion_filter import FishMotionFilter
+from fishtrack.tracking.recogniser import Recogniser, Recognition
+from fishtrack.tracking.search_window import WindowDetector
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", "to_gray", "track_sift"]
 
@@ -86,12 +92,23 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
     return out._replace(scale=np.where(out.valid, out.scale, np.float32(1.0)).astype(np.float32))
 
 
-def to_gray(frame) -> np.ndarray:
-    """One frame → (H, W) float32 gray in [0, 1] (eq. 2.1 weights for RGB).
+#: Colour orders a colour frame may come in: the library's RGB, or OpenCV's BGR
+#: (``cv2.VideoCapture``, ``cv2.imread``).
+COLOR_ORDERS = ("rgb", "bgr")
+
+
+def to_gray(frame, color: str = "rgb") -> np.ndarray:
+    """One frame → (H, W) float32 gray in [0, 1] (eq. 2.1 weights for colour).
+
+    Args:
+        frame: H×W×3 uint8 / float [0, 1] colour in ``color`` order, H×W×1 or H×W gray.
+        color: "rgb" (default, the library's order) or "bgr" (OpenCV's).
 
     Raises:
-        ValueError / TypeError: not H×W, H×W×3 or H×W×1; an unsupported dtype.
+        ValueError / TypeError: not H×W, H×W×3 or H×W×1; an unsupported dtype or colour order.
     """
+    if color not in COLOR_ORDERS:
+        raise ValueError(f"color must be one of {COLOR_ORDERS}, got {color!r}")
     f = np.asarray(frame)
     if f.ndim == 3 and f.shape[-1] == 1:
         f = f[..., 0]
@@ -99,8 +116,9 @@ def to_gray(frame) -> np.ndarray:
         if f.dtype == np.uint8:
             f = f.astype(np.float32) / 255.0
         elif not np.issubdtype(f.dtype, np.floating):
-            raise TypeError(f"RGB frame must be uint8 or float in [0, 1], got {f.dtype}")
-        f = f.astype(np.float32) @ np.asarray(GRAY_WEIGHTS, np.float32)
+            raise TypeError(f"colour frame must be uint8 or float in [0, 1], got {f.dtype}")
+        weights = GRAY_WEIGHTS if color == "rgb" else GRAY_WEIGHTS[::-1]
+        f = f.astype(np.float32) @ np.asarray(weights, np.float32)
     elif f.ndim == 2:
         if f.dtype == np.uint8:
             f = f.astype(np.float32) / 255.0
@@ -109,7 +127,7 @@ def to_gray(frame) -> np.ndarray:
         else:
             raise TypeError(f"gray frame must be uint8 or float in [0, 1], got {f.dtype}")
     else:
-        raise ValueError(f"frame must be H×W gray or H×W×3 RGB, got shape {f.shape}")
+        raise ValueError(f"frame must be H×W gray or H×W×3 colour, got shape {f.shape}")
     return f
 
 
@@ -131,12 +149,12 @@ def _slice(keypoints: Any, i: int) -> Any:
     return type(keypoints)(*(to_numpy(getattr(keypoints, f))[i] for f in fields))
 
 
-def _make_detector(backend: str, detector, max_keypoints: int) -> Callable[[np.ndarray], Any]:
-    """A function (B, H, W) float32 numpy → batched keypoints."""
+def _make_detector(backend: str, detector) -> Callable[[np.ndarray, int], Any]:
+    """A function ((B, S, S) float32 numpy, capacity) → batched keypoints."""
     if callable(detector):
-        return detector
+        return lambda images, capacity: detector(images)
     if detector == "opencv":
-        return lambda images: opencv_sift(images, max_keypoints)
+        return opencv_sift
     if detector is not None:
         raise ValueError(f"detector must be None, 'opencv' or a callable, got {detector!r}")
     if backend == "jax":
@@ -144,129 +162,393 @@ def _make_detector(backend: str, detector, max_keypoints: int) -> Callable[[np.n
 
         from fishtrack_jax.sift import detect_and_compute
 
-        return lambda images: detect_and_compute(jnp.asarray(images), max_keypoints=max_keypoints)
+        return lambda images, capacity: detect_and_compute(jnp.asarray(images), max_keypoints=capacity)
     if backend == "torch":
         import torch
 
         from fishtrack_torch.sift import detect_and_compute
 
-        return lambda images: detect_and_compute(torch.as_tensor(images)[:, None], max_keypoints=max_keypoints)
+        return lambda images, capacity: detect_and_compute(torch.as_tensor(images)[:, None], max_keypoints=capacity)
     raise ValueError(f"backend must be 'jax' or 'torch', got {backend!r}")
 
 
+#: What :attr:`SiftTracker.state` says after each step.
+STATES = ("tracking", "lost", "reacquired")
+
+
 class SiftTracker:
-    """Follow one fish by SIFT dynamic recognition (thesis §3.5); OpenCV-tracker API.
+    """Follow one fish through video; OpenCV-tracker API; says when it has lost the fish.
 
-    Example::
+    Each step (DESIGN.md §2, thesis §3.5 made robust for real footage):
 
-        tracker = SiftTracker()
-        tracker.init(first_frame, (x, y, w, h))
-        for frame in frames:
-            ok, box = tracker.update(frame)
+    1. **camera motion**: a homography of the background between the last frame and this
+       one (:mod:`fishtrack.tracking.camera_motion`, OpenCV RANSAC on tracked corners
+       outside the fish's box);
+    2. **prediction**: the fish's image motion = the camera's + its own, a constant-velocity
+       filter in the compensated frame (:mod:`fishtrack.tracking.motion_filter`);
+    3. **keypoints where the fish is**: full-density SIFT in a search window around the
+       prediction, sized from the box and the prediction's sd
+       (:mod:`fishtrack.tracking.search_window`);
+    4. **identity**: the keypoint model recognised by descriptors, Hough pose clustering
+       and a verified similarity/affine (:class:`fishtrack.tracking.recogniser.Recogniser`),
+       gated by the prediction (motion continuity); where the fish has too few keypoints,
+       a dense appearance model (a template correlated around the prediction with a motion
+       prior, :mod:`fishtrack.tracking.appearance`) places it instead;
+    5. **figure and ground**: the keypoint model is refreshed from keypoints in the new box
+       that do *not* move with the camera (matched to the last frame, displacement ≠ the
+       homography's); before the fish has moved relative to the background, the centre
+       prior (the ellipse inscribed in the box) alone;
+    6. **lost is a state**: a confidence in [0, 1] from the inliers and the correlation,
+       decaying while there is no measurement; below ``TrackerConfig.lost_confidence``, or
+       with the predicted centre outside the frame, the fish is lost: ``update`` returns
+       ``(False, None)`` and the whole frame is searched (tiles with a per-region budget)
+       with the last good keypoint model until it verifies, with the appearance agreeing,
+       ("reacquired").
+
+    Example (frames from OpenCV are BGR)::
+
+        cap = cv2.VideoCapture("fish.mp4")
+        ok, frame = cap.read()
+        tracker = SiftTracker(backend="jax", color="bgr")
+        tracker.init(frame, (x, y, w, h))
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            found, box = tracker.update(frame)   # box None while lost
+            print(tracker.state, tracker.confidence)
 
     Args:
         backend: ``"jax"`` or ``"torch"``: the SIFT detector (unless ``detector`` says
             otherwise) and the matching / Hough / affine ops.
-        config: :class:`fishtrack.recognition.RecognitionConfig`.
+        config: :class:`fishtrack.core.config.RecognitionConfig` (the recognition step).
+        color: colour order of 3-channel frames: ``"rgb"`` (default, as the rest of the
+            library) or ``"bgr"`` (``cv2.VideoCapture``, ``cv2.imread``). Gray frames
+            (H×W or H×W×1) are accepted either way.
+        tracker_config: :class:`fishtrack.core.config.TrackerConfig` (windows, camera
+            motion, appearance, lost).
         detector: None (the backend's SIFT), ``"opencv"`` or a callable
-            (B, H, W) float32 [0, 1] → keypoints.
-        max_keypoints: keypoint capacity per frame.
+            (B, S, S) float32 [0, 1] → keypoints (fields of ``fishtrack.keypoints.SiftKeypoints``).
+        max_keypoints: kept for compatibility; capacities now follow the window size
+            (``TrackerConfig.window_keypoints_per_kpx``, ``tile_capacity``).
 
     Attributes:
-        last: the :class:`fishtrack.recognition.Recognition` of the last update (None
-            after init or on a non-finite frame).
+        state: None before :meth:`init`, then "tracking", "lost" or "reacquired" (the first
+            frame found again after a loss).
+        confidence: float in [0, 1] after each step (1 right after init).
+        last: the :class:`fishtrack.tracking.recogniser.Recognition` of the last keypoint
+            recognition (None when none ran).
+        reason: why the last step was not ok ("" when it was).
     """
 
-    def __init__(self, backend: str = "jax", config: RecognitionConfig | None = None, *,
-                 detector=None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS):
-        self._detect = _make_detector(backend, detector, max_keypoints)
+    def __init__(self, backend: str = "jax", config: RecognitionConfig | None = None, *, color: str = "rgb",
+                 tracker_config: TrackerConfig | None = None, detector=None,
+                 max_keypoints: int = DEFAULT_MAX_KEYPOINTS):
+        if color not in COLOR_ORDERS:
+            raise ValueError(f"color must be one of {COLOR_ORDERS}, got {color!r}")
+        self.color = color
+        self.tracker_config = tracker_config or TrackerConfig()
         self._recogniser = Recogniser(backend, config)
+        self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config)
         self.backend = backend
+        self.max_keypoints = max_keypoints
+        self.state: str | None = None
+        self.confidence = 0.0
+        self.reason = ""
         self.last: Recognition | None = None
-
-    def detect(self, grays: np.ndarray) -> Any:
-        """Stage 1: keypoints of a batch of finite gray frames (B, H, W) float32 [0, 1]."""
-        return self._detect(contrast_stretch(grays, self.config.contrast_percentiles))
+        self.model: FishModel | None = None
+        self.initial_model: FishModel | None = None
+        self._frame_shape: tuple[int, ...] | None = None
 
     @property
     def config(self) -> RecognitionConfig:
         return self._recogniser.config
 
-    @property
-    def model(self):
-        """The current :class:`fishtrack.recognition.FishModel`."""
-        return self._recogniser.model
+    def _gray(self, frame, where: str) -> np.ndarray:
+        gray = to_gray(frame, self.color)
+        if not np.all(np.isfinite(gray)):
+            raise ValueError(f"SiftTracker.{where}: the frame has non-finite pixels")
+        return gray
 
+    def _stretch(self, gray: np.ndarray) -> np.ndarray:
+        # Percentiles over every 4th pixel: the same stretch, a 16th of the sorting.
+        pct = self.config.contrast_percentiles
+        if pct is None:
+            return gray
+        lo, hi = np.percentile(gray[::4, ::4], pct)
+        span = hi - lo if hi - lo > 1e-6 else 1.0
+        return np.clip((gray - lo) / span, 0.0, 1.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ init
     def init(self, frame, box, point=None) -> bool:
         """Take the fish inside ``box`` (x, y, w, h), pixels, of ``frame`` as the model.
 
         Args:
-            frame: H×W×3 uint8 RGB, H×W uint8 gray or H×W float gray in [0, 1].
-            box: (x, y, w, h) of the fish, pixels.
+            frame: H×W×3 uint8 colour (``color`` order), H×W(×1) uint8 gray or float gray
+                in [0, 1]; every later frame must have the same shape.
+            box: (x, y, w, h) of the fish, pixels; its centre must lie in the frame.
             point: optional (x, y) reference point of the fish to follow (:attr:`point`),
                 e.g. its body centre; default the box centre.
 
         Returns:
-            True if the box holds at least 3 keypoints (enough to recognise it).
+            True (a model was built; errors raise).
 
         Raises:
-            ValueError: a bad box or frame shape; a non-finite frame.
+            ValueError: a box that is not 4 finite numbers with w, h > 0; a box whose
+                centre lies outside the frame; a box with fewer than
+                ``min_model_keypoints`` SIFT keypoints *and* too flat for the appearance
+                model (gray sd < ``min_template_sd``); a bad frame shape or non-finite
+                pixels.
         """
-        gray = to_gray(frame)
-        if not np.all(np.isfinite(gray)):
-            raise ValueError("SiftTracker.init: the frame has non-finite pixels")
-        kps = _slice(self.detect(gray[None]), 0)
-        self.last = None
-        return self._recogniser.init(kps, box, point)
+        cfg, tc = self.config, self.tracker_config
+        gray = self._gray(frame, "init")
+        b = np.asarray(box, np.float64).reshape(-1) if np.size(box) == 4 else None
+        if b is None or not np.all(np.isfinite(b)) or b[2] <= 0 or b[3] <= 0:
+            raise ValueError(f"SiftTracker.init: box must be (x, y, w, h) with finite values and w, h > 0, got {box!r}")
+        h, w = gray.shape
+        cx, cy = b[0] + b[2] / 2 - 0.5, b[1] + b[3] / 2 - 0.5
+        if not (-0.5 <= cx < w - 0.5 and -0.5 <= cy < h - 0.5):
+            raise ValueError(f"SiftTracker.init: box {tuple(float(v) for v in b)} lies outside the "
+                             f"{w}×{h} frame (its centre ({cx:.1f}, {cy:.1f}) is not in it)")
+        if point is not None:
+            point = np.asarray(point, np.float64).reshape(-1)
+            if point.shape != (2,) or not np.all(np.isfinite(point)):
+                raise ValueError(f"point must be a finite (x, y), got {point!r}")
+        stretched = self._stretch(gray)
+        side = max(b[2], b[3])
+        win = self._detector.plan((cx, cy), tc.window_factor * side)
+        kps = self._detector.window(stretched, win)
+        model = FishModel.from_keypoints(kps, b, cfg.model_capacity, cfg.model_region, point=point)
+        appearance = AppearanceModel(gray, b, tc)
+        if model.size < tc.min_model_keypoints and appearance.sd < tc.min_template_sd:
+            raise ValueError(
+                f"SiftTracker.init: box {tuple(round(float(v), 1) for v in b)} holds {model.size} SIFT keypoints "
+                f"(need {tc.min_model_keypoints}) and is too flat for the appearance model (gray sd "
+                f"{appearance.sd:.3f} < {tc.min_template_sd}): draw the box on the fish")
+        self._frame_shape = np.shape(frame)
+        self.model = self.initial_model = self.good_model = model
+        self.appearance = appearance
+        self._filter = FishMotionFilter((cx, cy), b[2:], velocity_sd=0.25 * side,
+                                        velocity_noise=tc.velocity_noise_fraction * side,
+                                        log_rate_noise=cfg.scale_rate_sd)
+        self._point_offset = model.point - np.array([cx, cy])
+        self._prev_gray, self._prev_kps = gray, kps
+        self._box = b.copy()
+        self._lost_frames = 0
+        self._n = 0
+        self.state, self.confidence, self.reason, self.last = "tracking", 1.0, "", None
+        return True
 
-    def update(self, frame) -> tuple[bool, tuple[float, float, float, float]]:
+    # ------------------------------------------------------------------ update
+    def update(self, frame) -> tuple[bool, tuple[float, float, float, float] | None]:
         """Find the fish in the next frame.
 
         Returns:
-            (ok, box): box (x, y, w, h) in pixels; when not ok, the last known box.
+            (ok, box): box (x, y, w, h) in pixels while the fish is followed; (False, None)
+            while it is lost (never a stale box). :attr:`state`, :attr:`confidence` and
+            :attr:`reason` say more.
 
         Raises:
             RuntimeError: before :meth:`init`.
+            ValueError: a frame of another shape or channel count than the first.
         """
-        if self._recogniser.model is None:
+        if self.state is None:
             raise RuntimeError("SiftTracker.update called before init")
-        gray = to_gray(frame)
+        self._n += 1
+        if np.shape(frame) != self._frame_shape:
+            raise ValueError(f"SiftTracker.update: frame {self._n} has shape {np.shape(frame)}, the tracker was "
+                             f"started on {self._frame_shape} (same size and channel count needed)")
+        gray = to_gray(frame, self.color)
         if not np.all(np.isfinite(gray)):
-            self.last = self._recogniser.update(None)
+            self._filter.predict(None)
+            return self._lose("the frame has non-finite pixels")
+        prev, self._prev_gray = self._prev_gray, gray
+        tracking = self.state != "lost"
+        cam = estimate_camera_motion(prev, gray, self._box if tracking else None, self.tracker_config)
+        self._camera = cam
+        self._filter.predict(cam.homography if cam.ok else None)
+        stretched = self._stretch(gray)
+        if tracking:
+            return self._track(gray, stretched, cam)
+        self._lost_frames += 1
+        if self._lost_frames <= self.tracker_config.local_search_frames:
+            # A brief occlusion or a miss: the window around the prediction first.
+            ok, box = self._track(gray, stretched, cam, lost_frames=self._lost_frames)
+            if ok:
+                self.state = "reacquired"
+                return ok, box
+        return self._reacquire(gray, stretched)
+
+    def _lose(self, why: str, *, measured: float = 0.0):
+        # Lost: the confidence is the failed measurement's, never above what it was.
+        self.confidence = min(self.confidence * self.tracker_config.coast_decay, measured)
+        if self.state != "lost":
+            self._lost_frames = 0
+        self.state, self.reason = "lost", why
+        return False, None
+
+    def _found(self, box, state: str):
+        self.state, self.reason = state, ""
+        self._box = np.asarray(box, np.float64)
+        self._lost_frames = 0
+        return True, tuple(float(v) for v in self._box)
+
+    def _app_confidence(self, ncc: float) -> float:
+        tc = self.tracker_config
+        return float(np.clip((ncc - tc.appearance_min_ncc) / (tc.appearance_full_ncc - tc.appearance_min_ncc), 0, 1))
+
+    def _kp_confidence(self, n: int) -> float:
+        return 1.0 - math.exp(-n / self.tracker_config.inlier_confidence_scale)
+
+    def _recognise(self, model: FishModel, kps, max_scale=None) -> Recognition:
+        lw = math.log(float(self._filter.size[0]))
+        return self._recogniser.recognise(model, kps, None, log_scale_prior=lw - math.log(model.box[2]),
+                                          log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale)
+
+    def _track(self, gray, stretched, cam, lost_frames: int = 0):
+        cfg, tc = self.config, self.tracker_config
+        f = self._filter
+        pred, size, sd = f.centre, f.size, f.position_sd
+        side = float(max(size))
+        h, w = gray.shape
+        m = tc.outside_margin * side
+        if not (-m <= pred[0] < w + m and -m <= pred[1] < h + m):
+            return self._lose("the predicted box left the frame")
+        reach = 2 * tc.window_sigmas * sd
+        win = self._detector.plan(pred, tc.window_factor * side + reach)
+        kps = self._detector.window(stretched, win)
+        gate = max(tc.window_sigmas * sd, 0.5 * side)
+        # The current model, and the anchor (the init model: its pose carries no drift of
+        # the refreshed models' chain) preferred when it verifies well.
+        rec = None
+        cur = self._recognise(self.model, kps)
+        if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
+            rec = cur
+        if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
+            anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale)
+            if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
+                    and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
+                rec = anc._replace(source="initial")
+        self.last = rec
+        prior_sd = math.hypot(sd, 0.25 * side)
+        half = (tc.window_factor - 1) * side / 2 + reach / 2
+        if rec is not None:
+            model = self.model if rec.source == "model" else self.initial_model
+            centre = rec.centre
+            log_w, log_var = math.log(model.box[2] * rec.scale), rec.log_scale_var
+            box = _box_at(centre, np.exp(log_w) * np.array([1.0, f.aspect]))
+            ncc = self.appearance.ncc_at(gray, box)
+            conf = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
+            meas_sd = tc.position_noise_fraction * side
         else:
-            self.last = self._recogniser.update(_slice(self.detect(gray[None]), 0))
-        return self.last.ok, tuple(float(v) for v in self._recogniser.box)
+            app = self.appearance.match(gray, size, (pred[0] - half, pred[1] - half, 2 * half, 2 * half),
+                                        pred, prior_sd)
+            ncc = app.ncc
+            if ncc < tc.appearance_min_ncc:
+                return self._lose(f"no keypoint pose and correlation {ncc:.2f} < {tc.appearance_min_ncc}")
+            centre = app.centre
+            log_w, log_var = math.log(size[0] * app.scale), 0.05 ** 2
+            box = _box_at(centre, size * app.scale)
+            conf = self._app_confidence(ncc)
+            meas_sd = 2 * tc.position_noise_fraction * side
+        self.confidence = conf
+        if conf < tc.lost_confidence:
+            return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
+        f.update_position(centre, meas_sd)
+        f.update_log_width(log_w, log_var)
+        # The box reported (and the refreshed model's) is the measurement, not the
+        # filter's estimate: the model's keypoints and box must stay together, or any
+        # offset is carried into every later frame; the filter predicts.
+        out = self._found(box, "tracking")
+        self._refresh(gray, kps, rec, ncc)
+        return out
 
-    def update_keypoints(self, keypoints) -> Recognition:
-        """Stage-2 step on precomputed keypoints of one frame (None = unusable frame)."""
-        if self._recogniser.model is None:
-            raise RuntimeError("SiftTracker.update_keypoints called before init")
-        self.last = self._recogniser.update(keypoints)
-        return self.last
+    def _refresh(self, gray, kps, rec, ncc):
+        """Figure and ground: the keypoint model from the box's keypoints that do not move
+        with the camera; the template blended in on confident frames."""
+        cfg, tc = self.config, self.tracker_config
+        box = self._box
+        if (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or ncc >= tc.appearance_full_ncc:
+            ground = self._ground(kps)
+            new = FishModel.from_keypoints(kps, box, cfg.model_capacity, cfg.model_region, exclude=ground)
+            if new.size >= tc.min_model_keypoints:
+                self.model = new
+                if rec is not None and rec.n_inliers >= tc.reacquire_min_inliers:
+                    self.good_model = new
+        if ncc >= tc.appearance_min_ncc:
+            self.appearance.refresh(gray, box)
+        self._prev_kps = kps
 
-    def init_keypoints(self, keypoints, box, point=None) -> bool:
-        """:meth:`init` on precomputed keypoints of one frame."""
-        self.last = None
-        return self._recogniser.init(keypoints, box, point)
+    def _ground(self, kps) -> np.ndarray | None:
+        """(K,) bool: keypoints whose motion since the last frame is the camera's."""
+        tc = self.tracker_config
+        if np.linalg.norm(self._filter.velocity) < tc.figure_min_motion_px or not self._camera.ok:
+            return None  # the fish has not moved relative to the background: centre prior only
+        prev = self._prev_kps
+        if prev is None:
+            return None
+        index, ok = self._recogniser._ops.match(kps.descriptors, kps.valid, prev.descriptors, prev.valid,
+                                                self.config.ratio)
+        src = prev.xy[np.clip(index, 0, None)]
+        moved = apply_homography(self._camera.homography, src)
+        return ok & (np.linalg.norm(kps.xy - moved, axis=1) < tc.ground_px)
+
+    def _reacquire(self, gray, stretched):
+        cfg, tc = self.config, self.tracker_config
+        self._prev_kps = None
+        if self._lost_frames % tc.reacquire_every:
+            self.confidence *= tc.coast_decay
+            return False, None
+        kps = self._detector.whole_frame(stretched)
+        best = None
+        for model in (self.good_model, self.initial_model):
+            if model.size < tc.min_model_keypoints:
+                continue
+            r = self._recogniser.recognise(model, kps, None, max_scale=cfg.redetect_max_scale)
+            if r.ok and r.n_inliers >= tc.reacquire_min_inliers and (best is None or r.n_inliers > best[0].n_inliers):
+                best = (r, model)
+        self._prev_kps = kps
+        if best is None:
+            self.confidence *= tc.coast_decay
+            return False, None
+        rec, model = best
+        size = np.array(model.box[2:]) * rec.scale
+        ncc = self.appearance.ncc_at(gray, _box_at(rec.centre, size))
+        if ncc < tc.reacquire_min_ncc:
+            self.confidence *= tc.coast_decay
+            self.reason = f"keypoints verified but correlation {ncc:.2f} < {tc.reacquire_min_ncc}"
+            return False, None
+        self.last = rec
+        self._filter.reset(rec.centre, size, velocity_sd=0.25 * float(max(size)))
+        self.confidence = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
+        self.model = model
+        return self._found(_box_at(rec.centre, size), "reacquired")
 
     @property
     def box(self) -> tuple[float, float, float, float] | None:
-        b = self._recogniser.box
-        return None if b is None else tuple(float(v) for v in b)
+        """The last box while followed; None while lost or before init."""
+        if self.state in (None, "lost"):
+            return None
+        return tuple(float(v) for v in self._box)
 
     @property
     def log_scale_var(self) -> float:
-        """Variance of the scale filter's log box width (its posterior after the last
-        update, the prediction after a failure), the box size's relative variance; 0 right
-        after :meth:`init` (the initial box is taken as exact)."""
-        return self._recogniser.log_scale_var
+        """Variance of the filtered log box width (the box size's relative variance)."""
+        return self._filter.log_size_var if self.state is not None else 0.0
 
     @property
     def point(self) -> tuple[float, float] | None:
-        """Last known reference point (x, y), pixels (the box centre unless init set one)."""
-        p = self._recogniser.point
-        return None if p is None else (float(p[0]), float(p[1]))
+        """Reference point (x, y), pixels: the box centre plus init's offset scaled with the box."""
+        if self.state in (None, "lost"):
+            return None
+        x, y, w, h = self._box
+        c = (x + w / 2 - 0.5, y + h / 2 - 0.5)
+        k = w / self.initial_model.box[2]
+        return (float(c[0] + k * self._point_offset[0]), float(c[1] + k * self._point_offset[1]))
 
+
+def _box_at(centre, size) -> np.ndarray:
+    return np.array([centre[0] - size[0] / 2 + 0.5, centre[1] - size[1] / 2 + 0.5, size[0], size[1]])
 
 def _batches(frames: Any, batch_size: int) -> Iterable[tuple[np.ndarray | None, np.ndarray]]:
     """Normalise the input to (times or None, frames (B, H, W[, 3]), decoded-ok or None)."""
@@ -291,94 +573,101 @@ def track_sift(
     *,
     backend: str = "jax",
     config: RecognitionConfig | None = None,
+    tracker_config: TrackerConfig | None = None,
     detector=None,
     batch_size: int = 16,
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     fps: float | None = None,
     init_point=None,
+    color: str = "rgb",
 ):
-    """Track the fish through a recording by SIFT dynamic recognition (§3.5).
+    """Track the fish through a recording with :class:`SiftTracker`.
 
-    Stage 1 computes the keypoints of each batch of frames in one detector call
-    (batched on the accelerator); stage 2 runs the sequential recognition loop over the
-    batch. The fish model is taken from the first frame inside ``init_box``.
+    Frames are read in batches (``dive.frames(16)``), the tracker steps through them one
+    by one: each step's search window depends on the last step's prediction, so the
+    detection is per frame (a window crop of fixed size), not per batch.
 
     Args:
         frames: an iterable of (times, frames) batches (e.g. ``dive.frames(16)``; a
-            batch's ``ok`` flags mark undecodable frames, which are skipped as failures),
+            batch's ``ok`` flags mark undecodable frames, which are reported as lost),
             of single frames, or an array (N, H, W[, 3]) of frames.
         init_box: (x, y, w, h) of the fish in the first frame, pixels.
         backend: ``"jax"`` or ``"torch"``.
-        config: :class:`fishtrack.recognition.RecognitionConfig`.
+        config: :class:`fishtrack.core.config.RecognitionConfig`.
+        tracker_config: :class:`fishtrack.core.config.TrackerConfig`.
         detector: None (backend SIFT), ``"opencv"`` or a callable (see :class:`SiftTracker`).
-        batch_size: frames per stage-1 batch when ``frames`` is an array.
-        max_keypoints: keypoint capacity per frame.
+        batch_size: frames per batch when ``frames`` is an array.
+        max_keypoints: kept for compatibility (see :class:`SiftTracker`).
         fps: frame rate for ``time_s`` when the input carries no times (else NaN).
         init_point: optional (x, y) reference point of the fish in the first frame (e.g.
-            its body centre), reported as ``x_px, y_px``; default the box centre. A
-            fish's box centre lies 0.17 L behind its body centre (the tail widens the
-            box), so a box alone gives a biased body position.
+            its body centre), reported as ``x_px, y_px``; default the box centre.
+        color: colour order of 3-channel frames, "rgb" or "bgr".
 
     Returns:
         :class:`fishtrack.tracks.Track` (method "sift") with columns ``frame, time_s,
         valid, x_px, y_px`` (the reference point), ``bbox_x, bbox_y, bbox_w, bbox_h``,
-        ``centroid_x_px, centroid_y_px`` (eq. 5.1–5.4 over the matched keypoints),
-        ``n_matches, n_inliers`` and ``log_scale_sd``, the scale filter's sd of log box
-        width (the box size's relative sd; NaN where not valid).
+        ``centroid_x_px, centroid_y_px`` (the matched keypoints' centroid, eq. 5.1–5.4;
+        NaN where no keypoint pose), ``n_matches, n_inliers``, ``log_scale_sd`` (the
+        size filter's sd of log box width), ``confidence`` (in [0, 1]), ``lost`` (True
+        where the tracker says the fish is lost) and ``reacquired`` (True on the frame it
+        was found again).
 
     Raises:
-        ValueError: no frames, a bad box, or the first frame holds < 3 keypoints in the box.
+        ValueError: no frames; a bad box or one the tracker cannot build a model from
+            (see :meth:`SiftTracker.init`), with the frame index.
     """
     from fishtrack.tracks import Track
 
-    tracker = SiftTracker(backend, config, detector=detector, max_keypoints=max_keypoints)
-    detect = tracker.detect
+    tracker = SiftTracker(backend, config, color=color, tracker_config=tracker_config, detector=detector,
+                          max_keypoints=max_keypoints)
     rows: dict[str, list] = {k: [] for k in (
         "frame", "time_s", "valid", "x_px", "y_px", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
-        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers", "log_scale_sd")}
+        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers", "log_scale_sd", "confidence", "lost",
+        "reacquired")}
     problems: list[str] = []
     index = 0
     started = False
     for times, batch, decoded in _batches(frames, batch_size):
-        grays = np.stack([to_gray(f) for f in batch])
-        finite = np.all(np.isfinite(grays), axis=(1, 2))
-        if decoded is not None:
-            finite &= np.asarray(decoded, bool)
-        # ---- stage 1: one batched detector call for the whole batch.
-        keypoints = detect(np.where(finite[:, None, None], grays, 0.0).astype(np.float32))
-        # ---- stage 2: sequential dynamic recognition.
         for j in range(len(batch)):
-            kps = _slice(keypoints, j) if finite[j] else None
             t = float(times[j]) if times is not None else (index / fps if fps else np.nan)
+            usable = decoded is None or bool(decoded[j])
             if not started:
-                if kps is None or not tracker.init_keypoints(kps, init_box, init_point):
-                    raise ValueError(f"frame {index}: the initial box {tuple(init_box)} holds fewer than 3 keypoints")
-                started = True
-                ok, box, res = True, np.asarray(init_box, np.float64), None
+                if not usable:
+                    raise ValueError(f"frame {index}: the first frame was not decoded")
+                try:
+                    tracker.init(batch[j], init_box, init_point)
+                except ValueError as e:
+                    raise ValueError(f"frame {index}: {e}") from e
+                started, ok, box = True, True, tuple(float(v) for v in init_box)
+            elif usable:
+                ok, box = tracker.update(batch[j])
             else:
-                res = tracker.update_keypoints(kps)
-                ok, box = res.ok, np.asarray(tracker.box)
-                if not finite[j]:
-                    problems.append(f"frame {index}: not decoded or non-finite pixels, skipped")
-            point = tracker.point
+                problems.append(f"frame {index}: not decoded, reported as lost")
+                ok, box = tracker.update(np.full(np.shape(batch[j]), np.nan, np.float32))
+            res = tracker.last if index > 0 and ok else None
+            point = tracker.point if ok else (np.nan, np.nan)
             rows["frame"].append(index)
             rows["time_s"].append(t)
             rows["valid"].append(bool(ok))
-            rows["x_px"].append(point[0] if ok else np.nan)
-            rows["y_px"].append(point[1] if ok else np.nan)
-            for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box):
-                rows[k].append(v if ok else np.nan)
+            rows["x_px"].append(point[0])
+            rows["y_px"].append(point[1])
+            for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box if ok else (np.nan,) * 4):
+                rows[k].append(v)
             cen = res.centroid if res is not None else [np.nan, np.nan]
             rows["centroid_x_px"].append(cen[0])
             rows["centroid_y_px"].append(cen[1])
             rows["n_matches"].append(res.n_matches if res is not None else 0)
             rows["n_inliers"].append(res.n_inliers if res is not None else 0)
             rows["log_scale_sd"].append(math.sqrt(tracker.log_scale_var) if ok else np.nan)
+            rows["confidence"].append(float(tracker.confidence))
+            rows["lost"].append(tracker.state == "lost")
+            rows["reacquired"].append(tracker.state == "reacquired")
             index += 1
     if not started:
         raise ValueError("track_sift: no frames")
     columns = {k: np.asarray(v) for k, v in rows.items()}
     columns["frame"] = columns["frame"].astype(np.int64)
-    columns["valid"] = columns["valid"].astype(bool)
+    for k in ("valid", "lost", "reacquired"):
+        columns[k] = columns[k].astype(bool)
     return Track(columns=columns, method="sift", backend=backend, problems=problems,
-                 info={"recognition_config": tracker.config})
+                 info={"recognition_config": tracker.config, "tracker_config": tracker.tracker_config})

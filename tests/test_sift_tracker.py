@@ -121,12 +121,17 @@ def test_frame_formats_and_api(scene):
     # Gray conversion is eq. 2.1.
     px = np.array([[[200, 100, 50]]], np.uint8)
     assert to_gray(px)[0, 0] == pytest.approx((0.30 * 200 + 0.59 * 100 + 0.11 * 50) / 255, abs=1e-6)
-    # A box on flat background holds no keypoints: init says False.
+    # A box on flat background holds no keypoints and no contrast: a clear error naming
+    # the box and the count (it used to return False and leave an empty model).
     flat = np.full((SIZE[1], SIZE[0]), 0.5, np.float32)
-    assert not t.init(flat, (10, 10, 30, 30))
+    with pytest.raises(ValueError, match=r"box \(10\.0, 10\.0, 30\.0, 30\.0\) holds 0 SIFT keypoints \(need 3\)"):
+        t.init(flat, (10, 10, 30, 30))
     with pytest.raises(ValueError, match="box"):
         t.init(scene["frames"][0], (0, 0, -5, 10))
-    with pytest.raises(ValueError, match="frame must be"):
+    with pytest.raises(ValueError, match=r"frame must be H×W gray or H×W×3 colour, got shape \(4, 4, 4, 4\)"):
+        to_gray(np.zeros((4, 4, 4, 4)))
+    # A frame of another size or channel count than the first: named, with both shapes.
+    with pytest.raises(ValueError, match=r"frame 2 has shape \(4, 4, 4, 4\), the tracker was started on \(120, 160\)"):
         t.update(np.zeros((4, 4, 4, 4)))
     with pytest.raises(RuntimeError, match="before init"):
         SiftTracker("jax", detector="opencv").update(scene["frames"][0])
@@ -143,7 +148,9 @@ def test_no_fish_nan_and_black_frames_then_recovery(scene):
     for _ in range(3):
         ok, box = t.update(scene["background"])
         assert not ok
-        assert np.allclose(box, t.box)  # the last known box is reported
+        # Lost is said out loud: no stale box (it used to report the last known one).
+        assert box is None and t.box is None and t.state == "lost"
+        assert 0.0 <= t.confidence < t.tracker_config.lost_confidence
     # It comes back two frames on (elsewhere): found again by a whole-frame search.
     ok, box = t.update(fr[3])
     assert ok and np.linalg.norm(_centre(box) - scene["centres"][3]) < 1.5
@@ -151,7 +158,7 @@ def test_no_fish_nan_and_black_frames_then_recovery(scene):
     nan = fr[4].copy()
     nan[10:20, 10:20] = np.nan
     assert not t.update(nan)[0]
-    assert t.last.reason
+    assert "non-finite" in t.reason and t.state == "lost"
     assert not t.update(np.zeros_like(fr[4]))[0]
     ok, box = t.update(fr[5])
     assert ok and np.linalg.norm(_centre(box) - scene["centres"][5]) < 1.5
@@ -230,8 +237,9 @@ def test_track_sift_batched_equals_frame_by_frame(scene, tmp_path):
     assert np.all(np.linalg.norm(cen - scene["centres"][1:], axis=1) < PATCH / 2)
     path = track.to_csv(tmp_path / "t.csv")
     assert path.read_text().splitlines()[0].startswith("frame,time_s,valid,x_px,y_px")
-    with pytest.raises(ValueError, match="fewer than 3 keypoints"):
-        track_sift(fr, (0, 0, 3, 3), detector="opencv", max_keypoints=MAX_KP)
+    flat = np.full_like(fr, 0.5)
+    with pytest.raises(ValueError, match=r"frame 0: SiftTracker.init: box \(0\.0, 0\.0, 3\.0, 3\.0\) holds 0 SIFT"):
+        track_sift(flat, (0, 0, 3, 3), detector="opencv", max_keypoints=MAX_KP)
 
 
 def test_opencv_adapter_packs_opencv_sift(scene):

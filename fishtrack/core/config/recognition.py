@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["RecognitionConfig"]
+__all__ = ["RecognitionConfig", "TrackerConfig"]
 
 
 @dataclass(frozen=True)
@@ -142,3 +142,120 @@ class RecognitionConfig:
             if not 0.0 <= lo < hi <= 100.0:
                 raise ValueError(f"contrast_percentiles must satisfy 0 <= lo < hi <= 100, got {self.contrast_percentiles}")
 
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :class:`fishtrack.SiftTracker` around the recognition step: where to look,
+    the camera's motion, the appearance model, when the fish counts as lost.
+
+    Frozen and hashable. Sizes are in pixels of the frame unless named otherwise; the
+    defaults are chosen for fish 20–400 px long in 320×240 … 1920×1080 video, not for
+    one clip.
+    """
+
+    # ---- where to look (keypoints where the fish is)
+    #: Search window side = this × the box's larger side (plus the prediction's
+    #: uncertainty, below): a fish moves well under one body length per frame.
+    window_factor: float = 2.5
+    #: ... plus this many standard deviations of the predicted position on each side.
+    window_sigmas: float = 3.0
+    #: Window crops are squares of one of these sides (fixed shapes: the detector compiles
+    #: once per side); a window larger than the largest is downsampled to it.
+    window_sides: tuple[int, ...] = (96, 128, 192, 256, 384, 512)
+    #: Keypoint capacity of a window crop per 1000 pixels of crop area: full density
+    #: (OpenCV's SIFT finds ~5 per 1000 px² on textured rock, a fish's box holds fewer).
+    window_keypoints_per_kpx: float = 8.0
+    #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
+    #: side, detected in one batched call, each with its own budget (a per-region budget:
+    #: no region of the frame can starve the others).
+    tile_side: int = 256
+    #: ... keypoints per tile.
+    tile_capacity: int = 384
+
+    # ---- the camera's motion (figure and ground)
+    #: Camera motion is estimated on frames scaled to this width (speed; the homography
+    #: is scaled back to full resolution).
+    camera_width: int = 480
+    #: Corners tracked for the camera motion (Shi–Tomasi + pyramidal Lucas–Kanade).
+    camera_corners: int = 400
+    #: RANSAC reprojection bound for the homography, pixels of the scaled frame.
+    camera_ransac_px: float = 1.5
+    #: Fewer inlier corners than this: the camera's motion is unknown (identity used).
+    camera_min_inliers: int = 20
+    #: Background margin around the fish's box excluded from the camera fit, as a fraction
+    #: of the box side (the fish's own edge must not vote for the camera).
+    camera_exclude_margin: float = 0.25
+    #: A model keypoint whose frame-to-frame displacement lies within this many pixels of
+    #: the camera's (the homography's) moves with the background: not the fish.
+    ground_px: float = 1.5
+    #: The fish must move at least this much (pixels per frame, relative to the
+    #: background) before figure and ground can be told apart by motion; below it the
+    #: model comes from the box with the centre prior (the inscribed ellipse).
+    figure_min_motion_px: float = 1.0
+
+    # ---- the fish's own motion (filter in the camera-compensated frame)
+    #: Process noise of the fish's own velocity per frame, as a fraction of its box side
+    #: (a fish changes speed by a tenth of its length per frame when it turns).
+    velocity_noise_fraction: float = 0.08
+    #: Measurement noise of the position, as a fraction of the box side (box centres of a
+    #: swimming, bending fish wander by a few % of its length).
+    position_noise_fraction: float = 0.05
+
+    # ---- the appearance model (dense, for fish too small or smooth for SIFT alone)
+    #: The template is kept at this many pixels on its larger side (matched resized to the
+    #: current box).
+    template_side: int = 48
+    #: Template refresh rate on confident frames (a slow blend: a crossing fish or the
+    #: background cannot take it over in a few frames).
+    template_rate: float = 0.1
+    #: Correlation (zero-mean NCC) that counts as "the fish's appearance is here".
+    appearance_min_ncc: float = 0.55
+    #: Correlation at which the appearance alone gives full confidence.
+    appearance_full_ncc: float = 0.85
+    #: Weight of the motion prior on the correlation map: score = NCC − this × (distance
+    #: to the prediction / its standard deviation)² / 2 (a similar fish elsewhere in the
+    #: window must correlate clearly better to win).
+    prior_weight: float = 0.02
+    #: A box with fewer keypoints than ``min_model_keypoints`` still makes a model when its
+    #: gray standard deviation is at least this (the appearance model alone); below it
+    #: :meth:`init` raises.
+    min_template_sd: float = 0.02
+    #: Fewer keypoints than this in the box: the keypoint model alone cannot recognise the
+    #: fish (a similarity needs 3 matches).
+    min_model_keypoints: int = 3
+
+    # ---- confidence and lost
+    #: Verified keypoint inliers giving confidence 1 − e^(−n / this) from keypoints.
+    inlier_confidence_scale: float = 4.0
+    #: Confidence below this: the fish is lost (``update`` says ``ok`` False).
+    lost_confidence: float = 0.35
+    #: A frame without a measurement is reported lost at once (never a guessed box), and
+    #: the reported confidence decays by this factor per frame while it stays lost.
+    coast_decay: float = 0.7
+    #: After a loss, the window around the prediction (camera + own motion) is still
+    #: searched for this many frames (a brief occlusion, a crossing fish, a missed frame)
+    #: before only the whole-frame search is left.
+    local_search_frames: int = 8
+    #: Predicted box centre this far outside the frame (fraction of the box side): lost.
+    outside_margin: float = 0.0
+    #: While lost, the whole frame is searched every this many frames (speed).
+    reacquire_every: int = 2
+    #: Re-acquisition needs the last good keypoint model verified with this many inliers ...
+    reacquire_min_inliers: int = 5
+    #: ... and the appearance correlation at least this at the found box.
+    reacquire_min_ncc: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.window_factor <= 1.0 or self.window_sigmas < 0:
+            raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
+        if not self.window_sides or any(s < 32 for s in self.window_sides) or list(self.window_sides) != sorted(self.window_sides):
+            raise ValueError(f"window_sides must be increasing sides >= 32, got {self.window_sides}")
+        if not 0.0 < self.template_rate <= 1.0:
+            raise ValueError(f"template_rate must be in (0, 1], got {self.template_rate}")
+        if not -1.0 < self.appearance_min_ncc < self.appearance_full_ncc <= 1.0:
+            raise ValueError("need -1 < appearance_min_ncc < appearance_full_ncc <= 1")
+        if not 0.0 < self.lost_confidence < 1.0 or not 0.0 <= self.coast_decay < 1.0:
+            raise ValueError("lost_confidence must be in (0, 1) and coast_decay in [0, 1)")
+        if self.reacquire_every < 1 or self.min_model_keypoints < 3:
+            raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")

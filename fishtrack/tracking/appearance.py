@@ -1,0 +1,150 @@
+"""A dense appearance model of the fish: a gray template matched by normalised correlation.
+
+SIFT alone is too sparse on a small, smooth fish in real footage (a few keypoints, or
+none, on a fish 40 px long); a template correlates every pixel. The template is the
+box's content weighted by the centre prior (the inscribed ellipse: a fish's box corners
+are background), kept at a fixed size (``TrackerConfig.template_side``) and matched
+resized to the current box, at three scales, so its cost does not grow with the fish.
+It is refreshed slowly, only on confident frames (``template_rate``).
+
+The correlation is OpenCV's masked zero-mean NCC (``cv2.TM_CCOEFF_NORMED``), on the host.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from fishtrack.core.config.recognition import TrackerConfig
+
+__all__ = ["AppearanceMatch", "AppearanceModel", "crop"]
+
+#: Relative scales tried per match (the fish approaches or turns: its box changes by a
+#: few % per frame at most).
+_SCALES = (1 / 1.06, 1.0, 1.06)
+
+
+class AppearanceMatch(NamedTuple):
+    """Where the template correlates best in a window.
+
+    Attributes:
+        centre: (2,) box centre (x, y) of the best match, pixels (pixel centres at integers).
+        scale: relative scale of the best match (1 = the box size asked for).
+        ncc: the correlation there, in [−1, 1].
+        score: ``ncc`` minus the motion prior's penalty.
+    """
+
+    centre: np.ndarray
+    scale: float
+    ncc: float
+    score: float
+
+
+def crop(gray: np.ndarray, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+    """gray[y0:y0+h, x0:x0+w], the frame's edge replicated where it reaches outside."""
+    import cv2
+
+    hh, ww = gray.shape
+    cx0, cy0 = max(0, x0), max(0, y0)
+    cx1, cy1 = min(ww, x0 + w), min(hh, y0 + h)
+    if cx1 <= cx0 or cy1 <= cy0:
+        return np.zeros((h, w), gray.dtype)
+    part = gray[cy0:cy1, cx0:cx1]
+    return cv2.copyMakeBorder(part, cy0 - y0, y0 + h - cy1, cx0 - x0, x0 + w - cx1, cv2.BORDER_REPLICATE)
+
+
+def _ellipse_mask(h: int, w: int) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w]
+    u = (xx - (w - 1) / 2) / max(w / 2, 1e-6)
+    v = (yy - (h - 1) / 2) / max(h / 2, 1e-6)
+    return (u * u + v * v <= 1.0).astype(np.float32)
+
+
+class AppearanceModel:
+    """Gray template of the fish with its centre-prior mask.
+
+    Args:
+        gray: (H, W) float32 gray frame in [0, 1].
+        box: (x, y, w, h) of the fish in it, pixels.
+        config: :class:`TrackerConfig`.
+    """
+
+    def __init__(self, gray: np.ndarray, box, config: TrackerConfig | None = None):
+        self.config = config or TrackerConfig()
+        x, y, w, h = (float(v) for v in box)
+        f = self.config.template_side / max(w, h)
+        self.shape = (max(4, int(round(h * f))), max(4, int(round(w * f))))  # (rows, cols)
+        self.template = self._sample(gray, box)
+        self.mask = _ellipse_mask(*self.shape)
+        self.sd = float(self.template[self.mask > 0].std())
+
+    def _sample(self, gray: np.ndarray, box) -> np.ndarray:
+        """The box's content resized to the template's shape."""
+        import cv2
+
+        x, y, w, h = (float(v) for v in box)
+        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        patch = crop(gray, x0, y0, int(math.ceil(x + w)) - x0, int(math.ceil(y + h)) - y0)
+        return cv2.resize(patch, self.shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float32)
+
+    def refresh(self, gray: np.ndarray, box, rate: float | None = None) -> None:
+        """Blend the box's content into the template at ``rate`` (default ``template_rate``)."""
+        r = self.config.template_rate if rate is None else rate
+        self.template = ((1 - r) * self.template + r * self._sample(gray, box)).astype(np.float32)
+
+    def ncc_at(self, gray: np.ndarray, box) -> float:
+        """Correlation of the template with the content of ``box``."""
+        import cv2
+
+        return float(cv2.matchTemplate(self._sample(gray, box), self.template, cv2.TM_CCOEFF_NORMED,
+                                       mask=self.mask)[0, 0])
+
+    def match(self, gray: np.ndarray, size, window, prior_centre=None, prior_sd: float = math.inf) -> AppearanceMatch:
+        """Best match of the template, box size ``size`` (w, h), centre inside ``window``.
+
+        Matching runs at the template's resolution (the frame scaled by template side /
+        box side), so its cost is the window's area in template pixels.
+
+        Args:
+            gray: (H, W) float32 frame.
+            size: (w, h) box size to match at (± the scales tried).
+            window: (x, y, w, h) the box centre may lie in.
+            prior_centre: predicted (x, y) centre; with ``prior_sd`` the motion prior.
+            prior_sd: the prediction's standard deviation, pixels.
+        """
+        import cv2
+
+        cfg = self.config
+        bw, bh = (float(v) for v in size)
+        wx, wy, ww, wh = (float(v) for v in window)
+        best = None
+        for rel in _SCALES:
+            f = cfg.template_side / (max(bw, bh) * rel)  # frame → template pixels
+            # Region of the frame holding every box whose centre lies in the window.
+            rx0 = int(math.floor(wx - bw * rel / 2))
+            ry0 = int(math.floor(wy - bh * rel / 2))
+            rw = int(math.ceil(ww + bw * rel)) + 1
+            rh = int(math.ceil(wh + bh * rel)) + 1
+            region = crop(gray, rx0, ry0, rw, rh)
+            small = cv2.resize(region, (max(self.shape[1] + 1, int(round(rw * f))),
+                                        max(self.shape[0] + 1, int(round(rh * f)))), interpolation=cv2.INTER_AREA)
+            ncc = cv2.matchTemplate(small, self.template, cv2.TM_CCOEFF_NORMED, mask=self.mask)
+            ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+            fx, fy = small.shape[1] / rw, small.shape[0] / rh  # actual scale after rounding
+            th, tw = self.shape
+            ys, xs = np.mgrid[0:ncc.shape[0], 0:ncc.shape[1]]
+            # Centre of the template placed at (xs, ys), in frame pixels.
+            cx = rx0 + (xs + tw / 2) / fx - 0.5
+            cy = ry0 + (ys + th / 2) / fy - 0.5
+            score = ncc.copy()
+            if prior_centre is not None and math.isfinite(prior_sd):
+                d2 = ((cx - prior_centre[0]) ** 2 + (cy - prior_centre[1]) ** 2) / max(prior_sd, 1.0) ** 2
+                score = score - cfg.prior_weight * d2 / 2
+            k = int(np.argmax(score))
+            iy, ix = divmod(k, score.shape[1])
+            cand = AppearanceMatch(np.array([cx[iy, ix], cy[iy, ix]]), rel, float(ncc[iy, ix]), float(score[iy, ix]))
+            if best is None or cand.score > best.score:
+                best = cand
+        return best

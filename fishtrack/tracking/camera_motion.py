@@ -1,0 +1,89 @@
+"""The camera's motion between two frames, from the background (figure and ground).
+
+A hand-held or drifting camera moves the whole image; the fish's image motion is the
+camera's plus its own. The camera's part is a homography fitted robustly (OpenCV's
+RANSAC, on the host) to corners tracked by pyramidal Lucas–Kanade outside the fish's box:
+the background is most of the frame, so the largest consistent motion is the camera's.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from fishtrack.core.config.recognition import TrackerConfig
+
+__all__ = ["CameraMotion", "estimate_camera_motion", "apply_homography"]
+
+
+class CameraMotion(NamedTuple):
+    """Homography from the previous frame's pixels to the current frame's.
+
+    Attributes:
+        homography: (3, 3) float64, previous → current pixel coordinates (pixel centres
+            at integers).
+        ok: enough background corners agreed (else ``homography`` is the identity).
+        n_inliers: corners agreeing with it.
+    """
+
+    homography: np.ndarray
+    ok: bool
+    n_inliers: int
+
+
+def apply_homography(h: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, 2) points mapped through the (3, 3) homography ``h``."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    p = np.c_[xy, np.ones(len(xy))] @ np.asarray(h, np.float64).T
+    return p[:, :2] / p[:, 2:3]
+
+
+def _to_u8(gray: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(gray * 255.0), 0, 255).astype(np.uint8)
+
+
+def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
+                           config: TrackerConfig | None = None) -> CameraMotion:
+    """Homography prev → cur of the background, with the fish's box left out.
+
+    Args:
+        prev, cur: (H, W) float gray frames in [0, 1].
+        exclude_box: optional (x, y, w, h) in ``prev`` whose (grown) area holds no
+            corner (the fish).
+        config: :class:`TrackerConfig` (``camera_*`` fields).
+
+    Returns:
+        :class:`CameraMotion`; the identity with ``ok`` False where too few corners agree.
+    """
+    import cv2
+
+    cfg = config or TrackerConfig()
+    h, w = prev.shape
+    s = min(1.0, cfg.camera_width / w)
+    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
+    a = _to_u8(prev if s == 1.0 else cv2.resize(prev, size, interpolation=cv2.INTER_AREA))
+    b = _to_u8(cur if s == 1.0 else cv2.resize(cur, size, interpolation=cv2.INTER_AREA))
+    mask = np.full(a.shape, 255, np.uint8)
+    if exclude_box is not None:
+        x, y, bw, bh = (float(v) for v in exclude_box)
+        g = cfg.camera_exclude_margin * max(bw, bh)
+        x0, y0 = int(max(0, (x - g) * s)), int(max(0, (y - g) * s))
+        x1, y1 = int(min(a.shape[1], (x + bw + g) * s + 1)), int(min(a.shape[0], (y + bh + g) * s + 1))
+        mask[y0:y1, x0:x1] = 0
+    identity = CameraMotion(np.eye(3), False, 0)
+    pts = cv2.goodFeaturesToTrack(a, cfg.camera_corners, 0.01, max(4.0, 0.02 * size[0]), mask=mask, blockSize=5)
+    if pts is None or len(pts) < cfg.camera_min_inliers:
+        return identity
+    nxt, status, _err = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(15, 15), maxLevel=3)
+    good = status.reshape(-1).astype(bool)
+    if good.sum() < cfg.camera_min_inliers:
+        return identity
+    src, dst = pts.reshape(-1, 2)[good], nxt.reshape(-1, 2)[good]
+    hom, inl = cv2.findHomography(src, dst, cv2.RANSAC, cfg.camera_ransac_px, maxIters=500, confidence=0.995)
+    if hom is None or inl is None or int(inl.sum()) < cfg.camera_min_inliers:
+        return identity
+    # Back to full-resolution pixel centres: x_small = s (x + 0.5) − 0.5.
+    t = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
+    full = np.linalg.inv(t) @ hom @ t
+    return CameraMotion(full / full[2, 2], True, int(inl.sum()))

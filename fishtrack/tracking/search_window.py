@@ -1,0 +1,158 @@
+"""Keypoints where the fish is: full-density detection in a search window, a per-region
+budget over the whole frame.
+
+One global top-K over a whole frame leaves a small fish among thousands of background
+keypoints with almost none. Here detection runs on
+
+* a **search window** around the predicted box: a square crop at the frame's own
+  resolution, its side from the box and the prediction's uncertainty, rounded up to one
+  of a few fixed sides (``TrackerConfig.window_sides``: fixed shapes, one compilation
+  each) with a capacity proportional to its area (full density); a window larger than
+  the largest side is downsampled to it;
+* the **whole frame** (re-acquisition): square tiles of ``tile_side`` detected in one
+  batched call, each with its own budget ``tile_capacity``, so the total capacity grows
+  with the image size (6 tiles at 640×360, 40 at 1920×1080) and no region starves.
+
+The detector is any callable ``(images (B, S, S) float32 [0, 1], capacity) -> keypoints``
+with the fields of ``fishtrack.keypoints.SiftKeypoints`` (numpy, JAX or torch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from fishtrack.core.config.recognition import TrackerConfig
+from fishtrack.tracking.appearance import crop
+from fishtrack.tracking.fish_model import to_numpy
+
+__all__ = ["FrameKeypoints", "SearchWindow", "WindowDetector", "concat_keypoints"]
+
+
+class FrameKeypoints(NamedTuple):
+    """One frame's keypoints in frame pixels (numpy), the fields the recogniser uses."""
+
+    xy: np.ndarray  # (K, 2) float32
+    scale: np.ndarray  # (K,) float32 σ, pixels
+    angle: np.ndarray  # (K,) float32 radians
+    descriptors: np.ndarray  # (K, D) float32
+    valid: np.ndarray  # (K,) bool
+    response: np.ndarray  # (K,) float32
+
+
+class SearchWindow(NamedTuple):
+    """A square crop of the frame: frame pixel x = x0 + (u + 0.5) / zoom − 0.5."""
+
+    x0: int
+    y0: int
+    side: int  # the crop's side in crop pixels
+    zoom: float  # crop pixels per frame pixel (≤ 1)
+
+    @property
+    def box(self) -> tuple[float, float, float, float]:
+        """The frame area it covers, (x, y, w, h)."""
+        s = self.side / self.zoom
+        return (float(self.x0), float(self.y0), s, s)
+
+
+def concat_keypoints(parts: list[FrameKeypoints]) -> FrameKeypoints:
+    return FrameKeypoints(*(np.concatenate([getattr(p, f) for p in parts]) for f in FrameKeypoints._fields))
+
+
+def _unpack(kps: Any, i: int, win: SearchWindow) -> FrameKeypoints:
+    """Keypoints of batch item ``i`` mapped from crop to frame pixels."""
+    xy = to_numpy(kps.xy)[i].astype(np.float64)
+    resp = getattr(kps, "response", None)
+    valid = to_numpy(kps.valid)[i].astype(bool)
+    return FrameKeypoints(
+        xy=(np.array([win.x0, win.y0]) + (xy + 0.5) / win.zoom - 0.5).astype(np.float32),
+        scale=(to_numpy(kps.scale)[i] / win.zoom).astype(np.float32),
+        angle=to_numpy(kps.angle)[i].astype(np.float32),
+        descriptors=to_numpy(kps.descriptors)[i].astype(np.float32),
+        valid=valid,
+        response=(np.zeros(len(valid), np.float32) if resp is None else to_numpy(resp)[i].astype(np.float32)),
+    )
+
+
+class WindowDetector:
+    """Detect keypoints in a search window or over the whole frame in tiles.
+
+    Args:
+        detect: ``(images (B, S, S) float32, capacity) -> keypoints``.
+        config: :class:`TrackerConfig`.
+    """
+
+    def __init__(self, detect: Callable[[np.ndarray, int], Any], config: TrackerConfig | None = None):
+        self._detect = detect
+        self.config = config or TrackerConfig()
+
+    def capacity(self, side: int) -> int:
+        """Keypoint capacity of a crop of ``side`` (full density: proportional to area)."""
+        return max(64, int(math.ceil(side * side / 1000.0 * self.config.window_keypoints_per_kpx / 32.0)) * 32)
+
+    def plan(self, centre, required_side: float) -> SearchWindow:
+        """The crop that covers a square of ``required_side`` around ``centre``."""
+        sides = self.config.window_sides
+        side = next((s for s in sides if s >= required_side), sides[-1])
+        zoom = min(1.0, side / max(required_side, 1.0))
+        span = side / zoom
+        x0 = int(round(centre[0] + 0.5 - span / 2))
+        y0 = int(round(centre[1] + 0.5 - span / 2))
+        return SearchWindow(x0, y0, side, zoom)
+
+    def _crop(self, gray: np.ndarray, win: SearchWindow) -> np.ndarray:
+        import cv2
+
+        span = int(round(win.side / win.zoom))
+        part = crop(gray, win.x0, win.y0, span, span)
+        if span != win.side:
+            part = cv2.resize(part, (win.side, win.side), interpolation=cv2.INTER_AREA)
+        return part.astype(np.float32)
+
+    def window(self, gray: np.ndarray, win: SearchWindow) -> FrameKeypoints:
+        """Full-density keypoints in one search window, in frame pixels; those detected
+        on the replicated border outside the frame are dropped."""
+        kps = self._detect(self._crop(gray, win)[None], self.capacity(win.side))
+        out = _unpack(kps, 0, win)
+        return out._replace(valid=out.valid & _inside(out.xy, gray.shape))
+
+    def whole_frame(self, gray: np.ndarray) -> FrameKeypoints:
+        """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call."""
+        t = self.config.tile_side
+        h, w = gray.shape
+        # Tiles overlap by a margin so keypoints near a tile's edge keep their full
+        # descriptor support in the neighbour tile.
+        margin = t // 8
+        step = t - 2 * margin
+        xs = list(range(-margin, max(w - t + margin, 0) + 1, step)) or [-margin]
+        ys = list(range(-margin, max(h - t + margin, 0) + 1, step)) or [-margin]
+        if xs[-1] + t - margin < w:
+            xs.append(w - t + margin)
+        if ys[-1] + t - margin < h:
+            ys.append(h - t + margin)
+        # Each tile keeps only the keypoints in its core: [its start, the next tile's
+        # start) shifted by the margin, so the cores partition the frame (no duplicates
+        # across the overlap: a duplicate would fail the ratio test of its own match).
+        def cores(starts):
+            lo = [-np.inf] + [s + margin - 0.5 for s in starts[1:]]
+            return list(zip(lo, lo[1:] + [np.inf]))
+
+        wins, bounds = [], []
+        for y, (ylo, yhi) in zip(ys, cores(ys)):
+            for x, (xlo, xhi) in zip(xs, cores(xs)):
+                wins.append(SearchWindow(x, y, t, 1.0))
+                bounds.append((xlo, xhi, ylo, yhi))
+        kps = self._detect(np.stack([self._crop(gray, wnd) for wnd in wins]), self.config.tile_capacity)
+        parts = []
+        for i, (wnd, (xlo, xhi, ylo, yhi)) in enumerate(zip(wins, bounds)):
+            p = _unpack(kps, i, wnd)
+            core = (p.xy[:, 0] >= xlo) & (p.xy[:, 0] < xhi) & (p.xy[:, 1] >= ylo) & (p.xy[:, 1] < yhi)
+            parts.append(p._replace(valid=p.valid & core & _inside(p.xy, gray.shape)))
+        return concat_keypoints(parts)
+
+
+def _inside(xy: np.ndarray, shape) -> np.ndarray:
+    h, w = shape
+    return (xy[:, 0] >= -0.5) & (xy[:, 0] < w - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] < h - 0.5)
