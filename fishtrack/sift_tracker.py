@@ -328,7 +328,7 @@ class SiftTracker:
         self._frame_shape = np.shape(frame)
         self.model = self.initial_model = self.good_model = model
         self.appearance = appearance
-        self._filter = FishMotionFilter((cx, cy), b[2:], velocity_sd=0.25 * side,
+        self._filter = FishMotionFilter((cx, cy), b[2:], velocity_sd=tc.initial_velocity_fraction * side,
                                         velocity_noise=tc.velocity_noise_fraction * side,
                                         log_rate_noise=cfg.scale_rate_sd)
         self._point_offset = model.point - np.array([cx, cy])
@@ -363,6 +363,7 @@ class SiftTracker:
             self._filter.predict(None)
             return self._lose("the frame has non-finite pixels")
         prev, self._prev_gray = self._prev_gray, gray
+        self._prev_gray_before = prev
         tracking = self.state != "lost"
         cam = estimate_camera_motion(prev, gray, self._box if tracking else None, self.tracker_config)
         self._camera = cam
@@ -400,9 +401,9 @@ class SiftTracker:
     def _kp_confidence(self, n: int) -> float:
         return 1.0 - math.exp(-n / self.tracker_config.inlier_confidence_scale)
 
-    def _recognise(self, model: FishModel, kps, max_scale=None) -> Recognition:
+    def _recognise(self, model: FishModel, kps, max_scale=None, exclude=None) -> Recognition:
         lw = math.log(float(self._filter.size[0]))
-        return self._recogniser.recognise(model, kps, None, log_scale_prior=lw - math.log(model.box[2]),
+        return self._recogniser.recognise(model, kps, None, exclude, log_scale_prior=lw - math.log(model.box[2]),
                                           log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale)
 
     def _track(self, gray, stretched, cam, lost_frames: int = 0):
@@ -417,15 +418,18 @@ class SiftTracker:
         reach = 2 * tc.window_sigmas * sd
         win = self._detector.plan(pred, tc.window_factor * side + reach)
         kps = self._detector.window(stretched, win)
+        # Figure and ground: keypoints moving with the camera are not the fish; they take
+        # no part in recognising it nor in its model.
+        ground = self._ground(kps)
         gate = max(tc.window_sigmas * sd, 0.5 * side)
         # The current model, and the anchor (the init model: its pose carries no drift of
         # the refreshed models' chain) preferred when it verifies well.
         rec = None
-        cur = self._recognise(self.model, kps)
+        cur = self._recognise(self.model, kps, exclude=ground)
         if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
             rec = cur
         if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
-            anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale)
+            anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground)
             if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
                     and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
                 rec = anc._replace(source="initial")
@@ -460,35 +464,35 @@ class SiftTracker:
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
         out = self._found(box, "tracking")
-        self._refresh(gray, kps, rec, ncc)
+        self._refresh(gray, kps, rec, ncc, ground)
         return out
 
-    def _refresh(self, gray, kps, rec, ncc):
+    def _refresh(self, gray, kps, rec, ncc, ground):
         """Figure and ground: the keypoint model from the box's keypoints that do not move
         with the camera; the template blended in on confident frames."""
         cfg, tc = self.config, self.tracker_config
         box = self._box
         if (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or ncc >= tc.appearance_full_ncc:
-            ground = self._ground(kps)
             new = FishModel.from_keypoints(kps, box, cfg.model_capacity, cfg.model_region, exclude=ground)
             if new.size >= tc.min_model_keypoints:
                 self.model = new
                 if rec is not None and rec.n_inliers >= tc.reacquire_min_inliers:
                     self.good_model = new
         if ncc >= tc.appearance_min_ncc:
+            if self._camera.ok:
+                self.appearance.observe_motion(gray, self._prev_gray_before, self._camera.homography, box)
             self.appearance.refresh(gray, box)
         self._prev_kps = kps
 
     def _ground(self, kps) -> np.ndarray | None:
         """(K,) bool: keypoints whose motion since the last frame is the camera's."""
         tc = self.tracker_config
-        if np.linalg.norm(self._filter.velocity) < tc.figure_min_motion_px or not self._camera.ok:
-            return None  # the fish has not moved relative to the background: centre prior only
+        if not self._camera.ok:
+            return None  # the camera's motion is unknown: the centre prior only
         prev = self._prev_kps
         if prev is None:
             return None
-        index, ok = self._recogniser._ops.match(kps.descriptors, kps.valid, prev.descriptors, prev.valid,
-                                                self.config.ratio)
+        index, ok = _ratio_match(kps, prev, self.config.ratio)
         src = prev.xy[np.clip(index, 0, None)]
         moved = apply_homography(self._camera.homography, src)
         return ok & (np.linalg.norm(kps.xy - moved, axis=1) < tc.ground_px)
@@ -519,7 +523,7 @@ class SiftTracker:
             self.reason = f"keypoints verified but correlation {ncc:.2f} < {tc.reacquire_min_ncc}"
             return False, None
         self.last = rec
-        self._filter.reset(rec.centre, size, velocity_sd=0.25 * float(max(size)))
+        self._filter.reset(rec.centre, size, velocity_sd=tc.initial_velocity_fraction * float(max(size)))
         self.confidence = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
         self.model = model
         return self._found(_box_at(rec.centre, size), "reacquired")
@@ -545,6 +549,28 @@ class SiftTracker:
         c = (x + w / 2 - 0.5, y + h / 2 - 0.5)
         k = w / self.initial_model.box[2]
         return (float(c[0] + k * self._point_offset[0]), float(c[1] + k * self._point_offset[1]))
+
+
+def _ratio_match(a, b, ratio: float):
+    """Nearest neighbour of each valid keypoint of ``a`` among ``b``'s with Lowe's ratio test
+    (OpenCV's brute-force matcher on the host: the figure/ground test between consecutive
+    frames, whose keypoint counts vary frame to frame; the backend's fixed-shape matcher
+    would compile for each pair of counts)."""
+    import cv2
+
+    index = np.full(len(a.valid), -1, np.int64)
+    ok = np.zeros(len(a.valid), bool)
+    ia, ib = np.flatnonzero(a.valid), np.flatnonzero(b.valid)
+    if len(ia) == 0 or len(ib) < 2:
+        return index, ok
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(a.descriptors[ia]),
+                                              np.ascontiguousarray(b.descriptors[ib]), k=2)
+    d = np.array([[m[0].distance, m[1].distance] for m in knn])
+    j = np.array([m[0].trainIdx for m in knn])
+    good = d[:, 0] < ratio * d[:, 1]
+    index[ia] = ib[j]
+    ok[ia] = good
+    return index, ok
 
 
 def _box_at(centre, size) -> np.ndarray:

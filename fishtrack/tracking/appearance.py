@@ -77,7 +77,11 @@ class AppearanceModel:
         f = self.config.template_side / max(w, h)
         self.shape = (max(4, int(round(h * f))), max(4, int(round(w * f))))  # (rows, cols)
         self.template = self._sample(gray, box)
-        self.mask = _ellipse_mask(*self.shape)
+        self.ellipse = _ellipse_mask(*self.shape)
+        self.mask = self.ellipse
+        #: Figure weight per template pixel (EMA of the camera-compensated motion), the
+        #: centre prior until motion is seen.
+        self.figure = 0.5 * self.ellipse
         self.sd = float(self.template[self.mask > 0].std())
 
     def _sample(self, gray: np.ndarray, box) -> np.ndarray:
@@ -88,6 +92,37 @@ class AppearanceModel:
         x0, y0 = int(math.floor(x)), int(math.floor(y))
         patch = crop(gray, x0, y0, int(math.ceil(x + w)) - x0, int(math.ceil(y + h)) - y0)
         return cv2.resize(patch, self.shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float32)
+
+    def observe_motion(self, gray: np.ndarray, prev: np.ndarray, homography: np.ndarray, box) -> None:
+        """Figure and ground in the template: pixels of the box that moved differently from
+        the camera (large difference to the previous frame warped by the homography) are the
+        fish. Their EMA weights the correlation mask (ellipse ∩ figure), so the background
+        that the user's box holds stops voting for where the fish is."""
+        import cv2
+
+        cfg = self.config
+        x, y, w, h = (float(v) for v in box)
+        rows, cols = self.shape
+        xs = x - 0.5 + (np.arange(cols) + 0.5) * w / cols
+        ys = y - 0.5 + (np.arange(rows) + 0.5) * h / rows
+        gx, gy = np.meshgrid(xs, ys)
+        inv = np.linalg.inv(homography)
+        p = np.stack([gx, gy, np.ones_like(gx)], -1) @ inv.T
+        mx, my = (p[..., 0] / p[..., 2]).astype(np.float32), (p[..., 1] / p[..., 2]).astype(np.float32)
+        sigma = max(w / cols, 1.0)  # sample at the template's resolution (no aliasing)
+        cur = cv2.remap(cv2.GaussianBlur(gray, (0, 0), sigma), gx.astype(np.float32), gy.astype(np.float32),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        old = cv2.remap(cv2.GaussianBlur(prev, (0, 0), sigma), mx, my, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        diff = cv2.GaussianBlur(np.abs(cur - old), (0, 0), 1.5)
+        ring = self.ellipse == 0  # the box corners: background by the centre prior
+        noise = float(np.median(diff[ring])) if ring.any() else float(np.median(diff))
+        moving = (diff > max(3.0 * noise, cfg.figure_min_difference)).astype(np.float32)
+        r = cfg.figure_rate
+        self.figure = ((1 - r) * self.figure + r * moving * self.ellipse).astype(np.float32)
+        fig = (self.figure > 0.25) & (self.ellipse > 0)
+        # Enough figure to correlate on: the moving part; else the ellipse (centre prior).
+        self.mask = fig.astype(np.float32) if fig.sum() >= 0.15 * self.ellipse.sum() else self.ellipse
 
     def refresh(self, gray: np.ndarray, box, rate: float | None = None) -> None:
         """Blend the box's content into the template at ``rate`` (default ``template_rate``)."""

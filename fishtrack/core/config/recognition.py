@@ -189,15 +189,22 @@ class TrackerConfig:
     #: A model keypoint whose frame-to-frame displacement lies within this many pixels of
     #: the camera's (the homography's) moves with the background: not the fish.
     ground_px: float = 1.5
-    #: The fish must move at least this much (pixels per frame, relative to the
-    #: background) before figure and ground can be told apart by motion; below it the
-    #: model comes from the box with the centre prior (the inscribed ellipse).
-    figure_min_motion_px: float = 1.0
+    #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
+    #: differs from the camera-warped previous frame by more than 3× the box corners'
+    #: median difference (the background's noise and warp error) and at least this much
+    #: (gray levels in [0, 1]: sensor noise of 8-bit video is ~0.01).
+    figure_min_difference: float = 0.03
+    #: EMA rate of the figure weight per frame (a few frames of motion make it figure).
+    figure_rate: float = 0.2
 
     # ---- the fish's own motion (filter in the camera-compensated frame)
     #: Process noise of the fish's own velocity per frame, as a fraction of its box side
-    #: (a fish changes speed by a tenth of its length per frame when it turns).
-    velocity_noise_fraction: float = 0.08
+    #: (a fish turning round at 1 length/s over ~5 frames at 30 frames/s changes its
+    #: velocity by ~1 % of its length per frame; twice that for the camera fit's error).
+    velocity_noise_fraction: float = 0.02
+    #: Initial sd of the fish's own velocity, fraction of its box side per frame (1.5
+    #: lengths/s at 30 frames/s: a fast fish; the first frames' window covers it).
+    initial_velocity_fraction: float = 0.05
     #: Measurement noise of the position, as a fraction of the box side (box centres of a
     #: swimming, bending fish wander by a few % of its length).
     position_noise_fraction: float = 0.05
