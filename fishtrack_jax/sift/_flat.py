@@ -7,21 +7,12 @@ octave o, level l, row r, column c sits at ``base[o] + (l·H_o + r)·W_o + c``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Float, Int
 
-
-class FlatLayout(NamedTuple):
-    """Static (numpy) layout of a flat buffer: per octave, base offset, levels, rows, cols."""
-
-    base: np.ndarray  # (O,) int
-    levels: np.ndarray  # (O,)
-    heights: np.ndarray  # (O,)
-    widths: np.ndarray  # (O,)
+from fishtrack.core.plans import FlatLayout  # one definition for both backends
 
 
 def flatten_octaves(stacks: list[Float[Array, "B L Ho Wo"]]) -> tuple[Float[Array, "B T"], FlatLayout]:

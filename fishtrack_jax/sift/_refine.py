@@ -14,14 +14,14 @@ same sample) keep only their first slot, as OpenCV's ``removeDuplicatedSorted``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import cube_derivatives
+from fishtrack.core.types import Refined  # one definition for both backends
 
 from ._flat import FlatLayout, gather, octave_table
 
@@ -31,42 +31,8 @@ __all__ = ["Refined", "refine_extrema"]
 _MAX_OFFSET = 1e6
 
 
-class Refined(NamedTuple):
-    """Refined candidate slots (same slots as the input candidates).
-
-    Attributes:
-        octave: ``(B, C)`` int32 octave index (0 = the base image).
-        layer, row, col: ``(B, C)`` int32 final sample (after moves).
-        offset: ``(B, C, 3)`` float32 x̂ = (dx, dy, dσ-layer) in octave samples / layers.
-        contrast: ``(B, C)`` float32 D(x̂) (eq. 3.9), image units in [0, 1].
-        valid: ``(B, C)`` bool, accepted by every test.
-    """
-
-    octave: Int[Array, "B C"]
-    layer: Int[Array, "B C"]
-    row: Int[Array, "B C"]
-    col: Int[Array, "B C"]
-    offset: Float[Array, "B C 3"]
-    contrast: Float[Array, "B C"]
-    valid: Bool[Array, "B C"]
-
-
-def _derivatives(v: Float[Array, "... 27"]):
-    """Value, gradient (x, y, σ) and Hessian of the cube (central differences)."""
-    def at(dl, dr, dc):
-        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
-
-    c = at(0, 0, 0)
-    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
-    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
-    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
-    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
-    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
-    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
-    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
-    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
-    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
-    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+# the central differences are shared, backend-neutral math
+_derivatives = cube_derivatives
 
 
 def _solve3(g, h):

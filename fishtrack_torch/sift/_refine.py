@@ -13,14 +13,14 @@ and Det > 0, Tr²/Det < (t + 1)²/t on the 2×2 spatial Hessian of second deriva
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import torch
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.plans import cube_derivatives
+from fishtrack.core.types import Refined  # one definition for both backends
 
-from ._flat import FlatLayout
+from ._flat import FlatLayout, octave_table
 
 __all__ = ["Refined", "refine_extrema"]
 
@@ -28,42 +28,8 @@ __all__ = ["Refined", "refine_extrema"]
 _MAX_OFFSET = 1e6
 
 
-class Refined(NamedTuple):
-    """Refined candidate slots (same slots as the input candidates).
-
-    Attributes:
-        octave: ``(B, C)`` int64 octave index (0 = the base image).
-        layer, row, col: ``(B, C)`` int64 final sample (after moves).
-        offset: ``(B, C, 3)`` float x̂ = (dx, dy, dσ-layer) in octave samples / layers.
-        contrast: ``(B, C)`` float D(x̂) (eq. 3.9), image units in [0, 1].
-        valid: ``(B, C)`` bool, accepted by every test.
-    """
-
-    octave: torch.Tensor
-    layer: torch.Tensor
-    row: torch.Tensor
-    col: torch.Tensor
-    offset: torch.Tensor
-    contrast: torch.Tensor
-    valid: torch.Tensor
-
-
-def _derivatives(v: torch.Tensor):
-    """Value, gradient (x, y, σ) and Hessian of the ``(..., 27)`` cube (central differences)."""
-    def at(dl, dr, dc):
-        return v[..., (dl + 1) * 9 + (dr + 1) * 3 + (dc + 1)]
-
-    c = at(0, 0, 0)
-    dx = 0.5 * (at(0, 0, 1) - at(0, 0, -1))
-    dy = 0.5 * (at(0, 1, 0) - at(0, -1, 0))
-    ds = 0.5 * (at(1, 0, 0) - at(-1, 0, 0))
-    dxx = at(0, 0, 1) + at(0, 0, -1) - 2 * c
-    dyy = at(0, 1, 0) + at(0, -1, 0) - 2 * c
-    dss = at(1, 0, 0) + at(-1, 0, 0) - 2 * c
-    dxy = 0.25 * (at(0, 1, 1) - at(0, 1, -1) - at(0, -1, 1) + at(0, -1, -1))
-    dxs = 0.25 * (at(1, 0, 1) - at(1, 0, -1) - at(-1, 0, 1) + at(-1, 0, -1))
-    dys = 0.25 * (at(1, 1, 0) - at(1, -1, 0) - at(-1, 1, 0) + at(-1, -1, 0))
-    return c, (dx, dy, ds), (dxx, dyy, dss, dxy, dxs, dys)
+# the central differences are shared, backend-neutral math
+_derivatives = cube_derivatives
 
 
 def _solve3(g, h):
@@ -109,7 +75,7 @@ def refine_extrema(dog_flat: torch.Tensor, layout: FlatLayout, octave: torch.Ten
     l, r, c = layer[fr, slot], row[fr, slot], col[fr, slot]
     s_layers = config.n_scales_per_octave
     bd = config.border
-    base, hh, ww = layout.table(octave_n)
+    base, hh, ww = octave_table(layout, octave_n)
     d = np.arange(-1, 2)
     dl, dr, dc = [torch.as_tensor(a.reshape(-1), device=dev)
                   for a in np.meshgrid(d, d, d, indexing="ij")]
