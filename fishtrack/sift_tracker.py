@@ -33,7 +33,8 @@ from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoin
 from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
 from fishtrack.tracking.appearance import AppearanceModel
 from fishtrack.tracking.camera_motion import apply_homography, estimate_camera_motion
-from fishtrack.tracking.fish_model import FishModel, to_numpy
+from fishtrack.tracking.figure_flow import figure_motion
+from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import WindowDetector
@@ -157,19 +158,12 @@ def _make_detector(backend: str, detector) -> Callable[[np.ndarray, int], Any]:
         return opencv_sift
     if detector is not None:
         raise ValueError(f"detector must be None, 'opencv' or a callable, got {detector!r}")
-    if backend == "jax":
-        import jax.numpy as jnp
+    if backend not in ("jax", "torch"):
+        raise ValueError(f"backend must be 'jax' or 'torch', got {backend!r}")
+    from fishtrack.backends import get as get_backend
 
-        from fishtrack_jax.sift import detect_and_compute
-
-        return lambda images, capacity: detect_and_compute(jnp.asarray(images), max_keypoints=capacity)
-    if backend == "torch":
-        import torch
-
-        from fishtrack_torch.sift import detect_and_compute
-
-        return lambda images, capacity: detect_and_compute(torch.as_tensor(images)[:, None], max_keypoints=capacity)
-    raise ValueError(f"backend must be 'jax' or 'torch', got {backend!r}")
+    ops = get_backend(backend)
+    return lambda images, capacity: ops.detect_and_compute(np.asarray(images, np.float32), max_keypoints=capacity)
 
 
 #: What :attr:`SiftTracker.state` says after each step.
@@ -318,7 +312,7 @@ class SiftTracker:
         side = max(b[2], b[3])
         win = self._detector.plan((cx, cy), tc.window_factor * side)
         kps = self._detector.window(stretched, win)
-        model = FishModel.from_keypoints(kps, b, cfg.model_capacity, cfg.model_region, point=point)
+        model = self._model_from(kps, b, None, point)
         appearance = AppearanceModel(gray, b, tc)
         if model.size < tc.min_model_keypoints and appearance.sd < tc.min_template_sd:
             raise ValueError(
@@ -444,7 +438,26 @@ class SiftTracker:
             ncc = self.appearance.ncc_at(gray, box)
             conf = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
             meas_sd = tc.position_noise_fraction * side
-        else:
+        fm = None
+        if rec is None and lost_frames == 0 and cam.ok:
+            # The fish = the points that move together and unlike the camera.
+            own = f.velocity
+            fm = figure_motion(self._prev_gray_before, gray, self._box, cam.homography, own, tc)
+            if fm.ok:
+                x, y, bw, bh = self._box
+                c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement
+                c = c + tc.figure_centroid_pull * (fm.centroid - c)
+                if np.linalg.norm(c - pred) > gate:
+                    fm = fm._replace(ok=False)
+                else:
+                    centre = c
+        if rec is None and fm is not None and fm.ok:
+            log_w, log_var = math.log(size[0]), 0.1 ** 2  # no scale measured: the prediction
+            box = _box_at(centre, size)
+            ncc = self.appearance.ncc_at(gray, box)
+            conf = max(1.0 - math.exp(-fm.n_figure / (2 * tc.inlier_confidence_scale)), self._app_confidence(ncc))
+            meas_sd = tc.position_noise_fraction * side
+        elif rec is None:
             app = self.appearance.match(gray, size, (pred[0] - half, pred[1] - half, 2 * half, 2 * half),
                                         pred, prior_sd)
             ncc = app.ncc
@@ -464,25 +477,39 @@ class SiftTracker:
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
         out = self._found(box, "tracking")
-        self._refresh(gray, kps, rec, ncc, ground)
+        self._refresh(gray, kps, rec, ncc, ground,
+                      figure=fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
         return out
 
-    def _refresh(self, gray, kps, rec, ncc, ground):
+    def _refresh(self, gray, kps, rec, ncc, ground, figure: bool = False):
         """Figure and ground: the keypoint model from the box's keypoints that do not move
         with the camera; the template blended in on confident frames."""
         cfg, tc = self.config, self.tracker_config
         box = self._box
-        if (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or ncc >= tc.appearance_full_ncc:
-            new = FishModel.from_keypoints(kps, box, cfg.model_capacity, cfg.model_region, exclude=ground)
+        if (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or figure or ncc >= tc.appearance_full_ncc:
+            new = self._model_from(kps, box, ground)
             if new.size >= tc.min_model_keypoints:
                 self.model = new
                 if rec is not None and rec.n_inliers >= tc.reacquire_min_inliers:
                     self.good_model = new
-        if ncc >= tc.appearance_min_ncc:
+        if ncc >= tc.appearance_min_ncc or figure:
             if self._camera.ok:
                 self.appearance.observe_motion(gray, self._prev_gray_before, self._camera.homography, box)
             self.appearance.refresh(gray, box)
         self._prev_kps = kps
+
+    def _model_from(self, kps, box, exclude, point=None) -> FishModel:
+        """The model from the keypoints in ``box``'s ellipse (``exclude`` left out); its
+        capacity the next power of two holding them all (at least ``model_capacity``, at
+        most 4×: a fish 200 px long holds hundreds; fixed shapes per power of two)."""
+        cfg = self.config
+        sel = kps.valid if exclude is None else kps.valid & ~exclude
+        region = keypoints_in_ellipse if cfg.model_region == "ellipse" else keypoints_in_box
+        n = int(region(kps.xy, sel, box).sum())
+        cap = cfg.model_capacity
+        while cap < n and cap < 4 * cfg.model_capacity:
+            cap *= 2
+        return FishModel.from_keypoints(kps, box, cap, cfg.model_region, exclude=exclude, point=point)
 
     def _ground(self, kps) -> np.ndarray | None:
         """(K,) bool: keypoints whose motion since the last frame is the camera's."""

@@ -165,7 +165,8 @@ def test_no_fish_nan_and_black_frames_then_recovery(scene):
 
 
 def test_float_settings_do_not_recompile(scene):
-    from fishtrack.tracking.recogniser import _jax_step
+    from fishtrack_jax.pose import pose_candidates as _jax_step_fn
+    _jax_step = lambda: _jax_step_fn  # noqa: E731  (the seam's one jit-compiled pose op)
 
     kps = opencv_sift(scene["frames"][:3], MAX_KP)
     r = Recogniser("jax")

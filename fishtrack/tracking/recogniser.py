@@ -45,7 +45,6 @@ The model is :mod:`fishtrack.tracking.fish_model`, the similarity fits
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, NamedTuple
 
@@ -105,134 +104,14 @@ class Recognition(NamedTuple):
     reason: str
 
 
-class _PoseCandidates(NamedTuple):
-    """What the backend ops return for one frame (numpy), every pose cluster kept so the
-    host chooses among them (n = ``max_clusters``, C = model capacity)."""
+class _FrameView(NamedTuple):
+    """The frame's keypoint fields the pose op reads, ``valid`` narrowed to the candidates."""
 
-    index: np.ndarray  # (C,) int: frame keypoint matched to each model slot, -1 none
-    match_valid: np.ndarray  # (C,) bool: passed the ratio test
-    votes: np.ndarray  # (n,) int
-    cluster_ok: np.ndarray  # (n,) bool: >= min_votes
-    members: np.ndarray  # (n, C) bool
-    matrix: np.ndarray  # (n, 2, 3) float64 affine of each cluster
-    inliers: np.ndarray  # (n, C) bool
-    n_inliers: np.ndarray  # (n,) int
-    fit_ok: np.ndarray  # (n,) bool
-
-
-
-@functools.cache
-def _jax_step():
-    """The per-frame ops as one jit-compiled JAX function (built on first use, so that
-    importing this module does not import JAX's op modules); ``static`` is static, so one
-    compilation serves every recogniser with the same integer settings and capacities."""
-    import jax
-    import jax.numpy as jnp
-
-    from fishtrack_jax.affine import fit_affine
-    from fishtrack_jax.hough import hough_clusters
-    from fishtrack_jax.matching import match_descriptors
-
-    def step(static, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
-             centre, size, tol, ratio, scale_bin_octaves, location_bin_fraction):
-        mutual, orientation_bins, min_votes, max_iter, min_inliers, n_clusters = static
-        matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, ratio, mutual=mutual)
-        idx = jnp.clip(matches.index, 0, None)
-        g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
-        clusters = hough_clusters(
-            m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, centre, size,
-            n_clusters=n_clusters, orientation_bins=orientation_bins, scale_bin_octaves=scale_bin_octaves,
-            location_bin_fraction=location_bin_fraction, min_votes=min_votes,
-        )
-        fits = jax.vmap(lambda seed: fit_affine(m_xy, g_xy, seed, matches.valid, tol,
-                                                max_iter=max_iter, min_inliers=min_inliers))(clusters.members)
-        return (matches.index, matches.valid, clusters.votes, clusters.ok, clusters.members,
-                fits.matrix, fits.inliers, fits.n_inliers, fits.ok)
-
-    return jax.jit(step, static_argnums=0)
-
-
-class _JaxOps:
-    """The per-frame ops (matching → Hough → affine) as one jit-compiled JAX call.
-
-    Only the shape- and loop-determining settings are static; the float settings are
-    traced, so changing them does not recompile. One device → host transfer per frame."""
-
-    def __init__(self, config: RecognitionConfig):
-        c = config
-        self._static = (c.mutual, c.orientation_bins, c.min_votes, c.max_iter, c.min_inliers, c.max_clusters)
-        self._floats = tuple(np.float32(v) for v in (c.ratio, c.scale_bin_octaves, c.location_bin_fraction))
-        self._step = _jax_step()
-
-    def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
-        """Plain ratio-test matching a → b: (index, valid) numpy."""
-        import jax
-
-        from fishtrack_jax.matching import match_descriptors
-
-        m = match_descriptors(desc_a, valid_a, desc_b, valid_b, ratio, mutual=self._static[0])
-        index, valid = jax.device_get((m.index, m.valid))
-        return np.asarray(index), np.asarray(valid)
-
-    def __call__(self, *arrays) -> _PoseCandidates:
-        import jax
-
-        out = jax.device_get(self._step(self._static, *arrays, *self._floats))
-        out = _PoseCandidates(*(np.asarray(a) for a in out))
-        return out._replace(matrix=out.matrix.astype(np.float64))
-
-
-class _TorchOps:
-    """The per-frame ops in torch (eager), on ``device``; the clusters' fits are stacked
-    on the device and read back once per frame (no per-cluster host syncs)."""
-
-    def __init__(self, config: RecognitionConfig, device: str | None = None):
-        import torch
-
-        from fishtrack_torch.affine import fit_affine
-        from fishtrack_torch.hough import hough_clusters
-        from fishtrack_torch.matching import match_descriptors
-
-        self._torch = torch
-        self._device = torch.device(device or "cpu")
-        self._fns = (match_descriptors, hough_clusters, fit_affine)
-        self._cfg = config
-
-    def _t(self, a):
-        return self._torch.as_tensor(np.array(a), device=self._device)
-
-    def match(self, desc_a, valid_a, desc_b, valid_b, ratio):
-        """Plain ratio-test matching a → b: (index, valid) numpy."""
-        torch, t = self._torch, self._t
-        with torch.no_grad():
-            m = self._fns[0](t(desc_a), t(valid_a), t(desc_b), t(valid_b), float(ratio), mutual=self._cfg.mutual)
-        return m.index.cpu().numpy(), m.valid.cpu().numpy()
-
-    def __call__(self, m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid,
-                 centre, size, tol) -> _PoseCandidates:
-        torch, cfg, t = self._torch, self._cfg, self._t
-        match_descriptors, hough_clusters, fit_affine = self._fns
-        with torch.no_grad():
-            m_xy, m_scale, m_angle, m_desc, m_valid = map(t, (m_xy, m_scale, m_angle, m_desc, m_valid))
-            f_xy, f_scale, f_angle, f_desc, f_valid = map(t, (f_xy, f_scale, f_angle, f_desc, f_valid))
-            matches = match_descriptors(m_desc, m_valid, f_desc, f_valid, cfg.ratio, mutual=cfg.mutual)
-            idx = matches.index.clamp_min(0).long()
-            g_xy, g_scale, g_angle = f_xy[idx], f_scale[idx], f_angle[idx]
-            clusters = hough_clusters(
-                m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, matches.valid, t(np.float32(centre)),
-                float(size), n_clusters=cfg.max_clusters, orientation_bins=cfg.orientation_bins,
-                scale_bin_octaves=cfg.scale_bin_octaves, location_bin_fraction=cfg.location_bin_fraction,
-                min_votes=cfg.min_votes,
-            )
-            # The residual bound is a Python float already (host value, no sync).
-            fits = [fit_affine(m_xy, g_xy, seed, matches.valid, float(tol), max_iter=cfg.max_iter,
-                               min_inliers=cfg.min_inliers) for seed in clusters.members]
-            stacked = (matches.index, matches.valid, clusters.votes, clusters.ok, clusters.members,
-                       torch.stack([f.matrix for f in fits]), torch.stack([f.inliers for f in fits]),
-                       torch.stack([f.n_inliers for f in fits]), torch.stack([f.ok for f in fits]))
-        out = _PoseCandidates(*(a.cpu().numpy() for a in stacked))
-        return out._replace(matrix=out.matrix.astype(np.float64))
-
+    xy: np.ndarray
+    scale: np.ndarray
+    angle: np.ndarray
+    descriptors: np.ndarray
+    valid: np.ndarray
 
 
 class Recogniser:
@@ -254,13 +133,13 @@ class Recogniser:
 
     def __init__(self, backend: str = "jax", config: RecognitionConfig | None = None, *,
                  device: str | None = None):
+        from fishtrack.backends import get as get_backend
+
         self.config = config or RecognitionConfig()
-        if backend == "jax":
-            self._ops = _JaxOps(self.config)
-        elif backend == "torch":
-            self._ops = _TorchOps(self.config, device)
-        else:
+        if backend not in ("jax", "torch"):
             raise ValueError(f"backend must be 'jax' or 'torch', got {backend!r}")
+        # Every op (matching → Hough → affine, one device call per frame) through the seam.
+        self.ops = get_backend(backend, **({"device": device} if device else {}))
         self.backend = backend
         self.model: FishModel | None = None
         self.initial_model: FishModel | None = None
@@ -376,12 +255,10 @@ class Recogniser:
             return fail("fewer than 2 keypoints in the frame")
         size = float(max(model.box[2], model.box[3]))
         tol = max(cfg.residual_tol_px, cfg.residual_tol_fraction * size)
-        cand = self._ops(
-            model.xy, model.scale, model.angle, model.descriptors, model.valid,
-            f_xy, to_numpy(keypoints.scale).astype(np.float32), to_numpy(keypoints.angle).astype(np.float32),
-            to_numpy(keypoints.descriptors).astype(np.float32), f_valid,
-            model.centre.astype(np.float32), np.float32(size), np.float32(tol),
-        )
+        frame = _FrameView(f_xy, to_numpy(keypoints.scale).astype(np.float32),
+                           to_numpy(keypoints.angle).astype(np.float32),
+                           to_numpy(keypoints.descriptors).astype(np.float32), f_valid)
+        cand = self.ops.pose_candidates(model, frame, model.centre.astype(np.float32), float(size), float(tol), cfg)
         fx = f_xy[np.clip(cand.index, 0, None)].astype(np.float64)
         chosen, why, k = self._select_pose(model, fx, cand, tol)
         info = dict(n_matches=int(cand.match_valid.sum()), match_index=cand.index,
@@ -427,7 +304,7 @@ class Recogniser:
                            log_scale_var=log_var,
                            affine=np.asarray(matrix, np.float64), pose=pose, source="model", reason="", inliers=inliers, **info)
 
-    def _select_pose(self, model: FishModel, fx: np.ndarray, cand: _PoseCandidates, tol: float):
+    def _select_pose(self, model: FishModel, fx: np.ndarray, cand, tol: float):
         """The verified pose with the most inliers over the clusters (Lowe 2004 §7.4).
 
         Each cluster's affine is accepted when it verified, keeps orientation and is not
@@ -560,8 +437,9 @@ class Recogniser:
         cur_xy = to_numpy(keypoints.xy).astype(np.float32)
         cur_valid = to_numpy(keypoints.valid).astype(bool)
         p_xy = to_numpy(prev.xy).astype(np.float32)
-        index, ok = self._ops.match(to_numpy(keypoints.descriptors), cur_valid,
-                                    to_numpy(prev.descriptors), to_numpy(prev.valid).astype(bool), cfg.ratio)
+        m = self.ops.match_descriptors(to_numpy(keypoints.descriptors), cur_valid, to_numpy(prev.descriptors),
+                                       to_numpy(prev.valid).astype(bool), cfg.ratio, mutual=cfg.mutual)
+        index, ok = np.asarray(m.index), np.asarray(m.valid)
         src = p_xy[np.clip(index, 0, None)]
         disp = cur_xy - src
         x, y, w, h = prev_box

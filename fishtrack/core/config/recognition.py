@@ -186,9 +186,11 @@ class TrackerConfig:
     #: Background margin around the fish's box excluded from the camera fit, as a fraction
     #: of the box side (the fish's own edge must not vote for the camera).
     camera_exclude_margin: float = 0.25
-    #: A model keypoint whose frame-to-frame displacement lies within this many pixels of
-    #: the camera's (the homography's) moves with the background: not the fish.
-    ground_px: float = 1.5
+    #: A keypoint or tracked point whose frame-to-frame displacement lies within this many
+    #: pixels of the camera's (the homography's) moves with the background: not the fish.
+    #: Lucas–Kanade and the homography are good to a few tenths of a pixel; a fish drifting
+    #: slowly past the rock moves ~1 px/frame relative to it, so the bound must lie below.
+    ground_px: float = 0.75
     #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
     #: differs from the camera-warped previous frame by more than 3× the box corners'
     #: median difference (the background's noise and warp error) and at least this much
@@ -196,6 +198,17 @@ class TrackerConfig:
     figure_min_difference: float = 0.03
     #: EMA rate of the figure weight per frame (a few frames of motion make it figure).
     figure_rate: float = 0.2
+
+    #: Corners followed inside the fish's box for the figure motion (Lucas–Kanade).
+    figure_points: int = 200
+    #: Figure points needed to measure the fish's motion from them.
+    figure_min_points: int = 4
+    #: Figure points agree with the fish's predicted own motion within this fraction of
+    #: its box side (a crossing fish, moving otherwise, is left out).
+    figure_agree_fraction: float = 0.1
+    #: Each figure measurement pulls the box centre this far towards the figure points'
+    #: centroid (re-centres a box that lags behind the moving fish).
+    figure_centroid_pull: float = 0.3
 
     # ---- the fish's own motion (filter in the camera-compensated frame)
     #: Process noise of the fish's own velocity per frame, as a fraction of its box side

@@ -1,0 +1,99 @@
+"""The fish as what moves differently from the background: figure motion from tracked points.
+
+Corners inside the fish's last box (its inscribed ellipse: the centre prior) are followed
+into the new frame by pyramidal Lucas–Kanade (forward and back, to drop unreliable ones).
+Those whose displacement differs from the camera's (the background homography's) by more
+than ``TrackerConfig.ground_px`` are the figure; among them, the ones moving like the
+fish's predicted own motion (a crossing fish moves otherwise) give its displacement (the
+median) and where its moving part lies (their centroid). Dense where SIFT is sparse: a
+small, smooth fish yields few SIFT keypoints but a dozen trackable corners on its edges.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from fishtrack.core.config.recognition import TrackerConfig
+from fishtrack.tracking.camera_motion import apply_homography
+
+__all__ = ["FigureMotion", "figure_motion"]
+
+
+class FigureMotion(NamedTuple):
+    """What the figure points say.
+
+    Attributes:
+        ok: enough figure points agreed.
+        displacement: (2,) median displacement of the agreeing figure points, pixels.
+        centroid: (2,) their centroid in the new frame, pixels.
+        n_figure: points moving unlike the camera; n_points: points tracked.
+    """
+
+    ok: bool
+    displacement: np.ndarray
+    centroid: np.ndarray
+    n_figure: int
+    n_points: int
+
+
+def _u8(g: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(g * 255.0), 0, 255).astype(np.uint8)
+
+
+def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray, predicted_own,
+                  config: TrackerConfig | None = None) -> FigureMotion:
+    """Figure motion of the fish in ``box`` of ``prev`` into ``cur``.
+
+    Args:
+        prev, cur: (H, W) float gray frames in [0, 1].
+        box: (x, y, w, h) of the fish in ``prev``.
+        homography: (3, 3) camera motion prev → cur.
+        predicted_own: (2,) the fish's predicted own displacement (relative to the camera's).
+        config: :class:`TrackerConfig`.
+    """
+    import cv2
+
+    cfg = config or TrackerConfig()
+    none = FigureMotion(False, np.zeros(2), np.full(2, np.nan), 0, 0)
+    h, w = prev.shape
+    x, y, bw, bh = (float(v) for v in box)
+    x0, y0 = max(0, int(np.floor(x))), max(0, int(np.floor(y)))
+    x1, y1 = min(w, int(np.ceil(x + bw))), min(h, int(np.ceil(y + bh)))
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return none
+    mask = np.zeros((h, w), np.uint8)
+    cx, cy = x + bw / 2, y + bh / 2
+    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2)), max(2, int(bh / 2))), 0, 0, 360, 255, -1)
+    a, b = _u8(prev), _u8(cur)
+    side = max(bw, bh)
+    # Weak corners too (quality 0.1 %): a pale, smooth fish has none among the rock's strongest.
+    pts = cv2.goodFeaturesToTrack(a, cfg.figure_points, 0.001, max(2.0, side / 40), mask=mask, blockSize=3)
+    if pts is None or len(pts) < cfg.figure_min_points:
+        return none
+    win = int(np.clip(side / 6, 7, 21)) | 1
+    nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(win, win), maxLevel=3)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(win, win), maxLevel=3)
+    src, dst = pts.reshape(-1, 2).astype(np.float64), nxt.reshape(-1, 2).astype(np.float64)
+    good = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (np.linalg.norm(back.reshape(-1, 2) - src, axis=1) < 1.0)
+    src, dst = src[good], dst[good]
+    if len(src) < cfg.figure_min_points:
+        return none
+    cam = apply_homography(homography, src)
+    own = dst - cam  # each point's motion relative to the background
+    figure = np.linalg.norm(own, axis=1) > cfg.ground_px
+    if figure.sum() < cfg.figure_min_points:
+        return none._replace(n_figure=int(figure.sum()), n_points=len(src))
+    # The fish's own cluster: nearest the predicted own motion (a crossing fish or the
+    # trailing edge of the background's parallax moves otherwise).
+    fo = own[figure]
+    tol = max(cfg.figure_agree_fraction * side, 2.0 * cfg.ground_px)
+    pred = np.asarray(predicted_own, np.float64)
+    near = np.linalg.norm(fo - pred, axis=1) < tol
+    if near.sum() < cfg.figure_min_points:
+        near = np.linalg.norm(fo - np.median(fo, axis=0), axis=1) < tol
+    if near.sum() < cfg.figure_min_points:
+        return none._replace(n_figure=int(figure.sum()), n_points=len(src))
+    d = (dst - src)[figure][near]
+    return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src))

@@ -1,0 +1,294 @@
+"""SiftTracker on what real footage brings: camera motion, a small fish among clutter, bad
+input, and the real aquarium clip (checked tracks in tests/fixtures, issue 11).
+
+References: camera motion against the exact homography the test applies; the keypoint
+budget against OpenCV's SIFT on the same frame; the real clip against checked boxes and
+OpenCV's TrackerMIL run in the same test from the same box.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+
+from conftest import SHARED
+from fishtrack.core.config import TrackerConfig
+from fishtrack.sift_tracker import SiftTracker, to_gray
+from fishtrack.tracking.camera_motion import apply_homography, estimate_camera_motion
+from fishtrack.tracking.fish_model import keypoints_in_box
+
+CLIP = SHARED / "data" / "footage" / "aquarium" / "aquarium_640x360.mp4"
+
+
+def _texture(w: int, h: int, seed: int = 0) -> np.ndarray:
+    """A cluttered natural gray scene (float32 [0, 1]): rock-like texture tiles."""
+    rng = np.random.default_rng(seed)
+    tiles = [skimage.data.gravel(), skimage.data.grass(), skimage.data.brick(), skimage.data.rough_wall()]
+    rows = []
+    for _ in range(math.ceil(h / 256)):
+        rows.append(np.hstack([cv2.resize(tiles[rng.integers(len(tiles))], (256, 256))
+                               for _ in range(math.ceil(w / 256))]))
+    return (np.vstack(rows)[:h, :w].astype(np.float32) / 255.0)
+
+
+def _fish_patch(side: int) -> tuple[np.ndarray, np.ndarray]:
+    """A textured 'fish' (an astronaut crop) and its elliptical mask, side × side/2."""
+    face = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)[20:260, 100:420].astype(np.float32) / 255
+    patch = cv2.resize(face, (side, side // 2), interpolation=cv2.INTER_AREA)
+    yy, xx = np.mgrid[0:side // 2, 0:side]
+    mask = (((xx - side / 2 + 0.5) / (side / 2)) ** 2 + ((yy - side / 4 + 0.5) / (side / 4)) ** 2) <= 1
+    return patch, mask
+
+
+# ------------------------------------------------------------------ camera motion
+@pytest.mark.parametrize("case", ["pan", "pan_rotate_zoom", "perspective"])
+def test_camera_motion_within_one_pixel_at_the_corners(case):
+    w, h = 640, 360
+    big = _texture(w + 200, h + 200, seed=1)
+    # Known camera motion between two frames (prev -> cur), in full-frame pixels.
+    c = np.array([w / 2, h / 2])
+    th, s, t = {"pan": (0.0, 1.0, (6.0, -3.5)), "pan_rotate_zoom": (math.radians(1.5), 1.03, (-4.0, 2.5)),
+                "perspective": (math.radians(-1.0), 0.98, (3.0, 5.0))}[case]
+    a = s * np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    true = np.eye(3)
+    true[:2, :2] = a
+    true[:2, 2] = c + np.array(t) - a @ c
+    if case == "perspective":
+        true[2, :2] = (2e-5, -1.5e-5)
+    off = np.array([[1, 0, 100], [0, 1, 100], [0, 0, 1.0]])  # frame = big shifted by 100 px
+    prev = cv2.warpPerspective(big, np.linalg.inv(off), (w, h), flags=cv2.INTER_LINEAR)
+    cur = cv2.warpPerspective(big, true @ np.linalg.inv(off), (w, h), flags=cv2.INTER_LINEAR)
+    # A fish moving on its own (not with the camera) inside the excluded box, and another
+    # one outside it: the robust fit must ignore both.
+    patch, mask = _fish_patch(80)
+    for img, (x, y) in ((prev, (300, 150)), (cur, (318, 141))):
+        img[y:y + 40, x:x + 80][mask] = patch[mask]
+    for img, (x, y) in ((prev, (60, 260)), (cur, (40, 270))):
+        img[y:y + 40, x:x + 80][mask] = patch[mask]
+    est = estimate_camera_motion(prev, cur, exclude_box=(300, 150, 80, 40))
+    assert est.ok and est.n_inliers >= 50
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
+    err = np.linalg.norm(apply_homography(est.homography, corners) - apply_homography(true, corners), axis=1)
+    assert err.max() < 1.0, err
+
+
+def test_camera_motion_unknown_on_a_flat_frame():
+    flat = np.full((120, 160), 0.5, np.float32)
+    est = estimate_camera_motion(flat, flat)
+    assert not est.ok and np.array_equal(est.homography, np.eye(3))
+
+
+# ------------------------------------------------------------------ keypoint budget
+def _cluttered_1080p():
+    frame = _texture(1920, 1080, seed=2)
+    patch, mask = _fish_patch(200)
+    x, y = 1100, 600
+    frame[y:y + 100, x:x + 200][mask] = 0.25 + 0.6 * patch[mask]
+    return frame, (x, y, 200, 100)
+
+
+def _opencv_in_box(frame, box) -> int:
+    u8 = np.clip(np.rint(frame * 255), 0, 255).astype(np.uint8)
+    kps = cv2.SIFT_create().detect(u8, None)  # no cap: every keypoint OpenCV finds
+    xy = np.array([k.pt for k in kps]) - 0.25
+    return int(keypoints_in_box(xy, np.ones(len(xy), bool), box).sum())
+
+
+def _model_vs_opencv(detector):
+    frame, box = _cluttered_1080p()
+    tracker = SiftTracker("jax", detector=detector)
+    tracker.init(frame, box)
+    ours = int(tracker.model.size)
+    # The model keeps the keypoints inside the box's inscribed ellipse (the box corners
+    # are background); compare with what OpenCV finds in the whole box.
+    return ours, _opencv_in_box(frame, box)
+
+
+def test_keypoint_budget_small_fish_in_1080p_clutter_opencv_detector():
+    """The search window gives the fish full density: the model holds at least as many
+    keypoints as OpenCV's SIFT (uncapped, whole frame) finds in the fish's whole box,
+    among the tens of thousands of the cluttered 1920×1080 frame."""
+    ours, theirs = _model_vs_opencv("opencv")
+    assert theirs >= 50
+    assert ours >= theirs, (ours, theirs)
+
+
+@pytest.mark.slow
+def test_keypoint_budget_small_fish_in_1080p_clutter_jax_sift(request):
+    """The same with the default detector (the JAX SIFT; slow: compiles a 512 px window)."""
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow (JAX SIFT compile of a 512 px window): run with -m slow")
+    ours, theirs = _model_vs_opencv(None)
+    assert ours >= theirs, (ours, theirs)
+
+
+def test_whole_frame_tiles_scale_with_the_image():
+    from fishtrack.sift_tracker import opencv_sift
+    from fishtrack.tracking.search_window import WindowDetector
+
+    det = WindowDetector(opencv_sift, TrackerConfig(tile_side=256, tile_capacity=64))
+    small, big = _texture(320, 240), _texture(1920, 1080)
+    n_small, n_big = (int(det.whole_frame(f).valid.sum()) for f in (small, big))
+    # Each tile brings its own budget: capacity grows with the area, and every region of
+    # the frame gets keypoints (no region starves under a global top-K).
+    assert n_big > 10 * n_small
+    kp = det.whole_frame(big)
+    xy = kp.xy[kp.valid]
+    cells = np.histogram2d(xy[:, 0], xy[:, 1], bins=(6, 4), range=((0, 1920), (0, 1080)))[0]
+    assert cells.min() >= 20
+    # No keypoint twice (tiles overlap; their cores do not).
+    assert len(np.unique(np.round(xy, 2), axis=0)) == len(xy)
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.fixture(scope="module")
+def scene():
+    frame = _texture(320, 240, seed=3)
+    patch, mask = _fish_patch(80)
+    frame[100:140, 120:200][mask] = 0.2 + 0.7 * patch[mask]
+    return frame, (120, 100, 80, 40)
+
+
+def test_bad_boxes_name_the_box(scene):
+    frame, box = scene
+    t = SiftTracker("jax", detector="opencv")
+    with pytest.raises(ValueError, match=r"w, h > 0, got \(10, 10, 0, 20\)"):
+        t.init(frame, (10, 10, 0, 20))  # zero-size
+    with pytest.raises(ValueError, match=r"w, h > 0, got \(10, 10, 5\)"):
+        t.init(frame, (10, 10, 5))
+    with pytest.raises(ValueError, match=r"box \(400\.0, 10\.0, 30\.0, 30\.0\) lies outside the 320×240 frame"):
+        t.init(frame, (400, 10, 30, 30))
+    with pytest.raises(ValueError, match=r"lies outside the 320×240 frame"):
+        t.init(frame, (-50, -50, 20, 20))
+    flat = np.full_like(frame, 0.4)
+    with pytest.raises(ValueError, match=r"box \(20\.0, 20\.0, 40\.0, 30\.0\) holds 0 SIFT keypoints \(need 3\)"
+                                         r" and is too flat for the appearance model"):
+        t.init(flat, (20, 20, 40, 30))
+    with pytest.raises(RuntimeError, match="before init"):
+        t.update(frame)
+    assert t.state is None and t.box is None
+
+
+def test_frames_of_another_size_or_channels(scene):
+    frame, box = scene
+    t = SiftTracker("jax", detector="opencv")
+    u8 = np.rint(frame * 255).astype(np.uint8)
+    assert t.init(u8, box)
+    with pytest.raises(ValueError, match=r"frame 1 has shape \(120, 160\), the tracker was started on \(240, 320\)"):
+        t.update(u8[::2, ::2])
+    with pytest.raises(ValueError, match=r"frame 2 has shape \(240, 320, 3\), the tracker was started on \(240, 320\)"):
+        t.update(np.repeat(u8[..., None], 3, axis=-1))
+    with pytest.raises(ValueError, match="color must be one of"):
+        SiftTracker("jax", detector="opencv", color="hsv")
+
+
+def test_colour_order_and_gray(scene):
+    frame, box = scene
+    rgb = np.stack([frame * 0.9, frame, frame * 0.7], -1)
+    rgb = np.rint(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+    bgr = rgb[..., ::-1].copy()
+    # BGR read as BGR gives the same gray as RGB read as RGB (eq. 2.1 weights); read as RGB
+    # it would not (that is the trap of handing cv2 frames to an RGB tracker).
+    np.testing.assert_allclose(to_gray(bgr, "bgr"), to_gray(rgb, "rgb"), atol=1e-6)
+    assert np.abs(to_gray(bgr, "rgb") - to_gray(rgb, "rgb")).max() > 0.01
+    r, g, b = 200, 100, 50
+    assert to_gray(np.array([[[b, g, r]]], np.uint8), "bgr")[0, 0] == pytest.approx(
+        (0.30 * r + 0.59 * g + 0.11 * b) / 255, abs=1e-6)
+    boxes = {}
+    for color, f in (("rgb", rgb), ("bgr", bgr)):
+        t = SiftTracker("jax", detector="opencv", color=color)
+        t.init(f, box)
+        ok, boxes[color] = t.update(f)
+        assert ok and t.state == "tracking" and 0.0 <= t.confidence <= 1.0
+    np.testing.assert_allclose(boxes["rgb"], boxes["bgr"], atol=1e-6)
+    g1 = to_gray(rgb, "rgb")
+    t = SiftTracker("jax", detector="opencv")
+    t.init(g1[..., None], box)  # H×W×1 gray
+    assert t.update(g1[..., None])[0]
+
+
+def test_lost_when_the_fish_leaves_and_reacquired(scene):
+    """The fish leaves the frame (camera pans away): lost at once, box None; it comes back:
+    reacquired by the whole-frame search with the last good model."""
+    frame, box = scene
+    t = SiftTracker("jax", detector="opencv")
+    t.init(frame, box)
+    bg = _texture(320, 240, seed=3)
+    x, y = 120, 100
+    states = []
+    for k in range(1, 16):
+        f = bg.copy()
+        patch, mask = _fish_patch(80)
+        xx = x + 12 * k if k < 8 else x + 12 * (16 - k)  # out past the right edge, then back
+        if xx + 80 <= 320:
+            f[y:y + 40, xx:xx + 80][mask] = 0.2 + 0.7 * patch[mask]
+        elif xx < 320:
+            m = mask[:, :320 - xx]
+            f[y:y + 40, xx:320][m] = 0.2 + 0.7 * patch[:, :320 - xx][m]
+        ok, b = t.update(f)
+        states.append(t.state)
+        visible = xx + 40 < 320  # centre in the frame
+        if not visible:
+            assert not ok and b is None and t.state == "lost", (k, t.state, t.reason)
+        if ok:
+            cx = b[0] + b[2] / 2
+            assert xx <= cx <= xx + 80, (k, b, xx)
+    assert "lost" in states and "reacquired" in states, states
+    assert states[-1] in ("tracking", "reacquired")
+
+
+# ------------------------------------------------------------------ real footage
+def _clip_frames(stop: int):
+    if not CLIP.exists():
+        pytest.skip(f"real footage not available: {CLIP} (../shared is absent)")
+    cap = cv2.VideoCapture(str(CLIP))
+    frames = []
+    while len(frames) <= stop:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    return frames
+
+
+def _truth():
+    from fishtrack.tracking.evaluate import read_truth_csv
+    import pathlib
+
+    return read_truth_csv(pathlib.Path(__file__).parent / "fixtures" / "aquarium_tracks.csv")
+
+
+def _run(tracker, frames, truth, start, stop):
+    from fishtrack.tracking.evaluate import evaluate_tracker
+
+    return evaluate_tracker(tracker, enumerate(frames), truth, start_frame=start, stop_frame=stop).score
+
+
+def test_real_clip_short_beats_mil():
+    """Fast version: the first 40 frames of track 3 (the issue's first fish: it swims away
+    diagonally over textured rock, its box mostly rock), OpenCV SIFT as the detector."""
+    truth = _truth()[3]
+    frames = _clip_frames(41)
+    ours = _run(SiftTracker("jax", detector="opencv", color="bgr"), frames, truth, 0, 40)
+    mil = _run(cv2.TrackerMIL_create(), frames, truth, 0, 40)
+    assert ours.centre_inside_rate >= 0.9, ours
+    assert ours.centre_inside_rate > mil.centre_inside_rate, (ours, mil)
+
+
+@pytest.mark.slow
+def test_real_clip_every_checked_track(request):
+    """Every checked track, whole length, the default (JAX) detector, against TrackerMIL
+    from the same box. Slow (~2 min per track on the loaded 2-core machine)."""
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow (the whole real clip, 5 tracks): run with -m slow")
+    frames = _clip_frames(418)
+    for tid, truth in _truth().items():
+        ours = _run(SiftTracker("jax", color="bgr"), frames, truth, None, None)
+        mil = _run(cv2.TrackerMIL_create(), frames, truth, None, None)
+        assert ours.centre_inside_rate > mil.centre_inside_rate, (tid, ours, mil)
+        if truth.visible.sum() < len(truth.visible):
+            assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (tid, ours, mil)
