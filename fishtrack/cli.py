@@ -17,6 +17,7 @@ _REGISTRARS: list[tuple[str, str]] = [
     ("fishtrack.demo", "add_parser"),
     ("fishtrack.synth.cli", "add_parser"),
     ("fishtrack.tracker_cli", "add_parser"),
+    ("fishtrack.tracking.cli", "add_parser"),
     ("fishtrack.sonar_cli", "add_parser"),
     ("fishtrack.tune_gabor", "add_parser"),
     ("fishtrack.estimation_cli", "add_fit_fusion_parser"),

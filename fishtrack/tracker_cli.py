@@ -30,7 +30,9 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fusion-params", type=pathlib.Path,
                    help="JSON written by 'fishtrack fit-fusion' (default: configured variances)")
     p.add_argument("--init-box", type=float, nargs=4, metavar=("X", "Y", "W", "H"),
-                   help="initial fish box for --method sift (default: truth of a synthetic dive)")
+                   help="initial fish box in frame 0, for --method sift only (default: truth "
+                        "of a synthetic dive); to start elsewhere in your own video use "
+                        "'fishtrack track VIDEO --box X Y W H --start FRAME'")
     p.add_argument("--no-video", action="store_true", help="skip the annotated video")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -64,6 +66,10 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
 
         kw["fusion_params"] = load_fusion_params(args.fusion_params)
     if args.init_box is not None:
+        if args.method != "sift":
+            raise ValueError(f"--init-box is used by --method sift only; --method {args.method} "
+                             "finds the fish by itself and would ignore it (add --method sift, "
+                             "or drop --init-box)")
         kw["init_box"] = tuple(args.init_box)
     return kw
 
@@ -112,6 +118,12 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    hint = f"for a plain video use 'fishtrack track {args.dive} --box X Y W H --out DIR'"
+    if args.dive.is_file() and args.dive.name != "metadata.json":
+        raise ValueError(f"{args.dive} is a file, not a dive folder (a folder with "
+                         f"metadata.json): {hint}")
+    if not args.dive.exists() and args.dive.suffix:
+        raise ValueError(f"{args.dive}: no such dive folder (a folder with metadata.json); {hint}")
     _, summary = run_and_report(args.dive, args.out, tracking_kwargs(args),
                                 video=not args.no_video, quiet=args.quiet)
     print_summary(summary, args.out)
