@@ -1,4 +1,1 @@
-"""Following one fish through a user's video: the tracker's parts and ``fishtrack track``.
-
-``fishtrack.tracking.cli`` is the ``fishtrack track VIDEO --box X Y W H --out DIR`` command.
-"""
+"""Following one fish through video: the fish model, recognition, camera motion, appearance."""
