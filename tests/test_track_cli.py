@@ -347,6 +347,17 @@ def test_bad_options_are_refused_before_anything_is_written(small_video, tmp_pat
     assert not (tmp_path / "o").exists()
 
 
+def test_box_without_features_is_refused(tmp_path, capsys):
+    path = tmp_path / "flat.mkv"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), FPS, (W, H))
+    for _ in range(3):
+        writer.write(np.full((H, W, 3), 128, np.uint8))  # uniform gray: no keypoint anywhere
+    writer.release()
+    rc, _, err = _track([path, "--box", *BOX0, "--out", tmp_path / "o", "--quiet"], capsys)
+    assert rc == 1 and "keypoint" in err.lower() and "frame 0" in err, err
+    assert not (tmp_path / "o" / "track.csv").exists()
+
+
 def test_missing_path(tmp_path, capsys):
     rc, _, err = _track([tmp_path / "nope.mp4", "--box", *BOX0, "--out", tmp_path / "o"], capsys)
     assert rc == 1 and f"{tmp_path / 'nope.mp4'}: no such file or folder" in err

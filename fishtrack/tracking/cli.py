@@ -690,6 +690,7 @@ def track_video(path: str | pathlib.Path, out: str | pathlib.Path, settings_args
     background = None
     bar = progress(_frames_expected(source, start, stop), "track", enabled=show_progress)
     t0 = time.perf_counter()
+    done_at: list[float] = []  # when each frame was done: the first ones include compiling
     aborted = None
     try:
         for index, frame in source.frames(start, stop):
@@ -704,6 +705,7 @@ def track_video(path: str | pathlib.Path, out: str | pathlib.Path, settings_args
                 rows.append(_empty_row(index, t))
             else:
                 rows.append(_step_row(index, t, tracker.update(frame)))
+            done_at.append(time.perf_counter())
             bar.update(1)
     except (Exception, KeyboardInterrupt) as exc:
         if not rows or isinstance(exc, TrackInputError):
@@ -740,7 +742,9 @@ def track_video(path: str | pathlib.Path, out: str | pathlib.Path, settings_args
                     "reports_state_and_confidence": tracker.reports_state,
                     "fallback": ("state/confidence from ok (tracking/1.0, lost/0.0)"
                                  if not tracker.reports_state else None),
-                    "track_s": elapsed, "frames_per_s": len(rows) / elapsed if elapsed else None},
+                    "track_s": elapsed, "frames_per_s": len(rows) / elapsed if elapsed else None,
+                    "frames_per_s_after_frame_2": ((len(done_at) - 3) / (done_at[-1] - done_at[2])
+                                                   if len(done_at) > 4 else None)},
         "outputs": {"track_csv": "track.csv", "summary_png": "summary.png",
                     "summary_json": "summary.json", "video": None},
         "problems": list(source.problems),
