@@ -580,6 +580,7 @@ def plot_summary(path: pathlib.Path, rows: list[dict], thumbnails: list[tuple[in
     conf = np.array([r["confidence"] for r in rows], np.float64)
     rng = np.array([r["range_m"] for r in rows], np.float64)
     rsd = np.array([r["range_sd_m"] for r in rows], np.float64)
+    state_of = {r["frame"]: r["state"] for r in rows}
     n_thumbs = max(len(thumbnails), 1)
     fig = plt.figure(figsize=(max(12, 2.2 * n_thumbs), 10))
     grid = fig.add_gridspec(3, 2 * n_thumbs, height_ratios=(1.3, 1.0, 0.8))
@@ -616,7 +617,7 @@ def plot_summary(path: pathlib.Path, rows: list[dict], thumbnails: list[tuple[in
     for k, (index, img) in enumerate(thumbnails):
         ax = fig.add_subplot(grid[2, 2 * k:2 * k + 2])
         ax.imshow(img)
-        ax.set_title(f"frame {index}", fontsize=9)
+        ax.set_title(f"frame {index}: {state_of.get(index, '')}", fontsize=9)
         ax.axis("off")
     fig.suptitle(title)
     fig.tight_layout()
@@ -784,6 +785,7 @@ def _render(source: FrameSource, rows: list[dict], settings: TrackSettings, out:
                                      probe_frames=cfg.probe_frames)
     thumbnails: list[tuple[int, np.ndarray]] = []
     wanted = set(thumbs_at)
+    last_box = None  # a lost frame's thumbnail shows where the fish was last seen
     bar = progress(len(rows), "video" if video else "thumbnails", enabled=show_progress)
     try:
         # the second pass meets the same damage as the first; FrameSource reports it once
@@ -793,6 +795,8 @@ def _render(source: FrameSource, rows: list[dict], settings: TrackSettings, out:
                 continue
             if not row["decoded"]:
                 frame = None
+            if row["ok"]:
+                last_box = (row["x"], row["y"], row["w"], row["h"])
             if video is None and index not in wanted:
                 bar.update(1)
                 continue
@@ -800,10 +804,10 @@ def _render(source: FrameSource, rows: list[dict], settings: TrackSettings, out:
             if video is not None:
                 video.write(img, index)
             if index in wanted:
+                crop = _around(img, last_box, scale, cfg.thumbnail_context)
                 th = cfg.thumbnail_width
-                thumbnails.append((index, cv2.resize(img, (th, max(1, round(th * img.shape[0]
-                                                                             / img.shape[1]))),
-                                                     interpolation=cv2.INTER_AREA)))
+                thumbnails.append((index, cv2.resize(crop, (th, max(1, round(
+                    th * crop.shape[0] / crop.shape[1]))), interpolation=cv2.INTER_AREA)))
             bar.update(1)
     finally:
         bar.close()
@@ -811,6 +815,21 @@ def _render(source: FrameSource, rows: list[dict], settings: TrackSettings, out:
             video.close()
             summary["outputs"]["video"] = video.to_dict()
     return thumbnails
+
+
+def _around(img: np.ndarray, box, scale: int, context: float) -> np.ndarray:
+    """The part of the drawn frame around ``box`` (``context`` times its size, at least a
+    third of the frame each way, 4:3), or the whole frame without a box."""
+    if box is None:
+        return img
+    h, w = img.shape[:2]
+    bx, by, bw, bh = (v * scale for v in box)
+    half_w = max(context * max(bw, bh * 4 / 3), w / 3) / 2
+    half_h = half_w * 3 / 4
+    cx, cy = bx + bw / 2, by + bh / 2
+    x0 = int(np.clip(cx - half_w, 0, max(w - 2 * half_w, 0)))
+    y0 = int(np.clip(cy - half_h, 0, max(h - 2 * half_h, 0)))
+    return img[y0:y0 + int(2 * half_h) + 1, x0:x0 + int(2 * half_w) + 1]
 
 
 def _write_json(path: pathlib.Path, obj: dict) -> None:

@@ -56,6 +56,8 @@ class TrackOutputConfig:
         n_thumbnails: thumbnails in the PNG summary (evenly spaced over the processed
             frames; the first lost frame replaces one when there is one).
         thumbnail_width: their width in pixels.
+        thumbnail_context: a thumbnail shows this many times the box's size around it
+            (at least a third of the frame), so the fish is big enough to see.
         summary_dpi: resolution of the PNG summary.
         line_px: line thickness of the drawn box, pixels at the drawn scale.
     """
@@ -66,5 +68,6 @@ class TrackOutputConfig:
     fallback_fps: float = 10.0
     n_thumbnails: int = 6
     thumbnail_width: int = 240
+    thumbnail_context: float = 3.0
     summary_dpi: int = 90
     line_px: int = 2
