@@ -328,9 +328,10 @@ def small_video(tmp_path_factory):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--box", "150", "40", "40", "30"], "--box 150 40 40 30: the box must lie inside frame 0, "
-                                         "which is 160x120"),
-    (["--box", "-5", "40", "40", "30"], "must lie inside frame 0"),
+    (["--box", "150", "40", "40", "30"], "--box 150 40 40 30: the box lies outside frame 0, "
+                                         "which is 160x120 (its centre (170, 55)"),
+    (["--box", "-30", "40", "20", "30"], "the box lies outside frame 0"),
+    (["--box", "30", "110", "40", "30"], "the box lies outside frame 0"),
     (["--box", "30", "40", "0", "30"], "--box 30 40 0 30: width and height must be positive"),
     (["--box", *map(str, BOX0), "--start", "5", "--stop", "3"],
      "--stop 3 must be after --start 5"),

@@ -9,9 +9,10 @@ Written to ``--out``:
 
 * ``track.csv`` — one row per frame: ``frame, time_s, decoded, ok, state, confidence,
   x, y, w, h, range_m, range_sd_m`` (box in pixels, empty where the fish is lost; the
-  monocular range D = d·L/l of the box size, :func:`fishtrack.tracker.box_monocular_ranges`).
-  ``state`` is the tracker's ``tracking`` / ``lost`` / ``reacquired``, or ``not_decoded`` for a
-  frame the reader could not decode (the tracker does not see it).
+  monocular range D = d·L/l of the box size, :func:`fishtrack.tracker.box_monocular_ranges`),
+  ``reason`` (the tracker's word on why a step was not ok). ``state`` is the tracker's
+  ``tracking`` / ``lost`` / ``reacquired``, or ``not_decoded`` for a frame the reader could
+  not decode (the tracker does not see it).
 * ``annotated.mp4`` (H.264) where the OpenCV build has an H.264 encoder, else
   ``annotated.webm`` (VP8, also plays in browsers), else ``annotated.avi`` (Motion JPEG, does
   not play in browsers), else ``annotated_frames/*.png``; each codec is proven by writing
@@ -66,7 +67,7 @@ IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".
 
 #: CSV columns, in order.
 CSV_COLUMNS = ("frame", "time_s", "decoded", "ok", "state", "confidence",
-               "x", "y", "w", "h", "range_m", "range_sd_m")
+               "x", "y", "w", "h", "range_m", "range_sd_m", "reason")
 
 #: The state written for a frame the reader could not decode (the tracker never saw it).
 NOT_DECODED = "not_decoded"
@@ -200,56 +201,34 @@ class TrackerStep(NamedTuple):
     """One step of the tracker, as ``fishtrack track`` records it."""
 
     ok: bool
-    box: tuple[float, float, float, float]
+    box: tuple[float, float, float, float] | None
     state: str
     confidence: float
+    reason: str
     log_scale_var: float
 
 
 class _Tracker:
-    """:class:`fishtrack.SiftTracker` behind the contract ``SiftTracker(backend=, color=)``,
-    ``init``, ``update -> (ok, box)``, ``state`` and ``confidence``.
-
-    Until branch ``tracker``'s API has landed (commit ``TRACKER API READY:``), a tracker
-    without ``color`` is built without it (our frames are RGB, its only order), and one
-    without ``state`` / ``confidence`` reads as ok → ``"tracking"`` / 1.0, not ok →
-    ``"lost"`` / 0.0; ``uses_fallback`` says which happened.
-    """
+    """:class:`fishtrack.SiftTracker` stepped frame by frame, each step read as a
+    :class:`TrackerStep` (its ``state``, ``confidence``, ``reason`` and the scale filter's
+    ``log_scale_var``, which the range's sd takes)."""
 
     def __init__(self, backend: str, color: str):
         from ..sift_tracker import SiftTracker
 
-        try:
-            self._tracker = SiftTracker(backend=backend, color=color)
-            self.takes_color = True
-        except TypeError as exc:
-            if "color" not in str(exc) or color != "rgb":
-                raise
-            self._tracker = SiftTracker(backend=backend)
-            self.takes_color = False
-        self.reports_state = hasattr(type(self._tracker), "state") or hasattr(
-            self._tracker, "state")
-
-    @property
-    def uses_fallback(self) -> bool:
-        return not (self.takes_color and self.reports_state)
+        self._tracker = SiftTracker(backend=backend, color=color)
 
     def _step(self, ok: bool, box) -> TrackerStep:
-        if self.reports_state:
-            state = str(self._tracker.state)
-            confidence = float(self._tracker.confidence)
-        else:
-            state, confidence = ("tracking", 1.0) if ok else ("lost", 0.0)
-        var = float(getattr(self._tracker, "log_scale_var", 0.0) or 0.0)
-        return TrackerStep(bool(ok), tuple(float(v) for v in box), state, confidence, var)
+        t = self._tracker
+        return TrackerStep(bool(ok), None if box is None else tuple(float(v) for v in box),
+                           str(t.state), float(t.confidence), str(t.reason),
+                           float(t.log_scale_var))
 
     def init(self, frame: np.ndarray, box, index: int) -> TrackerStep:
-        ok = self._tracker.init(frame, tuple(box))
-        if ok is False:
-            raise TrackInputError(
-                f"frame {index}: the box {tuple(box)} holds too few SIFT keypoints to build a "
-                "fish model (fewer than 3); draw the box around a textured part of the fish or "
-                "choose another --start")
+        try:
+            self._tracker.init(frame, tuple(box))
+        except ValueError as exc:  # a box the tracker cannot build a model from
+            raise TrackInputError(f"frame {index}: {exc}") from None
         return self._step(True, box)
 
     def update(self, frame: np.ndarray) -> TrackerStep:
@@ -326,18 +305,20 @@ def _default_fish_length_sd(length_m: float) -> float:
 
 
 def check_box(box, width: int, height: int, frame: int) -> tuple[float, float, float, float]:
-    """The box as floats, or a clear error: non-finite, zero or negative size, or not inside
-    the ``width`` x ``height`` frame."""
+    """The box as floats, or a clear error: non-finite, zero or negative size, or its centre
+    outside the ``width`` x ``height`` frame (the tracker's rule: a fish entering the frame
+    may be partly outside it)."""
     x, y, w, h = (float(v) for v in box)
     if not all(math.isfinite(v) for v in (x, y, w, h)):
         raise TrackInputError(f"--box {x:g} {y:g} {w:g} {h:g}: all four numbers must be finite")
     if w <= 0 or h <= 0:
         raise TrackInputError(f"--box {x:g} {y:g} {w:g} {h:g}: width and height must be "
                               f"positive (got a {w:g}x{h:g} box)")
-    if x < 0 or y < 0 or x + w > width or y + h > height:
+    cx, cy = x + w / 2, y + h / 2
+    if not (0 <= cx < width and 0 <= cy < height):
         raise TrackInputError(
-            f"--box {x:g} {y:g} {w:g} {h:g}: the box must lie inside frame {frame}, which is "
-            f"{width}x{height} (x + w <= {width}, y + h <= {height}, x, y >= 0)")
+            f"--box {x:g} {y:g} {w:g} {h:g}: the box lies outside frame {frame}, which is "
+            f"{width}x{height} (its centre ({cx:g}, {cy:g}) must be in the frame)")
     return x, y, w, h
 
 
@@ -633,14 +614,14 @@ def _empty_row(index: int, time_s: float) -> dict:
     return {"frame": index, "time_s": time_s, "decoded": False, "ok": False,
             "state": NOT_DECODED, "confidence": 0.0, "x": math.nan, "y": math.nan,
             "w": math.nan, "h": math.nan, "range_m": math.nan, "range_sd_m": math.nan,
-            "_log_scale_var": 0.0}
+            "reason": "not decoded", "_log_scale_var": 0.0}
 
 
 def _step_row(index: int, time_s: float, step: TrackerStep) -> dict:
     row = _empty_row(index, time_s)
-    row.update(decoded=True, ok=step.ok, state=step.state,
+    row.update(decoded=True, ok=step.ok, state=step.state, reason=step.reason,
                confidence=min(max(step.confidence, 0.0), 1.0), _log_scale_var=step.log_scale_var)
-    if step.ok:  # a lost fish has no box (never a stale one)
+    if step.ok and step.box is not None:  # a lost fish has no box (never a stale one)
         row.update(x=step.box[0], y=step.box[1], w=step.box[2], h=step.box[3])
     return row
 
@@ -739,10 +720,7 @@ def track_video(path: str | pathlib.Path, out: str | pathlib.Path, settings_args
                    "first_lost": lost[0][0] if lost else None,
                    "lost_at_end_from": lost[-1][0] if lost and lost[-1][1] == frames[-1] else None,
                    "lost_stretches": lost, "not_decoded_stretches": _runs(~decoded, frames)},
-        "tracker": {"class": "fishtrack.SiftTracker", "takes_color": tracker.takes_color,
-                    "reports_state_and_confidence": tracker.reports_state,
-                    "fallback": ("state/confidence from ok (tracking/1.0, lost/0.0)"
-                                 if not tracker.reports_state else None),
+        "tracker": {"class": "fishtrack.SiftTracker",
                     "track_s": elapsed, "frames_per_s": len(rows) / elapsed if elapsed else None,
                     "frames_per_s_after_frame_2": ((len(done_at) - 3) / (done_at[-1] - done_at[2])
                                                    if len(done_at) > 4 else None)},
