@@ -266,6 +266,29 @@ def test_track_falls_back_to_png_frames(tmp_path):
     assert [p.name for p in pngs] == [f"frame_{i:06d}.png" for i in range(3)]
 
 
+def test_failure_mid_run_keeps_the_track_so_far(tmp_path, monkeypatch):
+    from fishtrack.tracking import cli as track_cli
+
+    video = _write_video(tmp_path / "fish.mkv", "FFV1", n=8)
+    real_update, calls = track_cli._Tracker.update, []
+
+    def failing_update(self, frame):
+        calls.append(1)
+        if len(calls) == 4:  # frame 4
+            raise RuntimeError("simulated failure")
+        return real_update(self, frame)
+
+    monkeypatch.setattr(track_cli._Tracker, "update", failing_update)
+    with pytest.raises(RuntimeError, match="simulated failure"):
+        track_video(video, tmp_path / "o", {"box": BOX0}, show_progress=False,
+                    log=lambda *_: None)
+    _, rows = _read_csv(tmp_path / "o" / "track.csv")
+    assert [int(r["frame"]) for r in rows] == [0, 1, 2, 3]
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["frames"]["processed"] == 4
+    assert s["problems"] == ["stopped after frame 3: RuntimeError: simulated failure"]
+
+
 # --------------------------------------------------------------------------- damaged videos
 
 
@@ -375,6 +398,16 @@ def test_folder_without_images(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     rc, _, err = _track([tmp_path / "empty", "--box", *BOX0, "--out", tmp_path / "o"], capsys)
     assert rc == 1 and "folder holds no images" in err
+
+
+def test_help_names_every_option(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["track", "--help"])
+    out = capsys.readouterr().out
+    assert exc.value.code == 0
+    for option in ("--box", "--start", "--stop", "--out", "--backend", "--focal-px", "--hfov-deg",
+                   "--fish-length-m", "--fish-length-sd-m", "--fps", "--no-video", "--quiet"):
+        assert option in out
 
 
 def test_focal_and_hfov_are_exclusive(small_video, tmp_path, capsys):
