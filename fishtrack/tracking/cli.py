@@ -477,9 +477,10 @@ def _draw(frame: np.ndarray | None, row: dict, shape: tuple[int, int], scale: in
     if math.isfinite(row["range_m"]):
         lines.append(f"range {row['range_m']:.2f} +- {row['range_sd_m']:.2f} m")
     for k, text in enumerate(lines):
-        for thickness, text_color in ((3, (0, 0, 0)), (1, color)):  # outlined: legible anywhere
-            cv2.putText(img, text, (6, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, text_color,
-                        thickness, cv2.LINE_AA)
+        (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+        y = 16 + 16 * k
+        cv2.rectangle(img, (3, y - th - 3), (9 + tw, y + base), (0, 0, 0), -1)  # legible anywhere
+        cv2.putText(img, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
     return img
 
 
