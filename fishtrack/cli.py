@@ -20,7 +20,7 @@ _REGISTRARS: list[tuple[str, str]] = [
     ("fishtrack.sonar_cli", "add_parser"),
     ("fishtrack.tune_gabor", "add_parser"),
     ("fishtrack.estimation_cli", "add_fit_fusion_parser"),
-    ("fishtrack.bench_cli", "add_parser"),
+    ("fishtrack.bench.cli", "add_parser"),
 ]
 
 

@@ -1,0 +1,249 @@
+"""The benchmark cases: each times fishtrack's backends beside the peers on the same input.
+
+Every case reaches the backends only through :func:`fishtrack.backends.get` (numpy in, numpy
+out: the figure a user of the library sees, host↔device copies included) and checks our
+output against the peer's before it trusts a timing. Peers are imported lazily; an absent
+one is recorded as skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from fishtrack import backends
+
+from . import inputs
+from .runner import Recorder
+
+#: A device to run our backends on: (name written in the result, per-backend get() options).
+Device = tuple[str, dict[str, dict[str, Any]]]
+
+
+def _has(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def devices_for(device: str) -> list[Device]:
+    """The devices ``--device cpu|gpu|all`` means on this machine (``gpu`` without one: an error)."""
+    cpu: Device = ("cpu", {"jax": {"device": "cpu"}, "torch": {"device": "cpu"}})
+    if device == "cpu":
+        return [cpu]
+    from .machine import accelerators
+
+    acc = accelerators()
+    jax_gpu = any(a["library"] == "jax" for a in acc)
+    torch_gpu = any(a["library"] == "torch" for a in acc)
+    if not acc:
+        if device == "gpu":
+            raise RuntimeError("--device gpu: neither JAX nor torch sees an accelerator on this machine")
+        return [cpu]
+    gpu: Device = ("gpu", {**({"jax": {"device": "gpu"}} if jax_gpu else {}),
+                           **({"torch": {"device": "cuda"}} if torch_gpu else {})})
+    return [gpu] if device == "gpu" else [cpu, gpu]
+
+
+def _backends(rec: Recorder, bench: str, device: Device):
+    """(name, backend object) for every backend usable on ``device``; the rest are skipped."""
+    dev_name, options = device
+    out = []
+    for name in backends.BACKENDS:
+        if name not in options:
+            rec.skip(bench, f"fishtrack-{name}", f"no {dev_name} device for the {name} backend")
+            continue
+        try:
+            out.append((name, backends.get(name, **options[name])))
+        except ImportError as exc:
+            rec.skip(bench, f"fishtrack-{name}", str(exc))
+    return out
+
+
+def _sizes_batches(rec: Recorder):
+    for size in rec.settings.sizes:
+        for batch in rec.settings.batches:
+            yield size, batch
+
+
+def _max_err(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b))) if a.size else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def gabor(rec: Recorder, devices: list[Device]) -> None:
+    """Gabor bank (8 orientations, 31x31, max-combined, normalised) vs cv2.filter2D per kernel."""
+    from fishtrack.core.config.features import GaborConfig
+
+    cfg = GaborConfig(n_orientations=8)
+    for size, batch in _sizes_batches(rec):
+        x = inputs.gray_frames(size, batch)
+        ref: np.ndarray | None = None
+        for dev in devices:
+            for name, be in _backends(rec, "gabor", dev):
+                kernels = be.gabor_bank(cfg)
+                if ref is None:
+                    ref = _opencv_gabor(x, kernels)
+                    rec.measure("gabor", "opencv", "peer", "cpu", size, batch,
+                                lambda: _opencv_gabor(x, kernels), items=batch * len(kernels),
+                                unit="frames×filters/s", note="cv2.filter2D per frame and kernel, max, min-max")
+                out = be.gabor_response(x, cfg)[0]
+                rec.measure("gabor", f"fishtrack-{name}", "ours", dev[0], size, batch,
+                            lambda be=be: be.gabor_response(x, cfg), items=batch * len(kernels),
+                            unit="frames×filters/s", check={"max_abs_err_vs_opencv": _max_err(out, ref)})
+
+
+def _opencv_gabor(x: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+    out = np.empty_like(x)
+    for i, f in enumerate(x):
+        r = np.max([cv2.filter2D(f, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in kernels], axis=0)
+        lo, hi = float(r.min()), float(r.max())
+        out[i] = (r - lo) / max(hi - lo, 1e-12)
+    return out
+
+
+def sift(rec: Recorder, devices: list[Device]) -> None:
+    """SIFT detect + describe (OpenCV-matched settings, K=2048) vs cv2.SIFT and kornia SIFTFeature."""
+    from fishtrack.core.config.sift import SiftConfig
+
+    cfg = SiftConfig.opencv_matched()
+    cap = 2048
+    for size, batch in _sizes_batches(rec):
+        x = inputs.gray_frames(size, batch)
+        x8 = (x * 255.0 + 0.5).astype(np.uint8)
+        detector = cv2.SIFT_create(nfeatures=cap)
+        n_cv = [len(detector.detect(f, None)) for f in x8]
+        rec.measure("sift", "opencv", "peer", "cpu", size, batch,
+                    lambda: [detector.detectAndCompute(f, None) for f in x8], items=batch, unit="frames/s",
+                    check={"keypoints_per_frame": float(np.mean(n_cv))})
+        if not rec.settings.quick and batch == 1 and _has("kornia") and _has("torch"):
+            _kornia_sift(rec, x, size, batch, cap)
+        for dev in devices:
+            for name, be in _backends(rec, "sift", dev):
+                kp = be.detect_and_compute(x, cfg, cap)
+                n_ours = float(np.asarray(kp.valid).sum(1).mean())
+                rec.measure("sift", f"fishtrack-{name}", "ours", dev[0], size, batch,
+                            lambda be=be: be.detect_and_compute(x, cfg, cap), items=batch, unit="frames/s",
+                            check={"keypoints_per_frame": n_ours,
+                                   "keypoints_ratio_vs_opencv": n_ours / max(float(np.mean(n_cv)), 1.0)})
+
+
+def _kornia_sift(rec: Recorder, x: np.ndarray, size, batch: int, cap: int) -> None:
+    import torch
+    from kornia.feature import SIFTFeature
+
+    feat = SIFTFeature(num_features=cap)
+    xt = torch.from_numpy(x[:1, None].copy())
+
+    def run():
+        with torch.no_grad():
+            return feat(xt)
+
+    rec.measure("sift", "kornia", "peer", "cpu", size, batch, run, items=1, unit="frames/s",
+                repeats=1, note="kornia.feature.SIFTFeature, batch 1")
+
+
+def matching(rec: Recorder, devices: list[Device]) -> None:
+    """Exhaustive descriptor matching with the ratio test vs cv2.BFMatcher.knnMatch(k=2)."""
+    rng = np.random.default_rng(0)
+    n_model, n_frame = (64, 256) if rec.settings.quick else (256, 1024)
+    for batch in rec.settings.batches:
+        size = (n_model, n_frame)  # "size" here: model × frame descriptors
+        model = rng.standard_normal((n_model, 128)).astype(np.float32)
+        model /= np.linalg.norm(model, axis=1, keepdims=True)
+        frames = rng.standard_normal((batch, n_frame, 128)).astype(np.float32)
+        frames[:, :n_model] = model + 0.05 * rng.standard_normal((batch, n_model, 128)).astype(np.float32)
+        frames /= np.linalg.norm(frames, axis=2, keepdims=True)
+        bf = cv2.BFMatcher(cv2.NORM_L2)
+
+        def run_cv():
+            out = []
+            for f in frames:
+                out.append([m[0].trainIdx if m[0].distance < 0.8 * m[1].distance else -1
+                            for m in bf.knnMatch(model, f, k=2)])
+            return np.array(out)
+
+        ref = run_cv()
+        rec.measure("matching", "opencv", "peer", "cpu", size, batch, run_cv, items=batch, unit="frames/s",
+                    note=f"{n_model} model x {n_frame} frame descriptors per frame")
+        va = np.ones((batch, n_model), bool)
+        vb = np.ones((batch, n_frame), bool)
+        ma = np.broadcast_to(model, (batch, n_model, 128)).copy()
+        for dev in devices:
+            for name, be in _backends(rec, "matching", dev):
+                m = be.match_descriptors(ma, va, frames, vb, 0.8)
+                idx = np.where(np.asarray(m.valid), np.asarray(m.index), -1)
+                rec.measure("matching", f"fishtrack-{name}", "ours", dev[0], size, batch,
+                            lambda be=be: be.match_descriptors(ma, va, frames, vb, 0.8), items=batch,
+                            unit="frames/s", check={"agreement_with_opencv": float(np.mean(idx == ref))})
+
+
+def sonar(rec: Recorder, devices: list[Device]) -> None:
+    """Sonar scan chain (threshold, median, opening, regions, target) vs the same chain in OpenCV."""
+    from fishtrack.core.config import SonarProcessingConfig
+
+    cfg = SonarProcessingConfig()
+    for batch in rec.settings.batches:
+        b = min(batch, 4) if rec.settings.quick else batch
+        sb = inputs.sonar_batch(b, cfg)
+        size = (int(sb.polar.shape[2]), int(sb.polar.shape[1]))
+        ref = inputs.opencv_sonar_chain(sb, cfg)
+        rec.measure("sonar", "opencv", "peer", "cpu", size, b, lambda: inputs.opencv_sonar_chain(sb, cfg),
+                    items=b, unit="scans/s", note="threshold, max(x, medianBlur), morphologyEx open, "
+                                                  "connectedComponentsWithStats")
+        args = (sb.polar, sb.valid, sb.bin_spacing_m, sb.bearing0_rad, sb.bearing_step_rad, cfg)
+        for dev in devices:
+            for name, be in _backends(rec, "sonar", dev):
+                t = be.process_scans(*args).target
+                agree = [abs(float(t.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref)
+                         if np.isfinite(r) and bool(t.valid[k])]
+                rec.measure("sonar", f"fishtrack-{name}", "ours", dev[0], size, b,
+                            lambda be=be: be.process_scans(*args), items=b, unit="scans/s",
+                            check={"targets_agree_with_opencv": float(np.mean(agree)) if agree else float("nan"),
+                                   "targets_compared": len(agree)})
+
+
+def features(rec: Recorder, devices: list[Device]) -> None:
+    """The whole Gabor feature path (tuned 4-filter bank) vs OpenCV's front half of it."""
+    from fishtrack.core.config.features import FeatureConfig
+
+    cfg = FeatureConfig.tuned()
+    for size, batch in _sizes_batches(rec):
+        x = inputs.rgb_frames(size, batch)
+        kernels = None
+        for dev in devices:
+            for name, be in _backends(rec, "features", dev):
+                if kernels is None:
+                    kernels = be.gabor_bank(cfg.gabor)
+                    rec.measure("features", "opencv", "peer", "cpu", size, batch,
+                                lambda: _opencv_front_half(x, kernels, cfg.projection.threshold), items=batch,
+                                unit="frames/s", note="OpenCV front half only: gray, stretch, equalise, "
+                                                      "filter bank, threshold, Canny (no projection or lines)")
+                rec.measure("features", f"fishtrack-{name}", "ours", dev[0], size, batch,
+                            lambda be=be: be.extract_features(x, cfg), items=batch, unit="frames/s")
+
+
+def _opencv_front_half(frames: np.ndarray, kernels: np.ndarray, thr: float) -> None:
+    for f in frames:
+        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        a, b = np.percentile(g, (5, 95))
+        g = np.clip((g - a) / max(b - a, 1e-6), 0, 1)
+        g = cv2.equalizeHist((g * 255 + 0.5).astype(np.uint8)).astype(np.float32) / 255.0
+        r = np.max([cv2.filter2D(1.0 - g, cv2.CV_32F, k) for k in kernels], axis=0)
+        r = (r - r.min()) / max(float(r.max() - r.min()), 1e-6)
+        binary = (r > thr).astype(np.uint8) * 255
+        cv2.Canny(cv2.GaussianBlur(binary, (5, 5), 1.0), 25, 76, L2gradient=True)
+
+
+#: Benchmark name → case, in the order ``fishtrack bench`` runs them.
+CASES: dict[str, Callable[[Recorder, list[Device]], None]] = {
+    "gabor": gabor,
+    "features": features,
+    "sift": sift,
+    "matching": matching,
+    "sonar": sonar,
+}

@@ -1,0 +1,74 @@
+"""``fishtrack bench``: time fishtrack beside its peers on this machine, in an installed package."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+
+def _sizes(text: str) -> tuple[tuple[int, int], ...]:
+    try:
+        out = tuple(tuple(int(v) for v in s.lower().split("x")) for s in text.split(",") if s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"sizes must look like 320x240,640x480, got {text!r}") from None
+    if not out or any(len(s) != 2 for s in out):
+        raise argparse.ArgumentTypeError(f"sizes must look like 320x240,640x480, got {text!r}")
+    return out  # type: ignore[return-value]
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench", help="time fishtrack beside OpenCV/kornia/filterpy on this machine",
+        description="Run benchmarks of the installed package: each backend on each device, and the "
+                    "peers a user would pick instead (OpenCV, kornia, filterpy) on the same input in "
+                    "the same run. Prints a table; --json writes every figure with the machine and "
+                    "versions (validated against the package's schema), --plot a PNG.")
+    p.add_argument("names", nargs="*", help="benchmarks to run (default: all); --list shows them")
+    p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--device", choices=("cpu", "gpu", "all"), default="cpu",
+                   help="where fishtrack's backends run (peers run where they run); default cpu")
+    p.add_argument("--sizes", type=_sizes, default=None, help="frame sizes WxH, comma-separated (default 320x240,640x480)")
+    p.add_argument("--batch", type=_ints, default=None, help="batch sizes, comma-separated (default 1,16)")
+    p.add_argument("--repeats", type=int, default=None, help="timed repeats per measurement (default 3)")
+    p.add_argument("--quick", action="store_true", help="tiny inputs, one repeat: seconds in all (what CI runs)")
+    p.add_argument("--json", type=pathlib.Path, default=None, help="write the result document here")
+    p.add_argument("--plot", type=pathlib.Path, default=None, help="write a PNG of throughput against batch")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from . import report
+    from .cases import CASES
+    from .runner import Settings, run as run_suite, validate
+
+    if args.list:
+        for name, fn in CASES.items():
+            print(f"{name:10s} {fn.__doc__.strip().splitlines()[0]}")
+        return 0
+    names = tuple(args.names) or tuple(CASES)
+    base = Settings.quick_settings(names, args.device) if args.quick else Settings(names=names, device=args.device)
+    settings = Settings(names=names, device=args.device, sizes=args.sizes or base.sizes,
+                        batches=args.batch or base.batches, quick=base.quick,
+                        repeats=args.repeats or base.repeats)
+    doc = run_suite(settings)
+    print(report.table(doc))
+    if args.json:
+        try:
+            validate(doc)
+        except ImportError:
+            print("fishtrack bench: jsonschema not installed; result not validated", file=sys.stderr)
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.plot:
+        print(f"wrote {report.plot(doc, args.plot)}")
+    return 0

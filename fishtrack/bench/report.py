@@ -1,0 +1,69 @@
+"""A benchmark result as a terminal table and as a PNG of throughput against batch size."""
+
+from __future__ import annotations
+
+import pathlib
+from collections import defaultdict
+from typing import Any
+
+
+def table(doc: dict[str, Any]) -> str:
+    """One line per measurement: throughput, first call (compile) and the ratio to each peer."""
+    by_key = defaultdict(list)
+    for r in doc["ratios"]:
+        by_key[(r["benchmark"], r["ours"], r["device"], tuple(r["size"]), r["batch"])].append(r)
+    head = f"{'benchmark':10s} {'impl':16s} {'device':6s} {'size':>9s} {'batch':>5s} {'throughput':>18s} {'first call':>10s}  ratio vs peer(s)"
+    lines = [head, "-" * len(head)]
+    for m in doc["measurements"]:
+        size = f"{m['size'][0]}x{m['size'][1]}"
+        key = (m["benchmark"], m["impl"], m["device"], tuple(m["size"]), m["batch"])
+        rs = ", ".join(f"{r['ratio']:.2f}x {r['peer']}" for r in by_key.get(key, []))
+        tp = f"{m['throughput']:.1f} {m['unit']}"
+        lines.append(f"{m['benchmark']:10s} {m['impl']:16s} {m['device']:6s} {size:>9s} {m['batch']:5d} "
+                     f"{tp:>18s} {m['first_call_s']:9.2f}s  {rs}")
+    for s in doc["skipped"]:
+        lines.append(f"{s['benchmark']:10s} {s['impl']:16s} skipped: {s['reason']}")
+    acc = doc["machine"].get("accelerators") or []
+    gpu = ", ".join(a["name"] for a in acc) or "none"
+    lines.append(f"machine: {doc['machine']['cpu_model']} ({doc['machine']['cpu_count']} cores), "
+                 f"accelerators: {gpu}, load {doc['machine'].get('load_average_1min')}")
+    return "\n".join(lines)
+
+
+def plot(doc: dict[str, Any], path: str | pathlib.Path) -> pathlib.Path:
+    """Throughput against batch size, one panel per benchmark, one line per (impl, device, size).
+
+    Uses a ``Figure`` with the Agg canvas directly: no process-wide backend switch."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = list(dict.fromkeys(m["benchmark"] for m in doc["measurements"]))
+    n = max(len(names), 1)
+    cols = min(3, n)
+    rows = (n + cols - 1) // cols
+    fig = Figure(figsize=(5.0 * cols, 3.6 * rows), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    for i, name in enumerate(names):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        series = defaultdict(list)
+        unit = ""
+        for m in doc["measurements"]:
+            if m["benchmark"] != name:
+                continue
+            unit = m["unit"]
+            series[(m["impl"], m["device"], f"{m['size'][0]}x{m['size'][1]}", m["role"])].append(
+                (m["batch"], m["throughput"]))
+        for (impl, dev, size, role), pts in sorted(series.items()):
+            pts.sort()
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o",
+                    linestyle="-" if role == "ours" else "--", label=f"{impl} {dev} {size}")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel("batch")
+        ax.set_ylabel(unit)
+        ax.set_title(name)
+        ax.legend(fontsize=6)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path

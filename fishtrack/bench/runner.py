@@ -1,0 +1,151 @@
+"""Run benchmark cases, collect their measurements, and pair each of ours with its peers.
+
+A *case* (see :mod:`fishtrack.bench.cases`) measures fishtrack's implementation on each
+backend and device beside the peers a user would otherwise pick (OpenCV, kornia, filterpy),
+in the same process on the same input, through a :class:`Recorder`. Every ratio in the result
+is computed here from two measurements of the same run — never from stored figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import traceback
+from typing import Any, Callable
+
+from .machine import machine_info
+from .timing import time_call
+
+SCHEMA_PATH = pathlib.Path(__file__).with_name("schema.json")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What to run: benchmark names, device ("cpu" | "gpu" | "all"), frame sizes (W, H),
+    batch sizes, quick mode (tiny inputs, one repeat: seconds in all) and timed repeats."""
+
+    names: tuple[str, ...]
+    device: str = "cpu"
+    sizes: tuple[tuple[int, int], ...] = ((320, 240), (640, 480))
+    batches: tuple[int, ...] = (1, 16)
+    quick: bool = False
+    repeats: int = 3
+
+    def __post_init__(self) -> None:
+        if self.device not in ("cpu", "gpu", "all"):
+            raise ValueError(f"device must be 'cpu', 'gpu' or 'all', got {self.device!r}")
+        if not self.sizes or any(len(s) != 2 or min(s) < 16 for s in self.sizes):
+            raise ValueError(f"sizes must be (W, H) pairs of at least 16 px, got {self.sizes}")
+        if not self.batches or min(self.batches) < 1:
+            raise ValueError(f"batches must be positive, got {self.batches}")
+        if self.repeats < 1:
+            raise ValueError(f"repeats must be at least 1, got {self.repeats}")
+
+    @classmethod
+    def quick_settings(cls, names: tuple[str, ...], device: str = "cpu") -> "Settings":
+        """Tiny inputs and one repeat: every benchmark in seconds (what CI runs)."""
+        return cls(names=names, device=device, sizes=((128, 96),), batches=(1, 2), quick=True, repeats=1)
+
+
+class Recorder:
+    """Collects the measurements and skips of one run."""
+
+    def __init__(self, settings: Settings, progress: Callable[[str], None] | None = None):
+        self.settings = settings
+        self.measurements: list[dict[str, Any]] = []
+        self.skipped: list[dict[str, str]] = []
+        self._progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+
+    def measure(self, benchmark: str, impl: str, role: str, device: str, size: tuple[int, int],
+                batch: int, fn: Callable[[], Any], *, items: int, unit: str,
+                check: dict[str, Any] | None = None, note: str | None = None,
+                repeats: int | None = None) -> dict[str, Any]:
+        """Time ``fn`` (which processes ``items`` units) and record it."""
+        t = time_call(fn, repeats=repeats or self.settings.repeats,
+                      min_seconds=0.0 if self.settings.quick else 0.5)
+        row: dict[str, Any] = {
+            "benchmark": benchmark, "impl": impl, "role": role, "device": device,
+            "size": [int(size[0]), int(size[1])], "batch": int(batch), "unit": unit,
+            "throughput": items / t.median_s, "first_call_s": t.first_s, "median_s": t.median_s,
+            "min_s": t.min_s, "repeats": t.repeats,
+        }
+        if check:
+            row["check"] = check
+        if note:
+            row["note"] = note
+        self.measurements.append(row)
+        self._progress(f"  {benchmark:10s} {impl:16s} {device:4s} {size[0]}x{size[1]} b{batch:<3d} "
+                       f"{row['throughput']:10.1f} {unit}  (first call {t.first_s:.2f} s)")
+        return row
+
+    def skip(self, benchmark: str, impl: str, reason: str) -> None:
+        self.skipped.append({"benchmark": benchmark, "impl": impl, "reason": reason})
+        self._progress(f"  {benchmark:10s} {impl:16s} skipped: {reason}")
+
+
+def ratios(measurements: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Our throughput over each peer's, for every (benchmark, size, batch) both were measured at."""
+    out = []
+    peers = [m for m in measurements if m["role"] == "peer"]
+    for m in measurements:
+        if m["role"] != "ours":
+            continue
+        for p in peers:
+            if (p["benchmark"], p["size"], p["batch"]) == (m["benchmark"], m["size"], m["batch"]):
+                out.append({"benchmark": m["benchmark"], "ours": m["impl"], "peer": p["impl"],
+                            "device": m["device"], "size": m["size"], "batch": m["batch"],
+                            "ratio": m["throughput"] / p["throughput"]})
+    return out
+
+
+def run(settings: Settings, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run ``settings.names`` and return the result document (see ``schema.json``).
+
+    A case that fails is recorded as skipped with its error (the others still run)."""
+    from .cases import CASES, devices_for
+
+    unknown = [n for n in settings.names if n not in CASES]
+    if unknown:
+        raise ValueError(f"unknown benchmark(s) {unknown}; available: {sorted(CASES)}")
+    rec = Recorder(settings, progress)
+    devices = devices_for(settings.device)
+    for name in settings.names:
+        rec._progress(f"== {name}: {CASES[name].__doc__.strip().splitlines()[0]}")
+        try:
+            CASES[name](rec, devices)
+        except Exception as exc:  # noqa: BLE001 - one broken case must not lose the others
+            rec.skip(name, "*", f"{type(exc).__name__}: {exc}")
+            if "--traceback" in sys.argv:
+                traceback.print_exc()
+    doc = {
+        "schema_version": 1,
+        "machine": machine_info(),
+        "settings": {"names": list(settings.names), "device": settings.device,
+                     "sizes": [list(s) for s in settings.sizes], "batches": list(settings.batches),
+                     "quick": settings.quick, "repeats": settings.repeats},
+        "measurements": rec.measurements,
+        "ratios": ratios(rec.measurements),
+        "skipped": rec.skipped,
+    }
+    return _finite(doc)
+
+
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN/inf: replace them by None inside checks (never in timings)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def validate(doc: dict[str, Any]) -> None:
+    """Check ``doc`` against ``schema.json`` (needs the ``jsonschema`` package)."""
+    import jsonschema
+
+    jsonschema.validate(doc, json.loads(SCHEMA_PATH.read_text()))

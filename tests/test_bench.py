@@ -1,0 +1,105 @@
+"""``fishtrack bench``: runs from an installed package, its JSON validates, ratios come from the run."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jsonschema
+import pytest
+
+from fishtrack.bench import SCHEMA_PATH, Settings, ratios, validate
+from fishtrack.bench import report
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _m(bench, impl, role, size, batch, thr, device="cpu"):
+    return {"benchmark": bench, "impl": impl, "role": role, "device": device, "size": list(size),
+            "batch": batch, "unit": "frames/s", "throughput": thr, "first_call_s": 1.0,
+            "median_s": batch / thr, "min_s": batch / thr, "repeats": 1}
+
+
+def test_ratios_pair_each_of_ours_with_the_peer_of_the_same_input():
+    ms = [_m("sift", "opencv", "peer", (320, 240), 1, 100.0), _m("sift", "opencv", "peer", (640, 480), 1, 25.0),
+          _m("sift", "fishtrack-jax", "ours", (320, 240), 1, 50.0),
+          _m("sift", "fishtrack-jax", "ours", (640, 480), 1, 50.0),
+          _m("sift", "fishtrack-jax", "ours", (640, 480), 16, 80.0),  # no peer at batch 16: no ratio
+          _m("gabor", "opencv", "peer", (320, 240), 1, 10.0)]
+    rs = ratios(ms)
+    assert [(r["size"], r["ratio"]) for r in rs] == [([320, 240], 0.5), ([640, 480], 2.0)]
+    assert all(r["peer"] == "opencv" and r["benchmark"] == "sift" for r in rs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"device": "tpu"}, "device must be"),
+    ({"sizes": ((8, 8),)}, "at least 16 px"),
+    ({"batches": (0,)}, "batches must be positive"),
+    ({"repeats": 0}, "repeats must be at least 1"),
+])
+def test_settings_reject_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Settings(names=("sift",), **kwargs)
+
+
+def test_unknown_benchmark_is_named():
+    from fishtrack.bench import run
+
+    with pytest.raises(ValueError, match=r"unknown benchmark\(s\) \['nope'\]"):
+        run(Settings(names=("nope",)))
+
+
+def test_schema_rejects_a_document_without_the_machine():
+    doc = {"schema_version": 1, "settings": {}, "measurements": [], "ratios": [], "skipped": []}
+    with pytest.raises(jsonschema.ValidationError, match="machine"):
+        validate(doc)
+
+
+def test_gpu_device_without_an_accelerator_is_a_clear_error():
+    from fishtrack.bench.cases import devices_for
+    from fishtrack.bench.machine import accelerators
+
+    if accelerators():
+        pytest.skip("this machine has an accelerator")
+    with pytest.raises(RuntimeError, match="neither JAX nor torch sees an accelerator"):
+        devices_for("gpu")
+
+
+def test_quick_suite_from_a_fresh_install_validates(tmp_path):
+    """Install the package (not the source tree) into a folder, run every benchmark at a tiny
+    size from elsewhere, and check the JSON and the ratios against its own measurements."""
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(REPO)], check=True, capture_output=True, timeout=300)
+    assert (target / "fishtrack" / "bench" / "schema.json").exists(), "schema.json not shipped"
+    out = tmp_path / "bench.json"
+    png = tmp_path / "bench.png"
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    proc = subprocess.run([sys.executable, "-m", "fishtrack", "bench", "--quick", "--json", str(out),
+                           "--plot", str(png)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    jsonschema.validate(doc, json.loads(SCHEMA_PATH.read_text()))
+    import fishtrack.bench.cases as cases
+
+    assert set(doc["settings"]["names"]) == set(cases.CASES)
+    # Every benchmark measured ours and a peer, and nothing was skipped for an error.
+    errors = [s for s in doc["skipped"] if s["impl"] == "*"]
+    assert not errors, errors
+    for name in cases.CASES:
+        roles = {m["role"] for m in doc["measurements"] if m["benchmark"] == name}
+        assert roles == {"ours", "peer"}, (name, roles)
+    # Each ratio is the quotient of two measurements of this very run.
+    by = {(m["benchmark"], m["impl"], m["device"], tuple(m["size"]), m["batch"]): m["throughput"]
+          for m in doc["measurements"]}
+    for r in doc["ratios"]:
+        ours = by[(r["benchmark"], r["ours"], r["device"], tuple(r["size"]), r["batch"])]
+        peer = by[(r["benchmark"], r["peer"], "cpu", tuple(r["size"]), r["batch"])]
+        assert r["ratio"] == pytest.approx(ours / peer, rel=1e-12)
+    assert png.stat().st_size > 1000
+    assert "ratio vs peer" in proc.stdout
+    assert report.table(doc).count("\n") >= len(doc["measurements"])
