@@ -13,6 +13,7 @@ which the application imports directly (README, "Architecture").
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -36,6 +37,15 @@ from fishtrack.core.types import (
 )
 
 __all__ = ["JaxBackend", "backend", "make"]
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _gabor_response(enhanced, config: GaborConfig):
+    """Filter and normalise in one compiled call (eager dispatch of the FFT chain costs more
+    than the FFTs at 320×240)."""
+    from . import gabor
+
+    return gabor.normalize_response(gabor.gabor_filter(enhanced, config))
 
 
 def _host(tree):
@@ -84,11 +94,14 @@ class JaxBackend:
 
         return _host(preprocess.preprocess(self._put(images, jnp.float32), config))
 
-    def gabor_response(self, enhanced, config: GaborConfig | None = None):
+    def gabor_bank(self, config: GaborConfig | None = None) -> np.ndarray:
         from . import gabor
 
-        resp = gabor.gabor_filter(self._put(enhanced, jnp.float32), config)
-        return _host(gabor.normalize_response(resp))
+        cfg = config or GaborConfig()
+        return np.asarray(gabor.gabor_bank(gabor.params_from_config(cfg), cfg.ksize, cfg.zero_mean))
+
+    def gabor_response(self, enhanced, config: GaborConfig | None = None):
+        return _host(_gabor_response(self._put(enhanced, jnp.float32), config or GaborConfig()))
 
     def fit_gabor(self, enhanced, masks, gabor_config: GaborConfig, *, max_steps: int,
                   rtol: float, atol: float) -> dict[str, Any]:

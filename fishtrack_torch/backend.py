@@ -116,6 +116,12 @@ class TorchBackend:
         return _squeeze_channel(_np(enhanced)), _np(spread)
 
     @torch.no_grad()
+    def gabor_bank(self, config: GaborConfig | None = None) -> np.ndarray:
+        from . import gabor
+
+        return _np(gabor.gabor_bank(config or GaborConfig()))
+
+    @torch.no_grad()
     def gabor_response(self, enhanced, config: GaborConfig | None = None):
         from . import gabor
 

@@ -118,6 +118,11 @@ class Backend(Protocol):
         """
         ...
 
+    def gabor_bank(self, config: GaborConfig | None = None) -> np.ndarray:
+        """The config's even Gabor kernels (eq. 2.10–2.12), (K, ksize, ksize) float32, as
+        :meth:`gabor_response` correlates them with the frames (``cv2.filter2D`` order)."""
+        ...
+
     def gabor_response(self, enhanced: np.ndarray, config: GaborConfig | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
         """The Gabor filter (or bank, max-combined) response, min–max normalised per frame.

@@ -87,19 +87,20 @@ def gabor(rec: Recorder, devices: list[Device]) -> None:
             for name, be in _backends(rec, "gabor", dev):
                 kernels = be.gabor_bank(cfg)
                 if ref is None:
-                    ref = _opencv_gabor(x, kernels)
+                    ref = _opencv_gabor(x, kernels, cfg.polarity)
                     rec.measure("gabor", "opencv", "peer", "cpu", size, batch,
-                                lambda: _opencv_gabor(x, kernels), items=batch * len(kernels),
+                                lambda: _opencv_gabor(x, kernels, cfg.polarity), items=batch * len(kernels),
                                 unit="frames×filters/s", note="cv2.filter2D per frame and kernel, max, min-max")
-                out = be.gabor_response(x, cfg)[0]
                 rec.measure("gabor", f"fishtrack-{name}", "ours", dev[0], size, batch,
                             lambda be=be: be.gabor_response(x, cfg), items=batch * len(kernels),
-                            unit="frames×filters/s", check={"max_abs_err_vs_opencv": _max_err(out, ref)})
+                            unit="frames×filters/s",
+                            check=lambda out, ref=ref: {"max_abs_err_vs_opencv": _max_err(out[0], ref)})
 
 
-def _opencv_gabor(x: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+def _opencv_gabor(x: np.ndarray, kernels: np.ndarray, polarity: int) -> np.ndarray:
+    """The bank's max response per pixel, min–max normalised (what ``gabor_response`` returns)."""
     out = np.empty_like(x)
-    for i, f in enumerate(x):
+    for i, f in enumerate(1.0 - x if polarity < 0 else x):
         r = np.max([cv2.filter2D(f, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in kernels], axis=0)
         lo, hi = float(r.min()), float(r.max())
         out[i] = (r - lo) / max(hi - lo, 1e-12)
@@ -116,20 +117,22 @@ def sift(rec: Recorder, devices: list[Device]) -> None:
         x = inputs.gray_frames(size, batch)
         x8 = (x * 255.0 + 0.5).astype(np.uint8)
         detector = cv2.SIFT_create(nfeatures=cap)
-        n_cv = [len(detector.detect(f, None)) for f in x8]
+        n_cv = [len(detector.detect(f, None)) for f in x8]  # the peer's count, for our check
         rec.measure("sift", "opencv", "peer", "cpu", size, batch,
                     lambda: [detector.detectAndCompute(f, None) for f in x8], items=batch, unit="frames/s",
-                    check={"keypoints_per_frame": float(np.mean(n_cv))})
+                    check=lambda out: {"keypoints_per_frame": float(np.mean([len(k) for k, _ in out]))})
         if not rec.settings.quick and batch == 1 and _has("kornia") and _has("torch"):
             _kornia_sift(rec, x, size, batch, cap)
         for dev in devices:
             for name, be in _backends(rec, "sift", dev):
-                kp = be.detect_and_compute(x, cfg, cap)
-                n_ours = float(np.asarray(kp.valid).sum(1).mean())
+                def kp_check(kp):
+                    n_ours = float(np.asarray(kp.valid).sum(1).mean())
+                    return {"keypoints_per_frame": n_ours,
+                            "keypoints_ratio_vs_opencv": n_ours / max(float(np.mean(n_cv)), 1.0)}
+
                 rec.measure("sift", f"fishtrack-{name}", "ours", dev[0], size, batch,
                             lambda be=be: be.detect_and_compute(x, cfg, cap), items=batch, unit="frames/s",
-                            check={"keypoints_per_frame": n_ours,
-                                   "keypoints_ratio_vs_opencv": n_ours / max(float(np.mean(n_cv)), 1.0)})
+                            check=kp_check)
 
 
 def _kornia_sift(rec: Recorder, x: np.ndarray, size, batch: int, cap: int) -> None:
@@ -175,11 +178,13 @@ def matching(rec: Recorder, devices: list[Device]) -> None:
         ma = np.broadcast_to(model, (batch, n_model, 128)).copy()
         for dev in devices:
             for name, be in _backends(rec, "matching", dev):
-                m = be.match_descriptors(ma, va, frames, vb, 0.8)
-                idx = np.where(np.asarray(m.valid), np.asarray(m.index), -1)
+                def agreement(m, ref=ref):
+                    idx = np.where(np.asarray(m.valid), np.asarray(m.index), -1)
+                    return {"agreement_with_opencv": float(np.mean(idx == ref))}
+
                 rec.measure("matching", f"fishtrack-{name}", "ours", dev[0], size, batch,
                             lambda be=be: be.match_descriptors(ma, va, frames, vb, 0.8), items=batch,
-                            unit="frames/s", check={"agreement_with_opencv": float(np.mean(idx == ref))})
+                            unit="frames/s", check=agreement)
 
 
 def sonar(rec: Recorder, devices: list[Device]) -> None:
@@ -198,13 +203,15 @@ def sonar(rec: Recorder, devices: list[Device]) -> None:
         args = (sb.polar, sb.valid, sb.bin_spacing_m, sb.bearing0_rad, sb.bearing_step_rad, cfg)
         for dev in devices:
             for name, be in _backends(rec, "sonar", dev):
-                t = be.process_scans(*args).target
-                agree = [abs(float(t.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref)
-                         if np.isfinite(r) and bool(t.valid[k])]
+                def agreement(out, ref=ref):
+                    t = out.target
+                    agree = [abs(float(t.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref)
+                             if np.isfinite(r) and bool(t.valid[k])]
+                    return {"targets_agree_with_opencv": float(np.mean(agree)) if agree else float("nan"),
+                            "targets_compared": len(agree)}
+
                 rec.measure("sonar", f"fishtrack-{name}", "ours", dev[0], size, b,
-                            lambda be=be: be.process_scans(*args), items=b, unit="scans/s",
-                            check={"targets_agree_with_opencv": float(np.mean(agree)) if agree else float("nan"),
-                                   "targets_compared": len(agree)})
+                            lambda be=be: be.process_scans(*args), items=b, unit="scans/s", check=agreement)
 
 
 def features(rec: Recorder, devices: list[Device]) -> None:

@@ -47,7 +47,7 @@ class Settings:
     @classmethod
     def quick_settings(cls, names: tuple[str, ...], device: str = "cpu") -> "Settings":
         """Tiny inputs and one repeat: every benchmark in seconds (what CI runs)."""
-        return cls(names=names, device=device, sizes=((128, 96),), batches=(1, 2), quick=True, repeats=1)
+        return cls(names=names, device=device, sizes=((128, 96),), batches=(2,), quick=True, repeats=1)
 
 
 class Recorder:
@@ -61,19 +61,21 @@ class Recorder:
 
     def measure(self, benchmark: str, impl: str, role: str, device: str, size: tuple[int, int],
                 batch: int, fn: Callable[[], Any], *, items: int, unit: str,
-                check: dict[str, Any] | None = None, note: str | None = None,
+                check: Callable[[Any], dict[str, Any]] | None = None, note: str | None = None,
                 repeats: int | None = None) -> dict[str, Any]:
-        """Time ``fn`` (which processes ``items`` units) and record it."""
-        t = time_call(fn, repeats=repeats or self.settings.repeats,
-                      min_seconds=0.0 if self.settings.quick else 0.5)
+        """Time ``fn`` (which processes ``items`` units) and record it; ``check`` maps the
+        first call's output to correctness figures stored beside the timing. The first call
+        is timed alone, so a jit compile shows there and not in the median."""
+        t, first_out = time_call(fn, repeats=repeats or self.settings.repeats,
+                                 min_seconds=0.0 if self.settings.quick else 0.5)
         row: dict[str, Any] = {
             "benchmark": benchmark, "impl": impl, "role": role, "device": device,
             "size": [int(size[0]), int(size[1])], "batch": int(batch), "unit": unit,
             "throughput": items / t.median_s, "first_call_s": t.first_s, "median_s": t.median_s,
             "min_s": t.min_s, "repeats": t.repeats,
         }
-        if check:
-            row["check"] = check
+        if check is not None:
+            row["check"] = check(first_out)
         if note:
             row["note"] = note
         self.measurements.append(row)

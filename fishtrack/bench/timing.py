@@ -35,11 +35,13 @@ def block_until_ready(out: Any) -> Any:
 
 
 def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1,
-              min_seconds: float = 0.0) -> Timing:
+              min_seconds: float = 0.0) -> tuple[Timing, Any]:
     """Time ``fn()``: the first call alone (compile + run), ``warmup - 1`` more untimed calls,
-    then ``repeats`` timed calls (more while their total stays under ``min_seconds``)."""
+    then ``repeats`` timed calls (more while their total stays under ``min_seconds``).
+
+    Returns the timing and the first call's output (for the caller's correctness check)."""
     t0 = time.perf_counter()
-    block_until_ready(fn())
+    first_out = block_until_ready(fn())
     first = time.perf_counter() - t0
     for _ in range(max(warmup - 1, 0)):
         block_until_ready(fn())
@@ -50,4 +52,4 @@ def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1,
         samples.append(time.perf_counter() - t0)
         if len(samples) >= 50 * max(repeats, 1):
             break
-    return Timing(first, statistics.median(samples), min(samples), len(samples))
+    return Timing(first, statistics.median(samples), min(samples), len(samples)), first_out
