@@ -8,6 +8,8 @@ reason on stderr (``--traceback`` shows the whole trace).
 from __future__ import annotations
 
 import argparse
+import os
+import pathlib
 import sys
 from typing import Callable, Sequence
 
@@ -31,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--traceback", action="store_true",
                         help="show the full Python traceback on failure")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not keep compiled JAX programs in ~/.cache/fishtrack/jax "
+                             "(also FISHTRACK_COMPILE_CACHE=0)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     import importlib
@@ -41,7 +46,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Where compiled XLA programs are kept between runs (``$XDG_CACHE_HOME/fishtrack/jax``).
+def compile_cache_dir() -> pathlib.Path:
+    """The persistent JAX compilation cache folder the command line uses."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "fishtrack" / "jax"
+
+
+def _use_compile_cache(enabled: bool) -> None:
+    """Keep jit-compiled programs on disk so a second run (or recording) starts at once.
+
+    Set through JAX's environment variables before JAX is first imported, and only by the
+    command line — the library itself never flips a process-wide switch. A user's own
+    ``JAX_COMPILATION_CACHE_DIR`` wins; ``--no-compile-cache`` or ``FISHTRACK_COMPILE_CACHE=0``
+    turns it off."""
+    if not enabled or os.environ.get("FISHTRACK_COMPILE_CACHE", "1") == "0":
+        return
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
+    # Cache only programs that took a while to compile (small ones load slower than they build).
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Before the parser imports the subcommands' modules: JAX reads these at its import.
+    _use_compile_cache("--no-compile-cache" not in argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int | None] | None = getattr(args, "func", None)
