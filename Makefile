@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test bench bench-scripts clean
 
 $(BIN)/fishtrack: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,10 +23,14 @@ demo: venv
 test: venv
 	$(BIN)/python -m pytest -n 2 -q -m "not slow"
 
-# make bench: every benchmarks/bench_*.py, figures into benchmarks/results/;
-# make bench QUICK=1: one repeat, small sizes, into benchmarks/results/quick/ (a smoke run).
+# make bench: the installed suite (fishtrack bench), figures into benchmarks/results/bench.json
+# and bench.png; make bench QUICK=1: tiny sizes, one repeat (a smoke run).
+# make bench-scripts: every detailed benchmarks/bench_*.py (QUICK=1 likewise).
 bench: venv
-	$(BIN)/fishtrack bench $(if $(QUICK),--quick)
+	$(BIN)/fishtrack bench $(if $(QUICK),--quick --json benchmarks/results/quick/bench.json,--json benchmarks/results/bench.json --plot benchmarks/results/bench.png)
+
+bench-scripts: venv
+	$(BIN)/python -m benchmarks $(if $(QUICK),--quick)
 
 clean:
 	rm -rf $(VENV) out

@@ -1,7 +1,8 @@
-"""``fishtrack bench``: run the benchmarks of a source checkout and print their figures.
+"""``python -m benchmarks``: run the detailed benchmark scripts of a source checkout.
 
-Benchmarks live in ``benchmarks/`` beside the package (they compare against peers such
-as OpenCV and kornia, so they are not part of the installed library).
+These are the per-topic studies (``benchmarks/bench_<name>.py``, each writing
+``benchmarks/results/<name>.json``); the suite a user runs on an installed package is
+``fishtrack bench`` (:mod:`fishtrack.bench`). ``make bench-scripts`` runs this.
 """
 
 from __future__ import annotations
@@ -19,19 +20,15 @@ QUICK_ARGS = {"sift": ["--repeats", "1", "--sizes", "320x240"],
 
 
 def _bench_dir() -> pathlib.Path:
-    here = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
-    if not (here / "_common.py").exists():
-        raise FileNotFoundError(
-            f"no benchmarks/ folder beside the package ({here}); run from a source checkout")
-    return here
+    return pathlib.Path(__file__).resolve().parent
 
 
 def available() -> list[str]:
     return sorted(p.stem[len("bench_"):] for p in _bench_dir().glob("bench_*.py"))
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="run benchmarks (source checkout) and write JSON results",
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks",
                        description="Run benchmarks/bench_<NAME>.py; each writes "
                                    "benchmarks/results/<NAME>.json with the machine, versions "
                                    "and ratios against a peer measured in the same run.")
@@ -40,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="one repeat and the small sizes, results under benchmarks/results/quick/ "
                         "(checks that every benchmark runs; the figures are not for reporting)")
-    p.set_defaults(func=run)
+    return p
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,3 +68,7 @@ def run(args: argparse.Namespace) -> int:
         if res.exists():
             print(f"{name}: {res}")
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run(build_parser().parse_args()))
