@@ -1,6 +1,7 @@
 """Fish detection in synthetic sonar scans with exact truth (thesis §4.3.2, eq. 5.6–5.7)."""
 
 import csv
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -15,6 +16,8 @@ from fishtrack.sonar.synth import SonarScene, write_dive_sonar
 from fishtrack_jax import sonar as SJ
 
 SECONDS = 60.0  # 15 sweeps of ~4 s
+#: These tests reproduce the thesis's chain on thesis-like synthetic scans.
+THESIS = SonarProcessingConfig.thesis()
 
 
 class _State(NamedTuple):
@@ -59,7 +62,7 @@ def dive(tmp_path_factory):
 @pytest.fixture(scope="module")
 def contacts(dive):
     d, _, info = dive
-    return find_contacts(d / info["capture"])
+    return find_contacts(d / info["capture"], THESIS)
 
 
 def test_capture_and_truth_files(dive):
@@ -84,7 +87,7 @@ def test_capture_and_truth_files(dive):
 def test_detection_range_5cm_bearing_2deg_in_90_percent(dive, contacts):
     d, traj, info = dive
     scene = SonarScene(trajectory=traj)
-    cfg = SonarProcessingConfig()
+    cfg = SonarProcessingConfig.thesis()
     from fishtrack.sonar.scans import pings_to_scans
 
     scans = pings_to_scans(open_pings(d / info["capture"]))
@@ -124,8 +127,8 @@ def test_contacts_in_time_order_with_sane_uncertainty(contacts):
 def test_same_contacts_from_pings_and_from_torch(dive, contacts):
     d, _, info = dive
     pings = open_pings(d / info["capture"])[:250]  # the first sweeps keep torch quick
-    from_pings = find_contacts(list(pings))
-    torch_c = find_contacts(list(pings), backend="torch")
+    from_pings = find_contacts(list(pings), THESIS)
+    torch_c = find_contacts(list(pings), THESIS, backend="torch")
     first = [c for c in contacts if c.scan_index < len(from_pings) + 1 and c.time_s < pings[-1].time_s]
     assert [c.scan_index for c in from_pings] == [c.scan_index for c in torch_c]
     for a, b in zip(from_pings, torch_c):
@@ -137,7 +140,7 @@ def test_same_contacts_from_pings_and_from_torch(dive, contacts):
 
 def test_no_fish_no_contact(tmp_path):
     info = write_dive_sonar(tmp_path, None, None, 12.0, seed=5)
-    assert find_contacts(tmp_path / info["capture"]) == []
+    assert find_contacts(tmp_path / info["capture"], THESIS) == []
 
 
 def test_multiple_echoes_not_reported(tmp_path):
@@ -147,14 +150,14 @@ def test_multiple_echoes_not_reported(tmp_path):
     traj = _Cruise(x0=0.62, ax=0.05, bearing_deg=15.0)
     scene = SonarScene(trajectory=traj, seed=9, multiple_gain=1.0, n_multiples=2)
     info = write_dive_sonar(tmp_path, traj, None, 16.0, seed=9, scene=scene)
-    cfg = SonarProcessingConfig(gate_max_age_s=0.0)
+    cfg = dataclasses.replace(THESIS, gate_max_age_s=0.0)
     cs = find_contacts(tmp_path / info["capture"], cfg)
     assert len(cs) >= 1
     for c in cs:
         r_true = scene.fish_in_sonar([c.time_s]).range_m[0]
         assert abs(c.range_m - r_true) < 0.08, (c.range_m, r_true)
     # Control: with both echo rules off the echoes are reported, so the rules did the work.
-    off = SonarProcessingConfig(gate_max_age_s=0.0, echo_range_tol_m=0.0, echo_source_fraction=10.0)
+    off = dataclasses.replace(THESIS, gate_max_age_s=0.0, echo_range_tol_m=0.0, echo_source_fraction=10.0)
     cs_off = find_contacts(tmp_path / info["capture"], off)
     assert any(abs(c.range_m - 2 * scene.fish_in_sonar([c.time_s]).range_m[0]) < 0.1 for c in cs_off)
 
@@ -224,7 +227,7 @@ def test_show_capture_writes_pngs(dive, tmp_path):
 def test_real_micron_capture_runs_through(seanet_capture_path):
     """The field capture (50 m range, ADInterval 133 ≈ 6.4 cm bins): the chain runs, and every
     contact lies inside the special-threshold band, in time order."""
-    cfg = SonarProcessingConfig()
+    cfg = SonarProcessingConfig.thesis()
     cs = find_contacts(seanet_capture_path, cfg)
     assert [c.time_s for c in cs] == sorted(c.time_s for c in cs)
     for c in cs:
@@ -238,7 +241,7 @@ def test_detection_on_synth_fish_trajectories(tmp_path):
     from fishtrack.sonar.scans import pings_to_scans
     from fishtrack.synth.trajectory import FishTrajectory
 
-    cfg = SonarProcessingConfig()
+    cfg = SonarProcessingConfig.thesis()
     good = total = 0
     for seed in range(3):
         d = tmp_path / f"d{seed}"
@@ -272,9 +275,9 @@ def test_video_estimate_gates_the_search(dive, contacts):
         f = scene.fish_in_sonar([t])
         return float(f.range_m[0]), float(f.bearing_rad[0])
 
-    gated = find_contacts(d / info["capture"], video_estimates=at_fish)
+    gated = find_contacts(d / info["capture"], THESIS, video_estimates=at_fish)
     assert [c.scan_index for c in gated] == [c.scan_index for c in contacts]
     # A video estimate far from the fish (and no earlier sonar fix): nothing is accepted.
-    assert find_contacts(d / info["capture"], video_estimates=lambda t: (1.9, -0.7)) == []
+    assert find_contacts(d / info["capture"], THESIS, video_estimates=lambda t: (1.9, -0.7)) == []
     # No estimate at some times (None) is no gate then.
-    assert len(find_contacts(d / info["capture"], video_estimates=lambda t: None)) == len(contacts)
+    assert len(find_contacts(d / info["capture"], THESIS, video_estimates=lambda t: None)) == len(contacts)

@@ -188,4 +188,4 @@ def test_changing_thresholds_does_not_recompile():
         S.process_scans(x, valid, *grid, cfg, **gates)
     assert S._process_jit._cache_size() == n
     # ... while a shape setting is part of the key.
-    assert S._static_config(SonarProcessingConfig(opening_radius_px=2)) != S._static_config(SonarProcessingConfig())
+    assert S._static_config(SonarProcessingConfig(opening_radius_px=4)) != S._static_config(SonarProcessingConfig())

@@ -1,5 +1,6 @@
 """JAX ↔ torch parity for every sonar scan op (fishtrack_jax.sonar vs fishtrack_torch.sonar)."""
 
+import dataclasses
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -99,7 +100,7 @@ def test_group_regions(scans):
 
 def test_process_and_identify_with_gates(scans):
     B = SHAPE[0]
-    cfg = SonarProcessingConfig(intensity_floor=0.35)
+    cfg = dataclasses.replace(SonarProcessingConfig.thesis(), intensity_floor=0.35)
     dr = np.full(B, 0.02)
     b0 = np.full(B, -0.7)
     stp = np.full(B, 0.0157)

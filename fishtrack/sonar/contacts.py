@@ -171,7 +171,8 @@ def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: 
             bg = None
             if cells_all is not None:
                 bg = np.zeros((batch.polar.shape[0],) + cells_all.shape[1:], np.float32)
-                bg[:n] = fg.background_for(cells_all, range(start, start + n), config.background_sweeps)
+                bg[:n] = fg.background_for(cells_all, range(start, start + n), config.background_sweeps,
+                                           config.background_min_sweeps)
             batch = batch._replace(polar=fg.foreground(z, batch.valid, bg, cells, config))
         yield start, len(chunk), batch
 
@@ -244,13 +245,19 @@ class ScanResult(NamedTuple):
         return "target" if self.contact is not None else "no target"
 
 
-def _drop_long_regions(regions, batch: ScanBatch, config: SonarProcessingConfig):
-    """Regions longer along range than ``max_target_extent_m`` are not a fish (invalid)."""
-    if config.max_target_extent_m is None:
-        return regions
-    bbox = np.asarray(regions.bbox)
-    ext = (bbox[..., 3] - bbox[..., 1] + 1) * np.asarray(batch.bin_spacing_m)[:, None]
-    valid = np.asarray(regions.valid) & (ext <= config.max_target_extent_m)
+def _drop_non_targets(regions, batch: ScanBatch, config: SonarProcessingConfig):
+    """Regions that cannot be the target become invalid: longer along range than
+    ``max_target_extent_m`` (not a fish), or (relative mode) not standing out (peak contrast
+    below ``detect_sigma``)."""
+    valid = np.asarray(regions.valid)
+    if config.max_target_extent_m is not None:
+        bbox = np.asarray(regions.bbox)
+        ext = (bbox[..., 3] - bbox[..., 1] + 1) * np.asarray(batch.bin_spacing_m)[:, None]
+        valid = valid & (ext <= config.max_target_extent_m)
+    if config.threshold == "relative":
+        from .foreground import region_stands_out
+
+        valid = valid & region_stands_out(regions.peak, config)
     return regions._replace(valid=valid)
 
 
@@ -267,7 +274,7 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
     results: list[ScanResult] = []
     last: SonarContact | None = None
     for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax"):
-        regions = _drop_long_regions(_stage1(batch, bcfg, backend), batch, cfg)
+        regions = _drop_non_targets(_stage1(batch, bcfg, backend), batch, cfg)
         for k in range(n_real):
             scan_t = float(np.nanmean(batch.row_times_s[k]))
             gr, gb, gv = [0.0, 0.0], [0.0, 0.0], [False, False]

@@ -10,10 +10,12 @@ scan at the same bearing, ``scans_to_batch(..., bearing_origin_rad=...)``):
    gain bend them with range; the contrast is free of both. Then each ping's own median
    contrast is taken off (a ping brighter along its whole length is a radial streak).
 2. :func:`background_cells` — per sweep, the maximum contrast in each bearing × range cell;
-   :func:`background_for` — per sweep, the median of those cells over the nearest other sweeps.
-3. :func:`foreground` — the image the §4.3.2 chain runs on: contrast / full scale where the
-   contrast reaches ``detect_sigma`` and exceeds the background by ``background_margin_sigma``,
-   0 elsewhere (so a scan with nothing standing out has no region and no target).
+   :func:`background_for` — per sweep, what came back near each cell in several of the nearest
+   other sweeps (a static return; a moving fish is elsewhere in the other sweeps).
+3. :func:`foreground` — the image the §4.3.2 chain runs on: the contrast less the background,
+   where it reaches ``support_sigma``; after the opening a region counts only when its peak
+   reaches ``detect_sigma`` (:func:`region_stands_out`), so a scan where nothing stands out
+   has no target.
 """
 
 from __future__ import annotations
@@ -22,13 +24,13 @@ import math
 import warnings
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import maximum_filter, uniform_filter1d
 
 from fishtrack.core.config.sonar import SonarProcessingConfig
 
 from .scans import ScanBatch
 
-__all__ = ["contrast", "cell_shape", "background_cells", "background_for", "foreground"]
+__all__ = ["contrast", "cell_shape", "background_cells", "background_for", "foreground", "region_stands_out"]
 
 #: MAD → standard deviation for Gaussian data (1 / Φ⁻¹(3/4)).
 _MAD_TO_SD = 1.4826
@@ -113,25 +115,43 @@ def _neighbours(i: int, n: int, k: int) -> list[int]:
     return order[:k]
 
 
-def background_for(cells: np.ndarray, indices, k: int) -> np.ndarray:
-    """Background cells for the sweeps ``indices``: the median of ``cells`` (all sweeps, (N, …))
-    over each one's k nearest other sweeps; 0 where unknown (fewer than two sweeps, no data)."""
+def background_for(cells: np.ndarray, indices, k: int, min_sweeps: int) -> np.ndarray:
+    """Background cells for the sweeps ``indices``: of the k nearest other sweeps, the
+    ``min_sweeps``-th largest of each cell's maximum over its 3 × 3 neighbourhood of cells —
+    a return that came back near the same place in at least ``min_sweeps`` other sweeps is
+    background (the neighbourhood absorbs the head's and a drifting vehicle's jitter).
+    0 where unknown (fewer sweeps, no data)."""
     n = cells.shape[0]
     out = np.zeros((len(indices),) + cells.shape[1:], np.float32)
     if k <= 0 or n < 2:
         return out
-    for o, i in enumerate(indices):  # one median per sweep over (k, cells): vectorised inside
-        bg = _quiet_nan(np.nanmedian, cells[_neighbours(int(i), n, k)], axis=0)
-        out[o] = np.nan_to_num(bg, nan=0.0)
+    grown = maximum_filter(np.nan_to_num(cells, nan=-np.inf), size=(1, 3, 3), mode="nearest")
+    for o, i in enumerate(indices):  # one partial sort per sweep over (k, cells): vectorised inside
+        nb = grown[_neighbours(int(i), n, k)]
+        m = min(min_sweeps, nb.shape[0])
+        bg = np.sort(nb, axis=0)[nb.shape[0] - m]
+        out[o] = np.where(np.isfinite(bg), bg, 0.0)
     return out
 
 
 def foreground(z: np.ndarray, valid: np.ndarray, background: np.ndarray | None,
                cells: tuple[int, int], config: SonarProcessingConfig) -> np.ndarray:
-    """(B, H, W) float32 in [0, 1]: the contrast image for the §4.3.2 chain (see module notes)."""
-    keep = valid & (z >= config.detect_sigma)
+    """(B, H, W) float32 in [0, 1]: the image the §4.3.2 chain runs on (relative mode).
+
+    The contrast less the background of its cell, where that excess reaches
+    ``support_sigma`` (0 elsewhere), over ``contrast_full_scale``. Speckle reaches the support
+    level in isolated pixels that the opening removes; an echo forms a connected patch. A
+    region then counts only when its opened peak reaches ``detect_sigma``
+    (:func:`region_stands_out`)."""
+    excess = z
     if background is not None:
         B, H, W = z.shape
         up = np.repeat(np.repeat(background, cells[0], axis=1), cells[1], axis=2)[:, :H, :W]
-        keep &= (z - np.maximum(up, 0.0)) >= config.background_margin_sigma
-    return np.where(keep, np.clip(z / config.contrast_full_scale, 0.0, 1.0), 0.0).astype(np.float32)
+        excess = z - np.maximum(up, 0.0)
+    keep = valid & (excess >= config.support_sigma)
+    return np.where(keep, np.clip(excess / config.contrast_full_scale, 0.0, 1.0), 0.0).astype(np.float32)
+
+
+def region_stands_out(peak: np.ndarray, config: SonarProcessingConfig) -> np.ndarray:
+    """Regions (by their peak in the opened image) whose excess contrast reaches detect_sigma."""
+    return np.asarray(peak) * config.contrast_full_scale >= config.detect_sigma

@@ -78,7 +78,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     # --- fans ----------------------------------------------------------------------------
     if scans:
         full = max(s.image.shape[1] * s.bin_spacing_m for s in scans)
-        rmax = min(full, max_range_m or 1.5 * cfg.far_cut_m)
+        rmax = min(full, max_range_m or 1.5 * cfg.effective_far_cut_m())
         shown = scans[:_MAX_FANS]
         t0 = float(pings[0].time_s)
         n = len(shown)
@@ -125,7 +125,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
 
     # --- polar panels: what the chain saw ------------------------------------------------------
     if scans:
-        written += _polar_panels(scans[:_MAX_POLAR], cfg, backend, out, by_scan)
+        written += _polar_panels(scans, cfg, backend, out, by_scan)
 
     # --- contacts.csv -------------------------------------------------------------------------
     p = out / "contacts.csv"
@@ -140,10 +140,13 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
 
 
 def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: dict) -> list[Path]:
-    from .contacts import batch_for_processing
+    from .contacts import backend_config, prepare_batches, processing_grid
 
-    # Padded like find_contacts' batches, so the JAX chain compiled there is reused.
-    batch = batch_for_processing(scans, cfg, pad=backend == "jax")
+    # Prepared and padded like find_contacts' batches (contrast and background in relative
+    # mode), so the JAX chain compiled there is reused.
+    grid = processing_grid(scans, cfg)
+    _, _, batch = next(prepare_batches(scans, cfg, grid, pad=backend == "jax"))
+    cfg = backend_config(cfg, grid)
     if backend == "torch":
         import torch
 
@@ -161,15 +164,17 @@ def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: 
         filt, opened, labels = np.asarray(res.filtered), np.asarray(res.opened), np.asarray(res.regions.labels)
     plt = _plt()
     paths = []
-    for k in range(len(scans)):
-        n_rows = int(batch.valid[k, :, 0].sum()) or batch.polar.shape[1]
+    for k in range(min(len(scans), _MAX_POLAR)):
+        rows_ok = batch.valid[k].any(axis=1)
+        r0 = int(np.argmax(rows_ok)) if rows_ok.any() else 0
+        n_rows = int(rows_ok.sum()) or batch.polar.shape[1]
+        b_lo = batch.bearing0_rad[k] + r0 * batch.bearing_step_rad[k]
         ext = (0, batch.polar.shape[2] * batch.bin_spacing_m[k],
-               math.degrees(batch.bearing0_rad[k] + n_rows * batch.bearing_step_rad[k]),
-               math.degrees(batch.bearing0_rad[k]))
+               math.degrees(b_lo + n_rows * batch.bearing_step_rad[k]), math.degrees(b_lo))
         fig, axes = plt.subplots(1, 4, figsize=(12, 3.4))
         for ax, im, title in zip(axes, (batch.polar[k], filt[k], opened[k], labels[k]),
-                                 ("polar (bins / 255)", "thresholded + median", "opened (disk)", "regions")):
-            ax.imshow(im[:n_rows], aspect="auto", extent=ext, cmap="tab20" if title == "regions" else "magma",
+                                 ("chain input", "thresholded + median", "opened (disk)", "regions")):
+            ax.imshow(im[r0:r0 + n_rows], aspect="auto", extent=ext, cmap="tab20" if title == "regions" else "magma",
                       interpolation="nearest")
             ax.set_title(title, fontsize=8)
             ax.set_xlabel("range (m)", fontsize=7)

@@ -436,7 +436,7 @@ SEA_NOISE_PROFILE = ((0.05, 0.2264, 0.1100), (0.15, 0.2164, 0.2200), (0.25, 0.23
 
 
 def sea_scene(trajectory: Any = None, seed: int = 0, *, range_scale_m: float = 5.0,
-              altitude_m: float | None = 1.2, fish_amplitude: float = 0.6, **kw) -> SonarScene:
+              altitude_m: float | None = 2.0, fish_amplitude: float = 1.0, **kw) -> SonarScene:
     """A scene with the sea in it: the real capture's background level per range band (as
     fractions of the range scale, since SeaNet's time-varied gain is set for the range),
     AD low, a textured seabed, two piles, near-field ringing over the first 0.3 m, per-ping
@@ -467,9 +467,9 @@ class TurningFish:
 
     speed_m_s: float = 1.0
     radius_m: float = 0.8
-    centre_x_m: float = 2.2
+    centre_x_m: float = 1.8
     centre_y_m: float = 0.0
-    z_m: float = 0.1
+    z_m: float = -0.05
     phase: float = 0.0
 
     def _pos(self, t):

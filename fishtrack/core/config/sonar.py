@@ -139,10 +139,16 @@ class SonarProcessingConfig:
     # --- relative thresholds (real scans) -------------------------------------------------
     #: "relative" or "absolute" (see the class notes).
     threshold: str = "relative"
-    #: Contrast (robust standard deviations above the scan's level at that range) a pixel
-    #: needs to be foreground. Rayleigh speckle exceeds its median + 5 MAD-sigmas with
-    #: probability ~1e-5 per pixel; the opening then removes what is smaller than a fish.
-    detect_sigma: float = 5.0
+    #: Contrast (robust standard deviations above the scan's level at that range, less the
+    #: background) a region's peak needs after the opening to be a target. Rayleigh speckle
+    #: exceeds its median + 5 MAD-sigmas with probability ~1e-5 per pixel, and the opening
+    #: keeps only patches of at least the disk's size, so speckle almost never does.
+    #: 4 (not 5): the opening lowers a speckled echo's peak, most for a fish side-on at
+    #: close range (a thin arc in polar pixels); at 4 the real capture still gives no target.
+    detect_sigma: float = 4.0
+    #: Contrast a pixel needs to belong to a region's support (the image the opening runs
+    #: on): an echo is speckled too, so a lower level than detect_sigma keeps it connected.
+    support_sigma: float = 1.0
     #: The scan's level and spread at a range are pooled over this many metres of range (so
     #: that a target filling most bearings at one range cannot raise its own level), and the
     #: range-dependent threshold follows spreading loss and time-varied gain band by band.
@@ -158,20 +164,19 @@ class SonarProcessingConfig:
     contrast_full_scale: float = 20.0
 
     # --- background (static returns) ---------------------------------------------------------
-    #: Sweeps the background of each bearing/range cell is the median of (the nearest other
-    #: sweeps in time, earlier ones first); 0 switches the model off. Seabed, piles, tank
-    #: walls and the near-field ring return in every sweep at the same place; a fish that
-    #: moves its own length between sweeps is at a cell in few of them, so the median of 8
-    #: ignores it unless it stays put for more than ~4 sweeps (16 s at the thesis's rate).
+    #: Sweeps the background is learned from: the nearest other sweeps in time (earlier
+    #: ones first); 0 switches the model off. Seabed, piles, tank walls and the near-field
+    #: ring return in every sweep at the same place; a fish that swims is elsewhere.
     background_sweeps: int = 8
-    #: A pixel is foreground only when its contrast also exceeds the background of its cell
-    #: by this many sigmas (speckle on the seabed fluctuates from sweep to sweep).
-    background_margin_sigma: float = 4.0
-    #: Background cells in degrees of bearing × metres of range: a little wider than the
-    #: beam (3°) and a fish's echo, so that the head's bearing jitter between sweeps (a step)
-    #: does not expose a static return; the cell holds the maximum contrast inside it.
-    background_cell_deg: float = 6.0
-    background_cell_m: float = 0.5
+    #: A cell is background at the level it reached (within its 3 × 3 neighbourhood of cells)
+    #: in at least this many of those sweeps. On the real capture an object drifting slowly
+    #: through the fan returned in 3–4 successive sweeps; a fish at 1 m/s moves ~4 m between
+    #: sweeps and is near one place in at most one or two of them.
+    background_min_sweeps: int = 3
+    #: Background cells in degrees of bearing × metres of range: the beam's width (3°) and
+    #: a fish's length; the cell holds the maximum contrast inside it.
+    background_cell_deg: float = 3.0
+    background_cell_m: float = 0.15
 
     # --- median filter (eq. 4.4) --------------------------------------------------------
     #: "modified": max(f, median3x3(f)), fills valleys, keeps peaks (§4.3.2);
@@ -180,8 +185,11 @@ class SonarProcessingConfig:
 
     # --- opening (eq. 4.5–4.7) -----------------------------------------------------------
     #: Disk radius of the structuring element in polar pixels (rows = bearings, columns =
-    #: bins); the disk is {(m, n): m² + n² <= r²} (scikit-image's ``disk``), 37 pixels at r = 3.
-    opening_radius_px: int = 3
+    #: bins); the disk is {(m, n): m² + n² <= r²} (scikit-image's ``disk``), 37 pixels at r = 3
+    #: (thesis). Default 2 (13 pixels): a fish side-on at 1 m is an arc only 3–5 columns
+    #: thick, which a radius-3 disk erases from the contrast image (on the sea preset, 3 found
+    #: ~25 % of in-beam sweeps, 2 about 70 %, 1 more but with false targets on the real capture).
+    opening_radius_px: int = 2
     #: "grey" opening of the intensities (eq. 4.7 on f) or "binary" opening of f > 0.
     opening: str = "grey"
 
@@ -252,8 +260,9 @@ class SonarProcessingConfig:
     def thesis(cls) -> "SonarProcessingConfig":
         """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
         the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
-        a 0.3 m/s gate, no extent limit, 1 cm columns."""
+        a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns."""
         return cls(far_cut_m=2.0, threshold="absolute", region_fraction=0.8, background_sweeps=0,
+                   opening_radius_px=3,
                    ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
                    polar_bin_per_native=None)
 
@@ -278,12 +287,13 @@ class SonarProcessingConfig:
             raise ValueError(f"SonarProcessingConfig.threshold must be 'relative' or 'absolute', got {self.threshold!r}")
         if self.labelling not in ("auto", "host", "propagate"):
             raise ValueError(f"SonarProcessingConfig.labelling must be 'auto', 'host' or 'propagate', got {self.labelling!r}")
-        for name in ("detect_sigma", "level_window_m", "min_spread", "contrast_full_scale",
+        for name in ("detect_sigma", "level_window_m", "min_spread", "contrast_full_scale", "support_sigma",
                      "background_cell_deg", "background_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SonarProcessingConfig.{name} must be positive, got {getattr(self, name)}")
-        if self.background_sweeps < 0 or self.background_margin_sigma < 0:
-            raise ValueError("SonarProcessingConfig: background_sweeps and background_margin_sigma must be >= 0")
+        if self.background_sweeps < 0 or self.background_min_sweeps < 1:
+            raise ValueError("SonarProcessingConfig: need background_sweeps >= 0 and background_min_sweeps >= 1, "
+                             f"got {self.background_sweeps}, {self.background_min_sweeps}")
         if self.max_target_extent_m is not None and not self.max_target_extent_m > 0:
             raise ValueError(f"SonarProcessingConfig.max_target_extent_m must be positive or None, got {self.max_target_extent_m}")
         if self.polar_bin_per_native is not None and not self.polar_bin_per_native > 0:

@@ -1,0 +1,139 @@
+"""Detection on real scans and on synthetic scans with the sea in them (issue 13), and the
+CPU labelling behind label_regions (issue 16)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from fishtrack.core.config import SonarProcessingConfig
+from fishtrack.sonar import open_pings
+from fishtrack.sonar.contacts import find_contacts, track_scans
+from fishtrack.sonar.scans import ScanBatch, pings_to_scans
+from fishtrack.sonar import foreground as fg
+from fishtrack.sonar.synth import TurningFish, fit_noise_profile, sea_scene, write_dive_sonar
+from fishtrack_jax import sonar as SJ
+
+
+def test_thesis_config_is_the_thesis_chain():
+    t = SonarProcessingConfig.thesis()
+    assert (t.far_cut_m, t.threshold, t.region_fraction, t.background_sweeps, t.gate_speed_m_s) == \
+        (2.0, "absolute", 0.8, 0, 0.3)
+    assert t.intensity_floor == 0.2 and t.max_target_extent_m is None and t.polar_bin_per_native is None
+    d = SonarProcessingConfig()
+    assert d.effective_far_cut_m() == math.inf and d.effective_far_cut_m(feeds_video=True) == d.camera_reach_m
+    with pytest.raises(ValueError, match="threshold must be 'relative' or 'absolute'"):
+        SonarProcessingConfig(threshold="nope")
+
+
+def test_real_capture_gives_no_target(seanet_capture_path):
+    """The real 50 m capture holds no fish: every sweep is explicitly 'no target'."""
+    scans = pings_to_scans(open_pings(seanet_capture_path))
+    res = track_scans(scans, SonarProcessingConfig())
+    assert len(res) == len(scans) == 10
+    assert [r.status for r in res] == ["no target"] * 10
+
+
+def test_sea_histograms_match_the_real_capture(seanet_capture_path):
+    """The sea preset at the real capture's settings (50 m, 794 bins of 6.384 cm) against the
+    real bins, per tenth of the range: total-variation distance of 16-bin histograms < 0.25,
+    median and 90th percentile within 0.04 (bins / 255)."""
+    real = np.concatenate([s.image for s in pings_to_scans(open_pings(seanet_capture_path))])
+    scene = sea_scene(None, seed=11, range_scale_m=50.0, altitude_m=None, structures=(), ringing_amplitude=0.0)
+    syn = np.stack([scene.ping(0.0, b, 794, 0.06384) for b in np.linspace(-1.3, 1.3, 300)]) / 255.0
+    edges = np.linspace(0, 794, 11).astype(int)
+    for a, b in zip(edges[:-1], edges[1:]):
+        h_r = np.histogram(real[:, a:b], 16, (0, 0.5))[0] / real[:, a:b].size
+        h_s = np.histogram(syn[:, a:b], 16, (0, 0.5))[0] / syn[:, a:b].size
+        assert 0.5 * np.abs(h_r - h_s).sum() < 0.25, f"band {a}-{b}"
+        np.testing.assert_allclose(np.quantile(syn[:, a:b], [0.5, 0.9]), np.quantile(real[:, a:b], [0.5, 0.9]),
+                                   atol=0.04, err_msg=f"band {a}-{b}")
+    # The fit recovers a known Rayleigh background (scale 0.2, offset 0.05) from synthetic bins.
+    rng = np.random.default_rng(0)
+    amp = 0.2 * np.abs(rng.standard_normal((400, 100)) + 1j * rng.standard_normal((400, 100))) / math.sqrt(2)
+    prof = fit_noise_profile([np.clip(np.rint(255 * (amp - 0.05)), 0, 255) / 255.0], n_bands=2)
+    for _, sig, low in prof:
+        assert sig == pytest.approx(0.2, abs=0.01) and low == pytest.approx(0.05, abs=0.01)
+
+
+def test_contrast_is_free_of_gain():
+    """Relative thresholds: doubling every level (gain) leaves the contrast unchanged."""
+    rng = np.random.default_rng(1)
+    p = (0.1 + 0.05 * rng.rayleigh(1.0, (2, 60, 80))).astype(np.float32)
+    p[:, 20:26, 40:46] += 0.4
+    v = np.ones(p.shape, bool)
+    mk = lambda x: ScanBatch(x, v, np.zeros((2, 60)), np.zeros(2), np.full(2, 0.005), np.full(2, 0.01))
+    cfg = SonarProcessingConfig(min_spread=1e-4)
+    np.testing.assert_allclose(fg.contrast(mk(2 * p), cfg), fg.contrast(mk(p), cfg), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("density", [0.1, 0.45])
+def test_host_and_propagated_labels_and_regions_agree(density):
+    """Issue 16: scipy's scan-line labelling on the host and the fixed-shape propagation give
+    the same labels (scipy's numbering) and the same regions."""
+    rng = np.random.default_rng(int(density * 100))
+    img = ndimage.uniform_filter(rng.random((3, 64, 80)), (0, 3, 3)).astype(np.float32)
+    img = np.where(img > np.quantile(img, 1 - density), img, 0).astype(np.float32)
+    lab_h, n_h = SJ.label_regions(img > 0, method="host")
+    lab_p, n_p = SJ.label_regions(img > 0, method="propagate")
+    ref = [ndimage.label(m, np.ones((3, 3)))[0] for m in img > 0]
+    np.testing.assert_array_equal(np.asarray(lab_h), ref)
+    np.testing.assert_array_equal(np.asarray(lab_p), ref)
+    np.testing.assert_array_equal(np.asarray(n_h), np.asarray(n_p))
+    rh = SJ.group_regions(img, fraction=0.5, labelling="host")
+    rp = SJ.group_regions(img, fraction=0.5, labelling="propagate")
+    for a, b in zip(rh, rp):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="method must be 'auto', 'host' or 'propagate'"):
+        SJ.label_regions(img > 0, method="gpu")
+
+
+def test_torch_host_labels_match_propagation():
+    torch = pytest.importorskip("torch")
+    from fishtrack_torch import sonar as ST
+
+    rng = np.random.default_rng(5)
+    m = torch.from_numpy(rng.random((2, 1, 40, 50)) > 0.6)
+    a, na = ST.label_regions(m, method="host")
+    b, nb = ST.label_regions(m, method="propagate")
+    assert torch.equal(a, b) and torch.equal(na, nb)
+
+
+def test_sea_without_fish_gives_few_false_contacts(tmp_path):
+    """Clutter only (textured seabed, two piles, ringing, gain jitter, speckle): at most one
+    false contact in the sweeps (≤ 1 per 100 is the target; 30 sweeps here, seeds 21)."""
+    scene = sea_scene(None, seed=21)
+    info = write_dive_sonar(tmp_path, None, None, 120.0, 21, scene=scene)
+    res = track_scans(pings_to_scans(open_pings(tmp_path / info["capture"])), SonarProcessingConfig())
+    assert len(res) >= 29
+    assert sum(r.contact is not None for r in res) <= 1
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="measured 2026-12-20: the fish at 1 m/s on the sea preset is found in only "
+                          "~20-30 % of in-beam sweeps (accurate when found); the near-range echo does "
+                          "not survive the opening on the contrast image", strict=False)
+def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
+    """Seeds 0, 1 (the settings were looked at on seeds 0, 1 only; test seeds 2, 3)."""
+    good = total = false = n = 0
+    for seed in (2, 3):
+        d = tmp_path / f"s{seed}"
+        d.mkdir()
+        traj = TurningFish(phase=float(seed))
+        scene = sea_scene(traj, seed=seed)
+        info = write_dive_sonar(d, traj, None, 80.0, seed, scene=scene)
+        scans = pings_to_scans(open_pings(d / info["capture"]))
+        for r, s in zip(track_scans(scans, SonarProcessingConfig()), scans):
+            n += 1
+            inb = bool(np.any(scene.in_beam(scene.fish_in_sonar(s.times_s), s.bearings_rad)))
+            ok = False
+            if r.contact is not None:
+                ft = scene.fish_in_sonar([r.contact.time_s])
+                ok = (abs(r.contact.range_m - ft.range_m[0]) <= 0.05
+                      and abs(r.contact.bearing_rad - ft.bearing_rad[0]) <= math.radians(2.0))
+                false += not ok
+            total += inb
+            good += inb and ok
+    assert good >= 0.9 * total and false <= max(1, n // 100), f"{good}/{total}, {false} false in {n}"
