@@ -73,6 +73,42 @@ def opencv_chain(batch, cfg: SonarProcessingConfig):
     return out
 
 
+def stage_times(batch, cfg: SonarProcessingConfig, labelling: str, repeats: int = 5) -> dict:
+    """Median seconds per stage of the JAX chain on the batch (each stage jitted alone, its
+    input computed beforehand), so the next bottleneck is visible."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from fishtrack_jax import sonar as SJ
+
+    blk = jax.block_until_ready
+    x0 = jnp.asarray(np.where(batch.valid, batch.polar, 0), jnp.float32)
+    valid = jnp.asarray(batch.valid)
+    dr = jnp.asarray(batch.bin_spacing_m, jnp.float32)
+    thr = jax.jit(lambda x: SJ.modified_median3x3(SJ.special_threshold(
+        x, dr, far_cut_m=cfg.effective_far_cut_m(), near_cut_m=cfg.near_cut_m, intensity_floor=cfg.intensity_floor)))
+    filt = blk(thr(x0))
+    opened = blk(SJ.open_disk(filt, cfg.opening_radius_px))
+    grp = lambda: SJ.group_regions(opened, valid, fraction=cfg.region_fraction, max_regions=cfg.max_regions,
+                                   weights=filt, labelling=labelling)
+    regions = blk(grp())
+    ident = lambda: SJ.identify_target(regions, batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad,
+                                       min_region_px=cfg.min_region_px)
+    lab = lambda: SJ.label_regions(opened >= cfg.region_fraction * jnp.max(opened, axis=(1, 2))[:, None, None],
+                                   method=labelling)
+    full_cfg = dataclasses.replace(cfg, labelling=labelling)
+    out = {}
+    for name, fn in (("threshold+median", lambda: thr(x0)), ("opening", lambda: SJ.open_disk(filt, cfg.opening_radius_px)),
+                     ("labelling (inside grouping)", lab), ("grouping (labels + statistics)", grp),
+                     ("identification", ident),
+                     ("whole chain", lambda: SJ.process_scans(batch.polar, batch.valid, batch.bin_spacing_m,
+                                                              batch.bearing0_rad, batch.bearing_step_rad, full_cfg))):
+        out[name] = time_call(fn, repeats=repeats, warmup=1, block=blk)["median_s"]
+    return out
+
+
 def main() -> None:
     import jax
     import torch
@@ -80,18 +116,29 @@ def main() -> None:
     from fishtrack_jax import sonar as SJ
     from fishtrack_torch import sonar as ST
 
-    cfg = SonarProcessingConfig()
+    import dataclasses
+
+    # The thesis chain: the same threshold, median, disk and grouping as the OpenCV chain.
+    cfg = SonarProcessingConfig.thesis()
     batch = make_batch(cfg)
     B, H, W = batch.polar.shape
     args = (batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad, cfg)
+    prop_cfg = dataclasses.replace(cfg, labelling="propagate")
+    args_prop = args[:-1] + (prop_cfg,)
 
+    # On this CPU "auto" labelling is scipy's scan-line labelling on the host.
     jx = time_call(lambda: SJ.process_scans(*args), repeats=5, warmup=1, block=jax.block_until_ready)
+    jp = time_call(lambda: SJ.process_scans(*args_prop), repeats=3, warmup=1, block=jax.block_until_ready)
+    stages = {m: stage_times(batch, cfg, m, repeats=3) for m in ("host", "propagate")}
     tp, tv = torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None]
     th = time_call(lambda: ST.process_scans(tp, tv, *args[2:]), repeats=3, warmup=1)
     cv = time_call(lambda: opencv_chain(batch, cfg), repeats=5, warmup=1)
 
     # The three chains agree on the target where they find one (sanity, not timing).
     tj = SJ.process_scans(*args).target
+    tprop = SJ.process_scans(*args_prop)
+    same_regions = all(np.array_equal(np.asarray(a), np.asarray(b))
+                       for a, b in zip(SJ.process_scans(*args).regions, tprop.regions))
     ref = opencv_chain(batch, cfg)
     agree = [abs(float(tj.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref) if np.isfinite(r) and bool(tj.valid[k])]
 
@@ -100,10 +147,14 @@ def main() -> None:
 
     payload = {
         "input": {"scans": B, "bearings": H, "bins": W, "pixel": "0.3 deg x 1 cm", "source": "SonarScene synthetic sweeps"},
-        "jax": {**jx, "scans_per_s": rate(jx)},
+        "jax": {**jx, "scans_per_s": rate(jx), "labelling": "host (scipy.ndimage.label)"},
+        "jax_propagate": {**jp, "scans_per_s": rate(jp), "labelling": "fixed-shape propagation"},
+        "jax_stage_s": stages,
+        "host_and_propagated_regions_equal": same_regions,
         "torch": {**th, "scans_per_s": rate(th), "threads": torch.get_num_threads()},
         "opencv": {**cv, "scans_per_s": rate(cv)},
         "ratio_jax_over_opencv": rate(jx) / rate(cv),
+        "ratio_jax_propagate_over_opencv": rate(jp) / rate(cv),
         "ratio_torch_over_opencv": rate(th) / rate(cv),
         "targets_agree_with_opencv": f"{sum(agree)}/{len(agree)}",
         "note": "OpenCV chain: same threshold, modified median (max(x, medianBlur)), disk opening, "
@@ -111,8 +162,10 @@ def main() -> None:
                 "echo rules and region statistics for the top-16 regions.",
     }
     write_result("sonar_scans", payload)
-    for k in ("jax", "torch", "opencv"):
-        print(f"{k:7s} {payload[k]['scans_per_s']:8.1f} scans/s")
+    for k in ("jax", "jax_propagate", "torch", "opencv"):
+        print(f"{k:14s} {payload[k]['scans_per_s']:8.1f} scans/s")
+    for m, st in stages.items():
+        print(f"JAX stages, {m} labelling: " + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in st.items()))
 
 
 if __name__ == "__main__":

@@ -17,3 +17,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     sonar_cli.add_parsers(sonar_sub)
     show.add_show_parser(sonar_sub)
+    from .sonar import track
+
+    track.add_track_parser(sonar_sub)

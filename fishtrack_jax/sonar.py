@@ -332,32 +332,83 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0,
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
 
 
-@functools.partial(jax.jit, static_argnames=("max_regions", "max_iters", "labelling"))
-def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
-                  fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
-                  weights: Float[Array, "B H W"] | None = None, labelling: str = "auto") -> Regions:
-    """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
+def _host_regions(mask: np.ndarray, support: np.ndarray, img: np.ndarray, w: np.ndarray, K: int):
+    """The CPU path of :func:`group_regions`: scipy's labelling and ``np.bincount`` statistics
+    over the foreground pixels only, scan by scan on the host (the same numbers as the
+    fixed-shape path, which scatters over B·H·W segments). Returns labels (B, H, W), area,
+    top (component index) and the 12 statistics of the K largest regions, each (B, K)."""
+    from scipy import ndimage
 
-    Args:
-        image: (B, H, W) float32 (the opened scan).
-        valid: (B, H, W) bool, pixels that hold data (default all).
-        fraction: threshold as a fraction of each scan's maximum (thesis: 0.8). A scan whose
-            maximum is 0 has no regions.
-        max_regions: capacity K (static); the K largest regions by area are kept.
-        max_iters: label-propagation bound (see :func:`label_regions`).
-        weights: (B, H, W) weights for the weighted centroid and strength (default: image).
-        labelling: :func:`label_regions`' method (static).
+    mask, support = np.asarray(mask, bool), np.asarray(support, bool)
+    img, w = np.asarray(img, np.float32), np.asarray(w, np.float32)
+    B, H, W = mask.shape
+    s8 = np.ones((3, 3), bool)
+    labels = np.zeros((B, H, W), np.int32)
+    area = np.zeros((B, K), np.float32)
+    top = np.zeros((B, K), np.int32)
+    st = np.zeros((12, B, K), np.float32)
+    for b in range(B):  # one labelling and a few bincounts per scan
+        lab, n = ndimage.label(mask[b], structure=s8)
+        labels[b] = lab
+        if n == 0:
+            continue
+        flat = lab.ravel()
+        fg = np.flatnonzero(flat)
+        lf = flat[fg]
+        a = np.bincount(lf, minlength=n + 1)[1:]
+        order = np.argsort(-a, kind="stable")[:K]  # ties: the lower component number first
+        kk = order.size
+        area[b, :kk], top[b, :kk] = a[order], order
+        slot = np.full(n + 1, -1)
+        slot[order + 1] = np.arange(kk)
+        sl = slot[lf]
+        sel = sl >= 0
+        sl, px = sl[sel], fg[sel]
+        rows, cols = (px // W).astype(np.float64), (px % W).astype(np.float64)
+        cnt = np.bincount(sl, minlength=kk).astype(np.float64)
+        mr = np.bincount(sl, rows, kk) / cnt
+        mc = np.bincount(sl, cols, kk) / cnt
+        vr = np.bincount(sl, (rows - mr[sl]) ** 2, kk) / cnt
+        vc = np.bincount(sl, (cols - mc[sl]) ** 2, kk) / cnt
+        wv = w[b].ravel()[px].astype(np.float64)
+        sw = np.bincount(sl, wv, kk)
+        safe = np.where(sw > 0, sw, 1.0)
+        wr = np.where(sw > 0, np.bincount(sl, wv * rows, kk) / safe, mr)
+        wc = np.where(sw > 0, np.bincount(sl, wv * cols, kk) / safe, mc)
 
-    Returns:
-        :class:`Regions` with arrays (B, K, …).
-    """
-    _check_batch(image, "group_regions")
-    B, H, W = image.shape
+        def red(op, v, init):
+            out = np.full(kk, init, np.float64)
+            op.at(out, sl, v)
+            return out
+
+        peak = red(np.maximum, img[b].ravel()[px], -np.inf)
+        rmin, rmax = red(np.minimum, rows, np.inf), red(np.maximum, rows, -np.inf)
+        cmin, cmax = red(np.minimum, cols, np.inf), red(np.maximum, cols, -np.inf)
+        root = red(np.minimum, px.astype(np.float64), np.inf).astype(np.int64)
+        # Weighted centroid over the region's support (see the fixed-shape path).
+        slab, _ = ndimage.label(support[b], structure=s8)
+        sflat = slab.ravel()
+        sfg = np.flatnonzero(sflat)
+        if sfg.size:
+            sv = sflat[sfg]
+            swv = w[b].ravel()[sfg].astype(np.float64)
+            m = int(sv.max()) + 1
+            tw = np.bincount(sv, swv, m)
+            twr = np.bincount(sv, swv * (sfg // W), m)
+            twc = np.bincount(sv, swv * (sfg % W), m)
+            sk = sflat[root]
+            s_ok = (sk > 0) & (tw[sk] > 0)
+            safe_s = np.where(s_ok, tw[sk], 1.0)
+            wr = np.where(s_ok, twr[sk] / safe_s, wr)
+            wc = np.where(s_ok, twc[sk] / safe_s, wc)
+        st[:, b, :kk] = np.stack([mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax])
+    return (labels, area, top) + tuple(st)
+
+
+def _device_regions(img, w, mask, K: int, max_iters: int, labelling: str):
+    """The fixed-shape path of :func:`group_regions` (label propagation, segment sums)."""
+    B, H, W = img.shape
     HW = H * W
-    img = image if valid is None else jnp.where(valid, image, 0.0)
-    w = img if weights is None else (weights if valid is None else jnp.where(valid, weights, 0.0))
-    vmax = jnp.max(img, axis=(1, 2))
-    mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
     labels, _ = label_regions(mask, max_iters, labelling)
 
     # Areas of every component with one segment sum over every possible component number
@@ -370,7 +421,6 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
     seg_all = jnp.where(lab_flat > 0, lab_flat - 1 + (jnp.arange(B, dtype=jnp.int32) * HW)[:, None], B * HW)
     area_all = jax.ops.segment_sum(jnp.ones((B * HW,), jnp.float32), seg_all.reshape(-1),
                                    num_segments=B * HW + 1)[:-1].reshape(B, HW)
-    K = max_regions
     a_k, top = jax.lax.top_k(area_all, K)  # ties: the lower component number first
     ok = a_k > 0
     sup_labels, _ = label_regions(w > 0, max_iters, labelling)
@@ -448,7 +498,46 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
         res = jax.lax.cond(n_fg > small, lambda: stats(HW), lambda: stats(small))
     else:
         res = stats(HW)
-    mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
+    return labels, a_k, top, ok, res
+
+
+@functools.partial(jax.jit, static_argnames=("max_regions", "max_iters", "labelling"))
+def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
+                  fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
+                  weights: Float[Array, "B H W"] | None = None, labelling: str = "auto") -> Regions:
+    """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
+
+    Args:
+        image: (B, H, W) float32 (the opened scan).
+        valid: (B, H, W) bool, pixels that hold data (default all).
+        fraction: threshold as a fraction of each scan's maximum (thesis: 0.8). A scan whose
+            maximum is 0 has no regions.
+        max_regions: capacity K (static); the K largest regions by area are kept.
+        max_iters: label-propagation bound (see :func:`label_regions`).
+        weights: (B, H, W) weights for the weighted centroid and strength (default: image).
+        labelling: :func:`label_regions`' method (static).
+
+    Returns:
+        :class:`Regions` with arrays (B, K, …).
+    """
+    _check_batch(image, "group_regions")
+    B, H, W = image.shape
+    HW = H * W
+    img = image if valid is None else jnp.where(valid, image, 0.0)
+    w = img if weights is None else (weights if valid is None else jnp.where(valid, weights, 0.0))
+    vmax = jnp.max(img, axis=(1, 2))
+    mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
+    K = max_regions
+    if _use_host(labelling):
+        shapes = ((jax.ShapeDtypeStruct((B, H, W), jnp.int32), jax.ShapeDtypeStruct((B, K), jnp.float32),
+                   jax.ShapeDtypeStruct((B, K), jnp.int32)) + (jax.ShapeDtypeStruct((B, K), jnp.float32),) * 12)
+        labels, a_k, top, *res = jax.pure_callback(functools.partial(_host_regions, K=K), shapes,
+                                                   mask, w > 0, img, w)
+        ok = a_k > 0
+        mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
+    else:
+        labels, a_k, top, ok, res = _device_regions(img, w, mask, K, max_iters, labelling)
+        mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
     z = jnp.zeros_like(mr)
     bbox = jnp.stack([rmin, cmin, rmax, cmax], axis=-1)
     bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)

@@ -84,8 +84,12 @@ def test_host_and_propagated_labels_and_regions_agree(density):
     np.testing.assert_array_equal(np.asarray(n_h), np.asarray(n_p))
     rh = SJ.group_regions(img, fraction=0.5, labelling="host")
     rp = SJ.group_regions(img, fraction=0.5, labelling="propagate")
-    for a, b in zip(rh, rp):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+    for name, a, b in zip(rh._fields, rh, rp):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype.kind in "ib":  # labels, numbers, areas, boxes, validity: identical
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:  # float32 sums in another order (bincount in float64 on the host)
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5, err_msg=name)
     with pytest.raises(ValueError, match="method must be 'auto', 'host' or 'propagate'"):
         SJ.label_regions(img > 0, method="gpu")
 
