@@ -141,3 +141,27 @@ def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
             total += inb
             good += inb and ok
     assert good >= 0.9 * total and false <= max(1, n // 100), f"{good}/{total}, {false} false in {n}"
+
+
+def test_sonar_track_cli_writes_csv_fans_and_track(tmp_path):
+    """`fishtrack sonar track`: one CSV row per sweep (target / no target), a fan per sweep,
+    the track plot; the fish (1 m/s, turning) is the target where one is reported."""
+    from fishtrack.cli import main
+
+    traj = TurningFish()
+    scene = sea_scene(traj, seed=4)
+    info = write_dive_sonar(tmp_path, traj, None, 24.0, 4, scene=scene)
+    out = tmp_path / "out"
+    assert main(["sonar", "track", str(tmp_path / info["capture"]), "--out", str(out), "--quiet"]) == 0
+    import csv
+
+    rows = list(csv.DictReader(open(out / "contacts.csv")))
+    n = len(pings_to_scans(open_pings(tmp_path / info["capture"])))
+    assert len(rows) == n and {r["status"] for r in rows} <= {"target", "no target"}
+    assert len(list((out / "fans").glob("fan_*.png"))) == n and (out / "track.png").stat().st_size > 0
+    hits = [r for r in rows if r["status"] == "target"]
+    assert hits
+    for r in hits:
+        f = scene.fish_in_sonar([float(r["time_s"])])
+        assert abs(float(r["range_m"]) - f.range_m[0]) < 0.1
+    assert main(["sonar", "track", str(tmp_path / "missing.ftsonar"), "--out", str(out)]) == 2

@@ -2,7 +2,7 @@
 
 ``find_contacts(source)`` reads pings (a capture path or a sequence of SonarPing), groups them
 into scans, runs stage 1 (the image chain up to the regions, batched over scans on the
-accelerator: ``fishtrack_jax.sonar`` or ``fishtrack_torch.sonar``) and then stage 2, the
+accelerator, through ``fishtrack.backends.get(name)``) and then stage 2, the
 sequential and cheap part: target identification per scan with a gate from the previous
 contact (and the video estimate, when given), in time order. Each contact's time is when the
 beam crossed the target (the ping times interpolated at the target's bearing row).
@@ -11,7 +11,6 @@ beam crossed the target (the ping times interpolated at the target's bearing row
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 import os
 from typing import Any, Callable, Iterator, NamedTuple, Sequence
@@ -59,10 +58,13 @@ def contact_xy(contact: SonarContact) -> tuple[float, float]:
 
 
 def _backend(name: str):
+    """The backend object at the numpy seam (fishtrack.backends): this module never imports
+    torch or a backend package itself."""
     if name not in ("jax", "torch"):
         raise ValueError(f"find_contacts: backend must be 'jax' or 'torch', got {name!r}")
-    # Imported on demand: fishtrack itself never imports torch; the caller asked for it.
-    return importlib.import_module(f"fishtrack_{name}.sonar")
+    from fishtrack import backends
+
+    return backends.get(name)
 
 
 class ProcessingGrid(NamedTuple):
@@ -178,41 +180,21 @@ def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: 
 
 
 def _stage1(batch: ScanBatch, config: SonarProcessingConfig, backend: str):
-    """Regions for a batch of scans (numpy arrays out)."""
-    mod = _backend(backend)
-    if backend == "jax":
-        out = mod.process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
-                                batch.bearing_step_rad, config)
-        return type(out.regions)(*[np.asarray(a) for a in out.regions])
-    import torch
-
-    out = mod.process_scans(torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None],
-                            batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad, config)
-    return type(out.regions)(*[a.numpy() for a in out.regions])
+    """Regions for a batch of scans (numpy arrays out), through the backend seam."""
+    out = _backend(backend).process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
+                                          batch.bearing_step_rad, config)
+    return out.regions
 
 
 def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: SonarProcessingConfig, backend: str):
     """identify_target for scan k of a stage-1 batch, with its gates (G,) arrays and radii."""
-    mod = _backend(backend)
-    regs = type(regions)(*[a[k:k + 1] for a in regions])
+    regs = type(regions)(*[np.asarray(a)[k:k + 1] for a in regions])
     dr, b0, st = (np.asarray([v], np.float32) for v in grid)
     gr, gb, gv = (np.asarray(a)[None, :] for a in gate)
-    gr, gb, rad = gr.astype(np.float32), gb.astype(np.float32), np.asarray(radius, np.float32)[None, :]
-    kw = dict(gate_radius_m=rad, echo_bearing_tol_rad=np.float32(config.echo_bearing_tol_rad),
-              echo_range_tol_m=np.float32(config.echo_range_tol_m),
-              echo_source_fraction=np.float32(config.echo_source_fraction), min_region_px=config.min_region_px)
-    if backend == "jax":
-        t = mod.identify_target(regs, dr, b0, st, gr, gb, gv, **kw)  # jit-compiled
-        return type(t)(*[np.asarray(a)[0] for a in t])
-    import torch
-
-    regs = type(regions)(*[torch.from_numpy(np.asarray(a)) for a in regs])
-    kw["gate_radius_m"] = torch.from_numpy(rad)
-    kw["echo_bearing_tol_rad"] = float(config.echo_bearing_tol_rad)
-    kw["echo_range_tol_m"] = float(config.echo_range_tol_m)
-    kw["echo_source_fraction"] = float(config.echo_source_fraction)
-    t = mod.identify_target(regs, dr, b0, st, torch.from_numpy(gr), torch.from_numpy(gb), torch.from_numpy(gv), **kw)
-    return type(t)(*[a.numpy()[0] for a in t])
+    t = _backend(backend).identify_target(regs, dr, b0, st, gr.astype(np.float32), gb.astype(np.float32),
+                                          gv.astype(bool), config,
+                                          gate_radius_m=np.asarray(radius, np.float32)[None, :])
+    return type(t)(*[np.asarray(a)[0] for a in t])
 
 
 def _row_time(row_times: np.ndarray, row: float) -> float:

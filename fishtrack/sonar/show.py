@@ -147,21 +147,11 @@ def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: 
     grid = processing_grid(scans, cfg)
     _, _, batch = next(prepare_batches(scans, cfg, grid, pad=backend == "jax"))
     cfg = backend_config(cfg, grid)
-    if backend == "torch":
-        import torch
+    from fishtrack import backends
 
-        from fishtrack_torch import sonar as mod
-
-        res = mod.process_scans(torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None],
-                                batch.bin_spacing_m, batch.bearing0_rad, batch.bearing_step_rad, cfg)
-        filt, opened, labels = (res.filtered[:, 0].numpy(), res.opened[:, 0].numpy(),
-                                res.regions.labels[:, 0].numpy())
-    else:
-        from fishtrack_jax import sonar as mod
-
-        res = mod.process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
-                                batch.bearing_step_rad, cfg)
-        filt, opened, labels = np.asarray(res.filtered), np.asarray(res.opened), np.asarray(res.regions.labels)
+    res = backends.get(backend).process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
+                                              batch.bearing_step_rad, cfg)
+    filt, opened, labels = np.asarray(res.filtered), np.asarray(res.opened), np.asarray(res.regions.labels)
     plt = _plt()
     paths = []
     for k in range(min(len(scans), _MAX_POLAR)):
