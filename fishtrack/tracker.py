@@ -143,7 +143,7 @@ def _sonar_stage(dive: Dive, backend: str, problems: list[str]) -> list:
     from .sonar.contacts import find_contacts
 
     try:
-        contacts = find_contacts(path, backend=backend)
+        contacts = find_contacts(path, backend=backend, feeds_video=True)
     except Exception as exc:  # noqa: BLE001 - keep the video track, say why sonar is missing
         problems.append(f"{path}: sonar capture not used: {exc}")
         return []
