@@ -191,7 +191,9 @@ def sonar(rec: Recorder, devices: list[Device]) -> None:
     """Sonar scan chain (threshold, median, opening, regions, target) vs the same chain in OpenCV."""
     from fishtrack.core.config import SonarProcessingConfig
 
-    cfg = SonarProcessingConfig()
+    # The thesis's chain: the one OpenCV's functions compose into with the same targets (the
+    # default adds per-scan relative thresholds and a background model over sweeps).
+    cfg = SonarProcessingConfig.thesis()
     for batch in rec.settings.batches:
         b = min(batch, 4) if rec.settings.quick else batch
         sb = inputs.sonar_batch(b, cfg)
