@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .core.config.fusion import FusionConfig
 from .dive import Dive
 
 __all__ = ["dive_geometry", "fuse"]
@@ -78,10 +79,11 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         hl: dict[str, Any] = {}
         if mono is not None:
             hl.update(mono_range=mono[0], mono_range_var=mono[1])
+        # without contacts the range sd is never read; it is the config's all the same
+        range_sd = c_rsd if len(contacts) else (fusion_config or FusionConfig()).sonar_range_sd_m
         frames = est.hold_last_estimates(times, np.where(valid[:, None], xy, np.nan), valid,
-                                     c_t, c_r,
-                                     c_rsd if len(contacts) else fusion_config.sonar_range_sd_m,
-                                     geometry=geometry, config=fusion_config, **hl)
+                                         c_t, c_r, range_sd, geometry=geometry,
+                                         config=fusion_config, **hl)
     f = {k: np.asarray(v) for k, v in frames._asdict().items()}
     out = {
         "range_m": f["range_m"], "bearing_rad": f["bearing_rad"], "depth_m": f["depth_m"],

@@ -29,6 +29,12 @@ from test_features import CASES, make_fish
 HAVE_TORCH = importlib.util.find_spec("torch") is not None
 needs_torch = pytest.mark.skipif(not HAVE_TORCH, reason="torch (the optional extra) is not installed")
 
+SIFT_CFG = SiftConfig.opencv_matched()
+#: (B, G) = (2, 2) sonar gates: range, bearing, valid
+GATES = (np.array([[1.0, 0.0], [0.5, 1.2]], np.float32),
+         np.array([[0.1, 0.0], [-0.2, 0.3]], np.float32),
+         np.array([[True, False], [True, True]]))
+
 PROTOCOL_METHODS = sorted(n for n, v in vars(Backend).items()
                           if callable(v) and not n.startswith("_"))
 
@@ -176,9 +182,10 @@ def test_jax_seam_equals_direct_ops(fish_frames, sift_images, scans):
     assert isinstance(obs, T.FishObservation)
     _assert_tuple_equal(obs, T.FishObservation(*(np.asarray(a) for a in
                                                  features.extract_features(fish_frames, cfg))))
-    kp = b.detect_and_compute(sift_images, max_keypoints=128)
+    # the same settings as the parity test below (one compilation serves both)
+    kp = b.detect_and_compute(sift_images, SIFT_CFG, max_keypoints=256)
     _numpy_only(kp)
-    direct = detect_and_compute(jnp.asarray(sift_images), max_keypoints=128)
+    direct = detect_and_compute(jnp.asarray(sift_images), SIFT_CFG, max_keypoints=256)
     _assert_tuple_equal(kp, T.Keypoints(*(np.asarray(a) for a in direct)))
     m = b.match_descriptors(kp.descriptors[0], kp.valid[0], kp.descriptors[1], kp.valid[1], 0.8)
     md = matching.match_descriptors(kp.descriptors[0], kp.valid[0], kp.descriptors[1],
@@ -186,8 +193,9 @@ def test_jax_seam_equals_direct_ops(fish_frames, sift_images, scans):
     _assert_tuple_equal(m, T.Matches(*(np.asarray(a) for a in md)))
     polar, valid, grid = scans
     cfg_s = SonarProcessingConfig(intensity_floor=0.35)
-    ps = b.process_scans(polar, valid, *grid, cfg_s)
-    pd = sonar.process_scans(polar, valid, *grid, cfg_s)
+    gates = dict(zip(("gate_range_m", "gate_bearing_rad", "gate_valid"), GATES))
+    ps = b.process_scans(polar, valid, *grid, cfg_s, **gates)
+    pd = sonar.process_scans(polar, valid, *grid, cfg_s, **gates)
     assert isinstance(ps.target, T.Target) and isinstance(ps.regions, T.Regions)
     _assert_tuple_equal(ps.regions, T.Regions(*(np.asarray(a) for a in pd.regions)))
     _assert_tuple_equal(ps.target, T.Target(*(np.asarray(a) for a in pd.target)))
@@ -219,7 +227,8 @@ def test_extract_features_parity_gray_and_rgb(jt, fish_frames):
 
 def test_feature_maps_parity(jt, fish_frames):
     j, t = jt
-    (oa, ma), (ob, mb) = j.feature_maps(fish_frames), t.feature_maps(fish_frames)
+    cfg = FeatureConfig.tuned()
+    (oa, ma), (ob, mb) = j.feature_maps(fish_frames, cfg), t.feature_maps(fish_frames, cfg)
     assert ma.binary.shape == mb.binary.shape == fish_frames.shape
     assert mb.projection.tail_mask.shape == fish_frames.shape
     assert (ma.binary != mb.binary).mean() <= 1e-3
@@ -244,7 +253,7 @@ def test_preprocess_and_gabor_response_parity(jt, fish_frames):
 
 def test_detect_and_compute_and_descriptors_parity(jt, sift_images):
     j, t = jt
-    cfg = SiftConfig.opencv_matched()
+    cfg = SIFT_CFG
     ka = j.detect_and_compute(sift_images, cfg, max_keypoints=256)
     kb = t.detect_and_compute(sift_images, cfg, max_keypoints=256)
     assert ka.xy.shape == kb.xy.shape == (2, 256, 2)
@@ -295,9 +304,7 @@ def test_process_scans_and_identify_target_parity(jt, scans):
     j, t = jt
     polar, valid, grid = scans
     cfg = SonarProcessingConfig(intensity_floor=0.35)
-    gr = np.array([[1.0, 0.0], [0.5, 1.2]], np.float32)
-    gb = np.array([[0.1, 0.0], [-0.2, 0.3]], np.float32)
-    gv = np.array([[True, False], [True, True]])
+    gr, gb, gv = GATES
     pa = j.process_scans(polar, valid, *grid, cfg, gate_range_m=gr, gate_bearing_rad=gb,
                          gate_valid=gv)
     pb = t.process_scans(polar, valid, *grid, cfg, gate_range_m=gr, gate_bearing_rad=gb,

@@ -5,4 +5,8 @@ application layer in :mod:`fishtrack`) may import from here; this package import
 and nothing from the rest of :mod:`fishtrack`.
 
 * :mod:`fishtrack.core.config` — frozen, validated configuration dataclasses (thesis defaults).
+* :mod:`fishtrack.core.types` — the result NamedTuples every backend returns (one definition
+  each, array-library neutral).
+* :mod:`fishtrack.core.plans` — static plans both backends build from (SIFT octave shapes and
+  blur schedule, flat octave layout, descriptor weights, disk footprint, Hough key layout).
 """
