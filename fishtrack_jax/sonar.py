@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from fishtrack.core import equations
 from fishtrack.core.config.sonar import SonarProcessingConfig
@@ -143,10 +143,11 @@ def _check_batch(x: jax.Array, name: str) -> None:
 
 
 @jax.jit
-def special_threshold(polar: Float[Array, "B H W"], bin_spacing_m: Float[Array, " B"], *,
-                      far_cut_m: float = SonarProcessingConfig.far_cut_m,
-                      near_cut_m: float = SonarProcessingConfig.near_cut_m,
-                      intensity_floor: float = SonarProcessingConfig.intensity_floor) -> Float[Array, "B H W"]:
+def special_threshold(polar: Float[ArrayLike, "B H W"], bin_spacing_m: Float[ArrayLike, " B"], *,
+                      far_cut_m: float | Float[Array, ""] = SonarProcessingConfig.far_cut_m,
+                      near_cut_m: float | Float[Array, ""] = SonarProcessingConfig.near_cut_m,
+                      intensity_floor: float | Float[Array, ""] = SonarProcessingConfig.intensity_floor
+                      ) -> Float[Array, "B H W"]:
     """Special thresholding (eq. 4.3): zero bins beyond T1, nearer than T2 or weaker than T3.
 
     Args:
@@ -309,7 +310,8 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0) -> tuple[Int[A
 
 @functools.partial(jax.jit, static_argnames=("max_regions", "max_iters"))
 def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
-                  fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
+                  fraction: float | Float[Array, ""] = SonarProcessingConfig.region_fraction,
+                  max_regions: int = SonarProcessingConfig.max_regions, max_iters: int = 0,
                   weights: Float[Array, "B H W"] | None = None) -> Regions:
     """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
 
@@ -470,11 +472,11 @@ def identify_target(regions: Regions, bin_spacing_m: Float[Array, " B"],
                     gate_range_m: Float[Array, "B G"] | None = None,
                     gate_bearing_rad: Float[Array, "B G"] | None = None,
                     gate_valid: Bool[Array, "B G"] | None = None, *,
-                    gate_radius_m: float = SonarProcessingConfig.gate_radius_m,
-                    echo_bearing_tol_rad: float = SonarProcessingConfig.echo_bearing_tol_rad,
-                    echo_range_tol_m: float = SonarProcessingConfig.echo_range_tol_m,
-                    echo_source_fraction: float = SonarProcessingConfig.echo_source_fraction,
-                    min_region_px: int = 4) -> Target:
+                    gate_radius_m: float | Float[Array, ""] = SonarProcessingConfig.gate_radius_m,
+                    echo_bearing_tol_rad: float | Float[Array, ""] = SonarProcessingConfig.echo_bearing_tol_rad,
+                    echo_range_tol_m: float | Float[Array, ""] = SonarProcessingConfig.echo_range_tol_m,
+                    echo_source_fraction: float | Float[Array, ""] = SonarProcessingConfig.echo_source_fraction,
+                    min_region_px: int = SonarProcessingConfig.min_region_px) -> Target:
     """Target identification (§4.3.2 "Object identification") and its range/bearing (eq. 5.6–5.7).
 
     1. Minimum size: regions smaller than ``min_region_px`` are abandoned.
@@ -609,12 +611,12 @@ def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
 _process_jit = jax.jit(_process, static_argnames=("config",))
 
 
-def process_scans(polar: Float[Array, "B H W"], valid: Bool[Array, "B H W"],
-                  bin_spacing_m: Float[Array, " B"], bearing0_rad: Float[Array, " B"],
-                  bearing_step_rad: Float[Array, " B"], config: SonarProcessingConfig | None = None,
-                  *, gate_range_m: Float[Array, "B G"] | None = None,
-                  gate_bearing_rad: Float[Array, "B G"] | None = None,
-                  gate_valid: Bool[Array, "B G"] | None = None) -> ProcessedScans:
+def process_scans(polar: Float[ArrayLike, "B H W"], valid: Bool[ArrayLike, "B H W"],
+                  bin_spacing_m: Float[ArrayLike, " B"], bearing0_rad: Float[ArrayLike, " B"],
+                  bearing_step_rad: Float[ArrayLike, " B"], config: SonarProcessingConfig | None = None,
+                  *, gate_range_m: Float[ArrayLike, "B G"] | None = None,
+                  gate_bearing_rad: Float[ArrayLike, "B G"] | None = None,
+                  gate_valid: Bool[ArrayLike, "B G"] | None = None) -> ProcessedScans:
     """The whole §4.3.2 chain on a batch of scans, jit-compiled.
 
     The config's shape and mode fields are static; its thresholds are traced, so tuning them

@@ -220,8 +220,10 @@ def label_regions(mask: torch.Tensor, max_iters: int = 0) -> tuple[torch.Tensor,
     return labels.reshape(B, 1, H, W), number[:, -1]
 
 
-def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fraction: float = 0.8,
-                  max_regions: int = 16, max_iters: int = 0, weights: torch.Tensor | None = None) -> Regions:
+def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *,
+                  fraction: float = SonarProcessingConfig.region_fraction,
+                  max_regions: int = SonarProcessingConfig.max_regions, max_iters: int = 0,
+                  weights: torch.Tensor | None = None) -> Regions:
     """Region grouping (§4.3.2); see fishtrack_jax.sonar.group_regions. Inputs (B, 1, H, W)."""
     _check_batch(image, "group_regions")
     B, _, H, W = image.shape
@@ -347,7 +349,7 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
                     echo_bearing_tol_rad: float = SonarProcessingConfig.echo_bearing_tol_rad,
                     echo_range_tol_m: float = SonarProcessingConfig.echo_range_tol_m,
                     echo_source_fraction: float = SonarProcessingConfig.echo_source_fraction,
-                    min_region_px: int = 4) -> Target:
+                    min_region_px: int = SonarProcessingConfig.min_region_px) -> Target:
     """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
     dev = regions.area.device
     f32 = dict(dtype=torch.float32, device=dev)

@@ -5,7 +5,8 @@ pytest plugin (``--jaxtyping-packages=fishtrack_jax,fishtrack_torch,beartype.bea
 every annotated function and NamedTuple of ``fishtrack_jax`` and ``fishtrack_torch`` is then
 checked on every call, shapes and dtypes included (under ``jit`` the check runs once, while
 tracing). The set covers each op family of both backends: preprocessing, Gabor, Canny,
-projection and lines, matching, Hough and affine, the sonar scan ops and their parity test.
+projection and lines, matching, Hough and affine, the sonar scan ops and their parity test,
+the estimation equations.
 
 Why a subset in a child process and not the plugin on the whole default run: the bad-input
 tests assert our own ``ValueError`` messages, which a type check would pre-empt (they are
@@ -26,9 +27,9 @@ pytest.importorskip("beartype", reason="the test extra's beartype checks the ann
 
 CHECKED_FILES = ["test_preprocess.py", "test_gabor.py", "test_canny.py", "test_projection_lines.py",
                  "test_matching.py", "test_hough_affine.py", "test_sonar_image_ops.py",
-                 "test_sonar_parity.py"]
+                 "test_sonar_parity.py", "test_estimation_equations.py"]
 #: Tests of bad input check our messages; a failed type check would answer first.
-DESELECT = "not bad and not raise"
+DESELECT = "not bad and not raise and not gate_errors"
 
 
 def test_annotations_hold_on_the_reference_tests():

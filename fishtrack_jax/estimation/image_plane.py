@@ -36,7 +36,7 @@ class Centroid(NamedTuple):
     valid: Bool[Array, " B"]
 
 
-def region_centroid(mask: Float[Array, "B H W"]) -> Centroid:
+def region_centroid(mask: Float[Array, "B H W"] | Bool[Array, "B H W"]) -> Centroid:
     """Centroid of a region given by its characteristic function (eq. 5.1–5.4, u not u²).
 
     Args:
