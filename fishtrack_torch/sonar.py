@@ -368,7 +368,7 @@ def identify_target(regions: Regions, bin_spacing_m, bearing0_rad, bearing_step_
                     echo_bearing_tol_rad: float = SonarProcessingConfig.echo_bearing_tol_rad,
                     echo_range_tol_m: float = SonarProcessingConfig.echo_range_tol_m,
                     echo_source_fraction: float = SonarProcessingConfig.echo_source_fraction,
-                    min_region_px: int = 4) -> Target:
+                    min_region_px: int = SonarProcessingConfig.min_region_px) -> Target:
     """Target identification (§4.3.2) and range/bearing (eq. 5.6–5.7); see the JAX twin."""
     dev = regions.area.device
     f32 = dict(dtype=torch.float32, device=dev)
