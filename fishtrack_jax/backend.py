@@ -71,6 +71,17 @@ class JaxBackend:
     def __repr__(self) -> str:
         return f"JaxBackend(device={self.device!r})"
 
+    def accelerators(self) -> list[dict[str, Any]]:
+        """JAX's non-CPU devices: library, platform, name and memory (bytes, where known)."""
+        out = []
+        for d in jax.devices():
+            if d.platform == "cpu":
+                continue
+            stats = (d.memory_stats() if hasattr(d, "memory_stats") else None) or {}
+            out.append({"library": "jax", "platform": d.platform, "name": str(getattr(d, "device_kind", d)),
+                        "memory_bytes": stats.get("bytes_limit")})
+        return out
+
     def _put(self, x, dtype=None):
         a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
         return a if self.device is None else jax.device_put(a, self.device)

@@ -72,6 +72,14 @@ class TorchBackend:
     def __repr__(self) -> str:
         return f"TorchBackend(device={str(self.device)!r})"
 
+    def accelerators(self) -> list[dict[str, Any]]:
+        """The CUDA devices torch sees: library, platform, name and memory (bytes)."""
+        if not torch.cuda.is_available():
+            return []
+        return [{"library": "torch", "platform": "cuda", "name": torch.cuda.get_device_properties(i).name,
+                 "memory_bytes": int(torch.cuda.get_device_properties(i).total_memory)}
+                for i in range(torch.cuda.device_count())]
+
     def _t(self, x, dtype=None) -> torch.Tensor:
         if isinstance(x, torch.Tensor):
             return x.to(self.device, dtype) if dtype is not None else x.to(self.device)

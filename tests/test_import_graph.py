@@ -59,6 +59,12 @@ PENDING_EDGES = {
 }
 
 
+#: Application modules allowed to import torch/kornia: the benchmarks' kornia *peer* (it
+#: measures kornia itself, what a user would pick instead of fishtrack; imported only when
+#: kornia is installed). Our torch backend is still reached only through fishtrack.backends.
+PEER_MODULES = {"fishtrack.bench.kornia_peer"}
+
+
 def _pending(module: str) -> bool:
     return module in PENDING_MODULES or module.startswith(PENDING_PREFIXES)
 
@@ -231,6 +237,7 @@ def test_backends_import_only_core_and_themselves():
 
 def test_the_application_never_imports_torch():
     bad = {(a, t) for a, ts in RAW.items() if _layer(a) == "fishtrack" and not _pending(a)
+           and a not in PEER_MODULES
            for t in ts if t.split(".")[0] in ("torch", "kornia", "fishtrack_torch")}
     assert bad == set()
 

@@ -83,6 +83,11 @@ class Backend(Protocol):
     #: "jax" or "torch".
     name: str
 
+    def accelerators(self) -> list[dict[str, Any]]:
+        """The accelerators this backend's library sees (not the CPU): one dict each with
+        ``library``, ``platform``, ``name`` and ``memory_bytes`` (None where unknown)."""
+        ...
+
     # --- Gabor feature path (thesis ch. 2) -----------------------------------------------
 
     def extract_features(self, images: np.ndarray,

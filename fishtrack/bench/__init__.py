@@ -12,7 +12,8 @@ or from Python: ``fishtrack.bench.run(fishtrack.bench.Settings(names=("sift",)))
 document is described by ``schema.json`` beside this module (:func:`validate`).
 """
 
-from .runner import SCHEMA_PATH, Recorder, Settings, ratios, run, validate
+from .recorder import Recorder, Settings
+from .runner import SCHEMA_PATH, ratios, run, validate
 
 __all__ = ["SCHEMA_PATH", "Recorder", "Settings", "available", "ratios", "run", "validate"]
 

@@ -17,7 +17,7 @@ import numpy as np
 from fishtrack import backends
 
 from . import inputs
-from .runner import Recorder
+from .recorder import Recorder
 
 #: A device to run our backends on: (name written in the result, per-backend get() options).
 Device = tuple[str, dict[str, dict[str, Any]]]
@@ -122,7 +122,10 @@ def sift(rec: Recorder, devices: list[Device]) -> None:
                     lambda: [detector.detectAndCompute(f, None) for f in x8], items=batch, unit="frames/s",
                     check=lambda out: {"keypoints_per_frame": float(np.mean([len(k) for k, _ in out]))})
         if not rec.settings.quick and batch == 1 and _has("kornia") and _has("torch"):
-            _kornia_sift(rec, x, size, batch, cap)
+            from .kornia_peer import sift_feature
+
+            rec.measure("sift", "kornia", "peer", "cpu", size, batch, sift_feature(x[:1], cap), items=1,
+                        unit="frames/s", repeats=1, note="kornia.feature.SIFTFeature, batch 1")
         for dev in devices:
             for name, be in _backends(rec, "sift", dev):
                 def kp_check(kp):
@@ -133,21 +136,6 @@ def sift(rec: Recorder, devices: list[Device]) -> None:
                 rec.measure("sift", f"fishtrack-{name}", "ours", dev[0], size, batch,
                             lambda be=be: be.detect_and_compute(x, cfg, cap), items=batch, unit="frames/s",
                             check=kp_check)
-
-
-def _kornia_sift(rec: Recorder, x: np.ndarray, size, batch: int, cap: int) -> None:
-    import torch
-    from kornia.feature import SIFTFeature
-
-    feat = SIFTFeature(num_features=cap)
-    xt = torch.from_numpy(x[:1, None].copy())
-
-    def run():
-        with torch.no_grad():
-            return feat(xt)
-
-    rec.measure("sift", "kornia", "peer", "cpu", size, batch, run, items=1, unit="frames/s",
-                repeats=1, note="kornia.feature.SIFTFeature, batch 1")
 
 
 def matching(rec: Recorder, devices: list[Device]) -> None:

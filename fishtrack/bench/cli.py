@@ -48,7 +48,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from . import report
     from .cases import CASES
-    from .runner import Settings, run as run_suite, validate
+    from .recorder import Settings
+    from .runner import run as run_suite, validate
 
     if args.list:
         for name, fn in CASES.items():

@@ -38,29 +38,16 @@ def _cpu_model() -> str:
 
 
 def accelerators() -> list[dict[str, Any]]:
-    """Every non-CPU JAX device and every CUDA device torch sees, with name and memory."""
+    """Every accelerator a backend sees (``Backend.accelerators()``), with name and memory;
+    a backend that cannot be loaded (torch not installed) contributes none."""
+    from fishtrack import backends
+
     found: list[dict[str, Any]] = []
-    try:
-        import jax
-
-        for d in jax.devices():
-            if d.platform == "cpu":
-                continue
-            stats = getattr(d, "memory_stats", lambda: None)() or {}
-            found.append({"library": "jax", "platform": d.platform, "name": getattr(d, "device_kind", str(d)),
-                          "memory_bytes": stats.get("bytes_limit")})
-    except Exception:  # noqa: BLE001
-        pass
-    try:
-        import torch
-
-        if torch.cuda.is_available():
-            for i in range(torch.cuda.device_count()):
-                p = torch.cuda.get_device_properties(i)
-                found.append({"library": "torch", "platform": "cuda", "name": p.name,
-                              "memory_bytes": int(p.total_memory)})
-    except Exception:  # noqa: BLE001
-        pass
+    for name in backends.BACKENDS:
+        try:
+            found.extend(backends.get(name).accelerators())
+        except ImportError:
+            pass
     return found
 
 

@@ -17,20 +17,9 @@ class Timing(NamedTuple):
 
 
 def block_until_ready(out: Any) -> Any:
-    """Wait for asynchronous JAX/torch work behind ``out`` so dispatch is not mistaken for speed."""
-    try:
-        import jax
-
-        jax.block_until_ready(out)
-    except Exception:  # noqa: BLE001 - not a JAX pytree / JAX absent
-        pass
-    try:
-        import torch
-
-        if torch.cuda.is_available():
-            torch.cuda.synchronize()
-    except Exception:  # noqa: BLE001
-        pass
+    """The backends' seam returns host numpy arrays, copied back after the device finished, so
+    the clock already includes the device's work; peers run on the host. Kept as the one place
+    to add a wait for an asynchronous result."""
     return out
 
 
