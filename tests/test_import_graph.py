@@ -33,30 +33,13 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = ("fishtrack", "fishtrack_jax", "fishtrack_torch")
 
-#: Modules that still break the rules until their branches land (issue 17): they call the
-#: backends' ops directly or import torch. The lead empties this list after merging the
-#: branches that route them through ``fishtrack.backends.get``.
-#:  - recognition, sift_tracker: branch ``tracker``;
-#:  - sonar.contacts, sonar.show: branch ``sonardetect``;
-#:  - synth.*: branch ``synth``.
-PENDING_MODULES = {
-    "fishtrack.recognition",
-    "fishtrack.sift_tracker",
-    "fishtrack.sonar.contacts",
-    "fishtrack.sonar.show",
-}
-PENDING_PREFIXES = ("fishtrack.synth",)
-#: The file cycle capture ↔ v4log (each imports the other inside a function), left to branch
-#: ``sonario``, which owns both modules.
-PENDING_CYCLE_EDGES = {
-    ("fishtrack.sonar.capture", "fishtrack.sonar.v4log"),
-}
-#: Backend → application edges that remain until ``fishtrack._fft`` is replaced (branch
-#: ``hygiene``; the FFT size helper is OpenCV's ``getOptimalDFTSize``).
-PENDING_EDGES = {
-    ("fishtrack_jax.gabor", "fishtrack._fft"),
-    ("fishtrack_torch.gabor", "fishtrack._fft"),
-}
+#: Modules that still break the rules (issue 17): none — every branch that routed its modules
+#: through ``fishtrack.backends.get`` has landed. Kept (empty) so that a module that has to
+#: wait for its port is named here, with the reason, rather than the rule being loosened.
+PENDING_MODULES: set[str] = set()
+PENDING_PREFIXES: tuple[str, ...] = ()
+PENDING_CYCLE_EDGES: set[tuple[str, str]] = set()
+PENDING_EDGES: set[tuple[str, str]] = set()
 
 
 #: Application modules allowed to import torch/kornia: the benchmarks' kornia *peer* (it

@@ -324,7 +324,7 @@ def find_contacts(source: str | os.PathLike | Sequence[SonarPing], config: Sonar
         TypeError: a source that is neither a path nor a sequence of SonarPing.
     """
     if isinstance(source, (str, os.PathLike)):
-        from . import open_pings
+        from .capture import open_pings
 
         pings: Sequence[Any] = open_pings(source)
     else:

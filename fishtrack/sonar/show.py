@@ -63,7 +63,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     """
     from fishtrack.core.config.sonar import SonarProcessingConfig
 
-    from . import open_pings
+    from .capture import open_pings
     from .contacts import contacts_from_scans
 
     cfg = config or SonarProcessingConfig()
