@@ -27,7 +27,7 @@ CLIP = SHARED / "data" / "footage" / "aquarium" / "aquarium_640x360.mp4"
 def _texture(w: int, h: int, seed: int = 0) -> np.ndarray:
     """A cluttered natural gray scene (float32 [0, 1]): rock-like texture tiles."""
     rng = np.random.default_rng(seed)
-    tiles = [skimage.data.gravel(), skimage.data.grass(), skimage.data.brick(), skimage.data.rough_wall()]
+    tiles = [skimage.data.gravel(), skimage.data.grass(), skimage.data.brick(), skimage.data.camera()]
     rows = []
     for _ in range(math.ceil(h / 256)):
         rows.append(np.hstack([cv2.resize(tiles[rng.integers(len(tiles))], (256, 256))
@@ -91,30 +91,39 @@ def _cluttered_1080p():
     return frame, (x, y, 200, 100)
 
 
-def _opencv_in_box(frame, box) -> int:
+def _opencv_in(frame, box) -> tuple[int, int]:
+    """OpenCV's SIFT, uncapped, on the whole frame: its keypoints in the box and in the
+    box's inscribed ellipse."""
+    from fishtrack.tracking.fish_model import keypoints_in_ellipse
+
     u8 = np.clip(np.rint(frame * 255), 0, 255).astype(np.uint8)
     kps = cv2.SIFT_create().detect(u8, None)  # no cap: every keypoint OpenCV finds
     xy = np.array([k.pt for k in kps]) - 0.25
-    return int(keypoints_in_box(xy, np.ones(len(xy), bool), box).sum())
+    v = np.ones(len(xy), bool)
+    return int(keypoints_in_box(xy, v, box).sum()), int(keypoints_in_ellipse(xy, v, box).sum())
 
 
 def _model_vs_opencv(detector):
     frame, box = _cluttered_1080p()
     tracker = SiftTracker("jax", detector=detector)
     tracker.init(frame, box)
-    ours = int(tracker.model.size)
-    # The model keeps the keypoints inside the box's inscribed ellipse (the box corners
-    # are background); compare with what OpenCV finds in the whole box.
-    return ours, _opencv_in_box(frame, box)
+    # What the tracker detected for the fish (its window at init) inside the box, and what
+    # its model keeps (the inscribed ellipse: the box corners are background).
+    win = tracker._detector.plan((box[0] + box[2] / 2 - 0.5, box[1] + box[3] / 2 - 0.5),
+                                 tracker.tracker_config.window_factor * max(box[2:]))
+    kp = tracker._detector.window(tracker._stretch(frame), win)
+    in_box = int(keypoints_in_box(kp.xy, kp.valid, box).sum())
+    return (in_box, int(tracker.model.size)), _opencv_in(frame, box)
 
 
 def test_keypoint_budget_small_fish_in_1080p_clutter_opencv_detector():
     """The search window gives the fish full density: the model holds at least as many
     keypoints as OpenCV's SIFT (uncapped, whole frame) finds in the fish's whole box,
     among the tens of thousands of the cluttered 1920×1080 frame."""
-    ours, theirs = _model_vs_opencv("opencv")
-    assert theirs >= 50
-    assert ours >= theirs, (ours, theirs)
+    (ours_box, ours_model), (theirs_box, theirs_ellipse) = _model_vs_opencv("opencv")
+    assert theirs_box >= 100
+    assert ours_box >= theirs_box, (ours_box, theirs_box)
+    assert ours_model >= theirs_ellipse, (ours_model, theirs_ellipse)
 
 
 @pytest.mark.slow
@@ -122,8 +131,9 @@ def test_keypoint_budget_small_fish_in_1080p_clutter_jax_sift(request):
     """The same with the default detector (the JAX SIFT; slow: compiles a 512 px window)."""
     if "slow" not in (request.config.getoption("markexpr") or ""):
         pytest.skip("slow (JAX SIFT compile of a 512 px window): run with -m slow")
-    ours, theirs = _model_vs_opencv(None)
-    assert ours >= theirs, (ours, theirs)
+    (ours_box, ours_model), (theirs_box, theirs_ellipse) = _model_vs_opencv(None)
+    assert ours_box >= theirs_box, (ours_box, theirs_box)
+    assert ours_model >= theirs_ellipse, (ours_model, theirs_ellipse)
 
 
 def test_whole_frame_tiles_scale_with_the_image():
@@ -140,8 +150,10 @@ def test_whole_frame_tiles_scale_with_the_image():
     xy = kp.xy[kp.valid]
     cells = np.histogram2d(xy[:, 0], xy[:, 1], bins=(6, 4), range=((0, 1920), (0, 1080)))[0]
     assert cells.min() >= 20
-    # No keypoint twice (tiles overlap; their cores do not).
-    assert len(np.unique(np.round(xy, 2), axis=0)) == len(xy)
+    # No keypoint twice (tiles overlap; their cores do not). OpenCV gives one keypoint
+    # per dominant orientation at the same place, so a keypoint is (x, y, angle).
+    key = np.c_[np.round(xy, 2), np.round(kp.angle[kp.valid], 3)]
+    assert len(np.unique(key, axis=0)) == len(key)
 
 
 # ------------------------------------------------------------------ bad input
@@ -220,10 +232,11 @@ def test_lost_when_the_fish_leaves_and_reacquired(scene):
     bg = _texture(320, 240, seed=3)
     x, y = 120, 100
     states = []
-    for k in range(1, 16):
+    # Out past the right edge (30 px/frame), five frames wholly outside, then back.
+    path = [150, 180, 210, 240, 270, 300, 330, 360, 390, 360, 330, 300, 270, 240, 210, 180]
+    for k, xx in enumerate(path, 1):
         f = bg.copy()
         patch, mask = _fish_patch(80)
-        xx = x + 12 * k if k < 8 else x + 12 * (16 - k)  # out past the right edge, then back
         if xx + 80 <= 320:
             f[y:y + 40, xx:xx + 80][mask] = 0.2 + 0.7 * patch[mask]
         elif xx < 320:
@@ -231,8 +244,7 @@ def test_lost_when_the_fish_leaves_and_reacquired(scene):
             f[y:y + 40, xx:320][m] = 0.2 + 0.7 * patch[:, :320 - xx][m]
         ok, b = t.update(f)
         states.append(t.state)
-        visible = xx + 40 < 320  # centre in the frame
-        if not visible:
+        if xx >= 320:  # wholly outside the frame
             assert not ok and b is None and t.state == "lost", (k, t.state, t.reason)
         if ok:
             cx = b[0] + b[2] / 2

@@ -164,8 +164,9 @@ class TrackerConfig:
     #: once per side); a window larger than the largest is downsampled to it.
     window_sides: tuple[int, ...] = (96, 128, 192, 256, 384, 512)
     #: Keypoint capacity of a window crop per 1000 pixels of crop area: full density
-    #: (OpenCV's SIFT finds ~5 per 1000 px² on textured rock, a fish's box holds fewer).
-    window_keypoints_per_kpx: float = 8.0
+    #: (OpenCV's uncapped SIFT finds 3–5 per 1000 px² on the real aquarium rock and ~12 on
+    #: dense synthetic clutter; the window must not cut the fish's share by a top-K).
+    window_keypoints_per_kpx: float = 16.0
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
