@@ -1,25 +1,21 @@
-"""SIFT fish tracker: OpenCV-tracker-shaped API and a batched offline entry point.
+"""SIFT fish tracker for real video: OpenCV-tracker-shaped API, says when it has lost the fish.
 
 :class:`SiftTracker` has the shape of OpenCV's trackers — ``init(frame, box) -> bool``,
-``update(frame) -> (ok, box)`` with boxes (x, y, w, h) in pixels — so it drops into code
-written for them. :func:`track_sift` runs a whole recording in two visible stages
-(DESIGN.md §2):
+``update(frame) -> (ok, box)`` with boxes (x, y, w, h) in pixels — with ``ok`` False and
+``box`` None while the fish is lost, and :attr:`SiftTracker.state` /
+:attr:`SiftTracker.confidence` after each step. Its parts live in :mod:`fishtrack.tracking`
+(camera motion, motion filter, search windows, recogniser, figure motion, appearance);
+:func:`track_sift` runs it over a recording and writes a :class:`fishtrack.tracks.Track`.
 
-* **stage 1** (parallel, on the accelerator): SIFT keypoints of a whole batch of frames
-  in one ``detect_and_compute`` call;
-* **stage 2** (sequential, cheap): dynamic recognition frame by frame against the
-  continuously refreshed fish model (:class:`fishtrack.recognition.Recogniser`, §3.5).
+Frames are H×W×3 uint8 colour (``color="rgb"``, the default, or ``"bgr"`` as
+``cv2.VideoCapture`` gives them), H×W(×1) uint8 gray, or H×W float gray in [0, 1]; they are
+made gray with eq. 2.1's weights (0.30 R + 0.59 G + 0.11 B) and contrast-stretched per frame
+(eq. 2.3, ``RecognitionConfig.contrast_percentiles``) before SIFT.
 
-Frames are H×W×3 uint8 RGB, H×W uint8 gray, or H×W float gray in [0, 1]; they are made
-gray with eq. 2.1's weights (0.30 R + 0.59 G + 0.11 B) and contrast-stretched per frame
-(eq. 2.3, ``RecognitionConfig.contrast_percentiles``) before SIFT. A frame that is not
-finite (NaN, inf) is reported as a failure without running the detector.
-
-
-The keypoint detector is the backend's ``sift.detect_and_compute`` by default
-(``fishtrack_jax.sift`` or ``fishtrack_torch.sift``); ``detector="opencv"`` uses OpenCV's
-SIFT packed into the same fields (:func:`opencv_sift`), and any callable
-``(images (B, H, W) float32 [0, 1]) -> keypoints`` with those fields also works.
+The keypoint detector is the backend's ``detect_and_compute`` (``fishtrack.backends.get``)
+by default; ``detector="opencv"`` uses OpenCV's SIFT packed into the same fields
+(:func:`opencv_sift`), and any callable ``(images (B, S, S) float32 [0, 1]) -> keypoints``
+with those fields also works.
 """
 
 from __future__ import annotations
@@ -53,7 +49,7 @@ DEFAULT_MAX_KEYPOINTS = 1024
 
 
 #: The OpenCV adapter's output: the numpy keypoint structure of ``fishtrack.keypoints``
-#: (same fields as ``fishtrack_jax.sift.Keypoints``), shaped (B, K, …).
+#: (same fields as ``fishtrack.core.types.Keypoints``), shaped (B, K, …).
 OpenCVKeypoints = SiftKeypoints
 
 

@@ -30,7 +30,7 @@ reference point (default the box centre; better the fish's body centre, given at
 carried with the pose.
 
 Everything here takes keypoints as any structure with the fields of
-``fishtrack_jax.sift.Keypoints`` for one frame — ``xy`` (K, 2), ``scale`` (K,),
+``fishtrack.core.types.Keypoints`` for one frame — ``xy`` (K, 2), ``scale`` (K,),
 ``angle`` (K,), ``descriptors`` (K, D), ``valid`` (K,) (``response`` optional) — as numpy,
 JAX or torch arrays, whatever produced them. Angles must be measured in pixel
 coordinates (x right, y down), as OpenCV's ``KeyPoint.angle`` is.
