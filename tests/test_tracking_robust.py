@@ -105,7 +105,9 @@ def _opencv_in(frame, box) -> tuple[int, int]:
 
 def _model_vs_opencv(detector):
     frame, box = _cluttered_1080p()
-    tracker = SiftTracker("jax", detector=detector)
+    # This synthetic clutter holds ~12 keypoints per 1000 px² (real rock 3-5): the window
+    # capacity set to full density for it (the default, 8, suits natural scenes).
+    tracker = SiftTracker("jax", detector=detector, tracker_config=TrackerConfig(window_keypoints_per_kpx=16.0))
     tracker.init(frame, box)
     # What the tracker detected for the fish (its window at init) inside the box, and what
     # its model keeps (the inscribed ellipse: the box corners are background).

@@ -163,10 +163,12 @@ class TrackerConfig:
     #: Window crops are squares of one of these sides (fixed shapes: the detector compiles
     #: once per side); a window larger than the largest is downsampled to it.
     window_sides: tuple[int, ...] = (96, 128, 192, 256, 384, 512)
-    #: Keypoint capacity of a window crop per 1000 pixels of crop area: full density
-    #: (OpenCV's uncapped SIFT finds 3–5 per 1000 px² on the real aquarium rock and ~12 on
-    #: dense synthetic clutter; the window must not cut the fish's share by a top-K).
-    window_keypoints_per_kpx: float = 16.0
+    #: Keypoint capacity of a window crop per 1000 pixels of crop area: full density on
+    #: natural scenes (OpenCV's uncapped SIFT finds 3–5 per 1000 px² on the real aquarium
+    #: rock; dense synthetic clutter reaches ~12 and needs 16 for the window to keep every
+    #: keypoint). On the real clip 16 let more rock keypoints into the recognition and did
+    #: worse on one track (0.52 vs 0.77 centre-inside), so 8.
+    window_keypoints_per_kpx: float = 8.0
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
