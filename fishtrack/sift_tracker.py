@@ -170,7 +170,7 @@ STATES = ("tracking", "lost", "reacquired")
 class SiftTracker:
     """Follow one fish through video; OpenCV-tracker API; says when it has lost the fish.
 
-    Each step (DESIGN.md §2, thesis §3.5 made robust for real footage):
+    Each step (thesis §3.5, made robust for real footage; README, "Architecture"):
 
     1. **camera motion**: a homography of the background between the last frame and this
        one (:mod:`fishtrack.tracking.camera_motion`, OpenCV RANSAC on tracked corners
