@@ -20,7 +20,7 @@ class RecognitionConfig:
     Frozen and hashable. Integer fields fix array shapes or loop bounds.
     """
 
-    #: Lowe's ratio test threshold d1/d2 (§3.3; DESIGN.md §4: 0.8).
+    #: Lowe's ratio test threshold d1/d2 (thesis §3.3: 0.8, Lowe 2004).
     ratio: float = equations.LOWE_RATIO
     #: Also require the match to be mutual (not in the thesis; off by default).
     mutual: bool = False
