@@ -506,7 +506,8 @@ def _device_regions(img, w, mask, K: int, max_iters: int, labelling: str):
 
 @functools.partial(jax.jit, static_argnames=("max_regions", "max_iters", "labelling"))
 def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | None = None, *,
-                  fraction: float = 0.8, max_regions: int = 16, max_iters: int = 0,
+                  fraction: float | Float[Array, ""] = SonarProcessingConfig.THESIS_REGION_FRACTION,
+                  max_regions: int = SonarProcessingConfig.max_regions, max_iters: int = 0,
                   weights: Float[Array, "B H W"] | None = None, labelling: str = "auto") -> Regions:
     """Region grouping (§4.3.2): pixels ≥ ``fraction`` of the scan's maximum, 8-connected.
 

@@ -240,8 +240,9 @@ def label_regions(mask: torch.Tensor, max_iters: int = 0,
     return labels.reshape(B, 1, H, W), number[:, -1]
 
 
-def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *, fraction: float = 0.8,
-                  max_regions: int = 16, max_iters: int = 0, weights: torch.Tensor | None = None,
+def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *,
+                  fraction: float = SonarProcessingConfig.THESIS_REGION_FRACTION,
+                  max_regions: int = SonarProcessingConfig.max_regions, max_iters: int = 0, weights: torch.Tensor | None = None,
                   labelling: str = "auto") -> Regions:
     """Region grouping (§4.3.2); see fishtrack_jax.sonar.group_regions. Inputs (B, 1, H, W)."""
     _check_batch(image, "group_regions")

@@ -32,11 +32,16 @@ CHECKED_FILES = ["test_preprocess.py", "test_gabor.py", "test_canny.py", "test_p
 DESELECT = "not bad and not raise and not gate_errors"
 
 
-def test_annotations_hold_on_the_reference_tests():
+#: Two halves of about equal cost, so that pytest-xdist's two workers check them side by side.
+HALVES = [CHECKED_FILES[0::2], CHECKED_FILES[1::2]]
+
+
+@pytest.mark.parametrize("files", HALVES, ids=["half0", "half1"])
+def test_annotations_hold_on_the_reference_tests(files):
     env = dict(os.environ, PYTHONPATH=str(REPO))
     r = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-q",
                         "--jaxtyping-packages=fishtrack_jax,fishtrack_torch,beartype.beartype",
-                        "-m", "not slow", "-k", DESELECT, *(f"tests/{f}" for f in CHECKED_FILES)],
+                        "-m", "not slow", "-k", DESELECT, *(f"tests/{f}" for f in files)],
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-3000:]
     assert " passed" in r.stdout and "TypeCheckError" not in r.stdout, r.stdout[-3000:]

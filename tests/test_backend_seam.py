@@ -9,7 +9,6 @@ to float32 rounding, with the tolerances of the per-op parity tests).
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import inspect
 import math
 
@@ -26,8 +25,9 @@ from fishtrack.core.config.sift import SiftConfig
 from fishtrack.core.config.sonar import SonarProcessingConfig
 from test_features import CASES, make_fish
 
-HAVE_TORCH = importlib.util.find_spec("torch") is not None
-needs_torch = pytest.mark.skipif(not HAVE_TORCH, reason="torch (the optional extra) is not installed")
+from _optional import HAS_TORCH as HAVE_TORCH  # the suite's one torch-skip policy
+
+needs_torch = pytest.mark.torch
 
 SIFT_CFG = SiftConfig.opencv_matched()
 #: (B, G) = (2, 2) sonar gates: range, bearing, valid
@@ -75,8 +75,8 @@ def test_registry_names_and_unknown_backend():
 
 def test_protocol_lists_every_op_the_application_needs():
     assert PROTOCOL_METHODS == sorted([
-        "compute_descriptors", "detect_and_compute", "extract_features", "feature_maps",
-        "fit_affine", "gabor_response", "hough_clusters", "identify_target",
+        "accelerators", "compute_descriptors", "detect_and_compute", "extract_features", "feature_maps",
+        "fit_affine", "gabor_bank", "gabor_response", "hough_clusters", "identify_target",
         "match_descriptors", "pose_candidates", "preprocess", "process_scans"])
 
 
@@ -211,6 +211,7 @@ def jt():
     return get("jax"), get("torch")
 
 
+@needs_torch
 def test_extract_features_parity_gray_and_rgb(jt, fish_frames):
     j, t = jt
     cfg = FeatureConfig.tuned()
@@ -225,6 +226,7 @@ def test_extract_features_parity_gray_and_rgb(jt, fish_frames):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-2, err_msg=name)
 
 
+@needs_torch
 def test_feature_maps_parity(jt, fish_frames):
     j, t = jt
     cfg = FeatureConfig.tuned()
@@ -235,6 +237,7 @@ def test_feature_maps_parity(jt, fish_frames):
     np.testing.assert_array_equal(ma.projection.tail_rows, mb.projection.tail_rows)
 
 
+@needs_torch
 def test_preprocess_and_gabor_response_parity(jt, fish_frames):
     j, t = jt
     cfg = FeatureConfig.tuned()
@@ -249,8 +252,28 @@ def test_preprocess_and_gabor_response_parity(jt, fish_frames):
     assert na.shape == nb.shape == fish_frames.shape
     np.testing.assert_allclose(na, nb, atol=1e-4)
     np.testing.assert_allclose(pa, pb, rtol=1e-4)
+    # The bank the response correlates with: the same kernels from both backends, and the
+    # response is cv2.filter2D's correlation with them (max over the bank, min-max normalised).
+    ka, kb = j.gabor_bank(cfg.gabor), t.gabor_bank(cfg.gabor)
+    assert ka.shape == (cfg.gabor.bank_size, cfg.gabor.ksize, cfg.gabor.ksize)
+    np.testing.assert_allclose(ka, kb, atol=1e-6)
+    import cv2
+
+    x = 1.0 - ea if cfg.gabor.polarity < 0 else ea
+    ref = np.stack([np.max([cv2.filter2D(f, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in ka], 0)
+                    for f in x.astype(np.float32)])
+    lo, hi = ref.min((1, 2), keepdims=True), ref.max((1, 2), keepdims=True)
+    np.testing.assert_allclose(na, (ref - lo) / (hi - lo), atol=2e-4)
 
 
+@needs_torch
+def test_accelerators_lists_no_cpu(jt):
+    for b in jt:
+        for a in b.accelerators():
+            assert a["platform"] != "cpu" and {"library", "platform", "name", "memory_bytes"} <= set(a)
+
+
+@needs_torch
 def test_detect_and_compute_and_descriptors_parity(jt, sift_images):
     j, t = jt
     cfg = SIFT_CFG
@@ -271,6 +294,7 @@ def test_detect_and_compute_and_descriptors_parity(jt, sift_images):
     assert np.sum(da[v] * db[v], axis=-1).min() >= 0.999
 
 
+@needs_torch
 def test_matching_hough_affine_and_pose_parity(jt):
     j, t = jt
     model, frame, centre, size = _pose_problem()
@@ -300,6 +324,7 @@ def test_matching_hough_affine_and_pose_parity(jt):
     np.testing.assert_allclose(pa.matrix[0], fa.matrix, atol=1e-4)
 
 
+@needs_torch
 def test_process_scans_and_identify_target_parity(jt, scans):
     j, t = jt
     polar, valid, grid = scans

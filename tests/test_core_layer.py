@@ -7,7 +7,6 @@ central differences, scikit-image's disk, numpy concatenation offsets)."""
 from __future__ import annotations
 
 import importlib
-import importlib.util
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ import skimage.morphology
 
 from fishtrack.core import plans, types
 
-HAVE_TORCH = importlib.util.find_spec("torch") is not None
+from _optional import HAS_TORCH as HAVE_TORCH  # the suite's one torch-skip policy
 
 #: (module in each backend, name) for every shared result type
 SHARED = [("sift", "Keypoints"), ("sift._extrema", "Candidates"), ("sift._refine", "Refined"),

@@ -155,7 +155,8 @@ def test_sonar_track_cli_writes_csv_fans_and_track(tmp_path):
     assert main(["sonar", "track", str(tmp_path / info["capture"]), "--out", str(out), "--quiet"]) == 0
     import csv
 
-    rows = list(csv.DictReader(open(out / "contacts.csv")))
+    with open(out / "contacts.csv") as fh:
+        rows = list(csv.DictReader(fh))
     n = len(pings_to_scans(open_pings(tmp_path / info["capture"])))
     assert len(rows) == n and {r["status"] for r in rows} <= {"target", "no target"}
     assert len(list((out / "fans").glob("fan_*.png"))) == n and (out / "track.png").stat().st_size > 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar
 
 __all__ = ["SonarSettings", "SonarProcessingConfig"]
 
@@ -271,12 +272,17 @@ class SonarProcessingConfig:
     #: 2.08 m. find_contacts takes more (a multiple of 64) when the range kept is longer.
     n_bins: int = 208
 
+    #: The thesis's grouping level: regions at 80 % of each scan's maximum (§4.3.2); the
+    #: default of the bare ``group_regions`` ops and of :meth:`thesis`.
+    THESIS_REGION_FRACTION: ClassVar[float] = 0.8
+
     @classmethod
     def thesis(cls) -> "SonarProcessingConfig":
         """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
         the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
         a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns."""
-        return cls(far_cut_m=2.0, threshold="absolute", region_fraction=0.8, background_sweeps=0,
+        return cls(far_cut_m=2.0, threshold="absolute", region_fraction=cls.THESIS_REGION_FRACTION,
+                   background_sweeps=0,
                    opening_radius_px=3,
                    ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
                    polar_bin_per_native=None)
