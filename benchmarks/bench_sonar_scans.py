@@ -11,66 +11,23 @@ Run: ``python -m benchmarks.bench_sonar_scans`` → ``benchmarks/results/sonar_s
 
 from __future__ import annotations
 
-import math
 
-import cv2
 import numpy as np
 
 from benchmarks._common import time_call, write_result
 from fishtrack.core.config import SonarProcessingConfig
-from fishtrack.sonar import SonarPing, codec
-from fishtrack.sonar.scans import pings_to_scans, scans_to_batch
-from fishtrack.sonar.synth import SonarScene, sweep_schedule
+from fishtrack.bench.inputs import opencv_sonar_chain, sonar_batch
 
 BATCH = 16
 
 
-class _Fish:
-    """A fish drifting slowly in front of the vehicle (camera frame)."""
-
-    def state(self, t):
-        from types import SimpleNamespace
-
-        t = np.atleast_1d(np.asarray(t, float))
-        x = 1.0 + 0.3 * np.sin(t / 7.0)
-        p = np.stack([x, x * np.tan(0.3 * np.sin(t / 9.0)), 0.02 * np.sin(t)], 1)
-        return SimpleNamespace(position_m=p, heading_rad=np.full(t.size, 1.2), pitch_rad=np.zeros(t.size))
-
-
 def make_batch(cfg: SonarProcessingConfig):
-    scene = SonarScene(trajectory=_Fish(), seed=0)
-    times, codes, _ = sweep_schedule(4.0 * BATCH + 0.01)
-    sp = codec.ad_interval_to_bin_spacing(codec.ad_interval_for(5.0, 200))
-    pings = [SonarPing(float(t), codec.bearing_to_rad(int(c)), scene.ping(float(t), codec.bearing_to_rad(int(c)), 200, sp),
-                       sp, 5.0) for t, c in zip(times, codes)]
-    scans = pings_to_scans(pings)[:BATCH]
-    return scans_to_batch(scans, cfg.n_bearings, cfg.n_bins, bearing_step_rad=cfg.polar_bearing_step_rad,
-                          bin_spacing_m=cfg.polar_bin_m)
+    """BATCH synthetic sweeps on cfg's processing grid (the installed suite's input)."""
+    return sonar_batch(BATCH, cfg)
 
 
-def opencv_chain(batch, cfg: SonarProcessingConfig):
-    """The same §4.3.2 chain per scan with OpenCV; returns (range_m, bearing_rad) of the largest region."""
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.opening_radius_px + 1,) * 2)
-    y, x = np.mgrid[-cfg.opening_radius_px:cfg.opening_radius_px + 1, -cfg.opening_radius_px:cfg.opening_radius_px + 1]
-    kernel = ((x * x + y * y) <= cfg.opening_radius_px ** 2).astype(np.uint8)  # same disk as ours
-    out = []
-    W = batch.polar.shape[2]
-    for k in range(batch.polar.shape[0]):
-        img = np.where(batch.valid[k], batch.polar[k], 0).astype(np.float32)
-        rng = (np.arange(W) + 0.5) * batch.bin_spacing_m[k]
-        keep = ((rng <= cfg.far_cut_m) & (rng >= cfg.near_cut_m))[None, :] & (img >= cfg.intensity_floor)
-        img = np.where(keep, img, 0).astype(np.float32)
-        img = np.maximum(img, cv2.medianBlur(img, 3))
-        opened = cv2.morphologyEx(img, cv2.MORPH_OPEN, kernel)
-        mask = ((opened >= cfg.region_fraction * opened.max()) & (opened > 0)).astype(np.uint8)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if n <= 1:
-            out.append((math.nan, math.nan))
-            continue
-        j = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        cx, cy = cents[j]
-        out.append(((cx + 0.5) * batch.bin_spacing_m[k], batch.bearing0_rad[k] + cy * batch.bearing_step_rad[k]))
-    return out
+#: The same §4.3.2 chain per scan with OpenCV (one home: the installed benchmark suite).
+opencv_chain = opencv_sonar_chain
 
 
 def stage_times(batch, cfg: SonarProcessingConfig, labelling: str, repeats: int = 5) -> dict:
