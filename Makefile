@@ -12,7 +12,7 @@ $(BIN)/fishtrack: pyproject.toml
 	$(BIN)/pip install --upgrade pip
 	# The CPU build of torch first, so that nothing pulls a multi-GB CUDA build.
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e '.[torch,test]'
+	$(BIN)/pip install -e '.[torch,dask,test]'
 	touch $(BIN)/fishtrack
 
 venv: $(BIN)/fishtrack
