@@ -191,9 +191,9 @@ def test_cli_emulate_and_record(tmp_path):
     import subprocess
     import sys
 
-    from fishtrack.sonar.cli import main
+    from fishtrack.cli.sonar import main
 
-    proc = subprocess.Popen([sys.executable, "-m", "fishtrack.sonar.cli", "emulate", "--time-scale", "10",
+    proc = subprocess.Popen([sys.executable, "-m", "fishtrack.cli.sonar", "emulate", "--time-scale", "10",
                              "--duration", "60", "--fault", "garbage@5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -214,7 +214,7 @@ def test_cli_emulate_and_record(tmp_path):
 
 
 def test_cli_rejects_bad_arguments():
-    from fishtrack.sonar.cli import main, parse_fault
+    from fishtrack.cli.sonar import main, parse_fault
 
     with pytest.raises(ValueError, match="bad --fault"):
         parse_fault("explode@3")
@@ -380,7 +380,7 @@ def test_skipped_count_is_not_resummed():
 
 
 def test_record_refuses_existing_file_before_opening_the_port(tmp_path, capsys):
-    from fishtrack.sonar.cli import main
+    from fishtrack.cli.sonar import main
 
     out = tmp_path / "old.ftsonar"
     out.write_bytes(b"precious recording")

@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import chi2
 
 from fishtrack.core.config import FusionConfig
-from fishtrack.estimation_cli import fit_fusion_from_track
+from fishtrack.cli.fit_fusion import fit_fusion_from_track
 from fishtrack.estimation_io import load_fusion_params, save_fusion_params
 from fishtrack_jax import estimation as E
 from fishtrack_jax.estimation.fitting import objective_and_grad
@@ -185,7 +185,7 @@ def test_fit_recovers_sonar_variances_long_dive(request):
 def test_fit_fusion_cli_pieces():
     import argparse
 
-    from fishtrack.estimation_cli import add_fit_fusion_parser
+    from fishtrack.cli.fit_fusion import add_fit_fusion_parser
 
     parser = argparse.ArgumentParser(prog="fishtrack")
     add_fit_fusion_parser(parser.add_subparsers(dest="command"))

@@ -239,7 +239,37 @@ def test_the_package_roots_import_no_submodule():
     assert GRAPH["fishtrack_jax"] == set()
 
 
-@pytest.mark.parametrize("module", sorted(PENDING_MODULES))
-def test_pending_modules_exist(module):
-    # an entry for a module that no longer exists is stale: remove it
-    assert module in MODULES
+def _in_cli(module: str) -> bool:
+    return module == "fishtrack.cli" or module.startswith("fishtrack.cli.")
+
+
+#: Modules outside ``fishtrack.cli`` that still build argument parsers, with the reason.
+#: Empty when every subcommand lives in the CLI package.
+CLI_PENDING: set[str] = {
+    # ``fishtrack sonar show`` / ``sonar track``: their parsers move into fishtrack.cli.sonar
+    # once the sonar branch that is rewriting these two modules has landed.
+    "fishtrack.sonar.show", "fishtrack.sonar.track",
+}
+
+
+def test_only_the_cli_package_parses_arguments():
+    # issue 17: the command-line glue lives in one package, one module per subcommand
+    bad = {a for a, ts in RAW.items() if _layer(a) == "fishtrack" and not _in_cli(a)
+           and a not in CLI_PENDING and "argparse" in ts}
+    assert bad == set()
+
+
+def test_nothing_in_the_library_imports_the_cli():
+    # the library is usable without its command line: only ``python -m fishtrack`` reaches in
+    bad = {(a, b) for a, targets in GRAPH.items() if not _in_cli(a) and a != "fishtrack.__main__"
+           for b in targets if _in_cli(b)}
+    assert bad == set()
+
+
+def test_no_allowlist_entry_is_stale():
+    # an entry for a module that no longer exists, or that no longer breaks the rule it was
+    # let off, must be removed (one test, so that an empty allowlist is checked too)
+    stale = {m for m in PENDING_MODULES | CLI_PENDING if m not in MODULES}
+    stale |= {m for m in CLI_PENDING if m in MODULES and "argparse" not in RAW[m]}
+    stale |= {(a, b) for a, b in PENDING_EDGES | PENDING_CYCLE_EDGES if b not in GRAPH.get(a, ())}
+    assert stale == set()

@@ -22,7 +22,7 @@ from fishtrack.synth import (
     make_dive,
 )
 from fishtrack.synth import _make
-from fishtrack.synth.cli import add_parser, parse_size, run
+from fishtrack.cli.synth import add_parser, parse_size, run
 
 CONTRACT_PREFIX = ("frame,time_s,visible,x_px,y_px,range_m,bearing_rad,depth_m,heading_rad,"
                    "length_px")

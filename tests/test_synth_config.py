@@ -1,4 +1,4 @@
-"""The dive renderer's scene numbers (`fishtrack.synth.config`, issue 17): the defaults are
+"""The dive renderer's scene numbers (`fishtrack.core.config.synthetic_dive`, issue 17): the defaults are
 what the renderer uses, and each part of the config reaches the part of the image it names."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 
 from fishtrack.core.config.camera import CameraIntrinsics, FishPrior
 from fishtrack.synth import DEFAULT_DIVE_CONFIG, SCENARIOS, DiveRenderer
-from fishtrack.synth.config import DiveConfig, FishLook, FishProportions
+from fishtrack.core.config.synthetic_dive import DiveConfig, FishLook, FishProportions
 from fishtrack.synth.fish import FishGeometry
 from fishtrack.synth.presets import TROUT_PROPORTIONS
 

@@ -22,7 +22,7 @@ from fishtrack.synth import (
     tracking_sequence,
 )
 from fishtrack.synth import textures as textures_module
-from fishtrack.synth.cli import add_parser, run
+from fishtrack.cli.synth import add_parser, run
 from fishtrack.synth.presets import CameraMotion, Distractors
 from fishtrack.synth.sequence import CAMERA_COLUMNS, TRACK_TRUTH_COLUMNS
 

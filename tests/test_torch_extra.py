@@ -59,7 +59,7 @@ def test_backend_registry_without_torch_names_the_extra_and_jax_still_works():
             print("ERROR:", e)
         b = get("jax")
         print("jax ok", b.name)
-        import fishtrack, fishtrack.tracker, fishtrack.tune_gabor, fishtrack.estimation_cli
+        import fishtrack, fishtrack.tracker, fishtrack.tune_gabor, fishtrack.cli.fit_fusion
         print("app ok")
     """)
     assert r.returncode == 0, r.stderr

@@ -45,7 +45,7 @@ def test_thesis_hold_last_rule_runs_and_is_reported(clear_run):
 
 
 def test_fit_fusion_end_to_end_feeds_back_into_run(clear_run, tmp_path):
-    from fishtrack.estimation_cli import run_fit_fusion
+    from fishtrack.cli.fit_fusion import run_fit_fusion
     from fishtrack.estimation_io import load_fusion_params
 
     dive, _, ev0 = clear_run

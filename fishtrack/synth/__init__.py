@@ -23,8 +23,8 @@ from .scenarios import WaterParams as WaterParams
 from .scenarios import get_scenario as get_scenario
 from .trajectory import FishState as FishState
 from .trajectory import FishTrajectory as FishTrajectory
-from .config import DEFAULT_DIVE_CONFIG as DEFAULT_DIVE_CONFIG
-from .config import DiveConfig as DiveConfig
+from ..core.config.synthetic_dive import DEFAULT_DIVE_CONFIG as DEFAULT_DIVE_CONFIG
+from ..core.config.synthetic_dive import DiveConfig as DiveConfig
 from .presets import TRACKING_PRESETS as TRACKING_PRESETS
 from .presets import TrackingPreset as TrackingPreset
 from .presets import get_tracking_preset as get_tracking_preset

@@ -18,7 +18,7 @@ z down; origin at the **body centre**, the centre of the body ellipsoid):
 - the caudal fin and peduncle lie in their own plane through s = −0.30 L, yawed by the tail
   beat.
 
-The proportions are `fishtrack.synth.config.FishProportions`, the colours and shading
+The proportions are `fishtrack.core.config.synthetic_dive.FishProportions`, the colours and shading
 `FishLook`. Rays are intersected with the ellipsoid and the fin planes in closed form, the
 nearest hit wins; all of it is vectorised numpy over the rays given.
 """
@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..core.config.camera import FishPrior
-from .config import BASS_LOOK, FishLook, FishProportions, RenderSettings
+from ..core.config.synthetic_dive import BASS_LOOK, FishLook, FishProportions, RenderSettings
 
 __all__ = ["FishGeometry", "FishPose", "FishLayer", "fish_axes", "render_fish",
            "fish_points", "fish_bbox_points", "supersample_for", "smoothstep"]

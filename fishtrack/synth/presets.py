@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..core.config.camera import FishPrior
-from .config import FishLook, FishProportions
+from ..core.config.synthetic_dive import FishLook, FishProportions
 
 __all__ = ["CameraMotion", "FishPath", "Distractors", "TrackingWater", "WallLook",
            "TrackingPreset", "TRACKING_PRESETS", "get_tracking_preset", "REFERENCE_WIDTH",

@@ -7,7 +7,7 @@ between camera and fish, marine snow, blur and sensor noise, and the frame's gro
 through the pinhole, eq. 5.8) over the fish's image-space bounding box; the hit's lit albedo
 J at distance r along the ray is seen as ``J·exp(−β r) + B·(1 − exp(−β r))``.
 
-The scene numbers are `fishtrack.synth.config.DiveConfig`; its defaults reproduce the
+The scene numbers are `fishtrack.core.config.synthetic_dive.DiveConfig`; its defaults reproduce the
 dives bit for bit as they were before the split (issue 17).
 """
 
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ..core.config.camera import CameraIntrinsics, FishPrior
-from .config import DEFAULT_DIVE_CONFIG, DiveConfig
+from ..core.config.synthetic_dive import DEFAULT_DIVE_CONFIG, DiveConfig
 from .fish import (
     FishGeometry,
     FishPose,

@@ -5,7 +5,7 @@ Image formation: per colour channel c, a surface at distance r along the ray is 
 ``J·exp(−β_c r) + B_c(u, v)·(1 − exp(−β_c r))``, J its lit albedo, β_c the attenuation and B
 the veiling (backscatter) light, bright and non-uniform (brighter towards the surface, with a
 glow patch and a static low-frequency texture). The numbers are
-`fishtrack.synth.config.DiveSceneConfig`; the water's are the scenario's `WaterParams`.
+`fishtrack.core.config.synthetic_dive.DiveSceneConfig`; the water's are the scenario's `WaterParams`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..core.config.camera import CameraIntrinsics
-from .config import DiveSceneConfig
+from ..core.config.synthetic_dive import DiveSceneConfig
 from .fish import smoothstep
 from .scenarios import Scenario
 from .trajectory import FishTrajectory

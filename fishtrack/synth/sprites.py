@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from ..core.config.camera import FishPrior
-from .config import FishLook, FishProportions
+from ..core.config.synthetic_dive import FishLook, FishProportions
 from .fish import FishGeometry, FishPose, fish_bbox_points, render_fish
 
 __all__ = ["FishSprite", "fish_sprite", "level_for_scale"]

@@ -7,7 +7,7 @@ import json
 import pathlib
 import sys
 
-from .tracks import Track
+from ..tracks import Track
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
@@ -53,16 +53,16 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
     kw: dict = {"backend": args.backend, "method": args.method, "batch_size": args.batch_size,
                 "estimator": args.estimator, "smooth": not args.online,
                 "use_sonar": not args.no_sonar, "show_progress": not args.quiet}
-    from .core.config.features import FeatureConfig
+    from ..core.config.features import FeatureConfig
 
     base = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
     kw["feature_config"] = base
     if args.gabor_config is not None:
-        from .tune_gabor import load_feature_config
+        from ..tune_gabor import load_feature_config
 
         kw["feature_config"] = load_feature_config(args.gabor_config, base)
     if args.fusion_params is not None:
-        from .estimation_io import load_fusion_params
+        from ..estimation_io import load_fusion_params
 
         kw["fusion_params"] = load_fusion_params(args.fusion_params)
     if args.init_box is not None:
@@ -76,9 +76,9 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
 
 def run_and_report(dive_path: pathlib.Path, out: pathlib.Path, kw: dict, *, video: bool,
                    quiet: bool) -> tuple[Track, dict]:
-    from .dive import open_dive
-    from .report import annotate_video, plot_track
-    from .tracker import evaluate, track, write_summary
+    from ..dive import open_dive
+    from ..report import annotate_video, plot_track
+    from ..tracker import evaluate, track, write_summary
 
     out.mkdir(parents=True, exist_ok=True)
     dive = open_dive(dive_path)

@@ -1,7 +1,9 @@
-"""``fishtrack sonar record`` and ``fishtrack sonar emulate``.
+"""``fishtrack sonar record|emulate|show|track``: the sonar's subcommands under one parser.
 
-``add_parsers(subparsers)`` adds both to the ``sonar`` command's subparsers; each sets
-``func`` to a handler taking the parsed arguments and returning an exit code.
+``add_parser(sub)`` adds the ``sonar`` command; ``add_parsers(subparsers)`` adds ``record`` and
+``emulate`` to its subparsers (``show`` and ``track`` come from :mod:`fishtrack.sonar.show` and
+:mod:`fishtrack.sonar.track`). Each sets ``func`` to a handler taking the parsed arguments and
+returning an exit code.
 """
 
 from __future__ import annotations
@@ -12,7 +14,22 @@ import math
 import sys
 import time
 
-__all__ = ["add_parsers", "record_main", "emulate_main", "parse_fault"]
+__all__ = ["add_parser", "add_parsers", "record_main", "emulate_main", "parse_fault"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``fishtrack sonar`` and its subcommands."""
+    p = sub.add_parser("sonar", help="Tritech Micron sonar: record, emulate, show, track",
+                       description="Record a Micron over a serial port (anything pyserial's "
+                                   "serial_for_url accepts), emulate one on a pseudo-terminal "
+                                   "or socket, render a capture as PNGs, or find the target in it.")
+    sonar_sub = p.add_subparsers(dest="sonar_command", metavar="SONAR_COMMAND")
+    sonar_sub.required = True
+    from ..sonar import show, track
+
+    add_parsers(sonar_sub)
+    show.add_show_parser(sonar_sub)
+    track.add_track_parser(sonar_sub)
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
@@ -73,7 +90,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
 
 def parse_fault(text: str):
     """``"kind@ping"`` → :class:`~fishtrack.sonar.emulator.Fault`."""
-    from .emulator import FAULT_KINDS, Fault
+    from ..sonar.emulator import FAULT_KINDS, Fault
 
     kind, _, at = text.partition("@")
     if kind not in FAULT_KINDS or not at.isdigit():
@@ -100,8 +117,8 @@ def record_main(a: argparse.Namespace) -> int:
     """Handler of ``fishtrack sonar record``."""
     import pathlib
 
-    from .capture import read_capture_records
-    from .driver import MicronDriver
+    from ..sonar.capture import read_capture_records
+    from ..sonar.driver import MicronDriver
 
     s = _settings_from_args(a)
     out = pathlib.Path(a.out)
@@ -147,7 +164,7 @@ def _summary(drv, n: int, out) -> None:
 
 def emulate_main(a: argparse.Namespace) -> int:
     """Handler of ``fishtrack sonar emulate``."""
-    from .emulator import MicronEmulator
+    from ..sonar.emulator import MicronEmulator
 
     faults = [parse_fault(f) for f in a.fault]
     em = MicronEmulator(time_scale=a.time_scale, faults=faults, seed=a.seed)
@@ -166,7 +183,7 @@ def emulate_main(a: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (``python -m fishtrack.sonar.cli record|emulate …``); the console
+    """Stand-alone entry (``python -m fishtrack.cli.sonar record|emulate …``); the console
     script ``fishtrack sonar …`` reaches the same handlers."""
     p = argparse.ArgumentParser(prog="fishtrack sonar")
     sub = p.add_subparsers(dest="sonar_command", metavar="SONAR_COMMAND")

@@ -21,7 +21,7 @@ import pathlib
 
 import numpy as np
 
-from .backends import BACKENDS
+from ..backends import BACKENDS
 
 __all__ = ["add_fit_fusion_parser", "fit_fusion_from_track", "run_fit_fusion"]
 

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .presets import TRACKING_PRESETS
-from .scenarios import SCENARIOS
+from ..synth.presets import TRACKING_PRESETS
+from ..synth.scenarios import SCENARIOS
 
 __all__ = ["add_parser", "run", "parse_size"]
 
@@ -62,7 +62,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``fishtrack synth`` with parsed *args*. Returns the exit code."""
-    from ._make import make_dive
+    from ..synth._make import make_dive
 
     progress = not getattr(args, "quiet", False)
     try:

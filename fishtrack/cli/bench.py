@@ -46,10 +46,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import report
-    from .cases import CASES
-    from .recorder import Settings
-    from .runner import run as run_suite, validate
+    from ..bench import report
+    from ..bench.cases import CASES
+    from ..bench.recorder import Settings
+    from ..bench.runner import run as run_suite, validate
 
     if args.list:
         for name, fn in CASES.items():

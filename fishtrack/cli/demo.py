@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from .tracker_cli import add_tracking_options, print_summary, run_and_report, tracking_kwargs
+from .run import add_tracking_options, print_summary, run_and_report, tracking_kwargs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -29,8 +29,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .synth import make_dive
-    from .synth.cli import parse_size
+    from ..synth import make_dive
+    from .synth import parse_size
 
     out: pathlib.Path = args.out
     out.mkdir(parents=True, exist_ok=True)

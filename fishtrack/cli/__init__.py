@@ -16,14 +16,14 @@ from typing import Callable, Sequence
 # Each entry adds one subcommand; the modules are imported only when the parser is
 # built, and heavy libraries (jax, torch) only when a handler runs.
 _REGISTRARS: list[tuple[str, str]] = [
-    ("fishtrack.demo", "add_parser"),
-    ("fishtrack.synth.cli", "add_parser"),
-    ("fishtrack.tracker_cli", "add_parser"),
-    ("fishtrack.tracking.cli", "add_parser"),
-    ("fishtrack.sonar_cli", "add_parser"),
-    ("fishtrack.tune_gabor", "add_parser"),
-    ("fishtrack.estimation_cli", "add_fit_fusion_parser"),
-    ("fishtrack.bench.cli", "add_parser"),
+    ("fishtrack.cli.demo", "add_parser"),
+    ("fishtrack.cli.synth", "add_parser"),
+    ("fishtrack.cli.run", "add_parser"),
+    ("fishtrack.cli.track", "add_parser"),
+    ("fishtrack.cli.sonar", "add_parser"),
+    ("fishtrack.cli.tune_gabor", "add_parser"),
+    ("fishtrack.cli.fit_fusion", "add_fit_fusion_parser"),
+    ("fishtrack.cli.bench", "add_parser"),
 ]
 
 
