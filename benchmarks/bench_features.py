@@ -28,6 +28,7 @@ import torch
 
 from benchmarks._common import QUICK, time_call, write_result
 from fishtrack.core.config.features import FeatureConfig, GaborConfig
+from fishtrack.bench.inputs import opencv_features_front_half
 from fishtrack.dive import open_dive
 from fishtrack.synth import make_dive
 from fishtrack_jax import features as fj
@@ -49,18 +50,6 @@ def dive_frames(size, n=64) -> np.ndarray:
         for b in open_dive(path).frames(32):
             out.append(np.asarray(b.frames))
     return np.concatenate(out)[:n]
-
-
-def cv2_pipeline(frames: np.ndarray, kernels: np.ndarray, thr: float) -> None:
-    for f in frames:
-        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-        a, b = np.percentile(g, (5, 95))
-        g = np.clip((g - a) / max(b - a, 1e-6), 0, 1)
-        g = cv2.equalizeHist((g * 255 + 0.5).astype(np.uint8)).astype(np.float32) / 255.0
-        r = np.max([cv2.filter2D(1.0 - g, cv2.CV_32F, k) for k in kernels], axis=0)
-        r = (r - r.min()) / max(float(r.max() - r.min()), 1e-6)
-        binary = (r > thr).astype(np.uint8) * 255
-        cv2.Canny(cv2.GaussianBlur(binary, (5, 5), 1.0), 25, 76, L2gradient=True)
 
 
 def main() -> None:
@@ -92,7 +81,7 @@ def main() -> None:
                 if b == 16:
                     xt = torch.from_numpy(x).permute(0, 3, 1, 2).contiguous()
                     tt = time_call(lambda: ft.extract_features(xt, cfg), repeats=REPEATS)
-                    tc = time_call(lambda: cv2_pipeline(x, kernels, cfg.projection.threshold),
+                    tc = time_call(lambda: opencv_features_front_half(x, kernels, cfg.projection.threshold),
                                    repeats=REPEATS)
                     row.update({"torch_fps": b / tt["median_s"], "cv2_front_half_fps": b / tc["median_s"],
                                 "jax_ratio_vs_cv2": tc["median_s"] / tj["median_s"],

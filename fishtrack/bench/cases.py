@@ -217,23 +217,11 @@ def features(rec: Recorder, devices: list[Device]) -> None:
                 if kernels is None:
                     kernels = be.gabor_bank(cfg.gabor)
                     rec.measure("features", "opencv", "peer", "cpu", size, batch,
-                                lambda: _opencv_front_half(x, kernels, cfg.projection.threshold), items=batch,
+                                lambda: inputs.opencv_features_front_half(x, kernels, cfg.projection.threshold), items=batch,
                                 unit="frames/s", note="OpenCV front half only: gray, stretch, equalise, "
                                                       "filter bank, threshold, Canny (no projection or lines)")
                 rec.measure("features", f"fishtrack-{name}", "ours", dev[0], size, batch,
                             lambda be=be: be.extract_features(x, cfg), items=batch, unit="frames/s")
-
-
-def _opencv_front_half(frames: np.ndarray, kernels: np.ndarray, thr: float) -> None:
-    for f in frames:
-        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-        a, b = np.percentile(g, (5, 95))
-        g = np.clip((g - a) / max(b - a, 1e-6), 0, 1)
-        g = cv2.equalizeHist((g * 255 + 0.5).astype(np.uint8)).astype(np.float32) / 255.0
-        r = np.max([cv2.filter2D(1.0 - g, cv2.CV_32F, k) for k in kernels], axis=0)
-        r = (r - r.min()) / max(float(r.max() - r.min()), 1e-6)
-        binary = (r > thr).astype(np.uint8) * 255
-        cv2.Canny(cv2.GaussianBlur(binary, (5, 5), 1.0), 25, 76, L2gradient=True)
 
 
 #: Benchmark name → case, in the order ``fishtrack bench`` runs them.

@@ -113,3 +113,17 @@ def opencv_sonar_chain(batch, cfg) -> list[tuple[float, float]]:
         cx, cy = cents[j]
         out.append(((cx + 0.5) * batch.bin_spacing_m[k], batch.bearing0_rad[k] + cy * batch.bearing_step_rad[k]))
     return out
+
+
+def opencv_features_front_half(frames: np.ndarray, kernels: np.ndarray, thr: float) -> None:
+    """The Gabor path's front half in OpenCV, the features benchmarks' peer: gray, stretch,
+    equalise, filter bank (``filter2D`` per kernel), threshold, Canny; no projection or lines."""
+    for f in frames:
+        g = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+        a, b = np.percentile(g, (5, 95))
+        g = np.clip((g - a) / max(b - a, 1e-6), 0, 1)
+        g = cv2.equalizeHist((g * 255 + 0.5).astype(np.uint8)).astype(np.float32) / 255.0
+        r = np.max([cv2.filter2D(1.0 - g, cv2.CV_32F, k) for k in kernels], axis=0)
+        r = (r - r.min()) / max(float(r.max() - r.min()), 1e-6)
+        binary = (r > thr).astype(np.uint8) * 255
+        cv2.Canny(cv2.GaussianBlur(binary, (5, 5), 1.0), 25, 76, L2gradient=True)
