@@ -8,19 +8,56 @@ range, bearing atan2(Y, X) positive to starboard, depth Z positive down); ``x_b_
 ``y_b_m``, ``z_b_m`` are the fish's position in the vehicle's body frame (X forward,
 Y starboard, Z down, eq. 5.14). Further columns (orientation, feature sizes, monocular
 range, velocity, which sensors contributed) follow.
+
+Integrity: `Track.to_csv` writes the file atomically (write-then-rename, `fishtrack.atomic`)
+and frames the CSV with two comment lines, so that a file cut short (a copy interrupted, a disk
+full, a writer killed by older code) is refused rather than read as a shorter track::
+
+    # fishtrack-track rows=1800
+    frame,time_s,valid,x_px,y_px,...
+    0,0,1,160.2,120.4,...
+    ...
+    # end rows=1800 sha256=<hex SHA-256 of every byte before this line>
+
+`Track.read_csv` checks both; a file without the first line (older, or hand-made) still reads,
+and ``track.info["integrity"]`` says it was not verified. Readers such as pandas take the
+file with ``comment="#"``.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import pathlib
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_write_bytes
+
 BASE_COLUMNS = ("frame", "time_s", "valid", "x_px", "y_px")
 FUSED_COLUMNS = ("range_m", "bearing_rad", "depth_m", "x_b_m", "y_b_m", "z_b_m")
+
+#: First line of a track file: declares the row count (checked on read).
+HEAD_PREFIX = "# fishtrack-track rows="
+#: Last line of a track file: the row count again and the SHA-256 of all bytes before it.
+END_PREFIX = "# end rows="
+_HEAD_RE = re.compile(r"^# fishtrack-track rows=(\d+)\r?\n?$")
+_END_RE = re.compile(r"^# end rows=(\d+) sha256=([0-9a-f]{64})\r?\n?$")
+
+#: ``Track.info["integrity"]`` of a file that carried the two lines and passed both checks.
+INTEGRITY_VERIFIED = "verified: row count and sha256 match"
+#: ... of a file without them (older writer, hand-made): read as it is.
+INTEGRITY_UNVERIFIED = ("unverified: no '# fishtrack-track rows=' line (older or hand-made "
+                        "file); a truncation could not be detected")
+
+
+class TrackFileError(ValueError):
+    """A track CSV is truncated, altered or malformed; the message names the file and says
+    how many rows were found against how many were declared."""
 
 
 @dataclass
@@ -69,30 +106,76 @@ class Track:
         return names
 
     def to_csv(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Write the track as CSV (header line, one row per frame); returns the path."""
+        """Write the track as CSV (framed by the row-count and checksum lines of the module
+        docstring), atomically: a kill during the write leaves the older file or none.
+
+        Returns the path.
+        """
         path = pathlib.Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         names = self.ordered_names()
         cols = [self.columns[n] for n in names]
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            for i in range(len(self)):
-                w.writerow([_fmt(c[i]) for c in cols])
+        buf = io.StringIO(newline="")
+        buf.write(f"{HEAD_PREFIX}{len(self)}\n")
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(names)
+        for i in range(len(self)):
+            w.writerow([_fmt(c[i]) for c in cols])
+        body = buf.getvalue().encode("utf-8")
+        end = f"{END_PREFIX}{len(self)} sha256={hashlib.sha256(body).hexdigest()}\n"
+        atomic_write_bytes(path, body + end.encode("utf-8"))
         return path
 
     @classmethod
     def read_csv(cls, path: str | pathlib.Path) -> "Track":
-        """Read a track written by :meth:`to_csv` (numeric columns as float, flags as bool)."""
+        """Read a track written by :meth:`to_csv` (numeric columns as float, flags as bool).
+
+        A file that starts with the ``# fishtrack-track rows=N`` line must end with the
+        matching ``# end rows=N sha256=...`` line, hold N rows and match the checksum. A file
+        without the first line is read as it is; ``info["integrity"]`` says which.
+
+        Raises:
+            TrackFileError: empty file, a declared file whose end line is missing (cut short),
+                a row count or checksum that does not match, a row with the wrong number of
+                fields; the message names the file and the rows found vs declared.
+        """
         path = pathlib.Path(path)
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+        data = path.read_bytes()
+        if not data:
+            raise TrackFileError(f"{path}: empty track file")
+        lines = data.splitlines(keepends=True)
+        integrity = INTEGRITY_UNVERIFIED
+        head = _HEAD_RE.match(lines[0].decode("utf-8", "replace"))
+        if head is not None:
+            declared = int(head.group(1))
+            end = _END_RE.match(lines[-1].decode("utf-8", "replace")) if len(lines) > 1 else None
+            n_body = sum(1 for ln in lines[2:] if ln.strip() and not ln.startswith(b"#"))
+            if end is None:
+                raise TrackFileError(
+                    f"{path}: truncated track file: {n_body} rows found, {declared} declared "
+                    f"by its first line, and the closing '{END_PREFIX}N sha256=...' line is "
+                    "missing (the write was cut short)")
+            if int(end.group(1)) != declared or n_body != declared:
+                raise TrackFileError(
+                    f"{path}: {n_body} rows found, {declared} declared (first line) and "
+                    f"{end.group(1)} (last line)")
+            body = data[:len(data) - len(lines[-1])]
+            if hashlib.sha256(body).hexdigest() != end.group(2):
+                raise TrackFileError(f"{path}: checksum mismatch: the file was altered after "
+                                     f"it was written ({n_body} rows, as declared)")
+            lines = lines[1:-1]
+            integrity = INTEGRITY_VERIFIED
+        text = b"".join(lines).decode("utf-8")
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r]
         if not rows:
-            raise ValueError(f"{path}: empty track file")
-        header, body = rows[0], rows[1:]
+            raise TrackFileError(f"{path}: no header line")
+        header, body_rows = rows[0], rows[1:]
+        for line, row in enumerate(body_rows, start=2 + (head is not None)):
+            if len(row) != len(header):
+                raise TrackFileError(f"{path}: line {line}: {len(row)} fields, header has "
+                                     f"{len(header)}")
         columns: dict[str, np.ndarray] = {}
         for j, name in enumerate(header):
-            raw = [r[j] for r in body]
+            raw = [r[j] for r in body_rows]
             if name in ("frame",):
                 columns[name] = np.array([int(v) for v in raw], dtype=np.int64)
             elif name == "valid" or name.endswith("_valid"):
@@ -102,7 +185,7 @@ class Track:
                     columns[name] = np.array([float(v) if v != "" else np.nan for v in raw])
                 except ValueError:
                     columns[name] = np.array(raw, dtype=object)
-        return cls(columns=columns)
+        return cls(columns=columns, info={"integrity": integrity})
 
 
 def _fmt(v: Any) -> str:
