@@ -22,10 +22,24 @@ A dive folder holds::
      "sonar": {"capture": "sonar.ftsonar" or null,              # optional
                "time_offset_s": 1797768000.0, ...settings},
      "truth": "truth.csv" or null, "sonar_truth": "sonar_truth.csv" or null,
+     "video_crc32": "video_crc32.txt" or null,  # per-frame checksums (written by make_dive)
      "synthetic": {"scenario": "clear", "seed": 0, "seconds": 10.0} or null}
 
 Only ``video``, ``width``, ``height``, ``fps`` and ``camera.focal_px`` are required, so a
 user's own video works with a short hand-written file (or see `create_dive_from_video`).
+
+All of it is checked when the dive is opened, before any frame is processed (`fishtrack.core.config.dive_checks.DiveBounds`):
+``fps`` within 0.1–1000 Hz, ``camera.cx``/``cy`` within one image size of the image,
+``camera.focal_px`` positive and finite, every file the metadata names present, a truth file
+with a row for every frame (a shorter one is an error: frames without truth would make the
+evaluation wrong, and the truth file is ours, written by `fishtrack.synth.make_dive`), the
+checksum file as long as the video. Every error is a `DiveError` naming the file and key.
+
+``video_crc32`` names a text file of per-frame checksums: one line per frame, frame i on line
+i + 1, eight lowercase hex digits, the zlib CRC-32 of the decoded frame as (H, W, 3) uint8 RGB
+in C order (`fishtrack.video.frame_crc32`). `Dive.frames` checks every frame it decodes against
+it: a frame that decodes to other pixels than were written (damage FFmpeg conceals) comes with
+``ok=False`` and a problem line naming the frames. Only lossless videos can carry one.
 
 ``sonar.time_offset_s`` aligns the two clocks: the sonar clock's reading (seconds) at video
 time 0, so a ping stamped t on the sonar clock happened at video time t − time_offset_s. Our
@@ -54,7 +68,9 @@ from .core.config.camera import (
     FishPrior,
     SensorMounting,
 )
-from .video import VideoError, VideoReader
+from .atomic import atomic_write_text
+from .core.config.dive_checks import DiveBounds
+from .video import VideoError, VideoReader, frame_crc32
 
 __all__ = [
     "DIVE_FORMAT",
@@ -67,6 +83,11 @@ __all__ = [
     "open_dive",
     "create_dive_from_video",
     "read_truth_csv",
+    "read_frame_crc32",
+    "write_frame_crc32",
+    "frame_ranges",
+    "METADATA_BOUNDS",
+    "VIDEO_CRC32_NAME",
 ]
 
 DIVE_FORMAT = "fishtrack-dive"
@@ -81,6 +102,13 @@ _BOOL_COLUMNS = frozenset({"visible", "side_on", "fully_visible", "in_beam"})
 class DiveError(ValueError):
     """A dive folder or its metadata is missing or malformed; the message names the file
     and the key or line."""
+
+
+#: The limits `DiveMetadata.from_dict` and `Dive.check_sonar_clock` apply.
+METADATA_BOUNDS = DiveBounds()
+
+#: Name `fishtrack.synth.make_dive` gives the per-frame checksum file.
+VIDEO_CRC32_NAME = "video_crc32.txt"
 
 
 # --------------------------------------------------------------------------- metadata
@@ -143,6 +171,7 @@ class DiveMetadata:
         sonar: the "sonar" entry: {"capture": file name or None, "time_offset_s": the sonar
             clock at video time 0 (optional, default 0), ...settings}.
         truth, sonar_truth: ground-truth CSV file names, or None.
+        video_crc32: the per-frame checksum file's name, or None.
         synthetic: {"scenario", "seed", "seconds"} for synthetic dives, else None.
     """
 
@@ -157,6 +186,7 @@ class DiveMetadata:
     truth: str | None = None
     sonar_truth: str | None = None
     synthetic: Mapping[str, Any] | None = None
+    video_crc32: str | None = None
 
     @property
     def width(self) -> int:
@@ -189,6 +219,7 @@ class DiveMetadata:
             "sonar": dict(self.sonar),
             "truth": self.truth,
             "sonar_truth": self.sonar_truth,
+            "video_crc32": self.video_crc32,
             "synthetic": None if self.synthetic is None else dict(self.synthetic),
         }
 
@@ -217,6 +248,10 @@ class DiveMetadata:
         width = _integer(_require(obj, "width", "", file), "width", file)
         height = _integer(_require(obj, "height", "", file), "height", file)
         fps = _number(_require(obj, "fps", "", file), "fps", file, positive=True)
+        b = METADATA_BOUNDS
+        if not b.fps_min_hz <= fps <= b.fps_max_hz:
+            raise DiveError(f"{file}: key 'fps' is {fps!r} Hz, outside the plausible "
+                            f"{b.fps_min_hz:g}-{b.fps_max_hz:g} Hz")
         n_frames = obj.get("n_frames")
         if n_frames is not None:
             n_frames = _integer(n_frames, "n_frames", file)
@@ -225,8 +260,17 @@ class DiveMetadata:
             raise DiveError(f"{file}: key 'camera' must be an object, got {cam!r}")
         focal = _number(_require(cam, "focal_px", "camera.", file), "camera.focal_px", file,
                         positive=True)
+        if focal > b.focal_px_max_per_width * width:
+            raise DiveError(f"{file}: key 'camera.focal_px' is {focal!r}, more than "
+                            f"{b.focal_px_max_per_width:g} x width ({width}): a unit error?")
         cx = _number(cam.get("cx", (width - 1) / 2.0), "camera.cx", file)
         cy = _number(cam.get("cy", (height - 1) / 2.0), "camera.cy", file)
+        m = b.principal_point_margin
+        for key, value, size in (("cx", cx, width), ("cy", cy, height)):
+            if not -m * size <= value <= (1 + m) * size:
+                raise DiveError(f"{file}: key 'camera.{key}' is {value!r}, more than "
+                                f"{m:g} image size(s) outside the {width}x{height} image "
+                                f"(allowed {-m * size:g}..{(1 + m) * size:g})")
         mounting = obj.get("mounting") or {}
         if not isinstance(mounting, Mapping):
             raise DiveError(f"{file}: key 'mounting' must be an object, got {mounting!r}")
@@ -253,6 +297,9 @@ class DiveMetadata:
         _optional_name(sonar, "capture", "sonar.", file)
         if "time_offset_s" in sonar:
             sonar["time_offset_s"] = _number(sonar["time_offset_s"], "sonar.time_offset_s", file)
+        if "time_offset_source" in sonar and not isinstance(sonar["time_offset_source"], str):
+            raise DiveError(f"{file}: key 'sonar.time_offset_source' must be a string, got "
+                            f"{sonar['time_offset_source']!r}")
         synthetic = obj.get("synthetic")
         if synthetic is not None and not isinstance(synthetic, Mapping):
             raise DiveError(f"{file}: key 'synthetic' must be an object or null, "
@@ -268,6 +315,7 @@ class DiveMetadata:
             sonar=sonar,
             truth=_optional_name(obj, "truth", "", file),
             sonar_truth=_optional_name(obj, "sonar_truth", "", file),
+            video_crc32=_optional_name(obj, "video_crc32", "", file),
             synthetic=None if synthetic is None else dict(synthetic),
         )
 
@@ -300,7 +348,7 @@ class DiveMetadata:
         path = Path(path)
         if path.is_dir():
             path = path / METADATA_NAME
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
         return path
 
 
@@ -369,50 +417,137 @@ def read_truth_csv(path: str | Path) -> np.ndarray:
     return out
 
 
+def frame_ranges(indices) -> str:
+    """Frame indices as compact ranges: [3, 4, 5, 9] → "3-5, 9"."""
+    idx = sorted(set(int(i) for i in indices))
+    parts: list[str] = []
+    start = prev = None
+    for i in idx:
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = i
+    if start is not None:
+        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+    return ", ".join(parts)
+
+
+def write_frame_crc32(path: str | Path, crcs) -> Path:
+    """Write per-frame checksums (the ``video_crc32`` file: one 8-hex-digit line per frame),
+    atomically. Returns the path."""
+    return atomic_write_text(Path(path), "".join(f"{int(c) & 0xFFFFFFFF:08x}\n" for c in crcs))
+
+
+def read_frame_crc32(path: str | Path) -> np.ndarray:
+    """Read a ``video_crc32`` file → (N,) uint32, frame i at [i].
+
+    Raises:
+        DiveError: unreadable file or a line that is not 8 hex digits (the message gives it).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="ascii").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DiveError(f"{path}: cannot read the frame checksums: {exc}") from exc
+    out = np.zeros(len(lines), np.uint32)
+    for n, line in enumerate(lines):
+        if len(line) != 8:
+            raise DiveError(f"{path}: line {n + 1}: expected 8 hex digits, got {line!r}")
+        try:
+            out[n] = int(line, 16)
+        except ValueError as exc:
+            raise DiveError(f"{path}: line {n + 1}: expected 8 hex digits, got {line!r}") \
+                from exc
+    return out
+
+
+def _count_csv_rows(path: Path) -> int:
+    """Data rows of a CSV with a header line (blank lines not counted), without parsing."""
+    with path.open("rb") as fh:
+        return max(0, sum(1 for line in fh if line.strip()) - 1)
+
+
 class Dive:
     """An opened dive folder. Use `open_dive`.
 
     Attributes:
         path: the dive folder.
-        metadata: `DiveMetadata`.
+        metadata: `DiveMetadata` (with ``sonar.time_offset_s`` replaced when
+            ``sonar_offset_s`` was given).
         video_path: the video file.
         n_frames: the declared frame count (metadata, else the video container's).
         problems: strings describing what was found wrong: frame-count mismatches, frames
-            that could not be decoded (appended while `frames` runs), an early end.
+            that could not be decoded or decoded to other pixels than were written (appended
+            while `frames` runs), an early end with the frames lost, sonar clock mismatches
+            (`check_sonar_clock`).
 
     Also: `frames` (batches), `truth`, `sonar_truth`, `sonar_capture_path`, `sonar_pings`.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, sonar_offset_s: float | None = None):
         path = Path(path)
         if path.is_file() and path.name == METADATA_NAME:
             path = path.parent
-        if not path.is_dir():
-            raise DiveError(f"{path}: dive folder not found")
+        if not path.exists():
+            raise DiveError(f"{path}: not found (no such file or folder)")
+        if path.is_file():
+            raise DiveError(f"{path}: is a file, not a dive folder (a dive is a folder with a "
+                            f"{METADATA_NAME}); for a plain video make one with "
+                            "fishtrack.dive.create_dive_from_video")
+        if not (path / METADATA_NAME).is_file():
+            raise DiveError(f"{path}: not a recording: the folder has no {METADATA_NAME} "
+                            "(for a plain video make one with "
+                            "fishtrack.dive.create_dive_from_video)")
         self.path = path
-        self.metadata = DiveMetadata.load(path / METADATA_NAME)
-        self.video_path = (path / self.metadata.video)
+        meta_file = path / METADATA_NAME
+        self.metadata = DiveMetadata.load(meta_file)
+        if sonar_offset_s is not None:
+            offset = _number(sonar_offset_s, "sonar_offset_s (argument)", meta_file)
+            self.metadata = _replace_sonar(self.metadata, {
+                "time_offset_s": offset,
+                "time_offset_source": "given when opening (sonar_offset_s=)"})
+        meta = self.metadata
+        self.video_path = (path / meta.video)
         if not self.video_path.is_file():
-            raise DiveError(f"{path / METADATA_NAME}: key 'video': file "
-                            f"{self.video_path} not found")
+            raise DiveError(f"{meta_file}: key 'video': file {self.video_path} not found")
+        for key, name in (("truth", meta.truth), ("sonar_truth", meta.sonar_truth),
+                          ("sonar.capture", meta.sonar.get("capture")),
+                          ("video_crc32", meta.video_crc32)):
+            if name is not None and not (path / name).is_file():
+                raise DiveError(f"{meta_file}: key '{key}': file {path / name} not found")
         self.problems: list[str] = []
         self._reader = VideoReader(self.video_path)
-        meta = self.metadata
         if self._reader.size != (meta.width, meta.height):
-            raise DiveError(f"{path / METADATA_NAME}: keys 'width', 'height' say "
+            raise DiveError(f"{meta_file}: keys 'width', 'height' say "
                             f"{meta.width}x{meta.height} but {self.video_path} is "
                             f"{self._reader.width}x{self._reader.height}")
         if meta.n_frames is not None:
             self.n_frames = meta.n_frames
             if self._reader.n_frames and self._reader.n_frames != meta.n_frames:
-                self.problems.append(f"{path / METADATA_NAME}: key 'n_frames' is "
+                self.problems.append(f"{meta_file}: key 'n_frames' is "
                                      f"{meta.n_frames} but the video declares "
                                      f"{self._reader.n_frames} frames")
         else:
             self.n_frames = self._reader.n_frames
         if self._reader.fps and abs(self._reader.fps - meta.fps) > 1e-3 * meta.fps:
-            self.problems.append(f"{path / METADATA_NAME}: key 'fps' is {meta.fps} but the "
+            self.problems.append(f"{meta_file}: key 'fps' is {meta.fps} but the "
                                  f"video declares {self._reader.fps}; using {meta.fps}")
+        if meta.truth is not None and self.n_frames:
+            n_truth = _count_csv_rows(path / meta.truth)
+            if n_truth < self.n_frames:
+                raise DiveError(f"{meta_file}: key 'truth': {path / meta.truth} has "
+                                f"{n_truth} rows but the video has {self.n_frames} frames: "
+                                f"{self.n_frames - n_truth} frames "
+                                f"({frame_ranges(range(n_truth, self.n_frames))}) lack truth")
+        self._crc32: np.ndarray | None = None
+        if meta.video_crc32 is not None:
+            self._crc32 = read_frame_crc32(path / meta.video_crc32)
+            if self.n_frames and len(self._crc32) != self.n_frames:
+                raise DiveError(f"{meta_file}: key 'video_crc32': {path / meta.video_crc32} "
+                                f"has {len(self._crc32)} checksums for {self.n_frames} frames")
         self._truth: np.ndarray | None = None
         self._sonar_truth: np.ndarray | None = None
 
@@ -453,8 +588,16 @@ class Dive:
         buf_frames: list[np.ndarray] = []
         buf_index: list[int] = []
         buf_ok: list[bool] = []
+        crc = self._crc32
+        altered: list[int] = []
+        last = start - 1
         try:
             for index, frame in self._reader.frames(start, stop):
+                if frame is not None and crc is not None and index < len(crc) \
+                        and frame_crc32(frame) != crc[index]:
+                    altered.append(index)
+                    frame = None
+                last = index
                 buf_index.append(index)
                 buf_ok.append(frame is not None)
                 buf_frames.append(frame if frame is not None else np.zeros(shape, np.uint8))
@@ -463,11 +606,29 @@ class Dive:
                     buf_frames, buf_index, buf_ok = [], [], []
             if buf_index:
                 yield make(buf_frames, buf_index, buf_ok)
+            end = self.n_frames if stop is None else min(stop, self.n_frames or stop)
+            if last + 1 < end and not self._reader_reported_end(n_problems):
+                self._add_problem(
+                    f"{self.video_path}: frames {frame_ranges(range(last + 1, end))}: "
+                    f"{end - last - 1} of {self.n_frames} declared frames missing, the video "
+                    f"ended after frame {last} (truncated file, or a still image / shorter "
+                    "video than the metadata says)")
         finally:
             # Reading the same stretch twice finds the same damage: report it once.
             for problem in self._reader.problems[n_problems:]:
-                if problem not in self.problems:
-                    self.problems.append(problem)
+                self._add_problem(problem)
+            if altered:
+                self._add_problem(
+                    f"{self.video_path}: frames {frame_ranges(altered)} ({len(altered)} "
+                    f"frames): decoded to other pixels than were written (CRC-32 mismatch "
+                    f"against {self.metadata.video_crc32}; damaged video data); marked not ok")
+
+    def _add_problem(self, problem: str) -> None:
+        if problem not in self.problems:
+            self.problems.append(problem)
+
+    def _reader_reported_end(self, n_problems: int) -> bool:
+        return any("video ends early" in p for p in self._reader.problems[n_problems:])
 
     @property
     def truth(self) -> np.ndarray | None:
@@ -489,6 +650,59 @@ class Dive:
         name = self.metadata.sonar.get("capture")
         return None if name is None else self.path / name
 
+    def check_sonar_clock(self, pings=None) -> list[str]:
+        """Compare the sonar pings' times with the video's span; report a mismatch.
+
+        A ping stamped t on the sonar clock happened at video time t − ``time_offset_s``.
+        When fewer than `DiveBounds.clock_min_overlap` of the pings fall within the video
+        (0 to n_frames / fps, ± `DiveBounds.clock_tolerance_s`), the clocks disagree; the
+        problem line (also appended to `problems`) gives both spans and the
+        ``sonar_offset_s`` of `open_dive` that would put the first ping at video time 0.
+        A capture that cannot be read is reported, not raised (the sonar stage says more).
+
+        Args:
+            pings: the capture's pings (anything with ``time_s``); None reads them.
+
+        Returns:
+            The new problem lines (empty when the clocks agree or there is no sonar).
+        """
+        import warnings
+
+        path = self.sonar_capture_path
+        if path is None or not self.n_frames:
+            return []
+        if pings is None:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # damage is reported by the sonar stage
+                    pings = self.sonar_pings()
+            except (OSError, ValueError) as exc:
+                line = f"{path}: sonar clock not checked, the capture is unreadable: {exc}"
+                self._add_problem(line)
+                return [line]
+        times = np.array([float(p.time_s) for p in pings], np.float64)
+        times = times[np.isfinite(times)]
+        if times.size == 0:
+            return []
+        b = METADATA_BOUNDS
+        offset = self.metadata.sonar_time_offset_s
+        video_t = times - offset
+        span = self.n_frames / self.metadata.fps
+        inside = (video_t >= -b.clock_tolerance_s) & (video_t <= span + b.clock_tolerance_s)
+        fraction = float(inside.mean())
+        if fraction >= b.clock_min_overlap:
+            return []
+        what = ("no sonar ping falls" if not inside.any() else
+                f"only {int(inside.sum())} of {times.size} sonar pings ({100 * fraction:.0f} %) "
+                "fall")
+        line = (f"{path}: {what} within the video's 0-{span:.1f} s: the pings span video "
+                f"time {video_t.min():.1f} to {video_t.max():.1f} s with sonar.time_offset_s = "
+                f"{offset:.3f} ({self.metadata.sonar.get('time_offset_source', 'metadata')}); "
+                f"the sonar and video clocks disagree. If the capture starts with the video, "
+                f"open it with sonar_offset_s={times.min():.3f}")
+        self._add_problem(line)
+        return [line]
+
     def sonar_pings(self):
         """The sonar capture's pings (`fishtrack.sonar.open_pings`), or None without one.
 
@@ -507,15 +721,34 @@ class Dive:
         return open_pings(path)
 
 
-def open_dive(path: str | Path) -> Dive:
-    """Open a dive folder (or its ``metadata.json``).
+def open_dive(path: str | Path, *, sonar_offset_s: float | None = None,
+              check_sonar_clock: bool = True) -> Dive:
+    """Open a dive folder (or its ``metadata.json``), checking all of its metadata first.
+
+    Args:
+        path: the dive folder or its ``metadata.json``.
+        sonar_offset_s: replaces the metadata's ``sonar.time_offset_s`` (the sonar clock's
+            reading at video time 0, seconds) for this opening: for clocks found mismatched
+            (`Dive.check_sonar_clock`). The file is not changed.
+        check_sonar_clock: read the sonar capture's ping times now and put a line in
+            ``problems`` when they do not overlap the video (`Dive.check_sonar_clock`).
 
     Raises:
-        DiveError: missing folder, missing or malformed metadata, missing video, a size
-            mismatch between metadata and video.
+        DiveError: a path that does not exist or is not a dive folder, missing or malformed
+            metadata or a value outside `DiveBounds`, a file the metadata names that is missing,
+            a truth file shorter than the video, a size mismatch between metadata and video.
         VideoError: the video cannot be opened or its first frame decoded.
     """
-    return Dive(path)
+    dive = Dive(path, sonar_offset_s=sonar_offset_s)
+    if check_sonar_clock:
+        dive.check_sonar_clock()
+    return dive
+
+
+def _replace_sonar(meta: DiveMetadata, changes: Mapping[str, Any]) -> DiveMetadata:
+    import dataclasses
+
+    return dataclasses.replace(meta, sonar={**dict(meta.sonar), **changes})
 
 
 def create_dive_from_video(

@@ -81,7 +81,11 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     Drawn: tail line (magenta), body line (cyan), fish position (yellow square), the
     orientation (an arrow along the body line), the truth position (small white cross, when
     synthetic), and a caption with time, range, bearing and depth when fused.
+
+    The video is written under a temporary name beside *path* and renamed on success
+    (`fishtrack.atomic.atomic_path`): an interrupted run leaves no *path* (an older one stays).
     """
+    from .atomic import atomic_path
     from .video import VideoWriter
 
     path = pathlib.Path(path)
@@ -93,7 +97,7 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     size = (meta.width * scale, meta.height * scale)
     bar = progress(len(track), "annotate", enabled=show_progress)
     row_of = {int(f): i for i, f in enumerate(cols["frame"])}
-    with VideoWriter(path, meta.fps, size) as writer:
+    with atomic_path(path) as tmp, VideoWriter(tmp, meta.fps, size) as writer:
         for batch in dive.frames(32):
             for frame, idx in zip(batch.frames, batch.index):
                 img = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST) if scale > 1 else frame.copy()

@@ -9,31 +9,42 @@ stops short at a damaged frame) is detected from the timestamps and corrected.
 A damaged frame that FFmpeg conceals (returns without an error, e.g. after an FFV1 slice
 CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded.
 `VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
-the synthetic dives are low-contrast and a lossy codec visibly damages them.
+the synthetic dives are low-contrast and a lossy codec visibly damages them. FFV1 is written
+with a group of pictures of 1 (every frame a key frame): FFV1 otherwise carries its entropy
+coder's state from frame to frame until the next key frame (FFmpeg's default: every 12), so
+one damaged byte altered up to 12 frames. The writer also keeps the CRC-32 of every frame it
+writes (`VideoWriter.frame_crc32`), which a dive stores so that damage FFmpeg conceals can be
+found on read (`frame_crc32`, `fishtrack.dive`).
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["VideoError", "VideoReader", "VideoWriter"]
+__all__ = ["VideoError", "VideoReader", "VideoWriter", "frame_crc32"]
 
 #: After a failed read, how many further reads to try before deciding the video has ended.
 #: FFmpeg resynchronises at the next intact cluster after one failed read in our tests.
 MAX_RECOVERY_READS = 3
 
-#: Codecs tried in order by `VideoWriter` (fourcc, is it lossless). FFV1 is lossless and
-#: intra-only (exact seeking); MJPG is the fallback every OpenCV build writes.
+#: Codecs tried in order by `VideoWriter` (fourcc, is it lossless). FFV1 is lossless and,
+#: written with `_INTRA_ONLY_PARAMS`, intra-only (exact seeking, damage confined to its frame);
+#: MJPG (intra-only by nature) is the fallback every OpenCV build writes.
 _CODECS_BY_SUFFIX = {
     ".mkv": (("FFV1", True), ("MJPG", False)),
     ".avi": (("FFV1", True), ("MJPG", False)),
     ".mp4": (("mp4v", False),),
 }
+
+#: Writer parameters per fourcc. FFV1: a group of pictures of 1, so every frame is a key
+#: frame and resets the range coder (FFmpeg's default GOP of 12 let damage spread 12 frames).
+_INTRA_ONLY_PARAMS = {"FFV1": [cv2.VIDEOWRITER_PROP_GOP_SIZE, 1]}
 
 #: JPEG quality (0–100) used when falling back to MJPG.
 MJPG_QUALITY = 100
@@ -41,6 +52,12 @@ MJPG_QUALITY = 100
 
 class VideoError(ValueError):
     """A video file cannot be opened or decoded. The message names the file and frame."""
+
+
+def frame_crc32(frame: np.ndarray) -> int:
+    """CRC-32 (zlib) of a frame's bytes: (H, W, 3) uint8 RGB in C order, as `VideoWriter`
+    records and `fishtrack.dive` checks."""
+    return zlib.crc32(np.ascontiguousarray(frame, dtype=np.uint8).tobytes()) & 0xFFFFFFFF
 
 
 class VideoReader:
@@ -244,6 +261,9 @@ class VideoWriter:
 
     The codec is chosen from the file suffix: ``.mkv`` / ``.avi`` try FFV1 (lossless) and
     fall back to MJPG at quality 100; ``.mp4`` uses mp4v (lossy). ``lossless`` tells which.
+    FFV1 and MJPG are written intra-only (every frame a key frame). ``frame_crc32`` lists
+    the `frame_crc32` of each RGB frame written (a gray frame as its RGB expansion); they
+    match the decoded frames only when ``lossless``.
 
     Args:
         path: output file; its folder must exist.
@@ -267,11 +287,18 @@ class VideoWriter:
         if self.size[0] <= 0 or self.size[1] <= 0:
             raise ValueError(f"size must be positive (width, height), got {size}")
         self.n_written = 0
+        self.frame_crc32: list[int] = []
         codecs = _CODECS_BY_SUFFIX.get(self.path.suffix.lower(), (("MJPG", False),))
         self._writer = None
         for fourcc, lossless in codecs:
-            writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*fourcc),
-                                     self.fps, self.size)
+            params = _INTRA_ONLY_PARAMS.get(fourcc)
+            if params:
+                writer = cv2.VideoWriter(str(self.path), cv2.CAP_FFMPEG,
+                                         cv2.VideoWriter_fourcc(*fourcc), self.fps, self.size,
+                                         params)
+            else:
+                writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*fourcc),
+                                         self.fps, self.size)
             if writer.isOpened():
                 if not lossless:
                     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, MJPG_QUALITY)
@@ -296,13 +323,14 @@ class VideoWriter:
             raise ValueError(f"{self.path}: frame {self.n_written}: expected uint8, "
                              f"got {frame.dtype}")
         if frame.shape == (h, w):
-            bgr = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-        elif frame.shape == (h, w, 3):
+            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2RGB)
+        if frame.shape == (h, w, 3):
             bgr = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)
         else:
             raise ValueError(f"{self.path}: frame {self.n_written}: expected shape "
                              f"({h}, {w}, 3) or ({h}, {w}), got {frame.shape}")
         self._writer.write(bgr)
+        self.frame_crc32.append(frame_crc32(frame))
         self.n_written += 1
 
     def close(self) -> None:

@@ -17,7 +17,7 @@ from ..core.config.camera import (
     CameraIntrinsics,
     FishPrior,
 )
-from ..dive import METADATA_NAME, DiveMetadata
+from ..dive import METADATA_NAME, VIDEO_CRC32_NAME, DiveMetadata, write_frame_crc32
 from ..video import VideoWriter
 from .render import DiveRenderer
 from .scenarios import get_scenario
@@ -91,7 +91,9 @@ def make_dive(
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
-    Writes ``video.mkv`` (FFV1, lossless), ``metadata.json`` (`fishtrack.dive`),
+    Writes ``video.mkv`` (FFV1, lossless, intra-only: every frame a key frame, so damage
+    stays in its frame), ``video_crc32.txt`` (each frame's CRC-32, checked on read by
+    `fishtrack.dive.Dive.frames`), ``metadata.json`` (`fishtrack.dive`),
     ``truth.csv`` (below), ``truth_masks.npz`` (the target fish's visible pixels per frame;
     read with `load_truth_masks`), and, when the sonar simulator is installed and *sonar* is
     True, the sonar capture and ``sonar_truth.csv`` written by
@@ -195,11 +197,15 @@ def make_dive(
             rows.writerow([_format(truth.row[c]) for c in TRUTH_COLUMNS])
             packed[index] = np.packbits(truth.mask, axis=-1)
     np.savez_compressed(out / MASKS_NAME, masks_packed=packed, width=np.int64(width))
+    crc_name = None
+    if writer.lossless:  # a lossy video decodes to other pixels than were written
+        crc_name = write_frame_crc32(out / VIDEO_CRC32_NAME, writer.frame_crc32).name
 
     meta = DiveMetadata(
         video=video_name, camera=camera, fps=rate, n_frames=n_frames,
         camera_mounting=DEFAULT_CAMERA_MOUNTING, sonar_mounting=DEFAULT_SONAR_MOUNTING,
         fish=fish, sonar={"capture": None}, truth=TRUTH_NAME, sonar_truth=None,
+        video_crc32=crc_name,
         synthetic={"scenario": scenario, "seed": int(seed), "seconds": float(seconds),
                    "masks": MASKS_NAME},
     )
