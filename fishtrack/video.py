@@ -209,8 +209,9 @@ class VideoReader:
                         continue
                     if next_index < self.n_frames:
                         self.problems.append(
-                            f"{self.path}: frame {next_index}: video ends early, "
-                            f"{self.n_frames - next_index} of {self.n_frames} declared frames "
+                            f"{self.path}: frame {next_index}: video ends early, frames "
+                            f"{next_index}-{self.n_frames - 1} "
+                            f"({self.n_frames - next_index} of {self.n_frames} declared frames) "
                             "could not be read (truncated or damaged file)")
                     return
                 index = self._index_of(cap, next_index)
