@@ -10,18 +10,15 @@ Y starboard, Z down, eq. 5.14). Further columns (orientation, feature sizes, mon
 range, velocity, which sensors contributed) follow.
 
 Integrity: `Track.to_csv` writes the file atomically (write-then-rename, `fishtrack.atomic`)
-and frames the CSV with two comment lines, so that a file cut short (a copy interrupted, a disk
-full, a writer killed by older code) is refused rather than read as a shorter track::
+and beside it a sidecar ``<name>.meta.json``::
 
-    # fishtrack-track rows=1800
-    frame,time_s,valid,x_px,y_px,...
-    0,0,1,160.2,120.4,...
-    ...
-    # end rows=1800 sha256=<hex SHA-256 of every byte before this line>
+    {"format": "fishtrack-track", "version": 1, "rows": 1800, "sha256": "<hex of the CSV>",
+     "columns": ["frame", "time_s", ...]}
 
-`Track.read_csv` checks both; a file without the first line (older, or hand-made) still reads,
-and ``track.info["integrity"]`` says it was not verified. Readers such as pandas take the
-file with ``comment="#"``.
+so that a CSV cut short (a copy interrupted, a disk full, a writer killed by older code) or
+altered is refused by `Track.read_csv` rather than read as a shorter track. The CSV itself
+stays plain (header line, one row per frame) for any CSV reader. A CSV without a sidecar
+(older, or hand-made) still reads, and ``track.info["integrity"]`` says it was not verified.
 """
 
 from __future__ import annotations
@@ -30,29 +27,33 @@ import csv
 import hashlib
 import io
 import pathlib
-import re
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_bytes
+from .atomic import atomic_write_bytes, atomic_write_text
 
 BASE_COLUMNS = ("frame", "time_s", "valid", "x_px", "y_px")
 FUSED_COLUMNS = ("range_m", "bearing_rad", "depth_m", "x_b_m", "y_b_m", "z_b_m")
 
-#: First line of a track file: declares the row count (checked on read).
-HEAD_PREFIX = "# fishtrack-track rows="
-#: Last line of a track file: the row count again and the SHA-256 of all bytes before it.
-END_PREFIX = "# end rows="
-_HEAD_RE = re.compile(r"^# fishtrack-track rows=(\d+)\r?\n?$")
-_END_RE = re.compile(r"^# end rows=(\d+) sha256=([0-9a-f]{64})\r?\n?$")
+#: Appended to a track CSV's file name to name its sidecar (rows, checksum, columns).
+SIDECAR_SUFFIX = ".meta.json"
+TRACK_FORMAT = "fishtrack-track"
+TRACK_FORMAT_VERSION = 1
 
-#: ``Track.info["integrity"]`` of a file that carried the two lines and passed both checks.
-INTEGRITY_VERIFIED = "verified: row count and sha256 match"
-#: ... of a file without them (older writer, hand-made): read as it is.
-INTEGRITY_UNVERIFIED = ("unverified: no '# fishtrack-track rows=' line (older or hand-made "
-                        "file); a truncation could not be detected")
+#: ``Track.info["integrity"]`` of a file whose sidecar matched (rows and sha256).
+INTEGRITY_VERIFIED = "verified: row count and sha256 match the sidecar"
+#: ... of a file without a sidecar (older writer, hand-made): read as it is.
+INTEGRITY_UNVERIFIED = ("unverified: no sidecar <name>.meta.json (older or hand-made file); "
+                        "a truncation could not be detected")
+
+
+def sidecar_path(path: str | pathlib.Path) -> pathlib.Path:
+    """The sidecar of a track CSV: ``track.csv`` → ``track.csv.meta.json``."""
+    path = pathlib.Path(path)
+    return path.with_name(path.name + SIDECAR_SUFFIX)
 
 
 class TrackFileError(ValueError):
@@ -106,37 +107,43 @@ class Track:
         return names
 
     def to_csv(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Write the track as CSV (framed by the row-count and checksum lines of the module
-        docstring), atomically: a kill during the write leaves the older file or none.
+        """Write the track as CSV (header line, one row per frame) and its sidecar
+        ``<name>.meta.json`` (rows, SHA-256, columns), each atomically: a kill during the
+        write leaves the older pair, or a complete CSV without sidecar (read unverified),
+        never a half-written CSV that reads as a track.
 
-        Returns the path.
+        Returns the CSV's path.
         """
         path = pathlib.Path(path)
         names = self.ordered_names()
         cols = [self.columns[n] for n in names]
         buf = io.StringIO(newline="")
-        buf.write(f"{HEAD_PREFIX}{len(self)}\n")
-        w = csv.writer(buf, lineterminator="\n")
+        w = csv.writer(buf, lineterminator="\r\n")  # csv's default, as before
         w.writerow(names)
         for i in range(len(self)):
             w.writerow([_fmt(c[i]) for c in cols])
-        body = buf.getvalue().encode("utf-8")
-        end = f"{END_PREFIX}{len(self)} sha256={hashlib.sha256(body).hexdigest()}\n"
-        atomic_write_bytes(path, body + end.encode("utf-8"))
+        data = buf.getvalue().encode("utf-8")
+        meta = sidecar_path(path)
+        # The old sidecar goes first: a kill before the new one is written must not leave it
+        # describing the new CSV.
+        meta.unlink(missing_ok=True)
+        atomic_write_bytes(path, data)
+        atomic_write_text(meta, json.dumps(
+            {"format": TRACK_FORMAT, "version": TRACK_FORMAT_VERSION, "rows": len(self),
+             "sha256": hashlib.sha256(data).hexdigest(), "columns": names}, indent=1) + "\n")
         return path
 
     @classmethod
     def read_csv(cls, path: str | pathlib.Path) -> "Track":
         """Read a track written by :meth:`to_csv` (numeric columns as float, flags as bool).
 
-        A file that starts with the ``# fishtrack-track rows=N`` line must end with the
-        matching ``# end rows=N sha256=...`` line, hold N rows and match the checksum. A file
-        without the first line is read as it is; ``info["integrity"]`` says which.
+        With a sidecar ``<name>.meta.json`` the CSV must hold its row count and match its
+        checksum; without one the file is read as it is. ``info["integrity"]`` says which.
 
         Raises:
-            TrackFileError: empty file, a declared file whose end line is missing (cut short),
-                a row count or checksum that does not match, a row with the wrong number of
-                fields; the message names the file and the rows found vs declared.
+            TrackFileError: empty file, a row count or checksum that does not match the
+                sidecar (the message names the file and the rows found vs declared), an
+                unreadable sidecar, a row with the wrong number of fields.
         """
         path = pathlib.Path(path)
         data = path.read_bytes()
@@ -144,32 +151,29 @@ class Track:
             raise TrackFileError(f"{path}: empty track file")
         lines = data.splitlines(keepends=True)
         integrity = INTEGRITY_UNVERIFIED
-        head = _HEAD_RE.match(lines[0].decode("utf-8", "replace"))
-        if head is not None:
-            declared = int(head.group(1))
-            end = _END_RE.match(lines[-1].decode("utf-8", "replace")) if len(lines) > 1 else None
-            n_body = sum(1 for ln in lines[2:] if ln.strip() and not ln.startswith(b"#"))
-            if end is None:
-                raise TrackFileError(
-                    f"{path}: truncated track file: {n_body} rows found, {declared} declared "
-                    f"by its first line, and the closing '{END_PREFIX}N sha256=...' line is "
-                    "missing (the write was cut short)")
-            if int(end.group(1)) != declared or n_body != declared:
-                raise TrackFileError(
-                    f"{path}: {n_body} rows found, {declared} declared (first line) and "
-                    f"{end.group(1)} (last line)")
-            body = data[:len(data) - len(lines[-1])]
-            if hashlib.sha256(body).hexdigest() != end.group(2):
-                raise TrackFileError(f"{path}: checksum mismatch: the file was altered after "
-                                     f"it was written ({n_body} rows, as declared)")
-            lines = lines[1:-1]
+        meta_path = sidecar_path(path)
+        if meta_path.is_file():
+            try:
+                meta = json.loads(meta_path.read_text(encoding="utf-8"))
+                declared, digest = int(meta["rows"]), str(meta["sha256"])
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise TrackFileError(f"{meta_path}: unreadable track sidecar: {exc}") from exc
+            n_body = sum(1 for ln in lines[1:] if ln.strip())
+            if n_body != declared:
+                cut = " (truncated: the write was cut short)" if n_body < declared else ""
+                raise TrackFileError(f"{path}: {n_body} rows found, {declared} declared by "
+                                     f"{meta_path.name}{cut}")
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise TrackFileError(f"{path}: checksum mismatch against {meta_path.name}: "
+                                     f"the file was altered after it was written "
+                                     f"({n_body} rows, as declared)")
             integrity = INTEGRITY_VERIFIED
         text = b"".join(lines).decode("utf-8")
         rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r]
         if not rows:
             raise TrackFileError(f"{path}: no header line")
         header, body_rows = rows[0], rows[1:]
-        for line, row in enumerate(body_rows, start=2 + (head is not None)):
+        for line, row in enumerate(body_rows, start=2):
             if len(row) != len(header):
                 raise TrackFileError(f"{path}: line {line}: {len(row)} fields, header has "
                                      f"{len(header)}")
