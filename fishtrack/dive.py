@@ -654,8 +654,9 @@ class Dive:
         """Compare the sonar pings' times with the video's span; report a mismatch.
 
         A ping stamped t on the sonar clock happened at video time t − ``time_offset_s``.
-        When fewer than `DiveBounds.clock_min_overlap` of the pings fall within the video
-        (0 to n_frames / fps, ± `DiveBounds.clock_tolerance_s`), the clocks disagree; the
+        When the pings' span (widened by `DiveBounds.clock_tolerance_s`) overlaps the video's
+        (0 to n_frames / fps) by less than `DiveBounds.clock_min_overlap` of the shorter of
+        the two, the clocks disagree (a capture longer or shorter than the video is fine); the
         problem line (also appended to `problems`) gives both spans and the
         ``sonar_offset_s`` of `open_dive` that would put the first ping at video time 0.
         A capture that cannot be read is reported, not raised (the sonar stage says more).
@@ -688,16 +689,20 @@ class Dive:
         offset = self.metadata.sonar_time_offset_s
         video_t = times - offset
         span = self.n_frames / self.metadata.fps
-        inside = (video_t >= -b.clock_tolerance_s) & (video_t <= span + b.clock_tolerance_s)
-        fraction = float(inside.mean())
-        if fraction >= b.clock_min_overlap:
+        lo, hi = float(video_t.min()), float(video_t.max())
+        # Overlap of the two spans, widened by the tolerance, relative to the shorter one: a
+        # capture longer than the video (or shorter) is fine as long as one lies in the other.
+        tol = b.clock_tolerance_s
+        overlap = max(0.0, min(hi + tol, span) - max(lo - tol, 0.0))
+        shorter = max(min(span, hi - lo + 2 * tol), 1e-9)
+        if overlap / shorter >= b.clock_min_overlap:
             return []
-        what = ("no sonar ping falls" if not inside.any() else
-                f"only {int(inside.sum())} of {times.size} sonar pings ({100 * fraction:.0f} %) "
-                "fall")
-        line = (f"{path}: {what} within the video's 0-{span:.1f} s: the pings span video "
-                f"time {video_t.min():.1f} to {video_t.max():.1f} s with sonar.time_offset_s = "
-                f"{offset:.3f} ({self.metadata.sonar.get('time_offset_source', 'metadata')}); "
+        what = ("the sonar pings do not overlap the video" if overlap == 0 else
+                f"the sonar pings overlap only {overlap:.1f} s of a possible {shorter:.1f} s of "
+                "the video")
+        line = (f"{path}: {what}: the pings span video time {lo:.1f} to {hi:.1f} s, the video "
+                f"0-{span:.1f} s, with sonar.time_offset_s = {offset:.3f} "
+                f"({self.metadata.sonar.get('time_offset_source', 'metadata')}); "
                 f"the sonar and video clocks disagree. If the capture starts with the video, "
                 f"open it with sonar_offset_s={times.min():.3f}")
         self._add_problem(line)
@@ -831,6 +836,13 @@ def create_dive_from_video(
     meta = DiveMetadata(video=rel(video_path), camera=camera, fps=float(rate),
                         n_frames=reader.n_frames or None, camera_mounting=camera_mounting,
                         sonar_mounting=sonar_mounting, fish=fish, sonar=sonar)
+    # The checks of opening (fps, principal point bounds), now: a container's odd frame rate
+    # is named here, with what to pass, rather than when the dive is first opened.
+    try:
+        DiveMetadata.from_dict(meta.to_dict(), out_dir / METADATA_NAME)
+    except DiveError as exc:
+        raise DiveError(f"{video_path}: {exc} (pass fps=, cx=, cy= or focal_px= to override)") \
+            from exc
     meta.save(out_dir / METADATA_NAME)
     return out_dir
 

@@ -8,6 +8,7 @@ corrupted video's damage is measured by decoding it with plain ``cv2.VideoCaptur
 from __future__ import annotations
 
 import json
+import warnings
 import math
 import zlib
 from pathlib import Path
@@ -16,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from fishtrack.dive import DiveError, DiveMetadata, open_dive
+from fishtrack.dive import DiveError, create_dive_from_video, open_dive
 from fishtrack.video import VideoWriter
 
 W, H, N, FPS = 64, 48, 30, 30.0
@@ -250,12 +251,16 @@ def test_sonar_clock_mismatch_is_reported(tmp_path, video_file):
     stamps = [1.8e9 + 0.25 * i for i in range(8)]  # wall-clock stamps, offset 0 in metadata
     lines = dive.check_sonar_clock([_Ping(t) for t in stamps])
     assert len(lines) == 1 and lines[0] in dive.problems
-    assert "s.ftsonar: no sonar ping falls within the video's 0-1.0 s" in lines[0]
+    assert "s.ftsonar: the sonar pings do not overlap the video: the pings span video time " \
+        "1800000000.0 to 1800000001.8 s, the video 0-1.0 s" in lines[0], lines[0]
     assert "sonar_offset_s=1800000000.000" in lines[0]
     fixed = open_dive(folder, sonar_offset_s=1.8e9, check_sonar_clock=False)
     assert fixed.check_sonar_clock([_Ping(t) for t in stamps]) == []
-    partly = open_dive(folder, sonar_offset_s=1.8e9 - 10.0, check_sonar_clock=False)
-    assert partly.check_sonar_clock([_Ping(t) for t in stamps]) != []
+    later = open_dive(folder, sonar_offset_s=1.8e9 - 10.0, check_sonar_clock=False)
+    assert later.check_sonar_clock([_Ping(t) for t in stamps]) != []
+    # A capture much longer than the video, covering it, is not a mismatch.
+    long_capture = [1.8e9 - 600.0 + 0.25 * i for i in range(4800)]
+    assert fixed.check_sonar_clock([_Ping(t) for t in long_capture]) == []
 
 
 def test_unreadable_capture_is_a_problem_line_on_opening(tmp_path, video_file):
@@ -263,3 +268,28 @@ def test_unreadable_capture_is_a_problem_line_on_opening(tmp_path, video_file):
     (folder / "s.bin").write_bytes(b"garbage")
     dive = open_dive(folder)
     assert any("s.bin: sonar clock not checked" in p for p in dive.problems), dive.problems
+
+
+def test_create_dive_from_video_refuses_an_implausible_rate(tmp_path, video_file):
+    with pytest.raises(DiveError, match=r"video.mkv: .*'fps' is 5000.0 Hz, outside .*pass fps="):
+        create_dive_from_video(video_file[0], tmp_path / "d", fps=5000.0)
+    assert not (tmp_path / "d" / "metadata.json").exists()
+
+
+def test_real_capture_with_wrong_clock_is_reported(tmp_path):
+    from conftest import SHARED, require_shared
+
+    video = require_shared(SHARED / "data" / "footage" / "aquarium" / "aquarium_640x360.mp4")
+    capture = require_shared(SHARED / "data" / "seanet" / "micron_v4log_first12.V4LOG")
+    # Offset 0 claims the capture is stamped in video time; SeaNet stamps clock time.
+    folder = create_dive_from_video(video, tmp_path / "d", sonar_capture=capture,
+                                    sonar_time_offset_s=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the first-12 log's damage warnings: not tested here
+        dive = open_dive(folder)
+        clock = [p for p in dive.problems if "clocks disagree" in p]
+        assert len(clock) == 1 and "micron_v4log_first12.V4LOG" in clock[0], dive.problems
+        suggested = float(clock[0].rsplit("sonar_offset_s=", 1)[1])
+        assert suggested > 1e8  # a clock reading, as SeaNet stamps
+        fixed = open_dive(folder, sonar_offset_s=suggested)
+    assert not [p for p in fixed.problems if "clocks disagree" in p], fixed.problems

@@ -23,11 +23,12 @@ class DiveBounds:
             (cx = 1e9 made every bearing ±90° and the estimate NaN).
         focal_px_max_per_width: focal_px ≤ this × width (a 0.06° field of view); larger is
             a unit error (mm or µm given as pixels).
-        clock_tolerance_s: a sonar ping up to this far outside the video's span still counts
-            as inside (one Micron sweep takes a few seconds; clocks drift by less).
-        clock_min_overlap: below this fraction of pings inside the video's span, the sonar
-            and video clocks are reported as mismatched (a capture started a little before
-            or after the video still has most pings inside).
+        clock_tolerance_s: the sonar pings' time span is widened by this on each side before
+            it is compared with the video's (one Micron sweep takes a few seconds; clocks
+            drift by less).
+        clock_min_overlap: when the two spans overlap by less than this fraction of the
+            shorter one, the sonar and video clocks are reported as mismatched (a capture
+            started a little before or after the video still overlaps most of it).
     """
 
     fps_min_hz: float = 0.1
