@@ -515,7 +515,11 @@ class Dive:
             raise DiveError(f"{meta_file}: key 'video': file {self.video_path} not found")
         for key, name in (("truth", meta.truth), ("sonar_truth", meta.sonar_truth),
                           ("sonar.capture", meta.sonar.get("capture")),
-                          ("video_crc32", meta.video_crc32)):
+                          ("video_crc32", meta.video_crc32),
+                          ("synthetic.masks", (meta.synthetic or {}).get("masks"))):
+            if name is not None and (not isinstance(name, str) or not name):
+                raise DiveError(f"{meta_file}: key '{key}' must be a file name or null, "
+                                f"got {name!r}")
             if name is not None and not (path / name).is_file():
                 raise DiveError(f"{meta_file}: key '{key}': file {path / name} not found")
         self.problems: list[str] = []

@@ -7,7 +7,8 @@ containers that declare no frame count; a file that ends early (truncated) deliv
 before the damage and records a problem. A seek that lands on the wrong frame (OpenCV's seek
 stops short at a damaged frame) is detected from the timestamps and corrected.
 A damaged frame that FFmpeg conceals (returns without an error, e.g. after an FFV1 slice
-CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded.
+CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded here;
+a dive that stores per-frame checksums (``video_crc32``, `fishtrack.dive`) finds it.
 `VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
 the synthetic dives are low-contrast and a lossy codec visibly damages them. FFV1 is written
 with a group of pictures of 1 (every frame a key frame): FFV1 otherwise carries its entropy

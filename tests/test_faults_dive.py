@@ -84,6 +84,8 @@ def _read_all(dive):
     ("sonar_truth", "st.csv", "key 'sonar_truth': file"),
     ("sonar.capture", "sonar.ftsonar", "key 'sonar.capture': file"),
     ("video_crc32", "crc.txt", "key 'video_crc32': file"),
+    ("synthetic.masks", "truth_masks.npz", "key 'synthetic.masks': file"),
+    ("synthetic.masks", 3, "key 'synthetic.masks' must be a file name or null, got 3"),
 ])
 def test_bad_metadata_refused_on_opening(tmp_path, video_file, key, value, expect):
     if value == "nan":
