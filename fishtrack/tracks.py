@@ -8,19 +8,57 @@ range, bearing atan2(Y, X) positive to starboard, depth Z positive down); ``x_b_
 ``y_b_m``, ``z_b_m`` are the fish's position in the vehicle's body frame (X forward,
 Y starboard, Z down, eq. 5.14). Further columns (orientation, feature sizes, monocular
 range, velocity, which sensors contributed) follow.
+
+Integrity: `Track.to_csv` writes the file atomically (write-then-rename, `fishtrack.atomic`)
+and beside it a sidecar ``<name>.meta.json``::
+
+    {"format": "fishtrack-track", "version": 1, "rows": 1800, "sha256": "<hex of the CSV>",
+     "columns": ["frame", "time_s", ...]}
+
+so that a CSV cut short (a copy interrupted, a disk full, a writer killed by older code) or
+altered is refused by `Track.read_csv` rather than read as a shorter track. The CSV itself
+stays plain (header line, one row per frame) for any CSV reader. A CSV without a sidecar
+(older, or hand-made) still reads, and ``track.info["integrity"]`` says it was not verified.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import pathlib
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_write_bytes, atomic_write_text
+
 BASE_COLUMNS = ("frame", "time_s", "valid", "x_px", "y_px")
 FUSED_COLUMNS = ("range_m", "bearing_rad", "depth_m", "x_b_m", "y_b_m", "z_b_m")
+
+#: Appended to a track CSV's file name to name its sidecar (rows, checksum, columns).
+SIDECAR_SUFFIX = ".meta.json"
+TRACK_FORMAT = "fishtrack-track"
+TRACK_FORMAT_VERSION = 1
+
+#: ``Track.info["integrity"]`` of a file whose sidecar matched (rows and sha256).
+INTEGRITY_VERIFIED = "verified: row count and sha256 match the sidecar"
+#: ... of a file without a sidecar (older writer, hand-made): read as it is.
+INTEGRITY_UNVERIFIED = ("unverified: no sidecar <name>.meta.json (older or hand-made file); "
+                        "a truncation could not be detected")
+
+
+def sidecar_path(path: str | pathlib.Path) -> pathlib.Path:
+    """The sidecar of a track CSV: ``track.csv`` → ``track.csv.meta.json``."""
+    path = pathlib.Path(path)
+    return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+class TrackFileError(ValueError):
+    """A track CSV is truncated, altered or malformed; the message names the file and says
+    how many rows were found against how many were declared."""
 
 
 @dataclass
@@ -69,30 +107,79 @@ class Track:
         return names
 
     def to_csv(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Write the track as CSV (header line, one row per frame); returns the path."""
+        """Write the track as CSV (header line, one row per frame) and its sidecar
+        ``<name>.meta.json`` (rows, SHA-256, columns), each atomically: a kill during the
+        write leaves the older pair, or a complete CSV without sidecar (read unverified),
+        never a half-written CSV that reads as a track.
+
+        Returns the CSV's path.
+        """
         path = pathlib.Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         names = self.ordered_names()
         cols = [self.columns[n] for n in names]
-        with path.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            for i in range(len(self)):
-                w.writerow([_fmt(c[i]) for c in cols])
+        buf = io.StringIO(newline="")
+        w = csv.writer(buf, lineterminator="\r\n")  # csv's default, as before
+        w.writerow(names)
+        for i in range(len(self)):
+            w.writerow([_fmt(c[i]) for c in cols])
+        data = buf.getvalue().encode("utf-8")
+        meta = sidecar_path(path)
+        # The old sidecar goes first: a kill before the new one is written must not leave it
+        # describing the new CSV.
+        meta.unlink(missing_ok=True)
+        atomic_write_bytes(path, data)
+        atomic_write_text(meta, json.dumps(
+            {"format": TRACK_FORMAT, "version": TRACK_FORMAT_VERSION, "rows": len(self),
+             "sha256": hashlib.sha256(data).hexdigest(), "columns": names}, indent=1) + "\n")
         return path
 
     @classmethod
     def read_csv(cls, path: str | pathlib.Path) -> "Track":
-        """Read a track written by :meth:`to_csv` (numeric columns as float, flags as bool)."""
+        """Read a track written by :meth:`to_csv` (numeric columns as float, flags as bool).
+
+        With a sidecar ``<name>.meta.json`` the CSV must hold its row count and match its
+        checksum; without one the file is read as it is. ``info["integrity"]`` says which.
+
+        Raises:
+            TrackFileError: empty file, a row count or checksum that does not match the
+                sidecar (the message names the file and the rows found vs declared), an
+                unreadable sidecar, a row with the wrong number of fields.
+        """
         path = pathlib.Path(path)
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+        data = path.read_bytes()
+        if not data:
+            raise TrackFileError(f"{path}: empty track file")
+        lines = data.splitlines(keepends=True)
+        integrity = INTEGRITY_UNVERIFIED
+        meta_path = sidecar_path(path)
+        if meta_path.is_file():
+            try:
+                meta = json.loads(meta_path.read_text(encoding="utf-8"))
+                declared, digest = int(meta["rows"]), str(meta["sha256"])
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise TrackFileError(f"{meta_path}: unreadable track sidecar: {exc}") from exc
+            n_body = sum(1 for ln in lines[1:] if ln.strip())
+            if n_body != declared:
+                cut = " (truncated: the write was cut short)" if n_body < declared else ""
+                raise TrackFileError(f"{path}: {n_body} rows found, {declared} declared by "
+                                     f"{meta_path.name}{cut}")
+            if hashlib.sha256(data).hexdigest() != digest:
+                raise TrackFileError(f"{path}: checksum mismatch against {meta_path.name}: "
+                                     f"the file was altered after it was written "
+                                     f"({n_body} rows, as declared)")
+            integrity = INTEGRITY_VERIFIED
+        text = b"".join(lines).decode("utf-8")
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r]
         if not rows:
-            raise ValueError(f"{path}: empty track file")
-        header, body = rows[0], rows[1:]
+            raise TrackFileError(f"{path}: no header line")
+        header, body_rows = rows[0], rows[1:]
+        for line, row in enumerate(body_rows, start=2):
+            if len(row) != len(header):
+                raise TrackFileError(f"{path}: line {line}: {len(row)} fields, header has "
+                                     f"{len(header)}")
         columns: dict[str, np.ndarray] = {}
         for j, name in enumerate(header):
-            raw = [r[j] for r in body]
+            raw = [r[j] for r in body_rows]
             if name in ("frame",):
                 columns[name] = np.array([int(v) for v in raw], dtype=np.int64)
             elif name == "valid" or name.endswith("_valid"):
@@ -102,7 +189,7 @@ class Track:
                     columns[name] = np.array([float(v) if v != "" else np.nan for v in raw])
                 except ValueError:
                     columns[name] = np.array(raw, dtype=object)
-        return cls(columns=columns)
+        return cls(columns=columns, info={"integrity": integrity})
 
 
 def _fmt(v: Any) -> str:
