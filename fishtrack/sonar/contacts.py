@@ -151,30 +151,26 @@ def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: 
                     pad: bool) -> Iterator[tuple[int, int, ScanBatch]]:
     """Yield ``(start, n_real, batch)`` per chunk of ``_BATCH`` scans, the batch holding what the
     backend chain runs on: the raw intensities (absolute mode) or the foreground contrast with
-    the background learned over the capture's sweeps taken off (relative mode)."""
+    the background learned from the sweeps before each one taken off (relative mode; causal:
+    a sweep's batch never depends on later sweeps)."""
     from . import foreground as fg
 
-    chunks = [(s, list(scans[s:s + _BATCH])) for s in range(0, len(scans), _BATCH)]
     relative = config.threshold == "relative"
-    use_bg = relative and config.background_sweeps > 0 and grid.bearing_origin_rad is not None and len(scans) > 1
+    use_bg = relative and config.background_sweeps > 0 and grid.bearing_origin_rad is not None
     cells = fg.cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, config)
-    cells_all = None
-    if use_bg:
-        parts = []
-        for _, chunk in chunks:
-            b = batch_for_processing(chunk, config, pad=False, grid=grid)
-            parts.append(fg.background_cells(fg.contrast(b, config), b.valid, cells))
-        cells_all = np.concatenate(parts)
-    for start, chunk in chunks:
+    # Causal: each batch's background comes from the sweeps before it only (the running state).
+    model = fg.RunningBackground(config.background_sweeps, config.background_min_sweeps) if use_bg else None
+    for start in range(0, len(scans), _BATCH):
+        chunk = list(scans[start:start + _BATCH])
         batch = batch_for_processing(chunk, config, pad=pad, grid=grid)
         if relative:
             n = len(chunk)
             z = fg.contrast(batch, config)
             bg = None
-            if cells_all is not None:
-                bg = np.zeros((batch.polar.shape[0],) + cells_all.shape[1:], np.float32)
-                bg[:n] = fg.background_for(cells_all, range(start, start + n), config.background_sweeps,
-                                           config.background_min_sweeps)
+            if model is not None:
+                c = fg.background_cells(z[:n], batch.valid[:n], cells)
+                bg = np.zeros((batch.polar.shape[0],) + c.shape[1:], np.float32)
+                bg[:n] = model.step(c)
             batch = batch._replace(polar=fg.foreground(z, batch.valid, bg, cells, config))
         yield start, len(chunk), batch
 
@@ -214,6 +210,8 @@ class ScanResult(NamedTuple):
         contact: the target contact, or None when nothing stood out (or nothing in the gate).
         n_regions: regions that passed the size and extent checks (before gating).
         gated: whether a gate (previous contact or video estimate) was in force.
+        warming_up: the background model had not yet seen ``background_warmup_sweeps``
+            sweeps: no target is reported (relative mode with the model on).
     """
 
     scan_index: int
@@ -221,6 +219,7 @@ class ScanResult(NamedTuple):
     contact: SonarContact | None
     n_regions: int
     gated: bool
+    warming_up: bool = False
 
     @property
     def status(self) -> str:
@@ -255,6 +254,9 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
     bcfg = backend_config(cfg, grid)
     results: list[ScanResult] = []
     last: SonarContact | None = None
+    # The background model learns from past sweeps only: its first sweeps report no target.
+    warmup = cfg.background_warmup_sweeps if (cfg.threshold == "relative" and cfg.background_sweeps > 0
+                                              and grid.bearing_origin_rad is not None) else 0
     for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax"):
         regions = _drop_non_targets(_stage1(batch, bcfg, backend), batch, cfg)
         for k in range(n_real):
@@ -272,7 +274,8 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
             t = _stage2_one(regions, k, g, (np.array(gr), np.array(gb), np.array(gv)), radius, cfg, backend)
             n_reg = int(np.sum(np.asarray(regions.valid[k]) & (np.asarray(regions.area[k]) >= cfg.min_region_px)))
             c = None
-            if bool(t.valid):
+            warming = start + k < warmup
+            if bool(t.valid) and not warming:
                 c = SonarContact(
                     time_s=_row_time(batch.row_times_s[k], float(t.row)),
                     range_m=float(t.range_m), bearing_rad=float(t.bearing_rad),
@@ -280,7 +283,7 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
                     bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
                     strength=float(t.strength), scan_index=scan_offset + start + k)
                 last = c
-            results.append(ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv)))
+            results.append(ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv), warming))
         if progress is not None:
             progress(start + n_real, len(scans))
     return results

@@ -10,8 +10,9 @@ scan at the same bearing, ``scans_to_batch(..., bearing_origin_rad=...)``):
    gain bend them with range; the contrast is free of both. Then each ping's own median
    contrast is taken off (a ping brighter along its whole length is a radial streak).
 2. :func:`background_cells` — per sweep, the maximum contrast in each bearing × range cell;
-   :func:`background_for` — per sweep, what came back near each cell in several of the nearest
-   other sweeps (a static return; a moving fish is elsewhere in the other sweeps).
+   :func:`background_for` / :class:`RunningBackground` — per sweep, what came back near each
+   cell in several of the *previous* sweeps (a static return; a moving fish is elsewhere in
+   them). Causal: a sweep's background never depends on later sweeps.
 3. :func:`foreground` — the image the §4.3.2 chain runs on: the contrast less the background,
    where it reaches ``support_sigma``; after the opening a region counts only when its peak
    reaches ``detect_sigma`` (:func:`region_stands_out`), so a scan where nothing stands out
@@ -30,7 +31,8 @@ from fishtrack.core.config.sonar import SonarProcessingConfig
 
 from .scans import ScanBatch
 
-__all__ = ["contrast", "cell_shape", "background_cells", "background_for", "foreground", "region_stands_out"]
+__all__ = ["contrast", "cell_shape", "background_cells", "background_for", "grow_cells", "RunningBackground",
+           "foreground", "region_stands_out"]
 
 #: MAD → standard deviation for Gaussian data (1 / Φ⁻¹(3/4)).
 _MAD_TO_SD = 1.4826
@@ -109,29 +111,73 @@ def background_cells(z: np.ndarray, valid: np.ndarray, cells: tuple[int, int]) -
     return _quiet_nan(np.nanmax, v, axis=(2, 4)).astype(np.float32)
 
 
-def _neighbours(i: int, n: int, k: int) -> list[int]:
-    """The k sweeps nearest to sweep i in time (earlier first on ties), i itself excluded."""
-    order = sorted((j for j in range(n) if j != i), key=lambda j: (abs(j - i), j > i))
-    return order[:k]
-
-
-def background_for(cells: np.ndarray, indices, k: int, min_sweeps: int) -> np.ndarray:
-    """Background cells for the sweeps ``indices``: of the k nearest other sweeps, the
+def background_for(cells: np.ndarray, indices, k: int, min_sweeps: int, *,
+                   history: np.ndarray | None = None) -> np.ndarray:
+    """Causal background cells for the sweeps ``indices`` of ``cells`` (sweeps in time order):
+    of the k sweeps *before* each one (``history``, then the earlier rows of ``cells``), the
     ``min_sweeps``-th largest of each cell's maximum over its 3 × 3 neighbourhood of cells —
-    a return that came back near the same place in at least ``min_sweeps`` other sweeps is
+    a return that came back near the same place in at least ``min_sweeps`` past sweeps is
     background (the neighbourhood absorbs the head's and a drifting vehicle's jitter).
-    0 where unknown (fewer sweeps, no data)."""
-    n = cells.shape[0]
+
+    Only past sweeps enter, so a sweep's background, and with it its contact, never changes
+    when later sweeps arrive (live on a serial port, a capture read as it grows). Warm-up:
+    with fewer than ``min_sweeps`` past sweeps the largest of those there are counts (the
+    first sweep has none: 0).
+
+    Args:
+        cells: (n, h, w) :func:`background_cells` of consecutive sweeps.
+        indices: rows of ``cells`` to give the background of.
+        history: (m, h, w) *grown* cells (:func:`grow_cells`) of the sweeps just before
+            ``cells[0]``, oldest first (the running state of :class:`RunningBackground`).
+
+    Returns:
+        (len(indices), h, w) float32, 0 where unknown (no past sweep, no data)."""
     out = np.zeros((len(indices),) + cells.shape[1:], np.float32)
-    if k <= 0 or n < 2:
+    if k <= 0:
         return out
-    grown = maximum_filter(np.nan_to_num(cells, nan=-np.inf), size=(1, 3, 3), mode="nearest")
+    grown = grow_cells(cells)
+    past_all = grown if history is None or len(history) == 0 else np.concatenate([history, grown])
+    off = past_all.shape[0] - grown.shape[0]
     for o, i in enumerate(indices):  # one partial sort per sweep over (k, cells): vectorised inside
-        nb = grown[_neighbours(int(i), n, k)]
-        m = min(min_sweeps, nb.shape[0])
-        bg = np.sort(nb, axis=0)[nb.shape[0] - m]
+        j = off + int(i)
+        past = past_all[max(0, j - k):j]
+        if past.shape[0] == 0:
+            continue
+        m = min(min_sweeps, past.shape[0])
+        bg = np.sort(past, axis=0)[past.shape[0] - m]
         out[o] = np.where(np.isfinite(bg), bg, 0.0)
     return out
+
+
+def grow_cells(cells: np.ndarray) -> np.ndarray:
+    """Each cell's maximum over its 3 × 3 neighbourhood of cells (-inf where no data)."""
+    return maximum_filter(np.nan_to_num(cells, nan=-np.inf), size=(1, 3, 3), mode="nearest")
+
+
+class RunningBackground:
+    """The causal background model as a running state: the grown cells of the last k sweeps.
+
+    ``step(cells)`` takes the :func:`background_cells` of the next sweeps (time order) and
+    returns their backgrounds from past sweeps only, then remembers them; so sweeps can be fed
+    one by one as they come off the head, or a capture batch by batch, with the same result.
+    """
+
+    def __init__(self, k: int, min_sweeps: int) -> None:
+        self.k, self.min_sweeps = int(k), int(min_sweeps)
+        self._history: np.ndarray | None = None
+
+    @property
+    def n_past(self) -> int:
+        """Past sweeps held (at most k)."""
+        return 0 if self._history is None else int(self._history.shape[0])
+
+    def step(self, cells: np.ndarray) -> np.ndarray:
+        bg = background_for(cells, range(cells.shape[0]), self.k, self.min_sweeps, history=self._history)
+        if self.k > 0:
+            grown = grow_cells(cells)
+            h = grown if self._history is None else np.concatenate([self._history, grown])
+            self._history = h[-self.k:]
+        return bg
 
 
 def foreground(z: np.ndarray, valid: np.ndarray, background: np.ndarray | None,

@@ -129,7 +129,7 @@ class SonarProcessingConfig:
       bearings; gain and range change the raw levels, spreading loss weakens far echoes, so one
       byte threshold cannot fit every range or setting), less the ping's own level (a ping
       brighter along its whole length is a radial streak, not a target), less the *background*
-      learned over neighbouring sweeps per bearing and range cell (seabed, piles, walls, the
+      learned over the previous sweeps per bearing and range cell (seabed, piles, walls, the
       near-field ring stay where they are; a fish moves). The §4.3.2 chain (median, opening,
       regions, identification) then runs on that contrast image, and a scan whose contrast
       nowhere reaches ``detect_sigma`` has explicitly no target.
@@ -180,15 +180,22 @@ class SonarProcessingConfig:
     contrast_full_scale: float = 20.0
 
     # --- background (static returns) ---------------------------------------------------------
-    #: Sweeps the background is learned from: the nearest other sweeps in time (earlier
-    #: ones first); 0 switches the model off. Seabed, piles, tank walls and the near-field
-    #: ring return in every sweep at the same place; a fish that swims is elsewhere.
+    #: Sweeps the background is learned from: the sweeps just before the current one (causal:
+    #: a sweep's result never depends on later sweeps, so the model runs live); 0 switches the
+    #: model off. Seabed, piles, tank walls and the near-field ring return in every sweep at the
+    #: same place; a fish that swims is elsewhere.
     background_sweeps: int = 8
     #: A cell is background at the level it reached (within its 3 × 3 neighbourhood of cells)
-    #: in at least this many of those sweeps. On the real capture an object drifting slowly
-    #: through the fan returned in 3–4 successive sweeps; a fish at 1 m/s moves ~4 m between
-    #: sweeps and is near one place in at most one or two of them.
-    background_min_sweeps: int = 3
+    #: in at least this many of those past sweeps. 2 (not 3): with past sweeps only, an object
+    #: that appears and stays (the real capture's near-range return from sweep 1 on) must be
+    #: learned after two sweeps, and a fish at 1 m/s is near one place in at most one past
+    #: sweep of eight in the sea preset's tests.
+    background_min_sweeps: int = 2
+    #: The first sweeps of a capture (fewer past sweeps than this) report "no target": the
+    #: background is not learned yet. On the real capture sweeps 0–2 otherwise report the
+    #: seabed and a near-range return that stays from sweep 1 on, and sweep 3 (then without a
+    #: gate) a one-off return at 11 m. One sweep takes ~4 s: 4 is ~16 s of warm-up.
+    background_warmup_sweeps: int = 4
     #: Background cells in degrees of bearing × metres of range: the beam's width (3°) and
     #: a fish's length; the cell holds the maximum contrast inside it.
     background_cell_deg: float = 3.0
@@ -312,6 +319,8 @@ class SonarProcessingConfig:
                      "background_cell_deg", "background_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SonarProcessingConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.background_warmup_sweeps < 0:
+            raise ValueError(f"SonarProcessingConfig.background_warmup_sweeps must be >= 0, got {self.background_warmup_sweeps}")
         if self.background_sweeps < 0 or self.background_min_sweeps < 1:
             raise ValueError("SonarProcessingConfig: need background_sweeps >= 0 and background_min_sweeps >= 1, "
                              f"got {self.background_sweeps}, {self.background_min_sweeps}")
