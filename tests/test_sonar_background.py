@@ -89,3 +89,20 @@ def test_warm_up_sweeps_report_no_target(sea_scans):
     assert not any(r.warming_up for r in off)
     with pytest.raises(ValueError, match="background_warmup_sweeps must be >= 0"):
         SonarProcessingConfig(background_warmup_sweeps=-1)
+
+
+def test_excluded_target_cells_stay_out_of_the_model():
+    """A contact's cells of the last sweep are forgotten (NaN): the reference with those cells
+    missing gives the same backgrounds for the later sweeps."""
+    rng = np.random.default_rng(3)
+    cells = rng.normal(2.0, 3.0, (6, 5, 7)).astype(np.float32)
+    model = fg.RunningBackground(4, 1)
+    out = []
+    for i in range(6):
+        out.append(model.step(cells[i:i + 1]))
+        if i == 2:
+            model.exclude_last(slice(1, 3), slice(2, 5))
+    masked = cells.copy()
+    masked[2, 1:3, 2:5] = np.nan
+    np.testing.assert_allclose(np.concatenate(out), _reference_background(masked, 4, 1), atol=1e-6)
+    assert not np.allclose(_reference_background(masked, 4, 1), _reference_background(cells, 4, 1))

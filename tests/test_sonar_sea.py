@@ -115,21 +115,21 @@ def test_sea_without_fish_gives_few_false_contacts(tmp_path):
     assert sum(r.contact is not None for r in res) <= 1
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="measured 2026-12-20: the fish at 1 m/s on the sea preset is found in only "
-                          "~20-30 % of in-beam sweeps (accurate when found); the near-range echo does "
-                          "not survive the opening on the contrast image", strict=False)
-def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
-    """Seeds 0, 1 (the settings were looked at on seeds 0, 1 only; test seeds 2, 3)."""
+def _fish_rate(tmp_path, seeds, seconds):
+    """(found, in-beam, false, sweeps) over the sweeps after the background's warm-up: found
+    within 5 cm and 2° of the truth at the contact's time; false: any other contact."""
+    cfg = SonarProcessingConfig()
     good = total = false = n = 0
-    for seed in (2, 3):
+    for seed in seeds:
         d = tmp_path / f"s{seed}"
         d.mkdir()
         traj = TurningFish(phase=float(seed))
         scene = sea_scene(traj, seed=seed)
-        info = write_dive_sonar(d, traj, None, 80.0, seed, scene=scene)
+        info = write_dive_sonar(d, traj, None, seconds, seed, scene=scene)
         scans = pings_to_scans(open_pings(d / info["capture"]))
-        for r, s in zip(track_scans(scans, SonarProcessingConfig()), scans):
+        for r, s in zip(track_scans(scans, cfg), scans):
+            if r.warming_up:
+                continue
             n += 1
             inb = bool(np.any(scene.in_beam(scene.fish_in_sonar(s.times_s), s.bearings_rad)))
             ok = False
@@ -140,7 +140,25 @@ def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
                 false += not ok
             total += inb
             good += inb and ok
+    return good, total, false, n
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="measured 2026-12-20 (causal background, cells of 2 pings x 3 bins, contacts kept "
+                          "out of the model): the fish at 1 m/s on the sea preset is found in ~75 % of "
+                          "in-beam sweeps after the warm-up (tuning seeds 0, 1; see the README); the misses "
+                          "are one-ping crossings at ~1.1 m that the opening erases", strict=False)
+def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
+    """Held-out seeds 2, 3, 5, 6 (the settings were looked at on seeds 0, 1 only)."""
+    good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6), 80.0)
     assert good >= 0.9 * total and false <= max(1, n // 100), f"{good}/{total}, {false} false in {n}"
+
+
+def test_turning_fish_found_in_most_sweeps_after_warm_up(tmp_path):
+    """Default-run version (one held-out seed, 10 sweeps): at least 2 in 3 in-beam sweeps
+    after the warm-up found, at most one false contact."""
+    good, total, false, n = _fish_rate(tmp_path, (9,), 40.0)
+    assert total >= 4 and good >= (2 * total) / 3 and false <= 1, f"{good}/{total}, {false} false in {n}"
 
 
 def test_sonar_track_cli_writes_csv_fans_and_track(tmp_path):

@@ -75,6 +75,7 @@ class ProcessingGrid(NamedTuple):
         bearing_step_rad, bin_m: pixel size.
         bearing_origin_rad: bearing of row 0 in every scan, or None (each scan's own start).
         far_cut_m: T1 in force (inf: the whole range).
+        native_step_rad, native_bin_m: the head's own (coarsest) step and bin spacing.
     """
 
     n_rows: int
@@ -83,6 +84,8 @@ class ProcessingGrid(NamedTuple):
     bin_m: float | None
     bearing_origin_rad: float | None
     far_cut_m: float
+    native_step_rad: float | None = None
+    native_bin_m: float | None = None
 
 
 def _round64(n: int) -> int:
@@ -115,11 +118,12 @@ def processing_grid(scans: Sequence[Scan], config: SonarProcessingConfig, *,
     reach = min(far, max(s.image.shape[1] * s.bin_spacing_m for s in scans))
     need_cols = int(math.ceil(reach / (bin_m or native) - 1e-6))
     n_cols = config.n_bins if need_cols <= config.n_bins else _round64(need_cols)
-    return ProcessingGrid(n_rows, n_cols, step, bin_m, lo, far)
+    native_step = max(float(s.step_rad) for s in scans)
+    return ProcessingGrid(n_rows, n_cols, step, bin_m, lo, far, native_step if native_step > 0 else None, native)
 
 
 def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *, pad: bool = True,
-                         grid: ProcessingGrid | None = None) -> ScanBatch:
+                         grid: ProcessingGrid | None = None, batch_size: int = _BATCH) -> ScanBatch:
     """``scans_to_batch`` on the processing grid (default: :func:`processing_grid` of these
     scans); with ``pad``, padded with empty scans to a multiple of the fixed batch size (so
     that jit compiles once)."""
@@ -130,8 +134,8 @@ def batch_for_processing(scans: Sequence[Scan], config: SonarProcessingConfig, *
         batch = scans_to_batch(scans, g.n_rows, g.n_cols, bearing_step_rad=g.bearing_step_rad,
                                bin_spacing_m=g.bin_m, bearing_origin_rad=g.bearing_origin_rad)
     n = len(scans)
-    if pad and n % _BATCH:
-        extra = _BATCH - n % _BATCH
+    if pad and n % batch_size:
+        extra = batch_size - n % batch_size
         batch = ScanBatch(*[np.concatenate([a, np.zeros((extra,) + a.shape[1:], a.dtype)]) for a in batch])
         batch = batch._replace(bin_spacing_m=np.where(batch.bin_spacing_m > 0, batch.bin_spacing_m, 1.0),
                                bearing_step_rad=np.where(batch.bearing_step_rad > 0, batch.bearing_step_rad, 1.0))
@@ -148,21 +152,27 @@ def backend_config(config: SonarProcessingConfig, grid: ProcessingGrid) -> Sonar
 
 
 def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: ProcessingGrid, *,
-                    pad: bool) -> Iterator[tuple[int, int, ScanBatch]]:
+                    pad: bool, batch_size: int = _BATCH, model=None) -> Iterator[tuple[int, int, ScanBatch]]:
     """Yield ``(start, n_real, batch)`` per chunk of ``_BATCH`` scans, the batch holding what the
     backend chain runs on: the raw intensities (absolute mode) or the foreground contrast with
     the background learned from the sweeps before each one taken off (relative mode; causal:
-    a sweep's batch never depends on later sweeps)."""
+    a sweep's batch never depends on later sweeps). ``model``: the
+    :class:`~fishtrack.sonar.foreground.RunningBackground` to use (the caller may then keep
+    targets out of it between batches: the next batch is prepared only when asked for)."""
     from . import foreground as fg
 
     relative = config.threshold == "relative"
     use_bg = relative and config.background_sweeps > 0 and grid.bearing_origin_rad is not None
-    cells = fg.cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, config)
+    cells = fg.cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, config,
+                          native_step_rad=grid.native_step_rad, native_bin_m=grid.native_bin_m)
     # Causal: each batch's background comes from the sweeps before it only (the running state).
-    model = fg.RunningBackground(config.background_sweeps, config.background_min_sweeps) if use_bg else None
-    for start in range(0, len(scans), _BATCH):
-        chunk = list(scans[start:start + _BATCH])
-        batch = batch_for_processing(chunk, config, pad=pad, grid=grid)
+    if model is None and use_bg:
+        model = fg.RunningBackground(config.background_sweeps, config.background_min_sweeps)
+    if not use_bg:
+        model = None
+    for start in range(0, len(scans), batch_size):
+        chunk = list(scans[start:start + batch_size])
+        batch = batch_for_processing(chunk, config, pad=pad, grid=grid, batch_size=batch_size)
         if relative:
             n = len(chunk)
             z = fg.contrast(batch, config)
@@ -242,6 +252,18 @@ def _drop_non_targets(regions, batch: ScanBatch, config: SonarProcessingConfig):
     return regions._replace(valid=valid)
 
 
+def _exclude_contact(model, c: SonarContact, bearing0: float, step: float, bin_m: float,
+                     cells: tuple[int, int], cfg: SonarProcessingConfig) -> None:
+    """Keep the contact's neighbourhood (``background_exclude_m`` of range and
+    ``background_exclude_deg`` of bearing either side) out of the background model."""
+    row = (c.bearing_rad - float(bearing0)) / float(step) / cells[0]
+    col = c.range_m / float(bin_m) / cells[1]
+    dr = math.radians(cfg.background_exclude_deg) / float(step) / cells[0]
+    dc = cfg.background_exclude_m / float(bin_m) / cells[1]
+    model.exclude_last(slice(max(0, int(math.floor(row - dr))), int(math.ceil(row + dr)) + 1),
+                       slice(max(0, int(math.floor(col - dc))), int(math.ceil(col + dc)) + 1))
+
+
 def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
                 backend: str = "jax", *,
                 video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
@@ -255,9 +277,18 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
     results: list[ScanResult] = []
     last: SonarContact | None = None
     # The background model learns from past sweeps only: its first sweeps report no target.
-    warmup = cfg.background_warmup_sweeps if (cfg.threshold == "relative" and cfg.background_sweeps > 0
-                                              and grid.bearing_origin_rad is not None) else 0
-    for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax"):
+    use_bg = cfg.threshold == "relative" and cfg.background_sweeps > 0 and grid.bearing_origin_rad is not None
+    warmup = cfg.background_warmup_sweeps if use_bg else 0
+    model, size = None, _BATCH
+    if use_bg and cfg.background_exclude_m > 0:
+        # A contact's cells are kept out of the model before the next sweep is prepared: one
+        # sweep per batch (stage 1 compiles once for that shape).
+        from .foreground import RunningBackground, cell_shape
+
+        model, size = RunningBackground(cfg.background_sweeps, cfg.background_min_sweeps), 1
+        cells = cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, cfg,
+                           native_step_rad=grid.native_step_rad, native_bin_m=grid.native_bin_m)
+    for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax", batch_size=size, model=model):
         regions = _drop_non_targets(_stage1(batch, bcfg, backend), batch, cfg)
         for k in range(n_real):
             scan_t = float(np.nanmean(batch.row_times_s[k]))
@@ -282,6 +313,10 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
                     range_sd_m=float(math.sqrt(max(float(t.range_var_m2), 0.0))),
                     bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
                     strength=float(t.strength), scan_index=scan_offset + start + k)
+                if model is not None and (last is None or math.dist(contact_xy(c), contact_xy(last))
+                                          >= cfg.background_exclude_min_move_m):
+                    _exclude_contact(model, c, batch.bearing0_rad[k], batch.bearing_step_rad[k],
+                                     batch.bin_spacing_m[k], cells, cfg)
                 last = c
             results.append(ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv), warming))
         if progress is not None:

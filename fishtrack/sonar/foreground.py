@@ -93,11 +93,20 @@ def contrast(batch: ScanBatch, config: SonarProcessingConfig) -> np.ndarray:
     return z.astype(np.float32)
 
 
-def cell_shape(bearing_step_rad: float, bin_m: float, config: SonarProcessingConfig) -> tuple[int, int]:
-    """Background cell size in pixels (rows, columns) on a grid of this pixel size."""
+def cell_shape(bearing_step_rad: float, bin_m: float, config: SonarProcessingConfig, *,
+               native_step_rad: float | None = None, native_bin_m: float | None = None) -> tuple[int, int]:
+    """Background cell size in pixels (rows, columns) on a grid of this pixel size: the
+    config's cell, at least ``background_cell_native`` (steps, bins) of the head's own
+    resolution when it is given."""
     st, dr = float(bearing_step_rad), float(bin_m)
-    return (max(1, int(round(math.radians(config.background_cell_deg) / st))),
-            max(1, int(round(config.background_cell_m / dr))))
+    deg_rad = math.radians(config.background_cell_deg)
+    cell_m = config.background_cell_m
+    steps, bins = config.background_cell_native
+    if native_step_rad:
+        deg_rad = max(deg_rad, steps * float(native_step_rad))
+    if native_bin_m:
+        cell_m = max(cell_m, bins * float(native_bin_m))
+    return (max(1, int(round(deg_rad / st))), max(1, int(round(cell_m / dr))))
 
 
 def background_cells(z: np.ndarray, valid: np.ndarray, cells: tuple[int, int]) -> np.ndarray:
@@ -155,16 +164,18 @@ def grow_cells(cells: np.ndarray) -> np.ndarray:
 
 
 class RunningBackground:
-    """The causal background model as a running state: the grown cells of the last k sweeps.
+    """The causal background model as a running state: the cells of the last k sweeps.
 
     ``step(cells)`` takes the :func:`background_cells` of the next sweeps (time order) and
     returns their backgrounds from past sweeps only, then remembers them; so sweeps can be fed
     one by one as they come off the head, or a capture batch by batch, with the same result.
+    :meth:`exclude_last` keeps a target's cells of the last sweep out of the model (a fish that
+    circles in a small area must not become background).
     """
 
     def __init__(self, k: int, min_sweeps: int) -> None:
         self.k, self.min_sweeps = int(k), int(min_sweeps)
-        self._history: np.ndarray | None = None
+        self._history: np.ndarray | None = None  # raw cells, oldest first
 
     @property
     def n_past(self) -> int:
@@ -172,12 +183,17 @@ class RunningBackground:
         return 0 if self._history is None else int(self._history.shape[0])
 
     def step(self, cells: np.ndarray) -> np.ndarray:
-        bg = background_for(cells, range(cells.shape[0]), self.k, self.min_sweeps, history=self._history)
+        hist = None if self._history is None else grow_cells(self._history)
+        bg = background_for(cells, range(cells.shape[0]), self.k, self.min_sweeps, history=hist)
         if self.k > 0:
-            grown = grow_cells(cells)
-            h = grown if self._history is None else np.concatenate([self._history, grown])
-            self._history = h[-self.k:]
+            h = cells if self._history is None else np.concatenate([self._history, cells])
+            self._history = np.array(h[-self.k:], np.float32)
         return bg
+
+    def exclude_last(self, rows: slice, cols: slice) -> None:
+        """Forget the last sweep's cells ``[rows, cols]`` (they hold a target, not background)."""
+        if self._history is not None and len(self._history):
+            self._history[-1, rows, cols] = np.nan
 
 
 def foreground(z: np.ndarray, valid: np.ndarray, background: np.ndarray | None,

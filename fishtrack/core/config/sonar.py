@@ -196,10 +196,27 @@ class SonarProcessingConfig:
     #: seabed and a near-range return that stays from sweep 1 on, and sweep 3 (then without a
     #: gate) a one-off return at 11 m. One sweep takes ~4 s: 4 is ~16 s of warm-up.
     background_warmup_sweeps: int = 4
-    #: Background cells in degrees of bearing × metres of range: the beam's width (3°) and
-    #: a fish's length; the cell holds the maximum contrast inside it.
-    background_cell_deg: float = 3.0
-    background_cell_m: float = 0.15
+    #: A contact's neighbourhood, this many metres of range and degrees of bearing either side,
+    #: is kept out of the model (0 m: never): a fish circling in a small area otherwise returns
+    #: near its old places in two of eight past sweeps and is learned as background (on the sea
+    #: preset the model cut the missed fish's contrast from ~20 to ~5 sigma). 0.3 m and 6°:
+    #: the fish's length and twice the beam, beyond the cells' 3 × 3 growth.
+    background_exclude_m: float = 0.3
+    background_exclude_deg: float = 6.0
+    #: ... unless the contact is within this distance of the previous contact: a target that
+    #: does not move is learned like any static return (an object mistaken for a target on
+    #: its first sweep must not stay a target for ever).
+    background_exclude_min_move_m: float = 0.15
+    #: Background cells in degrees of bearing × metres of range, at least
+    #: ``background_cell_native`` (pings, bins) of the head's own resolution: the head's
+    #: jitter and the speckle grain are in its own steps and bins (the real 50 m capture,
+    #: 1.8° × 6.4 cm, needs cells of 3.6° × 19 cm to learn its drifting returns; the 5 m sea
+    #: preset, 0.9° × 2.5 cm, gets 1.8° × 7.5 cm, where 3° × 15 cm cells let a fish circling
+    #: in a 1.6 m area be learned as background: 66 % of in-beam sweeps found instead of 75 %
+    #: on the tuning seeds). The cell holds the maximum contrast inside it.
+    background_cell_deg: float = 1.0
+    background_cell_m: float = 0.05
+    background_cell_native: tuple[int, int] = (2, 3)
 
     # --- median filter (eq. 4.4) --------------------------------------------------------
     #: "modified": max(f, median3x3(f)), fills valleys, keeps peaks (§4.3.2);
@@ -319,6 +336,12 @@ class SonarProcessingConfig:
                      "background_cell_deg", "background_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SonarProcessingConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.background_exclude_m < 0 or self.background_exclude_deg < 0 or self.background_exclude_min_move_m < 0:
+            raise ValueError("SonarProcessingConfig: background_exclude_m, background_exclude_deg and "
+                             "background_exclude_min_move_m must be >= 0")
+        if len(self.background_cell_native) != 2 or min(self.background_cell_native) < 1:
+            raise ValueError("SonarProcessingConfig.background_cell_native must be two integers >= 1 (steps, bins), "
+                             f"got {self.background_cell_native}")
         if self.background_warmup_sweeps < 0:
             raise ValueError(f"SonarProcessingConfig.background_warmup_sweeps must be >= 0, got {self.background_warmup_sweeps}")
         if self.background_sweeps < 0 or self.background_min_sweeps < 1:
