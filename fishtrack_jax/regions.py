@@ -120,14 +120,8 @@ def _host_label(mask: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """scipy.ndimage.label per scan (a scan-line / union-find labelling), on the host.
 
     Called back from jit-compiled code, which may hand it a JAX array: ``ArrayLike``."""
-    from scipy import ndimage
-
-    m = np.asarray(mask, bool)
-    labels = np.zeros(m.shape, np.int32)
-    counts = np.zeros(m.shape[0], np.int32)
-    for b in range(m.shape[0]):  # one C call per scan
-        labels[b], counts[b] = ndimage.label(m[b], structure=np.ones((3, 3), bool))
-    return labels, counts
+    labels, counts = _label_batch(np.asarray(mask, bool))
+    return labels, counts.astype(np.int32)
 
 
 def _use_host(method: str) -> bool:
@@ -201,76 +195,124 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0,
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
 
 
-def _host_regions(mask: ArrayLike, support: ArrayLike, img: ArrayLike, w: ArrayLike, K: int):
-    """The CPU path of :func:`group_regions`: scipy's labelling and ``np.bincount`` statistics
-    over the foreground pixels only, scan by scan on the host (the same numbers as the
-    fixed-shape path, which scatters over B·H·W segments). Returns labels (B, H, W), area,
-    top (component index) and the 12 statistics of the K largest regions, each (B, K)."""
+def _label_batch(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy.ndimage.label of each scan, numbered per scan, and each scan's count.
+
+    Each scan is labelled inside the bounding box of its foreground only (after the
+    thresholds a few hundred pixels of ~63,000): a translation keeps the raster order of the
+    components' first pixels, so the numbering is scipy's on the whole scan."""
     from scipy import ndimage
 
+    s8 = np.ones((3, 3), bool)
+    labels = np.zeros(m.shape, np.int32)
+    counts = np.zeros(m.shape[0], np.int64)
+    rows_any, cols_any = m.any(axis=2), m.any(axis=1)
+    for b in range(m.shape[0]):  # one C call per scan, on its foreground's box
+        r = np.flatnonzero(rows_any[b])
+        if r.size == 0:
+            continue
+        c = np.flatnonzero(cols_any[b])
+        box = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
+        counts[b] = ndimage.label(m[b][box], structure=s8, output=labels[b][box])
+    return labels, counts
+
+
+def _host_regions(mask: ArrayLike, support: ArrayLike, img: ArrayLike, w: ArrayLike, K: int):
+    """The CPU path of :func:`group_regions`: scipy's labelling per scan, then the statistics of
+    the whole batch at once over the foreground pixels only (``np.bincount`` sums; minima and
+    maxima by ``reduceat`` over the pixels sorted by region, raster order kept) — the same
+    numbers as the fixed-shape path, which scatters over B·H·W segments. Returns labels
+    (B, H, W), area, top (component index) and the 12 statistics of the K largest regions,
+    each (B, K)."""
     mask, support = np.asarray(mask, bool), np.asarray(support, bool)
     img, w = np.asarray(img, np.float32), np.asarray(w, np.float32)
     B, H, W = mask.shape
-    s8 = np.ones((3, 3), bool)
-    labels = np.zeros((B, H, W), np.int32)
+    HW = H * W
     area = np.zeros((B, K), np.float32)
     top = np.zeros((B, K), np.int32)
     st = np.zeros((12, B, K), np.float32)
-    for b in range(B):  # one labelling and a few bincounts per scan
-        lab, n = ndimage.label(mask[b], structure=s8)
-        labels[b] = lab
-        if n == 0:
-            continue
-        flat = lab.ravel()
-        fg = np.flatnonzero(flat)
-        lf = flat[fg]
-        a = np.bincount(lf, minlength=n + 1)[1:]
-        order = np.argsort(-a, kind="stable")[:K]  # ties: the lower component number first
-        kk = order.size
-        area[b, :kk], top[b, :kk] = a[order], order
-        slot = np.full(n + 1, -1)
-        slot[order + 1] = np.arange(kk)
-        sl = slot[lf]
-        sel = sl >= 0
-        sl, px = sl[sel], fg[sel]
-        rows, cols = (px // W).astype(np.float64), (px % W).astype(np.float64)
-        cnt = np.bincount(sl, minlength=kk).astype(np.float64)
-        mr = np.bincount(sl, rows, kk) / cnt
-        mc = np.bincount(sl, cols, kk) / cnt
-        vr = np.bincount(sl, (rows - mr[sl]) ** 2, kk) / cnt
-        vc = np.bincount(sl, (cols - mc[sl]) ** 2, kk) / cnt
-        wv = w[b].ravel()[px].astype(np.float64)
-        sw = np.bincount(sl, wv, kk)
-        safe = np.where(sw > 0, sw, 1.0)
-        wr = np.where(sw > 0, np.bincount(sl, wv * rows, kk) / safe, mr)
-        wc = np.where(sw > 0, np.bincount(sl, wv * cols, kk) / safe, mc)
+    labels, counts = _label_batch(mask)
+    n_all = int(counts.sum())
+    if n_all == 0:
+        return (labels, area, top) + tuple(st)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # global number of each scan's label 1, less 1
+    flat = labels.reshape(-1)
+    fg = np.flatnonzero(mask.reshape(-1))  # raster order, scan by scan (labels > 0 exactly there)
+    scan_of = fg // HW
+    g = flat[fg].astype(np.int64) - 1 + first[scan_of]  # global component, 0-based
+    a = np.bincount(g, minlength=n_all)
+    comp_scan = np.repeat(np.arange(B), counts)
+    comp_local = np.arange(n_all) - first[comp_scan]
+    # Per scan, the K largest (ties: the lower component number first).
+    order = np.lexsort((comp_local, -a, comp_scan))
+    rank = np.arange(n_all) - first[comp_scan[order]]
+    keep = order[rank < K]
+    kr = rank[rank < K]
+    slot = np.full(n_all, -1, np.int64)
+    slot[keep] = comp_scan[keep] * K + kr
+    area.reshape(-1)[slot[keep]] = a[keep]
+    top.reshape(-1)[slot[keep]] = comp_local[keep]
+    sl = slot[g]
+    sel = sl >= 0
+    sl, px = sl[sel], fg[sel]
+    n_slots = B * K
+    loc = px % HW
+    rows, cols = (loc // W).astype(np.float64), (loc % W).astype(np.float64)
+    cnt = np.bincount(sl, minlength=n_slots).astype(np.float64)
+    safe = np.where(cnt > 0, cnt, 1.0)
+    mr = np.bincount(sl, rows, n_slots) / safe
+    mc = np.bincount(sl, cols, n_slots) / safe
+    vr = np.bincount(sl, (rows - mr[sl]) ** 2, n_slots) / safe
+    vc = np.bincount(sl, (cols - mc[sl]) ** 2, n_slots) / safe
+    wv = w.reshape(-1)[px].astype(np.float64)
+    sw = np.bincount(sl, wv, n_slots)
+    safe_w = np.where(sw > 0, sw, 1.0)
+    wr = np.where(sw > 0, np.bincount(sl, wv * rows, n_slots) / safe_w, mr)
+    wc = np.where(sw > 0, np.bincount(sl, wv * cols, n_slots) / safe_w, mc)
+    # Minima and maxima: pixels grouped by slot (a stable sort keeps raster order inside each).
+    by = np.argsort(sl, kind="stable")
+    s_sorted = sl[by]
+    starts = np.flatnonzero(np.r_[True, s_sorted[1:] != s_sorted[:-1]])
+    used = s_sorted[starts]
+    ends = np.r_[starts[1:], s_sorted.size] - 1
 
-        def red(op, v, init):
-            out = np.full(kk, init, np.float64)
-            op.at(out, sl, v)
-            return out
+    def red(ufunc, v):
+        out = np.zeros(n_slots, np.float64)
+        out[used] = ufunc.reduceat(v[by], starts)
+        return out
 
-        peak = red(np.maximum, img[b].ravel()[px], -np.inf)
-        rmin, rmax = red(np.minimum, rows, np.inf), red(np.maximum, rows, -np.inf)
-        cmin, cmax = red(np.minimum, cols, np.inf), red(np.maximum, cols, -np.inf)
-        root = red(np.minimum, px.astype(np.float64), np.inf).astype(np.int64)
-        # Weighted centroid over the region's support (see the fixed-shape path).
-        slab, _ = ndimage.label(support[b], structure=s8)
-        sflat = slab.ravel()
-        sfg = np.flatnonzero(sflat)
-        if sfg.size:
-            sv = sflat[sfg]
-            swv = w[b].ravel()[sfg].astype(np.float64)
-            m = int(sv.max()) + 1
-            tw = np.bincount(sv, swv, m)
-            twr = np.bincount(sv, swv * (sfg // W), m)
-            twc = np.bincount(sv, swv * (sfg % W), m)
-            sk = sflat[root]
-            s_ok = (sk > 0) & (tw[sk] > 0)
-            safe_s = np.where(s_ok, tw[sk], 1.0)
-            wr = np.where(s_ok, twr[sk] / safe_s, wr)
-            wc = np.where(s_ok, twc[sk] / safe_s, wc)
-        st[:, b, :kk] = np.stack([mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax])
+    peak = red(np.maximum, img.reshape(-1)[px].astype(np.float64))
+    cmin, cmax = red(np.minimum, cols), red(np.maximum, cols)
+    rmin = np.zeros(n_slots)
+    rmax = np.zeros(n_slots)
+    root = np.zeros(n_slots, np.int64)
+    rmin[used], rmax[used] = rows[by[starts]], rows[by[ends]]  # raster order: first and last rows
+    root[used] = px[by[starts]]  # global flat index of the region's first pixel
+    # Weighted centroid over the region's support (see the fixed-shape path).
+    slab, scount = _label_batch(support)
+    if scount.sum():
+        sfirst = np.concatenate([[0], np.cumsum(scount)[:-1]])
+        sflat = slab.reshape(-1)
+        sfg = np.flatnonzero(support.reshape(-1))
+        sg = sflat[sfg].astype(np.int64) - 1 + sfirst[sfg // HW]
+        n_s = int(scount.sum())
+        sloc = sfg % HW
+        swv = w.reshape(-1)[sfg].astype(np.float64)
+        tw = np.bincount(sg, swv, n_s)
+        twr = np.bincount(sg, swv * (sloc // W), n_s)
+        twc = np.bincount(sg, swv * (sloc % W), n_s)
+        sk_local = np.zeros(n_slots, np.int64)
+        sk_local[used] = sflat[root[used]]
+        ok = sk_local > 0
+        sk = np.where(ok, sk_local - 1 + sfirst[np.arange(n_slots) // K], 0)
+        s_ok = ok & (tw[sk] > 0)
+        safe_s = np.where(s_ok, tw[sk], 1.0)
+        wr = np.where(s_ok, twr[sk] / safe_s, wr)
+        wc = np.where(s_ok, twc[sk] / safe_s, wc)
+    filled = np.zeros(n_slots, bool)
+    filled[used] = True
+    stats = np.stack([mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax])
+    st = np.where(filled[None, :], stats, 0.0).astype(np.float32).reshape(12, B, K)
     return (labels, area, top) + tuple(st)
 
 
