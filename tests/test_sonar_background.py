@@ -87,6 +87,8 @@ def test_warm_up_sweeps_report_no_target(sea_scans):
     assert all(r.contact is None and r.status == "no target" for r in res[:w])
     off = track_scans(sea_scans, SonarProcessingConfig(background_sweeps=0))
     assert not any(r.warming_up for r in off)
+    # Contacts that feed the video tracker (cut at 2 m, gated by the fusion filter): no warm-up.
+    assert not any(r.warming_up for r in track_scans(sea_scans, cfg, feeds_video=True))
     with pytest.raises(ValueError, match="background_warmup_sweeps must be >= 0"):
         SonarProcessingConfig(background_warmup_sweeps=-1)
 

@@ -278,7 +278,10 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
     last: SonarContact | None = None
     # The background model learns from past sweeps only: its first sweeps report no target.
     use_bg = cfg.threshold == "relative" and cfg.background_sweeps > 0 and grid.bearing_origin_rad is not None
-    warmup = cfg.background_warmup_sweeps if use_bg else 0
+    # Not when the contacts feed the video tracker: they are cut at the camera's reach and the
+    # fusion filter gates them, and a short dive would otherwise have no sonar at all.
+    to_video = feeds_video or video_estimates is not None
+    warmup = cfg.background_warmup_sweeps if use_bg and not to_video else 0
     model, size = None, _BATCH
     if use_bg and cfg.background_exclude_m > 0:
         # A contact's cells are kept out of the model before the next sweep is prepared: one

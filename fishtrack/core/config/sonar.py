@@ -194,7 +194,9 @@ class SonarProcessingConfig:
     #: The first sweeps of a capture (fewer past sweeps than this) report "no target": the
     #: background is not learned yet. On the real capture sweeps 0–2 otherwise report the
     #: seabed and a near-range return that stays from sweep 1 on, and sweep 3 (then without a
-    #: gate) a one-off return at 11 m. One sweep takes ~4 s: 4 is ~16 s of warm-up.
+    #: gate) a one-off return at 11 m. One sweep takes ~4 s: 4 is ~16 s of warm-up. Sonar-only
+    #: tracking only: contacts that feed the video tracker are cut at the camera's reach and
+    #: gated by the fusion filter, and a short dive would otherwise get no sonar at all.
     background_warmup_sweeps: int = 4
     #: A contact's neighbourhood, this many metres of range and degrees of bearing either side,
     #: is kept out of the model (0 m: never): a fish circling in a small area otherwise returns
