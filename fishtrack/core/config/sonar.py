@@ -129,7 +129,7 @@ class SonarProcessingConfig:
       bearings; gain and range change the raw levels, spreading loss weakens far echoes, so one
       byte threshold cannot fit every range or setting), less the ping's own level (a ping
       brighter along its whole length is a radial streak, not a target), less the *background*
-      learned over neighbouring sweeps per bearing and range cell (seabed, piles, walls, the
+      learned over the previous sweeps per bearing and range cell (seabed, piles, walls, the
       near-field ring stay where they are; a fish moves). The §4.3.2 chain (median, opening,
       regions, identification) then runs on that contrast image, and a scan whose contrast
       nowhere reaches ``detect_sigma`` has explicitly no target.
@@ -180,19 +180,45 @@ class SonarProcessingConfig:
     contrast_full_scale: float = 20.0
 
     # --- background (static returns) ---------------------------------------------------------
-    #: Sweeps the background is learned from: the nearest other sweeps in time (earlier
-    #: ones first); 0 switches the model off. Seabed, piles, tank walls and the near-field
-    #: ring return in every sweep at the same place; a fish that swims is elsewhere.
+    #: Sweeps the background is learned from: the sweeps just before the current one (causal:
+    #: a sweep's result never depends on later sweeps, so the model runs live); 0 switches the
+    #: model off. Seabed, piles, tank walls and the near-field ring return in every sweep at the
+    #: same place; a fish that swims is elsewhere.
     background_sweeps: int = 8
     #: A cell is background at the level it reached (within its 3 × 3 neighbourhood of cells)
-    #: in at least this many of those sweeps. On the real capture an object drifting slowly
-    #: through the fan returned in 3–4 successive sweeps; a fish at 1 m/s moves ~4 m between
-    #: sweeps and is near one place in at most one or two of them.
-    background_min_sweeps: int = 3
-    #: Background cells in degrees of bearing × metres of range: the beam's width (3°) and
-    #: a fish's length; the cell holds the maximum contrast inside it.
-    background_cell_deg: float = 3.0
-    background_cell_m: float = 0.15
+    #: in at least this many of those past sweeps. 2 (not 3): with past sweeps only, an object
+    #: that appears and stays (the real capture's near-range return from sweep 1 on) must be
+    #: learned after two sweeps, and a fish at 1 m/s is near one place in at most one past
+    #: sweep of eight in the sea preset's tests.
+    background_min_sweeps: int = 2
+    #: The first sweeps of a capture (fewer past sweeps than this) report "no target": the
+    #: background is not learned yet. On the real capture sweeps 0–2 otherwise report the
+    #: seabed and a near-range return that stays from sweep 1 on, and sweep 3 (then without a
+    #: gate) a one-off return at 11 m. One sweep takes ~4 s: 4 is ~16 s of warm-up. Sonar-only
+    #: tracking only: contacts that feed the video tracker are cut at the camera's reach and
+    #: gated by the fusion filter, and a short dive would otherwise get no sonar at all.
+    background_warmup_sweeps: int = 4
+    #: A contact's neighbourhood, this many metres of range and degrees of bearing either side,
+    #: is kept out of the model (0 m: never): a fish circling in a small area otherwise returns
+    #: near its old places in two of eight past sweeps and is learned as background (on the sea
+    #: preset the model cut the missed fish's contrast from ~20 to ~5 sigma). 0.3 m and 6°:
+    #: the fish's length and twice the beam, beyond the cells' 3 × 3 growth.
+    background_exclude_m: float = 0.3
+    background_exclude_deg: float = 6.0
+    #: ... unless the contact is within this distance of the previous contact: a target that
+    #: does not move is learned like any static return (an object mistaken for a target on
+    #: its first sweep must not stay a target for ever).
+    background_exclude_min_move_m: float = 0.15
+    #: Background cells in degrees of bearing × metres of range, at least
+    #: ``background_cell_native`` (pings, bins) of the head's own resolution: the head's
+    #: jitter and the speckle grain are in its own steps and bins (the real 50 m capture,
+    #: 1.8° × 6.4 cm, needs cells of 3.6° × 19 cm to learn its drifting returns; the 5 m sea
+    #: preset, 0.9° × 2.5 cm, gets 1.8° × 7.5 cm, where 3° × 15 cm cells let a fish circling
+    #: in a 1.6 m area be learned as background: 66 % of in-beam sweeps found instead of 75 %
+    #: on the tuning seeds). The cell holds the maximum contrast inside it.
+    background_cell_deg: float = 1.0
+    background_cell_m: float = 0.05
+    background_cell_native: tuple[int, int] = (2, 3)
 
     # --- median filter (eq. 4.4) --------------------------------------------------------
     #: "modified": max(f, median3x3(f)), fills valleys, keeps peaks (§4.3.2);
@@ -312,6 +338,14 @@ class SonarProcessingConfig:
                      "background_cell_deg", "background_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SonarProcessingConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.background_exclude_m < 0 or self.background_exclude_deg < 0 or self.background_exclude_min_move_m < 0:
+            raise ValueError("SonarProcessingConfig: background_exclude_m, background_exclude_deg and "
+                             "background_exclude_min_move_m must be >= 0")
+        if len(self.background_cell_native) != 2 or min(self.background_cell_native) < 1:
+            raise ValueError("SonarProcessingConfig.background_cell_native must be two integers >= 1 (steps, bins), "
+                             f"got {self.background_cell_native}")
+        if self.background_warmup_sweeps < 0:
+            raise ValueError(f"SonarProcessingConfig.background_warmup_sweeps must be >= 0, got {self.background_warmup_sweeps}")
         if self.background_sweeps < 0 or self.background_min_sweeps < 1:
             raise ValueError("SonarProcessingConfig: need background_sweeps >= 0 and background_min_sweeps >= 1, "
                              f"got {self.background_sweeps}, {self.background_min_sweeps}")
