@@ -245,11 +245,7 @@ def _in_cli(module: str) -> bool:
 
 #: Modules outside ``fishtrack.cli`` that still build argument parsers, with the reason.
 #: Empty when every subcommand lives in the CLI package.
-CLI_PENDING: set[str] = {
-    # ``fishtrack sonar show`` / ``sonar track``: their parsers move into fishtrack.cli.sonar
-    # once the sonar branch that is rewriting these two modules has landed.
-    "fishtrack.sonar.show", "fishtrack.sonar.track",
-}
+CLI_PENDING: set[str] = set()
 
 
 def test_only_the_cli_package_parses_arguments():

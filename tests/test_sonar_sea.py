@@ -183,3 +183,20 @@ def test_sonar_track_cli_writes_csv_fans_and_track(tmp_path):
     close = [abs(float(r["range_m"]) - scene.fish_in_sonar([float(r["time_s"])]).range_m[0]) < 0.1 for r in hits]
     assert sum(close) >= 0.5 * len(hits), close
     assert main(["sonar", "track", str(tmp_path / "missing.ftsonar"), "--out", str(out)]) == 2
+
+
+def test_sonar_show_cli_writes_views_and_names_a_missing_capture(tmp_path, capsys):
+    """`fishtrack sonar show` (fishtrack.cli.sonar): PNG views and contacts.csv of a capture;
+    a missing capture exits 2 with its path named."""
+    from fishtrack.cli import main
+
+    traj = TurningFish()
+    info = write_dive_sonar(tmp_path, traj, None, 8.0, 4, scene=sea_scene(traj, seed=4))
+    out = tmp_path / "show"
+    assert main(["sonar", "show", str(tmp_path / info["capture"]), "--out", str(out)]) == 0
+    pngs = list(out.glob("*.png"))
+    assert pngs and all(p.stat().st_size > 0 for p in pngs) and (out / "contacts.csv").exists()
+    assert f"wrote {len(list(out.iterdir()))} files" in capsys.readouterr().out
+    missing = tmp_path / "missing.ftsonar"
+    assert main(["sonar", "show", str(missing), "--out", str(out)]) == 2
+    assert str(missing) in capsys.readouterr().err

@@ -1,8 +1,8 @@
 """``fishtrack sonar record|emulate|show|track``: the sonar's subcommands under one parser.
 
 ``add_parser(sub)`` adds the ``sonar`` command; ``add_parsers(subparsers)`` adds ``record`` and
-``emulate`` to its subparsers (``show`` and ``track`` come from :mod:`fishtrack.sonar.show` and
-:mod:`fishtrack.sonar.track`). Each sets ``func`` to a handler taking the parsed arguments and
+``emulate`` to its subparsers (``show`` and ``track`` run :func:`fishtrack.sonar.show.show_capture` and
+:func:`fishtrack.sonar.track.track_capture`). Each sets ``func`` to a handler taking the parsed arguments and
 returning an exit code.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import pathlib
 import sys
 import time
 
@@ -25,11 +26,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "or socket, render a capture as PNGs, or find the target in it.")
     sonar_sub = p.add_subparsers(dest="sonar_command", metavar="SONAR_COMMAND")
     sonar_sub.required = True
-    from ..sonar import show, track
-
     add_parsers(sonar_sub)
-    show.add_show_parser(sonar_sub)
-    track.add_track_parser(sonar_sub)
+    _add_show_parser(sonar_sub)
+    _add_track_parser(sonar_sub)
 
 
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
@@ -179,6 +178,85 @@ def emulate_main(a: argparse.Namespace) -> int:
     finally:
         em.close()
     print(f"emulator: answered {em.n_pings} pings, sent {len(em.sent)} packets", file=sys.stderr)
+    return 0
+
+
+def _add_show_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``show`` to a ``fishtrack sonar`` sub-parser set; the handler is :func:`run_show`."""
+    p = subparsers.add_parser("show", help="write PNG views (fans, waterfall, detections) of a sonar capture",
+                              description="Write PNGs of a sonar capture: a grid of fan images with the "
+                                          "contacts found, a waterfall, and the processing stages of the "
+                                          "first scans; plus contacts.csv.")
+    p.add_argument("capture", help="capture file (.ftsonar, SeaNet .V4LOG, UDP-hub CSV)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
+    p.add_argument("--max-range", type=float, default=None, help="range shown in the fans (m)")
+    p.set_defaults(func=run_show)
+    return p
+
+
+def run_show(args: argparse.Namespace) -> int:
+    """Handler for ``fishtrack sonar show``; returns the exit code (prints a one-line reason)."""
+    path = pathlib.Path(args.capture)
+    if not path.exists():
+        print(f"fishtrack sonar show: no such capture: {path}", file=sys.stderr)
+        return 2
+    from ..sonar.show import show_capture
+
+    try:
+        written = show_capture(path, args.out, backend=args.backend, max_range_m=args.max_range)
+    except (ValueError, OSError) as e:
+        print(f"fishtrack sonar show: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {len(written)} files to {args.out}")
+    return 0
+
+
+def _sweep_progress(stream):
+    """A one-line text bar of sweeps done, for ``track_capture(progress=...)``."""
+    def show(done: int, total: int) -> None:
+        width = 30
+        n = int(width * done / max(total, 1))
+        stream.write(f"\rsonar track [{'#' * n}{'.' * (width - n)}] {done}/{total} sweeps")
+        if done >= total:
+            stream.write("\n")
+        stream.flush()
+    return show
+
+
+def _add_track_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``track`` to a ``fishtrack sonar`` sub-parser set; the handler is :func:`run_track`."""
+    p = subparsers.add_parser("track", help="sonar-only tracking: contacts CSV, fan per sweep, track plot",
+                              description="Find the target in every sweep of a sonar capture (relative "
+                                          "thresholds, background model, whole range) and write "
+                                          "contacts.csv (one row per sweep, 'target' or 'no target'), "
+                                          "fans/fan_NNNN.png and track.png into --out.")
+    p.add_argument("capture", help="capture file (.ftsonar, SeaNet .V4LOG, UDP-hub CSV)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
+    p.add_argument("--thesis", action="store_true", help="the thesis's chain (SonarProcessingConfig.thesis())")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_track)
+    return p
+
+
+def run_track(args: argparse.Namespace) -> int:
+    """Handler for ``fishtrack sonar track``; returns the exit code (prints a one-line reason)."""
+    from ..core.config.sonar import SonarProcessingConfig
+    from ..sonar.track import track_capture
+
+    path = pathlib.Path(args.capture)
+    if not path.exists():
+        print(f"fishtrack sonar track: no such capture: {path}", file=sys.stderr)
+        return 2
+    cfg = SonarProcessingConfig.thesis() if args.thesis else SonarProcessingConfig()
+    try:
+        res = track_capture(path, args.out, config=cfg, backend=args.backend,
+                            progress=None if args.quiet else _sweep_progress(sys.stderr))
+    except (ValueError, OSError) as e:
+        print(f"fishtrack sonar track: {e}", file=sys.stderr)
+        return 1
+    print(f"{res['targets']} of {res['sweeps']} sweeps with a target; wrote {len(res['written'])} files to {args.out}")
     return 0
 
 

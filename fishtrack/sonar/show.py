@@ -13,7 +13,6 @@ Writes, with matplotlib's Agg backend (no display needed):
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
@@ -182,34 +181,3 @@ def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: 
         plt.close(fig)
         paths.append(p)
     return paths
-
-
-def add_show_parser(subparsers) -> argparse.ArgumentParser:
-    """Add ``show`` to a ``fishtrack sonar`` sub-parser set; the handler is :func:`run_show`."""
-    p = subparsers.add_parser("show", help="write PNG views (fans, waterfall, detections) of a sonar capture",
-                              description="Write PNGs of a sonar capture: a grid of fan images with the "
-                                          "contacts found, a waterfall, and the processing stages of the "
-                                          "first scans; plus contacts.csv.")
-    p.add_argument("capture", help="capture file (.ftsonar, SeaNet .V4LOG, UDP-hub CSV)")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
-    p.add_argument("--max-range", type=float, default=None, help="range shown in the fans (m)")
-    p.set_defaults(func=run_show)
-    return p
-
-
-def run_show(args: argparse.Namespace) -> int:
-    """Handler for ``fishtrack sonar show``; returns the exit code (prints a one-line reason)."""
-    import sys
-
-    path = Path(args.capture)
-    if not path.exists():
-        print(f"fishtrack sonar show: no such capture: {path}", file=sys.stderr)
-        return 2
-    try:
-        written = show_capture(path, args.out, backend=args.backend, max_range_m=args.max_range)
-    except (ValueError, OSError) as e:
-        print(f"fishtrack sonar show: {e}", file=sys.stderr)
-        return 1
-    print(f"wrote {len(written)} files to {args.out}")
-    return 0

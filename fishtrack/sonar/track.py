@@ -15,11 +15,9 @@ A progress bar on stderr counts the sweeps (``--quiet``: none).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -36,17 +34,6 @@ def _plt():
     from matplotlib.figure import Figure  # the OO interface: no process-wide backend switch
 
     return Figure
-
-
-def _progress(stream):
-    def show(done: int, total: int) -> None:
-        width = 30
-        n = int(width * done / max(total, 1))
-        stream.write(f"\rsonar track [{'#' * n}{'.' * (width - n)}] {done}/{total} sweeps")
-        if done >= total:
-            stream.write("\n")
-        stream.flush()
-    return show
 
 
 def track_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *, config=None,
@@ -146,38 +133,3 @@ def _circle(x: float, y: float, r: float):
     from matplotlib.patches import Circle
 
     return Circle((x, y), r, fill=False, color="cyan", lw=1.2)
-
-
-def add_track_parser(subparsers) -> argparse.ArgumentParser:
-    """Add ``track`` to a ``fishtrack sonar`` sub-parser set; the handler is :func:`run_track`."""
-    p = subparsers.add_parser("track", help="sonar-only tracking: contacts CSV, fan per sweep, track plot",
-                              description="Find the target in every sweep of a sonar capture (relative "
-                                          "thresholds, background model, whole range) and write "
-                                          "contacts.csv (one row per sweep, 'target' or 'no target'), "
-                                          "fans/fan_NNNN.png and track.png into --out.")
-    p.add_argument("capture", help="capture file (.ftsonar, SeaNet .V4LOG, UDP-hub CSV)")
-    p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
-    p.add_argument("--thesis", action="store_true", help="the thesis's chain (SonarProcessingConfig.thesis())")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run_track)
-    return p
-
-
-def run_track(args: argparse.Namespace) -> int:
-    """Handler for ``fishtrack sonar track``; returns the exit code (prints a one-line reason)."""
-    from fishtrack.core.config.sonar import SonarProcessingConfig
-
-    path = Path(args.capture)
-    if not path.exists():
-        print(f"fishtrack sonar track: no such capture: {path}", file=sys.stderr)
-        return 2
-    cfg = SonarProcessingConfig.thesis() if args.thesis else SonarProcessingConfig()
-    try:
-        res = track_capture(path, args.out, config=cfg, backend=args.backend,
-                            progress=None if args.quiet else _progress(sys.stderr))
-    except (ValueError, OSError) as e:
-        print(f"fishtrack sonar track: {e}", file=sys.stderr)
-        return 1
-    print(f"{res['targets']} of {res['sweeps']} sweeps with a target; wrote {len(res['written'])} files to {args.out}")
-    return 0
