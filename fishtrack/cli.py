@@ -1,6 +1,6 @@
 """The ``fishtrack`` console script.
 
-Subcommands: ``demo``, ``synth``, ``run``, ``sonar record|emulate|show``, ``tune-gabor``,
+Subcommands: ``demo``, ``synth``, ``run``, ``sonar record|emulate|show``, ``tune-gabor``, ``label``,
 ``fit-fusion``, ``bench``. Each has ``--help``; a failure exits non-zero with a one-line
 reason on stderr (``--traceback`` shows the whole trace).
 """
@@ -22,6 +22,7 @@ _REGISTRARS: list[tuple[str, str]] = [
     ("fishtrack.tracking.cli", "add_parser"),
     ("fishtrack.sonar_cli", "add_parser"),
     ("fishtrack.tune_gabor", "add_parser"),
+    ("fishtrack.tune_gabor", "add_label_parser"),
     ("fishtrack.estimation_cli", "add_fit_fusion_parser"),
     ("fishtrack.bench.cli", "add_parser"),
 ]

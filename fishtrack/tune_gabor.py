@@ -1,16 +1,17 @@
-"""``fishtrack tune-gabor``: fit the Gabor filter's σx, σy, period and orientation by gradient.
+"""``fishtrack tune-gabor`` and ``fishtrack label``: fit the Gabor stage to a user's labels.
 
-The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here the four
-float parameters are fitted to a dive with fish masks (a synthetic dive's
-``truth_masks.npz``, or any (N, H, W) masks) by maximising how well the normalised Gabor
-response separates fish pixels from background — the Fisher criterion
-
-    J = (μ_fish − μ_background)² / (σ²_fish + σ²_background)
-
-of the normalised response after the §2.2 pre-processing, taken through the jit-compiled
-filter bank. Positive parameters are optimised in log space; the orientation freely. The
-optimiser is optimistix's BFGS. The result is written as JSON that ``fishtrack run
---gabor-config`` reads; the thesis values and the fitted ones are scored on held-out frames.
+The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy, T
+and φ are fitted by gradient to labelled frames (boxes or polygons of the fish, frames with
+no fish as negatives; :mod:`fishtrack.labels` reads COCO, CVAT and CSV) through a soft mirror
+of the whole feature path — bank → normalisation → annealed sigmoid threshold → soft
+projection curves and band selection → position — whose loss compares with the labels
+(``fishtrack_jax.gabor_fit``; torch twin ``fishtrack_torch.gabor_fit``), reached through the
+backend's ``fit_gabor``. The labelled frames are split into fit and held-out frames; the
+fitted filter is judged on the held-out ones by the **hard** path (the backend's
+``extract_features``): detection rate (the position falls inside the label's box), position
+error, false alarms on negatives. It is kept only when the held-out detection rate improves;
+otherwise the preset is written and the numbers say why. The JSON is what ``fishtrack run
+--gabor-config`` reads (:func:`load_feature_config`).
 """
 
 from __future__ import annotations
@@ -25,68 +26,111 @@ import numpy as np
 
 from .backends import get as get_backend
 from .core.config.features import FeatureConfig, GaborConfig
+from .core.config.tuning import TuneConfig
+from .labels import Labels, labels_from_masks, rasterize, read_labels, write_coco_template
+
+__all__ = ["label_arrays", "split_labelled", "tune_gabor", "heldout_scores",
+           "save_feature_config", "load_feature_config", "read_frames", "write_figures"]
 
 
-def _fisher(norm: np.ndarray, masks: np.ndarray) -> float:
-    """J = (μ_fish − μ_background)² / (σ²_fish + σ²_background) of normalised responses."""
-    m = np.asarray(masks, bool)
-    norm = np.asarray(norm, np.float64)
-    n_in = max(int(m.sum()), 1)
-    n_out = max(int((~m).sum()), 1)
-    mu_in = float(norm[m].sum()) / n_in
-    mu_out = float(norm[~m].sum()) / n_out
-    var_in = float(((norm[m] - mu_in) ** 2).sum()) / n_in
-    var_out = float(((norm[~m] - mu_out) ** 2).sum()) / n_out
-    return (mu_in - mu_out) ** 2 / (var_in + var_out + 1e-8)
+def label_arrays(labels: Labels, indices, height: int, width: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The fit's label arrays for ``indices``: (mask (N, H, W) float32, centre (N, 2), long
+    side (N,), positive (N,) float32, box (N, 4) x0, y0, x1, y1). A frame with several fish
+    uses the largest (the tracker follows one fish)."""
+    n = len(indices)
+    mask = np.zeros((n, height, width), np.float32)
+    centre = np.zeros((n, 2), np.float32)
+    side = np.ones(n, np.float32)
+    pos = np.zeros(n, np.float32)
+    box = np.zeros((n, 4), np.float32)
+    for k, i in enumerate(indices):
+        fish = labels.frames[int(i)]
+        if not fish:
+            continue
+        f = max(fish, key=lambda a: a.box[2] * a.box[3])
+        x, y, w, h = f.box
+        if x + w <= 0 or y + h <= 0 or x >= width or y >= height:
+            raise ValueError(f"{labels.source}: frame {i}: box {f.box} lies outside the "
+                             f"{width}x{height} frame")
+        mask[k] = rasterize((f,), height, width)
+        centre[k] = f.centre
+        side[k] = max(w, h)
+        pos[k] = 1.0
+        box[k] = (x, y, x + w, y + h)
+    return mask, centre, side, pos, box
 
 
-def fisher_score(enhanced, masks, gabor_cfg: GaborConfig, backend: str = "jax") -> float:
-    """The Fisher criterion J of one Gabor configuration on pre-processed frames.
+def split_labelled(labels: Labels, heldout_fraction: float = TuneConfig.heldout_fraction
+                   ) -> tuple[list[int], list[int]]:
+    """(fit frames, held-out frames): positives and negatives each split evenly in frame
+    order (with 1/2, every second frame from the second is held out).
 
-    Args:
-        enhanced: (N, H, W) pre-processed frames (``backends.get(...).preprocess``).
-        masks: (N, H, W) bool, True on fish pixels.
-        gabor_cfg: the Gabor stage to score.
-        backend: "jax" or "torch" for the filter bank.
+    Raises:
+        ValueError: fewer than two frames with a fish (one to fit, one to judge).
     """
-    norm, _ = get_backend(backend).gabor_response(np.asarray(enhanced, np.float32), gabor_cfg)
-    return _fisher(norm, masks)
+    fit: list[int] = []
+    held: list[int] = []
+    for group in (labels.positives, labels.negatives):
+        for k, i in enumerate(group):
+            (held if int((k + 1) * heldout_fraction) > int(k * heldout_fraction) else fit).append(i)
+    if len([i for i in fit if labels.frames[i]]) < 1 or len([i for i in held if labels.frames[i]]) < 1:
+        raise ValueError(f"{labels.source}: need at least 2 labelled frames with a fish "
+                         f"(got {len(labels.positives)}): one to fit, one to judge the fit")
+    return sorted(fit), sorted(held)
 
 
-def tune_gabor(frames: np.ndarray, masks: np.ndarray, config: FeatureConfig | None = None, *,
-               max_steps: int = 60, rtol: float = 1e-4, atol: float = 1e-5) -> dict[str, Any]:
-    """Fit σx, σy, T and φ of the (single-filter or bank) Gabor stage to fish masks.
+def tune_gabor(frames: np.ndarray, mask, centre, side, positive, config: FeatureConfig | None = None,
+               tune: TuneConfig | None = None, backend: str = "jax") -> dict[str, Any]:
+    """Fit σx, σy, T and φ of ``config.gabor`` to labelled frames.
 
     Args:
         frames: (N, H, W, 3) uint8 RGB or (N, H, W) float frames.
-        masks: (N, H, W) bool, True on fish pixels.
-        config: the starting ``FeatureConfig`` (``FeatureConfig.tuned()`` when None, the
-            tracker's default); its static settings (kernel size, bank layout, polarity) are
-            kept. A bank's filters keep their layout: σ and periods scale together and the
-            orientations rotate together.
-        max_steps, rtol, atol: BFGS settings.
+        mask, centre, side, positive: from :func:`label_arrays`.
+        config: the preset to start from (``FeatureConfig.tuned()`` when None); its static
+            layout (kernel size, bank, polarity, threshold) is kept.
+        tune: ``TuneConfig``. backend: "jax" (optimistix BFGS) or "torch" (LBFGS).
 
     Returns:
-        dict with ``gabor`` (the fitted ``GaborConfig``), ``initial_score`` and
-        ``fitted_score`` (Fisher J on these frames), ``steps`` and ``result`` (optimistix's
-        status as text).
+        the backend's ``fit_gabor`` dict (``gabor``, ``initial_loss``, ``fitted_loss``,
+        ``steps``, ``theta``, ``starts``).
 
     Raises:
-        ValueError: shapes that disagree, or masks with no fish pixel.
+        ValueError: shapes that disagree, or no frame with a fish.
     """
     cfg = config or FeatureConfig.tuned()
     frames = np.asarray(frames)
-    masks = np.asarray(masks, bool)
-    if frames.shape[:3] != masks.shape:
-        raise ValueError(f"tune_gabor: frames {frames.shape} and masks {masks.shape} disagree")
-    if not masks.any():
-        raise ValueError("tune_gabor: the masks contain no fish pixel")
+    mask = np.asarray(mask, np.float32)
+    if frames.shape[:3] != mask.shape:
+        raise ValueError(f"tune_gabor: frames {frames.shape} and label masks {mask.shape} disagree")
+    if not np.asarray(positive).any():
+        raise ValueError("tune_gabor: no labelled frame shows the fish")
     x = frames.astype(np.float32) / 255.0 if frames.dtype == np.uint8 else frames.astype(np.float32)
-    # The fit needs gradients through the filter bank: a JAX-only entry point of the backend.
-    jax_backend = get_backend("jax")
-    enhanced, _ = jax_backend.preprocess(x, cfg.preprocess)
-    return jax_backend.fit_gabor(enhanced, masks, cfg.gabor, max_steps=max_steps, rtol=rtol,
-                                 atol=atol)
+    be = get_backend(backend)
+    enhanced, _ = be.preprocess(x, cfg.preprocess)
+    return be.fit_gabor(enhanced, mask, centre, side, positive, cfg, tune or TuneConfig())
+
+
+def heldout_scores(frames: np.ndarray, box: np.ndarray, positive: np.ndarray,
+                   config: FeatureConfig, backend: str = "jax") -> dict[str, float]:
+    """The hard path's score on labelled frames: ``detection`` (share of frames with a fish
+    where a valid position falls inside the label's box), ``position_error_px`` (mean
+    distance to the box centre over the valid ones, NaN if none), ``false_alarm`` (share of
+    negatives with a valid observation, NaN if none)."""
+    obs = get_backend(backend).extract_features(frames, config)
+    xy = np.asarray(obs.position_xy, np.float64)
+    valid = np.asarray(obs.valid, bool)
+    pos = np.asarray(positive) > 0
+    inside = ((xy[:, 0] >= box[:, 0]) & (xy[:, 0] <= box[:, 2])
+              & (xy[:, 1] >= box[:, 1]) & (xy[:, 1] <= box[:, 3]))
+    cx, cy = 0.5 * (box[:, 0] + box[:, 2]), 0.5 * (box[:, 1] + box[:, 3])
+    err = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy)
+    vp = valid & pos
+    return {
+        "detection": float(np.sum(vp & inside) / np.sum(pos)) if pos.any() else float("nan"),
+        "position_error_px": float(err[vp].mean()) if vp.any() else float("nan"),
+        "false_alarm": float(valid[~pos].mean()) if (~pos).any() else float("nan"),
+    }
 
 
 def save_feature_config(path: str | pathlib.Path, gabor_cfg: GaborConfig,
@@ -94,7 +138,7 @@ def save_feature_config(path: str | pathlib.Path, gabor_cfg: GaborConfig,
     """Write the Gabor settings as JSON (``{"gabor": {...}, ...extra}``)."""
     path = pathlib.Path(path)
     doc = {"gabor": dataclasses.asdict(gabor_cfg), **(extra or {})}
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    path.write_text(json.dumps(doc, indent=2, default=float) + "\n")
     return path
 
 
@@ -123,91 +167,230 @@ def load_feature_config(path: str | pathlib.Path, base: FeatureConfig | None = N
     return dataclasses.replace(base, gabor=dataclasses.replace(base.gabor, **g))
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("tune-gabor", help="fit the Gabor parameters to a dive's fish masks",
-                       description="Fit σx, σy, period and orientation of the Gabor stage by "
-                                   "gradient (optimistix BFGS) so that its normalised response "
-                                   "best separates fish from background on a synthetic dive "
-                                   "(truth_masks.npz); writes JSON for 'fishtrack run "
-                                   "--gabor-config'.")
-    p.add_argument("dive", type=pathlib.Path, help="a dive folder with truth_masks.npz")
-    p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON")
-    p.add_argument("--frames", type=int, default=16, help="frames to fit on (default 16)")
-    p.add_argument("--max-steps", type=int, default=60)
-    p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
-                   help="the preset to start from (default: tuned, the tracker's default)")
-    p.set_defaults(func=run)
+# --- frames of a dive or a video ------------------------------------------------------------
+
+def _is_dive(path: pathlib.Path) -> bool:
+    return path.is_dir()
 
 
-def _sample_frames(dive, n: int, masks: np.ndarray, offset: int
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    visible = np.flatnonzero(masks.reshape(masks.shape[0], -1).any(axis=1))
-    if visible.size == 0:
-        raise ValueError(f"{dive.path}: no frame shows the fish")
-    pick = visible[offset::2][:n] if visible.size > 2 * n else visible[offset::2]
-    frames = []
-    wanted = set(int(i) for i in pick)
-    for batch in dive.frames(32):
-        for f, i in zip(batch.frames, batch.index):
-            if int(i) in wanted:
-                frames.append(f)
-    return np.stack(frames), masks[pick], pick
+def read_frames(source: str | pathlib.Path, indices) -> np.ndarray:
+    """(N, H, W, 3) uint8 RGB frames ``indices`` of a dive folder or a video file.
+
+    Raises:
+        ValueError: a frame the source does not have, or could not decode (named).
+    """
+    source = pathlib.Path(source)
+    wanted = sorted(set(int(i) for i in indices))
+    if not wanted:
+        return np.zeros((0, 1, 1, 3), np.uint8)
+    got: dict[int, np.ndarray] = {}
+    if _is_dive(source):
+        from .dive import open_dive
+
+        dive = open_dive(source)
+        for batch in dive.frames(32, start=wanted[0], stop=wanted[-1] + 1):
+            for f, i, ok in zip(batch.frames, batch.index, batch.ok):
+                if int(i) in wanted and ok:
+                    got[int(i)] = f
+    else:
+        from .video import VideoReader
+
+        reader = VideoReader(source)
+        for i, f in reader.frames(wanted[0], wanted[-1] + 1):
+            if i in wanted and f is not None:
+                got[i] = f
+    missing = [i for i in wanted if i not in got]
+    if missing:
+        raise ValueError(f"{source}: frames {missing[:8]}{' …' if len(missing) > 8 else ''} "
+                         "are labelled but missing or undecodable in the video")
+    return np.stack([got[int(i)] for i in indices])
 
 
-def heldout_detection(frames: np.ndarray, truth_rows: np.ndarray, config: FeatureConfig) -> float:
-    """Fraction of frames where the whole feature path puts the fish within 10 % of its
-    length of the truth (the issue's acceptance measure), with ``config``."""
-    obs = get_backend("jax").extract_features(frames, config)
-    xy = np.asarray(obs.position_xy, np.float64)
-    err = np.hypot(xy[:, 0] - truth_rows["x_px"], xy[:, 1] - truth_rows["y_px"])
-    hit = obs.valid & (err <= 0.10 * truth_rows["length_px"])
-    return float(hit.mean())
-
-
-def run(args: argparse.Namespace) -> int:
-    import dataclasses as dc
-
+def _dive_labels(source: pathlib.Path, n: int) -> Labels:
+    """Exact labels of a synthetic dive: ``n`` visible frames to fit and ``n`` held out (every
+    second visible frame from the first / second), plus up to n frames without the fish."""
     from .dive import open_dive
     from .synth import load_truth_masks
 
-    dive = open_dive(args.dive)
     try:
-        masks = load_truth_masks(args.dive)
+        masks = load_truth_masks(source)
     except FileNotFoundError as exc:
-        raise ValueError(f"{args.dive}: no truth_masks.npz (tune-gabor needs fish masks)") from exc
-    train_f, train_m, _ = _sample_frames(dive, args.frames, masks, 0)
-    test_f, test_m, test_idx = _sample_frames(dive, args.frames, masks, 1)
+        raise ValueError(f"{source}: no --labels and no truth_masks.npz (a synthetic dive's "
+                         "exact labels)") from exc
+    visible = np.flatnonzero(masks.reshape(masks.shape[0], -1).any(axis=1))
+    if visible.size < 2:
+        raise ValueError(f"{source}: fewer than 2 frames show the fish")
+    pick = np.sort(np.concatenate([visible[0::2][:n], visible[1::2][:n]]))
+    hidden = np.flatnonzero(~masks.reshape(masks.shape[0], -1).any(axis=1))[:n]
+    truth = open_dive(source).truth
+    pts = None
+    if truth is not None and {"x_px", "y_px"} <= set(truth.dtype.names or ()):
+        pts = np.stack([truth["x_px"][pick], truth["y_px"][pick]], 1)
+    lab = labels_from_masks(masks[pick], pick, f"{source} (truth masks)", pts)
+    frames = dict(lab.frames)
+    frames.update({int(i): () for i in hidden})
+    return Labels(frames, lab.source)
+
+
+# --- figures ---------------------------------------------------------------------------------
+
+def _tile(images: list[np.ndarray], pad: int = 2) -> np.ndarray:
+    h = max(a.shape[0] for a in images)
+    cols = [np.pad(a, ((0, h - a.shape[0]), (0, pad))) for a in images]
+    return np.concatenate(cols, axis=1)
+
+
+def _to_u8(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, np.float64)
+    lo, hi = float(a.min()), float(a.max())
+    return np.zeros(a.shape, np.uint8) if hi - lo < 1e-12 else ((a - lo) / (hi - lo) * 255).astype(np.uint8)
+
+
+def write_figures(prefix: str | pathlib.Path, frames: np.ndarray, before: FeatureConfig,
+                  after: FeatureConfig, backend: str = "jax") -> list[pathlib.Path]:
+    """PNGs ``PREFIX_kernels.png`` (top row the preset's bank, bottom row the fit's, scaled
+    ×4) and ``PREFIX_response.png`` (per frame: the frame, the normalised response and the
+    thresholded mask before, then after)."""
+    import cv2
+
+    be = get_backend(backend)
+    prefix = pathlib.Path(prefix)
+    rows = []
+    for cfg in (before, after):
+        ks = [cv2.resize(_to_u8(k), None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+              for k in be.gabor_bank(cfg.gabor)]
+        rows.append(_tile(ks, 8))
+    width = max(r.shape[1] for r in rows)
+    kern = np.concatenate([np.pad(r, ((0, 8), (0, width - r.shape[1]))) for r in rows], 0)
+    out = [prefix.with_name(prefix.name + "_kernels.png"), prefix.with_name(prefix.name + "_response.png")]
+    cv2.imwrite(str(out[0]), kern)
+    x = frames.astype(np.float32) / 255.0 if frames.dtype == np.uint8 else frames
+    lines = []
+    for k in range(min(len(frames), 4)):
+        tiles = [_to_u8(x[k].mean(axis=-1) if x.ndim == 4 else x[k])]
+        for cfg in (before, after):
+            enh, _ = be.preprocess(x[k:k + 1], cfg.preprocess)
+            norm, _ = be.gabor_response(enh, cfg.gabor)
+            tiles += [_to_u8(norm[0]), ((norm[0] > cfg.projection.threshold) * 255).astype(np.uint8)]
+        lines.append(_tile(tiles, 4))
+    cv2.imwrite(str(out[1]), np.concatenate([np.pad(a, ((0, 4), (0, 0))) for a in lines], 0))
+    return out
+
+
+# --- command line ----------------------------------------------------------------------------
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune-gabor", help="fit the Gabor parameters to labelled frames",
+                       description="Fit σx, σy, period and orientation of the Gabor stage by "
+                                   "gradient through a soft mirror of the feature path, to "
+                                   "boxes/polygons of the fish (COCO JSON, CVAT XML or CSV "
+                                   "frame,x,y,w,h[,label]; a synthetic dive's truth masks "
+                                   "when --labels is left out). Prints the held-out "
+                                   "detection rate before/after; writes JSON for "
+                                   "'fishtrack run --gabor-config' (the preset when the fit "
+                                   "does not detect more often).")
+    p.add_argument("source", type=pathlib.Path, metavar="DIVE_OR_VIDEO",
+                   help="a dive folder or a video file")
+    p.add_argument("--labels", type=pathlib.Path, default=None,
+                   help="label file (.json COCO, .xml CVAT, .csv); default: the dive's truth")
+    p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON")
+    p.add_argument("--frames", type=int, default=8,
+                   help="without --labels: visible frames to fit on and as many held out "
+                        "(default 8)")
+    p.add_argument("--max-steps", type=int, default=TuneConfig.max_steps,
+                   help="optimiser steps per temperature")
+    p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
+                   help="the preset to start from (default: tuned, the tracker's default)")
+    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
+    p.add_argument("--figures", type=pathlib.Path, default=None,
+                   help="prefix of the kernel/response PNGs (default: next to --out)")
+    p.set_defaults(func=run)
+
+
+def add_label_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("label", help="write frame PNGs and a COCO template to label",
+                       description="Write the chosen frames of a video (or dive) as PNGs and a "
+                                   "COCO JSON listing them, to fill in with boxes or polygons "
+                                   "of the fish in any COCO tool; a frame left without an "
+                                   "annotation means 'no fish'. Then: fishtrack tune-gabor "
+                                   "VIDEO --labels labels.json --out gabor.json.")
+    p.add_argument("source", type=pathlib.Path, metavar="VIDEO", help="a video file or dive folder")
+    p.add_argument("--frames", required=True, help="comma-separated frame indices, e.g. 0,30,60")
+    p.add_argument("--out", type=pathlib.Path, required=True, help="the COCO JSON to write")
+    p.set_defaults(func=run_label)
+
+
+def run_label(args: argparse.Namespace) -> int:
+    import cv2
+
+    try:
+        idx = sorted({int(v) for v in args.frames.split(",") if v.strip()})
+    except ValueError as exc:
+        raise ValueError(f"--frames {args.frames!r}: comma-separated ints expected") from exc
+    if not idx or idx[0] < 0:
+        raise ValueError(f"--frames {args.frames!r}: need frame indices >= 0")
+    frames = read_frames(args.source, idx)
+    folder = args.out.with_name(args.out.stem + "_frames")
+    folder.mkdir(parents=True, exist_ok=True)
+    names = {}
+    for i, f in zip(idx, frames):
+        name = f"frame_{i:06d}.png"
+        cv2.imwrite(str(folder / name), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+        names[i] = f"{folder.name}/{name}"
+    write_coco_template(args.out, names, (frames.shape[2], frames.shape[1]), str(args.source))
+    print(f"wrote {len(idx)} frames to {folder} and the template {args.out}")
+    return 0
+
+
+def _fmt(s: dict[str, float]) -> str:
+    fa = "" if np.isnan(s["false_alarm"]) else f", false alarms {s['false_alarm']:.0%}"
+    pe = "n/a" if np.isnan(s["position_error_px"]) else f"{s['position_error_px']:.1f} px"
+    return f"detection {s['detection']:.0%}, position error {pe}{fa}"
+
+
+def run(args: argparse.Namespace) -> int:
+    tune = dataclasses.replace(TuneConfig(), max_steps=int(args.max_steps))
+    if args.labels is not None:
+        labels = read_labels(args.labels)
+    elif _is_dive(args.source):
+        labels = _dive_labels(args.source, int(args.frames))
+    else:
+        raise ValueError(f"{args.source}: a video needs --labels (make them with 'fishtrack "
+                         "label')")
+    fit_idx, held_idx = split_labelled(labels, tune.heldout_fraction)
+    frames = read_frames(args.source, fit_idx + held_idx)
+    h, w = frames.shape[1], frames.shape[2]
+    fit_f, held_f = frames[: len(fit_idx)], frames[len(fit_idx):]
+    mask, centre, side, pos, _ = label_arrays(labels, fit_idx, h, w)
+    _, _, _, hpos, hbox = label_arrays(labels, held_idx, h, w)
     cfg = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
-    res = tune_gabor(train_f, train_m, cfg, max_steps=args.max_steps)
-    enh, _ = get_backend("jax").preprocess(test_f.astype(np.float32) / 255.0, cfg.preprocess)
-    held_initial = fisher_score(enh, test_m, cfg.gabor)
-    held_fitted = fisher_score(enh, test_m, res["gabor"])
-    # The Fisher criterion is a proxy; what matters is the whole path finding the fish. Keep
-    # the fitted filter only if it does at least as well on held-out frames.
-    extra: dict[str, Any] = {
-        "start": args.features, "fisher_train_start": res["initial_score"],
-        "fisher_train_fitted": res["fitted_score"], "fisher_heldout_start": held_initial,
-        "fisher_heldout_fitted": held_fitted, "steps": res["steps"], "result": res["result"],
-        "dive": str(args.dive)}
+    print(f"{len(fit_idx)} frames to fit ({int(pos.sum())} with the fish), {len(held_idx)} held "
+          f"out ({int(hpos.sum())} with the fish); backend {args.backend}")
+    res = tune_gabor(fit_f, mask, centre, side, pos, cfg, tune, args.backend)
+    fitted = dataclasses.replace(cfg, gabor=res["gabor"])
+    before = heldout_scores(held_f, hbox, hpos, cfg, args.backend)
+    after = heldout_scores(held_f, hbox, hpos, fitted, args.backend)
+    improved = after["detection"] > before["detection"]
+    kept = res["gabor"] if improved else cfg.gabor
     g = res["gabor"]
-    kept = g
-    if dive.truth is not None:
-        rows = dive.truth[test_idx]
-        det0 = heldout_detection(test_f, rows, cfg)
-        det1 = heldout_detection(test_f, rows, dc.replace(cfg, gabor=g))
-        extra.update(heldout_detection_start=det0, heldout_detection_fitted=det1)
-        if det1 < det0:
-            kept = cfg.gabor
-        print(f"held-out detection within 10% of length: {args.features} {det0:.1%} -> "
-              f"fitted {det1:.1%}")
-    extra["kept"] = "fitted" if kept is g else "start"
-    save_feature_config(args.out, kept, extra)
     print(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
-          f"orientation={g.orientation:.3f} rad ({res['steps']} steps)")
-    print(f"Fisher separation, held-out frames: {args.features} {held_initial:.4f} -> fitted "
-          f"{held_fitted:.4f}")
-    if kept is not g:
-        print(f"the fitted filter finds the fish less often than the '{args.features}' preset on "
-              "held-out frames: kept the preset's Gabor settings")
-    print(f"wrote {args.out}")
+          f"orientation={g.orientation:.3f} rad; surrogate loss {res['initial_loss']:.4f} -> "
+          f"{res['fitted_loss']:.4f} ({res['steps']} steps)")
+    print(f"held-out, {args.features} preset: {_fmt(before)}")
+    print(f"held-out, fitted:        {_fmt(after)}")
+    extra: dict[str, Any] = {
+        "start": args.features, "kept": "fitted" if improved else "start",
+        "fitted_gabor": dataclasses.asdict(g),
+        "loss_start": res["initial_loss"], "loss_fitted": res["fitted_loss"],
+        "steps": res["steps"], "heldout_start": before, "heldout_fitted": after,
+        "fit_frames": fit_idx, "heldout_frames": held_idx, "source": str(args.source),
+        "labels": str(labels.source), "backend": args.backend}
+    save_feature_config(args.out, kept, extra)
+    if not improved:
+        print(f"the fitted filter does not detect the fish more often on held-out frames "
+              f"({after['detection']:.0%} vs {before['detection']:.0%}): kept the "
+              f"'{args.features}' preset's Gabor settings")
+    prefix = args.figures or args.out.with_suffix("")
+    figs = write_figures(prefix, held_f if len(held_f) else fit_f, cfg, fitted, args.backend)
+    print(f"wrote {args.out}, {figs[0]}, {figs[1]}")
     return 0

@@ -6,8 +6,7 @@ this package: numpy (or anything ``jnp.asarray`` takes) in, the result NamedTupl
 Obtain it with ``fishtrack.backends.get("jax")``; ``get("jax", device="gpu")`` places the
 inputs on that platform's first device.
 
-JAX-only entry points (no torch twin, not part of the protocol): :meth:`JaxBackend.fit_gabor`
-(gradient fit of the Gabor stage). Estimation (stage 2) is :mod:`fishtrack_jax.estimation`,
+Estimation (stage 2) is :mod:`fishtrack_jax.estimation`,
 which the application imports directly (README, "Architecture").
 """
 
@@ -23,6 +22,7 @@ import numpy as np
 from fishtrack.core.config.features import FeatureConfig, GaborConfig, PreprocessConfig
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack.core.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.tuning import TuneConfig
 from fishtrack.core.types import (
     AffineFit,
     FeatureMaps,
@@ -114,14 +114,24 @@ class JaxBackend:
     def gabor_response(self, enhanced, config: GaborConfig | None = None):
         return _host(_gabor_response(self._put(enhanced, jnp.float32), config or GaborConfig()))
 
-    def fit_gabor(self, enhanced, masks, gabor_config: GaborConfig, *, max_steps: int,
-                  rtol: float, atol: float) -> dict[str, Any]:
-        """JAX-only: fit σx, σy, T, φ of the Gabor stage to fish masks (Fisher criterion,
-        BFGS); see :func:`fishtrack_jax.gabor_fit.fit_gabor`."""
+    def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
+                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None
+                  ) -> dict[str, Any]:
         from .gabor_fit import fit_gabor
 
-        return fit_gabor(self._put(enhanced, jnp.float32), self._put(masks, bool), gabor_config,
-                         max_steps=max_steps, rtol=rtol, atol=atol)
+        return fit_gabor(enhanced, label_mask, centre, scale, positive, feature_config,
+                         tune_config)
+
+    def surrogate_loss(self, theta, enhanced, label_mask, centre, scale, positive,
+                       feature_config: FeatureConfig, tune_config: TuneConfig,
+                       temperature: float) -> tuple[float, np.ndarray]:
+        from .gabor_fit import loss_and_grad
+
+        f = lambda a: self._put(np.asarray(a, np.float32), jnp.float32)  # noqa: E731
+        loss, grad = loss_and_grad(f(theta), f(enhanced), f(label_mask), f(centre), f(scale),
+                                   f(positive), feature_config, tune_config,
+                                   jnp.float32(temperature))
+        return float(loss), np.asarray(grad)
 
     # --- SIFT recognition ------------------------------------------------------------------
 

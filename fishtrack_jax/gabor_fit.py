@@ -1,17 +1,36 @@
-"""Gradient fit of the Gabor stage's σx, σy, T and φ to fish masks (JAX only: autodiff).
+"""Gradient fit of the Gabor stage to a user's labels through a soft mirror of the feature path.
 
-The objective is the Fisher criterion J = (μ_fish − μ_background)² / (σ²_fish + σ²_background)
-of the normalised Gabor response (thesis §2.3–2.4) over pre-processed frames, minimised as
-−log J through the jit-compiled filter bank with optimistix's BFGS. σx, σy and T are searched
-inside :data:`BOUNDS` through a logistic map; the orientation freely. A bank keeps its layout:
-every filter's σ scale together, the periods scale by the fitted factor and the orientations
-rotate together with φ. The application's entry point is ``fishtrack.tune_gabor`` (through
-``fishtrack.backends.get("jax").fit_gabor``).
+The hard path (``fishtrack_jax.features``) thresholds the normalised Gabor response and
+searches projection curves with argmax and runs, which have no gradient. The surrogate here
+keeps every step but makes it soft:
+
+1. the bank of ``fishtrack_jax.gabor`` with traced σx, σy, T, φ (zero-mean variant as the
+   config says; a bank keeps its layout: one σx, σy, the periods scaled together, the
+   orientations rotated together);
+2. min–max normalisation (§2.4), then S = sigmoid((n − threshold) / τ), the threshold at the
+   temperature τ annealed towards the hard threshold (``TuneConfig.temperatures``);
+3. soft projection curves: H_v(y) = Σ_x S, the soft tail-row selection
+   r(y) = sigmoid((H_v − A) / τ_c) (eq. 2.13's "H_v > A"), H_h(x) = Σ_y S·r and the soft
+   band columns c(x) = sigmoid((H_h − body_min_count) / τ_c);
+4. the selected band mask M = S·r·c and the fish position, M's centroid.
+
+Loss against the labels (label mask L, centre, long side ℓ, positive flag):
+``w_iou·(1 − IoU(M, L)) + w_pos·|p − centre|² / ℓ²`` on frames with the fish and a detection
+squared error (Brier score) on all frames, where "found" is the soft version of the hard path's tail-row
+test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the frame).
+
+Parameters are free reals θ = (z_σx, z_σy, z_T, φ) mapped into their bounds by a logistic
+(σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
+φ is free and wrapped into [0, π / n_orientations) at the end. Several starts over
+orientation and period; the best ``refine_starts`` are refined by optimistix BFGS at each
+temperature in turn, the whole batch of labelled frames in one jit-compiled loss. The torch
+twin is ``fishtrack_torch.gabor_fit`` (LBFGS on the same loss).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -19,102 +38,223 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fishtrack.core.config.features import GaborConfig
+from fishtrack.core.config.features import FeatureConfig, GaborConfig
+from fishtrack.core.config.tuning import TuneConfig
 
 from . import gabor
 
-__all__ = ["BOUNDS", "fisher_loss", "fit_gabor"]
-
-#: Search bounds (px) for σx, σy and the period T. Unbounded, the Fisher criterion on a
-#: fish silhouette drifts towards huge blurs (σy ≫ the 31-px kernel) that fill the
-#: silhouette but erase the stripes the projection search needs; the bounds keep the filter
-#: a stripe detector that fits its kernel.
-BOUNDS = {"sigma_x": (0.5, 4.0), "sigma_y": (1.0, 10.0), "period": (3.0, 24.0)}
+__all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "soft_path",
+           "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
 
 
-def _to_unbounded(value: float, name: str) -> float:
-    lo, hi = BOUNDS[name]
-    if not lo < value < hi:
-        raise ValueError(f"tune_gabor: starting {name}={value} lies outside the search bounds "
-                         f"{BOUNDS[name]}")
-    u = (value - lo) / (hi - lo)
+def bounds(gabor_cfg: GaborConfig, tune: TuneConfig) -> dict[str, tuple[float, float]]:
+    """The (lo, hi) search bounds of σx, σy and T for this kernel size."""
+    k = float(gabor_cfg.ksize)
+    s_hi = k * tune.sigma_max_fraction
+    return {"sigma_x": (tune.sigma_min, s_hi), "sigma_y": (tune.sigma_min, s_hi),
+            "period": (tune.period_min, k * tune.period_max_fraction)}
+
+
+def _logit(v: float, lo: float, hi: float) -> float:
+    u = (min(max(v, lo), hi) - lo) / (hi - lo)
+    u = min(max(u, 1e-4), 1.0 - 1e-4)  # a preset on a bound starts just inside it
     return math.log(u / (1.0 - u))
 
 
-def _to_bounded(z, name: str):
-    lo, hi = BOUNDS[name]
-    return lo + (hi - lo) * jax.nn.sigmoid(z)
+def theta_from_gabor(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
+    """θ = (z_σx, z_σy, z_T, φ) of a config (values outside the bounds are clipped in)."""
+    b = bounds(gabor_cfg, tune)
+    return np.array([_logit(gabor_cfg.sigma_x, *b["sigma_x"]),
+                     _logit(gabor_cfg.sigma_y, *b["sigma_y"]),
+                     _logit(gabor_cfg.period, *b["period"]), gabor_cfg.orientation], np.float64)
 
 
-def fisher_loss(log_sx, log_sy, log_t, phi, enhanced, masks, gabor_cfg: GaborConfig):
-    """−log J of the bank with σx = e^log_sx, σy = e^log_sy, T = e^log_t and orientation φ.
+def _physical(theta, gabor_cfg: GaborConfig, tune: TuneConfig):
+    b = bounds(gabor_cfg, tune)
+
+    def squash(z, name):
+        lo, hi = b[name]
+        return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+    return (squash(theta[0], "sigma_x"), squash(theta[1], "sigma_y"),
+            squash(theta[2], "period"), theta[3])
+
+
+def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborConfig:
+    """The ``GaborConfig`` θ stands for: the bank layout of ``gabor_cfg``, φ wrapped."""
+    th = np.asarray(theta, np.float64)
+    b = bounds(gabor_cfg, tune)
+    sx, sy, t = (lo + (hi - lo) / (1.0 + math.exp(-float(z)))
+                 for z, (lo, hi) in zip(th[:3], (b["sigma_x"], b["sigma_y"], b["period"])))
+    scale = t / gabor_cfg.period
+    spacing = math.pi / int(gabor_cfg.n_orientations)
+    return dataclasses.replace(gabor_cfg, sigma_x=sx, sigma_y=sy, period=t,
+                               periods=tuple(float(p * scale) for p in gabor_cfg.periods),
+                               orientation=float(th[3] % spacing))
+
+
+def bank_params(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborParams:
+    """Traced (K,) bank parameters of θ (σ shared, periods scaled, orientations rotated)."""
+    sx, sy, t, phi = _physical(theta, gabor_cfg, tune)
+    base = gabor.params_from_config(gabor_cfg)
+    dt = jnp.result_type(theta)
+    one = jnp.ones(base.period.shape, dt)
+    return gabor.GaborParams(
+        sigma_x=sx * one, sigma_y=sy * one,
+        period=base.period.astype(dt) * (t / gabor_cfg.period),
+        orientation=base.orientation.astype(dt) + (phi - gabor_cfg.orientation))
+
+
+def soft_path(theta, enhanced, feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+    """The soft mirror of the feature path: (S, M, position (B, 2), found (B,), band box R).
 
     Args:
-        log_sx, log_sy, log_t, phi: traced scalars.
-        enhanced: (B, H, W) float32 pre-processed frames; masks: (B, H, W) bool fish pixels.
-        gabor_cfg: the starting bank (its static layout and the base the factors apply to).
+        theta: (4,) free parameters. enhanced: (B, H, W) pre-processed frames.
+        feature_cfg: the path's static settings (bank layout, threshold, A, counts).
+        temperature: the sigmoid threshold's temperature (traced scalar).
     """
-    base = gabor.params_from_config(gabor_cfg)
-    params = gabor.GaborParams(
-        sigma_x=jnp.exp(log_sx) * base.sigma_x / gabor_cfg.sigma_x,
-        sigma_y=jnp.exp(log_sy) * base.sigma_y / gabor_cfg.sigma_y,
-        period=jnp.exp(log_t) * base.period / gabor_cfg.period,
-        orientation=base.orientation + (phi - gabor_cfg.orientation))
-    resp = gabor.gabor_filter(enhanced, gabor_cfg, params)
+    g, pc = feature_cfg.gabor, feature_cfg.projection
+    params = bank_params(theta, g, tune)
+    resp = gabor.gabor_filter(enhanced.astype(jnp.result_type(theta)), g, params)
     norm, _ = gabor.normalize_response(resp)
-    m = masks.astype(norm.dtype)
-    n_in = jnp.maximum(m.sum(), 1.0)
-    n_out = jnp.maximum((1.0 - m).sum(), 1.0)
-    mu_in = (norm * m).sum() / n_in
-    mu_out = (norm * (1.0 - m)).sum() / n_out
-    var_in = (((norm - mu_in) ** 2) * m).sum() / n_in
-    var_out = (((norm - mu_out) ** 2) * (1.0 - m)).sum() / n_out
-    fisher = (mu_in - mu_out) ** 2 / (var_in + var_out + 1e-8)
-    return -jnp.log(fisher + 1e-12)
+    s = gabor.soft_threshold(norm, pc.threshold, temperature)
+    tc = tune.count_temperature
+    hv = jnp.sum(s, axis=2)  # (B, H), eq. 2.13's row histogram
+    r = jax.nn.sigmoid((hv - pc.tail_width_a) / tc)
+    hh = jnp.sum(s * r[:, :, None], axis=1)  # (B, W), the column histogram in the rows
+    c = jax.nn.sigmoid((hh - pc.body_min_count) / tc)
+    m = s * r[:, :, None] * c[:, None, :]
+    h, w = s.shape[1], s.shape[2]
+    ys = jnp.arange(h, dtype=s.dtype)[None, :, None]
+    xs = jnp.arange(w, dtype=s.dtype)[None, None, :]
+    mass = jnp.sum(m, axis=(1, 2)) + tune.eps
+    pos = jnp.stack([jnp.sum(m * xs, axis=(1, 2)) / mass, jnp.sum(m * ys, axis=(1, 2)) / mass], 1)
+    n_rows = jnp.sum(r, axis=1)
+    tr = tune.rows_temperature
+    found = (jax.nn.sigmoid((n_rows - pc.min_tail_rows) / tr)
+             * jax.nn.sigmoid((pc.max_tail_fraction * h - n_rows) / tr))
+    return s, m, pos, found, r[:, :, None] * c[:, None, :]
 
 
-def _bounded_loss(z_sx, z_sy, z_t, phi, enhanced, masks, gabor_cfg):
-    return fisher_loss(jnp.log(_to_bounded(z_sx, "sigma_x")), jnp.log(_to_bounded(z_sy, "sigma_y")),
-                       jnp.log(_to_bounded(z_t, "period")), phi, enhanced, masks, gabor_cfg)
+def surrogate_loss(theta, enhanced, label_mask, centre, scale, positive,
+                   feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+    """The scalar loss of θ against the labels (see the module docstring).
 
-
-def fit_gabor(enhanced, masks, gabor_cfg: GaborConfig, *, max_steps: int, rtol: float,
-              atol: float) -> dict[str, Any]:
-    """Fit σx, σy, T and φ of ``gabor_cfg`` to ``masks`` on pre-processed frames.
-
-    Returns:
-        dict with ``gabor`` (the fitted ``GaborConfig``), ``initial_score`` and
-        ``fitted_score`` (J), ``steps`` and ``result`` (optimistix's status as text).
-
-    Raises:
-        ValueError: a starting value outside :data:`BOUNDS` (named).
+    Args:
+        theta: (4,) float. enhanced: (B, H, W) float. label_mask: (B, H, W) float 0/1.
+        centre: (B, 2) label centres (x, y). scale: (B,) label long sides (px, > 0).
+        positive: (B,) float, 1 where the frame shows the fish, 0 on labelled negatives.
+        feature_cfg, tune: static settings. temperature: traced scalar.
     """
+    _, m, pos, found, region = soft_path(theta, enhanced, feature_cfg, tune, temperature)
+    lm = label_mask.astype(m.dtype)
+    # The band box the projection search finds (soft rows × soft columns) against the label.
+    inter = jnp.sum(region * lm, axis=(1, 2))
+    union = jnp.sum(region, axis=(1, 2)) + jnp.sum(lm, axis=(1, 2)) - inter + tune.eps
+    iou = inter / union
+    # The share of the thresholded band mass on the fish: a matched filter maximises it
+    # (a blur that fills the silhouette does not, unlike an overlap of the mask itself).
+    precision = jnp.sum(m * lm, axis=(1, 2)) / (jnp.sum(m, axis=(1, 2)) + tune.eps)
+    err2 = jnp.sum((pos - centre) ** 2, axis=1) / jnp.maximum(scale, 1.0) ** 2
+    pf = positive.astype(m.dtype)
+    n_pos = jnp.maximum(jnp.sum(pf), 1.0)
+    fit = jnp.sum(pf * (tune.weight_iou * (1.0 - iou) + tune.weight_precision * (1.0 - precision)
+                        + tune.weight_position * err2)) / n_pos
+    # Brier score, bounded: one hopeless frame cannot swamp the fit as a log-loss would.
+    det = jnp.mean((found - pf) ** 2)
+    return fit + tune.weight_detection * det
+
+
+@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
+def _loss_and_grad(theta, enhanced, label_mask, centre, scale, positive, temperature,
+                   feature_cfg, tune):
+    return jax.value_and_grad(surrogate_loss)(theta, enhanced, label_mask, centre, scale,
+                                              positive, feature_cfg, tune, temperature)
+
+
+def loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
+                  feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+    """(loss, dloss/dθ) in one compiled call (parity tests, the seam's ``surrogate_loss``)."""
+    return _loss_and_grad(theta, enhanced, label_mask, centre, scale, positive, temperature,
+                          feature_cfg, tune)
+
+
+@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
+def _start_losses(thetas, data, temperature, feature_cfg, tune):
+    return jax.lax.map(lambda th: surrogate_loss(th, *data, feature_cfg, tune, temperature),
+                       thetas)
+
+
+@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
+def _refine(theta0, data, temperature, feature_cfg, tune):
     import optimistix as optx
 
-    enhanced = jnp.asarray(enhanced, jnp.float32)
-    m = jnp.asarray(masks)
-    g = gabor_cfg
+    def fn(th, args):
+        return surrogate_loss(th, *args, feature_cfg, tune, temperature)
 
-    def loss(theta, _args):
-        return _bounded_loss(theta[0], theta[1], theta[2], theta[3], enhanced, m, g)
+    solver = optx.BFGS(rtol=tune.rtol, atol=tune.atol)
+    sol = optx.minimise(fn, solver, theta0, args=data, max_steps=int(tune.max_steps),
+                        throw=False)
+    return sol.value, fn(sol.value, data), sol.stats["num_steps"]
 
-    theta0 = jnp.array([_to_unbounded(g.sigma_x, "sigma_x"), _to_unbounded(g.sigma_y, "sigma_y"),
-                        _to_unbounded(g.period, "period"),
-                        g.orientation], jnp.float32)
-    solver = optx.BFGS(rtol=rtol, atol=atol)
-    sol = optx.minimise(jax.jit(loss), solver, theta0, max_steps=max_steps, throw=False)
-    th = np.asarray(sol.value, np.float64)
-    if not np.all(np.isfinite(th)):
-        th = np.asarray(theta0, np.float64)
-    sx, sy, t = (float(_to_bounded(th[i], n)) for i, n in enumerate(("sigma_x", "sigma_y", "period")))
-    t_scale = t / g.period
-    fitted = dataclasses.replace(g, sigma_x=sx, sigma_y=sy, period=t,
-                                 periods=tuple(float(t * t_scale) for t in g.periods),
-                                 orientation=float(math.remainder(th[3], math.pi)))
+
+def starts(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
+    """(S, 4) starting θ: orientations over one bank spacing × the period factors."""
+    spacing = math.pi / int(gabor_cfg.n_orientations)
+    lo, hi = bounds(gabor_cfg, tune)["period"]
+    out = []
+    for f in tune.period_factors:
+        t = min(max(gabor_cfg.period * f, lo * 1.01), hi * 0.99)
+        for k in range(int(tune.orientation_starts)):
+            phi = gabor_cfg.orientation + k * spacing / int(tune.orientation_starts)
+            out.append(theta_from_gabor(dataclasses.replace(gabor_cfg, period=t,
+                                                            orientation=phi), tune))
+    return np.stack(out)
+
+
+def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: FeatureConfig,
+              tune: TuneConfig | None = None) -> dict[str, Any]:
+    """Fit σx, σy, T and φ of ``feature_cfg.gabor`` to labelled frames.
+
+    Args:
+        enhanced: (B, H, W) pre-processed frames. label_mask: (B, H, W) bool/float.
+        centre: (B, 2), scale: (B,), positive: (B,) as in :func:`surrogate_loss`.
+        feature_cfg: the preset to start from (its static layout is kept).
+        tune: ``TuneConfig`` (defaults when None).
+
+    Returns:
+        dict with ``gabor`` (fitted ``GaborConfig``), ``initial_loss`` and ``fitted_loss``
+        (at the last temperature), ``steps`` (BFGS steps, all stages of the chosen start),
+        ``theta`` (4,) and ``starts`` (per refined start: its θ0, final loss).
+    """
+    tune = tune or TuneConfig()
+    f32 = jnp.float32
+    data = (jnp.asarray(enhanced, f32), jnp.asarray(label_mask, f32), jnp.asarray(centre, f32),
+            jnp.asarray(scale, f32), jnp.asarray(positive, f32))
+    temps = [jnp.asarray(t, f32) for t in tune.temperatures]
+    th_preset = jnp.asarray(theta_from_gabor(feature_cfg.gabor, tune), f32)
+    initial = float(_start_losses(th_preset[None], data, temps[-1], feature_cfg, tune)[0])
+    th0 = jnp.asarray(starts(feature_cfg.gabor, tune), f32)
+    first = np.asarray(_start_losses(th0, data, temps[0], feature_cfg, tune))
+    first = np.where(np.isfinite(first), first, np.inf)
+    order = np.argsort(first)[: int(tune.refine_starts)]
+    runs = []
+    for i in order:
+        th, steps = th0[int(i)], 0
+        for t in temps:
+            new, val, n = _refine(th, data, t, feature_cfg, tune)
+            if bool(jnp.all(jnp.isfinite(new))) and np.isfinite(float(val)):
+                th = new
+            steps += int(n)
+        final = float(_start_losses(th[None], data, temps[-1], feature_cfg, tune)[0])
+        runs.append({"theta0": np.asarray(th0[int(i)]).tolist(), "theta": np.asarray(th),
+                     "loss": final, "steps": steps})
+    best = min(runs, key=lambda r: r["loss"] if np.isfinite(r["loss"]) else np.inf)
+    if not (best["loss"] < initial):  # never hand back something worse than the preset
+        best = {"theta": np.asarray(th_preset), "loss": initial, "steps": best["steps"]}
     return {
-        "gabor": fitted,
-        "initial_score": float(np.exp(-float(loss(theta0, None)))),
-        "fitted_score": float(np.exp(-float(loss(jnp.asarray(th, jnp.float32), None)))),
-        "steps": int(sol.stats.get("num_steps", -1)),
-        "result": str(sol.result),
+        "gabor": gabor_from_theta(best["theta"], feature_cfg.gabor, tune),
+        "initial_loss": initial, "fitted_loss": float(best["loss"]), "steps": best["steps"],
+        "theta": np.asarray(best["theta"], np.float64),
+        "starts": [{"theta0": r["theta0"], "loss": r["loss"]} for r in runs],
     }

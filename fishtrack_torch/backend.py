@@ -17,6 +17,7 @@ import torch
 from fishtrack.core.config.features import FeatureConfig, GaborConfig, PreprocessConfig
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack.core.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.tuning import TuneConfig
 from fishtrack.core.types import (
     AffineFit,
     FeatureMaps,
@@ -136,6 +137,22 @@ class TorchBackend:
         resp = gabor.gabor_filter(self._images(np.asarray(enhanced, np.float32)), config)
         norm, span = gabor.normalize_response(resp)
         return _squeeze_channel(_np(norm)), _np(span)
+
+    def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
+                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None
+                  ) -> dict[str, Any]:
+        from .gabor_fit import fit_gabor
+
+        return fit_gabor(enhanced, label_mask, centre, scale, positive, feature_config,
+                         tune_config)
+
+    def surrogate_loss(self, theta, enhanced, label_mask, centre, scale, positive,
+                       feature_config: FeatureConfig, tune_config: TuneConfig,
+                       temperature: float) -> tuple[float, np.ndarray]:
+        from .gabor_fit import loss_and_grad
+
+        return loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
+                             feature_config, tune_config, temperature)
 
     # --- SIFT recognition ------------------------------------------------------------------
 

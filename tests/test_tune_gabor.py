@@ -1,5 +1,9 @@
-"""tune-gabor: fitting the Gabor parameters by gradient improves fish/background separation
-and does at least as well as an independent grid search."""
+"""tune-gabor: the soft surrogate of the feature path, its gradient, its fit and the command.
+
+References: synthetic stripe frames with exact orientation and period; float64 central
+finite differences of the loss; the torch twin (loss and gradient); the hard path's own
+detection on held-out frames for the command's decision (measured here, not printed).
+"""
 
 import dataclasses
 import json
@@ -8,53 +12,158 @@ import math
 import numpy as np
 import pytest
 
-from fishtrack.core.config.features import FeatureConfig
-from fishtrack.tune_gabor import fisher_score, load_feature_config, save_feature_config, tune_gabor
+from fishtrack.core.config.features import FeatureConfig, GaborConfig
+from fishtrack.core.config.tuning import TuneConfig
+from fishtrack.tune_gabor import load_feature_config, save_feature_config, tune_gabor
+from fishtrack_jax import gabor_fit as gf
+from _optional import torch_module
 
-H = W = 64
+tgf = torch_module("fishtrack_torch.gabor_fit")
+
+H, W = 96, 128
+PHI_TRUE, PERIOD_TRUE = 0.5, 10.0
 
 
-def _striped_frames(phi_true: float, n: int = 3, seed: int = 0):
-    """Noisy low-contrast frames with a patch of dark lines along (−sin φ, cos φ)."""
+def stripe_frames(phi: float, period: float, n: int, seed: int, noise: float = 0.2,
+                  h: int = H, w: int = W):
+    """Noisy frames, each with one 36×28 patch of dark stripes across (cos φ, sin φ) with
+    period ``period`` px: the frames, the patch masks, the patch centres (x, y)."""
     rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
-    frames, masks = [], []
-    for i in range(n):
-        cx, cy = 32 + rng.uniform(-4, 4), 32 + rng.uniform(-4, 4)
-        # distance across the lines: along the x_phi axis (cos φ, sin φ)
-        across = (xx - cx) * math.cos(phi_true) + (yy - cy) * math.sin(phi_true)
-        along = -(xx - cx) * math.sin(phi_true) + (yy - cy) * math.cos(phi_true)
-        patch = (np.abs(across) < 12) & (np.abs(along) < 14)
-        lines = np.cos(2 * math.pi * across / 8.0) > 0.6
-        img = 0.45 + 0.05 * rng.standard_normal((H, W))
-        img = np.where(patch & lines, img - 0.25, img)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    frames, masks, centres = [], [], []
+    for _ in range(n):
+        cx, cy = rng.uniform(0.28 * w, 0.72 * w), rng.uniform(0.31 * h, 0.69 * h)
+        across = (xx - cx) * math.cos(phi) + (yy - cy) * math.sin(phi)
+        patch = (np.abs(xx - cx) < 18) & (np.abs(yy - cy) < 14)
+        img = 0.5 + noise * rng.standard_normal((h, w))
+        img -= 0.25 * (patch & (np.cos(2 * math.pi * across / period) > 0.5))
         frames.append(np.clip(img, 0, 1).astype(np.float32))
         masks.append(patch)
-    return np.stack(frames), np.stack(masks)
+        centres.append((cx, cy))
+    return np.stack(frames), np.stack(masks), np.asarray(centres, np.float32)
 
 
-def test_fit_improves_separation_and_beats_a_grid_search():
-    phi_true = 0.5
-    frames, masks = _striped_frames(phi_true)
-    cfg = FeatureConfig()
-    res = tune_gabor(frames, masks, cfg, max_steps=40)
-    assert res["fitted_score"] > res["initial_score"] * 1.05
-    g = res["gabor"]
-    for v in (g.sigma_x, g.sigma_y, g.period):
-        assert v > 0 and math.isfinite(v)
-    # An independent brute-force search over the orientation alone (other parameters at the
-    # thesis values) must not find a better filter than the 4-parameter gradient fit.
+def _angle_diff(a: float, b: float, period: float = math.pi) -> float:
+    d = (a - b) % period
+    return min(d, period - d)
+
+
+@pytest.fixture(scope="module")
+def stripes():
+    f, m, c = stripe_frames(PHI_TRUE, PERIOD_TRUE, n=4, seed=0)
     from fishtrack_jax import preprocess
 
-    enh, _ = preprocess.preprocess(frames, cfg.preprocess)
-    grid = np.linspace(-math.pi / 2, math.pi / 2, 25)
-    scores = [fisher_score(enh, masks, dataclasses.replace(cfg.gabor, orientation=float(p)))
-              for p in grid]
-    assert fisher_score(enh, masks, g) >= 0.98 * max(scores)
-    # Scored on fresh frames, the fitted filter still separates better than the thesis's.
-    f2, m2 = _striped_frames(phi_true, seed=1)
-    enh2, _ = preprocess.preprocess(f2, cfg.preprocess)
-    assert fisher_score(enh2, m2, g) > fisher_score(enh2, m2, cfg.gabor)
+    enh, _ = preprocess.preprocess(f, FeatureConfig().preprocess)
+    return f, np.asarray(enh), m.astype(np.float32), c, np.full(len(c), 36.0, np.float32)
+
+
+WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0, period=7.0,
+                                        orientation=PHI_TRUE + 0.6))
+
+
+def test_fit_recovers_stripe_orientation_and_period_from_a_wrong_start(stripes):
+    """Start 34° and 30 % off: the fit lands within 5° and 10 % of the rendered stripes."""
+    f, enh, m, c, s = stripes
+    tune = TuneConfig(refine_starts=1, max_steps=30)
+    res = gf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG, tune)
+    g = res["gabor"]
+    assert res["fitted_loss"] < res["initial_loss"]
+    assert math.degrees(_angle_diff(g.orientation, PHI_TRUE)) <= 5.0, g
+    assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
+
+
+def test_reparametrisation_keeps_parameters_in_bounds():
+    tune = TuneConfig()
+    g = FeatureConfig.tuned().gabor
+    b = gf.bounds(g, tune)
+    for z in (-50.0, 0.0, 50.0):
+        out = gf.gabor_from_theta(np.array([z, z, z, 7.0]), g, tune)
+        assert b["sigma_x"][0] <= out.sigma_x <= b["sigma_x"][1]
+        assert b["sigma_y"][0] <= out.sigma_y <= b["sigma_y"][1]
+        assert 2.0 <= out.period <= b["period"][1]  # Nyquist
+        assert 0.0 <= out.orientation < math.pi / g.n_orientations  # wrapped
+    back = gf.gabor_from_theta(gf.theta_from_gabor(g, tune), g, tune)
+    assert math.isclose(back.sigma_x, g.sigma_x, rel_tol=1e-6)
+    assert math.isclose(back.period, g.period, rel_tol=1e-6)
+    # the same bank: orientation wrapped by the bank's spacing π/4
+    assert set(np.round(np.mod(back.bank_orientations, math.pi), 6)) == \
+        set(np.round(np.mod(g.bank_orientations, math.pi), 6))
+
+
+def test_surrogate_gradient_matches_finite_differences(stripes):
+    import jax
+
+    _, enh, m, c, s = stripes
+    cfg = FeatureConfig.tuned()
+    tune = TuneConfig()
+    theta = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3), tune)
+    # a 48×64 crop holding most of frame 0's patch, and an empty crop as a negative
+    crop = (slice(None, 2), slice(24, 72), slice(32, 96))
+    args = (enh[crop].astype(np.float64), m[crop].astype(np.float64),
+            np.asarray(c[:2] - [32, 24], np.float64), np.asarray(s[:2], np.float64),
+            np.array([1.0, 0.0]))
+    with jax.enable_x64(True):
+        import jax.numpy as jnp
+
+        data = tuple(map(jnp.asarray, args))
+        f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1)))
+        grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
+        eps = 1e-5
+        steps = jnp.asarray(np.concatenate([eps * np.eye(4), -eps * np.eye(4)]))
+        vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
+        fd = (vals[:4] - vals[4:]) / (2 * eps)
+    assert np.all(np.isfinite(grad))
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.torch
+def test_torch_twin_matches_jax_loss_and_gradient(stripes):
+    from fishtrack.backends import get
+
+    _, enh, m, c, s = stripes
+    cfg, tune = FeatureConfig.tuned(), TuneConfig()
+    pos = np.array([1, 1, 0, 1], np.float32)  # one frame treated as a negative
+    for phi, period, temp in ((0.3, 9.0, 0.1), (1.2, 6.0, 0.02)):
+        th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=period,
+                                                     orientation=phi), tune).astype(np.float32)
+        lj, gj = get("jax").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
+        lt, gt = get("torch").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
+        assert math.isclose(lj, lt, rel_tol=1e-4)
+        np.testing.assert_allclose(gj, gt, rtol=2e-3, atol=1e-5 * np.abs(gj).max())
+
+
+@pytest.mark.torch
+def test_torch_lbfgs_fit_lowers_the_loss_and_keeps_the_bank_layout(stripes):
+    _, enh, m, c, s = stripes
+    cfg = FeatureConfig.tuned()
+    tune = TuneConfig(refine_starts=1, max_steps=8, temperatures=(0.05,), period_factors=(1.0,),
+                      orientation_starts=2)
+    res = tgf.fit_gabor(enh[:2], m[:2], c[:2], s[:2], np.ones(2), cfg, tune)
+    g = res["gabor"]
+    assert res["fitted_loss"] <= res["initial_loss"]
+    assert g.n_orientations == 4 and g.zero_mean and g.ksize == cfg.gabor.ksize
+    np.testing.assert_allclose(np.diff(g.bank_orientations), math.pi / 4, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.torch
+def test_torch_fit_recovers_stripe_orientation_and_period(stripes):
+    _, enh, m, c, s = stripes
+    res = tgf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,
+                        TuneConfig(refine_starts=1, max_steps=30))
+    g = res["gabor"]
+    assert math.degrees(_angle_diff(g.orientation, PHI_TRUE)) <= 5.0, g
+    assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
+
+
+def test_bad_input():
+    f, m, c = stripe_frames(0.5, 8.0, n=1, seed=0, h=48, w=64)
+    with pytest.raises(ValueError, match="disagree"):
+        tune_gabor(f, m[:, :10], c, np.ones(1), np.ones(1))
+    with pytest.raises(ValueError, match="no labelled frame shows the fish"):
+        tune_gabor(f, m, c, np.ones(1), np.zeros(1))
+    with pytest.raises(ValueError, match="Nyquist"):
+        TuneConfig(period_min=1.5)
 
 
 def test_config_json_round_trip_and_errors(tmp_path):
@@ -69,23 +178,3 @@ def test_config_json_round_trip_and_errors(tmp_path):
     (tmp_path / "junk.json").write_text("{not json")
     with pytest.raises(ValueError, match="junk.json"):
         load_feature_config(tmp_path / "junk.json")
-
-
-def test_bad_input():
-    frames, masks = _striped_frames(0.5, n=1)
-    with pytest.raises(ValueError, match="disagree"):
-        tune_gabor(frames, masks[:, :10])
-    with pytest.raises(ValueError, match="no fish pixel"):
-        tune_gabor(frames, np.zeros_like(masks))
-
-
-def test_bank_keeps_its_layout_and_does_not_get_worse():
-    frames, masks = _striped_frames(0.5, n=2)
-    cfg = FeatureConfig.tuned()
-    res = tune_gabor(frames, masks, cfg, max_steps=15)
-    g = res["gabor"]
-    assert g.n_orientations == cfg.gabor.n_orientations and g.zero_mean == cfg.gabor.zero_mean
-    assert res["fitted_score"] >= res["initial_score"]
-    # the bank's orientations stay evenly spread, rotated together
-    diffs = np.diff(np.asarray(g.bank_orientations))
-    np.testing.assert_allclose(diffs, math.pi / g.n_orientations, atol=1e-9)

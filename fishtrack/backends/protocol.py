@@ -32,6 +32,7 @@ import numpy as np
 from fishtrack.core.config.features import FeatureConfig, GaborConfig, PreprocessConfig
 from fishtrack.core.config.sift import SiftConfig
 from fishtrack.core.config.sonar import SonarProcessingConfig
+from fishtrack.core.config.tuning import TuneConfig
 from fishtrack.core.types import (
     AffineFit,
     FeatureMaps,
@@ -140,6 +141,33 @@ class Backend(Protocol):
             (normalised response (B, H, W) float32 in [0, 1], span (B,) float32 of the raw
             response before normalising).
         """
+        ...
+
+    def fit_gabor(self, enhanced: np.ndarray, label_mask: np.ndarray, centre: np.ndarray,
+                  scale: np.ndarray, positive: np.ndarray, feature_config: FeatureConfig,
+                  tune_config: TuneConfig | None = None) -> dict[str, Any]:
+        """Fit σx, σy, T, φ of ``feature_config.gabor`` to labelled frames by gradient through
+        the soft mirror of the feature path (``fishtrack_jax.gabor_fit``: optimistix BFGS;
+        ``fishtrack_torch.gabor_fit``: LBFGS).
+
+        Args:
+            enhanced: (B, H, W) float32 pre-processed frames. label_mask: (B, H, W) 0/1.
+            centre: (B, 2) label centres (x, y) px. scale: (B,) label long sides px.
+            positive: (B,) 1 where the frame shows the fish, 0 on labelled negatives.
+            feature_config: the preset to start from. tune_config: ``TuneConfig``.
+
+        Returns:
+            dict: ``gabor`` (fitted ``GaborConfig``), ``initial_loss``, ``fitted_loss``,
+            ``steps``, ``theta`` (4,) and ``starts``.
+        """
+        ...
+
+    def surrogate_loss(self, theta: np.ndarray, enhanced: np.ndarray, label_mask: np.ndarray,
+                       centre: np.ndarray, scale: np.ndarray, positive: np.ndarray,
+                       feature_config: FeatureConfig, tune_config: TuneConfig,
+                       temperature: float) -> tuple[float, np.ndarray]:
+        """The fit's loss and its gradient at θ = (z_σx, z_σy, z_T, φ) (4,) float32; the
+        arguments as :meth:`fit_gabor`, ``temperature`` that of the soft threshold."""
         ...
 
     # --- SIFT recognition (thesis ch. 3) ---------------------------------------------------

@@ -1,0 +1,85 @@
+"""Settings of ``fishtrack tune-gabor``: the differentiable surrogate of the Gabor path and its fit.
+
+The surrogate mirrors the hard feature path (``fishtrack_jax.features``) softly: Gabor bank →
+min–max normalisation → sigmoid threshold (temperature annealed towards the hard threshold) →
+soft projection curves and soft tail/body band selection → fish position. Its loss compares
+with a user's labels (boxes or polygons; frames without a fish are labelled negatives).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["TuneConfig"]
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """Parameter constraints, loss weights, starts and optimiser settings of the Gabor fit.
+
+    Attributes:
+        sigma_min: lower bound of σx and σy (px): below half a pixel the envelope samples a
+            single pixel and the kernel aliases.
+        sigma_max_fraction: upper bound of σx, σy as a fraction of the kernel side: 1/6 keeps
+            ±3σ inside the kernel (unbounded, σ grows into a blur that fills the silhouette
+            and erases the stripes — the failure of the old Fisher fit).
+        period_min: lower bound of the period T (px): the Nyquist limit, two pixels a cycle.
+        period_max_fraction: upper bound of T as a fraction of the kernel side (two periods
+            fit the kernel).
+        temperatures: the sigmoid threshold's temperatures (normalised-response units), one
+            BFGS run per entry, annealed towards the hard threshold; the last equals
+            ``ProjectionConfig.soft_temperature``'s default.
+        count_temperature: softness (pixels) of the counts "H_v(y) > A" and "H_h(x) ≥
+            body_min_count" of the soft projection search.
+        rows_temperature: softness (rows) of the detection test on the number of tail rows
+            (at least ``min_tail_rows``, at most ``max_tail_fraction`` of the frame).
+        weight_iou, weight_precision, weight_position, weight_detection: weights of the loss
+            terms: 1 − soft IoU of the band box (soft tail rows × soft band columns) with the
+            label; 1 − the share of the thresholded band mass on the label (a matched filter
+            maximises it; an overlap of the mask itself would reward a blur filling the
+            silhouette); the squared position error over the label's long side squared; and
+            the detection Brier score (all frames, negatives included).
+        orientation_starts: starts spread over one bank spacing π / n_orientations (the loss
+            is periodic in the orientation and multi-modal).
+        period_factors: starts at these multiples of the preset's period.
+        refine_starts: the best starts (by their loss at the first temperature) that BFGS
+            refines.
+        max_steps, rtol, atol: optimistix BFGS settings per temperature (torch: LBFGS
+            iterations per temperature).
+        heldout_fraction: share of the labelled frames kept out of the fit to judge it.
+        eps: added to denominators of the soft masses.
+    """
+
+    sigma_min: float = 0.5
+    sigma_max_fraction: float = 1.0 / 6.0
+    period_min: float = 2.0
+    period_max_fraction: float = 0.5
+    temperatures: tuple[float, ...] = (0.1, 0.05, 0.02)
+    count_temperature: float = 1.0
+    rows_temperature: float = 2.0
+    weight_iou: float = 1.0
+    weight_precision: float = 1.0
+    weight_position: float = 1.0
+    weight_detection: float = 0.5
+    orientation_starts: int = 4
+    period_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
+    refine_starts: int = 2
+    max_steps: int = 40
+    rtol: float = 1e-4
+    atol: float = 1e-5
+    heldout_fraction: float = 0.5
+    eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not 0 < self.sigma_min:
+            raise ValueError(f"sigma_min must be > 0, got {self.sigma_min}")
+        if self.period_min < 2.0:
+            raise ValueError(f"period_min must be >= 2 px (Nyquist), got {self.period_min}")
+        if not self.temperatures or min(self.temperatures) <= 0:
+            raise ValueError(f"temperatures must be positive, got {self.temperatures}")
+        if int(self.orientation_starts) < 1 or not self.period_factors:
+            raise ValueError("need at least one orientation start and one period factor")
+        if int(self.refine_starts) < 1 or int(self.max_steps) < 1:
+            raise ValueError("refine_starts and max_steps must be >= 1")
+        if not 0.0 < self.heldout_fraction < 1.0:
+            raise ValueError(f"heldout_fraction must be in (0, 1), got {self.heldout_fraction}")
