@@ -1,4 +1,4 @@
-"""``fishtrack tune-gabor`` and ``fishtrack label``: fit the Gabor stage to a user's labels.
+"""Fit the Gabor stage to a user's labels (``fishtrack tune-gabor``, ``fishtrack label``).
 
 The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy, T
 and φ are fitted by gradient to labelled frames (boxes or polygons of the fish, frames with
@@ -16,7 +16,6 @@ otherwise the preset is written and the numbers say why. The JSON is what ``fish
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import pathlib
@@ -30,7 +29,8 @@ from .core.config.tuning import TuneConfig
 from .labels import Labels, labels_from_masks, rasterize, read_labels, write_coco_template
 
 __all__ = ["label_arrays", "split_labelled", "tune_gabor", "heldout_scores",
-           "save_feature_config", "load_feature_config", "read_frames", "write_figures"]
+           "save_feature_config", "load_feature_config", "read_frames", "write_figures",
+           "write_label_template", "tune_from_labels"]
 
 
 def label_arrays(labels: Labels, indices, height: int, width: int
@@ -277,69 +277,33 @@ def write_figures(prefix: str | pathlib.Path, frames: np.ndarray, before: Featur
     return out
 
 
-# --- command line ----------------------------------------------------------------------------
+# --- the two commands' work (their argument parsing is in fishtrack.cli) ----------------------
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("tune-gabor", help="fit the Gabor parameters to labelled frames",
-                       description="Fit σx, σy, period and orientation of the Gabor stage by "
-                                   "gradient through a soft mirror of the feature path, to "
-                                   "boxes/polygons of the fish (COCO JSON, CVAT XML or CSV "
-                                   "frame,x,y,w,h[,label]; a synthetic dive's truth masks "
-                                   "when --labels is left out). Prints the held-out "
-                                   "detection rate before/after; writes JSON for "
-                                   "'fishtrack run --gabor-config' (the preset when the fit "
-                                   "does not detect more often).")
-    p.add_argument("source", type=pathlib.Path, metavar="DIVE_OR_VIDEO",
-                   help="a dive folder or a video file")
-    p.add_argument("--labels", type=pathlib.Path, default=None,
-                   help="label file (.json COCO, .xml CVAT, .csv); default: the dive's truth")
-    p.add_argument("--out", type=pathlib.Path, required=True, help="output JSON")
-    p.add_argument("--frames", type=int, default=8,
-                   help="without --labels: visible frames to fit on and as many held out "
-                        "(default 8)")
-    p.add_argument("--max-steps", type=int, default=TuneConfig.max_steps,
-                   help="optimiser steps per temperature")
-    p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
-                   help="the preset to start from (default: tuned, the tracker's default)")
-    p.add_argument("--backend", choices=("jax", "torch"), default="jax")
-    p.add_argument("--figures", type=pathlib.Path, default=None,
-                   help="prefix of the kernel/response PNGs (default: next to --out)")
-    p.set_defaults(func=run)
+def write_label_template(source: str | pathlib.Path, indices, out: str | pathlib.Path
+                         ) -> tuple[pathlib.Path, list[pathlib.Path]]:
+    """Write frames ``indices`` of a video or dive as PNGs in ``OUT_STEM_frames/`` and a COCO
+    template ``out`` listing them (``fishtrack label``). Returns (template, PNG paths).
 
-
-def add_label_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("label", help="write frame PNGs and a COCO template to label",
-                       description="Write the chosen frames of a video (or dive) as PNGs and a "
-                                   "COCO JSON listing them, to fill in with boxes or polygons "
-                                   "of the fish in any COCO tool; a frame left without an "
-                                   "annotation means 'no fish'. Then: fishtrack tune-gabor "
-                                   "VIDEO --labels labels.json --out gabor.json.")
-    p.add_argument("source", type=pathlib.Path, metavar="VIDEO", help="a video file or dive folder")
-    p.add_argument("--frames", required=True, help="comma-separated frame indices, e.g. 0,30,60")
-    p.add_argument("--out", type=pathlib.Path, required=True, help="the COCO JSON to write")
-    p.set_defaults(func=run_label)
-
-
-def run_label(args: argparse.Namespace) -> int:
+    Raises:
+        ValueError: no or negative indices, or a frame the source lacks (named).
+    """
     import cv2
 
-    try:
-        idx = sorted({int(v) for v in args.frames.split(",") if v.strip()})
-    except ValueError as exc:
-        raise ValueError(f"--frames {args.frames!r}: comma-separated ints expected") from exc
+    idx = sorted({int(i) for i in indices})
     if not idx or idx[0] < 0:
-        raise ValueError(f"--frames {args.frames!r}: need frame indices >= 0")
-    frames = read_frames(args.source, idx)
-    folder = args.out.with_name(args.out.stem + "_frames")
+        raise ValueError(f"frames {list(indices)}: need frame indices >= 0")
+    out = pathlib.Path(out)
+    frames = read_frames(source, idx)
+    folder = out.with_name(out.stem + "_frames")
     folder.mkdir(parents=True, exist_ok=True)
-    names = {}
+    names, pngs = {}, []
     for i, f in zip(idx, frames):
         name = f"frame_{i:06d}.png"
         cv2.imwrite(str(folder / name), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
         names[i] = f"{folder.name}/{name}"
-    write_coco_template(args.out, names, (frames.shape[2], frames.shape[1]), str(args.source))
-    print(f"wrote {len(idx)} frames to {folder} and the template {args.out}")
-    return 0
+        pngs.append(folder / name)
+    write_coco_template(out, names, (frames.shape[2], frames.shape[1]), str(source))
+    return out, pngs
 
 
 def _fmt(s: dict[str, float]) -> str:
@@ -348,49 +312,72 @@ def _fmt(s: dict[str, float]) -> str:
     return f"detection {s['detection']:.0%}, position error {pe}{fa}"
 
 
-def run(args: argparse.Namespace) -> int:
-    tune = dataclasses.replace(TuneConfig(), max_steps=int(args.max_steps))
-    if args.labels is not None:
-        labels = read_labels(args.labels)
-    elif _is_dive(args.source):
-        labels = _dive_labels(args.source, int(args.frames))
+def tune_from_labels(source: str | pathlib.Path, out: str | pathlib.Path,
+                     labels: str | pathlib.Path | None = None, *, preset: str = "tuned",
+                     dive_frames: int = 8, tune: TuneConfig | None = None, backend: str = "jax",
+                     figures: str | pathlib.Path | None = None, echo=print) -> dict[str, Any]:
+    """``fishtrack tune-gabor``: split the labelled frames, fit, judge on the held-out frames
+    by the hard path, write the JSON (the fit only when held-out detection improves, else
+    the preset) and the kernel/response PNGs.
+
+    Args:
+        source: a dive folder or a video file.
+        out: the JSON to write (what ``fishtrack run --gabor-config`` reads).
+        labels: a label file (COCO, CVAT, CSV), or None for a synthetic dive's truth masks
+            (``dive_frames`` visible frames to fit and as many held out).
+        preset: "tuned" or "thesis", the ``FeatureConfig`` to start from.
+        tune: ``TuneConfig``. backend: "jax" or "torch".
+        figures: prefix of the PNGs (default: ``out`` without its suffix).
+        echo: where the report lines go.
+
+    Returns:
+        the JSON document's extra fields (``kept``, ``heldout_start``, ``heldout_fitted``, …).
+
+    Raises:
+        ValueError: bad labels (named file and line/element), too few labelled frames, a
+            video without labels, frames the source lacks.
+    """
+    source, out = pathlib.Path(source), pathlib.Path(out)
+    tune = tune or TuneConfig()
+    if labels is not None:
+        lab = read_labels(labels)
+    elif _is_dive(source):
+        lab = _dive_labels(source, int(dive_frames))
     else:
-        raise ValueError(f"{args.source}: a video needs --labels (make them with 'fishtrack "
-                         "label')")
-    fit_idx, held_idx = split_labelled(labels, tune.heldout_fraction)
-    frames = read_frames(args.source, fit_idx + held_idx)
+        raise ValueError(f"{source}: a video needs --labels (make them with 'fishtrack label')")
+    fit_idx, held_idx = split_labelled(lab, tune.heldout_fraction)
+    frames = read_frames(source, fit_idx + held_idx)
     h, w = frames.shape[1], frames.shape[2]
     fit_f, held_f = frames[: len(fit_idx)], frames[len(fit_idx):]
-    mask, centre, side, pos, _ = label_arrays(labels, fit_idx, h, w)
-    _, _, _, hpos, hbox = label_arrays(labels, held_idx, h, w)
-    cfg = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
-    print(f"{len(fit_idx)} frames to fit ({int(pos.sum())} with the fish), {len(held_idx)} held "
-          f"out ({int(hpos.sum())} with the fish); backend {args.backend}")
-    res = tune_gabor(fit_f, mask, centre, side, pos, cfg, tune, args.backend)
+    mask, centre, side, pos, _ = label_arrays(lab, fit_idx, h, w)
+    _, _, _, hpos, hbox = label_arrays(lab, held_idx, h, w)
+    cfg = FeatureConfig.tuned() if preset == "tuned" else FeatureConfig.thesis()
+    echo(f"{len(fit_idx)} frames to fit ({int(pos.sum())} with the fish), {len(held_idx)} held "
+         f"out ({int(hpos.sum())} with the fish); backend {backend}")
+    res = tune_gabor(fit_f, mask, centre, side, pos, cfg, tune, backend)
     fitted = dataclasses.replace(cfg, gabor=res["gabor"])
-    before = heldout_scores(held_f, hbox, hpos, cfg, args.backend)
-    after = heldout_scores(held_f, hbox, hpos, fitted, args.backend)
+    before = heldout_scores(held_f, hbox, hpos, cfg, backend)
+    after = heldout_scores(held_f, hbox, hpos, fitted, backend)
     improved = after["detection"] > before["detection"]
-    kept = res["gabor"] if improved else cfg.gabor
     g = res["gabor"]
-    print(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
-          f"orientation={g.orientation:.3f} rad; surrogate loss {res['initial_loss']:.4f} -> "
-          f"{res['fitted_loss']:.4f} ({res['steps']} steps)")
-    print(f"held-out, {args.features} preset: {_fmt(before)}")
-    print(f"held-out, fitted:        {_fmt(after)}")
+    echo(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
+         f"orientation={g.orientation:.3f} rad; surrogate loss {res['initial_loss']:.4f} -> "
+         f"{res['fitted_loss']:.4f} ({res['steps']} steps)")
+    echo(f"held-out, {preset} preset: {_fmt(before)}")
+    echo(f"held-out, fitted:        {_fmt(after)}")
     extra: dict[str, Any] = {
-        "start": args.features, "kept": "fitted" if improved else "start",
+        "start": preset, "kept": "fitted" if improved else "start",
         "fitted_gabor": dataclasses.asdict(g),
         "loss_start": res["initial_loss"], "loss_fitted": res["fitted_loss"],
         "steps": res["steps"], "heldout_start": before, "heldout_fitted": after,
-        "fit_frames": fit_idx, "heldout_frames": held_idx, "source": str(args.source),
-        "labels": str(labels.source), "backend": args.backend}
-    save_feature_config(args.out, kept, extra)
+        "fit_frames": fit_idx, "heldout_frames": held_idx, "source": str(source),
+        "labels": str(lab.source), "backend": backend}
+    save_feature_config(out, g if improved else cfg.gabor, extra)
     if not improved:
-        print(f"the fitted filter does not detect the fish more often on held-out frames "
-              f"({after['detection']:.0%} vs {before['detection']:.0%}): kept the "
-              f"'{args.features}' preset's Gabor settings")
-    prefix = args.figures or args.out.with_suffix("")
-    figs = write_figures(prefix, held_f if len(held_f) else fit_f, cfg, fitted, args.backend)
-    print(f"wrote {args.out}, {figs[0]}, {figs[1]}")
-    return 0
+        echo(f"the fitted filter does not detect the fish more often on held-out frames "
+             f"({after['detection']:.0%} vs {before['detection']:.0%}): kept the "
+             f"'{preset}' preset's Gabor settings")
+    prefix = pathlib.Path(figures) if figures is not None else out.with_suffix("")
+    figs = write_figures(prefix, held_f if len(held_f) else fit_f, cfg, fitted, backend)
+    echo(f"wrote {out}, {figs[0]}, {figs[1]}")
+    return extra
