@@ -22,7 +22,7 @@ test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the fram
 Parameters are free reals θ = (z_σx, z_σy, z_T, φ) mapped into their bounds by a logistic
 (σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
 φ is free and wrapped into [0, π / n_orientations) at the end. Several starts over
-orientation and period; the best ``refine_starts`` are refined by optimistix BFGS at each
+orientation and period; the best ``refine_starts`` (and the preset) are refined by optimistix BFGS at each
 temperature in turn, the whole batch of labelled frames in one jit-compiled loss. The torch
 twin is ``fishtrack_torch.gabor_fit`` (LBFGS on the same loss).
 """
@@ -235,11 +235,12 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     th_preset = jnp.asarray(theta_from_gabor(feature_cfg.gabor, tune), f32)
     initial = float(_start_losses(th_preset[None], data, temps[-1], feature_cfg, tune)[0])
     th0 = jnp.asarray(starts(feature_cfg.gabor, tune), f32)
-    first = np.asarray(_start_losses(th0, data, temps[0], feature_cfg, tune))
+    first = np.asarray(_start_losses(th0, data, temps[-1], feature_cfg, tune))
     first = np.where(np.isfinite(first), first, np.inf)
     order = np.argsort(first)[: int(tune.refine_starts)]
+    th0 = jnp.concatenate([th0, th_preset[None]])  # the preset is always refined too
     runs = []
-    for i in order:
+    for i in [*order.tolist(), th0.shape[0] - 1]:
         th, steps = th0[int(i)], 0
         for t in temps:
             new, val, n = _refine(th, data, t, feature_cfg, tune)

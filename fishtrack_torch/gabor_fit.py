@@ -175,11 +175,12 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     th_preset = torch.tensor(theta_from_gabor(feature_cfg.gabor, tune), dtype=torch.float32)
     initial = value(th_preset, temps[-1])
     th0 = torch.tensor(starts(feature_cfg.gabor, tune), dtype=torch.float32)
-    first = np.array([value(t, temps[0]) for t in th0])
+    first = np.array([value(t, temps[-1]) for t in th0])
     first = np.where(np.isfinite(first), first, np.inf)
     order = np.argsort(first)[: int(tune.refine_starts)]
+    th0 = torch.cat([th0, th_preset[None]])  # the preset is always refined too
     runs = []
-    for i in order:
+    for i in [*order.tolist(), th0.shape[0] - 1]:
         th = th0[int(i)].clone()
         steps = 0
         for t in temps:

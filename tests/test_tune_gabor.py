@@ -178,3 +178,55 @@ def test_config_json_round_trip_and_errors(tmp_path):
     (tmp_path / "junk.json").write_text("{not json")
     with pytest.raises(ValueError, match="junk.json"):
         load_feature_config(tmp_path / "junk.json")
+
+
+def texture_mosaics(n: int, seed: int, h: int = H, w: int = W):
+    """Mosaics of scikit-image textures: a 48×36 patch of brick on a background of grass or
+    gravel (random crops), with the patch's mask: the true region."""
+    import skimage.data
+
+    rng = np.random.default_rng(seed)
+    tex = {k: getattr(skimage.data, k)().astype(np.float32) / 255.0
+           for k in ("brick", "grass", "gravel")}
+
+    def crop(name, hh, ww):
+        t = tex[name]
+        y, x = rng.integers(0, t.shape[0] - hh), rng.integers(0, t.shape[1] - ww)
+        return t[y:y + hh, x:x + ww]
+
+    frames, masks, centres = [], [], []
+    for k in range(n):
+        img = crop(("grass", "gravel")[k % 2], h, w).copy()
+        y0, x0 = int(rng.integers(8, h - 44)), int(rng.integers(8, w - 56))
+        img[y0:y0 + 36, x0:x0 + 48] = crop("brick", 36, 48)
+        m = np.zeros((h, w), bool)
+        m[y0:y0 + 36, x0:x0 + 48] = True
+        frames.append(img)
+        masks.append(m)
+        centres.append((x0 + 23.5, y0 + 17.5))
+    return np.stack(frames), np.stack(masks), np.asarray(centres, np.float32)
+
+
+@pytest.mark.slow
+def test_texture_mosaic_heldout_segmentation_iou_improves():
+    """Fit on 4 mosaics, judge on 4 others: IoU of the hard-thresholded response with the
+    brick region, the tuned preset's bank against the fitted one (printed: the report)."""
+    from fishtrack.backends import get
+
+    be = get("jax")
+    cfg = FeatureConfig.tuned()
+    f, m, c = texture_mosaics(8, seed=3)
+    enh, _ = be.preprocess(f, cfg.preprocess)
+    fit, held = slice(0, 4), slice(4, 8)
+    res = gf.fit_gabor(enh[fit], m[fit], c[fit], np.full(4, 48.0), np.ones(4), cfg,
+                       TuneConfig(refine_starts=1, max_steps=30))
+
+    def iou(gabor_cfg):
+        norm, _ = be.gabor_response(enh[held], gabor_cfg)
+        seg = norm > cfg.projection.threshold
+        return float(np.mean([(s & t).sum() / max((s | t).sum(), 1) for s, t in zip(seg, m[held])]))
+
+    before, after = iou(cfg.gabor), iou(res["gabor"])
+    print(f"texture mosaics, held-out IoU: tuned preset {before:.3f} -> fitted {after:.3f} "
+          f"({res['gabor']})")
+    assert after > before

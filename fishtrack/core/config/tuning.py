@@ -27,8 +27,9 @@ class TuneConfig:
         period_max_fraction: upper bound of T as a fraction of the kernel side (two periods
             fit the kernel).
         temperatures: the sigmoid threshold's temperatures (normalised-response units), one
-            BFGS run per entry, annealed towards the hard threshold; the last equals
-            ``ProjectionConfig.soft_temperature``'s default.
+            BFGS run per entry, annealed towards the hard threshold. Warmer than 0.05 the
+            sigmoid's leak (≈ e^(−Δ/τ) per pixel) summed over a 320-px row passes the tail-row
+            count A in every row, and the soft search sees nothing (measured on 320×240 dives).
         count_temperature: softness (pixels) of the counts "H_v(y) > A" and "H_h(x) ≥
             body_min_count" of the soft projection search.
         rows_temperature: softness (rows) of the detection test on the number of tail rows
@@ -42,8 +43,8 @@ class TuneConfig:
         orientation_starts: starts spread over one bank spacing π / n_orientations (the loss
             is periodic in the orientation and multi-modal).
         period_factors: starts at these multiples of the preset's period.
-        refine_starts: the best starts (by their loss at the first temperature) that BFGS
-            refines.
+        refine_starts: the best starts (by their loss at the last, coldest temperature) that
+            BFGS refines; the preset itself is always refined as well.
         max_steps, rtol, atol: optimistix BFGS settings per temperature (torch: LBFGS
             iterations per temperature).
         heldout_fraction: share of the labelled frames kept out of the fit to judge it.
@@ -54,7 +55,7 @@ class TuneConfig:
     sigma_max_fraction: float = 1.0 / 6.0
     period_min: float = 2.0
     period_max_fraction: float = 0.5
-    temperatures: tuple[float, ...] = (0.1, 0.05, 0.02)
+    temperatures: tuple[float, ...] = (0.05, 0.02)
     count_temperature: float = 1.0
     rows_temperature: float = 2.0
     weight_iou: float = 1.0
