@@ -14,10 +14,14 @@ keeps every step but makes it soft:
    band columns c(x) = sigmoid((H_h − body_min_count) / τ_c);
 4. the selected band mask M = S·r·c and the fish position, M's centroid.
 
-Loss against the labels (label mask L, centre, long side ℓ, positive flag):
-``w_iou·(1 − IoU(M, L)) + w_pos·|p − centre|² / ℓ²`` on frames with the fish and a detection
-squared error (Brier score) on all frames, where "found" is the soft version of the hard path's tail-row
-test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the frame).
+Loss against the labels (label mask L, centre, long side ℓ, positive flag), on frames with
+the fish: ``w_iou·(1 − IoU(R, L))`` with R = r·c the soft band box the projection search
+selects; ``w_precision·(1 − Σ M·L / Σ M)``, the share of the thresholded band mass off the
+fish (a matched filter minimises it; an overlap of M itself would reward a blur filling the
+silhouette); ``w_pos·|p − centre|² / ℓ²``. On all frames, negatives included, a detection
+Brier score ``w_det·(found − positive)²``, where "found" is the soft version of the hard
+path's tail-row test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the
+frame).
 
 Parameters are free reals θ = (z_σx, z_σy, z_T, φ) mapped into their bounds by a logistic
 (σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
