@@ -1,6 +1,6 @@
 """The ``fishtrack`` console script.
 
-Subcommands: ``demo``, ``synth``, ``run``, ``sonar record|emulate|show``, ``tune-gabor``,
+Subcommands: ``demo``, ``synth``, ``run``, ``sonar record|emulate|show``, ``tune-gabor``, ``label``,
 ``fit-fusion``, ``bench``. Each has ``--help``; a failure exits non-zero with a one-line
 reason on stderr (``--traceback`` shows the whole trace).
 """
@@ -22,6 +22,7 @@ _REGISTRARS: list[tuple[str, str]] = [
     ("fishtrack.cli.track", "add_parser"),
     ("fishtrack.cli.sonar", "add_parser"),
     ("fishtrack.cli.tune_gabor", "add_parser"),
+    ("fishtrack.cli.label", "add_parser"),
     ("fishtrack.cli.fit_fusion", "add_fit_fusion_parser"),
     ("fishtrack.cli.bench", "add_parser"),
 ]
