@@ -12,7 +12,7 @@ from typing import Any
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["agg_subplots"]
+__all__ = ["agg_subplots", "plot_innovations"]
 
 
 def agg_subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None,
@@ -25,3 +25,46 @@ def agg_subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float]
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **subplots_kw)
+
+
+def plot_innovations(track_, path, *, title: str = "", band_probability: float | None = None):
+    """The EKF's normalised innovation squared (NIS) over time, per sensor, with the band a
+    consistent filter's NIS stays inside for ``band_probability`` of rows (PNG at ``path``).
+
+    Reads the track's ``nis_video``, ``nis_video_dof`` and ``nis_sonar`` columns
+    (``fishtrack.fusion.fuse``); the bands are the chi-square quantiles of each row's dof.
+    Returns the path.
+    """
+    import pathlib
+
+    import numpy as np
+
+    from fishtrack.core.config.fusion import FusionConfig
+    from fishtrack_jax.estimation import nis_band
+
+    p = FusionConfig.nis_band_probability if band_probability is None else band_probability
+    t = np.asarray(track_["time_s"], np.float64)
+    fig, axes = agg_subplots(2, 1, figsize=(9, 5), sharex=True)
+    video = np.asarray(track_["nis_video"], np.float64)
+    dof = np.asarray(track_["nis_video_dof"])
+    sonar = np.asarray(track_["nis_sonar"], np.float64)
+    for ax, name, nis, dofs in ((axes[0], "video", video, dof),
+                                (axes[1], "sonar", sonar, np.where(np.isfinite(sonar), 2, 0))):
+        ok = np.isfinite(nis) & (dofs > 0)
+        ax.semilogy(t[ok], np.maximum(nis[ok], 1e-6), ".", ms=2 if name == "video" else 5,
+                    label=f"NIS ({int(ok.sum())} rows)")
+        for m in np.unique(dofs[ok]):
+            lo, hi = nis_band(int(m), p)
+            inside = float(np.mean((nis[ok & (dofs == m)] >= lo) & (nis[ok & (dofs == m)] <= hi)))
+            ax.axhline(lo, ls="--", lw=0.8, color=f"C{int(m)}")
+            ax.axhline(hi, ls="--", lw=0.8, color=f"C{int(m)}",
+                       label=f"{p:.0%} band, dof {int(m)}: {inside:.0%} inside")
+        ax.set_ylabel(f"{name} NIS")
+        ax.legend(loc="upper right", fontsize=7)
+    axes[1].set_xlabel("time (s)")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    fig.savefig(path, dpi=90)
+    return path

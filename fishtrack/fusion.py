@@ -17,7 +17,12 @@ import numpy as np
 from .core.config.fusion import FusionConfig
 from .dive import Dive
 
-__all__ = ["dive_geometry", "fuse"]
+__all__ = ["dive_geometry", "fuse", "STATE_COLUMNS"]
+
+#: The fused-state columns left empty (NaN) where the fish is lost.
+STATE_COLUMNS = ("range_m", "bearing_rad", "depth_m", "x_b_m", "y_b_m", "z_b_m", "range_m_sd",
+                 "bearing_rad_sd", "depth_m_sd", "x_b_m_sd", "y_b_m_sd", "z_b_m_sd", "vx_b_m_s",
+                 "vy_b_m_s", "vz_b_m_s")
 
 
 def dive_geometry(dive: Dive):
@@ -36,7 +41,8 @@ def dive_geometry(dive: Dive):
 
 def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
          mono: tuple[np.ndarray, np.ndarray, np.ndarray] | None, contacts: list, estimator: str,
-         smooth: bool, fusion_config, fusion_params) -> dict[str, np.ndarray]:
+         smooth: bool, fusion_config, fusion_params, *, confidence: np.ndarray | None = None,
+         diagnostics: dict | None = None) -> dict[str, np.ndarray]:
     """Stage 2: fuse a track's image positions, monocular ranges and sonar contacts.
 
     Args:
@@ -46,10 +52,21 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         contacts: sonar contacts (``fishtrack.sonar.contacts.SonarContact``), time-ordered.
         estimator: "ekf" (forward, or RTS-smoothed with ``smooth``) or "hold-last" (§5.3.3).
         fusion_config: ``FusionConfig``; fusion_params: a fitted one that replaces it.
+        confidence: optional (F,) detection confidence in [0, 1] of the video path (None: 1
+            where valid); the EKF rejects frames below ``min_video_confidence`` and
+            down-weights the rest, hold-last drops those below it.
+        diagnostics: optional dict, filled with ``frames``, ``tracked_frames``,
+            ``lost_from_frame`` (start of the lost span that runs to the end, or None),
+            ``lost_spans`` [(first, last)], and for the EKF ``consistency``
+            (``diagnostics.nis_consistency``) — for ``Track.info``.
 
     Returns:
         the fused state's track columns (range, bearing, depth, body-frame position and
-        velocity, each with its sd; ``sensors``, ``state_valid``), numpy (F,).
+        velocity, each with its sd; ``sensors``, ``state_valid``; for the EKF ``nis_video``,
+        ``nis_video_dof`` (the frame's NIS, NaN where not tried) and ``nis_sonar`` (the last
+        sonar contact's since the previous frame)), numpy (F,). Where no sensor confirmed the
+        fish for longer than ``lost_after_s`` the state is lost: ``state_valid`` False and
+        the state columns NaN.
     """
     from fishtrack_jax import estimation as est  # stage 2 is JAX-only (README, Architecture)
 
@@ -71,11 +88,22 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         # each contact's own sds (from its echo's extent); fitted values replace them
         kwargs.update(sonar_range_sd=c_rsd, sonar_bearing_sd=c_bsd)
     n = len(times)
+    cfg = fusion_config or FusionConfig()
+    extra: dict[str, np.ndarray] = {}
+    lost = np.zeros(n, bool)
+    diag: dict[str, Any] = {}
     if estimator == "ekf":
         stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
-                                  c_t, c_r, c_b, **kwargs)
-        frames, _, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth)
+                                  c_t, c_r, c_b, video_confidence=confidence, **kwargs)
+        frames, filtered, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth)
+        age = np.asarray(est.confirmation_age(stream, filtered, n_frames=n, two_sided=smooth))
+        lost = ~(age <= cfg.lost_after_s)
+        extra = _nis_columns(est, stream, filtered, n)
+        diag["consistency"] = est.nis_consistency(filtered, cfg)
     else:
+        if confidence is not None:
+            conf = np.asarray(confidence, np.float64)
+            valid = valid & (np.where(np.isfinite(conf), conf, 0.0) >= cfg.min_video_confidence)
         hl: dict[str, Any] = {}
         if mono is not None:
             hl.update(mono_range=mono[0], mono_range_var=mono[1])
@@ -95,6 +123,37 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         "z_b_m_sd": f["position_sd_b"][:, 2],
         "vx_b_m_s": f["velocity_b"][:, 0], "vy_b_m_s": f["velocity_b"][:, 1],
         "vz_b_m_s": f["velocity_b"][:, 2],
-        "sensors": f["sensors"].astype(np.int64), "state_valid": f["valid"].astype(bool),
+        "sensors": f["sensors"].astype(np.int64), "state_valid": f["valid"].astype(bool) & ~lost,
     }
+    for name in STATE_COLUMNS:
+        out[name] = np.where(lost, np.nan, out[name])
+    out.update(extra)
+    if diagnostics is not None:
+        spans = est.lost_spans(~out["state_valid"])
+        diagnostics.update(frames=int(n), tracked_frames=int(out["state_valid"].sum()),
+                           lost_from_frame=(spans[-1][0] if spans and spans[-1][1] == n - 1 else None),
+                           lost_spans=spans, **diag)
     return out
+
+
+def _nis_columns(est, stream, filtered, n: int) -> dict[str, np.ndarray]:
+    # the NIS per frame: the frame's own video row, and the last sonar row before it
+    frame = np.asarray(stream.frame)
+    series_rows = (np.asarray(filtered.flags) & (est.FLAG_INVALID | est.FLAG_NAN | est.FLAG_LOW_CONFIDENCE)) == 0
+    nis = np.asarray(filtered.nis, np.float64)
+    dof = np.asarray(filtered.dof)
+    video = np.full(n, np.nan)
+    video_dof = np.zeros(n, np.int64)
+    rows = np.flatnonzero((frame >= 0) & series_rows)
+    video[frame[rows]] = nis[rows]
+    video_dof[frame[rows]] = dof[rows]
+    sonar = np.full(n, np.nan)
+    srows = np.flatnonzero((np.asarray(stream.kind) == est.KIND_SONAR) & series_rows)
+    if srows.size:
+        # the frame row that follows each sonar row (its frame index); sonar after the last
+        # frame goes to the last frame
+        frame_rows = np.flatnonzero(frame >= 0)
+        k = np.searchsorted(frame_rows, srows)
+        target = np.where(k < frame_rows.size, frame[frame_rows[np.minimum(k, frame_rows.size - 1)]], n - 1)
+        sonar[target] = nis[srows]
+    return {"nis_video": video, "nis_video_dof": video_dof, "nis_sonar": sonar}

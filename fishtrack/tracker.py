@@ -259,12 +259,16 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             columns["mono_range_m_sd"] = np.sqrt(mono[1])
 
     contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
+    fused_info: dict[str, Any] = {}
     if estimator != "none":
+        # confidence: the video path's per-frame detection confidence (absent: 1 where valid)
         columns.update(fuse(dive, times, xy, valid, mono, contacts, estimator, smooth,
-                                 fusion_config, fusion_params))
+                            fusion_config, fusion_params, confidence=obs.get("confidence"),
+                            diagnostics=fused_info))
     info = {"frames": int(len(frame)), "perception_s": elapsed,
             "perception_fps": len(frame) / elapsed if elapsed > 0 else float("nan"),
-            "n_contacts": len(contacts), "estimator": estimator, "smooth": bool(smooth)}
+            "n_contacts": len(contacts), "estimator": estimator, "smooth": bool(smooth),
+            **fused_info}
     return Track(columns=columns, method=method, backend=backend, problems=problems,
                  contacts=contacts, info=info)
 

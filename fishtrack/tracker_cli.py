@@ -89,6 +89,10 @@ def run_and_report(dive_path: pathlib.Path, out: pathlib.Path, kw: dict, *, vide
         summary["evaluation"] = evaluate(tr, dive)
     write_summary(out / "summary.json", summary)
     plot_track(tr, dive.truth, out / "track.png", title=f"{dive_path.name}: {tr.method}/{tr.backend}")
+    if "nis_video" in tr.columns:
+        from .figures import plot_innovations
+
+        plot_innovations(tr, out / "innovations.png", title=f"{dive_path.name}: NIS per sensor")
     if video:
         annotate_video(dive, tr, out / "annotated.mp4", show_progress=not quiet)
     return tr, summary
@@ -111,9 +115,17 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
                   f"{ev['depth_m_rmse'] * 100:.1f} cm; truth within 2σ: range "
                   f"{ev['range_m_within_2sd']:.0%}, bearing {ev['bearing_rad_within_2sd']:.0%}, "
                   f"depth {ev['depth_m_within_2sd']:.0%}")
+    if "tracked_frames" in summary:
+        lost = summary.get("lost_from_frame")
+        print(f"tracked {summary['tracked_frames']} of {summary['frames']} frames"
+              + (f", lost from frame {lost}" if lost is not None else ""))
+    warning = (summary.get("consistency") or {}).get("warning")
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     for p in summary.get("problems", [])[:10]:
         print(f"problem: {p}", file=sys.stderr)
     print(f"wrote {out}/track.csv, summary.json, track.png" +
+          (", innovations.png" if (out / "innovations.png").exists() else "") +
           (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
 
 

@@ -15,6 +15,7 @@ Modules, one concept each:
 * ``measurements``: the fixed-shape, time-sorted measurement stream.
 * ``hold_last``: the thesis's rule (§5.3.3).
 * ``ekf``: extended Kalman filter (``lax.scan``), RTS smoother, per-frame read-out.
+* ``diagnostics``: when the fish was last confirmed (lost state), NIS consistency per sensor.
 * ``fitting``: variances by maximising the innovation likelihood (optimistix BFGS).
 * ``simulate``: synthetic measurements with exact truth.
 """
@@ -60,6 +61,10 @@ from .sensor_models import (KIND_CAMERA as KIND_CAMERA, KIND_CAMERA_RANGE as KIN
 from .simulate import (SyntheticDive as SyntheticDive, ar1 as ar1, simulate_dive as simulate_dive,
                        turning_trajectory as turning_trajectory)
 from .hold_last import hold_last as hold_last, hold_last_estimates as hold_last_estimates
+from .ekf import FLAG_LOW_CONFIDENCE as FLAG_LOW_CONFIDENCE, FLAG_REACQUIRED as FLAG_REACQUIRED
+from .diagnostics import (SENSOR_NAMES as SENSOR_NAMES, confirmation_age as confirmation_age,
+                          lost_spans as lost_spans, nis_band as nis_band, nis_consistency as nis_consistency,
+                          nis_series as nis_series)
 from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult, active_params as active_params,
                       apply_variances as apply_variances, config_with_params as config_with_params,
                       fit_variances as fit_variances, negative_log_likelihood as negative_log_likelihood)

@@ -23,6 +23,9 @@ What happens to awkward rows (each sets a bit in ``FilterOutput.flags``):
   in a row from its sensor (sonar, camera): the filter, not the sensor, is taken to be lost;
   the predicted covariance is scaled up until the row just passes the gate, and the row is
   applied.
+* ``FLAG_LOW_CONFIDENCE``: a camera row whose detection confidence (``MeasurementStream.confidence``)
+  is below ``min_confidence``: rejected like a gated row (the video path itself doubts that it
+  saw the fish). Camera rows above it are down-weighted: R / confidence.
 * ``FLAG_CLOCK_BACKWARDS``: the row's time is earlier than the filter's clock. The filter does
   not predict backwards (Δt = 0); it updates with the row and takes its time as the new clock,
   so a clock that jumped back goes on from there. Out-of-order rows from two sensors are best
@@ -57,13 +60,14 @@ from .sensor_models import KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_
 
 __all__ = ["FilterOutput", "SmootherOutput", "FrameEstimate", "ekf_filter", "rts_smooth",
            "frame_estimates", "initial_state", "run_ekf", "FLAG_INVALID", "FLAG_NAN",
-           "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
+           "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "FLAG_LOW_CONFIDENCE", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
 
 FLAG_INVALID = 1
 FLAG_NAN = 2
 FLAG_GATED = 4
 FLAG_CLOCK_BACKWARDS = 8
 FLAG_REACQUIRED = 16
+FLAG_LOW_CONFIDENCE = 32
 
 SENSOR_CAMERA = 1
 SENSOR_MONO = 2
@@ -192,13 +196,14 @@ def _gate_table(gate_probability: float, dtype):
 
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
-                                               "mono_bias"))
+                                               "mono_bias", "min_confidence"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
                x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
                reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,
-               mono_bias: bool = False) -> FilterOutput:
+               mono_bias: bool = False,
+               min_confidence: float = FusionConfig.min_video_confidence) -> FilterOutput:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -220,6 +225,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             which the row is applied anyway (``FLAG_REACQUIRED``); 0 never (static).
         pixel_bias: add Gauss–Markov pixel-bias states b_u, b_v to camera rows (static).
         mono_bias: add a Gauss–Markov log-range bias b_m to monocular ranges (static).
+        min_confidence: camera rows whose ``stream.confidence`` is below this are rejected
+            (``FLAG_LOW_CONFIDENCE``); the others get R / confidence (static). Ignored when the
+            stream has no confidence.
 
     Returns:
         ``FilterOutput`` (N rows).
@@ -255,7 +263,7 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
 
     def step(carry, row):
         x, P, t_clock, n_gated = carry
-        t, kind, z, R, valid = row
+        t, kind, z, R, valid, conf = row
         t_ok = jnp.isfinite(t)
         back = t_ok & (t < t_clock)
         dt = jnp.where(t_ok & ~back, t - t_clock, 0.0).astype(dtype)
@@ -271,6 +279,10 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         finite = jnp.all(jnp.where(mask, jnp.isfinite(z), True)) & jnp.all(jnp.where(mask2, jnp.isfinite(R), True)) & t_ok
         z_safe = jnp.where(mask & finite, z, 0.0)
         R_eff = jnp.where(finite, R_eff, eye_m)
+        camera_row = kind != KIND_SONAR
+        low_conf = valid & camera_row & (conf < min_confidence)
+        # a less confident detection counts as a noisier one (weighted likelihood: R / c)
+        R_eff = jnp.where(camera_row & ~low_conf, R_eff / jnp.maximum(conf, 1e-3), R_eff)
 
         hx = h_fn(x_pred, kind, geometry)
         H = jax.jacfwd(h_fn)(x_pred, kind, geometry)
@@ -285,7 +297,7 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         nis = y @ s_inv_y
         dof = jnp.asarray(KIND_DIMS)[kind]
         threshold = gate[dof - 1]
-        try_update = valid & finite
+        try_update = valid & finite & ~low_conf
         is_sonar = kind == KIND_SONAR
         sensor = jnp.where(is_sonar, 0, 1)
         if use_gate:
@@ -314,15 +326,18 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         ll = -0.5 * (nis + logdet + dof * jnp.log(2.0 * jnp.pi).astype(dtype))
         flags = (jnp.where(~valid, FLAG_INVALID, 0) | jnp.where(valid & ~finite, FLAG_NAN, 0)
                  | jnp.where(gated, FLAG_GATED, 0) | jnp.where(back, FLAG_CLOCK_BACKWARDS, 0)
-                 | jnp.where(reacq, FLAG_REACQUIRED, 0)).astype(jnp.int32)
+                 | jnp.where(reacq, FLAG_REACQUIRED, 0)
+                 | jnp.where(low_conf & finite, FLAG_LOW_CONFIDENCE, 0)).astype(jnp.int32)
         t_new = jnp.where(t_ok, t, t_clock).astype(dtype)
         out = FilterOutput(t_new, dt, F, x_pred, P_pred, x_new, P_new, y, S,
                            jnp.where(try_update, nis, 0.0), dof.astype(jnp.int32), kind, accept, flags,
                            jnp.where(accept, ll, 0.0))
         return (x_new, P_new, t_new, n_gated), out
 
+    conf = (jnp.ones(stream.times.shape, dtype) if stream.confidence is None
+            else stream.confidence.astype(dtype))
     rows = (stream.times.astype(dtype), stream.kind, stream.z.astype(dtype), stream.R.astype(dtype),
-            stream.valid)
+            stream.valid, conf)
     _, out = jax.lax.scan(step, (x0, P0, t_init, jnp.zeros(2, jnp.int32)), rows)
     return out
 
@@ -445,7 +460,8 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
     out = ekf_filter(stream, geometry, params, x0, P0, gate_probability=config.gate_probability,
                      use_gate=config.use_gate, model=model, velocity_tau_s=config.velocity_tau_s,
                      reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
-                     pixel_bias=config.pixel_bias, mono_bias=config.mono_bias)
+                     pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
+                     min_confidence=config.min_video_confidence)
     sm = rts_smooth(out) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)

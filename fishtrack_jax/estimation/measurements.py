@@ -52,6 +52,9 @@ class MeasurementStream(NamedTuple):
         contact: (N,) int32 sonar-contact index of the row, −1 for video rows.
         time_origin_s: the time origin, seconds on the callers' clock (a Python float, held
             in float64; the filters never use it).
+        confidence: (N,) detection confidence in [0, 1] of the video rows (1 for sonar rows),
+            or None (every row fully confident). The EKF rejects camera rows below
+            ``FusionConfig.min_video_confidence`` and down-weights the others (R / confidence).
     """
 
     times: Float[Array, " N"]
@@ -62,6 +65,7 @@ class MeasurementStream(NamedTuple):
     frame: Int[Array, " N"]
     contact: Int[Array, " N"]
     time_origin_s: float = 0.0
+    confidence: Float[Array, " N"] | None = None
 
 
 def _vec(name, a, n, dtype=np.float64):
@@ -87,7 +91,7 @@ def _warn_if_clocks_disjoint(video_t: np.ndarray, sonar_t: np.ndarray) -> None:
 def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_range=(),
                  sonar_bearing=(), sonar_range_sd=None, sonar_bearing_sd=None, *,
                  mono_range=None, mono_range_var=None, mono_valid=None,
-                 pixel_sd=None, config=None, sort: bool = True,
+                 pixel_sd=None, config=None, sort: bool = True, video_confidence=None,
                  dtype=jnp.float32, time_origin_s: float | None = None) -> MeasurementStream:
     """Merge per-frame video observations and sonar contacts into one stream.
 
@@ -107,6 +111,8 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         mono_valid: (F,) bool; default: mono_range finite and > 0.
         pixel_sd: (σu, σv) in pixels, scalars or (F,) arrays; default: the config's.
         config: ``FusionConfig`` for the defaults (default ``FusionConfig()``).
+        video_confidence: optional (F,) per-frame detection confidence in [0, 1] of the video
+            path (NaN counts as 0); default: none (every valid frame fully confident).
         sort: stable-sort the rows by time (merging the two sensors; within one sensor the
             given order is kept for equal times). ``sort=False`` keeps the given order
             (video rows then sonar rows unless already interleaved): use it to feed a
@@ -149,6 +155,9 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         md = np.zeros(f)
         mv = np.ones(f)
         mok = np.zeros(f, bool)
+    if video_confidence is not None:
+        conf_v = _vec("video_confidence", video_confidence, f)
+        conf_v = np.clip(np.where(np.isfinite(conf_v), conf_v, 0.0), 0.0, 1.0)
     st = np.asarray(sonar_times, np.float64).reshape(-1)
     c = st.shape[0]
     sr = _vec("sonar_range", sonar_range, c)
@@ -180,13 +189,16 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
                             & np.isfinite(srs) & np.isfinite(sbs) & (sr > 0)])
     frame = np.concatenate([np.arange(f), np.full(c, -1)]).astype(np.int32)
     contact = np.concatenate([np.full(f, -1), np.arange(c)]).astype(np.int32)
+    conf = None if video_confidence is None else np.concatenate([conf_v, np.ones(c)])
     if sort:
         # NaN times sort last; the filter skips them (flagged) without moving its clock.
         order = np.argsort(np.where(np.isfinite(times), times, np.inf), kind="stable")
         times, kind, z, r, valid, frame, contact = (a[order] for a in (times, kind, z, r, valid, frame, contact))
+        conf = None if conf is None else conf[order]
     return MeasurementStream(jnp.asarray(times, dtype), jnp.asarray(kind), jnp.asarray(z, dtype),
                              jnp.asarray(r, dtype), jnp.asarray(valid), jnp.asarray(frame),
-                             jnp.asarray(contact), float(time_origin_s))
+                             jnp.asarray(contact), float(time_origin_s),
+                             None if conf is None else jnp.asarray(conf, dtype))
 
 
 def apply_variances(stream: MeasurementStream, params: FusionParams) -> MeasurementStream:

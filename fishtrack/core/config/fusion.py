@@ -125,6 +125,42 @@ class FusionConfig:
     reacquire_after_sonar: int = 2
     #: The same for video frames (30 = one second of rejected frames).
     reacquire_after_camera: int = 30
+    #: Video frames whose detection confidence (the video path's per-frame ``confidence``,
+    #: in [0, 1]) is below this are rejected by the EKF (``FLAG_LOW_CONFIDENCE``); the others
+    #: are down-weighted, R / confidence (chosen: 0.5, a detection the path itself rates no
+    #: likelier than not to be the fish is not a measurement of it).
+    min_video_confidence: float = 0.5
+
+    # --- lost state ----------------------------------------------------------------------
+    #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
+    #: extrapolated) where no sensor has confirmed the fish (an accepted update) for longer
+    #: than this, s (chosen: a little over one 4 s sweep of the thesis's sector scan, so a fish
+    #: the sonar still sees once a sweep stays tracked; the constant-velocity prediction
+    #: drifts by tens of cm within a few seconds). With ``smooth`` the time to the nearest
+    #: confirmation before or after counts.
+    lost_after_s: float = 4.5
+
+    # --- consistency diagnostics (normalised innovation squared, NIS) --------------------
+    #: Probability mass of the two-sided NIS band: a consistent filter's NIS of an m-dim
+    #: measurement lies between the chi-square(m) quantiles (1 ∓ p)/2 for a fraction p of rows.
+    nis_band_probability: float = 0.95
+    #: Warn (``Track.info["consistency"]``, the terminal) when a sensor's fraction of rows
+    #: inside the band is below this (chosen: 0.85, ten points under the nominal 95 %, well
+    #: outside the sampling spread of a few hundred rows; a Gaussian filter mis-set by ×3 in
+    #: noise sd falls to ~35 % (too small R) or ~80 % (too large R)).
+    nis_min_inside_fraction: float = 0.85
+    #: Also warn when a sensor's mean NIS / dof is above this or below its inverse (chosen:
+    #: 2; the mean is 1 for a consistent filter, and ~9 or ~1/9 with the noise sd mis-set ×3).
+    nis_mean_ratio_limit: float = 2.0
+    #: Judge a sensor only with at least this many updates (chosen: 20; fewer say little).
+    nis_min_rows: int = 20
+
+    # --- per-recording fit (fit-fusion) --------------------------------------------------
+    #: A parameter whose fitted relative standard error (Cramér–Rao, √diag of the inverse
+    #: Hessian of log σ²) exceeds this is poorly determined: fit-fusion says so and keeps the
+    #: starting (calibrated) value (chosen: 0.5, a variance known no better than ×/÷ 1.6;
+    #: ~8 sonar contacts give √(2/8) = 0.5).
+    fit_max_relative_se: float = 0.5
 
     # --- hold-last rule (§5.3.3) -------------------------------------------------------
     #: Seconds a sonar range is held after its contact; after that the rule falls back to
@@ -159,7 +195,8 @@ class FusionConfig:
                     "initial_turn_rate_sd_radps", "pixel_bias_sd_u_px", "pixel_bias_sd_v_px",
                     "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
-                    "max_valid_position_sd_m")
+                    "max_valid_position_sd_m", "lost_after_s", "nis_mean_ratio_limit",
+                    "fit_max_relative_se")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -172,6 +209,13 @@ class FusionConfig:
         for name in ("reacquire_after_sonar", "reacquire_after_camera"):
             if getattr(self, name) < 0:
                 raise ValueError(f"FusionConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("min_video_confidence", "nis_min_inside_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"FusionConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 < self.nis_band_probability < 1.0:
+            raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
+        if self.nis_min_rows < 1:
+            raise ValueError(f"FusionConfig.nis_min_rows must be >= 1, got {self.nis_min_rows}")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"FusionConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
 
