@@ -50,6 +50,10 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
         (config, diagnostics): the fitted ``FusionConfig`` and a dict for the JSON file, with
         the fitted ``values`` (variances, s), their ``std_errors`` and ``relative_std_errors``
         (Cramér–Rao: the observed information at the fit; NaN → null where it is singular).
+        A parameter whose relative standard error exceeds ``init.fit_max_relative_se`` (or
+        has none) is poorly determined by this recording: it keeps its starting (calibrated)
+        value, the others are refitted with it fixed, and ``poorly_determined`` lists it with
+        ``message`` saying so (empty when every parameter is determined).
 
     Raises:
         ValueError: when there is nothing to fit (no valid video frame).
@@ -71,6 +75,25 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
                               mono_range=mono_range if has_mono else None,
                               mono_range_var=mono_range_var if has_mono else None, config=init)
     res = est.fit_variances(stream, geometry, init, fit=tuple(fit), max_steps=max_steps)
+    first_rse = {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit}
+    poor = [n for n in fit if not (first_rse[n] <= init.fit_max_relative_se)]  # NaN counts as poor
+    if poor:
+        # keep the calibrated value of what the recording cannot tell, refit the rest with it fixed
+        fit = tuple(n for n in fit if n not in poor)
+        if fit:
+            res = est.fit_variances(stream, geometry, init, fit=fit, max_steps=max_steps)
+    message = ""
+    if poor:
+        message = (f"fit-fusion: poorly determined by this recording (relative standard error above "
+                   f"{init.fit_max_relative_se:g}, {n_contacts} sonar contacts, {int(valid.sum())} valid frames): "
+                   + ", ".join(f"{n} ({first_rse[n]:.0%})" if np.isfinite(first_rse[n]) else f"{n} (singular)"
+                               for n in poor)
+                   + "; kept the starting (calibrated) values for them")
+    if not fit:
+        config = init
+        return config, {"fitted": [], "poorly_determined": poor, "first_relative_std_errors": first_rse,
+                        "message": message, "frames": int(valid.size), "valid_frames": int(valid.sum()),
+                        "contacts": n_contacts}
     diag = {"nll": res.nll, "nll_init": res.nll_init, "grad_norm": res.grad_norm, "steps": res.steps,
             "converged": res.converged, "rows": res.rows, "fitted": list(fit), "frames": int(valid.size),
             "valid_frames": int(valid.sum()), "contacts": n_contacts,
@@ -80,7 +103,8 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
             "relative_std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit},
             "note": ("sonar variances from fewer than ~200 contacts are poorly determined: their relative "
                      "standard error is at least sqrt(2/contacts), 37 % for the ~15 contacts of a 60 s dive; "
-                     "see relative_std_errors") if n_contacts < 200 else ""}
+                     "see relative_std_errors") if n_contacts < 200 else "",
+            "poorly_determined": poor, "first_relative_std_errors": first_rse, "message": message}
     return res.config, diag
 
 
@@ -119,6 +143,8 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
         np.array([k.time_s for k in c], np.float64), np.array([k.range_m for k in c], np.float64),
         np.array([k.bearing_rad for k in c], np.float64), geometry=geometry, mono_range=mono_r,
         mono_range_var=mono_v, init=init or _video_tracking(), fit=fit, max_steps=max_steps)
+    if diag["message"]:
+        print(diag["message"])
     diag["dive"] = str(dive)
     diag["method"] = method
     return pathlib.Path(save_fusion_params(out, config, diag))
