@@ -146,11 +146,12 @@ class FusionConfig:
     nis_band_probability: float = 0.95
     #: Warn (``Track.info["consistency"]``, the terminal) when a sensor's fraction of rows
     #: inside the band is below this (chosen: 0.85, ten points under the nominal 95 %, well
-    #: outside the sampling spread of a few hundred rows; a Gaussian filter mis-set by ×3 in
-    #: noise sd falls to ~35 % (too small R) or ~80 % (too large R)).
+    #: outside the sampling spread of a few hundred rows; on simulated dives a filter whose
+    #: noise sds are mis-set ×3 falls to ~40 % (too small) or ~83 % (too large)).
     nis_min_inside_fraction: float = 0.85
     #: Also warn when a sensor's mean NIS / dof is above this or below its inverse (chosen:
-    #: 2; the mean is 1 for a consistent filter, and ~9 or ~1/9 with the noise sd mis-set ×3).
+    #: 2; the mean is 1 for a consistent filter; on simulated dives ~5 or ~0.4 with the
+    #: noise sds mis-set ×3, the monocular range's part being unchanged).
     nis_mean_ratio_limit: float = 2.0
     #: Judge a sensor only with at least this many updates (chosen: 20; fewer say little).
     nis_min_rows: int = 20
