@@ -51,9 +51,10 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
         the fitted ``values`` (variances, s), their ``std_errors`` and ``relative_std_errors``
         (Cramér–Rao: the observed information at the fit; NaN → null where it is singular).
         A parameter whose relative standard error exceeds ``init.fit_max_relative_se`` (or
-        has none) is poorly determined by this recording: it keeps its starting (calibrated)
-        value, the others are refitted with it fixed, and ``poorly_determined`` lists it with
-        ``message`` saying so (empty when every parameter is determined).
+        has none) is poorly determined by this recording: the config keeps its starting
+        (calibrated) value, the others are refitted with it fixed (``written_values``), and
+        ``poorly_determined`` lists it with ``message`` saying so (empty when every parameter
+        is determined).
 
     Raises:
         ValueError: when there is nothing to fit (no valid video frame).
@@ -74,38 +75,41 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     stream = est.build_stream(video_times, video_xy, valid, sonar_times, sonar_range, sonar_bearing,
                               mono_range=mono_range if has_mono else None,
                               mono_range_var=mono_range_var if has_mono else None, config=init)
-    res = est.fit_variances(stream, geometry, init, fit=tuple(fit), max_steps=max_steps)
-    first_rse = {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit}
-    poor = [n for n in fit if not (first_rse[n] <= init.fit_max_relative_se)]  # NaN counts as poor
+    fit = tuple(fit)
+    res = est.fit_variances(stream, geometry, init, fit=fit, max_steps=max_steps)
+    # what this recording says about every parameter asked for (Cramér–Rao: √diag of the
+    # inverse Hessian of −log-likelihood at the fit)
+    values = {n: float(v) for n, v in zip(est.PARAM_NAMES, res.params) if n in fit}
+    std_errors = {n: float(v) for n, v in zip(est.PARAM_NAMES, res.std_errors) if n in fit}
+    rel = {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit}
+    poor = [n for n in fit if not (rel[n] <= init.fit_max_relative_se)]  # NaN (singular) counts as poor
+    kept = tuple(n for n in fit if n not in poor)
+    config = res.config
     if poor:
         # keep the calibrated value of what the recording cannot tell, refit the rest with it fixed
-        fit = tuple(n for n in fit if n not in poor)
-        if fit:
-            res = est.fit_variances(stream, geometry, init, fit=fit, max_steps=max_steps)
+        if kept:
+            res = est.fit_variances(stream, geometry, init, fit=kept, max_steps=max_steps, std_errors=False)
+            config = res.config
+        else:
+            config = init
     message = ""
     if poor:
         message = (f"fit-fusion: poorly determined by this recording (relative standard error above "
-                   f"{init.fit_max_relative_se:g}, {n_contacts} sonar contacts, {int(valid.sum())} valid frames): "
-                   + ", ".join(f"{n} ({first_rse[n]:.0%})" if np.isfinite(first_rse[n]) else f"{n} (singular)"
-                               for n in poor)
+                   f"{init.fit_max_relative_se:g}; {n_contacts} sonar contacts, {int(valid.sum())} valid frames): "
+                   + ", ".join(f"{n} ({rel[n]:.0%})" if np.isfinite(rel[n]) else f"{n} (singular)" for n in poor)
                    + "; kept the starting (calibrated) values for them")
-    if not fit:
-        config = init
-        return config, {"fitted": [], "poorly_determined": poor, "first_relative_std_errors": first_rse,
-                        "message": message, "frames": int(valid.size), "valid_frames": int(valid.sum()),
-                        "contacts": n_contacts}
+    final = est.params_from_config(config)
     diag = {"nll": res.nll, "nll_init": res.nll_init, "grad_norm": res.grad_norm, "steps": res.steps,
             "converged": res.converged, "rows": res.rows, "fitted": list(fit), "frames": int(valid.size),
             "valid_frames": int(valid.sum()), "contacts": n_contacts,
-            "values": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.params) if n in fit},
-            # Cramér–Rao: √diag of the inverse Hessian of −log-likelihood at the fit
-            "std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.std_errors) if n in fit},
-            "relative_std_errors": {n: float(v) for n, v in zip(est.PARAM_NAMES, res.log_std_errors) if n in fit},
+            "values": values, "std_errors": std_errors, "relative_std_errors": rel,
             "note": ("sonar variances from fewer than ~200 contacts are poorly determined: their relative "
                      "standard error is at least sqrt(2/contacts), 37 % for the ~15 contacts of a 60 s dive; "
                      "see relative_std_errors") if n_contacts < 200 else "",
-            "poorly_determined": poor, "first_relative_std_errors": first_rse, "message": message}
-    return res.config, diag
+            "poorly_determined": poor, "message": message,
+            # the values written: refitted where determined, the starting ones where not
+            "written_values": {n: float(v) for n, v in zip(est.PARAM_NAMES, final) if n in fit}}
+    return config, diag
 
 
 def _video_tracking():

@@ -61,7 +61,7 @@ def test_fit_recovers_known_noise_within_its_standard_errors_over_20_dives():
     n_c = min(len(d.sonar_times) for d in dives)
     hits, total, kept = 0, 0, 0
     for d in dives:
-        _, diag = _fit(d, n_contacts=n_c, fit=tuple(TRUE))
+        _, diag = _fit(d, n_contacts=n_c, fit=tuple(TRUE))  # values: the full fit, with its SEs
         kept += len(diag["poorly_determined"])
         for name in diag["fitted"]:
             # 2σ interval of log σ² (the relative standard error is that of log σ²)
