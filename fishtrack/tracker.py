@@ -34,6 +34,8 @@ import numpy as np
 
 from .backends import BACKENDS
 from .backends import get as get_backend
+from .confidence import gabor_confidence, sift_confidence
+from .core.config.features import ConfidenceConfig
 from .dive import Dive, open_dive
 from .evaluation import evaluate
 from .fusion import dive_geometry, fuse
@@ -62,7 +64,8 @@ def _pad_batch(frames: np.ndarray, batch_size: int) -> np.ndarray:
 
 
 def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progress: bool,
-                 problems: list[str]) -> dict[str, np.ndarray]:
+                 problems: list[str], confidence_config=None) -> dict[str, np.ndarray]:
+    confidence_config = confidence_config or ConfidenceConfig()
     ops = get_backend(backend)
     n = dive.n_frames
     rows: dict[str, list[np.ndarray]] = {}
@@ -85,14 +88,19 @@ def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progres
     out["frame"] = np.concatenate(index_parts)
     out["frame_ok"] = np.concatenate(ok_parts)
     out["valid"] = out["valid"] & out["frame_ok"]
+    # issue 12: P(on the fish) per frame; below the threshold the frame is invalid
+    out["confidence"] = gabor_confidence(out, dive.metadata.camera.width, confidence_config)
+    out["valid"] = out["valid"] & (out["confidence"] >= confidence_config.gabor_threshold)
     out["_elapsed_s"] = np.array(elapsed)
     return out
 
 
 def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
-                problems: list[str], init_point=None) -> dict[str, np.ndarray]:
+                problems: list[str], init_point=None,
+                confidence_config=None) -> dict[str, np.ndarray]:
     from .sift_tracker import track_sift
 
+    confidence_config = confidence_config or ConfidenceConfig()
     if init_box is None:
         truth = dive.truth
         if truth is None:
@@ -130,6 +138,9 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
                      ("log_scale_sd", "log_scale_sd")):
         if src in cols:
             out[dst] = _pre(np.asarray(cols[src], np.float64), np.nan)
+    # issue 12: P(on the fish) per frame; below the threshold the frame is invalid
+    out["confidence"] = _pre(sift_confidence(cols, confidence_config), 0.0)
+    out["valid"] = out["valid"] & (out["confidence"] >= confidence_config.sift_threshold)
     problems.extend(result.problems)
     out["_init_box"] = np.asarray(init_box, np.float64)
     out["_elapsed_s"] = np.array(elapsed)
@@ -157,7 +168,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
           *, batch_size: int = 16, feature_config=None, fusion_config=None,
           fusion_params=None, estimator: str = "ekf", smooth: bool = True,
           use_sonar: bool = True, init_box=None, init_point=None,
-          show_progress: bool = True) -> Track:
+          show_progress: bool = True, confidence_config=None) -> Track:
     """Track the fish through a whole recording (the engine behind ``fishtrack run``).
 
     Args:
@@ -188,6 +199,9 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             the point the track reports (default: truth's body centre when the box comes
             from truth, else the box centre, which lies 0.17 L behind the body centre).
         show_progress: progress bar (frames, fps, ETA) on stderr.
+        confidence_config: ``fishtrack.core.config.ConfidenceConfig``, the detection
+            confidence's maps and thresholds (None: the calibrated defaults). A frame whose
+            confidence is below the path's threshold is invalid.
 
     Returns:
         :class:`~fishtrack.tracks.Track`, one row per frame.
@@ -217,9 +231,11 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             from .core.config.features import FeatureConfig
 
             feature_config = FeatureConfig.tuned()
-        obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems)
+        obs = _gabor_stage(dive, backend, batch_size, feature_config, show_progress, problems,
+                           confidence_config)
     else:
-        obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems, init_point)
+        obs = _sift_stage(dive, backend, batch_size, init_box, show_progress, problems, init_point,
+                          confidence_config)
     problems.extend(dive.problems)
     elapsed = float(obs.pop("_elapsed_s"))
     sift_init_box = obs.pop("_init_box", None)
@@ -230,6 +246,7 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     xy = np.asarray(obs["position_xy"], np.float64)
     columns: dict[str, np.ndarray] = {
         "frame": frame, "time_s": times, "valid": valid,
+        "confidence": np.asarray(obs["confidence"], np.float64),
         "x_px": np.where(valid, xy[:, 0], np.nan), "y_px": np.where(valid, xy[:, 1], np.nan),
     }
     mono = None

@@ -183,6 +183,7 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     roi = jnp.stack(
         [jnp.minimum(tx0, bx0), ty0, jnp.maximum(tx1, bx1), ty1], axis=1
     ).astype(jnp.int32)
+    evidence = _evidence(binary, norm, roi, int(cfg.evidence_ring_px))
     obs = FishObservation(
         valid=valid,
         position_xy=z(position, valid),
@@ -196,9 +197,33 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
         roi=z(roi, tail_valid | body_valid),
         tail_valid=tail_valid,
         body_valid=body_valid,
+        evidence=z(evidence, tail_valid | body_valid),
     )
     maps = FeatureMaps(enhanced=enhanced, response=norm, binary=binary, edges=edges, projection=proj)
     return obs, maps
+
+
+def _evidence(binary: jax.Array, norm: jax.Array, roi: jax.Array, ring: int) -> jax.Array:
+    """(B, 4): thresholded pixels inside the roi and in the frame, the mean normalised
+    response inside the roi and in a ring of ``ring`` px around it (the confidence's inputs)."""
+    h, w = binary.shape[1], binary.shape[2]
+    rows = jnp.arange(h, dtype=jnp.int32)[None, :]
+    cols = jnp.arange(w, dtype=jnp.int32)[None, :]
+    x0, y0, x1, y1 = roi[:, 0:1], roi[:, 1:2], roi[:, 2:3], roi[:, 3:4]
+    r_in = (rows >= y0) & (rows <= y1)
+    c_in = (cols >= x0) & (cols <= x1)
+    r_out = (rows >= y0 - ring) & (rows <= y1 + ring)
+    c_out = (cols >= x0 - ring) & (cols <= x1 + ring)
+    box = r_in[:, :, None] & c_in[:, None, :]
+    around = r_out[:, :, None] & c_out[:, None, :] & ~box
+    f32 = jnp.float32
+    count_in = jnp.sum(jnp.where(box, binary, 0.0), axis=(1, 2))
+    count_all = jnp.sum(binary, axis=(1, 2))
+    mean_in = jnp.sum(jnp.where(box, norm, 0.0), axis=(1, 2)) / jnp.maximum(
+        jnp.sum(box.astype(f32), axis=(1, 2)), 1.0)
+    mean_ring = jnp.sum(jnp.where(around, norm, 0.0), axis=(1, 2)) / jnp.maximum(
+        jnp.sum(around.astype(f32), axis=(1, 2)), 1.0)
+    return jnp.stack([count_in, count_all, mean_in, mean_ring], axis=1).astype(f32)
 
 
 def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool):

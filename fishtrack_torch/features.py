@@ -40,6 +40,28 @@ def _as_float_images(images) -> torch.Tensor:
     return x.float()
 
 
+def _evidence(binary: torch.Tensor, norm: torch.Tensor, roi: torch.Tensor, ring: int) -> torch.Tensor:
+    """(B, 4): thresholded pixels inside the roi and in the frame, the mean normalised
+    response inside the roi and in a ring of ``ring`` px around it (the JAX twin's)."""
+    h, w = binary.shape[1], binary.shape[2]
+    dev = binary.device
+    rows = torch.arange(h, device=dev)[None, :]
+    cols = torch.arange(w, device=dev)[None, :]
+    x0, y0, x1, y1 = roi[:, 0:1], roi[:, 1:2], roi[:, 2:3], roi[:, 3:4]
+    r_in = (rows >= y0) & (rows <= y1)
+    c_in = (cols >= x0) & (cols <= x1)
+    r_out = (rows >= y0 - ring) & (rows <= y1 + ring)
+    c_out = (cols >= x0 - ring) & (cols <= x1 + ring)
+    box = r_in[:, :, None] & c_in[:, None, :]
+    around = r_out[:, :, None] & c_out[:, None, :] & ~box
+    zero = torch.zeros((), dtype=binary.dtype)
+    count_in = torch.where(box, binary, zero).sum(dim=(1, 2))
+    count_all = binary.sum(dim=(1, 2))
+    mean_in = torch.where(box, norm, zero).sum(dim=(1, 2)) / box.float().sum(dim=(1, 2)).clamp(min=1.0)
+    mean_ring = torch.where(around, norm, zero).sum(dim=(1, 2)) / around.float().sum(dim=(1, 2)).clamp(min=1.0)
+    return torch.stack([count_in, count_all, mean_in, mean_ring], dim=1).float()
+
+
 @torch.no_grad()
 def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     b = images.shape[0]
@@ -131,6 +153,7 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
         return torch.where(ok.reshape((b,) + (1,) * (x.ndim - 1)), x, torch.zeros((), dtype=x.dtype))
 
     roi = torch.stack([torch.minimum(tx0, bx0), ty0, torch.maximum(tx1, bx1), ty1], dim=1).int()
+    evidence = _evidence(binary[:, 0], norm[:, 0], roi, int(cfg.evidence_ring_px))
     obs = FishObservation(
         valid=valid,
         position_xy=z(position, valid),
@@ -144,6 +167,7 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
         roi=z(roi, tail_valid | body_valid),
         tail_valid=tail_valid,
         body_valid=body_valid,
+        evidence=z(evidence, tail_valid | body_valid),
     )
     return obs, FeatureMaps(enhanced=enhanced, response=norm, binary=binary, edges=edges,
                             projection=proj)

@@ -264,6 +264,11 @@ class FishObservation(NamedTuple):
         roi: (B, 4) int32 x0, y0, x1, y1 (inclusive) of the tail and body regions.
         tail_valid: (B,) bool, tail interval found and tail line fitted.
         body_valid: (B,) bool, body interval found and body line fitted.
+        evidence: (B, 4) float32, what the detection confidence
+            (:mod:`fishtrack.confidence`) reads from the maps: the thresholded pixels inside
+            the roi, the thresholded pixels in the whole frame, the mean normalised Gabor
+            response inside the roi and in a ring of ``FeatureConfig.evidence_ring_px``
+            around it; zeros where neither line was found.
     """
 
     valid: AnyArray
@@ -278,6 +283,7 @@ class FishObservation(NamedTuple):
     roi: AnyArray
     tail_valid: AnyArray
     body_valid: AnyArray
+    evidence: AnyArray
 
 
 class FeatureMaps(NamedTuple):

@@ -88,6 +88,7 @@ def make_dive(
     fish: FishPrior = FishPrior(),
     camera: CameraIntrinsics | None = None,
     progress: bool = False,
+    target_fish: bool = True,
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
@@ -145,6 +146,11 @@ def make_dive(
         fish: the fish size prior; the rendered fish has exactly these sizes.
         camera: intrinsics; None = a 60° horizontal view centred on the image.
         progress: show a tqdm progress bar (frames, fps, ETA) on stderr.
+        target_fish: False writes a **no-fish dive**: the scenario's water, snow, weed,
+            kelp and second fish without the target bass. ``truth.csv`` then has
+            ``visible`` = 0 and blank fish columns in every row, the masks are empty, the
+            metadata's ``synthetic`` entry says ``"target_fish": false``, and no sonar
+            capture is written (the sonar simulator would put the fish in its scans).
 
     Returns:
         The dive folder as a Path.
@@ -172,7 +178,8 @@ def make_dive(
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
 
-    renderer = DiveRenderer(preset, camera, fish, seed, seconds, rate)
+    renderer = DiveRenderer(preset, camera, fish, seed, seconds, rate,
+                            target_fish=target_fish)
     video_name = "video.mkv"
     writer = VideoWriter(out / video_name, rate, (width, height))
     if not writer.lossless:  # pragma: no cover - depends on the OpenCV build
@@ -201,10 +208,10 @@ def make_dive(
         camera_mounting=DEFAULT_CAMERA_MOUNTING, sonar_mounting=DEFAULT_SONAR_MOUNTING,
         fish=fish, sonar={"capture": None}, truth=TRUTH_NAME, sonar_truth=None,
         synthetic={"scenario": scenario, "seed": int(seed), "seconds": float(seconds),
-                   "masks": MASKS_NAME},
+                   "masks": MASKS_NAME, "target_fish": bool(target_fish)},
     )
     meta.save(out / METADATA_NAME)
-    write_sonar = _sonar_writer() if sonar else None
+    write_sonar = _sonar_writer() if sonar and target_fish else None
     if write_sonar is not None:
         entry = write_sonar(out, renderer.trajectory, meta, float(seconds), int(seed))
         entry = dict(entry or {})

@@ -55,6 +55,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="frame rate (default: 20 for 640x480 dives, else 30)")
     p.add_argument("--no-sonar", dest="sonar", action="store_false",
                    help="do not write the sonar capture (dives only)")
+    p.add_argument("--no-fish", dest="target_fish", action="store_false",
+                   help="a dive without the target fish (dives only; no sonar capture): "
+                        "to measure how often a detector reports a fish that is not there")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -79,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
                              seconds=10.0 if args.seconds is None else args.seconds,
                              seed=args.seed,
                              size=tuple(args.size) if args.size else (320, 240),
-                             fps=args.fps, sonar=args.sonar, progress=progress)
+                             fps=args.fps, sonar=args.sonar, progress=progress,
+                             target_fish=getattr(args, "target_fish", True))
     except (ValueError, OSError) as exc:
         print(f"fishtrack synth: error: {exc}", file=sys.stderr)
         return 1

@@ -32,7 +32,7 @@ from .fish import (
 from .scenarios import Scenario
 from .scene import DiveScene
 from .trajectory import FishState, FishTrajectory
-from .truth import FrameTruth, truth_row
+from .truth import FrameTruth, blank_truth_row, truth_row
 
 __all__ = ["SUPERSAMPLE", "supersample_for", "FishGeometry", "FishPose", "FrameTruth",
            "DiveRenderer", "fish_axes", "SIDE_ON_MIN_ABS_SIN"]
@@ -56,12 +56,17 @@ class DiveRenderer:
         fps: frame rate, Hz.
         config: the scene numbers (`DiveConfig`); the default is the thesis's bass in
             green lake water.
+        target_fish: False renders the scene without the target fish (a no-fish dive:
+            the same water, snow, weed and second fish, the truth row's fish columns blank
+            and ``visible`` 0), to measure how often a detector reports a fish that is not
+            there.
     """
 
     def __init__(self, scenario: Scenario, camera: CameraIntrinsics, fish: FishPrior,
                  seed: int, seconds: float, fps: float,
-                 config: DiveConfig = DEFAULT_DIVE_CONFIG):
+                 config: DiveConfig = DEFAULT_DIVE_CONFIG, *, target_fish: bool = True):
         self.scenario = scenario
+        self.target_fish = bool(target_fish)
         self.camera = camera
         self.fish = fish
         self.seed = int(seed)
@@ -155,7 +160,7 @@ class DiveRenderer:
             img = cover[..., None] * seen + (1.0 - cover[..., None]) * img
         pose, state = self._pose(self.trajectory, t, 0)
         corners = fish_bbox_points(geom)
-        fishes = [(pose, self._roi(fish_points(pose, corners)))]
+        fishes = [(pose, self._roi(fish_points(pose, corners)) if self.target_fish else None)]
         if self.second is not None:
             pose2, _ = self._pose(self.second, t, 1)
             fishes.append((pose2, self._roi(fish_points(pose2, corners))))
@@ -222,6 +227,8 @@ class DiveRenderer:
         img += noise_sd * rng.standard_normal(img.shape, dtype=np.float32)
         image = np.clip(np.rint(img * np.float32(255.0)), 0, 255).astype(np.uint8)
         row = self._truth_row(index, t, pose, state, full_mask, vis_mask)
+        if not self.target_fish:
+            row = blank_truth_row(row)
         return image, FrameTruth(row, vis_mask)
 
     def _ray_at_pixels_sq(self) -> np.ndarray:

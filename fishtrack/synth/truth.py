@@ -15,7 +15,7 @@ from ..core.config.camera import CameraIntrinsics, FishPrior
 from .fish import FishGeometry, FishPose, fish_axes, fish_points
 from .trajectory import FishState
 
-__all__ = ["FrameTruth", "truth_row", "mask_bbox"]
+__all__ = ["FrameTruth", "truth_row", "mask_bbox", "blank_truth_row"]
 
 
 class FrameTruth(NamedTuple):
@@ -33,6 +33,15 @@ def mask_bbox(mask: np.ndarray) -> tuple:
     cols = np.nonzero(mask.any(axis=0))[0]
     return (int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1),
             int(rows[-1] - rows[0] + 1))
+
+
+def blank_truth_row(row: dict) -> dict:
+    """The truth row of a frame without the target fish: ``frame`` and ``time_s`` kept,
+    ``visible``, ``side_on`` and ``fully_visible`` 0, every other column NaN (blank in the
+    CSV) — nothing describes a fish that was not rendered."""
+    keep = {"frame", "time_s"}
+    zero = {"visible", "side_on", "fully_visible"}
+    return {k: (v if k in keep else 0 if k in zero else math.nan) for k, v in row.items()}
 
 
 def truth_row(camera: CameraIntrinsics, geom: FishGeometry, fish: FishPrior, index: int,

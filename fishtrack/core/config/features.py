@@ -26,6 +26,7 @@ __all__ = [
     "ProjectionConfig",
     "CannyConfig",
     "FeatureConfig",
+    "ConfidenceConfig",
 ]
 
 
@@ -268,6 +269,10 @@ class FeatureConfig:
         tail_margin_px: the tail's centre points (eq. 2.20) are searched in the tail columns
             widened by this many pixels each side (static): the Canny edges of a thin
             thresholded band lie just outside it.
+        evidence_ring_px: width of the ring around the roi whose mean Gabor response is
+            compared with the roi's (``FishObservation.evidence``, the detection
+            confidence): a fish's stripes stand out from the water around it, rock and
+            weed texture continues past the roi (static; 8 px ≈ one Gabor period).
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -284,6 +289,8 @@ class FeatureConfig:
     line_inlier_px: float = 3.0
     line_refits: int = 2
     tail_margin_px: int = 2
+    # detection confidence (fishtrack.confidence)
+    evidence_ring_px: int = 8
 
     @classmethod
     def thesis(cls) -> "FeatureConfig":
@@ -307,3 +314,47 @@ class FeatureConfig:
             gabor=GaborConfig(zero_mean=True, n_orientations=4, sigma_x=2.0, period=8.0),
             projection=ProjectionConfig(threshold=0.6, tail_width_a=2.0),
         )
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    """Detection confidence of the video paths and the threshold below which a frame is
+    invalid (issue 12; :mod:`fishtrack.confidence`).
+
+    The confidence is σ(cues · weights + bias), the cues listed in
+    ``fishtrack.confidence.GABOR_CUES`` / ``SIFT_CUES``. The weights are fitted (ridge
+    logistic regression) on the calibration set of ``benchmarks/confidence_dives.py``
+    (seeds 100–103, every scenario with and without the fish, 320×240) by ``python -m
+    benchmarks.calibrate_confidence``, which prints the numbers to paste here and judges
+    them on the disjoint held-out set (seeds 200–202); the label of a frame is "the path's
+    valid observation lies within ``label_radius_fraction`` of the fish's length of the
+    true body centre".
+
+    Attributes:
+        gabor_weights, gabor_bias: the Gabor path's logistic map.
+        sift_weights, sift_bias: the SIFT path's logistic map.
+        gabor_threshold: a Gabor frame with confidence below this is invalid
+            (valid = the path's own valid & confidence ≥ threshold). 0.5 keeps the frames
+            more likely on the fish than not.
+        sift_threshold: the same for the SIFT path.
+        label_radius_fraction: the calibration's "on the fish": within this fraction of
+            the fish's image length of its body centre (0.25 L: inside the body).
+    """
+
+    gabor_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 10.0, 0.0)
+    gabor_bias: float = -2.0
+    sift_weights: tuple[float, ...] = (6.0, 0.0, 0.0, 0.0, -4.0)
+    sift_bias: float = -3.0
+    gabor_threshold: float = 0.5
+    sift_threshold: float = 0.5
+    label_radius_fraction: float = 0.25
+
+    def __post_init__(self) -> None:
+        for name in ("gabor_threshold", "sift_threshold"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if len(self.gabor_weights) != 10 or len(self.sift_weights) != 5:
+            raise ValueError("ConfidenceConfig needs 10 Gabor weights and 5 SIFT weights "
+                             f"(GABOR_CUES, SIFT_CUES), got {len(self.gabor_weights)} and "
+                             f"{len(self.sift_weights)}")
