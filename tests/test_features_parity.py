@@ -62,6 +62,10 @@ def test_features_parity(batch, cfg):
     d = np.asarray(oj.orientation_rad) - ot.orientation_rad.numpy()
     d = (d + math.pi) % (2 * math.pi) - math.pi  # ±π are the same direction
     assert np.abs(d).max() < 1e-3
+    # the detection confidence's inputs: pixel counts exact, mean responses to float32
+    ej, et = np.asarray(oj.evidence), ot.evidence.numpy()
+    np.testing.assert_array_equal(ej[:, :2], et[:, :2], err_msg="evidence counts")
+    np.testing.assert_allclose(ej[:, 2:], et[:, 2:], atol=1e-3, err_msg="evidence means")
 
 
 def test_torch_bad_input():
