@@ -188,10 +188,19 @@ def _plot(table: dict, path: pathlib.Path, title: str) -> None:
     plt.close(fig)
 
 
+#: The SIFT tracker runs at 1–2 frames/s on a laptop CPU: its calibration uses the dives
+#: with the fish of these scenarios and the first seeds of each set only.
+SIFT_SCENARIOS = ("clear", "murky", "occluded", "two_fish")
+SIFT_SEEDS = {"calibration": 2, "heldout": 1}
+
+
 def _collect(root: pathlib.Path, which: str, method: str) -> list[tuple[str, dict]]:
     paths = make_set(root, which)
     out = []
-    for (name, _sc, _seed, _fish), path in zip(dive_specs(which), paths):
+    for (name, sc, seed, fish), path in zip(dive_specs(which), paths):
+        if method == "sift" and (not fish or sc not in SIFT_SCENARIOS
+                                 or seed not in SEEDS[which][:SIFT_SEEDS[which]]):
+            continue
         cache = root / "cache" / which / f"{name}_{method}.npz"
         d = gabor_cache(path, cache) if method == "gabor" else sift_cache(path, cache)
         if d is not None:
@@ -272,12 +281,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root", type=pathlib.Path)
     p.add_argument("--sift", action="store_true", help="also calibrate the SIFT path (slow)")
+    p.add_argument("--only-sift", action="store_true", help="calibrate the SIFT path only")
     p.add_argument("--weights", choices=("fit", "current"), default="fit")
     p.add_argument("--tag", default="", help="suffix of the result file names")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     results = {}
-    for method in ("gabor", "sift") if args.sift else ("gabor",):
+    methods = ("sift",) if args.only_sift else ("gabor", "sift") if args.sift else ("gabor",)
+    for method in methods:
         res = calibrate(args.root, method, args.weights == "current")
         results[method] = res
         _plot(res["heldout"]["reliability"],
@@ -295,7 +306,7 @@ def main(argv=None) -> int:
             pe = res["heldout"]["position_error"]
             print(f"position error: median {pe.get('median_abs_frac_L', float('nan')):.4f} L, "
                   f"max heading-bin offset {pe.get('max_bin_mean_offset_frac_L', float('nan')):.4f} L")
-    (RESULTS / f"confidence{args.tag}.json").write_text(json.dumps(results, indent=1) + "\n")
+    (RESULTS / f"confidence{'_sift' if args.only_sift else ''}{args.tag}.json").write_text(json.dumps(results, indent=1) + "\n")
     return 0
 
 

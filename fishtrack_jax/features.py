@@ -8,7 +8,8 @@ least-squares tail and body lines (2.20–2.21) → measurements:
 
 * ``position_xy``: the tail/body line intersection moved along the body line towards the head
   (§5.2) by ``body_offset_fraction`` × the body-line length (intersection to the body line's
-  far end).
+  far end), and across it towards the belly by ``body_offset_across_fraction`` × that length
+  (the lateral band runs above the body's centre; issue 12).
 * ``orientation_rad``: the body-line direction from the intersection towards the head,
   atan2(dy, dx) in pixel coordinates (x right, y down), so 0 faces +x and +π/2 faces down.
 * ``tail_length_px``: distance from the topmost tail-line point to the intersection (§5.3.2,
@@ -138,7 +139,12 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     dvec = jnp.stack([side, side * body.b], axis=1)
     dvec = dvec / jnp.sqrt(jnp.sum(dvec * dvec, axis=1, keepdims=True))
     orientation = jnp.arctan2(dvec[:, 1], dvec[:, 0])
-    position = inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+    # §5.2: along the body line towards the head, and across it towards the belly (the
+    # lateral band runs above the body's centre); both in units of the body line's length.
+    across = jnp.stack([-dvec[:, 1], dvec[:, 0]], axis=1)
+    across = jnp.where(across[:, 1:2] < 0, -across, across)
+    position = (inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+                + (cfg.body_offset_across_fraction * body_len)[:, None] * across)
 
     top = tail_line[:, 0]
     tail_length = jnp.sqrt(jnp.sum((top - inter) ** 2, axis=1))

@@ -122,7 +122,10 @@ def _pipeline(images: torch.Tensor, cfg: FeatureConfig):
     dvec = torch.stack([side, side * body.b], dim=1)
     dvec = dvec / torch.sqrt((dvec * dvec).sum(dim=1, keepdim=True))
     orientation = torch.atan2(dvec[:, 1], dvec[:, 0])
-    position = inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+    across = torch.stack([-dvec[:, 1], dvec[:, 0]], dim=1)
+    across = torch.where(across[:, 1:2] < 0, -across, across)
+    position = (inter + (cfg.body_offset_fraction * body_len)[:, None] * dvec
+                + (cfg.body_offset_across_fraction * body_len)[:, None] * across)
     tail_length = torch.sqrt(((tail_line[:, 0] - inter) ** 2).sum(dim=1))
 
     centre = 0.5 * (bx0 + bx1).float()

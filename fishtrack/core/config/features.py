@@ -256,6 +256,11 @@ class FeatureConfig:
         body_offset_fraction: §5.2 moves the tail/body intersection "along the body line" to
             the body centre. The offset is this fraction of the body-line length from the
             intersection to the line's far (head-side) end.
+        body_offset_across_fraction: ... and this fraction of the same length across the
+            body line, towards the belly (image down for an upright fish): the lateral band
+            runs above the body's centre, so a point on the body line sits above the centre
+            by a share of the fish's size (issue 12: without it the position was 2–3 px
+            above the centre on every heading).
         body_section_fraction: §5.3.2 measures the body-line width on "a section at the
             centre of the body-line segmented region": the central fraction of the body
             interval's columns whose pixel area, divided by its length, is the width s.
@@ -279,8 +284,13 @@ class FeatureConfig:
     gabor: GaborConfig = field(default_factory=GaborConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     canny: CannyConfig = field(default_factory=CannyConfig)
-    # §5.2 (no value in the thesis; tuned on synthetic clear dives, seeds 0 and 1)
-    body_offset_fraction: float = 0.62
+    # §5.2 (no value in the thesis). Both fractions are least-squares fits of the true body
+    # centre on the fitted lines over the calibration dives of benchmarks/confidence_dives.py
+    # (seeds 100–103, side-on, fully visible frames of every scenario, 320×240); judged on
+    # the held-out seeds by benchmarks/calibrate_confidence.py (the position-error table).
+    # The former 0.62 (tuned on clear seeds 0 and 1) left the estimate 3–4 px behind the centre.
+    body_offset_fraction: float = 0.676
+    body_offset_across_fraction: float = 0.045
     # §5.3.2
     body_section_fraction: float = 0.5
     # eq. 2.21
@@ -341,8 +351,12 @@ class ConfidenceConfig:
             the fish's image length of its body centre (0.25 L: inside the body).
     """
 
-    gabor_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 10.0, 0.0)
-    gabor_bias: float = -2.0
+    # fitted by `python -m benchmarks.calibrate_confidence` (benchmarks/results/confidence.json;
+    # held-out ECE 0.056 over 929 valid frames, no-fish dives valid 16.7 % -> 0.1 % of frames)
+    gabor_weights: tuple[float, ...] = (-3.2072, -1.0301, -0.2245, -0.0066, 4.4129, -1.9807,
+                                        2.1428, 4.1164, -38.5473, -2.0927)
+    gabor_bias: float = -5.6712
+    # a first mapping of the tracker's own confidence (not yet fitted: see the README)
     sift_weights: tuple[float, ...] = (6.0, 0.0, 0.0, 0.0, -4.0)
     sift_bias: float = -3.0
     gabor_threshold: float = 0.5
