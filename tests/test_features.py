@@ -47,7 +47,8 @@ def make_fish(cx=80.0, cy=60.0, length=90.0, tilt=0.0, facing=1, seed=0, contras
     img[(np.abs(u + 0.4 * L) <= 0.015 * L) & tail] -= 0.10 * contrast
     img += rng.normal(0, noise, img.shape)
     truth = dict(x=cx, y=cy, length=L, orientation=math.atan2(ay, ax),
-                 tail_x=cx - 0.4 * L * ax, tail_y=cy - 0.4 * L * ay)
+                 tail_x=cx - 0.4 * L * ax, tail_y=cy - 0.4 * L * ay,
+                 body_x=cx + 0.1 * L * ax, body_y=cy + 0.1 * L * ay)
     return np.clip(img, 0, 1).astype(np.float32), truth
 
 
@@ -82,8 +83,11 @@ def test_finds_fish_with_exact_truth(fish_batch, tuned_obs):
         if not bool(obs.valid[i]):
             continue
         pos = np.asarray(obs.position_xy[i])
-        # Position within 10 % of the fish length (the issue's bound on synthetic dives).
-        assert np.hypot(pos[0] - t["x"], pos[1] - t["y"]) <= 0.10 * t["length"], (i, pos, t)
+        # Position within 10 % of the fish length (the issue's bound on synthetic dives) of
+        # the body's centre (§5.2; the ellipse's centre, u = 0.1 L, here; issue 12 moved the
+        # estimate from near the length's midpoint to the body centre). This drawing's band
+        # runs on the body axis, the dives' above it, so the across-offset adds ~0.03 L.
+        assert np.hypot(pos[0] - t["body_x"], pos[1] - t["body_y"]) <= 0.10 * t["length"], (i, pos, t)
         # Orientation: the body line points to the head (within 0.15 rad, angle wrapped).
         d = (float(obs.orientation_rad[i]) - t["orientation"] + math.pi) % (2 * math.pi) - math.pi
         assert abs(d) < 0.15, (i, float(obs.orientation_rad[i]), t["orientation"])
