@@ -356,9 +356,11 @@ class ConfidenceConfig:
     gabor_weights: tuple[float, ...] = (-3.2072, -1.0301, -0.2245, -0.0066, 4.4129, -1.9807,
                                         2.1428, 4.1164, -38.5473, -2.0927)
     gabor_bias: float = -5.6712
-    # a first mapping of the tracker's own confidence (not yet fitted: see the README)
+    # a first mapping of the tracker's own confidence, NOT fitted (see the README): 0.5
+    # where it equals TrackerConfig.lost_confidence (0.35), so the threshold keeps the
+    # frames the tracker itself keeps; lost frames far below
     sift_weights: tuple[float, ...] = (6.0, 0.0, 0.0, 0.0, -4.0)
-    sift_bias: float = -3.0
+    sift_bias: float = -2.1
     gabor_threshold: float = 0.5
     sift_threshold: float = 0.5
     label_radius_fraction: float = 0.25
