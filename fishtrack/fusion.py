@@ -53,8 +53,8 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         estimator: "ekf" (forward, or RTS-smoothed with ``smooth``) or "hold-last" (§5.3.3).
         fusion_config: ``FusionConfig``; fusion_params: a fitted one that replaces it.
         confidence: optional (F,) detection confidence in [0, 1] of the video path (None: 1
-            where valid); the EKF rejects frames below ``min_video_confidence`` and
-            down-weights the rest, hold-last drops those below it.
+            where valid); the EKF rejects frames below ``min_video_confidence`` (and
+            down-weights the rest with ``video_confidence_weighting``), hold-last drops them.
         diagnostics: optional dict, filled with ``frames``, ``tracked_frames``,
             ``lost_from_frame`` (start of the lost span that runs to the end, or None),
             ``lost_spans`` [(first, last)], and for the EKF ``consistency``

@@ -69,7 +69,7 @@ def test_gate_rejects_an_outlier_burst(dive):
     assert err.max() < 1.0, err
 
 
-def test_low_confidence_frames_are_rejected_and_others_down_weighted(dive):
+def test_low_confidence_frames_are_rejected_and_others_down_weighted_when_asked(dive):
     conf = np.ones(len(dive.video_times))
     conf[BURST] = 0.2  # the video path doubts these frames
     s, est, out = _run(dive, xy=_burst(dive), confidence=conf)
@@ -84,8 +84,9 @@ def test_low_confidence_frames_are_rejected_and_others_down_weighted(dive):
     k = 150
     conf2 = np.ones(len(dive.video_times))
     conf2[k] = 0.6
-    s2, _, out2 = _run(dive, confidence=conf2)
-    s1, _, out1 = _run(dive)
+    weighted = FusionConfig(video_confidence_weighting=True)
+    s2, _, out2 = _run(dive, confidence=conf2, config=weighted)
+    s1, _, out1 = _run(dive, config=weighted)
     r1, r2 = _frame_rows(s1, out1)[k], _frame_rows(s2, out2)[k]
     R = np.asarray(s1.R)[r1]
     S1, S2 = np.asarray(out1.S)[r1], np.asarray(out2.S)[r2]

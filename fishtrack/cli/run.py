@@ -90,7 +90,7 @@ def run_and_report(dive_path: pathlib.Path, out: pathlib.Path, kw: dict, *, vide
     write_summary(out / "summary.json", summary)
     plot_track(tr, dive.truth, out / "track.png", title=f"{dive_path.name}: {tr.method}/{tr.backend}")
     if "nis_video" in tr.columns:
-        from .figures import plot_innovations
+        from ..figures import plot_innovations
 
         plot_innovations(tr, out / "innovations.png", title=f"{dive_path.name}: NIS per sensor")
     if video:

@@ -25,7 +25,7 @@ What happens to awkward rows (each sets a bit in ``FilterOutput.flags``):
   applied.
 * ``FLAG_LOW_CONFIDENCE``: a camera row whose detection confidence (``MeasurementStream.confidence``)
   is below ``min_confidence``: rejected like a gated row (the video path itself doubts that it
-  saw the fish). Camera rows above it are down-weighted: R / confidence.
+  saw the fish). With ``confidence_weighting`` the camera rows above it get R / confidence.
 * ``FLAG_CLOCK_BACKWARDS``: the row's time is earlier than the filter's clock. The filter does
   not predict backwards (Δt = 0); it updates with the row and takes its time as the new clock,
   so a clock that jumped back goes on from there. Out-of-order rows from two sensors are best
@@ -196,14 +196,16 @@ def _gate_table(gate_probability: float, dtype):
 
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
-                                               "mono_bias", "min_confidence"))
+                                               "mono_bias", "min_confidence",
+                                               "confidence_weighting"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
                x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
                model: str = "cv", velocity_tau_s: float | None = None,
                reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,
                mono_bias: bool = False,
-               min_confidence: float = FusionConfig.min_video_confidence) -> FilterOutput:
+               min_confidence: float = FusionConfig.min_video_confidence,
+               confidence_weighting: bool = FusionConfig.video_confidence_weighting) -> FilterOutput:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -226,8 +228,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         pixel_bias: add Gauss–Markov pixel-bias states b_u, b_v to camera rows (static).
         mono_bias: add a Gauss–Markov log-range bias b_m to monocular ranges (static).
         min_confidence: camera rows whose ``stream.confidence`` is below this are rejected
-            (``FLAG_LOW_CONFIDENCE``); the others get R / confidence (static). Ignored when the
-            stream has no confidence.
+            (``FLAG_LOW_CONFIDENCE``) (static). Ignored when the stream has no confidence.
+        confidence_weighting: give the other camera rows R / confidence (static).
 
     Returns:
         ``FilterOutput`` (N rows).
@@ -282,7 +284,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         camera_row = kind != KIND_SONAR
         low_conf = valid & camera_row & (conf < min_confidence)
         # a less confident detection counts as a noisier one (weighted likelihood: R / c)
-        R_eff = jnp.where(camera_row & ~low_conf, R_eff / jnp.maximum(conf, 1e-3), R_eff)
+        if confidence_weighting:
+            R_eff = jnp.where(camera_row & ~low_conf, R_eff / jnp.maximum(conf, 1e-3), R_eff)
 
         hx = h_fn(x_pred, kind, geometry)
         H = jax.jacfwd(h_fn)(x_pred, kind, geometry)
@@ -461,7 +464,8 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
                      use_gate=config.use_gate, model=model, velocity_tau_s=config.velocity_tau_s,
                      reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
                      pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
-                     min_confidence=config.min_video_confidence)
+                     min_confidence=config.min_video_confidence,
+                     confidence_weighting=config.video_confidence_weighting)
     sm = rts_smooth(out) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)

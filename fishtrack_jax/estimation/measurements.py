@@ -54,7 +54,8 @@ class MeasurementStream(NamedTuple):
             in float64; the filters never use it).
         confidence: (N,) detection confidence in [0, 1] of the video rows (1 for sonar rows),
             or None (every row fully confident). The EKF rejects camera rows below
-            ``FusionConfig.min_video_confidence`` and down-weights the others (R / confidence).
+            ``FusionConfig.min_video_confidence`` (and down-weights the others, R / confidence,
+            with ``FusionConfig.video_confidence_weighting``).
     """
 
     times: Float[Array, " N"]

@@ -126,10 +126,13 @@ class FusionConfig:
     #: The same for video frames (30 = one second of rejected frames).
     reacquire_after_camera: int = 30
     #: Video frames whose detection confidence (the video path's per-frame ``confidence``,
-    #: in [0, 1]) is below this are rejected by the EKF (``FLAG_LOW_CONFIDENCE``); the others
-    #: are down-weighted, R / confidence (chosen: 0.5, a detection the path itself rates no
-    #: likelier than not to be the fish is not a measurement of it).
+    #: in [0, 1]) is below this are rejected by the EKF (``FLAG_LOW_CONFIDENCE``) (chosen:
+    #: 0.5, a detection the path itself rates no likelier than not to be the fish is not a
+    #: measurement of it; the same as ``ConfidenceConfig``'s thresholds of both paths).
     min_video_confidence: float = 0.5
+    #: Down-weight the accepted video frames by their confidence, R / confidence (off by
+    #: default: the confidence is a first mapping, and the presets were calibrated without it).
+    video_confidence_weighting: bool = False
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
