@@ -13,12 +13,16 @@
    (σ_u², σ_v², the monocular variance scale) maximise the innovation likelihood summed over
    every calibration dive (the EKF of ``fishtrack_jax.estimation``, gate off, the other
    values of ``FusionConfig.video_tracking()``; sonar rows keep each contact's own sds).
-4. **Coverage inflation.** The video path's errors are correlated over seconds (a bias of
-   the §5.2 position estimate, the tail beat), so white-noise sds fitted to them give bands
-   too narrow. One factor k multiplies the fitted pixel sds and √(monocular variance scale):
-   the smallest k (bisection on [1, 20]) at which the pooled 2σ coverage of range, bearing
-   and depth on the calibration set (RTS-smoothed, with sonar, ``fishtrack.evaluate``) is
-   each ≥ 95 %.
+4. **Coverage scaling.** The video path's errors are correlated over seconds (a bias of
+   the §5.2 position estimate, the tail beat) and include gross failures (seaweed, a second
+   fish), so white-noise sds fitted to them are not the sds that cover the truth. One factor
+   k multiplies the fitted pixel sds and √(monocular variance scale): the smallest k
+   (bisection in log k on [0.1, 20]) at which the pooled 2σ coverage of each ``--targets``
+   quantity (default range and bearing, which these sds set) on the calibration set
+   (RTS-smoothed, with sonar, gate on, ``fishtrack.evaluate``) is ≥ 95 %. Depth is reported,
+   not targeted: a first run that targeted it too ran k to the bound (20, pixel sd 416 px)
+   with depth stuck at 94 %, its misses coming from dives where the path is fooled, which
+   no white-noise sd covers.
 5. **Held-out figures** with the resulting preset: pooled 2σ coverage of range / bearing /
    depth, its spread over dives (min, 10th percentile, median; share of dives inside
    80–100 %), range / bearing / depth RMSE, with and without sonar.
@@ -216,6 +220,8 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=pathlib.Path, default=pathlib.Path("/tmp/fishtrack_calibrate_fusion"),
                     help="dive folders and stage-1 cache")
     ap.add_argument("--max-steps", type=int, default=60, help="BFGS iterations of the pooled fit")
+    ap.add_argument("--targets", default="range_m,bearing_rad",
+                    help="quantities whose pooled calibration 2-sigma coverage must reach 95 %%")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -250,19 +256,21 @@ def main(argv=None) -> int:
     fit, fitted = _pooled_fit(cal_dives, cal_arrays, base, args.max_steps)
     print(f"pooled fit: {fit}", flush=True)
 
+    targets = [t.strip() for t in args.targets.split(",") if t.strip()]
+
     def cal_min_coverage(k):
         cfg = _inflated(fitted, k)
         pooled = _pooled([_score(d, a, cfg) for d, a in zip(cal_dives, cal_arrays)])
-        return min(pooled[n]["coverage_2sd"] for n in pooled), pooled
+        return min(pooled[n]["coverage_2sd"] for n in targets), pooled
 
-    lo, hi = 1.0, 20.0
+    lo, hi = 0.1, 20.0
     steps = []
     c_lo, _ = cal_min_coverage(lo)
     steps.append((lo, c_lo))
     if c_lo >= 0.95:
         k = lo
     else:
-        for _ in range(7):
+        for _ in range(8):
             mid = math.sqrt(lo * hi)
             c, _ = cal_min_coverage(mid)
             steps.append((mid, c))
@@ -283,14 +291,15 @@ def main(argv=None) -> int:
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale on the calibration set, then the smallest common "
-                     "inflation k with pooled calibration 2-sigma coverage >= 95 % in range, bearing and depth",
+                     "scale k with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
         "method": "gabor",
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held)},
         "calibration_set": cal, "held_out_set": held,
-        "pooled_fit": fit, "inflation": {"k": k, "bisection": steps},
+        "pooled_fit": fit, "inflation": {"k": k, "targets": targets, "bisection": steps,
+                                          "reached": bool(max(c for _, c in steps) >= 0.95)},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale")},
         "calibration": cal_pooled,
         "held_out": {"smoothed_with_sonar": held_sonar, "smoothed_without_sonar": held_mono,
