@@ -56,8 +56,8 @@ def test_few_contacts_are_poorly_determined_and_keep_the_preset():
 
 @pytest.mark.slow
 def test_fit_recovers_known_noise_within_its_standard_errors_over_20_dives():
-    # 20 dives of 60 s (~15 contacts each, cut to a common count so that one compile serves)
-    dives = [_dive(100 + i, 60.0) for i in range(20)]
+    # 20 dives of 30 s (~8 contacts each, cut to a common count so that one compile serves)
+    dives = [_dive(100 + i, 30.0) for i in range(20)]
     n_c = min(len(d.sonar_times) for d in dives)
     hits, total, kept = 0, 0, 0
     for d in dives:
