@@ -27,7 +27,7 @@ def _dive(seed: int, seconds: float):
 
 
 def _fit(d, n_contacts: int | None = None, fit=None):
-    from fishtrack.estimation_cli import fit_fusion_from_track
+    from fishtrack.cli.fit_fusion import fit_fusion_from_track
 
     g = E.make_geometry(d.focal_px, d.cx, d.cy,
                         camera_mounting=E.mounting(d.camera_T, (0.0, 0.0, 0.0)),
