@@ -26,6 +26,7 @@ __all__ = [
     "ProjectionConfig",
     "CannyConfig",
     "FeatureConfig",
+    "ConfidenceConfig",
 ]
 
 
@@ -255,6 +256,11 @@ class FeatureConfig:
         body_offset_fraction: §5.2 moves the tail/body intersection "along the body line" to
             the body centre. The offset is this fraction of the body-line length from the
             intersection to the line's far (head-side) end.
+        body_offset_across_fraction: ... and this fraction of the same length across the
+            body line, towards the belly (image down for an upright fish): the lateral band
+            runs above the body's centre, so a point on the body line sits above the centre
+            by a share of the fish's size (issue 12: without it the position was 2–3 px
+            above the centre on every heading).
         body_section_fraction: §5.3.2 measures the body-line width on "a section at the
             centre of the body-line segmented region": the central fraction of the body
             interval's columns whose pixel area, divided by its length, is the width s.
@@ -268,14 +274,23 @@ class FeatureConfig:
         tail_margin_px: the tail's centre points (eq. 2.20) are searched in the tail columns
             widened by this many pixels each side (static): the Canny edges of a thin
             thresholded band lie just outside it.
+        evidence_ring_px: width of the ring around the roi whose mean Gabor response is
+            compared with the roi's (``FishObservation.evidence``, the detection
+            confidence): a fish's stripes stand out from the water around it, rock and
+            weed texture continues past the roi (static; 8 px ≈ one Gabor period).
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     gabor: GaborConfig = field(default_factory=GaborConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     canny: CannyConfig = field(default_factory=CannyConfig)
-    # §5.2 (no value in the thesis; tuned on synthetic clear dives, seeds 0 and 1)
-    body_offset_fraction: float = 0.62
+    # §5.2 (no value in the thesis). Both fractions are least-squares fits of the true body
+    # centre on the fitted lines over the calibration dives of benchmarks/confidence_dives.py
+    # (seeds 100–103, side-on, fully visible frames of every scenario, 320×240); judged on
+    # the held-out seeds by benchmarks/calibrate_confidence.py (the position-error table).
+    # The former 0.62 (tuned on clear seeds 0 and 1) left the estimate 3–4 px behind the centre.
+    body_offset_fraction: float = 0.676
+    body_offset_across_fraction: float = 0.045
     # §5.3.2
     body_section_fraction: float = 0.5
     # eq. 2.21
@@ -284,6 +299,8 @@ class FeatureConfig:
     line_inlier_px: float = 3.0
     line_refits: int = 2
     tail_margin_px: int = 2
+    # detection confidence (fishtrack.confidence)
+    evidence_ring_px: int = 8
 
     @classmethod
     def thesis(cls) -> "FeatureConfig":
@@ -307,3 +324,53 @@ class FeatureConfig:
             gabor=GaborConfig(zero_mean=True, n_orientations=4, sigma_x=2.0, period=8.0),
             projection=ProjectionConfig(threshold=0.6, tail_width_a=2.0),
         )
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    """Detection confidence of the video paths and the threshold below which a frame is
+    invalid (issue 12; :mod:`fishtrack.confidence`).
+
+    The confidence is σ(cues · weights + bias), the cues listed in
+    ``fishtrack.confidence.GABOR_CUES`` / ``SIFT_CUES``. The weights are fitted (ridge
+    logistic regression) on the calibration set of ``benchmarks/confidence_dives.py``
+    (seeds 100–103, every scenario with and without the fish, 320×240) by ``python -m
+    benchmarks.calibrate_confidence``, which prints the numbers to paste here and judges
+    them on the disjoint held-out set (seeds 200–202); the label of a frame is "the path's
+    valid observation lies within ``label_radius_fraction`` of the fish's length of the
+    true body centre".
+
+    Attributes:
+        gabor_weights, gabor_bias: the Gabor path's logistic map.
+        sift_weights, sift_bias: the SIFT path's logistic map.
+        gabor_threshold: a Gabor frame with confidence below this is invalid
+            (valid = the path's own valid & confidence ≥ threshold). 0.5 keeps the frames
+            more likely on the fish than not.
+        sift_threshold: the same for the SIFT path.
+        label_radius_fraction: the calibration's "on the fish": within this fraction of
+            the fish's image length of its body centre (0.25 L: inside the body).
+    """
+
+    # fitted by `python -m benchmarks.calibrate_confidence` (benchmarks/results/confidence.json;
+    # held-out ECE 0.056 over 929 valid frames, no-fish dives valid 16.7 % -> 0.1 % of frames)
+    gabor_weights: tuple[float, ...] = (-3.2072, -1.0301, -0.2245, -0.0066, 4.4129, -1.9807,
+                                        2.1428, 4.1164, -38.5473, -2.0927)
+    gabor_bias: float = -5.6712
+    # a first mapping of the tracker's own confidence, NOT fitted (see the README): 0.5
+    # where it equals TrackerConfig.lost_confidence (0.35), so the threshold keeps the
+    # frames the tracker itself keeps; lost frames far below
+    sift_weights: tuple[float, ...] = (6.0, 0.0, 0.0, 0.0, -4.0)
+    sift_bias: float = -2.1
+    gabor_threshold: float = 0.5
+    sift_threshold: float = 0.5
+    label_radius_fraction: float = 0.25
+
+    def __post_init__(self) -> None:
+        for name in ("gabor_threshold", "sift_threshold"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if len(self.gabor_weights) != 10 or len(self.sift_weights) != 5:
+            raise ValueError("ConfidenceConfig needs 10 Gabor weights and 5 SIFT weights "
+                             f"(GABOR_CUES, SIFT_CUES), got {len(self.gabor_weights)} and "
+                             f"{len(self.sift_weights)}")
