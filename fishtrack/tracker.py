@@ -41,7 +41,7 @@ from .monocular import box_monocular_ranges, gabor_monocular_ranges, monocular_r
 from .progress import progress
 from .tracks import Track
 
-__all__ = ["track", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
+__all__ = ["track", "finish_track", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
            "METHODS", "BACKENDS", "ESTIMATORS"]
 
 # the former private names, kept for callers that reach in (tests/test_tracking_bias.py)
@@ -223,6 +223,22 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
     problems.extend(dive.problems)
     elapsed = float(obs.pop("_elapsed_s"))
     sift_init_box = obs.pop("_init_box", None)
+    return finish_track(dive, obs, method=method, backend=backend, problems=problems,
+                        perception_s=elapsed, fusion_config=fusion_config,
+                        fusion_params=fusion_params, estimator=estimator, smooth=smooth,
+                        use_sonar=use_sonar, sift_init_box=sift_init_box)
+
+
+def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend: str,
+                 problems: list[str], perception_s: float, fusion_config, fusion_params,
+                 estimator: str, smooth: bool, use_sonar: bool, sift_init_box=None) -> Track:
+    """Stage 2 of :func:`track`: the track columns, monocular ranges, sonar and fusion.
+
+    ``obs`` is stage 1's per-frame output (the Gabor observation columns, or the SIFT
+    tracker's, with ``frame`` and ``valid``), held in memory or read back from the chunks
+    of a batch run (:mod:`fishtrack.batch`); ``fusion_config`` must already be resolved
+    (:func:`track` picks the method's default)."""
+    elapsed = float(perception_s)
 
     frame = obs["frame"].astype(np.int64)
     times = frame.astype(np.float64) / dive.metadata.fps

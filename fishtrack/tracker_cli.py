@@ -1,4 +1,10 @@
-"""``fishtrack run DIVE --out DIR``: track a recording and write the track, plot and video."""
+"""``fishtrack run DIVE_OR_LIST… --out DIR``: track recordings, write tracks, plots and videos.
+
+One recording given as a folder is written into ``DIR`` itself (as before); several, or a
+list file, each into ``DIR/<name>/``. The work is done by :mod:`fishtrack.batch`: chunked,
+resumable, atomic output, decoding ahead, optionally on a Dask cluster (README, "Batch
+reprocessing"). The exit status is the number of recordings that failed (at most 125).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +13,7 @@ import json
 import pathlib
 import sys
 
+from .core.config.batch import BatchConfig
 from .tracks import Track
 
 
@@ -38,14 +45,37 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="track the fish in a dive folder",
-                       description="Run the tracker (fishtrack.track) on a dive folder — a "
-                                   "synthetic one or your own video with a metadata.json "
+    p = sub.add_parser("run", help="track the fish in dive folders (one or a season of them)",
+                       description="Run the tracker (fishtrack.track) on dive folders — "
+                                   "synthetic ones or your own videos with a metadata.json "
                                    "(see fishtrack.dive.create_dive_from_video) — and write "
-                                   "track.csv, summary.json, track.png and annotated.mp4.")
-    p.add_argument("dive", type=pathlib.Path, help="dive folder (with metadata.json)")
-    p.add_argument("--out", type=pathlib.Path, required=True, help="output folder")
+                                   "track.parquet, track.csv, summary.json, track.png and "
+                                   "annotated.mp4 per recording. Output is chunked and "
+                                   "resumable: the same command again continues where a "
+                                   "killed run stopped. Exit status: the number of "
+                                   "recordings that failed (0: all ran).")
+    p.add_argument("recordings", type=pathlib.Path, nargs="+", metavar="DIVE_OR_LIST",
+                   help="dive folder (with metadata.json), or a text file listing dive "
+                        "folders one per line ('#' comments)")
+    p.add_argument("--out", type=pathlib.Path, required=True,
+                   help="output folder: the recording's own for one dive folder, else "
+                        "one subfolder per recording")
     add_tracking_options(p)
+    p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
+                   help="frames of perception output per saved chunk (default "
+                        f"{BatchConfig().chunk_frames}; rounded up to whole batches)")
+    p.add_argument("--force", action="store_true",
+                   help="replace a run with other settings in an output folder "
+                        "(default: refuse)")
+    p.add_argument("--json-progress", action="store_true",
+                   help="progress as one JSON object per line on stdout (fields: README, "
+                        "'Batch reprocessing'); the human summary is not printed")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="run the recordings on a Dask LocalCluster of N worker processes")
+    g.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the recordings on the Dask cluster of this scheduler (its "
+                        "workers must see --out)")
     p.set_defaults(func=run)
 
 
@@ -96,7 +126,9 @@ def run_and_report(dive_path: pathlib.Path, out: pathlib.Path, kw: dict, *, vide
 
 def print_summary(summary: dict, out: pathlib.Path) -> None:
     ev = summary.get("evaluation")
-    print(f"frames: {summary['frames']}  perception: {summary['perception_fps']:.1f} frames/s  "
+    fps = summary.get("perception_fps", (summary.get("run") or {}).get("perception_fps"))
+    fps_text = f"{fps:.1f} frames/s" if fps else "reused (no frame computed in this run)"
+    print(f"frames: {summary['frames']}  perception: {fps_text}  "
           f"sonar contacts: {summary['n_contacts']}")
     if ev:
         print(f"detection rate (side-on, fully visible): {ev['detection_rate']:.1%} "
@@ -113,18 +145,53 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
                   f"depth {ev['depth_m_within_2sd']:.0%}")
     for p in summary.get("problems", [])[:10]:
         print(f"problem: {p}", file=sys.stderr)
-    print(f"wrote {out}/track.csv, summary.json, track.png" +
-          (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
+    if "outputs" in summary:
+        print(f"wrote {out}/: {', '.join(summary['outputs'])}")
+    else:
+        print(f"wrote {out}/track.csv, summary.json, track.png" +
+              (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
 
 
 def run(args: argparse.Namespace) -> int:
-    hint = f"for a plain video use 'fishtrack track {args.dive} --box X Y W H --out DIR'"
-    if args.dive.is_file() and args.dive.name != "metadata.json":
-        raise ValueError(f"{args.dive} is a file, not a dive folder (a folder with "
-                         f"metadata.json): {hint}")
-    if not args.dive.exists() and args.dive.suffix:
-        raise ValueError(f"{args.dive}: no such dive folder (a folder with metadata.json); {hint}")
-    _, summary = run_and_report(args.dive, args.out, tracking_kwargs(args),
-                                video=not args.no_video, quiet=args.quiet)
-    print_summary(summary, args.out)
-    return 0
+    from .batch import expand_recordings, run_batch
+    from .batch.recordings import is_list_file
+    from .progress import RunProgress
+
+    bcfg = BatchConfig() if args.chunk_frames is None else BatchConfig(
+        chunk_frames=args.chunk_frames)
+    kw = tracking_kwargs(args)
+    kw["show_progress"] = False
+    recs = expand_recordings(args.recordings)
+    single = len(args.recordings) == 1 and not is_list_file(args.recordings[0]) and len(recs) == 1
+    mode = "quiet" if args.quiet else ("json" if args.json_progress else "bars")
+    total = 0
+    if mode != "quiet":  # the overall total (bar, ETA); a recording that cannot open counts 0
+        from .dive import open_dive
+
+        for r in recs:
+            try:
+                total += int(open_dive(r.path).n_frames or 0)
+            except Exception:  # noqa: BLE001 - the runner reports it, with the reason
+                pass
+    reporter = RunProgress(mode, total, overall=not single, interval_s=bcfg.progress_interval_s)
+    failed: list = []
+
+    def on_result(res) -> None:
+        if not res.ok:
+            failed.append(res)
+            where = "" if single else f"{res.name}: "
+            msg = res.message if res.message.startswith(res.name) else where + res.message
+            print(f"fishtrack run: error: {msg}", file=sys.stderr)
+        elif mode != "json" and res.summary is not None:
+            if not single:
+                print(f"== {res.name} -> {res.out}")
+            print_summary(res.summary, pathlib.Path(res.out))
+
+    results = run_batch(recs, args.out, kw, video=not args.no_video, force=args.force,
+                        batch_config=bcfg, single=single, workers=args.workers,
+                        scheduler=args.scheduler, on_event=reporter, on_result=on_result)
+    reporter.close(len(results), len(failed))
+    if failed and not single:
+        print(f"fishtrack run: {len(failed)} of {len(results)} recordings failed: "
+              + ", ".join(r.name for r in failed), file=sys.stderr)
+    return min(len(failed), bcfg.max_exit_status)

@@ -1,0 +1,413 @@
+"""One recording, resumably: stage 1 in checksummed chunks, stage 2 once at the end.
+
+:func:`process_recording` is what ``fishtrack run`` does for each recording, in this process
+or in a Dask worker (:mod:`.distributed`): open and validate the dive (all metadata, truth
+length) before the first frame; compute the stage-1 chunks the folder does not already hold
+(:class:`.store.ChunkStore`), decoding ahead in a background thread (:mod:`.reader`); then
+read the chunks back and run stage 2 (:func:`fishtrack.tracker.finish_track`: monocular
+ranges, sonar contacts, the EKF and RTS smoother of :mod:`fishtrack.fusion`) and write the
+outputs, each write-then-rename.
+
+Nothing here changes a number: a chunk is a whole number of batches, so the batches — and
+every per-frame result — are those of :func:`fishtrack.track` with the same batch size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import time
+import traceback
+from typing import Any, Callable
+
+import numpy as np
+
+from ..core.config.batch import BatchConfig
+from . import atomic
+from .reader import prefetch
+from .store import ChunkStore, RunFolderError
+
+__all__ = ["RecordingResult", "process_recording", "plan_batches", "RecordingError"]
+
+#: Called as ``on_event(kind, **fields)``; kinds: "start", "frames", "stage", "done".
+EventFn = Callable[..., None]
+
+
+class RecordingError(ValueError):
+    """A recording that ran but gave no usable result (e.g. no valid frame at all)."""
+
+
+@dataclasses.dataclass
+class RecordingResult:
+    """What became of one recording (picklable: it comes back from Dask workers).
+
+    Attributes:
+        name: the output folder's name; source: the path given.
+        ok: whether every output was written and the track has valid frames.
+        message: one line: what failed and where, or "" when ok.
+        out: the recording's output folder; summary: summary.json's contents (or None).
+    """
+
+    name: str
+    source: str
+    ok: bool
+    message: str
+    out: str
+    summary: dict[str, Any] | None = None
+
+
+def plan_batches(n_frames: int, batch_size: int, chunk_frames: int) -> tuple[int, int, list[str]]:
+    """The batch size and chunk size actually used, and what was changed and why.
+
+    The batch is capped at the recording's length (a 300-frame dive is not padded to
+    ``--batch-size 4096``: memory and compute scale with the batch); a chunk is a whole
+    number of batches, so chunking never changes a batch."""
+    notes = []
+    batch = int(batch_size)
+    if n_frames > 0 and batch > n_frames:
+        notes.append(f"batch size capped at the recording's {n_frames} frames (asked "
+                     f"{batch_size}): a larger batch would only be padding")
+        batch = n_frames
+    chunk = int(chunk_frames)
+    if chunk % batch:
+        chunk = -(-chunk // batch) * batch
+        notes.append(f"chunk size rounded up from {chunk_frames} to {chunk} frames, a whole "
+                     f"number of {batch}-frame batches")
+    return batch, chunk, notes
+
+
+def _config_dict(cfg: Any) -> Any:
+    if cfg is None:
+        return None
+    if dataclasses.is_dataclass(cfg):
+        return json.loads(json.dumps(dataclasses.asdict(cfg), default=_jsonable))
+    return cfg
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return str(v)
+
+
+def _input_files(dive) -> dict[str, dict[str, Any]]:
+    meta = dive.metadata
+    paths = {"metadata": dive.path / "metadata.json", "video": dive.video_path}
+    if meta.truth:
+        paths["truth"] = dive.path / meta.truth
+    if dive.sonar_capture_path is not None:
+        paths["sonar_capture"] = dive.sonar_capture_path
+    if meta.sonar_truth:
+        paths["sonar_truth"] = dive.path / meta.sonar_truth
+    out = {}
+    for key, p in paths.items():
+        if p.is_file():
+            out[key] = {"path": str(p), "bytes": p.stat().st_size,
+                        "sha256": atomic.sha256_file(p)}
+        else:
+            out[key] = {"path": str(p), "missing": True}
+    return out
+
+
+def _validate_before_frames(dive) -> None:
+    """Fail now, not after the whole pass: truth that cannot be read or is too short."""
+    truth = dive.truth  # reads and parses truth.csv (DiveError names file and line)
+    if truth is not None and len(truth) < dive.n_frames:
+        raise RecordingError(f"{dive.path / dive.metadata.truth}: has {len(truth)} rows but "
+                             f"the video has {dive.n_frames} frames; fix or drop 'truth' in "
+                             "metadata.json")
+
+
+def _resolve_configs(kw: dict[str, Any]) -> tuple[Any, Any]:
+    from ..core.config.features import FeatureConfig
+    from ..core.config.fusion import FusionConfig
+
+    method = kw.get("method", "gabor")
+    fc = kw.get("feature_config") or FeatureConfig.tuned()
+    fus = kw.get("fusion_config")
+    if fus is None and kw.get("fusion_params") is None:
+        fus = FusionConfig.sift_tracking() if method == "sift" else FusionConfig.video_tracking()
+    return fc, fus
+
+
+def _compile_cache_state() -> dict[str, Any]:
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    state: dict[str, Any] = {"enabled": bool(folder), "folder": folder}
+    if folder and os.path.isdir(folder):
+        state["entries"] = sum(1 for _ in os.scandir(folder))
+    return state
+
+
+def _gabor_chunk(ops, dive, first: int, stop: int, batch: int, config, depth: int,
+                 on_frames: Callable[[int], None]) -> dict[str, np.ndarray]:
+    rows: dict[str, list[np.ndarray]] = {}
+    for fb in prefetch(dive.frames(batch, start=first, stop=stop), depth):
+        m = len(fb)
+        frames = fb.frames
+        if m < batch:  # the recording's last batch: pad so one compiled shape serves all
+            frames = np.concatenate([frames, np.zeros((batch - m,) + frames.shape[1:],
+                                                      frames.dtype)])
+        obs = ops.extract_features(frames, config)
+        for k, v in obs._asdict().items():
+            rows.setdefault(k, []).append(np.asarray(v)[:m])
+        rows.setdefault("frame", []).append(fb.index)
+        rows.setdefault("frame_ok", []).append(fb.ok)
+        on_frames(m)
+    if not rows:
+        return {}
+    out = {k: np.concatenate(v) for k, v in rows.items()}
+    out["valid"] = out["valid"] & out["frame_ok"]
+    return out
+
+
+def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
+            bcfg: BatchConfig, emit: EventFn) -> dict[str, Any]:
+    """Compute the chunks the store lacks; returns counts and the perception time."""
+    from ..backends import get as get_backend
+
+    method = kw.get("method", "gabor")
+    n = dive.n_frames
+    n_chunks = max(1, -(-n // chunk))
+    done = store.done_chunks()
+    reused = [i for i in range(n_chunks) if i in done]
+    frames_done = sum(done[i]["rows"] for i in reused)
+    emit("frames", done=frames_done, total=n)
+    computed, t_compute = 0, 0.0
+    if store.manifest["stage1"].get("complete"):
+        return {"chunks": n_chunks, "chunks_reused": len(reused), "chunks_computed": 0,
+                "perception_s": 0.0}
+    feature_config, _ = _resolve_configs(kw)
+    if method == "gabor":
+        ops = get_backend(kw.get("backend", "jax"))
+        for i in range(n_chunks):
+            if i in done:
+                continue
+            first, stop = i * chunk, min(n, (i + 1) * chunk)
+            n_problems = len(dive.problems)
+            t0 = time.perf_counter()
+
+            def on_frames(m: int) -> None:
+                nonlocal frames_done
+                frames_done += m
+                emit("frames", done=frames_done, total=n)
+
+            cols = _gabor_chunk(ops, dive, first, stop, batch, feature_config,
+                                bcfg.prefetch_batches, on_frames)
+            t_compute += time.perf_counter() - t0
+            if not cols:  # the video ended before this chunk (dive.problems says so)
+                break
+            store.write_chunk(i, first, int(cols["frame"][-1]) + 1, cols,
+                              dive.problems[n_problems:])
+            computed += 1
+            if int(cols["frame"][-1]) + 1 < stop:
+                break  # ended early inside this chunk: nothing after it to read
+    else:
+        # The SIFT tracker carries its state (window, model) from frame to frame, so its
+        # pass cannot restart at a chunk boundary: it runs whole and is stored as chunks
+        # at the end (a kill during it costs the pass; a kill after it costs nothing).
+        from ..tracker import _sift_stage
+
+        problems: list[str] = []
+        t0 = time.perf_counter()
+        obs = _sift_stage(dive, kw.get("backend", "jax"), batch, kw.get("init_box"), False,
+                          problems, kw.get("init_point"))
+        t_compute = time.perf_counter() - t0
+        obs.pop("_elapsed_s", None)
+        init_box = obs.pop("_init_box", None)
+        rows = len(obs["frame"])
+        problems += [p for p in dive.problems if p not in problems]
+        for i in range(max(1, -(-rows // chunk))):
+            sl = slice(i * chunk, min(rows, (i + 1) * chunk))
+            store.write_chunk(i, sl.start, sl.stop, {k: v[sl] for k, v in obs.items()},
+                              problems if i == 0 else [],
+                              {"init_box": None if init_box is None else
+                               [float(x) for x in init_box]})
+            computed += 1
+        frames_done = rows
+        emit("frames", done=frames_done, total=n)
+    store.mark_stage1_complete({"frames": int(frames_done)})
+    return {"chunks": n_chunks, "chunks_reused": len(reused), "chunks_computed": computed,
+            "perception_s": t_compute}
+
+
+def process_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dict[str, Any],
+                      *, name: str | None = None, video: bool = True, force: bool = False,
+                      batch_config: BatchConfig | None = None,
+                      on_event: EventFn | None = None) -> RecordingResult:
+    """Track one recording into *out*, resuming what an earlier run there finished.
+
+    Args:
+        source: a dive folder (or its metadata.json).
+        out: the recording's output folder.
+        kw: :func:`fishtrack.track`'s keyword arguments (``tracker_cli.tracking_kwargs``).
+        name: the recording's name in messages and progress (default: the folder's).
+        video: write annotated.mp4 (False removes one left by an earlier run).
+        force: replace a run with other settings in *out*.
+        batch_config: chunking/streaming settings (``BatchConfig()``).
+        on_event: progress callback, ``on_event(kind, name=..., **fields)``.
+
+    Returns:
+        :class:`RecordingResult`; a bad recording is a result with ``ok=False`` and a
+        one-line message, never an exception (the other recordings of a batch go on).
+    """
+    source = pathlib.Path(source)
+    out = pathlib.Path(out)
+    name = name or source.name
+    bcfg = batch_config or BatchConfig()
+
+    def emit(kind: str, **fields) -> None:
+        if on_event is not None:
+            on_event(kind, name=name, **fields)
+
+    t_start = time.perf_counter()
+    try:
+        return _process(source, out, kw, name, video, force, bcfg, emit, t_start)
+    except Exception as exc:  # noqa: BLE001 - one bad recording must not stop the batch
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if os.environ.get("FISHTRACK_TRACEBACK") == "1":
+            traceback.print_exc()
+        emit("done", ok=False, message=msg)
+        return RecordingResult(name=name, source=str(source), ok=False, message=msg,
+                               out=str(out))
+
+
+def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> RecordingResult:
+    from .. import __version__
+    from ..dive import open_dive
+    from ..report import annotate_video, plot_track
+    from ..tracker import evaluate, finish_track
+
+    if not source.exists():
+        raise FileNotFoundError(f"{source}: no such dive folder or file")
+    if source.is_file() and source.name != "metadata.json":
+        raise RecordingError(f"{source} is a file, not a dive folder (a folder with "
+                             f"metadata.json): for a plain video use 'fishtrack track "
+                             f"{source} --box X Y W H --out DIR'")
+    if source.is_dir() and not (source / "metadata.json").is_file():
+        raise RecordingError(f"{source}: not a recording (no metadata.json in the folder)")
+    t0 = time.perf_counter()
+    dive = open_dive(source)
+    open_problems = list(dive.problems)  # found while opening (frame-count mismatch, ...)
+    _validate_before_frames(dive)
+    n = dive.n_frames
+    if not n or n < 1:
+        raise RecordingError(f"{dive.video_path}: the video has no frames")
+    batch, chunk, notes = plan_batches(n, kw.get("batch_size", 16), bcfg.chunk_frames)
+    feature_config, fusion_config = _resolve_configs(kw)
+    method = kw.get("method", "gabor")
+    inputs = _input_files(dive)
+    t_open = time.perf_counter() - t0
+    settings = {
+        "fishtrack_version": __version__,
+        "method": method, "backend": kw.get("backend", "jax"), "batch_size": batch,
+        "chunk_frames": chunk, "estimator": kw.get("estimator", "ekf"),
+        "smooth": bool(kw.get("smooth", True)), "use_sonar": bool(kw.get("use_sonar", True)),
+        "init_box": None if kw.get("init_box") is None else [float(v) for v in kw["init_box"]],
+        "feature_config": _config_dict(feature_config) if method == "gabor" else None,
+        "fusion_config": _config_dict(fusion_config),
+        "fusion_params": _config_dict(kw.get("fusion_params")),
+        "recording": dive.metadata.to_dict(),  # camera, fish prior, mountings, sonar offset
+        "inputs": {k: {kk: vv for kk, vv in v.items() if kk != "path"}
+                   for k, v in inputs.items()},
+    }
+    store = ChunkStore(out, settings, force=force)
+    emit("start", total=n, out=str(out))
+    if store.outputs_intact() and (("annotated.mp4" in store.manifest["outputs"]) == video):
+        summary = json.loads((out / "summary.json").read_text())
+        emit("done", ok=True, message="", skipped="already finished")
+        return RecordingResult(name=name, source=str(source), ok=True, message="",
+                               out=str(out), summary=summary)
+    store.clear_outputs()
+    emit("stage", stage="perception")
+    s1 = _stage1(dive, store, kw, batch, chunk, bcfg, emit)
+
+    emit("stage", stage="estimation")
+    t0 = time.perf_counter()
+    obs = store.read_columns()
+    obs.pop("frame_ok", None)
+    problems = open_problems + [p for p in store.problems() if p not in open_problems]
+    init_box = None
+    if method == "sift":
+        ib = store.manifest["chunks"][0].get("init_box")
+        init_box = None if ib is None else np.asarray(ib, np.float64)
+    tr = finish_track(dive, obs, method=method, backend=settings["backend"],
+                      problems=problems, perception_s=s1["perception_s"],
+                      fusion_config=fusion_config, fusion_params=kw.get("fusion_params"),
+                      estimator=settings["estimator"], smooth=settings["smooth"],
+                      use_sonar=settings["use_sonar"], sift_init_box=init_box)
+    t_estimate = time.perf_counter() - t0
+    n_valid = int(np.count_nonzero(tr["valid"]))
+    skipped = list(notes)
+    if not settings["use_sonar"]:
+        skipped.append("sonar: --no-sonar")
+    elif dive.sonar_capture_path is None:
+        skipped.append("sonar: the recording has no sonar capture")
+    if dive.truth is None:
+        skipped.append("evaluation: the recording has no truth")
+    if not video:
+        skipped.append("annotated.mp4: --no-video")
+
+    t0 = time.perf_counter()
+    with atomic.atomic_path(out / "track.parquet") as tmp:
+        _write_track_parquet(tr, tmp)
+    with atomic.atomic_path(out / "track.csv") as tmp:
+        tr.to_csv(tmp)
+    t_export = time.perf_counter() - t0
+    evaluation = None
+    if dive.truth is not None and n_valid:
+        evaluation = evaluate(tr, dive)
+    t0 = time.perf_counter()
+    with atomic.atomic_path(out / "track.png") as tmp:
+        plot_track(tr, dive.truth, tmp, title=f"{name}: {tr.method}/{tr.backend}")
+    t_plot = time.perf_counter() - t0
+    t_video = 0.0
+    written = ["track.parquet", "track.csv", "track.png"]
+    if video and n_valid:
+        t0 = time.perf_counter()
+        with atomic.atomic_path(out / "annotated.mp4") as tmp:
+            annotate_video(dive, tr, tmp, show_progress=False)
+        t_video = time.perf_counter() - t0
+        written.append("annotated.mp4")
+    summary = {
+        "recording": name, "source": str(source), "fishtrack_version": __version__,
+        "frames": len(tr), "valid_frames": n_valid, "n_contacts": tr.info["n_contacts"],
+        "method": tr.method, "backend": tr.backend,
+        "settings": settings, "inputs": inputs, "problems": tr.problems, "skipped": skipped,
+        "outputs": written + ["summary.json"],
+        "evaluation": evaluation,
+        # below: how this run went, not what it computed (differs between a clean and a
+        # resumed run; everything above does not)
+        "timings_s": {"open_and_checksum": t_open, "perception": s1["perception_s"],
+                      "estimation": t_estimate, "export": t_export, "plot": t_plot,
+                      "annotate": t_video, "total": time.perf_counter() - t_start},
+        "run": {"chunks": s1["chunks"], "chunks_reused": s1["chunks_reused"],
+                "chunks_computed": s1["chunks_computed"], "discarded": store.discarded,
+                "perception_fps": (len(tr) / s1["perception_s"]
+                                   if s1["perception_s"] > 0 else None),
+                "compile_cache": _compile_cache_state(), "host": platform.node(),
+                "pid": os.getpid()},
+    }
+    atomic.write_text(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable)
+                      + "\n")
+    if not n_valid:
+        raise RecordingError(f"{name}: no frame of {len(tr)} gave a valid fish position "
+                             "(all-NaN track); outputs written but the recording counts as "
+                             "failed")
+    store.record_outputs(written + ["summary.json"])
+    emit("done", ok=True, message="")
+    return RecordingResult(name=name, source=str(source), ok=True, message="", out=str(out),
+                           summary=summary)
+
+
+def _write_track_parquet(tr, path: pathlib.Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names = tr.ordered_names()
+    pq.write_table(pa.table({n: np.asarray(tr.columns[n]) for n in names}), path,
+                   compression="zstd")
