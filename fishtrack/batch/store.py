@@ -155,8 +155,8 @@ class ChunkStore:
         if len(kept) != len(self.manifest["chunks"]):
             self.manifest["stage1"] = {"complete": False}
             self.manifest["outputs"] = {}
-        self.manifest["chunks"] = kept
-        self._save()
+            self.manifest["chunks"] = kept
+            self._save()  # only when something changed: a finished folder stays untouched
 
     # ------------------------------------------------------------------ chunks
     def done_chunks(self) -> dict[int, dict[str, Any]]:
