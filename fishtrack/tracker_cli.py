@@ -157,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
     from .batch.recordings import is_list_file
     from .progress import RunProgress
 
+    if getattr(args, "traceback", False):  # a failed recording prints its whole trace
+        import os
+
+        os.environ["FISHTRACK_TRACEBACK"] = "1"
     bcfg = BatchConfig() if args.chunk_frames is None else BatchConfig(
         chunk_frames=args.chunk_frames)
     kw = tracking_kwargs(args)

@@ -1,0 +1,154 @@
+"""Real-time factor of ``fishtrack run``: recording seconds per wall second, end to end.
+
+Each case is a subprocess of the command line (``python -m fishtrack.cli run … --json-progress
+--no-video``), timed on the wall clock from process start to exit, so it counts everything a
+user waits for: import, compile (or the persistent-cache load), decoding, perception, sonar,
+EKF + RTS smoother, the exports and the plot. Reported per case:
+
+- ``rtf_end_to_end``: recording seconds / wall seconds of the whole process;
+- ``rtf_perception``: recording seconds / seconds of the perception stage alone (the
+  steady-state rate a long recording approaches);
+- ``first_frame_s``: wall seconds from start to the first finished batch (start-up cost).
+
+Cases: the synthetic 320×240 30 Hz "clear" dive with sonar (gabor, sift), the real clip in
+``../shared/data/footage/aquarium`` (a dive folder made for it in a temporary folder with
+``create_dive_from_video``; no sonar, no truth: sift starts from the clip's first detector
+box), 1 and 2 Dask workers over two copies of the synthetic dive, and start-up with an empty
+compile cache against a warm one. ``--seconds`` sets the synthetic dive's length.
+
+    PYTHONPATH=$PWD python benchmarks/bench_run.py [--seconds 20] [--skip-dask]
+
+Writes ``benchmarks/results/run.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+from benchmarks._common import QUICK, write_result  # noqa: E402
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+FOOTAGE = REPO.parent / "shared" / "data" / "footage" / "aquarium"
+
+
+def run_cli(args: list[str], env: dict[str, str] | None = None) -> dict:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "fishtrack.cli", "run", *args, "--json-progress",
+                        "--no-video"], capture_output=True, text=True,
+                       env={**os.environ, **(env or {})}, cwd=REPO)
+    wall = time.perf_counter() - t0
+    events = [json.loads(ln) for ln in r.stdout.splitlines() if ln.startswith("{")]
+    first = next((e["t_s"] for e in events if e["event"] == "frames" and e["frames_done"] > 0),
+                 None)
+    return {"rc": r.returncode, "wall_s": wall, "first_frame_s": first, "events": events,
+            "stderr_tail": r.stderr.strip().splitlines()[-3:]}
+
+
+def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
+    frames, perception = 0, 0.0
+    for d in out_dirs:
+        s = json.loads((d / "summary.json").read_text())
+        frames += s["frames"]
+        perception += s["timings_s"]["perception"]
+    seconds = frames / fps
+    return {"frames": frames, "recording_s": seconds, "wall_s": round(run["wall_s"], 2),
+            "rtf_end_to_end": round(seconds / run["wall_s"], 3),
+            "rtf_perception": round(seconds / perception, 3) if perception else None,
+            "first_frame_s": run["first_frame_s"], "rc": run["rc"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=5.0 if QUICK else 20.0)
+    ap.add_argument("--skip-dask", action="store_true")
+    ap.add_argument("--skip-real", action="store_true")
+    args = ap.parse_args()
+    sys.path.insert(0, str(REPO))
+    import fishtrack
+    from fishtrack.cli import compile_cache_dir
+
+    work = pathlib.Path(tempfile.mkdtemp(prefix="bench_run_"))
+    cases: dict[str, dict] = {}
+    skipped: dict[str, str] = {}
+    try:
+        dive = fishtrack.make_dive(work / "clear", seconds=args.seconds, seed=0,
+                                   size=(320, 240))
+        fps = 30.0
+        warm = {"JAX_COMPILATION_CACHE_DIR": str(compile_cache_dir())}
+        for method in ("gabor", "sift"):
+            out = work / f"out_{method}"
+            r = run_cli([str(dive), "--out", str(out), "--method", method], warm)
+            cases[f"synthetic_320x240_{method}"] = (summarise([out], r, fps) if r["rc"] == 0
+                                                   else {"rc": r["rc"], "error": r["stderr_tail"]})
+            print(method, cases[f"synthetic_320x240_{method}"], flush=True)
+        # start-up: an empty compile cache, then the same cache again
+        cache = work / "fresh_cache"
+        for label in ("startup_first_run_empty_cache", "startup_second_run_cached"):
+            out = work / f"out_{label}"
+            r = run_cli([str(dive), "--out", str(out)], {"JAX_COMPILATION_CACHE_DIR": str(cache)})
+            cases[label] = summarise([out], r, fps) if r["rc"] == 0 else {"rc": r["rc"]}
+            print(label, cases[label], flush=True)
+        if not args.skip_real:
+            clip = FOOTAGE / "aquarium_640x360.mp4"
+            if not clip.is_file():
+                skipped["real_clip"] = f"{clip} not found (no shared data beside the checkout)"
+            else:
+                from fishtrack.dive import create_dive_from_video
+
+                real = create_dive_from_video(clip, work / "aquarium")
+                with open(FOOTAGE / "detections.csv", newline="") as fh:
+                    row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+                x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
+                for method, extra in (("gabor", []),
+                                      ("sift", ["--init-box", str(x0), str(y0), str(x1 - x0),
+                                                str(y1 - y0)])):
+                    out = work / f"out_real_{method}"
+                    r = run_cli([str(real), "--out", str(out), "--method", method, *extra], warm)
+                    key = f"real_aquarium_640x360_{method}"
+                    cases[key] = (summarise([out], r, 29.92) if r["rc"] == 0
+                                  else {"rc": r["rc"], "error": r["stderr_tail"]})
+                    print(key, cases[key], flush=True)
+        else:
+            skipped["real_clip"] = "--skip-real"
+        if not args.skip_dask:
+            try:
+                import distributed  # noqa: F401
+            except ImportError:
+                skipped["dask"] = "dask.distributed not installed (the dask extra)"
+            else:
+                copies = []
+                for i in range(2):
+                    d = work / f"copy{i}"
+                    shutil.copytree(dive, d)
+                    copies.append(d)
+                for n in (1, 2):
+                    out = work / f"out_dask{n}"
+                    r = run_cli([*map(str, copies), "--out", str(out), "--workers", str(n)], warm)
+                    key = f"dask_{n}_workers_2x_synthetic_gabor"
+                    cases[key] = (summarise([out / c.name for c in copies], r, fps)
+                                  if r["rc"] == 0 else {"rc": r["rc"], "error": r["stderr_tail"]})
+                    print(key, cases[key], flush=True)
+        else:
+            skipped["dask"] = "--skip-dask"
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    write_result("run", {
+        "note": "wall-clock of whole CLI processes on a shared 2-core machine: under load",
+        "synthetic_seconds": args.seconds, "cases": cases, "skipped": skipped,
+        "targets": {"gabor_rtf": 5.0, "sift_rtf": 1.0}})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""``fishtrack run --workers/--scheduler``: a real Dask LocalCluster equals the serial run.
+
+Four tiny dives run serially in this process (the reference), then on a LocalCluster of two
+worker processes, then again on two workers while one worker process is killed
+(``os._exit`` through ``client.run``) as soon as a recording's first chunk is listed in its
+manifest: Dask reschedules the dead worker's task, which resumes from the chunks in the
+shared folder. Every track.csv and track.parquet must be byte-identical to the serial run's.
+Slow: each worker process imports JAX and loads the compiled programs.
+"""
+
+import json
+import os
+import threading
+import time
+
+import pytest
+
+import fishtrack
+from fishtrack.batch import expand_recordings, run_batch
+from fishtrack.core.config.batch import BatchConfig
+
+pytestmark = pytest.mark.slow
+distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
+
+SIZE = (160, 120)
+CHUNK = BatchConfig(chunk_frames=8)
+KW = {"backend": "jax", "method": "gabor", "batch_size": 8, "estimator": "ekf",
+      "smooth": True, "use_sonar": True, "show_progress": False}
+
+
+@pytest.fixture(scope="module")
+def season(tmp_path_factory):
+    root = tmp_path_factory.mktemp("season")
+    dives = [fishtrack.make_dive(root / f"dive{i}", seconds=1.0, seed=10 + i, size=SIZE)
+             for i in range(4)]
+    recs = expand_recordings(dives)
+    serial = root / "serial"
+    results = run_batch(recs, serial, KW, video=False, batch_config=CHUNK)
+    assert all(r.ok for r in results), [r.message for r in results]
+    return recs, serial
+
+
+@pytest.fixture
+def compile_cache(monkeypatch):
+    # worker processes inherit the environment: share the command line's compile cache
+    from fishtrack.cli import compile_cache_dir
+
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+
+
+def _same_files(recs, a, b):
+    for r in recs:
+        for name in ("track.csv", "track.parquet"):
+            assert (a / r.name / name).read_bytes() == (b / r.name / name).read_bytes(), \
+                (r.name, name)
+
+
+def test_local_cluster_of_two_workers_equals_serial(season, tmp_path, compile_cache):
+    recs, serial = season
+    results = run_batch(recs, tmp_path / "dask", KW, video=False, batch_config=CHUNK,
+                        workers=2)
+    assert sorted(r.name for r in results if r.ok) == sorted(r.name for r in recs)
+    hosts = {r.summary["run"]["pid"] for r in results}
+    assert len(hosts) == 2  # both workers took recordings
+    _same_files(recs, serial, tmp_path / "dask")
+
+
+def test_a_killed_worker_is_survived_with_equal_results(season, tmp_path, compile_cache):
+    from distributed import Client, LocalCluster
+
+    recs, serial = season
+    out = tmp_path / "dask_killed"
+    killed: dict = {}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+
+        def killer():
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 600 and not killed:
+                for worker, keys in client.processing().items():
+                    for key in keys:
+                        name = str(key).removeprefix("fishtrack-run-")
+                        try:
+                            m = json.loads((out / name / "manifest.json").read_text())
+                        except (OSError, ValueError):
+                            continue
+                        if m["chunks"] and not m["stage1"].get("complete"):
+                            killed.update(worker=worker, name=name, chunks=len(m["chunks"]))
+                            client.run(os._exit, 1, workers=[worker], wait=False)
+                            return
+                time.sleep(0.05)
+
+        thread = threading.Thread(target=killer, daemon=True)
+        thread.start()
+        results = run_batch(recs, out, KW, video=False, batch_config=CHUNK,
+                            scheduler=cluster.scheduler_address)
+        thread.join(timeout=10)
+    assert killed, "no worker was caught mid-recording: nothing was tested"
+    assert all(r.ok for r in results), [r.message for r in results]
+    redone = next(r for r in results if r.name == killed["name"])
+    assert redone.summary["run"]["chunks_reused"] >= 1  # resumed the dead worker's chunks
+    _same_files(recs, serial, out)
