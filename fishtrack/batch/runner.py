@@ -244,7 +244,7 @@ def process_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dic
     Args:
         source: a dive folder (or its metadata.json).
         out: the recording's output folder.
-        kw: :func:`fishtrack.track`'s keyword arguments (``tracker_cli.tracking_kwargs``).
+        kw: :func:`fishtrack.track`'s keyword arguments (``fishtrack.cli.run.tracking_kwargs``).
         name: the recording's name in messages and progress (default: the folder's).
         video: write annotated.mp4 (False removes one left by an earlier run).
         force: replace a run with other settings in *out*.

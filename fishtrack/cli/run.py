@@ -13,8 +13,8 @@ import json
 import pathlib
 import sys
 
-from .core.config.batch import BatchConfig
-from .tracks import Track
+from ..core.config.batch import BatchConfig
+from ..tracks import Track
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
@@ -83,16 +83,16 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
     kw: dict = {"backend": args.backend, "method": args.method, "batch_size": args.batch_size,
                 "estimator": args.estimator, "smooth": not args.online,
                 "use_sonar": not args.no_sonar, "show_progress": not args.quiet}
-    from .core.config.features import FeatureConfig
+    from ..core.config.features import FeatureConfig
 
     base = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()
     kw["feature_config"] = base
     if args.gabor_config is not None:
-        from .tune_gabor import load_feature_config
+        from ..tune_gabor import load_feature_config
 
         kw["feature_config"] = load_feature_config(args.gabor_config, base)
     if args.fusion_params is not None:
-        from .estimation_io import load_fusion_params
+        from ..estimation_io import load_fusion_params
 
         kw["fusion_params"] = load_fusion_params(args.fusion_params)
     if args.init_box is not None:
@@ -106,9 +106,9 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
 
 def run_and_report(dive_path: pathlib.Path, out: pathlib.Path, kw: dict, *, video: bool,
                    quiet: bool) -> tuple[Track, dict]:
-    from .dive import open_dive
-    from .report import annotate_video, plot_track
-    from .tracker import evaluate, track, write_summary
+    from ..dive import open_dive
+    from ..report import annotate_video, plot_track
+    from ..tracker import evaluate, track, write_summary
 
     out.mkdir(parents=True, exist_ok=True)
     dive = open_dive(dive_path)
@@ -153,9 +153,9 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .batch import expand_recordings, run_batch
-    from .batch.recordings import is_list_file
-    from .progress import RunProgress
+    from ..batch import expand_recordings, run_batch
+    from ..batch.recordings import is_list_file
+    from ..progress import RunProgress
 
     if getattr(args, "traceback", False):  # a failed recording prints its whole trace
         import os
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     mode = "quiet" if args.quiet else ("json" if args.json_progress else "bars")
     total = 0
     if mode != "quiet":  # the overall total (bar, ETA); a recording that cannot open counts 0
-        from .dive import open_dive
+        from ..dive import open_dive
 
         for r in recs:
             try:
