@@ -89,5 +89,5 @@ def test_sigkill_at_three_points_then_resume_equals_clean_run(tmp_path):
     for name in ("track.csv", "track.parquet"):
         assert (out / name).read_bytes() == (clean / name).read_bytes(), name
     assert _facts_dropped(out / "summary.json") == _facts_dropped(clean / "summary.json")
-    leftovers = [p.name for p in out.rglob("*") if ".partial-" in p.name]
+    leftovers = [p.name for p in out.rglob("*") if ".partial" in p.name]
     assert not leftovers

@@ -71,7 +71,7 @@ def test_chunked_run_equals_the_in_memory_engine(clean_run, reference_csv):
     import pyarrow.parquet as pq
 
     table = pq.read_table(clean_run / "track.parquet")
-    rows = list(csv.reader(io.StringIO(reference_csv)))
+    rows = list(csv.reader(ln for ln in io.StringIO(reference_csv) if not ln.startswith("#")))
     assert table.column_names == rows[0]
     got = Track.read_csv(clean_run / "track.csv")
     for name in ("x_px", "range_m", "depth_m_sd"):  # the CSV keeps 6 significant digits
@@ -138,7 +138,7 @@ def test_killed_during_chunks_resumes_to_identical_output(dives, clean_run, tmp_
     monkeypatch.setattr(store_mod.ChunkStore, "write_chunk", real)
     chunk0 = (out / "stage1" / "chunk-00000.parquet").stat().st_mtime_ns
     # a half-written temporary and an unlisted chunk, as a kill mid-write leaves them
-    (out / "stage1" / ".chunk-00001.partial-999.parquet").write_bytes(b"PAR1 half")
+    (out / "stage1" / ".chunk-00001.x1y2z3.partial.parquet").write_bytes(b"PAR1 half")
     (out / "stage1" / "chunk-00007.parquet").write_bytes(b"not listed")
     res = process_recording(dives[0], out, KW, video=False, batch_config=CHUNK)
     assert res.ok, res.message
@@ -197,10 +197,11 @@ def test_a_folder_with_foreign_outputs_is_refused(dives, tmp_path):
 
 def test_stale_video_is_removed_and_not_claimed(dives, tmp_path):
     out = tmp_path / "b"
-    res = process_recording(dives[1], out, KW, video=True, batch_config=CHUNK)
+    kw = {**KW, "estimator": "none"}  # the video is what is tested, not the fusion
+    res = process_recording(dives[1], out, kw, video=True, batch_config=CHUNK)
     assert res.ok and (out / "annotated.mp4").stat().st_size > 0
     assert "annotated.mp4" in res.summary["outputs"]
-    res = process_recording(dives[1], out, KW, video=False, batch_config=CHUNK)
+    res = process_recording(dives[1], out, kw, video=False, batch_config=CHUNK)
     assert res.ok
     assert not (out / "annotated.mp4").exists()
     assert "annotated.mp4" not in res.summary["outputs"]
@@ -210,12 +211,17 @@ def test_stale_video_is_removed_and_not_claimed(dives, tmp_path):
 def test_batch_size_is_capped_at_the_recording_length(dives, tmp_path):
     assert plan_batches(15, 4096, 1920)[:2] == (15, 1920)  # 1920 = 128 batches of 15
     assert plan_batches(300, 16, 1800)[:2] == (16, 1808)
-    res = process_recording(dives[1], tmp_path / "b", {**KW, "batch_size": 4096},
+    # an 8-frame dive: the capped batch is the shape the other tests compiled
+    eight = fishtrack.make_dive(tmp_path / "eight", seconds=8 / 30, seed=3, size=SIZE,
+                                sonar=False)
+    res = process_recording(eight, tmp_path / "o", {**KW, "batch_size": 4096,
+                                                     "estimator": "none"},
                             video=False, batch_config=BatchConfig())
     assert res.ok, res.message
-    assert res.summary["settings"]["batch_size"] == 15
-    assert any("batch size capped at the recording's 15 frames (asked 4096)" in s
+    assert res.summary["settings"]["batch_size"] == 8
+    assert any("batch size capped at the recording's 8 frames (asked 4096)" in s
                for s in res.summary["skipped"])
+    assert len(Track.read_csv(tmp_path / "o" / "track.csv")) == 8
 
 
 def test_all_invalid_track_is_an_error(dives, tmp_path):
@@ -253,7 +259,7 @@ def test_bad_recordings_fail_alone(dives, tmp_path):
     assert by["b"].ok and (tmp_path / "out" / "b" / "track.csv").exists()
     assert "missing: no such dive folder or file" in by["missing"].message
     assert "metadata.json" in by["badmeta"].message and "fps" in by["badmeta"].message
-    assert "truth.csv: has 4 rows but the video has 15 frames" in by["shorttruth"].message
+    assert "truth.csv has 4 rows but the video has 15 frames" in by["shorttruth"].message
     assert "not a recording (no metadata.json in the folder)" in by["holiday_photos"].message
     assert "is a file, not a dive folder" in by["video.mkv"].message
     assert "fishtrack track" in by["video.mkv"].message

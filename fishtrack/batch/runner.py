@@ -355,8 +355,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     t0 = time.perf_counter()
     with atomic.atomic_path(out / "track.parquet") as tmp:
         _write_track_parquet(tr, tmp)
-    with atomic.atomic_path(out / "track.csv") as tmp:
-        tr.to_csv(tmp)
+    tr.to_csv(out / "track.csv")  # atomic itself, with a row-count and sha256 trailer
     t_export = time.perf_counter() - t0
     evaluation = None
     if dive.truth is not None and n_valid:
@@ -369,8 +368,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     written = ["track.parquet", "track.csv", "track.png"]
     if video and n_valid:
         t0 = time.perf_counter()
-        with atomic.atomic_path(out / "annotated.mp4") as tmp:
-            annotate_video(dive, tr, tmp, show_progress=False)
+        annotate_video(dive, tr, out / "annotated.mp4", show_progress=False)  # atomic itself
         t_video = time.perf_counter() - t0
         written.append("annotated.mp4")
     summary = {
