@@ -2,7 +2,7 @@
 
 Four tiny dives run serially in this process (the reference), then on a LocalCluster of two
 worker processes, then again on two workers while one worker process is killed
-(``os._exit`` through ``client.run``) as soon as a recording's first chunk is listed in its
+(SIGKILL to its pid, found with ``client.run(os.getpid)``) as soon as a recording's first chunk is listed in its
 manifest: Dask reschedules the dead worker's task, which resumes from the chunks in the
 shared folder. Every track.csv and track.parquet must be byte-identical to the serial run's.
 Slow: each worker process imports JAX and loads the compiled programs.
@@ -10,6 +10,7 @@ Slow: each worker process imports JAX and loads the compiled programs.
 
 import json
 import os
+import signal
 import threading
 import time
 
@@ -76,6 +77,8 @@ def test_a_killed_worker_is_survived_with_equal_results(season, tmp_path, compil
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
 
+        pids = client.run(os.getpid)  # {worker address: pid}
+
         def killer():
             t0 = time.monotonic()
             while time.monotonic() - t0 < 600 and not killed:
@@ -88,7 +91,7 @@ def test_a_killed_worker_is_survived_with_equal_results(season, tmp_path, compil
                             continue
                         if m["chunks"] and not m["stage1"].get("complete"):
                             killed.update(worker=worker, name=name, chunks=len(m["chunks"]))
-                            client.run(os._exit, 1, workers=[worker], wait=False)
+                            os.kill(pids[worker], signal.SIGKILL)
                             return
                 time.sleep(0.05)
 
