@@ -355,7 +355,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     t0 = time.perf_counter()
     with atomic.atomic_path(out / "track.parquet") as tmp:
         _write_track_parquet(tr, tmp)
-    tr.to_csv(out / "track.csv")  # atomic itself, with a row-count and sha256 trailer
+    tr.to_csv(out / "track.csv")  # atomic itself, with its rows/sha256 sidecar .meta.json
     t_export = time.perf_counter() - t0
     evaluation = None
     if dive.truth is not None and n_valid:
@@ -365,7 +365,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         plot_track(tr, dive.truth, tmp, title=f"{name}: {tr.method}/{tr.backend}")
     t_plot = time.perf_counter() - t0
     t_video = 0.0
-    written = ["track.parquet", "track.csv", "track.png"]
+    written = ["track.parquet", "track.csv", "track.csv.meta.json", "track.png"]
     if video and n_valid:
         t0 = time.perf_counter()
         annotate_video(dive, tr, out / "annotated.mp4", show_progress=False)  # atomic itself

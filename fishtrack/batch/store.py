@@ -4,7 +4,7 @@ Layout of one recording's output folder::
 
     manifest.json            what is finished: settings fingerprint, chunks, outputs
     stage1/chunk-00000.parquet  per-frame perception results, frames [first, stop)
-    track.parquet, track.csv, summary.json, track.png, annotated.mp4
+    track.parquet, track.csv (+ track.csv.meta.json), summary.json, track.png, annotated.mp4
 
 Every file is written under a temporary name and renamed (:mod:`.atomic`); a chunk counts as
 finished only once the manifest lists it with its SHA-256, so a chunk file that a kill left
@@ -31,7 +31,8 @@ MANIFEST_NAME = "manifest.json"
 FORMAT = "fishtrack-run"
 VERSION = 1
 #: Files the runner writes into a recording's folder, removed by ``--force``.
-OUTPUT_NAMES = ("track.parquet", "track.csv", "summary.json", "track.png", "annotated.mp4")
+OUTPUT_NAMES = ("track.parquet", "track.csv", "track.csv.meta.json", "summary.json", "track.png",
+                "annotated.mp4")
 
 
 class RunFolderError(ValueError):
