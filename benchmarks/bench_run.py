@@ -81,46 +81,33 @@ def main() -> int:
     work = pathlib.Path(tempfile.mkdtemp(prefix="bench_run_"))
     cases: dict[str, dict] = {}
     skipped: dict[str, str] = {}
+
+    def save() -> None:  # after every case: an interrupted benchmark keeps what it measured
+        write_result("run", {
+            "note": "wall-clock of whole CLI processes on a shared 2-core machine: under load",
+            "synthetic_seconds": args.seconds, "cases": cases, "skipped": skipped,
+            "targets": {"gabor_rtf": 5.0, "sift_rtf": 1.0}})
+
+    def record(key: str, r: dict, dirs: list[pathlib.Path], fps: float) -> None:
+        cases[key] = (summarise(dirs, r, fps) if r["rc"] == 0
+                      else {"rc": r["rc"], "error": r["stderr_tail"]})
+        print(key, cases[key], flush=True)
+        save()
+
     try:
         dive = fishtrack.make_dive(work / "clear", seconds=args.seconds, seed=0,
                                    size=(320, 240))
         fps = 30.0
         warm = {"JAX_COMPILATION_CACHE_DIR": str(compile_cache_dir())}
-        for method in ("gabor", "sift"):
-            out = work / f"out_{method}"
-            r = run_cli([str(dive), "--out", str(out), "--method", method], warm)
-            cases[f"synthetic_320x240_{method}"] = (summarise([out], r, fps) if r["rc"] == 0
-                                                   else {"rc": r["rc"], "error": r["stderr_tail"]})
-            print(method, cases[f"synthetic_320x240_{method}"], flush=True)
+        out = work / "out_gabor"
+        record("synthetic_320x240_gabor", run_cli([str(dive), "--out", str(out)], warm),
+               [out], fps)
         # start-up: an empty compile cache, then the same cache again
         cache = work / "fresh_cache"
         for label in ("startup_first_run_empty_cache", "startup_second_run_cached"):
             out = work / f"out_{label}"
-            r = run_cli([str(dive), "--out", str(out)], {"JAX_COMPILATION_CACHE_DIR": str(cache)})
-            cases[label] = summarise([out], r, fps) if r["rc"] == 0 else {"rc": r["rc"]}
-            print(label, cases[label], flush=True)
-        if not args.skip_real:
-            clip = FOOTAGE / "aquarium_640x360.mp4"
-            if not clip.is_file():
-                skipped["real_clip"] = f"{clip} not found (no shared data beside the checkout)"
-            else:
-                from fishtrack.dive import create_dive_from_video
-
-                real = create_dive_from_video(clip, work / "aquarium")
-                with open(FOOTAGE / "detections.csv", newline="") as fh:
-                    row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
-                x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
-                for method, extra in (("gabor", []),
-                                      ("sift", ["--init-box", str(x0), str(y0), str(x1 - x0),
-                                                str(y1 - y0)])):
-                    out = work / f"out_real_{method}"
-                    r = run_cli([str(real), "--out", str(out), "--method", method, *extra], warm)
-                    key = f"real_aquarium_640x360_{method}"
-                    cases[key] = (summarise([out], r, 29.92) if r["rc"] == 0
-                                  else {"rc": r["rc"], "error": r["stderr_tail"]})
-                    print(key, cases[key], flush=True)
-        else:
-            skipped["real_clip"] = "--skip-real"
+            record(label, run_cli([str(dive), "--out", str(out)],
+                                  {"JAX_COMPILATION_CACHE_DIR": str(cache)}), [out], fps)
         if not args.skip_dask:
             try:
                 import distributed  # noqa: F401
@@ -134,19 +121,38 @@ def main() -> int:
                     copies.append(d)
                 for n in (1, 2):
                     out = work / f"out_dask{n}"
-                    r = run_cli([*map(str, copies), "--out", str(out), "--workers", str(n)], warm)
-                    key = f"dask_{n}_workers_2x_synthetic_gabor"
-                    cases[key] = (summarise([out / c.name for c in copies], r, fps)
-                                  if r["rc"] == 0 else {"rc": r["rc"], "error": r["stderr_tail"]})
-                    print(key, cases[key], flush=True)
+                    record(f"dask_{n}_workers_2x_synthetic_gabor",
+                           run_cli([*map(str, copies), "--out", str(out), "--workers", str(n)],
+                                   warm), [out / c.name for c in copies], fps)
         else:
             skipped["dask"] = "--skip-dask"
+        real = None
+        if args.skip_real:
+            skipped["real_clip"] = "--skip-real"
+        elif not (FOOTAGE / "aquarium_640x360.mp4").is_file():
+            skipped["real_clip"] = f"{FOOTAGE} not found (no shared data beside the checkout)"
+        else:
+            from fishtrack.dive import create_dive_from_video
+
+            real = create_dive_from_video(FOOTAGE / "aquarium_640x360.mp4", work / "aquarium")
+            with open(FOOTAGE / "detections.csv", newline="") as fh:
+                row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+            x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
+            real_box = [str(x0), str(y0), str(x1 - x0), str(y1 - y0)]
+            out = work / "out_real_gabor"
+            record("real_aquarium_640x360_gabor",
+                   run_cli([str(real), "--out", str(out)], warm), [out], 29.92)
+        out = work / "out_sift"
+        record("synthetic_320x240_sift",
+               run_cli([str(dive), "--out", str(out), "--method", "sift"], warm), [out], fps)
+        if real is not None:
+            out = work / "out_real_sift"
+            record("real_aquarium_640x360_sift",
+                   run_cli([str(real), "--out", str(out), "--method", "sift", "--init-box",
+                            *real_box], warm), [out], 29.92)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    write_result("run", {
-        "note": "wall-clock of whole CLI processes on a shared 2-core machine: under load",
-        "synthetic_seconds": args.seconds, "cases": cases, "skipped": skipped,
-        "targets": {"gabor_rtf": 5.0, "sift_rtf": 1.0}})
+    save()
     return 0
 
 
