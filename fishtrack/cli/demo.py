@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from .run import add_tracking_options, print_summary, run_and_report, tracking_kwargs
+from .run import add_tracking_options, print_summary, tracking_kwargs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +37,22 @@ def run(args: argparse.Namespace) -> int:
     dive_path = make_dive(out / "dive", scenario=args.scenario, seconds=args.seconds,
                           seed=args.seed, size=parse_size(args.size), progress=not args.quiet)
     print(f"synthesised {dive_path} ({args.scenario}, {args.seconds:g} s)")
-    _, summary = run_and_report(dive_path, out, tracking_kwargs(args), video=not args.no_video,
-                                quiet=args.quiet)
-    print_summary(summary, out)
+    # The same engine as 'fishtrack run' (chunked stage 1, atomic outputs); the dive was just
+    # made again, so an earlier demo in the folder is replaced rather than refused.
+    from ..batch.runner import process_recording
+    from ..core.config.batch import BatchConfig
+    from ..dive import open_dive
+    from ..progress import RunProgress
+
+    kw = tracking_kwargs(args)
+    kw["show_progress"] = False
+    bcfg = BatchConfig()
+    reporter = RunProgress("quiet" if args.quiet else "bars", int(open_dive(dive_path).n_frames or 0),
+                           overall=False, interval_s=bcfg.progress_interval_s)
+    res = process_recording(dive_path, out, kw, name="demo", video=not args.no_video, force=True,
+                            batch_config=bcfg, on_event=reporter)
+    reporter.close(1, 0 if res.ok else 1)
+    if not res.ok:
+        raise RuntimeError(res.message)
+    print_summary(res.summary, out)
     return 0
