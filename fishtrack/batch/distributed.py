@@ -11,7 +11,6 @@ and gives the same files.
 
 from __future__ import annotations
 
-import pathlib
 from typing import Any, Callable, Iterable
 
 from .runner import RecordingResult, process_recording

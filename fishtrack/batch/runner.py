@@ -28,7 +28,7 @@ import numpy as np
 from ..core.config.batch import BatchConfig
 from . import atomic
 from .reader import prefetch
-from .store import ChunkStore, RunFolderError
+from .store import ChunkStore
 
 __all__ = ["RecordingResult", "process_recording", "plan_batches", "RecordingError"]
 

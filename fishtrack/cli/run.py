@@ -9,12 +9,10 @@ reprocessing"). The exit status is the number of recordings that failed (at most
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 
 from ..core.config.batch import BatchConfig
-from ..tracks import Track
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
