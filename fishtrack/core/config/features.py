@@ -344,8 +344,11 @@ class ConfidenceConfig:
         gabor_weights, gabor_bias: the Gabor path's logistic map.
         sift_weights, sift_bias: the SIFT path's logistic map.
         gabor_threshold: a Gabor frame with confidence below this is invalid
-            (valid = the path's own valid & confidence ≥ threshold). 0.5 keeps the frames
-            more likely on the fish than not.
+            (valid = the path's own valid & confidence ≥ threshold). 0.7: the smallest of
+            0.5, 0.6, … whose valid frames are on the fish in ≥ 90 % of cases on the
+            calibration set (0.5: 87 %, 0.7: 92 %; it keeps 90 % of the on-fish frames).
+            At 0.5 the real aquarium clip without a bass kept 8 % of its frames valid,
+            three quarters of them off every fish; at 0.7, 0.5 %.
         sift_threshold: the same for the SIFT path.
         label_radius_fraction: the calibration's "on the fish": within this fraction of
             the fish's image length of its body centre (0.25 L: inside the body).
@@ -361,7 +364,7 @@ class ConfidenceConfig:
     # frames the tracker itself keeps; lost frames far below
     sift_weights: tuple[float, ...] = (6.0, 0.0, 0.0, 0.0, -4.0)
     sift_bias: float = -2.1
-    gabor_threshold: float = 0.5
+    gabor_threshold: float = 0.7
     sift_threshold: float = 0.5
     label_radius_fraction: float = 0.25
 
