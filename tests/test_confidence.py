@@ -144,3 +144,19 @@ def test_nofish_dive_differs_only_where_the_fish_was(fish_and_nofish):
         diff = np.abs(a[k] - b[k]).max(axis=-1)
         assert diff[~near].max() == 0, f"frame {k}: background changed"
         assert diff[masks[k]].mean() > 2, f"frame {k}: no fish drawn in the fish dive"
+
+
+def test_track_carries_confidence_and_gates_valid(fish_and_nofish):
+    from fishtrack import track
+
+    fish, nofish, _, _ = fish_and_nofish
+    thr = ConfidenceConfig().gabor_threshold
+    for dive in (fish, nofish):
+        cols = track(dive, estimator="none", show_progress=False, batch_size=4).columns
+        c = cols["confidence"]
+        assert len(c) == dive.n_frames and ((c >= 0) & (c <= 1)).all()
+        assert not (cols["valid"] & (c < thr)).any()
+    # a threshold of 1 leaves nothing valid
+    cols = track(fish, estimator="none", show_progress=False, batch_size=4,
+                 confidence_config=ConfidenceConfig(gabor_threshold=1.0)).columns
+    assert not cols["valid"].any()
