@@ -87,11 +87,21 @@ def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progres
     out = {k: np.concatenate(v, axis=0) for k, v in rows.items()}
     out["frame"] = np.concatenate(index_parts)
     out["frame_ok"] = np.concatenate(ok_parts)
+    out = gabor_frame_validity(out, dive, confidence_config)
+    out["_elapsed_s"] = np.array(elapsed)
+    return out
+
+
+def gabor_frame_validity(out: dict[str, np.ndarray], dive: Dive,
+                         confidence_config=None) -> dict[str, np.ndarray]:
+    """The Gabor path's per-frame ``valid`` after the frame decoded and the detection
+    confidence (issue 12: P(on the fish); below the threshold the frame is invalid), with the
+    ``confidence`` column added. Row-wise, so a chunk of a recording (``fishtrack run``) gets
+    the same rows as the whole of it (``fishtrack.track``)."""
+    confidence_config = confidence_config or ConfidenceConfig()
     out["valid"] = out["valid"] & out["frame_ok"]
-    # issue 12: P(on the fish) per frame; below the threshold the frame is invalid
     out["confidence"] = gabor_confidence(out, dive.metadata.camera.width, confidence_config)
     out["valid"] = out["valid"] & (out["confidence"] >= confidence_config.gabor_threshold)
-    out["_elapsed_s"] = np.array(elapsed)
     return out
 
 

@@ -92,7 +92,7 @@ def test_manifest_lists_chunks_with_checksums_and_frame_ranges(clean_run):
         np.testing.assert_array_equal(frames, np.arange(c["first_frame"], c["stop_frame"]))
     assert m["settings"]["batch_size"] == BATCH and m["settings"]["chunk_frames"] == 16
     assert set(m["outputs"]) == {"track.parquet", "track.csv", "track.csv.meta.json",
-                                 "track.png", "summary.json"}
+                                 "track.png", "innovations.png", "summary.json"}
 
 
 def test_summary_holds_provenance(clean_run, dives):

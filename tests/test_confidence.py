@@ -160,3 +160,14 @@ def test_track_carries_confidence_and_gates_valid(fish_and_nofish):
     cols = track(fish, estimator="none", show_progress=False, batch_size=4,
                  confidence_config=ConfidenceConfig(gabor_threshold=1.0)).columns
     assert not cols["valid"].any()
+
+
+def test_the_paths_thresholds_sit_at_or_above_the_filters_floor():
+    # one concept, two places it is applied: the video paths invalidate frames below their
+    # calibrated thresholds, the EKF rejects rows below its floor (FusionConfig); a path
+    # threshold under the floor would let the filter silently drop frames the path kept
+    from fishtrack.core.config import ConfidenceConfig, FusionConfig
+
+    floor = FusionConfig().min_video_confidence
+    assert ConfidenceConfig().gabor_threshold >= floor
+    assert ConfidenceConfig().sift_threshold >= floor

@@ -26,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..core.config.batch import BatchConfig
+from ..core.config.features import ConfidenceConfig
 from . import atomic
 from .reader import prefetch
 from .store import ChunkStore
@@ -144,7 +145,7 @@ def _compile_cache_state() -> dict[str, Any]:
 
 
 def _gabor_chunk(ops, dive, first: int, stop: int, batch: int, config, depth: int,
-                 on_frames: Callable[[int], None]) -> dict[str, np.ndarray]:
+                 on_frames: Callable[[int], None], confidence_config=None) -> dict[str, np.ndarray]:
     rows: dict[str, list[np.ndarray]] = {}
     for fb in prefetch(dive.frames(batch, start=first, stop=stop), depth):
         m = len(fb)
@@ -161,8 +162,9 @@ def _gabor_chunk(ops, dive, first: int, stop: int, batch: int, config, depth: in
     if not rows:
         return {}
     out = {k: np.concatenate(v) for k, v in rows.items()}
-    out["valid"] = out["valid"] & out["frame_ok"]
-    return out
+    from ..tracker import gabor_frame_validity
+
+    return gabor_frame_validity(out, dive, confidence_config)
 
 
 def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
@@ -197,7 +199,7 @@ def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
                 emit("frames", done=frames_done, total=n)
 
             cols = _gabor_chunk(ops, dive, first, stop, batch, feature_config,
-                                bcfg.prefetch_batches, on_frames)
+                                bcfg.prefetch_batches, on_frames, kw.get("confidence_config"))
             t_compute += time.perf_counter() - t0
             if not cols:  # the video ended before this chunk (dive.problems says so)
                 break
@@ -215,7 +217,7 @@ def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
         problems: list[str] = []
         t0 = time.perf_counter()
         obs = _sift_stage(dive, kw.get("backend", "jax"), batch, kw.get("init_box"), False,
-                          problems, kw.get("init_point"))
+                          problems, kw.get("init_point"), kw.get("confidence_config"))
         t_compute = time.perf_counter() - t0
         obs.pop("_elapsed_s", None)
         init_box = obs.pop("_init_box", None)
@@ -291,7 +293,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     if source.is_dir() and not (source / "metadata.json").is_file():
         raise RecordingError(f"{source}: not a recording (no metadata.json in the folder)")
     t0 = time.perf_counter()
-    dive = open_dive(source)
+    dive = open_dive(source, sonar_offset_s=kw.get("sonar_offset_s"))
     open_problems = list(dive.problems)  # found while opening (frame-count mismatch, ...)
     _validate_before_frames(dive)
     n = dive.n_frames
@@ -311,6 +313,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         "feature_config": _config_dict(feature_config) if method == "gabor" else None,
         "fusion_config": _config_dict(fusion_config),
         "fusion_params": _config_dict(kw.get("fusion_params")),
+        "confidence_config": _config_dict(kw.get("confidence_config") or ConfidenceConfig()),
         "recording": dive.metadata.to_dict(),  # camera, fish prior, mountings, sonar offset
         "inputs": {k: {kk: vv for kk, vv in v.items() if kk != "path"}
                    for k, v in inputs.items()},

@@ -26,6 +26,10 @@ def add_tracking_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--online", action="store_true",
                    help="report the forward (online) filter instead of the RTS smoother")
     p.add_argument("--no-sonar", action="store_true", help="ignore the dive's sonar capture")
+    p.add_argument("--sonar-offset", type=float, metavar="S",
+                   help="seconds added to the sonar's clock to bring it onto the video's "
+                        "(replaces the metadata's sonar.time_offset_s; a recording whose clocks "
+                        "do not overlap gets a problem line suggesting a value)")
     p.add_argument("--features", choices=("tuned", "thesis"), default="tuned",
                    help="Gabor-path preset: 'tuned' (zero-mean 4-orientation bank, default) or "
                         "'thesis' (the thesis's single filter, sigma_x=1, sigma_y=4, T=8, phi=pi/3)")
@@ -81,6 +85,8 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
     kw: dict = {"backend": args.backend, "method": args.method, "batch_size": args.batch_size,
                 "estimator": args.estimator, "smooth": not args.online,
                 "use_sonar": not args.no_sonar, "show_progress": not args.quiet}
+    if getattr(args, "sonar_offset", None) is not None:  # read where the recording is opened
+        kw["sonar_offset_s"] = float(args.sonar_offset)
     from ..core.config.features import FeatureConfig
 
     base = FeatureConfig.tuned() if args.features == "tuned" else FeatureConfig.thesis()

@@ -6,6 +6,7 @@ from. Configs are frozen and hashable, so they can be passed as static arguments
 ``jax.jit``.
 """
 
+from .batch import *  # noqa: F401,F403
 from .camera import *  # noqa: F401,F403
 from .dive_checks import *  # noqa: F401,F403
 from .features import *  # noqa: F401,F403
@@ -13,8 +14,9 @@ from .fusion import *  # noqa: F401,F403
 from .recognition import *  # noqa: F401,F403
 from .sift import *  # noqa: F401,F403
 from .sonar import *  # noqa: F401,F403
-from . import camera as _camera, dive_checks as _dive_checks, features as _features, fusion as _fusion, recognition as _recognition
-from . import sift as _sift, sonar as _sonar
+from .tuning import *  # noqa: F401,F403
+from . import batch as _batch, camera as _camera, dive_checks as _dive_checks, features as _features, fusion as _fusion, recognition as _recognition
+from . import sift as _sift, sonar as _sonar, tuning as _tuning
 
-__all__ = [*_camera.__all__, *_dive_checks.__all__, *_features.__all__, *_fusion.__all__, *_recognition.__all__, *_sift.__all__,
-           *_sonar.__all__]
+__all__ = [*_batch.__all__, *_camera.__all__, *_dive_checks.__all__, *_features.__all__, *_fusion.__all__, *_recognition.__all__, *_sift.__all__,
+           *_sonar.__all__, *_tuning.__all__]

@@ -125,10 +125,13 @@ class FusionConfig:
     reacquire_after_sonar: int = 2
     #: The same for video frames (30 = one second of rejected frames).
     reacquire_after_camera: int = 30
-    #: Video frames whose detection confidence (the video path's per-frame ``confidence``,
-    #: in [0, 1]) is below this are rejected by the EKF (``FLAG_LOW_CONFIDENCE``) (chosen:
-    #: 0.5, a detection the path itself rates no likelier than not to be the fish is not a
-    #: measurement of it; the same as ``ConfidenceConfig``'s thresholds of both paths).
+    #: The estimator's own floor: video rows whose confidence (in [0, 1]) is below this are
+    #: rejected by the EKF (``FLAG_LOW_CONFIDENCE``) (chosen: 0.5, a detection rated no
+    #: likelier than not to be the fish is not a measurement of it). It guards any
+    #: confidence stream handed to the filter (``build_stream(video_confidence=...)``, a
+    #: user's own detector); fishtrack's two video paths have already marked their frames
+    #: invalid below their own calibrated thresholds (``ConfidenceConfig.gabor_threshold``,
+    #: ``.sift_threshold``), which are at or above it.
     min_video_confidence: float = 0.5
     #: Down-weight the accepted video frames by their confidence, R / confidence (off by
     #: default: the confidence is a first mapping, and the presets were calibrated without it).
