@@ -131,7 +131,7 @@ def soft_path(theta, enhanced, feature_cfg: FeatureConfig, tune: TuneConfig, tem
     h, w = s.shape[1], s.shape[2]
     ys = jnp.arange(h, dtype=s.dtype)[None, :, None]
     xs = jnp.arange(w, dtype=s.dtype)[None, None, :]
-    mass = jnp.sum(m, axis=(1, 2)) + tune.eps
+    mass = jnp.sum(m, axis=(1, 2)) + tune.mass_eps
     pos = jnp.stack([jnp.sum(m * xs, axis=(1, 2)) / mass, jnp.sum(m * ys, axis=(1, 2)) / mass], 1)
     n_rows = jnp.sum(r, axis=1)
     tr = tune.rows_temperature
@@ -154,11 +154,11 @@ def surrogate_loss(theta, enhanced, label_mask, centre, scale, positive,
     lm = label_mask.astype(m.dtype)
     # The band box the projection search finds (soft rows × soft columns) against the label.
     inter = jnp.sum(region * lm, axis=(1, 2))
-    union = jnp.sum(region, axis=(1, 2)) + jnp.sum(lm, axis=(1, 2)) - inter + tune.eps
+    union = jnp.sum(region, axis=(1, 2)) + jnp.sum(lm, axis=(1, 2)) - inter + tune.mass_eps
     iou = inter / union
     # The share of the thresholded band mass on the fish: a matched filter maximises it
     # (a blur that fills the silhouette does not, unlike an overlap of the mask itself).
-    precision = jnp.sum(m * lm, axis=(1, 2)) / (jnp.sum(m, axis=(1, 2)) + tune.eps)
+    precision = jnp.sum(m * lm, axis=(1, 2)) / (jnp.sum(m, axis=(1, 2)) + tune.mass_eps)
     err2 = jnp.sum((pos - centre) ** 2, axis=1) / jnp.maximum(scale, 1.0) ** 2
     pf = positive.astype(m.dtype)
     n_pos = jnp.maximum(jnp.sum(pf), 1.0)
@@ -196,7 +196,7 @@ def _refine(theta0, data, temperature, feature_cfg, tune):
     def fn(th, args):
         return surrogate_loss(th, *args, feature_cfg, tune, temperature)
 
-    solver = optx.BFGS(rtol=tune.rtol, atol=tune.atol)
+    solver = optx.BFGS(rtol=tune.solver_rtol, atol=tune.solver_atol)
     sol = optx.minimise(fn, solver, theta0, args=data, max_steps=int(tune.max_steps),
                         throw=False)
     return sol.value, fn(sol.value, data), sol.stats["num_steps"]

@@ -104,7 +104,7 @@ def soft_path(theta: torch.Tensor, enhanced: torch.Tensor, feature_cfg: FeatureC
     h, w = s.shape[1], s.shape[2]
     ys = torch.arange(h, dtype=s.dtype)[None, :, None]
     xs = torch.arange(w, dtype=s.dtype)[None, None, :]
-    mass = m.sum(dim=(1, 2)) + tune.eps
+    mass = m.sum(dim=(1, 2)) + tune.mass_eps
     pos = torch.stack([(m * xs).sum(dim=(1, 2)) / mass, (m * ys).sum(dim=(1, 2)) / mass], 1)
     n_rows = r.sum(dim=1)
     tr = tune.rows_temperature
@@ -119,9 +119,9 @@ def surrogate_loss(theta: torch.Tensor, enhanced, label_mask, centre, scale, pos
     _, m, pos, found, region = soft_path(theta, enhanced, feature_cfg, tune, temperature)
     lm = label_mask.to(m.dtype)
     inter = (region * lm).sum(dim=(1, 2))
-    union = region.sum(dim=(1, 2)) + lm.sum(dim=(1, 2)) - inter + tune.eps
+    union = region.sum(dim=(1, 2)) + lm.sum(dim=(1, 2)) - inter + tune.mass_eps
     iou = inter / union
-    precision = (m * lm).sum(dim=(1, 2)) / (m.sum(dim=(1, 2)) + tune.eps)
+    precision = (m * lm).sum(dim=(1, 2)) / (m.sum(dim=(1, 2)) + tune.mass_eps)
     err2 = ((pos - centre) ** 2).sum(dim=1) / scale.clamp(min=1.0) ** 2
     pf = positive.to(m.dtype)
     n_pos = pf.sum().clamp(min=1.0)
@@ -185,8 +185,8 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
         steps = 0
         for t in temps:
             p = th.clone().requires_grad_(True)
-            opt = torch.optim.LBFGS([p], max_iter=int(tune.max_steps), tolerance_grad=tune.atol,
-                                    tolerance_change=tune.rtol * 1e-3,
+            opt = torch.optim.LBFGS([p], max_iter=int(tune.max_steps), tolerance_grad=tune.solver_atol,
+                                    tolerance_change=tune.solver_rtol * 1e-3,
                                     line_search_fn="strong_wolfe")
 
             def closure():

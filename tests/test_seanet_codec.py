@@ -403,7 +403,7 @@ def test_protocol_modules_have_no_import_cycle():
     import pathlib
 
     pkg = pathlib.Path(codec.__file__).parent
-    mine = {"codec", "parser", "ping", "pinglist", "capture", "v4log", "driver", "emulator", "cli"}
+    mine = {"codec", "parser", "ping", "pinglist", "capture", "v4log", "driver", "emulator"}  # the CLI is fishtrack.cli.sonar now (tests/test_import_graph.py)
     graph = {}
     for name in mine:
         deps = set()

@@ -24,7 +24,7 @@ import pytest
 from fishtrack.cli import main
 from fishtrack.core.config.fusion import FusionConfig
 from fishtrack.core.config.track_output import TrackOutputConfig, VideoCodec
-from fishtrack.cli.track import CSV_COLUMNS, open_annotated_video, track_video
+from fishtrack.video_tracking import CSV_COLUMNS, open_annotated_video, track_video
 
 W, H, N, FPS = 160, 120, 12, 10.0
 BOX0 = (30, 40, 40, 30)
@@ -267,7 +267,7 @@ def test_track_falls_back_to_png_frames(tmp_path):
 
 
 def test_failure_mid_run_keeps_the_track_so_far(tmp_path, monkeypatch):
-    from fishtrack.cli import track as track_cli
+    from fishtrack import video_tracking as track_cli
 
     video = _write_video(tmp_path / "fish.mkv", "FFV1", n=8)
     real_update, calls = track_cli._Tracker.update, []

@@ -285,7 +285,9 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     from ..tracker import evaluate, finish_track
 
     if not source.exists():
-        raise FileNotFoundError(f"{source}: no such dive folder or file")
+        hint = (f"; for a plain video use 'fishtrack track {source} --box X Y W H --out DIR'"
+                if source.suffix else "")
+        raise FileNotFoundError(f"{source}: no such dive folder or file{hint}")
     if source.is_file() and source.name != "metadata.json":
         raise RecordingError(f"{source} is a file, not a dive folder (a folder with "
                              f"metadata.json): for a plain video use 'fishtrack track "

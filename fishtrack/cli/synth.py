@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     progress = not getattr(args, "quiet", False)
     try:
         if args.scenario in TRACKING_PRESETS:
-            from .sequence import write_tracking_sequence
+            from ..synth.sequence import write_tracking_sequence
 
             path = write_tracking_sequence(
                 args.out, args.scenario, seed=args.seed,

@@ -45,10 +45,10 @@ class TuneConfig:
         period_factors: starts at these multiples of the preset's period.
         refine_starts: the best starts (by their loss at the last, coldest temperature) that
             BFGS refines; the preset itself is always refined as well.
-        max_steps, rtol, atol: optimistix BFGS settings per temperature (torch: LBFGS
-            iterations per temperature).
+        max_steps, solver_rtol, solver_atol: optimistix BFGS settings per temperature
+            (torch: LBFGS iterations per temperature; its tolerances follow from them).
         heldout_fraction: share of the labelled frames kept out of the fit to judge it.
-        eps: added to denominators of the soft masses.
+        mass_eps: added to denominators of the soft masses.
     """
 
     sigma_min: float = 0.5
@@ -66,10 +66,10 @@ class TuneConfig:
     period_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
     refine_starts: int = 2
     max_steps: int = 40
-    rtol: float = 1e-4
-    atol: float = 1e-5
+    solver_rtol: float = 1e-4
+    solver_atol: float = 1e-5
     heldout_fraction: float = 0.5
-    eps: float = 1e-6
+    mass_eps: float = 1e-6
 
     def __post_init__(self) -> None:
         if not 0 < self.sigma_min:
