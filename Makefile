@@ -21,7 +21,7 @@ demo: venv
 	$(BIN)/fishtrack demo --out out/demo
 
 test: venv
-	$(BIN)/python -m pytest -n 2 -q -m "not slow"
+	$(BIN)/python -m pytest -n 2 --dist loadfile -q -m "not slow"
 
 # make bench: the installed suite (fishtrack bench), figures into benchmarks/results/bench.json
 # and bench.png; make bench QUICK=1: tiny sizes, one repeat (a smoke run).

@@ -66,6 +66,7 @@ def fitted60(dive60):
     return d, g, config, diag
 
 
+@pytest.mark.slow  # the 60 s six-parameter fit takes ~100 s; tests/test_fusion_fit.py (slow) checks recovery over 20 dives
 def test_fit_recovers_variances_60s(fitted60):
     d, g, config, diag = fitted60
     assert diag["converged"] and diag["nll"] < diag["nll_init"]
@@ -76,6 +77,7 @@ def test_fit_recovers_variances_60s(fitted60):
     assert config.accel_psd_m2ps3 > 0
 
 
+@pytest.mark.slow  # the 60 s six-parameter fit takes ~100 s; tests/test_fusion_fit.py (slow) checks recovery over 20 dives
 def test_fit_standard_errors_cramer_rao_60s(fitted60):
     """Every fitted parameter within 3 standard errors of the truth; pixel and monocular
     variances are pinned to a few %, the sonar's (15 contacts) to no better than ~35 %."""
@@ -99,6 +101,7 @@ def test_fit_standard_errors_cramer_rao_60s(fitted60):
         assert math.isclose(diag["std_errors"][name], rel[name] * diag["values"][name], rel_tol=1e-6)
 
 
+@pytest.mark.slow  # the 60 s six-parameter fit takes ~100 s; tests/test_fusion_fit.py (slow) checks recovery over 20 dives
 def test_fit_hessian_matches_finite_differences_of_the_gradient(fitted60):
     """The observed information (jax.hessian through the scan) vs central differences of the
     reverse-mode gradient, at the fit."""
@@ -122,6 +125,7 @@ def test_fit_hessian_matches_finite_differences_of_the_gradient(fitted60):
         np.testing.assert_allclose(hess[:, i], (gp - gm) / (2 * h), rtol=0.05, atol=2e-4)
 
 
+@pytest.mark.slow  # the 60 s six-parameter fit takes ~100 s; tests/test_fusion_fit.py (slow) checks recovery over 20 dives
 def test_nees_consistent_with_fitted_variances(fitted60):
     d, g, config, _ = fitted60
     s = E.build_stream(d.video_times, d.video_xy, d.video_valid, d.sonar_times, d.sonar_range,

@@ -29,6 +29,10 @@ from fishtrack_jax.sift._flat import flatten_octaves, gather_windows
 from fishtrack_jax.sift._orientation import orientation_histograms_from_levels
 from fishtrack_jax.sift._scale_space import build_gaussian_pyramid, gaussian_levels
 
+# ~90 s, most of it compiling both stage variants; an internal equivalence (the public
+# stages are checked against OpenCV in test_sift_jax.py): behind the slow marker.
+pytestmark = pytest.mark.slow
+
 CFG = SiftConfig.opencv_matched()
 K = 96
 

@@ -44,6 +44,7 @@ def test_thesis_hold_last_rule_runs_and_is_reported(clear_run):
     assert np.isfinite(ev["range_m_rmse"]) and ev["range_m_rmse"] < 0.5, ev
 
 
+@pytest.mark.slow  # end to end through the CLI (~40-90 s); the commands' pieces are in test_fitting.py / test_tune_cli.py
 def test_fit_fusion_end_to_end_feeds_back_into_run(clear_run, tmp_path):
     from fishtrack.cli.fit_fusion import run_fit_fusion
     from fishtrack.estimation_io import load_fusion_params
@@ -80,6 +81,7 @@ def _heldout_detection_rate(dive, config) -> float:
     return float(np.mean(np.asarray(obs.valid) & (err <= 0.10 * truth["length_px"])))
 
 
+@pytest.mark.slow  # end to end through the CLI (~40-90 s); the commands' pieces are in test_fitting.py / test_tune_cli.py
 def test_tune_gabor_cli_never_writes_a_worse_filter(clear_run, tmp_path):
     """The written filter finds the fish on the held-out frames at least as often as the
     preset it started from, measured here against the dive's truth (not the CLI's report)."""
