@@ -44,33 +44,13 @@ import numpy as np
 
 from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.core.config.tuning import TuneConfig
+# The search space (bounds, θ of a config, the start grid) is array-library free: one home.
+from fishtrack.core.gabor_search import bounds, starts, theta_from_gabor
 
 from . import gabor
 
 __all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "soft_path",
            "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
-
-
-def bounds(gabor_cfg: GaborConfig, tune: TuneConfig) -> dict[str, tuple[float, float]]:
-    """The (lo, hi) search bounds of σx, σy and T for this kernel size."""
-    k = float(gabor_cfg.ksize)
-    s_hi = k * tune.sigma_max_fraction
-    return {"sigma_x": (tune.sigma_min, s_hi), "sigma_y": (tune.sigma_min, s_hi),
-            "period": (tune.period_min, k * tune.period_max_fraction)}
-
-
-def _logit(v: float, lo: float, hi: float) -> float:
-    u = (min(max(v, lo), hi) - lo) / (hi - lo)
-    u = min(max(u, 1e-4), 1.0 - 1e-4)  # a preset on a bound starts just inside it
-    return math.log(u / (1.0 - u))
-
-
-def theta_from_gabor(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
-    """θ = (z_σx, z_σy, z_T, φ) of a config (values outside the bounds are clipped in)."""
-    b = bounds(gabor_cfg, tune)
-    return np.array([_logit(gabor_cfg.sigma_x, *b["sigma_x"]),
-                     _logit(gabor_cfg.sigma_y, *b["sigma_y"]),
-                     _logit(gabor_cfg.period, *b["period"]), gabor_cfg.orientation], np.float64)
 
 
 def _physical(theta, gabor_cfg: GaborConfig, tune: TuneConfig):
@@ -200,20 +180,6 @@ def _refine(theta0, data, temperature, feature_cfg, tune):
     sol = optx.minimise(fn, solver, theta0, args=data, max_steps=int(tune.max_steps),
                         throw=False)
     return sol.value, fn(sol.value, data), sol.stats["num_steps"]
-
-
-def starts(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
-    """(S, 4) starting θ: orientations over one bank spacing × the period factors."""
-    spacing = math.pi / int(gabor_cfg.n_orientations)
-    lo, hi = bounds(gabor_cfg, tune)["period"]
-    out = []
-    for f in tune.period_factors:
-        t = min(max(gabor_cfg.period * f, lo * 1.01), hi * 0.99)
-        for k in range(int(tune.orientation_starts)):
-            phi = gabor_cfg.orientation + k * spacing / int(tune.orientation_starts)
-            out.append(theta_from_gabor(dataclasses.replace(gabor_cfg, period=t,
-                                                            orientation=phi), tune))
-    return np.stack(out)
 
 
 def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: FeatureConfig,
