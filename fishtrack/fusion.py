@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .core.config.batch import StreamPaddingConfig
 from .core.config.fusion import FusionConfig
 from .dive import Dive
 
@@ -42,7 +43,8 @@ def dive_geometry(dive: Dive):
 def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
          mono: tuple[np.ndarray, np.ndarray, np.ndarray] | None, contacts: list, estimator: str,
          smooth: bool, fusion_config, fusion_params, *, confidence: np.ndarray | None = None,
-         diagnostics: dict | None = None) -> dict[str, np.ndarray]:
+         diagnostics: dict | None = None,
+         padding: StreamPaddingConfig | None = StreamPaddingConfig()) -> dict[str, np.ndarray]:
     """Stage 2: fuse a track's image positions, monocular ranges and sonar contacts.
 
     Args:
@@ -59,6 +61,9 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
             ``lost_from_frame`` (start of the lost span that runs to the end, or None),
             ``lost_spans`` [(first, last)], and for the EKF ``consistency``
             (``diagnostics.nis_consistency``) — for ``Track.info``.
+        padding: the EKF's stream and frame count are padded to these fixed lengths so that
+            recordings of other lengths reuse one compiled filter (the result is that of the
+            unpadded stream, bit for bit); None pads nothing.
 
     Returns:
         the fused state's track columns (range, bearing, depth, body-frame position and
@@ -95,8 +100,21 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
     if estimator == "ekf":
         stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
                                   c_t, c_r, c_b, video_confidence=confidence, **kwargs)
-        frames, filtered, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n, smooth=smooth)
-        age = np.asarray(est.confirmation_age(stream, filtered, n_frames=n, two_sided=smooth))
+        n_rows = int(stream.times.shape[0])
+        n_frames = n
+        if padding is not None:  # one compiled shape for many recordings (StreamPaddingConfig)
+            stream = est.pad_stream(stream, padding.bucket(n_rows))
+            n_frames = padding.bucket(n)
+        frames, filtered, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n_frames,
+                                          smooth=smooth, n_rows=n_rows)
+        age = np.asarray(est.confirmation_age(stream, filtered, n_frames=n_frames,
+                                              two_sided=smooth))[:n]
+        # back to the real rows and frames: the padding is not part of the result
+        frames = type(frames)(*(np.asarray(v)[:n] for v in frames))
+        filtered = type(filtered)(*(np.asarray(v)[:n_rows] for v in filtered))
+        stream = stream._replace(**{k: np.asarray(getattr(stream, k))[:n_rows]
+                                    for k in ("times", "kind", "z", "R", "valid", "frame",
+                                              "contact")})
         lost = ~(age <= cfg.lost_after_s)
         extra = _nis_columns(est, stream, filtered, n)
         diag["consistency"] = est.nis_consistency(filtered, cfg)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import pathlib
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,7 +43,7 @@ from .monocular import box_monocular_ranges, gabor_monocular_ranges, monocular_r
 from .progress import progress
 from .tracks import Track
 
-__all__ = ["track", "finish_track", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
+__all__ = ["track", "finish_track", "gabor_observations", "gabor_frame_validity", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
            "METHODS", "BACKENDS", "ESTIMATORS"]
 
 # the former private names, kept for callers that reach in (tests/test_tracking_bias.py)
@@ -63,30 +63,40 @@ def _pad_batch(frames: np.ndarray, batch_size: int) -> np.ndarray:
     return np.concatenate([frames, pad], axis=0)
 
 
+def gabor_observations(ops, batches, batch_size: int, config,
+                       on_frames: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """Stage 1 of the Gabor path over frame batches: the observation columns, row per frame.
+
+    The one batching loop of ``fishtrack.track`` and of ``fishtrack run``'s chunks
+    (:mod:`fishtrack.batch`): each batch of ``batches`` (``Dive.frames``' ``FrameBatch``es,
+    maybe from a prefetch thread) goes through ``ops.extract_features`` at ``batch_size``
+    (a short last batch padded with black frames, so one compiled shape serves the whole
+    recording), and the rows of the real frames are kept, with ``frame`` and ``frame_ok``.
+    ``on_frames(m)`` is called after each batch of m frames. Returns {} when there was none.
+    """
+    rows: dict[str, list[np.ndarray]] = {}
+    for fb in batches:
+        m = len(fb)
+        obs = ops.extract_features(_pad_batch(fb.frames, batch_size), config)
+        for k, v in obs._asdict().items():
+            rows.setdefault(k, []).append(np.asarray(v)[:m])
+        rows.setdefault("frame", []).append(fb.index)
+        rows.setdefault("frame_ok", []).append(fb.ok)
+        if on_frames is not None:
+            on_frames(m)
+    return {k: np.concatenate(v, axis=0) for k, v in rows.items()}
+
+
 def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progress: bool,
                  problems: list[str], confidence_config=None) -> dict[str, np.ndarray]:
-    confidence_config = confidence_config or ConfidenceConfig()
-    ops = get_backend(backend)
-    n = dive.n_frames
-    rows: dict[str, list[np.ndarray]] = {}
-    index_parts, ok_parts = [], []
-    bar = progress(n, f"gabor/{backend}", enabled=show_progress)
+    bar = progress(dive.n_frames, f"gabor/{backend}", enabled=show_progress)
     t0 = time.perf_counter()
-    for batch in dive.frames(batch_size):
-        m = len(batch)
-        obs = ops.extract_features(_pad_batch(batch.frames, batch_size), config)
-        for k, v in obs._asdict().items():
-            rows.setdefault(k, []).append(v[:m])
-        index_parts.append(batch.index)
-        ok_parts.append(batch.ok)
-        bar.update(m)
+    out = gabor_observations(get_backend(backend), dive.frames(batch_size), batch_size, config,
+                             bar.update)
     bar.close()
     elapsed = time.perf_counter() - t0
-    if not index_parts:
+    if not out:
         raise ValueError(f"{dive.path}: the video yielded no frames")
-    out = {k: np.concatenate(v, axis=0) for k, v in rows.items()}
-    out["frame"] = np.concatenate(index_parts)
-    out["frame_ok"] = np.concatenate(ok_parts)
     out = gabor_frame_validity(out, dive, confidence_config)
     out["_elapsed_s"] = np.array(elapsed)
     return out

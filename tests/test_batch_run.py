@@ -249,12 +249,14 @@ def test_bad_recordings_fail_alone(dives, tmp_path):
     (short_truth / "truth.csv").write_text("\n".join(lines[:5]) + "\n")
     not_rec = tmp_path / "holiday_photos"
     not_rec.mkdir()
+    notes = tmp_path / "notes.dat"
+    notes.write_bytes(b"\x00\x01 not a recording")
     listing = tmp_path / "season.txt"
     listing.write_text(f"# a season\n{dives[1]}\n{tmp_path / 'missing'}  # gone\n\n"
-                       f"{bad_meta}\n{short_truth}\n{not_rec}\n{dives[1] / 'video.mkv'}\n")
+                       f"{bad_meta}\n{short_truth}\n{not_rec}\n{notes}\n")
     recs = expand_recordings([listing])
     assert [r.name for r in recs] == ["b", "missing", "badmeta", "shorttruth",
-                                      "holiday_photos", "video.mkv"]
+                                      "holiday_photos", "notes.dat"]
     results = run_batch(recs, tmp_path / "out", KW, video=False, batch_config=CHUNK)
     by = {r.name: r for r in results}
     assert by["b"].ok and (tmp_path / "out" / "b" / "track.csv").exists()
@@ -262,8 +264,8 @@ def test_bad_recordings_fail_alone(dives, tmp_path):
     assert "metadata.json" in by["badmeta"].message and "fps" in by["badmeta"].message
     assert "truth.csv has 4 rows but the video has 15 frames" in by["shorttruth"].message
     assert "not a recording (no metadata.json in the folder)" in by["holiday_photos"].message
-    assert "is a file, not a dive folder" in by["video.mkv"].message
-    assert "fishtrack track" in by["video.mkv"].message
+    assert ("notes.dat is neither a dive folder (a folder with metadata.json) nor a video"
+            in by["notes.dat"].message)
     for r in results:
         assert "\n" not in r.message
     # failures before the first frame leave no stage-1 work behind
@@ -304,6 +306,50 @@ def test_cli_exit_status_counts_failures_and_json_progress(dives, tmp_path, caps
     assert err[0].startswith("fishtrack run: error: nope: ")
     assert err[-1] == "fishtrack run: 2 of 3 recordings failed: nope, nope2"
     assert (tmp_path / "o" / "b" / "track.csv").exists()
+
+
+def test_plain_video_runs_with_the_camera_and_fish_prior_from_options(dives, tmp_path,
+                                                                       capsys, monkeypatch):
+    """A video without metadata.json is a recording (issue 14): no truth, no sonar; the
+    camera and fish prior come from the options, are printed and land in summary.json."""
+    import math
+
+    from fishtrack.cli import main
+    from fishtrack.video import VideoReader
+
+    monkeypatch.setenv("FISHTRACK_COMPILE_CACHE", "0")
+    video = shutil.copy(dives[1] / "video.mkv", tmp_path / "my clip.mkv")
+    out = tmp_path / "o"
+    rc = main(["run", str(video), "--out", str(out), "--batch-size", str(BATCH),
+               "--hfov-deg", "70", "--fish-length-m", "0.25", "--no-video", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    s = json.loads((out / "summary.json").read_text())
+    width = VideoReader(video).width
+    focal = width / 2 / math.tan(math.radians(70) / 2)  # the pinhole's, independently
+    assert s["assumed"]["camera"]["focal_px"] == pytest.approx(focal, rel=1e-9)
+    assert s["assumed"]["camera"]["source"] == "--hfov-deg"
+    assert s["assumed"]["fish"]["length_m"] == 0.25
+    assert s["assumed"]["fish"]["source"] == "--fish-length-m"
+    assert s["settings"]["recording"]["camera"]["focal_px"] == pytest.approx(focal, rel=1e-9)
+    assert s["settings"]["recording"]["fish"]["length_m"] == 0.25
+    assert s["frames"] == 15 and s["evaluation"] is None
+    assert "sonar: the recording has no sonar capture" in s["skipped"]
+    assert "evaluation: the recording has no truth" in s["skipped"]
+    assert f"camera: focal length {focal:.1f} px = 70.0 deg" in cap.out
+    assert "fish length prior: 0.250 m" in cap.out and "from --fish-length-m" in cap.out
+    with open(out / "track.csv", newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 15
+    # the same command again: finished, nothing recomputed
+    rc = main(["run", str(video), "--out", str(out), "--batch-size", str(BATCH),
+               "--hfov-deg", "70", "--fish-length-m", "0.25", "--no-video", "--quiet"])
+    assert rc == 0
+    assert json.loads((out / "summary.json").read_text())["run"] == s["run"]
+    # the default camera is printed as a default, with what to pass
+    rc = main(["run", str(video), "--out", str(tmp_path / "o2"), "--batch-size", str(BATCH),
+               "--no-video", "--quiet"])
+    assert rc == 0
+    assert "pass --focal-px or --hfov-deg for your camera" in capsys.readouterr().out
 
 
 def test_progress_json_fields():

@@ -69,6 +69,8 @@ def expand_recordings(args: list[pathlib.Path]) -> list[Recording]:
             entries.append((a, None))
     def base(p: pathlib.Path) -> str:
         p = p.parent if p.name == "metadata.json" else p
+        if p.suffix.lower() in VIDEO_SUFFIXES:  # a plain video: its name without the suffix
+            return p.resolve().stem or "recording"
         return p.resolve().name or "recording"
     counts = Counter(base(p) for p, _ in entries)
     recs, seen = [], set()

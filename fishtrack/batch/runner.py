@@ -29,6 +29,7 @@ from ..core.config.batch import BatchConfig
 from ..core.config.features import ConfidenceConfig
 from . import atomic
 from .reader import prefetch
+from .recordings import VIDEO_SUFFIXES
 from .store import ChunkStore
 
 __all__ = ["RecordingResult", "process_recording", "plan_batches", "RecordingError"]
@@ -115,6 +116,40 @@ def _input_files(dive) -> dict[str, dict[str, Any]]:
     return out
 
 
+#: The folder inside a plain video's output folder that holds the dive description made for
+#: it (metadata.json: the camera and fish prior from the options, the video by path).
+PLAIN_VIDEO_DIVE = "recording"
+
+
+def _plain_video_dive(video: pathlib.Path, out: pathlib.Path,
+                      opts: dict[str, Any]) -> tuple[pathlib.Path, dict[str, Any]]:
+    """A dive folder for a video without metadata, inside its output folder.
+
+    The camera (``focal_px`` or ``hfov_deg``), the fish length prior (``fish_length_m``,
+    ``fish_length_sd_m``) and ``fps`` come from *opts* (``fishtrack run``'s options), each
+    default made explicit and said where it came from, as ``fishtrack track`` does
+    (:func:`fishtrack.video_tracking.resolve_settings`). No truth, no sonar.
+
+    Returns:
+        (the dive folder, what was assumed: camera, fish, fps, each with its source).
+    """
+    from ..dive import create_dive_from_video
+    from ..video_tracking import open_frame_source, resolve_settings
+
+    source = open_frame_source(video)
+    # the box is fishtrack track's start; a run's gabor path needs none (sift: --init-box)
+    s = resolve_settings(source, {**opts, "box": (0.0, 0.0, 0.0, 0.0)})
+    if not s.fps > 0:
+        raise RecordingError(f"{video}: the video declares no frame rate; pass --fps")
+    folder = out / PLAIN_VIDEO_DIVE
+    create_dive_from_video(video.resolve(), folder, focal_px=s.focal_px, fps=s.fps,
+                           fish=s.fish_prior())
+    d = s.to_dict()
+    assumed = {"camera": d["camera"], "fish": d["fish"], "fps": d["fps"],
+               "fps_source": d["fps_source"]}
+    return folder, assumed
+
+
 def _validate_before_frames(dive) -> None:
     """Fail now, not after the whole pass: truth that cannot be read or is too short."""
     truth = dive.truth  # reads and parses truth.csv (DiveError names file and line)
@@ -146,25 +181,11 @@ def _compile_cache_state() -> dict[str, Any]:
 
 def _gabor_chunk(ops, dive, first: int, stop: int, batch: int, config, depth: int,
                  on_frames: Callable[[int], None], confidence_config=None) -> dict[str, np.ndarray]:
-    rows: dict[str, list[np.ndarray]] = {}
-    for fb in prefetch(dive.frames(batch, start=first, stop=stop), depth):
-        m = len(fb)
-        frames = fb.frames
-        if m < batch:  # the recording's last batch: pad so one compiled shape serves all
-            frames = np.concatenate([frames, np.zeros((batch - m,) + frames.shape[1:],
-                                                      frames.dtype)])
-        obs = ops.extract_features(frames, config)
-        for k, v in obs._asdict().items():
-            rows.setdefault(k, []).append(np.asarray(v)[:m])
-        rows.setdefault("frame", []).append(fb.index)
-        rows.setdefault("frame_ok", []).append(fb.ok)
-        on_frames(m)
-    if not rows:
-        return {}
-    out = {k: np.concatenate(v) for k, v in rows.items()}
-    from ..tracker import gabor_frame_validity
+    from ..tracker import gabor_frame_validity, gabor_observations
 
-    return gabor_frame_validity(out, dive, confidence_config)
+    out = gabor_observations(ops, prefetch(dive.frames(batch, start=first, stop=stop), depth),
+                             batch, config, on_frames)
+    return gabor_frame_validity(out, dive, confidence_config) if out else {}
 
 
 def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
@@ -285,17 +306,19 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     from ..tracker import evaluate, finish_track
 
     if not source.exists():
-        hint = (f"; for a plain video use 'fishtrack track {source} --box X Y W H --out DIR'"
-                if source.suffix else "")
-        raise FileNotFoundError(f"{source}: no such dive folder or file{hint}")
-    if source.is_file() and source.name != "metadata.json":
-        raise RecordingError(f"{source} is a file, not a dive folder (a folder with "
-                             f"metadata.json): for a plain video use 'fishtrack track "
-                             f"{source} --box X Y W H --out DIR'")
-    if source.is_dir() and not (source / "metadata.json").is_file():
+        raise FileNotFoundError(f"{source}: no such dive folder or file")
+    assumed = None
+    if source.is_file() and source.suffix.lower() in VIDEO_SUFFIXES:
+        dive_folder, assumed = _plain_video_dive(source, out, kw.get("plain_video") or {})
+    elif source.is_file() and source.name != "metadata.json":
+        raise RecordingError(f"{source} is neither a dive folder (a folder with "
+                             f"metadata.json) nor a video ({', '.join(VIDEO_SUFFIXES)})")
+    elif source.is_dir() and not (source / "metadata.json").is_file():
         raise RecordingError(f"{source}: not a recording (no metadata.json in the folder)")
+    else:
+        dive_folder = source
     t0 = time.perf_counter()
-    dive = open_dive(source, sonar_offset_s=kw.get("sonar_offset_s"))
+    dive = open_dive(dive_folder, sonar_offset_s=kw.get("sonar_offset_s"))
     open_problems = list(dive.problems)  # found while opening (frame-count mismatch, ...)
     _validate_before_frames(dive)
     n = dive.n_frames
@@ -317,6 +340,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         "fusion_params": _config_dict(kw.get("fusion_params")),
         "confidence_config": _config_dict(kw.get("confidence_config") or ConfidenceConfig()),
         "recording": dive.metadata.to_dict(),  # camera, fish prior, mountings, sonar offset
+        "assumed": assumed,  # a plain video's camera and fish prior, and where each came from
         "inputs": {k: {kk: vv for kk, vv in v.items() if kk != "path"}
                    for k, v in inputs.items()},
     }
@@ -390,6 +414,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         # consistent (fishtrack.fusion.fuse's diagnostics)
         **{k: tr.info[k] for k in ("tracked_frames", "lost_from_frame", "lost_spans",
                                    "consistency") if k in tr.info},
+        **({"assumed": assumed} if assumed is not None else {}),
         "settings": settings, "inputs": inputs, "problems": tr.problems, "skipped": skipped,
         "outputs": written + ["summary.json"],
         "evaluation": evaluation,

@@ -9,10 +9,12 @@ reprocessing"). The exit status is the number of recordings that failed (at most
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 
 from ..core.config.batch import BatchConfig
+from ..core.config.camera import DEFAULT_HFOV_RAD, FishPrior
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
@@ -57,12 +59,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "killed run stopped. Exit status: the number of "
                                    "recordings that failed (0: all ran).")
     p.add_argument("recordings", type=pathlib.Path, nargs="+", metavar="DIVE_OR_LIST",
-                   help="dive folder (with metadata.json), or a text file listing dive "
-                        "folders one per line ('#' comments)")
+                   help="dive folder (with metadata.json), a plain video (camera and fish "
+                        "prior from the options below), or a text file listing them one per "
+                        "line ('#' comments)")
     p.add_argument("--out", type=pathlib.Path, required=True,
                    help="output folder: the recording's own for one dive folder, else "
                         "one subfolder per recording")
     add_tracking_options(p)
+    pv = p.add_argument_group("plain videos (no metadata.json; ignored for dive folders)")
+    cam = pv.add_mutually_exclusive_group()
+    cam.add_argument("--focal-px", type=float, help="camera focal length in pixels (eq. 5.8)")
+    cam.add_argument("--hfov-deg", type=float,
+                     help="camera horizontal field of view in water, degrees (default "
+                          f"{math.degrees(DEFAULT_HFOV_RAD):g}, printed as such)")
+    pv.add_argument("--fish-length-m", type=float,
+                    help=f"fish body length prior L, metres (default {FishPrior().length_m:g}, "
+                         "printed as such)")
+    pv.add_argument("--fish-length-sd-m", type=float,
+                    help="sd of L, metres (default 7.9%% of L, the thesis's §5.4 size spread)")
+    pv.add_argument("--fps", type=float, help="frame rate (default: the container's)")
     p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
                    help="frames of perception output per saved chunk (default "
                         f"{BatchConfig().chunk_frames}; rounded up to whole batches)")
@@ -109,6 +124,14 @@ def tracking_kwargs(args: argparse.Namespace) -> dict:
 
 
 def print_summary(summary: dict, out: pathlib.Path) -> None:
+    assumed = summary.get("assumed")
+    if assumed:  # a plain video: say what the ranges rest on, as 'fishtrack track' does
+        cam, fish = assumed["camera"], assumed["fish"]
+        print(f"camera: focal length {cam['focal_px']:.1f} px = {cam['hfov_deg']:.1f} deg "
+              f"horizontal field of view, from {cam['source']}")
+        print(f"fish length prior: {fish['length_m']:.3f} m, sd {fish['length_sd_m']:.3f} m, "
+              f"from {fish['source']}")
+        print(f"fps: {assumed['fps']:g} from {assumed['fps_source']}")
     ev = summary.get("evaluation")
     fps = summary.get("perception_fps", (summary.get("run") or {}).get("perception_fps"))
     fps_text = f"{fps:.1f} frames/s" if fps else "reused (no frame computed in this run)"
@@ -157,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
         chunk_frames=args.chunk_frames)
     kw = tracking_kwargs(args)
     kw["show_progress"] = False
+    kw["plain_video"] = {"focal_px": args.focal_px, "hfov_deg": args.hfov_deg,
+                         "fish_length_m": args.fish_length_m,
+                         "fish_length_sd_m": args.fish_length_sd_m, "fps": args.fps,
+                         "backend": args.backend}
     recs = expand_recordings(args.recordings)
     single = len(args.recordings) == 1 and not is_list_file(args.recordings[0]) and len(recs) == 1
     mode = "quiet" if args.quiet else ("json" if args.json_progress else "bars")
@@ -164,9 +191,15 @@ def run(args: argparse.Namespace) -> int:
     if mode != "quiet":  # the overall total (bar, ETA); a recording that cannot open counts 0
         from ..dive import open_dive
 
+        from ..batch.recordings import VIDEO_SUFFIXES
+        from ..video import VideoReader
+
         for r in recs:
             try:
-                total += int(open_dive(r.path).n_frames or 0)
+                if r.path.is_file() and r.path.suffix.lower() in VIDEO_SUFFIXES:
+                    total += int(VideoReader(r.path).n_frames or 0)
+                else:
+                    total += int(open_dive(r.path).n_frames or 0)
             except Exception:  # noqa: BLE001 - the runner reports it, with the reason
                 pass
     reporter = RunProgress(mode, total, overall=not single, interval_s=bcfg.progress_interval_s)

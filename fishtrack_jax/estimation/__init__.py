@@ -40,7 +40,8 @@ from .frames import (Mounting as Mounting, SensorGeometry as SensorGeometry,
 from .image_plane import (Centroid as Centroid, from_image_frame as from_image_frame,
                           image_centre as image_centre, keypoint_centroid as keypoint_centroid,
                           region_centroid as region_centroid, to_image_frame as to_image_frame)
-from .measurements import MeasurementStream as MeasurementStream, build_stream as build_stream
+from .measurements import (MeasurementStream as MeasurementStream, build_stream as build_stream,
+                           pad_stream as pad_stream)
 from .motion import (MOTION_MODELS as MOTION_MODELS, SCALE_INDEX as SCALE_INDEX, STATE_DIM as STATE_DIM,
                      TURN_INDEX as TURN_INDEX, StateLayout as StateLayout,
                      ct_transition as ct_transition, cv_process_noise as cv_process_noise,

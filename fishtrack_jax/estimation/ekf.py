@@ -346,23 +346,36 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
 
 
 @jax.jit
-def rts_smooth(filtered: FilterOutput) -> SmootherOutput:
+def rts_smooth(filtered: FilterOutput, n_rows: Int[Array, ""] | int | None = None) -> SmootherOutput:
     """Rauch–Tung–Striebel smoother over a ``FilterOutput`` (one reverse ``lax.scan``).
 
     For each row k (from the second-last back): C = P_k F_{k+1}ᵀ P_{k+1|k}⁻¹,
     x_k^s = x_k + C (x_{k+1}^s − x_{k+1|k}), P_k^s = P_k + C (P_{k+1}^s − P_{k+1|k}) Cᵀ, with
     F_{k+1} the transition the filter used into row k+1 (``FilterOutput.F``).
+
+    ``n_rows``: the number of real rows when the stream was padded to a fixed length with
+    trailing no-op rows (``measurements.pad_stream``; a traced value, so every recording of one
+    padded length shares one compiled program). Row ``n_rows − 1`` is then the last: its
+    smoothed state is its filtered one, exactly as without the padding, and the rows before it
+    never see a padding row. None: every row is real.
     """
     def step(carry, inp):
         xs_next, Ps_next = carry
-        x, P, x_pred_next, P_pred_next, F = inp
+        x, P, x_pred_next, P_pred_next, F, last = inp
         C = jnp.linalg.solve(P_pred_next, F @ P).T  # P Fᵀ P_pred⁻¹ (P_pred symmetric)
         xs = x + C @ (xs_next - x_pred_next)
         Ps = P + C @ (Ps_next - P_pred_next) @ C.T
         Ps = 0.5 * (Ps + Ps.T)
+        # the last real row (and the padding after it) start the recursion afresh
+        xs = jnp.where(last, x, xs)
+        Ps = jnp.where(last, P, Ps)
         return (xs, Ps), (xs, Ps)
 
-    inp = (filtered.x[:-1], filtered.P[:-1], filtered.x_pred[1:], filtered.P_pred[1:], filtered.F[1:])
+    n = filtered.x.shape[0]
+    k = jnp.arange(n - 1)
+    last = (k >= n - 1) if n_rows is None else (k >= jnp.asarray(n_rows) - 1)
+    inp = (filtered.x[:-1], filtered.P[:-1], filtered.x_pred[1:], filtered.P_pred[1:], filtered.F[1:],
+           last)
     _, (xs, Ps) = jax.lax.scan(step, (filtered.x[-1], filtered.P[-1]), inp, reverse=True)
     return SmootherOutput(jnp.concatenate([xs, filtered.x[-1:]]), jnp.concatenate([Ps, filtered.P[-1:]]))
 
@@ -426,7 +439,7 @@ def frame_estimates(stream: MeasurementStream, filtered: FilterOutput, geometry:
 
 
 def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,
-            smooth: bool = False, params: FusionParams | None = None):
+            smooth: bool = False, params: FusionParams | None = None, n_rows: int | None = None):
     """Filter (and optionally smooth) a stream with a ``FusionConfig``; per-frame estimates.
 
     Args:
@@ -439,6 +452,10 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
             variances (``measurements.apply_variances``) and the config's q. A ``FusionConfig`` here
             (what ``fishtrack.estimation_io.load_fusion_params`` returns) is used as ``config``.
             None: the stream's own R and the config's q and monocular scale.
+        n_rows: the stream's real rows when it was padded (``measurements.pad_stream``) so that
+            recordings of different lengths share one compiled program; None: all are real.
+            The padding rows come after every real one, so the filter's real rows are those of
+            the unpadded stream, and the smoother restarts at row ``n_rows - 1``.
 
     Returns:
         (FrameEstimate, FilterOutput, SmootherOutput or None). ``FrameEstimate.time`` is on
@@ -466,7 +483,7 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
                      pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
                      min_confidence=config.min_video_confidence,
                      confidence_weighting=config.video_confidence_weighting)
-    sm = rts_smooth(out) if smooth else None
+    sm = rts_smooth(out, n_rows) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)
     est = with_time_origin(est, stream.time_origin_s)

@@ -35,7 +35,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .params import FusionParams
 from .sensor_models import KIND_CAMERA, KIND_CAMERA_RANGE, KIND_SONAR, M_MAX
 
-__all__ = ["MeasurementStream", "build_stream", "apply_variances", "KIND_CAMERA", "KIND_CAMERA_RANGE", "KIND_SONAR",
+__all__ = ["MeasurementStream", "build_stream", "apply_variances", "pad_stream", "KIND_CAMERA", "KIND_CAMERA_RANGE", "KIND_SONAR",
            "M_MAX"]
 
 
@@ -212,3 +212,42 @@ def apply_variances(stream: MeasurementStream, params: FusionParams) -> Measurem
     d2 = jnp.where(sonar, 1.0, stream.R[:, 2, 2]).astype(dtype)
     r = jax.vmap(jnp.diag)(jnp.stack([d0, d1, d2], axis=-1))
     return stream._replace(R=r)
+
+
+def pad_stream(stream: MeasurementStream, n_rows: int) -> MeasurementStream:
+    """The stream with no-op rows appended up to ``n_rows`` rows (one compiled shape for many).
+
+    ``jax.jit`` compiles the filter and smoother once per stream length, which costs more than
+    filtering a whole recording; padding every stream to one of a few fixed lengths lets a
+    second recording, and a second run (persistent cache), reuse the program. Each padding row
+    is invalid (predict only, never accepted: ``FLAG_INVALID``), belongs to no frame and no
+    contact (index −1), and sits at the last real row's time (Δt = 0) after every real row,
+    so the filter's real rows are exactly those of the unpadded stream; give the real count
+    to ``run_ekf(..., n_rows=)`` so that the smoother starts at the last real row.
+
+    Raises:
+        ValueError: ``n_rows`` below the stream's length.
+    """
+    n = int(stream.times.shape[0])
+    if n_rows < n:
+        raise ValueError(f"pad_stream: n_rows={n_rows} is below the stream's {n} rows")
+    k = n_rows - n
+    if k == 0:
+        return stream
+    t = np.asarray(stream.times)
+    finite = t[np.isfinite(t)]
+    t_pad = finite.max() if finite.size else 0.0
+
+    # in numpy, then one transfer: an eager jnp.concatenate would compile per padding length
+    def cat(a, fill):
+        a = np.asarray(a)
+        return jnp.asarray(np.concatenate([a, np.full((k,) + a.shape[1:], fill, a.dtype)]))
+
+    r = np.asarray(stream.R)
+    eye = np.broadcast_to(np.eye(M_MAX, dtype=r.dtype), (k, M_MAX, M_MAX))
+    return stream._replace(
+        times=cat(stream.times, t_pad), kind=cat(stream.kind, KIND_CAMERA),
+        z=cat(stream.z, 0.0), R=jnp.asarray(np.concatenate([r, eye])),
+        valid=cat(stream.valid, False), frame=cat(stream.frame, -1),
+        contact=cat(stream.contact, -1),
+        confidence=None if stream.confidence is None else cat(stream.confidence, 0.0))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["BatchConfig"]
+__all__ = ["BatchConfig", "StreamPaddingConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,3 +37,41 @@ class BatchConfig:
             raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
         if self.prefetch_batches < 1:
             raise ValueError(f"prefetch_batches must be >= 1, got {self.prefetch_batches}")
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamPaddingConfig:
+    """Fixed lengths the stage-2 measurement stream is padded to (``fishtrack.fusion.fuse``).
+
+    ``jax.jit`` compiles the EKF, the RTS smoother and their read-outs once per stream length
+    and frame count (15–20 s on the 2-core CPU, longer than filtering a 10-minute dive), and
+    the persistent cache keys on the shapes too: padding to a few lengths (trailing no-op rows,
+    ``fishtrack_jax.estimation.pad_stream``) lets the second recording and the second run
+    compile nothing. The outputs are those of the unpadded stream, bit for bit.
+    """
+
+    #: The shortest padded length, rows (and frames): 2048 covers a minute at 30 Hz with its
+    #: sonar contacts; below it a dive pays at most 2048 no-op rows (a few milliseconds).
+    min_rows: int = 2048
+    #: Padded lengths per doubling above ``min_rows`` (min_rows · 2^(j / steps), rounded up to
+    #: a multiple of 64): 4 wastes at most 19 % of the filter's time on padding while a season
+    #: of recordings from 1 minute to 10 hours needs at most 4 · log2(600) ≈ 37 programs.
+    steps_per_octave: int = 4
+
+    def __post_init__(self) -> None:
+        if self.min_rows < 1:
+            raise ValueError(f"min_rows must be >= 1, got {self.min_rows}")
+        if self.steps_per_octave < 1:
+            raise ValueError(f"steps_per_octave must be >= 1, got {self.steps_per_octave}")
+
+    def bucket(self, n: int) -> int:
+        """The padded length for *n* rows: the smallest ``min_rows · 2^(j / steps)`` (rounded
+        up to a multiple of 64) that holds them."""
+        n = int(n)
+        j = 0
+        while True:
+            size = self.min_rows * 2.0 ** (j / self.steps_per_octave)
+            size = int(-(-int(-(-size // 1)) // 64) * 64) if j else self.min_rows
+            if size >= n:
+                return size
+            j += 1

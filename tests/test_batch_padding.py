@@ -1,0 +1,105 @@
+"""Stage 2 compiled once (issue 14): the EKF's stream padded to fixed lengths.
+
+References: the unpadded filter (``padding=None``), bit for bit, for every output column;
+JAX's own compile counter (``jax.monitoring``'s backend-compile event) for "compiles
+nothing"; the bucket lengths against their definition min_rows · 2^(j / steps).
+"""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import fishtrack
+from fishtrack.core.config.batch import StreamPaddingConfig
+from fishtrack.core.config.fusion import FusionConfig
+from fishtrack.fusion import fuse
+from fishtrack.sonar.contacts import SonarContact
+
+SIZE = (160, 120)
+
+
+@pytest.fixture(scope="module")
+def dive(tmp_path_factory):
+    return fishtrack.open_dive(fishtrack.make_dive(tmp_path_factory.mktemp("pad") / "d",
+                                                   seconds=1.0, seed=2, size=SIZE))
+
+
+def _measurements(dive, n):
+    """Noisy truth positions and ranges (some frames invalid) and sonar contacts every 0.2 s."""
+    rng = np.random.default_rng(7)
+    t = dive.truth[:n]
+    times = t["time_s"].astype(np.float64)
+    xy = np.stack([t["x_px"], t["y_px"]], 1) + rng.normal(0, 1.5, (n, 2))
+    valid = t["visible"].astype(bool) & (rng.random(n) > 0.2)
+    rng_m = t["range_m"] * (1 + rng.normal(0, 0.05, n))
+    mono = (rng_m, np.full(n, 0.02), np.full(n, 0.01))
+    conf = rng.uniform(0.3, 1.0, n)
+    k = np.arange(0, n, 6)
+    contacts = [SonarContact(float(times[i] + 0.01), float(t["range_m"][i]),
+                             float(t["bearing_rad"][i]), 0.05, 0.03, 0.9, int(j))
+                for j, i in enumerate(k)]
+    return times, xy, valid, mono, contacts, conf
+
+
+def _fuse(dive, n, smooth, padding):
+    times, xy, valid, mono, contacts, conf = _measurements(dive, n)
+    diag = {}
+    out = fuse(dive, times, xy, valid, mono, contacts, "ekf", smooth,
+               FusionConfig.video_tracking(), None, confidence=conf, diagnostics=diag,
+               padding=padding)
+    return out, diag
+
+
+@pytest.mark.parametrize("smooth", [True, False])
+def test_padded_stream_gives_the_unpadded_result_bit_for_bit(dive, smooth):
+    n = dive.n_frames
+    plain, d_plain = _fuse(dive, n, smooth, None)
+    padded, d_padded = _fuse(dive, n, smooth, StreamPaddingConfig(min_rows=256))
+    assert plain.keys() == padded.keys()
+    for k in plain:
+        assert plain[k].shape == padded[k].shape == (n,), k
+        np.testing.assert_array_equal(plain[k], padded[k], err_msg=k)  # NaN == NaN here
+    assert np.isfinite(plain["range_m"]).any()
+    assert d_plain == d_padded
+
+
+def test_second_length_in_the_same_bucket_compiles_nothing(dive):
+    padding = StreamPaddingConfig(min_rows=256)
+    _fuse(dive, 20, True, padding)  # compiles the filter, smoother and read-outs once
+    compiles = []
+
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        out, _ = _fuse(dive, dive.n_frames, True, padding)  # another length, same bucket
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert len(out["range_m"]) == dive.n_frames
+    assert compiles == [], f"{len(compiles)} programs compiled for a second stream length"
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 10 ** 7), min_rows=st.integers(1, 5000), steps=st.integers(1, 8))
+def test_bucket_holds_n_and_is_one_of_the_fixed_lengths(n, min_rows, steps):
+    cfg = StreamPaddingConfig(min_rows=min_rows, steps_per_octave=steps)
+    b = cfg.bucket(n)
+    assert b >= n and b >= min_rows
+    lengths = [min_rows] + [int(math.ceil(math.ceil(min_rows * 2 ** (j / steps)) / 64) * 64)
+                            for j in range(1, 200)]
+    assert b in lengths
+    # the smallest length that holds n
+    assert all(x < n for x in lengths if x < b)
+
+
+def test_bad_padding_settings_are_refused():
+    with pytest.raises(ValueError, match="min_rows must be >= 1"):
+        StreamPaddingConfig(min_rows=0)
+    with pytest.raises(ValueError, match="steps_per_octave must be >= 1"):
+        StreamPaddingConfig(steps_per_octave=0)
