@@ -11,14 +11,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from .core.config.batch import StreamPaddingConfig
 from .core.config.fusion import FusionConfig
 from .dive import Dive
 
 __all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges"]
 
 
+def _padded_monocular_range(monocular_range, *arrays, padding: StreamPaddingConfig | None,
+                            **kw):
+    """``monocular_range`` on (F,) arrays padded to a fixed length (``StreamPaddingConfig``),
+    cut back to F: its eager JAX ops compile once per length, so recordings of other lengths
+    reuse them (and the persistent cache holds them). Padding entries are invalid (1 px,
+    ``*_valid`` False); the per-frame arithmetic is elementwise, so real frames are unchanged."""
+    n = int(np.shape(arrays[0])[0])
+    size = n if padding is None else padding.bucket(n)
+
+    def pad(a, fill):
+        a = np.asarray(a)
+        if a.ndim == 0 or size == n:
+            return a
+        return np.concatenate([a, np.full((size - n,) + a.shape[1:], fill, a.dtype)])
+
+    kw = {k: (pad(v, False) if k.endswith("_valid") else pad(v, 1.0))
+          if np.ndim(v) == 1 else v for k, v in kw.items()}
+    mono = monocular_range(*(pad(a, 1.0) for a in arrays), **kw)
+    return type(mono)(*(np.asarray(v)[:n] for v in mono))
+
+
 def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.ndarray,
-                     valid: np.ndarray, fusion_config=None):
+                     valid: np.ndarray, fusion_config=None, *,
+                     padding: StreamPaddingConfig | None = StreamPaddingConfig()):
     """Feature-scaling ranges of every frame (eq. 5.10–5.12) with the dive's fish prior.
 
     Args:
@@ -27,6 +50,8 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
             in pixels, NaN (or ≤ 0) where not measured.
         valid: (F,) the frame's observation is valid.
         fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
+        padding: compute on arrays padded to these fixed lengths (one compile for many
+            recordings; the result is the unpadded one); None pads nothing.
 
     Returns:
         (range_m, var_m2, var_pixel_m2), each (F,), NaN where no feature was measured:
@@ -46,9 +71,10 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
     valid = np.asarray(valid, bool)
     tail_ok = valid & np.isfinite(tail_px) & (np.nan_to_num(tail_px) > 0)
     width_ok = valid & np.isfinite(width_px) & (np.nan_to_num(width_px) > 0)
-    mono = monocular_range(
-        np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
-        dive.metadata.camera.focal_px, tail_valid=tail_ok, width_valid=width_ok,
+    mono = _padded_monocular_range(
+        monocular_range, np.where(tail_ok, tail_px, 1.0), np.where(width_ok, width_px, 1.0),
+        padding=padding, focal_px=dive.metadata.camera.focal_px, tail_valid=tail_ok,
+        width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
         tail_sd_px=fc.tail_length_sd_px, width_sd_px=fc.body_line_width_sd_px)
@@ -70,7 +96,8 @@ def gabor_monocular_ranges(dive: Dive, obs: dict[str, np.ndarray], fusion_config
 
 
 def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndarray,
-                         init_box, valid: np.ndarray, fusion_config=None):
+                         init_box, valid: np.ndarray, fusion_config=None, *,
+                         padding: StreamPaddingConfig | None = StreamPaddingConfig()):
     """Monocular ranges of the SIFT path from its tracked box scale (eq. 5.10 on the whole fish).
 
     The fish's apparent length is the initial box's length (its longer side: a side-on
@@ -106,8 +133,9 @@ def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndar
     l = np.where(ok, length_px, 1.0)
     sd_px = np.sqrt((l * rel_sd) ** 2 + fc.tail_length_sd_px ** 2)
     rel_prior_var = fish.tail_length_var_m2 / fish.tail_length_m ** 2
-    mono = monocular_range(
-        l, np.ones_like(l), dive.metadata.camera.focal_px, tail_valid=ok,
+    mono = _padded_monocular_range(
+        monocular_range, l, np.ones_like(l), padding=padding,
+        focal_px=dive.metadata.camera.focal_px, tail_valid=ok,
         width_valid=np.zeros_like(ok), tail_length_m=fish.length_m,
         tail_length_var_m2=rel_prior_var * fish.length_m ** 2, tail_sd_px=sd_px)
     ok = np.asarray(mono.valid, bool)

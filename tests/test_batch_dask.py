@@ -1,10 +1,11 @@
 """``fishtrack run --workers/--scheduler``: a real Dask LocalCluster equals the serial run.
 
 Four tiny dives run serially in this process (the reference), then on a LocalCluster of two
-worker processes, then again on two workers while one worker process is killed
-(SIGKILL to its pid, found with ``client.run(os.getpid)``) as soon as a recording's first chunk is listed in its
-manifest: Dask reschedules the dead worker's task, which resumes from the chunks in the
-shared folder. Every track.csv and track.parquet must be byte-identical to the serial run's.
+worker processes (30 frames in chunks of 8: one task per chunk for stage 1, then one per
+recording for stage 2), then again on two workers while one worker process is killed
+(SIGKILL to its pid, found with ``client.run(os.getpid)``) in a chunk task of a recording
+that already has a finished part: Dask reschedules the dead worker's task, and the
+recording's task adopts the parts in the shared folder. Every track.csv and track.parquet must be byte-identical to the serial run's.
 Slow: each worker process imports JAX and loads the compiled programs.
 """
 
@@ -65,6 +66,10 @@ def test_local_cluster_of_two_workers_equals_serial(season, tmp_path, compile_ca
     assert sorted(r.name for r in results if r.ok) == sorted(r.name for r in recs)
     hosts = {r.summary["run"]["pid"] for r in results}
     assert len(hosts) == 2  # both workers took recordings
+    # 30 frames in chunks of 8: stage 1 ran as one task per chunk, stage 2 once per recording
+    assert all(r.summary["run"]["chunks_by_tasks"] == 4 for r in results), \
+        [r.summary["run"] for r in results]
+    assert not any((tmp_path / "dask" / r.name / "stage1-parts").exists() for r in recs)
     _same_files(recs, serial, tmp_path / "dask")
 
 
@@ -80,17 +85,19 @@ def test_a_killed_worker_is_survived_with_equal_results(season, tmp_path, compil
         pids = client.run(os.getpid)  # {worker address: pid}
 
         def killer():
+            # kill a worker busy with a chunk task of a recording that already has a finished
+            # part (one task per chunk: the dead task's chunk must be redone, the rest kept)
             t0 = time.monotonic()
             while time.monotonic() - t0 < 600 and not killed:
                 for worker, keys in client.processing().items():
                     for key in keys:
-                        name = str(key).removeprefix("fishtrack-run-")
-                        try:
-                            m = json.loads((out / name / "manifest.json").read_text())
-                        except (OSError, ValueError):
+                        key = str(key)
+                        if not key.startswith("fishtrack-chunk-"):
                             continue
-                        if m["chunks"] and not m["stage1"].get("complete"):
-                            killed.update(worker=worker, name=name, chunks=len(m["chunks"]))
+                        name = key.removeprefix("fishtrack-chunk-").rsplit("-", 1)[0]
+                        parts = out / name / "stage1-parts"
+                        if parts.is_dir() and any(parts.glob("chunk-*.json")):
+                            killed.update(worker=worker, name=name, key=key)
                             os.kill(pids[worker], signal.SIGKILL)
                             return
                 time.sleep(0.05)
@@ -103,5 +110,7 @@ def test_a_killed_worker_is_survived_with_equal_results(season, tmp_path, compil
     assert killed, "no worker was caught mid-recording: nothing was tested"
     assert all(r.ok for r in results), [r.message for r in results]
     redone = next(r for r in results if r.name == killed["name"])
-    assert redone.summary["run"]["chunks_reused"] >= 1  # resumed the dead worker's chunks
+    run = redone.summary["run"]
+    assert run["chunks_by_tasks"] >= 1  # the parts finished before the kill were kept
+    assert run["chunks_by_tasks"] + run["chunks_computed"] == 4, run
     _same_files(recs, serial, out)

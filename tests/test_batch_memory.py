@@ -37,7 +37,7 @@ def _looped_recording(src, dst, seconds):
         for i in range(n):
             w.write(frames[i % len(frames)])
     meta = dive.metadata.to_dict()
-    meta.update(video="video.mp4", n_frames=n, truth=None, sonar_truth=None,
+    meta.update(video="video.mp4", n_frames=n, truth=None, sonar_truth=None, video_crc32=None,
                 sonar={"capture": None}, synthetic=None)
     DiveMetadata.from_dict(meta).save(dst)
     return dst

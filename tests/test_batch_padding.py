@@ -68,8 +68,12 @@ def test_padded_stream_gives_the_unpadded_result_bit_for_bit(dive, smooth):
 
 
 def test_second_length_in_the_same_bucket_compiles_nothing(dive):
+    from fishtrack.monocular import monocular_ranges
+
     padding = StreamPaddingConfig(min_rows=256)
     _fuse(dive, 20, True, padding)  # compiles the filter, smoother and read-outs once
+    tail = np.full(20, 20.0)
+    monocular_ranges(dive, tail, tail / 5, np.ones(20, bool), padding=padding)
     compiles = []
 
     def listener(event, duration, **kw):
@@ -79,6 +83,8 @@ def test_second_length_in_the_same_bucket_compiles_nothing(dive):
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
         out, _ = _fuse(dive, dive.n_frames, True, padding)  # another length, same bucket
+        tail = np.full(dive.n_frames, 20.0)
+        monocular_ranges(dive, tail, tail / 5, np.ones(dive.n_frames, bool), padding=padding)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
     assert len(out["range_m"]) == dive.n_frames
@@ -103,3 +109,24 @@ def test_bad_padding_settings_are_refused():
         StreamPaddingConfig(min_rows=0)
     with pytest.raises(ValueError, match="steps_per_octave must be >= 1"):
         StreamPaddingConfig(steps_per_octave=0)
+
+
+def test_padded_monocular_ranges_equal_the_unpadded(dive):
+    from fishtrack.monocular import box_monocular_ranges, monocular_ranges
+
+    rng = np.random.default_rng(3)
+    n = dive.n_frames
+    tail = np.where(rng.random(n) > 0.3, rng.uniform(5, 40, n), np.nan)
+    width = np.where(rng.random(n) > 0.3, rng.uniform(1, 6, n), np.nan)
+    valid = rng.random(n) > 0.1
+    pad = StreamPaddingConfig(min_rows=256)
+    for a, b in zip(monocular_ranges(dive, tail, width, valid, padding=None),
+                    monocular_ranges(dive, tail, width, valid, padding=pad)):
+        assert a.shape == b.shape == (n,)
+        np.testing.assert_array_equal(a, b)
+    box_w = rng.uniform(20, 60, n)
+    sd = rng.uniform(0, 0.1, n)
+    for a, b in zip(box_monocular_ranges(dive, box_w, sd, (1, 2, 30, 12), valid, padding=None),
+                    box_monocular_ranges(dive, box_w, sd, (1, 2, 30, 12), valid, padding=pad)):
+        assert a.shape == b.shape == (n,)
+        np.testing.assert_array_equal(a, b)

@@ -32,7 +32,8 @@ from .reader import prefetch
 from .recordings import VIDEO_SUFFIXES
 from .store import ChunkStore
 
-__all__ = ["RecordingResult", "process_recording", "plan_batches", "RecordingError"]
+__all__ = ["RecordingResult", "process_recording", "plan_batches", "RecordingError",
+           "PreparedRecording", "prepare_recording", "chunks_by_task", "compute_chunk"]
 
 #: Called as ``on_event(kind, **fields)``; kinds: "start", "frames", "stage", "done".
 EventFn = Callable[..., None]
@@ -299,12 +300,45 @@ def process_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dic
                                out=str(out))
 
 
-def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> RecordingResult:
+@dataclasses.dataclass
+class PreparedRecording:
+    """A recording opened and checked before its first frame (:func:`prepare_recording`).
+
+    Attributes:
+        dive: the open :class:`~fishtrack.dive.Dive`; dive_folder: its folder (for a plain
+            video, the one made for it inside the output folder).
+        settings: everything that decides the outputs (the store's fingerprint).
+        batch, chunk: frames per perception call and per stored chunk; n_chunks: chunks.
+        notes: what :func:`plan_batches` changed; assumed: a plain video's camera and fish
+            prior (None for a dive folder); inputs: the input files' sizes and checksums;
+        open_problems: problems found while opening; t_open: seconds spent opening.
+    """
+
+    dive: Any
+    dive_folder: pathlib.Path
+    settings: dict[str, Any]
+    batch: int
+    chunk: int
+    n_chunks: int
+    notes: list[str]
+    assumed: dict[str, Any] | None
+    inputs: dict[str, Any]
+    open_problems: list[str]
+    t_open: float
+
+
+def prepare_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dict[str, Any],
+                      batch_config: BatchConfig | None = None) -> PreparedRecording:
+    """Open *source* and check all of it that can be checked before the first frame.
+
+    Raises:
+        FileNotFoundError, RecordingError, DiveError: with the file (and key) named.
+    """
     from .. import __version__
     from ..dive import open_dive
-    from ..report import annotate_video, plot_track
-    from ..tracker import evaluate, finish_track
 
+    source, out = pathlib.Path(source), pathlib.Path(out)
+    bcfg = batch_config or BatchConfig()
     if not source.exists():
         raise FileNotFoundError(f"{source}: no such dive folder or file")
     assumed = None
@@ -344,6 +378,67 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         "inputs": {k: {kk: vv for kk, vv in v.items() if kk != "path"}
                    for k, v in inputs.items()},
     }
+    return PreparedRecording(dive=dive, dive_folder=dive_folder, settings=settings,
+                             batch=batch, chunk=chunk, n_chunks=max(1, -(-n // chunk)),
+                             notes=notes, assumed=assumed, inputs=inputs,
+                             open_problems=open_problems, t_open=t_open)
+
+
+def chunks_by_task(prep: PreparedRecording, kw: dict[str, Any]) -> bool:
+    """Whether stage 1 of this recording may run as one task per chunk: the Gabor path is
+    per-frame, so any chunk can be computed anywhere; the SIFT tracker carries its state from
+    frame to frame (its chunks follow one another, :func:`process_recording`)."""
+    return kw.get("method", "gabor") == "gabor" and prep.n_chunks > 1
+
+
+def compute_chunk(dive_folder: str | os.PathLike, out: str | os.PathLike, kw: dict[str, Any],
+                  settings: dict[str, Any], index: int,
+                  batch_config: BatchConfig | None = None) -> int | None:
+    """Stage 1 of chunk *index* of a Gabor recording as a task of its own (Dask).
+
+    The chunk goes to ``out/stage1-parts/`` (:func:`.store.write_part`), to be adopted by the
+    recording's stage-2 task; *settings* are :func:`prepare_recording`'s (made once, by the
+    caller: the input checksums are not recomputed per chunk). Returns the chunk's rows, or
+    None when the video ended before it or the chunk failed — the stage-2 task then computes
+    (or reports) it itself, so a failure here costs time, never a result.
+    """
+    from ..backends import get as get_backend
+    from ..dive import open_dive
+    from .store import fingerprint, write_part
+
+    bcfg = batch_config or BatchConfig()
+    try:
+        dive = open_dive(dive_folder, sonar_offset_s=kw.get("sonar_offset_s"))
+        n_open = len(dive.problems)
+        batch, chunk = int(settings["batch_size"]), int(settings["chunk_frames"])
+        first, stop = index * chunk, min(dive.n_frames, (index + 1) * chunk)
+        feature_config, _ = _resolve_configs(kw)
+        cols = _gabor_chunk(get_backend(kw.get("backend", "jax")), dive, first, stop, batch,
+                            feature_config, bcfg.prefetch_batches, lambda m: None,
+                            kw.get("confidence_config"))
+        if not cols:
+            return None
+        write_part(out, fingerprint(settings), index, first, int(cols["frame"][-1]) + 1, cols,
+                   dive.problems[n_open:])
+        return int(len(cols["frame"]))
+    except Exception:  # noqa: BLE001 - the stage-2 task redoes the chunk and reports it
+        if os.environ.get("FISHTRACK_TRACEBACK") == "1":
+            traceback.print_exc()
+        return None
+
+
+def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> RecordingResult:
+    from .. import __version__
+    from ..report import annotate_video, plot_track
+    from ..tracker import evaluate, finish_track
+
+    prep = prepare_recording(source, out, kw, bcfg)
+    dive, settings, batch, chunk = prep.dive, prep.settings, prep.batch, prep.chunk
+    notes, assumed, inputs = prep.notes, prep.assumed, prep.inputs
+    open_problems, t_open = prep.open_problems, prep.t_open
+    n = dive.n_frames
+    _, fusion_config = _resolve_configs(kw)
+    method = kw.get("method", "gabor")
     store = ChunkStore(out, settings, force=force)
     emit("start", total=n, out=str(out))
     if store.outputs_intact() and (("annotated.mp4" in store.manifest["outputs"]) == video):
@@ -352,8 +447,10 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         return RecordingResult(name=name, source=str(source), ok=True, message="",
                                out=str(out), summary=summary)
     store.clear_outputs()
+    adopted = store.adopt_parts()  # chunks computed by tasks of their own (Dask), if any
     emit("stage", stage="perception")
     s1 = _stage1(dive, store, kw, batch, chunk, bcfg, emit)
+    s1["chunks_reused"] -= len(adopted)
 
     emit("stage", stage="estimation")
     t0 = time.perf_counter()
@@ -424,7 +521,8 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
                       "estimation": t_estimate, "export": t_export, "plot": t_plot,
                       "annotate": t_video, "total": time.perf_counter() - t_start},
         "run": {"chunks": s1["chunks"], "chunks_reused": s1["chunks_reused"],
-                "chunks_computed": s1["chunks_computed"], "discarded": store.discarded,
+                "chunks_computed": s1["chunks_computed"],
+                "chunks_by_tasks": len(adopted), "discarded": store.discarded,
                 "perception_fps": (len(tr) / s1["perception_s"]
                                    if s1["perception_s"] > 0 else None),
                 "compile_cache": _compile_cache_state(), "host": platform.node(),

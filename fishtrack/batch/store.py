@@ -4,6 +4,7 @@ Layout of one recording's output folder::
 
     manifest.json            what is finished: settings fingerprint, chunks, outputs
     stage1/chunk-00000.parquet  per-frame perception results, frames [first, stop)
+    stage1-parts/            chunks of one-task-per-chunk runs, not yet listed (write_part)
     track.parquet, track.csv (+ track.csv.meta.json), summary.json, track.png, annotated.mp4
 
 Every file is written under a temporary name and renamed (:mod:`.atomic`); a chunk counts as
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pathlib
 import shutil
 from typing import Any
@@ -25,9 +27,12 @@ import numpy as np
 
 from . import atomic
 
-__all__ = ["RunFolderError", "ChunkStore", "MANIFEST_NAME", "fingerprint"]
+__all__ = ["RunFolderError", "ChunkStore", "MANIFEST_NAME", "PARTS_DIR", "fingerprint",
+           "write_part"]
 
 MANIFEST_NAME = "manifest.json"
+#: Where one-task-per-chunk runs (Dask) leave finished chunks for the recording to adopt.
+PARTS_DIR = "stage1-parts"
 FORMAT = "fishtrack-run"
 VERSION = 1
 #: Files the runner writes into a recording's folder, removed by ``--force``.
@@ -53,6 +58,52 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
             out += _diff(a.get(k), b.get(k), f"{prefix}{k}.")
         return out
     return [] if a == b else [prefix.rstrip(".")]
+
+
+def _write_parquet(path: pathlib.Path, columns: dict[str, np.ndarray],
+                   what: str) -> tuple[int, dict[str, list[int]]]:
+    """Write *columns* to *path* (write-then-rename), multi-axis ones flattened; returns the
+    row count and each column's trailing shape."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    flat: dict[str, np.ndarray] = {}
+    shapes: dict[str, list[int]] = {}
+    rows = None
+    for name, arr in columns.items():
+        arr = np.asarray(arr)
+        rows = arr.shape[0] if rows is None else rows
+        if arr.shape[0] != rows:
+            raise ValueError(f"{what}: column {name} has {arr.shape[0]} rows, others {rows}")
+        shapes[name] = list(arr.shape[1:])
+        if arr.ndim == 1:
+            flat[name] = arr
+        else:
+            for j, col in enumerate(arr.reshape(rows, -1).T):
+                flat[f"{name}#{j}"] = np.ascontiguousarray(col)
+    with atomic.atomic_path(path) as tmp:
+        pq.write_table(pa.table(flat), tmp, compression="zstd")
+    return int(rows or 0), shapes
+
+
+def write_part(folder: str | pathlib.Path, settings_fingerprint: str, index: int, first: int,
+               stop: int, columns: dict[str, np.ndarray], problems: list[str]) -> pathlib.Path:
+    """Write chunk *index* computed by a separate task (one Dask task per chunk) into
+    ``folder/stage1-parts/``, for the recording's own store to adopt
+    (:meth:`ChunkStore.adopt_parts`). The part never touches the manifest, so tasks of one
+    recording can run at once; its sidecar (written last, both write-then-rename) holds the
+    settings fingerprint and the part's SHA-256, so only a whole part of this run counts."""
+    parts = pathlib.Path(folder) / PARTS_DIR
+    parts.mkdir(parents=True, exist_ok=True)
+    name = f"chunk-{index:05d}-{settings_fingerprint[:16]}"
+    path = parts / f"{name}.parquet"
+    rows, shapes = _write_parquet(path, columns, f"chunk {index}")
+    meta = {"index": int(index), "file": path.name, "first_frame": int(first),
+            "stop_frame": int(stop), "rows": rows, "sha256": atomic.sha256_file(path),
+            "problems": list(problems), "column_shapes": shapes,
+            "fingerprint": settings_fingerprint}
+    atomic.write_text(parts / f"{name}.json", json.dumps(meta, sort_keys=True) + "\n")
+    return path
 
 
 class ChunkStore:
@@ -167,38 +218,61 @@ class ChunkStore:
     def write_chunk(self, index: int, first: int, stop: int, columns: dict[str, np.ndarray],
                     problems: list[str], extra: dict[str, Any] | None = None) -> dict[str, Any]:
         """Write chunk *index* (frames [first, stop)) and list it in the manifest."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        flat: dict[str, np.ndarray] = {}
-        shapes = self.manifest["column_shapes"]
-        rows = None
-        for name, arr in columns.items():
-            arr = np.asarray(arr)
-            rows = arr.shape[0] if rows is None else rows
-            if arr.shape[0] != rows:
-                raise ValueError(f"chunk {index}: column {name} has {arr.shape[0]} rows, "
-                                 f"others {rows}")
-            shapes[name] = list(arr.shape[1:])
-            if arr.ndim == 1:
-                flat[name] = arr
-            else:
-                for j, col in enumerate(arr.reshape(rows, -1).T):
-                    flat[f"{name}#{j}"] = np.ascontiguousarray(col)
         self.chunk_dir.mkdir(exist_ok=True)
         rel = f"stage1/chunk-{index:05d}.parquet"
         path = self.folder / rel
-        with atomic.atomic_path(path) as tmp:
-            pq.write_table(pa.table(flat), tmp, compression="zstd")
+        rows, shapes = _write_parquet(path, columns, f"chunk {index}")
+        self.manifest["column_shapes"].update(shapes)
         entry = {"index": int(index), "file": rel, "first_frame": int(first),
-                 "stop_frame": int(stop), "rows": int(rows or 0),
+                 "stop_frame": int(stop), "rows": int(rows),
                  "sha256": atomic.sha256_file(path), "problems": list(problems),
                  **(extra or {})}
+        self._list(entry)
+        return entry
+
+    def _list(self, entry: dict[str, Any]) -> None:
         self.manifest["chunks"] = sorted(
-            [c for c in self.manifest["chunks"] if c["index"] != index] + [entry],
+            [c for c in self.manifest["chunks"] if c["index"] != entry["index"]] + [entry],
             key=lambda c: c["index"])
         self._save()
-        return entry
+
+    def adopt_parts(self) -> list[int]:
+        """List the chunks that separate tasks left in ``stage1-parts/`` (:func:`write_part`).
+
+        A part counts when its sidecar names this run's settings fingerprint and its bytes
+        match the sidecar's SHA-256; it is renamed into ``stage1/`` and listed, as if this
+        store had written it. Anything else there (other settings, a damaged or unfinished
+        part, a chunk already listed) is removed. Returns the adopted chunks' indices."""
+        parts = self.folder / PARTS_DIR
+        if not parts.is_dir():
+            return []
+        done = self.done_chunks()
+        adopted = []
+        for meta in sorted(parts.glob("chunk-*.json")):
+            try:
+                e = json.loads(meta.read_text(encoding="utf-8"))
+                src = parts / e["file"]
+                good = (e["fingerprint"] == self.fingerprint and int(e["index"]) not in done
+                        and src.is_file() and atomic.sha256_file(src) == e["sha256"])
+            except (OSError, ValueError, KeyError, TypeError):
+                good, src = False, None
+            if good:
+                self.chunk_dir.mkdir(exist_ok=True)
+                rel = f"stage1/chunk-{int(e['index']):05d}.parquet"
+                os.replace(src, self.folder / rel)
+                self.manifest["column_shapes"].update(e["column_shapes"])
+                self._list({"index": int(e["index"]), "file": rel,
+                            "first_frame": int(e["first_frame"]),
+                            "stop_frame": int(e["stop_frame"]), "rows": int(e["rows"]),
+                            "sha256": e["sha256"], "problems": list(e["problems"])})
+                adopted.append(int(e["index"]))
+            elif src is not None:
+                src.unlink(missing_ok=True)
+            meta.unlink(missing_ok=True)
+        for p in parts.iterdir():  # orphaned parquet files (no sidecar: an unfinished task)
+            p.unlink(missing_ok=True)
+        parts.rmdir()
+        return adopted
 
     def mark_stage1_complete(self, info: dict[str, Any]) -> None:
         self.manifest["stage1"] = {"complete": True, **info}

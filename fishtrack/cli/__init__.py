@@ -65,8 +65,10 @@ def _use_compile_cache(enabled: bool) -> None:
     if not enabled or os.environ.get("FISHTRACK_COMPILE_CACHE", "1") == "0":
         return
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
-    # Cache only programs that took a while to compile (small ones load slower than they build).
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    # Cache every program: stage 2 (monocular ranges, sonar contacts, EKF read-outs) is ~60
+    # small programs of 0.1-0.3 s each, never cached above a 0.5 s threshold, so each run
+    # compiled them again (12 s on the loaded 2-core machine); loading all 58 takes 1 s.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
