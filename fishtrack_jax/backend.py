@@ -48,6 +48,32 @@ def _gabor_response(enhanced, config: GaborConfig):
     return gabor.normalize_response(gabor.gabor_filter(enhanced, config))
 
 
+def _split_over_devices(fn, config, x, device):
+    """``fn(x, config)`` for a per-frame op, the batch split over the local devices.
+
+    With several local devices (GPUs, or CPU devices from ``jax_num_cpu_devices``) and a
+    batch that splits evenly, each device runs its share of the frames in one ``shard_map``
+    program (:func:`fishtrack_jax.sharding.shard_frames`): the per-frame results are the
+    unsplit ones. Otherwise (one device, a backend pinned to one device) one plain call."""
+    devices = tuple(jax.local_devices()) if device is None else (device,)
+    if len(devices) < 2 or x.shape[0] % len(devices):
+        return fn(x, config)
+    from .sharding import shard_frames
+
+    return _split_program(fn, config, devices)(shard_frames(x, devices))
+
+
+@functools.lru_cache(maxsize=32)
+def _split_program(fn, config, devices):
+    from jax.sharding import Mesh, PartitionSpec
+
+    from .sharding import FRAME_AXIS
+
+    spec = PartitionSpec(FRAME_AXIS)
+    return jax.jit(jax.shard_map(lambda x: fn(x, config), mesh=Mesh(np.asarray(devices), (FRAME_AXIS,)),
+                                 in_specs=spec, out_specs=spec, check_vma=False))
+
+
 def _host(tree):
     """A pytree of device arrays → the same structure of numpy arrays (one transfer)."""
     return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))
@@ -91,7 +117,8 @@ class JaxBackend:
     def extract_features(self, images, config: FeatureConfig | None = None) -> FishObservation:
         from . import features
 
-        return _host(features.extract_features(self._put(images), config))
+        return _host(_split_over_devices(features.extract_features, config, self._put(images),
+                                         self.device))
 
     def feature_maps(self, images, config: FeatureConfig | None = None
                      ) -> tuple[FishObservation, FeatureMaps]:
