@@ -398,3 +398,12 @@ def test_prefetch_keeps_order_bounds_the_queue_and_forwards_errors():
     gen.close()  # stopping early ends the producer thread
     time.sleep(0.3)
     assert threading.active_count() <= n_threads
+
+
+def test_bad_cpu_device_count_is_refused(dives, tmp_path, capsys):
+    from fishtrack.cli import main
+
+    rc = main(["run", str(dives[1]), "--out", str(tmp_path / "o"), "--cpu-devices", "0"])
+    assert rc != 0
+    assert "--cpu-devices must be >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

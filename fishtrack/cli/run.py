@@ -81,6 +81,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
                    help="frames of perception output per saved chunk (default "
                         f"{BatchConfig().chunk_frames}; rounded up to whole batches)")
+    p.add_argument("--cpu-devices", type=int, metavar="N",
+                   help="split each perception batch over N CPU devices (JAX; one per core "
+                        "helps where one frame's ops do not fill the cores; default: JAX's "
+                        "one); GPUs are always all used")
     p.add_argument("--force", action="store_true",
                    help="replace a run with other settings in an output folder "
                         "(default: refuse)")
@@ -167,6 +171,19 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
               (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
 
 
+def _use_cpu_devices(n: int) -> None:
+    """JAX's CPU device count, before its runtime starts (and for Dask worker processes,
+    which inherit the environment)."""
+    import os
+
+    if n < 1:
+        raise ValueError(f"--cpu-devices must be >= 1, got {n}")
+    os.environ["JAX_NUM_CPU_DEVICES"] = str(n)
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", n)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..batch import expand_recordings, run_batch
     from ..batch.recordings import is_list_file
@@ -176,6 +193,8 @@ def run(args: argparse.Namespace) -> int:
         import os
 
         os.environ["FISHTRACK_TRACEBACK"] = "1"
+    if args.cpu_devices is not None:
+        _use_cpu_devices(args.cpu_devices)
     bcfg = BatchConfig() if args.chunk_frames is None else BatchConfig(
         chunk_frames=args.chunk_frames)
     kw = tracking_kwargs(args)
