@@ -14,7 +14,10 @@ Cases: the synthetic 320×240 30 Hz "clear" dive with sonar (gabor, sift), the r
 ``../shared/data/footage/aquarium`` (a dive folder made for it in a temporary folder with
 ``create_dive_from_video``; no sonar, no truth: sift starts from the clip's first detector
 box), 1 and 2 Dask workers over two copies of the synthetic dive, and start-up with an empty
-compile cache against a warm one. ``--seconds`` sets the synthetic dive's length.
+compile cache against a warm one. ``--seconds`` sets the synthetic dive's length. Also: the annotated video on
+(``synthetic_320x240_gabor_with_video``), the Gabor batch over two CPU devices
+(``--cpu-devices 2``), and a second recording of another length (stage 2's padded shapes
+compiled already). Each case carries ``stages_s``, summary.json's seconds per stage.
 
     PYTHONPATH=$PWD python benchmarks/bench_run.py [--seconds 20] [--skip-dask]
 
@@ -42,10 +45,10 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 FOOTAGE = REPO.parent / "shared" / "data" / "footage" / "aquarium"
 
 
-def run_cli(args: list[str], env: dict[str, str] | None = None) -> dict:
+def run_cli(args: list[str], env: dict[str, str] | None = None, video: bool = False) -> dict:
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "fishtrack.cli", "run", *args, "--json-progress",
-                        "--no-video"], capture_output=True, text=True,
+                        *([] if video else ["--no-video"])], capture_output=True, text=True,
                        env={**os.environ, **(env or {})}, cwd=REPO)
     wall = time.perf_counter() - t0
     events = [json.loads(ln) for ln in r.stdout.splitlines() if ln.startswith("{")]
@@ -57,15 +60,18 @@ def run_cli(args: list[str], env: dict[str, str] | None = None) -> dict:
 
 def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
     frames, perception = 0, 0.0
+    stages: dict[str, float] = {}
     for d in out_dirs:
         s = json.loads((d / "summary.json").read_text())
         frames += s["frames"]
         perception += s["timings_s"]["perception"]
+        for k, v in s["timings_s"].items():  # where the time went, per stage (summed)
+            stages[k] = round(stages.get(k, 0.0) + v, 2)
     seconds = frames / fps
     return {"frames": frames, "recording_s": seconds, "wall_s": round(run["wall_s"], 2),
             "rtf_end_to_end": round(seconds / run["wall_s"], 3),
             "rtf_perception": round(seconds / perception, 3) if perception else None,
-            "first_frame_s": run["first_frame_s"], "rc": run["rc"]}
+            "first_frame_s": run["first_frame_s"], "rc": run["rc"], "stages_s": stages}
 
 
 def main() -> int:
@@ -73,6 +79,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=5.0 if QUICK else 20.0)
     ap.add_argument("--skip-dask", action="store_true")
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--skip-real-sift", action="store_true",
+                    help="skip the real clip's SIFT case (the longest: minutes under load)")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
     import fishtrack
@@ -102,6 +110,20 @@ def main() -> int:
         out = work / "out_gabor"
         record("synthetic_320x240_gabor", run_cli([str(dive), "--out", str(out)], warm),
                [out], fps)
+        # the annotated video on (the benchmark's other cases leave it off)
+        out = work / "out_gabor_video"
+        record("synthetic_320x240_gabor_with_video",
+               run_cli([str(dive), "--out", str(out)], warm, video=True), [out], fps)
+        # the Gabor batch split over two CPU devices (fishtrack run --cpu-devices 2)
+        out = work / "out_gabor_2dev"
+        record("synthetic_320x240_gabor_2_cpu_devices",
+               run_cli([str(dive), "--out", str(out), "--cpu-devices", "2"], warm), [out], fps)
+        # a second recording of another length: stage 2's padded shapes are already compiled
+        other = fishtrack.make_dive(work / "other", seconds=args.seconds * 0.7, seed=1,
+                                    size=(320, 240))
+        out = work / "out_other_length"
+        record("second_recording_other_length_gabor",
+               run_cli([str(other), "--out", str(out)], warm), [out], fps)
         # start-up: an empty compile cache, then the same cache again
         cache = work / "fresh_cache"
         for label in ("startup_first_run_empty_cache", "startup_second_run_cached"):
@@ -145,7 +167,9 @@ def main() -> int:
         out = work / "out_sift"
         record("synthetic_320x240_sift",
                run_cli([str(dive), "--out", str(out), "--method", "sift"], warm), [out], fps)
-        if real is not None:
+        if args.skip_real_sift:
+            skipped["real_aquarium_640x360_sift"] = "--skip-real-sift"
+        elif real is not None:
             out = work / "out_real_sift"
             record("real_aquarium_640x360_sift",
                    run_cli([str(real), "--out", str(out), "--method", "sift", "--init-box",
