@@ -407,3 +407,33 @@ def test_bad_cpu_device_count_is_refused(dives, tmp_path, capsys):
     assert rc != 0
     assert "--cpu-devices must be >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_parts_of_chunk_tasks_are_adopted_and_foreign_ones_dropped(dives, clean_run, tmp_path):
+    """One task per chunk (Dask) leaves parts in stage1-parts/; the recording's task adopts
+    the whole parts of its own run and removes the rest (other settings, damaged bytes, a
+    part without its sidecar); the files equal a plain run's."""
+    from fishtrack.batch.runner import compute_chunk, prepare_recording
+    from fishtrack.batch.store import PARTS_DIR, fingerprint, write_part
+
+    out = tmp_path / "a"
+    prep = prepare_recording(dives[0], out, KW, CHUNK)
+    assert prep.n_chunks == 2
+    assert compute_chunk(prep.dive_folder, out, KW, prep.settings, 0, CHUNK) == 16
+    parts = out / PARTS_DIR
+    (good,) = parts.glob("chunk-00000-*.parquet")
+    # chunk 1 from a run with other settings, and a damaged copy claiming this run
+    cols = {"frame": np.arange(16, 30), "valid": np.zeros(14, bool)}
+    write_part(out, "0" * 64, 1, 16, 30, cols, [])
+    fp = fingerprint(prep.settings)
+    bad = write_part(out, fp, 1, 16, 30, cols, [])
+    bad.write_bytes(bad.read_bytes()[:-5] + b"xxxxx")
+    (parts / "chunk-00001-orphan.parquet").write_bytes(b"no sidecar")
+    res = process_recording(dives[0], out, KW, video=False, batch_config=CHUNK)
+    assert res.ok, res.message
+    run = res.summary["run"]
+    assert run["chunks_by_tasks"] == 1 and run["chunks_computed"] == 1, run
+    assert not parts.exists()
+    assert (out / "track.csv").read_bytes() == (clean_run / "track.csv").read_bytes()
+    assert (out / "track.parquet").read_bytes() == (clean_run / "track.parquet").read_bytes()
+    assert not good.exists()
