@@ -13,7 +13,9 @@ complex with real part h / (2π σx σy) on its own grid size.
 The float parameters are traced (``GaborParams``), so ``jax.grad`` flows through σx, σy, T and
 φ; the kernel size and bank size are static ints, so changing a float never recompiles.
 Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels it equals
-convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank.
+convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
+forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
+maximum fused with the crop (what was measured and kept, and what not: ``_correlate_uncropped``).
 """
 
 from __future__ import annotations
@@ -23,16 +25,20 @@ import math
 import cv2
 import jax
 import jax.numpy as jnp
+from jax.sharding import PartitionSpec
 from jaxtyping import Array, Float
 
 from fishtrack.core.config.features import GaborConfig, ProjectionConfig
 from fishtrack.core.types import GaborParams  # one definition for both backends
+
+from .sharding import frame_mesh
 
 __all__ = [
     "GaborParams",
     "params_from_config",
     "gabor_kernel",
     "gabor_bank",
+    "fft_sizes",
     "filter2d",
     "gabor_filter",
     "normalize_response",
@@ -130,6 +136,93 @@ def gabor_bank(
     )
 
 
+def fft_sizes(h: int, w: int, kh: int, kw: int) -> tuple[int, int]:
+    """FFT lengths (ny, nx) for correlating an h × w frame with a kh × kw kernel.
+
+    The smallest 2^a 3^b 5^c ≥ h + kh − 1 and ≥ w + kw − 1 (``cv2.getOptimalDFTSize``, which
+    OpenCV's own DFT-based filters use): no circular wrap reaches the kept h × w corner. Measured
+    against other lengths at 640×480 (512×675 vs 512×700/720/768, 540×675; ducc, one thread)
+    and 320×240 (270×360 vs 270×350/375/384, 288×360): none was faster by more than the
+    noise; powers of two were up to 2× slower (cache-set conflicts of 2^k strides).
+    """
+    return cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
+
+
+def _fft_input(images: jax.Array, ry: int, rx: int, ny: int, nx: int, border: str) -> jax.Array:
+    """(B, ny, nx): the frame with its ry/rx border (reflect-101 or zeros) in the top-left
+    corner and zeros to the FFT size, written by concatenates of (reversed) slices that XLA
+    fuses into one pass; ``jnp.pad(mode="reflect")`` then the FFT's zero padding took three
+    passes (~8 % of ``filter2d`` at 640×480, batch 8, 8 filters; identical values)."""
+    b, h, w = images.shape
+    dt = images.dtype
+    if border == "reflect":  # reflect-101: row −i is row i, row h−1+i is row h−1−i
+        top = jnp.flip(images[:, 1 : ry + 1], axis=1)
+        bottom = jnp.flip(images[:, h - 1 - ry : h - 1], axis=1)
+    else:
+        top = bottom = jnp.zeros((b, ry, w), dt)
+    rows = jnp.concatenate([top, images, bottom, jnp.zeros((b, ny - h - 2 * ry, w), dt)], axis=1)
+    if border == "reflect":
+        left = jnp.flip(rows[:, :, 1 : rx + 1], axis=2)
+        right = jnp.flip(rows[:, :, w - 1 - rx : w - 1], axis=2)
+    else:
+        left = right = jnp.zeros((b, ny, rx), dt)
+    return jnp.concatenate([left, rows, right, jnp.zeros((b, ny, nx - w - 2 * rx), dt)], axis=2)
+
+
+def _check_filter_args(images, kernels, border: str, method: str) -> None:
+    if images.ndim != 3:
+        raise ValueError(f"filter2d: expected (B, H, W), got shape {images.shape}")
+    if kernels.ndim != 3 or kernels.shape[1] % 2 != 1 or kernels.shape[2] % 2 != 1:
+        raise ValueError(f"filter2d: expected (K, kh, kw) with odd sides, got {kernels.shape}")
+    if border not in ("reflect", "constant"):
+        raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
+    if method not in ("fft", "direct"):
+        raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
+    h, w = images.shape[1], images.shape[2]
+    kh, kw = kernels.shape[1], kernels.shape[2]
+    if border == "reflect" and (kh // 2 >= h or kw // 2 >= w):
+        raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
+
+
+def _correlate_uncropped(images, kernels, border: str) -> jax.Array:
+    """(B, K, ny, nx) circular correlation at the FFT size; [..., :h, :w] is ``filter2d``.
+
+    One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
+    once per call), a real inverse FFT per (frame, filter). Correlation: IFFT(F(P)·conj(F(K)));
+    indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
+    Measured and not kept (640×480, 8 filters, batch 8, ducc FFT on one thread, CPU time):
+    two filters through one complex inverse FFT (out₁ + i·out₂ = IFFT(F·(K₁ + iK₂)): the same
+    flops as two real inverses, within the noise), 1-D passes pruning the cropped rows (−6 %
+    at 640×480, +23 % at 320×240), overlap-save tiles of 90–270 rows or 128² (equal to 2×
+    slower: more flops, gathers), and SVD low-rank 1-D passes (the rotated anisotropic
+    kernels of the thesis and tuned banks need rank 9–25 for an error bound Σσᵢ‖uᵢ‖₁‖vᵢ‖₁ of
+    5e-6 on [0, 1] images: > 550 MACs a pixel against ~20 flops a pixel for the FFT).
+    """
+    b, h, w = images.shape
+    _, kh, kw = kernels.shape
+    dt = jnp.result_type(images.dtype, kernels.dtype, jnp.float32)
+    ny, nx = fft_sizes(h, w, kh, kw)
+    padded = _fft_input(images.astype(dt), kh // 2, kw // 2, ny, nx, border)
+    fp = jnp.fft.rfft2(padded)  # (B, ny, nx//2+1)
+    fk = jnp.conj(jnp.fft.rfft2(kernels.astype(dt), s=(ny, nx)))  # (K, ny, nx//2+1)
+    return jnp.fft.irfft2(fp[:, None, :, :] * fk[None, :, :, :], s=(ny, nx)).astype(dt)
+
+
+def _split_over_devices(fn, images, *args):
+    """Run ``fn(images, *args)`` with ``jax.shard_map`` when ``images`` (concrete) is split
+    along its frame axis over several devices (``fishtrack_jax.sharding.shard_frames``), else
+    directly. XLA's automatic partitioner gathers the whole batch onto every device before an
+    FFT (each device then did all the work: 2× slower on two CPU devices), so the split is
+    explicit: each device filters its own frames and the result stays split the same way."""
+    split = None if isinstance(images, jax.core.Tracer) else frame_mesh(images)
+    if split is None:
+        return fn(images, *args)
+    mesh, axis = split
+    spec = PartitionSpec(axis)
+    rep = tuple(PartitionSpec() for _ in args)
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) + rep, out_specs=spec)(images, *args)
+
+
 def filter2d(
     images: Float[Array, "B H W"],
     kernels: Float[Array, "K kh kw"],
@@ -143,7 +236,8 @@ def filter2d(
     REFLECT_101: …cb|abc…) or zeros (``border="constant"``).
 
     Args:
-        images: (B, H, W) float.
+        images: (B, H, W) float. A batch split along B over several devices
+            (``fishtrack_jax.sharding.shard_frames``) is filtered on each device in parallel.
         kernels: (K, kh, kw) float, odd sides.
         border: "reflect" or "constant".
         method: "fft" (batched real FFT over the padded frame; fastest on CPU for 31×31
@@ -152,42 +246,40 @@ def filter2d(
     Returns:
         (B, K, H, W), float32 (float64 when both inputs are float64).
     """
-    if images.ndim != 3:
-        raise ValueError(f"filter2d: expected (B, H, W), got shape {images.shape}")
-    if kernels.ndim != 3 or kernels.shape[1] % 2 != 1 or kernels.shape[2] % 2 != 1:
-        raise ValueError(f"filter2d: expected (K, kh, kw) with odd sides, got {kernels.shape}")
-    b, h, w = images.shape
+    _check_filter_args(images, kernels, border, method)
+    return _split_over_devices(
+        lambda x, k: _filter2d(x, k, border, method), images, jnp.asarray(kernels))
+
+
+def _filter2d(images, kernels, border: str, method: str) -> jax.Array:
+    h, w = images.shape[1], images.shape[2]
+    if method == "fft":
+        return _correlate_uncropped(images, kernels, border)[:, :, :h, :w]
     _, kh, kw = kernels.shape
     ry, rx = kh // 2, kw // 2
-    if border == "reflect":
-        if ry >= h or rx >= w:
-            raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
-        padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)), mode="reflect")
-    elif border == "constant":
-        padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)))
-    else:
-        raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
+    padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)),
+                     mode="reflect" if border == "reflect" else "constant")
     dt = jnp.result_type(padded.dtype, kernels.dtype, jnp.float32)
-    padded = padded.astype(dt)
-    kernels = kernels.astype(dt)
-    if method == "direct":
-        out = jax.lax.conv_general_dilated(
-            padded[:, None], kernels[:, None], (1, 1), "VALID",
-            dimension_numbers=("NCHW", "OIHW", "NCHW"),
-            precision=jax.lax.Precision.HIGHEST,
-        )
-        return out
+    return jax.lax.conv_general_dilated(
+        padded.astype(dt)[:, None], kernels.astype(dt)[:, None], (1, 1), "VALID",
+        dimension_numbers=("NCHW", "OIHW", "NCHW"),
+        precision=jax.lax.Precision.HIGHEST,
+    )
+
+
+def _bank_max(images, kernels, method: str) -> jax.Array:
+    # The maximum over the bank as an unrolled elementwise chain on the uncropped FFT output:
+    # XLA fuses the crop into it. ``jnp.max(axis=1)`` of the cropped (B, K, H, W) made a
+    # sliced copy and a reduction over a non-minor axis that cost more than the inverse FFTs
+    # themselves (per-frame, 320×240, 4 filters: the Gabor stage 35 % faster; same values).
     if method != "fft":
-        raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
-    # Fast FFT lengths (2^a 3^b 5^c >= n), as OpenCV's own DFT-based filters pad.
-    ny, nx = cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
-    # Correlation through the FFT: corr = IFFT(F(P) · conj(F(K))). Indices i + u stay below
-    # h + kh − 1 ≤ ny, so the circular wrap never reaches the kept (h, w) corner.
-    fp = jnp.fft.rfft2(padded, s=(ny, nx))  # (B, ny, nx//2+1)
-    fk = jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))  # (K, ny, nx//2+1)
-    prod = fp[:, None, :, :] * fk[None, :, :, :]
-    out = jnp.fft.irfft2(prod, s=(ny, nx))[:, :, :h, :w]
-    return out.astype(dt)
+        return jnp.max(_filter2d(images, kernels, "reflect", method), axis=1)
+    h, w = images.shape[1], images.shape[2]
+    full = _correlate_uncropped(images, kernels, "reflect")
+    out = full[:, 0, :h, :w]
+    for k in range(1, full.shape[1]):
+        out = jnp.maximum(out, full[:, k, :h, :w])
+    return out
 
 
 def gabor_filter(
@@ -203,7 +295,8 @@ def gabor_filter(
     maximum over filters.
 
     Args:
-        images: (B, H, W) float in [0, 1] (the pre-processed frames).
+        images: (B, H, W) float in [0, 1] (the pre-processed frames); a batch split along B
+            over several devices is filtered on each device in parallel.
         config: ``GaborConfig`` (static: ksize, zero_mean, polarity, bank size).
         params: traced float parameters (K,) overriding the config's floats (for gradients);
             K must equal ``config.bank_size``.
@@ -216,9 +309,12 @@ def gabor_filter(
     if params is None:
         params = params_from_config(cfg)
     kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean)
-    x = 1.0 - images if cfg.polarity < 0 else images
-    resp = filter2d(x, kernels, border="reflect", method=method)
-    return jnp.max(resp, axis=1)
+    _check_filter_args(images, kernels, "reflect", method)
+
+    def run(x, k):
+        return _bank_max(1.0 - x if cfg.polarity < 0 else x, k, method)
+
+    return _split_over_devices(run, images, kernels)
 
 
 def normalize_response(

@@ -23,6 +23,7 @@ __all__ = [
     "params_from_config",
     "gabor_kernel",
     "gabor_bank",
+    "fft_sizes",
     "filter2d",
     "gabor_filter",
     "normalize_response",
@@ -84,6 +85,40 @@ def gabor_bank(
     )
 
 
+def fft_sizes(h: int, w: int, kh: int, kw: int) -> tuple[int, int]:
+    """FFT lengths (ny, nx) for an h × w frame and a kh × kw kernel (``cv2.getOptimalDFTSize``
+    of h + kh − 1 and w + kw − 1), as :func:`fishtrack_jax.gabor.fft_sizes`."""
+    return cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
+
+
+def _check_filter_args(images, kernels, border: str, method: str) -> None:
+    if images.ndim != 4 or images.shape[1] != 1:
+        raise ValueError(f"filter2d: expected (B, 1, H, W), got shape {tuple(images.shape)}")
+    if kernels.ndim != 3 or kernels.shape[1] % 2 != 1 or kernels.shape[2] % 2 != 1:
+        raise ValueError(f"filter2d: expected (K, kh, kw) with odd sides, got {tuple(kernels.shape)}")
+    if border not in ("reflect", "constant"):
+        raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
+    if method not in ("fft", "direct"):
+        raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
+    h, w = images.shape[2], images.shape[3]
+    kh, kw = kernels.shape[1], kernels.shape[2]
+    if border == "reflect" and (kh // 2 >= h or kw // 2 >= w):
+        raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
+
+
+def _correlate_uncropped(images: torch.Tensor, kernels: torch.Tensor, border: str) -> torch.Tensor:
+    """(B, K, ny, nx) circular correlation at the FFT size; [..., :h, :w] is ``filter2d``.
+    One forward real FFT a frame shared by the bank, one real inverse a (frame, filter)."""
+    _, kh, kw = kernels.shape
+    h, w = images.shape[2], images.shape[3]
+    ny, nx = fft_sizes(h, w, kh, kw)
+    ry, rx = kh // 2, kw // 2
+    padded = F.pad(images, (rx, rx, ry, ry), mode="reflect" if border == "reflect" else "constant")
+    fp = torch.fft.rfft2(padded[:, 0], s=(ny, nx))
+    fk = torch.conj(torch.fft.rfft2(kernels, s=(ny, nx)))
+    return torch.fft.irfft2(fp[:, None] * fk[None], s=(ny, nx))
+
+
 def filter2d(
     images: torch.Tensor, kernels: torch.Tensor, border: str = "reflect", method: str = "fft"
 ) -> torch.Tensor:
@@ -91,15 +126,8 @@ def filter2d(
 
     Borders: "reflect" (reflect-101) or "constant" (zeros).
     """
-    if images.ndim != 4 or images.shape[1] != 1:
-        raise ValueError(f"filter2d: expected (B, 1, H, W), got shape {tuple(images.shape)}")
-    if kernels.ndim != 3 or kernels.shape[1] % 2 != 1 or kernels.shape[2] % 2 != 1:
-        raise ValueError(f"filter2d: expected (K, kh, kw) with odd sides, got {tuple(kernels.shape)}")
-    if border not in ("reflect", "constant"):
-        raise ValueError(f"filter2d: border must be 'reflect' or 'constant', got {border!r}")
-    b, _, h, w = images.shape
-    k, kh, kw = kernels.shape
-    ry, rx = kh // 2, kw // 2
+    _check_filter_args(images, kernels, border, method)
+    h, w = images.shape[2], images.shape[3]
     images = images.float()
     kernels = kernels.float().to(images.device)
     if method == "direct":
@@ -108,17 +136,7 @@ def filter2d(
             [kornia.filters.filter2d(images, kern[None], border_type=border) for kern in kernels],
             dim=1,
         )
-    if method != "fft":
-        raise ValueError(f"filter2d: method must be 'fft' or 'direct', got {method!r}")
-    if border == "reflect" and (ry >= h or rx >= w):
-        raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
-    padded = F.pad(images, (rx, rx, ry, ry), mode="reflect" if border == "reflect" else "constant")
-    # Fast FFT lengths (2^a 3^b 5^c >= n), as OpenCV's own DFT-based filters pad.
-    ny, nx = cv2.getOptimalDFTSize(h + kh - 1), cv2.getOptimalDFTSize(w + kw - 1)
-    fp = torch.fft.rfft2(padded[:, 0], s=(ny, nx))
-    fk = torch.conj(torch.fft.rfft2(kernels, s=(ny, nx)))
-    out = torch.fft.irfft2(fp[:, None] * fk[None], s=(ny, nx))[:, :, :h, :w]
-    return out.contiguous()
+    return _correlate_uncropped(images, kernels, border)[:, :, :h, :w].contiguous()
 
 
 def gabor_filter(
@@ -134,9 +152,15 @@ def gabor_filter(
     cfg = config or GaborConfig()
     if params is None:
         params = params_from_config(cfg)
-    kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean)
+    kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean).to(images.device)
+    _check_filter_args(images, kernels, "reflect", method)
     x = 1.0 - images if cfg.polarity < 0 else images
-    return filter2d(x, kernels, border="reflect", method=method).amax(dim=1, keepdim=True)
+    if method == "direct":
+        return filter2d(x, kernels, border="reflect", method=method).amax(dim=1, keepdim=True)
+    # The maximum over the bank before the crop: no (B, K, H, W) copy of the cropped responses.
+    h, w = images.shape[2], images.shape[3]
+    full = _correlate_uncropped(x.float(), kernels.float(), "reflect")
+    return full.amax(dim=1, keepdim=True)[:, :, :h, :w].contiguous()
 
 
 def normalize_response(response: torch.Tensor, eps: float = 1e-4) -> tuple[torch.Tensor, torch.Tensor]:
