@@ -6,6 +6,10 @@ float64; the torch twin.
 """
 
 import math
+import os
+import subprocess
+import sys
+import textwrap
 
 import cv2
 import jax
@@ -209,3 +213,146 @@ def test_optimal_dft_size_is_scipy_next_fast_len():
 
     for n in list(range(1, 300)) + [1001, 4097, 12345]:
         assert cv2.getOptimalDFTSize(n) == scipy.fft.next_fast_len(n, real=True), n
+
+
+# --- The bank as applied (issue 16): one shared forward FFT a frame, fused pads, the maximum
+# fused with the crop, frames split over devices. References: cv2.filter2D in float64 on a real
+# photograph, per kernel; finite differences in float64 for the gradients.
+
+BANKS = {
+    "thesis8": GaborConfig(n_orientations=8),
+    "tuned": GaborConfig(zero_mean=True, n_orientations=4, sigma_x=2.0, period=8.0),
+}
+# Even and odd sides, portrait and landscape, one FFT size exactly at h + 30 (270 = 240 + 30).
+SHAPES = [(48, 64), (61, 77), (80, 45), (240, 320)]
+
+
+@pytest.fixture(scope="module")
+def photographs() -> dict:
+    """scikit-image's camera (512²) resized per shape with INTER_AREA, float32 in [0, 1]."""
+    cam = skimage.data.camera().astype(np.float32) / 255.0
+    return {hw: cv2.resize(cam, (hw[1], hw[0]), interpolation=cv2.INTER_AREA) for hw in SHAPES}
+
+
+def _cv2_float64(img: np.ndarray, kernels: np.ndarray, border=cv2.BORDER_REFLECT_101) -> np.ndarray:
+    x = img.astype(np.float64)
+    return np.stack([cv2.filter2D(x, cv2.CV_64F, k.astype(np.float64), borderType=border)
+                     for k in kernels])
+
+
+@pytest.mark.parametrize("bank", sorted(BANKS))
+@pytest.mark.parametrize("hw", SHAPES)
+def test_bank_equals_cv2_float64_every_orientation(photographs, bank, hw):
+    cfg = BANKS[bank]
+    img = photographs[hw]
+    kernels = np.asarray(gj.gabor_bank(cfg))
+    ref = _cv2_float64(img, kernels)  # (K, H, W)
+    out = np.asarray(gj.filter2d(jnp.asarray(img[None]), jnp.asarray(kernels)))[0]
+    assert out.shape == ref.shape == (cfg.bank_size,) + hw
+    for k in range(cfg.bank_size):  # every orientation on its own
+        err = float(np.abs(out[k] - ref[k]).max())
+        assert err <= 1e-5, (bank, hw, k, err)
+    # The bank's response: max over filters of the inverted image (polarity −1).
+    resp = np.asarray(gj.gabor_filter(jnp.asarray(img[None]), cfg))[0]
+    ref_max = _cv2_float64(1.0 - img, kernels).max(axis=0)
+    assert float(np.abs(resp - ref_max).max()) <= 1e-5
+
+
+def test_zero_border_and_batch_of_two_photographs(photographs):
+    # Zero border, a batch whose frames differ (the shared forward FFT is per frame).
+    img = photographs[(61, 77)]
+    x = np.stack([img, img[::-1, ::-1].copy()])
+    kernels = np.asarray(gj.gabor_bank(BANKS["tuned"]))
+    out = np.asarray(gj.filter2d(jnp.asarray(x), jnp.asarray(kernels), border="constant"))
+    for b in range(2):
+        ref = _cv2_float64(x[b], kernels, cv2.BORDER_CONSTANT)
+        assert float(np.abs(out[b] - ref).max()) <= 1e-5
+
+
+@pytest.mark.torch
+@pytest.mark.parametrize("bank", sorted(BANKS))
+@pytest.mark.parametrize("hw", SHAPES)
+def test_torch_bank_equals_cv2_float64_every_orientation(photographs, bank, hw):
+    cfg = BANKS[bank]
+    img = photographs[hw]
+    kernels = gt.gabor_bank(cfg)
+    ref = _cv2_float64(img, kernels.numpy())
+    xt = torch.from_numpy(img[None, None].copy())
+    with torch.no_grad():
+        out = gt.filter2d(xt, kernels)[0].numpy()
+        resp = gt.gabor_filter(xt, cfg)[0, 0].numpy()
+    for k in range(cfg.bank_size):
+        err = float(np.abs(out[k] - ref[k]).max())
+        assert err <= 1e-5, (bank, hw, k, err)
+    ref_max = _cv2_float64(1.0 - img, kernels.numpy()).max(axis=0)
+    assert float(np.abs(resp - ref_max).max()) <= 1e-5
+
+
+def test_grad_through_bank_maximum_matches_finite_differences(camera_small):
+    """The tuner differentiates the bank: gradients through the fused maximum of 3 filters."""
+    img = camera_small[:40, :52]
+    cfg = GaborConfig(ksize=15, n_orientations=3, zero_mean=True)
+    with jax.enable_x64(True):
+        x = jnp.asarray(img[None], jnp.float64)
+        w = jnp.asarray(np.random.default_rng(3).standard_normal((1,) + img.shape))
+        base = gj.params_from_config(cfg)
+        theta0 = jnp.asarray([1.4, 3.2, 7.5, 0.4], jnp.float64)
+
+        def loss(theta):
+            one = jnp.ones((3,), jnp.float64)
+            p = gj.GaborParams(theta[0] * one, theta[1] * one, theta[2] * one,
+                               theta[3] + (base.orientation.astype(jnp.float64) - base.orientation[0]))
+            r = gj.gabor_filter(x, cfg, params=p)
+            return jnp.sum(w * r) + 0.1 * jnp.sum(r**2)
+
+        g = np.asarray(jax.jit(jax.grad(loss))(theta0))
+        loss = jax.jit(loss)
+        for i in range(4):
+            e = np.zeros(4)
+            e[i] = 1e-5
+            fd = (float(loss(theta0 + e)) - float(loss(theta0 - e))) / 2e-5
+            assert abs(g[i] - fd) <= 1e-5 * max(1.0, abs(fd)), (i, g[i], fd)
+
+
+_TWO_DEVICES = textwrap.dedent("""
+    import jax
+    jax.config.update("jax_num_cpu_devices", 2)
+    import cv2, numpy as np, jax.numpy as jnp, skimage.data
+    from jax.sharding import PartitionSpec as P
+    from fishtrack.core.config.features import GaborConfig
+    from fishtrack_jax import gabor as gj
+    from fishtrack_jax.sharding import shard_frames
+
+    assert len(jax.devices()) == 2, jax.devices()
+    cam = skimage.data.camera().astype(np.float32) / 255
+    x = np.stack([cv2.resize(cam[r:r + 200, c:c + 240], (60, 50), interpolation=cv2.INTER_AREA)
+                  for r, c in [(0, 0), (100, 150), (200, 60), (250, 250)]])
+    cfg = GaborConfig(n_orientations=4, zero_mean=True, sigma_x=2.0)
+    kernels = gj.gabor_bank(cfg)
+    xs = shard_frames(x)
+    for name, ref, out in [
+        ("filter2d", gj.filter2d(jnp.asarray(x), kernels), gj.filter2d(xs, kernels)),
+        ("gabor_filter", gj.gabor_filter(jnp.asarray(x), cfg), gj.gabor_filter(xs, cfg)),
+    ]:
+        assert out.sharding.spec[0] == "frames", (name, out.sharding)
+        assert len(out.sharding.device_set) == 2, name
+        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), atol=1e-6, err_msg=name)
+    print("OK")
+""")
+
+
+def test_frames_split_over_two_devices_give_the_one_device_result():
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    run = subprocess.run([sys.executable, "-c", _TWO_DEVICES], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert run.returncode == 0, run.stderr[-4000:]
+    assert run.stdout.startswith("OK"), run.stdout
+
+
+def test_bad_bank_input_messages():
+    with pytest.raises(ValueError, match="too large for 10x40 reflect border"):
+        gj.gabor_filter(jnp.zeros((1, 10, 40)), GaborConfig())
+    with pytest.raises(ValueError, match="expected \\(B, H, W\\)"):
+        gj.gabor_filter(jnp.zeros((40, 40)), GaborConfig())
+    with pytest.raises(ValueError, match="method must be 'fft' or 'direct'"):
+        gj.filter2d(jnp.zeros((1, 40, 40)), jnp.zeros((1, 3, 3)), method="svd")
