@@ -1,35 +1,47 @@
 """Gabor bank filtering throughput: JAX and torch (batched real FFT) vs ``cv2.filter2D``.
 
-Run: ``python -m benchmarks.bench_gabor``. Writes ``benchmarks/results/gabor.json``.
+Run: ``python -m benchmarks.bench_gabor [--cpu-devices N]``. Writes
+``benchmarks/results/gabor.json``.
 
 Input: a batch of 640×480 float32 frames (scikit-image's camera() and coffee() resized, plus
 noise frames) and the thesis's even Gabor filter at 8 orientations (σx = 1, σy = 4, T = 8,
-φ = π/3 + kπ/8), 31×31 kernels. Figure: frames × filters per second. Peer: ``cv2.filter2D``
-(correlation, BORDER_REFLECT_101, float32 out; OpenCV switches to its DFT path for kernels of
-this size) looping over frames and kernels in the same process on the same frames and kernels.
-fishtrack: ``fishtrack_jax.gabor.filter2d`` (jit, the whole (B, K) bank in one call) and
-``fishtrack_torch.gabor.filter2d``. Outputs are checked against OpenCV before timing.
+φ = π/3 + kπ/8), 31×31 kernels. Figure: frames × filters per second (median of repeats after
+one warm-up call, which also compiles; JAX results ``block_until_ready``).
+
+Two operations, each against its OpenCV peer in the same process on the same frames/kernels:
+
+* ``filter2d``: all K responses of every frame, (B, K, H, W). Peer: ``cv2.filter2D``
+  (correlation, BORDER_REFLECT_101, float32 out; OpenCV switches to its DFT path for kernels of
+  this size) looping over frames and kernels.
+* ``bank_max``: the bank's response as the feature path uses it, the maximum over the filters
+  of the inverted frame (``gabor_filter``). Peer: the same ``cv2.filter2D`` calls combined with
+  ``np.maximum``.
+
+fishtrack: ``fishtrack_jax.gabor`` on one CPU device (``jax``) and with the frames split over
+``--cpu-devices`` CPU devices (``jax_split``, ``fishtrack_jax.sharding.shard_frames``: XLA's
+FFT runs on one thread a device, OpenCV and torch use every core); ``fishtrack_torch.gabor``.
+OpenCV and torch get the same number of threads (``cv2.getNumThreads()``,
+``torch.get_num_threads()``, recorded). Outputs are checked against ``cv2.filter2D`` in float64
+before timing (target: max abs error ≤ 1e-5).
 """
 
 from __future__ import annotations
 
-import cv2
-import jax
-import numpy as np
-import skimage.data
-import torch
+import argparse
+import os
 
-from benchmarks._common import time_call, write_result
-from fishtrack.core.config.features import GaborConfig
-from fishtrack_jax import gabor as gj
-from fishtrack_torch import gabor as gt
+import jax
 
 W, H = 640, 480
 BATCHES = (1, 8)
-REPEATS = 3
+REPEATS = 5
 
 
-def frames(b: int) -> np.ndarray:
+def frames(b: int):
+    import cv2
+    import numpy as np
+    import skimage.data
+
     rng = np.random.default_rng(0)
     base = [
         cv2.resize(skimage.data.camera(), (W, H)) / 255.0,
@@ -40,59 +52,115 @@ def frames(b: int) -> np.ndarray:
 
 
 def main() -> None:
+    import cv2
+    import numpy as np
+    import torch
+
+    from benchmarks._common import time_call, write_result
+    from fishtrack.core.config.features import GaborConfig
+    from fishtrack_jax import gabor as gj
+    from fishtrack_jax.sharding import shard_frames
+    from fishtrack_torch import gabor as gt
+
     cfg = GaborConfig(n_orientations=8)
     kernels = np.array(gj.gabor_bank(cfg))  # a writable copy (torch.from_numpy)
     k = kernels.shape[0]
-    fj = jax.jit(lambda x, kk: gj.filter2d(x, kk, "reflect", "fft"))
+    n_dev = len(jax.devices())
+    f2d = jax.jit(lambda x, kk: gj.filter2d(x, kk, "reflect", "fft"))
+    bank_max = jax.jit(lambda x: gj.gabor_filter(x, cfg))
     results = []
     for b in BATCHES:
         x = frames(b)
-        xj = jax.device_put(x)
-        kj = jax.device_put(kernels)
+        xj = jax.numpy.asarray(x)  # uncommitted: the default device
+        kj = jax.numpy.asarray(kernels)  # uncommitted: follows the frames' devices
+        xs = shard_frames(x) if n_dev > 1 and b % n_dev == 0 else None
         xt = torch.from_numpy(x[:, None])
         kt = torch.from_numpy(kernels)
-        ref = np.stack([[cv2.filter2D(x[i], cv2.CV_32F, kernels[j]) for j in range(k)]
-                        for i in range(b)])
-        err_j = float(np.abs(np.asarray(fj(xj, kj)) - ref).max())
-        with torch.no_grad():
-            err_t = float(np.abs(gt.filter2d(xt, kt).numpy() - ref).max())
+        x64 = x.astype(np.float64)
+        ref = np.stack([[cv2.filter2D(x64[i], cv2.CV_64F, kernels[j].astype(np.float64))
+                         for j in range(k)] for i in range(b)])
+        ref_max = np.stack([np.max([cv2.filter2D(1.0 - x64[i], cv2.CV_64F,
+                                                 kernels[j].astype(np.float64))
+                                    for j in range(k)], axis=0) for i in range(b)])
 
-        def run_cv2():
+        def cv2_filter2d():
+            return [[cv2.filter2D(x[i], cv2.CV_32F, kernels[j]) for j in range(k)]
+                    for i in range(b)]
+
+        def cv2_bank_max():
+            out = []
             for i in range(b):
-                for j in range(k):
-                    cv2.filter2D(x[i], cv2.CV_32F, kernels[j])
+                inv = 1.0 - x[i]
+                m = cv2.filter2D(inv, cv2.CV_32F, kernels[0])
+                for j in range(1, k):
+                    np.maximum(m, cv2.filter2D(inv, cv2.CV_32F, kernels[j]), out=m)
+                out.append(m)
+            return out
 
-        def run_torch():
+        def torch_filter2d():
             with torch.no_grad():
                 return gt.filter2d(xt, kt)
 
-        t_cv = time_call(run_cv2, repeats=REPEATS)
-        t_j = time_call(lambda: fj(xj, kj), repeats=REPEATS, block=jax.block_until_ready)
-        t_t = time_call(run_torch, repeats=REPEATS)
-        n = b * k
-        row = {
-            "batch": b, "filters": k, "frame_size": [W, H], "ksize": 31,
-            "max_abs_err_vs_cv2": {"jax": err_j, "torch": err_t},
-            "frames_x_filters_per_s": {
-                "jax": n / t_j["median_s"], "torch": n / t_t["median_s"], "cv2": n / t_cv["median_s"],
+        def torch_bank_max():
+            with torch.no_grad():
+                return gt.gabor_filter(xt, cfg)
+
+        ops = {
+            "filter2d": {
+                "ref": ref,
+                "cv2": cv2_filter2d,
+                "jax": lambda: f2d(xj, kj),
+                "jax_split": (lambda: f2d(xs, kj)) if xs is not None else None,
+                "torch": torch_filter2d,
             },
-            "seconds": {"jax": t_j, "torch": t_t, "cv2": t_cv},
+            "bank_max": {
+                "ref": ref_max,
+                "cv2": cv2_bank_max,
+                "jax": lambda: bank_max(xj),
+                "jax_split": (lambda: bank_max(xs)) if xs is not None else None,
+                "torch": torch_bank_max,
+            },
         }
-        row["ratio_vs_cv2"] = {
-            "jax": row["frames_x_filters_per_s"]["jax"] / row["frames_x_filters_per_s"]["cv2"],
-            "torch": row["frames_x_filters_per_s"]["torch"] / row["frames_x_filters_per_s"]["cv2"],
-        }
-        print(row["batch"], {kk: round(v, 1) for kk, v in row["frames_x_filters_per_s"].items()},
-              {kk: round(v, 2) for kk, v in row["ratio_vs_cv2"].items()})
-        results.append(row)
+        for op, fns in ops.items():
+            errs, secs = {}, {}
+            for name in ("cv2", "jax", "jax_split", "torch"):
+                fn = fns[name]
+                if fn is None:
+                    continue
+                out = fn()
+                arr = (np.asarray(out) if not hasattr(out, "numpy") else out.numpy())
+                errs[name] = float(np.abs(arr.reshape(fns["ref"].shape) - fns["ref"]).max())
+                block = jax.block_until_ready if name.startswith("jax") else None
+                secs[name] = time_call(fn, repeats=REPEATS, block=block)
+            n = b * k
+            fps = {name: n / t["median_s"] for name, t in secs.items()}
+            row = {
+                "op": op, "batch": b, "filters": k, "frame_size": [W, H], "ksize": 31,
+                "max_abs_err_vs_cv2_float64": errs,
+                "frames_x_filters_per_s": fps,
+                "seconds": secs,
+                "ratio_vs_cv2": {name: v / fps["cv2"] for name, v in fps.items() if name != "cv2"},
+            }
+            print(op, b, {kk: round(v, 1) for kk, v in fps.items()},
+                  {kk: round(v, 2) for kk, v in row["ratio_vs_cv2"].items()},
+                  {kk: f"{v:.1e}" for kk, v in errs.items()}, flush=True)
+            results.append(row)
+    load = os.getloadavg()
     write_result("gabor", {
         "what": "Gabor bank (8 orientations, 31x31) over 640x480 float32 frames",
         "cv2_threads": cv2.getNumThreads(),
         "torch_threads": torch.get_num_threads(),
-        "target": "jax ratio_vs_cv2 >= 1.0",
+        "jax_cpu_devices": n_dev,
+        "load_average_at_end": list(load),
+        "target": "ratio_vs_cv2 >= 2.0 at batch 8, max abs error <= 1e-5 (issue 16)",
         "results": results,
     })
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
+                        help="CPU devices for the jax_split rows (default: the cores)")
+    args = parser.parse_args()
+    jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))  # before JAX runs
     main()
