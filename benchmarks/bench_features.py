@@ -1,6 +1,7 @@
 """Throughput of the whole Gabor feature path (thesis ch. 2): frames per second.
 
-Run: ``python -m benchmarks.bench_features``. Writes ``benchmarks/results/features.json``.
+Run: ``python -m benchmarks.bench_features [--sizes 320x240,640x480]``. Writes
+``benchmarks/results/features.json`` (``features_<sizes>.json`` for other sizes).
 
 Input: frames of a synthetic clear dive (``fishtrack.synth.make_dive``, seed 0), RGB uint8,
 at 320×240 and 640×480, batch sizes 1, 16 and 64 (the banks stop at 16 to keep the run
@@ -17,6 +18,8 @@ Target (issue 2): ≥ 150 frames/s at 320×240 with the single filter on this CP
 
 from __future__ import annotations
 
+import argparse
+import os
 import pathlib
 import tempfile
 import time
@@ -52,14 +55,14 @@ def dive_frames(size, n=64) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
-def main() -> None:
+def main(sizes=SIZES) -> None:
     configs = {
         "thesis_single": FeatureConfig.thesis(),
         "thesis_bank8": FeatureConfig(gabor=GaborConfig(n_orientations=8)),
         "tuned_bank4": FeatureConfig.tuned(),
     }
     results = []
-    for size in SIZES:
+    for size in sizes:
         frames_all = dive_frames(size)
         for name, cfg in configs.items():
             kernels = np.asarray(gj.gabor_bank(cfg.gabor))
@@ -89,14 +92,21 @@ def main() -> None:
                 print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()
                        if k != "jax_seconds"}, flush=True)
                 results.append(row)
-    write_result("features", {
+    # A run over other sizes than the default writes beside the full run's file, not over it.
+    name = "features" if tuple(sizes) == SIZES else "features_" + "_".join(f"{w}x{h}" for w, h in sizes)
+    write_result(name, {
         "what": "extract_features frames/s (RGB uint8 synthetic clear dive frames)",
         "target": ">= 150 frames/s at 320x240, thesis single filter",
         "cv2_threads": cv2.getNumThreads(),
         "torch_threads": torch.get_num_threads(),
+        "load_average_at_end": list(os.getloadavg()),
         "results": results,
     })
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES),
+                        help="frame sizes WxH, comma-separated")
+    args = parser.parse_args()
+    main(tuple(tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")))
