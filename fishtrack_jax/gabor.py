@@ -207,9 +207,9 @@ def _correlate_uncropped(images, kernels, border: str) -> tuple[jax.Array, jax.A
     kernels = kernels.astype(dt)
     # Filter the frame minus its mean c and add c·Σk back (exact for the reflect border, whose
     # pixels are the frame's: correlation is linear, and the zeros beyond the border never
-    # reach the kept corner; a zero border would not stay zero, so it keeps c = 0). The FFT's rounding error grows
-    # with the signal's magnitude, which the DC term dominates: against cv2.filter2D in float64
-    # at 640×480 (photographs and noise frames) the error fell from 8.9e-6 to 5.8e-6.
+    # reach the kept corner; a zero border would not stay zero, so it keeps c = 0). The FFT's
+    # rounding error grows with the signal's magnitude, which the DC term dominates: against
+    # cv2.filter2D in float64 at 640×480 (photographs, noise frames) 8.9e-6 fell to 5.8e-6.
     mean = jnp.mean(images, axis=(1, 2)) if border == "reflect" else jnp.zeros((b,), dt)
     padded = _fft_input(images - mean[:, None, None], kh // 2, kw // 2, ny, nx, border)
     fp = jnp.fft.rfft2(padded)  # (B, ny, nx//2+1)
