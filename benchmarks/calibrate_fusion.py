@@ -8,30 +8,43 @@
    1000 + i, held-out seeds 2000 + i, so the two never share a dive. The sonar contacts are
    those the simulated Micron gives (counted per dive in the output; the issue asks 1–15).
 2. **Stage 1 once per dive** (``fishtrack.track(..., estimator="none")``: image positions,
-   tail and body-line sizes, sonar contacts), cached under ``--work`` so a rerun only refits.
-3. **Pooled likelihood fit.** The white-noise measurement parameters of the video path
-   (σ_u², σ_v², the monocular variance scale) maximise the innovation likelihood summed over
-   every calibration dive (the EKF of ``fishtrack_jax.estimation``, gate off, the other
-   values of ``FusionConfig.video_tracking()``; sonar rows keep each contact's own sds).
+   the detection confidence (frames below ``ConfidenceConfig.gabor_threshold`` already
+   invalid), tail and body-line sizes, sonar contacts), cached under ``--work`` as one
+   ``.npz`` a dive, so a rerun (or a cut-short run started again) only refits. Everything
+   after this step works on :class:`CalibrationDive` records (numpy), which the tests also
+   build from ``fishtrack_jax.estimation.simulate_dive`` with exact truth.
+3. **Pooled likelihood fit**, for each noise model: the white-noise measurement parameters
+   of the video path (σ_u², σ_v², the monocular variance scale) maximise the innovation
+   likelihood summed over every calibration dive (the EKF of ``fishtrack_jax.estimation``,
+   gate off, the other values of ``FusionConfig.video_tracking()``; sonar rows keep each
+   contact's own sds). The ``confidence`` model fits one more number, the exponent γ of
+   σ(c) = σ · c^(−γ) (``FusionConfig.video_confidence_noise_exponent``: a frame the path
+   is less sure of gets a wider pixel noise). The model with the lower pooled calibration
+   NLL per accepted row is kept (same data, nested models: γ = 0 is the ``white`` one).
 4. **Coverage scaling.** The video path's errors are correlated over seconds (a bias of
    the §5.2 position estimate, the tail beat) and include gross failures (seaweed, a second
    fish), so white-noise sds fitted to them are not the sds that cover the truth. One factor
    k multiplies the fitted pixel sds and √(monocular variance scale): the smallest k
-   (bisection in log k on [0.1, 20]) at which the pooled 2σ coverage of each ``--targets``
-   quantity (default range and bearing, which these sds set) on the calibration set
-   (RTS-smoothed, with sonar, gate on, ``fishtrack.evaluate``) is ≥ 95 %. Depth is reported,
-   not targeted: a first run that targeted it too ran k to the bound (20, pixel sd 416 px)
-   with depth stuck at 94 %, its misses coming from dives where the path is fooled, which
-   no white-noise sd covers.
-5. **Held-out figures** with the resulting preset: pooled 2σ coverage of range / bearing /
-   depth, its spread over dives (min, 10th percentile, median; share of dives inside
-   80–100 %), range / bearing / depth RMSE, with and without sonar.
+   (bisection in log k on [0.1, 20], ``--bisect-steps``) at which the pooled 2σ coverage of
+   each ``--targets`` quantity (default range and bearing, which these sds set) on the
+   calibration set (RTS-smoothed, with sonar, gate on) is ≥ 95 %. Depth is reported, not
+   targeted: a first run that targeted it too ran k to the bound (20, pixel sd 416 px) with
+   depth stuck at 94 %, its misses coming from dives where the path is fooled, which no
+   white-noise sd covers.
+5. **Held-out figures** with the resulting preset, and with the shipped one: pooled 2σ
+   coverage of range / bearing / depth, its spread over dives (min, 10th percentile, median;
+   share of dives inside 80–100 %), RMSE, tracked frames; smoothed and online, with and
+   without sonar (without: also the monocular range's relative error, the issue's ≤ 15 %).
+
+A frame is scored where the fused state is valid (not lost: ``lost_after_s``, two-sided
+when smoothed, as ``fishtrack.fusion.fuse``) and the fish is visible; its hit is
+|error| ≤ 2 × the reported sd (as ``fishtrack.evaluate``).
 
 Everything goes to ``benchmarks/results/calibrate_fusion.json`` (``--out``); the preset's
-values are what ``FusionConfig.video_tracking()`` holds (copied by hand, with the set sizes
-in its docstring). ``--full`` is the issue's size (20 seeds × every scenario × 320×240 and
-640×480, 10–60 s); on a shared 2-core machine that is days of rendering, so the defaults are
-small and the README says which sizes were run.
+values are what ``FusionConfig.video_tracking()`` would hold (copied by hand, only where
+better held out, with the set sizes in its docstring). ``--full`` is the issue's size (20
+seeds × every scenario × 320×240 and 640×480, 10–60 s); on a shared 2-core machine that is
+days of rendering, so the defaults are small and the README says which sizes were run.
 """
 
 from __future__ import annotations
@@ -42,12 +55,42 @@ import json
 import math
 import pathlib
 import time
+from typing import NamedTuple
 
 import numpy as np
 
 from ._common import RESULTS, machine_info
 
 FULL = dict(seeds=20, held_seeds=20, sizes="320x240,640x480", seconds_min=10.0, seconds_max=60.0)
+#: The bisection's bracket for the common scale k (the fitted sds × k).
+K_BRACKET = (0.1, 20.0)
+#: The pooled calibration coverage each target quantity must reach.
+TARGET_COVERAGE = 0.95
+#: The issue's bands, reported beside each figure.
+BANDS = {"pooled_coverage": (0.90, 0.98), "per_dive_coverage": (0.80, 1.00), "share_of_dives": 0.90,
+         "range_rmse_m": 0.05, "bearing_rmse_rad": math.radians(1.0), "mono_range_rel_error": 0.15}
+QUANTITIES = ("range_m", "bearing_rad", "depth_m")
+NOISE_MODELS = ("white", "confidence")
+
+
+class CalibrationDive(NamedTuple):
+    """One dive's stage-1 output and truth, all that the calibration needs (numpy, (F,) per
+    frame, (C,) per sonar contact)."""
+
+    name: str
+    geometry: object             # fishtrack_jax.estimation.SensorGeometry
+    time_s: np.ndarray
+    xy: np.ndarray               # (F, 2) image position px, NaN where invalid
+    valid: np.ndarray
+    confidence: np.ndarray       # detection confidence in [0, 1]
+    mono_range: np.ndarray       # monocular feature range m (NaN where none)
+    mono_var: np.ndarray         # its per-frame (pixel) variance m²
+    c_t: np.ndarray
+    c_r: np.ndarray
+    c_b: np.ndarray
+    c_rsd: np.ndarray
+    c_bsd: np.ndarray
+    truth: dict                  # range_m, bearing_rad, depth_m (F,) and visible (F,) bool
 
 
 def _spec(scenario: str, seed: int, size: tuple[int, int], smin: float, smax: float) -> dict:
@@ -76,130 +119,249 @@ def _stage1(spec: dict, work: pathlib.Path) -> dict:
                   c_b=np.array([k.bearing_rad for k in c], float),
                   c_rsd=np.array([k.range_sd_m for k in c], float),
                   c_bsd=np.array([k.bearing_sd_rad for k in c], float))
-    np.savez(cache, **arrays)
+    tmp = cache.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(cache)  # a run cut short never leaves half a cache file
     return arrays
 
 
-class _Contact:
-    def __init__(self, t, r, b, rsd, bsd):
-        self.time_s, self.range_m, self.bearing_rad, self.range_sd_m, self.bearing_sd_rad = t, r, b, rsd, bsd
-
-
-def _contacts(a: dict) -> list:
-    return [_Contact(*v) for v in zip(a["c_t"], a["c_r"], a["c_b"], a["c_rsd"], a["c_bsd"])]
-
-
-def _mono(dive, a: dict, config):
+def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
+    """A rendered dive's record: its stage-1 arrays (``_stage1``) and its truth."""
+    from fishtrack.fusion import dive_geometry
     from fishtrack.monocular import monocular_ranges
 
     valid = a["valid"].astype(bool)
-    return monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, config)
+    mono = monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, config)
+    xy = np.where(valid[:, None], np.stack([a["x_px"], a["y_px"]], axis=1).astype(float), np.nan)
+    conf = np.asarray(a["confidence"], float) if "confidence" in a else valid.astype(float)
+    t = dive.truth[np.asarray(a["frame"], int)]
+    truth = {q: np.asarray(t[q], float) for q in QUANTITIES}
+    truth["visible"] = t["visible"].astype(bool)
+    return CalibrationDive(name, dive_geometry(dive), np.asarray(a["time_s"], float), xy, valid, conf,
+                           np.asarray(mono[0], float), np.asarray(mono[2], float),
+                           *(np.asarray(a[k], float) for k in ("c_t", "c_r", "c_b", "c_rsd", "c_bsd")),
+                           truth)
 
 
-def _score(dive, a: dict, config, *, sonar: bool = True, smooth: bool = True) -> dict:
-    """fishtrack.evaluate of the fused track (per-frame 2σ hits kept for pooling)."""
-    from fishtrack.fusion import fuse
-    from fishtrack.tracks import Track
+def from_simulated(name: str, d, *, xy=None, confidence=None) -> CalibrationDive:
+    """A record from ``fishtrack_jax.estimation.simulate_dive`` (exact truth, no video);
+    ``xy`` / ``confidence`` replace its image positions / give it a confidence (default 1)."""
+    from fishtrack_jax import estimation as est
 
-    valid = a["valid"].astype(bool)
-    xy = np.stack([a["x_px"], a["y_px"]], axis=1).astype(float)
-    cols = {k: a[k] for k in ("frame", "time_s", "valid", "x_px", "y_px")}
-    diag: dict = {}
-    cols.update(fuse(dive, a["time_s"], xy, valid, _mono(dive, a, config), _contacts(a) if sonar else [],
-                     "ekf", smooth, config, None, diagnostics=diag))
-    tr = Track(columns=cols)
-    ev = fishtrack_evaluate(tr, dive)
-    truth = dive.truth[cols["frame"]]
-    sv = cols["state_valid"] & truth["visible"].astype(bool)
-    hits = {}
-    for name in ("range_m", "bearing_rad", "depth_m"):
-        e = cols[name] - truth[name]
+    geom = est.make_geometry(d.focal_px, d.cx, d.cy,
+                             camera_mounting=est.mounting(d.camera_T, (0.0, 0.0, 0.0)),
+                             sonar_mounting=est.mounting(d.sonar_T, (0.0, 0.0, 0.0)))
+    n = len(d.video_times)
+    valid = np.asarray(d.video_valid, bool)
+    xy = np.asarray(d.video_xy if xy is None else xy, float)
+    conf = np.ones(n) if confidence is None else np.asarray(confidence, float)
+    c = len(d.sonar_times)
+    truth = {"range_m": np.asarray(d.truth_range, float), "bearing_rad": np.asarray(d.truth_bearing, float),
+             "depth_m": np.asarray(d.truth_depth, float), "visible": np.ones(n, bool)}
+    return CalibrationDive(name, geom, np.asarray(d.video_times, float), np.where(valid[:, None], xy, np.nan),
+                           valid, conf, np.asarray(d.mono_range, float), np.asarray(d.mono_range_var_pixel, float),
+                           np.asarray(d.sonar_times, float), np.asarray(d.sonar_range, float),
+                           np.asarray(d.sonar_bearing, float), np.full(c, float(d.sonar_range_sd)),
+                           np.full(c, float(d.sonar_bearing_sd)), truth)
+
+
+def _stream(d: CalibrationDive, config, *, sonar: bool = True):
+    from fishtrack.confidence import confidence_pixel_sd
+    from fishtrack_jax import estimation as est
+
+    keep = slice(None) if sonar else slice(0, 0)
+    return est.build_stream(d.time_s, d.xy, d.valid, d.c_t[keep], d.c_r[keep], d.c_b[keep],
+                            d.c_rsd[keep], d.c_bsd[keep], mono_range=d.mono_range, mono_range_var=d.mono_var,
+                            pixel_sd=confidence_pixel_sd(config, d.confidence), config=config,
+                            video_confidence=d.confidence)
+
+
+def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> dict:
+    """The fused track's per-frame 2σ hits and errors against the truth, and its figures."""
+    from fishtrack_jax import estimation as est
+
+    n = len(d.time_s)
+    s = _stream(d, config, sonar=sonar)
+    frames, filtered, _ = est.run_ekf(s, d.geometry, config, n_frames=n, smooth=smooth)
+    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=smooth))
+    state_valid = np.asarray(frames.valid, bool) & (age <= config.lost_after_s)
+    sv = state_valid & d.truth["visible"]
+    sd = {"range_m": frames.range_sd_m, "bearing_rad": frames.bearing_sd_rad, "depth_m": frames.depth_sd_m}
+    hits, ev = {}, {"tracked_frames": int(state_valid.sum()), "frames": n}
+    for q in QUANTITIES:
+        e = np.asarray(getattr(frames, q), float) - d.truth[q]
         ok = sv & np.isfinite(e)
-        hits[name] = (np.abs(e[ok]) <= 2 * cols[f"{name}_sd"][ok], e[ok])
-    ev["consistent"] = diag["consistency"]["consistent"]
-    ev["tracked_frames"] = diag["tracked_frames"]
+        h = np.abs(e[ok]) <= 2 * np.asarray(sd[q], float)[ok]
+        hits[q] = (h, e[ok])
+        ev[f"{q}_within_2sd"] = float(h.mean()) if h.size else float("nan")
+        ev[f"{q}_rmse"] = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
+    ok = sv & np.isfinite(np.asarray(frames.range_m, float))
+    rel = np.abs(np.asarray(frames.range_m, float)[ok] / d.truth["range_m"][ok] - 1.0)
+    hits["range_rel"] = (np.zeros(rel.size, bool), rel)
     return {"eval": ev, "hits": hits}
 
 
-def fishtrack_evaluate(tr, dive):
-    from fishtrack.evaluation import evaluate
-
-    return evaluate(tr, dive)
-
-
-def _pooled(scores: list[dict]) -> dict:
+def pooled(scores: list[dict]) -> dict:
+    """Pooled-over-frames coverage and RMSE per quantity, with the spread over dives."""
     out = {}
-    for name in ("range_m", "bearing_rad", "depth_m"):
+    for name in QUANTITIES:
         h = np.concatenate([s["hits"][name][0] for s in scores]) if scores else np.zeros(0, bool)
         e = np.concatenate([s["hits"][name][1] for s in scores]) if scores else np.zeros(0)
         per = np.array([s["eval"].get(f"{name}_within_2sd", np.nan) for s in scores], float)
         per = per[np.isfinite(per)]
+        rm = np.array([s["eval"].get(f"{name}_rmse", np.nan) for s in scores], float)
+        rm = rm[np.isfinite(rm)]
         out[name] = {"frames": int(h.size), "coverage_2sd": float(h.mean()) if h.size else float("nan"),
                      "rmse": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
                      "per_dive_coverage": {"min": float(per.min()) if per.size else None,
                                            "p10": float(np.percentile(per, 10)) if per.size else None,
                                            "median": float(np.median(per)) if per.size else None,
                                            "share_in_80_100": float(np.mean(per >= 0.8)) if per.size else None},
-                     "per_dive_rmse": [s["eval"].get(f"{name}_rmse") for s in scores]}
+                     "per_dive_rmse": {"p10": float(np.percentile(rm, 10)) if rm.size else None,
+                                       "median": float(np.median(rm)) if rm.size else None,
+                                       "p90": float(np.percentile(rm, 90)) if rm.size else None,
+                                       "max": float(rm.max()) if rm.size else None}}
+    rel = np.concatenate([s["hits"]["range_rel"][1] for s in scores]) if scores else np.zeros(0)
+    out["range_rel_error"] = {"median": float(np.median(rel)) if rel.size else float("nan"),
+                              "rms": float(np.sqrt(np.mean(rel ** 2))) if rel.size else float("nan")}
+    out["tracked_share"] = float(sum(s["eval"]["tracked_frames"] for s in scores)
+                                 / max(sum(s["eval"]["frames"] for s in scores), 1))
     return out
 
 
-def _pooled_fit(dives: list, arrays: list, base, max_steps: int) -> tuple[dict, object]:
-    """Fit σ_u², σ_v², mono_var_scale on the summed innovation likelihood of all dives."""
+def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white",
+               max_steps: int = 60) -> tuple[dict, object]:
+    """Fit σ_u², σ_v², mono_var_scale (and γ with ``noise_model="confidence"``) on the
+    summed innovation likelihood of all dives. Returns (report, fitted ``FusionConfig``)."""
     import jax
     import jax.numpy as jnp
     import optimistix as optx
-    from fishtrack.fusion import dive_geometry
     from fishtrack_jax import estimation as est
     from fishtrack_jax.estimation.fitting import config_with_params
 
-    streams, geoms = [], []
-    for dive, a in zip(dives, arrays):
-        valid = a["valid"].astype(bool)
-        xy = np.where(valid[:, None], np.stack([a["x_px"], a["y_px"]], axis=1), np.nan)
-        mono = _mono(dive, a, base)
-        streams.append(est.build_stream(a["time_s"], xy, valid, a["c_t"], a["c_r"], a["c_b"], a["c_rsd"],
-                                        a["c_bsd"], mono_range=mono[0], mono_range_var=mono[2], config=base))
-        geoms.append(dive_geometry(dive))
+    if noise_model not in NOISE_MODELS:
+        raise ValueError(f"pooled_fit: noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
+    # the streams at unit pixel sd: the fitted variance (× c^(-2γ)) goes on the camera rows
+    unit = dataclasses.replace(base, pixel_sd_u_px=1.0, pixel_sd_v_px=1.0, video_confidence_noise_exponent=0.0)
+    streams = [_stream(d, unit) for d in dives]
     base_p = est.params_from_config(base)
     names = ("pixel_var_u", "pixel_var_v", "mono_var_scale")
     idx = [est.PARAM_NAMES.index(n) for n in names]
+    n_theta = 3 + (noise_model == "confidence")
 
     def total(theta):
         vals = list(base_p)
-        for i, v in zip(idx, jnp.exp(theta)):
+        for i, v in zip(idx, jnp.exp(theta[:3])):
             vals[i] = v
         params = est.FusionParams(*vals)
+        gamma = theta[3] if n_theta == 4 else 0.0
         nll, rows = 0.0, 0
-        for s, g in zip(streams, geoms):
-            # the sonar rows keep their own R; only the camera rows take the fitted pixel sds
-            r = s.R
+        for s, d in zip(streams, dives):
             cam = s.kind != est.KIND_SONAR
-            r = r.at[:, 0, 0].set(jnp.where(cam, params.pixel_var_u, r[:, 0, 0]))
-            r = r.at[:, 1, 1].set(jnp.where(cam, params.pixel_var_v, r[:, 1, 1]))
-            x0, P0 = est.initial_state(g, base)
-            out = est.ekf_filter(s._replace(R=r), g, params, x0, P0, use_gate=False, model=base.motion_model,
-                                 velocity_tau_s=base.velocity_tau_s)
+            conf = jnp.maximum(s.confidence, 1e-3)
+            mult = jnp.where(cam, jnp.exp(-2.0 * gamma * jnp.log(conf)), 1.0)
+            r = s.R
+            r = r.at[:, 0, 0].set(jnp.where(cam, params.pixel_var_u * mult, r[:, 0, 0]))
+            r = r.at[:, 1, 1].set(jnp.where(cam, params.pixel_var_v * mult, r[:, 1, 1]))
+            x0, P0 = est.initial_state(d.geometry, base)
+            out = est.ekf_filter(s._replace(R=r), d.geometry, params, x0, P0, use_gate=False,
+                                 model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
+                                 min_confidence=base.min_video_confidence)
             nll = nll - jnp.sum(out.loglik)
             rows = rows + jnp.sum(out.accepted)
         return nll / rows
 
     f = jax.jit(total)
-    y0 = jnp.log(jnp.asarray([base_p[i] for i in idx]))
-    sol = optx.minimise(lambda y, _: f(y), optx.BFGS(rtol=1e-4, atol=1e-4), y0, max_steps=max_steps, throw=False)
-    vals = np.exp(np.asarray(sol.value, float))
+    y0 = jnp.concatenate([jnp.log(jnp.asarray([base_p[i] for i in idx])),
+                          jnp.asarray([base.video_confidence_noise_exponent] * (n_theta - 3))])
+    sol = optx.minimise(lambda y, _: f(y), optx.BFGS(rtol=1e-4, atol=1e-4), y0, max_steps=max_steps,
+                        throw=False)
+    theta = np.asarray(sol.value, float)
+    vals = np.exp(theta[:3])
     fitted = {n: float(v) for n, v in zip(names, vals)}
+    gamma = float(theta[3]) if n_theta == 4 else 0.0
+    if n_theta == 4:
+        fitted["video_confidence_noise_exponent"] = gamma
     p = list(base_p)
     for i, v in zip(idx, vals):
         p[i] = v
     cfg = config_with_params(base, est.FusionParams(*[float(v) for v in p]))
-    return {"values": fitted, "nll": float(f(sol.value)), "nll_init": float(f(y0)),
+    # γ < 0 (surer frames noisier) is not a model the preset takes: it is the white one then
+    cfg = dataclasses.replace(cfg, video_confidence_noise_exponent=max(gamma, 0.0))
+    return {"noise_model": noise_model, "values": fitted, "nll": float(f(sol.value)), "nll_init": float(f(y0)),
             "steps": int(sol.stats["num_steps"])}, cfg
 
 
-def _inflated(cfg, k: float):
+def inflated(cfg, k: float):
+    """The config with its pixel sds × k and monocular variance scale × k²."""
     return dataclasses.replace(cfg, pixel_sd_u_px=cfg.pixel_sd_u_px * k, pixel_sd_v_px=cfg.pixel_sd_v_px * k,
                                mono_range_var_scale=cfg.mono_range_var_scale * k * k)
+
+
+def coverage_scale(dives: list[CalibrationDive], fitted, targets: list[str], *,
+                   bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE) -> tuple[float, list]:
+    """The smallest k in ``bracket`` (bisection in log k) at which the pooled smoothed
+    with-sonar 2σ coverage of every target quantity on ``dives`` is ≥ ``target``.
+    Returns (k, [(k tried, min coverage)])."""
+
+    def min_cov(k):
+        p = pooled([score(d, inflated(fitted, k)) for d in dives])
+        return min(p[n]["coverage_2sd"] for n in targets)
+
+    lo, hi = bracket
+    tried = [(lo, min_cov(lo))]
+    if tried[0][1] >= target:
+        return lo, tried
+    for _ in range(int(steps)):
+        mid = math.sqrt(lo * hi)
+        c = min_cov(mid)
+        tried.append((mid, c))
+        print(f"inflation k={mid:.3f}: calibration min coverage {c:.3f}", flush=True)
+        if c >= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi, tried
+
+
+def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
+    """The held-out figures of one preset: smoothed and online, with and without sonar."""
+    return {"smoothed_with_sonar": pooled([score(d, cfg) for d in dives]),
+            "online_with_sonar": pooled([score(d, cfg, smooth=False) for d in dives]),
+            "smoothed_without_sonar": pooled([score(d, cfg, sonar=False) for d in dives]),
+            "online_without_sonar": pooled([score(d, cfg, sonar=False, smooth=False) for d in dives])}
+
+
+def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
+              targets=("range_m", "bearing_rad"), noise_models=NOISE_MODELS, max_steps: int = 60,
+              bisect_steps: int = 8) -> dict:
+    """Steps 3–5 of the module docstring on the records; the json's body (no machine info)."""
+    if not cal or not held:
+        raise ValueError(f"calibrate: needs calibration and held-out dives, got {len(cal)} and {len(held)}")
+    shared = {d.name for d in cal} & {d.name for d in held}
+    if shared:
+        raise ValueError(f"calibrate: dives in both sets: {sorted(shared)}")
+    fits = {}
+    for model in noise_models:
+        fits[model] = pooled_fit(cal, base, noise_model=model, max_steps=max_steps)
+        print(f"pooled fit ({model}): {fits[model][0]}", flush=True)
+    usable = {m: v for m, v in fits.items()
+              if m == "white" or v[1].video_confidence_noise_exponent > 0}
+    chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
+    fit, fitted = fits[chosen]
+    k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
+    preset = inflated(fitted, k)
+    return {
+        "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
+        "inflation": {"k": k, "targets": list(targets), "bisection": tried,
+                      "reached": bool(max(c for _, c in tried) >= TARGET_COVERAGE)},
+        "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
+                                                   "video_confidence_noise_exponent")},
+        "calibration": pooled([score(d, preset) for d in cal]),
+        "held_out": held_out_figures(held, preset),
+        "held_out_previous_preset": held_out_figures(held, base),
+        "bands": BANDS,
+    }
 
 
 def main(argv=None) -> int:
@@ -220,6 +382,9 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=pathlib.Path, default=pathlib.Path("/tmp/fishtrack_calibrate_fusion"),
                     help="dive folders and stage-1 cache")
     ap.add_argument("--max-steps", type=int, default=60, help="BFGS iterations of the pooled fit")
+    ap.add_argument("--bisect-steps", type=int, default=8, help="bisection steps of the coverage scale")
+    ap.add_argument("--noise-models", default=",".join(NOISE_MODELS),
+                    help="pixel-noise models to fit (the lower calibration NLL is kept)")
     ap.add_argument("--targets", default="range_m,bearing_rad",
                     help="quantities whose pooled calibration 2-sigma coverage must reach 95 %%")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
@@ -235,81 +400,46 @@ def main(argv=None) -> int:
         return [_spec(sc, base + i, size, args.seconds_min, args.seconds_max)
                 for sc in scenarios for size in sizes for i in range(n)]
 
+    base = FusionConfig.video_tracking()
     cal, held = specs(1000, args.seeds), specs(2000, args.held_seeds)
     t0 = time.perf_counter()
     sets = {}
     for label, ss in (("calibration", cal), ("held_out", held)):
-        dives, arrays = [], []
+        records = []
         for spec in ss:
             a = _stage1(spec, args.work)
             spec["contacts"] = int(a["c_t"].size)
             spec["frames"] = int(a["frame"].size)
-            dives.append(open_dive(args.work / spec["name"]))
-            arrays.append(a)
+            spec["valid_share"] = float(np.mean(a["valid"]))
+            records.append(from_stage1(spec["name"], open_dive(args.work / spec["name"]), a, base))
             print(f"{label}: {spec['name']}: {spec['frames']} frames, {spec['contacts']} contacts "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        sets[label] = (ss, dives, arrays)
+        sets[label] = records
     stage1_s = time.perf_counter() - t0
 
-    base = FusionConfig.video_tracking()
-    _, cal_dives, cal_arrays = sets["calibration"]
-    fit, fitted = _pooled_fit(cal_dives, cal_arrays, base, args.max_steps)
-    print(f"pooled fit: {fit}", flush=True)
-
-    targets = [t.strip() for t in args.targets.split(",") if t.strip()]
-
-    def cal_min_coverage(k):
-        cfg = _inflated(fitted, k)
-        pooled = _pooled([_score(d, a, cfg) for d, a in zip(cal_dives, cal_arrays)])
-        return min(pooled[n]["coverage_2sd"] for n in targets), pooled
-
-    lo, hi = 0.1, 20.0
-    steps = []
-    c_lo, _ = cal_min_coverage(lo)
-    steps.append((lo, c_lo))
-    if c_lo >= 0.95:
-        k = lo
-    else:
-        for _ in range(8):
-            mid = math.sqrt(lo * hi)
-            c, _ = cal_min_coverage(mid)
-            steps.append((mid, c))
-            print(f"inflation k={mid:.3f}: calibration min coverage {c:.3f}", flush=True)
-            if c >= 0.95:
-                hi = mid
-            else:
-                lo = mid
-        k = hi
-    preset = _inflated(fitted, k)
-    _, cal_pooled = cal_min_coverage(k)
-    _, held_dives, held_arrays = sets["held_out"]
-    held_sonar = _pooled([_score(d, a, preset) for d, a in zip(held_dives, held_arrays)])
-    held_mono = _pooled([_score(d, a, preset, sonar=False) for d, a in zip(held_dives, held_arrays)])
-    held_online = _pooled([_score(d, a, preset, smooth=False) for d, a in zip(held_dives, held_arrays)])
-    old = FusionConfig.video_tracking()
-    held_old = _pooled([_score(d, a, old) for d, a in zip(held_dives, held_arrays)])
+    body = calibrate(sets["calibration"], sets["held_out"], base,
+                     targets=[t.strip() for t in args.targets.split(",") if t.strip()],
+                     noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
+                     max_steps=args.max_steps, bisect_steps=args.bisect_steps)
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
-                     "pixel_sd_u/v and mono_range_var_scale on the calibration set, then the smallest common "
-                     "scale k with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
+                     "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
+                     "set, the noise model with the lower calibration NLL, then the smallest common scale k "
+                     "with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
         "method": "gabor",
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held)},
         "calibration_set": cal, "held_out_set": held,
-        "pooled_fit": fit, "inflation": {"k": k, "targets": targets, "bisection": steps,
-                                          "reached": bool(max(c for _, c in steps) >= 0.95)},
-        "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale")},
-        "calibration": cal_pooled,
-        "held_out": {"smoothed_with_sonar": held_sonar, "smoothed_without_sonar": held_mono,
-                     "online_with_sonar": held_online, "previous_preset_smoothed_with_sonar": held_old},
+        **body,
         "stage1_s": stage1_s, "total_s": time.perf_counter() - t0, "machine": machine_info(),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2, default=float) + "\n")
-    print(f"preset {doc['preset']}; held-out pooled 2σ coverage "
-          + ", ".join(f"{n} {held_sonar[n]['coverage_2sd']:.1%}" for n in held_sonar) + f"; wrote {args.out}")
+    hs = body["held_out"]["smoothed_with_sonar"]
+    print(f"preset {doc['preset']} ({doc['noise_model']}); held-out pooled 2σ coverage "
+          + ", ".join(f"{n} {hs[n]['coverage_2sd']:.1%}" for n in QUANTITIES) + f"; wrote {args.out}")
     return 0
 
 

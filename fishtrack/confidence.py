@@ -40,7 +40,7 @@ from .core.config.features import ConfidenceConfig
 
 __all__ = [
     "GABOR_CUES", "SIFT_CUES", "gabor_cues", "sift_cues", "logistic", "gabor_confidence",
-    "sift_confidence", "fit_logistic", "reliability_table",
+    "sift_confidence", "fit_logistic", "reliability_table", "confidence_pixel_sd",
 ]
 
 GABOR_CUES = ("log_tail_over_body", "log_tail_over_body_sq", "log_width_over_tail",
@@ -180,3 +180,17 @@ def reliability_table(prob: np.ndarray, labels: np.ndarray, n_bins: int = 10) ->
     return {"edges": edges.tolist(), "count": count.tolist(), "mean_predicted": mean_p.tolist(),
             "observed": freq.tolist(), "ece": ece,
             "brier": float(np.mean((p - y) ** 2)) if len(p) else float("nan"), "n": int(len(p))}
+
+
+def confidence_pixel_sd(fusion_config, confidence) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame pixel sds (σ_u, σ_v) of the video rows: σ · c^(−γ) with c the frame's
+    detection confidence and γ = ``FusionConfig.video_confidence_noise_exponent`` (0: the
+    config's sds on every frame). c is clipped to [0.01, 1] (a frame below the path's
+    threshold is invalid anyway; the clip only keeps the sd finite); NaN counts as 0.01.
+
+    Returns two (F,) float64 arrays, as ``build_stream(pixel_sd=...)`` takes them.
+    """
+    c = np.asarray(confidence, np.float64).reshape(-1)
+    c = np.clip(np.where(np.isfinite(c), c, 0.0), 0.01, 1.0)
+    factor = c ** (-float(fusion_config.video_confidence_noise_exponent))
+    return fusion_config.pixel_sd_u_px * factor, fusion_config.pixel_sd_v_px * factor

@@ -89,6 +89,10 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         kwargs.update(sonar_range_sd=c_rsd, sonar_bearing_sd=c_bsd)
     n = len(times)
     cfg = fusion_config or FusionConfig()
+    if confidence is not None and cfg.video_confidence_noise_exponent > 0:
+        from .confidence import confidence_pixel_sd  # σ · c^(−γ) per frame (issue 12)
+
+        kwargs["pixel_sd"] = confidence_pixel_sd(cfg, confidence)
     extra: dict[str, np.ndarray] = {}
     lost = np.zeros(n, bool)
     diag: dict[str, Any] = {}

@@ -136,6 +136,12 @@ class FusionConfig:
     #: Down-weight the accepted video frames by their confidence, R / confidence (off by
     #: default: the confidence is a first mapping, and the presets were calibrated without it).
     video_confidence_weighting: bool = False
+    #: Exponent γ of the pixel noise's dependence on the detection confidence c of a video
+    #: frame: σ(c) = σ · c^(−γ) for σ_u and σ_v (0: every frame the same sd; issue 12, a
+    #: frame the path doubts gets a wider band instead of every frame a wide one). Fitted
+    #: with the pixel sds by ``python -m benchmarks.calibrate_fusion`` (its "confidence"
+    #: noise model); a preset sets it only where that fit was better held out.
+    video_confidence_noise_exponent: float = 0.0
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -219,6 +225,9 @@ class FusionConfig:
         for name in ("min_video_confidence", "nis_min_inside_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"FusionConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not (math.isfinite(self.video_confidence_noise_exponent) and self.video_confidence_noise_exponent >= 0):
+            raise ValueError("FusionConfig.video_confidence_noise_exponent must be >= 0 and finite, "
+                             f"got {self.video_confidence_noise_exponent}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.nis_min_rows < 1:

@@ -1,0 +1,127 @@
+"""The calibration procedure of ``benchmarks.calibrate_fusion`` (issue 12) run on 2 + 2 dives
+simulated with known noise (``fishtrack_jax.estimation.simulate_dive``: exact truth, no
+video): the pooled fit finds the noise the dives were drawn with (pixel sds and the exponent
+of the confidence map), keeps the model that describes them, the coverage scale is the
+smallest k in its bracket that reaches 95 % on the calibration set, and the held-out
+coverage is what white noise of the right size gives (~95 %). The stored result of the real
+run is documented by ``tests/test_calibration_results.py``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from fishtrack.core.config import FusionConfig
+
+E = pytest.importorskip("fishtrack_jax.estimation")
+cf = pytest.importorskip("benchmarks.calibrate_fusion")
+
+SIGMA = (3.0, 2.0)      # the pixel sds at confidence 1
+GAMMA = 1.5             # σ(c) = σ · c^(−γ)
+SECONDS, HZ = 16.0, 10.0
+#: The starting preset is off (×3 the sds, the monocular scale ×25) so that the fit must move.
+BASE = FusionConfig(pixel_sd_u_px=9.0, pixel_sd_v_px=6.0, mono_range_var_scale=25.0)
+
+
+def _dive(seed: int):
+    d = E.simulate_dive(SECONDS, seed=seed, video_hz=HZ, pixel_sd=(0.0, 0.0), mono="white",
+                        mono_var_scale=1.0)
+    rng = np.random.default_rng(seed + 7)
+    conf = rng.uniform(0.4, 1.0, len(d.video_times))
+    xy = d.truth_uv + rng.normal(size=d.truth_uv.shape) * np.asarray(SIGMA) * (conf ** -GAMMA)[:, None]
+    return cf.from_simulated(f"sim{seed}", d, xy=xy, confidence=conf)
+
+
+@pytest.fixture(scope="module")
+def run():
+    cal = [_dive(1), _dive(2)]
+    held = [_dive(11), _dive(12)]
+    return cal, held, cf.calibrate(cal, held, BASE, max_steps=40, bisect_steps=6)
+
+
+@pytest.mark.slow  # two pooled BFGS fits and ~10 EKF+RTS runs: compile-bound, ~1-2 min loaded
+def test_pooled_fit_finds_the_simulated_noise_and_the_confidence_model(run):
+    _, _, doc = run
+    conf_fit = doc["pooled_fits"]["confidence"]
+    white_fit = doc["pooled_fits"]["white"]
+    assert doc["noise_model"] == "confidence"
+    assert conf_fit["nll"] < white_fit["nll"]
+    v = conf_fit["values"]
+    # ~300 accepted frames: the sds to ~6 %, the exponent to ~0.2
+    assert math.sqrt(v["pixel_var_u"]) == pytest.approx(SIGMA[0], rel=0.15)
+    assert math.sqrt(v["pixel_var_v"]) == pytest.approx(SIGMA[1], rel=0.15)
+    assert v["video_confidence_noise_exponent"] == pytest.approx(GAMMA, abs=0.4)
+    assert 0.3 < v["mono_var_scale"] < 3.0  # started at 25
+
+
+@pytest.mark.slow
+def test_coverage_scale_is_the_smallest_bracketed_k_reaching_95_percent(run):
+    cal, _, doc = run
+    inf = doc["inflation"]
+    k = inf["k"]
+    assert inf["reached"]
+    tried = inf["bisection"]
+    # every k tried below the chosen one missed the target, the chosen one reaches it
+    assert all(c < cf.TARGET_COVERAGE for kk, c in tried if kk < k - 1e-12)
+    assert doc["calibration"]["range_m"]["coverage_2sd"] >= cf.TARGET_COVERAGE
+    assert doc["calibration"]["bearing_rad"]["coverage_2sd"] >= cf.TARGET_COVERAGE
+    # right noise: the scale stays near 1 (the bisection's resolution at 6 steps is ~×1.6)
+    assert 0.4 < k < 2.5
+    p = doc["preset"]
+    fitted = doc["pooled_fit"]["values"]
+    assert p["pixel_sd_u_px"] == pytest.approx(math.sqrt(fitted["pixel_var_u"]) * k, rel=1e-5)
+    assert p["mono_range_var_scale"] == pytest.approx(fitted["mono_var_scale"] * k * k, rel=1e-5)
+
+
+@pytest.mark.slow
+def test_held_out_coverage_is_near_nominal_and_better_than_the_mis_set_start(run):
+    _, held, doc = run
+    new = doc["held_out"]["smoothed_with_sonar"]
+    old = doc["held_out_previous_preset"]["smoothed_with_sonar"]
+    assert new["range_m"]["frames"] >= 0.9 * sum(len(d.time_s) for d in held)
+    for q in ("bearing_rad", "depth_m"):
+        assert 0.85 <= new[q]["coverage_2sd"] <= 1.0, (q, new[q]["coverage_2sd"])
+    # the start's sds are ×3 too wide: it over-covers; the calibrated preset is nearer 95 %
+    b_new, b_old = new["bearing_rad"]["coverage_2sd"], old["bearing_rad"]["coverage_2sd"]
+    assert abs(b_new - 0.95) < abs(b_old - 0.95), (b_new, b_old)
+    # the four variants are all reported, online and without sonar too
+    assert set(doc["held_out"]) == {"smoothed_with_sonar", "online_with_sonar", "smoothed_without_sonar",
+                                    "online_without_sonar"}
+    assert np.isfinite(doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"])
+
+
+def test_calibrate_refuses_a_dive_in_both_sets():
+    d = _dive(1)
+    with pytest.raises(ValueError, match=r"dives in both sets: \['sim1'\]"):
+        cf.calibrate([d], [d], BASE)
+    with pytest.raises(ValueError, match="needs calibration and held-out dives, got 1 and 0"):
+        cf.calibrate([d], [], BASE)
+
+
+def test_score_counts_hits_against_the_truth():
+    # a dive scored with its own truth-sized noise: hits are |error| <= 2 sd, every frame scored
+    d = _dive(3)
+    cfg = dataclasses.replace(BASE, pixel_sd_u_px=SIGMA[0], pixel_sd_v_px=SIGMA[1], mono_range_var_scale=1.0,
+                              video_confidence_noise_exponent=GAMMA)
+    s = cf.score(d, cfg)
+    h, e = s["hits"]["bearing_rad"]
+    assert h.size == e.size == s["eval"]["tracked_frames"] == len(d.time_s)
+    assert s["eval"]["bearing_rad_rmse"] == pytest.approx(float(np.sqrt(np.mean(e ** 2))))
+    assert s["eval"]["bearing_rad_within_2sd"] == pytest.approx(float(h.mean()))
+    assert 0.8 <= h.mean() <= 1.0
+
+
+def test_confidence_pixel_sd_is_sigma_times_c_to_the_minus_gamma():
+    from fishtrack.confidence import confidence_pixel_sd
+
+    cfg = FusionConfig(pixel_sd_u_px=2.0, pixel_sd_v_px=1.0, video_confidence_noise_exponent=2.0)
+    su, sv = confidence_pixel_sd(cfg, np.array([1.0, 0.5, 0.0, np.nan, 2.0]))
+    np.testing.assert_allclose(su, [2.0, 8.0, 2.0e4, 2.0e4, 2.0])
+    np.testing.assert_allclose(sv, [1.0, 4.0, 1.0e4, 1.0e4, 1.0])
+    su0, _ = confidence_pixel_sd(FusionConfig(pixel_sd_u_px=2.0), np.array([0.3, 1.0]))
+    np.testing.assert_allclose(su0, [2.0, 2.0])
+    with pytest.raises(ValueError, match="video_confidence_noise_exponent must be >= 0"):
+        FusionConfig(video_confidence_noise_exponent=-1.0)
