@@ -56,10 +56,13 @@ def test_median_position_error_within_3_percent_of_length(errors):
     assert med <= 0.03, f"median |error| {med:.2%} of the length"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 target not reached: the lateral band lies on "
-                   "the flank facing the camera, so a fish yawed ±30° from side-on shifts it "
-                   "along the body by up to ~1.5 % L with the yaw's sign, which the fitted lines "
-                   "do not show; see README 'When there is no fish'")
+@pytest.mark.xfail(strict=True, reason="issue 12 target not reached (held-out worst heading bin "
+                   "3.0 % L, calibration 1.6 %): the 45° bins split the side-on frames by the yaw's "
+                   "sign, and perspective moves any image-anchored point by ~(L/4)·sin(yaw)/Z of the "
+                   "fish length with that sign — even the true silhouette's extent midpoint moves "
+                   "2.6-3.9 % L between yaw bins (benchmarks/position_bias_sources.py); the rest is "
+                   "the body line's far end (along error -3.6 % to +2.9 % L over its length's "
+                   "terciles). See README 'When there is no fish'")
 def test_no_heading_dependent_offset_above_1_percent(errors):
     ex, ey, L, hd = errors.T
     edges = np.linspace(-np.pi, np.pi, 9)
