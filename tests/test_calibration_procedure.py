@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import numpy as np
 import pytest
@@ -125,3 +126,33 @@ def test_confidence_pixel_sd_is_sigma_times_c_to_the_minus_gamma():
     np.testing.assert_allclose(su0, [2.0, 2.0])
     with pytest.raises(ValueError, match="video_confidence_noise_exponent must be >= 0"):
         FusionConfig(video_confidence_noise_exponent=-1.0)
+
+
+@pytest.mark.slow  # renders a small dive and runs stage 1 (~1 min loaded)
+def test_score_of_a_rendered_dive_equals_fuse_and_evaluate(tmp_path):
+    # the calibration's scorer is the EKF run directly; it must give what a user's
+    # fishtrack.track(...) + fishtrack.evaluate report for the same stage-1 output
+    from fishtrack.dive import open_dive
+    from fishtrack.evaluation import evaluate
+    from fishtrack.fusion import fuse
+    from fishtrack.monocular import monocular_ranges
+    from fishtrack.tracks import Track
+
+    spec = cf._spec("clear", 4242, (160, 120), 5.0, 5.0)
+    a = cf._stage1(spec, tmp_path)
+    dive = open_dive(tmp_path / spec["name"])
+    base = FusionConfig.video_tracking(video_confidence_noise_exponent=1.0)
+    rec = cf.from_stage1(spec["name"], dive, a, base)
+    got = cf.score(rec, base)["eval"]
+    valid = a["valid"].astype(bool)
+    cols = {k: a[k] for k in ("frame", "time_s", "valid", "x_px", "y_px")}
+    contacts = [types.SimpleNamespace(time_s=t, range_m=r, bearing_rad=b, range_sd_m=rs, bearing_sd_rad=bs)
+                for t, r, b, rs, bs in zip(a["c_t"], a["c_r"], a["c_b"], a["c_rsd"], a["c_bsd"])]
+    cols.update(fuse(dive, a["time_s"], np.stack([a["x_px"], a["y_px"]], 1).astype(float), valid,
+                     monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, base), contacts,
+                     "ekf", True, base, None, confidence=a["confidence"]))
+    want = evaluate(Track(columns=cols), dive)
+    assert got["tracked_frames"] == int(cols["state_valid"].sum())
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        np.testing.assert_allclose(got[f"{q}_rmse"], want[f"{q}_rmse"], rtol=1e-6, equal_nan=True)
+        np.testing.assert_allclose(got[f"{q}_within_2sd"], want[f"{q}_within_2sd"], rtol=1e-9, equal_nan=True)
