@@ -55,6 +55,7 @@ import json
 import math
 import pathlib
 import time
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -170,10 +171,13 @@ def _stream(d: CalibrationDive, config, *, sonar: bool = True):
     from fishtrack_jax import estimation as est
 
     keep = slice(None) if sonar else slice(0, 0)
-    return est.build_stream(d.time_s, d.xy, d.valid, d.c_t[keep], d.c_r[keep], d.c_b[keep],
-                            d.c_rsd[keep], d.c_bsd[keep], mono_range=d.mono_range, mono_range_var=d.mono_var,
-                            pixel_sd=confidence_pixel_sd(config, d.confidence), config=config,
-                            video_confidence=d.confidence)
+    with warnings.catch_warnings():
+        # a 10 s dive's one contact may fall outside its valid video frames: not a clock error
+        warnings.filterwarnings("ignore", message="build_stream: the sonar times", category=UserWarning)
+        return est.build_stream(d.time_s, d.xy, d.valid, d.c_t[keep], d.c_r[keep], d.c_b[keep],
+                                d.c_rsd[keep], d.c_bsd[keep], mono_range=d.mono_range, mono_range_var=d.mono_var,
+                                pixel_sd=confidence_pixel_sd(config, d.confidence), config=config,
+                                video_confidence=d.confidence)
 
 
 def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> dict:
@@ -187,7 +191,7 @@ def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True
     state_valid = np.asarray(frames.valid, bool) & (age <= config.lost_after_s)
     sv = state_valid & d.truth["visible"]
     sd = {"range_m": frames.range_sd_m, "bearing_rad": frames.bearing_sd_rad, "depth_m": frames.depth_sd_m}
-    hits, ev = {}, {"tracked_frames": int(state_valid.sum()), "frames": n}
+    hits, ev = {}, {"name": d.name, "tracked_frames": int(state_valid.sum()), "frames": n}
     for q in QUANTITIES:
         e = np.asarray(getattr(frames, q), float) - d.truth[q]
         ok = sv & np.isfinite(e)
@@ -226,6 +230,7 @@ def pooled(scores: list[dict]) -> dict:
                               "rms": float(np.sqrt(np.mean(rel ** 2))) if rel.size else float("nan")}
     out["tracked_share"] = float(sum(s["eval"]["tracked_frames"] for s in scores)
                                  / max(sum(s["eval"]["frames"] for s in scores), 1))
+    out["per_dive"] = [s["eval"] for s in scores]
     return out
 
 
