@@ -1,12 +1,17 @@
-"""The held-out figures of ``python -m benchmarks.calibrate_fusion`` (issue 12), read from the
-json it wrote (``benchmarks/results/calibrate_fusion.json``), against the issue's bands: 2σ
-coverage of range, bearing and depth within 90–98 % pooled over the held-out frames and within
-80–100 % on at least 90 % of the held-out dives. Where the run does not reach a band the test
-is an xfail(strict=True) naming the measured figure, so that reaching it shows up."""
+"""Documentation of the stored result of ``python -m benchmarks.calibrate_fusion`` (issue 12):
+the json it wrote (``benchmarks/results/calibrate_fusion.json``) read against the issue's
+bands. The procedure itself is tested on simulated dives with known noise in
+``tests/test_calibration_procedure.py``; this file records what the committed run on
+rendered dives found: 2σ coverage of range, bearing and depth within 90–98 % pooled over the
+held-out frames and within 80–100 % on at least 90 % of the held-out dives, range RMSE
+≤ 5 cm and bearing ≤ 1° with sonar, monocular-only range error ≤ 15 %. Where the run does
+not reach a band the test is an xfail(strict=True) naming the measured figure, so that
+reaching it shows up."""
 
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 
 import pytest
@@ -21,23 +26,39 @@ def doc():
     return json.loads(RESULTS.read_text())
 
 
-def test_calibration_and_held_out_sets_are_disjoint_and_cover_every_scenario(doc):
+def test_sets_are_disjoint_cover_every_scenario_two_resolutions_and_1_to_15_contacts(doc):
     from fishtrack.synth import SCENARIOS
 
     cal = {(s["scenario"], s["seed"], tuple(s["size"])) for s in doc["calibration_set"]}
     held = {(s["scenario"], s["seed"], tuple(s["size"])) for s in doc["held_out_set"]}
     assert cal and held and not cal & held
     assert not {s for _, s, _ in cal} & {s for _, s, _ in held}
-    assert {s["scenario"] for s in doc["held_out_set"]} == set(SCENARIOS)
+    for ss in (doc["calibration_set"], doc["held_out_set"]):
+        assert {s["scenario"] for s in ss} == set(SCENARIOS)
+        assert len({tuple(s["size"]) for s in ss}) >= 2
+        assert all(1 <= s["contacts"] <= 15 for s in ss), [s["contacts"] for s in ss]
+        assert all(10.0 <= s["seconds"] <= 60.0 for s in ss)
     assert doc["sizes"]["held_out_dives"] == len(doc["held_out_set"])
 
 
-# (quantity, xfail reason or None): the figures of the committed run (6 + 6 dives, 320×240, 10 s)
+def test_the_preset_is_the_fit_times_the_coverage_scale(doc):
+    k = doc["inflation"]["k"]
+    fit = doc["pooled_fit"]["values"]
+    assert doc["preset"]["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k, rel=1e-4)
+    assert doc["preset"]["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k, rel=1e-4)
+    assert doc["preset"]["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k * k, rel=1e-4)
+    assert doc["calibration"]["range_m"]["coverage_2sd"] >= 0.95
+    assert doc["calibration"]["bearing_rad"]["coverage_2sd"] >= 0.95
+
+
+# (quantity, xfail reason or None): the committed run (12 + 12 dives: seeds 1000 / 2000, every
+# scenario, 160×120 and 320×240, 10 s; stage 1 with the detection confidence)
 POOLED = [("range_m", "pooled held-out range coverage 100 %: over-covered (the band is too wide)"),
-          ("bearing_rad", None),
-          ("depth_m", "pooled held-out depth coverage 81 %: under-covered (fooled dives)")]
+          ("bearing_rad", "pooled held-out bearing coverage 99.7 %: over-covered (pixel sd 63 px)"),
+          ("depth_m", "pooled held-out depth coverage 87.5 %: under-covered (two-fish and head-on "
+                      "320x240 dives: 26 % and 58 %)")]
 PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", "depth coverage inside 80-100 % on 4 of 6 held-out dives (67 %)")]
+            ("depth_m", "depth coverage inside 80-100 % on 8 of 10 scored held-out dives")]
 
 
 def _case(name, reason):
@@ -57,11 +78,18 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 10.2 cm (the issue asks <= 5 cm)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 5.2 cm (the issue asks <= 5 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 1.6 deg (the issue asks <= 1 deg)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 1.24 deg (the issue asks <= 1 deg; "
+                   "clear dives 0.7 deg, head-on 320x240 2.0 deg)")
 def test_held_out_bearing_rmse_with_sonar(doc):
-    assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= 0.0175
+    assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
+
+
+@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 28 % of the range "
+                   "smoothed, 21 % online (the issue asks <= 15 %)")
+def test_held_out_monocular_only_range_error(doc):
+    assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
