@@ -263,6 +263,13 @@ class FusionConfig:
         against 0.083 m, bearing 0.51° against 0.53°, but depth 0.013 m against 0.011 m; 2σ
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
+
+        ``python -m benchmarks.calibrate_fusion`` derives a preset by a documented procedure
+        (12 + 12 dives, every scenario, 160×120 and 320×240, with the detection confidence:
+        σu 63 px, σv 11.5 px, monocular ×67). Held out it has the lower pooled RMSE (range
+        5.2 vs 12.1 cm, bearing 1.24 vs 5.7°, the difference being the head-on and two-fish
+        dives) but over-covers (bearing 99.7 %) and triples the clear dives' bearing error,
+        so these values stay (README, "Honest uncertainty").
         """
         values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
