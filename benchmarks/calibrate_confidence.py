@@ -88,11 +88,24 @@ def sift_cache(dive_dir: pathlib.Path, cache: pathlib.Path) -> dict | None:
     vis = np.flatnonzero(truth["visible"].astype(bool))
     if vis.size == 0:
         return None
-    first = int(vis[0])
-    r = truth[first]
-    box = (float(r["bbox_x"]), float(r["bbox_y"]), float(r["bbox_w"]), float(r["bbox_h"]))
-    res = track_sift(dive.frames(16, start=first), box, fps=dive.metadata.fps,
-                     init_point=(float(r["x_px"]), float(r["y_px"])))
+    res = None
+    # the tracker starts on the first visible frame whose true box it can initialise on (a
+    # murky frame's box may hold too few keypoints and too little texture): up to
+    # SIFT_INIT_TRIES visible frames, SIFT_INIT_STEP apart
+    for first in vis[:SIFT_INIT_TRIES * SIFT_INIT_STEP:SIFT_INIT_STEP]:
+        first = int(first)
+        r = truth[first]
+        box = (float(r["bbox_x"]), float(r["bbox_y"]), float(r["bbox_w"]), float(r["bbox_h"]))
+        try:
+            res = track_sift(dive.frames(16, start=first), box, fps=dive.metadata.fps,
+                             init_point=(float(r["x_px"]), float(r["y_px"])))
+            break
+        except ValueError as e:
+            if "SiftTracker.init" not in str(e):
+                raise
+            print(f"{dive_dir}: frame {first}: {e}; trying a later frame", file=sys.stderr, flush=True)
+    if res is None:
+        return None
     cols = res.columns
     n = dive.n_frames
 
@@ -109,6 +122,11 @@ def sift_cache(dive_dir: pathlib.Path, cache: pathlib.Path) -> dict | None:
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(cache, **out)
     return out
+
+
+#: How many visible frames the SIFT calibration tries to start the tracker on, and their step.
+SIFT_INIT_TRIES = 5
+SIFT_INIT_STEP = 5
 
 
 def labels_of(pos: np.ndarray, valid: np.ndarray, d: dict, radius_fraction: float) -> np.ndarray:
