@@ -136,6 +136,12 @@ class FusionConfig:
     #: Down-weight the accepted video frames by their confidence, R / confidence (off by
     #: default: the confidence is a first mapping, and the presets were calibrated without it).
     video_confidence_weighting: bool = False
+    #: Exponent γ of the pixel noise's dependence on the detection confidence c of a video
+    #: frame: σ(c) = σ · c^(−γ) for σ_u and σ_v (0: every frame the same sd; issue 12, a
+    #: frame the path doubts gets a wider band instead of every frame a wide one). Fitted
+    #: with the pixel sds by ``python -m benchmarks.calibrate_fusion`` (its "confidence"
+    #: noise model); a preset sets it only where that fit was better held out.
+    video_confidence_noise_exponent: float = 0.0
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -219,6 +225,9 @@ class FusionConfig:
         for name in ("min_video_confidence", "nis_min_inside_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"FusionConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not (math.isfinite(self.video_confidence_noise_exponent) and self.video_confidence_noise_exponent >= 0):
+            raise ValueError("FusionConfig.video_confidence_noise_exponent must be >= 0 and finite, "
+                             f"got {self.video_confidence_noise_exponent}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.nis_min_rows < 1:
@@ -254,6 +263,13 @@ class FusionConfig:
         against 0.083 m, bearing 0.51° against 0.53°, but depth 0.013 m against 0.011 m; 2σ
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
+
+        ``python -m benchmarks.calibrate_fusion`` derives a preset by a documented procedure
+        (12 + 12 dives, every scenario, 160×120 and 320×240, with the detection confidence:
+        σu 63 px, σv 11.5 px, monocular ×67). Held out it has the lower pooled RMSE (range
+        5.2 vs 12.1 cm, bearing 1.24 vs 5.7°, the difference being the head-on and two-fish
+        dives) but over-covers (bearing 99.7 %) and triples the clear dives' bearing error,
+        so these values stay (README, "Honest uncertainty").
         """
         values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
