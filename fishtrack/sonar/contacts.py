@@ -22,7 +22,8 @@ from fishtrack.core.config.sonar import SonarProcessingConfig
 from .ping import SonarPing
 from .scans import Scan, ScanBatch, pings_to_scans, polar_to_cartesian, scans_to_batch
 
-__all__ = ["SonarContact", "ScanResult", "find_contacts", "contacts_from_scans", "track_scans", "contact_xy",
+__all__ = ["SonarContact", "ScanResult", "SweepView", "find_contacts", "contacts_from_scans", "track_scans",
+           "iter_sweeps", "contact_xy",
            "batch_for_processing", "processing_grid", "ProcessingGrid", "backend_config", "prepare_batches"]
 
 #: Scans per batch of stage 1; the last batch is padded with empty scans so that every batch
@@ -186,10 +187,10 @@ def prepare_batches(scans: Sequence[Scan], config: SonarProcessingConfig, grid: 
 
 
 def _stage1(batch: ScanBatch, config: SonarProcessingConfig, backend: str):
-    """Regions for a batch of scans (numpy arrays out), through the backend seam."""
-    out = _backend(backend).process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
-                                          batch.bearing_step_rad, config)
-    return out.regions
+    """Stage 1 for a batch of scans (numpy arrays out), through the backend seam: the
+    :class:`~fishtrack.core.types.ProcessedScans` (regions, filtered and opened images)."""
+    return _backend(backend).process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
+                                           batch.bearing_step_rad, config)
 
 
 def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: SonarProcessingConfig, backend: str):
@@ -264,35 +265,64 @@ def _exclude_contact(model, c: SonarContact, bearing0: float, step: float, bin_m
                        slice(max(0, int(math.floor(col - dc))), int(math.ceil(col + dc)) + 1))
 
 
-def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
+class SweepView(NamedTuple):
+    """What the chain saw in one sweep (for ``fishtrack sonar show``): the image it ran on
+    (relative mode: the foreground contrast, the background and the excluded contacts taken
+    into account exactly as for tracking), the filtered and opened images and the labels, on
+    the polar grid of ``batch`` (one scan)."""
+
+    batch: ScanBatch
+    filtered: np.ndarray
+    opened: np.ndarray
+    labels: np.ndarray
+
+
+def _gated_config(cfg: SonarProcessingConfig) -> SonarProcessingConfig | None:
+    """The chain run inside the gate of a recent contact when the sweep's own regions hold no
+    target there: the opening element ``gate_opening_radius_px`` (relative mode only)."""
+    if cfg.gate_opening_radius_px is None or cfg.threshold != "relative":
+        return None
+    return dataclasses.replace(cfg, opening_radius_px=cfg.gate_opening_radius_px)
+
+
+def iter_sweeps(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
                 backend: str = "jax", *,
                 video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
                 feeds_video: bool = False, scan_offset: int = 0,
-                progress: Callable[[int, int], None] | None = None) -> list[ScanResult]:
-    """One :class:`ScanResult` per scan (see :func:`find_contacts`); ``progress(done, total)``
-    is called after each batch."""
+                progress: Callable[[int, int], None] | None = None,
+                views: bool = False) -> Iterator[tuple["ScanResult", SweepView | None]]:
+    """The sonar tracker, sweep by sweep: yields ``(ScanResult, view)`` in time order, ``view``
+    a :class:`SweepView` when ``views`` (else None). The one implementation behind
+    :func:`track_scans`, :func:`find_contacts` and ``fishtrack sonar show``: the background
+    model, the contacts kept out of it, the gate and the gated second look are the same
+    wherever the result is used.
+
+    Stage 1 runs batched (``_BATCH`` sweeps) unless a contact must be kept out of the
+    background model before the next sweep is prepared (relative mode with the model on and
+    ``background_exclude_m`` > 0): then one sweep at a time (stage 1 compiles once for that
+    shape)."""
     cfg = config or SonarProcessingConfig()
-    grid = processing_grid(scans, cfg, feeds_video=feeds_video or video_estimates is not None)
+    to_video = feeds_video or video_estimates is not None
+    grid = processing_grid(scans, cfg, feeds_video=to_video)
     bcfg = backend_config(cfg, grid)
-    results: list[ScanResult] = []
+    gcfg = _gated_config(cfg)
+    gbcfg = None if gcfg is None else backend_config(gcfg, grid)
     last: SonarContact | None = None
     # The background model learns from past sweeps only: its first sweeps report no target.
     use_bg = cfg.threshold == "relative" and cfg.background_sweeps > 0 and grid.bearing_origin_rad is not None
     # Not when the contacts feed the video tracker: they are cut at the camera's reach and the
     # fusion filter gates them, and a short dive would otherwise have no sonar at all.
-    to_video = feeds_video or video_estimates is not None
     warmup = cfg.background_warmup_sweeps if use_bg and not to_video else 0
     model, size = None, _BATCH
     if use_bg and cfg.background_exclude_m > 0:
-        # A contact's cells are kept out of the model before the next sweep is prepared: one
-        # sweep per batch (stage 1 compiles once for that shape).
         from .foreground import RunningBackground, cell_shape
 
         model, size = RunningBackground(cfg.background_sweeps, cfg.background_min_sweeps), 1
         cells = cell_shape(grid.bearing_step_rad or 1.0, grid.bin_m or 1.0, cfg,
                            native_step_rad=grid.native_step_rad, native_bin_m=grid.native_bin_m)
     for start, n_real, batch in prepare_batches(scans, cfg, grid, pad=backend == "jax", batch_size=size, model=model):
-        regions = _drop_non_targets(_stage1(batch, bcfg, backend), batch, cfg)
+        out = _stage1(batch, bcfg, backend)
+        regions = _drop_non_targets(out.regions, batch, cfg)
         for k in range(n_real):
             scan_t = float(np.nanmean(batch.row_times_s[k]))
             gr, gb, gv = [0.0, 0.0], [0.0, 0.0], [False, False]
@@ -305,8 +335,20 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
                 if est is not None and all(np.isfinite(est)):
                     gr[1], gb[1], gv[1] = float(est[0]), float(est[1]), True
             g = (batch.bin_spacing_m[k], batch.bearing0_rad[k], batch.bearing_step_rad[k])
-            t = _stage2_one(regions, k, g, (np.array(gr), np.array(gb), np.array(gv)), radius, cfg, backend)
+            gates = (np.array(gr), np.array(gb), np.array(gv))
+            t = _stage2_one(regions, k, g, gates, radius, cfg, backend)
             n_reg = int(np.sum(np.asarray(regions.valid[k]) & (np.asarray(regions.area[k]) >= cfg.min_region_px)))
+            one = ScanBatch(*[np.asarray(a)[k:k + 1] for a in batch])
+            seen = out if views else None
+            if not bool(t.valid) and any(gv) and gbcfg is not None:
+                # A second look inside the gate only, with a smaller opening: a fish crossing
+                # the beam against the scan is lit by one ping, an echo thinner than the
+                # acquisition element (thin arcs); clutter elsewhere cannot be taken since
+                # the gate filters, and without a recent contact this never runs.
+                second = _stage1(one, gbcfg, backend)
+                t = _stage2_one(_drop_non_targets(second.regions, one, cfg), 0, g, gates, radius, cfg, backend)
+                if views and bool(t.valid):
+                    seen = second
             c = None
             warming = start + k < warmup
             if bool(t.valid) and not warming:
@@ -321,10 +363,25 @@ def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
                     _exclude_contact(model, c, batch.bearing0_rad[k], batch.bearing_step_rad[k],
                                      batch.bin_spacing_m[k], cells, cfg)
                 last = c
-            results.append(ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv), warming))
+            view = None
+            if views:
+                kk = k if seen is out else 0
+                view = SweepView(one, np.asarray(seen.filtered)[kk], np.asarray(seen.opened)[kk],
+                                 np.asarray(seen.regions.labels)[kk])
+            yield ScanResult(scan_offset + start + k, scan_t, c, n_reg, any(gv), warming), view
         if progress is not None:
             progress(start + n_real, len(scans))
-    return results
+
+
+def track_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,
+                backend: str = "jax", *,
+                video_estimates: Callable[[float], tuple[float, float] | None] | None = None,
+                feeds_video: bool = False, scan_offset: int = 0,
+                progress: Callable[[int, int], None] | None = None) -> list[ScanResult]:
+    """One :class:`ScanResult` per scan (see :func:`find_contacts` and :func:`iter_sweeps`);
+    ``progress(done, total)`` is called after each batch."""
+    return [r for r, _ in iter_sweeps(scans, config, backend, video_estimates=video_estimates,
+                                      feeds_video=feeds_video, scan_offset=scan_offset, progress=progress)]
 
 
 def contacts_from_scans(scans: Sequence[Scan], config: SonarProcessingConfig | None = None,

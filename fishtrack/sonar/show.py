@@ -6,8 +6,10 @@ Writes, with matplotlib's Agg backend (no display needed):
   the contact found in it (if any) circled;
 * ``waterfall.png``: every ping in time order (rows) against range (columns), with the contact
   times and ranges marked;
-* ``polar_NNN.png`` for the first few scans: the polar image, the filtered and opened images
-  and the regions, side by side (what the §4.3.2 chain saw);
+* ``polar_NNN.png`` for the first few scans with a target (else the first scans): the image
+  the chain ran on, the filtered and opened images and the regions, side by side — what the
+  tracker saw (``fishtrack.sonar.contacts.iter_sweeps``: the same background model, contacts
+  kept out of it and second look inside the gate);
 * ``contacts.csv``: the contacts found.
 """
 
@@ -21,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .scans import Scan, fan_pixel, pings_to_scans, polar_to_fan, waterfall
+from .contacts import SweepView
+from .scans import fan_pixel, pings_to_scans, polar_to_fan, waterfall
 
 __all__ = ["show_capture", "add_show_parser", "run_show"]
 
@@ -63,7 +66,7 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     from fishtrack.core.config.sonar import SonarProcessingConfig
 
     from .capture import open_pings
-    from .contacts import contacts_from_scans
+    from .contacts import iter_sweeps
 
     cfg = config or SonarProcessingConfig()
     out = Path(out_dir)
@@ -72,7 +75,20 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     if not pings:
         raise ValueError(f"{capture_path}: no sonar pings in the capture")
     scans = pings_to_scans(pings)
-    contacts = contacts_from_scans(scans, cfg, backend) if scans else []
+    # The tracker itself (fishtrack.sonar.contacts.iter_sweeps): the panels show what it saw,
+    # with the background learned and the contacts kept out of it exactly as when tracking.
+    # Panels: the first sweeps with a target (else the first sweeps).
+    first, with_target = [], []
+    contacts = []
+    for r, v in iter_sweeps(scans, cfg, backend, views=True):
+        if r.contact is not None:
+            contacts.append(r.contact)
+            if len(with_target) < _MAX_POLAR:
+                with_target.append((r.scan_index, v))
+        if len(first) < _MAX_POLAR:
+            first.append((r.scan_index, v))
+    views = with_target or first
+    contacts.sort(key=lambda c: c.time_s)
     by_scan = {c.scan_index: c for c in contacts}
     plt = _plt()
     written: list[Path] = []
@@ -126,8 +142,8 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     written.append(p)
 
     # --- polar panels: what the chain saw ------------------------------------------------------
-    if scans:
-        written += _polar_panels(scans, cfg, backend, out, by_scan)
+    if views:
+        written += _polar_panels(views, out, by_scan)
 
     # --- contacts.csv -------------------------------------------------------------------------
     p = out / "contacts.csv"
@@ -141,30 +157,20 @@ def show_capture(capture_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     return written
 
 
-def _polar_panels(scans: Sequence[Scan], cfg, backend: str, out: Path, by_scan: dict) -> list[Path]:
-    from .contacts import backend_config, prepare_batches, processing_grid
-
-    # Prepared and padded like find_contacts' batches (contrast and background in relative
-    # mode), so the JAX chain compiled there is reused.
-    grid = processing_grid(scans, cfg)
-    _, _, batch = next(prepare_batches(scans, cfg, grid, pad=backend == "jax"))
-    cfg = backend_config(cfg, grid)
-    from fishtrack import backends
-
-    res = backends.get(backend).process_scans(batch.polar, batch.valid, batch.bin_spacing_m, batch.bearing0_rad,
-                                              batch.bearing_step_rad, cfg)
-    filt, opened, labels = np.asarray(res.filtered), np.asarray(res.opened), np.asarray(res.regions.labels)
+def _polar_panels(views: Sequence[tuple[int, SweepView]], out: Path, by_scan: dict) -> list[Path]:
+    """One figure per sweep view: the chain's input, filtered, opened images and regions."""
     plt = _plt()
     paths = []
-    for k in range(min(len(scans), _MAX_POLAR)):
-        rows_ok = batch.valid[k].any(axis=1)
+    for k, v in views:
+        batch = v.batch
+        rows_ok = batch.valid[0].any(axis=1)
         r0 = int(np.argmax(rows_ok)) if rows_ok.any() else 0
         n_rows = int(rows_ok.sum()) or batch.polar.shape[1]
-        b_lo = batch.bearing0_rad[k] + r0 * batch.bearing_step_rad[k]
-        ext = (0, batch.polar.shape[2] * batch.bin_spacing_m[k],
-               math.degrees(b_lo + n_rows * batch.bearing_step_rad[k]), math.degrees(b_lo))
+        b_lo = batch.bearing0_rad[0] + r0 * batch.bearing_step_rad[0]
+        ext = (0, batch.polar.shape[2] * batch.bin_spacing_m[0],
+               math.degrees(b_lo + n_rows * batch.bearing_step_rad[0]), math.degrees(b_lo))
         fig, axes = plt.subplots(1, 4, figsize=(12, 3.4))
-        for ax, im, title in zip(axes, (batch.polar[k], filt[k], opened[k], labels[k]),
+        for ax, im, title in zip(axes, (batch.polar[0], v.filtered, v.opened, v.labels),
                                  ("chain input", "thresholded + median", "opened (disk)", "regions")):
             ax.imshow(im[r0:r0 + n_rows], aspect="auto", extent=ext, cmap="tab20" if title == "regions" else "magma",
                       interpolation="nearest")

@@ -31,7 +31,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, ClassVar, NamedTuple, Sequence
 
 import numpy as np
 
@@ -463,7 +463,8 @@ class TurningFish:
     """A fish swimming at ``speed_m_s`` on a circle (it turns all the time), camera frame.
 
     Centre (``centre_x_m``, ``centre_y_m``), radius ``radius_m``, depth ``z_m`` with a small
-    bob; one lap takes 2π·radius / speed.
+    bob; one lap takes 2π·radius / speed. ``leaves_at_s``: from then on the fish is gone (far
+    out of any range the head is set to), so a tracker must go back to "no target".
     """
 
     speed_m_s: float = 1.0
@@ -472,12 +473,19 @@ class TurningFish:
     centre_y_m: float = 0.0
     z_m: float = -0.05
     phase: float = 0.0
+    leaves_at_s: float | None = None
+
+    #: Where a fish that has left is put (camera frame, metres): beyond any Micron range.
+    _GONE_M: ClassVar[float] = 1e4
 
     def _pos(self, t):
         w = self.speed_m_s / self.radius_m
         a = w * t + self.phase
-        return np.stack([self.centre_x_m + self.radius_m * np.cos(a), self.centre_y_m + self.radius_m * np.sin(a),
-                         self.z_m + 0.05 * np.sin(0.7 * t)], 1)
+        p = np.stack([self.centre_x_m + self.radius_m * np.cos(a), self.centre_y_m + self.radius_m * np.sin(a),
+                      self.z_m + 0.05 * np.sin(0.7 * t)], 1)
+        if self.leaves_at_s is not None:
+            p[t >= self.leaves_at_s, 0] = self._GONE_M
+        return p
 
     def state(self, times_s):
         t = np.atleast_1d(np.asarray(times_s, float))

@@ -262,6 +262,17 @@ class SonarProcessingConfig:
     #: The previous contact is used as a gate only when it is at most this old (seconds);
     #: about two sweeps at the thesis's 4 s per sweep. Older: acquisition without a prior.
     gate_max_age_s: float = 9.0
+    #: A second look inside the gate (relative mode; None: off): when a recent contact's gate
+    #: (or the video estimate) is in force and the sweep's regions hold no target in it, the
+    #: sweep's foreground is opened again with a disk of this radius (pixels) and only regions
+    #: inside the gate may be taken (the same ``detect_sigma``, size and echo rules). A fish
+    #: crossing the beam against the scan at ~1 m is lit by about one ping: an arc 2–3
+    #: columns thick that the acquisition disk (``opening_radius_px``) erases. Without a recent
+    #: contact it never runs, so acquisition, and with it a capture with no fish (the real
+    #: 50 m capture, fish-free sea), is unchanged. 1 (sea preset, tuning seeds 0, 1: 75 % →
+    #: 88 % of in-beam sweeps found; 0, no opening, 94 % but a contact on the ringing at 0.55 m
+    #: on a held-out seed).
+    gate_opening_radius_px: int | None = 1
     #: Multiple echoes: a region whose bearing is within this of a nearer region's ...
     echo_bearing_tol_rad: float = math.radians(3.0)
     #: ... and whose range is within this of an integer multiple (2, 3, …) of the nearer
@@ -306,12 +317,13 @@ class SonarProcessingConfig:
     def thesis(cls) -> "SonarProcessingConfig":
         """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
         the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
-        a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns."""
+        a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns, no second look inside
+        the gate."""
         return cls(far_cut_m=2.0, threshold="absolute", region_fraction=cls.THESIS_REGION_FRACTION,
                    background_sweeps=0,
                    opening_radius_px=3,
                    ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
-                   polar_bin_per_native=None)
+                   polar_bin_per_native=None, gate_opening_radius_px=None)
 
     def effective_far_cut_m(self, feeds_video: bool = False) -> float:
         """T1 in force: ``far_cut_m``, else the camera's reach when the contacts feed the video
@@ -357,6 +369,9 @@ class SonarProcessingConfig:
             raise ValueError(f"SonarProcessingConfig.median must be 'modified', 'standard' or 'none', got {self.median!r}")
         if self.opening not in ("grey", "binary"):
             raise ValueError(f"SonarProcessingConfig.opening must be 'grey' or 'binary', got {self.opening!r}")
+        if self.gate_opening_radius_px is not None and not 0 <= self.gate_opening_radius_px <= 15:
+            raise ValueError(f"SonarProcessingConfig.gate_opening_radius_px must be None or in [0, 15], "
+                             f"got {self.gate_opening_radius_px}")
         if not 0 <= self.opening_radius_px <= 15:
             raise ValueError(f"SonarProcessingConfig.opening_radius_px must be in [0, 15], got {self.opening_radius_px}")
         if not 0.0 < self.region_fraction <= 1.0:
