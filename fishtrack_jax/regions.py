@@ -18,10 +18,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from fishtrack.core.plans import disk_footprint
-
-#: Compare-exchange pairs of the median-of-9 network; after them element 4 is the median.
-_MED9_NETWORK = ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8),
-                 (0, 3), (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2))
+# The CPU path's labelling and region statistics: numpy + scipy, shared with the torch twin.
+from fishtrack.core.host_regions import host_regions as _host_regions, label_batch as _label_batch
 
 #: Foreground pixels per scan that region statistics (all but the area) are summed over.
 _FG_CAPACITY = 8192
@@ -35,16 +33,18 @@ def _check_batch(x: jax.Array, name: str) -> None:
         raise ValueError(f"{name}: expected a batch of polar scans (B, N_bearing, N_bin), got shape {x.shape}")
 
 
-def _neighbours3x3(x: jax.Array) -> jax.Array:
-    """The 9 replicate-padded 3×3 neighbours of each pixel, stacked on axis 0."""
-    H, W = x.shape[1:]
-    p = jnp.pad(x, ((0, 0), (1, 1), (1, 1)), mode="edge")
-    return jnp.stack([p[:, dy:dy + H, dx:dx + W] for dy in range(3) for dx in range(3)])
+def _med3(a: jax.Array, b: jax.Array, c: jax.Array) -> jax.Array:
+    return jnp.maximum(jnp.minimum(a, b), jnp.minimum(jnp.maximum(a, b), c))
 
 
 @jax.jit
 def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     """3×3 median filter (eq. 4.4) with a replicated border, like ``cv2.medianBlur(x, 3)``.
+
+    Each column's three values are sorted once (3 compare-exchanges, shared by the three
+    windows that hold the column); the median of the 9 is then med3(max of the lows, med3 of
+    the middles, min of the highs) — exact (it only moves values), 17 min/max in all where a
+    median-of-9 network takes 38 (Paeth's opt_med9) and a sort far more.
 
     Args:
         x: (B, H, W) float32.
@@ -52,13 +52,19 @@ def median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
         (B, H, W) float32.
     """
     _check_batch(x, "median3x3")
-    n = _neighbours3x3(x)
-    p = [n[i] for i in range(9)]
-    # Median-of-9 selection network (19 compare-exchanges; Paeth / Devillard's opt_med9):
-    # far faster than a sort on CPU and exact (it only moves values).
-    for a, b in _MED9_NETWORK:
-        p[a], p[b] = jnp.minimum(p[a], p[b]), jnp.maximum(p[a], p[b])
-    return p[4]
+    H, W = x.shape[1:]
+    p = jnp.pad(x, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    a, b, c = p[:, 0:H], p[:, 1:H + 1], p[:, 2:H + 2]
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    mid, hi = jnp.minimum(hi, c), jnp.maximum(hi, c)
+    lo, mid = jnp.minimum(lo, mid), jnp.maximum(lo, mid)
+
+    def col(t: jax.Array, d: int) -> jax.Array:
+        return t[:, :, d:d + W]
+
+    lows = jnp.maximum(jnp.maximum(col(lo, 0), col(lo, 1)), col(lo, 2))
+    highs = jnp.minimum(jnp.minimum(col(hi, 0), col(hi, 1)), col(hi, 2))
+    return _med3(lows, _med3(col(mid, 0), col(mid, 1), col(mid, 2)), highs)
 
 
 @jax.jit
@@ -72,24 +78,32 @@ def modified_median3x3(x: Float[Array, "B H W"]) -> Float[Array, "B H W"]:
     return jnp.maximum(x, median3x3(x))
 
 
-def _disk_reduce(x: jax.Array, radius: int, pad_value: float, reducer, init) -> jax.Array:
-    """min / max of x over a disk, as rows of a 1-D window: for each row offset dy the disk
-    holds the columns |dx| <= w(dy), so one ``reduce_window`` per distinct half-width and one
-    shifted slice per row offset (11 ops at r = 3 instead of 37 shifted copies)."""
+def _disk_reduce(x: jax.Array, radius: int, pad_value: float, op) -> jax.Array:
+    """min / max (``op``: jnp.minimum / jnp.maximum) of x over a disk, as rows of 1-D windows:
+    for each row offset dy the disk holds the columns |dx| <= w(dy). The windows of half-width
+    1, 2, …, r are built from one another (half-width w is ``op`` of the window of w − 1
+    shifted one column left and right), then one shifted slice per row offset: 3r elementwise
+    ops on shifted slices, which XLA fuses, where ``reduce_window`` per width is ~30 % slower
+    on a CPU (the disk of r = 3: 9 ops instead of 3 windows and 7 slices)."""
     fp = disk_footprint(radius)
     r = radius
     H, W = x.shape[1:]
-    p = jnp.pad(x, ((0, 0), (r, r), (r, r)), constant_values=pad_value)
-    half = {dy: int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)}
-    rows = {}
-    for w in sorted(set(half.values())):
-        # Horizontal window of half-width w, centred: output column j covers p[:, :, j-w+r : j+w+r+1].
-        win = jax.lax.reduce_window(p, init, reducer, (1, 1, 2 * w + 1), (1, 1, 1), "VALID")
-        rows[w] = win[:, :, r - w:r - w + W]
+    half = [int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)]
+    wmax = max(half)
+    p = jnp.pad(x, ((0, 0), (r, r), (wmax, wmax)), constant_values=pad_value)
+    edge = ((0, 0), (0, 0))
+    windows = [p]
+    for w in range(1, wmax + 1):
+        prev = windows[-1]
+        left = jnp.pad(prev[:, :, :-1], edge + ((1, 0),), constant_values=pad_value)
+        right = jnp.pad(prev[:, :, 1:], edge + ((0, 1),), constant_values=pad_value)
+        cur = op(left, right)
+        # Half-width 1 also needs the centre column; from 2 on the two shifts overlap.
+        windows.append(op(cur, prev) if w == 1 else cur)
     out = None
     for dy in range(-r, r + 1):
-        s = rows[half[dy]][:, r + dy:r + dy + H, :]
-        out = s if out is None else (jnp.minimum(out, s) if reducer is jax.lax.min else jnp.maximum(out, s))
+        s = windows[half[dy + r]][:, r + dy:r + dy + H, wmax:wmax + W]
+        out = s if out is None else op(out, s)
     return out
 
 
@@ -112,8 +126,8 @@ def open_disk(x: Float[Array, "B H W"], radius: int = 3, *, binary: bool = False
         return (x > 0).astype(x.dtype) if binary else x
     v = (x > 0).astype(x.dtype) if binary else x
     # The disk is symmetric, so dilation needs no reflection of the footprint.
-    eroded = _disk_reduce(v, radius, jnp.inf, jax.lax.min, jnp.array(jnp.inf, v.dtype))
-    return _disk_reduce(eroded, radius, -jnp.inf, jax.lax.max, jnp.array(-jnp.inf, v.dtype))
+    eroded = _disk_reduce(v, radius, jnp.inf, jnp.minimum)
+    return _disk_reduce(eroded, radius, -jnp.inf, jnp.maximum)
 
 
 def _host_label(mask: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -193,127 +207,6 @@ def label_regions(mask: Bool[Array, "B H W"], max_iters: int = 0,
     flat = lab.reshape(B, HW)
     labels = jnp.where(flat < _BIG, jnp.take_along_axis(number, jnp.clip(flat, 0, HW - 1), axis=1), 0)
     return labels.reshape(B, H, W).astype(jnp.int32), number[:, -1]
-
-
-def _label_batch(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """scipy.ndimage.label of each scan, numbered per scan, and each scan's count.
-
-    Each scan is labelled inside the bounding box of its foreground only (after the
-    thresholds a few hundred pixels of ~63,000): a translation keeps the raster order of the
-    components' first pixels, so the numbering is scipy's on the whole scan."""
-    from scipy import ndimage
-
-    s8 = np.ones((3, 3), bool)
-    labels = np.zeros(m.shape, np.int32)
-    counts = np.zeros(m.shape[0], np.int64)
-    rows_any, cols_any = m.any(axis=2), m.any(axis=1)
-    for b in range(m.shape[0]):  # one C call per scan, on its foreground's box
-        r = np.flatnonzero(rows_any[b])
-        if r.size == 0:
-            continue
-        c = np.flatnonzero(cols_any[b])
-        box = (slice(r[0], r[-1] + 1), slice(c[0], c[-1] + 1))
-        counts[b] = ndimage.label(m[b][box], structure=s8, output=labels[b][box])
-    return labels, counts
-
-
-def _host_regions(mask: ArrayLike, support: ArrayLike, img: ArrayLike, w: ArrayLike, K: int):
-    """The CPU path of :func:`group_regions`: scipy's labelling per scan, then the statistics of
-    the whole batch at once over the foreground pixels only (``np.bincount`` sums; minima and
-    maxima by ``reduceat`` over the pixels sorted by region, raster order kept) — the same
-    numbers as the fixed-shape path, which scatters over B·H·W segments. Returns labels
-    (B, H, W), area, top (component index) and the 12 statistics of the K largest regions,
-    each (B, K)."""
-    mask, support = np.asarray(mask, bool), np.asarray(support, bool)
-    img, w = np.asarray(img, np.float32), np.asarray(w, np.float32)
-    B, H, W = mask.shape
-    HW = H * W
-    area = np.zeros((B, K), np.float32)
-    top = np.zeros((B, K), np.int32)
-    st = np.zeros((12, B, K), np.float32)
-    labels, counts = _label_batch(mask)
-    n_all = int(counts.sum())
-    if n_all == 0:
-        return (labels, area, top) + tuple(st)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # global number of each scan's label 1, less 1
-    flat = labels.reshape(-1)
-    fg = np.flatnonzero(mask.reshape(-1))  # raster order, scan by scan (labels > 0 exactly there)
-    scan_of = fg // HW
-    g = flat[fg].astype(np.int64) - 1 + first[scan_of]  # global component, 0-based
-    a = np.bincount(g, minlength=n_all)
-    comp_scan = np.repeat(np.arange(B), counts)
-    comp_local = np.arange(n_all) - first[comp_scan]
-    # Per scan, the K largest (ties: the lower component number first).
-    order = np.lexsort((comp_local, -a, comp_scan))
-    rank = np.arange(n_all) - first[comp_scan[order]]
-    keep = order[rank < K]
-    kr = rank[rank < K]
-    slot = np.full(n_all, -1, np.int64)
-    slot[keep] = comp_scan[keep] * K + kr
-    area.reshape(-1)[slot[keep]] = a[keep]
-    top.reshape(-1)[slot[keep]] = comp_local[keep]
-    sl = slot[g]
-    sel = sl >= 0
-    sl, px = sl[sel], fg[sel]
-    n_slots = B * K
-    loc = px % HW
-    rows, cols = (loc // W).astype(np.float64), (loc % W).astype(np.float64)
-    cnt = np.bincount(sl, minlength=n_slots).astype(np.float64)
-    safe = np.where(cnt > 0, cnt, 1.0)
-    mr = np.bincount(sl, rows, n_slots) / safe
-    mc = np.bincount(sl, cols, n_slots) / safe
-    vr = np.bincount(sl, (rows - mr[sl]) ** 2, n_slots) / safe
-    vc = np.bincount(sl, (cols - mc[sl]) ** 2, n_slots) / safe
-    wv = w.reshape(-1)[px].astype(np.float64)
-    sw = np.bincount(sl, wv, n_slots)
-    safe_w = np.where(sw > 0, sw, 1.0)
-    wr = np.where(sw > 0, np.bincount(sl, wv * rows, n_slots) / safe_w, mr)
-    wc = np.where(sw > 0, np.bincount(sl, wv * cols, n_slots) / safe_w, mc)
-    # Minima and maxima: pixels grouped by slot (a stable sort keeps raster order inside each).
-    by = np.argsort(sl, kind="stable")
-    s_sorted = sl[by]
-    starts = np.flatnonzero(np.r_[True, s_sorted[1:] != s_sorted[:-1]])
-    used = s_sorted[starts]
-    ends = np.r_[starts[1:], s_sorted.size] - 1
-
-    def red(ufunc, v):
-        out = np.zeros(n_slots, np.float64)
-        out[used] = ufunc.reduceat(v[by], starts)
-        return out
-
-    peak = red(np.maximum, img.reshape(-1)[px].astype(np.float64))
-    cmin, cmax = red(np.minimum, cols), red(np.maximum, cols)
-    rmin = np.zeros(n_slots)
-    rmax = np.zeros(n_slots)
-    root = np.zeros(n_slots, np.int64)
-    rmin[used], rmax[used] = rows[by[starts]], rows[by[ends]]  # raster order: first and last rows
-    root[used] = px[by[starts]]  # global flat index of the region's first pixel
-    # Weighted centroid over the region's support (see the fixed-shape path).
-    slab, scount = _label_batch(support)
-    if scount.sum():
-        sfirst = np.concatenate([[0], np.cumsum(scount)[:-1]])
-        sflat = slab.reshape(-1)
-        sfg = np.flatnonzero(support.reshape(-1))
-        sg = sflat[sfg].astype(np.int64) - 1 + sfirst[sfg // HW]
-        n_s = int(scount.sum())
-        sloc = sfg % HW
-        swv = w.reshape(-1)[sfg].astype(np.float64)
-        tw = np.bincount(sg, swv, n_s)
-        twr = np.bincount(sg, swv * (sloc // W), n_s)
-        twc = np.bincount(sg, swv * (sloc % W), n_s)
-        sk_local = np.zeros(n_slots, np.int64)
-        sk_local[used] = sflat[root[used]]
-        ok = sk_local > 0
-        sk = np.where(ok, sk_local - 1 + sfirst[np.arange(n_slots) // K], 0)
-        s_ok = ok & (tw[sk] > 0)
-        safe_s = np.where(s_ok, tw[sk], 1.0)
-        wr = np.where(s_ok, twr[sk] / safe_s, wr)
-        wc = np.where(s_ok, twc[sk] / safe_s, wc)
-    filled = np.zeros(n_slots, bool)
-    filled[used] = True
-    stats = np.stack([mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax])
-    st = np.where(filled[None, :], stats, 0.0).astype(np.float32).reshape(12, B, K)
-    return (labels, area, top) + tuple(st)
 
 
 def _device_regions(img, w, mask, K: int, max_iters: int, labelling: str):

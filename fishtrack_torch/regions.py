@@ -15,12 +15,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fishtrack.core.host_regions import label_batch
 from fishtrack.core.plans import disk_footprint
-
-#: Compare-exchange pairs of the median-of-9 network (as in fishtrack_jax.sonar).
-_MED9_NETWORK = ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8),
-                 (0, 3), (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2))
-
 
 def _check_batch(x: torch.Tensor, name: str) -> None:
     if not isinstance(x, torch.Tensor):
@@ -29,20 +25,35 @@ def _check_batch(x: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name}: expected a batch of polar scans (B, 1, N_bearing, N_bin), got shape {tuple(x.shape)}")
 
 
+def _med3(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    return torch.maximum(torch.minimum(a, b), torch.minimum(torch.maximum(a, b), c))
+
+
 def median3x3(x: torch.Tensor) -> torch.Tensor:
     """3×3 median with a replicated border (== ``kornia.filters.median_blur(x, 3,
     border_type="replicate")``, which the tests check).
 
-    Our own selection network (19 min/max on shifted views) rather than kornia's: kornia's
-    CPU path is ~30× slower on scan batches (1 s for 16 scans of 304 × 208 on this machine).
+    Our own selection (the JAX twin's: each column's three values sorted once, then the
+    median of 9 is med3(max of the lows, med3 of the middles, min of the highs), exact, 17
+    min/max) rather than kornia's: kornia's CPU path is ~30× slower on scan batches (1 s for
+    16 scans of 304 × 208 on this machine).
     """
     _check_batch(x, "median3x3")
     H, W = x.shape[2:]
-    p = F.pad(x, (1, 1, 1, 1), mode="replicate")
-    v = [p[:, :, dy:dy + H, dx:dx + W] for dy in range(3) for dx in range(3)]
-    for a, b in _MED9_NETWORK:
-        v[a], v[b] = torch.minimum(v[a], v[b]), torch.maximum(v[a], v[b])
-    return v[4]
+    # On (B, H, W) views: elementwise ops on strided 4-D views of a padded tensor are ~20×
+    # slower on a CPU (torch allocates their outputs with the input's strides).
+    p = F.pad(x, (1, 1, 1, 1), mode="replicate")[:, 0]
+    a, b, c = p[:, 0:H], p[:, 1:H + 1], p[:, 2:H + 2]
+    lo, hi = torch.minimum(a, b), torch.maximum(a, b)
+    mid, hi = torch.minimum(hi, c), torch.maximum(hi, c)
+    lo, mid = torch.minimum(lo, mid), torch.maximum(lo, mid)
+
+    def col(t: torch.Tensor, d: int) -> torch.Tensor:
+        return t[:, :, d:d + W]
+
+    lows = torch.maximum(torch.maximum(col(lo, 0), col(lo, 1)), col(lo, 2))
+    highs = torch.minimum(torch.minimum(col(hi, 0), col(hi, 1)), col(hi, 2))
+    return _med3(lows, _med3(col(mid, 0), col(mid, 1), col(mid, 2)), highs)[:, None]
 
 
 def modified_median3x3(x: torch.Tensor) -> torch.Tensor:
@@ -50,20 +61,27 @@ def modified_median3x3(x: torch.Tensor) -> torch.Tensor:
     return torch.maximum(x, median3x3(x))
 
 
-def _disk_max(x: torch.Tensor, radius: int) -> torch.Tensor:
-    """Max of x over a disk ignoring out-of-image pixels: a 1-D max-pool per distinct row
-    half-width, then one shifted slice per row offset (the JAX twin's decomposition)."""
+def _disk_reduce(x: torch.Tensor, radius: int, pad_value: float, op) -> torch.Tensor:
+    """min / max (``op``: torch.minimum / torch.maximum) of x over a disk, ignoring
+    out-of-image pixels: the windows of half-width 1, …, r built from one another, then one
+    shifted slice per row offset (the JAX twin's decomposition; ~3× faster on a CPU than a
+    ``max_pool2d`` per width)."""
     fp = disk_footprint(radius)
     r = radius
     H, W = x.shape[2:]
-    p = F.pad(x, (r, r, r, r), value=-float("inf"))
-    half = {dy: int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)}
-    rows = {w: F.max_pool2d(p, (1, 2 * w + 1), stride=1)[:, :, :, r - w:r - w + W] for w in set(half.values())}
+    half = [int(np.count_nonzero(fp[dy + r]) // 2) for dy in range(-r, r + 1)]
+    wmax = max(half)
+    p = F.pad(x, (wmax, wmax, r, r), value=pad_value)[:, 0]  # (B, H, W) views: see median3x3
+    windows = [p]
+    for w in range(1, wmax + 1):
+        prev = windows[-1]
+        cur = op(F.pad(prev[..., :-1], (1, 0), value=pad_value), F.pad(prev[..., 1:], (0, 1), value=pad_value))
+        windows.append(op(cur, prev) if w == 1 else cur)
     out = None
     for dy in range(-r, r + 1):
-        sl = rows[half[dy]][:, :, r + dy:r + dy + H, :]
-        out = sl if out is None else torch.maximum(out, sl)
-    return out
+        sl = windows[half[dy + r]][:, r + dy:r + dy + H, wmax:wmax + W]
+        out = sl if out is None else op(out, sl)
+    return out[:, None]
 
 
 def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torch.Tensor:
@@ -77,20 +95,15 @@ def open_disk(x: torch.Tensor, radius: int = 3, *, binary: bool = False) -> torc
     v = (x > 0).to(x.dtype) if binary else x
     if radius == 0:
         return v
-    eroded = -_disk_max(-v, radius)
-    return _disk_max(eroded, radius)
+    eroded = _disk_reduce(v, radius, float("inf"), torch.minimum)
+    return _disk_reduce(eroded, radius, -float("inf"), torch.maximum)
 
 
 def _host_label(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """scipy.ndimage.label per scan (scan-line / union-find labelling) on the host."""
-    from scipy import ndimage
-
-    m = mask[:, 0].detach().cpu().numpy().astype(bool)
-    labels = np.zeros(m.shape, np.int64)
-    counts = np.zeros(m.shape[0], np.int64)
-    for b in range(m.shape[0]):  # one C call per scan
-        labels[b], counts[b] = ndimage.label(m[b], structure=np.ones((3, 3), bool))
-    return (torch.from_numpy(labels)[:, None].to(mask.device), torch.from_numpy(counts).to(mask.device))
+    """scipy.ndimage.label per scan, inside its foreground's box, on the host (the JAX twin's
+    :func:`fishtrack.core.host_regions.label_batch`, one implementation)."""
+    labels, counts = label_batch(mask[:, 0].detach().cpu().numpy().astype(bool))
+    return (torch.from_numpy(labels).long()[:, None].to(mask.device), torch.from_numpy(counts).to(mask.device))
 
 
 def label_regions(mask: torch.Tensor, max_iters: int = 0,

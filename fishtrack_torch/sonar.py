@@ -23,10 +23,11 @@ kornia and our own ops (both checked against kornia and OpenCV in the tests):
 
 from __future__ import annotations
 
-
+import numpy as np
 import torch
 
 from fishtrack.core import equations
+from fishtrack.core.host_regions import host_regions
 from fishtrack.core.config.sonar import SonarProcessingConfig
 from fishtrack.core.plans import disk_footprint  # one definition for both backends
 from fishtrack.core.types import ProcessedScans, Regions, Target  # one definition for both backends
@@ -91,6 +92,8 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *,
     w = img if weights is None else (weights if valid is None else torch.where(valid, weights, torch.zeros_like(weights)))
     vmax = img.amax(dim=(1, 2, 3))
     mask = (img >= (fraction * vmax)[:, None, None, None]) & (img > 0)
+    if _use_host(labelling, dev):
+        return _regions_on_host(mask, img, w, max_regions)
     labels, _ = label_regions(mask, max_iters, labelling)
     lab = labels.reshape(B, HW)
     # Eager torch may use data-dependent sizes: reduce over the foreground pixels only (few,
@@ -174,6 +177,44 @@ def group_regions(image: torch.Tensor, valid: torch.Tensor | None = None, *,
         weighted_centroid=torch.where(okc, torch.stack([wr, wc], -1), 0.0),
         variance=torch.where(okc, torch.stack([vr, vc], -1), 0.0),
         peak=torch.where(ok, pick(peak), z),
+        strength=torch.where(ok, sw, z),
+        bbox=bbox,
+        echo_ratio=torch.where(ok, echo, z),
+        valid=ok,
+    )
+
+
+def _use_host(method: str, device: torch.device) -> bool:
+    if method not in ("auto", "host", "propagate"):
+        raise ValueError(f"label_regions: method must be 'auto', 'host' or 'propagate', got {method!r}")
+    return method == "host" or (method == "auto" and device.type == "cpu")
+
+
+def _regions_on_host(mask: torch.Tensor, img: torch.Tensor, w: torch.Tensor, K: int) -> Regions:
+    """The CPU path of :func:`group_regions`: the JAX twin's host path
+    (:func:`fishtrack.core.host_regions.host_regions`, one implementation): scipy's labelling
+    in each scan's foreground box, the statistics of the whole batch at once."""
+    dev = img.device
+    as_np = lambda t: t[:, 0].detach().cpu().numpy()  # noqa: E731
+    labels, a_k, top, *res = host_regions(as_np(mask), as_np(w > 0), as_np(img), as_np(w), K)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(dev)  # noqa: E731
+    a_k, top = t(a_k), t(top).long()
+    mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = (t(a) for a in res)
+    ok = a_k > 0
+    okc = ok[..., None]
+    z = torch.zeros_like(mr)
+    bbox = torch.stack([rmin, cmin, rmax, cmax], -1)
+    bbox = torch.where(okc, bbox, torch.zeros_like(bbox)).to(torch.int32)
+    B, _, H, W = img.shape
+    echo = _echo_ratio(w.reshape(B, H, W), wr, wc)
+    return Regions(
+        labels=t(labels).long()[:, None],
+        label=torch.where(ok, top + 1, torch.zeros_like(top)).to(torch.int32),
+        area=torch.where(ok, a_k, z).to(torch.int32),
+        centroid=torch.where(okc, torch.stack([mr, mc], -1), 0.0),
+        weighted_centroid=torch.where(okc, torch.stack([wr, wc], -1), 0.0),
+        variance=torch.where(okc, torch.stack([vr, vc], -1), 0.0),
+        peak=torch.where(ok, peak, z),
         strength=torch.where(ok, sw, z),
         bbox=bbox,
         echo_ratio=torch.where(ok, echo, z),

@@ -100,6 +100,30 @@ def test_group_regions(scans):
         np.testing.assert_allclose(_j(getattr(ra, f)), getattr(rb, f).numpy(), rtol=1e-5, atol=1e-4, err_msg=f)
 
 
+@pytest.mark.parametrize("fraction", [0.8, 0.3])
+def test_torch_host_and_propagated_regions_agree(scans, fraction):
+    """Issue 16: the torch CPU path (the shared host region statistics) gives the regions of
+    its fixed-shape propagation path, and of the JAX propagation path, on the same inputs."""
+    weights = (scans * (scans > 0.45)).astype(np.float32)
+    kw = dict(fraction=fraction, max_regions=8)
+    rh = ST.group_regions(_t(scans), weights=_t(weights), labelling="host", **kw)
+    rp = ST.group_regions(_t(scans), weights=_t(weights), labelling="propagate", **kw)
+    rj = SJ.group_regions(jnp.asarray(scans), weights=jnp.asarray(weights), labelling="propagate", **kw)
+    assert int(rh.valid.sum()) >= 3
+    for name in rh._fields:
+        a, b, c = getattr(rh, name).numpy(), getattr(rp, name).numpy(), _j(getattr(rj, name))
+        if name == "labels":
+            a, b = a[:, 0], b[:, 0]
+        if a.dtype.kind in "ib":  # labels, numbers, areas, boxes, validity: identical
+            np.testing.assert_array_equal(a, b, err_msg=name)
+            np.testing.assert_array_equal(a, c, err_msg=name)
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-4, err_msg=name)
+            np.testing.assert_allclose(a, c, rtol=1e-5, atol=1e-4, err_msg=name)
+    with pytest.raises(ValueError, match="method must be 'auto', 'host' or 'propagate'"):
+        ST.group_regions(_t(scans), labelling="gpu")
+
+
 def test_process_and_identify_with_gates(scans):
     B = SHAPE[0]
     cfg = dataclasses.replace(SonarProcessingConfig.thesis(), intensity_floor=0.35)
