@@ -1,6 +1,7 @@
 """Detection on real scans and on synthetic scans with the sea in them (issue 13), and the
 CPU labelling behind label_regions (issue 16)."""
 
+import csv
 import dataclasses
 import math
 
@@ -115,13 +116,14 @@ def test_sea_without_fish_gives_few_false_contacts(tmp_path):
     assert sum(r.contact is not None for r in res) <= 1
 
 
-def _fish_rate(tmp_path, seeds, seconds):
+def _fish_rate(tmp_path, seeds, seconds, cfg=None, clutter_m=None):
     """(found, in-beam, false, sweeps) over the sweeps after the background's warm-up: found
-    within 5 cm and 2° of the truth at the contact's time; false: any other contact."""
-    cfg = SonarProcessingConfig()
+    within 5 cm and 2° of the truth at the contact's time; false: any other contact (with
+    ``clutter_m``: only contacts farther than that from the fish, i.e. not on it)."""
+    cfg = cfg or SonarProcessingConfig()
     good = total = false = n = 0
     for seed in seeds:
-        d = tmp_path / f"s{seed}"
+        d = tmp_path / f"s{seed}_{id(cfg)}"
         d.mkdir()
         traj = TurningFish(phase=float(seed))
         scene = sea_scene(traj, seed=seed)
@@ -137,21 +139,36 @@ def _fish_rate(tmp_path, seeds, seconds):
                 ft = scene.fish_in_sonar([r.contact.time_s])
                 ok = (abs(r.contact.range_m - ft.range_m[0]) <= 0.05
                       and abs(r.contact.bearing_rad - ft.bearing_rad[0]) <= math.radians(2.0))
-                false += not ok
+                if clutter_m is None:
+                    false += not ok
+                else:
+                    x, y = r.contact.range_m * math.cos(r.contact.bearing_rad), r.contact.range_m * math.sin(
+                        r.contact.bearing_rad)
+                    false += math.hypot(x - ft.position_m[0, 0], y - ft.position_m[0, 1]) > clutter_m
             total += inb
             good += inb and ok
     return good, total, false, n
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 2026-12-20 (causal background, cells of 2 pings x 3 bins, contacts kept "
-                          "out of the model): the fish at 1 m/s on the sea preset is found in ~75 % of "
-                          "in-beam sweeps after the warm-up (tuning seeds 0, 1; see the README); the misses "
-                          "are one-ping crossings at ~1.1 m that the opening erases", strict=False)
+@pytest.mark.xfail(reason="measured 2026-12-20 with the second look inside the gate (gate_opening_radius_px=1): "
+                          "found in 59/64 = 92 % of in-beam sweeps after the warm-up, but 2 contacts in the 64 "
+                          "sweeps lie > 5 cm / 2° from the fish's centre (both on the fish: a side-on fish at "
+                          "1.1 m spans 15° of bearing and one ping lights only part of it), so the 1-per-100 "
+                          "count of contacts off the truth is not met", strict=False)
 def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
     """Held-out seeds 2, 3, 5, 6 (the settings were looked at on seeds 0, 1 only)."""
     good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6), 80.0)
     assert good >= 0.9 * total and false <= max(1, n // 100), f"{good}/{total}, {false} false in {n}"
+
+
+@pytest.mark.slow
+def test_turning_fish_found_in_90_percent_of_sweeps_on_ten_held_out_seeds(tmp_path):
+    """Ten held-out seeds (2, 3, 5, 6 and six new ones; tuning looked at 0, 1 only), 160 in-beam
+    sweeps after the warm-up: ≥ 90 % found within 5 cm and 2°, and at most 1 per 100 sweeps a
+    contact away from the fish (> 0.3 m from it: clutter taken for the target)."""
+    good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6, 7, 8, 10, 11, 12, 13), 80.0, clutter_m=0.3)
+    assert good >= 0.9 * total and false <= n / 100, f"{good}/{total}, {false} clutter contacts in {n}"
 
 
 def test_turning_fish_found_in_most_sweeps_after_warm_up(tmp_path):
@@ -159,6 +176,35 @@ def test_turning_fish_found_in_most_sweeps_after_warm_up(tmp_path):
     after the warm-up found, at most one false contact."""
     good, total, false, n = _fish_rate(tmp_path, (9,), 40.0)
     assert total >= 4 and good >= (2 * total) / 3 and false <= 1, f"{good}/{total}, {false} false in {n}"
+
+
+def test_second_look_inside_the_gate_finds_more_and_is_off_without_a_contact(tmp_path):
+    """The second look (a smaller opening inside the gate of a recent contact) finds one-ping
+    crossings the acquisition disk erases; it is off in the thesis chain and never acts
+    without a recent contact (a fish-free sea: see the test above; the real capture:
+    test_real_capture_gives_no_target runs the default config)."""
+    off = dataclasses.replace(SonarProcessingConfig(), gate_opening_radius_px=None)
+    # Tuning seed 0 (a check of the mechanism, not a held-out figure): 12 sweeps.
+    g_on, t_on, f_on, _ = _fish_rate(tmp_path, (0,), 48.0)
+    g_off, t_off, _, _ = _fish_rate(tmp_path, (0,), 48.0, cfg=off)
+    assert t_on == t_off and g_on > g_off and f_on <= 1, (g_on, g_off, t_on, f_on)
+    assert SonarProcessingConfig.thesis().gate_opening_radius_px is None
+    with pytest.raises(ValueError, match="gate_opening_radius_px must be None or in"):
+        SonarProcessingConfig(gate_opening_radius_px=-1)
+
+
+def test_fish_that_leaves_gives_no_target_afterwards(tmp_path):
+    """A fish found for a while that then leaves: the gate (and the second look inside it)
+    must not hold on to clutter — every sweep after it left is "no target"."""
+    traj = TurningFish(phase=3.0, leaves_at_s=32.0)
+    scene = sea_scene(traj, seed=3)
+    info = write_dive_sonar(tmp_path, traj, None, 60.0, 3, scene=scene)
+    scans = pings_to_scans(open_pings(tmp_path / info["capture"]))
+    res = track_scans(scans, SonarProcessingConfig())
+    before = [r for r, s in zip(res, scans) if s.times_s[-1] < 32.0 and not r.warming_up]
+    after = [r for r, s in zip(res, scans) if s.times_s[0] > 32.0]
+    assert len(after) >= 6 and sum(r.contact is not None for r in before) >= 2
+    assert [r.status for r in after] == ["no target"] * len(after)
 
 
 def test_sonar_track_cli_writes_csv_fans_and_track(tmp_path):
@@ -191,12 +237,19 @@ def test_sonar_show_cli_writes_views_and_names_a_missing_capture(tmp_path, capsy
     from fishtrack.cli import main
 
     traj = TurningFish()
-    info = write_dive_sonar(tmp_path, traj, None, 8.0, 4, scene=sea_scene(traj, seed=4))
+    info = write_dive_sonar(tmp_path, traj, None, 28.0, 4, scene=sea_scene(traj, seed=4))
     out = tmp_path / "show"
     assert main(["sonar", "show", str(tmp_path / info["capture"]), "--out", str(out)]) == 0
     pngs = list(out.glob("*.png"))
     assert pngs and all(p.stat().st_size > 0 for p in pngs) and (out / "contacts.csv").exists()
     assert f"wrote {len(list(out.iterdir()))} files" in capsys.readouterr().out
+    # The contacts are the tracker's (one loop, fishtrack.sonar.contacts.iter_sweeps).
+    with open(out / "contacts.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    res = track_scans(pings_to_scans(open_pings(tmp_path / info["capture"])), SonarProcessingConfig())
+    assert rows and [int(r["scan_index"]) for r in rows] == [r.scan_index for r in res if r.contact is not None]
+    # The panels are the sweeps with a target (what the tracker saw there).
+    assert sorted(out.glob("polar_*.png")) == [out / f"polar_{int(r['scan_index']):03d}.png" for r in rows[:3]]
     missing = tmp_path / "missing.ftsonar"
     assert main(["sonar", "show", str(missing), "--out", str(out)]) == 2
     assert str(missing) in capsys.readouterr().err
