@@ -11,6 +11,7 @@ Run: ``python -m benchmarks.bench_sonar_scans`` → ``benchmarks/results/sonar_s
 
 from __future__ import annotations
 
+import os
 
 import numpy as np
 
@@ -19,6 +20,8 @@ from fishtrack.core.config import SonarProcessingConfig
 from fishtrack.bench.inputs import opencv_sonar_chain, sonar_batch
 
 BATCH = 16
+#: Interleaved timing rounds of JAX, torch and OpenCV.
+ROUNDS = 3
 
 
 def make_batch(cfg: SonarProcessingConfig):
@@ -66,6 +69,27 @@ def stage_times(batch, cfg: SonarProcessingConfig, labelling: str, repeats: int 
     return out
 
 
+def torch_stage_times(batch, cfg: SonarProcessingConfig, repeats: int = 5) -> dict:
+    """Median seconds per stage of the torch chain (CPU: host labelling), as for JAX."""
+    import torch
+
+    from fishtrack_torch import sonar as ST
+
+    tp, tv = torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None]
+    thr = lambda: ST.modified_median3x3(ST.special_threshold(  # noqa: E731
+        torch.where(tv, tp, 0.0), batch.bin_spacing_m, far_cut_m=cfg.effective_far_cut_m(),
+        near_cut_m=cfg.near_cut_m, intensity_floor=cfg.intensity_floor))
+    filt = thr()
+    opened = ST.open_disk(filt, cfg.opening_radius_px)
+    out = {}
+    for name, fn in (("threshold+median", thr), ("opening", lambda: ST.open_disk(filt, cfg.opening_radius_px)),
+                     ("grouping (labels + statistics)",
+                      lambda: ST.group_regions(opened, tv, fraction=cfg.region_fraction, max_regions=cfg.max_regions,
+                                               weights=filt, labelling=cfg.labelling))):
+        out[name] = time_call(fn, repeats=repeats, warmup=1)["median_s"]
+    return out
+
+
 def main() -> None:
     import jax
     import torch
@@ -83,13 +107,24 @@ def main() -> None:
     prop_cfg = dataclasses.replace(cfg, labelling="propagate")
     args_prop = args[:-1] + (prop_cfg,)
 
-    # On this CPU "auto" labelling is scipy's scan-line labelling on the host.
-    jx = time_call(lambda: SJ.process_scans(*args), repeats=5, warmup=1, block=jax.block_until_ready)
+    # On this CPU "auto" labelling is scipy's scan-line labelling on the host. JAX, torch and
+    # OpenCV are timed in interleaved rounds (a shared machine's load drifts between them);
+    # each figure is the median over all rounds' repeats.
+    tp, tv = torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None]
+    runs = {"jax": (lambda: SJ.process_scans(*args), jax.block_until_ready),
+            "torch": (lambda: ST.process_scans(tp, tv, *args[2:]), None),
+            "opencv": (lambda: opencv_chain(batch, cfg), None)}
+    samples: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(ROUNDS):
+        for k, (fn, blk) in runs.items():
+            t = time_call(fn, repeats=5, warmup=1, block=blk)
+            samples[k].append(t["median_s"])
+    jx, th, cv = ({"median_s": float(np.median(samples[k])), "min_s": float(np.min(samples[k])),
+                   "round_medians_s": samples[k], "rounds": ROUNDS, "repeats_per_round": 5}
+                  for k in ("jax", "torch", "opencv"))
     jp = time_call(lambda: SJ.process_scans(*args_prop), repeats=3, warmup=1, block=jax.block_until_ready)
     stages = {m: stage_times(batch, cfg, m, repeats=3) for m in ("host", "propagate")}
-    tp, tv = torch.from_numpy(batch.polar)[:, None], torch.from_numpy(batch.valid)[:, None]
-    th = time_call(lambda: ST.process_scans(tp, tv, *args[2:]), repeats=3, warmup=1)
-    cv = time_call(lambda: opencv_chain(batch, cfg), repeats=5, warmup=1)
+    torch_stages = torch_stage_times(batch, cfg, repeats=3)
 
     # The three chains agree on the target where they find one (sanity, not timing).
     tj = SJ.process_scans(*args).target
@@ -107,6 +142,11 @@ def main() -> None:
         "jax": {**jx, "scans_per_s": rate(jx), "labelling": "host (scipy.ndimage.label)"},
         "jax_propagate": {**jp, "scans_per_s": rate(jp), "labelling": "fixed-shape propagation"},
         "jax_stage_s": stages,
+        "torch_stage_s": torch_stages,
+        "load_average_1_5_15": list(os.getloadavg()),
+        "measured_under_load": (f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine): "
+                                "compare the ratios within this run only"
+                                if os.getloadavg()[0] > (os.cpu_count() or 1) else "no"),
         "host_and_propagated_regions_equal": same_regions,
         "torch": {**th, "scans_per_s": rate(th), "threads": torch.get_num_threads()},
         "opencv": {**cv, "scans_per_s": rate(cv)},
@@ -123,6 +163,9 @@ def main() -> None:
         print(f"{k:14s} {payload[k]['scans_per_s']:8.1f} scans/s")
     for m, st in stages.items():
         print(f"JAX stages, {m} labelling: " + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in st.items()))
+    print("torch stages: " + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in torch_stages.items()))
+    print(f"JAX / OpenCV {payload['ratio_jax_over_opencv']:.2f}x, torch / OpenCV {payload['ratio_torch_over_opencv']:.3f}x, "
+          f"load average {payload['load_average_1_5_15']}")
 
 
 if __name__ == "__main__":
