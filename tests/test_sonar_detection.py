@@ -217,7 +217,13 @@ def test_show_capture_writes_pngs(dive, tmp_path):
     d, _, info = dive
     written = show_capture(d / info["capture"], tmp_path / "show")
     names = {p.name for p in written}
-    assert {"fans.png", "waterfall.png", "contacts.csv", "polar_000.png"} <= names
+    assert {"fans.png", "waterfall.png", "contacts.csv"} <= names
+    # Polar panels of the first sweeps with a target (named by sweep), else of the first sweeps.
+    import csv
+
+    with open(tmp_path / "show" / "contacts.csv") as fh:
+        hit = [int(r["scan_index"]) for r in csv.DictReader(fh)][:3]
+    assert sorted(n for n in names if n.startswith("polar_")) == [f"polar_{k:03d}.png" for k in (hit or [0, 1, 2])]
     for p in written:
         assert p.stat().st_size > 100
         if p.suffix == ".png":
