@@ -129,7 +129,10 @@ def main() -> None:
     # The three chains agree on the target where they find one (sanity, not timing).
     tj = SJ.process_scans(*args).target
     tprop = SJ.process_scans(*args_prop)
-    same_regions = all(np.array_equal(np.asarray(a), np.asarray(b))
+    # Integer fields (labels, areas, boxes, validity) identical; float statistics to 1e-5 (the
+    # host sums in float64, the propagation in float32: the tests' rule).
+    same_regions = all(np.array_equal(np.asarray(a), np.asarray(b)) if np.asarray(a).dtype.kind in "ib"
+                       else np.allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
                        for a, b in zip(SJ.process_scans(*args).regions, tprop.regions))
     ref = opencv_chain(batch, cfg)
     agree = [abs(float(tj.range_m[k]) - r) < 0.02 for k, (r, _) in enumerate(ref) if np.isfinite(r) and bool(tj.valid[k])]
