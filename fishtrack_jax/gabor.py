@@ -60,6 +60,7 @@ def params_from_config(config: GaborConfig | None = None) -> GaborParams:
         sigma_y=jnp.full((k,), cfg.sigma_y, f32),
         period=jnp.asarray(ts, f32),
         orientation=jnp.asarray(phis, f32),
+        phase=jnp.full((k,), cfg.phase, f32),
     )
 
 
@@ -70,6 +71,7 @@ def gabor_kernel(
     orientation: float | jax.Array,
     ksize: int = 31,
     zero_mean: bool = False,
+    phase: float | jax.Array = GaborConfig.phase,
 ) -> Float[Array, "k k"]:
     """One even-symmetric Gabor kernel, eq. 2.12 (with the ½ in h_y).
 
@@ -80,6 +82,8 @@ def gabor_kernel(
         ksize: odd kernel side (static).
         zero_mean: subtract ``mean(h)/mean(w)·w`` (w the Gaussian envelope) so that the
             kernel sums to 0 — removes the DC gain exp(−2π²σx²/T²) of the thesis's filter.
+        phase: ψ in radians, cos(2π x_φ / T + ψ) (``cv2.getGaborKernel``'s psi); 0, the
+            default, is the even filter of eq. 2.12.
 
     Returns:
         (ksize, ksize) float32; row index is y + ksize//2, column index x + ksize//2.
@@ -98,7 +102,7 @@ def gabor_kernel(
     xp = x * c + y * s  # eq. 2.11
     yp = -x * s + y * c
     env = jnp.exp(-0.5 * (xp**2 / sigma_x**2 + yp**2 / sigma_y**2))  # eq. 2.10, ½ included
-    h = env * jnp.cos(2.0 * math.pi * xp / period)  # eq. 2.12
+    h = env * jnp.cos(2.0 * math.pi * xp / period + phase)  # eq. 2.12 (ψ = 0)
     if zero_mean:
         h = h - env * (jnp.sum(h) / jnp.sum(env))
     return h
@@ -121,12 +125,14 @@ def gabor_bank(
         cfg = params or GaborConfig()
         ksize, zero_mean = cfg.ksize, cfg.zero_mean
         params = params_from_config(cfg)
-    fn = lambda sx, sy, t, phi: gabor_kernel(sx, sy, t, phi, ksize, zero_mean)  # noqa: E731
+    fn = lambda sx, sy, t, phi, psi: gabor_kernel(sx, sy, t, phi, ksize, zero_mean, psi)  # noqa: E731
+    sx = jnp.atleast_1d(params.sigma_x)
     return jax.vmap(fn)(
-        jnp.atleast_1d(params.sigma_x),
+        sx,
         jnp.atleast_1d(params.sigma_y),
         jnp.atleast_1d(params.period),
         jnp.atleast_1d(params.orientation),
+        jnp.broadcast_to(jnp.asarray(params.phase, sx.dtype), sx.shape),  # scalar ψ: one for all
     )
 
 

@@ -4,9 +4,9 @@ The hard path (``fishtrack_jax.features``) thresholds the normalised Gabor respo
 searches projection curves with argmax and runs, which have no gradient. The surrogate here
 keeps every step but makes it soft:
 
-1. the bank of ``fishtrack_jax.gabor`` with traced σx, σy, T, φ (zero-mean variant as the
-   config says; a bank keeps its layout: one σx, σy, the periods scaled together, the
-   orientations rotated together);
+1. the bank of ``fishtrack_jax.gabor`` with traced σx, σy, T, φ and the carrier phase ψ
+   (zero-mean variant as the config says; a bank keeps its layout: one σx, σy, ψ, the
+   periods scaled together, the orientations rotated together);
 2. min–max normalisation (§2.4), then S = sigmoid((n − threshold) / τ), the threshold at the
    temperature τ annealed towards the hard threshold (``TuneConfig.temperatures``);
 3. soft projection curves: H_v(y) = Σ_x S, the soft tail-row selection
@@ -23,12 +23,14 @@ Brier score ``w_det·(found − positive)²``, where "found" is the soft version
 path's tail-row test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the
 frame).
 
-Parameters are free reals θ = (z_σx, z_σy, z_T, φ) mapped into their bounds by a logistic
+Parameters are free reals θ = (z_σx, z_σy, z_T, φ, ψ) mapped into their bounds by a logistic
 (σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
-φ is free and wrapped into [0, π / n_orientations) at the end. Several starts over
-orientation and period; the best ``refine_starts`` (and the preset) are refined by optimistix BFGS at each
-temperature in turn, the whole batch of labelled frames in one jit-compiled loss. The torch
-twin is ``fishtrack_torch.gabor_fit`` (LBFGS on the same loss).
+φ and ψ are free, wrapped into [0, π / n_orientations) and [−π, π) at the end. A cheap
+screen scores the starts over orientation and period and the preset in one batched call at
+the coldest temperature; the best ``refine_starts`` of them are refined together (``vmap``
+over the starts of one optimistix BFGS solve) at each temperature in turn, the whole batch
+of labelled frames in one jit-compiled loss. The torch twin is ``fishtrack_torch.gabor_fit``
+(LBFGS on the same loss, the refined starts one after another).
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ import numpy as np
 from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.core.config.tuning import TuneConfig
 # The search space (bounds, θ of a config, the start grid) is array-library free: one home.
-from fishtrack.core.gabor_search import bounds, starts, theta_from_gabor
+from fishtrack.core.gabor_search import (bounds, screen_candidates, starts,
+                                         theta_from_gabor, wrap_phase)
 
 from . import gabor
 
@@ -61,11 +64,11 @@ def _physical(theta, gabor_cfg: GaborConfig, tune: TuneConfig):
         return lo + (hi - lo) * jax.nn.sigmoid(z)
 
     return (squash(theta[0], "sigma_x"), squash(theta[1], "sigma_y"),
-            squash(theta[2], "period"), theta[3])
+            squash(theta[2], "period"), theta[3], theta[4])
 
 
 def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborConfig:
-    """The ``GaborConfig`` θ stands for: the bank layout of ``gabor_cfg``, φ wrapped."""
+    """The ``GaborConfig`` θ stands for: the bank layout of ``gabor_cfg``, φ and ψ wrapped."""
     th = np.asarray(theta, np.float64)
     b = bounds(gabor_cfg, tune)
     sx, sy, t = (lo + (hi - lo) / (1.0 + math.exp(-float(z)))
@@ -74,26 +77,28 @@ def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborCo
     spacing = math.pi / int(gabor_cfg.n_orientations)
     return dataclasses.replace(gabor_cfg, sigma_x=sx, sigma_y=sy, period=t,
                                periods=tuple(float(p * scale) for p in gabor_cfg.periods),
-                               orientation=float(th[3] % spacing))
+                               orientation=float(th[3] % spacing),
+                               phase=wrap_phase(float(th[4])))
 
 
 def bank_params(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborParams:
-    """Traced (K,) bank parameters of θ (σ shared, periods scaled, orientations rotated)."""
-    sx, sy, t, phi = _physical(theta, gabor_cfg, tune)
+    """Traced (K,) bank parameters of θ (σ and ψ shared, periods scaled, orientations rotated)."""
+    sx, sy, t, phi, psi = _physical(theta, gabor_cfg, tune)
     base = gabor.params_from_config(gabor_cfg)
     dt = jnp.result_type(theta)
     one = jnp.ones(base.period.shape, dt)
     return gabor.GaborParams(
         sigma_x=sx * one, sigma_y=sy * one,
         period=base.period.astype(dt) * (t / gabor_cfg.period),
-        orientation=base.orientation.astype(dt) + (phi - gabor_cfg.orientation))
+        orientation=base.orientation.astype(dt) + (phi - gabor_cfg.orientation),
+        phase=psi * one)
 
 
 def soft_path(theta, enhanced, feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
     """The soft mirror of the feature path: (S, M, position (B, 2), found (B,), band box R).
 
     Args:
-        theta: (4,) free parameters. enhanced: (B, H, W) pre-processed frames.
+        theta: (5,) free parameters. enhanced: (B, H, W) pre-processed frames.
         feature_cfg: the path's static settings (bank layout, threshold, A, counts).
         temperature: the sigmoid threshold's temperature (traced scalar).
     """
@@ -125,7 +130,7 @@ def surrogate_loss(theta, enhanced, label_mask, centre, scale, positive,
     """The scalar loss of θ against the labels (see the module docstring).
 
     Args:
-        theta: (4,) float. enhanced: (B, H, W) float. label_mask: (B, H, W) float 0/1.
+        theta: (5,) float. enhanced: (B, H, W) float. label_mask: (B, H, W) float 0/1.
         centre: (B, 2) label centres (x, y). scale: (B,) label long sides (px, > 0).
         positive: (B,) float, 1 where the frame shows the fish, 0 on labelled negatives.
         feature_cfg, tune: static settings. temperature: traced scalar.
@@ -165,26 +170,36 @@ def loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
 
 @functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
 def _start_losses(thetas, data, temperature, feature_cfg, tune):
+    # lax.map, not vmap: the screen's (S, B, K, H, W) spectra would not fit in memory at once
     return jax.lax.map(lambda th: surrogate_loss(th, *data, feature_cfg, tune, temperature),
                        thetas)
 
 
-@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
-def _refine(theta0, data, temperature, feature_cfg, tune):
+@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune", "free_phase"))
+def _refine(thetas0, data, temperature, feature_cfg, tune, free_phase):
+    """BFGS from each of the (R, 5) starts at one temperature, batched: one solve, vmapped
+    (the while loop runs until the slowest start has converged). ``free_phase`` False holds
+    ψ (its gradient is zero, so BFGS never moves it)."""
     import optimistix as optx
 
     def fn(th, args):
+        if not free_phase:
+            th = jnp.concatenate([th[:4], jax.lax.stop_gradient(th[4:])])
         return surrogate_loss(th, *args, feature_cfg, tune, temperature)
 
     solver = optx.BFGS(rtol=tune.solver_rtol, atol=tune.solver_atol)
-    sol = optx.minimise(fn, solver, theta0, args=data, max_steps=int(tune.max_steps),
-                        throw=False)
-    return sol.value, fn(sol.value, data), sol.stats["num_steps"]
+
+    def one(th0):
+        sol = optx.minimise(fn, solver, th0, args=data, max_steps=int(tune.max_steps),
+                            throw=False)
+        return sol.value, fn(sol.value, data), sol.stats["num_steps"]
+
+    return jax.vmap(one)(thetas0)
 
 
 def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: FeatureConfig,
               tune: TuneConfig | None = None) -> dict[str, Any]:
-    """Fit σx, σy, T and φ of ``feature_cfg.gabor`` to labelled frames.
+    """Fit σx, σy, T, φ and ψ of ``feature_cfg.gabor`` to labelled frames.
 
     Args:
         enhanced: (B, H, W) pre-processed frames. label_mask: (B, H, W) bool/float.
@@ -195,7 +210,7 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     Returns:
         dict with ``gabor`` (fitted ``GaborConfig``), ``initial_loss`` and ``fitted_loss``
         (at the last temperature), ``steps`` (BFGS steps, all stages of the chosen start),
-        ``theta`` (4,) and ``starts`` (per refined start: its θ0, final loss).
+        ``theta`` (5,) and ``starts`` (per refined start: its θ0, final loss).
     """
     tune = tune or TuneConfig()
     f32 = jnp.float32
@@ -203,29 +218,33 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
             jnp.asarray(scale, f32), jnp.asarray(positive, f32))
     temps = [jnp.asarray(t, f32) for t in tune.temperatures]
     th_preset = jnp.asarray(theta_from_gabor(feature_cfg.gabor, tune), f32)
-    initial = float(_start_losses(th_preset[None], data, temps[-1], feature_cfg, tune)[0])
-    th0 = jnp.asarray(starts(feature_cfg.gabor, tune), f32)
-    first = np.asarray(_start_losses(th0, data, temps[-1], feature_cfg, tune))
+    # The screen: every start and the preset (last) in one call at the coldest temperature.
+    cand = jnp.asarray(screen_candidates(feature_cfg.gabor, tune), f32)
+    first = np.asarray(_start_losses(cand, data, temps[-1], feature_cfg, tune), np.float64)
+    initial = float(first[-1])
     first = np.where(np.isfinite(first), first, np.inf)
-    order = np.argsort(first)[: int(tune.refine_starts)]
-    th0 = jnp.concatenate([th0, th_preset[None]])  # the preset is always refined too
-    runs = []
-    for i in [*order.tolist(), th0.shape[0] - 1]:
-        th, steps = th0[int(i)], 0
-        for t in temps:
-            new, val, n = _refine(th, data, t, feature_cfg, tune)
-            if bool(jnp.all(jnp.isfinite(new))) and np.isfinite(float(val)):
-                th = new
-            steps += int(n)
-        final = float(_start_losses(th[None], data, temps[-1], feature_cfg, tune)[0])
-        runs.append({"theta0": np.asarray(th0[int(i)]).tolist(), "theta": np.asarray(th),
-                     "loss": final, "steps": steps})
-    best = min(runs, key=lambda r: r["loss"] if np.isfinite(r["loss"]) else np.inf)
+    order = np.argsort(first, kind="stable")[: int(tune.refine_starts)]
+    th0 = cand[jnp.asarray(order)]
+    th, steps = th0, np.zeros(len(order), np.int64)
+    # σ, T and φ through the anneal with ψ held at the preset's; then, if fitted, ψ freed at
+    # the coldest temperature from there (freed from the start, the extra flat direction
+    # left BFGS at worse optima of the others: stripes test, loss 0.713 against 0.701).
+    stages = [(t, False) for t in temps] + ([(temps[-1], True)] if tune.fit_phase else [])
+    for t, free in stages:
+        new, val, n = _refine(th, data, t, feature_cfg, tune, free)
+        ok = np.all(np.isfinite(np.asarray(new)), axis=1) & np.isfinite(np.asarray(val))
+        th = jnp.where(jnp.asarray(ok)[:, None], new, th)  # a start that blew up keeps its θ
+        steps += np.asarray(n, np.int64)
+    final = np.asarray(_start_losses(th, data, temps[-1], feature_cfg, tune), np.float64)
+    final = np.where(np.isfinite(final), final, np.inf)
+    k = int(np.argmin(final))
+    best = {"theta": np.asarray(th[k]), "loss": float(final[k]), "steps": int(steps[k])}
     if not (best["loss"] < initial):  # never hand back something worse than the preset
         best = {"theta": np.asarray(th_preset), "loss": initial, "steps": best["steps"]}
     return {
         "gabor": gabor_from_theta(best["theta"], feature_cfg.gabor, tune),
         "initial_loss": initial, "fitted_loss": float(best["loss"]), "steps": best["steps"],
         "theta": np.asarray(best["theta"], np.float64),
-        "starts": [{"theta0": r["theta0"], "loss": r["loss"]} for r in runs],
+        "starts": [{"theta0": np.asarray(th0[j]).tolist(), "loss": float(final[j])}
+                   for j in range(len(order))],
     }

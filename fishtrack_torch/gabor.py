@@ -45,18 +45,21 @@ def params_from_config(config: GaborConfig | None = None) -> GaborParams:
         sigma_y=torch.full((k,), float(cfg.sigma_y)),
         period=torch.tensor(ts, dtype=torch.float32),
         orientation=torch.tensor(phis, dtype=torch.float32),
+        phase=torch.full((k,), float(cfg.phase)),
     )
 
 
 def gabor_kernel(
-    sigma_x, sigma_y, period, orientation, ksize: int = 31, zero_mean: bool = False
+    sigma_x, sigma_y, period, orientation, ksize: int = 31, zero_mean: bool = False,
+    phase=GaborConfig.phase,
 ) -> torch.Tensor:
-    """One even-symmetric Gabor kernel (eq. 2.12), (ksize, ksize) float32; row = y, column = x."""
+    """One Gabor kernel (eq. 2.12, even at the default phase ψ = 0; cos(2π x_φ / T + ψ)),
+    (ksize, ksize) float32; row = y, column = x."""
     if int(ksize) % 2 != 1 or int(ksize) < 1:
         raise ValueError(f"gabor_kernel: ksize must be a positive odd int, got {ksize}")
     r = int(ksize) // 2
     t = lambda v: torch.as_tensor(v, dtype=torch.float32)  # noqa: E731
-    sx, sy, per, phi = t(sigma_x), t(sigma_y), t(period), t(orientation)
+    sx, sy, per, phi, psi = t(sigma_x), t(sigma_y), t(period), t(orientation), t(phase)
     coords = torch.arange(-r, r + 1, dtype=torch.float32)
     y = coords[:, None]
     x = coords[None, :]
@@ -64,7 +67,7 @@ def gabor_kernel(
     xp = x * c + y * s
     yp = -x * s + y * c
     env = torch.exp(-0.5 * (xp**2 / sx**2 + yp**2 / sy**2))
-    h = env * torch.cos(2.0 * math.pi * xp / per)
+    h = env * torch.cos(2.0 * math.pi * xp / per + psi)
     if zero_mean:
         h = h - env * (h.sum() / env.sum())
     return h
@@ -79,6 +82,7 @@ def gabor_bank(
         ksize, zero_mean = cfg.ksize, cfg.zero_mean
         params = params_from_config(cfg)
     fields = [torch.atleast_1d(torch.as_tensor(p, dtype=torch.float32)) for p in params]
+    fields[-1] = fields[-1].expand_as(fields[0])  # a scalar phase ψ holds for the whole bank
     return torch.stack(
         [gabor_kernel(*vals, ksize=ksize, zero_mean=zero_mean) for vals in zip(*fields)]
     )

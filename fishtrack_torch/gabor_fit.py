@@ -2,8 +2,9 @@
 
 The same soft mirror of the feature path and the same loss (see the JAX module's docstring),
 with ``torch.optim.LBFGS`` (strong-Wolfe line search) in place of optimistix BFGS: the same
-reparametrisation θ = (z_σx, z_σy, z_T, φ), starts, annealed temperatures and selection of
-the best start. Images (B, H, W) as at the seam (the channel axis is added here).
+reparametrisation θ = (z_σx, z_σy, z_T, φ, ψ), screen of the starts, annealed temperatures
+and selection of the best start (the refined starts one after another: LBFGS has no batch).
+Images (B, H, W) as at the seam (the channel axis is added here).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import torch
 from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.core.config.tuning import TuneConfig
 # The search space (bounds, θ of a config, the start grid) is array-library free: one home.
-from fishtrack.core.gabor_search import bounds, starts, theta_from_gabor
+from fishtrack.core.gabor_search import (bounds, screen_candidates, starts,
+                                         theta_from_gabor, wrap_phase)
 
 from . import gabor
 
@@ -34,36 +36,39 @@ def _physical(theta: torch.Tensor, gabor_cfg: GaborConfig, tune: TuneConfig):
         return lo + (hi - lo) * torch.sigmoid(z)
 
     return (squash(theta[0], "sigma_x"), squash(theta[1], "sigma_y"),
-            squash(theta[2], "period"), theta[3])
+            squash(theta[2], "period"), theta[3], theta[4])
 
 
 def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborConfig:
-    """The ``GaborConfig`` θ stands for: the bank layout of ``gabor_cfg``, φ wrapped."""
+    """The ``GaborConfig`` θ stands for: the bank layout of ``gabor_cfg``, φ and ψ wrapped."""
     th = torch.as_tensor(np.asarray(theta, np.float64))
-    sx, sy, t, phi = (float(v) for v in _physical(th, gabor_cfg, tune))
+    sx, sy, t, phi, psi = (float(v) for v in _physical(th, gabor_cfg, tune))
     scale = t / gabor_cfg.period
     spacing = math.pi / int(gabor_cfg.n_orientations)
     return dataclasses.replace(gabor_cfg, sigma_x=sx, sigma_y=sy, period=t,
                                periods=tuple(float(p * scale) for p in gabor_cfg.periods),
-                               orientation=float(phi % spacing))
+                               orientation=float(phi % spacing), phase=wrap_phase(psi))
 
 
 def bank_params(theta: torch.Tensor, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborParams:
-    """(K,) bank parameters of θ (σ shared, periods scaled, orientations rotated), with grad."""
-    sx, sy, t, phi = _physical(theta, gabor_cfg, tune)
+    """(K,) bank parameters of θ (σ and ψ shared, periods scaled, orientations rotated), with grad."""
+    sx, sy, t, phi, psi = _physical(theta, gabor_cfg, tune)
     base = gabor.params_from_config(gabor_cfg)
     one = torch.ones_like(base.period)
     return gabor.GaborParams(sigma_x=sx * one, sigma_y=sy * one,
                              period=base.period * (t / gabor_cfg.period),
-                             orientation=base.orientation + (phi - gabor_cfg.orientation))
+                             orientation=base.orientation + (phi - gabor_cfg.orientation),
+                             phase=psi * one)
 
 
 def _bank(params: gabor.GaborParams, ksize: int, zero_mean: bool) -> torch.Tensor:
     # gabor.gabor_bank re-wraps its inputs as tensors; stacking per-filter kernels of the
     # traced parameters keeps the autograd graph.
-    return torch.stack([gabor.gabor_kernel(sx, sy, t, p, ksize=ksize, zero_mean=zero_mean)
-                        for sx, sy, t, p in zip(params.sigma_x, params.sigma_y, params.period,
-                                                params.orientation)])
+    return torch.stack([gabor.gabor_kernel(sx, sy, t, p, ksize=ksize, zero_mean=zero_mean,
+                                           phase=psi)
+                        for sx, sy, t, p, psi in zip(params.sigma_x, params.sigma_y,
+                                                     params.period, params.orientation,
+                                                     params.phase)])
 
 
 def soft_path(theta: torch.Tensor, enhanced: torch.Tensor, feature_cfg: FeatureConfig,
@@ -139,34 +144,38 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
             return float(surrogate_loss(th, *data, feature_cfg, tune, t))
 
     th_preset = torch.tensor(theta_from_gabor(feature_cfg.gabor, tune), dtype=torch.float32)
-    initial = value(th_preset, temps[-1])
-    th0 = torch.tensor(starts(feature_cfg.gabor, tune), dtype=torch.float32)
-    first = np.array([value(t, temps[-1]) for t in th0])
+    # The screen: every start and the preset (last) at the coldest temperature.
+    cand = torch.tensor(screen_candidates(feature_cfg.gabor, tune), dtype=torch.float32)
+    first = np.array([value(t, temps[-1]) for t in cand])
+    initial = float(first[-1])
     first = np.where(np.isfinite(first), first, np.inf)
-    order = np.argsort(first)[: int(tune.refine_starts)]
-    th0 = torch.cat([th0, th_preset[None]])  # the preset is always refined too
+    order = np.argsort(first, kind="stable")[: int(tune.refine_starts)]
     runs = []
-    for i in [*order.tolist(), th0.shape[0] - 1]:
-        th = th0[int(i)].clone()
+    for i in order.tolist():
+        th = cand[int(i)].clone()
         steps = 0
-        for t in temps:
-            p = th.clone().requires_grad_(True)
+        # as the JAX twin: ψ held through the anneal, then freed at the coldest temperature
+        stages = [(t, False) for t in temps] + ([(temps[-1], True)] if tune.fit_phase else [])
+        for t, free in stages:
+            p = (th if free else th[:4]).clone().requires_grad_(True)
+            psi = th[4:].clone()
             opt = torch.optim.LBFGS([p], max_iter=int(tune.max_steps), tolerance_grad=tune.solver_atol,
                                     tolerance_change=tune.solver_rtol * 1e-3,
                                     line_search_fn="strong_wolfe")
 
             def closure():
                 opt.zero_grad()
-                loss = surrogate_loss(p, *data, feature_cfg, tune, t)
+                full = p if free else torch.cat([p, psi])
+                loss = surrogate_loss(full, *data, feature_cfg, tune, t)
                 loss.backward()
                 return loss
 
             opt.step(closure)
             steps += int(opt.state[opt._params[0]].get("n_iter", 0))
-            new = p.detach()
+            new = p.detach() if free else torch.cat([p.detach(), psi])
             if bool(torch.isfinite(new).all()) and np.isfinite(value(new, t)):
                 th = new
-        runs.append({"theta0": th0[int(i)].tolist(), "theta": th.numpy().copy(),
+        runs.append({"theta0": cand[int(i)].tolist(), "theta": th.numpy().copy(),
                      "loss": value(th, temps[-1]), "steps": steps})
     best = min(runs, key=lambda r: r["loss"] if np.isfinite(r["loss"]) else np.inf)
     if not (best["loss"] < initial):

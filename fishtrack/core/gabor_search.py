@@ -1,8 +1,9 @@
 """The Gabor fit's search space, shared by both backends' ``gabor_fit`` (issue 15).
 
 Pure Python/numpy, no array library: the (lo, hi) bounds of σx, σy and the period T for a
-kernel size, the unconstrained coordinates θ = (z_σx, z_σy, z_T, φ) a config maps to (a
-logistic map inside the bounds; the orientation free), and the multi-start grid over
+kernel size, the unconstrained coordinates θ = (z_σx, z_σy, z_T, φ, ψ) a config maps to (a
+logistic map inside the bounds; the orientation φ and the carrier phase ψ free, wrapped when
+a config is made of θ), and the multi-start grid over
 orientation × period the fit begins from (the loss is periodic in φ and multi-modal).
 The backends turn θ back into physical parameters with their own differentiable ops.
 """
@@ -17,7 +18,10 @@ import numpy as np
 from .config.features import GaborConfig
 from .config.tuning import TuneConfig
 
-__all__ = ["bounds", "theta_from_gabor", "starts"]
+__all__ = ["bounds", "theta_from_gabor", "starts", "screen_candidates", "wrap_phase", "N_THETA"]
+
+#: θ's length: z_σx, z_σy, z_T, φ, ψ.
+N_THETA = 5
 
 
 def bounds(gabor_cfg: GaborConfig, tune: TuneConfig) -> dict[str, tuple[float, float]]:
@@ -34,16 +38,23 @@ def _logit(v: float, lo: float, hi: float) -> float:
     return math.log(u / (1.0 - u))
 
 
+def wrap_phase(psi: float) -> float:
+    """ψ wrapped into [−π, π) (the carrier is 2π-periodic in ψ)."""
+    return float((psi + math.pi) % (2.0 * math.pi) - math.pi)
+
+
 def theta_from_gabor(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
-    """θ = (z_σx, z_σy, z_T, φ) of a config (values outside the bounds are clipped in)."""
+    """θ = (z_σx, z_σy, z_T, φ, ψ) of a config (values outside the bounds are clipped in)."""
     b = bounds(gabor_cfg, tune)
     return np.array([_logit(gabor_cfg.sigma_x, *b["sigma_x"]),
                      _logit(gabor_cfg.sigma_y, *b["sigma_y"]),
-                     _logit(gabor_cfg.period, *b["period"]), gabor_cfg.orientation], np.float64)
+                     _logit(gabor_cfg.period, *b["period"]), gabor_cfg.orientation,
+                     gabor_cfg.phase], np.float64)
 
 
 def starts(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
-    """(S, 4) starting θ: orientations over one bank spacing × the period factors."""
+    """(S, 5) starting θ: orientations over one bank spacing × the period factors (σ and the
+    phase ψ as the preset's)."""
     spacing = math.pi / int(gabor_cfg.n_orientations)
     lo, hi = bounds(gabor_cfg, tune)["period"]
     out = []
@@ -54,3 +65,12 @@ def starts(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
             out.append(theta_from_gabor(dataclasses.replace(gabor_cfg, period=t,
                                                             orientation=phi), tune))
     return np.stack(out)
+
+
+def screen_candidates(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
+    """(S', 5) θ the fit's screen scores: the starts without those equal to the preset, then
+    the preset itself, last (its loss is the fit's ``initial_loss``)."""
+    preset = theta_from_gabor(gabor_cfg, tune)
+    grid = starts(gabor_cfg, tune)
+    keep = ~np.all(np.isclose(grid, preset[None], rtol=0.0, atol=1e-9), axis=1)
+    return np.concatenate([grid[keep], preset[None]])

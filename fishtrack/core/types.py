@@ -173,12 +173,15 @@ class GaborParams(NamedTuple):
     Attributes:
         sigma_x: σx (px), band-pass axis. sigma_y: σy (px), low-pass axis.
         period: T (px). orientation: φ (rad).
+        phase: ψ (rad), the carrier's phase offset, cos(2π x_φ / T + ψ); a scalar or (K,)
+            (broadcast over the bank). The default 0 is the thesis's even filter.
     """
 
     sigma_x: AnyArray
     sigma_y: AnyArray
     period: AnyArray
     orientation: AnyArray
+    phase: AnyArray = 0.0
 
 
 class CannyResult(NamedTuple):

@@ -40,11 +40,17 @@ class TuneConfig:
             maximises it; an overlap of the mask itself would reward a blur filling the
             silhouette); the squared position error over the label's long side squared; and
             the detection Brier score (all frames, negatives included).
+        fit_phase: fit the carrier phase ψ (``GaborConfig.phase``) as well, in one more solve
+            at the coldest temperature after the anneal (σ, T, φ held there as a start);
+            False holds it at the preset's.
         orientation_starts: starts spread over one bank spacing π / n_orientations (the loss
             is periodic in the orientation and multi-modal).
         period_factors: starts at these multiples of the preset's period.
-        refine_starts: the best starts (by their loss at the last, coldest temperature) that
-            BFGS refines; the preset itself is always refined as well.
+        refine_starts: the best of the screened starts and the preset (by their loss at the
+            last, coldest temperature: one cheap batched evaluation each) that BFGS refines,
+            batched (JAX: one vmapped solve). 2 (was 2 plus the preset always, 3 solves): the
+            preset competes in the screen and is the fallback anyway (the fit never returns
+            a loss above it).
         max_steps, solver_rtol, solver_atol: optimistix BFGS settings per temperature
             (torch: LBFGS iterations per temperature; its tolerances follow from them).
         heldout_fraction: share of the labelled frames kept out of the fit to judge it.
@@ -62,10 +68,11 @@ class TuneConfig:
     weight_precision: float = 1.0
     weight_position: float = 1.0
     weight_detection: float = 0.5
+    fit_phase: bool = True
     orientation_starts: int = 4
     period_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
     refine_starts: int = 2
-    max_steps: int = 40
+    max_steps: int = 25
     solver_rtol: float = 1e-4
     solver_atol: float = 1e-5
     heldout_fraction: float = 0.5
