@@ -16,7 +16,7 @@ from fishtrack.core.config.features import FeatureConfig, GaborConfig
 from fishtrack.core.config.tuning import TuneConfig
 from fishtrack.tune_gabor import load_feature_config, save_feature_config, tune_gabor
 from fishtrack_jax import gabor_fit as gf
-from _optional import torch_module
+from _optional import HAS_TORCH, torch_module
 
 tgf = torch_module("fishtrack_torch.gabor_fit")
 
@@ -77,11 +77,14 @@ def test_reparametrisation_keeps_parameters_in_bounds():
     g = FeatureConfig.tuned().gabor
     b = gf.bounds(g, tune)
     for z in (-50.0, 0.0, 50.0):
-        out = gf.gabor_from_theta(np.array([z, z, z, 7.0]), g, tune)
+        out = gf.gabor_from_theta(np.array([z, z, z, 7.0, 4.0 + z]), g, tune)
         assert b["sigma_x"][0] <= out.sigma_x <= b["sigma_x"][1]
         assert b["sigma_y"][0] <= out.sigma_y <= b["sigma_y"][1]
         assert 2.0 <= out.period <= b["period"][1]  # Nyquist
         assert 0.0 <= out.orientation < math.pi / g.n_orientations  # wrapped
+        assert -math.pi <= out.phase < math.pi  # wrapped
+        # the same carrier: ψ and its wrapped value differ by a multiple of 2π
+        assert math.isclose(math.cos(out.phase), math.cos(4.0 + z), abs_tol=1e-9)
     back = gf.gabor_from_theta(gf.theta_from_gabor(g, tune), g, tune)
     assert math.isclose(back.sigma_x, g.sigma_x, rel_tol=1e-6)
     assert math.isclose(back.period, g.period, rel_tol=1e-6)
@@ -96,7 +99,9 @@ def test_surrogate_gradient_matches_finite_differences(stripes):
     _, enh, m, c, s = stripes
     cfg = FeatureConfig.tuned()
     tune = TuneConfig()
-    theta = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3), tune)
+    theta = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3,
+                                                    phase=0.4), tune)
+    assert theta.shape == (5,)  # z_σx, z_σy, z_T, φ, ψ
     # a 48×64 crop holding most of frame 0's patch, and an empty crop as a negative
     crop = (slice(None, 2), slice(24, 72), slice(32, 96))
     args = (enh[crop].astype(np.float64), m[crop].astype(np.float64),
@@ -109,9 +114,9 @@ def test_surrogate_gradient_matches_finite_differences(stripes):
         f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1)))
         grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
         eps = 1e-5
-        steps = jnp.asarray(np.concatenate([eps * np.eye(4), -eps * np.eye(4)]))
+        steps = jnp.asarray(np.concatenate([eps * np.eye(5), -eps * np.eye(5)]))
         vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
-        fd = (vals[:4] - vals[4:]) / (2 * eps)
+        fd = (vals[:5] - vals[5:]) / (2 * eps)
     assert np.all(np.isfinite(grad))
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
 
@@ -123,9 +128,9 @@ def test_torch_twin_matches_jax_loss_and_gradient(stripes):
     _, enh, m, c, s = stripes
     cfg, tune = FeatureConfig.tuned(), TuneConfig()
     pos = np.array([1, 1, 0, 1], np.float32)  # one frame treated as a negative
-    for phi, period, temp in ((0.3, 9.0, 0.1), (1.2, 6.0, 0.02)):
-        th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=period,
-                                                     orientation=phi), tune).astype(np.float32)
+    for phi, period, temp, psi in ((0.3, 9.0, 0.1, 0.0), (1.2, 6.0, 0.02, -0.7)):
+        th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=period, orientation=phi,
+                                                     phase=psi), tune).astype(np.float32)
         lj, gj = get("jax").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
         lt, gt = get("torch").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
         assert math.isclose(lj, lt, rel_tol=1e-4)
@@ -156,6 +161,59 @@ def test_torch_fit_recovers_stripe_orientation_and_period(stripes):
     assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
 
 
+@pytest.mark.parametrize("psi", [0.0, 0.6, math.pi / 2, -2.5])
+def test_phase_kernel_matches_cv2_getGaborKernel_psi(psi):
+    """cos(2π x_φ / T + ψ) is OpenCV's psi (σ = σx, γ = σx / σy, λ = T), both backends.
+
+    OpenCV stores the value at offset (x, y) at index (r − y, r − x) (its loop writes
+    ``kernel(ymax - y, xmax - x)``), ours at (r + y, r + x): the same for an even kernel
+    (ψ = 0), point-reflected otherwise, so the reference is OpenCV's kernel turned by 180°."""
+    import cv2
+
+    from fishtrack_jax import gabor as gj
+
+    sx, sy, t, phi = 1.5, 4.0, 7.0, 0.4
+    ref = cv2.getGaborKernel((31, 31), sx, phi, t, sx / sy, psi, ktype=cv2.CV_64F)[::-1, ::-1]
+    np.testing.assert_allclose(np.asarray(gj.gabor_kernel(sx, sy, t, phi, 31, phase=psi)), ref,
+                               atol=1e-5)
+    bank = gj.gabor_bank(GaborConfig(sigma_x=sx, sigma_y=sy, period=t, orientation=phi,
+                                     phase=psi))
+    np.testing.assert_allclose(np.asarray(bank[0]), ref, atol=1e-5)
+    if HAS_TORCH:  # the twin, where installed (the JAX kernel above is the core)
+        gt = torch_module("fishtrack_torch.gabor")
+        np.testing.assert_allclose(gt.gabor_kernel(sx, sy, t, phi, 31, phase=psi).numpy(), ref,
+                                   atol=1e-5)
+
+
+def test_default_phase_leaves_the_bank_unchanged():
+    """ψ = 0 by default: the tuned preset's bank is the even filter it was (cv2, psi = 0, then
+    the zero-mean correction of eq. 2.12's envelope), and a scalar ψ broadcasts over the bank."""
+    import cv2
+
+    from fishtrack_jax import gabor as gj
+
+    g = FeatureConfig.tuned().gabor
+    assert g.phase == 0.0 and GaborConfig().phase == 0.0
+    bank = np.asarray(gj.gabor_bank(g), np.float64)
+    for k, phi in enumerate(g.bank_orientations):
+        h = cv2.getGaborKernel((g.ksize,) * 2, g.sigma_x, phi, g.period, g.sigma_x / g.sigma_y, 0,
+                               ktype=cv2.CV_64F)
+        env = cv2.getGaborKernel((g.ksize,) * 2, g.sigma_x, phi, 1e12, g.sigma_x / g.sigma_y, 0,
+                                 ktype=cv2.CV_64F)
+        np.testing.assert_allclose(bank[k], h - env * h.sum() / env.sum(), atol=2e-5)
+    p = gj.params_from_config(g)
+    scalar = gj.gabor_bank(p._replace(phase=0.3), g.ksize, g.zero_mean)
+    per_filter = gj.gabor_bank(p._replace(phase=jnp_full(len(g.bank_orientations), 0.3)),
+                               g.ksize, g.zero_mean)
+    np.testing.assert_allclose(np.asarray(scalar), np.asarray(per_filter), atol=1e-7)
+
+
+def jnp_full(n, v):
+    import jax.numpy as jnp
+
+    return jnp.full((n,), v, jnp.float32)
+
+
 def test_bad_input():
     f, m, c = stripe_frames(0.5, 8.0, n=1, seed=0, h=48, w=64)
     with pytest.raises(ValueError, match="disagree"):
@@ -164,6 +222,8 @@ def test_bad_input():
         tune_gabor(f, m, c, np.ones(1), np.zeros(1))
     with pytest.raises(ValueError, match="Nyquist"):
         TuneConfig(period_min=1.5)
+    with pytest.raises(ValueError, match="phase must be finite"):
+        GaborConfig(phase=float("nan"))
 
 
 def test_config_json_round_trip_and_errors(tmp_path):
