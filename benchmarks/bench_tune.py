@@ -6,7 +6,8 @@ Run: ``python -m benchmarks.bench_tune``. Writes ``benchmarks/results/tune.json`
 Input: a synthetic clear dive at 320×240 (``fishtrack.synth.make_dive``, seed 0); 8 frames
 that show the fish with their exact labels (truth masks → boxes/polygons, the body centre),
 pre-processed once. The fit starts from ``FeatureConfig.tuned()`` with the default
-``TuneConfig`` (12 starts scored, the best 2 refined at 3 temperatures). JAX is timed cold
+``TuneConfig`` (the 12 starts and the preset screened in one call, the best 2 refined
+together through the anneal, then ψ freed for one more solve). JAX is timed cold
 (the first call, compiling) and warm (a second call, the same shapes); torch has no compile.
 No peer library tunes a Gabor bank from labels, so there is no peer row; the figure is
 seconds per tuning. The fitted loss of both backends is recorded beside the times (they
@@ -15,6 +16,7 @@ run the same loss from the same starts, not the same optimiser).
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 
@@ -42,6 +44,7 @@ def main() -> None:
     cfg = FeatureConfig.tuned()
     tune = TuneConfig(max_steps=10) if QUICK else TuneConfig()
     rows = []
+    load_before = os.getloadavg()
     for name in ("jax", "torch"):
         be = get(name)
         enh, _ = be.preprocess(frames.astype(np.float32) / 255.0, cfg.preprocess)
@@ -51,19 +54,24 @@ def main() -> None:
             res = be.fit_gabor(enh, mask, centre, side, pos, cfg, tune)
             calls.append(time.perf_counter() - t0)
         g = res["gabor"]
-        rows.append({"backend": name, "seconds_first_call": calls[0],
+        rows.append({"backend": name, "load_average_1m": os.getloadavg()[0],
+                     "seconds_first_call": calls[0],
                      "seconds_warm": calls[-1] if len(calls) > 1 else calls[0],
                      "initial_loss": res["initial_loss"], "fitted_loss": res["fitted_loss"],
                      "steps": res["steps"], "fitted": {"sigma_x": g.sigma_x, "sigma_y": g.sigma_y,
                                                        "period": g.period,
-                                                       "orientation": g.orientation}})
+                                                       "orientation": g.orientation,
+                                                       "phase": g.phase}})
         print(f"{name}: first {calls[0]:.1f} s, warm {rows[-1]['seconds_warm']:.1f} s, loss "
               f"{res['initial_loss']:.4f} -> {res['fitted_loss']:.4f}")
     write_result("tune", {"frames": len(idx), "size": list(SIZE), "quick": QUICK,
                           "tune_config": {"max_steps": tune.max_steps,
                                           "refine_starts": tune.refine_starts,
-                                          "temperatures": list(tune.temperatures)},
-                          "note": "measured under load (2 cores shared by 7 sessions)",
+                                          "temperatures": list(tune.temperatures),
+                                          "fit_phase": tune.fit_phase},
+                          "load_average_1m_before_after": [load_before[0], os.getloadavg()[0]],
+                          "note": "measured under load (2 cores shared by 7 sessions and the "
+                                  "lead; the 1-minute load average is recorded)",
                           "results": rows})
 
 

@@ -1,11 +1,11 @@
 """Fit the Gabor stage to a user's labels (``fishtrack tune-gabor``, ``fishtrack label``).
 
-The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy, T
-and φ are fitted by gradient to labelled frames (boxes or polygons of the fish, frames with
-no fish as negatives; :mod:`fishtrack.labels` reads COCO, CVAT and CSV) through a soft mirror
-of the whole feature path — bank → normalisation → annealed sigmoid threshold → soft
-projection curves and band selection → position — whose loss compares with the labels
-(``fishtrack_jax.gabor_fit``; torch twin ``fishtrack_torch.gabor_fit``), reached through the
+The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy,
+T, φ and the carrier phase ψ are fitted by gradient to labelled frames (boxes or polygons of
+the fish, frames with no fish as negatives; :mod:`fishtrack.labels` reads COCO, CVAT and
+CSV) through a soft mirror of the whole feature path — bank → normalisation → annealed
+sigmoid threshold → soft projection curves and band selection → position — whose loss
+compares with the labels (``fishtrack_jax.gabor_fit``; torch twin ``fishtrack_torch.gabor_fit``), reached through the
 backend's ``fit_gabor``. The labelled frames are split into fit and held-out frames; the
 fitted filter is judged on the held-out ones by the **hard** path (the backend's
 ``extract_features``): detection rate (the position falls inside the label's box), position
@@ -82,7 +82,7 @@ def split_labelled(labels: Labels, heldout_fraction: float = TuneConfig.heldout_
 
 def tune_gabor(frames: np.ndarray, mask, centre, side, positive, config: FeatureConfig | None = None,
                tune: TuneConfig | None = None, backend: str = "jax") -> dict[str, Any]:
-    """Fit σx, σy, T and φ of ``config.gabor`` to labelled frames.
+    """Fit σx, σy, T, φ and ψ of ``config.gabor`` to labelled frames.
 
     Args:
         frames: (N, H, W, 3) uint8 RGB or (N, H, W) float frames.
@@ -361,8 +361,8 @@ def tune_from_labels(source: str | pathlib.Path, out: str | pathlib.Path,
     improved = after["detection"] > before["detection"]
     g = res["gabor"]
     echo(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
-         f"orientation={g.orientation:.3f} rad; surrogate loss {res['initial_loss']:.4f} -> "
-         f"{res['fitted_loss']:.4f} ({res['steps']} steps)")
+         f"orientation={g.orientation:.3f} rad phase={g.phase:.3f} rad; surrogate loss "
+         f"{res['initial_loss']:.4f} -> {res['fitted_loss']:.4f} ({res['steps']} steps)")
     echo(f"held-out, {preset} preset: {_fmt(before)}")
     echo(f"held-out, fitted:        {_fmt(after)}")
     extra: dict[str, Any] = {

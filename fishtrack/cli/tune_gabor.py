@@ -12,7 +12,7 @@ from ..core.config.tuning import TuneConfig
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tune-gabor", help="fit the Gabor parameters to labelled frames",
-                       description="Fit σx, σy, period and orientation of the Gabor stage by "
+                       description="Fit σx, σy, period, orientation and phase of the Gabor stage by "
                                    "gradient through a soft mirror of the feature path, to "
                                    "boxes/polygons of the fish (COCO JSON, CVAT XML or CSV "
                                    "frame,x,y,w,h[,label]; a synthetic dive's truth masks "
