@@ -1,17 +1,18 @@
 """Fit the Gabor stage to a user's labels (``fishtrack tune-gabor``, ``fishtrack label``).
 
-The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy,
-T, φ and the carrier phase ψ are fitted by gradient to labelled frames (boxes or polygons of
+The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy, T,
+φ and the carrier phase ψ are fitted by gradient to labelled frames (boxes or polygons of
 the fish, frames with no fish as negatives; :mod:`fishtrack.labels` reads COCO, CVAT and
 CSV) through a soft mirror of the whole feature path — bank → normalisation → annealed
 sigmoid threshold → soft projection curves and band selection → position — whose loss
-compares with the labels (``fishtrack_jax.gabor_fit``; torch twin ``fishtrack_torch.gabor_fit``), reached through the
-backend's ``fit_gabor``. The labelled frames are split into fit and held-out frames; the
-fitted filter is judged on the held-out ones by the **hard** path (the backend's
-``extract_features``): detection rate (the position falls inside the label's box), position
-error, false alarms on negatives. It is kept only when the held-out detection rate improves;
-otherwise the preset is written and the numbers say why. The JSON is what ``fishtrack run
---gabor-config`` reads (:func:`load_feature_config`).
+compares with the labels (``fishtrack_jax.gabor_fit``; torch twin
+``fishtrack_torch.gabor_fit``), reached through the backend's ``fit_gabor``. The labelled
+frames are split into fit and held-out frames; the fitted filter is judged on the held-out
+ones by the **hard** path (the backend's ``extract_features``): detection rate (the position
+falls inside the label's box), position error, false alarms on negatives. It is kept only
+when the held-out detection rate improves; otherwise the preset is written and the numbers
+say why. The JSON is what ``fishtrack run --gabor-config`` reads
+(:func:`load_feature_config`).
 """
 
 from __future__ import annotations

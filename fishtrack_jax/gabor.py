@@ -125,7 +125,9 @@ def gabor_bank(
         cfg = params or GaborConfig()
         ksize, zero_mean = cfg.ksize, cfg.zero_mean
         params = params_from_config(cfg)
-    fn = lambda sx, sy, t, phi, psi: gabor_kernel(sx, sy, t, phi, ksize, zero_mean, psi)  # noqa: E731
+    def fn(sx, sy, t, phi, psi):
+        return gabor_kernel(sx, sy, t, phi, ksize, zero_mean, psi)
+
     sx = jnp.atleast_1d(params.sigma_x)
     return jax.vmap(fn)(
         sx,
