@@ -175,17 +175,18 @@ def _start_losses(thetas, data, temperature, feature_cfg, tune):
                        thetas)
 
 
-@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune", "free_phase"))
-def _refine(thetas0, data, temperature, feature_cfg, tune, free_phase):
+@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
+def _refine(thetas0, data, temperature, free_phase, feature_cfg, tune):
     """BFGS from each of the (R, 5) starts at one temperature, batched: one solve, vmapped
-    (the while loop runs until the slowest start has converged). ``free_phase`` False holds
-    ψ (its gradient is zero, so BFGS never moves it)."""
+    (the while loop runs until the slowest start has converged). ``free_phase`` (traced
+    0/1, so both stages share one compiled solve) 0 holds ψ: its gradient is zero, so BFGS
+    never moves it."""
     import optimistix as optx
 
     def fn(th, args):
-        if not free_phase:
-            th = jnp.concatenate([th[:4], jax.lax.stop_gradient(th[4:])])
-        return surrogate_loss(th, *args, feature_cfg, tune, temperature)
+        psi = free_phase * th[4:] + (1.0 - free_phase) * jax.lax.stop_gradient(th[4:])
+        return surrogate_loss(jnp.concatenate([th[:4], psi]), *args, feature_cfg, tune,
+                              temperature)
 
     solver = optx.BFGS(rtol=tune.solver_rtol, atol=tune.solver_atol)
 
@@ -229,9 +230,9 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     # σ, T and φ through the anneal with ψ held at the preset's; then, if fitted, ψ freed at
     # the coldest temperature from there (freed from the start, the extra flat direction
     # left BFGS at worse optima of the others: stripes test, loss 0.713 against 0.701).
-    stages = [(t, False) for t in temps] + ([(temps[-1], True)] if tune.fit_phase else [])
+    stages = [(t, 0.0) for t in temps] + ([(temps[-1], 1.0)] if tune.fit_phase else [])
     for t, free in stages:
-        new, val, n = _refine(th, data, t, feature_cfg, tune, free)
+        new, val, n = _refine(th, data, t, jnp.asarray(free, f32), feature_cfg, tune)
         ok = np.all(np.isfinite(np.asarray(new)), axis=1) & np.isfinite(np.asarray(val))
         th = jnp.where(jnp.asarray(ok)[:, None], new, th)  # a start that blew up keeps its θ
         steps += np.asarray(n, np.int64)
