@@ -61,7 +61,7 @@ def main() -> None:
                      "steps": res["steps"], "fitted": {"sigma_x": g.sigma_x, "sigma_y": g.sigma_y,
                                                        "period": g.period,
                                                        "orientation": g.orientation,
-                                                       "phase": g.phase}})
+                                                       "phase": g.carrier_phase}})
         print(f"{name}: first {calls[0]:.1f} s, warm {rows[-1]['seconds_warm']:.1f} s, loss "
               f"{res['initial_loss']:.4f} -> {res['fitted_loss']:.4f}")
     write_result("tune", {"frames": len(idx), "size": list(SIZE), "quick": QUICK,

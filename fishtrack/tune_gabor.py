@@ -362,7 +362,7 @@ def tune_from_labels(source: str | pathlib.Path, out: str | pathlib.Path,
     improved = after["detection"] > before["detection"]
     g = res["gabor"]
     echo(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
-         f"orientation={g.orientation:.3f} rad phase={g.phase:.3f} rad; surrogate loss "
+         f"orientation={g.orientation:.3f} rad phase={g.carrier_phase:.3f} rad; surrogate loss "
          f"{res['initial_loss']:.4f} -> {res['fitted_loss']:.4f} ({res['steps']} steps)")
     echo(f"held-out, {preset} preset: {_fmt(before)}")
     echo(f"held-out, fitted:        {_fmt(after)}")

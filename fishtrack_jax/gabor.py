@@ -60,7 +60,7 @@ def params_from_config(config: GaborConfig | None = None) -> GaborParams:
         sigma_y=jnp.full((k,), cfg.sigma_y, f32),
         period=jnp.asarray(ts, f32),
         orientation=jnp.asarray(phis, f32),
-        phase=jnp.full((k,), cfg.phase, f32),
+        phase=jnp.full((k,), cfg.carrier_phase, f32),
     )
 
 
@@ -71,7 +71,7 @@ def gabor_kernel(
     orientation: float | jax.Array,
     ksize: int = 31,
     zero_mean: bool = False,
-    phase: float | jax.Array = GaborConfig.phase,
+    phase: float | jax.Array = GaborConfig.carrier_phase,
 ) -> Float[Array, "k k"]:
     """One even-symmetric Gabor kernel, eq. 2.12 (with the ½ in h_y).
 

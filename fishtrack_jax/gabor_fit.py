@@ -78,7 +78,7 @@ def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborCo
     return dataclasses.replace(gabor_cfg, sigma_x=sx, sigma_y=sy, period=t,
                                periods=tuple(float(p * scale) for p in gabor_cfg.periods),
                                orientation=float(th[3] % spacing),
-                               phase=wrap_phase(float(th[4])))
+                               carrier_phase=wrap_phase(float(th[4])))
 
 
 def bank_params(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborParams:

@@ -45,13 +45,13 @@ def params_from_config(config: GaborConfig | None = None) -> GaborParams:
         sigma_y=torch.full((k,), float(cfg.sigma_y)),
         period=torch.tensor(ts, dtype=torch.float32),
         orientation=torch.tensor(phis, dtype=torch.float32),
-        phase=torch.full((k,), float(cfg.phase)),
+        phase=torch.full((k,), float(cfg.carrier_phase)),
     )
 
 
 def gabor_kernel(
     sigma_x, sigma_y, period, orientation, ksize: int = 31, zero_mean: bool = False,
-    phase=GaborConfig.phase,
+    phase=GaborConfig.carrier_phase,
 ) -> torch.Tensor:
     """One Gabor kernel (eq. 2.12, even at the default phase ψ = 0; cos(2π x_φ / T + ψ)),
     (ksize, ksize) float32; row = y, column = x."""

@@ -47,7 +47,7 @@ def gabor_from_theta(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> GaborCo
     spacing = math.pi / int(gabor_cfg.n_orientations)
     return dataclasses.replace(gabor_cfg, sigma_x=sx, sigma_y=sy, period=t,
                                periods=tuple(float(p * scale) for p in gabor_cfg.periods),
-                               orientation=float(phi % spacing), phase=wrap_phase(psi))
+                               orientation=float(phi % spacing), carrier_phase=wrap_phase(psi))
 
 
 def bank_params(theta: torch.Tensor, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborParams:

@@ -82,9 +82,9 @@ def test_reparametrisation_keeps_parameters_in_bounds():
         assert b["sigma_y"][0] <= out.sigma_y <= b["sigma_y"][1]
         assert 2.0 <= out.period <= b["period"][1]  # Nyquist
         assert 0.0 <= out.orientation < math.pi / g.n_orientations  # wrapped
-        assert -math.pi <= out.phase < math.pi  # wrapped
+        assert -math.pi <= out.carrier_phase < math.pi  # wrapped
         # the same carrier: ψ and its wrapped value differ by a multiple of 2π
-        assert math.isclose(math.cos(out.phase), math.cos(4.0 + z), abs_tol=1e-9)
+        assert math.isclose(math.cos(out.carrier_phase), math.cos(4.0 + z), abs_tol=1e-9)
     back = gf.gabor_from_theta(gf.theta_from_gabor(g, tune), g, tune)
     assert math.isclose(back.sigma_x, g.sigma_x, rel_tol=1e-6)
     assert math.isclose(back.period, g.period, rel_tol=1e-6)
@@ -100,7 +100,7 @@ def test_surrogate_gradient_matches_finite_differences(stripes):
     cfg = FeatureConfig.tuned()
     tune = TuneConfig()
     theta = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3,
-                                                    phase=0.4), tune)
+                                                    carrier_phase=0.4), tune)
     assert theta.shape == (5,)  # z_σx, z_σy, z_T, φ, ψ
     # a 48×64 crop holding most of frame 0's patch, and an empty crop as a negative
     crop = (slice(None, 2), slice(24, 72), slice(32, 96))
@@ -130,7 +130,7 @@ def test_torch_twin_matches_jax_loss_and_gradient(stripes):
     pos = np.array([1, 1, 0, 1], np.float32)  # one frame treated as a negative
     for phi, period, temp, psi in ((0.3, 9.0, 0.1, 0.0), (1.2, 6.0, 0.02, -0.7)):
         th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=period, orientation=phi,
-                                                     phase=psi), tune).astype(np.float32)
+                                                     carrier_phase=psi), tune).astype(np.float32)
         lj, gj = get("jax").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
         lt, gt = get("torch").surrogate_loss(th, enh, m, c, s, pos, cfg, tune, temp)
         assert math.isclose(lj, lt, rel_tol=1e-4)
@@ -177,7 +177,7 @@ def test_phase_kernel_matches_cv2_getGaborKernel_psi(psi):
     np.testing.assert_allclose(np.asarray(gj.gabor_kernel(sx, sy, t, phi, 31, phase=psi)), ref,
                                atol=1e-5)
     bank = gj.gabor_bank(GaborConfig(sigma_x=sx, sigma_y=sy, period=t, orientation=phi,
-                                     phase=psi))
+                                     carrier_phase=psi))
     np.testing.assert_allclose(np.asarray(bank[0]), ref, atol=1e-5)
     if HAS_TORCH:  # the twin, where installed (the JAX kernel above is the core)
         gt = torch_module("fishtrack_torch.gabor")
@@ -193,7 +193,7 @@ def test_default_phase_leaves_the_bank_unchanged():
     from fishtrack_jax import gabor as gj
 
     g = FeatureConfig.tuned().gabor
-    assert g.phase == 0.0 and GaborConfig().phase == 0.0
+    assert g.carrier_phase == 0.0 and GaborConfig().carrier_phase == 0.0
     bank = np.asarray(gj.gabor_bank(g), np.float64)
     for k, phi in enumerate(g.bank_orientations):
         h = cv2.getGaborKernel((g.ksize,) * 2, g.sigma_x, phi, g.period, g.sigma_x / g.sigma_y, 0,
@@ -222,8 +222,8 @@ def test_bad_input():
         tune_gabor(f, m, c, np.ones(1), np.zeros(1))
     with pytest.raises(ValueError, match="Nyquist"):
         TuneConfig(period_min=1.5)
-    with pytest.raises(ValueError, match="phase must be finite"):
-        GaborConfig(phase=float("nan"))
+    with pytest.raises(ValueError, match="carrier_phase must be finite"):
+        GaborConfig(carrier_phase=float("nan"))
 
 
 def test_config_json_round_trip_and_errors(tmp_path):

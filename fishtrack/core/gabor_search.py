@@ -49,7 +49,7 @@ def theta_from_gabor(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:
     return np.array([_logit(gabor_cfg.sigma_x, *b["sigma_x"]),
                      _logit(gabor_cfg.sigma_y, *b["sigma_y"]),
                      _logit(gabor_cfg.period, *b["period"]), gabor_cfg.orientation,
-                     gabor_cfg.phase], np.float64)
+                     gabor_cfg.carrier_phase], np.float64)
 
 
 def starts(gabor_cfg: GaborConfig, tune: TuneConfig) -> np.ndarray:

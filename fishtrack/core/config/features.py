@@ -93,10 +93,10 @@ class GaborConfig:
         sigma_y: σy, pixels, the low-pass axis (thesis 4).
         period: T, pixels (thesis "T = 1/8" is the frequency, so T = 8 px).
         orientation: φ, radians (thesis π/3).
-        phase: ψ, radians, the carrier's phase: cos(2π x_φ / T + ψ) (``cv2.getGaborKernel``'s
-            psi). 0 (default) is the thesis's even-symmetric filter; ``fishtrack tune-gabor``
-            fits it (π/2 is the odd, edge-detecting filter; π the even one of the other
-            polarity).
+        carrier_phase: ψ, radians, the carrier's phase: cos(2π x_φ / T + ψ)
+            (``cv2.getGaborKernel``'s psi; not ``phase``, a name other functions' arguments use).
+            0 (default) is the thesis's even-symmetric filter; ``fishtrack tune-gabor`` fits
+            it (π/2 is the odd, edge-detecting filter; π the even one of the other polarity).
         ksize: kernel side in pixels, odd (static). 31 covers ±3.75 σy.
         zero_mean: remove the DC gain. With σx = 1, T = 8 the thesis filter passes
             exp(−2π²σx²/T²) ≈ 0.73 of a flat image — it is nearly an oriented line blur. The
@@ -121,15 +121,15 @@ class GaborConfig:
     polarity: int = -1
     combine: str = "max"
     # last, so that positional construction keeps its meaning
-    phase: float = 0.0
+    carrier_phase: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.ksize) < 3 or int(self.ksize) % 2 != 1:
             raise ValueError(f"ksize must be an odd int >= 3, got {self.ksize}")
         if self.sigma_x <= 0 or self.sigma_y <= 0 or self.period <= 0:
             raise ValueError("sigma_x, sigma_y and period must be positive")
-        if not math.isfinite(self.phase):
-            raise ValueError(f"phase must be finite, got {self.phase}")
+        if not math.isfinite(self.carrier_phase):
+            raise ValueError(f"carrier_phase must be finite, got {self.carrier_phase}")
         if int(self.n_orientations) < 1:
             raise ValueError(f"n_orientations must be >= 1, got {self.n_orientations}")
         if self.polarity not in (-1, 1):

@@ -40,7 +40,7 @@ class TuneConfig:
             maximises it; an overlap of the mask itself would reward a blur filling the
             silhouette); the squared position error over the label's long side squared; and
             the detection Brier score (all frames, negatives included).
-        fit_phase: fit the carrier phase ψ (``GaborConfig.phase``) as well, in one more solve
+        fit_phase: fit the carrier phase ψ (``GaborConfig.carrier_phase``) as well, in one more solve
             at the coldest temperature after the anneal (σ, T, φ held there as a start);
             False holds it at the preset's.
         orientation_starts: starts spread over one bank spacing π / n_orientations (the loss
