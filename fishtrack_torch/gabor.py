@@ -84,7 +84,8 @@ def gabor_bank(
     fields = [torch.atleast_1d(torch.as_tensor(p, dtype=torch.float32)) for p in params]
     fields[-1] = fields[-1].expand_as(fields[0])  # a scalar phase ψ holds for the whole bank
     return torch.stack(
-        [gabor_kernel(*vals, ksize=ksize, zero_mean=zero_mean) for vals in zip(*fields)]
+        [gabor_kernel(sx, sy, t, phi, ksize=ksize, zero_mean=zero_mean, phase=psi)
+         for sx, sy, t, phi, psi in zip(*fields)]
     )
 
 
