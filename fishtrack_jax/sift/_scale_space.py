@@ -71,7 +71,7 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     """1-D convolution along ``axis`` (one of the last two), reflect-101 borders.
 
     * Along x (axis −1, the minor axis) a block-Toeplitz matrix product: the padded axis is
-      cut into blocks of ``block`` ≥ 2r samples and output block j is
+      cut into blocks of ``block`` ≥ max(16, 2r) samples and output block j is
       [input block j, input block j + 1] @ T. A shifted-slice sum along the minor axis
       reads unaligned vectors and measured slower.
     * Along y (axis −2), a sum of row-shifted slices of the reflect-padded input, the symmetric
@@ -94,7 +94,10 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
         return acc
     if axis not in (-1, x.ndim - 1):
         raise ValueError(f"_blur_axis blurs one of the last two axes, got axis {axis}")
-    block = max(32, -(-2 * r // 8) * 8)
+    # Blocks of 16 where the kernel fits (2r <= 16: four of an octave's six blurs) cost a
+    # quarter of the multiply-adds of 32: the pyramid + DoG of a 640x480 frame took 139 vs
+    # 150 ms CPU in benchmarks/bench_sift_pyramid.py (interleaved A/B, load ~3.7).
+    block = max(16, -(-2 * r // 8) * 8)
     t = jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
     nb = -(-n // block)
     xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
