@@ -13,7 +13,10 @@ Run it in both; each run updates only its own trackers' entries in the JSON::
     PYTHONPATH=$PWD /work/venv-contrib/bin/python benchmarks/bench_tracker_baselines.py
 
 Default trackers: every one this environment has (MIL, KCF, CSRT where cv2 has them; ``sift``,
-``fishtrack.SiftTracker`` with the JAX backend, where fishtrack's dependencies import).
+``fishtrack.SiftTracker`` with the JAX backend, and ``sift_cv``, the same with OpenCV's SIFT
+as its detector, where fishtrack's dependencies import). ``--presets`` also scores them on
+the synthetic tracking presets (``PRESET_RUNS``), a check disjoint from the clip the
+defaults were chosen on.
 """
 
 from __future__ import annotations
@@ -45,14 +48,14 @@ def _opencv(name: str) -> Callable[[], Any] | None:
     return None if cls is None else cls.create
 
 
-def _sift() -> Callable[[], Any] | None:
+def _sift(detector=None) -> Callable[[], Any] | None:
     try:
         import jax  # noqa: F401 - SiftTracker imports it only when built
 
         from fishtrack import SiftTracker
     except Exception:  # noqa: BLE001 - fishtrack's deps (jax) absent in the contrib venv
         return None
-    return lambda: SiftTracker(backend="jax")
+    return lambda: SiftTracker(backend="jax", detector=detector)
 
 
 # name -> (factory maker, colour order the tracker takes)
@@ -61,6 +64,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     "KCF": (lambda: _opencv("TrackerKCF"), "bgr"),
     "CSRT": (lambda: _opencv("TrackerCSRT"), "bgr"),
     "sift": (_sift, "rgb"),
+    "sift_cv": (lambda: _sift("opencv"), "rgb"),  # OpenCV's SIFT as the detector
 }
 
 
@@ -102,6 +106,7 @@ def markdown_table(doc: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+WARMUP_FRAMES = 30  # untimed frames per tracker before the timed runs
 SHEET_STRIDE = 10   # frames between tiles of a run's sheet (a track of 400 frames: 40 tiles)
 
 
@@ -132,6 +137,80 @@ def write_sheet(video: VideoFrames, truth, run, path: pathlib.Path) -> None:
     cv2.imwrite(str(path), np.vstack([np.hstack(tiles[i:i + 4]) for i in range(0, len(tiles), 4)]))
 
 
+#: Synthetic check disjoint from the real clip (the defaults were chosen on the clip): each
+#: tracking preset at 640×360 and one at 1920×1080, seed 0, 4 s at 30 Hz.
+PRESET_RUNS = (("aquarium_pan", (640, 360)), ("aquarium_crossing", (640, 360)),
+               ("seagrass_approach", (640, 360)), ("handheld_shake", (640, 360)),
+               ("seagrass_approach", (1920, 1080)))
+PRESET_SECONDS = 4.0
+
+
+def preset_truth(truth) -> Any:
+    """A synthetic sequence's target as a :class:`TruthTrack` (corner boxes, exact)."""
+    import numpy as np
+
+    from fishtrack.tracking.evaluate import TruthTrack
+
+    b = truth.target_boxes
+    vis = truth.target_visible & np.all(np.isfinite(b), axis=1)
+    corners = np.where(vis[:, None], np.c_[b[:, :2], b[:, :2] + b[:, 2:]], np.nan)
+    return TruthTrack(track_id=0, frames=np.arange(truth.n_frames), visible=vis, boxes=corners,
+                      sources=np.full(truth.n_frames, "hand"))
+
+
+#: Rendered preset frames and their truth, kept for the run in the contrib venv (which has
+#: no scikit-image to render them): raw uint8 .npy, the same pixels for every tracker.
+PRESET_CACHE = REPO / "out" / "tracker_presets"
+
+
+def preset_frames(preset: str, size, seconds: float):
+    """(RGB frames (N, H, W, 3) uint8, TruthTrack) of a preset run, rendered or cached."""
+    import numpy as np
+
+    from fishtrack.tracking.evaluate import TruthTrack
+
+    key = f"{preset}@{size[0]}x{size[1]}_{seconds:g}s"
+    path = PRESET_CACHE / key
+    if (path / "frames.npy").exists():
+        t = np.load(path / "truth.npz")
+        return (np.load(path / "frames.npy", mmap_mode="r"),
+                TruthTrack(0, t["frames"], t["visible"], t["boxes"], np.full(len(t["frames"]), "hand")))
+    from fishtrack.synth import tracking_sequence
+
+    frames, st = tracking_sequence(preset, seed=0, size=size, seconds=seconds)
+    rgb = np.stack(list(frames))
+    truth = preset_truth(st)
+    path.mkdir(parents=True, exist_ok=True)
+    np.save(path / "frames.npy", rgb)
+    np.savez(path / "truth.npz", frames=truth.frames, visible=truth.visible, boxes=truth.boxes)
+    return rgb, truth
+
+
+def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUNS) -> None:
+    """Every tracker on every preset run, scored as the real tracks; into doc["presets"]."""
+    import cv2
+
+    out = doc.setdefault("presets", {})
+    doc["presets_protocol"] = (f"seed 0, {seconds:g} s at the preset's 30 Hz, the target fish started "
+                               "from its exact box on its first visible frame; scored as the real tracks")
+    for preset, size in runs:
+        key = f"{preset}@{size[0]}x{size[1]}"
+        rgb, truth = preset_frames(preset, size, seconds)
+        for name, (factory, color) in factories.items():
+            imgs = (f if color == "rgb" else cv2.cvtColor(f, cv2.COLOR_RGB2BGR) for f in rgb)
+            t0 = time.perf_counter()
+            run = evaluate_tracker(factory(), enumerate(imgs), truth)
+            s = run.score.as_dict()
+            s["wall_s"] = round(time.perf_counter() - t0, 2)
+            out.setdefault(name, {})[key] = s
+            lost = s["lost_reported_rate"]
+            print(f"{name:5s} {key}: centre inside {s['centre_inside_rate']:.3f} "
+                  f"({s['visible_frames']} visible), lost reported "
+                  f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
+                  f"{s['fps']:.1f} fps", flush=True)
+        del rgb
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trackers", nargs="*", choices=sorted(TRACKERS),
@@ -141,6 +220,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sheets", action="store_true",
                     help="also write out/tracker_baselines/<tracker>_track<id>.png: every "
                          "SHEET_STRIDE-th frame, truth green, the tracker's box red")
+    ap.add_argument("--presets", action="store_true",
+                    help="also score the trackers on the synthetic tracking presets (PRESET_RUNS)")
+    ap.add_argument("--no-real", action="store_true", help="skip the real clip's tracks")
     ap.add_argument("--table", action="store_true",
                     help="print the results file as a Markdown table and stop")
     args = ap.parse_args(argv)
@@ -173,13 +255,21 @@ def main(argv=None) -> int:
     doc["video"] = "../shared/data/footage/aquarium/aquarium_640x360.mp4"
     doc["protocol"] = ("each tracker starts on each track's first visible frame from the true "
                        "box rounded to whole pixels, and updates on every frame to the track's "
-                       "last; fps = update calls per second (decoding excluded), measured on a "
-                       "shared, loaded machine")
+                       "last; fps = update calls per second (decoding excluded) after an untimed "
+                       "warm-up of 30 frames per tracker (JAX compiles; a shape first met later "
+                       "is timed), measured on a shared, loaded 2-core machine")
     doc.setdefault("machines", {})
     doc.setdefault("results", {})
     env = environment()
     doc["machines"][env["cv2_package"]] = {**machine_info(), **env}
     for name, (factory, color) in factories.items():
+        # Warm-up, untimed, every tracker alike: the first WARMUP_FRAMES of the first track
+        # (JAX compiles its fixed shapes on first use; a shape first met later is timed).
+        t = truth[track_ids[0]]
+        evaluate_tracker(factory(), video.iter(int(t.frames[0]), int(t.frames[0]) + WARMUP_FRAMES,
+                                               color=color), t,
+                         stop_frame=int(t.frames[0]) + WARMUP_FRAMES)
+    for name, (factory, color) in ({} if args.no_real else factories).items():
         entry = {"environment": env["cv2_package"], "color": color, "tracks": {}}
         for tid in track_ids:
             t = truth[tid]
@@ -199,6 +289,8 @@ def main(argv=None) -> int:
                   f"IoU {s['mean_iou']:.3f}, first loss {s['frames_to_first_loss']}, "
                   f"{s['fps']:.1f} fps", flush=True)
         doc["results"][name] = entry
+    if args.presets:
+        run_presets(factories, doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     print(f"wrote {args.out}")

@@ -29,7 +29,7 @@ from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
 from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
 from fishtrack.tracking.appearance import AppearanceModel
-from fishtrack.tracking.camera_motion import apply_homography, estimate_camera_motion
+from fishtrack.tracking.camera_motion import apply_homography, camera_image, estimate_camera_motion
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
 from fishtrack.tracking.motion_filter import FishMotionFilter
@@ -111,12 +111,18 @@ def to_gray(frame, color: str = "rgb") -> np.ndarray:
     if f.ndim == 3 and f.shape[-1] == 1:
         f = f[..., 0]
     if f.ndim == 3 and f.shape[-1] == 3:
+        import cv2
+
         if f.dtype == np.uint8:
-            f = f.astype(np.float32) / 255.0
-        elif not np.issubdtype(f.dtype, np.floating):
+            unit = 1.0 / 255.0
+        elif np.issubdtype(f.dtype, np.floating):
+            unit = 1.0
+        else:
             raise TypeError(f"colour frame must be uint8 or float in [0, 1], got {f.dtype}")
         weights = GRAY_WEIGHTS if color == "rgb" else GRAY_WEIGHTS[::-1]
-        f = f.astype(np.float32) @ np.asarray(weights, np.float32)
+        # OpenCV's per-pixel channel mix: a tenth of numpy's (H, W, 3) @ (3,) time.
+        m = (np.asarray(weights, np.float64) * unit).astype(np.float32)[None]
+        f = cv2.transform(np.ascontiguousarray(f, dtype=np.float32), m).reshape(f.shape[:2])
     elif f.ndim == 2:
         if f.dtype == np.uint8:
             f = f.astype(np.float32) / 255.0
@@ -324,9 +330,15 @@ class SiftTracker:
                                         log_rate_noise=cfg.scale_rate_sd)
         self._point_offset = model.point - np.array([cx, cy])
         self._prev_gray, self._prev_kps = gray, kps
+        self._prev_cam_image = camera_image(gray, tc)
         self._box = b.copy()
         self._lost_frames = 0
         self._n = 0
+        self._since_keypoints = 0
+        # Camera motion from ``_prev_kps``'s frame to this one (keypoints are not detected
+        # on every frame); None where some step of it is unknown.
+        self._kps_homography: np.ndarray | None = np.eye(3)
+        self.source = "init"
         self.state, self.confidence, self.reason, self.last = "tracking", 1.0, "", None
         return True
 
@@ -356,8 +368,13 @@ class SiftTracker:
         prev, self._prev_gray = self._prev_gray, gray
         self._prev_gray_before = prev
         tracking = self.state != "lost"
-        cam = estimate_camera_motion(prev, gray, self._box if tracking else None, self.tracker_config)
+        cam_image = camera_image(gray, self.tracker_config)
+        cam = estimate_camera_motion(prev, gray, self._box if tracking else None, self.tracker_config,
+                                     prev_image=self._prev_cam_image, cur_image=cam_image)
+        self._prev_cam_image = cam_image
         self._camera = cam
+        if self._kps_homography is not None:
+            self._kps_homography = cam.homography @ self._kps_homography if cam.ok else None
         self._filter.predict(cam.homography if cam.ok else None)
         stretched = self._stretch(gray)
         if tracking:
@@ -407,83 +424,120 @@ class SiftTracker:
         if not (-m <= pred[0] < w + m and -m <= pred[1] < h + m):
             return self._lose("the predicted box left the frame")
         reach = 2 * tc.window_sigmas * sd
-        win = self._detector.plan(pred, tc.window_factor * side + reach)
-        kps = self._detector.window(stretched, win)
-        # Figure and ground: keypoints moving with the camera are not the fish; they take
-        # no part in recognising it nor in its model.
-        ground = self._ground(kps)
         gate = max(tc.window_sigmas * sd, 0.5 * side)
-        # The current model, and the anchor (the init model: its pose carries no drift of
-        # the refreshed models' chain) preferred when it verifies well.
-        rec = None
-        cur = self._recognise(self.model, kps, exclude=ground)
-        if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
-            rec = cur
-        if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
-            anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground)
-            if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
-                    and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
-                rec = anc._replace(source="initial")
-        self.last = rec
         prior_sd = math.hypot(sd, 0.25 * side)
         half = (tc.window_factor - 1) * side / 2 + reach / 2
-        if rec is not None:
-            model = self.model if rec.source == "model" else self.initial_model
-            centre = rec.centre
-            log_w, log_var = math.log(model.box[2] * rec.scale), rec.log_scale_var
-            box = _box_at(centre, np.exp(log_w) * np.array([1.0, f.aspect]))
-            ncc = self.appearance.ncc_at(gray, box)
-            conf = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
-            meas_sd = tc.position_noise_fraction * side
-        fm = None
-        if rec is None and lost_frames == 0 and cam.ok:
-            # The fish = the points that move together and unlike the camera.
-            own = f.velocity
-            fm = figure_motion(self._prev_gray_before, gray, self._box, cam.homography, own, tc)
-            if fm.ok:
-                x, y, bw, bh = self._box
-                c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement
-                c = c + tc.figure_centroid_pull * (fm.centroid - c)
-                if np.linalg.norm(c - pred) > gate:
-                    fm = fm._replace(ok=False)
-                else:
-                    centre = c
-        if rec is None and fm is not None and fm.ok:
-            log_w, log_var = math.log(size[0]), 0.1 ** 2  # no scale measured: the prediction
-            box = _box_at(centre, size)
-            ncc = self.appearance.ncc_at(gray, box)
-            conf = max(1.0 - math.exp(-fm.n_figure / (2 * tc.inlier_confidence_scale)), self._app_confidence(ncc))
-            meas_sd = tc.position_noise_fraction * side
-        elif rec is None:
-            app = self.appearance.match(gray, size, (pred[0] - half, pred[1] - half, 2 * half, 2 * half),
-                                        pred, prior_sd)
-            ncc = app.ncc
-            if ncc < tc.appearance_min_ncc:
-                return self._lose(f"no keypoint pose and correlation {ncc:.2f} < {tc.appearance_min_ncc}")
-            centre = app.centre
-            log_w, log_var = math.log(size[0] * app.scale), 0.05 ** 2
-            box = _box_at(centre, size * app.scale)
-            conf = self._app_confidence(ncc)
-            meas_sd = 2 * tc.position_noise_fraction * side
-        self.confidence = conf
+        memo: dict[str, Any] = {}
+        # SIFT is the costly step: between keypoint frames (every ``keypoint_interval``-th
+        # while followed) the fish is measured by its figure motion and its template
+        # alone; a keypoint frame comes at once when those fail, after any loss, and
+        # while the camera's motion is unknown.
+        keypoint_frame = (lost_frames > 0 or not cam.ok or self._since_keypoints + 1 >= tc.keypoint_interval)
+        meas = None
+        if not keypoint_frame:
+            meas = self._measure(gray, None, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo)
+            if isinstance(meas, str) or meas["conf"] < tc.lost_confidence:
+                meas, keypoint_frame = None, True
+        kps = ground = None
+        if keypoint_frame:
+            win = self._detector.plan(pred, tc.window_factor * side + reach)
+            kps = self._detector.window(stretched, win)
+            # Figure and ground: keypoints moving with the camera are not the fish; they
+            # take no part in recognising it nor in its model.
+            ground = self._ground(kps)
+            meas = self._measure(gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo,
+                                 ground=ground)
+            self._since_keypoints = 0
+        else:
+            self._since_keypoints += 1
+        if isinstance(meas, str):
+            return self._lose(meas)
+        self.last = meas["rec"]
+        self.source = meas["source"]
+        conf = self.confidence = meas["conf"]
         if conf < tc.lost_confidence:
             return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
-        f.update_position(centre, meas_sd)
-        f.update_log_width(log_w, log_var)
+        f.update_position(meas["centre"], meas["meas_sd"])
+        f.update_log_width(meas["log_w"], meas["log_var"])
         # The box reported (and the refreshed model's) is the measurement, not the
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
-        out = self._found(box, "tracking")
-        self._refresh(gray, kps, rec, ncc, ground,
+        out = self._found(meas["box"], "tracking")
+        fm = meas["fm"]
+        self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
                       figure=fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
         return out
+
+    def _measure(self, gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo, ground=None):
+        """This frame's measurement of the fish: a dict (centre, box, log width and its
+        variance, position sd, confidence, correlation, source, recognition, figure
+        motion), or why there is none (str). ``kps`` None: no keypoints this frame (the
+        figure motion and the template only). ``memo`` keeps the figure motion and the
+        template match for a second call on the same frame."""
+        cfg, tc = self.config, self.tracker_config
+        f = self._filter
+        rec = None
+        if kps is not None:
+            # The current model, and the anchor (the init model: its pose carries no drift
+            # of the refreshed models' chain) preferred when it verifies well.
+            cur = self._recognise(self.model, kps, exclude=ground)
+            if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
+                rec = cur
+            if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
+                anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground)
+                if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
+                        and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
+                    rec = anc._replace(source="initial")
+        if rec is not None:
+            model = self.model if rec.source == "model" else self.initial_model
+            log_w, log_var = math.log(model.box[2] * rec.scale), rec.log_scale_var
+            box = _box_at(rec.centre, np.exp(log_w) * np.array([1.0, f.aspect]))
+            ncc = self.appearance.ncc_at(gray, box)
+            return dict(centre=rec.centre, box=box, log_w=log_w, log_var=log_var, ncc=ncc, rec=rec, fm=None,
+                        conf=max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc)),
+                        meas_sd=tc.position_noise_fraction * side, source="keypoints")
+        if "fm" not in memo:
+            fm = None
+            if lost_frames == 0 and cam.ok:
+                # The fish = the points that move together and unlike the camera.
+                fm = figure_motion(self._prev_gray_before, gray, self._box, cam.homography, f.velocity, tc)
+                if fm.ok:
+                    x, y, bw, bh = self._box
+                    c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement
+                    c = c + tc.figure_centroid_pull * (fm.centroid - c)
+                    fm = fm._replace(ok=False) if np.linalg.norm(c - pred) > gate else fm
+                    memo["fm_centre"] = c
+            memo["fm"] = fm
+        fm = memo["fm"]
+        if fm is not None and fm.ok:
+            centre = memo["fm_centre"]
+            box = _box_at(centre, size)
+            ncc = self.appearance.ncc_at(gray, box)
+            conf = max(1.0 - math.exp(-fm.n_figure / (2 * tc.inlier_confidence_scale)), self._app_confidence(ncc))
+            # No scale measured: the prediction's.
+            return dict(centre=centre, box=box, log_w=math.log(size[0]), log_var=0.1 ** 2, ncc=ncc, rec=None,
+                        fm=fm, conf=conf, meas_sd=tc.position_noise_fraction * side, source="figure")
+        if "app" not in memo:
+            memo["app"] = self.appearance.match(gray, size, (pred[0] - half, pred[1] - half, 2 * half, 2 * half),
+                                                pred, prior_sd)
+        app = memo["app"]
+        # After a loss the template alone must correlate as well as a whole-frame
+        # re-acquisition by it needs (a coasting prediction drifts onto the background).
+        need = tc.appearance_min_ncc if lost_frames == 0 else max(tc.appearance_min_ncc, tc.reacquire_template_ncc)
+        if not np.isfinite(app.score) or app.ncc < need:
+            return f"no keypoint pose and correlation {app.ncc:.2f} < {need}"
+        return dict(centre=app.centre, box=_box_at(app.centre, size * app.scale),
+                    log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
+                    conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
+                    source="appearance")
 
     def _refresh(self, gray, kps, rec, ncc, ground, figure: bool = False):
         """Figure and ground: the keypoint model from the box's keypoints that do not move
         with the camera; the template blended in on confident frames."""
         cfg, tc = self.config, self.tracker_config
         box = self._box
-        if (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or figure or ncc >= tc.appearance_full_ncc:
+        refresh_model = (rec is not None and rec.n_inliers >= cfg.refresh_min_inliers) or figure or ncc >= tc.appearance_full_ncc
+        if kps is not None and refresh_model:
             new = self._model_from(kps, box, ground)
             if new.size >= tc.min_model_keypoints:
                 self.model = new
@@ -493,7 +547,8 @@ class SiftTracker:
             if self._camera.ok:
                 self.appearance.observe_motion(gray, self._prev_gray_before, self._camera.homography, box)
             self.appearance.refresh(gray, box)
-        self._prev_kps = kps
+        if kps is not None:
+            self._prev_kps, self._kps_homography = kps, np.eye(3)
 
     def _model_from(self, kps, box, exclude, point=None) -> FishModel:
         """The model from the keypoints in ``box``'s ellipse (``exclude`` left out); its
@@ -511,14 +566,14 @@ class SiftTracker:
     def _ground(self, kps) -> np.ndarray | None:
         """(K,) bool: keypoints whose motion since the last frame is the camera's."""
         tc = self.tracker_config
-        if not self._camera.ok:
+        if self._kps_homography is None:
             return None  # the camera's motion is unknown: the centre prior only
         prev = self._prev_kps
         if prev is None:
             return None
         index, ok = _ratio_match(kps, prev, self.config.ratio)
         src = prev.xy[np.clip(index, 0, None)]
-        moved = apply_homography(self._camera.homography, src)
+        moved = apply_homography(self._kps_homography, src)
         return ok & (np.linalg.norm(kps.xy - moved, axis=1) < tc.ground_px)
 
     def _reacquire(self, gray, stretched):
@@ -535,10 +590,9 @@ class SiftTracker:
             r = self._recogniser.recognise(model, kps, None, max_scale=cfg.redetect_max_scale)
             if r.ok and r.n_inliers >= tc.reacquire_min_inliers and (best is None or r.n_inliers > best[0].n_inliers):
                 best = (r, model)
-        self._prev_kps = kps
+        self._prev_kps, self._kps_homography = kps, np.eye(3)
         if best is None:
-            self.confidence *= tc.coast_decay
-            return False, None
+            return self._reacquire_by_template(gray)
         rec, model = best
         size = np.array(model.box[2:]) * rec.scale
         ncc = self.appearance.ncc_at(gray, _box_at(rec.centre, size))
@@ -551,6 +605,27 @@ class SiftTracker:
         self.confidence = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
         self.model = model
         return self._found(_box_at(rec.centre, size), "reacquired")
+
+    def _reacquire_by_template(self, gray):
+        """No verified keypoint pose (a small, smooth fish gives few SIFT matches): the
+        template over the whole frame, taken only where it correlates well *and* clearly
+        better than anywhere else one box away (among similar fish it stays lost)."""
+        tc = self.tracker_config
+        self.confidence *= tc.coast_decay
+        if tc.reacquire_template_ncc > 1.0:
+            return False, None
+        size = np.asarray(self._filter.size, np.float64)
+        app, second = self.appearance.distinct_match(gray, size)
+        if app.ncc < tc.reacquire_template_ncc or app.ncc - second < tc.reacquire_template_margin:
+            self.reason = (f"no verified keypoint pose; template {app.ncc:.2f} (next {second:.2f}) short of "
+                           f"{tc.reacquire_template_ncc} by a margin of {tc.reacquire_template_margin}")
+            return False, None
+        size = size * app.scale
+        self.last = None
+        self.source = "appearance"
+        self._filter.reset(app.centre, size, velocity_sd=tc.initial_velocity_fraction * float(max(size)))
+        self.confidence = self._app_confidence(app.ncc)
+        return self._found(_box_at(app.centre, size), "reacquired")
 
     @property
     def box(self) -> tuple[float, float, float, float] | None:

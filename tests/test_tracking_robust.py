@@ -306,3 +306,75 @@ def test_real_clip_every_checked_track(request):
         assert ours.centre_inside_rate > mil.centre_inside_rate, (tid, ours, mil)
         if truth.visible.sum() < len(truth.visible):
             assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (tid, ours, mil)
+
+
+# ------------------------------------------------------------------ the cheap per-frame path
+def test_camera_motion_with_images_made_once_equals_without():
+    """The tracker makes each frame's camera image once (it is the next step's previous
+    one): the fit is the same as from the float frames."""
+    from fishtrack.tracking.camera_motion import camera_image
+
+    big = _texture(840, 560, seed=4)
+    prev, cur = big[100:460, 100:740], big[103:463, 94:734]  # a pan of (6, -3) px
+    cfg = TrackerConfig()
+    a = estimate_camera_motion(prev, cur, (300, 150, 80, 40), cfg)
+    b = estimate_camera_motion(prev, cur, (300, 150, 80, 40), cfg,
+                               prev_image=camera_image(prev, cfg), cur_image=camera_image(cur, cfg))
+    assert a.ok and b.ok and a.n_inliers == b.n_inliers
+    np.testing.assert_allclose(a.homography, b.homography, atol=1e-9)
+    np.testing.assert_allclose(apply_homography(a.homography, [[320.0, 180.0]]), [[326.0, 177.0]], atol=0.3)
+
+
+def test_blurred_samples_equal_blurring_the_whole_frame():
+    """The figure mask blurs only the box's region: inside the frame it equals OpenCV's
+    blur of the whole frame sampled by cv2.remap."""
+    from fishtrack.tracking.appearance import _blurred_samples
+
+    g = _texture(320, 240, seed=5)
+    yy, xx = np.mgrid[60:100, 100:180].astype(np.float32)
+    mx, my = xx + 0.37, yy - 0.21
+    ref = cv2.remap(cv2.GaussianBlur(g, (0, 0), 1.7), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_allclose(_blurred_samples(g, mx, my, 1.7), ref, atol=1e-5)
+
+
+def test_template_stands_out_only_when_unique():
+    """Whole-frame template re-acquisition: one fish found with a clear margin; two
+    identical fish give no margin (the track must not jump to the other)."""
+    from fishtrack.tracking.appearance import AppearanceModel
+
+    bg = _texture(320, 240, seed=6) * 0.5
+    patch, mask = _fish_patch(60)
+    one = bg.copy()
+    one[40:70, 30:90][mask] = 0.2 + 0.7 * patch[mask]
+    model = AppearanceModel(one, (30, 40, 60, 30))
+    moved = bg.copy()
+    moved[150:180, 200:260][mask] = 0.2 + 0.7 * patch[mask]
+    best, second = model.distinct_match(moved, (60, 30))
+    assert np.linalg.norm(best.centre - [229.5, 164.5]) < 3.0, best
+    assert best.ncc > 0.9 and best.ncc - second > 0.2, (best, second)
+    two = moved.copy()
+    two[40:70, 30:90][mask] = 0.2 + 0.7 * patch[mask]
+    best, second = model.distinct_match(two, (60, 30))
+    assert best.ncc - second < 0.05, (best, second)
+
+
+def test_keypoint_interval_keeps_following_and_checks_its_setting(scene):
+    """SIFT every 3rd frame, figure motion and template between: the fish moving over the
+    textured scene is still followed on every frame; a bad setting is refused by name."""
+    with pytest.raises(ValueError, match="keypoint_interval must be >= 1, got 0"):
+        TrackerConfig(keypoint_interval=0)
+    frame, box = scene
+    bg = _texture(320, 240, seed=3)
+    patch, mask = _fish_patch(80)
+    t = SiftTracker("jax", detector="opencv", tracker_config=TrackerConfig(keypoint_interval=3))
+    t.init(frame, box)
+    sources = []
+    for k in range(1, 10):
+        x = 120 + 4 * k
+        f = bg.copy()
+        f[100:140, x:x + 80][mask] = 0.2 + 0.7 * patch[mask]
+        ok, b = t.update(f)
+        assert ok, (k, t.reason)
+        assert x <= b[0] + b[2] / 2 <= x + 80 and 100 <= b[1] + b[3] / 2 <= 140, (k, b)
+        sources.append(t.source)
+    assert "keypoints" in sources and set(sources) - {"keypoints"}, sources

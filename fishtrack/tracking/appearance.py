@@ -55,6 +55,19 @@ def crop(gray: np.ndarray, x0: int, y0: int, w: int, h: int) -> np.ndarray:
     return cv2.copyMakeBorder(part, cy0 - y0, y0 + h - cy1, cx0 - x0, x0 + w - cx1, cv2.BORDER_REPLICATE)
 
 
+def _blurred_samples(gray: np.ndarray, mx: np.ndarray, my: np.ndarray, sigma: float) -> np.ndarray:
+    """``gray`` blurred by a Gaussian of ``sigma`` sampled (bilinear) at (mx, my): only the
+    region the samples and the kernel reach is blurred (a box's worth, not the frame)."""
+    import cv2
+
+    g = int(math.ceil(4 * sigma)) + 2
+    x0, y0 = int(math.floor(float(mx.min()))) - g, int(math.floor(float(my.min()))) - g
+    x1, y1 = int(math.ceil(float(mx.max()))) + g + 1, int(math.ceil(float(my.max()))) + g + 1
+    part = cv2.GaussianBlur(crop(gray, x0, y0, x1 - x0, y1 - y0), (0, 0), sigma)
+    return cv2.remap(part, mx - np.float32(x0), my - np.float32(y0), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+
+
 def _ellipse_mask(h: int, w: int) -> np.ndarray:
     yy, xx = np.mgrid[0:h, 0:w]
     u = (xx - (w - 1) / 2) / max(w / 2, 1e-6)
@@ -110,10 +123,8 @@ class AppearanceModel:
         p = np.stack([gx, gy, np.ones_like(gx)], -1) @ inv.T
         mx, my = (p[..., 0] / p[..., 2]).astype(np.float32), (p[..., 1] / p[..., 2]).astype(np.float32)
         sigma = max(w / cols, 1.0)  # sample at the template's resolution (no aliasing)
-        cur = cv2.remap(cv2.GaussianBlur(gray, (0, 0), sigma), gx.astype(np.float32), gy.astype(np.float32),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        old = cv2.remap(cv2.GaussianBlur(prev, (0, 0), sigma), mx, my, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE)
+        cur = _blurred_samples(gray, gx.astype(np.float32), gy.astype(np.float32), sigma)
+        old = _blurred_samples(prev, mx, my, sigma)
         diff = cv2.GaussianBlur(np.abs(cur - old), (0, 0), 1.5)
         ring = self.ellipse == 0  # the box corners: background by the centre prior
         noise = float(np.median(diff[ring])) if ring.any() else float(np.median(diff))
@@ -133,10 +144,12 @@ class AppearanceModel:
         """Correlation of the template with the content of ``box``."""
         import cv2
 
-        return float(cv2.matchTemplate(self._sample(gray, box), self.template, cv2.TM_CCOEFF_NORMED,
-                                       mask=self.mask)[0, 0])
+        v = float(cv2.matchTemplate(self._sample(gray, box), self.template, cv2.TM_CCOEFF_NORMED,
+                                    mask=self.mask)[0, 0])
+        return v if math.isfinite(v) and abs(v) <= 1.0 + 1e-4 else -1.0
 
-    def match(self, gray: np.ndarray, size, window, prior_centre=None, prior_sd: float = math.inf) -> AppearanceMatch:
+    def match(self, gray: np.ndarray, size, window, prior_centre=None, prior_sd: float = math.inf,
+              _runner_up: list | None = None) -> AppearanceMatch:
         """Best match of the template, box size ``size`` (w, h), centre inside ``window``.
 
         Matching runs at the template's resolution (the frame scaled by template side /
@@ -154,6 +167,7 @@ class AppearanceModel:
         cfg = self.config
         bw, bh = (float(v) for v in size)
         wx, wy, ww, wh = (float(v) for v in window)
+        runner_up = _runner_up
         best = None
         for rel in _SCALES:
             f = cfg.template_side / (max(bw, bh) * rel)  # frame → template pixels
@@ -166,7 +180,10 @@ class AppearanceModel:
             small = cv2.resize(region, (max(self.shape[1] + 1, int(round(rw * f))),
                                         max(self.shape[0] + 1, int(round(rh * f)))), interpolation=cv2.INTER_AREA)
             ncc = cv2.matchTemplate(small, self.template, cv2.TM_CCOEFF_NORMED, mask=self.mask)
+            # Masked NCC over a near-flat patch (the replicated border outside the frame)
+            # is numerically meaningless, up to |ncc| > 1: no match there.
             ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+            ncc[np.abs(ncc) > 1.0 + 1e-4] = -1.0
             fx, fy = small.shape[1] / rw, small.shape[0] / rh  # actual scale after rounding
             th, tw = self.shape
             ys, xs = np.mgrid[0:ncc.shape[0], 0:ncc.shape[1]]
@@ -174,12 +191,29 @@ class AppearanceModel:
             cx = rx0 + (xs + tw / 2) / fx - 0.5
             cy = ry0 + (ys + th / 2) / fy - 0.5
             score = ncc.copy()
+            # The fish's centre lies in the frame (outside it, the frame's replicated edge).
+            hh, ww = gray.shape
+            score[(cx < -0.5) | (cx > ww - 0.5) | (cy < -0.5) | (cy > hh - 0.5)] = -np.inf
             if prior_centre is not None and math.isfinite(prior_sd):
                 d2 = ((cx - prior_centre[0]) ** 2 + (cy - prior_centre[1]) ** 2) / max(prior_sd, 1.0) ** 2
                 score = score - cfg.prior_weight * d2 / 2
             k = int(np.argmax(score))
             iy, ix = divmod(k, score.shape[1])
             cand = AppearanceMatch(np.array([cx[iy, ix], cy[iy, ix]]), rel, float(ncc[iy, ix]), float(score[iy, ix]))
+            if runner_up is not None:
+                # The best correlation farther than one box from this peak (another fish).
+                far = (cx - cand.centre[0]) ** 2 + (cy - cand.centre[1]) ** 2 > (max(bw, bh) * rel) ** 2
+                runner_up.append((cand.score, float(ncc[far].max()) if far.any() else -1.0))
             if best is None or cand.score > best.score:
                 best = cand
         return best
+
+    def distinct_match(self, gray: np.ndarray, size) -> tuple[AppearanceMatch, float]:
+        """The template's best match over the whole frame (no motion prior), and the best
+        correlation at least one box away from it at the same scale: a fish whose look is
+        unique in the frame stands out from the second; among similar fish it does not."""
+        h, w = gray.shape
+        runner_up: list[tuple[float, float]] = []
+        best = self.match(gray, size, (0.0, 0.0, float(w), float(h)), _runner_up=runner_up)
+        second = next(r for sc, r in runner_up if sc == best.score)
+        return best, second

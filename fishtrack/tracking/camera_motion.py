@@ -14,7 +14,7 @@ import numpy as np
 
 from fishtrack.core.config.recognition import TrackerConfig
 
-__all__ = ["CameraMotion", "estimate_camera_motion", "apply_homography"]
+__all__ = ["CameraMotion", "camera_image", "estimate_camera_motion", "apply_homography"]
 
 
 class CameraMotion(NamedTuple):
@@ -43,8 +43,21 @@ def _to_u8(gray: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(gray * 255.0), 0, 255).astype(np.uint8)
 
 
+def camera_image(gray: np.ndarray, config: TrackerConfig | None = None) -> np.ndarray:
+    """A gray frame as the camera fit uses it: uint8, scaled to ``camera_width`` (a frame
+    is both the current and, next step, the previous one: made once)."""
+    import cv2
+
+    cfg = config or TrackerConfig()
+    h, w = gray.shape
+    s = min(1.0, cfg.camera_width / w)
+    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
+    return _to_u8(gray if s == 1.0 else cv2.resize(gray, size, interpolation=cv2.INTER_AREA))
+
+
 def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
-                           config: TrackerConfig | None = None) -> CameraMotion:
+                           config: TrackerConfig | None = None, *, prev_image: np.ndarray | None = None,
+                           cur_image: np.ndarray | None = None) -> CameraMotion:
     """Homography prev → cur of the background, with the fish's box left out.
 
     Args:
@@ -52,6 +65,7 @@ def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
         exclude_box: optional (x, y, w, h) in ``prev`` whose (grown) area holds no
             corner (the fish).
         config: :class:`TrackerConfig` (``camera_*`` fields).
+        prev_image, cur_image: :func:`camera_image` of ``prev`` / ``cur`` where already made.
 
     Returns:
         :class:`CameraMotion`; the identity with ``ok`` False where too few corners agree.
@@ -60,10 +74,10 @@ def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
 
     cfg = config or TrackerConfig()
     h, w = prev.shape
-    s = min(1.0, cfg.camera_width / w)
-    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
-    a = _to_u8(prev if s == 1.0 else cv2.resize(prev, size, interpolation=cv2.INTER_AREA))
-    b = _to_u8(cur if s == 1.0 else cv2.resize(cur, size, interpolation=cv2.INTER_AREA))
+    a = camera_image(prev, cfg) if prev_image is None else prev_image
+    b = camera_image(cur, cfg) if cur_image is None else cur_image
+    s = min(1.0, cfg.camera_width / w)  # the scale camera_image used
+    size = (a.shape[1], a.shape[0])
     mask = np.full(a.shape, 255, np.uint8)
     if exclude_box is not None:
         x, y, bw, bh = (float(v) for v in exclude_box)

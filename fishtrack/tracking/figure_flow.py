@@ -63,20 +63,28 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     x1, y1 = min(w, int(np.ceil(x + bw))), min(h, int(np.ceil(y + bh)))
     if x1 - x0 < 4 or y1 - y0 < 4:
         return none
-    mask = np.zeros((h, w), np.uint8)
-    cx, cy = x + bw / 2, y + bh / 2
-    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2)), max(2, int(bh / 2))), 0, 0, 360, 255, -1)
-    a, b = _u8(prev), _u8(cur)
     side = max(bw, bh)
+    win = int(np.clip(side / 6, 7, 21)) | 1
+    # Only the region around the box is tracked in (its pyramids cost its area, not the
+    # frame's): the box grown by half its side (a fish moves less per frame) and the flow
+    # window.
+    g = int(np.ceil(0.5 * side)) + 2 * win
+    rx0, ry0 = max(0, x0 - g), max(0, y0 - g)
+    rx1, ry1 = min(w, x1 + g), min(h, y1 + g)
+    a, b = _u8(prev[ry0:ry1, rx0:rx1]), _u8(cur[ry0:ry1, rx0:rx1])
+    mask = np.zeros(a.shape, np.uint8)
+    cx, cy = x + bw / 2 - rx0, y + bh / 2 - ry0
+    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2)), max(2, int(bh / 2))), 0, 0, 360, 255, -1)
     # Weak corners too (quality 0.1 %): a pale, smooth fish has none among the rock's strongest.
     pts = cv2.goodFeaturesToTrack(a, cfg.figure_points, 0.001, max(2.0, side / 40), mask=mask, blockSize=3)
     if pts is None or len(pts) < cfg.figure_min_points:
         return none
-    win = int(np.clip(side / 6, 7, 21)) | 1
     nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(win, win), maxLevel=3)
     back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(win, win), maxLevel=3)
+    offset = np.array([rx0, ry0], np.float64)
     src, dst = pts.reshape(-1, 2).astype(np.float64), nxt.reshape(-1, 2).astype(np.float64)
     good = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (np.linalg.norm(back.reshape(-1, 2) - src, axis=1) < 1.0)
+    src, dst = src + offset, dst + offset
     src, dst = src[good], dst[good]
     if len(src) < cfg.figure_min_points:
         return none

@@ -171,6 +171,11 @@ class TrackerConfig:
     #: keypoint). On the real clip 16 let more rock keypoints into the recognition and did
     #: worse on one track (0.52 vs 0.77 centre-inside), so 8.
     window_keypoints_per_kpx: float = 8.0
+    #: While the fish is followed, SIFT runs on every this-many-th frame only (the costly
+    #: step: ~60 % of a frame's time at 640×360); the frames between are measured by the
+    #: figure motion and the template, and fall back to SIFT at once when those fail. 1:
+    #: SIFT on every frame.
+    keypoint_interval: int = 1
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
@@ -270,6 +275,12 @@ class TrackerConfig:
     reacquire_min_inliers: int = 5
     #: ... and the appearance correlation at least this at the found box.
     reacquire_min_ncc: float = 0.5
+    #: Without a verified keypoint pose, the template searched over the whole frame
+    #: re-acquires the fish where it correlates at least this (> 1: never) ...
+    reacquire_template_ncc: float = 0.8
+    #: ... and by at least this more than the best correlation one box away from it
+    #: (another similar fish must not take the track).
+    reacquire_template_margin: float = 0.1
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
@@ -282,5 +293,7 @@ class TrackerConfig:
             raise ValueError("need -1 < appearance_min_ncc < appearance_full_ncc <= 1")
         if not 0.0 < self.lost_confidence < 1.0 or not 0.0 <= self.coast_decay < 1.0:
             raise ValueError("lost_confidence must be in (0, 1) and coast_decay in [0, 1)")
+        if self.keypoint_interval < 1:
+            raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
