@@ -186,7 +186,14 @@ def preset_frames(preset: str, size, seconds: float):
     return rgb, truth
 
 
-def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUNS) -> None:
+def save(doc, path: pathlib.Path) -> None:
+    """The results so far (after every track: a long run stopped early keeps them)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+
+
+def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUNS,
+                out_path: pathlib.Path | None = None) -> None:
     """Every tracker on every preset run, scored as the real tracks; into doc["presets"]."""
     import cv2
 
@@ -203,11 +210,13 @@ def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUN
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
             out.setdefault(name, {})[key] = s
+            if out_path is not None:
+                save(doc, out_path)
             lost = s["lost_reported_rate"]
             print(f"{name:5s} {key}: centre inside {s['centre_inside_rate']:.3f} "
                   f"({s['visible_frames']} visible), lost reported "
                   f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
-                  f"{s['fps']:.1f} fps", flush=True)
+                  f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         del rgb
 
 
@@ -279,6 +288,8 @@ def main(argv=None) -> int:
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
             entry["tracks"][str(tid)] = s
+            doc["results"][name] = entry
+            save(doc, args.out)
             if args.sheets:
                 write_sheet(video, t, run, REPO / "out" / "tracker_baselines" /
                             f"{name}_track{tid}.png")
@@ -287,12 +298,11 @@ def main(argv=None) -> int:
                   f"({s['visible_frames']} visible), lost reported "
                   f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
                   f"IoU {s['mean_iou']:.3f}, first loss {s['frames_to_first_loss']}, "
-                  f"{s['fps']:.1f} fps", flush=True)
+                  f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         doc["results"][name] = entry
     if args.presets:
-        run_presets(factories, doc)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        run_presets(factories, doc, out_path=args.out)
+    save(doc, args.out)
     print(f"wrote {args.out}")
     return 0
 

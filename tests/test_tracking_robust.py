@@ -293,19 +293,36 @@ def test_real_clip_short_beats_mil():
     assert ours.centre_inside_rate > mil.centre_inside_rate, (ours, mil)
 
 
+#: Tracks of the real clip where SiftTracker (OpenCV's SIFT as its detector, the default
+#: TrackerConfig) misses the issue's target, with the figure measured by
+#: benchmarks/bench_tracker_baselines.py (tracker "sift_cv", benchmarks/results/
+#: tracker_baselines.json). A track that starts passing fails its strict xfail: make it a
+#: plain assertion then.
+REAL_CLIP_MISSES: dict[int, str] = {}
+
+
 @pytest.mark.slow
-def test_real_clip_every_checked_track(request):
-    """Every checked track, whole length, the default (JAX) detector, against TrackerMIL
-    from the same box. Slow (~2 min per track on the loaded 2-core machine)."""
+@pytest.mark.parametrize("tid", [1, 2, 3, 4, 5])
+def test_real_clip_track_meets_the_target_and_beats_mil(tid, request):
+    """Each checked track, whole length, against TrackerMIL from the same box: ours beats
+    MIL, and (issue 11) keeps the centre inside the true box in >= 90 % of the visible
+    frames and says lost in >= 90 % of the out-of-view frames. Slow (minutes per track on
+    the loaded 2-core machine)."""
     if "slow" not in (request.config.getoption("markexpr") or ""):
-        pytest.skip("slow (the whole real clip, 5 tracks): run with -m slow")
+        pytest.skip("slow (a whole track of the real clip): run with -m slow")
+    if tid in REAL_CLIP_MISSES:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=REAL_CLIP_MISSES[tid]))
     frames = _clip_frames(418)
-    for tid, truth in _truth().items():
-        ours = _run(SiftTracker("jax", color="bgr"), frames, truth, None, None)
-        mil = _run(cv2.TrackerMIL_create(), frames, truth, None, None)
-        assert ours.centre_inside_rate > mil.centre_inside_rate, (tid, ours, mil)
-        if truth.visible.sum() < len(truth.visible):
-            assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (tid, ours, mil)
+    truth = _truth()[tid]
+    ours = _run(SiftTracker("jax", detector="opencv", color="bgr"), frames, truth, None, None)
+    mil = _run(cv2.TrackerMIL_create(), frames, truth, None, None)
+    assert ours.centre_inside_rate > mil.centre_inside_rate, (tid, ours, mil)
+    hidden = truth.visible.sum() < len(truth.visible)
+    if hidden:
+        assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (tid, ours, mil)
+    assert ours.centre_inside_rate >= 0.9, (tid, ours)
+    if hidden:
+        assert ours.lost_reported_rate >= 0.9, (tid, ours)
 
 
 # ------------------------------------------------------------------ the cheap per-frame path

@@ -14,7 +14,10 @@ after it (:class:`TrackingScore`):
   with ``ok=False`` counting 0;
 * ``frames_to_first_loss``: frames after the start frame until the first visible frame where the
   tracker is not on the fish (``ok`` false or centre outside); ``None`` when it never is;
-* ``fps``: ``update`` calls per second of wall-clock time (frame decoding excluded).
+* ``fps``: ``update`` calls per second of wall-clock time (frame decoding excluded);
+* ``cpu_fps``: ``update`` calls per second of the process's CPU time (all its threads): on a
+  shared, loaded machine the wall clock counts the others' work too, the CPU time does not
+  (a multi-threaded tracker is charged for every thread, so this never flatters it).
 
 Boxes in the truth are corners ``x0, y0, x1, y1`` (floats, as the detector gives them); the
 tracker gets ``(x, y, w, h)`` rounded to whole pixels, because OpenCV's trackers take an integer
@@ -191,6 +194,7 @@ class TrackingScore:
     mean_iou: float
     frames_to_first_loss: int | None
     fps: float
+    cpu_fps: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -209,7 +213,7 @@ class TrackingRun:
 
 
 def score_outputs(truth: TruthTrack, frames: np.ndarray, ok: np.ndarray, boxes: np.ndarray, *,
-                  start_frame: int, fps: float = math.nan) -> TrackingScore:
+                  start_frame: int, fps: float = math.nan, cpu_fps: float = math.nan) -> TrackingScore:
     """Score a tracker's outputs on ``frames`` (after ``start_frame``) against ``truth``.
 
     Args:
@@ -219,6 +223,7 @@ def score_outputs(truth: TruthTrack, frames: np.ndarray, ok: np.ndarray, boxes: 
         boxes: (M, 4) corner boxes ``x0, y0, x1, y1`` (ignored where ``ok`` is false).
         start_frame: the frame the tracker was started on.
         fps: update calls per second, recorded as is.
+        cpu_fps: update calls per CPU-second, recorded as is.
     """
     frames = np.asarray(frames, dtype=np.int64)
     ok = np.asarray(ok, dtype=bool)
@@ -246,6 +251,7 @@ def score_outputs(truth: TruthTrack, frames: np.ndarray, ok: np.ndarray, boxes: 
         mean_iou=float(iou[vis].mean()) if n_vis else math.nan,
         frames_to_first_loss=first,
         fps=float(fps),
+        cpu_fps=float(cpu_fps),
     )
 
 
@@ -281,7 +287,7 @@ def evaluate_tracker(tracker: TrackerLike, frames: Iterable[tuple[int, np.ndarra
     if not truth.visible[i0]:
         raise ValueError(f"track {truth.track_id}: the fish is not visible at start frame {start}")
     out_frames, out_ok, out_boxes = [], [], []
-    elapsed = 0.0
+    elapsed = cpu = 0.0
     init_ok = None
     expected = start
     for number, image in frames:
@@ -296,9 +302,10 @@ def evaluate_tracker(tracker: TrackerLike, frames: Iterable[tuple[int, np.ndarra
             # OpenCV >= 4.5 returns None from init; fishtrack returns a bool
             init_ok = True if result is None else bool(result)
         else:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ok, box = tracker.update(image)
             elapsed += time.perf_counter() - t0
+            cpu += time.process_time() - c0
             ok = bool(ok)
             out_frames.append(number)
             out_ok.append(ok)
@@ -312,8 +319,9 @@ def evaluate_tracker(tracker: TrackerLike, frames: Iterable[tuple[int, np.ndarra
                          f"before stop frame {stop}")
     n = len(out_frames)
     fps = n / elapsed if elapsed > 0 else math.inf
+    cpu_fps = n / cpu if cpu > 0 else math.inf
     score = score_outputs(truth, np.array(out_frames), np.array(out_ok, dtype=bool),
-                          np.array(out_boxes).reshape(n, 4), start_frame=start, fps=fps)
+                          np.array(out_boxes).reshape(n, 4), start_frame=start, fps=fps, cpu_fps=cpu_fps)
     return TrackingRun(score=score, frames=np.array(out_frames, dtype=np.int64),
                        ok=np.array(out_ok, dtype=bool), boxes=np.array(out_boxes).reshape(n, 4),
                        init_ok=bool(init_ok))
