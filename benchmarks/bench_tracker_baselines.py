@@ -232,6 +232,7 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", action="store_true",
                     help="also score the trackers on the synthetic tracking presets (PRESET_RUNS)")
     ap.add_argument("--no-real", action="store_true", help="skip the real clip's tracks")
+    ap.add_argument("--preset-size", help="only the preset runs of this size, e.g. 640x360")
     ap.add_argument("--table", action="store_true",
                     help="print the results file as a Markdown table and stop")
     args = ap.parse_args(argv)
@@ -301,7 +302,8 @@ def main(argv=None) -> int:
                   f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         doc["results"][name] = entry
     if args.presets:
-        run_presets(factories, doc, out_path=args.out)
+        runs = [r for r in PRESET_RUNS if args.preset_size in (None, f"{r[1][0]}x{r[1][1]}")]
+        run_presets(factories, doc, runs=runs, out_path=args.out)
     save(doc, args.out)
     print(f"wrote {args.out}")
     return 0
