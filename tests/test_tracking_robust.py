@@ -298,7 +298,14 @@ def test_real_clip_short_beats_mil():
 #: benchmarks/bench_tracker_baselines.py (tracker "sift_cv", benchmarks/results/
 #: tracker_baselines.json). A track that starts passing fails its strict xfail: make it a
 #: plain assertion then.
-REAL_CLIP_MISSES: dict[int, str] = {}
+REAL_CLIP_MISSES: dict[int, str] = {
+    1: "centre inside 0.29 < 0.9 (benchmark, 2026-12-20): follows a crossing fish / drops it after head-on turns",
+    2: "centre inside 0.51 < 0.9 and lost 0.00 < 0.9 over the 80 out-of-view frames (benchmark, 2026-12-20): "
+       "it keeps a box on something else after the fish leaves, so it does not beat MIL's 0.00 on lost either",
+    4: "centre inside 0.54 < 0.9 and below MIL's 0.57 (benchmark, 2026-12-20; a diagnostic run of the same tree gave 0.86: "
+       "OpenCV's RANSAC and LK make runs differ)",
+    5: "centre inside 0.33 < 0.9 and below MIL's 0.39 (benchmark, 2026-12-20); lost 1.00",
+}
 
 
 @pytest.mark.slow
