@@ -89,10 +89,10 @@ def gabor_observations(ops, batches, batch_size: int, config,
 
 def _gabor_stage(dive: Dive, backend: str, batch_size: int, config, show_progress: bool,
                  problems: list[str], confidence_config=None) -> dict[str, np.ndarray]:
+    ops = get_backend(backend)  # first: a missing backend says what to install, before any work
     bar = progress(dive.n_frames, f"gabor/{backend}", enabled=show_progress)
     t0 = time.perf_counter()
-    out = gabor_observations(get_backend(backend), dive.frames(batch_size), batch_size, config,
-                             bar.update)
+    out = gabor_observations(ops, dive.frames(batch_size), batch_size, config, bar.update)
     bar.close()
     elapsed = time.perf_counter() - t0
     if not out:

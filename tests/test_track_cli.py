@@ -420,13 +420,13 @@ def test_focal_and_hfov_are_exclusive(small_video, tmp_path, capsys):
 # --------------------------------------------------------------------------- fishtrack run
 
 
-def test_run_on_a_video_file_points_to_track(small_video, tmp_path, capsys):
-    rc = main(["run", str(small_video), "--out", str(tmp_path / "o")])
+def test_run_on_a_missing_video_names_it(tmp_path, capsys):
+    # a plain video is a recording for `run` now (issue 14; tests/test_batch_run.py runs one),
+    # so no hint to `fishtrack track`; a path that does not exist is named
+    missing = tmp_path / "absent.mp4"
+    rc = main(["run", str(missing), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
-    assert rc == 1 and "is a file, not a dive folder" in err and "fishtrack track" in err
-    rc = main(["run", str(tmp_path / "absent.mp4"), "--out", str(tmp_path / "o")])
-    err = capsys.readouterr().err
-    assert rc == 1 and "no such dive folder" in err and "fishtrack track" in err
+    assert rc == 1 and f"{missing}: no such dive folder or file" in err
 
 
 def test_run_gabor_refuses_init_box(tmp_path, capsys):
