@@ -108,14 +108,24 @@ class FishMotionFilter:
     def update_log_width(self, log_w: float, var: float) -> None:
         """Kalman update with a measured log box width of variance ``var``."""
         s = self.sp[0, 0] + var
+        if not s > 0.0:  # a certain size measured with no error: nothing to weigh
+            return
         k = self.sp[:, 0] / s
         self.s = self.s + k * (log_w - self.s[0])
-        self.sp = self.sp - np.outer(k, k) * s
+        # Joseph form: stays positive semi-definite under rounding, where P - k kᵀ s need not
+        # (a negative width variance made sqrt(log_size_var) raise mid-run; the cause found
+        # was reset's, below, and this keeps rounding from doing the same).
+        a = np.eye(2) - np.outer(k, (1.0, 0.0))
+        self.sp = a @ self.sp @ a.T + np.outer(k, k) * var
 
     def reset(self, centre, size, velocity_sd: float) -> None:
         """Restart at a re-acquired position, velocity unknown."""
         self.x = np.array([float(centre[0]), float(centre[1]), 0.0, 0.0])
         self.p = np.diag([0.0, 0.0, velocity_sd**2, velocity_sd**2])
         self.s = np.array([math.log(float(size[0])), 0.0])
-        self.sp[0, 0] = 0.0
+        # the re-acquired width is taken as known: its row and column go, not only the
+        # variance (a zero variance beside a non-zero covariance is no covariance at all,
+        # and the updates after it drove the width's variance negative)
+        self.sp[0, :] = 0.0
+        self.sp[:, 0] = 0.0
         self.aspect = float(size[1]) / float(size[0])
