@@ -4,14 +4,17 @@ Times one frame's Gaussian levels plus the flat DoG buffer (what ``_detect._pipe
 builds before the extrema search) for the present ``_scale_space.gaussian_levels`` and for
 alternative separable blurs that give the same levels (max difference printed, ≤ 1e-6):
 
-* ``current`` — x pass: reflect pad by an index gather, zero pad, block-pair copy,
-  block-Toeplitz product; y pass: gathered reflect pad, folded shifted-row sums;
+* ``current`` — the library's ``gaussian_levels`` (x pass: reflect pad by an index gather,
+  zero pad, block-pair copy, block-Toeplitz product; y pass: gathered reflect pad, folded
+  shifted-row sums);
 * ``concat_pads`` — both reflect pads from reversed edge slices and a concatenation
   instead of the index gather;
 * ``split_product`` — x pass as one product of the blocks with ``[T_top | T_bottom]``
   followed by a shifted add of the two halves (no block-pair copy);
-* ``block16`` — x-pass blocks of 16 samples where the kernel fits (2r ≤ 16: four of an
-  octave's six blurs), a quarter of the product's multiply-adds.
+* ``block32`` — the x pass before issue 16's round 7: blocks of at least 32 samples for
+  every kernel (``current``, the library's own ``_scale_space._blur_axis``, uses blocks of
+  16 where 2r ≤ 16: four of an octave's six blurs). The library's present formulation is
+  never copied here: ``current`` calls it, so the A/B cannot drift from it.
 
 Variants run interleaved, in rounds, in one process; process CPU time per frame is reported
 beside wall time because this project's shared 2-core machine is usually loaded (CPU time
@@ -109,7 +112,7 @@ def _variants():
         "current": lambda im: ss.gaussian_levels(im, cfg),
         "concat_pads": levels_with(x_pairs(32, False), y_concat),
         "split_product": levels_with(x_split, y_current),
-        "block16": levels_with(x_pairs(16, True), y_current),
+        "block32": levels_with(x_pairs(32, True), y_current),
     }
 
 
