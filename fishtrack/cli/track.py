@@ -7,10 +7,9 @@ described there).
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 
-from ..core.config.camera import DEFAULT_HFOV_RAD, FishPrior
+from ._camera_options import add_camera_prior_options
 from ..video_tracking import track_video
 
 __all__ = ["add_parser", "run"]
@@ -31,18 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=pathlib.Path, required=True, help="output folder")
     p.add_argument("--backend", choices=("jax", "torch"), default="jax",
                    help="perception backend (default: jax)")
-    cam = p.add_mutually_exclusive_group()
-    cam.add_argument("--focal-px", type=float, help="camera focal length in pixels (eq. 5.8)")
-    cam.add_argument("--hfov-deg", type=float,
-                     help="camera horizontal field of view in water, degrees "
-                          f"(default {math.degrees(DEFAULT_HFOV_RAD):g}, printed as such)")
-    p.add_argument("--fish-length-m", type=float,
-                   help=f"fish body length prior L, metres (default {FishPrior().length_m:g}, "
-                        "printed as such)")
-    p.add_argument("--fish-length-sd-m", type=float,
-                   help="sd of L, metres (default 7.9%% of L, the thesis's §5.4 size spread)")
-    p.add_argument("--fps", type=float,
-                   help="frame rate for time_s (default: the container's; an image folder has none)")
+    add_camera_prior_options(p, fps_help="frame rate for time_s (default: the container's; an image folder has none)")
     p.add_argument("--no-video", action="store_true", help="skip the annotated video")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
