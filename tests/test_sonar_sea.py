@@ -151,11 +151,13 @@ def _fish_rate(tmp_path, seeds, seconds, cfg=None, clutter_m=None):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 2026-12-20 with the second look inside the gate (gate_opening_radius_px=1): "
-                          "found in 59/64 = 92 % of in-beam sweeps after the warm-up, but 2 contacts in the 64 "
-                          "sweeps lie > 5 cm / 2° from the fish's centre (both on the fish: a side-on fish at "
-                          "1.1 m spans 15° of bearing and one ping lights only part of it), so the 1-per-100 "
-                          "count of contacts off the truth is not met", strict=False)
+@pytest.mark.xfail(reason="measured 2026-12-20 with the contact's range taken at its bearing row "
+                          "(contact_range_window_pings=0.5): seeds 2, 3, 5, 6 found 60/64 = 94 %, 1 contact in 64 "
+                          "sweeps > 5 cm / 2° off the fish's centre (2.1° of bearing, on the fish) — this test passes; "
+                          "but the strict count fails on the ten held-out seeds (146/160 = 91 % found, 4 contacts off "
+                          "in 160 sweeps = 2.5 per 100: three fish crossing the beam against the scan at ~1.1 m, "
+                          "bearing 2.1-2.7° off; one fish swimming with the scan, range 6.8 cm short), so the xfail "
+                          "stays, not strict", strict=False)
 def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
     """Held-out seeds 2, 3, 5, 6 (the settings were looked at on seeds 0, 1 only)."""
     good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6), 80.0)
@@ -166,7 +168,9 @@ def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
 def test_turning_fish_found_in_90_percent_of_sweeps_on_ten_held_out_seeds(tmp_path):
     """Ten held-out seeds (2, 3, 5, 6 and six new ones; tuning looked at 0, 1 only), 160 in-beam
     sweeps after the warm-up: ≥ 90 % found within 5 cm and 2°, and at most 1 per 100 sweeps a
-    contact away from the fish (> 0.3 m from it: clutter taken for the target)."""
+    contact away from the fish (> 0.3 m from it: clutter taken for the target). Not the
+    strict count (every contact > 5 cm / 2° off the centre): measured 2026-12-20, 4 in 160
+    sweeps (2.5 per 100), all on the fish (see the xfail above)."""
     good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6, 7, 8, 10, 11, 12, 13), 80.0, clutter_m=0.3)
     assert good >= 0.9 * total and false <= n / 100, f"{good}/{total}, {false} clutter contacts in {n}"
 
@@ -253,3 +257,34 @@ def test_sonar_show_cli_writes_views_and_names_a_missing_capture(tmp_path, capsy
     missing = tmp_path / "missing.ftsonar"
     assert main(["sonar", "show", str(missing), "--out", str(out)]) == 2
     assert str(missing) in capsys.readouterr().err
+
+
+def test_contact_range_is_the_echo_at_its_bearing_row_not_the_trail_mean():
+    """A fish swimming with the scan paints a curved trail (range changing along the rows):
+    the contact's range is the echo's at the contact's row, exactly, where the region's mean
+    range lies off the trail (the old estimator: 8-14 cm short on the sea preset)."""
+    from fishtrack.sonar.contacts import _echo_range_at_row
+
+    H, W, bin_m = 80, 120, 0.01
+    rows = np.arange(10, 70)
+    trail_col = 60.0 + 0.04 * (rows - 40.0) ** 2  # the trail's column per row: 60 at row 40
+    weights = np.zeros((H, W), np.float32)
+    for r, c in zip(rows, trail_col):  # a 3-column echo centred on the trail, weights 1, 2, 1
+        c0 = int(round(c))
+        weights[r, c0 - 1:c0 + 2] = (0.25, 0.5, 0.25)
+    labels = np.zeros((H, W), np.int32)
+    labels[30:50] = np.where(weights[30:50] > 0.3, 3, 0)  # the opened region: part of the trail
+    got = _echo_range_at_row(labels, 3, weights, 40.0, 1.5, bin_m)
+    assert got == pytest.approx((60 + 0.5) * bin_m, abs=1e-6)
+    rr, cc = np.nonzero(weights)
+    mean_col = np.sum(weights[rr, cc] * cc) / np.sum(weights[rr, cc])
+    assert (mean_col + 0.5) * bin_m - got > 0.1  # the trail's mean range: > 10 cm off
+    # A row between pixels takes the nearest row holding one (never an empty window).
+    sparse = np.zeros_like(weights)
+    sparse[20, 50] = 1.0
+    sparse[60, 90] = 1.0
+    lab2 = (sparse > 0).astype(np.int32)
+    assert _echo_range_at_row(lab2, 1, sparse, 22.0, 0.5, bin_m) == pytest.approx(0.505)
+    with pytest.raises(ValueError, match="contact_range_window_pings must be None or positive"):
+        SonarProcessingConfig(contact_range_window_pings=0.0)
+    assert SonarProcessingConfig.thesis().contact_range_window_pings is None

@@ -36,7 +36,9 @@ class SonarContact(NamedTuple):
 
     Attributes:
         time_s: when the beam crossed the target (capture clock).
-        range_m: range of the target (eq. 5.6, bin centres, ADInterval spacing).
+        range_m: range of the target (eq. 5.6, bin centres, ADInterval spacing): its echo at
+            the contact's bearing row (``contact_range_window_pings``), or the region's
+            weighted centroid.
         bearing_rad: bearing (0 ahead, + starboard).
         range_sd_m, bearing_sd_rad: standard deviations (region extent + quantisation).
         strength: peak intensity of the target's region in [0, 1].
@@ -204,6 +206,36 @@ def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: Sonar
     return type(t)(*[np.asarray(a)[0] for a in t])
 
 
+def _echo_range_at_row(labels: np.ndarray, label: int, weights: np.ndarray, row: float, half_rows: float,
+                       bin_m: float) -> float:
+    """Range of the target's echo at its bearing row (``contact_range_window_pings``).
+
+    The echo is the target region's support: the connected pixels of ``weights`` (> 0, the
+    filtered image its weighted centroid is taken over) that contain the region
+    (``labels == label``). Its intensity-weighted column over the rows within ``half_rows`` of
+    ``row`` (at least the nearest row holding a pixel) gives the range (bin centres).
+
+    Args:
+        labels: (H, W) int region labels of one sweep; label: the target region's number.
+        weights: (H, W) float weights (the filtered image).
+        row: fractional bearing row of the contact; half_rows: rows either side.
+        bin_m: metres per column.
+    """
+    from scipy import ndimage
+
+    region = labels == label
+    support, _ = ndimage.label((weights > 0) | region, structure=np.ones((3, 3), bool))
+    comp = np.unique(support[region])
+    rr, cc = np.nonzero(np.isin(support, comp[comp > 0]))
+    w = np.maximum(weights[rr, cc].astype(np.float64), 0.0)
+    d = np.abs(rr - row)
+    near = d <= max(half_rows, float(d.min()))
+    if not np.any(w[near] > 0):
+        w = np.ones_like(w)
+    col = float(np.sum(w[near] * cc[near]) / np.sum(w[near]))
+    return float((col + 0.5) * bin_m)
+
+
 def _row_time(row_times: np.ndarray, row: float) -> float:
     ok = np.isfinite(row_times)
     if not ok.any():
@@ -340,6 +372,7 @@ def iter_sweeps(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
             n_reg = int(np.sum(np.asarray(regions.valid[k]) & (np.asarray(regions.area[k]) >= cfg.min_region_px)))
             one = ScanBatch(*[np.asarray(a)[k:k + 1] for a in batch])
             seen = out if views else None
+            t_from_first = True
             if not bool(t.valid) and any(gv) and gbcfg is not None:
                 # A second look inside the gate only, with a smaller opening: a fish crossing
                 # the beam against the scan is lit by one ping, an echo thinner than the
@@ -347,14 +380,24 @@ def iter_sweeps(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
                 # the gate filters, and without a recent contact this never runs.
                 second = _stage1(one, gbcfg, backend)
                 t = _stage2_one(_drop_non_targets(second.regions, one, cfg), 0, g, gates, radius, cfg, backend)
+                t_from_first = False
                 if views and bool(t.valid):
                     seen = second
             c = None
             warming = start + k < warmup
             if bool(t.valid) and not warming:
+                range_m = float(t.range_m)
+                if cfg.contact_range_window_pings is not None:
+                    src, kk = (out, k) if t_from_first else (second, 0)
+                    step = float(batch.bearing_step_rad[k])
+                    native = grid.native_step_rad or step
+                    range_m = _echo_range_at_row(
+                        np.asarray(src.regions.labels)[kk], int(np.asarray(src.regions.label)[kk][int(t.region)]),
+                        np.asarray(src.filtered)[kk], float(t.row), cfg.contact_range_window_pings * native / step,
+                        float(batch.bin_spacing_m[k]))
                 c = SonarContact(
                     time_s=_row_time(batch.row_times_s[k], float(t.row)),
-                    range_m=float(t.range_m), bearing_rad=float(t.bearing_rad),
+                    range_m=range_m, bearing_rad=float(t.bearing_rad),
                     range_sd_m=float(math.sqrt(max(float(t.range_var_m2), 0.0))),
                     bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
                     strength=float(t.strength), scan_index=scan_offset + start + k)

@@ -273,6 +273,16 @@ class SonarProcessingConfig:
     #: 88 % of in-beam sweeps found; 0, no opening, 94 % but a contact on the ringing at 0.55 m
     #: on a held-out seed).
     gate_opening_radius_px: int | None = 1
+    #: The contact's range: the intensity-weighted range of the target's echo (its support)
+    #: within this many of the head's own steps either side of the contact's bearing row, not
+    #: the mean range of the whole region (None: the region's weighted centroid, the thesis's).
+    #: One ping sees the fish where it is at that ping's time; a fish swimming with the scan
+    #: stays in the beam for dozens of pings and paints a curved trail whose mean range lies
+    #: off the trail (8-14 cm short on the sea preset's tuning seeds), and a fish swimming along
+    #: the beam paints a radial streak whose far pings pull the mean out. 0.5: the rows of the
+    #: contact's own ping (tuning seeds 0, 1, 240 s: contacts > 5 cm / 2° off 5 -> 1 in 112
+    #: sweeps; 1 or 2 steps: 2).
+    contact_range_window_pings: float | None = 0.5
     #: Multiple echoes: a region whose bearing is within this of a nearer region's ...
     echo_bearing_tol_rad: float = math.radians(3.0)
     #: ... and whose range is within this of an integer multiple (2, 3, …) of the nearer
@@ -318,12 +328,13 @@ class SonarProcessingConfig:
         """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
         the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
         a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns, no second look inside
-        the gate."""
+        the gate, the range at the region's weighted centroid."""
         return cls(far_cut_m=2.0, threshold="absolute", region_fraction=cls.THESIS_REGION_FRACTION,
                    background_sweeps=0,
                    opening_radius_px=3,
                    ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
-                   polar_bin_per_native=None, gate_opening_radius_px=None)
+                   polar_bin_per_native=None, gate_opening_radius_px=None,
+                   contact_range_window_pings=None)
 
     def effective_far_cut_m(self, feeds_video: bool = False) -> float:
         """T1 in force: ``far_cut_m``, else the camera's reach when the contacts feed the video
@@ -372,6 +383,9 @@ class SonarProcessingConfig:
         if self.gate_opening_radius_px is not None and not 0 <= self.gate_opening_radius_px <= 15:
             raise ValueError(f"SonarProcessingConfig.gate_opening_radius_px must be None or in [0, 15], "
                              f"got {self.gate_opening_radius_px}")
+        if self.contact_range_window_pings is not None and not self.contact_range_window_pings > 0:
+            raise ValueError(f"SonarProcessingConfig.contact_range_window_pings must be None or positive, "
+                             f"got {self.contact_range_window_pings}")
         if not 0 <= self.opening_radius_px <= 15:
             raise ValueError(f"SonarProcessingConfig.opening_radius_px must be in [0, 15], got {self.opening_radius_px}")
         if not 0.0 < self.region_fraction <= 1.0:
