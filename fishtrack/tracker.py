@@ -171,13 +171,24 @@ def _sonar_stage(dive: Dive, backend: str, problems: list[str]) -> list:
     path = dive.sonar_capture_path
     if path is None:
         return []
+    import warnings
+
+    from .sonar import open_pings
     from .sonar.contacts import find_contacts
 
     try:
-        contacts = find_contacts(path, backend=backend, feeds_video=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the damage goes to the problem lines, record by record
+            pings = open_pings(path)
+        contacts = find_contacts(pings, backend=backend, feeds_video=True)
     except Exception as exc:  # noqa: BLE001 - keep the video track, say why sonar is missing
         problems.append(f"{path}: sonar capture not used: {exc}")
         return []
+    # A damaged capture keeps its good records (issue 13): say which bytes were dropped.
+    problems.extend(f"{path}: byte offset {off}: {n} bytes dropped ({why}); the other records used"
+                    for off, n, why in getattr(pings, "problems", []))
+    if getattr(pings, "truncated_at", None) is not None:
+        problems.append(f"{path}: capture ends early at byte offset {pings.truncated_at}; the records before it used")
     offset = float((dive.metadata.sonar or {}).get("time_offset_s", 0.0))
     if offset:
         contacts = [c._replace(time_s=c.time_s - offset) for c in contacts]
