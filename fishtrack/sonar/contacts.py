@@ -5,7 +5,8 @@ into scans, runs stage 1 (the image chain up to the regions, batched over scans 
 accelerator, through ``fishtrack.backends.get(name)``) and then stage 2, the
 sequential and cheap part: target identification per scan with a gate from the previous
 contact (and the video estimate, when given), in time order. Each contact's time is when the
-beam crossed the target (the ping times interpolated at the target's bearing row).
+beam crossed the target (the ping times interpolated at the target's bearing row), and its
+range the target's echo at that row (``contact_range_window_pings``).
 """
 
 from __future__ import annotations
