@@ -119,9 +119,14 @@ def to_gray(frame, color: str = "rgb") -> np.ndarray:
             unit = 1.0
         else:
             raise TypeError(f"colour frame must be uint8 or float in [0, 1], got {f.dtype}")
-        weights = GRAY_WEIGHTS if color == "rgb" else GRAY_WEIGHTS[::-1]
+        if color == "bgr":
+            # Reorder to RGB, never the weights: the channel sum then runs in one order,
+            # so a frame gives bitwise the same gray in either order (reversed weights
+            # round differently: ~150 of a 640×360 frame's uint8 pixels moved by one,
+            # enough to send a run down another path).
+            f = f[..., ::-1]
         # OpenCV's per-pixel channel mix: a tenth of numpy's (H, W, 3) @ (3,) time.
-        m = (np.asarray(weights, np.float64) * unit).astype(np.float32)[None]
+        m = (np.asarray(GRAY_WEIGHTS, np.float64) * unit).astype(np.float32)[None]
         f = cv2.transform(np.ascontiguousarray(f, dtype=np.float32), m).reshape(f.shape[:2])
     elif f.ndim == 2:
         if f.dtype == np.uint8:

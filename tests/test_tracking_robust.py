@@ -207,7 +207,9 @@ def test_colour_order_and_gray(scene):
     bgr = rgb[..., ::-1].copy()
     # BGR read as BGR gives the same gray as RGB read as RGB (eq. 2.1 weights); read as RGB
     # it would not (that is the trap of handing cv2 frames to an RGB tracker).
-    np.testing.assert_allclose(to_gray(bgr, "bgr"), to_gray(rgb, "rgb"), atol=1e-6)
+    # Bitwise, not only close: a one-ulp difference moves a uint8 pixel now and then, and
+    # a run on the same video in the other order would then take another path.
+    np.testing.assert_array_equal(to_gray(bgr, "bgr"), to_gray(rgb, "rgb"))
     assert np.abs(to_gray(bgr, "rgb") - to_gray(rgb, "rgb")).max() > 0.01
     r, g, b = 200, 100, 50
     assert to_gray(np.array([[[b, g, r]]], np.uint8), "bgr")[0, 0] == pytest.approx(
@@ -218,7 +220,7 @@ def test_colour_order_and_gray(scene):
         t.init(f, box)
         ok, boxes[color] = t.update(f)
         assert ok and t.state == "tracking" and 0.0 <= t.confidence <= 1.0
-    np.testing.assert_allclose(boxes["rgb"], boxes["bgr"], atol=1e-6)
+    assert boxes["rgb"] == boxes["bgr"]
     g1 = to_gray(rgb, "rgb")
     t = SiftTracker("jax", detector="opencv")
     t.init(g1[..., None], box)  # H×W×1 gray
@@ -280,6 +282,51 @@ def _run(tracker, frames, truth, start, stop):
     from fishtrack.tracking.evaluate import evaluate_tracker
 
     return evaluate_tracker(tracker, enumerate(frames), truth, start_frame=start, stop_frame=stop).score
+
+
+def _steps(tracker, frames, box):
+    """What a tracker says on each frame: (ok, box, state, confidence, source, reason)."""
+    tracker.init(frames[0], box)
+    out = []
+    for f in frames[1:]:
+        ok, b = tracker.update(f)
+        out.append((ok, b, tracker.state, tracker.confidence, tracker.source, tracker.reason))
+    return out
+
+
+def test_runs_repeat_frame_by_frame():
+    """Two runs on the same frames give the same boxes, states and confidences, frame by
+    frame, bit for bit: the second run after the first in the same process (nothing carried
+    over), with OpenCV on one thread instead of its default pool, fed the frames in BGR
+    order. The first 20 frames of real track 4 where shared/ is present, else the fish
+    moving over the textured scene."""
+    if CLIP.exists():
+        truth = _truth()[4]
+        start = truth.first_visible_frame()
+        x0, y0, x1, y1 = (int(round(float(v))) for v in truth.boxes[truth.index_of(start)])
+        bgr = _clip_frames(start + 20)[start:]
+        box = (x0, y0, x1 - x0, y1 - y0)
+    else:  # pragma: no cover - shared/ absent
+        bg = _texture(320, 240, seed=3)
+        patch, mask = _fish_patch(80)
+        bgr = []
+        for k in range(12):
+            f = bg.copy()
+            f[100:140, 120 + 5 * k:200 + 5 * k][mask] = 0.2 + 0.7 * patch[mask]
+            g = np.rint(f * 255).astype(np.uint8)
+            bgr.append(np.stack([g, np.rint(g * 0.8).astype(np.uint8), np.rint(g * 0.6).astype(np.uint8)], -1))
+        box = (120, 100, 80, 40)
+    rgb = [np.ascontiguousarray(f[..., ::-1]) for f in bgr]
+    first = _steps(SiftTracker("jax", detector="opencv"), rgb, box)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        second = _steps(SiftTracker("jax", detector="opencv", color="bgr"), bgr, box)
+    finally:
+        cv2.setNumThreads(threads)
+    assert sum(s[0] for s in first) >= len(first) // 2, first  # it followed something
+    for k, (a, b) in enumerate(zip(first, second), 1):
+        assert a == b, (k, a, b)
 
 
 def test_real_clip_short_beats_mil():
