@@ -48,14 +48,15 @@ def _opencv(name: str) -> Callable[[], Any] | None:
     return None if cls is None else cls.create
 
 
-def _sift(detector=None) -> Callable[[], Any] | None:
+def _sift(detector=None, **tracker_config) -> Callable[[], Any] | None:
     try:
         import jax  # noqa: F401 - SiftTracker imports it only when built
 
         from fishtrack import SiftTracker
+        from fishtrack.core.config import TrackerConfig
     except Exception:  # noqa: BLE001 - fishtrack's deps (jax) absent in the contrib venv
         return None
-    return lambda: SiftTracker(backend="jax", detector=detector)
+    return lambda: SiftTracker(backend="jax", detector=detector, tracker_config=TrackerConfig(**tracker_config))
 
 
 # name -> (factory maker, colour order the tracker takes)
@@ -65,7 +66,17 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     "CSRT": (lambda: _opencv("TrackerCSRT"), "bgr"),
     "sift": (_sift, "rgb"),
     "sift_cv": (lambda: _sift("opencv"), "rgb"),  # OpenCV's SIFT as the detector
+    # The same with SIFT on every 3rd frame while followed (the speed setting).
+    "sift_cv_k1": (lambda: _sift("opencv", keypoint_interval=1), "rgb"),
+    "sift_cv_k3": (lambda: _sift("opencv", keypoint_interval=3), "rgb"),
+    # Pose clusters not gated by the prediction (the previous round's identity rule).
+    "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
+    "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
 }
+
+
+#: Setting variants of sift_cv, run only when named (``--trackers``).
+VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated")
 
 
 def environment() -> dict[str, Any]:
@@ -104,6 +115,24 @@ def markdown_table(doc: dict[str, Any]) -> str:
                     + " | ".join(cell(doc["results"][n]["tracks"].get(str(t))) for n in names)
                     + " |")
     return "\n".join(rows)
+
+
+class StepLog:
+    """Wraps a fishtrack tracker: what it said on each update (state, source, confidence,
+    reason), for the sheets' diagnosis; the tracker's outputs are passed on unchanged."""
+
+    def __init__(self, tracker):
+        self.tracker, self.steps = tracker, []
+
+    def init(self, frame, box):
+        return self.tracker.init(frame, box)
+
+    def update(self, frame):
+        ok, box = self.tracker.update(frame)
+        t = self.tracker
+        self.steps.append({"ok": bool(ok), "state": t.state, "source": getattr(t, "source", ""),
+                           "confidence": round(float(t.confidence), 3), "reason": t.reason})
+        return ok, box
 
 
 WARMUP_FRAMES = 30  # untimed frames per tracker before the timed runs
@@ -244,7 +273,7 @@ def main(argv=None) -> int:
         return 2
     truth = read_truth_csv(FIXTURE)
     track_ids = args.tracks or sorted(truth)
-    names = args.trackers or list(TRACKERS)
+    names = args.trackers or [n for n in TRACKERS if n not in VARIANTS]
     factories = {}
     for name in names:
         make, color = TRACKERS[name]
@@ -284,8 +313,11 @@ def main(argv=None) -> int:
         for tid in track_ids:
             t = truth[tid]
             t0 = time.perf_counter()
-            run = evaluate_tracker(factory(), video.iter(int(t.frames[0]), int(t.frames[-1]),
-                                                         color=color), t)
+            tracker = factory()
+            if args.sheets and hasattr(tracker, "state"):
+                tracker = StepLog(tracker)
+            run = evaluate_tracker(tracker, video.iter(int(t.frames[0]), int(t.frames[-1]),
+                                                       color=color), t)
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
             entry["tracks"][str(tid)] = s
@@ -294,6 +326,10 @@ def main(argv=None) -> int:
             if args.sheets:
                 write_sheet(video, t, run, REPO / "out" / "tracker_baselines" /
                             f"{name}_track{tid}.png")
+                if isinstance(tracker, StepLog):
+                    steps = [{"frame": int(f), **st} for f, st in zip(run.frames, tracker.steps)]
+                    (REPO / "out" / "tracker_baselines" / f"{name}_track{tid}_steps.json").write_text(
+                        json.dumps(steps, indent=0))
             lost = s["lost_reported_rate"]
             print(f"{name:5s} track {tid}: centre inside {s['centre_inside_rate']:.3f} "
                   f"({s['visible_frames']} visible), lost reported "

@@ -414,10 +414,12 @@ class SiftTracker:
     def _kp_confidence(self, n: int) -> float:
         return 1.0 - math.exp(-n / self.tracker_config.inlier_confidence_scale)
 
-    def _recognise(self, model: FishModel, kps, max_scale=None, exclude=None) -> Recognition:
+    def _recognise(self, model: FishModel, kps, max_scale=None, exclude=None, near=None,
+                   near_radius: float = math.inf) -> Recognition:
         lw = math.log(float(self._filter.size[0]))
         return self._recogniser.recognise(model, kps, None, exclude, log_scale_prior=lw - math.log(model.box[2]),
-                                          log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale)
+                                          log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale,
+                                          near=near, near_radius=near_radius)
 
     def _track(self, gray, stretched, cam, lost_frames: int = 0):
         cfg, tc = self.config, self.tracker_config
@@ -485,11 +487,16 @@ class SiftTracker:
         if kps is not None:
             # The current model, and the anchor (the init model: its pose carries no drift
             # of the refreshed models' chain) preferred when it verifies well.
-            cur = self._recognise(self.model, kps, exclude=ground)
+            # Motion continuity inside the pose choice: among the verified pose clusters
+            # only those the prediction allows compete (a similar fish crossing, matched
+            # by more keypoints, must not win and leave the fish to the template).
+            near = pred if tc.gate_pose_clusters else None
+            cur = self._recognise(self.model, kps, exclude=ground, near=near, near_radius=gate)
             if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
                 rec = cur
             if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
-                anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground)
+                anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground, near=near,
+                                      near_radius=gate)
                 if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
                         and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
                     rec = anc._replace(source="initial")

@@ -449,3 +449,39 @@ def test_keypoint_interval_keeps_following_and_checks_its_setting(scene):
         assert x <= b[0] + b[2] / 2 <= x + 80 and 100 <= b[1] + b[3] / 2 <= 140, (k, b)
         sources.append(t.source)
     assert "keypoints" in sources and set(sources) - {"keypoints"}, sources
+
+
+def test_pose_choice_among_similar_fish_follows_the_prediction():
+    """A similar fish crossing: the fish, half hidden, moved 4 px from its model's box; a
+    whole copy of it (slightly paler) elsewhere. The model matches both; the pose with the
+    most inliers anywhere is the copy's, the pose taken with the prediction is the fish's
+    (motion continuity inside the pose choice); a prediction near neither gives no pose,
+    and says why."""
+    from fishtrack.sift_tracker import opencv_sift
+    from fishtrack.tracking.fish_model import FishModel
+    from fishtrack.tracking.recogniser import Recogniser
+
+    bg = _texture(320, 240, seed=5)
+    patch, mask = _fish_patch(80)
+    first, cur = bg.copy(), bg.copy()
+    first[60:100, 30:110][mask] = 0.2 + 0.7 * patch[mask]
+    half = mask.copy()
+    half[:, 40:] = False  # the fish's front half hidden
+    cur[62:102, 34:114][half] = 0.2 + 0.7 * patch[half]
+    cur[150:190, 190:270][mask] = 0.22 + 0.66 * patch[mask]  # the similar fish
+    fish, other = np.array([73.5, 81.5]), np.array([229.5, 169.5])
+
+    def frame_kps(img):
+        kps = opencv_sift(img[None], 2048)
+        return type(kps)(*(np.asarray(v)[0] for v in kps))
+
+    model = FishModel.from_keypoints(frame_kps(first), np.array([30, 60, 80, 40], np.float64), 128, "ellipse")
+    kp = frame_kps(cur)
+    rec = Recogniser("jax")
+    anywhere = rec.recognise(model, kp)
+    assert anywhere.ok and np.linalg.norm(anywhere.centre - other) < 5.0, anywhere.centre
+    gated = rec.recognise(model, kp, near=fish, near_radius=40.0)
+    assert gated.ok, gated.reason
+    assert np.linalg.norm(gated.centre - fish) < 5.0, gated.centre
+    r = rec.recognise(model, kp, near=(160.0, 20.0), near_radius=30.0)
+    assert not r.ok and "farther than 30 px from the prediction" in r.reason, r.reason

@@ -216,7 +216,7 @@ class Recogniser:
     # ------------------------------------------------------------------ step
     def recognise(self, model: FishModel, keypoints: Any, window=None, exclude=None, *,
                   log_scale_prior: float = 0.0, log_scale_prior_var: float | None = None,
-                  max_scale: float | None = None) -> Recognition:
+                  max_scale: float | None = None, near=None, near_radius: float = math.inf) -> Recognition:
         """Recognise ``model`` in one frame's keypoints (no state change).
 
         Args:
@@ -230,6 +230,11 @@ class Recogniser:
                 ``config.scale_gain`` (inf: the measurement as it is).
             max_scale: bound on the measured scale and its inverse (default
                 ``config.max_scale_step``).
+            near: optional predicted (x, y) centre of the fish; with ``near_radius``
+                (pixels) only pose clusters whose model centre maps within that radius of
+                it are verified and compared (motion continuity decides among poses: a
+                similar fish crossing, matched by more keypoints, does not take the
+                track from the fish where it is expected).
 
         Returns:
             :class:`Recognition`.
@@ -260,7 +265,8 @@ class Recogniser:
                            to_numpy(keypoints.descriptors).astype(np.float32), f_valid)
         cand = self.ops.pose_candidates(model, frame, model.centre.astype(np.float32), float(size), float(tol), cfg)
         fx = f_xy[np.clip(cand.index, 0, None)].astype(np.float64)
-        chosen, why, k = self._select_pose(model, fx, cand, tol)
+        near = None if near is None else np.asarray(near, np.float64).reshape(2)
+        chosen, why, k = self._select_pose(model, fx, cand, tol, near, float(near_radius))
         info = dict(n_matches=int(cand.match_valid.sum()), match_index=cand.index,
                     n_votes=int(cand.votes[k]), n_inliers=int(chosen[2].sum()) if chosen else 0)
         if not cand.match_valid.any():
@@ -304,16 +310,19 @@ class Recogniser:
                            log_scale_var=log_var,
                            affine=np.asarray(matrix, np.float64), pose=pose, source="model", reason="", inliers=inliers, **info)
 
-    def _select_pose(self, model: FishModel, fx: np.ndarray, cand, tol: float):
+    def _select_pose(self, model: FishModel, fx: np.ndarray, cand, tol: float, near=None,
+                     near_radius: float = math.inf):
         """The verified pose with the most inliers over the clusters (Lowe 2004 §7.4).
 
         Each cluster's affine is accepted when it verified, keeps orientation and is not
         too anisotropic; else (``similarity_fallback``) a similarity is verified on the
-        cluster. Returns ((pose, (2, 3) matrix, (C,) inliers) or None, why not, the
-        chosen cluster's index (0 when none)).
+        cluster. With ``near``, a verified pose whose model centre maps farther than
+        ``near_radius`` from it is not taken. Returns ((pose, (2, 3) matrix, (C,)
+        inliers) or None, why not, the chosen cluster's index (0 when none)).
         """
         cfg = self.config
         best, best_k, why = None, 0, "affine verification failed"
+        far = 0
         for k in range(len(cand.votes)):
             if not cand.cluster_ok[k]:
                 continue
@@ -335,8 +344,14 @@ class Recogniser:
                     found = ("similarity", sim[0], sim[1])
                 else:
                     why += "; similarity verification failed"
+            if found is not None and near is not None:
+                m = np.asarray(found[1], np.float64)
+                if np.linalg.norm(m[:, :2] @ model.centre + m[:, 2] - near) > near_radius:
+                    found, far = None, far + 1
             if found is not None and (best is None or found[2].sum() > best[2].sum()):
                 best, best_k = found, k
+        if best is None and far:
+            why = f"{far} verified pose(s) farther than {near_radius:.0f} px from the prediction"
         return best, why, best_k
 
     def update(self, keypoints: Any) -> Recognition:

@@ -176,6 +176,12 @@ class TrackerConfig:
     #: figure motion and the template, and fall back to SIFT at once when those fail. 1:
     #: SIFT on every frame.
     keypoint_interval: int = 1
+    #: Identity among similar fish: only keypoint pose clusters whose model centre maps
+    #: inside the prediction's gate (the larger of ``window_sigmas`` sd and half the box)
+    #: compete for the pose (False: the cluster with the most verified inliers anywhere in
+    #: the window, then rejected if outside the gate — a similar fish crossing, matched by
+    #: more keypoints, then left the fish to the weaker figure/template measurements).
+    gate_pose_clusters: bool = True
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
