@@ -465,11 +465,22 @@ class SiftTracker:
         if conf < tc.lost_confidence:
             return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
         f.update_position(meas["centre"], meas["meas_sd"])
-        f.update_log_width(meas["log_w"], meas["log_var"])
-        # The box reported (and the refreshed model's) is the measurement, not the
+        box = meas["box"]
+        if not tc.box_size_from_filter:
+            f.update_log_width(meas["log_w"], meas["log_var"])
+        else:
+            # The box's size is the size filter's: a pose from a few inliers measures the
+            # scale with a bias above 1 on the real clip (1.02–1.4 against a refreshed
+            # model), and a box set to each raw measurement, refreshed into the next
+            # model, ratcheted up to 3–4× the fish in two seconds. A frame measured by its
+            # figure motion measures no size at all (it fed back the prediction).
+            if meas["source"] != "figure":
+                f.update_log_width(meas["log_w"], meas["log_var"])
+            box = _box_at(meas["centre"], f.size)
+        # The box's centre (and the refreshed model's) is the measurement, not the
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
-        out = self._found(meas["box"], "tracking")
+        out = self._found(box, "tracking")
         fm = meas["fm"]
         self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
                       figure=fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
@@ -503,6 +514,8 @@ class SiftTracker:
         if rec is not None:
             model = self.model if rec.source == "model" else self.initial_model
             log_w, log_var = math.log(model.box[2] * rec.scale), rec.log_scale_var
+            if tc.scale_from_keypoint_sizes:
+                log_w, log_var = self._size_from_keypoint_scales(model, kps, rec, log_w, log_var)
             box = _box_at(rec.centre, np.exp(log_w) * np.array([1.0, f.aspect]))
             ncc = self.appearance.ncc_at(gray, box)
             return dict(centre=rec.centre, box=box, log_w=log_w, log_var=log_var, ncc=ncc, rec=rec, fm=None,
@@ -542,6 +555,21 @@ class SiftTracker:
                     log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
                     conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
                     source="appearance")
+
+    def _size_from_keypoint_scales(self, model: FishModel, kps, rec: Recognition, log_w: float, log_var: float):
+        """The box width from the inliers' SIFT scale ratios (median of log σ_frame / σ_model)
+        and its variance from their spread (1.4826 MAD)² / n: a mismatched keypoint lands
+        anywhere in the search window, a larger area than the model's box, so the
+        least-squares similarity's scale is biased above 1 by its spread; a σ ratio is not."""
+        inl = np.flatnonzero(rec.inliers)
+        if len(inl) < 3:
+            return log_w, log_var
+        fs = np.asarray(kps.scale, np.float64)[np.asarray(rec.match_index)[inl]]
+        r = np.log(fs / np.asarray(model.scale, np.float64)[inl])
+        med = float(np.median(r))
+        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        var = max(mad * mad / len(inl), self.config.keypoint_sd_px ** 2 / max(float(model.box[2]), 1.0) ** 2)
+        return math.log(model.box[2]) + med, var
 
     def _refresh(self, gray, kps, rec, ncc, ground, figure: bool = False):
         """Figure and ground: the keypoint model from the box's keypoints that do not move

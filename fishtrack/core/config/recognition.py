@@ -182,6 +182,16 @@ class TrackerConfig:
     #: the window, then rejected if outside the gate — a similar fish crossing, matched by
     #: more keypoints, then left the fish to the weaker figure/template measurements).
     gate_pose_clusters: bool = True
+    #: Scale following: the reported box (and so the refreshed model's box) takes the
+    #: size filter's width, each pose's scale weighed by its variance; frames measured by
+    #: figure motion give no size measurement. False: the box is each frame's raw
+    #: measured size (on the real clip it ratcheted up to 3–4× the fish: each pose's
+    #: scale against the last refreshed model came out 1.02–1.4 with 3–7 inliers).
+    box_size_from_filter: bool = True
+    #: ... and each pose's size measurement is the median of its inliers' SIFT scale
+    #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
+    #: scale, which mismatches spread over the search window bias above 1.
+    scale_from_keypoint_sizes: bool = True
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
