@@ -14,7 +14,12 @@ Run it in both; each run updates only its own trackers' entries in the JSON::
 
 Default trackers: every one this environment has (MIL, KCF, CSRT where cv2 has them; ``sift``,
 ``fishtrack.SiftTracker`` with the JAX backend, and ``sift_cv``, the same with OpenCV's SIFT
-as its detector, where fishtrack's dependencies import). ``--presets`` also scores them on
+as its detector, where fishtrack's dependencies import); the setting variants
+``sift_cv_k1`` / ``sift_cv_k3`` (``keypoint_interval`` 1 / 3) and their ``_ungated`` twins
+(``gate_pose_clusters=False``) run only when named. Runs are repeatable bit for bit (same
+boxes on every run: ``tests/test_tracking_robust.py::test_runs_repeat_frame_by_frame``), so
+two settings' figures differ by what the settings do. ``--sheets`` also writes each run's
+per-frame state/source/confidence/reason next to its sheet. ``--presets`` also scores them on
 the synthetic tracking presets (``PRESET_RUNS``), a check disjoint from the clip the
 defaults were chosen on.
 """

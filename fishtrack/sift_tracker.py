@@ -45,6 +45,8 @@ GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
 #: the offset (see ``fishtrack.keypoints``).
 #: OpenCV's ``pt`` minus fishtrack's ``xy`` (``fishtrack.keypoints.CV2_OFFSET``).
 OPENCV_PT_OFFSET = 0.25
+#: A normal sample's median absolute deviation times this is its standard deviation.
+MAD_TO_SD = 1.4826
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 
@@ -567,7 +569,7 @@ class SiftTracker:
         fs = np.asarray(kps.scale, np.float64)[np.asarray(rec.match_index)[inl]]
         r = np.log(fs / np.asarray(model.scale, np.float64)[inl])
         med = float(np.median(r))
-        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        mad = MAD_TO_SD * float(np.median(np.abs(r - med)))
         var = max(mad * mad / len(inl), self.config.keypoint_sd_px ** 2 / max(float(model.box[2]), 1.0) ** 2)
         return math.log(model.box[2]) + med, var
 

@@ -27,6 +27,7 @@ from fishtrack.recognition import (
     keypoints_in_box,
 )
 from fishtrack.sift_tracker import SiftTracker, _slice, opencv_sift, to_gray, track_sift
+from fishtrack.core.config import TrackerConfig
 
 SIZE = (160, 120)  # (W, H): small frames
 PATCH = 60
@@ -67,6 +68,11 @@ def _make_scene(size, blur, contrast):
                 masks=np.stack(masks))
 
 
+#: SIFT on every frame: these tests check the keypoint recognition of each frame (the
+#: default, ``keypoint_interval=3``, measures two frames in three by figure motion).
+EVERY_FRAME = TrackerConfig(keypoint_interval=1)
+
+
 def _centre(box):
     x, y, w, h = box
     return np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
@@ -74,7 +80,7 @@ def _centre(box):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_tracks_known_similarity_sequence(scene, backend):
-    tracker = SiftTracker(backend, detector="opencv", max_keypoints=MAX_KP)
+    tracker = SiftTracker(backend, detector="opencv", max_keypoints=MAX_KP, tracker_config=EVERY_FRAME)
     as_u8 = (scene["frames"] * 255).round().astype(np.uint8)
     assert tracker.init(as_u8[0], scene["boxes"][0])
     for i in range(1, N_FRAMES):
@@ -97,7 +103,7 @@ def test_tracks_known_similarity_sequence(scene, backend):
 @pytest.mark.parametrize("transform", ["similarity", "affine"])
 def test_box_scale_follows_with_full_gain(scene, transform):
     cfg = RecognitionConfig(scale_gain=1.0, box_transform=transform)
-    tracker = SiftTracker("jax", cfg, detector="opencv", max_keypoints=MAX_KP)
+    tracker = SiftTracker("jax", cfg, detector="opencv", max_keypoints=MAX_KP, tracker_config=EVERY_FRAME)
     assert tracker.init(scene["frames"][0], scene["boxes"][0])
     assert tracker.log_scale_var == 0.0  # the initial box is taken as exact
     for i in range(1, N_FRAMES):
@@ -225,9 +231,10 @@ def test_jax_torch_recogniser_parity(scene):
 
 def test_track_sift_batched_equals_frame_by_frame(scene, tmp_path):
     fr = scene["frames"]
-    track = track_sift(fr, scene["boxes"][0], detector="opencv", batch_size=4, max_keypoints=MAX_KP, fps=30.0)
+    track = track_sift(fr, scene["boxes"][0], detector="opencv", batch_size=4, max_keypoints=MAX_KP, fps=30.0,
+                       tracker_config=EVERY_FRAME)
     assert track.method == "sift" and len(track) == N_FRAMES
-    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP)
+    t = SiftTracker("jax", detector="opencv", max_keypoints=MAX_KP, tracker_config=EVERY_FRAME)
     t.init(fr[0], scene["boxes"][0])
     for i in range(1, N_FRAMES):
         ok, box = t.update(fr[i])

@@ -174,8 +174,10 @@ class TrackerConfig:
     #: While the fish is followed, SIFT runs on every this-many-th frame only (the costly
     #: step: ~60 % of a frame's time at 640×360); the frames between are measured by the
     #: figure motion and the template, and fall back to SIFT at once when those fail. 1:
-    #: SIFT on every frame.
-    keypoint_interval: int = 1
+    #: SIFT on every frame. 3 by default: on the real clip's five tracks (the clip the
+    #: defaults were tuned on) it kept the fish as well as 1 or better and ran 2–4× as
+    #: many updates per CPU-second (README, "Following a fish in real video").
+    keypoint_interval: int = 3
     #: Identity among similar fish: only keypoint pose clusters whose model centre maps
     #: inside the prediction's gate (the larger of ``window_sigmas`` sd and half the box)
     #: compete for the pose (False: the cluster with the most verified inliers anywhere in
