@@ -494,7 +494,11 @@ def test_pose_choice_among_similar_fish_follows_the_prediction():
 #: Synthetic tracking presets (640×360, seed 0, 4 s: the benchmark's ``PRESET_RUNS``) where
 #: SiftTracker (OpenCV's SIFT, default TrackerConfig) misses the issue's target, with the
 #: figure measured by benchmarks/bench_tracker_baselines.py --presets (tracker_baselines.json).
-PRESET_MISSES: dict[str, str] = {}
+PRESET_MISSES: dict[str, str] = {
+    "aquarium_pan": "centre inside 0.28 < 0.9, lost 0.44 < 0.9 over 39 hidden frames (benchmark, 2026-12-20; MIL 0.11 / 0.00)",
+    "aquarium_crossing": "centre inside 0.13 < 0.9 (benchmark, 2026-12-20; MIL 0.08): a crossing fish takes or drops it",
+    "handheld_shake": "centre inside 0.19 < 0.9, lost 0.14 < 0.9 over 42 hidden frames (benchmark, 2026-12-20; MIL 0.08 / 0.00)",
+}
 
 
 @pytest.mark.slow
