@@ -175,8 +175,10 @@ class TrackerConfig:
     #: step: ~60 % of a frame's time at 640×360); the frames between are measured by the
     #: figure motion and the template, and fall back to SIFT at once when those fail. 1:
     #: SIFT on every frame. 3 by default: on the real clip's five tracks (the clip the
-    #: defaults were tuned on) it kept the fish as well as 1 or better and ran 2–4× as
-    #: many updates per CPU-second (README, "Following a fish in real video").
+    #: defaults were tuned on) it kept the fish as well as 1 or better (centre inside
+    #: 0.66/0.98/0.99/1.00/0.39 against 0.45/0.53/0.99/0.76/0.33) and ran 1.8–3× as many
+    #: updates per CPU-second (0.7× on track 2, whose 80 lost frames it searches whole;
+    #: README, "Following a fish in real video").
     keypoint_interval: int = 3
     #: Identity among similar fish: only keypoint pose clusters whose model centre maps
     #: inside the prediction's gate (the larger of ``window_sigmas`` sd and half the box)
