@@ -45,6 +45,8 @@ GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
 #: the offset (see ``fishtrack.keypoints``).
 #: OpenCV's ``pt`` minus fishtrack's ``xy`` (``fishtrack.keypoints.CV2_OFFSET``).
 OPENCV_PT_OFFSET = 0.25
+#: A normal sample's median absolute deviation times this is its standard deviation.
+MAD_TO_SD = 1.4826
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 
@@ -119,9 +121,14 @@ def to_gray(frame, color: str = "rgb") -> np.ndarray:
             unit = 1.0
         else:
             raise TypeError(f"colour frame must be uint8 or float in [0, 1], got {f.dtype}")
-        weights = GRAY_WEIGHTS if color == "rgb" else GRAY_WEIGHTS[::-1]
+        if color == "bgr":
+            # Reorder to RGB, never the weights: the channel sum then runs in one order,
+            # so a frame gives bitwise the same gray in either order (reversed weights
+            # round differently: ~150 of a 640×360 frame's uint8 pixels moved by one,
+            # enough to send a run down another path).
+            f = f[..., ::-1]
         # OpenCV's per-pixel channel mix: a tenth of numpy's (H, W, 3) @ (3,) time.
-        m = (np.asarray(weights, np.float64) * unit).astype(np.float32)[None]
+        m = (np.asarray(GRAY_WEIGHTS, np.float64) * unit).astype(np.float32)[None]
         f = cv2.transform(np.ascontiguousarray(f, dtype=np.float32), m).reshape(f.shape[:2])
     elif f.ndim == 2:
         if f.dtype == np.uint8:
@@ -409,10 +416,12 @@ class SiftTracker:
     def _kp_confidence(self, n: int) -> float:
         return 1.0 - math.exp(-n / self.tracker_config.inlier_confidence_scale)
 
-    def _recognise(self, model: FishModel, kps, max_scale=None, exclude=None) -> Recognition:
+    def _recognise(self, model: FishModel, kps, max_scale=None, exclude=None, near=None,
+                   near_radius: float = math.inf) -> Recognition:
         lw = math.log(float(self._filter.size[0]))
         return self._recogniser.recognise(model, kps, None, exclude, log_scale_prior=lw - math.log(model.box[2]),
-                                          log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale)
+                                          log_scale_prior_var=self._filter.log_size_var, max_scale=max_scale,
+                                          near=near, near_radius=near_radius)
 
     def _track(self, gray, stretched, cam, lost_frames: int = 0):
         cfg, tc = self.config, self.tracker_config
@@ -458,11 +467,22 @@ class SiftTracker:
         if conf < tc.lost_confidence:
             return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
         f.update_position(meas["centre"], meas["meas_sd"])
-        f.update_log_width(meas["log_w"], meas["log_var"])
-        # The box reported (and the refreshed model's) is the measurement, not the
+        box = meas["box"]
+        if not tc.box_size_from_filter:
+            f.update_log_width(meas["log_w"], meas["log_var"])
+        else:
+            # The box's size is the size filter's: a pose from a few inliers measures the
+            # scale with a bias above 1 on the real clip (1.02–1.4 against a refreshed
+            # model), and a box set to each raw measurement, refreshed into the next
+            # model, ratcheted up to 3–4× the fish in two seconds. A frame measured by its
+            # figure motion measures no size at all (it fed back the prediction).
+            if meas["source"] != "figure":
+                f.update_log_width(meas["log_w"], meas["log_var"])
+            box = _box_at(meas["centre"], f.size)
+        # The box's centre (and the refreshed model's) is the measurement, not the
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
-        out = self._found(meas["box"], "tracking")
+        out = self._found(box, "tracking")
         fm = meas["fm"]
         self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
                       figure=fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
@@ -480,17 +500,24 @@ class SiftTracker:
         if kps is not None:
             # The current model, and the anchor (the init model: its pose carries no drift
             # of the refreshed models' chain) preferred when it verifies well.
-            cur = self._recognise(self.model, kps, exclude=ground)
+            # Motion continuity inside the pose choice: among the verified pose clusters
+            # only those the prediction allows compete (a similar fish crossing, matched
+            # by more keypoints, must not win and leave the fish to the template).
+            near = pred if tc.gate_pose_clusters else None
+            cur = self._recognise(self.model, kps, exclude=ground, near=near, near_radius=gate)
             if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
                 rec = cur
             if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
-                anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground)
+                anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground, near=near,
+                                      near_radius=gate)
                 if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
                         and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
                     rec = anc._replace(source="initial")
         if rec is not None:
             model = self.model if rec.source == "model" else self.initial_model
             log_w, log_var = math.log(model.box[2] * rec.scale), rec.log_scale_var
+            if tc.scale_from_keypoint_sizes:
+                log_w, log_var = self._size_from_keypoint_scales(model, kps, rec, log_w, log_var)
             box = _box_at(rec.centre, np.exp(log_w) * np.array([1.0, f.aspect]))
             ncc = self.appearance.ncc_at(gray, box)
             return dict(centre=rec.centre, box=box, log_w=log_w, log_var=log_var, ncc=ncc, rec=rec, fm=None,
@@ -530,6 +557,21 @@ class SiftTracker:
                     log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
                     conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
                     source="appearance")
+
+    def _size_from_keypoint_scales(self, model: FishModel, kps, rec: Recognition, log_w: float, log_var: float):
+        """The box width from the inliers' SIFT scale ratios (median of log σ_frame / σ_model)
+        and its variance from their spread (1.4826 MAD)² / n: a mismatched keypoint lands
+        anywhere in the search window, a larger area than the model's box, so the
+        least-squares similarity's scale is biased above 1 by its spread; a σ ratio is not."""
+        inl = np.flatnonzero(rec.inliers)
+        if len(inl) < 3:
+            return log_w, log_var
+        fs = np.asarray(kps.scale, np.float64)[np.asarray(rec.match_index)[inl]]
+        r = np.log(fs / np.asarray(model.scale, np.float64)[inl])
+        med = float(np.median(r))
+        mad = MAD_TO_SD * float(np.median(np.abs(r - med)))
+        var = max(mad * mad / len(inl), self.config.keypoint_sd_px ** 2 / max(float(model.box[2]), 1.0) ** 2)
+        return math.log(model.box[2]) + med, var
 
     def _refresh(self, gray, kps, rec, ncc, ground, figure: bool = False):
         """Figure and ground: the keypoint model from the box's keypoints that do not move

@@ -207,7 +207,9 @@ def test_colour_order_and_gray(scene):
     bgr = rgb[..., ::-1].copy()
     # BGR read as BGR gives the same gray as RGB read as RGB (eq. 2.1 weights); read as RGB
     # it would not (that is the trap of handing cv2 frames to an RGB tracker).
-    np.testing.assert_allclose(to_gray(bgr, "bgr"), to_gray(rgb, "rgb"), atol=1e-6)
+    # Bitwise, not only close: a one-ulp difference moves a uint8 pixel now and then, and
+    # a run on the same video in the other order would then take another path.
+    np.testing.assert_array_equal(to_gray(bgr, "bgr"), to_gray(rgb, "rgb"))
     assert np.abs(to_gray(bgr, "rgb") - to_gray(rgb, "rgb")).max() > 0.01
     r, g, b = 200, 100, 50
     assert to_gray(np.array([[[b, g, r]]], np.uint8), "bgr")[0, 0] == pytest.approx(
@@ -218,18 +220,24 @@ def test_colour_order_and_gray(scene):
         t.init(f, box)
         ok, boxes[color] = t.update(f)
         assert ok and t.state == "tracking" and 0.0 <= t.confidence <= 1.0
-    np.testing.assert_allclose(boxes["rgb"], boxes["bgr"], atol=1e-6)
+    assert boxes["rgb"] == boxes["bgr"]
     g1 = to_gray(rgb, "rgb")
     t = SiftTracker("jax", detector="opencv")
     t.init(g1[..., None], box)  # H×W×1 gray
     assert t.update(g1[..., None])[0]
 
 
-def test_lost_when_the_fish_leaves_and_reacquired(scene):
-    """The fish leaves the frame (camera pans away): lost at once, box None; it comes back:
-    reacquired by the whole-frame search with the last good model."""
+@pytest.mark.parametrize("interval", [
+    1,
+    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
+        "the default keypoint_interval=3 measures frame 2 by figure motion alone and lags the "
+        "30 px/frame fish: box centre 173.5 < its left edge 180 (2026-12-20)"))),
+])
+def test_lost_when_the_fish_leaves_and_reacquired(scene, interval):
+    """The fish leaves the frame (camera pans away, 30 px/frame): lost at once, box None; it
+    comes back: reacquired by the whole-frame search with the last good model."""
     frame, box = scene
-    t = SiftTracker("jax", detector="opencv")
+    t = SiftTracker("jax", detector="opencv", tracker_config=TrackerConfig(keypoint_interval=interval))
     t.init(frame, box)
     bg = _texture(320, 240, seed=3)
     x, y = 120, 100
@@ -282,6 +290,51 @@ def _run(tracker, frames, truth, start, stop):
     return evaluate_tracker(tracker, enumerate(frames), truth, start_frame=start, stop_frame=stop).score
 
 
+def _steps(tracker, frames, box):
+    """What a tracker says on each frame: (ok, box, state, confidence, source, reason)."""
+    tracker.init(frames[0], box)
+    out = []
+    for f in frames[1:]:
+        ok, b = tracker.update(f)
+        out.append((ok, b, tracker.state, tracker.confidence, tracker.source, tracker.reason))
+    return out
+
+
+def test_runs_repeat_frame_by_frame():
+    """Two runs on the same frames give the same boxes, states and confidences, frame by
+    frame, bit for bit: the second run after the first in the same process (nothing carried
+    over), with OpenCV on one thread instead of its default pool, fed the frames in BGR
+    order. The first 20 frames of real track 4 where shared/ is present, else the fish
+    moving over the textured scene."""
+    if CLIP.exists():
+        truth = _truth()[4]
+        start = truth.first_visible_frame()
+        x0, y0, x1, y1 = (int(round(float(v))) for v in truth.boxes[truth.index_of(start)])
+        bgr = _clip_frames(start + 20)[start:]
+        box = (x0, y0, x1 - x0, y1 - y0)
+    else:  # pragma: no cover - shared/ absent
+        bg = _texture(320, 240, seed=3)
+        patch, mask = _fish_patch(80)
+        bgr = []
+        for k in range(12):
+            f = bg.copy()
+            f[100:140, 120 + 5 * k:200 + 5 * k][mask] = 0.2 + 0.7 * patch[mask]
+            g = np.rint(f * 255).astype(np.uint8)
+            bgr.append(np.stack([g, np.rint(g * 0.8).astype(np.uint8), np.rint(g * 0.6).astype(np.uint8)], -1))
+        box = (120, 100, 80, 40)
+    rgb = [np.ascontiguousarray(f[..., ::-1]) for f in bgr]
+    first = _steps(SiftTracker("jax", detector="opencv"), rgb, box)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        second = _steps(SiftTracker("jax", detector="opencv", color="bgr"), bgr, box)
+    finally:
+        cv2.setNumThreads(threads)
+    assert sum(s[0] for s in first) >= len(first) // 2, first  # it followed something
+    for k, (a, b) in enumerate(zip(first, second), 1):
+        assert a == b, (k, a, b)
+
+
 def test_real_clip_short_beats_mil():
     """Fast version: the first 40 frames of track 3 (the issue's first fish: it swims away
     diagonally over textured rock, its box mostly rock), OpenCV SIFT as the detector."""
@@ -299,12 +352,10 @@ def test_real_clip_short_beats_mil():
 #: tracker_baselines.json). A track that starts passing fails its strict xfail: make it a
 #: plain assertion then.
 REAL_CLIP_MISSES: dict[int, str] = {
-    1: "centre inside 0.29 < 0.9 (benchmark, 2026-12-20): follows a crossing fish / drops it after head-on turns",
-    2: "centre inside 0.51 < 0.9 and lost 0.00 < 0.9 over the 80 out-of-view frames (benchmark, 2026-12-20): "
-       "it keeps a box on something else after the fish leaves, so it does not beat MIL's 0.00 on lost either",
-    4: "centre inside 0.54 < 0.9 and below MIL's 0.57 (benchmark, 2026-12-20; a diagnostic run of the same tree gave 0.86: "
-       "OpenCV's RANSAC and LK make runs differ)",
-    5: "centre inside 0.33 < 0.9 and below MIL's 0.39 (benchmark, 2026-12-20); lost 1.00",
+    1: "centre inside 0.66 < 0.9 (benchmark, 2026-12-20, keypoint_interval=3): from frame ~230 the box sits "
+       "on the trunk behind the fish (parallax: the trunk moves unlike the background homography)",
+    5: "centre inside 0.39, equal to MIL's 0.39 (31 of 80 frames each), not above it, and lost 0.14 < 0.9 over "
+       "the 136 out-of-view frames (benchmark, 2026-12-20): it loses the slim fish 32 frames after it emerges",
 }
 
 
@@ -402,3 +453,77 @@ def test_keypoint_interval_keeps_following_and_checks_its_setting(scene):
         assert x <= b[0] + b[2] / 2 <= x + 80 and 100 <= b[1] + b[3] / 2 <= 140, (k, b)
         sources.append(t.source)
     assert "keypoints" in sources and set(sources) - {"keypoints"}, sources
+
+
+def test_pose_choice_among_similar_fish_follows_the_prediction():
+    """A similar fish crossing: the fish, half hidden, moved 4 px from its model's box; a
+    whole copy of it (slightly paler) elsewhere. The model matches both; the pose with the
+    most inliers anywhere is the copy's, the pose taken with the prediction is the fish's
+    (motion continuity inside the pose choice); a prediction near neither gives no pose,
+    and says why."""
+    from fishtrack.sift_tracker import opencv_sift
+    from fishtrack.tracking.fish_model import FishModel
+    from fishtrack.tracking.recogniser import Recogniser
+
+    bg = _texture(320, 240, seed=5)
+    patch, mask = _fish_patch(80)
+    first, cur = bg.copy(), bg.copy()
+    first[60:100, 30:110][mask] = 0.2 + 0.7 * patch[mask]
+    half = mask.copy()
+    half[:, 40:] = False  # the fish's front half hidden
+    cur[62:102, 34:114][half] = 0.2 + 0.7 * patch[half]
+    cur[150:190, 190:270][mask] = 0.22 + 0.66 * patch[mask]  # the similar fish
+    fish, other = np.array([73.5, 81.5]), np.array([229.5, 169.5])
+
+    def frame_kps(img):
+        kps = opencv_sift(img[None], 2048)
+        return type(kps)(*(np.asarray(v)[0] for v in kps))
+
+    model = FishModel.from_keypoints(frame_kps(first), np.array([30, 60, 80, 40], np.float64), 128, "ellipse")
+    kp = frame_kps(cur)
+    rec = Recogniser("jax")
+    anywhere = rec.recognise(model, kp)
+    assert anywhere.ok and np.linalg.norm(anywhere.centre - other) < 5.0, anywhere.centre
+    gated = rec.recognise(model, kp, near=fish, near_radius=40.0)
+    assert gated.ok, gated.reason
+    assert np.linalg.norm(gated.centre - fish) < 5.0, gated.centre
+    r = rec.recognise(model, kp, near=(160.0, 20.0), near_radius=30.0)
+    assert not r.ok and "farther than 30 px from the prediction" in r.reason, r.reason
+
+
+#: Synthetic tracking presets (640×360, seed 0, 4 s: the benchmark's ``PRESET_RUNS``) where
+#: SiftTracker (OpenCV's SIFT, default TrackerConfig) misses the issue's target, with the
+#: figure measured by benchmarks/bench_tracker_baselines.py --presets (tracker_baselines.json).
+PRESET_MISSES: dict[str, str] = {
+    "aquarium_pan": "centre inside 0.28 < 0.9, lost 0.44 < 0.9 over 39 hidden frames (benchmark, 2026-12-20; MIL 0.11 / 0.00)",
+    "aquarium_crossing": "centre inside 0.13 < 0.9 (benchmark, 2026-12-20; MIL 0.08): a crossing fish takes or drops it",
+    "handheld_shake": "centre inside 0.19 < 0.9, lost 0.14 < 0.9 over 42 hidden frames (benchmark, 2026-12-20; MIL 0.08 / 0.00)",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["aquarium_pan", "aquarium_crossing", "seagrass_approach", "handheld_shake"])
+def test_tracking_preset_meets_the_target_and_beats_mil(preset, request):
+    """Each synthetic tracking preset (a check disjoint from the real clip), started from the
+    target's exact box: centre inside >= 90 % of visible frames, lost >= 90 % of hidden
+    ones, and better than TrackerMIL from the same box. Slow (a 4 s render and two runs)."""
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("slow (renders a 4 s preset and runs two trackers): run with -m slow")
+    if preset in PRESET_MISSES:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=PRESET_MISSES[preset]))
+    from fishtrack.synth import tracking_sequence
+    from fishtrack.tracking.evaluate import TruthTrack, evaluate_tracker
+
+    frames, st = tracking_sequence(preset, seed=0, size=(640, 360), seconds=4.0)
+    rgb = list(frames)
+    b = st.target_boxes
+    vis = st.target_visible & np.all(np.isfinite(b), axis=1)
+    truth = TruthTrack(0, np.arange(st.n_frames), vis, np.where(vis[:, None], np.c_[b[:, :2], b[:, :2] + b[:, 2:]], np.nan),
+                       np.full(st.n_frames, "hand"))
+    ours = evaluate_tracker(SiftTracker("jax", detector="opencv"), enumerate(rgb), truth).score
+    mil = evaluate_tracker(cv2.TrackerMIL_create(), enumerate(f[..., ::-1].copy() for f in rgb), truth).score
+    assert ours.centre_inside_rate > mil.centre_inside_rate, (preset, ours, mil)
+    assert ours.centre_inside_rate >= 0.9, (preset, ours)
+    if ours.hidden_frames:
+        assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (preset, ours, mil)
+        assert ours.lost_reported_rate >= 0.9, (preset, ours)

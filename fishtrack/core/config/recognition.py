@@ -174,8 +174,28 @@ class TrackerConfig:
     #: While the fish is followed, SIFT runs on every this-many-th frame only (the costly
     #: step: ~60 % of a frame's time at 640×360); the frames between are measured by the
     #: figure motion and the template, and fall back to SIFT at once when those fail. 1:
-    #: SIFT on every frame.
-    keypoint_interval: int = 1
+    #: SIFT on every frame. 3 by default: on the real clip's five tracks (the clip the
+    #: defaults were tuned on) it kept the fish as well as 1 or better (centre inside
+    #: 0.66/0.98/0.99/1.00/0.39 against 0.45/0.53/0.99/0.76/0.33) and ran 1.8–3× as many
+    #: updates per CPU-second (0.7× on track 2, whose 80 lost frames it searches whole;
+    #: README, "Following a fish in real video").
+    keypoint_interval: int = 3
+    #: Identity among similar fish: only keypoint pose clusters whose model centre maps
+    #: inside the prediction's gate (the larger of ``window_sigmas`` sd and half the box)
+    #: compete for the pose (False: the cluster with the most verified inliers anywhere in
+    #: the window, then rejected if outside the gate — a similar fish crossing, matched by
+    #: more keypoints, then left the fish to the weaker figure/template measurements).
+    gate_pose_clusters: bool = True
+    #: Scale following: the reported box (and so the refreshed model's box) takes the
+    #: size filter's width, each pose's scale weighed by its variance; frames measured by
+    #: figure motion give no size measurement. False: the box is each frame's raw
+    #: measured size (on the real clip it ratcheted up to 3–4× the fish: each pose's
+    #: scale against the last refreshed model came out 1.02–1.4 with 3–7 inliers).
+    box_size_from_filter: bool = True
+    #: ... and each pose's size measurement is the median of its inliers' SIFT scale
+    #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
+    #: scale, which mismatches spread over the search window bias above 1.
+    scale_from_keypoint_sizes: bool = True
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
