@@ -86,6 +86,7 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     (`fishtrack.atomic.atomic_path`): an interrupted run leaves no *path* (an older one stays).
     """
     from .atomic import atomic_path
+    from .batch.reader import prefetch
     from .video import VideoWriter
 
     path = pathlib.Path(path)
@@ -97,8 +98,9 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     size = (meta.width * scale, meta.height * scale)
     bar = progress(len(track), "annotate", enabled=show_progress)
     row_of = {int(f): i for i, f in enumerate(cols["frame"])}
-    with atomic_path(path) as tmp, VideoWriter(tmp, meta.fps, size) as writer:
-        for batch in dive.frames(32):
+    # Decoding (a background thread) overlaps drawing and encoding: both release the GIL.
+    with atomic_path(path) as tmp, VideoWriter(tmp, meta.fps, size, checksums=False) as writer:
+        for batch in prefetch(dive.frames(32)):
             for frame, idx in zip(batch.frames, batch.index):
                 img = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST) if scale > 1 else frame.copy()
                 img = np.ascontiguousarray(img)

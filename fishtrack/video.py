@@ -271,6 +271,8 @@ class VideoWriter:
         path: output file; its folder must exist.
         fps: frames per second, > 0.
         size: (width, height) in pixels.
+        checksums: keep ``frame_crc32`` (a dive's ``video_crc32.txt``); False skips the
+            CRC of every frame where nobody reads it (an annotated video: 2 ms a frame).
 
     Raises:
         VideoError: no codec could be opened for this file.
@@ -280,8 +282,10 @@ class VideoWriter:
         ...     w.write(np.zeros((240, 320, 3), np.uint8))
     """
 
-    def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
+    def __init__(self, path: str | Path, fps: float, size: tuple[int, int], *,
+                 checksums: bool = True):
         self.path = Path(path)
+        self.checksums = bool(checksums)
         self.fps = float(fps)
         self.size = (int(size[0]), int(size[1]))
         if not (math.isfinite(self.fps) and self.fps > 0):
@@ -332,7 +336,8 @@ class VideoWriter:
             raise ValueError(f"{self.path}: frame {self.n_written}: expected shape "
                              f"({h}, {w}, 3) or ({h}, {w}), got {frame.shape}")
         self._writer.write(bgr)
-        self.frame_crc32.append(frame_crc32(frame))
+        if self.checksums:
+            self.frame_crc32.append(frame_crc32(frame))
         self.n_written += 1
 
     def close(self) -> None:

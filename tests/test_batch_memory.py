@@ -44,9 +44,20 @@ def _looped_recording(src, dst, seconds):
 
 
 def _peak_rss_kib(dive, out):
+    # --no-compile-cache: both runs compile every program, so neither's peak depends on what
+    # an earlier run left in the cache (stage 2's padded length differs between the two); the
+    # peak after stage 1 is printed too, to say where growth is when there is some.
     code = ("import resource, sys\n"
+            "import fishtrack.batch.runner as runner\n"
+            "stage1 = runner._stage1\n"
+            "def _stage1(*a, **k):\n"
+            "    out = stage1(*a, **k)\n"
+            "    print('STAGE1', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, flush=True)\n"
+            "    return out\n"
+            "runner._stage1 = _stage1\n"
             "from fishtrack.cli import main\n"
-            f"rc = main(['run', {str(dive)!r}, '--out', {str(out)!r}, '--no-video', '--quiet'])\n"
+            f"rc = main(['--no-compile-cache', 'run', {str(dive)!r}, '--out', {str(out)!r},"
+            " '--no-video', '--quiet'])\n"
             "print('PEAK', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=3600)
@@ -54,6 +65,9 @@ def _peak_rss_kib(dive, out):
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("PEAK")][-1]
     _, kib, rc = line.split()
     assert rc == "0", r.stderr
+    stage1 = [ln for ln in r.stdout.splitlines() if ln.startswith("STAGE1")][-1].split()[1]
+    print(f"{dive.name}: peak RSS after stage 1 {int(stage1) / 1024:.0f} MiB, "
+          f"at the end {int(kib) / 1024:.0f} MiB")
     return int(kib)
 
 
