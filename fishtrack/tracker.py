@@ -43,7 +43,7 @@ from .monocular import box_monocular_ranges, gabor_monocular_ranges, monocular_r
 from .progress import progress
 from .tracks import Track
 
-__all__ = ["track", "finish_track", "gabor_observations", "gabor_frame_validity", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
+__all__ = ["track", "finish_track", "gabor_observations", "gabor_frame_validity", "sift_start", "sift_observations", "evaluate", "write_summary", "monocular_ranges", "box_monocular_ranges",
            "METHODS", "BACKENDS", "ESTIMATORS"]
 
 # the former private names, kept for callers that reach in (tests/test_tracking_bias.py)
@@ -115,12 +115,15 @@ def gabor_frame_validity(out: dict[str, np.ndarray], dive: Dive,
     return out
 
 
-def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
-                problems: list[str], init_point=None,
-                confidence_config=None) -> dict[str, np.ndarray]:
-    from .sift_tracker import track_sift
+def sift_start(dive: Dive, init_box, init_point=None) -> tuple[tuple, Any, int]:
+    """Where the SIFT tracker starts: (init_box, init_point, first frame).
 
-    confidence_config = confidence_config or ConfidenceConfig()
+    Without ``init_box`` the truth box of the first frame where the fish is visible (a
+    synthetic dive), with truth's body centre as the point; else frame 0.
+
+    Raises:
+        ValueError: no box and no truth, or a fish that is never visible.
+    """
     if init_box is None:
         truth = dive.truth
         if truth is None:
@@ -134,21 +137,30 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
         if init_point is None:
             # truth's x_px, y_px is the body centre, not the box centre (0.17 L apart)
             init_point = (float(r["x_px"]), float(r["y_px"]))
-        init_frame = int(first[0])
-    else:
-        init_frame = 0
-    t0 = time.perf_counter()
-    result = track_sift(dive.frames(batch_size, start=init_frame), init_box, backend=backend,
-                        batch_size=batch_size, fps=dive.metadata.fps, init_point=init_point)
-    elapsed = time.perf_counter() - t0
-    cols = result.columns
-    n_before = init_frame
+        return tuple(init_box), init_point, int(first[0])
+    return tuple(init_box), init_point, 0
+
+
+def sift_observations(cols: dict[str, np.ndarray], first_frame: int, n_before: int,
+                      confidence_config=None) -> dict[str, np.ndarray]:
+    """Stage-1 observation columns of the SIFT path from ``track_sift``'s columns.
+
+    Row-wise, so a chunk of the tracker's rows (``fishtrack run``) gives the rows of the
+    whole. ``first_frame``: the recording frame of the first output row; ``n_before``: rows
+    before the tracker started (invalid, NaN), prepended; the tracker's rows follow, its
+    ``frame`` (counted from its start) shifted to recording frames.
+    """
+    confidence_config = confidence_config or ConfidenceConfig()
+
     def _pre(a, fill):
         a = np.asarray(a)
         return np.concatenate([np.full((n_before,) + a.shape[1:], fill, dtype=a.dtype), a])
+
+    start = int(first_frame) + int(n_before)
     out = {
-        "frame": np.concatenate([np.arange(n_before, dtype=np.int64),
-                                 np.asarray(cols["frame"], np.int64)]),
+        "frame": np.concatenate([np.arange(first_frame, start, dtype=np.int64),
+                                 start + np.asarray(cols["frame"], np.int64)
+                                 - (int(cols["frame"][0]) if len(cols["frame"]) else 0)]),
         "valid": _pre(np.asarray(cols["valid"], bool), False),
         "position_xy": _pre(np.stack([cols["x_px"], cols["y_px"]], axis=1).astype(np.float64),
                             np.nan),
@@ -161,6 +173,20 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
     # issue 12: P(on the fish) per frame; below the threshold the frame is invalid
     out["confidence"] = _pre(sift_confidence(cols, confidence_config), 0.0)
     out["valid"] = out["valid"] & (out["confidence"] >= confidence_config.sift_threshold)
+    return out
+
+
+def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
+                problems: list[str], init_point=None,
+                confidence_config=None) -> dict[str, np.ndarray]:
+    from .sift_tracker import track_sift
+
+    init_box, init_point, init_frame = sift_start(dive, init_box, init_point)
+    t0 = time.perf_counter()
+    result = track_sift(dive.frames(batch_size, start=init_frame), init_box, backend=backend,
+                        batch_size=batch_size, fps=dive.metadata.fps, init_point=init_point)
+    elapsed = time.perf_counter() - t0
+    out = sift_observations(result.columns, 0, init_frame, confidence_config)
     problems.extend(result.problems)
     out["_init_box"] = np.asarray(init_box, np.float64)
     out["_elapsed_s"] = np.array(elapsed)

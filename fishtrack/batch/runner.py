@@ -231,32 +231,80 @@ def _stage1(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
             if int(cols["frame"][-1]) + 1 < stop:
                 break  # ended early inside this chunk: nothing after it to read
     else:
-        # The SIFT tracker carries its state (window, model) from frame to frame, so its
-        # pass cannot restart at a chunk boundary: it runs whole and is stored as chunks
-        # at the end (a kill during it costs the pass; a kill after it costs nothing).
-        from ..tracker import _sift_stage
-
-        problems: list[str] = []
-        t0 = time.perf_counter()
-        obs = _sift_stage(dive, kw.get("backend", "jax"), batch, kw.get("init_box"), False,
-                          problems, kw.get("init_point"), kw.get("confidence_config"))
-        t_compute = time.perf_counter() - t0
-        obs.pop("_elapsed_s", None)
-        init_box = obs.pop("_init_box", None)
-        rows = len(obs["frame"])
-        problems += [p for p in dive.problems if p not in problems]
-        for i in range(max(1, -(-rows // chunk))):
-            sl = slice(i * chunk, min(rows, (i + 1) * chunk))
-            store.write_chunk(i, sl.start, sl.stop, {k: v[sl] for k, v in obs.items()},
-                              problems if i == 0 else [],
-                              {"init_box": None if init_box is None else
-                               [float(x) for x in init_box]})
-            computed += 1
-        frames_done = rows
-        emit("frames", done=frames_done, total=n)
+        computed, frames_done, t_compute = _sift_chunks(dive, store, kw, batch, chunk, bcfg,
+                                                        emit, n_chunks, done, frames_done)
     store.mark_stage1_complete({"frames": int(frames_done)})
     return {"chunks": n_chunks, "chunks_reused": len(reused), "chunks_computed": computed,
             "perception_s": t_compute}
+
+
+def _sift_chunks(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk: int,
+                 bcfg: BatchConfig, emit: EventFn, n_chunks: int, done: dict[int, Any],
+                 frames_done: int) -> tuple[int, int, float]:
+    """SIFT stage 1 chunk by chunk, the tracker's state saved with each (:mod:`.sift_chunks`).
+
+    The tracker carries its state from frame to frame, so chunks are computed in order: a
+    resumed run continues after the leading finished chunks from the last one's saved
+    state (all from the start when that state is missing or altered). Returns (chunks
+    computed, frames done, seconds)."""
+    from ..tracker import sift_observations, sift_start
+    from . import sift_chunks
+
+    backend = kw.get("backend", "jax")
+    init_box, init_point, init_frame = sift_start(dive, kw.get("init_box"), kw.get("init_point"))
+    extra = {"init_box": [float(x) for x in init_box]}
+    n = dive.n_frames
+    k = 0  # leading finished chunks
+    while k in done:
+        k += 1
+    progress = None
+    if k >= n_chunks:
+        return 0, frames_done, 0.0
+    if k:
+        last = done[k - 1]
+        if "state_file" in last:
+            progress = sift_chunks.load_state(store.folder / last["state_file"],
+                                              last["state_sha256"])
+        elif int(last["stop_frame"]) <= init_frame:
+            progress = sift_chunks.new_progress(backend)  # the tracker had not started yet
+    if progress is None:
+        k, frames_done = 0, 0
+        progress = sift_chunks.new_progress(backend)
+    emit("frames", done=frames_done, total=n)
+    computed, t_compute = 0, 0.0
+    for i in range(k, n_chunks):
+        first, stop = i * chunk, min(n, (i + 1) * chunk)
+        n_problems = len(dive.problems)
+        problems: list[str] = []
+        t0 = time.perf_counter()
+        n_before = max(0, min(stop, init_frame) - first)
+        cols = {name: np.zeros(0) for name in sift_chunks.TRACK_COLUMNS}
+        if first + n_before < stop:
+            cols = sift_chunks.step_frames(
+                progress, prefetch(dive.frames(batch, start=first + n_before, stop=stop),
+                                   bcfg.prefetch_batches),
+                init_box, init_point, problems)
+        obs = sift_observations(cols, first, n_before, kw.get("confidence_config"))
+        t_compute += time.perf_counter() - t0
+        rows = len(obs["frame"])
+        if not rows:  # the video ended before this chunk (dive.problems says so)
+            break
+        stop_frame = int(obs["frame"][-1]) + 1
+        state = {}
+        if progress.started and stop_frame < n:
+            rel = f"stage1/sift-state-{i:05d}.pkl"
+            sha = sift_chunks.save_state(store.folder / rel, progress)
+            state = {"state_file": rel, "state_sha256": sha}
+        store.write_chunk(i, first, stop_frame, obs, problems + dive.problems[n_problems:],
+                          {**extra, **state})
+        if i:
+            store.drop_state(i - 1)
+        computed += 1
+        frames_done += rows
+        emit("frames", done=frames_done, total=n)
+        if stop_frame < stop:
+            break  # ended early inside this chunk: nothing after it to read
+    return computed, frames_done, t_compute
 
 
 def process_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dict[str, Any],

@@ -197,7 +197,8 @@ class ChunkStore:
                 self.discarded.append(f"{p}: {'checksum mismatch' if p.is_file() else 'missing'}"
                                       "; chunk discarded and computed again")
                 p.unlink(missing_ok=True)
-        listed = {c["file"] for c in kept}
+        # a chunk's file, and the SIFT tracker's state saved with it (.sift_chunks)
+        listed = {c["file"] for c in kept} | {c["state_file"] for c in kept if "state_file" in c}
         if self.chunk_dir.is_dir():
             for p in sorted(self.chunk_dir.iterdir()):
                 if p.relative_to(self.folder).as_posix() not in listed:
@@ -229,6 +230,15 @@ class ChunkStore:
                  **(extra or {})}
         self._list(entry)
         return entry
+
+    def drop_state(self, index: int) -> None:
+        """Forget chunk *index*'s saved tracker state (a later chunk's supersedes it)."""
+        for c in self.manifest["chunks"]:
+            if c["index"] == index and "state_file" in c:
+                rel = c.pop("state_file")
+                c.pop("state_sha256", None)
+                self._save()
+                (self.folder / rel).unlink(missing_ok=True)
 
     def _list(self, entry: dict[str, Any]) -> None:
         self.manifest["chunks"] = sorted(
