@@ -337,7 +337,9 @@ def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend
             columns["mono_range_m"] = mono[0]
             columns["mono_range_m_sd"] = np.sqrt(mono[1])
 
+    t_sonar = time.perf_counter()
     contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
+    t_sonar = time.perf_counter() - t_sonar
     fused_info: dict[str, Any] = {}
     if estimator != "none":
         # confidence: the video path's per-frame detection confidence (absent: 1 where valid)
@@ -347,6 +349,7 @@ def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend
     info = {"frames": int(len(frame)), "perception_s": elapsed,
             "perception_fps": len(frame) / elapsed if elapsed > 0 else float("nan"),
             "n_contacts": len(contacts), "estimator": estimator, "smooth": bool(smooth),
+            "sonar_s": t_sonar,  # the scan chain's share of stage 2 (its compile included)
             **fused_info}
     return Track(columns=columns, method=method, backend=backend, problems=problems,
                  contacts=contacts, info=info)

@@ -566,7 +566,8 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         # below: how this run went, not what it computed (differs between a clean and a
         # resumed run; everything above does not)
         "timings_s": {"open_and_checksum": t_open, "perception": s1["perception_s"],
-                      "estimation": t_estimate, "export": t_export, "plot": t_plot,
+                      "estimation": t_estimate, "sonar_in_estimation": tr.info["sonar_s"],
+                      "export": t_export, "plot": t_plot,
                       "annotate": t_video, "total": time.perf_counter() - t_start},
         "run": {"chunks": s1["chunks"], "chunks_reused": s1["chunks_reused"],
                 "chunks_computed": s1["chunks_computed"],
