@@ -5,7 +5,9 @@ command line; the 10-minute run's peak RSS (``getrusage``, the kernel's high-wat
 must be within 20 % of the 1-minute run's. The recordings loop one second rendered by
 ``fishtrack.make_dive`` (rendering 10 minutes would take half an hour) into an MPEG-4 file
 without truth or sonar; content does not change what memory the pipeline holds per batch.
-Slow: the 10-minute run is 18,000 frames of perception (about 12 minutes on two loaded
+Both runs compile every program (``--no-compile-cache``): with the user's cache, the shorter
+run could find all its programs there while the longer compiled stage 2 at its own padded
+length, and that compile's memory read as growth. Slow: the 10-minute run is 18,000 frames of perception (about 12 minutes on two loaded
 cores). ``FISHTRACK_MEMTEST_SIZE=WxH`` shrinks the frames for a quicker check.
 """
 
