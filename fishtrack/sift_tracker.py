@@ -734,6 +734,97 @@ def _batches(frames: Any, batch_size: int) -> Iterable[tuple[np.ndarray | None, 
             yield None, np.asarray(item)[None], None
 
 
+#: :func:`track_sift`'s columns, in its order.
+TRACK_COLUMNS = ("frame", "time_s", "valid", "x_px", "y_px", "bbox_x", "bbox_y", "bbox_w",
+                 "bbox_h", "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers",
+                 "log_scale_sd", "confidence", "lost", "reacquired")
+
+
+class SiftProgress:
+    """A tracker part-way through a recording: what carries over from one stretch of frames
+    to the next (:func:`step_frames`; a batch run saves it at each chunk boundary,
+    :mod:`fishtrack.batch.sift_chunks`).
+
+    Attributes:
+        tracker: the :class:`SiftTracker`.
+        index: rows the tracker has produced (its next row's ``frame``, counted from its start).
+        started: whether ``init`` ran (the first frame).
+    """
+
+    def __init__(self, tracker: "SiftTracker", index: int = 0, started: bool = False):
+        self.tracker = tracker
+        self.index = int(index)
+        self.started = bool(started)
+
+
+def step_frames(progress: SiftProgress, batches: Iterable, init_box, init_point,
+                problems: list[str], fps: float | None = None) -> dict[str, np.ndarray]:
+    """Step a tracker through a stretch of frames; their rows of :func:`track_sift`'s columns.
+
+    The one per-frame loop of :func:`track_sift` and of the resumable batch run. The first
+    frame the tracker sees initialises it from *init_box* / *init_point*; an undecoded frame
+    is stepped as NaN (reported as lost, a line in *problems*).
+
+    Args:
+        progress: the tracker and its row count, advanced in place.
+        batches: (times or None, frames, decoded-ok or None) batches (see ``_batches``).
+        init_box, init_point: the fish at the tracker's first frame.
+        problems: list the per-frame problem lines are appended to.
+        fps: frame rate for ``time_s`` where a batch carries no times (else NaN).
+
+    Returns:
+        The columns for these frames (``frame`` counted from the tracker's start); empty
+        columns when there was no frame.
+
+    Raises:
+        ValueError: the tracker's first frame was not decoded, or it cannot start there.
+    """
+    tracker = progress.tracker
+    rows: dict[str, list] = {k: [] for k in TRACK_COLUMNS}
+    for times, batch, decoded in batches:
+        for j in range(len(batch)):
+            index = progress.index
+            t = float(times[j]) if times is not None else (index / fps if fps else np.nan)
+            usable = decoded is None or bool(decoded[j])
+            if not progress.started:
+                if not usable:
+                    raise ValueError(f"frame {index}: the first frame was not decoded")
+                try:
+                    tracker.init(batch[j], init_box, init_point)
+                except ValueError as e:
+                    raise ValueError(f"frame {index}: {e}") from e
+                progress.started, ok, box = True, True, tuple(float(v) for v in init_box)
+            elif usable:
+                ok, box = tracker.update(batch[j])
+            else:
+                problems.append(f"frame {index}: not decoded, reported as lost")
+                ok, box = tracker.update(np.full(np.shape(batch[j]), np.nan, np.float32))
+            res = tracker.last if index > 0 and ok else None
+            point = tracker.point if ok else (np.nan, np.nan)
+            rows["frame"].append(index)
+            rows["time_s"].append(t)
+            rows["valid"].append(bool(ok))
+            rows["x_px"].append(point[0])
+            rows["y_px"].append(point[1])
+            for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box if ok else (np.nan,) * 4):
+                rows[k].append(v)
+            cen = res.centroid if res is not None else [np.nan, np.nan]
+            rows["centroid_x_px"].append(cen[0])
+            rows["centroid_y_px"].append(cen[1])
+            rows["n_matches"].append(res.n_matches if res is not None else 0)
+            rows["n_inliers"].append(res.n_inliers if res is not None else 0)
+            rows["log_scale_sd"].append(math.sqrt(tracker.log_scale_var) if ok else np.nan)
+            rows["confidence"].append(float(tracker.confidence))
+            rows["lost"].append(tracker.state == "lost")
+            rows["reacquired"].append(tracker.state == "reacquired")
+            progress.index += 1
+    columns = {k: np.asarray(v) for k, v in rows.items()}
+    columns["frame"] = columns["frame"].astype(np.int64)
+    for k in ("valid", "lost", "reacquired"):
+        columns[k] = columns[k].astype(bool)
+    return columns
+
+
 def track_sift(
     frames: Any,
     init_box,
@@ -787,54 +878,10 @@ def track_sift(
 
     tracker = SiftTracker(backend, config, color=color, tracker_config=tracker_config, detector=detector,
                           max_keypoints=max_keypoints)
-    rows: dict[str, list] = {k: [] for k in (
-        "frame", "time_s", "valid", "x_px", "y_px", "bbox_x", "bbox_y", "bbox_w", "bbox_h",
-        "centroid_x_px", "centroid_y_px", "n_matches", "n_inliers", "log_scale_sd", "confidence", "lost",
-        "reacquired")}
     problems: list[str] = []
-    index = 0
-    started = False
-    for times, batch, decoded in _batches(frames, batch_size):
-        for j in range(len(batch)):
-            t = float(times[j]) if times is not None else (index / fps if fps else np.nan)
-            usable = decoded is None or bool(decoded[j])
-            if not started:
-                if not usable:
-                    raise ValueError(f"frame {index}: the first frame was not decoded")
-                try:
-                    tracker.init(batch[j], init_box, init_point)
-                except ValueError as e:
-                    raise ValueError(f"frame {index}: {e}") from e
-                started, ok, box = True, True, tuple(float(v) for v in init_box)
-            elif usable:
-                ok, box = tracker.update(batch[j])
-            else:
-                problems.append(f"frame {index}: not decoded, reported as lost")
-                ok, box = tracker.update(np.full(np.shape(batch[j]), np.nan, np.float32))
-            res = tracker.last if index > 0 and ok else None
-            point = tracker.point if ok else (np.nan, np.nan)
-            rows["frame"].append(index)
-            rows["time_s"].append(t)
-            rows["valid"].append(bool(ok))
-            rows["x_px"].append(point[0])
-            rows["y_px"].append(point[1])
-            for k, v in zip(("bbox_x", "bbox_y", "bbox_w", "bbox_h"), box if ok else (np.nan,) * 4):
-                rows[k].append(v)
-            cen = res.centroid if res is not None else [np.nan, np.nan]
-            rows["centroid_x_px"].append(cen[0])
-            rows["centroid_y_px"].append(cen[1])
-            rows["n_matches"].append(res.n_matches if res is not None else 0)
-            rows["n_inliers"].append(res.n_inliers if res is not None else 0)
-            rows["log_scale_sd"].append(math.sqrt(tracker.log_scale_var) if ok else np.nan)
-            rows["confidence"].append(float(tracker.confidence))
-            rows["lost"].append(tracker.state == "lost")
-            rows["reacquired"].append(tracker.state == "reacquired")
-            index += 1
-    if not started:
+    progress = SiftProgress(tracker)
+    columns = step_frames(progress, _batches(frames, batch_size), init_box, init_point, problems, fps=fps)
+    if not progress.started:
         raise ValueError("track_sift: no frames")
-    columns = {k: np.asarray(v) for k, v in rows.items()}
-    columns["frame"] = columns["frame"].astype(np.int64)
-    for k in ("valid", "lost", "reacquired"):
-        columns[k] = columns[k].astype(bool)
     return Track(columns=columns, method="sift", backend=backend, problems=problems,
                  info={"recognition_config": tracker.config, "tracker_config": tracker.tracker_config})
