@@ -9,12 +9,11 @@ reprocessing"). The exit status is the number of recordings that failed (at most
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 import sys
 
 from ..core.config.batch import BatchConfig
-from ..core.config.camera import DEFAULT_HFOV_RAD, FishPrior
+from ._camera_options import add_camera_prior_options
 
 
 def add_tracking_options(p: argparse.ArgumentParser) -> None:
@@ -67,17 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "one subfolder per recording")
     add_tracking_options(p)
     pv = p.add_argument_group("plain videos (no metadata.json; ignored for dive folders)")
-    cam = pv.add_mutually_exclusive_group()
-    cam.add_argument("--focal-px", type=float, help="camera focal length in pixels (eq. 5.8)")
-    cam.add_argument("--hfov-deg", type=float,
-                     help="camera horizontal field of view in water, degrees (default "
-                          f"{math.degrees(DEFAULT_HFOV_RAD):g}, printed as such)")
-    pv.add_argument("--fish-length-m", type=float,
-                    help=f"fish body length prior L, metres (default {FishPrior().length_m:g}, "
-                         "printed as such)")
-    pv.add_argument("--fish-length-sd-m", type=float,
-                    help="sd of L, metres (default 7.9%% of L, the thesis's §5.4 size spread)")
-    pv.add_argument("--fps", type=float, help="frame rate (default: the container's)")
+    add_camera_prior_options(pv, fps_help="frame rate (default: the container's)")
     p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
                    help="frames of perception output per saved chunk (default "
                         f"{BatchConfig().chunk_frames}; rounded up to whole batches)")
