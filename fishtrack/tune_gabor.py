@@ -29,7 +29,8 @@ from .core.config.features import FeatureConfig, GaborConfig
 from .core.config.tuning import TuneConfig
 from .labels import Labels, labels_from_masks, rasterize, read_labels, write_coco_template
 
-__all__ = ["label_arrays", "split_labelled", "tune_gabor", "heldout_scores",
+__all__ = ["BAND_NAMES", "label_arrays", "band_arrays", "split_labelled", "tune_gabor",
+           "heldout_scores", "judge_fit",
            "save_feature_config", "load_feature_config", "read_frames", "write_figures",
            "write_label_template", "tune_from_labels"]
 
@@ -46,7 +47,7 @@ def label_arrays(labels: Labels, indices, height: int, width: int
     pos = np.zeros(n, np.float32)
     box = np.zeros((n, 4), np.float32)
     for k, i in enumerate(indices):
-        fish = labels.frames[int(i)]
+        fish = [a for a in labels.frames[int(i)] if a.name.strip().lower() not in BAND_NAMES]
         if not fish:
             continue
         f = max(fish, key=lambda a: a.box[2] * a.box[3])
@@ -60,6 +61,33 @@ def label_arrays(labels: Labels, indices, height: int, width: int
         pos[k] = 1.0
         box[k] = (x, y, x + w, y + h)
     return mask, centre, side, pos, box
+
+
+#: Label names (any case) that mark a fish's tail band and body band, not a fish: the
+#: index of their plane in :func:`band_arrays`.
+BAND_NAMES = {"tail": 0, "body": 1}
+
+
+def band_arrays(labels: Labels, indices, height: int, width: int) -> np.ndarray | None:
+    """(N, 2, H, W) float32 masks of the tail and body bands drawn on frames ``indices`` (a
+    box or polygon named "tail" or "body" beside the fish), or None when no frame has one;
+    an empty plane is a band not drawn on that frame.
+
+    Raises:
+        ValueError: a band drawn on a frame without a fish (named).
+    """
+    out = np.zeros((len(indices), 2, height, width), np.float32)
+    seen = False
+    for k, i in enumerate(indices):
+        shapes = labels.frames[int(i)]
+        bands = [a for a in shapes if a.name.strip().lower() in BAND_NAMES]
+        if bands and len(bands) == len(shapes):
+            raise ValueError(f"{labels.source}: frame {i}: a tail/body band is drawn but no fish")
+        for a in bands:
+            j = BAND_NAMES[a.name.strip().lower()]
+            out[k, j] = np.maximum(out[k, j], rasterize((a,), height, width))
+            seen = True
+    return out if seen else None
 
 
 def split_labelled(labels: Labels, heldout_fraction: float = TuneConfig.heldout_fraction
@@ -82,7 +110,8 @@ def split_labelled(labels: Labels, heldout_fraction: float = TuneConfig.heldout_
 
 
 def tune_gabor(frames: np.ndarray, mask, centre, side, positive, config: FeatureConfig | None = None,
-               tune: TuneConfig | None = None, backend: str = "jax") -> dict[str, Any]:
+               tune: TuneConfig | None = None, backend: str = "jax", *,
+               bands: np.ndarray | None = None) -> dict[str, Any]:
     """Fit σx, σy, T, φ and ψ of ``config.gabor`` to labelled frames.
 
     Args:
@@ -91,6 +120,7 @@ def tune_gabor(frames: np.ndarray, mask, centre, side, positive, config: Feature
         config: the preset to start from (``FeatureConfig.tuned()`` when None); its static
             layout (kernel size, bank, polarity, threshold) is kept.
         tune: ``TuneConfig``. backend: "jax" (optimistix BFGS) or "torch" (LBFGS).
+        bands: optional (N, 2, H, W) tail and body band masks (:func:`band_arrays`).
 
     Returns:
         the backend's ``fit_gabor`` dict (``gabor``, ``initial_loss``, ``fitted_loss``,
@@ -109,7 +139,11 @@ def tune_gabor(frames: np.ndarray, mask, centre, side, positive, config: Feature
     x = frames.astype(np.float32) / 255.0 if frames.dtype == np.uint8 else frames.astype(np.float32)
     be = get_backend(backend)
     enhanced, _ = be.preprocess(x, cfg.preprocess)
-    return be.fit_gabor(enhanced, mask, centre, side, positive, cfg, tune or TuneConfig())
+    if bands is not None and np.shape(bands) != (mask.shape[0], 2) + mask.shape[1:]:
+        raise ValueError(f"tune_gabor: band masks {np.shape(bands)} and label masks "
+                         f"{mask.shape} disagree")
+    return be.fit_gabor(enhanced, mask, centre, side, positive, cfg, tune or TuneConfig(),
+                        bands=bands)
 
 
 def heldout_scores(frames: np.ndarray, box: np.ndarray, positive: np.ndarray,
@@ -132,6 +166,19 @@ def heldout_scores(frames: np.ndarray, box: np.ndarray, positive: np.ndarray,
         "position_error_px": float(err[vp].mean()) if vp.any() else float("nan"),
         "false_alarm": float(valid[~pos].mean()) if (~pos).any() else float("nan"),
     }
+
+
+def judge_fit(frames: np.ndarray, box: np.ndarray, positive: np.ndarray, start: FeatureConfig,
+              fitted: FeatureConfig, backend: str = "jax"
+              ) -> tuple[bool, dict[str, float], dict[str, float]]:
+    """The command's decision: (keep the fit?, the start's :func:`heldout_scores`, the fit's)
+    on held-out frames. The fit is kept only when the hard path, run here on both, detects
+    the fish more often with it; a fit that equals the start is never "kept"."""
+    before = heldout_scores(frames, box, positive, start, backend)
+    if fitted.gabor == start.gabor:
+        return False, before, dict(before)
+    after = heldout_scores(frames, box, positive, fitted, backend)
+    return bool(after["detection"] > before["detection"]), before, after
 
 
 def save_feature_config(path: str | pathlib.Path, gabor_cfg: GaborConfig,
@@ -355,11 +402,10 @@ def tune_from_labels(source: str | pathlib.Path, out: str | pathlib.Path,
     cfg = FeatureConfig.tuned() if preset == "tuned" else FeatureConfig.thesis()
     echo(f"{len(fit_idx)} frames to fit ({int(pos.sum())} with the fish), {len(held_idx)} held "
          f"out ({int(hpos.sum())} with the fish); backend {backend}")
-    res = tune_gabor(fit_f, mask, centre, side, pos, cfg, tune, backend)
+    bands = band_arrays(lab, fit_idx, h, w)
+    res = tune_gabor(fit_f, mask, centre, side, pos, cfg, tune, backend, bands=bands)
     fitted = dataclasses.replace(cfg, gabor=res["gabor"])
-    before = heldout_scores(held_f, hbox, hpos, cfg, backend)
-    after = heldout_scores(held_f, hbox, hpos, fitted, backend)
-    improved = after["detection"] > before["detection"]
+    improved, before, after = judge_fit(held_f, hbox, hpos, cfg, fitted, backend)
     g = res["gabor"]
     echo(f"fitted: sigma_x={g.sigma_x:.3f} sigma_y={g.sigma_y:.3f} period={g.period:.3f} "
          f"orientation={g.orientation:.3f} rad phase={g.carrier_phase:.3f} rad; surrogate loss "

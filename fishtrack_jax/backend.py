@@ -142,22 +142,22 @@ class JaxBackend:
         return _host(_gabor_response(self._put(enhanced, jnp.float32), config or GaborConfig()))
 
     def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
-                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None
-                  ) -> dict[str, Any]:
+                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None, *,
+                  bands=None) -> dict[str, Any]:
         from .gabor_fit import fit_gabor
 
         return fit_gabor(enhanced, label_mask, centre, scale, positive, feature_config,
-                         tune_config)
+                         tune_config, bands)
 
     def surrogate_loss(self, theta, enhanced, label_mask, centre, scale, positive,
                        feature_config: FeatureConfig, tune_config: TuneConfig,
-                       temperature: float) -> tuple[float, np.ndarray]:
+                       temperature: float, *, bands=None) -> tuple[float, np.ndarray]:
         from .gabor_fit import loss_and_grad
 
         f = lambda a: self._put(np.asarray(a, np.float32), jnp.float32)  # noqa: E731
         loss, grad = loss_and_grad(f(theta), f(enhanced), f(label_mask), f(centre), f(scale),
                                    f(positive), feature_config, tune_config,
-                                   jnp.float32(temperature))
+                                   jnp.float32(temperature), None if bands is None else f(bands))
         return float(loss), np.asarray(grad)
 
     # --- SIFT recognition ------------------------------------------------------------------

@@ -9,27 +9,46 @@ keeps every step but makes it soft:
    periods scaled together, the orientations rotated together);
 2. min–max normalisation (§2.4), then S = sigmoid((n − threshold) / τ), the threshold at the
    temperature τ annealed towards the hard threshold (``TuneConfig.temperatures``);
-3. soft projection curves: H_v(y) = Σ_x S, the soft tail-row selection
-   r(y) = sigmoid((H_v − A) / τ_c) (eq. 2.13's "H_v > A"), H_h(x) = Σ_y S·r and the soft
-   band columns c(x) = sigmoid((H_h − body_min_count) / τ_c);
-4. the selected band mask M = S·r·c and the fish position, M's centroid.
+3. the soft projection search, a twin of ``projection.segment`` step by step: the row
+   histogram H_v, soft "H_v > A" (counts are soft-thresholded midway between the integers
+   around the hard threshold, at ``count_temperature``), bridged by a max/min closing, and
+   the run around the peak row (``soft_run_around``: the smallest membership on the way,
+   ``and`` → ``min``); the column histogram H_h in those rows, the tail columns (the run
+   around its spike above ``tail_column_fraction`` of it), the fish's columns (the bridged
+   run of columns with ``body_min_count`` pixels), the body on the side with more mass
+   (soft, ``side_temperature``), and the rows refined by the tail's column strip;
+4. the soft lines and position, a twin of the hard path's (eq. 2.20–2.21, §5.2): per tail
+   row the midpoint of its first and last pixel in the tail columns (``soft_extent``: the
+   expected first and last "on" entry), per body column the same over the tail rows,
+   weighted least-squares lines refitted ``line_refits`` times on soft inliers, their
+   intersection, and the position moved along the body line towards its far end (the soft
+   last inlier column) and across it, as ``features.extract_features`` does. On synthetic
+   dives it lands within a few pixels of the hard path's position (tested).
 
 Loss against the labels (label mask L, centre, long side ℓ, positive flag), on frames with
-the fish: ``w_iou·(1 − IoU(R, L))`` with R = r·c the soft band box the projection search
-selects; ``w_precision·(1 − Σ M·L / Σ M)``, the share of the thresholded band mass off the
-fish (a matched filter minimises it; an overlap of M itself would reward a blur filling the
-silhouette); ``w_pos·|p − centre|² / ℓ²``. On all frames, negatives included, a detection
-Brier score ``w_det·(found − positive)²``, where "found" is the soft version of the hard
-path's tail-row test (at least ``min_tail_rows`` rows, at most ``max_tail_fraction`` of the
-frame).
+the fish: ``w_iou·(1 − IoU(R, L))`` with R the soft band box the projection search selects
+(tail rows × the fish's columns); ``w_precision·(1 − Σ M·L / Σ M)`` with M = S·R, the share
+of the thresholded band mass off the fish (a matched filter minimises it; an overlap of M
+itself would reward a blur filling the silhouette); ``w_pos·e²/(1 + e²)``, e = |p − centre|
+/ ℓ with p the position as the hard path computes it (before, the centroid of M, which is
+not where the hard path puts the fish: the brown-water fit found the fish more often but
+28 → 42 px off); and where the labels carry tail and body boxes, ``w_band·(1 − IoU)`` of
+the soft tail band (tail rows × tail columns) and body band with them. On all frames,
+negatives included, a detection Brier score ``w_det·(found − positive)²``, "found" the soft
+"tail and body found" (tail rows at least ``min_tail_rows``, at most ``max_tail_fraction``
+of the frame; at least ``min_body_cols`` body columns). The slope test of §2.4 (off by
+default) and Canny (the soft path takes the thresholded pixels' extremes for the edges')
+have no twin.
 
 Parameters are free reals θ = (z_σx, z_σy, z_T, φ, ψ) mapped into their bounds by a logistic
 (σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
 φ and ψ are free, wrapped into [0, π / n_orientations) and [−π, π) at the end. A cheap
 screen scores the starts over orientation and period and the preset in one batched call at
 the coldest temperature; the best ``refine_starts`` of them are refined together (``vmap``
-over the starts of one optimistix BFGS solve) at each temperature in turn, the whole batch
-of labelled frames in one jit-compiled loss. The torch twin is ``fishtrack_torch.gabor_fit``
+over the starts of one optimistix BFGS solve) at each temperature in turn (ψ freed in the
+last), the whole batch of labelled frames in one jit-compiled loss. The frames' FFTs are
+taken once a fit (``image_spectra``); each evaluation transforms only the kernels and
+inverts the products. The torch twin is ``fishtrack_torch.gabor_fit``
 (LBFGS on the same loss, the refined starts one after another).
 """
 
@@ -38,7 +57,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -52,8 +71,15 @@ from fishtrack.core.gabor_search import (bounds, screen_candidates, starts,
 
 from . import gabor
 
-__all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "soft_path",
-           "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
+#: Added to the sums of soft masses that divide (an empty row or column).
+_TINY = 1e-12
+#: Floor of 1 − w before its logarithm in :func:`soft_extent` (float32 resolves 1 − 1e-7).
+_OFF_FLOOR = 1e-7
+
+__all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "SoftPath",
+           "image_spectra", "bank_response", "soft_run_around", "count_above",
+           "count_at_least", "soft_dilate", "soft_close", "soft_extent", "soft_search",
+           "soft_lines", "soft_path", "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
 
 
 def _physical(theta, gabor_cfg: GaborConfig, tune: TuneConfig):
@@ -94,39 +120,304 @@ def bank_params(theta, gabor_cfg: GaborConfig, tune: TuneConfig) -> gabor.GaborP
         phase=psi * one)
 
 
-def soft_path(theta, enhanced, feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
-    """The soft mirror of the feature path: (S, M, position (B, 2), found (B,), band box R).
+class SoftPath(NamedTuple):
+    """The soft mirror's intermediate results (leading axis B).
+
+    Attributes:
+        soft: (B, H, W) the sigmoid-thresholded response S.
+        rows: (B, H) soft tail rows (the run around the row-histogram peak, refined by the
+            tail strip, as ``projection.segment``).
+        tail_cols, body_cols, fish_cols: (B, W) soft tail columns, body columns (the side
+            with more mass) and the fish's columns (their bridged run around the spike).
+        position: (B, 2) the fish position (x, y) as the hard path computes it: the tail and
+            body lines' intersection moved along and across the body line.
+        tail_line, body_line: (B, 2) (a, b) of x = a + b·y and y = a + b·x.
+        intersection: (B, 2). found: (B,) soft "tail and body found".
+        side_right: (B,) soft "the body lies right of the tail".
+    """
+
+    soft: jax.Array
+    rows: jax.Array
+    tail_cols: jax.Array
+    body_cols: jax.Array
+    fish_cols: jax.Array
+    position: jax.Array
+    tail_line: jax.Array
+    body_line: jax.Array
+    intersection: jax.Array
+    found: jax.Array
+    side_right: jax.Array
+
+
+def image_spectra(enhanced, gabor_cfg: GaborConfig):
+    """The frames' real FFTs as ``gabor.gabor_filter`` takes them (polarity applied, mean
+    removed, reflect-101 border, padded to ``gabor.fft_sizes``) and their means: constant
+    during a fit, so taken once instead of at every loss evaluation."""
+    x = 1.0 - enhanced if gabor_cfg.polarity < 0 else enhanced
+    b, h, w = x.shape
+    k = int(gabor_cfg.ksize)
+    ny, nx = gabor.fft_sizes(h, w, k, k)
+    mean = jnp.mean(x, axis=(1, 2))
+    padded = gabor._fft_input(x - mean[:, None, None], k // 2, k // 2, ny, nx, "reflect")
+    return jnp.fft.rfft2(padded), mean
+
+
+def bank_response(spectra, mean, kernels, h: int, w: int):
+    """(B, H, W) ``gabor.gabor_filter``'s response (the maximum over the bank) from
+    :func:`image_spectra`: one inverse FFT a (frame, filter), as the hard path."""
+    ny, nx = gabor.fft_sizes(h, w, kernels.shape[1], kernels.shape[2])
+    fk = jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))
+    full = jnp.fft.irfft2(spectra[:, None] * fk[None], s=(ny, nx))
+    offset = mean[:, None] * jnp.sum(kernels, axis=(1, 2))[None, :]
+    out = full[:, 0, :h, :w] + offset[:, 0, None, None]
+    for j in range(1, kernels.shape[0]):
+        out = jnp.maximum(out, full[:, j, :h, :w] + offset[:, j, None, None])
+    return out
+
+
+def _take(a, idx):
+    return jnp.take_along_axis(a, idx[:, None], axis=1)[:, 0]
+
+
+def soft_run_around(p, centre):
+    """Soft twin of ``projection.run_around``: the membership of each index in the run around
+    ``centre`` (B,) int is the smallest p from the centre to it (``and`` → ``min``; a product
+    would decay along a long run of memberships just below 1). A masked minimum over (B, N,
+    N): ``lax.cummin`` lowers to an associative scan whose gradient took minutes to compile."""
+    n = p.shape[1]
+    c = centre.astype(jnp.int32)[:, None, None]
+    x = jnp.arange(n, dtype=jnp.int32)[None, :, None]  # the index asked about
+    k = jnp.arange(n, dtype=jnp.int32)[None, None, :]  # the indices on the way
+    between = (k >= jnp.minimum(c, x)) & (k <= jnp.maximum(c, x))
+    return jnp.min(jnp.where(between, p[:, None, :], jnp.ones((), p.dtype)), axis=2)
+
+
+def count_above(h, a: float, tau: float):
+    """Soft "count h > a" for counts of (soft) pixels: 1/2 midway between the integers
+    around the hard threshold (h > a ⇔ h ≥ ⌊a⌋ + 1), at temperature τ."""
+    return jax.nn.sigmoid((h - (math.floor(a) + 0.5)) / tau)
+
+
+def count_at_least(h, c: float, tau: float):
+    """Soft "count h ≥ c" (h ≥ c ⇔ h > ⌈c⌉ − 1), midway as :func:`count_above`."""
+    return count_above(h, math.ceil(c) - 1.0, tau)
+
+
+def _shift(x, s: int, fill: float):
+    if s == 0:
+        return x
+    pad = jnp.full((x.shape[0], abs(s)), fill, x.dtype)
+    return (jnp.concatenate([pad, x[:, :-s]], axis=1) if s > 0
+            else jnp.concatenate([x[:, -s:], pad], axis=1))
+
+
+def soft_dilate(p, r: int):
+    """Maximum over a window of 2r + 1 (zeros outside): the soft twin of widening a mask."""
+    out = p
+    for s in range(1, int(r) + 1):
+        out = jnp.maximum(out, jnp.maximum(_shift(p, s, 0.0), _shift(p, -s, 0.0)))
+    return out
+
+
+def soft_close(p, gap: int):
+    """Soft twin of ``projection.close_1d``: max/min in place of or/and."""
+    if gap <= 0:
+        return p
+    dil = soft_dilate(p, gap)
+    ero = dil
+    for s in range(1, int(gap) + 1):
+        ero = jnp.minimum(ero, jnp.minimum(_shift(dil, s, 1.0), _shift(dil, -s, 1.0)))
+    return jnp.maximum(ero, p)
+
+
+def soft_extent(weights, coords):
+    """Soft (first, last) of ``coords`` (N,) along the last axis of ``weights`` (…, N) in
+    [0, 1] (the hard path's outermost edge pixels, the body line's extreme inlier): the
+    expected coordinate of the first entry that is on, p(x) = w(x)·Π_{x' < x}(1 − w(x')),
+    and of the last. Far entries of tiny weight shift it by their weight, not exponentially
+    as in a log-sum-exp."""
+    coords = coords.reshape((1,) * (weights.ndim - 1) + coords.shape)
+    l1 = jnp.log(jnp.clip(1.0 - weights, _OFF_FLOOR, 1.0))
+    cs = jnp.cumsum(l1, axis=-1)
+    p_first = weights * jnp.exp(cs - l1)  # Σ over x' < x
+    p_last = weights * jnp.exp(cs[..., -1:] - cs)  # Σ over x' > x
+    first = jnp.sum(p_first * coords, -1) / (jnp.sum(p_first, -1) + _TINY)
+    last = jnp.sum(p_last * coords, -1) / (jnp.sum(p_last, -1) + _TINY)
+    return first, last
+
+
+def _weighted_line(t, s, w, eps: float):
+    """Weighted least squares s = a + b·t per frame, centred form (``lines.fit_line``)."""
+    n = jnp.sum(w, axis=1) + eps
+    tm = jnp.sum(w * t, axis=1) / n
+    sm = jnp.sum(w * s, axis=1) / n
+    dt = t - tm[:, None]
+    b = jnp.sum(w * dt * (s - sm[:, None]), axis=1) / (jnp.sum(w * dt * dt, axis=1) + eps)
+    return sm - b * tm, b
+
+
+def _robust_line(t, s, w0, fcfg: FeatureConfig, tune: TuneConfig):
+    """``lines.fit_line_refined`` with soft inliers: refit ``line_refits`` times with the
+    weights times sigmoid((inlier_px − |residual|) / inlier_temperature)."""
+    a, b = _weighted_line(t, s, w0, tune.mass_eps)
+    w = w0
+    for _ in range(int(fcfg.line_refits)):
+        res = jnp.abs(s - (a[:, None] + b[:, None] * t))
+        w = w0 * jax.nn.sigmoid((fcfg.line_inlier_px - res) / tune.inlier_temperature)
+        a, b = _weighted_line(t, s, w, tune.mass_eps)
+    return a, b, w
+
+
+def soft_search(s, feature_cfg: FeatureConfig, tune: TuneConfig):
+    """Soft twin of ``projection.segment`` on the soft binary image S (B, H, W): (rows, tail
+    columns, body columns, fish columns, side_right, tail found, body found)."""
+    pc = feature_cfg.projection
+    tc, tr = tune.count_temperature, tune.rows_temperature
+    h, w = s.shape[1], s.shape[2]
+    hv = jnp.sum(s, axis=2)  # eq. 2.13's row histogram
+    peak = jax.lax.stop_gradient(jnp.argmax(hv, axis=1)).astype(jnp.int32)  # eq. 2.14
+    above = count_above(hv, pc.tail_width_a, tc)
+    rows0 = soft_run_around(soft_close(above, int(pc.tail_gap)), peak)
+    hh = jnp.sum(s * rows0[:, :, None], axis=1)  # the column histogram in the tail rows
+    xpk = jax.lax.stop_gradient(jnp.argmax(hh, axis=1)).astype(jnp.int32)
+    hpk = jnp.max(hh, axis=1)
+    tail_cols = soft_run_around(
+        jax.nn.sigmoid((hh - pc.tail_column_fraction * hpk[:, None]) / tc), xpk)
+    present = count_at_least(hh, pc.body_min_count, tc)
+    fish = soft_run_around(jnp.maximum(soft_close(present, int(pc.body_gap)), tail_cols), xpk)
+    cols = jnp.arange(w, dtype=jnp.int32)[None, :]
+    left = (cols < xpk[:, None]).astype(s.dtype) * fish * (1.0 - tail_cols)
+    right = (cols > xpk[:, None]).astype(s.dtype) * fish * (1.0 - tail_cols)
+    side_right = jax.nn.sigmoid((jnp.sum(right * hh, 1) - jnp.sum(left * hh, 1))
+                                / tune.side_temperature)
+    body_cols = present * (side_right[:, None] * right + (1.0 - side_right[:, None]) * left)
+    # The refinement: rows where the tail's column strip holds pixels, around the peak.
+    strip = jnp.sum(s * tail_cols[:, None, :], axis=2)
+    strip_on = soft_close(count_at_least(strip, 1.0, tc), int(pc.tail_gap))
+    centre = jnp.where(jax.lax.stop_gradient(_take(strip_on, peak)) > 0.5, peak,
+                       jax.lax.stop_gradient(jnp.argmax(strip, axis=1)).astype(jnp.int32))
+    tail0 = _take(above, peak)
+    rows = jnp.maximum(rows0, soft_run_around(strip_on, centre) * tail0[:, None])
+    n_rows = jnp.sum(rows, axis=1)
+    tail_found = (tail0 * count_at_least(n_rows, pc.min_tail_rows, tr)
+                  * jax.nn.sigmoid((pc.max_tail_fraction * h - n_rows) / tr))
+    body_found = tail_found * count_at_least(jnp.sum(body_cols, 1), pc.min_body_cols, tr)
+    return rows, tail_cols, body_cols, fish, side_right, tail_found, body_found
+
+
+def soft_lines(s, rows, tail_cols, body_cols, side_right, feature_cfg: FeatureConfig,
+               tune: TuneConfig):
+    """Soft twin of the hard path's centre points, lines and position (eq. 2.20–2.21, §5.2):
+    (position (B, 2), tail (a, b), body (a, b), intersection (B, 2))."""
+    fc, tc = feature_cfg, tune.count_temperature
+    h, w = s.shape[1], s.shape[2]
+    ys = jnp.arange(h, dtype=s.dtype)
+    xs = jnp.arange(w, dtype=s.dtype)
+    # eq. 2.20, tail: per row the midpoint of the outermost pixels in the tail columns
+    # (widened by tail_margin_px, as the hard path's edge search).
+    tmask = s * soft_dilate(tail_cols, int(fc.tail_margin_px))[:, None, :]
+    x_lo, x_hi = soft_extent(tmask, xs)
+    w_tail = rows * count_at_least(jnp.sum(tmask, axis=2), 2.0, tc)
+    xc = jnp.where(w_tail > _TINY, 0.5 * (x_lo + x_hi), 0.0)
+    # body: per column the midpoint of the outermost pixels in the tail rows.
+    bmask = s * rows[:, :, None] * body_cols[:, None, :]
+    y_lo, y_hi = soft_extent(jnp.swapaxes(bmask, 1, 2), ys)
+    w_body = body_cols * count_at_least(jnp.sum(bmask, axis=1), 2.0, tc)
+    yc = jnp.where(w_body > _TINY, 0.5 * (y_lo + y_hi), 0.0)
+    yy = jnp.broadcast_to(ys[None, :], xc.shape)
+    xx = jnp.broadcast_to(xs[None, :], yc.shape)
+    ta, tb, _ = _robust_line(yy, xc, w_tail, fc, tune)
+    ba, bb, wb = _robust_line(xx, yc, w_body, fc, tune)
+    den = 1.0 - tb * bb
+    den = jnp.where(jnp.abs(den) > 1e-3, den, jnp.where(den < 0, -1e-3, 1e-3))
+    ix = (ta + tb * ba) / den
+    inter = jnp.stack([ix, ba + bb * ix], axis=1)
+    # The body line's far end: its extreme inlier column on the body's side.
+    bx_lo, bx_hi = soft_extent(wb, xs)
+    norm = jnp.sqrt(1.0 + bb * bb)
+    across = jnp.stack([-bb, jnp.ones_like(bb)], axis=1) / norm[:, None]  # towards the belly
+
+    def placed(far_x, sign):
+        vec = jnp.stack([far_x, ba + bb * far_x], axis=1) - inter
+        length = jnp.sqrt(jnp.sum(vec * vec, axis=1) + 1e-6)
+        dvec = sign * jnp.stack([jnp.ones_like(bb), bb], axis=1) / norm[:, None]
+        return (inter + (fc.body_offset_fraction * length)[:, None] * dvec
+                + (fc.body_offset_across_fraction * length)[:, None] * across)
+
+    sr = side_right[:, None]
+    position = sr * placed(bx_hi, 1.0) + (1.0 - sr) * placed(bx_lo, -1.0)
+    return position, jnp.stack([ta, tb], 1), jnp.stack([ba, bb], 1), inter
+
+
+def _soft_from_spectra(theta, spectra, mean, h: int, w: int, feature_cfg: FeatureConfig,
+                       tune: TuneConfig, temperature) -> SoftPath:
+    g, pc = feature_cfg.gabor, feature_cfg.projection
+    kernels = gabor.gabor_bank(bank_params(theta, g, tune), g.ksize, g.zero_mean)
+    norm, _ = gabor.normalize_response(bank_response(spectra, mean, kernels, h, w))
+    s = gabor.soft_threshold(norm, pc.threshold, temperature)
+    rows, tcols, bcols, fish, side, tail_found, body_found = soft_search(s, feature_cfg, tune)
+    pos, tl, bl, inter = soft_lines(s, rows, tcols, bcols, side, feature_cfg, tune)
+    return SoftPath(s, rows, tcols, bcols, fish, pos, tl, bl, inter, body_found, side)
+
+
+def soft_path(theta, enhanced, feature_cfg: FeatureConfig, tune: TuneConfig,
+              temperature) -> SoftPath:
+    """The soft mirror of the feature path (see the module docstring).
 
     Args:
         theta: (5,) free parameters. enhanced: (B, H, W) pre-processed frames.
-        feature_cfg: the path's static settings (bank layout, threshold, A, counts).
+        feature_cfg: the path's static settings (bank layout, threshold, A, counts, lines).
         temperature: the sigmoid threshold's temperature (traced scalar).
     """
-    g, pc = feature_cfg.gabor, feature_cfg.projection
-    params = bank_params(theta, g, tune)
-    resp = gabor.gabor_filter(enhanced.astype(jnp.result_type(theta)), g, params)
-    norm, _ = gabor.normalize_response(resp)
-    s = gabor.soft_threshold(norm, pc.threshold, temperature)
-    tc = tune.count_temperature
-    hv = jnp.sum(s, axis=2)  # (B, H), eq. 2.13's row histogram
-    r = jax.nn.sigmoid((hv - pc.tail_width_a) / tc)
-    hh = jnp.sum(s * r[:, :, None], axis=1)  # (B, W), the column histogram in the rows
-    c = jax.nn.sigmoid((hh - pc.body_min_count) / tc)
-    m = s * r[:, :, None] * c[:, None, :]
-    h, w = s.shape[1], s.shape[2]
-    ys = jnp.arange(h, dtype=s.dtype)[None, :, None]
-    xs = jnp.arange(w, dtype=s.dtype)[None, None, :]
-    mass = jnp.sum(m, axis=(1, 2)) + tune.mass_eps
-    pos = jnp.stack([jnp.sum(m * xs, axis=(1, 2)) / mass, jnp.sum(m * ys, axis=(1, 2)) / mass], 1)
-    n_rows = jnp.sum(r, axis=1)
-    tr = tune.rows_temperature
-    found = (jax.nn.sigmoid((n_rows - pc.min_tail_rows) / tr)
-             * jax.nn.sigmoid((pc.max_tail_fraction * h - n_rows) / tr))
-    return s, m, pos, found, r[:, :, None] * c[:, None, :]
+    x = enhanced.astype(jnp.result_type(theta))
+    spectra, mean = image_spectra(x, feature_cfg.gabor)
+    return _soft_from_spectra(theta, spectra, mean, x.shape[1], x.shape[2], feature_cfg, tune,
+                              temperature)
+
+
+def _soft_iou(region, mask, eps):
+    inter = jnp.sum(region * mask, axis=(1, 2))
+    return inter / (jnp.sum(region, axis=(1, 2)) + jnp.sum(mask, axis=(1, 2)) - inter + eps)
+
+
+def _loss(sp: SoftPath, label_mask, centre, scale, positive, bands, tune: TuneConfig):
+    lm = label_mask.astype(sp.soft.dtype)
+    eps = tune.mass_eps
+    # The band box the projection search finds (soft tail rows × the fish's columns).
+    region = sp.rows[:, :, None] * sp.fish_cols[:, None, :]
+    iou = _soft_iou(region, lm, eps)
+    # The share of the thresholded band mass on the fish: a matched filter maximises it
+    # (a blur that fills the silhouette does not, unlike an overlap of the mask itself).
+    m = sp.soft * region
+    precision = jnp.sum(m * lm, axis=(1, 2)) / (jnp.sum(m, axis=(1, 2)) + eps)
+    if tune.position_estimate == "centroid":  # the band mass's centroid (the old surrogate)
+        h, w = m.shape[1], m.shape[2]
+        mass = jnp.sum(m, axis=(1, 2)) + eps
+        ys = jnp.arange(h, dtype=m.dtype)[None, :, None]
+        xs = jnp.arange(w, dtype=m.dtype)[None, None, :]
+        pos = jnp.stack([jnp.sum(m * xs, axis=(1, 2)) / mass,
+                         jnp.sum(m * ys, axis=(1, 2)) / mass], axis=1)
+    else:  # the hard path's estimate: the lines' intersection moved along the body line
+        pos = sp.position
+    e2 = jnp.sum((pos - centre) ** 2, axis=1) / jnp.maximum(scale, 1.0) ** 2
+    err = e2 / (1.0 + e2)  # bounded: lines that miss by far cannot swamp the fit
+    pf = positive.astype(m.dtype)
+    per = (tune.weight_iou * (1.0 - iou) + tune.weight_precision * (1.0 - precision)
+           + tune.weight_position * err)
+    if bands is not None:  # the tail and body bands where the labels carry them
+        bm = bands.astype(m.dtype)
+        has = (jnp.sum(bm, axis=(2, 3)) > 0).astype(m.dtype)  # (B, 2)
+        t_iou = _soft_iou(sp.rows[:, :, None] * sp.tail_cols[:, None, :], bm[:, 0], eps)
+        b_iou = _soft_iou(sp.rows[:, :, None] * sp.body_cols[:, None, :], bm[:, 1], eps)
+        per = per + tune.weight_band * (has[:, 0] * (1.0 - t_iou) + has[:, 1] * (1.0 - b_iou))
+    fit = jnp.sum(pf * per) / jnp.maximum(jnp.sum(pf), 1.0)
+    # Brier score, bounded: one hopeless frame cannot swamp the fit as a log-loss would.
+    det = jnp.mean((sp.found - pf) ** 2)
+    return fit + tune.weight_detection * det
 
 
 def surrogate_loss(theta, enhanced, label_mask, centre, scale, positive,
-                   feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+                   feature_cfg: FeatureConfig, tune: TuneConfig, temperature, bands=None):
     """The scalar loss of θ against the labels (see the module docstring).
 
     Args:
@@ -134,44 +425,42 @@ def surrogate_loss(theta, enhanced, label_mask, centre, scale, positive,
         centre: (B, 2) label centres (x, y). scale: (B,) label long sides (px, > 0).
         positive: (B,) float, 1 where the frame shows the fish, 0 on labelled negatives.
         feature_cfg, tune: static settings. temperature: traced scalar.
+        bands: optional (B, 2, H, W) tail and body band masks (an empty one: not labelled).
     """
-    _, m, pos, found, region = soft_path(theta, enhanced, feature_cfg, tune, temperature)
-    lm = label_mask.astype(m.dtype)
-    # The band box the projection search finds (soft rows × soft columns) against the label.
-    inter = jnp.sum(region * lm, axis=(1, 2))
-    union = jnp.sum(region, axis=(1, 2)) + jnp.sum(lm, axis=(1, 2)) - inter + tune.mass_eps
-    iou = inter / union
-    # The share of the thresholded band mass on the fish: a matched filter maximises it
-    # (a blur that fills the silhouette does not, unlike an overlap of the mask itself).
-    precision = jnp.sum(m * lm, axis=(1, 2)) / (jnp.sum(m, axis=(1, 2)) + tune.mass_eps)
-    err2 = jnp.sum((pos - centre) ** 2, axis=1) / jnp.maximum(scale, 1.0) ** 2
-    pf = positive.astype(m.dtype)
-    n_pos = jnp.maximum(jnp.sum(pf), 1.0)
-    fit = jnp.sum(pf * (tune.weight_iou * (1.0 - iou) + tune.weight_precision * (1.0 - precision)
-                        + tune.weight_position * err2)) / n_pos
-    # Brier score, bounded: one hopeless frame cannot swamp the fit as a log-loss would.
-    det = jnp.mean((found - pf) ** 2)
-    return fit + tune.weight_detection * det
+    sp = soft_path(theta, enhanced, feature_cfg, tune, temperature)
+    return _loss(sp, label_mask, centre, scale, positive, bands, tune)
+
+
+def _spectral_loss(theta, data, feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+    spectra, mean, label_mask, centre, scale, positive, bands = data
+    h, w = label_mask.shape[1], label_mask.shape[2]
+    sp = _soft_from_spectra(theta, spectra, mean, h, w, feature_cfg, tune, temperature)
+    return _loss(sp, label_mask, centre, scale, positive, bands, tune)
 
 
 @functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
-def _loss_and_grad(theta, enhanced, label_mask, centre, scale, positive, temperature,
+def _loss_and_grad(theta, enhanced, label_mask, centre, scale, positive, temperature, bands,
                    feature_cfg, tune):
     return jax.value_and_grad(surrogate_loss)(theta, enhanced, label_mask, centre, scale,
-                                              positive, feature_cfg, tune, temperature)
+                                              positive, feature_cfg, tune, temperature, bands)
 
 
 def loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
-                  feature_cfg: FeatureConfig, tune: TuneConfig, temperature):
+                  feature_cfg: FeatureConfig, tune: TuneConfig, temperature, bands=None):
     """(loss, dloss/dθ) in one compiled call (parity tests, the seam's ``surrogate_loss``)."""
     return _loss_and_grad(theta, enhanced, label_mask, centre, scale, positive, temperature,
-                          feature_cfg, tune)
+                          bands, feature_cfg, tune)
+
+
+@functools.partial(jax.jit, static_argnames=("gabor_cfg",))
+def _spectra_jit(enhanced, gabor_cfg):
+    return image_spectra(enhanced, gabor_cfg)
 
 
 @functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
 def _start_losses(thetas, data, temperature, feature_cfg, tune):
     # lax.map, not vmap: the screen's (S, B, K, H, W) spectra would not fit in memory at once
-    return jax.lax.map(lambda th: surrogate_loss(th, *data, feature_cfg, tune, temperature),
+    return jax.lax.map(lambda th: _spectral_loss(th, data, feature_cfg, tune, temperature),
                        thetas)
 
 
@@ -179,13 +468,13 @@ def _start_losses(thetas, data, temperature, feature_cfg, tune):
 def _refine(thetas0, data, temperature, free_phase, feature_cfg, tune):
     """BFGS from each of the (R, 5) starts at one temperature, batched: one solve, vmapped
     (the while loop runs until the slowest start has converged). ``free_phase`` (traced
-    0/1, so both stages share one compiled solve) 0 holds ψ: its gradient is zero, so BFGS
-    never moves it."""
+    0/1, so every stage shares one compiled solve) 0 holds ψ: its gradient is zero, so BFGS
+    never moves it. Returns (θ, loss at θ, steps)."""
     import optimistix as optx
 
     def fn(th, args):
         psi = free_phase * th[4:] + (1.0 - free_phase) * jax.lax.stop_gradient(th[4:])
-        return surrogate_loss(jnp.concatenate([th[:4], psi]), *args, feature_cfg, tune,
+        return _spectral_loss(jnp.concatenate([th[:4], psi]), args, feature_cfg, tune,
                               temperature)
 
     solver = optx.BFGS(rtol=tune.solver_rtol, atol=tune.solver_atol)
@@ -199,7 +488,7 @@ def _refine(thetas0, data, temperature, free_phase, feature_cfg, tune):
 
 
 def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: FeatureConfig,
-              tune: TuneConfig | None = None) -> dict[str, Any]:
+              tune: TuneConfig | None = None, bands=None) -> dict[str, Any]:
     """Fit σx, σy, T, φ and ψ of ``feature_cfg.gabor`` to labelled frames.
 
     Args:
@@ -207,6 +496,7 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
         centre: (B, 2), scale: (B,), positive: (B,) as in :func:`surrogate_loss`.
         feature_cfg: the preset to start from (its static layout is kept).
         tune: ``TuneConfig`` (defaults when None).
+        bands: optional (B, 2, H, W) tail and body band masks (empty where not labelled).
 
     Returns:
         dict with ``gabor`` (fitted ``GaborConfig``), ``initial_loss`` and ``fitted_loss``
@@ -215,8 +505,10 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     """
     tune = tune or TuneConfig()
     f32 = jnp.float32
-    data = (jnp.asarray(enhanced, f32), jnp.asarray(label_mask, f32), jnp.asarray(centre, f32),
-            jnp.asarray(scale, f32), jnp.asarray(positive, f32))
+    spectra, mean = _spectra_jit(jnp.asarray(enhanced, f32), feature_cfg.gabor)
+    data = (spectra, mean, jnp.asarray(label_mask, f32), jnp.asarray(centre, f32),
+            jnp.asarray(scale, f32), jnp.asarray(positive, f32),
+            None if bands is None else jnp.asarray(bands, f32))
     temps = [jnp.asarray(t, f32) for t in tune.temperatures]
     th_preset = jnp.asarray(theta_from_gabor(feature_cfg.gabor, tune), f32)
     # The screen: every start and the preset (last) in one call at the coldest temperature.
@@ -227,17 +519,22 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     order = np.argsort(first, kind="stable")[: int(tune.refine_starts)]
     th0 = cand[jnp.asarray(order)]
     th, steps = th0, np.zeros(len(order), np.int64)
-    # σ, T and φ through the anneal with ψ held at the preset's; then, if fitted, ψ freed at
-    # the coldest temperature from there (freed from the start, the extra flat direction
-    # left BFGS at worse optima of the others: stripes test, loss 0.713 against 0.701).
-    stages = [(t, 0.0) for t in temps] + ([(temps[-1], 1.0)] if tune.fit_phase else [])
-    for t, free in stages:
+    final = first[order]
+    # σ, T and φ through the anneal with ψ held at the preset's; ψ freed (if fitted) at the
+    # coldest temperature (freed from the start, the extra flat direction left BFGS at
+    # worse optima of the others: stripes test, loss 0.713 against 0.701).
+    free_last = 1.0 if tune.fit_phase else 0.0
+    stages = [(t, 0.0) for t in temps[:-1]] + [(temps[-1], free_last)]
+    for i, (t, free) in enumerate(stages):
         new, val, n = _refine(th, data, t, jnp.asarray(free, f32), feature_cfg, tune)
-        ok = np.all(np.isfinite(np.asarray(new)), axis=1) & np.isfinite(np.asarray(val))
+        val = np.asarray(val, np.float64)
+        ok = np.all(np.isfinite(np.asarray(new)), axis=1) & np.isfinite(val)
         th = jnp.where(jnp.asarray(ok)[:, None], new, th)  # a start that blew up keeps its θ
         steps += np.asarray(n, np.int64)
-    final = np.asarray(_start_losses(th, data, temps[-1], feature_cfg, tune), np.float64)
-    final = np.where(np.isfinite(final), final, np.inf)
+    # The loss at the coldest temperature comes with the last solve (no extra call, no second
+    # compilation of the screen for another number of starts); a start whose last solve blew
+    # up keeps its screened loss if that was its only stage, else it is out.
+    final = np.where(ok, val, final if len(stages) == 1 else np.inf)
     k = int(np.argmin(final))
     best = {"theta": np.asarray(th[k]), "loss": float(final[k]), "steps": int(steps[k])}
     if not (best["loss"] < initial):  # never hand back something worse than the preset

@@ -139,20 +139,20 @@ class TorchBackend:
         return _squeeze_channel(_np(norm)), _np(span)
 
     def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
-                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None
-                  ) -> dict[str, Any]:
+                  feature_config: FeatureConfig, tune_config: TuneConfig | None = None, *,
+                  bands=None) -> dict[str, Any]:
         from .gabor_fit import fit_gabor
 
         return fit_gabor(enhanced, label_mask, centre, scale, positive, feature_config,
-                         tune_config)
+                         tune_config, bands)
 
     def surrogate_loss(self, theta, enhanced, label_mask, centre, scale, positive,
                        feature_config: FeatureConfig, tune_config: TuneConfig,
-                       temperature: float) -> tuple[float, np.ndarray]:
+                       temperature: float, *, bands=None) -> tuple[float, np.ndarray]:
         from .gabor_fit import loss_and_grad
 
         return loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
-                             feature_config, tune_config, temperature)
+                             feature_config, tune_config, temperature, bands)
 
     # --- SIFT recognition ------------------------------------------------------------------
 

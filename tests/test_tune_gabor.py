@@ -61,10 +61,20 @@ WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0
                                         orientation=PHI_TRUE + 0.6))
 
 
-def test_fit_recovers_stripe_orientation_and_period_from_a_wrong_start(stripes):
+LINES_ON_STRIPES = ("missed (issue 15): with the hard path's line position in the loss (the "
+                    "default) the fit on bare stripe patches (no tail, no body) lands 10.6 deg "
+                    "off (phi 0.315 rad, T 9.76 px; loss 0.23 there, 0.68 at the true phi): the "
+                    "projection search is a fish detector, a rotated filter gives it a cleaner "
+                    "tail/body structure; the centroid position recovers the stripes (below)")
+
+
+@pytest.mark.parametrize("position", [
+    "centroid",
+    pytest.param("lines", marks=pytest.mark.xfail(strict=True, reason=LINES_ON_STRIPES))])
+def test_fit_recovers_stripe_orientation_and_period_from_a_wrong_start(stripes, position):
     """Start 34° and 30 % off: the fit lands within 5° and 10 % of the rendered stripes."""
     f, enh, m, c, s = stripes
-    tune = TuneConfig(refine_starts=1, max_steps=30)
+    tune = TuneConfig(refine_starts=1, max_steps=30, position_estimate=position)
     res = gf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG, tune)
     g = res["gabor"]
     assert res["fitted_loss"] < res["initial_loss"]
@@ -154,8 +164,8 @@ def test_torch_lbfgs_fit_lowers_the_loss_and_keeps_the_bank_layout(stripes):
 @pytest.mark.torch
 def test_torch_fit_recovers_stripe_orientation_and_period(stripes):
     _, enh, m, c, s = stripes
-    res = tgf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,
-                        TuneConfig(refine_starts=1, max_steps=30))
+    res = tgf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,  # as the JAX test's centroid case
+                        TuneConfig(refine_starts=1, max_steps=30, position_estimate="centroid"))
     g = res["gabor"]
     assert math.degrees(_angle_diff(g.orientation, PHI_TRUE)) <= 5.0, g
     assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
@@ -290,3 +300,133 @@ def test_texture_mosaic_heldout_segmentation_iou_improves():
     print(f"texture mosaics, held-out IoU: tuned preset {before:.3f} -> fitted {after:.3f} "
           f"({res['gabor']})")
     assert after > before
+
+
+# --- the tail/body lines in the surrogate (issue 15) ------------------------------------------
+
+@pytest.fixture(scope="module")
+def dive_frames():
+    """Four 160×120 frames of a clear synthetic dive (seed 0) that show the fish side-on,
+    with the fish's exact body centre; pre-processed as the hard path does."""
+    from fishtrack.core.config.camera import CameraIntrinsics, FishPrior
+    from fishtrack.synth import DEFAULT_DIVE_CONFIG, DiveRenderer
+    from fishtrack.synth.scenarios import SCENARIOS
+    from fishtrack_jax import preprocess
+
+    renderer = DiveRenderer(SCENARIOS["clear"], CameraIntrinsics.default(160, 120), FishPrior(),
+                            0, 2.0, 30.0, DEFAULT_DIVE_CONFIG)
+    images = np.stack([renderer.render(i)[0] for i in (0, 6, 12, 18)])
+    x = images.astype(np.float32) / 255.0
+    enh, _ = preprocess.preprocess(x, FeatureConfig.tuned().preprocess)
+    return x, np.asarray(enh)
+
+
+def test_soft_position_follows_the_hard_paths_line_intersection(dive_frames):
+    """At a cold temperature the soft path's tail rows, band columns and position are the
+    hard path's (``extract_features``: Canny edges, centre points, least-squares lines, their
+    intersection moved along and across the body line), within a few pixels; the reference
+    is the hard path itself on the same frames, not a printed number."""
+    import jax.numpy as jnp
+
+    from fishtrack_jax import features
+
+    x, enh = dive_frames
+    cfg, tune = FeatureConfig.tuned(), TuneConfig()
+    obs, maps = features.feature_maps(x, cfg)
+    valid = np.asarray(obs.valid)
+    assert valid.sum() >= 3  # the premise: the hard path finds this fish
+    th = jnp.asarray(gf.theta_from_gabor(cfg.gabor, tune), jnp.float32)
+    sp = gf.soft_path(th, jnp.asarray(enh), cfg, tune, jnp.float32(0.005))
+    assert np.array_equal(np.asarray(sp.soft) > 0.5, np.asarray(maps.binary) > 0.5)
+    pr = maps.projection
+    for k in np.flatnonzero(valid):
+        (y0, y1), (tx0, tx1) = np.asarray(pr.tail_rows[k]), np.asarray(pr.tail_cols[k])
+        (bx0, bx1) = np.asarray(pr.body_cols[k])
+        rows = np.asarray(sp.rows[k]) > 0.5
+        assert np.array_equal(np.flatnonzero(rows), np.arange(y0, y1 + 1)), k
+        # the soft column histogram is taken in soft rows (a hard row's membership can be
+        # below 1), so a column at the hard run's end may fall just under its threshold
+        tail = np.flatnonzero(np.asarray(sp.tail_cols[k]) > 0.5)
+        assert abs(int(tail.min()) - int(tx0)) <= 1 and abs(int(tail.max()) - int(tx1)) <= 1, k
+        body = np.flatnonzero(np.asarray(sp.body_cols[k]) > 0.5)
+        assert abs(int(body.min()) - int(bx0)) <= 1 and abs(int(body.max()) - int(bx1)) <= 1, k
+        d = np.hypot(*(np.asarray(sp.position[k]) - np.asarray(obs.position_xy[k])))
+        assert d <= 4.0, (k, np.asarray(sp.position[k]), np.asarray(obs.position_xy[k]))
+        assert float(sp.found[k]) > 0.9
+        assert float(sp.side_right[k] > 0.5) == float(np.asarray(pr.body_side[k]) > 0)
+
+
+def _band_crop(stripes):
+    """The FD test's crop with a tail and a body band box on its first frame."""
+    _, enh, m, c, s = stripes
+    crop = (slice(None, 2), slice(24, 72), slice(32, 96))
+    bands = np.zeros((2, 2, 48, 64))
+    bands[0, 0, 8:40, 10:16] = 1.0
+    bands[0, 1, 16:24, 16:50] = 1.0
+    return (enh[crop].astype(np.float64), m[crop].astype(np.float64),
+            np.asarray(c[:2] - [32, 24], np.float64), np.asarray(s[:2], np.float64),
+            np.array([1.0, 0.0])), bands
+
+
+def test_surrogate_gradient_with_band_labels_matches_finite_differences(stripes):
+    import jax
+
+    args, bands = _band_crop(stripes)
+    cfg, tune = FeatureConfig.tuned(), TuneConfig()
+    theta = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3,
+                                                    carrier_phase=0.4), tune)
+    with jax.enable_x64(True):
+        import jax.numpy as jnp
+
+        data = tuple(map(jnp.asarray, args))
+        b = jnp.asarray(bands)
+        f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1), b))
+        no_bands = float(gf.surrogate_loss(jnp.asarray(theta), *data, cfg, tune,
+                                           jnp.float64(0.1)))
+        assert float(f(jnp.asarray(theta))) > no_bands  # the band terms count
+        grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
+        eps = 1e-5
+        steps = jnp.asarray(np.concatenate([eps * np.eye(5), -eps * np.eye(5)]))
+        vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
+        fd = (vals[:5] - vals[5:]) / (2 * eps)
+    assert np.all(np.isfinite(grad))
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.torch
+def test_torch_twin_matches_jax_with_band_labels(stripes):
+    from fishtrack.backends import get
+
+    args, bands = _band_crop(stripes)
+    args = tuple(np.asarray(a, np.float32) for a in args)
+    cfg, tune = FeatureConfig.tuned(), TuneConfig()
+    th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=9.0, orientation=0.3,
+                                                 carrier_phase=0.4), tune).astype(np.float32)
+    lj, gj = get("jax").surrogate_loss(th, *args, cfg, tune, 0.05, bands=bands)
+    lt, gt = get("torch").surrogate_loss(th, *args, cfg, tune, 0.05, bands=bands)
+    assert math.isclose(lj, lt, rel_tol=1e-4)
+    np.testing.assert_allclose(gj, gt, rtol=2e-3, atol=1e-5 * np.abs(gj).max())
+
+
+def test_band_labels_from_a_csv(tmp_path):
+    """Boxes named "tail" and "body" beside the fish are its bands, not fish; the CSV's
+    bytes are written here, independently of our writer."""
+    from fishtrack.labels import read_labels
+    from fishtrack.tune_gabor import band_arrays, label_arrays
+
+    p = tmp_path / "l.csv"
+    p.write_text("frame,x,y,w,h,label\n3,10,5,40,20,fish\n3,12,6,4,18,tail\n3,16,10,30,4,Body\n"
+                 "7,20,20,30,10,fish\n9,,,,,\n")
+    lab = read_labels(p)
+    mask, centre, side, pos, box = label_arrays(lab, [3, 7, 9], 40, 64)
+    np.testing.assert_allclose(box[0], [10, 5, 50, 25])  # the fish, not a band
+    bands = band_arrays(lab, [3, 7, 9], 40, 64)
+    assert bands.shape == (3, 2, 40, 64)
+    assert bands[0, 0, 6:24, 12:16].all() and bands[0, 0].sum() == 18 * 4
+    assert bands[0, 1, 10:14, 16:46].all() and bands[0, 1].sum() == 4 * 30
+    assert bands[1:].sum() == 0
+    assert band_arrays(lab, [7, 9], 40, 64) is None
+    q = tmp_path / "bad.csv"
+    q.write_text("frame,x,y,w,h,label\n4,12,6,4,18,tail\n")
+    with pytest.raises(ValueError, match="frame 4: a tail/body band is drawn but no fish"):
+        band_arrays(read_labels(q), [4], 40, 64)

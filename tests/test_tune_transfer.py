@@ -25,7 +25,7 @@ from fishtrack.core.config.camera import CameraIntrinsics, FishPrior
 from fishtrack.core.config.features import FeatureConfig
 from fishtrack.core.config.tuning import TuneConfig
 from fishtrack.synth import DEFAULT_DIVE_CONFIG, DiveRenderer, Scenario, WaterParams
-from fishtrack.tune_gabor import heldout_scores, tune_gabor
+from fishtrack.tune_gabor import judge_fit, tune_gabor
 
 #: Brown (tannin) water: red and green carry, blue is absorbed; the veiling light is
 #: yellow-brown (the presets' water is green-teal, attenuation (0.80, 0.30, 0.45) 1/m).
@@ -35,6 +35,15 @@ WIDE_BAND_FISH = FishPrior(body_line_width_m=0.02)
 #: ... and the tail band across the caudal fin 12 % of L (the bass's 5 %).
 WIDE_BAND_PROPORTIONS = dataclasses.replace(DEFAULT_DIVE_CONFIG.proportions,
                                             tail_band=(-0.64, -0.52))
+
+
+#: Why the 160×120 variant misses (measured, see the README): through a 16° lens the fish
+#: is larger than the frame: of 20 frames of seed 0 (every 9th) none shows it whole, the
+#: four fit frames show slivers at the border (boxes 150×50, 27×38, 13×28, 121×17 px), so
+#: the tail and body bands the projection search needs are rarely in view.
+TINY_MISSED = ("missed (issue 15): at 160x120 through a 16-degree lens the fish never fits "
+               "the frame and the short fit does not transfer: held-out detection 60 % "
+               "(preset) -> 50 % (fit, T 11.3 px) before the lines were in the surrogate")
 
 
 def render_dive(size: tuple[int, int], seed: int, frames, seconds: float = 6.0,
@@ -75,37 +84,48 @@ def tune_and_judge(size, fit_frames, held_frames, tune: TuneConfig, held_seed: i
     held_img, held_box = render_dive(size, held_seed, held_frames, hfov_deg=hfov_deg)
     res = tune_gabor(fit_img, *box_labels(fit_box, size[1], size[0]), cfg, tune)
     fitted = dataclasses.replace(cfg, gabor=res["gabor"])
-    ones = np.ones(len(held_box))
-    before = heldout_scores(held_img, held_box, ones, cfg)
-    after = heldout_scores(held_img, held_box, ones, fitted)
+    # the command's own decision (``tune-gabor`` keeps the fit only on a measured gain)
+    kept, before, after = judge_fit(held_img, held_box, np.ones(len(held_box)), cfg, fitted)
     print(f"{size[0]}x{size[1]}: {len(fit_box)} fit frames (seed 0), {len(held_box)} held out "
-          f"(seed {held_seed}): tuned preset {before}, fitted {after}; {res['gabor']}; surrogate "
-          f"{res['initial_loss']:.3f} -> {res['fitted_loss']:.3f}")
-    return before, after, res
+          f"(seed {held_seed}): tuned preset {before}, fitted {after}, kept the fit: {kept}; "
+          f"{res['gabor']}; surrogate {res['initial_loss']:.3f} -> {res['fitted_loss']:.3f}; "
+          f"fit boxes {fit_box.astype(int).tolist()}")
+    return before, after, res, kept
 
 
 @pytest.mark.slow
 def test_tuning_raises_heldout_detection_by_20_points_on_unlike_footage():
     """640×480, brown water, wide-band fish: fit on 6 boxed frames of seed 0, judge on 15
     frames of seed 1."""
-    before, after, _ = tune_and_judge((640, 480), range(0, 180, 30), range(3, 180, 12),
-                                      TuneConfig())
+    before, after, _, kept = tune_and_judge((640, 480), range(0, 180, 30), range(3, 180, 12),
+                                            TuneConfig())
     assert before["detection"] < 0.8  # the premise: the preset fails here
     assert after["detection"] >= before["detection"] + 0.20
+    assert kept
+
+
+def _tiny_variant():
+    return tune_and_judge(
+        (160, 120), range(0, 180, 45), range(3, 180, 18),
+        TuneConfig(temperatures=(0.02,), refine_starts=1, max_steps=15), held_seed=2,
+        hfov_deg=16.0)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="missed (issue 15): at 160x120 through a 16-degree lens "
-                   "the short fit does not transfer: held-out detection 60 % (preset) -> 50 % "
-                   "(fit, T 11.3 px) although its surrogate loss fell 0.94 -> 0.87")
+@pytest.mark.xfail(strict=True, reason=TINY_MISSED)
 def test_tuning_raises_heldout_detection_on_tiny_unlike_frames():
     """The fast variant meant for the default run: 160×120 frames of the same water and fish through a
     narrow lens (16° horizontal view, so the stripes are as wide in pixels as at 640×480),
     a short fit (one refined start, one temperature); held out: seed 2 (seed 1's fish swims
     so close that it fills the frame and the preset keeps up)."""
-    before, after, _ = tune_and_judge(
-        (160, 120), range(0, 180, 45), range(3, 180, 18),
-        TuneConfig(temperatures=(0.02,), refine_starts=1, max_steps=15), held_seed=2,
-        hfov_deg=16.0)
+    before, after, _, _ = _tiny_variant()
     assert before["detection"] < 0.8
     assert after["detection"] >= before["detection"] + 0.20
+
+
+@pytest.mark.slow
+def test_tiny_variant_never_reports_a_gain_it_did_not_measure():
+    """Where the fit does not transfer, the command's decision keeps the preset: the fit is
+    kept only with a measured held-out gain, and a kept fit's gain is the measured one."""
+    before, after, _, kept = _tiny_variant()
+    assert kept == (after["detection"] > before["detection"])

@@ -145,8 +145,9 @@ class Backend(Protocol):
 
     def fit_gabor(self, enhanced: np.ndarray, label_mask: np.ndarray, centre: np.ndarray,
                   scale: np.ndarray, positive: np.ndarray, feature_config: FeatureConfig,
-                  tune_config: TuneConfig | None = None) -> dict[str, Any]:
-        """Fit σx, σy, T, φ of ``feature_config.gabor`` to labelled frames by gradient through
+                  tune_config: TuneConfig | None = None, *,
+                  bands: np.ndarray | None = None) -> dict[str, Any]:
+        """Fit σx, σy, T, φ, ψ of ``feature_config.gabor`` to labelled frames by gradient through
         the soft mirror of the feature path (``fishtrack_jax.gabor_fit``: optimistix BFGS;
         ``fishtrack_torch.gabor_fit``: LBFGS).
 
@@ -155,18 +156,20 @@ class Backend(Protocol):
             centre: (B, 2) label centres (x, y) px. scale: (B,) label long sides px.
             positive: (B,) 1 where the frame shows the fish, 0 on labelled negatives.
             feature_config: the preset to start from. tune_config: ``TuneConfig``.
+            bands: optional (B, 2, H, W) 0/1 tail and body band masks (empty: not labelled).
 
         Returns:
             dict: ``gabor`` (fitted ``GaborConfig``), ``initial_loss``, ``fitted_loss``,
-            ``steps``, ``theta`` (4,) and ``starts``.
+            ``steps``, ``theta`` (5,) and ``starts``.
         """
         ...
 
     def surrogate_loss(self, theta: np.ndarray, enhanced: np.ndarray, label_mask: np.ndarray,
                        centre: np.ndarray, scale: np.ndarray, positive: np.ndarray,
                        feature_config: FeatureConfig, tune_config: TuneConfig,
-                       temperature: float) -> tuple[float, np.ndarray]:
-        """The fit's loss and its gradient at θ = (z_σx, z_σy, z_T, φ) (4,) float32; the
+                       temperature: float, *, bands: np.ndarray | None = None
+                       ) -> tuple[float, np.ndarray]:
+        """The fit's loss and its gradient at θ = (z_σx, z_σy, z_T, φ, ψ) (5,) float32; the
         arguments as :meth:`fit_gabor`, ``temperature`` that of the soft threshold."""
         ...
 

@@ -30,19 +30,41 @@ class TuneConfig:
             BFGS run per entry, annealed towards the hard threshold. Warmer than 0.05 the
             sigmoid's leak (≈ e^(−Δ/τ) per pixel) summed over a 320-px row passes the tail-row
             count A in every row, and the soft search sees nothing (measured on 320×240 dives).
-        count_temperature: softness (pixels) of the counts "H_v(y) > A" and "H_h(x) ≥
-            body_min_count" of the soft projection search.
+        count_temperature: softness (pixels) of the soft projection search's counts ("H_v(y)
+            > A", "H_h(x) ≥ body_min_count", the tail strip's "≥ 1"), each centred midway
+            between the integers around its hard threshold. 0.1: an empty row then counts
+            0.7 % (at 1 px it counted 38 %, and the runs and extremes built from the counts
+            spread over the whole frame); a count one pixel past the threshold, 99 %.
         rows_temperature: softness (rows) of the detection test on the number of tail rows
             (at least ``min_tail_rows``, at most ``max_tail_fraction`` of the frame).
+        side_temperature: softness (pixels of column-histogram mass) of the hard path's "the
+            body lies on the side of the tail spike with more mass".
+        inlier_temperature: softness (px) of the line refits' inlier test |residual| ≤
+            ``FeatureConfig.line_inlier_px``.
         weight_iou, weight_precision, weight_position, weight_detection: weights of the loss
             terms: 1 − soft IoU of the band box (soft tail rows × soft band columns) with the
             label; 1 − the share of the thresholded band mass on the label (a matched filter
             maximises it; an overlap of the mask itself would reward a blur filling the
-            silhouette); the squared position error over the label's long side squared; and
+            silhouette); the position error e² = |p − centre|² / long side² of the position
+            the hard path computes (line intersection moved along and across the body line),
+            bounded as e² / (1 + e²) so that lines missing by far cannot swamp the fit; and
             the detection Brier score (all frames, negatives included).
-        fit_phase: fit the carrier phase ψ (``GaborConfig.carrier_phase``) as well, in one more solve
-            at the coldest temperature after the anneal (σ, T, φ held there as a start);
-            False holds it at the preset's.
+        position_estimate: which position the position term compares with the label's
+            centre: "lines" (the hard path's: the tail/body lines' intersection moved along
+            and across the body line) or "centroid" (the soft band mass's centroid, the
+            surrogate before the lines were in it). "lines" is what the hard path reports
+            and is judged on (the centroid moved the fit's band onto the fish but not the
+            reported position: brown-water test, 28 → 42 px). On a bare patch of stripes
+            (no tail, no body) the lines' optimum is not the stripes' orientation (10.6°
+            off in the stripes test), the centroid's is (within 5°).
+        weight_band: weight of 1 − soft IoU of the selected tail band (tail rows × tail
+            columns) and of the body band (tail rows × body columns) with the labelled tail
+            and body boxes, on the frames whose labels carry them.
+        fit_phase: fit the carrier phase ψ (``GaborConfig.carrier_phase``) as well, freed in the
+            last solve, at the coldest temperature (held through the warmer ones: freed from
+            the start, the extra flat direction left BFGS at worse optima of the others;
+            a separate solve for ψ alone cost a third of the tune time); False holds it at
+            the preset's.
         orientation_starts: starts spread over one bank spacing π / n_orientations (the loss
             is periodic in the orientation and multi-modal).
         period_factors: starts at these multiples of the preset's period.
@@ -62,12 +84,16 @@ class TuneConfig:
     period_min: float = 2.0
     period_max_fraction: float = 0.5
     temperatures: tuple[float, ...] = (0.05, 0.02)
-    count_temperature: float = 1.0
+    count_temperature: float = 0.1
     rows_temperature: float = 2.0
     weight_iou: float = 1.0
     weight_precision: float = 1.0
     weight_position: float = 1.0
     weight_detection: float = 0.5
+    weight_band: float = 1.0
+    position_estimate: str = "lines"
+    side_temperature: float = 5.0
+    inlier_temperature: float = 0.5
     fit_phase: bool = True
     orientation_starts: int = 4
     period_factors: tuple[float, ...] = (0.7, 1.0, 1.4)
@@ -89,5 +115,8 @@ class TuneConfig:
             raise ValueError("need at least one orientation start and one period factor")
         if int(self.refine_starts) < 1 or int(self.max_steps) < 1:
             raise ValueError("refine_starts and max_steps must be >= 1")
+        if self.position_estimate not in ("lines", "centroid"):
+            raise ValueError("position_estimate must be 'lines' or 'centroid', got "
+                             f"{self.position_estimate!r}")
         if not 0.0 < self.heldout_fraction < 1.0:
             raise ValueError(f"heldout_fraction must be in (0, 1), got {self.heldout_fraction}")
