@@ -42,8 +42,11 @@ WIDE_BAND_PROPORTIONS = dataclasses.replace(DEFAULT_DIVE_CONFIG.proportions,
 #: four fit frames show slivers at the border (boxes 150×50, 27×38, 13×28, 121×17 px), so
 #: the tail and body bands the projection search needs are rarely in view.
 TINY_MISSED = ("missed (issue 15): at 160x120 through a 16-degree lens the fish never fits "
-               "the frame and the short fit does not transfer: held-out detection 60 % "
-               "(preset) -> 50 % (fit, T 11.3 px) before the lines were in the surrogate")
+               "the frame (0 of 20 frames of seed 0 show it whole) and the short fit does not "
+               "transfer: held-out detection 60 % (preset) -> 50 % (fit, T 11.3 px) before "
+               "the lines were in the surrogate, 60 % -> 50 % again with them (fit on the 4 "
+               "largest of 20 boxes: T 11.2 px, surrogate 0.63 -> 0.54); the command keeps "
+               "the preset there (test below)")
 
 
 def render_dive(size: tuple[int, int], seed: int, frames, seconds: float = 6.0,

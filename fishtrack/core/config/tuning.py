@@ -56,7 +56,8 @@ class TuneConfig:
             and is judged on (the centroid moved the fit's band onto the fish but not the
             reported position: brown-water test, 28 → 42 px). On a bare patch of stripes
             (no tail, no body) the lines' optimum is not the stripes' orientation (10.6°
-            off in the stripes test), the centroid's is (within 5°).
+            off in the stripes test; the centroid's 9.3°, with the search that mirrors the
+            hard one).
         weight_band: weight of 1 − soft IoU of the selected tail band (tail rows × tail
             columns) and of the body band (tail rows × body columns) with the labelled tail
             and body boxes, on the frames whose labels carry them.
