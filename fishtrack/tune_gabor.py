@@ -2,8 +2,8 @@
 
 The thesis picked σx = 1, σy = 4, T = 8 px, φ = π/3 by eye (§2.3, Fig. 2.8). Here σx, σy, T,
 φ and the carrier phase ψ are fitted by gradient to labelled frames (boxes or polygons of
-the fish, frames with no fish as negatives; :mod:`fishtrack.labels` reads COCO, CVAT and
-CSV) through a soft mirror of the whole feature path — bank → normalisation → annealed
+the fish, frames with no fish as negatives, optionally boxes or polygons named "tail" and
+"body" of its bands; :mod:`fishtrack.labels` reads COCO, CVAT and CSV) through a soft mirror of the whole feature path — bank → normalisation → annealed
 sigmoid threshold → soft projection curves and band selection → position — whose loss
 compares with the labels (``fishtrack_jax.gabor_fit``; torch twin
 ``fishtrack_torch.gabor_fit``), reached through the backend's ``fit_gabor``. The labelled
