@@ -61,8 +61,9 @@ WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0
                                         orientation=PHI_TRUE + 0.6))
 
 
-LINES_ON_STRIPES = ("missed (issue 15): with the hard path's line position in the loss (the "
-                    "default) the fit on bare stripe patches (no tail, no body) lands 10.6 deg "
+LINES_ON_STRIPES = ("missed (issue 15): with the hard path's line position in the loss "
+                    "(position_estimate='lines') the fit on bare stripe patches (no tail, no "
+                    "body) lands 10.6 deg "
                     "off (phi 0.315 rad, T 9.76 px; loss 0.23 there, 0.68 at the true phi): the "
                     "projection search is a fish detector, a rotated filter gives it a cleaner "
                     "tail/body structure")

@@ -50,14 +50,14 @@ class TuneConfig:
             bounded as e² / (1 + e²) so that lines missing by far cannot swamp the fit; and
             the detection Brier score (all frames, negatives included).
         position_estimate: which position the position term compares with the label's
-            centre: "lines" (the hard path's: the tail/body lines' intersection moved along
-            and across the body line) or "centroid" (the soft band mass's centroid, the
-            surrogate before the lines were in it). "lines" is what the hard path reports
-            and is judged on (the centroid moved the fit's band onto the fish but not the
-            reported position: brown-water test, 28 → 42 px). On a bare patch of stripes
-            (no tail, no body) the lines' optimum is not the stripes' orientation (10.6°
-            off in the stripes test; the centroid's 9.3°, with the search that mirrors the
-            hard one).
+            centre: "centroid" (the soft band mass's centroid) or "lines" (the hard path's
+            estimate: the tail/body lines' intersection moved along and across the body
+            line, ``SoftPath.position``). Measured on the brown-water transfer test
+            (640×480, held-out detection of the hard path, preset 33 %, position error 28
+            px): "centroid" 80 % at 32.7 px, "lines" 47 % at 25.2 px. Detection is what the
+            command judges, so "centroid" is the default; "lines" places the fish better
+            where it finds it. Neither recovers the orientation of a bare stripe patch
+            (9.3° and 10.6° off in the stripes test).
         weight_band: weight of 1 − soft IoU of the selected tail band (tail rows × tail
             columns) and of the body band (tail rows × body columns) with the labelled tail
             and body boxes, on the frames whose labels carry them.
@@ -92,7 +92,7 @@ class TuneConfig:
     weight_position: float = 1.0
     weight_detection: float = 0.5
     weight_band: float = 1.0
-    position_estimate: str = "lines"
+    position_estimate: str = "centroid"
     side_temperature: float = 5.0
     inlier_temperature: float = 0.5
     fit_phase: bool = True
