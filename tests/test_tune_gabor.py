@@ -57,6 +57,19 @@ def stripes():
     return f, np.asarray(enh), m.astype(np.float32), c, np.full(len(c), 36.0, np.float32)
 
 
+def _assert_gradient_matches_central_differences(f, theta, eps: float = 1e-5):
+    """``jax.grad(f)`` at ``theta`` (5 parameters, float64) against central differences."""
+    import jax
+    import jax.numpy as jnp
+
+    grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
+    steps = jnp.asarray(np.concatenate([eps * np.eye(5), -eps * np.eye(5)]))
+    vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
+    fd = (vals[:5] - vals[5:]) / (2 * eps)
+    assert np.all(np.isfinite(grad))
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+
+
 WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0, period=7.0,
                                         orientation=PHI_TRUE + 0.6))
 
@@ -128,13 +141,7 @@ def test_surrogate_gradient_matches_finite_differences(stripes):
 
         data = tuple(map(jnp.asarray, args))
         f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1)))
-        grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
-        eps = 1e-5
-        steps = jnp.asarray(np.concatenate([eps * np.eye(5), -eps * np.eye(5)]))
-        vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
-        fd = (vals[:5] - vals[5:]) / (2 * eps)
-    assert np.all(np.isfinite(grad))
-    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+        _assert_gradient_matches_central_differences(f, theta)
 
 
 @pytest.mark.torch
@@ -399,13 +406,7 @@ def test_surrogate_gradient_with_band_labels_matches_finite_differences(stripes)
         no_bands = float(gf.surrogate_loss(jnp.asarray(theta), *data, cfg, tune,
                                            jnp.float64(0.1)))
         assert float(f(jnp.asarray(theta))) > no_bands  # the band terms count
-        grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
-        eps = 1e-5
-        steps = jnp.asarray(np.concatenate([eps * np.eye(5), -eps * np.eye(5)]))
-        vals = np.asarray(jax.lax.map(f, jnp.asarray(theta)[None, :] + steps))
-        fd = (vals[:5] - vals[5:]) / (2 * eps)
-    assert np.all(np.isfinite(grad))
-    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+        _assert_gradient_matches_central_differences(f, theta)
 
 
 @pytest.mark.torch
