@@ -4,6 +4,7 @@ CPU labelling behind label_regions (issue 16)."""
 import csv
 import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from scipy import ndimage
 from fishtrack.core.config import SonarProcessingConfig
 from fishtrack.sonar import open_pings
 from fishtrack.sonar.contacts import find_contacts, track_scans
-from fishtrack.sonar.scans import ScanBatch, pings_to_scans
+from fishtrack.sonar.scans import Scan, ScanBatch, pings_to_scans
 from fishtrack.sonar import foreground as fg
 from fishtrack.sonar.synth import TurningFish, fit_noise_profile, sea_scene, write_dive_sonar
 from fishtrack_jax import sonar as SJ
@@ -150,29 +151,127 @@ def _fish_rate(tmp_path, seeds, seconds, cfg=None, clutter_m=None):
     return good, total, false, n
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="measured 2026-12-20 with the contact's range taken at its bearing row "
-                          "(contact_range_window_pings=0.5): seeds 2, 3, 5, 6 found 60/64 = 94 %, 1 contact in 64 "
-                          "sweeps > 5 cm / 2° off the fish's centre (2.1° of bearing, on the fish) — this test passes; "
-                          "but the strict count fails on the ten held-out seeds (146/160 = 91 % found, 4 contacts off "
-                          "in 160 sweeps = 2.5 per 100: three fish crossing the beam against the scan at ~1.1 m, "
-                          "bearing 2.1-2.7° off; one fish swimming with the scan, range 6.8 cm short), so the xfail "
-                          "stays, not strict", strict=False)
-def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path):
-    """Held-out seeds 2, 3, 5, 6 (the settings were looked at on seeds 0, 1 only)."""
-    good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6), 80.0)
-    assert good >= 0.9 * total and false <= max(1, n // 100), f"{good}/{total}, {false} false in {n}"
+#: Held-out seeds of the sea preset (its settings were looked at on seeds 0, 1 only): the four
+#: first held out, six more, and four new ones this round.
+_HELD_OUT_4 = (2, 3, 5, 6)
+_HELD_OUT_10 = _HELD_OUT_4 + (7, 8, 10, 11, 12, 13)
+_HELD_OUT_NEW = (14, 15, 16, 17)
+
+
+class _Sweep(NamedTuple):
+    seed: int
+    in_beam: bool
+    contact: object  # SonarContact or None
+    found: bool  # within 5 cm and 2° of the fish's centre at the contact's time
+    off_fish: bool  # a contact > 0.3 m from the fish (or the fish gone): not the target
+    range_err_m: float
+    bearing_err_rad: float
+
+
+_SWEEPS: dict = {}
+
+
+def _sweeps(tmp_path_factory, seed: int, seconds: float, *, fish: bool = True,
+            leaves_at_s: float | None = None) -> list[_Sweep]:
+    """The sweeps after the warm-up of one sea-preset capture, scored against the truth (run
+    once per session: the slow tests below share them)."""
+    key = (seed, seconds, fish, leaves_at_s)
+    if key not in _SWEEPS:
+        d = tmp_path_factory.mktemp(f"sea{seed}")
+        traj = TurningFish(phase=float(seed), leaves_at_s=leaves_at_s) if fish else None
+        scene = sea_scene(traj, seed=seed)
+        info = write_dive_sonar(d, traj, None, seconds, seed, scene=scene)
+        scans = pings_to_scans(open_pings(d / info["capture"]))
+        out = []
+        for r, s in zip(track_scans(scans, SonarProcessingConfig()), scans):
+            if r.warming_up:
+                continue
+            inb = traj is not None and bool(np.any(scene.in_beam(scene.fish_in_sonar(s.times_s), s.bearings_rad)))
+            found, off, er, eb = False, False, math.nan, math.nan
+            c = r.contact
+            if c is not None:
+                if traj is None:
+                    off = True
+                else:
+                    ft = scene.fish_in_sonar([c.time_s])
+                    er, eb = c.range_m - ft.range_m[0], c.bearing_rad - ft.bearing_rad[0]
+                    found = abs(er) <= 0.05 and abs(eb) <= math.radians(2.0)
+                    x, y = c.range_m * math.cos(c.bearing_rad), c.range_m * math.sin(c.bearing_rad)
+                    off = math.hypot(x - ft.position_m[0, 0], y - ft.position_m[0, 1]) > 0.3
+            out.append(_Sweep(seed, inb, c, found, off, er, eb))
+        _SWEEPS[key] = out
+    return _SWEEPS[key]
+
+
+def _held_out(tmp_path_factory, seeds):
+    return [w for seed in seeds for w in _sweeps(tmp_path_factory, seed, 80.0)]
+
+
+def _counts(sweeps):
+    """(found in-beam, in-beam, contacts > 5 cm / 2° off the centre, sweeps)."""
+    inb = [w for w in sweeps if w.in_beam]
+    strict = sum(w.contact is not None and not w.found for w in sweeps)
+    return sum(w.found for w in inb), len(inb), strict, len(sweeps)
 
 
 @pytest.mark.slow
-def test_turning_fish_found_in_90_percent_of_sweeps_on_ten_held_out_seeds(tmp_path):
-    """Ten held-out seeds (2, 3, 5, 6 and six new ones; tuning looked at 0, 1 only), 160 in-beam
-    sweeps after the warm-up: ≥ 90 % found within 5 cm and 2°, and at most 1 per 100 sweeps a
-    contact away from the fish (> 0.3 m from it: clutter taken for the target). Not the
-    strict count (every contact > 5 cm / 2° off the centre): measured 2026-12-20, 4 in 160
-    sweeps (2.5 per 100), all on the fish (see the xfail above)."""
-    good, total, false, n = _fish_rate(tmp_path, (2, 3, 5, 6, 7, 8, 10, 11, 12, 13), 80.0, clutter_m=0.3)
-    assert good >= 0.9 * total and false <= n / 100, f"{good}/{total}, {false} clutter contacts in {n}"
+def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path_factory):
+    """Held-out seeds 2, 3, 5, 6: ≥ 90 % of in-beam sweeps found within 5 cm and 2°, and the
+    strict count (every contact > 5 cm / 2° off the fish's centre is false) ≤ 1 per 100
+    sweeps (at least 1 allowed in 64). Measured 2026-12-21: 60/64 found, 1 off in 64."""
+    good, total, strict, n = _counts(_held_out(tmp_path_factory, _HELD_OUT_4))
+    assert good >= 0.9 * total and strict <= max(1, n // 100), f"{good}/{total}, {strict} off in {n}"
+
+
+@pytest.mark.slow
+def test_turning_fish_found_in_90_percent_of_sweeps_on_ten_held_out_seeds(tmp_path_factory):
+    """Ten held-out seeds, and the four new ones: ≥ 90 % of in-beam sweeps found within 5 cm
+    and 2° (measured 2026-12-21: 146/160 = 91 % and 60/64 = 94 %)."""
+    for seeds in (_HELD_OUT_10, _HELD_OUT_NEW):
+        good, total, _, _ = _counts(_held_out(tmp_path_factory, seeds))
+        assert good >= 0.9 * total, f"seeds {seeds}: {good}/{total}"
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="issue 13's strict count, missed: measured 2026-12-21 on the ten held-out seeds 4 contacts "
+                          "> 5 cm / 2° off the fish's centre in 160 sweeps (2.5 per 100; 2 in 64 on seeds 14-17; "
+                          "6 in 224 = 2.7 per 100 on all fourteen), all on the fish: three fish crossing the beam "
+                          "against the scan at ~1.1 m lit by 3-4 pings, bearing 2.1-2.7° off (range right), one "
+                          "swimming with the scan, range 6.7 cm short", strict=True)
+def test_strict_false_contact_count_on_ten_held_out_seeds(tmp_path_factory):
+    """The strict reading of "≤ 1 false contact per 100 sweeps": every contact more than 5 cm
+    or 2° off the fish's centre counts as false."""
+    _, _, strict, n = _counts(_held_out(tmp_path_factory, _HELD_OUT_10))
+    assert strict <= n / 100, f"{strict} off in {n}"
+
+
+@pytest.mark.slow
+def test_no_contact_off_the_target_in_500_sweeps(tmp_path_factory):
+    """The other reading of "≤ 1 false contact per 100 sweeps": a false contact is one not on
+    the target (> 0.3 m from the fish, or any contact when there is no fish: clutter, seabed,
+    piles, the near-field ring). Fourteen held-out seeds (80 s), four fish-free seas (seeds
+    21-24, 120 s) and four fish that leave at 40 s (seeds 2, 3, 5, 6, 200 s), every sweep
+    after the warm-up. Measured 2026-12-21: 0 in 512 sweeps."""
+    sweeps = _held_out(tmp_path_factory, _HELD_OUT_10 + _HELD_OUT_NEW)
+    for seed in (21, 22, 23, 24):
+        sweeps += _sweeps(tmp_path_factory, seed, 120.0, fish=False)
+    for seed in _HELD_OUT_4:
+        sweeps += _sweeps(tmp_path_factory, seed, 200.0, leaves_at_s=40.0)
+    false = sum(w.off_fish for w in sweeps)
+    assert len(sweeps) >= 500 and false <= len(sweeps) / 100, f"{false} contacts off the target in {len(sweeps)}"
+
+
+@pytest.mark.slow
+def test_stated_sds_cover_the_truth_on_held_out_seeds(tmp_path_factory):
+    """The contacts' stated range and bearing sds are honest: on the fourteen held-out seeds the
+    truth lies within 2σ for ≥ 95 % of contacts in each (measured 2026-12-21 with the motion
+    term, ``bearing_motion_sd_factor`` = 0.1 fitted on seeds 0, 1: bearing 98.6 %, range
+    99.5 % of 212 contacts; bearing 96.2 % without it)."""
+    hits = [w for w in _held_out(tmp_path_factory, _HELD_OUT_10 + _HELD_OUT_NEW) if w.contact is not None]
+    hits = [w for w in hits if not w.off_fish]  # the coverage of contacts on the fish
+    b = np.mean([abs(w.bearing_err_rad) <= 2 * w.contact.bearing_sd_rad for w in hits])
+    r = np.mean([abs(w.range_err_m) <= 2 * w.contact.range_sd_m for w in hits])
+    assert len(hits) >= 150 and b >= 0.95 and r >= 0.95, (len(hits), b, r)
 
 
 def test_turning_fish_found_in_most_sweeps_after_warm_up(tmp_path):
@@ -288,3 +387,64 @@ def test_contact_range_is_the_echo_at_its_bearing_row_not_the_trail_mean():
     with pytest.raises(ValueError, match="contact_range_window_pings must be None or positive"):
         SonarProcessingConfig(contact_range_window_pings=0.0)
     assert SonarProcessingConfig.thesis().contact_range_window_pings is None
+
+
+def test_bearing_sd_has_a_term_for_the_fish_moving_during_its_echo():
+    """``bearing_motion_sd_factor``: the beam sweeps past the fish's footprint (beam width plus
+    the body's angular length) in the pings that light it, so the term is factor × footprint /
+    pings lit — factor × the head's step for a still fish (lit for footprint / step pings),
+    three times that for a fish lit by a third as many (crossing against the scan)."""
+    from fishtrack.sonar.contacts import _motion_bearing_sd
+
+    cfg = SonarProcessingConfig()
+    step, native, rng_m = math.radians(0.3), math.radians(0.9), 1.1
+    footprint = math.radians(3.0) + 0.30 / rng_m  # Table 4.1's beam, FishPrior's 30 cm
+    still_pings = footprint / native
+    rows_still = np.arange(int(round(still_pings * 3)))  # 0.3° rows: 3 per 0.9° ping
+    got_still = _motion_bearing_sd(rows_still, rng_m, step, native, cfg)
+    assert got_still == pytest.approx(cfg.bearing_motion_sd_factor * footprint / (rows_still.size / 3), rel=1e-9)
+    assert got_still == pytest.approx(cfg.bearing_motion_sd_factor * native, rel=0.02)
+    rows_fast = np.arange(9) + 40  # 3 pings lit
+    got_fast = _motion_bearing_sd(rows_fast, rng_m, step, native, cfg)
+    assert got_fast == pytest.approx(0.1 * footprint / 3.0, rel=1e-9)
+    # One lit row counts as one ping (never a division by less); the thesis has no term.
+    assert _motion_bearing_sd(np.array([7]), rng_m, step, native, cfg) == pytest.approx(0.1 * footprint)
+    assert _motion_bearing_sd(rows_fast, rng_m, step, native, SonarProcessingConfig.thesis()) == 0.0
+    with pytest.raises(ValueError, match="bearing_motion_sd_factor must be finite and >= 0"):
+        SonarProcessingConfig(bearing_motion_sd_factor=-0.1)
+    with pytest.raises(ValueError, match="beam_width_rad and target_length_m must be positive"):
+        SonarProcessingConfig(beam_width_rad=0.0)
+
+
+def test_contact_bearing_row_divides_out_each_pings_gain():
+    """``ping_gain_window_pings``: a whole ping brighter or dimmer (gain) moves an echo's
+    weighted row; dividing each ping by its gain (its mean level away from the echo over the
+    local median) gives the echo's centre row exactly, where the plain weighted row is off."""
+    from fishtrack.sonar.contacts import _echo_row, _ping_gains
+
+    n_pings, n_bins, bin_m = 41, 120, 0.02
+    bearings = np.radians(0.9) * (np.arange(n_pings) - 20.0)
+    # A few pings off the common gain (never more than 3 in any 15 pings, so the local median is
+    # the common gain and each ping's estimate is exact); ping 21 bright on the echo's trailing side.
+    gain = np.ones(n_pings)
+    gain[[3, 9, 19, 21, 30, 36]] = (1.2, 0.85, 0.8, 1.5, 1.1, 0.9)
+    echo_rows = np.repeat(np.arange(18, 23), 5)  # an echo over pings 18-22, centred on 20
+    echo_cols = np.tile(np.arange(60, 65), 5)
+    shape = np.array([0.3, 0.8, 1.0, 0.8, 0.3])  # symmetric about ping 20
+    img = np.full((n_pings, n_bins), 0.1)
+    for i, p in enumerate(range(18, 23)):
+        img[p, 60:65] = 0.1 + shape[i]
+    img = img * gain[:, None]
+    scan = Scan(times_s=np.arange(n_pings) * 0.1, bearings_rad=bearings[::-1].copy(), image=img[::-1].astype(np.float32),
+                bin_spacing_m=bin_m, range_scale_m=n_bins * bin_m, direction=-1, first_ping=0,
+                step_rad=float(np.radians(0.9)))  # arrives to port: the function sorts by bearing
+    weights = img[echo_rows, echo_cols]
+    b, g = _ping_gains(scan, 15, ((60 + 0.5) * bin_m, (64 + 0.5) * bin_m))
+    np.testing.assert_allclose(b, bearings)
+    np.testing.assert_allclose(g, gain, rtol=1e-6)  # the echo's bins left out of the levels
+    assert _echo_row(echo_rows, weights, g) == pytest.approx(20.0, abs=1e-6)  # float32 levels
+    plain = float(np.sum(weights * echo_rows) / np.sum(weights))
+    assert plain - 20.0 > 0.1  # the bright ping pulls the plain weighted row
+    with pytest.raises(ValueError, match="ping_gain_window_pings must be None or an odd integer >= 1"):
+        SonarProcessingConfig(ping_gain_window_pings=4)
+    assert SonarProcessingConfig.thesis().ping_gain_window_pings is None

@@ -41,7 +41,8 @@ class SonarContact(NamedTuple):
             the contact's bearing row (``contact_range_window_pings``), or the region's
             weighted centroid.
         bearing_rad: bearing (0 ahead, + starboard).
-        range_sd_m, bearing_sd_rad: standard deviations (region extent + quantisation).
+        range_sd_m, bearing_sd_rad: standard deviations (region extent + quantisation; the
+            bearing's also the fish's motion during its echo, ``bearing_motion_sd_factor``).
         strength: peak intensity of the target's region in [0, 1].
         scan_index: index of the scan (sweep) in the source.
     """
@@ -207,6 +208,56 @@ def _stage2_one(regions, k: int, grid: tuple, gate: tuple, radius, config: Sonar
     return type(t)(*[np.asarray(a)[0] for a in t])
 
 
+def _echo_support(labels: np.ndarray, label: int, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the target's echo: the connected pixels of ``weights`` (> 0) that
+    contain the region ``labels == label`` (8-connected)."""
+    from scipy import ndimage
+
+    region = labels == label
+    support, _ = ndimage.label((weights > 0) | region, structure=np.ones((3, 3), bool))
+    comp = np.unique(support[region])
+    return np.nonzero(np.isin(support, comp[comp > 0]))
+
+
+def _ping_gains(scan: Scan, window: int, exclude_m: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Each ping's gain relative to its neighbours (``ping_gain_window_pings``): its mean level
+    over the median of the mean levels of the ``window`` pings around it, the bins whose range
+    lies in ``exclude_m`` (the target's echo) left out of every mean. Returns the bearings in
+    ascending order and the gains there (1 where a level is not positive)."""
+    from scipy.ndimage import median_filter
+
+    order = np.argsort(scan.bearings_rad, kind="stable")
+    img = np.asarray(scan.image, np.float64)[order]
+    ranges = (np.arange(img.shape[1]) + 0.5) * scan.bin_spacing_m
+    keep = (ranges < exclude_m[0]) | (ranges > exclude_m[1])
+    level = img[:, keep].mean(axis=1) if keep.any() else img.mean(axis=1)
+    local = median_filter(level, size=min(window, level.size), mode="nearest")
+    ok = (local > 0) & (level > 0)
+    gain = np.where(ok, level / np.where(ok, local, 1.0), 1.0)
+    return np.asarray(scan.bearings_rad, np.float64)[order], gain
+
+
+def _echo_row(echo_rows: np.ndarray, echo_weights: np.ndarray, row_gain: np.ndarray) -> float:
+    """The echo's intensity-weighted bearing row with each row's weight divided by its ping's
+    gain (``row_gain``, (H,) per row of the grid)."""
+    w = np.maximum(echo_weights.astype(np.float64), 0.0) / row_gain[echo_rows]
+    if not np.sum(w) > 0:
+        w = np.ones(echo_rows.size)
+    return float(np.sum(w * echo_rows) / np.sum(w))
+
+
+def _motion_bearing_sd(echo_rows: np.ndarray, range_m: float, step_rad: float, native_step_rad: float,
+                       config: SonarProcessingConfig) -> float:
+    """The bearing sd term for the fish's motion during its echo (``bearing_motion_sd_factor``):
+    factor × (beam width + target length / range) / pings lit, the pings lit being the echo's
+    extent in bearing rows (of ``step_rad``) in the head's own steps (at least one)."""
+    if config.bearing_motion_sd_factor <= 0 or echo_rows.size == 0:
+        return 0.0
+    lit = max(1.0, (float(np.ptp(echo_rows)) + 1.0) * step_rad / native_step_rad)
+    footprint = config.beam_width_rad + config.target_length_m / max(range_m, config.target_length_m)
+    return float(config.bearing_motion_sd_factor * footprint / lit)
+
+
 def _echo_range_at_row(labels: np.ndarray, label: int, weights: np.ndarray, row: float, half_rows: float,
                        bin_m: float) -> float:
     """Range of the target's echo at its bearing row (``contact_range_window_pings``).
@@ -222,12 +273,7 @@ def _echo_range_at_row(labels: np.ndarray, label: int, weights: np.ndarray, row:
         row: fractional bearing row of the contact; half_rows: rows either side.
         bin_m: metres per column.
     """
-    from scipy import ndimage
-
-    region = labels == label
-    support, _ = ndimage.label((weights > 0) | region, structure=np.ones((3, 3), bool))
-    comp = np.unique(support[region])
-    rr, cc = np.nonzero(np.isin(support, comp[comp > 0]))
+    rr, cc = _echo_support(labels, label, weights)
     w = np.maximum(weights[rr, cc].astype(np.float64), 0.0)
     d = np.abs(rr - row)
     near = d <= max(half_rows, float(d.min()))
@@ -388,19 +434,34 @@ def iter_sweeps(scans: Sequence[Scan], config: SonarProcessingConfig | None = No
             warming = start + k < warmup
             if bool(t.valid) and not warming:
                 range_m = float(t.range_m)
-                if cfg.contact_range_window_pings is not None:
+                bearing_sd = math.sqrt(max(float(t.bearing_var_rad2), 0.0))
+                row, bearing = float(t.row), float(t.bearing_rad)
+                if (cfg.contact_range_window_pings is not None or cfg.bearing_motion_sd_factor > 0
+                        or cfg.ping_gain_window_pings is not None):
                     src, kk = (out, k) if t_from_first else (second, 0)
                     step = float(batch.bearing_step_rad[k])
                     native = grid.native_step_rad or step
-                    range_m = _echo_range_at_row(
-                        np.asarray(src.regions.labels)[kk], int(np.asarray(src.regions.label)[kk][int(t.region)]),
-                        np.asarray(src.filtered)[kk], float(t.row), cfg.contact_range_window_pings * native / step,
-                        float(batch.bin_spacing_m[k]))
+                    labels_k = np.asarray(src.regions.labels)[kk]
+                    label_k = int(np.asarray(src.regions.label)[kk][int(t.region)])
+                    filtered_k = np.asarray(src.filtered)[kk]
+                    echo_rows, echo_cols = _echo_support(labels_k, label_k, filtered_k)
+                    if cfg.ping_gain_window_pings is not None:
+                        bin_k = float(batch.bin_spacing_m[k])
+                        echo_m = ((float(echo_cols.min()) + 0.5) * bin_k, (float(echo_cols.max()) + 0.5) * bin_k)
+                        ping_b, ping_g = _ping_gains(scans[start + k], cfg.ping_gain_window_pings, echo_m)
+                        row_b = float(batch.bearing0_rad[k]) + step * np.arange(labels_k.shape[0])
+                        row = _echo_row(echo_rows, filtered_k[echo_rows, echo_cols], np.interp(row_b, ping_b, ping_g))
+                        bearing = float(batch.bearing0_rad[k]) + row * step
+                    if cfg.contact_range_window_pings is not None:
+                        range_m = _echo_range_at_row(labels_k, label_k, filtered_k, row,
+                                                     cfg.contact_range_window_pings * native / step,
+                                                     float(batch.bin_spacing_m[k]))
+                    bearing_sd = math.hypot(bearing_sd, _motion_bearing_sd(echo_rows, range_m, step, native, cfg))
                 c = SonarContact(
-                    time_s=_row_time(batch.row_times_s[k], float(t.row)),
-                    range_m=range_m, bearing_rad=float(t.bearing_rad),
+                    time_s=_row_time(batch.row_times_s[k], row),
+                    range_m=range_m, bearing_rad=bearing,
                     range_sd_m=float(math.sqrt(max(float(t.range_var_m2), 0.0))),
-                    bearing_sd_rad=float(math.sqrt(max(float(t.bearing_var_rad2), 0.0))),
+                    bearing_sd_rad=float(bearing_sd),
                     strength=float(t.strength), scan_index=scan_offset + start + k)
                 if model is not None and (last is None or math.dist(contact_xy(c), contact_xy(last))
                                           >= cfg.background_exclude_min_move_m):

@@ -28,7 +28,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from ..core import equations
-from ..core.config.sonar import SonarSettings
+from ..core.config.sonar import SonarProcessingConfig, SonarSettings
 from . import codec
 from .codec import AliveInfo, HdCtrl, HeadCommand, HeadStatus
 from .parser import SeaNetParser
@@ -73,7 +73,8 @@ class BlobScene:
     def __init__(self, target_range_m: float = 1.5, target_bearing_rad: float = 0.1,
                  target_size_m: float = 0.12, target_strength: float = 220.0,
                  seabed_range_m: float = 4.0, seabed_strength: float = 110.0,
-                 noise: float = 12.0, seed: int = 0, beam_width_rad: float = math.radians(3.0)) -> None:
+                 noise: float = 12.0, seed: int = 0,
+                 beam_width_rad: float = SonarProcessingConfig.beam_width_rad) -> None:
         self.target_range_m = target_range_m
         self.target_bearing_rad = target_bearing_rad
         self.target_size_m = target_size_m

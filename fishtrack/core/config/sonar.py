@@ -11,6 +11,8 @@ import dataclasses
 import math
 from typing import ClassVar
 
+from .camera import FishPrior
+
 __all__ = ["SonarSettings", "SonarProcessingConfig"]
 
 
@@ -283,6 +285,35 @@ class SonarProcessingConfig:
     #: contact's own ping (tuning seeds 0, 1, 240 s: contacts > 5 cm / 2° off 5 -> 1 in 112
     #: sweeps; 1 or 2 steps: 2).
     contact_range_window_pings: float | None = 0.5
+    #: The contact's bearing row: the echo's (its support's) intensity-weighted row with each
+    #: ping's weight divided by that ping's gain, estimated as its mean level over the median
+    #: of the mean levels of this many pings around it (odd; None: the region's weighted
+    #: centroid as ``identify_target`` gives it, the thesis's). A whole ping comes back
+    #: brighter or dimmer (interference, gain steps: the radial streaks of the real capture,
+    #: ±15 % on the sea preset), and across the 3-5 pings that light a fish crossing against
+    #: the scan that moves the centroid by a fraction of a ping, a bearing error ~3× as large
+    #: (``bearing_motion_sd_factor``). The local median keeps the seabed's change with bearing
+    #: out of the estimate. Sea preset, tuning seeds 0, 1 (240 s), bearing rms of the contacts of
+    #: fish crossing against the scan 0.68° → 0.58° at 15 (5: 0.61°, 9: 0.59°, 31: 0.59°).
+    ping_gain_window_pings: int | None = 15
+    #: The contact's bearing sd gets a term for the fish's motion during its echo
+    #: (``bearing_motion_sd_factor`` × (beam + fish length / range) / pings lit, added in
+    #: quadrature to the region's extent): whatever the fish's own angular rate, the beam sweeps
+    #: past its footprint (beam width plus the body's angular length) in the pings that light
+    #: it, so a centroid error of δ pings is a bearing error of δ × footprint / pings lit — δ ×
+    #: step for a still fish, ~3 δ × step for a fish crossing against the scan at ~1 m (lit by
+    #: 3-5 pings), ~0 for one swimming with the scan. The footprint is an upper bound (a
+    #: side-on fish, the beam's full width; detection lights fewer pings than that), so the
+    #: factor is fitted rather than a centroid sd: sea preset, tuning seeds 0, 1 (240 s), truth
+    #: inside the stated 2σ of bearing for 90.7 % of contacts without the term, 95.4 % at 0.08,
+    #: 97.2 % at 0.1, 100 % at 0.15. 0: no term (the thesis's region extent only).
+    bearing_motion_sd_factor: float = 0.1
+    #: Horizontal beam width (full width at half maximum) of the Micron, 3° (Table 4.1): the
+    #: bearing an echo is swept over beyond the target's own angular size.
+    beam_width_rad: float = math.radians(3.0)
+    #: Length of the target fish (FishPrior.length_m, §5.4): its largest angular size at a
+    #: range, for ``bearing_motion_sd_factor``.
+    target_length_m: float = FishPrior.length_m
     #: Multiple echoes: a region whose bearing is within this of a nearer region's ...
     echo_bearing_tol_rad: float = math.radians(3.0)
     #: ... and whose range is within this of an integer multiple (2, 3, …) of the nearer
@@ -328,13 +359,15 @@ class SonarProcessingConfig:
         """The thesis's chain (§4.3.2) as it was reproduced: absolute floor T3 = 0.2, far cut at
         the camera's reach (2 m), grouping at 80 % of each scan's maximum, no background model,
         a 0.3 m/s gate, a radius-3 disk, no extent limit, 1 cm columns, no second look inside
-        the gate, the range at the region's weighted centroid."""
+        the gate, range and bearing at the region's weighted centroid, the bearing sd from the
+        region's extent only."""
         return cls(far_cut_m=2.0, threshold="absolute", region_fraction=cls.THESIS_REGION_FRACTION,
                    background_sweeps=0,
                    opening_radius_px=3,
                    ping_normalise=False, gate_speed_m_s=0.3, max_target_extent_m=None,
                    polar_bin_per_native=None, gate_opening_radius_px=None,
-                   contact_range_window_pings=None)
+                   contact_range_window_pings=None, bearing_motion_sd_factor=0.0,
+                   ping_gain_window_pings=None)
 
     def effective_far_cut_m(self, feeds_video: bool = False) -> float:
         """T1 in force: ``far_cut_m``, else the camera's reach when the contacts feed the video
@@ -386,6 +419,16 @@ class SonarProcessingConfig:
         if self.contact_range_window_pings is not None and not self.contact_range_window_pings > 0:
             raise ValueError(f"SonarProcessingConfig.contact_range_window_pings must be None or positive, "
                              f"got {self.contact_range_window_pings}")
+        if self.ping_gain_window_pings is not None and not (
+                self.ping_gain_window_pings >= 1 and self.ping_gain_window_pings % 2 == 1):
+            raise ValueError(f"SonarProcessingConfig.ping_gain_window_pings must be None or an odd integer >= 1, "
+                             f"got {self.ping_gain_window_pings}")
+        if not self.bearing_motion_sd_factor >= 0 or not math.isfinite(self.bearing_motion_sd_factor):
+            raise ValueError(f"SonarProcessingConfig.bearing_motion_sd_factor must be finite and >= 0, "
+                             f"got {self.bearing_motion_sd_factor}")
+        if not self.beam_width_rad > 0 or not self.target_length_m > 0:
+            raise ValueError(f"SonarProcessingConfig: beam_width_rad and target_length_m must be positive, "
+                             f"got {self.beam_width_rad}, {self.target_length_m}")
         if not 0 <= self.opening_radius_px <= 15:
             raise ValueError(f"SonarProcessingConfig.opening_radius_px must be in [0, 15], got {self.opening_radius_px}")
         if not 0.0 < self.region_fraction <= 1.0:
