@@ -218,7 +218,8 @@ def _counts(sweeps):
 def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path_factory):
     """Held-out seeds 2, 3, 5, 6: ≥ 90 % of in-beam sweeps found within 5 cm and 2°, and the
     strict count (every contact > 5 cm / 2° off the fish's centre is false) ≤ 1 per 100
-    sweeps (at least 1 allowed in 64). Measured 2026-12-21: 60/64 found, 1 off in 64."""
+    sweeps (at least 1 allowed in 64). Measured 2026-12-21: 60/64 found, 1 off in 64 (a fish
+    crossing against the scan, 2.05° of bearing)."""
     good, total, strict, n = _counts(_held_out(tmp_path_factory, _HELD_OUT_4))
     assert good >= 0.9 * total and strict <= max(1, n // 100), f"{good}/{total}, {strict} off in {n}"
 
@@ -226,18 +227,19 @@ def test_turning_fish_at_1_m_s_found_in_90_percent_of_sweeps(tmp_path_factory):
 @pytest.mark.slow
 def test_turning_fish_found_in_90_percent_of_sweeps_on_ten_held_out_seeds(tmp_path_factory):
     """Ten held-out seeds, and the four new ones: ≥ 90 % of in-beam sweeps found within 5 cm
-    and 2° (measured 2026-12-21: 146/160 = 91 % and 60/64 = 94 %)."""
+    and 2° (measured 2026-12-21: 147/160 = 92 % and 60/64 = 94 %)."""
     for seeds in (_HELD_OUT_10, _HELD_OUT_NEW):
         good, total, _, _ = _counts(_held_out(tmp_path_factory, seeds))
         assert good >= 0.9 * total, f"seeds {seeds}: {good}/{total}"
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 13's strict count, missed: measured 2026-12-21 on the ten held-out seeds 4 contacts "
-                          "> 5 cm / 2° off the fish's centre in 160 sweeps (2.5 per 100; 2 in 64 on seeds 14-17; "
-                          "6 in 224 = 2.7 per 100 on all fourteen), all on the fish: three fish crossing the beam "
-                          "against the scan at ~1.1 m lit by 3-4 pings, bearing 2.1-2.7° off (range right), one "
-                          "swimming with the scan, range 6.7 cm short", strict=True)
+@pytest.mark.xfail(reason="issue 13's strict count, missed: measured 2026-12-21 (the bearing row with each ping's "
+                          "gain divided out) on the ten held-out seeds 3 contacts > 5 cm / 2° off the fish's centre "
+                          "in 160 sweeps (1.9 per 100; was 4 without the gain correction), all on the fish and all "
+                          "a fish crossing the beam against the scan at ~1.1 m lit by 3-4 pings, bearing 2.04-2.64° "
+                          "off (range right); 2 in 64 on seeds 14-17 (a range 5.1 cm and 6.2 cm off, fish swimming "
+                          "with the scan); 5 in 224 = 2.2 per 100 on all fourteen", strict=True)
 def test_strict_false_contact_count_on_ten_held_out_seeds(tmp_path_factory):
     """The strict reading of "≤ 1 false contact per 100 sweeps": every contact more than 5 cm
     or 2° off the fish's centre counts as false."""
@@ -265,8 +267,9 @@ def test_no_contact_off_the_target_in_500_sweeps(tmp_path_factory):
 def test_stated_sds_cover_the_truth_on_held_out_seeds(tmp_path_factory):
     """The contacts' stated range and bearing sds are honest: on the fourteen held-out seeds the
     truth lies within 2σ for ≥ 95 % of contacts in each (measured 2026-12-21 with the motion
-    term, ``bearing_motion_sd_factor`` = 0.1 fitted on seeds 0, 1: bearing 98.6 %, range
-    99.5 % of 212 contacts; bearing 96.2 % without it)."""
+    term, ``bearing_motion_sd_factor`` = 0.04 fitted on seeds 0, 1, and the gain-corrected
+    bearing row: bearing 97.6 %, range 99.5 % of 212 contacts; before this round's two changes
+    96.2 % of bearings)."""
     hits = [w for w in _held_out(tmp_path_factory, _HELD_OUT_10 + _HELD_OUT_NEW) if w.contact is not None]
     hits = [w for w in hits if not w.off_fish]  # the coverage of contacts on the fish
     b = np.mean([abs(w.bearing_err_rad) <= 2 * w.contact.bearing_sd_rad for w in hits])
@@ -406,9 +409,10 @@ def test_bearing_sd_has_a_term_for_the_fish_moving_during_its_echo():
     assert got_still == pytest.approx(cfg.bearing_motion_sd_factor * native, rel=0.02)
     rows_fast = np.arange(9) + 40  # 3 pings lit
     got_fast = _motion_bearing_sd(rows_fast, rng_m, step, native, cfg)
-    assert got_fast == pytest.approx(0.1 * footprint / 3.0, rel=1e-9)
+    assert got_fast == pytest.approx(cfg.bearing_motion_sd_factor * footprint / 3.0, rel=1e-9)
     # One lit row counts as one ping (never a division by less); the thesis has no term.
-    assert _motion_bearing_sd(np.array([7]), rng_m, step, native, cfg) == pytest.approx(0.1 * footprint)
+    assert _motion_bearing_sd(np.array([7]), rng_m, step, native, cfg) == pytest.approx(
+        cfg.bearing_motion_sd_factor * footprint)
     assert _motion_bearing_sd(rows_fast, rng_m, step, native, SonarProcessingConfig.thesis()) == 0.0
     with pytest.raises(ValueError, match="bearing_motion_sd_factor must be finite and >= 0"):
         SonarProcessingConfig(bearing_motion_sd_factor=-0.1)
@@ -448,3 +452,41 @@ def test_contact_bearing_row_divides_out_each_pings_gain():
     with pytest.raises(ValueError, match="ping_gain_window_pings must be None or an odd integer >= 1"):
         SonarProcessingConfig(ping_gain_window_pings=4)
     assert SonarProcessingConfig.thesis().ping_gain_window_pings is None
+
+
+def _blob_sweeps(blobs, seed=0):
+    """Hand-made 90° sweeps (0.9° pings, 5 m of 1 cm bins, 4 s each) with a Rayleigh
+    background and one bright 3-ping × 8 cm blob per sweep at ``blobs[k]`` = (range, bearing)."""
+    rng = np.random.default_rng(seed)
+    bearings = np.radians(np.arange(-45.0, 45.01, 0.9))
+    scans = []
+    for k, (r_m, b_rad) in enumerate(blobs):
+        img = 0.08 * rng.rayleigh(1.0, (bearings.size, 500))
+        p = int(np.argmin(np.abs(bearings - b_rad)))
+        c = int(r_m / 0.01)
+        img[p - 1:p + 2, c - 4:c + 4] = 0.9
+        times = 4.0 * k + np.linspace(0.0, 4.0, bearings.size, endpoint=False)
+        scans.append(Scan(times, bearings.copy(), np.clip(img, 0, 1).astype(np.float32), 0.01, 5.0, 1, 0,
+                          float(np.radians(0.9))))
+    return scans
+
+
+def test_gate_grows_with_the_time_since_the_last_contact():
+    """The gate after a contact is ``gate_radius_m`` + ``gate_speed_m_s`` × its age: a target
+    that moved 2.5 m in the 4 s between sweeps (0.6 m/s) is kept at the default 1 m/s
+    (radius 4.3 m) and lost at the thesis's 0.3 m/s (radius 1.5 m: "no target", nothing in
+    the gate)."""
+    first = (3.0, math.radians(-40.0))
+    moved = (3.0, first[1] + 2 * math.asin(2.5 / 6.0))  # 2.5 m away on the 3 m circle (at +9°)
+    scans = _blob_sweeps([first, moved])
+    base = dataclasses.replace(SonarProcessingConfig(), background_sweeps=0)
+    fast = track_scans(scans, base)
+    slow = track_scans(scans, dataclasses.replace(base, gate_speed_m_s=0.3))
+    for res in (fast, slow):
+        c = res[0].contact
+        assert c is not None and not res[0].gated
+        assert c.range_m == pytest.approx(3.0, abs=0.03) and c.bearing_rad == pytest.approx(first[1], abs=math.radians(1.0))
+    c1 = fast[1].contact
+    assert fast[1].gated and c1 is not None
+    assert c1.bearing_rad == pytest.approx(moved[1], abs=math.radians(1.0))
+    assert slow[1].gated and slow[1].status == "no target"

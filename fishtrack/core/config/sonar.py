@@ -304,10 +304,13 @@ class SonarProcessingConfig:
     #: step for a still fish, ~3 δ × step for a fish crossing against the scan at ~1 m (lit by
     #: 3-5 pings), ~0 for one swimming with the scan. The footprint is an upper bound (a
     #: side-on fish, the beam's full width; detection lights fewer pings than that), so the
-    #: factor is fitted rather than a centroid sd: sea preset, tuning seeds 0, 1 (240 s), truth
-    #: inside the stated 2σ of bearing for 90.7 % of contacts without the term, 95.4 % at 0.08,
-    #: 97.2 % at 0.1, 100 % at 0.15. 0: no term (the thesis's region extent only).
-    bearing_motion_sd_factor: float = 0.1
+    #: factor is fitted rather than a centroid sd: the smallest putting the truth inside the
+    #: stated 2σ of bearing for ≥ 95 % of contacts on the sea preset's tuning seeds 0, 1 (240 s,
+    #: with ``ping_gain_window_pings``): 94.4 % without the term, 95.4 % at 0.04, 96.3 % at 0.08,
+    #: 98.1 % at 0.1 (0.1 before the gain correction: 90.7 % → 97.2 %). The errors are
+    #: heavy-tailed (median (error/σ)² 0.04), so a larger factor buys the tail with a σ
+    #: several times the typical error. 0: no term (the thesis's region extent only).
+    bearing_motion_sd_factor: float = 0.04
     #: Horizontal beam width (full width at half maximum) of the Micron, 3° (Table 4.1): the
     #: bearing an echo is swept over beyond the target's own angular size.
     beam_width_rad: float = math.radians(3.0)
