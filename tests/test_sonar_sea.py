@@ -490,3 +490,38 @@ def test_gate_grows_with_the_time_since_the_last_contact():
     assert fast[1].gated and c1 is not None
     assert c1.bearing_rad == pytest.approx(moved[1], abs=math.radians(1.0))
     assert slow[1].gated and slow[1].status == "no target"
+
+
+def test_far_cut_only_when_the_contacts_feed_the_video_tracker():
+    """T1 (the camera's reach, 2 m) applies only when the contacts feed the video tracker:
+    a target at 3 m is found on the whole range and cut away with ``feeds_video``."""
+    from fishtrack.sonar.contacts import contacts_from_scans
+
+    scans = _blob_sweeps([(3.0, 0.1), (3.0, 0.1)])
+    cfg = dataclasses.replace(SonarProcessingConfig(), background_sweeps=0)
+    whole = contacts_from_scans(scans, cfg)
+    assert len(whole) == 2 and all(abs(c.range_m - 3.0) < 0.03 for c in whole)
+    assert contacts_from_scans(scans, cfg, feeds_video=True) == []
+
+
+def test_contrast_follows_the_level_down_the_range():
+    """Relative thresholds, range-dependent: under spreading loss / time-varied gain the
+    background level falls with range (here 7× from 1 m to 4 m); two targets as strong as
+    each other relative to their background get contrasts within 25 % of each other, both
+    above ``detect_sigma``, while a fixed raw threshold would see only the near one."""
+    rng = np.random.default_rng(2)
+    H, W, bin_m = 120, 500, 0.01
+    r = (np.arange(W) + 0.5) * bin_m
+    scale = 0.2 * np.exp(-r / 1.5)  # the background's Rayleigh scale per range
+    p = scale[None, :] * rng.rayleigh(1.0, (1, H, W))
+    near, far = int(1.0 / bin_m), int(4.0 / bin_m)
+    for c in (near, far):
+        p[0, 55:65, c - 3:c + 3] = 8.0 * scale[c]
+    p = p.astype(np.float32)
+    v = np.ones(p.shape, bool)
+    batch = ScanBatch(p, v, np.zeros((1, H)), np.zeros(1), np.full(1, 0.005), np.full(1, bin_m))
+    cfg = SonarProcessingConfig(min_spread=1e-4)
+    z = fg.contrast(batch, cfg)[0]
+    z_near, z_far = float(np.median(z[55:65, near - 3:near + 3])), float(np.median(z[55:65, far - 3:far + 3]))
+    assert min(z_near, z_far) >= cfg.detect_sigma and 0.8 <= z_far / z_near <= 1.25, (z_near, z_far)
+    assert p[0, 60, far] < np.quantile(p[0, :, :near // 2], 0.5)  # raw: the far target is below near noise
