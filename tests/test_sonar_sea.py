@@ -454,19 +454,25 @@ def test_contact_bearing_row_divides_out_each_pings_gain():
     assert SonarProcessingConfig.thesis().ping_gain_window_pings is None
 
 
+#: Where the blob of the hand-made sweeps wanders during the background's warm-up (never twice
+#: in one place, so it is never learned as background; all beyond the camera's 2 m).
+_WARM_UP_BLOBS = [(4.0, 0.5), (2.5, 0.7), (4.5, -0.6), (3.5, -0.2)]
+
+
 def _blob_sweeps(blobs, seed=0):
-    """Hand-made 90° sweeps (0.9° pings, 5 m of 1 cm bins, 4 s each) with a Rayleigh
-    background and one bright 3-ping × 8 cm blob per sweep at ``blobs[k]`` = (range, bearing)."""
+    """Hand-made 90° sweeps at the sea preset's settings (0.9° pings, 200 bins of 2.5 cm, 4 s
+    each: the same processing grid, so no new compilation) with a Rayleigh background and one
+    bright 3-ping × 10 cm blob per sweep at ``blobs[k]`` = (range, bearing)."""
     rng = np.random.default_rng(seed)
     bearings = np.radians(np.arange(-45.0, 45.01, 0.9))
     scans = []
     for k, (r_m, b_rad) in enumerate(blobs):
-        img = 0.08 * rng.rayleigh(1.0, (bearings.size, 500))
+        img = 0.08 * rng.rayleigh(1.0, (bearings.size, 200))
         p = int(np.argmin(np.abs(bearings - b_rad)))
-        c = int(r_m / 0.01)
-        img[p - 1:p + 2, c - 4:c + 4] = 0.9
+        c = int(r_m / 0.025)
+        img[p - 1:p + 2, c - 2:c + 2] = 0.9
         times = 4.0 * k + np.linspace(0.0, 4.0, bearings.size, endpoint=False)
-        scans.append(Scan(times, bearings.copy(), np.clip(img, 0, 1).astype(np.float32), 0.01, 5.0, 1, 0,
+        scans.append(Scan(times, bearings.copy(), np.clip(img, 0, 1).astype(np.float32), 0.025, 5.0, 1, 0,
                           float(np.radians(0.9))))
     return scans
 
@@ -478,13 +484,13 @@ def test_gate_grows_with_the_time_since_the_last_contact():
     the gate)."""
     first = (3.0, math.radians(-40.0))
     moved = (3.0, first[1] + 2 * math.asin(2.5 / 6.0))  # 2.5 m away on the 3 m circle (at +9°)
-    scans = _blob_sweeps([first, moved])
-    base = dataclasses.replace(SonarProcessingConfig(), background_sweeps=0)
-    fast = track_scans(scans, base)
-    slow = track_scans(scans, dataclasses.replace(base, gate_speed_m_s=0.3))
+    scans = _blob_sweeps(_WARM_UP_BLOBS + [first, moved])
+    base = SonarProcessingConfig()
+    fast = track_scans(scans, base)[4:]
+    slow = track_scans(scans, dataclasses.replace(base, gate_speed_m_s=0.3))[4:]
     for res in (fast, slow):
         c = res[0].contact
-        assert c is not None and not res[0].gated
+        assert c is not None and not res[0].gated  # acquisition: no contact before it
         assert c.range_m == pytest.approx(3.0, abs=0.03) and c.bearing_rad == pytest.approx(first[1], abs=math.radians(1.0))
     c1 = fast[1].contact
     assert fast[1].gated and c1 is not None
@@ -497,11 +503,10 @@ def test_far_cut_only_when_the_contacts_feed_the_video_tracker():
     a target at 3 m is found on the whole range and cut away with ``feeds_video``."""
     from fishtrack.sonar.contacts import contacts_from_scans
 
-    scans = _blob_sweeps([(3.0, 0.1), (3.0, 0.1)])
-    cfg = dataclasses.replace(SonarProcessingConfig(), background_sweeps=0)
-    whole = contacts_from_scans(scans, cfg)
+    scans = _blob_sweeps(_WARM_UP_BLOBS + [(3.0, 0.1), (3.0, 0.1)])
+    whole = contacts_from_scans(scans, SonarProcessingConfig())
     assert len(whole) == 2 and all(abs(c.range_m - 3.0) < 0.03 for c in whole)
-    assert contacts_from_scans(scans, cfg, feeds_video=True) == []
+    assert contacts_from_scans(scans, SonarProcessingConfig(), feeds_video=True) == []  # every blob beyond 2 m
 
 
 def test_contrast_follows_the_level_down_the_range():
