@@ -32,12 +32,14 @@ CHECKED_FILES = ["test_preprocess.py", "test_gabor.py", "test_canny.py", "test_p
 DESELECT = "not bad and not raise and not gate_errors"
 
 
-#: Two halves of about equal cost, so that pytest-xdist's two workers check them side by side.
+#: Two halves of about equal cost, each in its own file (``test_annotations.py`` and
+#: ``test_annotations_half1.py``), because the README's command distributes whole files
+#: (``--dist loadfile``): in one file both child runs went to the same worker, one after the other.
 HALVES = [CHECKED_FILES[0::2], CHECKED_FILES[1::2]]
 
 
-@pytest.mark.parametrize("files", HALVES, ids=["half0", "half1"])
-def test_annotations_hold_on_the_reference_tests(files):
+def run_annotated_reference_tests(files):
+    """The child pytest over ``files`` with jaxtyping's runtime checks on both backends."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
     r = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-q",
                         "--jaxtyping-packages=fishtrack_jax,fishtrack_torch,beartype.beartype",
@@ -45,3 +47,7 @@ def test_annotations_hold_on_the_reference_tests(files):
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-3000:]
     assert " passed" in r.stdout and "TypeCheckError" not in r.stdout, r.stdout[-3000:]
+
+
+def test_annotations_hold_on_the_reference_tests_half0():
+    run_annotated_reference_tests(HALVES[0])
