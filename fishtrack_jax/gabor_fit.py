@@ -40,6 +40,13 @@ of the frame; at least ``min_body_cols`` body columns). The slope test of §2.4 
 default) and Canny (the soft path takes the thresholded pixels' extremes for the edges')
 have no twin.
 
+Before that detection surrogate a texture stage (``TuneConfig.texture_stage``,
+:func:`texture_loss`) fits σx, σy, T and φ to the pattern inside the labels: the bank's
+response energy over the label per unit kernel energy, against the label's power. The soft
+projection search is a fish detector: on a stripe pattern it prefers a rotated filter that
+gives it a cleaner tail/body structure, so by default ("hold") the detection stage then
+refines only σx, σy and ψ, with φ and T the texture's.
+
 Parameters are free reals θ = (z_σx, z_σy, z_T, φ, ψ) mapped into their bounds by a logistic
 (σ in [sigma_min, ksize·sigma_max_fraction], T in [2 px (Nyquist), ksize·period_max_fraction]);
 φ and ψ are free, wrapped into [0, π / n_orientations) and [−π, π) at the end. A cheap
@@ -79,7 +86,8 @@ _OFF_FLOOR = 1e-7
 __all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "SoftPath",
            "image_spectra", "bank_response", "soft_run_around", "count_above",
            "count_at_least", "soft_dilate", "soft_close", "soft_extent", "soft_search",
-           "soft_lines", "soft_path", "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
+           "soft_lines", "soft_path", "surrogate_loss", "loss_and_grad", "starts", "fit_gabor",
+           "label_power", "texture_loss", "texture_loss_and_grad"]
 
 
 def _physical(theta, gabor_cfg: GaborConfig, tune: TuneConfig):
@@ -452,30 +460,91 @@ def loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
                           bands, feature_cfg, tune)
 
 
+@functools.partial(jax.jit, static_argnames=("gabor_cfg", "tune"))
+def _texture_loss_and_grad(theta, enhanced, label_mask, positive, gabor_cfg, tune):
+    return jax.value_and_grad(texture_loss)(theta, enhanced, label_mask, positive, gabor_cfg,
+                                            tune)
+
+
+def texture_loss_and_grad(theta, enhanced, label_mask, positive, gabor_cfg: GaborConfig,
+                          tune: TuneConfig):
+    """(texture loss, its gradient) in one compiled call (parity tests)."""
+    return _texture_loss_and_grad(theta, enhanced, label_mask, positive, gabor_cfg, tune)
+
+
 @functools.partial(jax.jit, static_argnames=("gabor_cfg",))
 def _spectra_jit(enhanced, gabor_cfg):
     return image_spectra(enhanced, gabor_cfg)
 
 
-@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
-def _start_losses(thetas, data, temperature, feature_cfg, tune):
+def label_power(enhanced, label_mask):
+    """(B,) the mean over each label of the frame's squared deviation from its mean: what a
+    unit-energy filter's response energy is measured against in :func:`texture_loss`."""
+    x = enhanced - jnp.mean(enhanced, axis=(1, 2), keepdims=True)
+    return jnp.sum(x * x * label_mask, axis=(1, 2)) / (jnp.sum(label_mask, axis=(1, 2)) + _TINY)
+
+
+def _texture_from_spectra(theta, spectra, mean, inside, power, positive,
+                          gabor_cfg: GaborConfig, tune: TuneConfig):
+    h, w = inside.shape[1], inside.shape[2]
+    kernels = gabor.gabor_bank(bank_params(theta, gabor_cfg, tune), gabor_cfg.ksize,
+                               gabor_cfg.zero_mean)
+    e = bank_response(spectra, mean, kernels, h, w) ** 2
+    e_in = jnp.sum(e * inside, axis=(1, 2)) / (jnp.sum(inside, axis=(1, 2)) + tune.mass_eps)
+    gain = e_in / (jnp.mean(jnp.sum(kernels * kernels, axis=(1, 2))) * power + _TINY)
+    per = 1.0 / (1.0 + gain)
+    return jnp.sum(positive * per) / jnp.maximum(jnp.sum(positive), 1.0)
+
+
+def texture_loss(theta, enhanced, label_mask, positive, gabor_cfg: GaborConfig,
+                 tune: TuneConfig):
+    """The texture stage's loss (``TuneConfig.texture_stage``): on the frames with the fish,
+    1 / (1 + g), g the mean over the label of the bank response's energy r² per unit kernel
+    energy Σk², over the label's power (:func:`label_power`) — least for the filter matched
+    to the pattern inside the label (a unit-energy band-pass on the stripes' period and
+    orientation passes most of it). No threshold and no projection search, so it reads a
+    stripe pattern that the fish detector's surrogate cannot. (A ratio against the energy
+    in a ring around the label was tried first: the fish's silhouette edges in the ring
+    pulled the orientation 9° off on the barred-fish test.)
+
+    Args:
+        theta: (5,). enhanced: (B, H, W) pre-processed frames. label_mask: (B, H, W) 0/1.
+        positive: (B,) 1 where the frame shows the fish.
+    """
+    x = enhanced.astype(jnp.result_type(theta))
+    spectra, mean = image_spectra(x, gabor_cfg)
+    lm = label_mask.astype(x.dtype)
+    return _texture_from_spectra(theta, spectra, mean, lm, label_power(x, lm),
+                                 positive.astype(x.dtype), gabor_cfg, tune)
+
+
+def _stage_loss(th, data, kind: str, feature_cfg: FeatureConfig, tune: TuneConfig,
+                temperature):
+    if kind == "texture":
+        spectra, mean, label_mask, _, _, positive, _, power = data
+        return _texture_from_spectra(th, spectra, mean, label_mask, power, positive,
+                                     feature_cfg.gabor, tune)
+    return _spectral_loss(th, data[:7], feature_cfg, tune, temperature)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "feature_cfg", "tune"))
+def _start_losses(thetas, data, temperature, kind, feature_cfg, tune):
     # lax.map, not vmap: the screen's (S, B, K, H, W) spectra would not fit in memory at once
-    return jax.lax.map(lambda th: _spectral_loss(th, data, feature_cfg, tune, temperature),
+    return jax.lax.map(lambda th: _stage_loss(th, data, kind, feature_cfg, tune, temperature),
                        thetas)
 
 
-@functools.partial(jax.jit, static_argnames=("feature_cfg", "tune"))
-def _refine(thetas0, data, temperature, free_phase, feature_cfg, tune):
+@functools.partial(jax.jit, static_argnames=("kind", "feature_cfg", "tune"))
+def _refine(thetas0, data, temperature, free, kind, feature_cfg, tune):
     """BFGS from each of the (R, 5) starts at one temperature, batched: one solve, vmapped
-    (the while loop runs until the slowest start has converged). ``free_phase`` (traced
-    0/1, so every stage shares one compiled solve) 0 holds ψ: its gradient is zero, so BFGS
-    never moves it. Returns (θ, loss at θ, steps)."""
+    (the while loop runs until the slowest start has converged). ``free`` (5,) traced 0/1,
+    so every stage of a kind shares one compiled solve: a 0 holds that coordinate (its
+    gradient is zero, so BFGS never moves it). Returns (θ, loss at θ, steps)."""
     import optimistix as optx
 
     def fn(th, args):
-        psi = free_phase * th[4:] + (1.0 - free_phase) * jax.lax.stop_gradient(th[4:])
-        return _spectral_loss(jnp.concatenate([th[:4], psi]), args, feature_cfg, tune,
-                              temperature)
+        held = free * th + (1.0 - free) * jax.lax.stop_gradient(th)
+        return _stage_loss(held, args, kind, feature_cfg, tune, temperature)
 
     solver = optx.BFGS(rtol=tune.solver_rtol, atol=tune.solver_atol)
 
@@ -513,20 +582,47 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     th_preset = jnp.asarray(theta_from_gabor(feature_cfg.gabor, tune), f32)
     # The screen: every start and the preset (last) in one call at the coldest temperature.
     cand = jnp.asarray(screen_candidates(feature_cfg.gabor, tune), f32)
-    first = np.asarray(_start_losses(cand, data, temps[-1], feature_cfg, tune), np.float64)
+    first = np.asarray(_start_losses(cand, data, temps[-1], "detection", feature_cfg, tune),
+                       np.float64)
     initial = float(first[-1])
     first = np.where(np.isfinite(first), first, np.inf)
     order = np.argsort(first, kind="stable")[: int(tune.refine_starts)]
     th0 = cand[jnp.asarray(order)]
-    th, steps = th0, np.zeros(len(order), np.int64)
     final = first[order]
+    psi_free = 1.0 if tune.fit_phase else 0.0
+    texture = None
+    if tune.texture_stage != "off":
+        # Stage 1: σx, σy, T, φ matched to the pattern inside the labels (ψ held), from the
+        # same starts; its best θ then starts the detection stage.
+        tdata = data + (label_power(jnp.asarray(enhanced, f32), data[2]),)
+        tfirst = np.asarray(_start_losses(cand, tdata, temps[-1], "texture", feature_cfg,
+                                          tune), np.float64)
+        tfirst = np.where(np.isfinite(tfirst), tfirst, np.inf)
+        torder = np.argsort(tfirst, kind="stable")[: int(tune.refine_starts)]
+        tth, tval, tn = _refine(cand[jnp.asarray(torder)], tdata, temps[-1],
+                                jnp.asarray([1.0, 1.0, 1.0, 1.0, 0.0], f32), "texture",
+                                feature_cfg, tune)
+        tval = np.where(np.all(np.isfinite(np.asarray(tth)), axis=1), np.asarray(tval),
+                        np.inf)
+        j = int(np.argmin(tval))
+        texture = {"theta": np.asarray(tth[j], np.float64), "loss": float(tval[j]),
+                   "initial_loss": float(tfirst[-1]), "steps": int(np.asarray(tn)[j]),
+                   "gabor": gabor_from_theta(np.asarray(tth[j]), feature_cfg.gabor, tune)}
+        if tune.texture_stage == "hold":  # φ and T stay the texture's; σ and ψ for detection
+            th0 = tth[j:j + 1]
+            final = np.array([np.inf])
+        else:  # "start": the texture's θ competes with the screened starts
+            th0 = jnp.concatenate([tth[j:j + 1], th0])
+            final = np.concatenate([[np.inf], final])
+    held = [1.0, 1.0, 0.0, 0.0] if tune.texture_stage == "hold" else [1.0, 1.0, 1.0, 1.0]
+    th, steps = th0, np.zeros(th0.shape[0], np.int64)
     # σ, T and φ through the anneal with ψ held at the preset's; ψ freed (if fitted) at the
     # coldest temperature (freed from the start, the extra flat direction left BFGS at
     # worse optima of the others: stripes test, loss 0.713 against 0.701).
-    free_last = 1.0 if tune.fit_phase else 0.0
-    stages = [(t, 0.0) for t in temps[:-1]] + [(temps[-1], free_last)]
-    for i, (t, free) in enumerate(stages):
-        new, val, n = _refine(th, data, t, jnp.asarray(free, f32), feature_cfg, tune)
+    stages = [(t, held + [0.0]) for t in temps[:-1]] + [(temps[-1], held + [psi_free])]
+    for t, free in stages:
+        new, val, n = _refine(th, data, t, jnp.asarray(free, f32), "detection", feature_cfg,
+                              tune)
         val = np.asarray(val, np.float64)
         ok = np.all(np.isfinite(np.asarray(new)), axis=1) & np.isfinite(val)
         th = jnp.where(jnp.asarray(ok)[:, None], new, th)  # a start that blew up keeps its θ
@@ -537,12 +633,16 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     final = np.where(ok, val, final if len(stages) == 1 else np.inf)
     k = int(np.argmin(final))
     best = {"theta": np.asarray(th[k]), "loss": float(final[k]), "steps": int(steps[k])}
-    if not (best["loss"] < initial):  # never hand back something worse than the preset
+    # Never hand back something worse than the preset by the surrogate, except that with
+    # texture_stage="hold" φ and T are the pattern's by design (the command's held-out
+    # judgement by the hard path still decides whether the fit is kept).
+    if tune.texture_stage != "hold" and not (best["loss"] < initial):
         best = {"theta": np.asarray(th_preset), "loss": initial, "steps": best["steps"]}
     return {
         "gabor": gabor_from_theta(best["theta"], feature_cfg.gabor, tune),
         "initial_loss": initial, "fitted_loss": float(best["loss"]), "steps": best["steps"],
         "theta": np.asarray(best["theta"], np.float64),
         "starts": [{"theta0": np.asarray(th0[j]).tolist(), "loss": float(final[j])}
-                   for j in range(len(order))],
+                   for j in range(th0.shape[0])],
+        "texture": texture,
     }

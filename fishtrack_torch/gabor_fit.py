@@ -27,7 +27,8 @@ from . import gabor
 __all__ = ["bounds", "theta_from_gabor", "gabor_from_theta", "bank_params", "SoftPath",
            "image_spectra", "bank_response", "soft_run_around", "count_above",
            "count_at_least", "soft_dilate", "soft_close", "soft_extent", "soft_search",
-           "soft_lines", "soft_path", "surrogate_loss", "loss_and_grad", "starts", "fit_gabor"]
+           "soft_lines", "soft_path", "surrogate_loss", "loss_and_grad", "starts", "fit_gabor",
+           "label_power", "texture_loss", "texture_loss_and_grad"]
 
 
 def _physical(theta: torch.Tensor, gabor_cfg: GaborConfig, tune: TuneConfig):
@@ -352,6 +353,64 @@ def loss_and_grad(theta, enhanced, label_mask, centre, scale, positive,
     return float(loss.detach()), g.numpy()
 
 
+def label_power(enhanced: torch.Tensor, label_mask: torch.Tensor) -> torch.Tensor:
+    """(B,) the mean over each label of the frame's squared deviation from its mean (twin)."""
+    x = enhanced - enhanced.mean(dim=(1, 2), keepdim=True)
+    return (x * x * label_mask).sum(dim=(1, 2)) / (label_mask.sum(dim=(1, 2)) + _TINY)
+
+
+def _texture_from_spectra(theta, spectra, mean, inside, power, positive,
+                          gabor_cfg: GaborConfig, tune: TuneConfig):
+    h, w = inside.shape[1], inside.shape[2]
+    kernels = _bank(bank_params(theta, gabor_cfg, tune), gabor_cfg.ksize, gabor_cfg.zero_mean)
+    e = bank_response(spectra, mean, kernels, h, w) ** 2
+    e_in = (e * inside).sum(dim=(1, 2)) / (inside.sum(dim=(1, 2)) + tune.mass_eps)
+    gain = e_in / ((kernels * kernels).sum(dim=(1, 2)).mean() * power + _TINY)
+    per = 1.0 / (1.0 + gain)
+    return (positive * per).sum() / positive.sum().clamp(min=1.0)
+
+
+def texture_loss(theta: torch.Tensor, enhanced, label_mask, positive, gabor_cfg: GaborConfig,
+                 tune: TuneConfig) -> torch.Tensor:
+    """The texture stage's loss (twin of the JAX ``texture_loss``)."""
+    spectra, mean = image_spectra(enhanced, gabor_cfg)
+    return _texture_from_spectra(theta, spectra, mean, label_mask,
+                                 label_power(enhanced, label_mask), positive, gabor_cfg, tune)
+
+
+def texture_loss_and_grad(theta, enhanced, label_mask, positive, gabor_cfg: GaborConfig,
+                          tune: TuneConfig):
+    """(texture loss, its gradient) as numpy (parity tests)."""
+    th = torch.tensor(np.asarray(theta, np.float32), requires_grad=True)
+    f = lambda a: torch.from_numpy(np.array(a, np.float32))  # noqa: E731
+    loss = texture_loss(th, f(enhanced), f(label_mask), f(positive), gabor_cfg, tune)
+    (g,) = torch.autograd.grad(loss, th)
+    return float(loss.detach()), g.numpy()
+
+
+def _lbfgs(th: torch.Tensor, free: list[bool], loss_fn, tune: TuneConfig):
+    """LBFGS on the coordinates of θ marked free (the others held): (θ, iterations)."""
+    idx = torch.tensor([i for i, f in enumerate(free) if f])
+    p = th[idx].clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([p], max_iter=int(tune.max_steps), tolerance_grad=tune.solver_atol,
+                            tolerance_change=tune.solver_rtol * 1e-3,
+                            line_search_fn="strong_wolfe")
+
+    def full(q):
+        out = th.clone()
+        out[idx] = q
+        return out
+
+    def closure():
+        opt.zero_grad()
+        loss = loss_fn(full(p))
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return full(p.detach()), int(opt.state[opt._params[0]].get("n_iter", 0))
+
+
 def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: FeatureConfig,
               tune: TuneConfig | None = None, bands=None) -> dict[str, Any]:
     """Fit σx, σy, T, φ and ψ of ``feature_cfg.gabor`` to labelled frames (LBFGS); the JAX
@@ -374,43 +433,59 @@ def fit_gabor(enhanced, label_mask, centre, scale, positive, feature_cfg: Featur
     initial = float(first[-1])
     first = np.where(np.isfinite(first), first, np.inf)
     order = np.argsort(first, kind="stable")[: int(tune.refine_starts)]
+    starts0 = [(cand[int(i)].clone(), float(first[int(i)])) for i in order.tolist()]
+    texture = None
+    if tune.texture_stage != "off":  # stage 1, as the JAX twin: σx, σy, T, φ (ψ held)
+        power = label_power(enh, lm)
+
+        def tvalue(th):
+            with torch.no_grad():
+                return float(_texture_from_spectra(th, spectra, mean, lm, power, pos,
+                                                   feature_cfg.gabor, tune))
+
+        tfirst = np.array([tvalue(t) for t in cand])
+        tfirst = np.where(np.isfinite(tfirst), tfirst, np.inf)
+        truns = []
+        for i in np.argsort(tfirst, kind="stable")[: int(tune.refine_starts)].tolist():
+            th, n = _lbfgs(cand[int(i)].clone(), [True, True, True, True, False],
+                           lambda q: _texture_from_spectra(q, spectra, mean, lm, power, pos,
+                                                           feature_cfg.gabor, tune), tune)
+            val = tvalue(th)
+            truns.append((th, val if bool(torch.isfinite(th).all()) and np.isfinite(val)
+                          else np.inf, n))
+        th, val, n = min(truns, key=lambda r: r[1])
+        texture = {"theta": th.numpy().astype(np.float64), "loss": float(val),
+                   "initial_loss": float(tfirst[-1]), "steps": n,
+                   "gabor": gabor_from_theta(th.numpy(), feature_cfg.gabor, tune)}
+        tstart = (th.clone(), float("inf"))
+        starts0 = [tstart] if tune.texture_stage == "hold" else [tstart] + starts0
+    held = [True, True, not tune.texture_stage == "hold", not tune.texture_stage == "hold"]
     # as the JAX twin: ψ held through the warmer temperatures, freed in the coldest
-    stages = [(t, False) for t in temps[:-1]] + [(temps[-1], bool(tune.fit_phase))]
+    stages = [(t, held + [False]) for t in temps[:-1]] + [(temps[-1],
+                                                           held + [bool(tune.fit_phase)])]
     runs = []
-    for i in order.tolist():
-        th = cand[int(i)].clone()
+    for th0, loss0 in starts0:
+        th = th0.clone()
         steps = 0
-        loss_last = float(first[int(i)]) if len(stages) == 1 else float("inf")
+        loss_last = loss0 if len(stages) == 1 else float("inf")
         for j, (t, free) in enumerate(stages):
-            p = (th if free else th[:4]).clone().requires_grad_(True)
-            psi = th[4:].clone()
-            opt = torch.optim.LBFGS([p], max_iter=int(tune.max_steps), tolerance_grad=tune.solver_atol,
-                                    tolerance_change=tune.solver_rtol * 1e-3,
-                                    line_search_fn="strong_wolfe")
-
-            def closure():
-                opt.zero_grad()
-                full = p if free else torch.cat([p, psi])
-                loss = _spectral_loss(full, data, feature_cfg, tune, t)
-                loss.backward()
-                return loss
-
-            opt.step(closure)
-            steps += int(opt.state[opt._params[0]].get("n_iter", 0))
-            new = p.detach() if free else torch.cat([p.detach(), psi])
+            new, n = _lbfgs(th, free, lambda q: _spectral_loss(q, data, feature_cfg, tune, t),
+                            tune)
+            steps += n
             val = value(new, t)
             if bool(torch.isfinite(new).all()) and np.isfinite(val):
                 th = new
                 if j == len(stages) - 1:
                     loss_last = val
-        runs.append({"theta0": cand[int(i)].tolist(), "theta": th.numpy().copy(),
+        runs.append({"theta0": th0.tolist(), "theta": th.numpy().copy(),
                      "loss": loss_last, "steps": steps})
     best = min(runs, key=lambda r: r["loss"] if np.isfinite(r["loss"]) else np.inf)
-    if not (best["loss"] < initial):
+    if tune.texture_stage != "hold" and not (best["loss"] < initial):  # as the JAX twin
         best = {"theta": th_preset.numpy(), "loss": initial, "steps": best["steps"]}
     return {
         "gabor": gabor_from_theta(best["theta"], feature_cfg.gabor, tune),
         "initial_loss": initial, "fitted_loss": float(best["loss"]), "steps": best["steps"],
         "theta": np.asarray(best["theta"], np.float64),
         "starts": [{"theta0": r["theta0"], "loss": r["loss"]} for r in runs],
+        "texture": texture,
     }

@@ -74,29 +74,17 @@ WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0
                                         orientation=PHI_TRUE + 0.6))
 
 
-LINES_ON_STRIPES = ("missed (issue 15): with the hard path's line position in the loss "
-                    "(position_estimate='lines') the fit on bare stripe patches (no tail, no "
-                    "body) lands 10.6 deg "
-                    "off (phi 0.315 rad, T 9.76 px; loss 0.23 there, 0.68 at the true phi): the "
-                    "projection search is a fish detector, a rotated filter gives it a cleaner "
-                    "tail/body structure")
-CENTROID_ON_STRIPES = ("missed (issue 15): with the soft projection search that mirrors the "
-                       "hard one (runs around the peaks, tail/body columns) the centroid "
-                       "position also lands 9.3 deg off (phi 0.337 rad, T 8.26 px); the "
-                       "previous surrogate (rows x columns above their counts) recovered "
-                       "3.4 deg")
-
-
-@pytest.mark.parametrize("position", [
-    pytest.param("centroid", marks=pytest.mark.xfail(strict=True, reason=CENTROID_ON_STRIPES)),
-    pytest.param("lines", marks=pytest.mark.xfail(strict=True, reason=LINES_ON_STRIPES))])
-def test_fit_recovers_stripe_orientation_and_period_from_a_wrong_start(stripes, position):
-    """Start 34° and 30 % off: the fit lands within 5° and 10 % of the rendered stripes."""
+def test_fit_recovers_stripe_orientation_and_period_from_a_wrong_start(stripes):
+    """Bare stripe patches (no tail, no body) in noise, start 34° and 30 % off: the fit lands
+    within 5° and 10 % of the rendered stripes. The texture stage reads them (the soft
+    projection search, a fish detector, alone landed 9.3° off with the centroid position and
+    10.6° off with the line position); the detection stage then holds φ and T."""
     f, enh, m, c, s = stripes
-    tune = TuneConfig(refine_starts=1, max_steps=30, position_estimate=position)
+    tune = TuneConfig(refine_starts=1, max_steps=30)
     res = gf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG, tune)
     g = res["gabor"]
-    assert res["fitted_loss"] < res["initial_loss"]
+    print(f"bare stripes: {g}")
+    assert res["texture"]["loss"] < res["texture"]["initial_loss"]
     assert math.degrees(_angle_diff(g.orientation, PHI_TRUE)) <= 5.0, g
     assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
 
@@ -175,13 +163,12 @@ def test_torch_lbfgs_fit_lowers_the_loss_and_keeps_the_bank_layout(stripes):
 
 @pytest.mark.slow
 @pytest.mark.torch
-@pytest.mark.xfail(strict=False, reason="not re-run after the soft projection search went in; "
-                   "the JAX twin misses (see CENTROID_ON_STRIPES)")
 def test_torch_fit_recovers_stripe_orientation_and_period(stripes):
     _, enh, m, c, s = stripes
-    res = tgf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,  # as the JAX test's centroid case
-                        TuneConfig(refine_starts=1, max_steps=30, position_estimate="centroid"))
+    res = tgf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,  # as the JAX test
+                        TuneConfig(refine_starts=1, max_steps=30))
     g = res["gabor"]
+    print(f"torch, bare stripes: {g}")
     assert math.degrees(_angle_diff(g.orientation, PHI_TRUE)) <= 5.0, g
     assert abs(g.period - PERIOD_TRUE) <= 0.10 * PERIOD_TRUE, g
 
@@ -446,3 +433,130 @@ def test_band_labels_from_a_csv(tmp_path):
     q.write_text("frame,x,y,w,h,label\n4,12,6,4,18,tail\n")
     with pytest.raises(ValueError, match="frame 4: a tail/body band is drawn but no fish"):
         band_arrays(read_labels(q), [4], 40, 64)
+
+
+# --- a fish whose pattern is rendered at a known stripe orientation and period (issue 15) -----
+
+#: The barred fish: dark flank stripes whose normal makes BARRED_PHI with the body axis
+#: (image orientation BARRED_PHI: the fish swims side-on to the right), BARRED_PERIOD_PX
+#: pixels apart at the fish's steady range BARRED_RANGE_M through a 30° lens at 160×120.
+BARRED_PHI, BARRED_PERIOD_PX, BARRED_RANGE_M = 0.5, 10.0, 1.0
+
+
+def barred_fish_dive(frames=(0, 15, 30, 45), seed: int = 0, stripes: bool = True):
+    """Frames of a clear dive whose fish carries flank stripes at a known orientation and
+    period (``FishProportions.flank_stripes``), swimming side-on to the right at a steady
+    range (1 m ± 1 cm, no heading wobble, no pitch), so that the stripes' orientation in
+    the image is BARRED_PHI and their period BARRED_PERIOD_PX: (RGB (N, H, W, 3) uint8,
+    boxes (N, 4) x0, y0, x1, y1 of the rendered fish)."""
+    from fishtrack.core.config.camera import CameraIntrinsics, FishPrior
+    from fishtrack.synth import DEFAULT_DIVE_CONFIG, DiveRenderer, Scenario
+
+    cam = CameraIntrinsics.from_fov(160, 120, math.radians(30.0))
+    fish = FishPrior()
+    period_m = BARRED_PERIOD_PX * BARRED_RANGE_M / cam.focal_px  # pinhole: px = f·m / range
+    props = dataclasses.replace(DEFAULT_DIVE_CONFIG.proportions,
+                                flank_stripes=(BARRED_PHI, period_m / fish.length_m)
+                                if stripes else None)
+    scenario = Scenario("barred", trajectory=(
+        ("direction", 1), ("x_min_m", BARRED_RANGE_M - 0.01), ("x_max_m", BARRED_RANGE_M + 0.01),
+        ("heading_wobble_rad", 0.0), ("max_pitch_rad", 0.0),
+        ("max_bearing_rad", math.radians(4.0)), ("max_elevation_rad", math.radians(3.0))))
+    renderer = DiveRenderer(scenario, cam, fish, seed, 4.0, 30.0,
+                            dataclasses.replace(DEFAULT_DIVE_CONFIG, proportions=props))
+    images, boxes = [], []
+    for i in frames:
+        image, truth = renderer.render(int(i))
+        ys, xs = np.nonzero(truth.mask)
+        images.append(image)
+        boxes.append((xs.min(), ys.min(), xs.max(), ys.max()))
+    return np.stack(images), np.asarray(boxes, np.float32)
+
+
+@pytest.fixture(scope="module")
+def barred():
+    """The barred fish's frames pre-processed as the hard path does, with box labels."""
+    from fishtrack_jax import preprocess
+
+    images, boxes = barred_fish_dive()
+    x = images.astype(np.float32) / 255.0
+    enh, _ = preprocess.preprocess(x, FeatureConfig().preprocess)
+    mask = np.zeros(x.shape[:3], np.float32)
+    for k, (x0, y0, x1, y1) in enumerate(boxes.astype(int)):
+        mask[k, y0:y1 + 1, x0:x1 + 1] = 1.0
+    centre = np.stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2], 1)
+    side = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]) + 1.0
+    return (images, np.asarray(enh), mask, centre.astype(np.float32), side.astype(np.float32),
+            boxes)
+
+
+def test_barred_fish_renders_its_stripes_at_the_known_orientation_and_period(barred):
+    """The premise, checked independently of the fit: the windowed power spectrum (numpy
+    FFT) of each labelled box peaks at BARRED_PHI and BARRED_PERIOD_PX (between 6 and 16 px),
+    and without the option the renderer draws no stripes (the default is the bass)."""
+    images, enh, _, _, _, boxes = barred
+    for k, (x0, y0, x1, y1) in enumerate(boxes.astype(int)):
+        patch = enh[k, y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+        patch = (patch - patch.mean()) * np.outer(np.hanning(patch.shape[0]),
+                                                   np.hanning(patch.shape[1]))
+        power = np.abs(np.fft.fft2(patch, s=(256, 256))) ** 2
+        fy, fx = np.fft.fftfreq(256)[:, None], np.fft.fftfreq(256)[None, :]
+        radius = np.hypot(fx, fy) + np.zeros_like(power)
+        power[(radius < 1 / 16) | (radius > 1 / 6)] = 0.0
+        r, c = np.unravel_index(np.argmax(power), power.shape)
+        phi = math.atan2(fy[r, 0], fx[0, c]) % math.pi
+        assert math.degrees(_angle_diff(phi, BARRED_PHI)) <= 3.0, (k, phi)
+        assert abs(1.0 / radius[r, c] - BARRED_PERIOD_PX) <= 0.05 * BARRED_PERIOD_PX, k
+    plain, plain_boxes = barred_fish_dive(frames=(0,), stripes=False)
+    again, _ = barred_fish_dive(frames=(0,), stripes=False)
+    np.testing.assert_array_equal(plain, again)
+    assert not np.array_equal(plain[0], images[0])  # the stripes are drawn, only with the option
+    np.testing.assert_array_equal(plain_boxes[0], boxes[0])  # same fish, same place
+
+
+def test_fit_recovers_a_barred_fishs_stripe_orientation_and_period_from_a_wrong_start(barred):
+    """Issue 15's first test on what it names: a synthetic dive whose fish pattern is rendered
+    at a known stripe orientation (0.5 rad) and period (10 px), from a start 34° and 30 %
+    off (WRONG), labels the fish's boxes: the fit lands within 5° and 10 %."""
+    _, enh, m, c, s, _ = barred
+    res = gf.fit_gabor(enh, m, c, s, np.ones(len(c)), WRONG,
+                       TuneConfig(refine_starts=1, max_steps=30))
+    g = res["gabor"]
+    print(f"barred fish: {g}; texture stage {res['texture']['gabor']}")
+    assert res["texture"]["loss"] < res["texture"]["initial_loss"]
+    assert math.degrees(_angle_diff(g.orientation, BARRED_PHI)) <= 5.0, g
+    assert abs(g.period - BARRED_PERIOD_PX) <= 0.10 * BARRED_PERIOD_PX, g
+
+
+def test_texture_loss_gradient_matches_finite_differences(barred):
+    """The texture stage's loss, float64, against central differences (a 48×64 crop around
+    frame 0's fish and a frame without a label as a negative)."""
+    import jax
+
+    _, enh, m, c, s, boxes = barred
+    x0, y0 = int(boxes[0, 0]), int(boxes[0, 1])
+    crop = (slice(None, 2), slice(max(y0 - 8, 0), max(y0 - 8, 0) + 48), slice(x0, x0 + 64))
+    pos = np.array([1.0, 0.0])
+    theta = gf.theta_from_gabor(dataclasses.replace(WRONG.gabor, period=9.0, orientation=0.3,
+                                                    carrier_phase=0.4), TuneConfig())
+    with jax.enable_x64(True):
+        import jax.numpy as jnp
+
+        e, lm = jnp.asarray(enh[crop], jnp.float64), jnp.asarray(m[crop], jnp.float64)
+        f = jax.jit(lambda th: gf.texture_loss(th, e, lm, jnp.asarray(pos), WRONG.gabor,
+                                               TuneConfig()))
+        _assert_gradient_matches_central_differences(f, theta)
+
+
+@pytest.mark.torch
+def test_torch_twin_matches_jax_texture_loss_and_gradient(barred):
+    _, enh, m, _, _, _ = barred
+    cfg, tune = FeatureConfig.tuned(), TuneConfig()
+    pos = np.array([1, 1, 0, 1], np.float32)
+    for phi, period, psi in ((0.3, 9.0, 0.0), (1.2, 6.0, -0.7)):
+        th = gf.theta_from_gabor(dataclasses.replace(cfg.gabor, period=period, orientation=phi,
+                                                     carrier_phase=psi), tune).astype(np.float32)
+        lj, gj = gf.texture_loss_and_grad(th, enh, m, pos, cfg.gabor, tune)
+        lt, gt = tgf.texture_loss_and_grad(th, enh, m, pos, cfg.gabor, tune)
+        assert math.isclose(float(lj), lt, rel_tol=1e-4)
+        np.testing.assert_allclose(np.asarray(gj), gt, rtol=2e-3, atol=1e-5 * np.abs(gj).max())

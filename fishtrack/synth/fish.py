@@ -14,6 +14,8 @@ z down; origin at the **body centre**, the centre of the body ellipsoid):
   (the tail line) between s = −0.57 L and −0.52 L; the tail tip is at s = −0.67 L, the snout
   at +0.33 L, so the total length is L and the body centre lies 0.17 L ahead of the
   length's midpoint;
+- optionally (``FishProportions.flank_stripes``, off by default) dark stripes over the
+  body's flank at a given angle and period in the flank's (s, z) plane (a barred fish);
 - a notched dorsal fin and an anal fin in the mid-plane, and an eye near the snout;
 - the caudal fin and peduncle lie in their own plane through s = −0.30 L, yawed by the tail
   beat.
@@ -65,6 +67,7 @@ class FishGeometry:
     blotch_gain: float = _DEFAULT_PROPORTIONS.blotch_gain
     dorsal_notch: tuple[float, float, float] = _DEFAULT_PROPORTIONS.dorsal_notch
     fin_profile_power: float = _DEFAULT_PROPORTIONS.fin_profile_power
+    flank_stripes: tuple[float, float] | None = None  # (angle rad, period m) or None
 
     @classmethod
     def from_prior(cls, fish: FishPrior,
@@ -95,6 +98,8 @@ class FishGeometry:
             blotch_gain=p.blotch_gain,
             dorsal_notch=p.dorsal_notch,
             fin_profile_power=p.fin_profile_power,
+            flank_stripes=(None if p.flank_stripes is None
+                           else (float(p.flank_stripes[0]), float(p.flank_stripes[1]) * L)),
         )
 
     def body_half_height(self, s: np.ndarray) -> np.ndarray:
@@ -279,6 +284,11 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
                                                            / geom.blotch_period))
     body_rgb = np.where(band[:, None], body_rgb * (look.band_darkness * blotch)[:, None],
                         body_rgb)
+    if geom.flank_stripes is not None:  # a barred fish: dark stripes over the flank
+        angle, period = geom.flank_stripes
+        u = s_b * math.cos(angle) + z_b * math.sin(angle)
+        bar = np.cos(2 * math.pi * u / period) > 0.5
+        body_rgb = np.where(bar[:, None], body_rgb * look.band_darkness, body_rgb)
     # The eye: a dark pupil in a brassy iris.
     es, ez, er = geom.eye
     r_eye = np.hypot(s_b - es, z_b - ez)

@@ -51,6 +51,14 @@ class FishProportions:
         fin_profile_power: fins' height profile sin(π u)^power (a rounded, steep-edged fin).
         blotch_period: period of the body line's blotches along s (a bass's lateral band is a
             row of merging blotches), and their darkness modulation.
+        flank_stripes: None (the default: the bass, no stripes; every dive renders as it
+            always has), or (angle, period) of dark stripes over the body's flank (a barred
+            fish, e.g. a perch; issue 15's stripe-recovery test): the stripes' normal makes
+            ``angle`` radians with s, turned towards z (down), so a fish swimming side-on to
+            the right (+s = image right, z = image down) shows them at image orientation
+            ``angle``, one swimming left at π − angle; the period is a fraction of L along
+            that normal, and the dark third of each period (cos(2π u / period) > 1/2, u the
+            flank point's coordinate along the normal) takes ``FishLook.band_darkness``.
     """
 
     body_front: RGB = (0.33, 0.07, 0.135)
@@ -70,6 +78,13 @@ class FishProportions:
     fin_profile_power: float = 0.7
     blotch_period: float = 0.1
     blotch_gain: float = 0.5
+    flank_stripes: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.flank_stripes is not None and not (
+                len(self.flank_stripes) == 2 and self.flank_stripes[1] > 0):
+            raise ValueError("flank_stripes must be None or (angle rad, period > 0 as a fraction "
+                             f"of L), got {self.flank_stripes}")
 
 
 @dataclass(frozen=True)

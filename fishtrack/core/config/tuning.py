@@ -56,8 +56,8 @@ class TuneConfig:
             (640×480, held-out detection of the hard path, preset 33 %, position error 28
             px): "centroid" 80 % at 32.7 px, "lines" 47 % at 25.2 px. Detection is what the
             command judges, so "centroid" is the default; "lines" places the fish better
-            where it finds it. Neither recovers the orientation of a bare stripe patch
-            (9.3° and 10.6° off in the stripes test).
+            where it finds it. Neither alone recovers the orientation of a bare stripe
+            patch (9.3° and 10.6° off in the stripes test): ``texture_stage`` does.
         weight_band: weight of 1 − soft IoU of the selected tail band (tail rows × tail
             columns) and of the body band (tail rows × body columns) with the labelled tail
             and body boxes, on the frames whose labels carry them.
@@ -78,6 +78,20 @@ class TuneConfig:
             (torch: LBFGS iterations per temperature; its tolerances follow from them).
         heldout_fraction: share of the labelled frames kept out of the fit to judge it.
         mass_eps: added to denominators of the soft masses.
+        texture_stage: the fit's first stage (``gabor_fit.texture_loss``): σx, σy, T and φ
+            matched to the pattern inside the labels (the bank's response energy per unit
+            kernel energy over the label, from the same screened starts, ψ held), before
+            the detection surrogate. "hold" (default): the detection stage then refines
+            σx, σy and ψ with φ and T held at the texture's, and its result is returned
+            even where its surrogate loss is above the preset's (the command's held-out
+            judgement still decides); "start": the texture's θ is one more start of a
+            free detection stage; "off": no texture stage (the fit of the previous round).
+            Why "hold": the detection surrogate alone leaves a stripe pattern's φ (bare
+            stripe patches 9.3° off; a barred fish, from the same wrong start, 28° off,
+            and 30° off with "start"), the texture stage alone recovers it (2.5° and 4 %
+            on the barred fish); on the brown-water transfer test "hold" found the fish
+            in 87 % of held-out frames (preset 33 %; "off" 80 %), at a larger position
+            error (45.5 px against "off"'s 32.7 px).
     """
 
     sigma_min: float = 0.5
@@ -104,6 +118,7 @@ class TuneConfig:
     solver_atol: float = 1e-5
     heldout_fraction: float = 0.5
     mass_eps: float = 1e-6
+    texture_stage: str = "hold"
 
     def __post_init__(self) -> None:
         if not 0 < self.sigma_min:
@@ -119,5 +134,8 @@ class TuneConfig:
         if self.position_estimate not in ("lines", "centroid"):
             raise ValueError("position_estimate must be 'lines' or 'centroid', got "
                              f"{self.position_estimate!r}")
+        if self.texture_stage not in ("hold", "start", "off"):
+            raise ValueError("texture_stage must be 'hold', 'start' or 'off', got "
+                             f"{self.texture_stage!r}")
         if not 0.0 < self.heldout_fraction < 1.0:
             raise ValueError(f"heldout_fraction must be in (0, 1), got {self.heldout_fraction}")
