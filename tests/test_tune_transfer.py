@@ -37,7 +37,12 @@ WIDE_BAND_PROPORTIONS = dataclasses.replace(DEFAULT_DIVE_CONFIG.proportions,
                                             tail_band=(-0.64, -0.52))
 
 
-#: Why the 160×120 variant misses (measured, see the README): through a 16° lens the fish
+#: The 160×120 variant's lens: 30° (last round 16°, through which the fish was larger than
+#: the frame: of 20 frames of seed 0 none showed it whole). At 30° all 10 held-out frames
+#: of seed 2 show it whole (long side 59–75 px) and the preset finds it in 50 %.
+TINY_HFOV_DEG = 30.0
+
+#: Why the 160×120 variant missed last round (measured, 16° lens): through a 16° lens the fish
 #: is larger than the frame: of 20 frames of seed 0 (every 9th) none shows it whole, the
 #: four fit frames show slivers at the border (boxes 150×50, 27×38, 13×28, 121×17 px), so
 #: the tail and body bands the projection search needs are rarely in view.
@@ -111,14 +116,15 @@ def _tiny_variant():
     return tune_and_judge(
         (160, 120), range(0, 180, 45), range(3, 180, 18),
         TuneConfig(temperatures=(0.02,), refine_starts=1, max_steps=15), held_seed=2,
-        hfov_deg=16.0)
+        hfov_deg=TINY_HFOV_DEG)
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=TINY_MISSED)
 def test_tuning_raises_heldout_detection_on_tiny_unlike_frames():
     """The fast variant meant for the default run: 160×120 frames of the same water and fish through a
-    narrow lens (16° horizontal view, so the stripes are as wide in pixels as at 640×480),
+    narrow lens (TINY_HFOV_DEG = 30° horizontal view: the fish fits the frame, its stripes
+    about twice as wide in pixels as through a 60° lens at this size),
     a short fit (one refined start, one temperature); held out: seed 2 (seed 1's fish swims
     so close that it fills the frame and the preset keeps up)."""
     before, after, _, _ = _tiny_variant()
