@@ -6,9 +6,9 @@ Run: ``python -m benchmarks.bench_tune``. Writes ``benchmarks/results/tune.json`
 Input: a synthetic clear dive at 320×240 (``fishtrack.synth.make_dive``, seed 0); 8 frames
 that show the fish with their exact labels (truth masks → boxes/polygons, the body centre),
 pre-processed once. The fit starts from ``FeatureConfig.tuned()`` with the default
-``TuneConfig`` (the 12 starts and the preset screened in one call, the best 2 refined
-together through the anneal, ψ freed at the coldest temperature; the frames' FFTs taken
-once). JAX is timed cold
+``TuneConfig`` (the texture stage first: the 12 starts and the preset screened, the best 2
+refined; then the detection stage from its best, φ and T held, through the anneal, ψ freed
+at the coldest temperature; the frames' FFTs taken once). JAX is timed cold
 (the first call, compiling) and warm (a second call, the same shapes); torch has no compile.
 No peer library tunes a Gabor bank from labels, so there is no peer row; the figure is
 seconds per tuning. The fitted loss of both backends is recorded beside the times (they
@@ -69,7 +69,8 @@ def main() -> None:
                           "tune_config": {"max_steps": tune.max_steps,
                                           "refine_starts": tune.refine_starts,
                                           "temperatures": list(tune.temperatures),
-                                          "fit_phase": tune.fit_phase},
+                                          "fit_phase": tune.fit_phase,
+                                          "texture_stage": tune.texture_stage},
                           "load_average_1m_before_after": [load_before[0], os.getloadavg()[0]],
                           "note": "measured under load (2 cores shared by 4 sessions and the "
                                   "lead; the 1-minute load average is recorded)",
