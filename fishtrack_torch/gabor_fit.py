@@ -3,7 +3,8 @@
 The same soft mirror of the feature path and the same loss (see the JAX module's docstring),
 with ``torch.optim.LBFGS`` (strong-Wolfe line search) in place of optimistix BFGS: the same
 reparametrisation θ = (z_σx, z_σy, z_T, φ, ψ), screen of the starts, annealed temperatures
-and selection of the best start (the refined starts one after another: LBFGS has no batch).
+and selection of the best start (the refined starts one after another: LBFGS has no batch),
+and the same texture stage first (``texture_loss``, ``TuneConfig.texture_stage``).
 Images (B, H, W) as at the seam (the channel axis is added here).
 """
 

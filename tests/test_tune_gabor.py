@@ -1,6 +1,7 @@
 """tune-gabor: the soft surrogate of the feature path, its gradient, its fit and the command.
 
-References: synthetic stripe frames with exact orientation and period; float64 central
+References: synthetic stripe frames and a synthetic barred fish (``flank_stripes``) with
+exact orientation and period (the fish's checked by a numpy FFT); float64 central
 finite differences of the loss; the torch twin (loss and gradient); the hard path's own
 detection on held-out frames for the command's decision (measured here, not printed).
 """
