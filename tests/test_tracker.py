@@ -1,5 +1,6 @@
 """The engine end to end on a tiny synthetic dive: columns, estimation, bad input, CLI."""
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 import fishtrack
+from fishtrack.core.config.features import FeatureConfig
 from fishtrack.dive import DiveError, open_dive
 from fishtrack.tracks import BASE_COLUMNS, FUSED_COLUMNS, Track
 
@@ -105,13 +107,25 @@ def test_cli_failure_is_one_line_and_nonzero(tmp_path):
 
 
 def test_cli_run_writes_outputs(tiny_dive, tmp_path):
+    """``run`` writes its outputs and takes a ``tune-gabor`` JSON (``--gabor-config``), whose
+    Gabor settings are the ones the run used (its summary's settings), the rest the preset's."""
     out = tmp_path / "run"
-    r = _cli("run", str(tiny_dive), "--out", str(out), "--quiet", "--batch-size", "8")
+    # what 'fishtrack tune-gabor' writes: {"gabor": {...every GaborConfig field...}, ...}
+    gabor = dataclasses.asdict(FeatureConfig.tuned().gabor)
+    gabor.update(sigma_x=2.5, period=9.0, orientation=0.3, carrier_phase=0.4)
+    gabor_json = tmp_path / "gabor.json"
+    gabor_json.write_text(json.dumps({"gabor": gabor, "kept": "fit"}))
+    r = _cli("run", str(tiny_dive), "--out", str(out), "--quiet", "--batch-size", "8",
+             "--gabor-config", str(gabor_json))
     assert r.returncode == 0, r.stderr
     for name in ("track.csv", "summary.json", "track.png", "annotated.mp4"):
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
     assert "evaluation" in summary and "detection_rate" in summary["evaluation"]
+    used = summary["settings"]["feature_config"]["gabor"]
+    for key in ("sigma_x", "period", "orientation", "carrier_phase"):
+        assert used[key] == pytest.approx(gabor[key]), key
+    assert used["n_orientations"] == FeatureConfig.tuned().gabor.n_orientations
 
 
 def test_evaluate_rejects_truth_that_does_not_fit(tiny_dive, tiny_track, tmp_path):
