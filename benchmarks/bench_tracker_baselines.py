@@ -197,13 +197,13 @@ def preset_truth(truth) -> Any:
 PRESET_CACHE = REPO / "out" / "tracker_presets"
 
 
-def preset_frames(preset: str, size, seconds: float):
+def preset_frames(preset: str, size, seconds: float, seed: int = 0):
     """(RGB frames (N, H, W, 3) uint8, TruthTrack) of a preset run, rendered or cached."""
     import numpy as np
 
     from fishtrack.tracking.evaluate import TruthTrack
 
-    key = f"{preset}@{size[0]}x{size[1]}_{seconds:g}s"
+    key = f"{preset}@{size[0]}x{size[1]}_{seconds:g}s_seed{seed}"
     path = PRESET_CACHE / key
     if (path / "frames.npy").exists():
         t = np.load(path / "truth.npz")
@@ -211,7 +211,7 @@ def preset_frames(preset: str, size, seconds: float):
                 TruthTrack(0, t["frames"], t["visible"], t["boxes"], np.full(len(t["frames"]), "hand")))
     from fishtrack.synth import tracking_sequence
 
-    frames, st = tracking_sequence(preset, seed=0, size=size, seconds=seconds)
+    frames, st = tracking_sequence(preset, seed=seed, size=size, seconds=seconds)
     rgb = np.stack(list(frames))
     truth = preset_truth(st)
     path.mkdir(parents=True, exist_ok=True)
@@ -226,17 +226,23 @@ def save(doc, path: pathlib.Path) -> None:
     path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
+def preset_key(preset: str, size, seed: int = 0) -> str:
+    """The JSON key of a preset run: ``name@WxH`` for seed 0 (as before), ``…#seedN`` else."""
+    return f"{preset}@{size[0]}x{size[1]}" + ("" if seed == 0 else f"#seed{seed}")
+
+
 def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUNS,
-                out_path: pathlib.Path | None = None) -> None:
+                out_path: pathlib.Path | None = None, seeds=(0,)) -> None:
     """Every tracker on every preset run, scored as the real tracks; into doc["presets"]."""
     import cv2
 
     out = doc.setdefault("presets", {})
-    doc["presets_protocol"] = (f"seed 0, {seconds:g} s at the preset's 30 Hz, the target fish started "
-                               "from its exact box on its first visible frame; scored as the real tracks")
-    for preset, size in runs:
-        key = f"{preset}@{size[0]}x{size[1]}"
-        rgb, truth = preset_frames(preset, size, seconds)
+    doc["presets_protocol"] = (f"{seconds:g} s at the preset's 30 Hz, the target fish started "
+                               "from its exact box on its first visible frame; scored as the real "
+                               "tracks; seed 0 unless the key says #seedN (seed 0 tunes, 1 and 2 judge)")
+    for (preset, size), seed in ((r, s) for s in seeds for r in runs):
+        key = preset_key(preset, size, seed)
+        rgb, truth = preset_frames(preset, size, seconds, seed)
         for name, (factory, color) in factories.items():
             imgs = (f if color == "rgb" else cv2.cvtColor(f, cv2.COLOR_RGB2BGR) for f in rgb)
             t0 = time.perf_counter()
@@ -267,6 +273,9 @@ def main(argv=None) -> int:
                     help="also score the trackers on the synthetic tracking presets (PRESET_RUNS)")
     ap.add_argument("--no-real", action="store_true", help="skip the real clip's tracks")
     ap.add_argument("--preset-size", help="only the preset runs of this size, e.g. 640x360")
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0],
+                    help="preset seeds (default 0, the tuning seed; 1 2 judge)")
+    ap.add_argument("--presets-only", nargs="*", help="only these preset names")
     ap.add_argument("--table", action="store_true",
                     help="print the results file as a Markdown table and stop")
     args = ap.parse_args(argv)
@@ -343,8 +352,9 @@ def main(argv=None) -> int:
                   f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         doc["results"][name] = entry
     if args.presets:
-        runs = [r for r in PRESET_RUNS if args.preset_size in (None, f"{r[1][0]}x{r[1][1]}")]
-        run_presets(factories, doc, runs=runs, out_path=args.out)
+        runs = [r for r in PRESET_RUNS if args.preset_size in (None, f"{r[1][0]}x{r[1][1]}")
+                and (not args.presets_only or r[0] in args.presets_only)]
+        run_presets(factories, doc, runs=runs, out_path=args.out, seeds=args.seeds)
     save(doc, args.out)
     print(f"wrote {args.out}")
     return 0

@@ -345,6 +345,10 @@ class SiftTracker:
         # Camera motion from ``_prev_kps``'s frame to this one (keypoints are not detected
         # on every frame); None where some step of it is unknown.
         self._kps_homography: np.ndarray | None = np.eye(3)
+        # Camera motion from the anchor's (init) frame and from the current model's frame
+        # to this one (the models' figure and ground, ``_prune_ground``); None: unknown.
+        self._anchor_homography: np.ndarray | None = np.eye(3)
+        self._model_homography: np.ndarray | None = np.eye(3)
         self.source = "init"
         self.state, self.confidence, self.reason, self.last = "tracking", 1.0, "", None
         return True
@@ -380,8 +384,9 @@ class SiftTracker:
                                      prev_image=self._prev_cam_image, cur_image=cam_image)
         self._prev_cam_image = cam_image
         self._camera = cam
-        if self._kps_homography is not None:
-            self._kps_homography = cam.homography @ self._kps_homography if cam.ok else None
+        self._kps_homography = _chain(cam, self._kps_homography)
+        self._anchor_homography = _chain(cam, self._anchor_homography)
+        self._model_homography = _chain(cam, self._model_homography)
         self._filter.predict(cam.homography if cam.ok else None)
         stretched = self._stretch(gray)
         if tracking:
@@ -504,6 +509,7 @@ class SiftTracker:
             # only those the prediction allows compete (a similar fish crossing, matched
             # by more keypoints, must not win and leave the fish to the template).
             near = pred if tc.gate_pose_clusters else None
+            self._prune_models(kps, pred, side)
             cur = self._recognise(self.model, kps, exclude=ground, near=near, near_radius=gate)
             if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
                 rec = cur
@@ -582,7 +588,7 @@ class SiftTracker:
         if kps is not None and refresh_model:
             new = self._model_from(kps, box, ground)
             if new.size >= tc.min_model_keypoints:
-                self.model = new
+                self.model, self._model_homography = new, np.eye(3)
                 if rec is not None and rec.n_inliers >= tc.reacquire_min_inliers:
                     self.good_model = new
         if ncc >= tc.appearance_min_ncc or figure:
@@ -604,6 +610,26 @@ class SiftTracker:
         while cap < n and cap < 4 * cfg.model_capacity:
             cap *= 2
         return FishModel.from_keypoints(kps, box, cap, cfg.model_region, exclude=exclude, point=point)
+
+    def _prune_models(self, kps, pred, side: float) -> None:
+        """Figure and ground of the models themselves (the anchor, the refreshed model and
+        the last good one): see :func:`ground_model_keypoints`."""
+        tc = self.tracker_config
+        if not tc.prune_ground_model:
+            return
+        ratio = self.config.ratio
+        anchor = self.initial_model
+        pruned = ground_model_keypoints(anchor, self._anchor_homography, kps, pred,
+                                        tc.model_ground_min_motion * side, tc.model_ground_px, ratio)
+        if pruned is not anchor:
+            self.initial_model = pruned
+            if self.good_model is anchor:
+                self.good_model = pruned
+            if self.model is anchor:
+                self.model = pruned
+        if self.model is not self.initial_model:
+            self.model = ground_model_keypoints(self.model, self._model_homography, kps, pred,
+                                                tc.model_ground_min_motion * side, tc.model_ground_px, ratio)
 
     def _ground(self, kps) -> np.ndarray | None:
         """(K,) bool: keypoints whose motion since the last frame is the camera's."""
@@ -646,6 +672,7 @@ class SiftTracker:
         self._filter.reset(rec.centre, size, velocity_sd=tc.initial_velocity_fraction * float(max(size)))
         self.confidence = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
         self.model = model
+        self._model_homography = self._anchor_homography if model is self.initial_model else None
         return self._found(_box_at(rec.centre, size), "reacquired")
 
     def _reacquire_by_template(self, gray):
@@ -712,6 +739,37 @@ def _ratio_match(a, b, ratio: float):
     index[ia] = ib[j]
     ok[ia] = good
     return index, ok
+
+
+def ground_model_keypoints(model: FishModel, homography: np.ndarray | None, kps, predicted_centre,
+                           min_motion_px: float, ground_px: float, ratio: float) -> FishModel:
+    """The model without its keypoints that are background (figure and ground, §3.5 made
+    robust): once the fish's predicted centre lies at least ``min_motion_px`` from the
+    model box's centre carried by the camera's motion since the model was taken
+    (``homography``, the model's frame → this one), a model keypoint whose ratio-test match
+    in this frame lies within ``ground_px`` of where the camera alone carries it did not
+    move with the fish: it is the rock the user's box held. Returns ``model`` itself when
+    nothing is removed (or the motion is unknown / too small to tell), else a copy with
+    those slots invalid (never fewer than 3 left: a model that small is left as it is)."""
+    if homography is None or model.size < 3:
+        return model
+    carried = apply_homography(homography, model.centre[None])[0]
+    if min_motion_px > 0 and np.linalg.norm(np.asarray(predicted_centre, np.float64) - carried) < min_motion_px:
+        return model
+    index, ok = _ratio_match(model, kps, ratio)
+    at = to_numpy(kps.xy).astype(np.float64)[np.clip(index, 0, None)]
+    ground = ok & model.valid & (np.linalg.norm(at - apply_homography(homography, model.xy), axis=1) < ground_px)
+    if not ground.any() or model.size - int(ground.sum()) < 3:
+        return model
+    return model._replace(valid=model.valid & ~ground)
+
+
+def _chain(cam, homography: np.ndarray | None) -> np.ndarray | None:
+    """A homography to the last frame extended by this step's camera motion (None once
+    a step's motion is unknown)."""
+    if homography is None or not cam.ok:
+        return None
+    return cam.homography @ homography
 
 
 def _box_at(centre, size) -> np.ndarray:

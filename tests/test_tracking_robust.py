@@ -527,3 +527,59 @@ def test_tracking_preset_meets_the_target_and_beats_mil(preset, request):
     if ours.hidden_frames:
         assert ours.lost_reported_rate > (mil.lost_reported_rate or 0.0), (preset, ours, mil)
         assert ours.lost_reported_rate >= 0.9, (preset, ours)
+
+
+# ------------------------------------------------------------------ the model's figure and ground
+def _model_and_frame(rng, n_ground=12, n_fish=10, shift=(25.0, -15.0)):
+    """A model of n_ground background + n_fish fish keypoints, and the frame's keypoints
+    after a camera move H (known) and the fish's own shift: ground ones at H(xy), fish ones
+    at H(xy) + shift, plus unrelated clutter. Exact truth of which slots are background."""
+    from fishtrack.keypoints import SiftKeypoints
+    from fishtrack.tracking.fish_model import FishModel
+
+    n = n_ground + n_fish
+    xy = rng.uniform(100, 200, (n, 2)).astype(np.float32)
+    desc = rng.normal(size=(n + 30, 128)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    cap = 32
+    pad = lambda a, fill=0.0: np.concatenate([a, np.full((cap - len(a),) + a.shape[1:], fill, np.float32)])  # noqa: E731
+    model = FishModel(xy=pad(xy), scale=pad(np.full(n, 2.0, np.float32), 1.0), angle=pad(np.zeros(n, np.float32)),
+                      descriptors=pad(desc[:n]), valid=np.arange(cap) < n, box=np.array([100.0, 100.0, 100.0, 100.0]),
+                      point=np.array([149.5, 149.5]))
+    hom = np.array([[1.0, 0.01, 4.0], [-0.01, 1.0, -3.0], [0.0, 0.0, 1.0]])
+    moved = apply_homography(hom, xy)
+    moved[n_ground:] += np.asarray(shift)
+    clutter = rng.uniform(0, 300, (30, 2))
+    fxy = np.concatenate([moved, clutter]).astype(np.float32)
+    m = len(fxy)
+    kps = SiftKeypoints(xy=fxy, scale=np.full(m, 2.0, np.float32), angle=np.zeros(m, np.float32),
+                        response=np.ones(m, np.float32), octave=np.zeros(m, np.int32), layer=np.ones(m, np.int32),
+                        descriptors=desc.copy(), valid=np.ones(m, bool))
+    return model, kps, hom, np.arange(cap) < n_ground
+
+
+def test_model_keeps_only_keypoints_that_left_the_background():
+    """Model keypoints whose match lies where the camera alone carries them are background
+    and leave the model once the fish has moved; the fish's (moved with it) stay; nothing
+    changes while the fish has not moved away, or where the camera's motion is unknown."""
+    from fishtrack.sift_tracker import ground_model_keypoints
+
+    model, kps, hom, truth_ground = _model_and_frame(np.random.default_rng(5))
+    carried_centre = apply_homography(hom, model.centre[None])[0]
+    fish_centre = carried_centre + np.array([25.0, -15.0])
+    pruned = ground_model_keypoints(model, hom, kps, fish_centre, 20.0, 2.0, 0.8)
+    np.testing.assert_array_equal(pruned.valid, model.valid & ~truth_ground)
+    np.testing.assert_array_equal(pruned.xy, model.xy)
+    # The fish has not moved away from the rock (yet): nothing can be told apart.
+    assert ground_model_keypoints(model, hom, kps, carried_centre, 20.0, 2.0, 0.8) is model
+    assert ground_model_keypoints(model, None, kps, fish_centre, 20.0, 2.0, 0.8) is model
+    # A model that would keep fewer than 3 keypoints is left as it is.
+    few, kps2, hom2, _ = _model_and_frame(np.random.default_rng(6), n_ground=12, n_fish=2)
+    assert ground_model_keypoints(few, hom2, kps2, fish_centre, 0.0, 2.0, 0.8) is few
+
+
+def test_model_ground_settings_are_checked():
+    with pytest.raises(ValueError, match="model_ground_min_motion must be >= 0 and model_ground_px > 0"):
+        TrackerConfig(model_ground_px=0.0)
+    with pytest.raises(ValueError, match="model_ground_min_motion"):
+        TrackerConfig(model_ground_min_motion=-1.0)

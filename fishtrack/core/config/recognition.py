@@ -221,6 +221,21 @@ class TrackerConfig:
     #: Lucas–Kanade and the homography are good to a few tenths of a pixel; a fish drifting
     #: slowly past the rock moves ~1 px/frame relative to it, so the bound must lie below.
     ground_px: float = 0.75
+    #: Figure and ground of the *model* (``model_ground_*`` below); False: off.
+    prune_ground_model: bool = True
+    #: Figure and ground of the *model*: once the fish has moved away from where a
+    #: model's keypoints were taken (its predicted centre this far from the model box's
+    #: centre carried by the camera's motion, fraction of the box side), model keypoints
+    #: that match a frame keypoint where the camera's motion alone would carry them are
+    #: background (the box a user draws is mostly rock) and leave the model for good. 0:
+    #: at once, whatever the prediction. (On the synthetic presets, seed 0, the static rock of the first box
+    #: recognised at its old place took the track in 66 of 119 frames of
+    #: aquarium_crossing.) A quarter side: far above the box centre's own wander.
+    model_ground_min_motion: float = 0.25
+    #: ... "where the camera alone would carry them": within this many pixels (the camera
+    #: homography chained over the frames since the model was taken errs more than one
+    #: step's ``ground_px``).
+    model_ground_px: float = 2.0
     #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
     #: differs from the camera-warped previous frame by more than 3× the box corners'
     #: median difference (the background's noise and warp error) and at least this much
@@ -305,6 +320,9 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
+        if self.model_ground_min_motion < 0 or self.model_ground_px <= 0:
+            raise ValueError(f"model_ground_min_motion must be >= 0 and model_ground_px > 0, got "
+                             f"{self.model_ground_min_motion}, {self.model_ground_px}")
         if not self.window_sides or any(s < 32 for s in self.window_sides) or list(self.window_sides) != sorted(self.window_sides):
             raise ValueError(f"window_sides must be increasing sides >= 32, got {self.window_sides}")
         if not 0.0 < self.template_rate <= 1.0:
