@@ -354,6 +354,8 @@ def main(argv=None) -> int:
     if args.presets:
         runs = [r for r in PRESET_RUNS if args.preset_size in (None, f"{r[1][0]}x{r[1][1]}")
                 and (not args.presets_only or r[0] in args.presets_only)]
+        if args.presets_only:  # in the order given
+            runs.sort(key=lambda r: args.presets_only.index(r[0]))
         run_presets(factories, doc, runs=runs, out_path=args.out, seeds=args.seeds)
     save(doc, args.out)
     print(f"wrote {args.out}")

@@ -36,7 +36,8 @@ from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import WindowDetector
 
-__all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "opencv_sift", "to_gray", "track_sift"]
+__all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "opencv_sift", "to_gray",
+           "track_sift"]
 
 #: Grayscale weights of eq. 2.1.
 GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
