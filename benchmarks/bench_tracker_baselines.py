@@ -74,6 +74,9 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The same with SIFT on every 3rd frame while followed (the speed setting).
     "sift_cv_k1": (lambda: _sift("opencv", keypoint_interval=1), "rgb"),
     "sift_cv_k3": (lambda: _sift("opencv", keypoint_interval=3), "rgb"),
+    # The models' figure and ground on (TrackerConfig.prune_ground_model; off by default:
+    # it lost real track 4).
+    "sift_cv_k3_ground": (lambda: _sift("opencv", keypoint_interval=3, prune_ground_model=True), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -81,7 +84,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 
 
 #: Setting variants of sift_cv, run only when named (``--trackers``).
-VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated")
+VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground")
 
 
 def environment() -> dict[str, Any]:
