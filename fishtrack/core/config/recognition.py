@@ -223,9 +223,11 @@ class TrackerConfig:
     ground_px: float = 0.75
     #: Figure and ground of the *model* (``model_ground_*`` below). Off by default: on the
     #: real clip (the judge this round) it kept tracks 1–3 and 5 (0.67 / 1.00 / 0.99 /
-    #: 0.39 centre inside against 0.66 / 0.98 / 0.99 / 0.39) but lost track 4 from frame
-    #: 185 (0.55 against 1.00), so it is not taken (README, "Following a fish in real
-    #: video"); True turns it on.
+    #: 0.39 centre inside against 0.66 / 0.98 / 0.99 / 0.39; track 2 said lost in 0.96 of
+    #: its out-of-view frames against 1.00) but lost track 4 from frame 185 (0.55 against
+    #: 1.00), and on the presets' tuning seed 0 it did worse (aquarium_pan 0.23 vs 0.28,
+    #: seagrass_approach 0.86 vs 1.00), so it is not taken (README, "Following a fish in
+    #: real video"); True turns it on.
     prune_ground_model: bool = False
     #: Figure and ground of the *model*: once the fish has moved away from where a
     #: model's keypoints were taken (its predicted centre this far from the model box's
