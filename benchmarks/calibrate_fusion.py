@@ -19,8 +19,12 @@
    gate off, the other values of ``FusionConfig.video_tracking()``; sonar rows keep each
    contact's own sds). The ``confidence`` model fits one more number, the exponent γ of
    σ(c) = σ · c^(−γ) (``FusionConfig.video_confidence_noise_exponent``: a frame the path
-   is less sure of gets a wider pixel noise). The model with the lower pooled calibration
-   NLL per accepted row is kept (same data, nested models: γ = 0 is the ``white`` one).
+   is less sure of gets a wider pixel noise). The ``mixture`` model fits two more, the
+   off-fish prior ε (by its logit) and the off-fish component's variance ratio (by the log of
+   its excess over 1) of ``FusionConfig.video_outlier_model``: each video row is on the fish
+   (the fitted white noise) or, with probability ε, off it (that noise × the ratio), and the
+   likelihood is the mixture's. The model with the lower pooled calibration NLL per accepted
+   row is kept (same data, nested models: γ = 0 and ε → 0 are the ``white`` one).
 4. **Coverage scaling.** The video path's errors are correlated over seconds (a bias of
    the §5.2 position estimate, the tail beat) and include gross failures (seaweed, a second
    fish), so white-noise sds fitted to them are not the sds that cover the truth. One factor
@@ -35,6 +39,14 @@
    coverage of range / bearing / depth, its spread over dives (min, 10th percentile, median;
    share of dives inside 80–100 %), RMSE, tracked frames; smoothed and online, with and
    without sonar (without: also the monocular range's relative error, the issue's ≤ 15 %).
+6. **Heading anchor** (``--no-heading-anchor`` skips it): the held-out bearing RMSE and the
+   fused bearing's mean error per yaw-from-side-on bin (side-on, fully visible frames, signed
+   along the swim direction) with the preset as fitted and with
+   ``FusionConfig.video_heading_anchor`` on (the camera predicts the image anchor of a yawed
+   fish from the state's velocity), and the latter's pooled coverage.
+
+``--cached-only`` uses the dives whose stage 1 is cached under ``--work`` (a sweep cut
+short); the json lists the others under ``sizes.skipped_uncached``.
 
 A frame is scored where the fused state is valid (not lost: ``lost_after_s``, two-sided
 when smoothed, as ``fishtrack.fusion.fuse``) and the fish is visible; its hit is
@@ -71,7 +83,9 @@ TARGET_COVERAGE = 0.95
 BANDS = {"pooled_coverage": (0.90, 0.98), "per_dive_coverage": (0.80, 1.00), "share_of_dives": 0.90,
          "range_rmse_m": 0.05, "bearing_rmse_rad": math.radians(1.0), "mono_range_rel_error": 0.15}
 QUANTITIES = ("range_m", "bearing_rad", "depth_m")
-NOISE_MODELS = ("white", "confidence")
+NOISE_MODELS = ("white", "confidence", "mixture")
+#: Yaw-from-side-on bins (deg) of the heading-anchor figures (as position_bias_sources).
+YAW_BINS_DEG = (-30.0, -10.0, 0.0, 10.0, 30.0)
 
 
 class CalibrationDive(NamedTuple):
@@ -138,6 +152,8 @@ def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
     t = dive.truth[np.asarray(a["frame"], int)]
     truth = {q: np.asarray(t[q], float) for q in QUANTITIES}
     truth["visible"] = t["visible"].astype(bool)
+    truth["side_on"] = t["side_on"].astype(bool) & t["fully_visible"].astype(bool)
+    truth["heading_rad"] = np.asarray(t["heading_rad"], float)
     return CalibrationDive(name, dive_geometry(dive), np.asarray(a["time_s"], float), xy, valid, conf,
                            np.asarray(mono[0], float), np.asarray(mono[2], float),
                            *(np.asarray(a[k], float) for k in ("c_t", "c_r", "c_b", "c_rsd", "c_bsd")),
@@ -252,14 +268,20 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     base_p = est.params_from_config(base)
     names = ("pixel_var_u", "pixel_var_v", "mono_var_scale")
     idx = [est.PARAM_NAMES.index(n) for n in names]
-    n_theta = 3 + (noise_model == "confidence")
+    mixture = noise_model == "mixture"
+    n_theta = 3 + (noise_model == "confidence") + 2 * mixture
+    i_eps, i_ratio = est.PARAM_NAMES.index("video_outlier_prob"), est.PARAM_NAMES.index("video_outlier_var_ratio")
 
     def total(theta):
         vals = list(base_p)
         for i, v in zip(idx, jnp.exp(theta[:3])):
             vals[i] = v
+        if mixture:
+            # ε by its logit, the variance ratio by its log above 1 (the off-fish part is wider)
+            vals[i_eps] = jax.nn.sigmoid(theta[3])
+            vals[i_ratio] = 1.0 + jnp.exp(theta[4])
         params = est.FusionParams(*vals)
-        gamma = theta[3] if n_theta == 4 else 0.0
+        gamma = theta[3] if noise_model == "confidence" else 0.0
         nll, rows = 0.0, 0
         for s, d in zip(streams, dives):
             cam = s.kind != est.KIND_SONAR
@@ -271,26 +293,34 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             x0, P0 = est.initial_state(d.geometry, base)
             out = est.ekf_filter(s._replace(R=r), d.geometry, params, x0, P0, use_gate=False,
                                  model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
-                                 min_confidence=base.min_video_confidence)
+                                 min_confidence=base.min_video_confidence, video_outliers=mixture,
+                                 heading_anchor=est.robust_video_options(base)["heading_anchor"])
             nll = nll - jnp.sum(out.loglik)
             rows = rows + jnp.sum(out.accepted)
         return nll / rows
 
     f = jax.jit(total)
-    y0 = jnp.concatenate([jnp.log(jnp.asarray([base_p[i] for i in idx])),
-                          jnp.asarray([base.video_confidence_noise_exponent] * (n_theta - 3))])
+    extra = ([base.video_confidence_noise_exponent] if noise_model == "confidence" else
+             [math.log(base.video_outlier_prob / (1 - base.video_outlier_prob)),
+              math.log(base.video_outlier_sd_ratio ** 2 - 1.0)] if mixture else [])
+    y0 = jnp.concatenate([jnp.log(jnp.asarray([base_p[i] for i in idx])), jnp.asarray(extra, jnp.float32)])
     sol = optx.minimise(lambda y, _: f(y), optx.BFGS(rtol=1e-4, atol=1e-4), y0, max_steps=max_steps,
                         throw=False)
     theta = np.asarray(sol.value, float)
     vals = np.exp(theta[:3])
     fitted = {n: float(v) for n, v in zip(names, vals)}
-    gamma = float(theta[3]) if n_theta == 4 else 0.0
-    if n_theta == 4:
+    gamma = float(theta[3]) if noise_model == "confidence" else 0.0
+    if noise_model == "confidence":
         fitted["video_confidence_noise_exponent"] = gamma
     p = list(base_p)
     for i, v in zip(idx, vals):
         p[i] = v
-    cfg = config_with_params(base, est.FusionParams(*[float(v) for v in p]))
+    if mixture:
+        p[i_eps] = 1.0 / (1.0 + math.exp(-float(theta[3])))
+        p[i_ratio] = 1.0 + math.exp(float(theta[4]))
+        fitted.update(video_outlier_prob=p[i_eps], video_outlier_sd_ratio=math.sqrt(p[i_ratio]))
+    cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture),
+                             est.FusionParams(*[float(v) for v in p]))
     # γ < 0 (surer frames noisier) is not a model the preset takes: it is the white one then
     cfg = dataclasses.replace(cfg, video_confidence_noise_exponent=max(gamma, 0.0))
     return {"noise_model": noise_model, "values": fitted, "nll": float(f(sol.value)), "nll_init": float(f(y0)),
@@ -329,6 +359,41 @@ def coverage_scale(dives: list[CalibrationDive], fitted, targets: list[str], *,
     return hi, tried
 
 
+def heading_figures(dives: list[CalibrationDive], cfg) -> dict:
+    """Bearing RMSE and the heading-dependent mean bearing error of the fused track
+    (smoothed, with sonar) on side-on, fully visible frames, binned by the yaw from side-on
+    (``YAW_BINS_DEG``, + = snout nearer the camera) and the swim direction in the image;
+    the error signed along the swim direction (so a bias towards the snout is + either way)."""
+    errs, yaws, dirs = [], [], []
+    for d in dives:
+        if "heading_rad" not in d.truth:
+            continue
+        n = len(d.time_s)
+        s = _stream(d, cfg)
+        from fishtrack_jax import estimation as est
+        frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
+        age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+        ok = (np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
+              & d.truth["side_on"])
+        e = np.asarray(frames.bearing_rad, float) - d.truth["bearing_rad"]
+        ok &= np.isfinite(e)
+        hd = d.truth["heading_rad"][ok]
+        sgn = np.sign(np.sin(hd))
+        yaw = ((hd - sgn * np.pi / 2 + np.pi) % (2 * np.pi) - np.pi) * sgn
+        errs.append(e[ok]), yaws.append(yaw), dirs.append(sgn)
+    e, yaw, sgn = (np.concatenate(a) if a else np.zeros(0) for a in (errs, yaws, dirs))
+    rows = []
+    for b0, b1 in zip(YAW_BINS_DEG[:-1], YAW_BINS_DEG[1:]):
+        m = (np.degrees(yaw) >= b0) & (np.degrees(yaw) < b1)
+        if m.sum() >= 5:
+            rows.append({"yaw_deg": [b0, b1], "frames": int(m.sum()),
+                         "mean_bearing_error_along_swim_deg": float(np.degrees(np.mean(e[m] * sgn[m]))),
+                         "mean_bearing_error_deg": float(np.degrees(np.mean(e[m])))})
+    spread = [r["mean_bearing_error_along_swim_deg"] for r in rows]
+    return {"frames": int(e.size), "bearing_rmse_deg": float(np.degrees(np.sqrt(np.mean(e ** 2)))) if e.size else None,
+            "by_yaw": rows, "yaw_bin_range_deg": float(max(spread) - min(spread)) if spread else None}
+
+
 def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
     """The held-out figures of one preset: smoothed and online, with and without sonar."""
     return {"smoothed_with_sonar": pooled([score(d, cfg) for d in dives]),
@@ -339,8 +404,10 @@ def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
 
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("range_m", "bearing_rad"), noise_models=NOISE_MODELS, max_steps: int = 60,
-              bisect_steps: int = 8) -> dict:
-    """Steps 3–5 of the module docstring on the records; the json's body (no machine info)."""
+              bisect_steps: int = 8, heading_anchor: bool = True) -> dict:
+    """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
+    ``heading_anchor``: also the held-out figures of the preset with
+    ``FusionConfig.video_heading_anchor`` on (step 6)."""
     if not cal or not held:
         raise ValueError(f"calibrate: needs calibration and held-out dives, got {len(cal)} and {len(held)}")
     shared = {d.name for d in cal} & {d.name for d in held}
@@ -351,7 +418,7 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
         fits[model] = pooled_fit(cal, base, noise_model=model, max_steps=max_steps)
         print(f"pooled fit ({model}): {fits[model][0]}", flush=True)
     usable = {m: v for m, v in fits.items()
-              if m == "white" or v[1].video_confidence_noise_exponent > 0}
+              if m != "confidence" or v[1].video_confidence_noise_exponent > 0}
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
     k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
@@ -361,12 +428,22 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
         "inflation": {"k": k, "targets": list(targets), "bisection": tried,
                       "reached": bool(max(c for _, c in tried) >= TARGET_COVERAGE)},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
-                                                   "video_confidence_noise_exponent")},
+                                                   "video_confidence_noise_exponent", "video_outlier_model",
+                                                   "video_outlier_prob", "video_outlier_sd_ratio")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
         "bands": BANDS,
+        **(heading_anchor_comparison(held, preset) if heading_anchor else {}),
     }
+
+
+def heading_anchor_comparison(held: list[CalibrationDive], preset) -> dict:
+    """Step 6: the preset with and without the heading-dependent image anchor, held out."""
+    anchored = dataclasses.replace(preset, video_heading_anchor=True)
+    return {"heading_anchor": {
+        "without": heading_figures(held, preset), "with": heading_figures(held, anchored),
+        "held_out_with": {"smoothed_with_sonar": pooled([score(d, anchored) for d in held])}}}
 
 
 def main(argv=None) -> int:
@@ -392,6 +469,11 @@ def main(argv=None) -> int:
                     help="pixel-noise models to fit (the lower calibration NLL is kept)")
     ap.add_argument("--targets", default="range_m,bearing_rad",
                     help="quantities whose pooled calibration 2-sigma coverage must reach 95 %%")
+    ap.add_argument("--no-heading-anchor", action="store_true",
+                    help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="use only the dives whose stage 1 is already cached under --work (a sweep cut "
+                         "short); the others are listed as skipped")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -407,6 +489,11 @@ def main(argv=None) -> int:
 
     base = FusionConfig.video_tracking()
     cal, held = specs(1000, args.seeds), specs(2000, args.held_seeds)
+    skipped = []
+    if args.cached_only:
+        skipped = [x["name"] for x in cal + held if not (args.work / (x["name"] + ".npz")).exists()]
+        cal = [x for x in cal if x["name"] not in skipped]
+        held = [x for x in held if x["name"] not in skipped]
     t0 = time.perf_counter()
     sets = {}
     for label, ss in (("calibration", cal), ("held_out", held)):
@@ -425,7 +512,8 @@ def main(argv=None) -> int:
     body = calibrate(sets["calibration"], sets["held_out"], base,
                      targets=[t.strip() for t in args.targets.split(",") if t.strip()],
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
-                     max_steps=args.max_steps, bisect_steps=args.bisect_steps)
+                     max_steps=args.max_steps, bisect_steps=args.bisect_steps,
+                     heading_anchor=not args.no_heading_anchor)
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
@@ -435,7 +523,7 @@ def main(argv=None) -> int:
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
-                  "calibration_dives": len(cal), "held_out_dives": len(held)},
+                  "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},
         "calibration_set": cal, "held_out_set": held,
         **body,
         "stage1_s": stage1_s, "total_s": time.perf_counter() - t0, "machine": machine_info(),

@@ -40,7 +40,8 @@ def _dive(seed: int):
 def run():
     cal = [_dive(1), _dive(2)]
     held = [_dive(11), _dive(12)]
-    return cal, held, cf.calibrate(cal, held, BASE, max_steps=40, bisect_steps=6)
+    return cal, held, cf.calibrate(cal, held, BASE, max_steps=40, bisect_steps=6,
+                                   noise_models=("white", "confidence"), heading_anchor=False)
 
 
 @pytest.mark.slow  # two pooled BFGS fits and ~10 EKF+RTS runs: compile-bound, ~1-2 min loaded

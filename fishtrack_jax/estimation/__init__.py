@@ -31,6 +31,7 @@ from .ekf import (FLAG_CLOCK_BACKWARDS as FLAG_CLOCK_BACKWARDS, FLAG_GATED as FL
                   SENSOR_CAMERA as SENSOR_CAMERA, SENSOR_MONO as SENSOR_MONO,
                   SENSOR_SONAR as SENSOR_SONAR, FilterOutput as FilterOutput,
                   FrameEstimate as FrameEstimate, SmootherOutput as SmootherOutput,
+                  heading_anchor_pixel as heading_anchor_pixel, robust_video_options as robust_video_options,
                   ekf_filter as ekf_filter, frame_estimates as frame_estimates,
                   initial_state as initial_state, rts_smooth as rts_smooth, run_ekf as run_ekf)
 from .frames import (Mounting as Mounting, SensorGeometry as SensorGeometry,

@@ -56,10 +56,11 @@ from .motion import (SCALE_INDEX, StateLayout, initial_state_for, process_noise,
                      transition)
 from .params import FusionParams, chi2_quantile, params_from_config
 from .propagation import propagate
-from .sensor_models import KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_mask, measure_body, wrap_angle
+from .sensor_models import (_MIN_FORWARD_M, KIND_CAMERA_RANGE, KIND_DIMS, KIND_SONAR, M_MAX, dim_mask,
+                            measure_body, wrap_angle)
 
 __all__ = ["FilterOutput", "SmootherOutput", "FrameEstimate", "ekf_filter", "rts_smooth",
-           "frame_estimates", "initial_state", "run_ekf", "FLAG_INVALID", "FLAG_NAN",
+           "frame_estimates", "initial_state", "run_ekf", "heading_anchor_pixel", "robust_video_options", "FLAG_INVALID", "FLAG_NAN",
            "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "FLAG_LOW_CONFIDENCE", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
 
 FLAG_INVALID = 1
@@ -167,10 +168,15 @@ def initial_state(geometry: SensorGeometry, config, model: str | None = None) ->
     return initial_state_for(geometry, config, config.motion_model if model is None else model)
 
 
-def _measure(x, kind, g: SensorGeometry, layout: StateLayout):
-    # The padded prediction h(x) of a row of ``kind`` for a state of ``layout``.
-    hb = measure_body(state_to_body(x, g, layout.model)[0], kind, g)
+def _measure(x, kind, g: SensorGeometry, layout: StateLayout, anchor=None):
+    # The padded prediction h(x) of a row of ``kind`` for a state of ``layout``; ``anchor``
+    # (length m, speed floor m/s) predicts the camera's image anchor of a yawed fish.
+    p_b, v_b = state_to_body(x, g, layout.model)
+    hb = measure_body(p_b, kind, g)
     camera = kind != KIND_SONAR
+    if anchor is not None:
+        uv = heading_anchor_pixel(p_b, v_b, anchor[0] * jnp.exp(x[SCALE_INDEX]), anchor[1], g)
+        hb = hb.at[:2].set(jnp.where(camera, uv, hb[:2]))
     # The monocular range sees X_c / κ (a fish larger than the prior looks nearer), times the
     # Gauss–Markov log-range bias e^(−b_m) when modelled.
     log_scale = x[SCALE_INDEX] + (x[layout.bias_m] if layout.bias_m >= 0 else 0.0)
@@ -179,6 +185,22 @@ def _measure(x, kind, g: SensorGeometry, layout: StateLayout):
         hb = hb.at[0].add(jnp.where(camera, x[layout.bias_u], 0.0)).at[1].add(
             jnp.where(camera, x[layout.bias_v], 0.0))
     return hb
+
+
+def heading_anchor_pixel(p_b, v_b, length_m, speed_floor_mps, g: SensorGeometry):
+    """(u, v) of a fish's image anchor: the mean of the projections of its two ends,
+    p ± (L/2)·v̂, v̂ = v / √(|v|² + v₀²) the (softened) relative velocity direction.
+
+    A fish yawed by δ from side-on at forward distance Z has its nearer end magnified, so the
+    midpoint of its image moves from the projected centre by ≈ (L/4)·sin δ / Z of its image
+    length towards that end (README, "Position bias (§5.2)"); at v = 0 this is the centre.
+    """
+    p_c = body_to_sensor(p_b, g.camera)
+    v_c = g.camera.R.T @ v_b
+    d = v_c / jnp.sqrt(jnp.sum(v_c ** 2) + speed_floor_mps ** 2)
+    ends = p_c[None, :] + jnp.asarray([0.5, -0.5], p_c.dtype)[:, None] * length_m * d[None, :]
+    x = jnp.maximum(ends[:, 0], _MIN_FORWARD_M)
+    return jnp.stack([g.cx + g.focal_px * jnp.mean(ends[:, 1] / x), g.cy + g.focal_px * jnp.mean(ends[:, 2] / x)])
 
 
 def _stationary_bias_prior(P0, layout: StateLayout, params: FusionParams):
@@ -197,7 +219,7 @@ def _gate_table(gate_probability: float, dtype):
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
                                                "mono_bias", "min_confidence",
-                                               "confidence_weighting"))
+                                               "confidence_weighting", "video_outliers", "heading_anchor"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
                x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
@@ -205,7 +227,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
                reacquire_after: tuple[int, int] = (2, 30), pixel_bias: bool = False,
                mono_bias: bool = False,
                min_confidence: float = FusionConfig.min_video_confidence,
-               confidence_weighting: bool = FusionConfig.video_confidence_weighting) -> FilterOutput:
+               confidence_weighting: bool = FusionConfig.video_confidence_weighting,
+               video_outliers: bool = FusionConfig.video_outlier_model,
+               heading_anchor: tuple[float, float] | None = None) -> FilterOutput:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -230,6 +254,13 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         min_confidence: camera rows whose ``stream.confidence`` is below this are rejected
             (``FLAG_LOW_CONFIDENCE``) (static). Ignored when the stream has no confidence.
         confidence_weighting: give the other camera rows R / confidence (static).
+        video_outliers: the two-component (on-fish / off-fish) video measurement model
+            (``FusionConfig.video_outlier_model``; ε and the covariance ratio from ``params``):
+            the update is the moment-matched mixture of the two components' Kalman updates,
+            each weighted by its posterior probability given the innovation, the row's
+            log-likelihood the mixture's, and the gate tests the off-fish component (static).
+        heading_anchor: (fish length m, speed floor m/s) to predict the camera's image anchor
+            of a yawed fish (``heading_anchor_pixel``), None for the body centre (static).
 
     Returns:
         ``FilterOutput`` (N rows).
@@ -250,7 +281,7 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
                          f"got {stream.z.shape} and {stream.R.shape}")
     if measure_fn is None:
         def h_fn(x, kind, g):
-            return _measure(x, kind, g, layout)
+            return _measure(x, kind, g, layout, heading_anchor)
     else:
         h_fn = measure_fn
     dtype = x0.dtype
@@ -303,30 +334,53 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         try_update = valid & finite & ~low_conf
         is_sonar = kind == KIND_SONAR
         sensor = jnp.where(is_sonar, 0, 1)
+        # the off-fish component's covariance (the on-fish one's on sonar rows)
+        ratio = jnp.where(camera_row, params.video_outlier_var_ratio, 1.0) if video_outliers else 1.0
+        R_out = jnp.where(mask2, R_eff * ratio, eye_m)
+
+        def innovation_cov(P_p, R_):
+            S_ = H @ P_p @ H.T + R_
+            return jnp.linalg.cholesky(0.5 * (S_ + S_.T)), 0.5 * (S_ + S_.T)
+
         if use_gate:
-            over = try_update & (nis > threshold)
+            # with the mixture the gate asks whether even the off-fish component explains the row
+            nis_gate = y @ cho_solve((innovation_cov(P_pred, R_out)[0], True), y) if video_outliers else nis
+            over = try_update & (nis_gate > threshold)
             limit = jnp.where(is_sonar, re_sonar, re_camera)
             reacq = over & (limit > 0) & (n_gated[sensor] + 1 >= limit)
             gated = over & ~reacq
             # Re-acquisition: inflate the prediction so that the row sits on the gate.
-            alpha = jnp.where(reacq, nis / threshold, 1.0)
+            alpha = jnp.where(reacq, nis_gate / threshold, 1.0)
             P_pred = P_pred * alpha
-            S = H @ P_pred @ H.T + R_eff
-            S = 0.5 * (S + S.T)
-            L = jnp.linalg.cholesky(S)
+            L, S = innovation_cov(P_pred, R_eff)
             n_gated = jnp.where(try_update, n_gated.at[sensor].set(jnp.where(gated, n_gated[sensor] + 1, 0)), n_gated)
         else:
             gated = reacq = jnp.zeros((), bool)
         accept = try_update & ~gated
-        K = cho_solve((L, True), H @ P_pred).T  # P Hᵀ S⁻¹ (S symmetric)
-        x_upd = x_pred + K @ y
-        ikh = eye_n - K @ H
-        P_upd = ikh @ P_pred @ ikh.T + K @ R_eff @ K.T
-        P_upd = 0.5 * (P_upd + P_upd.T)
+        log_2pi = jnp.log(2.0 * jnp.pi).astype(dtype)
+
+        def kalman(L_, R_):
+            # the Joseph-form update and the innovation log-likelihood for one component
+            K = cho_solve((L_, True), H @ P_pred).T  # P Hᵀ S⁻¹ (S symmetric)
+            ikh = eye_n - K @ H
+            P_u = ikh @ P_pred @ ikh.T + K @ R_ @ K.T
+            nis_ = y @ cho_solve((L_, True), y)
+            ll_ = -0.5 * (nis_ + 2.0 * jnp.sum(jnp.log(jnp.diagonal(L_))) + dof * log_2pi)
+            return x_pred + K @ y, 0.5 * (P_u + P_u.T), ll_
+
+        x_upd, P_upd, ll = kalman(L, R_eff)
+        if video_outliers:
+            x_off, P_off, ll_off = kalman(innovation_cov(P_pred, R_out)[0], R_out)
+            eps = params.video_outlier_prob
+            # posterior probability of the off-fish component (0 on sonar rows)
+            w_off = jnp.where(camera_row, jax.nn.sigmoid(jnp.log(eps) + ll_off - jnp.log1p(-eps) - ll), 0.0)
+            ll = jnp.where(camera_row, jnp.logaddexp(jnp.log1p(-eps) + ll, jnp.log(eps) + ll_off), ll)
+            x_mix = (1.0 - w_off) * x_upd + w_off * x_off
+            d_on, d_off = x_upd - x_mix, x_off - x_mix
+            P_upd = ((1.0 - w_off) * (P_upd + jnp.outer(d_on, d_on)) + w_off * (P_off + jnp.outer(d_off, d_off)))
+            x_upd, P_upd = x_mix, 0.5 * (P_upd + P_upd.T)
         x_new = jnp.where(accept, x_upd, x_pred)
         P_new = jnp.where(accept, P_upd, P_pred)
-        logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
-        ll = -0.5 * (nis + logdet + dof * jnp.log(2.0 * jnp.pi).astype(dtype))
         flags = (jnp.where(~valid, FLAG_INVALID, 0) | jnp.where(valid & ~finite, FLAG_NAN, 0)
                  | jnp.where(gated, FLAG_GATED, 0) | jnp.where(back, FLAG_CLOCK_BACKWARDS, 0)
                  | jnp.where(reacq, FLAG_REACQUIRED, 0)
@@ -438,6 +492,14 @@ def frame_estimates(stream: MeasurementStream, filtered: FilterOutput, geometry:
                          zero(val[:, 9]), zero(sd[:, 9]))
 
 
+def robust_video_options(config) -> dict:
+    """``ekf_filter``'s keyword arguments for a ``FusionConfig``'s video outlier mixture and
+    heading anchor (its static switches)."""
+    anchor = ((float(config.video_heading_anchor_length_m), float(config.video_heading_anchor_speed_mps))
+              if config.video_heading_anchor else None)
+    return {"video_outliers": bool(config.video_outlier_model), "heading_anchor": anchor}
+
+
 def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,
             smooth: bool = False, params: FusionParams | None = None, n_rows: int | None = None):
     """Filter (and optionally smooth) a stream with a ``FusionConfig``; per-frame estimates.
@@ -482,7 +544,8 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
                      reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
                      pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
                      min_confidence=config.min_video_confidence,
-                     confidence_weighting=config.video_confidence_weighting)
+                     confidence_weighting=config.video_confidence_weighting,
+                     **robust_video_options(config))
     sm = rts_smooth(out, n_rows) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)

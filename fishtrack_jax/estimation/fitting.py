@@ -41,7 +41,7 @@ import optimistix as optx
 
 from fishtrack.core.config import FusionConfig
 
-from .ekf import ekf_filter, initial_state
+from .ekf import ekf_filter, initial_state, robust_video_options
 from .frames import SensorGeometry
 from .measurements import MeasurementStream, apply_variances
 from .params import FusionParams, params_from_config
@@ -87,14 +87,16 @@ class FitResult(NamedTuple):
 
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,
                             x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = FusionConfig.velocity_tau_s,
-                            pixel_bias: bool = False, mono_bias: bool = False):
+                            pixel_bias: bool = False, mono_bias: bool = False, video_outliers: bool = False,
+                            heading_anchor: tuple[float, float] | None = None):
     """Mean negative innovation log-likelihood per row, as a function of log-variances.
 
     Args:
         log_params: (k,) log of the first k ``FusionParams`` values (in ``PARAM_NAMES`` order;
             the rest take their defaults).
         stream, geometry, x0, P0: as for ``ekf_filter``.
-        model, velocity_tau_s, pixel_bias, mono_bias: the filter's static settings.
+        model, velocity_tau_s, pixel_bias, mono_bias, video_outliers, heading_anchor: the
+            filter's static settings (``ekf_filter``).
 
     Returns:
         Scalar; differentiable with respect to ``log_params``.
@@ -102,7 +104,7 @@ def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: Sen
     params = FusionParams(*jnp.exp(log_params))
     out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
                      model=model, velocity_tau_s=velocity_tau_s, pixel_bias=pixel_bias,
-                     mono_bias=mono_bias)
+                     mono_bias=mono_bias, video_outliers=video_outliers, heading_anchor=heading_anchor)
     n = jnp.maximum(jnp.sum(out.accepted), 1)
     return -jnp.sum(out.loglik) / n
 
@@ -116,7 +118,8 @@ def config_with_params(config, params: FusionParams):
         sonar_bearing_sd_rad=math.sqrt(p.sonar_bearing_var), accel_psd_m2ps3=p.accel_psd,
         turn_rate_psd_rad2ps3=p.turn_rate_psd, pixel_bias_sd_u_px=math.sqrt(p.pixel_bias_var_u),
         pixel_bias_sd_v_px=math.sqrt(p.pixel_bias_var_v), pixel_bias_tau_s=p.pixel_bias_tau,
-        mono_bias_sd=math.sqrt(p.mono_bias_var), mono_bias_tau_s=p.mono_bias_tau)
+        mono_bias_sd=math.sqrt(p.mono_bias_var), mono_bias_tau_s=p.mono_bias_tau,
+        video_outlier_prob=p.video_outlier_prob, video_outlier_sd_ratio=math.sqrt(p.video_outlier_var_ratio))
 
 
 def active_params(config) -> tuple[str, ...]:
@@ -180,7 +183,7 @@ def fit_variances(stream: MeasurementStream, geometry: SensorGeometry, init=None
     # Python values in args are static under optimistix's filter_jit; the objective is one
     # module-level function, so a second fit with the same shapes reuses the compilation.
     args = (stream, geometry, x0, P0, log_base, idx, config.motion_model, config.velocity_tau_s,
-            (config.pixel_bias, config.mono_bias))
+            (config.pixel_bias, config.mono_bias, *robust_video_options(config).values()))
     y0 = log_base[idx]
     nll_init, _ = objective_and_grad(y0, args)
     solver = optx.BFGS(rtol=rtol, atol=atol)
@@ -225,19 +228,26 @@ def _log_std_errors(theta, args) -> np.ndarray:
 def _objective(theta_free, args):
     # args: (stream, geometry, x0, P0, log_base, idx, model, tau[, (pixel_bias, mono_bias)])
     stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
-    pixel_bias, mono_bias = rest[0] if rest else (False, False)
+    pixel_bias, mono_bias, outliers, anchor = _static_flags(rest)
     return negative_log_likelihood(log_base.at[idx].set(theta_free), stream, geometry, x0, P0,
                                    model=model, velocity_tau_s=tau, pixel_bias=pixel_bias,
-                                   mono_bias=mono_bias)
+                                   mono_bias=mono_bias, video_outliers=outliers, heading_anchor=anchor)
+
+
+def _static_flags(rest):
+    # (pixel_bias, mono_bias, video_outliers, heading_anchor) from args' optional last entry
+    flags = tuple(rest[0]) if rest else ()
+    return flags + (False, False, False, None)[len(flags):]
 
 
 def _total_objective(theta_free, args):
     # (the sum of −log-likelihood over the accepted rows, their number), for the information
     stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
-    pixel_bias, mono_bias = rest[0] if rest else (False, False)
+    pixel_bias, mono_bias, outliers, anchor = _static_flags(rest)
     params = FusionParams(*jnp.exp(log_base.at[idx].set(theta_free)))
     out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
-                     model=model, velocity_tau_s=tau, pixel_bias=pixel_bias, mono_bias=mono_bias)
+                     model=model, velocity_tau_s=tau, pixel_bias=pixel_bias, mono_bias=mono_bias,
+                     video_outliers=outliers, heading_anchor=anchor)
     return -jnp.sum(out.loglik), jnp.sum(out.accepted)
 
 

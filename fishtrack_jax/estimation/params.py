@@ -18,7 +18,7 @@ __all__ = ["FusionParams", "params_from_config", "chi2_quantile"]
 class FusionParams(NamedTuple):
     """Noise parameters of the EKF (all > 0).
 
-    The last six have defaults so that the six-value form of earlier versions still builds;
+    The last eight have defaults so that the six-value form of earlier versions still builds;
     they are used only by the models that have the matching states (``motion.StateLayout``).
 
     Attributes:
@@ -34,6 +34,10 @@ class FusionParams(NamedTuple):
         pixel_bias_tau: their time constant τ_b, s.
         mono_bias_var: stationary variance of the monocular log-range bias b_m (dimensionless).
         mono_bias_tau: its time constant, s.
+        video_outlier_prob: ε, the prior probability that a video row is off the fish (the
+            two-component measurement model, ``FusionConfig.video_outlier_model``).
+        video_outlier_var_ratio: the off-fish component's covariance over the on-fish one's
+            (its sd ratio squared).
     """
 
     pixel_var_u: Float[Array, ""]
@@ -48,6 +52,8 @@ class FusionParams(NamedTuple):
     pixel_bias_tau: Float[Array, ""] = 2.0
     mono_bias_var: Float[Array, ""] = 0.01
     mono_bias_tau: Float[Array, ""] = 3.0
+    video_outlier_prob: Float[Array, ""] = 0.1
+    video_outlier_var_ratio: Float[Array, ""] = 100.0
 
 
 def params_from_config(config, dtype=jnp.float32) -> FusionParams:
@@ -58,7 +64,8 @@ def params_from_config(config, dtype=jnp.float32) -> FusionParams:
                         a(config.sonar_bearing_sd_rad ** 2), a(config.accel_psd_m2ps3),
                         a(config.turn_rate_psd_rad2ps3), a(config.pixel_bias_sd_u_px ** 2),
                         a(config.pixel_bias_sd_v_px ** 2), a(config.pixel_bias_tau_s),
-                        a(config.mono_bias_sd ** 2), a(config.mono_bias_tau_s))
+                        a(config.mono_bias_sd ** 2), a(config.mono_bias_tau_s),
+                        a(config.video_outlier_prob), a(config.video_outlier_sd_ratio ** 2))
 
 
 def _chi2_cdf(x: float, dof: int) -> float:

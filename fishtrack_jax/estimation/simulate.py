@@ -28,6 +28,11 @@ Correlated errors (optional, for the Gauss–Markov bias states): ``pixel_bias_s
 (b_k+1 = e^(−Δt/τ) b_k + √(σ²(1 − e^(−2Δt/τ))) w_k on the frame clock), ``mono_bias_sd`` /
 ``mono_bias_tau_s`` an AR(1) log-range bias b_m with D ← D e^(−b_m). They are drawn from their own
 random stream, so the other noise of a seed is the same with and without them.
+
+Gross video errors (optional, for the two-component measurement model): with
+``outlier_prob`` each frame's pixel error is, independently, drawn from a wider Gaussian
+(``outlier_sd_px`` per axis) instead of ``pixel_sd``, from its own random stream (the frames
+hit are ``truth_video_outlier``).
 """
 
 from __future__ import annotations
@@ -87,6 +92,7 @@ class SyntheticDive(NamedTuple):
     mono_range_var_pixel: np.ndarray
     truth_pixel_bias: np.ndarray | None = None
     truth_mono_bias: np.ndarray | None = None
+    truth_video_outlier: np.ndarray | None = None
 
 
 def ar1(n: int, dt: float, sd: float, tau: float, rng) -> np.ndarray:
@@ -165,7 +171,8 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                   body_width_m: float = 0.007, body_width_var_m2: float = 0.05e-4,
                   dropout: float = 0.0, trajectory: str = "smooth",
                   pixel_bias_sd=(0.0, 0.0), pixel_bias_tau_s: float = FusionConfig.pixel_bias_tau_s,
-                  mono_bias_sd: float = 0.0, mono_bias_tau_s: float = FusionConfig.mono_bias_tau_s) -> SyntheticDive:
+                  mono_bias_sd: float = 0.0, mono_bias_tau_s: float = FusionConfig.mono_bias_tau_s,
+                  outlier_prob: float = 0.0, outlier_sd_px: float = 0.0) -> SyntheticDive:
     """Simulate a dive (see the module docstring).
 
     Args:
@@ -188,6 +195,8 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
         pixel_bias_sd, pixel_bias_tau_s: stationary sds (σ_bu, σ_bv) px and time constant s of
             the AR(1) pixel biases (0: none).
         mono_bias_sd, mono_bias_tau_s: the same for the monocular log-range bias.
+        outlier_prob, outlier_sd_px: probability that a frame's pixel error is drawn with sd
+            ``outlier_sd_px`` (both axes) instead of ``pixel_sd`` (0: never).
 
     Returns:
         ``SyntheticDive``.
@@ -219,6 +228,10 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
             pix_bias[:, i] = ar1(n, 1.0 / video_hz, float(pixel_bias_sd[i]), pixel_bias_tau_s, brng)
     mono_bias = ar1(n, 1.0 / video_hz, mono_bias_sd, mono_bias_tau_s, brng) if mono_bias_sd > 0 else np.zeros(n)
     xy = xy + pix_bias
+    orng = np.random.default_rng([seed, 130363])
+    outlier = orng.uniform(size=n) < outlier_prob
+    if outlier_prob > 0:
+        xy = np.where(outlier[:, None], uv + pix_bias + orng.normal(size=(n, 2)) * outlier_sd_px, xy)
     xy[~visible] = np.nan
 
     # Monocular range (eq. 5.10–5.13), numpy float64 independent of the JAX code.
@@ -268,4 +281,5 @@ def simulate_dive(seconds: float = 60.0, seed: int = 0, *, video_hz: float = 30.
                          np.where(visible, s_meas, np.nan), p_b, v_b, uv, rng_true,
                          np.arctan2(pc[:, 1], pc[:, 0]), pc[:, 2], st, s_rho, s_phi, rho[idx],
                          phi[idx], float(sonar_range_sd), float(sonar_bearing_sd), float(focal), cx, cy,
-                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd), mono_pix, pix_bias, mono_bias)
+                         tuple(camera_T), tuple(sonar_T), tuple(pixel_sd), mono_pix, pix_bias, mono_bias,
+                         outlier & visible)

@@ -143,6 +143,36 @@ class FusionConfig:
     #: noise model); a preset sets it only where that fit was better held out.
     video_confidence_noise_exponent: float = 0.0
 
+    # --- outlier-robust video update (issue 12: one preset for clear and fooled frames) ---
+    #: Treat each video row as drawn from a two-component mixture: on the fish (the white
+    #: pixel noise above) with probability 1 − ε, off it (the same noise × the sd ratio below:
+    #: a second fish, weed, a foreshortened fish) with probability ε. The EKF's update is the
+    #: moment-matched mixture of the two Kalman updates, weighted by each component's
+    #: likelihood of the innovation, and its log-likelihood the mixture's (exact under the
+    #: Gaussian prediction), so the fit sees it. The gate then tests the off-fish component's
+    #: NIS. Off by default (the presets before it were calibrated without it).
+    video_outlier_model: bool = False
+    #: ε, the prior probability that an accepted video row is off the fish (chosen: 0.1;
+    #: ``python -m benchmarks.calibrate_fusion`` fits it with the pixel sds).
+    video_outlier_prob: float = 0.1
+    #: The off-fish component's sd over the on-fish one's (chosen: 10, a clear frame's few
+    #: pixels against the tens of pixels of a fooled one; fitted by the calibration).
+    video_outlier_sd_ratio: float = 10.0
+
+    # --- heading-dependent image anchor (README "Position bias (§5.2)") ------------------
+    #: Predict the video path's image anchor instead of the body centre: the mean of the
+    #: projections of the fish's two ends, centre ± (L/2)·v̂ with v̂ the state's relative
+    #: velocity direction (a yawed fish's nearer end looks larger, so any image-anchored point
+    #: moves by ≈ (L/4)·sin δ / Z of its length towards it, which one frame does not show but
+    #: the 3-D velocity does). L = ``FishPrior.length_m`` × the state's size scale κ.
+    video_heading_anchor: bool = False
+    #: Speed below which the heading is taken as unknown, m/s: v̂ = v / √(|v|² + v₀²), so a
+    #: resting fish's anchor is its centre (chosen: 0.05, a few px a frame at a metre; the
+    #: synthetic fish swim at 0.1–0.4 m/s).
+    video_heading_anchor_speed_mps: float = 0.05
+    #: The fish's mean length used for L, m (§5.4's 30 cm largemouth bass).
+    video_heading_anchor_length_m: float = FishPrior.length_m
+
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
     #: extrapolated) where no sensor has confirmed the fish (an accepted update) for longer
@@ -209,7 +239,8 @@ class FusionConfig:
                     "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
                     "max_valid_position_sd_m", "lost_after_s", "nis_mean_ratio_limit",
-                    "fit_max_relative_se")
+                    "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
+                    "video_heading_anchor_length_m")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -228,6 +259,8 @@ class FusionConfig:
         if not (math.isfinite(self.video_confidence_noise_exponent) and self.video_confidence_noise_exponent >= 0):
             raise ValueError("FusionConfig.video_confidence_noise_exponent must be >= 0 and finite, "
                              f"got {self.video_confidence_noise_exponent}")
+        if not 0.0 < self.video_outlier_prob < 1.0:
+            raise ValueError(f"FusionConfig.video_outlier_prob must be in (0, 1), got {self.video_outlier_prob}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.nis_min_rows < 1:
