@@ -282,22 +282,34 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             vals[i_ratio] = 1.0 + jnp.exp(theta[4])
         params = est.FusionParams(*vals)
         gamma = theta[3] if noise_model == "confidence" else 0.0
-        nll, rows = 0.0, 0
-        for s, d in zip(streams, dives):
-            cam = s.kind != est.KIND_SONAR
-            conf = jnp.maximum(s.confidence, 1e-3)
-            mult = jnp.where(cam, jnp.exp(-2.0 * gamma * jnp.log(conf)), 1.0)
-            r = s.R
-            r = r.at[:, 0, 0].set(jnp.where(cam, params.pixel_var_u * mult, r[:, 0, 0]))
-            r = r.at[:, 1, 1].set(jnp.where(cam, params.pixel_var_v * mult, r[:, 1, 1]))
-            x0, P0 = est.initial_state(d.geometry, base)
-            out = est.ekf_filter(s._replace(R=r), d.geometry, params, x0, P0, use_gate=False,
-                                 model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
-                                 min_confidence=base.min_video_confidence, video_outliers=mixture,
-                                 heading_anchor=est.robust_video_options(base)["heading_anchor"])
-            nll = nll - jnp.sum(out.loglik)
-            rows = rows + jnp.sum(out.accepted)
-        return nll / rows
+        # every dive in one vmapped filter (one compiled program whatever the set's size)
+        ll, acc = jax.vmap(lambda s, g, x0, P0: _dive_loglik(s, g, x0, P0, params, gamma),
+                           in_axes=(0, 0, 0, 0))(stacked, geoms, x0s, P0s)
+        return -jnp.sum(ll) / jnp.sum(acc)
+
+    def _dive_loglik(s, g, x0, P0, params, gamma):
+        cam = s.kind != est.KIND_SONAR
+        conf = jnp.maximum(s.confidence, 1e-3)
+        mult = jnp.where(cam, jnp.exp(-2.0 * gamma * jnp.log(conf)), 1.0)
+        r = s.R
+        r = r.at[:, 0, 0].set(jnp.where(cam, params.pixel_var_u * mult, r[:, 0, 0]))
+        r = r.at[:, 1, 1].set(jnp.where(cam, params.pixel_var_v * mult, r[:, 1, 1]))
+        out = est.ekf_filter(s._replace(R=r), g, params, x0, P0, use_gate=False,
+                             model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
+                             min_confidence=base.min_video_confidence, video_outliers=mixture,
+                             heading_anchor=est.robust_video_options(base)["heading_anchor"])
+        return jnp.sum(out.loglik), jnp.sum(out.accepted)
+
+    n_max = max(int(s.times.shape[0]) for s in streams)
+    padded = [est.pad_stream(s, n_max)._replace(time_origin_s=0.0) for s in streams]
+
+    def stack(*a):
+        return jnp.stack([jnp.asarray(v) for v in a])
+
+    stacked = jax.tree.map(stack, *padded)
+    geoms = jax.tree.map(stack, *[d.geometry for d in dives])
+    inits = [est.initial_state(d.geometry, base) for d in dives]
+    x0s, P0s = stack(*[i[0] for i in inits]), stack(*[i[1] for i in inits])
 
     f = jax.jit(total)
     extra = ([base.video_confidence_noise_exponent] if noise_model == "confidence" else
