@@ -69,8 +69,12 @@ def test_from_dict_errors():
 
 
 def test_sift_tracking_preset_is_video_tracking_with_the_sift_pixel_noise():
+    # the SIFT path was not recalibrated with the Gabor path (issue 12): it keeps the white
+    # model and the monocular scale the Gabor preset had before
     sift, video = FusionConfig.sift_tracking(), FusionConfig.video_tracking()
     assert sift.pixel_sd == (8.0, 2.5)
-    assert dataclasses.replace(sift, pixel_sd_u_px=video.pixel_sd_u_px,
-                               pixel_sd_v_px=video.pixel_sd_v_px) == video
+    assert not sift.video_outlier_model and sift.mono_range_var_scale == 100.0
+    assert dataclasses.replace(sift, pixel_sd_u_px=video.pixel_sd_u_px, pixel_sd_v_px=video.pixel_sd_v_px,
+                               mono_range_var_scale=video.mono_range_var_scale,
+                               video_outlier_model=video.video_outlier_model) == video
     assert FusionConfig.sift_tracking(pixel_sd_v_px=3.0).pixel_sd == (8.0, 3.0)

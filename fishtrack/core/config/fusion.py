@@ -279,7 +279,7 @@ class FusionConfig:
         intersection-plus-offset is not the body centre), and its tail length an RMS error of
         4.3 px of ~28 px that follows the tail beat and the pose for ~3 s. A filter fed 30
         such frames a second as if independent is overconfident (truth inside the reported
-        2σ band for 33 % of frames in range, 40 % in bearing). These values are the measured
+        2σ band for 33 % of frames in range, 40 % in bearing). The values before issue 12 were the measured
         errors, inflated (pixels ×2.2; monocular variance ×100 ≈ the frames in 3 s) until the
         2σ coverage on those dives is ~95 % or more; ``fishtrack fit-fusion`` refits them
         for a recording.
@@ -297,15 +297,25 @@ class FusionConfig:
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
 
-        ``python -m benchmarks.calibrate_fusion`` derives a preset by a documented procedure
-        (12 + 12 dives, every scenario, 160×120 and 320×240, with the detection confidence:
-        σu 63 px, σv 11.5 px, monocular ×67). Held out it has the lower pooled RMSE (range
-        5.2 vs 12.1 cm, bearing 1.24 vs 5.7°, the difference being the head-on and two-fish
-        dives) but over-covers (bearing 99.7 %) and triples the clear dives' bearing error,
-        so these values stay (README, "Honest uncertainty").
+        Since issue 12's second round the pixel sds, the monocular scale and the off-fish
+        mixture (``video_outlier_model``) are those ``python -m benchmarks.calibrate_fusion``
+        derives (23 calibration dives: seeds 1000/1001 × every scenario × 160×120 and 320×240,
+        10 s, less head-on 320×240 seed 1001, which was not rendered in time): the pooled
+        innovation-likelihood fit gives an on-fish σ of 1.8 / 0.9 px, ε = 8.6 % of the accepted
+        frames off the fish with 10.3× that sd, monocular ×0.32; the coverage scale k ran to
+        its bracket bound 20 (the two-fish dives, where the path follows the other fish, keep
+        the pooled calibration bearing coverage at 91 %). Held out (23 dives, seeds
+        2000/2001) against the white values before it: pooled 2σ coverage range / bearing /
+        depth 100 / 93.6 / 90.4 % (before 99.1 / 83.3 / 85.3 %), RMSE 8.4 cm / 3.8° / 7.1 cm
+        (13.8 cm / 6.3° / 8.3 cm); README "Honest uncertainty". The price: on the side-on
+        scenarios alone (clear, murky, occluded) its bearing RMSE is 1.45° against 1.27°
+        (all frames) before, the pixel sd scaled for the fooled dives trusting the clear
+        frames less. The tail and body-line sds are the measured ones above (the
+        calibration held them).
         """
-        values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
+        values = dict(pixel_sd_u_px=35.6, pixel_sd_v_px=18.3, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=126.7, video_outlier_model=True,
+                      video_outlier_prob=0.086, video_outlier_sd_ratio=10.3)
         values.update(overrides)
         return cls(**values)
 
@@ -337,8 +347,13 @@ class FusionConfig:
         coverage 1.00 there; RTS-smoothed range RMSE 0.019/0.019/0.059 m against
         0.046/0.069/0.219 m without the monocular range). A 1 px floor with ×60 (the same
         derivation) gives 0.027/0.020/0.026 m, also at coverage 1.00.
+
+        The SIFT path was not recalibrated with the Gabor path's calibration of issue 12, so
+        this preset keeps the white model and the monocular scale (×100) that
+        :meth:`video_tracking` had before it.
         """
-        values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5)
+        values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5, mono_range_var_scale=100.0,
+                      video_outlier_model=False)
         values.update(overrides)
         return cls.video_tracking(**values)
 
