@@ -143,6 +143,36 @@ class FusionConfig:
     #: noise model); a preset sets it only where that fit was better held out.
     video_confidence_noise_exponent: float = 0.0
 
+    # --- outlier-robust video update (issue 12: one preset for clear and fooled frames) ---
+    #: Treat each video row as drawn from a two-component mixture: on the fish (the white
+    #: pixel noise above) with probability 1 − ε, off it (the same noise × the sd ratio below:
+    #: a second fish, weed, a foreshortened fish) with probability ε. The EKF's update is the
+    #: moment-matched mixture of the two Kalman updates, weighted by each component's
+    #: likelihood of the innovation, and its log-likelihood the mixture's (exact under the
+    #: Gaussian prediction), so the fit sees it. The gate then tests the off-fish component's
+    #: NIS. Off by default (the presets before it were calibrated without it).
+    video_outlier_model: bool = False
+    #: ε, the prior probability that an accepted video row is off the fish (chosen: 0.1;
+    #: ``python -m benchmarks.calibrate_fusion`` fits it with the pixel sds).
+    video_outlier_prob: float = 0.1
+    #: The off-fish component's sd over the on-fish one's (chosen: 10, a clear frame's few
+    #: pixels against the tens of pixels of a fooled one; fitted by the calibration).
+    video_outlier_sd_ratio: float = 10.0
+
+    # --- heading-dependent image anchor (README "Position bias (§5.2)") ------------------
+    #: Predict the video path's image anchor instead of the body centre: the mean of the
+    #: projections of the fish's two ends, centre ± (L/2)·v̂ with v̂ the state's relative
+    #: velocity direction (a yawed fish's nearer end looks larger, so any image-anchored point
+    #: moves by ≈ (L/4)·sin δ / Z of its length towards it, which one frame does not show but
+    #: the 3-D velocity does). L = ``FishPrior.length_m`` × the state's size scale κ.
+    video_heading_anchor: bool = False
+    #: Speed below which the heading is taken as unknown, m/s: v̂ = v / √(|v|² + v₀²), so a
+    #: resting fish's anchor is its centre (chosen: 0.05, a few px a frame at a metre; the
+    #: synthetic fish swim at 0.1–0.4 m/s).
+    video_heading_anchor_speed_mps: float = 0.05
+    #: The fish's mean length used for L, m (§5.4's 30 cm largemouth bass).
+    video_heading_anchor_length_m: float = FishPrior.length_m
+
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
     #: extrapolated) where no sensor has confirmed the fish (an accepted update) for longer
@@ -209,7 +239,8 @@ class FusionConfig:
                     "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
                     "max_valid_position_sd_m", "lost_after_s", "nis_mean_ratio_limit",
-                    "fit_max_relative_se")
+                    "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
+                    "video_heading_anchor_length_m")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -228,6 +259,8 @@ class FusionConfig:
         if not (math.isfinite(self.video_confidence_noise_exponent) and self.video_confidence_noise_exponent >= 0):
             raise ValueError("FusionConfig.video_confidence_noise_exponent must be >= 0 and finite, "
                              f"got {self.video_confidence_noise_exponent}")
+        if not 0.0 < self.video_outlier_prob < 1.0:
+            raise ValueError(f"FusionConfig.video_outlier_prob must be in (0, 1), got {self.video_outlier_prob}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.nis_min_rows < 1:
@@ -246,7 +279,7 @@ class FusionConfig:
         intersection-plus-offset is not the body centre), and its tail length an RMS error of
         4.3 px of ~28 px that follows the tail beat and the pose for ~3 s. A filter fed 30
         such frames a second as if independent is overconfident (truth inside the reported
-        2σ band for 33 % of frames in range, 40 % in bearing). These values are the measured
+        2σ band for 33 % of frames in range, 40 % in bearing). The values before issue 12 were the measured
         errors, inflated (pixels ×2.2; monocular variance ×100 ≈ the frames in 3 s) until the
         2σ coverage on those dives is ~95 % or more; ``fishtrack fit-fusion`` refits them
         for a recording.
@@ -264,15 +297,25 @@ class FusionConfig:
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
 
-        ``python -m benchmarks.calibrate_fusion`` derives a preset by a documented procedure
-        (12 + 12 dives, every scenario, 160×120 and 320×240, with the detection confidence:
-        σu 63 px, σv 11.5 px, monocular ×67). Held out it has the lower pooled RMSE (range
-        5.2 vs 12.1 cm, bearing 1.24 vs 5.7°, the difference being the head-on and two-fish
-        dives) but over-covers (bearing 99.7 %) and triples the clear dives' bearing error,
-        so these values stay (README, "Honest uncertainty").
+        Since issue 12's second round the pixel sds, the monocular scale and the off-fish
+        mixture (``video_outlier_model``) are those ``python -m benchmarks.calibrate_fusion``
+        derives (23 calibration dives: seeds 1000/1001 × every scenario × 160×120 and 320×240,
+        10 s, less head-on 320×240 seed 1001, which was not rendered in time): the pooled
+        innovation-likelihood fit gives an on-fish σ of 1.8 / 0.9 px, ε = 8.6 % of the accepted
+        frames off the fish with 10.3× that sd, monocular ×0.32; the coverage scale k ran to
+        its bracket bound 20 (the two-fish dives, where the path follows the other fish, keep
+        the pooled calibration bearing coverage at 91 %). Held out (23 dives, seeds
+        2000/2001) against the white values before it: pooled 2σ coverage range / bearing /
+        depth 100 / 93.6 / 90.4 % (before 99.1 / 83.3 / 85.3 %), RMSE 8.4 cm / 3.8° / 7.1 cm
+        (13.8 cm / 6.3° / 8.3 cm); README "Honest uncertainty". The price: on the side-on
+        scenarios alone (clear, murky, occluded) its bearing RMSE is 1.45° against 1.27°
+        (all frames) before, the pixel sd scaled for the fooled dives trusting the clear
+        frames less. The tail and body-line sds are the measured ones above (the
+        calibration held them).
         """
-        values = dict(pixel_sd_u_px=10.0, pixel_sd_v_px=6.6, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=100.0)
+        values = dict(pixel_sd_u_px=35.6, pixel_sd_v_px=18.3, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=126.7, video_outlier_model=True,
+                      video_outlier_prob=0.086, video_outlier_sd_ratio=10.3)
         values.update(overrides)
         return cls(**values)
 
@@ -304,8 +347,13 @@ class FusionConfig:
         coverage 1.00 there; RTS-smoothed range RMSE 0.019/0.019/0.059 m against
         0.046/0.069/0.219 m without the monocular range). A 1 px floor with ×60 (the same
         derivation) gives 0.027/0.020/0.026 m, also at coverage 1.00.
+
+        The SIFT path was not recalibrated with the Gabor path's calibration of issue 12, so
+        this preset keeps the white model and the monocular scale (×100) that
+        :meth:`video_tracking` had before it.
         """
-        values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5)
+        values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5, mono_range_var_scale=100.0,
+                      video_outlier_model=False)
         values.update(overrides)
         return cls.video_tracking(**values)
 
