@@ -27,6 +27,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from fishtrack.core import equations
@@ -112,23 +113,36 @@ def group_regions(image: Float[Array, "B H W"], valid: Bool[Array, "B H W"] | No
         :class:`Regions` with arrays (B, K, …).
     """
     _check_batch(image, "group_regions")
-    B, H, W = image.shape
-    HW = H * W
+    img, w, mask = _region_inputs(image, valid, weights, fraction)
+    K = max_regions
+    if _use_host(labelling):
+        labels, a_k, top, *res = jax.pure_callback(functools.partial(_host_regions, K=K),
+                                                   _host_shapes(mask.shape, K), mask, w > 0, img, w)
+        ok = a_k > 0
+    else:
+        labels, a_k, top, ok, res = _device_regions(img, w, mask, K, max_iters, labelling)
+    return _assemble_regions(labels, a_k, top, ok, res, w)
+
+
+def _region_inputs(image, valid, weights, fraction):
+    """The grouping's image, weights and foreground (pixels >= fraction of the scan's max)."""
     img = image if valid is None else jnp.where(valid, image, 0.0)
     w = img if weights is None else (weights if valid is None else jnp.where(valid, weights, 0.0))
     vmax = jnp.max(img, axis=(1, 2))
     mask = (img >= (fraction * vmax)[:, None, None]) & (img > 0)
-    K = max_regions
-    if _use_host(labelling):
-        shapes = ((jax.ShapeDtypeStruct((B, H, W), jnp.int32), jax.ShapeDtypeStruct((B, K), jnp.float32),
-                   jax.ShapeDtypeStruct((B, K), jnp.int32)) + (jax.ShapeDtypeStruct((B, K), jnp.float32),) * 12)
-        labels, a_k, top, *res = jax.pure_callback(functools.partial(_host_regions, K=K), shapes,
-                                                   mask, w > 0, img, w)
-        ok = a_k > 0
-        mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
-    else:
-        labels, a_k, top, ok, res = _device_regions(img, w, mask, K, max_iters, labelling)
-        mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
+    return img, w, mask
+
+
+def _host_shapes(shape, K: int):
+    """What :func:`fishtrack.core.host_regions.host_regions` returns, as ShapeDtypeStructs."""
+    B, H, W = shape
+    return ((jax.ShapeDtypeStruct((B, H, W), jnp.int32), jax.ShapeDtypeStruct((B, K), jnp.float32),
+             jax.ShapeDtypeStruct((B, K), jnp.int32)) + (jax.ShapeDtypeStruct((B, K), jnp.float32),) * 12)
+
+
+def _assemble_regions(labels, a_k, top, ok, res, w) -> Regions:
+    """:class:`Regions` from a labelling's K largest regions and their statistics."""
+    mr, mc, vr, vc, sw, wr, wc, peak, rmin, rmax, cmin, cmax = res
     z = jnp.zeros_like(mr)
     bbox = jnp.stack([rmin, cmin, rmax, cmax], axis=-1)
     bbox = jnp.where(ok[..., None], bbox, 0.0).astype(jnp.int32)
@@ -284,8 +298,8 @@ def _static_config(config: SonarProcessingConfig) -> SonarProcessingConfig:
     return dataclasses.replace(SonarProcessingConfig(), **{f: getattr(config, f) for f in _STATIC_FIELDS})
 
 
-def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
-             gate_range_m, gate_bearing_rad, gate_valid, floats, config: SonarProcessingConfig):
+def _filter(polar, valid, bin_spacing_m, floats, config: SonarProcessingConfig):
+    """Special threshold, median and opening: (filtered x, opened), both 0 outside valid."""
     x = jnp.where(valid, polar, 0.0).astype(jnp.float32)
     x = special_threshold(x, bin_spacing_m, far_cut_m=floats["far_cut_m"],
                           near_cut_m=floats["near_cut_m"], intensity_floor=floats["intensity_floor"])
@@ -299,10 +313,11 @@ def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
         # A binary opening keeps the shape; the grouping threshold acts on the filtered grey
         # levels inside it.
         opened = opened * x
-    opened = jnp.where(valid, opened, 0.0)
-    regions = group_regions(opened, valid, fraction=floats["region_fraction"],
-                            max_regions=config.max_regions, max_iters=config.label_max_iters,
-                            weights=x, labelling=config.labelling)
+    return x, jnp.where(valid, opened, 0.0)
+
+
+def _identify(regions, x, opened, bin_spacing_m, bearing0_rad, bearing_step_rad,
+              gate_range_m, gate_bearing_rad, gate_valid, floats, config) -> ProcessedScans:
     target = identify_target(regions, bin_spacing_m, bearing0_rad, bearing_step_rad,
                              gate_range_m, gate_bearing_rad, gate_valid,
                              gate_radius_m=floats["gate_radius_m"],
@@ -313,7 +328,50 @@ def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
     return ProcessedScans(target, regions, x, opened)
 
 
+def _process(polar, valid, bin_spacing_m, bearing0_rad, bearing_step_rad,
+             gate_range_m, gate_bearing_rad, gate_valid, floats, config: SonarProcessingConfig):
+    x, opened = _filter(polar, valid, bin_spacing_m, floats, config)
+    regions = group_regions(opened, valid, fraction=floats["region_fraction"],
+                            max_regions=config.max_regions, max_iters=config.label_max_iters,
+                            weights=x, labelling=config.labelling)
+    return _identify(regions, x, opened, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                     gate_range_m, gate_bearing_rad, gate_valid, floats, config)
+
+
 _process_jit = jax.jit(_process, static_argnames=("config",))
+
+
+# The host-labelling chain in two programs around the host call. JAX's persistent
+# compilation cache never stores a program holding a host callback, so the one-program
+# chain above recompiles in every process; these two halves are stored and loaded. The
+# numbers are the same: the host call is the same function pure_callback would run.
+def _before_labels(polar, valid, bin_spacing_m, floats, config: SonarProcessingConfig):
+    x, opened = _filter(polar, valid, bin_spacing_m, floats, config)
+    img, w, mask = _region_inputs(opened, valid, x, floats["region_fraction"])
+    return x, opened, img, w, mask
+
+
+def _after_labels(host, x, opened, w, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                  gate_range_m, gate_bearing_rad, gate_valid, floats, config: SonarProcessingConfig):
+    labels, a_k, top, *res = host
+    regions = _assemble_regions(labels, a_k, top, a_k > 0, res, w)
+    return _identify(regions, x, opened, bin_spacing_m, bearing0_rad, bearing_step_rad,
+                     gate_range_m, gate_bearing_rad, gate_valid, floats, config)
+
+
+_before_labels_jit = jax.jit(_before_labels, static_argnames=("config",))
+_after_labels_jit = jax.jit(_after_labels, static_argnames=("config",))
+
+
+def _process_host_labelling(polar, valid, spacing, b0, step, g0, g1, g2, floats,
+                            config: SonarProcessingConfig) -> ProcessedScans:
+    x, opened, img, w, mask = _before_labels_jit(polar, valid, spacing, floats, config=config)
+    mask_h, w_h = np.asarray(mask), np.asarray(w)
+    host = _host_regions(mask_h, w_h > 0, np.asarray(img), w_h, K=config.max_regions)
+    host = tuple(np.asarray(a, s.dtype) for a, s in zip(host, _host_shapes(mask_h.shape,
+                                                                            config.max_regions)))
+    return _after_labels_jit(host, x, opened, w, spacing, b0, step, g0, g1, g2, floats,
+                             config=config)
 
 
 def process_scans(polar: Float[ArrayLike, "B H W"], valid: Bool[ArrayLike, "B H W"],
@@ -369,4 +427,7 @@ def process_scans(polar: Float[ArrayLike, "B H W"], valid: Bool[ArrayLike, "B H 
                          f"{[tuple(a.shape) for a in g]}")
     floats = {f: jnp.float32(getattr(config, f)) for f in _TRACED_FIELDS if f != "far_cut_m"}
     floats["far_cut_m"] = jnp.float32(config.effective_far_cut_m())
-    return _process_jit(polar, valid, *vecs, *g, floats, config=_static_config(config))
+    static = _static_config(config)
+    if _use_host(static.labelling):
+        return _process_host_labelling(polar, valid, *vecs, *g, floats, static)
+    return _process_jit(polar, valid, *vecs, *g, floats, config=static)
