@@ -9,10 +9,42 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["agg_subplots", "plot_innovations"]
+from fishtrack.core.config.batch import PlotConfig
+
+__all__ = ["agg_subplots", "plot_innovations", "envelope_indices", "save_png"]
+
+
+def envelope_indices(n: int, *series: Any, max_points: int = PlotConfig.max_points) -> np.ndarray:
+    """Indices of at most ``max_points`` rows that draw like all ``n`` rows of ``series``.
+
+    The rows are cut into equal runs and, of each run, the rows holding each series' minimum
+    and maximum are kept (a run with only NaN keeps its first row, so a gap stays a gap).
+    All rows when ``n <= max_points``. Sorted, unique."""
+    if n <= max_points or not series:
+        return np.arange(n)
+    n_runs = max(1, max_points // (2 * len(series)))
+    k = -(-n // n_runs)  # rows per run
+    pad = n_runs * k - n
+    base = np.arange(n_runs) * k
+    keep = []
+    for y in series:  # a NaN-only run: argmin/argmax of all ±inf is its first row
+        y = np.asarray(y, np.float64)
+        yp = np.concatenate([y, np.full(pad, np.nan)]).reshape(n_runs, k)
+        nan = np.isnan(yp)
+        keep.append(base + np.argmin(np.where(nan, np.inf, yp), axis=1))
+        keep.append(base + np.argmax(np.where(nan, -np.inf, yp), axis=1))
+    idx = np.unique(np.concatenate(keep))
+    return idx[idx < n]
+
+
+def save_png(fig: Figure, path: Any, *, dpi: int = 90,
+             compress_level: int = PlotConfig.png_compress_level) -> None:
+    """``fig.savefig`` as PNG with a fast zlib level (PlotConfig.png_compress_level)."""
+    fig.savefig(path, dpi=dpi, format="png", pil_kwargs={"compress_level": compress_level})
 
 
 def agg_subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None,
@@ -37,8 +69,6 @@ def plot_innovations(track_, path, *, title: str = "", band_probability: float |
     """
     import pathlib
 
-    import numpy as np
-
     from fishtrack.core.config.fusion import FusionConfig
     from fishtrack_jax.estimation import nis_band
 
@@ -48,11 +78,19 @@ def plot_innovations(track_, path, *, title: str = "", band_probability: float |
     video = np.asarray(track_["nis_video"], np.float64)
     dof = np.asarray(track_["nis_video_dof"])
     sonar = np.asarray(track_["nis_sonar"], np.float64)
+    from matplotlib.ticker import LogFormatter, NullFormatter
+
     for ax, name, nis, dofs in ((axes[0], "video", video, dof),
                                 (axes[1], "sonar", sonar, np.where(np.isfinite(sonar), 2, 0))):
         ok = np.isfinite(nis) & (dofs > 0)
-        ax.semilogy(t[ok], np.maximum(nis[ok], 1e-6), ".", ms=2 if name == "video" else 5,
+        y = np.maximum(nis[ok], 1e-6)
+        drawn = envelope_indices(len(y), np.log(y))
+        ax.semilogy(t[ok][drawn], y[drawn], ".", ms=2 if name == "video" else 5,
                     label=f"NIS ({int(ok.sum())} rows)")
+        # plain decade labels: the default 10^k labels start matplotlib's mathtext parser,
+        # seconds of a short run's wall clock
+        ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+        ax.yaxis.set_minor_formatter(NullFormatter())
         for m in np.unique(dofs[ok]):
             lo, hi = nis_band(int(m), p)
             inside = float(np.mean((nis[ok & (dofs == m)] >= lo) & (nis[ok & (dofs == m)] <= hi)))
@@ -66,5 +104,5 @@ def plot_innovations(track_, path, *, title: str = "", band_probability: float |
         axes[0].set_title(title)
     fig.tight_layout()
     path = pathlib.Path(path)
-    fig.savefig(path, dpi=90)
+    save_png(fig, path)
     return path

@@ -15,7 +15,7 @@ from .tracks import Track
 def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
                title: str = "") -> pathlib.Path:
     """PNG: image-plane track against truth, and (when fused) range / bearing / depth ± 2σ."""
-    from .figures import agg_subplots
+    from .figures import agg_subplots, envelope_indices, save_png
 
     path = pathlib.Path(path)
     fused = track.has_fused_state
@@ -23,12 +23,16 @@ def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
     fig, axes = agg_subplots(n_rows, 3, figsize=(15, 4.2 * n_rows), squeeze=False)
     t = track["time_s"]
     tr = truth[track["frame"]] if truth is not None else None
+    n = len(t)
+    # a long recording draws each series' per-run extremes only (PlotConfig.max_points)
     ax = axes[0, 0]
     if tr is not None:
         vis = tr["visible"].astype(bool)
-        ax.plot(np.where(vis, tr["x_px"], np.nan), np.where(vis, tr["y_px"], np.nan), "-",
-                color="0.6", lw=2, label="truth")
-    ax.plot(track["x_px"], track["y_px"], ".", ms=3, color="C0", label="track")
+        tx, ty = np.where(vis, tr["x_px"], np.nan), np.where(vis, tr["y_px"], np.nan)
+        i = envelope_indices(n, tx, ty)
+        ax.plot(tx[i], ty[i], "-", color="0.6", lw=2, label="truth")
+    i = envelope_indices(n, track["x_px"], track["y_px"])
+    ax.plot(track["x_px"][i], track["y_px"][i], ".", ms=3, color="C0", label="track")
     ax.invert_yaxis()
     ax.set_xlabel("x (px)")
     ax.set_ylabel("y (px)")
@@ -37,9 +41,11 @@ def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
     for j, name in ((1, "x_px"), (2, "y_px")):
         ax = axes[0, j]
         if tr is not None:
-            ax.plot(t, np.where(tr["visible"].astype(bool), tr[name], np.nan), "-", color="0.6",
-                    lw=2, label="truth")
-        ax.plot(t, track[name], ".", ms=3, color="C0", label="track")
+            ty = np.where(tr["visible"].astype(bool), tr[name], np.nan)
+            i = envelope_indices(n, ty)
+            ax.plot(t[i], ty[i], "-", color="0.6", lw=2, label="truth")
+        i = envelope_indices(n, track[name])
+        ax.plot(t[i], track[name][i], ".", ms=3, color="C0", label="track")
         ax.set_xlabel("time (s)")
         ax.set_ylabel(name)
         ax.legend(loc="best")
@@ -51,11 +57,15 @@ def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
             v = track[name] * scale
             sd = track[f"{name}_sd"] * scale
             ok = track["state_valid"]
-            ax.fill_between(t, np.where(ok, v - 2 * sd, np.nan), np.where(ok, v + 2 * sd, np.nan),
-                            color="C1", alpha=0.25, label="±2σ")
-            ax.plot(t, np.where(ok, v, np.nan), "-", color="C1", label="estimate")
+            lo, hi, mid = (np.where(ok, v - 2 * sd, np.nan), np.where(ok, v + 2 * sd, np.nan),
+                           np.where(ok, v, np.nan))
+            i = envelope_indices(n, lo, hi, mid)
+            ax.fill_between(t[i], lo[i], hi[i], color="C1", alpha=0.25, label="±2σ")
+            ax.plot(t[i], mid[i], "-", color="C1", label="estimate")
             if tr is not None:
-                ax.plot(t, tr[name] * scale, "--", color="k", lw=1, label="truth")
+                tv = tr[name] * scale
+                i = envelope_indices(n, tv)
+                ax.plot(t[i], tv[i], "--", color="k", lw=1, label="truth")
             if name == "range_m" and len(track.contacts):
                 ct = np.array([c.time_s for c in track.contacts])
                 cr = np.array([c.range_m for c in track.contacts])
@@ -66,7 +76,7 @@ def plot_track(track: Track, truth: np.ndarray | None, path: str | pathlib.Path,
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    save_png(fig, path)
     return path
 
 

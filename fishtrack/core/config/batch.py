@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["BatchConfig", "StreamPaddingConfig"]
+__all__ = ["BatchConfig", "StreamPaddingConfig", "PlotConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,3 +75,26 @@ class StreamPaddingConfig:
             if size >= n:
                 return size
             j += 1
+
+
+@dataclasses.dataclass(frozen=True)
+class PlotConfig:
+    """How the summary figures (``track.png``, ``innovations.png``) are drawn; no number of
+    the track depends on these."""
+
+    #: Most points drawn per panel's series: a long recording's series is reduced to the
+    #: minimum and maximum of each of max_points / 2 equal runs of frames (so spikes and
+    #: drop-outs stay visible). 3000 is ~7 points per pixel of a 400-px panel; with it (and
+    #: png_compress_level) both figures of a 9,000-frame track took 6.6 s instead of 10.4 s
+    #: (2-core machine under load ~13), and a longer recording costs no more.
+    max_points: int = 3000
+    #: zlib level of the PNGs: 1 (fastest) instead of matplotlib's 6; the files are somewhat
+    #: larger (figures of lines and flat colours compress well either way).
+    png_compress_level: int = 1
+
+    def __post_init__(self) -> None:
+        if self.max_points < 16:
+            raise ValueError(f"PlotConfig.max_points must be >= 16, got {self.max_points}")
+        if not 0 <= self.png_compress_level <= 9:
+            raise ValueError("PlotConfig.png_compress_level must be in 0..9, got "
+                             f"{self.png_compress_level}")
