@@ -19,7 +19,29 @@ compile cache against a warm one. ``--seconds`` sets the synthetic dive's length
 (``--cpu-devices 2``), and a second recording of another length (stage 2's padded shapes
 compiled already). Each case carries ``stages_s``, summary.json's seconds per stage.
 
+**Length series** (``--lengths 10,60,300``, ``--methods gabor,sift``): the same command on
+synthetic "clear" dives of those lengths (320×240, 30 Hz, sonar and estimation on, warm
+compile cache), each split into what a user of long recordings pays once and what grows
+with the recording, all read from the live JSON progress lines against the wall clock of
+the benchmark (time from process launch):
+
+- ``startup_s``: launch to the first finished perception batch (import, opening and
+  checksums, compile or cache load, the first batch);
+- ``steady_fps``: frames per wall second between the first and the last progress line of
+  perception (the rate a long recording approaches), and ``rtf_steady`` = that / 30 Hz;
+- ``stage2_s``: the last frame finished to the process's exit (read back, sonar, EKF + RTS
+  smoother, exports, plots), with summary.json's split in ``stages_s``;
+- ``rtf_end_to_end``: recording seconds / wall seconds, nothing left out.
+
+Before the series, one untimed run per method on the shortest dive puts this checkout's
+programs in the cache; stage 2's padded lengths (``StreamPaddingConfig``) of a longer dive
+may still compile on its first run, as they would for a user's first recording that long.
+
+The dives are rendered once into ``--dive-cache`` (default ``/tmp/fishtrack_bench_dives``,
+outside the project; a 300 s dive is ~1.1 GB and takes minutes to render) and reused.
+
     PYTHONPATH=$PWD python benchmarks/bench_run.py [--seconds 20] [--skip-dask]
+    PYTHONPATH=$PWD python benchmarks/bench_run.py --only-lengths --lengths 10,60,300
 
 Writes ``benchmarks/results/run.json``.
 """
@@ -39,7 +61,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import QUICK, write_result  # noqa: E402
+from benchmarks._common import QUICK, RESULTS, write_result  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 FOOTAGE = REPO.parent / "shared" / "data" / "footage" / "aquarium"
@@ -58,6 +80,52 @@ def run_cli(args: list[str], env: dict[str, str] | None = None, video: bool = Fa
             "stderr_tail": r.stderr.strip().splitlines()[-3:]}
 
 
+def run_cli_live(args: list[str], env: dict[str, str] | None = None) -> dict:
+    """Like :func:`run_cli`, with each JSON progress line stamped on arrival (seconds from
+    the launch of the process), so start-up, the steady rate and stage 2 split on one clock."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "fishtrack.cli", "run", *args,
+                             "--json-progress", "--no-video"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})}, cwd=REPO)
+    stamped = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.startswith("{"):
+            stamped.append((time.perf_counter() - t0, json.loads(line)))
+    err = proc.stderr.read() if proc.stderr is not None else ""
+    rc = proc.wait()
+    return {"rc": rc, "wall_s": time.perf_counter() - t0, "stamped": stamped,
+            "stderr_tail": err.strip().splitlines()[-3:]}
+
+
+def split_live(run: dict, fps: float) -> dict:
+    """Start-up, steady rate and stage 2 of one :func:`run_cli_live` run (see the docstring)."""
+    frames = [(t, e["frames_done"]) for t, e in run["stamped"]
+              if e["event"] == "frames" and e["frames_done"] > 0]
+    if not frames:
+        return {}
+    (t_first, n_first), (t_last, n_last) = frames[0], frames[-1]
+    steady = (n_last - n_first) / (t_last - t_first) if t_last > t_first else None
+    return {"startup_s": round(t_first, 2), "frames_in_first_report": n_first,
+            "steady_fps": None if steady is None else round(steady, 2),
+            "rtf_steady": None if steady is None else round(steady / fps, 3),
+            "stage2_s": round(run["wall_s"] - t_last, 2)}
+
+
+def cached_dive(cache: pathlib.Path, seconds: float) -> pathlib.Path:
+    """The synthetic 320×240 "clear" dive of *seconds*, rendered once into *cache*."""
+    import fishtrack
+
+    folder = cache / f"clear_{seconds:g}s_seed0_320x240"
+    done = folder / ".bench_complete"  # written only after make_dive returned
+    if not done.is_file():
+        shutil.rmtree(folder, ignore_errors=True)
+        fishtrack.make_dive(folder, seconds=seconds, seed=0, size=(320, 240))
+        done.write_text("ok\n")
+    return folder
+
+
 def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
     frames, perception = 0, 0.0
     stages: dict[str, float] = {}
@@ -71,7 +139,7 @@ def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
     return {"frames": frames, "recording_s": seconds, "wall_s": round(run["wall_s"], 2),
             "rtf_end_to_end": round(seconds / run["wall_s"], 3),
             "rtf_perception": round(seconds / perception, 3) if perception else None,
-            "first_frame_s": run["first_frame_s"], "rc": run["rc"], "stages_s": stages}
+            "first_frame_s": run.get("first_frame_s"), "rc": run["rc"], "stages_s": stages}
 
 
 def main() -> int:
@@ -81,6 +149,15 @@ def main() -> int:
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-real-sift", action="store_true",
                     help="skip the real clip's SIFT case (the longest: minutes under load)")
+    ap.add_argument("--lengths", default="10,60,300",
+                    help="dive lengths (s) of the length series; '' for none")
+    ap.add_argument("--methods", default="gabor,sift", help="methods of the length series")
+    ap.add_argument("--only-lengths", action="store_true",
+                    help="run the length series only (keeps the other cases of run.json)")
+    ap.add_argument("--dive-cache", type=pathlib.Path,
+                    default=pathlib.Path(tempfile.gettempdir()) / "fishtrack_bench_dives")
+    ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
+                    "machine: under load")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
     import fishtrack
@@ -89,12 +166,47 @@ def main() -> int:
     work = pathlib.Path(tempfile.mkdtemp(prefix="bench_run_"))
     cases: dict[str, dict] = {}
     skipped: dict[str, str] = {}
+    series: dict[str, dict] = {}
+    previous = RESULTS / "run.json"
+    if args.only_lengths and previous.is_file():  # keep the other cases' last figures
+        old = json.loads(previous.read_text())
+        cases, skipped = old.get("cases", {}), old.get("skipped", {})
+        args.seconds = old.get("synthetic_seconds", args.seconds)
+        kept_note = old.get("note", "")
+    else:
+        kept_note = None
 
     def save() -> None:  # after every case: an interrupted benchmark keeps what it measured
         write_result("run", {
-            "note": "wall-clock of whole CLI processes on a shared 2-core machine: under load",
+            "note": kept_note if kept_note is not None else args.note,
             "synthetic_seconds": args.seconds, "cases": cases, "skipped": skipped,
+            "length_series": {"note": args.note, "cases": series},
             "targets": {"gabor_rtf": 5.0, "sift_rtf": 1.0}})
+
+    def length_series() -> None:
+        warm = {"JAX_COMPILATION_CACHE_DIR": str(compile_cache_dir())}
+        lengths = [float(x) for x in args.lengths.split(",") if x.strip()]
+        methods = [m for m in args.methods.split(",") if m.strip()]
+        if lengths:  # untimed: this checkout's programs into the cache (it is "warm")
+            for method in methods:
+                out = work / f"series_warmup_{method}"
+                run_cli_live([str(cached_dive(args.dive_cache, min(lengths))), "--out",
+                              str(out), "--method", method], warm)
+                shutil.rmtree(out, ignore_errors=True)
+        for seconds in lengths:
+            dive = cached_dive(args.dive_cache, seconds)
+            for method in methods:
+                out = work / f"series_{method}_{seconds:g}"
+                r = run_cli_live([str(dive), "--out", str(out), "--method", method], warm)
+                key = f"{method}_{seconds:g}s"
+                if r["rc"] != 0:
+                    series[key] = {"rc": r["rc"], "error": r["stderr_tail"]}
+                else:
+                    series[key] = {**summarise([out], r, 30.0), **split_live(r, 30.0)}
+                    series[key].pop("first_frame_s", None)  # startup_s: on the launch clock
+                print(key, series[key], flush=True)
+                save()
+                shutil.rmtree(out, ignore_errors=True)
 
     def record(key: str, r: dict, dirs: list[pathlib.Path], fps: float) -> None:
         cases[key] = (summarise(dirs, r, fps) if r["rc"] == 0
@@ -103,6 +215,9 @@ def main() -> int:
         save()
 
     try:
+        if args.only_lengths:
+            length_series()
+            return 0
         dive = fishtrack.make_dive(work / "clear", seconds=args.seconds, seed=0,
                                    size=(320, 240))
         fps = 30.0
@@ -174,6 +289,7 @@ def main() -> int:
             record("real_aquarium_640x360_sift",
                    run_cli([str(real), "--out", str(out), "--method", "sift", "--init-box",
                             *real_box], warm), [out], 29.92)
+        length_series()
     finally:
         shutil.rmtree(work, ignore_errors=True)
     save()
