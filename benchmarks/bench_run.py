@@ -28,12 +28,15 @@ the benchmark (time from process launch):
 - ``startup_s``: launch to the first finished perception batch (import, opening and
   checksums, compile or cache load, the first batch);
 - ``steady_fps``: frames per wall second between the first and the last progress line of
-  perception (the rate a long recording approaches), and ``rtf_steady`` = that / 30 Hz;
+  perception (the rate a long recording approaches), and ``rtf_steady`` = that / 30 Hz.
+  The SIFT path reports frames only when a stored chunk (``BatchConfig.chunk_frames``,
+  1,920 frames) is finished, so for it ``startup_s`` includes the first chunk's perception
+  and a dive of one chunk has no ``steady_fps`` (``frames_in_first_report`` says which);
 - ``stage2_s``: the last frame finished to the process's exit (read back, sonar, EKF + RTS
   smoother, exports, plots), with summary.json's split in ``stages_s``;
 - ``rtf_end_to_end``: recording seconds / wall seconds, nothing left out.
 
-Before the series, one untimed run per method on the shortest dive puts this checkout's
+Before the series, one untimed run per method on a 10 s dive puts this checkout's
 programs in the cache; stage 2's padded lengths (``StreamPaddingConfig``) of a longer dive
 may still compile on its first run, as they would for a user's first recording that long.
 
@@ -156,6 +159,8 @@ def main() -> int:
                     help="run the length series only (keeps the other cases of run.json)")
     ap.add_argument("--dive-cache", type=pathlib.Path,
                     default=pathlib.Path(tempfile.gettempdir()) / "fishtrack_bench_dives")
+    ap.add_argument("--warmup-seconds", type=float, default=10.0,
+                    help="length of the untimed warm-up dive of the length series")
     ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
                     "machine: under load")
     args = ap.parse_args()
@@ -173,6 +178,7 @@ def main() -> int:
         cases, skipped = old.get("cases", {}), old.get("skipped", {})
         args.seconds = old.get("synthetic_seconds", args.seconds)
         kept_note = old.get("note", "")
+        series = old.get("length_series", {}).get("cases", {})  # runs in several sittings
     else:
         kept_note = None
 
@@ -190,7 +196,7 @@ def main() -> int:
         if lengths:  # untimed: this checkout's programs into the cache (it is "warm")
             for method in methods:
                 out = work / f"series_warmup_{method}"
-                run_cli_live([str(cached_dive(args.dive_cache, min(lengths))), "--out",
+                run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
                               str(out), "--method", method], warm)
                 shutil.rmtree(out, ignore_errors=True)
         for seconds in lengths:
