@@ -4,25 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from fishtrack.core.config.batch import PlotConfig
 from fishtrack.figures import envelope_indices
 
 
-def _brute_force_extremes(y: np.ndarray, n_runs: int) -> list[tuple[float, float]]:
-    """float64 min and max of each of n_runs equal runs (ceil-sized), NaN-only runs skipped."""
+def _brute_force_extremes(y: np.ndarray, n_runs: int) -> list[tuple[float, float] | None]:
+    """float64 min and max of each of n_runs equal runs (ceil-sized), None for a NaN-only run
+    (one entry per run, so that the list's index is the run's)."""
     k = -(-len(y) // n_runs)
     out = []
     for r in range(n_runs):
         part = y[r * k:(r + 1) * k]
         part = part[~np.isnan(part)]
-        if len(part):
-            out.append((float(part.min()), float(part.max())))
+        out.append((float(part.min()), float(part.max())) if len(part) else None)
     return out
 
 
 @settings(max_examples=40, deadline=None)
+# a case with NaN-only runs before the last (a skipped run once shifted the brute force's index)
+@example(n=491, max_points=328, seed=1, nan_fraction=0.3)
 @given(n=st.integers(1, 5000), max_points=st.integers(16, 600), seed=st.integers(0, 2**31 - 1),
        nan_fraction=st.sampled_from([0.0, 0.3, 1.0]))
 def test_every_runs_min_and_max_are_kept_within_the_budget(n, max_points, seed, nan_fraction):
@@ -40,9 +42,11 @@ def test_every_runs_min_and_max_are_kept_within_the_budget(n, max_points, seed, 
     k = -(-n // n_runs)
     for series in (y, z):
         kept = series[idx]
-        for r, (lo, hi) in enumerate(_brute_force_extremes(series, n_runs)):
+        for r, extremes in enumerate(_brute_force_extremes(series, n_runs)):
+            if extremes is None:  # a NaN-only run: the test below
+                continue
             in_run = (idx >= r * k) & (idx < (r + 1) * k)
-            assert lo in kept[in_run] and hi in kept[in_run]
+            assert extremes[0] in kept[in_run] and extremes[1] in kept[in_run]
 
 
 def test_a_nan_only_run_keeps_its_first_row_so_the_gap_is_drawn():
