@@ -476,10 +476,13 @@ def barred_fish_dive(frames=(0, 15, 30, 45), seed: int = 0, stripes: bool = True
 
 @pytest.fixture(scope="module")
 def barred():
-    """The barred fish's frames pre-processed as the hard path does, with box labels."""
+    """The barred fish's frames pre-processed as the hard path does, with box labels.
+
+    Seed 1: the texture stage's loss and its ``"hold"`` mode were chosen looking at seed 0,
+    so the test judges on a dive its design did not see."""
     from fishtrack_jax import preprocess
 
-    images, boxes = barred_fish_dive()
+    images, boxes = barred_fish_dive(seed=1)
     x = images.astype(np.float32) / 255.0
     enh, _ = preprocess.preprocess(x, FeatureConfig().preprocess)
     mask = np.zeros(x.shape[:3], np.float32)
@@ -508,8 +511,8 @@ def test_barred_fish_renders_its_stripes_at_the_known_orientation_and_period(bar
         phi = math.atan2(fy[r, 0], fx[0, c]) % math.pi
         assert math.degrees(_angle_diff(phi, BARRED_PHI)) <= 3.0, (k, phi)
         assert abs(1.0 / radius[r, c] - BARRED_PERIOD_PX) <= 0.05 * BARRED_PERIOD_PX, k
-    plain, plain_boxes = barred_fish_dive(frames=(0,), stripes=False)
-    again, _ = barred_fish_dive(frames=(0,), stripes=False)
+    plain, plain_boxes = barred_fish_dive(frames=(0,), seed=1, stripes=False)
+    again, _ = barred_fish_dive(frames=(0,), seed=1, stripes=False)
     np.testing.assert_array_equal(plain, again)
     assert not np.array_equal(plain[0], images[0])  # the stripes are drawn, only with the option
     np.testing.assert_array_equal(plain_boxes[0], boxes[0])  # same fish, same place
