@@ -193,10 +193,45 @@ def test_changing_thresholds_does_not_recompile():
     gates = dict(gate_range_m=np.ones((3, 2), np.float32), gate_bearing_rad=np.zeros((3, 2), np.float32),
                  gate_valid=np.array([[True, False]] * 3))
     S.process_scans(x, valid, *grid, SonarProcessingConfig(intensity_floor=0.3), **gates)
-    n = S._process_jit._cache_size()
+    # on a CPU the chain is the two programs around the host labelling, else the one program
+    programs = (S._process_jit, S._before_labels_jit, S._after_labels_jit)
+    n = [p._cache_size() for p in programs]
+    assert sum(n) > 0
     for cfg in (SonarProcessingConfig(intensity_floor=0.5, far_cut_m=1.5),
                 SonarProcessingConfig(echo_range_tol_m=0.02, gate_radius_m=1.0, gate_max_age_s=1.0)):
         S.process_scans(x, valid, *grid, cfg, **gates)
-    assert S._process_jit._cache_size() == n
+    assert [p._cache_size() for p in programs] == n
     # ... while a shape setting is part of the key.
     assert S._static_config(SonarProcessingConfig(opening_radius_px=4)) != S._static_config(SonarProcessingConfig())
+
+
+def test_host_labelling_in_two_programs_equals_the_one_program_chain(scans):
+    """On a CPU ``process_scans`` runs two jit programs around the host labelling (so that
+    JAX's persistent cache can store them; a program with a ``pure_callback`` is never
+    stored): every output equals the one-program chain's, whose labelling is the same host
+    function called back from inside the program."""
+    import jax
+
+    from fishtrack.core.config import SonarProcessingConfig
+
+    cfg = SonarProcessingConfig(intensity_floor=0.3)
+    static = S._static_config(cfg)
+    assert S._use_host(static.labelling)  # the path under test is the one a CPU takes
+    valid = np.ones(SHAPE, bool)
+    valid[1, :, 80:] = False
+    grid = [jnp.asarray(v, jnp.float32) for v in (np.full(3, 0.02), np.full(3, -0.7), np.full(3, 0.0157))]
+    gates = [jnp.ones((3, 2), jnp.float32), jnp.zeros((3, 2), jnp.float32),
+             jnp.asarray(np.array([[True, False]] * 3))]
+    floats = {f: jnp.float32(getattr(cfg, f)) for f in S._TRACED_FIELDS if f != "far_cut_m"}
+    floats["far_cut_m"] = jnp.float32(cfg.effective_far_cut_m())
+    one = S._process_jit(jnp.asarray(scans), jnp.asarray(valid), *grid, *gates, floats, config=static)
+    two = S.process_scans(scans, valid, *grid, cfg, gate_range_m=gates[0], gate_bearing_rad=gates[1],
+                          gate_valid=gates[2])
+    leaves_one, tree_one = jax.tree_util.tree_flatten(one)
+    leaves_two, tree_two = jax.tree_util.tree_flatten(two)
+    assert tree_one == tree_two
+    assert np.asarray(two.regions.valid).any()  # regions were found, so the comparison bites
+    for a, b in zip(leaves_one, leaves_two):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
