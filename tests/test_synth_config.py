@@ -63,3 +63,9 @@ def test_scene_config_reaches_the_scene():
     assert truth.row == truth2.row
     bottom = slice(int(0.6 * img.shape[0]), None)
     assert np.abs(img[bottom].astype(int) - img2[bottom].astype(int)).mean() > 0.5
+
+
+@pytest.mark.parametrize("stripes", [(0.5,), (0.5, 0.0), (0.5, -0.1), (float("nan"), 0.1), (0.5, float("inf"))])
+def test_flank_stripes_must_be_an_angle_and_a_positive_period(stripes):
+    with pytest.raises(ValueError, match=r"flank_stripes must be None or \(angle rad, period > 0"):
+        dataclasses.replace(DEFAULT_DIVE_CONFIG.proportions, flank_stripes=stripes)

@@ -82,7 +82,8 @@ class FishProportions:
 
     def __post_init__(self) -> None:
         if self.flank_stripes is not None and not (
-                len(self.flank_stripes) == 2 and self.flank_stripes[1] > 0):
+                len(self.flank_stripes) == 2 and all(math.isfinite(v) for v in self.flank_stripes)
+                and self.flank_stripes[1] > 0):
             raise ValueError("flank_stripes must be None or (angle rad, period > 0 as a fraction "
                              f"of L), got {self.flank_stripes}")
 
