@@ -83,7 +83,10 @@ TARGET_COVERAGE = 0.95
 BANDS = {"pooled_coverage": (0.90, 0.98), "per_dive_coverage": (0.80, 1.00), "share_of_dives": 0.90,
          "range_rmse_m": 0.05, "bearing_rmse_rad": math.radians(1.0), "mono_range_rel_error": 0.15}
 QUANTITIES = ("range_m", "bearing_rad", "depth_m")
-NOISE_MODELS = ("white", "confidence", "mixture")
+NOISE_MODELS = ("white", "confidence", "mixture", "markov")
+#: The starting persistence ρ of the "markov" fit where the base preset has none (ρ = 0 is the
+#: "mixture" model, a logit of −∞).
+MARKOV_RHO_INIT = 0.5
 #: Yaw-from-side-on bins (deg) of the heading-anchor figures (as position_bias_sources).
 YAW_BINS_DEG = (-30.0, -10.0, 0.0, 10.0, 30.0)
 
@@ -268,9 +271,12 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     base_p = est.params_from_config(base)
     names = ("pixel_var_u", "pixel_var_v", "mono_var_scale")
     idx = [est.PARAM_NAMES.index(n) for n in names]
-    mixture = noise_model == "mixture"
-    n_theta = 3 + (noise_model == "confidence") + 2 * mixture
+    mixture = noise_model in ("mixture", "markov")
+    markov = noise_model == "markov"
     i_eps, i_ratio = est.PARAM_NAMES.index("video_outlier_prob"), est.PARAM_NAMES.index("video_outlier_var_ratio")
+    i_rho = est.PARAM_NAMES.index("video_outlier_persistence")
+    if not markov:
+        base_p = base_p._replace(video_outlier_persistence=jnp.zeros_like(base_p.video_outlier_persistence))
 
     def total(theta):
         vals = list(base_p)
@@ -280,6 +286,8 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             # ε by its logit, the variance ratio by its log above 1 (the off-fish part is wider)
             vals[i_eps] = jax.nn.sigmoid(theta[3])
             vals[i_ratio] = 1.0 + jnp.exp(theta[4])
+        if markov:
+            vals[i_rho] = jax.nn.sigmoid(theta[5])  # ρ by its logit
         params = est.FusionParams(*vals)
         gamma = theta[3] if noise_model == "confidence" else 0.0
         # every dive in one vmapped filter (one compiled program whatever the set's size)
@@ -315,6 +323,9 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     extra = ([base.video_confidence_noise_exponent] if noise_model == "confidence" else
              [math.log(base.video_outlier_prob / (1 - base.video_outlier_prob)),
               math.log(base.video_outlier_sd_ratio ** 2 - 1.0)] if mixture else [])
+    if markov:
+        rho0 = base.video_outlier_persistence if base.video_outlier_persistence > 0 else MARKOV_RHO_INIT
+        extra.append(math.log(rho0 / (1.0 - rho0)))
     y0 = jnp.concatenate([jnp.log(jnp.asarray([base_p[i] for i in idx])), jnp.asarray(extra, jnp.float32)])
     sol = optx.minimise(lambda y, _: f(y), optx.BFGS(rtol=1e-4, atol=1e-4), y0, max_steps=max_steps,
                         throw=False)
@@ -331,6 +342,9 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
         p[i_eps] = 1.0 / (1.0 + math.exp(-float(theta[3])))
         p[i_ratio] = 1.0 + math.exp(float(theta[4]))
         fitted.update(video_outlier_prob=p[i_eps], video_outlier_sd_ratio=math.sqrt(p[i_ratio]))
+    if markov:
+        p[i_rho] = 1.0 / (1.0 + math.exp(-float(theta[5])))
+        fitted["video_outlier_persistence"] = p[i_rho]
     cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture),
                              est.FusionParams(*[float(v) for v in p]))
     # γ < 0 (surer frames noisier) is not a model the preset takes: it is the white one then
@@ -339,36 +353,70 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             "steps": int(sol.stats["num_steps"])}, cfg
 
 
-def inflated(cfg, k: float):
-    """The config with its pixel sds × k and monocular variance scale × k²."""
-    return dataclasses.replace(cfg, pixel_sd_u_px=cfg.pixel_sd_u_px * k, pixel_sd_v_px=cfg.pixel_sd_v_px * k,
-                               mono_range_var_scale=cfg.mono_range_var_scale * k * k)
+#: The fitted noise whose scale sets each target quantity's coverage (issue 12, "structure
+#: before scale"): the column sd the bearing, the row sd the depth, the monocular variance the
+#: range (with the sonar's contacts between).
+SCALE_OF = {"bearing_rad": "pixel_u", "range_m": "mono", "depth_m": "pixel_v"}
+
+
+def inflated(cfg, k):
+    """The config with its pixel sds × k and monocular variance scale × k²; ``k`` one common
+    factor or a dict of per-sensor factors ``{"pixel_u", "pixel_v", "mono"}``."""
+    ku, kv, km = (k["pixel_u"], k["pixel_v"], k["mono"]) if isinstance(k, dict) else (k, k, k)
+    return dataclasses.replace(cfg, pixel_sd_u_px=cfg.pixel_sd_u_px * ku, pixel_sd_v_px=cfg.pixel_sd_v_px * kv,
+                               mono_range_var_scale=cfg.mono_range_var_scale * km * km)
+
+
+def _smallest_reaching(cov, bracket, steps: int, target: float) -> tuple[float, list]:
+    # bisection in log k for the smallest k with cov(k) >= target (cov rising with k)
+    lo, hi = bracket
+    tried = [(lo, cov(lo))]
+    if tried[0][1] >= target:
+        return lo, tried
+    for _ in range(int(steps)):
+        mid = math.sqrt(lo * hi)
+        c = cov(mid)
+        tried.append((mid, c))
+        print(f"  k={mid:.3f}: calibration coverage {c:.3f}", flush=True)
+        if c >= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi, tried
 
 
 def coverage_scale(dives: list[CalibrationDive], fitted, targets: list[str], *,
                    bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE) -> tuple[float, list]:
-    """The smallest k in ``bracket`` (bisection in log k) at which the pooled smoothed
-    with-sonar 2σ coverage of every target quantity on ``dives`` is ≥ ``target``.
+    """One common k: the smallest in ``bracket`` (bisection in log k) at which the pooled
+    smoothed with-sonar 2σ coverage of every target quantity on ``dives`` is ≥ ``target``.
     Returns (k, [(k tried, min coverage)])."""
 
     def min_cov(k):
         p = pooled([score(d, inflated(fitted, k)) for d in dives])
         return min(p[n]["coverage_2sd"] for n in targets)
 
-    lo, hi = bracket
-    tried = [(lo, min_cov(lo))]
-    if tried[0][1] >= target:
-        return lo, tried
-    for _ in range(int(steps)):
-        mid = math.sqrt(lo * hi)
-        c = min_cov(mid)
-        tried.append((mid, c))
-        print(f"inflation k={mid:.3f}: calibration min coverage {c:.3f}", flush=True)
-        if c >= target:
-            hi = mid
-        else:
-            lo = mid
-    return hi, tried
+    return _smallest_reaching(min_cov, bracket, steps, target)
+
+
+def coverage_scales(dives: list[CalibrationDive], fitted, targets: list[str], *,
+                    bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE) -> tuple[dict, dict]:
+    """Per-sensor scales: for each target quantity in ``SCALE_OF`` order (bearing, range,
+    depth), the smallest factor in ``bracket`` on the noise that sets it (``SCALE_OF``) at
+    which its pooled smoothed with-sonar 2σ coverage on ``dives`` is ≥ ``target``, the
+    factors found before held. A scale whose quantity is not a target stays 1.
+    Returns ({scale: k}, {scale: [(k tried, coverage)]})."""
+    k = {"pixel_u": 1.0, "pixel_v": 1.0, "mono": 1.0}
+    tried = {}
+    for q, name in SCALE_OF.items():
+        if q not in targets:
+            continue
+        print(f"coverage scale {name} ({q}):", flush=True)
+
+        def cov(x, q=q, name=name):
+            return pooled([score(d, inflated(fitted, {**k, name: x})) for d in dives])[q]["coverage_2sd"]
+
+        k[name], tried[name] = _smallest_reaching(cov, bracket, steps, target)
+    return k, tried
 
 
 def heading_figures(dives: list[CalibrationDive], cfg) -> dict:
@@ -415,11 +463,14 @@ def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
 
 
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
-              targets=("range_m", "bearing_rad"), noise_models=NOISE_MODELS, max_steps: int = 60,
-              bisect_steps: int = 8, heading_anchor: bool = True) -> dict:
+              targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
+              bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor") -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
-    ``FusionConfig.video_heading_anchor`` on (step 6)."""
+    ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
+    (``coverage_scales``) or "common" (one k, ``coverage_scale``)."""
+    if scales not in ("per_sensor", "common"):
+        raise ValueError(f"calibrate: scales must be 'per_sensor' or 'common', got {scales!r}")
     if not cal or not held:
         raise ValueError(f"calibrate: needs calibration and held-out dives, got {len(cal)} and {len(held)}")
     shared = {d.name for d in cal} & {d.name for d in held}
@@ -433,15 +484,21 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               if m != "confidence" or v[1].video_confidence_noise_exponent > 0}
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
-    k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
+    if scales == "common":
+        k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
+        reached = bool(max(c for _, c in tried) >= TARGET_COVERAGE)
+    else:
+        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps)
+        reached = {n: bool(max(c for _, c in t) >= TARGET_COVERAGE) for n, t in tried.items()}
     preset = inflated(fitted, k)
     return {
         "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
-        "inflation": {"k": k, "targets": list(targets), "bisection": tried,
-                      "reached": bool(max(c for _, c in tried) >= TARGET_COVERAGE)},
+        "inflation": {"scales": scales, "k": k, "targets": list(targets), "bisection": tried,
+                      "reached": reached},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
-                                                   "video_outlier_prob", "video_outlier_sd_ratio")},
+                                                   "video_outlier_prob", "video_outlier_sd_ratio",
+                                                   "video_outlier_persistence")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -473,19 +530,30 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="320x240", help="comma-separated WxH")
     ap.add_argument("--seconds-min", type=float, default=8.0)
     ap.add_argument("--seconds-max", type=float, default=12.0)
+    ap.add_argument("--more-seeds", type=int, default=0,
+                    help="further seeds per scenario and size in each set (after --seeds / --held-seeds), "
+                         "their lengths drawn from [--more-seconds-min, --more-seconds-max]")
+    ap.add_argument("--more-seconds-min", type=float, default=10.0)
+    ap.add_argument("--more-seconds-max", type=float, default=60.0)
     ap.add_argument("--work", type=pathlib.Path, default=pathlib.Path("/tmp/fishtrack_calibrate_fusion"),
                     help="dive folders and stage-1 cache")
     ap.add_argument("--max-steps", type=int, default=60, help="BFGS iterations of the pooled fit")
     ap.add_argument("--bisect-steps", type=int, default=8, help="bisection steps of the coverage scale")
     ap.add_argument("--noise-models", default=",".join(NOISE_MODELS),
                     help="pixel-noise models to fit (the lower calibration NLL is kept)")
-    ap.add_argument("--targets", default="range_m,bearing_rad",
+    ap.add_argument("--targets", default="bearing_rad,range_m,depth_m",
                     help="quantities whose pooled calibration 2-sigma coverage must reach 95 %%")
+    ap.add_argument("--scales", choices=("per_sensor", "common"), default="per_sensor",
+                    help="per-sensor coverage scales (column sd for bearing, monocular variance for range, "
+                         "row sd for depth) or one common k")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
                     help="use only the dives whose stage 1 is already cached under --work (a sweep cut "
                          "short); the others are listed as skipped")
+    ap.add_argument("--stage1-only", action="store_true",
+                    help="render and cache stage 1 of every dive and stop (interleaved: seed index, then "
+                         "calibration / held-out, scenario and size, so a sweep cut short stays balanced)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -496,11 +564,22 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
 
     def specs(base, n):
-        return [_spec(sc, base + i, size, args.seconds_min, args.seconds_max)
-                for sc in scenarios for size in sizes for i in range(n)]
+        return ([_spec(sc, base + i, size, args.seconds_min, args.seconds_max)
+                 for sc in scenarios for size in sizes for i in range(n)]
+                + [_spec(sc, base + i, size, args.more_seconds_min, args.more_seconds_max)
+                   for sc in scenarios for size in sizes for i in range(n, n + args.more_seeds)])
 
     base = FusionConfig.video_tracking()
     cal, held = specs(1000, args.seeds), specs(2000, args.held_seeds)
+    if args.stage1_only:
+        t0 = time.perf_counter()
+        # seed index, smaller size first, calibration before held-out; scenarios in order (stable)
+        order = sorted(cal + held, key=lambda x: (x["seed"] % 1000, x["size"][0], x["seed"] // 1000))
+        for spec in order:
+            a = _stage1(spec, args.work)
+            print(f"stage 1: {spec['name']}: {int(a['frame'].size)} frames, {int(a['c_t'].size)} contacts "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        return 0
     skipped = []
     if args.cached_only:
         skipped = [x["name"] for x in cal + held if not (args.work / (x["name"] + ".npz")).exists()]
@@ -525,7 +604,7 @@ def main(argv=None) -> int:
                      targets=[t.strip() for t in args.targets.split(",") if t.strip()],
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
-                     heading_anchor=not args.no_heading_anchor)
+                     heading_anchor=not args.no_heading_anchor, scales=args.scales)
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
@@ -533,6 +612,7 @@ def main(argv=None) -> int:
                      "with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
         "method": "gabor",
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
+                  "more_seeds": args.more_seeds, "more_seconds": [args.more_seconds_min, args.more_seconds_max],
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},

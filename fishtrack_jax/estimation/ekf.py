@@ -259,6 +259,10 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             the update is the moment-matched mixture of the two components' Kalman updates,
             each weighted by its posterior probability given the innovation, the row's
             log-likelihood the mixture's, and the gate tests the off-fish component (static).
+            With ``params.video_outlier_persistence`` ρ > 0 the off-fish state of successive
+            camera rows is a Markov chain (stationary ε, persistence ρ): a row's prior is
+            ε(1 − ρ) + ρ π with π the last camera row's posterior (1 after a gated row), so a
+            path that has left the fish for another stays marked off for its stretch.
         heading_anchor: (fish length m, speed floor m/s) to predict the camera's image anchor
             of a yawed fish (``heading_anchor_pixel``), None for the body centre (static).
 
@@ -295,7 +299,7 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
     re_sonar, re_camera = reacquire_after
 
     def step(carry, row):
-        x, P, t_clock, n_gated = carry
+        x, P, t_clock, n_gated, pi_off = carry
         t, kind, z, R, valid, conf = row
         t_ok = jnp.isfinite(t)
         back = t_ok & (t < t_clock)
@@ -371,7 +375,13 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         x_upd, P_upd, ll = kalman(L, R_eff)
         if video_outliers:
             x_off, P_off, ll_off = kalman(innovation_cov(P_pred, R_out)[0], R_out)
-            eps = params.video_outlier_prob
+            # the off-fish prior of this camera row: a two-state Markov chain with stationary
+            # probability ε and persistence ρ (ρ = 0: every row independent), predicted from
+            # the last camera row's posterior π
+            rho = params.video_outlier_persistence
+            eps = jnp.where(camera_row, params.video_outlier_prob * (1.0 - rho) + rho * pi_off,
+                            params.video_outlier_prob)
+            eps = jnp.clip(eps, 1e-6, 1.0 - 1e-6)
             # posterior probability of the off-fish component (0 on sonar rows)
             w_off = jnp.where(camera_row, jax.nn.sigmoid(jnp.log(eps) + ll_off - jnp.log1p(-eps) - ll), 0.0)
             ll = jnp.where(camera_row, jnp.logaddexp(jnp.log1p(-eps) + ll, jnp.log(eps) + ll_off), ll)
@@ -379,6 +389,10 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             d_on, d_off = x_upd - x_mix, x_off - x_mix
             P_upd = ((1.0 - w_off) * (P_upd + jnp.outer(d_on, d_on)) + w_off * (P_off + jnp.outer(d_off, d_off)))
             x_upd, P_upd = x_mix, 0.5 * (P_upd + P_upd.T)
+            # the chain's posterior: the update's weight where the row was applied, certainly
+            # off where even the off-fish component failed the gate, the prior otherwise
+            pi_off = jnp.where(camera_row, jnp.where(accept, w_off, jnp.where(gated, 1.0, eps)),
+                               pi_off).astype(dtype)
         x_new = jnp.where(accept, x_upd, x_pred)
         P_new = jnp.where(accept, P_upd, P_pred)
         flags = (jnp.where(~valid, FLAG_INVALID, 0) | jnp.where(valid & ~finite, FLAG_NAN, 0)
@@ -389,13 +403,14 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         out = FilterOutput(t_new, dt, F, x_pred, P_pred, x_new, P_new, y, S,
                            jnp.where(try_update, nis, 0.0), dof.astype(jnp.int32), kind, accept, flags,
                            jnp.where(accept, ll, 0.0))
-        return (x_new, P_new, t_new, n_gated), out
+        return (x_new, P_new, t_new, n_gated, pi_off), out
 
     conf = (jnp.ones(stream.times.shape, dtype) if stream.confidence is None
             else stream.confidence.astype(dtype))
     rows = (stream.times.astype(dtype), stream.kind, stream.z.astype(dtype), stream.R.astype(dtype),
             stream.valid, conf)
-    _, out = jax.lax.scan(step, (x0, P0, t_init, jnp.zeros(2, jnp.int32)), rows)
+    pi0 = jnp.asarray(params.video_outlier_prob, dtype)
+    _, out = jax.lax.scan(step, (x0, P0, t_init, jnp.zeros(2, jnp.int32), pi0), rows)
     return out
 
 

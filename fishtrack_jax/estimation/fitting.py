@@ -119,7 +119,8 @@ def config_with_params(config, params: FusionParams):
         turn_rate_psd_rad2ps3=p.turn_rate_psd, pixel_bias_sd_u_px=math.sqrt(p.pixel_bias_var_u),
         pixel_bias_sd_v_px=math.sqrt(p.pixel_bias_var_v), pixel_bias_tau_s=p.pixel_bias_tau,
         mono_bias_sd=math.sqrt(p.mono_bias_var), mono_bias_tau_s=p.mono_bias_tau,
-        video_outlier_prob=p.video_outlier_prob, video_outlier_sd_ratio=math.sqrt(p.video_outlier_var_ratio))
+        video_outlier_prob=p.video_outlier_prob, video_outlier_sd_ratio=math.sqrt(p.video_outlier_var_ratio),
+        video_outlier_persistence=p.video_outlier_persistence)
 
 
 def active_params(config) -> tuple[str, ...]:

@@ -18,7 +18,7 @@ __all__ = ["FusionParams", "params_from_config", "chi2_quantile"]
 class FusionParams(NamedTuple):
     """Noise parameters of the EKF (all > 0).
 
-    The last eight have defaults so that the six-value form of earlier versions still builds;
+    The last nine have defaults so that the six-value form of earlier versions still builds;
     they are used only by the models that have the matching states (``motion.StateLayout``).
 
     Attributes:
@@ -38,6 +38,8 @@ class FusionParams(NamedTuple):
             two-component measurement model, ``FusionConfig.video_outlier_model``).
         video_outlier_var_ratio: the off-fish component's covariance over the on-fish one's
             (its sd ratio squared).
+        video_outlier_persistence: ρ in [0, 1), the persistence of the off-fish state from one
+            camera row to the next (0: independent rows; ``FusionConfig.video_outlier_persistence``).
     """
 
     pixel_var_u: Float[Array, ""]
@@ -54,6 +56,7 @@ class FusionParams(NamedTuple):
     mono_bias_tau: Float[Array, ""] = 3.0
     video_outlier_prob: Float[Array, ""] = 0.1
     video_outlier_var_ratio: Float[Array, ""] = 100.0
+    video_outlier_persistence: Float[Array, ""] = 0.0
 
 
 def params_from_config(config, dtype=jnp.float32) -> FusionParams:
@@ -65,7 +68,8 @@ def params_from_config(config, dtype=jnp.float32) -> FusionParams:
                         a(config.turn_rate_psd_rad2ps3), a(config.pixel_bias_sd_u_px ** 2),
                         a(config.pixel_bias_sd_v_px ** 2), a(config.pixel_bias_tau_s),
                         a(config.mono_bias_sd ** 2), a(config.mono_bias_tau_s),
-                        a(config.video_outlier_prob), a(config.video_outlier_sd_ratio ** 2))
+                        a(config.video_outlier_prob), a(config.video_outlier_sd_ratio ** 2),
+                        a(config.video_outlier_persistence))
 
 
 def _chi2_cdf(x: float, dof: int) -> float:

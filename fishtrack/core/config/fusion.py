@@ -158,6 +158,13 @@ class FusionConfig:
     #: The off-fish component's sd over the on-fish one's (chosen: 10, a clear frame's few
     #: pixels against the tens of pixels of a fooled one; fitted by the calibration).
     video_outlier_sd_ratio: float = 10.0
+    #: ρ, the persistence of the off-fish state from one video row to the next: the rows'
+    #: off-fish states form a two-state Markov chain with stationary probability ε, and a
+    #: row's prior is ε(1 − ρ) + ρ × the last row's posterior (0: independent rows, the
+    #: mixture above). A path that follows a second fish or weed does so for seconds, which
+    #: independent rows read as the fish turning (chosen: 0; fitted by the calibration's
+    #: "markov" noise model).
+    video_outlier_persistence: float = 0.0
 
     # --- heading-dependent image anchor (README "Position bias (§5.2)") ------------------
     #: Predict the video path's image anchor instead of the body centre: the mean of the
@@ -259,6 +266,9 @@ class FusionConfig:
         if not (math.isfinite(self.video_confidence_noise_exponent) and self.video_confidence_noise_exponent >= 0):
             raise ValueError("FusionConfig.video_confidence_noise_exponent must be >= 0 and finite, "
                              f"got {self.video_confidence_noise_exponent}")
+        if not (math.isfinite(self.video_outlier_persistence) and 0.0 <= self.video_outlier_persistence < 1.0):
+            raise ValueError("FusionConfig.video_outlier_persistence must be in [0, 1), "
+                             f"got {self.video_outlier_persistence}")
         if not 0.0 < self.video_outlier_prob < 1.0:
             raise ValueError(f"FusionConfig.video_outlier_prob must be in (0, 1), got {self.video_outlier_prob}")
         if not 0.0 < self.nis_band_probability < 1.0:
