@@ -273,6 +273,8 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     idx = [est.PARAM_NAMES.index(n) for n in names]
     mixture = noise_model in ("mixture", "markov")
     markov = noise_model == "markov"
+    # the off-fish component as clutter (no update) with the Markov chain, as the preset runs it
+    clutter = markov
     i_eps, i_ratio = est.PARAM_NAMES.index("video_outlier_prob"), est.PARAM_NAMES.index("video_outlier_var_ratio")
     i_rho = est.PARAM_NAMES.index("video_outlier_persistence")
     if not markov:
@@ -305,7 +307,8 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
         out = est.ekf_filter(s._replace(R=r), g, params, x0, P0, use_gate=False,
                              model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
                              min_confidence=base.min_video_confidence, video_outliers=mixture,
-                             heading_anchor=est.robust_video_options(base)["heading_anchor"])
+                             heading_anchor=est.robust_video_options(base)["heading_anchor"],
+                             video_outlier_clutter=clutter)
         return jnp.sum(out.loglik), jnp.sum(out.accepted)
 
     n_max = max(int(s.times.shape[0]) for s in streams)
@@ -345,7 +348,7 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     if markov:
         p[i_rho] = 1.0 / (1.0 + math.exp(-float(theta[5])))
         fitted["video_outlier_persistence"] = p[i_rho]
-    cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture),
+    cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture, video_outlier_clutter=clutter),
                              est.FusionParams(*[float(v) for v in p]))
     # γ < 0 (surer frames noisier) is not a model the preset takes: it is the white one then
     cfg = dataclasses.replace(cfg, video_confidence_noise_exponent=max(gamma, 0.0))
@@ -498,7 +501,7 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
-                                                   "video_outlier_persistence")},
+                                                   "video_outlier_persistence", "video_outlier_clutter")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),

@@ -1,8 +1,8 @@
 """The calibration procedure of ``benchmarks.calibrate_fusion`` (issue 12) run on 2 + 2 dives
 simulated with known noise (``fishtrack_jax.estimation.simulate_dive``: exact truth, no
 video): the pooled fit finds the noise the dives were drawn with (pixel sds and the exponent
-of the confidence map), keeps the model that describes them, the coverage scale is the
-smallest k in its bracket that reaches 95 % on the calibration set, and the held-out
+of the confidence map), keeps the model that describes them, the coverage scales (one per
+sensor) are each the smallest k in the bracket that reaches 95 % on the calibration set, and the held-out
 coverage is what white noise of the right size gives (~95 %). The stored result of the real
 run is documented by ``tests/test_calibration_results.py``."""
 
@@ -60,22 +60,34 @@ def test_pooled_fit_finds_the_simulated_noise_and_the_confidence_model(run):
 
 
 @pytest.mark.slow
-def test_coverage_scale_is_the_smallest_bracketed_k_reaching_95_percent(run):
+def test_each_coverage_scale_is_the_smallest_bracketed_k_reaching_95_percent(run):
     cal, _, doc = run
     inf = doc["inflation"]
-    k = inf["k"]
-    assert inf["reached"]
-    tried = inf["bisection"]
-    # every k tried below the chosen one missed the target, the chosen one reaches it
-    assert all(c < cf.TARGET_COVERAGE for kk, c in tried if kk < k - 1e-12)
-    assert doc["calibration"]["range_m"]["coverage_2sd"] >= cf.TARGET_COVERAGE
-    assert doc["calibration"]["bearing_rad"]["coverage_2sd"] >= cf.TARGET_COVERAGE
-    # right noise: the scale stays near 1 (the bisection's resolution at 6 steps is ~×1.6)
-    assert 0.4 < k < 2.5
+    assert inf["scales"] == "per_sensor"
+    # one scale per sensor, each set by its own quantity (bearing, range, depth)
+    assert set(inf["k"]) == {"pixel_u", "pixel_v", "mono"} == set(inf["bisection"])
+    for name, k in inf["k"].items():
+        tried = inf["bisection"][name]
+        assert inf["reached"][name], name
+        # every k tried below the chosen one missed the target, the chosen one reaches it
+        assert all(c < cf.TARGET_COVERAGE for kk, c in tried if kk < k - 1e-12), (name, tried)
+        # right noise: the scale stays near 1 (the bisection's resolution at 6 steps is ~×1.6)
+        assert 0.4 < k < 2.5, (name, k)
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        assert doc["calibration"][q]["coverage_2sd"] >= cf.TARGET_COVERAGE, q
     p = doc["preset"]
     fitted = doc["pooled_fit"]["values"]
-    assert p["pixel_sd_u_px"] == pytest.approx(math.sqrt(fitted["pixel_var_u"]) * k, rel=1e-5)
-    assert p["mono_range_var_scale"] == pytest.approx(fitted["mono_var_scale"] * k * k, rel=1e-5)
+    k = inf["k"]
+    assert p["pixel_sd_u_px"] == pytest.approx(math.sqrt(fitted["pixel_var_u"]) * k["pixel_u"], rel=1e-5)
+    assert p["pixel_sd_v_px"] == pytest.approx(math.sqrt(fitted["pixel_var_v"]) * k["pixel_v"], rel=1e-5)
+    assert p["mono_range_var_scale"] == pytest.approx(fitted["mono_var_scale"] * k["mono"] ** 2, rel=1e-5)
+
+
+def test_inflated_takes_one_common_or_per_sensor_scales():
+    per = cf.inflated(BASE, {"pixel_u": 2.0, "pixel_v": 0.5, "mono": 3.0})
+    assert (per.pixel_sd_u_px, per.pixel_sd_v_px, per.mono_range_var_scale) == (18.0, 3.0, 225.0)
+    common = cf.inflated(BASE, 2.0)
+    assert (common.pixel_sd_u_px, common.pixel_sd_v_px, common.mono_range_var_scale) == (18.0, 12.0, 100.0)
 
 
 @pytest.mark.slow
@@ -101,6 +113,8 @@ def test_calibrate_refuses_a_dive_in_both_sets():
         cf.calibrate([d], [d], BASE)
     with pytest.raises(ValueError, match="needs calibration and held-out dives, got 1 and 0"):
         cf.calibrate([d], [], BASE)
+    with pytest.raises(ValueError, match="scales must be 'per_sensor' or 'common', got 'one'"):
+        cf.calibrate([d], [_dive(2)], BASE, scales="one")
 
 
 def test_score_counts_hits_against_the_truth():

@@ -219,7 +219,8 @@ def _gate_table(gate_probability: float, dtype):
 @functools.partial(jax.jit, static_argnames=("gate_probability", "use_gate", "measure_fn", "model",
                                                "velocity_tau_s", "reacquire_after", "pixel_bias",
                                                "mono_bias", "min_confidence",
-                                               "confidence_weighting", "video_outliers", "heading_anchor"))
+                                               "confidence_weighting", "video_outliers", "heading_anchor",
+                                               "video_outlier_clutter"))
 def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: FusionParams,
                x0: Float[Array, " n"], P0: Float[Array, "n n"], *, gate_probability: float = FusionConfig.gate_probability,
                use_gate: bool = True, measure_fn: Callable | None = None,
@@ -229,7 +230,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
                min_confidence: float = FusionConfig.min_video_confidence,
                confidence_weighting: bool = FusionConfig.video_confidence_weighting,
                video_outliers: bool = FusionConfig.video_outlier_model,
-               heading_anchor: tuple[float, float] | None = None) -> FilterOutput:
+               heading_anchor: tuple[float, float] | None = None,
+               video_outlier_clutter: bool = FusionConfig.video_outlier_clutter) -> FilterOutput:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -265,6 +267,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             path that has left the fish for another stays marked off for its stretch.
         heading_anchor: (fish length m, speed floor m/s) to predict the camera's image anchor
             of a yawed fish (``heading_anchor_pixel``), None for the body centre (static).
+        video_outlier_clutter: with ``video_outliers``, the off-fish component carries no
+            information on the fish (``FusionConfig.video_outlier_clutter``): its likelihood is
+            the wide Gaussian's, but its update keeps the prediction (static).
 
     Returns:
         ``FilterOutput`` (N rows).
@@ -375,6 +380,9 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
         x_upd, P_upd, ll = kalman(L, R_eff)
         if video_outliers:
             x_off, P_off, ll_off = kalman(innovation_cov(P_pred, R_out)[0], R_out)
+            if video_outlier_clutter:
+                # a row off the fish (another fish, weed) says nothing about where the fish is
+                x_off, P_off = x_pred, P_pred
             # the off-fish prior of this camera row: a two-state Markov chain with stationary
             # probability ε and persistence ρ (ρ = 0: every row independent), predicted from
             # the last camera row's posterior π
@@ -512,7 +520,8 @@ def robust_video_options(config) -> dict:
     heading anchor (its static switches)."""
     anchor = ((float(config.video_heading_anchor_length_m), float(config.video_heading_anchor_speed_mps))
               if config.video_heading_anchor else None)
-    return {"video_outliers": bool(config.video_outlier_model), "heading_anchor": anchor}
+    return {"video_outliers": bool(config.video_outlier_model), "heading_anchor": anchor,
+            "video_outlier_clutter": bool(config.video_outlier_clutter)}
 
 
 def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,

@@ -88,15 +88,15 @@ class FitResult(NamedTuple):
 def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: SensorGeometry,
                             x0, P0, *, model: str = "cv_image", velocity_tau_s: float | None = FusionConfig.velocity_tau_s,
                             pixel_bias: bool = False, mono_bias: bool = False, video_outliers: bool = False,
-                            heading_anchor: tuple[float, float] | None = None):
+                            heading_anchor: tuple[float, float] | None = None, video_outlier_clutter: bool = False):
     """Mean negative innovation log-likelihood per row, as a function of log-variances.
 
     Args:
         log_params: (k,) log of the first k ``FusionParams`` values (in ``PARAM_NAMES`` order;
             the rest take their defaults).
         stream, geometry, x0, P0: as for ``ekf_filter``.
-        model, velocity_tau_s, pixel_bias, mono_bias, video_outliers, heading_anchor: the
-            filter's static settings (``ekf_filter``).
+        model, velocity_tau_s, pixel_bias, mono_bias, video_outliers, heading_anchor,
+            video_outlier_clutter: the filter's static settings (``ekf_filter``).
 
     Returns:
         Scalar; differentiable with respect to ``log_params``.
@@ -104,7 +104,8 @@ def negative_log_likelihood(log_params, stream: MeasurementStream, geometry: Sen
     params = FusionParams(*jnp.exp(log_params))
     out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
                      model=model, velocity_tau_s=velocity_tau_s, pixel_bias=pixel_bias,
-                     mono_bias=mono_bias, video_outliers=video_outliers, heading_anchor=heading_anchor)
+                     mono_bias=mono_bias, video_outliers=video_outliers, heading_anchor=heading_anchor,
+                     video_outlier_clutter=video_outlier_clutter)
     n = jnp.maximum(jnp.sum(out.accepted), 1)
     return -jnp.sum(out.loglik) / n
 
@@ -229,26 +230,28 @@ def _log_std_errors(theta, args) -> np.ndarray:
 def _objective(theta_free, args):
     # args: (stream, geometry, x0, P0, log_base, idx, model, tau[, (pixel_bias, mono_bias)])
     stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
-    pixel_bias, mono_bias, outliers, anchor = _static_flags(rest)
+    pixel_bias, mono_bias, outliers, anchor, clutter = _static_flags(rest)
     return negative_log_likelihood(log_base.at[idx].set(theta_free), stream, geometry, x0, P0,
                                    model=model, velocity_tau_s=tau, pixel_bias=pixel_bias,
-                                   mono_bias=mono_bias, video_outliers=outliers, heading_anchor=anchor)
+                                   mono_bias=mono_bias, video_outliers=outliers, heading_anchor=anchor,
+                                   video_outlier_clutter=clutter)
 
 
 def _static_flags(rest):
-    # (pixel_bias, mono_bias, video_outliers, heading_anchor) from args' optional last entry
+    # (pixel_bias, mono_bias, video_outliers, heading_anchor, video_outlier_clutter) from
+    # args' optional last entry
     flags = tuple(rest[0]) if rest else ()
-    return flags + (False, False, False, None)[len(flags):]
+    return flags + (False, False, False, None, False)[len(flags):]
 
 
 def _total_objective(theta_free, args):
     # (the sum of −log-likelihood over the accepted rows, their number), for the information
     stream, geometry, x0, P0, log_base, idx, model, tau, *rest = args
-    pixel_bias, mono_bias, outliers, anchor = _static_flags(rest)
+    pixel_bias, mono_bias, outliers, anchor, clutter = _static_flags(rest)
     params = FusionParams(*jnp.exp(log_base.at[idx].set(theta_free)))
     out = ekf_filter(apply_variances(stream, params), geometry, params, x0, P0, use_gate=False,
                      model=model, velocity_tau_s=tau, pixel_bias=pixel_bias, mono_bias=mono_bias,
-                     video_outliers=outliers, heading_anchor=anchor)
+                     video_outliers=outliers, heading_anchor=anchor, video_outlier_clutter=clutter)
     return -jnp.sum(out.loglik), jnp.sum(out.accepted)
 
 

@@ -165,6 +165,12 @@ class FusionConfig:
     #: independent rows read as the fish turning (chosen: 0; fitted by the calibration's
     #: "markov" noise model).
     video_outlier_persistence: float = 0.0
+    #: The off-fish component as clutter: a row off the fish keeps the prediction (its
+    #: likelihood stays the wide Gaussian's). Without it the off-fish component is a wide
+    #: measurement of the fish, so thirty frames a second of a second fish 90 px away still
+    #: drag the state onto it within seconds (chosen: False, the model the presets before it
+    #: were calibrated with; the "markov" calibration fits with it on).
+    video_outlier_clutter: bool = False
 
     # --- heading-dependent image anchor (README "Position bias (§5.2)") ------------------
     #: Predict the video path's image anchor instead of the body centre: the mean of the
