@@ -42,18 +42,20 @@ def test_sets_are_disjoint_cover_every_scenario_two_resolutions_and_1_to_15_cont
 
 
 def test_the_preset_is_the_fit_times_the_coverage_scale(doc):
-    k = doc["inflation"]["k"]
+    inf = doc["inflation"]
+    k = inf["k"] if isinstance(inf["k"], dict) else dict.fromkeys(("pixel_u", "pixel_v", "mono"), inf["k"])
     fit = doc["pooled_fit"]["values"]
-    assert doc["preset"]["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k, rel=1e-4)
-    assert doc["preset"]["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k, rel=1e-4)
-    assert doc["preset"]["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k * k, rel=1e-4)
+    assert doc["preset"]["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k["pixel_u"], rel=1e-4)
+    assert doc["preset"]["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k["pixel_v"], rel=1e-4)
+    assert doc["preset"]["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k["mono"] ** 2, rel=1e-4)
     # the off-fish mixture is kept where its pooled NLL is the lower, with its fitted ε and ratio
     fits = doc["pooled_fits"]
     assert doc["noise_model"] == min((m for m in fits if m != "confidence"
                                       or fits[m]["values"]["video_confidence_noise_exponent"] > 0),
                                      key=lambda m: fits[m]["nll"])
-    if doc["noise_model"] == "mixture":
+    if doc["noise_model"] in ("mixture", "markov"):
         assert doc["preset"]["video_outlier_model"]
+        assert doc["preset"]["video_outlier_clutter"] == (doc["noise_model"] == "markov")
         assert doc["preset"]["video_outlier_prob"] == pytest.approx(fit["video_outlier_prob"], rel=1e-4)
         assert doc["preset"]["video_outlier_sd_ratio"] == pytest.approx(fit["video_outlier_sd_ratio"], rel=1e-4)
 
