@@ -313,25 +313,29 @@ class FusionConfig:
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
 
-        Since issue 12's second round the pixel sds, the monocular scale and the off-fish
+        Since issue 12's third round the pixel sds, the monocular scale and the off-fish
         mixture (``video_outlier_model``) are those ``python -m benchmarks.calibrate_fusion``
-        derives (23 calibration dives: seeds 1000/1001 × every scenario × 160×120 and 320×240,
-        10 s, less head-on 320×240 seed 1001, which was not rendered in time): the pooled
-        innovation-likelihood fit gives an on-fish σ of 1.8 / 0.9 px, ε = 8.6 % of the accepted
-        frames off the fish with 10.3× that sd, monocular ×0.32; the coverage scale k ran to
-        its bracket bound 20 (the two-fish dives, where the path follows the other fish, keep
-        the pooled calibration bearing coverage at 91 %). Held out (23 dives, seeds
-        2000/2001) against the white values before it: pooled 2σ coverage range / bearing /
-        depth 100 / 93.6 / 90.4 % (before 99.1 / 83.3 / 85.3 %), RMSE 8.4 cm / 3.8° / 7.1 cm
-        (13.8 cm / 6.3° / 8.3 cm); README "Honest uncertainty". The price: on the side-on
-        scenarios alone (clear, murky, occluded) its bearing RMSE is 1.45° against 1.27°
-        (all frames) before, the pixel sd scaled for the fooled dives trusting the clear
-        frames less. The tail and body-line sds are the measured ones above (the
-        calibration held them).
+        derives on 28 calibration dives (seeds 1000/1001 × every scenario × 160×120 and
+        320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for clear, murky, seaweed and two-fish;
+        2–4 sonar contacts a dive): the pooled innovation-likelihood fit gives an on-fish σ of
+        1.75 / 0.99 px, ε = 7.4 % of the accepted frames off the fish with 10.4× that sd,
+        monocular ×0.30 (NLL per row 4.09; white 5.21; the persistent clutter model of
+        ``video_outlier_persistence`` / ``video_outlier_clutter`` 4.18, not kept). Each sensor's
+        coverage scale (column sd for bearing, monocular variance for range, row sd for depth)
+        is the smallest reaching 95 % pooled calibration coverage: bearing and depth ran to the
+        bracket bound 20 (93.2 / 93.5 % there: the two-fish and head-on dives, where the path
+        follows the other fish for seconds), range 18.4. Held out (24 dives, seeds 2000/2001,
+        the four seaweed ones never tracked) against the common-k values before it (from 23
+        of these dives): pooled 2σ coverage range / bearing / depth 100 / 94.2 / 90.9 %
+        (before 100 / 93.9 / 90.6 %), RMSE 9.9 cm / 3.8° / 7.0 cm (9.8 cm / 3.8° / 7.0 cm),
+        depth inside 80–100 % on 18 of 20 dives (17); docs/uncertainty.md. The side-on
+        scenarios pay for the fooled ones: the pixel sd scaled for them trusts the clear frames
+        less. The tail and body-line sds are the measured ones above (the calibration held
+        them).
         """
-        values = dict(pixel_sd_u_px=35.6, pixel_sd_v_px=18.3, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=126.7, video_outlier_model=True,
-                      video_outlier_prob=0.086, video_outlier_sd_ratio=10.3)
+        values = dict(pixel_sd_u_px=35.07, pixel_sd_v_px=19.88, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=102.8, video_outlier_model=True,
+                      video_outlier_prob=0.0744, video_outlier_sd_ratio=10.36)
         values.update(overrides)
         return cls(**values)
 
