@@ -162,8 +162,9 @@ class FusionConfig:
     #: off-fish states form a two-state Markov chain with stationary probability ε, and a
     #: row's prior is ε(1 − ρ) + ρ × the last row's posterior (0: independent rows, the
     #: mixture above). A path that follows a second fish or weed does so for seconds, which
-    #: independent rows read as the fish turning (chosen: 0; fitted by the calibration's
-    #: "markov" noise model).
+    #: independent rows read as the fish turning (chosen: 0; the calibration's "markov"
+    #: noise model fits it with ``video_outlier_clutter``: ρ 0.81, but a worse pooled NLL than
+    #: the independent mixture on the calibration dives, so the preset leaves it off).
     video_outlier_persistence: float = 0.0
     #: The off-fish component as clutter: a row off the fish keeps the prediction (its
     #: likelihood stays the wide Gaussian's). Without it the off-fish component is a wide
