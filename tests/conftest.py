@@ -9,6 +9,32 @@ import sys
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 
+_OWNED_CACHE: list[str] = []  # the folder this process made, and so removes
+
+
+def _share_compiled_programs() -> None:
+    """One persistent JAX compilation cache for this test run: its xdist workers and every
+    child process they start (the CLI runs, the annotation and torch-blocked child pytests)
+    compile a program once between them instead of once each. The pytest process that starts
+    first makes the folder (its workers and children inherit it through the environment), so
+    it is new for each run — no run is faster for what an earlier one left, as on CI's clean
+    machine — and that process removes it at the end. ``FISHTRACK_TEST_COMPILE_CACHE=0`` turns
+    it off; a ``JAX_COMPILATION_CACHE_DIR`` already set is left alone."""
+    if os.environ.get("FISHTRACK_TEST_COMPILE_CACHE", "1") == "0" or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="fishtrack-test-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    _OWNED_CACHE.append(folder)
+    # Every program, not only those over JAX's 1 s default: most of a test run's programs are
+    # small, and it is their number that costs.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+
+
+_share_compiled_programs()
+
+
 class _BlockTorch(importlib.abc.MetaPathFinder):
     """Makes ``import torch`` / ``import kornia`` fail as on a JAX-only install."""
 
@@ -57,3 +83,12 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("torch") is not None:
             item.add_marker(skip)
+
+
+def pytest_unconfigure(config):
+    """Remove this run's compilation cache (the process that made it: the controller, after
+    its workers are done)."""
+    import shutil
+
+    for folder in _OWNED_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)

@@ -44,10 +44,12 @@ def season(tmp_path_factory):
 
 @pytest.fixture
 def compile_cache(monkeypatch):
-    # worker processes inherit the environment: share the command line's compile cache
+    # worker processes inherit the environment: share the test run's compile cache
+    # (tests/conftest.py), else the command line's
     from fishtrack.cli import compile_cache_dir
 
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
 

@@ -61,8 +61,10 @@ def _peak_rss_kib(dive, out):
             f"rc = main(['--no-compile-cache', 'run', {str(dive)!r}, '--out', {str(out)!r},"
             " '--no-video', '--quiet'])\n"
             "print('PEAK', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, rc)\n")
+    # and not the test run's cache either (tests/conftest.py), which a child inherits
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=3600)
+                       timeout=3600, env=env)
     assert r.returncode == 0, r.stderr
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("PEAK")][-1]
     _, kib, rc = line.split()

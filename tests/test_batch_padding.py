@@ -80,13 +80,21 @@ def test_second_length_in_the_same_bucket_compiles_nothing(dive):
         if event == "/jax/core/compile/backend_compile_duration":
             compiles.append(duration)
 
+    def cache_listener(event, **kw):
+        # A program the persistent cache (the test run's, tests/conftest.py) already holds is
+        # loaded, not compiled: count the request too, so a hit cannot hide a recompilation.
+        if event == "/jax/compilation_cache/compile_requests_use_cache":
+            compiles.append(event)
+
     jax.monitoring.register_event_duration_secs_listener(listener)
+    jax.monitoring.register_event_listener(cache_listener)
     try:
         out, _ = _fuse(dive, dive.n_frames, True, padding)  # another length, same bucket
         tail = np.full(dive.n_frames, 20.0)
         monocular_ranges(dive, tail, tail / 5, np.ones(dive.n_frames, bool), padding=padding)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
+        jax.monitoring.unregister_event_listener(cache_listener)
     assert len(out["range_m"]) == dive.n_frames
     assert compiles == [], f"{len(compiles)} programs compiled for a second stream length"
 
