@@ -17,9 +17,13 @@ Two operations, each against its OpenCV peer in the same process on the same fra
   of the inverted frame (``gabor_filter``). Peer: the same ``cv2.filter2D`` calls combined with
   ``np.maximum``.
 
-fishtrack: ``fishtrack_jax.gabor`` on one CPU device (``jax``) and with the frames split over
-``--cpu-devices`` CPU devices (``jax_split``, ``fishtrack_jax.sharding.shard_frames``: XLA's
-FFT runs on one thread a device, OpenCV and torch use every core); ``fishtrack_torch.gabor``.
+fishtrack: ``fishtrack_jax.gabor`` on one CPU device (``jax``, one ``jax.jit`` call) and with
+the frames split over ``--cpu-devices`` CPU devices (``jax_split``: frames from
+``fishtrack_jax.sharding.shard_frames`` passed to ``filter2d``/``gabor_filter`` unjitted, which
+run one compiled ``shard_map`` program; XLA's FFT runs on one thread a device, OpenCV and torch
+use every core); ``fishtrack_torch.gabor``. Each row records the wall time and the process's
+CPU time (median over the repeats): on a loaded machine the CPU-time ratio is the figure that
+still means something.
 OpenCV and torch get the same number of threads (``cv2.getNumThreads()``,
 ``torch.get_num_threads()``, recorded). Outputs are checked against ``cv2.filter2D`` in float64
 before timing (target: max abs error ≤ 1e-5).
@@ -51,6 +55,21 @@ def frames(b: int):
     return np.stack(out).astype(np.float32)
 
 
+def cpu_seconds(fn, repeats: int, block=None) -> float:
+    """Median process CPU time of one ``fn()`` call (every thread of the process)."""
+    import statistics
+    import time
+
+    samples = []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        out = fn()
+        if block is not None:
+            block(out)
+        samples.append(time.process_time() - c0)
+    return statistics.median(samples)
+
+
 def main() -> None:
     import cv2
     import numpy as np
@@ -69,6 +88,7 @@ def main() -> None:
     f2d = jax.jit(lambda x, kk: gj.filter2d(x, kk, "reflect", "fft"))
     bank_max = jax.jit(lambda x: gj.gabor_filter(x, cfg))
     results = []
+    load0 = os.getloadavg()
     for b in BATCHES:
         x = frames(b)
         xj = jax.numpy.asarray(x)  # uncommitted: the default device
@@ -110,19 +130,21 @@ def main() -> None:
                 "ref": ref,
                 "cv2": cv2_filter2d,
                 "jax": lambda: f2d(xj, kj),
-                "jax_split": (lambda: f2d(xs, kj)) if xs is not None else None,
+                # unjitted: an outer jit hides the split from filter2d (XLA's partitioner
+                # then has each device filter the whole batch)
+                "jax_split": (lambda: gj.filter2d(xs, kj)) if xs is not None else None,
                 "torch": torch_filter2d,
             },
             "bank_max": {
                 "ref": ref_max,
                 "cv2": cv2_bank_max,
                 "jax": lambda: bank_max(xj),
-                "jax_split": (lambda: bank_max(xs)) if xs is not None else None,
+                "jax_split": (lambda: gj.gabor_filter(xs, cfg)) if xs is not None else None,
                 "torch": torch_bank_max,
             },
         }
         for op, fns in ops.items():
-            errs, secs = {}, {}
+            errs, secs, cpu = {}, {}, {}
             for name in ("cv2", "jax", "jax_split", "torch"):
                 fn = fns[name]
                 if fn is None:
@@ -132,6 +154,7 @@ def main() -> None:
                 errs[name] = float(np.abs(arr.reshape(fns["ref"].shape) - fns["ref"]).max())
                 block = jax.block_until_ready if name.startswith("jax") else None
                 secs[name] = time_call(fn, repeats=REPEATS, block=block)
+                cpu[name] = cpu_seconds(fn, REPEATS, block)
             n = b * k
             fps = {name: n / t["median_s"] for name, t in secs.items()}
             row = {
@@ -139,10 +162,14 @@ def main() -> None:
                 "max_abs_err_vs_cv2_float64": errs,
                 "frames_x_filters_per_s": fps,
                 "seconds": secs,
+                "cpu_seconds_median": cpu,
+                "cpu_ratio_vs_cv2": {name: cpu["cv2"] / v for name, v in cpu.items()
+                                     if name != "cv2"},
                 "ratio_vs_cv2": {name: v / fps["cv2"] for name, v in fps.items() if name != "cv2"},
             }
             print(op, b, {kk: round(v, 1) for kk, v in fps.items()},
-                  {kk: round(v, 2) for kk, v in row["ratio_vs_cv2"].items()},
+                  "wall ratio", {kk: round(v, 2) for kk, v in row["ratio_vs_cv2"].items()},
+                  "cpu ratio", {kk: round(v, 2) for kk, v in row["cpu_ratio_vs_cv2"].items()},
                   {kk: f"{v:.1e}" for kk, v in errs.items()}, flush=True)
             results.append(row)
     load = os.getloadavg()
@@ -151,6 +178,7 @@ def main() -> None:
         "cv2_threads": cv2.getNumThreads(),
         "torch_threads": torch.get_num_threads(),
         "jax_cpu_devices": n_dev,
+        "load_average_at_start": list(load0),
         "load_average_at_end": list(load),
         "target": "ratio_vs_cv2 >= 2.0 at batch 8, max abs error <= 1e-5 (issue 16)",
         "results": results,

@@ -139,7 +139,8 @@ class JaxBackend:
         return np.asarray(gabor.gabor_bank(gabor.params_from_config(cfg), cfg.ksize, cfg.zero_mean))
 
     def gabor_response(self, enhanced, config: GaborConfig | None = None):
-        return _host(_gabor_response(self._put(enhanced, jnp.float32), config or GaborConfig()))
+        return _host(_split_over_devices(_gabor_response, config or GaborConfig(),
+                                         self._put(enhanced, jnp.float32), self.device))
 
     def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
                   feature_config: FeatureConfig, tune_config: TuneConfig | None = None, *,

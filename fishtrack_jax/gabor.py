@@ -15,11 +15,13 @@ The float parameters are traced (``GaborParams``), so ``jax.grad`` flows through
 Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels it equals
 convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
 forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
-maximum fused with the crop (what was measured and kept, and what not: ``_correlate_uncropped``).
+maximum fused with the crop, a few frames an inverse-FFT call (what was measured and kept,
+and what not: ``_correlate_frames``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -28,7 +30,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec
 from jaxtyping import Array, Float
 
-from fishtrack.core.config.features import GaborConfig, ProjectionConfig
+from fishtrack.core.config.features import GaborConfig, GaborFftConfig, ProjectionConfig
 from fishtrack.core.types import GaborParams  # one definition for both backends
 
 from .sharding import frame_mesh
@@ -192,13 +194,29 @@ def _check_filter_args(images, kernels, border: str, method: str) -> None:
         raise ValueError(f"filter2d: kernel {kh}x{kw} too large for {h}x{w} reflect border")
 
 
-def _correlate_uncropped(images, kernels, border: str) -> tuple[jax.Array, jax.Array]:
-    """(B, K, ny, nx) circular correlation at the FFT size and (B, K) offsets to add to it;
-    ``full[..., :h, :w] + offset`` is ``filter2d``.
+def _kernel_spectra(kernels, ny: int, nx: int) -> jax.Array:
+    """(K, ny, nx//2+1): conj(F(kernel)) at the FFT size, the correlation's multiplier."""
+    return jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))
+
+
+def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
+    """``combine(full, offset)`` for each frame, where ``full`` (n, K, ny, nx) is the circular
+    correlation at the FFT size of n frames with the bank and ``offset`` (n, K) the constant
+    to add to it (``full[..., :h, :w] + offset`` is ``filter2d``); frames go through
+    ``lax.map`` in chunks of ``_frames_per_fft_chunk(K)``.
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
     once per call), a real inverse FFT per (frame, filter). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
+
+    Why chunks: ducc's multi-axis inverse transforms the whole batch along one axis before
+    the next, so a (B·K)-transform call streams B·K spectra through memory twice; at 640×480
+    the inverse of 64 spectra cost 5.5–6.1 ms CPU each against 2.3–2.9 ms in calls of 8
+    (same run, load 14); chunked, ``filter2d`` at batch 8 × 8 filters fell from 9.4–10.6 to
+    6.5–6.9 ms CPU a (frame, filter) (load 9–11). XLA:CPU's FFT thunk runs ducc without a
+    thread pool (``FftThunk`` passes no run options), and chunks of one program do not run
+    concurrently, so the second core is reached only through a second CPU device
+    (``_split_over_devices``).
     Measured and not kept (640×480, 8 filters, batch 8, ducc FFT on one thread, CPU time):
     two filters through one complex inverse FFT (out₁ + i·out₂ = IFFT(F·(K₁ + iK₂)): the same
     flops as two real inverses, within the noise), 1-D passes pruning the cropped rows (−6 %
@@ -208,37 +226,70 @@ def _correlate_uncropped(images, kernels, border: str) -> tuple[jax.Array, jax.A
     5e-6 on [0, 1] images: > 550 MACs a pixel against ~20 flops a pixel for the FFT).
     """
     b, h, w = images.shape
-    _, kh, kw = kernels.shape
+    k, kh, kw = kernels.shape
     dt = jnp.result_type(images.dtype, kernels.dtype, jnp.float32)
     ny, nx = fft_sizes(h, w, kh, kw)
     images = images.astype(dt)
     kernels = kernels.astype(dt)
-    # Filter the frame minus its mean c and add c·Σk back (exact for the reflect border, whose
-    # pixels are the frame's: correlation is linear, and the zeros beyond the border never
-    # reach the kept corner; a zero border would not stay zero, so it keeps c = 0). The FFT's
-    # rounding error grows with the signal's magnitude, which the DC term dominates: against
-    # cv2.filter2D in float64 at 640×480 (photographs, noise frames) 8.9e-6 fell to 5.8e-6.
-    mean = jnp.mean(images, axis=(1, 2)) if border == "reflect" else jnp.zeros((b,), dt)
-    padded = _fft_input(images - mean[:, None, None], kh // 2, kw // 2, ny, nx, border)
-    fp = jnp.fft.rfft2(padded)  # (B, ny, nx//2+1)
-    fk = jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))  # (K, ny, nx//2+1)
-    full = jnp.fft.irfft2(fp[:, None, :, :] * fk[None, :, :, :], s=(ny, nx)).astype(dt)
-    return full, mean[:, None] * jnp.sum(kernels, axis=(1, 2))[None, :]
+    fk = _kernel_spectra(kernels, ny, nx)
+    ksum = jnp.sum(kernels, axis=(1, 2))
+
+    def chunk(frames):  # (n, h, w) -> combine(...)
+        # Filter the frame minus its mean c and add c·Σk back (exact for the reflect border,
+        # whose pixels are the frame's: correlation is linear, and the zeros beyond the border
+        # never reach the kept corner; a zero border would not stay zero, so it keeps c = 0).
+        # The FFT's rounding error grows with the signal's magnitude, which the DC term
+        # dominates: against cv2.filter2D in float64 at 640×480 (photographs, noise frames)
+        # 8.9e-6 fell to 5.8e-6.
+        n = frames.shape[0]
+        mean = (jnp.mean(frames, axis=(1, 2)) if border == "reflect"
+                else jnp.zeros((n,), dt))
+        padded = _fft_input(frames - mean[:, None, None], kh // 2, kw // 2, ny, nx, border)
+        fp = jnp.fft.rfft2(padded)  # (n, ny, nx//2+1)
+        full = jnp.fft.irfft2(fp[:, None, :, :] * fk[None, :, :, :], s=(ny, nx)).astype(dt)
+        return combine(full, mean[:, None] * ksum[None, :])
+
+    per = _frames_per_fft_chunk(k)
+    if b <= per:
+        return chunk(images)
+    # lax.map's batch_size vmaps ``chunk`` over ``per`` frames a step (and the remainder).
+    return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images, batch_size=per)
 
 
-def _split_over_devices(fn, images, *args):
-    """Run ``fn(images, *args)`` with ``jax.shard_map`` when ``images`` (concrete) is split
-    along its frame axis over several devices (``fishtrack_jax.sharding.shard_frames``), else
-    directly. XLA's automatic partitioner gathers the whole batch onto every device before an
-    FFT (each device then did all the work: 2× slower on two CPU devices), so the split is
-    explicit: each device filters its own frames and the result stays split the same way."""
+def _squeeze0(x: jax.Array) -> jax.Array:
+    return x[0]
+
+
+def _frames_per_fft_chunk(n_filters: int) -> int:
+    """Frames per inverse-FFT call: ``GaborFftConfig.transforms_per_call`` spectra a call."""
+    return max(1, GaborFftConfig().transforms_per_call // max(1, int(n_filters)))
+
+
+def _split_over_devices(fn, static: tuple, images, *arrays):
+    """``fn(images, *arrays, *static)``, with ``jax.shard_map`` when ``images`` (concrete) is
+    split along its frame axis over several devices (``fishtrack_jax.sharding.shard_frames``),
+    else directly. XLA's automatic partitioner gathers the whole batch onto every device before
+    an FFT (each device then does all the work), so the split is explicit: each device filters
+    its own frames and the result stays split the same way. Under an outer ``jax.jit`` the
+    frames are tracers and this cannot see their split: put the ``shard_map`` around the
+    whole jitted function there (as ``fishtrack_jax.backend`` does); ``jax.jit(filter2d)`` of
+    split frames had each of two CPU devices filter the whole batch (1.8× the CPU time of
+    one device, which the benchmark's split rows measured until this round)."""
     split = None if isinstance(images, jax.core.Tracer) else frame_mesh(images)
     if split is None:
-        return fn(images, *args)
+        return fn(images, *arrays, *static)
     mesh, axis = split
+    return _split_program(fn, static, mesh, axis, len(arrays))(images, *arrays)
+
+
+@functools.lru_cache(maxsize=64)
+def _split_program(fn, static: tuple, mesh, axis, n_arrays: int):
+    """One compiled ``shard_map`` program per (function, static arguments, mesh): built once,
+    so a split call costs a dispatch, not a trace."""
     spec = PartitionSpec(axis)
-    rep = tuple(PartitionSpec() for _ in args)
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) + rep, out_specs=spec)(images, *args)
+    rep = tuple(PartitionSpec() for _ in range(n_arrays))
+    return jax.jit(jax.shard_map(lambda x, *a: fn(x, *a, *static), mesh=mesh,
+                                 in_specs=(spec,) + rep, out_specs=spec))
 
 
 def filter2d(
@@ -265,15 +316,15 @@ def filter2d(
         (B, K, H, W), float32 (float64 when both inputs are float64).
     """
     _check_filter_args(images, kernels, border, method)
-    return _split_over_devices(
-        lambda x, k: _filter2d(x, k, border, method), images, jnp.asarray(kernels))
+    return _split_over_devices(_filter2d, (border, method), images, jnp.asarray(kernels))
 
 
 def _filter2d(images, kernels, border: str, method: str) -> jax.Array:
     h, w = images.shape[1], images.shape[2]
     if method == "fft":
-        full, offset = _correlate_uncropped(images, kernels, border)
-        return full[:, :, :h, :w] + offset[:, :, None, None]
+        return _correlate_frames(
+            images, kernels, border,
+            lambda full, offset: full[:, :, :h, :w] + offset[:, :, None, None])
     _, kh, kw = kernels.shape
     ry, rx = kh // 2, kw // 2
     padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)),
@@ -294,11 +345,18 @@ def _bank_max(images, kernels, method: str) -> jax.Array:
     if method != "fft":
         return jnp.max(_filter2d(images, kernels, "reflect", method), axis=1)
     h, w = images.shape[1], images.shape[2]
-    full, offset = _correlate_uncropped(images, kernels, "reflect")
-    out = full[:, 0, :h, :w] + offset[:, 0, None, None]
-    for k in range(1, full.shape[1]):
-        out = jnp.maximum(out, full[:, k, :h, :w] + offset[:, k, None, None])
-    return out
+
+    def maximum(full, offset):
+        out = full[:, 0, :h, :w] + offset[:, 0, None, None]
+        for k in range(1, full.shape[1]):
+            out = jnp.maximum(out, full[:, k, :h, :w] + offset[:, k, None, None])
+        return out
+
+    return _correlate_frames(images, kernels, "reflect", maximum)
+
+
+def _oriented_bank_max(images, kernels, polarity: int, method: str) -> jax.Array:
+    return _bank_max(1.0 - images if polarity < 0 else images, kernels, method)
 
 
 def gabor_filter(
@@ -330,10 +388,7 @@ def gabor_filter(
     kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean)
     _check_filter_args(images, kernels, "reflect", method)
 
-    def run(x, k):
-        return _bank_max(1.0 - x if cfg.polarity < 0 else x, k, method)
-
-    return _split_over_devices(run, images, kernels)
+    return _split_over_devices(_oriented_bank_max, (int(cfg.polarity), method), images, kernels)
 
 
 def normalize_response(

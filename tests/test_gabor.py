@@ -269,6 +269,32 @@ def test_zero_border_and_batch_of_two_photographs(photographs):
         assert float(np.abs(out[b] - ref).max()) <= 1e-5
 
 
+def test_frames_in_fft_chunks_with_a_remainder_equal_cv2(photographs):
+    # 4 filters: GaborFftConfig's 8 transforms a call are 2 frames a chunk, so 5 frames are two
+    # chunks and a remainder of one; every frame against cv2.filter2D in float64.
+    from fishtrack.core.config.features import GaborFftConfig
+
+    cfg = BANKS["tuned"]
+    assert gj._frames_per_fft_chunk(cfg.bank_size) == 2 == GaborFftConfig().transforms_per_call // 4
+    img = photographs[(48, 64)]
+    x = np.stack([img, img[::-1], img[:, ::-1], 1.0 - img, np.roll(img, 7, axis=1)])
+    kernels = np.asarray(gj.gabor_bank(cfg))
+    out = np.asarray(gj.filter2d(jnp.asarray(x), jnp.asarray(kernels)))
+    resp = np.asarray(gj.gabor_filter(jnp.asarray(x), cfg))
+    for b in range(len(x)):
+        ref = _cv2_float64(x[b], kernels)
+        assert float(np.abs(out[b] - ref).max()) <= 1e-5, b
+        ref_max = _cv2_float64(1.0 - x[b], kernels).max(axis=0)
+        assert float(np.abs(resp[b] - ref_max).max()) <= 1e-5, b
+
+
+def test_fft_chunk_config_rejects_zero():
+    from fishtrack.core.config.features import GaborFftConfig
+
+    with pytest.raises(ValueError, match="transforms_per_call must be >= 1, got 0"):
+        GaborFftConfig(transforms_per_call=0)
+
+
 @pytest.mark.torch
 @pytest.mark.parametrize("bank", sorted(BANKS))
 @pytest.mark.parametrize("hw", SHAPES)
@@ -337,6 +363,21 @@ _TWO_DEVICES = textwrap.dedent("""
         assert out.sharding.spec[0] == "frames", (name, out.sharding)
         assert len(out.sharding.device_set) == 2, name
         np.testing.assert_allclose(np.asarray(out), np.asarray(ref), atol=1e-6, err_msg=name)
+    # Built once: a second split call is a dispatch of the cached program, not a new trace.
+    misses = gj._split_program.cache_info().misses
+    gj.filter2d(xs, kernels).block_until_ready()
+    gj.gabor_filter(xs, cfg).block_until_ready()
+    assert gj._split_program.cache_info().misses == misses, gj._split_program.cache_info()
+    # Each device filters its own frames: no gather of the batch in the compiled program.
+    prog = gj._split_program(gj._filter2d, ("reflect", "fft"), xs.sharding.mesh, "frames", 1)
+    hlo = prog.lower(xs, kernels).compile().as_text()
+    assert "all-gather" not in hlo and "c64[2," in hlo, hlo[:2000]
+    # The backend's gabor_response splits the same way and gives the one-device result.
+    from fishtrack.backends import get
+    be = get("jax")
+    resp = be.gabor_response(x, cfg)
+    ref = np.asarray(gj.normalize_response(gj.gabor_filter(jnp.asarray(x), cfg))[0])
+    np.testing.assert_allclose(np.asarray(resp[0]), ref, atol=1e-6)
     print("OK")
 """)
 

@@ -23,6 +23,7 @@ from ..equations import THESIS_GRAY_WEIGHTS, THESIS_STRETCH_PERCENTILES
 __all__ = [
     "PreprocessConfig",
     "GaborConfig",
+    "GaborFftConfig",
     "ProjectionConfig",
     "CannyConfig",
     "FeatureConfig",
@@ -152,6 +153,26 @@ class GaborConfig:
     def bank_size(self) -> int:
         """Number of filters in the bank (orientations × periods)."""
         return int(self.n_orientations) * len(self.bank_periods)
+
+
+@dataclass(frozen=True)
+class GaborFftConfig:
+    """How the FFT correlation of a Gabor bank is cut into calls (speed only: outputs equal).
+
+    Attributes:
+        transforms_per_call: inverse FFTs (frame × filter spectra) per call of XLA's CPU FFT;
+            the frames go through in chunks of max(1, this // bank size). ducc transforms the
+            whole call along one axis before the next, so one call over a batch streams every
+            spectrum through memory twice: at 640×480 an inverse cost 2.3–2.9 ms CPU in calls
+            of 8 against 5.5–6.1 ms in one call of 64 (and 2.9–3.3 ms alone;
+            ``fishtrack_jax.gabor._correlate_frames``).
+    """
+
+    transforms_per_call: int = 8
+
+    def __post_init__(self) -> None:
+        if int(self.transforms_per_call) < 1:
+            raise ValueError(f"transforms_per_call must be >= 1, got {self.transforms_per_call}")
 
 
 @dataclass(frozen=True)
