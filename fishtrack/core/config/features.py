@@ -164,8 +164,10 @@ class GaborFftConfig:
             the frames go through in chunks of max(1, this // bank size). ducc transforms the
             whole call along one axis before the next, so one call over a batch streams every
             spectrum through memory twice: at 640×480 an inverse cost 2.3–2.9 ms CPU in calls
-            of 8 against 5.5–6.1 ms in one call of 64 (and 2.9–3.3 ms alone;
-            ``fishtrack_jax.gabor._correlate_frames``).
+            of 8 against 5.5–6.1 ms in one call of 64 (and 2.9–3.3 ms alone); ``filter2d``
+            at batch 8 × 8 filters took 4.2–4.8 ms CPU a (frame, filter) in calls of 8,
+            4.4–4.6 in calls of 16, 6.0–7.2 in 32 and 7.1–7.8 in 64 (one run, interleaved,
+            load 18; ``fishtrack_jax.gabor._correlate_frames``).
     """
 
     transforms_per_call: int = 8
