@@ -27,6 +27,7 @@ import math
 import cv2
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import PartitionSpec
 from jaxtyping import Array, Float
 
@@ -383,12 +384,18 @@ def gabor_filter(
         (B, H, W) float32 raw response (not normalised).
     """
     cfg = config or GaborConfig()
-    if params is None:
-        params = params_from_config(cfg)
+    if params is None:  # the bank is built inside the (split) program: no eager dispatches
+        _check_filter_args(images, np.empty((cfg.bank_size, cfg.ksize, cfg.ksize), np.float32),
+                           "reflect", method)
+        return _split_over_devices(_config_bank_max, (cfg, method), images)
     kernels = gabor_bank(params, cfg.ksize, cfg.zero_mean)
     _check_filter_args(images, kernels, "reflect", method)
-
     return _split_over_devices(_oriented_bank_max, (int(cfg.polarity), method), images, kernels)
+
+
+def _config_bank_max(images, cfg: GaborConfig, method: str) -> jax.Array:
+    kernels = gabor_bank(params_from_config(cfg), cfg.ksize, cfg.zero_mean)
+    return _oriented_bank_max(images, kernels, int(cfg.polarity), method)
 
 
 def normalize_response(
