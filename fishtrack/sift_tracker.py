@@ -36,8 +36,8 @@ from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import WindowDetector
 
-__all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "opencv_sift", "to_gray",
-           "track_sift"]
+__all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "is_ground_pose",
+           "opencv_sift", "to_gray", "track_sift"]
 
 #: Grayscale weights of eq. 2.1.
 GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
@@ -202,7 +202,9 @@ class SiftTracker:
     5. **figure and ground**: the keypoint model is refreshed from keypoints in the new box
        that do *not* move with the camera (matched to the last frame, displacement ≠ the
        homography's); before the fish has moved relative to the background, the centre
-       prior (the ellipse inscribed in the box) alone;
+       prior (the ellipse inscribed in the box) alone; once it has moved off the place a
+       model was taken, a pose whose inliers stayed where the camera carries them is that
+       place's background, not the fish, and is not taken (:func:`is_ground_pose`);
     6. **lost is a state**: a confidence in [0, 1] from the inliers and the correlation,
        decaying while there is no measurement; below ``TrackerConfig.lost_confidence``, or
        with the predicted centre outside the frame, the fish is lost: ``update`` returns
@@ -482,7 +484,7 @@ class SiftTracker:
             # model), and a box set to each raw measurement, refreshed into the next
             # model, ratcheted up to 3–4× the fish in two seconds. A frame measured by its
             # figure motion measures no size at all (it fed back the prediction).
-            if meas["source"] != "figure":
+            if meas["source"] == "keypoints" or (meas["source"] == "appearance" and tc.appearance_measures_size):
                 f.update_log_width(meas["log_w"], meas["log_var"])
             box = _box_at(meas["centre"], f.size)
         # The box's centre (and the refreshed model's) is the measurement, not the
@@ -512,12 +514,14 @@ class SiftTracker:
             near = pred if tc.gate_pose_clusters else None
             self._prune_models(kps, pred, side)
             cur = self._recognise(self.model, kps, exclude=ground, near=near, near_radius=gate)
-            if cur.ok and np.linalg.norm(cur.centre - pred) <= gate:
+            if (cur.ok and np.linalg.norm(cur.centre - pred) <= gate
+                    and not self._ground_pose(cur, self.model, self._model_homography, kps, pred, side)):
                 rec = cur
             if self.initial_model is not self.model and cfg.anchor_min_inliers > 0:
                 anc = self._recognise(self.initial_model, kps, cfg.redetect_max_scale, exclude=ground, near=near,
                                       near_radius=gate)
                 if (anc.ok and np.linalg.norm(anc.centre - pred) <= gate
+                        and not self._ground_pose(anc, self.initial_model, self._anchor_homography, kps, pred, side)
                         and (rec is None or anc.n_inliers >= cfg.anchor_min_inliers)):
                     rec = anc._replace(source="initial")
         if rec is not None:
@@ -539,7 +543,9 @@ class SiftTracker:
                     x, y, bw, bh = self._box
                     c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement
                     c = c + tc.figure_centroid_pull * (fm.centroid - c)
-                    fm = fm._replace(ok=False) if np.linalg.norm(c - pred) > gate else fm
+                    # Innovation gate: the figure measurement must agree with the prediction.
+                    fig_gate = min(gate, tc.figure_gate_sigmas * math.hypot(sd, tc.position_noise_fraction * side))
+                    fm = fm._replace(ok=False) if np.linalg.norm(c - pred) > fig_gate else fm
                     memo["fm_centre"] = c
             memo["fm"] = fm
         fm = memo["fm"]
@@ -632,6 +638,14 @@ class SiftTracker:
             self.model = ground_model_keypoints(self.model, self._model_homography, kps, pred,
                                                 tc.model_ground_min_motion * side, tc.model_ground_px, ratio)
 
+    def _ground_pose(self, rec, model, homography, kps, fish_centre, side: float) -> bool:
+        """:func:`is_ground_pose` with this tracker's settings (False when switched off)."""
+        tc = self.tracker_config
+        if not tc.reject_ground_poses:
+            return False
+        return is_ground_pose(rec, model, homography, kps, fish_centre, tc.model_ground_min_motion * side,
+                              tc.model_ground_px)
+
     def _ground(self, kps) -> np.ndarray | None:
         """(K,) bool: keypoints whose motion since the last frame is the camera's."""
         tc = self.tracker_config
@@ -653,10 +667,17 @@ class SiftTracker:
             return False, None
         kps = self._detector.whole_frame(stretched)
         best = None
+        # Where the fish was last (the coasting filter): a pose that is the rock of a
+        # model's box, carried by the camera, is not the fish coming back.
+        last_seen, side = self._filter.centre, float(max(self._filter.size))
         for model in (self.good_model, self.initial_model):
             if model.size < tc.min_model_keypoints:
                 continue
             r = self._recogniser.recognise(model, kps, None, max_scale=cfg.redetect_max_scale)
+            hom = (self._anchor_homography if model is self.initial_model
+                   else self._model_homography if model is self.model else None)
+            if self._ground_pose(r, model, hom, kps, last_seen, side):
+                continue
             if r.ok and r.n_inliers >= tc.reacquire_min_inliers and (best is None or r.n_inliers > best[0].n_inliers):
                 best = (r, model)
         self._prev_kps, self._kps_homography = kps, np.eye(3)
@@ -763,6 +784,39 @@ def ground_model_keypoints(model: FishModel, homography: np.ndarray | None, kps,
     if not ground.any() or model.size - int(ground.sum()) < 3:
         return model
     return model._replace(valid=model.valid & ~ground)
+
+
+def is_ground_pose(rec: Recognition, model: FishModel, homography: np.ndarray | None, kps, fish_centre,
+                   min_motion_px: float, ground_px: float) -> bool:
+    """Whether a verified pose of ``model`` is the background its box held, not the fish.
+
+    The pose is ground when at least half of its inliers lie within ``ground_px`` of where
+    the camera's motion since the model was taken (``homography``, the model's frame →
+    this one) alone carries their model keypoints, *and* the fish (``fish_centre``: the
+    prediction) lies at least ``min_motion_px`` from the model box's centre carried the
+    same way: the fish has moved off the place where the model was taken, and these
+    matches stayed there. Where the fish has not moved relative to the background (or the
+    motion is unknown) the two cannot be told apart and the pose is not called ground.
+
+    Args:
+        rec: the verified :class:`Recognition` (not ok: False).
+        model: the model it recognised.
+        homography: (3, 3) camera motion from the model's frame, or None (unknown).
+        kps: this frame's keypoints (``rec.match_index`` indexes them).
+        fish_centre: (2,) where the fish is expected, pixels.
+        min_motion_px, ground_px: the two bounds above, pixels.
+    """
+    if not rec.ok or homography is None:
+        return False
+    carried = apply_homography(homography, model.centre[None])[0]
+    if np.linalg.norm(np.asarray(fish_centre, np.float64) - carried) < min_motion_px:
+        return False
+    inl = np.flatnonzero(np.asarray(rec.inliers, bool) & (np.asarray(rec.match_index) >= 0))
+    if len(inl) == 0:
+        return False
+    at = to_numpy(kps.xy).astype(np.float64)[np.asarray(rec.match_index)[inl]]
+    stay = np.linalg.norm(at - apply_homography(homography, model.xy[inl]), axis=1) < ground_px
+    return 2 * int(stay.sum()) >= len(inl)
 
 
 def _chain(cam, homography: np.ndarray | None) -> np.ndarray | None:

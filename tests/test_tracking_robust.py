@@ -583,3 +583,74 @@ def test_model_ground_settings_are_checked():
         TrackerConfig(model_ground_px=0.0)
     with pytest.raises(ValueError, match="model_ground_min_motion"):
         TrackerConfig(model_ground_min_motion=-1.0)
+
+
+# ------------------------------------------------------------------ the poses' figure and ground
+def _pose(model, inlier_slots, n_matches=None):
+    """A verified Recognition of ``model`` whose inliers are ``inlier_slots``, slot i
+    matched to frame keypoint i (as ``_model_and_frame`` lays them out)."""
+    from fishtrack.tracking.recogniser import Recognition
+
+    c = len(model.valid)
+    inl = np.zeros(c, bool)
+    inl[list(inlier_slots)] = True
+    return Recognition(ok=True, box=model.box.copy(), centre=model.centre, centroid=model.centre, point=model.centre,
+                       scale=1.0, log_scale_var=0.01, affine=np.zeros((2, 3)), pose="similarity", source="initial",
+                       n_matches=int(inl.sum()), n_votes=int(inl.sum()), n_inliers=int(inl.sum()), inliers=inl,
+                       match_index=np.where(model.valid, np.arange(c), -1), reason="")
+
+
+def test_a_pose_on_the_background_the_box_held_is_ground():
+    """A pose whose inliers stayed where the camera alone carries them, once the fish has
+    moved away, is the rock (crossing preset's failure); a pose of the keypoints that moved
+    with the fish is not; nothing is called ground before the fish has moved or where the
+    camera's motion is unknown. Exact truth from ``_model_and_frame``."""
+    from fishtrack.sift_tracker import is_ground_pose
+
+    model, kps, hom, truth_ground = _model_and_frame(np.random.default_rng(7))
+    carried = apply_homography(hom, model.centre[None])[0]
+    fish_centre = carried + np.array([25.0, -15.0])
+    rock, fish = np.flatnonzero(truth_ground), np.flatnonzero(model.valid & ~truth_ground)
+    assert is_ground_pose(_pose(model, rock), model, hom, kps, fish_centre, 20.0, 2.0)
+    assert not is_ground_pose(_pose(model, fish), model, hom, kps, fish_centre, 20.0, 2.0)
+    # Half rock or more is ground; a minority of rock inliers is not.
+    assert is_ground_pose(_pose(model, list(rock[:5]) + list(fish[:5])), model, hom, kps, fish_centre, 20.0, 2.0)
+    assert not is_ground_pose(_pose(model, list(rock[:4]) + list(fish[:6])), model, hom, kps, fish_centre, 20.0, 2.0)
+    # The fish has not moved off the model's place (within 20 px): cannot be told.
+    assert not is_ground_pose(_pose(model, rock), model, hom, kps, carried + [10.0, 5.0], 20.0, 2.0)
+    assert not is_ground_pose(_pose(model, rock), model, None, kps, fish_centre, 20.0, 2.0)
+    assert not is_ground_pose(_pose(model, rock)._replace(ok=False), model, hom, kps, fish_centre, 20.0, 2.0)
+
+
+def _shifted(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    m = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(img, m, img.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_figure_motion_bound_follows_the_backgrounds_own_error():
+    """A camera estimate 2 px off (the background moved (2, 0), the homography says it did
+    not): with the fixed 0.75 px bound every point in the box is 'figure' and the box is
+    dragged by the background; the ring's residual raises the bound and no figure motion
+    is reported. A real fish moving 3 px over a still, correctly estimated background is
+    still measured (displacement within 0.3 px of the truth)."""
+    from fishtrack.tracking.figure_flow import figure_motion
+
+    rng = np.random.default_rng(3)
+    bg = cv2.GaussianBlur(rng.uniform(0, 1, (200, 240)).astype(np.float32), (0, 0), 2.0)
+    bg = (bg - bg.min()) / (bg.max() - bg.min())
+    box = (100.0, 80.0, 40.0, 40.0)
+    eye = np.eye(3)
+    fixed = TrackerConfig(figure_ground_factor=0.0)
+    wrong_cam = figure_motion(bg, _shifted(bg, 2.0, 0.0), box, eye, np.zeros(2), fixed)
+    assert wrong_cam.ok and abs(wrong_cam.displacement[0] - 2.0) < 0.3  # the old failure
+    assert not figure_motion(bg, _shifted(bg, 2.0, 0.0), box, eye, np.zeros(2), TrackerConfig()).ok
+    # A fish: a patch of other texture over the box, moved 3 px right; the background still.
+    patch = cv2.GaussianBlur(rng.uniform(0, 1, (60, 60)).astype(np.float32), (0, 0), 1.5)
+    patch = (patch - patch.min()) / (patch.max() - patch.min())
+    prev, cur = bg.copy(), bg.copy()
+    prev[85:115, 105:135] = patch[:30, :30]
+    cur[85:115, 108:138] = patch[:30, :30]
+    fm = figure_motion(prev, cur, box, eye, np.zeros(2), TrackerConfig())
+    assert fm.ok
+    np.testing.assert_allclose(fm.displacement, [3.0, 0.0], atol=0.3)
+

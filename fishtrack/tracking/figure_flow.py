@@ -7,6 +7,9 @@ than ``TrackerConfig.ground_px`` are the figure; among them, the ones moving lik
 fish's predicted own motion (a crossing fish moves otherwise) give its displacement (the
 median) and where its moving part lies (their centroid). Dense where SIFT is sparse: a
 small, smooth fish yields few SIFT keypoints but a dozen trackable corners on its edges.
+Optionally (``TrackerConfig.figure_ground_factor``) corners in a ring around the box
+measure the background's own residual against the homography, and the figure bound rises
+to a multiple of it (strong shake, motion blur).
 """
 
 from __future__ import annotations
@@ -74,29 +77,47 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     a, b = _u8(prev[ry0:ry1, rx0:rx1]), _u8(cur[ry0:ry1, rx0:rx1])
     mask = np.zeros(a.shape, np.uint8)
     cx, cy = x + bw / 2 - rx0, y + bh / 2 - ry0
-    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2)), max(2, int(bh / 2))), 0, 0, 360, 255, -1)
+    grow = cfg.figure_region_grow * side
+    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2 + grow)), max(2, int(bh / 2 + grow))), 0, 0,
+                360, 255, -1)
     # Weak corners too (quality 0.1 %): a pale, smooth fish has none among the rock's strongest.
     pts = cv2.goodFeaturesToTrack(a, cfg.figure_points, 0.001, max(2.0, side / 40), mask=mask, blockSize=3)
     if pts is None or len(pts) < cfg.figure_min_points:
         return none
+    n_box = len(pts)
+    if cfg.figure_ground_factor > 0 and cfg.figure_ring_points > 0:
+        # The ring around the box (the region less the box): the background's own error.
+        ring = np.full(a.shape, 255, np.uint8)
+        gi = int(np.ceil(grow))
+        ring[max(0, y0 - gi - ry0):max(0, y1 + gi - ry0), max(0, x0 - gi - rx0):max(0, x1 + gi - rx0)] = 0
+        rp = cv2.goodFeaturesToTrack(a, cfg.figure_ring_points, 0.01, max(4.0, side / 10), mask=ring, blockSize=3)
+        if rp is not None:
+            pts = np.concatenate([pts, rp.astype(pts.dtype)])
     nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(win, win), maxLevel=3)
     back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(win, win), maxLevel=3)
     offset = np.array([rx0, ry0], np.float64)
     src, dst = pts.reshape(-1, 2).astype(np.float64), nxt.reshape(-1, 2).astype(np.float64)
     good = (st.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (np.linalg.norm(back.reshape(-1, 2) - src, axis=1) < 1.0)
     src, dst = src + offset, dst + offset
+    in_box = np.arange(len(src)) < n_box
+    ring_ok = good & ~in_box
+    good = good & in_box
+    bound = cfg.ground_px
+    if ring_ok.sum() >= cfg.figure_min_points:
+        ring_own = np.linalg.norm(dst[ring_ok] - apply_homography(homography, src[ring_ok]), axis=1)
+        bound = max(bound, cfg.figure_ground_factor * float(np.percentile(ring_own, 75)))
     src, dst = src[good], dst[good]
     if len(src) < cfg.figure_min_points:
         return none
     cam = apply_homography(homography, src)
     own = dst - cam  # each point's motion relative to the background
-    figure = np.linalg.norm(own, axis=1) > cfg.ground_px
+    figure = np.linalg.norm(own, axis=1) > bound
     if figure.sum() < cfg.figure_min_points:
         return none._replace(n_figure=int(figure.sum()), n_points=len(src))
     # The fish's own cluster: nearest the predicted own motion (a crossing fish or the
     # trailing edge of the background's parallax moves otherwise).
     fo = own[figure]
-    tol = max(cfg.figure_agree_fraction * side, 2.0 * cfg.ground_px)
+    tol = max(cfg.figure_agree_fraction * side, 2.0 * bound)
     pred = np.asarray(predicted_own, np.float64)
     near = np.linalg.norm(fo - pred, axis=1) < tol
     if near.sum() < cfg.figure_min_points:

@@ -196,6 +196,12 @@ class TrackerConfig:
     #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
     #: scale, which mismatches spread over the search window bias above 1.
     scale_from_keypoint_sizes: bool = True
+    #: ... and a frame measured by the template alone measures no size either (False): the
+    #: template is refreshed from each reported box and its best scale came out below 1
+    #: frame after frame, so the box shrank with it (real track 4 with the models' ground
+    #: pruning on: 34 → 6 px in 100 frames of a 45–100 px fish, then lost); True: the
+    #: template's scale feeds the size filter as before.
+    appearance_measures_size: bool = False
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
@@ -242,6 +248,22 @@ class TrackerConfig:
     #: homography chained over the frames since the model was taken errs more than one
     #: step's ``ground_px``).
     model_ground_px: float = 2.0
+    #: Figure and ground of each *pose* (on by default): a verified pose (of the anchor,
+    #: the refreshed model, or a re-acquisition) at least half of whose inliers lie within
+    #: ``model_ground_px`` of where the camera's motion alone carries their model
+    #: keypoints, while the fish's predicted centre lies at least
+    #: ``model_ground_min_motion`` of the box side from the model box's camera-carried
+    #: centre, is the rock the model's box held, not the fish: it is not taken. Unlike
+    #: ``prune_ground_model`` no keypoint leaves a model (pruned models of 3–5 keypoints
+    #: measured the scale from 3 inliers, and the box shrank from 34 to 6 px on real track
+    #: 4, which then drifted off at frame 268). On the presets' tuning seed 0 the anchor's
+    #: rock took ``aquarium_crossing`` at frame 16 and kept it to the end; with this on it
+    #: is rejected there, but the refreshed model had already taken the rock where the
+    #: box lagged the fish, so the score stays 0.13. Off by default: tried, it keeps real
+    #: track 4 (1.00) but is worse on the tuning seed (``aquarium_pan`` 0.28 → 0.23 centre
+    #: inside and lost said 0.44 → 0.00; ``seagrass_approach`` 1.00 → 0.87; the other two
+    #: unchanged) (docs/tracking.md).
+    reject_ground_poses: bool = False
     #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
     #: differs from the camera-warped previous frame by more than 3× the box corners'
     #: median difference (the background's noise and warp error) and at least this much
@@ -260,6 +282,31 @@ class TrackerConfig:
     #: Each figure measurement pulls the box centre this far towards the figure points'
     #: centroid (re-centres a box that lags behind the moving fish).
     figure_centroid_pull: float = 0.3
+    #: The background's own error sets the figure bound: corners in the ring around the
+    #: box are followed too, and a point in the box counts as figure only where its motion
+    #: relative to the camera exceeds this many times the ring's 75th-percentile residual
+    #: (and ``ground_px``). Under strong shake and motion blur the background's residual
+    #: against the homography reaches 1–2 px, and at a fixed 0.75 px the rock in the box
+    #: moved the box (``handheld_shake``, seed 0: right and up from frame 1 while the fish
+    #: swam left and down); a still camera's ring residual (~0.1–0.2 px) leaves the bound
+    #: at ``ground_px``. Off (0) by default: tried, on the presets' seed 0 it left
+    #: ``handheld_shake`` as it was (0.19 centre inside: its ring residual stayed below
+    #: the bound there) and on real track 4 it lost the fish (1.00 → 0.58): where the box
+    #: is smaller than the fish (34 px on a 45–100 px fish) the ring holds the fish itself,
+    #: and the bound rose above its motion.
+    figure_ground_factor: float = 0.0
+    #: The figure points are sought in the box's inscribed ellipse with each semi-axis
+    #: grown by this fraction of the box side (the camera fit leaves out the box grown by
+    #: ``camera_exclude_margin``): a turning fish leaves a box that keeps its first shape,
+    #: and the part of it inside the ellipse alone (the swinging tail) moves unlike its body.
+    figure_region_grow: float = 0.0
+    #: Corners followed in that ring (a fraction of ``figure_points``' cost).
+    figure_ring_points: int = 60
+    #: A figure measurement is taken only within this many standard deviations of the
+    #: prediction (its innovation against the filter's position sd and the measurement's),
+    #: a tighter gate than the keypoint poses' (their own verification stands behind
+    #: them); inf: only the poses' gate.
+    figure_gate_sigmas: float = 3.0
 
     # ---- the fish's own motion (filter in the camera-compensated frame)
     #: Process noise of the fish's own velocity per frame, as a fraction of its box side
