@@ -77,10 +77,10 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The models' figure and ground on (TrackerConfig.prune_ground_model; off by default:
     # it lost real track 4).
     "sift_cv_k3_ground": (lambda: _sift("opencv", keypoint_interval=3, prune_ground_model=True), "rgb"),
-    # The previous default (before this round's innovation gate of the figure motion and
-    # template-only frames measuring no size): the same figures as then, bit for bit.
-    "sift_cv_k3_prev": (lambda: _sift("opencv", keypoint_interval=3, appearance_measures_size=True,
-                                      figure_gate_sigmas=float("inf")), "rgb"),
+    # Figure motion gated by its innovation (3 sd) and template-only frames measuring no
+    # size (tried and judged 2026-12-21, not taken: docs/tracking.md).
+    "sift_cv_k3_gate_nosize": (lambda: _sift("opencv", keypoint_interval=3, appearance_measures_size=False,
+                                             figure_gate_sigmas=3.0), "rgb"),
     # The poses' figure and ground on (TrackerConfig.reject_ground_poses; off by default).
     "sift_cv_k3_ground_poses": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
@@ -91,7 +91,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
-            "sift_cv_k3_prev", "sift_cv_k3_ground_poses")
+            "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses")
 
 
 def environment() -> dict[str, Any]:

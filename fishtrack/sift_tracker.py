@@ -544,7 +544,9 @@ class SiftTracker:
                     c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement
                     c = c + tc.figure_centroid_pull * (fm.centroid - c)
                     # Innovation gate: the figure measurement must agree with the prediction.
-                    fig_gate = min(gate, tc.figure_gate_sigmas * math.hypot(sd, tc.position_noise_fraction * side))
+                    fig_gate = gate
+                    if math.isfinite(tc.figure_gate_sigmas):
+                        fig_gate = min(gate, tc.figure_gate_sigmas * math.hypot(sd, tc.position_noise_fraction * side))
                     fm = fm._replace(ok=False) if np.linalg.norm(c - pred) > fig_gate else fm
                     memo["fm_centre"] = c
             memo["fm"] = fm

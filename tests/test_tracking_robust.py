@@ -578,6 +578,13 @@ def test_model_keeps_only_keypoints_that_left_the_background():
     assert ground_model_keypoints(few, hom2, kps2, fish_centre, 0.0, 2.0, 0.8) is few
 
 
+def test_figure_settings_are_checked():
+    with pytest.raises(ValueError, match="figure_gate_sigmas > 0, got 0.0, 60, -1.0"):
+        TrackerConfig(figure_gate_sigmas=-1.0)
+    with pytest.raises(ValueError, match="figure_ground_factor and figure_ring_points must be >= 0"):
+        TrackerConfig(figure_ground_factor=-1.0)
+
+
 def test_model_ground_settings_are_checked():
     with pytest.raises(ValueError, match="model_ground_min_motion must be >= 0 and model_ground_px > 0"):
         TrackerConfig(model_ground_px=0.0)
@@ -628,10 +635,10 @@ def _shifted(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
 
 
 def test_figure_motion_bound_follows_the_backgrounds_own_error():
-    """A camera estimate 2 px off (the background moved (2, 0), the homography says it did
-    not): with the fixed 0.75 px bound every point in the box is 'figure' and the box is
-    dragged by the background; the ring's residual raises the bound and no figure motion
-    is reported. A real fish moving 3 px over a still, correctly estimated background is
+    """``figure_ground_factor`` (off by default): a camera estimate 2 px off (the background
+    moved (2, 0), the homography says it did not): with the fixed 0.75 px bound every point
+    in the box is 'figure' and the box is dragged by the background; the ring's residual
+    raises the bound and no figure motion is reported. A real fish moving 3 px over a still, correctly estimated background is
     still measured (displacement within 0.3 px of the truth)."""
     from fishtrack.tracking.figure_flow import figure_motion
 
@@ -643,14 +650,15 @@ def test_figure_motion_bound_follows_the_backgrounds_own_error():
     fixed = TrackerConfig(figure_ground_factor=0.0)
     wrong_cam = figure_motion(bg, _shifted(bg, 2.0, 0.0), box, eye, np.zeros(2), fixed)
     assert wrong_cam.ok and abs(wrong_cam.displacement[0] - 2.0) < 0.3  # the old failure
-    assert not figure_motion(bg, _shifted(bg, 2.0, 0.0), box, eye, np.zeros(2), TrackerConfig()).ok
+    ring = TrackerConfig(figure_ground_factor=3.0)  # off by default (docs/tracking.md)
+    assert not figure_motion(bg, _shifted(bg, 2.0, 0.0), box, eye, np.zeros(2), ring).ok
     # A fish: a patch of other texture over the box, moved 3 px right; the background still.
     patch = cv2.GaussianBlur(rng.uniform(0, 1, (60, 60)).astype(np.float32), (0, 0), 1.5)
     patch = (patch - patch.min()) / (patch.max() - patch.min())
     prev, cur = bg.copy(), bg.copy()
     prev[85:115, 105:135] = patch[:30, :30]
     cur[85:115, 108:138] = patch[:30, :30]
-    fm = figure_motion(prev, cur, box, eye, np.zeros(2), TrackerConfig())
+    fm = figure_motion(prev, cur, box, eye, np.zeros(2), ring)
     assert fm.ok
     np.testing.assert_allclose(fm.displacement, [3.0, 0.0], atol=0.3)
 

@@ -77,9 +77,7 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     a, b = _u8(prev[ry0:ry1, rx0:rx1]), _u8(cur[ry0:ry1, rx0:rx1])
     mask = np.zeros(a.shape, np.uint8)
     cx, cy = x + bw / 2 - rx0, y + bh / 2 - ry0
-    grow = cfg.figure_region_grow * side
-    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2 + grow)), max(2, int(bh / 2 + grow))), 0, 0,
-                360, 255, -1)
+    cv2.ellipse(mask, (int(round(cx)), int(round(cy))), (max(2, int(bw / 2)), max(2, int(bh / 2))), 0, 0, 360, 255, -1)
     # Weak corners too (quality 0.1 %): a pale, smooth fish has none among the rock's strongest.
     pts = cv2.goodFeaturesToTrack(a, cfg.figure_points, 0.001, max(2.0, side / 40), mask=mask, blockSize=3)
     if pts is None or len(pts) < cfg.figure_min_points:
@@ -88,8 +86,7 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     if cfg.figure_ground_factor > 0 and cfg.figure_ring_points > 0:
         # The ring around the box (the region less the box): the background's own error.
         ring = np.full(a.shape, 255, np.uint8)
-        gi = int(np.ceil(grow))
-        ring[max(0, y0 - gi - ry0):max(0, y1 + gi - ry0), max(0, x0 - gi - rx0):max(0, x1 + gi - rx0)] = 0
+        ring[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] = 0
         rp = cv2.goodFeaturesToTrack(a, cfg.figure_ring_points, 0.01, max(4.0, side / 10), mask=ring, blockSize=3)
         if rp is not None:
             pts = np.concatenate([pts, rp.astype(pts.dtype)])

@@ -196,12 +196,13 @@ class TrackerConfig:
     #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
     #: scale, which mismatches spread over the search window bias above 1.
     scale_from_keypoint_sizes: bool = True
-    #: ... and a frame measured by the template alone measures no size either (False): the
+    #: ... and whether a frame measured by the template alone measures the size (False: the
     #: template is refreshed from each reported box and its best scale came out below 1
     #: frame after frame, so the box shrank with it (real track 4 with the models' ground
     #: pruning on: 34 → 6 px in 100 frames of a 45–100 px fish, then lost); True: the
-    #: template's scale feeds the size filter as before.
-    appearance_measures_size: bool = False
+    #: template's scale feeds the size filter (the default: tried and judged with
+    #: ``figure_gate_sigmas=3``, not taken, see there).
+    appearance_measures_size: bool = True
     #: Whole-frame search (re-acquisition): the frame is cut into square tiles of this
     #: side, detected in one batched call, each with its own budget (a per-region budget:
     #: no region of the frame can starve the others).
@@ -295,18 +296,17 @@ class TrackerConfig:
     #: is smaller than the fish (34 px on a 45–100 px fish) the ring holds the fish itself,
     #: and the bound rose above its motion.
     figure_ground_factor: float = 0.0
-    #: The figure points are sought in the box's inscribed ellipse with each semi-axis
-    #: grown by this fraction of the box side (the camera fit leaves out the box grown by
-    #: ``camera_exclude_margin``): a turning fish leaves a box that keeps its first shape,
-    #: and the part of it inside the ellipse alone (the swinging tail) moves unlike its body.
-    figure_region_grow: float = 0.0
     #: Corners followed in that ring (a fraction of ``figure_points``' cost).
     figure_ring_points: int = 60
     #: A figure measurement is taken only within this many standard deviations of the
     #: prediction (its innovation against the filter's position sd and the measurement's),
     #: a tighter gate than the keypoint poses' (their own verification stands behind
-    #: them); inf: only the poses' gate.
-    figure_gate_sigmas: float = 3.0
+    #: them); inf (the default): only the poses' gate. Tried at 3 with
+    #: ``appearance_measures_size=False`` and judged (2026-12-21, docs/tracking.md): real
+    #: track 1 0.66 → 0.68, tracks 2–4 kept, but track 5 said lost in 0.10 of its
+    #: out-of-view frames (0.14 before), ``seagrass_approach`` seed 1 0.93 (1.00) and
+    #: ``aquarium_pan`` seed 2 0.13 / 0.03 (0.15 / 0.13): not taken.
+    figure_gate_sigmas: float = float("inf")
 
     # ---- the fish's own motion (filter in the camera-compensated frame)
     #: Process noise of the fish's own velocity per frame, as a fraction of its box side
@@ -376,6 +376,9 @@ class TrackerConfig:
         if self.model_ground_min_motion < 0 or self.model_ground_px <= 0:
             raise ValueError(f"model_ground_min_motion must be >= 0 and model_ground_px > 0, got "
                              f"{self.model_ground_min_motion}, {self.model_ground_px}")
+        if self.figure_ground_factor < 0 or self.figure_ring_points < 0 or not self.figure_gate_sigmas > 0:
+            raise ValueError(f"figure_ground_factor and figure_ring_points must be >= 0 and figure_gate_sigmas > 0, "
+                             f"got {self.figure_ground_factor}, {self.figure_ring_points}, {self.figure_gate_sigmas}")
         if not self.window_sides or any(s < 32 for s in self.window_sides) or list(self.window_sides) != sorted(self.window_sides):
             raise ValueError(f"window_sides must be increasing sides >= 32, got {self.window_sides}")
         if not 0.0 < self.template_rate <= 1.0:
