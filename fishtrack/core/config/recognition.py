@@ -292,7 +292,8 @@ class TrackerConfig:
     #: swam left and down); a still camera's ring residual (~0.1–0.2 px) leaves the bound
     #: at ``ground_px``. Off (0) by default: tried, on the presets' seed 0 it left
     #: ``handheld_shake`` as it was (0.19 centre inside: its ring residual stayed below
-    #: the bound there) and on real track 4 it lost the fish (1.00 → 0.58): where the box
+    #: the bound there) and on real track 4 it lost the fish (1.00 → 0.58, run with the
+    #: innovation gate and ground poses on, which without it kept 1.00): where the box
     #: is smaller than the fish (34 px on a 45–100 px fish) the ring holds the fish itself,
     #: and the bound rose above its motion.
     figure_ground_factor: float = 0.0
