@@ -286,11 +286,11 @@ class TrackerConfig:
     #: The background's own error sets the figure bound: corners in the ring around the
     #: box are followed too, and a point in the box counts as figure only where its motion
     #: relative to the camera exceeds this many times the ring's 75th-percentile residual
-    #: (and ``ground_px``). Under strong shake and motion blur the background's residual
-    #: against the homography reaches 1–2 px, and at a fixed 0.75 px the rock in the box
-    #: moved the box (``handheld_shake``, seed 0: right and up from frame 1 while the fish
-    #: swam left and down); a still camera's ring residual (~0.1–0.2 px) leaves the bound
-    #: at ``ground_px``. Off (0) by default: tried, on the presets' seed 0 it left
+    #: (and ``ground_px``). Meant for strong shake and motion blur, where the background's
+    #: residual against the homography could pass 0.75 px and make rock "figure" (on
+    #: ``handheld_shake`` seed 0 the figure motion moved the box right and up from frame 1
+    #: while the fish swam left and down); where the ring's residual is small the bound
+    #: stays ``ground_px``. Off (0) by default: tried, on the presets' seed 0 it left
     #: ``handheld_shake`` as it was (0.19 centre inside: its ring residual stayed below
     #: the bound there) and on real track 4 it lost the fish (1.00 → 0.58, run with the
     #: innovation gate and ground poses on, which without it kept 1.00): where the box
