@@ -255,6 +255,8 @@ class SiftTracker:
         self.tracker_config = tracker_config or TrackerConfig()
         self._recogniser = Recogniser(backend, config)
         self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config)
+        # The backend's own detector compiles per shape (JAX); OpenCV's and a callable do not.
+        self._compiled_detector = detector is None and backend == "jax"
         self.backend = backend
         self.max_keypoints = max_keypoints
         self.state: str | None = None
@@ -319,6 +321,7 @@ class SiftTracker:
             point = np.asarray(point, np.float64).reshape(-1)
             if point.shape != (2,) or not np.all(np.isfinite(point)):
                 raise ValueError(f"point must be a finite (x, y), got {point!r}")
+        self._prepare_shapes(gray.shape)
         stretched = self._stretch(gray)
         side = max(b[2], b[3])
         win = self._detector.plan((cx, cy), tc.window_factor * side)
@@ -599,6 +602,17 @@ class SiftTracker:
         if kps is not None:
             self._prev_kps, self._kps_homography = kps, np.eye(3)
 
+    def _prepare_shapes(self, shape) -> None:
+        """Fixed shapes: the recognition step's frame keypoints padded to a few capacities,
+        and (``precompile_shapes``) every shape compiled now, once per process."""
+        tc = self.tracker_config
+        buckets = self._detector.keypoint_buckets(shape)
+        self._recogniser.frame_capacities = buckets
+        if tc.precompile_shapes:
+            if self._compiled_detector:
+                self._detector.warm_up(shape)
+            self._recogniser.precompile(_model_capacities(self.config), buckets)
+
     def _model_from(self, kps, box, exclude, point=None) -> FishModel:
         """The model from the keypoints in ``box``'s ellipse (``exclude`` left out); its
         capacity the next power of two holding them all (at least ``model_capacity``, at
@@ -607,9 +621,8 @@ class SiftTracker:
         sel = kps.valid if exclude is None else kps.valid & ~exclude
         region = keypoints_in_ellipse if cfg.model_region == "ellipse" else keypoints_in_box
         n = int(region(kps.xy, sel, box).sum())
-        cap = cfg.model_capacity
-        while cap < n and cap < 4 * cfg.model_capacity:
-            cap *= 2
+        caps = _model_capacities(cfg)
+        cap = next((c for c in caps if c >= n), caps[-1])
         return FishModel.from_keypoints(kps, box, cap, cfg.model_region, exclude=exclude, point=point)
 
     def _prune_models(self, kps, pred, side: float) -> None:
@@ -718,6 +731,19 @@ class SiftTracker:
         c = (x + w / 2 - 0.5, y + h / 2 - 0.5)
         k = w / self.initial_model.box[2]
         return (float(c[0] + k * self._point_offset[0]), float(c[1] + k * self._point_offset[1]))
+
+
+#: A model's capacity grows (doubling) with its keypoint count up to this × ``model_capacity``.
+MODEL_CAPACITY_GROWTH = 4
+
+
+def _model_capacities(cfg: RecognitionConfig) -> tuple[int, ...]:
+    """The model capacities :meth:`SiftTracker._model_from` uses: ``model_capacity`` doubled
+    up to ``MODEL_CAPACITY_GROWTH`` × it (fixed shapes, one per power of two)."""
+    caps = [cfg.model_capacity]
+    while caps[-1] < MODEL_CAPACITY_GROWTH * cfg.model_capacity:
+        caps.append(caps[-1] * 2)
+    return tuple(caps)
 
 
 def _ratio_match(a, b, ratio: float):

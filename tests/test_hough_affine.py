@@ -282,3 +282,105 @@ def test_bad_arguments_raise_in_both_twins():
         with pytest.raises(ValueError, match="M >= 1"):
             fn(**{k: (v[:0] if v.ndim else v) for k, v in args.items() if k != "model_centre"},
                model_centre=args["model_centre"])
+
+
+# ---- the pose op as two compiled programs; padded frames (fixed shapes for the tracker)
+
+def _pose_scene(rng, n_model=64, n_frame=96, n_true=30):
+    """A model of ``n_model`` keypoints and a frame whose first ``n_true`` keypoints are the
+    model's first ones under a known similarity (descriptors slightly perturbed), the rest
+    random: matches, clusters and affine fits are all non-trivial."""
+    matrix = _similarity(0.4, 1.3, (40.0, -15.0))
+    d = rng.normal(size=(n_model, 128))
+    m_desc = d / np.linalg.norm(d, axis=1, keepdims=True)
+    m_xy = rng.uniform([100, 80], [160, 120], size=(n_model, 2))
+    m_scale = rng.uniform(1.5, 4.0, size=n_model)
+    m_angle = rng.uniform(-np.pi, np.pi, size=n_model)
+    f = rng.normal(size=(n_frame, 128))
+    f[:n_true] = m_desc[:n_true] + 0.05 * rng.normal(size=(n_true, 128))
+    f_desc = f / np.linalg.norm(f, axis=1, keepdims=True)
+    f_xy = rng.uniform([0, 0], [320, 240], size=(n_frame, 2))
+    f_xy[:n_true] = m_xy[:n_true] @ matrix[:, :2].T + matrix[:, 2] + 0.3 * rng.normal(size=(n_true, 2))
+    f_scale = rng.uniform(1.0, 8.0, size=n_frame)
+    f_scale[:n_true] = 1.3 * m_scale[:n_true]
+    f_angle = rng.uniform(-np.pi, np.pi, size=n_frame)
+    f_angle[:n_true] = m_angle[:n_true] + 0.4
+    m_valid = np.ones(n_model, bool)
+    m_valid[-5:] = False
+    f_valid = np.ones(n_frame, bool)
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    model = (f32(m_xy), f32(m_scale), f32(m_angle), f32(m_desc), m_valid)
+    frame = [f32(f_xy), f32(f_scale), f32(f_angle), f32(f_desc), f_valid]
+    return model, frame
+
+
+_POSE_FLOATS = (np.float32([130.0, 100.0]), np.float32(60.0), np.float32(3.0), np.float32(0.8), np.float32(1.0),
+                np.float32(0.25))
+_POSE_STATIC = dict(mutual=False, orientation_bins=12, min_votes=3, max_iter=8, min_inliers=3, n_clusters=3)
+
+
+def _pad_frame(frame, cap):
+    k = len(frame[4])
+    n = cap - k
+    return [np.concatenate([frame[0], np.zeros((n, 2), np.float32)]),
+            np.concatenate([frame[1], np.ones(n, np.float32)]),
+            np.concatenate([frame[2], np.zeros(n, np.float32)]),
+            np.concatenate([frame[3], np.zeros((n, 128), np.float32)]),
+            np.concatenate([frame[4], np.zeros(n, bool)])]
+
+
+def _assert_same(a, b):
+    for name, x, y in zip(a._fields, a, b):
+        assert np.array_equal(np.asarray(x), np.asarray(y)), f"{name} differs"
+
+
+def test_two_program_pose_op_equals_the_fused_program_bit_for_bit():
+    import functools
+
+    import jax
+
+    from fishtrack.core.types import PoseCandidates
+    from fishtrack_jax.affine import fit_affine
+    from fishtrack_jax.matching import match_descriptors
+    from fishtrack_jax.pose import pose_candidates
+
+    @functools.partial(jax.jit, static_argnames=tuple(_POSE_STATIC))
+    def fused(m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid, centre, size,
+              tol, ratio, sbo, lbf, *, mutual, orientation_bins, min_votes, max_iter, min_inliers, n_clusters):
+        # The single program pose_candidates was until the split (same operations).
+        m = match_descriptors(m_desc, m_valid, f_desc, f_valid, ratio, mutual=mutual)
+        idx = jnp.clip(m.index, 0, None)
+        c = hj.hough_clusters(m_xy, m_scale, m_angle, f_xy[idx], f_scale[idx], f_angle[idx], m.valid, centre,
+                              size, n_clusters=n_clusters, orientation_bins=orientation_bins,
+                              scale_bin_octaves=sbo, location_bin_fraction=lbf, min_votes=min_votes)
+        fits = jax.vmap(lambda seed: fit_affine(m_xy, f_xy[idx], seed, m.valid, tol, max_iter=max_iter,
+                                                min_inliers=min_inliers))(c.members)
+        return PoseCandidates(m.index, m.valid, c.votes, c.ok, c.members, fits.matrix, fits.inliers,
+                              fits.n_inliers, fits.ok)
+
+    for seed in range(3):
+        model, frame = _pose_scene(np.random.default_rng(seed))
+        split = pose_candidates(*model, *frame, *_POSE_FLOATS, **_POSE_STATIC)
+        assert bool(np.asarray(split.fit_ok)[0]) and int(np.asarray(split.n_inliers)[0]) >= 20
+        _assert_same(split, fused(*model, *frame, *_POSE_FLOATS, **_POSE_STATIC))
+
+
+@pytest.mark.parametrize("cap", [97, 544, 2112])
+def test_padding_the_frame_with_invalid_keypoints_changes_no_output(cap):
+    from fishtrack_jax.pose import pose_candidates
+
+    model, frame = _pose_scene(np.random.default_rng(7))
+    plain = pose_candidates(*model, *frame, *_POSE_FLOATS, **_POSE_STATIC)
+    assert int(np.asarray(plain.n_inliers)[0]) >= 20
+    _assert_same(plain, pose_candidates(*model, *_pad_frame(frame, cap), *_POSE_FLOATS, **_POSE_STATIC))
+
+
+@pytest.mark.torch
+def test_padding_the_frame_changes_no_output_in_torch_either():
+    tp = torch_module("fishtrack_torch.pose")
+    model, frame = _pose_scene(np.random.default_rng(7))
+    t = lambda a: torch.from_numpy(np.asarray(a))  # noqa: E731
+    floats = [t(_POSE_FLOATS[0])] + [float(v) for v in _POSE_FLOATS[1:]]
+    plain = tp.pose_candidates(*map(t, model), *map(t, frame), *floats, **_POSE_STATIC)
+    padded = tp.pose_candidates(*map(t, model), *map(t, _pad_frame(frame, 544)), *floats, **_POSE_STATIC)
+    _assert_same(plain, padded)

@@ -152,7 +152,49 @@ class Recogniser:
         # (pixels per frame; None after a failure), for the background rejection.
         self._prev: tuple[Any, np.ndarray] | None = None
         self._velocity: np.ndarray | None = None
+        #: Keypoint counts the pose op's frame side is padded up to (the smallest one that
+        #: holds a frame's keypoints; empty: no padding): fixed shapes for a compiled
+        #: backend (``SiftTracker`` sets them from its search windows).
+        self.frame_capacities: tuple[int, ...] = ()
         self._reset_motion()
+
+    def _padded(self, frame: _FrameView) -> _FrameView:
+        """``frame`` padded with invalid keypoints up to the first of :attr:`frame_capacities`
+        that holds it. No result changes: the matcher's distances to invalid keypoints are
+        +inf before its arg-min, and a match's index points into the real keypoints."""
+        k = len(frame.valid)
+        cap = next((c for c in self.frame_capacities if c >= k), k)
+        if cap == k:
+            return frame
+        n = cap - k
+        return _FrameView(np.concatenate([frame.xy, np.zeros((n, 2), np.float32)]),
+                          np.concatenate([frame.scale, np.ones(n, np.float32)]),
+                          np.concatenate([frame.angle, np.zeros(n, np.float32)]),
+                          np.concatenate([frame.descriptors, np.zeros((n, frame.descriptors.shape[1]), np.float32)]),
+                          np.concatenate([frame.valid, np.zeros(n, bool)]))
+
+    def precompile(self, model_capacities, frame_capacities, descriptor_length: int = 128) -> int:
+        """Run the pose op once on empty keypoints of every (model capacity, frame capacity)
+        pair, so that a compiled backend (JAX) compiles them here and no later frame does;
+        once per process and setting (a second tracker's call costs nothing). A backend that
+        does not compile (torch) runs nothing. Returns the number of pairs run now."""
+        if self.backend != "jax":
+            return 0
+        cfg, n = self.config, 0
+        for c in model_capacities:
+            model = FishModel(np.zeros((c, 2), np.float32), np.ones(c, np.float32), np.zeros(c, np.float32),
+                              np.zeros((c, descriptor_length), np.float32), np.zeros(c, bool),
+                              np.array([0.0, 0.0, 1.0, 1.0]), np.zeros(2))
+            for k in frame_capacities:
+                key = (id(self.ops), cfg, int(c), int(k), int(descriptor_length))
+                if key in _PRECOMPILED:
+                    continue
+                frame = _FrameView(np.zeros((k, 2), np.float32), np.ones(k, np.float32), np.zeros(k, np.float32),
+                                   np.zeros((k, descriptor_length), np.float32), np.zeros(k, bool))
+                self.ops.pose_candidates(model, frame, np.zeros(2, np.float32), 1.0, 1.0, cfg)
+                _PRECOMPILED.add(key)
+                n += 1
+        return n
 
     def _reset_motion(self) -> None:
         # Frame counter since init, the frame of the last success, the reference point's
@@ -263,7 +305,8 @@ class Recogniser:
         frame = _FrameView(f_xy, to_numpy(keypoints.scale).astype(np.float32),
                            to_numpy(keypoints.angle).astype(np.float32),
                            to_numpy(keypoints.descriptors).astype(np.float32), f_valid)
-        cand = self.ops.pose_candidates(model, frame, model.centre.astype(np.float32), float(size), float(tol), cfg)
+        cand = self.ops.pose_candidates(model, self._padded(frame), model.centre.astype(np.float32), float(size),
+                                        float(tol), cfg)
         fx = f_xy[np.clip(cand.index, 0, None)].astype(np.float64)
         near = None if near is None else np.asarray(near, np.float64).reshape(2)
         chosen, why, k = self._select_pose(model, fx, cand, tol, near, float(near_radius))
@@ -469,6 +512,10 @@ class Recogniser:
             return None
         return ok & (np.linalg.norm(disp - bg, axis=1) < sep / 2)
 
+
+#: (backend object, config, model capacity, frame capacity, descriptor length) of every pose
+#: op shape :meth:`Recogniser.precompile` has run in this process.
+_PRECOMPILED: set[tuple] = set()
 
 #: Background keypoints are those outside the previous box grown by this fraction of its
 #: size on each side (so the fish's own edge keypoints do not count as background).

@@ -118,10 +118,10 @@ class WindowDetector:
         out = _unpack(kps, 0, win)
         return out._replace(valid=out.valid & _inside(out.xy, gray.shape))
 
-    def whole_frame(self, gray: np.ndarray) -> FrameKeypoints:
-        """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call."""
+    def _tiles(self, shape) -> tuple[list[SearchWindow], list[tuple[float, float, float, float]]]:
+        """The whole frame's tiles and the core (x lo, x hi, y lo, y hi) each keeps."""
         t = self.config.tile_side
-        h, w = gray.shape
+        h, w = shape
         # Tiles overlap by a margin so keypoints near a tile's edge keep their full
         # descriptor support in the neighbour tile.
         margin = t // 8
@@ -144,6 +144,11 @@ class WindowDetector:
             for x, (xlo, xhi) in zip(xs, cores(xs)):
                 wins.append(SearchWindow(x, y, t, 1.0))
                 bounds.append((xlo, xhi, ylo, yhi))
+        return wins, bounds
+
+    def whole_frame(self, gray: np.ndarray) -> FrameKeypoints:
+        """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call."""
+        wins, bounds = self._tiles(gray.shape)
         kps = self._detect(np.stack([self._crop(gray, wnd) for wnd in wins]), self.config.tile_capacity)
         parts = []
         for i, (wnd, (xlo, xhi, ylo, yhi)) in enumerate(zip(wins, bounds)):
@@ -151,6 +156,34 @@ class WindowDetector:
             core = (p.xy[:, 0] >= xlo) & (p.xy[:, 0] < xhi) & (p.xy[:, 1] >= ylo) & (p.xy[:, 1] < yhi)
             parts.append(p._replace(valid=p.valid & core & _inside(p.xy, gray.shape)))
         return concat_keypoints(parts)
+
+    # ------------------------------------------------------------------ fixed shapes
+    def whole_frame_capacity(self, shape) -> int:
+        """Keypoints :meth:`whole_frame` returns for a frame of ``shape`` (H, W)."""
+        return len(self._tiles(shape)[0]) * self.config.tile_capacity
+
+    def keypoint_buckets(self, shape) -> tuple[int, ...]:
+        """The few keypoint counts the recognition step is compiled for, frames of ``shape``.
+
+        A window's capacity follows its side (six sides: six counts) and the whole frame's
+        its tile count; each is padded (``valid`` False) up to the capacity of the first of
+        ``TrackerConfig.keypoint_bucket_sides`` that holds it, else kept as it is. Padding
+        changes no result (the matcher never takes an invalid keypoint), only how many
+        shapes a compiled backend meets."""
+        buckets = sorted({self.capacity(s) for s in self.config.keypoint_bucket_sides})
+        counts = {self.capacity(s) for s in self.config.window_sides} | {self.whole_frame_capacity(shape)}
+        return tuple(sorted({next((b for b in buckets if b >= k), k) for k in counts}))
+
+    def warm_up(self, shape) -> int:
+        """Run the detector once on blank crops of every window side and on the whole
+        frame's tile batch (a compiled detector compiles each shape here, not on a later
+        frame). Returns the number of shapes run."""
+        wins, _ = self._tiles(shape)
+        for side in self.config.window_sides:
+            self._detect(np.zeros((1, side, side), np.float32), self.capacity(side))
+        t = self.config.tile_side
+        self._detect(np.zeros((len(wins), t, t), np.float32), self.config.tile_capacity)
+        return len(self.config.window_sides) + 1
 
 
 def _inside(xy: np.ndarray, shape) -> np.ndarray:

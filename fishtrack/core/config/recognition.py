@@ -323,6 +323,19 @@ class TrackerConfig:
     #: (another similar fish must not take the track).
     reacquire_template_margin: float = 0.1
 
+    # ---- fixed shapes (speed only: no setting here changes a result)
+    #: The recognition step's frame keypoints are padded (``valid`` False) up to the
+    #: window capacity of the first of these sides that holds them (96…256 → 256's 544,
+    #: 384 and 512 → 512's 2112): a compiled backend then meets two window shapes, not
+    #: six, and the whole frame's tiles a third. Larger buckets cost matching time on the
+    #: padding (a 96-px window's 96 keypoints matched as 544: ~2 ms more a frame here).
+    keypoint_bucket_sides: tuple[int, ...] = (256, 512)
+    #: :meth:`SiftTracker.init` compiles every shape the tracker can meet (the detector's
+    #: window sides and tiles, the recognition step's model × frame capacities) once per
+    #: process, so no later update compiles (each compile took 1–9 CPU-s on this CPU).
+    #: False: each shape compiles on the first frame that needs it.
+    precompile_shapes: bool = True
+
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
@@ -341,3 +354,5 @@ class TrackerConfig:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
+        if any(s < 32 for s in self.keypoint_bucket_sides):
+            raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
