@@ -213,13 +213,16 @@ class JaxBackend:
                         residual_tol: float, settings) -> PoseCandidates:
         from .pose import pose_candidates
 
-        f = lambda a: self._put(a, jnp.float32)  # noqa: E731
-        b = lambda a: self._put(a, bool)  # noqa: E731
+        f = lambda a: np.asarray(a, np.float32)  # noqa: E731
+        b = lambda a: np.asarray(a, bool)  # noqa: E731
         s = settings
+        # One host → device transfer call for the eleven arrays (per-array puts cost more
+        # than the copies at a tracker's sizes); the same values as one put each.
+        args = jax.device_put((f(model.xy), f(model.scale), f(model.angle), f(model.descriptors), b(model.valid),
+                               f(frame.xy), f(frame.scale), f(frame.angle), f(frame.descriptors), b(frame.valid),
+                               f(model_centre)), self.device)
         out = _host(pose_candidates(
-            f(model.xy), f(model.scale), f(model.angle), f(model.descriptors), b(model.valid),
-            f(frame.xy), f(frame.scale), f(frame.angle), f(frame.descriptors), b(frame.valid),
-            f(model_centre), np.float32(model_size), np.float32(residual_tol),
+            *args, np.float32(model_size), np.float32(residual_tol),
             np.float32(s.ratio), np.float32(s.scale_bin_octaves),
             np.float32(s.location_bin_fraction), mutual=bool(s.mutual),
             orientation_bins=int(s.orientation_bins), min_votes=int(s.min_votes),

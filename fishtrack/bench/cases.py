@@ -224,6 +224,53 @@ def features(rec: Recorder, devices: list[Device]) -> None:
                             lambda be=be: be.extract_features(x, cfg), items=batch, unit="frames/s")
 
 
+def tracker(rec: Recorder, devices: list[Device]) -> None:
+    """SIFT tracker (init + every update) on a synthetic clip vs cv2.TrackerMIL on the same frames."""
+    from fishtrack import SiftTracker
+    from fishtrack.core.config import TrackerConfig
+    from fishtrack.synth import tracking_sequence
+
+    quick = rec.settings.quick
+    # --quick: 6 frames and each shape compiled when first met (seconds); else 2 s at 30 Hz
+    # with every shape compiled in init (the first call's time holds the compiles).
+    seconds = 0.2 if quick else 2.0
+    config = TrackerConfig(precompile_shapes=not quick)
+    for size in rec.settings.sizes:
+        size = (max(size[0], 160), max(size[1], 90))  # the presets' smallest frame
+        frames, truth = tracking_sequence("seagrass_approach", seed=0, size=size, seconds=seconds)
+        rgb = np.stack(list(frames))
+        start = int(np.flatnonzero(truth.target_visible)[0])
+        rgb, boxes = rgb[start:], truth.target_boxes[start:]
+        box = tuple(int(round(v)) for v in boxes[0])
+        bgr = [cv2.cvtColor(f, cv2.COLOR_RGB2BGR) for f in rgb]
+        n = len(rgb) - 1
+
+        def follow(make, images):
+            t = make()
+            t.init(images[0], box)
+            return [t.update(f) for f in images[1:]]
+
+        def on_target(out):
+            hits = [ok and abs(b[0] + b[2] / 2 - (c[0] + c[2] / 2)) <= c[2] / 2
+                    and abs(b[1] + b[3] / 2 - (c[1] + c[3] / 2)) <= c[3] / 2
+                    for (ok, b), c in zip(out, boxes[1:]) if np.all(np.isfinite(c))]
+            return {"centre_inside_rate": float(np.mean(hits)) if hits else float("nan")}
+
+        if hasattr(cv2, "TrackerMIL"):
+            rec.measure("tracker", "opencv-MIL", "peer", "cpu", size, 1,
+                        lambda: follow(cv2.TrackerMIL.create, bgr), items=n, unit="frames/s",
+                        check=on_target, note=f"init + {n} updates, seagrass_approach seed 0")
+        for dev in devices:
+            if dev[0] != "cpu":
+                rec.skip("tracker", "fishtrack-*", f"the tracker runs on the CPU only here, not {dev[0]}")
+                continue
+            for name, _be in _backends(rec, "tracker", dev):
+                make = lambda name=name: SiftTracker(backend=name, detector="opencv", tracker_config=config)  # noqa: E731
+                rec.measure("tracker", f"fishtrack-{name}", "ours", dev[0], size, 1, lambda make=make: follow(make, rgb),
+                            items=n, unit="frames/s", check=on_target,
+                            note=f"SiftTracker(detector='opencv'), init + {n} updates; first call: compiles")
+
+
 #: Benchmark name → case, in the order ``fishtrack bench`` runs them.
 CASES: dict[str, Callable[[Recorder, list[Device]], None]] = {
     "gabor": gabor,
@@ -231,4 +278,5 @@ CASES: dict[str, Callable[[Recorder, list[Device]], None]] = {
     "sift": sift,
     "matching": matching,
     "sonar": sonar,
+    "tracker": tracker,
 }
