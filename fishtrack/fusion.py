@@ -44,7 +44,8 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
          mono: tuple[np.ndarray, np.ndarray, np.ndarray] | None, contacts: list, estimator: str,
          smooth: bool, fusion_config, fusion_params, *, confidence: np.ndarray | None = None,
          diagnostics: dict | None = None,
-         padding: StreamPaddingConfig | None = StreamPaddingConfig()) -> dict[str, np.ndarray]:
+         padding: StreamPaddingConfig | None = StreamPaddingConfig(),
+         chunked: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
     """Stage 2: fuse a track's image positions, monocular ranges and sonar contacts.
 
     Args:
@@ -64,6 +65,9 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         padding: the EKF's stream and frame count are padded to these fixed lengths so that
             recordings of other lengths reuse one compiled filter (the result is that of the
             unpadded stream, bit for bit); None pads nothing.
+        chunked: None, or ``fishtrack_jax.estimation.chunked.run_ekf_chunked``'s
+            ``storage``, ``chunk_rows`` (and ``on_chunk``): the EKF's forward pass in chunks in
+            that store, not in memory (the same result; issue 14).
 
     Returns:
         the fused state's track columns (range, bearing, depth, body-frame position and
@@ -109,8 +113,14 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         if padding is not None:  # one compiled shape for many recordings (StreamPaddingConfig)
             stream = est.pad_stream(stream, padding.bucket(n_rows))
             n_frames = padding.bucket(n)
-        frames, filtered, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n_frames,
-                                          smooth=smooth, n_rows=n_rows)
+        if chunked is None:
+            frames, filtered, _ = est.run_ekf(stream, geometry, fusion_config, n_frames=n_frames,
+                                              smooth=smooth, n_rows=n_rows)
+        else:  # the forward pass stored in chunks (issue 14): same result, constant memory
+            from fishtrack_jax.estimation.chunked import run_ekf_chunked
+
+            frames, filtered = run_ekf_chunked(stream, geometry, fusion_config, n_frames=n_frames,
+                                               smooth=smooth, n_rows=n_rows, **chunked)
         age = np.asarray(est.confirmation_age(stream, filtered, n_frames=n_frames,
                                               two_sided=smooth))[:n]
         # back to the real rows and frames: the padding is not part of the result

@@ -60,7 +60,7 @@ from .sensor_models import (_MIN_FORWARD_M, KIND_CAMERA_RANGE, KIND_DIMS, KIND_S
                             measure_body, wrap_angle)
 
 __all__ = ["FilterOutput", "SmootherOutput", "FrameEstimate", "ekf_filter", "rts_smooth",
-           "frame_estimates", "initial_state", "run_ekf", "heading_anchor_pixel", "robust_video_options", "FLAG_INVALID", "FLAG_NAN",
+           "frame_estimates", "initial_state", "run_ekf", "FilterCarry", "initial_carry", "heading_anchor_pixel", "robust_video_options", "FLAG_INVALID", "FLAG_NAN",
            "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "FLAG_LOW_CONFIDENCE", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
 
 FLAG_INVALID = 1
@@ -110,6 +110,18 @@ class FilterOutput(NamedTuple):
     accepted: Bool[Array, " N"]
     flags: Int[Array, " N"]
     loglik: Float[Array, " N"]
+
+
+class FilterCarry(NamedTuple):
+    """The filter's state between two rows (``lax.scan``'s carry): state x (n,), covariance
+    P (n, n), clock t (relative s), consecutive gated rows per sensor n_gated (2,: sonar,
+    camera). ``ekf_filter(..., carry=)`` starts from one and returns the one after its last row,
+    so a long stream can be filtered in chunks (``chunked``)."""
+
+    x: Float[Array, " n"]
+    P: Float[Array, "n n"]
+    t: Float[Array, ""]
+    n_gated: Int[Array, " 2"]
 
 
 class SmootherOutput(NamedTuple):
@@ -212,6 +224,17 @@ def _stationary_bias_prior(P0, layout: StateLayout, params: FusionParams):
     return P0
 
 
+def initial_carry(first_time, x0, P0, params: FusionParams, *, model: str = "cv", pixel_bias: bool = False,
+                  mono_bias: bool = False) -> FilterCarry:
+    """The carry ``ekf_filter`` starts a stream from: x0, P0 with the bias states' stationary
+    variances, the clock at the stream's first time (0 if not finite), no gated rows."""
+    layout = state_layout(model, pixel_bias, mono_bias)
+    dtype = x0.dtype
+    t = jnp.asarray(first_time)
+    return FilterCarry(x0, _stationary_bias_prior(P0, layout, params),
+                       jnp.where(jnp.isfinite(t), t, 0.0).astype(dtype), jnp.zeros(2, jnp.int32))
+
+
 def _gate_table(gate_probability: float, dtype):
     return jnp.asarray([chi2_quantile(gate_probability, m) for m in (1, 2, 3)], dtype)
 
@@ -229,7 +252,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
                min_confidence: float = FusionConfig.min_video_confidence,
                confidence_weighting: bool = FusionConfig.video_confidence_weighting,
                video_outliers: bool = FusionConfig.video_outlier_model,
-               heading_anchor: tuple[float, float] | None = None) -> FilterOutput:
+               heading_anchor: tuple[float, float] | None = None,
+               carry: FilterCarry | None = None) -> FilterOutput | tuple[FilterOutput, FilterCarry]:
     """Filter a measurement stream forward in time (one ``lax.scan``).
 
     Args:
@@ -261,9 +285,13 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             log-likelihood the mixture's, and the gate tests the off-fish component (static).
         heading_anchor: (fish length m, speed floor m/s) to predict the camera's image anchor
             of a yawed fish (``heading_anchor_pixel``), None for the body centre (static).
+        carry: None, or a ``FilterCarry`` to start from instead of x0, P0 and the first row's
+            time (the one a previous chunk of the stream returned; ``initial_carry`` for the
+            first); x0 and P0 then only give the shapes.
 
     Returns:
-        ``FilterOutput`` (N rows).
+        ``FilterOutput`` (N rows); with ``carry``, (``FilterOutput``, the ``FilterCarry``
+        after the last row).
 
     Raises:
         ValueError: (while tracing) an empty stream, an unknown model, or x0 / P0 not shaped
@@ -285,12 +313,11 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
     else:
         h_fn = measure_fn
     dtype = x0.dtype
-    P0 = _stationary_bias_prior(P0, layout, params)
+    init = initial_carry(stream.times[0], x0, P0, params, model=model, pixel_bias=pixel_bias,
+                         mono_bias=mono_bias) if carry is None else FilterCarry(*carry)
     gate = _gate_table(gate_probability, dtype)
     eye_m = jnp.eye(M_MAX, dtype=dtype)
     eye_n = jnp.eye(n_x, dtype=dtype)
-    first_t = stream.times[0]
-    t_init = jnp.where(jnp.isfinite(first_t), first_t, 0.0).astype(dtype)
 
     re_sonar, re_camera = reacquire_after
 
@@ -395,8 +422,8 @@ def ekf_filter(stream: MeasurementStream, geometry: SensorGeometry, params: Fusi
             else stream.confidence.astype(dtype))
     rows = (stream.times.astype(dtype), stream.kind, stream.z.astype(dtype), stream.R.astype(dtype),
             stream.valid, conf)
-    _, out = jax.lax.scan(step, (x0, P0, t_init, jnp.zeros(2, jnp.int32)), rows)
-    return out
+    final, out = jax.lax.scan(step, tuple(init), rows)
+    return out if carry is None else (out, FilterCarry(*final))
 
 
 @jax.jit
