@@ -35,6 +35,7 @@ import numpy as np
 from .backends import BACKENDS
 from .backends import get as get_backend
 from .confidence import gabor_confidence, sift_confidence
+from .core.config.batch import BatchConfig
 from .core.config.features import ConfidenceConfig
 from .dive import Dive, open_dive
 from .evaluation import evaluate
@@ -304,14 +305,23 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
 
 def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend: str,
                  problems: list[str], perception_s: float, fusion_config, fusion_params,
-                 estimator: str, smooth: bool, use_sonar: bool, sift_init_box=None) -> Track:
+                 estimator: str, smooth: bool, use_sonar: bool, sift_init_box=None,
+                 stage2_chunks: dict[str, Any] | None = None) -> Track:
     """Stage 2 of :func:`track`: the track columns, monocular ranges, sonar and fusion.
 
     ``obs`` is stage 1's per-frame output (the Gabor observation columns, or the SIFT
     tracker's, with ``frame`` and ``valid``), held in memory or read back from the chunks
     of a batch run (:mod:`fishtrack.batch`); ``fusion_config`` must already be resolved
-    (:func:`track` picks the method's default)."""
+    (:func:`track` picks the method's default). ``stage2_chunks``: the EKF's forward pass in
+    chunks in a store (``fishtrack.fusion.fuse``'s ``chunked``; the batch runner's on disk);
+    None: the same chunks in memory, so that a track and a batch run of one recording share
+    one computation (the per-frame read-out of a chunk is compiled for the chunk's length, and
+    XLA may round a norm differently at another length: 1 ulp of float32 in range)."""
     elapsed = float(perception_s)
+    if stage2_chunks is None:
+        from fishtrack_jax.estimation.chunked import MemoryChunkStorage
+
+        stage2_chunks = {"storage": MemoryChunkStorage(), "chunk_rows": BatchConfig().stage2_chunk_rows}
 
     frame = obs["frame"].astype(np.int64)
     times = frame.astype(np.float64) / dive.metadata.fps
@@ -356,7 +366,7 @@ def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend
         # confidence: the video path's per-frame detection confidence (absent: 1 where valid)
         columns.update(fuse(dive, times, xy, valid, mono, contacts, estimator, smooth,
                             fusion_config, fusion_params, confidence=obs.get("confidence"),
-                            diagnostics=fused_info))
+                            diagnostics=fused_info, chunked=stage2_chunks))
     info = {"frames": int(len(frame)), "perception_s": elapsed,
             "perception_fps": len(frame) / elapsed if elapsed > 0 else float("nan"),
             "n_contacts": len(contacts), "estimator": estimator, "smooth": bool(smooth),

@@ -28,6 +28,7 @@ import numpy as np
 from ..core.config.batch import BatchConfig
 from ..core.config.features import ConfidenceConfig
 from . import atomic
+from .forward_store import ForwardPassStore
 from .reader import prefetch
 from .recordings import VIDEO_SUFFIXES
 from .store import ChunkStore
@@ -509,11 +510,14 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
     if method == "sift":
         ib = store.manifest["chunks"][0].get("init_box")
         init_box = None if ib is None else np.asarray(ib, np.float64)
+    forward = ForwardPassStore(store)  # the EKF's forward pass in chunks on disk
     tr = finish_track(dive, obs, method=method, backend=settings["backend"],
                       problems=problems, perception_s=s1["perception_s"],
                       fusion_config=fusion_config, fusion_params=kw.get("fusion_params"),
                       estimator=settings["estimator"], smooth=settings["smooth"],
-                      use_sonar=settings["use_sonar"], sift_init_box=init_box)
+                      use_sonar=settings["use_sonar"], sift_init_box=init_box,
+                      stage2_chunks={"storage": forward, "chunk_rows": bcfg.stage2_chunk_rows})
+    del obs
     t_estimate = time.perf_counter() - t0
     n_valid = int(np.count_nonzero(tr["valid"]))
     skipped = list(notes)
@@ -572,6 +576,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         "run": {"chunks": s1["chunks"], "chunks_reused": s1["chunks_reused"],
                 "chunks_computed": s1["chunks_computed"],
                 "chunks_by_tasks": len(adopted), "discarded": store.discarded,
+                "stage2_chunks_reused": forward.reused, "stage2_chunks_computed": forward.computed,
                 "perception_fps": (len(tr) / s1["perception_s"]
                                    if s1["perception_s"] > 0 else None),
                 "compile_cache": _compile_cache_state(), "host": platform.node(),
@@ -583,6 +588,7 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         raise RecordingError(f"{name}: no frame of {len(tr)} gave a valid fish position "
                              "(all-NaN track); outputs written but the recording counts as "
                              "failed")
+    forward.clear()  # a finished recording needs no stored forward pass
     store.record_outputs(written + ["summary.json"])
     emit("done", ok=True, message="")
     return RecordingResult(name=name, source=str(source), ok=True, message="", out=str(out),

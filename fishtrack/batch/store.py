@@ -5,6 +5,7 @@ Layout of one recording's output folder::
     manifest.json            what is finished: settings fingerprint, chunks, outputs
     stage1/chunk-00000.parquet  per-frame perception results, frames [first, stop)
     stage1-parts/            chunks of one-task-per-chunk runs, not yet listed (write_part)
+    stage2/forward-00000.npz the EKF's stored forward pass while stage 2 runs (.forward_store)
     track.parquet, track.csv (+ track.csv.meta.json), summary.json, track.png, annotated.mp4
 
 Every file is written under a temporary name and renamed (:mod:`.atomic`); a chunk counts as
@@ -144,6 +145,7 @@ class ChunkStore:
 
     def _wipe(self) -> None:
         shutil.rmtree(self.chunk_dir, ignore_errors=True)
+        shutil.rmtree(self.folder / "stage2", ignore_errors=True)  # .forward_store's
         for name in (*OUTPUT_NAMES, MANIFEST_NAME):
             (self.folder / name).unlink(missing_ok=True)
 
@@ -204,6 +206,13 @@ class ChunkStore:
                 if p.relative_to(self.folder).as_posix() not in listed:
                     self.discarded.append(f"{p}: not in the manifest (an unfinished write); "
                                           "discarded")
+                    p.unlink()
+        # stage 2's stored forward pass (.forward_store): unlisted files are unfinished writes
+        stage2 = self.folder / "stage2"
+        if stage2.is_dir():
+            listed2 = {e["file"] for e in (self.manifest.get("stage2") or {}).get("chunks", {}).values()}
+            for p in sorted(stage2.iterdir()):
+                if p.relative_to(self.folder).as_posix() not in listed2:
                     p.unlink()
         if len(kept) != len(self.manifest["chunks"]):
             self.manifest["stage1"] = {"complete": False}

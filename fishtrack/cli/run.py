@@ -70,6 +70,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chunk-frames", type=int, default=None, metavar="N",
                    help="frames of perception output per saved chunk (default "
                         f"{BatchConfig().chunk_frames}; rounded up to whole batches)")
+    p.add_argument("--stage2-chunk-rows", type=int, default=None, metavar="N",
+                   help="measurement rows of the EKF's forward pass per chunk stored on disk "
+                        f"during estimation (default {BatchConfig().stage2_chunk_rows}; the "
+                        "result does not depend on it)")
     p.add_argument("--cpu-devices", type=int, metavar="N",
                    help="split each perception batch over N CPU devices (JAX; one per core "
                         "helps where one frame's ops do not fill the cores; default: JAX's "
@@ -184,8 +188,9 @@ def run(args: argparse.Namespace) -> int:
         os.environ["FISHTRACK_TRACEBACK"] = "1"
     if args.cpu_devices is not None:
         _use_cpu_devices(args.cpu_devices)
-    bcfg = BatchConfig() if args.chunk_frames is None else BatchConfig(
-        chunk_frames=args.chunk_frames)
+    bcfg = BatchConfig(**{k: v for k, v in (("chunk_frames", args.chunk_frames),
+                                            ("stage2_chunk_rows", args.stage2_chunk_rows))
+                          if v is not None})
     kw = tracking_kwargs(args)
     kw["show_progress"] = False
     kw["plain_video"] = {"focal_px": args.focal_px, "hfov_deg": args.hfov_deg,

@@ -31,10 +31,18 @@ class BatchConfig:
     #: Exit status cap: a shell reads statuses above 125 as "killed by a signal" or
     #: "command not found", so the count of failed recordings stops there.
     max_exit_status: int = 125
+    #: Rows of the EKF's measurement stream per stored forward-pass chunk (stage 2 on disk,
+    #: ``fishtrack_jax.estimation.chunked``): 4096 rows ≈ 2.2 min of 30 Hz video with its
+    #: sonar contacts, ≈ 2.9 MB of states and covariances a chunk — long enough that the
+    #: per-chunk dispatch and fsync cost little, short enough that a long dive's forward pass
+    #: never sits in memory and a killed stage 2 loses at most one chunk.
+    stage2_chunk_rows: int = 4096
 
     def __post_init__(self) -> None:
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
+        if self.stage2_chunk_rows < 1:
+            raise ValueError(f"stage2_chunk_rows must be >= 1, got {self.stage2_chunk_rows}")
         if self.prefetch_batches < 1:
             raise ValueError(f"prefetch_batches must be >= 1, got {self.prefetch_batches}")
 
