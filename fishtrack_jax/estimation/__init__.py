@@ -15,6 +15,8 @@ Modules, one concept each:
 * ``measurements``: the fixed-shape, time-sorted measurement stream.
 * ``hold_last``: the thesis's rule (§5.3.3).
 * ``ekf``: extended Kalman filter (``lax.scan``), RTS smoother, per-frame read-out.
+* ``chunked``: the same filter and smoother over a long stream in chunks kept in a store
+  (on disk in a batch run), not in memory.
 * ``diagnostics``: when the fish was last confirmed (lost state), NIS consistency per sensor.
 * ``fitting``: variances by maximising the innovation likelihood (optimistix BFGS).
 * ``simulate``: synthetic measurements with exact truth.
@@ -70,3 +72,7 @@ from .diagnostics import (SENSOR_NAMES as SENSOR_NAMES, confirmation_age as conf
 from .fitting import (PARAM_NAMES as PARAM_NAMES, FitResult as FitResult, active_params as active_params,
                       apply_variances as apply_variances, config_with_params as config_with_params,
                       fit_variances as fit_variances, negative_log_likelihood as negative_log_likelihood)
+from .ekf import FilterCarry as FilterCarry, initial_carry as initial_carry
+from .chunked import (ChunkStorage as ChunkStorage, MemoryChunkStorage as MemoryChunkStorage,
+                      chunked_filter as chunked_filter, chunked_frame_estimates as chunked_frame_estimates,
+                      chunked_smooth as chunked_smooth, run_ekf_chunked as run_ekf_chunked)
