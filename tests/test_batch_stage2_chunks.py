@@ -75,9 +75,9 @@ def test_chunked_filter_and_smoother_equal_the_one_scan_bit_for_bit(dive, stream
     assert n > 3 * CHUNK and n % CHUNK
     assert np.asarray(ref.flags & est.FLAG_GATED).any()  # the gate's counters are carried
     storage = chunked.MemoryChunkStorage()
-    rows, n_chunks = chunked.chunked_filter(stream, g, params, x0, P0, chunk_rows=CHUNK, storage=storage,
-                                            **chunked.filter_options(CONFIG))
-    assert n_chunks == -(-n // CHUNK)
+    rows, n_chunks, rows_per_chunk = chunked.chunked_filter(stream, g, params, x0, P0, chunk_rows=CHUNK,
+                                                            storage=storage, **chunked.filter_options(CONFIG))
+    assert (n_chunks, rows_per_chunk) == (-(-n // CHUNK), CHUNK)
     for k in chunked.ROW_FIELDS:
         np.testing.assert_array_equal(getattr(rows, k)[:n], np.asarray(getattr(ref, k)), err_msg=k)
     for k in chunked.FORWARD_FIELDS:

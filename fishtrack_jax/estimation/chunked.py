@@ -110,7 +110,7 @@ def stream_fingerprint(stream: MeasurementStream, params: FusionParams, x0, P0, 
 
 def chunked_filter(stream: MeasurementStream, geometry, params: FusionParams, x0, P0, *, chunk_rows: int,
                    storage: ChunkStorage, on_chunk: Callable[[int, int, bool], None] | None = None,
-                   **options) -> tuple[FilterOutput, int]:
+                   **options) -> tuple[FilterOutput, int, int]:
     """``ekf_filter`` over the stream in chunks of ``chunk_rows`` rows, each chunk's forward
     pass saved to ``storage`` (with the carry after it) as soon as it is computed.
 
@@ -120,7 +120,8 @@ def chunked_filter(stream: MeasurementStream, geometry, params: FusionParams, x0
 
     Returns:
         (a ``FilterOutput`` of the per-row scalars ``ROW_FIELDS`` over the whole padded stream
-        — the other fields empty, (0, …): they are in ``storage`` —, the number of chunks).
+        — the other fields empty, (0, …): they are in ``storage`` —, the number of chunks,
+        the chunk length: ``chunk_rows``, or the stream's length when that is shorter).
 
     Raises:
         ValueError: ``chunk_rows`` < 1 or an empty stream.
@@ -130,6 +131,7 @@ def chunked_filter(stream: MeasurementStream, geometry, params: FusionParams, x0
         raise ValueError(f"chunked_filter: chunk_rows must be ≥ 1, got {chunk_rows}")
     if n == 0:
         raise ValueError("chunked_filter: the measurement stream is empty")
+    chunk_rows = min(int(chunk_rows), n)  # a stream shorter than a chunk is one chunk
     n_chunks = _n_chunks(n, chunk_rows)
     stream = pad_stream(stream, n_chunks * chunk_rows)  # the last chunk: no-op rows, one shape
     storage.begin(stream_fingerprint(stream, params, x0, P0, chunk_rows, options))
@@ -158,7 +160,7 @@ def chunked_filter(stream: MeasurementStream, geometry, params: FusionParams, x0
              "F": (0, n_x, n_x), "innovation": (0, 3), "S": (0, 3, 3)}
     fields = {k: np.concatenate(v) for k, v in rows.items()}
     fields.update({k: np.zeros(s, dtype) for k, s in empty.items()})
-    return FilterOutput(**fields), n_chunks
+    return FilterOutput(**fields), n_chunks, chunk_rows
 
 
 def chunked_smooth(storage: ChunkStorage, n_chunks: int, n_rows: int):
@@ -289,8 +291,8 @@ def run_ekf_chunked(stream: MeasurementStream, geometry, config=None, *, n_frame
     n_total = int(np.asarray(stream.times).shape[0])
     n_rows = n_total if n_rows is None else int(n_rows)
     options = filter_options(config)
-    rows, n_chunks = chunked_filter(stream, geometry, params, x0, P0, chunk_rows=chunk_rows, storage=storage,
-                                    on_chunk=on_chunk, **options)
+    rows, n_chunks, chunk_rows = chunked_filter(stream, geometry, params, x0, P0, chunk_rows=chunk_rows,
+                                                storage=storage, on_chunk=on_chunk, **options)
     est = chunked_frame_estimates(stream, storage, geometry, n_chunks=n_chunks, chunk_rows=chunk_rows,
                                   n_rows=n_rows, n_frames=n_frames, smooth=smooth,
                                   max_valid_sd=config.max_valid_position_sd_m, model=config.motion_model)
