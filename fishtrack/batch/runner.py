@@ -29,6 +29,7 @@ from ..core.config.batch import BatchConfig
 from ..core.config.features import ConfidenceConfig
 from . import atomic
 from .forward_store import ForwardPassStore
+from .malloc import fix_mmap_threshold
 from .reader import prefetch
 from .recordings import VIDEO_SUFFIXES
 from .store import ChunkStore
@@ -337,6 +338,7 @@ def process_recording(source: str | os.PathLike, out: str | os.PathLike, kw: dic
         if on_event is not None:
             on_event(kind, name=name, **fields)
 
+    fix_mmap_threshold(bcfg.malloc_mmap_threshold_bytes)  # a flat peak over long dives
     t_start = time.perf_counter()
     try:
         return _process(source, out, kw, name, video, force, bcfg, emit, t_start)
@@ -456,6 +458,7 @@ def compute_chunk(dive_folder: str | os.PathLike, out: str | os.PathLike, kw: di
     from .store import fingerprint, write_part
 
     bcfg = batch_config or BatchConfig()
+    fix_mmap_threshold(bcfg.malloc_mmap_threshold_bytes)  # a Dask worker's chunk task too
     try:
         dive = open_dive(dive_folder, sonar_offset_s=kw.get("sonar_offset_s"))
         n_open = len(dive.problems)

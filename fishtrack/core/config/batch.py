@@ -37,6 +37,12 @@ class BatchConfig:
     #: per-chunk dispatch and fsync cost little, short enough that a long dive's forward pass
     #: never sits in memory and a killed stage 2 loses at most one chunk.
     stage2_chunk_rows: int = 4096
+    #: glibc malloc's mmap (and trim) threshold for the run's process, bytes; 0 leaves malloc
+    #: alone. 128 KiB is glibc's own starting value, fixed so that it stops rising to the
+    #: frame batches' size: then they come from the arenas and fragmentation there raised the
+    #: peak RSS in steps (+11 % after stage 1 from a 1- to a 10-minute dive at 160×120;
+    #: ``fishtrack.batch.malloc``).
+    malloc_mmap_threshold_bytes: int = 131072
 
     def __post_init__(self) -> None:
         if self.chunk_frames < 1:

@@ -1,0 +1,60 @@
+"""glibc's mmap threshold fixed for a batch run (``fishtrack.batch.malloc``).
+
+Reference: glibc's own statistics (``mallinfo2``'s ``hblks``, the blocks it serves by
+``mmap``): with the threshold fixed at 128 KiB, a 1 MiB block freed and then a 512 KiB one
+allocated is still served by ``mmap`` — with the default dynamic threshold the free raises it
+to 1 MiB and the 512 KiB block comes from the heap. Run in a subprocess (the setting is
+process-wide).
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from fishtrack.batch.malloc import fix_mmap_threshold
+
+CODE = textwrap.dedent("""
+    import ctypes, ctypes.util, sys
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in
+                    ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks",
+                     "uordblks", "fordblks", "keepcost")]
+    libc.mallinfo2.restype = MallInfo2
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    if sys.argv[1] == "fixed":
+        from fishtrack.batch.malloc import fix_mmap_threshold
+        assert fix_mmap_threshold(128 * 1024)
+    big = libc.malloc(1 << 20)
+    libc.free(big)
+    before = libc.mallinfo2().hblks
+    mid = libc.malloc(512 * 1024)
+    print(libc.mallinfo2().hblks - before)
+    libc.free(mid)
+""")
+
+
+def _mmapped_blocks(mode):
+    try:
+        r = subprocess.run([sys.executable, "-c", CODE, mode], capture_output=True, text=True,
+                           timeout=60)
+    except OSError as exc:  # pragma: no cover
+        pytest.skip(f"cannot start a subprocess: {exc}")
+    if r.returncode != 0 and "mallinfo2" in r.stderr:
+        pytest.skip("not glibc ≥ 2.33 (no mallinfo2)")
+    assert r.returncode == 0, r.stderr
+    return int(r.stdout.strip())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_fixed_threshold_keeps_large_blocks_on_mmap():
+    assert _mmapped_blocks("default") == 0  # the dynamic threshold rose to 1 MiB
+    assert _mmapped_blocks("fixed") == 1
+
+
+def test_zero_leaves_malloc_alone():
+    assert fix_mmap_threshold(0) is False
