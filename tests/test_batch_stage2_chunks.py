@@ -202,3 +202,10 @@ def test_bad_chunk_length_is_refused(dive, stream):
     with pytest.raises(ValueError, match="chunk_rows must be ≥ 1, got 0"):
         chunked.run_ekf_chunked(stream, g, CONFIG, n_frames=dive.n_frames, smooth=False,
                                 storage=chunked.MemoryChunkStorage(), chunk_rows=0)
+
+
+def test_bad_stage2_chunk_rows_setting_is_refused():
+    from fishtrack.core.config.batch import BatchConfig
+
+    with pytest.raises(ValueError, match="stage2_chunk_rows must be >= 1, got 0"):
+        BatchConfig(stage2_chunk_rows=0)
