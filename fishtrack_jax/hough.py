@@ -159,8 +159,9 @@ def hough_clusters(
     *,
     n_clusters: int = 3,
     orientation_bins: int = HOUGH_ORIENTATION_BINS,
-    scale_bin_octaves: float = SCALE_BIN_OCTAVES,
-    location_bin_fraction: float = LOCATION_BIN_FRACTION,
+    # traced (a 0-d array) inside the pose op's verification program, a float elsewhere
+    scale_bin_octaves: float | Float[Array, ""] = SCALE_BIN_OCTAVES,
+    location_bin_fraction: float | Float[Array, ""] = LOCATION_BIN_FRACTION,
     min_votes: int = MIN_VOTES,
 ) -> HoughCluster:
     """The ``n_clusters`` fullest pose clusters, largest first, with disjoint members.

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import jax.numpy as jnp
 import numpy as np
@@ -47,6 +47,7 @@ FORWARD_FIELDS = ("x", "P", "x_pred", "P_pred", "F")
 ROW_FIELDS = ("times", "dt", "nis", "dof", "kind", "accepted", "flags", "loglik")
 
 
+@runtime_checkable  # so that a runtime type check (beartype) can test an argument against it
 class ChunkStorage(Protocol):
     """Where the forward pass goes: ``begin(fingerprint)`` before the first chunk (a store
     holding chunks of another fingerprint drops them: ``stream_fingerprint``),
