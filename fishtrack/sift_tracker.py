@@ -612,12 +612,13 @@ class SiftTracker:
 
     def _prepare_shapes(self, shape) -> None:
         """Fixed shapes: the recognition step's frame keypoints padded to a few capacities,
-        and (``precompile_shapes``) every shape compiled now, once per process."""
+        and (``precompile_shapes``) every shape compiled now, once per process (the JAX
+        detector's too with ``precompile_detector``)."""
         tc = self.tracker_config
         buckets = self._detector.keypoint_buckets(shape)
         self._recogniser.frame_capacities = buckets
         if tc.precompile_shapes:
-            if self._compiled_detector:
+            if self._compiled_detector and tc.precompile_detector:
                 self._detector.warm_up(shape)
             self._recogniser.precompile(_model_capacities(self.config), buckets)
 

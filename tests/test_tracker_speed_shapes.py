@@ -95,3 +95,25 @@ def test_bucket_sides_are_checked():
 
     with pytest.raises(ValueError, match="keypoint_bucket_sides must be sides >= 32"):
         TrackerConfig(keypoint_bucket_sides=(16,))
+
+
+@pytest.mark.parametrize("precompile_detector", [False, True])
+def test_the_jax_detector_is_warmed_up_in_init_only_when_asked(monkeypatch, clip, precompile_detector):
+    # The warm-up's own cost (~20 CPU-s a window side) is what the switch is for, so the
+    # detector's calls are recorded, not run; the pose programs' precompile is left out too.
+    from fishtrack import SiftTracker
+    from fishtrack.core.config.recognition import TrackerConfig
+    from fishtrack.tracking import recogniser, search_window
+
+    shapes = []
+    monkeypatch.setattr(search_window.WindowDetector, "warm_up", lambda self, shape: shapes.append(shape) or 0)
+    monkeypatch.setattr(recogniser.Recogniser, "precompile", lambda self, *a, **k: 0)
+    frames, box = clip
+    cfg = TrackerConfig(precompile_detector=precompile_detector)
+    t = SiftTracker(detector=None, tracker_config=cfg)
+    t._prepare_shapes(frames[0].shape[:2])
+    assert shapes == ([frames[0].shape[:2]] if precompile_detector else [])
+    # an OpenCV detector has nothing to compile, whatever the switch says
+    shapes.clear()
+    SiftTracker(detector="opencv", tracker_config=cfg)._prepare_shapes(frames[0].shape[:2])
+    assert shapes == []

@@ -383,6 +383,13 @@ class TrackerConfig:
     #: process, so no later update compiles (each compile took 1–9 CPU-s on this CPU).
     #: False: each shape compiles on the first frame that needs it.
     precompile_shapes: bool = True
+    #: With ``precompile_shapes``, also compile the JAX SIFT detector (``detector=None``) for
+    #: all six window sides and the whole frame's tiles in ``init``. Off: each of those costs
+    #: ~20 CPU-s to compile (158 CPU-s for the 19 programs at 640×360, against 17 for the pose
+    #: programs alone) and a clip meets only a few of them, so a first run would pay minutes
+    #: for shapes it never uses; they compile on first need (the command line's persistent
+    #: cache keeps them for the next run). True for live use, where no frame may stall.
+    precompile_detector: bool = False
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
