@@ -58,3 +58,11 @@ def test_fixed_threshold_keeps_large_blocks_on_mmap():
 
 def test_zero_leaves_malloc_alone():
     assert fix_mmap_threshold(0) is False
+
+
+@pytest.mark.parametrize("bad", [-1, 32 * 1024 * 1024 + 1])
+def test_a_threshold_glibc_would_refuse_is_an_error(bad):
+    from fishtrack.core.config.batch import BatchConfig
+
+    with pytest.raises(ValueError, match=f"malloc_mmap_threshold_bytes must be 0 .* got {bad}"):
+        BatchConfig(malloc_mmap_threshold_bytes=bad)

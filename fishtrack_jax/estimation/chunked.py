@@ -28,18 +28,16 @@ from typing import Protocol, runtime_checkable
 import jax.numpy as jnp
 import numpy as np
 
-from fishtrack.core.config import FusionConfig
-
 from .ekf import (SENSOR_SONAR, FilterCarry, FilterOutput, FrameEstimate, SmootherOutput, ekf_filter,
-                  frame_estimates, initial_carry, initial_state, require_finite_estimates, robust_video_options,
-                  rts_smooth, with_time_origin)
-from .measurements import MeasurementStream, apply_variances, pad_stream
-from .params import FusionParams, params_from_config
+                  filter_options, frame_estimates, initial_carry, initial_state, require_finite_estimates,
+                  resolve_fusion_params, rts_smooth, with_time_origin)
+from .measurements import MeasurementStream, pad_stream
+from .params import FusionParams
 from .sensor_models import KIND_SONAR
 
 __all__ = ["ChunkStorage", "MemoryChunkStorage", "FORWARD_FIELDS", "ROW_FIELDS", "chunked_filter",
            "chunked_smooth", "chunked_frame_estimates", "run_ekf_chunked", "stream_fingerprint",
-           "filter_options"]
+           "filter_options"]  # filter_options: ekf's, re-exported (the chunked pass's keywords)
 
 #: The per-row fields of ``FilterOutput`` the smoother and read-out need: stored, not kept.
 FORWARD_FIELDS = ("x", "P", "x_pred", "P_pred", "F")
@@ -279,15 +277,7 @@ def run_ekf_chunked(stream: MeasurementStream, geometry, config=None, *, n_frame
     Raises:
         ValueError: as ``run_ekf`` (an all-NaN result names where the state first became NaN).
     """
-    if isinstance(params, FusionConfig):
-        config, params = params, None
-    config = FusionConfig() if config is None else config
-    dtype = geometry.focal_px.dtype
-    if params is None:
-        params = params_from_config(config, dtype)
-    else:
-        params = FusionParams(*[jnp.asarray(v, dtype) for v in params])
-        stream = apply_variances(stream, params)
+    config, params, stream = resolve_fusion_params(stream, geometry, config, params)
     x0, P0 = initial_state(geometry, config)
     n_total = int(np.asarray(stream.times).shape[0])
     n_rows = n_total if n_rows is None else int(n_rows)
@@ -312,13 +302,3 @@ def run_ekf_chunked(stream: MeasurementStream, geometry, config=None, *, n_frame
             "no cause found in the stream (check the geometry and the config)"
     require_finite_estimates(est, "run_ekf_chunked", cause)
     return est, rows
-
-
-def filter_options(config) -> dict:
-    """``ekf_filter``'s static keywords for a ``FusionConfig``, as ``run_ekf`` passes them."""
-    return dict(gate_probability=config.gate_probability, use_gate=config.use_gate, model=config.motion_model,
-                velocity_tau_s=config.velocity_tau_s,
-                reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
-                pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
-                min_confidence=config.min_video_confidence,
-                confidence_weighting=config.video_confidence_weighting, **robust_video_options(config))

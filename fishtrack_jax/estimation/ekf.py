@@ -60,7 +60,7 @@ from .sensor_models import (_MIN_FORWARD_M, KIND_CAMERA_RANGE, KIND_DIMS, KIND_S
                             measure_body, wrap_angle)
 
 __all__ = ["FilterOutput", "SmootherOutput", "FrameEstimate", "ekf_filter", "rts_smooth",
-           "frame_estimates", "initial_state", "run_ekf", "FilterCarry", "initial_carry", "heading_anchor_pixel", "robust_video_options", "FLAG_INVALID", "FLAG_NAN",
+           "frame_estimates", "initial_state", "run_ekf", "FilterCarry", "initial_carry", "filter_options", "resolve_fusion_params", "heading_anchor_pixel", "robust_video_options", "FLAG_INVALID", "FLAG_NAN",
            "FLAG_GATED", "FLAG_CLOCK_BACKWARDS", "FLAG_REACQUIRED", "FLAG_LOW_CONFIDENCE", "SENSOR_CAMERA", "SENSOR_MONO", "SENSOR_SONAR"]
 
 FLAG_INVALID = 1
@@ -553,6 +553,33 @@ def robust_video_options(config) -> dict:
             "video_outlier_clutter": bool(config.video_outlier_clutter)}
 
 
+
+def filter_options(config) -> dict:
+    """``ekf_filter``'s static keywords for a ``FusionConfig``: the one list ``run_ekf`` and the
+    chunked pass (``chunked.run_ekf_chunked``) both pass, so a new option reaches both."""
+    return dict(gate_probability=config.gate_probability, use_gate=config.use_gate, model=config.motion_model,
+                velocity_tau_s=config.velocity_tau_s,
+                reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
+                pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
+                min_confidence=config.min_video_confidence,
+                confidence_weighting=config.video_confidence_weighting, **robust_video_options(config))
+
+
+def resolve_fusion_params(stream: MeasurementStream, geometry: SensorGeometry, config, params):
+    """(config, params, stream) as ``run_ekf`` reads its ``config`` / ``params`` arguments: a
+    ``FusionConfig`` given as ``params`` is the config; ``params`` given replace every row's
+    variances; else the config's own."""
+    if isinstance(params, FusionConfig):
+        config, params = params, None
+    config = FusionConfig() if config is None else config
+    dtype = geometry.focal_px.dtype
+    if params is None:
+        params = params_from_config(config, dtype)
+    else:
+        params = FusionParams(*[jnp.asarray(v, dtype) for v in params])
+        stream = apply_variances(stream, params)
+    return config, params, stream
+
 def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *, n_frames: int,
             smooth: bool = False, params: FusionParams | None = None, n_rows: int | None = None):
     """Filter (and optionally smooth) a stream with a ``FusionConfig``; per-frame estimates.
@@ -581,24 +608,10 @@ def run_ekf(stream: MeasurementStream, geometry: SensorGeometry, config=None, *,
         ValueError: every frame's estimate is NaN, with the likely cause (clocks of video
             and sonar not aligned, non-finite inputs, where the state first became NaN).
     """
-    if isinstance(params, FusionConfig):
-        config, params = params, None
-    config = FusionConfig() if config is None else config
-    dtype = geometry.focal_px.dtype
-    if params is None:
-        params = params_from_config(config, dtype)
-    else:
-        params = FusionParams(*[jnp.asarray(v, dtype) for v in params])
-        stream = apply_variances(stream, params)
+    config, params, stream = resolve_fusion_params(stream, geometry, config, params)
     model = config.motion_model
     x0, P0 = initial_state(geometry, config)
-    out = ekf_filter(stream, geometry, params, x0, P0, gate_probability=config.gate_probability,
-                     use_gate=config.use_gate, model=model, velocity_tau_s=config.velocity_tau_s,
-                     reacquire_after=(config.reacquire_after_sonar, config.reacquire_after_camera),
-                     pixel_bias=config.pixel_bias, mono_bias=config.mono_bias,
-                     min_confidence=config.min_video_confidence,
-                     confidence_weighting=config.video_confidence_weighting,
-                     **robust_video_options(config))
+    out = ekf_filter(stream, geometry, params, x0, P0, **filter_options(config))
     sm = rts_smooth(out, n_rows) if smooth else None
     est = frame_estimates(stream, out, geometry, sm, n_frames=n_frames,
                           max_valid_sd=config.max_valid_position_sd_m, model=model)

@@ -49,6 +49,11 @@ class BatchConfig:
             raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
         if self.stage2_chunk_rows < 1:
             raise ValueError(f"stage2_chunk_rows must be >= 1, got {self.stage2_chunk_rows}")
+        # glibc's mallopt refuses a mmap threshold above HEAP_MAX_SIZE / 2 (32 MiB on 64-bit),
+        # and silently: so a value it would refuse is an error here, not a setting ignored
+        if not 0 <= self.malloc_mmap_threshold_bytes <= 32 * 1024 * 1024:
+            raise ValueError("malloc_mmap_threshold_bytes must be 0 (leave malloc alone) or at most "
+                             f"33554432 (32 MiB, glibc's limit), got {self.malloc_mmap_threshold_bytes}")
         if self.prefetch_batches < 1:
             raise ValueError(f"prefetch_batches must be >= 1, got {self.prefetch_batches}")
 
