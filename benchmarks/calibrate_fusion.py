@@ -185,15 +185,29 @@ def from_simulated(name: str, d, *, xy=None, confidence=None) -> CalibrationDive
                            np.full(c, float(d.sonar_bearing_sd)), truth)
 
 
-def _stream(d: CalibrationDive, config, *, sonar: bool = True):
+def vetoed_frames(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> np.ndarray:
+    """(F,) the frames the sonar's veto rejects (``FusionConfig.video_sonar_veto``; none
+    without it or without sonar), as ``fishtrack.fusion.fuse`` does."""
+    if not (config.video_sonar_veto and sonar and d.c_t.size):
+        return np.zeros(len(d.time_s), bool)
+    from fishtrack_jax.estimation.identity import sonar_veto
+
+    width = round(2.0 * float(d.geometry.cx) + 1.0)  # pixel centres at integers: cx = (W − 1) / 2
+    return sonar_veto(d.time_s, d.xy, d.valid, d.c_t, d.c_r, d.c_b, d.c_bsd, d.geometry, width, config,
+                      causal=not smooth).vetoed
+
+
+def _stream(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True):
     from fishtrack.confidence import confidence_pixel_sd
     from fishtrack_jax import estimation as est
 
     keep = slice(None) if sonar else slice(0, 0)
+    valid = d.valid & ~vetoed_frames(d, config, sonar=sonar, smooth=smooth)
     with warnings.catch_warnings():
         # a 10 s dive's one contact may fall outside its valid video frames: not a clock error
         warnings.filterwarnings("ignore", message="build_stream: the sonar times", category=UserWarning)
-        return est.build_stream(d.time_s, d.xy, d.valid, d.c_t[keep], d.c_r[keep], d.c_b[keep],
+        return est.build_stream(d.time_s, np.where(valid[:, None], d.xy, np.nan), valid,
+                                d.c_t[keep], d.c_r[keep], d.c_b[keep],
                                 d.c_rsd[keep], d.c_bsd[keep], mono_range=d.mono_range, mono_range_var=d.mono_var,
                                 pixel_sd=confidence_pixel_sd(config, d.confidence), config=config,
                                 video_confidence=d.confidence)
@@ -204,7 +218,7 @@ def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True
     from fishtrack_jax import estimation as est
 
     n = len(d.time_s)
-    s = _stream(d, config, sonar=sonar)
+    s = _stream(d, config, sonar=sonar, smooth=smooth)
     frames, filtered, _ = est.run_ekf(s, d.geometry, config, n_frames=n, smooth=smooth)
     age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=smooth))
     state_valid = np.asarray(frames.valid, bool) & (age <= config.lost_after_s)

@@ -61,7 +61,9 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         diagnostics: optional dict, filled with ``frames``, ``tracked_frames``,
             ``lost_from_frame`` (start of the lost span that runs to the end, or None),
             ``lost_spans`` [(first, last)], and for the EKF ``consistency``
-            (``diagnostics.nis_consistency``) — for ``Track.info``.
+            (``diagnostics.nis_consistency``) and, with ``video_sonar_veto``,
+            ``video_vetoed_frames`` / ``video_vetoed_spans`` (the video frames a sonar contact
+            contradicted, left out of the filter) — for ``Track.info``.
         padding: the EKF's stream and frame count are padded to these fixed lengths so that
             recordings of other lengths reuse one compiled filter (the result is that of the
             unpadded stream, bit for bit); None pads nothing.
@@ -105,6 +107,15 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
     extra: dict[str, np.ndarray] = {}
     lost = np.zeros(n, bool)
     diag: dict[str, Any] = {}
+    if estimator == "ekf" and cfg.video_sonar_veto and len(contacts):
+        # video stretches on another object: a sonar contact contradicts their tracklet
+        # (fishtrack_jax.estimation.identity; online, only contacts already seen count)
+        from fishtrack_jax.estimation.identity import sonar_veto
+
+        vetoed = sonar_veto(times, xy, valid, c_t, c_r, c_b, c_bsd, geometry, dive.metadata.camera.width,
+                            cfg, causal=not smooth).vetoed
+        valid = np.asarray(valid, bool) & ~vetoed
+        diag.update(video_vetoed_frames=int(vetoed.sum()), video_vetoed_spans=est.lost_spans(vetoed))
     if estimator == "ekf":
         stream = est.build_stream(times, np.where(valid[:, None], xy, np.nan), valid,
                                   c_t, c_r, c_b, video_confidence=confidence, **kwargs)

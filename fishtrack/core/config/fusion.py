@@ -187,6 +187,41 @@ class FusionConfig:
     #: The fish's mean length used for L, m (§5.4's 30 cm largemouth bass).
     video_heading_anchor_length_m: float = FishPrior.length_m
 
+    # --- the sonar's veto of video stretches on another object (issue 12, round 11) ------
+    #: Split the video path's positions into tracklets (runs that one object's motion can
+    #: explain) and reject every frame of a tracklet whose nearest sonar check contradicts it:
+    #: a sonar contact whose predicted image column lies farther from the tracklet's than
+    #: ``sonar_veto_lengths`` fish lengths or the contact's 2σ bearing band, the wider. On the
+    #: calibration dives the Gabor path's stretches on a second fish are separate tracklets
+    #: (it jumps 40–85 px between the fish), 0.8–1.2 fish lengths off the contact, and a
+    #: likelihood model sees each of their frames as inside its band (README "Known limits").
+    #: Offline (``smooth``) a tracklet takes the verdict of the nearest check either side;
+    #: online only of checks at or before the frame (``fishtrack_jax.estimation.identity``).
+    video_sonar_veto: bool = False
+    #: A valid video position continues a tracklet whose last position lies within
+    #: (``tracklet_jump_width`` + ``tracklet_speed_width_s`` × the time since) × the image
+    #: width (chosen: 0.06 and 0.3/s: 19 px between frames at 320 px wide, 3× the largest
+    #: step of the path on one fish on the calibration dives; a fish crossing the frame in
+    #: 3 s; the jumps onto the other fish there are 40–85 px).
+    tracklet_jump_width: float = 0.06
+    tracklet_speed_width_s: float = 0.3
+    #: A tracklet not continued for longer than this ends, s (chosen: 1 s, a fish can reappear
+    #: anywhere after that).
+    tracklet_max_gap_s: float = 1.0
+    #: Tracklet slots the labeller keeps (chosen: 4; two fish and weed seldom make more).
+    tracklet_slots: int = 4
+    #: Video rows within this of a contact's time are checked against it (the median of each
+    #: tracklet's offsets there), s (chosen: 0.5 s; at 0.25 s the one contradicting contact of
+    #: calibration dive two-fish 320×240 seed 1001 had no valid frame near it).
+    sonar_veto_window_s: float = 0.5
+    #: The check's tolerance, fish lengths at the contact's range, or the contact's own 2σ
+    #: bearing band where that is wider (chosen: 0.5, half a body: a position farther than
+    #: that from the fish the sonar saw is not on it; on the calibration dives the on-fish
+    #: checks lie within 0.23 L of the contact, those on the other fish 0.7–1.2 L).
+    sonar_veto_lengths: float = 0.5
+    #: The fish length the check scales by, m (§5.4).
+    sonar_veto_fish_length_m: float = FishPrior.length_m
+
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
     #: extrapolated) where no sensor has confirmed the fish (an accepted update) for longer
@@ -254,7 +289,9 @@ class FusionConfig:
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
                     "max_valid_position_sd_m", "lost_after_s", "nis_mean_ratio_limit",
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
-                    "video_heading_anchor_length_m")
+                    "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
+                    "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
+                    "sonar_veto_fish_length_m")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -280,6 +317,8 @@ class FusionConfig:
             raise ValueError(f"FusionConfig.video_outlier_prob must be in (0, 1), got {self.video_outlier_prob}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
+        if self.tracklet_slots < 1:
+            raise ValueError(f"FusionConfig.tracklet_slots must be >= 1, got {self.tracklet_slots}")
         if self.nis_min_rows < 1:
             raise ValueError(f"FusionConfig.nis_min_rows must be >= 1, got {self.nis_min_rows}")
         if not 0.0 < self.gate_probability < 1.0:
@@ -336,7 +375,7 @@ class FusionConfig:
         """
         values = dict(pixel_sd_u_px=35.07, pixel_sd_v_px=19.88, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=102.8, video_outlier_model=True,
-                      video_outlier_prob=0.0744, video_outlier_sd_ratio=10.36)
+                      video_outlier_prob=0.0744, video_outlier_sd_ratio=10.36, video_sonar_veto=True)
         values.update(overrides)
         return cls(**values)
 

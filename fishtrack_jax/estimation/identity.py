@@ -1,0 +1,187 @@
+"""Which object the video path is on: tracklets of its positions, and the sonar's veto.
+
+The Gabor path gives one position a frame and no identity: with a second fish in view it
+jumps to it and back (40–85 px between frames on the calibration dives) and can stay on it for
+seconds. Each of those frames is inside a likelihood model's band once the state has followed
+them, so the filter cannot reject them one at a time. Two steps instead, before the filter:
+
+* ``video_tracklets``: a ``lax.scan`` over the frames with ``FusionConfig.tracklet_slots``
+  slots; a valid position continues the nearest slot whose last position is within
+  (``tracklet_jump_width`` + ``tracklet_speed_width_s`` · Δt) × the image width and which was
+  continued within ``tracklet_max_gap_s``, else it starts a new tracklet in the oldest slot.
+  A tracklet is then one object's positions, as far as motion can tell.
+* ``sonar_veto``: every sonar contact is projected into the image (its slant range and
+  bearing in the sonar's plane; the column barely depends on the unresolved elevation) and
+  checked against the video rows within ``sonar_veto_window_s`` of it: a tracklet whose rows
+  there lie (median) farther from the contact's column than ``sonar_veto_lengths`` fish
+  lengths (at the contact's range) or the contact's 2σ bearing band, whichever is wider, is
+  *contradicted* by it, otherwise *confirmed*. Each frame takes the verdict of its tracklet's nearest
+  check in time (``causal``: the latest check at or before it), and a contradicted frame is
+  vetoed: the caller marks it invalid, so the filter never sees it. A tracklet that no contact
+  checked keeps its frames.
+
+Stage 2, cheap: the scan is one compiled loop over frames; the veto is numpy over the
+(contact, nearby row) pairs, of which a contact has a few dozen.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .frames import SensorGeometry, sensor_to_body
+from .sensor_models import camera_h
+
+__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto"]
+
+
+class VideoIdentity(NamedTuple):
+    """Per frame (F,): ``tracklet`` label (−1 where invalid), ``vetoed`` (a sonar check
+    contradicts the frame's tracklet), ``checked`` (some check applies to it)."""
+
+    tracklet: np.ndarray
+    vetoed: np.ndarray
+    checked: np.ndarray
+
+
+@functools.partial(jax.jit, static_argnames=("slots",))
+def _tracklets(times, xy, valid, width, jump, speed, max_gap, *, slots: int):
+    def step(carry, row):
+        slot_xy, slot_t, slot_label, next_label = carry
+        t, p, ok = row
+        dt = t - slot_t
+        dist = jnp.sqrt(jnp.sum((slot_xy - p[None, :]) ** 2, axis=-1))
+        near = (dt <= max_gap) & (dist <= width * (jump + speed * dt))
+        cont = ok & jnp.any(near)
+        k_near = jnp.argmin(jnp.where(near, dist, jnp.inf))
+        k_new = jnp.argmin(slot_t)  # the oldest (an empty slot is −inf)
+        k = jnp.where(cont, k_near, k_new)
+        label = jnp.where(cont, slot_label[k], next_label)
+        upd = ok
+        slot_xy = jnp.where(upd, slot_xy.at[k].set(p), slot_xy)
+        slot_t = jnp.where(upd, slot_t.at[k].set(t), slot_t)
+        slot_label = jnp.where(upd, slot_label.at[k].set(label), slot_label)
+        next_label = next_label + (ok & ~cont).astype(next_label.dtype)
+        return (slot_xy, slot_t, slot_label, next_label), jnp.where(ok, label, -1)
+
+    init = (jnp.zeros((slots, 2), xy.dtype), jnp.full((slots,), -jnp.inf, times.dtype),
+            jnp.full((slots,), -1, jnp.int32), jnp.zeros((), jnp.int32))
+    _, labels = jax.lax.scan(step, init, (times, xy, valid))
+    return labels
+
+
+def video_tracklets(times, xy, valid, width_px: float, config) -> np.ndarray:
+    """(F,) tracklet label per frame (−1 where not valid); labels count up from 0 in order of
+    their first frame. ``times`` (F,) s, ``xy`` (F, 2) px, ``width_px`` the image width."""
+    times = np.asarray(times, np.float64)
+    xy = np.asarray(xy, np.float64)
+    valid = np.asarray(valid, bool) & np.all(np.isfinite(xy), axis=-1) & np.isfinite(times)
+    if times.size == 0:
+        return np.zeros(0, np.int64)
+    t0 = float(np.min(times[np.isfinite(times)])) if np.isfinite(times).any() else 0.0
+    labels = _tracklets(jnp.asarray(np.where(valid, times - t0, 0.0), jnp.float32),
+                        jnp.asarray(np.where(valid[:, None], xy, 0.0), jnp.float32), jnp.asarray(valid),
+                        float(width_px), float(config.tracklet_jump_width),
+                        float(config.tracklet_speed_width_s), float(config.tracklet_max_gap_s),
+                        slots=int(config.tracklet_slots))
+    return np.asarray(labels, np.int64)
+
+
+@jax.jit
+def _contact_columns(rng, brg, g: SensorGeometry):
+    p_s = jnp.stack([rng * jnp.cos(brg), rng * jnp.sin(brg), jnp.zeros_like(rng)], axis=-1)
+    p_b = jax.vmap(lambda p: sensor_to_body(p, g.sonar))(p_s)
+    return jax.vmap(lambda p: camera_h(p, g))(p_b)
+
+
+def contact_columns(sonar_range, sonar_bearing, geometry: SensorGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """(C,) image column (px) where each contact's fish would appear, and (C,) the camera
+    distance X_c to it (m); the contact is placed in the sonar's plane (elevation 0)."""
+    r = np.asarray(sonar_range, np.float64)
+    if r.size == 0:
+        return np.zeros(0), np.zeros(0)
+    h = np.asarray(_contact_columns(jnp.asarray(r, jnp.float32), jnp.asarray(sonar_bearing, jnp.float32),
+                                    geometry), np.float64)
+    return h[:, 0], h[:, 2]
+
+
+def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_bearing_sd,
+               geometry: SensorGeometry, width_px: float, config, *, causal: bool = False) -> VideoIdentity:
+    """The frames of tracklets a sonar contact contradicts (module docstring).
+
+    Args:
+        times, xy, valid: (F,) frame times s, (F, 2) image positions px, (F,) valid.
+        sonar_times, sonar_range, sonar_bearing, sonar_bearing_sd: (C,) contacts (s, m, rad,
+            rad; the sd scalar or (C,)).
+        geometry: the sensors' ``SensorGeometry``; width_px: the image width.
+        config: ``FusionConfig`` (its ``tracklet_*`` and ``sonar_veto_*`` fields).
+        causal: a frame takes only checks at or before its time (online filtering).
+    """
+    times = np.asarray(times, np.float64)
+    xy = np.asarray(xy, np.float64)
+    valid = np.asarray(valid, bool) & np.all(np.isfinite(xy), axis=-1)
+    n = times.size
+    labels = video_tracklets(times, xy, valid, width_px, config)
+    vetoed = np.zeros(n, bool)
+    checked = np.zeros(n, bool)
+    c_t = np.asarray(sonar_times, np.float64).reshape(-1)
+    if c_t.size == 0 or not valid.any():
+        return VideoIdentity(labels, vetoed, checked)
+    c_bsd = np.broadcast_to(np.asarray(sonar_bearing_sd, np.float64), c_t.shape)
+    u_c, x_c = contact_columns(sonar_range, sonar_bearing, geometry)
+    focal = float(geometry.focal_px)
+    tol = np.maximum(config.sonar_veto_lengths * focal * config.sonar_veto_fish_length_m / np.maximum(x_c, 1e-2),
+                     2.0 * focal * c_bsd)
+    # (contact, valid row) pairs within the window: few per contact
+    rows = np.flatnonzero(valid)
+    t_rows = times[rows]
+    order = np.argsort(t_rows, kind="stable")
+    rows, t_rows = rows[order], t_rows[order]
+    lo = np.searchsorted(t_rows, c_t - config.sonar_veto_window_s, side="left")
+    hi = np.searchsorted(t_rows, c_t + config.sonar_veto_window_s, side="right")
+    counts = np.maximum(hi - lo, 0)
+    if counts.sum() == 0:
+        return VideoIdentity(labels, vetoed, checked)
+    pair_c = np.repeat(np.arange(c_t.size), counts)
+    pair_r = rows[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])]
+    off_px = np.abs(xy[pair_r, 0] - u_c[pair_c])
+    pair_l = labels[pair_r]
+    # one check per (contact, tracklet): confirmed when the median offset of its rows there
+    # is inside the tolerance (a median: one frame of the path's jitter decides nothing)
+    key = pair_l * c_t.size + pair_c
+    ukey, inv = np.unique(key, return_inverse=True)
+    srt_pairs = np.lexsort((off_px, inv))
+    grp_start = np.searchsorted(inv[srt_pairs], np.arange(ukey.size), side="left")
+    grp_count = np.bincount(inv, minlength=ukey.size)
+    med = 0.5 * (off_px[srt_pairs][grp_start + (grp_count - 1) // 2] + off_px[srt_pairs][grp_start + grp_count // 2])
+    confirmed = med <= tol[ukey % c_t.size]
+    chk_label, chk_contact = ukey // c_t.size, ukey % c_t.size
+    chk_t = c_t[chk_contact]
+    # each valid frame: its tracklet's nearest check (causal: the latest at or before it)
+    srt = np.lexsort((chk_t, chk_label))
+    chk_label, chk_t, confirmed = chk_label[srt], chk_t[srt], confirmed[srt]
+    fl, ft = labels[rows], times[rows]
+    first = np.searchsorted(chk_label, fl, side="left")
+    last = np.searchsorted(chk_label, fl, side="right")  # one past the label's checks
+    # position of the frame's time among its label's checks (keys sorted by label, then time)
+    all_t, rank = np.unique(np.concatenate([chk_t, ft]), return_inverse=True)
+    stride = np.int64(all_t.size + 1)  # exact integer keys: label, then time rank
+    chk_key = chk_label.astype(np.int64) * stride + rank[:chk_t.size]
+    pos = np.searchsorted(chk_key, fl.astype(np.int64) * stride + rank[chk_t.size:], side="right")
+    before = pos - 1
+    has_before = (before >= first) & (before < last)
+    after = pos
+    has_after = (after >= first) & (after < last) & (not causal)
+    bi, ai = np.clip(before, 0, max(chk_t.size - 1, 0)), np.clip(after, 0, max(chk_t.size - 1, 0))
+    d_before = np.where(has_before, ft - chk_t[bi], np.inf)
+    d_after = np.where(has_after, chk_t[ai] - ft, np.inf)
+    use_after = d_after < d_before
+    has = has_before | has_after
+    verdict_ok = np.where(use_after, confirmed[ai], confirmed[bi])
+    checked[rows] = has
+    vetoed[rows] = has & ~verdict_ok
+    return VideoIdentity(labels, vetoed, checked)
