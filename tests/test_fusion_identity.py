@@ -111,6 +111,7 @@ def test_the_veto_rejects_exactly_the_stretch_a_contact_contradicts(dive):
     assert not _veto(d, _on_second_fish(d, 0.2)[0]).vetoed.any()
 
 
+@pytest.mark.slow
 def test_the_veto_brings_the_bearing_back_and_needs_the_sonar(dive):
     import benchmarks.calibrate_fusion as cf
 

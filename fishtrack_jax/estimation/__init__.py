@@ -18,6 +18,8 @@ Modules, one concept each:
 * ``chunked``: the same filter and smoother over a long stream in chunks kept in a store
   (on disk in a batch run), not in memory.
 * ``diagnostics``: when the fish was last confirmed (lost state), NIS consistency per sensor.
+* ``identity``: the video path's positions as tracklets, and the sonar's veto of a tracklet
+  on another object (``FusionConfig.video_sonar_veto``).
 * ``fitting``: variances by maximising the innovation likelihood (optimistix BFGS).
 * ``simulate``: synthetic measurements with exact truth.
 """
@@ -76,3 +78,5 @@ from .ekf import FilterCarry as FilterCarry, initial_carry as initial_carry
 from .chunked import (ChunkStorage as ChunkStorage, MemoryChunkStorage as MemoryChunkStorage,
                       chunked_filter as chunked_filter, chunked_frame_estimates as chunked_frame_estimates,
                       chunked_smooth as chunked_smooth, run_ekf_chunked as run_ekf_chunked)
+from .identity import (VideoIdentity as VideoIdentity, contact_columns as contact_columns,
+                       sonar_veto as sonar_veto, video_tracklets as video_tracklets)
