@@ -69,9 +69,9 @@ def test_the_shipped_gabor_preset_is_the_calibrated_one(doc):
         assert got == (pytest.approx(value, rel=0.01) if isinstance(value, float) else value), name
 
 
-@pytest.mark.xfail(strict=True, reason="the column and row sd scales ran to their bracket bound 20 with the "
-                   "pooled calibration bearing / depth coverage at 93.2 / 93.5 % (two-fish and head-on dives: "
-                   "the path follows the other fish); the range scale reached 95 % at 18.4")
+@pytest.mark.xfail(strict=True, reason="each scale reaches 95 % when it is set (bearing 12.95, depth 16.26, "
+                   "range 19.59, inside the bracket since the sonar's veto), but the scales set after it lower "
+                   "the pooled calibration bearing coverage to 93.2 % (range 96.6, depth 95.1 %)")
 def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
     reached = doc["inflation"]["reached"]
     assert all(reached.values()) if isinstance(reached, dict) else reached
@@ -82,11 +82,11 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # (quantity, xfail reason or None): the committed run (28 calibration dives: seeds 1000/1001 ×
 # every scenario × 160×120 and 320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for four
 # scenarios; 24 held-out: seeds 2000/2001, 10 s; stage 1 with the detection confidence; the
-# off-fish mixture model, per-sensor coverage scales)
+# sonar's veto, the off-fish mixture model, per-sensor coverage scales)
 POOLED = [("range_m", "pooled held-out range coverage 100 %: over-covered (the band is too wide)"),
           ("bearing_rad", None), ("depth_m", None)]
 PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", None)]  # 18 of 20 scored dives (two-fish 320x240 36 % and 14 %; head-on 80 %)
+            ("depth_m", None)]  # 19 of 20 scored dives (two-fish 320x240 seed 2000 24 %)
 
 
 def _case(name, reason):
@@ -106,19 +106,20 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 9.9 cm (the issue asks <= 5 cm; "
-                   "per dive 2.9-25.8 cm, median 6.4: head-on 160x120 s2001 25.8, 320x240 s2001 23.9)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 9.3 cm (the issue asks <= 5 cm; "
+                   "per dive 1.7-25.6 cm, median 6.0: head-on 160x120 s2001 25.6, 320x240 s2001 22.7)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.8 deg (the issue asks <= 1 deg; "
-                   "clear dives 0.4-1.8 deg, two-fish 320x240 seed 2001 13.3 deg, head-on 160x120 s2001 6.2)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.7 deg (the issue asks <= 1 deg; "
+                   "clear dives 0.25-2.7 deg, two-fish 320x240 seed 2001 3.5 deg (13.3 before the sonar's "
+                   "veto), head-on 160x120 s2001 7.1)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 20 % of the range "
-                   "smoothed, 18 % online (the issue asks <= 15 %)")
+@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 22 % of the range "
+                   "smoothed, 20 % online (the issue asks <= 15 %)")
 def test_held_out_monocular_only_range_error(doc):
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15

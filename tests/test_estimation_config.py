@@ -76,5 +76,7 @@ def test_sift_tracking_preset_is_video_tracking_with_the_sift_pixel_noise():
     assert not sift.video_outlier_model and sift.mono_range_var_scale == 100.0
     assert dataclasses.replace(sift, pixel_sd_u_px=video.pixel_sd_u_px, pixel_sd_v_px=video.pixel_sd_v_px,
                                mono_range_var_scale=video.mono_range_var_scale,
-                               video_outlier_model=video.video_outlier_model) == video
+                               video_outlier_model=video.video_outlier_model,
+                               video_sonar_veto=video.video_sonar_veto) == video
+    assert video.video_sonar_veto and not sift.video_sonar_veto
     assert FusionConfig.sift_tracking(pixel_sd_v_px=3.0).pixel_sd == (8.0, 3.0)

@@ -179,9 +179,16 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     bi, ai = np.clip(before, 0, max(chk_t.size - 1, 0)), np.clip(after, 0, max(chk_t.size - 1, 0))
     d_before = np.where(has_before, ft - chk_t[bi], np.inf)
     d_after = np.where(has_after, chk_t[ai] - ft, np.inf)
-    use_after = d_after < d_before
     has = has_before | has_after
-    verdict_ok = np.where(use_after, confirmed[ai], confirmed[bi])
+    if config.sonar_veto_rule == "nearest":
+        use_after = d_after < d_before
+        verdict_ok = np.where(use_after, confirmed[ai], confirmed[bi])
+    else:  # "unanimous": no check of the tracklet (so far, when causal) confirms it
+        conf_cum = np.cumsum(confirmed)  # in (label, time) order
+        upto = np.where(causal, np.where(has_before, bi, first - 1), last - 1)
+        n_conf = np.where(upto >= first, conf_cum[np.maximum(upto, 0)], 0) \
+            - np.where(first > 0, conf_cum[np.maximum(first - 1, 0)], 0)
+        verdict_ok = n_conf > 0
     checked[rows] = has
     vetoed[rows] = has & ~verdict_ok
     return VideoIdentity(labels, vetoed, checked)

@@ -221,6 +221,16 @@ class FusionConfig:
     sonar_veto_lengths: float = 0.5
     #: The fish length the check scales by, m (§5.4).
     sonar_veto_fish_length_m: float = FishPrior.length_m
+    #: How a tracklet's checks give a frame's verdict: "unanimous" vetoes a tracklet only
+    #: where no check of it (online: none so far) confirms it; "nearest" takes the check
+    #: nearest in time (either side; online the latest), so a tracklet that slid from one fish
+    #: onto the other without a jump loses only its part near the contradicting check
+    #: (chosen: "nearest", the better on the calibration dives — pooled bearing RMSE 2.36°
+    #: against 2.83°, two of their two-fish dives slide onto the other fish; "unanimous" is
+    #: safer against a wrong contact: on six held-out dives the last contact, from a scan cut
+    #: by the recording's end, is 0.55 L off the fish with a bearing sd of 0.6°, and "nearest"
+    #: vetoes the right fish's last seconds there; docs/uncertainty.md).
+    sonar_veto_rule: str = "nearest"
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -317,6 +327,8 @@ class FusionConfig:
             raise ValueError(f"FusionConfig.video_outlier_prob must be in (0, 1), got {self.video_outlier_prob}")
         if not 0.0 < self.nis_band_probability < 1.0:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
+        if self.sonar_veto_rule not in ("unanimous", "nearest"):
+            raise ValueError(f"FusionConfig.sonar_veto_rule must be 'unanimous' or 'nearest', got {self.sonar_veto_rule!r}")
         if self.tracklet_slots < 1:
             raise ValueError(f"FusionConfig.tracklet_slots must be >= 1, got {self.tracklet_slots}")
         if self.nis_min_rows < 1:
@@ -353,29 +365,27 @@ class FusionConfig:
         coverage is ≥ 0.84 with it and ≥ 0.62 with this preset (mostly 1.00 with both:
         bearing is overcovered by either). See tests/test_tracking_bias.py.
 
-        Since issue 12's third round the pixel sds, the monocular scale and the off-fish
-        mixture (``video_outlier_model``) are those ``python -m benchmarks.calibrate_fusion``
-        derives on 28 calibration dives (seeds 1000/1001 × every scenario × 160×120 and
-        320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for clear, murky, seaweed and two-fish;
-        2–4 sonar contacts a dive): the pooled innovation-likelihood fit gives an on-fish σ of
-        1.75 / 0.99 px, ε = 7.4 % of the accepted frames off the fish with 10.4× that sd,
-        monocular ×0.30 (NLL per row 4.09; white 5.21; the persistent clutter model of
-        ``video_outlier_persistence`` / ``video_outlier_clutter`` 4.18, not kept). Each sensor's
-        coverage scale (column sd for bearing, monocular variance for range, row sd for depth)
-        is the smallest reaching 95 % pooled calibration coverage: bearing and depth ran to the
-        bracket bound 20 (93.2 / 93.5 % there: the two-fish and head-on dives, where the path
-        follows the other fish for seconds), range 18.4. Held out (24 dives, seeds 2000/2001,
-        the four seaweed ones never tracked) against the common-k values before it (from 23
-        of these dives): pooled 2σ coverage range / bearing / depth 100 / 94.2 / 90.9 %
-        (before 100 / 93.9 / 90.6 %), RMSE 9.9 cm / 3.8° / 7.0 cm (9.8 cm / 3.8° / 7.0 cm),
-        depth inside 80–100 % on 18 of 20 dives (17); docs/uncertainty.md. The side-on
-        scenarios pay for the fooled ones: the pixel sd scaled for them trusts the clear frames
-        less. The tail and body-line sds are the measured ones above (the calibration held
-        them).
+        Since issue 12's fourth round the preset runs with the sonar's veto of video
+        stretches on another object (``video_sonar_veto``, rule "nearest"), and the pixel sds,
+        the monocular scale and the off-fish mixture (``video_outlier_model``) are those
+        ``python -m benchmarks.calibrate_fusion`` derives with it on 28 calibration dives
+        (seeds 1000/1001 × every scenario × 160×120 and 320×240, 10 s, and seed 1002 at
+        160×120, 17.6 s, for clear, murky, seaweed and two-fish; 2–4 sonar contacts a dive):
+        the pooled innovation-likelihood fit gives an on-fish σ of 1.21 / 0.62 px, ε = 24.8 %
+        of the accepted frames off the fish with 6.3× that sd, monocular ×0.10 (NLL per row
+        3.73; white 4.54). Each sensor's coverage scale (column sd for bearing, monocular
+        variance for range, row sd for depth), the smallest reaching 95 % pooled calibration
+        coverage, now stays inside its bracket: bearing 12.95, depth 16.26, range 19.59 (before
+        the veto bearing and depth ran to the bound 20). Held out (24 dives, seeds 2000/2001;
+        the four seaweed ones never tracked), smoothed with sonar: pooled 2σ coverage range /
+        bearing / depth 100 / 94.8 / 94.4 % (before this round 100 / 94.2 / 90.9 %), RMSE
+        9.3 cm / 2.7° / 6.4 cm (9.9 cm / 3.8° / 7.0 cm), bearing and depth inside 80–100 % on
+        19 of 20 dives each; docs/uncertainty.md. The tail and body-line sds are the measured
+        ones above (the calibration held them).
         """
-        values = dict(pixel_sd_u_px=35.07, pixel_sd_v_px=19.88, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=102.8, video_outlier_model=True,
-                      video_outlier_prob=0.0744, video_outlier_sd_ratio=10.36, video_sonar_veto=True)
+        values = dict(pixel_sd_u_px=15.69, pixel_sd_v_px=10.10, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=40.04, video_outlier_model=True,
+                      video_outlier_prob=0.2478, video_outlier_sd_ratio=6.266, video_sonar_veto=True)
         values.update(overrides)
         return cls(**values)
 
@@ -410,10 +420,11 @@ class FusionConfig:
 
         The SIFT path was not recalibrated with the Gabor path's calibration of issue 12, so
         this preset keeps the white model and the monocular scale (×100) that
-        :meth:`video_tracking` had before it.
+        :meth:`video_tracking` had before it, and leaves the sonar's veto
+        (``video_sonar_veto``) off: it was judged on the Gabor path's dives only.
         """
         values = dict(pixel_sd_u_px=8.0, pixel_sd_v_px=2.5, mono_range_var_scale=100.0,
-                      video_outlier_model=False)
+                      video_outlier_model=False, video_sonar_veto=False)
         values.update(overrides)
         return cls.video_tracking(**values)
 
