@@ -19,7 +19,7 @@ from fishtrack.core.config import FusionConfig
 E = pytest.importorskip("fishtrack_jax.estimation")
 identity = pytest.importorskip("fishtrack_jax.estimation.identity")
 
-CFG = FusionConfig(video_sonar_veto=True)
+CFG = FusionConfig(video_sonar_veto=True, sonar_veto_rule="nearest")
 WIDTH = 320
 
 
@@ -159,3 +159,40 @@ def test_config_rejects_no_tracklet_slots():
         FusionConfig(tracklet_slots=0)
     with pytest.raises(ValueError, match="sonar_veto_lengths must be positive"):
         FusionConfig(sonar_veto_lengths=0.0)
+
+
+def test_a_slide_onto_another_fish_nearest_vetoes_its_part_unanimous_nothing(dive):
+    # the path drifts by one fish length over a second, after the second contact, and stays
+    # there: one tracklet, confirmed by the first two contacts and contradicted by the rest
+    d = dive
+    t, c = np.asarray(d.video_times), np.asarray(d.sonar_times)
+    assert len(c) >= 4
+    L_px = d.focal_px * CFG.sonar_veto_fish_length_m / np.asarray(d.truth_range)
+    xy = np.array(d.video_xy, float)
+    xy[:, 0] += np.clip((t - (c[1] + 0.5)) / 1.0, 0.0, 1.0) * L_px
+    valid = np.asarray(d.video_valid, bool)
+    nearest = dataclasses.replace(CFG, sonar_veto_rule="nearest")
+    unanimous = dataclasses.replace(CFG, sonar_veto_rule="unanimous")
+    labels = identity.video_tracklets(t, xy, valid, WIDTH, CFG)
+    assert len(np.unique(labels[valid])) == 1
+    nearest_contact = np.argmin(np.abs(t[:, None] - c[None, :]), axis=1)
+    out = identity.sonar_veto(t, xy, valid, c, d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd, _geometry(d),
+                              WIDTH, nearest)
+    np.testing.assert_array_equal(out.vetoed, valid & (nearest_contact >= 2))
+    online = identity.sonar_veto(t, xy, valid, c, d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd,
+                                 _geometry(d), WIDTH, nearest, causal=True)
+    np.testing.assert_array_equal(online.vetoed, valid & (t >= c[2]))
+    for causal in (False, True):
+        assert not identity.sonar_veto(t, xy, valid, c, d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd,
+                                       _geometry(d), WIDTH, unanimous, causal=causal).vetoed.any()
+    # a tracklet no contact confirms is vetoed by either rule (the stretch test above)
+    xy2, stretch, _ = _on_second_fish(d, 1.0)
+    for cfg in (nearest, unanimous):
+        got = identity.sonar_veto(t, xy2, valid, c, d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd,
+                                  _geometry(d), WIDTH, cfg).vetoed
+        np.testing.assert_array_equal(got, stretch & valid)
+
+
+def test_config_rejects_an_unknown_veto_rule():
+    with pytest.raises(ValueError, match="sonar_veto_rule must be 'unanimous' or 'nearest'"):
+        FusionConfig(sonar_veto_rule="majority")
