@@ -565,7 +565,8 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
         # how much of the recording was really tracked, and whether the filter was
         # consistent (fishtrack.fusion.fuse's diagnostics)
         **{k: tr.info[k] for k in ("tracked_frames", "lost_from_frame", "lost_spans",
-                                   "consistency") if k in tr.info},
+                                   "consistency", "video_vetoed_frames", "video_vetoed_spans")
+           if k in tr.info},
         **({"assumed": assumed} if assumed is not None else {}),
         "settings": settings, "inputs": inputs, "problems": tr.problems, "skipped": skipped,
         "outputs": written + ["summary.json"],
