@@ -106,6 +106,13 @@ def test_the_veto_rejects_exactly_the_stretch_a_contact_contradicts(dive):
     # online: only the stretch's frames from the contradicting contact on
     online = _veto(d, xy, causal=True)
     np.testing.assert_array_equal(online.vetoed, stretch & valid & (d.video_times >= t_c))
+    # a contact without a range checks nothing: with the contradicting one's range unknown
+    # only the other contacts judge, and none of them is near the stretch
+    r = np.array(d.sonar_range, float)
+    r[1] = np.nan
+    no_range = identity.sonar_veto(d.video_times, xy, d.video_valid, d.sonar_times, r, d.sonar_bearing,
+                                   d.sonar_bearing_sd, _geometry(d), WIDTH, CFG)
+    assert not no_range.vetoed.any()
     # the truth's own positions, and a stretch only a fifth of a length off, are not vetoed
     assert not _veto(d, np.asarray(d.video_xy, float)).vetoed.any()
     assert not _veto(d, _on_second_fish(d, 0.2)[0]).vetoed.any()

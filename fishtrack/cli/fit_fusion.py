@@ -31,7 +31,8 @@ _MONO_PARAMS = ("mono_var_scale", "mono_bias_var", "mono_bias_tau")
 
 def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), sonar_range=(),
                           sonar_bearing=(), *, geometry, mono_range=None, mono_range_var=None,
-                          init=None, fit=None, max_steps: int = 100):
+                          init=None, fit=None, max_steps: int = 100, sonar_bearing_sd=None,
+                          width_px: float | None = None):
     """Fit the fusion variances from a track's observations and the sonar contacts.
 
     Args:
@@ -45,6 +46,10 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
             that the config's filter uses and the data can inform (no sonar variances without
             contacts, no monocular parameters without monocular ranges).
         max_steps: BFGS iteration limit.
+        sonar_bearing_sd, width_px: the contacts' bearing sds (rad; default the config's) and
+            the image width (px); with ``width_px`` and ``init.video_sonar_veto`` the frames
+            the sonar's veto rejects (``fishtrack_jax.estimation.identity``, smoothed rule)
+            are left out of the fit, as the tracker leaves them out of the filter.
 
     Returns:
         (config, diagnostics): the fitted ``FusionConfig`` and a dict for the JSON file, with
@@ -66,6 +71,14 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     valid = np.asarray(video_valid, bool)
     if not valid.any():
         raise ValueError("fit-fusion: the track has no valid video frame to fit on")
+    vetoed = np.zeros(valid.shape, bool)
+    if width_px is not None and init.video_sonar_veto and len(np.atleast_1d(sonar_times)):
+        from fishtrack_jax.estimation.identity import sonar_veto
+
+        bsd = init.sonar_bearing_sd_rad if sonar_bearing_sd is None else sonar_bearing_sd
+        vetoed = sonar_veto(video_times, video_xy, valid, sonar_times, sonar_range, sonar_bearing, bsd,
+                            geometry, width_px, init).vetoed
+        valid = valid & ~vetoed
     n_contacts = int(np.sum(np.isfinite(np.asarray(sonar_range, np.float64))))
     has_mono = mono_range is not None and bool(np.any(np.isfinite(np.asarray(mono_range, np.float64)) & valid))
     if fit is None:
@@ -101,7 +114,7 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     final = est.params_from_config(config)
     diag = {"nll": res.nll, "nll_init": res.nll_init, "grad_norm": res.grad_norm, "steps": res.steps,
             "converged": res.converged, "rows": res.rows, "fitted": list(fit), "frames": int(valid.size),
-            "valid_frames": int(valid.sum()), "contacts": n_contacts,
+            "valid_frames": int(valid.sum()), "contacts": n_contacts, "video_vetoed_frames": int(vetoed.sum()),
             "values": values, "std_errors": std_errors, "relative_std_errors": rel,
             "note": ("sonar variances from fewer than ~200 contacts are poorly determined: their relative "
                      "standard error is at least sqrt(2/contacts), 37 % for the ~15 contacts of a 60 s dive; "
@@ -146,7 +159,9 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
         np.asarray(cols["time_s"], np.float64), xy, valid,
         np.array([k.time_s for k in c], np.float64), np.array([k.range_m for k in c], np.float64),
         np.array([k.bearing_rad for k in c], np.float64), geometry=geometry, mono_range=mono_r,
-        mono_range_var=mono_v, init=init or _video_tracking(), fit=fit, max_steps=max_steps)
+        mono_range_var=mono_v, init=init or _video_tracking(), fit=fit, max_steps=max_steps,
+        sonar_bearing_sd=np.array([k.bearing_sd_rad for k in c], np.float64),
+        width_px=dive_obj.metadata.camera.width)
     if diag["message"]:
         print(diag["message"])
     diag["dive"] = str(dive)

@@ -129,10 +129,14 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     vetoed = np.zeros(n, bool)
     checked = np.zeros(n, bool)
     c_t = np.asarray(sonar_times, np.float64).reshape(-1)
+    c_r = np.asarray(sonar_range, np.float64).reshape(-1)
+    c_b = np.asarray(sonar_bearing, np.float64).reshape(-1)
+    c_bsd = np.broadcast_to(np.asarray(sonar_bearing_sd, np.float64), c_t.shape)
+    usable = np.isfinite(c_t) & np.isfinite(c_r) & np.isfinite(c_b) & np.isfinite(c_bsd)  # a contact without a range checks nothing
+    c_t, c_r, c_b, c_bsd = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable]
     if c_t.size == 0 or not valid.any():
         return VideoIdentity(labels, vetoed, checked)
-    c_bsd = np.broadcast_to(np.asarray(sonar_bearing_sd, np.float64), c_t.shape)
-    u_c, x_c = contact_columns(sonar_range, sonar_bearing, geometry)
+    u_c, x_c = contact_columns(c_r, c_b, geometry)
     focal = float(geometry.focal_px)
     tol = np.maximum(config.sonar_veto_lengths * focal * config.sonar_veto_fish_length_m / np.maximum(x_c, 1e-2),
                      2.0 * focal * c_bsd)
