@@ -82,13 +82,17 @@ def video_tracklets(times, xy, valid, width_px: float, config) -> np.ndarray:
     valid = np.asarray(valid, bool) & np.all(np.isfinite(xy), axis=-1) & np.isfinite(times)
     if times.size == 0:
         return np.zeros(0, np.int64)
-    t0 = float(np.min(times[np.isfinite(times)])) if np.isfinite(times).any() else 0.0
-    labels = _tracklets(jnp.asarray(np.where(valid, times - t0, 0.0), jnp.float32),
-                        jnp.asarray(np.where(valid[:, None], xy, 0.0), jnp.float32), jnp.asarray(valid),
+    t0 = float(np.min(times[valid])) if valid.any() else 0.0
+    n = times.size
+    # padded to a power of two (invalid rows change nothing): few compiled shapes for many lengths
+    pad = max(256, 1 << (n - 1).bit_length()) - n
+    labels = _tracklets(jnp.asarray(np.pad(np.where(valid, times - t0, 0.0), (0, pad)), jnp.float32),
+                        jnp.asarray(np.pad(np.where(valid[:, None], xy, 0.0), ((0, pad), (0, 0))), jnp.float32),
+                        jnp.asarray(np.pad(valid, (0, pad))),
                         float(width_px), float(config.tracklet_jump_width),
                         float(config.tracklet_speed_width_s), float(config.tracklet_max_gap_s),
                         slots=int(config.tracklet_slots))
-    return np.asarray(labels, np.int64)
+    return np.asarray(labels, np.int64)[:n]
 
 
 @jax.jit
