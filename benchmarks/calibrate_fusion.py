@@ -416,23 +416,36 @@ def coverage_scale(dives: list[CalibrationDive], fitted, targets: list[str], *,
 
 
 def coverage_scales(dives: list[CalibrationDive], fitted, targets: list[str], *,
-                    bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE) -> tuple[dict, dict]:
+                    bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE,
+                    passes: int = 1) -> tuple[dict, dict]:
     """Per-sensor scales: for each target quantity in ``SCALE_OF`` order (bearing, range,
     depth), the smallest factor in ``bracket`` on the noise that sets it (``SCALE_OF``) at
     which its pooled smoothed with-sonar 2σ coverage on ``dives`` is ≥ ``target``, the
-    factors found before held. A scale whose quantity is not a target stays 1.
+    factors found before held. A scale whose quantity is not a target stays 1. With
+    ``passes`` > 1, each later pass raises (bisection between its value and the bracket's
+    top) every scale whose quantity the scales set after it have brought back under
+    ``target``, until none is or the passes run out.
     Returns ({scale: k}, {scale: [(k tried, coverage)]})."""
     k = {"pixel_u": 1.0, "pixel_v": 1.0, "mono": 1.0}
     tried = {}
-    for q, name in SCALE_OF.items():
-        if q not in targets:
-            continue
-        print(f"coverage scale {name} ({q}):", flush=True)
+    for p in range(int(passes)):
+        raised = False
+        for q, name in SCALE_OF.items():
+            if q not in targets:
+                continue
 
-        def cov(x, q=q, name=name):
-            return pooled([score(d, inflated(fitted, {**k, name: x})) for d in dives])[q]["coverage_2sd"]
+            def cov(x, q=q, name=name):
+                return pooled([score(d, inflated(fitted, {**k, name: x})) for d in dives])[q]["coverage_2sd"]
 
-        k[name], tried[name] = _smallest_reaching(cov, bracket, steps, target)
+            lo = bracket[0] if p == 0 else k[name]
+            if p > 0 and cov(lo) >= target:
+                continue
+            print(f"coverage scale {name} ({q}), pass {p + 1}:", flush=True)
+            k[name], t = _smallest_reaching(cov, (lo, bracket[1]), steps, target)
+            tried[name] = tried.get(name, []) + t
+            raised = True
+        if p > 0 and not raised:
+            break
     return k, tried
 
 
@@ -481,7 +494,8 @@ def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
 
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
-              bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor") -> dict:
+              bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
+              scale_passes: int = 1) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
@@ -505,12 +519,13 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
         k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
         reached = bool(max(c for _, c in tried) >= TARGET_COVERAGE)
     else:
-        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps)
+        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes)
         reached = {n: bool(max(c for _, c in t) >= TARGET_COVERAGE) for n, t in tried.items()}
     preset = inflated(fitted, k)
     return {
         "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
         "inflation": {"scales": scales, "k": k, "targets": list(targets), "bisection": tried,
+                      "passes": scale_passes,
                       "reached": reached},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
@@ -564,6 +579,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scales", choices=("per_sensor", "common"), default="per_sensor",
                     help="per-sensor coverage scales (column sd for bearing, monocular variance for range, "
                          "row sd for depth) or one common k")
+    ap.add_argument("--scale-passes", type=int, default=1,
+                    help="per-sensor scales: passes over the sensors, each later one raising a scale whose "
+                         "quantity the later scales pushed back under 95 %%")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
@@ -622,7 +640,8 @@ def main(argv=None) -> int:
                      targets=[t.strip() for t in args.targets.split(",") if t.strip()],
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
-                     heading_anchor=not args.no_heading_anchor, scales=args.scales)
+                     heading_anchor=not args.no_heading_anchor, scales=args.scales,
+                     scale_passes=args.scale_passes)
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
