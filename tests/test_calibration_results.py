@@ -69,10 +69,9 @@ def test_the_shipped_gabor_preset_is_the_calibrated_one(doc):
         assert got == (pytest.approx(value, rel=0.01) if isinstance(value, float) else value), name
 
 
-@pytest.mark.xfail(strict=True, reason="each scale reaches 95 % when it is set (bearing 12.95, depth 16.26, "
-                   "range 19.59, inside the bracket since the sonar's veto), but the scales set after it lower "
-                   "the pooled calibration bearing coverage to 93.2 % (range 96.6, depth 95.1 %)")
 def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
+    # since the sonar's veto and three passes over the per-sensor scales: bearing 17.06,
+    # depth 17.08, range 19.59 (the bound is 20), calibration coverage 95.0 / 95.0 / 96.5 %
     reached = doc["inflation"]["reached"]
     assert all(reached.values()) if isinstance(reached, dict) else reached
     for q in doc["inflation"]["targets"]:
@@ -86,7 +85,7 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 POOLED = [("range_m", "pooled held-out range coverage 100 %: over-covered (the band is too wide)"),
           ("bearing_rad", None), ("depth_m", None)]
 PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", None)]  # 19 of 20 scored dives (two-fish 320x240 seed 2000 24 %)
+            ("depth_m", None)]  # 19 of 20 scored dives (two-fish 320x240 seed 2000 24 %); bearing 20 of 20
 
 
 def _case(name, reason):
@@ -107,14 +106,14 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
 
 
 @pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 9.3 cm (the issue asks <= 5 cm; "
-                   "per dive 1.7-25.6 cm, median 6.0: head-on 160x120 s2001 25.6, 320x240 s2001 22.7)")
+                   "per dive 1.7-25.7 cm, median 6.1: head-on seed 2001 at both sizes 23-26 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.7 deg (the issue asks <= 1 deg; "
-                   "clear dives 0.25-2.7 deg, two-fish 320x240 seed 2001 3.5 deg (13.3 before the sonar's "
-                   "veto), head-on 160x120 s2001 7.1)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.8 deg (the issue asks <= 1 deg; "
+                   "per dive 0.28-7.7 deg, median 2.3; two-fish 320x240 seed 2001 3.5 deg (13.3 before the "
+                   "sonar's veto), head-on 160x120 s2001 7.7)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 

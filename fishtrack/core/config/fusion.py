@@ -373,19 +373,20 @@ class FusionConfig:
         160×120, 17.6 s, for clear, murky, seaweed and two-fish; 2–4 sonar contacts a dive):
         the pooled innovation-likelihood fit gives an on-fish σ of 1.21 / 0.62 px, ε = 24.8 %
         of the accepted frames off the fish with 6.3× that sd, monocular ×0.10 (NLL per row
-        3.73; white 4.54). Each sensor's coverage scale (column sd for bearing, monocular
+        3.73; white 4.61). Each sensor's coverage scale (column sd for bearing, monocular
         variance for range, row sd for depth), the smallest reaching 95 % pooled calibration
-        coverage, now stays inside its bracket: bearing 12.95, depth 16.26, range 19.59 (before
-        the veto bearing and depth ran to the bound 20). Held out (24 dives, seeds 2000/2001;
-        the four seaweed ones never tracked), smoothed with sonar: pooled 2σ coverage range /
-        bearing / depth 100 / 94.8 / 94.4 % (before this round 100 / 94.2 / 90.9 %), RMSE
-        9.3 cm / 2.7° / 6.4 cm (9.9 cm / 3.8° / 7.0 cm), bearing and depth inside 80–100 % on
-        19 of 20 dives each; docs/uncertainty.md. The tail and body-line sds are the measured
-        ones above (the calibration held them).
+        coverage with the others held, over three passes (``--scale-passes 3``) until all
+        three reach it together, now stays inside its bracket: bearing 17.06, depth 17.08,
+        range 19.59 (before the veto bearing and depth ran to the bound 20). Held out (24
+        dives, seeds 2000/2001; the four seaweed ones never tracked), smoothed with sonar:
+        pooled 2σ coverage range / bearing / depth 100 / 95.7 / 94.7 % (before this round
+        100 / 94.2 / 90.9 %), RMSE 9.3 cm / 2.8° / 6.4 cm (9.9 cm / 3.8° / 7.0 cm), inside
+        80–100 % on 20 / 20 / 19 of 20 dives; docs/uncertainty.md. The tail and body-line sds
+        are the measured ones above (the calibration held them).
         """
-        values = dict(pixel_sd_u_px=15.69, pixel_sd_v_px=10.10, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=40.04, video_outlier_model=True,
-                      video_outlier_prob=0.2478, video_outlier_sd_ratio=6.266, video_sonar_veto=True)
+        values = dict(pixel_sd_u_px=20.68, pixel_sd_v_px=10.61, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=40.01, video_outlier_model=True,
+                      video_outlier_prob=0.2477, video_outlier_sd_ratio=6.267, video_sonar_veto=True)
         values.update(overrides)
         return cls(**values)
 
