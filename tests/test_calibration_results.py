@@ -106,7 +106,7 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
 
 
 @pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 9.3 cm (the issue asks <= 5 cm; "
-                   "per dive 1.7-25.7 cm, median 6.1: head-on seed 2001 at both sizes 23-26 cm)")
+                   "per dive 1.7-25.7 cm, median 6.1: head-on seed 2001 25.7 / 22.7 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
