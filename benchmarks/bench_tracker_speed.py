@@ -63,6 +63,35 @@ TRACKERS: dict[str, dict[str, Any] | None] = {
 }
 
 
+#: Budget settings (detection and the lost state's search schedule; they change outputs), judged
+#: with ``--judge NAME`` by ``bench_tracker_baselines`` on the five real tracks and the presets'
+#: judging seeds (centre inside / lost said / IoU) into ``tracker_budget.json``:
+#: name -> TrackerConfig keywords on top of the default (``sift_cv``: OpenCV SIFT, k = 3).
+BUDGETS: dict[str, dict[str, Any]] = {
+    # Windows no larger than 384 px (a larger one downsampled to 384) and, once lost for
+    # more than 30 frames (1 s), the whole frame searched every 6th frame, not every 2nd.
+    "sift_cv_budget": dict(window_sides=(96, 128, 192, 256, 384), reacquire_slow_after=30,
+                           reacquire_slow_every=6),
+    "sift_cv_window384": dict(window_sides=(96, 128, 192, 256, 384)),
+    "sift_cv_slow_lost": dict(reacquire_slow_after=30, reacquire_slow_every=6),
+    "sift_cv_k4": dict(keypoint_interval=4),
+}
+BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
+
+
+def judge(names: list[str], seeds: list[int]) -> int:
+    """Score budget settings as ``bench_tracker_baselines`` scores trackers (its protocol, its
+    fixture and presets), into :data:`BUDGET_RESULT`."""
+    from benchmarks import bench_tracker_baselines as baselines
+
+    for name in names:
+        kw = BUDGETS[name]
+        baselines.TRACKERS[name] = (lambda kw=kw: baselines._sift("opencv", **kw), "rgb")
+    argv = ["--trackers", *names, "--presets", "--preset-size", "640x360", "--seeds", *map(str, seeds),
+            "--out", str(BUDGET_RESULT)]
+    return baselines.main(argv)
+
+
 class CompileCounter:
     """Counts JAX backend compiles (and their seconds) while installed."""
 
@@ -117,7 +146,7 @@ def run_frames(run: str) -> tuple[np.ndarray, tuple[int, int, int, int], dict[st
     return frames[start:], box, {"source": "synthetic", "preset": preset, "seed": 0, "frames": [start, len(frames) - 1]}
 
 
-def _make(name: str):
+def _make(name: str, budget: str | None = None):
     kw = TRACKERS[name]
     if kw is None:
         import cv2
@@ -127,15 +156,17 @@ def _make(name: str):
             raise RuntimeError(f"{name}: this cv2 has no Tracker{name}")
         return cls.create(), "bgr"
     from fishtrack import SiftTracker
+    from fishtrack.core.config import TrackerConfig
 
-    return SiftTracker(**kw), "rgb"
+    return SiftTracker(**kw, tracker_config=TrackerConfig(**BUDGETS[budget]) if budget else None), "rgb"
 
 
-def time_run(name: str, frames: np.ndarray, box, counter: CompileCounter) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def time_run(name: str, frames: np.ndarray, box, counter: CompileCounter,
+             budget: str | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """One tracker over one run's frames: the timing summary and per-frame outputs."""
     import cv2
 
-    tracker, color = _make(name)
+    tracker, color = _make(name, budget)
     conv = (lambda f: np.ascontiguousarray(f)) if color == "rgb" else (lambda f: cv2.cvtColor(np.asarray(f), cv2.COLOR_RGB2BGR))
     imgs = [conv(f) for f in frames]  # decoded and converted before timing
     c0 = counter.count, counter.seconds
@@ -269,12 +300,18 @@ def main(argv=None) -> int:
     ap.add_argument("--outputs", type=pathlib.Path, help="folder for per-frame outputs (.npz per tracker and run)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULT)
     ap.add_argument("--compare", nargs=2, type=pathlib.Path, metavar=("DIR_A", "DIR_B"))
+    ap.add_argument("--judge", nargs="*", choices=sorted(BUDGETS), metavar="BUDGET",
+                    help="score these budget settings (BUDGETS) on the real tracks and presets instead")
+    ap.add_argument("--seeds", nargs="*", type=int, default=[1, 2], help="preset seeds for --judge")
+    ap.add_argument("--budget", choices=sorted(BUDGETS), help="run the sift trackers with this budget setting")
     ap.add_argument("--peer-worker", nargs=3, metavar=("NAME", "FRAMES", "BOX"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.peer_worker:
         return peer_worker(*args.peer_worker)
     if args.compare:
         return compare(*args.compare)
+    if args.judge:
+        return judge(args.judge, args.seeds)
     counter = CompileCounter().install()
     from benchmarks._common import machine_info
 
@@ -289,12 +326,14 @@ def main(argv=None) -> int:
     entry["machine"] = machine_info()
     entry["loadavg_start"] = [round(v, 2) for v in os.getloadavg()]
     entry["note"] = args.note
+    entry["budget"] = {args.budget: {k: list(v) if isinstance(v, tuple) else v
+                                     for k, v in BUDGETS[args.budget].items()}} if args.budget else None
     entry["date_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     results = entry.setdefault("results", {})
     for name in args.trackers:
         for run in args.runs:
             frames, box, info = run_frames(run)
-            summary, outputs = time_run(name, frames, box, counter)
+            summary, outputs = time_run(name, frames, box, counter, args.budget if name != "MIL" else None)
             summary.update(info=info, size=[int(frames.shape[2]), int(frames.shape[1])],
                            loadavg=[round(v, 2) for v in os.getloadavg()])
             results.setdefault(name, {})[run] = summary

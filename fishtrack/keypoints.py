@@ -137,12 +137,19 @@ def from_cv2_keypoints(keypoints: Sequence, descriptors=None, capacity: int | No
     resp = np.zeros(k, np.float32)
     octave = np.zeros(k, np.int32)
     layer = np.zeros(k, np.int32)
-    for i, kpt in enumerate(keypoints):
-        xy[i] = (kpt.pt[0] - offset, kpt.pt[1] - offset)
-        scale[i] = kpt.size / 2.0
-        angle[i] = math.radians(kpt.angle % 360.0)
-        resp[i] = kpt.response
-        octave[i], layer[i], _ = _unpack_octave(int(kpt.octave))
+    if n:
+        # One pass reading the attributes (float64 holds OpenCV's float32 fields and the
+        # packed octave exactly), then whole-array arithmetic: the per-keypoint loop's
+        # values bit for bit (np.mod and np.radians are Python's % and math.radians).
+        f = np.array([(p.pt[0], p.pt[1], p.size, p.angle, p.response, p.octave) for p in keypoints], np.float64)
+        xy[:n] = f[:, :2] - offset
+        scale[:n] = f[:, 2] / 2.0
+        angle[:n] = np.radians(np.mod(f[:, 3], 360.0))
+        resp[:n] = f[:, 4]
+        packed = f[:, 5].astype(np.int64)
+        o = packed & 255
+        octave[:n] = np.where(o >= 128, o - 256, o)
+        layer[:n] = (packed >> 8) & 255
     desc = np.zeros((k, 128), np.float32)
     if descriptors is not None and n:
         d = from_cv2_descriptors(descriptors)

@@ -29,12 +29,13 @@ from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
 from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
 from fishtrack.tracking.appearance import AppearanceModel
-from fishtrack.tracking.camera_motion import apply_homography, camera_image, estimate_camera_motion
+from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_keypoints, camera_image,
+                                              estimate_camera_motion)
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
-from fishtrack.tracking.search_window import WindowDetector
+from fishtrack.tracking.search_window import StretchedFrame, WindowDetector
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "is_ground_pose",
            "opencv_sift", "to_gray", "track_sift"]
@@ -279,14 +280,9 @@ class SiftTracker:
             raise ValueError(f"SiftTracker.{where}: the frame has non-finite pixels")
         return gray
 
-    def _stretch(self, gray: np.ndarray) -> np.ndarray:
-        # Percentiles over every 4th pixel: the same stretch, a 16th of the sorting.
-        pct = self.config.contrast_percentiles
-        if pct is None:
-            return gray
-        lo, hi = np.percentile(gray[::4, ::4], pct)
-        span = hi - lo if hi - lo > 1e-6 else 1.0
-        return np.clip((gray - lo) / span, 0.0, 1.0).astype(np.float32)
+    def _stretch(self, gray: np.ndarray) -> StretchedFrame:
+        # Percentiles over every 4th pixel; applied where the detector reads (a window crop).
+        return StretchedFrame(gray, self.config.contrast_percentiles)
 
     # ------------------------------------------------------------------ init
     def init(self, frame, box, point=None) -> bool:
@@ -670,15 +666,14 @@ class SiftTracker:
         prev = self._prev_kps
         if prev is None:
             return None
-        index, ok = _ratio_match(kps, prev, self.config.ratio)
-        src = prev.xy[np.clip(index, 0, None)]
-        moved = apply_homography(self._kps_homography, src)
-        return ok & (np.linalg.norm(kps.xy - moved, axis=1) < tc.ground_px)
+        # Only keypoints with a camera-carried neighbour are matched (the same mask).
+        return camera_carried_keypoints(kps, prev, self._kps_homography, tc.ground_px, self.config.ratio)
 
     def _reacquire(self, gray, stretched):
         cfg, tc = self.config, self.tracker_config
         self._prev_kps = None
-        if self._lost_frames % tc.reacquire_every:
+        slow = 0 < tc.reacquire_slow_after < self._lost_frames
+        if self._lost_frames % (tc.reacquire_slow_every if slow else tc.reacquire_every):
             self.confidence *= tc.coast_decay
             return False, None
         kps = self._detector.whole_frame(stretched)

@@ -14,7 +14,8 @@ import numpy as np
 
 from fishtrack.core.config.recognition import TrackerConfig
 
-__all__ = ["CameraMotion", "camera_image", "estimate_camera_motion", "apply_homography"]
+__all__ = ["CameraMotion", "camera_image", "camera_carried_keypoints", "estimate_camera_motion",
+           "apply_homography"]
 
 
 class CameraMotion(NamedTuple):
@@ -101,3 +102,67 @@ def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
     t = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
     full = np.linalg.inv(t) @ hom @ t
     return CameraMotion(full / full[2, 2], True, int(inl.sum()))
+
+
+def _cells_near(points: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:
+    """(Q,) bool: a query has some point within ``radius`` (a superset: the 3×3 grid cells
+    of side ``radius`` around it hold a point; sorted-key lookups, no loop over points)."""
+    if len(points) == 0 or len(queries) == 0:
+        return np.zeros(len(queries), bool)
+    pc = np.floor(points / radius).astype(np.int64)
+    qc = np.floor(queries / radius).astype(np.int64)
+    lo = min(int(pc.min()), int(qc.min())) - 2
+    span = max(int(pc.max()), int(qc.max())) - lo + 3
+    keys = np.unique((pc[:, 0] - lo) * span + (pc[:, 1] - lo))
+    near = np.zeros(len(queries), bool)
+    base = (qc[:, 0] - lo) * span + (qc[:, 1] - lo)
+    for dx in (-1, 0, 1):  # 9 neighbouring cells, each one vectorised lookup
+        for dy in (-1, 0, 1):
+            k = base + dx * span + dy
+            at = np.searchsorted(keys, k)
+            near |= keys[np.minimum(at, len(keys) - 1)] == k
+    return near
+
+
+def camera_carried_keypoints(kps, prev, homography: np.ndarray, ground_px: float, ratio: float) -> np.ndarray:
+    """(K,) bool: this frame's keypoints that moved with the camera since ``prev``'s frame.
+
+    A valid keypoint of ``kps`` is carried by the camera when its nearest neighbour by
+    descriptor among ``prev``'s valid keypoints passes Lowe's ratio test (OpenCV's
+    brute-force L2 matcher, ``knnMatch`` k=2: the matches vary in count frame to frame) and
+    lies within ``ground_px`` of where ``homography`` (``prev``'s frame → this one) carries it.
+
+    Only keypoints that have some camera-carried ``prev`` keypoint within ``ground_px`` can
+    pass, so only those are matched (the matcher's answer for a query does not depend on the
+    other queries): the same mask as matching every keypoint, at the cost of the few that
+    can be background — about half the matching on the real clip.
+
+    Args:
+        kps, prev: keypoints with ``xy`` (K, 2), ``descriptors`` (K, D), ``valid`` (K,) (numpy).
+        homography: (3, 3) camera motion ``prev`` → this frame.
+        ground_px: the bound, pixels (``TrackerConfig.ground_px``).
+        ratio: Lowe's ratio (``RecognitionConfig.ratio``).
+    """
+    import cv2
+
+    valid = np.asarray(kps.valid, bool)
+    out = np.zeros(len(valid), bool)
+    ia, ib = np.flatnonzero(valid), np.flatnonzero(np.asarray(prev.valid, bool))
+    if len(ia) == 0 or len(ib) < 2:
+        return out
+    xy = np.asarray(kps.xy)
+    moved_all = apply_homography(homography, np.asarray(prev.xy)[ib])
+    finite = np.all(np.isfinite(moved_all), axis=1)
+    # A little over the bound: the exact test below decides; this only narrows the queries.
+    q = ia[_cells_near(moved_all[finite], xy[ia].astype(np.float64), ground_px * 1.01 + 1e-3)]
+    if len(q) == 0:
+        return out
+    desc_a = np.ascontiguousarray(np.asarray(kps.descriptors)[q])
+    desc_b = np.ascontiguousarray(np.asarray(prev.descriptors)[ib])
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc_a, desc_b, k=2)
+    d = np.array([[m[0].distance, m[1].distance] for m in knn])
+    j = np.array([m[0].trainIdx for m in knn])
+    good = d[:, 0] < ratio * d[:, 1]
+    moved = apply_homography(homography, np.asarray(prev.xy)[ib[j]])
+    out[q] = good & (np.linalg.norm(xy[q] - moved, axis=1) < ground_px)
+    return out

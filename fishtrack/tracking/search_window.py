@@ -28,7 +28,7 @@ from fishtrack.core.config.recognition import TrackerConfig
 from fishtrack.tracking.appearance import crop
 from fishtrack.tracking.fish_model import to_numpy
 
-__all__ = ["FrameKeypoints", "SearchWindow", "WindowDetector", "concat_keypoints"]
+__all__ = ["FrameKeypoints", "SearchWindow", "StretchedFrame", "WindowDetector", "concat_keypoints"]
 
 
 class FrameKeypoints(NamedTuple):
@@ -55,6 +55,54 @@ class SearchWindow(NamedTuple):
         """The frame area it covers, (x, y, w, h)."""
         s = self.side / self.zoom
         return (float(self.x0), float(self.y0), s, s)
+
+
+class StretchedFrame:
+    """A gray frame and its per-frame percentile stretch to [0, 1] (eq. 2.3), applied only
+    where the detector reads: a search window stretches its crop alone (before any
+    downsampling), the whole-frame search the frame once. The values are those of
+    stretching the whole frame first (the stretch is per pixel); a frame with no keypoint
+    step pays nothing (two thirds of the frames at ``keypoint_interval`` 3; at 1920×1080 the
+    whole-frame stretch was 8 % of a step).
+
+    Args:
+        gray: (H, W) float32 gray in [0, 1].
+        percentiles: (low, high) percentiles taken over every 4th pixel (the same stretch,
+            a 16th of the sorting), or None: no stretch.
+    """
+
+    def __init__(self, gray: np.ndarray, percentiles: tuple[float, float] | None):
+        self.gray = gray
+        self.shape = gray.shape
+        self._percentiles = percentiles
+        self._bounds: tuple[Any, Any] | None = None
+        self._full: np.ndarray | None = None
+
+    def apply(self, part: np.ndarray) -> np.ndarray:
+        """``part`` (pixels of this frame) stretched with this frame's percentiles."""
+        if self._percentiles is None:
+            return part
+        if self._bounds is None:
+            lo, hi = np.percentile(self.gray[::4, ::4], self._percentiles)
+            self._bounds = (lo, hi - lo if hi - lo > 1e-6 else 1.0)
+        lo, span = self._bounds
+        return np.clip((part - lo) / span, 0.0, 1.0).astype(np.float32)
+
+    def full(self) -> np.ndarray:
+        """The whole frame stretched (made once)."""
+        if self._full is None:
+            self._full = self.apply(self.gray)
+        return self._full
+
+    def crop(self, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+        """``crop(full(), x0, y0, w, h)``, stretching only the part inside the frame."""
+        if self._full is not None:
+            return crop(self._full, x0, y0, w, h)
+        hh, ww = self.shape
+        cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(ww, x0 + w), min(hh, y0 + h)
+        if cx1 <= cx0 or cy1 <= cy0:
+            return np.zeros((h, w), np.float32)
+        return crop(self.apply(self.gray[cy0:cy1, cx0:cx1]), x0 - cx0, y0 - cy0, w, h)
 
 
 def concat_keypoints(parts: list[FrameKeypoints]) -> FrameKeypoints:
@@ -102,16 +150,19 @@ class WindowDetector:
         y0 = int(round(centre[1] + 0.5 - span / 2))
         return SearchWindow(x0, y0, side, zoom)
 
-    def _crop(self, gray: np.ndarray, win: SearchWindow) -> np.ndarray:
+    def _crop(self, gray: "np.ndarray | StretchedFrame", win: SearchWindow) -> np.ndarray:
         import cv2
 
         span = int(round(win.side / win.zoom))
-        part = crop(gray, win.x0, win.y0, span, span)
+        if isinstance(gray, StretchedFrame):
+            part = gray.crop(win.x0, win.y0, span, span)
+        else:
+            part = crop(gray, win.x0, win.y0, span, span)
         if span != win.side:
             part = cv2.resize(part, (win.side, win.side), interpolation=cv2.INTER_AREA)
         return part.astype(np.float32)
 
-    def window(self, gray: np.ndarray, win: SearchWindow) -> FrameKeypoints:
+    def window(self, gray: "np.ndarray | StretchedFrame", win: SearchWindow) -> FrameKeypoints:
         """Full-density keypoints in one search window, in frame pixels; those detected
         on the replicated border outside the frame are dropped."""
         kps = self._detect(self._crop(gray, win)[None], self.capacity(win.side))
@@ -146,8 +197,10 @@ class WindowDetector:
                 bounds.append((xlo, xhi, ylo, yhi))
         return wins, bounds
 
-    def whole_frame(self, gray: np.ndarray) -> FrameKeypoints:
+    def whole_frame(self, gray: "np.ndarray | StretchedFrame") -> FrameKeypoints:
         """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call."""
+        if isinstance(gray, StretchedFrame):
+            gray = gray.full()  # the tiles cover the frame (and overlap): stretched once
         wins, bounds = self._tiles(gray.shape)
         kps = self._detect(np.stack([self._crop(gray, wnd) for wnd in wins]), self.config.tile_capacity)
         parts = []

@@ -390,6 +390,15 @@ class TrackerConfig:
     #: for shapes it never uses; they compile on first need (the command line's persistent
     #: cache keeps them for the next run). True for live use, where no frame may stall.
     precompile_detector: bool = False
+    # ---- the lost state's search schedule (speed; changes results, trackfast)
+    #: Once the fish has been lost for more than this many frames, the whole frame is
+    #: searched only every ``reacquire_slow_every`` frames instead of every
+    #: ``reacquire_every`` (a fish out of view for seconds need not be looked for at full
+    #: rate: each whole-frame search is SIFT over every tile, two recognitions and the
+    #: template over the frame). 0: never slower.
+    reacquire_slow_after: int = 0
+    #: ... the whole-frame search's period then, frames.
+    reacquire_slow_every: int = 6
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
@@ -414,3 +423,6 @@ class TrackerConfig:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
         if any(s < 32 for s in self.keypoint_bucket_sides):
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
+        if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
+            raise ValueError(f"reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got "
+                             f"{self.reacquire_slow_after}, {self.reacquire_slow_every}")
