@@ -1,0 +1,59 @@
+"""The lost state's search schedule (``TrackerConfig.reacquire_every``, ``reacquire_slow_after``,
+``reacquire_slow_every``): on which lost frames the whole frame is searched.
+
+The tracker is started on a real photograph and then fed frames with no fish (noise), so it
+stays lost; the whole-frame search is counted frame by frame. The keypoint detectors are
+replaced by ones that find nothing (no pose op runs, nothing compiles) and the template's
+whole-frame search is off, so only the schedule decides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fishtrack import SiftTracker
+from fishtrack.core.config import TrackerConfig
+from fishtrack.tracking.search_window import FrameKeypoints
+
+skimage_data = pytest.importorskip("skimage.data")
+
+
+def _empty(n: int = 4) -> FrameKeypoints:
+    return FrameKeypoints(np.zeros((n, 2), np.float32), np.ones(n, np.float32), np.zeros(n, np.float32),
+                          np.zeros((n, 128), np.float32), np.zeros(n, bool), np.zeros(n, np.float32))
+
+
+def _searched_frames(n_frames: int, **config) -> list[int]:
+    tc = TrackerConfig(precompile_shapes=False, reacquire_template_ncc=1.5, **config)
+    tracker = SiftTracker(detector="opencv", tracker_config=tc)
+    frame = skimage_data.camera()[::4, ::4]  # 128 × 128 gray, real texture
+    assert tracker.init(frame, (40, 40, 40, 30))
+    searched: list[int] = []
+    tracker._detector.window = lambda gray, win: _empty()
+    tracker._detector.whole_frame = lambda gray: searched.append(tracker._lost_frames) or _empty()
+    rng = np.random.default_rng(0)
+    for _ in range(n_frames):
+        ok, box = tracker.update(rng.integers(0, 256, frame.shape, np.uint8))
+        assert not ok and box is None
+    return searched
+
+
+def test_default_schedule_searches_every_reacquire_every_frames_after_the_local_search():
+    tc = TrackerConfig()
+    searched = _searched_frames(60)
+    assert tc.reacquire_slow_after == 0  # off by default
+    # The frame the fish was lost on counts 0; from the next lost frame on (the local
+    # window's search failing first) the whole frame is searched every reacquire_every-th.
+    assert searched == [k for k in range(1, 60) if k % tc.reacquire_every == 0]
+
+
+def test_slow_schedule_searches_less_often_once_lost_long():
+    searched = _searched_frames(60, reacquire_slow_after=20, reacquire_slow_every=6)
+    want = [k for k in range(1, 60) if (k % 2 == 0 if k <= 20 else k % 6 == 0)]
+    assert searched == want
+
+
+def test_bad_schedule_is_refused_with_its_values():
+    with pytest.raises(ValueError, match="reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got 3, 0"):
+        TrackerConfig(reacquire_slow_after=3, reacquire_slow_every=0)
