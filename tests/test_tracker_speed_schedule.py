@@ -39,13 +39,20 @@ def _searched_frames(n_frames: int, **config) -> list[int]:
     return searched
 
 
-def test_default_schedule_searches_every_reacquire_every_frames_after_the_local_search():
-    tc = TrackerConfig()
-    searched = _searched_frames(60)
-    assert tc.reacquire_slow_after == 0  # off by default
+def test_schedule_without_the_slow_phase_searches_every_reacquire_every_frames():
+    tc = TrackerConfig(reacquire_slow_after=0)
+    searched = _searched_frames(60, reacquire_slow_after=0)
     # The frame the fish was lost on counts 0; from the next lost frame on (the local
     # window's search failing first) the whole frame is searched every reacquire_every-th.
     assert searched == [k for k in range(1, 60) if k % tc.reacquire_every == 0]
+
+
+def test_default_schedule_slows_after_a_second_lost():
+    tc = TrackerConfig()
+    searched = _searched_frames(70)
+    slow, every, fast = tc.reacquire_slow_after, tc.reacquire_slow_every, tc.reacquire_every
+    assert (slow, every, fast) == (30, 6, 2)
+    assert searched == [k for k in range(1, 70) if (k % fast == 0 if k <= slow else k % every == 0)]
 
 
 def test_slow_schedule_searches_less_often_once_lost_long():

@@ -390,14 +390,18 @@ class TrackerConfig:
     #: for shapes it never uses; they compile on first need (the command line's persistent
     #: cache keeps them for the next run). True for live use, where no frame may stall.
     precompile_detector: bool = False
-    # ---- the lost state's search schedule (speed; changes results, trackfast)
-    #: Once the fish has been lost for more than this many frames, the whole frame is
-    #: searched only every ``reacquire_slow_every`` frames instead of every
-    #: ``reacquire_every`` (a fish out of view for seconds need not be looked for at full
-    #: rate: each whole-frame search is SIFT over every tile, two recognitions and the
-    #: template over the frame). 0: never slower.
-    reacquire_slow_after: int = 0
-    #: ... the whole-frame search's period then, frames.
+    # ---- the lost state's search schedule (speed)
+    #: Once the fish has been lost for more than this many frames (1 s at 30 Hz), the
+    #: whole frame is searched only every ``reacquire_slow_every`` frames instead of every
+    #: ``reacquire_every``: a fish out of view for seconds need not be looked for at full
+    #: rate, and each whole-frame search is costly (SIFT over every tile, two recognitions,
+    #: the template over the frame: 0.84 CPU-s for a 19-px fish, whose template search
+    #: runs on the frame upscaled 2.5×). On real track 2 the lost frames were 82 % of the
+    #: CPU time. Judged 2026-12-21 (chosen before, not tuned): the five real tracks and the
+    #: presets' seeds 1 and 2 scored as without it to the last digit (docs/tracking.md,
+    #: "Speed"); track 2 ran 7.3 → 10.9 updates per CPU-s. 0: never slower.
+    reacquire_slow_after: int = 30
+    #: ... the whole-frame search's period then, frames (5 searches a second at 30 Hz).
     reacquire_slow_every: int = 6
 
     def __post_init__(self) -> None:
