@@ -399,7 +399,8 @@ class TrackerConfig:
     #: runs on the frame upscaled 2.5×). On real track 2 the lost frames were 82 % of the
     #: CPU time. Judged 2026-12-21 (chosen before, not tuned): the five real tracks and the
     #: presets' seeds 1 and 2 scored as without it to the last digit (docs/tracking.md,
-    #: "Speed"); track 2 ran 7.3 → 10.9 updates per CPU-s. 0: never slower.
+    #: "Speed"); track 2 ran 6.6 → 10.7 steady updates per CPU-s (same sitting, load ~10),
+    #: its per-frame outputs unchanged. 0: never slower.
     reacquire_slow_after: int = 30
     #: ... the whole-frame search's period then, frames (5 searches a second at 30 Hz).
     reacquire_slow_every: int = 6
