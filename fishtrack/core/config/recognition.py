@@ -390,6 +390,20 @@ class TrackerConfig:
     #: for shapes it never uses; they compile on first need (the command line's persistent
     #: cache keeps them for the next run). True for live use, where no frame may stall.
     precompile_detector: bool = False
+    # ---- the lost state's search schedule (speed)
+    #: Once the fish has been lost for more than this many frames (1 s at 30 Hz), the
+    #: whole frame is searched only every ``reacquire_slow_every`` frames instead of every
+    #: ``reacquire_every``: a fish out of view for seconds need not be looked for at full
+    #: rate, and each whole-frame search is costly (SIFT over every tile, two recognitions,
+    #: the template over the frame: 0.84 CPU-s for a 19-px fish, whose template search
+    #: runs on the frame upscaled 2.5×). On real track 2 the lost frames were 82 % of the
+    #: CPU time. Judged 2026-12-21 (chosen before, not tuned): the five real tracks and the
+    #: presets' seeds 1 and 2 scored as without it to the last digit (docs/tracking.md,
+    #: "Speed"); track 2 ran 6.6 → 10.7 steady updates per CPU-s (same sitting, load ~10),
+    #: its per-frame outputs unchanged. 0: never slower.
+    reacquire_slow_after: int = 30
+    #: ... the whole-frame search's period then, frames (5 searches a second at 30 Hz).
+    reacquire_slow_every: int = 6
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
@@ -414,3 +428,6 @@ class TrackerConfig:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
         if any(s < 32 for s in self.keypoint_bucket_sides):
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
+        if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
+            raise ValueError(f"reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got "
+                             f"{self.reacquire_slow_after}, {self.reacquire_slow_every}")
