@@ -65,7 +65,9 @@ def _as_float_images(images) -> jax.Array:
     return x.astype(jnp.float32)
 
 
-def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
+def _front(images: jax.Array, cfg: FeatureConfig) -> tuple[jax.Array, jax.Array]:
+    """(gray (B, H, W) float32 in [0, 1], finite (B,)): non-finite frames zeroed, clipped,
+    then eq. 2.1 for RGB."""
     if images.dtype == jnp.uint8:
         images = images.astype(jnp.float32) / 255.0
     b = images.shape[0]
@@ -75,17 +77,51 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
         finite.reshape((b,) + (1,) * (images.ndim - 1)), images, jnp.zeros((), images.dtype)
     )
     images = jnp.clip(images, 0.0, 1.0)
+    with jax.named_scope("preprocess"):
+        if images.ndim == 4:
+            images = _pre.grayscale(images, cfg.preprocess.gray_weights)
+        return images.astype(jnp.float32), finite
 
-    enhanced, spread = _pre.preprocess(images, cfg.preprocess)
+
+def _enhance(gray: jax.Array, cfg: FeatureConfig, reference: bool = False):
+    """(enhanced, spread): the stretch and equalisation of §2.2 (``preprocess``)."""
+    with jax.named_scope("preprocess"):
+        pre = _pre.preprocess if reference else _pre.preprocess_once
+        return pre(gray, cfg.preprocess)
+
+
+def _pipeline(images: jax.Array, cfg: FeatureConfig, reference: bool = False
+              ) -> tuple[FishObservation, FeatureMaps]:
+    gray, finite = _front(images, cfg)
+    enhanced, spread = _enhance(gray, cfg, reference)
+    return _after_enhance(enhanced, spread, finite, cfg)
+
+
+def _after_enhance(enhanced, spread, finite, cfg: FeatureConfig
+                   ) -> tuple[FishObservation, FeatureMaps]:
+    """The path from the enhanced frames on: Gabor bank, threshold, projection search, Canny,
+    lines and measurements."""
+    # The named scopes label the stages in XLA's metadata (benchmarks/profile_features.py).
     not_flat = spread > cfg.preprocess.flat_tolerance
 
-    resp = _gabor.gabor_filter(enhanced, cfg.gabor)
-    norm, span = _gabor.normalize_response(resp)
-    binary = _gabor.hard_threshold(norm, cfg.projection.threshold)
-    binary = binary * (not_flat & (span > 1e-4))[:, None, None].astype(binary.dtype)
+    with jax.named_scope("gabor_bank"):
+        resp = _gabor.gabor_filter(enhanced, cfg.gabor)
+    with jax.named_scope("normalise_threshold"):
+        norm, span = _gabor.normalize_response(resp)
+        binary = _gabor.hard_threshold(norm, cfg.projection.threshold)
+        binary = binary * (not_flat & (span > 1e-4))[:, None, None].astype(binary.dtype)
 
-    proj = _proj.segment(binary, cfg.projection)
-    edges = _canny.canny(binary, cfg.canny).edges
+    with jax.named_scope("projection_search"):
+        proj = _proj.segment(binary, cfg.projection)
+    with jax.named_scope("canny"):
+        edges = _canny.canny(binary, cfg.canny).edges
+    with jax.named_scope("lines_measurements"):
+        return _measure(binary, norm, edges, proj, finite, not_flat, cfg, enhanced)
+
+
+def _measure(binary, norm, edges, proj, finite, not_flat, cfg: FeatureConfig, enhanced):
+    """Centre points, line fits and the measurements of §5.2, §5.3.2 from the stage maps."""
+    b = binary.shape[0]
     h, w = binary.shape[1], binary.shape[2]
 
     rows = jnp.arange(h, dtype=jnp.int32)[None, :]
@@ -158,9 +194,10 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     colsf = cols.astype(f32)
     sec = (colsf >= (centre - half)[:, None]) & (colsf <= (centre + half)[:, None]) & body_col_mask
     line_row = jnp.clip(jnp.round(body.a[:, None] + body.b[:, None] * colsf), 0, h - 1)
-    col_on = jnp.swapaxes(binary > 0.5, 1, 2).reshape(b * w, h)  # (B·W, H) columns
-    r0, r1, on = _proj.run_around(col_on, line_row.astype(jnp.int32).reshape(b * w))
-    run_len = jnp.where(on, r1 - r0 + 1, 0).reshape(b, w).astype(f32)
+    with jax.named_scope("body_width"):
+        col_on = jnp.swapaxes(binary > 0.5, 1, 2).reshape(b * w, h)  # (B·W, H) columns
+        r0, r1, on = _proj.run_around(col_on, line_row.astype(jnp.int32).reshape(b * w))
+        run_len = jnp.where(on, r1 - r0 + 1, 0).reshape(b, w).astype(f32)
     area = jnp.sum(jnp.where(sec, run_len, 0.0), axis=1)
     sec_len = jnp.sum(sec.astype(f32), axis=1) * jnp.sqrt(1.0 + body.b**2)
     body_width = area / jnp.maximum(sec_len, 1.0)
@@ -189,7 +226,8 @@ def _pipeline(images: jax.Array, cfg: FeatureConfig) -> tuple[FishObservation, F
     roi = jnp.stack(
         [jnp.minimum(tx0, bx0), ty0, jnp.maximum(tx1, bx1), ty1], axis=1
     ).astype(jnp.int32)
-    evidence = _evidence(binary, norm, roi, int(cfg.evidence_ring_px))
+    with jax.named_scope("evidence"):
+        evidence = _evidence(binary, norm, roi, int(cfg.evidence_ring_px))
     obs = FishObservation(
         valid=valid,
         position_xy=z(position, valid),
@@ -232,21 +270,31 @@ def _evidence(binary: jax.Array, norm: jax.Array, roi: jax.Array, ring: int) -> 
     return jnp.stack([count_in, count_all, mean_in, mean_ring], axis=1).astype(f32)
 
 
-def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool):
+def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool, reference: bool = False):
     # The batch is walked frame by frame inside the one compiled call (``lax.map``): every
     # stage is written batched, but on CPU one frame's intermediates stay in cache, which
     # measured ~1.8× faster than the fully vectorised batch at 320×240; results are identical.
-    def one(frame):
-        obs, maps = _pipeline(frame[None], config)
-        out = (obs, maps) if with_maps else obs
-        return jax.tree.map(lambda a: a[0], out)
+    def frames(fn, *arrays):
+        return jax.lax.map(lambda a: jax.tree.map(lambda t: t[0], fn(*(x[None] for x in a))),
+                           arrays)
 
-    return jax.lax.map(one, images)
+    def keep(out):
+        return out if with_maps else out[0]
+
+    if reference:  # the whole path in one loop body (as before the split below)
+        return frames(lambda f: keep(_pipeline(f, config, True)), images)
+    # Three loops, so that the gray and the enhanced frames are each computed once into a
+    # buffer (a loop's output): in one body XLA fused the chain u8 → gray → stretch → levels
+    # into every consumer (histograms, the LUT gather, the FFT input), recomputing it there
+    # in scalar loops — 4.3 of a 320×240 frame's 14.6 ms in benchmarks/profile_features.py.
+    gray, finite = frames(lambda f: _front(f, config), images)
+    enhanced, spread = frames(lambda g: _enhance(g, config), gray)
+    return frames(lambda e, s, ok: keep(_after_enhance(e, s, ok, config)), enhanced, spread, finite)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _extract_jit(images: jax.Array, config: FeatureConfig) -> FishObservation:
-    return _per_frame(images, config, False)
+@functools.partial(jax.jit, static_argnames=("config", "reference"))
+def _extract_jit(images: jax.Array, config: FeatureConfig, reference: bool = False) -> FishObservation:
+    return _per_frame(images, config, False, reference)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

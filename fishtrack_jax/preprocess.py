@@ -212,3 +212,60 @@ def preprocess(
     if cfg.equalize:
         gray = equalize_hist(gray, cfg.levels, cfg.equalize_subtract_min)
     return gray, spread
+
+
+def _materialise(x: jax.Array) -> jax.Array:
+    """``x`` computed once into its own buffer: XLA's fusion would otherwise copy the chain
+    that makes it (u8 → gray → stretch → levels) into each of its consumers — the histogram's
+    scatter, the LUT's gather, the Gabor stage's FFT input — and those copies, with a gather
+    or a concatenate in them, ran as scalar loops: 4.3 ms of a 320×240 frame's 14.6 in
+    ``benchmarks/profile_features.py``. Values are unchanged (the same ops, once)."""
+    return jax.lax.optimization_barrier(x)
+
+
+def preprocess_once(
+    images: jax.Array, config: PreprocessConfig | None = None
+) -> tuple[Float[Array, "B H W"], Float[Array, "B"]]:
+    """``preprocess`` with each intermediate image computed once (the feature path's call).
+
+    The same ops in the same order as :func:`preprocess`, so the same values bit for bit
+    (``tests/test_features_fast.py``); the gray image, the stretched image's grey levels and
+    the equalised image are materialised (:func:`_materialise`) instead of being recomputed
+    inside every fusion that reads them.
+    """
+    cfg = config or PreprocessConfig()
+    gray = grayscale(images, cfg.gray_weights) if images.ndim == 4 else images
+    _check_gray(gray, "preprocess")
+    gray = _materialise(gray.astype(jnp.float32))
+    if cfg.stretch:
+        gray, spread = contrast_stretch(
+            gray, cfg.low_percentile, cfg.high_percentile, cfg.percentile_bins
+        )
+    else:
+        spread = jnp.max(gray, axis=(1, 2)) - jnp.min(gray, axis=(1, 2))
+    if cfg.equalize:
+        gray = _equalize_once(gray, cfg.levels, cfg.equalize_subtract_min)
+    return _materialise(gray), spread
+
+
+def _equalize_once(images: jax.Array, levels: int, subtract_min: bool) -> jax.Array:
+    """:func:`equalize_hist` with the grey levels materialised once (same values)."""
+    idx = _materialise(_levels(images, levels))
+    b = images.shape[0]
+    flat = idx.reshape(b, -1)
+    ones = jnp.ones(flat.shape[1], jnp.float32)
+    hist = jax.vmap(lambda f: jnp.zeros(levels, jnp.float32).at[f].add(ones))(flat)
+    cdf = jnp.cumsum(hist, axis=1)
+    n = cdf[:, -1:]
+    if subtract_min:
+        cmin = jnp.min(jnp.where(hist > 0, cdf, n), axis=1, keepdims=True)
+        denom = n - cmin
+        single = denom <= 0
+        lut = (cdf - cmin) / jnp.where(single, 1.0, denom)
+        ident = jnp.arange(levels, dtype=jnp.float32)[None, :] / (levels - 1)
+        lut = jnp.where(single, ident, lut)
+    else:
+        lut = cdf / n
+    lut = jnp.round(lut * (levels - 1)) / (levels - 1)
+    out = jnp.take_along_axis(lut, flat, axis=1)
+    return out.reshape(images.shape).astype(jnp.float32)
