@@ -99,25 +99,26 @@ def _source_map(hlo_text: str) -> dict[str, tuple[str, str]]:
     return out
 
 
-def _self_times(trace_events: list[dict]) -> collections.Counter:
-    """Self time (µs) per event name: duration less the events nested in it on its thread."""
+def _self_times(trace_events: list[dict]) -> dict[str, list[float]]:
+    """Self times (µs) of each event, by name: duration less the events nested in it on its
+    thread."""
     by_thread: dict[tuple, list[dict]] = collections.defaultdict(list)
     for e in trace_events:
         if e.get("ph") == "X" and "dur" in e:
             by_thread[(e.get("pid"), e.get("tid"))].append(e)
-    self_t: collections.Counter = collections.Counter()
+    self_t: dict[str, list[float]] = collections.defaultdict(list)
     for evs in by_thread.values():
         evs.sort(key=lambda e: (e["ts"], -e["dur"]))
         stack: list[list] = []  # [end, name, duration, time of nested events]
         for e in evs:
             while stack and e["ts"] >= stack[-1][0]:
                 _, name, dur, child = stack.pop()
-                self_t[name] += dur - child
+                self_t[name].append(dur - child)
             if stack:
                 stack[-1][3] += e["dur"]
             stack.append([e["ts"] + e["dur"], e["name"], e["dur"], 0.0])
         for _, name, dur, child in stack:
-            self_t[name] += dur - child
+            self_t[name].append(dur - child)
     return self_t
 
 
@@ -146,19 +147,25 @@ def main(size=(320, 240), batch: int = 16, repeats: int = 3) -> dict:
             data = json.load(fh)
     events = data["traceEvents"] if isinstance(data, dict) else data
     selft = _self_times(events)
+    # Two estimates per op: the sum of its self times (what this run paid, load included) and
+    # its fastest occurrence times its count (a machine shared with other jobs stretches
+    # single thunks at random; the minimum is the nearer to an idle machine's figure).
     per = 1.0 / (repeats * batch)
     by_stage: collections.Counter = collections.Counter()
+    by_stage_min: collections.Counter = collections.Counter()
     by_line: collections.Counter = collections.Counter()
-    by_op: list[tuple[float, str, str, str]] = []
+    by_op: list[tuple[float, float, str, str, str]] = []
     unmapped = 0.0
-    for name, us in selft.items():
+    for name, times in selft.items():
+        us, us_min = sum(times) * per, min(times) * len(times) * per
         if name in src:
             stage, line = src[name]
-            by_stage[stage] += us * per
-            by_line[line] += us * per
-            by_op.append((us * per, name, stage, line))
+            by_stage[stage] += us
+            by_stage_min[stage] += us_min
+            by_line[line] += us_min
+            by_op.append((us_min, us, name, stage, line))
         elif not name.startswith(("$", "PjitFunction", "ThunkExecutor")):
-            unmapped += us * per
+            unmapped += us
     mapped = sum(by_stage.values())
     by_op.sort(reverse=True)
     result = {
@@ -171,19 +178,21 @@ def main(size=(320, 240), batch: int = 16, repeats: int = 3) -> dict:
         "flops_per_frame": float(cost.get("flops", 0.0)) / batch,
         "bytes_accessed_per_frame": float(cost.get("bytes accessed", 0.0)) / batch,
         "by_stage_us_per_frame": dict(by_stage.most_common()),
-        "by_source_line_us_per_frame": dict(by_line.most_common(30)),
-        "top_ops": [{"us_per_frame": t, "op": n, "stage": s, "source": ln}
-                    for t, n, s, ln in by_op[:30]],
+        "by_stage_fastest_us_per_frame": dict(by_stage_min.most_common()),
+        "by_source_line_fastest_us_per_frame": dict(by_line.most_common(30)),
+        "top_ops": [{"fastest_us_per_frame": t, "us_per_frame": u, "op": n, "stage": s,
+                     "source": ln} for t, u, n, s, ln in by_op[:30]],
         "load_average": list(os.getloadavg()),
     }
     print(f"{size[0]}x{size[1]} batch {batch}: CPU {result['cpu_ms_per_frame']:.2f} ms/frame, "
           f"wall {result['wall_ms_per_frame']:.2f}; thunks {mapped / 1e3:.2f} ms/frame "
           f"(unmapped {unmapped / 1e3:.2f}); load {os.getloadavg()[0]:.1f}")
-    for stage, us in by_stage.most_common():
-        print(f"  {us:8.0f} us  {stage}")
-    print("top ops:")
-    for t, n, s, ln in by_op[:20]:
-        print(f"  {t:8.0f} us  {n:40s} {s:35s} {ln}")
+    print("by stage, us per frame: fastest occurrence x count / sum of self times")
+    for stage, us in by_stage_min.most_common():
+        print(f"  {us:8.0f} {by_stage[stage]:8.0f}  {stage}")
+    print("top ops (fastest x count / sum):")
+    for t, u, n, s, ln in by_op[:25]:
+        print(f"  {t:8.0f} {u:8.0f}  {n:40s} {s:20s} {ln}")
     name = "profile_features" if tuple(size) == (320, 240) else f"profile_features_{size[0]}x{size[1]}"
     write_result(name, result)
     return result

@@ -68,15 +68,19 @@ def _as_float_images(images) -> jax.Array:
 def _front(images: jax.Array, cfg: FeatureConfig) -> tuple[jax.Array, jax.Array]:
     """(gray (B, H, W) float32 in [0, 1], finite (B,)): non-finite frames zeroed, clipped,
     then eq. 2.1 for RGB."""
-    if images.dtype == jnp.uint8:
-        images = images.astype(jnp.float32) / 255.0
     b = images.shape[0]
-    axes = tuple(range(1, images.ndim))
-    finite = jnp.all(jnp.isfinite(images), axis=axes)
-    images = jnp.where(
-        finite.reshape((b,) + (1,) * (images.ndim - 1)), images, jnp.zeros((), images.dtype)
-    )
-    images = jnp.clip(images, 0.0, 1.0)
+    if images.dtype == jnp.uint8:
+        # u / 255 is finite and in [0, 1]: the checks below would change nothing (and cost a
+        # pass over the frame's three channels).
+        images = images.astype(jnp.float32) / 255.0
+        finite = jnp.ones((b,), bool)
+    else:
+        axes = tuple(range(1, images.ndim))
+        finite = jnp.all(jnp.isfinite(images), axis=axes)
+        images = jnp.where(
+            finite.reshape((b,) + (1,) * (images.ndim - 1)), images, jnp.zeros((), images.dtype)
+        )
+        images = jnp.clip(images, 0.0, 1.0)
     with jax.named_scope("preprocess"):
         if images.ndim == 4:
             images = _pre.grayscale(images, cfg.preprocess.gray_weights)
@@ -86,7 +90,7 @@ def _front(images: jax.Array, cfg: FeatureConfig) -> tuple[jax.Array, jax.Array]
 def _enhance(gray: jax.Array, cfg: FeatureConfig, reference: bool = False):
     """(enhanced, spread): the stretch and equalisation of §2.2 (``preprocess``)."""
     with jax.named_scope("preprocess"):
-        pre = _pre.preprocess if reference else _pre.preprocess_once
+        pre = _pre.preprocess if reference else _pre._preprocess_once
         return pre(gray, cfg.preprocess)
 
 
@@ -281,12 +285,16 @@ def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool, refere
     def keep(out):
         return out if with_maps else out[0]
 
-    if reference:  # the whole path in one loop body (as before the split below)
+    if reference:  # the path as one loop body: the implementation before the split below
         return frames(lambda f: keep(_pipeline(f, config, True)), images)
     # Three loops, so that the gray and the enhanced frames are each computed once into a
     # buffer (a loop's output): in one body XLA fused the chain u8 → gray → stretch → levels
     # into every consumer (histograms, the LUT gather, the FFT input), recomputing it there
     # in scalar loops — 4.3 of a 320×240 frame's 14.6 ms in benchmarks/profile_features.py.
+    # Same values (tests/test_features_fast.py). Two frames a step in the last loop (vmapped)
+    # cost ~5 % less CPU but not the same values: ducc's FFT of 8 transforms rounds some
+    # outputs differently from two calls of 4, which flipped one thresholded pixel of a real
+    # frame — so one frame a step.
     gray, finite = frames(lambda f: _front(f, config), images)
     enhanced, spread = frames(lambda g: _enhance(g, config), gray)
     return frames(lambda e, s, ok: keep(_after_enhance(e, s, ok, config)), enhanced, spread, finite)

@@ -214,47 +214,67 @@ def preprocess(
     return gray, spread
 
 
-def _materialise(x: jax.Array) -> jax.Array:
-    """``x`` computed once into its own buffer: XLA's fusion would otherwise copy the chain
-    that makes it (u8 → gray → stretch → levels) into each of its consumers — the histogram's
-    scatter, the LUT's gather, the Gabor stage's FFT input — and those copies, with a gather
-    or a concatenate in them, ran as scalar loops: 4.3 ms of a 320×240 frame's 14.6 in
-    ``benchmarks/profile_features.py``. Values are unchanged (the same ops, once)."""
-    return jax.lax.optimization_barrier(x)
-
-
-def preprocess_once(
+def _preprocess_once(
     images: jax.Array, config: PreprocessConfig | None = None
 ) -> tuple[Float[Array, "B H W"], Float[Array, "B"]]:
-    """``preprocess`` with each intermediate image computed once (the feature path's call).
-
-    The same ops in the same order as :func:`preprocess`, so the same values bit for bit
-    (``tests/test_features_fast.py``); the gray image, the stretched image's grey levels and
-    the equalised image are materialised (:func:`_materialise`) instead of being recomputed
-    inside every fusion that reads them.
+    """``preprocess`` as the feature path's per-frame loop runs it: the same ops in the same
+    order, so the same values bit for bit (``tests/test_features_fast.py``), with histograms
+    that a one-frame batch scatters without vmap's (frame, level) index pairs (:func:`_counts`)
+    and a LUT gather without a bounds check (the levels are clipped to the table).
     """
     cfg = config or PreprocessConfig()
     gray = grayscale(images, cfg.gray_weights) if images.ndim == 4 else images
     _check_gray(gray, "preprocess")
-    gray = _materialise(gray.astype(jnp.float32))
+    gray = gray.astype(jnp.float32)
     if cfg.stretch:
-        gray, spread = contrast_stretch(
+        gray, spread = _stretch_once(
             gray, cfg.low_percentile, cfg.high_percentile, cfg.percentile_bins
         )
     else:
         spread = jnp.max(gray, axis=(1, 2)) - jnp.min(gray, axis=(1, 2))
     if cfg.equalize:
         gray = _equalize_once(gray, cfg.levels, cfg.equalize_subtract_min)
-    return _materialise(gray), spread
+    return gray, spread
+
+
+def _counts(flat: jax.Array, bins: int) -> jax.Array:
+    """(B, bins) counts of the levels ``flat`` (B, N), as ``histogram``'s: a one-frame batch
+    (the feature path's loop) scatters with 1-D indices instead of vmap's (batch, level)
+    pairs, whose index array XLA built in a scalar loop. Counts are exact either way."""
+    ones = jnp.ones(flat.shape[1], jnp.float32)
+    if flat.shape[0] == 1:
+        return jnp.zeros(bins, jnp.float32).at[flat[0]].add(ones)[None]
+    return jax.vmap(lambda f: jnp.zeros(bins, jnp.float32).at[f].add(ones))(flat)
+
+
+def _stretch_once(images: jax.Array, low: float, high: float, bins: int):
+    """:func:`contrast_stretch` with the percentile histogram of :func:`_counts` (same values)."""
+    h = _counts(_levels(images, bins).reshape(images.shape[0], -1), bins)
+    cdf = jnp.cumsum(h, axis=1)
+    n = cdf[:, -1:]
+    q = jnp.asarray((low, high), jnp.float32)[None, :] / 100.0
+    pos = q * (n - 1.0)
+    lo = jnp.floor(pos)
+    frac = pos - lo
+
+    def order_stat(i: jax.Array) -> jax.Array:
+        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right"))(cdf, i)
+
+    v0 = order_stat(lo).astype(jnp.float32)
+    v1 = order_stat(jnp.minimum(lo + 1.0, n - 1.0)).astype(jnp.float32)
+    ab = (v0 + frac * (v1 - v0)) / (bins - 1)
+    a = ab[:, 0, None, None]
+    spread = ab[:, 1] - ab[:, 0]
+    scale = 1.0 / jnp.maximum(spread, 1e-6)[:, None, None]
+    return jnp.clip((images - a) * scale, 0.0, 1.0), spread
 
 
 def _equalize_once(images: jax.Array, levels: int, subtract_min: bool) -> jax.Array:
-    """:func:`equalize_hist` with the grey levels materialised once (same values)."""
-    idx = _materialise(_levels(images, levels))
+    """:func:`equalize_hist` with the histogram of :func:`_counts` (same values)."""
+    idx = _levels(images, levels)
     b = images.shape[0]
     flat = idx.reshape(b, -1)
-    ones = jnp.ones(flat.shape[1], jnp.float32)
-    hist = jax.vmap(lambda f: jnp.zeros(levels, jnp.float32).at[f].add(ones))(flat)
+    hist = _counts(flat, levels)
     cdf = jnp.cumsum(hist, axis=1)
     n = cdf[:, -1:]
     if subtract_min:
@@ -267,5 +287,6 @@ def _equalize_once(images: jax.Array, levels: int, subtract_min: bool) -> jax.Ar
     else:
         lut = cdf / n
     lut = jnp.round(lut * (levels - 1)) / (levels - 1)
-    out = jnp.take_along_axis(lut, flat, axis=1)
+    # _levels clips to [0, levels − 1]: no out-of-range index, so no bounds check.
+    out = jnp.take_along_axis(lut, flat, axis=1, mode="promise_in_bounds")
     return out.reshape(images.shape).astype(jnp.float32)
