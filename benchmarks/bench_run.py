@@ -83,14 +83,21 @@ def run_cli(args: list[str], env: dict[str, str] | None = None, video: bool = Fa
             "stderr_tail": r.stderr.strip().splitlines()[-3:]}
 
 
-def run_cli_live(args: list[str], env: dict[str, str] | None = None) -> dict:
+def run_cli_live(args: list[str], env: dict[str, str] | None = None,
+                 checkout: pathlib.Path = REPO) -> dict:
     """Like :func:`run_cli`, with each JSON progress line stamped on arrival (seconds from
-    the launch of the process), so start-up, the steady rate and stage 2 split on one clock."""
+    the launch of the process), so start-up, the steady rate and stage 2 split on one clock;
+    ``cpu_s``: the process's CPU time (user + system, its threads included). ``checkout``:
+    the source tree the command runs from (another commit's, for ``--ab-base``)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "fishtrack.cli", "run", *args,
                              "--json-progress", "--no-video"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **(env or {})}, cwd=REPO)
+                            env={**os.environ, "PYTHONPATH": str(checkout), **(env or {})},
+                            cwd=checkout)
     stamped = []
     assert proc.stdout is not None
     for line in proc.stdout:
@@ -98,7 +105,9 @@ def run_cli_live(args: list[str], env: dict[str, str] | None = None) -> dict:
             stamped.append((time.perf_counter() - t0, json.loads(line)))
     err = proc.stderr.read() if proc.stderr is not None else ""
     rc = proc.wait()
-    return {"rc": rc, "wall_s": time.perf_counter() - t0, "stamped": stamped,
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"rc": rc, "wall_s": time.perf_counter() - t0, "cpu_s": cpu, "stamped": stamped,
             "stderr_tail": err.strip().splitlines()[-3:]}
 
 
@@ -161,6 +170,11 @@ def main() -> int:
                     default=pathlib.Path(tempfile.gettempdir()) / "fishtrack_bench_dives")
     ap.add_argument("--warmup-seconds", type=float, default=10.0,
                     help="length of the untimed warm-up dive of the length series")
+    ap.add_argument("--ab-base", type=pathlib.Path, metavar="CHECKOUT",
+                    help="instead of the cases: an interleaved A/B of the gabor length series "
+                         "(--lengths) between CHECKOUT (another commit's source tree) and this "
+                         "one, --ab-repeats times each, A, B, A, B …; writes run_ab.json")
+    ap.add_argument("--ab-repeats", type=int, default=2)
     ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
                     "machine: under load")
     args = ap.parse_args()
@@ -220,7 +234,50 @@ def main() -> int:
         print(key, cases[key], flush=True)
         save()
 
+    def ab_series() -> None:
+        """Interleaved A/B of whole ``fishtrack run --method gabor`` processes: the base
+        checkout and this one alternate on each dive, each with its own warm compile cache;
+        per run the wall time, the process's CPU time and the steady perception rate."""
+        import statistics
+
+        trees = {"base": args.ab_base.resolve(), "this": REPO}
+        caches = {k: work / f"cache_{k}" for k in trees}
+        lengths = [float(x) for x in args.lengths.split(",") if x.strip()]
+        runs: dict[str, dict[str, list]] = {}
+        for k, tree in trees.items():  # untimed: each checkout's programs into its cache
+            out = work / f"ab_warm_{k}"
+            run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
+                          str(out)], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+            shutil.rmtree(out, ignore_errors=True)
+        for seconds in lengths:
+            dive = cached_dive(args.dive_cache, seconds)
+            for rep in range(args.ab_repeats):
+                for k, tree in trees.items():
+                    out = work / f"ab_{k}_{seconds:g}"
+                    r = run_cli_live([str(dive), "--out", str(out)],
+                                     {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                    row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
+                           {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
+                            "rtf_end_to_end": round(seconds / r["wall_s"], 3),
+                            "load_average": round(os.getloadavg()[0], 1),
+                            **split_live(r, 30.0)})
+                    runs.setdefault(f"{seconds:g}s", {}).setdefault(k, []).append(row)
+                    print(f"{seconds:g}s", k, rep, row, flush=True)
+                    shutil.rmtree(out, ignore_errors=True)
+        summary = {}
+        for length, by in runs.items():
+            med = {k: {f: statistics.median(r[f] for r in rows if f in r)
+                       for f in ("wall_s", "cpu_s", "rtf_end_to_end", "steady_fps")}
+                   for k, rows in by.items()}
+            summary[length] = {"median": med,
+                               "cpu_ratio_base_over_this": round(med["base"]["cpu_s"] / med["this"]["cpu_s"], 3)}
+        write_result("run_ab", {"note": args.note, "base": str(args.ab_base), "runs": runs,
+                                "summary": summary})
+
     try:
+        if args.ab_base is not None:
+            ab_series()
+            return 0
         if args.only_lengths:
             length_series()
             return 0

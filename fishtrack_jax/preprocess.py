@@ -258,7 +258,10 @@ def _stretch_once(images: jax.Array, low: float, high: float, bins: int):
     frac = pos - lo
 
     def order_stat(i: jax.Array) -> jax.Array:
-        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right"))(cdf, i)
+        # compare_all: the count of cdf values <= i, one pass over the bins, where the
+        # default binary search is a while loop of ~12 small steps per call; the same index.
+        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right",
+                                                       method="compare_all"))(cdf, i)
 
     v0 = order_stat(lo).astype(jnp.float32)
     v1 = order_stat(jnp.minimum(lo + 1.0, n - 1.0)).astype(jnp.float32)
