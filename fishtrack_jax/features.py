@@ -65,14 +65,17 @@ def _as_float_images(images) -> jax.Array:
     return x.astype(jnp.float32)
 
 
-def _front(images: jax.Array, cfg: FeatureConfig) -> tuple[jax.Array, jax.Array]:
+def _front(images: jax.Array, cfg: FeatureConfig, reference: bool = False
+           ) -> tuple[jax.Array, jax.Array]:
     """(gray (B, H, W) float32 in [0, 1], finite (B,)): non-finite frames zeroed, clipped,
     then eq. 2.1 for RGB."""
     b = images.shape[0]
-    if images.dtype == jnp.uint8:
+    was_uint8 = images.dtype == jnp.uint8
+    if was_uint8:
+        images = images.astype(jnp.float32) / 255.0
+    if was_uint8 and not reference:
         # u / 255 is finite and in [0, 1]: the checks below would change nothing (and cost a
         # pass over the frame's three channels).
-        images = images.astype(jnp.float32) / 255.0
         finite = jnp.ones((b,), bool)
     else:
         axes = tuple(range(1, images.ndim))
@@ -96,7 +99,7 @@ def _enhance(gray: jax.Array, cfg: FeatureConfig, reference: bool = False):
 
 def _pipeline(images: jax.Array, cfg: FeatureConfig, reference: bool = False
               ) -> tuple[FishObservation, FeatureMaps]:
-    gray, finite = _front(images, cfg)
+    gray, finite = _front(images, cfg, reference)
     enhanced, spread = _enhance(gray, cfg, reference)
     return _after_enhance(enhanced, spread, finite, cfg)
 
