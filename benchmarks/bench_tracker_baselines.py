@@ -83,6 +83,8 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
                                              figure_gate_sigmas=3.0), "rgb"),
     # The poses' figure and ground on (TrackerConfig.reject_ground_poses; off by default).
     "sift_cv_k3_ground_poses": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True), "rgb"),
+    # The moving-blob measurement (TrackerConfig.motion_blob, fishtrack.tracking.motion_blob).
+    "sift_cv_k3_blob": (lambda: _sift("opencv", keypoint_interval=3, motion_blob=True), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -91,7 +93,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
-            "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses")
+            "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob")
 
 
 def environment() -> dict[str, Any]:

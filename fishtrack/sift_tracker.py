@@ -32,6 +32,7 @@ from fishtrack.tracking.appearance import AppearanceModel
 from fishtrack.tracking.camera_motion import apply_homography, camera_image, estimate_camera_motion
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
+from fishtrack.tracking.motion_blob import MotionBackground, choose_blob, clip_blobs, moving_blobs, noise_floor
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import WindowDetector
@@ -357,6 +358,12 @@ class SiftTracker:
         self._model_homography: np.ndarray | None = np.eye(3)
         self.source = "init"
         self.state, self.confidence, self.reason, self.last = "tracking", 1.0, "", None
+        # The moving-blob measurement (``TrackerConfig.motion_blob``): the compensated
+        # running background, the expected blob area, and this frame's chosen blob.
+        self._background = MotionBackground(gray, tc) if tc.motion_blob else None
+        self._blob_area = tc.blob_initial_fill * float(b[2] * b[3])
+        self._blob = None
+        self._residual = None
         return True
 
     # ------------------------------------------------------------------ update
@@ -374,6 +381,20 @@ class SiftTracker:
         """
         if self.state is None:
             raise RuntimeError("SiftTracker.update called before init")
+        self._blob, self.blob_reason = None, ""
+        out = self._step(frame)
+        if self._background is not None and self._residual is not None:
+            # The chosen blob's pixels are the fish: they join the background slowly.
+            if self._blob is not None:
+                blobs, i = self._blob
+                self._background.blend(blobs.mask(i), blobs.origin)
+                rate = self.tracker_config.blob_area_rate
+                self._blob_area += rate * (float(blobs.areas[i]) - self._blob_area)
+            else:
+                self._background.blend()
+        return out
+
+    def _step(self, frame):
         self._n += 1
         if np.shape(frame) != self._frame_shape:
             raise ValueError(f"SiftTracker.update: frame {self._n} has shape {np.shape(frame)}, the tracker was "
@@ -381,6 +402,7 @@ class SiftTracker:
         gray = to_gray(frame, self.color)
         if not np.all(np.isfinite(gray)):
             self._filter.predict(None)
+            self._residual = None
             return self._lose("the frame has non-finite pixels")
         prev, self._prev_gray = self._prev_gray, gray
         self._prev_gray_before = prev
@@ -394,6 +416,8 @@ class SiftTracker:
         self._anchor_homography = _chain(cam, self._anchor_homography)
         self._model_homography = _chain(cam, self._model_homography)
         self._filter.predict(cam.homography if cam.ok else None)
+        if self._background is not None:
+            self._residual = self._background.carry(gray, cam.homography if cam.ok else None)
         stretched = self._stretch(gray)
         if tracking:
             return self._track(gray, stretched, cam)
@@ -487,16 +511,26 @@ class SiftTracker:
             # model), and a box set to each raw measurement, refreshed into the next
             # model, ratcheted up to 3–4× the fish in two seconds. A frame measured by its
             # figure motion measures no size at all (it fed back the prediction).
-            if meas["source"] == "keypoints" or (meas["source"] == "appearance" and tc.appearance_measures_size):
+            if meas["source"] in ("keypoints", "blob") or (meas["source"] == "appearance"
+                                                           and tc.appearance_measures_size):
                 f.update_log_width(meas["log_w"], meas["log_var"])
+            if meas["source"] == "blob":
+                # The blob's box is the fish's shape: the box turns with it.
+                f.update_aspect(meas["box"][3] / meas["box"][2], tc.blob_shape_rate)
             box = _box_at(meas["centre"], f.size)
         # The box's centre (and the refreshed model's) is the measurement, not the
         # filter's estimate: the model's keypoints and box must stay together, or any
         # offset is carried into every later frame; the filter predicts.
         out = self._found(box, "tracking")
         fm = meas["fm"]
+        if meas["source"] == "blob" and kps is not None:
+            # The model from the blob's keypoints only: the rock of the box is left out.
+            blobs, i = self._blob
+            off = ~blobs.contains(i, to_numpy(kps.xy)) & np.asarray(kps.valid, bool)
+            ground = off if ground is None else (ground | off)
         self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
-                      figure=fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
+                      figure=(fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
+                      or meas["source"] == "blob")
         return out
 
     def _measure(self, gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo, ground=None):
@@ -508,6 +542,11 @@ class SiftTracker:
         cfg, tc = self.config, self.tracker_config
         f = self._filter
         rec = None
+        if self._residual is not None and lost_frames == 0 and cam.ok:
+            if "blob" not in memo:
+                memo["blob"] = self._blob_measurement(gray, pred, size, side, gate)
+            if memo["blob"] is not None:
+                return memo["blob"]
         if kps is not None:
             # The current model, and the anchor (the init model: its pose carries no drift
             # of the refreshed models' chain) preferred when it verifies well.
@@ -575,6 +614,35 @@ class SiftTracker:
                     log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
                     conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
                     source="appearance")
+
+    def _blob_measurement(self, gray, pred, size, side, gate):
+        """The moving blob that is the fish, as a measurement dict (None: no blob, a
+        merge, or none of the fish's size near the prediction)."""
+        tc = self.tracker_config
+        half = tc.blob_window_factor * side / 2 + gate
+        floor = noise_floor(self._residual, tc)
+        close = max(1, int(round(tc.blob_close_fraction * side)) | 1)
+        blobs = moving_blobs(self._residual, floor, (pred[0] - half, pred[1] - half, 2 * half, 2 * half), close,
+                             tc.blob_capacity)
+        whole = blobs
+        grown = np.asarray(size, np.float64) * tc.blob_clip_factor
+        blobs = clip_blobs(blobs, (pred[0] + 0.5 - grown[0] / 2, pred[1] + 0.5 - grown[1] / 2, grown[0], grown[1]))
+        ncc = np.full(len(blobs.valid), np.nan)
+        centres = blobs.boxes[:, :2] + blobs.boxes[:, 2:] / 2 - 0.5
+        near = np.flatnonzero(blobs.valid & (np.linalg.norm(centres - pred, axis=1) <= gate))
+        for i in near:  # a few blobs in the gate: the template at each one's box
+            ncc[i] = self.appearance.ncc_at(gray, blobs.boxes[i])
+        choice = choose_blob(blobs, pred, size, gate, self._blob_area, tc, appearance=ncc, whole=whole)
+        self.blob_reason = choice.reason
+        if choice.index < 0:
+            return None
+        self._blob = (blobs, choice.index)
+        box = choice.box
+        a = ncc[choice.index]
+        return dict(centre=choice.centre, box=box, log_w=math.log(box[2]), log_var=tc.blob_log_width_sd ** 2,
+                    ncc=float(a), rec=None, fm=None,
+                    conf=max(tc.blob_confidence, self._app_confidence(a)),
+                    meas_sd=tc.position_noise_fraction * side, source="blob")
 
     def _size_from_keypoint_scales(self, model: FishModel, kps, rec: Recognition, log_w: float, log_var: float):
         """The box width from the inliers' SIFT scale ratios (median of log σ_frame / σ_model)

@@ -118,6 +118,12 @@ class FishMotionFilter:
         a = np.eye(2) - np.outer(k, (1.0, 0.0))
         self.sp = a @ self.sp @ a.T + np.outer(k, k) * var
 
+    def update_aspect(self, aspect: float, rate: float) -> None:
+        """Move the box's aspect (h / w) towards a measured one by ``rate`` in log (a
+        turning fish's box changes shape; 1: take it)."""
+        if aspect > 0 and math.isfinite(aspect):
+            self.aspect = math.exp(math.log(self.aspect) + rate * (math.log(aspect) - math.log(self.aspect)))
+
     def reset(self, centre, size, velocity_sd: float) -> None:
         """Restart at a re-acquired position, velocity unknown."""
         self.x = np.array([float(centre[0]), float(centre[1]), 0.0, 0.0])

@@ -391,6 +391,69 @@ class TrackerConfig:
     #: cache keeps them for the next run). True for live use, where no frame may stall.
     precompile_detector: bool = False
 
+    # ---- the moving-blob measurement (fishtrack.tracking.motion_blob; off by default)
+    #: Measure the fish as the blob that moves unlike the background: the frame against a
+    #: running background carried by the camera's homography, thresholded above the
+    #: background's own residual, labelled; the chosen blob's box gives the position *and
+    #: the shape* (a turning fish), its mask the keypoints the model is refreshed from.
+    motion_blob: bool = False
+    #: Per-frame blend of the current frame into the compensated background: fast enough
+    #: that a passing fish leaves a short wake (a 0.25 rate keeps a quarter of a frame
+    #: after 5 frames), slow enough that a fish moving its own width in ~4 frames stays.
+    blob_background_rate: float = 0.25
+    #: The same rate inside the chosen blob's mask (the fish): slower, so a fish that
+    #: pauses is absorbed over ~20 frames, not 4.
+    blob_fish_rate: float = 0.05
+    #: Gaussian blur (px) of frame and background before differencing (rendering and
+    #: interpolation noise; the homography's sub-pixel error).
+    blob_blur_sigma: float = 1.0
+    #: The residual is the frame's distance outside the background's min/max over a
+    #: (2r+1)² neighbourhood: a homography off by up to r px leaves no residual on edges.
+    blob_tolerance_px: int = 1
+    #: Threshold = this × the residual's robust sd (1.4826 MAD) over the frame's
+    #: background ...
+    blob_noise_sigmas: float = 4.0
+    #: ... and never below this (gray levels in [0, 1]: a clean still scene has no blob).
+    blob_min_residual: float = 0.02
+    #: Closing kernel side as a fraction of the box side (a smooth fish's body gives
+    #: residual on its edges and texture: the pieces are joined into one blob).
+    blob_close_fraction: float = 0.1
+    #: Blobs kept per frame in the search window (fixed capacity, largest first).
+    blob_capacity: int = 16
+    #: Blobs are labelled in a window of this × the predicted box side plus the gate.
+    blob_window_factor: float = 2.0
+    #: A blob's area must be within [1/this, this] × the expected area (the running area
+    #: of the blobs taken; at first ``blob_initial_fill`` × the box's area) ...
+    blob_area_ratio: float = 3.0
+    #: ... at first: a fish fills about half of its axis-aligned box.
+    blob_initial_fill: float = 0.5
+    #: Rate the expected blob area follows the blobs taken.
+    blob_area_rate: float = 0.2
+    #: A blob whose box side exceeds this × the predicted box's larger side is two fish
+    #: merged (or fish and wake): ambiguous, no blob measurement (keypoints take over).
+    blob_max_side_factor: float = 1.6
+    #: A blob's box may change its side by at most this factor from the current box per
+    #: frame (a turning fish: 40×107 → 104×44 in 20 frames is ≤ 1.05 per frame; a wake
+    #: or a half-absorbed body jumps more).
+    blob_max_side_step: float = 1.25
+    #: A blob's box must overlap the predicted box (the current size at the prediction)
+    #: by at least this IoU: a turning fish's box overlaps its last one by ~0.8 frame to
+    #: frame; a blob that is part fish, part another fish or its wake, by less.
+    blob_min_iou: float = 0.5
+    #: A blob's pixels are taken only inside the predicted box grown by this factor (its
+    #: box may grow by this much per frame, a turning fish's needs ≤ 1.05; the part of a
+    #: crossing fish or a wake joined to it outside that box is left out).
+    blob_clip_factor: float = 1.3
+    #: Confidence of a frame measured by a blob (the template's, when higher, stands).
+    blob_confidence: float = 0.8
+    #: sd of the log box width a blob measures (its box is the mask's tight box: a few px).
+    blob_log_width_sd: float = 0.02
+    #: Rate the box's aspect follows the blob's (1: at once; 0.5 tried on seed 0, no better).
+    blob_shape_rate: float = 1.0
+    #: Weight of the template correlation in the blob choice (score = squared distance to
+    #: the prediction / gate² + squared log-area error / 2 − this × NCC).
+    blob_appearance_weight: float = 0.5
+
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
@@ -412,5 +475,11 @@ class TrackerConfig:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
+        if not (0.0 < self.blob_background_rate <= 1.0 and 0.0 <= self.blob_fish_rate <= 1.0
+                and self.blob_capacity >= 1 and self.blob_area_ratio > 1.0 and self.blob_max_side_factor > 1.0
+                and self.blob_max_side_step > 1.0 and self.blob_tolerance_px >= 0 and 0.0 < self.blob_shape_rate <= 1.0):
+            raise ValueError("blob settings: need 0 < blob_background_rate <= 1, 0 <= blob_fish_rate <= 1, "
+                             "blob_capacity >= 1, blob_area_ratio, blob_max_side_factor and blob_max_side_step > 1, "
+                             "blob_tolerance_px >= 0 and 0 < blob_shape_rate <= 1")
         if any(s < 32 for s in self.keypoint_bucket_sides):
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
