@@ -511,11 +511,13 @@ class SiftTracker:
             # model), and a box set to each raw measurement, refreshed into the next
             # model, ratcheted up to 3–4× the fish in two seconds. A frame measured by its
             # figure motion measures no size at all (it fed back the prediction).
-            if meas["source"] in ("keypoints", "blob") or (meas["source"] == "appearance"
-                                                           and tc.appearance_measures_size):
+            if meas["source"] == "keypoints" or (meas["source"] == "appearance" and tc.appearance_measures_size):
                 f.update_log_width(meas["log_w"], meas["log_var"])
             if meas["source"] == "blob":
-                # The blob's box is the fish's shape: the box turns with it.
+                # The blob's box is the fish's shape: the box turns with it (its width
+                # and aspect taken, the approach rate left to the keypoint scales).
+                lw = f.s[0]
+                f.set_width(math.exp(lw + tc.blob_shape_rate * (math.log(meas["box"][2]) - lw)))
                 f.update_aspect(meas["box"][3] / meas["box"][2], tc.blob_shape_rate)
             box = _box_at(meas["centre"], f.size)
         # The box's centre (and the refreshed model's) is the measurement, not the
@@ -639,7 +641,7 @@ class SiftTracker:
         self._blob = (blobs, choice.index)
         box = choice.box
         a = ncc[choice.index]
-        return dict(centre=choice.centre, box=box, log_w=math.log(box[2]), log_var=tc.blob_log_width_sd ** 2,
+        return dict(centre=choice.centre, box=box, log_w=math.log(box[2]), log_var=0.0,
                     ncc=float(a), rec=None, fm=None,
                     conf=max(tc.blob_confidence, self._app_confidence(a)),
                     meas_sd=tc.position_noise_fraction * side, source="blob")

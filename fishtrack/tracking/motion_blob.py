@@ -2,8 +2,11 @@
 
 The camera's motion is known (the background homography, ``camera_motion``), so a running
 background can be kept *in the current frame's coordinates*: each frame the last background
-is warped by the homography and the new frame blended in (``blob_background_rate``; slower
-inside the fish's last mask, ``blob_fish_rate``). What differs from it is what moves on its
+is warped by the homography and the new frame blended in: at once where the frame did not
+change since the last one (rock, light), not at all where it changed (``blob_background_rate``,
+0: a passing fish leaves no wake), and not on the fish's mask until a pixel has been the
+fish's for ``blob_fish_frames`` frames (so the rock behind it stays rock; a fish that stays
+is absorbed). What differs from it is what moves on its
 own. The residual is the frame's distance *outside* the background's min/max over a small
 neighbourhood (``blob_tolerance_px``: a homography off by a pixel leaves no residual on the
 rock's edges), thresholded at a multiple of its own robust sd over the frame (the noise
@@ -278,6 +281,9 @@ class MotionBackground:
         self.config = config
         self.background = self._blur(gray)
         self.current = self.background
+        self._stable = np.ones(self.background.shape, bool)
+        # Frames each pixel has been the fish's in a row (carried with the background).
+        self._age = np.zeros(self.background.shape, np.float32)
 
     def _blur(self, gray: np.ndarray) -> np.ndarray:
         import cv2
@@ -287,33 +293,46 @@ class MotionBackground:
         return cv2.GaussianBlur(g, (0, 0), s) if s > 0 else g
 
     def carry(self, gray: np.ndarray, homography: np.ndarray | None) -> np.ndarray:
-        """Warp the background by the camera's motion (previous → this frame) and return
-        this frame's residual against it. An unknown motion restarts the background from
-        this frame (no residual: no blob)."""
+        """Warp the background (and the last frame) by the camera's motion (previous → this
+        frame) and return this frame's residual against the background. An unknown motion
+        restarts the background from this frame (no residual: no blob)."""
         import cv2
 
         cur = self._blur(gray)
         h, w = cur.shape
         if homography is None:
             self.background = cur
+            self._stable = np.ones(cur.shape, bool)
+            self._age = np.zeros(cur.shape, np.float32)
         else:
-            warped = cv2.warpPerspective(self.background, np.asarray(homography, np.float64), (w, h),
-                                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
-            # What came in from outside the last frame: this frame's own pixels.
-            self.background = np.where(warped < 0, cur, warped).astype(np.float32)
+            hom = np.asarray(homography, np.float64)
+            both = cv2.warpPerspective(np.dstack([self.background, self.current, np.ones_like(cur), self._age]), hom,
+                                       (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            self._age = np.where(both[..., 2] > 0.999, both[..., 3], 0.0).astype(np.float32)
+            # What came in from outside the last frame (or blends with it): this frame's own pixels.
+            seen = both[..., 2] > 0.999
+            self.background = np.where(seen, both[..., 0], cur).astype(np.float32)
+            # Pixels that did not change since the last frame: a wake the fish left, or
+            # rock, and background at once (unless they are the fish, :meth:`blend`).
+            step = motion_residual(cur, np.where(seen, both[..., 1], cur).astype(np.float32),
+                                   self.config.blob_tolerance_px)
+            self._stable = step <= noise_floor(step, self.config)
         self.current = cur
         return motion_residual(cur, self.background, self.config.blob_tolerance_px)
 
     def blend(self, fish_mask: np.ndarray | None = None, origin: tuple[int, int] = (0, 0)) -> None:
-        """Blend this frame into the background; slower on ``fish_mask`` (window pixels at
-        ``origin``), the fish's pixels."""
+        """Blend this frame into the background: at once where the frame did not change
+        since the last one, at ``blob_background_rate`` where it did; not at all on
+        ``fish_mask`` (window pixels at ``origin``: the fish's, so the rock behind a fish
+        stays the rock and the fish leaves no wake) until a pixel has been the fish's for
+        ``blob_fish_frames`` frames in a row (a fish that stays is absorbed)."""
         cfg = self.config
-        a = np.float32(cfg.blob_background_rate)
-        if fish_mask is None or not fish_mask.any():
-            self.background = self.background + a * (self.current - self.background)
-            return
-        rate = np.full(self.background.shape, a, np.float32)
-        x0, y0 = origin
-        mh, mw = fish_mask.shape
-        rate[y0:y0 + mh, x0:x0 + mw][fish_mask] = np.float32(cfg.blob_fish_rate)
-        self.background = self.background + rate * (self.current - self.background)
+        rate = np.where(self._stable, np.float32(1.0), np.float32(cfg.blob_background_rate))
+        fish = np.zeros(rate.shape, bool)
+        if fish_mask is not None and fish_mask.any():
+            x0, y0 = origin
+            mh, mw = fish_mask.shape
+            fish[y0:y0 + mh, x0:x0 + mw] = fish_mask
+        self._age = np.where(fish, self._age + 1, 0).astype(np.float32)
+        rate = np.where(fish & (self._age < cfg.blob_fish_frames), np.float32(0.0), rate)
+        self.background = (self.background + rate * (self.current - self.background)).astype(np.float32)

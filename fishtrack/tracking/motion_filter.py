@@ -118,6 +118,14 @@ class FishMotionFilter:
         a = np.eye(2) - np.outer(k, (1.0, 0.0))
         self.sp = a @ self.sp @ a.T + np.outer(k, k) * var
 
+    def set_width(self, width: float) -> None:
+        """Take a measured box width as the filtered one, leaving its rate and variances
+        (a blob's box measures the width of a turning fish, which says nothing of the
+        approach rate the keypoint scales measure; fed to the rate, a turn extrapolated
+        into a box growing 10 % a frame)."""
+        if width > 0 and math.isfinite(width):
+            self.s[0] = math.log(float(width))
+
     def update_aspect(self, aspect: float, rate: float) -> None:
         """Move the box's aspect (h / w) towards a measured one by ``rate`` in log (a
         turning fish's box changes shape; 1: take it)."""

@@ -397,13 +397,16 @@ class TrackerConfig:
     #: background's own residual, labelled; the chosen blob's box gives the position *and
     #: the shape* (a turning fish), its mask the keypoints the model is refreshed from.
     motion_blob: bool = False
-    #: Per-frame blend of the current frame into the compensated background: fast enough
-    #: that a passing fish leaves a short wake (a 0.25 rate keeps a quarter of a frame
-    #: after 5 frames), slow enough that a fish moving its own width in ~4 frames stays.
-    blob_background_rate: float = 0.25
-    #: The same rate inside the chosen blob's mask (the fish): slower, so a fish that
-    #: pauses is absorbed over ~20 frames, not 4.
-    blob_fish_rate: float = 0.05
+    #: Per-frame blend of the current frame into the compensated background where the
+    #: frame changed since the last one (something moved there): 0 keeps the background
+    #: as it was, so a passing fish leaves no wake (0.25 tried on seed 0: a wake of ~10
+    #: frames joined the fish's blob). Where the frame did not change the background takes
+    #: it at once (rock, light, a fish's wake) ...
+    blob_background_rate: float = 0.0
+    #: ... except on the chosen blob's mask (the fish): not at all, until a pixel has been
+    #: the fish's this many frames in a row (a fish that stays ~0.7 s at 30 frames/s is
+    #: absorbed; a slow blend there instead left a wake as long as the fish).
+    blob_fish_frames: int = 20
     #: Gaussian blur (px) of frame and background before differencing (rendering and
     #: interpolation noise; the homography's sub-pixel error).
     blob_blur_sigma: float = 1.0
@@ -446,9 +449,8 @@ class TrackerConfig:
     blob_clip_factor: float = 1.3
     #: Confidence of a frame measured by a blob (the template's, when higher, stands).
     blob_confidence: float = 0.8
-    #: sd of the log box width a blob measures (its box is the mask's tight box: a few px).
-    blob_log_width_sd: float = 0.02
-    #: Rate the box's aspect follows the blob's (1: at once; 0.5 tried on seed 0, no better).
+    #: Rate (in log) the box's width and aspect follow the blob's (1: at once; 0.5 tried on
+    #: seed 0, no better).
     blob_shape_rate: float = 1.0
     #: Weight of the template correlation in the blob choice (score = squared distance to
     #: the prediction / gate² + squared log-area error / 2 − this × NCC).
@@ -475,10 +477,10 @@ class TrackerConfig:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
-        if not (0.0 < self.blob_background_rate <= 1.0 and 0.0 <= self.blob_fish_rate <= 1.0
+        if not (0.0 <= self.blob_background_rate <= 1.0 and self.blob_fish_frames >= 1
                 and self.blob_capacity >= 1 and self.blob_area_ratio > 1.0 and self.blob_max_side_factor > 1.0
                 and self.blob_max_side_step > 1.0 and self.blob_tolerance_px >= 0 and 0.0 < self.blob_shape_rate <= 1.0):
-            raise ValueError("blob settings: need 0 < blob_background_rate <= 1, 0 <= blob_fish_rate <= 1, "
+            raise ValueError("blob settings: need 0 <= blob_background_rate <= 1, blob_fish_frames >= 1, "
                              "blob_capacity >= 1, blob_area_ratio, blob_max_side_factor and blob_max_side_step > 1, "
                              "blob_tolerance_px >= 0 and 0 < blob_shape_rate <= 1")
         if any(s < 32 for s in self.keypoint_bucket_sides):
