@@ -48,7 +48,7 @@ GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
 #: OpenCV's ``pt`` minus fishtrack's ``xy`` (``fishtrack.keypoints.CV2_OFFSET``).
 OPENCV_PT_OFFSET = 0.25
 #: A normal sample's median absolute deviation times this is its standard deviation.
-MAD_TO_SD = 1.4826
+from fishtrack.tracking.motion_blob import MAD_TO_SD  # noqa: E402 - one home for the constant
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 

@@ -198,3 +198,51 @@ def test_aspect_update_moves_in_log():
 def test_bad_blob_settings_raise(field, value):
     with pytest.raises(ValueError, match="blob settings"):
         TrackerConfig(**{field: value})
+
+
+def _turning_scene(n: int):
+    """A textured ellipse turning from upright (26 × 64) to level (64 × 26) while it moves,
+    over the panning rock; frames (n, H2, W2) uint8 and its true boxes (tight box of the mask)."""
+    import cv2
+
+    w2, h2 = 320, 240
+    base = _texture(1, (h2 + 80, w2 + 80))
+    skin = _texture(9, (h2, w2)) * 0.5 + 0.45
+    shift = np.array([[1, 0, -40], [0, 1, -40], [0, 0, 1.0]])
+    frames, boxes = [], []
+    for k in range(n):
+        bg = cv2.warpPerspective(base, _camera(k) @ shift, (w2, h2), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REFLECT)
+        t = min(k / (n - 1), 1.0)
+        ax, ay = 13 + 19 * t, 32 - 19 * t
+        cx, cy = 120 + 2.5 * k, 130 - 1.0 * k
+        yy, xx = np.mgrid[0:h2, 0:w2]
+        m = ((xx - cx) / ax) ** 2 + ((yy - cy) / ay) ** 2 <= 1.0
+        bg[m] = skin[m]
+        rr, cc = np.nonzero(m)
+        frames.append(np.clip(np.rint(bg * 255), 0, 255).astype(np.uint8))
+        boxes.append((cc.min(), rr.min(), cc.max() - cc.min() + 1, rr.max() - rr.min() + 1))
+    return np.stack(frames), np.array(boxes, np.float64)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known weak (2026-12-21): a fish moving 2.5 px/frame, a tenth of its "
+                   "width, never shows as a blob of its size: the background starts with the fish in it, its "
+                   "unchanged interior is taken at once, and until a blob is chosen nothing protects it; the "
+                   "box stays upright (mean IoU 0.44, last 0.21)")
+def test_tracker_box_turns_with_the_fish():
+    # The default box keeps its init aspect; with the blob it follows the turn.
+    from fishtrack import SiftTracker
+
+    frames, boxes = _turning_scene(24)
+    ious = {}
+    for blob in (False, True):
+        t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(motion_blob=blob, precompile_shapes=False))
+        t.init(frames[0], boxes[0])
+        got = []
+        for k in range(1, len(frames)):
+            ok, box = t.update(frames[k])
+            got.append(box_iou(np.array([box]), boxes[k])[0] if ok else 0.0)
+        ious[blob] = np.array(got)
+    assert ious[True][-5:].min() >= 0.6, ious[True]
+    assert ious[True].mean() > ious[False].mean() + 0.1, (ious[True].mean(), ious[False].mean())
