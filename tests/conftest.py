@@ -35,6 +35,42 @@ def _share_compiled_programs() -> None:
 _share_compiled_programs()
 
 
+#: The XLA flag the test run compiles with (``_compile_for_tests``).
+TEST_XLA_FLAG = "--xla_backend_optimization_level=0"
+
+
+def _compile_for_tests() -> None:
+    """XLA's LLVM back end at optimisation level 0 for this test run, its workers and children.
+
+    Why: compiling is most of the suite's time (hundreds of small programs, each run a few
+    times on tiny inputs), and level 0 cut the README's test command from ~14 to ~10 minutes
+    on the 2-core machine (2026-12-21: 956 tests, 10 min 18 s against 14 min 39 s). XLA's
+    graph passes (fusion, layout) still run; what changes is LLVM's code generation, so
+    results agree with the default level to float rounding, not always bit for bit — a test
+    that compares two programs of ours at 1e-6 (the split Gabor bank) runs its child at the
+    default level (``xla_default_level_env``). ``FISHTRACK_TEST_XLA_OPT=default`` runs the whole
+    suite at the users' level; benchmarks never use this file."""
+    if os.environ.get("FISHTRACK_TEST_XLA_OPT", "0") == "default":
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAG}".strip()
+
+
+_compile_for_tests()
+
+
+def xla_default_level_env(env: dict) -> dict:
+    """``env`` for a child process that compiles at XLA's default level (the flag removed)."""
+    flags = " ".join(f for f in env.get("XLA_FLAGS", "").split() if f != TEST_XLA_FLAG)
+    out = dict(env, FISHTRACK_TEST_XLA_OPT="default")
+    if flags:
+        out["XLA_FLAGS"] = flags
+    else:
+        out.pop("XLA_FLAGS", None)
+    return out
+
+
 class _BlockTorch(importlib.abc.MetaPathFinder):
     """Makes ``import torch`` / ``import kornia`` fail as on a JAX-only install."""
 

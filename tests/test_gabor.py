@@ -22,6 +22,7 @@ import skimage.filters
 from fishtrack.core.config.features import GaborConfig
 from fishtrack_jax import gabor as gj
 from _optional import torch_module
+from conftest import xla_default_level_env
 
 torch = torch_module("torch")
 gt = torch_module("fishtrack_torch.gabor")
@@ -383,7 +384,9 @@ _TWO_DEVICES = textwrap.dedent("""
 
 
 def test_frames_split_over_two_devices_give_the_one_device_result():
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    # At XLA's default level, as users run it: the test run's level 0 (conftest) rounds the
+    # split and the one-device programs differently (up to 2.3e-6 on values near 1).
+    env = xla_default_level_env(dict(os.environ, JAX_PLATFORMS="cpu"))
     run = subprocess.run([sys.executable, "-c", _TWO_DEVICES], capture_output=True, text=True,
                          env=env, timeout=600)
     assert run.returncode == 0, run.stderr[-4000:]
