@@ -33,7 +33,9 @@ from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_k
                                               estimate_camera_motion)
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
-from fishtrack.tracking.motion_blob import MotionBackground, choose_blob, clip_blobs, moving_blobs, noise_floor
+# MAD_TO_SD: a normal sample's median absolute deviation times it is its sd (one home: motion_blob).
+from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_blob, clip_blobs, moving_blobs,
+                                            noise_floor)
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import StretchedFrame, WindowDetector
@@ -48,8 +50,6 @@ GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
 #: the offset (see ``fishtrack.keypoints``).
 #: OpenCV's ``pt`` minus fishtrack's ``xy`` (``fishtrack.keypoints.CV2_OFFSET``).
 OPENCV_PT_OFFSET = 0.25
-#: A normal sample's median absolute deviation times this is its standard deviation.
-from fishtrack.tracking.motion_blob import MAD_TO_SD  # noqa: E402 - one home for the constant
 #: Default keypoint capacity per frame (fixed shapes: one compilation per frame size).
 DEFAULT_MAX_KEYPOINTS = 1024
 
