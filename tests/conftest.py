@@ -43,8 +43,8 @@ def _compile_for_tests() -> None:
     """XLA's LLVM back end at optimisation level 0 for this test run, its workers and children.
 
     Why: compiling is most of the suite's time (hundreds of small programs, each run a few
-    times on tiny inputs), and level 0 cut the README's test command from ~14 to ~10 minutes
-    on the 2-core machine (2026-12-21: 956 tests, 10 min 18 s against 14 min 39 s). XLA's
+    times on tiny inputs): on the 2-core machine, idle, the same 956 tests ran in 10 min 18 s
+    at level 0 and 13 min 42 s at the default level (2026-12-21). XLA's
     graph passes (fusion, layout) still run; what changes is LLVM's code generation, so
     results agree with the default level to float rounding, not always bit for bit — a test
     that compares two programs of ours at 1e-6 (the split Gabor bank) runs its child at the
