@@ -30,7 +30,7 @@ from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoin
 from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
 from fishtrack.tracking.appearance import AppearanceModel
 from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_keypoints, camera_image,
-                                              estimate_camera_motion)
+                                              estimate_camera_motion, knn_ratio_match)
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
 # MAD_TO_SD: a normal sample's median absolute deviation times it is its sd (one home: motion_blob).
@@ -837,21 +837,13 @@ def _model_capacities(cfg: RecognitionConfig) -> tuple[int, ...]:
 
 def _ratio_match(a, b, ratio: float):
     """Nearest neighbour of each valid keypoint of ``a`` among ``b``'s with Lowe's ratio test
-    (OpenCV's brute-force matcher on the host: the figure/ground test between consecutive
-    frames, whose keypoint counts vary frame to frame; the backend's fixed-shape matcher
-    would compile for each pair of counts)."""
-    import cv2
-
+    (``camera_motion.knn_ratio_match``): ((len a,) index into ``b``, −1 where not valid; ok)."""
     index = np.full(len(a.valid), -1, np.int64)
     ok = np.zeros(len(a.valid), bool)
     ia, ib = np.flatnonzero(a.valid), np.flatnonzero(b.valid)
     if len(ia) == 0 or len(ib) < 2:
         return index, ok
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(a.descriptors[ia]),
-                                              np.ascontiguousarray(b.descriptors[ib]), k=2)
-    d = np.array([[m[0].distance, m[1].distance] for m in knn])
-    j = np.array([m[0].trainIdx for m in knn])
-    good = d[:, 0] < ratio * d[:, 1]
+    j, good = knn_ratio_match(np.asarray(a.descriptors)[ia], np.asarray(b.descriptors)[ib], ratio)
     index[ia] = ib[j]
     ok[ia] = good
     return index, ok

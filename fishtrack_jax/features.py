@@ -90,17 +90,16 @@ def _front(images: jax.Array, cfg: FeatureConfig, reference: bool = False
         return images.astype(jnp.float32), finite
 
 
-def _enhance(gray: jax.Array, cfg: FeatureConfig, reference: bool = False):
+def _enhance(gray: jax.Array, cfg: FeatureConfig):
     """(enhanced, spread): the stretch and equalisation of §2.2 (``preprocess``)."""
     with jax.named_scope("preprocess"):
-        pre = _pre.preprocess if reference else _pre._preprocess_once
-        return pre(gray, cfg.preprocess)
+        return _pre.preprocess(gray, cfg.preprocess)
 
 
 def _pipeline(images: jax.Array, cfg: FeatureConfig, reference: bool = False
               ) -> tuple[FishObservation, FeatureMaps]:
     gray, finite = _front(images, cfg, reference)
-    enhanced, spread = _enhance(gray, cfg, reference)
+    enhanced, spread = _enhance(gray, cfg)
     return _after_enhance(enhanced, spread, finite, cfg)
 
 

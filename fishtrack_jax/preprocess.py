@@ -67,11 +67,7 @@ def histogram(images: Float[Array, "B H W"], bins: int) -> Float[Array, "B L"]:
         (B, bins) float32 counts.
     """
     _check_gray(images, "histogram")
-    idx = _levels(images, bins)
-    b = images.shape[0]
-    flat = idx.reshape(b, -1)
-    ones = jnp.ones(flat.shape[1], jnp.float32)
-    return jax.vmap(lambda f: jnp.zeros(bins, jnp.float32).at[f].add(ones))(flat)
+    return _counts(_levels(images, bins).reshape(images.shape[0], -1), bins)
 
 
 def _levels(images: jax.Array, levels: int) -> jax.Array:
@@ -108,7 +104,10 @@ def percentiles(
     frac = pos - lo
 
     def order_stat(i: jax.Array) -> jax.Array:  # (B, Q) indices -> (B, Q) levels
-        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right"))(cdf, i)
+        # compare_all: the count of cdf values <= i, one pass over the bins, where the
+        # default binary search is a while loop of ~12 small steps per call; the same index.
+        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right",
+                                                       method="compare_all"))(cdf, i)
 
     v0 = order_stat(lo).astype(jnp.float32)
     v1 = order_stat(jnp.minimum(lo + 1.0, n - 1.0)).astype(jnp.float32)
@@ -166,8 +165,7 @@ def equalize_hist(
     idx = _levels(images, levels)
     b = images.shape[0]
     flat = idx.reshape(b, -1)
-    ones = jnp.ones(flat.shape[1], jnp.float32)
-    hist = jax.vmap(lambda f: jnp.zeros(levels, jnp.float32).at[f].add(ones))(flat)
+    hist = _counts(flat, levels)
     cdf = jnp.cumsum(hist, axis=1)
     n = cdf[:, -1:]
     if subtract_min:
@@ -182,7 +180,8 @@ def equalize_hist(
     else:
         lut = cdf / n
     lut = jnp.round(lut * (levels - 1)) / (levels - 1)
-    out = jnp.take_along_axis(lut, flat, axis=1)
+    # _levels clips to [0, levels − 1]: no out-of-range index, so no bounds check.
+    out = jnp.take_along_axis(lut, flat, axis=1, mode="promise_in_bounds")
     return out.reshape(images.shape).astype(jnp.float32)
 
 
@@ -214,82 +213,11 @@ def preprocess(
     return gray, spread
 
 
-def _preprocess_once(
-    images: jax.Array, config: PreprocessConfig | None = None
-) -> tuple[Float[Array, "B H W"], Float[Array, "B"]]:
-    """``preprocess`` as the feature path's per-frame loop runs it: the same ops in the same
-    order, so the same values bit for bit (``tests/test_features_fast.py``), with histograms
-    that a one-frame batch scatters without vmap's (frame, level) index pairs (:func:`_counts`)
-    and a LUT gather without a bounds check (the levels are clipped to the table).
-    """
-    cfg = config or PreprocessConfig()
-    gray = grayscale(images, cfg.gray_weights) if images.ndim == 4 else images
-    _check_gray(gray, "preprocess")
-    gray = gray.astype(jnp.float32)
-    if cfg.stretch:
-        gray, spread = _stretch_once(
-            gray, cfg.low_percentile, cfg.high_percentile, cfg.percentile_bins
-        )
-    else:
-        spread = jnp.max(gray, axis=(1, 2)) - jnp.min(gray, axis=(1, 2))
-    if cfg.equalize:
-        gray = _equalize_once(gray, cfg.levels, cfg.equalize_subtract_min)
-    return gray, spread
-
-
 def _counts(flat: jax.Array, bins: int) -> jax.Array:
-    """(B, bins) counts of the levels ``flat`` (B, N), as ``histogram``'s: a one-frame batch
-    (the feature path's loop) scatters with 1-D indices instead of vmap's (batch, level)
+    """(B, bins) float32 counts of the levels ``flat`` (B, N) int32: a one-frame batch (the
+    feature path's per-frame loop) scatters with 1-D indices instead of vmap's (batch, level)
     pairs, whose index array XLA built in a scalar loop. Counts are exact either way."""
     ones = jnp.ones(flat.shape[1], jnp.float32)
     if flat.shape[0] == 1:
         return jnp.zeros(bins, jnp.float32).at[flat[0]].add(ones)[None]
     return jax.vmap(lambda f: jnp.zeros(bins, jnp.float32).at[f].add(ones))(flat)
-
-
-def _stretch_once(images: jax.Array, low: float, high: float, bins: int):
-    """:func:`contrast_stretch` with the percentile histogram of :func:`_counts` (same values)."""
-    h = _counts(_levels(images, bins).reshape(images.shape[0], -1), bins)
-    cdf = jnp.cumsum(h, axis=1)
-    n = cdf[:, -1:]
-    q = jnp.asarray((low, high), jnp.float32)[None, :] / 100.0
-    pos = q * (n - 1.0)
-    lo = jnp.floor(pos)
-    frac = pos - lo
-
-    def order_stat(i: jax.Array) -> jax.Array:
-        # compare_all: the count of cdf values <= i, one pass over the bins, where the
-        # default binary search is a while loop of ~12 small steps per call; the same index.
-        return jax.vmap(lambda c, ii: jnp.searchsorted(c, ii, side="right",
-                                                       method="compare_all"))(cdf, i)
-
-    v0 = order_stat(lo).astype(jnp.float32)
-    v1 = order_stat(jnp.minimum(lo + 1.0, n - 1.0)).astype(jnp.float32)
-    ab = (v0 + frac * (v1 - v0)) / (bins - 1)
-    a = ab[:, 0, None, None]
-    spread = ab[:, 1] - ab[:, 0]
-    scale = 1.0 / jnp.maximum(spread, 1e-6)[:, None, None]
-    return jnp.clip((images - a) * scale, 0.0, 1.0), spread
-
-
-def _equalize_once(images: jax.Array, levels: int, subtract_min: bool) -> jax.Array:
-    """:func:`equalize_hist` with the histogram of :func:`_counts` (same values)."""
-    idx = _levels(images, levels)
-    b = images.shape[0]
-    flat = idx.reshape(b, -1)
-    hist = _counts(flat, levels)
-    cdf = jnp.cumsum(hist, axis=1)
-    n = cdf[:, -1:]
-    if subtract_min:
-        cmin = jnp.min(jnp.where(hist > 0, cdf, n), axis=1, keepdims=True)
-        denom = n - cmin
-        single = denom <= 0
-        lut = (cdf - cmin) / jnp.where(single, 1.0, denom)
-        ident = jnp.arange(levels, dtype=jnp.float32)[None, :] / (levels - 1)
-        lut = jnp.where(single, ident, lut)
-    else:
-        lut = cdf / n
-    lut = jnp.round(lut * (levels - 1)) / (levels - 1)
-    # _levels clips to [0, levels − 1]: no out-of-range index, so no bounds check.
-    out = jnp.take_along_axis(lut, flat, axis=1, mode="promise_in_bounds")
-    return out.reshape(images.shape).astype(jnp.float32)

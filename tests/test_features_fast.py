@@ -1,6 +1,8 @@
-"""The feature path as ``extract_features`` runs it (three loops, histograms without vmap's index
-pairs) gives the outputs of the implementation before that change, kept as
-``features._extract_jit(..., reference=True)`` (one loop body, ``preprocess.preprocess``).
+"""The feature path as ``extract_features`` runs it (three loops: gray, enhanced, the rest; uint8
+frames skip the finite/clip pass) gives the outputs of the path as one loop body with that
+pass, kept as ``features._extract_jit(..., reference=True)``. (The histograms without vmap's
+index pairs are now ``preprocess``'s own, checked against numpy and OpenCV in
+``tests/test_preprocess.py``.)
 
 Tolerance: every field bit for bit except ``evidence``'s two mean responses, whose sums XLA
 reduces in another order once the maps are made in another fusion (seen: ≤ 1.2e-7); they are

@@ -61,6 +61,9 @@ def test_histogram_counts_bytes():
     h = np.asarray(pj.histogram(jnp.asarray(u8 / 255.0, jnp.float32), 256))
     for i in range(2):
         np.testing.assert_array_equal(h[i], np.bincount(u8[i].ravel(), minlength=256))
+    # A one-frame batch (the feature path's loop) counts through 1-D indices, not vmap's.
+    h1 = np.asarray(pj.histogram(jnp.asarray(u8[1:] / 255.0, jnp.float32), 256))
+    np.testing.assert_array_equal(h1[0], np.bincount(u8[1].ravel(), minlength=256))
 
 
 @pytest.mark.parametrize("qs", [(5.0, 95.0), (0.0, 50.0, 100.0), (1.0, 99.0)])

@@ -15,7 +15,7 @@ import numpy as np
 from fishtrack.core.config.recognition import TrackerConfig
 
 __all__ = ["CameraMotion", "camera_image", "camera_carried_keypoints", "estimate_camera_motion",
-           "apply_homography"]
+           "apply_homography", "knn_ratio_match"]
 
 
 class CameraMotion(NamedTuple):
@@ -104,6 +104,23 @@ def estimate_camera_motion(prev: np.ndarray, cur: np.ndarray, exclude_box=None,
     return CameraMotion(full / full[2, 2], True, int(inl.sum()))
 
 
+def knn_ratio_match(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of ``desc_a`` (A, D) its nearest row of ``desc_b`` (B ≥ 2, D) by L2 and
+    whether it passes Lowe's ratio test: ((A,) index into ``desc_b``, (A,) bool).
+
+    OpenCV's brute-force matcher on the host (``knnMatch`` k=2): the figure/ground tests
+    between consecutive frames, whose keypoint counts vary frame to frame (the backend's
+    fixed-shape matcher would compile for each pair of counts)."""
+    import cv2
+
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(desc_a, np.float32),
+                                              np.ascontiguousarray(desc_b, np.float32), k=2)
+    # knnMatch answers DMatch objects, one pair per query: read out once per frame's matches
+    d = np.array([[m[0].distance, m[1].distance] for m in knn], np.float64).reshape(-1, 2)
+    j = np.array([m[0].trainIdx for m in knn], np.int64)
+    return j, d[:, 0] < ratio * d[:, 1]
+
+
 def _cells_near(points: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:
     """(Q,) bool: a query has some point within ``radius`` (a superset: the 3×3 grid cells
     of side ``radius`` around it hold a point; sorted-key lookups, no loop over points)."""
@@ -143,8 +160,6 @@ def camera_carried_keypoints(kps, prev, homography: np.ndarray, ground_px: float
         ground_px: the bound, pixels (``TrackerConfig.ground_px``).
         ratio: Lowe's ratio (``RecognitionConfig.ratio``).
     """
-    import cv2
-
     valid = np.asarray(kps.valid, bool)
     out = np.zeros(len(valid), bool)
     ia, ib = np.flatnonzero(valid), np.flatnonzero(np.asarray(prev.valid, bool))
@@ -157,12 +172,7 @@ def camera_carried_keypoints(kps, prev, homography: np.ndarray, ground_px: float
     q = ia[_cells_near(moved_all[finite], xy[ia].astype(np.float64), ground_px * 1.01 + 1e-3)]
     if len(q) == 0:
         return out
-    desc_a = np.ascontiguousarray(np.asarray(kps.descriptors)[q])
-    desc_b = np.ascontiguousarray(np.asarray(prev.descriptors)[ib])
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc_a, desc_b, k=2)
-    d = np.array([[m[0].distance, m[1].distance] for m in knn])
-    j = np.array([m[0].trainIdx for m in knn])
-    good = d[:, 0] < ratio * d[:, 1]
+    j, good = knn_ratio_match(np.asarray(kps.descriptors)[q], np.asarray(prev.descriptors)[ib], ratio)
     moved = apply_homography(homography, np.asarray(prev.xy)[ib[j]])
     out[q] = good & (np.linalg.norm(xy[q] - moved, axis=1) < ground_px)
     return out
