@@ -9,11 +9,16 @@ stops short at a damaged frame) is detected from the timestamps and corrected.
 A damaged frame that FFmpeg conceals (returns without an error, e.g. after an FFV1 slice
 CRC mismatch) cannot be told apart by any OpenCV reader and comes through as decoded here;
 a dive that stores per-frame checksums (``video_crc32``, `fishtrack.dive`) finds it.
-`VideoWriter` writes RGB uint8 frames, losslessly (FFV1) when the OpenCV build can, because
-the synthetic dives are low-contrast and a lossy codec visibly damages them. FFV1 is written
-with a group of pictures of 1 (every frame a key frame): FFV1 otherwise carries its entropy
-coder's state from frame to frame until the next key frame (FFmpeg's default: every 12), so
-one damaged byte altered up to 12 frames. The writer also keeps the CRC-32 of every frame it
+`VideoWriter` writes RGB uint8 frames losslessly when the OpenCV build can, because the
+synthetic dives are low-contrast and a lossy codec visibly damages them: HuffYUV (``HFYU``,
+intra-only by nature), else FFV1. HuffYUV decodes ~4.5× and encodes ~10× faster than FFV1
+(320×240, one core: 1.5–1.7 against 6.9–8.0 CPU-ms a frame to decode, 0.6 against 6.5 to
+encode) for files ~30 % larger; at 5× real time a 30 Hz dive leaves 6.7 ms of the machine
+per frame, so FFV1's decode alone would take most of a core. OpenCV's FFmpeg writer crops
+an odd width or height to even without an error, whatever the codec (checked by decoding),
+so the lossless containers refuse odd sides. FFV1 is written with a group of pictures of 1 (every frame a key frame):
+FFV1 otherwise carries its entropy coder's state from frame to frame until the next key
+frame (FFmpeg's default: every 12), so one damaged byte altered up to 12 frames. The writer also keeps the CRC-32 of every frame it
 writes (`VideoWriter.frame_crc32`), which a dive stores so that damage FFmpeg conceals can be
 found on read (`frame_crc32`, `fishtrack.dive`).
 """
@@ -34,14 +39,18 @@ __all__ = ["VideoError", "VideoReader", "VideoWriter", "frame_crc32"]
 #: FFmpeg resynchronises at the next intact cluster after one failed read in our tests.
 MAX_RECOVERY_READS = 3
 
-#: Codecs tried in order by `VideoWriter` (fourcc, is it lossless). FFV1 is lossless and,
-#: written with `_INTRA_ONLY_PARAMS`, intra-only (exact seeking, damage confined to its frame);
-#: MJPG (intra-only by nature) is the fallback every OpenCV build writes.
+#: Codecs tried in order by `VideoWriter` (fourcc, is it lossless). HuffYUV is lossless and
+#: intra-only by nature; FFV1 is lossless and, written with `_INTRA_ONLY_PARAMS`, intra-only
+#: (exact seeking, damage confined to its frame); MJPG (intra-only by nature) is the
+#: fallback every OpenCV build writes.
 _CODECS_BY_SUFFIX = {
-    ".mkv": (("FFV1", True), ("MJPG", False)),
-    ".avi": (("FFV1", True), ("MJPG", False)),
+    ".mkv": (("HFYU", True), ("FFV1", True), ("MJPG", False)),
+    ".avi": (("HFYU", True), ("FFV1", True), ("MJPG", False)),
     ".mp4": (("mp4v", False),),
 }
+
+#: Suffixes whose frames must come back exactly, so odd sides (which OpenCV crops) are refused.
+_EXACT_SUFFIXES = frozenset({".mkv", ".avi"})
 
 #: Writer parameters per fourcc. FFV1: a group of pictures of 1, so every frame is a key
 #: frame and resets the range coder (FFmpeg's default GOP of 12 let damage spread 12 frames).
@@ -261,9 +270,11 @@ class VideoReader:
 class VideoWriter:
     """Write RGB uint8 frames to a video file, losslessly when the OpenCV build allows.
 
-    The codec is chosen from the file suffix: ``.mkv`` / ``.avi`` try FFV1 (lossless) and
-    fall back to MJPG at quality 100; ``.mp4`` uses mp4v (lossy). ``lossless`` tells which.
-    FFV1 and MJPG are written intra-only (every frame a key frame). ``frame_crc32`` lists
+    The codec is chosen from the file suffix: ``.mkv`` / ``.avi`` try HuffYUV (lossless,
+    fast to decode), then FFV1 (lossless), and fall back to MJPG at quality 100; ``.mp4``
+    uses mp4v (lossy). ``fourcc`` and ``lossless`` tell which. All three are written
+    intra-only (every frame a key frame). OpenCV's FFmpeg writer crops an odd width or
+    height by one pixel: ``.mkv`` / ``.avi`` refuse odd sides, ``.mp4`` is cropped. ``frame_crc32`` lists
     the `frame_crc32` of each RGB frame written (a gray frame as its RGB expansion); they
     match the decoded frames only when ``lossless``.
 
@@ -275,7 +286,8 @@ class VideoWriter:
             CRC of every frame where nobody reads it (an annotated video: 2 ms a frame).
 
     Raises:
-        VideoError: no codec could be opened for this file.
+        VideoError: no codec could be opened for this file, or odd sides for ``.mkv`` /
+            ``.avi``.
 
     Example:
         >>> with VideoWriter("out.mkv", 30.0, (320, 240)) as w:   # doctest: +SKIP
@@ -294,7 +306,12 @@ class VideoWriter:
             raise ValueError(f"size must be positive (width, height), got {size}")
         self.n_written = 0
         self.frame_crc32: list[int] = []
-        codecs = _CODECS_BY_SUFFIX.get(self.path.suffix.lower(), (("MJPG", False),))
+        suffix = self.path.suffix.lower()
+        if suffix in _EXACT_SUFFIXES and (self.size[0] % 2 or self.size[1] % 2):
+            raise VideoError(f"{self.path}: frame size {self.size[0]}x{self.size[1]} has an odd "
+                             "side, which OpenCV's video writers crop without an error; "
+                             "a lossless video needs an even width and height")
+        codecs = _CODECS_BY_SUFFIX.get(suffix, (("MJPG", False),))
         self._writer = None
         for fourcc, lossless in codecs:
             params = _INTRA_ONLY_PARAMS.get(fourcc)

@@ -44,7 +44,7 @@ def known_video(tmp_path_factory) -> tuple[Path, np.ndarray]:
     with VideoWriter(path, FPS, (W, H)) as writer:
         for f in frames:
             writer.write(f)
-    assert writer.lossless, "this OpenCV build should write FFV1"
+    assert writer.lossless, "this OpenCV build should write HuffYUV or FFV1"
     return path, frames
 
 
@@ -93,6 +93,30 @@ def test_lossless_writer_round_trips_exactly(known_video):
     assert [i for i, _ in got] == list(range(N))
     np.testing.assert_array_equal(np.stack([f for _, f in got]), frames)
     assert reader.problems == []
+
+
+def test_writer_is_lossless_huffyuv_and_refuses_odd_sides(tmp_path):
+    """HuffYUV (fast to decode), every decoded pixel the written one; an odd side, which
+    OpenCV's writers crop by one pixel without an error, is refused by name."""
+    frames = np.random.default_rng(7).integers(0, 256, (5, 48, 64, 3), dtype=np.uint8)
+    path = tmp_path / "v.mkv"
+    with VideoWriter(path, FPS, (64, 48)) as writer:
+        for f in frames:
+            writer.write(f)
+    assert (writer.fourcc, writer.lossless) == ("HFYU", True)
+    # Decoded by plain OpenCV, not our reader: BGR, so compare reversed channels.
+    cap = cv2.VideoCapture(str(path))
+    got = []
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        got.append(bgr[..., ::-1])
+    cap.release()
+    np.testing.assert_array_equal(np.stack(got), frames)
+    for size in ((65, 48), (64, 47)):
+        with pytest.raises(VideoError, match=rf"odd.mkv: frame size {size[0]}x{size[1]} has an odd side"):
+            VideoWriter(tmp_path / "odd.mkv", FPS, size)
 
 
 def test_reader_converts_bgr_to_rgb(tmp_path):

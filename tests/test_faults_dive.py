@@ -165,7 +165,8 @@ def test_flipped_bytes_never_alter_frames_silently(tmp_path):
 
 
 def test_intra_only_damage_stays_in_its_frame(tmp_path, video_file):
-    """One flipped byte in FFV1 data damages one frame (the GOP of 12 let it spread)."""
+    """One flipped byte in the dive video's data damages one frame (HuffYUV is intra-only;
+    FFV1 at its default GOP of 12 let it spread)."""
     src, frames = video_file
     data = bytearray(src.read_bytes())
     sizes = []

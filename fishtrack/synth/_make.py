@@ -92,8 +92,8 @@ def make_dive(
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
-    Writes ``video.mkv`` (FFV1, lossless, intra-only: every frame a key frame, so damage
-    stays in its frame), ``video_crc32.txt`` (each frame's CRC-32, checked on read by
+    Writes ``video.mkv`` (`fishtrack.video.VideoWriter`: HuffYUV, lossless, intra-only, so
+    damage stays in its frame), ``video_crc32.txt`` (each frame's CRC-32, checked on read by
     `fishtrack.dive.Dive.frames`), ``metadata.json`` (`fishtrack.dive`),
     ``truth.csv`` (below), ``truth_masks.npz`` (the target fish's visible pixels per frame;
     read with `load_truth_masks`), and, when the sonar simulator is installed and *sonar* is

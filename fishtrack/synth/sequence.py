@@ -739,7 +739,7 @@ def _fmt(value) -> str:
 def write_tracking_sequence(path: str | Path, preset: str, seed: int = 0,
                             size: tuple[int, int] = (640, 360), seconds: float = 4.0,
                             fps: float | None = None, progress: bool = False) -> Path:
-    """Write a tracking sequence to folder *path*: ``video.mkv`` (FFV1, lossless where the
+    """Write a tracking sequence to folder *path*: ``video.mkv`` (HuffYUV, lossless where the
     OpenCV build has it, else ``video.avi``), ``truth.csv`` (`TRACK_TRUTH_COLUMNS`, one row
     per frame and fish), ``camera.csv`` (`CAMERA_COLUMNS`) and ``sequence.json`` (preset,
     seed, size, fps, frame count, target id, the target's first visible box, textures).
