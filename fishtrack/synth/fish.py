@@ -36,6 +36,11 @@ import numpy as np
 from ..core.config.camera import FishPrior
 from ..core.config.synthetic_dive import BASS_LOOK, FishLook, FishProportions, RenderSettings
 
+#: Relative width by which the ray caster's candidate tests (which rays can reach a part)
+#: are widened: far above rounding (1e-16), far below a ray's spacing, so that they skip
+#: only rays that miss.
+_CANDIDATE_SLACK = 1e-9
+
 __all__ = ["FishGeometry", "FishPose", "FishLayer", "fish_axes", "render_fish",
            "fish_points", "fish_bbox_points", "supersample_for", "smoothstep"]
 
@@ -176,33 +181,49 @@ def fish_bbox_points(geom: FishGeometry) -> np.ndarray:
 def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gain: float,
                 look: FishLook = BASS_LOOK) -> FishLayer:
     """Ray-cast one fish. *dirs* (h, w, 3) are rays (1, (u−cx)/f, (v−cy)/f) from the camera
-    centre; returns the hits, their camera-X depth and the lit albedo (× *albedo_gain*)."""
+    centre; returns the hits, their camera-X depth and the lit albedo (× *albedo_gain*).
+
+    Each part's arithmetic runs only on the rays that can reach it (a conservative test
+    first, `_CANDIDATE_SLACK`), element for element the same operations as a cast of every
+    ray (`tests/test_synth_render_fast.py` holds that straightforward cast and checks the
+    two are bit-identical).
+    """
     R = fish_axes(pose.heading, pose.pitch)
-    a = dirs @ R.T                       # ray direction in fish axes, (h, w, 3)
+    shape = dirs.shape[:-1]
+    # The matrix products stay whole-array: BLAS rounds a row alike at any row count
+    # (≥ 2), but not like an elementwise rewrite (it fuses multiply-adds).
+    a = (dirs @ R.T).reshape(-1, 3)      # ray directions in fish axes, (n, 3)
     c = R @ pose.centre                  # q(t) = t a − c
+    n = a.shape[0]
+    a_s_, a_l, a_z = a[:, 0], a[:, 1], a[:, 2]
     A_front = np.asarray(geom.body_semi_axes)
     A_back = np.array([geom.body_back_semi_axis, A_front[1], A_front[2]])
+    slack = _CANDIDATE_SLACK * (geom.snout_s - geom.tail_tip_s)
     # Body: a front and a rear half-ellipsoid sharing their s = 0 cross-section (a body that
     # tapers towards the tail). Nearest root of |(t a − c) / A| = 1 for each; a root counts
-    # when its hit lies on that half.
-    t_body = np.full(a.shape[:-1], np.inf)
+    # when its hit lies on that half. The halves share their l and z semi-axes.
+    t_body = np.full(n, np.inf)
+    al_s, az_s = a_l / A_front[1], a_z / A_front[2]
+    sq_l, sq_z = al_s * al_s, az_s * az_s
     for A, front in ((A_front, True), (A_back, False)):
-        a_s, c_s = a / A, c / A
-        qa = np.sum(a_s * a_s, axis=-1)
-        qb = np.sum(a_s * c_s, axis=-1)
+        c_s = c / A
+        as_s = a_s_ / A[0]
+        qa = as_s * as_s + sq_l + sq_z
+        qb = as_s * c_s[0] + al_s * c_s[1] + az_s * c_s[2]
         qc = float(np.sum(c_s * c_s)) - 1.0
         disc = qb * qb - qa * qc
-        ok = disc >= 0.0
-        t_half = np.where(ok, (qb - np.sqrt(np.maximum(disc, 0.0))) / qa, np.inf)
-        s_hit = t_half * a[..., 0] - c[0]
-        ok &= (t_half > 0.0) & ((s_hit >= 0.0) if front else (s_hit <= 0.0))
-        t_body = np.where(ok & (t_half < t_body), t_half, t_body)
+        cand = np.flatnonzero(disc >= 0.0)
+        if cand.size == 0:
+            continue
+        t_half = (qb[cand] - np.sqrt(np.maximum(disc[cand], 0.0))) / qa[cand]
+        s_hit = t_half * a_s_[cand] - c[0]
+        ok = (t_half > 0.0) & ((s_hit >= 0.0) if front else (s_hit <= 0.0))
+        before = t_body[cand]
+        t_body[cand] = np.where(ok & (t_half < before), t_half, before)
     body_hit = np.isfinite(t_body)
 
-    def plane_hit(normal, point):
-        """Ray parameter t of the plane through *point* with *normal* (fish axes)."""
-        den = a @ normal
-        num = float(np.dot(c + point, normal))
+    def plane_hit(den, num):
+        """Ray parameter t of a plane, from den = a · normal and num = (c + point) · normal."""
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(np.abs(den) > 1e-12, num / den, np.inf)
         return np.where(t > 0.0, t, np.inf)
@@ -211,45 +232,69 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     ped0, fin0, full, tip = geom.peduncle_start_s, geom.fin_start_s, geom.fin_full_s, \
         geom.tail_tip_s
     beat = pose.tail_beat
-    e_t = np.array([math.cos(beat), math.sin(beat), 0.0])   # along the fin, towards the head
+    cb, sb = math.cos(beat), math.sin(beat)
+    e_t = np.array([cb, sb, 0.0])        # along the fin, towards the head
     pivot = np.array([ped0, 0.0, 0.0])
-    t_tail = plane_hit(np.array([-math.sin(beat), math.cos(beat), 0.0]), pivot)
-    fin_t = np.isfinite(t_tail)
-    q_t = np.where(fin_t, t_tail, 0.0)[..., None] * a - c
-    s_t = ped0 + (q_t - pivot) @ e_t            # s measured along the (yawed) tail plane
-    z_t = q_t[..., 2]
+    normal_t = np.array([-sb, cb, 0.0])
+    t_tail = plane_hit(a @ normal_t, float(np.dot(c + pivot, normal_t)))
     h0, h1 = geom.peduncle_half_heights
     H = geom.tail_half_height
+    # Candidates: plane hits whose s along the fin (here without fused multiply-adds, so
+    # widened by the slack) lies on [tip, ped0] and whose |z| is within the fin's height.
+    cand = np.flatnonzero(np.isfinite(t_tail))
+    tt = t_tail[cand]
+    q0 = tt * a_s_[cand] - c[0]
+    q1 = tt * a_l[cand] - c[1]
+    z_t = tt * a_z[cand] - c[2]
+    s_near = ped0 + ((q0 - ped0) * cb + q1 * sb)
+    keep = (s_near >= tip - slack) & (s_near <= ped0 + slack) \
+        & (np.abs(z_t) <= max(h0, h1, H) * (1.0 + _CANDIDATE_SLACK))
+    cand, tt, q_t = cand[keep], tt[keep], np.stack([q0[keep], q1[keep], z_t[keep]], axis=1)
+    s_t = ped0 + (q_t - pivot) @ e_t            # s measured along the (yawed) tail plane
+    z_t = q_t[:, 2]
     half = np.where(s_t > fin0, h0 + (h1 - h0) * (ped0 - s_t) / (ped0 - fin0),
                     h1 + (H - h1) * (fin0 - s_t) / (fin0 - full))
     half = np.where(s_t < full, H, half)
     fork_cut = s_t < tip + geom.fork_depth * (1.0 - np.abs(z_t) / H)
-    caudal = fin_t & (s_t <= ped0) & (s_t >= tip) & (np.abs(z_t) <= half) & ~fork_cut
-    t_tail = np.where(caudal, t_tail, np.inf)
-    # Dorsal (spiny front, soft rear, a notch between) and anal fins in the mid-plane l = 0.
-    t_mid = plane_hit(np.array([0.0, 1.0, 0.0]), np.zeros(3))
-    fin_m = np.isfinite(t_mid)
-    q_m = np.where(fin_m, t_mid, 0.0)[..., None] * a - c
-    s_m, z_m = q_m[..., 0], q_m[..., 2]
-    c_s = geom.body_half_height(s_m)
+    on_fin = (s_t <= ped0) & (s_t >= tip) & (np.abs(z_t) <= half) & ~fork_cut
+    t_tail = np.full(n, np.inf)
+    t_tail[cand[on_fin]] = tt[on_fin]
+    s_f_all, z_f_all = np.zeros(n), np.zeros(n)
+    s_f_all[cand], z_f_all[cand] = s_t, z_t
+    # Dorsal (spiny front, soft rear, a notch between) and anal fins in the mid-plane l = 0
+    # (a · (0, 1, 0) is a's l component exactly, however the product is rounded).
+    t_mid = plane_hit(a_l, float(np.dot(c + np.zeros(3), np.array([0.0, 1.0, 0.0]))))
     d0, d1, dh = geom.dorsal_fin
+    an0, an1, ah = geom.anal_fin
+    cand = np.flatnonzero(np.isfinite(t_mid))
+    tm = t_mid[cand]
+    s_m = tm * a_s_[cand] - c[0]
+    keep = (s_m >= min(d0, d1, an0, an1) - slack) & (s_m <= max(d0, d1, an0, an1) + slack)
+    cand, tm, s_m = cand[keep], tm[keep], s_m[keep]
+    z_m = tm * a_z[cand] - c[2]
+    c_s = geom.body_half_height(s_m)
     notch_u, notch_w, notch_depth = geom.dorsal_notch
     power = geom.fin_profile_power
     ud = (s_m - d0) / (d1 - d0)
     dorsal_h = dh * np.sin(np.pi * np.clip(ud, 0.0, 1.0)) ** power \
         * (1.0 - notch_depth * np.exp(-(((ud - notch_u) / notch_w) ** 2)))
     dorsal = (ud >= 0.0) & (ud <= 1.0) & (z_m <= -0.5 * c_s) & (z_m >= -c_s - dorsal_h)
-    a0, a1, ah = geom.anal_fin
-    ua = (s_m - a0) / (a1 - a0)
+    ua = (s_m - an0) / (an1 - an0)
     anal_h = ah * np.sin(np.pi * np.clip(ua, 0.0, 1.0)) ** power
     anal = (ua >= 0.0) & (ua <= 1.0) & (z_m >= 0.5 * c_s) & (z_m <= c_s + anal_h)
-    t_mid = np.where(fin_m & (dorsal | anal), t_mid, np.inf)
+    on_mid = dorsal | anal
+    t_mid = np.full(n, np.inf)
+    t_mid[cand[on_mid]] = tm[on_mid]
     caudal = t_tail <= t_mid                      # which fin a fin ray sees
     t_fin = np.minimum(t_tail, t_mid)
     fin_hit = np.isfinite(t_fin)
     caudal &= fin_hit
-    s_f = np.where(caudal, s_t, s_m)
-    z_f = np.where(caudal, z_t, z_m)
+    # s and z of the fin each fin ray sees: the tail plane's, overwritten by the
+    # mid-plane's where a ray sees a dorsal or anal fin.
+    mid_idx = cand[on_mid]
+    seen = ~caudal[mid_idx]
+    s_f_all[mid_idx[seen]] = s_m[on_mid][seen]
+    z_f_all[mid_idx[seen]] = z_m[on_mid][seen]
 
     use_body = t_body <= t_fin
     hit = body_hit | fin_hit
@@ -272,7 +317,7 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     body_rgb = flank_rgb * (1 - w_back - w_belly) + back_rgb * w_back + belly_rgb * w_belly
     normal = (q / (A * A)) @ R           # ellipsoid normal, camera axes
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-    d_b = dirs[sel_b]
+    d_b = dirs.reshape(-1, 3)[sel_b]
     view = d_b / np.linalg.norm(d_b, axis=-1, keepdims=True)
     facing = np.abs(np.sum(normal * view, axis=-1))          # 1 at the centre of the flank
     from_above = np.maximum(-normal[:, 2], 0.0)              # light comes from −Z (up)
@@ -298,7 +343,7 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     rgb[sel_b] = body_rgb * shade * albedo_gain
 
     # Fin shading: flat, with the tail band and the body line continued along the peduncle.
-    s_fh, z_fh = s_f[sel_f], z_f[sel_f]
+    s_fh, z_fh = s_f_all[sel_f], z_f_all[sel_f]
     on_caudal = caudal[sel_f]
     tail_band = on_caudal & (s_fh >= geom.tail_band[0]) & (s_fh <= geom.tail_band[1])
     ped_line = on_caudal & (np.abs(z_fh) <= geom.body_band_half_width) \
@@ -309,4 +354,5 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     fin_rgb = np.where(on_caudal[:, None], fin_rgb, fin_rgb0 * look.mid_fin_gain)
     fin_rgb = np.where((tail_band | ped_line)[:, None], fin_rgb * look.band_darkness, fin_rgb)
     rgb[sel_f] = fin_rgb * albedo_gain
-    return FishLayer(hit, np.where(hit, depth, np.inf), rgb)
+    return FishLayer(hit.reshape(shape), np.where(hit, depth, np.inf).reshape(shape),
+                     rgb.reshape(shape + (3,)))

@@ -34,6 +34,18 @@ from .scene import DiveScene
 from .trajectory import FishState, FishTrajectory
 from .truth import FrameTruth, blank_truth_row, truth_row
 
+#: Frames whose fish states `DiveRenderer` computes in one vectorised call, and how many
+#: such blocks per fish it keeps (frames are rendered in order, or nearly so).
+_STATE_BLOCK = 256
+_STATE_BLOCKS_KEPT = 4
+
+
+def _covers_half(hits: np.ndarray, ph: int, pw: int, S: int) -> np.ndarray:
+    """(ph, pw) bool: at least half of each pixel's S × S supersamples are True (the count
+    compared as an integer: the same as the mean ≥ 0.5)."""
+    return 2 * hits.reshape(ph, S, pw, S).sum(axis=(1, 3)) >= S * S
+
+
 __all__ = ["SUPERSAMPLE", "supersample_for", "FishGeometry", "FishPose", "FrameTruth",
            "DiveRenderer", "fish_axes", "SIDE_ON_MIN_ABS_SIN"]
 
@@ -95,11 +107,32 @@ class DiveRenderer:
         self._ray_y = (vs - camera.cy) / camera.focal_px
         self._beat_phase = rng.uniform(0.0, 2 * math.pi, 2)
         self.scene.draw_seaweed(rng)
+        self._states: dict[tuple[int, int], FishState] = {}
+        self._snow_rgb = np.array(config.scene.snow_rgb)
+        if scenario.occluder:
+            # The water between the camera and the kelp blade, per pixel: the same every frame.
+            self._kelp_trans = np.exp(-self.beta * config.scene.kelp_distance_m * np.sqrt(
+                1.0 + self._ray_at_pixels_sq()))
 
     # ------------------------------------------------------------------ fish placement
-    def _pose(self, traj: FishTrajectory, t: float, which: int
-              ) -> tuple[FishPose, FishState]:
-        st = traj.state(np.array([t]))
+    def _state(self, which: int, index: int) -> FishState:
+        """Fish *which*'s state at frame *index* (time index / fps), from a per-dive table
+        filled `_STATE_BLOCK` frames at a time: one vectorised `FishTrajectory.state` call
+        gives bit for bit the rows of one call per frame."""
+        traj = self.trajectory if which == 0 else self.second
+        block, row = divmod(index, _STATE_BLOCK)
+        key = (which, block)
+        table = self._states.get(key)
+        if table is None:
+            first = block * _STATE_BLOCK
+            table = traj.state(np.arange(first, first + _STATE_BLOCK) / self.fps)
+            if len(self._states) >= _STATE_BLOCKS_KEPT:
+                self._states.pop(next(iter(self._states)))
+            self._states[key] = table
+        return FishState(*(field[row:row + 1] for field in table))
+
+    def _pose(self, which: int, index: int, t: float) -> tuple[FishPose, FishState]:
+        st = self._state(which, index)
         settings = self.config.render
         beat = settings.tail_beat_amplitude_rad * math.sin(
             2 * math.pi * settings.tail_beat_hz * t + self._beat_phase[which])
@@ -148,88 +181,131 @@ class DiveRenderer:
         H, W, S = cam.height, cam.width, self.S
         geom = self.geometry
         img = self.scene.background(t)                                  # (H, W, 3)
+        pose, state = self._pose(0, index, t)
         kelp = self.scenario.occluder
         if kelp:
-            # The kelp blade, at pixel resolution with analytic edge coverage; the fish
-            # ROI below redoes it per supersample.
-            cover, rgb = self.scene.kelp(t, np.arange(W, dtype=np.float64),
-                                         np.arange(H, dtype=np.float64), antialias=True)
-            trans = np.exp(-self.beta * self.config.scene.kelp_distance_m * np.sqrt(
-                1.0 + self._ray_at_pixels_sq()))
-            seen = rgb * trans + self.veiling * (1.0 - trans)
-            img = cover[..., None] * seen + (1.0 - cover[..., None]) * img
-        pose, state = self._pose(self.trajectory, t, 0)
+            self._draw_kelp(img, t, state.position_m)
         corners = fish_bbox_points(geom)
         fishes = [(pose, self._roi(fish_points(pose, corners)) if self.target_fish else None)]
         if self.second is not None:
-            pose2, _ = self._pose(self.second, t, 1)
+            pose2, _ = self._pose(1, index, t)
             fishes.append((pose2, self._roi(fish_points(pose2, corners))))
-        rois = [r for _, r in fishes if r is not None]
         full_mask = np.zeros((H, W), bool)
         vis_mask = np.zeros((H, W), bool)
-        if rois:
-            # Union of the fish ROIs on the supersampled grid: a z-buffer over the fish (and
-            # the kelp, where it crosses them).
-            R0 = min(r[0] for r in rois)
-            R1 = max(r[1] for r in rois)
-            C0 = min(r[2] for r in rois)
-            C1 = max(r[3] for r in rois)
-            shape = (R1 - R0, C1 - C0)
-            depth = np.full(shape, np.inf)
-            rgb = np.zeros(shape + (3,))
-            owner = np.full(shape, -1, np.int8)
-            target_full = np.zeros(shape, bool)
-            for k, (p, roi) in enumerate(fishes):
-                if roi is None:
-                    continue
-                r0, r1, c0, c1 = roi
-                layer = render_fish(geom, p, self._dirs(roi),
-                                    self.scenario.water.fish_albedo_gain, self.config.look)
-                sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
-                closer = layer.depth < depth[sl]
-                depth[sl] = np.where(closer, layer.depth, depth[sl])
-                rgb[sl] = np.where(closer[..., None], layer.rgb, rgb[sl])
-                owner[sl] = np.where(closer, k, owner[sl])
-                if k == 0:
-                    target_full[sl] = layer.hit
-            if kelp:
-                us = (np.arange(C0, C1) + 0.5) / S - 0.5
-                vs = (np.arange(R0, R1) + 0.5) / S - 0.5
-                cover, kelp_rgb = self.scene.kelp(t, us, vs, antialias=False)
-                closer = (cover > 0.5) & (self.config.scene.kelp_distance_m < depth)
-                depth = np.where(closer, self.config.scene.kelp_distance_m, depth)
-                rgb = np.where(closer[..., None], kelp_rgb, rgb)
-                owner = np.where(closer, 9, owner)   # any label but a fish's index
-            hit = np.isfinite(depth)
-            # Water between the camera and the hit: distance along the ray.
-            rr = self._ray_x[C0:C1][None, :] ** 2 + self._ray_y[R0:R1][:, None] ** 2
-            dist = np.where(hit, depth, 0.0) * np.sqrt(1.0 + rr)
-            trans = np.exp(-dist[..., None] * self.beta)
-            pr0, pr1, pc0, pc1 = R0 // S, R1 // S, C0 // S, C1 // S
-            veil = np.repeat(np.repeat(self.veiling[pr0:pr1, pc0:pc1], S, 0), S, 1)
-            back = np.repeat(np.repeat(img[pr0:pr1, pc0:pc1], S, 0), S, 1)
-            seen = np.where(hit[..., None], rgb * trans + veil * (1.0 - trans), back)
-            ph, pw = pr1 - pr0, pc1 - pc0
-            img[pr0:pr1, pc0:pc1] = seen.reshape(ph, S, pw, S, 3).mean(axis=(1, 3))
-            cover_full = target_full.reshape(ph, S, pw, S).mean(axis=(1, 3))
-            cover_vis = (owner == 0).reshape(ph, S, pw, S).mean(axis=(1, 3))
-            full_mask[pr0:pr1, pc0:pc1] = cover_full >= 0.5
-            vis_mask[pr0:pr1, pc0:pc1] = cover_vis >= 0.5
+        if any(roi is not None for _, roi in fishes):
+            self._draw_fish(img, t, fishes, state.position_m, full_mask, vis_mask)
         water = self.scenario.water
-        # Whole-frame stages in float32 (8-bit output; halves the memory traffic).
-        img = (img + self.scene.snow(t)).astype(np.float32)
+        # Whole-frame stages in float32 (8-bit output; halves the memory traffic). The snow
+        # is added only where it is not zero (adding 0 leaves a pixel as it was).
+        snow = self.scene.snow_intensity(t)
+        if snow is not None:
+            lit = np.flatnonzero(snow)
+            flat = img.reshape(-1, 3)
+            flat[lit] = flat[lit] + snow.ravel()[lit][:, None].astype(np.float64) \
+                * self._snow_rgb
+        img = img.astype(np.float32)
         sigma = water.blur_sigma_px * self.scale
         if sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), sigma)
         rng = np.random.default_rng([self.seed, 0x5EED, 2, index])
-        noise_sd = np.sqrt(np.float32(water.read_noise ** 2)
-                           + np.float32(water.shot_noise) * np.clip(img, 0, 1))
-        img += noise_sd * rng.standard_normal(img.shape, dtype=np.float32)
-        image = np.clip(np.rint(img * np.float32(255.0)), 0, 255).astype(np.uint8)
+        noise = np.clip(img, 0, 1)
+        noise *= np.float32(water.shot_noise)
+        noise += np.float32(water.read_noise ** 2)
+        np.sqrt(noise, out=noise)                                       # the noise's sd
+        noise *= rng.standard_normal(img.shape, dtype=np.float32)
+        img += noise
+        img *= np.float32(255.0)
+        np.rint(img, out=img)
+        np.clip(img, 0, 255, out=img)
+        image = img.astype(np.uint8)
         row = self._truth_row(index, t, pose, state, full_mask, vis_mask)
         if not self.target_fish:
             row = blank_truth_row(row)
         return image, FrameTruth(row, vis_mask)
+
+    def _draw_kelp(self, img: np.ndarray, t: float, target_m: np.ndarray) -> None:
+        """Lay the kelp blade over *img* in place, at pixel resolution with analytic edge
+        coverage (the fish's supersampled window redoes it per supersample). Only the
+        columns the blade covers in some row are computed: elsewhere its coverage is 0 and
+        the pixel stays as it is."""
+        W = self.camera.width
+        rows = np.arange(self.camera.height, dtype=np.float64)
+        centre = self.scene.kelp_centre(t, rows, target_m)
+        reach = self.scene.kelp_half_width_px + 0.5 + 1.0
+        c0 = max(0, int(math.floor(centre.min() - reach)))
+        c1 = min(W, int(math.ceil(centre.max() + reach)) + 1)
+        if c1 <= c0:
+            return
+        cover, rgb = self.scene.kelp(t, np.arange(W, dtype=np.float64)[c0:c1], rows,
+                                     antialias=True, target_m=target_m)
+        trans = self._kelp_trans[:, c0:c1]
+        seen = rgb * trans + self.veiling[:, c0:c1] * (1.0 - trans)
+        img[:, c0:c1] = cover[..., None] * seen + (1.0 - cover[..., None]) * img[:, c0:c1]
+
+    def _draw_fish(self, img: np.ndarray, t: float, fishes: list, target_m: np.ndarray,
+                   full_mask: np.ndarray, vis_mask: np.ndarray) -> None:
+        """Ray-cast the fish (and the kelp, where it crosses them) into *img* and the masks,
+        in place: a z-buffer on the supersampled grid over the union of the fish ROIs, water
+        between the camera and each hit, each pixel the mean of its supersamples."""
+        S, geom = self.S, self.geometry
+        rois = [r for _, r in fishes if r is not None]
+        R0 = min(r[0] for r in rois)
+        R1 = max(r[1] for r in rois)
+        C0 = min(r[2] for r in rois)
+        C1 = max(r[3] for r in rois)
+        shape = (R1 - R0, C1 - C0)
+        depth = np.full(shape, np.inf)
+        rgb = np.zeros(shape + (3,))
+        owner = np.full(shape, -1, np.int8)
+        target_full = np.zeros(shape, bool)
+        for k, (p, roi) in enumerate(fishes):
+            if roi is None:
+                continue
+            r0, r1, c0, c1 = roi
+            layer = render_fish(geom, p, self._dirs(roi),
+                                self.scenario.water.fish_albedo_gain, self.config.look)
+            sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
+            closer = layer.depth < depth[sl]
+            depth[sl][closer] = layer.depth[closer]
+            rgb[sl][closer] = layer.rgb[closer]
+            owner[sl][closer] = k
+            if k == 0:
+                target_full[sl] = layer.hit
+        if self.scenario.occluder:
+            us = (np.arange(C0, C1) + 0.5) / S - 0.5
+            vs = (np.arange(R0, R1) + 0.5) / S - 0.5
+            offset = self.scene.kelp_offset(t, us, vs, target_m)
+            kelp_d = self.config.scene.kelp_distance_m
+            closer = (np.abs(offset) <= self.scene.kelp_half_width_px) & (kelp_d < depth)
+            depth[closer] = kelp_d
+            rgb[closer] = self.scene.kelp_albedo(offset[closer])
+            owner[closer] = 9   # any label but a fish's index
+        hit_r, hit_c = np.nonzero(np.isfinite(depth))
+        pr0, pr1, pc0, pc1 = R0 // S, R1 // S, C0 // S, C1 // S
+        ph, pw = pr1 - pr0, pc1 - pc0
+        # Water between the camera and the hit: distance along the ray; only the rays that
+        # hit something (the others show the background).
+        rr = self._ray_x[C0 + hit_c] ** 2 + self._ray_y[R0 + hit_r] ** 2
+        dist = depth[hit_r, hit_c] * np.sqrt(1.0 + rr)
+        trans = np.exp(-dist[:, None] * self.beta)
+        veil = self.veiling[pr0 + hit_r // S, pc0 + hit_c // S]
+        seen = np.zeros(shape + (3,))
+        seen[hit_r, hit_c] = rgb[hit_r, hit_c] * trans + veil * (1.0 - trans)
+        hit = np.zeros(shape, bool)
+        hit[hit_r, hit_c] = True
+        # Each pixel the mean of its S × S supersamples, summed in the order numpy's
+        # mean over (rows, columns) of a (ph, S, pw, S, 3) array sums them.
+        back = img[pr0:pr1, pc0:pc1]
+        total = None
+        for i in range(S):
+            for j in range(S):
+                value = back.copy()
+                phase_hit = hit[i::S, j::S]
+                value[phase_hit] = seen[i::S, j::S][phase_hit]
+                total = value if total is None else total + value
+        img[pr0:pr1, pc0:pc1] = total / (S * S)
+        full_mask[pr0:pr1, pc0:pc1] = _covers_half(target_full, ph, pw, S)
+        vis_mask[pr0:pr1, pc0:pc1] = _covers_half(owner == 0, ph, pw, S)
 
     def _ray_at_pixels_sq(self) -> np.ndarray:
         """(H, W, 1) squared lateral ray slopes at pixel centres: |d|² − 1."""

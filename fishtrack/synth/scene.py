@@ -141,41 +141,71 @@ class DiveScene:
         return np.where(any_weed[..., None], weed_rgb * t_w + self.veiling * (1 - t_w), bg)
 
     # ------------------------------------------------------------------ kelp occluder
-    def kelp_centre(self, t: float, v: np.ndarray) -> np.ndarray:
+    def kelp_centre(self, t: float, v: np.ndarray, target_m: np.ndarray | None = None
+                    ) -> np.ndarray:
         """Column of the kelp blade's centre line at rows *v* (it sweeps across the target's
-        image position, passing it at mid-dive)."""
+        image position, passing it at mid-dive). *target_m*: the target's (1, 3) position
+        at *t* when the caller has it (else it is computed)."""
         cfg = self.config
-        u_fish = self.camera.project(self.target.state(np.array([t])).position_m)[0, 0]
+        if target_m is None:
+            target_m = self.target.state(np.array([t])).position_m
+        u_fish = self.camera.project(target_m)[0, 0]
         phase = t / max(self.seconds, 1e-6) - 0.5
         u_c = u_fish + cfg.kelp_sweep * self.camera.width * phase
         return u_c + cfg.kelp_wiggle_px * self.scale * np.sin(
             v / (cfg.kelp_wiggle_rows * self.scale) + t)
 
-    def kelp(self, t: float, u: np.ndarray, v: np.ndarray, antialias: bool
-             ) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def kelp_half_width_px(self) -> float:
+        """Half the kelp blade's width in pixels."""
+        cfg = self.config
+        return 0.5 * self.camera.focal_px * cfg.kelp_width_m / cfg.kelp_distance_m
+
+    def kelp_offset(self, t: float, u: np.ndarray, v: np.ndarray,
+                    target_m: np.ndarray | None = None) -> np.ndarray:
+        """Signed column distance (len(v), len(u)) of pixel coordinates *u*, *v* from the
+        kelp blade's centre line (`kelp_centre`)."""
+        return u[None, :] - self.kelp_centre(t, v, target_m)[:, None]
+
+    def kelp_albedo(self, offset: np.ndarray) -> np.ndarray:
+        """The kelp's lit albedo (…, 3) at column offsets *offset* from its centre line:
+        a brighter midrib."""
+        cfg = self.config
+        half_w = self.kelp_half_width_px
+        rib_base, rib_amp = cfg.kelp_rib
+        rib = rib_base + rib_amp * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
+        return np.asarray(cfg.kelp_rgb) * rib[..., None]
+
+    def kelp(self, t: float, u: np.ndarray, v: np.ndarray, antialias: bool,
+             target_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Kelp coverage (len(v), len(u)) in [0, 1] and its lit albedo (…, 3) at pixel
         coordinates *u* (columns) and *v* (rows). With *antialias* the coverage is the
         analytic fraction of a pixel inside the blade, else 0/1 (for supersamples)."""
-        cfg = self.config
-        half_w = 0.5 * self.camera.focal_px * cfg.kelp_width_m / cfg.kelp_distance_m
-        offset = u[None, :] - self.kelp_centre(t, v)[:, None]
+        half_w = self.kelp_half_width_px
+        offset = self.kelp_offset(t, u, v, target_m)
         if antialias:
             cover = np.clip(half_w - np.abs(offset) + 0.5, 0.0, 1.0)
         else:
             cover = (np.abs(offset) <= half_w).astype(np.float64)
-        rib_base, rib_amp = cfg.kelp_rib
-        rib = rib_base + rib_amp * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
-        return cover, np.asarray(cfg.kelp_rgb)[None, None, :] * rib[..., None]
+        return cover, self.kelp_albedo(offset)
 
     # ------------------------------------------------------------------ marine snow
     def snow(self, t: float) -> np.ndarray:
         """Additive marine-snow image (H, W, 3): bright particles, dimmer with distance
         (attenuated, and less lit by backscatter), drifting and sinking slowly."""
+        out = self.snow_intensity(t)
+        if out is None:
+            return np.zeros((self.camera.height, self.camera.width, 3))
+        return out[..., None].astype(np.float64) * np.array(self.config.snow_rgb)
+
+    def snow_intensity(self, t: float) -> np.ndarray | None:
+        """The marine snow's brightness (H, W) float32 (`snow` is it times ``snow_rgb``),
+        or None in water without snow. Zero away from the particles' blobs."""
         H, W = self.camera.height, self.camera.width
         cfg = self.config
         water = self.scenario.water
         if water.snow_count == 0:
-            return np.zeros((H, W, 3))
+            return None
         pos = self._snow_pos + self._snow_vel * t
         # Wrap into the box (X 0.15–3 m, lateral ±1 m) so particles keep coming.
         x0, x1 = cfg.snow_range_m
@@ -206,5 +236,4 @@ class DiveScene:
         peak = 2 * math.pi * s_far * s_far
         out = cv2.GaussianBlur(far_img, (0, 0), s_far) * peak
         out += cv2.GaussianBlur(near_img, (0, 0), s_near) * (peak * cfg.snow_near_energy)
-        snow_rgb = np.array(cfg.snow_rgb)
-        return out[..., None].astype(np.float64) * snow_rgb
+        return out
