@@ -310,12 +310,13 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     a_b = a[sel_b]
     q = t_body[sel_b][:, None] * a_b - c   # (n, 3) fish-local hit points on the body
     s_b, z_b = q[:, 0], q[:, 2]
-    A = np.where(s_b[:, None] >= 0.0, A_front, A_back)  # semi-axes of the half that was hit
-    zn = np.clip(z_b / A[:, 2], -1.0, 1.0)  # −1 back … +1 belly
+    # Semi-axes of the half that was hit: they differ in s only, so z divides by one number.
+    front = s_b[:, None] >= 0.0
+    zn = np.clip(z_b / A_front[2], -1.0, 1.0)  # −1 back … +1 belly
     w_belly = smoothstep((zn - look.belly_ramp[0]) / look.belly_ramp[1])[:, None]
     w_back = smoothstep((-zn - look.back_ramp[0]) / look.back_ramp[1])[:, None]
     body_rgb = flank_rgb * (1 - w_back - w_belly) + back_rgb * w_back + belly_rgb * w_belly
-    normal = (q / (A * A)) @ R           # ellipsoid normal, camera axes
+    normal = (q / np.where(front, A_front * A_front, A_back * A_back)) @ R   # camera axes
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
     d_b = dirs.reshape(-1, 3)[sel_b]
     view = d_b / np.linalg.norm(d_b, axis=-1, keepdims=True)
@@ -323,23 +324,24 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     from_above = np.maximum(-normal[:, 2], 0.0)              # light comes from −Z (up)
     ambient, k_facing, k_above = look.shade
     shade = (ambient + k_facing * facing + k_above * from_above)[:, None]
-    band = (np.abs(z_b) <= geom.body_band_half_width) & (s_b <= geom.body_band_front_s)
+    # The few rays on the body line, the stripes and the eye are shaded as subsets.
+    band = np.flatnonzero((np.abs(z_b) <= geom.body_band_half_width)
+                          & (s_b <= geom.body_band_front_s))
     # A bass's lateral band is a row of merging blotches: modulate its darkness along s.
-    blotch = 1.0 + geom.blotch_gain * (0.5 + 0.5 * np.cos(2 * math.pi * s_b
+    blotch = 1.0 + geom.blotch_gain * (0.5 + 0.5 * np.cos(2 * math.pi * s_b[band]
                                                            / geom.blotch_period))
-    body_rgb = np.where(band[:, None], body_rgb * (look.band_darkness * blotch)[:, None],
-                        body_rgb)
+    body_rgb[band] = body_rgb[band] * (look.band_darkness * blotch)[:, None]
     if geom.flank_stripes is not None:  # a barred fish: dark stripes over the flank
         angle, period = geom.flank_stripes
         u = s_b * math.cos(angle) + z_b * math.sin(angle)
         bar = np.cos(2 * math.pi * u / period) > 0.5
         body_rgb = np.where(bar[:, None], body_rgb * look.band_darkness, body_rgb)
-    # The eye: a dark pupil in a brassy iris.
+    # The eye: a dark pupil in a brassy iris (hypot ≥ either leg: the box holds the disc).
     es, ez, er = geom.eye
-    r_eye = np.hypot(s_b - es, z_b - ez)
-    body_rgb = np.where((r_eye <= er)[:, None], np.asarray(look.iris_rgb), body_rgb)
-    body_rgb = np.where((r_eye <= look.pupil_frac * er)[:, None], np.asarray(look.pupil_rgb),
-                        body_rgb)
+    near_eye = np.flatnonzero((np.abs(s_b - es) <= er) & (np.abs(z_b - ez) <= er))
+    r_eye = np.hypot(s_b[near_eye] - es, z_b[near_eye] - ez)
+    body_rgb[near_eye[r_eye <= er]] = np.asarray(look.iris_rgb)
+    body_rgb[near_eye[r_eye <= look.pupil_frac * er]] = np.asarray(look.pupil_rgb)
     rgb[sel_b] = body_rgb * shade * albedo_gain
 
     # Fin shading: flat, with the tail band and the body line continued along the peduncle.

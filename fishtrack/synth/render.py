@@ -280,29 +280,25 @@ class DiveRenderer:
             depth[closer] = kelp_d
             rgb[closer] = self.scene.kelp_albedo(offset[closer])
             owner[closer] = 9   # any label but a fish's index
-        hit_r, hit_c = np.nonzero(np.isfinite(depth))
+        hit = np.isfinite(depth)
+        hit_r, hit_c = np.nonzero(hit)
         pr0, pr1, pc0, pc1 = R0 // S, R1 // S, C0 // S, C1 // S
         ph, pw = pr1 - pr0, pc1 - pc0
         # Water between the camera and the hit: distance along the ray; only the rays that
         # hit something (the others show the background).
         rr = self._ray_x[C0 + hit_c] ** 2 + self._ray_y[R0 + hit_r] ** 2
-        dist = depth[hit_r, hit_c] * np.sqrt(1.0 + rr)
+        dist = depth[hit] * np.sqrt(1.0 + rr)
         trans = np.exp(-dist[:, None] * self.beta)
         veil = self.veiling[pr0 + hit_r // S, pc0 + hit_c // S]
-        seen = np.zeros(shape + (3,))
-        seen[hit_r, hit_c] = rgb[hit_r, hit_c] * trans + veil * (1.0 - trans)
-        hit = np.zeros(shape, bool)
-        hit[hit_r, hit_c] = True
+        seen = np.repeat(np.repeat(img[pr0:pr1, pc0:pc1], S, 0), S, 1)
+        seen[hit] = rgb[hit] * trans + veil * (1.0 - trans)
         # Each pixel the mean of its S × S supersamples, summed in the order numpy's
         # mean over (rows, columns) of a (ph, S, pw, S, 3) array sums them.
-        back = img[pr0:pr1, pc0:pc1]
-        total = None
+        total = seen[0::S, 0::S].copy()
         for i in range(S):
             for j in range(S):
-                value = back.copy()
-                phase_hit = hit[i::S, j::S]
-                value[phase_hit] = seen[i::S, j::S][phase_hit]
-                total = value if total is None else total + value
+                if i or j:
+                    total += seen[i::S, j::S]
         img[pr0:pr1, pc0:pc1] = total / (S * S)
         full_mask[pr0:pr1, pc0:pc1] = _covers_half(target_full, ph, pw, S)
         vis_mask[pr0:pr1, pc0:pc1] = _covers_half(owner == 0, ph, pw, S)
