@@ -96,6 +96,30 @@ class DiveScene:
             / max(np.abs(floor_tex).max(), 1e-9)
 
     # ------------------------------------------------------------------ background
+    def _floor(self) -> tuple[slice, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The sediment floor's per-dive constants (rows it reaches, its weight, its lit
+        albedo seen through the water, the water's share), computed on first use."""
+        if getattr(self, "_floor_consts", None) is None:
+            H = self.camera.height
+            cfg = self.config
+            # The bottom 30 %, from 2.5 m near the (soft) horizon to 1.0 m at the bottom row.
+            v = np.arange(H, dtype=np.float64)
+            horizon = cfg.floor_horizon_frac * H
+            frac = np.clip((v - horizon) / (H - horizon), 0.0, 1.0)
+            d_far, d_near = cfg.floor_distance_m
+            floor_dist = (d_far - (d_far - d_near) * frac)[:, None, None]
+            edge_offset, edge_width = cfg.floor_edge_frac
+            floor_w = smoothstep((v - horizon + edge_offset * H)
+                                 / (edge_width * H))[:, None, None]
+            t_floor = np.exp(-self.beta * floor_dist)
+            floor_rgb = np.asarray(cfg.floor_rgb) * self._floor_tex[..., None]
+            # Rows where the weight is 0 keep the veiling light as it is (0·x + 1·bg = bg).
+            reached = np.flatnonzero(floor_w[:, 0, 0] != 0.0)
+            rows = slice(int(reached[0]), H) if reached.size else slice(H, H)
+            self._floor_consts = (rows, floor_w[rows], (floor_rgb * t_floor)[rows],
+                                  (1 - t_floor)[rows], (1 - floor_w)[rows])
+        return self._floor_consts
+
     def background(self, t: float) -> np.ndarray:
         """The view without fish, kelp or snow at time *t*: (H, W, 3) float64 linear RGB."""
         H, W = self.camera.height, self.camera.width
@@ -105,22 +129,12 @@ class DiveScene:
         bg = self.veiling * flicker
         if not self.scenario.seaweed:
             return bg
-        # Sediment floor: the bottom 30 %, from 2.5 m near the (soft) horizon to 1.0 m at
-        # the bottom row.
-        v = np.arange(H, dtype=np.float64)
-        horizon = cfg.floor_horizon_frac * H
-        frac = np.clip((v - horizon) / (H - horizon), 0.0, 1.0)
-        d_far, d_near = cfg.floor_distance_m
-        floor_dist = (d_far - (d_far - d_near) * frac)[:, None, None]
-        edge_offset, edge_width = cfg.floor_edge_frac
-        floor_w = smoothstep((v - horizon + edge_offset * H) / (edge_width * H))[:, None, None]
-        t_floor = np.exp(-self.beta * floor_dist)
-        floor_rgb = np.asarray(cfg.floor_rgb) * self._floor_tex[..., None]
-        bg = floor_w * (floor_rgb * t_floor + bg * (1 - t_floor)) + (1 - floor_w) * bg
+        rows, floor_w, floor_lit, water, other = self._floor()
+        part = bg[rows]
+        bg[rows] = floor_w * (floor_lit + part * water) + other * part
         # Seaweed strands: swaying bands rising from the bottom row.
         weed = self._weed
         rows = np.arange(H, dtype=np.float64)
-        cols = np.arange(W, dtype=np.float64)
         height_from_bottom = (H - 1 - rows)[None, :]                     # (1, H)
         rel = height_from_bottom / weed[:, 1:2]                           # (m, H)
         sway = cfg.weed_sway_px * self.scale * np.sin(
@@ -129,16 +143,25 @@ class DiveScene:
             rows[None, :] / cfg.weed_wiggle_rows + weed[:, 3:4])
         taper_top, taper_floor = cfg.weed_taper
         halfw = 0.5 * weed[:, 2:3] * np.clip(taper_top - rel, taper_floor, 1.0)  # tapers up
-        inside = (np.abs(cols[None, None, :] - centre[:, :, None]) <= halfw[:, :, None]) \
-            & (rel <= 1.0)[:, :, None]                                     # (m, H, W)
-        any_weed = inside.any(axis=0)
-        dist = np.where(inside, weed[:, 4:5, None], np.inf).min(axis=0)    # (H, W)
-        t_w = np.exp(-self.beta[None, None, :]
-                     * np.where(any_weed, dist, cfg.weed_far_m)[..., None])
+        # Each strand covers, in each row it reaches, the columns within halfw of its centre:
+        # test (as |col − centre| ≤ halfw) only a window of columns around it.
+        k, r = np.nonzero(rel <= 1.0)
+        c_k, h_k = centre[k, r], halfw[k, r]
+        span = int(math.ceil(2.0 * float(h_k.max()))) + 4 if k.size else 0
+        cols = np.floor(c_k - h_k)[:, None] - 1.0 + np.arange(span)[None, :]   # (n, span)
+        inside = (np.abs(cols - c_k[:, None]) <= h_k[:, None]) & (cols >= 0) & (cols < W)
+        which, _ = np.nonzero(inside)
+        pixel = r[which] * W + cols[inside].astype(np.int64)
+        dist = np.full(H * W, np.inf)
+        np.minimum.at(dist, pixel, weed[k[which], 4])    # the nearest strand at each pixel
+        lit = np.flatnonzero(np.isfinite(dist))
+        t_w = np.exp(-self.beta * dist[lit][:, None])
         base, amp, rows_per_rad = cfg.weed_stripe
-        stripes = base + amp * np.sin(rows / rows_per_rad)[:, None, None]
-        weed_rgb = np.asarray(cfg.weed_rgb) * stripes
-        return np.where(any_weed[..., None], weed_rgb * t_w + self.veiling * (1 - t_w), bg)
+        stripes = base + amp * np.sin(rows / rows_per_rad)
+        weed_rgb = np.asarray(cfg.weed_rgb)[None, :] * stripes[lit // W][:, None]
+        flat = bg.reshape(-1, 3)
+        flat[lit] = weed_rgb * t_w + self.veiling.reshape(-1, 3)[lit] * (1 - t_w)
+        return bg
 
     # ------------------------------------------------------------------ kelp occluder
     def kelp_centre(self, t: float, v: np.ndarray, target_m: np.ndarray | None = None
