@@ -15,8 +15,9 @@ code.
 ``--check`` compares instead of timing: every rendered frame's pixels, its truth row and
 its mask, for each scenario, size and seed given, must equal the reference's byte for byte;
 ``--check-dives`` also writes whole dives with `make_dive` in both and compares their files
-(truth.csv, video_crc32.txt, the decoded frames, the masks, the sonar capture and its
-truth). Without git (an installed package) there is no reference and only the current
+(truth.csv, video_crc32.txt, the decoded frames, the masks, the sonar capture's records
+and its truth; the video and capture files themselves hold their creation time and a
+random container id, so their bytes differ between any two runs). Without git (an installed package) there is no reference and only the current
 renderer is timed.
 """
 
@@ -76,8 +77,9 @@ def _child(spec: dict) -> dict:
     if spec.get("dive_dir"):
         from fishtrack.synth import make_dive
 
+        extra = {"workers": spec["workers"]} if spec.get("workers", 1) != 1 else {}
         make_dive(spec["dive_dir"], spec["scenario"], spec["seconds"], spec["seed"],
-                  (width, height), target_fish=spec.get("target_fish", True))
+                  (width, height), target_fish=spec.get("target_fish", True), **extra)
     return out
 
 
@@ -191,22 +193,28 @@ def _dive_files_equal(a: pathlib.Path, b: pathlib.Path) -> dict:
     from fishtrack.dive import Dive
     from fishtrack.synth import load_truth_masks
 
+    from fishtrack.sonar.capture import read_capture_records
+
     out = {}
-    for name in ("truth.csv", "video_crc32.txt", "sonar_truth.csv", "sonar.ftsonar"):
+    for name in ("truth.csv", "video_crc32.txt", "sonar_truth.csv"):
         fa, fb = a / name, b / name
         out[name] = fa.is_file() and fb.is_file() and fa.read_bytes() == fb.read_bytes()
+    # The capture's header holds its creation time: compare its records and other entries.
+    ca, cb = read_capture_records(a / "sonar.ftsonar"), read_capture_records(b / "sonar.ftsonar")
+    out["sonar_records"] = [r[:3] for r in ca.records] == [r[:3] for r in cb.records] and \
+        {k: v for k, v in ca.meta.items() if k != "created_unix"} \
+        == {k: v for k, v in cb.meta.items() if k != "created_unix"}
     out["masks"] = bool(np.array_equal(load_truth_masks(a), load_truth_masks(b)))
     da, db = Dive(a), Dive(b)
     frames_equal = da.n_frames == db.n_frames
     for ba, bb in zip(da.frames(), db.frames()):
         frames_equal &= bool(np.array_equal(ba.frames, bb.frames) and ba.ok.all() and bb.ok.all())
     out["decoded_frames"] = frames_equal and not da.problems and not db.problems
-    out["video_bytes"] = (a / "video.mkv").read_bytes() == (b / "video.mkv").read_bytes()
     return out
 
 
 def check(ref: pathlib.Path, scenarios, sizes, seeds, seconds: float, step: int,
-          dives: bool) -> list[dict]:
+          dives: bool, workers: int = 1) -> list[dict]:
     rows = []
     for size in sizes:
         for name in scenarios:
@@ -215,7 +223,8 @@ def check(ref: pathlib.Path, scenarios, sizes, seeds, seconds: float, step: int,
                 with tempfile.TemporaryDirectory() as tmp:
                     if dives:
                         spec_a = dict(spec, dive_dir=str(pathlib.Path(tmp) / "ref"))
-                        spec_b = dict(spec, dive_dir=str(pathlib.Path(tmp) / "cur"))
+                        spec_b = dict(spec, dive_dir=str(pathlib.Path(tmp) / "cur"),
+                                      workers=workers)
                     else:
                         spec_a = spec_b = spec
                     ra, rb = _run_child(ref, spec_a), _run_child(REPO, spec_b)
@@ -243,6 +252,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="compare with the reference, no timing")
     p.add_argument("--check-dives", action="store_true", help="with --check: whole dives too")
     p.add_argument("--seeds", default="0,1,2", help="with --check")
+    p.add_argument("--workers", type=int, default=1,
+                   help="with --check-dives: the current code's dives rendered by N processes")
     p.add_argument("--seconds", type=float, default=4.0, help="with --check: dive length")
     p.add_argument("--step", type=int, default=1, help="with --check: every N-th frame")
     args = p.parse_args(argv)
@@ -258,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"no reference at {args.reference_rev} (git archive failed)")
                 return 1
             rows = check(ref, scenarios, sizes, [int(s) for s in args.seeds.split(",")],
-                         args.seconds, args.step, args.check_dives)
+                         args.seconds, args.step, args.check_dives, args.workers)
             bad = [r for r in rows if r["frames_differing"]
                    or not all(r.get("dive_files_equal", {"-": True}).values())]
             print(f"{len(rows)} cases, {len(bad)} differing")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import dataclasses
 import importlib
@@ -17,6 +18,7 @@ from ..core.config.camera import (
     CameraIntrinsics,
     FishPrior,
 )
+from ..core.config.synthetic_dive import DEFAULT_DIVE_CONFIG
 from ..dive import METADATA_NAME, VIDEO_CRC32_NAME, DiveMetadata, write_frame_crc32
 from ..video import VideoWriter
 from .render import DiveRenderer
@@ -65,6 +67,42 @@ def _sonar_writer():
     return getattr(module, "write_dive_sonar", None)
 
 
+def _render_block(renderer: DiveRenderer, start: int, stop: int) -> list[tuple]:
+    """Frames start … stop − 1: (image, truth row, bit-packed mask) each."""
+    out = []
+    for index in range(start, stop):
+        image, truth = renderer.render(index)
+        out.append((image, truth.row, np.packbits(truth.mask, axis=-1)))
+    return out
+
+
+def _render_block_in_worker(renderer_args: tuple, start: int, stop: int) -> list[tuple]:
+    """`_render_block` in a worker process, with a renderer of its own (frame k depends only
+    on the renderer's arguments and k, so any process renders it alike)."""
+    *args, target_fish = renderer_args
+    return _render_block(DiveRenderer(*args, target_fish=target_fish), start, stop)
+
+
+def _pooled_blocks(renderer_args: tuple, n_frames: int, workers: int, chunk: int):
+    """Yield the dive's frame blocks in order, rendered by *workers* spawned processes with
+    at most two blocks per worker in flight."""
+    import concurrent.futures
+    import multiprocessing
+
+    # "spawn": a forked child of a process that has started JAX's threads may deadlock.
+    context = multiprocessing.get_context("spawn")
+    starts = list(range(0, n_frames, chunk))
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        pending = collections.deque()
+        for start in starts:
+            pending.append(pool.submit(_render_block_in_worker, renderer_args, start,
+                                       min(start + chunk, n_frames)))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
 def load_truth_masks(dive_dir: str | Path) -> np.ndarray:
     """The per-frame target-fish masks of a synthetic dive, (N, H, W) bool.
 
@@ -89,6 +127,7 @@ def make_dive(
     camera: CameraIntrinsics | None = None,
     progress: bool = False,
     target_fish: bool = True,
+    workers: int = 1,
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
@@ -99,7 +138,9 @@ def make_dive(
     read with `load_truth_masks`), and, when the sonar simulator is installed and *sonar* is
     True, the sonar capture and ``sonar_truth.csv`` written by
     ``fishtrack.sonar.synth.write_dive_sonar`` (its returned dict becomes the metadata's
-    "sonar" entry). Frames are rendered and written one at a time.
+    "sonar" entry). Frames are rendered one at a time, or by *workers* processes in blocks
+    of `RenderSettings.pool_chunk_frames` (a few blocks in flight, so memory stays bounded),
+    and written in order; the files are the same either way.
 
     Deterministic: the same arguments give byte-identical frames and truth, and frame k
     depends only on (scenario, seed, k) — a shorter dive is a prefix of a longer one (the
@@ -148,6 +189,8 @@ def make_dive(
         fish: the fish size prior; the rendered fish has exactly these sizes.
         camera: intrinsics; None = a 60° horizontal view centred on the image.
         progress: show a tqdm progress bar (frames, fps, ETA) on stderr.
+        workers: processes that render frames (1: this process; more pay off on dives of a
+            few hundred frames and more, each worker starting in a second or two).
         target_fish: False writes a **no-fish dive**: the scenario's water, snow, weed,
             kelp and second fish without the target bass. ``truth.csv`` then has
             ``visible`` = 0 and blank fish columns in every row, the masks are empty, the
@@ -158,7 +201,7 @@ def make_dive(
         The dive folder as a Path.
 
     Raises:
-        ValueError: unknown scenario, non-positive seconds, fps or size.
+        ValueError: unknown scenario, non-positive seconds, fps or size, workers < 1.
 
     Example:
         >>> d = make_dive("/tmp/dive", seconds=1.0)     # doctest: +SKIP
@@ -172,6 +215,8 @@ def make_dive(
     rate = default_fps((width, height)) if fps is None else float(fps)
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"fps must be positive, got {fps}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers}")
     if camera is None:
         camera = CameraIntrinsics.default(width, height)
     elif (camera.width, camera.height) != (width, height):
@@ -180,8 +225,8 @@ def make_dive(
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
 
-    renderer = DiveRenderer(preset, camera, fish, seed, seconds, rate,
-                            target_fish=target_fish)
+    renderer_args = (preset, camera, fish, int(seed), float(seconds), rate, bool(target_fish))
+    renderer = DiveRenderer(*renderer_args[:6], target_fish=target_fish)
     video_name = "video.mkv"
     writer = VideoWriter(out / video_name, rate, (width, height))
     if not writer.lossless:  # pragma: no cover - depends on the OpenCV build
@@ -190,19 +235,30 @@ def make_dive(
         video_name = "video.avi"
         writer = VideoWriter(out / video_name, rate, (width, height))
     packed = np.zeros((n_frames, height, (width + 7) // 8), np.uint8)
-    frames = range(n_frames)
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        frames = tqdm(frames, desc=f"synth {scenario}", unit="frame")
+        bar = tqdm(total=n_frames, desc=f"synth {scenario}", unit="frame")
     with writer, (out / TRUTH_NAME).open("w", newline="", encoding="utf-8") as fh:
         rows = csv.writer(fh)
         rows.writerow(TRUTH_COLUMNS)
-        for index in frames:
-            image, truth = renderer.render(index)
-            writer.write(image)
-            rows.writerow([_format(truth.row[c]) for c in TRUTH_COLUMNS])
-            packed[index] = np.packbits(truth.mask, axis=-1)
+        if workers == 1:
+            blocks = (_render_block(renderer, k, k + 1) for k in range(n_frames))
+        else:
+            blocks = _pooled_blocks(renderer_args, n_frames, int(workers),
+                                    DEFAULT_DIVE_CONFIG.render.pool_chunk_frames)
+        index = 0
+        for block in blocks:
+            for image, row, mask_bits in block:
+                writer.write(image)
+                rows.writerow([_format(row[c]) for c in TRUTH_COLUMNS])
+                packed[index] = mask_bits
+                index += 1
+            if bar is not None:
+                bar.update(len(block))
+    if bar is not None:
+        bar.close()
     np.savez_compressed(out / MASKS_NAME, masks_packed=packed, width=np.int64(width))
     crc_name = None
     if writer.lossless:  # a lossy video decodes to other pixels than were written

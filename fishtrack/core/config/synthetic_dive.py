@@ -137,6 +137,10 @@ class RenderSettings:
         side_on_max_angle_rad: ``side_on`` truth flag: within 30° of swimming straight across.
         reference_width: image width at which pixel sizes (blur, snow, weed) are given.
         roi_margin_px: the fish's ray-cast window extends this far beyond its projected box.
+        pool_chunk_frames: frames a worker renders per task in ``make_dive(workers=N)``:
+            enough to amortise a task's start (a renderer, a few ms) and the transfer, small
+            enough that the few blocks in flight hold little memory (16 frames of 640×480 ≈
+            15 MB).
     """
 
     supersample: int = 3
@@ -147,6 +151,7 @@ class RenderSettings:
     side_on_max_angle_rad: float = math.radians(30.0)
     reference_width: int = 320
     roi_margin_px: float = 3.0
+    pool_chunk_frames: int = 16
 
 
 @dataclass(frozen=True)
