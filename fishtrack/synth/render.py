@@ -46,6 +46,28 @@ def _covers_half(hits: np.ndarray, ph: int, pw: int, S: int) -> np.ndarray:
     return 2 * hits.reshape(ph, S, pw, S).sum(axis=(1, 3)) >= S * S
 
 
+def _block_mean(seen: np.ndarray, S: int) -> np.ndarray:
+    """(ph, pw, 3) mean of each S × S block of *seen* (ph·S, pw·S, 3), bit for bit
+    ``seen.reshape(ph, S, pw, S, 3).mean(axis=(1, 3))``: the same sums in the same order
+    (block row by block row), from strided views instead of a reduction over two axes."""
+    total = seen[0::S, 0::S].copy()
+    for i in range(S):
+        for j in range(S):
+            if i or j:
+                total += seen[i::S, j::S]
+    return total / (S * S)
+
+
+def _add_snow(img: np.ndarray, snow: np.ndarray, snow_rgb: np.ndarray) -> None:
+    """``img += snow[..., None] * snow_rgb`` (float64) in place, only where *snow* is not
+    zero: adding 0 leaves a pixel as it was. *img* must be C-contiguous."""
+    lit = np.flatnonzero(snow)
+    flat = img.reshape(-1, 3)
+    if not np.shares_memory(flat, img):
+        raise ValueError("img must be C-contiguous")
+    flat[lit] = flat[lit] + snow.ravel()[lit][:, None].astype(np.float64) * snow_rgb
+
+
 __all__ = ["SUPERSAMPLE", "supersample_for", "FishGeometry", "FishPose", "FrameTruth",
            "DiveRenderer", "fish_axes", "SIDE_ON_MIN_ABS_SIN"]
 
@@ -199,10 +221,7 @@ class DiveRenderer:
         # is added only where it is not zero (adding 0 leaves a pixel as it was).
         snow = self.scene.snow_intensity(t)
         if snow is not None:
-            lit = np.flatnonzero(snow)
-            flat = img.reshape(-1, 3)
-            flat[lit] = flat[lit] + snow.ravel()[lit][:, None].astype(np.float64) \
-                * self._snow_rgb
+            _add_snow(img, snow, self._snow_rgb)
         img = img.astype(np.float32)
         sigma = water.blur_sigma_px * self.scale
         if sigma > 0:
@@ -292,14 +311,7 @@ class DiveRenderer:
         veil = self.veiling[pr0 + hit_r // S, pc0 + hit_c // S]
         seen = np.repeat(np.repeat(img[pr0:pr1, pc0:pc1], S, 0), S, 1)
         seen[hit] = rgb[hit] * trans + veil * (1.0 - trans)
-        # Each pixel the mean of its S × S supersamples, summed in the order numpy's
-        # mean over (rows, columns) of a (ph, S, pw, S, 3) array sums them.
-        total = seen[0::S, 0::S].copy()
-        for i in range(S):
-            for j in range(S):
-                if i or j:
-                    total += seen[i::S, j::S]
-        img[pr0:pr1, pc0:pc1] = total / (S * S)
+        img[pr0:pr1, pc0:pc1] = _block_mean(seen, S)
         full_mask[pr0:pr1, pc0:pc1] = _covers_half(target_full, ph, pw, S)
         vis_mask[pr0:pr1, pc0:pc1] = _covers_half(owner == 0, ph, pw, S)
 
