@@ -214,12 +214,13 @@ def _dive_files_equal(a: pathlib.Path, b: pathlib.Path) -> dict:
 
 
 def check(ref: pathlib.Path, scenarios, sizes, seeds, seconds: float, step: int,
-          dives: bool, workers: int = 1) -> list[dict]:
+          dives: bool, workers: int = 1, target_fish: bool = True) -> list[dict]:
     rows = []
     for size in sizes:
         for name in scenarios:
             for seed in seeds:
-                spec = _spec(name, size, seed, seconds, step, "hash")
+                spec = dict(_spec(name, size, seed, seconds, step, "hash"),
+                            target_fish=target_fish)
                 with tempfile.TemporaryDirectory() as tmp:
                     if dives:
                         spec_a = dict(spec, dive_dir=str(pathlib.Path(tmp) / "ref"))
@@ -231,7 +232,8 @@ def check(ref: pathlib.Path, scenarios, sizes, seeds, seconds: float, step: int,
                     diff = [k for k, x, y in zip(spec["frames"], ra["digests"], rb["digests"])
                             if x != y]
                     row = {"scenario": name, "size": f"{size[0]}x{size[1]}", "seed": seed,
-                           "frames": len(spec["frames"]), "frames_differing": diff}
+                           "target_fish": target_fish, "frames": len(spec["frames"]),
+                           "frames_differing": diff}
                     if dives:
                         row["dive_files_equal"] = _dive_files_equal(pathlib.Path(tmp) / "ref",
                                                                     pathlib.Path(tmp) / "cur")
@@ -252,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="compare with the reference, no timing")
     p.add_argument("--check-dives", action="store_true", help="with --check: whole dives too")
     p.add_argument("--seeds", default="0,1,2", help="with --check")
+    p.add_argument("--no-fish", action="store_true",
+                   help="with --check: no-fish dives (make_dive(target_fish=False))")
     p.add_argument("--workers", type=int, default=1,
                    help="with --check-dives: the current code's dives rendered by N processes")
     p.add_argument("--seconds", type=float, default=4.0, help="with --check: dive length")
@@ -269,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"no reference at {args.reference_rev} (git archive failed)")
                 return 1
             rows = check(ref, scenarios, sizes, [int(s) for s in args.seeds.split(",")],
-                         args.seconds, args.step, args.check_dives, args.workers)
+                         args.seconds, args.step, args.check_dives, args.workers,
+                         not args.no_fish)
             bad = [r for r in rows if r["frames_differing"]
                    or not all(r.get("dive_files_equal", {"-": True}).values())]
             print(f"{len(rows)} cases, {len(bad)} differing")

@@ -275,14 +275,24 @@ def render_fish(geom: FishGeometry, pose: FishPose, dirs: np.ndarray, albedo_gai
     c_s = geom.body_half_height(s_m)
     notch_u, notch_w, notch_depth = geom.dorsal_notch
     power = geom.fin_profile_power
+    # The fins' profiles (sin^power ≤ 1, the notch's factor ≤ max(1, 1 − depth)) never
+    # exceed their full heights: rays beyond those bounds in z need no profile.
+    dorsal_max = dh * max(1.0, 1.0 - notch_depth) * (1.0 + _CANDIDATE_SLACK) + slack
+    anal_max = ah * (1.0 + _CANDIDATE_SLACK) + slack
     ud = (s_m - d0) / (d1 - d0)
-    dorsal_h = dh * np.sin(np.pi * np.clip(ud, 0.0, 1.0)) ** power \
-        * (1.0 - notch_depth * np.exp(-(((ud - notch_u) / notch_w) ** 2)))
-    dorsal = (ud >= 0.0) & (ud <= 1.0) & (z_m <= -0.5 * c_s) & (z_m >= -c_s - dorsal_h)
     ua = (s_m - an0) / (an1 - an0)
-    anal_h = ah * np.sin(np.pi * np.clip(ua, 0.0, 1.0)) ** power
-    anal = (ua >= 0.0) & (ua <= 1.0) & (z_m >= 0.5 * c_s) & (z_m <= c_s + anal_h)
-    on_mid = dorsal | anal
+    dorsal = np.flatnonzero((ud >= 0.0) & (ud <= 1.0) & (z_m <= -0.5 * c_s)
+                            & (z_m >= -c_s - dorsal_max))
+    anal = np.flatnonzero((ua >= 0.0) & (ua <= 1.0) & (z_m >= 0.5 * c_s)
+                          & (z_m <= c_s + anal_max))
+    u = ud[dorsal]
+    dorsal_h = dh * np.sin(np.pi * np.clip(u, 0.0, 1.0)) ** power \
+        * (1.0 - notch_depth * np.exp(-(((u - notch_u) / notch_w) ** 2)))
+    u = ua[anal]
+    anal_h = ah * np.sin(np.pi * np.clip(u, 0.0, 1.0)) ** power
+    on_mid = np.zeros(cand.size, bool)
+    on_mid[dorsal[z_m[dorsal] >= -c_s[dorsal] - dorsal_h]] = True
+    on_mid[anal[z_m[anal] <= c_s[anal] + anal_h]] = True
     t_mid = np.full(n, np.inf)
     t_mid[cand[on_mid]] = tm[on_mid]
     caudal = t_tail <= t_mid                      # which fin a fin ray sees

@@ -273,23 +273,29 @@ class DiveRenderer:
         C0 = min(r[2] for r in rois)
         C1 = max(r[3] for r in rois)
         shape = (R1 - R0, C1 - C0)
-        depth = np.full(shape, np.inf)
-        rgb = np.zeros(shape + (3,))
-        owner = np.full(shape, -1, np.int8)
-        target_full = np.zeros(shape, bool)
-        for k, (p, roi) in enumerate(fishes):
-            if roi is None:
-                continue
-            r0, r1, c0, c1 = roi
-            layer = render_fish(geom, p, self._dirs(roi),
-                                self.scenario.water.fish_albedo_gain, self.config.look)
-            sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
-            closer = layer.depth < depth[sl]
-            depth[sl][closer] = layer.depth[closer]
-            rgb[sl][closer] = layer.rgb[closer]
-            owner[sl][closer] = k
-            if k == 0:
-                target_full[sl] = layer.hit
+        active = [(k, p, roi) for k, (p, roi) in enumerate(fishes) if roi is not None]
+        albedo_gain = self.scenario.water.fish_albedo_gain
+        if len(active) == 1:   # one fish: its layer is the z-buffer
+            k, p, roi = active[0]
+            layer = render_fish(geom, p, self._dirs(roi), albedo_gain, self.config.look)
+            depth, rgb = layer.depth, layer.rgb
+            owner = np.where(layer.hit, k, -1).astype(np.int8)
+            target_full = layer.hit if k == 0 else np.zeros(shape, bool)
+        else:
+            depth = np.full(shape, np.inf)
+            rgb = np.zeros(shape + (3,))
+            owner = np.full(shape, -1, np.int8)
+            target_full = np.zeros(shape, bool)
+            for k, p, roi in active:
+                r0, r1, c0, c1 = roi
+                layer = render_fish(geom, p, self._dirs(roi), albedo_gain, self.config.look)
+                sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
+                closer = layer.depth < depth[sl]
+                depth[sl][closer] = layer.depth[closer]
+                rgb[sl][closer] = layer.rgb[closer]
+                owner[sl][closer] = k
+                if k == 0:
+                    target_full[sl] = layer.hit
         if self.scenario.occluder:
             us = (np.arange(C0, C1) + 0.5) / S - 0.5
             vs = (np.arange(R0, R1) + 0.5) / S - 0.5
