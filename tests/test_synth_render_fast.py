@@ -363,3 +363,17 @@ def test_make_dive_rejects_bad_workers(tmp_path):
     for bad in (0, -1, 1.5):
         with pytest.raises(ValueError, match="workers must be an integer >= 1"):
             make_dive(tmp_path / "d", seconds=0.1, workers=bad)
+
+
+def test_cli_synth_workers_flag_is_checked(tmp_path, capsys):
+    import argparse
+
+    from fishtrack.cli.synth import add_parser, run
+
+    parser = argparse.ArgumentParser(prog="fishtrack")
+    add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["synth", str(tmp_path / "d"), "--seconds", "0.1", "--workers",
+                              "0", "--quiet"])
+    assert run(args) == 1
+    assert "workers must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

@@ -58,6 +58,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-fish", dest="target_fish", action="store_false",
                    help="a dive without the target fish (dives only; no sonar capture): "
                         "to measure how often a detector reports a fish that is not there")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes rendering a dive's frames (default 1; the files are the "
+                        "same for any number; pays off from a few hundred frames)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
                              seed=args.seed,
                              size=tuple(args.size) if args.size else (320, 240),
                              fps=args.fps, sonar=args.sonar, progress=progress,
-                             target_fish=getattr(args, "target_fish", True))
+                             target_fish=getattr(args, "target_fish", True),
+                             workers=getattr(args, "workers", 1))
     except (ValueError, OSError) as exc:
         print(f"fishtrack synth: error: {exc}", file=sys.stderr)
         return 1
