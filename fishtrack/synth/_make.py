@@ -190,7 +190,9 @@ def make_dive(
         camera: intrinsics; None = a 60° horizontal view centred on the image.
         progress: show a tqdm progress bar (frames, fps, ETA) on stderr.
         workers: processes that render frames (1: this process; more pay off on dives of a
-            few hundred frames and more, each worker starting in a second or two).
+            few hundred frames and more on otherwise idle cores, each worker starting in a
+            second or two). The workers are spawned, so a script that calls this with
+            workers > 1 needs the ``if __name__ == "__main__":`` guard.
         target_fish: False writes a **no-fish dive**: the scenario's water, snow, weed,
             kelp and second fish without the target bass. ``truth.csv`` then has
             ``visible`` = 0 and blank fish columns in every row, the masks are empty, the
