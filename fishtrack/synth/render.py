@@ -34,12 +34,6 @@ from .scene import DiveScene
 from .trajectory import FishState, FishTrajectory
 from .truth import FrameTruth, blank_truth_row, truth_row
 
-#: Frames whose fish states `DiveRenderer` computes in one vectorised call, and how many
-#: such blocks per fish it keeps (frames are rendered in order, or nearly so).
-_STATE_BLOCK = 256
-_STATE_BLOCKS_KEPT = 4
-
-
 def _covers_half(hits: np.ndarray, ph: int, pw: int, S: int) -> np.ndarray:
     """(ph, pw) bool: at least half of each pixel's S × S supersamples are True (the count
     compared as an integer: the same as the mean ≥ 0.5)."""
@@ -139,16 +133,17 @@ class DiveRenderer:
     # ------------------------------------------------------------------ fish placement
     def _state(self, which: int, index: int) -> FishState:
         """Fish *which*'s state at frame *index* (time index / fps), from a per-dive table
-        filled `_STATE_BLOCK` frames at a time: one vectorised `FishTrajectory.state` call
-        gives bit for bit the rows of one call per frame."""
+        filled `RenderSettings.state_block_frames` frames at a time: one vectorised
+        `FishTrajectory.state` call gives bit for bit the rows of one call per frame."""
+        settings = self.config.render
         traj = self.trajectory if which == 0 else self.second
-        block, row = divmod(index, _STATE_BLOCK)
+        block, row = divmod(index, settings.state_block_frames)
         key = (which, block)
         table = self._states.get(key)
         if table is None:
-            first = block * _STATE_BLOCK
-            table = traj.state(np.arange(first, first + _STATE_BLOCK) / self.fps)
-            if len(self._states) >= _STATE_BLOCKS_KEPT:
+            first = block * settings.state_block_frames
+            table = traj.state(np.arange(first, first + settings.state_block_frames) / self.fps)
+            if len(self._states) >= settings.state_blocks_kept:
                 self._states.pop(next(iter(self._states)))
             self._states[key] = table
         return FishState(*(field[row:row + 1] for field in table))

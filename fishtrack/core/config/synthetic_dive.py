@@ -141,6 +141,10 @@ class RenderSettings:
             enough to amortise a task's start (a renderer, a few ms) and the transfer, small
             enough that the few blocks in flight hold little memory (16 frames of 640×480 ≈
             15 MB).
+        state_block_frames, state_blocks_kept: `DiveRenderer` computes the fish states of
+            this many frames in one vectorised call (the per-call overhead of a few dozen
+            small numpy operations, paid once a block), and keeps this many blocks per fish
+            (frames come in order, or nearly so). Neither changes a pixel.
     """
 
     supersample: int = 3
@@ -152,6 +156,8 @@ class RenderSettings:
     reference_width: int = 320
     roi_margin_px: float = 3.0
     pool_chunk_frames: int = 16
+    state_block_frames: int = 256
+    state_blocks_kept: int = 4
 
 
 @dataclass(frozen=True)
