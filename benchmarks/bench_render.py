@@ -279,8 +279,10 @@ def main(argv: list[str] | None = None) -> int:
                    or not all(r.get("dive_files_equal", {"-": True}).values())]
             print(f"{len(rows)} cases, {len(bad)} differing")
             return 1 if bad else 0
-        from benchmarks._common import write_result
+        from benchmarks._common import QUICK, write_result
 
+        if QUICK:   # `python -m benchmarks --quick`: does it run, not figures to report
+            scenarios, sizes, args.repeats = scenarios[:1], sizes[:1], 1
         rows = time_cases(ref, scenarios, sizes, args.repeats, args.seed)
         payload = {
             "what": "DiveRenderer.render CPU time per frame (no encoding), every "
