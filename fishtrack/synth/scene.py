@@ -96,6 +96,30 @@ class DiveScene:
             / max(np.abs(floor_tex).max(), 1e-9)
 
     # ------------------------------------------------------------------ background
+    def _floor(self) -> tuple[slice, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The sediment floor's per-dive constants (rows it reaches, its weight, its lit
+        albedo seen through the water, the water's share), computed on first use."""
+        if getattr(self, "_floor_consts", None) is None:
+            H = self.camera.height
+            cfg = self.config
+            # The bottom 30 %, from 2.5 m near the (soft) horizon to 1.0 m at the bottom row.
+            v = np.arange(H, dtype=np.float64)
+            horizon = cfg.floor_horizon_frac * H
+            frac = np.clip((v - horizon) / (H - horizon), 0.0, 1.0)
+            d_far, d_near = cfg.floor_distance_m
+            floor_dist = (d_far - (d_far - d_near) * frac)[:, None, None]
+            edge_offset, edge_width = cfg.floor_edge_frac
+            floor_w = smoothstep((v - horizon + edge_offset * H)
+                                 / (edge_width * H))[:, None, None]
+            t_floor = np.exp(-self.beta * floor_dist)
+            floor_rgb = np.asarray(cfg.floor_rgb) * self._floor_tex[..., None]
+            # Rows where the weight is 0 keep the veiling light as it is (0·x + 1·bg = bg).
+            reached = np.flatnonzero(floor_w[:, 0, 0] != 0.0)
+            rows = slice(int(reached[0]), H) if reached.size else slice(H, H)
+            self._floor_consts = (rows, floor_w[rows], (floor_rgb * t_floor)[rows],
+                                  (1 - t_floor)[rows], (1 - floor_w)[rows])
+        return self._floor_consts
+
     def background(self, t: float) -> np.ndarray:
         """The view without fish, kelp or snow at time *t*: (H, W, 3) float64 linear RGB."""
         H, W = self.camera.height, self.camera.width
@@ -105,22 +129,12 @@ class DiveScene:
         bg = self.veiling * flicker
         if not self.scenario.seaweed:
             return bg
-        # Sediment floor: the bottom 30 %, from 2.5 m near the (soft) horizon to 1.0 m at
-        # the bottom row.
-        v = np.arange(H, dtype=np.float64)
-        horizon = cfg.floor_horizon_frac * H
-        frac = np.clip((v - horizon) / (H - horizon), 0.0, 1.0)
-        d_far, d_near = cfg.floor_distance_m
-        floor_dist = (d_far - (d_far - d_near) * frac)[:, None, None]
-        edge_offset, edge_width = cfg.floor_edge_frac
-        floor_w = smoothstep((v - horizon + edge_offset * H) / (edge_width * H))[:, None, None]
-        t_floor = np.exp(-self.beta * floor_dist)
-        floor_rgb = np.asarray(cfg.floor_rgb) * self._floor_tex[..., None]
-        bg = floor_w * (floor_rgb * t_floor + bg * (1 - t_floor)) + (1 - floor_w) * bg
+        rows, floor_w, floor_lit, water, other = self._floor()
+        part = bg[rows]
+        bg[rows] = floor_w * (floor_lit + part * water) + other * part
         # Seaweed strands: swaying bands rising from the bottom row.
         weed = self._weed
         rows = np.arange(H, dtype=np.float64)
-        cols = np.arange(W, dtype=np.float64)
         height_from_bottom = (H - 1 - rows)[None, :]                     # (1, H)
         rel = height_from_bottom / weed[:, 1:2]                           # (m, H)
         sway = cfg.weed_sway_px * self.scale * np.sin(
@@ -129,53 +143,92 @@ class DiveScene:
             rows[None, :] / cfg.weed_wiggle_rows + weed[:, 3:4])
         taper_top, taper_floor = cfg.weed_taper
         halfw = 0.5 * weed[:, 2:3] * np.clip(taper_top - rel, taper_floor, 1.0)  # tapers up
-        inside = (np.abs(cols[None, None, :] - centre[:, :, None]) <= halfw[:, :, None]) \
-            & (rel <= 1.0)[:, :, None]                                     # (m, H, W)
-        any_weed = inside.any(axis=0)
-        dist = np.where(inside, weed[:, 4:5, None], np.inf).min(axis=0)    # (H, W)
-        t_w = np.exp(-self.beta[None, None, :]
-                     * np.where(any_weed, dist, cfg.weed_far_m)[..., None])
+        # Each strand covers, in each row it reaches, the columns within halfw of its centre:
+        # test (as |col − centre| ≤ halfw) only a window of columns around it.
+        k, r = np.nonzero(rel <= 1.0)
+        c_k, h_k = centre[k, r], halfw[k, r]
+        span = int(math.ceil(2.0 * float(h_k.max()))) + 4 if k.size else 0
+        cols = np.floor(c_k - h_k)[:, None] - 1.0 + np.arange(span)[None, :]   # (n, span)
+        inside = (np.abs(cols - c_k[:, None]) <= h_k[:, None]) & (cols >= 0) & (cols < W)
+        which, _ = np.nonzero(inside)
+        pixel = r[which] * W + cols[inside].astype(np.int64)
+        dist = np.full(H * W, np.inf)
+        np.minimum.at(dist, pixel, weed[k[which], 4])    # the nearest strand at each pixel
+        lit = np.flatnonzero(np.isfinite(dist))
+        t_w = np.exp(-self.beta * dist[lit][:, None])
         base, amp, rows_per_rad = cfg.weed_stripe
-        stripes = base + amp * np.sin(rows / rows_per_rad)[:, None, None]
-        weed_rgb = np.asarray(cfg.weed_rgb) * stripes
-        return np.where(any_weed[..., None], weed_rgb * t_w + self.veiling * (1 - t_w), bg)
+        stripes = base + amp * np.sin(rows / rows_per_rad)
+        weed_rgb = np.asarray(cfg.weed_rgb)[None, :] * stripes[lit // W][:, None]
+        flat = bg.reshape(-1, 3)
+        flat[lit] = weed_rgb * t_w + self.veiling.reshape(-1, 3)[lit] * (1 - t_w)
+        return bg
 
     # ------------------------------------------------------------------ kelp occluder
-    def kelp_centre(self, t: float, v: np.ndarray) -> np.ndarray:
+    def kelp_centre(self, t: float, v: np.ndarray, target_m: np.ndarray | None = None
+                    ) -> np.ndarray:
         """Column of the kelp blade's centre line at rows *v* (it sweeps across the target's
-        image position, passing it at mid-dive)."""
+        image position, passing it at mid-dive). *target_m*: the target's (1, 3) position
+        at *t* when the caller has it (else it is computed)."""
         cfg = self.config
-        u_fish = self.camera.project(self.target.state(np.array([t])).position_m)[0, 0]
+        if target_m is None:
+            target_m = self.target.state(np.array([t])).position_m
+        u_fish = self.camera.project(target_m)[0, 0]
         phase = t / max(self.seconds, 1e-6) - 0.5
         u_c = u_fish + cfg.kelp_sweep * self.camera.width * phase
         return u_c + cfg.kelp_wiggle_px * self.scale * np.sin(
             v / (cfg.kelp_wiggle_rows * self.scale) + t)
 
-    def kelp(self, t: float, u: np.ndarray, v: np.ndarray, antialias: bool
-             ) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def kelp_half_width_px(self) -> float:
+        """Half the kelp blade's width in pixels."""
+        cfg = self.config
+        return 0.5 * self.camera.focal_px * cfg.kelp_width_m / cfg.kelp_distance_m
+
+    def kelp_offset(self, t: float, u: np.ndarray, v: np.ndarray,
+                    target_m: np.ndarray | None = None) -> np.ndarray:
+        """Signed column distance (len(v), len(u)) of pixel coordinates *u*, *v* from the
+        kelp blade's centre line (`kelp_centre`)."""
+        return u[None, :] - self.kelp_centre(t, v, target_m)[:, None]
+
+    def kelp_albedo(self, offset: np.ndarray) -> np.ndarray:
+        """The kelp's lit albedo (…, 3) at column offsets *offset* from its centre line:
+        a brighter midrib."""
+        cfg = self.config
+        half_w = self.kelp_half_width_px
+        rib_base, rib_amp = cfg.kelp_rib
+        rib = rib_base + rib_amp * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
+        return np.asarray(cfg.kelp_rgb) * rib[..., None]
+
+    def kelp(self, t: float, u: np.ndarray, v: np.ndarray, antialias: bool,
+             target_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Kelp coverage (len(v), len(u)) in [0, 1] and its lit albedo (…, 3) at pixel
         coordinates *u* (columns) and *v* (rows). With *antialias* the coverage is the
         analytic fraction of a pixel inside the blade, else 0/1 (for supersamples)."""
-        cfg = self.config
-        half_w = 0.5 * self.camera.focal_px * cfg.kelp_width_m / cfg.kelp_distance_m
-        offset = u[None, :] - self.kelp_centre(t, v)[:, None]
+        half_w = self.kelp_half_width_px
+        offset = self.kelp_offset(t, u, v, target_m)
         if antialias:
             cover = np.clip(half_w - np.abs(offset) + 0.5, 0.0, 1.0)
         else:
             cover = (np.abs(offset) <= half_w).astype(np.float64)
-        rib_base, rib_amp = cfg.kelp_rib
-        rib = rib_base + rib_amp * np.cos(np.clip(offset / half_w, -1.0, 1.0) * math.pi)
-        return cover, np.asarray(cfg.kelp_rgb)[None, None, :] * rib[..., None]
+        return cover, self.kelp_albedo(offset)
 
     # ------------------------------------------------------------------ marine snow
     def snow(self, t: float) -> np.ndarray:
         """Additive marine-snow image (H, W, 3): bright particles, dimmer with distance
         (attenuated, and less lit by backscatter), drifting and sinking slowly."""
+        out = self.snow_intensity(t)
+        if out is None:
+            return np.zeros((self.camera.height, self.camera.width, 3))
+        return out[..., None].astype(np.float64) * np.array(self.config.snow_rgb)
+
+    def snow_intensity(self, t: float) -> np.ndarray | None:
+        """The marine snow's brightness (H, W) float32 (`snow` is it times ``snow_rgb``),
+        or None in water without snow. Zero away from the particles' blobs."""
         H, W = self.camera.height, self.camera.width
         cfg = self.config
         water = self.scenario.water
         if water.snow_count == 0:
-            return np.zeros((H, W, 3))
+            return None
         pos = self._snow_pos + self._snow_vel * t
         # Wrap into the box (X 0.15–3 m, lateral ±1 m) so particles keep coming.
         x0, x1 = cfg.snow_range_m
@@ -206,5 +259,4 @@ class DiveScene:
         peak = 2 * math.pi * s_far * s_far
         out = cv2.GaussianBlur(far_img, (0, 0), s_far) * peak
         out += cv2.GaussianBlur(near_img, (0, 0), s_near) * (peak * cfg.snow_near_energy)
-        snow_rgb = np.array(cfg.snow_rgb)
-        return out[..., None].astype(np.float64) * snow_rgb
+        return out

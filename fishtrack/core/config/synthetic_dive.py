@@ -137,6 +137,14 @@ class RenderSettings:
         side_on_max_angle_rad: ``side_on`` truth flag: within 30° of swimming straight across.
         reference_width: image width at which pixel sizes (blur, snow, weed) are given.
         roi_margin_px: the fish's ray-cast window extends this far beyond its projected box.
+        pool_chunk_frames: frames a worker renders per task in ``make_dive(workers=N)``:
+            enough to amortise a task's start (a renderer, a few ms) and the transfer, small
+            enough that the few blocks in flight hold little memory (16 frames of 640×480 ≈
+            15 MB).
+        state_block_frames, state_blocks_kept: `DiveRenderer` computes the fish states of
+            this many frames in one vectorised call (the per-call overhead of a few dozen
+            small numpy operations, paid once a block), and keeps this many blocks per fish
+            (frames come in order, or nearly so). Neither changes a pixel.
     """
 
     supersample: int = 3
@@ -147,6 +155,9 @@ class RenderSettings:
     side_on_max_angle_rad: float = math.radians(30.0)
     reference_width: int = 320
     roi_margin_px: float = 3.0
+    pool_chunk_frames: int = 16
+    state_block_frames: int = 256
+    state_blocks_kept: int = 4
 
 
 @dataclass(frozen=True)
