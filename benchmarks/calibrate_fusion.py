@@ -13,6 +13,12 @@
    ``.npz`` a dive, so a rerun (or a cut-short run started again) only refits. Everything
    after this step works on :class:`CalibrationDive` records (numpy), which the tests also
    build from ``fishtrack_jax.estimation.simulate_dive`` with exact truth.
+2b. **The tail span model** (``--no-tail-span-fit`` skips it): the Gabor path's fitted tail
+   line reads a short tail long (the kernel's length adds a few pixels), so the monocular
+   range is biased short on small images. On the calibration set's valid frames on the fish
+   (position within half a length of the true body centre) the spans are regressed on the
+   true tail lengths (Theil–Sen): span = offset + gain · l, ``FusionConfig.tail_span_*``,
+   which the monocular range inverts; the fits below run with it.
 3. **Pooled likelihood fit**, for each noise model: the white-noise measurement parameters
    of the video path (σ_u², σ_v², the monocular variance scale) maximise the innovation
    likelihood summed over every calibration dive (the EKF of ``fishtrack_jax.estimation``,
@@ -141,6 +147,45 @@ def _stage1(spec: dict, work: pathlib.Path) -> dict:
     np.savez(tmp, **arrays)
     tmp.replace(cache)  # a run cut short never leaves half a cache file
     return arrays
+
+
+#: A frame's tail span enters the span fit when the path's position lies within this many
+#: fish lengths of the true body centre (on the fish; the sonar veto's half length).
+TAIL_SPAN_ON_FISH_LENGTHS = 0.5
+
+
+def tail_span_pairs(dive, a: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(measured span px, true tail length px) of a dive's valid on-fish frames."""
+    t = dive.truth[np.asarray(a["frame"], int)]
+    length = np.maximum(np.asarray(t["length_px"], float), 1.0)
+    off = np.hypot(np.asarray(a["x_px"], float) - np.asarray(t["x_px"], float),
+                   np.asarray(a["y_px"], float) - np.asarray(t["y_px"], float)) / length
+    span, true = np.asarray(a["tail_span_px"], float), np.asarray(t["tail_length_px"], float)
+    ok = (a["valid"].astype(bool) & (off <= TAIL_SPAN_ON_FISH_LENGTHS) & np.isfinite(span) & (span > 0)
+          & np.isfinite(true) & (true > 0))
+    return span[ok], true[ok]
+
+
+def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
+    """Step 2b: the span model span = offset + gain · l (``FusionConfig.tail_span_*``) by
+    Theil–Sen (the median of pairwise slopes: robust to the frames whose line caught a fin
+    or weed) of the measured spans on the true lengths."""
+    from scipy.stats import theilslopes
+
+    span_px, true_px = np.asarray(span_px, float), np.asarray(true_px, float)
+    if span_px.size < 10:
+        raise ValueError(f"fit_tail_span: needs at least 10 on-fish frames, got {span_px.size}")
+    gain, _, lo, hi = theilslopes(span_px, true_px)
+    # the intercept as the median residual (scipy's median(y) − slope·median(x) moves with
+    # one-sided outliers: the lines that caught a fin are all too long)
+    offset = float(np.median(span_px - gain * true_px))
+    rel_before = np.median(np.abs(span_px / true_px - 1.0))
+    rel_after = np.median(np.abs((span_px - offset) / gain / true_px - 1.0))
+    return {"tail_span_offset_px": float(offset), "tail_span_gain": float(gain), "gain_95": [float(lo), float(hi)],
+            "frames": int(span_px.size), "median_abs_rel_error_before": float(rel_before),
+            "median_abs_rel_error_after": float(rel_after),
+            "median_rel_bias_before": float(np.median(span_px / true_px - 1.0)),
+            "median_rel_bias_after": float(np.median((span_px - offset) / gain / true_px - 1.0))}
 
 
 def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
@@ -531,7 +576,7 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
                                                    "video_confidence_noise_exponent", "video_outlier_model",
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
                                                    "video_outlier_persistence", "video_outlier_clutter",
-                                                   "video_sonar_veto")},
+                                                   "video_sonar_veto", "tail_span_offset_px", "tail_span_gain")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -590,6 +635,10 @@ def main(argv=None) -> int:
     ap.add_argument("--stage1-only", action="store_true",
                     help="render and cache stage 1 of every dive and stop (interleaved: seed index, then "
                          "calibration / held-out, scenario and size, so a sweep cut short stays balanced)")
+    ap.add_argument("--tail-span-fit", action=argparse.BooleanOptionalAction, default=True,
+                    help="step 2b: fit the tail span model (FusionConfig.tail_span_offset_px / _gain) on the "
+                         "calibration set's on-fish frames before the noise fit (--no-tail-span-fit: keep the "
+                         "base preset's)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -622,18 +671,26 @@ def main(argv=None) -> int:
         cal = [x for x in cal if x["name"] not in skipped]
         held = [x for x in held if x["name"] not in skipped]
     t0 = time.perf_counter()
-    sets = {}
+    loaded = {}
     for label, ss in (("calibration", cal), ("held_out", held)):
-        records = []
         for spec in ss:
             a = _stage1(spec, args.work)
             spec["contacts"] = int(a["c_t"].size)
             spec["frames"] = int(a["frame"].size)
             spec["valid_share"] = float(np.mean(a["valid"]))
-            records.append(from_stage1(spec["name"], open_dive(args.work / spec["name"]), a, base))
+            loaded[spec["name"]] = (a, open_dive(args.work / spec["name"]))
             print(f"{label}: {spec['name']}: {spec['frames']} frames, {spec['contacts']} contacts "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        sets[label] = records
+    tail_span = None
+    if args.tail_span_fit:
+        # step 2b, on the calibration set only: the monocular range's span model
+        pairs = [tail_span_pairs(loaded[x["name"]][1], loaded[x["name"]][0]) for x in cal]
+        tail_span = fit_tail_span(np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
+        print(f"tail span model: {tail_span}", flush=True)
+        base = dataclasses.replace(base, tail_span_offset_px=tail_span["tail_span_offset_px"],
+                                   tail_span_gain=tail_span["tail_span_gain"])
+    sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
+            for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0
 
     body = calibrate(sets["calibration"], sets["held_out"], base,
@@ -653,7 +710,7 @@ def main(argv=None) -> int:
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},
-        "calibration_set": cal, "held_out_set": held,
+        "calibration_set": cal, "held_out_set": held, "tail_span_model": tail_span,
         **body,
         "stage1_s": stage1_s, "total_s": time.perf_counter() - t0, "machine": machine_info(),
     }
