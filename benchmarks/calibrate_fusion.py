@@ -13,12 +13,13 @@
    ``.npz`` a dive, so a rerun (or a cut-short run started again) only refits. Everything
    after this step works on :class:`CalibrationDive` records (numpy), which the tests also
    build from ``fishtrack_jax.estimation.simulate_dive`` with exact truth.
-2b. **The tail span model** (``--no-tail-span-fit`` skips it): the Gabor path's fitted tail
-   line reads a short tail long (the kernel's length adds a few pixels), so the monocular
-   range is biased short on small images. On the calibration set's valid frames on the fish
-   (position within half a length of the true body centre) the spans are regressed on the
-   true tail lengths (Theil–Sen): span = offset + gain · l, ``FusionConfig.tail_span_*``,
-   which the monocular range inverts; the fits below run with it.
+2b. **The tail length from the span** (``--no-tail-span-fit`` skips it): the Gabor path's
+   fitted tail line reads a short tail long (the kernel's length adds a few pixels), so the
+   monocular range is biased short on small images. On the calibration set's valid frames on
+   the fish (position within half a length of the true body centre) the true tail lengths
+   are regressed on the spans (Theil–Sen): l = offset + gain · span,
+   ``FusionConfig.tail_length_offset_px`` / ``tail_length_per_span_px``, which the
+   monocular range divides; the fits below run with it.
 3. **Pooled likelihood fit**, for each noise model: the white-noise measurement parameters
    of the video path (σ_u², σ_v², the monocular variance scale) maximise the innovation
    likelihood summed over every calibration dive (the EKF of ``fishtrack_jax.estimation``,
@@ -167,25 +168,25 @@ def tail_span_pairs(dive, a: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
-    """Step 2b: the span model span = offset + gain · l (``FusionConfig.tail_span_*``) by
-    Theil–Sen (the median of pairwise slopes: robust to the frames whose line caught a fin
-    or weed) of the measured spans on the true lengths."""
+    """Step 2b: the tail's length predicted from the span, l = offset + gain · span
+    (``FusionConfig.tail_length_offset_px`` / ``tail_length_per_span_px``), by Theil–Sen
+    (the median of pairwise slopes: robust to the lines that caught a fin or weed) of the
+    true lengths on the measured spans, the intercept the median residual (scipy's
+    median(y) − slope·median(x) moves with one-sided outliers)."""
     from scipy.stats import theilslopes
 
     span_px, true_px = np.asarray(span_px, float), np.asarray(true_px, float)
     if span_px.size < 10:
         raise ValueError(f"fit_tail_span: needs at least 10 on-fish frames, got {span_px.size}")
-    gain, _, lo, hi = theilslopes(span_px, true_px)
-    # the intercept as the median residual (scipy's median(y) − slope·median(x) moves with
-    # one-sided outliers: the lines that caught a fin are all too long)
-    offset = float(np.median(span_px - gain * true_px))
-    rel_before = np.median(np.abs(span_px / true_px - 1.0))
-    rel_after = np.median(np.abs((span_px - offset) / gain / true_px - 1.0))
-    return {"tail_span_offset_px": float(offset), "tail_span_gain": float(gain), "gain_95": [float(lo), float(hi)],
-            "frames": int(span_px.size), "median_abs_rel_error_before": float(rel_before),
-            "median_abs_rel_error_after": float(rel_after),
+    gain, _, lo, hi = theilslopes(true_px, span_px)
+    offset = float(np.median(true_px - gain * span_px))
+    pred = offset + gain * span_px
+    return {"tail_length_offset_px": offset, "tail_length_per_span_px": float(gain), "gain_95": [float(lo), float(hi)],
+            "frames": int(span_px.size),
+            "median_abs_rel_error_before": float(np.median(np.abs(span_px / true_px - 1.0))),
+            "median_abs_rel_error_after": float(np.median(np.abs(pred / true_px - 1.0))),
             "median_rel_bias_before": float(np.median(span_px / true_px - 1.0)),
-            "median_rel_bias_after": float(np.median((span_px - offset) / gain / true_px - 1.0))}
+            "median_rel_bias_after": float(np.median(pred / true_px - 1.0))}
 
 
 def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
@@ -540,7 +541,7 @@ def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
               bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
-              scale_passes: int = 1) -> dict:
+              scale_passes: int = 1, bracket=K_BRACKET) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
@@ -561,22 +562,24 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
     if scales == "common":
-        k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
+        k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps, bracket=tuple(bracket))
         reached = bool(max(c for _, c in tried) >= TARGET_COVERAGE)
     else:
-        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes)
+        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes,
+                                   bracket=tuple(bracket))
         reached = {n: bool(max(c for _, c in t) >= TARGET_COVERAGE) for n, t in tried.items()}
     preset = inflated(fitted, k)
     return {
         "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
         "inflation": {"scales": scales, "k": k, "targets": list(targets), "bisection": tried,
+                      "bracket": list(bracket),
                       "passes": scale_passes,
                       "reached": reached},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
                                                    "video_outlier_persistence", "video_outlier_clutter",
-                                                   "video_sonar_veto", "tail_span_offset_px", "tail_span_gain")},
+                                                   "video_sonar_veto", "tail_length_offset_px", "tail_length_per_span_px")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -627,6 +630,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scale-passes", type=int, default=1,
                     help="per-sensor scales: passes over the sensors, each later one raising a scale whose "
                          "quantity the later scales pushed back under 95 %%")
+    ap.add_argument("--k-max", type=float, default=K_BRACKET[1],
+                    help="top of the coverage scales' bracket (a scale that reaches it without 95 %% "
+                         "coverage is reported as not reached)")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
@@ -636,7 +642,8 @@ def main(argv=None) -> int:
                     help="render and cache stage 1 of every dive and stop (interleaved: seed index, then "
                          "calibration / held-out, scenario and size, so a sweep cut short stays balanced)")
     ap.add_argument("--tail-span-fit", action=argparse.BooleanOptionalAction, default=True,
-                    help="step 2b: fit the tail span model (FusionConfig.tail_span_offset_px / _gain) on the "
+                    help="step 2b: fit the tail length from the span (FusionConfig.tail_length_offset_px / "
+                         "tail_length_per_span_px) on the "
                          "calibration set's on-fish frames before the noise fit (--no-tail-span-fit: keep the "
                          "base preset's)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
@@ -687,8 +694,8 @@ def main(argv=None) -> int:
         pairs = [tail_span_pairs(loaded[x["name"]][1], loaded[x["name"]][0]) for x in cal]
         tail_span = fit_tail_span(np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
         print(f"tail span model: {tail_span}", flush=True)
-        base = dataclasses.replace(base, tail_span_offset_px=tail_span["tail_span_offset_px"],
-                                   tail_span_gain=tail_span["tail_span_gain"])
+        base = dataclasses.replace(base, tail_length_offset_px=tail_span["tail_length_offset_px"],
+                                   tail_length_per_span_px=tail_span["tail_length_per_span_px"])
     sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
             for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0
@@ -698,7 +705,7 @@ def main(argv=None) -> int:
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
-                     scale_passes=args.scale_passes)
+                     scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max))
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "

@@ -47,9 +47,9 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
     Args:
         dive: the dive (intrinsics and fish-size prior from its metadata).
         tail_span_px, body_width_px: (F,) the whole fitted tail line and the body-line width
-            in pixels, NaN (or ≤ 0) where not measured; the span is read as the tail's length
-            through ``fusion_config``'s span model (``tail_span_offset_px``,
-            ``tail_span_gain``; a span at or below the offset measures nothing).
+            in pixels, NaN (or ≤ 0) where not measured; the tail's length is predicted from
+            the span by ``fusion_config``'s ``tail_length_offset_px`` +
+            ``tail_length_per_span_px`` · span (a prediction ≤ 0 measures nothing).
         valid: (F,) the frame's observation is valid.
         fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
         padding: compute on arrays padded to these fixed lengths (one compile for many
@@ -68,8 +68,8 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
 
     fc = fusion_config or FusionConfig.video_tracking()
     fish = dive.metadata.fish
-    # the fitted line's span as a measurement of the tail's length (FusionConfig.tail_span_*)
-    tail_px = (np.asarray(tail_span_px, np.float64) - fc.tail_span_offset_px) / fc.tail_span_gain
+    # the tail's length predicted from the fitted line's span (FusionConfig.tail_length_*)
+    tail_px = fc.tail_length_offset_px + fc.tail_length_per_span_px * np.asarray(tail_span_px, np.float64)
     width_px = np.asarray(body_width_px, np.float64)
     valid = np.asarray(valid, bool)
     tail_ok = valid & np.isfinite(tail_px) & (np.nan_to_num(tail_px) > 0)
@@ -80,7 +80,7 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
         width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
-        tail_sd_px=fc.tail_length_sd_px / fc.tail_span_gain, width_sd_px=fc.body_line_width_sd_px)
+        tail_sd_px=fc.tail_length_sd_px * fc.tail_length_per_span_px, width_sd_px=fc.body_line_width_sd_px)
     ok = np.asarray(mono.valid, bool)
     return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
             np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),

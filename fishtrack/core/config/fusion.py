@@ -283,18 +283,20 @@ class FusionConfig:
     #: below this, m (chosen).
     max_valid_position_sd_m: float = 0.5
 
-    # --- the Gabor path's tail span as a measurement (issue 12) -------------------------
-    #: The Gabor path's fitted tail line, as a measurement of the tail's true projected
-    #: length l: span ≈ ``tail_span_offset_px`` + ``tail_span_gain`` · l; the monocular range
-    #: divides by (span − offset) / gain (``fishtrack.monocular.monocular_ranges``). Default
-    #: the thesis's l = span; ``video_tracking()`` holds the fit of the calibration set
-    #: (``benchmarks.calibrate_fusion``: on-fish frames, Theil–Sen of span on the true
-    #: length). Why: the Gabor kernel's length (σy = 4 px) lengthens a short tail's line by a
-    #: few pixels, so spans of 10–12 px read +36 % long and the range as many % short, while
-    #: spans above 20 px read about right.
-    tail_span_offset_px: float = 0.0
-    #: The gain b of the span model above (> 0; 1 = the thesis).
-    tail_span_gain: float = 1.0
+    # --- the Gabor path's tail span, read as the tail's length (issue 12) -----------------
+    #: The tail's projected length l the monocular range divides (eq. 5.10) is predicted
+    #: from the Gabor path's fitted tail-line span as l = ``tail_length_offset_px`` +
+    #: ``tail_length_per_span_px`` · span (``fishtrack.monocular.monocular_ranges``; its pixel
+    #: sd × the gain). Default the thesis's l = span; ``video_tracking()`` holds the fit of
+    #: the calibration set (``benchmarks.calibrate_fusion`` step 2b: on-fish frames, Theil–Sen
+    #: of the true length on the span, the intercept the median residual). Why: the Gabor
+    #: kernel's length (σy = 4 px) lengthens a short tail's line, so spans of 10–12 px read
+    #: ~+36 % long and the range as much short, spans above 20 px about right; a predictor of
+    #: l from the span (rather than the span model inverted, which divides its noise by a
+    #: gain below 1) removes that bias without widening the scatter.
+    tail_length_offset_px: float = 0.0
+    #: The gain of the predictor above (> 0; 1 = the thesis).
+    tail_length_per_span_px: float = 1.0
 
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
@@ -310,7 +312,7 @@ class FusionConfig:
                     "initial_turn_rate_sd_radps", "pixel_bias_sd_u_px", "pixel_bias_sd_v_px",
                     "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
-                    "max_valid_position_sd_m", "lost_after_s", "tail_span_gain", "nis_mean_ratio_limit",
+                    "max_valid_position_sd_m", "lost_after_s", "tail_length_per_span_px", "nis_mean_ratio_limit",
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
                     "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
                     "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
