@@ -398,10 +398,22 @@ class FusionConfig:
         100 / 94.2 / 90.9 %), RMSE 9.3 cm / 2.8° / 6.4 cm (9.9 cm / 3.8° / 7.0 cm), inside
         80–100 % on 20 / 20 / 19 of 20 dives; docs/uncertainty.md. The tail and body-line sds
         are the measured ones above (the calibration held them).
+
+        Round 12 (the same 28 + 24 dives, ``--scale-passes 3 --k-max 40``): the tail's length
+        is predicted from the Gabor path's span, l = 0.97 px + 0.875 · span
+        (``tail_length_offset_px``, ``tail_length_per_span_px``; step 2b, on-fish calibration
+        frames: the monocular range's median bias −8.6 % → −1.1 %, median |error| 11.8 →
+        10.2 %), and the noise refitted with it: on-fish σ 1.11 / 0.49 px, ε = 36.8 % with
+        5.5× that sd, monocular ×0.093 (NLL per row 3.74; white 4.59); scales bearing 17.86,
+        depth 21.77 (the bracket's top is now 40: at 20 depth stopped at 94.4 %), range
+        16.06. Held out, smoothed with sonar: coverage 99.8 / 95.1 / 94.8 %, RMSE 9.0 cm /
+        2.8° / 6.4 cm, inside 80–100 % on 20 / 19 / 19 of 20 dives; monocular-only range
+        error 19.4 % smoothed, 17.1 % online (22 / 20 % before).
         """
-        values = dict(pixel_sd_u_px=20.68, pixel_sd_v_px=10.61, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=40.01, video_outlier_model=True,
-                      video_outlier_prob=0.2477, video_outlier_sd_ratio=6.267, video_sonar_veto=True)
+        values = dict(pixel_sd_u_px=19.79, pixel_sd_v_px=10.56, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=23.95, video_outlier_model=True,
+                      video_outlier_prob=0.3679, video_outlier_sd_ratio=5.483, video_sonar_veto=True,
+                      tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747)
         values.update(overrides)
         return cls(**values)
 
