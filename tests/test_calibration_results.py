@@ -70,8 +70,9 @@ def test_the_shipped_gabor_preset_is_the_calibrated_one(doc):
 
 
 def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
-    # round 12 (tail length from the span, three passes, bracket top 40): bearing 17.86,
-    # depth 21.77, range 16.06, calibration coverage 95.0 / 95.0 / 95.8 %
+    # round 12 (tail length from the span, the veto's whole-window rule, three passes,
+    # bracket top 40): bearing 19.36, depth 25.64, range 15.69, calibration coverage
+    # 95.0 / 95.0 / 95.7 %
     reached = doc["inflation"]["reached"]
     assert all(reached.values()) if isinstance(reached, dict) else reached
     for q in doc["inflation"]["targets"]:
@@ -81,14 +82,13 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # (quantity, xfail reason or None): the committed run (28 calibration dives: seeds 1000/1001 ×
 # every scenario × 160×120 and 320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for four
 # scenarios; 24 held-out: seeds 2000/2001, 10 s; stage 1 with the detection confidence; the
-# sonar's veto, the off-fish mixture model, per-sensor coverage scales, the tail length
-# predicted from the span)
-POOLED = [("range_m", "pooled held-out range coverage 99.8 %: over-covered (the band is too wide; per "
-                      "dive 99-100 % on every held-out dive, the calibration's 95.8 % set by four dives "
-                      "at 77-90 %)"),
+# sonar's veto with its whole-window rule, the off-fish mixture model, per-sensor coverage
+# scales, the tail length predicted from the span). Range: 97.8 % (99.8 % without the
+# whole-window rule, 100 % the round before)
+POOLED = [("range_m", None),
           ("bearing_rad", None), ("depth_m", None)]
 PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", None)]  # 19 of 20 scored dives (two-fish 320x240 seed 2000 24 %); bearing 19 of 20 (the same dive 78 %)
+            ("depth_m", None)]  # range 19 of 20 (murky 160x120 seed 2001 76 %), bearing 20 of 20, depth 19 of 20 (two-fish 320x240 seed 2000 26 %)
 
 
 def _case(name, reason):
@@ -108,22 +108,22 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 9.0 cm (the issue asks <= 5 cm; "
-                   "per dive 2.6-25.8 cm, median 5.5: head-on seed 2001 25.8 / 20.4 cm, 2 contacts and "
-                   "3 % of frames valid, carry about two thirds of the squared error)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 10.2 cm (the issue asks <= 5 cm; "
+                   "per dive 2.5-25.7 cm, median 5.7: head-on seed 2001 25.7 / 20.3 cm, 2 contacts and "
+                   "3 % of frames valid; murky 160x120 seed 2001 21.1 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.8 deg (the issue asks <= 1 deg; "
-                   "per dive 0.27-7.5 deg, median 2.1; two-fish 320x240 seed 2001 3.6 deg (13.3 before the "
-                   "sonar's veto), head-on 160x120 s2001 7.5)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.4 deg (the issue asks <= 1 deg; "
+                   "per dive 0.29-7.6 deg, median 1.4; two-fish 320x240 seed 2001 3.6 deg (13.3 before the "
+                   "sonar's veto), head-on 160x120 s2001 7.6)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 19.4 % of the range "
-                   "smoothed, 17.1 % online (the issue asks <= 15 %; 22 / 20 % before the tail length "
+@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 19.3 % of the range "
+                   "smoothed, 17.2 % online (the issue asks <= 15 %; 22 / 20 % before the tail length "
                    "from the span)")
 def test_held_out_monocular_only_range_error(doc):
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15

@@ -203,3 +203,26 @@ def test_a_slide_onto_another_fish_nearest_vetoes_its_part_unanimous_nothing(div
 def test_config_rejects_an_unknown_veto_rule():
     with pytest.raises(ValueError, match="sonar_veto_rule must be 'unanimous' or 'nearest'"):
         FusionConfig(sonar_veto_rule="majority")
+
+
+def test_a_contact_whose_window_runs_past_the_recording_end_checks_nothing(dive):
+    # the recording cut 0.3 s after the contradicting contact (its scan may be cut too): with
+    # sonar_veto_whole_window that contact judges nothing and the stretch is kept; without
+    # it the stretch's frames before the end are vetoed as in the uncut recording
+    import dataclasses
+
+    d = dive
+    xy, stretch, t_c = _on_second_fish(d, 1.0)
+    keep = np.asarray(d.video_times) <= t_c + 0.3
+    args = (np.asarray(d.video_times)[keep], xy[keep], np.asarray(d.video_valid, bool)[keep], d.sonar_times,
+            d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd, _geometry(d), WIDTH)
+    plain = identity.sonar_veto(*args, CFG)
+    np.testing.assert_array_equal(plain.vetoed, (stretch & np.asarray(d.video_valid, bool))[keep])
+    whole = identity.sonar_veto(*args, dataclasses.replace(CFG, sonar_veto_whole_window=True))
+    assert not whole.vetoed.any()
+    # in the uncut recording the contact's window is inside it: the same verdicts either way
+    full = dataclasses.replace(CFG, sonar_veto_whole_window=True)
+    np.testing.assert_array_equal(_veto(d, xy).vetoed,
+                                  identity.sonar_veto(d.video_times, xy, d.video_valid, d.sonar_times, d.sonar_range,
+                                                      d.sonar_bearing, d.sonar_bearing_sd, _geometry(d), WIDTH,
+                                                      full).vetoed)

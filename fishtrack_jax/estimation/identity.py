@@ -18,7 +18,8 @@ them, so the filter cannot reject them one at a time. Two steps instead, before 
   *contradicted* by it, otherwise *confirmed*. Each frame takes the verdict of its tracklet's nearest
   check in time (``causal``: the latest check at or before it), and a contradicted frame is
   vetoed: the caller marks it invalid, so the filter never sees it. A tracklet that no contact
-  checked keeps its frames.
+  checked keeps its frames. With ``sonar_veto_whole_window`` a contact whose window runs past
+  the recording's first or last frame (its scan may be cut by the end) checks nothing.
 
 Stage 2, cheap: the scan is one compiled loop over frames; the veto is numpy over the
 (contact, nearby row) pairs, of which a contact has a few dozen.
@@ -137,6 +138,9 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     c_b = np.asarray(sonar_bearing, np.float64).reshape(-1)
     c_bsd = np.broadcast_to(np.asarray(sonar_bearing_sd, np.float64), c_t.shape)
     usable = np.isfinite(c_t) & np.isfinite(c_r) & np.isfinite(c_b) & np.isfinite(c_bsd)  # a contact without a range checks nothing
+    if getattr(config, "sonar_veto_whole_window", False) and n:
+        # a contact whose window runs past the recording's ends (its scan may be cut) checks nothing
+        usable &= (c_t - config.sonar_veto_window_s >= times.min()) & (c_t + config.sonar_veto_window_s <= times.max())
     c_t, c_r, c_b, c_bsd = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable]
     if c_t.size == 0 or not valid.any():
         return VideoIdentity(labels, vetoed, checked)

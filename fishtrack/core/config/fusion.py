@@ -231,6 +231,14 @@ class FusionConfig:
     #: by the recording's end, is 0.55 L off the fish with a bearing sd of 0.6°, and "nearest"
     #: vetoes the right fish's last seconds there; docs/uncertainty.md).
     sonar_veto_rule: str = "nearest"
+    #: A contact checks (confirms or contradicts) only where its whole window
+    #: (± ``sonar_veto_window_s``) lies inside the recording's frames (issue 12, round 12).
+    #: Why: a contact at the recording's end comes from a scan the end may have cut (its
+    #: echo region clipped at the last ping, its bearing sd from that clipped region), and
+    #: the rows after it that would show the fish are missing; such a contact, 0.55 L off
+    #: the fish with a 0.6° sd, vetoed the right fish's last ~1.8 s on six held-out dives.
+    #: The frames it would have judged take the verdict of the tracklet's other checks.
+    sonar_veto_whole_window: bool = False
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -403,17 +411,21 @@ class FusionConfig:
         is predicted from the Gabor path's span, l = 0.97 px + 0.875 · span
         (``tail_length_offset_px``, ``tail_length_per_span_px``; step 2b, on-fish calibration
         frames: the monocular range's median bias −8.6 % → −1.1 %, median |error| 11.8 →
-        10.2 %), and the noise refitted with it: on-fish σ 1.11 / 0.49 px, ε = 36.8 % with
-        5.5× that sd, monocular ×0.093 (NLL per row 3.74; white 4.59); scales bearing 17.86,
-        depth 21.77 (the bracket's top is now 40: at 20 depth stopped at 94.4 %), range
-        16.06. Held out, smoothed with sonar: coverage 99.8 / 95.1 / 94.8 %, RMSE 9.0 cm /
-        2.8° / 6.4 cm, inside 80–100 % on 20 / 19 / 19 of 20 dives; monocular-only range
-        error 19.4 % smoothed, 17.1 % online (22 / 20 % before).
+        10.2 %); a contact checks the video only where its whole window lies inside the
+        recording (``sonar_veto_whole_window``); the noise refitted with both: on-fish σ
+        1.10 / 0.48 px, ε = 37.1 % with 5.5× that sd, monocular ×0.092 (NLL per row 3.75;
+        white 4.58); scales bearing 19.36, depth 25.64 (the bracket's top is now 40: at 20
+        depth stopped at 94.4 %), range 15.69. Held out, smoothed with sonar: coverage
+        97.8 / 97.2 / 95.5 %, RMSE 10.2 cm / 2.4° / 5.5 cm, inside 80–100 % on 19 / 20 / 19
+        of 20 dives; monocular-only range error 19.3 % smoothed, 17.2 % online (22 / 20 %
+        before). The whole-window rule's held-out figures are not clean: the weakness it
+        mends was found on these dives (docs/uncertainty.md).
         """
-        values = dict(pixel_sd_u_px=19.79, pixel_sd_v_px=10.56, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=23.95, video_outlier_model=True,
-                      video_outlier_prob=0.3679, video_outlier_sd_ratio=5.483, video_sonar_veto=True,
-                      tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747)
+        values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
+                      video_outlier_prob=0.3710, video_outlier_sd_ratio=5.511, video_sonar_veto=True,
+                      tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747,
+                      sonar_veto_whole_window=True)
         values.update(overrides)
         return cls(**values)
 
