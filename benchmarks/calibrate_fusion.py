@@ -13,6 +13,13 @@
    ``.npz`` a dive, so a rerun (or a cut-short run started again) only refits. Everything
    after this step works on :class:`CalibrationDive` records (numpy), which the tests also
    build from ``fishtrack_jax.estimation.simulate_dive`` with exact truth.
+2b. **The tail length from the span** (``--no-tail-span-fit`` skips it): the Gabor path's
+   fitted tail line reads a short tail long (the kernel's length adds a few pixels), so the
+   monocular range is biased short on small images. On the calibration set's valid frames on
+   the fish (position within half a length of the true body centre) the true tail lengths
+   are regressed on the spans (Theil–Sen): l = offset + gain · span,
+   ``FusionConfig.tail_length_offset_px`` / ``tail_length_per_span_px``, which the
+   monocular range divides; the fits below run with it.
 3. **Pooled likelihood fit**, for each noise model: the white-noise measurement parameters
    of the video path (σ_u², σ_v², the monocular variance scale) maximise the innovation
    likelihood summed over every calibration dive (the EKF of ``fishtrack_jax.estimation``,
@@ -141,6 +148,45 @@ def _stage1(spec: dict, work: pathlib.Path) -> dict:
     np.savez(tmp, **arrays)
     tmp.replace(cache)  # a run cut short never leaves half a cache file
     return arrays
+
+
+#: A frame's tail span enters the span fit when the path's position lies within this many
+#: fish lengths of the true body centre (on the fish; the sonar veto's half length).
+TAIL_SPAN_ON_FISH_LENGTHS = 0.5
+
+
+def tail_span_pairs(dive, a: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(measured span px, true tail length px) of a dive's valid on-fish frames."""
+    t = dive.truth[np.asarray(a["frame"], int)]
+    length = np.maximum(np.asarray(t["length_px"], float), 1.0)
+    off = np.hypot(np.asarray(a["x_px"], float) - np.asarray(t["x_px"], float),
+                   np.asarray(a["y_px"], float) - np.asarray(t["y_px"], float)) / length
+    span, true = np.asarray(a["tail_span_px"], float), np.asarray(t["tail_length_px"], float)
+    ok = (a["valid"].astype(bool) & (off <= TAIL_SPAN_ON_FISH_LENGTHS) & np.isfinite(span) & (span > 0)
+          & np.isfinite(true) & (true > 0))
+    return span[ok], true[ok]
+
+
+def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
+    """Step 2b: the tail's length predicted from the span, l = offset + gain · span
+    (``FusionConfig.tail_length_offset_px`` / ``tail_length_per_span_px``), by Theil–Sen
+    (the median of pairwise slopes: robust to the lines that caught a fin or weed) of the
+    true lengths on the measured spans, the intercept the median residual (scipy's
+    median(y) − slope·median(x) moves with one-sided outliers)."""
+    from scipy.stats import theilslopes
+
+    span_px, true_px = np.asarray(span_px, float), np.asarray(true_px, float)
+    if span_px.size < 10:
+        raise ValueError(f"fit_tail_span: needs at least 10 on-fish frames, got {span_px.size}")
+    gain, _, lo, hi = theilslopes(true_px, span_px)
+    offset = float(np.median(true_px - gain * span_px))
+    pred = offset + gain * span_px
+    return {"tail_length_offset_px": offset, "tail_length_per_span_px": float(gain), "gain_95": [float(lo), float(hi)],
+            "frames": int(span_px.size),
+            "median_abs_rel_error_before": float(np.median(np.abs(span_px / true_px - 1.0))),
+            "median_abs_rel_error_after": float(np.median(np.abs(pred / true_px - 1.0))),
+            "median_rel_bias_before": float(np.median(span_px / true_px - 1.0)),
+            "median_rel_bias_after": float(np.median(pred / true_px - 1.0))}
 
 
 def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
@@ -495,7 +541,7 @@ def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
               bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
-              scale_passes: int = 1) -> dict:
+              scale_passes: int = 1, bracket=K_BRACKET) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
@@ -516,22 +562,25 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
     if scales == "common":
-        k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps)
+        k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps, bracket=tuple(bracket))
         reached = bool(max(c for _, c in tried) >= TARGET_COVERAGE)
     else:
-        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes)
+        k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes,
+                                   bracket=tuple(bracket))
         reached = {n: bool(max(c for _, c in t) >= TARGET_COVERAGE) for n, t in tried.items()}
     preset = inflated(fitted, k)
     return {
         "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
         "inflation": {"scales": scales, "k": k, "targets": list(targets), "bisection": tried,
+                      "bracket": list(bracket),
                       "passes": scale_passes,
                       "reached": reached},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
                                                    "video_outlier_persistence", "video_outlier_clutter",
-                                                   "video_sonar_veto")},
+                                                   "video_sonar_veto", "sonar_veto_whole_window", "tail_length_offset_px",
+                                                   "tail_length_per_span_px")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -582,6 +631,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scale-passes", type=int, default=1,
                     help="per-sensor scales: passes over the sensors, each later one raising a scale whose "
                          "quantity the later scales pushed back under 95 %%")
+    ap.add_argument("--k-max", type=float, default=K_BRACKET[1],
+                    help="top of the coverage scales' bracket (a scale that reaches it without 95 %% "
+                         "coverage is reported as not reached)")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
@@ -590,6 +642,11 @@ def main(argv=None) -> int:
     ap.add_argument("--stage1-only", action="store_true",
                     help="render and cache stage 1 of every dive and stop (interleaved: seed index, then "
                          "calibration / held-out, scenario and size, so a sweep cut short stays balanced)")
+    ap.add_argument("--tail-span-fit", action=argparse.BooleanOptionalAction, default=True,
+                    help="step 2b: fit the tail length from the span (FusionConfig.tail_length_offset_px / "
+                         "tail_length_per_span_px) on the "
+                         "calibration set's on-fish frames before the noise fit (--no-tail-span-fit: keep the "
+                         "base preset's)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -622,18 +679,26 @@ def main(argv=None) -> int:
         cal = [x for x in cal if x["name"] not in skipped]
         held = [x for x in held if x["name"] not in skipped]
     t0 = time.perf_counter()
-    sets = {}
+    loaded = {}
     for label, ss in (("calibration", cal), ("held_out", held)):
-        records = []
         for spec in ss:
             a = _stage1(spec, args.work)
             spec["contacts"] = int(a["c_t"].size)
             spec["frames"] = int(a["frame"].size)
             spec["valid_share"] = float(np.mean(a["valid"]))
-            records.append(from_stage1(spec["name"], open_dive(args.work / spec["name"]), a, base))
+            loaded[spec["name"]] = (a, open_dive(args.work / spec["name"]))
             print(f"{label}: {spec['name']}: {spec['frames']} frames, {spec['contacts']} contacts "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        sets[label] = records
+    tail_span = None
+    if args.tail_span_fit:
+        # step 2b, on the calibration set only: the monocular range's span model
+        pairs = [tail_span_pairs(loaded[x["name"]][1], loaded[x["name"]][0]) for x in cal]
+        tail_span = fit_tail_span(np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
+        print(f"tail span model: {tail_span}", flush=True)
+        base = dataclasses.replace(base, tail_length_offset_px=tail_span["tail_length_offset_px"],
+                                   tail_length_per_span_px=tail_span["tail_length_per_span_px"])
+    sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
+            for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0
 
     body = calibrate(sets["calibration"], sets["held_out"], base,
@@ -641,7 +706,7 @@ def main(argv=None) -> int:
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
-                     scale_passes=args.scale_passes)
+                     scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max))
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
@@ -653,7 +718,7 @@ def main(argv=None) -> int:
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},
-        "calibration_set": cal, "held_out_set": held,
+        "calibration_set": cal, "held_out_set": held, "tail_span_model": tail_span,
         **body,
         "stage1_s": stage1_s, "total_s": time.perf_counter() - t0, "machine": machine_info(),
     }

@@ -231,6 +231,14 @@ class FusionConfig:
     #: by the recording's end, is 0.55 L off the fish with a bearing sd of 0.6°, and "nearest"
     #: vetoes the right fish's last seconds there; docs/uncertainty.md).
     sonar_veto_rule: str = "nearest"
+    #: A contact checks (confirms or contradicts) only where its whole window
+    #: (± ``sonar_veto_window_s``) lies inside the recording's frames (issue 12, round 12).
+    #: Why: a contact at the recording's end comes from a scan the end may have cut (its
+    #: echo region clipped at the last ping, its bearing sd from that clipped region), and
+    #: the rows after it that would show the fish are missing; such a contact, 0.55 L off
+    #: the fish with a 0.6° sd, vetoed the right fish's last ~1.8 s on six held-out dives.
+    #: The frames it would have judged take the verdict of the tracklet's other checks.
+    sonar_veto_whole_window: bool = False
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -283,6 +291,21 @@ class FusionConfig:
     #: below this, m (chosen).
     max_valid_position_sd_m: float = 0.5
 
+    # --- the Gabor path's tail span, read as the tail's length (issue 12) -----------------
+    #: The tail's projected length l the monocular range divides (eq. 5.10) is predicted
+    #: from the Gabor path's fitted tail-line span as l = ``tail_length_offset_px`` +
+    #: ``tail_length_per_span_px`` · span (``fishtrack.monocular.monocular_ranges``; its pixel
+    #: sd × the gain). Default the thesis's l = span; ``video_tracking()`` holds the fit of
+    #: the calibration set (``benchmarks.calibrate_fusion`` step 2b: on-fish frames, Theil–Sen
+    #: of the true length on the span, the intercept the median residual). Why: the Gabor
+    #: kernel's length (σy = 4 px) lengthens a short tail's line, so spans of 10–12 px read
+    #: ~+36 % long and the range as much short, spans above 20 px about right; a predictor of
+    #: l from the span (rather than the span model inverted, which divides its noise by a
+    #: gain below 1) removes that bias without widening the scatter.
+    tail_length_offset_px: float = 0.0
+    #: The gain of the predictor above (> 0; 1 = the thesis).
+    tail_length_per_span_px: float = 1.0
+
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
         for f in dataclasses.fields(self):
@@ -297,7 +320,7 @@ class FusionConfig:
                     "initial_turn_rate_sd_radps", "pixel_bias_sd_u_px", "pixel_bias_sd_v_px",
                     "pixel_bias_tau_s", "mono_bias_sd", "mono_bias_tau_s", "hold_timeout_s",
                     "initial_range_m", "initial_position_sd_m", "initial_velocity_sd_mps",
-                    "max_valid_position_sd_m", "lost_after_s", "nis_mean_ratio_limit",
+                    "max_valid_position_sd_m", "lost_after_s", "tail_length_per_span_px", "nis_mean_ratio_limit",
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
                     "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
                     "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
@@ -383,10 +406,26 @@ class FusionConfig:
         100 / 94.2 / 90.9 %), RMSE 9.3 cm / 2.8° / 6.4 cm (9.9 cm / 3.8° / 7.0 cm), inside
         80–100 % on 20 / 20 / 19 of 20 dives; docs/uncertainty.md. The tail and body-line sds
         are the measured ones above (the calibration held them).
+
+        Round 12 (the same 28 + 24 dives, ``--scale-passes 3 --k-max 40``): the tail's length
+        is predicted from the Gabor path's span, l = 0.97 px + 0.875 · span
+        (``tail_length_offset_px``, ``tail_length_per_span_px``; step 2b, on-fish calibration
+        frames: the monocular range's median bias −8.6 % → −1.1 %, median |error| 11.8 →
+        10.2 %); a contact checks the video only where its whole window lies inside the
+        recording (``sonar_veto_whole_window``); the noise refitted with both: on-fish σ
+        1.10 / 0.48 px, ε = 37.1 % with 5.5× that sd, monocular ×0.092 (NLL per row 3.75;
+        white 4.58); scales bearing 19.36, depth 25.64 (the bracket's top is now 40: at 20
+        depth stopped at 94.4 %), range 15.69. Held out, smoothed with sonar: coverage
+        97.8 / 97.2 / 95.5 %, RMSE 10.2 cm / 2.4° / 5.5 cm, inside 80–100 % on 19 / 20 / 19
+        of 20 dives; monocular-only range error 19.3 % smoothed, 17.2 % online (22 / 20 %
+        before). The whole-window rule's held-out figures are not clean: the weakness it
+        mends was found on these dives (docs/uncertainty.md).
         """
-        values = dict(pixel_sd_u_px=20.68, pixel_sd_v_px=10.61, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=40.01, video_outlier_model=True,
-                      video_outlier_prob=0.2477, video_outlier_sd_ratio=6.267, video_sonar_veto=True)
+        values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
+                      video_outlier_prob=0.3710, video_outlier_sd_ratio=5.511, video_sonar_veto=True,
+                      tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747,
+                      sonar_veto_whole_window=True)
         values.update(overrides)
         return cls(**values)
 
