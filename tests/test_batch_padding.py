@@ -6,6 +6,9 @@ nothing"; the bucket lengths against their definition min_rows · 2^(j / steps).
 """
 
 import math
+import os
+import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -18,6 +21,7 @@ from fishtrack.core.config.batch import StreamPaddingConfig
 from fishtrack.core.config.fusion import FusionConfig
 from fishtrack.fusion import fuse
 from fishtrack.sonar.contacts import SonarContact
+from conftest import xla_default_level_env
 
 SIZE = (160, 120)
 
@@ -54,8 +58,29 @@ def _fuse(dive, n, smooth, padding):
     return out, diag
 
 
+def _at_the_users_level() -> bool:
+    return os.environ.get("FISHTRACK_TEST_XLA_OPT") == "default"
+
+
+def test_padded_stream_bit_for_bit_at_the_users_xla_level():
+    """The comparison below, at XLA's default level, as users run it: at the test run's
+    level 0 (conftest) XLA rounds one ``range_m_sd`` of 30 frames one float32 step apart
+    between the padded and the unpadded programs (7e-9 m; seen with the round-12 preset)."""
+    if _at_the_users_level():
+        pytest.skip("this run is already at the default level: the test below runs here")
+    env = xla_default_level_env(dict(os.environ, JAX_PLATFORMS="cpu"))
+    run = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-q", "-p", "no:cacheprovider",
+                          f"{__file__}::test_padded_stream_gives_the_unpadded_result_bit_for_bit"],
+                         capture_output=True, text=True, env=env, timeout=900, cwd=os.path.dirname(__file__))
+    assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
+    assert "2 passed" in run.stdout, run.stdout[-2000:]
+
+
 @pytest.mark.parametrize("smooth", [True, False])
 def test_padded_stream_gives_the_unpadded_result_bit_for_bit(dive, smooth):
+    if not _at_the_users_level():
+        pytest.skip("compared at XLA's default level by "
+                    "test_padded_stream_bit_for_bit_at_the_users_xla_level (a child process)")
     n = dive.n_frames
     plain, d_plain = _fuse(dive, n, smooth, None)
     padded, d_padded = _fuse(dive, n, smooth, StreamPaddingConfig(min_rows=256))

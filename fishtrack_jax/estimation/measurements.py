@@ -196,10 +196,16 @@ def build_stream(video_times, video_xy, video_valid=None, sonar_times=(), sonar_
         order = np.argsort(np.where(np.isfinite(times), times, np.inf), kind="stable")
         times, kind, z, r, valid, frame, contact = (a[order] for a in (times, kind, z, r, valid, frame, contact))
         conf = None if conf is None else conf[order]
-    return MeasurementStream(jnp.asarray(times, dtype), jnp.asarray(kind), jnp.asarray(z, dtype),
-                             jnp.asarray(r, dtype), jnp.asarray(valid), jnp.asarray(frame),
-                             jnp.asarray(contact), float(time_origin_s),
-                             None if conf is None else jnp.asarray(conf, dtype))
+    # Cast in numpy, then one transfer each: jnp.asarray(x, dtype) of a host array of another
+    # dtype (or int64 with x64 off) compiles a conversion per stream length, so a second
+    # recording's length compiled five small programs despite the padding.
+    def put(a, dt=None):
+        a = np.asarray(a)
+        return jax.device_put(np.asarray(a, jax.dtypes.canonicalize_dtype(a.dtype if dt is None else dt)))
+
+    return MeasurementStream(put(times, dtype), put(kind), put(z, dtype), put(r, dtype), put(valid),
+                             put(frame), put(contact), float(time_origin_s),
+                             None if conf is None else put(conf, dtype))
 
 
 def apply_variances(stream: MeasurementStream, params: FusionParams) -> MeasurementStream:
