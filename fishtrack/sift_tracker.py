@@ -34,7 +34,8 @@ from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_k
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
 # MAD_TO_SD: a normal sample's median absolute deviation times it is its sd (one home: motion_blob).
-from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_blob, clip_blobs, moving_blobs,
+from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_blob, clip_blobs, ellipse_mask,
+                                            moving_blobs,
                                             noise_floor)
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
@@ -356,9 +357,16 @@ class SiftTracker:
         self.state, self.confidence, self.reason, self.last = "tracking", 1.0, "", None
         # The moving-blob measurement (``TrackerConfig.motion_blob``): the compensated
         # running background, the expected blob area, and this frame's chosen blob.
-        self._background = MotionBackground(gray, tc) if tc.motion_blob else None
+        # The box's background is not known: the fish is there (its interior would be
+        # taken as background).
+        self._background = (MotionBackground(gray, tc, unknown=(np.ones((int(math.ceil(b[3])), int(math.ceil(b[2]))), bool),
+                                                                (int(math.floor(b[0])), int(math.floor(b[1])))))
+                            if tc.motion_blob else None)
         self._blob_area = tc.blob_initial_fill * float(b[2] * b[3])
+        self._last_blob_area: float | None = None
         self._blob = None
+        # Frames coasted through the current merge (``blob_merge_coast_frames``).
+        self._merge_coast = 0
         self._residual = None
         return True
 
@@ -386,6 +394,14 @@ class SiftTracker:
                 self._background.blend(blobs.mask(i), blobs.origin)
                 rate = self.tracker_config.blob_area_rate
                 self._blob_area += rate * (float(blobs.areas[i]) - self._blob_area)
+                # The merge test's reference: the last blob taken (a merge joins a second
+                # fish at once; a turning or start-up blob grows by less a frame).
+                self._last_blob_area = float(blobs.areas[i])
+            elif self.tracker_config.blob_protect_box and out[0]:
+                # No blob chosen (the start, where the first background holds the fish; a
+                # merge; a blob refused): the box's ellipse keeps the fish from being taken
+                # into the background until it shows as a blob of its own again.
+                self._background.blend(*ellipse_mask(self._box, self._residual.shape))
             else:
                 self._background.blend()
         return out
@@ -497,6 +513,9 @@ class SiftTracker:
         conf = self.confidence = meas["conf"]
         if conf < tc.lost_confidence:
             return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
+        if meas["source"] == "coast":
+            # No measurement: the prediction stands, the models are not refreshed.
+            return self._found(meas["box"], "tracking")
         f.update_position(meas["centre"], meas["meas_sd"])
         box = meas["box"]
         if not tc.box_size_from_filter:
@@ -621,7 +640,7 @@ class SiftTracker:
         floor = noise_floor(self._residual, tc)
         close = max(1, int(round(tc.blob_close_fraction * side)) | 1)
         blobs = moving_blobs(self._residual, floor, (pred[0] - half, pred[1] - half, 2 * half, 2 * half), close,
-                             tc.blob_capacity)
+                             tc.blob_capacity, fill_holes=tc.blob_fill_holes)
         whole = blobs
         grown = np.asarray(size, np.float64) * tc.blob_clip_factor
         blobs = clip_blobs(blobs, (pred[0] + 0.5 - grown[0] / 2, pred[1] + 0.5 - grown[1] / 2, grown[0], grown[1]))
@@ -630,10 +649,19 @@ class SiftTracker:
         near = np.flatnonzero(blobs.valid & (np.linalg.norm(centres - pred, axis=1) <= gate))
         for i in near:  # a few blobs in the gate: the template at each one's box
             ncc[i] = self.appearance.ncc_at(gray, blobs.boxes[i])
-        choice = choose_blob(blobs, pred, size, gate, self._blob_area, tc, appearance=ncc, whole=whole)
+        choice = choose_blob(blobs, pred, size, gate, self._blob_area, tc, appearance=ncc, whole=whole,
+                             fish_area=self._last_blob_area)
         self.blob_reason = choice.reason
+        if choice.ambiguous and self._merge_coast < tc.blob_merge_coast_frames:
+            # Merged with another fish: the keypoints, figure motion and template drift onto
+            # it, so the box goes where the fish's own (compensated) motion carries it, at
+            # the confidence it had; when the blobs part, the choice above picks the fish.
+            self._merge_coast += 1
+            return dict(centre=pred, box=_box_at(pred, size), log_w=math.log(size[0]), log_var=0.0, ncc=float("nan"),
+                        rec=None, fm=None, conf=self.confidence, meas_sd=math.inf, source="coast")
         if choice.index < 0:
             return None
+        self._merge_coast = 0
         self._blob = (blobs, choice.index)
         box = choice.box
         a = ncc[choice.index]

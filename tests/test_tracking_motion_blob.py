@@ -226,10 +226,6 @@ def _turning_scene(n: int):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known weak (2026-12-21): a fish moving 2.5 px/frame, a tenth of its "
-                   "width, never shows as a blob of its size: the background starts with the fish in it, its "
-                   "unchanged interior is taken at once, and until a blob is chosen nothing protects it; the "
-                   "box stays upright (mean IoU 0.44, last 0.21)")
 def test_tracker_box_turns_with_the_fish():
     # The default box keeps its init aspect; with the blob it follows the turn.
     from fishtrack import SiftTracker
@@ -246,3 +242,106 @@ def test_tracker_box_turns_with_the_fish():
         ious[blob] = np.array(got)
     assert ious[True][-5:].min() >= 0.6, ious[True]
     assert ious[True].mean() > ious[False].mean() + 0.1, (ious[True].mean(), ious[False].mean())
+
+
+def _slow_patch_run(protect: bool, n: int = 9):
+    """A patch moving a tenth of its width a frame from where the box was drawn (frame 0),
+    the background carried as the tracker carries it: the box's pixels unknown at first
+    and, until a blob is chosen, the box standing for the fish's mask (the tracker takes
+    its ellipse: a fish is no rectangle; this patch is, so here its whole box)."""
+    frames, boxes = _scene(n, lambda k: (60 + int(round(2.4 * k)), 70))
+    x, y, w, h = boxes[0].astype(int)
+    unknown = (np.ones((h, w), bool), (x, y)) if protect else None
+    cfg = CFG if protect else dataclasses.replace(CFG, blob_stable_lag=0)
+    bg = MotionBackground(frames[0], cfg, unknown=unknown)
+    res = None
+    for k in range(1, n):
+        res = bg.carry(frames[k], _step_homography(k))
+        bx, by, bw, bh = boxes[k].astype(int)
+        bg.blend(np.ones((bh, bw), bool), (bx, by)) if protect else bg.blend()
+    return res, boxes[-1]
+
+
+def test_the_first_background_holds_no_fish():
+    # The box drawn on the fish at frame 0 holds the fish: its slow interior must not be
+    # taken into the background, and the rock it uncovers must not stay a ghost.
+    res, truth = _slow_patch_run(protect=True)
+    blobs = moving_blobs(res, noise_floor(res, CFG), (0, 0, W, H), close_px=3, capacity=CFG.blob_capacity)
+    got = blobs.boxes[0]
+    np.testing.assert_allclose(got[1], truth[1], atol=3)
+    np.testing.assert_allclose(got[:2] + got[2:], truth[:2] + truth[2:], atol=3)
+    # Its left end lies on its own first place (x < 84): there the background is the
+    # patch of frame 0, and its own texture moved 19 px gives residual only in part.
+    assert truth[0] - 3 <= got[0] <= 84 + 3, got
+    assert blobs.areas[0] >= 0.5 * PATCH[0] * PATCH[1], blobs.areas[0]
+    # No ghost where the patch started (frame 0's box, 19 px behind it now).
+    assert not np.any(blobs.valid[1:] & (blobs.areas[1:] > 0.1 * PATCH[0] * PATCH[1])), blobs.areas[blobs.valid]
+    # Without it (the first frame taken as background, nothing kept) the patch is no blob of its size.
+    res0, _ = _slow_patch_run(protect=False)
+    b0 = moving_blobs(res0, noise_floor(res0, CFG), (0, 0, W, H), close_px=3, capacity=CFG.blob_capacity)
+    assert not b0.valid.any() or b0.areas[0] < 0.6 * PATCH[0] * PATCH[1], b0.areas[b0.valid]
+
+
+def test_ellipse_mask_against_the_inscribed_ellipse():
+    from fishtrack.tracking.motion_blob import ellipse_mask
+
+    mask, origin = ellipse_mask((10.0, 20.0, 30.0, 12.0), (100, 120))
+    assert origin == (10, 20) and mask.shape == (12, 30)
+    yy, xx = np.mgrid[20:32, 10:40]
+    want = ((xx - 24.5) / 15.0) ** 2 + ((yy - 25.5) / 6.0) ** 2 <= 1.0
+    np.testing.assert_array_equal(mask, want)
+    clipped, o2 = ellipse_mask((-10.0, -4.0, 30.0, 12.0), (100, 120))
+    assert o2 == (0, 0) and clipped.shape == (8, 20)
+    off, _ = ellipse_mask((200.0, 0.0, 10.0, 10.0), (100, 120))
+    assert off.size == 0
+
+
+def _crossing_scene(n: int):
+    """Two similar textured ellipses (61 × 25 px) swimming at each other 4 px/frame over the
+    panning rock, the other one 6 px lower and in front: they overlap on frames ~15–30.
+    Frames (n, 240, 320) uint8 and the target's true boxes (tight box of its mask)."""
+    import cv2
+
+    w2, h2 = 320, 240
+    base = _texture(1, (h2 + 80, w2 + 80))
+    skins = [_texture(s, (h2, w2)) * 0.5 + 0.45 for s in (9, 11)]
+    shift = np.array([[1, 0, -40], [0, 1, -40], [0, 0, 1.0]])
+    yy, xx = np.mgrid[0:h2, 0:w2]
+    frames, boxes = [], []
+    for k in range(n):
+        bg = cv2.warpPerspective(base, _camera(k) @ shift, (w2, h2), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REFLECT)
+        target = None
+        for i, (cx, cy) in enumerate([(70 + 4.0 * k, 120.0), (250 - 4.0 * k, 126.0)]):
+            m = ((xx - cx) / 30) ** 2 + ((yy - cy) / 12) ** 2 <= 1.0
+            bg[m] = skins[i][m]
+            if i == 0:
+                target = m
+        rr, cc = np.nonzero(target)
+        frames.append(np.clip(np.rint(bg * 255), 0, 255).astype(np.uint8))
+        boxes.append((cc.min(), rr.min(), cc.max() - cc.min() + 1, rr.max() - rr.min() + 1))
+    return np.stack(frames), np.array(boxes, np.float64)
+
+
+@pytest.mark.slow
+def test_a_similar_fish_crossing_does_not_take_the_track():
+    # Identity through a merge: while the two blobs are one, the box coasts on the motion
+    # filter; when they part, the blob at the prediction is the target's.
+    from fishtrack import SiftTracker
+
+    frames, boxes = _crossing_scene(45)
+    inside = {}
+    for coast in (0, 30):
+        t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(
+            motion_blob=True, blob_merge_coast_frames=coast, precompile_shapes=False))
+        t.init(frames[0], boxes[0])
+        got = []
+        for k in range(1, len(frames)):
+            ok, box = t.update(frames[k])
+            c = np.array(box[:2]) + np.array(box[2:]) / 2 if ok else np.full(2, np.nan)
+            b = boxes[k]
+            got.append(bool(ok and b[0] <= c[0] <= b[0] + b[2] and b[1] <= c[1] <= b[1] + b[3]))
+        inside[coast] = np.array(got)
+    assert inside[30].mean() >= 0.95 and inside[30][-10:].all(), inside[30]
+    # Handed to the keypoints / figure motion / template at the merge, the box stays behind.
+    assert inside[0][-10:].mean() <= 0.5, inside[0]

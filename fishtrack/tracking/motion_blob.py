@@ -29,8 +29,8 @@ import numpy as np
 
 from fishtrack.core.config.recognition import TrackerConfig
 
-__all__ = ["BlobChoice", "MotionBackground", "MotionBlobs", "box_iou", "choose_blob", "clip_blobs", "moving_blobs",
-           "motion_residual", "noise_floor"]
+__all__ = ["BlobChoice", "MotionBackground", "MotionBlobs", "box_iou", "choose_blob", "clip_blobs", "ellipse_mask",
+           "moving_blobs", "motion_residual", "noise_floor"]
 
 #: A normal sample's median absolute deviation times this is its standard deviation.
 MAD_TO_SD = 1.4826
@@ -108,7 +108,8 @@ def noise_floor(residual: np.ndarray, config: TrackerConfig) -> float:
     return max(med + config.blob_noise_sigmas * sd, config.blob_min_residual)
 
 
-def moving_blobs(residual: np.ndarray, floor: float, window, close_px: int, capacity: int) -> MotionBlobs:
+def moving_blobs(residual: np.ndarray, floor: float, window, close_px: int, capacity: int, *,
+                 fill_holes: bool = False) -> MotionBlobs:
     """Threshold, close and label the residual in ``window`` (x0, y0, w, h; clipped to the frame).
 
     Args:
@@ -117,6 +118,7 @@ def moving_blobs(residual: np.ndarray, floor: float, window, close_px: int, capa
         window: (x0, y0, w, h) pixels.
         close_px: closing kernel side (odd ≥ 1; 1: none).
         capacity: blobs kept (largest first).
+        fill_holes: fill what each blob's outline encloses (``TrackerConfig.blob_fill_holes``).
     """
     import cv2
 
@@ -136,6 +138,13 @@ def moving_blobs(residual: np.ndarray, floor: float, window, close_px: int, capa
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     if close_px > 1:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px)))
+    if fill_holes:
+        # A fish is solid: what its outline encloses (a smooth or slow body's interior,
+        # unchanged frame to frame) is the fish too. Background = reachable from the border.
+        pad = np.pad(m, 1)
+        reach = np.zeros((pad.shape[0] + 2, pad.shape[1] + 2), np.uint8)
+        cv2.floodFill(pad, reach, (0, 0), 2)
+        m = (pad[1:-1, 1:-1] != 2).astype(np.uint8)
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_32S)
     if n > 1:
         order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")[:capacity]
@@ -200,6 +209,20 @@ def clip_blobs(blobs: MotionBlobs, clip_box) -> MotionBlobs:
     return blobs._replace(boxes=boxes, centroids=cents, areas=areas, valid=valid, labels=labels)
 
 
+def ellipse_mask(box, shape) -> tuple[np.ndarray, tuple[int, int]]:
+    """The ellipse inscribed in ``box`` (x, y, w, h) as a window mask: ((h, w) bool, (x0, y0)
+    its origin), clipped to a frame of ``shape`` (H, W); an empty mask where the box is off it."""
+    hh, ww = shape
+    b = np.asarray(box, np.float64)
+    x0, y0 = max(0, int(math.floor(b[0]))), max(0, int(math.floor(b[1])))
+    x1, y1 = min(ww, int(math.ceil(b[0] + b[2]))), min(hh, int(math.ceil(b[1] + b[3])))
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((0, 0), bool), (0, 0)
+    cx, cy = b[0] + b[2] / 2 - 0.5, b[1] + b[3] / 2 - 0.5
+    yy, xx = np.ogrid[y0:y1, x0:x1]
+    return ((xx - cx) / (b[2] / 2)) ** 2 + ((yy - cy) / (b[3] / 2)) ** 2 <= 1.0, (x0, y0)
+
+
 def box_iou(boxes: np.ndarray, box) -> np.ndarray:
     """(N,) intersection over union of (N, 4) boxes (x, y, w, h) with one box."""
     b = np.asarray(box, np.float64)
@@ -213,7 +236,7 @@ def box_iou(boxes: np.ndarray, box) -> np.ndarray:
 
 def choose_blob(blobs: MotionBlobs, predicted_centre, current_size, gate: float, expected_area: float,
                 config: TrackerConfig, appearance: np.ndarray | None = None,
-                whole: MotionBlobs | None = None) -> BlobChoice:
+                whole: MotionBlobs | None = None, fish_area: float | None = None) -> BlobChoice:
     """The blob that is the fish: near the prediction, of the expected size, looking like it.
 
     A blob is a candidate when its box centre lies within ``gate`` of the prediction, its
@@ -223,7 +246,8 @@ def choose_blob(blobs: MotionBlobs, predicted_centre, current_size, gate: float,
     box (``current_size`` at the prediction) by IoU ≥ ``blob_min_iou``. Among candidates the lowest score
     (distance² / gate² + log(area / expected)² / 2 − ``blob_appearance_weight`` × NCC) wins.
     If the blob nearest the prediction is larger than ``blob_max_side_factor`` × the box's
-    larger side, fish have merged: ambiguous, none.
+    larger side (or than ``blob_merge_area_ratio`` × ``fish_area``), fish have merged:
+    ambiguous, none.
 
     Args:
         blobs: :class:`MotionBlobs`.
@@ -235,6 +259,8 @@ def choose_blob(blobs: MotionBlobs, predicted_centre, current_size, gate: float,
         appearance: optional (N,) correlation of the template at each blob's box.
         whole: where ``blobs`` were clipped (:func:`clip_blobs`), the blobs before it: the
             merge test looks at their full extent.
+        fish_area: the area of the last blob taken as the fish (None before any): a blob
+            under the prediction larger than ``blob_merge_area_ratio`` × it is a merge too.
     """
     if not blobs.valid.any():
         return _none("no moving blob near the prediction")
@@ -247,7 +273,11 @@ def choose_blob(blobs: MotionBlobs, predicted_centre, current_size, gate: float,
         return _none("no moving blob within the gate")
     # A merge: the blob under the prediction spans more than one fish.
     full = blobs if whole is None else whole
+    # ... or holds more than ``blob_merge_area_ratio`` × the fish's running area (the box
+    # follows the blob, so a merge that grows over a few frames stays within the side test).
     big = near & (full.boxes[:, 2:].max(axis=1) > config.blob_max_side_factor * side)
+    if fish_area is not None:
+        big = big | (near & (full.areas > config.blob_merge_area_ratio * max(fish_area, 1.0)))
     nearest = int(np.argmin(np.where(near, dist, np.inf)))
     if big[nearest]:
         return _none("the blob at the prediction is larger than one fish (merged)", ambiguous=True)
@@ -275,15 +305,28 @@ class MotionBackground:
     Args:
         gray: (H, W) float32 first frame in [0, 1].
         config: :class:`TrackerConfig` (``blob_*`` fields).
+        unknown: optional (mask, (x0, y0)) window of pixels whose first background is not
+            the background (the box drawn on the fish: the fish is there). A pixel there
+            unchanged over ``blob_stable_lag`` frames is taken even on the fish's mask
+            (the rock the fish uncovered; a moving fish's interior changes).
     """
 
-    def __init__(self, gray: np.ndarray, config: TrackerConfig):
+    def __init__(self, gray: np.ndarray, config: TrackerConfig, unknown=None):
         self.config = config
         self.background = self._blur(gray)
         self.current = self.background
         self._stable = np.ones(self.background.shape, bool)
         # Frames each pixel has been the fish's in a row (carried with the background).
         self._age = np.zeros(self.background.shape, np.float32)
+        # Where the background was seen (not the first frame's fish): False in ``unknown``.
+        self._known = np.ones(self.background.shape, bool)
+        if unknown is not None:
+            self._known[_frame_mask(unknown, self.background.shape)] = False
+        # The last ``blob_stable_lag`` blurred frames, each with the homography from its
+        # frame to the current one (one warp a frame: only the oldest is compared).
+        self._past: list[tuple[np.ndarray, np.ndarray]] = []
+        self._stable_long = np.zeros(self.background.shape, bool)
+        self._residual = np.zeros(self.background.shape, np.float32)
 
     def _blur(self, gray: np.ndarray) -> np.ndarray:
         import cv2
@@ -300,15 +343,22 @@ class MotionBackground:
 
         cur = self._blur(gray)
         h, w = cur.shape
+        lag = self.config.blob_stable_lag
         if homography is None:
             self.background = cur
             self._stable = np.ones(cur.shape, bool)
             self._age = np.zeros(cur.shape, np.float32)
+            self._past = []
+            self._stable_long = np.zeros(cur.shape, bool)
+            self._known = np.ones(cur.shape, bool)
         else:
             hom = np.asarray(homography, np.float64)
             both = cv2.warpPerspective(np.dstack([self.background, self.current, np.ones_like(cur), self._age]), hom,
                                        (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
             self._age = np.where(both[..., 2] > 0.999, both[..., 3], 0.0).astype(np.float32)
+            # New pixels from outside the last frame count as seen (as before).
+            self._known = cv2.warpPerspective((~self._known).astype(np.uint8), hom, (w, h), flags=cv2.INTER_NEAREST,
+                                              borderMode=cv2.BORDER_CONSTANT, borderValue=0) == 0
             # What came in from outside the last frame (or blends with it): this frame's own pixels.
             seen = both[..., 2] > 0.999
             self.background = np.where(seen, both[..., 0], cur).astype(np.float32)
@@ -317,22 +367,54 @@ class MotionBackground:
             step = motion_residual(cur, np.where(seen, both[..., 1], cur).astype(np.float32),
                                    self.config.blob_tolerance_px)
             self._stable = step <= noise_floor(step, self.config)
+            self._past = [(f, hom @ h0) for f, h0 in self._past]
+            self._stable_long = np.zeros(cur.shape, bool)
+            if lag > 0 and len(self._past) >= lag:
+                # Unchanged over the last ``lag`` frames too: not a slow fish's interior
+                # (its texture moved by lag × its speed), the rock a fish uncovered.
+                old, h_old = self._past[-lag]
+                both = cv2.warpPerspective(np.dstack([old, np.ones_like(cur)]), h_old, (w, h), flags=cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+                ok = both[..., 1] > 0.999
+                step = motion_residual(cur, np.where(ok, both[..., 0], cur).astype(np.float32),
+                                       self.config.blob_tolerance_px)
+                self._stable_long = self._stable & ok & (step <= noise_floor(step, self.config))
+        if lag > 0:
+            self._past = (self._past + [(cur, np.eye(3))])[-lag:]
         self.current = cur
-        return motion_residual(cur, self.background, self.config.blob_tolerance_px)
+        self._residual = motion_residual(cur, self.background, self.config.blob_tolerance_px)
+        return self._residual
 
     def blend(self, fish_mask: np.ndarray | None = None, origin: tuple[int, int] = (0, 0)) -> None:
         """Blend this frame into the background: at once where the frame did not change
         since the last one, at ``blob_background_rate`` where it did; not at all on
         ``fish_mask`` (window pixels at ``origin``: the fish's, so the rock behind a fish
         stays the rock and the fish leaves no wake) until a pixel has been the fish's for
-        ``blob_fish_frames`` frames in a row (a fish that stays is absorbed)."""
+        ``blob_fish_frames`` frames in a row (a fish that stays is absorbed) — except where
+        the background is not known yet (the first frame's fish) and the pixel stayed
+        unchanged over ``blob_stable_lag`` frames: the rock it uncovered, taken."""
         cfg = self.config
         rate = np.where(self._stable, np.float32(1.0), np.float32(cfg.blob_background_rate))
-        fish = np.zeros(rate.shape, bool)
-        if fish_mask is not None and fish_mask.any():
-            x0, y0 = origin
-            mh, mw = fish_mask.shape
-            fish[y0:y0 + mh, x0:x0 + mw] = fish_mask
+        fish = _frame_mask((fish_mask, origin), rate.shape) if fish_mask is not None else np.zeros(rate.shape, bool)
         self._age = np.where(fish, self._age + 1, 0).astype(np.float32)
-        rate = np.where(fish & (self._age < cfg.blob_fish_frames), np.float32(0.0), rate)
+        keep = fish & (self._age < cfg.blob_fish_frames) & ~(~self._known & self._stable_long)
+        rate = np.where(keep, np.float32(0.0), rate)
+        taken = rate >= 1.0
+        # A pixel taken while it differed from the background (a fish that did not change
+        # frame to frame, outside its mask) holds what may be the fish: not known.
+        self._known = (self._known | taken) & ~(taken & (self._residual > noise_floor(self._residual, cfg)))
         self.background = (self.background + rate * (self.current - self.background)).astype(np.float32)
+
+
+def _frame_mask(window_mask, shape) -> np.ndarray:
+    """(H, W) bool frame mask from a (mask, (x0, y0)) window (clipped to the frame)."""
+    mask, (x0, y0) = window_mask
+    out = np.zeros(shape, bool)
+    mh, mw = np.shape(mask)
+    if mh and mw:
+        hh, ww = shape
+        r0, c0 = max(0, -y0), max(0, -x0)
+        r1, c1 = min(mh, hh - y0), min(mw, ww - x0)
+        if r1 > r0 and c1 > c0:
+            out[y0 + r0:y0 + r1, x0 + c0:x0 + c1] = np.asarray(mask, bool)[r0:r1, c0:c1]
+    return out

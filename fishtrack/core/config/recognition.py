@@ -6,6 +6,7 @@ model refresh, scale filter): :mod:`fishtrack.tracking.recogniser`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from fishtrack.core import equations
@@ -433,8 +434,10 @@ class TrackerConfig:
     #: ... and never below this (gray levels in [0, 1]: a clean still scene has no blob).
     blob_min_residual: float = 0.02
     #: Closing kernel side as a fraction of the box side (a smooth fish's body gives
-    #: residual on its edges and texture: the pieces are joined into one blob).
-    blob_close_fraction: float = 0.1
+    #: residual on its edges and texture: the pieces are joined into one blob; 0.1, the
+    #: first value, left a slow smooth fish's outline open: no blob of its size, on the
+    #: turning ellipse of tests/test_tracking_motion_blob.py and seed 0 of the presets).
+    blob_close_fraction: float = 0.3
     #: Blobs kept per frame in the search window (fixed capacity, largest first).
     blob_capacity: int = 16
     #: Blobs are labelled in a window of this × the predicted box side plus the gate.
@@ -469,6 +472,34 @@ class TrackerConfig:
     #: Weight of the template correlation in the blob choice (score = squared distance to
     #: the prediction / gate² + squared log-area error / 2 − this × NCC).
     blob_appearance_weight: float = 0.5
+    #: On a frame followed without a chosen blob (the start, a merge, a blob refused), the
+    #: ellipse inscribed in the tracker's box stands for the fish's mask (kept out of the
+    #: background as a chosen blob's is): the first background is the first frame, fish
+    #: included, and a slow fish's unchanged interior was otherwise taken into it at once
+    #: (it never showed as a blob of its size); after a refused blob, the same (seed 0 of
+    #: ``aquarium_crossing``: the target's interior was gone from the residual a frame later).
+    blob_protect_box: bool = True
+    #: Where the background is not known (the box drawn at init: the fish is there; a pixel
+    #: taken into the background while it differed from it: a still fish), a pixel
+    #: unchanged over this many frames (and since the last) is taken even on the fish's
+    #: mask: the rock a fish uncovered, a ghost that otherwise joined the blob and kept
+    #: itself in it; a moving fish's textured interior changes over them and stays out.
+    #: 0: no such test.
+    blob_stable_lag: int = 3
+    #: While the target's blob is merged with another moving thing (a similar fish crossing),
+    #: coast on the camera-compensated motion filter for at most this many frames (1 s at
+    #: 30 Hz: two fish of a body length crossing at a body length a second) instead of
+    #: handing the box to the keypoints / figure motion / template, which drifted onto the
+    #: other fish; 0: hand over at once (as before).
+    blob_merge_coast_frames: int = 30
+    #: Fill what a blob's outline encloses (a fish is solid: a slow or smooth fish's
+    #: interior changes little frame to frame and shows as a ring of residual).
+    blob_fill_holes: bool = True
+    #: A blob under the prediction with more than this × the area of the last blob taken
+    #: is a merge too (a second fish joins at once: 1.4–2×; a turning fish or the start-up
+    #: blob grows by less a frame; 1.6 let the crossing of the two-fish scene of
+    #: tests/test_tracking_motion_blob.py through); math.inf: the side test alone (as before).
+    blob_merge_area_ratio: float = 1.4
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
@@ -493,10 +524,12 @@ class TrackerConfig:
             raise ValueError("reacquire_every must be >= 1 and min_model_keypoints >= 3")
         if not (0.0 <= self.blob_background_rate <= 1.0 and self.blob_fish_frames >= 1
                 and self.blob_capacity >= 1 and self.blob_area_ratio > 1.0 and self.blob_max_side_factor > 1.0
-                and self.blob_max_side_step > 1.0 and self.blob_tolerance_px >= 0 and 0.0 < self.blob_shape_rate <= 1.0):
+                and self.blob_max_side_step > 1.0 and self.blob_tolerance_px >= 0 and 0.0 < self.blob_shape_rate <= 1.0
+                and self.blob_stable_lag >= 0 and self.blob_merge_coast_frames >= 0):
             raise ValueError("blob settings: need 0 <= blob_background_rate <= 1, blob_fish_frames >= 1, "
                              "blob_capacity >= 1, blob_area_ratio, blob_max_side_factor and blob_max_side_step > 1, "
-                             "blob_tolerance_px >= 0 and 0 < blob_shape_rate <= 1")
+                             "blob_tolerance_px >= 0, 0 < blob_shape_rate <= 1, blob_stable_lag >= 0 and "
+                             "blob_merge_coast_frames >= 0")
         if any(s < 32 for s in self.keypoint_bucket_sides):
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
         if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
