@@ -64,6 +64,12 @@ def _sift(detector=None, **tracker_config) -> Callable[[], Any] | None:
     return lambda: SiftTracker(backend="jax", detector=detector, tracker_config=TrackerConfig(**tracker_config))
 
 
+#: The moving blob's round-12 settings (the first background without the fish, hole filling
+#: and a wider closing, merges by the area jump, coasting through a merge): judged
+#: 2026-12-21, better on the crossing presets, worse on real tracks 1, 2, 3 and 5; an option.
+BLOB_ROUND12 = dict(blob_protect_box=True, blob_stable_lag=3, blob_close_fraction=0.3, blob_fill_holes=True,
+                    blob_merge_area_ratio=1.4, blob_merge_coast_frames=30)
+
 # name -> (factory maker, colour order the tracker takes)
 TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     "MIL": (lambda: _opencv("TrackerMIL"), "bgr"),
@@ -85,6 +91,8 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     "sift_cv_k3_ground_poses": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True), "rgb"),
     # The moving-blob measurement (TrackerConfig.motion_blob, fishtrack.tracking.motion_blob).
     "sift_cv_k3_blob": (lambda: _sift("opencv", keypoint_interval=3, motion_blob=True), "rgb"),
+    # ... with round 12's start-up, merge and coasting settings (docs/tracking.md).
+    "sift_cv_k3_blob_r12": (lambda: _sift("opencv", keypoint_interval=3, motion_blob=True, **BLOB_ROUND12), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -93,7 +101,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
-            "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob")
+            "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12")
 
 
 def environment() -> dict[str, Any]:

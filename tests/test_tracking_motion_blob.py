@@ -64,6 +64,11 @@ def _step_homography(k: int) -> np.ndarray:
 
 
 CFG = TrackerConfig(motion_blob=True)
+#: The blob's round-12 settings (benchmarks/bench_tracker_baselines.py BLOB_ROUND12, off by
+#: default: judged worse on the real tracks; docs/tracking.md).
+ROUND12 = dict(blob_protect_box=True, blob_stable_lag=3, blob_close_fraction=0.3, blob_fill_holes=True,
+               blob_merge_area_ratio=1.4, blob_merge_coast_frames=30)
+CFG12 = TrackerConfig(motion_blob=True, **ROUND12)
 
 
 def _run(frames, boxes=None):
@@ -227,13 +232,14 @@ def _turning_scene(n: int):
 
 @pytest.mark.slow
 def test_tracker_box_turns_with_the_fish():
-    # The default box keeps its init aspect; with the blob it follows the turn.
+    # The default box keeps its init aspect; with the blob (round-12 settings) it follows the turn.
     from fishtrack import SiftTracker
 
     frames, boxes = _turning_scene(24)
     ious = {}
     for blob in (False, True):
-        t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(motion_blob=blob, precompile_shapes=False))
+        t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(motion_blob=blob, precompile_shapes=False,
+                                                                        **(ROUND12 if blob else {})))
         t.init(frames[0], boxes[0])
         got = []
         for k in range(1, len(frames)):
@@ -252,7 +258,7 @@ def _slow_patch_run(protect: bool, n: int = 9):
     frames, boxes = _scene(n, lambda k: (60 + int(round(2.4 * k)), 70))
     x, y, w, h = boxes[0].astype(int)
     unknown = (np.ones((h, w), bool), (x, y)) if protect else None
-    cfg = CFG if protect else dataclasses.replace(CFG, blob_stable_lag=0)
+    cfg = CFG12 if protect else CFG
     bg = MotionBackground(frames[0], cfg, unknown=unknown)
     res = None
     for k in range(1, n):
@@ -333,7 +339,7 @@ def test_a_similar_fish_crossing_does_not_take_the_track():
     inside = {}
     for coast in (0, 30):
         t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(
-            motion_blob=True, blob_merge_coast_frames=coast, precompile_shapes=False))
+            motion_blob=True, precompile_shapes=False, **{**ROUND12, "blob_merge_coast_frames": coast}))
         t.init(frames[0], boxes[0])
         got = []
         for k in range(1, len(frames)):
@@ -345,3 +351,16 @@ def test_a_similar_fish_crossing_does_not_take_the_track():
     assert inside[30].mean() >= 0.95 and inside[30][-10:].all(), inside[30]
     # Handed to the keypoints / figure motion / template at the merge, the box stays behind.
     assert inside[0][-10:].mean() <= 0.5, inside[0]
+
+
+def test_an_area_jump_against_the_last_blob_is_a_merge():
+    # A blob no longer than 1.6 box sides but with twice the last blob's area: two fish.
+    blobs = moving_blobs(_residual_with([(30, 50, 30, 24)]), 0.1, (0, 0, W, H), 1, 4)
+    assert blobs.areas[0] == 720
+    args = ((44.5, 61.5), (30, 24), 30.0, 700.0)
+    plain = choose_blob(blobs, *args, CFG12)
+    assert plain.index == 0  # no reference yet: the side test alone
+    c = choose_blob(blobs, *args, CFG12, fish_area=360.0)
+    assert c.index == -1 and c.ambiguous and "merged" in c.reason
+    assert choose_blob(blobs, *args, CFG12, fish_area=600.0).index == 0  # 1.2×: not a merge
+    assert choose_blob(blobs, *args, CFG, fish_area=360.0).index == 0  # the default (math.inf): off

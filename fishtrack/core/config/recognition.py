@@ -434,10 +434,11 @@ class TrackerConfig:
     #: ... and never below this (gray levels in [0, 1]: a clean still scene has no blob).
     blob_min_residual: float = 0.02
     #: Closing kernel side as a fraction of the box side (a smooth fish's body gives
-    #: residual on its edges and texture: the pieces are joined into one blob; 0.1, the
-    #: first value, left a slow smooth fish's outline open: no blob of its size, on the
-    #: turning ellipse of tests/test_tracking_motion_blob.py and seed 0 of the presets).
-    blob_close_fraction: float = 0.3
+    #: residual on its edges and texture: the pieces are joined into one blob). 0.3 joins
+    #: a slow smooth fish's open outline (the turning ellipse of
+    #: tests/test_tracking_motion_blob.py, seed 0 of the presets) and is part of the
+    #: round-12 settings (docs/tracking.md), judged worse on real tracks 1, 2, 3, 5: 0.1 kept.
+    blob_close_fraction: float = 0.1
     #: Blobs kept per frame in the search window (fixed capacity, largest first).
     blob_capacity: int = 16
     #: Blobs are labelled in a window of this × the predicted box side plus the gate.
@@ -478,28 +479,31 @@ class TrackerConfig:
     #: included, and a slow fish's unchanged interior was otherwise taken into it at once
     #: (it never showed as a blob of its size); after a refused blob, the same (seed 0 of
     #: ``aquarium_crossing``: the target's interior was gone from the residual a frame later).
-    blob_protect_box: bool = True
+    #: Off by default: the round-12 settings with it were judged worse on the real tracks.
+    blob_protect_box: bool = False
     #: Where the background is not known (the box drawn at init: the fish is there; a pixel
     #: taken into the background while it differed from it: a still fish), a pixel
     #: unchanged over this many frames (and since the last) is taken even on the fish's
     #: mask: the rock a fish uncovered, a ghost that otherwise joined the blob and kept
     #: itself in it; a moving fish's textured interior changes over them and stays out.
-    #: 0: no such test.
-    blob_stable_lag: int = 3
+    #: 0: no such test (the default, as before; 3 in the round-12 settings).
+    blob_stable_lag: int = 0
     #: While the target's blob is merged with another moving thing (a similar fish crossing),
     #: coast on the camera-compensated motion filter for at most this many frames (1 s at
     #: 30 Hz: two fish of a body length crossing at a body length a second) instead of
     #: handing the box to the keypoints / figure motion / template, which drifted onto the
-    #: other fish; 0: hand over at once (as before).
-    blob_merge_coast_frames: int = 30
+    #: other fish; 0: hand over at once (the default, as before; 30 in the round-12 settings).
+    blob_merge_coast_frames: int = 0
     #: Fill what a blob's outline encloses (a fish is solid: a slow or smooth fish's
-    #: interior changes little frame to frame and shows as a ring of residual).
-    blob_fill_holes: bool = True
+    #: interior changes little frame to frame and shows as a ring of residual). Off by
+    #: default (as before; on in the round-12 settings).
+    blob_fill_holes: bool = False
     #: A blob under the prediction with more than this × the area of the last blob taken
     #: is a merge too (a second fish joins at once: 1.4–2×; a turning fish or the start-up
     #: blob grows by less a frame; 1.6 let the crossing of the two-fish scene of
-    #: tests/test_tracking_motion_blob.py through); math.inf: the side test alone (as before).
-    blob_merge_area_ratio: float = 1.4
+    #: tests/test_tracking_motion_blob.py through; 1.4 in the round-12 settings); math.inf:
+    #: the side test alone (the default, as before).
+    blob_merge_area_ratio: float = math.inf
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
