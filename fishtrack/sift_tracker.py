@@ -514,8 +514,10 @@ class SiftTracker:
         if conf < tc.lost_confidence:
             return self._lose(f"confidence {conf:.2f} < {tc.lost_confidence}", measured=conf)
         if meas["source"] == "coast":
-            # No measurement: the prediction stands, the models are not refreshed.
-            return self._found(meas["box"], "tracking")
+            # No measurement: the prediction's centre stands, the box keeps its last size,
+            # the models are not refreshed.
+            f.hold_width(float(self._box[2]))
+            return self._found(_box_at(meas["centre"], f.size), "tracking")
         f.update_position(meas["centre"], meas["meas_sd"])
         box = meas["box"]
         if not tc.box_size_from_filter:

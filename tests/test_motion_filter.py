@@ -54,3 +54,14 @@ def test_reset_keeps_the_size_covariance_positive_semidefinite():
         f.update_log_width(math.log(50.0 + i % 4), 1e-6 if i % 2 else 1e-2)
         assert np.linalg.eigvalsh(f.sp).min() >= -1e-15
         assert f.log_size_var >= 0.0
+
+
+def test_hold_width_keeps_the_size_and_stops_its_growth():
+    f = FishMotionFilter((50.0, 50.0), (40.0, 20.0), velocity_sd=1.0, velocity_noise=0.1)
+    f.s[1] = 0.08  # growing 8 % a frame (log rate), as a coasting box did
+    f.predict(None)
+    assert f.size[0] > 43.0
+    f.hold_width(44.0)
+    for _ in range(20):
+        f.predict(None)
+    assert math.isclose(f.size[0], 44.0, rel_tol=1e-9)

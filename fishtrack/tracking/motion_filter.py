@@ -126,6 +126,13 @@ class FishMotionFilter:
         if width > 0 and math.isfinite(width):
             self.s[0] = math.log(float(width))
 
+    def hold_width(self, width: float) -> None:
+        """Keep the box at ``width`` and stop its growth (a box coasting through a merge
+        measures no size: the rate extrapolated over 20 frames grew it 8 % a frame, from
+        107 to 457 px, on real track 3)."""
+        if width > 0 and math.isfinite(width):
+            self.s = np.array([math.log(float(width)), 0.0])
+
     def update_aspect(self, aspect: float, rate: float) -> None:
         """Move the box's aspect (h / w) towards a measured one by ``rate`` in log (a
         turning fish's box changes shape; 1: take it)."""
