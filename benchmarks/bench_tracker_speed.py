@@ -75,6 +75,14 @@ BUDGETS: dict[str, dict[str, Any]] = {
     "sift_cv_window384": dict(window_sides=(96, 128, 192, 256, 384)),
     "sift_cv_slow_lost": dict(reacquire_slow_after=30, reacquire_slow_every=6),
     "sift_cv_k4": dict(keypoint_interval=4),
+    # The default itself, judged in the same run as the variants (same code, same sitting).
+    "sift_cv_default": dict(),
+    # The whole-frame template search at the frame's resolution, then the best 8 peaks
+    # refined at the template's (appearance.distinct_match).
+    "sift_cv_c2f": dict(template_search="coarse_to_fine"),
+    # The search window's margin around the fish at most 96 px (48 a side) before the
+    # prediction's uncertainty: a 200-px fish searched in 384 px, not 512 (track 1).
+    "sift_cv_margin96": dict(window_max_margin=96.0),
 }
 BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
 

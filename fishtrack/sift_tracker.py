@@ -323,7 +323,7 @@ class SiftTracker:
         self._prepare_shapes(gray.shape)
         stretched = self._stretch(gray)
         side = max(b[2], b[3])
-        win = self._detector.plan((cx, cy), tc.window_factor * side)
+        win = self._detector.plan((cx, cy), self._detector.required_side(side))
         kps = self._detector.window(stretched, win)
         model = self._model_from(kps, b, None, point)
         appearance = AppearanceModel(gray, b, tc)
@@ -480,7 +480,7 @@ class SiftTracker:
                 meas, keypoint_frame = None, True
         kps = ground = None
         if keypoint_frame:
-            win = self._detector.plan(pred, tc.window_factor * side + reach)
+            win = self._detector.plan(pred, self._detector.required_side(side, reach))
             kps = self._detector.window(stretched, win)
             # Figure and ground: keypoints moving with the camera are not the fish; they
             # take no part in recognising it nor in its model.

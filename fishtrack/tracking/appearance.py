@@ -148,6 +148,46 @@ class AppearanceModel:
                                     mask=self.mask)[0, 0])
         return v if math.isfinite(v) and abs(v) <= 1.0 + 1e-4 else -1.0
 
+    def _scored_map(self, gray: np.ndarray, template: np.ndarray, mask: np.ndarray, f: float, bw: float,
+                    bh: float, rel: float, window, prior_centre, prior_sd: float):
+        """The masked NCC of ``template`` over the region of boxes (``bw``, ``bh``) × ``rel``
+        centred in ``window``, the frame scaled by ``f`` (frame → template pixels).
+
+        Returns (ncc, score, cx, cy): the (R, C) correlation and score maps and the box
+        centre of each map column (cx, (C,)) and row (cy, (R,)) in frame pixels — 1-D, as
+        the centre of a placement depends on its column or row alone."""
+        import cv2
+
+        cfg = self.config
+        wx, wy, ww, wh = (float(v) for v in window)
+        th, tw = template.shape
+        # Region of the frame holding every box whose centre lies in the window.
+        rx0 = int(math.floor(wx - bw * rel / 2))
+        ry0 = int(math.floor(wy - bh * rel / 2))
+        rw = int(math.ceil(ww + bw * rel)) + 1
+        rh = int(math.ceil(wh + bh * rel)) + 1
+        region = crop(gray, rx0, ry0, rw, rh)
+        small = cv2.resize(region, (max(tw + 1, int(round(rw * f))), max(th + 1, int(round(rh * f)))),
+                           interpolation=cv2.INTER_AREA)
+        ncc = cv2.matchTemplate(small, template, cv2.TM_CCOEFF_NORMED, mask=mask)
+        # Masked NCC over a near-flat patch (the replicated border outside the frame)
+        # is numerically meaningless, up to |ncc| > 1: no match there.
+        ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+        ncc[np.abs(ncc) > 1.0 + 1e-4] = -1.0
+        fx, fy = small.shape[1] / rw, small.shape[0] / rh  # actual scale after rounding
+        # Centre of the template placed at column / row (xs, ys), in frame pixels.
+        cx = rx0 + (np.arange(ncc.shape[1]) + tw / 2) / fx - 0.5
+        cy = ry0 + (np.arange(ncc.shape[0]) + th / 2) / fy - 0.5
+        score = ncc.copy()
+        # The fish's centre lies in the frame (outside it, the frame's replicated edge).
+        hh, ww_ = gray.shape
+        score[:, (cx < -0.5) | (cx > ww_ - 0.5)] = -np.inf
+        score[(cy < -0.5) | (cy > hh - 0.5), :] = -np.inf
+        if prior_centre is not None and math.isfinite(prior_sd):
+            d2 = ((cx[None, :] - prior_centre[0]) ** 2 + (cy[:, None] - prior_centre[1]) ** 2) / max(prior_sd, 1.0) ** 2
+            score = score - cfg.prior_weight * d2 / 2
+        return ncc, score, cx, cy
+
     def match(self, gray: np.ndarray, size, window, prior_centre=None, prior_sd: float = math.inf,
               _runner_up: list | None = None) -> AppearanceMatch:
         """Best match of the template, box size ``size`` (w, h), centre inside ``window``.
@@ -162,47 +202,21 @@ class AppearanceModel:
             prior_centre: predicted (x, y) centre; with ``prior_sd`` the motion prior.
             prior_sd: the prediction's standard deviation, pixels.
         """
-        import cv2
-
         cfg = self.config
         bw, bh = (float(v) for v in size)
-        wx, wy, ww, wh = (float(v) for v in window)
         runner_up = _runner_up
         best = None
         for rel in _SCALES:
             f = cfg.template_side / (max(bw, bh) * rel)  # frame → template pixels
-            # Region of the frame holding every box whose centre lies in the window.
-            rx0 = int(math.floor(wx - bw * rel / 2))
-            ry0 = int(math.floor(wy - bh * rel / 2))
-            rw = int(math.ceil(ww + bw * rel)) + 1
-            rh = int(math.ceil(wh + bh * rel)) + 1
-            region = crop(gray, rx0, ry0, rw, rh)
-            small = cv2.resize(region, (max(self.shape[1] + 1, int(round(rw * f))),
-                                        max(self.shape[0] + 1, int(round(rh * f)))), interpolation=cv2.INTER_AREA)
-            ncc = cv2.matchTemplate(small, self.template, cv2.TM_CCOEFF_NORMED, mask=self.mask)
-            # Masked NCC over a near-flat patch (the replicated border outside the frame)
-            # is numerically meaningless, up to |ncc| > 1: no match there.
-            ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
-            ncc[np.abs(ncc) > 1.0 + 1e-4] = -1.0
-            fx, fy = small.shape[1] / rw, small.shape[0] / rh  # actual scale after rounding
-            th, tw = self.shape
-            ys, xs = np.mgrid[0:ncc.shape[0], 0:ncc.shape[1]]
-            # Centre of the template placed at (xs, ys), in frame pixels.
-            cx = rx0 + (xs + tw / 2) / fx - 0.5
-            cy = ry0 + (ys + th / 2) / fy - 0.5
-            score = ncc.copy()
-            # The fish's centre lies in the frame (outside it, the frame's replicated edge).
-            hh, ww = gray.shape
-            score[(cx < -0.5) | (cx > ww - 0.5) | (cy < -0.5) | (cy > hh - 0.5)] = -np.inf
-            if prior_centre is not None and math.isfinite(prior_sd):
-                d2 = ((cx - prior_centre[0]) ** 2 + (cy - prior_centre[1]) ** 2) / max(prior_sd, 1.0) ** 2
-                score = score - cfg.prior_weight * d2 / 2
+            ncc, score, cx, cy = self._scored_map(gray, self.template, self.mask, f, bw, bh, rel, window,
+                                                  prior_centre, prior_sd)
             k = int(np.argmax(score))
             iy, ix = divmod(k, score.shape[1])
-            cand = AppearanceMatch(np.array([cx[iy, ix], cy[iy, ix]]), rel, float(ncc[iy, ix]), float(score[iy, ix]))
+            cand = AppearanceMatch(np.array([cx[ix], cy[iy]]), rel, float(ncc[iy, ix]), float(score[iy, ix]))
             if runner_up is not None:
                 # The best correlation farther than one box from this peak (another fish).
-                far = (cx - cand.centre[0]) ** 2 + (cy - cand.centre[1]) ** 2 > (max(bw, bh) * rel) ** 2
+                far = ((cx[None, :] - cand.centre[0]) ** 2 + (cy[:, None] - cand.centre[1]) ** 2
+                       > (max(bw, bh) * rel) ** 2)
                 runner_up.append((cand.score, float(ncc[far].max()) if far.any() else -1.0))
             if best is None or cand.score > best.score:
                 best = cand
@@ -211,9 +225,59 @@ class AppearanceModel:
     def distinct_match(self, gray: np.ndarray, size) -> tuple[AppearanceMatch, float]:
         """The template's best match over the whole frame (no motion prior), and the best
         correlation at least one box away from it at the same scale: a fish whose look is
-        unique in the frame stands out from the second; among similar fish it does not."""
+        unique in the frame stands out from the second; among similar fish it does not.
+
+        ``TrackerConfig.template_search`` = "full" matches at the template's resolution
+        everywhere (a 19-px box: the frame scaled up 2.5×); "coarse_to_fine", for a box
+        smaller than the template, first at the frame's own resolution (the template
+        scaled down to the box), then refines the ``template_coarse_peaks`` best peaks
+        (each at least a box plus the refinement's reach from the others) at the
+        template's resolution within ``template_refine_fraction`` of a box side: best and
+        second are taken from those refined peaks."""
+        cfg = self.config
+        bw, bh = (float(v) for v in size)
+        side = max(bw, bh)
+        if cfg.template_search == "full" or side >= cfg.template_side:
+            return self.distinct_match_full(gray, size)
+        return self._coarse_to_fine(gray, bw, bh)
+
+    def distinct_match_full(self, gray: np.ndarray, size) -> tuple[AppearanceMatch, float]:
+        """:meth:`distinct_match` at the template's resolution over the whole frame."""
         h, w = gray.shape
         runner_up: list[tuple[float, float]] = []
         best = self.match(gray, size, (0.0, 0.0, float(w), float(h)), _runner_up=runner_up)
         second = next(r for sc, r in runner_up if sc == best.score)
         return best, second
+
+    def _coarse_to_fine(self, gray: np.ndarray, bw: float, bh: float) -> tuple[AppearanceMatch, float]:
+        import cv2
+
+        cfg = self.config
+        h, w = gray.shape
+        side = max(bw, bh)
+        s = side / cfg.template_side  # template → frame pixels (< 1)
+        th, tw = self.shape
+        shape = (max(4, int(round(th * s))), max(4, int(round(tw * s))))
+        template = cv2.resize(self.template, shape[::-1], interpolation=cv2.INTER_AREA)
+        mask = (cv2.resize(self.mask, shape[::-1], interpolation=cv2.INTER_AREA) >= 0.5).astype(np.float32)
+        if mask.sum() < 4:
+            mask = np.ones(shape, np.float32)
+        _, score, cx, cy = self._scored_map(gray, template, mask, 1.0, bw, bh, 1.0, (0.0, 0.0, float(w), float(h)),
+                                            None, math.inf)
+        reach = cfg.template_refine_fraction * side
+        suppress = (side * _SCALES[-1] + 2 * reach) ** 2
+        refined: list[AppearanceMatch] = []
+        for _ in range(cfg.template_coarse_peaks):  # a few peaks, not pixels
+            k = int(np.argmax(score))
+            iy, ix = divmod(k, score.shape[1])
+            if not math.isfinite(score[iy, ix]):
+                break
+            px, py = float(cx[ix]), float(cy[iy])
+            refined.append(self.match(gray, (bw, bh), (px - reach, py - reach, 2 * reach, 2 * reach)))
+            score[((cx[None, :] - px) ** 2 + (cy[:, None] - py) ** 2) <= suppress] = -np.inf
+        if not refined:  # no placement with its centre in the frame at the coarse scale
+            return self.distinct_match_full(gray, (bw, bh))
+        best = max(refined, key=lambda m: m.score)
+        far = [m.ncc for m in refined
+               if float(np.sum((m.centre - best.centre) ** 2)) > (side * best.scale) ** 2]
+        return best, max(far, default=-1.0)

@@ -140,6 +140,12 @@ class WindowDetector:
         """Keypoint capacity of a crop of ``side`` (full density: proportional to area)."""
         return max(64, int(math.ceil(side * side / 1000.0 * self.config.window_keypoints_per_kpx / 32.0)) * 32)
 
+    def required_side(self, box_side: float, reach: float = 0.0) -> float:
+        """The square to search around the prediction for a fish of ``box_side``: its box
+        grown by ``window_factor`` (margin capped at ``window_max_margin``) plus ``reach``."""
+        cfg = self.config
+        return min(cfg.window_factor * box_side, box_side + cfg.window_max_margin) + reach
+
     def plan(self, centre, required_side: float) -> SearchWindow:
         """The crop that covers a square of ``required_side`` around ``centre``."""
         sides = self.config.window_sides

@@ -470,6 +470,30 @@ class TrackerConfig:
     #: the prediction / gate² + squared log-area error / 2 − this × NCC).
     blob_appearance_weight: float = 0.5
 
+    # ---- the whole-frame template search's budget (speed; appearance.distinct_match)
+    #: "full": the template matched over the whole frame at the template's resolution
+    #: (the frame scaled by template side / box side: 2.5× to 1600×900 for a 19-px box,
+    #: 0.84 CPU-s a search); "coarse_to_fine": for a box smaller than the template, first
+    #: at the frame's own resolution (the template scaled down to the box), then the best
+    #: peaks refined at the template's resolution (outputs differ: judged, docs/tracking.md).
+    template_search: str = "full"
+    #: Coarse peaks refined (each at least a box plus twice the refinement's reach from the
+    #: others): the best and the runner-up one box away come from them; the presets cross
+    #: at most 5 similar fish, so 8 leaves room for the background's best blobs.
+    template_coarse_peaks: int = 8
+    #: Reach of a coarse peak's refinement, fraction of the box side: the coarse map's
+    #: pixel is a frame pixel, and a coarse and a fine peak of the same fish lie within a
+    #: pixel or two of each other (0.25 of a 19-px box: ±4.75 px).
+    template_refine_fraction: float = 0.25
+    #: The search window's margin around the fish (both sides together, before the
+    #: prediction's uncertainty) is at most this many pixels: side = min(``window_factor``
+    #: × box side, box side + this) + the uncertainty's reach. A fish moves a smaller
+    #: fraction of its length per frame the larger it looks, so a 200-px fish needs no
+    #: 500-px window (SIFT's cost grows with the window's area: real track 1, boxes
+    #: 131–222 px, spent 44 % of its time in SIFT on 384–512-px windows). inf (default):
+    #: ``window_factor`` alone. Unlike downsampling the window, the fish keeps its pixels.
+    window_max_margin: float = float("inf")
+
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
@@ -499,6 +523,13 @@ class TrackerConfig:
                              "blob_tolerance_px >= 0 and 0 < blob_shape_rate <= 1")
         if any(s < 32 for s in self.keypoint_bucket_sides):
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
+        if not self.window_max_margin > 0:
+            raise ValueError(f"window_max_margin must be > 0 pixels (inf: none), got {self.window_max_margin}")
+        if self.template_search not in ("full", "coarse_to_fine") or self.template_coarse_peaks < 1 \
+                or not self.template_refine_fraction > 0:
+            raise ValueError(f"template_search must be 'full' or 'coarse_to_fine', template_coarse_peaks >= 1 and "
+                             f"template_refine_fraction > 0, got {self.template_search!r}, "
+                             f"{self.template_coarse_peaks}, {self.template_refine_fraction}")
         if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
             raise ValueError(f"reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got "
                              f"{self.reacquire_slow_after}, {self.reacquire_slow_every}")
