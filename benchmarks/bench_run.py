@@ -138,6 +138,17 @@ def cached_dive(cache: pathlib.Path, seconds: float) -> pathlib.Path:
     return folder
 
 
+def _evaluation(out: pathlib.Path) -> dict:
+    """The run's evaluation against the dive's truth (``summary.json``), its key figures."""
+    try:
+        ev = json.loads((out / "summary.json").read_text()).get("evaluation") or {}
+    except (OSError, ValueError):
+        return {}
+    keep = ("eligible_frames", "detection_rate", "false_positive_rate", "position_err_px_median",
+            "position_err_px_p90", "bearing_rad_rmse", "range_m_rmse")
+    return {"evaluation": {k: ev[k] for k in keep if k in ev}}
+
+
 def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
     frames, perception = 0, 0.0
     stages: dict[str, float] = {}
@@ -171,9 +182,10 @@ def main() -> int:
     ap.add_argument("--warmup-seconds", type=float, default=10.0,
                     help="length of the untimed warm-up dive of the length series")
     ap.add_argument("--ab-base", type=pathlib.Path, metavar="CHECKOUT",
-                    help="instead of the cases: an interleaved A/B of the gabor length series "
-                         "(--lengths) between CHECKOUT (another commit's source tree) and this "
-                         "one, --ab-repeats times each, A, B, A, B …; writes run_ab.json")
+                    help="instead of the cases: an interleaved A/B of the length series "
+                         "(--lengths, --methods) between CHECKOUT (another commit's source tree) "
+                         "and this one, --ab-repeats times each, A, B, A, B …; writes run_ab.json "
+                         "(run_ab_sift.json when --methods sift), the truth's evaluation with each run")
     ap.add_argument("--ab-repeats", type=int, default=2)
     ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
                     "machine: under load")
@@ -235,44 +247,50 @@ def main() -> int:
         save()
 
     def ab_series() -> None:
-        """Interleaved A/B of whole ``fishtrack run --method gabor`` processes: the base
+        """Interleaved A/B of whole ``fishtrack run`` processes (``--methods``): the base
         checkout and this one alternate on each dive, each with its own warm compile cache;
-        per run the wall time, the process's CPU time and the steady perception rate."""
+        per run the wall time, the process's CPU time, the steady perception rate and the
+        evaluation against the dive's truth (frames tracked, image-position error)."""
         import statistics
 
         trees = {"base": args.ab_base.resolve(), "this": REPO}
         caches = {k: work / f"cache_{k}" for k in trees}
         lengths = [float(x) for x in args.lengths.split(",") if x.strip()]
+        methods = [m for m in args.methods.split(",") if m.strip()]
         runs: dict[str, dict[str, list]] = {}
         for k, tree in trees.items():  # untimed: each checkout's programs into its cache
-            out = work / f"ab_warm_{k}"
-            run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
-                          str(out)], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
-            shutil.rmtree(out, ignore_errors=True)
+            for method in methods:
+                out = work / f"ab_warm_{k}"
+                run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
+                              str(out), "--method", method], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                shutil.rmtree(out, ignore_errors=True)
         for seconds in lengths:
             dive = cached_dive(args.dive_cache, seconds)
-            for rep in range(args.ab_repeats):
-                for k, tree in trees.items():
-                    out = work / f"ab_{k}_{seconds:g}"
-                    r = run_cli_live([str(dive), "--out", str(out)],
-                                     {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
-                    row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
-                           {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
-                            "rtf_end_to_end": round(seconds / r["wall_s"], 3),
-                            "load_average": round(os.getloadavg()[0], 1),
-                            **split_live(r, 30.0)})
-                    runs.setdefault(f"{seconds:g}s", {}).setdefault(k, []).append(row)
-                    print(f"{seconds:g}s", k, rep, row, flush=True)
-                    shutil.rmtree(out, ignore_errors=True)
+            for method in methods:
+                for rep in range(args.ab_repeats):
+                    for k, tree in trees.items():
+                        out = work / f"ab_{k}_{seconds:g}"
+                        r = run_cli_live([str(dive), "--out", str(out), "--method", method],
+                                         {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                        row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
+                               {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
+                                "rtf_end_to_end": round(seconds / r["wall_s"], 3),
+                                "load_average": round(os.getloadavg()[0], 1),
+                                **split_live(r, 30.0), **_evaluation(out)})
+                        key = f"{seconds:g}s" if methods == ["gabor"] else f"{method}_{seconds:g}s"
+                        runs.setdefault(key, {}).setdefault(k, []).append(row)
+                        print(key, k, rep, row, flush=True)
+                        shutil.rmtree(out, ignore_errors=True)
         summary = {}
         for length, by in runs.items():
-            med = {k: {f: statistics.median(r[f] for r in rows if f in r)
-                       for f in ("wall_s", "cpu_s", "rtf_end_to_end", "steady_fps")}
+            med = {k: {f: statistics.median(r[f] for r in rows if r.get(f) is not None)
+                       for f in ("wall_s", "cpu_s", "rtf_end_to_end", "steady_fps")
+                       if any(r.get(f) is not None for r in rows)}
                    for k, rows in by.items()}
             summary[length] = {"median": med,
                                "cpu_ratio_base_over_this": round(med["base"]["cpu_s"] / med["this"]["cpu_s"], 3)}
-        write_result("run_ab", {"note": args.note, "base": str(args.ab_base), "runs": runs,
-                                "summary": summary})
+        write_result("run_ab" if methods == ["gabor"] else "run_ab_" + "_".join(methods),
+                     {"note": args.note, "base": str(args.ab_base), "runs": runs, "summary": summary})
 
     try:
         if args.ab_base is not None:

@@ -177,6 +177,15 @@ def sift_observations(cols: dict[str, np.ndarray], first_frame: int, n_before: i
     return out
 
 
+#: The SIFT stage's window detector (``SiftTracker(detector=...)``): OpenCV's SIFT on the
+#: host, as the tracker's own benchmarks and real-track figures use, not the backend's JAX
+#: SIFT (``None``), whose every window side compiles on first need (~20 CPU-s each; a
+#: 10 s recording was mostly that) and which ran slower per frame (real track 3: 8.7
+#: against 12.4 updates per CPU-s). Judged on synthetic dives against their truth
+#: (docs/batch.md, "The SIFT stage at 320×240"). The resumable run builds its tracker so too.
+RUN_SIFT_DETECTOR = "opencv"
+
+
 def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progress: bool,
                 problems: list[str], init_point=None,
                 confidence_config=None) -> dict[str, np.ndarray]:
@@ -185,7 +194,7 @@ def _sift_stage(dive: Dive, backend: str, batch_size: int, init_box, show_progre
     init_box, init_point, init_frame = sift_start(dive, init_box, init_point)
     t0 = time.perf_counter()
     result = track_sift(dive.frames(batch_size, start=init_frame), init_box, backend=backend,
-                        batch_size=batch_size, fps=dive.metadata.fps, init_point=init_point)
+                        detector=RUN_SIFT_DETECTOR, batch_size=batch_size, fps=dive.metadata.fps, init_point=init_point)
     elapsed = time.perf_counter() - t0
     out = sift_observations(result.columns, 0, init_frame, confidence_config)
     problems.extend(result.problems)

@@ -281,11 +281,18 @@ def _sift_chunks(dive, store: ChunkStore, kw: dict[str, Any], batch: int, chunk:
         t0 = time.perf_counter()
         n_before = max(0, min(stop, init_frame) - first)
         cols = {name: np.zeros(0) for name in sift_chunks.TRACK_COLUMNS}
+        stepped = 0
+
+        def on_frames(m: int) -> None:  # progress per batch of updates, not per chunk
+            nonlocal stepped
+            stepped += m
+            emit("frames", done=frames_done + n_before + stepped, total=n)
+
         if first + n_before < stop:
             cols = sift_chunks.step_frames(
                 progress, prefetch(dive.frames(batch, start=first + n_before, stop=stop),
                                    bcfg.prefetch_batches),
-                init_box, init_point, problems)
+                init_box, init_point, problems, on_frames)
         obs = sift_observations(cols, first, n_before, kw.get("confidence_config"))
         t_compute += time.perf_counter() - t0
         rows = len(obs["frame"])

@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import pathlib
 import pickle
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -29,22 +29,43 @@ from . import atomic
 from .. import sift_tracker
 from ..sift_tracker import TRACK_COLUMNS, SiftProgress
 
-__all__ = ["SiftProgress", "new_progress", "step_frames", "save_state", "load_state",
+__all__ = ["SiftProgress", "new_progress", "step_frames", "reporting_batches", "save_state", "load_state",
            "TRACK_COLUMNS"]
 
 
-def new_progress(backend: str) -> SiftProgress:
-    """A fresh tracker, built as :func:`~fishtrack.sift_tracker.track_sift` builds its own."""
-    return SiftProgress(sift_tracker.SiftTracker(backend, None, color="rgb", tracker_config=None, detector=None,
+def new_progress(backend: str, detector: str | None = None) -> SiftProgress:
+    """A fresh tracker, built as ``fishtrack.track(method="sift")`` builds its own
+    (``track_sift`` with :data:`fishtrack.tracker.RUN_SIFT_DETECTOR`); *detector* None: that
+    one, ``"jax"``: the backend's SIFT (the detector of states saved before it changed)."""
+    from ..tracker import RUN_SIFT_DETECTOR
+
+    chosen = RUN_SIFT_DETECTOR if detector is None else (None if detector == "jax" else detector)
+    return SiftProgress(sift_tracker.SiftTracker(backend, None, color="rgb", tracker_config=None, detector=chosen,
                                                  max_keypoints=sift_tracker.DEFAULT_MAX_KEYPOINTS))
 
 
 def step_frames(progress: SiftProgress, batches: Iterable, init_box, init_point,
-                problems: list[str]) -> dict[str, np.ndarray]:
+                problems: list[str], on_frames: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
     """Step the tracker through *batches* (``Dive.frames``' ``FrameBatch``es): the rows of
-    :func:`fishtrack.sift_tracker.step_frames`, the same loop ``track_sift`` runs."""
-    return sift_tracker.step_frames(progress, ((fb.times, fb.frames, fb.ok) for fb in batches),
-                                    init_box, init_point, problems)
+    :func:`fishtrack.sift_tracker.step_frames`, the same loop ``track_sift`` runs.
+    *on_frames(m)* is called as each batch's *m* frames have been stepped (progress per
+    batch of updates, not per stored chunk)."""
+    return sift_tracker.step_frames(progress, reporting_batches(batches, on_frames), init_box, init_point,
+                                    problems)
+
+
+def reporting_batches(batches: Iterable, on_frames: Callable[[int], None] | None):
+    """(times, frames, ok) of each ``FrameBatch``, calling *on_frames(m)* with a batch's
+    frame count once its consumer asks for the next batch (or the batches end): the
+    consumer has then stepped every frame of it."""
+    pending = 0
+    for fb in batches:
+        if pending and on_frames is not None:
+            on_frames(pending)
+        pending = len(fb.frames)
+        yield fb.times, fb.frames, fb.ok
+    if pending and on_frames is not None:
+        on_frames(pending)
 
 
 #: The tracker's attributes that hold the backend's ops (stateless, not picklable: the JAX
@@ -52,11 +73,17 @@ def step_frames(progress: SiftProgress, batches: Iterable, init_box, init_point,
 REBUILT_ATTRIBUTES = ("_detector", "_recogniser")
 
 
+def _detector_name() -> str:
+    from ..tracker import RUN_SIFT_DETECTOR
+
+    return "jax" if RUN_SIFT_DETECTOR is None else RUN_SIFT_DETECTOR
+
+
 def save_state(path: pathlib.Path, progress: SiftProgress) -> str:
     """Pickle *progress* to *path* (write-then-rename); returns its SHA-256 (hex)."""
     tracker = {k: v for k, v in vars(progress.tracker).items() if k not in REBUILT_ATTRIBUTES}
     blob = pickle.dumps({"tracker": tracker, "backend": progress.tracker.backend,
-                         "index": progress.index, "started": progress.started},
+                         "detector": _detector_name(), "index": progress.index, "started": progress.started},
                         protocol=pickle.HIGHEST_PROTOCOL)
     atomic.write_bytes(path, blob)
     return hashlib.sha256(blob).hexdigest()
@@ -72,7 +99,8 @@ def load_state(path: pathlib.Path, sha256: str) -> SiftProgress | None:
     if hashlib.sha256(blob).hexdigest() != sha256:
         return None
     d = pickle.loads(blob)  # our own file, checksummed in our own manifest
-    progress = new_progress(d["backend"])
+    # A state saved before the detector was recorded was made with the backend's SIFT.
+    progress = new_progress(d["backend"], d.get("detector", "jax"))
     vars(progress.tracker).update(d["tracker"])
     progress.index, progress.started = int(d["index"]), bool(d["started"])
     return progress
