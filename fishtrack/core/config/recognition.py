@@ -475,8 +475,12 @@ class TrackerConfig:
     #: (the frame scaled by template side / box side: 2.5× to 1600×900 for a 19-px box,
     #: 0.84 CPU-s a search); "coarse_to_fine": for a box smaller than the template, first
     #: at the frame's own resolution (the template scaled down to the box), then the best
-    #: peaks refined at the template's resolution (outputs differ: judged, docs/tracking.md).
-    template_search: str = "full"
+    #: peaks refined at the template's resolution (0.07 against 1.6 CPU-s a search for a
+    #: 10-px box on the real clip). Its outputs can differ from "full"'s by a pixel or
+    #: 0.01 of correlation; judged 2026-12-21 (chosen before, not tuned): every score of
+    #: the five real tracks and the presets' seeds 1, 2 equals "full"'s (docs/tracking.md,
+    #: "Speed"), so it is the default.
+    template_search: str = "coarse_to_fine"
     #: Coarse peaks refined (each at least a box plus twice the refinement's reach from the
     #: others): the best and the runner-up one box away come from them; the presets cross
     #: at most 5 similar fish, so 8 leaves room for the background's best blobs.
@@ -492,6 +496,9 @@ class TrackerConfig:
     #: 500-px window (SIFT's cost grows with the window's area: real track 1, boxes
     #: 131–222 px, spent 44 % of its time in SIFT on 384–512-px windows). inf (default):
     #: ``window_factor`` alone. Unlike downsampling the window, the fish keeps its pixels.
+    #: Judged at 96 (2026-12-21, not tuned): real track 1 0.70 → 0.95 centre inside and
+    #: seagrass_approach seed 2 0.85 → 1.00, but track 4 1.00 → 0.75 and lost said on
+    #: handheld_shake seed 1 0.24 → 0.02: not taken (an option; docs/tracking.md, "Speed").
     window_max_margin: float = float("inf")
 
     def __post_init__(self) -> None:
