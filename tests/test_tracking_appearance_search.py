@@ -1,7 +1,10 @@
 """The whole-frame template search (``AppearanceModel.match`` / ``distinct_match``).
 
 * ``match`` computes each placement's centre on 1-D column / row arrays; it must equal the
-  plain computation on ``np.mgrid`` maps (written out here) bit for bit, runner-up included;
+  plain computation on ``np.mgrid`` maps (written out here) bit for bit, runner-up included,
+  and every scale's best centre must lie in the window asked for (the search before this
+  round overwrote the window's width with the frame's inside its scale loop, so its second
+  and third scales searched to the frame's right edge);
 * ``distinct_match`` with ``template_search="coarse_to_fine"`` (the frame's own resolution,
   then the best peaks refined) must find a planted fish where it was planted (exact truth),
   say a second identical fish is as good (no margin), and agree with the full search.
@@ -90,6 +93,20 @@ def test_match_equals_the_mgrid_computation(seed, prior):
         assert np.array_equal(got.centre, ref[0]) and got.scale == ref[1]
         assert got.ncc == ref[2] and got.score == ref[3]
         assert runner == ref_runner
+
+
+def test_match_keeps_every_scale_inside_the_window():
+    """The fish lies right of the window, in the frame: no scale may find it there."""
+    first = _scene(0, [(40, 40)])
+    model = AppearanceModel(first, (40, 40, 24, 12))
+    gray = _scene(3, [(150, 60)])  # the fish's centre at x = 161.5
+    window = (10.0, 30.0, 60.0, 60.0)
+    runner: list = []
+    best = model.match(gray, (24.0, 12.0), window, _runner_up=runner)
+    assert best.ncc < 0.9 and best.centre[0] <= window[0] + window[2] + 1.0
+    assert all(sc < 0.9 for sc, _ in runner)  # every scale's best is in the window, not the fish
+    wide = model.match(gray, (24.0, 12.0), (0.0, 0.0, 200.0, 140.0))
+    assert wide.ncc > 0.9 and abs(wide.centre[0] - 161.5) <= 1.0  # the fish itself, found
 
 
 @pytest.fixture(scope="module")
