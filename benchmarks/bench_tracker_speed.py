@@ -75,14 +75,19 @@ BUDGETS: dict[str, dict[str, Any]] = {
     "sift_cv_window384": dict(window_sides=(96, 128, 192, 256, 384)),
     "sift_cv_slow_lost": dict(reacquire_slow_after=30, reacquire_slow_every=6),
     "sift_cv_k4": dict(keypoint_interval=4),
-    # The default itself, judged in the same run as the variants (same code, same sitting).
+    # The default itself (main's windowed template search, the whole-frame search coarse to
+    # fine), judged in the same job as main's default (sift_cv_slow_lost in main's tree).
     "sift_cv_default": dict(),
-    # The whole-frame template search at the frame's resolution, then the best 8 peaks
-    # refined at the template's (appearance.distinct_match).
-    "sift_cv_c2f": dict(template_search="coarse_to_fine"),
-    # The search window's margin around the fish at most 96 px (48 a side) before the
-    # prediction's uncertainty: a 200-px fish searched in 384 px, not 512 (track 1).
-    "sift_cv_margin96": dict(window_max_margin=96.0),
+    # Judged in one job on commit ad7c34f, where every scale of the windowed template search
+    # kept to its window (template_window_exact=True; main's search reached the frame's
+    # right edge): that search alone, with the whole-frame search coarse to fine (the best 8
+    # peaks refined at the template's resolution), with the search window's margin around
+    # the fish at most 96 px (48 a side: a 200-px fish searched in 384 px, not 512), and
+    # with keypoint_interval 4.
+    "sift_cv_exact_full": dict(template_window_exact=True, template_search="full"),
+    "sift_cv_exact_c2f": dict(template_window_exact=True),
+    "sift_cv_exact_margin96": dict(template_window_exact=True, template_search="full", window_max_margin=96.0),
+    "sift_cv_exact_k4": dict(template_window_exact=True, template_search="full", keypoint_interval=4),
 }
 BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
 

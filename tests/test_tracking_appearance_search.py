@@ -1,10 +1,10 @@
 """The whole-frame template search (``AppearanceModel.match`` / ``distinct_match``).
 
-* ``match`` computes each placement's centre on 1-D column / row arrays; it must equal the
-  plain computation on ``np.mgrid`` maps (written out here) bit for bit, runner-up included,
-  and every scale's best centre must lie in the window asked for (the search before this
-  round overwrote the window's width with the frame's inside its scale loop, so its second
-  and third scales searched to the frame's right edge);
+* ``match`` computes each placement's centre on 1-D column / row arrays; it must equal
+  main's plain computation on ``np.mgrid`` maps (written out here) bit for bit, runner-up
+  included — main's loop overwrote the window's width with the frame's, so its second and
+  third scales searched to the frame's right edge, which stays the default — and with
+  ``template_window_exact`` every scale's best centre must lie in the window asked for;
 * ``distinct_match`` with ``template_search="coarse_to_fine"`` (the frame's own resolution,
   then the best peaks refined) must find a planted fish where it was planted (exact truth),
   say a second identical fish is as good (no margin), and agree with the full search.
@@ -24,9 +24,11 @@ from fishtrack.tracking.appearance import _SCALES, AppearanceModel, crop
 cv2 = pytest.importorskip("cv2")
 
 
-def _reference_match(model: AppearanceModel, gray, size, window, prior_centre=None, prior_sd=math.inf):
-    """The search as written before: centres on full ``np.mgrid`` maps; returns the best
-    (centre, scale, ncc, score) and each scale's (score, far-away best ncc)."""
+def _reference_match(model: AppearanceModel, gray, size, window, prior_centre=None, prior_sd=math.inf,
+                     exact: bool = False):
+    """The search as main wrote it: centres on full ``np.mgrid`` maps, and (``exact`` False)
+    the window's width overwritten by the frame's after the first scale, as main's loop did;
+    returns the best (centre, scale, ncc, score) and each scale's (score, far-away best ncc)."""
     cfg = model.config
     bw, bh = (float(v) for v in size)
     wx, wy, ww, wh = (float(v) for v in window)
@@ -47,6 +49,8 @@ def _reference_match(model: AppearanceModel, gray, size, window, prior_centre=No
         cx, cy = rx0 + (xs + tw / 2) / fx - 0.5, ry0 + (ys + th / 2) / fy - 0.5
         score = ncc.copy()
         hh, wwf = gray.shape
+        if not exact:
+            ww = wwf  # main's `hh, ww = gray.shape` in this loop
         score[(cx < -0.5) | (cx > wwf - 0.5) | (cy < -0.5) | (cy > hh - 0.5)] = -np.inf
         if prior_centre is not None and math.isfinite(prior_sd):
             d2 = ((cx - prior_centre[0]) ** 2 + (cy - prior_centre[1]) ** 2) / max(prior_sd, 1.0) ** 2
@@ -79,9 +83,10 @@ def _scene(seed: int, fish_at, w: int = 24, h: int = 12, size=(200, 140), fish: 
 
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("prior", [False, True])
-def test_match_equals_the_mgrid_computation(seed, prior):
+@pytest.mark.parametrize("exact", [False, True])
+def test_match_equals_the_mgrid_computation(seed, prior, exact):
     gray = _scene(seed, [(60, 50)])
-    model = AppearanceModel(gray, (60, 50, 24, 12))
+    model = AppearanceModel(gray, (60, 50, 24, 12), TrackerConfig(template_window_exact=exact))
     rng = np.random.default_rng(seed)
     target = _scene(seed + 10, [(int(rng.integers(0, 170)), int(rng.integers(0, 120)))])
     for size, window in [((24.0, 12.0), (0.0, 0.0, 200.0, 140.0)), ((30.5, 15.2), (-20.0, 40.0, 90.3, 77.7)),
@@ -89,16 +94,17 @@ def test_match_equals_the_mgrid_computation(seed, prior):
         pc, sd = ((71.3, 55.9), 9.0) if prior else (None, math.inf)
         runner: list = []
         got = model.match(target, size, window, pc, sd, _runner_up=runner)
-        ref, ref_runner = _reference_match(model, target, size, window, pc, sd)
+        ref, ref_runner = _reference_match(model, target, size, window, pc, sd, exact)
         assert np.array_equal(got.centre, ref[0]) and got.scale == ref[1]
         assert got.ncc == ref[2] and got.score == ref[3]
         assert runner == ref_runner
 
 
 def test_match_keeps_every_scale_inside_the_window():
-    """The fish lies right of the window, in the frame: no scale may find it there."""
+    """``template_window_exact``: the fish lies right of the window, in the frame: no scale
+    may find it there (main's search, the default, finds it at its second scale)."""
     first = _scene(0, [(40, 40)])
-    model = AppearanceModel(first, (40, 40, 24, 12))
+    model = AppearanceModel(first, (40, 40, 24, 12), TrackerConfig(template_window_exact=True))
     gray = _scene(3, [(150, 60)])  # the fish's centre at x = 161.5
     window = (10.0, 30.0, 60.0, 60.0)
     runner: list = []
@@ -107,6 +113,8 @@ def test_match_keeps_every_scale_inside_the_window():
     assert all(sc < 0.9 for sc, _ in runner)  # every scale's best is in the window, not the fish
     wide = model.match(gray, (24.0, 12.0), (0.0, 0.0, 200.0, 140.0))
     assert wide.ncc > 0.9 and abs(wide.centre[0] - 161.5) <= 1.0  # the fish itself, found
+    main = AppearanceModel(first, (40, 40, 24, 12)).match(gray, (24.0, 12.0), window)
+    assert main.ncc > 0.9 and main.centre[0] > window[0] + window[2]
 
 
 @pytest.fixture(scope="module")

@@ -149,7 +149,7 @@ class AppearanceModel:
         return v if math.isfinite(v) and abs(v) <= 1.0 + 1e-4 else -1.0
 
     def _scored_map(self, gray: np.ndarray, template: np.ndarray, mask: np.ndarray, f: float, bw: float,
-                    bh: float, rel: float, window, prior_centre, prior_sd: float):
+                    bh: float, rel: float, window, prior_centre, prior_sd: float, to_right_edge: bool = False):
         """The masked NCC of ``template`` over the region of boxes (``bw``, ``bh``) × ``rel``
         centred in ``window``, the frame scaled by ``f`` (frame → template pixels).
 
@@ -160,6 +160,8 @@ class AppearanceModel:
 
         cfg = self.config
         wx, wy, ww, wh = (float(v) for v in window)
+        if to_right_edge:  # TrackerConfig.template_window_exact False: main's search
+            ww = float(gray.shape[1])
         th, tw = template.shape
         # Region of the frame holding every box whose centre lies in the window.
         rx0 = int(math.floor(wx - bw * rel / 2))
@@ -189,7 +191,7 @@ class AppearanceModel:
         return ncc, score, cx, cy
 
     def match(self, gray: np.ndarray, size, window, prior_centre=None, prior_sd: float = math.inf,
-              _runner_up: list | None = None) -> AppearanceMatch:
+              _runner_up: list | None = None, exact_window: bool | None = None) -> AppearanceMatch:
         """Best match of the template, box size ``size`` (w, h), centre inside ``window``.
 
         Matching runs at the template's resolution (the frame scaled by template side /
@@ -201,15 +203,19 @@ class AppearanceModel:
             window: (x, y, w, h) the box centre may lie in.
             prior_centre: predicted (x, y) centre; with ``prior_sd`` the motion prior.
             prior_sd: the prediction's standard deviation, pixels.
+            exact_window: every scale searches ``window`` only; default
+                ``TrackerConfig.template_window_exact`` (False: the second and third scales
+                search from the window's left edge to the frame's right edge, as main did).
         """
         cfg = self.config
+        exact = cfg.template_window_exact if exact_window is None else exact_window
         bw, bh = (float(v) for v in size)
         runner_up = _runner_up
         best = None
-        for rel in _SCALES:
+        for i, rel in enumerate(_SCALES):
             f = cfg.template_side / (max(bw, bh) * rel)  # frame → template pixels
             ncc, score, cx, cy = self._scored_map(gray, self.template, self.mask, f, bw, bh, rel, window,
-                                                  prior_centre, prior_sd)
+                                                  prior_centre, prior_sd, to_right_edge=not exact and i > 0)
             k = int(np.argmax(score))
             iy, ix = divmod(k, score.shape[1])
             cand = AppearanceMatch(np.array([cx[ix], cy[iy]]), rel, float(ncc[iy, ix]), float(score[iy, ix]))
@@ -273,7 +279,8 @@ class AppearanceModel:
             if not math.isfinite(score[iy, ix]):
                 break
             px, py = float(cx[ix]), float(cy[iy])
-            refined.append(self.match(gray, (bw, bh), (px - reach, py - reach, 2 * reach, 2 * reach)))
+            refined.append(self.match(gray, (bw, bh), (px - reach, py - reach, 2 * reach, 2 * reach),
+                                      exact_window=True))
             score[((cx[None, :] - px) ** 2 + (cy[:, None] - py) ** 2) <= suppress] = -np.inf
         if not refined:  # no placement with its centre in the frame at the coarse scale
             return self.distinct_match_full(gray, (bw, bh))

@@ -500,6 +500,14 @@ class TrackerConfig:
     #: seagrass_approach seed 2 0.85 → 1.00, but track 4 1.00 → 0.75 and lost said on
     #: handheld_shake seed 1 0.24 → 0.02: not taken (an option; docs/tracking.md, "Speed").
     window_max_margin: float = float("inf")
+    #: The windowed template search (``AppearanceModel.match``) at every scale within its
+    #: window. False (default): main's search, whose second and third scales (of three)
+    #: reach from the window's left edge to the frame's right edge (the window's width was
+    #: overwritten by the frame's in its loop): more work and a match possibly outside the
+    #: window, but judged 2026-12-21 (docs/tracking.md, "Speed") the fix lowered real track
+    #: 3 from 0.99 to 0.96 centre inside (tracks 1 0.66 → 0.70, 5's lost said 0.14 → 0.18),
+    #: so it stays an option. The whole-frame search is the same either way.
+    template_window_exact: bool = False
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
