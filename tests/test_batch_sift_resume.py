@@ -5,7 +5,7 @@ chunk (``fishtrack.batch.sift_chunks``). References: the in-memory engine
 (``fishtrack.track(method="sift")``, one uninterrupted ``track_sift`` pass, no store) for
 every number; a run interrupted between chunks (a chunk write that raises Ctrl-C) and
 started again must give the same files as a clean run and compute only the chunks it lacked.
-Slow: the JAX SIFT detector's compile and a 45-frame tracker pass, three times (about a
+Slow: the tracker's start-up (OpenCV SIFT windows since round 12) and a 45-frame tracker pass, three times (about a
 minute on two loaded cores).
 """
 

@@ -8,7 +8,7 @@ that a recognition loop refreshing its model frame by frame has to follow.
 * The default suite runs the recognition loop on its first 5 s (the approach to twice the
   size) with OpenCV's SIFT as the detector (seconds, no JAX SIFT compile): detection, the
   body-centre error and the box's scale.
-* ``-m slow`` runs the whole engine (JAX SIFT, sonar, EKF) on the 9 s dive and checks
+* ``-m slow`` runs the whole engine (its SIFT stage with OpenCV's detector since round 12, sonar, EKF) on the 9 s dive and checks
   detection, image error and honest 2σ coverage of bearing, range and depth, and the range
   RMSE that the box-scale monocular range brings (0.26 m without it, between contacts 4 s
   apart).
@@ -84,9 +84,9 @@ def test_box_monocular_range_on_truth_boxes(tmp_path):
 
 @pytest.mark.slow
 def test_sift_engine_on_held_out_clear_dive(tmp_path, request):
-    """The whole engine, JAX SIFT; slow (SIFT on 270 frames, ~3 min on 2 cores)."""
+    """The whole engine (OpenCV SIFT windows); slow (SIFT on 270 frames, ~3 min on 2 cores)."""
     if "slow" not in (request.config.getoption("markexpr") or ""):
-        pytest.skip("slow (JAX SIFT on a 9 s dive): run with -m slow")
+        pytest.skip("slow (the SIFT stage on a 9 s dive): run with -m slow")
     path = fishtrack.make_dive(tmp_path / "clear", scenario="clear", seconds=9.0, seed=7,
                                size=(320, 240))
     dive = fishtrack.open_dive(path)
