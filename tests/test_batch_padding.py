@@ -1,6 +1,7 @@
 """Stage 2 compiled once (issue 14): the EKF's stream padded to fixed lengths.
 
-References: the unpadded filter (``padding=None``), bit for bit, for every output column;
+References: the unpadded filter (``padding=None``) for every output column (the same empty
+rows and flags; the numbers to 2 float32 steps, XLA's vector/scalar-tail rounding);
 JAX's own compile counter (``jax.monitoring``'s backend-compile event) for "compiles
 nothing"; the bucket lengths against their definition min_rows · 2^(j / steps).
 """
@@ -63,9 +64,9 @@ def _at_the_users_level() -> bool:
 
 
 def test_padded_stream_bit_for_bit_at_the_users_xla_level():
-    """The comparison below, at XLA's default level, as users run it: at the test run's
-    level 0 (conftest) XLA rounds one ``range_m_sd`` of 30 frames one float32 step apart
-    between the padded and the unpadded programs (7e-9 m; seen with the round-12 preset)."""
+    """The comparison below, at XLA's default level, as users run it (at the test run's
+    level 0, conftest, more values round apart). Bit for bit in every empty row and flag,
+    to 2 float32 steps in the numbers (see below)."""
     if _at_the_users_level():
         pytest.skip("this run is already at the default level: the test below runs here")
     env = xla_default_level_env(dict(os.environ, JAX_PLATFORMS="cpu"))
@@ -87,7 +88,17 @@ def test_padded_stream_gives_the_unpadded_result_bit_for_bit(dive, smooth):
     assert plain.keys() == padded.keys()
     for k in plain:
         assert plain[k].shape == padded[k].shape == (n,), k
-        np.testing.assert_array_equal(plain[k], padded[k], err_msg=k)  # NaN == NaN here
+        a, b = np.asarray(plain[k]), np.asarray(padded[k])
+        if a.dtype.kind != "f":
+            np.testing.assert_array_equal(a, b, err_msg=k)
+            continue
+        # Same rows empty (NaN) in both; the numbers to 2 float32 steps: XLA compiles an
+        # elementwise read-out of 30 and of 256 rows with different vector/scalar-tail splits,
+        # and whether a multiply-add is fused differs between them, so one value can round
+        # one step apart (seen on an AVX-512 host: range_m_sd[24] of 30, 3.7e-9 m).
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=k)
+        finite = np.isfinite(a)
+        np.testing.assert_array_max_ulp(a[finite], b[finite], maxulp=2)
     assert np.isfinite(plain["range_m"]).any()
     assert d_plain == d_padded
 
