@@ -97,7 +97,7 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     """
     from .atomic import atomic_path
     from .batch.reader import prefetch
-    from .video import VideoWriter
+    from .video import BackgroundVideoWriter, VideoWriter
 
     path = pathlib.Path(path)
     meta = dive.metadata
@@ -108,8 +108,11 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     size = (meta.width * scale, meta.height * scale)
     bar = progress(len(track), "annotate", enabled=show_progress)
     row_of = {int(f): i for i, f in enumerate(cols["frame"])}
-    # Decoding (a background thread) overlaps drawing and encoding: both release the GIL.
-    with atomic_path(path) as tmp, VideoWriter(tmp, meta.fps, size, checksums=False) as writer:
+    # Decoding and encoding (two background threads) overlap the drawing: OpenCV's decoder
+    # and encoder release the GIL. The same frames reach the encoder in the same order.
+    with atomic_path(path) as tmp, \
+            BackgroundVideoWriter(VideoWriter(tmp, meta.fps, size, checksums=False),
+                                  name=path) as writer:
         for batch in prefetch(dive.frames(32)):
             for frame, idx in zip(batch.frames, batch.index):
                 img = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST) if scale > 1 else frame.copy()

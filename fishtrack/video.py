@@ -338,23 +338,35 @@ class VideoWriter:
         Raises:
             ValueError: wrong shape or dtype, or the writer is closed.
         """
+        self._append(self._prepare(frame))
+
+    def _prepare(self, frame: np.ndarray, index: int | None = None) -> np.ndarray:
+        """Check one frame and convert it to the encoder's BGR (its CRC kept when asked);
+        :meth:`_append` encodes it. Split so :class:`BackgroundVideoWriter` can check in the
+        caller's thread and encode in its own."""
         if self._writer is None:
             raise ValueError(f"{self.path}: writer is closed")
+        k = self.n_written if index is None else index  # the frame's number, for messages
         frame = np.asarray(frame)
         w, h = self.size
         if frame.dtype != np.uint8:
-            raise ValueError(f"{self.path}: frame {self.n_written}: expected uint8, "
+            raise ValueError(f"{self.path}: frame {k}: expected uint8, "
                              f"got {frame.dtype}")
         if frame.shape == (h, w):
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2RGB)
         if frame.shape == (h, w, 3):
             bgr = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)
         else:
-            raise ValueError(f"{self.path}: frame {self.n_written}: expected shape "
+            raise ValueError(f"{self.path}: frame {k}: expected shape "
                              f"({h}, {w}, 3) or ({h}, {w}), got {frame.shape}")
-        self._writer.write(bgr)
         if self.checksums:
             self.frame_crc32.append(frame_crc32(frame))
+        return bgr
+
+    def _append(self, bgr: np.ndarray) -> None:
+        if self._writer is None:
+            raise ValueError(f"{self.path}: writer is closed")
+        self._writer.write(bgr)
         self.n_written += 1
 
     def close(self) -> None:
@@ -368,3 +380,98 @@ class VideoWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class BackgroundVideoWriter:
+    """A :class:`VideoWriter` whose encoding runs in a thread of its own.
+
+    :meth:`write` checks and converts the frame in the caller's thread (a bad frame raises
+    there, as with :class:`VideoWriter`) and queues it; one thread encodes the queued frames
+    in order, so the file holds the same frames as a plain :class:`VideoWriter` given the same
+    calls. OpenCV's encoder releases the GIL, so the caller's drawing (or decoding) of the
+    next frames overlaps the encoding. The queue holds at most ``depth`` frames (bounded
+    memory). An error in the encoding thread is raised as :class:`VideoError` naming the file
+    and the frame, at the next :meth:`write` or at :meth:`close`; :meth:`close` returns only
+    when every frame is encoded and the file is finished.
+
+    Args:
+        writer: an open :class:`VideoWriter` (this object closes it).
+        depth: frames queued at most.
+        name: the file named in messages (default the writer's path; the final name when
+            the writer writes a temporary file, as under :func:`fishtrack.atomic.atomic_path`).
+    """
+
+    def __init__(self, writer: VideoWriter, depth: int = 8, *, name: str | Path | None = None):
+        import queue
+        import threading
+
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
+        self.writer = writer
+        self.path = writer.path
+        self.name = str(writer.path if name is None else name)
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._failed_at: int | None = None
+        self._queued = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._encode, name="fishtrack-encode",
+                                        daemon=True)
+        self._thread.start()
+
+    def _encode(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:
+                continue  # drain: the caller learns of the failure and stops
+            try:
+                self.writer._append(item)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                self._error, self._failed_at = exc, self.writer.n_written
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise VideoError(f"{self.name}: encoding frame {self._failed_at} failed: "
+                             f"{self._error}") from self._error
+
+    @property
+    def n_written(self) -> int:
+        """Frames encoded so far (all of them once :meth:`close` returned)."""
+        return self.writer.n_written
+
+    def write(self, frame: np.ndarray) -> None:
+        """Queue one frame (checked and converted now, encoded in the thread).
+
+        Raises:
+            ValueError: wrong shape or dtype, or the writer is closed.
+            VideoError: an earlier frame failed to encode.
+        """
+        if self._closed:
+            raise ValueError(f"{self.name}: writer is closed")
+        self._raise_if_failed()
+        self._queue.put(self.writer._prepare(frame, self._queued))
+        self._queued += 1
+
+    def close(self) -> None:
+        """Encode what is queued, finish the file, and raise any encoding error. Safe to
+        call twice."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put(None)
+            self._thread.join()
+            self.writer.close()
+        self._raise_if_failed()
+
+    def __enter__(self) -> "BackgroundVideoWriter":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        try:  # the caller's error wins; still stop the thread and release the file
+            self.close()
+        except VideoError:
+            pass
