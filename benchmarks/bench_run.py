@@ -84,7 +84,7 @@ def run_cli(args: list[str], env: dict[str, str] | None = None, video: bool = Fa
 
 
 def run_cli_live(args: list[str], env: dict[str, str] | None = None,
-                 checkout: pathlib.Path = REPO) -> dict:
+                 checkout: pathlib.Path = REPO, video: bool = False) -> dict:
     """Like :func:`run_cli`, with each JSON progress line stamped on arrival (seconds from
     the launch of the process), so start-up, the steady rate and stage 2 split on one clock;
     ``cpu_s``: the process's CPU time (user + system, its threads included). ``checkout``:
@@ -94,7 +94,8 @@ def run_cli_live(args: list[str], env: dict[str, str] | None = None,
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "fishtrack.cli", "run", *args,
-                             "--json-progress", "--no-video"], stdout=subprocess.PIPE,
+                             "--json-progress", *([] if video else ["--no-video"])],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(checkout), **(env or {})},
                             cwd=checkout)
@@ -149,6 +150,48 @@ def _evaluation(out: pathlib.Path) -> dict:
     return {"evaluation": {k: ev[k] for k in keep if k in ev}}
 
 
+def compare_outputs(a: pathlib.Path, b: pathlib.Path) -> dict:
+    """Whether two runs' outputs are the same: every file byte for byte (summary.json less
+    its ``timings_s`` and ``run``, which say how the run went), and the annotated video's
+    decoded frames (its container may stamp a time)."""
+    import hashlib
+
+    import numpy as np
+
+    out: dict[str, bool] = {}
+    names = sorted({p.name for p in a.iterdir() if p.is_file()}
+                   | {p.name for p in b.iterdir() if p.is_file()})
+    for name in names:
+        if name in ("manifest.json",):  # holds the runs' own checksums of the above
+            continue
+        pa, pb = a / name, b / name
+        if not (pa.is_file() and pb.is_file()):
+            out[name] = False
+        elif name == "summary.json":
+            da, db = (json.loads(p.read_text()) for p in (pa, pb))
+            for d in (da, db):
+                d.pop("timings_s", None), d.pop("run", None), d.pop("source", None)
+            out[name] = da == db
+        else:
+            out[name] = pa.read_bytes() == pb.read_bytes()
+        if name.endswith(".mp4"):
+            import cv2
+
+            def frames_hash(p):
+                cap, h, n = cv2.VideoCapture(str(p)), hashlib.sha256(), 0
+                while True:
+                    ok, f = cap.read()
+                    if not ok:
+                        break
+                    h.update(np.ascontiguousarray(f).tobytes())
+                    n += 1
+                cap.release()
+                return n, h.hexdigest()
+
+            out[name + ":decoded_frames"] = frames_hash(pa) == frames_hash(pb)
+    return out
+
+
 def summarise(out_dirs: list[pathlib.Path], run: dict, fps: float) -> dict:
     frames, perception = 0, 0.0
     stages: dict[str, float] = {}
@@ -187,6 +230,17 @@ def main() -> int:
                          "and this one, --ab-repeats times each, A, B, A, B …; writes run_ab.json "
                          "(run_ab_sift.json when --methods sift), the truth's evaluation with each run")
     ap.add_argument("--ab-repeats", type=int, default=2)
+    ap.add_argument("--ab-video", action="store_true",
+                    help="--ab-base with the annotated video on (the CLI's default); the "
+                         "outputs of the first repeat of each side are compared (track.csv, "
+                         "track.parquet, the annotated video's decoded frames)")
+    ap.add_argument("--only-dask-real", action="store_true",
+                    help="only the Dask cases (1 and 2 local workers, and the serial run, over "
+                         "--dask-dives short dives of --dask-seconds, seeds 0, 1, …) and the "
+                         "real clip (gabor and sift), with CPU time and the load beside each; "
+                         "keeps the other cases of run.json")
+    ap.add_argument("--dask-dives", type=int, default=4)
+    ap.add_argument("--dask-seconds", type=float, default=5.0)
     ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
                     "machine: under load")
     args = ap.parse_args()
@@ -199,7 +253,7 @@ def main() -> int:
     skipped: dict[str, str] = {}
     series: dict[str, dict] = {}
     previous = RESULTS / "run.json"
-    if args.only_lengths and previous.is_file():  # keep the other cases' last figures
+    if (args.only_lengths or args.only_dask_real) and previous.is_file():  # keep the others
         old = json.loads(previous.read_text())
         cases, skipped = old.get("cases", {}), old.get("skipped", {})
         args.seconds = old.get("synthetic_seconds", args.seconds)
@@ -258,6 +312,7 @@ def main() -> int:
         lengths = [float(x) for x in args.lengths.split(",") if x.strip()]
         methods = [m for m in args.methods.split(",") if m.strip()]
         runs: dict[str, dict[str, list]] = {}
+        equal: dict[str, dict] = {}
         for k, tree in trees.items():  # untimed: each checkout's programs into its cache
             for method in methods:
                 out = work / f"ab_warm_{k}"
@@ -271,7 +326,8 @@ def main() -> int:
                     for k, tree in trees.items():
                         out = work / f"ab_{k}_{seconds:g}"
                         r = run_cli_live([str(dive), "--out", str(out), "--method", method],
-                                         {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                                         {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree,
+                                         video=args.ab_video)
                         row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
                                {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
                                 "rtf_end_to_end": round(seconds / r["wall_s"], 3),
@@ -280,7 +336,15 @@ def main() -> int:
                         key = f"{seconds:g}s" if methods == ["gabor"] else f"{method}_{seconds:g}s"
                         runs.setdefault(key, {}).setdefault(k, []).append(row)
                         print(key, k, rep, row, flush=True)
+                        if rep == 0 and not r["rc"]:  # kept to compare the two sides' outputs
+                            kept = work / f"ab_keep_{k}_{key}"
+                            shutil.rmtree(kept, ignore_errors=True)
+                            out.rename(kept)
                         shutil.rmtree(out, ignore_errors=True)
+                if all((work / f"ab_keep_{k}_{key}").is_dir() for k in trees):
+                    equal[key] = compare_outputs(work / f"ab_keep_base_{key}",
+                                                 work / f"ab_keep_this_{key}")
+                    print(key, "outputs", equal[key], flush=True)
         summary = {}
         for length, by in runs.items():
             med = {k: {f: statistics.median(r[f] for r in rows if r.get(f) is not None)
@@ -289,12 +353,80 @@ def main() -> int:
                    for k, rows in by.items()}
             summary[length] = {"median": med,
                                "cpu_ratio_base_over_this": round(med["base"]["cpu_s"] / med["this"]["cpu_s"], 3)}
-        write_result("run_ab" if methods == ["gabor"] else "run_ab_" + "_".join(methods),
-                     {"note": args.note, "base": str(args.ab_base), "runs": runs, "summary": summary})
+        name = "run_ab" if methods == ["gabor"] else "run_ab_" + "_".join(methods)
+        write_result(name + ("_video" if args.ab_video else ""),
+                     {"note": args.note, "base": str(args.ab_base), "video": args.ab_video,
+                      "runs": runs, "summary": summary, "outputs_compared": equal})
+
+    def timed(r: dict, row: dict, load0: float) -> dict:
+        """``row`` with the process's CPU seconds and the load average before and after."""
+        if r.get("cpu_s") is not None:
+            row["cpu_s"] = round(r["cpu_s"], 2)
+        row["load_average"] = [round(load0, 1), round(os.getloadavg()[0], 1)]
+        return row
+
+    def dask_and_real() -> None:
+        """1 and 2 local Dask workers (and the serial run) over short dives of their own
+        seeds, and the real clip, gabor and sift; whole CLI processes with the CPU time of
+        the process and its children (the Dask workers: ``RUSAGE_CHILDREN``)."""
+        import resource
+
+        def run_timed(cli_args: list[str], env: dict[str, str]) -> tuple[dict, float]:
+            load0 = os.getloadavg()[0]
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            r = run_cli(cli_args, env)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            r["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            return r, load0
+
+        warm = {"JAX_COMPILATION_CACHE_DIR": str(compile_cache_dir())}
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            skipped["dask"] = "dask.distributed not installed (the dask extra)"
+        else:
+            dives = [fishtrack.make_dive(work / f"short{i}", seconds=args.dask_seconds, seed=i,
+                                         size=(320, 240)) for i in range(args.dask_dives)]
+            # untimed: this checkout's programs into the cache, as the other cases assume
+            run_cli([str(dives[0]), "--out", str(work / "dask_warm")], warm)
+            for n in (0, 1, 2):
+                out = work / f"out_dask{n}"
+                key = (f"serial_{len(dives)}x_{args.dask_seconds:g}s_synthetic_gabor" if n == 0
+                       else f"dask_{n}_workers_{len(dives)}x_{args.dask_seconds:g}s_synthetic_gabor")
+                r, load0 = run_timed([*map(str, dives), "--out", str(out),
+                                      *(["--workers", str(n)] if n else [])], warm)
+                cases[key] = timed(r, summarise([out / d.name for d in dives], r, 30.0)
+                                   if r["rc"] == 0 else {"rc": r["rc"], "error": r["stderr_tail"]},
+                                   load0)
+                print(key, cases[key], flush=True)
+                save()
+                shutil.rmtree(out, ignore_errors=True)
+        if not (FOOTAGE / "aquarium_640x360.mp4").is_file():
+            skipped["real_clip"] = f"{FOOTAGE} not found (no shared data beside the checkout)"
+            return
+        from fishtrack.dive import create_dive_from_video
+
+        real = create_dive_from_video(FOOTAGE / "aquarium_640x360.mp4", work / "aquarium")
+        with open(FOOTAGE / "detections.csv", newline="") as fh:
+            row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+        x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
+        box = [str(x0), str(y0), str(x1 - x0), str(y1 - y0)]
+        for method, extra in (("gabor", []), ("sift", ["--init-box", *box])):
+            out = work / f"out_real_{method}"
+            r, load0 = run_timed([str(real), "--out", str(out), "--method", method, *extra], warm)
+            key = f"real_aquarium_640x360_{method}"
+            cases[key] = timed(r, summarise([out], r, 29.92) if r["rc"] == 0
+                               else {"rc": r["rc"], "error": r["stderr_tail"]}, load0)
+            skipped.pop(key, None)
+            print(key, cases[key], flush=True)
+            save()
 
     try:
         if args.ab_base is not None:
             ab_series()
+            return 0
+        if args.only_dask_real:
+            dask_and_real()
             return 0
         if args.only_lengths:
             length_series()

@@ -84,6 +84,51 @@ def _pt(x: float, y: float) -> tuple[int, int]:
     return int(round(x)), int(round(y))
 
 
+#: The annotation's colours, RGB (:func:`_draw_frame` swaps them for a BGR image).
+_WHITE, _MAGENTA, _CYAN, _YELLOW, _GREEN = ((255, 255, 255), (255, 0, 255), (0, 255, 255),
+                                            (255, 255, 0), (0, 255, 0))
+
+
+def _draw_frame(img: np.ndarray, idx: int, i: int | None, s: float, cols, truth, fps: float,
+                fused: bool, bgr: bool) -> None:
+    """Draw frame *idx*'s annotation (track row *i*, coordinates × *s*) onto *img* in place.
+
+    ``bgr``: *img* is in OpenCV's BGR order and the colours are swapped to match. Every
+    drawing call writes each channel from that channel's colour value alone (anti-aliased
+    text too), so drawing BGR colours on the BGR image gives, bit for bit, the RGB drawing
+    converted to BGR (``tests/test_faults_annotate.py``) — without converting the large
+    (2×) frame."""
+    def c(rgb):
+        return (rgb[2], rgb[1], rgb[0]) if bgr else rgb
+
+    if truth is not None and truth["visible"][idx]:
+        tx, ty = truth["x_px"][idx] * s, truth["y_px"][idx] * s
+        cv2.drawMarker(img, _pt(tx, ty), c(_WHITE), cv2.MARKER_CROSS, 8, 1)
+    if i is not None and cols["valid"][i]:
+        if "tail_x0" in cols:
+            cv2.line(img, _pt(cols["tail_x0"][i] * s, cols["tail_y0"][i] * s),
+                     _pt(cols["tail_x1"][i] * s, cols["tail_y1"][i] * s), c(_MAGENTA), 2)
+            cv2.line(img, _pt(cols["body_x0"][i] * s, cols["body_y0"][i] * s),
+                     _pt(cols["body_x1"][i] * s, cols["body_y1"][i] * s), c(_CYAN), 2)
+        x, y = cols["x_px"][i] * s, cols["y_px"][i] * s
+        cv2.rectangle(img, _pt(x - 4, y - 4), _pt(x + 4, y + 4), c(_YELLOW), 2)
+        if "orientation_rad" in cols and np.isfinite(cols["orientation_rad"][i]):
+            a = cols["orientation_rad"][i]
+            cv2.arrowedLine(img, _pt(x, y), _pt(x + 25 * np.cos(a), y + 25 * np.sin(a)),
+                            c(_YELLOW), 1, tipLength=0.3)
+        if "box_w" in cols and np.isfinite(cols["box_w"][i]):
+            cv2.rectangle(img, _pt(cols["box_x"][i] * s, cols["box_y"][i] * s),
+                          _pt((cols["box_x"][i] + cols["box_w"][i]) * s,
+                              (cols["box_y"][i] + cols["box_h"][i]) * s), c(_GREEN), 1)
+    caption = f"t={idx / fps:6.2f}s"
+    if i is not None and fused and cols["state_valid"][i]:
+        caption += (f"  range {cols['range_m'][i]:.2f}±{cols['range_m_sd'][i]:.2f} m"
+                    f"  bearing {np.degrees(cols['bearing_rad'][i]):+.1f} deg"
+                    f"  depth {cols['depth_m'][i]:+.2f} m")
+    cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, c(_WHITE), 1,
+                cv2.LINE_AA)
+
+
 def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
                    show_progress: bool = True) -> pathlib.Path:
     """Write the dive's frames with the track drawn on them (``.mp4``, mp4v).
@@ -94,6 +139,10 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
 
     The video is written under a temporary name beside *path* and renamed on success
     (`fishtrack.atomic.atomic_path`): an interrupted run leaves no *path* (an older one stays).
+    Each frame is turned into the encoder's BGR order at its own size, before the 2×
+    enlargement of small frames (nearest neighbour: the same pixels as converting after),
+    and drawn on in BGR; decoding and encoding run in threads of their own
+    (:class:`~fishtrack.video.BackgroundVideoWriter`).
     """
     from .atomic import atomic_path
     from .batch.reader import prefetch
@@ -103,11 +152,11 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
     meta = dive.metadata
     truth = dive.truth
     cols = track.columns
-    has_lines = "tail_x0" in cols
     scale = 2 if meta.width <= 400 else 1  # small frames are drawn at 2× so text stays legible
     size = (meta.width * scale, meta.height * scale)
     bar = progress(len(track), "annotate", enabled=show_progress)
     row_of = {int(f): i for i, f in enumerate(cols["frame"])}
+    fused = track.has_fused_state
     # Decoding and encoding (two background threads) overlap the drawing: OpenCV's decoder
     # and encoder release the GIL. The same frames reach the encoder in the same order.
     with atomic_path(path) as tmp, \
@@ -115,40 +164,12 @@ def annotate_video(dive: Dive, track: Track, path: str | pathlib.Path, *,
                                   name=path) as writer:
         for batch in prefetch(dive.frames(32)):
             for frame, idx in zip(batch.frames, batch.index):
-                img = cv2.resize(frame, size, interpolation=cv2.INTER_NEAREST) if scale > 1 else frame.copy()
-                img = np.ascontiguousarray(img)
-                i = row_of.get(int(idx))
-                s = float(scale)
-                if truth is not None and truth["visible"][idx]:
-                    tx, ty = truth["x_px"][idx] * s, truth["y_px"][idx] * s
-                    cv2.drawMarker(img, _pt(tx, ty), (255, 255, 255), cv2.MARKER_CROSS, 8, 1)
-                if i is not None and cols["valid"][i]:
-                    if has_lines:
-                        cv2.line(img, _pt(cols["tail_x0"][i] * s, cols["tail_y0"][i] * s),
-                                 _pt(cols["tail_x1"][i] * s, cols["tail_y1"][i] * s),
-                                 (255, 0, 255), 2)
-                        cv2.line(img, _pt(cols["body_x0"][i] * s, cols["body_y0"][i] * s),
-                                 _pt(cols["body_x1"][i] * s, cols["body_y1"][i] * s),
-                                 (0, 255, 255), 2)
-                    x, y = cols["x_px"][i] * s, cols["y_px"][i] * s
-                    cv2.rectangle(img, _pt(x - 4, y - 4), _pt(x + 4, y + 4), (255, 255, 0), 2)
-                    if "orientation_rad" in cols and np.isfinite(cols["orientation_rad"][i]):
-                        a = cols["orientation_rad"][i]
-                        cv2.arrowedLine(img, _pt(x, y), _pt(x + 25 * np.cos(a), y + 25 * np.sin(a)),
-                                        (255, 255, 0), 1, tipLength=0.3)
-                    if "box_w" in cols and np.isfinite(cols["box_w"][i]):
-                        cv2.rectangle(img, _pt(cols["box_x"][i] * s, cols["box_y"][i] * s),
-                                      _pt((cols["box_x"][i] + cols["box_w"][i]) * s,
-                                          (cols["box_y"][i] + cols["box_h"][i]) * s),
-                                      (0, 255, 0), 1)
-                caption = f"t={idx / meta.fps:6.2f}s"
-                if i is not None and track.has_fused_state and cols["state_valid"][i]:
-                    caption += (f"  range {cols['range_m'][i]:.2f}±{cols['range_m_sd'][i]:.2f} m"
-                                f"  bearing {np.degrees(cols['bearing_rad'][i]):+.1f} deg"
-                                f"  depth {cols['depth_m'][i]:+.2f} m")
-                cv2.putText(img, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
-                            cv2.LINE_AA)
-                writer.write(img)
+                img = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)  # a new array
+                if scale > 1:
+                    img = cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+                _draw_frame(img, int(idx), row_of.get(int(idx)), float(scale), cols, truth,
+                            meta.fps, fused, bgr=True)
+                writer.write(img, bgr=True)
                 bar.update(1)
     bar.close()
     return path

@@ -332,15 +332,17 @@ class VideoWriter:
             raise VideoError(f"{self.path}: OpenCV could not open a video writer "
                              f"(tried {[c for c, _ in codecs]})")
 
-    def write(self, frame: np.ndarray) -> None:
-        """Append one frame: (H, W, 3) RGB or (H, W) gray, uint8.
+    def write(self, frame: np.ndarray, *, bgr: bool = False) -> None:
+        """Append one frame: (H, W, 3) RGB or (H, W) gray, uint8; ``bgr=True``: (H, W, 3)
+        already in OpenCV's BGR order (no conversion; not with ``checksums``).
 
         Raises:
             ValueError: wrong shape or dtype, or the writer is closed.
         """
-        self._append(self._prepare(frame))
+        self._append(self._prepare(frame, bgr=bgr))
 
-    def _prepare(self, frame: np.ndarray, index: int | None = None) -> np.ndarray:
+    def _prepare(self, frame: np.ndarray, index: int | None = None, *,
+                 bgr: bool = False) -> np.ndarray:
         """Check one frame and convert it to the encoder's BGR (its CRC kept when asked);
         :meth:`_append` encodes it. Split so :class:`BackgroundVideoWriter` can check in the
         caller's thread and encode in its own."""
@@ -352,6 +354,13 @@ class VideoWriter:
         if frame.dtype != np.uint8:
             raise ValueError(f"{self.path}: frame {k}: expected uint8, "
                              f"got {frame.dtype}")
+        if bgr:
+            if self.checksums:
+                raise ValueError(f"{self.path}: BGR frames are written only without checksums")
+            if frame.shape != (h, w, 3):
+                raise ValueError(f"{self.path}: frame {k}: expected BGR shape ({h}, {w}, 3), "
+                                 f"got {frame.shape}")
+            return np.ascontiguousarray(frame)
         if frame.shape == (h, w):
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2RGB)
         if frame.shape == (h, w, 3):
@@ -441,8 +450,9 @@ class BackgroundVideoWriter:
         """Frames encoded so far (all of them once :meth:`close` returned)."""
         return self.writer.n_written
 
-    def write(self, frame: np.ndarray) -> None:
-        """Queue one frame (checked and converted now, encoded in the thread).
+    def write(self, frame: np.ndarray, *, bgr: bool = False) -> None:
+        """Queue one frame (checked and converted now, encoded in the thread); the frame
+        must not be changed after (a BGR frame is queued as it is, not copied).
 
         Raises:
             ValueError: wrong shape or dtype, or the writer is closed.
@@ -451,7 +461,7 @@ class BackgroundVideoWriter:
         if self._closed:
             raise ValueError(f"{self.name}: writer is closed")
         self._raise_if_failed()
-        self._queue.put(self.writer._prepare(frame, self._queued))
+        self._queue.put(self.writer._prepare(frame, self._queued, bgr=bgr))
         self._queued += 1
 
     def close(self) -> None:

@@ -43,10 +43,10 @@ def test_interrupted_run_leaves_no_annotated_mp4(dive_and_track, monkeypatch):
     dive, track, out = dive_and_track
     real_prepare = VideoWriter._prepare  # the caller's side of the (background) writer
 
-    def prepare_then_die(self, frame, index=None):
+    def prepare_then_die(self, frame, index=None, **kw):
         if index == 5:
             raise KeyboardInterrupt  # Ctrl-C in the middle of the video
-        return real_prepare(self, frame, index)
+        return real_prepare(self, frame, index, **kw)
 
     monkeypatch.setattr(VideoWriter, "_prepare", prepare_then_die)
     with pytest.raises(KeyboardInterrupt):
@@ -100,3 +100,35 @@ def test_background_writer_writes_the_frames_of_a_plain_writer(tmp_path):
     for x, y, f in zip(a, b, frames):
         np.testing.assert_array_equal(np.asarray(y), np.asarray(x))
         np.testing.assert_array_equal(np.asarray(y), f)
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0])
+def test_drawing_in_bgr_equals_the_rgb_drawing_converted(scale):
+    """annotate_video draws on the BGR frame with the colours swapped, instead of drawing in
+    RGB and converting the (2x) frame: the pixels must be the same, bit for bit, for every
+    element drawn (truth cross, tail and body lines, square, arrow, box, anti-aliased caption)."""
+    from fishtrack.report import _draw_frame
+
+    rng = np.random.default_rng(2)
+    h, w = int(H * scale), int(W * scale)
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    cols = {"valid": np.array([True]), "x_px": np.array([30.2]), "y_px": np.array([20.7]),
+            "tail_x0": np.array([5.0]), "tail_y0": np.array([6.0]), "tail_x1": np.array([25.0]),
+            "tail_y1": np.array([18.0]), "body_x0": np.array([25.0]), "body_y0": np.array([18.0]),
+            "body_x1": np.array([50.0]), "body_y1": np.array([30.0]),
+            "orientation_rad": np.array([0.4]), "box_x": np.array([10.0]), "box_y": np.array([8.0]),
+            "box_w": np.array([30.0]), "box_h": np.array([20.0]), "state_valid": np.array([True]),
+            "range_m": np.array([1.23]), "range_m_sd": np.array([0.05]),
+            "bearing_rad": np.array([-0.1]), "depth_m": np.array([0.2])}
+    truth = {"visible": np.array([True]), "x_px": np.array([31.0]), "y_px": np.array([22.0])}
+    a = rgb.copy()
+    _draw_frame(a, 0, 0, scale, cols, truth, 10.0, True, bgr=False)
+    b = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    _draw_frame(b, 0, 0, scale, cols, truth, 10.0, True, bgr=True)
+    assert not np.array_equal(a, rgb)  # something was drawn
+    np.testing.assert_array_equal(b, cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
+    # the 2x enlargement (nearest) commutes with the channel swap
+    small = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(
+        cv2.resize(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), (2 * W, 2 * H), interpolation=cv2.INTER_NEAREST),
+        cv2.cvtColor(cv2.resize(small, (2 * W, 2 * H), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2BGR))
