@@ -231,6 +231,47 @@ def _sonar_stage(dive: Dive, backend: str, problems: list[str]) -> list:
     return contacts
 
 
+class SonarStage:
+    """The sonar stage (:func:`_sonar_stage`: capture → contacts) in a thread of its own.
+
+    It needs only the capture, so ``fishtrack run`` starts it before perception and collects
+    it in stage 2 (:func:`finish_track`'s ``sonar``): the sonar chain's compile and its host
+    labelling overlap the video's decoding and the feature path. The contacts and problem
+    lines are those of :func:`_sonar_stage` on the same capture; an exception raised in the
+    thread is raised again by :meth:`__call__`.
+    """
+
+    def __init__(self, dive: Dive, backend: str):
+        import threading
+
+        self._problems: list[str] = []
+        self._result: list | None = None
+        self._error: BaseException | None = None
+        self.seconds = 0.0
+
+        def work() -> None:
+            t0 = time.perf_counter()
+            try:
+                self._result = _sonar_stage(dive, backend, self._problems)
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller
+                self._error = exc
+            self.seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=work, name="fishtrack-sonar", daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        """Wait for the thread (also after a failure elsewhere: nothing is left running)."""
+        self._thread.join()
+
+    def __call__(self) -> tuple[list, list[str], float]:
+        """(contacts, problem lines, seconds the stage ran), once it has finished."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return list(self._result or []), list(self._problems), self.seconds
+
+
 def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method: str = "gabor",
           *, batch_size: int = 16, feature_config=None, fusion_config=None,
           fusion_params=None, estimator: str = "ekf", smooth: bool = True,
@@ -315,7 +356,8 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
 def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend: str,
                  problems: list[str], perception_s: float, fusion_config, fusion_params,
                  estimator: str, smooth: bool, use_sonar: bool, sift_init_box=None,
-                 stage2_chunks: dict[str, Any] | None = None) -> Track:
+                 stage2_chunks: dict[str, Any] | None = None,
+                 sonar: Callable[[], tuple[list, list[str], float]] | None = None) -> Track:
     """Stage 2 of :func:`track`: the track columns, monocular ranges, sonar and fusion.
 
     ``obs`` is stage 1's per-frame output (the Gabor observation columns, or the SIFT
@@ -325,7 +367,10 @@ def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend
     chunks in a store (``fishtrack.fusion.fuse``'s ``chunked``; the batch runner's on disk);
     None: the same chunks in memory, so that a track and a batch run of one recording share
     one computation (the per-frame read-out of a chunk is compiled for the chunk's length, and
-    XLA may round a norm differently at another length: 1 ulp of float32 in range)."""
+    XLA may round a norm differently at another length: 1 ulp of float32 in range).
+    ``sonar``: the sonar stage already started elsewhere (``fishtrack run`` runs it in a
+    thread during perception, :class:`SonarStage`): called for (contacts, its problem lines,
+    seconds), the lines appended where the stage itself would have appended them."""
     elapsed = float(perception_s)
     if stage2_chunks is None:
         from fishtrack_jax.estimation.chunked import MemoryChunkStorage
@@ -367,9 +412,13 @@ def finish_track(dive: Dive, obs: dict[str, np.ndarray], *, method: str, backend
             columns["mono_range_m"] = mono[0]
             columns["mono_range_m_sd"] = np.sqrt(mono[1])
 
-    t_sonar = time.perf_counter()
-    contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
-    t_sonar = time.perf_counter() - t_sonar
+    if use_sonar and sonar is not None:
+        contacts, sonar_problems, t_sonar = sonar()
+        problems.extend(sonar_problems)
+    else:
+        t_sonar = time.perf_counter()
+        contacts = _sonar_stage(dive, backend, problems) if use_sonar else []
+        t_sonar = time.perf_counter() - t_sonar
     fused_info: dict[str, Any] = {}
     if estimator != "none":
         # confidence: the video path's per-frame detection confidence (absent: 1 where valid)

@@ -53,3 +53,31 @@ def _quiet(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return open_pings(path)
+
+
+def test_sonar_stage_in_a_thread_gives_the_inline_stage_and_raises_its_errors(tmp_path, monkeypatch):
+    """``fishtrack run`` runs the sonar stage in a thread during perception
+    (``tracker.SonarStage``): the same contacts and problem lines as the stage run inline on a
+    damaged capture, and an exception inside the thread reaches the caller."""
+    traj = TurningFish(centre_x_m=1.2, radius_m=0.4, speed_m_s=0.5)
+    info = write_dive_sonar(tmp_path, traj, None, 20.0, 5, scene=SonarScene(trajectory=traj, seed=5))
+    data = bytearray((tmp_path / info["capture"]).read_bytes())
+    data[len(data) // 2] ^= 0x10
+    bad = tmp_path / "damaged.ftsonar"
+    bad.write_bytes(bytes(data))
+    problems: list[str] = []
+    ref = tracker._sonar_stage(_dive(bad), "jax", problems)
+    got, got_problems, seconds = tracker.SonarStage(_dive(bad), "jax")()
+    assert problems and got_problems == problems
+    assert len(got) == len(ref) > 0 and got == ref
+    assert seconds > 0
+
+    def boom(*a, **k):
+        raise MemoryError("sonar thread ran out of memory")
+
+    monkeypatch.setattr(tracker, "_sonar_stage", boom)
+    stage = tracker.SonarStage(_dive(bad), "jax")
+    import pytest
+
+    with pytest.raises(MemoryError, match="sonar thread ran out of memory"):
+        stage()

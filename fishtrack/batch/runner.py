@@ -487,17 +487,11 @@ def compute_chunk(dive_folder: str | os.PathLike, out: str | os.PathLike, kw: di
 
 
 def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> RecordingResult:
-    from .. import __version__
-    from ..report import annotate_video, plot_track
-    from ..tracker import evaluate, finish_track
+    from ..tracker import SonarStage
 
     prep = prepare_recording(source, out, kw, bcfg)
-    dive, settings, batch, chunk = prep.dive, prep.settings, prep.batch, prep.chunk
-    notes, assumed, inputs = prep.notes, prep.assumed, prep.inputs
-    open_problems, t_open = prep.open_problems, prep.t_open
+    dive, settings = prep.dive, prep.settings
     n = dive.n_frames
-    _, fusion_config = _resolve_configs(kw)
-    method = kw.get("method", "gabor")
     store = ChunkStore(out, settings, force=force)
     emit("start", total=n, out=str(out))
     if store.outputs_intact() and (("annotated.mp4" in store.manifest["outputs"]) == video):
@@ -507,6 +501,30 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
                                out=str(out), summary=summary)
     store.clear_outputs()
     adopted = store.adopt_parts()  # chunks computed by tasks of their own (Dask), if any
+    # The sonar chain needs only the capture: it runs in a thread while stage 1 decodes and
+    # extracts (its contacts and problem lines are collected in stage 2, in the same place).
+    sonar = (SonarStage(dive, settings["backend"])
+             if settings["use_sonar"] and dive.sonar_capture_path is not None
+             and bcfg.sonar_in_background else None)
+    try:
+        return _process_stages(source, out, kw, name, video, bcfg, emit, t_start, prep, store,
+                               adopted, sonar)
+    finally:
+        if sonar is not None:
+            sonar.join()  # never left running behind a failed recording
+
+
+def _process_stages(source, out, kw, name, video, bcfg, emit, t_start, prep, store, adopted,
+                    sonar) -> RecordingResult:
+    from .. import __version__
+    from ..report import annotate_video, plot_track
+    from ..tracker import evaluate, finish_track
+
+    dive, settings, batch, chunk = prep.dive, prep.settings, prep.batch, prep.chunk
+    notes, assumed, inputs = prep.notes, prep.assumed, prep.inputs
+    open_problems, t_open = prep.open_problems, prep.t_open
+    _, fusion_config = _resolve_configs(kw)
+    method = kw.get("method", "gabor")
     emit("stage", stage="perception")
     s1 = _stage1(dive, store, kw, batch, chunk, bcfg, emit)
     s1["chunks_reused"] -= len(adopted)
@@ -526,7 +544,8 @@ def _process(source, out, kw, name, video, force, bcfg, emit, t_start) -> Record
                       fusion_config=fusion_config, fusion_params=kw.get("fusion_params"),
                       estimator=settings["estimator"], smooth=settings["smooth"],
                       use_sonar=settings["use_sonar"], sift_init_box=init_box,
-                      stage2_chunks={"storage": forward, "chunk_rows": bcfg.stage2_chunk_rows})
+                      stage2_chunks={"storage": forward, "chunk_rows": bcfg.stage2_chunk_rows},
+                      sonar=sonar)
     del obs
     t_estimate = time.perf_counter() - t0
     n_valid = int(np.count_nonzero(tr["valid"]))

@@ -43,6 +43,10 @@ class BatchConfig:
     #: peak RSS in steps (+11 % after stage 1 from a 1- to a 10-minute dive at 160×120;
     #: ``fishtrack.batch.malloc``).
     malloc_mmap_threshold_bytes: int = 131072
+    #: Run the sonar stage (capture → contacts) in a thread of its own from the start of
+    #: stage 1, collected in stage 2: its compile and host labelling overlap the video's
+    #: decoding and the feature path (the same contacts and problem lines as in stage 2).
+    sonar_in_background: bool = True
 
     def __post_init__(self) -> None:
         if self.chunk_frames < 1:
