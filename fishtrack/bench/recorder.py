@@ -33,8 +33,16 @@ class Settings:
 
     @classmethod
     def quick_settings(cls, names: tuple[str, ...], device: str = "cpu") -> "Settings":
-        """Tiny inputs and one repeat: every benchmark in seconds (what CI runs)."""
-        return cls(names=names, device=device, sizes=((128, 96),), batches=(2,), quick=True, repeats=1)
+        """Tiny inputs, batch 1 and one repeat: every benchmark, each backend's programs
+        compiled once (what CI runs).
+
+        Its CPU time is XLA's compiles (15 programs; about 35 of 46–50 CPU-s with an empty
+        compile cache on the 2-core CPU, docs/batch.md "fishtrack bench --quick"); with the
+        command line's persistent cache warm it is ≈ 20 CPU-s. Batch 1 rather than 2 halves
+        the computation (≈ 5 CPU-s warm) and compiles as many programs; a smaller frame
+        (64×48) hardly shortens the compiles and makes the SIFT check meaningless (41× the
+        peer's keypoints)."""
+        return cls(names=names, device=device, sizes=((128, 96),), batches=(1,), quick=True, repeats=1)
 
 
 class Recorder:
