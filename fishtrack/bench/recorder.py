@@ -40,8 +40,7 @@ class Settings:
         compile cache on the 2-core CPU, docs/batch.md "fishtrack bench --quick"); with the
         command line's persistent cache warm it is ≈ 20 CPU-s. Batch 1 rather than 2 halves
         the computation (≈ 5 CPU-s warm) and compiles as many programs; a smaller frame
-        (64×48) hardly shortens the compiles and makes the SIFT check meaningless (41× the
-        peer's keypoints)."""
+        (64×48) makes the SIFT check meaningless (41× the peer's keypoints)."""
         return cls(names=names, device=device, sizes=((128, 96),), batches=(1,), quick=True, repeats=1)
 
 
