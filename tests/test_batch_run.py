@@ -437,3 +437,19 @@ def test_parts_of_chunk_tasks_are_adopted_and_foreign_ones_dropped(dives, clean_
     assert (out / "track.csv").read_bytes() == (clean_run / "track.csv").read_bytes()
     assert (out / "track.parquet").read_bytes() == (clean_run / "track.parquet").read_bytes()
     assert not good.exists()
+
+
+def test_sonar_in_background_gives_the_same_files(dives, clean_run, tmp_path):
+    """BatchConfig(sonar_in_background=True) runs the sonar stage in a thread during stage 1
+    (off by default: it saved nothing measurable here); the files are those of the plain run
+    byte for byte (summary.json less how the run went)."""
+    out = tmp_path / "bg"
+    res = process_recording(dives[0], out, KW, video=False,
+                            batch_config=BatchConfig(chunk_frames=16, sonar_in_background=True))
+    assert res.ok, res.message
+    assert res.summary["n_contacts"] > 0  # the sonar stage did run
+    for name in ("track.csv", "track.parquet", "track.csv.meta.json"):
+        assert (out / name).read_bytes() == (clean_run / name).read_bytes(), name
+    a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
+    a.pop("source"), b.pop("source")
+    assert a == b

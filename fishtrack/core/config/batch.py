@@ -46,7 +46,9 @@ class BatchConfig:
     #: Run the sonar stage (capture → contacts) in a thread of its own from the start of
     #: stage 1, collected in stage 2: its compile and host labelling overlap the video's
     #: decoding and the feature path (the same contacts and problem lines as in stage 2).
-    sonar_in_background: bool = True
+    #: Off: it saves no CPU (0.4–1.7 CPU-s of sonar per recording either way) and on the two
+    #: loaded cores no wall time could be shown (docs/batch.md, round 13; round 12 likewise).
+    sonar_in_background: bool = False
 
     def __post_init__(self) -> None:
         if self.chunk_frames < 1:
