@@ -447,7 +447,9 @@ def test_sonar_in_background_gives_the_same_files(dives, clean_run, tmp_path):
     res = process_recording(dives[0], out, KW, video=False,
                             batch_config=BatchConfig(chunk_frames=16, sonar_in_background=True))
     assert res.ok, res.message
-    assert res.summary["n_contacts"] > 0  # the sonar stage did run
+    # the sonar stage did run (in its thread; this 1 s dive's capture holds no full sweep)
+    assert "sonar_capture" in res.summary["inputs"]
+    assert res.summary["timings_s"]["sonar_in_estimation"] > 0
     for name in ("track.csv", "track.parquet", "track.csv.meta.json"):
         assert (out / name).read_bytes() == (clean_run / name).read_bytes(), name
     a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
