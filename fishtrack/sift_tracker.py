@@ -29,6 +29,7 @@ from fishtrack.core.equations import THESIS_GRAY_WEIGHTS
 from fishtrack.keypoints import SiftKeypoints, from_cv2_keypoints, stack_keypoints
 from fishtrack.core.config.recognition import RecognitionConfig, TrackerConfig
 from fishtrack.tracking.appearance import AppearanceModel
+from fishtrack.tracking.box_extent import BoxExtent, region_motion
 from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_keypoints, camera_image,
                                               estimate_camera_motion, knn_ratio_match)
 from fishtrack.tracking.figure_flow import figure_motion
@@ -341,6 +342,7 @@ class SiftTracker:
                                         log_rate_noise=cfg.scale_rate_sd)
         self._point_offset = model.point - np.array([cx, cy])
         self._prev_gray, self._prev_kps = gray, kps
+        self._prev_gray_before = None
         self._prev_cam_image = camera_image(gray, tc)
         self._box = b.copy()
         self._lost_frames = 0
@@ -368,6 +370,11 @@ class SiftTracker:
         # Frames coasted through the current merge (``blob_merge_coast_frames``).
         self._merge_coast = 0
         self._residual = None
+        # The reported box's size and shape (``TrackerConfig.box_extent``): the figure's
+        # extent around the tracker's centre; the tracker's own box (``_box``) is unchanged.
+        self._extent = BoxExtent(frame, b, tc) if tc.box_extent else None
+        self._extent_prev_ok = True
+        self._reported = b.copy()
         return True
 
     # ------------------------------------------------------------------ update
@@ -404,7 +411,37 @@ class SiftTracker:
                 self._background.blend(*ellipse_mask(self._box, self._residual.shape))
             else:
                 self._background.blend()
+        if self._extent is not None:
+            out = self._extent_box(frame, out)
+        elif out[0]:
+            self._reported = self._box
         return out
+
+    def _extent_box(self, frame, out):
+        """The reported box: the tracker's centre, the figure's extent's size
+        (:class:`fishtrack.tracking.box_extent.BoxExtent`)."""
+        ok = out[0]
+        if not ok:
+            self._extent_prev_ok = False
+            return out
+        ext = self._extent
+        if not self._extent_prev_ok:
+            ext.reset_history()  # relative positions about another centre
+        self._extent_prev_ok = True
+        centre = self._box[:2] + self._box[2:] / 2
+        motion = None
+        cam = self._camera
+        if cam.ok and self._prev_gray_before is not None:
+            prev, gray = self._prev_gray_before, self._prev_gray
+            motion = lambda origin, shape: region_motion(prev, gray, cam.homography, origin, shape)  # noqa: E731
+        m = ext.measure(frame, centre, self._box[2:], motion)
+        ext.update(m)
+        c = centre
+        pull = self.tracker_config.box_extent_centre_pull
+        if m.ok and pull > 0:
+            c = centre + pull * (m.box[:2] + m.box[2:] / 2 - centre)
+        self._reported = ext.box_at(c)
+        return True, tuple(float(v) for v in self._reported)
 
     def _step(self, frame):
         self._n += 1
@@ -834,7 +871,7 @@ class SiftTracker:
         """The last box while followed; None while lost or before init."""
         if self.state in (None, "lost"):
             return None
-        return tuple(float(v) for v in self._box)
+        return tuple(float(v) for v in self._reported)
 
     @property
     def log_scale_var(self) -> float:

@@ -544,6 +544,79 @@ class TrackerConfig:
     #: so it stays an option. The whole-frame search is the same either way.
     template_window_exact: bool = False
 
+    # ---- the box's extent (``fishtrack.tracking.box_extent``): size and shape follow the fish
+    #: The reported box's size and shape from a colour figure/ground segmentation around the
+    #: tracker's centre (:class:`fishtrack.tracking.box_extent.BoxExtent`), filtered in log
+    #: width and height; the tracker's own box (search windows, models, template) is left as
+    #: it is, so where the fish is followed is unchanged. False: the reported box is the
+    #: tracker's own (the size filter's width, the ``init`` box's aspect).
+    box_extent: bool = False
+    #: How the likelihood map gives the extent: "projection" (its column and row profiles
+    #: around the centre, each less its ground level, cut at a fraction of the peak) or
+    #: "component" (the thresholded, closed map's connected component under the centre).
+    box_extent_method: str = "spread"
+    #: ("spread") figure weight over this many frames (relative to each frame's centre) ...
+    box_extent_frames: int = 3
+    #: ... pixels of weight above this ...
+    box_extent_min_weight: float = 0.25
+    #: ... and no measurement below this mean weight per pixel of the extent per frame.
+    box_extent_min_mass: float = 0.003
+    #: What marks the fish's pixels: "colour" (the figure/ground colour likelihood),
+    #: "motion" (the camera-compensated difference to the last frame, ``region_motion``) or
+    #: "both" (the colour likelihood where the motion, dilated, is).
+    box_extent_cue: str = "motion"
+    #: ("projection") the run around the centre above this fraction of the profile's peak ...
+    box_extent_profile_fraction: float = 0.35
+    #: ... the ground's level the profile's quantile ...
+    box_extent_ground_quantile: float = 0.1
+    #: ... and no figure where the peak rises less than this above the ground.
+    box_extent_min_contrast: float = 0.1
+    #: Levels per colour channel of the figure/ground histograms (gray frames: 8 × this).
+    box_extent_bins: int = 8
+    #: The ``init`` background histogram is taken in a square of this × the box's larger
+    #: side, outside the box.
+    box_extent_ring: float = 2.5
+    #: Each frame's region: a square of this × the larger of the extent's and the tracker's
+    #: box sides around the tracker's centre.
+    box_extent_region: float = 2.0
+    #: The likelihood map is box-blurred over this fraction of the extent's larger side...
+    box_extent_blur: float = 0.1
+    #: ... thresholded at this p(fish | colour) ...
+    box_extent_threshold: float = 0.5
+    #: ... and closed with an ellipse of this fraction of the larger side.
+    box_extent_close: float = 0.15
+    #: A component whose width or height is more than this × (or less than 1 / this ×) the
+    #: current extent's is refused.
+    box_extent_max_ratio: float = 3.0
+    #: ... and one covering less than this fraction of its own box, or more (a window full
+    #: of "figure": the ground's colours taken for the fish's).
+    box_extent_min_fill: float = 0.2
+    box_extent_max_fill: float = 0.95
+    #: The component is taken within a window of this × the extent's width and height around
+    #: the centre (growth per measurement bounded by it) ...
+    box_extent_window: float = 2.0
+    #: ... its extent the quantiles q … 1 − q of its pixels' columns and rows (scaled back
+    #: by 1 / (1 − 2q)): a thin leak along a trunk moves it little.
+    box_extent_quantile: float = 0.05
+    #: ("spread") the measured sides × this (1: a uniform spread of weight; a body whose
+    #: weight thins towards its ends — an ellipse — needs more).
+    box_extent_gain: float = 1.0
+    #: The likelihood's prior for ground, in units of a uniform histogram's density: a
+    #: colour neither histogram has seen is ground.
+    box_extent_prior: float = 0.5
+    #: Gain of the extent's log width and height per measured frame ...
+    box_extent_rate: float = 0.15
+    #: ... and the most they move in one frame (log; 0.05 ≈ ×1.05: an approach ×2 in 2 s
+    #: at 30 Hz is 0.012 a frame, a jump ×3 takes 22 frames).
+    box_extent_max_step: float = 0.05
+    #: Refresh rate of the two colour histograms per measured frame (0: the ``init`` ones).
+    box_extent_hist_rate: float = 0.05
+    #: The background histogram's refresh leaves out the extent's box grown by this factor.
+    box_extent_ground_margin: float = 1.3
+    #: The reported box's centre moves from the tracker's towards the figure component's by
+    #: this fraction (0: the tracker's centre, as without the extent).
+    box_extent_centre_pull: float = 0.0
+
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
@@ -582,6 +655,41 @@ class TrackerConfig:
             raise ValueError(f"template_search must be 'full' or 'coarse_to_fine', template_coarse_peaks >= 1 and "
                              f"template_refine_fraction > 0, got {self.template_search!r}, "
                              f"{self.template_coarse_peaks}, {self.template_refine_fraction}")
+        if self.box_extent_cue not in ("colour", "motion", "both"):
+            raise ValueError(f"box_extent_cue must be 'colour', 'motion' or 'both', got {self.box_extent_cue!r}")
+        if self.box_extent_method not in ("spread", "projection", "component"):
+            raise ValueError(f"box_extent_method must be 'spread', 'projection' or 'component', got "
+                             f"{self.box_extent_method!r}")
+        if self.box_extent_frames < 1 or not 0.0 <= self.box_extent_min_weight < 1.0 or self.box_extent_min_mass < 0:
+            raise ValueError(f"box_extent settings: need box_extent_frames >= 1, 0 <= box_extent_min_weight < 1 and "
+                             f"box_extent_min_mass >= 0, got {self.box_extent_frames}, {self.box_extent_min_weight}, "
+                             f"{self.box_extent_min_mass}")
+        if not (0.0 < self.box_extent_profile_fraction < 1.0 and 0.0 <= self.box_extent_ground_quantile < 1.0
+                and 0.0 <= self.box_extent_min_contrast < 1.0):
+            raise ValueError(f"box_extent settings: need 0 < box_extent_profile_fraction < 1, 0 <= "
+                             f"box_extent_ground_quantile < 1 and 0 <= box_extent_min_contrast < 1, got "
+                             f"{self.box_extent_profile_fraction}, {self.box_extent_ground_quantile}, "
+                             f"{self.box_extent_min_contrast}")
+        if not (2 <= self.box_extent_bins <= 64 and self.box_extent_ring > 1.0 and self.box_extent_region > 1.0
+                and self.box_extent_blur >= 0 and 0.0 < self.box_extent_threshold < 1.0 and self.box_extent_close >= 0
+                and self.box_extent_max_ratio > 1.0 and 0.0 <= self.box_extent_min_fill < self.box_extent_max_fill <= 1.0
+                and self.box_extent_window > 1.0 and 0.0 <= self.box_extent_quantile < 0.25 and self.box_extent_gain > 0 and self.box_extent_prior > 0
+                and 0.0 < self.box_extent_rate <= 1.0 and self.box_extent_max_step > 0
+                and 0.0 <= self.box_extent_hist_rate <= 1.0 and self.box_extent_ground_margin >= 1.0
+                and 0.0 <= self.box_extent_centre_pull <= 1.0):
+            raise ValueError(
+                "box_extent settings: need 2 <= box_extent_bins <= 64, box_extent_ring and box_extent_region > 1, "
+                "box_extent_blur >= 0, 0 < box_extent_threshold < 1, box_extent_close >= 0, "
+                "box_extent_max_ratio > 1, 0 <= box_extent_min_fill < box_extent_max_fill <= 1, box_extent_window > 1, "
+                "0 <= box_extent_quantile < 0.25, box_extent_gain > 0, box_extent_prior > 0, 0 < box_extent_rate <= 1, "
+                "box_extent_max_step > 0, 0 <= box_extent_hist_rate <= 1, box_extent_ground_margin >= 1, "
+                f"0 <= box_extent_centre_pull <= 1; got bins {self.box_extent_bins}, ring {self.box_extent_ring}, "
+                f"region {self.box_extent_region}, blur {self.box_extent_blur}, threshold {self.box_extent_threshold}, "
+                f"close {self.box_extent_close}, max_ratio {self.box_extent_max_ratio}, min_fill "
+                f"{self.box_extent_min_fill}, max_fill {self.box_extent_max_fill}, window {self.box_extent_window}, "
+                f"quantile {self.box_extent_quantile}, prior {self.box_extent_prior}, rate {self.box_extent_rate}, max_step {self.box_extent_max_step}, "
+                f"hist_rate {self.box_extent_hist_rate}, ground_margin {self.box_extent_ground_margin}, "
+                f"centre_pull {self.box_extent_centre_pull}")
         if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
             raise ValueError(f"reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got "
                              f"{self.reacquire_slow_after}, {self.reacquire_slow_every}")
