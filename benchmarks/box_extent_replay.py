@@ -67,7 +67,7 @@ def replay(doc, frames, truth, tc: TrackerConfig):
         if tc.box_extent_cue != "colour" and prev is not None:
             cam = estimate_camera_motion(prev, gray, prev_box, tc)
             if cam.ok:
-                motion = (lambda pg, g, H: (lambda o, sh: region_motion(pg, g, H, o, sh)))(prev, gray, cam.homography)
+                motion = (lambda pg, g, H: (lambda o, sh: region_motion(pg, g, H, o, sh, tc)))(prev, gray, cam.homography)
         prev = gray
         r = rows.get(number)
         if r is None or ext is None:

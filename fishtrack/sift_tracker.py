@@ -432,8 +432,10 @@ class SiftTracker:
         motion = None
         cam = self._camera
         if cam.ok and self._prev_gray_before is not None:
-            prev, gray = self._prev_gray_before, self._prev_gray
-            motion = lambda origin, shape: region_motion(prev, gray, cam.homography, origin, shape)  # noqa: E731
+            prev, gray, tc = self._prev_gray_before, self._prev_gray, self.tracker_config
+
+            def motion(origin, shape):
+                return region_motion(prev, gray, cam.homography, origin, shape, tc)
         m = ext.measure(frame, centre, self._box[2:], motion)
         ext.update(m)
         c = centre

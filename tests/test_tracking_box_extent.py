@@ -79,7 +79,7 @@ def _follow(frames, boxes, cfg=CFG, offset=(2.0, -1.5)):
         centre = boxes[k][:2] + boxes[k][2:] / 2 + np.asarray(offset)
         prev, cur = frames[k - 1], frames[k]
         m = ext.measure(cur, centre, boxes[0][2:],
-                        lambda o, s, prev=prev, cur=cur, hom=hom: region_motion(prev, cur, hom, o, s))
+                        lambda o, s, prev=prev, cur=cur, hom=hom: region_motion(prev, cur, hom, o, s, cfg))
         ext.update(m)
         out.append(ext.box_at(centre))
     return np.array(out)
@@ -142,7 +142,7 @@ def test_a_still_scene_measures_nothing_and_holds_the_size():
     ext = BoxExtent(frames[0], truth[0], CFG)
     c = truth[0][:2] + truth[0][2:] / 2
     m = ext.measure(frames[0], c, truth[0][2:],
-                    lambda o, s: region_motion(frames[0], frames[0], np.eye(3), o, s))
+                    lambda o, s: region_motion(frames[0], frames[0], np.eye(3), o, s, CFG))
     assert not m.ok and "too little figure weight" in m.reason
     m = ext.measure(frames[1], c, truth[0][2:], None)
     assert not m.ok and "camera's motion is unknown" in m.reason
@@ -151,7 +151,7 @@ def test_a_still_scene_measures_nothing_and_holds_the_size():
 def test_region_motion_is_quiet_on_the_compensated_background():
     frames, truth = _approach()
     hom = _camera(5) @ np.linalg.inv(_camera(4))
-    m = region_motion(frames[4], frames[5], hom, (0, 0), (H, W))
+    m = region_motion(frames[4], frames[5], hom, (0, 0), (H, W), CFG)
     fish = np.zeros((H, W), bool)
     x, y, w, h = (int(v) for v in truth[5])
     fish[max(0, y - 3):y + h + 3, max(0, x - 3):x + w + 3] = True

@@ -73,7 +73,7 @@ def colour_bins(image: np.ndarray, bins: int) -> np.ndarray:
 
 
 def region_motion(prev_gray: np.ndarray, gray: np.ndarray, homography: np.ndarray, origin, shape,
-                  tolerance_px: int = 1, sigma: float = 1.0, min_floor: float = 0.02) -> np.ndarray:
+                  config: TrackerConfig) -> np.ndarray:
     """(h, w) float32 in [0, 1]: how much each pixel of a region of ``gray`` (``origin``
     (x0, y0), ``shape`` (h, w)) moved unlike the camera since ``prev_gray``: the distance of
     the frame outside the camera-warped previous frame's min/max over a (2r+1)² neighbourhood
@@ -84,8 +84,12 @@ def region_motion(prev_gray: np.ndarray, gray: np.ndarray, homography: np.ndarra
     Args:
         prev_gray, gray: (H, W) float gray frames in [0, 1].
         homography: (3, 3) previous → current pixel coordinates (pixel centres at integers).
+        config: :class:`TrackerConfig` (``box_extent_motion_*``).
     """
     import cv2
+
+    tolerance_px, sigma = config.box_extent_motion_tolerance_px, config.box_extent_motion_sigma
+    min_floor = config.box_extent_motion_floor
 
     x0, y0 = (int(v) for v in origin)
     h, w = (int(v) for v in shape)

@@ -565,6 +565,12 @@ class TrackerConfig:
     #: "motion" (the camera-compensated difference to the last frame, ``region_motion``) or
     #: "both" (the colour likelihood where the motion, dilated, is).
     box_extent_cue: str = "motion"
+    #: The motion map (``region_motion``): the previous frame's min/max over this radius ...
+    box_extent_motion_tolerance_px: int = 1
+    #: ... both frames blurred by this sigma, pixels ...
+    box_extent_motion_sigma: float = 1.0
+    #: ... and a noise floor of at least this (gray levels in [0, 1]).
+    box_extent_motion_floor: float = 0.02
     #: ("projection") the run around the centre above this fraction of the profile's peak ...
     box_extent_profile_fraction: float = 0.35
     #: ... the ground's level the profile's quantile ...
@@ -660,6 +666,12 @@ class TrackerConfig:
         if self.box_extent_method not in ("spread", "projection", "component"):
             raise ValueError(f"box_extent_method must be 'spread', 'projection' or 'component', got "
                              f"{self.box_extent_method!r}")
+        if (self.box_extent_motion_tolerance_px < 0 or self.box_extent_motion_sigma < 0
+                or not self.box_extent_motion_floor > 0):
+            raise ValueError(f"box_extent settings: need box_extent_motion_tolerance_px >= 0, "
+                             f"box_extent_motion_sigma >= 0 and box_extent_motion_floor > 0, got "
+                             f"{self.box_extent_motion_tolerance_px}, {self.box_extent_motion_sigma}, "
+                             f"{self.box_extent_motion_floor}")
         if self.box_extent_frames < 1 or not 0.0 <= self.box_extent_min_weight < 1.0 or self.box_extent_min_mass < 0:
             raise ValueError(f"box_extent settings: need box_extent_frames >= 1, 0 <= box_extent_min_weight < 1 and "
                              f"box_extent_min_mass >= 0, got {self.box_extent_frames}, {self.box_extent_min_weight}, "
