@@ -280,25 +280,27 @@ class BoxExtent:
         quantiles q … 1 − q (``box_extent_quantile``) of its columns and rows within a window
         of ``box_extent_window`` × the extent, scaled back by 1 / (1 − 2q), over this frame's
         and the last ``box_extent_frames`` − 1 frames' weights (relative to each frame's
-        centre: a moving fish's sparse residual — its texture spots — densified)."""
+        centre: a moving fish's sparse residual — its texture spots — densified). The window
+        starts at the tracker's centre and moves to the weight's mean ``box_extent_iterations``
+        times (mean shift: a centre near the fish's head must not cut its tail off); the
+        reported box stays at the tracker's centre."""
         c = self.config
-        h, w = p.shape
-        half = 0.5 * c.box_extent_window * self.size
-        wx0 = int(max(0, math.floor(centre[0] - half[0]) - origin[0]))
-        wy0 = int(max(0, math.floor(centre[1] - half[1]) - origin[1]))
-        wx1 = int(min(w, math.ceil(centre[0] + half[0]) - origin[0]))
-        wy1 = int(min(h, math.ceil(centre[1] + half[1]) - origin[1]))
         nan = np.full(4, np.nan)
-        win = p[wy0:wy1, wx0:wx1]
-        ys, xs = np.nonzero(win > c.box_extent_min_weight)
-        wts = win[ys, xs].astype(np.float64)
-        rel = np.c_[xs + wx0 + origin[0] + 0.5 - centre[0], ys + wy0 + origin[1] + 0.5 - centre[1]]
+        ys, xs = np.nonzero(p > c.box_extent_min_weight)
+        wts = p[ys, xs].astype(np.float64)
+        rel = np.c_[xs + origin[0] + 0.5 - centre[0], ys + origin[1] + 0.5 - centre[1]]
         self._history.append((rel, wts))
         del self._history[:-c.box_extent_frames]
         rel = np.concatenate([r for r, _ in self._history])
         wts = np.concatenate([v for _, v in self._history])
-        # Only the weight inside this frame's window counts (an older frame's, larger window).
-        keep = np.all(np.abs(rel) <= half, axis=1)
+        half = 0.5 * c.box_extent_window * self.size
+        shift = np.zeros(2)
+        for _ in range(c.box_extent_iterations):
+            keep = np.all(np.abs(rel - shift) <= half, axis=1)
+            if wts[keep].sum() <= 0:
+                break
+            shift = np.average(rel[keep], axis=0, weights=wts[keep])
+        keep = np.all(np.abs(rel - shift) <= half, axis=1)
         rel, wts = rel[keep], wts[keep]
         mass = float(wts.sum())
         need = c.box_extent_min_mass * float(self.size[0] * self.size[1]) * len(self._history)

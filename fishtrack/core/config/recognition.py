@@ -557,6 +557,10 @@ class TrackerConfig:
     box_extent_method: str = "spread"
     #: ("spread") figure weight over this many frames (relative to each frame's centre) ...
     box_extent_frames: int = 3
+    #: ... the window moved to the weight's mean this many times (0: at the tracker's centre;
+    #: 2 and 4 tried on the tuning set: seagrass_approach seed 0 IoU 0.50 → 0.34 / 0.32, the
+    #: window walking onto the waving grass; tracks 3, 4 0.53 → 0.52 / 0.51) ...
+    box_extent_iterations: int = 0
     #: ... pixels of weight above this ...
     box_extent_min_weight: float = 0.25
     #: ... and no measurement below this mean weight per pixel of the extent per frame.
@@ -672,6 +676,8 @@ class TrackerConfig:
                              f"box_extent_motion_sigma >= 0 and box_extent_motion_floor > 0, got "
                              f"{self.box_extent_motion_tolerance_px}, {self.box_extent_motion_sigma}, "
                              f"{self.box_extent_motion_floor}")
+        if self.box_extent_iterations < 0:
+            raise ValueError(f"box_extent_iterations must be >= 0, got {self.box_extent_iterations}")
         if self.box_extent_frames < 1 or not 0.0 <= self.box_extent_min_weight < 1.0 or self.box_extent_min_mass < 0:
             raise ValueError(f"box_extent settings: need box_extent_frames >= 1, 0 <= box_extent_min_weight < 1 and "
                              f"box_extent_min_mass >= 0, got {self.box_extent_frames}, {self.box_extent_min_weight}, "
