@@ -56,6 +56,7 @@ def replay(doc, frames, truth, tc: TrackerConfig):
     ious, inside, base_iou, base_in = [], [], [], []
     n_meas = n_ok = 0
     reasons = {}
+    cpu = []
     for number, img in frames:
         number = int(number)
         gray = to_gray(img)
@@ -81,7 +82,10 @@ def replay(doc, frames, truth, tc: TrackerConfig):
         b = np.array(r["box"])
         c = b[:2] + b[2:] / 2
         prev_box = b
+        import time as _t
+        c0 = _t.process_time()
         m = ext.measure(img, c, b[2:], motion)
+        cpu.append(_t.process_time() - c0)
         n_meas += 1
         n_ok += m.ok
         reasons[m.reason.split(' ')[1] if m.reason else 'ok'] = reasons.get(m.reason.split(' ')[1] if m.reason else 'ok', 0) + 1
@@ -99,7 +103,8 @@ def replay(doc, frames, truth, tc: TrackerConfig):
             cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
             lin.append(bool(t[0] <= cx <= t[2] and t[1] <= cy <= t[3]))
     return dict(iou=float(np.mean(ious)), inside=float(np.mean(inside)), base_iou=float(np.mean(base_iou)),
-                base_inside=float(np.mean(base_in)), measured=n_ok / max(n_meas, 1), reasons=reasons)
+                base_inside=float(np.mean(base_in)), measured=n_ok / max(n_meas, 1), reasons=reasons,
+                cpu_ms=1e3 * float(np.median(cpu)) if cpu else float("nan"))
 
 
 def main(argv=None):
@@ -130,7 +135,8 @@ def main(argv=None):
         for doc, fr, t in data:
             s = replay(doc, fr, t, tc)
             line.append(f"{doc['label'].replace('sift_cv_k3_', '')}: IoU {s['base_iou']:.3f}->{s['iou']:.3f} "
-                        f"in {s['base_inside']:.2f}->{s['inside']:.2f} meas {s['measured']:.2f} {s['reasons']}")
+                        f"in {s['base_inside']:.2f}->{s['inside']:.2f} meas {s['measured']:.2f} {s['reasons']} "
+                        f"measure {s['cpu_ms']:.1f} CPU-ms (median)")
         print(g or base, "\n   " + "\n   ".join(line), flush=True)
 
 

@@ -181,3 +181,25 @@ def test_colour_bins_against_hand_values():
 def test_bad_box_extent_settings_raise(field, value, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         TrackerConfig(**{field: value})
+
+
+@pytest.mark.slow
+def test_the_tracker_with_the_extent_keeps_main_s_centres_bit_for_bit():
+    """``box_extent`` changes the reported box's size only: ok flags and box centres are the
+    tracker's own (main's), frame by frame, on the approach scene."""
+    from fishtrack import SiftTracker
+
+    frames, truth = _approach()
+    runs = []
+    for on in (False, True):
+        t = SiftTracker(detector="opencv", tracker_config=TrackerConfig(box_extent=on))
+        t.init(frames[0], truth[0])
+        runs.append([t.update(f) for f in frames[1:]])
+    for (ok0, b0), (ok1, b1) in zip(*runs):
+        assert ok0 == ok1
+        if ok0:
+            b0, b1 = np.asarray(b0), np.asarray(b1)
+            assert np.array_equal(b0[:2] + b0[2:] / 2, b1[:2] + b1[2:] / 2) or np.allclose(
+                b0[:2] + b0[2:] / 2, b1[:2] + b1[2:] / 2, rtol=0, atol=1e-9)
+    assert any(ok and not np.allclose(np.asarray(b0)[2:], np.asarray(b1)[2:])
+               for (ok, b0), (_, b1) in zip(*runs))

@@ -289,11 +289,19 @@ class BoxExtent:
         ys, xs = np.nonzero(p > c.box_extent_min_weight)
         wts = p[ys, xs].astype(np.float64)
         rel = np.c_[xs + origin[0] + 0.5 - centre[0], ys + origin[1] + 0.5 - centre[1]]
-        self._history.append((rel, wts))
+        half = 0.5 * c.box_extent_window * self.size
+        # Each frame's weight within its own window about its centre (the window of the
+        # extent then): pooled, only what lies in this frame's window counts as well.
+        h, w = p.shape
+        wx0 = int(max(0, math.floor(centre[0] - half[0]) - origin[0]))
+        wy0 = int(max(0, math.floor(centre[1] - half[1]) - origin[1]))
+        wx1 = int(min(w, math.ceil(centre[0] + half[0]) - origin[0]))
+        wy1 = int(min(h, math.ceil(centre[1] + half[1]) - origin[1]))
+        own = (xs >= wx0) & (xs < wx1) & (ys >= wy0) & (ys < wy1)
+        self._history.append((rel[own], wts[own]))
         del self._history[:-c.box_extent_frames]
         rel = np.concatenate([r for r, _ in self._history])
         wts = np.concatenate([v for _, v in self._history])
-        half = 0.5 * c.box_extent_window * self.size
         shift = np.zeros(2)
         for _ in range(c.box_extent_iterations):
             keep = np.all(np.abs(rel - shift) <= half, axis=1)
