@@ -94,11 +94,14 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # ... with round 12's start-up, merge and coasting settings (docs/tracking.md).
     "sift_cv_k3_blob_r12": (lambda: _sift("opencv", keypoint_interval=3, motion_blob=True, **BLOB_ROUND12), "rgb"),
     # The reported box's size and shape from the figure's extent (TrackerConfig.box_extent,
-    # fishtrack.tracking.box_extent; round 13) with main's tracking otherwise ...
+    # fishtrack.tracking.box_extent; round 13; the default since, so sift_cv_k3 run now gives
+    # the same; the JSON's sift_cv_k3 entries are main's, before it) ...
     "sift_cv_k3_extent": (lambda: _sift("opencv", keypoint_interval=3, box_extent=True), "rgb"),
     # ... and with the windowed template search kept in its window (template_window_exact).
     "sift_cv_k3_extent_exact": (lambda: _sift("opencv", keypoint_interval=3, box_extent=True,
                                               template_window_exact=True), "rgb"),
+    # ... and main's box (the tracker's own: the size filter's width, the init box's aspect).
+    "sift_cv_k3_noextent": (lambda: _sift("opencv", keypoint_interval=3, box_extent=False), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -108,7 +111,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
             "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12",
-            "sift_cv_k3_extent", "sift_cv_k3_extent_exact")
+            "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent")
 
 
 def environment() -> dict[str, Any]:

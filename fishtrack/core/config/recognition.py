@@ -545,12 +545,18 @@ class TrackerConfig:
     template_window_exact: bool = False
 
     # ---- the box's extent (``fishtrack.tracking.box_extent``): size and shape follow the fish
-    #: The reported box's size and shape from a colour figure/ground segmentation around the
-    #: tracker's centre (:class:`fishtrack.tracking.box_extent.BoxExtent`), filtered in log
-    #: width and height; the tracker's own box (search windows, models, template) is left as
-    #: it is, so where the fish is followed is unchanged. False: the reported box is the
-    #: tracker's own (the size filter's width, the ``init`` box's aspect).
-    box_extent: bool = False
+    #: The reported box's size and shape from the figure's extent around the tracker's
+    #: centre (:class:`fishtrack.tracking.box_extent.BoxExtent`: the spread of what moves
+    #: unlike the camera, filtered in log width and height with a bounded step); the
+    #: tracker's own box (search windows, models, template, size filter) is left as it is,
+    #: so where the fish is followed — ok, state, every box's centre — is unchanged, bit for
+    #: bit. True (round 13): judged 2026-12-21 on real tracks 1, 2, 5 and the presets' seeds
+    #: 1 and 2, mean IoU higher on 10 of the 11 (track 2 0.07 → 0.26, seagrass_approach 0.36
+    #: → 0.43 and 0.34 → 0.43), lower on real track 1 (0.31 → 0.20: the trunk's parallax
+    #: moves unlike the camera and widens the extent); docs/tracking.md, "The box's extent".
+    #: False: the reported box is the tracker's own (the size filter's width, the ``init``
+    #: box's aspect).
+    box_extent: bool = True
     #: How the likelihood map gives the extent: "projection" (its column and row profiles
     #: around the centre, each less its ground level, cut at a fraction of the peak) or
     #: "component" (the thresholded, closed map's connected component under the centre).
