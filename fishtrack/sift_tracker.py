@@ -429,6 +429,12 @@ class SiftTracker:
             ext.reset_history()  # relative positions about another centre
         self._extent_prev_ok = True
         centre = self._box[:2] + self._box[2:] / 2
+        if self.source == "blob":
+            # The moving blob (``motion_blob``, off by default) measured the fish's shape
+            # itself: its box is reported and the extent goes on from its size.
+            ext.size = np.asarray(self._box[2:], np.float64).copy()
+            self._reported = self._box
+            return out
         motion = None
         cam = self._camera
         if cam.ok and self._prev_gray_before is not None:
