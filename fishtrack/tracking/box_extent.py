@@ -7,23 +7,31 @@ at ``init``: a fish that turns from head-on to broadside, or approaches, leaves 
 (real track 4: the reported width 0.3–0.6 × the truth's for a hundred frames while its height
 was 1.2–1.8 ×; track 3: both sides 1.7 ×; docs/tracking.md, "The box's extent").
 
-:class:`BoxExtent` measures the extent of the figure around the tracker's centre directly,
-from colour: a figure/ground likelihood per colour bin, p(fish | colour) = h_f / (h_f + h_b)
-(a histogram of the fish's pixels against one of its surroundings, as colour trackers do,
-e.g. Possegger et al.'s distractor-aware tracker, CVPR 2015). The fish's histogram starts from
-the ellipse inscribed in the ``init`` box, the background's from a ring around it; the rock
-the drawn box holds is in both, so its colours score low. Each frame the likelihood map of a
-region around the tracker's centre is smoothed, thresholded, closed, and the connected
-component under the centre (else the one that overlaps the current extent most) is the fish:
-its box is the measurement. A measurement that touches the region's edge (the figure runs into
-the background), is too small or implausibly far from the current extent is refused. The
-extent is filtered in log width and log height, each frame moving by a gain and by at most
-``box_extent_max_step`` (a ×2 approach in 2 s is 1.2 % a frame at 30 Hz; a segmentation that
-jumps ×3 in one frame moves it by the bound only). The background's histogram is refreshed each
-measured frame from the region outside the extent; the fish's from the component.
+:class:`BoxExtent` measures the extent of the figure around the tracker's centre directly.
+By default (``box_extent_cue="motion"``, ``box_extent_method="spread"``) from what moves unlike
+the camera: the camera-compensated difference of a region around the centre to the last
+frame (:func:`region_motion`; the camera's homography is known), pooled over the last
+``box_extent_frames`` frames relative to each frame's centre (a moving fish's residual is
+sparse: its texture spots and edges), in a window of ``box_extent_window`` × the extent; the
+weighted quantiles q … 1 − q of its columns and rows, scaled back, are the measured width
+and height. A measurement with too little weight (a still fish) or a side more than
+``box_extent_max_ratio`` off is refused. The extent is filtered in log width and log height,
+each frame moving by a gain and by at most ``box_extent_max_step`` (a ×2 approach in 2 s is
+1.2 % a frame at 30 Hz; a measurement that jumps ×3 in one frame moves it by the bound only);
+without a measurement it holds.
+
+Also here, as settings (judged worse on the real clip, docs/tracking.md): a colour
+figure/ground likelihood, p(fish | colour) = h_f / (h_f + h_b + prior) (a histogram of the
+fish's pixels against one of its surroundings, as colour trackers do, e.g. Possegger et al.'s
+distractor-aware tracker, CVPR 2015), started from the ellipse inscribed in the ``init`` box
+against a ring around it and refreshed from each measured frame (``box_extent_cue="colour"``,
+or ``"both"``: colour where the motion is), its extent from the thresholded map's connected
+component under the centre (``"component"``) or its column and row profiles
+(``"projection"``).
 
 Host-side numpy/OpenCV on the region only (a few thousand pixels): a look-up, a blur, a
-closing and a labelling.
+closing and a labelling; by default a warp, a blur and a min/max of the region, and weighted
+quantiles: 2–5 CPU-ms a frame on the real clip (median).
 """
 
 from __future__ import annotations
@@ -395,7 +403,7 @@ class BoxExtent:
             step = c.box_extent_rate * (np.log(m.box[2:]) - np.log(self.size))
             step = np.clip(step, -c.box_extent_max_step, c.box_extent_max_step)
             self.size = self.size * np.exp(step)
-        if c.box_extent_hist_rate > 0 and getattr(self, "_bins", None) is not None:
+        if c.box_extent_hist_rate > 0 and c.box_extent_cue != "motion" and getattr(self, "_bins", None) is not None:
             bins, origin = self._bins, self._origin
             if m.ok:
                 fish = _ellipse(bins.shape, m.box, origin)
