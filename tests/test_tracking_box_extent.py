@@ -173,6 +173,7 @@ def test_colour_bins_against_hand_values():
     ("box_extent_method", "blob", "box_extent_method must be 'spread', 'projection' or 'component', got 'blob'"),
     ("box_extent_frames", 0, "need box_extent_frames >= 1"),
     ("box_extent_iterations", -1, "box_extent_iterations must be >= 0, got -1"),
+    ("box_extent_edge_fraction", 1.0, "box_extent_edge_fraction must be in [0, 1), got 1.0"),
     ("box_extent_rate", 0.0, "0 < box_extent_rate <= 1"),
     ("box_extent_max_step", -0.1, "box_extent_max_step > 0"),
     ("box_extent_centre_pull", 1.5, "0 <= box_extent_centre_pull <= 1"),

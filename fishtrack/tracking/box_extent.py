@@ -339,6 +339,12 @@ class BoxExtent:
         if np.any(ratio > c.box_extent_max_ratio) or np.any(ratio < 1.0 / c.box_extent_max_ratio):
             return ExtentMeasurement(False, box, f"the figure's box {size[0]:.0f}×{size[1]:.0f} is implausible "
                                      f"against the extent {self.size[0]:.0f}×{self.size[1]:.0f}", mass)
+        edge = c.box_extent_edge_fraction
+        if edge > 0 and np.any(np.maximum(-(lo - shift), hi - shift) >= (1.0 - edge) * half):
+            # The weight's quantiles reach the window's edge: what moves runs on past the
+            # fish (a trunk's parallax, another fish) — a fish this much larger than the
+            # extent cannot have grown in the frames the bounded step needs.
+            return ExtentMeasurement(False, box, "the figure's weight runs to the window's edge", mass)
         return ExtentMeasurement(True, box, "", mass / len(self._history))
 
     def _projection(self, p: np.ndarray, origin, centre, frame_shape) -> ExtentMeasurement:

@@ -567,6 +567,9 @@ class TrackerConfig:
     #: 2 and 4 tried on the tuning set: seagrass_approach seed 0 IoU 0.50 → 0.34 / 0.32, the
     #: window walking onto the waving grass; tracks 3, 4 0.53 → 0.52 / 0.51) ...
     box_extent_iterations: int = 0
+    #: ... and (> 0) a measurement refused when its quantiles lie within this fraction of the
+    #: window's half-sides from its edge (what moves runs on past the fish; 0: off) ...
+    box_extent_edge_fraction: float = 0.0
     #: ... pixels of weight above this ...
     box_extent_min_weight: float = 0.25
     #: ... and no measurement below this mean weight per pixel of the extent per frame.
@@ -684,6 +687,8 @@ class TrackerConfig:
                              f"{self.box_extent_motion_floor}")
         if self.box_extent_iterations < 0:
             raise ValueError(f"box_extent_iterations must be >= 0, got {self.box_extent_iterations}")
+        if not 0.0 <= self.box_extent_edge_fraction < 1.0:
+            raise ValueError(f"box_extent_edge_fraction must be in [0, 1), got {self.box_extent_edge_fraction}")
         if self.box_extent_frames < 1 or not 0.0 <= self.box_extent_min_weight < 1.0 or self.box_extent_min_mass < 0:
             raise ValueError(f"box_extent settings: need box_extent_frames >= 1, 0 <= box_extent_min_weight < 1 and "
                              f"box_extent_min_mass >= 0, got {self.box_extent_frames}, {self.box_extent_min_weight}, "
