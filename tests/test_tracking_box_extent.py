@@ -9,6 +9,7 @@ the true centre, a few pixels off), the camera-compensated difference to the las
 """
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -180,7 +181,7 @@ def test_colour_bins_against_hand_values():
     ("box_extent_profile_fraction", 1.0, "0 < box_extent_profile_fraction < 1"),
 ])
 def test_bad_box_extent_settings_raise(field, value, message):
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match=re.escape(message)):
         TrackerConfig(**{field: value})
 
 
