@@ -89,7 +89,7 @@ def replay(doc, frames, truth, tc: TrackerConfig):
         n_meas += 1
         n_ok += m.ok
         reasons[m.reason.split(' ')[1] if m.reason else 'ok'] = reasons.get(m.reason.split(' ')[1] if m.reason else 'ok', 0) + 1
-        ext.update(m)
+        ext.update(m, b[2:])
         cc = c
         if m.ok and tc.box_extent_centre_pull > 0:
             cc = c + tc.box_extent_centre_pull * (m.box[:2] + m.box[2:] / 2 - c)

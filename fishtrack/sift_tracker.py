@@ -433,6 +433,7 @@ class SiftTracker:
             # The moving blob (``motion_blob``, off by default) measured the fish's shape
             # itself: its box is reported and the extent goes on from its size.
             ext.size = np.asarray(self._box[2:], np.float64).copy()
+            ext._tracker_size = ext.size.copy()
             self._reported = self._box
             return out
         motion = None
@@ -443,7 +444,7 @@ class SiftTracker:
             def motion(origin, shape):
                 return region_motion(prev, gray, cam.homography, origin, shape, tc)
         m = ext.measure(frame, centre, self._box[2:], motion)
-        ext.update(m)
+        ext.update(m, self._box[2:])
         c = centre
         pull = self.tracker_config.box_extent_centre_pull
         if m.ok and pull > 0:

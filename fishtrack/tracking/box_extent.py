@@ -169,6 +169,7 @@ class BoxExtent:
         self.last = ExtentMeasurement(False, np.full(4, np.nan), "not measured", float("nan"))
         # (relative positions, weights) of the figure near the centre, last frames first.
         self._history: list[tuple[np.ndarray, np.ndarray]] = []
+        self._tracker_size = b[2:].copy()
 
     # ------------------------------------------------------------------ parts
     def _hist(self, values: np.ndarray) -> np.ndarray:
@@ -401,14 +402,24 @@ class BoxExtent:
         self.last = m
         return m
 
-    def update(self, m: ExtentMeasurement) -> None:
+    def update(self, m: ExtentMeasurement, tracker_size=None) -> None:
         """Move the extent towards a measurement (log width and height, by the gain, by at
-        most ``box_extent_max_step`` a frame) and refresh the two histograms."""
+        most ``box_extent_max_step`` a frame) and refresh the two histograms. Without a
+        measurement and with ``box_extent_follow_tracker``, the extent changes by the
+        tracker's own box's relative size change since the last update (``tracker_size``:
+        the pose's scale where nothing moves sideways — a fish swimming straight at the
+        camera), bounded the same way."""
         c = self.config
         if m.ok:
             step = c.box_extent_rate * (np.log(m.box[2:]) - np.log(self.size))
             step = np.clip(step, -c.box_extent_max_step, c.box_extent_max_step)
             self.size = self.size * np.exp(step)
+        elif c.box_extent_follow_tracker and tracker_size is not None and self._tracker_size is not None:
+            step = float(np.log(float(tracker_size[0]) / float(self._tracker_size[0])))
+            step = float(np.clip(step, -c.box_extent_max_step, c.box_extent_max_step))
+            self.size = self.size * math.exp(step)
+        if tracker_size is not None:
+            self._tracker_size = np.asarray(tracker_size, np.float64).copy()
         if c.box_extent_hist_rate > 0 and c.box_extent_cue != "motion" and getattr(self, "_bins", None) is not None:
             bins, origin = self._bins, self._origin
             if m.ok:

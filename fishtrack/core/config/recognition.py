@@ -567,6 +567,10 @@ class TrackerConfig:
     #: 2 and 4 tried on the tuning set: seagrass_approach seed 0 IoU 0.50 → 0.34 / 0.32, the
     #: window walking onto the waving grass; tracks 3, 4 0.53 → 0.52 / 0.51) ...
     box_extent_iterations: int = 0
+    #: A frame without an extent measurement changes the extent by the tracker's own box's
+    #: relative size change (the pose's scale: a fish swimming straight at the camera moves
+    #: little sideways and leaves too little weight).
+    box_extent_follow_tracker: bool = True
     #: ... and (> 0) a measurement refused when its quantiles lie within this fraction of the
     #: window's half-sides from its edge (what moves runs on past the fish; 0: off) ...
     box_extent_edge_fraction: float = 0.0
