@@ -100,6 +100,10 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # ... and with the windowed template search kept in its window (template_window_exact).
     "sift_cv_k3_extent_exact": (lambda: _sift("opencv", keypoint_interval=3, box_extent=True,
                                               template_window_exact=True), "rgb"),
+    # ... without following the tracker's size where the extent measures nothing (the first
+    # judging job of round 13) ...
+    "sift_cv_k3_extent_nofollow": (lambda: _sift("opencv", keypoint_interval=3, box_extent=True,
+                                                 box_extent_follow_tracker=False), "rgb"),
     # ... and main's box (the tracker's own: the size filter's width, the init box's aspect).
     "sift_cv_k3_noextent": (lambda: _sift("opencv", keypoint_interval=3, box_extent=False), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
@@ -111,7 +115,8 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
             "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12",
-            "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent")
+            "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
+            "sift_cv_k3_extent_nofollow")
 
 
 def environment() -> dict[str, Any]:
