@@ -551,9 +551,10 @@ class TrackerConfig:
     #: tracker's own box (search windows, models, template, size filter) is left as it is,
     #: so where the fish is followed — ok, state, every box's centre — is unchanged, bit for
     #: bit. True (round 13): judged 2026-12-21 on real tracks 1, 2, 5 and the presets' seeds
-    #: 1 and 2, mean IoU higher on 10 of the 11 (track 2 0.07 → 0.26, seagrass_approach 0.36
-    #: → 0.44 and 0.34 → 0.43), lower on real track 1 (0.31 → 0.20: the trunk's parallax
-    #: moves unlike the camera and widens the extent); docs/tracking.md, "The box's extent".
+    #: 1 and 2, mean IoU higher on 9 of the 11 (track 2 0.07 → 0.26, seagrass_approach 0.36
+    #: → 0.44 and 0.34 → 0.43), the same on aquarium_pan seed 1, lower on real track 1
+    #: (0.31 → 0.20: the trunk's parallax moves unlike the camera and widens the extent);
+    #: docs/tracking.md, "The box's extent".
     #: False: the reported box is the tracker's own (the size filter's width, the ``init``
     #: box's aspect).
     box_extent: bool = True
