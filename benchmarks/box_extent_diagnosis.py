@@ -56,7 +56,8 @@ def run_one(factory, frames, truth, label):
         i = truth.index_of(int(f))
         tb = truth.boxes[i]
         row = {"frame": int(f), **r, "visible": bool(truth.visible[i]),
-               "truth": None if not truth.visible[i] else [float(tb[0]), float(tb[1]), float(tb[2] - tb[0]), float(tb[3] - tb[1])]}
+               "truth": None if not truth.visible[i] else [float(tb[0]), float(tb[1]), float(tb[2] - tb[0]),
+                                                           float(tb[3] - tb[1])]}
         if r["ok"] and row["truth"] is not None:
             b, t = np.array(r["box"]), np.array(row["truth"])
             row["w_ratio"], row["h_ratio"] = float(b[2] / t[2]), float(b[3] / t[3])

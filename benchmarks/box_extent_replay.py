@@ -68,7 +68,8 @@ def replay(doc, frames, truth, tc: TrackerConfig):
         if tc.box_extent_cue != "colour" and prev is not None:
             cam = estimate_camera_motion(prev, gray, prev_box, tc)
             if cam.ok:
-                motion = (lambda pg, g, H: (lambda o, sh: region_motion(pg, g, H, o, sh, tc)))(prev, gray, cam.homography)
+                def motion(o, sh, pg=prev, g=gray, hom=cam.homography):
+                    return region_motion(pg, g, hom, o, sh, tc)
         prev = gray
         r = rows.get(number)
         if r is None or ext is None:
@@ -88,7 +89,8 @@ def replay(doc, frames, truth, tc: TrackerConfig):
         cpu.append(_t.process_time() - c0)
         n_meas += 1
         n_ok += m.ok
-        reasons[m.reason.split(' ')[1] if m.reason else 'ok'] = reasons.get(m.reason.split(' ')[1] if m.reason else 'ok', 0) + 1
+        why = m.reason.split(' ')[1] if m.reason else 'ok'  # a word of the refusal's reason
+        reasons[why] = reasons.get(why, 0) + 1
         ext.update(m, b[2:])
         cc = c
         if m.ok and tc.box_extent_centre_pull > 0:
