@@ -20,6 +20,7 @@ import numpy as np
 
 from fishtrack.core.config.recognition import TrackerConfig
 from fishtrack.tracking.camera_motion import apply_homography
+from fishtrack.tracking.figure_modes import choose_own_motion_mode
 
 __all__ = ["FigureMotion", "figure_motion"]
 
@@ -114,11 +115,17 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     # The fish's own cluster: nearest the predicted own motion (a crossing fish or the
     # trailing edge of the background's parallax moves otherwise).
     fo = own[figure]
-    tol = max(cfg.figure_agree_fraction * side, 2.0 * bound)
     pred = np.asarray(predicted_own, np.float64)
-    near = np.linalg.norm(fo - pred, axis=1) < tol
-    if near.sum() < cfg.figure_min_points:
-        near = np.linalg.norm(fo - np.median(fo, axis=0), axis=1) < tol
+    if cfg.figure_mode_radius_px > 0:
+        # The fish = the supported mode of the own motions that moves clearly unlike the
+        # background (dragged rock corners near zero left out), nearest the prediction.
+        near = choose_own_motion_mode(fo, pred, cfg.figure_mode_radius_px, cfg.figure_min_points,
+                                      cfg.figure_mode_moving_px, max(cfg.figure_agree_fraction * side, 2.0 * bound))
+    else:
+        tol = max(cfg.figure_agree_fraction * side, 2.0 * bound)
+        near = np.linalg.norm(fo - pred, axis=1) < tol
+        if near.sum() < cfg.figure_min_points:
+            near = np.linalg.norm(fo - np.median(fo, axis=0), axis=1) < tol
     if near.sum() < cfg.figure_min_points:
         return none._replace(n_figure=int(figure.sum()), n_points=len(src))
     d = (dst - src)[figure][near]

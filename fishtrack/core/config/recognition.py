@@ -281,6 +281,15 @@ class TrackerConfig:
     #: Figure points agree with the fish's predicted own motion within this fraction of
     #: its box side (a crossing fish, moving otherwise, is left out).
     figure_agree_fraction: float = 0.1
+    #: The fish's figure points by the modes of their own motion
+    #: (:mod:`fishtrack.tracking.figure_modes`): mean shift with this kernel radius, pixels;
+    #: the supported mode at least ``figure_mode_moving_px`` from zero (the rock corners
+    #: dragged at the fish's outline and blur stay near zero) nearest the predicted own
+    #: motion is the fish. 0: the points within ``figure_agree_fraction`` of the
+    #: prediction (their median lagged the presets' fish by half its motion a frame).
+    figure_mode_radius_px: float = 0.0
+    #: ... "clearly unlike the background": a mode this far from zero, pixels a frame.
+    figure_mode_moving_px: float = 3.0
     #: Each figure measurement pulls the box centre this far towards the figure points'
     #: centroid (re-centres a box that lags behind the moving fish).
     figure_centroid_pull: float = 0.3
