@@ -616,6 +616,8 @@ class SiftTracker:
             centre = memo["fm_centre"]
             box = _box_at(centre, size)
             ncc = self.appearance.ncc_at(gray, box)
+            if tc.figure_template_refine > 0:
+                centre, box, ncc = self._refine_by_template(gray, centre, size, side, ncc)
             conf = max(1.0 - math.exp(-fm.n_figure / (2 * tc.inlier_confidence_scale)), self._app_confidence(ncc))
             # No scale measured: the prediction's.
             return dict(centre=centre, box=box, log_w=math.log(size[0]), log_var=0.1 ** 2, ncc=ncc, rec=None,
@@ -633,6 +635,21 @@ class SiftTracker:
                     log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
                     conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
                     source="appearance")
+
+    def _refine_by_template(self, gray, centre, size, side: float, ncc: float):
+        """The figure motion's centre corrected by the masked template within
+        ``figure_template_refine`` box sides of it: the figure points' drift (their median
+        lagged the presets' fish every frame) does not accumulate where the fish's own
+        appearance says where it is. Taken only where the template correlates better there
+        than at the figure motion's box, and at least ``appearance_min_ncc``."""
+        tc = self.tracker_config
+        r = tc.figure_template_refine * side
+        app = self.appearance.match(gray, size, (centre[0] - r, centre[1] - r, 2 * r, 2 * r), centre, math.inf,
+                                    exact_window=True)
+        if not np.isfinite(app.score) or app.ncc < max(tc.appearance_min_ncc, ncc):
+            return centre, _box_at(centre, size), ncc
+        c = np.asarray(app.centre, np.float64)
+        return c, _box_at(c, size), float(app.ncc)
 
     def _blob_measurement(self, gray, pred, size, side, gate):
         """The moving blob that is the fish, as a measurement dict (None: no blob, a

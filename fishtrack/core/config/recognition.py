@@ -290,6 +290,10 @@ class TrackerConfig:
     figure_mode_radius_px: float = 0.0
     #: ... "clearly unlike the background": a mode this far from zero, pixels a frame.
     figure_mode_moving_px: float = 3.0
+    #: A figure measurement's centre refined by the masked template within this fraction
+    #: of the box side around it (taken where the template correlates better there than at
+    #: the figure motion's own box): the figure points' drift does not accumulate. 0: off.
+    figure_template_refine: float = 0.0
     #: Each figure measurement pulls the box centre this far towards the figure points'
     #: centroid (re-centres a box that lags behind the moving fish).
     figure_centroid_pull: float = 0.3
