@@ -99,3 +99,11 @@ def test_own_motion_modes_of_two_clusters():
     own = np.r_[np.full((5, 2), [1.0, 1.0]), np.full((3, 2), [10.0, 0.0])]
     modes, support = own_motion_modes(own, 1.0)
     assert np.allclose(modes, [[1.0, 1.0], [10.0, 0.0]]) and support.tolist() == [5, 3]
+
+
+def test_mode_settings_are_checked():
+    with pytest.raises(ValueError, match="figure_mode_radius_px, figure_mode_moving_px and figure_template_refine "
+                                         "must be >= 0, got -1.0, 3.0, 0.0"):
+        TrackerConfig(figure_mode_radius_px=-1.0)
+    with pytest.raises(ValueError, match="figure_template_refine must be >= 0"):
+        TrackerConfig(figure_template_refine=-0.1)

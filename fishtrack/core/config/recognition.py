@@ -563,6 +563,9 @@ class TrackerConfig:
         if self.model_ground_min_motion < 0 or self.model_ground_px <= 0:
             raise ValueError(f"model_ground_min_motion must be >= 0 and model_ground_px > 0, got "
                              f"{self.model_ground_min_motion}, {self.model_ground_px}")
+        if not (self.figure_mode_radius_px >= 0 and self.figure_mode_moving_px >= 0 and self.figure_template_refine >= 0):
+            raise ValueError(f"figure_mode_radius_px, figure_mode_moving_px and figure_template_refine must be >= 0, got "
+                             f"{self.figure_mode_radius_px}, {self.figure_mode_moving_px}, {self.figure_template_refine}")
         if self.figure_ground_factor < 0 or self.figure_ring_points < 0 or not self.figure_gate_sigmas > 0:
             raise ValueError(f"figure_ground_factor and figure_ring_points must be >= 0 and figure_gate_sigmas > 0, "
                              f"got {self.figure_ground_factor}, {self.figure_ring_points}, {self.figure_gate_sigmas}")
