@@ -294,6 +294,11 @@ class TrackerConfig:
     #: of the box side around it (taken where the template correlates better there than at
     #: the figure motion's own box): the figure points' drift does not accumulate. 0: off.
     figure_template_refine: float = 0.0
+    #: Lost when the template alone has measured the fish at one place of the background
+    #: (within a tenth of the box side of where the camera carries it) this many frames in a
+    #: row: that is the rock the template learned, not a fish the keypoints and figure motion
+    #: no longer see. 0: off.
+    appearance_static_frames: int = 0
     #: Each figure measurement pulls the box centre this far towards the figure points'
     #: centroid (re-centres a box that lags behind the moving fish).
     figure_centroid_pull: float = 0.3
@@ -563,6 +568,8 @@ class TrackerConfig:
         if self.model_ground_min_motion < 0 or self.model_ground_px <= 0:
             raise ValueError(f"model_ground_min_motion must be >= 0 and model_ground_px > 0, got "
                              f"{self.model_ground_min_motion}, {self.model_ground_px}")
+        if self.appearance_static_frames < 0:
+            raise ValueError(f"appearance_static_frames must be >= 0, got {self.appearance_static_frames}")
         if not (self.figure_mode_radius_px >= 0 and self.figure_mode_moving_px >= 0 and self.figure_template_refine >= 0):
             raise ValueError(f"figure_mode_radius_px, figure_mode_moving_px and figure_template_refine must be >= 0, got "
                              f"{self.figure_mode_radius_px}, {self.figure_mode_moving_px}, {self.figure_template_refine}")
