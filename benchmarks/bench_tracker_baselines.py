@@ -102,9 +102,6 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The poses' figure and ground whatever the prediction (model_ground_min_motion 0; round 13).
     "sift_cv_k3_ground0": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
                                          model_ground_min_motion=0.0), "rgb"),
-    # ... and lost where the template alone holds still against the background (round 13).
-    "sift_cv_k3_ground0_still": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
-                                               model_ground_min_motion=0.0, appearance_static_frames=15), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -114,8 +111,7 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
 #: Setting variants of sift_cv, run only when named (``--trackers``).
 VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungated", "sift_cv_k3_ground",
             "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12",
-            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
-            "sift_cv_k3_ground0_still")
+            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0")
 
 
 def environment() -> dict[str, Any]:

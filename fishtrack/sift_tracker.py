@@ -346,9 +346,6 @@ class SiftTracker:
         self._lost_frames = 0
         self._n = 0
         self._since_keypoints = 0
-        # The template's measurements held still against the background (``appearance_static_frames``).
-        self._still_anchor: np.ndarray | None = None
-        self._still_frames = 0
         # Camera motion from ``_prev_kps``'s frame to this one (keypoints are not detected
         # on every frame); None where some step of it is unknown.
         self._kps_homography: np.ndarray | None = np.eye(3)
@@ -511,9 +508,6 @@ class SiftTracker:
             self._since_keypoints += 1
         if isinstance(meas, str):
             return self._lose(meas)
-        if tc.appearance_static_frames > 0 and self._template_holds_still(meas, cam, side):
-            return self._lose(f"the template alone has held still against the background for "
-                              f"{tc.appearance_static_frames} frames (the rock, not the fish)")
         self.last = meas["rec"]
         self.source = meas["source"]
         conf = self.confidence = meas["conf"]
@@ -641,26 +635,6 @@ class SiftTracker:
                     log_w=math.log(size[0] * app.scale), log_var=0.05 ** 2, ncc=app.ncc, rec=None, fm=None,
                     conf=self._app_confidence(app.ncc), meas_sd=2 * tc.position_noise_fraction * side,
                     source="appearance")
-
-    def _template_holds_still(self, meas, cam, side: float) -> bool:
-        """Whether the template alone has measured the fish at one place of the background
-        for ``appearance_static_frames`` frames in a row (its centre within a tenth of the
-        box side of where the camera's motion carries the first of them). A fish the
-        keypoints and figure motion no longer see and the template holds still is the rock
-        the template learned (``aquarium_crossing`` seed 0 from frame 20; real track 4 with
-        the poses' ground test from frame 293). Any other measurement resets the count."""
-        if meas["source"] != "appearance" or not cam.ok:
-            self._still_anchor, self._still_frames = None, 0
-            return False
-        c = np.asarray(meas["centre"], np.float64)
-        a = self._still_anchor
-        if a is not None:
-            a = apply_homography(cam.homography, a[None])[0]
-        if a is None or np.linalg.norm(c - a) > 0.1 * side:
-            self._still_anchor, self._still_frames = c, 1
-            return False
-        self._still_anchor, self._still_frames = a, self._still_frames + 1
-        return self._still_frames >= self.tracker_config.appearance_static_frames
 
     def _refine_by_template(self, gray, centre, size, side: float, ncc: float):
         """The figure motion's centre corrected by the masked template within

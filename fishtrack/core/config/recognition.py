@@ -264,7 +264,12 @@ class TrackerConfig:
     #: box lagged the fish, so the score stays 0.13. Off by default: tried, it keeps real
     #: track 4 (1.00) but is worse on the tuning seed (``aquarium_pan`` 0.28 → 0.23 centre
     #: inside and lost said 0.44 → 0.00; ``seagrass_approach`` 1.00 → 0.87; the other two
-    #: unchanged) (docs/tracking.md).
+    #: unchanged) (docs/tracking.md). Round 13 (``model_ground_min_motion=0``, bench label
+    #: ``sift_cv_k3_ground0``: the rock is rejected whatever the prediction; on seed 0 the
+    #: anchor's rock had snapped the box back to the start on keypoint frames, so the
+    #: prediction never left it): judged, lost said 1.00 on every preset with out-of-view
+    #: frames (seeds 1, 2; was 0.00–0.50), real track 1 0.66 → 0.88, but real track 4
+    #: 1.00 → 0.84: not taken.
     reject_ground_poses: bool = False
     #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
     #: differs from the camera-warped previous frame by more than 3× the box corners'
@@ -287,18 +292,18 @@ class TrackerConfig:
     #: dragged at the fish's outline and blur stay near zero) nearest the predicted own
     #: motion is the fish. 0: the points within ``figure_agree_fraction`` of the
     #: prediction (their median lagged the presets' fish by half its motion a frame).
+    #: Judged at 1.5 (round 13, docs/tracking.md): real track 1 0.66 → 0.98, but track 5
+    #: 0.39 → 0.14 (a slowing fish sits in the near-zero cloud) and ``seagrass_approach``
+    #: seed 1 1.00 → 0.62: off.
     figure_mode_radius_px: float = 0.0
     #: ... "clearly unlike the background": a mode this far from zero, pixels a frame.
     figure_mode_moving_px: float = 3.0
     #: A figure measurement's centre refined by the masked template within this fraction
     #: of the box side around it (taken where the template correlates better there than at
     #: the figure motion's own box): the figure points' drift does not accumulate. 0: off.
+    #: Tried at 0.25 on seed 0 only (round 13): ``aquarium_pan`` 0.28 → 0.50 but
+    #: ``aquarium_crossing`` 0.13 → 0.06, ``handheld_shake`` 0.19 → 0.16: not judged, off.
     figure_template_refine: float = 0.0
-    #: Lost when the template alone has measured the fish at one place of the background
-    #: (within a tenth of the box side of where the camera carries it) this many frames in a
-    #: row: that is the rock the template learned, not a fish the keypoints and figure motion
-    #: no longer see. 0: off.
-    appearance_static_frames: int = 0
     #: Each figure measurement pulls the box centre this far towards the figure points'
     #: centroid (re-centres a box that lags behind the moving fish).
     figure_centroid_pull: float = 0.3
@@ -568,8 +573,6 @@ class TrackerConfig:
         if self.model_ground_min_motion < 0 or self.model_ground_px <= 0:
             raise ValueError(f"model_ground_min_motion must be >= 0 and model_ground_px > 0, got "
                              f"{self.model_ground_min_motion}, {self.model_ground_px}")
-        if self.appearance_static_frames < 0:
-            raise ValueError(f"appearance_static_frames must be >= 0, got {self.appearance_static_frames}")
         if not (self.figure_mode_radius_px >= 0 and self.figure_mode_moving_px >= 0 and self.figure_template_refine >= 0):
             raise ValueError(f"figure_mode_radius_px, figure_mode_moving_px and figure_template_refine must be >= 0, got "
                              f"{self.figure_mode_radius_px}, {self.figure_mode_moving_px}, {self.figure_template_refine}")
