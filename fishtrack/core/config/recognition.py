@@ -269,7 +269,8 @@ class TrackerConfig:
     #: anchor's rock had snapped the box back to the start on keypoint frames, so the
     #: prediction never left it): judged, lost said 1.00 on every preset with out-of-view
     #: frames (seeds 1, 2; was 0.00–0.50), real track 1 0.66 → 0.88, but real track 4
-    #: 1.00 → 0.84: not taken.
+    #: 1.00 → 0.84, and on fresh seeds 3, 4 ``seagrass_approach`` 1.00 → 0.64 / 0.86 (a slow
+    #: fish keeps its keypoints where the camera carries them): not taken.
     reject_ground_poses: bool = False
     #: Appearance figure mask: a template pixel is "moving" (the fish) where the frame
     #: differs from the camera-warped previous frame by more than 3× the box corners'
