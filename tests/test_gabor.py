@@ -363,7 +363,10 @@ _TWO_DEVICES = textwrap.dedent("""
     ]:
         assert out.sharding.spec[0] == "frames", (name, out.sharding)
         assert len(out.sharding.device_set) == 2, name
-        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), atol=1e-6, err_msg=name)
+        # 5e-6, half the bank's contract (issue 16: same outputs to 1e-5): the 2-frame and the
+        # 4-frame FFT programs vectorise differently by host (1.1e-6 apart on an AVX-512 host
+        # at the default level; 2.3e-6 at the test run's level 0).
+        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), atol=5e-6, err_msg=name)
     # Built once: a second split call is a dispatch of the cached program, not a new trace.
     misses = gj._split_program.cache_info().misses
     gj.filter2d(xs, kernels).block_until_ready()
@@ -378,7 +381,7 @@ _TWO_DEVICES = textwrap.dedent("""
     be = get("jax")
     resp = be.gabor_response(x, cfg)
     ref = np.asarray(gj.normalize_response(gj.gabor_filter(jnp.asarray(x), cfg))[0])
-    np.testing.assert_allclose(np.asarray(resp[0]), ref, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(resp[0]), ref, atol=5e-6)
     print("OK")
 """)
 
