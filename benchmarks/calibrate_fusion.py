@@ -181,7 +181,14 @@ def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
     gain, _, lo, hi = theilslopes(true_px, span_px)
     offset = float(np.median(true_px - gain * span_px))
     pred = offset + gain * span_px
+    # the predicted length's relative sd (FusionConfig.tail_length_rel_sd; round 13): the
+    # robust spread (1.4826 × MAD) of log(true / predicted), which is about the same on short
+    # and long tails, so a relative sd, not a pixel one
+    ok = pred > 0
+    lr = np.log(true_px[ok] / pred[ok])
+    rel_sd = float(1.4826 * np.median(np.abs(lr - np.median(lr))))
     return {"tail_length_offset_px": offset, "tail_length_per_span_px": float(gain), "gain_95": [float(lo), float(hi)],
+            "tail_length_rel_sd": rel_sd,
             "frames": int(span_px.size),
             "median_abs_rel_error_before": float(np.median(np.abs(span_px / true_px - 1.0))),
             "median_abs_rel_error_after": float(np.median(np.abs(pred / true_px - 1.0))),
@@ -329,12 +336,16 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     unit = dataclasses.replace(base, pixel_sd_u_px=1.0, pixel_sd_v_px=1.0, video_confidence_noise_exponent=0.0)
     streams = [_stream(d, unit) for d in dives]
     base_p = est.params_from_config(base)
-    names = ("pixel_var_u", "pixel_var_v", "mono_var_scale")
+    # the monocular log-range bias's variance and time constant where the base models it
+    # (FusionConfig.mono_bias; round 13): fitted with the white parts
+    names = ("pixel_var_u", "pixel_var_v", "mono_var_scale") + (("mono_bias_var", "mono_bias_tau")
+                                                                   if base.mono_bias else ())
+    nb = len(names)
     idx = [est.PARAM_NAMES.index(n) for n in names]
     mixture = noise_model in ("mixture", "markov")
     markov = noise_model == "markov"
     # the off-fish component as clutter (no update) with the Markov chain, as the preset runs it
-    clutter = markov
+    clutter = markov or bool(base.video_outlier_clutter)
     i_eps, i_ratio = est.PARAM_NAMES.index("video_outlier_prob"), est.PARAM_NAMES.index("video_outlier_var_ratio")
     i_rho = est.PARAM_NAMES.index("video_outlier_persistence")
     if not markov:
@@ -342,16 +353,16 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
 
     def total(theta):
         vals = list(base_p)
-        for i, v in zip(idx, jnp.exp(theta[:3])):
+        for i, v in zip(idx, jnp.exp(theta[:nb])):
             vals[i] = v
         if mixture:
             # ε by its logit, the variance ratio by its log above 1 (the off-fish part is wider)
-            vals[i_eps] = jax.nn.sigmoid(theta[3])
-            vals[i_ratio] = 1.0 + jnp.exp(theta[4])
+            vals[i_eps] = jax.nn.sigmoid(theta[nb])
+            vals[i_ratio] = 1.0 + jnp.exp(theta[nb + 1])
         if markov:
-            vals[i_rho] = jax.nn.sigmoid(theta[5])  # ρ by its logit
+            vals[i_rho] = jax.nn.sigmoid(theta[nb + 2])  # ρ by its logit
         params = est.FusionParams(*vals)
-        gamma = theta[3] if noise_model == "confidence" else 0.0
+        gamma = theta[nb] if noise_model == "confidence" else 0.0
         # every dive in one vmapped filter (one compiled program whatever the set's size)
         ll, acc = jax.vmap(lambda s, g, x0, P0: _dive_loglik(s, g, x0, P0, params, gamma),
                            in_axes=(0, 0, 0, 0))(stacked, geoms, x0s, P0s)
@@ -367,6 +378,7 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
         out = est.ekf_filter(s._replace(R=r), g, params, x0, P0, use_gate=False,
                              model=base.motion_model, velocity_tau_s=base.velocity_tau_s,
                              min_confidence=base.min_video_confidence, video_outliers=mixture,
+                             pixel_bias=base.pixel_bias, mono_bias=base.mono_bias,
                              heading_anchor=est.robust_video_options(base)["heading_anchor"],
                              video_outlier_clutter=clutter)
         return jnp.sum(out.loglik), jnp.sum(out.accepted)
@@ -393,20 +405,20 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
     sol = optx.minimise(lambda y, _: f(y), optx.BFGS(rtol=1e-4, atol=1e-4), y0, max_steps=max_steps,
                         throw=False)
     theta = np.asarray(sol.value, float)
-    vals = np.exp(theta[:3])
+    vals = np.exp(theta[:nb])
     fitted = {n: float(v) for n, v in zip(names, vals)}
-    gamma = float(theta[3]) if noise_model == "confidence" else 0.0
+    gamma = float(theta[nb]) if noise_model == "confidence" else 0.0
     if noise_model == "confidence":
         fitted["video_confidence_noise_exponent"] = gamma
     p = list(base_p)
     for i, v in zip(idx, vals):
         p[i] = v
     if mixture:
-        p[i_eps] = 1.0 / (1.0 + math.exp(-float(theta[3])))
-        p[i_ratio] = 1.0 + math.exp(float(theta[4]))
+        p[i_eps] = 1.0 / (1.0 + math.exp(-float(theta[nb])))
+        p[i_ratio] = 1.0 + math.exp(float(theta[nb + 1]))
         fitted.update(video_outlier_prob=p[i_eps], video_outlier_sd_ratio=math.sqrt(p[i_ratio]))
     if markov:
-        p[i_rho] = 1.0 / (1.0 + math.exp(-float(theta[5])))
+        p[i_rho] = 1.0 / (1.0 + math.exp(-float(theta[nb + 2])))
         fitted["video_outlier_persistence"] = p[i_rho]
     cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture, video_outlier_clutter=clutter),
                              est.FusionParams(*[float(v) for v in p]))
@@ -426,8 +438,11 @@ def inflated(cfg, k):
     """The config with its pixel sds × k and monocular variance scale × k²; ``k`` one common
     factor or a dict of per-sensor factors ``{"pixel_u", "pixel_v", "mono"}``."""
     ku, kv, km = (k["pixel_u"], k["pixel_v"], k["mono"]) if isinstance(k, dict) else (k, k, k)
+    # with the monocular log-range bias (FusionConfig.mono_bias) its sd takes the range's scale
+    # too: the white and the correlated part of the same error, widened together
     return dataclasses.replace(cfg, pixel_sd_u_px=cfg.pixel_sd_u_px * ku, pixel_sd_v_px=cfg.pixel_sd_v_px * kv,
-                               mono_range_var_scale=cfg.mono_range_var_scale * km * km)
+                               mono_range_var_scale=cfg.mono_range_var_scale * km * km,
+                               mono_bias_sd=cfg.mono_bias_sd * (km if cfg.mono_bias else 1.0))
 
 
 def _smallest_reaching(cov, bracket, steps: int, target: float) -> tuple[float, list]:
@@ -580,7 +595,9 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
                                                    "video_outlier_persistence", "video_outlier_clutter",
                                                    "video_sonar_veto", "sonar_veto_whole_window", "tail_length_offset_px",
-                                                   "tail_length_per_span_px")},
+                                                   "tail_length_per_span_px", "tail_length_sd_px", "tail_length_rel_sd",
+                                                   "mono_bias", "mono_bias_sd", "mono_bias_tau_s", "accel_psd_m2ps3",
+                                                   "accel_psd_forward_ratio")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -647,6 +664,13 @@ def main(argv=None) -> int:
                          "tail_length_per_span_px) on the "
                          "calibration set's on-fish frames before the noise fit (--no-tail-span-fit: keep the "
                          "base preset's)")
+    ap.add_argument("--tail-rel-sd-fit", action="store_true",
+                    help="step 2b also sets FusionConfig.tail_length_rel_sd (the predicted length's robust "
+                         "relative sd on the calibration set's on-fish frames)")
+    ap.add_argument("--base-overrides", default=None,
+                    help="JSON object of FusionConfig fields put on video_tracking() before the fit (the "
+                         "model's structure: e.g. mono_bias, tail_length_rel_sd, accel_psd_forward_ratio); "
+                         "the fitted and scaled values replace theirs")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "calibrate_fusion.json")
     args = ap.parse_args(argv)
     if args.full:
@@ -663,6 +687,10 @@ def main(argv=None) -> int:
                    for sc in scenarios for size in sizes for i in range(n, n + args.more_seeds)])
 
     base = FusionConfig.video_tracking()
+    overrides = {}
+    if args.base_overrides:
+        overrides = json.loads(args.base_overrides)
+        base = FusionConfig.from_dict({**base.to_dict(), **overrides}, source="--base-overrides")
     cal, held = specs(1000, args.seeds), specs(2000, args.held_seeds)
     if args.stage1_only:
         t0 = time.perf_counter()
@@ -697,6 +725,8 @@ def main(argv=None) -> int:
         print(f"tail span model: {tail_span}", flush=True)
         base = dataclasses.replace(base, tail_length_offset_px=tail_span["tail_length_offset_px"],
                                    tail_length_per_span_px=tail_span["tail_length_per_span_px"])
+        if args.tail_rel_sd_fit:
+            base = dataclasses.replace(base, tail_length_rel_sd=tail_span["tail_length_rel_sd"])
     sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
             for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0
@@ -718,7 +748,7 @@ def main(argv=None) -> int:
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},
-        "calibration_set": cal, "held_out_set": held, "tail_span_model": tail_span,
+        "calibration_set": cal, "held_out_set": held, "tail_span_model": tail_span, "base_overrides": overrides,
         **body,
         "stage1_s": stage1_s, "total_s": time.perf_counter() - t0, "machine": machine_info(),
     }

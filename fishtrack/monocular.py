@@ -15,7 +15,7 @@ from .core.config.batch import StreamPaddingConfig
 from .core.config.fusion import FusionConfig
 from .dive import Dive
 
-__all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges"]
+__all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges", "tail_length_sd"]
 
 
 def _padded_monocular_range(monocular_range, *arrays, padding: StreamPaddingConfig | None,
@@ -49,7 +49,8 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
         tail_span_px, body_width_px: (F,) the whole fitted tail line and the body-line width
             in pixels, NaN (or ≤ 0) where not measured; the tail's length is predicted from
             the span by ``fusion_config``'s ``tail_length_offset_px`` +
-            ``tail_length_per_span_px`` · span (a prediction ≤ 0 measures nothing).
+            ``tail_length_per_span_px`` · span (a prediction ≤ 0 measures nothing), its sd
+            :func:`tail_length_sd`.
         valid: (F,) the frame's observation is valid.
         fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
         padding: compute on arrays padded to these fixed lengths (one compile for many
@@ -80,11 +81,19 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
         width_valid=width_ok,
         tail_length_m=fish.tail_length_m, tail_length_var_m2=fish.tail_length_var_m2,
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
-        tail_sd_px=fc.tail_length_sd_px * fc.tail_length_per_span_px, width_sd_px=fc.body_line_width_sd_px)
+        tail_sd_px=tail_length_sd(fc, np.where(tail_ok, tail_px, 1.0)), width_sd_px=fc.body_line_width_sd_px)
     ok = np.asarray(mono.valid, bool)
     return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
             np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
             np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
+
+
+def tail_length_sd(fusion_config, tail_px) -> np.ndarray:
+    """σ_l of the predicted tail length l (px): the span's pixel sd times the predictor's gain
+    and ``tail_length_rel_sd`` · l in quadrature (``FusionConfig.tail_length_rel_sd``)."""
+    fc = fusion_config
+    return np.hypot(fc.tail_length_sd_px * fc.tail_length_per_span_px,
+                    fc.tail_length_rel_sd * np.asarray(tail_px, np.float64))
 
 
 def gabor_monocular_ranges(dive: Dive, obs: dict[str, np.ndarray], fusion_config):

@@ -121,7 +121,7 @@ def config_with_params(config, params: FusionParams):
         pixel_bias_sd_v_px=math.sqrt(p.pixel_bias_var_v), pixel_bias_tau_s=p.pixel_bias_tau,
         mono_bias_sd=math.sqrt(p.mono_bias_var), mono_bias_tau_s=p.mono_bias_tau,
         video_outlier_prob=p.video_outlier_prob, video_outlier_sd_ratio=math.sqrt(p.video_outlier_var_ratio),
-        video_outlier_persistence=p.video_outlier_persistence)
+        video_outlier_persistence=p.video_outlier_persistence, accel_psd_forward_ratio=p.accel_forward_ratio)
 
 
 def active_params(config) -> tuple[str, ...]:

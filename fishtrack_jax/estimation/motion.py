@@ -31,7 +31,9 @@ which tends to the constant-velocity model as τ → ∞ (``velocity_tau_s=None`
   length scale (modified-spherical / inverse-depth style), so X_c = κ X′. The pixel measurement
   is linear in (a, b) and the monocular range is X′ itself, so video updates invent neither
   range nor size information; only the sonar, which sees κ X′, informs κ. Process noise: q/X′²
-  on a and b (a lateral acceleration q seen at the current distance), q on X′.
+  on a and b (a lateral acceleration q seen at the current distance), r·q on X′ (r =
+  ``FusionConfig.accel_psd_forward_ratio``, default 1: the fish's range changes faster than
+  its bearing, as the vehicle steers to keep it in view).
   In ``"cv"`` the monocular range is X_c e^(−s): without a sonar, re-linearising that product
   lets the filter drift s (a reason to prefer ``"cv_image"``).
 * ``"ct"``: nearly-constant (coordinated) turn, x = (X_b, Y_b, Z_b, V_x, V_y, V_z, s, ω) in the
@@ -253,7 +255,9 @@ def process_noise(dt, q, x, model, tau=None, params=None):
         q7 = cv_process_noise(dt, q, tau)
     else:
         xc = jnp.maximum(x[2], _MIN_FORWARD_M)
-        q7 = cv_process_noise(dt, jnp.stack([q / xc ** 2, q / xc ** 2, q]), tau)
+        # the forward axis's own q (``FusionParams.accel_forward_ratio`` × q; issue 12, round 13)
+        q_fwd = q * (params.accel_forward_ratio if params is not None else 1.0)
+        q7 = cv_process_noise(dt, jnp.stack([q / xc ** 2, q / xc ** 2, q_fwd]), tau)
     if layout is None or layout.dim == STATE_DIM:
         return q7
     out = jnp.zeros((layout.dim, layout.dim), q7.dtype).at[:STATE_DIM, :STATE_DIM].set(q7)

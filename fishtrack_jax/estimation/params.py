@@ -18,7 +18,7 @@ __all__ = ["FusionParams", "params_from_config", "chi2_quantile"]
 class FusionParams(NamedTuple):
     """Noise parameters of the EKF (all > 0).
 
-    The last nine have defaults so that the six-value form of earlier versions still builds;
+    The last ten have defaults so that the six-value form of earlier versions still builds;
     they are used only by the models that have the matching states (``motion.StateLayout``).
 
     Attributes:
@@ -40,6 +40,8 @@ class FusionParams(NamedTuple):
             (its sd ratio squared).
         video_outlier_persistence: ρ in [0, 1), the persistence of the off-fish state from one
             camera row to the next (0: independent rows; ``FusionConfig.video_outlier_persistence``).
+        accel_forward_ratio: the forward axis's process noise over ``accel_psd`` ("cv_image":
+            q on X′ is this × q; ``FusionConfig.accel_psd_forward_ratio``).
     """
 
     pixel_var_u: Float[Array, ""]
@@ -57,6 +59,7 @@ class FusionParams(NamedTuple):
     video_outlier_prob: Float[Array, ""] = 0.1
     video_outlier_var_ratio: Float[Array, ""] = 100.0
     video_outlier_persistence: Float[Array, ""] = 0.0
+    accel_forward_ratio: Float[Array, ""] = 1.0
 
 
 def params_from_config(config, dtype=jnp.float32) -> FusionParams:
@@ -69,7 +72,7 @@ def params_from_config(config, dtype=jnp.float32) -> FusionParams:
                         a(config.pixel_bias_sd_v_px ** 2), a(config.pixel_bias_tau_s),
                         a(config.mono_bias_sd ** 2), a(config.mono_bias_tau_s),
                         a(config.video_outlier_prob), a(config.video_outlier_sd_ratio ** 2),
-                        a(config.video_outlier_persistence))
+                        a(config.video_outlier_persistence), a(config.accel_psd_forward_ratio))
 
 
 def _chi2_cdf(x: float, dof: int) -> float:

@@ -90,6 +90,14 @@ class FusionConfig:
     #: changing its relative speed by about 0.15 m/s within a second; synthetic dives of a
     #: followed fish give consistent NEES with it).
     accel_psd_m2ps3: float = 0.02
+    #: The forward axis's spectral density over ``accel_psd_m2ps3`` ("cv_image": q on the
+    #: forward distance X′ is this × q, the image coordinates keep q/X′²; no effect on "cv" /
+    #: "ct"). Why (issue 12, round 13): the range of a followed fish changes faster than its
+    #: bearing (the vehicle turns to keep it centred but closes and opens the distance more
+    #: slowly), so one q is too stiff for the range between sonar contacts and too loose for
+    #: the bearing next to wrong-fish rows (chosen: 1, the model before; ``video_tracking()``
+    #: holds the calibration's value).
+    accel_psd_forward_ratio: float = 1.0
     #: τ, time constant with which the relative velocity decays, s (an integrated
     #: Ornstein–Uhlenbeck model: the vehicle follows the fish); None = constant velocity.
     #: Between sonar contacts 4 s apart, a persistent range rate extrapolates badly (chosen: 4 s).
@@ -305,6 +313,13 @@ class FusionConfig:
     tail_length_offset_px: float = 0.0
     #: The gain of the predictor above (> 0; 1 = the thesis).
     tail_length_per_span_px: float = 1.0
+    #: Relative sd of the predicted tail length, on top of ``tail_length_sd_px`` (gain ×) in
+    #: quadrature: σ_l = √((gain · σ_px)² + (r · l)²) (issue 12, round 13). Why: on the
+    #: calibration dives' on-fish frames the log error of the predicted length has about the
+    #: same spread on 10 px and 30 px tails (it is the tail line's fit, which scales with the
+    #: tail), so a fixed pixel sd makes small tails' ranges far too wide and large ones' too
+    #: narrow, and one variance scale cannot fit both. Default 0 (the fixed pixel sd alone).
+    tail_length_rel_sd: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
@@ -324,11 +339,13 @@ class FusionConfig:
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
                     "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
                     "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
-                    "sonar_veto_fish_length_m")
+                    "sonar_veto_fish_length_m", "accel_psd_forward_ratio")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name} must be positive and finite, got {value}")
+        if not (math.isfinite(self.tail_length_rel_sd) and self.tail_length_rel_sd >= 0):
+            raise ValueError(f"FusionConfig.tail_length_rel_sd must be >= 0 and finite, got {self.tail_length_rel_sd}")
         if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
             raise ValueError("FusionConfig.hold_range_drift_sd_mps must be >= 0, "
                              f"got {self.hold_range_drift_sd_mps}")
