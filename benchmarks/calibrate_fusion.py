@@ -184,7 +184,7 @@ def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
     # the predicted length's relative sd (FusionConfig.tail_length_rel_sd; round 13): the
     # robust spread (1.4826 × MAD) of log(true / predicted), which is about the same on short
     # and long tails, so a relative sd, not a pixel one
-    ok = pred > 0
+    ok = (pred > 0) & (true_px > 0)
     lr = np.log(true_px[ok] / pred[ok])
     rel_sd = float(1.4826 * np.median(np.abs(lr - np.median(lr))))
     return {"tail_length_offset_px": offset, "tail_length_per_span_px": float(gain), "gain_95": [float(lo), float(hi)],
