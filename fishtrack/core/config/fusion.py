@@ -437,6 +437,19 @@ class FusionConfig:
         of 20 dives; monocular-only range error 19.3 % smoothed, 17.2 % online (22 / 20 %
         before). The whole-window rule's held-out figures are not clean: the weakness it
         mends was found on these dives (docs/uncertainty.md).
+
+        Round 13 left these values as they are. On the calibration dives (the stage 1
+        re-rendered: range / bearing RMSE 14.75 cm / 2.48°) 62 % of the range's squared error
+        goes when the monocular range is replaced by the truth (its seconds-long frame errors;
+        its per-dive bias 6 %, the sonar's contacts nothing) and 66 % of the bearing's when the
+        off-fish rows are dropped. A candidate that trusts the monocular range more (a relative
+        tail-length sd ``tail_length_rel_sd``, the log-range bias state ``mono_bias``, a
+        lower lateral and 4× forward process noise ``accel_psd_forward_ratio``, the off-fish
+        component as clutter), calibrated by the same procedure, gave 12.0 cm / 1.97° on the
+        calibration dives but held out 14.2 cm / 2.42° (9.6 cm / 2.47° with
+        ``reacquire_after_sonar=1``, made after seeing a held-out dive) against this preset's
+        10.0 cm / 2.23° on the same cache, so it is not the preset (docs/uncertainty.md,
+        ``benchmarks/results/calibrate_fusion_round13_candidate*.json``).
         """
         values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
