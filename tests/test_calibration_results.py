@@ -127,3 +127,41 @@ def test_held_out_bearing_rmse_with_sonar(doc):
                    "from the span)")
 def test_held_out_monocular_only_range_error(doc):
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
+
+
+# Round 13's two candidates (docs/uncertainty.md, "Round 13"): calibrated by the same
+# procedure with a different model structure (--base-overrides), judged held out once each,
+# and not adopted. Their jsons record the procedure's output; these tests read them.
+CANDIDATES = sorted(RESULTS.parent.glob("calibrate_fusion_round13_candidate*.json"))
+
+
+@pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
+def test_round13_candidate_is_its_fit_times_its_scales(path):
+    doc = json.loads(path.read_text())
+    k, fit, pre = doc["inflation"]["k"], doc["pooled_fit"]["values"], doc["preset"]
+    assert pre["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k["pixel_u"], rel=1e-4)
+    assert pre["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k["pixel_v"], rel=1e-4)
+    assert pre["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k["mono"] ** 2, rel=1e-4)
+    # the log-range bias is fitted with the white parts and widened by the range's scale
+    assert pre["mono_bias"] and doc["base_overrides"]["mono_bias"]
+    assert pre["mono_bias_sd"] == pytest.approx(math.sqrt(fit["mono_bias_var"]) * k["mono"], rel=1e-4)
+    assert pre["mono_bias_tau_s"] == pytest.approx(fit["mono_bias_tau"], rel=1e-4)
+    # step 2b's relative sd, and the structure the overrides set
+    assert pre["tail_length_rel_sd"] == pytest.approx(doc["tail_span_model"]["tail_length_rel_sd"], rel=1e-6)
+    for name in ("accel_psd_forward_ratio", "video_outlier_clutter", "tail_length_sd_px"):
+        assert pre[name] == pytest.approx(doc["base_overrides"][name], rel=1e-6), name
+    assert all(doc["inflation"]["reached"].values())
+
+
+@pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
+def test_round13_candidate_did_not_pay_held_out_so_it_is_not_the_preset(path):
+    from fishtrack.core.config import FusionConfig
+
+    doc = json.loads(path.read_text())
+    new, old = doc["held_out"]["smoothed_with_sonar"], doc["held_out_previous_preset"]["smoothed_with_sonar"]
+    # better on its calibration dives than the shipped preset was (14.75 cm / 2.48 deg) ...
+    assert doc["calibration"]["range_m"]["rmse"] < 0.1475 and doc["calibration"]["bearing_rad"]["rmse"] < math.radians(2.48)
+    # ... but held out its bearing is worse (2.42 / 2.47 deg against 2.23 deg), so it is not shipped
+    assert new["bearing_rad"]["rmse"] > old["bearing_rad"]["rmse"]
+    assert not FusionConfig.video_tracking().mono_bias
+    assert FusionConfig.video_tracking().accel_psd_forward_ratio == 1.0
