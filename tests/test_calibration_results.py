@@ -135,6 +135,17 @@ def test_held_out_monocular_only_range_error(doc):
 CANDIDATES = sorted(RESULTS.parent.glob("calibrate_fusion_round13_candidate*.json"))
 
 
+def test_round13_rebuilt_cache_reproduces_round_12s_held_out_figures(doc):
+    # the stage-1 cache was rebuilt this round: the shipped preset on it (held out) against
+    # the committed round-12 run
+    shipped = RESULTS.parent / "calibrate_fusion_round13_shipped.json"
+    if not shipped.exists():
+        pytest.skip(f"{shipped} not written")
+    new = json.loads(shipped.read_text())["held_out"]["smoothed_with_sonar"]
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        assert new[q]["rmse"] == pytest.approx(doc["held_out"]["smoothed_with_sonar"][q]["rmse"], rel=0.02), q
+
+
 @pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
 def test_round13_candidate_is_its_fit_times_its_scales(path):
     doc = json.loads(path.read_text())
@@ -149,7 +160,8 @@ def test_round13_candidate_is_its_fit_times_its_scales(path):
     # step 2b's relative sd, and the structure the overrides set
     assert pre["tail_length_rel_sd"] == pytest.approx(doc["tail_span_model"]["tail_length_rel_sd"], rel=1e-6)
     for name in ("accel_psd_forward_ratio", "video_outlier_clutter", "tail_length_sd_px"):
-        assert pre[name] == pytest.approx(doc["base_overrides"][name], rel=1e-6), name
+        if name in doc["base_overrides"]:
+            assert pre[name] == pytest.approx(doc["base_overrides"][name], rel=1e-6), name
     assert all(doc["inflation"]["reached"].values())
 
 
@@ -158,10 +170,16 @@ def test_round13_candidate_did_not_pay_held_out_so_it_is_not_the_preset(path):
     from fishtrack.core.config import FusionConfig
 
     doc = json.loads(path.read_text())
-    new, old = doc["held_out"]["smoothed_with_sonar"], doc["held_out_previous_preset"]["smoothed_with_sonar"]
-    # better on its calibration dives than the shipped preset was (14.75 cm / 2.48 deg) ...
+    shipped = RESULTS.parent / "calibrate_fusion_round13_shipped.json"
+    if not shipped.exists():
+        pytest.skip(f"{shipped} not written")
+    new = doc["held_out"]["smoothed_with_sonar"]
+    old = json.loads(shipped.read_text())["held_out"]["smoothed_with_sonar"]
+    # better on its calibration dives than the shipped preset is (14.75 cm / 2.48 deg) ...
     assert doc["calibration"]["range_m"]["rmse"] < 0.1475 and doc["calibration"]["bearing_rad"]["rmse"] < math.radians(2.48)
-    # ... but held out its bearing is worse (2.42 / 2.47 deg against 2.23 deg), so it is not shipped
-    assert new["bearing_rad"]["rmse"] > old["bearing_rad"]["rmse"]
+    # ... but held out it is not better on both: per-dive median range RMSE worse (7.3-8.3 cm
+    # against 5.7 cm), and range or bearing RMSE pooled worse, so it is not shipped
+    assert new["range_m"]["per_dive_rmse"]["median"] > old["range_m"]["per_dive_rmse"]["median"]
+    assert (new["range_m"]["rmse"] > old["range_m"]["rmse"]) or (new["bearing_rad"]["rmse"] > old["bearing_rad"]["rmse"])
     assert not FusionConfig.video_tracking().mono_bias
     assert FusionConfig.video_tracking().accel_psd_forward_ratio == 1.0

@@ -447,9 +447,10 @@ class FusionConfig:
         lower lateral and 4× forward process noise ``accel_psd_forward_ratio``, the off-fish
         component as clutter), calibrated by the same procedure, gave 12.0 cm / 1.97° on the
         calibration dives but held out 14.2 cm / 2.42° (9.6 cm / 2.47° with
-        ``reacquire_after_sonar=1``, made after seeing a held-out dive) against this preset's
-        10.0 cm / 2.23° on the same cache, so it is not the preset (docs/uncertainty.md,
-        ``benchmarks/results/calibrate_fusion_round13_candidate*.json``).
+        ``reacquire_after_sonar=1``, made after seeing a held-out dive; the monocular part
+        alone 10.8 cm / 2.31°) against this preset's 10.2 cm / 2.35° on the same cache, so it
+        is not the preset (docs/uncertainty.md,
+        ``benchmarks/results/calibrate_fusion_round13_*.json``).
         """
         values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
