@@ -240,14 +240,21 @@ def from_simulated(name: str, d, *, xy=None, confidence=None) -> CalibrationDive
 
 def vetoed_frames(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> np.ndarray:
     """(F,) the frames the sonar's veto rejects (``FusionConfig.video_sonar_veto``; none
-    without it or without sonar), as ``fishtrack.fusion.fuse`` does."""
-    if not (config.video_sonar_veto and sonar and d.c_t.size):
-        return np.zeros(len(d.time_s), bool)
-    from fishtrack_jax.estimation.identity import sonar_veto
+    without it or without sonar) and those of too short tracklets
+    (``FusionConfig.tracklet_min_frames``), as ``fishtrack.fusion.fuse`` does."""
+    from fishtrack_jax.estimation.identity import short_tracklet_frames, sonar_veto, video_tracklets
 
     width = round(2.0 * float(d.geometry.cx) + 1.0)  # pixel centres at integers: cx = (W − 1) / 2
-    return sonar_veto(d.time_s, d.xy, d.valid, d.c_t, d.c_r, d.c_b, d.c_bsd, d.geometry, width, config,
-                      causal=not smooth).vetoed
+    out = np.zeros(len(d.time_s), bool)
+    valid = d.valid
+    if getattr(config, "tracklet_min_frames", 0) > 1:
+        out = short_tracklet_frames(video_tracklets(d.time_s, d.xy, d.valid, width, config),
+                                    config.tracklet_min_frames, causal=not smooth)
+        valid = valid & ~out
+    if not (config.video_sonar_veto and sonar and d.c_t.size):
+        return out
+    return out | sonar_veto(d.time_s, np.where(valid[:, None], d.xy, np.nan), valid, d.c_t, d.c_r, d.c_b, d.c_bsd,
+                            d.geometry, width, config, causal=not smooth).vetoed
 
 
 def _stream(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True):

@@ -107,6 +107,14 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
     extra: dict[str, np.ndarray] = {}
     lost = np.zeros(n, bool)
     diag: dict[str, Any] = {}
+    if estimator == "ekf" and cfg.tracklet_min_frames > 1:
+        # frames of tracklets too short to be the fish (FusionConfig.tracklet_min_frames)
+        from fishtrack_jax.estimation.identity import short_tracklet_frames, video_tracklets
+
+        short = short_tracklet_frames(video_tracklets(times, xy, valid, dive.metadata.camera.width, cfg),
+                                      cfg.tracklet_min_frames, causal=not smooth)
+        valid = np.asarray(valid, bool) & ~short
+        diag.update(video_short_tracklet_frames=int(short.sum()))
     if estimator == "ekf" and cfg.video_sonar_veto and len(contacts):
         # video stretches on another object: a sonar contact contradicts their tracklet
         # (fishtrack_jax.estimation.identity; online, only contacts already seen count)

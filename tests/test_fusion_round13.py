@@ -119,3 +119,44 @@ def test_range_scale_widens_the_monocular_bias_too():
     # without the bias state its sd is not the range's (it is not used)
     plain = inflated(FusionConfig(mono_bias_sd=0.1), {"pixel_u": 1.0, "pixel_v": 1.0, "mono": 1.5})
     assert plain.mono_bias_sd == pytest.approx(0.1)
+
+
+def _short_reference(labels, n_min, causal):
+    # float-free reference loop: a frame is short when its tracklet has < n_min frames
+    # (causal: counted up to and including it)
+    out = np.zeros(len(labels), bool)
+    for i, lab in enumerate(labels):
+        if lab < 0 or n_min <= 1:
+            continue
+        pool = labels[: i + 1] if causal else labels
+        out[i] = np.sum(pool == lab) < n_min
+    return out
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_short_tracklet_frames_match_a_loop(causal):
+    from fishtrack_jax.estimation.identity import short_tracklet_frames
+
+    rng = np.random.default_rng(3)
+    labels = rng.integers(-1, 6, 200)
+    for n_min in (0, 1, 2, 5, 40):
+        np.testing.assert_array_equal(short_tracklet_frames(labels, n_min, causal=causal),
+                                      _short_reference(labels, n_min, causal))
+
+
+def test_a_two_frame_jump_is_left_out_and_the_fish_kept():
+    from fishtrack_jax.estimation.identity import short_tracklet_frames, video_tracklets
+
+    # a fish moving slowly across a 320 px frame, and two frames 90 px away (the other fish)
+    n = 60
+    t = np.arange(n) / 30.0
+    xy = np.stack([100.0 + 20.0 * t, np.full(n, 120.0)], axis=1)
+    xy[30:32, 0] += 90.0
+    valid = np.ones(n, bool)
+    labels = video_tracklets(t, xy, valid, 320.0, FusionConfig())
+    short = short_tracklet_frames(labels, 3)
+    assert np.flatnonzero(short).tolist() == [30, 31]
+    # online the fish's first two frames are short too (its length not known yet)
+    assert np.flatnonzero(short_tracklet_frames(labels, 3, causal=True)).tolist() == [0, 1, 30, 31]
+    with pytest.raises(ValueError, match="FusionConfig.tracklet_min_frames must be >= 0"):
+        FusionConfig(tracklet_min_frames=-1)

@@ -72,6 +72,16 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
     if not valid.any():
         raise ValueError("fit-fusion: the track has no valid video frame to fit on")
     vetoed = np.zeros(valid.shape, bool)
+    if width_px is not None and init.tracklet_min_frames > 1:
+        # as fuse: the frames of too short tracklets are left out (FusionConfig.tracklet_min_frames)
+        from fishtrack_jax.estimation.identity import short_tracklet_frames, video_tracklets
+
+        short = short_tracklet_frames(video_tracklets(video_times, video_xy, valid, width_px, init),
+                                      init.tracklet_min_frames)
+        valid = valid & ~short
+        if not valid.any():
+            raise ValueError("fit-fusion: the track has no valid video frame to fit on "
+                             f"(all in tracklets under FusionConfig.tracklet_min_frames = {init.tracklet_min_frames})")
     if width_px is not None and init.video_sonar_veto and len(np.atleast_1d(sonar_times)):
         from fishtrack_jax.estimation.identity import sonar_veto
 

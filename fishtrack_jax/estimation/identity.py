@@ -37,7 +37,7 @@ import numpy as np
 from .frames import SensorGeometry, sensor_to_body
 from .sensor_models import camera_h
 
-__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto"]
+__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto", "short_tracklet_frames"]
 
 
 class VideoIdentity(NamedTuple):
@@ -94,6 +94,31 @@ def video_tracklets(times, xy, valid, width_px: float, config) -> np.ndarray:
                         float(config.tracklet_speed_width_s), float(config.tracklet_max_gap_s),
                         slots=int(config.tracklet_slots))
     return np.asarray(labels, np.int64)[:n]
+
+
+def short_tracklet_frames(labels, min_frames: int, *, causal: bool = False) -> np.ndarray:
+    """(F,) the frames of tracklets shorter than ``min_frames`` valid frames
+    (``FusionConfig.tracklet_min_frames``; ``labels`` from :func:`video_tracklets`, −1 where
+    invalid). ``causal``: a frame counts only its tracklet's frames up to and including it,
+    so a tracklet's first ``min_frames`` − 1 frames are always short (online, its length is
+    not known yet). ``min_frames`` ≤ 1 marks nothing."""
+    labels = np.asarray(labels, np.int64)
+    out = np.zeros(labels.shape, bool)
+    ok = labels >= 0
+    if min_frames <= 1 or not ok.any():
+        return out
+    lab = labels[ok]
+    if causal:
+        # the running count of each label in frame order
+        order = np.argsort(lab, kind="stable")
+        srt = lab[order]
+        start = np.searchsorted(srt, srt, side="left")
+        rank = np.empty(lab.size, np.int64)
+        rank[order] = np.arange(lab.size) - start + 1
+        out[ok] = rank < min_frames
+    else:
+        out[ok] = np.bincount(lab)[lab] < min_frames
+    return out
 
 
 @jax.jit

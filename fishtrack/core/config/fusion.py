@@ -218,6 +218,14 @@ class FusionConfig:
     tracklet_max_gap_s: float = 1.0
     #: Tracklet slots the labeller keeps (chosen: 4; two fish and weed seldom make more).
     tracklet_slots: int = 4
+    #: Leave out of the filter the frames of tracklets with fewer valid frames than this
+    #: (online: fewer so far), with or without sonar (0 or 1: none; issue 12, round 13). Why:
+    #: on the calibration dives 30 of the 72 frames in tracklets under 8 frames are off the
+    #: fish (the path's jumps to the other fish or weed for a frame or two), against 248 of
+    #: 2940 in longer ones; with 3 the calibration pool's bearing RMSE goes 2.48 → 1.90° and
+    #: range 14.75 → 13.68 cm, but the tracked share 78 → 70 % (the isolated frames kept the
+    #: state confirmed), and it was not judged held out (chosen: 0, off).
+    tracklet_min_frames: int = 0
     #: Video rows within this of a contact's time are checked against it (the median of each
     #: tracklet's offsets there), s (chosen: 0.5 s; at 0.25 s the one contradicting contact of
     #: calibration dive two-fish 320×240 seed 1001 had no valid frame near it).
@@ -369,6 +377,8 @@ class FusionConfig:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.sonar_veto_rule not in ("unanimous", "nearest"):
             raise ValueError(f"FusionConfig.sonar_veto_rule must be 'unanimous' or 'nearest', got {self.sonar_veto_rule!r}")
+        if self.tracklet_min_frames < 0:
+            raise ValueError(f"FusionConfig.tracklet_min_frames must be >= 0, got {self.tracklet_min_frames}")
         if self.tracklet_slots < 1:
             raise ValueError(f"FusionConfig.tracklet_slots must be >= 1, got {self.tracklet_slots}")
         if self.nis_min_rows < 1:
