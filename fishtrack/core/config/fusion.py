@@ -224,7 +224,9 @@ class FusionConfig:
     #: fish (the path's jumps to the other fish or weed for a frame or two), against 248 of
     #: 2940 in longer ones; with 3 the calibration pool's bearing RMSE goes 2.48 → 1.90° and
     #: range 14.75 → 13.68 cm, but the tracked share 78 → 70 % (the isolated frames kept the
-    #: state confirmed), and it was not judged held out (chosen: 0, off).
+    #: state confirmed). Held out, recalibrated: 8.9 cm / 1.92° against 10.2 cm / 2.35°, but
+    #: on 70 % of the frames against 83 % (two head-on dives never tracked), the frames still
+    #: scored the same or worse (chosen: 0, off; docs/uncertainty.md, candidate 4).
     tracklet_min_frames: int = 0
     #: Video rows within this of a contact's time are checked against it (the median of each
     #: tracklet's offsets there), s (chosen: 0.5 s; at 0.25 s the one contradicting contact of
