@@ -127,3 +127,59 @@ def test_held_out_bearing_rmse_with_sonar(doc):
                    "from the span)")
 def test_held_out_monocular_only_range_error(doc):
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
+
+
+# Round 13's two candidates (docs/uncertainty.md, "Round 13"): calibrated by the same
+# procedure with a different model structure (--base-overrides), judged held out once each,
+# and not adopted. Their jsons record the procedure's output; these tests read them.
+CANDIDATES = sorted(RESULTS.parent.glob("calibrate_fusion_round13_candidate*.json"))
+
+
+def test_round13_rebuilt_cache_reproduces_round_12s_held_out_figures(doc):
+    # the stage-1 cache was rebuilt this round: the shipped preset on it (held out) against
+    # the committed round-12 run
+    shipped = RESULTS.parent / "calibrate_fusion_round13_shipped.json"
+    if not shipped.exists():
+        pytest.skip(f"{shipped} not written")
+    new = json.loads(shipped.read_text())["held_out"]["smoothed_with_sonar"]
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        assert new[q]["rmse"] == pytest.approx(doc["held_out"]["smoothed_with_sonar"][q]["rmse"], rel=0.02), q
+
+
+@pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
+def test_round13_candidate_is_its_fit_times_its_scales(path):
+    doc = json.loads(path.read_text())
+    k, fit, pre = doc["inflation"]["k"], doc["pooled_fit"]["values"], doc["preset"]
+    assert pre["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k["pixel_u"], rel=1e-4)
+    assert pre["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k["pixel_v"], rel=1e-4)
+    assert pre["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k["mono"] ** 2, rel=1e-4)
+    # the log-range bias is fitted with the white parts and widened by the range's scale
+    assert pre["mono_bias"] and doc["base_overrides"]["mono_bias"]
+    assert pre["mono_bias_sd"] == pytest.approx(math.sqrt(fit["mono_bias_var"]) * k["mono"], rel=1e-4)
+    assert pre["mono_bias_tau_s"] == pytest.approx(fit["mono_bias_tau"], rel=1e-4)
+    # step 2b's relative sd, and the structure the overrides set
+    assert pre["tail_length_rel_sd"] == pytest.approx(doc["tail_span_model"]["tail_length_rel_sd"], rel=1e-6)
+    for name in ("accel_psd_forward_ratio", "video_outlier_clutter", "tail_length_sd_px"):
+        if name in doc["base_overrides"]:
+            assert pre[name] == pytest.approx(doc["base_overrides"][name], rel=1e-6), name
+    assert all(doc["inflation"]["reached"].values())
+
+
+@pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
+def test_round13_candidate_did_not_pay_held_out_so_it_is_not_the_preset(path):
+    from fishtrack.core.config import FusionConfig
+
+    doc = json.loads(path.read_text())
+    shipped = RESULTS.parent / "calibrate_fusion_round13_shipped.json"
+    if not shipped.exists():
+        pytest.skip(f"{shipped} not written")
+    new = doc["held_out"]["smoothed_with_sonar"]
+    old = json.loads(shipped.read_text())["held_out"]["smoothed_with_sonar"]
+    # better on its calibration dives than the shipped preset is (14.75 cm / 2.48 deg) ...
+    assert doc["calibration"]["range_m"]["rmse"] < 0.1475 and doc["calibration"]["bearing_rad"]["rmse"] < math.radians(2.48)
+    # ... but held out it is not better on both: per-dive median range RMSE worse (7.3-8.3 cm
+    # against 5.7 cm), and range or bearing RMSE pooled worse, so it is not shipped
+    assert new["range_m"]["per_dive_rmse"]["median"] > old["range_m"]["per_dive_rmse"]["median"]
+    assert (new["range_m"]["rmse"] > old["range_m"]["rmse"]) or (new["bearing_rad"]["rmse"] > old["bearing_rad"]["rmse"])
+    assert not FusionConfig.video_tracking().mono_bias
+    assert FusionConfig.video_tracking().accel_psd_forward_ratio == 1.0

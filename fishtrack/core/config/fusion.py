@@ -90,6 +90,14 @@ class FusionConfig:
     #: changing its relative speed by about 0.15 m/s within a second; synthetic dives of a
     #: followed fish give consistent NEES with it).
     accel_psd_m2ps3: float = 0.02
+    #: The forward axis's spectral density over ``accel_psd_m2ps3`` ("cv_image": q on the
+    #: forward distance X′ is this × q, the image coordinates keep q/X′²; no effect on "cv" /
+    #: "ct"). Why (issue 12, round 13): the range of a followed fish changes faster than its
+    #: bearing (the vehicle turns to keep it centred but closes and opens the distance more
+    #: slowly), so one q is too stiff for the range between sonar contacts and too loose for
+    #: the bearing next to wrong-fish rows (chosen: 1, the model before; ``video_tracking()``
+    #: holds the calibration's value).
+    accel_psd_forward_ratio: float = 1.0
     #: τ, time constant with which the relative velocity decays, s (an integrated
     #: Ornstein–Uhlenbeck model: the vehicle follows the fish); None = constant velocity.
     #: Between sonar contacts 4 s apart, a persistent range rate extrapolates badly (chosen: 4 s).
@@ -210,6 +218,16 @@ class FusionConfig:
     tracklet_max_gap_s: float = 1.0
     #: Tracklet slots the labeller keeps (chosen: 4; two fish and weed seldom make more).
     tracklet_slots: int = 4
+    #: Leave out of the filter the frames of tracklets with fewer valid frames than this
+    #: (online: fewer so far), with or without sonar (0 or 1: none; issue 12, round 13). Why:
+    #: on the calibration dives 30 of the 72 frames in tracklets under 8 frames are off the
+    #: fish (the path's jumps to the other fish or weed for a frame or two), against 248 of
+    #: 2940 in longer ones; with 3 the calibration pool's bearing RMSE goes 2.48 → 1.90° and
+    #: range 14.75 → 13.68 cm, but the tracked share 78 → 70 % (the isolated frames kept the
+    #: state confirmed). Held out, recalibrated: 8.9 cm / 1.92° against 10.2 cm / 2.35°, but
+    #: on 70 % of the frames against 83 % (two head-on dives never tracked), the frames still
+    #: scored the same or worse (chosen: 0, off; docs/uncertainty.md, candidate 4).
+    tracklet_min_frames: int = 0
     #: Video rows within this of a contact's time are checked against it (the median of each
     #: tracklet's offsets there), s (chosen: 0.5 s; at 0.25 s the one contradicting contact of
     #: calibration dive two-fish 320×240 seed 1001 had no valid frame near it).
@@ -305,6 +323,13 @@ class FusionConfig:
     tail_length_offset_px: float = 0.0
     #: The gain of the predictor above (> 0; 1 = the thesis).
     tail_length_per_span_px: float = 1.0
+    #: Relative sd of the predicted tail length, on top of ``tail_length_sd_px`` (gain ×) in
+    #: quadrature: σ_l = √((gain · σ_px)² + (r · l)²) (issue 12, round 13). Why: on the
+    #: calibration dives' on-fish frames the log error of the predicted length has about the
+    #: same spread on 10 px and 30 px tails (it is the tail line's fit, which scales with the
+    #: tail), so a fixed pixel sd makes small tails' ranges far too wide and large ones' too
+    #: narrow, and one variance scale cannot fit both. Default 0 (the fixed pixel sd alone).
+    tail_length_rel_sd: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
@@ -324,11 +349,13 @@ class FusionConfig:
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
                     "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
                     "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
-                    "sonar_veto_fish_length_m")
+                    "sonar_veto_fish_length_m", "accel_psd_forward_ratio")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name} must be positive and finite, got {value}")
+        if not (math.isfinite(self.tail_length_rel_sd) and self.tail_length_rel_sd >= 0):
+            raise ValueError(f"FusionConfig.tail_length_rel_sd must be >= 0 and finite, got {self.tail_length_rel_sd}")
         if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
             raise ValueError("FusionConfig.hold_range_drift_sd_mps must be >= 0, "
                              f"got {self.hold_range_drift_sd_mps}")
@@ -352,6 +379,8 @@ class FusionConfig:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.sonar_veto_rule not in ("unanimous", "nearest"):
             raise ValueError(f"FusionConfig.sonar_veto_rule must be 'unanimous' or 'nearest', got {self.sonar_veto_rule!r}")
+        if self.tracklet_min_frames < 0:
+            raise ValueError(f"FusionConfig.tracklet_min_frames must be >= 0, got {self.tracklet_min_frames}")
         if self.tracklet_slots < 1:
             raise ValueError(f"FusionConfig.tracklet_slots must be >= 1, got {self.tracklet_slots}")
         if self.nis_min_rows < 1:
@@ -420,6 +449,20 @@ class FusionConfig:
         of 20 dives; monocular-only range error 19.3 % smoothed, 17.2 % online (22 / 20 %
         before). The whole-window rule's held-out figures are not clean: the weakness it
         mends was found on these dives (docs/uncertainty.md).
+
+        Round 13 left these values as they are. On the calibration dives (the stage 1
+        re-rendered: range / bearing RMSE 14.75 cm / 2.48°) 62 % of the range's squared error
+        goes when the monocular range is replaced by the truth (its seconds-long frame errors;
+        its per-dive bias 6 %, the sonar's contacts nothing) and 66 % of the bearing's when the
+        off-fish rows are dropped. A candidate that trusts the monocular range more (a relative
+        tail-length sd ``tail_length_rel_sd``, the log-range bias state ``mono_bias``, a
+        lower lateral and 4× forward process noise ``accel_psd_forward_ratio``, the off-fish
+        component as clutter), calibrated by the same procedure, gave 12.0 cm / 1.97° on the
+        calibration dives but held out 14.2 cm / 2.42° (9.6 cm / 2.47° with
+        ``reacquire_after_sonar=1``, made after seeing a held-out dive; the monocular part
+        alone 10.8 cm / 2.31°) against this preset's 10.2 cm / 2.35° on the same cache, so it
+        is not the preset (docs/uncertainty.md,
+        ``benchmarks/results/calibrate_fusion_round13_*.json``).
         """
         values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
