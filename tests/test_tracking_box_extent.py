@@ -205,3 +205,43 @@ def test_the_tracker_with_the_extent_keeps_main_s_centres_bit_for_bit():
                 b0[:2] + b0[2:] / 2, b1[:2] + b1[2:] / 2, rtol=0, atol=1e-9)
     assert any(ok and not np.allclose(np.asarray(b0)[2:], np.asarray(b1)[2:])
                for (ok, b0), (_, b1) in zip(*runs))
+
+
+def _two_colour_frame(box, shape=(120, 160)):
+    """An H×W×3 uint8 frame: a dark-blue ground with noise and the fish, an orange
+    rectangle (x, y, w, h, whole pixels) — the colour cue's exact truth is the rectangle."""
+    rng = np.random.default_rng(3)
+    img = np.empty(shape + (3,), np.uint8)
+    img[:] = (20, 40, 120)
+    img += rng.integers(0, 12, img.shape, dtype=np.uint8)
+    x, y, w, h = box
+    img[y:y + h, x:x + w] = (230, 140, 30)
+    return img
+
+
+@pytest.mark.parametrize("method", ["projection", "component"])
+def test_colour_cue_measures_a_grown_fish_to_a_pixel(method):
+    cfg = TrackerConfig(box_extent=True, box_extent_cue="colour", box_extent_method=method,
+                        box_extent_blur=0.0, box_extent_quantile=0.0,
+                        box_extent_max_fill=1.0)  # a rectangle fills its own box (a fish does not)
+    start = (60, 50, 40, 20)
+    ext = BoxExtent(_two_colour_frame(start), start, cfg)
+    grown = (55, 48, 50, 24)  # ×1.25 wide, ×1.2 high (inside the plausible ratio)
+    m = ext.measure(_two_colour_frame(grown), (55 + 25.0, 48 + 12.0), np.array(start[2:], float))
+    assert m.ok, m.reason
+    np.testing.assert_allclose(m.box, grown, atol=1.0)
+    ext.update(m, np.array(start[2:], float))
+    # One update moves the extent by the gain (0.15 of the log step), bounded by 0.05.
+    want = np.array(start[2:], float) * np.exp(np.clip(0.15 * np.log(np.array(m.box[2:]) / start[2:]),
+                                                       -0.05, 0.05))
+    np.testing.assert_allclose(ext.size, want, rtol=1e-12)
+
+
+def test_colour_cue_says_no_figure_away_from_the_fish():
+    cfg = TrackerConfig(box_extent=True, box_extent_cue="colour", box_extent_method="projection",
+                        box_extent_blur=0.0)
+    start = (60, 50, 40, 20)
+    ext = BoxExtent(_two_colour_frame(start), start, cfg)
+    frame = _two_colour_frame((5, 5, 20, 10))  # the fish far from the centre asked about
+    m = ext.measure(frame, (120.0, 90.0), np.array(start[2:], float))
+    assert not m.ok and m.reason.startswith("no figure at the centre"), m.reason

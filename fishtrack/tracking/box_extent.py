@@ -53,7 +53,10 @@ class ExtentMeasurement(NamedTuple):
         ok: whether a figure component was taken.
         box: (x, y, w, h) of the component (NaN where not ok).
         reason: why none was taken ("" when ok).
-        fill: the fraction of the component's box its pixels cover (NaN where not ok).
+        fill: how much figure backs the box: the fraction of the component's box its
+            pixels cover (``"component"``), the likelihood's mean over the box
+            (``"projection"``), or the figure weight per pooled frame (``"spread"``, the
+            default); NaN where nothing was measured.
     """
 
     ok: bool
@@ -176,17 +179,22 @@ class BoxExtent:
         h = np.bincount(values.ravel(), minlength=self.n_bins).astype(np.float64)
         return h / max(h.sum(), 1.0)
 
-    def _region(self, image, centre, size, factor: float):
-        """Bin indices of the region of side ``factor`` × the larger side around ``centre``
-        (x, y of the box's centre in corner coordinates), clipped to the frame; its origin."""
-        f = np.asarray(image)
-        H, W = f.shape[:2]
+    @staticmethod
+    def _region_bounds(frame_shape, centre, size, factor: float):
+        """(x0, y0, x1, y1) of the region of side ``factor`` × the larger side around
+        ``centre`` (x, y of the box's centre in corner coordinates), clipped to the frame."""
+        H, W = frame_shape[:2]
         side = factor * float(max(size))
         x0 = int(max(0, math.floor(centre[0] - side / 2)))
         y0 = int(max(0, math.floor(centre[1] - side / 2)))
         x1 = int(min(W, math.ceil(centre[0] + side / 2)))
         y1 = int(min(H, math.ceil(centre[1] + side / 2)))
-        x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
+        return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
+
+    def _region(self, image, centre, size, factor: float):
+        """Bin indices of the region (:meth:`_region_bounds`); its origin."""
+        f = np.asarray(image)
+        x0, y0, x1, y1 = self._region_bounds(f.shape, centre, size, factor)
         return colour_bins(f[y0:y1, x0:x1], self.config.box_extent_bins), (x0, y0)
 
     def likelihood(self) -> np.ndarray:
@@ -205,22 +213,25 @@ class BoxExtent:
 
         c = self.config
         ref = np.maximum(self.size, np.asarray(tracker_size, np.float64))
-        bins, origin = self._region(image, centre, ref, c.box_extent_region)
         cue = c.box_extent_cue
         if cue != "colour" and motion is None:
             return self._done(ExtentMeasurement(False, np.full(4, np.nan), "the camera's motion is unknown",
                                                 float("nan")))
-        p = self.likelihood().astype(np.float32)[bins] if cue != "motion" else None
-        if cue != "colour":
+        if cue == "motion":
+            # The default cue needs only the region's place: no colour binning per frame.
+            x0, y0, x1, y1 = self._region_bounds(np.shape(image), centre, ref, c.box_extent_region)
+            bins, origin = None, (x0, y0)
+            p = motion(origin, (y1 - y0, x1 - x0))
+        else:
+            bins, origin = self._region(image, centre, ref, c.box_extent_region)
+            p = self.likelihood().astype(np.float32)[bins]
+        if cue == "both":
             m = motion(origin, bins.shape)
-            if cue == "motion":
-                p = m
-            else:
-                # Colour where the figure moved (the motion map dilated over the closing's
-                # reach: a smooth body's interior moves without a residual).
-                kd = max(1, int(round(c.box_extent_close * float(max(self.size)))) | 1)
-                spread = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kd, kd))) if kd > 1 else m
-                p = p * spread
+            # Colour where the figure moved (the motion map dilated over the closing's
+            # reach: a smooth body's interior moves without a residual).
+            kd = max(1, int(round(c.box_extent_close * float(max(self.size)))) | 1)
+            spread = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kd, kd))) if kd > 1 else m
+            p = p * spread
         side = float(max(self.size))
         k = max(1, int(round(c.box_extent_blur * side)) | 1)
         if k > 1:
@@ -382,12 +393,12 @@ class BoxExtent:
                 return ExtentMeasurement(False, nan, f"no figure at the centre (contrast {peak:.2f} <= "
                                          f"{c.box_extent_min_contrast})", float("nan"))
             above = prof >= c.box_extent_profile_fraction * peak
-            lo = at
-            while lo > 0 and above[lo - 1]:
-                lo -= 1
-            hi = at
-            while hi < len(prof) - 1 and above[hi + 1]:
-                hi += 1
+            # The run of ``above`` through ``at`` (``at`` itself counted in): from the
+            # last gap before it to the first gap after it.
+            gaps_before = np.flatnonzero(~above[:at])
+            gaps_after = np.flatnonzero(~above[at + 1:])
+            lo = int(gaps_before[-1]) + 1 if gaps_before.size else 0
+            hi = at + int(gaps_after[0]) if gaps_after.size else len(prof) - 1
             spans.append((lo, hi + 1))
         (x0, x1), (y0, y1) = spans
         box = np.array([wx0 + origin[0] + x0, wy0 + origin[1] + y0, x1 - x0, y1 - y0], np.float64)
