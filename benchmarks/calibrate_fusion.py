@@ -196,13 +196,45 @@ def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
             "median_rel_bias_after": float(np.median(pred / true_px - 1.0))}
 
 
+def extent_pairs(dive, a: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(measured extent px, true projected fish length px) of a dive's valid on-fish frames
+    with a tail span (``fishtrack.monocular.extent_px_from_lines``; round 14)."""
+    from fishtrack.monocular import column_extent_px
+
+    t = dive.truth[np.asarray(a["frame"], int)]
+    length = np.maximum(np.asarray(t["length_px"], float), 1.0)
+    off = np.hypot(np.asarray(a["x_px"], float) - np.asarray(t["x_px"], float),
+                   np.asarray(a["y_px"], float) - np.asarray(t["y_px"], float)) / length
+    ext = column_extent_px(a)
+    if ext is None:
+        return np.zeros(0), np.zeros(0)
+    span = np.asarray(a["tail_span_px"], float)
+    ok = (a["valid"].astype(bool) & (off <= TAIL_SPAN_ON_FISH_LENGTHS) & np.isfinite(ext) & (ext > 0)
+          & np.isfinite(span) & (span > 0))
+    return ext[ok], length[ok]
+
+
+def fit_extent(extent_px: np.ndarray, true_length_px: np.ndarray) -> dict:
+    """Step 2b (round 14): the extent's share of the fish's length,
+    ``FusionConfig.extent_length_fraction`` = median(extent / true length), and its relative
+    sd ``extent_rel_sd`` = 1.4826 × MAD of log(extent / (fraction · true length))."""
+    extent_px, true_length_px = np.asarray(extent_px, float), np.asarray(true_length_px, float)
+    if extent_px.size < 10:
+        raise ValueError(f"fit_extent: needs at least 10 on-fish frames, got {extent_px.size}")
+    lr = np.log(extent_px / true_length_px)
+    med = float(np.median(lr))
+    return {"extent_length_fraction": float(np.exp(med)),
+            "extent_rel_sd": float(1.4826 * np.median(np.abs(lr - med))), "frames": int(extent_px.size)}
+
+
 def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
     """A rendered dive's record: its stage-1 arrays (``_stage1``) and its truth."""
     from fishtrack.fusion import dive_geometry
-    from fishtrack.monocular import monocular_ranges
+    from fishtrack.monocular import column_extent_px, monocular_ranges
 
     valid = a["valid"].astype(bool)
-    mono = monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, config)
+    ext = column_extent_px(a) if getattr(config, "mono_length_cue", "tail") == "tail+extent" else None
+    mono = monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, config, extent_px=ext)
     xy = np.where(valid[:, None], np.stack([a["x_px"], a["y_px"]], axis=1).astype(float), np.nan)
     conf = np.asarray(a["confidence"], float) if "confidence" in a else valid.astype(float)
     t = dive.truth[np.asarray(a["frame"], int)]
@@ -604,7 +636,9 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
                                                    "video_sonar_veto", "sonar_veto_whole_window", "tail_length_offset_px",
                                                    "tail_length_per_span_px", "tail_length_sd_px", "tail_length_rel_sd",
                                                    "mono_bias", "mono_bias_sd", "mono_bias_tau_s", "accel_psd_m2ps3",
-                                                   "accel_psd_forward_ratio")},
+                                                   "accel_psd_forward_ratio", "mono_length_cue",
+                                                   "extent_length_fraction", "extent_rel_sd", "extent_weight",
+                                                   "extent_guard_log")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -734,6 +768,14 @@ def main(argv=None) -> int:
                                    tail_length_per_span_px=tail_span["tail_length_per_span_px"])
         if args.tail_rel_sd_fit:
             base = dataclasses.replace(base, tail_length_rel_sd=tail_span["tail_length_rel_sd"])
+        if base.mono_length_cue == "tail+extent":
+            # round 14: the extent's share of the length and its sd, the same on-fish frames
+            pairs = [extent_pairs(loaded[x["name"]][1], loaded[x["name"]][0]) for x in cal]
+            tail_span["extent"] = fit_extent(np.concatenate([p[0] for p in pairs]),
+                                             np.concatenate([p[1] for p in pairs]))
+            print(f"extent model: {tail_span['extent']}", flush=True)
+            base = dataclasses.replace(base, extent_length_fraction=tail_span["extent"]["extent_length_fraction"],
+                                       extent_rel_sd=tail_span["extent"]["extent_rel_sd"])
     sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
             for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0

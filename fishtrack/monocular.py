@@ -15,7 +15,8 @@ from .core.config.batch import StreamPaddingConfig
 from .core.config.fusion import FusionConfig
 from .dive import Dive
 
-__all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges", "tail_length_sd"]
+__all__ = ["monocular_ranges", "gabor_monocular_ranges", "box_monocular_ranges", "tail_length_sd",
+           "extent_px_from_lines", "combine_extent_range", "column_extent_px"]
 
 
 def _padded_monocular_range(monocular_range, *arrays, padding: StreamPaddingConfig | None,
@@ -39,8 +40,56 @@ def _padded_monocular_range(monocular_range, *arrays, padding: StreamPaddingConf
     return type(mono)(*(np.asarray(v)[:n] for v in mono))
 
 
+def extent_px_from_lines(tail_x0, tail_y0, tail_x1, tail_y1, body_x0, body_y0, body_x1, body_y1):
+    """(F,) the fish's extent along its body axis, px: from the tail line's midpoint to the
+    lateral band's end farther from it (the head end), NaN where a line is missing.
+
+    The Gabor path's tail line is the caudal fin's edge and its body line the lateral band
+    from the tail/body intersection towards the head, so this is the fish's length less the
+    snout beyond the band's end (≈ 0.8 L side-on on the calibration dives)."""
+    a = [np.asarray(v, np.float64) for v in (tail_x0, tail_y0, tail_x1, tail_y1, body_x0, body_y0, body_x1, body_y1)]
+    tx, ty = 0.5 * (a[0] + a[2]), 0.5 * (a[1] + a[3])
+    with np.errstate(invalid="ignore"):
+        out = np.fmax(np.hypot(a[4] - tx, a[5] - ty), np.hypot(a[6] - tx, a[7] - ty))
+        bad = ~(np.isfinite(a[0]) & np.isfinite(a[1]) & np.isfinite(a[2]) & np.isfinite(a[3])
+                & np.isfinite(a[4]) & np.isfinite(a[5]) & np.isfinite(a[6]) & np.isfinite(a[7]))
+    return np.where(bad, np.nan, out)
+
+
+def combine_extent_range(tail_range_m, tail_var_pixel_m2, tail_var_m2, extent_px, focal_px: float,
+                         fish_length_m: float, fusion_config):
+    """The ``"tail+extent"`` monocular range (``FusionConfig.mono_length_cue``), numpy float64.
+
+    D_E = f · ``extent_length_fraction`` · L / extent; log D = w · log D_E + (1 − w) · log D_T
+    (w = ``extent_weight``) where both exist and log(D_E / D_T) ≤ ``extent_guard_log``, else
+    D_T (a missing extent, or one much shorter than the tail predicts: foreshortened or cut).
+    Variances by first-order propagation in log: the per-frame part
+    D² · (w² · ``extent_rel_sd``² + (1 − w)² · var_T,pixel / D_T²) — the two cues' pixel
+    errors taken as independent — and the size prior's relative part of the tail's
+    (var_T − var_T,pixel) / D_T², the fish's one size ratio for both cues.
+
+    Returns (range_m, var_m2, var_pixel_m2), each (F,); NaN where the tail's range is NaN.
+    """
+    fc = fusion_config
+    d_t = np.asarray(tail_range_m, np.float64)
+    v_pix_t = np.asarray(tail_var_pixel_m2, np.float64)
+    v_t = np.asarray(tail_var_m2, np.float64)
+    ext = np.asarray(extent_px, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_e = focal_px * fc.extent_length_fraction * fish_length_m / ext
+        use = (np.isfinite(d_t) & np.isfinite(d_e) & (np.nan_to_num(ext) > 0)
+               & (np.log(d_e / d_t) <= fc.extent_guard_log))
+        w = fc.extent_weight
+        d = np.where(use, np.exp(w * np.log(d_e) + (1.0 - w) * np.log(d_t)), d_t)
+        rel_pix_t = v_pix_t / d_t ** 2
+        rel_prior = (v_t - v_pix_t) / d_t ** 2
+        var_pix = np.where(use, d ** 2 * (w ** 2 * fc.extent_rel_sd ** 2 + (1.0 - w) ** 2 * rel_pix_t), v_pix_t)
+        var = np.where(use, var_pix + d ** 2 * rel_prior, v_t)
+    return d, var, var_pix
+
+
 def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.ndarray,
-                     valid: np.ndarray, fusion_config=None, *,
+                     valid: np.ndarray, fusion_config=None, *, extent_px: np.ndarray | None = None,
                      padding: StreamPaddingConfig | None = StreamPaddingConfig()):
     """Feature-scaling ranges of every frame (eq. 5.10–5.12) with the dive's fish prior.
 
@@ -52,7 +101,12 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
             ``tail_length_per_span_px`` · span (a prediction ≤ 0 measures nothing), its sd
             :func:`tail_length_sd`.
         valid: (F,) the frame's observation is valid.
-        fusion_config: ``FusionConfig`` for the pixel sds of the two sizes.
+        fusion_config: ``FusionConfig`` for the pixel sds of the two sizes; its
+            ``mono_length_cue`` ``"tail+extent"`` combines that range with the extent's
+            (:func:`combine_extent_range`).
+        extent_px: (F,) the fish's extent along the body axis
+            (:func:`extent_px_from_lines`), NaN where not measured; used only with
+            ``"tail+extent"``, which requires it.
         padding: compute on arrays padded to these fixed lengths (one compile for many
             recordings; the result is the unpadded one); None pads nothing.
 
@@ -83,9 +137,20 @@ def monocular_ranges(dive: Dive, tail_span_px: np.ndarray, body_width_px: np.nda
         body_width_m=fish.body_line_width_m, body_width_var_m2=fish.body_line_width_var_m2,
         tail_sd_px=tail_length_sd(fc, np.where(tail_ok, tail_px, 1.0)), width_sd_px=fc.body_line_width_sd_px)
     ok = np.asarray(mono.valid, bool)
-    return (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
-            np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
-            np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
+    out = (np.where(ok, np.asarray(mono.range_m, np.float64), np.nan),
+           np.where(ok, np.asarray(mono.var_m2, np.float64), np.nan),
+           np.where(ok, np.asarray(mono.var_pixel_m2, np.float64), np.nan))
+    if fc.mono_length_cue == "tail+extent":
+        if extent_px is None:
+            raise ValueError("monocular_ranges: FusionConfig.mono_length_cue 'tail+extent' needs extent_px "
+                             "(the fish's extent along the body axis, fishtrack.monocular.extent_px_from_lines)")
+        ext = np.asarray(extent_px, np.float64)
+        if ext.shape != valid.shape:
+            raise ValueError(f"monocular_ranges: extent_px has shape {ext.shape}, the frames {valid.shape}")
+        d, var, var_pix = combine_extent_range(out[0], out[2], out[1], np.where(valid, ext, np.nan),
+                                               dive.metadata.camera.focal_px, fish.length_m, fc)
+        out = (d, var, var_pix)
+    return out
 
 
 def tail_length_sd(fusion_config, tail_px) -> np.ndarray:
@@ -102,9 +167,24 @@ def gabor_monocular_ranges(dive: Dive, obs: dict[str, np.ndarray], fusion_config
     ``body_valid``)."""
     tail_px = obs["tail_span_px"] if "tail_span_px" in obs else obs["tail_length_px"]
     v = obs["valid"].astype(bool)
+    extent = None
+    if getattr(fusion_config, "mono_length_cue", "tail") == "tail+extent":
+        tl, bl = np.asarray(obs["tail_line"], np.float64), np.asarray(obs["body_line"], np.float64)
+        extent = np.where(obs["tail_valid"] & obs["body_valid"] & v,
+                          extent_px_from_lines(tl[:, 0, 0], tl[:, 0, 1], tl[:, 1, 0], tl[:, 1, 1],
+                                               bl[:, 0, 0], bl[:, 0, 1], bl[:, 1, 0], bl[:, 1, 1]), np.nan)
     return monocular_ranges(dive, np.where(obs["tail_valid"] & v, tail_px, np.nan),
                             np.where(obs["body_valid"] & v, obs["body_width_px"], np.nan), v,
-                            fusion_config)
+                            fusion_config, extent_px=extent)
+
+
+def column_extent_px(columns) -> np.ndarray | None:
+    """:func:`extent_px_from_lines` of a track's (or stage-1 cache's) ``tail_*`` / ``body_*``
+    columns, or None where they are missing."""
+    names = ("tail_x0", "tail_y0", "tail_x1", "tail_y1", "body_x0", "body_y0", "body_x1", "body_y1")
+    if not all(k in columns for k in names):
+        return None
+    return extent_px_from_lines(*(columns[k] for k in names))
 
 
 def box_monocular_ranges(dive: Dive, box_w_px: np.ndarray, log_scale_sd: np.ndarray,

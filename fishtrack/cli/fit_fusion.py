@@ -158,12 +158,15 @@ def run_fit_fusion(dive, out, *, method: str = "gabor", backend: str = "jax", in
     mono_r = mono_v = None
     if "tail_span_px" in cols:
         from fishtrack.core.config.fusion import FusionConfig
-        from fishtrack.monocular import monocular_ranges
+        from fishtrack.monocular import column_extent_px, monocular_ranges
 
         # the same feature-scaling ranges as the tracker's (whole tail line, pixel sds of
         # the starting config); the EKF takes the per-frame part of the variance
+        start = init or FusionConfig.video_tracking()
         mono_r, _, mono_v = monocular_ranges(dive_obj, cols["tail_span_px"], cols["body_width_px"],
-                                             valid, init or FusionConfig.video_tracking())
+                                             valid, start,
+                                             extent_px=(column_extent_px(cols) if start.mono_length_cue
+                                                        == "tail+extent" else None))
     c = track.contacts
     config, diag = fit_fusion_from_track(
         np.asarray(cols["time_s"], np.float64), xy, valid,

@@ -23,6 +23,7 @@ from .camera import FishPrior
 __all__ = ["FusionConfig"]
 
 _MOTION_MODELS = ("cv", "cv_image", "ct")
+_MONO_LENGTH_CUES = ("tail", "tail+extent")
 _TRUE = ("true", "yes", "on", "1")
 _FALSE = ("false", "no", "off", "0")
 _NONE = ("none", "null", "")
@@ -331,6 +332,33 @@ class FusionConfig:
     #: narrow, and one variance scale cannot fit both. Default 0 (the fixed pixel sd alone).
     tail_length_rel_sd: float = 0.0
 
+    # --- the fish's extent along the body axis as a second length cue (issue 12, round 14) --
+    #: Which image lengths the Gabor path's monocular range divides
+    #: (``fishtrack.monocular.monocular_ranges``): ``"tail"`` (the thesis: the tail line's
+    #: length, with the body-line width where measured) or ``"tail+extent"``: that range and
+    #: the range from the fish's **extent along its body axis** (the tail line's midpoint to
+    #: the lateral band's far end, :func:`fishtrack.monocular.extent_px_from_lines`),
+    #: D_E = f · ``extent_length_fraction`` · L / extent, averaged in log with the weight
+    #: ``extent_weight`` on D_E — unless D_E reads farther than the tail's range by more than
+    #: ``extent_guard_log`` (log ratio), where the tail's range is kept alone: the extent only
+    #: shrinks (yaw foreshortens it, an occluder or a short band cuts it) while the tail's
+    #: height does not, so an extent much shorter than the tail predicts is not the fish's.
+    #: Why: on the calibration dives' on-fish frames the tail line's fit has a log error of
+    #: 1.4826 × MAD 0.15 that lasts seconds (the monocular range's frame errors, 62 % of the
+    #: fused range's squared error, round 13), the extent 0.07, and the two are only weakly
+    #: correlated (r 0.26 with the band's length); docs/uncertainty.md "Round 14".
+    mono_length_cue: str = "tail"
+    #: The extent over the fish's length prior ``FishPrior.length_m`` (step 2b of
+    #: ``benchmarks.calibrate_fusion``: the median of extent / true projected length on the
+    #: calibration set's on-fish frames).
+    extent_length_fraction: float = 0.80
+    #: Relative sd of the extent (per frame, the log error's 1.4826 × MAD; step 2b).
+    extent_rel_sd: float = 0.07
+    #: Weight of the extent's log-range in ``"tail+extent"`` (in [0, 1]; 0 is the tail alone).
+    extent_weight: float = 0.8
+    #: Log ratio D_E / D_tail above which ``"tail+extent"`` keeps the tail's range alone (> 0).
+    extent_guard_log: float = 0.5
+
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
         for f in dataclasses.fields(self):
@@ -354,6 +382,14 @@ class FusionConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"FusionConfig.{name} must be positive and finite, got {value}")
+        if self.mono_length_cue not in _MONO_LENGTH_CUES:
+            raise ValueError(f"FusionConfig.mono_length_cue must be one of {_MONO_LENGTH_CUES}, "
+                             f"got {self.mono_length_cue!r}")
+        for name in ("extent_length_fraction", "extent_rel_sd", "extent_guard_log"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"FusionConfig.{name} must be positive and finite, got {getattr(self, name)}")
+        if not (math.isfinite(self.extent_weight) and 0.0 <= self.extent_weight <= 1.0):
+            raise ValueError(f"FusionConfig.extent_weight must be in [0, 1], got {self.extent_weight}")
         if not (math.isfinite(self.tail_length_rel_sd) and self.tail_length_rel_sd >= 0):
             raise ValueError(f"FusionConfig.tail_length_rel_sd must be >= 0 and finite, got {self.tail_length_rel_sd}")
         if not (math.isfinite(self.hold_range_drift_sd_mps) and self.hold_range_drift_sd_mps >= 0):
