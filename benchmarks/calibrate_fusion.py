@@ -227,6 +227,50 @@ def fit_extent(extent_px: np.ndarray, true_length_px: np.ndarray) -> dict:
             "extent_rel_sd": float(1.4826 * np.median(np.abs(lr - med))), "frames": int(extent_px.size)}
 
 
+def extent_disagreement_pairs(dive, a: dict, config) -> tuple[np.ndarray, np.ndarray]:
+    """(log error of the ``"tail+extent"`` range against the true camera distance, the two
+    cues' log ratio log(D_E / D_T)) on a dive's valid on-fish frames with both cues."""
+    from fishtrack.monocular import column_extent_px, monocular_ranges
+
+    t = dive.truth[np.asarray(a["frame"], int)]
+    length = np.maximum(np.asarray(t["length_px"], float), 1.0)
+    off = np.hypot(np.asarray(a["x_px"], float) - np.asarray(t["x_px"], float),
+                   np.asarray(a["y_px"], float) - np.asarray(t["y_px"], float)) / length
+    valid = a["valid"].astype(bool)
+    ext = column_extent_px(a)
+    cfg = dataclasses.replace(config, mono_length_cue="tail+extent")
+    d = monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, cfg, extent_px=ext, padding=None)[0]
+    d_t = monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid,
+                           dataclasses.replace(config, mono_length_cue="tail"), padding=None)[0]
+    d_e = dive.metadata.camera.focal_px * config.extent_length_fraction * dive.metadata.fish.length_m / ext
+    z = np.asarray(t["x_cam_m"], float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = valid & (off <= TAIL_SPAN_ON_FISH_LENGTHS) & np.isfinite(d) & np.isfinite(d_e) & (z > 0)
+        return np.log(d[ok] / z[ok]), np.log(d_e[ok] / d_t[ok])
+
+
+def fit_extent_disagreement(log_error: np.ndarray, log_ratio: np.ndarray) -> dict:
+    """Step 2b (round 14, ``--extent-disagreement-fit``): the gain c of
+    ``FusionConfig.extent_disagreement_gain`` by maximum likelihood of the combined range's
+    log errors e_i ~ N(0, s0² + c · r_i²), r_i the cues' log ratio (s0 fitted with it, not
+    used: the pooled fit scales the variance)."""
+    from scipy.optimize import minimize
+
+    e, r2 = np.asarray(log_error, float), np.asarray(log_ratio, float) ** 2
+    if e.size < 10:
+        raise ValueError(f"fit_extent_disagreement: needs at least 10 on-fish frames, got {e.size}")
+
+    def nll(th):
+        v = np.exp(2.0 * th[0]) + np.exp(th[1]) * r2
+        return float(np.mean(0.5 * np.log(v) + 0.5 * e ** 2 / v))
+
+    res = minimize(nll, x0=np.array([np.log(max(np.std(e), 1e-3)), np.log(0.1)]), method="Nelder-Mead",
+                   options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 2000})
+    return {"extent_disagreement_gain": float(np.exp(res.x[1])), "s0": float(np.exp(res.x[0])),
+            "nll": float(res.fun), "nll_c0": float(nll(np.array([np.log(np.sqrt(np.mean(e ** 2))), -50.0]))),
+            "frames": int(e.size)}
+
+
 def from_stage1(name: str, dive, a: dict, config) -> CalibrationDive:
     """A rendered dive's record: its stage-1 arrays (``_stage1``) and its truth."""
     from fishtrack.fusion import dive_geometry
@@ -638,7 +682,7 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
                                                    "mono_bias", "mono_bias_sd", "mono_bias_tau_s", "accel_psd_m2ps3",
                                                    "accel_psd_forward_ratio", "mono_length_cue",
                                                    "extent_length_fraction", "extent_rel_sd", "extent_weight",
-                                                   "extent_guard_log")},
+                                                   "extent_guard_log", "extent_disagreement_gain")},
         "calibration": pooled([score(d, preset) for d in cal]),
         "held_out": held_out_figures(held, preset),
         "held_out_previous_preset": held_out_figures(held, base),
@@ -708,6 +752,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tail-rel-sd-fit", action="store_true",
                     help="step 2b also sets FusionConfig.tail_length_rel_sd (the predicted length's robust "
                          "relative sd on the calibration set's on-fish frames)")
+    ap.add_argument("--extent-disagreement-fit", action="store_true",
+                    help="step 2b, with mono_length_cue 'tail+extent': also fit "
+                         "FusionConfig.extent_disagreement_gain (maximum likelihood on the on-fish frames)")
     ap.add_argument("--base-overrides", default=None,
                     help="JSON object of FusionConfig fields put on video_tracking() before the fit (the "
                          "model's structure: e.g. mono_bias, tail_length_rel_sd, accel_psd_forward_ratio); "
@@ -776,6 +823,13 @@ def main(argv=None) -> int:
             print(f"extent model: {tail_span['extent']}", flush=True)
             base = dataclasses.replace(base, extent_length_fraction=tail_span["extent"]["extent_length_fraction"],
                                        extent_rel_sd=tail_span["extent"]["extent_rel_sd"])
+            if args.extent_disagreement_fit:
+                pairs = [extent_disagreement_pairs(loaded[x["name"]][1], loaded[x["name"]][0], base) for x in cal]
+                tail_span["extent_disagreement"] = fit_extent_disagreement(
+                    np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs]))
+                print(f"extent disagreement: {tail_span['extent_disagreement']}", flush=True)
+                base = dataclasses.replace(
+                    base, extent_disagreement_gain=tail_span["extent_disagreement"]["extent_disagreement_gain"])
     sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
             for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0

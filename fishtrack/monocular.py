@@ -65,8 +65,10 @@ def combine_extent_range(tail_range_m, tail_var_pixel_m2, tail_var_m2, extent_px
     D_T (a missing extent, or one much shorter than the tail predicts: foreshortened or cut).
     Variances by first-order propagation in log: the per-frame part
     D² · (w² · ``extent_rel_sd``² + (1 − w)² · var_T,pixel / D_T²) — the two cues' pixel
-    errors taken as independent — and the size prior's relative part of the tail's
-    (var_T − var_T,pixel) / D_T², the fish's one size ratio for both cues.
+    errors taken as independent — plus D² · c · (log D_E − log D_T)² where both cues are
+    measured (c = ``extent_disagreement_gain``; also on the frames the guard gives the tail
+    alone), and the size prior's relative part of the tail's (var_T − var_T,pixel) / D_T²,
+    the fish's one size ratio for both cues.
 
     Returns (range_m, var_m2, var_pixel_m2), each (F,); NaN where the tail's range is NaN.
     """
@@ -77,14 +79,17 @@ def combine_extent_range(tail_range_m, tail_var_pixel_m2, tail_var_m2, extent_px
     ext = np.asarray(extent_px, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         d_e = focal_px * fc.extent_length_fraction * fish_length_m / ext
-        use = (np.isfinite(d_t) & np.isfinite(d_e) & (np.nan_to_num(ext) > 0)
-               & (np.log(d_e / d_t) <= fc.extent_guard_log))
+        both = np.isfinite(d_t) & np.isfinite(d_e) & (np.nan_to_num(ext) > 0)
+        log_ratio = np.where(both, np.log(d_e / d_t), 0.0)
+        use = both & (log_ratio <= fc.extent_guard_log)
         w = fc.extent_weight
         d = np.where(use, np.exp(w * np.log(d_e) + (1.0 - w) * np.log(d_t)), d_t)
         rel_pix_t = v_pix_t / d_t ** 2
         rel_prior = (v_t - v_pix_t) / d_t ** 2
-        var_pix = np.where(use, d ** 2 * (w ** 2 * fc.extent_rel_sd ** 2 + (1.0 - w) ** 2 * rel_pix_t), v_pix_t)
-        var = np.where(use, var_pix + d ** 2 * rel_prior, v_t)
+        rel_dis = fc.extent_disagreement_gain * log_ratio ** 2
+        var_pix = np.where(use, d ** 2 * (w ** 2 * fc.extent_rel_sd ** 2 + (1.0 - w) ** 2 * rel_pix_t),
+                           v_pix_t) + d ** 2 * rel_dis
+        var = var_pix + np.where(use, d ** 2 * rel_prior, v_t - v_pix_t)
     return d, var, var_pix
 
 

@@ -358,6 +358,15 @@ class FusionConfig:
     extent_weight: float = 0.8
     #: Log ratio D_E / D_tail above which ``"tail+extent"`` keeps the tail's range alone (> 0).
     extent_guard_log: float = 0.5
+    #: Gain c of the two cues' disagreement in the combined range's relative variance:
+    #: ``"tail+extent"`` adds c · (log D_E − log D_T)² (where both are measured; ≥ 0, 0 =
+    #: none). Why: where the cues disagree one of them is wrong — the tail line caught a fin
+    #: (clear, two-fish) or the extent is foreshortened or cut (head-on, occluded) — and a
+    #: frame does not say which; on the calibration dives' on-fish frames the combined
+    #: range's 2σ coverage with one relative sd falls from 96 % (cues within 0.1 in log) to
+    #: 61 % (more than 0.5 apart), with c = 0.30 (step 2b's maximum-likelihood fit) it is
+    #: 94 / 88 %.
+    extent_disagreement_gain: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce first (a hand-edited JSON file gives "2.5" or "true"), then check ranges.
@@ -388,6 +397,9 @@ class FusionConfig:
         for name in ("extent_length_fraction", "extent_rel_sd", "extent_guard_log"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"FusionConfig.{name} must be positive and finite, got {getattr(self, name)}")
+        if not (math.isfinite(self.extent_disagreement_gain) and self.extent_disagreement_gain >= 0):
+            raise ValueError("FusionConfig.extent_disagreement_gain must be >= 0 and finite, "
+                             f"got {self.extent_disagreement_gain}")
         if not (math.isfinite(self.extent_weight) and 0.0 <= self.extent_weight <= 1.0):
             raise ValueError(f"FusionConfig.extent_weight must be in [0, 1], got {self.extent_weight}")
         if not (math.isfinite(self.tail_length_rel_sd) and self.tail_length_rel_sd >= 0):
