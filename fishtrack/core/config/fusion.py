@@ -511,12 +511,31 @@ class FusionConfig:
         alone 10.8 cm / 2.31°) against this preset's 10.2 cm / 2.35° on the same cache, so it
         is not the preset (docs/uncertainty.md,
         ``benchmarks/results/calibrate_fusion_round13_*.json``).
+
+        Round 14 (the same 28 + 24 dives, the same command with ``--base-overrides
+        '{"mono_length_cue": "tail+extent"}'``): the monocular range also divides the fish's
+        extent along its body axis (``mono_length_cue="tail+extent"``: the tail line's
+        midpoint to the lateral band's far end, ``extent_length_fraction`` = 0.797 of the
+        length and ``extent_rel_sd`` 0.081 from step 2b; log-averaged with the tail's range at
+        ``extent_weight`` 0.8 unless it reads more than ``extent_guard_log`` 0.5 farther).
+        On the calibration dives' on-fish frames the monocular range's log-RMS error 0.229 →
+        0.173, its 1 s running mean (the seconds-long part) 0.195 → 0.139, median |error|
+        10.6 → 6.1 %. Refitted: on-fish σ 0.98 / 0.46 px, ε = 30.5 % with 6.9× that sd,
+        monocular ×0.175 (NLL per row 3.18; 3.75 before); scales bearing 22.69, depth 27.72,
+        range 21.77. Calibration RMSE 14.75 → 13.15 cm / 2.48 → 2.47° / 7.32 → 7.38 cm.
+        Held out, smoothed with sonar: coverage 100 / 96.9 / 95.6 % (range above the band's
+        98 %: before 97.8 / 97.2 / 95.5 %), RMSE 8.7 cm / 2.47° / 5.1 cm (10.2 cm / 2.35° /
+        5.5 cm), inside 80–100 % on 20 / 20 / 19 of 20 dives; monocular-only range error
+        9.8 % smoothed, 8.1 % online (19.3 / 17.2 %: the issue's ≤ 15 % reached);
+        docs/uncertainty.md "Round 14".
         """
-        values = dict(pixel_sd_u_px=21.28, pixel_sd_v_px=12.30, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=22.55, video_outlier_model=True,
-                      video_outlier_prob=0.3710, video_outlier_sd_ratio=5.511, video_sonar_veto=True,
+        values = dict(pixel_sd_u_px=22.26, pixel_sd_v_px=12.66, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=82.90, video_outlier_model=True,
+                      video_outlier_prob=0.3054, video_outlier_sd_ratio=6.859, video_sonar_veto=True,
                       tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747,
-                      sonar_veto_whole_window=True)
+                      sonar_veto_whole_window=True, mono_length_cue="tail+extent",
+                      extent_length_fraction=0.7975, extent_rel_sd=0.08056, extent_weight=0.8,
+                      extent_guard_log=0.5)
         values.update(overrides)
         return cls(**values)
 
