@@ -83,12 +83,14 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # every scenario × 160×120 and 320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for four
 # scenarios; 24 held-out: seeds 2000/2001, 10 s; stage 1 with the detection confidence; the
 # sonar's veto with its whole-window rule, the off-fish mixture model, per-sensor coverage
-# scales, the tail length predicted from the span). Range: 97.8 % (99.8 % without the
-# whole-window rule, 100 % the round before)
-POOLED = [("range_m", None),
+# scales, the tail length predicted from the span, round 14: the monocular range from the
+# tail and the fish's extent). Range: 100 % (round 12's preset 97.8 %): the range scale is
+# set by the calibration dives' wrong-fish stretches, which the held-out dives have fewer of
+POOLED = [("range_m", "held-out pooled range 2σ coverage 100.0 % (the band's top is 98 %; round 12's "
+                      "preset 97.8 %): the calibration set's wrong-fish range stretches set the one range scale"),
           ("bearing_rad", None), ("depth_m", None)]
 PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", None)]  # range 19 of 20 (murky 160x120 seed 2001 76 %), bearing 20 of 20, depth 19 of 20 (two-fish 320x240 seed 2000 26 %)
+            ("depth_m", None)]  # range 20 of 20, bearing 20 of 20, depth 19 of 20 (two-fish 320x240 seed 2000)
 
 
 def _case(name, reason):
@@ -108,25 +110,24 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 10.2 cm (the issue asks <= 5 cm; "
-                   "per dive 2.5-25.7 cm, median 5.7: head-on seed 2001 25.7 / 20.3 cm, 2 contacts and "
-                   "3 % of frames valid; murky 160x120 seed 2001 21.1 cm)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 8.7 cm (the issue asks <= 5 cm; "
+                   "round 12's preset 10.2 cm; per dive median 4.3 cm, max 24.9: head-on seed 2001, "
+                   "2 contacts and 3 % of frames valid)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.4 deg (the issue asks <= 1 deg; "
-                   "per dive 0.29-7.6 deg, median 1.4; two-fish 320x240 seed 2001 3.6 deg (13.3 before the "
-                   "sonar's veto), head-on 160x120 s2001 7.6)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.47 deg (the issue asks <= 1 deg; "
+                   "round 12's preset 2.35; per dive median 1.47: the wrong-fish rows the sonar cannot "
+                   "reject, head-on 160x120 s2001)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
-@pytest.mark.xfail(strict=True, reason="held-out monocular-only range error: median 19.3 % of the range "
-                   "smoothed, 17.2 % online (the issue asks <= 15 %; 22 / 20 % before the tail length "
-                   "from the span)")
 def test_held_out_monocular_only_range_error(doc):
+    # round 14 (tail + extent): 9.8 % smoothed, 8.1 % online (round 12's preset 19.3 / 17.2 %)
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
+    assert doc["held_out"]["online_without_sonar"]["range_rel_error"]["median"] <= 0.15
 
 
 # Round 13's two candidates (docs/uncertainty.md, "Round 13"): calibrated by the same
@@ -135,15 +136,34 @@ def test_held_out_monocular_only_range_error(doc):
 CANDIDATES = sorted(RESULTS.parent.glob("calibrate_fusion_round13_candidate*.json"))
 
 
-def test_round13_rebuilt_cache_reproduces_round_12s_held_out_figures(doc):
-    # the stage-1 cache was rebuilt this round: the shipped preset on it (held out) against
-    # the committed round-12 run
+def test_round13_rebuilt_cache_reproduces_round_12s_held_out_figures():
+    # the stage-1 cache was rebuilt in round 13: round 12's preset on it (held out) against
+    # the committed round-12 run (calibrate_fusion.json until round 14)
     shipped = RESULTS.parent / "calibrate_fusion_round13_shipped.json"
-    if not shipped.exists():
-        pytest.skip(f"{shipped} not written")
+    round12 = RESULTS.parent / "calibrate_fusion_round12.json"
+    if not (shipped.exists() and round12.exists()):
+        pytest.skip(f"{shipped} or {round12} not written")
     new = json.loads(shipped.read_text())["held_out"]["smoothed_with_sonar"]
+    old = json.loads(round12.read_text())["held_out"]["smoothed_with_sonar"]
     for q in ("range_m", "bearing_rad", "depth_m"):
-        assert new[q]["rmse"] == pytest.approx(doc["held_out"]["smoothed_with_sonar"][q]["rmse"], rel=0.02), q
+        assert new[q]["rmse"] == pytest.approx(old[q]["rmse"], rel=0.02), q
+
+
+def test_round14_extent_cue_paid_on_the_calibration_dives(doc):
+    # the preset with the tail + extent range (round 14) against round 12's on the same
+    # calibration dives (the rebuilt cache: 14.75 cm / 2.485 deg / 7.32 cm): the range better,
+    # bearing and depth within 1 % (kept as the default on that, before the held-out look)
+    from fishtrack.core.config import FusionConfig
+
+    assert doc["preset"]["mono_length_cue"] == "tail+extent" == FusionConfig.video_tracking().mono_length_cue
+    cal = doc["calibration"]
+    assert cal["range_m"]["rmse"] < 0.9 * 0.1475
+    assert cal["bearing_rad"]["rmse"] <= 1.01 * math.radians(2.485)
+    assert cal["depth_m"]["rmse"] <= 1.01 * 0.0732
+    # step 2b's extent model is the preset's
+    assert doc["preset"]["extent_length_fraction"] == pytest.approx(
+        doc["tail_span_model"]["extent"]["extent_length_fraction"], rel=1e-9)
+    assert doc["preset"]["extent_rel_sd"] == pytest.approx(doc["tail_span_model"]["extent"]["extent_rel_sd"], rel=1e-9)
 
 
 @pytest.mark.parametrize("path", CANDIDATES, ids=lambda p: p.name)
