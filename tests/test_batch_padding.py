@@ -109,7 +109,7 @@ def test_second_length_in_the_same_bucket_compiles_nothing(dive):
     padding = StreamPaddingConfig(min_rows=256)
     _fuse(dive, 20, True, padding)  # compiles the filter, smoother and read-outs once
     tail = np.full(20, 20.0)
-    monocular_ranges(dive, tail, tail / 5, np.ones(20, bool), padding=padding)
+    monocular_ranges(dive, tail, tail / 5, np.ones(20, bool), extent_px=tail * 3, padding=padding)
     compiles = []
 
     def listener(event, duration, **kw):
@@ -127,7 +127,7 @@ def test_second_length_in_the_same_bucket_compiles_nothing(dive):
     try:
         out, _ = _fuse(dive, dive.n_frames, True, padding)  # another length, same bucket
         tail = np.full(dive.n_frames, 20.0)
-        monocular_ranges(dive, tail, tail / 5, np.ones(dive.n_frames, bool), padding=padding)
+        monocular_ranges(dive, tail, tail / 5, np.ones(dive.n_frames, bool), extent_px=tail * 3, padding=padding)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
         jax.monitoring.unregister_event_listener(cache_listener)
@@ -164,8 +164,9 @@ def test_padded_monocular_ranges_equal_the_unpadded(dive):
     width = np.where(rng.random(n) > 0.3, rng.uniform(1, 6, n), np.nan)
     valid = rng.random(n) > 0.1
     pad = StreamPaddingConfig(min_rows=256)
-    for a, b in zip(monocular_ranges(dive, tail, width, valid, padding=None),
-                    monocular_ranges(dive, tail, width, valid, padding=pad)):
+    extent = np.where(rng.random(n) > 0.2, rng.uniform(20, 120, n), np.nan)  # the preset's tail + extent
+    for a, b in zip(monocular_ranges(dive, tail, width, valid, extent_px=extent, padding=None),
+                    monocular_ranges(dive, tail, width, valid, extent_px=extent, padding=pad)):
         assert a.shape == b.shape == (n,)
         np.testing.assert_array_equal(a, b)
     box_w = rng.uniform(20, 60, n)

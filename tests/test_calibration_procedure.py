@@ -150,7 +150,7 @@ def test_score_of_a_rendered_dive_equals_fuse_and_evaluate(tmp_path):
     from fishtrack.dive import open_dive
     from fishtrack.evaluation import evaluate
     from fishtrack.fusion import fuse
-    from fishtrack.monocular import monocular_ranges
+    from fishtrack.monocular import column_extent_px, monocular_ranges
     from fishtrack.tracks import Track
 
     spec = cf._spec("clear", 4242, (160, 120), 5.0, 5.0)
@@ -164,7 +164,8 @@ def test_score_of_a_rendered_dive_equals_fuse_and_evaluate(tmp_path):
     contacts = [types.SimpleNamespace(time_s=t, range_m=r, bearing_rad=b, range_sd_m=rs, bearing_sd_rad=bs)
                 for t, r, b, rs, bs in zip(a["c_t"], a["c_r"], a["c_b"], a["c_rsd"], a["c_bsd"])]
     cols.update(fuse(dive, a["time_s"], np.stack([a["x_px"], a["y_px"]], 1).astype(float), valid,
-                     monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, base), contacts,
+                     monocular_ranges(dive, a["tail_span_px"], a["body_width_px"], valid, base,
+                                      extent_px=column_extent_px(a)), contacts,
                      "ekf", True, base, None, confidence=a["confidence"]))
     want = evaluate(Track(columns=cols), dive)
     assert got["tracked_frames"] == int(cols["state_valid"].sum())
