@@ -23,8 +23,9 @@ bias              .039/.063   0.51/0.57   .013/.012
 bias + ct         .057/.059   0.48/0.53   .012/.012
 ================  ==========  ==========  ==========
 
-2σ coverage is 1.00 for all but the inflation preset's smoothed depth (0.73). The bias preset
-is not made the default: on training seed 1 its range RMSE is 0.059 m (smoothed) / 0.078 m
+(The video_tracking row is from before issue 12; round 14's preset, with the tail + extent
+monocular range, gives range 0.029 / 0.061 m here.) 2σ coverage is 1.00 for all but the
+inflation preset's smoothed depth (0.73). The bias preset is not made the default: on training seed 1 its range RMSE is 0.059 m (smoothed) / 0.078 m
 (online) against the inflation preset's 0.005 / 0.064 m, and on held-out seed 7 its depth
 RMSE is 2 mm worse; it is far better where the inflation preset is worst (seed 2: 0.21 m
 against 0.35 m, range coverage 0.89 against 0.62).
@@ -73,9 +74,12 @@ def heldout(tmp_path_factory):
 @pytest.mark.parametrize("smooth", [True, False], ids=["smoothed", "online"])
 def test_bias_preset_against_inflation_on_heldout_dive(heldout, smooth):
     cur, bias, ct = (heldout[n, smooth] for n in ("inflation", "bias", "bias_ct"))
+    # Until round 13 the bias states (on the tail-only monocular range) beat the inflation
+    # preset's range here. Since round 14 the shipped preset divides the tail and the fish's
+    # extent (FusionConfig.mono_length_cue), and its range is the better one on this held-out
+    # dive (measured: 0.029 / 0.061 m smoothed / online against the bias preset's 0.048 / 0.064).
+    assert cur["range_m_rmse"] <= bias["range_m_rmse"], (cur, bias)
     for ev in (bias, ct):
-        # The bias states model an error the inflation preset only pads over: range is no worse.
-        assert ev["range_m_rmse"] <= cur["range_m_rmse"], (ev, cur)
         for key, target in TARGETS.items():
             assert ev[key] <= target, (key, ev)
         for name in ("range_m", "bearing_rad", "depth_m"):

@@ -364,8 +364,10 @@ class FusionConfig:
     #: (clear, two-fish) or the extent is foreshortened or cut (head-on, occluded) — and a
     #: frame does not say which; on the calibration dives' on-fish frames the combined
     #: range's 2σ coverage with one relative sd falls from 96 % (cues within 0.1 in log) to
-    #: 61 % (more than 0.5 apart), with c = 0.30 (step 2b's maximum-likelihood fit) it is
-    #: 94 / 88 %.
+    #: 61 % (more than 0.5 apart), with c = 0.32 (step 2b's maximum-likelihood fit) about
+    #: 94 / 88 %. Off in ``video_tracking()``: calibrated with it (round 14's candidate 2)
+    #: the calibration range RMSE was the same (13.11 against 13.15 cm) and the bearing worse
+    #: (2.51 against 2.47°).
     extent_disagreement_gain: float = 0.0
 
     def __post_init__(self) -> None:
