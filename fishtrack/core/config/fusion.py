@@ -345,7 +345,7 @@ class FusionConfig:
     #: height does not, so an extent much shorter than the tail predicts is not the fish's.
     #: Why: on the calibration dives' on-fish frames the tail line's fit has a log error of
     #: 1.4826 × MAD 0.15 that lasts seconds (the monocular range's frame errors, 62 % of the
-    #: fused range's squared error, round 13), the extent 0.07, and the two are only weakly
+    #: fused range's squared error, round 13), the extent 0.08, and the two are only weakly
     #: correlated (r 0.26 with the band's length); docs/uncertainty.md "Round 14".
     mono_length_cue: str = "tail"
     #: The extent over the fish's length prior ``FishPrior.length_m`` (step 2b of
@@ -353,7 +353,7 @@ class FusionConfig:
     #: calibration set's on-fish frames).
     extent_length_fraction: float = 0.80
     #: Relative sd of the extent (per frame, the log error's 1.4826 × MAD; step 2b).
-    extent_rel_sd: float = 0.07
+    extent_rel_sd: float = 0.08
     #: Weight of the extent's log-range in ``"tail+extent"`` (in [0, 1]; 0 is the tail alone).
     extent_weight: float = 0.8
     #: Log ratio D_E / D_tail above which ``"tail+extent"`` keeps the tail's range alone (> 0).
