@@ -38,6 +38,7 @@ from fishtrack.core.config.features import FeatureConfig
 from fishtrack.core.types import FishObservation, FeatureMaps  # one definition for both backends
 
 from . import canny as _canny
+from . import executables
 from . import gabor as _gabor
 from . import lines as _lines
 from . import preprocess as _pre
@@ -307,6 +308,11 @@ def _extract_jit(images: jax.Array, config: FeatureConfig, reference: bool = Fal
     return _per_frame(images, config, False, reference)
 
 
+#: ``_extract_jit`` with its compiled programs kept on disk when the command line asks
+#: (:mod:`fishtrack_jax.executables`; the same binary, so the same outputs).
+_extract_persistent = executables.persistent(_extract_jit, "features_extract", ("config", "reference"))
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
 def _maps_jit(images: jax.Array, config: FeatureConfig) -> tuple[FishObservation, FeatureMaps]:
     return _per_frame(images, config, True)
@@ -336,7 +342,7 @@ def extract_features(images, config: FeatureConfig | None = None) -> FishObserva
         ((2, 2), False)
     """
     x = _as_float_images(images)
-    return _extract_jit(x, config or FeatureConfig())
+    return _extract_persistent(x, config or FeatureConfig())
 
 
 def feature_maps(images, config: FeatureConfig | None = None) -> tuple[FishObservation, FeatureMaps]:

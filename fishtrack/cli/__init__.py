@@ -36,8 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--traceback", action="store_true",
                         help="show the full Python traceback on failure")
     parser.add_argument("--no-compile-cache", action="store_true",
-                        help="do not keep compiled JAX programs in ~/.cache/fishtrack/jax "
-                             "(also FISHTRACK_COMPILE_CACHE=0)")
+                        help="do not keep compiled JAX programs in ~/.cache/fishtrack/jax and "
+                             "~/.cache/fishtrack/executables (also FISHTRACK_COMPILE_CACHE=0)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     import importlib
@@ -69,6 +69,10 @@ def _use_compile_cache(enabled: bool) -> None:
     # small programs of 0.1-0.3 s each, never cached above a 0.5 s threshold, so each run
     # compiled them again (12 s on the loaded 2-core machine); loading all 58 takes 1 s.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    # The stage-1 programs' compiled executables themselves (fishtrack_jax.executables): a
+    # warm process then skips their tracing and lowering too (SIFT ≈ 2 CPU-s, Gabor ≈ 0.5).
+    # FISHTRACK_EXECUTABLE_CACHE=0 turns only this off.
+    os.environ.setdefault("FISHTRACK_EXECUTABLE_CACHE_DIR", str(compile_cache_dir().parent / "executables"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,6 +38,7 @@ from jax.sharding import PartitionSpec
 from jaxtyping import Array, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
+from fishtrack_jax import executables
 from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
@@ -355,7 +356,13 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
     split = frame_mesh(images)
     if split is not None:
         return _detect_and_compute_sharded(images, config, k, *split)
-    return _detect_and_compute(images, config, k)
+    return _detect_and_compute_persistent(images, config, k)
+
+
+#: ``_detect_and_compute`` with its compiled programs kept on disk when the command line asks
+#: (:mod:`fishtrack_jax.executables`; the same binary, so the same outputs).
+_detect_and_compute_persistent = executables.persistent(_detect_and_compute, "sift_detect_and_compute",
+                                                        ("config", "max_keypoints"))
 
 
 @functools.partial(jax.jit, static_argnames=("config", "max_keypoints", "mesh", "axis"))
