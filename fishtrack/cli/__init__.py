@@ -63,7 +63,9 @@ def _use_compile_cache(enabled: bool) -> None:
     ``JAX_COMPILATION_CACHE_DIR`` wins; ``--no-compile-cache`` or ``FISHTRACK_COMPILE_CACHE=0``
     turns it off."""
     if not enabled or os.environ.get("FISHTRACK_COMPILE_CACHE", "1") == "0":
+        os.environ["FISHTRACK_EXECUTABLE_CACHE"] = "0"  # an inherited folder is not used either
         return
+    own_jax_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(compile_cache_dir()))
     # Cache every program: stage 2 (monocular ranges, sonar contacts, EKF read-outs) is ~60
     # small programs of 0.1-0.3 s each, never cached above a 0.5 s threshold, so each run
@@ -71,8 +73,11 @@ def _use_compile_cache(enabled: bool) -> None:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     # The stage-1 programs' compiled executables themselves (fishtrack_jax.executables): a
     # warm process then skips their tracing and lowering too (SIFT ≈ 2 CPU-s, Gabor ≈ 0.5).
-    # FISHTRACK_EXECUTABLE_CACHE=0 turns only this off.
-    os.environ.setdefault("FISHTRACK_EXECUTABLE_CACHE_DIR", str(compile_cache_dir().parent / "executables"))
+    # FISHTRACK_EXECUTABLE_CACHE=0 turns only this off; beside a user's own JAX cache folder
+    # it goes inside it (so a throw-away cache folder takes it along).
+    os.environ.setdefault("FISHTRACK_EXECUTABLE_CACHE_DIR",
+                          os.path.join(own_jax_dir, "fishtrack-executables") if own_jax_dir
+                          else str(compile_cache_dir().parent / "executables"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
