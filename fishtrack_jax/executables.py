@@ -184,6 +184,8 @@ def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = (
         compiled = memo.get(mkey)
         if compiled is not None:
             return compiled(*dynamic)
+        if any("..." in repr(v) for _, v in static_vals):  # a summarised repr keys nothing
+            return jitted(*args, **kwargs)
         compiled, path = _load_or_compile(folder, name, jitted, args, kwargs, mkey)
         if path is not None:  # loaded from disk: its first run is watched
             try:

@@ -61,6 +61,29 @@ def _backends(rec: Recorder, bench: str, device: Device):
     return out
 
 
+#: Benchmarks whose backends' programs are the slowest to compile: under ``--quick`` (a smoke
+#: test) ours runs on one backend only, the first of this order that loads — torch, which
+#: compiles nothing — and the others are recorded as skipped. CPU seconds of XLA compile at
+#: 128×96, batch 1, level 0 on the 2-core CPU: the JAX feature path ≈ 4.4 (the Gabor bank in
+#: it is timed by ``gabor``), the JAX tracker's matching and pose programs ≈ 3 (matching is
+#: timed by ``matching``); docs/batch.md "fishtrack bench --quick".
+QUICK_ONE_BACKEND: dict[str, tuple[str, ...]] = {"features": ("torch", "jax"), "tracker": ("torch", "jax")}
+
+
+def _backends_for(rec: Recorder, bench: str, device: Device):
+    """``_backends``, cut to one backend for ``QUICK_ONE_BACKEND``'s benchmarks under --quick."""
+    found = _backends(rec, bench, device)
+    order = QUICK_ONE_BACKEND.get(bench)
+    if not rec.settings.quick or order is None or len(found) < 2:
+        return found
+    keep = min(found, key=lambda nb: order.index(nb[0]) if nb[0] in order else len(order))
+    for name, _ in found:
+        if name != keep[0]:
+            rec.skip(bench, f"fishtrack-{name}", f"--quick: its compile-heavy programs are left out "
+                     f"of the smoke test (fishtrack-{keep[0]} runs); run without --quick to time it")
+    return [keep]
+
+
 def _sizes_batches(rec: Recorder):
     for size in rec.settings.sizes:
         for batch in rec.settings.batches:
@@ -213,7 +236,7 @@ def features(rec: Recorder, devices: list[Device]) -> None:
         x = inputs.rgb_frames(size, batch)
         kernels = None
         for dev in devices:
-            for name, be in _backends(rec, "features", dev):
+            for name, be in _backends_for(rec, "features", dev):
                 if kernels is None:
                     kernels = be.gabor_bank(cfg.gabor)
                     rec.measure("features", "opencv", "peer", "cpu", size, batch,
@@ -264,7 +287,7 @@ def tracker(rec: Recorder, devices: list[Device]) -> None:
             if dev[0] != "cpu":
                 rec.skip("tracker", "fishtrack-*", f"the tracker runs on the CPU only here, not {dev[0]}")
                 continue
-            for name, _be in _backends(rec, "tracker", dev):
+            for name, _be in _backends_for(rec, "tracker", dev):
                 make = lambda name=name: SiftTracker(backend=name, detector="opencv", tracker_config=config)  # noqa: E731
                 rec.measure("tracker", f"fishtrack-{name}", "ours", dev[0], size, 1, lambda make=make: follow(make, rgb),
                             items=n, unit="frames/s", check=on_target,

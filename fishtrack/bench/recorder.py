@@ -33,14 +33,15 @@ class Settings:
 
     @classmethod
     def quick_settings(cls, names: tuple[str, ...], device: str = "cpu") -> "Settings":
-        """Tiny inputs, batch 1 and one repeat: every benchmark, each backend's programs
-        compiled once (what CI runs).
+        """Tiny inputs, batch 1 and one repeat: every benchmark and peer once — a smoke test
+        (what CI runs), not figures to compare.
 
-        Its CPU time is XLA's compiles (15 programs; about 35 of 46–50 CPU-s with an empty
-        compile cache on the 2-core CPU, docs/batch.md "fishtrack bench --quick"); with the
-        command line's persistent cache warm it is ≈ 20 CPU-s. Batch 1 rather than 2 halves
-        the computation (≈ 5 CPU-s warm) and compiles as many programs; a smaller frame
-        (64×48) makes the SIFT check meaningless (41× the peer's keypoints)."""
+        The command line also compiles at XLA's back-end level 0 under --quick, and the cases
+        run ``features`` and ``tracker`` on one backend (``cases.QUICK_ONE_BACKEND``). With an
+        empty compile cache its CPU time is mostly XLA compiles (docs/batch.md "fishtrack
+        bench --quick" has the figures); a smaller frame than 128×96 hardly shortens them (the
+        SIFT program compiles in ≈ 5 CPU-s at 64×48 and at 128×96) and makes the SIFT check
+        meaningless (64×48: 41× the peer's keypoints)."""
         return cls(names=names, device=device, sizes=((128, 96),), batches=(1,), quick=True, repeats=1)
 
 

@@ -27,6 +27,11 @@ def table(doc: dict[str, Any]) -> str:
     gpu = ", ".join(a["name"] for a in acc) or "none"
     lines.append(f"machine: {doc['machine']['cpu_model']} ({doc['machine']['cpu_count']} cores), "
                  f"accelerators: {gpu}, load {doc['machine'].get('load_average_1min')}")
+    settings = doc.get("settings", {})
+    if settings.get("xla_flags"):
+        lines.append(f"XLA_FLAGS: {settings['xla_flags']}")
+    if settings.get("quick_note"):
+        lines.append(f"NOTE: {settings['quick_note']}")
     return "\n".join(lines)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pathlib
 import sys
 import traceback
@@ -20,6 +21,12 @@ from .machine import machine_info
 from .recorder import Recorder, Settings
 
 SCHEMA_PATH = pathlib.Path(__file__).with_name("schema.json")
+
+#: What a --quick result is, written into it and under its table.
+QUICK_NOTE = ("--quick is a smoke test, not a benchmark: tiny inputs, batch 1, one repeat, XLA's "
+              "back end at optimisation level 0 where the command line could set it (see "
+              "xla_flags), compile-heavy backends left out of some benchmarks (see skipped); "
+              "compare no figure from it — run without --quick for figures to compare")
 
 
 def ratios(measurements: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -59,7 +66,9 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> di
         "machine": machine_info(),
         "settings": {"names": list(settings.names), "device": settings.device,
                      "sizes": [list(s) for s in settings.sizes], "batches": list(settings.batches),
-                     "quick": settings.quick, "repeats": settings.repeats},
+                     "quick": settings.quick, "repeats": settings.repeats,
+                     "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                     **({"quick_note": QUICK_NOTE} if settings.quick else {})},
         "measurements": rec.measurements,
         "ratios": ratios(rec.measurements),
         "skipped": rec.skipped,

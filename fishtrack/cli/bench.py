@@ -39,13 +39,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sizes", type=_sizes, default=None, help="frame sizes WxH, comma-separated (default 320x240,640x480)")
     p.add_argument("--batch", type=_ints, default=None, help="batch sizes, comma-separated (default 1,16)")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats per measurement (default 3)")
-    p.add_argument("--quick", action="store_true", help="tiny inputs, one repeat: seconds in all (what CI runs)")
+    p.add_argument("--quick", action="store_true", help="a smoke test (what CI runs): tiny inputs, batch 1, one repeat, XLA at "
+                        "optimisation level 0, the compile-heavy backends of 'features' and "
+                        "'tracker' left out; its figures are not for comparing")
     p.add_argument("--json", type=pathlib.Path, default=None, help="write the result document here")
     p.add_argument("--plot", type=pathlib.Path, default=None, help="write a PNG of throughput against batch")
     p.set_defaults(func=run)
 
 
+#: The XLA flag ``--quick`` compiles with: LLVM's code generation at level 0 (XLA's graph
+#: passes still run), ≈ 40 % less compile time; its figures are a smoke test's anyway.
+QUICK_XLA_FLAG = "--xla_backend_optimization_level=0"
+
+
+def _quick_compiles() -> None:
+    """Under --quick, XLA's back end at level 0 — set before JAX starts its backend, unless the
+    user's ``XLA_FLAGS`` already choose a level (the result records the flags either way)."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" in flags:
+        return
+    if "jax" in sys.modules:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():  # too late to change: compiled at the default
+            return
+    os.environ["XLA_FLAGS"] = f"{flags} {QUICK_XLA_FLAG}".strip()
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.quick:
+        _quick_compiles()
     from ..bench import report
     from ..bench.cases import CASES
     from ..bench.recorder import Settings

@@ -1,0 +1,216 @@
+"""The compiled-program cache (fishtrack_jax.executables): a hit runs the very binary a fresh
+compile gives; a stale, foreign or corrupt artefact is refused with a log line and
+recompiled; the folder can be turned off and is kept within its size bound."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fishtrack_jax import executables as ex
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Cfg:
+    scale: float = 2.0
+    power: int = 3
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _prog(x, y, cfg: _Cfg = _Cfg()):
+    return {"a": jnp.sin(x) * cfg.scale + y ** cfg.power, "b": jnp.cumsum(x, axis=-1)}
+
+
+X = np.linspace(-1.0, 1.0, 24, dtype=np.float32).reshape(2, 12)
+Y = np.float32(0.5)
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    d = tmp_path / "exec"
+    monkeypatch.setenv(ex.ENV_DIR, str(d))
+    monkeypatch.delenv("FISHTRACK_EXECUTABLE_CACHE", raising=False)
+    monkeypatch.delenv(ex.ENV_MAX_MB, raising=False)
+    return d
+
+
+def _fresh():
+    """A new wrapper: an empty in-memory table, as in a second process."""
+    return ex.persistent(_prog, "test_prog", ("cfg",))
+
+
+def _equal(a, b):
+    return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in ("a", "b"))
+
+
+def test_a_hit_runs_the_same_binary_as_a_fresh_compile(folder):
+    want = _prog(X, Y, cfg=_Cfg())
+    before = ex.stats()
+    first = _fresh()(X, Y, cfg=_Cfg())          # compiled, verified, written
+    files = list(folder.glob("*.ftexec"))
+    assert len(files) == 1 and files[0].name.startswith("test_prog-")
+    second = _fresh()(X, Y, _Cfg())             # loaded from disk (the static given by position)
+    after = ex.stats()
+    assert after["compiled"] - before["compiled"] == 1
+    assert after["loaded"] - before["loaded"] == 1
+    assert _equal(first, want) and _equal(second, want)
+    # Another static value or shape is another program, not the stored one.
+    other = _fresh()(X, Y, cfg=_Cfg(scale=3.0))
+    assert _equal(other, _prog(X, Y, cfg=_Cfg(scale=3.0)))
+    assert len(list(folder.glob("*.ftexec"))) == 2
+
+
+def _stored(folder) -> pathlib.Path:
+    _fresh()(X, Y, cfg=_Cfg())
+    (path,) = folder.glob("*.ftexec")
+    return path
+
+
+def _refused_then_recompiled(path, caplog, why):
+    before = ex.stats()
+    with caplog.at_level(logging.WARNING, logger="fishtrack.executables"):
+        out = _fresh()(X, Y, cfg=_Cfg())
+    after = ex.stats()
+    assert _equal(out, _prog(X, Y, cfg=_Cfg()))
+    assert after["refused"] - before["refused"] == 1 and after["compiled"] - before["compiled"] == 1
+    msgs = [r.getMessage() for r in caplog.records if r.name == "fishtrack.executables"]
+    assert any(str(path) in m and why in m and "compiling afresh" in m for m in msgs), msgs
+    # The file was rewritten whole: the next process loads it.
+    before = ex.stats()
+    _fresh()(X, Y, cfg=_Cfg())
+    assert ex.stats()["loaded"] - before["loaded"] == 1
+
+
+def test_flipped_payload_bytes_are_refused_and_recompiled(folder, caplog):
+    path = _stored(folder)
+    blob = bytearray(path.read_bytes())
+    for i in range(len(blob) - 40, len(blob) - 20):
+        blob[i] ^= 0xFF
+    path.write_bytes(bytes(blob))
+    _refused_then_recompiled(path, caplog, "checksum mismatch")
+
+
+def test_a_file_that_is_not_ours_is_refused(folder, caplog):
+    path = _stored(folder)
+    path.write_bytes(b"not an executable at all")
+    _refused_then_recompiled(path, caplog, "bad magic")
+
+
+def test_an_artefact_stored_for_another_version_is_refused(folder, caplog):
+    path = _stored(folder)
+    blob = path.read_bytes()
+    magic = len(ex._MAGIC)
+    n = int.from_bytes(blob[magic:magic + 4], "little")
+    header = json.loads(blob[magic + 4:magic + 4 + n])
+    key = json.loads(header["key"])
+    key["jaxlib"] = "0.0.1"  # as if another jaxlib had written this file under this name
+    header["key"] = json.dumps(key, sort_keys=True)
+    new = json.dumps(header).encode()
+    path.write_bytes(ex._MAGIC + len(new).to_bytes(4, "little") + new + blob[magic + 4 + n:])
+    _refused_then_recompiled(path, caplog, "stale")
+
+
+def test_the_key_covers_versions_code_machine_and_flags(folder, monkeypatch):
+    env = ex._environment()
+    assert {"fishtrack", "jax", "jaxlib", "code_sha256", "cpu", "xla_flags", "platform"} <= set(env)
+    _stored(folder)
+    monkeypatch.setattr(ex, "_environment", lambda: {**env, "code_sha256": "0" * 64})
+    before = ex.stats()
+    _fresh()(X, Y, cfg=_Cfg())  # other code: another file, the old one not used
+    assert ex.stats()["compiled"] - before["compiled"] == 1
+    assert len(list(folder.glob("*.ftexec"))) == 2
+
+
+def test_off_unless_a_folder_is_named_and_turned_off_by_the_switch(tmp_path, monkeypatch, folder):
+    monkeypatch.setenv("FISHTRACK_EXECUTABLE_CACHE", "0")
+    assert ex.cache_dir() is None
+    _fresh()(X, Y, cfg=_Cfg())
+    assert not folder.exists()
+    monkeypatch.delenv("FISHTRACK_EXECUTABLE_CACHE")
+    monkeypatch.delenv(ex.ENV_DIR)
+    assert ex.cache_dir() is None
+
+
+def test_the_folder_is_kept_within_its_size_bound(folder, monkeypatch):
+    path = _stored(folder)
+    size = path.stat().st_size
+    os.utime(path, (1, 1))  # the oldest
+    monkeypatch.setenv(ex.ENV_MAX_MB, str(1.5 * size / 2**20))
+    _fresh()(X, Y, cfg=_Cfg(scale=5.0))
+    names = sorted(p.name for p in folder.glob("*.ftexec"))
+    assert len(names) == 1 and path.name not in names  # the older one went
+    monkeypatch.setenv(ex.ENV_MAX_MB, str(0.5 * size / 2**20))  # a program over the bound
+    _fresh()(X, Y, cfg=_Cfg(scale=7.0))
+    assert len(list(folder.glob("*.ftexec"))) == 1
+    monkeypatch.setenv(ex.ENV_MAX_MB, "lots")
+    with pytest.raises(ValueError, match="FISHTRACK_EXECUTABLE_CACHE_MAX_MB must be a number"):
+        ex._max_bytes()
+
+
+def test_inside_another_trace_it_is_the_plain_jit(folder):
+    wrapped = _fresh()
+    out = jax.jit(lambda x: wrapped(x, Y, cfg=_Cfg())["a"])(X)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(_prog(X, Y, cfg=_Cfg())["a"]))
+    assert not folder.exists()
+
+
+def test_the_command_line_names_the_folder(tmp_path):
+    """``fishtrack`` sets the folder beside (inside) the JAX cache folder; --no-compile-cache
+    turns it off."""
+    code = ("import os, fishtrack.cli as c; c._use_compile_cache({on}); "
+            "print(os.environ.get('FISHTRACK_EXECUTABLE_CACHE_DIR'), os.environ.get('FISHTRACK_EXECUTABLE_CACHE'))")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHTRACK_EXECUTABLE")}
+    env.update(JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jaxc"), PYTHONPATH=str(REPO))
+    on = subprocess.run([sys.executable, "-c", code.format(on=True)], env=env, capture_output=True,
+                        text=True, check=True).stdout.split()
+    assert on == [str(tmp_path / "jaxc" / "fishtrack-executables"), "None"]
+    off = subprocess.run([sys.executable, "-c", code.format(on=False)], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert off[1] == "0"
+
+
+@pytest.mark.slow
+def test_a_second_process_gives_the_gabor_and_sift_outputs_of_a_fresh_compile(tmp_path):
+    """Three processes: cache off, cache filled, cache loaded; the features and SIFT outputs
+    are the same bytes."""
+    code = r'''
+import sys, numpy as np
+from fishtrack import backends
+from fishtrack.bench import inputs
+from fishtrack.core.config.sift import SiftConfig
+from fishtrack.core.config.features import FeatureConfig
+from fishtrack_jax import executables as ex
+be = backends.get("jax")
+kp = be.detect_and_compute(inputs.gray_frames((96, 64), 2), SiftConfig.opencv_matched(), 256)
+obs = be.extract_features(inputs.rgb_frames((96, 64), 2), FeatureConfig.tuned())
+np.savez(sys.argv[1], d=kp.descriptors, xy=kp.xy, v=kp.valid, p=obs.position_xy, ov=obs.valid)
+print(ex.stats()["compiled"], ex.stats()["loaded"])
+'''
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHTRACK_EXECUTABLE")}
+    env["PYTHONPATH"] = str(REPO)
+    runs = {}
+    for name, extra in (("off", {}), ("fill", {ex.ENV_DIR: str(tmp_path / "x")}),
+                        ("load", {ex.ENV_DIR: str(tmp_path / "x")})):
+        r = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"{name}.npz")],
+                           env={**env, **extra}, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        runs[name] = r.stdout.split()
+    assert runs["off"] == ["0", "0"] and runs["fill"] == ["2", "0"] and runs["load"] == ["0", "2"]
+    ref = np.load(tmp_path / "off.npz")
+    for name in ("fill", "load"):
+        got = np.load(tmp_path / f"{name}.npz")
+        for k in ref.files:
+            assert np.array_equal(ref[k], got[k]), (name, k)
