@@ -102,4 +102,41 @@ def test_quick_suite_from_a_fresh_install_validates(tmp_path):
         assert r["ratio"] == pytest.approx(ours / peer, rel=1e-12)
     assert png.stat().st_size > 1000
     assert "ratio vs peer" in proc.stdout
+    # It says what it is: a smoke test at XLA level 0, figures not to compare.
+    assert doc["settings"]["quick"] and "xla_backend_optimization_level=0" in doc["settings"]["xla_flags"]
+    assert "smoke test" in doc["settings"]["quick_note"]
+    assert "NOTE: --quick is a smoke test" in proc.stdout
+    # Only the listed compile-heavy backends are left out, each benchmark still ran ours once.
+    quick_skips = [s for s in doc["skipped"] if s["reason"].startswith("--quick:")]
+    assert {s["benchmark"] for s in quick_skips} <= set(cases.QUICK_ONE_BACKEND)
     assert report.table(doc).count("\n") >= len(doc["measurements"])
+
+
+def test_quick_runs_the_compile_heavy_benchmarks_on_one_backend():
+    from fishtrack.bench import Recorder
+    from fishtrack.bench.cases import _backends, _backends_for, devices_for
+
+    cpu = devices_for("cpu")[0]
+    full = Recorder(Settings(names=("features",)), progress=lambda m: None)
+    loaded = [n for n, _ in _backends(full, "features", cpu)]  # torch too, where installed
+    rec = Recorder(Settings.quick_settings(("features", "tracker", "sift")), progress=lambda m: None)
+    want = ["torch"] if "torch" in loaded else ["jax"]
+    assert [n for n, _ in _backends_for(rec, "features", cpu)] == want
+    assert [n for n, _ in _backends_for(rec, "tracker", cpu)] == want
+    assert [n for n, _ in _backends_for(rec, "sift", cpu)] == loaded  # not cut
+    skipped = [s for s in rec.skipped if s["reason"].startswith("--quick:")]
+    assert [s["benchmark"] for s in skipped] == (["features", "tracker"] if len(loaded) > 1 else [])
+    assert [n for n, _ in _backends_for(full, "features", cpu)] == loaded  # not cut without --quick
+
+
+@pytest.mark.parametrize("flags, want", [
+    ("", "--xla_backend_optimization_level=0"),
+    ("--xla_cpu_enable_fast_math=false", "--xla_cpu_enable_fast_math=false --xla_backend_optimization_level=0"),
+    ("--xla_backend_optimization_level=2", "--xla_backend_optimization_level=2"),  # the user's level wins
+])
+def test_quick_compiles_at_level_0_unless_the_user_chose_a_level(flags, want):
+    code = ("import os; os.environ['XLA_FLAGS'] = os.environ.get('FLAGS_IN', ''); "
+            "from fishtrack.cli.bench import _quick_compiles; _quick_compiles(); print(os.environ['XLA_FLAGS'])")
+    env = {**os.environ, "FLAGS_IN": flags, "PYTHONPATH": str(REPO)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == want
