@@ -35,6 +35,9 @@ import json, os, sys, time, threading, resource
 T_LAUNCH = float(os.environ["PROFILE_T_LAUNCH"])
 out_json = sys.argv[1]
 argv = sys.argv[2:]
+# As the command line's main does before JAX's import (this child imports JAX first, for its
+# monitoring hooks): every program into the persistent cache, however quick to compile.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 steps = {}
 cur = ["imports"]
 mark = [time.process_time(), time.perf_counter()]

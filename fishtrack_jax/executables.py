@@ -9,8 +9,9 @@ without tracing, lowering or compiling:
 
 - the function (module and name), the shapes, dtypes, weak types and shardings of its array
   arguments, the argument tree, and the ``repr`` of each static argument (the frozen configs);
-- the SHA-256 of every ``.py`` file of the ``fishtrack`` and ``fishtrack_jax`` packages
-  (any edit of the code is another key), the versions of fishtrack, JAX and jaxlib;
+- the SHA-256 of every ``.py`` file of ``fishtrack_jax`` and ``fishtrack.core`` — all the code
+  a backend may import, so any edit of it is another key —, the versions of fishtrack, JAX
+  and jaxlib;
 - the platform and its version, the devices, the CPU (model and instruction-set flags),
   ``XLA_FLAGS`` and the JAX settings that change a lowering (x64, matmul precision).
 
@@ -86,11 +87,13 @@ def _max_bytes() -> int:
 
 @functools.lru_cache(maxsize=1)
 def _code_hash() -> str:
-    """SHA-256 over the sources of both packages (paths and bytes), once a process."""
-    import fishtrack
+    """SHA-256 over the sources a program can be traced from (paths and bytes), once a process:
+    ``fishtrack_jax`` and ``fishtrack.core``, the only code a backend may import
+    (tests/test_import_graph.py), so an edit of the application or the CLI keeps the key."""
+    import fishtrack.core
 
     h = hashlib.sha256()
-    for pkg in (pathlib.Path(fishtrack.__file__).parent, pathlib.Path(__file__).parent):
+    for pkg in (pathlib.Path(fishtrack.core.__file__).parent, pathlib.Path(__file__).parent):
         for path in sorted(pkg.rglob("*.py")):
             h.update(str(path.relative_to(pkg.parent)).encode())
             h.update(path.read_bytes())
