@@ -119,13 +119,13 @@ def test_quick_runs_the_compile_heavy_benchmarks_on_one_backend():
     cpu = devices_for("cpu")[0]
     full = Recorder(Settings(names=("features",)), progress=lambda m: None)
     loaded = [n for n, _ in _backends(full, "features", cpu)]  # torch too, where installed
-    rec = Recorder(Settings.quick_settings(("features", "tracker", "sift")), progress=lambda m: None)
+    rec = Recorder(Settings.quick_settings(("features", "sift", "tracker", "gabor")), progress=lambda m: None)
     want = ["torch"] if "torch" in loaded else ["jax"]
-    assert [n for n, _ in _backends_for(rec, "features", cpu)] == want
-    assert [n for n, _ in _backends_for(rec, "tracker", cpu)] == want
-    assert [n for n, _ in _backends_for(rec, "sift", cpu)] == loaded  # not cut
+    for name in ("features", "sift", "tracker"):
+        assert [n for n, _ in _backends_for(rec, name, cpu)] == want, name
+    assert [n for n, _ in _backends_for(rec, "gabor", cpu)] == loaded  # not cut
     skipped = [s for s in rec.skipped if s["reason"].startswith("--quick:")]
-    assert [s["benchmark"] for s in skipped] == (["features", "tracker"] if len(loaded) > 1 else [])
+    assert [s["benchmark"] for s in skipped] == (["features", "sift", "tracker"] if len(loaded) > 1 else [])
     assert [n for n, _ in _backends_for(full, "features", cpu)] == loaded  # not cut without --quick
 
 

@@ -61,13 +61,16 @@ def _backends(rec: Recorder, bench: str, device: Device):
     return out
 
 
-#: Benchmarks whose backends' programs are the slowest to compile: under ``--quick`` (a smoke
-#: test) ours runs on one backend only, the first of this order that loads — torch, which
-#: compiles nothing — and the others are recorded as skipped. CPU seconds of XLA compile at
-#: 128×96, batch 1, level 0 on the 2-core CPU: the JAX feature path ≈ 4.4 (the Gabor bank in
-#: it is timed by ``gabor``), the JAX tracker's matching and pose programs ≈ 3 (matching is
-#: timed by ``matching``); docs/batch.md "fishtrack bench --quick".
-QUICK_ONE_BACKEND: dict[str, tuple[str, ...]] = {"features": ("torch", "jax"), "tracker": ("torch", "jax")}
+#: Benchmarks whose JAX programs are the slowest to compile: under ``--quick`` (a smoke test)
+#: ours runs on one backend only, the first of this order that loads — torch, which compiles
+#: nothing — and the others are recorded as skipped. CPU seconds of XLA compile at 128×96,
+#: batch 1, level 0 on the 2-core CPU: the SIFT detector ≈ 5 (as at 64×48: it hardly depends
+#: on the size), the feature path ≈ 4.4 (the Gabor bank in it is timed by ``gabor``), the
+#: tracker's matching and pose programs ≈ 3 (matching is timed by ``matching``); the JAX
+#: backend is still smoke-tested by ``gabor``, ``matching`` and ``sonar``, and runs all six
+#: where torch is not installed. docs/batch.md "fishtrack bench --quick".
+QUICK_ONE_BACKEND: dict[str, tuple[str, ...]] = {"features": ("torch", "jax"), "sift": ("torch", "jax"),
+                                                 "tracker": ("torch", "jax")}
 
 
 def _backends_for(rec: Recorder, bench: str, device: Device):
@@ -150,7 +153,7 @@ def sift(rec: Recorder, devices: list[Device]) -> None:
             rec.measure("sift", "kornia", "peer", "cpu", size, batch, sift_feature(x[:1], cap), items=1,
                         unit="frames/s", repeats=1, note="kornia.feature.SIFTFeature, batch 1")
         for dev in devices:
-            for name, be in _backends(rec, "sift", dev):
+            for name, be in _backends_for(rec, "sift", dev):
                 def kp_check(kp):
                     n_ours = float(np.asarray(kp.valid).sum(1).mean())
                     return {"keypoints_per_frame": n_ours,

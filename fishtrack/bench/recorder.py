@@ -37,7 +37,7 @@ class Settings:
         (what CI runs), not figures to compare.
 
         The command line also compiles at XLA's back-end level 0 under --quick, and the cases
-        run ``features`` and ``tracker`` on one backend (``cases.QUICK_ONE_BACKEND``). With an
+        run ``features``, ``sift`` and ``tracker`` on one backend (``cases.QUICK_ONE_BACKEND``). With an
         empty compile cache its CPU time is mostly XLA compiles (docs/batch.md "fishtrack
         bench --quick" has the figures); a smaller frame than 128×96 hardly shortens them (the
         SIFT program compiles in ≈ 5 CPU-s at 64×48 and at 128×96) and makes the SIFT check

@@ -40,8 +40,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=_ints, default=None, help="batch sizes, comma-separated (default 1,16)")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats per measurement (default 3)")
     p.add_argument("--quick", action="store_true", help="a smoke test (what CI runs): tiny inputs, batch 1, one repeat, XLA at "
-                        "optimisation level 0, the compile-heavy backends of 'features' and "
-                        "'tracker' left out; its figures are not for comparing")
+                        "optimisation level 0, 'features', 'sift' and 'tracker' on one backend "
+                        "(torch where installed: no compiles); its figures are not for comparing")
     p.add_argument("--json", type=pathlib.Path, default=None, help="write the result document here")
     p.add_argument("--plot", type=pathlib.Path, default=None, help="write a PNG of throughput against batch")
     p.set_defaults(func=run)
