@@ -104,7 +104,7 @@ def test_quick_suite_from_a_fresh_install_validates(tmp_path):
     assert "ratio vs peer" in proc.stdout
     # It says what it is: a smoke test at XLA level 0, figures not to compare.
     assert doc["settings"]["quick"] and "xla_backend_optimization_level=0" in doc["settings"]["xla_flags"]
-    assert "smoke test" in doc["settings"]["quick_note"]
+    assert "smoke test" in doc["settings"]["quick_note"] and doc["settings"]["omp_num_threads"]
     assert "NOTE: --quick is a smoke test" in proc.stdout
     # Only the listed compile-heavy backends are left out, each benchmark still ran ours once.
     quick_skips = [s for s in doc["skipped"] if s["reason"].startswith("--quick:")]
@@ -136,7 +136,9 @@ def test_quick_runs_the_compile_heavy_benchmarks_on_one_backend():
 ])
 def test_quick_compiles_at_level_0_unless_the_user_chose_a_level(flags, want):
     code = ("import os; os.environ['XLA_FLAGS'] = os.environ.get('FLAGS_IN', ''); "
-            "from fishtrack.cli.bench import _quick_compiles; _quick_compiles(); print(os.environ['XLA_FLAGS'])")
-    env = {**os.environ, "FLAGS_IN": flags, "PYTHONPATH": str(REPO)}
+            "from fishtrack.cli.bench import _quick_compiles; _quick_compiles(); "
+            "print(os.environ['OMP_NUM_THREADS']); print(os.environ['XLA_FLAGS'])")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    env.update(FLAGS_IN=flags, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == want
+    assert out.stdout.strip().splitlines() == ["1", want]

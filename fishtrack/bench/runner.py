@@ -24,8 +24,8 @@ SCHEMA_PATH = pathlib.Path(__file__).with_name("schema.json")
 
 #: What a --quick result is, written into it and under its table.
 QUICK_NOTE = ("--quick is a smoke test, not a benchmark: tiny inputs, batch 1, one repeat, XLA's "
-              "back end at optimisation level 0 where the command line could set it (see "
-              "xla_flags), compile-heavy backends left out of some benchmarks (see skipped); "
+              "back end at optimisation level 0 and one OpenMP thread where the command line "
+              "could set them (see xla_flags, omp_num_threads), compile-heavy backends left out of some benchmarks (see skipped); "
               "compare no figure from it — run without --quick for figures to compare")
 
 
@@ -68,6 +68,7 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> di
                      "sizes": [list(s) for s in settings.sizes], "batches": list(settings.batches),
                      "quick": settings.quick, "repeats": settings.repeats,
                      "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                     "omp_num_threads": os.environ.get("OMP_NUM_THREADS", ""),
                      **({"quick_note": QUICK_NOTE} if settings.quick else {})},
         "measurements": rec.measurements,
         "ratios": ratios(rec.measurements),

@@ -54,9 +54,14 @@ QUICK_XLA_FLAG = "--xla_backend_optimization_level=0"
 
 def _quick_compiles() -> None:
     """Under --quick, XLA's back end at level 0 — set before JAX starts its backend, unless the
-    user's ``XLA_FLAGS`` already choose a level (the result records the flags either way)."""
+    user's ``XLA_FLAGS`` already choose a level (the result records the flags either way) —
+    and one OpenMP thread (torch's intra-op pool), unless ``OMP_NUM_THREADS`` is set: on the
+    loaded 2-core machine torch's SIFT at 128×96 took 4.7 s for its first call with two
+    threads and 0.7 s with one (10.9 → 6.3 CPU-s for ``sift tracker --quick``, load 11.5)."""
     import os
 
+    if "torch" not in sys.modules:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_optimization_level" in flags:
         return
