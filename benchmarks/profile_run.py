@@ -200,6 +200,9 @@ def main() -> int:
                     default=pathlib.Path(tempfile.gettempdir()) / "fishtrack_bench_dives")
     ap.add_argument("--name", default="run_profile", help="results file name")
     ap.add_argument("--note", default="shared 2-core machine under load; CPU seconds decide")
+    ap.add_argument("--checkout", type=pathlib.Path, default=REPO,
+                    help="the source tree the runs use (another commit's, for an A/B)")
+    ap.add_argument("--label", default="", help="prefix of this sitting's case names")
     args = ap.parse_args()
     work = pathlib.Path(tempfile.mkdtemp(prefix="profile_run_"))
     cases: dict[str, dict] = {}
@@ -215,14 +218,14 @@ def main() -> int:
                 if not cold and not cache.is_dir():  # untimed: fill the cache as a cold run would
                     warm_up = work / f"warmup_{method}"
                     profile_case(cached_dive(args.dive_cache, 10.0), warm_up, method, cache,
-                                 args.video)
+                                 args.video, args.checkout)
                     shutil.rmtree(warm_up, ignore_errors=True)
                 for temp in ("cold", "warm") if cold else ("warm",):
                     if temp == "cold":
                         shutil.rmtree(cache, ignore_errors=True)
                     out = work / f"out_{method}_{seconds:g}_{temp}"
-                    key = f"{method}_{seconds:g}s_{temp}_cache"
-                    cases[key] = profile_case(dive, out, method, cache, args.video)
+                    key = f"{args.label}{method}_{seconds:g}s_{temp}_cache"
+                    cases[key] = profile_case(dive, out, method, cache, args.video, args.checkout)
                     print(key, json.dumps({k: cases[key].get(k) for k in
                                            ("total_cpu_s", "total_wall_s", "load_average")}),
                           flush=True)
