@@ -239,15 +239,20 @@ def _fresh_compile(lowered):
     """``lowered.compile()`` with JAX's own persistent cache bypassed: an executable JAX loaded
     from that cache serialises into one that fails to run ("Function … not found"), so the
     one kept here is always compiled in this process."""
-    from jax._src import compilation_cache
-    from jax._src import config as jax_config
+    try:  # JAX internals: where they are missing, a plain compile (and _write's check decides)
+        from jax._src import compilation_cache
+        from jax._src import config as jax_config
 
+        switch = jax_config.enable_compilation_cache
+        reset = compilation_cache.reset_cache
+    except (ImportError, AttributeError):
+        return lowered.compile()
     try:
-        with _LOCK, jax_config.enable_compilation_cache(False):
-            compilation_cache.reset_cache()  # it memoises "in use" at the first compile
+        with _LOCK, switch(False):
+            reset()  # it memoises "in use" at the first compile
             return lowered.compile()
     finally:
-        compilation_cache.reset_cache()
+        reset()
 
 
 def _refuse(path: pathlib.Path, why: str) -> None:

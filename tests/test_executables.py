@@ -185,7 +185,9 @@ def test_the_command_line_names_the_folder(tmp_path):
 @pytest.mark.slow
 def test_a_second_process_gives_the_gabor_and_sift_outputs_of_a_fresh_compile(tmp_path):
     """Three processes: cache off, cache filled, cache loaded; the features and SIFT outputs
-    are the same bytes."""
+    are the same bytes. The test run's JAX cache (conftest) holds the programs after the
+    first, so the second's executables would come from JAX's cache — which re-serialise into
+    ones that fail to run in another process — unless that compile bypasses it, as it must."""
     code = r'''
 import sys, numpy as np
 from fishtrack import backends
