@@ -59,9 +59,6 @@ _SUFFIX = ".ftexec"
 #: Counts of this process: loaded from disk, compiled (and written), refused artefacts.
 _STATS = {"loaded": 0, "compiled": 0, "refused": 0, "evicted": 0}
 _LOCK = threading.RLock()
-#: The signature and static names of each wrapped function (by id of the jitted function).
-_SIGS: dict[int, inspect.Signature] = {}
-_STATICS: dict[int, tuple[str, ...]] = {}
 
 
 def stats() -> dict[str, int]:
@@ -161,10 +158,10 @@ def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = (
 
     Called exactly as ``jitted``; with the cache off it *is* a call of ``jitted``. The static
     arguments must be named in ``static_argnames`` (as given to ``jax.jit``) and have a
-    ``repr`` that determines them (frozen dataclasses, numbers, strings)."""
+    ``repr`` that determines them (frozen dataclasses, numbers, strings); the others must be
+    positional-or-keyword parameters (no ``*args``, no keyword-only ones)."""
     sig = inspect.signature(inspect.unwrap(jitted))
     statics = tuple(static_argnames)
-    _SIGS[id(jitted)], _STATICS[id(jitted)] = sig, statics
     memo: dict[Any, Any] = {}
 
     @functools.wraps(jitted)
@@ -189,14 +186,15 @@ def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = (
             return compiled(*dynamic)
         if any("..." in repr(v) for _, v in static_vals):  # a summarised repr keys nothing
             return jitted(*args, **kwargs)
-        compiled, path = _load_or_compile(folder, name, jitted, args, kwargs, mkey)
+        compiled, path = _load_or_compile(folder, name, jitted, dynamic, static_vals, mkey)
         if path is not None:  # loaded from disk: its first run is watched
             try:
                 out = compiled(*dynamic)
             except Exception as exc:  # noqa: BLE001 - a bad artefact: refused, compiled afresh
                 _refuse(path, f"its first run failed: {type(exc).__name__}: {exc}")
                 path.unlink(missing_ok=True)
-                compiled, _ = _load_or_compile(folder, name, jitted, args, kwargs, mkey, load=False)
+                compiled, _ = _load_or_compile(folder, name, jitted, dynamic, static_vals, mkey,
+                                               load=False)
                 out = compiled(*dynamic)
             memo[mkey] = compiled
             return out
@@ -213,8 +211,11 @@ def _disk_key(name: str, mkey: tuple) -> dict[str, Any]:
             "args": [list(leaf) for leaf in leaves], "tree": str(tree), **_environment()}
 
 
-def _load_or_compile(folder: pathlib.Path, name: str, jitted, args, kwargs, mkey, load: bool = True):
-    """(executable, the file it was loaded from or None when compiled here)."""
+def _load_or_compile(folder: pathlib.Path, name: str, jitted, dynamic: list, static_vals: tuple,
+                     mkey, load: bool = True):
+    """(executable, the file it was loaded from or None when compiled here). It is lowered
+    with the dynamic arguments by position and the static ones by name — the way it is then
+    called (``compiled(*dynamic)``), whatever the caller's mix."""
     key = _disk_key(name, mkey)
     key_json = json.dumps(key, sort_keys=True)
     digest = hashlib.sha256(key_json.encode()).hexdigest()
@@ -224,11 +225,11 @@ def _load_or_compile(folder: pathlib.Path, name: str, jitted, args, kwargs, mkey
         with _LOCK:
             _STATS["loaded"] += 1
         return compiled, path
-    compiled = _fresh_compile(jitted.lower(*args, **kwargs))
+    compiled = _fresh_compile(jitted.lower(*dynamic, **dict(static_vals)))
     with _LOCK:
         _STATS["compiled"] += 1
     try:
-        _write(path, key_json, compiled, args, kwargs, jitted)
+        _write(path, key_json, compiled, dynamic)
     except Exception as exc:  # noqa: BLE001 - a cache that cannot be written costs only speed
         log.warning("fishtrack: compiled-program cache: not kept %s (%s: %s)", path,
                     type(exc).__name__, exc)
@@ -302,7 +303,7 @@ def _read(path: pathlib.Path, key_json: str):
     return compiled
 
 
-def _write(path: pathlib.Path, key_json: str, compiled, args, kwargs, jitted) -> None:
+def _write(path: pathlib.Path, key_json: str, compiled, dynamic: list) -> None:
     """Keep ``compiled`` at ``path`` once a reload of its bytes gave the very outputs of
     ``jitted`` on this call's arguments (one extra run, on the first compile only)."""
     from jax.experimental import serialize_executable
@@ -310,7 +311,6 @@ def _write(path: pathlib.Path, key_json: str, compiled, args, kwargs, jitted) ->
     blob = serialize_executable.serialize(compiled)
     payload = pickle.dumps(blob, protocol=pickle.HIGHEST_PROTOCOL)
     reloaded = serialize_executable.deserialize_and_load(*pickle.loads(payload))
-    dynamic = _dynamic(jitted, args, kwargs)
     if not _same(compiled(*dynamic), reloaded(*dynamic)):
         raise RuntimeError("the reloaded executable's outputs differ from the compiled one's")
     header = json.dumps({"key": key_json,
@@ -336,12 +336,6 @@ def _write(path: pathlib.Path, key_json: str, compiled, args, kwargs, jitted) ->
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
     _evict(path.parent, limit, keep=path)
-
-
-def _dynamic(jitted, args, kwargs) -> list:
-    bound = _SIGS[id(jitted)].bind(*args, **kwargs)
-    bound.apply_defaults()
-    return [v for k, v in bound.arguments.items() if k not in _STATICS[id(jitted)]]
 
 
 def _same(a, b) -> bool:

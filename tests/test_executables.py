@@ -62,11 +62,12 @@ def test_a_hit_runs_the_same_binary_as_a_fresh_compile(folder):
     first = _fresh()(X, Y, cfg=_Cfg())          # compiled, verified, written
     files = list(folder.glob("*.ftexec"))
     assert len(files) == 1 and files[0].name.startswith("test_prog-")
-    second = _fresh()(X, Y, _Cfg())             # loaded from disk (the static given by position)
+    second = _fresh()(X, y=Y, cfg=_Cfg())       # loaded from disk (an argument given by name)
+    third = _fresh()(X, Y, _Cfg())              # and the static by position
     after = ex.stats()
     assert after["compiled"] - before["compiled"] == 1
-    assert after["loaded"] - before["loaded"] == 1
-    assert _equal(first, want) and _equal(second, want)
+    assert after["loaded"] - before["loaded"] == 2
+    assert _equal(first, want) and _equal(second, want) and _equal(third, want)
     # Another static value or shape is another program, not the stored one.
     other = _fresh()(X, Y, cfg=_Cfg(scale=3.0))
     assert _equal(other, _prog(X, Y, cfg=_Cfg(scale=3.0)))
