@@ -5,7 +5,7 @@ peers a user would pick instead — OpenCV, kornia, filterpy — on the same inp
 run, and every ratio is computed from those two measurements. Use it before a long
 reprocessing job to see what this machine (CPU or GPU) does::
 
-    fishtrack bench --quick                       # seconds: is everything working?
+    fishtrack bench --quick                       # a smoke test in seconds: is everything working?
     fishtrack bench sift gabor --device all --batch 1,16,64 --json out/bench.json --plot out/bench.png
 
 or from Python: ``fishtrack.bench.run(fishtrack.bench.Settings(names=("sift",)))``. The result
