@@ -311,6 +311,10 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
             confidence's maps and thresholds (None: the calibrated defaults). A frame whose
             confidence is below the path's threshold is invalid.
 
+    With the JAX backend's Gabor path, a call that is the process's first JAX work gives JAX
+    one CPU device per core (``fishtrack.batch.use_cpu_devices``; ``$JAX_NUM_CPU_DEVICES``
+    overrides) and each batch is split over them: the outputs are the same as on one.
+
     Returns:
         :class:`~fishtrack.tracks.Track`, one row per frame.
 
@@ -326,6 +330,11 @@ def track(dive_or_path: Dive | str | pathlib.Path, backend: str = "jax", method:
         raise ValueError(f"unknown estimator {estimator!r}; choose one of {ESTIMATORS}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if backend == "jax" and method == "gabor":  # one CPU device per core, if JAX has not
+        # started yet (else its count stays): the batch is split over them, same outputs
+        from .batch.devices import use_cpu_devices
+
+        use_cpu_devices()
     dive = dive_or_path if isinstance(dive_or_path, Dive) else open_dive(dive_or_path)
     problems: list[str] = []
 

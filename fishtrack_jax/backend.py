@@ -48,19 +48,37 @@ def _gabor_response(enhanced, config: GaborConfig):
     return gabor.normalize_response(gabor.gabor_filter(enhanced, config))
 
 
-def _split_over_devices(fn, config, x, device):
-    """``fn(x, config)`` for a per-frame op, the batch split over the local devices.
+def _split_over_devices(fn, config, x, device, dtype=None):
+    """``fn(x, config)`` for a per-frame op, the batch split over the local devices, on the host.
 
-    With several local devices (GPUs, or CPU devices from ``jax_num_cpu_devices``) and a
-    batch that splits evenly, each device runs its share of the frames in one ``shard_map``
-    program (:func:`fishtrack_jax.sharding.shard_frames`): the per-frame results are the
-    unsplit ones. Otherwise (one device, a backend pinned to one device) one plain call."""
+    With several local devices (GPUs, or CPU devices from ``jax_num_cpu_devices``: one per
+    core under ``fishtrack run``) and at least one frame per device, each device runs its
+    share of the frames in one ``shard_map`` program (:func:`fishtrack_jax.sharding.
+    shard_frames`), the frames going from the host straight to their device; a batch that
+    does not split evenly is padded with black frames to a multiple of the device count and
+    the padding's rows dropped. Every device runs the same one-frame-a-step program, so the
+    per-frame results are the unsplit ones bit for bit (``tests/test_batch_cpu_devices.py``).
+    Otherwise (one device, a backend pinned to one device, fewer frames than devices) one
+    plain call. Returns the result's arrays as numpy (one transfer)."""
     devices = tuple(jax.local_devices()) if device is None else (device,)
-    if len(devices) < 2 or x.shape[0] % len(devices):
-        return fn(x, config)
+    b = int(np.shape(x)[0]) if np.ndim(x) else 0
+    if len(devices) < 2 or b < len(devices):
+        a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
+        return _host(fn(a if device is None else jax.device_put(a, device), config))
     from .sharding import shard_frames
 
-    return _split_program(fn, config, devices)(shard_frames(x, devices))
+    if not isinstance(x, jax.Array):  # host frames: canonical dtype (as jnp.asarray), no copy
+        x = np.asarray(x)
+        x = x.astype(jax.dtypes.canonicalize_dtype(dtype if dtype is not None else x.dtype),
+                     copy=False)
+    elif dtype is not None:
+        x = x.astype(dtype)
+    pad = -b % len(devices)
+    if pad:
+        xp = jnp if isinstance(x, jax.Array) else np
+        x = xp.concatenate([x, xp.zeros((pad,) + tuple(x.shape[1:]), x.dtype)], axis=0)
+    out = _host(_split_program(fn, config, devices)(shard_frames(x, devices)))
+    return jax.tree_util.tree_map(lambda t: t[:b], out) if pad else out
 
 
 @functools.lru_cache(maxsize=32)
@@ -117,8 +135,7 @@ class JaxBackend:
     def extract_features(self, images, config: FeatureConfig | None = None) -> FishObservation:
         from . import features
 
-        return _host(_split_over_devices(features.extract_features, config, self._put(images),
-                                         self.device))
+        return _split_over_devices(features.extract_features, config, images, self.device)
 
     def feature_maps(self, images, config: FeatureConfig | None = None
                      ) -> tuple[FishObservation, FeatureMaps]:
@@ -139,8 +156,8 @@ class JaxBackend:
         return np.asarray(gabor.gabor_bank(gabor.params_from_config(cfg), cfg.ksize, cfg.zero_mean))
 
     def gabor_response(self, enhanced, config: GaborConfig | None = None):
-        return _host(_split_over_devices(_gabor_response, config or GaborConfig(),
-                                         self._put(enhanced, jnp.float32), self.device))
+        return _split_over_devices(_gabor_response, config or GaborConfig(), enhanced,
+                                   self.device, jnp.float32)
 
     def fit_gabor(self, enhanced, label_mask, centre, scale, positive,
                   feature_config: FeatureConfig, tune_config: TuneConfig | None = None, *,

@@ -7,6 +7,12 @@ import pathlib
 import sys
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# One JAX CPU device for the test run, its workers and children (``fishtrack run`` and
+# ``fishtrack.track`` would otherwise take one per core when they start JAX: the outputs are
+# the same, tests/test_batch_cpu_devices.py checks that with the default count, but which
+# test of a worker starts JAX first would decide its programs and compile counts). Tests of
+# several devices set ``jax_num_cpu_devices`` or ``--cpu-devices`` in a child process.
+os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
 
 
 _OWNED_CACHE: list[str] = []  # the folder this process made, and so removes

@@ -3,9 +3,10 @@
 In a subprocess with two CPU devices (``jax_num_cpu_devices`` must be set before JAX starts):
 the JAX backend's ``extract_features`` on a batch of 4 frames runs as one ``shard_map``
 program over both devices, and every per-frame output equals the unsplit op's
-(``fishtrack_jax.features.extract_features`` on one device) exactly; an odd batch falls back
-to one call. Reference: the unsplit op. Slow: a fresh JAX process compiles the Gabor path
-twice (split and whole), 40 s of CPU.
+(``fishtrack_jax.features.extract_features`` on one device) exactly; an odd batch of 3 is padded
+with a black frame to the same split program and its rows equal the even batch's. Reference:
+the unsplit op. Slow: a fresh JAX process compiles the Gabor path twice (split and whole),
+40 s of CPU.
 """
 
 import subprocess
@@ -33,9 +34,10 @@ assert jb._split_program.cache_info().currsize == 1, "the batch was not split"
 whole = features.extract_features(jax.device_put(frames[:4], jax.local_devices()[0]), cfg)
 for name, a, b in zip(split._fields, split, whole):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-odd = get("jax").extract_features(frames[:3], cfg)  # 3 frames: one plain call
+odd = get("jax").extract_features(frames[:3], cfg)  # 3 frames: padded to 4, the same program
 assert jb._split_program.cache_info().currsize == 1
-np.testing.assert_array_equal(odd.position_xy, split.position_xy[:3])
+for name, a, b in zip(odd._fields, odd, split):
+    np.testing.assert_array_equal(a, np.asarray(b)[:3], err_msg=name)
 print("OK")
 """
 

@@ -7,7 +7,8 @@
 - :mod:`.store`: the run folder's checksummed manifest and Parquet chunks;
 - :mod:`.reader`: decoding ahead in a background thread, bounded;
 - :mod:`.atomic`: write-then-rename and checksums;
-- :mod:`.distributed`: the same on a Dask cluster.
+- :mod:`.distributed`: the same on a Dask cluster;
+- :mod:`.devices`: JAX's CPU device count for stage 1 (one per core by default).
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ import pathlib
 from typing import Any, Callable
 
 from ..core.config.batch import BatchConfig
+from .devices import use_cpu_devices
 from .recordings import Recording, expand_recordings
 from .runner import RecordingResult, process_recording
 from .store import ChunkStore, RunFolderError
 
 __all__ = ["run_batch", "process_recording", "expand_recordings", "Recording",
-           "RecordingResult", "ChunkStore", "RunFolderError", "BatchConfig"]
+           "RecordingResult", "ChunkStore", "RunFolderError", "BatchConfig", "use_cpu_devices"]
 
 
 def run_batch(recordings: list[Recording], out: str | pathlib.Path, kw: dict[str, Any], *,
@@ -36,9 +38,15 @@ def run_batch(recordings: list[Recording], out: str | pathlib.Path, kw: dict[str
     running Dask scheduler's address) is given. A recording that fails is a result with
     ``ok=False``; the others still run. Results come in the order given (serial) or of
     completion (Dask).
+
+    Stage 1 gets ``batch_config.cpu_devices`` JAX CPU devices (default one per core, shared
+    among local *workers*) when this is the process's first JAX work
+    (:func:`fishtrack.batch.use_cpu_devices`); a *scheduler*'s workers keep their own.
     """
     out = pathlib.Path(out)
     bcfg = batch_config or BatchConfig()
+    if scheduler is None:
+        use_cpu_devices(bcfg.cpu_devices, workers=workers)
     jobs = [(str(r.path), str(out if single else out / r.name), r.name) for r in recordings]
     if workers is not None or scheduler is not None:
         from .distributed import run_on_dask

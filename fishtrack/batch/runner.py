@@ -609,7 +609,8 @@ def _process_stages(source, out, kw, name, video, bcfg, emit, t_start, prep, sto
                 "stage2_chunks_reused": forward.reused, "stage2_chunks_computed": forward.computed,
                 "perception_fps": (len(tr) / s1["perception_s"]
                                    if s1["perception_s"] > 0 else None),
-                "compile_cache": _compile_cache_state(), "host": platform.node(),
+                "stage1_devices": _stage1_devices(settings), "compile_cache": _compile_cache_state(),
+                "host": platform.node(),
                 "pid": os.getpid()},
     }
     atomic.write_text(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable)
@@ -623,6 +624,15 @@ def _process_stages(source, out, kw, name, video, bcfg, emit, t_start, prep, sto
     emit("done", ok=True, message="")
     return RecordingResult(name=name, source=str(source), ok=True, message="", out=str(out),
                            summary=summary)
+
+
+def _stage1_devices(settings: dict) -> dict | None:
+    """The JAX devices stage 1's batches were split over (platform, count); None for torch."""
+    if settings.get("backend", "jax") != "jax":
+        return None
+    from .devices import stage1_devices
+
+    return stage1_devices()
 
 
 def _write_track_parquet(tr, path: pathlib.Path) -> None:

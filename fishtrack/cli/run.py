@@ -75,9 +75,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"during estimation (default {BatchConfig().stage2_chunk_rows}; the "
                         "result does not depend on it)")
     p.add_argument("--cpu-devices", type=int, metavar="N",
-                   help="split each perception batch over N CPU devices (JAX; one per core "
-                        "helps where one frame's ops do not fill the cores; default: JAX's "
-                        "one); GPUs are always all used")
+                   help="split each perception batch over N JAX CPU devices (the outputs do "
+                        "not change; default: one per core, shared among --workers, or "
+                        "$JAX_NUM_CPU_DEVICES when set); GPUs are always all used")
     p.add_argument("--force", action="store_true",
                    help="replace a run with other settings in an output folder "
                         "(default: refuse)")
@@ -164,19 +164,6 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
               (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
 
 
-def _use_cpu_devices(n: int) -> None:
-    """JAX's CPU device count, before its runtime starts (and for Dask worker processes,
-    which inherit the environment)."""
-    import os
-
-    if n < 1:
-        raise ValueError(f"--cpu-devices must be >= 1, got {n}")
-    os.environ["JAX_NUM_CPU_DEVICES"] = str(n)
-    import jax
-
-    jax.config.update("jax_num_cpu_devices", n)
-
-
 def run(args: argparse.Namespace) -> int:
     from ..batch import expand_recordings, run_batch
     from ..batch.recordings import is_list_file
@@ -186,11 +173,17 @@ def run(args: argparse.Namespace) -> int:
         import os
 
         os.environ["FISHTRACK_TRACEBACK"] = "1"
-    if args.cpu_devices is not None:
-        _use_cpu_devices(args.cpu_devices)
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        raise ValueError(f"--cpu-devices must be >= 1, got {args.cpu_devices}")
     bcfg = BatchConfig(**{k: v for k, v in (("chunk_frames", args.chunk_frames),
-                                            ("stage2_chunk_rows", args.stage2_chunk_rows))
+                                            ("stage2_chunk_rows", args.stage2_chunk_rows),
+                                            ("cpu_devices", args.cpu_devices))
                           if v is not None})
+    if args.scheduler is None:  # JAX's CPU device count, before anything runs JAX (run_batch
+        # would set it too, but the recordings are opened below first)
+        from ..batch.devices import use_cpu_devices
+
+        use_cpu_devices(bcfg.cpu_devices, workers=args.workers)
     kw = tracking_kwargs(args)
     kw["show_progress"] = False
     kw["plain_video"] = {"focal_px": args.focal_px, "hfov_deg": args.hfov_deg,
