@@ -14,7 +14,7 @@ The float parameters are traced (``GaborParams``), so ``jax.grad`` flows through
 φ; the kernel size and bank size are static ints, so changing a float never recompiles.
 Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels it equals
 convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
-forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
+forward real FFT a frame shared by the bank, one complex inverse a (frame, two filters), the bank's
 maximum fused with the crop, a few frames an inverse-FFT call (what was measured and kept,
 and what not: ``_correlate_frames``).
 """
@@ -200,14 +200,14 @@ def _kernel_spectra(kernels, ny: int, nx: int) -> jax.Array:
     return jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))
 
 
-def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
+def _correlate_frames(images, kernels, border: str, combine, pair: bool | None = None) -> jax.Array:
     """``combine(full, offset)`` for each frame, where ``full`` (n, K, ny, nx) is the circular
     correlation at the FFT size of n frames with the bank and ``offset`` (n, K) the constant
     to add to it (``full[..., :h, :w] + offset`` is ``filter2d``); frames go through
     ``lax.map`` in chunks of ``_frames_per_fft_chunk(K)``.
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
-    once per call), a real inverse FFT per (frame, filter). Correlation: IFFT(F(P)·conj(F(K)));
+    once per call), a complex inverse FFT per (frame, pair of filters). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
 
     Why chunks: ducc's multi-axis inverse transforms the whole batch along one axis before
@@ -218,9 +218,13 @@ def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
     thread pool (``FftThunk`` passes no run options), and chunks of one program do not run
     concurrently, so the second core is reached only through a second CPU device
     (``_split_over_devices``).
+    Two filters a complex inverse (``GaborFftConfig.pair_filters``, on; ``pair`` overrides it):
+    r₁ + i·r₂ = IFFT(F·(conj K₁ + i·conj K₂)) for the real responses r₁, r₂, from the frame's
+    full spectrum F (its real FFT completed by Hermitian symmetry); the same flops as two real
+    inverses, but 1.15× less CPU for ``filter2d`` and the feature path's bank (round 14, interleaved
+    A/B at load ≈ 6; an earlier round's try had measured it within the noise).
     Measured and not kept (640×480, 8 filters, batch 8, ducc FFT on one thread, CPU time):
-    two filters through one complex inverse FFT (out₁ + i·out₂ = IFFT(F·(K₁ + iK₂)): the same
-    flops as two real inverses, within the noise), 1-D passes pruning the cropped rows (−6 %
+    1-D passes pruning the cropped rows (−6 %
     at 640×480, +23 % at 320×240), overlap-save tiles of 90–270 rows or 128² (equal to 2×
     slower: more flops, gathers), and SVD low-rank 1-D passes (the rotated anisotropic
     kernels of the thesis and tuned banks need rank 9–25 for an error bound Σσᵢ‖uᵢ‖₁‖vᵢ‖₁ of
@@ -232,7 +236,11 @@ def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
     ny, nx = fft_sizes(h, w, kh, kw)
     images = images.astype(dt)
     kernels = kernels.astype(dt)
-    fk = _kernel_spectra(kernels, ny, nx)
+    pairs = k // 2 if (_PAIR_FILTERS if pair is None else pair) else 0
+    fk = _kernel_spectra(kernels[2 * pairs:], ny, nx)  # the filters of real inverses
+    if pairs:  # (pairs, ny, nx): conj(F(K₁)) + i·conj(F(K₂)), the full (two-sided) spectra
+        full_k = jnp.conj(jnp.fft.fft2(kernels[: 2 * pairs], s=(ny, nx)))
+        fk2 = full_k[0::2] + 1j * full_k[1::2]
     ksum = jnp.sum(kernels, axis=(1, 2))
 
     def chunk(frames):  # (n, h, w) -> combine(...)
@@ -247,7 +255,13 @@ def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
                 else jnp.zeros((n,), dt))
         padded = _fft_input(frames - mean[:, None, None], kh // 2, kw // 2, ny, nx, border)
         fp = jnp.fft.rfft2(padded)  # (n, ny, nx//2+1)
-        full = jnp.fft.irfft2(fp[:, None, :, :] * fk[None, :, :, :], s=(ny, nx)).astype(dt)
+        parts = []
+        if pairs:  # r₁ + i·r₂ = IFFT(F·(conj K₁ + i·conj K₂)), F the frame's whole spectrum
+            z = jnp.fft.ifft2(_full_spectrum(fp, nx)[:, None] * fk2[None])  # (n, pairs, ny, nx)
+            parts.append(jnp.stack([z.real, z.imag], axis=2).reshape(n, 2 * pairs, ny, nx))
+        if k > 2 * pairs:
+            parts.append(jnp.fft.irfft2(fp[:, None, :, :] * fk[None, :, :, :], s=(ny, nx)))
+        full = (parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=1)).astype(dt)
         return combine(full, mean[:, None] * ksum[None, :])
 
     per = _frames_per_fft_chunk(k)
@@ -255,6 +269,18 @@ def _correlate_frames(images, kernels, border: str, combine) -> jax.Array:
         return chunk(images)
     # lax.map's batch_size vmaps ``chunk`` over ``per`` frames a step (and the remainder).
     return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images, batch_size=per)
+
+
+#: ``GaborFftConfig.pair_filters``: read when a program is traced.
+_PAIR_FILTERS = GaborFftConfig().pair_filters
+
+
+def _full_spectrum(half: jax.Array, nx: int) -> jax.Array:
+    """(…, ny, nx) spectrum of a real array from its ``rfft2`` (…, ny, nx//2+1), by Hermitian
+    symmetry: X[u, v] = conj(X[−u mod ny, nx − v]) for the columns v > nx // 2."""
+    tail = jnp.conj(jnp.flip(half[..., 1 : nx - nx // 2], axis=-1))  # columns nx−v, v descending
+    tail = jnp.roll(jnp.flip(tail, axis=-2), 1, axis=-2)  # rows −u mod ny
+    return jnp.concatenate([half, tail], axis=-1)
 
 
 def _squeeze0(x: jax.Array) -> jax.Array:

@@ -118,6 +118,26 @@ def test_synthetic_dive_equals_the_reference_path(both):
     _assert_same(_rows(fast, sl), _rows(ref, sl), "synthetic dive")
 
 
+def test_paired_inverse_ffts_leave_the_feature_outputs_as_they_were(both, dive_frames, monkeypatch):
+    # GaborFftConfig.pair_filters (two filters a complex inverse FFT, round 14) against the
+    # previous implementation (a real inverse per filter), traced afresh with it off: the
+    # same batch of real clip and synthetic frames gives every field bit for bit but the
+    # evidence means (to 1e-6) and the confidence (to 1e-5), as above. (Checked offline on
+    # all 418 frames of the clip and the 1,800 of the 60 s benchmark dive: the same.)
+    import jax
+
+    from fishtrack_jax import features
+    from fishtrack_jax import gabor as gj
+
+    fast, _, n_real = both
+    real = _clip_frames()
+    batch = dive_frames if real is None else np.concatenate([real, dive_frames[: BATCH - n_real]])
+    monkeypatch.setattr(gj, "_PAIR_FILTERS", False)
+    cfg = FeatureConfig.tuned()
+    before = jax.device_get(jax.jit(lambda x: features._per_frame(x, cfg, False))(batch))
+    _assert_same(fast, before, "pair_filters on vs off")
+
+
 @pytest.mark.slow
 def test_float_and_nonfinite_frames_equal_the_reference_path(dive_frames):
     # The float path keeps the finite check and the clip that the uint8 path skips.

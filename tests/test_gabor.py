@@ -289,6 +289,43 @@ def test_frames_in_fft_chunks_with_a_remainder_equal_cv2(photographs):
         assert float(np.abs(resp[b] - ref_max).max()) <= 1e-5, b
 
 
+@pytest.mark.parametrize("nx", [8, 9])
+def test_full_spectrum_from_the_real_fft_equals_numpy_fft2(nx):
+    # Hermitian completion of rfft2 (pair_filters' forward transform), even and odd widths,
+    # against numpy's complex FFT of the same real array in float64.
+    x = np.random.default_rng(1).random((2, 7, nx))
+    with jax.enable_x64(True):
+        full = np.asarray(gj._full_spectrum(jnp.asarray(np.fft.rfft2(x)), nx))
+    np.testing.assert_allclose(full, np.fft.fft2(x), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [3, 4])
+@pytest.mark.parametrize("border", ["reflect", "constant"])
+def test_paired_inverse_ffts_equal_cv2_and_the_one_filter_a_transform_path(photographs, k, border):
+    # GaborFftConfig.pair_filters: two filters' responses as the real and imaginary parts of
+    # one complex inverse FFT (k = 3: one pair and a real inverse). References: cv2.filter2D
+    # in float64 (the bank's 1e-5) and the previous implementation, a real inverse per filter
+    # (pair=False; float32 rounding apart, ≤ 1e-5 as well). 5 frames in chunks of 2 and 1.
+    img = photographs[(48, 64)]
+    x = jnp.asarray(np.stack([img, img[::-1], img[:, ::-1], 1.0 - img, np.roll(img, 7, axis=1)]))
+    kernels = np.asarray(gj.gabor_bank(GaborConfig(zero_mean=True, n_orientations=k)))
+    h, w = img.shape
+
+    def crop(full, offset):
+        return full[:, :, :h, :w] + offset[:, :, None, None]
+
+    cvb = cv2.BORDER_REFLECT_101 if border == "reflect" else cv2.BORDER_CONSTANT
+    paired = np.asarray(gj._correlate_frames(x, jnp.asarray(kernels), border, crop, pair=True))
+    single = np.asarray(gj._correlate_frames(x, jnp.asarray(kernels), border, crop, pair=False))
+    assert paired.shape == single.shape == (5, k, h, w)
+    for b in range(len(x)):
+        ref = _cv2_float64(np.asarray(x[b]), kernels, cvb)
+        assert float(np.abs(paired[b] - ref).max()) <= 1e-5, b
+        assert float(np.abs(single[b] - ref).max()) <= 1e-5, b
+    assert float(np.abs(paired - single).max()) <= 1e-5
+    assert gj._PAIR_FILTERS, "pair_filters is the default"
+
+
 def test_fft_chunk_config_rejects_zero():
     from fishtrack.core.config.features import GaborFftConfig
 

@@ -171,6 +171,15 @@ class GaborFftConfig:
     """
 
     transforms_per_call: int = 8
+    #: Two filters' responses from one complex inverse FFT: for real responses r₁, r₂,
+    #: IFFT(F·conj(K₁) + i·F·conj(K₂)) = r₁ + i·r₂, so a bank of K filters takes K/2 complex
+    #: inverses (from the frame's full spectrum, completed from its real FFT by Hermitian
+    #: symmetry) instead of K real ones — the same flops, fewer passes over memory:
+    #: ``filter2d`` (640×480, batch 8, 8 filters) 1.15× and the feature path's bank (320×240,
+    #: one frame a step, 4 filters) 1.16× less CPU, interleaved at load ≈ 6; values move by
+    #: ≤ 2e-6 (float32 rounding; within the bank's 1e-5 of ``cv2.filter2D``). An odd bank's
+    #: last filter takes a real inverse. False: one real inverse per filter (round 13).
+    pair_filters: bool = True
 
     def __post_init__(self) -> None:
         if int(self.transforms_per_call) < 1:
