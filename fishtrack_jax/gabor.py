@@ -14,7 +14,7 @@ The float parameters are traced (``GaborParams``), so ``jax.grad`` flows through
 φ; the kernel size and bank size are static ints, so changing a float never recompiles.
 Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels it equals
 convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
-forward real FFT a frame shared by the bank, one complex inverse a (frame, two filters), the bank's
+forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
 maximum fused with the crop, a few frames an inverse-FFT call (what was measured and kept,
 and what not: ``_correlate_frames``).
 """
@@ -207,7 +207,8 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     ``lax.map`` in chunks of ``_frames_per_fft_chunk(K)``.
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
-    once per call), a complex inverse FFT per (frame, pair of filters). Correlation: IFFT(F(P)·conj(F(K)));
+    once per call), a real inverse FFT per (frame, filter) (or, with ``pair``, a complex one per
+    (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
 
     Why chunks: ducc's multi-axis inverse transforms the whole batch along one axis before
@@ -218,11 +219,14 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     thread pool (``FftThunk`` passes no run options), and chunks of one program do not run
     concurrently, so the second core is reached only through a second CPU device
     (``_split_over_devices``).
-    Two filters a complex inverse (``GaborFftConfig.pair_filters``, on; ``pair`` overrides it):
-    r₁ + i·r₂ = IFFT(F·(conj K₁ + i·conj K₂)) for the real responses r₁, r₂, from the frame's
-    full spectrum F (its real FFT completed by Hermitian symmetry); the same flops as two real
-    inverses, but 1.15× less CPU for ``filter2d`` and the feature path's bank (round 14, interleaved
-    A/B at load ≈ 6; an earlier round's try had measured it within the noise).
+    Two filters a complex inverse (``GaborFftConfig.pair_filters``, **off**; ``pair``
+    overrides it): r₁ + i·r₂ = IFFT(F·(conj K₁ + i·conj K₂)) for the real responses r₁, r₂,
+    from the frame's full spectrum F (its real FFT completed by Hermitian symmetry); the same
+    flops as two real inverses, 1.12× less CPU for ``filter2d`` and 1.06× for the feature
+    path (round 14, interleaved A/Bs at load 7–8; an earlier round's try had measured it
+    within the noise), but its results vary by an ulp from run to run (seen: one evidence
+    mean of one frame in 480, 3e-8), which the resumable runs' byte-for-byte contract cannot
+    take; the real inverses gave the same bytes every time.
     Measured and not kept (640×480, 8 filters, batch 8, ducc FFT on one thread, CPU time):
     1-D passes pruning the cropped rows (−6 %
     at 640×480, +23 % at 320×240), overlap-save tiles of 90–270 rows or 128² (equal to 2×

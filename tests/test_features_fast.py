@@ -119,9 +119,9 @@ def test_synthetic_dive_equals_the_reference_path(both):
 
 
 def test_paired_inverse_ffts_leave_the_feature_outputs_as_they_were(both, dive_frames, monkeypatch):
-    # GaborFftConfig.pair_filters (two filters a complex inverse FFT, round 14) against the
-    # previous implementation (a real inverse per filter), traced afresh with it off: the
-    # same batch of real clip and synthetic frames gives every field bit for bit but the
+    # GaborFftConfig.pair_filters (two filters a complex inverse FFT; an option, off by
+    # default) against the default path (a real inverse per filter), traced afresh with it on:
+    # the same batch of real clip and synthetic frames gives every field bit for bit but the
     # evidence means (to 1e-6) and the confidence (to 1e-5), as above. (Checked offline on
     # all 418 frames of the clip and the 1,800 of the 60 s benchmark dive: the same.)
     import jax
@@ -132,10 +132,10 @@ def test_paired_inverse_ffts_leave_the_feature_outputs_as_they_were(both, dive_f
     fast, _, n_real = both
     real = _clip_frames()
     batch = dive_frames if real is None else np.concatenate([real, dive_frames[: BATCH - n_real]])
-    monkeypatch.setattr(gj, "_PAIR_FILTERS", False)
+    monkeypatch.setattr(gj, "_PAIR_FILTERS", True)
     cfg = FeatureConfig.tuned()
-    before = jax.device_get(jax.jit(lambda x: features._per_frame(x, cfg, False))(batch))
-    _assert_same(fast, before, "pair_filters on vs off")
+    paired = jax.device_get(jax.jit(lambda x: features._per_frame(x, cfg, False))(batch))
+    _assert_same(paired, fast, "pair_filters on vs off")
 
 
 @pytest.mark.slow

@@ -302,8 +302,8 @@ def test_full_spectrum_from_the_real_fft_equals_numpy_fft2(nx):
 @pytest.mark.parametrize("k", [3, 4])
 @pytest.mark.parametrize("border", ["reflect", "constant"])
 def test_paired_inverse_ffts_equal_cv2_and_the_one_filter_a_transform_path(photographs, k, border):
-    # GaborFftConfig.pair_filters: two filters' responses as the real and imaginary parts of
-    # one complex inverse FFT (k = 3: one pair and a real inverse). References: cv2.filter2D
+    # GaborFftConfig.pair_filters (an option, off): two filters' responses as the real and
+    # imaginary parts of one complex inverse FFT (k = 3: one pair and a real inverse). References: cv2.filter2D
     # in float64 (the bank's 1e-5) and the previous implementation, a real inverse per filter
     # (pair=False; float32 rounding apart, ≤ 1e-5 as well). 5 frames in chunks of 2 and 1.
     img = photographs[(48, 64)]
@@ -323,7 +323,7 @@ def test_paired_inverse_ffts_equal_cv2_and_the_one_filter_a_transform_path(photo
         assert float(np.abs(paired[b] - ref).max()) <= 1e-5, b
         assert float(np.abs(single[b] - ref).max()) <= 1e-5, b
     assert float(np.abs(paired - single).max()) <= 1e-5
-    assert gj._PAIR_FILTERS, "pair_filters is the default"
+    assert not gj._PAIR_FILTERS, "pair_filters is off by default (docs/batch.md, round 14)"
 
 
 def test_fft_chunk_config_rejects_zero():

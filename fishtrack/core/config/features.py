@@ -175,11 +175,14 @@ class GaborFftConfig:
     #: IFFT(F·conj(K₁) + i·F·conj(K₂)) = r₁ + i·r₂, so a bank of K filters takes K/2 complex
     #: inverses (from the frame's full spectrum, completed from its real FFT by Hermitian
     #: symmetry) instead of K real ones — the same flops, fewer passes over memory:
-    #: ``filter2d`` (640×480, batch 8, 8 filters) 1.15× and the feature path's bank (320×240,
-    #: one frame a step, 4 filters) 1.16× less CPU, interleaved at load ≈ 6; values move by
-    #: ≤ 2e-6 (float32 rounding; within the bank's 1e-5 of ``cv2.filter2D``). An odd bank's
-    #: last filter takes a real inverse. False: one real inverse per filter (round 13).
-    pair_filters: bool = True
+    #: ``filter2d`` (640×480, batch 8, 8 filters) 1.12× and the feature path 1.06× less CPU
+    #: (interleaved A/Bs at load 7–8), values within float32 rounding (≤ 2e-6; the feature
+    #: path's outputs on 2,218 real and synthetic frames the same but the evidence means,
+    #: ≤ 1.5e-7). **Off**: with it XLA:CPU's results are not the same from run to run — the
+    #: same frames through the same compiled program gave an evidence mean 1 ulp (3e-8) apart
+    #: in 1–2 frames of 480 — and a resumed run must equal an uninterrupted one byte for byte
+    #: (docs/batch.md, round 14). An odd bank's last filter takes a real inverse.
+    pair_filters: bool = False
 
     def __post_init__(self) -> None:
         if int(self.transforms_per_call) < 1:
