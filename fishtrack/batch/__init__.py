@@ -39,13 +39,14 @@ def run_batch(recordings: list[Recording], out: str | pathlib.Path, kw: dict[str
     ``ok=False``; the others still run. Results come in the order given (serial) or of
     completion (Dask).
 
-    Stage 1 gets ``batch_config.cpu_devices`` JAX CPU devices (default one per core, shared
-    among local *workers*) when this is the process's first JAX work
+    Stage 1 gets ``batch_config.cpu_devices`` JAX CPU devices (default for the gabor method
+    one per core, shared among local *workers*; sift keeps JAX's one) when this is the
+    process's first JAX work
     (:func:`fishtrack.batch.use_cpu_devices`); a *scheduler*'s workers keep their own.
     """
     out = pathlib.Path(out)
     bcfg = batch_config or BatchConfig()
-    if scheduler is None:
+    if scheduler is None and (bcfg.cpu_devices is not None or kw.get("method", "gabor") == "gabor"):
         use_cpu_devices(bcfg.cpu_devices, workers=workers)
     jobs = [(str(r.path), str(out if single else out / r.name), r.name) for r in recordings]
     if workers is not None or scheduler is not None:

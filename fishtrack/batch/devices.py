@@ -8,8 +8,10 @@ the one-device run's bit for bit (``tests/test_batch_cpu_devices.py``). On the 2
 the 60 s dive's steady perception went from 40 to 58 frames/s under load ≈ 5, at the same CPU
 time (docs/batch.md, "Stage 1 over the cores, round 14").
 
-JAX fixes its CPU device count when its runtime starts (the first JAX operation of the
-process): ``fishtrack run`` calls :func:`use_cpu_devices` before anything runs, and so do
+Only the Gabor method takes this default; ``--method sift`` keeps JAX's one device unless
+``--cpu-devices`` asks (its tracker gained nothing from two). JAX fixes its CPU device count
+when its runtime starts (the first JAX operation of the process): ``fishtrack run`` calls
+:func:`use_cpu_devices` before anything runs, and so do
 :func:`fishtrack.batch.run_batch` and :func:`fishtrack.track` when they are the process's
 first JAX work. A library user whose program ran JAX before should put, right after
 ``import jax``::

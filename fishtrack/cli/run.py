@@ -76,8 +76,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "result does not depend on it)")
     p.add_argument("--cpu-devices", type=int, metavar="N",
                    help="split each perception batch over N JAX CPU devices (the outputs do "
-                        "not change; default: one per core, shared among --workers, or "
-                        "$JAX_NUM_CPU_DEVICES when set); GPUs are always all used")
+                        "not change; default for --method gabor: one per core, shared among "
+                        "--workers, or $JAX_NUM_CPU_DEVICES when set; for sift: JAX's one); "
+                        "GPUs are always all used")
     p.add_argument("--force", action="store_true",
                    help="replace a run with other settings in an output folder "
                         "(default: refuse)")
@@ -179,8 +180,9 @@ def run(args: argparse.Namespace) -> int:
                                             ("stage2_chunk_rows", args.stage2_chunk_rows),
                                             ("cpu_devices", args.cpu_devices))
                           if v is not None})
-    if args.scheduler is None:  # JAX's CPU device count, before anything runs JAX (run_batch
-        # would set it too, but the recordings are opened below first)
+    if args.scheduler is None and (bcfg.cpu_devices is not None or args.method == "gabor"):
+        # JAX's CPU device count, before anything runs JAX (run_batch would set it too, but
+        # the recordings are opened below first); sift keeps JAX's one unless asked
         from ..batch.devices import use_cpu_devices
 
         use_cpu_devices(bcfg.cpu_devices, workers=args.workers)

@@ -49,9 +49,10 @@ class BatchConfig:
     #: Off: it saves no CPU (0.4–1.7 CPU-s of sonar per recording either way) and on the two
     #: loaded cores no wall time could be shown (docs/batch.md, round 13; round 12 likewise).
     sonar_in_background: bool = False
-    #: JAX CPU devices for stage 1 (``fishtrack run --cpu-devices``): None = one per core the
-    #: process may use (shared among ``--workers`` local Dask workers), unless
-    #: ``$JAX_NUM_CPU_DEVICES`` says otherwise. Each perception batch is split over them along
+    #: JAX CPU devices for stage 1 (``fishtrack run --cpu-devices``): None = for the gabor
+    #: method one per core the process may use (shared among ``--workers`` local Dask
+    #: workers), unless ``$JAX_NUM_CPU_DEVICES`` says otherwise; for sift JAX's one (its
+    #: tracker gained nothing from two: 10 s dive, same outputs, 24.1 → 27.5 CPU-s). Each perception batch is split over them along
     #: its frames; the outputs are the one-device run's bit for bit, so this is not part of a
     #: run's settings fingerprint (``fishtrack.batch.devices``). Takes effect only when set
     #: before the process's first JAX operation; ignored where GPUs are JAX's devices.
