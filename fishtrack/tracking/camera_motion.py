@@ -108,17 +108,111 @@ def knn_ratio_match(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float) -> tup
     """For each row of ``desc_a`` (A, D) its nearest row of ``desc_b`` (B ≥ 2, D) by L2 and
     whether it passes Lowe's ratio test: ((A,) index into ``desc_b``, (A,) bool).
 
-    OpenCV's brute-force matcher on the host (``knnMatch`` k=2): the figure/ground tests
-    between consecutive frames, whose keypoint counts vary frame to frame (the backend's
-    fixed-shape matcher would compile for each pair of counts)."""
+    The answer is OpenCV's brute-force matcher's (``BFMatcher(NORM_L2).knnMatch`` k=2, the
+    first of equal distances the lower index), bit for bit, at a fraction of its time: the
+    squared distances come from one float32 matrix product (:func:`_knn2_by_product`), and
+    the queries whose answer that product cannot settle — the ratio test or the nearest
+    neighbour within :data:`KNN_PRODUCT_TOLERANCE` of a tie — are answered by OpenCV's
+    matcher itself (its answer for a query does not depend on the other queries). These are
+    the figure/ground tests between consecutive frames, whose keypoint counts vary frame to
+    frame (the backend's fixed-shape matcher would compile for each pair of counts)."""
+    a = np.ascontiguousarray(desc_a, np.float32)
+    b = np.ascontiguousarray(desc_b, np.float32)
+    if len(a) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
+    if len(b) < 2 or len(a) * len(b) < KNN_PRODUCT_MIN_PAIRS:
+        return _knn_ratio_match_opencv(a, b, ratio)
+    j, good, unsure = _knn2_by_product(a, b, ratio)
+    if unsure.any():
+        j[unsure], good[unsure] = _knn_ratio_match_opencv(a[unsure], b, ratio)
+    return j, good
+
+
+#: Below this many (query, train) pairs OpenCV's matcher is as quick as the product.
+KNN_PRODUCT_MIN_PAIRS = 4096
+#: How far the product's squared distances may lie from OpenCV's, relative to
+#: D · 2⁻²⁴ · (|a|² + max |b|²): the float32 rounding bound of either computation is about
+#: D · 2⁻²⁴ · (|a| + |b|)² ≤ 2 D · 2⁻²⁴ (|a|² + |b|²); four times the sum of the two.
+KNN_PRODUCT_TOLERANCE = 16.0
+
+
+def _knn2_by_product(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The two nearest rows of ``b`` for each row of ``a`` by |b|² − 2 a·b (one float32
+    product, BLAS on one thread: :func:`_one_blas_thread`): ((A,) nearest index, (A,) ratio
+    test, (A,) unsure: where the nearest two or the ratio test lie within the rounding
+    tolerance of a tie, or a distance is not finite, so that OpenCV must decide)."""
+    n = len(a)
+    rows = np.arange(n)
+    b2 = b * np.float32(-2.0)
+    with _one_blas_thread():
+        part = a @ b2.T
+    part += np.einsum("ij,ij->i", b, b)[None, :]
+    i0 = part.argmin(axis=1)
+    v0 = part[rows, i0].astype(np.float64)
+    part[rows, i0] = np.inf
+    v1 = part[rows, part.argmin(axis=1)].astype(np.float64)
+    na = np.einsum("ij,ij->i", a, a).astype(np.float64)
+    d0, d1 = np.maximum(na + v0, 0.0), np.maximum(na + v1, 0.0)
+    r2 = float(ratio) * float(ratio)
+    tol = KNN_PRODUCT_TOLERANCE * a.shape[1] * 2.0 ** -24 * (na + float(np.max(np.einsum("ij,ij->i", b, b))))
+    unsure = (~np.isfinite(d0) | ~np.isfinite(d1) | (np.abs(d0 - r2 * d1) <= tol * (1.0 + r2))
+              | (d1 - d0 <= 2.0 * tol))
+    return i0.astype(np.int64), d0 < r2 * d1, unsure
+
+
+def _knn_ratio_match_opencv(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`knn_ratio_match` by OpenCV's matcher alone (the reference the product defers to)."""
     import cv2
 
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(desc_a, np.float32),
-                                              np.ascontiguousarray(desc_b, np.float32), k=2)
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(a, np.float32),
+                                              np.ascontiguousarray(b, np.float32), k=2)
     # knnMatch answers DMatch objects, one pair per query: read out once per frame's matches
     d = np.array([[m[0].distance, m[1].distance] for m in knn], np.float64).reshape(-1, 2)
     j = np.array([m[0].trainIdx for m in knn], np.int64)
     return j, d[:, 0] < ratio * d[:, 1]
+
+
+class _one_blas_thread:
+    """Context: numpy's OpenBLAS on one thread (restored after), where its thread setter can
+    be found; else nothing changes. A tracker-sized product (10⁸ multiply-adds) is cheaper
+    in CPU time on one thread, and on a loaded machine the pool's waiting threads spin."""
+
+    _lib = None
+    _looked = False
+
+    def __enter__(self):
+        lib = _one_blas_thread._find()
+        self._old = None
+        if lib is not None:
+            self._old = int(lib.scipy_openblas_get_num_threads64_())
+            if self._old != 1:
+                lib.scipy_openblas_set_num_threads64_(1)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old not in (None, 1):
+            _one_blas_thread._lib.scipy_openblas_set_num_threads64_(self._old)
+        return False
+
+    @staticmethod
+    def _find():
+        if not _one_blas_thread._looked:
+            _one_blas_thread._looked = True
+            try:
+                import ctypes
+                import glob
+                import os
+
+                libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+                for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
+                    lib = ctypes.CDLL(path)
+                    if hasattr(lib, "scipy_openblas_set_num_threads64_") and hasattr(
+                            lib, "scipy_openblas_get_num_threads64_"):
+                        _one_blas_thread._lib = lib
+                        break
+            except OSError:
+                _one_blas_thread._lib = None
+        return _one_blas_thread._lib
 
 
 def _cells_near(points: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:

@@ -1,0 +1,232 @@
+"""Where ``SiftTracker.update``'s time goes, per stage: CPU and wall seconds, exclusive.
+
+The tracker's parts are wrapped by name from outside the library (as ``profile_run.py`` wraps
+the runner's): each stage is charged its own CPU time (``time.process_time``: every thread
+of the process, so OpenCV's and XLA's threads count) and wall time, *exclusive* (a wrapped
+function inside another is charged to itself only); "python / other" is the rest of
+``update`` (the tracker's own bookkeeping, the filters, the numpy glue). Stages:
+
+- ``gray``: the colour frame to gray (``to_gray``);
+- ``camera motion``: the 480-px copy, corners, Lucas–Kanade and RANSAC homography;
+- ``sift (OpenCV)``: ``detectAndCompute`` in the search window (the whole frame's tiles
+  while lost) and the keypoints' packing; ``window crop + stretch``: the crop it reads;
+- ``ground match``: this frame's keypoints matched to the last keypoint frame's
+  (``camera_carried_keypoints``, figure and ground); ``model pruning``: the models' own
+  ground test (``ground_model_keypoints``);
+- ``pose (JAX)``: the pose op on the backend (matching, Hough, affine fits: the host →
+  device copies, the dispatch of two programs and the wait for them); ``pose (host)``: the
+  rest of ``Recogniser.recognise`` (the frame view, the padding, the choice among poses);
+- ``figure motion``: the box's points against the camera (Lucas–Kanade);
+- ``template``: the masked template's matches and correlations;
+- ``model refresh``: the new keypoint model and the template's refresh;
+- ``box extent``: the reported box's size and shape (``box_extent``);
+- ``lost search``: the lost state's whole-frame template search (coarse to fine).
+
+Runs: real tracks (``track1`` … ``track5`` of ``tests/fixtures/aquarium_tracks.csv``, as
+``bench_tracker_speed.py`` reads them) and ``dive60`` (the 60 s 320×240 "clear" dive of
+``bench_run.py``'s dive cache, the tracker as ``fishtrack run --method sift`` builds it:
+OpenCV's detector, the truth's first visible box). OpenCV SIFT as detector (``sift_cv``).
+
+    PYTHONPATH=$PWD python benchmarks/profile_tracker.py --runs track1 track3 dive60 [--cprofile DIR]
+
+Writes ``benchmarks/results/tracker_profile.json`` under ``--label``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+RESULT = REPO / "benchmarks" / "results" / "tracker_profile.json"
+DIVE_CACHE = pathlib.Path(tempfile.gettempdir()) / "fishtrack_bench_dives"
+
+
+class StageClock:
+    """Exclusive CPU and wall seconds per stage name, with a stack."""
+
+    def __init__(self):
+        self.stages: dict[str, dict[str, float]] = {}
+        self.stack = ["outside"]
+        self.mark = (time.process_time(), time.perf_counter())
+
+    def _charge(self):
+        c, w = time.process_time(), time.perf_counter()
+        s = self.stages.setdefault(self.stack[-1], {"cpu_s": 0.0, "wall_s": 0.0, "calls": 0})
+        s["cpu_s"] += c - self.mark[0]
+        s["wall_s"] += w - self.mark[1]
+        self.mark = (c, w)
+
+    def enter(self, name):
+        self._charge()
+        self.stack.append(name)
+        self.stages.setdefault(name, {"cpu_s": 0.0, "wall_s": 0.0, "calls": 0})["calls"] += 1
+
+    def leave(self):
+        self._charge()
+        self.stack.pop()
+
+    def wrap(self, owner, attr, name):
+        fn = getattr(owner, attr)
+
+        def wrapped(*a, **k):
+            self.enter(name)
+            try:
+                return fn(*a, **k)
+            finally:
+                self.leave()
+
+        setattr(owner, attr, wrapped)
+
+
+def instrument(clock: StageClock) -> None:
+    """Wrap the tracker's parts (module attributes, so every caller sees the wrapper)."""
+    from fishtrack import sift_tracker as st
+    from fishtrack.tracking import appearance, box_extent, camera_motion, recogniser, search_window
+    from fishtrack_jax import backend as jb
+
+    clock.wrap(st, "to_gray", "gray")
+    clock.wrap(st, "camera_image", "camera motion")
+    clock.wrap(st, "estimate_camera_motion", "camera motion")
+    clock.wrap(st, "opencv_sift", "sift (OpenCV)")
+    clock.wrap(search_window.WindowDetector, "window", "window crop + stretch")
+    clock.wrap(search_window.WindowDetector, "whole_frame", "window crop + stretch")
+    clock.wrap(st, "camera_carried_keypoints", "ground match")
+    clock.wrap(st, "ground_model_keypoints", "model pruning")
+    clock.wrap(jb.JaxBackend, "pose_candidates", "pose (JAX)")
+    clock.wrap(recogniser.Recogniser, "recognise", "pose (host)")
+    clock.wrap(st, "figure_motion", "figure motion")
+    for m in ("match", "ncc_at"):
+        clock.wrap(appearance.AppearanceModel, m, "template")
+    clock.wrap(appearance.AppearanceModel, "distinct_match", "lost search")
+    clock.wrap(st.SiftTracker, "_refresh", "model refresh")
+    clock.wrap(st.SiftTracker, "_extent_box", "box extent")
+    clock.wrap(st.SiftTracker, "update", "python / other")
+    del box_extent, camera_motion
+
+
+def dive_frames(seconds: float = 60.0):
+    """(RGB frames from the first visible frame, the run's init box, info) of the bench dive."""
+    from benchmarks.bench_run import cached_dive
+    from fishtrack.dive import open_dive
+    from fishtrack.tracker import sift_start
+
+    dive = open_dive(cached_dive(DIVE_CACHE, seconds))
+    box, _point, first = sift_start(dive, None)
+    frames = np.concatenate([np.asarray(f) for _t, f in dive.frames(64, start=first)])
+    return frames, box, {"source": "synthetic dive", "folder": dive.path.name, "first_frame": int(first)}
+
+
+def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label: str) -> dict:
+    from benchmarks.bench_tracker_speed import STARTUP_UPDATES, run_frames
+    from fishtrack import SiftTracker
+
+    frames, box, info = dive_frames() if run == "dive60" else run_frames(run)
+    imgs = [np.ascontiguousarray(f) for f in frames]
+    tracker = SiftTracker(backend="jax", detector="opencv")
+    tracker.init(imgs[0], box)
+    for i in range(1, STARTUP_UPDATES + 1):  # first-use costs out of the profile
+        tracker.update(imgs[i])
+    clock = StageClock()
+    prof = None
+    if cprofile_dir is not None:
+        import cProfile
+
+        prof = cProfile.Profile()
+    states: dict[str, int] = {}
+    keypoint_frames = 0
+    c0, w0 = time.process_time(), time.perf_counter()
+    clock.mark = (c0, w0)
+    _active.append(clock)
+    if prof:
+        prof.enable()
+    for img in imgs[STARTUP_UPDATES + 1:]:
+        tracker.update(img)
+        states[tracker.state] = states.get(tracker.state, 0) + 1
+        keypoint_frames += int(tracker._since_keypoints == 0)
+    if prof:
+        prof.disable()
+        cprofile_dir.mkdir(parents=True, exist_ok=True)
+        prof.dump_stats(str(cprofile_dir / f"{label}_{run}.prof"))
+    _active.pop()
+    clock._charge()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    n = len(imgs) - STARTUP_UPDATES - 1
+    st = {k: v for k, v in clock.stages.items() if k != "outside"}
+    order = sorted(st, key=lambda k: -st[k]["cpu_s"])
+    return dict(info=info, size=[int(frames.shape[2]), int(frames.shape[1])], updates=n,
+                keypoint_frames=keypoint_frames, states=states,
+                cpu_s=round(cpu, 3), wall_s=round(wall, 3), cpu_ms_per_update=round(cpu / n * 1e3, 2),
+                updates_per_cpu_s=round(n / cpu, 2), loadavg=[round(v, 2) for v in os.getloadavg()],
+                stages={k: dict(cpu_s=round(st[k]["cpu_s"], 3), wall_s=round(st[k]["wall_s"], 3),
+                                calls=int(st[k]["calls"]), cpu_share=round(st[k]["cpu_s"] / cpu, 3),
+                                cpu_ms_per_update=round(st[k]["cpu_s"] / n * 1e3, 2)) for k in order})
+
+
+#: The clock the wrappers charge (the innermost run's).
+_active: list[StageClock] = []
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", nargs="*", default=["track1", "track3", "dive60"])
+    ap.add_argument("--label", default="current")
+    ap.add_argument("--note", default="")
+    ap.add_argument("--cprofile", type=pathlib.Path, help="also write a cProfile per run into this folder")
+    ap.add_argument("--out", type=pathlib.Path, default=RESULT)
+    args = ap.parse_args(argv)
+    from benchmarks._common import machine_info
+
+    proxy = _Proxy()
+    instrument(proxy)
+    doc = json.loads(args.out.read_text()) if args.out.exists() else {}
+    doc["benchmark"] = "tracker_profile"
+    doc["protocol"] = ("SiftTracker(detector='opencv') from the true box; init and the first 3 updates not "
+                       "profiled; each stage's exclusive CPU seconds (time.process_time, all threads) and wall "
+                       "seconds; 'python / other' is update's own remainder")
+    entry = doc.setdefault("labels", {}).setdefault(args.label, {})
+    entry.update(machine=machine_info(), note=args.note, date_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    results = entry.setdefault("results", {})
+    for run in args.runs:
+        r = run_one(run, {}, args.cprofile, args.label)
+        results[run] = r
+        print(f"{run}: {r['updates']} updates, {r['cpu_ms_per_update']} CPU-ms/update, load {r['loadavg'][0]}")
+        for k, v in r["stages"].items():
+            print(f"   {k:24s} {v['cpu_ms_per_update']:7.2f} CPU-ms/update  {100 * v['cpu_share']:5.1f} %  ({v['calls']} calls)")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {args.out} [{args.label}]")
+    return 0
+
+
+class _Proxy:
+    """The wrappers' clock: forwards to the active run's :class:`StageClock` (none: no-op)."""
+
+    def wrap(self, owner, attr, name):
+        fn = getattr(owner, attr)
+
+        def wrapped(*a, **k):
+            if not _active:
+                return fn(*a, **k)
+            clock = _active[-1]
+            clock.enter(name)
+            try:
+                return fn(*a, **k)
+            finally:
+                clock.leave()
+
+        setattr(owner, attr, wrapped)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
