@@ -127,12 +127,56 @@ def dive_frames(seconds: float = 60.0):
     return frames, box, {"source": "synthetic dive", "folder": dive.path.name, "first_frame": int(first)}
 
 
-def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label: str) -> dict:
-    from benchmarks.bench_tracker_speed import STARTUP_UPDATES, run_frames
+class _Variant:
+    """A code variant for an interleaved A/B in one process: module attributes replaced
+    while active (``--ab NAME``: the earlier code of one change, against the current)."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self._saved: list = []
+
+    def __enter__(self):
+        from fishtrack import sift_tracker as st
+        from fishtrack.tracking import camera_motion as cm
+
+        if self.name == "knn_opencv":  # the figure/ground matcher as it was: OpenCV's alone
+            for mod in (cm, st):
+                self._saved.append((mod, "knn_ratio_match", mod.knn_ratio_match))
+                mod.knn_ratio_match = cm._knn_ratio_match_opencv
+        elif self.name != "current":
+            raise ValueError(f"unknown variant {self.name!r}")
+        return self
+
+    def __exit__(self, *exc):
+        for mod, attr, fn in reversed(self._saved):
+            setattr(mod, attr, fn)
+        self._saved.clear()
+        return False
+
+
+#: Variants --ab knows: name -> what it replaces.
+VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone (before round 14)"}
+
+
+_FRAMES: dict[str, tuple] = {}
+
+
+def _frames(run: str):
+    from benchmarks.bench_tracker_speed import run_frames
+
+    if run not in _FRAMES:
+        _FRAMES.clear()  # one run's frames held at a time
+        frames, box, info = dive_frames() if run == "dive60" else run_frames(run)
+        _FRAMES[run] = ([np.ascontiguousarray(f) for f in frames], box, info, frames.shape)
+    return _FRAMES[run]
+
+
+def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label: str,
+            outputs: dict | None = None) -> dict:
+    from benchmarks.bench_tracker_speed import STARTUP_UPDATES
     from fishtrack import SiftTracker
 
-    frames, box, info = dive_frames() if run == "dive60" else run_frames(run)
-    imgs = [np.ascontiguousarray(f) for f in frames]
+    imgs, box, info, shape = _frames(run)
     tracker = SiftTracker(backend="jax", detector="opencv")
     tracker.init(imgs[0], box)
     for i in range(1, STARTUP_UPDATES + 1):  # first-use costs out of the profile
@@ -151,7 +195,12 @@ def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label:
     if prof:
         prof.enable()
     for img in imgs[STARTUP_UPDATES + 1:]:
-        tracker.update(img)
+        ok, b = tracker.update(img)
+        if outputs is not None:
+            outputs.setdefault("ok", []).append(bool(ok))
+            outputs.setdefault("box", []).append(tuple(b) if ok else (np.nan,) * 4)
+            outputs.setdefault("state", []).append(tracker.state)
+            outputs.setdefault("confidence", []).append(float(tracker.confidence))
         states[tracker.state] = states.get(tracker.state, 0) + 1
         keypoint_frames += int(tracker._since_keypoints == 0)
     if prof:
@@ -164,7 +213,7 @@ def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label:
     n = len(imgs) - STARTUP_UPDATES - 1
     st = {k: v for k, v in clock.stages.items() if k != "outside"}
     order = sorted(st, key=lambda k: -st[k]["cpu_s"])
-    return dict(info=info, size=[int(frames.shape[2]), int(frames.shape[1])], updates=n,
+    return dict(info=info, size=[int(shape[2]), int(shape[1])], updates=n,
                 keypoint_frames=keypoint_frames, states=states,
                 cpu_s=round(cpu, 3), wall_s=round(wall, 3), cpu_ms_per_update=round(cpu / n * 1e3, 2),
                 updates_per_cpu_s=round(n / cpu, 2), loadavg=[round(v, 2) for v in os.getloadavg()],
@@ -184,6 +233,9 @@ def main(argv=None) -> int:
     ap.add_argument("--note", default="")
     ap.add_argument("--cprofile", type=pathlib.Path, help="also write a cProfile per run into this folder")
     ap.add_argument("--out", type=pathlib.Path, default=RESULT)
+    ap.add_argument("--ab", choices=sorted(VARIANTS), help="interleaved A/B: this variant (A) against the "
+                    "current code (B), A B A B per run, outputs compared")
+    ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args(argv)
     from benchmarks._common import machine_info
 
@@ -197,12 +249,45 @@ def main(argv=None) -> int:
     entry = doc.setdefault("labels", {}).setdefault(args.label, {})
     entry.update(machine=machine_info(), note=args.note, date_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     results = entry.setdefault("results", {})
+    if args.ab:
+        return ab(args, doc, entry)
     for run in args.runs:
         r = run_one(run, {}, args.cprofile, args.label)
         results[run] = r
         print(f"{run}: {r['updates']} updates, {r['cpu_ms_per_update']} CPU-ms/update, load {r['loadavg'][0]}")
         for k, v in r["stages"].items():
             print(f"   {k:24s} {v['cpu_ms_per_update']:7.2f} CPU-ms/update  {100 * v['cpu_share']:5.1f} %  ({v['calls']} calls)")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {args.out} [{args.label}]")
+    return 0
+
+
+def ab(args, doc, entry) -> int:
+    """A B A B … per run in this process; CPU per update of each, outputs compared."""
+    entry["ab"] = {"A": args.ab, "A_is": VARIANTS[args.ab], "B": "current"}
+    res = entry.setdefault("results", {})
+    for run in args.runs:
+        rows, outs = {"A": [], "B": []}, {}
+        for rep in range(args.repeats):
+            for side in ("A", "B"):
+                out: dict = {}
+                with _Variant(args.ab if side == "A" else "current"):
+                    r = run_one(run, {}, None, args.label, outputs=out)
+                rows[side].append(r)
+                outs.setdefault(side, out)
+                print(f"{run} {side}{rep + 1}: {r['cpu_ms_per_update']} CPU-ms/update, wall "
+                      f"{1e3 * r['wall_s'] / r['updates']:.1f} ms, load {r['loadavg'][0]}", flush=True)
+        same = all(np.array_equal(np.asarray(outs["A"][k]), np.asarray(outs["B"][k]))
+                   if k != "box" else np.array_equal(np.asarray(outs["A"][k]), np.asarray(outs["B"][k]), equal_nan=True)
+                   for k in ("ok", "box", "state", "confidence"))
+        med = {s: float(np.median([r["cpu_ms_per_update"] for r in rows[s]])) for s in rows}
+        res[run] = {"A_cpu_ms_per_update": [r["cpu_ms_per_update"] for r in rows["A"]],
+                    "B_cpu_ms_per_update": [r["cpu_ms_per_update"] for r in rows["B"]],
+                    "A_over_B_median": round(med["A"] / med["B"], 3), "outputs_identical": bool(same),
+                    "loadavg": [r["loadavg"][0] for s in rows for r in rows[s]],
+                    "stages_A": rows["A"][0]["stages"], "stages_B": rows["B"][0]["stages"]}
+        print(f"{run}: A/B CPU {res[run]['A_over_B_median']}, outputs identical {same}", flush=True)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {args.out} [{args.label}]")

@@ -142,8 +142,11 @@ class WindowDetector:
 
     def required_side(self, box_side: float, reach: float = 0.0) -> float:
         """The square to search around the prediction for a fish of ``box_side``: its box
-        grown by ``window_factor`` (margin capped at ``window_max_margin``) plus ``reach``."""
+        grown by ``window_factor`` (margin capped at ``window_max_margin`` for a box side of
+        at least ``window_max_margin_from_side``) plus ``reach``."""
         cfg = self.config
+        if box_side < cfg.window_max_margin_from_side:
+            return cfg.window_factor * box_side + reach
         return min(cfg.window_factor * box_side, box_side + cfg.window_max_margin) + reach
 
     def plan(self, centre, required_side: float) -> SearchWindow:

@@ -559,6 +559,12 @@ class TrackerConfig:
     #: seagrass_approach seed 2 0.85 → 1.00, but track 4 1.00 → 0.75 and lost said on
     #: handheld_shake seed 1 0.24 → 0.02: not taken (an option; docs/tracking.md, "Speed").
     window_max_margin: float = float("inf")
+    #: ``window_max_margin`` applies only to a box side of at least this many pixels (0:
+    #: every box): the big fish whose 384–512-px windows cost the most (track 1's
+    #: 131–222 px) capped, a small one's window (track 4's 45–90 px fish, whose loss the
+    #: cap caused) left as ``window_factor`` makes it. Round 14's option (docs/tracking.md,
+    #: "Speed"); no effect while ``window_max_margin`` is inf (the default).
+    window_max_margin_from_side: float = 0.0
     #: The windowed template search (``AppearanceModel.match``) at every scale within its
     #: window. False (default): main's search, whose second and third scales (of three)
     #: reach from the window's left edge to the frame's right edge (the window's width was
@@ -701,6 +707,8 @@ class TrackerConfig:
             raise ValueError(f"keypoint_bucket_sides must be sides >= 32, got {self.keypoint_bucket_sides}")
         if not self.window_max_margin > 0:
             raise ValueError(f"window_max_margin must be > 0 pixels (inf: none), got {self.window_max_margin}")
+        if not self.window_max_margin_from_side >= 0:
+            raise ValueError(f"window_max_margin_from_side must be >= 0 pixels, got {self.window_max_margin_from_side}")
         if self.template_search not in ("full", "coarse_to_fine") or self.template_coarse_peaks < 1 \
                 or not self.template_refine_fraction > 0:
             raise ValueError(f"template_search must be 'full' or 'coarse_to_fine', template_coarse_peaks >= 1 and "
