@@ -86,11 +86,14 @@ BUDGETS: dict[str, dict[str, Any]] = {
     # with keypoint_interval 4.
     "sift_cv_exact_full": dict(template_window_exact=True, template_search="full"),
     "sift_cv_exact_c2f": dict(template_window_exact=True),
-    "sift_cv_exact_margin96": dict(template_window_exact=True, template_search="full", window_max_margin=96.0),
+    "sift_cv_exact_margin96": dict(template_window_exact=True, template_search="full", window_max_margin=96.0,
+                                   window_max_margin_from_side=0.0),
     "sift_cv_exact_k4": dict(template_window_exact=True, template_search="full", keypoint_interval=4),
     # Round 14: the margin cap of 96 px only for boxes of 128 px or more (track 1's big fish
-    # capped, track 4's 45-90-px fish, which the cap for every box lost, left alone).
+    # capped, track 4's 45-90-px fish, which the cap for every box lost, left alone); the
+    # default since, so ``sift_cv_nocap`` is round 13's default window.
     "sift_cv_margin96_from128": dict(window_max_margin=96.0, window_max_margin_from_side=128.0),
+    "sift_cv_nocap": dict(window_max_margin=float("inf"), window_max_margin_from_side=0.0),
 }
 BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
 

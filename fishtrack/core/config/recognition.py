@@ -549,22 +549,26 @@ class TrackerConfig:
     #: pixel or two of each other (0.25 of a 19-px box: ±4.75 px).
     template_refine_fraction: float = 0.25
     #: The search window's margin around the fish (both sides together, before the
-    #: prediction's uncertainty) is at most this many pixels: side = min(``window_factor``
-    #: × box side, box side + this) + the uncertainty's reach. A fish moves a smaller
-    #: fraction of its length per frame the larger it looks, so a 200-px fish needs no
-    #: 500-px window (SIFT's cost grows with the window's area: real track 1, boxes
-    #: 131–222 px, spent 44 % of its time in SIFT on 384–512-px windows). inf (default):
-    #: ``window_factor`` alone. Unlike downsampling the window, the fish keeps its pixels.
-    #: Judged at 96 (2026-12-21, not tuned): real track 1 0.70 → 0.95 centre inside and
-    #: seagrass_approach seed 2 0.85 → 1.00, but track 4 1.00 → 0.75 and lost said on
-    #: handheld_shake seed 1 0.24 → 0.02: not taken (an option; docs/tracking.md, "Speed").
-    window_max_margin: float = float("inf")
+    #: prediction's uncertainty) is at most this many pixels for a box side of at least
+    #: ``window_max_margin_from_side``: side = min(``window_factor`` × box side, box side +
+    #: this) + the uncertainty's reach. A fish moves a smaller fraction of its length per
+    #: frame the larger it looks, so a 200-px fish needs no 500-px window (SIFT's cost grows
+    #: with the window's area: real track 1, boxes 131–222 px, spent 44 % of its time in
+    #: SIFT on 384–512-px windows). inf: ``window_factor`` alone. Unlike downsampling the
+    #: window, the fish keeps its pixels. Round 13 judged 96 for every box (real track 1
+    #: 0.70 → 0.95 centre inside, but track 4 1.00 → 0.75: its 45–90-px fish lost); round 14
+    #: (default since): 96 from a 128-px box on, judged on real tracks 1–5 and the presets'
+    #: seeds 1–2 (``tracker_budget.json``, ``sift_cv_margin96_from128``): track 1 0.66 →
+    #: 0.81 (IoU 0.20 → 0.22; its first loss at update 120, not 129), ``aquarium_pan`` seed
+    #: 2's lost said 0.13 → 0.18, every other centre-inside, lost-said and IoU figure equal
+    #: to the last digit; track 1 ≈ 1.6× fewer CPU-s (docs/tracking.md, "Speed").
+    window_max_margin: float = 96.0
     #: ``window_max_margin`` applies only to a box side of at least this many pixels (0:
     #: every box): the big fish whose 384–512-px windows cost the most (track 1's
     #: 131–222 px) capped, a small one's window (track 4's 45–90 px fish, whose loss the
-    #: cap caused) left as ``window_factor`` makes it. Round 14's option (docs/tracking.md,
-    #: "Speed"); no effect while ``window_max_margin`` is inf (the default).
-    window_max_margin_from_side: float = 0.0
+    #: cap for every box caused) left as ``window_factor`` makes it. Chosen before the
+    #: judging run (round 13's proposal), not tuned.
+    window_max_margin_from_side: float = 128.0
     #: The windowed template search (``AppearanceModel.match``) at every scale within its
     #: window. False (default): main's search, whose second and third scales (of three)
     #: reach from the window's left edge to the frame's right edge (the window's width was
