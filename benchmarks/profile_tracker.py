@@ -139,11 +139,13 @@ class _Variant:
         from fishtrack import sift_tracker as st
         from fishtrack.tracking import camera_motion as cm
 
-        if self.name == "knn_opencv":  # the figure/ground matcher as it was: OpenCV's alone
+        if self.name in ("knn_opencv", "round13"):  # the figure/ground matcher as it was: OpenCV's alone
             for mod in (cm, st):
                 self._saved.append((mod, "knn_ratio_match", mod.knn_ratio_match))
                 mod.knn_ratio_match = cm._knn_ratio_match_opencv
-        elif self.name != "current":
+        if self.name in ("nocap", "round13"):  # round 13's search window: no margin cap
+            _CONFIG.update(window_max_margin=float("inf"))
+        if self.name not in VARIANTS and self.name != "current":
             raise ValueError(f"unknown variant {self.name!r}")
         return self
 
@@ -151,11 +153,16 @@ class _Variant:
         for mod, attr, fn in reversed(self._saved):
             setattr(mod, attr, fn)
         self._saved.clear()
+        _CONFIG.clear()
         return False
 
 
 #: Variants --ab knows: name -> what it replaces.
-VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone (before round 14)"}
+VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone (before round 14)",
+            "nocap": "the search window without round 14's margin cap (window_max_margin=inf)",
+            "round13": "both: main's tracker before round 14 (knn_opencv and nocap)"}
+#: TrackerConfig keywords of the active variant.
+_CONFIG: dict = {}
 
 
 _FRAMES: dict[str, tuple] = {}
@@ -177,7 +184,9 @@ def run_one(run: str, clock_out: dict, cprofile_dir: pathlib.Path | None, label:
     from fishtrack import SiftTracker
 
     imgs, box, info, shape = _frames(run)
-    tracker = SiftTracker(backend="jax", detector="opencv")
+    from fishtrack.core.config import TrackerConfig
+
+    tracker = SiftTracker(backend="jax", detector="opencv", tracker_config=TrackerConfig(**_CONFIG))
     tracker.init(imgs[0], box)
     for i in range(1, STARTUP_UPDATES + 1):  # first-use costs out of the profile
         tracker.update(imgs[i])
