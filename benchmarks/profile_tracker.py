@@ -143,6 +143,9 @@ class _Variant:
             for mod in (cm, st):
                 self._saved.append((mod, "knn_ratio_match", mod.knn_ratio_match))
                 mod.knn_ratio_match = cm._knn_ratio_match_opencv
+        if self.name == "blas_threads":  # the product matcher on OpenBLAS's own thread count
+            self._saved.append((cm._one_blas_thread, "_find", cm._one_blas_thread._find))
+            cm._one_blas_thread._find = staticmethod(lambda: None)
         if self.name in ("nocap", "round13"):  # round 13's search window: no margin cap
             _CONFIG.update(window_max_margin=float("inf"))
         if self.name not in VARIANTS and self.name != "current":
@@ -160,7 +163,8 @@ class _Variant:
 #: Variants --ab knows: name -> what it replaces.
 VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone (before round 14)",
             "nocap": "the search window without round 14's margin cap (window_max_margin=inf)",
-            "round13": "both: main's tracker before round 14 (knn_opencv and nocap)"}
+            "round13": "both: main's tracker before round 14 (knn_opencv and nocap)",
+            "blas_threads": "the product matcher with OpenBLAS on its own threads (not held to one)"}
 #: TrackerConfig keywords of the active variant.
 _CONFIG: dict = {}
 
