@@ -432,8 +432,7 @@ class SiftTracker:
         if self.source == "blob":
             # The moving blob (``motion_blob``, off by default) measured the fish's shape
             # itself: its box is reported and the extent goes on from its size.
-            ext.size = np.asarray(self._box[2:], np.float64).copy()
-            ext._tracker_size = ext.size.copy()
+            ext.set_size(self._box[2:])
             self._reported = self._box
             return out
         motion = None

@@ -138,6 +138,16 @@ def test_a_jump_x3_in_one_frame_moves_the_extent_by_the_bound_only():
     assert np.allclose(np.log(ext.size / before), CFG.box_extent_max_step)  # no measurement: held
 
 
+def test_a_size_set_from_elsewhere_is_the_box_and_the_reference_the_next_update_follows():
+    frames, truth = _approach()
+    ext = BoxExtent(frames[0], truth[0], CFG)
+    ext.set_size((40.0, 20.0))  # the moving blob's box (motion_blob)
+    assert np.array_equal(ext.box_at((100.0, 50.0)), [80.0, 40.0, 40.0, 20.0])
+    # No measurement, the tracker's box grown 2 % since: the extent follows it by 2 %.
+    ext.update(ExtentMeasurement(False, np.full(4, np.nan), "none", float("nan")), (40.8, 20.4))
+    assert np.allclose(ext.size, [40.8, 20.4])
+
+
 def test_a_still_scene_measures_nothing_and_holds_the_size():
     frames, truth = _approach()
     ext = BoxExtent(frames[0], truth[0], CFG)

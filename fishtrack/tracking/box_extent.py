@@ -445,6 +445,12 @@ class BoxExtent:
                     self.fish_hist = (1 - r) * self.fish_hist + r * self._hist(bins[fish])
         self._bins = None
 
+    def set_size(self, size) -> None:
+        """Take a size measured elsewhere (the moving blob's box, ``motion_blob``) as the
+        extent's size and as the tracker size the next ``update`` follows from."""
+        self.size = np.asarray(size, np.float64).copy()
+        self._tracker_size = self.size.copy()
+
     def reset_history(self) -> None:
         """Forget the last frames' figure weights (after a loss: another centre)."""
         self._history = []
