@@ -410,3 +410,21 @@ def test_append_to_a_capture(tmp_path):
     again = read_capture(path)
     assert [(p.time_s, p.bearing_rad) for p in again] == [(p.time_s, p.bearing_rad) for p in got]
     assert len(again) == 12 and again.problems == []
+
+
+def test_a_write_with_no_reader_ends_when_the_emulator_closes():
+    # Nobody reads the pty: its buffer fills and a blocking os.write would never return, so
+    # close() (and a SIGINT'd `fishtrack sonar emulate`) waited on a stuck thread.
+    import threading
+
+    from fishtrack.sonar.emulator import MicronEmulator
+
+    em = MicronEmulator(time_scale=10.0)
+    em.open_pty()
+    writer = threading.Thread(target=em._write, args=(b"\x00" * 1_000_000,), daemon=True)
+    writer.start()
+    writer.join(timeout=0.5)
+    assert writer.is_alive()  # waiting for room, as a blocking write would
+    em.close()
+    writer.join(timeout=2.0)
+    assert not writer.is_alive(), "the write did not end when the emulator closed"

@@ -185,6 +185,10 @@ class MicronEmulator:
         """Start on a new pseudo-terminal; returns the slave's path (e.g. ``/dev/pts/7``)."""
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no line discipline: a plain 8-bit line
+        # Writes wait for room with a timeout (``_write``), not in a blocking write: with no
+        # reader the pty's buffer fills, and a thread stuck in os.write never saw ``close``
+        # (its 5 s join, then a process that outlived its SIGINT).
+        os.set_blocking(master, False)
         self._fd, self._slave_fd = master, slave
         self.port = os.ttyname(slave)
         self._start()
@@ -259,9 +263,20 @@ class MicronEmulator:
 
     def _write(self, data: bytes) -> None:
         if self._fd is not None:
-            view = memoryview(data)
+            fd, view = self._fd, memoryview(data)
             while view:
-                n = os.write(self._fd, view)
+                try:
+                    n = os.write(fd, view)
+                except BlockingIOError:  # the buffer is full: wait for room, or stop
+                    if self._stop.is_set():
+                        return
+                    try:
+                        select.select([], [fd], [], 0.1)
+                    except (OSError, ValueError):  # closed meanwhile
+                        return
+                    continue
+                except OSError:  # the line is gone (closed)
+                    return
                 view = view[n:]
         elif self._conn is not None:
             try:
