@@ -209,7 +209,7 @@ def test_cli_emulate_and_record(tmp_path):
         assert sum(s.n_bytes for s in pings.skipped) == 64  # the garbage, reported
     finally:
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=10)
+        _, err = proc.communicate(timeout=30)  # a loaded 2-core CI machine: its shutdown, not its work
     assert proc.returncode == 0 and "answered" in err
 
 
