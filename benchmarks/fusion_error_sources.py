@@ -67,31 +67,8 @@ def frame_sources(d, a, dive, cfg) -> dict:
     frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
     age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
     ok = np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
-    t = dive.truth[np.asarray(a["frame"], int)]
-    true_xy = np.stack([np.asarray(t["x_px"], float), np.asarray(t["y_px"], float)], axis=1)
-    length = np.maximum(np.asarray(t["length_px"], float), 1.0)
-    vetoed = vetoed_frames(d, cfg)
-    used = d.valid & ~vetoed
-    dist = np.linalg.norm(d.xy - true_xy, axis=1) / length
-    off = used & (dist > OFF_FISH_LENGTHS)
+    src, used, off, t = _labels(d, a, dive, cfg)
     on = used & ~off
-    tt = d.time_s
-
-    def near(mask):
-        if not mask.any():
-            return np.zeros(n, bool)
-        tm = tt[mask]
-        j = np.clip(np.searchsorted(tm, tt), 1, tm.size - 1) if tm.size > 1 else np.zeros(n, int)
-        gap = np.minimum(np.abs(tt - tm[j]), np.abs(tt - tm[np.maximum(j - 1, 0)]))
-        return gap <= NEAR_S
-
-    src = np.full(n, "video_on_fish", dtype=object)
-    no_video_near = ~near(used)
-    src[no_video_near] = "sonar_only"
-    src[no_video_near & ((tt - tt[0] <= END_S) | (tt[-1] - tt <= END_S))] = "end"
-    src[~used & vetoed & (dist <= OFF_FISH_LENGTHS)] = "vetoed_on_fish"
-    src[~off & near(off)] = "near_off_fish"
-    src[off] = "video_off_fish"
     e_r = np.asarray(frames.range_m, float) - d.truth["range_m"]
     e_b = np.asarray(frames.bearing_rad, float) - d.truth["bearing_rad"]
     ok &= np.isfinite(e_r) & np.isfinite(e_b)
@@ -164,6 +141,11 @@ def frame_errors(d, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def frame_labels(d, a, dive, cfg) -> np.ndarray:
     """(F,) each frame's source (as ``frame_sources``, all frames)."""
+    return _labels(d, a, dive, cfg)[0]
+
+
+def _labels(d, a, dive, cfg):
+    """Each frame's source, the frames the filter used, those off the fish, the truth rows."""
     n = len(d.time_s)
     t = dive.truth[np.asarray(a["frame"], int)]
     true_xy = np.stack([np.asarray(t["x_px"], float), np.asarray(t["y_px"], float)], axis=1)
@@ -189,7 +171,7 @@ def frame_labels(d, a, dive, cfg) -> np.ndarray:
     src[~used & vetoed & (dist <= OFF_FISH_LENGTHS)] = "vetoed_on_fish"
     src[~off & near(off)] = "near_off_fish"
     src[off] = "video_off_fish"
-    return src
+    return src, used, off, t
 
 
 def causes(items: list, cfg) -> dict:
