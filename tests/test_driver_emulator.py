@@ -193,6 +193,8 @@ def test_cli_emulate_and_record(tmp_path):
 
     from fishtrack.cli.sonar import main
 
+    # (A test run started in the background by a shell without job control hands the child
+    # SIGINT ignored; `emulate` takes SIGINT back itself, so Ctrl-C / SIGINT always stops it.)
     proc = subprocess.Popen([sys.executable, "-m", "fishtrack.cli.sonar", "emulate", "--time-scale", "10",
                              "--duration", "60", "--fault", "garbage@5"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -209,7 +211,7 @@ def test_cli_emulate_and_record(tmp_path):
         assert sum(s.n_bytes for s in pings.skipped) == 64  # the garbage, reported
     finally:
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)  # a loaded 2-core CI machine: its shutdown, not its work
+        _, err = proc.communicate(timeout=10)
     assert proc.returncode == 0 and "answered" in err
 
 

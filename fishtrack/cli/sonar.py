@@ -12,7 +12,9 @@ import argparse
 import dataclasses
 import math
 import pathlib
+import signal
 import sys
+import threading
 import time
 
 __all__ = ["add_parser", "add_parsers", "record_main", "emulate_main", "parse_fault"]
@@ -166,6 +168,10 @@ def emulate_main(a: argparse.Namespace) -> int:
     from ..sonar.emulator import MicronEmulator
 
     faults = [parse_fault(f) for f in a.fault]
+    # It runs until SIGINT: take SIGINT back where the launching shell left it ignored (a
+    # background job of a shell without job control), else it could only be killed.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     em = MicronEmulator(time_scale=a.time_scale, faults=faults, seed=a.seed)
     port = em.serve_socket(a.socket) if a.socket is not None else em.open_pty()
     print(port, flush=True)

@@ -181,7 +181,11 @@ class GaborFftConfig:
     #: ≤ 1.5e-7). **Off**: with it XLA:CPU's results are not the same from run to run — the
     #: same frames through the same compiled program gave an evidence mean 1 ulp (3e-8) apart
     #: in 1–2 frames of 480 — and a resumed run must equal an uninterrupted one byte for byte
-    #: (docs/batch.md, round 14). An odd bank's last filter takes a real inverse.
+    #: (docs/batch.md, round 14). An odd bank's last filter takes a real inverse. JAX
+    #: backend only (the torch twin's bank is unchanged) and, like ``transforms_per_call``,
+    #: read from this class's defaults when a program is traced, not passed per call: an
+    #: instance with ``pair_filters=True`` changes nothing; to try it, set
+    #: ``fishtrack_jax.gabor._PAIR_FILTERS = True`` before the first call.
     pair_filters: bool = False
 
     def __post_init__(self) -> None:
