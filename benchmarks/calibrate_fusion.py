@@ -330,7 +330,7 @@ def vetoed_frames(d: CalibrationDive, config, *, sonar: bool = True, smooth: boo
     if not (config.video_sonar_veto and sonar and d.c_t.size):
         return out
     return out | sonar_veto(d.time_s, np.where(valid[:, None], d.xy, np.nan), valid, d.c_t, d.c_r, d.c_b, d.c_bsd,
-                            d.geometry, width, config, causal=not smooth).vetoed
+                            d.geometry, width, config, causal=not smooth, mono_range=d.mono_range).vetoed
 
 
 def _stream(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True):

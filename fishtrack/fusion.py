@@ -121,7 +121,7 @@ def fuse(dive: Dive, times: np.ndarray, xy: np.ndarray, valid: np.ndarray,
         from fishtrack_jax.estimation.identity import sonar_veto
 
         vetoed = sonar_veto(times, xy, valid, c_t, c_r, c_b, c_bsd, geometry, dive.metadata.camera.width,
-                            cfg, causal=not smooth).vetoed
+                            cfg, causal=not smooth, mono_range=None if mono is None else mono[0]).vetoed
         valid = np.asarray(valid, bool) & ~vetoed
         diag.update(video_vetoed_frames=int(vetoed.sum()), video_vetoed_spans=est.lost_spans(vetoed))
     if estimator == "ekf":

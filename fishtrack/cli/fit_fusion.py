@@ -87,7 +87,7 @@ def fit_fusion_from_track(video_times, video_xy, video_valid, sonar_times=(), so
 
         bsd = init.sonar_bearing_sd_rad if sonar_bearing_sd is None else sonar_bearing_sd
         vetoed = sonar_veto(video_times, video_xy, valid, sonar_times, sonar_range, sonar_bearing, bsd,
-                            geometry, width_px, init).vetoed
+                            geometry, width_px, init, mono_range=mono_range).vetoed
         valid = valid & ~vetoed
     n_contacts = int(np.sum(np.isfinite(np.asarray(sonar_range, np.float64))))
     has_mono = mono_range is not None and bool(np.any(np.isfinite(np.asarray(mono_range, np.float64)) & valid))

@@ -37,7 +37,7 @@ import numpy as np
 from .frames import SensorGeometry, sensor_to_body
 from .sensor_models import camera_h
 
-__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto", "short_tracklet_frames"]
+__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto", "rival_frames", "short_tracklet_frames"]
 
 
 class VideoIdentity(NamedTuple):
@@ -140,7 +140,8 @@ def contact_columns(sonar_range, sonar_bearing, geometry: SensorGeometry) -> tup
 
 
 def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_bearing_sd,
-               geometry: SensorGeometry, width_px: float, config, *, causal: bool = False) -> VideoIdentity:
+               geometry: SensorGeometry, width_px: float, config, *, causal: bool = False,
+               mono_range=None) -> VideoIdentity:
     """The frames of tracklets a sonar contact contradicts (module docstring).
 
     Args:
@@ -150,6 +151,10 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         geometry: the sensors' ``SensorGeometry``; width_px: the image width.
         config: ``FusionConfig`` (its ``tracklet_*`` and ``sonar_veto_*`` fields).
         causal: a frame takes only checks at or before its time (online filtering).
+        mono_range: optional (F,) monocular range of each frame, m (NaN where none): with
+            ``config.sonar_veto_range_log`` > 0 a check also contradicts its tracklet where the
+            median log ratio of these ranges (≥ ``sonar_veto_range_min_rows`` of them) to the
+            contact's camera distance exceeds it (the range check; module docstring).
     """
     times = np.asarray(times, np.float64)
     xy = np.asarray(xy, np.float64)
@@ -163,10 +168,17 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     c_b = np.asarray(sonar_bearing, np.float64).reshape(-1)
     c_bsd = np.broadcast_to(np.asarray(sonar_bearing_sd, np.float64), c_t.shape)
     usable = np.isfinite(c_t) & np.isfinite(c_r) & np.isfinite(c_b) & np.isfinite(c_bsd)  # a contact without a range checks nothing
+    range_log = float(getattr(config, "sonar_veto_range_log", 0.0)) if mono_range is not None else 0.0
+    cut = np.zeros(c_t.shape, bool)
     if getattr(config, "sonar_veto_whole_window", False) and n:
-        # a contact whose window runs past the recording's ends (its scan may be cut) checks nothing
-        usable &= (c_t - config.sonar_veto_window_s >= times.min()) & (c_t + config.sonar_veto_window_s <= times.max())
-    c_t, c_r, c_b, c_bsd = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable]
+        # a contact whose window runs past the recording's ends (its scan may be cut) checks
+        # nothing — or, with the range check and ``sonar_veto_cut_range_only``, only by its
+        # range (a cut scan clips the echo region's bearing extent, not its range), and only
+        # to contradict
+        cut = ~((c_t - config.sonar_veto_window_s >= times.min()) & (c_t + config.sonar_veto_window_s <= times.max()))
+        if not (range_log > 0 and getattr(config, "sonar_veto_cut_range_only", False)):
+            usable &= ~cut
+    c_t, c_r, c_b, c_bsd, cut = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable], cut[usable]
     if c_t.size == 0 or not valid.any():
         return VideoIdentity(labels, vetoed, checked)
     u_c, x_c = contact_columns(c_r, c_b, geometry)
@@ -196,6 +208,29 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     grp_count = np.bincount(inv, minlength=ukey.size)
     med = 0.5 * (off_px[srt_pairs][grp_start + (grp_count - 1) // 2] + off_px[srt_pairs][grp_start + grp_count // 2])
     confirmed = med <= tol[ukey % c_t.size]
+    keep_chk = np.ones(ukey.size, bool)
+    if range_log > 0:
+        # the range check (round 15): the tracklet's monocular range there against the
+        # contact's camera distance; a median over enough rows (the monocular range's frame
+        # errors last about a second, so a row or two says little)
+        mono = np.asarray(mono_range, np.float64).reshape(-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lr = np.log(mono[pair_r] / x_c[pair_c])
+        fin = np.isfinite(lr)
+        cnt = np.bincount(inv[fin], minlength=ukey.size)
+        srt_lr = np.lexsort((np.where(fin, lr, np.inf), inv))
+        lr_s = np.where(fin, lr, np.inf)[srt_lr]
+        g0 = np.searchsorted(inv[srt_lr], np.arange(ukey.size), side="left")
+        c1 = np.maximum(cnt, 1)
+        med_lr = 0.5 * (lr_s[g0 + (c1 - 1) // 2] + lr_s[g0 + c1 // 2])
+        far = (cnt >= int(config.sonar_veto_range_min_rows)) & (np.abs(med_lr) > range_log)
+        confirmed = confirmed & ~far
+        cut_chk = cut[ukey % c_t.size]
+        keep_chk = ~cut_chk | far  # a cut contact only contradicts, by its range
+        confirmed = np.where(cut_chk, False, confirmed)
+    ukey, confirmed = ukey[keep_chk], confirmed[keep_chk]
+    if ukey.size == 0:
+        return VideoIdentity(labels, vetoed, checked)
     chk_label, chk_contact = ukey // c_t.size, ukey % c_t.size
     chk_t = c_t[chk_contact]
     # each valid frame: its tracklet's nearest check (causal: the latest at or before it)
@@ -228,4 +263,31 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         verdict_ok = n_conf > 0
     checked[rows] = has
     vetoed[rows] = has & ~verdict_ok
+    if getattr(config, "sonar_veto_rivals", False):
+        vetoed |= rival_frames(times, labels, checked, vetoed, config.sonar_veto_rival_s, causal=causal)
     return VideoIdentity(labels, vetoed, checked)
+
+
+def rival_frames(times, labels, checked, vetoed, window_s: float, *, causal: bool = False) -> np.ndarray:
+    """(F,) the frames of unchecked tracklets that a confirmed tracklet rivals
+    (``FusionConfig.sonar_veto_rivals``; round 15): a valid frame (``labels`` ≥ 0) whose
+    tracklet no contact checked (``checked`` False) is marked where a frame of another tracklet
+    that a contact confirmed (checked, not ``vetoed``) lies within ``window_s`` of it (``causal``:
+    at or before it). The sonar saw the fish where that other tracklet is; two objects at once
+    cannot both be it."""
+    times = np.asarray(times, np.float64)
+    labels = np.asarray(labels, np.int64)
+    ok = labels >= 0
+    conf = ok & np.asarray(checked, bool) & ~np.asarray(vetoed, bool)
+    cand = ok & ~np.asarray(checked, bool)
+    out = np.zeros(labels.shape, bool)
+    if not conf.any() or not cand.any():
+        return out
+    tc, lc = times[conf], labels[conf]
+    order = np.argsort(tc, kind="stable")
+    tc, lc = tc[order], lc[order]
+    for i in np.flatnonzero(cand):
+        lo = np.searchsorted(tc, times[i] - window_s, side="left")
+        hi = np.searchsorted(tc, times[i] if causal else times[i] + window_s, side="right")
+        out[i] = bool(np.any(lc[lo:hi] != labels[i]))
+    return out

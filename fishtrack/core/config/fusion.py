@@ -258,6 +258,26 @@ class FusionConfig:
     #: the fish with a 0.6° sd, vetoed the right fish's last ~1.8 s on six held-out dives.
     #: The frames it would have judged take the verdict of the tracklet's other checks.
     sonar_veto_whole_window: bool = False
+    #: The range check (issue 12, round 15; 0: off): a contact also contradicts a tracklet
+    #: whose monocular range there (the median over its rows in the window) differs from the
+    #: contact's camera distance by more than this, in |log|, where at least
+    #: ``sonar_veto_range_min_rows`` of those rows have a range. Why: the 2-D sonar cannot see
+    #: elevation, so a second fish at nearly the same bearing but another height passes the
+    #: column check (calibration two-fish 160×120 seed 1002: 0.45 L off in column, its range
+    #: log −0.45 short of the contact's); on the calibration dives' on-target checks with ≥ 4
+    #: rows |log| ≤ 0.12, with 1–3 rows up to 0.71 (docs/uncertainty.md "Round 15").
+    sonar_veto_range_log: float = 0.0
+    sonar_veto_range_min_rows: int = 4
+    #: With the range check and ``sonar_veto_whole_window``: a contact whose window the
+    #: recording's end cuts checks by its range only, and only to contradict (round 15; a cut
+    #: scan clips the echo's bearing extent, not its range: on the calibration dives the 10
+    #: cut contacts' bearing RMSE is 1.27°, the whole ones' 0.31°, their ranges as good).
+    sonar_veto_cut_range_only: bool = False
+    #: Rivals (round 15): a frame of a tracklet no contact checked is vetoed where a frame of
+    #: another tracklet a contact confirmed lies within ``sonar_veto_rival_s`` of it (online:
+    #: at or before it) — the sonar saw the fish there, so the concurrent object is not it.
+    sonar_veto_rivals: bool = False
+    sonar_veto_rival_s: float = 1.0
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -388,7 +408,7 @@ class FusionConfig:
                     "fit_max_relative_se", "video_outlier_sd_ratio", "video_heading_anchor_speed_mps",
                     "video_heading_anchor_length_m", "tracklet_jump_width", "tracklet_speed_width_s",
                     "tracklet_max_gap_s", "sonar_veto_window_s", "sonar_veto_lengths",
-                    "sonar_veto_fish_length_m", "accel_psd_forward_ratio")
+                    "sonar_veto_fish_length_m", "accel_psd_forward_ratio", "sonar_veto_rival_s")
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -429,6 +449,11 @@ class FusionConfig:
             raise ValueError(f"FusionConfig.nis_band_probability must be in (0, 1), got {self.nis_band_probability}")
         if self.sonar_veto_rule not in ("unanimous", "nearest"):
             raise ValueError(f"FusionConfig.sonar_veto_rule must be 'unanimous' or 'nearest', got {self.sonar_veto_rule!r}")
+        if not (math.isfinite(self.sonar_veto_range_log) and self.sonar_veto_range_log >= 0):
+            raise ValueError("FusionConfig.sonar_veto_range_log must be >= 0 and finite (0: no range check), "
+                             f"got {self.sonar_veto_range_log}")
+        if self.sonar_veto_range_min_rows < 1:
+            raise ValueError(f"FusionConfig.sonar_veto_range_min_rows must be >= 1, got {self.sonar_veto_range_min_rows}")
         if self.tracklet_min_frames < 0:
             raise ValueError(f"FusionConfig.tracklet_min_frames must be >= 0, got {self.tracklet_min_frames}")
         if self.tracklet_slots < 1:
