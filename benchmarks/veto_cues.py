@@ -27,7 +27,9 @@ all rows, on the rows of checked (confirmed) tracklets and on the unchecked ones
 of the bearing's (and range's) pooled squared error dropping the rows above the cue's
 threshold at a 5 % and a 10 % on-fish false-alarm rate would explain (the smoothed fusion with
 sonar rerun without them; ``fusion_error_sources --causes`` style: 1 − SSE left / SSE of the
-base, on the frames both score), next to a perfect veto. Writes
+base, on the frames both score), next to a perfect veto and the rules built (``RULES``). It
+also lists every (contact, tracklet) check with its column offset and monocular range ratio,
+and their ROC areas for the checks on the other object. Writes
 ``benchmarks/results/veto_cues.json``.
 """
 
@@ -45,6 +47,12 @@ from .fusion_error_sources import OFF_FISH_LENGTHS, frame_errors
 
 CUES = ("row_innov_L", "col_innov_L", "nis", "scale_pred", "scale_tracklet", "one_minus_conf",
         "sonar_range", "sonar_col_L", "jump_L", "motion_L", "short_tracklet", "unchecked")
+#: The veto rules built in round 15, measured as the fusion runs them (``--causes`` style).
+RULES = {"range_check": {"sonar_veto_range_log": 0.3},
+         "range_check+cut_range_only": {"sonar_veto_range_log": 0.3, "sonar_veto_cut_range_only": True},
+         "range_check+cut_range_only+rivals": {"sonar_veto_range_log": 0.3, "sonar_veto_cut_range_only": True,
+                                               "sonar_veto_rivals": True},
+         "rivals": {"sonar_veto_rivals": True}}
 #: On-fish false-alarm rates at which each cue's "explained" share is measured.
 FALSE_ALARM = (0.05, 0.10)
 
@@ -133,8 +141,26 @@ def dive_cues(d, a, dive, cfg) -> dict:
     cues["jump_L"] = jump / lpx
     cues["motion_L"] = motion / lpx
     cues["unchecked"] = (~ident.checked).astype(float)
+    # the (contact, tracklet) checks of whole-window contacts: the column offset and the
+    # monocular range's log ratio to the contact's camera distance (medians over the window)
+    checks = []
+    if d.c_t.size:
+        w_s = cfg.sonar_veto_window_s
+        whole = (d.c_t - w_s >= d.time_s.min()) & (d.c_t + w_s <= d.time_s.max())
+        for i in range(d.c_t.size):
+            win = d.valid & (np.abs(d.time_s - d.c_t[i]) <= w_s)
+            for k in np.unique(lab[win]):
+                r = np.flatnonzero(win & (lab == k))
+                m = d.mono_range[r]
+                m = m[np.isfinite(m)]
+                checks.append({"contact": i, "tracklet": int(k), "whole_window": bool(whole[i]), "rows": int(r.size),
+                               "mono_rows": int(m.size),
+                               "col_offset_L": float(np.median(np.abs(d.xy[r, 0] - u_c[i])) / (focal * L / x_c[i])),
+                               "log_range_ratio": float(np.log(np.median(m) / x_c[i])) if m.size else None,
+                               "off_share": float(np.mean(off[r] | (d.valid[r] & (np.linalg.norm(
+                                   d.xy[r] - true_xy[r], axis=1) / length_true[r] > OFF_FISH_LENGTHS))))})
     return {"cues": {k: v[used] for k, v in cues.items()}, "off": off[used], "checked": ident.checked[used],
-            "used_idx": np.flatnonzero(used), "off_full": off, "tracklet": lab[used]}
+            "used_idx": np.flatnonzero(used), "off_full": off, "tracklet": lab[used], "checks": checks}
 
 
 def main(argv=None) -> int:
@@ -191,6 +217,21 @@ def main(argv=None) -> int:
         doc["cues"][k] = rec
         print(k, {kk: (round(vv, 3) if isinstance(vv, float) else vv) for kk, vv in rec.items()
                   if kk.startswith("auc")}, rec["at_0.05"], flush=True)
+    chks = [dict(c, dive=name) for name, _, cc in items for c in cc["checks"]]
+    doc["checks"] = {"all": chks}
+    for sel_name, sel in (("whole_window", lambda c: c["whole_window"]),
+                          ("whole_window_min4_rows", lambda c: c["whole_window"] and c["mono_rows"] >= 4)):
+        cs = [c for c in chks if sel(c) and c["log_range_ratio"] is not None]
+        lab_ = np.array([c["off_share"] > 0.5 for c in cs])
+        lr_ = np.abs(np.array([c["log_range_ratio"] for c in cs]))
+        col_ = np.array([c["col_offset_L"] for c in cs])
+        doc["checks"][sel_name] = {
+            "n": len(cs), "off_target": int(lab_.sum()),
+            "auc_abs_log_range": auc(lr_, lab_), "auc_col_offset": auc(col_, lab_),
+            "auc_joint": auc(np.maximum(lr_ / 0.3, col_ / 0.5), lab_),
+            "on_target_max_abs_log_range": float(lr_[~lab_].max()) if (~lab_).any() else None,
+            "off_target_abs_log_range": sorted(float(x) for x in lr_[lab_])}
+        print("checks", sel_name, {k: v for k, v in doc["checks"][sel_name].items()}, flush=True)
     if not args.no_explain:
         base_rows = [frame_errors(d, cfg) for _, d, _ in items]
 
@@ -206,6 +247,25 @@ def main(argv=None) -> int:
             return {"bearing_explained": 1.0 - sse / sse_b, "range_explained": 1.0 - sse_r / sse_r_b}
 
         doc["explained"] = {"perfect_veto": explained(lambda d, c: c["off_full"])}
+        # the rules built (round 15), each as the fusion runs it (its veto in place of the preset's)
+        import dataclasses
+
+        for rname, ov in RULES.items():
+            rc = dataclasses.replace(cfg, **ov)
+            sse_b = sse = sse_r_b = sse_r = 0.0
+            off_left = on_lost = 0
+            for (name, d, c), (er0, eb0, ok0) in zip(items, base_rows):
+                er, eb, ok = frame_errors(d, rc)
+                m = ok0 & ok
+                sse_b += float(np.sum(eb0[m] ** 2)); sse += float(np.sum(eb[m] ** 2))
+                sse_r_b += float(np.sum(er0[m] ** 2)); sse_r += float(np.sum(er[m] ** 2))
+                v = vetoed_frames(d, rc)
+                off_left += int((c["off_full"] & ~v).sum())
+                on_lost += int((d.valid & v & ~c["off_full"] & ~vetoed_frames(d, cfg)).sum())
+            doc["explained"][f"rule:{rname}"] = {"overrides": ov, "bearing_explained": 1.0 - sse / sse_b,
+                                                 "range_explained": 1.0 - sse_r / sse_r_b,
+                                                 "off_fish_rows_left": off_left, "on_fish_rows_newly_vetoed": on_lost}
+            print("rule", rname, doc["explained"][f"rule:{rname}"], flush=True)
         print("perfect veto", doc["explained"]["perfect_veto"], flush=True)
         for k in CUES:
             for fa in FALSE_ALARM:
