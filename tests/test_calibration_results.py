@@ -84,13 +84,15 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # scenarios; 24 held-out: seeds 2000/2001, 10 s; stage 1 with the detection confidence; the
 # sonar's veto with its whole-window rule, the off-fish mixture model, per-sensor coverage
 # scales, the tail length predicted from the span, round 14: the monocular range from the
-# tail and the fish's extent). Range: 100 % (round 12's preset 97.8 %): the range scale is
-# set by the calibration dives' wrong-fish stretches, which the held-out dives have fewer of
-POOLED = [("range_m", "held-out pooled range 2σ coverage 100.0 % (the band's top is 98 %; round 12's "
-                      "preset 97.8 %): the calibration set's wrong-fish range stretches set the one range scale"),
+# tail and the fish's extent; round 15: the veto's range check, cut contacts checking by
+# range only). Range: 100 % (round 14 100 %, round 12 97.8 %): the range scale is set by four
+# two-fish calibration dives (64–91 %) against 20 at 100 %, which the held-out dives have fewer of
+POOLED = [("range_m", "held-out pooled range 2σ coverage 100.0 % (the band's top is 98 %; round 14 100 %, "
+                      "round 12 97.8 %): four two-fish calibration dives at 64-91 % set the one range scale"),
           ("bearing_rad", None), ("depth_m", None)]
-PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", None)]  # range 20 of 20, bearing 20 of 20, depth 19 of 20 (two-fish 320x240 seed 2000)
+# range 20 of 20, bearing 19 of 20 (two-fish 320x240 seed 2000, 75 %), depth 18 of 20 (two-fish
+# 320x240 seed 2000 21 %, two-fish 160x120 seed 2000 79 %): exactly the issue's 90 %
+PER_DIVE = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
 
 
 def _case(name, reason):
@@ -110,22 +112,22 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 8.7 cm (the issue asks <= 5 cm; "
-                   "round 12's preset 10.2 cm; per dive median 4.3 cm, max 24.9: head-on seed 2001, "
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 8.6 cm (the issue asks <= 5 cm; "
+                   "round 14 8.7 cm, round 12 10.2 cm; per dive median 4.8 cm, max 24.3: head-on seed 2001, "
                    "2 contacts and 3 % of frames valid)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.47 deg (the issue asks <= 1 deg; "
-                   "round 12's preset 2.35; per dive median 1.47: the wrong-fish rows the sonar cannot "
-                   "reject, head-on 160x120 s2001)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.43 deg (the issue asks <= 1 deg; "
+                   "round 14 2.47, round 12 2.35; per dive median 1.50: head-on 160x120 s2001, 7.7 deg, "
+                   "its few valid rows all off the fish and checked by no contact, is half the squared error)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
 def test_held_out_monocular_only_range_error(doc):
-    # round 14 (tail + extent): 9.8 % smoothed, 8.1 % online (round 12's preset 19.3 / 17.2 %)
+    # round 15: 10.0 % smoothed, 8.0 % online (round 14 9.8 / 8.1 %, round 12's preset 19.3 / 17.2 %)
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
     assert doc["held_out"]["online_without_sonar"]["range_rel_error"]["median"] <= 0.15
 
@@ -149,12 +151,23 @@ def test_round13_rebuilt_cache_reproduces_round_12s_held_out_figures():
         assert new[q]["rmse"] == pytest.approx(old[q]["rmse"], rel=0.02), q
 
 
-def test_round14_extent_cue_paid_on_the_calibration_dives(doc):
+ROUND14 = RESULTS.parent / "calibrate_fusion_round14_extent.json"
+
+
+@pytest.fixture(scope="module")
+def round14():
+    if not ROUND14.exists():
+        pytest.skip(f"{ROUND14} not written")
+    return json.loads(ROUND14.read_text())
+
+
+def test_round14_extent_cue_paid_on_the_calibration_dives(round14):
     # the preset with the tail + extent range (round 14) against round 12's on the same
     # calibration dives (the rebuilt cache: 14.75 cm / 2.485 deg / 7.32 cm): the range better,
     # bearing and depth within 1 % (kept as the default on that, before the held-out look)
     from fishtrack.core.config import FusionConfig
 
+    doc = round14
     assert doc["preset"]["mono_length_cue"] == "tail+extent" == FusionConfig.video_tracking().mono_length_cue
     cal = doc["calibration"]
     assert cal["range_m"]["rmse"] < 0.9 * 0.1475
@@ -203,3 +216,20 @@ def test_round13_candidate_did_not_pay_held_out_so_it_is_not_the_preset(path):
     assert (new["range_m"]["rmse"] > old["range_m"]["rmse"]) or (new["bearing_rad"]["rmse"] > old["bearing_rad"]["rmse"])
     assert not FusionConfig.video_tracking().mono_bias
     assert FusionConfig.video_tracking().accel_psd_forward_ratio == 1.0
+
+
+def test_round15_range_check_paid_on_the_calibration_dives(doc, round14):
+    # round 15: the veto's range check and cut contacts checking by range only, calibrated by
+    # the same procedure (--base-overrides), against round 14's preset on the same calibration
+    # dives (13.15 cm / 2.47 deg / 7.38 cm): range and bearing lower, depth within 2 %; held
+    # out 8.58 cm / 2.43 deg / 6.05 cm against 8.67 / 2.47 / 5.13 (docs/uncertainty.md "Round 15")
+    from fishtrack.core.config import FusionConfig
+
+    shipped = FusionConfig.video_tracking()
+    for name, value in doc["base_overrides"].items():
+        assert getattr(shipped, name) == value, name
+    assert shipped.sonar_veto_range_log > 0 and shipped.sonar_veto_cut_range_only
+    new, old = doc["calibration"], round14["calibration"]
+    assert new["range_m"]["rmse"] < old["range_m"]["rmse"]
+    assert new["bearing_rad"]["rmse"] < old["bearing_rad"]["rmse"]
+    assert new["depth_m"]["rmse"] <= 1.02 * old["depth_m"]["rmse"]

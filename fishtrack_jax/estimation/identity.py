@@ -180,7 +180,7 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
             usable &= ~cut
     c_t, c_r, c_b, c_bsd, cut = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable], cut[usable]
     if c_t.size == 0 or not valid.any():
-        return VideoIdentity(labels, vetoed, checked)
+        return _after_checks(times, labels, vetoed, checked, config, causal)
     u_c, x_c = contact_columns(c_r, c_b, geometry)
     focal = float(geometry.focal_px)
     tol = np.maximum(config.sonar_veto_lengths * focal * config.sonar_veto_fish_length_m / np.maximum(x_c, 1e-2),
@@ -194,7 +194,7 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     hi = np.searchsorted(t_rows, c_t + config.sonar_veto_window_s, side="right")
     counts = np.maximum(hi - lo, 0)
     if counts.sum() == 0:
-        return VideoIdentity(labels, vetoed, checked)
+        return _after_checks(times, labels, vetoed, checked, config, causal)
     pair_c = np.repeat(np.arange(c_t.size), counts)
     pair_r = rows[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])]
     off_px = np.abs(xy[pair_r, 0] - u_c[pair_c])
@@ -230,7 +230,7 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         confirmed = np.where(cut_chk, False, confirmed)
     ukey, confirmed = ukey[keep_chk], confirmed[keep_chk]
     if ukey.size == 0:
-        return VideoIdentity(labels, vetoed, checked)
+        return _after_checks(times, labels, vetoed, checked, config, causal)
     chk_label, chk_contact = ukey // c_t.size, ukey % c_t.size
     chk_t = c_t[chk_contact]
     # each valid frame: its tracklet's nearest check (causal: the latest at or before it)
@@ -263,8 +263,19 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         verdict_ok = n_conf > 0
     checked[rows] = has
     vetoed[rows] = has & ~verdict_ok
+    return _after_checks(times, labels, vetoed, checked, config, causal)
+
+
+def _after_checks(times, labels, vetoed, checked, config, causal) -> VideoIdentity:
+    """The rules on the frames no contact checked (round 15, off by default): rivals of a
+    confirmed tracklet (``sonar_veto_rivals``) and unchecked tracklets shorter than
+    ``sonar_veto_unchecked_min_frames`` valid frames (online: so far)."""
+    vetoed = np.array(vetoed, bool)
     if getattr(config, "sonar_veto_rivals", False):
         vetoed |= rival_frames(times, labels, checked, vetoed, config.sonar_veto_rival_s, causal=causal)
+    n_min = int(getattr(config, "sonar_veto_unchecked_min_frames", 0))
+    if n_min > 1:
+        vetoed |= short_tracklet_frames(np.where(checked, -1, labels), n_min, causal=causal)
     return VideoIdentity(labels, vetoed, checked)
 
 

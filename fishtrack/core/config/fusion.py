@@ -263,9 +263,10 @@ class FusionConfig:
     #: contact's camera distance by more than this, in |log|, where at least
     #: ``sonar_veto_range_min_rows`` of those rows have a range. Why: the 2-D sonar cannot see
     #: elevation, so a second fish at nearly the same bearing but another height passes the
-    #: column check (calibration two-fish 160×120 seed 1002: 0.45 L off in column, its range
+    #: column check (calibration two-fish 160×120 seed 1002: 0.32 L off in column, its range
     #: log −0.45 short of the contact's); on the calibration dives' on-target checks with ≥ 4
-    #: rows |log| ≤ 0.12, with 1–3 rows up to 0.71 (docs/uncertainty.md "Round 15").
+    #: rows |log| ≤ 0.12, with 1–3 rows up to 0.71 (chosen: 0.3 and 4; 0.25–0.4 veto the same
+    #: rows there; docs/uncertainty.md "Round 15"; 0.3 in ``video_tracking()``).
     sonar_veto_range_log: float = 0.0
     sonar_veto_range_min_rows: int = 4
     #: With the range check and ``sonar_veto_whole_window``: a contact whose window the
@@ -278,6 +279,10 @@ class FusionConfig:
     #: at or before it) — the sonar saw the fish there, so the concurrent object is not it.
     sonar_veto_rivals: bool = False
     sonar_veto_rival_s: float = 1.0
+    #: Unchecked short tracklets (round 15; 0 or 1: off): the frames of a tracklet no contact
+    #: checked with fewer valid frames than this (online: so far) are vetoed; unlike
+    #: ``tracklet_min_frames`` a tracklet a contact confirmed is kept however short.
+    sonar_veto_unchecked_min_frames: int = 0
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -452,6 +457,9 @@ class FusionConfig:
         if not (math.isfinite(self.sonar_veto_range_log) and self.sonar_veto_range_log >= 0):
             raise ValueError("FusionConfig.sonar_veto_range_log must be >= 0 and finite (0: no range check), "
                              f"got {self.sonar_veto_range_log}")
+        if self.sonar_veto_unchecked_min_frames < 0:
+            raise ValueError("FusionConfig.sonar_veto_unchecked_min_frames must be >= 0, got "
+                             f"{self.sonar_veto_unchecked_min_frames}")
         if self.sonar_veto_range_min_rows < 1:
             raise ValueError(f"FusionConfig.sonar_veto_range_min_rows must be >= 1, got {self.sonar_veto_range_min_rows}")
         if self.tracklet_min_frames < 0:
@@ -555,14 +563,30 @@ class FusionConfig:
         5.5 cm), inside 80–100 % on 20 / 20 / 19 of 20 dives; monocular-only range error
         9.8 % smoothed, 8.1 % online (19.3 / 17.2 %: the issue's ≤ 15 % reached);
         docs/uncertainty.md "Round 14".
+
+        Round 15 (the same 28 + 24 dives, the same command with ``--base-overrides
+        '{"sonar_veto_range_log": 0.3, "sonar_veto_cut_range_only": true}'``): the sonar's veto
+        also checks the range — a contact contradicts a tracklet whose median monocular range
+        over ≥ ``sonar_veto_range_min_rows`` (4) rows in its window is more than 0.3 (log) from
+        the contact's camera distance (``sonar_veto_range_log``; a second fish at the same
+        bearing but another elevation, which the 2-D sonar cannot see, passes the column check),
+        and a contact whose window the recording's end cuts checks by its range only, only to
+        contradict (``sonar_veto_cut_range_only``). On the calibration dives the off-fish video
+        rows reaching the filter 124 → 44 (on-fish rows vetoed 37 → 56). Refitted: on-fish σ
+        0.98 / 0.46 px, ε = 30.2 % with 6.9× that sd, monocular ×0.163 (NLL per row 3.15);
+        scales bearing 19.71, depth 17.40, range 20.29. Calibration RMSE 13.15 → 12.71 cm /
+        2.47 → 2.41° / 7.38 → 7.49 cm. Held out, smoothed with sonar: coverage 100 / 96.2 /
+        93.3 % (before 100 / 96.9 / 95.6 %), RMSE 8.58 cm / 2.43° / 6.05 cm (8.67 cm / 2.47° /
+        5.13 cm: depth worse, from the smaller row scale), inside 80–100 % on 20 / 19 / 18 of
+        20 dives; monocular-only 10.0 % smoothed, 8.0 % online; docs/uncertainty.md "Round 15".
         """
-        values = dict(pixel_sd_u_px=22.26, pixel_sd_v_px=12.66, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=82.90, video_outlier_model=True,
-                      video_outlier_prob=0.3054, video_outlier_sd_ratio=6.859, video_sonar_veto=True,
+        values = dict(pixel_sd_u_px=19.34, pixel_sd_v_px=7.987, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=67.25, video_outlier_model=True,
+                      video_outlier_prob=0.3022, video_outlier_sd_ratio=6.883, video_sonar_veto=True,
                       tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
                       extent_length_fraction=0.7975, extent_rel_sd=0.08056, extent_weight=0.8,
-                      extent_guard_log=0.5)
+                      extent_guard_log=0.5, sonar_veto_range_log=0.3, sonar_veto_cut_range_only=True)
         values.update(overrides)
         return cls(**values)
 
