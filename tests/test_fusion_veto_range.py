@@ -186,3 +186,46 @@ def test_config_rejects_bad_range_check_settings():
         FusionConfig(sonar_veto_range_min_rows=0)
     with pytest.raises(ValueError, match="sonar_veto_rival_s must be positive"):
         FusionConfig(sonar_veto_rival_s=0.0)
+
+
+def test_unchecked_short_tracklets_go_and_checked_or_long_ones_stay(dive):
+    # between contacts 1 and 2 two frames jump two lengths to one side (a 2-frame tracklet no
+    # contact checks) and, later, six frames to the other (a 6-frame one); near contact 3 the fish itself
+    # is seen in only two frames (a 2-frame tracklet the contact confirms)
+    d = dive
+    t = np.asarray(d.video_times)
+    c = np.asarray(d.sonar_times)
+    L_px = d.focal_px * CFG.sonar_veto_fish_length_m / np.asarray(d.truth_range)
+    xy = np.array(d.video_xy, float)
+    valid = np.asarray(d.video_valid, bool).copy()
+    i0 = int(np.searchsorted(t, c[1] + 1.0))
+    i1 = int(np.searchsorted(t, c[2] - 1.5))
+    short, long_ = np.zeros(t.size, bool), np.zeros(t.size, bool)
+    short[i0:i0 + 2] = True
+    long_[i1:i1 + 6] = True
+    xy[short, 0] += 2.0 * L_px[short]  # on either side of the fish: two objects, two tracklets
+    xy[long_, 0] -= 2.0 * L_px[long_]
+    # around contact 3 only two frames valid, 2 s of nothing either side
+    near3 = np.abs(t - c[3]) <= 2.0
+    keep3 = near3 & (np.abs(t - c[3]) <= 0.05)
+    valid &= ~near3 | keep3
+    assert keep3.sum() == 2 or keep3.sum() == 3
+    args = (t, xy, valid, c, d.sonar_range, d.sonar_bearing, d.sonar_bearing_sd, _geometry(d), WIDTH)
+    plain = identity.sonar_veto(*args, CFG)
+    assert not plain.vetoed.any() and plain.checked[keep3].all()
+    cfg = dataclasses.replace(CFG, sonar_veto_unchecked_min_frames=3)
+    got = identity.sonar_veto(*args, cfg)
+    np.testing.assert_array_equal(got.vetoed, short & valid)
+    # online a tracklet's first two frames are short so far: every tracklet not yet checked
+    # loses them (the 6-frame one, the fish's before its first contact and after the gap)
+    online = identity.sonar_veto(*args, cfg, causal=True)
+    labels = identity.video_tracklets(t, xy, valid, WIDTH, cfg)
+    want = np.zeros(t.size, bool)
+    seen: dict = {}
+    for i in np.flatnonzero(valid):
+        seen[labels[i]] = seen.get(labels[i], 0) + 1
+        want[i] = seen[labels[i]] < 3 and not online.checked[i]
+    np.testing.assert_array_equal(online.vetoed, want)
+    assert want[long_].sum() == 2 and want[short].all() and not want[keep3 & (t >= c[3])].any()
+    with pytest.raises(ValueError, match="sonar_veto_unchecked_min_frames must be >= 0"):
+        FusionConfig(sonar_veto_unchecked_min_frames=-1)
