@@ -86,9 +86,9 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # scales, the tail length predicted from the span, round 14: the monocular range from the
 # tail and the fish's extent; round 15: the veto's range check, cut contacts checking by
 # range only). Range: 100 % (round 14 100 %, round 12 97.8 %): the range scale is set by four
-# two-fish calibration dives (64–91 %) against 20 at 100 %, which the held-out dives have fewer of
+# two-fish calibration dives (78–89 %) against 19 at 100 %, which the held-out dives have fewer of
 POOLED = [("range_m", "held-out pooled range 2σ coverage 100.0 % (the band's top is 98 %; round 14 100 %, "
-                      "round 12 97.8 %): four two-fish calibration dives at 64-91 % set the one range scale"),
+                      "round 12 97.8 %): four two-fish calibration dives at 78-89 % set the one range scale"),
           ("bearing_rad", None), ("depth_m", None)]
 # range 20 of 20, bearing 19 of 20 (two-fish 320x240 seed 2000, 75 %), depth 18 of 20 (two-fish
 # 320x240 seed 2000 21 %, two-fish 160x120 seed 2000 79 %): exactly the issue's 90 %
@@ -121,7 +121,7 @@ def test_held_out_range_rmse_with_sonar(doc):
 
 @pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.43 deg (the issue asks <= 1 deg; "
                    "round 14 2.47, round 12 2.35; per dive median 1.50: head-on 160x120 s2001, 7.7 deg, "
-                   "its few valid rows all off the fish and checked by no contact, is half the squared error)")
+                   "its 9 valid rows all off the fish in 1-row tracklets, is half the squared error)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
