@@ -131,12 +131,16 @@ def _contact_columns(rng, brg, g: SensorGeometry):
 def contact_columns(sonar_range, sonar_bearing, geometry: SensorGeometry) -> tuple[np.ndarray, np.ndarray]:
     """(C,) image column (px) where each contact's fish would appear, and (C,) the camera
     distance X_c to it (m); the contact is placed in the sonar's plane (elevation 0)."""
-    r = np.asarray(sonar_range, np.float64)
+    r = np.asarray(sonar_range, np.float64).reshape(-1)
     if r.size == 0:
         return np.zeros(0), np.zeros(0)
-    h = np.asarray(_contact_columns(jnp.asarray(r, jnp.float32), jnp.asarray(sonar_bearing, jnp.float32),
-                                    geometry), np.float64)
-    return h[:, 0], h[:, 2]
+    b = np.broadcast_to(np.asarray(sonar_bearing, np.float64), r.shape)
+    # padded to a power of two (at least 16; padding contacts at 1 m, 0 rad): few compiled
+    # shapes for recordings with different numbers of contacts
+    pad = max(16, 1 << (r.size - 1).bit_length()) - r.size
+    h = np.asarray(_contact_columns(jnp.asarray(np.pad(r, (0, pad), constant_values=1.0), jnp.float32),
+                                    jnp.asarray(np.pad(b, (0, pad)), jnp.float32), geometry), np.float64)
+    return h[:r.size, 0], h[:r.size, 2]
 
 
 def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_bearing_sd,
