@@ -20,6 +20,17 @@ them, so the filter cannot reject them one at a time. Two steps instead, before 
   vetoed: the caller marks it invalid, so the filter never sees it. A tracklet that no contact
   checked keeps its frames. With ``sonar_veto_whole_window`` a contact whose window runs past
   the recording's first or last frame (its scan may be cut by the end) checks nothing.
+* The range check (``sonar_veto_range_log`` > 0, with the frames' monocular ranges; round
+  15): a check also contradicts where the median log ratio of the tracklet's monocular ranges
+  there (at least ``sonar_veto_range_min_rows`` of them) to the contact's camera distance
+  exceeds it — the 2-D sonar cannot see elevation, so a second fish at nearly the same bearing
+  but another height passes the column check, not the range one. With
+  ``sonar_veto_cut_range_only`` a contact the whole-window rule would drop checks by its range
+  only, and only to contradict (a cut scan clips the bearing extent, not the range).
+* Rules on the frames no check reaches (off by default): ``sonar_veto_rivals`` vetoes a frame
+  of an unchecked tracklet where another tracklet's confirmed frame lies within
+  ``sonar_veto_rival_s`` (``rival_frames``); ``sonar_veto_unchecked_min_frames`` vetoes the
+  frames of unchecked tracklets shorter than that.
 
 Stage 2, cheap: the scan is one compiled loop over frames; the veto is numpy over the
 (contact, nearby row) pairs, of which a contact has a few dozen.
