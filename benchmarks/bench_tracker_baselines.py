@@ -115,6 +115,14 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The poses' figure and ground whatever the prediction (model_ground_min_motion 0; round 13).
     "sift_cv_k3_ground0": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
                                          model_ground_min_motion=0.0), "rgb"),
+    # Round 15 (docs/tracking.md): the figure modes chosen by continuity with the last
+    # figure frame's own motion (TrackerConfig.figure_mode_continuity) ...
+    "sift_cv_k3_modes_cont": (lambda: _sift("opencv", keypoint_interval=3, figure_mode_radius_px=1.5,
+                                            figure_mode_continuity=True), "rgb"),
+    # ... and with the poses' figure and ground whatever the prediction (ground0).
+    "sift_cv_k3_modes_cont_ground": (lambda: _sift("opencv", keypoint_interval=3, figure_mode_radius_px=1.5,
+                                                   figure_mode_continuity=True, reject_ground_poses=True,
+                                                   model_ground_min_motion=0.0), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -126,7 +134,8 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12",
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
-            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0")
+            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
+            "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground")
 
 
 def environment() -> dict[str, Any]:

@@ -33,6 +33,7 @@ SETTINGS = {
     "default": {},
     "modes": dict(figure_mode_radius_px=1.5),
     "ground0": dict(reject_ground_poses=True, model_ground_min_motion=0.0),
+    "modes_cont": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True),
 }
 
 
@@ -63,6 +64,16 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
         return res
 
     tracker._ground_pose = ground_pose
+    orig_measure = tracker._measure
+    measured: list = []
+
+    def measure(*a, **k):
+        m = orig_measure(*a, **k)
+        if isinstance(m, dict):
+            measured.append((m["source"], float(m["log_w"])))
+        return m
+
+    tracker._measure = measure
     orig_fm = st.figure_motion
     fms: list = []
 
@@ -84,6 +95,7 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
                 continue
             poses.clear()
             fms.clear()
+            measured.clear()
             own_box = tracker._box.copy()
             ok, box = tracker.update(frame)
             vis = bool(truth.visible[i])
@@ -96,7 +108,10 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
                        truth=[round(float(v), 1) for v in tb] if vis else None,
                        centre_err=(None if c is None or tc_true is None else
                                    [round(float(v), 1) for v in (c - tc_true)]),
-                       poses=list(poses))
+                       poses=list(poses), log_w=round(float(tracker._filter.s[0]), 4),
+                       log_rate=round(float(tracker._filter.s[1]), 5))
+            if measured and measured[-1][0] == "keypoints":
+                row["meas_log_w"] = round(measured[-1][1], 4)
             if fms and fms[-1].ok:
                 row["fm_disp"] = [round(float(v), 2) for v in fms[-1].displacement]
                 row["fm_n"] = int(fms[-1].n_figure)

@@ -348,6 +348,9 @@ class SiftTracker:
         self._lost_frames = 0
         self._n = 0
         self._since_keypoints = 0
+        # The own motion of the figure points taken on the last figure frame
+        # (``figure_mode_continuity``); None at the start and after a loss.
+        self._last_own: np.ndarray | None = None
         # Camera motion from ``_prev_kps``'s frame to this one (keypoints are not detected
         # on every frame); None where some step of it is unknown.
         self._kps_homography: np.ndarray | None = np.eye(3)
@@ -492,6 +495,7 @@ class SiftTracker:
         self.confidence = min(self.confidence * self.tracker_config.coast_decay, measured)
         if self.state != "lost":
             self._lost_frames = 0
+        self._last_own = None
         self.state, self.reason = "lost", why
         return False, None
 
@@ -587,6 +591,8 @@ class SiftTracker:
         # offset is carried into every later frame; the filter predicts.
         out = self._found(box, "tracking")
         fm = meas["fm"]
+        if meas["source"] == "figure" and fm.own is not None:
+            self._last_own = fm.own
         if meas["source"] == "blob" and kps is not None:
             # The model from the blob's keypoints only: the rock of the box is left out.
             blobs, i = self._blob
@@ -644,7 +650,8 @@ class SiftTracker:
             fm = None
             if lost_frames == 0 and cam.ok:
                 # The fish = the points that move together and unlike the camera.
-                fm = figure_motion(self._prev_gray_before, gray, self._box, cam.homography, f.velocity, tc)
+                fm = figure_motion(self._prev_gray_before, gray, self._box, cam.homography, f.velocity, tc,
+                                   last_own=self._last_own)
                 if fm.ok:
                     x, y, bw, bh = self._box
                     c = np.array([x + bw / 2 - 0.5, y + bh / 2 - 0.5]) + fm.displacement

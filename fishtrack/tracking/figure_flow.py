@@ -33,6 +33,8 @@ class FigureMotion(NamedTuple):
         displacement: (2,) median displacement of the agreeing figure points, pixels.
         centroid: (2,) their centroid in the new frame, pixels.
         n_figure: points moving unlike the camera; n_points: points tracked.
+        own: (2,) the agreeing points' median own motion (relative to the camera's), or
+            None where not measured.
     """
 
     ok: bool
@@ -40,6 +42,7 @@ class FigureMotion(NamedTuple):
     centroid: np.ndarray
     n_figure: int
     n_points: int
+    own: np.ndarray | None = None
 
 
 def _u8(g: np.ndarray) -> np.ndarray:
@@ -47,7 +50,7 @@ def _u8(g: np.ndarray) -> np.ndarray:
 
 
 def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray, predicted_own,
-                  config: TrackerConfig | None = None) -> FigureMotion:
+                  config: TrackerConfig | None = None, last_own=None) -> FigureMotion:
     """Figure motion of the fish in ``box`` of ``prev`` into ``cur``.
 
     Args:
@@ -56,6 +59,9 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
         homography: (3, 3) camera motion prev → cur.
         predicted_own: (2,) the fish's predicted own displacement (relative to the camera's).
         config: :class:`TrackerConfig`.
+        last_own: (2,) the own motion measured on the last figure frame, or None; used by
+            the modes' choice with ``figure_mode_continuity``
+            (:func:`fishtrack.tracking.figure_modes.choose_own_motion_mode`).
     """
     import cv2
 
@@ -120,7 +126,8 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
         # The fish = the supported mode of the own motions that moves clearly unlike the
         # background (dragged rock corners near zero left out), nearest the prediction.
         near = choose_own_motion_mode(fo, pred, cfg.figure_mode_radius_px, cfg.figure_min_points,
-                                      cfg.figure_mode_moving_px, max(cfg.figure_agree_fraction * side, 2.0 * bound))
+                                      cfg.figure_mode_moving_px, max(cfg.figure_agree_fraction * side, 2.0 * bound),
+                                      last_own=last_own if cfg.figure_mode_continuity else None)
     else:
         tol = max(cfg.figure_agree_fraction * side, 2.0 * bound)
         near = np.linalg.norm(fo - pred, axis=1) < tol
@@ -129,4 +136,5 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     if near.sum() < cfg.figure_min_points:
         return none._replace(n_figure=int(figure.sum()), n_points=len(src))
     d = (dst - src)[figure][near]
-    return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src))
+    return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src),
+                        np.median(fo[near], axis=0))

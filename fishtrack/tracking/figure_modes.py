@@ -55,7 +55,8 @@ def own_motion_modes(own: np.ndarray, radius: float, iterations: int = 12) -> tu
 
 
 def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_points: int,
-                           moving_px: float, agree_px: float, min_share: float = 0.2) -> np.ndarray:
+                           moving_px: float, agree_px: float, min_share: float = 0.2,
+                           last_own=None) -> np.ndarray:
     """(N,) bool: the figure points that are the fish, by the modes of their own motion.
 
     Modes supported by at least ``min_points`` points compete. Those that move clearly
@@ -66,6 +67,16 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     is) the most supported wins (a blur streak's few dragged corners form a weaker mode
     than the fish's own, and a lagging prediction lies nearer them), and its points are
     those within ``radius`` of it. All False: no mode has the support.
+
+    ``last_own`` (continuity, ``TrackerConfig.figure_mode_continuity``): the own motion of
+    the mode chosen on the last figure frame. Where a supported mode lies within
+    ``agree_px`` of it, the nearest such mode is the fish, moving or not: the fish's own
+    motion changes little from one frame to the next, while the rule above, which prefers
+    a moving mode, took a similar fish crossing a slowing target's box (real track 5,
+    frames 97–103: the target ~1 px a frame in the near-zero cloud, the crossing fish's
+    4–9 corners at 3–5 px a frame). The filter's velocity is no such reference: a lagging
+    measurement drags it towards zero, while the last mode is the fish's own measured
+    motion. None (the first figure frame, after a loss): the rule above.
     """
     own = np.asarray(own, np.float64).reshape(-1, 2)
     out = np.zeros(len(own), bool)
@@ -73,6 +84,12 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     ok = support >= min_points
     if not ok.any():
         return out
+    if last_own is not None:
+        d = np.linalg.norm(modes - np.asarray(last_own, np.float64), axis=1)
+        cont = np.flatnonzero(ok & (d < agree_px))
+        if len(cont):
+            best = cont[np.lexsort((-support[cont], d[cont]))[0]]
+            return np.linalg.norm(own - modes[best], axis=1) <= radius
     moving = ok & (np.linalg.norm(modes, axis=1) >= moving_px) & (support >= min_share * len(own))
     cand = np.flatnonzero(moving if moving.any() else ok)
     dist = np.linalg.norm(modes[cand] - np.asarray(predicted_own, np.float64), axis=1)

@@ -299,6 +299,12 @@ class TrackerConfig:
     figure_mode_radius_px: float = 0.0
     #: ... "clearly unlike the background": a mode this far from zero, pixels a frame.
     figure_mode_moving_px: float = 3.0
+    #: With ``figure_mode_radius_px``: the mode nearest the own motion chosen on the last
+    #: figure frame (within ``figure_agree_fraction`` of the side) is the fish, moving or
+    #: not; the moving-mode rule only where there is none (the start, after a loss)
+    #: (:func:`fishtrack.tracking.figure_modes.choose_own_motion_mode`; round 15: the
+    #: moving-mode rule took a fish crossing real track 5's slowing target).
+    figure_mode_continuity: bool = False
     #: A figure measurement's centre refined by the masked template within this fraction
     #: of the box side around it (taken where the template correlates better there than at
     #: the figure motion's own box): the figure points' drift does not accumulate. 0: off.
