@@ -96,7 +96,7 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
             poses.clear()
             fms.clear()
             measured.clear()
-            own_box = tracker._box.copy()
+            last_own = None if getattr(tracker, "_last_own", None) is None else tracker._last_own.copy()
             ok, box = tracker.update(frame)
             vis = bool(truth.visible[i])
             c = tracker._box[:2] + tracker._box[2:] / 2 - 0.5 if ok else None
@@ -115,6 +115,10 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
             if fms and fms[-1].ok:
                 row["fm_disp"] = [round(float(v), 2) for v in fms[-1].displacement]
                 row["fm_n"] = int(fms[-1].n_figure)
+                if fms[-1].own is not None:
+                    row["fm_own"] = [round(float(v), 2) for v in fms[-1].own]
+            row["last_own"] = None if last_own is None else [round(float(v), 2) for v in last_own]
+            row["pred_own"] = [round(float(v), 2) for v in tracker._filter.velocity]
             if i > 0 and vis and truth.visible[i - 1]:
                 pb = boxes_t[i - 1]
                 row["truth_disp"] = [round(float(v), 2) for v in ((tb[:2] + tb[2:]) / 2 - (pb[:2] + pb[2:]) / 2)]
@@ -154,6 +158,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--stride", type=int, default=4)
     ap.add_argument("--label")
+    ap.add_argument("--stop", type=int, help="last update to run (default: all)")
     a = ap.parse_args(argv)
     setting = dict(SETTINGS[a.setting])
     for kv in a.set:
@@ -175,6 +180,10 @@ def main(argv=None):
     else:
         frames, truth = preset_frames(a.preset, (640, 360), 4.0, a.seed)
         name = f"{a.preset}_s{a.seed}"
+    if a.stop is not None:
+        import itertools
+
+        frames = itertools.islice(frames, a.stop + 1)
     run(setting, frames, truth, a.label or f"{a.setting}_{name}", a.stride)
 
 

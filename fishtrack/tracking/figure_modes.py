@@ -69,9 +69,11 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     those within ``radius`` of it. All False: no mode has the support.
 
     ``last_own`` (continuity, ``TrackerConfig.figure_mode_continuity``): the own motion of
-    the mode chosen on the last figure frame. Where a supported mode lies within
-    ``agree_px`` of it, the nearest such mode is the fish, moving or not: the fish's own
-    motion changes little from one frame to the next, while the rule above, which prefers
+    the mode chosen on the last figure frame. Where supported modes lie within
+    ``moving_px`` of it (a fish's own motion changes by less than "clearly moving" from
+    one frame to the next), the most supported of them is the fish, moving or not (the
+    nearest one instead followed 4–10-point modes off real track 4's fish, whose own
+    mode held 20–70 points, frames 150–195), while the rule above, which prefers
     a moving mode, took a similar fish crossing a slowing target's box (real track 5,
     frames 97–103: the target ~1 px a frame in the near-zero cloud, the crossing fish's
     4–9 corners at 3–5 px a frame). The filter's velocity is no such reference: a lagging
@@ -86,9 +88,9 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
         return out
     if last_own is not None:
         d = np.linalg.norm(modes - np.asarray(last_own, np.float64), axis=1)
-        cont = np.flatnonzero(ok & (d < agree_px))
+        cont = np.flatnonzero(ok & (d < moving_px))
         if len(cont):
-            best = cont[np.lexsort((-support[cont], d[cont]))[0]]
+            best = cont[np.lexsort((d[cont], -support[cont]))[0]]
             return np.linalg.norm(own - modes[best], axis=1) <= radius
     moving = ok & (np.linalg.norm(modes, axis=1) >= moving_px) & (support >= min_share * len(own))
     cand = np.flatnonzero(moving if moving.any() else ok)

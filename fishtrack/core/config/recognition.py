@@ -299,9 +299,9 @@ class TrackerConfig:
     figure_mode_radius_px: float = 0.0
     #: ... "clearly unlike the background": a mode this far from zero, pixels a frame.
     figure_mode_moving_px: float = 3.0
-    #: With ``figure_mode_radius_px``: the mode nearest the own motion chosen on the last
-    #: figure frame (within ``figure_agree_fraction`` of the side) is the fish, moving or
-    #: not; the moving-mode rule only where there is none (the start, after a loss)
+    #: With ``figure_mode_radius_px``: among the modes within ``figure_mode_moving_px`` of
+    #: the own motion chosen on the last figure frame, the most supported is the fish,
+    #: moving or not; the moving-mode rule only where there is none (the start, after a loss)
     #: (:func:`fishtrack.tracking.figure_modes.choose_own_motion_mode`; round 15: the
     #: moving-mode rule took a fish crossing real track 5's slowing target).
     figure_mode_continuity: bool = False
