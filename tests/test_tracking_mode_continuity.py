@@ -104,9 +104,9 @@ def test_mode_choice_by_continuity_exact_membership():
     assert np.array_equal(choose_own_motion_mode(own, [0.8, 0.0], **args), ~is_slow)
     # Several modes near the last motion: the most supported, not the nearest (a few
     # corners near the last motion must not lead the box off the fish).
-    few = np.array([0.2, -0.6]) + rng.normal(0, 0.1, (5, 2))
+    few = np.array([-0.8, -1.3]) + rng.normal(0, 0.1, (5, 2))
     own3 = np.vstack([slow, few])
-    got = choose_own_motion_mode(own3, [0.8, 0.0], last_own=[0.3, -0.5], **args)
+    got = choose_own_motion_mode(own3, [0.8, 0.0], last_own=[-0.5, -1.0], **args)
     assert np.array_equal(got, np.r_[np.ones(14, bool), np.zeros(5, bool)])
     # A last motion far from every mode: the rule above.
     assert np.array_equal(choose_own_motion_mode(own, [0.8, 0.0], last_own=[-9.0, 9.0], **args), ~is_slow)
