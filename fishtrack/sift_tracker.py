@@ -579,6 +579,8 @@ class SiftTracker:
             # figure motion measures no size at all (it fed back the prediction).
             if meas["source"] == "keypoints" or (meas["source"] == "appearance" and tc.appearance_measures_size):
                 f.update_log_width(meas["log_w"], meas["log_var"])
+            elif tc.size_rate_hold and meas["source"] != "blob":
+                f.hold_rate_step()
             if meas["source"] == "blob":
                 # The blob's box is the fish's shape: the box turns with it (its width
                 # and aspect taken, the approach rate left to the keypoint scales).

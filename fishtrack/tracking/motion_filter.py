@@ -133,6 +133,12 @@ class FishMotionFilter:
         if width > 0 and math.isfinite(width):
             self.s = np.array([math.log(float(width)), 0.0])
 
+    def hold_rate_step(self) -> None:
+        """Undo this frame's extrapolation of the log width by its rate (a frame that
+        measures no size keeps the box's width; the rate stays for the next measurement;
+        the camera's zoom, applied in :meth:`predict`, stays)."""
+        self.s[0] -= self.s[1]
+
     def update_aspect(self, aspect: float, rate: float) -> None:
         """Move the box's aspect (h / w) towards a measured one by ``rate`` in log (a
         turning fish's box changes shape; 1: take it)."""

@@ -193,6 +193,14 @@ class TrackerConfig:
     #: measured size (on the real clip it ratcheted up to 3–4× the fish: each pose's
     #: scale against the last refreshed model came out 1.02–1.4 with 3–7 inliers).
     box_size_from_filter: bool = True
+    #: ... and on a frame that measures no size (figure motion; the template where
+    #: ``appearance_measures_size`` is off) the box keeps its width: the size filter's
+    #: rate is not extrapolated through it (round 15: real track 4 with the figure modes,
+    #: a rate of −0.005…−0.024 a frame set by 3–5-inlier poses ran on through 10–15
+    #: figure frames between them, 39 → 13 px in 50 frames, and the tiny box lost the
+    #: fish; round 13 saw track 2's box fall to a tenth of the fish the same way). The
+    #: rate is kept for the next measured frame. False: main's filter.
+    size_rate_hold: bool = False
     #: ... and each pose's size measurement is the median of its inliers' SIFT scale
     #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
     #: scale, which mismatches spread over the search window bias above 1.
