@@ -34,6 +34,9 @@ SETTINGS = {
     "modes": dict(figure_mode_radius_px=1.5),
     "ground0": dict(reject_ground_poses=True, model_ground_min_motion=0.0),
     "modes_cont": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True),
+    "mcg_hold": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
+                     model_ground_min_motion=0.0, size_rate_hold=True),
+    "hold": dict(size_rate_hold=True),
     "modes_cont_ground": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
                               model_ground_min_motion=0.0),
 }
