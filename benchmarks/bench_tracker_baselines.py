@@ -129,6 +129,10 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     "sift_cv_k3_mcg_hold": (lambda: _sift("opencv", keypoint_interval=3, figure_mode_radius_px=1.5,
                                           figure_mode_continuity=True, reject_ground_poses=True,
                                           model_ground_min_motion=0.0, size_rate_hold=True), "rgb"),
+    # ... the same, the continuing mode giving way to a better-supported rule's choice (v2).
+    "sift_cv_k3_mcg2_hold": (lambda: _sift("opencv", keypoint_interval=3, figure_mode_radius_px=1.5,
+                                           figure_mode_continuity=True, reject_ground_poses=True,
+                                           model_ground_min_motion=0.0, size_rate_hold=True), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -141,7 +145,8 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
             "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
-            "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground", "sift_cv_k3_hold", "sift_cv_k3_mcg_hold")
+            "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground", "sift_cv_k3_hold", "sift_cv_k3_mcg_hold",
+            "sift_cv_k3_mcg2_hold")
 
 
 def environment() -> dict[str, Any]:

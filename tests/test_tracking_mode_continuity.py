@@ -108,5 +108,11 @@ def test_mode_choice_by_continuity_exact_membership():
     own3 = np.vstack([slow, few])
     got = choose_own_motion_mode(own3, [0.8, 0.0], last_own=[-0.5, -1.0], **args)
     assert np.array_equal(got, np.r_[np.ones(14, bool), np.zeros(5, bool)])
+    # The continuing mode holds fewer points than the rule's choice: it gives way (a few
+    # corners kept by continuity must not lead the box off the fish).
+    big = np.array([4.5, -2.0]) + rng.normal(0, 0.2, (20, 2))
+    small = np.array([1.2, 0.3]) + rng.normal(0, 0.2, (6, 2))
+    got = choose_own_motion_mode(np.vstack([big, small]), [0.8, 0.0], last_own=[1.0, 0.2], **args)
+    assert np.array_equal(got, np.r_[np.ones(20, bool), np.zeros(6, bool)])
     # A last motion far from every mode: the rule above.
     assert np.array_equal(choose_own_motion_mode(own, [0.8, 0.0], last_own=[-9.0, 9.0], **args), ~is_slow)

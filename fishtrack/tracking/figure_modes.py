@@ -78,7 +78,11 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     frames 97–103: the target ~1 px a frame in the near-zero cloud, the crossing fish's
     4–9 corners at 3–5 px a frame). The filter's velocity is no such reference: a lagging
     measurement drags it towards zero, while the last mode is the fish's own measured
-    motion. None (the first figure frame, after a loss): the rule above.
+    motion. The continuing mode gives way to the rule's choice where that holds more
+    points (a continued mode of 4–12 corners led the box off real track 2's fish, 100 px
+    long, frames 70–95, and off ``seagrass_approach`` seed 0's accelerating fish): it
+    breaks the rule's ties, it does not outvote the fish. None (the first figure frame,
+    after a loss): the rule above.
     """
     own = np.asarray(own, np.float64).reshape(-1, 2)
     out = np.zeros(len(own), bool)
@@ -86,16 +90,17 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     ok = support >= min_points
     if not ok.any():
         return out
-    if last_own is not None:
-        d = np.linalg.norm(modes - np.asarray(last_own, np.float64), axis=1)
-        cont = np.flatnonzero(ok & (d < moving_px))
-        if len(cont):
-            best = cont[np.lexsort((d[cont], -support[cont]))[0]]
-            return np.linalg.norm(own - modes[best], axis=1) <= radius
     moving = ok & (np.linalg.norm(modes, axis=1) >= moving_px) & (support >= min_share * len(own))
     cand = np.flatnonzero(moving if moving.any() else ok)
     dist = np.linalg.norm(modes[cand] - np.asarray(predicted_own, np.float64), axis=1)
     pool = cand[dist < agree_px] if (dist < agree_px).any() else cand
     pd = np.linalg.norm(modes[pool] - np.asarray(predicted_own, np.float64), axis=1)
     best = pool[np.lexsort((pd, -support[pool]))[0]]
+    if last_own is not None:
+        d = np.linalg.norm(modes - np.asarray(last_own, np.float64), axis=1)
+        cont = np.flatnonzero(ok & (d < moving_px))
+        if len(cont):
+            kept = cont[np.lexsort((d[cont], -support[cont]))[0]]
+            if support[kept] >= support[best]:
+                best = kept
     return np.linalg.norm(own - modes[best], axis=1) <= radius
