@@ -199,7 +199,10 @@ class TrackerConfig:
     #: a rate of −0.005…−0.024 a frame set by 3–5-inlier poses ran on through 10–15
     #: figure frames between them, 39 → 13 px in 50 frames, and the tiny box lost the
     #: fish; round 13 saw track 2's box fall to a tenth of the fish the same way). The
-    #: rate is kept for the next measured frame. False: main's filter.
+    #: rate is kept for the next measured frame. Tried alone on the tuning set (round 15):
+    #: track 5 0.39 → 0.46, ``aquarium_pan`` seed 0 0.28 → 0.45, but real track 1 0.81 →
+    #: 0.47, and an approaching fish's box then grows on keypoint frames only
+    #: (``seagrass_approach`` IoU 0.44 → 0.13 in the judged combination): off.
     size_rate_hold: bool = False
     #: ... and each pose's size measurement is the median of its inliers' SIFT scale
     #: ratios (σ in the frame / σ in the model) instead of the least-squares similarity's
@@ -311,7 +314,12 @@ class TrackerConfig:
     #: the own motion chosen on the last figure frame, the most supported is the fish,
     #: moving or not; the moving-mode rule only where there is none (the start, after a loss)
     #: (:func:`fishtrack.tracking.figure_modes.choose_own_motion_mode`; round 15: the
-    #: moving-mode rule took a fish crossing real track 5's slowing target).
+    #: moving-mode rule took a fish crossing real track 5's slowing target); the continuing
+    #: mode gives way where the rule's choice holds more points. Judged with
+    #: ``reject_ground_poses``, ``model_ground_min_motion=0`` and ``size_rate_hold``
+    #: (bench label ``sift_cv_k3_mcg2_hold``, docs/tracking.md "Round 15"): lost said 1.00 on
+    #: the presets' pan and crossing, track 5 0.39 → 0.50, track 1 0.81 → 0.85, but real
+    #: track 4 1.00 → 0.54 and ``handheld_shake`` seed 2 0.26 → 0.09: off.
     figure_mode_continuity: bool = False
     #: A figure measurement's centre refined by the masked template within this fraction
     #: of the box side around it (taken where the template correlates better there than at
