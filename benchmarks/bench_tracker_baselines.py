@@ -125,6 +125,10 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
                                                    model_ground_min_motion=0.0), "rgb"),
     # The size filter's rate held on frames that measure no size (TrackerConfig.size_rate_hold) ...
     "sift_cv_k3_hold": (lambda: _sift("opencv", keypoint_interval=3, size_rate_hold=True), "rgb"),
+    # ... with the poses' ground test whatever the prediction (ground0; round 15: ground0's drop on
+    # real track 4 was its box growing by the extrapolated rate) ...
+    "sift_cv_k3_ground0_hold": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
+                                              model_ground_min_motion=0.0, size_rate_hold=True), "rgb"),
     # ... with the continuous figure modes and the poses' ground test (round 15; the JSON's
     # *_v0 / *_v1 entries are earlier continuity rules' runs of these settings, the code now
     # is v2: the continuing mode gives way to a better-supported rule's choice).
@@ -143,7 +147,8 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
             "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
-            "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground", "sift_cv_k3_hold", "sift_cv_k3_mcg2_hold")
+            "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground", "sift_cv_k3_hold", "sift_cv_k3_mcg2_hold",
+            "sift_cv_k3_ground0_hold")
 
 
 def environment() -> dict[str, Any]:
