@@ -37,6 +37,7 @@ SETTINGS = {
     "mcg_hold": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
                      model_ground_min_motion=0.0, size_rate_hold=True),
     "hold": dict(size_rate_hold=True),
+    "ground0_hold": dict(reject_ground_poses=True, model_ground_min_motion=0.0, size_rate_hold=True),
     "modes_cont_ground": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
                               model_ground_min_motion=0.0),
 }
