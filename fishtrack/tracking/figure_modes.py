@@ -55,7 +55,8 @@ def own_motion_modes(own: np.ndarray, radius: float, iterations: int = 12) -> tu
 
 
 def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_points: int,
-                           moving_px: float, agree_px: float, min_share: float = 0.2) -> np.ndarray:
+                           moving_px: float, agree_px: float, min_share: float = 0.2,
+                           last_own=None) -> np.ndarray:
     """(N,) bool: the figure points that are the fish, by the modes of their own motion.
 
     Modes supported by at least ``min_points`` points compete. Those that move clearly
@@ -66,6 +67,22 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     is) the most supported wins (a blur streak's few dragged corners form a weaker mode
     than the fish's own, and a lagging prediction lies nearer them), and its points are
     those within ``radius`` of it. All False: no mode has the support.
+
+    ``last_own`` (continuity, ``TrackerConfig.figure_mode_continuity``): the own motion of
+    the mode chosen on the last figure frame. Where supported modes lie within
+    ``moving_px`` of it (a fish's own motion changes by less than "clearly moving" from
+    one frame to the next), the most supported of them is the fish, moving or not (the
+    nearest one instead followed 4–10-point modes off real track 4's fish, whose own
+    mode held 20–70 points, frames 150–195), while the rule above, which prefers
+    a moving mode, took a similar fish crossing a slowing target's box (real track 5,
+    frames 97–103: the target ~1 px a frame in the near-zero cloud, the crossing fish's
+    4–9 corners at 3–5 px a frame). The filter's velocity is no such reference: a lagging
+    measurement drags it towards zero, while the last mode is the fish's own measured
+    motion. The continuing mode gives way to the rule's choice where that holds more
+    points (a continued mode of 4–12 corners led the box off real track 2's fish, 100 px
+    long, frames 70–95, and off ``seagrass_approach`` seed 0's accelerating fish): it
+    breaks the rule's ties, it does not outvote the fish. None (the first figure frame,
+    after a loss): the rule above.
     """
     own = np.asarray(own, np.float64).reshape(-1, 2)
     out = np.zeros(len(own), bool)
@@ -79,4 +96,11 @@ def choose_own_motion_mode(own: np.ndarray, predicted_own, radius: float, min_po
     pool = cand[dist < agree_px] if (dist < agree_px).any() else cand
     pd = np.linalg.norm(modes[pool] - np.asarray(predicted_own, np.float64), axis=1)
     best = pool[np.lexsort((pd, -support[pool]))[0]]
+    if last_own is not None:
+        d = np.linalg.norm(modes - np.asarray(last_own, np.float64), axis=1)
+        cont = np.flatnonzero(ok & (d < moving_px))
+        if len(cont):
+            kept = cont[np.lexsort((d[cont], -support[cont]))[0]]
+            if support[kept] >= support[best]:
+                best = kept
     return np.linalg.norm(own - modes[best], axis=1) <= radius
