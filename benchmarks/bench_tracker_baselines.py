@@ -115,6 +115,17 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The poses' figure and ground whatever the prediction (model_ground_min_motion 0; round 13).
     "sift_cv_k3_ground0": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
                                          model_ground_min_motion=0.0), "rgb"),
+    # "Still on the fish" (round 15, fishtrack.tracking.identity): lost after 45 updates
+    # without a keypoint pose whose inliers move unlike the camera ...
+    "sift_cv_k3_lost": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
+                                      pose_budget_moving=True), "rgb"),
+    # ... any verified pose resetting the count (pose_budget_moving off) ...
+    "sift_cv_k3_budget": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45), "rgb"),
+    # ... with a keypoint frame where the figure points move fast (figure_fast_fraction) ...
+    "sift_cv_k3_lost_fast": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
+                                           pose_budget_moving=True, figure_fast_fraction=0.2), "rgb"),
+    # ... and the fast-figure keypoint frames alone.
+    "sift_cv_k3_fast": (lambda: _sift("opencv", keypoint_interval=3, figure_fast_fraction=0.2), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -126,7 +137,8 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_gate_nosize", "sift_cv_k3_ground_poses", "sift_cv_k3_blob", "sift_cv_k3_blob_r12",
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
-            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0")
+            "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
+            "sift_cv_k3_lost", "sift_cv_k3_budget", "sift_cv_k3_lost_fast", "sift_cv_k3_fast")
 
 
 def environment() -> dict[str, Any]:

@@ -34,6 +34,7 @@ from fishtrack.tracking.camera_motion import (apply_homography, camera_carried_k
                                               estimate_camera_motion, knn_ratio_match)
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.fish_model import FishModel, keypoints_in_box, keypoints_in_ellipse, to_numpy
+from fishtrack.tracking.identity import IdentityWatch, figure_is_fast, pose_agrees
 # MAD_TO_SD: a normal sample's median absolute deviation times it is its sd (one home: motion_blob).
 from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_blob, clip_blobs, ellipse_mask,
                                             moving_blobs,
@@ -348,6 +349,8 @@ class SiftTracker:
         self._lost_frames = 0
         self._n = 0
         self._since_keypoints = 0
+        # Updates since a keypoint pose last verified the fish (``pose_budget_frames``).
+        self._identity = IdentityWatch(tc.pose_budget_frames, appearance)
         # Camera motion from ``_prev_kps``'s frame to this one (keypoints are not detected
         # on every frame); None where some step of it is unknown.
         self._kps_homography: np.ndarray | None = np.eye(3)
@@ -453,6 +456,12 @@ class SiftTracker:
 
     def _step(self, frame):
         self._n += 1
+        self._identity.tick()
+        if self._identity.budget and self._identity.since == self._identity.budget + 1:
+            # The budget has just run out: the template back to what it was at the last
+            # verified pose (it may have been refreshed on whatever the figure motion
+            # followed since, and would re-acquire that).
+            self.appearance = self._identity.restore()
         if np.shape(frame) != self._frame_shape:
             raise ValueError(f"SiftTracker.update: frame {self._n} has shape {np.shape(frame)}, the tracker was "
                              f"started on {self._frame_shape} (same size and channel count needed)")
@@ -484,6 +493,7 @@ class SiftTracker:
             ok, box = self._track(gray, stretched, cam, lost_frames=self._lost_frames)
             if ok:
                 self.state = "reacquired"
+                self._identity.verified(self.appearance)  # a pose, or the template at >= reacquire_template_ncc
                 return ok, box
         return self._reacquire(gray, stretched)
 
@@ -535,10 +545,14 @@ class SiftTracker:
         # while the camera's motion is unknown.
         keypoint_frame = (lost_frames > 0 or not cam.ok or self._since_keypoints + 1 >= tc.keypoint_interval)
         meas = None
+        # Past the pose budget only a verified pose keeps the fish: SIFT on every frame.
+        keypoint_frame = keypoint_frame or self._identity.exhausted
         if not keypoint_frame:
             meas = self._measure(gray, None, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo)
             if isinstance(meas, str) or meas["conf"] < tc.lost_confidence:
                 meas, keypoint_frame = None, True
+            elif meas["source"] == "figure" and figure_is_fast(meas["fm"].own_p90, side, tc.figure_fast_fraction):
+                meas, keypoint_frame = None, True  # a fast fish: the figure median lags it
         kps = ground = None
         if keypoint_frame:
             win = self._detector.plan(pred, self._detector.required_side(side, reach))
@@ -553,6 +567,9 @@ class SiftTracker:
             self._since_keypoints += 1
         if isinstance(meas, str):
             return self._lose(meas)
+        verified = meas["source"] == "keypoints" and not meas.get("still", False)
+        if not verified and lost_frames == 0 and self._identity.exhausted:
+            return self._lose_identity()
         self.last = meas["rec"]
         self.source = meas["source"]
         conf = self.confidence = meas["conf"]
@@ -595,7 +612,24 @@ class SiftTracker:
         self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
                       figure=(fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
                       or meas["source"] == "blob")
+        if verified:
+            self._identity.verified(self.appearance)
         return out
+
+    def _pose_agrees(self, gray, box) -> bool:
+        """``pose_min_ncc``: the template *as it was at the last verified pose* correlates
+        well enough at a pose's box (the current template is refreshed by figure-motion
+        frames too, and takes on the rock or another fish with them)."""
+        tc = self.tracker_config
+        if tc.pose_min_ncc <= 0:
+            return True
+        return pose_agrees(self._identity.reference.ncc_at(gray, box), tc.pose_min_ncc)
+
+    def _lose_identity(self):
+        """``pose_budget_frames`` updates without a verified keypoint pose: lost (the
+        template went back to the last verified pose's in :meth:`_step`)."""
+        return self._lose(f"no verified keypoint pose for {self._identity.since - 1} updates "
+                          f"(pose_budget_frames {self._identity.budget})")
 
     def _measure(self, gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo, ground=None):
         """This frame's measurement of the fish: a dict (centre, box, log width and its
@@ -637,9 +671,17 @@ class SiftTracker:
                 log_w, log_var = self._size_from_keypoint_scales(model, kps, rec, log_w, log_var)
             box = _box_at(rec.centre, np.exp(log_w) * np.array([1.0, f.aspect]))
             ncc = self.appearance.ncc_at(gray, box)
-            return dict(centre=rec.centre, box=box, log_w=log_w, log_var=log_var, ncc=ncc, rec=rec, fm=None,
-                        conf=max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc)),
-                        meas_sd=tc.position_noise_fraction * side, source="keypoints")
+            if self._pose_agrees(gray, box):
+                # ``pose_budget_moving``: a pose whose inliers the camera alone carries (the
+                # rock, or a fish holding still) is taken but verifies nothing.
+                still = tc.pose_budget_moving and is_ground_pose(
+                    rec, model, self._model_homography if rec.source == "model" else self._anchor_homography,
+                    kps, pred, 0.0, tc.model_ground_px)
+                return dict(centre=rec.centre, box=box, log_w=log_w, log_var=log_var, ncc=ncc, rec=rec, fm=None,
+                            conf=max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc)),
+                            meas_sd=tc.position_noise_fraction * side, source="keypoints", still=still)
+            # A pose the verified template disagrees with (the rock of the first box): not
+            # the fish; the figure motion and the template measure this frame.
         if "fm" not in memo:
             fm = None
             if lost_frames == 0 and cam.ok:
@@ -859,6 +901,10 @@ class SiftTracker:
         rec, model = best
         size = np.array(model.box[2:]) * rec.scale
         ncc = self.appearance.ncc_at(gray, _box_at(rec.centre, size))
+        if not self._pose_agrees(gray, _box_at(rec.centre, size)):
+            self.confidence *= tc.coast_decay
+            self.reason = f"keypoints verified but the verified template disagrees (pose_min_ncc {tc.pose_min_ncc})"
+            return False, None
         if ncc < tc.reacquire_min_ncc:
             self.confidence *= tc.coast_decay
             self.reason = f"keypoints verified but correlation {ncc:.2f} < {tc.reacquire_min_ncc}"
@@ -868,6 +914,7 @@ class SiftTracker:
         self.confidence = max(self._kp_confidence(rec.n_inliers), self._app_confidence(ncc))
         self.model = model
         self._model_homography = self._anchor_homography if model is self.initial_model else None
+        self._identity.verified(self.appearance)
         return self._found(_box_at(rec.centre, size), "reacquired")
 
     def _reacquire_by_template(self, gray):
@@ -889,6 +936,9 @@ class SiftTracker:
         self.source = "appearance"
         self._filter.reset(app.centre, size, velocity_sd=tc.initial_velocity_fraction * float(max(size)))
         self.confidence = self._app_confidence(app.ncc)
+        # Re-acquired by the template (as it was at the last verified pose, once the budget
+        # ran out) where it stands out from everything else: a new budget.
+        self._identity.verified(self.appearance)
         return self._found(_box_at(app.centre, size), "reacquired")
 
     @property

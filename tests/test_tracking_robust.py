@@ -227,17 +227,21 @@ def test_colour_order_and_gray(scene):
     assert t.update(g1[..., None])[0]
 
 
-@pytest.mark.parametrize("interval", [
-    1,
-    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
-        "the default keypoint_interval=3 measures frame 2 by figure motion alone and lags the "
-        "30 px/frame fish: box centre 173.5 < its left edge 180 (2026-12-20)"))),
+@pytest.mark.parametrize("interval, fast", [
+    (1, math.inf),
+    pytest.param(3, math.inf, marks=pytest.mark.xfail(strict=True, reason=(
+        "keypoint_interval=3 without figure_fast_fraction measures frame 2 by figure motion alone and "
+        "lags the 30 px/frame fish: box centre 173.5 < its left edge 180 (2026-12-20)"))),
+    # A fast figure motion (more than a fifth of the box side a frame) makes the frame a
+    # keypoint frame (round 15).
+    (3, 0.2),
 ])
-def test_lost_when_the_fish_leaves_and_reacquired(scene, interval):
+def test_lost_when_the_fish_leaves_and_reacquired(scene, interval, fast):
     """The fish leaves the frame (camera pans away, 30 px/frame): lost at once, box None; it
     comes back: reacquired by the whole-frame search with the last good model."""
     frame, box = scene
-    t = SiftTracker("jax", detector="opencv", tracker_config=TrackerConfig(keypoint_interval=interval))
+    t = SiftTracker("jax", detector="opencv",
+                    tracker_config=TrackerConfig(keypoint_interval=interval, figure_fast_fraction=fast))
     t.init(frame, box)
     bg = _texture(320, 240, seed=3)
     x, y = 120, 100

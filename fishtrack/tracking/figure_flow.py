@@ -33,6 +33,9 @@ class FigureMotion(NamedTuple):
         displacement: (2,) median displacement of the agreeing figure points, pixels.
         centroid: (2,) their centroid in the new frame, pixels.
         n_figure: points moving unlike the camera; n_points: points tracked.
+        own_p90: 90th percentile of the figure points' own motion (all of them, not only
+            the agreeing cluster), pixels: a fast fish's points move this much while the
+            agreeing cluster's median may lag (``TrackerConfig.figure_fast_fraction``).
     """
 
     ok: bool
@@ -40,6 +43,7 @@ class FigureMotion(NamedTuple):
     centroid: np.ndarray
     n_figure: int
     n_points: int
+    own_p90: float = 0.0
 
 
 def _u8(g: np.ndarray) -> np.ndarray:
@@ -129,4 +133,5 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
     if near.sum() < cfg.figure_min_points:
         return none._replace(n_figure=int(figure.sum()), n_points=len(src))
     d = (dst - src)[figure][near]
-    return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src))
+    return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src),
+                        float(np.percentile(np.linalg.norm(fo, axis=1), 90)))

@@ -395,6 +395,33 @@ class TrackerConfig:
     #: ... and by at least this more than the best correlation one box away from it
     #: (another similar fish must not take the track).
     reacquire_template_margin: float = 0.1
+    #: "Still on the fish" (issue 11, round 15; ``fishtrack.tracking.identity``). A keypoint
+    #: pose is taken as the fish only where the template correlates at least this at the
+    #: pose's box (0: off, any verified pose is taken). On the tuning runs (real track 5,
+    #: the presets' seed 0) poses on the rock the first box held (the camera carries their
+    #: inliers) correlated 0.11–0.35 (10th–90th percentile), poses on the fish 0.42–0.90:
+    #: 0.4 refused 178 of 188 off-fish poses and 1 of 25 on-fish ones. Judged on real
+    #: tracks 1–5 and seeds 1–2: docs/tracking.md, "Round 15".
+    pose_min_ncc: float = 0.0
+    #: ... and the fish is lost once this many updates have passed without a keypoint pose
+    #: that passed that test (or the init / a keypoint re-acquisition): figure motion and
+    #: the template alone follow whatever moves, and a similar fish crossing takes them
+    #: along (real track 5: from frame ~121 another fish, followed by figure motion for the
+    #: 136 out-of-view frames at confidence 1). Then the template goes back to what it was
+    #: at the last verified pose and only a verified pose re-acquires. 0: off.
+    pose_budget_frames: int = 0
+    #: ... and a pose verifies only where fewer than half of its inliers stayed within
+    #: ``model_ground_px`` of where the camera alone carries their model keypoints (the
+    #: rock the first box held takes the poses on the presets: 181 of 188 off-fish poses
+    #: on the tuning runs were such; but so were 19 of 25 on-fish ones, mostly the slow
+    #: ``seagrass_approach`` fish's). Such poses are still measurements.
+    pose_budget_moving: bool = False
+    #: Between keypoint frames (``keypoint_interval``), a figure-motion measurement whose
+    #: figure points' own motion (90th percentile, against the camera) exceeds this
+    #: fraction of the box side makes the frame a keypoint frame: the agreeing points'
+    #: median lags a fast fish (a 30 px/frame fish of 80 px: the box left it on the 2nd
+    #: frame). inf: off.
+    figure_fast_fraction: float = float("inf")
 
     # ---- fixed shapes (speed only: no setting here changes a result)
     #: The recognition step's frame keypoints are padded (``valid`` False) up to the
@@ -695,6 +722,9 @@ class TrackerConfig:
             raise ValueError("need -1 < appearance_min_ncc < appearance_full_ncc <= 1")
         if not 0.0 < self.lost_confidence < 1.0 or not 0.0 <= self.coast_decay < 1.0:
             raise ValueError("lost_confidence must be in (0, 1) and coast_decay in [0, 1)")
+        if not 0.0 <= self.pose_min_ncc < 1.0 or self.pose_budget_frames < 0 or not self.figure_fast_fraction > 0:
+            raise ValueError(f"need 0 <= pose_min_ncc < 1, pose_budget_frames >= 0 and figure_fast_fraction > 0, got "
+                             f"{self.pose_min_ncc}, {self.pose_budget_frames}, {self.figure_fast_fraction}")
         if self.keypoint_interval < 1:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
