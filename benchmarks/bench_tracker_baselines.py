@@ -119,6 +119,9 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # without a keypoint pose whose inliers move unlike the camera ...
     "sift_cv_k3_lost": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
                                       pose_budget_moving=True), "rgb"),
+    # ... and the verified template agreeing at >= 0.8 also resetting it ...
+    "sift_cv_k3_lost_tmpl": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
+                                           pose_budget_moving=True, pose_budget_template_ncc=0.8), "rgb"),
     # ... any verified pose resetting the count (pose_budget_moving off) ...
     "sift_cv_k3_budget": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45), "rgb"),
     # ... with a keypoint frame where the figure points move fast (figure_fast_fraction) ...
@@ -138,7 +141,7 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
             "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
-            "sift_cv_k3_lost", "sift_cv_k3_budget", "sift_cv_k3_lost_fast", "sift_cv_k3_fast")
+            "sift_cv_k3_lost", "sift_cv_k3_lost_tmpl", "sift_cv_k3_budget", "sift_cv_k3_lost_fast", "sift_cv_k3_fast")
 
 
 def environment() -> dict[str, Any]:

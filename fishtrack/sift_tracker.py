@@ -568,6 +568,10 @@ class SiftTracker:
         if isinstance(meas, str):
             return self._lose(meas)
         verified = meas["source"] == "keypoints" and not meas.get("still", False)
+        if not verified and tc.pose_budget_template_ncc <= 1.0 and self._identity.budget:
+            # The template as it was at the last verified state agrees at this box: a small
+            # fish gives too few keypoints to verify often, its template holds (option).
+            verified = self._identity.reference.ncc_at(gray, meas["box"]) >= tc.pose_budget_template_ncc
         if not verified and lost_frames == 0 and self._identity.exhausted:
             return self._lose_identity()
         self.last = meas["rec"]
@@ -628,7 +632,7 @@ class SiftTracker:
     def _lose_identity(self):
         """``pose_budget_frames`` updates without a verified keypoint pose: lost (the
         template went back to the last verified pose's in :meth:`_step`)."""
-        return self._lose(f"no verified keypoint pose for {self._identity.since - 1} updates "
+        return self._lose(f"no verified keypoint pose in {self._identity.since} updates "
                           f"(pose_budget_frames {self._identity.budget})")
 
     def _measure(self, gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo, ground=None):

@@ -1,13 +1,14 @@
 """Is the tracker still on the fish? (issue 11, round 15: ``fishtrack.tracking.identity``).
 
-Exact truth: a textured fish swims right over a still textured background and, at a known
-frame, is replaced by a *different* fish (another texture, the same outline) that swims on
-along the same path — the target has gone, something else moves where it was. Figure
-motion and the refreshed template follow the newcomer (the real track 5 failure: a similar
-fish took the track and the tracker said "tracking" through 136 out-of-view frames);
-only the keypoint model knows it is not the target. With ``pose_budget_frames`` the tracker
-must say lost exactly ``budget + 1`` updates after the last update a keypoint pose verified
-the fish, and not before; without it (main's behaviour) it stays "tracking".
+Exact truth: a textured fish swims right (3 px a frame) over a still textured background and,
+from a known frame, its texture fades over 6 frames into a *different* one (the same outline,
+the same path): the target has gone, something else moves where it was. The figure motion's
+corners follow the gradual change and the template is refreshed on it, so both follow the
+newcomer (the real track 5 failure: another fish took the track and the tracker said
+"tracking" through 136 out-of-view frames); the keypoint model, kept as the target's, no
+longer verifies. With ``pose_budget_frames`` the tracker must say lost exactly ``budget + 1``
+updates after the last update a keypoint pose verified the fish, and give the same boxes as
+without it before that; without it (main's behaviour) it says "tracking" to the end.
 """
 
 from __future__ import annotations
@@ -19,13 +20,13 @@ import numpy as np
 import pytest
 import skimage.data
 
-from fishtrack.core.config import TrackerConfig
+from fishtrack.core.config import RecognitionConfig, TrackerConfig
 from fishtrack.sift_tracker import SiftTracker
 from fishtrack.tracking.identity import IdentityWatch, figure_is_fast, pose_agrees
 
 W, H, SIDE = 320, 240, 80
 SWAP = 8        # the target fades into the stranger from this frame on ...
-FADE = 3        # ... over this many frames (figure motion's corners follow a gradual change)
+FADE = 6        # ... over this many frames (figure motion's corners follow a gradual change)
 BUDGET = 5
 STEP = 3        # px a frame to the right
 
@@ -64,7 +65,11 @@ def swap_scene():
 
 
 def _run(frames, box, **cfg):
-    t = SiftTracker("jax", detector="opencv", tracker_config=TrackerConfig(keypoint_interval=3, **cfg))
+    # The keypoint model kept as the target's (never refreshed: a refreshed model would take
+    # on the stranger's keypoints as the texture fades, as a real one takes on whatever the
+    # box holds); the template is refreshed as always.
+    t = SiftTracker("jax", detector="opencv", config=RecognitionConfig(refresh_min_inliers=10 ** 6),
+                    tracker_config=TrackerConfig(keypoint_interval=3, **cfg))
     t.init(frames[0], box)
     out = []
     for f in frames[1:]:
@@ -78,11 +83,12 @@ def test_lost_a_budget_after_the_last_verified_pose(swap_scene):
     main = _run(frames, box)
     # Main's tracker follows the stranger by figure motion and template, "tracking" to the end.
     assert all(ok for ok, *_ in main[SWAP:]), [(s, src) for _, _, s, src, _ in main]
-    assert all(src != "keypoints" for _, _, _, src, _ in main[SWAP - 1:]), [src for *_, src, _ in main]
+    assert all(src != "keypoints" for _, _, _, src, _ in main[SWAP + FADE - 1:]), [src for *_, src, _ in main]
     steps = _run(frames, box, pose_budget_frames=BUDGET)
     # Until the budget runs out the two runs are the same (the budget changes nothing else).
     verified = [i for i, (ok, _, state, src, _) in enumerate(steps, 1) if ok and src == "keypoints"]
-    assert verified and verified[-1] < SWAP, verified  # the target verified before the swap, the stranger never
+    # The target verified until its texture had faded half-way, the stranger never.
+    assert verified and SWAP <= verified[-1] < SWAP + FADE, verified
     lose_at = verified[-1] + BUDGET + 1  # the update that exceeds the budget
     assert lose_at < len(steps)
     for i, (ok, b, state, src, reason) in enumerate(steps, 1):
@@ -90,7 +96,7 @@ def test_lost_a_budget_after_the_last_verified_pose(swap_scene):
             assert ok and state != "lost" and (ok, b) == main[i - 1][:2], (i, state, reason)
         else:
             assert not ok and b is None and state == "lost", (i, state, src, reason)
-    assert f"no verified keypoint pose for {BUDGET + 1} updates" in steps[lose_at - 1][4], steps[lose_at - 1]
+    assert f"no verified keypoint pose in {BUDGET + 1} updates (pose_budget_frames {BUDGET})" in steps[lose_at - 1][4]
 
 
 def test_identity_watch_counts_and_restores():
@@ -130,6 +136,7 @@ def test_pose_and_figure_tests():
     (dict(pose_budget_frames=-1), "pose_budget_frames >= 0"),
     (dict(pose_min_ncc=1.0), "0 <= pose_min_ncc < 1"),
     (dict(figure_fast_fraction=0.0), "figure_fast_fraction > 0"),
+    (dict(pose_budget_template_ncc=0.0), "pose_budget_template_ncc > 0"),
 ])
 def test_settings_checked(bad, message):
     with pytest.raises(ValueError, match=message):

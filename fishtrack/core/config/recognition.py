@@ -416,6 +416,10 @@ class TrackerConfig:
     #: on the tuning runs were such; but so were 19 of 25 on-fish ones, mostly the slow
     #: ``seagrass_approach`` fish's). Such poses are still measurements.
     pose_budget_moving: bool = False
+    #: ... and a frame also verifies where the template as it was at the last verified
+    #: state correlates at least this at the measured box (> 1: never; a small fish gives
+    #: too few keypoints to verify often).
+    pose_budget_template_ncc: float = 2.0
     #: Between keypoint frames (``keypoint_interval``), a figure-motion measurement whose
     #: figure points' own motion (90th percentile, against the camera) exceeds this
     #: fraction of the box side makes the frame a keypoint frame: the agreeing points'
@@ -722,9 +726,11 @@ class TrackerConfig:
             raise ValueError("need -1 < appearance_min_ncc < appearance_full_ncc <= 1")
         if not 0.0 < self.lost_confidence < 1.0 or not 0.0 <= self.coast_decay < 1.0:
             raise ValueError("lost_confidence must be in (0, 1) and coast_decay in [0, 1)")
-        if not 0.0 <= self.pose_min_ncc < 1.0 or self.pose_budget_frames < 0 or not self.figure_fast_fraction > 0:
-            raise ValueError(f"need 0 <= pose_min_ncc < 1, pose_budget_frames >= 0 and figure_fast_fraction > 0, got "
-                             f"{self.pose_min_ncc}, {self.pose_budget_frames}, {self.figure_fast_fraction}")
+        if (not 0.0 <= self.pose_min_ncc < 1.0 or self.pose_budget_frames < 0 or not self.figure_fast_fraction > 0
+                or not self.pose_budget_template_ncc > 0):
+            raise ValueError(f"need 0 <= pose_min_ncc < 1, pose_budget_frames >= 0, figure_fast_fraction > 0 and "
+                             f"pose_budget_template_ncc > 0, got {self.pose_min_ncc}, {self.pose_budget_frames}, "
+                             f"{self.figure_fast_fraction}, {self.pose_budget_template_ncc}")
         if self.keypoint_interval < 1:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
