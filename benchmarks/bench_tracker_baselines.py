@@ -115,20 +115,23 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # The poses' figure and ground whatever the prediction (model_ground_min_motion 0; round 13).
     "sift_cv_k3_ground0": (lambda: _sift("opencv", keypoint_interval=3, reject_ground_poses=True,
                                          model_ground_min_motion=0.0), "rgb"),
-    # "Still on the fish" (round 15, fishtrack.tracking.identity): lost after 45 updates
-    # without a keypoint pose whose inliers move unlike the camera ...
+    # "Still on the fish" (round 15, fishtrack.tracking.identity): main's tracker, without it
+    # (pose_budget_frames 0; the sift_cv_k3 entries of the JSON are older, before round 13) ...
+    "sift_cv_k3_main_abda4aa": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=0), "rgb"),
+    # ... lost after 45 updates without a keypoint pose whose inliers move unlike the camera ...
     "sift_cv_k3_lost": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
-                                      pose_budget_moving=True), "rgb"),
-    # ... and the verified template agreeing at >= 0.8 also resetting it ...
+                                      pose_budget_moving=True, pose_budget_template_ncc=2.0), "rgb"),
+    # ... and the verified template agreeing at >= 0.8 also resetting it (the default since
+    # round 15: sift_cv_k3 gives the same) ...
     "sift_cv_k3_lost_tmpl": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
                                            pose_budget_moving=True, pose_budget_template_ncc=0.8), "rgb"),
-    # ... any verified pose resetting the count (pose_budget_moving off) ...
-    "sift_cv_k3_budget": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45), "rgb"),
-    # ... with a keypoint frame where the figure points move fast (figure_fast_fraction) ...
-    "sift_cv_k3_lost_fast": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
-                                           pose_budget_moving=True, figure_fast_fraction=0.2), "rgb"),
-    # ... and the fast-figure keypoint frames alone.
-    "sift_cv_k3_fast": (lambda: _sift("opencv", keypoint_interval=3, figure_fast_fraction=0.2), "rgb"),
+    # ... any verified pose resetting the count, the template never ...
+    "sift_cv_k3_budget": (lambda: _sift("opencv", keypoint_interval=3, pose_budget_frames=45,
+                                        pose_budget_moving=False, pose_budget_template_ncc=2.0), "rgb"),
+    # A keypoint frame where the figure points move fast (figure_fast_fraction; round 15),
+    # on main's tracker (no pose budget).
+    "sift_cv_k3_fast": (lambda: _sift("opencv", keypoint_interval=3, figure_fast_fraction=0.2,
+                                      pose_budget_frames=0), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -141,7 +144,8 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_extent", "sift_cv_k3_extent_exact", "sift_cv_k3_noextent",
             "sift_cv_k3_extent_nofollow",
             "sift_cv_k3_modes", "sift_cv_k3_modes_ground", "sift_cv_k3_ground0",
-            "sift_cv_k3_lost", "sift_cv_k3_lost_tmpl", "sift_cv_k3_budget", "sift_cv_k3_lost_fast", "sift_cv_k3_fast")
+            "sift_cv_k3_main_abda4aa", "sift_cv_k3_lost", "sift_cv_k3_lost_tmpl", "sift_cv_k3_budget",
+            "sift_cv_k3_fast")
 
 
 def environment() -> dict[str, Any]:

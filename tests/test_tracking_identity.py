@@ -68,6 +68,7 @@ def _run(frames, box, **cfg):
     # The keypoint model kept as the target's (never refreshed: a refreshed model would take
     # on the stranger's keypoints as the texture fades, as a real one takes on whatever the
     # box holds); the template is refreshed as always.
+    cfg = {"pose_budget_frames": 0, "pose_budget_moving": False, "pose_budget_template_ncc": 2.0, **cfg}
     t = SiftTracker("jax", detector="opencv", config=RecognitionConfig(refresh_min_inliers=10 ** 6),
                     tracker_config=TrackerConfig(keypoint_interval=3, **cfg))
     t.init(frames[0], box)

@@ -359,8 +359,9 @@ REAL_CLIP_MISSES: dict[int, str] = {
     1: "centre inside 0.81 < 0.9 (benchmark, 2026-12-21, round 14's window cap from 128-px boxes; 0.66 before): "
        "not looked at frame by frame since; before it, from frame ~230 the box sat on the trunk behind "
        "the fish (parallax: the trunk moves unlike the background homography)",
-    5: "centre inside 0.39, equal to MIL's 0.39 (31 of 80 frames each), not above it, and lost 0.14 < 0.9 over "
-       "the 136 out-of-view frames (benchmark, 2026-12-20): it loses the slim fish 32 frames after it emerges",
+    5: "centre inside 0.39, equal to MIL's 0.39 (31 of 80 frames each), not above it (benchmark, 2026-12-20; "
+       "lost said 0.95 over the 136 out-of-view frames since round 15's pose budget, 0.14 before, 2026-12-21): "
+       "from frame ~121 another fish crossing takes the figure motion",
 }
 
 

@@ -408,18 +408,24 @@ class TrackerConfig:
     #: the template alone follow whatever moves, and a similar fish crossing takes them
     #: along (real track 5: from frame ~121 another fish, followed by figure motion for the
     #: 136 out-of-view frames at confidence 1). Then the template goes back to what it was
-    #: at the last verified pose and only a verified pose re-acquires. 0: off.
-    pose_budget_frames: int = 0
+    #: at the last verified state for the re-acquisition. 45 (1.5 s at 30 Hz) by default
+    #: since round 15, with ``pose_budget_moving`` and ``pose_budget_template_ncc`` 0.8:
+    #: judged on real tracks 1–5 and the presets' seeds 1–2 (docs/tracking.md, "Round 15"),
+    #: lost said 0.14 → 0.95 on track 5, 0.50 → 1.00, 0.24 → 1.00, 0.00 → 0.43 on three
+    #: presets, no centre-inside figure lower by more than 0.016. 0: off (main's tracker).
+    pose_budget_frames: int = 45
     #: ... and a pose verifies only where fewer than half of its inliers stayed within
     #: ``model_ground_px`` of where the camera alone carries their model keypoints (the
     #: rock the first box held takes the poses on the presets: 181 of 188 off-fish poses
     #: on the tuning runs were such; but so were 19 of 25 on-fish ones, mostly the slow
     #: ``seagrass_approach`` fish's). Such poses are still measurements.
-    pose_budget_moving: bool = False
+    pose_budget_moving: bool = True
     #: ... and a frame also verifies where the template as it was at the last verified
-    #: state correlates at least this at the measured box (> 1: never; a small fish gives
-    #: too few keypoints to verify often).
-    pose_budget_template_ncc: float = 2.0
+    #: state correlates at least this at the measured box (> 1: never). Without it real
+    #: track 2's 19-px fish, whose few keypoints rarely verify, was lost after 45 updates
+    #: and its centre-inside fell 0.98 → 0.70 (the rule was added after that was seen, so
+    #: track 2's 0.96 with it is a second look). 0.8 = ``reacquire_template_ncc``.
+    pose_budget_template_ncc: float = 0.8
     #: Between keypoint frames (``keypoint_interval``), a figure-motion measurement whose
     #: figure points' own motion (90th percentile, against the camera) exceeds this
     #: fraction of the box side makes the frame a keypoint frame: the agreeing points'
