@@ -212,7 +212,10 @@ class SiftTracker:
        place's background, not the fish, and is not taken (:func:`is_ground_pose`);
     6. **lost is a state**: a confidence in [0, 1] from the inliers and the correlation,
        decaying while there is no measurement; below ``TrackerConfig.lost_confidence``, or
-       with the predicted centre outside the frame, the fish is lost: ``update`` returns
+       with the predicted centre outside the frame, or after ``pose_budget_frames``
+       updates without a keypoint pose that moves unlike the camera (or the template as it
+       was then agreeing: figure motion and the template alone follow whatever moves, a
+       crossing fish included; :mod:`fishtrack.tracking.identity`), the fish is lost: ``update`` returns
        ``(False, None)`` and the whole frame is searched (tiles with a per-region budget)
        with the last good keypoint model until it verifies, with the appearance agreeing,
        ("reacquired").
