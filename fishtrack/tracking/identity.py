@@ -16,12 +16,16 @@ it was last shown. Seen frame by frame on the tuning runs (real track 5, the pre
   larger of the inliers' and the template's, came from the inliers alone: the template at
   those poses correlated 0.11–0.35 (10th–90th percentile), against 0.42–0.90 on the fish.
 
-So (``TrackerConfig.pose_min_ncc``) a pose counts as the fish only where the template
-agrees (:func:`pose_agrees`), and (``pose_budget_frames``) :class:`IdentityWatch` counts the
-updates since the last such pose: past the budget the fish is lost, the template is put
-back to what it was at that pose (:meth:`IdentityWatch.restore`), and only a verified pose
-brings the fish back. :func:`figure_is_fast` makes a frame between keypoint frames a
-keypoint frame where the figure motion is fast (its median lags a fast fish).
+So :class:`IdentityWatch` counts the updates since the fish was last *verified*
+(``pose_budget_frames``, 45 by default): by a keypoint pose whose inliers move unlike the
+camera (``pose_budget_moving``; the rock's poses stay measurements but verify nothing), by
+the template as it was then agreeing at the measured box (``pose_budget_template_ncc``, 0.8:
+a small fish's few keypoints rarely verify), or by a re-acquisition. Past the budget the
+fish is lost and the template is put back to what it was at the last verified state
+(:meth:`IdentityWatch.restore`) for the re-acquisition. Options, off: a pose taken only
+where that template agrees (``pose_min_ncc``, :func:`pose_agrees`), and a frame between
+keypoint frames made a keypoint frame where the figure points move fast
+(``figure_fast_fraction``, :func:`figure_is_fast`: their median lags a fast fish).
 """
 
 from __future__ import annotations

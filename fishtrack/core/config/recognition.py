@@ -400,8 +400,10 @@ class TrackerConfig:
     #: pose's box (0: off, any verified pose is taken). On the tuning runs (real track 5,
     #: the presets' seed 0) poses on the rock the first box held (the camera carries their
     #: inliers) correlated 0.11–0.35 (10th–90th percentile), poses on the fish 0.42–0.90:
-    #: 0.4 refused 178 of 188 off-fish poses and 1 of 25 on-fish ones. Judged on real
-    #: tracks 1–5 and seeds 1–2: docs/tracking.md, "Round 15".
+    #: 0.4 refused 178 of 188 off-fish poses and 1 of 25 on-fish ones — but against the
+    #: template as it was at the last verified state, which on ``aquarium_pan`` seed 0 was
+    #: the first box's, mostly rock, the rock's poses agreed (lost said 0.44 → 0.00) and
+    #: ``seagrass_approach`` seed 0 fell 1.00 → 0.85: not judged (docs/tracking.md, "Round 15").
     pose_min_ncc: float = 0.0
     #: ... and the fish is lost once this many updates have passed without a keypoint pose
     #: that passed that test (or the init / a keypoint re-acquisition): figure motion and
