@@ -227,17 +227,21 @@ def test_colour_order_and_gray(scene):
     assert t.update(g1[..., None])[0]
 
 
-@pytest.mark.parametrize("interval", [
-    1,
-    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
-        "the default keypoint_interval=3 measures frame 2 by figure motion alone and lags the "
-        "30 px/frame fish: box centre 173.5 < its left edge 180 (2026-12-20)"))),
+@pytest.mark.parametrize("interval, fast", [
+    (1, math.inf),
+    pytest.param(3, math.inf, marks=pytest.mark.xfail(strict=True, reason=(
+        "keypoint_interval=3 without figure_fast_fraction measures frame 2 by figure motion alone and "
+        "lags the 30 px/frame fish: box centre 173.5 < its left edge 180 (2026-12-20)"))),
+    # A fast figure motion (more than a fifth of the box side a frame) makes the frame a
+    # keypoint frame (round 15).
+    (3, 0.2),
 ])
-def test_lost_when_the_fish_leaves_and_reacquired(scene, interval):
+def test_lost_when_the_fish_leaves_and_reacquired(scene, interval, fast):
     """The fish leaves the frame (camera pans away, 30 px/frame): lost at once, box None; it
     comes back: reacquired by the whole-frame search with the last good model."""
     frame, box = scene
-    t = SiftTracker("jax", detector="opencv", tracker_config=TrackerConfig(keypoint_interval=interval))
+    t = SiftTracker("jax", detector="opencv",
+                    tracker_config=TrackerConfig(keypoint_interval=interval, figure_fast_fraction=fast))
     t.init(frame, box)
     bg = _texture(320, 240, seed=3)
     x, y = 120, 100
@@ -355,8 +359,9 @@ REAL_CLIP_MISSES: dict[int, str] = {
     1: "centre inside 0.81 < 0.9 (benchmark, 2026-12-21, round 14's window cap from 128-px boxes; 0.66 before): "
        "not looked at frame by frame since; before it, from frame ~230 the box sat on the trunk behind "
        "the fish (parallax: the trunk moves unlike the background homography)",
-    5: "centre inside 0.39, equal to MIL's 0.39 (31 of 80 frames each), not above it, and lost 0.14 < 0.9 over "
-       "the 136 out-of-view frames (benchmark, 2026-12-20): it loses the slim fish 32 frames after it emerges",
+    5: "centre inside 0.39, equal to MIL's 0.39 (31 of 80 frames each), not above it (benchmark, 2026-12-20; "
+       "lost said 0.95 over the 136 out-of-view frames since round 15's pose budget, 0.14 before, 2026-12-21): "
+       "from frame ~121 another fish crossing takes the figure motion",
 }
 
 

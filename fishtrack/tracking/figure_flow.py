@@ -35,6 +35,9 @@ class FigureMotion(NamedTuple):
         n_figure: points moving unlike the camera; n_points: points tracked.
         own: (2,) the agreeing points' median own motion (relative to the camera's), or
             None where not measured.
+        own_p90: 90th percentile of the figure points' own motion (all of them, not only
+            the agreeing cluster), pixels: a fast fish's points move this much while the
+            agreeing cluster's median may lag (``TrackerConfig.figure_fast_fraction``).
     """
 
     ok: bool
@@ -43,6 +46,7 @@ class FigureMotion(NamedTuple):
     n_figure: int
     n_points: int
     own: np.ndarray | None = None
+    own_p90: float = 0.0
 
 
 def _u8(g: np.ndarray) -> np.ndarray:
@@ -137,4 +141,5 @@ def figure_motion(prev: np.ndarray, cur: np.ndarray, box, homography: np.ndarray
         return none._replace(n_figure=int(figure.sum()), n_points=len(src))
     d = (dst - src)[figure][near]
     return FigureMotion(True, np.median(d, axis=0), dst[figure][near].mean(axis=0), int(near.sum()), len(src),
-                        np.median(fo[near], axis=0))
+                        np.median(fo[near], axis=0),
+                        float(np.percentile(np.linalg.norm(fo, axis=1), 90)))
