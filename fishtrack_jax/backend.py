@@ -83,13 +83,29 @@ def _split_over_devices(fn, config, x, device, dtype=None):
 
 @functools.lru_cache(maxsize=32)
 def _split_program(fn, config, devices):
+    """``fn(x, config)`` as one ``shard_map`` program over *devices*, called as ``prog(x)``.
+
+    Kept in the compiled-program cache (:mod:`fishtrack_jax.executables`) under the op's name,
+    the config's ``repr`` and the devices' ids, so a warm process loads the binary instead of
+    tracing and lowering the whole feature path inside ``shard_map`` again (≈ 0.5–0.8 s a
+    process); with the cache off it is the plain jitted program (the same binary)."""
     from jax.sharding import Mesh, PartitionSpec
 
+    from . import executables
     from .sharding import FRAME_AXIS
 
     spec = PartitionSpec(FRAME_AXIS)
-    return jax.jit(jax.shard_map(lambda x: fn(x, config), mesh=Mesh(np.asarray(devices), (FRAME_AXIS,)),
-                                 in_specs=spec, out_specs=spec, check_vma=False))
+    mesh = Mesh(np.asarray(devices), (FRAME_AXIS,))
+
+    def split(x, config, device_ids):  # device_ids: only a key (the mesh is the closure's)
+        return jax.shard_map(lambda y: fn(y, config), mesh=mesh, in_specs=spec,
+                             out_specs=spec, check_vma=False)(x)
+
+    prog = executables.persistent(jax.jit(split, static_argnames=("config", "device_ids")),
+                                  f"split_{getattr(fn, '__name__', 'op')}",
+                                  ("config", "device_ids"))
+    ids = tuple(int(d.id) for d in devices)
+    return lambda x: prog(x, config, ids)
 
 
 def _host(tree):

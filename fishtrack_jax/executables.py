@@ -153,15 +153,23 @@ def _leaf_key(x: Any) -> tuple:
     return (tuple(aval.shape), str(aval.dtype), bool(getattr(aval, "weak_type", False)), sharding)
 
 
-def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = ()) -> Callable:
+def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] | None = None) -> Callable:
     """``jitted`` (a ``jax.jit`` function) whose compiled programs are kept on disk.
 
     Called exactly as ``jitted``; with the cache off it *is* a call of ``jitted``. The static
     arguments must be named in ``static_argnames`` (as given to ``jax.jit``) and have a
-    ``repr`` that determines them (frozen dataclasses, numbers, strings); the others must be
-    positional-or-keyword parameters (no ``*args``, no keyword-only ones)."""
+    ``repr`` that determines them (frozen dataclasses, numbers, strings, tuples of them); a
+    call whose static ``repr`` is summarised ("...") or names an object's address (a function
+    or a class instance without a value ``repr``: "at 0x…") is a plain call of ``jitted``,
+    never kept. The others may be positional-or-keyword or keyword-only parameters (they are
+    passed to the compiled program as they are to ``jitted``: by position, or by name for the
+    keyword-only ones); no ``*args`` or ``**kwargs``. ``static_argnames``: None takes them from
+    the ``jax.jit`` function itself; where JAX tells them, its list is used whatever is given
+    (a static argument left out of the key would let one value's program stand in for
+    another's)."""
     sig = inspect.signature(inspect.unwrap(jitted))
-    statics = tuple(static_argnames)
+    statics = _static_names(jitted, sig, static_argnames)
+    keyword_only = {k for k, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY}
     memo: dict[Any, Any] = {}
 
     @functools.wraps(jitted)
@@ -172,8 +180,11 @@ def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = (
         bound = sig.bind(*args, **kwargs)
         bound.apply_defaults()
         static_vals = tuple((k, bound.arguments[k]) for k in statics)
-        dynamic = [v for k, v in bound.arguments.items() if k not in statics]
-        leaves, tree = jax.tree_util.tree_flatten(dynamic)
+        dynamic = _Dynamic([v for k, v in bound.arguments.items()
+                            if k not in statics and k not in keyword_only],
+                           {k: v for k, v in bound.arguments.items()
+                            if k not in statics and k in keyword_only})
+        leaves, tree = jax.tree_util.tree_flatten(dynamic.tree())
         if any(isinstance(x, jax.core.Tracer) for x in leaves):  # inside another trace
             return jitted(*args, **kwargs)
         try:
@@ -183,26 +194,67 @@ def persistent(jitted: Callable, name: str, static_argnames: tuple[str, ...] = (
             return jitted(*args, **kwargs)
         compiled = memo.get(mkey)
         if compiled is not None:
-            return compiled(*dynamic)
-        if any("..." in repr(v) for _, v in static_vals):  # a summarised repr keys nothing
+            return dynamic.run(compiled)
+        if any(_unkeyable(repr(v)) for _, v in static_vals):  # such a repr keys nothing
             return jitted(*args, **kwargs)
         compiled, path = _load_or_compile(folder, name, jitted, dynamic, static_vals, mkey)
         if path is not None:  # loaded from disk: its first run is watched
             try:
-                out = compiled(*dynamic)
+                out = dynamic.run(compiled)
             except Exception as exc:  # noqa: BLE001 - a bad artefact: refused, compiled afresh
                 _refuse(path, f"its first run failed: {type(exc).__name__}: {exc}")
                 path.unlink(missing_ok=True)
                 compiled, _ = _load_or_compile(folder, name, jitted, dynamic, static_vals, mkey,
                                                load=False)
-                out = compiled(*dynamic)
+                out = dynamic.run(compiled)
             memo[mkey] = compiled
             return out
         memo[mkey] = compiled
-        return compiled(*dynamic)
+        return dynamic.run(compiled)
 
     call.uncached = jitted  # type: ignore[attr-defined]
+    for attr in ("_cache_size", "clear_cache", "lower", "eval_shape", "trace"):  # jit's own
+        if hasattr(jitted, attr):
+            setattr(call, attr, getattr(jitted, attr))
     return call
+
+
+def _static_names(jitted, sig: inspect.Signature, given: tuple[str, ...] | None) -> tuple[str, ...]:
+    info = getattr(jitted, "_jit_info", None)  # JAX's record of jit's static arguments
+    names = list(given or ())
+    if info is not None:
+        params = list(sig.parameters)
+        names = list(getattr(info, "static_argnames", ()) or ())
+        names += [params[i] for i in (getattr(info, "static_argnums", ()) or ())
+                  if i < len(params) and params[i] not in names]
+    elif given is None:
+        raise ValueError(f"persistent({jitted!r}): name its static arguments (static_argnames)")
+    return tuple(n for n in sig.parameters if n in names)
+
+
+def _unkeyable(text: str) -> bool:
+    """Whether a static argument's ``repr`` fails to determine it: summarised, or an address."""
+    return "..." in text or " at 0x" in text
+
+
+class _Dynamic:
+    """A call's dynamic arguments: the positional ones (in the signature's order) and the
+    keyword-only ones, as the compiled program is lowered with and called with."""
+
+    __slots__ = ("pos", "kw")
+
+    def __init__(self, pos: list, kw: dict[str, Any]):
+        self.pos, self.kw = pos, kw
+
+    def tree(self) -> Any:
+        # a call without keyword-only arguments keys as before they were allowed
+        return self.pos if not self.kw else (self.pos, self.kw)
+
+    def run(self, compiled):
+        return compiled(*self.pos, **self.kw)
+
+    def lower(self, jitted, statics: dict[str, Any]):
+        return jitted.lower(*self.pos, **self.kw, **statics)
 
 
 def _disk_key(name: str, mkey: tuple) -> dict[str, Any]:
@@ -211,11 +263,11 @@ def _disk_key(name: str, mkey: tuple) -> dict[str, Any]:
             "args": [list(leaf) for leaf in leaves], "tree": str(tree), **_environment()}
 
 
-def _load_or_compile(folder: pathlib.Path, name: str, jitted, dynamic: list, static_vals: tuple,
+def _load_or_compile(folder: pathlib.Path, name: str, jitted, dynamic: _Dynamic, static_vals: tuple,
                      mkey, load: bool = True):
     """(executable, the file it was loaded from or None when compiled here). It is lowered
     with the dynamic arguments by position and the static ones by name — the way it is then
-    called (``compiled(*dynamic)``), whatever the caller's mix."""
+    called (``compiled(*positional, **keyword_only)``), whatever the caller's mix."""
     key = _disk_key(name, mkey)
     key_json = json.dumps(key, sort_keys=True)
     digest = hashlib.sha256(key_json.encode()).hexdigest()
@@ -225,7 +277,7 @@ def _load_or_compile(folder: pathlib.Path, name: str, jitted, dynamic: list, sta
         with _LOCK:
             _STATS["loaded"] += 1
         return compiled, path
-    compiled = _fresh_compile(jitted.lower(*dynamic, **dict(static_vals)))
+    compiled = _fresh_compile(dynamic.lower(jitted, dict(static_vals)))
     with _LOCK:
         _STATS["compiled"] += 1
     try:
@@ -292,7 +344,8 @@ def _read(path: pathlib.Path, key_json: str):
         return None
     try:
         serialized, in_tree, out_tree = pickle.loads(payload)
-        compiled = serialize_executable.deserialize_and_load(serialized, in_tree, out_tree)
+        compiled = serialize_executable.deserialize_and_load(
+            serialized, in_tree, out_tree, execution_devices=_devices(header.get("devices")))
     except Exception as exc:  # noqa: BLE001 - whatever JAX says, the artefact is not run
         _refuse(path, f"JAX could not load it: {type(exc).__name__}: {exc}")
         return None
@@ -303,17 +356,21 @@ def _read(path: pathlib.Path, key_json: str):
     return compiled
 
 
-def _write(path: pathlib.Path, key_json: str, compiled, dynamic: list) -> None:
+def _write(path: pathlib.Path, key_json: str, compiled, dynamic: _Dynamic) -> None:
     """Keep ``compiled`` at ``path`` once a reload of its bytes gave the very outputs of
     ``jitted`` on this call's arguments (one extra run, on the first compile only)."""
     from jax.experimental import serialize_executable
 
     blob = serialize_executable.serialize(compiled)
     payload = pickle.dumps(blob, protocol=pickle.HIGHEST_PROTOCOL)
-    reloaded = serialize_executable.deserialize_and_load(*pickle.loads(payload))
-    if not _same(compiled(*dynamic), reloaded(*dynamic)):
+    # the devices it runs on (a one-device program in a process of several is loaded onto
+    # its one: JAX's loader would otherwise spread it over all of them and refuse the call)
+    ids = [int(d.id) for d in compiled.runtime_executable().local_devices()]
+    reloaded = serialize_executable.deserialize_and_load(*pickle.loads(payload),
+                                                         execution_devices=_devices(ids))
+    if not _same(dynamic.run(compiled), dynamic.run(reloaded)):
         raise RuntimeError("the reloaded executable's outputs differ from the compiled one's")
-    header = json.dumps({"key": key_json,
+    header = json.dumps({"key": key_json, "devices": ids,
                          "payload_sha256": hashlib.sha256(payload).hexdigest()}).encode()
     buf = io.BytesIO()
     buf.write(_MAGIC)
@@ -336,6 +393,18 @@ def _write(path: pathlib.Path, key_json: str, compiled, dynamic: list) -> None:
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
     _evict(path.parent, limit, keep=path)
+
+
+def _devices(ids) -> list | None:
+    """The local devices of these ids (None: JAX's default, all of them); a device that is not
+    there raises (the caller refuses the file)."""
+    if ids is None:
+        return None
+    by_id = {int(d.id): d for d in jax.local_devices()}
+    missing = [i for i in ids if int(i) not in by_id]
+    if missing:
+        raise ValueError(f"stored for devices {ids}, this process has {sorted(by_id)}")
+    return [by_id[int(i)] for i in ids]
 
 
 def _same(a, b) -> bool:

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 
 from fishtrack.core.types import PoseCandidates
 
+from . import executables
 from .affine import fit_affine
 from .hough import hough_clusters
 from .matching import match_descriptors
@@ -73,14 +74,23 @@ def pose_candidates(m_xy, m_scale, m_angle, m_desc, m_valid, f_xy, f_scale, f_an
 
     :func:`match_frame` then :func:`verify_matches` (two compiled programs, the arrays stay on
     the device between them)."""
-    index, valid, g_xy, g_scale, g_angle = match_frame(m_desc, m_valid, f_xy, f_scale, f_angle, f_desc,
-                                                       f_valid, ratio, mutual=mutual)
-    votes, ok, members, matrix, inliers, n_inliers, fit_ok = verify_matches(
+    index, valid, g_xy, g_scale, g_angle = _match_frame_persistent(
+        m_desc, m_valid, f_xy, f_scale, f_angle, f_desc, f_valid, ratio, mutual=mutual)
+    votes, ok, members, matrix, inliers, n_inliers, fit_ok = _verify_matches_persistent(
         m_xy, m_scale, m_angle, g_xy, g_scale, g_angle, valid, model_centre, model_size, residual_tol,
         scale_bin_octaves, location_bin_fraction, orientation_bins=orientation_bins, min_votes=min_votes,
         max_iter=max_iter, min_inliers=min_inliers, n_clusters=n_clusters)
     return PoseCandidates(index, valid, votes, ok, members, matrix, inliers, n_inliers, fit_ok)
 
+
+# The two programs kept in the compiled-program cache when it is on (the command line: a warm
+# process loads them instead of tracing and lowering each shape again, ≈ 3 s a SIFT run;
+# :mod:`fishtrack_jax.executables`: the same binaries, so the same values); with it off these
+# are calls of the jitted functions above.
+_match_frame_persistent = executables.persistent(match_frame, "pose_match_frame", ("mutual",))
+_verify_matches_persistent = executables.persistent(
+    verify_matches, "pose_verify_matches",
+    ("orientation_bins", "min_votes", "max_iter", "min_inliers", "n_clusters"))
 
 # The recompilation tests count compiled shapes of "the" pose op (``_cache_size``, as on a
 # jitted function): the sum over its two programs.

@@ -35,6 +35,8 @@ from fishtrack.core.config.sonar import SonarProcessingConfig
 from fishtrack.core.plans import disk_footprint  # one definition for both backends
 from fishtrack.core.types import ProcessedScans, Regions, Target  # one definition for both backends
 
+from . import executables
+
 # The generic image ops this chain composes (re-exported: they were first defined here).
 from .regions import (  # noqa: F401
     _check_batch,
@@ -359,8 +361,11 @@ def _after_labels(host, x, opened, w, bin_spacing_m, bearing0_rad, bearing_step_
                      gate_range_m, gate_bearing_rad, gate_valid, floats, config)
 
 
-_before_labels_jit = jax.jit(_before_labels, static_argnames=("config",))
-_after_labels_jit = jax.jit(_after_labels, static_argnames=("config",))
+# kept in the compiled-program cache when it is on (:mod:`fishtrack_jax.executables`)
+_before_labels_jit = executables.persistent(jax.jit(_before_labels, static_argnames=("config",)),
+                                            "sonar_before_labels")
+_after_labels_jit = executables.persistent(jax.jit(_after_labels, static_argnames=("config",)),
+                                           "sonar_after_labels")
 
 
 def _process_host_labelling(polar, valid, spacing, b0, step, g0, g1, g2, floats,

@@ -28,6 +28,7 @@ from typing import Protocol, runtime_checkable
 import jax.numpy as jnp
 import numpy as np
 
+from .. import executables
 from .ekf import (SENSOR_SONAR, FilterCarry, FilterOutput, FrameEstimate, SmootherOutput, ekf_filter,
                   filter_options, frame_estimates, initial_carry, initial_state, require_finite_estimates,
                   resolve_fusion_params, rts_smooth, with_time_origin)
@@ -43,6 +44,15 @@ __all__ = ["ChunkStorage", "MemoryChunkStorage", "FORWARD_FIELDS", "ROW_FIELDS",
 FORWARD_FIELDS = ("x", "P", "x_pred", "P_pred", "F")
 #: The per-row scalars kept in memory (the diagnostics' and the NIS columns' inputs).
 ROW_FIELDS = ("times", "dt", "nis", "dof", "kind", "accepted", "flags", "loglik")
+
+
+# The chunked pass's three programs, kept in the compiled-program cache when it is on (the
+# command line; :mod:`fishtrack_jax.executables`: a warm process loads each binary instead of
+# tracing and lowering it again; the same binaries, so the same numbers); with it off these
+# are calls of the jitted functions.
+_ekf_filter = executables.persistent(ekf_filter, "ekf_filter")
+_rts_smooth = executables.persistent(rts_smooth, "rts_smooth")
+_frame_estimates = executables.persistent(frame_estimates, "frame_estimates")
 
 
 @runtime_checkable  # so that a runtime type check (beartype) can test an argument against it
@@ -186,7 +196,7 @@ def chunked_smooth(storage: ChunkStorage, n_chunks: int, n_rows: int):
             nxt = {"x": got["x"][-1], "P": got["P"][-1], "x_pred": np.zeros_like(got["x"][-1]),
                    "P_pred": eye, "F": eye}
         ext = {k: np.concatenate([got[k], nxt[k][None]]) for k in FORWARD_FIELDS}
-        sm = rts_smooth(_forward_only(ext), n_rows - i * m)
+        sm = _rts_smooth(_forward_only(ext), n_rows - i * m)
         xs, Ps = np.asarray(sm.x)[:m], np.asarray(sm.P)[:m]
         nxt = {"x": xs[0], "P": Ps[0], "x_pred": got["x_pred"][0], "P_pred": got["P_pred"][0],
                "F": got["F"][0]}
@@ -233,7 +243,7 @@ def chunked_frame_estimates(stream: MeasurementStream, storage: ChunkStorage, ge
         local = np.full(chunk_rows, -1, np.int32)
         local[rows[sel] - a] = np.arange(sel.size, dtype=np.int32)
         part = _chunk_stream(stream, a, a + chunk_rows)._replace(frame=local)
-        est = frame_estimates(part, _forward_only(got, got["accepted"]), geometry, state, n_frames=chunk_rows,
+        est = _frame_estimates(part, _forward_only(got, got["accepted"]), geometry, state, n_frames=chunk_rows,
                               max_valid_sd=max_valid_sd, model=model)
         if out is None:  # the frames without a row: as frame_estimates leaves them
             out = {k: np.zeros((n_frames,) + np.shape(v)[1:], np.asarray(v).dtype)
