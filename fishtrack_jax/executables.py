@@ -314,9 +314,25 @@ def _refuse(path: pathlib.Path, why: str) -> None:
     log.warning("fishtrack: compiled-program cache: refused %s (%s); compiling afresh", path, why)
 
 
+@functools.lru_cache(maxsize=1)
+def _init_host_kernels() -> None:
+    """Make ready the host kernels a stored program may call, as lowering would have: jaxlib's
+    LAPACK functions (``jnp.linalg`` on a CPU: the pose fits, the EKF's solves) are bound only
+    when a linear-algebra op is first lowered in the process, so a loaded program calling one
+    before that calls a null function (a segfault, seen in the EKF and the pose programs)."""
+    try:
+        from jaxlib import lapack
+
+        lapack._lapack.initialize()
+    except (ImportError, AttributeError):  # another jaxlib: its own lowering path decides
+        pass
+
+
 def _read(path: pathlib.Path, key_json: str):
     """The executable stored at ``path`` if it is whole and for this very key, else None."""
     from jax.experimental import serialize_executable
+
+    _init_host_kernels()
 
     try:
         blob = path.read_bytes()

@@ -152,7 +152,7 @@ def chunked_filter(stream: MeasurementStream, geometry, params: FusionParams, x0
         reused = got is not None
         if got is None:
             chunk = _chunk_stream(stream, i * chunk_rows, (i + 1) * chunk_rows)
-            out, carry = ekf_filter(chunk, geometry, params, x0, P0, carry=carry, **options)
+            out, carry = _ekf_filter(chunk, geometry, params, x0, P0, carry=carry, **options)
             got = {k: np.asarray(getattr(out, k)) for k in FORWARD_FIELDS + ROW_FIELDS}
             got.update({f"carry_{k}": np.asarray(v) for k, v in carry._asdict().items()})
             storage.save(i, got)
