@@ -241,6 +241,10 @@ def main() -> int:
                          "keeps the other cases of run.json")
     ap.add_argument("--dask-dives", type=int, default=4)
     ap.add_argument("--dask-seconds", type=float, default=5.0)
+    ap.add_argument("--label", default="",
+                    help="this sitting's name: the A/B goes into run_ab.json under "
+                         "sittings[LABEL] (the file's other contents kept), the length series' "
+                         "and --only-dask-real's cases into run.json as LABEL/<case>")
     ap.add_argument("--note", default="wall-clock of whole CLI processes on a shared 2-core "
                     "machine: under load")
     args = ap.parse_args()
@@ -284,7 +288,7 @@ def main() -> int:
             for method in methods:
                 out = work / f"series_{method}_{seconds:g}"
                 r = run_cli_live([str(dive), "--out", str(out), "--method", method], warm)
-                key = f"{method}_{seconds:g}s"
+                key = f"{args.label}/{method}_{seconds:g}s" if args.label else f"{method}_{seconds:g}s"
                 if r["rc"] != 0:
                     series[key] = {"rc": r["rc"], "error": r["stderr_tail"]}
                 else:
@@ -354,9 +358,20 @@ def main() -> int:
             summary[length] = {"median": med,
                                "cpu_ratio_base_over_this": round(med["base"]["cpu_s"] / med["this"]["cpu_s"], 3)}
         name = "run_ab" if methods == ["gabor"] else "run_ab_" + "_".join(methods)
-        write_result(name + ("_video" if args.ab_video else ""),
-                     {"note": args.note, "base": str(args.ab_base), "video": args.ab_video,
-                      "runs": runs, "summary": summary, "outputs_compared": equal})
+        payload = {"note": args.note, "base": str(args.ab_base), "video": args.ab_video,
+                   "runs": runs, "summary": summary, "outputs_compared": equal}
+        if args.label:  # one sitting among others in run_ab.json
+            name = "run_ab" + ("_video" if args.ab_video else "")
+            old = RESULTS / f"{name}.json"
+            doc = json.loads(old.read_text()) if old.is_file() else {}
+            doc.pop("benchmark", None)
+            doc.pop("machine", None)
+            doc.setdefault("sittings", {})[args.label] = {
+                "methods": methods, "lengths_s": lengths, "repeats": args.ab_repeats,
+                "machine_load_note": "load average after each run in its row", **payload}
+            write_result(name, doc)
+        else:
+            write_result(name + ("_video" if args.ab_video else ""), payload)
 
     def timed(r: dict, row: dict, load0: float) -> dict:
         """``row`` with the process's CPU seconds and the load average before and after."""
@@ -393,6 +408,7 @@ def main() -> int:
                 out = work / f"out_dask{n}"
                 key = (f"serial_{len(dives)}x_{args.dask_seconds:g}s_synthetic_gabor" if n == 0
                        else f"dask_{n}_workers_{len(dives)}x_{args.dask_seconds:g}s_synthetic_gabor")
+                key = f"{args.label}/" * bool(args.label) + key
                 r, load0 = run_timed([*map(str, dives), "--out", str(out),
                                       *(["--workers", str(n)] if n else [])], warm)
                 cases[key] = timed(r, summarise([out / d.name for d in dives], r, 30.0)
@@ -414,7 +430,7 @@ def main() -> int:
         for method, extra in (("gabor", []), ("sift", ["--init-box", *box])):
             out = work / f"out_real_{method}"
             r, load0 = run_timed([str(real), "--out", str(out), "--method", method, *extra], warm)
-            key = f"real_aquarium_640x360_{method}"
+            key = f"{args.label}/" * bool(args.label) + f"real_aquarium_640x360_{method}"
             cases[key] = timed(r, summarise([out], r, 29.92) if r["rc"] == 0
                                else {"rc": r["rc"], "error": r["stderr_tail"]}, load0)
             skipped.pop(key, None)
