@@ -217,3 +217,70 @@ print(ex.stats()["compiled"], ex.stats()["loaded"])
         got = np.load(tmp_path / f"{name}.npz")
         for k in ref.files:
             assert np.array_equal(ref[k], got[k]), (name, k)
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "fn"))
+def _carry_prog(x, *, carry, steps: int = 2, fn=None):
+    y = x
+    for _ in range(steps):
+        y = y * 0.5 + carry
+    return y, carry + 1.0
+
+
+def test_keyword_only_arguments_and_statics_from_jit(folder):
+    """A keyword-only dynamic argument (the chunked EKF's ``carry``) is passed by name to the
+    stored program; the statics come from ``jax.jit`` itself, so one left out of the call's
+    names still keys the program (steps=2 and steps=3 are two files, not one reused)."""
+    want = _carry_prog(X, carry=Y, steps=2)
+    for steps in (2, 2, 3):
+        got = ex.persistent(_carry_prog, "test_carry")(X, carry=Y, steps=steps)
+        ref = _carry_prog(X, carry=Y, steps=steps)
+        assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(got, ref))
+    assert len(list(folder.glob("test_carry-*.ftexec"))) == 2
+    assert np.array_equal(np.asarray(ex.persistent(_carry_prog, "test_carry")(X, carry=Y)[0]),
+                          np.asarray(want[0]))
+
+
+def test_a_static_whose_repr_is_an_address_is_never_kept(folder):
+    """A function as a static argument: its repr names an address, another in every process,
+    so it keys nothing: a plain jit call, no file."""
+    def fn():  # repr "<function ...fn at 0x...>"
+        return None
+
+    got = ex.persistent(_carry_prog, "test_addr")(X, carry=Y, fn=fn)
+    assert np.array_equal(np.asarray(got[0]), np.asarray(_carry_prog(X, carry=Y, fn=fn)[0]))
+    assert not (folder.exists() and list(folder.glob("test_addr-*.ftexec")))
+
+
+_CHILD = r'''
+import os, sys
+import jax, jax.numpy as jnp, numpy as np
+from fishtrack_jax import executables as ex
+
+@jax.jit
+def solve(a, b):  # a LAPACK call on a CPU (getrf/getrs)
+    return jnp.linalg.solve(a, b)
+
+a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]], np.float32)
+b = np.array([1.0, 2.0, 3.0], np.float32)
+x = np.asarray(ex.persistent(solve, "test_lapack")(a, b))
+print(len(jax.devices()), ex.stats()["compiled"], ex.stats()["loaded"], x.tobytes().hex())
+'''
+
+
+def test_a_stored_program_that_calls_lapack_runs_in_a_fresh_process_of_two_devices(tmp_path):
+    """Two processes with two CPU devices: the first compiles and stores a one-device program
+    that calls LAPACK, the second loads it and runs it first thing. Before the fix the second
+    crashed (JAX spread the program over both devices and refused the call; with that fixed,
+    LAPACK's kernels, bound only when a linear-algebra op is lowered, were unbound: a
+    segfault). The values are those of a process with the cache off."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHTRACK_EXECUTABLE")}
+    env.update(PYTHONPATH=str(REPO), JAX_NUM_CPU_DEVICES="2")
+    out = []
+    for extra in ({}, {ex.ENV_DIR: str(tmp_path / "x")}, {ex.ENV_DIR: str(tmp_path / "x")}):
+        r = subprocess.run([sys.executable, "-c", _CHILD], env={**env, **extra},
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+        out.append(r.stdout.split())
+    assert [o[:3] for o in out] == [["2", "0", "0"], ["2", "1", "0"], ["2", "0", "1"]]
+    assert out[0][3] == out[1][3] == out[2][3]
