@@ -15,11 +15,14 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import stat
 import tempfile
+import threading
 from collections.abc import Iterator
+from concurrent.futures import Future
 from pathlib import Path
 
-__all__ = ["TEMP_SUFFIX", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+__all__ = ["TEMP_SUFFIX", "atomic_path", "atomic_write_bytes", "atomic_write_text", "prefetch_sha256",
            "fsync_dir", "sha256_file"]
 
 #: Ending of the temporary names `atomic_path` makes (``.<name>.<random>.partial``).
@@ -108,12 +111,86 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
     return atomic_write_bytes(path, text.encode(encoding))
 
 
+#: Checksums being computed ahead (:func:`prefetch_sha256`): real path → (size, mtime_ns, future).
+_AHEAD: dict[str, tuple[int, int, Future]] = {}
+_AHEAD_LOCK = threading.Lock()
+
+
+def prefetch_sha256(paths) -> int:
+    """Start computing the SHA-256 of *paths* in a background thread (hashlib releases the GIL
+    on large reads, so it overlaps the importing and start-up that follow); the next
+    :func:`sha256_file` of the same file, unchanged (same size and modification time), takes
+    the result instead of reading it again. A path that is missing or not a regular file is
+    skipped; a read error is not raised here (``sha256_file`` then reads the file itself and
+    raises it, naming the file). Returns how many files were queued."""
+    todo = []
+    for p in paths:
+        try:
+            real = os.path.realpath(p)
+            st = os.stat(real)
+        except (OSError, TypeError, ValueError):
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            continue
+        with _AHEAD_LOCK:
+            if real in _AHEAD:
+                continue
+            fut: Future = Future()
+            _AHEAD[real] = (st.st_size, st.st_mtime_ns, fut)
+        todo.append((real, fut))
+    if todo:
+        threading.Thread(target=_hash_ahead, args=(todo,), daemon=True,
+                         name="fishtrack-sha256-ahead").start()
+    return len(todo)
+
+
+def _hash_ahead(todo) -> None:
+    for real, fut in todo:
+        try:
+            fut.set_result(_sha256_read(real))
+        except BaseException as exc:  # noqa: BLE001 - sha256_file reads it again and raises
+            fut.set_exception(exc)
+
+
+def _ahead(path: str | Path) -> str | None:
+    """A checksum :func:`prefetch_sha256` computed for *path* as it is now, or None."""
+    try:
+        real = os.path.realpath(path)
+        with _AHEAD_LOCK:
+            entry = _AHEAD.pop(real, None)
+        if entry is None:
+            return None
+        st = os.stat(real)
+    except (OSError, TypeError, ValueError):
+        return None
+    size, mtime_ns, fut = entry
+    if (st.st_size, st.st_mtime_ns) != (size, mtime_ns):
+        return None  # changed since: read afresh
+    try:
+        digest = fut.result()
+    except BaseException:  # noqa: BLE001 - read it here, raising what the reader says
+        return None
+    st2 = os.stat(real)
+    return digest if (st2.st_size, st2.st_mtime_ns) == (size, mtime_ns) else None
+
+
 def sha256_file(path: str | Path) -> str:
     """The SHA-256 of a file's bytes as 64 lowercase hex digits, read in 1 MiB pieces.
+
+    A checksum :func:`prefetch_sha256` computed ahead is taken when the file has not changed
+    since (size and modification time).
 
     Raises:
         OSError: the file cannot be read (the message names it).
     """
+    if _AHEAD:
+        digest = _ahead(path)
+        if digest is not None:
+            return digest
+    return _sha256_read(path)
+
+
+def _sha256_read(path: str | Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as fh:
         while chunk := fh.read(_HASH_CHUNK_BYTES):

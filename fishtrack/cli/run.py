@@ -165,10 +165,46 @@ def print_summary(summary: dict, out: pathlib.Path) -> None:
               (", annotated.mp4" if (out / "annotated.mp4").exists() else ""))
 
 
+def checksums_ahead(paths) -> int:
+    """Start the SHA-256 of the recordings' input files (the resume fingerprint needs them
+    before the first frame) in a background thread, before JAX is imported and started: the
+    60 s 320×240 dive's 267 MB video takes ≈ 0.5 s, which then overlaps the start-up instead
+    of following it (:func:`fishtrack.atomic.prefetch_sha256`; the runner takes each result
+    when the file has not changed since). Dive folders (their metadata.json and the video,
+    sonar capture and truth files it names) and plain videos; anything that cannot be read
+    here is left to the runner, which reads and reports it as before. Returns the files
+    queued."""
+    import json
+
+    from ..atomic import prefetch_sha256
+    from ..batch.recordings import VIDEO_SUFFIXES
+
+    files: list[pathlib.Path] = []
+    for p in map(pathlib.Path, paths):
+        try:
+            if p.is_dir() or p.name == "metadata.json":
+                folder = p if p.is_dir() else p.parent
+                meta = json.loads((folder / "metadata.json").read_text())
+                files.append(folder / "metadata.json")
+                sonar = meta.get("sonar") if isinstance(meta.get("sonar"), dict) else {}
+                for rel in (meta.get("video"), sonar.get("capture"), meta.get("truth"),
+                            meta.get("sonar_truth")):
+                    if isinstance(rel, str) and rel:
+                        files.append(folder / rel)
+            elif p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
+                files.append(p)
+        except (OSError, ValueError, AttributeError):
+            continue
+    return prefetch_sha256(files)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..batch import expand_recordings, run_batch
     from ..batch.recordings import is_list_file
     from ..progress import RunProgress
+
+    if args.scheduler is None:  # this process opens the recordings (not a cluster's workers)
+        checksums_ahead(args.recordings)
 
     if getattr(args, "traceback", False):  # a failed recording prints its whole trace
         import os
