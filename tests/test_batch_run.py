@@ -455,3 +455,19 @@ def test_sonar_in_background_gives_the_same_files(dives, clean_run, tmp_path):
     a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
     a.pop("source"), b.pop("source")
     assert a == b
+
+
+def test_stage2_warm_up_gives_the_same_files_and_can_be_turned_off(dives, clean_run, tmp_path):
+    """BatchConfig(warm_up_stage2=False) imports stage 2's modules where stage 2 needs them
+    (the default imports them in a thread during stage 1, fishtrack.batch.warmup): every file
+    the same bytes, the plots included."""
+    out = tmp_path / "nowarm"
+    res = process_recording(dives[0], out, KW, video=False,
+                            batch_config=BatchConfig(chunk_frames=16, warm_up_stage2=False))
+    assert res.ok, res.message
+    for name in ("track.csv", "track.parquet", "track.csv.meta.json", "track.png",
+                 "innovations.png"):
+        assert (out / name).read_bytes() == (clean_run / name).read_bytes(), name
+    a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
+    a.pop("source"), b.pop("source")
+    assert a == b

@@ -54,3 +54,17 @@ def test_the_command_line_queues_a_dive_folders_input_files(tmp_path):
     assert checksums_ahead([dive, broken, tmp_path / "nothing"]) == 4
     for name in ("metadata.json", "video.mkv", "capture.bin", "truth.csv"):
         assert atomic.sha256_file(dive / name) == _sha((dive / name).read_bytes())
+
+
+def test_the_stage2_warm_up_imports_in_a_thread_and_records_failures():
+    from fishtrack.batch.warmup import STAGE2_MODULES, Warmup
+
+    idle = Warmup(("json",), start=False)
+    idle.join()  # not started: returns at once
+    assert not idle.started and idle.imported == []
+    w = Warmup(("json", "fishtrack_no_such_module", "fishtrack.figures"))
+    w.join()
+    assert w.imported == ["json", "fishtrack.figures"]
+    assert list(w.failed) == ["fishtrack_no_such_module"]
+    assert w.failed["fishtrack_no_such_module"].startswith("ModuleNotFoundError")
+    assert "fishtrack.figures" in STAGE2_MODULES and "fishtrack_jax.estimation" in STAGE2_MODULES

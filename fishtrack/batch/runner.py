@@ -526,7 +526,23 @@ def _process_stages(source, out, kw, name, video, bcfg, emit, t_start, prep, sto
     _, fusion_config = _resolve_configs(kw)
     method = kw.get("method", "gabor")
     emit("stage", stage="perception")
-    s1 = _stage1(dive, store, kw, batch, chunk, bcfg, emit)
+    warmup = None
+    stage1_emit = emit
+    if bcfg.warm_up_stage2:  # stage 2's imports while stage 1 runs (fishtrack.batch.warmup)
+        from .warmup import Warmup
+
+        warmup = Warmup(start=False)
+
+        def stage1_emit(kind: str, **fields) -> None:
+            # started once stage 1's first frames are done (its own imports are behind it)
+            if kind == "frames" and fields.get("done", 0) > 0 and not warmup.started:
+                warmup.start()
+            emit(kind, **fields)
+    try:
+        s1 = _stage1(dive, store, kw, batch, chunk, bcfg, stage1_emit)
+    finally:
+        if warmup is not None:
+            warmup.join()  # nothing is imported beside stage 2's own work
     s1["chunks_reused"] -= len(adopted)
 
     emit("stage", stage="estimation")

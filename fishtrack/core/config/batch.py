@@ -49,6 +49,12 @@ class BatchConfig:
     #: Off: it saves no CPU (0.4–1.7 CPU-s of sonar per recording either way) and on the two
     #: loaded cores no wall time could be shown (docs/batch.md, round 13; round 12 likewise).
     sonar_in_background: bool = False
+    #: Import what stage 2 and the plots import (the estimation package with its solvers,
+    #: the sonar's foreground and labelling, matplotlib, pyarrow's dataset reader: ≈ 1.2
+    #: CPU-s under load, ≈ 0.5–1 s of a short run's wall time) in a background thread while
+    #: stage 1 runs, joined before stage 2 starts (``fishtrack.batch.warmup``). Imports
+    #: only: no number changes.
+    warm_up_stage2: bool = True
     #: JAX CPU devices for stage 1 (``fishtrack run --cpu-devices``): None = for the gabor
     #: method one per core the process may use (shared among ``--workers`` local Dask
     #: workers), unless ``$JAX_NUM_CPU_DEVICES`` says otherwise; for sift JAX's one (its
