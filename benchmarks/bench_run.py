@@ -429,6 +429,10 @@ def main() -> int:
         box = [str(x0), str(y0), str(x1 - x0), str(y1 - y0)]
         for method, extra in (("gabor", []), ("sift", ["--init-box", *box])):
             out = work / f"out_real_{method}"
+            # untimed: the clip's own shapes (640×360 frames, its windows) into the cache, so
+            # the timed run is a warm one like the others
+            run_cli([str(real), "--out", str(work / f"warm_real_{method}"), "--method", method,
+                     *extra], warm)
             r, load0 = run_timed([str(real), "--out", str(out), "--method", method, *extra], warm)
             key = f"{args.label}/" * bool(args.label) + f"real_aquarium_640x360_{method}"
             cases[key] = timed(r, summarise([out], r, 29.92) if r["rc"] == 0
