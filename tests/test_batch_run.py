@@ -457,13 +457,13 @@ def test_sonar_in_background_gives_the_same_files(dives, clean_run, tmp_path):
     assert a == b
 
 
-def test_stage2_warm_up_gives_the_same_files_and_can_be_turned_off(dives, clean_run, tmp_path):
-    """BatchConfig(warm_up_stage2=False) imports stage 2's modules where stage 2 needs them
-    (the default imports them in a thread during stage 1, fishtrack.batch.warmup): every file
-    the same bytes, the plots included."""
-    out = tmp_path / "nowarm"
+def test_stage2_warm_up_gives_the_same_files(dives, clean_run, tmp_path):
+    """BatchConfig(warm_up_stage2=True) imports stage 2's modules in a thread during stage 1
+    (fishtrack.batch.warmup; off by default: it did not pay on 2 cores): every file the same
+    bytes as the plain run's, the plots included."""
+    out = tmp_path / "warm"
     res = process_recording(dives[0], out, KW, video=False,
-                            batch_config=BatchConfig(chunk_frames=16, warm_up_stage2=False))
+                            batch_config=BatchConfig(chunk_frames=16, warm_up_stage2=True))
     assert res.ok, res.message
     for name in ("track.csv", "track.parquet", "track.csv.meta.json", "track.png",
                  "innovations.png"):

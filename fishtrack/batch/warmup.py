@@ -1,4 +1,6 @@
-"""Stage 2's imports done while stage 1 runs (``BatchConfig.warm_up_stage2``).
+"""Stage 2's imports done while stage 1 runs (``BatchConfig.warm_up_stage2``, off by default:
+on the 2-core machine it moved the cost into stage 1 rather than removing it; docs/batch.md,
+round 15).
 
 Stage 2 and the plots import modules nothing before them needs — the estimation package
 (equinox, lineax, optimistix), the sonar chain's foreground and labelling (scipy.ndimage),

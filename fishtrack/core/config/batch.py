@@ -53,8 +53,10 @@ class BatchConfig:
     #: the sonar's foreground and labelling, matplotlib, pyarrow's dataset reader: ≈ 1.2
     #: CPU-s under load, ≈ 0.5–1 s of a short run's wall time) in a background thread while
     #: stage 1 runs, joined before stage 2 starts (``fishtrack.batch.warmup``). Imports
-    #: only: no number changes.
-    warm_up_stage2: bool = True
+    #: only: no number changes. Off: on the 2-core machine it moved the cost rather than
+    #: removed it — stage 2 + plots 0.5–1.3 s faster, stage 1 0.4–0.6 s slower on a 10 s dive,
+    #: and on a 60 s dive 3 of 4 interleaved pairs slower end to end (docs/batch.md, round 15).
+    warm_up_stage2: bool = False
     #: JAX CPU devices for stage 1 (``fishtrack run --cpu-devices``): None = for the gabor
     #: method one per core the process may use (shared among ``--workers`` local Dask
     #: workers), unless ``$JAX_NUM_CPU_DEVICES`` says otherwise; for sift JAX's one (its
