@@ -455,3 +455,19 @@ def test_sonar_in_background_gives_the_same_files(dives, clean_run, tmp_path):
     a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
     a.pop("source"), b.pop("source")
     assert a == b
+
+
+def test_stage2_warm_up_gives_the_same_files(dives, clean_run, tmp_path):
+    """BatchConfig(warm_up_stage2=True) imports stage 2's modules in a thread during stage 1
+    (fishtrack.batch.warmup; off by default: it did not pay on 2 cores): every file the same
+    bytes as the plain run's, the plots included."""
+    out = tmp_path / "warm"
+    res = process_recording(dives[0], out, KW, video=False,
+                            batch_config=BatchConfig(chunk_frames=16, warm_up_stage2=True))
+    assert res.ok, res.message
+    for name in ("track.csv", "track.parquet", "track.csv.meta.json", "track.png",
+                 "innovations.png"):
+        assert (out / name).read_bytes() == (clean_run / name).read_bytes(), name
+    a, b = (_summary_without_run_facts(d / "summary.json") for d in (out, clean_run))
+    a.pop("source"), b.pop("source")
+    assert a == b
