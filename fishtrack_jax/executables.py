@@ -41,7 +41,8 @@ import pickle
 import struct
 import tempfile
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 
