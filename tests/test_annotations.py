@@ -40,7 +40,10 @@ HALVES = [CHECKED_FILES[0::2], CHECKED_FILES[1::2]]
 
 def run_annotated_reference_tests(files):
     """The child pytest over ``files`` with jaxtyping's runtime checks on both backends."""
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    # The compiled-program cache off: a CLI test run in-process earlier in this worker leaves
+    # its folder in os.environ, and a program loaded from disk skips jit's own cache, which
+    # test_sonar_image_ops counts (it failed so, order-dependently, in round 15).
+    env = dict(os.environ, PYTHONPATH=str(REPO), FISHTRACK_EXECUTABLE_CACHE="0")
     r = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-q",
                         "--jaxtyping-packages=fishtrack_jax,fishtrack_torch,beartype.beartype",
                         "-m", "not slow", "-k", DESELECT, *(f"tests/{f}" for f in files)],

@@ -229,3 +229,9 @@ def test_unchecked_short_tracklets_go_and_checked_or_long_ones_stay(dive):
     assert want[long_].sum() == 2 and want[short].all() and not want[keep3 & (t >= c[3])].any()
     with pytest.raises(ValueError, match="sonar_veto_unchecked_min_frames must be >= 0"):
         FusionConfig(sonar_veto_unchecked_min_frames=-1)
+
+
+def test_a_monocular_range_of_another_length_is_refused(dive):
+    d = dive
+    with pytest.raises(ValueError, match=r"mono_range has 3 values for \d+ frames"):
+        _veto(d, np.asarray(d.video_xy, float), RANGE, np.ones(3))

@@ -229,6 +229,8 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         # contact's camera distance; a median over enough rows (the monocular range's frame
         # errors last about a second, so a row or two says little)
         mono = np.asarray(mono_range, np.float64).reshape(-1)
+        if mono.shape != times.shape:
+            raise ValueError(f"sonar_veto: mono_range has {mono.size} values for {times.size} frames")
         with np.errstate(divide="ignore", invalid="ignore"):
             lr = np.log(mono[pair_r] / x_c[pair_c])
         fin = np.isfinite(lr)
@@ -310,10 +312,16 @@ def rival_frames(times, labels, checked, vetoed, window_s: float, *, causal: boo
     if not conf.any() or not cand.any():
         return out
     tc, lc = times[conf], labels[conf]
-    order = np.argsort(tc, kind="stable")
-    tc, lc = tc[order], lc[order]
-    for i in np.flatnonzero(cand):
-        lo = np.searchsorted(tc, times[i] - window_s, side="left")
-        hi = np.searchsorted(tc, times[i] if causal else times[i] + window_s, side="right")
-        out[i] = bool(np.any(lc[lo:hi] != labels[i]))
+    ti, li = times[cand], labels[cand]
+    t_lo, t_hi = ti - window_s, (ti if causal else ti + window_s)
+    # confirmed frames in each candidate's window, all tracklets and its own tracklet's: one
+    # search each over the sorted times and over (label, time) keys (each label's times
+    # shifted past the previous label's, so one sorted array holds them all)
+    t_all = np.sort(tc)
+    n_all = np.searchsorted(t_all, t_hi, side="right") - np.searchsorted(t_all, t_lo, side="left")
+    shift = (np.max(np.abs(times[ok])) + abs(window_s)) * 4.0 + 1.0
+    key = np.sort(lc * shift + tc)
+    n_own = (np.searchsorted(key, li * shift + t_hi, side="right")
+             - np.searchsorted(key, li * shift + t_lo, side="left"))
+    out[cand] = n_all > n_own
     return out
