@@ -117,6 +117,23 @@ def seanet_capture_path() -> pathlib.Path:
     return require_shared(SEANET_CAPTURE)
 
 
+# What `fishtrack.cli.main` sets for its own process (the compiled-program cache's folder and
+# switch). A test that calls `main` in-process would otherwise hand them to every later test
+# of its worker: test_sonar_image_ops' jit-cache count read 0 after one, order-dependently.
+_CLI_ENV = ("FISHTRACK_EXECUTABLE_CACHE_DIR", "FISHTRACK_EXECUTABLE_CACHE")
+
+
+@pytest.fixture(autouse=True)
+def _restore_cli_environment():
+    before = {k: os.environ.get(k) for k in _CLI_ENV}
+    yield
+    for k, v in before.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 def pytest_collection_modifyitems(config, items):
     """Skip the tests marked ``torch`` when torch is not installed (tests/_optional.py)."""
     if HAS_TORCH:

@@ -284,3 +284,24 @@ def test_a_stored_program_that_calls_lapack_runs_in_a_fresh_process_of_two_devic
         out.append(r.stdout.split())
     assert [o[:3] for o in out] == [["2", "0", "0"], ["2", "1", "0"], ["2", "0", "1"]]
     assert out[0][3] == out[1][3] == out[2][3]
+
+
+_ENV_AT_IMPORT = os.environ.get("FISHTRACK_EXECUTABLE_CACHE_DIR")
+
+
+def test_an_in_process_cli_call_sets_the_folder_for_its_own_test(tmp_path, monkeypatch):
+    """The first of a pair (pytest runs a file's tests in order): the command line's set-up
+    names the folder in this process..."""
+    import fishtrack.cli as cli
+
+    monkeypatch.setenv("FISHTRACK_COMPILE_CACHE", "1")
+    # The two variables are not monkeypatched: the conftest's autouse fixture must undo what
+    # the CLI sets itself.
+    os.environ.pop("FISHTRACK_EXECUTABLE_CACHE", None)
+    cli._use_compile_cache(True)
+    assert os.environ.get("FISHTRACK_EXECUTABLE_CACHE_DIR")
+
+
+def test_the_next_test_does_not_inherit_the_command_lines_folder():
+    """...and the conftest gives the next test the environment from before it."""
+    assert os.environ.get("FISHTRACK_EXECUTABLE_CACHE_DIR") == _ENV_AT_IMPORT
