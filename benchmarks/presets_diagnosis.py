@@ -31,6 +31,7 @@ OUT = REPO / "out" / "presets_diagnosis"
 #: Named settings (TrackerConfig keyword arguments on top of the bench's sift_cv_k3).
 SETTINGS = {
     "default": {},
+    "points": dict(point_tracks=True),
     "modes": dict(figure_mode_radius_px=1.5),
     "ground0": dict(reject_ground_poses=True, model_ground_min_motion=0.0),
     "modes_cont": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True),

@@ -40,6 +40,7 @@ from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_
                                             moving_blobs,
                                             noise_floor)
 from fishtrack.tracking.motion_filter import FishMotionFilter
+from fishtrack.tracking.point_tracks import PointTracks
 from fishtrack.tracking.recogniser import Recogniser, Recognition
 from fishtrack.tracking.search_window import StretchedFrame, WindowDetector
 
@@ -382,6 +383,8 @@ class SiftTracker:
         # The reported box's size and shape (``TrackerConfig.box_extent``): the figure's
         # extent around the tracker's centre; the tracker's own box (``_box``) is unchanged.
         self._extent = BoxExtent(frame, b, tc) if tc.box_extent else None
+        # Short point tracks labelled by motion continuity (``TrackerConfig.point_tracks``).
+        self._points = PointTracks(gray, b, tc) if tc.point_tracks else None
         self._extent_prev_ok = True
         self._reported = b.copy()
         return True
@@ -509,6 +512,8 @@ class SiftTracker:
         if self.state != "lost":
             self._lost_frames = 0
         self._last_own = None
+        if self._points is not None:
+            self._points.forget()  # seeded again where the fish is next found
         self.state, self.reason = "lost", why
         return False, None
 
@@ -554,7 +559,12 @@ class SiftTracker:
         meas = None
         # Past the pose budget only a verified pose keeps the fish: SIFT on every frame.
         keypoint_frame = keypoint_frame or self._identity.exhausted
-        if not keypoint_frame:
+        pm = self._point_measurement(gray, cam, lost_frames, side) if self._points is not None else None
+        if pm is not None:
+            # The points that moved with the fish measure it; SIFT on its schedule refreshes
+            # the keypoint model only (``point_tracks``).
+            meas, keypoint_frame = pm, self._since_keypoints + 1 >= tc.keypoint_interval
+        elif not keypoint_frame:
             meas = self._measure(gray, None, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo)
             if isinstance(meas, str) or meas["conf"] < tc.lost_confidence:
                 meas, keypoint_frame = None, True
@@ -567,14 +577,16 @@ class SiftTracker:
             # Figure and ground: keypoints moving with the camera are not the fish; they
             # take no part in recognising it nor in its model.
             ground = self._ground(kps)
-            meas = self._measure(gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo,
-                                 ground=ground)
+            if pm is None:
+                meas = self._measure(gray, kps, cam, lost_frames, pred, size, sd, side, gate, prior_sd, half, memo,
+                                     ground=ground)
             self._since_keypoints = 0
         else:
             self._since_keypoints += 1
         if isinstance(meas, str):
             return self._lose(meas)
-        verified = meas["source"] == "keypoints" and not meas.get("still", False)
+        verified = (meas["source"] == "keypoints" and not meas.get("still", False)) or (
+            meas["source"] == "points" and tc.point_tracks_verify)
         if not verified and tc.pose_budget_template_ncc <= 1.0 and self._identity.budget:
             # The template as it was at the last verified state agrees at this box: a small
             # fish gives too few keypoints to verify often, its template holds (option).
@@ -603,11 +615,12 @@ class SiftTracker:
             # figure motion measures no size at all (it fed back the prediction).
             if meas["source"] == "keypoints" or (meas["source"] == "appearance" and tc.appearance_measures_size):
                 f.update_log_width(meas["log_w"], meas["log_var"])
-            elif tc.size_rate_hold and meas["source"] != "blob":
+            elif tc.size_rate_hold and meas["source"] not in ("blob", "points"):
                 f.hold_rate_step()
-            if meas["source"] == "blob":
+            if meas["source"] in ("blob", "points"):
                 # The blob's box is the fish's shape: the box turns with it (its width
-                # and aspect taken, the approach rate left to the keypoint scales).
+                # and aspect taken, the approach rate left to the keypoint scales); the
+                # point tracks' carried box likewise.
                 lw = f.s[0]
                 f.set_width(math.exp(lw + tc.blob_shape_rate * (math.log(meas["box"][2]) - lw)))
                 f.update_aspect(meas["box"][3] / meas["box"][2], tc.blob_shape_rate)
@@ -626,10 +639,30 @@ class SiftTracker:
             ground = off if ground is None else (ground | off)
         self._refresh(gray, kps, meas["rec"], meas["ncc"], ground,
                       figure=(fm is not None and fm.ok and fm.n_figure >= cfg.refresh_min_inliers)
-                      or meas["source"] == "blob")
+                      or meas["source"] in ("blob", "points"))
         if verified:
             self._identity.verified(self.appearance)
         return out
+
+    def _point_measurement(self, gray, cam, lost_frames: int, side: float):
+        """``point_tracks``: this frame's measurement by the points that moved with the fish
+        (:class:`fishtrack.tracking.point_tracks.PointTracks`), or None (none started, too
+        few fish points, a loss, the camera's motion unknown: the other measurements)."""
+        pts, tc = self._points, self.tracker_config
+        if lost_frames > 0 or not cam.ok or self._prev_gray_before is None:
+            pts.started = False
+            return None
+        if not pts.started:
+            # Seeded in the last frame at the tracker's box (the centre prior: its ellipse).
+            pts.follow(self._prev_gray_before, self._box)
+        pm = pts.step(self._prev_gray_before, gray, cam.homography)
+        if not pm.ok:
+            return None
+        box, centre = pm.box, pm.centre
+        ncc = self.appearance.ncc_at(gray, box)
+        conf = max(1.0 - math.exp(-pm.n_fish / (2 * tc.inlier_confidence_scale)), self._app_confidence(ncc))
+        return dict(centre=centre, box=box, log_w=math.log(box[2]), log_var=0.05 ** 2, ncc=ncc, rec=None, fm=None,
+                    conf=conf, meas_sd=tc.position_noise_fraction * side, source="points")
 
     def _pose_agrees(self, gray, box) -> bool:
         """``pose_min_ncc``: the template *as it was at the last verified pose* correlates

@@ -736,6 +736,31 @@ class TrackerConfig:
     #: this fraction (0: the tracker's centre, as without the extent).
     box_extent_centre_pull: float = 0.0
 
+    # ---- point tracks (round 16, issue 11; :mod:`fishtrack.tracking.point_tracks`)
+    #: Measure the fish, while it is followed, by short point tracks labelled by their
+    #: motion history: corners that moved with the fish's own similarity (rotation, scale,
+    #: shift in the camera-compensated frame) keep the fish's label, a point arriving with
+    #: another motion (a similar fish crossing) does not take it; the box is carried (turned
+    #: and scaled) by that similarity. Where the points have no fish, the measurements as
+    #: without it. Off: see docs/tracking.md, "Round 16".
+    point_tracks: bool = False
+    #: A new point joins the fish after moving with it (and unlike the camera) on this many
+    #: frames in a row ...
+    point_tracks_confirm_frames: int = 3
+    #: ... and a fish point leaves after this many frames in a row off the fish's motion.
+    point_tracks_miss_frames: int = 2
+    #: New corners are taken in the carried box's ellipse grown by this factor.
+    point_tracks_grow: float = 1.3
+    #: Corners followed at most (every corner of the region: most are rock, told apart by
+    #: moving with the camera; LK costs ~1 µs a point).
+    point_tracks_max_points: int = 800
+    #: The carried box's log scale moves at most this much a frame (0.012: the issue's
+    #: approach, ×2 in 2 s at 30 Hz; a similarity fitted to a few points scales noisily).
+    point_tracks_max_log_scale: float = 0.012
+    #: Point-track frames count as verifying the fish (``pose_budget_frames``): the points
+    #: that moved with it for ``point_tracks_confirm_frames`` frames are its identity.
+    point_tracks_verify: bool = True
+
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
             raise ValueError("window_factor must be > 1 and window_sigmas >= 0")
@@ -761,6 +786,13 @@ class TrackerConfig:
             raise ValueError(f"need 0 <= pose_min_ncc < 1, pose_budget_frames >= 0, figure_fast_fraction > 0 and "
                              f"pose_budget_template_ncc > 0, got {self.pose_min_ncc}, {self.pose_budget_frames}, "
                              f"{self.figure_fast_fraction}, {self.pose_budget_template_ncc}")
+        if (self.point_tracks_confirm_frames < 1 or self.point_tracks_miss_frames < 1 or not self.point_tracks_grow >= 1.0
+                or self.point_tracks_max_points < 8 or not self.point_tracks_max_log_scale >= 0):
+            raise ValueError(f"point_tracks settings: need point_tracks_confirm_frames >= 1, point_tracks_miss_frames "
+                             f">= 1, point_tracks_grow >= 1, point_tracks_max_points >= 8 and "
+                             f"point_tracks_max_log_scale >= 0, got {self.point_tracks_confirm_frames}, "
+                             f"{self.point_tracks_miss_frames}, {self.point_tracks_grow}, "
+                             f"{self.point_tracks_max_points}, {self.point_tracks_max_log_scale}")
         if self.keypoint_interval < 1:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
