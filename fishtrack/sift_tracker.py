@@ -656,6 +656,12 @@ class SiftTracker:
             # Seeded in the last frame at the tracker's box (the centre prior: its ellipse).
             pts.follow(self._prev_gray_before, self._box)
         pm = pts.step(self._prev_gray_before, gray, cam.homography)
+        if pm.coasting:
+            # The fish's points lost for a frame or two (a turning, blurred fish's corners):
+            # the box goes on with the fish's last shift instead of the figure motion, which
+            # lags it (round 13), while new points moving with that shift join.
+            return dict(centre=pm.centre, box=pm.box, log_w=math.log(pm.box[2]), log_var=0.05 ** 2, ncc=0.0,
+                        rec=None, fm=None, conf=self.confidence, meas_sd=0.0, source="coast")
         if not pm.ok:
             return None
         box, centre = pm.box, pm.centre

@@ -50,6 +50,8 @@ class PointMeasurement(NamedTuple):
         own: (2,) the fish's own motion at its centre this frame (relative to the camera).
         angle: the carried box's orientation, radians.
         started: the fish's points were found (a cluster moving unlike the camera).
+        coasting: too few of its points moved with it this frame: the centre went on with
+            the last shift (no measurement; at most ``point_tracks_confirm_frames`` frames).
     """
 
     ok: bool
@@ -60,6 +62,7 @@ class PointMeasurement(NamedTuple):
     own: np.ndarray
     angle: float
     started: bool
+    coasting: bool = False
 
 
 def _u8(g: np.ndarray) -> np.ndarray:
@@ -146,6 +149,7 @@ class PointTracks:
         self._t_prev = None
         self._coast = 0
         self._pending_angle = 0.0
+        self._pend_centre = None
         #: The fish's last own shift measured by its points (None: never, or forgotten on a
         #: loss by :meth:`forget`): a new start must continue it.
         self.last_shift = None
@@ -172,6 +176,7 @@ class PointTracks:
         self.fish[:] = False
         self.agree[:] = 0
         self._t_prev = self.last_shift = None
+        self._pending_angle, self._pend_centre = 0.0, None
 
     @property
     def box(self) -> np.ndarray:
@@ -289,8 +294,16 @@ class PointTracks:
             if m is not None:
                 hit[np.flatnonzero(clear)[inl]] = True
             self.agree = np.where(hit, self.agree + 1, 0).astype(np.int32)
-            # The turn seen while the cluster confirms itself (the box turns by it at the start).
-            self._pending_angle = (self._pending_angle + math.atan2(m[1, 0], m[0, 0])) if m is not None else 0.0
+            # The turn and the shift seen while the cluster confirms itself: the box turns by
+            # them and its centre moves with them at the start (the measurement it followed
+            # meanwhile lagged the fish: round 13's drag).
+            pend_before = self._pend_centre if self._pend_centre is not None else self.centre
+            if m is not None and hit.sum() >= cfg.figure_min_points:
+                self._pending_angle += math.atan2(m[1, 0], m[0, 0])
+                self._pend_centre = (apply_homography(homography, pend_before[None])[0]
+                                     + np.median(own[hit], axis=0))
+            else:
+                self._pending_angle, self._pend_centre = 0.0, None
             start = self.agree >= cfg.point_tracks_confirm_frames
             if m is not None and start.sum() >= cfg.figure_min_points:
                 t = np.median(own[start], axis=0)
@@ -303,8 +316,10 @@ class PointTracks:
                     self.fish = start
                     self.started = True
                     sel = start
-                    # This frame's turn is added below, from the fit on the fish points.
+                    # This frame's turn and shift are added below, from the fish points.
                     self.angle = self.angle + self._pending_angle - math.atan2(m[1, 0], m[0, 0])
+                    self.centre = pend_before
+                    self._pending_angle, self._pend_centre = 0.0, None
         if t is None:
             # No fish motion this frame: the points are carried by the camera alone; the
             # caller measures the fish otherwise (or it is lost).
@@ -357,5 +372,5 @@ class PointTracks:
         # (room for the fish's new corners under ``point_tracks_max_points``).
         self._keep(self.fish | self._in_ellipse(self.xy, cfg.point_tracks_grow))
         self._add(cur, grow=cfg.point_tracks_grow)
-        return PointMeasurement(n_fish >= cfg.figure_min_points and not coasting, self.centre.copy(), self.box, n_fish, len(self.xy),
-                                own_c, self.angle, True)
+        return PointMeasurement(n_fish >= cfg.figure_min_points and not coasting, self.centre.copy(), self.box,
+                                n_fish, len(self.xy), own_c, self.angle, True, coasting)
