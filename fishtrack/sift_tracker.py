@@ -655,7 +655,14 @@ class SiftTracker:
         if not pts.started:
             # Seeded in the last frame at the tracker's box (the centre prior: its ellipse).
             pts.follow(self._prev_gray_before, self._box)
+        was = pts.started
         pm = pts.step(self._prev_gray_before, gray, cam.homography)
+        if was and not pts.started and self._identity.budget:
+            # The points that carried the fish's identity are gone (it left, or turned away):
+            # the other measurements follow whatever moves, so only a few updates are left
+            # before a verified pose must confirm the fish (``pose_budget_frames``).
+            self._identity.since = max(self._identity.since,
+                                       self._identity.budget - tc.point_tracks_confirm_frames)
         if pm.coasting:
             # The fish's points lost for a frame or two (a turning, blurred fish's corners):
             # the box goes on with the fish's last shift instead of the figure motion, which
