@@ -155,6 +155,10 @@ TRACKERS: dict[str, tuple[Callable[[], Callable[[], Any] | None], str]] = {
     # Round 16: the default plus short point tracks labelled by motion continuity, the box
     # carried by the fish's own similarity (point_tracks; issue 11).
     "sift_cv_k3_points": (lambda: _sift("opencv", keypoint_interval=3, point_tracks=True), "rgb"),
+    # ... handing the fish back where its points' shift falls below ground_px (a variant
+    # tried after the judging of sift_cv_k3_points; docs/tracking.md, round 16).
+    "sift_cv_k3_points_moving": (lambda: _sift("opencv", keypoint_interval=3, point_tracks=True,
+                                              point_tracks_min_shift_px=0.75), "rgb"),
     # Pose clusters not gated by the prediction (the previous round's identity rule).
     "sift_cv_k1_ungated": (lambda: _sift("opencv", keypoint_interval=1, gate_pose_clusters=False), "rgb"),
     "sift_cv_k3_ungated": (lambda: _sift("opencv", keypoint_interval=3, gate_pose_clusters=False), "rgb"),
@@ -170,7 +174,7 @@ VARIANTS = ("sift_cv_k1", "sift_cv_k3", "sift_cv_k1_ungated", "sift_cv_k3_ungate
             "sift_cv_k3_modes_cont", "sift_cv_k3_modes_cont_ground", "sift_cv_k3_hold", "sift_cv_k3_mcg2_hold",
             "sift_cv_k3_ground0_hold",
             "sift_cv_k3_main_abda4aa", "sift_cv_k3_lost", "sift_cv_k3_lost_tmpl", "sift_cv_k3_budget",
-            "sift_cv_k3_fast", "sift_cv_k3_points")
+            "sift_cv_k3_fast", "sift_cv_k3_points", "sift_cv_k3_points_moving")
 
 
 def environment() -> dict[str, Any]:

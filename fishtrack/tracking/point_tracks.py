@@ -277,6 +277,11 @@ class PointTracks:
                 sel = fish & (np.linalg.norm(own - self._t_prev, axis=1) < tol)
             if sel.sum() >= cfg.figure_min_points:
                 t = np.median(own[sel], axis=0)
+                if float(np.linalg.norm(t)) < cfg.point_tracks_min_shift_px:
+                    # The fish points move with the camera: they cannot tell the fish from the
+                    # rock any more (a slowing continuity lets them drift onto it): the other
+                    # measurements take over (``point_tracks_min_shift_px``).
+                    t = None
             elif self._t_prev is not None and self._coast < cfg.point_tracks_confirm_frames:
                 # Too few of its points this frame (LK loses a turning, blurred fish's
                 # corners): the fish goes on with last frame's shift for a few frames, and

@@ -760,6 +760,9 @@ class TrackerConfig:
     #: Point-track frames count as verifying the fish (``pose_budget_frames``): the points
     #: that moved with it for ``point_tracks_confirm_frames`` frames are its identity.
     point_tracks_verify: bool = True
+    #: Started fish points whose shift this frame is below this many pixels hand the fish
+    #: back to the other measurements (0: never; tried at ``ground_px``, docs/tracking.md).
+    point_tracks_min_shift_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.window_factor <= 1.0 or self.window_sigmas < 0:
@@ -787,12 +790,14 @@ class TrackerConfig:
                              f"pose_budget_template_ncc > 0, got {self.pose_min_ncc}, {self.pose_budget_frames}, "
                              f"{self.figure_fast_fraction}, {self.pose_budget_template_ncc}")
         if (self.point_tracks_confirm_frames < 1 or self.point_tracks_miss_frames < 1 or not self.point_tracks_grow >= 1.0
-                or self.point_tracks_max_points < 8 or not self.point_tracks_max_log_scale >= 0):
+                or self.point_tracks_max_points < 8 or not self.point_tracks_max_log_scale >= 0
+                or not self.point_tracks_min_shift_px >= 0):
             raise ValueError(f"point_tracks settings: need point_tracks_confirm_frames >= 1, point_tracks_miss_frames "
-                             f">= 1, point_tracks_grow >= 1, point_tracks_max_points >= 8 and "
-                             f"point_tracks_max_log_scale >= 0, got {self.point_tracks_confirm_frames}, "
+                             f">= 1, point_tracks_grow >= 1, point_tracks_max_points >= 8, "
+                             f"point_tracks_max_log_scale >= 0 and point_tracks_min_shift_px >= 0, got {self.point_tracks_confirm_frames}, "
                              f"{self.point_tracks_miss_frames}, {self.point_tracks_grow}, "
-                             f"{self.point_tracks_max_points}, {self.point_tracks_max_log_scale}")
+                             f"{self.point_tracks_max_points}, {self.point_tracks_max_log_scale}, "
+                             f"{self.point_tracks_min_shift_px}")
         if self.keypoint_interval < 1:
             raise ValueError(f"keypoint_interval must be >= 1, got {self.keypoint_interval}")
         if self.reacquire_every < 1 or self.min_model_keypoints < 3:
