@@ -7,22 +7,30 @@ applied to its last position), with the fish's own motion of this frame, a **sim
 (rotation, scale, shift: a turning fish's ends move unlike its middle, a single shift does
 not fit it) fitted by RANSAC to the points labelled *fish*:
 
-- a fish point that leaves the fit on ``point_tracks_miss_frames`` frames in a row (covered
-  by a crossing fish and dragged with it, or a corner on the fish's outline that the rock
-  holds) is dropped;
+- the fish's shift this frame is the median own motion of its points that moved as last
+  frame's shift predicts (continuity: rock that takes over edge points as the fish swims on
+  stops dead and is left out);
+- a fish point off the motion of its nearest fish neighbours on ``point_tracks_miss_frames``
+  frames in a row (covered by a crossing fish and dragged with it, or a corner on the fish's
+  outline that the rock holds) is dropped;
 - a new point (corners are added each frame around the fish) joins the fish only after it
-  has moved with the fish's similarity, and unlike the camera, on ``point_tracks_confirm_frames``
-  frames in a row: a similar fish arriving with another velocity never joins, whatever its
-  texture (appearance plays no part here);
-- at the start (and after a loss) no point is the fish yet: the largest similarity-consistent
-  cluster of the points in the box's inscribed ellipse (the centre prior) that move unlike the
-  camera becomes the fish — the rock of the box moves with the camera and stays out.
+  has moved like its fish neighbours, and unlike the camera, on ``point_tracks_confirm_frames``
+  frames in a row (or at once where it moves clearly, ≥ ``figure_mode_moving_px``): a similar
+  fish arriving with another velocity never joins, whatever its texture (appearance plays no
+  part here);
+- at the start (and after a loss) no point is the fish yet: the RANSAC similarity cluster of
+  the points in the box's inscribed ellipse (the centre prior) that move *clearly* unlike the
+  camera, held for ``point_tracks_confirm_frames`` frames, becomes the fish — the rock of the
+  box moves with the camera, the rock dragged at the fish's outline moves less, and both stay
+  out; a restart must continue the last shift.
 
-The fish's box is an oriented rectangle carried by each frame's similarity (the camera's motion
-first, then the fish's own): it turns and scales with the fish, so a fish that starts upright
-and turns level within a few frames keeps a box of its shape (the tracker's ``init`` box had a
-fixed aspect), and its centre moves with the fish's body rather than with the mean of whichever
-points are tracked. Vectorised numpy/OpenCV on the point arrays; no loop over points.
+The fish's box is an oriented ellipse carried by each frame's similarity of the fish points
+(the camera's motion first, then the fish's own): it turns (and, bounded, scales) with the
+fish, so a fish that starts upright and turns level within a few frames keeps a box of its
+shape (the tracker's ``init`` box had a fixed aspect), and its centre moves with the fish's
+body. Where too few fish points move with it for a frame, the centre coasts on the last shift
+(at most ``point_tracks_confirm_frames`` frames). Vectorised numpy/OpenCV on the point arrays;
+no loop over points.
 """
 
 from __future__ import annotations
@@ -350,13 +358,10 @@ class PointTracks:
         clear_now = np.linalg.norm(own, axis=1) >= cfg.figure_mode_moving_px
         fits_shift = np.linalg.norm(own - t, axis=1) < tol
         join = cand & ((self.agree >= cfg.point_tracks_confirm_frames) | ((fits | fits_shift) & clear_now))
-        self.debug = dict(xy=dst.copy(), cand=cand.copy(), fits=fits.copy(), moving=moving.copy(), agree=self.agree.copy(),
-                          fish=self.fish.copy(), resid=np.linalg.norm(own - t, axis=1), drop=drop.copy())
         # The turn and the scale: a similarity of this frame's fish points (their shift
         # is ``t``); the box's shape turns with it.
         m, inl = fit_similarity(comp[sel], dst[sel], tol)
         self.fish = (self.fish | join) & ~drop
-        self.debug_fish_own = t
         self.xy = dst
         self._keep(~drop)
         c_cam = apply_homography(homography, self.centre[None])[0]
