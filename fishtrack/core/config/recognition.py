@@ -789,12 +789,14 @@ class TrackerConfig:
             raise ValueError(f"need 0 <= pose_min_ncc < 1, pose_budget_frames >= 0, figure_fast_fraction > 0 and "
                              f"pose_budget_template_ncc > 0, got {self.pose_min_ncc}, {self.pose_budget_frames}, "
                              f"{self.figure_fast_fraction}, {self.pose_budget_template_ncc}")
-        if (self.point_tracks_confirm_frames < 1 or self.point_tracks_miss_frames < 1 or not self.point_tracks_grow >= 1.0
+        if (self.point_tracks_confirm_frames < 1 or self.point_tracks_miss_frames < 1
+                or not self.point_tracks_grow >= 1.0
                 or self.point_tracks_max_points < 8 or not self.point_tracks_max_log_scale >= 0
                 or not self.point_tracks_min_shift_px >= 0):
             raise ValueError(f"point_tracks settings: need point_tracks_confirm_frames >= 1, point_tracks_miss_frames "
                              f">= 1, point_tracks_grow >= 1, point_tracks_max_points >= 8, "
-                             f"point_tracks_max_log_scale >= 0 and point_tracks_min_shift_px >= 0, got {self.point_tracks_confirm_frames}, "
+                             f"point_tracks_max_log_scale >= 0 and point_tracks_min_shift_px >= 0, got "
+                             f"{self.point_tracks_confirm_frames}, "
                              f"{self.point_tracks_miss_frames}, {self.point_tracks_grow}, "
                              f"{self.point_tracks_max_points}, {self.point_tracks_max_log_scale}, "
                              f"{self.point_tracks_min_shift_px}")
