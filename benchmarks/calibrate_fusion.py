@@ -75,6 +75,7 @@ import math
 import pathlib
 import time
 import warnings
+import zlib
 from typing import NamedTuple
 
 import numpy as np
@@ -118,10 +119,102 @@ class CalibrationDive(NamedTuple):
     truth: dict                  # range_m, bearing_rad, depth_m (F,) and visible (F,) bool
 
 
-def _spec(scenario: str, seed: int, size: tuple[int, int], smin: float, smax: float) -> dict:
-    seconds = float(np.round(np.random.default_rng(seed).uniform(smin, smax), 1))
+#: The simulated sonar head's seconds per sweep of its 90° sector (the thesis's ~4 s;
+#: ``fishtrack.sonar.synth.SWEEP_S``): a dive at this sweep has no suffix in its name, so the
+#: caches of earlier rounds stay valid.
+DEFAULT_SWEEP_S = 4.0
+
+
+def _spec(scenario: str, seed: int, size: tuple[int, int], smin: float, smax: float, *,
+          long_share: float = 1.0, short: tuple[float, float] | None = None,
+          sweep: tuple[float, float] = (DEFAULT_SWEEP_S, DEFAULT_SWEEP_S)) -> dict:
+    """One dive of a set. Its length is drawn from [smin, smax] by its seed (round 12's
+    design: the same for every scenario and size of that seed). With ``long_share`` < 1 or a
+    sweep range (round 16's design) the draws are the dive's own (seeded by seed, scenario
+    and size): its length from [smin, smax] with probability ``long_share``, else from
+    ``short`` (= [smin, smax] when None), and the sonar's sweep period (s per 90° sector)
+    from ``sweep``."""
+    if long_share >= 1.0 and sweep[1] <= sweep[0]:
+        seconds = float(np.round(np.random.default_rng(seed).uniform(smin, smax), 1))
+        sweep_s = float(sweep[0])
+    else:
+        rng = np.random.default_rng([int(seed), zlib.crc32(scenario.encode()), int(size[0]), int(size[1])])
+        long_s, u = rng.uniform(smin, smax), rng.uniform()
+        lo, hi = short if short is not None else (smin, smax)
+        short_s = rng.uniform(lo, hi)
+        seconds = float(np.round(long_s if u < long_share else short_s, 1))
+        sweep_s = float(np.round(rng.uniform(*sweep), 1)) if sweep[1] > sweep[0] else float(sweep[0])
+    name = f"{scenario}_s{seed}_{size[0]}x{size[1]}_{seconds:g}s"
+    if sweep_s != DEFAULT_SWEEP_S:
+        name += f"_sw{sweep_s:g}"
     return {"scenario": scenario, "seed": int(seed), "size": list(size), "seconds": seconds,
-            "name": f"{scenario}_s{seed}_{size[0]}x{size[1]}_{seconds:g}s"}
+            "sweep_s": sweep_s, "name": name}
+
+
+def _pair(text: str, what: str) -> tuple[float, float]:
+    """"A,B" or "A" (= "A,A") as two floats, A <= B, both positive."""
+    try:
+        vals = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise ValueError(f"{what}: expected 'MIN,MAX' or one number, got {text!r}") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or not all(math.isfinite(v) and v > 0 for v in vals) or vals[0] > vals[1]:
+        raise ValueError(f"{what}: expected 'MIN,MAX' with 0 < MIN <= MAX, got {text!r}")
+    return vals[0], vals[1]
+
+
+def add_design_args(ap, *, seeds: int = 1, held_seeds: int = 1, sizes: str = "320x240",
+                    seconds: tuple[float, float] = (8.0, 12.0), more_seeds: int = 0,
+                    more_seconds: tuple[float, float] = (10.0, 60.0)) -> None:
+    """The set design's options (shared by the scripts that read this cache)."""
+    from fishtrack.synth import SCENARIOS
+
+    ap.add_argument("--seeds", type=int, default=seeds, help="calibration seeds per scenario and size")
+    ap.add_argument("--held-seeds", type=int, default=held_seeds, help="held-out seeds per scenario and size")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated scenarios")
+    ap.add_argument("--sizes", default=sizes, help="comma-separated WxH")
+    ap.add_argument("--seconds-min", type=float, default=seconds[0])
+    ap.add_argument("--seconds-max", type=float, default=seconds[1])
+    ap.add_argument("--sweep-s", default=str(DEFAULT_SWEEP_S),
+                    help="the first seeds' sonar sweep period, s per 90° sector: 'S' or 'MIN,MAX' (drawn per seed)")
+    ap.add_argument("--more-seeds", type=int, default=more_seeds,
+                    help="further seeds per scenario and size in each set (after --seeds / --held-seeds), "
+                         "their lengths drawn from [--more-seconds-min, --more-seconds-max] (with "
+                         "--more-long-share: that share of them, the rest from [--seconds-min, --seconds-max])")
+    ap.add_argument("--held-more-seeds", type=int, default=None,
+                    help="the held-out set's further seeds (default: --more-seeds)")
+    ap.add_argument("--more-seconds-min", type=float, default=more_seconds[0])
+    ap.add_argument("--more-seconds-max", type=float, default=more_seconds[1])
+    ap.add_argument("--more-long-share", type=float, default=1.0,
+                    help="probability (drawn per seed) that a further seed's length comes from the "
+                         "--more-seconds range; else from --seconds-min/max (1: all, round 12's design)")
+    ap.add_argument("--more-sweep-s", default=str(DEFAULT_SWEEP_S),
+                    help="the further seeds' sonar sweep period: 'S' or 'MIN,MAX' (drawn per seed)")
+
+
+def design_specs(args, set_name: str) -> list[dict]:
+    """The dives of one set (``"calibration"``: seeds 1000 + i, ``"held_out"``: 2000 + i) of
+    the design ``add_design_args`` parsed: every scenario × size × seed."""
+    if set_name not in ("calibration", "held_out"):
+        raise ValueError(f"design_specs: set must be 'calibration' or 'held_out', got {set_name!r}")
+    sizes = [tuple(int(x) for x in s.split("x")) for s in str(args.sizes).split(",")]
+    scenarios = [s.strip() for s in str(args.scenarios).split(",") if s.strip()]
+    base, n = (1000, args.seeds) if set_name == "calibration" else (2000, args.held_seeds)
+    more = args.more_seeds if set_name == "calibration" or args.held_more_seeds is None else args.held_more_seeds
+    for what, v in (("--seeds / --held-seeds", n), ("--more-seeds / --held-more-seeds", more)):
+        if int(v) != v or v < 0:
+            raise ValueError(f"{what} must be a whole number >= 0, got {v}")
+    if not (0.0 <= args.more_long_share <= 1.0):
+        raise ValueError(f"--more-long-share must be in [0, 1], got {args.more_long_share}")
+    smin, smax = _pair(f"{args.seconds_min},{args.seconds_max}", "--seconds-min/--seconds-max")
+    mmin, mmax = _pair(f"{args.more_seconds_min},{args.more_seconds_max}", "--more-seconds-min/--more-seconds-max")
+    sweep, more_sweep = _pair(args.sweep_s, "--sweep-s"), _pair(args.more_sweep_s, "--more-sweep-s")
+    return ([_spec(sc, base + i, size, smin, smax, sweep=sweep)
+             for sc in scenarios for size in sizes for i in range(n)]
+            + [_spec(sc, base + i, size, mmin, mmax, long_share=args.more_long_share, short=(smin, smax),
+                     sweep=more_sweep)
+               for sc in scenarios for size in sizes for i in range(n, n + more)])
 
 
 def _stage1(spec: dict, work: pathlib.Path) -> dict:
@@ -135,8 +228,9 @@ def _stage1(spec: dict, work: pathlib.Path) -> dict:
         z = np.load(cache, allow_pickle=False)
         return {k: z[k] for k in z.files}
     if not (folder / "metadata.json").exists():
+        sweep = spec.get("sweep_s", DEFAULT_SWEEP_S)
         make_dive(folder, spec["scenario"], seconds=spec["seconds"], seed=spec["seed"],
-                  size=tuple(spec["size"]))
+                  size=tuple(spec["size"]), sonar_sweep_s=None if sweep == DEFAULT_SWEEP_S else sweep)
     tr = fishtrack.track(folder, method="gabor", estimator="none", show_progress=False)
     c = tr.contacts
     arrays = {k: np.asarray(v) for k, v in tr.columns.items()}
@@ -349,14 +443,37 @@ def _stream(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = Tr
                                 video_confidence=d.confidence)
 
 
-def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> dict:
-    """The fused track's per-frame 2σ hits and errors against the truth, and its figures."""
+def _padding():
+    from fishtrack.core.config.batch import StreamPaddingConfig
+
+    # rows and frames padded to a few lengths (384 holds a 10 s dive at 30 Hz with its
+    # contacts; then ×√2 a step): one compiled filter for many dives, the outputs those of the
+    # unpadded stream (``fishtrack_jax.estimation.pad_stream``)
+    return StreamPaddingConfig(min_rows=384, steps_per_octave=2)
+
+
+SCORE_PADDING = _padding()
+
+
+def _run(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True):
+    """(per-frame estimates, confirmation age (F,)) of the fused track, its stream padded
+    (``SCORE_PADDING``) and the padding cut off again."""
     from fishtrack_jax import estimation as est
 
     n = len(d.time_s)
     s = _stream(d, config, sonar=sonar, smooth=smooth)
-    frames, filtered, _ = est.run_ekf(s, d.geometry, config, n_frames=n, smooth=smooth)
-    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=smooth))
+    n_rows = int(s.times.shape[0])
+    nf = SCORE_PADDING.bucket(n)
+    s = est.pad_stream(s, SCORE_PADDING.bucket(n_rows))
+    frames, filtered, _ = est.run_ekf(s, d.geometry, config, n_frames=nf, smooth=smooth, n_rows=n_rows)
+    age = np.asarray(est.confirmation_age(s, filtered, n_frames=nf, two_sided=smooth))[:n]
+    return type(frames)(*(np.asarray(v)[:n] for v in frames)), age
+
+
+def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True) -> dict:
+    """The fused track's per-frame 2σ hits and errors against the truth, and its figures."""
+    n = len(d.time_s)
+    frames, age = _run(d, config, sonar=sonar, smooth=smooth)
     state_valid = np.asarray(frames.valid, bool) & (age <= config.lost_after_s)
     sv = state_valid & d.truth["visible"]
     sd = {"range_m": frames.range_sd_m, "bearing_rad": frames.bearing_sd_rad, "depth_m": frames.depth_sd_m}
@@ -446,10 +563,14 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             vals[i_rho] = jax.nn.sigmoid(theta[nb + 2])  # ρ by its logit
         params = est.FusionParams(*vals)
         gamma = theta[nb] if noise_model == "confidence" else 0.0
-        # every dive in one vmapped filter (one compiled program whatever the set's size)
-        ll, acc = jax.vmap(lambda s, g, x0, P0: _dive_loglik(s, g, x0, P0, params, gamma),
-                           in_axes=(0, 0, 0, 0))(stacked, geoms, x0s, P0s)
-        return -jnp.sum(ll) / jnp.sum(acc)
+        # the dives in one vmapped filter per length bucket (a few compiled programs whatever
+        # the set's size; a 10 s dive is not padded to the longest dive's rows)
+        ll_sum, acc_sum = 0.0, 0.0
+        for stacked, geoms, x0s, P0s in groups:
+            ll, acc = jax.vmap(lambda s, g, x0, P0: _dive_loglik(s, g, x0, P0, params, gamma),
+                               in_axes=(0, 0, 0, 0))(stacked, geoms, x0s, P0s)
+            ll_sum, acc_sum = ll_sum + jnp.sum(ll), acc_sum + jnp.sum(acc)
+        return -ll_sum / acc_sum
 
     def _dive_loglik(s, g, x0, P0, params, gamma):
         cam = s.kind != est.KIND_SONAR
@@ -466,16 +587,18 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
                              video_outlier_clutter=clutter)
         return jnp.sum(out.loglik), jnp.sum(out.accepted)
 
-    n_max = max(int(s.times.shape[0]) for s in streams)
-    padded = [est.pad_stream(s, n_max)._replace(time_origin_s=0.0) for s in streams]
-
     def stack(*a):
         return jnp.stack([jnp.asarray(v) for v in a])
 
-    stacked = jax.tree.map(stack, *padded)
-    geoms = jax.tree.map(stack, *[d.geometry for d in dives])
-    inits = [est.initial_state(d.geometry, base) for d in dives]
-    x0s, P0s = stack(*[i[0] for i in inits]), stack(*[i[1] for i in inits])
+    buckets: dict[int, list[int]] = {}
+    for i, s in enumerate(streams):
+        buckets.setdefault(SCORE_PADDING.bucket(int(s.times.shape[0])), []).append(i)
+    groups = []
+    for n_rows, members in sorted(buckets.items()):
+        padded = [est.pad_stream(streams[i], n_rows)._replace(time_origin_s=0.0) for i in members]
+        inits = [est.initial_state(dives[i].geometry, base) for i in members]
+        groups.append((jax.tree.map(stack, *padded), jax.tree.map(stack, *[dives[i].geometry for i in members]),
+                       stack(*[v[0] for v in inits]), stack(*[v[1] for v in inits])))
 
     f = jax.jit(total)
     extra = ([base.video_confidence_noise_exponent] if noise_model == "confidence" else
@@ -602,11 +725,7 @@ def heading_figures(dives: list[CalibrationDive], cfg) -> dict:
     for d in dives:
         if "heading_rad" not in d.truth:
             continue
-        n = len(d.time_s)
-        s = _stream(d, cfg)
-        from fishtrack_jax import estimation as est
-        frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
-        age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+        frames, age = _run(d, cfg)
         ok = (np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
               & d.truth["side_on"])
         e = np.asarray(frames.bearing_rad, float) - d.truth["bearing_rad"]
@@ -702,23 +821,12 @@ def heading_anchor_comparison(held: list[CalibrationDive], preset) -> dict:
 def main(argv=None) -> int:
     from fishtrack.core.config.fusion import FusionConfig
     from fishtrack.dive import open_dive
-    from fishtrack.synth import SCENARIOS
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--full", action="store_true",
                     help="the issue's size: 20 calibration and 20 held-out seeds × every scenario × "
                          "320x240 and 640x480, 10-60 s (overrides the size options)")
-    ap.add_argument("--seeds", type=int, default=1, help="calibration seeds per scenario and size")
-    ap.add_argument("--held-seeds", type=int, default=1, help="held-out seeds per scenario and size")
-    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated scenarios")
-    ap.add_argument("--sizes", default="320x240", help="comma-separated WxH")
-    ap.add_argument("--seconds-min", type=float, default=8.0)
-    ap.add_argument("--seconds-max", type=float, default=12.0)
-    ap.add_argument("--more-seeds", type=int, default=0,
-                    help="further seeds per scenario and size in each set (after --seeds / --held-seeds), "
-                         "their lengths drawn from [--more-seconds-min, --more-seconds-max]")
-    ap.add_argument("--more-seconds-min", type=float, default=10.0)
-    ap.add_argument("--more-seconds-max", type=float, default=60.0)
+    add_design_args(ap)
     ap.add_argument("--work", type=pathlib.Path, default=pathlib.Path("/tmp/fishtrack_calibrate_fusion"),
                     help="dive folders and stage-1 cache")
     ap.add_argument("--max-steps", type=int, default=60, help="BFGS iterations of the pooled fit")
@@ -768,27 +876,29 @@ def main(argv=None) -> int:
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     args.work.mkdir(parents=True, exist_ok=True)
 
-    def specs(base, n):
-        return ([_spec(sc, base + i, size, args.seconds_min, args.seconds_max)
-                 for sc in scenarios for size in sizes for i in range(n)]
-                + [_spec(sc, base + i, size, args.more_seconds_min, args.more_seconds_max)
-                   for sc in scenarios for size in sizes for i in range(n, n + args.more_seeds)])
-
     base = FusionConfig.video_tracking()
     overrides = {}
     if args.base_overrides:
         overrides = json.loads(args.base_overrides)
         base = FusionConfig.from_dict({**base.to_dict(), **overrides}, source="--base-overrides")
-    cal, held = specs(1000, args.seeds), specs(2000, args.held_seeds)
+    cal, held = design_specs(args, "calibration"), design_specs(args, "held_out")
     if args.stage1_only:
         t0 = time.perf_counter()
         # seed index, smaller size first, calibration before held-out; scenarios in order (stable)
         order = sorted(cal + held, key=lambda x: (x["seed"] % 1000, x["size"][0], x["seed"] // 1000))
+        failed = []
         for spec in order:
-            a = _stage1(spec, args.work)
+            try:
+                a = _stage1(spec, args.work)
+            except Exception as exc:  # one bad dive must not stop a sweep of hundreds: it stays uncached
+                failed.append(spec["name"])
+                print(f"stage 1: {spec['name']}: FAILED {type(exc).__name__}: {exc}", flush=True)
+                continue
             print(f"stage 1: {spec['name']}: {int(a['frame'].size)} frames, {int(a['c_t'].size)} contacts "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        return 0
+        if failed:
+            print(f"stage 1: {len(failed)} dives failed: {failed}", flush=True)
+        return 1 if failed else 0
     skipped = []
     if args.cached_only:
         skipped = [x["name"] for x in cal + held if not (args.work / (x["name"] + ".npz")).exists()]
@@ -847,7 +957,11 @@ def main(argv=None) -> int:
                      "with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
         "method": "gabor",
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
-                  "more_seeds": args.more_seeds, "more_seconds": [args.more_seconds_min, args.more_seconds_max],
+                  "more_seeds": args.more_seeds,
+                  "held_more_seeds": args.more_seeds if args.held_more_seeds is None else args.held_more_seeds,
+                  "more_seconds": [args.more_seconds_min, args.more_seconds_max],
+                  "more_long_share": args.more_long_share, "sweep_s": list(_pair(args.sweep_s, "--sweep-s")),
+                  "more_sweep_s": list(_pair(args.more_sweep_s, "--more-sweep-s")),
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},

@@ -43,7 +43,7 @@ import pathlib
 import numpy as np
 
 from ._common import RESULTS, machine_info
-from .calibrate_fusion import QUANTITIES, _spec, _stream, from_stage1, vetoed_frames
+from .calibrate_fusion import QUANTITIES, _run, add_design_args, design_specs, from_stage1, vetoed_frames
 
 #: A video row farther than this many fish lengths from the true body centre is off the fish
 #: (the veto's own tolerance is half a length).
@@ -60,12 +60,7 @@ ORACLES = ("sonar_truth", "mono_truth", "mono_debiased", "xy_truth_on_fish", "of
 
 def frame_sources(d, a, dive, cfg) -> dict:
     """One dive: per scored frame its source, range and bearing error, sds and monocular data."""
-    from fishtrack_jax import estimation as est
-
-    n = len(d.time_s)
-    s = _stream(d, cfg)
-    frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
-    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+    frames, age = _run(d, cfg)  # the stream padded to a few lengths: one compiled filter
     ok = np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
     src, used, off, t = _labels(d, a, dive, cfg)
     on = used & ~off
@@ -127,12 +122,7 @@ def oracle(name: str, d, a, dive, cfg):
 
 def frame_errors(d, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(F,) range and bearing error of the smoothed fused track with sonar, and its scored mask."""
-    from fishtrack_jax import estimation as est
-
-    n = len(d.time_s)
-    s = _stream(d, cfg)
-    frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
-    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+    frames, age = _run(d, cfg)  # the stream padded to a few lengths: one compiled filter
     ok = np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
     e_r = np.asarray(frames.range_m, float) - d.truth["range_m"]
     e_b = np.asarray(frames.bearing_rad, float) - d.truth["bearing_rad"]
@@ -298,22 +288,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", type=pathlib.Path, required=True, help="calibrate_fusion's stage-1 cache")
     ap.add_argument("--set", choices=("calibration", "held_out"), default="calibration")
-    ap.add_argument("--seeds", type=int, default=2)
-    ap.add_argument("--more-seeds", type=int, default=2)
-    ap.add_argument("--sizes", default="160x120,320x240")
-    ap.add_argument("--seconds-min", type=float, default=10.0)
-    ap.add_argument("--seconds-max", type=float, default=10.0)
-    ap.add_argument("--more-seconds-min", type=float, default=10.0)
-    ap.add_argument("--more-seconds-max", type=float, default=30.0)
+    # round 12's set design by default (calibrate_fusion's options: the same specs)
+    add_design_args(ap, seeds=2, held_seeds=2, sizes="160x120,320x240", seconds=(10.0, 10.0), more_seeds=2,
+                    more_seconds=(10.0, 30.0))
     ap.add_argument("--causes", action="store_true", help="also the oracle substitutions (module docstring)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "fusion_error_sources.json")
     args = ap.parse_args(argv)
-    sizes = [tuple(int(x) for x in s.split("x")) for s in args.sizes.split(",")]
-    base = 1000 if args.set == "calibration" else 2000
-    specs = ([_spec(sc, base + i, sz, args.seconds_min, args.seconds_max)
-              for sc in SCENARIOS for sz in sizes for i in range(args.seeds)]
-             + [_spec(sc, base + i, sz, args.more_seconds_min, args.more_seconds_max)
-                for sc in SCENARIOS for sz in sizes for i in range(args.seeds, args.seeds + args.more_seeds)])
+    specs = design_specs(args, args.set)
     cfg = FusionConfig.video_tracking()
     rows, per_dive, items = [], [], []
     for spec in specs:

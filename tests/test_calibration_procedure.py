@@ -172,3 +172,103 @@ def test_score_of_a_rendered_dive_equals_fuse_and_evaluate(tmp_path):
     for q in ("range_m", "bearing_rad", "depth_m"):
         np.testing.assert_allclose(got[f"{q}_rmse"], want[f"{q}_rmse"], rtol=1e-6, equal_nan=True)
         np.testing.assert_allclose(got[f"{q}_within_2sd"], want[f"{q}_within_2sd"], rtol=1e-9, equal_nan=True)
+
+
+# --- round 16: the set design as arguments, the padded scorer, the bucketed pooled fit ---
+
+def _design(argv):
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    cf.add_design_args(ap)
+    return ap.parse_args(argv)
+
+
+ROUND12 = ("--seeds 2 --held-seeds 2 --more-seeds 2 --more-seconds-max 30 --sizes 160x120,320x240 "
+           "--seconds-min 10 --seconds-max 10").split()
+ROUND16 = ("--seeds 2 --held-seeds 2 --seconds-min 10 --seconds-max 10 --sizes 160x120,320x240 --more-seeds 18 "
+           "--held-more-seeds 4 --more-seconds-min 20 --more-seconds-max 60 --more-long-share 0.08 "
+           "--more-sweep-s 4,8").split()
+
+
+def test_round12_design_gives_round12s_dives():
+    # the cache of rounds 12-15 was written under these names (seed 1002 drew 17.6 s from
+    # [10, 30]); the new options' defaults must not rename a dive
+    a = _design(ROUND12)
+    cal, held = cf.design_specs(a, "calibration"), cf.design_specs(a, "held_out")
+    assert len(cal) == len(held) == 6 * 2 * 4
+    names = {s["name"] for s in cal}
+    assert {"clear_s1000_160x120_10s", "head_on_s1001_320x240_10s", "two_fish_s1002_160x120_17.6s"} <= names
+    assert all(s["sweep_s"] == 4.0 and "_sw" not in s["name"] for s in cal + held)
+    assert {s["seed"] for s in held} == {2000, 2001, 2002, 2003}
+
+
+def test_round16_design_lengths_sweeps_and_disjoint_sets():
+    from fishtrack.synth import SCENARIOS
+
+    a = _design(ROUND16)
+    cal, held = cf.design_specs(a, "calibration"), cf.design_specs(a, "held_out")
+    assert len(cal) == 20 * len(SCENARIOS) * 2 and len(held) == 6 * len(SCENARIOS) * 2
+    assert {s["seed"] for s in cal} == set(range(1000, 1020)) and {s["seed"] for s in held} == set(range(2000, 2006))
+    assert len({s["name"] for s in cal + held}) == len(cal) + len(held)
+    for s in cal + held:
+        first = s["seed"] % 1000 < 2
+        if first:  # round 12's dives: 10 s, the thesis's sweep
+            assert s["seconds"] == 10.0 and s["sweep_s"] == 4.0
+        else:
+            assert s["seconds"] == 10.0 or 20.0 <= s["seconds"] <= 60.0
+            assert 4.0 <= s["sweep_s"] <= 8.0
+            assert s["name"].endswith(f"_sw{s['sweep_s']:g}") == (s["sweep_s"] != 4.0)
+    longs = [s for s in cal if s["seconds"] > 10.0]
+    assert 0.02 < len(longs) / len(cal) < 0.15  # the share drawn per dive: 8 % expected
+    assert len({s["sweep_s"] for s in cal}) > 10
+    # deterministic: the same options, the same dives
+    assert cf.design_specs(_design(ROUND16), "calibration") == cal
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--more-sweep-s", "8,4"], "--more-sweep-s: expected 'MIN,MAX' with 0 < MIN <= MAX, got '8,4'"),
+    (["--sweep-s", "fast"], "--sweep-s: expected 'MIN,MAX' or one number, got 'fast'"),
+    (["--more-long-share", "1.5"], r"--more-long-share must be in \[0, 1\], got 1.5"),
+    (["--seeds", "-1"], "--seeds / --held-seeds must be a whole number >= 0, got -1"),
+    (["--seconds-min", "30", "--seconds-max", "10"], "--seconds-min/--seconds-max: expected 'MIN,MAX'"),
+])
+def test_bad_set_design_is_refused_with_the_option(argv, message):
+    with pytest.raises(ValueError, match=message):
+        cf.design_specs(_design(argv), "calibration")
+    with pytest.raises(ValueError, match="set must be 'calibration' or 'held_out', got 'train'"):
+        cf.design_specs(_design([]), "train")
+
+
+@pytest.mark.slow  # two EKF+RTS compiles each way (~40 s loaded)
+def test_padded_scorer_equals_the_unpadded_filter():
+    # score() pads every stream to a few lengths (one compiled filter for hundreds of dives);
+    # the per-frame estimates and the confirmation age must be the unpadded run's, exactly
+    d = _dive(3)
+    cfg = dataclasses.replace(BASE, video_sonar_veto=False)
+    for smooth in (True, False):
+        frames, age = cf._run(d, cfg, smooth=smooth)
+        s = cf._stream(d, cfg, smooth=smooth)
+        n = len(d.time_s)
+        want, filtered, _ = E.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=smooth)
+        want_age = np.asarray(E.confirmation_age(s, filtered, n_frames=n, two_sided=smooth))
+        assert int(s.times.shape[0]) < cf.SCORE_PADDING.bucket(int(s.times.shape[0]))  # it was padded
+        for k in ("range_m", "bearing_rad", "depth_m", "range_sd_m", "bearing_sd_rad", "depth_sd_m"):
+            np.testing.assert_array_equal(np.asarray(getattr(frames, k)), np.asarray(getattr(want, k)), err_msg=k)
+        np.testing.assert_array_equal(age, want_age)
+
+
+@pytest.mark.slow  # four vmapped-filter gradient compiles (~2 min loaded)
+def test_pooled_fit_over_length_buckets_is_one_objective(monkeypatch):
+    # dives of different lengths go to different padded lengths (vmapped groups); the pooled
+    # NLL must be the one of all dives padded to a common length (the single group before)
+    from fishtrack.core.config.batch import StreamPaddingConfig
+
+    short = _dive(4)
+    d = E.simulate_dive(60.0, seed=5, video_hz=HZ, pixel_sd=SIGMA, mono="white", mono_var_scale=1.0)
+    long_ = cf.from_simulated("sim5_long", d)
+    dives = [short, long_]
+    got, _ = cf.pooled_fit(dives, BASE, max_steps=1)
+    monkeypatch.setattr(cf, "SCORE_PADDING", StreamPaddingConfig(min_rows=4096))
+    one, _ = cf.pooled_fit(dives, BASE, max_steps=1)
+    assert got["nll_init"] == pytest.approx(one["nll_init"], rel=1e-5)

@@ -268,6 +268,19 @@ def test_real_sonar_half_when_available(tmp_path):
     assert len(pings) > 0
 
 
+def test_sonar_sweep_period_is_the_dives_own(tmp_path):
+    # issue 12's calibration sets vary the sonar's sweep per dive (fewer contacts per second):
+    # the head takes sonar_sweep_s per sector, so over the same second it pings half as often
+    # at 8 s as at the thesis's 4 s, and the metadata records the period
+    fast = open_dive(make_dive(tmp_path / "f", seconds=1.0, seed=2, size=(32, 24)))
+    slow = open_dive(make_dive(tmp_path / "s", seconds=1.0, seed=2, size=(32, 24), sonar_sweep_s=8.0))
+    assert fast.metadata.sonar["sweep_s"] == 4.0 and slow.metadata.sonar["sweep_s"] == 8.0
+    n_fast, n_slow = len(fast.sonar_truth), len(slow.sonar_truth)
+    assert n_slow == pytest.approx(n_fast / 2, abs=1), (n_fast, n_slow)
+    with pytest.raises(ValueError, match="sonar_sweep_s must be positive, got -1"):
+        make_dive(tmp_path / "x", seconds=0.1, sonar_sweep_s=-1.0)
+
+
 def test_no_sonar_means_no_pings(clear_data):
     dive = clear_data[0]
     assert dive.sonar_capture_path is None and dive.sonar_pings() is None

@@ -128,6 +128,7 @@ def make_dive(
     progress: bool = False,
     target_fish: bool = True,
     workers: int = 1,
+    sonar_sweep_s: float | None = None,
 ) -> Path:
     """Synthesise a dive folder: video, metadata, per-frame truth and masks, sonar.
 
@@ -198,12 +199,16 @@ def make_dive(
             ``visible`` = 0 and blank fish columns in every row, the masks are empty, the
             metadata's ``synthetic`` entry says ``"target_fish": false``, and no sonar
             capture is written (the sonar simulator would put the fish in its scans).
+        sonar_sweep_s: seconds the simulated head takes per sweep of its sector (None: the
+            thesis's ~4 s per 90°, `fishtrack.sonar.synth.SWEEP_S`); a slower sweep gives
+            fewer contacts per second (the calibration sets vary it per dive, issue 12).
 
     Returns:
         The dive folder as a Path.
 
     Raises:
-        ValueError: unknown scenario, non-positive seconds, fps or size, workers < 1.
+        ValueError: unknown scenario, non-positive seconds, fps, size or sonar_sweep_s,
+            workers < 1.
 
     Example:
         >>> d = make_dive("/tmp/dive", seconds=1.0)     # doctest: +SKIP
@@ -219,6 +224,8 @@ def make_dive(
         raise ValueError(f"fps must be positive, got {fps}")
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers}")
+    if sonar_sweep_s is not None and not (math.isfinite(sonar_sweep_s) and sonar_sweep_s > 0):
+        raise ValueError(f"sonar_sweep_s must be positive, got {sonar_sweep_s}")
     if camera is None:
         camera = CameraIntrinsics.default(width, height)
     elif (camera.width, camera.height) != (width, height):
@@ -277,7 +284,8 @@ def make_dive(
     meta.save(out / METADATA_NAME)
     write_sonar = _sonar_writer() if sonar and target_fish else None
     if write_sonar is not None:
-        entry = write_sonar(out, renderer.trajectory, meta, float(seconds), int(seed))
+        sweep = {} if sonar_sweep_s is None else {"sweep_s": float(sonar_sweep_s)}
+        entry = write_sonar(out, renderer.trajectory, meta, float(seconds), int(seed), **sweep)
         entry = dict(entry or {})
         entry.setdefault("capture", None)
         sonar_truth = "sonar_truth.csv" if (out / "sonar_truth.csv").is_file() else None
