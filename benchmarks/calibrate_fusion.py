@@ -881,6 +881,7 @@ def main(argv=None) -> int:
     if args.base_overrides:
         overrides = json.loads(args.base_overrides)
         base = FusionConfig.from_dict({**base.to_dict(), **overrides}, source="--base-overrides")
+    shipped = base  # the preset as it ships (with the overrides), before step 2b refits anything
     cal, held = design_specs(args, "calibration"), design_specs(args, "held_out")
     if args.stage1_only:
         t0 = time.perf_counter()
@@ -950,6 +951,13 @@ def main(argv=None) -> int:
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
                      scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max))
+    # the shipped preset as it is (its own step-2b values, so its own monocular ranges), on both
+    # sets: the comparison the refit must be judged against (round 16)
+    shipped_sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], shipped) for x in ss]
+                    for label, ss in (("calibration", cal), ("held_out", held))}
+    body["calibration_shipped_preset"] = pooled([score(d, shipped) for d in shipped_sets["calibration"]])
+    body["held_out_shipped_preset"] = held_out_figures(shipped_sets["held_out"], shipped)
+    body["shipped_preset"] = {n: getattr(shipped, n) for n in body["preset"]}
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "

@@ -280,6 +280,37 @@ def shares(rows: list[dict]) -> dict:
     return out
 
 
+def carriers(rows: list[dict]) -> dict:
+    """Which groups carry the pooled squared error (round 16): for each scenario, size, and
+    scenario × size, its frames and its share of the **pooled** squared range and bearing
+    error (the shares add to 1 over a grouping), and the dives carrying the most."""
+    tot = {q: float(sum(np.sum(r[k] ** 2) for r in rows)) for q, k in (("range_m", "e_range"), ("bearing_rad", "e_bearing"))}
+
+    def group(key):
+        out = {}
+        for r in rows:
+            g = out.setdefault(key(r), {"frames": 0, "dives": 0, "range_m": 0.0, "bearing_rad": 0.0})
+            g["frames"] += int(r["e_range"].size)
+            g["dives"] += 1
+            g["range_m"] += float(np.sum(r["e_range"] ** 2))
+            g["bearing_rad"] += float(np.sum(r["e_bearing"] ** 2))
+        for g in out.values():
+            for q in ("range_m", "bearing_rad"):
+                sq = g[q]
+                g[q] = {"share_of_squared_error": sq / tot[q] if tot[q] else None,
+                        "rmse": float(np.sqrt(sq / g["frames"])) if g["frames"] else None}
+        return out
+
+    dives = sorted(({"name": r["name"], "frames": int(r["e_range"].size),
+                     **{q: float(np.sum(r[k] ** 2)) / tot[q] if tot[q] else None
+                        for q, k in (("range_m", "e_range"), ("bearing_rad", "e_bearing"))}} for r in rows),
+                   key=lambda x: -(x["bearing_rad"] or 0))
+    return {"by_scenario": group(lambda r: r["scenario"]), "by_size": group(lambda r: r["size"]),
+            "by_scenario_size": group(lambda r: f"{r['scenario']} {r['size']}"),
+            "top_dives_by_bearing": dives[:10],
+            "top_dives_by_range": sorted(dives, key=lambda x: -(x["range_m"] or 0))[:10]}
+
+
 def main(argv=None) -> int:
     from fishtrack.core.config.fusion import FusionConfig
     from fishtrack.dive import open_dive
@@ -310,6 +341,8 @@ def main(argv=None) -> int:
             continue
         items.append((spec["name"], spec["scenario"], d, a, dive))
         r["scenario"] = spec["scenario"]
+        r["size"] = f"{spec['size'][0]}x{spec['size'][1]}"
+        r["name"] = spec["name"]
         rows.append(r)
         sh = shares([r])
         per_dive.append({"name": spec["name"], **sh})
@@ -341,6 +374,8 @@ def main(argv=None) -> int:
            "range_band": {"median_sd_m": float(np.median(sd_r)), "median_abs_error_m": float(np.median(np.abs(e_r))),
                           "median_abs_error_over_sd": float(np.median(z)),
                           "share_within_1sd": float(np.mean(z <= 1)), "share_within_2sd": float(np.mean(z <= 2))},
+           "carriers": carriers(rows), "dives": len(rows), "design": {k: v for k, v in vars(args).items()
+                                                                     if k not in ("work", "out")},
            "per_dive": per_dive, "machine": machine_info()}
     if args.causes:
         doc["causes"] = causes(items, cfg)
