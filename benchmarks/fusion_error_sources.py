@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import re
 
 import numpy as np
 
@@ -181,7 +182,7 @@ def causes(items: list, cfg) -> dict:
         length = np.maximum(np.asarray(t["length_px"], float), 1.0)
         dist = np.hypot(d.xy[:, 0] - np.asarray(t["x_px"], float), d.xy[:, 1] - np.asarray(t["y_px"], float)) / length
         m = d.valid & (dist <= OFF_FISH_LENGTHS) & np.isfinite(d.mono_range) & (x_cam > 0)
-        mono.append({"scenario": scenario, "size": name.split("_")[-2], "log_ratio": np.log(d.mono_range[m] / x_cam[m]),
+        mono.append({"scenario": scenario, "size": re.search(r"_(\d+x\d+)_", name).group(1), "log_ratio": np.log(d.mono_range[m] / x_cam[m]),
                      "abs_sin_heading": np.abs(np.sin(np.asarray(t["heading_rad"], float)[m])), "x_cam": x_cam[m],
                      "tail_px": np.asarray(t["tail_length_px"], float)[m]})
         st = _sonar_truth(dive, d.c_t)

@@ -41,6 +41,41 @@ def test_sets_are_disjoint_cover_every_scenario_two_resolutions_and_1_to_15_cont
     assert doc["sizes"]["held_out_dives"] == len(doc["held_out_set"])
 
 
+# Round 16: the set design against the issue's (">= 20 seeds x every scenario x two
+# resolutions, 10-60 s, with 1-15 sonar contacts each", and a disjoint held-out set). The
+# committed run has the design in full but 12 of its 20 calibration seeds: the stage-1 sweep
+# of this shared 2-core machine (57 min, 1374 CPU-s for 168 new dives at load 7-20) was cut at
+# seed index 11 to leave time for the fit (docs/uncertainty.md "Round 16").
+def test_calibration_set_has_every_scenario_both_sizes_each_seed(doc):
+    from fishtrack.synth import SCENARIOS
+
+    cal = doc["calibration_set"]
+    seeds = {s["seed"] for s in cal}
+    sizes = {tuple(s["size"]) for s in cal}
+    assert len(sizes) == 2 and {s["scenario"] for s in cal} == set(SCENARIOS)
+    # every seed with every scenario at both sizes: a full grid, no dive missing
+    assert {(s["scenario"], s["seed"], tuple(s["size"])) for s in cal} == {
+        (sc, seed, sz) for sc in SCENARIOS for seed in seeds for sz in sizes}
+    assert doc["sizes"]["skipped_uncached"] == []
+    # mostly short, some long, the contacts from 1 to more than 10, the sweep varied
+    secs = [s["seconds"] for s in cal]
+    assert 0.03 <= sum(x > 10 for x in secs) / len(secs) <= 0.15 and max(secs) >= 50
+    contacts = [s["contacts"] for s in cal]
+    assert min(contacts) == 1 and max(contacts) >= 10
+    assert len({s["sweep_s"] for s in cal}) > 10
+    # the held-out set: new seeds, the same design, 3x round 15's 24 dives
+    held = doc["held_out_set"]
+    assert len(held) >= 72 and {tuple(s["size"]) for s in held} == sizes
+    assert max(s["seconds"] for s in held) >= 50 and min(s["contacts"] for s in held) == 1
+
+
+@pytest.mark.xfail(strict=True, reason="12 calibration seeds (144 dives), not the issue's 20 (240): the "
+                   "stage-1 sweep was cut at seed index 11 for time on the shared 2-core machine")
+def test_calibration_set_is_the_issues_size(doc):
+    assert len({s["seed"] for s in doc["calibration_set"]}) >= 20
+    assert len(doc["calibration_set"]) >= 240
+
+
 def test_the_preset_is_the_fit_times_the_coverage_scale(doc):
     inf = doc["inflation"]
     k = inf["k"] if isinstance(inf["k"], dict) else dict.fromkeys(("pixel_u", "pixel_v", "mono"), inf["k"])
@@ -218,13 +253,24 @@ def test_round13_candidate_did_not_pay_held_out_so_it_is_not_the_preset(path):
     assert FusionConfig.video_tracking().accel_psd_forward_ratio == 1.0
 
 
-def test_round15_range_check_paid_on_the_calibration_dives(doc, round14):
+ROUND15 = RESULTS.parent / "calibrate_fusion_round15_veto_range.json"
+
+
+@pytest.fixture(scope="module")
+def round15():
+    if not ROUND15.exists():
+        pytest.skip(f"{ROUND15} not written")
+    return json.loads(ROUND15.read_text())
+
+
+def test_round15_range_check_paid_on_the_calibration_dives(round15, round14):
     # round 15: the veto's range check and cut contacts checking by range only, calibrated by
     # the same procedure (--base-overrides), against round 14's preset on the same calibration
     # dives (13.15 cm / 2.47 deg / 7.38 cm): range and bearing lower, depth within 2 %; held
     # out 8.58 cm / 2.43 deg / 6.05 cm against 8.67 / 2.47 / 5.13 (docs/uncertainty.md "Round 15")
     from fishtrack.core.config import FusionConfig
 
+    doc = round15
     shipped = FusionConfig.video_tracking()
     for name, value in doc["base_overrides"].items():
         assert getattr(shipped, name) == value, name
