@@ -114,19 +114,15 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
         assert doc["calibration"][q]["coverage_2sd"] >= 0.95, q
 
 
-# (quantity, xfail reason or None): the committed run (28 calibration dives: seeds 1000/1001 ×
-# every scenario × 160×120 and 320×240, 10 s, and seed 1002 at 160×120, 17.6 s, for four
-# scenarios; 24 held-out: seeds 2000/2001, 10 s; stage 1 with the detection confidence; the
-# sonar's veto with its whole-window rule, the off-fish mixture model, per-sensor coverage
-# scales, the tail length predicted from the span, round 14: the monocular range from the
-# tail and the fish's extent; round 15: the veto's range check, cut contacts checking by
-# range only). Range: 100 % (round 14 100 %, round 12 97.8 %): the range scale is set by four
-# two-fish calibration dives (78–89 %) against 19 at 100 %, which the held-out dives have fewer of
-POOLED = [("range_m", "held-out pooled range 2σ coverage 100.0 % (the band's top is 98 %; round 14 100 %, "
-                      "round 12 97.8 %): four two-fish calibration dives at 78-89 % set the one range scale"),
-          ("bearing_rad", None), ("depth_m", None)]
-# range 20 of 20, bearing 19 of 20 (two-fish 320x240 seed 2000, 75 %), depth 18 of 20 (two-fish
-# 320x240 seed 2000 21 %, two-fish 160x120 seed 2000 79 %): exactly the issue's 90 %
+# (quantity, xfail reason or None): the committed run (round 16: 144 calibration dives, seeds
+# 1000-1011 x every scenario x 160x120 and 320x240, 10 s and 8 % of them 20-60 s, the sonar's
+# sweep 4-8 s, 1-12 contacts; 72 held-out dives, seeds 2000-2005, 61 scored: the 11 seaweed
+# dives never tracked), the procedure of rounds 12-15 unchanged. Pooled held-out coverage
+# 97.6 / 94.5 / 95.6 % (round 15's preset on the same dives 96.4 / 92.7 / 93.1 %; round 15 on
+# its own 20 dives 100 / 96.2 / 93.3 %, the range then outside the band)
+POOLED = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
+# range 60, bearing 56, depth 55 of 61 dives inside 80-100 % (98 / 92 / 90 %; round 15's preset
+# on the same dives 58 / 52 / 52: 95 / 85 / 85 %, bearing and depth under the issue's 90 %)
 PER_DIVE = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
 
 
@@ -147,22 +143,23 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 8.6 cm (the issue asks <= 5 cm; "
-                   "round 14 8.7 cm, round 12 10.2 cm; per dive median 4.8 cm, max 24.3: head-on seed 2001, "
-                   "2 contacts and 3 % of frames valid)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 12.9 cm on the 61 scored dives (the issue "
+                   "asks <= 5 cm; round 15's preset on the same dives 12.8 cm; per dive median 10.3, 90th "
+                   "percentile 23.4 cm: two-fish and head-on dives and 1-2 contacts in 10 s)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 2.43 deg (the issue asks <= 1 deg; "
-                   "round 14 2.47, round 12 2.35; per dive median 1.50: head-on 160x120 s2001, 7.7 deg, "
-                   "its 9 valid rows all off the fish in 1-row tracklets, is half the squared error)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.79 deg on the 61 scored dives (the "
+                   "issue asks <= 1 deg; round 15's preset on the same dives 3.97; per dive median 1.80, 90th "
+                   "percentile 5.9: two-fish 320x240 seed 2005 alone 14.9 deg, 22 % of the squared error)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
 def test_held_out_monocular_only_range_error(doc):
-    # round 15: 10.0 % smoothed, 8.0 % online (round 14 9.8 / 8.1 %, round 12's preset 19.3 / 17.2 %)
+    # round 16: 11.1 % smoothed, 8.6 % online (round 15 on its 20 dives 10.0 / 8.0 %, round 12's
+    # preset 19.3 / 17.2 %)
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
     assert doc["held_out"]["online_without_sonar"]["range_rel_error"]["median"] <= 0.15
 
@@ -279,3 +276,20 @@ def test_round15_range_check_paid_on_the_calibration_dives(round15, round14):
     assert new["range_m"]["rmse"] < old["range_m"]["rmse"]
     assert new["bearing_rad"]["rmse"] < old["bearing_rad"]["rmse"]
     assert new["depth_m"]["rmse"] <= 1.02 * old["depth_m"]["rmse"]
+
+
+def test_round16_preset_reaches_the_coverage_bands_where_round15s_did_not(doc):
+    # the preset the 144 calibration dives chose against round 15's (28 dives), both on the
+    # same 72 held-out dives, once each: the new one inside 90-98 % pooled and 80-100 % on
+    # >= 90 % of dives in all three quantities; round 15's per-dive bearing and depth at 85 %
+    # (52 of 61). The pooled RMSE the same to within 5 % (range 12.85 against 12.80 cm, bearing
+    # 3.79 against 3.97 deg, depth 8.35 against 8.25 cm); per dive the new one is better on
+    # fewer than half (its wider pixel sds: 39.4 / 18.1 px against 19.3 / 8.0)
+    new, old = doc["held_out"]["smoothed_with_sonar"], doc["held_out_shipped_preset"]["smoothed_with_sonar"]
+    assert doc["shipped_preset"]["pixel_sd_u_px"] == pytest.approx(19.34, rel=1e-3)  # round 15's
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        assert 0.90 <= new[q]["coverage_2sd"] <= 0.98, q
+        assert new[q]["per_dive_coverage"]["share_in_80_100"] >= 0.90, q
+        assert new[q]["rmse"] <= 1.05 * old[q]["rmse"], q
+    assert old["bearing_rad"]["per_dive_coverage"]["share_in_80_100"] < 0.90
+    assert old["depth_m"]["per_dive_coverage"]["share_in_80_100"] < 0.90

@@ -580,12 +580,12 @@ class FusionConfig:
         5.13 cm: depth worse, from the smaller row scale), inside 80–100 % on 20 / 19 / 18 of
         20 dives; monocular-only 10.0 % smoothed, 8.0 % online; docs/uncertainty.md "Round 15".
         """
-        values = dict(pixel_sd_u_px=19.34, pixel_sd_v_px=7.987, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=67.25, video_outlier_model=True,
-                      video_outlier_prob=0.3022, video_outlier_sd_ratio=6.883, video_sonar_veto=True,
-                      tail_length_offset_px=0.9675, tail_length_per_span_px=0.8747,
+        values = dict(pixel_sd_u_px=39.39, pixel_sd_v_px=18.12, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=155.6, video_outlier_model=True,
+                      video_outlier_prob=0.1735, video_outlier_sd_ratio=10.35, video_sonar_veto=True,
+                      tail_length_offset_px=3.089, tail_length_per_span_px=0.7844,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
-                      extent_length_fraction=0.7975, extent_rel_sd=0.08056, extent_weight=0.8,
+                      extent_length_fraction=0.8032, extent_rel_sd=0.0638, extent_weight=0.8,
                       extent_guard_log=0.5, sonar_veto_range_log=0.3, sonar_veto_cut_range_only=True)
         values.update(overrides)
         return cls(**values)
