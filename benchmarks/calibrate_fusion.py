@@ -3,10 +3,17 @@
 ``python -m benchmarks.calibrate_fusion [--full] [sizes]`` (issue 12):
 
 1. **Sets.** A calibration set and a disjoint held-out set of synthetic dives
-   (``fishtrack.synth.make_dive``): every scenario × seeds × resolutions, each dive's length
-   drawn from [``--seconds-min``, ``--seconds-max``] by its seed. Calibration seeds are
-   1000 + i, held-out seeds 2000 + i, so the two never share a dive. The sonar contacts are
-   those the simulated Micron gives (counted per dive in the output; the issue asks 1–15).
+   (``fishtrack.synth.make_dive``): every scenario × seeds × resolutions (``add_design_args``,
+   ``design_specs``). The first ``--seeds`` / ``--held-seeds`` seeds draw each dive's length
+   from [``--seconds-min``, ``--seconds-max``] by the seed, the sonar sweeping at ``--sweep-s``;
+   the further ``--more-seeds`` / ``--held-more-seeds`` seeds draw, per dive (seed × scenario
+   × size), the length from [``--more-seconds-min``, ``--more-seconds-max``] with probability
+   ``--more-long-share`` (else from the first range) and the simulated Micron's sweep period
+   from ``--more-sweep-s MIN,MAX`` (``make_dive(sonar_sweep_s=)``: a slower head, fewer
+   contacts). Round 12's options name round 12's dives, so older caches stay valid.
+   Calibration seeds are 1000 + i, held-out seeds 2000 + i, so the two never share a dive.
+   The sonar contacts are those the simulated Micron gives (counted per dive in the output;
+   the issue asks 1–15). Round 16's sets: docs/uncertainty.md "Round 16".
 2. **Stage 1 once per dive** (``fishtrack.track(..., estimator="none")``: image positions,
    the detection confidence (frames below ``ConfidenceConfig.gabor_threshold`` already
    invalid), tail and body-line sizes, sonar contacts), cached under ``--work`` as one
@@ -53,7 +60,11 @@
    fish from the state's velocity), and the latter's pooled coverage.
 
 ``--cached-only`` uses the dives whose stage 1 is cached under ``--work`` (a sweep cut
-short); the json lists the others under ``sizes.skipped_uncached``.
+short); the json lists the others under ``sizes.skipped_uncached``. The scorer and the pooled
+fit pad every stream to a few lengths (``SCORE_PADDING``; outputs bit-identical to the
+unpadded filter), so hundreds of dives share a handful of compiled programs. Beside the
+refitted preset the json has the shipped preset as it is (``shipped_preset``,
+``calibration_shipped_preset``, ``held_out_shipped_preset``: its own step-2b values).
 
 A frame is scored where the fused state is valid (not lost: ``lost_after_s``, two-sided
 when smoothed, as ``fishtrack.fusion.fuse``) and the fish is visible; its hit is
