@@ -579,6 +579,20 @@ class FusionConfig:
         93.3 % (before 100 / 96.9 / 95.6 %), RMSE 8.58 cm / 2.43° / 6.05 cm (8.67 cm / 2.47° /
         5.13 cm: depth worse, from the smaller row scale), inside 80–100 % on 20 / 19 / 18 of
         20 dives; monocular-only 10.0 % smoothed, 8.0 % online; docs/uncertainty.md "Round 15".
+
+        Round 16 (the values below): the same procedure, unchanged, on a calibration set of
+        **144 dives** — seeds 1000–1011 × every scenario × 160×120 and 320×240, 10 s with 8 %
+        of the dives 20–60 s, the simulated sonar sweeping its sector in 4–8 s, 1–12 contacts
+        a dive (the issue's design; 12 of its 20 seeds, the rest not rendered for time) — and
+        judged once on **72 held-out dives** (seeds 2000–2005, the same design; 61 tracked).
+        Step 2b: l = 3.09 px + 0.784 · span, extent 0.803 L with relative sd 0.064. Pooled
+        fit: on-fish σ 1.24 / 0.64 px, ε = 17.4 % with 10.3× that sd, monocular ×0.337 (NLL
+        per row 3.35; white 4.97); scales bearing 31.86, depth 28.16, range 21.47. Held out,
+        smoothed with sonar: coverage 97.6 / 94.5 / 95.6 % pooled (round 15's values on the
+        same dives 96.4 / 92.7 / 93.1 %), inside 80–100 % on 60 / 56 / 55 of 61 dives (58 /
+        52 / 52), RMSE 12.85 cm / 3.79° / 8.35 cm (12.80 cm / 3.97° / 8.25 cm; per-dive median
+        10.3 cm / 1.80° / 3.2 cm); monocular-only 11.1 % smoothed, 8.6 % online. The wider
+        pixel sds trust a clear dive's video less (the demo dive's bearing 0.27 → 0.53°).
         """
         values = dict(pixel_sd_u_px=39.39, pixel_sd_v_px=18.12, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=155.6, video_outlier_model=True,
