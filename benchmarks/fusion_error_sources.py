@@ -39,11 +39,12 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import re
 
 import numpy as np
 
 from ._common import RESULTS, machine_info
-from .calibrate_fusion import QUANTITIES, _spec, _stream, from_stage1, vetoed_frames
+from .calibrate_fusion import QUANTITIES, _run, add_design_args, design_specs, from_stage1, vetoed_frames
 
 #: A video row farther than this many fish lengths from the true body centre is off the fish
 #: (the veto's own tolerance is half a length).
@@ -60,12 +61,7 @@ ORACLES = ("sonar_truth", "mono_truth", "mono_debiased", "xy_truth_on_fish", "of
 
 def frame_sources(d, a, dive, cfg) -> dict:
     """One dive: per scored frame its source, range and bearing error, sds and monocular data."""
-    from fishtrack_jax import estimation as est
-
-    n = len(d.time_s)
-    s = _stream(d, cfg)
-    frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
-    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+    frames, age = _run(d, cfg)  # the stream padded to a few lengths: one compiled filter
     ok = np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
     src, used, off, t = _labels(d, a, dive, cfg)
     on = used & ~off
@@ -127,12 +123,7 @@ def oracle(name: str, d, a, dive, cfg):
 
 def frame_errors(d, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(F,) range and bearing error of the smoothed fused track with sonar, and its scored mask."""
-    from fishtrack_jax import estimation as est
-
-    n = len(d.time_s)
-    s = _stream(d, cfg)
-    frames, filtered, _ = est.run_ekf(s, d.geometry, cfg, n_frames=n, smooth=True)
-    age = np.asarray(est.confirmation_age(s, filtered, n_frames=n, two_sided=True))
+    frames, age = _run(d, cfg)  # the stream padded to a few lengths: one compiled filter
     ok = np.asarray(frames.valid, bool) & (age <= cfg.lost_after_s) & d.truth["visible"]
     e_r = np.asarray(frames.range_m, float) - d.truth["range_m"]
     e_b = np.asarray(frames.bearing_rad, float) - d.truth["bearing_rad"]
@@ -191,7 +182,7 @@ def causes(items: list, cfg) -> dict:
         length = np.maximum(np.asarray(t["length_px"], float), 1.0)
         dist = np.hypot(d.xy[:, 0] - np.asarray(t["x_px"], float), d.xy[:, 1] - np.asarray(t["y_px"], float)) / length
         m = d.valid & (dist <= OFF_FISH_LENGTHS) & np.isfinite(d.mono_range) & (x_cam > 0)
-        mono.append({"scenario": scenario, "size": name.split("_")[-2], "log_ratio": np.log(d.mono_range[m] / x_cam[m]),
+        mono.append({"scenario": scenario, "size": re.search(r"_(\d+x\d+)_", name).group(1), "log_ratio": np.log(d.mono_range[m] / x_cam[m]),
                      "abs_sin_heading": np.abs(np.sin(np.asarray(t["heading_rad"], float)[m])), "x_cam": x_cam[m],
                      "tail_px": np.asarray(t["tail_length_px"], float)[m]})
         st = _sonar_truth(dive, d.c_t)
@@ -290,6 +281,37 @@ def shares(rows: list[dict]) -> dict:
     return out
 
 
+def carriers(rows: list[dict]) -> dict:
+    """Which groups carry the pooled squared error (round 16): for each scenario, size, and
+    scenario × size, its frames and its share of the **pooled** squared range and bearing
+    error (the shares add to 1 over a grouping), and the dives carrying the most."""
+    tot = {q: float(sum(np.sum(r[k] ** 2) for r in rows)) for q, k in (("range_m", "e_range"), ("bearing_rad", "e_bearing"))}
+
+    def group(key):
+        out = {}
+        for r in rows:
+            g = out.setdefault(key(r), {"frames": 0, "dives": 0, "range_m": 0.0, "bearing_rad": 0.0})
+            g["frames"] += int(r["e_range"].size)
+            g["dives"] += 1
+            g["range_m"] += float(np.sum(r["e_range"] ** 2))
+            g["bearing_rad"] += float(np.sum(r["e_bearing"] ** 2))
+        for g in out.values():
+            for q in ("range_m", "bearing_rad"):
+                sq = g[q]
+                g[q] = {"share_of_squared_error": sq / tot[q] if tot[q] else None,
+                        "rmse": float(np.sqrt(sq / g["frames"])) if g["frames"] else None}
+        return out
+
+    dives = sorted(({"name": r["name"], "frames": int(r["e_range"].size),
+                     **{q: float(np.sum(r[k] ** 2)) / tot[q] if tot[q] else None
+                        for q, k in (("range_m", "e_range"), ("bearing_rad", "e_bearing"))}} for r in rows),
+                   key=lambda x: -(x["bearing_rad"] or 0))
+    return {"by_scenario": group(lambda r: r["scenario"]), "by_size": group(lambda r: r["size"]),
+            "by_scenario_size": group(lambda r: f"{r['scenario']} {r['size']}"),
+            "top_dives_by_bearing": dives[:10],
+            "top_dives_by_range": sorted(dives, key=lambda x: -(x["range_m"] or 0))[:10]}
+
+
 def main(argv=None) -> int:
     from fishtrack.core.config.fusion import FusionConfig
     from fishtrack.dive import open_dive
@@ -298,22 +320,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", type=pathlib.Path, required=True, help="calibrate_fusion's stage-1 cache")
     ap.add_argument("--set", choices=("calibration", "held_out"), default="calibration")
-    ap.add_argument("--seeds", type=int, default=2)
-    ap.add_argument("--more-seeds", type=int, default=2)
-    ap.add_argument("--sizes", default="160x120,320x240")
-    ap.add_argument("--seconds-min", type=float, default=10.0)
-    ap.add_argument("--seconds-max", type=float, default=10.0)
-    ap.add_argument("--more-seconds-min", type=float, default=10.0)
-    ap.add_argument("--more-seconds-max", type=float, default=30.0)
+    # round 12's set design by default (calibrate_fusion's options: the same specs)
+    add_design_args(ap, seeds=2, held_seeds=2, sizes="160x120,320x240", seconds=(10.0, 10.0), more_seeds=2,
+                    more_seconds=(10.0, 30.0))
     ap.add_argument("--causes", action="store_true", help="also the oracle substitutions (module docstring)")
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "fusion_error_sources.json")
     args = ap.parse_args(argv)
-    sizes = [tuple(int(x) for x in s.split("x")) for s in args.sizes.split(",")]
-    base = 1000 if args.set == "calibration" else 2000
-    specs = ([_spec(sc, base + i, sz, args.seconds_min, args.seconds_max)
-              for sc in SCENARIOS for sz in sizes for i in range(args.seeds)]
-             + [_spec(sc, base + i, sz, args.more_seconds_min, args.more_seconds_max)
-                for sc in SCENARIOS for sz in sizes for i in range(args.seeds, args.seeds + args.more_seeds)])
+    specs = design_specs(args, args.set)
     cfg = FusionConfig.video_tracking()
     rows, per_dive, items = [], [], []
     for spec in specs:
@@ -329,6 +342,8 @@ def main(argv=None) -> int:
             continue
         items.append((spec["name"], spec["scenario"], d, a, dive))
         r["scenario"] = spec["scenario"]
+        r["size"] = f"{spec['size'][0]}x{spec['size'][1]}"
+        r["name"] = spec["name"]
         rows.append(r)
         sh = shares([r])
         per_dive.append({"name": spec["name"], **sh})
@@ -360,6 +375,8 @@ def main(argv=None) -> int:
            "range_band": {"median_sd_m": float(np.median(sd_r)), "median_abs_error_m": float(np.median(np.abs(e_r))),
                           "median_abs_error_over_sd": float(np.median(z)),
                           "share_within_1sd": float(np.mean(z <= 1)), "share_within_2sd": float(np.mean(z <= 2))},
+           "carriers": carriers(rows), "dives": len(rows), "design": {k: v for k, v in vars(args).items()
+                                                                     if k not in ("work", "out")},
            "per_dive": per_dive, "machine": machine_info()}
     if args.causes:
         doc["causes"] = causes(items, cfg)
