@@ -74,17 +74,38 @@ def gabor_observations(ops, batches, batch_size: int, config,
     (a short last batch padded with black frames, so one compiled shape serves the whole
     recording), and the rows of the real frames are kept, with ``frame`` and ``frame_ok``.
     ``on_frames(m)`` is called after each batch of m frames. Returns {} when there was none.
+
+    One batch is kept in flight: batch k + 1 is handed to the backend (``submit_features``:
+    JAX dispatches it to the device(s) and returns) before batch k's results are read back,
+    so the devices do not wait for the host between batches, nor a device that finished its
+    share of a split batch for the other. The same programs on the same inputs: the same
+    rows bit for bit as one batch at a time (``tests/test_features_submit.py``).
     """
     rows: dict[str, list[np.ndarray]] = {}
-    for fb in batches:
+    submit = getattr(ops, "submit_features", None)
+
+    def collect(result: Callable[[], Any], fb) -> None:
         m = len(fb)
-        obs = ops.extract_features(_pad_batch(fb.frames, batch_size), config)
-        for k, v in obs._asdict().items():
+        for k, v in result()._asdict().items():
             rows.setdefault(k, []).append(np.asarray(v)[:m])
         rows.setdefault("frame", []).append(fb.index)
         rows.setdefault("frame_ok", []).append(fb.ok)
         if on_frames is not None:
             on_frames(m)
+
+    pending = None
+    for fb in batches:
+        frames = _pad_batch(fb.frames, batch_size)
+        if submit is None:  # a backend without it: one batch at a time
+            obs = ops.extract_features(frames, config)
+            result = lambda obs=obs: obs  # noqa: E731
+        else:
+            result = submit(frames, config)
+        if pending is not None:
+            collect(*pending)
+        pending = (result, fb)
+    if pending is not None:
+        collect(*pending)
     return {k: np.concatenate(v, axis=0) for k, v in rows.items()}
 
 

@@ -13,6 +13,7 @@ which the application imports directly (README, "Architecture").
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -49,7 +50,18 @@ def _gabor_response(enhanced, config: GaborConfig):
 
 
 def _split_over_devices(fn, config, x, device, dtype=None):
-    """``fn(x, config)`` for a per-frame op, the batch split over the local devices, on the host.
+    """``fn(x, config)`` for a per-frame op, the batch split over the local devices, on the host
+    (``_submit_split``'s result, waited for)."""
+    return _submit_split(fn, config, x, device, dtype)()
+
+
+def _submit_split(fn, config, x, device, dtype=None):
+    """``fn(x, config)`` for a per-frame op, the batch split over the local devices, dispatched:
+    returns at once a function that waits for the result and gives it on the host.
+
+    JAX dispatches XLA programs asynchronously, so the caller can hand the next batch to the
+    devices before it reads this one back (``fishtrack.tracker.gabor_observations``); the
+    program and its inputs are those of the waited-for call, so the same results bit for bit.
 
     With several local devices (GPUs, or CPU devices from ``jax_num_cpu_devices``: one per
     core under ``fishtrack run``) and at least one frame per device, each device runs its
@@ -64,7 +76,8 @@ def _split_over_devices(fn, config, x, device, dtype=None):
     b = int(np.shape(x)[0]) if np.ndim(x) else 0
     if len(devices) < 2 or b < len(devices):
         a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
-        return _host(fn(a if device is None else jax.device_put(a, device), config))
+        out = fn(a if device is None else jax.device_put(a, device), config)
+        return lambda: _host(out)
     from .sharding import shard_frames
 
     if not isinstance(x, jax.Array):  # host frames: canonical dtype (as jnp.asarray), no copy
@@ -77,8 +90,13 @@ def _split_over_devices(fn, config, x, device, dtype=None):
     if pad:
         xp = jnp if isinstance(x, jax.Array) else np
         x = xp.concatenate([x, xp.zeros((pad,) + tuple(x.shape[1:]), x.dtype)], axis=0)
-    out = _host(_split_program(fn, config, devices)(shard_frames(x, devices)))
-    return jax.tree_util.tree_map(lambda t: t[:b], out) if pad else out
+    out = _split_program(fn, config, devices)(shard_frames(x, devices))
+
+    def result():
+        host = _host(out)
+        return jax.tree_util.tree_map(lambda t: t[:b], host) if pad else host
+
+    return result
 
 
 @functools.lru_cache(maxsize=32)
@@ -152,6 +170,16 @@ class JaxBackend:
         from . import features
 
         return _split_over_devices(features.extract_features, config, images, self.device)
+
+    def submit_features(self, images, config: FeatureConfig | None = None
+                        ) -> Callable[[], FishObservation]:
+        """:meth:`extract_features` dispatched: returns once the batch is handed to the
+        device(s), with a function that waits for it and gives the numpy result (the same
+        bits as :meth:`extract_features`). Lets a caller queue the next batch while this one
+        computes (``fishtrack.tracker.gabor_observations``)."""
+        from . import features
+
+        return _submit_split(features.extract_features, config, images, self.device)
 
     def feature_maps(self, images, config: FeatureConfig | None = None
                      ) -> tuple[FishObservation, FeatureMaps]:

@@ -9,6 +9,7 @@ under ``torch.no_grad()``. Obtain it with ``fishtrack.backends.get("torch", devi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -105,6 +106,13 @@ class TorchBackend:
 
         return _tuple_np(features.extract_features(self._images(images), config),
                          FishObservation)
+
+    def submit_features(self, images, config: FeatureConfig | None = None
+                        ) -> Callable[[], FishObservation]:
+        """:meth:`extract_features`, computed now (torch runs eagerly): the function returned
+        gives its result (the JAX twin's returns before the batch is computed)."""
+        obs = self.extract_features(images, config)
+        return lambda: obs
 
     @torch.no_grad()
     def feature_maps(self, images, config: FeatureConfig | None = None

@@ -78,7 +78,7 @@ def test_protocol_lists_every_op_the_application_needs():
         "accelerators", "compute_descriptors", "detect_and_compute", "extract_features", "feature_maps",
         "fit_affine", "fit_gabor", "gabor_bank", "gabor_response", "hough_clusters",
         "identify_target", "match_descriptors", "pose_candidates", "preprocess", "process_scans",
-        "surrogate_loss"])
+        "submit_features", "surrogate_loss"])
 
 
 @pytest.mark.parametrize("name", [pytest.param("jax"),

@@ -25,6 +25,7 @@ checked against each other by ``tests/test_backend_seam.py``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -103,6 +104,13 @@ class Backend(Protocol):
         Returns:
             :class:`~fishtrack.core.types.FishObservation`, (B, …) numpy fields.
         """
+        ...
+
+    def submit_features(self, images: np.ndarray, config: FeatureConfig | None = None
+                        ) -> Callable[[], FishObservation]:
+        """:meth:`extract_features` handed to the device without waiting: the function
+        returned waits and gives the same result. A backend that computes eagerly computes
+        here and returns it."""
         ...
 
     def feature_maps(self, images: np.ndarray, config: FeatureConfig | None = None
