@@ -66,8 +66,9 @@ class VideoError(ValueError):
 
 def frame_crc32(frame: np.ndarray) -> int:
     """CRC-32 (zlib) of a frame's bytes: (H, W, 3) uint8 RGB in C order, as `VideoWriter`
-    records and `fishtrack.dive` checks."""
-    return zlib.crc32(np.ascontiguousarray(frame, dtype=np.uint8).tobytes()) & 0xFFFFFFFF
+    records and `fishtrack.dive` checks. zlib reads the contiguous array's buffer in place (a
+    ``tobytes`` copy of every decoded frame cost as much as the checksum itself)."""
+    return zlib.crc32(np.ascontiguousarray(frame, dtype=np.uint8).reshape(-1)) & 0xFFFFFFFF
 
 
 class VideoReader:

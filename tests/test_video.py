@@ -162,3 +162,18 @@ def test_seek_that_overshoots_is_not_reported_as_damage(tmp_path, monkeypatch):
     assert all(f is not None for _, f in got)
     _check_own_frames(got)
     assert reader.problems == []
+
+
+def test_frame_crc32_equals_zlib_of_the_frames_bytes():
+    """The checksum reads the array's buffer in place: the same value as zlib over ``tobytes``
+    (C order, uint8), for contiguous, strided, transposed, other-dtype and empty frames."""
+    import zlib
+
+    from fishtrack.video import frame_crc32
+
+    rng = np.random.default_rng(5)
+    frame = rng.integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    for a in (frame, frame[:, ::2], frame.transpose(1, 0, 2), frame.astype(np.int64),
+              np.zeros((0, 4, 3), np.uint8)):
+        want = zlib.crc32(np.ascontiguousarray(a, dtype=np.uint8).tobytes()) & 0xFFFFFFFF
+        assert frame_crc32(a) == want
