@@ -230,6 +230,9 @@ def main() -> int:
                          "and this one, --ab-repeats times each, A, B, A, B …; writes run_ab.json "
                          "(run_ab_sift.json when --methods sift), the truth's evaluation with each run")
     ap.add_argument("--ab-repeats", type=int, default=2)
+    ap.add_argument("--ab-real", action="store_true",
+                    help="--ab-base also on the real clip (gabor, 640×360, no sonar; its shapes "
+                         "warmed by an untimed run of each side first), as the key 'real_gabor'")
     ap.add_argument("--ab-video", action="store_true",
                     help="--ab-base with the annotated video on (the CLI's default); the "
                          "outputs of the first repeat of each side are compared (track.csv, "
@@ -304,6 +307,11 @@ def main() -> int:
         print(key, cases[key], flush=True)
         save()
 
+    def seconds_fps(dive: pathlib.Path) -> float:
+        from fishtrack.dive import open_dive
+
+        return float(open_dive(dive).metadata.fps)
+
     def ab_series() -> None:
         """Interleaved A/B of whole ``fishtrack run`` processes (``--methods``): the base
         checkout and this one alternate on each dive, each with its own warm compile cache;
@@ -323,9 +331,24 @@ def main() -> int:
                 run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
                               str(out), "--method", method], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
                 shutil.rmtree(out, ignore_errors=True)
-        for seconds in lengths:
-            dive = cached_dive(args.dive_cache, seconds)
-            for method in methods:
+        # (seconds of recording, dive folder, method) per case; the real clip last.
+        plan = [(seconds, cached_dive(args.dive_cache, seconds), method, f"{seconds:g}s")
+                for seconds in lengths for method in methods]
+        if args.ab_real and (FOOTAGE / "aquarium_640x360.mp4").is_file():
+            from fishtrack.dive import create_dive_from_video, open_dive
+
+            real = create_dive_from_video(FOOTAGE / "aquarium_640x360.mp4", work / "aquarium")
+            real_dive = open_dive(real)
+            for k, tree in trees.items():  # untimed: the clip's 640×360 shapes into each cache
+                out = work / f"ab_warm_real_{k}"
+                run_cli_live([str(real), "--out", str(out), "--method", "gabor"],
+                             {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                shutil.rmtree(out, ignore_errors=True)
+            plan.append((real_dive.n_frames / real_dive.metadata.fps, real, "gabor", "real_gabor"))
+        elif args.ab_real:
+            print(f"--ab-real: {FOOTAGE} not found, the real clip skipped", flush=True)
+        for seconds, dive, method, label in plan:
+            if True:
                 for rep in range(args.ab_repeats):
                     for k, tree in trees.items():
                         out = work / f"ab_{k}_{seconds:g}"
@@ -336,8 +359,9 @@ def main() -> int:
                                {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
                                 "rtf_end_to_end": round(seconds / r["wall_s"], 3),
                                 "load_average": round(os.getloadavg()[0], 1),
-                                **split_live(r, 30.0), **_evaluation(out)})
-                        key = f"{seconds:g}s" if methods == ["gabor"] else f"{method}_{seconds:g}s"
+                                **split_live(r, seconds_fps(dive)), **_evaluation(out)})
+                        key = label if methods == ["gabor"] or label == "real_gabor" \
+                            else f"{method}_{label}"
                         runs.setdefault(key, {}).setdefault(k, []).append(row)
                         print(key, k, rep, row, flush=True)
                         if rep == 0 and not r["rc"]:  # kept to compare the two sides' outputs
