@@ -97,6 +97,43 @@ def _enhance(gray: jax.Array, cfg: FeatureConfig):
         return _pre.preprocess(gray, cfg.preprocess)
 
 
+#: Equalise in loops of their own (``_enhance_in_loops``); False: in one (``_enhance``), as
+#: before round 16 (kept for the A/B: ``benchmarks/ab_features_loops.py``).
+SPLIT_EQUALIZE = True
+
+
+def _enhance_in_loops(gray: jax.Array, cfg: FeatureConfig, frames):
+    """``_enhance`` of a batch as three per-frame loops — stretch, equalisation map, look-up —
+    so that the stretched frame and the 256-entry map are each computed once into a buffer.
+    In one loop body XLA fused the stretch and the map's arithmetic into the look-up's
+    scalar gather loop, recomputing both per pixel. The same operations on the same values
+    (no multiply–add is split from its add, so XLA contracts the same FMAs): the same bits
+    (``tests/test_features_fast.py``)."""
+    p = cfg.preprocess
+    if not p.equalize:
+        return frames(lambda g: _enhance(g, cfg), gray)
+
+    def stretch(g):
+        with jax.named_scope("preprocess"):
+            g = g.astype(jnp.float32)
+            if p.stretch:
+                return _pre.contrast_stretch(g, p.low_percentile, p.high_percentile,
+                                             p.percentile_bins)
+            return g, jnp.max(g, axis=(1, 2)) - jnp.min(g, axis=(1, 2))
+
+    def lut(s):
+        with jax.named_scope("preprocess"):
+            return _pre._equalize_lut(s, p.levels, p.equalize_subtract_min)
+
+    def look_up(s, m):
+        with jax.named_scope("preprocess"):
+            return _pre._apply_lut(s, m, p.levels)
+
+    stretched, spread = frames(stretch, gray)
+    maps = frames(lut, stretched)
+    return frames(look_up, stretched, maps), spread
+
+
 def _pipeline(images: jax.Array, cfg: FeatureConfig, reference: bool = False
               ) -> tuple[FishObservation, FeatureMaps]:
     gray, finite = _front(images, cfg, reference)
@@ -299,7 +336,10 @@ def _per_frame(images: jax.Array, config: FeatureConfig, with_maps: bool, refere
     # outputs differently from two calls of 4, which flipped one thresholded pixel of a real
     # frame — so one frame a step.
     gray, finite = frames(lambda f: _front(f, config), images)
-    enhanced, spread = frames(lambda g: _enhance(g, config), gray)
+    if SPLIT_EQUALIZE:
+        enhanced, spread = _enhance_in_loops(gray, config, frames)
+    else:
+        enhanced, spread = frames(lambda g: _enhance(g, config), gray)
     return frames(lambda e, s, ok: keep(_after_enhance(e, s, ok, config)), enhanced, spread, finite)
 
 

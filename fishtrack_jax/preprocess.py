@@ -162,9 +162,13 @@ def equalize_hist(
         (B, H, W) float32 in [0, 1], on the grid k / (L − 1).
     """
     _check_gray(images, "equalize_hist")
-    idx = _levels(images, levels)
+    return _apply_lut(images, _equalize_lut(images, levels, subtract_min), levels)
+
+
+def _equalize_lut(images: jax.Array, levels: int, subtract_min: bool) -> jax.Array:
+    """(B, levels) float32: ``equalize_hist``'s map from grey level k to its output value."""
     b = images.shape[0]
-    flat = idx.reshape(b, -1)
+    flat = _levels(images, levels).reshape(b, -1)
     hist = _counts(flat, levels)
     cdf = jnp.cumsum(hist, axis=1)
     n = cdf[:, -1:]
@@ -179,7 +183,13 @@ def equalize_hist(
         lut = jnp.where(single, ident, lut)
     else:
         lut = cdf / n
-    lut = jnp.round(lut * (levels - 1)) / (levels - 1)
+    return jnp.round(lut * (levels - 1)) / (levels - 1)
+
+
+def _apply_lut(images: jax.Array, lut: jax.Array, levels: int) -> jax.Array:
+    """(B, H, W) float32: each pixel's grey level (``_levels``) looked up in its frame's ``lut``
+    (B, levels)."""
+    flat = _levels(images, levels).reshape(images.shape[0], -1)
     # _levels clips to [0, levels − 1]: no out-of-range index, so no bounds check.
     out = jnp.take_along_axis(lut, flat, axis=1, mode="promise_in_bounds")
     return out.reshape(images.shape).astype(jnp.float32)

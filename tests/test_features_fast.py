@@ -147,3 +147,25 @@ def test_float_and_nonfinite_frames_equal_the_reference_path(dive_frames):
     fast, ref = _both(x)
     assert not fast.valid[1]
     _assert_same(fast, ref, "float frames")
+
+
+def test_equalisation_in_its_own_loops_gives_the_one_loop_bits(both, dive_frames, monkeypatch):
+    # features.SPLIT_EQUALIZE (the default since round 16): the stretch, the equalisation map
+    # and its look-up each in a per-frame loop of its own, against the same path with the three
+    # in one loop body (as before): every field of the same batch bit for bit, the evidence
+    # means included. (Checked offline on all 418 frames of the clip at 640×360 and the 1,792
+    # of the 60 s benchmark dive: the same bits, benchmarks/ab_features_loops.py.)
+    import jax
+
+    from fishtrack_jax import features
+
+    fast, _, n_real = both
+    real = _clip_frames()
+    batch = dive_frames if real is None else np.concatenate([real, dive_frames[: BATCH - n_real]])
+    assert features.SPLIT_EQUALIZE, "the split loops are the default"
+    monkeypatch.setattr(features, "SPLIT_EQUALIZE", False)
+    cfg = FeatureConfig.tuned()
+    one_loop = jax.device_get(jax.jit(lambda x: features._per_frame(x, cfg, False))(batch))
+    for name in fast._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(fast, name)),
+                                      np.asarray(getattr(one_loop, name)), err_msg=name)
