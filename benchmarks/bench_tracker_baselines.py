@@ -226,6 +226,25 @@ class StepLog:
         return ok, box
 
 
+def return_delays(run, truth) -> list:
+    """Re-acquisition delay per return of the fish: for each scored visible frame that
+    follows an out-of-view one, the frames from it to the first frame the tracker is on the
+    fish (ok, centre inside the true box), 0 = at once; None where that never comes before
+    the run ends. (Round 16: what a cheaper lost search costs.)"""
+    import numpy as np
+
+    from fishtrack.tracking.evaluate import centre_inside
+
+    idx = np.asarray(run.frames, np.int64) - truth.frames[0]
+    vis = truth.visible[idx]
+    on = np.asarray(run.ok, bool) & centre_inside(np.asarray(run.boxes, np.float64), truth.boxes[idx]) & vis
+    out = []
+    for i in np.flatnonzero(vis[1:] & ~vis[:-1]) + 1:
+        hit = np.flatnonzero(on[i:])
+        out.append(int(hit[0]) if hit.size else None)
+    return out
+
+
 WARMUP_FRAMES = 30  # untimed frames per tracker before the timed runs
 SHEET_STRIDE = 10   # frames between tiles of a run's sheet (a track of 400 frames: 40 tiles)
 
@@ -335,6 +354,7 @@ def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUN
             run = evaluate_tracker(factory(), enumerate(imgs), truth)
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
+            s["return_delays"] = return_delays(run, truth)
             out.setdefault(name, {})[key] = s
             if out_path is not None:
                 save(doc, out_path)
@@ -342,6 +362,7 @@ def run_presets(factories, doc, seconds: float = PRESET_SECONDS, runs=PRESET_RUN
             print(f"{name:5s} {key}: centre inside {s['centre_inside_rate']:.3f} "
                   f"({s['visible_frames']} visible), lost reported "
                   f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
+                  f"returns {s['return_delays']}, "
                   f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         del rgb
 
@@ -420,6 +441,7 @@ def main(argv=None) -> int:
                                                        color=color), t)
             s = run.score.as_dict()
             s["wall_s"] = round(time.perf_counter() - t0, 2)
+            s["return_delays"] = return_delays(run, t)
             entry["tracks"][str(tid)] = s
             doc["results"][name] = entry
             save(doc, args.out)
@@ -435,6 +457,7 @@ def main(argv=None) -> int:
                   f"({s['visible_frames']} visible), lost reported "
                   f"{'-' if lost is None else f'{lost:.3f}'} ({s['hidden_frames']} hidden), "
                   f"IoU {s['mean_iou']:.3f}, first loss {s['frames_to_first_loss']}, "
+                  f"returns {s['return_delays']}, "
                   f"{s['fps']:.1f} fps ({s['cpu_fps']:.1f} per CPU-s)", flush=True)
         doc["results"][name] = entry
     if args.presets:

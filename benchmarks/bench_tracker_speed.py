@@ -94,11 +94,18 @@ BUDGETS: dict[str, dict[str, Any]] = {
     # default since, so ``sift_cv_nocap`` is round 13's default window.
     "sift_cv_margin96_from128": dict(window_max_margin=96.0, window_max_margin_from_side=128.0),
     "sift_cv_nocap": dict(window_max_margin=float("inf"), window_max_margin_from_side=0.0),
+    # Round 16 (the lost search's cost): the whole frame's keypoints from one OpenCV call
+    # with the tiles' budgets applied to it; a back-off to every 12th frame after 3 s lost;
+    # both.
+    "sift_cv_single": dict(whole_frame_single_call=True),
+    "sift_cv_slower": dict(reacquire_slower_after=90, reacquire_slower_every=12),
+    "sift_cv_single_slower": dict(whole_frame_single_call=True, reacquire_slower_after=90,
+                                  reacquire_slower_every=12),
 }
 BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
 
 
-def judge(names: list[str], seeds: list[int]) -> int:
+def judge(names: list[str], seeds: list[int], out: pathlib.Path = BUDGET_RESULT) -> int:
     """Score budget settings as ``bench_tracker_baselines`` scores trackers (its protocol, its
     fixture and presets), into :data:`BUDGET_RESULT`."""
     from benchmarks import bench_tracker_baselines as baselines
@@ -107,7 +114,7 @@ def judge(names: list[str], seeds: list[int]) -> int:
         kw = BUDGETS[name]
         baselines.TRACKERS[name] = (lambda kw=kw: baselines._sift("opencv", **kw), "rgb")
     argv = ["--trackers", *names, "--presets", "--preset-size", "640x360", "--seeds", *map(str, seeds),
-            "--out", str(BUDGET_RESULT)]
+            "--out", str(out)]
     return baselines.main(argv)
 
 
@@ -322,6 +329,7 @@ def main(argv=None) -> int:
     ap.add_argument("--judge", nargs="*", choices=sorted(BUDGETS), metavar="BUDGET",
                     help="score these budget settings (BUDGETS) on the real tracks and presets instead")
     ap.add_argument("--seeds", nargs="*", type=int, default=[1, 2], help="preset seeds for --judge")
+    ap.add_argument("--judge-out", type=pathlib.Path, default=BUDGET_RESULT, help="--judge's results file")
     ap.add_argument("--budget", choices=sorted(BUDGETS), help="run the sift trackers with this budget setting")
     ap.add_argument("--peer-worker", nargs=3, metavar=("NAME", "FRAMES", "BOX"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -330,7 +338,7 @@ def main(argv=None) -> int:
     if args.compare:
         return compare(*args.compare)
     if args.judge:
-        return judge(args.judge, args.seeds)
+        return judge(args.judge, args.seeds, args.judge_out)
     counter = CompileCounter().install()
     from benchmarks._common import machine_info
 

@@ -20,10 +20,15 @@ function inside another is charged to itself only); "python / other" is the rest
 - ``template``: the masked template's matches and correlations;
 - ``model refresh``: the new keypoint model and the template's refresh;
 - ``box extent``: the reported box's size and shape (``box_extent``);
-- ``lost search``: the lost state's whole-frame template search (coarse to fine).
+- ``lost search``: the lost state's whole-frame template search (coarse to fine);
+- ``sift whole frame (OpenCV)``: the lost state's keypoint search over the whole frame's
+  tiles (``whole-frame crop``: its crops and packing); ``lost search (other)``: the rest of
+  ``SiftTracker._reacquire`` (its own bookkeeping; its poses are charged to the pose stages).
 
 Runs: real tracks (``track1`` … ``track5`` of ``tests/fixtures/aquarium_tracks.csv``, as
-``bench_tracker_speed.py`` reads them) and ``dive60`` (the 60 s 320×240 "clear" dive of
+``bench_tracker_speed.py`` reads them), ``clip`` (the whole real clip, 418 frames, from the
+first detector box of ``detections.csv``, as ``bench_run.py`` gives ``fishtrack run --method
+sift`` its ``--init-box``), ``dive10`` and ``dive60`` (the 60 s 320×240 "clear" dive of
 ``bench_run.py``'s dive cache, the tracker as ``fishtrack run --method sift`` builds it:
 OpenCV's detector, the truth's first visible box). OpenCV SIFT as detector (``sift_cv``).
 
@@ -68,6 +73,8 @@ class StageClock:
         self.mark = (c, w)
 
     def enter(self, name):
+        if callable(name):
+            name = name(self.stack)
         self._charge()
         self.stack.append(name)
         self.stages.setdefault(name, {"cpu_s": 0.0, "wall_s": 0.0, "calls": 0})["calls"] += 1
@@ -98,9 +105,13 @@ def instrument(clock: StageClock) -> None:
     clock.wrap(st, "to_gray", "gray")
     clock.wrap(st, "camera_image", "camera motion")
     clock.wrap(st, "estimate_camera_motion", "camera motion")
-    clock.wrap(st, "opencv_sift", "sift (OpenCV)")
+    # OpenCV's SIFT in the search window apart from the whole frame's (the lost search).
+    clock.wrap(st, "opencv_sift", lambda stack: ("sift whole frame (OpenCV)" if stack[-1] == "whole-frame crop"
+                                                 else "sift (OpenCV)"))
+    clock.wrap(st, "opencv_sift_all", "sift whole frame (OpenCV)")  # whole_frame_single_call
     clock.wrap(search_window.WindowDetector, "window", "window crop + stretch")
-    clock.wrap(search_window.WindowDetector, "whole_frame", "window crop + stretch")
+    clock.wrap(search_window.WindowDetector, "whole_frame", "whole-frame crop")
+    clock.wrap(st.SiftTracker, "_reacquire", "lost search (other)")
     clock.wrap(st, "camera_carried_keypoints", "ground match")
     clock.wrap(st, "ground_model_keypoints", "model pruning")
     clock.wrap(jb.JaxBackend, "pose_candidates", "pose (JAX)")
@@ -113,6 +124,24 @@ def instrument(clock: StageClock) -> None:
     clock.wrap(st.SiftTracker, "_extent_box", "box extent")
     clock.wrap(st.SiftTracker, "update", "python / other")
     del box_extent, camera_motion
+
+
+def clip_frames():
+    """(RGB frames of the whole real clip, the first detector box, info): ``fishtrack run
+    --method sift --init-box`` on it, as ``bench_run.py`` runs it."""
+    import csv
+
+    from benchmarks.bench_run import FOOTAGE
+    from fishtrack.tracking.evaluate import VideoFrames
+
+    video = FOOTAGE / "aquarium_640x360.mp4"
+    if not video.exists():
+        raise FileNotFoundError(f"field data not present: {video}")
+    with open(FOOTAGE / "detections.csv", newline="") as fh:
+        row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+    x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
+    frames = np.stack([f for _, f in VideoFrames(video).iter(0, None, color="rgb")])
+    return frames, (x0, y0, x1 - x0, y1 - y0), {"source": "real clip", "frames": [0, len(frames) - 1]}
 
 
 def dive_frames(seconds: float = 60.0):
@@ -177,7 +206,12 @@ def _frames(run: str):
 
     if run not in _FRAMES:
         _FRAMES.clear()  # one run's frames held at a time
-        frames, box, info = dive_frames() if run == "dive60" else run_frames(run)
+        if run == "clip":
+            frames, box, info = clip_frames()
+        elif run.startswith("dive"):
+            frames, box, info = dive_frames(float(run[4:]))
+        else:
+            frames, box, info = run_frames(run)
         _FRAMES[run] = ([np.ascontiguousarray(f) for f in frames], box, info, frames.shape)
     return _FRAMES[run]
 

@@ -41,10 +41,10 @@ from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_
                                             noise_floor)
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.recogniser import Recogniser, Recognition
-from fishtrack.tracking.search_window import StretchedFrame, WindowDetector
+from fishtrack.tracking.search_window import FrameKeypoints, StretchedFrame, WindowDetector, lost_search_due
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "is_ground_pose",
-           "opencv_sift", "to_gray", "track_sift"]
+           "opencv_sift", "opencv_sift_all", "to_gray", "track_sift"]
 
 #: Grayscale weights of eq. 2.1.
 GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
@@ -96,6 +96,27 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
         frames.append(from_cv2_keypoints(kps, desc, k, offset=OPENCV_PT_OFFSET))
     out = stack_keypoints(frames)
     return out._replace(scale=np.where(out.valid, out.scale, np.float32(1.0)).astype(np.float32))
+
+
+def opencv_sift_all(image) -> FrameKeypoints:
+    """Every keypoint OpenCV's SIFT finds in one (H, W) float [0, 1] image (no budget),
+    converted as :func:`opencv_sift` converts them (its quantisation, ``pt`` − 0.25,
+    σ = size / 2, radians, unit descriptors), in OpenCV's order: the whole-frame search's
+    single call (``TrackerConfig.whole_frame_single_call``)."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"opencv_sift_all: expected an (H, W) gray image, got shape {img.shape}")
+    kps, desc = [], None
+    if np.all(np.isfinite(img)):
+        u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+        kps, desc = cv2.SIFT_create(nfeatures=0).detectAndCompute(u8, None)
+        if desc is None:
+            kps = []
+    k = from_cv2_keypoints(list(kps), desc if len(kps) else None, len(kps), offset=OPENCV_PT_OFFSET)
+    d = k.descriptors if len(kps) else np.zeros((0, 128), np.float32)
+    return FrameKeypoints(xy=k.xy, scale=k.scale, angle=k.angle, descriptors=d, valid=k.valid, response=k.response)
 
 
 #: Colour orders a colour frame may come in: the library's RGB, or OpenCV's BGR
@@ -264,7 +285,8 @@ class SiftTracker:
         self.color = color
         self.tracker_config = tracker_config or TrackerConfig()
         self._recogniser = Recogniser(backend, config)
-        self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config)
+        self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config,
+                                        detect_all=opencv_sift_all if detector == "opencv" else None)
         # The backend's own detector compiles per shape (JAX); OpenCV's and a callable do not.
         self._compiled_detector = detector is None and backend == "jax"
         self.backend = backend
@@ -892,8 +914,7 @@ class SiftTracker:
     def _reacquire(self, gray, stretched):
         cfg, tc = self.config, self.tracker_config
         self._prev_kps = None
-        slow = 0 < tc.reacquire_slow_after < self._lost_frames
-        if self._lost_frames % (tc.reacquire_slow_every if slow else tc.reacquire_every):
+        if not lost_search_due(tc, self._lost_frames):
             self.confidence *= tc.coast_decay
             return False, None
         kps = self._detector.whole_frame(stretched)

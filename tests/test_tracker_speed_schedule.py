@@ -64,3 +64,27 @@ def test_slow_schedule_searches_less_often_once_lost_long():
 def test_bad_schedule_is_refused_with_its_values():
     with pytest.raises(ValueError, match="reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got 3, 0"):
         TrackerConfig(reacquire_slow_after=3, reacquire_slow_every=0)
+
+
+def test_back_off_searches_every_slower_every_frames_once_lost_longer():
+    # Round 16's back-off (off by default): every 2nd frame to 10, every 6th to 30, then
+    # every 12th — the tracker's own searches and lost_search_due's documented frames.
+    searched = _searched_frames(70, reacquire_slow_after=10, reacquire_slower_after=30, reacquire_slower_every=12)
+    want = [k for k in range(1, 70) if (k % 2 == 0 if k <= 10 else k % 6 == 0 if k <= 30 else k % 12 == 0)]
+    assert want[-4:] == [30, 36, 48, 60]
+    assert searched == want
+
+
+def test_lost_search_due_is_the_documented_schedule():
+    from fishtrack.tracking.search_window import lost_search_due
+
+    tc = TrackerConfig()
+    assert tc.reacquire_slower_after == 0  # off by default: the schedule as before
+    assert [k for k in range(1, 50) if lost_search_due(tc, k)] == list(range(2, 31, 2)) + [36, 42, 48]
+    tc = TrackerConfig(reacquire_slower_after=90, reacquire_slower_every=12)
+    assert [k for k in range(80, 130) if lost_search_due(tc, k)] == [84, 90, 96, 108, 120]
+
+
+def test_bad_back_off_is_refused_with_its_values():
+    with pytest.raises(ValueError, match="reacquire_slower_after must be >= 0 and reacquire_slower_every >= 1, got 5, 0"):
+        TrackerConfig(reacquire_slower_after=5, reacquire_slower_every=0)

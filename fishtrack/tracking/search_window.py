@@ -28,7 +28,8 @@ from fishtrack.core.config.recognition import TrackerConfig
 from fishtrack.tracking.appearance import crop
 from fishtrack.tracking.fish_model import to_numpy
 
-__all__ = ["FrameKeypoints", "SearchWindow", "StretchedFrame", "WindowDetector", "concat_keypoints"]
+__all__ = ["FrameKeypoints", "SearchWindow", "StretchedFrame", "WindowDetector", "concat_keypoints", "lost_search_due",
+           "tile_budget"]
 
 
 class FrameKeypoints(NamedTuple):
@@ -130,10 +131,16 @@ class WindowDetector:
     Args:
         detect: ``(images (B, S, S) float32, capacity) -> keypoints``.
         config: :class:`TrackerConfig`.
+        detect_all: ``(image (H, W) float32) -> FrameKeypoints`` of *every* keypoint of
+            one image (no budget; image pixels): with ``config.whole_frame_single_call``
+            the whole frame is detected in one such call and each tile's budget applied
+            to it (:meth:`whole_frame`). None: the tiles' batched call.
     """
 
-    def __init__(self, detect: Callable[[np.ndarray, int], Any], config: TrackerConfig | None = None):
+    def __init__(self, detect: Callable[[np.ndarray, int], Any], config: TrackerConfig | None = None,
+                 detect_all: Callable[[np.ndarray], FrameKeypoints] | None = None):
         self._detect = detect
+        self._detect_all = detect_all
         self.config = config or TrackerConfig()
 
     def capacity(self, side: int) -> int:
@@ -207,9 +214,13 @@ class WindowDetector:
         return wins, bounds
 
     def whole_frame(self, gray: "np.ndarray | StretchedFrame") -> FrameKeypoints:
-        """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call."""
+        """Keypoints over the whole frame, ``tile_capacity`` per tile, one batched call
+        (or, with ``whole_frame_single_call`` and a ``detect_all``, one call on the frame
+        and the tiles' budgets applied to it: :meth:`whole_frame_single`)."""
         if isinstance(gray, StretchedFrame):
             gray = gray.full()  # the tiles cover the frame (and overlap): stretched once
+        if self._detect_all is not None and self.config.whole_frame_single_call:
+            return self.whole_frame_single(gray)
         wins, bounds = self._tiles(gray.shape)
         kps = self._detect(np.stack([self._crop(gray, wnd) for wnd in wins]), self.config.tile_capacity)
         parts = []
@@ -218,6 +229,33 @@ class WindowDetector:
             core = (p.xy[:, 0] >= xlo) & (p.xy[:, 0] < xhi) & (p.xy[:, 1] >= ylo) & (p.xy[:, 1] < yhi)
             parts.append(p._replace(valid=p.valid & core & _inside(p.xy, gray.shape)))
         return concat_keypoints(parts)
+
+    def whole_frame_single(self, gray: np.ndarray) -> FrameKeypoints:
+        """:meth:`whole_frame`'s keypoints from one ``detect_all`` call on the frame.
+
+        The frame is padded by the tiles' margin with its edge replicated (what the tiles
+        at the frame's edges see), detected once, and each tile's budget applied as its own
+        call would: the tile's ``tile_capacity`` strongest keypoints (by response, ties in
+        the detector's order; OpenCV's own budget breaks them in its sort's order) among those
+    inside the tile, of which those in its core (and
+        in the frame) are kept. The layout is the tiles' (``tile_capacity`` slots per tile,
+        in tile order, ``valid`` False padding with σ = 1), so the recognition step meets
+        the same shape."""
+        import cv2
+
+        if self._detect_all is None:
+            raise ValueError("WindowDetector.whole_frame_single needs detect_all")
+        wins, bounds = self._tiles(gray.shape)
+        h, w = gray.shape
+        x_lo, y_lo = min(wn.x0 for wn in wins), min(wn.y0 for wn in wins)
+        x_hi = max(wn.x0 + wn.side for wn in wins)
+        y_hi = max(wn.y0 + wn.side for wn in wins)
+        padded = cv2.copyMakeBorder(np.ascontiguousarray(gray, np.float32), max(0, -y_lo), max(0, y_hi - h),
+                                    max(0, -x_lo), max(0, x_hi - w), cv2.BORDER_REPLICATE)
+        allk = self._detect_all(padded)
+        shift = np.array([min(0, x_lo), min(0, y_lo)], np.float32)
+        xy = (np.asarray(allk.xy, np.float32) + shift).astype(np.float32)
+        return tile_budget(allk._replace(xy=xy), wins, bounds, self.config.tile_capacity, gray.shape)
 
     # ------------------------------------------------------------------ fixed shapes
     def whole_frame_capacity(self, shape) -> int:
@@ -246,6 +284,62 @@ class WindowDetector:
         t = self.config.tile_side
         self._detect(np.zeros((len(wins), t, t), np.float32), self.config.tile_capacity)
         return len(self.config.window_sides) + 1
+
+
+def lost_search_due(config: TrackerConfig, lost_frames: int) -> bool:
+    """Whether the whole frame is searched on the ``lost_frames``-th frame of a loss
+    (1, 2, …): every ``reacquire_every``-th frame, every ``reacquire_slow_every``-th once
+    more than ``reacquire_slow_after`` frames are lost, and every
+    ``reacquire_slower_every``-th once more than ``reacquire_slower_after`` (each 0: never
+    slower) — the frames whose count the period divides."""
+    period = config.reacquire_every
+    if 0 < config.reacquire_slow_after < lost_frames:
+        period = config.reacquire_slow_every
+    if 0 < config.reacquire_slower_after < lost_frames:
+        period = config.reacquire_slower_every
+    return lost_frames % period == 0
+
+
+def tile_budget(kps: FrameKeypoints, wins: list[SearchWindow], bounds, capacity: int, shape) -> FrameKeypoints:
+    """Per-tile budgets applied to one detection of the whole frame (frame pixels).
+
+    For each tile (``wins[i]``, core ``bounds[i]`` = (x lo, x hi, y lo, y hi)): the
+    ``capacity`` keypoints of largest response among those inside the tile's square (ties:
+    the earlier in ``kps`` first), then only those
+    in its core and inside the frame ``shape`` valid. Returns ``len(wins) × capacity``
+    slots, tile by tile, the kept keypoints first in ``kps``' order, then padding
+    (``valid`` False, zeros, σ = 1)."""
+    xy = np.asarray(kps.xy, np.float32)
+    valid = np.asarray(kps.valid, bool)
+    resp = np.asarray(kps.response, np.float32)
+    frame_in = _inside(xy, shape)
+    parts = []
+    d = np.asarray(kps.descriptors).shape[1]
+    for wnd, (xlo, xhi, ylo, yhi) in zip(wins, bounds):
+        s = wnd.side / wnd.zoom
+        # OpenCV's pt inside the tile's image, as the tile's own call sees it: frame
+        # x = x0 + u (zoom 1), u in [-0.5, side - 0.5).
+        in_tile = (valid & (xy[:, 0] >= wnd.x0 - 0.5) & (xy[:, 0] < wnd.x0 + s - 0.5)
+                   & (xy[:, 1] >= wnd.y0 - 0.5) & (xy[:, 1] < wnd.y0 + s - 0.5))
+        idx = np.flatnonzero(in_tile)
+        if idx.size > capacity:
+            order = np.argsort(-resp[idx], kind="stable")[:capacity]
+            idx = np.sort(idx[order])
+        core = ((xy[idx, 0] >= xlo) & (xy[idx, 0] < xhi) & (xy[idx, 1] >= ylo) & (xy[idx, 1] < yhi)
+                & frame_in[idx])
+        idx = idx[core]
+        n = idx.size
+        part = FrameKeypoints(
+            xy=np.zeros((capacity, 2), np.float32), scale=np.ones(capacity, np.float32),
+            angle=np.zeros(capacity, np.float32), descriptors=np.zeros((capacity, d), np.float32),
+            valid=np.arange(capacity) < n, response=np.zeros(capacity, np.float32))
+        part.xy[:n] = xy[idx]
+        part.scale[:n] = np.asarray(kps.scale, np.float32)[idx]
+        part.angle[:n] = np.asarray(kps.angle, np.float32)[idx]
+        part.descriptors[:n] = np.asarray(kps.descriptors, np.float32)[idx]
+        part.response[:n] = resp[idx]
+        parts.append(part)
+    return concat_keypoints(parts)
 
 
 def _inside(xy: np.ndarray, shape) -> np.ndarray:

@@ -221,6 +221,16 @@ class TrackerConfig:
     tile_side: int = 256
     #: ... keypoints per tile.
     tile_capacity: int = 384
+    #: With OpenCV's detector (``detector="opencv"``): the whole frame's keypoints from
+    #: **one** SIFT call on the frame (its edges replicated by the tiles' margin, as the
+    #: tiles see them) instead of one call per tile, each tile's budget then applied to the
+    #: keypoints inside it (its ``tile_capacity`` strongest, of which those in its core are
+    #: kept): the same shapes and budget, ~1.8× less CPU per search (no tile overlap, no
+    #: per-tile pyramid), keypoints equal to the tiles' away from the tiles' inner edges
+    #: but not bit for bit (a tile's pyramid sees its crop's edge; a large-scale keypoint's
+    #: octave sampling need not align). Changes outputs where the fish is lost: judged in
+    #: docs/tracking.md ("Round 16"). Ignored by the compiled detectors.
+    whole_frame_single_call: bool = False
 
     # ---- the camera's motion (figure and ground)
     #: Camera motion is estimated on frames scaled to this width (speed; the homography
@@ -490,6 +500,12 @@ class TrackerConfig:
     reacquire_slow_after: int = 30
     #: ... the whole-frame search's period then, frames (5 searches a second at 30 Hz).
     reacquire_slow_every: int = 6
+    #: ... and once lost for more than this many frames (0: never), every
+    #: ``reacquire_slower_every`` frames (a back-off for a fish gone for long; round 16,
+    #: off by default: judged in docs/tracking.md, "Round 16").
+    reacquire_slower_after: int = 0
+    #: ... the whole-frame search's period then, frames.
+    reacquire_slower_every: int = 12
 
     # ---- the moving-blob measurement (fishtrack.tracking.motion_blob; off by default)
     #: Measure the fish as the blob that moves unlike the background: the frame against a
@@ -829,6 +845,9 @@ class TrackerConfig:
                 f"quantile {self.box_extent_quantile}, prior {self.box_extent_prior}, rate {self.box_extent_rate}, max_step {self.box_extent_max_step}, "
                 f"hist_rate {self.box_extent_hist_rate}, ground_margin {self.box_extent_ground_margin}, "
                 f"centre_pull {self.box_extent_centre_pull}")
+        if self.reacquire_slower_after < 0 or self.reacquire_slower_every < 1:
+            raise ValueError(f"reacquire_slower_after must be >= 0 and reacquire_slower_every >= 1, got "
+                             f"{self.reacquire_slower_after}, {self.reacquire_slower_every}")
         if self.reacquire_slow_after < 0 or self.reacquire_slow_every < 1:
             raise ValueError(f"reacquire_slow_after must be >= 0 and reacquire_slow_every >= 1, got "
                              f"{self.reacquire_slow_after}, {self.reacquire_slow_every}")
