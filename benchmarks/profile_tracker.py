@@ -177,6 +177,10 @@ class _Variant:
             cm._one_blas_thread._find = staticmethod(lambda: None)
         if self.name in ("nocap", "round13"):  # round 13's search window: no margin cap
             _CONFIG.update(window_max_margin=float("inf"))
+        if self.name in ("single_call", "single_slower"):  # round 16: the whole frame in one OpenCV call
+            _CONFIG.update(whole_frame_single_call=True)
+        if self.name in ("slower", "single_slower"):  # round 16: the lost search's back-off
+            _CONFIG.update(reacquire_slower_after=90, reacquire_slower_every=12)
         if self.name not in VARIANTS and self.name != "current":
             raise ValueError(f"unknown variant {self.name!r}")
         return self
@@ -193,7 +197,10 @@ class _Variant:
 VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone (before round 14)",
             "nocap": "the search window without round 14's margin cap (window_max_margin=inf)",
             "round13": "both: main's tracker before round 14 (knn_opencv and nocap)",
-            "blas_threads": "the product matcher with OpenBLAS on its own threads (not held to one)"}
+            "blas_threads": "the product matcher with OpenBLAS on its own threads (not held to one)",
+            "single_call": "round 16's option: the whole frame's keypoints from one OpenCV call (whole_frame_single_call)",
+            "slower": "round 16's option: the lost search every 12th frame after 90 lost (reacquire_slower_after)",
+            "single_slower": "both round 16 options"}
 #: TrackerConfig keywords of the active variant.
 _CONFIG: dict = {}
 

@@ -922,7 +922,10 @@ class SiftTracker:
         # Where the fish was last (the coasting filter): a pose that is the rock of a
         # model's box, carried by the camera, is not the fish coming back.
         last_seen, side = self._filter.centre, float(max(self._filter.size))
-        for model in (self.good_model, self.initial_model):
+        # The initial model is recognised again only where it is another model than the
+        # good one (the same model gives the same pose: recognise changes no state).
+        models = (self.good_model,) if self.good_model is self.initial_model else (self.good_model, self.initial_model)
+        for model in models:
             if model.size < tc.min_model_keypoints:
                 continue
             r = self._recogniser.recognise(model, kps, None, max_scale=cfg.redetect_max_scale)
