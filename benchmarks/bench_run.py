@@ -230,6 +230,8 @@ def main() -> int:
                          "and this one, --ab-repeats times each, A, B, A, B …; writes run_ab.json "
                          "(run_ab_sift.json when --methods sift), the truth's evaluation with each run")
     ap.add_argument("--ab-repeats", type=int, default=2)
+    ap.add_argument("--ab-real", action="store_true",
+                    help="with --ab-base and sift: also the real clip (from its first detector box)")
     ap.add_argument("--ab-video", action="store_true",
                     help="--ab-base with the annotated video on (the CLI's default); the "
                          "outputs of the first repeat of each side are compared (track.csv, "
@@ -323,21 +325,40 @@ def main() -> int:
                 run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
                               str(out), "--method", method], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
                 shutil.rmtree(out, ignore_errors=True)
-        for seconds in lengths:
-            dive = cached_dive(args.dive_cache, seconds)
+        cases_ab = [(seconds, cached_dive(args.dive_cache, seconds), []) for seconds in lengths]
+        if args.ab_real and (FOOTAGE / "aquarium_640x360.mp4").is_file():
+            # The real clip (round 16): sift from its first detector box, as dask_and_real runs it.
+            from fishtrack.dive import create_dive_from_video
+
+            real = create_dive_from_video(FOOTAGE / "aquarium_640x360.mp4", work / "aquarium")
+            with open(FOOTAGE / "detections.csv", newline="") as fh:
+                row = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+            x0, y0, x1, y1 = (float(row[k]) for k in ("x0", "y0", "x1", "y1"))
+            cases_ab.append(("real", real, ["--init-box", *map(str, (x0, y0, x1 - x0, y1 - y0))]))
+        for seconds, dive, extra in cases_ab:
             for method in methods:
+                if seconds == "real" and method != "sift":
+                    continue
+                if seconds == "real":  # untimed: the clip's 640×360 shapes into each cache
+                    for k, tree in trees.items():
+                        out = work / f"ab_warm_real_{k}"
+                        run_cli_live([str(dive), "--out", str(out), "--method", method, *extra],
+                                     {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                        shutil.rmtree(out, ignore_errors=True)
                 for rep in range(args.ab_repeats):
                     for k, tree in trees.items():
                         out = work / f"ab_{k}_{seconds:g}"
-                        r = run_cli_live([str(dive), "--out", str(out), "--method", method],
+                        r = run_cli_live([str(dive), "--out", str(out), "--method", method, *extra],
                                          {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree,
                                          video=args.ab_video)
+                        rec_s = 418 / 29.92 if seconds == "real" else seconds
                         row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
                                {"wall_s": round(r["wall_s"], 2), "cpu_s": round(r["cpu_s"], 2),
-                                "rtf_end_to_end": round(seconds / r["wall_s"], 3),
+                                "rtf_end_to_end": round(rec_s / r["wall_s"], 3),
                                 "load_average": round(os.getloadavg()[0], 1),
                                 **split_live(r, 30.0), **_evaluation(out)})
-                        key = f"{seconds:g}s" if methods == ["gabor"] else f"{method}_{seconds:g}s"
+                        key = ("real_aquarium_640x360_sift" if seconds == "real" else
+                               f"{seconds:g}s" if methods == ["gabor"] else f"{method}_{seconds:g}s")
                         runs.setdefault(key, {}).setdefault(k, []).append(row)
                         print(key, k, rep, row, flush=True)
                         if rep == 0 and not r["rc"]:  # kept to compare the two sides' outputs

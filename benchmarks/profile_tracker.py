@@ -181,6 +181,8 @@ class _Variant:
             _CONFIG.update(whole_frame_single_call=True)
         if self.name in ("slower", "single_slower"):  # round 16: the lost search's back-off
             _CONFIG.update(reacquire_slower_after=90, reacquire_slower_every=12)
+        if self.name == "round15_lost":  # round 15's lost search: the tiles' calls, no back-off
+            _CONFIG.update(whole_frame_single_call=False, reacquire_slower_after=0)
         if self.name not in VARIANTS and self.name != "current":
             raise ValueError(f"unknown variant {self.name!r}")
         return self
@@ -200,7 +202,8 @@ VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone
             "blas_threads": "the product matcher with OpenBLAS on its own threads (not held to one)",
             "single_call": "round 16's option: the whole frame's keypoints from one OpenCV call (whole_frame_single_call)",
             "slower": "round 16's option: the lost search every 12th frame after 90 lost (reacquire_slower_after)",
-            "single_slower": "both round 16 options"}
+            "single_slower": "both round 16 options",
+            "round15_lost": "round 15's lost search (whole_frame_single_call off, no back-off)"}
 #: TrackerConfig keywords of the active variant.
 _CONFIG: dict = {}
 

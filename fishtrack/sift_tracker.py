@@ -98,11 +98,16 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
     return out._replace(scale=np.where(out.valid, out.scale, np.float32(1.0)).astype(np.float32))
 
 
-def opencv_sift_all(image) -> FrameKeypoints:
-    """Every keypoint OpenCV's SIFT finds in one (H, W) float [0, 1] image (no budget),
-    converted as :func:`opencv_sift` converts them (its quantisation, ``pt`` − 0.25,
-    σ = size / 2, radians, unit descriptors), in OpenCV's order: the whole-frame search's
-    single call (``TrackerConfig.whole_frame_single_call``)."""
+def opencv_sift_all(image, keep=None) -> FrameKeypoints:
+    """OpenCV's SIFT on one (H, W) float [0, 1] image with no budget, converted as
+    :func:`opencv_sift` converts them (its quantisation, ``pt`` − 0.25, σ = size / 2,
+    radians, unit descriptors), in OpenCV's order: the whole-frame search's single call
+    (``TrackerConfig.whole_frame_single_call``).
+
+    ``keep(xy, response, valid) -> sorted indices``: only those keypoints are described and
+    returned (OpenCV's ``detect``, then ``compute`` on them: the same pyramid, from the
+    ×2-upsampled image, and so the descriptors ``detectAndCompute`` gives them, for the
+    cost of the descriptors kept); None: all, by ``detectAndCompute``."""
     import cv2
 
     img = np.asarray(image)
@@ -111,12 +116,24 @@ def opencv_sift_all(image) -> FrameKeypoints:
     kps, desc = [], None
     if np.all(np.isfinite(img)):
         u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
-        kps, desc = cv2.SIFT_create(nfeatures=0).detectAndCompute(u8, None)
+        sift = cv2.SIFT_create(nfeatures=0)
+        if keep is None:
+            kps, desc = sift.detectAndCompute(u8, None)
+        else:
+            kps = list(sift.detect(u8, None))
+            found = from_cv2_keypoints(kps, None, len(kps), offset=OPENCV_PT_OFFSET)
+            kps = [kps[i] for i in keep(found.xy, found.response, found.valid)]
+            if kps:
+                described, desc = sift.compute(u8, kps)
+                if len(described) != len(kps):
+                    raise RuntimeError(f"opencv_sift_all: OpenCV described {len(described)} of {len(kps)} keypoints")
+                kps = list(described)
         if desc is None:
             kps = []
-    k = from_cv2_keypoints(list(kps), desc if len(kps) else None, len(kps), offset=OPENCV_PT_OFFSET)
-    d = k.descriptors if len(kps) else np.zeros((0, 128), np.float32)
-    return FrameKeypoints(xy=k.xy, scale=k.scale, angle=k.angle, descriptors=d, valid=k.valid, response=k.response)
+    kps = list(kps)
+    k = from_cv2_keypoints(kps, desc if kps else None, len(kps), offset=OPENCV_PT_OFFSET)
+    return FrameKeypoints(xy=k.xy, scale=k.scale, angle=k.angle, descriptors=k.descriptors, valid=k.valid,
+                          response=k.response)
 
 
 #: Colour orders a colour frame may come in: the library's RGB, or OpenCV's BGR

@@ -72,7 +72,7 @@ def photo():
 
 
 def test_single_call_gives_the_tiles_layout_and_their_keypoints_where_the_pyramids_agree(photo):
-    tc = TrackerConfig(tile_side=128, tile_capacity=2000)  # no budget binds: only the detection differs
+    tc = TrackerConfig(tile_side=128, tile_capacity=2000, whole_frame_single_call=False)  # no budget binds
     tiles = WindowDetector(opencv_sift, tc).whole_frame(photo)
     one = WindowDetector(opencv_sift, TrackerConfig(tile_side=128, tile_capacity=2000, whole_frame_single_call=True),
                          detect_all=opencv_sift_all).whole_frame(photo)
@@ -101,8 +101,20 @@ def test_single_call_gives_the_tiles_layout_and_their_keypoints_where_the_pyrami
     assert len(set(a) & set(b)) >= 0.8 * len(a)
 
 
-def test_single_call_is_off_by_default_and_needs_opencv():
-    assert TrackerConfig().whole_frame_single_call is False
+def test_describing_only_the_kept_keypoints_changes_nothing(photo):
+    # opencv_sift_all(keep=...) runs OpenCV's detect, then compute on the keypoints some
+    # tile keeps: bit for bit what describing every keypoint (detectAndCompute) and then
+    # choosing gives.
+    tc = TrackerConfig(tile_side=128, tile_capacity=48)  # the budgets bind
+    kept = WindowDetector(opencv_sift, tc, detect_all=opencv_sift_all).whole_frame(photo)
+    every = WindowDetector(opencv_sift, tc, detect_all=lambda img, keep: opencv_sift_all(img)).whole_frame(photo)
+    assert kept.valid.sum() > 100
+    for f in kept._fields:
+        np.testing.assert_array_equal(getattr(kept, f), getattr(every, f), err_msg=f)
+
+
+def test_single_call_is_the_default_and_needs_opencv():
+    assert TrackerConfig().whole_frame_single_call is True
     det = WindowDetector(opencv_sift, TrackerConfig(whole_frame_single_call=True))  # no detect_all
     with pytest.raises(ValueError, match="whole_frame_single needs detect_all"):
         det.whole_frame_single(np.zeros((64, 64), np.float32))

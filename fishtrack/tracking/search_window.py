@@ -29,7 +29,7 @@ from fishtrack.tracking.appearance import crop
 from fishtrack.tracking.fish_model import to_numpy
 
 __all__ = ["FrameKeypoints", "SearchWindow", "StretchedFrame", "WindowDetector", "concat_keypoints", "lost_search_due",
-           "tile_budget"]
+           "tile_budget", "tile_budget_indices"]
 
 
 class FrameKeypoints(NamedTuple):
@@ -131,10 +131,13 @@ class WindowDetector:
     Args:
         detect: ``(images (B, S, S) float32, capacity) -> keypoints``.
         config: :class:`TrackerConfig`.
-        detect_all: ``(image (H, W) float32) -> FrameKeypoints`` of *every* keypoint of
-            one image (no budget; image pixels): with ``config.whole_frame_single_call``
-            the whole frame is detected in one such call and each tile's budget applied
-            to it (:meth:`whole_frame`). None: the tiles' batched call.
+        detect_all: ``(image (H, W) float32, keep) -> FrameKeypoints``: the keypoints of
+            one image (no budget; image pixels), where ``keep(xy, response, valid)``, if
+            the detector calls it, returns the sorted indices of the detected keypoints
+            worth describing (the rest may be left out): with
+            ``config.whole_frame_single_call`` the whole frame is detected in one such call
+            and each tile's budget applied to it (:meth:`whole_frame`). None: the tiles'
+            batched call.
     """
 
     def __init__(self, detect: Callable[[np.ndarray, int], Any], config: TrackerConfig | None = None,
@@ -252,10 +255,17 @@ class WindowDetector:
         y_hi = max(wn.y0 + wn.side for wn in wins)
         padded = cv2.copyMakeBorder(np.ascontiguousarray(gray, np.float32), max(0, -y_lo), max(0, y_hi - h),
                                     max(0, -x_lo), max(0, x_hi - w), cv2.BORDER_REPLICATE)
-        allk = self._detect_all(padded)
         shift = np.array([min(0, x_lo), min(0, y_lo)], np.float32)
+        cap = self.config.tile_capacity
+
+        def keep(xy, response, valid):  # the detector describes only what some tile keeps
+            per_tile = tile_budget_indices(np.asarray(xy, np.float32) + shift, valid, response, wins, bounds, cap,
+                                           gray.shape)
+            return np.unique(np.concatenate(per_tile)) if per_tile else np.zeros(0, np.int64)
+
+        allk = self._detect_all(padded, keep)
         xy = (np.asarray(allk.xy, np.float32) + shift).astype(np.float32)
-        return tile_budget(allk._replace(xy=xy), wins, bounds, self.config.tile_capacity, gray.shape)
+        return tile_budget(allk._replace(xy=xy), wins, bounds, cap, gray.shape)
 
     # ------------------------------------------------------------------ fixed shapes
     def whole_frame_capacity(self, shape) -> int:
@@ -300,21 +310,14 @@ def lost_search_due(config: TrackerConfig, lost_frames: int) -> bool:
     return lost_frames % period == 0
 
 
-def tile_budget(kps: FrameKeypoints, wins: list[SearchWindow], bounds, capacity: int, shape) -> FrameKeypoints:
-    """Per-tile budgets applied to one detection of the whole frame (frame pixels).
-
-    For each tile (``wins[i]``, core ``bounds[i]`` = (x lo, x hi, y lo, y hi)): the
-    ``capacity`` keypoints of largest response among those inside the tile's square (ties:
-    the earlier in ``kps`` first), then only those
-    in its core and inside the frame ``shape`` valid. Returns ``len(wins) × capacity``
-    slots, tile by tile, the kept keypoints first in ``kps``' order, then padding
-    (``valid`` False, zeros, σ = 1)."""
-    xy = np.asarray(kps.xy, np.float32)
-    valid = np.asarray(kps.valid, bool)
-    resp = np.asarray(kps.response, np.float32)
+def tile_budget_indices(xy: np.ndarray, valid: np.ndarray, response: np.ndarray, wins: list[SearchWindow], bounds,
+                        capacity: int, shape) -> list[np.ndarray]:
+    """:func:`tile_budget`'s choice: per tile, the sorted indices of the keypoints it keeps."""
+    xy = np.asarray(xy, np.float32)
+    valid = np.asarray(valid, bool)
+    resp = np.asarray(response, np.float32)
     frame_in = _inside(xy, shape)
-    parts = []
-    d = np.asarray(kps.descriptors).shape[1]
+    out = []
     for wnd, (xlo, xhi, ylo, yhi) in zip(wins, bounds):
         s = wnd.side / wnd.zoom
         # OpenCV's pt inside the tile's image, as the tile's own call sees it: frame
@@ -327,17 +330,33 @@ def tile_budget(kps: FrameKeypoints, wins: list[SearchWindow], bounds, capacity:
             idx = np.sort(idx[order])
         core = ((xy[idx, 0] >= xlo) & (xy[idx, 0] < xhi) & (xy[idx, 1] >= ylo) & (xy[idx, 1] < yhi)
                 & frame_in[idx])
-        idx = idx[core]
+        out.append(idx[core])
+    return out
+
+
+def tile_budget(kps: FrameKeypoints, wins: list[SearchWindow], bounds, capacity: int, shape) -> FrameKeypoints:
+    """Per-tile budgets applied to one detection of the whole frame (frame pixels).
+
+    For each tile (``wins[i]``, core ``bounds[i]`` = (x lo, x hi, y lo, y hi)): the
+    ``capacity`` keypoints of largest response among those inside the tile's square (ties:
+    the earlier in ``kps`` first), then only those in its core and inside the frame
+    ``shape`` valid. Returns ``len(wins) × capacity`` slots, tile by tile, the kept
+    keypoints first in ``kps``' order, then padding (``valid`` False, zeros, σ = 1).
+    Applied again to the keypoints it kept, it keeps the same (fewer rivals in each tile)."""
+    per_tile = tile_budget_indices(kps.xy, kps.valid, kps.response, wins, bounds, capacity, shape)
+    d = np.asarray(kps.descriptors).shape[1]
+    parts = []
+    for idx in per_tile:
         n = idx.size
         part = FrameKeypoints(
             xy=np.zeros((capacity, 2), np.float32), scale=np.ones(capacity, np.float32),
             angle=np.zeros(capacity, np.float32), descriptors=np.zeros((capacity, d), np.float32),
             valid=np.arange(capacity) < n, response=np.zeros(capacity, np.float32))
-        part.xy[:n] = xy[idx]
+        part.xy[:n] = np.asarray(kps.xy, np.float32)[idx]
         part.scale[:n] = np.asarray(kps.scale, np.float32)[idx]
         part.angle[:n] = np.asarray(kps.angle, np.float32)[idx]
         part.descriptors[:n] = np.asarray(kps.descriptors, np.float32)[idx]
-        part.response[:n] = resp[idx]
+        part.response[:n] = np.asarray(kps.response, np.float32)[idx]
         parts.append(part)
     return concat_keypoints(parts)
 

@@ -229,8 +229,10 @@ class TrackerConfig:
     #: per-tile pyramid), keypoints equal to the tiles' away from the tiles' inner edges
     #: but not bit for bit (a tile's pyramid sees its crop's edge; a large-scale keypoint's
     #: octave sampling need not align). Changes outputs where the fish is lost: judged in
-    #: docs/tracking.md ("Round 16"). Ignored by the compiled detectors.
-    whole_frame_single_call: bool = False
+    #: docs/tracking.md ("Round 16"; real tracks 1–5 and the presets' seeds 1–2 scored as
+    #: with the tiles to the last digit); the default since round 16, False: the tiles'
+    #: calls. Ignored by the compiled detectors.
+    whole_frame_single_call: bool = True
 
     # ---- the camera's motion (figure and ground)
     #: Camera motion is estimated on frames scaled to this width (speed; the homography
