@@ -347,7 +347,7 @@ def main() -> int:
                         shutil.rmtree(out, ignore_errors=True)
                 for rep in range(args.ab_repeats):
                     for k, tree in trees.items():
-                        out = work / f"ab_{k}_{seconds:g}"
+                        out = work / f"ab_{k}_{seconds if seconds == 'real' else format(seconds, 'g')}"
                         r = run_cli_live([str(dive), "--out", str(out), "--method", method, *extra],
                                          {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree,
                                          video=args.ab_video)

@@ -97,7 +97,7 @@ BUDGETS: dict[str, dict[str, Any]] = {
     # Round 16 (the lost search's cost): the whole frame's keypoints from one OpenCV call
     # with the tiles' budgets applied to it; a back-off to every 12th frame after 3 s lost;
     # both.
-    "sift_cv_single": dict(whole_frame_single_call=True),  # the default since round 16
+    "sift_cv_single": dict(whole_frame_single_call=True),  # judged equal; off (no gain in the tracker's runs)
     "sift_cv_tiles": dict(whole_frame_single_call=False),  # round 15's default (the tiles' calls)
     "sift_cv_slower": dict(reacquire_slower_after=90, reacquire_slower_every=12),
     "sift_cv_single_slower": dict(whole_frame_single_call=True, reacquire_slower_after=90,

@@ -105,7 +105,7 @@ def test_describing_only_the_kept_keypoints_changes_nothing(photo):
     # opencv_sift_all(keep=...) runs OpenCV's detect, then compute on the keypoints some
     # tile keeps: bit for bit what describing every keypoint (detectAndCompute) and then
     # choosing gives.
-    tc = TrackerConfig(tile_side=128, tile_capacity=48)  # the budgets bind
+    tc = TrackerConfig(tile_side=128, tile_capacity=48, whole_frame_single_call=True)  # the budgets bind
     kept = WindowDetector(opencv_sift, tc, detect_all=opencv_sift_all).whole_frame(photo)
     every = WindowDetector(opencv_sift, tc, detect_all=lambda img, keep: opencv_sift_all(img)).whole_frame(photo)
     assert kept.valid.sum() > 100
@@ -113,8 +113,8 @@ def test_describing_only_the_kept_keypoints_changes_nothing(photo):
         np.testing.assert_array_equal(getattr(kept, f), getattr(every, f), err_msg=f)
 
 
-def test_single_call_is_the_default_and_needs_opencv():
-    assert TrackerConfig().whole_frame_single_call is True
+def test_single_call_is_off_by_default_and_needs_opencv():
+    assert TrackerConfig().whole_frame_single_call is False
     det = WindowDetector(opencv_sift, TrackerConfig(whole_frame_single_call=True))  # no detect_all
     with pytest.raises(ValueError, match="whole_frame_single needs detect_all"):
         det.whole_frame_single(np.zeros((64, 64), np.float32))

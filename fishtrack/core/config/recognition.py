@@ -228,11 +228,14 @@ class TrackerConfig:
     #: kept): the same shapes and budget, ~1.8× less CPU per search (no tile overlap, no
     #: per-tile pyramid), keypoints equal to the tiles' away from the tiles' inner edges
     #: but not bit for bit (a tile's pyramid sees its crop's edge; a large-scale keypoint's
-    #: octave sampling need not align). Changes outputs where the fish is lost: judged in
-    #: docs/tracking.md ("Round 16"; real tracks 1–5 and the presets' seeds 1–2 scored as
-    #: with the tiles to the last digit); the default since round 16, False: the tiles'
-    #: calls. Ignored by the compiled detectors.
-    whole_frame_single_call: bool = True
+    #: octave sampling need not align). Only the keypoints some tile keeps are described.
+    #: Judged in docs/tracking.md ("Round 16"): real tracks 1–5 and the presets' seeds 1–2
+    #: scored as with the tiles to the last digit, the same re-acquisition frames; one
+    #: detection alone 1.31–1.35× cheaper (172–174 against 226–235 CPU-ms at load 13–16),
+    #: but the tracker's whole runs on the lost real clip and track 5 were not cheaper at
+    #: load 15–22 (in-process A B A B: 0.95× either), so it stays **off** (an option for the
+    #: idle rerun to decide). Ignored by the compiled detectors.
+    whole_frame_single_call: bool = False
 
     # ---- the camera's motion (figure and ground)
     #: Camera motion is estimated on frames scaled to this width (speed; the homography
