@@ -233,7 +233,7 @@ class TrackerConfig:
     #: scored as with the tiles to the last digit, the same re-acquisition frames; one
     #: detection alone 1.31–1.35× cheaper (172–174 against 226–235 CPU-ms at load 13–16),
     #: but the tracker's whole runs on the lost real clip and track 5 were not cheaper at
-    #: load 15–22 (in-process A B A B: 0.95× either), so it stays **off** (an option for the
+    #: load 11–22 nor at 1–4 (in-process A B A B: 0.95×, 1.04×), so it stays **off** (an option for the
     #: idle rerun to decide). Ignored by the compiled detectors.
     whole_frame_single_call: bool = False
 
