@@ -231,8 +231,9 @@ def main() -> int:
                          "(run_ab_sift.json when --methods sift), the truth's evaluation with each run")
     ap.add_argument("--ab-repeats", type=int, default=2)
     ap.add_argument("--ab-real", action="store_true",
-                    help="--ab-base also on the real clip (gabor, 640×360, no sonar; its shapes "
-                         "warmed by an untimed run of each side first), as the key 'real_gabor'")
+                    help="--ab-base also on the real clip (640×360, no sonar; each --methods "
+                         "method, sift from the clip's first detector box; its shapes warmed by "
+                         "an untimed run of each side first), as the keys 'real_<method>'")
     ap.add_argument("--ab-video", action="store_true",
                     help="--ab-base with the annotated video on (the CLI's default); the "
                          "outputs of the first repeat of each side are compared (track.csv, "
@@ -331,28 +332,36 @@ def main() -> int:
                 run_cli_live([str(cached_dive(args.dive_cache, args.warmup_seconds)), "--out",
                               str(out), "--method", method], {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
                 shutil.rmtree(out, ignore_errors=True)
-        # (seconds of recording, dive folder, method) per case; the real clip last.
-        plan = [(seconds, cached_dive(args.dive_cache, seconds), method, f"{seconds:g}s")
+        # (seconds of recording, dive folder, method, label, extra CLI arguments) per case;
+        # the real clip last.
+        plan = [(seconds, cached_dive(args.dive_cache, seconds), method, f"{seconds:g}s", [])
                 for seconds in lengths for method in methods]
         if args.ab_real and (FOOTAGE / "aquarium_640x360.mp4").is_file():
             from fishtrack.dive import create_dive_from_video, open_dive
 
             real = create_dive_from_video(FOOTAGE / "aquarium_640x360.mp4", work / "aquarium")
             real_dive = open_dive(real)
-            for k, tree in trees.items():  # untimed: the clip's 640×360 shapes into each cache
-                out = work / f"ab_warm_real_{k}"
-                run_cli_live([str(real), "--out", str(out), "--method", "gabor"],
-                             {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
-                shutil.rmtree(out, ignore_errors=True)
-            plan.append((real_dive.n_frames / real_dive.metadata.fps, real, "gabor", "real_gabor"))
+            # sift from the clip's first detector box, as dask_and_real runs it
+            with open(FOOTAGE / "detections.csv", newline="") as fh:
+                row0 = next(r for r in csv.DictReader(fh) if int(r["frame"]) == 0)
+            x0, y0, x1, y1 = (float(row0[c]) for c in ("x0", "y0", "x1", "y1"))
+            box = ["--init-box", *map(str, (x0, y0, x1 - x0, y1 - y0))]
+            for method in methods:
+                extra = box if method == "sift" else []
+                for k, tree in trees.items():  # untimed: the clip's 640×360 shapes into each cache
+                    out = work / f"ab_warm_real_{k}"
+                    run_cli_live([str(real), "--out", str(out), "--method", method, *extra],
+                                 {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree)
+                    shutil.rmtree(out, ignore_errors=True)
+                plan.append((real_dive.n_frames / real_dive.metadata.fps, real, method, f"real_{method}", extra))
         elif args.ab_real:
             print(f"--ab-real: {FOOTAGE} not found, the real clip skipped", flush=True)
-        for seconds, dive, method, label in plan:
+        for seconds, dive, method, label, extra in plan:
             if True:
                 for rep in range(args.ab_repeats):
                     for k, tree in trees.items():
-                        out = work / f"ab_{k}_{seconds:g}"
-                        r = run_cli_live([str(dive), "--out", str(out), "--method", method],
+                        out = work / f"ab_{k}_{label}"
+                        r = run_cli_live([str(dive), "--out", str(out), "--method", method, *extra],
                                          {"JAX_COMPILATION_CACHE_DIR": str(caches[k])}, tree,
                                          video=args.ab_video)
                         row = ({"rc": r["rc"], "error": r["stderr_tail"]} if r["rc"] else
@@ -360,7 +369,7 @@ def main() -> int:
                                 "rtf_end_to_end": round(seconds / r["wall_s"], 3),
                                 "load_average": round(os.getloadavg()[0], 1),
                                 **split_live(r, seconds_fps(dive)), **_evaluation(out)})
-                        key = label if methods == ["gabor"] or label == "real_gabor" \
+                        key = label if methods == ["gabor"] or label.startswith("real_") \
                             else f"{method}_{label}"
                         runs.setdefault(key, {}).setdefault(k, []).append(row)
                         print(key, k, rep, row, flush=True)

@@ -42,10 +42,10 @@ from fishtrack.tracking.motion_blob import (MAD_TO_SD, MotionBackground, choose_
 from fishtrack.tracking.motion_filter import FishMotionFilter
 from fishtrack.tracking.point_tracks import PointTracks
 from fishtrack.tracking.recogniser import Recogniser, Recognition
-from fishtrack.tracking.search_window import StretchedFrame, WindowDetector
+from fishtrack.tracking.search_window import FrameKeypoints, StretchedFrame, WindowDetector, lost_search_due
 
 __all__ = ["OpenCVKeypoints", "SiftTracker", "contrast_stretch", "ground_model_keypoints", "is_ground_pose",
-           "opencv_sift", "to_gray", "track_sift"]
+           "opencv_sift", "opencv_sift_all", "to_gray", "track_sift"]
 
 #: Grayscale weights of eq. 2.1.
 GRAY_WEIGHTS = THESIS_GRAY_WEIGHTS
@@ -97,6 +97,44 @@ def opencv_sift(images, max_keypoints: int = DEFAULT_MAX_KEYPOINTS) -> OpenCVKey
         frames.append(from_cv2_keypoints(kps, desc, k, offset=OPENCV_PT_OFFSET))
     out = stack_keypoints(frames)
     return out._replace(scale=np.where(out.valid, out.scale, np.float32(1.0)).astype(np.float32))
+
+
+def opencv_sift_all(image, keep=None) -> FrameKeypoints:
+    """OpenCV's SIFT on one (H, W) float [0, 1] image with no budget, converted as
+    :func:`opencv_sift` converts them (its quantisation, ``pt`` − 0.25, σ = size / 2,
+    radians, unit descriptors), in OpenCV's order: the whole-frame search's single call
+    (``TrackerConfig.whole_frame_single_call``).
+
+    ``keep(xy, response, valid) -> sorted indices``: only those keypoints are described and
+    returned (OpenCV's ``detect``, then ``compute`` on them: the same pyramid, from the
+    ×2-upsampled image, and so the descriptors ``detectAndCompute`` gives them, for the
+    cost of the descriptors kept); None: all, by ``detectAndCompute``."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"opencv_sift_all: expected an (H, W) gray image, got shape {img.shape}")
+    kps, desc = [], None
+    if np.all(np.isfinite(img)):
+        u8 = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
+        sift = cv2.SIFT_create(nfeatures=0)
+        if keep is None:
+            kps, desc = sift.detectAndCompute(u8, None)
+        else:
+            kps = list(sift.detect(u8, None))
+            found = from_cv2_keypoints(kps, None, len(kps), offset=OPENCV_PT_OFFSET)
+            kps = [kps[i] for i in keep(found.xy, found.response, found.valid)]
+            if kps:
+                described, desc = sift.compute(u8, kps)
+                if len(described) != len(kps):
+                    raise RuntimeError(f"opencv_sift_all: OpenCV described {len(described)} of {len(kps)} keypoints")
+                kps = list(described)
+        if desc is None:
+            kps = []
+    kps = list(kps)
+    k = from_cv2_keypoints(kps, desc if kps else None, len(kps), offset=OPENCV_PT_OFFSET)
+    return FrameKeypoints(xy=k.xy, scale=k.scale, angle=k.angle, descriptors=k.descriptors, valid=k.valid,
+                          response=k.response)
 
 
 #: Colour orders a colour frame may come in: the library's RGB, or OpenCV's BGR
@@ -265,7 +303,8 @@ class SiftTracker:
         self.color = color
         self.tracker_config = tracker_config or TrackerConfig()
         self._recogniser = Recogniser(backend, config)
-        self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config)
+        self._detector = WindowDetector(_make_detector(backend, detector), self.tracker_config,
+                                        detect_all=opencv_sift_all if detector == "opencv" else None)
         # The backend's own detector compiles per shape (JAX); OpenCV's and a callable do not.
         self._compiled_detector = detector is None and backend == "jax"
         self.backend = backend
@@ -938,8 +977,7 @@ class SiftTracker:
     def _reacquire(self, gray, stretched):
         cfg, tc = self.config, self.tracker_config
         self._prev_kps = None
-        slow = 0 < tc.reacquire_slow_after < self._lost_frames
-        if self._lost_frames % (tc.reacquire_slow_every if slow else tc.reacquire_every):
+        if not lost_search_due(tc, self._lost_frames):
             self.confidence *= tc.coast_decay
             return False, None
         kps = self._detector.whole_frame(stretched)
@@ -947,7 +985,10 @@ class SiftTracker:
         # Where the fish was last (the coasting filter): a pose that is the rock of a
         # model's box, carried by the camera, is not the fish coming back.
         last_seen, side = self._filter.centre, float(max(self._filter.size))
-        for model in (self.good_model, self.initial_model):
+        # The initial model is recognised again only where it is another model than the
+        # good one (the same model gives the same pose: recognise changes no state).
+        models = (self.good_model,) if self.good_model is self.initial_model else (self.good_model, self.initial_model)
+        for model in models:
             if model.size < tc.min_model_keypoints:
                 continue
             r = self._recogniser.recognise(model, kps, None, max_scale=cfg.redetect_max_scale)
