@@ -118,16 +118,18 @@ def seanet_capture_path() -> pathlib.Path:
 
 
 # What `fishtrack.cli.main` sets for its own process (the compiled-program cache's folder and
-# switch). A test that calls `main` in-process would otherwise hand them to every later test
-# of its worker: test_sonar_image_ops' jit-cache count read 0 after one, order-dependently.
+# switch). A test (or a module-scoped fixture) that calls `main` in-process would otherwise
+# hand them to every later test of its worker: test_sonar_image_ops' jit-cache count read 0
+# after one, order-dependently. After every test they go back to what the session started
+# with (not to what the test started with: a module fixture sets them before that).
 _CLI_ENV = ("FISHTRACK_EXECUTABLE_CACHE_DIR", "FISHTRACK_EXECUTABLE_CACHE")
+_CLI_ENV_AT_START = {k: os.environ.get(k) for k in _CLI_ENV}
 
 
 @pytest.fixture(autouse=True)
 def _restore_cli_environment():
-    before = {k: os.environ.get(k) for k in _CLI_ENV}
     yield
-    for k, v in before.items():
+    for k, v in _CLI_ENV_AT_START.items():
         if v is None:
             os.environ.pop(k, None)
         else:
