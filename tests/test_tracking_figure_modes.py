@@ -14,18 +14,12 @@ import pytest
 from fishtrack.core.config import TrackerConfig
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.figure_modes import choose_own_motion_mode, own_motion_modes
+from _textures import blurred_noise as _texture
 
 W, H = 240, 160
 FISH = (70, 24)           # (length, height) px
 MOVE = np.array([6.0, -4.0])
 START = (60.0, 80.0)      # the fish's top-left corner in the first frame
-
-
-def _texture(shape, seed: int, sigma: float) -> np.ndarray:
-    import cv2
-
-    t = cv2.GaussianBlur(np.random.default_rng(seed).random(shape).astype(np.float32), (0, 0), sigma)
-    return (t - t.min()) / (t.max() - t.min())
 
 
 def _frame(x: float, y: float, blur_px: float) -> np.ndarray:

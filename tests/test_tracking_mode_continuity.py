@@ -16,6 +16,8 @@ import pytest
 from fishtrack.core.config import TrackerConfig
 from fishtrack.tracking.figure_flow import figure_motion
 from fishtrack.tracking.figure_modes import choose_own_motion_mode
+from _textures import blurred_noise as _texture
+from _textures import ellipse_mask as _ellipse
 
 W, H = 240, 160
 TARGET = (80, 36)                # (length, height) px
@@ -24,19 +26,6 @@ TARGET_MOVE = np.array([1.5, 0.5])
 OTHER = (44, 20)
 OTHER_AT = (108.0, 78.0)         # inside the target's box (its lower right), in front
 OTHER_MOVE = np.array([5.0, -3.0])
-
-
-def _texture(shape, seed: int, sigma: float) -> np.ndarray:
-    import cv2
-
-    t = cv2.GaussianBlur(np.random.default_rng(seed).random(shape).astype(np.float32), (0, 0), sigma)
-    return (t - t.min()) / (t.max() - t.min())
-
-
-def _ellipse(size) -> np.ndarray:
-    yy, xx = np.mgrid[0:size[1], 0:size[0]]
-    return (((xx - size[0] / 2 + 0.5) / (size[0] / 2)) ** 2
-            + ((yy - size[1] / 2 + 0.5) / (size[1] / 2)) ** 2 <= 1).astype(np.float32)
 
 
 def _frame(k: int) -> np.ndarray:

@@ -14,6 +14,8 @@ import pytest
 
 from fishtrack.core.config import TrackerConfig
 from fishtrack.tracking.point_tracks import PointTracks, _moves_with, oriented_box_bounds
+from _textures import blurred_noise as _texture
+from _textures import ellipse_mask as _ellipse
 
 W, H = 224, 160
 FISH = (56, 26)                   # (length, height) px, both fish
@@ -22,19 +24,6 @@ TARGET_MOVE = np.array([4.0, 0.0])
 OTHER_AT = np.array([62.0, 8.0])
 OTHER_MOVE = np.array([0.0, 4.0])
 N = 24
-
-
-def _texture(shape, seed: int, sigma: float) -> np.ndarray:
-    import cv2
-
-    t = cv2.GaussianBlur(np.random.default_rng(seed).random(shape).astype(np.float32), (0, 0), sigma)
-    return (t - t.min()) / (t.max() - t.min())
-
-
-def _ellipse(size) -> np.ndarray:
-    yy, xx = np.mgrid[0:size[1], 0:size[0]]
-    return (((xx - size[0] / 2 + 0.5) / (size[0] / 2)) ** 2
-            + ((yy - size[1] / 2 + 0.5) / (size[1] / 2)) ** 2 <= 1).astype(np.float32)
 
 
 ROCK = 0.15 + 0.6 * _texture((H, W), 1, 1.2)
