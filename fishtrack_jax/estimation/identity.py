@@ -31,6 +31,11 @@ them, so the filter cannot reject them one at a time. Two steps instead, before 
   of an unchecked tracklet where another tracklet's confirmed frame lies within
   ``sonar_veto_rival_s`` (``rival_frames``); ``sonar_veto_unchecked_min_frames`` vetoes the
   frames of unchecked tracklets shorter than that.
+* Reachability (``sonar_veto_reach_speed_mps`` > 0, off by default; round 17): a contact
+  outside a tracklet's window still judges it if the tracklet has no check — its rows nearest
+  the contact in time lie farther from the contact's column, in metres at the contact's
+  camera distance, than the check's tolerance plus a sideways fish speed × their time from
+  it (``unreachable_frames``).
 
 Stage 2, cheap: the scan is one compiled loop over frames; the veto is numpy over the
 (contact, nearby row) pairs, of which a contact has a few dozen.
@@ -48,7 +53,8 @@ import numpy as np
 from .frames import SensorGeometry, sensor_to_body
 from .sensor_models import camera_h
 
-__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto", "rival_frames", "short_tracklet_frames"]
+__all__ = ["VideoIdentity", "video_tracklets", "contact_columns", "sonar_veto", "rival_frames", "short_tracklet_frames",
+           "unreachable_frames"]
 
 
 class VideoIdentity(NamedTuple):
@@ -194,12 +200,18 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         if not (range_log > 0 and getattr(config, "sonar_veto_cut_range_only", False)):
             usable &= ~cut
     c_t, c_r, c_b, c_bsd, cut = c_t[usable], c_r[usable], c_b[usable], c_bsd[usable], cut[usable]
+    reach = None
     if c_t.size == 0 or not valid.any():
-        return _after_checks(times, labels, vetoed, checked, config, causal)
+        return _after_checks(times, labels, vetoed, checked, config, causal, xy=xy, reach=reach)
     u_c, x_c = contact_columns(c_r, c_b, geometry)
     focal = float(geometry.focal_px)
     tol = np.maximum(config.sonar_veto_lengths * focal * config.sonar_veto_fish_length_m / np.maximum(x_c, 1e-2),
                      2.0 * focal * c_bsd)
+    if float(getattr(config, "sonar_veto_reach_speed_mps", 0.0)) > 0 and (~cut).any():
+        # reachability (round 17): the whole-window contacts, their tolerance in metres at
+        # their camera distance (the check's, tol px × X_c / f)
+        w = ~cut
+        reach = (c_t[w], u_c[w], x_c[w], tol[w] * x_c[w] / focal, focal, float(geometry.cx))
     # (contact, valid row) pairs within the window: few per contact
     rows = np.flatnonzero(valid)
     t_rows = times[rows]
@@ -209,7 +221,7 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
     hi = np.searchsorted(t_rows, c_t + config.sonar_veto_window_s, side="right")
     counts = np.maximum(hi - lo, 0)
     if counts.sum() == 0:
-        return _after_checks(times, labels, vetoed, checked, config, causal)
+        return _after_checks(times, labels, vetoed, checked, config, causal, xy=xy, reach=reach)
     pair_c = np.repeat(np.arange(c_t.size), counts)
     pair_r = rows[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])]
     off_px = np.abs(xy[pair_r, 0] - u_c[pair_c])
@@ -247,7 +259,7 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         confirmed = np.where(cut_chk, False, confirmed)
     ukey, confirmed = ukey[keep_chk], confirmed[keep_chk]
     if ukey.size == 0:
-        return _after_checks(times, labels, vetoed, checked, config, causal)
+        return _after_checks(times, labels, vetoed, checked, config, causal, xy=xy, reach=reach)
     chk_label, chk_contact = ukey // c_t.size, ukey % c_t.size
     chk_t = c_t[chk_contact]
     # each valid frame: its tracklet's nearest check (causal: the latest at or before it)
@@ -280,14 +292,21 @@ def sonar_veto(times, xy, valid, sonar_times, sonar_range, sonar_bearing, sonar_
         verdict_ok = n_conf > 0
     checked[rows] = has
     vetoed[rows] = has & ~verdict_ok
-    return _after_checks(times, labels, vetoed, checked, config, causal)
+    return _after_checks(times, labels, vetoed, checked, config, causal, xy=xy, reach=reach)
 
 
-def _after_checks(times, labels, vetoed, checked, config, causal) -> VideoIdentity:
-    """The rules on the frames no contact checked (round 15, off by default): rivals of a
-    confirmed tracklet (``sonar_veto_rivals``) and unchecked tracklets shorter than
-    ``sonar_veto_unchecked_min_frames`` valid frames (online: so far)."""
+def _after_checks(times, labels, vetoed, checked, config, causal, *, xy=None, reach=None) -> VideoIdentity:
+    """The rules on the frames no contact checked (off by default): reachability from the
+    contacts outside their windows (``sonar_veto_reach_speed_mps``, round 17; ``reach`` the
+    whole-window contacts' times, columns, camera distances, tolerances in m, the focal length
+    and cx), rivals of a confirmed tracklet (``sonar_veto_rivals``) and unchecked tracklets
+    shorter than ``sonar_veto_unchecked_min_frames`` valid frames (online: so far)."""
     vetoed = np.array(vetoed, bool)
+    if reach is not None:
+        c_t, u_c, x_c, tol_m, focal, cx = reach
+        vetoed |= unreachable_frames(times, xy[:, 0], np.where(checked, -1, labels), c_t, u_c, x_c, tol_m, focal,
+                                     config.sonar_veto_reach_speed_mps, int(config.sonar_veto_reach_rows),
+                                     causal=causal)
     if getattr(config, "sonar_veto_rivals", False):
         vetoed |= rival_frames(times, labels, checked, vetoed, config.sonar_veto_rival_s, causal=causal)
     n_min = int(getattr(config, "sonar_veto_unchecked_min_frames", 0))
@@ -324,4 +343,66 @@ def rival_frames(times, labels, checked, vetoed, window_s: float, *, causal: boo
     n_own = (np.searchsorted(key, li * shift + t_hi, side="right")
              - np.searchsorted(key, li * shift + t_lo, side="left"))
     out[cand] = n_all > n_own
+    return out
+
+
+def unreachable_frames(times, u, labels, c_t, c_u, c_x, c_tol_m, focal_px: float, speed_mps: float, rows: int, *,
+                       causal: bool = False) -> np.ndarray:
+    """(F,) the frames of tracklets no contact could have been (reachability, round 17;
+    ``FusionConfig.sonar_veto_reach_speed_mps``).
+
+    For each tracklet (``labels`` ≥ 0; pass −1 for the frames a check already judged) and
+    each contact c: the tracklet's ``rows`` frames nearest in time to the contact give
+    s_i = c_x · |u_i − c_u| / f − ``speed_mps`` · |t_i − t_c| (the sideways offset from the
+    contact at its camera distance, m, less what a fish at that speed covers in between); the
+    contact cannot have been that object where median(s_i) > ``c_tol_m``. Offline the verdict
+    marks every frame of the tracklet; ``causal``: a frame is marked only by contacts at or
+    before it, judged on the tracklet's frames up to it (so the verdict can change over its
+    first ``rows`` frames after the contact and holds from then on).
+
+    Args:
+        times: (F,) s; u: (F,) image columns px; labels: (F,) tracklet labels (−1: skip).
+        c_t, c_u, c_x, c_tol_m: (C,) the contacts' times s, image columns px, camera
+            distances m and tolerances m.
+        focal_px: the camera's focal length; speed_mps: the sideways speed, m/s (≥ 0);
+            rows: frames per (tracklet, contact) pair (≥ 1).
+    """
+    times = np.asarray(times, np.float64)
+    u = np.asarray(u, np.float64)
+    labels = np.asarray(labels, np.int64)
+    c_t, c_u, c_x, c_tol = (np.asarray(v, np.float64).reshape(-1) for v in (c_t, c_u, c_x, c_tol_m))
+    out = np.zeros(labels.shape, bool)
+    ok = (labels >= 0) & np.isfinite(u) & np.isfinite(times)
+    if not ok.any() or c_t.size == 0:
+        return out
+    k = int(rows)
+    idx = np.flatnonzero(ok)
+    idx = idx[np.lexsort((times[idx], labels[idx]))]  # by tracklet, then time
+    starts = np.flatnonzero(np.r_[True, labels[idx][1:] != labels[idx][:-1]])
+    for a, b in zip(starts, np.r_[starts[1:], idx.size]):
+        fr = idx[a:b]
+        t = times[fr]
+        for j in range(c_t.size):
+            dt = np.abs(t - c_t[j])
+            s = c_x[j] * np.abs(u[fr] - c_u[j]) / focal_px - speed_mps * dt
+            if not causal:
+                near = np.argsort(dt, kind="stable")[:k]
+                if np.median(s[near]) > c_tol[j]:
+                    out[fr] = True
+                continue
+            # online: frames at or after the contact, each judged on the frames up to it
+            first = int(np.searchsorted(t, c_t[j], side="left"))
+            if first >= t.size:
+                continue
+            before = np.arange(max(first - k, 0), first)  # the k nearest before it (latest)
+            verdict = False
+            for m in range(first, t.size):
+                if m - first < k:
+                    cand = np.r_[before, np.arange(first, m + 1)]
+                    near = cand[np.argsort(dt[cand], kind="stable")[:k]]
+                    verdict = bool(np.median(s[near]) > c_tol[j])
+                    out[fr[m]] |= verdict
+                else:  # the nearest k no longer change: the last verdict holds
+                    out[fr[m:]] |= verdict
+                    break
     return out

@@ -283,6 +283,20 @@ class FusionConfig:
     #: checked with fewer valid frames than this (online: so far) are vetoed; unlike
     #: ``tracklet_min_frames`` a tracklet a contact confirmed is kept however short.
     sonar_veto_unchecked_min_frames: int = 0
+    #: Reachability (issue 12, round 17; 0: off): a tracklet no contact checked is vetoed
+    #: where a contact outside its window could not have been it — the lateral offset (m, at
+    #: the contact's camera distance) of its ``sonar_veto_reach_rows`` rows nearest in time
+    #: to the contact, less this speed × their time from it, exceeds the check's own
+    #: tolerance (``sonar_veto_lengths`` fish lengths or the contact's 2σ bearing band) in the
+    #: median: the check's tolerance grown by a plausible sideways fish speed per second
+    #: away from the contact. Offline every contact counts and the verdict holds for the
+    #: whole tracklet; online only contacts at or before the frame and the tracklet's rows up
+    #: to it. Contacts whose window the recording's end cuts do not count (their bearing is
+    #: clipped). Why: with slow sweeps most wrong-fish stretches have no contact in their
+    #: window (round 16's calibration dives: 98 of 108 off-fish tracklets unchecked);
+    #: docs/uncertainty.md "Round 17".
+    sonar_veto_reach_speed_mps: float = 0.0
+    sonar_veto_reach_rows: int = 10
 
     # --- lost state ----------------------------------------------------------------------
     #: The fused state is reported lost (``state_valid`` False, its columns NaN, not
@@ -460,6 +474,11 @@ class FusionConfig:
         if self.sonar_veto_unchecked_min_frames < 0:
             raise ValueError("FusionConfig.sonar_veto_unchecked_min_frames must be >= 0, got "
                              f"{self.sonar_veto_unchecked_min_frames}")
+        if not (math.isfinite(self.sonar_veto_reach_speed_mps) and self.sonar_veto_reach_speed_mps >= 0):
+            raise ValueError("FusionConfig.sonar_veto_reach_speed_mps must be >= 0 and finite (0: no reachability "
+                             f"check), got {self.sonar_veto_reach_speed_mps}")
+        if self.sonar_veto_reach_rows < 1:
+            raise ValueError(f"FusionConfig.sonar_veto_reach_rows must be >= 1, got {self.sonar_veto_reach_rows}")
         if self.sonar_veto_range_min_rows < 1:
             raise ValueError(f"FusionConfig.sonar_veto_range_min_rows must be >= 1, got {self.sonar_veto_range_min_rows}")
         if self.tracklet_min_frames < 0:
