@@ -612,6 +612,18 @@ class FusionConfig:
         52 / 52), RMSE 12.85 cm / 3.79° / 8.35 cm (12.80 cm / 3.97° / 8.25 cm; per-dive median
         10.3 cm / 1.80° / 3.2 cm); monocular-only 11.1 % smoothed, 8.6 % online. The wider
         pixel sds trust a clear dive's video less (the demo dive's bearing 0.27 → 0.53°).
+
+        Round 17 (structure only; the noise values above are round 16's, not refitted): the
+        veto's reachability check between contacts, ``sonar_veto_reach_speed_mps`` = 0.1 (a
+        tracklet no contact checks is vetoed where its rows nearest a contact lie farther
+        from the contact's column than the check's tolerance plus 0.1 m/s × their time from
+        it). Chosen on the 144 calibration dives among 0.05–0.3 m/s: smoothed with sonar
+        RMSE 15.25 → 14.99 cm / 3.42 → 3.15° / 7.58 → 6.03 cm, coverage 95.0 / 96.0 /
+        96.1 %, 210 more off-fish rows vetoed for 21 on-fish ones (online 22.80 → 22.95 cm /
+        4.64 → 4.55° / 8.61 → 8.36 cm). Held out once (72 dives): 12.85 → 12.85 cm / 3.79 →
+        3.47° / 8.35 → 7.57 cm, coverage 97.6 / 95.0 / 96.2 %, inside 80–100 % on 60 / 58 /
+        57 of 61 dives; online 20.40 → 20.22 cm / 4.77 → 4.37° / 7.58 → 6.64 cm;
+        docs/uncertainty.md "Round 17".
         """
         values = dict(pixel_sd_u_px=39.39, pixel_sd_v_px=18.12, tail_length_sd_px=4.3,
                       body_line_width_sd_px=1.5, mono_range_var_scale=155.6, video_outlier_model=True,
@@ -619,7 +631,8 @@ class FusionConfig:
                       tail_length_offset_px=3.089, tail_length_per_span_px=0.7844,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
                       extent_length_fraction=0.8032, extent_rel_sd=0.0638, extent_weight=0.8,
-                      extent_guard_log=0.5, sonar_veto_range_log=0.3, sonar_veto_cut_range_only=True)
+                      extent_guard_log=0.5, sonar_veto_range_log=0.3, sonar_veto_cut_range_only=True,
+                      sonar_veto_reach_speed_mps=0.1)
         values.update(overrides)
         return cls(**values)
 
