@@ -291,10 +291,12 @@ class FusionConfig:
     #: median: the check's tolerance grown by a plausible sideways fish speed per second
     #: away from the contact. Offline every contact counts and the verdict holds for the
     #: whole tracklet; online only contacts at or before the frame and the tracklet's rows up
-    #: to it. Contacts whose window the recording's end cuts do not count (their bearing is
-    #: clipped). Why: with slow sweeps most wrong-fish stretches have no contact in their
-    #: window (round 16's calibration dives: 98 of 108 off-fish tracklets unchecked);
-    #: docs/uncertainty.md "Round 17".
+    #: to it. With ``sonar_veto_whole_window`` contacts whose window the recording's end cuts
+    #: do not count (their bearing is clipped). Why: with slow sweeps most wrong-fish
+    #: stretches have no contact in their window (round 16's calibration dives: 98 of 108
+    #: off-fish tracklets unchecked). Chosen: 0.1 m/s in ``video_tracking()`` (of 0.05–0.3 on
+    #: the calibration dives: bearing RMSE 3.42 → 3.15°, 210 off-fish rows vetoed for 21
+    #: on-fish ones; 5–20 rows the same); docs/uncertainty.md "Round 17".
     sonar_veto_reach_speed_mps: float = 0.0
     sonar_veto_reach_rows: int = 10
 
