@@ -2,7 +2,8 @@
 
 ``python -m benchmarks.wrong_fish_cues --work DIR [--set calibration|held_out]`` takes the
 stage-1 cache of ``benchmarks.calibrate_fusion`` (round 16's set design by default: the same
-options, only cached dives), fuses every dive with ``FusionConfig.video_tracking()`` and
+options, only cached dives), fuses every dive with round 16's preset
+(``FusionConfig.video_tracking(sonar_veto_reach_speed_mps=0.0)``: without this round's check) and
 works on the veto's own unit, the **tracklet** (``fishtrack_jax.estimation.identity``):
 
 1. **Census**: every tracklet with a row reaching the filter (valid, not vetoed; smoothed,
@@ -24,7 +25,7 @@ works on the veto's own unit, the **tracklet** (``fishtrack_jax.estimation.ident
    track's column sd), ``loo_scale_s`` (|log(monocular range / the left-out track's camera
    distance)|), ``scale_rest`` (|log| of its median monocular range over the other rows'),
    ``one_minus_conf`` (1 − its median detection confidence), ``inv_length`` (1 / rows).
-3. **Fusion figures** of ``FusionConfig.video_tracking()`` with each ``--variants`` override
+3. **Fusion figures** of that preset with each ``--variants`` override
    (default: the reachability check at a few speeds): pooled RMSE and 2σ coverage of range /
    bearing / depth, smoothed and online, with sonar; the dives inside 80–100 %; the tracked
    share; the off-fish and on-fish rows it newly vetoes; and the RMSE on the frames both the
@@ -287,7 +288,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=pathlib.Path, default=RESULTS / "wrong_fish_cues.json")
     args = ap.parse_args(argv)
     t0 = time.process_time()
-    cfg = FusionConfig.video_tracking()
+    # the reference: round 16's preset, i.e. video_tracking() without this round's check (so
+    # the census counts what reaches the filter without it, and the variants add it)
+    cfg = FusionConfig.video_tracking(sonar_veto_reach_speed_mps=0.0)
     items = []
     for spec in design_specs(args, args.set):
         cache = args.work / (spec["name"] + ".npz")
@@ -310,7 +313,7 @@ def main(argv=None) -> int:
         base_err["smoothed_with_sonar"].append(be)
         base_err["online_with_sonar"].append(_errors(d, cfg, smooth=False)[:2])
     sse_total = {q: float(sum(np.sum(e[q][ok] ** 2) for ok, e in base_err["smoothed_with_sonar"])) for q in QUANTITIES}
-    doc = {"set": args.set, "dives": len(items), "config": "FusionConfig.video_tracking()",
+    doc = {"set": args.set, "dives": len(items), "config": "FusionConfig.video_tracking(sonar_veto_reach_speed_mps=0.0)",
            "off_fish_lengths": OFF_FISH_LENGTHS, "reach_speed_mps": args.reach_speed, "reach_rows": args.reach_rows,
            "design": {k: v for k, v in vars(args).items() if k not in ("work", "out", "variants")},
            "census": census(tracklets, sse_total), "cues": cue_rocs(tracklets)}
