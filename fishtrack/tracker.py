@@ -75,37 +75,59 @@ def gabor_observations(ops, batches, batch_size: int, config,
     recording), and the rows of the real frames are kept, with ``frame`` and ``frame_ok``.
     ``on_frames(m)`` is called after each batch of m frames. Returns {} when there was none.
 
-    One batch is kept in flight: batch k + 1 is handed to the backend (``submit_features``:
-    JAX dispatches it to the device(s) and returns) before batch k's results are read back,
-    so the devices do not wait for the host between batches, nor a device that finished its
-    share of a split batch for the other. The same programs on the same inputs: the same
-    rows bit for bit as one batch at a time (``tests/test_features_submit.py``).
+    Batches are kept in flight. With one lane (``ops.feature_lanes()``: one device, or the
+    torch twin), batch k + 1 is handed to the backend (``submit_features``: JAX dispatches it
+    to the device(s) and returns) before batch k's results are read back, so the device does
+    not wait for the host between batches. With several (JAX's CPU devices under ``fishtrack
+    run``), batch k goes whole to lane k mod L (``submit_features(..., lane=)``: a
+    one-device program) and is read back only once batch k + L has been handed to the same
+    lane behind it, so every device has its next batch queued while the host reads, pads and
+    collects: a split batch (one program over all devices) cannot be queued on XLA's CPU
+    client, and its faster half waits for the slower. Rows are collected in batch order, and
+    each batch is the same one-frame-a-step program on the same frames, so the rows are those
+    of one batch at a time bit for bit (``tests/test_features_submit.py``). ``on_frames`` is
+    called as each batch is read back (at most L batches after it was handed over). A batch
+    that fails raises its error when it is read back, in batch order (what was read before
+    it is returned by nobody: the chunk is not written).
     """
+    from collections import deque
+
     rows: dict[str, list[np.ndarray]] = {}
     submit = getattr(ops, "submit_features", None)
+    lanes_fn = getattr(ops, "feature_lanes", None)
+    lanes = max(1, int(lanes_fn())) if submit is not None and lanes_fn is not None else 1
 
     def collect(result: Callable[[], Any], fb) -> None:
         m = len(fb)
-        for k, v in result()._asdict().items():
+        try:
+            obs = result()
+        except Exception as exc:  # the batch's own error, with the frames it was computing
+            if len(fb.index):
+                exc.add_note(f"while computing the Gabor features of frames "
+                             f"{int(fb.index[0])}-{int(fb.index[-1])}")
+            raise
+        for k, v in obs._asdict().items():
             rows.setdefault(k, []).append(np.asarray(v)[:m])
         rows.setdefault("frame", []).append(fb.index)
         rows.setdefault("frame_ok", []).append(fb.ok)
         if on_frames is not None:
             on_frames(m)
 
-    pending = None
-    for fb in batches:
+    pending: deque = deque()
+    for k, fb in enumerate(batches):
         frames = _pad_batch(fb.frames, batch_size)
         if submit is None:  # a backend without it: one batch at a time
             obs = ops.extract_features(frames, config)
             result = lambda obs=obs: obs  # noqa: E731
+        elif lanes > 1:
+            result = submit(frames, config, lane=k % lanes)
         else:
             result = submit(frames, config)
-        if pending is not None:
-            collect(*pending)
-        pending = (result, fb)
-    if pending is not None:
-        collect(*pending)
+        pending.append((result, fb))
+        while len(pending) > lanes:
+            collect(*pending.popleft())
+    while pending:
+        collect(*pending.popleft())
     return {k: np.concatenate(v, axis=0) for k, v in rows.items()}
 
 

@@ -75,17 +75,15 @@ def _submit_split(fn, config, x, device, dtype=None):
     devices = tuple(jax.local_devices()) if device is None else (device,)
     b = int(np.shape(x)[0]) if np.ndim(x) else 0
     if len(devices) < 2 or b < len(devices):
-        a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
-        out = fn(a if device is None else jax.device_put(a, device), config)
+        if device is None:
+            a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
+        else:  # straight to that device, not through the default one first
+            a = jax.device_put(_canonical(x, dtype), device)
+        out = fn(a, config)
         return lambda: _host(out)
     from .sharding import shard_frames
 
-    if not isinstance(x, jax.Array):  # host frames: canonical dtype (as jnp.asarray), no copy
-        x = np.asarray(x)
-        x = x.astype(jax.dtypes.canonicalize_dtype(dtype if dtype is not None else x.dtype),
-                     copy=False)
-    elif dtype is not None:
-        x = x.astype(dtype)
+    x = _canonical(x, dtype)
     pad = -b % len(devices)
     if pad:
         xp = jnp if isinstance(x, jax.Array) else np
@@ -124,6 +122,16 @@ def _split_program(fn, config, devices):
                                   ("config", "device_ids"))
     ids = tuple(int(d.id) for d in devices)
     return lambda x: prog(x, config, ids)
+
+
+def _canonical(x, dtype=None):
+    """Host frames as numpy of JAX's canonical dtype (as ``jnp.asarray`` would make them,
+    without a copy where none is needed); a jax array is kept (cast to *dtype* if given)."""
+    if not isinstance(x, jax.Array):
+        x = np.asarray(x)
+        return x.astype(jax.dtypes.canonicalize_dtype(dtype if dtype is not None else x.dtype),
+                        copy=False)
+    return x.astype(dtype) if dtype is not None else x
 
 
 def _host(tree):
@@ -171,15 +179,38 @@ class JaxBackend:
 
         return _split_over_devices(features.extract_features, config, images, self.device)
 
-    def submit_features(self, images, config: FeatureConfig | None = None
-                        ) -> Callable[[], FishObservation]:
+    def submit_features(self, images, config: FeatureConfig | None = None,
+                        *, lane: int | None = None) -> Callable[[], FishObservation]:
         """:meth:`extract_features` dispatched: returns once the batch is handed to the
         device(s), with a function that waits for it and gives the numpy result (the same
         bits as :meth:`extract_features`). Lets a caller queue the next batch while this one
-        computes (``fishtrack.tracker.gabor_observations``)."""
+        computes (``fishtrack.tracker.gabor_observations``).
+
+        ``lane=i`` puts the whole batch on local device ``i`` (of :meth:`feature_lanes`) as
+        a one-device program, instead of splitting it over the devices. XLA's CPU client
+        runs a program over several devices as a collective launch, one at a time and each
+        waiting for the last to finish on *every* device (its dispatch blocks meanwhile), so
+        a split batch keeps no second batch in flight and the device that finishes its share
+        first waits for the other; one-device programs on different devices are independent
+        and queue on their device, so with a batch a lane both CPU devices stay busy. Every
+        device runs the same one-frame-a-step program, so the rows are the split run's bit
+        for bit (``tests/test_features_submit.py``)."""
         from . import features
 
-        return _submit_split(features.extract_features, config, images, self.device)
+        if lane is None:
+            return _submit_split(features.extract_features, config, images, self.device)
+        devices = self._lane_devices()
+        if not 0 <= lane < len(devices):
+            raise ValueError(f"lane {lane}: this backend has {len(devices)} feature lane(s) "
+                             f"(0-{len(devices) - 1})")
+        return _submit_split(features.extract_features, config, images, devices[lane])
+
+    def feature_lanes(self) -> int:
+        """The local devices (one lane each; 1 for a backend pinned to one device)."""
+        return len(self._lane_devices())
+
+    def _lane_devices(self) -> tuple:
+        return (self.device,) if self.device is not None else tuple(jax.local_devices())
 
     def feature_maps(self, images, config: FeatureConfig | None = None
                      ) -> tuple[FishObservation, FeatureMaps]:

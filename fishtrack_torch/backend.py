@@ -107,12 +107,19 @@ class TorchBackend:
         return _tuple_np(features.extract_features(self._images(images), config),
                          FishObservation)
 
-    def submit_features(self, images, config: FeatureConfig | None = None
-                        ) -> Callable[[], FishObservation]:
+    def submit_features(self, images, config: FeatureConfig | None = None,
+                        *, lane: int | None = None) -> Callable[[], FishObservation]:
         """:meth:`extract_features`, computed now (torch runs eagerly): the function returned
-        gives its result (the JAX twin's returns before the batch is computed)."""
+        gives its result (the JAX twin's returns before the batch is computed). ``lane`` is
+        accepted and changes nothing: torch has one lane (its ops spread over its threads)."""
+        if lane is not None and lane != 0:
+            raise ValueError(f"lane {lane}: the torch backend has one feature lane (0)")
         obs = self.extract_features(images, config)
         return lambda: obs
+
+    def feature_lanes(self) -> int:
+        """1: torch computes eagerly, one batch at a time, over its own threads."""
+        return 1
 
     @torch.no_grad()
     def feature_maps(self, images, config: FeatureConfig | None = None

@@ -75,7 +75,7 @@ def test_registry_names_and_unknown_backend():
 
 def test_protocol_lists_every_op_the_application_needs():
     assert PROTOCOL_METHODS == sorted([
-        "accelerators", "compute_descriptors", "detect_and_compute", "extract_features", "feature_maps",
+        "accelerators", "compute_descriptors", "detect_and_compute", "extract_features", "feature_lanes", "feature_maps",
         "fit_affine", "fit_gabor", "gabor_bank", "gabor_response", "hough_clusters",
         "identify_target", "match_descriptors", "pose_candidates", "preprocess", "process_scans",
         "submit_features", "surrogate_loss"])

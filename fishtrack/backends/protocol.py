@@ -106,11 +106,18 @@ class Backend(Protocol):
         """
         ...
 
-    def submit_features(self, images: np.ndarray, config: FeatureConfig | None = None
-                        ) -> Callable[[], FishObservation]:
+    def submit_features(self, images: np.ndarray, config: FeatureConfig | None = None,
+                        *, lane: int | None = None) -> Callable[[], FishObservation]:
         """:meth:`extract_features` handed to the device without waiting: the function
         returned waits and gives the same result. A backend that computes eagerly computes
-        here and returns it."""
+        here and returns it. ``lane`` (``0 <= lane < feature_lanes()``): the whole batch on
+        that lane alone (one device), so batches on different lanes compute at once; None:
+        as :meth:`extract_features` (the batch split over the devices)."""
+        ...
+
+    def feature_lanes(self) -> int:
+        """How many batches :meth:`submit_features` can compute at once, one a lane (the
+        local devices the batches can be put on whole; 1 for an eager backend)."""
         ...
 
     def feature_maps(self, images: np.ndarray, config: FeatureConfig | None = None
