@@ -122,8 +122,8 @@ def gabor_observations(ops, batches, batch_size, config, on_frames=None):
             return getattr(ops, n)
     o = Ops()
     if hasattr(ops, "submit_features"):
-        def submit(frames, cfg):
-            res = span("dispatch", ops.submit_features)(frames, cfg)
+        def submit(frames, cfg, **kw):  # lane= where the backend has lanes
+            res = span("dispatch", ops.submit_features)(frames, cfg, **kw)
             return span("wait_results", res)
         o.submit_features = submit
     o.extract_features = span("extract_sync", ops.extract_features)
@@ -233,7 +233,7 @@ def main() -> int:
     ap.add_argument("--checkout", type=pathlib.Path, default=REPO,
                     help="the tree whose fishtrack runs (PYTHONPATH)")
     ap.add_argument("--label", default="this")
-    ap.add_argument("--interval-ms", type=float, default=10.0)
+    ap.add_argument("--interval-ms", type=float, default=20.0)
     ap.add_argument("--skip-batches", type=int, default=4)
     ap.add_argument("--extra", default="", help="extra arguments for fishtrack run")
     ap.add_argument("--env", action="append", default=[], help="NAME=VALUE for the child")

@@ -2,9 +2,10 @@
 
 Two CLI processes on the same 1 s dive (``jax_num_cpu_devices`` is fixed when JAX starts, so
 each count needs a process of its own): the default (``$JAX_NUM_CPU_DEVICES`` unset, as a
-user's shell has it; the test run's conftest pins 1) and ``--cpu-devices 1``. The batch of 3
-frames does not split over 2 devices, so the split run also pads each batch with a black
-frame and drops its row. Reference: the one-device run; every stage-1 chunk and output file
+user's shell has it; the test run's conftest pins 1) and ``--cpu-devices 1``. With two devices
+stage 1 runs its batches as lanes (each batch of 3 frames whole on device k mod 2, several in
+flight; ``fishtrack.tracker.gabor_observations``). Reference: the one-device run; every
+stage-1 chunk and output file
 must be byte-identical, and ``summary.json`` must record the devices (not in the settings:
 the outputs do not depend on them). On a 1-core host the default is 1 device, so the split
 run asks for 2 explicitly.
