@@ -28,20 +28,36 @@ from benchmarks.bench_tracker_baselines import FIXTURE, VIDEO, preset_frames  # 
 
 OUT = REPO / "out" / "presets_diagnosis"
 
+#: The settings' parts (TrackerConfig keyword arguments), combined below.
+_MODES = dict(figure_mode_radius_px=1.5)
+_CONT = dict(_MODES, figure_mode_continuity=True)
+_GROUND0 = dict(reject_ground_poses=True, model_ground_min_motion=0.0)
+_HOLD = dict(size_rate_hold=True)
+
 #: Named settings (TrackerConfig keyword arguments on top of the bench's sift_cv_k3).
 SETTINGS = {
     "default": {},
     "points": dict(point_tracks=True),
-    "modes": dict(figure_mode_radius_px=1.5),
-    "ground0": dict(reject_ground_poses=True, model_ground_min_motion=0.0),
-    "modes_cont": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True),
-    "mcg_hold": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
-                     model_ground_min_motion=0.0, size_rate_hold=True),
-    "hold": dict(size_rate_hold=True),
-    "ground0_hold": dict(reject_ground_poses=True, model_ground_min_motion=0.0, size_rate_hold=True),
-    "modes_cont_ground": dict(figure_mode_radius_px=1.5, figure_mode_continuity=True, reject_ground_poses=True,
-                              model_ground_min_motion=0.0),
+    "modes": _MODES,
+    "ground0": _GROUND0,
+    "modes_cont": _CONT,
+    "mcg_hold": {**_CONT, **_GROUND0, **_HOLD},
+    "hold": _HOLD,
+    "ground0_hold": {**_GROUND0, **_HOLD},
+    "modes_cont_ground": {**_CONT, **_GROUND0},
 }
+
+
+def _recording(fn, record):
+    """``fn`` wrapped: after each call, ``record(result, *args, **kwargs)`` (which may keep
+    nothing); the result goes back unchanged."""
+
+    def wrapped(*a, **k):
+        result = fn(*a, **k)
+        record(result, *a, **k)
+        return result
+
+    return wrapped
 
 
 def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=None):
@@ -54,10 +70,8 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
     tc = TrackerConfig(keypoint_interval=3, **setting)
     tracker = SiftTracker(backend="jax", detector="opencv", tracker_config=tc)
     poses: list[dict] = []
-    orig_ground_pose = tracker._ground_pose
 
-    def ground_pose(rec, model, homography, kps, fish_centre, side):
-        res = orig_ground_pose(rec, model, homography, kps, fish_centre, side)
+    def keep_pose(res, rec, model, homography, kps, *_):
         if rec.ok:
             which = "anchor" if model is tracker.initial_model else ("model" if model is tracker.model else "good")
             stay = None
@@ -68,28 +82,18 @@ def run(setting: dict, frames, truth, label: str, stride: int, extra_settings=No
                 stay = int((d < tc.model_ground_px).sum())
             poses.append(dict(model=which, n_inliers=int(rec.n_inliers), centre=[round(float(v), 1) for v in rec.centre],
                               stay=stay, ground=bool(res), model_age=getattr(model, "_age", None)))
-        return res
 
-    tracker._ground_pose = ground_pose
-    orig_measure = tracker._measure
     measured: list = []
 
-    def measure(*a, **k):
-        m = orig_measure(*a, **k)
+    def keep_measurement(m, *_, **__):
         if isinstance(m, dict):
             measured.append((m["source"], float(m["log_w"])))
-        return m
 
-    tracker._measure = measure
-    orig_fm = st.figure_motion
     fms: list = []
-
-    def fm_wrap(*a, **k):
-        r = orig_fm(*a, **k)
-        fms.append(r)
-        return r
-
-    st.figure_motion = fm_wrap
+    tracker._ground_pose = _recording(tracker._ground_pose, keep_pose)
+    tracker._measure = _recording(tracker._measure, keep_measurement)
+    orig_fm = st.figure_motion
+    st.figure_motion = _recording(orig_fm, lambda r, *_, **__: fms.append(r))
     rows = []
     tiles = []
     boxes_t = truth.boxes
