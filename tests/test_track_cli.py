@@ -14,6 +14,7 @@ import csv
 import hashlib
 import json
 import math
+import os
 import struct
 from pathlib import Path
 
@@ -255,7 +256,18 @@ def test_fallback_codec_chain_and_png_frames(tmp_path):
     assert not list(tmp_path.glob(".probe_*"))
 
 
-def test_track_falls_back_to_png_frames(tmp_path):
+@pytest.fixture
+def cli_executables(monkeypatch):
+    """The library call (``track_video``) with the compiled-executable folder that ``main``
+    gives ``fishtrack track`` in this test run (``fishtrack.cli._use_compile_cache``: inside
+    the run's JAX cache folder): it loads the SIFT programs ``video_run`` compiled instead of
+    compiling them a second time (one program, ≈ 12 CPU-s on the 2-core machine)."""
+    jax_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if jax_dir and os.environ.get("FISHTRACK_COMPILE_CACHE", "1") != "0":
+        monkeypatch.setenv("FISHTRACK_EXECUTABLE_CACHE_DIR", os.path.join(jax_dir, "fishtrack-executables"))
+
+
+def test_track_falls_back_to_png_frames(tmp_path, cli_executables):
     video = _write_video(tmp_path / "fish.mkv", "FFV1", n=3)
     cfg = TrackOutputConfig(codecs=(VideoCodec("ZZZZ", ".mp4", True),))
     s = track_video(video, tmp_path / "o", {"box": BOX0}, show_progress=False, config=cfg,
@@ -266,7 +278,7 @@ def test_track_falls_back_to_png_frames(tmp_path):
     assert [p.name for p in pngs] == [f"frame_{i:06d}.png" for i in range(3)]
 
 
-def test_failure_mid_run_keeps_the_track_so_far(tmp_path, monkeypatch):
+def test_failure_mid_run_keeps_the_track_so_far(tmp_path, monkeypatch, cli_executables):
     from fishtrack import video_tracking as track_cli
 
     video = _write_video(tmp_path / "fish.mkv", "FFV1", n=8)
