@@ -7,9 +7,11 @@ detection on held-out frames for the command's decision (measured here, not prin
 """
 
 import dataclasses
+import functools
 import json
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -71,6 +73,19 @@ def _assert_gradient_matches_central_differences(f, theta, eps: float = 1e-5):
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "tune"))
+def _surrogate_jit(th, data, temperature, bands, cfg, tune):
+    return gf.surrogate_loss(th, *data, cfg, tune, temperature, bands)
+
+
+def _surrogate_of_theta(data, cfg, tune, temperature, bands=None):
+    """θ ↦ the surrogate loss on ``data``, one compiled program with the data as arguments
+    (not closed over as constants): the FD tests with and without band labels share the
+    no-band program, which the band test once ran eagerly (~270 operations compiled one by
+    one)."""
+    return lambda th: _surrogate_jit(th, data, temperature, bands, cfg=cfg, tune=tune)
+
+
 WRONG = FeatureConfig(gabor=GaborConfig(zero_mean=True, sigma_x=2.0, sigma_y=4.0, period=7.0,
                                         orientation=PHI_TRUE + 0.6))
 
@@ -129,7 +144,7 @@ def test_surrogate_gradient_matches_finite_differences(stripes):
         import jax.numpy as jnp
 
         data = tuple(map(jnp.asarray, args))
-        f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1)))
+        f = _surrogate_of_theta(data, cfg, tune, jnp.float64(0.1))
         _assert_gradient_matches_central_differences(f, theta)
 
 
@@ -339,7 +354,9 @@ def test_soft_position_follows_the_hard_paths_line_intersection(dive_frames):
     valid = np.asarray(obs.valid)
     assert valid.sum() >= 3  # the premise: the hard path finds this fish
     th = jnp.asarray(gf.theta_from_gabor(cfg.gabor, tune), jnp.float32)
-    sp = gf.soft_path(th, jnp.asarray(enh), cfg, tune, jnp.float32(0.005))
+    # one compiled program (called eagerly, its ~250 operations compiled one by one)
+    sp = jax.jit(gf.soft_path, static_argnums=(2, 3))(th, jnp.asarray(enh), cfg, tune,
+                                                      jnp.float32(0.005))
     assert np.array_equal(np.asarray(sp.soft) > 0.5, np.asarray(maps.binary) > 0.5)
     pr = maps.projection
     overlaps, dist = [], []
@@ -389,10 +406,8 @@ def test_surrogate_gradient_with_band_labels_matches_finite_differences(stripes)
         import jax.numpy as jnp
 
         data = tuple(map(jnp.asarray, args))
-        b = jnp.asarray(bands)
-        f = jax.jit(lambda th: gf.surrogate_loss(th, *data, cfg, tune, jnp.float64(0.1), b))
-        no_bands = float(gf.surrogate_loss(jnp.asarray(theta), *data, cfg, tune,
-                                           jnp.float64(0.1)))
+        f = _surrogate_of_theta(data, cfg, tune, jnp.float64(0.1), jnp.asarray(bands))
+        no_bands = float(_surrogate_of_theta(data, cfg, tune, jnp.float64(0.1))(jnp.asarray(theta)))
         assert float(f(jnp.asarray(theta))) > no_bands  # the band terms count
         _assert_gradient_matches_central_differences(f, theta)
 
