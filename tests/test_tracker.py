@@ -90,13 +90,45 @@ def _cli(*args, timeout=600):
                           text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("cmd", [[], ["demo"], ["synth"], ["run"], ["sonar"], ["sonar", "record"],
-                                 ["sonar", "emulate"], ["sonar", "show"], ["tune-gabor"],
-                                 ["fit-fusion"], ["bench"]])
-def test_cli_help(cmd):
-    r = _cli(*cmd, "--help")
+HELP_COMMANDS = [[], ["demo"], ["synth"], ["run"], ["sonar"], ["sonar", "record"],
+                 ["sonar", "emulate"], ["sonar", "show"], ["tune-gabor"], ["fit-fusion"], ["bench"]]
+
+# Runs ``python -m fishtrack.cli CMD --help`` for every command in one child Python (its
+# ``__main__`` through runpy, as ``-m`` does), each with its own stdout and stderr: one
+# interpreter start and import of the package instead of eleven (≈ 1 CPU-s each).
+_HELP_CHILD = """
+import contextlib, io, json, runpy, sys
+results = []
+for cmd in json.loads(sys.argv[1]):
+    out, err = io.StringIO(), io.StringIO()
+    sys.argv = ["fishtrack", *cmd, "--help"]
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            runpy.run_module("fishtrack.cli", run_name="__main__", alter_sys=True)
+            code = "returned without exiting"
+        except SystemExit as exc:
+            code = exc.code
+        except BaseException as exc:  # an import or parser error of this command
+            code = repr(exc)
+    results.append([code, out.getvalue(), err.getvalue()])
+print(json.dumps(results))
+"""
+
+
+@pytest.fixture(scope="module")
+def cli_help():
+    r = subprocess.run([sys.executable, "-c", _HELP_CHILD, json.dumps(HELP_COMMANDS)],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert "usage:" in r.stdout
+    return dict(zip(map(tuple, HELP_COMMANDS), json.loads(r.stdout.splitlines()[-1])))
+
+
+@pytest.mark.parametrize("cmd", HELP_COMMANDS)
+def test_cli_help(cmd, cli_help):
+    code, out, err = cli_help[tuple(cmd)]
+    assert code == 0, err
+    assert "usage:" in out
+    assert out.startswith(f"usage: fishtrack {' '.join(cmd)}".rstrip() + " ")
 
 
 def test_cli_failure_is_one_line_and_nonzero(tmp_path):
