@@ -7,14 +7,20 @@ stacks whose widths are not multiples of the compaction chunk.
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 from scipy import ndimage
 
 from fishtrack.core.config import SiftConfig
-from fishtrack_jax.sift import extrema_mask, find_extrema
+from fishtrack_jax import sift
 
 CFG = SiftConfig(border=2)
+# Jitted as the detector calls them (inside its program): called eagerly, each of their few
+# hundred operations compiled one by one (494 compiles for this file). The capacity and the
+# batch are the program's shape: the tests share (2 frames, 256) where the case allows.
+find_extrema = jax.jit(sift.find_extrema, static_argnames=("config", "capacity"))
+extrema_mask = jax.jit(sift.extrema_mask, static_argnames=("config",))
 SHAPES = [(29, 45), (14, 22), (7, 11)]  # octave sizes; 45 and 22 are not multiples of 32
 
 
@@ -60,7 +66,7 @@ def test_find_extrema_matches_numpy_in_raster_order(seed):
     dogs = _dogs(seed)
     ref = _reference(dogs)
     assert all(len(r) > 5 for r in ref)
-    cand = find_extrema(dogs, CFG, capacity=256)
+    cand = find_extrema(dogs, config=CFG, capacity=256)
     for f, r in enumerate(ref):
         n = int(cand.count[f])
         assert n == len(r)
@@ -74,7 +80,7 @@ def test_find_extrema_capacity_keeps_the_first_in_raster_order():
     dogs = _dogs(2)
     ref = _reference(dogs)
     cap = 4
-    cand = find_extrema(dogs, CFG, capacity=cap)
+    cand = find_extrema(dogs, config=CFG, capacity=cap)
     for f, r in enumerate(ref):
         assert int(cand.count[f]) == len(r) > cap  # the count reports the overflow
         got = list(zip(*(np.asarray(a[f]).tolist() for a in
@@ -87,7 +93,7 @@ def test_extrema_mask_matches_numpy():
     dogs = _dogs(3)
     thr = CFG.effective_pre_threshold
     for d in dogs:
-        m = np.asarray(extrema_mask(d, CFG))
+        m = np.asarray(extrema_mask(d, config=CFG))
         v = d.astype(np.float64)
         mx = ndimage.maximum_filter(v, size=(1, 3, 3, 3), mode="nearest")
         mn = ndimage.minimum_filter(v, size=(1, 3, 3, 3), mode="nearest")
@@ -100,9 +106,9 @@ def test_extrema_mask_matches_numpy():
 
 
 def test_no_extrema_gives_no_valid_slot():
-    dogs = [np.zeros((1, CFG.n_scales_per_octave + 2, h, w), np.float32) for h, w in SHAPES]
-    cand = find_extrema(dogs, CFG, capacity=8)
-    assert int(cand.count[0]) == 0 and not bool(cand.valid.any())
+    dogs = [np.zeros((2, CFG.n_scales_per_octave + 2, h, w), np.float32) for h, w in SHAPES]
+    cand = find_extrema(dogs, config=CFG, capacity=256)  # the raster-order test's program
+    assert np.all(np.asarray(cand.count) == 0) and not bool(cand.valid.any())
 
 
 def test_find_extrema_is_non_strict_on_plateaus():
@@ -111,7 +117,7 @@ def test_find_extrema_is_non_strict_on_plateaus():
     dogs = [np.round(d / 0.02) * 0.02 for d in _dogs(3)]
     dogs = [d.astype(np.float32) for d in dogs]
     ref = _reference(dogs)
-    cand = find_extrema(dogs, CFG, capacity=2048)
+    cand = find_extrema(dogs, config=CFG, capacity=2048)
     ties = 0
     for f, r in enumerate(ref):
         n = int(cand.count[f])
