@@ -95,6 +95,11 @@ import pytest  # noqa: E402
 
 from _optional import HAS_TORCH, SKIP_REASON  # noqa: E402
 
+# FISHTRACK_TEST_PROFILE=DIR: per-test CPU seconds and JAX compile counts into DIR
+# (tests/_cpu_profile.py, docs/testing.md).
+if os.environ.get("FISHTRACK_TEST_PROFILE"):
+    from _cpu_profile import pytest_runtest_protocol  # noqa: E402, F401
+
 # Strict settings (STYLE.md §10): implicit rank promotion is a bug in a vectorised op.
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
