@@ -138,24 +138,18 @@ def test_cli_failure_is_one_line_and_nonzero(tmp_path):
     assert len(lines) == 1 and "error" in lines[0], r.stderr
 
 
-def test_cli_run_writes_outputs(tiny_dive, tmp_path, capsys):
+def test_cli_run_writes_outputs(tiny_dive, tmp_path):
     """``run`` writes its outputs and takes a ``tune-gabor`` JSON (``--gabor-config``), whose
-    Gabor settings are the ones the run used (its summary's settings), the rest the preset's.
-
-    In this process (``fishtrack.cli.main``, as tests/test_track_cli.py runs ``track``): the
-    programs ``tiny_track`` compiled serve it; the console entry in a child process is
-    test_cli_failure_is_one_line_and_nonzero's and test_cli_help's."""
-    from fishtrack.cli import main
-
+    Gabor settings are the ones the run used (its summary's settings), the rest the preset's."""
     out = tmp_path / "run"
     # what 'fishtrack tune-gabor' writes: {"gabor": {...every GaborConfig field...}, ...}
     gabor = dataclasses.asdict(FeatureConfig.tuned().gabor)
     gabor.update(sigma_x=2.5, period=9.0, orientation=0.3, carrier_phase=0.4)
     gabor_json = tmp_path / "gabor.json"
     gabor_json.write_text(json.dumps({"gabor": gabor, "kept": "fit"}))
-    rc = main(["run", str(tiny_dive), "--out", str(out), "--quiet", "--batch-size", "8",
-               "--gabor-config", str(gabor_json)])
-    assert rc == 0, capsys.readouterr().err
+    r = _cli("run", str(tiny_dive), "--out", str(out), "--quiet", "--batch-size", "8",
+             "--gabor-config", str(gabor_json))
+    assert r.returncode == 0, r.stderr
     for name in ("track.csv", "summary.json", "track.png", "annotated.mp4"):
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
