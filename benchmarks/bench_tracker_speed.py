@@ -102,6 +102,11 @@ BUDGETS: dict[str, dict[str, Any]] = {
     "sift_cv_slower": dict(reacquire_slower_after=90, reacquire_slower_every=12),
     "sift_cv_single_slower": dict(whole_frame_single_call=True, reacquire_slower_after=90,
                                   reacquire_slower_every=12),
+    # Round 17 (the tracked step's cost): the camera fit on half the corners (400 -> 200: its
+    # Lucas-Kanade and RANSAC cost per corner), and on a coarser copy (480 -> 320 px wide:
+    # 640x360 frames; a 320x240 dive is fitted at its own size either way).
+    "sift_cv_corners200": dict(camera_corners=200),
+    "sift_cv_camera320": dict(camera_width=320),
 }
 BUDGET_RESULT = REPO / "benchmarks" / "results" / "tracker_budget.json"
 

@@ -183,6 +183,11 @@ class _Variant:
             _CONFIG.update(reacquire_slower_after=90, reacquire_slower_every=12)
         if self.name == "round15_lost":  # round 15's lost search: the tiles' calls, no back-off
             _CONFIG.update(whole_frame_single_call=False, reacquire_slower_after=0)
+        if self.name in ("device_match", "round16"):  # the pose op's match always compiled (before round 17)
+            from fishtrack.core import knn_product as kp
+
+            self._saved.append((kp, "match_on_host", kp.match_on_host))
+            kp.match_on_host = lambda *a, **k: None
         if self.name not in VARIANTS and self.name != "current":
             raise ValueError(f"unknown variant {self.name!r}")
         return self
@@ -203,7 +208,10 @@ VARIANTS = {"knn_opencv": "the figure/ground matcher as OpenCV's BFMatcher alone
             "single_call": "round 16's option: the whole frame's keypoints from one OpenCV call (whole_frame_single_call)",
             "slower": "round 16's option: the lost search every 12th frame after 90 lost (reacquire_slower_after)",
             "single_slower": "both round 16 options",
-            "round15_lost": "round 15's lost search (whole_frame_single_call off, no back-off)"}
+            "round15_lost": "round 15's lost search (whole_frame_single_call off, no back-off)",
+            "device_match": "the pose op's descriptor match always by its compiled program (before round 17's "
+                            "host match)",
+            "round16": "main's tracked step before round 17 (device_match)"}
 #: TrackerConfig keywords of the active variant.
 _CONFIG: dict = {}
 

@@ -160,6 +160,11 @@ class JaxBackend:
                         "memory_bytes": stats.get("bytes_limit")})
         return out
 
+    def _on_cpu(self) -> bool:
+        """Whether the ops run on a CPU device."""
+        d = self.device if self.device is not None else jax.devices()[0]
+        return getattr(d, "platform", "") == "cpu"
+
     def _put(self, x, dtype=None):
         a = jnp.asarray(x, dtype) if dtype is not None else jnp.asarray(x)
         return a if self.device is None else jax.device_put(a, self.device)
@@ -273,11 +278,36 @@ class JaxBackend:
 
     def pose_candidates(self, model, frame, model_centre, model_size: float,
                         residual_tol: float, settings) -> PoseCandidates:
-        from .pose import pose_candidates
+        from .pose import pose_candidates, verify_matches_persistent
 
         f = lambda a: np.asarray(a, np.float32)  # noqa: E731
         b = lambda a: np.asarray(a, bool)  # noqa: E731
         s = settings
+        # The match on the host where its answer is certainly the compiled match's
+        # (``fishtrack.core.knn_product.match_on_host``: the valid keypoints alone, one
+        # float32 product, no tie within its rounding bound): the program pads the frame to
+        # its capacity (2,112 slots for a 384-px window holding ~300 keypoints) and the
+        # model to its (256 slots, ~40 valid), so it costs up to ~10x more. Otherwise, and
+        # for the mutual match and on an accelerator (whose float32 product may round more:
+        # TF32), the compiled match as before.
+        host = None
+        if not s.mutual and self._on_cpu():
+            from fishtrack.core.knn_product import match_on_host
+
+            host = match_on_host(model.descriptors, model.valid, frame.descriptors, frame.valid, s.ratio)
+        if host is not None:
+            index, valid = host
+            at = np.clip(index, 0, None)  # the compiled gather's: slot 0 where no match
+            fxy, fsc, fan = f(frame.xy), f(frame.scale), f(frame.angle)
+            args = jax.device_put((f(model.xy), f(model.scale), f(model.angle), fxy[at], fsc[at], fan[at], valid,
+                                   f(model_centre)), self.device)
+            ver = _host(verify_matches_persistent(
+                *args, np.float32(model_size), np.float32(residual_tol), np.float32(s.scale_bin_octaves),
+                np.float32(s.location_bin_fraction), orientation_bins=int(s.orientation_bins),
+                min_votes=int(s.min_votes), max_iter=int(s.max_iter), min_inliers=int(s.min_inliers),
+                n_clusters=int(s.max_clusters)))
+            out = PoseCandidates(index, valid, *ver)
+            return out._replace(matrix=out.matrix.astype(np.float64))
         # One host → device transfer call for the eleven arrays (per-array puts cost more
         # than the copies at a tracker's sizes); the same values as one put each.
         args = jax.device_put((f(model.xy), f(model.scale), f(model.angle), f(model.descriptors), b(model.valid),

@@ -91,6 +91,9 @@ _match_frame_persistent = executables.persistent(match_frame, "pose_match_frame"
 _verify_matches_persistent = executables.persistent(
     verify_matches, "pose_verify_matches",
     ("orientation_bins", "min_votes", "max_iter", "min_inliers", "n_clusters"))
+#: :func:`verify_matches` as :func:`pose_candidates` calls it (the backend's host match feeds it
+#: the same arrays :func:`match_frame` gives: the same program, the same values).
+verify_matches_persistent = _verify_matches_persistent
 
 # The recompilation tests count compiled shapes of "the" pose op (``_cache_size``, as on a
 # jitted function): the sum over its two programs.

@@ -13,6 +13,8 @@ from typing import NamedTuple
 import numpy as np
 
 from fishtrack.core.config.recognition import TrackerConfig
+from fishtrack.core.knn_product import KNN_PRODUCT_TOLERANCE as _KNN_TOLERANCE
+from fishtrack.core.knn_product import knn2_by_product, one_blas_thread
 
 __all__ = ["CameraMotion", "camera_image", "camera_carried_keypoints", "estimate_camera_motion",
            "apply_homography", "knn_ratio_match"]
@@ -130,34 +132,11 @@ def knn_ratio_match(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float) -> tup
 
 #: Below this many (query, train) pairs OpenCV's matcher is as quick as the product.
 KNN_PRODUCT_MIN_PAIRS = 4096
-#: How far the product's squared distances may lie from OpenCV's, relative to
-#: D · 2⁻²⁴ · (|a|² + max |b|²): the float32 rounding bound of either computation is about
-#: D · 2⁻²⁴ · (|a| + |b|)² ≤ 2 D · 2⁻²⁴ (|a|² + |b|²); four times the sum of the two.
-KNN_PRODUCT_TOLERANCE = 16.0
-
-
-def _knn2_by_product(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The two nearest rows of ``b`` for each row of ``a`` by |b|² − 2 a·b (one float32
-    product, BLAS on one thread: :func:`_one_blas_thread`): ((A,) nearest index, (A,) ratio
-    test, (A,) unsure: where the nearest two or the ratio test lie within the rounding
-    tolerance of a tie, or a distance is not finite, so that OpenCV must decide)."""
-    n = len(a)
-    rows = np.arange(n)
-    b2 = b * np.float32(-2.0)
-    with _one_blas_thread():
-        part = a @ b2.T
-    part += np.einsum("ij,ij->i", b, b)[None, :]
-    i0 = part.argmin(axis=1)
-    v0 = part[rows, i0].astype(np.float64)
-    part[rows, i0] = np.inf
-    v1 = part[rows, part.argmin(axis=1)].astype(np.float64)
-    na = np.einsum("ij,ij->i", a, a).astype(np.float64)
-    d0, d1 = np.maximum(na + v0, 0.0), np.maximum(na + v1, 0.0)
-    r2 = float(ratio) * float(ratio)
-    tol = KNN_PRODUCT_TOLERANCE * a.shape[1] * 2.0 ** -24 * (na + float(np.max(np.einsum("ij,ij->i", b, b))))
-    unsure = (~np.isfinite(d0) | ~np.isfinite(d1) | (np.abs(d0 - r2 * d1) <= tol * (1.0 + r2))
-              | (d1 - d0 <= 2.0 * tol))
-    return i0.astype(np.int64), d0 < r2 * d1, unsure
+#: The product's rounding tolerance (:data:`fishtrack.core.knn_product.KNN_PRODUCT_TOLERANCE`).
+KNN_PRODUCT_TOLERANCE = _KNN_TOLERANCE
+#: The two nearest by one float32 product, and which queries it cannot settle
+#: (:func:`fishtrack.core.knn_product.knn2_by_product`; the pose op's host match shares it).
+_knn2_by_product = knn2_by_product
 
 
 def _knn_ratio_match_opencv(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
@@ -172,47 +151,8 @@ def _knn_ratio_match_opencv(a: np.ndarray, b: np.ndarray, ratio: float) -> tuple
     return j, d[:, 0] < ratio * d[:, 1]
 
 
-class _one_blas_thread:
-    """Context: numpy's OpenBLAS on one thread (restored after), where its thread setter can
-    be found; else nothing changes. A tracker-sized product (10⁸ multiply-adds) is cheaper
-    in CPU time on one thread, and on a loaded machine the pool's waiting threads spin."""
-
-    _lib = None
-    _looked = False
-
-    def __enter__(self):
-        lib = _one_blas_thread._find()
-        self._old = None
-        if lib is not None:
-            self._old = int(lib.scipy_openblas_get_num_threads64_())
-            if self._old != 1:
-                lib.scipy_openblas_set_num_threads64_(1)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old not in (None, 1):
-            _one_blas_thread._lib.scipy_openblas_set_num_threads64_(self._old)
-        return False
-
-    @staticmethod
-    def _find():
-        if not _one_blas_thread._looked:
-            _one_blas_thread._looked = True
-            try:
-                import ctypes
-                import glob
-                import os
-
-                libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
-                for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas64_*.so*"))):
-                    lib = ctypes.CDLL(path)
-                    if hasattr(lib, "scipy_openblas_set_num_threads64_") and hasattr(
-                            lib, "scipy_openblas_get_num_threads64_"):
-                        _one_blas_thread._lib = lib
-                        break
-            except OSError:
-                _one_blas_thread._lib = None
-        return _one_blas_thread._lib
+#: numpy's OpenBLAS held to one thread (:class:`fishtrack.core.knn_product.one_blas_thread`).
+_one_blas_thread = one_blas_thread
 
 
 def _cells_near(points: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:
