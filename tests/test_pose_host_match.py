@@ -121,7 +121,8 @@ def test_real_sift_descriptors_of_two_frames():
 def test_the_backends_pose_candidates_are_the_same_with_the_host_match(monkeypatch):
     """The JAX backend's pose op with the host match against the compiled match alone, on a
     scene whose pose verifies (the tracker's frame padding included): every field equal,
-    dtypes too."""
+    dtypes too. The shapes are ``test_hough_affine``'s padded pose op's (64 model slots, a
+    2,112-slot frame), so in one process their programs are compiled once for both."""
     from fishtrack.tracking.fish_model import FishModel
     from fishtrack.tracking.recogniser import _FrameView
     from fishtrack_jax import backend as jb
