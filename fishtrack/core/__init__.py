@@ -9,4 +9,6 @@ and nothing from the rest of :mod:`fishtrack`.
   each, array-library neutral).
 * :mod:`fishtrack.core.plans` — static plans both backends build from (SIFT octave shapes and
   blur schedule, flat octave layout, descriptor weights, disk footprint, Hough key layout).
+* :mod:`fishtrack.core.knn_product` — nearest-neighbour descriptor matching on the host by one
+  float32 product with a rounding bound (the figure/ground matcher, the pose op's host match).
 """
