@@ -10,7 +10,12 @@
    × size), the length from [``--more-seconds-min``, ``--more-seconds-max``] with probability
    ``--more-long-share`` (else from the first range) and the simulated Micron's sweep period
    from ``--more-sweep-s MIN,MAX`` (``make_dive(sonar_sweep_s=)``: a slower head, fewer
-   contacts). Round 12's options name round 12's dives, so older caches stay valid.
+   contacts). The ``--dense-seeds`` / ``--held-dense-seeds`` seeds after those (round 17)
+   are **contact-dense**: each dive draws a contacts target c from ``--dense-contacts``
+   (13–15, the top of the issue's 1–15) and a sweep s from ``--dense-sweep-s`` and lasts
+   c · s seconds (the head crosses a fish in its sector about once a sweep), at
+   ``--dense-sizes`` (default ``--sizes``). Round 12's options name round 12's dives and round
+   16's name round 16's (the new options default to none), so older caches stay valid.
    Calibration seeds are 1000 + i, held-out seeds 2000 + i, so the two never share a dive.
    The sonar contacts are those the simulated Micron gives (counted per dive in the output;
    the issue asks 1–15). Round 16's sets: docs/uncertainty.md "Round 16".
@@ -202,6 +207,19 @@ def add_design_args(ap, *, seeds: int = 1, held_seeds: int = 1, sizes: str = "32
                          "--more-seconds range; else from --seconds-min/max (1: all, round 12's design)")
     ap.add_argument("--more-sweep-s", default=str(DEFAULT_SWEEP_S),
                     help="the further seeds' sonar sweep period: 'S' or 'MIN,MAX' (drawn per seed)")
+    ap.add_argument("--dense-seeds", type=int, default=0,
+                    help="contact-dense seeds per scenario and size in the calibration set (after the further "
+                         "seeds; round 17): each dive draws a contacts target from --dense-contacts and a sweep "
+                         "from --dense-sweep-s, and lasts target x sweep seconds (the head crosses the fish "
+                         "about once a sweep)")
+    ap.add_argument("--held-dense-seeds", type=int, default=None,
+                    help="the held-out set's contact-dense seeds (default: --dense-seeds)")
+    ap.add_argument("--dense-contacts", default="13,15",
+                    help="the contact-dense dives' contacts target: 'N' or 'MIN,MAX' (whole numbers, drawn per dive)")
+    ap.add_argument("--dense-sweep-s", default="3.6,4",
+                    help="the contact-dense dives' sonar sweep period: 'S' or 'MIN,MAX' (drawn per dive)")
+    ap.add_argument("--dense-sizes", default=None,
+                    help="the contact-dense seeds' sizes, comma-separated WxH (default: --sizes)")
 
 
 def design_specs(args, set_name: str) -> list[dict]:
@@ -221,11 +239,76 @@ def design_specs(args, set_name: str) -> list[dict]:
     smin, smax = _pair(f"{args.seconds_min},{args.seconds_max}", "--seconds-min/--seconds-max")
     mmin, mmax = _pair(f"{args.more_seconds_min},{args.more_seconds_max}", "--more-seconds-min/--more-seconds-max")
     sweep, more_sweep = _pair(args.sweep_s, "--sweep-s"), _pair(args.more_sweep_s, "--more-sweep-s")
+    dense = _dense_seeds(args, set_name)
+    dense_sizes = sizes if getattr(args, "dense_sizes", None) in (None, "") else _sizes(args.dense_sizes, "--dense-sizes")
+    dense_contacts = _contacts_pair(getattr(args, "dense_contacts", "13,15"), "--dense-contacts")
+    dense_sweep = _pair(getattr(args, "dense_sweep_s", "3.6,4"), "--dense-sweep-s")
     return ([_spec(sc, base + i, size, smin, smax, sweep=sweep)
              for sc in scenarios for size in sizes for i in range(n)]
             + [_spec(sc, base + i, size, mmin, mmax, long_share=args.more_long_share, short=(smin, smax),
                      sweep=more_sweep)
-               for sc in scenarios for size in sizes for i in range(n, n + more)])
+               for sc in scenarios for size in sizes for i in range(n, n + more)]
+            + [_dense_spec(sc, base + i, size, dense_contacts, dense_sweep)
+               for sc in scenarios for size in dense_sizes for i in range(n + more, n + more + dense)])
+
+
+def _sizes(text: str, what: str) -> list[tuple[int, int]]:
+    """"WxH,WxH,..." as (W, H) pairs, each at least 16."""
+    out = []
+    for part in str(text).split(","):
+        try:
+            w, h = (int(x) for x in part.strip().lower().split("x"))
+        except ValueError:
+            raise ValueError(f"{what}: expected 'WxH[,WxH...]', got {text!r}") from None
+        if w < 16 or h < 16:
+            raise ValueError(f"{what}: expected sizes of at least 16x16, got {text!r}")
+        out.append((w, h))
+    return out
+
+
+def _dense_seeds(args, set_name: str) -> int:
+    """The contact-dense seeds of one set (``--dense-seeds`` / ``--held-dense-seeds``)."""
+    n = getattr(args, "dense_seeds", 0)
+    held = getattr(args, "held_dense_seeds", None)
+    if set_name == "held_out" and held is not None:
+        n, what = held, "--held-dense-seeds"
+    else:
+        what = "--dense-seeds"
+    if int(n) != n or n < 0:
+        raise ValueError(f"{what} must be a whole number >= 0, got {n}")
+    return int(n)
+
+
+def _contacts_pair(text: str, what: str) -> tuple[int, int]:
+    """"A,B" or "A" (= "A,A") as two whole numbers, 1 <= A <= B."""
+    try:
+        vals = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise ValueError(f"{what}: expected 'MIN,MAX' or one whole number, got {text!r}") from None
+    if len(vals) == 1:
+        vals = vals * 2
+    if (len(vals) != 2 or not all(math.isfinite(v) and v == int(v) and v >= 1 for v in vals)
+            or vals[0] > vals[1]):
+        raise ValueError(f"{what}: expected 'MIN,MAX' with whole numbers 1 <= MIN <= MAX, got {text!r}")
+    return int(vals[0]), int(vals[1])
+
+
+def _dense_spec(scenario: str, seed: int, size: tuple[int, int], contacts: tuple[int, int],
+                sweep: tuple[float, float]) -> dict:
+    """One contact-dense dive (round 17): from its own seed × scenario × size, a contacts
+    target c (a whole number in ``contacts``) and a sweep period s (from ``sweep``, 0.1 s);
+    the dive lasts c · s seconds (0.1 s). The head crosses a fish in its sector once a sweep,
+    so such a dive gets about c contacts (round 16's cache: a dive of t s at sweep s got
+    round(t / s) contacts, ±1); the count it got is the json's ``contacts``."""
+    rng = np.random.default_rng([int(seed), zlib.crc32(scenario.encode()), int(size[0]), int(size[1]), 17])
+    target = int(rng.integers(contacts[0], contacts[1] + 1))
+    sweep_s = float(np.round(rng.uniform(*sweep), 1)) if sweep[1] > sweep[0] else float(sweep[0])
+    seconds = float(np.round(target * sweep_s, 1))
+    name = f"{scenario}_s{seed}_{size[0]}x{size[1]}_{seconds:g}s"
+    if sweep_s != DEFAULT_SWEEP_S:
+        name += f"_sw{sweep_s:g}"
+    return {"scenario": scenario, "seed": int(seed), "size": list(size), "seconds": seconds,
+            "sweep_s": sweep_s, "name": name, "contacts_target": target}
 
 
 def _stage1(spec: dict, work: pathlib.Path) -> dict:
@@ -496,9 +579,11 @@ def score(d: CalibrationDive, config, *, sonar: bool = True, smooth: bool = True
         hits[q] = (h, e[ok])
         ev[f"{q}_within_2sd"] = float(h.mean()) if h.size else float("nan")
         ev[f"{q}_rmse"] = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else float("nan")
+        ev[f"{q}_scored"] = int(ok.sum())
     ok = sv & np.isfinite(np.asarray(frames.range_m, float))
     rel = np.abs(np.asarray(frames.range_m, float)[ok] / d.truth["range_m"][ok] - 1.0)
     hits["range_rel"] = (np.zeros(rel.size, bool), rel)
+    ev["contacts"] = int(d.c_t.size)
     return {"eval": ev, "hits": hits}
 
 
@@ -758,18 +843,27 @@ def heading_figures(dives: list[CalibrationDive], cfg) -> dict:
             "by_yaw": rows, "yaw_bin_range_deg": float(max(spread) - min(spread)) if spread else None}
 
 
-def held_out_figures(dives: list[CalibrationDive], cfg) -> dict:
-    """The held-out figures of one preset: smoothed and online, with and without sonar."""
-    return {"smoothed_with_sonar": pooled([score(d, cfg) for d in dives]),
-            "online_with_sonar": pooled([score(d, cfg, smooth=False) for d in dives]),
-            "smoothed_without_sonar": pooled([score(d, cfg, sonar=False) for d in dives]),
-            "online_without_sonar": pooled([score(d, cfg, sonar=False, smooth=False) for d in dives])}
+def held_out_figures(dives: list[CalibrationDive], cfg, subsets: dict | None = None) -> dict:
+    """The held-out figures of one preset: smoothed and online, with and without sonar.
+    ``subsets`` ({label: dive names}) adds, under ``"subsets"``, the same figures pooled over
+    each subset's dives (the same scores, not another run; round 17: the 13–15-contact
+    dives, the dives of round 16's design)."""
+    runs = {"smoothed_with_sonar": {}, "online_with_sonar": {"smooth": False},
+            "smoothed_without_sonar": {"sonar": False}, "online_without_sonar": {"sonar": False, "smooth": False}}
+    scores = {k: [score(d, cfg, **kw) for d in dives] for k, kw in runs.items()}
+    out = {k: pooled(v) for k, v in scores.items()}
+    if subsets:
+        out["subsets"] = {label: {"dives": sorted(set(names) & {d.name for d in dives}),
+                                  **{k: pooled([s for s in v if s["eval"]["name"] in set(names)])
+                                     for k, v in scores.items()}}
+                          for label, names in subsets.items()}
+    return out
 
 
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
               bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
-              scale_passes: int = 1, bracket=K_BRACKET) -> dict:
+              scale_passes: int = 1, bracket=K_BRACKET, held_subsets: dict | None = None) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
@@ -814,8 +908,8 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
                                                    "extent_length_fraction", "extent_rel_sd", "extent_weight",
                                                    "extent_guard_log", "extent_disagreement_gain")},
         "calibration": pooled([score(d, preset) for d in cal]),
-        "held_out": held_out_figures(held, preset),
-        "held_out_previous_preset": held_out_figures(held, base),
+        "held_out": held_out_figures(held, preset, held_subsets),
+        "held_out_previous_preset": held_out_figures(held, base, held_subsets),
         "bands": BANDS,
         **(heading_anchor_comparison(held, preset) if heading_anchor else {}),
     }
@@ -955,19 +1049,24 @@ def main(argv=None) -> int:
     sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], base) for x in ss]
             for label, ss in (("calibration", cal), ("held_out", held))}
     stage1_s = time.perf_counter() - t0
+    # the held-out figures also pooled over these dives (round 17): the 13-15-contact ones and
+    # those of round 16's design (without the contact-dense seeds)
+    held_subsets = {"contacts_13_15": [x["name"] for x in held if 13 <= x["contacts"] <= 15],
+                    "without_dense_seeds": [x["name"] for x in held if "contacts_target" not in x]}
 
     body = calibrate(sets["calibration"], sets["held_out"], base,
                      targets=[t.strip() for t in args.targets.split(",") if t.strip()],
                      noise_models=[m.strip() for m in args.noise_models.split(",") if m.strip()],
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
-                     scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max))
+                     scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max),
+                     held_subsets=held_subsets)
     # the shipped preset as it is (its own step-2b values, so its own monocular ranges), on both
     # sets: the comparison the refit must be judged against (round 16)
     shipped_sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], shipped) for x in ss]
                     for label, ss in (("calibration", cal), ("held_out", held))}
     body["calibration_shipped_preset"] = pooled([score(d, shipped) for d in shipped_sets["calibration"]])
-    body["held_out_shipped_preset"] = held_out_figures(shipped_sets["held_out"], shipped)
+    body["held_out_shipped_preset"] = held_out_figures(shipped_sets["held_out"], shipped, held_subsets)
     body["shipped_preset"] = {n: getattr(shipped, n) for n in body["preset"]}
     doc = {
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
@@ -981,6 +1080,11 @@ def main(argv=None) -> int:
                   "more_seconds": [args.more_seconds_min, args.more_seconds_max],
                   "more_long_share": args.more_long_share, "sweep_s": list(_pair(args.sweep_s, "--sweep-s")),
                   "more_sweep_s": list(_pair(args.more_sweep_s, "--more-sweep-s")),
+                  "dense_seeds": args.dense_seeds,
+                  "held_dense_seeds": args.dense_seeds if args.held_dense_seeds is None else args.held_dense_seeds,
+                  "dense_contacts": list(_contacts_pair(args.dense_contacts, "--dense-contacts")),
+                  "dense_sweep_s": list(_pair(args.dense_sweep_s, "--dense-sweep-s")),
+                  "dense_sizes": args.dense_sizes or args.sizes,
                   "scenarios": scenarios, "resolutions": [f"{w}x{h}" for w, h in sizes],
                   "seconds": [args.seconds_min, args.seconds_max],
                   "calibration_dives": len(cal), "held_out_dives": len(held), "skipped_uncached": skipped},

@@ -226,6 +226,57 @@ def test_round16_design_lengths_sweeps_and_disjoint_sets():
     assert cf.design_specs(_design(ROUND16), "calibration") == cal
 
 
+ROUND17 = ROUND16 + "--dense-seeds 1 --dense-contacts 13,15 --dense-sweep-s 3.6,4 --dense-sizes 160x120".split()
+
+
+def test_round17_dense_dives_follow_round16s_and_keep_its_names():
+    # round 17 adds contact-dense seeds after round 16's: round 16's dives keep their names
+    # (the cache), the new ones are seeds 1020 / 2006, every scenario at --dense-sizes, each
+    # lasting its contacts target (13-15) times its sweep (3.6-4 s), inside the 10-60 s
+    from fishtrack.synth import SCENARIOS
+
+    old = {k: cf.design_specs(_design(ROUND16), k) for k in ("calibration", "held_out")}
+    new = {k: cf.design_specs(_design(ROUND17), k) for k in ("calibration", "held_out")}
+    for k, seed in (("calibration", 1020), ("held_out", 2006)):
+        assert new[k][:len(old[k])] == old[k]
+        dense = new[k][len(old[k]):]
+        assert len(dense) == len(SCENARIOS) and {s["scenario"] for s in dense} == set(SCENARIOS)
+        assert {s["seed"] for s in dense} == {seed} and {tuple(s["size"]) for s in dense} == {(160, 120)}
+        for s in dense:
+            assert 13 <= s["contacts_target"] <= 15 and 3.6 <= s["sweep_s"] <= 4.0
+            assert s["seconds"] == pytest.approx(round(s["contacts_target"] * s["sweep_s"], 1))
+            assert 10.0 <= s["seconds"] <= 60.0
+            assert s["name"] == f"{s['scenario']}_s{seed}_160x120_{s['seconds']:g}s" + (
+                f"_sw{s['sweep_s']:g}" if s["sweep_s"] != 4.0 else "")
+    assert len({s["name"] for s in new["calibration"] + new["held_out"]}) == sum(map(len, new.values()))
+    # the held-out set's own count, the default sizes both, and deterministic
+    a = _design(ROUND17 + ["--held-dense-seeds", "2", "--dense-sizes", ""])
+    held = cf.design_specs(a, "held_out")[len(old["held_out"]):]
+    assert {s["seed"] for s in held} == {2006, 2007} and len(held) == 2 * len(SCENARIOS) * 2
+    assert cf.design_specs(_design(ROUND17), "calibration") == new["calibration"]
+    # the defaults add no dense dive: round 12's and 16's options give their sets unchanged
+    assert all("contacts_target" not in s for s in old["calibration"] + old["held_out"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--dense-contacts", "15,13"], "--dense-contacts: expected 'MIN,MAX' with whole numbers 1 <= MIN <= MAX, got '15,13'"),
+    (["--dense-contacts", "13.5"], "--dense-contacts: expected 'MIN,MAX' with whole numbers"),
+    (["--dense-contacts", "many"], "--dense-contacts: expected 'MIN,MAX' or one whole number, got 'many'"),
+    (["--dense-seeds", "-1"], "--dense-seeds must be a whole number >= 0, got -1"),
+    (["--dense-sweep-s", "4,3"], "--dense-sweep-s: expected 'MIN,MAX' with 0 < MIN <= MAX, got '4,3'"),
+    (["--dense-seeds", "1", "--dense-sizes", "160"], "--dense-sizes: expected 'WxH\\[,WxH...\\]', got '160'"),
+    (["--dense-seeds", "1", "--dense-sizes", "8x8"], "--dense-sizes: expected sizes of at least 16x16, got '8x8'"),
+])
+def test_bad_dense_design_is_refused_with_the_option(argv, message):
+    with pytest.raises(ValueError, match=message):
+        cf.design_specs(_design(argv), "calibration")
+
+
+def test_bad_held_dense_seeds_is_refused_with_the_option():
+    with pytest.raises(ValueError, match="--held-dense-seeds must be a whole number >= 0, got -2"):
+        cf.design_specs(_design(["--held-dense-seeds", "-2"]), "held_out")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--more-sweep-s", "8,4"], "--more-sweep-s: expected 'MIN,MAX' with 0 < MIN <= MAX, got '8,4'"),
     (["--sweep-s", "fast"], "--sweep-s: expected 'MIN,MAX' or one number, got 'fast'"),
