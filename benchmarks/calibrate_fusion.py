@@ -355,18 +355,61 @@ def tail_span_pairs(dive, a: dict) -> tuple[np.ndarray, np.ndarray]:
     return span[ok], true[ok]
 
 
+def theil_sen(y: np.ndarray, x: np.ndarray, alpha: float = 0.95) -> tuple[float, float, float]:
+    """(slope, low, high): ``scipy.stats.theilslopes(y, x, alpha)``'s median slope and its
+    confidence interval, the same numbers (the same pairwise slopes, each computed as scipy
+    does, and the same order statistics), without scipy's n × n difference matrices: the
+    slopes are written into one array of the pairs with distinct x (8 bytes a pair) and the
+    order statistics taken by an in-place partition. Round 17: 29 000 on-fish frames made
+    scipy's matrices ~11 GB, more than the shared machine had free."""
+    from scipy.stats import norm
+
+    y = np.asarray(y, float).ravel()
+    x = np.asarray(x, float).ravel()
+    if x.size != y.size or x.size < 2:
+        raise ValueError(f"theil_sen: x and y must be of one length >= 2, got {x.size} and {y.size}")
+    order = np.argsort(x, kind="stable")
+    xs, ys = x[order], y[order]
+    n = xs.size
+    first = np.searchsorted(xs, xs, side="right")  # the first index with a larger x
+    nt = int(np.sum(n - first))
+    if nt == 0:
+        raise ValueError("theil_sen: all x are identical")
+    slopes = np.empty(nt)
+    pos = 0
+    for i in range(n):
+        j = int(first[i])
+        if j < n:
+            # scipy: (y_a - y_b) / (x_a - x_b) for x_a > x_b, here a = the later index
+            slopes[pos:pos + n - j] = (ys[j:] - ys[i]) / (xs[j:] - xs[i])
+            pos += n - j
+    z = norm.ppf((1.0 - alpha if alpha > 0.5 else alpha) / 2.0)
+
+    def reps(v):
+        _, counts = np.unique(v, return_counts=True)
+        return [int(k) for k in counts[counts > 1]]
+
+    sigsq = 1 / 18.0 * (n * (n - 1) * (2 * n + 5) - sum(k * (k - 1) * (2 * k + 5) for k in reps(x))
+                        - sum(k * (k - 1) * (2 * k + 5) for k in reps(y)))
+    sigma = np.sqrt(sigsq)
+    ru = min(int(np.round((nt - z * sigma) / 2.0)), nt - 1)
+    rl = max(int(np.round((nt + z * sigma) / 2.0)) - 1, 0)
+    mid = [nt // 2] if nt % 2 else [nt // 2 - 1, nt // 2]
+    slopes.partition(sorted(set(mid + [rl, ru])))
+    med = float(slopes[mid[0]]) if nt % 2 else float(np.mean(slopes[mid]))
+    return med, float(slopes[rl]), float(slopes[ru])
+
+
 def fit_tail_span(span_px: np.ndarray, true_px: np.ndarray) -> dict:
     """Step 2b: the tail's length predicted from the span, l = offset + gain · span
     (``FusionConfig.tail_length_offset_px`` / ``tail_length_per_span_px``), by Theil–Sen
     (the median of pairwise slopes: robust to the lines that caught a fin or weed) of the
     true lengths on the measured spans, the intercept the median residual (scipy's
     median(y) − slope·median(x) moves with one-sided outliers)."""
-    from scipy.stats import theilslopes
-
     span_px, true_px = np.asarray(span_px, float), np.asarray(true_px, float)
     if span_px.size < 10:
         raise ValueError(f"fit_tail_span: needs at least 10 on-fish frames, got {span_px.size}")
-    gain, _, lo, hi = theilslopes(true_px, span_px)
+    gain, lo, hi = theil_sen(true_px, span_px)  # scipy.stats.theilslopes' numbers, in less memory
     offset = float(np.median(true_px - gain * span_px))
     pred = offset + gain * span_px
     # the predicted length's relative sd (FusionConfig.tail_length_rel_sd; round 13): the

@@ -323,3 +323,21 @@ def test_pooled_fit_over_length_buckets_is_one_objective(monkeypatch):
     monkeypatch.setattr(cf, "SCORE_PADDING", StreamPaddingConfig(min_rows=4096))
     one, _ = cf.pooled_fit(dives, BASE, max_steps=1)
     assert got["nll_init"] == pytest.approx(one["nll_init"], rel=1e-5)
+
+
+@pytest.mark.parametrize("n, step", [(1501, 0.5), (800, 0.0), (11, 1.0)])
+def test_theil_sen_gives_scipys_numbers_in_less_memory(n, step):
+    # round 17: step 2b's Theil-Sen without scipy's n x n matrices (29 000 on-fish frames made
+    # them ~11 GB); the same slope and interval as scipy.stats.theilslopes, ties and outliers too
+    from scipy.stats import theilslopes
+
+    rng = np.random.default_rng(n)
+    x = rng.uniform(5.0, 40.0, n)
+    y = 3.0 + 0.8 * x + rng.normal(0.0, 2.0, n)
+    if step:
+        x, y = np.round(x / step) * step, np.round(y)
+    y[: n // 10] += 30.0
+    want = theilslopes(y, x)
+    assert cf.theil_sen(y, x) == (want[0], want[2], want[3])
+    with pytest.raises(ValueError, match="theil_sen: all x are identical"):
+        cf.theil_sen(y[:5], np.ones(5))

@@ -41,15 +41,20 @@ def test_sets_are_disjoint_cover_every_scenario_two_resolutions_and_1_to_15_cont
     assert doc["sizes"]["held_out_dives"] == len(doc["held_out_set"])
 
 
-# Round 16: the set design against the issue's (">= 20 seeds x every scenario x two
-# resolutions, 10-60 s, with 1-15 sonar contacts each", and a disjoint held-out set). The
-# committed run has the design in full but 12 of its 20 calibration seeds: the stage-1 sweep
-# of this shared 2-core machine (57 min, 1374 CPU-s for 168 new dives at load 7-20) was cut at
-# seed index 11 to leave time for the fit (docs/uncertainty.md "Round 16").
+# The set design against the issue's (">= 20 seeds x every scenario x two resolutions, 10-60 s,
+# with 1-15 sonar contacts each", and a disjoint held-out set). Round 16 rendered 12 of the 20
+# calibration seeds; round 17 the other 8 (seeds 1012-1019, round 16's design unchanged) and
+# one contact-dense seed per set (1020, 2006: every scenario at 160x120, a contacts target of
+# 13-15 times a sweep of 3.6-4 s; docs/uncertainty.md "Round 17").
+def _regular(ss, doc):
+    dense = doc["sizes"].get("dense_seeds", 0), doc["sizes"].get("held_dense_seeds", 0)
+    return [s for s in ss if "contacts_target" not in s], [s for s in ss if "contacts_target" in s], dense
+
+
 def test_calibration_set_has_every_scenario_both_sizes_each_seed(doc):
     from fishtrack.synth import SCENARIOS
 
-    cal = doc["calibration_set"]
+    cal, dense, _ = _regular(doc["calibration_set"], doc)
     seeds = {s["seed"] for s in cal}
     sizes = {tuple(s["size"]) for s in cal}
     assert len(sizes) == 2 and {s["scenario"] for s in cal} == set(SCENARIOS)
@@ -63,17 +68,31 @@ def test_calibration_set_has_every_scenario_both_sizes_each_seed(doc):
     contacts = [s["contacts"] for s in cal]
     assert min(contacts) == 1 and max(contacts) >= 10
     assert len({s["sweep_s"] for s in cal}) > 10
+    # the contact-dense seeds: every scenario at each of their sizes, seeds after the others
+    dsz = {tuple(s["size"]) for s in dense}
+    assert {(s["scenario"], s["seed"], tuple(s["size"])) for s in dense} == {
+        (sc, seed, sz) for sc in SCENARIOS for seed in {s["seed"] for s in dense} for sz in dsz}
+    assert all(s["seed"] > max(seeds) for s in dense)
     # the held-out set: new seeds, the same design, 3x round 15's 24 dives
-    held = doc["held_out_set"]
+    held, held_dense, _ = _regular(doc["held_out_set"], doc)
     assert len(held) >= 72 and {tuple(s["size"]) for s in held} == sizes
     assert max(s["seconds"] for s in held) >= 50 and min(s["contacts"] for s in held) == 1
 
 
-@pytest.mark.xfail(strict=True, reason="12 calibration seeds (144 dives), not the issue's 20 (240): the "
-                   "stage-1 sweep was cut at seed index 11 for time on the shared 2-core machine")
 def test_calibration_set_is_the_issues_size(doc):
-    assert len({s["seed"] for s in doc["calibration_set"]}) >= 20
-    assert len(doc["calibration_set"]) >= 240
+    # round 17: 20 calibration seeds (240 dives of round 16's design) + the contact-dense seed
+    cal, _, _ = _regular(doc["calibration_set"], doc)
+    assert len({s["seed"] for s in cal}) >= 20
+    assert len(cal) >= 240
+
+
+def test_both_sets_have_dives_with_13_to_15_contacts(doc):
+    # the issue's 1-15 contacts: round 16's sets reached 12 (its longest dives drew slow
+    # sweeps); round 17's contact-dense seeds add dives of 13-15 to each set
+    for ss in (doc["calibration_set"], doc["held_out_set"]):
+        contacts = [s["contacts"] for s in ss]
+        assert min(contacts) == 1 and max(contacts) <= 15
+        assert sum(13 <= c <= 15 for c in contacts) >= 3, sorted(contacts)[-10:]
 
 
 def test_the_preset_is_the_fit_times_the_coverage_scale(doc):
