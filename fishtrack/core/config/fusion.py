@@ -580,7 +580,7 @@ class FusionConfig:
         5.13 cm: depth worse, from the smaller row scale), inside 80–100 % on 20 / 19 / 18 of
         20 dives; monocular-only 10.0 % smoothed, 8.0 % online; docs/uncertainty.md "Round 15".
 
-        Round 16 (the values below): the same procedure, unchanged, on a calibration set of
+        Round 16: the same procedure, unchanged, on a calibration set of
         **144 dives** — seeds 1000–1011 × every scenario × 160×120 and 320×240, 10 s with 8 %
         of the dives 20–60 s, the simulated sonar sweeping its sector in 4–8 s, 1–12 contacts
         a dive (the issue's design; 12 of its 20 seeds, the rest not rendered for time) — and
@@ -593,13 +593,30 @@ class FusionConfig:
         52 / 52), RMSE 12.85 cm / 3.79° / 8.35 cm (12.80 cm / 3.97° / 8.25 cm; per-dive median
         10.3 cm / 1.80° / 3.2 cm); monocular-only 11.1 % smoothed, 8.6 % online. The wider
         pixel sds trust a clear dive's video less (the demo dive's bearing 0.27 → 0.53°).
+        Its values were pixel sds 39.39 / 18.12 px, monocular ×155.6, ε 0.1735 with ratio
+        10.35, l = 3.089 + 0.7844 · span, extent 0.8032 L (sd 0.0638).
+
+        Round 17 (the values below): the same procedure and command, unchanged, on the
+        issue's full design — **246 calibration dives**: seeds 1000–1019 × every scenario ×
+        160×120 and 320×240 (round 16's design, its 8 missing seeds rendered) and one
+        contact-dense seed (1020, every scenario at 160×120, 46.8–60 s with a 3.6–4 s sweep:
+        13–15 contacts each), 1–15 contacts a dive; judged once on **78 held-out dives**
+        (seeds 2000–2006, 2006 the dense one; 67 scored). Step 2b on 27 654 on-fish frames:
+        l = 2.03 px + 0.833 · span, extent 0.799 L (relative sd 0.068). Pooled fit (mixture,
+        NLL per row 3.44 against white 4.96; it stopped at the 150-step cap): on-fish σ 1.52 /
+        1.01 px, ε = 3.8 % with 10.5× that sd, monocular ×0.626; scales bearing 21.89, depth
+        21.77, range 19.36. Held out, smoothed with sonar: coverage 92.5 / 95.3 / 95.7 %
+        pooled (round 16's values on the same dives 91.6 / 95.8 / 95.3 %), inside 80–100 % on
+        62 / 61 / 60 of 67 dives (61 / 62 / 60), RMSE 14.93 cm / 3.66° / 10.88 cm (14.85 cm /
+        3.53° / 10.79 cm: a little worse, shipped as the calibration set chose it);
+        monocular-only 14.1 % smoothed, 11.3 % online. docs/uncertainty.md "Round 17".
         """
-        values = dict(pixel_sd_u_px=39.39, pixel_sd_v_px=18.12, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=155.6, video_outlier_model=True,
-                      video_outlier_prob=0.1735, video_outlier_sd_ratio=10.35, video_sonar_veto=True,
-                      tail_length_offset_px=3.089, tail_length_per_span_px=0.7844,
+        values = dict(pixel_sd_u_px=33.26, pixel_sd_v_px=22.06, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=234.6, video_outlier_model=True,
+                      video_outlier_prob=0.03800, video_outlier_sd_ratio=10.48, video_sonar_veto=True,
+                      tail_length_offset_px=2.026, tail_length_per_span_px=0.8328,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
-                      extent_length_fraction=0.8032, extent_rel_sd=0.0638, extent_weight=0.8,
+                      extent_length_fraction=0.7992, extent_rel_sd=0.06849, extent_weight=0.8,
                       extent_guard_log=0.5, sonar_veto_range_log=0.3, sonar_veto_cut_range_only=True)
         values.update(overrides)
         return cls(**values)
