@@ -78,7 +78,7 @@ def test_bias_preset_against_inflation_on_heldout_dive(heldout, smooth):
     # preset's range here. Since round 14 the shipped preset divides the tail and the fish's
     # extent (FusionConfig.mono_length_cue), and its range is the better one on this held-out
     # dive smoothed (round 15: 0.029 / 0.061 m smoothed / online against the bias preset's
-    # 0.048 / 0.064). Online: see the next test (round 16's wider preset).
+    # 0.048 / 0.064; round 17's preset 0.043 / 0.082). Online: see the next test.
     if smooth:
         assert cur["range_m_rmse"] <= bias["range_m_rmse"], (cur, bias)
     for ev in (bias, ct):
@@ -89,9 +89,9 @@ def test_bias_preset_against_inflation_on_heldout_dive(heldout, smooth):
 
 
 @pytest.mark.slow  # the same six tracker runs (module fixture)
-@pytest.mark.xfail(strict=True, reason="round 16's preset (pixel sds 39.4 / 18.1 px, monocular x156, from 144 "
-                   "calibration dives) online: range RMSE 0.066 m on this dive against the bias preset's 0.064 "
-                   "(round 15's preset 0.061)")
+@pytest.mark.xfail(strict=True, reason="round 17's preset (pixel sds 33.3 / 22.1 px, monocular x235, from 246 "
+                   "calibration dives) online: range RMSE 0.082 m on this dive against the bias preset's 0.064 "
+                   "(round 16's preset 0.066, round 15's 0.061)")
 def test_shipped_preset_online_range_against_bias_preset_on_heldout_dive(heldout):
     cur, bias = heldout["inflation", False], heldout["bias", False]
     assert cur["range_m_rmse"] <= bias["range_m_rmse"], (cur["range_m_rmse"], bias["range_m_rmse"])
