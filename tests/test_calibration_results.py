@@ -136,15 +136,19 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
 # (quantity, xfail reason or None): the committed run (round 17: 246 calibration dives, seeds
 # 1000-1019 x every scenario x 160x120 and 320x240 plus the contact-dense seed 1020 at 160x120,
 # 1-15 contacts; 78 held-out dives, seeds 2000-2006, 67 scored), the procedure of rounds 12-16
-# unchanged. Pooled held-out coverage 92.5 / 95.3 / 95.7 % (round 16's preset on the same dives
-# 91.6 / 95.8 / 95.3 %; on round 16's 72 dives alone the new preset 98.9 / 93.9 / 95.9 %)
+# unchanged, with the veto's reachability check on (the preset's structure since round 17).
+# Pooled held-out coverage 92.1 / 94.6 / 95.6 % (the check off, calibrate_fusion_round17_noreach:
+# 92.5 / 95.3 / 95.7 %)
 POOLED = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
-# range 62, bearing 61, depth 60 of 67 dives inside 80-100 % (92.5 / 91.0 / 89.6 %; round 16's
-# preset on the same dives 61 / 62 / 60). Depth misses the issue's 90 % by one dive: two-fish and
-# head-on 320x240 dives (0.44-0.78) and the dense seaweed dive (0.65)
-PER_DIVE = [("range_m", None), ("bearing_rad", None),
-            ("depth_m", "depth inside 80-100 % on 60 of 67 held-out dives (89.6 %; round 16's preset the same 60): "
-                        "two-fish and head-on 320x240 dives and the contact-dense seaweed dive")]
+# range 62, bearing 60, depth 58 of 67 dives inside 80-100 % (92.5 / 89.6 / 86.6 %; the check
+# off 62 / 61 / 60; round 16's values with the check on 61 / 64 / 62). Bearing and depth miss the
+# issue's 90 %: two-fish dives (bearing 0.03-0.76, depth 0.31-0.78), a seaweed and an occluded
+# dive, the dense seaweed dive's depth (0.65)
+PER_DIVE = [("range_m", None),
+            ("bearing_rad", "bearing inside 80-100 % on 60 of 67 held-out dives (89.6 %): five two-fish dives "
+                            "(two-fish 320x240 seed 2005 0.03), seaweed 160x120 seed 2003, occluded 320x240 seed 2004"),
+            ("depth_m", "depth inside 80-100 % on 58 of 67 held-out dives (86.6 %): seven two-fish and head-on "
+                        "dives, seaweed 160x120 seed 2003 and the contact-dense seaweed dive")]
 
 
 def _case(name, reason):
@@ -164,16 +168,16 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 14.9 cm on the 67 scored dives (the issue "
-                   "asks <= 5 cm; round 16's preset on the same dives 14.9 cm; per dive median 11.4, 90th "
-                   "percentile 24.5 cm: the contact-dense seaweed dive alone 59.9 cm, 12 % of the squared error)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 15.1 cm on the 67 scored dives (the issue "
+                   "asks <= 5 cm; the check off 14.9 cm; per dive median 11.3, 90th percentile 24.3 cm: the "
+                   "contact-dense seaweed dive alone 59.9 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.66 deg on the 67 scored dives (the "
-                   "issue asks <= 1 deg; round 16's preset on the same dives 3.53; per dive median 1.86, 90th "
-                   "percentile 5.6: two-fish 320x240 seed 2005 alone 14.9 deg, 17 % of the squared error)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.52 deg on the 67 scored dives (the "
+                   "issue asks <= 1 deg; the check off 3.66; per dive median 1.67, 90th percentile 5.0: two-fish "
+                   "320x240 seed 2005 alone 15.4 deg)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
@@ -309,11 +313,23 @@ def round16():
     return json.loads(ROUND16.read_text())
 
 
-def test_round17_preset_against_round16s_on_the_same_held_out_dives(doc):
-    # round 17: the preset the 246 calibration dives chose against round 16's (144 dives), both
-    # on the same 78 held-out dives, once each: both inside 90-98 % pooled in all three; the new
-    # one a little worse in RMSE (range 14.93 against 14.85 cm, bearing 3.66 against 3.53 deg,
-    # depth 10.88 against 10.79 cm), shipped as the calibration set chose it
+ROUND17_NOREACH = RESULTS.parent / "calibrate_fusion_round17_noreach.json"
+
+
+@pytest.fixture(scope="module")
+def round17_noreach():
+    if not ROUND17_NOREACH.exists():
+        pytest.skip(f"{ROUND17_NOREACH} not written")
+    return json.loads(ROUND17_NOREACH.read_text())
+
+
+def test_round17_preset_against_round16s_on_the_same_held_out_dives(round17_noreach):
+    # round 17, the reachability check off (branch calset20's run): the preset the 246
+    # calibration dives chose against round 16's (144 dives), both on the same 78 held-out dives,
+    # once each: both inside 90-98 % pooled in all three; the new one a little worse in RMSE
+    # (range 14.93 against 14.85 cm, bearing 3.66 against 3.53 deg, depth 10.88 against 10.79 cm)
+    doc = round17_noreach
+    assert doc["base_overrides"] == {}
     new, old = doc["held_out"]["smoothed_with_sonar"], doc["held_out_shipped_preset"]["smoothed_with_sonar"]
     assert doc["shipped_preset"]["pixel_sd_u_px"] == pytest.approx(39.39, rel=1e-3)  # round 16's
     assert len(doc["calibration_set"]) == 246 and len(doc["held_out_set"]) == 78
@@ -351,3 +367,28 @@ def test_round16_preset_reaches_the_coverage_bands_where_round15s_did_not(round1
         assert new[q]["rmse"] <= 1.05 * old[q]["rmse"], q
     assert old["bearing_rad"]["per_dive_coverage"]["share_in_80_100"] < 0.90
     assert old["depth_m"]["per_dive_coverage"]["share_in_80_100"] < 0.90
+
+
+def test_round17_reach_calibration_against_round16s_values_with_the_check(doc):
+    # the committed run: the 246 dives with the reachability check on (the procedure's answer,
+    # shipped) against round 16's noise values with the check on (branch wrongfish's preset),
+    # both on the same 78 held-out dives once each. Both inside 90-98 % pooled; the procedure's
+    # preset 1-6 % worse in RMSE (range 15.06 / 14.89 cm, bearing 3.52 / 3.31 deg, depth 10.05 /
+    # 9.97 cm) and short of the issue's per-dive 90 % in bearing (89.6 %) and depth (86.6 %), where
+    # round 16's values reach 95.5 / 92.5 %: not chosen, as that would be a choice on these dives
+    assert doc["base_overrides"] == {"sonar_veto_reach_speed_mps": 0.1}
+    assert doc["preset"].get("sonar_veto_reach_speed_mps", 0.1) == 0.1
+    new, old = doc["held_out"]["smoothed_with_sonar"], doc["held_out_shipped_preset"]["smoothed_with_sonar"]
+    assert doc["shipped_preset"]["pixel_sd_u_px"] == pytest.approx(39.39, rel=1e-3)  # round 16's
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        assert 0.90 <= new[q]["coverage_2sd"] <= 0.98 and 0.90 <= old[q]["coverage_2sd"] <= 0.98, q
+        assert old[q]["rmse"] <= new[q]["rmse"] <= 1.07 * old[q]["rmse"], q
+    for q in ("bearing_rad", "depth_m"):
+        assert new[q]["per_dive_coverage"]["share_in_80_100"] < 0.90 <= old[q]["per_dive_coverage"]["share_in_80_100"]
+    # the check's gain at the procedure's own values: bearing and depth lower than the check-off run
+    # of the same procedure on the same dives (3.66 deg, 10.88 cm), range within 1 %
+    off = json.loads(ROUND17_NOREACH.read_text())["held_out"]["smoothed_with_sonar"] if ROUND17_NOREACH.exists() else None
+    if off is not None:
+        assert new["bearing_rad"]["rmse"] < off["bearing_rad"]["rmse"]
+        assert new["depth_m"]["rmse"] < off["depth_m"]["rmse"]
+        assert new["range_m"]["rmse"] <= 1.01 * off["range_m"]["rmse"]

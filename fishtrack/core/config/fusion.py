@@ -617,7 +617,8 @@ class FusionConfig:
         Its values were pixel sds 39.39 / 18.12 px, monocular ×155.6, ε 0.1735 with ratio
         10.35, l = 3.089 + 0.7844 · span, extent 0.8032 L (sd 0.0638).
 
-        Round 17 (the values below): the same procedure and command, unchanged, on the
+        Round 17, the set (branch calset20; its fit with the reachability check off, kept in
+        ``calibrate_fusion_round17_noreach.json``): the same procedure and command, unchanged, on the
         issue's full design — **246 calibration dives**: seeds 1000–1019 × every scenario ×
         160×120 and 320×240 (round 16's design, its 8 missing seeds rendered) and one
         contact-dense seed (1020, every scenario at 160×120, 46.8–60 s with a 3.6–4 s sweep:
@@ -643,10 +644,23 @@ class FusionConfig:
         3.47° / 8.35 → 7.57 cm, coverage 97.6 / 95.0 / 96.2 %, inside 80–100 % on 60 / 58 /
         57 of 61 dives; online 20.40 → 20.22 cm / 4.77 → 4.37° / 7.58 → 6.64 cm;
         docs/uncertainty.md "Round 17".
+
+        Round 17, the two together (the values below): the same command on the 246 dives with
+        the reachability check on (``--base-overrides '{"sonar_veto_reach_speed_mps": 0.1}'``).
+        Pooled fit (mixture, 96 steps, NLL per row 3.22): on-fish σ 1.32 / 0.89 px, ε = 8.6 %
+        with 9.5× that sd, monocular ×0.495; scales bearing 17.64, depth 15.69, range 21.77:
+        pixel sds 23.34 / 13.89 px, monocular ×234.8. Held out once (78 dives, 67 scored),
+        smoothed with sonar: coverage 92.1 / 94.6 / 95.6 % pooled, inside 80–100 % on 92.5 /
+        89.6 / 86.6 % of the dives (bearing and depth short of the issue's 90 %), RMSE
+        15.06 cm / 3.52° / 10.05 cm; monocular-only 14.1 % smoothed, 11.3 % online. Round 16's
+        values with the check on (wrongfish's preset, not the procedure's answer on this set)
+        gave 14.89 cm / 3.31° / 9.97 cm and 91.0 / 95.5 / 92.5 % of dives in band on the same
+        held-out dives; it was not chosen because that choice would be made on the held-out
+        set. docs/uncertainty.md "Round 17".
         """
-        values = dict(pixel_sd_u_px=33.26, pixel_sd_v_px=22.06, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=234.6, video_outlier_model=True,
-                      video_outlier_prob=0.03800, video_outlier_sd_ratio=10.48, video_sonar_veto=True,
+        values = dict(pixel_sd_u_px=23.34, pixel_sd_v_px=13.89, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=234.8, video_outlier_model=True,
+                      video_outlier_prob=0.08635, video_outlier_sd_ratio=9.525, video_sonar_veto=True,
                       tail_length_offset_px=2.026, tail_length_per_span_px=0.8328,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
                       extent_length_fraction=0.7992, extent_rel_sd=0.06849, extent_weight=0.8,
