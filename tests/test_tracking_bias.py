@@ -89,9 +89,10 @@ def test_bias_preset_against_inflation_on_heldout_dive(heldout, smooth):
 
 
 @pytest.mark.slow  # the same six tracker runs (module fixture)
-@pytest.mark.xfail(strict=True, reason="round 17's preset (pixel sds 33.3 / 22.1 px, monocular x235, from 246 "
-                   "calibration dives) online: range RMSE 0.082 m on this dive against the bias preset's 0.064 "
-                   "(round 16's preset 0.066, round 15's 0.061)")
+@pytest.mark.xfail(strict=True, reason="round 17's preset (pixel sds 23.3 / 13.9 px, monocular x235, the reachability "
+                   "check on, from 246 calibration dives) online: range RMSE 0.082 m on this dive against the bias "
+                   "preset's 0.064 (the same 0.082 with the check off and sds 33.3 / 22.1 px; round 16's preset "
+                   "0.066, round 15's 0.061)")
 def test_shipped_preset_online_range_against_bias_preset_on_heldout_dive(heldout):
     cur, bias = heldout["inflation", False], heldout["bias", False]
     assert cur["range_m_rmse"] <= bias["range_m_rmse"], (cur["range_m_rmse"], bias["range_m_rmse"])
