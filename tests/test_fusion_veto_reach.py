@@ -107,6 +107,28 @@ def test_unreachable_frames_follow_the_reference_loop(seed):
             assert want.any() and not want.all()  # both verdicts occur
 
 
+@pytest.mark.parametrize("speed", [0.05, 0.3, 1.0])
+def test_the_exact_pruning_of_far_contacts_changes_no_verdict(speed):
+    # the function skips (tracklet, contact) pairs whose bound c_x·max|u − c_u|/f − speed·(time
+    # gap) is within the tolerance; over a 60 s span with contacts throughout most pairs are
+    # skipped at 0.3 and 1 m/s, and the verdicts must still be the reference loop's
+    rng = np.random.default_rng(7)
+    n = 150
+    times = np.sort(rng.uniform(0, 60, n))
+    labels = np.minimum(times // 4, 13).astype(np.int64)  # tracklets of about 4 s
+    labels[rng.uniform(size=n) < 0.1] = -1
+    u = rng.uniform(0, 320, n)
+    c_t = np.sort(rng.uniform(0, 60, 9))
+    c_u = rng.uniform(60, 260, 9)
+    c_x = rng.uniform(0.6, 3.0, 9)
+    tol = rng.uniform(0.05, 0.3, 9)
+    for causal in (False, True):
+        got = identity.unreachable_frames(times, u, labels, c_t, c_u, c_x, tol, FOCAL, speed, 4, causal=causal)
+        want = _reference(times, u, labels, c_t, c_u, c_x, tol, FOCAL, speed, 4, causal)
+        np.testing.assert_array_equal(got, want, err_msg=f"causal={causal}")
+        assert want.any()
+
+
 @pytest.fixture(scope="module")
 def dive():
     return E.simulate_dive(20.0, seed=3)

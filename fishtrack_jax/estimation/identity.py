@@ -382,7 +382,16 @@ def unreachable_frames(times, u, labels, c_t, c_u, c_x, c_tol_m, focal_px: float
     for a, b in zip(starts, np.r_[starts[1:], idx.size]):
         fr = idx[a:b]
         t = times[fr]
-        for j in range(c_t.size):
+        # Exact pruning: every s_i of a (tracklet, contact) pair is at most
+        # c_x · max|u − c_u| / f − speed · (the contact's time distance from the tracklet's
+        # span), so a pair whose bound is ≤ its tolerance cannot veto (median ≤ max ≤ bound)
+        # and is skipped. Without it a one-hour recording (108,000 frames, 900 contacts) spent
+        # 26 CPU-s offline and 150 online on pairs seconds to an hour apart.
+        u_fr = u[fr]
+        du_max = np.maximum(np.abs(u_fr.max() - c_u), np.abs(u_fr.min() - c_u))
+        dt_min = np.maximum(0.0, np.maximum(t[0] - c_t, c_t - t[-1]))
+        bound = c_x * du_max / focal_px - speed_mps * dt_min
+        for j in np.flatnonzero(bound > c_tol):
             dt = np.abs(t - c_t[j])
             s = c_x[j] * np.abs(u[fr] - c_u[j]) / focal_px - speed_mps * dt
             if not causal:
