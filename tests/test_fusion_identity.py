@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from fishtrack.core.config import FusionConfig
+from _veto_dives import simulated_veto_dive, zero_lever_geometry
 
 E = pytest.importorskip("fishtrack_jax.estimation")
 identity = pytest.importorskip("fishtrack_jax.estimation.identity")
@@ -72,13 +73,11 @@ def test_tracklets_follow_the_reference_rule_and_separate_two_objects(seed):
 
 @pytest.fixture(scope="module")
 def dive():
-    return E.simulate_dive(20.0, seed=3)
+    return simulated_veto_dive(E)
 
 
 def _geometry(d):
-    return E.make_geometry(d.focal_px, d.cx, d.cy,
-                           camera_mounting=E.mounting(d.camera_T, (0.0, 0.0, 0.0)),
-                           sonar_mounting=E.mounting(d.sonar_T, (0.0, 0.0, 0.0)))
+    return zero_lever_geometry(E, d)
 
 
 def _on_second_fish(d, lengths):

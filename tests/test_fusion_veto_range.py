@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from fishtrack.core.config import FusionConfig
+from _veto_dives import simulated_veto_dive, zero_lever_geometry
 
 E = pytest.importorskip("fishtrack_jax.estimation")
 identity = pytest.importorskip("fishtrack_jax.estimation.identity")
@@ -28,13 +29,11 @@ WIDTH = 320
 
 @pytest.fixture(scope="module")
 def dive():
-    return E.simulate_dive(20.0, seed=3)
+    return simulated_veto_dive(E)
 
 
 def _geometry(d):
-    return E.make_geometry(d.focal_px, d.cx, d.cy,
-                           camera_mounting=E.mounting(d.camera_T, (0.0, 0.0, 0.0)),
-                           sonar_mounting=E.mounting(d.sonar_T, (0.0, 0.0, 0.0)))
+    return zero_lever_geometry(E, d)
 
 
 def _above(d, log_short, *, k=1):

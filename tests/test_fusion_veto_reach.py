@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from fishtrack.core.config import FusionConfig
+from _veto_dives import simulated_veto_dive, zero_lever_geometry
 
 E = pytest.importorskip("fishtrack_jax.estimation")
 identity = pytest.importorskip("fishtrack_jax.estimation.identity")
@@ -131,13 +132,11 @@ def test_the_exact_pruning_of_far_contacts_changes_no_verdict(speed):
 
 @pytest.fixture(scope="module")
 def dive():
-    return E.simulate_dive(20.0, seed=3)
+    return simulated_veto_dive(E)
 
 
 def _geometry(d):
-    return E.make_geometry(d.focal_px, d.cx, d.cy,
-                           camera_mounting=E.mounting(d.camera_T, (0.0, 0.0, 0.0)),
-                           sonar_mounting=E.mounting(d.sonar_T, (0.0, 0.0, 0.0)))
+    return zero_lever_geometry(E, d)
 
 
 def test_the_veto_removes_exactly_an_unchecked_object_beside_the_fish(dive):
