@@ -9,8 +9,10 @@
    with ``--sift``, the SIFT tracker too (dives with the fish only: it needs a first box);
 2. labels each frame: the path's own valid observation lies within
    ``ConfidenceConfig.label_radius_fraction`` × length of the true body centre;
-3. fits the logistic maps on the calibration set (``fishtrack.confidence.fit_logistic``)
-   and prints them as ``ConfidenceConfig`` fields;
+3. fits the logistic maps on the calibration set (``fishtrack.confidence.fit_logistic``),
+   picks each path's threshold there by the rule (the smallest of 0.5, 0.55, … 0.95 whose
+   kept frames are on the fish in ≥ 90 % of cases, ``rule_threshold``) and prints them as
+   ``ConfidenceConfig`` fields;
 4. on the held-out set only: the reliability diagram (numbers and
    ``benchmarks/results/confidence_reliability.png``), the share of no-fish frames left
    valid, and the image-position error table of the Gabor path (side-on, fully visible
@@ -30,7 +32,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.confidence_dives import SEEDS, dive_specs, make_set
+from benchmarks.confidence_dives import FISH_SCENARIOS, SEEDS, dive_specs, make_set
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 _OBS_KEYS = ("valid", "position_xy", "tail_line", "body_line", "intersection_xy",
@@ -206,10 +208,35 @@ def _plot(table: dict, path: pathlib.Path, title: str) -> None:
     plt.close(fig)
 
 
-#: The SIFT tracker runs at 1–2 frames/s on a laptop CPU: its calibration uses the dives
-#: with the fish of these scenarios and the first seeds of each set only.
-SIFT_SCENARIOS = ("clear", "murky", "occluded", "two_fish")
-SIFT_SEEDS = {"calibration": 2, "heldout": 1}
+#: The SIFT tracker needs a first box, so its calibration uses the dives with the fish: every
+#: scenario and every seed of each set (the tracker runs at 30-90 frames/s now; round 12's
+#: first run, at 1-2 frames/s, used 4 scenarios and the first seeds only).
+SIFT_SCENARIOS = FISH_SCENARIOS
+SIFT_SEEDS = {"calibration": len(SEEDS["calibration"]), "heldout": len(SEEDS["heldout"])}
+
+#: The thresholds the calibration rule picks from (ConfidenceConfig's docstring).
+THRESHOLD_GRID = tuple(round(0.5 + 0.05 * k, 2) for k in range(10))
+#: The rule: the smallest threshold whose valid frames are on the fish in at least this
+#: share of cases on the calibration set.
+THRESHOLD_PRECISION = 0.9
+
+
+def rule_threshold(p: np.ndarray, labels: np.ndarray, grid=THRESHOLD_GRID,
+                   precision: float = THRESHOLD_PRECISION) -> dict:
+    """The smallest threshold of ``grid`` whose kept frames (``p >= t``) are on the fish in
+    at least ``precision`` of cases, with the precision and the share of on-fish frames kept
+    at every threshold of the grid (``threshold`` None when none reaches it)."""
+    p, labels = np.asarray(p, np.float64), np.asarray(labels, np.float64)
+    rows, chosen = [], None
+    n_on = max(float(labels.sum()), 1.0)
+    for t in grid:
+        kept = p >= t
+        prec = float(labels[kept].mean()) if kept.any() else float("nan")
+        rows.append({"threshold": t, "kept": int(kept.sum()), "precision": prec,
+                     "recall": float(labels[kept].sum() / n_on)})
+        if chosen is None and kept.any() and prec >= precision:
+            chosen = t
+    return {"threshold": chosen, "precision_target": precision, "grid": rows}
 
 
 def _collect(root: pathlib.Path, which: str, method: str) -> list[tuple[str, dict]]:
@@ -258,7 +285,11 @@ def calibrate(root: pathlib.Path, method: str, use_current: bool) -> dict:
         b = cc.gabor_bias if method == "gabor" else cc.sift_bias
     else:
         w, b = fit_logistic(Xc, yc, l2=1e-3)
-    thr = cc.gabor_threshold if method == "gabor" else cc.sift_threshold
+    current_thr = cc.gabor_threshold if method == "gabor" else cc.sift_threshold
+    rule = rule_threshold(logistic(Xc, w, b), yc)
+    # --weights current re-checks the shipped numbers, threshold included; a fit is judged
+    # at the threshold the rule picks for it on the calibration set (never on the held-out)
+    thr = current_thr if use_current or rule["threshold"] is None else rule["threshold"]
     Xh, yh, vh, nf = stack(held)
     ph = logistic(Xh, w, b)
     table = reliability_table(ph, yh)
@@ -267,7 +298,7 @@ def calibrate(root: pathlib.Path, method: str, use_current: bool) -> dict:
         "method": method, "weights": [float(x) for x in w], "bias": float(b),
         "threshold": thr,
         "calibration": {"seeds": list(SEEDS["calibration"]), "valid_frames": int(len(yc)),
-                        "on_fish": int(yc.sum())},
+                        "on_fish": int(yc.sum()), "threshold_rule": rule},
         "heldout": {"seeds": list(SEEDS["heldout"]), "frames": int(n_all),
                     "valid_frames": int(len(yh)), "on_fish": int(yh.sum()),
                     "reliability": table},
@@ -285,6 +316,7 @@ def calibrate(root: pathlib.Path, method: str, use_current: bool) -> dict:
                      "precision_after": float(lab[kept].mean()) if kept.any() else None,
                      "recall_after": float(kept[lab > 0].mean()) if (lab > 0).any() else None}
     out["heldout"]["per_dive"] = per
+    out["calibration"]["reliability"] = reliability_table(logistic(Xc, w, b), yc)
     nof = [v for k, v in per.items() if "nofish" in k]
     if nof:
         out["heldout"]["nofish_valid_before"] = float(np.mean([v["valid_before"] for v in nof]))
@@ -315,6 +347,8 @@ def main(argv=None) -> int:
         print(f"# ConfidenceConfig fields ({method}):")
         print(f"{method}_weights = {tuple(round(x, 4) for x in res['weights'])}")
         print(f"{method}_bias = {res['bias']:.4f}")
+        print(f"{method}_threshold = {res['threshold']} (rule on the calibration set: "
+              f"{res['calibration']['threshold_rule']['threshold']})")
         t = res["heldout"]["reliability"]
         print(f"held-out ECE {t['ece']:.3f}, Brier {t['brier']:.3f}, n {t['n']}")
         if "nofish_valid_after" in res["heldout"]:

@@ -171,3 +171,22 @@ def test_the_paths_thresholds_sit_at_or_above_the_filters_floor():
     floor = FusionConfig().min_video_confidence
     assert ConfidenceConfig().gabor_threshold >= floor
     assert ConfidenceConfig().sift_threshold >= floor
+
+
+def test_the_threshold_rule_picks_the_smallest_threshold_reaching_the_precision():
+    from benchmarks.calibrate_confidence import rule_threshold
+
+    # 10 frames per level: at p = 0.5 half are on the fish, 0.6 → 8 of 10, 0.7 → all.
+    p = np.repeat([0.5, 0.6, 0.7], 10)
+    labels = np.concatenate([np.r_[np.ones(5), np.zeros(5)], np.r_[np.ones(8), np.zeros(2)],
+                             np.ones(10)])
+    r = rule_threshold(p, labels, grid=(0.5, 0.6, 0.7), precision=0.9)
+    # kept at 0.5: 23 of 30 on the fish (0.767); at 0.6: 18 of 20 (0.9): the rule's answer
+    assert r["threshold"] == 0.6
+    rows = {row["threshold"]: row for row in r["grid"]}
+    assert rows[0.5]["precision"] == pytest.approx(23 / 30)
+    assert rows[0.6]["kept"] == 20 and rows[0.6]["recall"] == pytest.approx(18 / 23)
+    assert rows[0.7]["precision"] == 1.0
+    # none reaches 0.95 except 0.7; none at all when nothing is on the fish
+    assert rule_threshold(p, labels, grid=(0.5, 0.6), precision=0.95)["threshold"] is None
+    assert rule_threshold(p, np.zeros(30), grid=(0.5, 0.6, 0.7))["threshold"] is None
