@@ -110,6 +110,14 @@ def test_quick_suite_from_a_fresh_install_validates(tmp_path):
     quick_skips = [s for s in doc["skipped"] if s["reason"].startswith("--quick:")]
     assert {s["benchmark"] for s in quick_skips} <= set(cases.QUICK_ONE_BACKEND)
     assert report.table(doc).count("\n") >= len(doc["measurements"])
+    # The same result reported again without running anything: the README's Markdown table.
+    md = tmp_path / "bench.md"
+    proc = subprocess.run([sys.executable, "-m", "fishtrack", "bench", "--from-json", str(out),
+                           "--markdown", str(md)], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [line for line in md.read_text().splitlines() if line.startswith("| ") and "--quick`" in line]
+    assert {r.split(" | ")[0][2:] for r in rows} == set(cases.CASES)
 
 
 def test_quick_runs_the_compile_heavy_benchmarks_on_one_backend():
@@ -142,3 +150,55 @@ def test_quick_compiles_at_level_0_unless_the_user_chose_a_level(flags, want):
     env.update(FLAGS_IN=flags, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines() == ["1", want]
+
+
+def _doc(measurements, settings=None):
+    from fishtrack.bench.machine import machine_info
+
+    return {"schema_version": 1, "machine": machine_info(),
+            "settings": settings or {"device": "cpu", "repeats": 3, "quick": False},
+            "measurements": measurements, "ratios": ratios(measurements), "skipped": []}
+
+
+def test_markdown_has_a_row_per_input_with_the_ratio_and_the_command_that_remeasures_it():
+    doc = _doc([_m("sift", "opencv", "peer", (640, 480), 16, 20.0),
+                _m("sift", "fishtrack-jax", "ours", (640, 480), 16, 10.0),
+                _m("sift", "fishtrack-torch", "ours", (640, 480), 16, 5.0),
+                _m("sonar", "opencv", "peer", (304, 208), 16, 400.0),
+                _m("sonar", "fishtrack-jax", "ours", (304, 208), 16, 800.0),
+                _m("tracker", "opencv-MIL", "peer", (640, 360), 1, 40.0),
+                _m("tracker", "fishtrack-jax", "ours", (640, 360), 1, 50.0)])
+    rows = [r for r in report.markdown(doc).splitlines() if r.startswith("| ") and "`" in r]
+    assert len(rows) == 3
+    sift, sonar, tracker = rows
+    assert "| sift | 640×480 | 16 | jax 10, torch 5 frames/s | opencv 20 |" in sift
+    assert "jax 0.50× opencv; torch 0.25× opencv" in sift
+    assert sift.endswith("`fishtrack bench sift --sizes 640x480 --batch 16` |")
+    # the sonar case's scans have a fixed size, the tracker runs at batch 1 only
+    assert sonar.endswith("`fishtrack bench sonar --batch 16` |") and "2.00× opencv" in sonar
+    assert tracker.endswith("`fishtrack bench tracker --sizes 640x360` |")
+    assert report.markdown(doc).startswith("`fishtrack bench` on ")
+    # other repeats and a GPU run say so in the command
+    doc["settings"] = {"device": "all", "repeats": 5, "quick": False}
+    assert report.reproduce_command(doc, "gabor", (320, 240), 8) == \
+        "fishtrack bench gabor --sizes 320x240 --batch 8 --device all --repeats 5"
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    ("{not json", "not JSON"),
+    ('{"schema_version": 1}', "not a fishtrack bench result"),
+])
+def test_from_json_names_the_file_and_what_is_wrong(tmp_path, content, message):
+    import argparse
+
+    from fishtrack.cli.bench import run as bench_cli
+
+    path = tmp_path / "result.json"
+    if content is not None:
+        path.write_text(content)
+    args = argparse.Namespace(quick=False, list=False, from_json=path, markdown=tmp_path / "t.md",
+                              plot=None, json=None)
+    with pytest.raises(SystemExit, match=f"--from-json: {path}: {message}"):
+        bench_cli(args)
+    assert not (tmp_path / "t.md").exists()

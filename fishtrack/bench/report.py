@@ -72,3 +72,71 @@ def plot(doc: dict[str, Any], path: str | pathlib.Path) -> pathlib.Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
+
+
+#: Benchmarks whose input size is fixed by the case (``--sizes`` does not apply) and those
+#: that run at batch 1 only (``--batch`` does not apply): the reproducing command leaves
+#: those options out.
+_FIXED_SIZE = frozenset({"matching", "sonar"})
+_NO_BATCH = frozenset({"tracker"})
+
+
+def reproduce_command(doc: dict[str, Any], benchmark: str, size, batch: int) -> str:
+    """The ``fishtrack bench`` command that measures one row of ``doc`` again."""
+    s = doc.get("settings", {})
+    if s.get("quick"):
+        return f"fishtrack bench {benchmark} --quick"
+    parts = ["fishtrack bench", benchmark]
+    if benchmark not in _FIXED_SIZE:
+        parts.append(f"--sizes {size[0]}x{size[1]}")
+    if benchmark not in _NO_BATCH:
+        parts.append(f"--batch {batch}")
+    if s.get("device", "cpu") != "cpu":
+        parts.append(f"--device {s['device']}")
+    if s.get("repeats") not in (None, 3):
+        parts.append(f"--repeats {s['repeats']}")
+    return " ".join(parts)
+
+
+def markdown(doc: dict[str, Any]) -> str:
+    """The result as a Markdown table, one row per (benchmark, size, batch): each of our
+    implementations' throughput, each peer's from the same run, the ratios, and the command
+    that measures the row again — what the README's benchmark table is made of."""
+    m_all = doc["measurements"]
+    keys = list(dict.fromkeys((m["benchmark"], tuple(m["size"]), m["batch"]) for m in m_all))
+    mach = doc["machine"]
+    acc = ", ".join(a["name"] for a in mach.get("accelerators") or []) or "none"
+    v = mach.get("versions", {})
+    vers = ", ".join(f"{k} {v[k]}" for k in sorted(v) if v[k])
+    lines = [f"`fishtrack bench` on {mach['cpu_model']} ({mach['cpu_count']} cores; accelerators: "
+             f"{acc}), {mach.get('date_utc', '?')}, load {_load(mach)}; {vers}.", ""]
+    if doc.get("settings", {}).get("quick_note"):
+        lines += [f"NOTE: {doc['settings']['quick_note']}", ""]
+    lines += ["| benchmark | size | batch | fishtrack | peer (same run) | ratio | reproduce |",
+              "|---|---|---|---|---|---|---|"]
+
+    def fmt(m):
+        dev = "" if m["device"] == "cpu" else f" ({m['device']})"
+        return f"{m['impl'].removeprefix('fishtrack-')}{dev} {m['throughput']:.4g}"
+
+    for name, size, batch in keys:
+        here = [m for m in m_all if (m["benchmark"], tuple(m["size"]), m["batch"]) == (name, size, batch)]
+        ours = [m for m in here if m["role"] == "ours"]
+        peers = [m for m in here if m["role"] == "peer"]
+        unit = here[0]["unit"]
+        rs = [r for r in doc["ratios"] if (r["benchmark"], tuple(r["size"]), r["batch"]) == (name, size, batch)]
+        ratio = "; ".join(f"{r['ours'].removeprefix('fishtrack-')}"
+                          f"{'' if r['device'] == 'cpu' else ' (' + r['device'] + ')'} "
+                          f"{r['ratio']:.2f}× {r['peer']}" for r in rs) or "—"
+        lines.append(f"| {name} | {size[0]}×{size[1]} | {batch} | "
+                     f"{', '.join(fmt(m) for m in ours) or '—'} {unit} | "
+                     f"{', '.join(fmt(m) for m in peers) or '—'} | {ratio} | "
+                     f"`{reproduce_command(doc, name, size, batch)}` |")
+    for s in doc.get("skipped", []):
+        lines.append(f"| {s['benchmark']} | | | {s['impl']} skipped: {s['reason']} | | | |")
+    return "\n".join(lines) + "\n"
+
+
+def _load(machine: dict[str, Any]) -> str:
+    v = machine.get("load_average_1min")
+    return "?" if v is None else f"{v:.1f}"

@@ -44,6 +44,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "(torch where installed: no compiles); its figures are not for comparing")
     p.add_argument("--json", type=pathlib.Path, default=None, help="write the result document here")
     p.add_argument("--plot", type=pathlib.Path, default=None, help="write a PNG of throughput against batch")
+    p.add_argument("--markdown", type=pathlib.Path, default=None,
+                   help="write the result as a Markdown table, with the command that measures each "
+                        "row again (the README's benchmark table)")
+    p.add_argument("--from-json", type=pathlib.Path, default=None, metavar="FILE",
+                   help="run nothing: report (table, --markdown, --plot) a result written earlier "
+                        "by --json")
     p.set_defaults(func=run)
 
 
@@ -85,6 +91,11 @@ def run(args: argparse.Namespace) -> int:
         for name, fn in CASES.items():
             print(f"{name:10s} {fn.__doc__.strip().splitlines()[0]}")
         return 0
+    if args.from_json is not None:
+        doc = _read_result(args.from_json, validate)
+        print(report.table(doc))
+        _write_reports(args, doc, report)
+        return 0
     names = tuple(args.names) or tuple(CASES)
     base = Settings.quick_settings(names, args.device) if args.quick else Settings(names=names, device=args.device)
     settings = Settings(names=names, device=args.device, sizes=args.sizes or base.sizes,
@@ -100,6 +111,33 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.json}")
+    _write_reports(args, doc, report)
+    return 0
+
+
+def _read_result(path: pathlib.Path, validate) -> dict:
+    """A result document written by ``--json``, checked against the schema."""
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SystemExit(f"fishtrack bench: --from-json: {path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"fishtrack bench: --from-json: {path}: not JSON ({e})") from None
+    try:
+        validate(doc)
+    except ImportError:
+        print("fishtrack bench: jsonschema not installed; result not validated", file=sys.stderr)
+    except Exception as e:  # jsonschema.ValidationError: say which file and what
+        msg = str(e).splitlines()[0]
+        raise SystemExit(f"fishtrack bench: --from-json: {path}: not a fishtrack bench result "
+                         f"({msg})") from None
+    return doc
+
+
+def _write_reports(args: argparse.Namespace, doc: dict, report) -> None:
     if args.plot:
         print(f"wrote {report.plot(doc, args.plot)}")
-    return 0
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(report.markdown(doc))
+        print(f"wrote {args.markdown}")
