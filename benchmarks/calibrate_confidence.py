@@ -82,6 +82,7 @@ def sift_cache(dive_dir: pathlib.Path, cache: pathlib.Path) -> dict | None:
     from fishtrack.confidence import sift_cues
     from fishtrack.dive import open_dive
     from fishtrack.sift_tracker import track_sift
+    from fishtrack.tracker import RUN_SIFT_DETECTOR
 
     if cache.is_file():
         return dict(np.load(cache))
@@ -99,8 +100,10 @@ def sift_cache(dive_dir: pathlib.Path, cache: pathlib.Path) -> dict | None:
         r = truth[first]
         box = (float(r["bbox_x"]), float(r["bbox_y"]), float(r["bbox_w"]), float(r["bbox_h"]))
         try:
+            # the detector fishtrack.track(method="sift") runs, whose cues the map is fed
             res = track_sift(dive.frames(16, start=first), box, fps=dive.metadata.fps,
-                             init_point=(float(r["x_px"]), float(r["y_px"])))
+                             init_point=(float(r["x_px"]), float(r["y_px"])),
+                             detector=RUN_SIFT_DETECTOR)
             break
         except ValueError as e:
             if "SiftTracker.init" not in str(e):

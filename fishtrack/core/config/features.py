@@ -396,11 +396,11 @@ class ConfidenceConfig:
             calibration set (0.5: 87 %, 0.7: 92 %; it keeps 90 % of the on-fish frames).
             At 0.5 the real aquarium clip without a bass kept 8 % of its frames valid,
             three quarters of them off every fish; at 0.7, 0.5 %.
-        sift_threshold: the same for the SIFT path, by the same rule: 0.8 (precision on the
-            calibration set 0.886 at 0.5, 0.902 at 0.8, keeping 96 % of the on-fish frames;
+        sift_threshold: the same for the SIFT path, by the same rule: 0.7 (precision on the
+            calibration set 0.895 at 0.5, 0.901 at 0.7, keeping 98 % of the on-fish frames;
             the tracker holds the fish on most calibration frames, so its cues separate
-            little: held out, 95.7 % of frames stay valid, 89.0 % of them on the fish, where
-            the hand-set map kept 99.5 % at 89.3 %).
+            little: held out, 98.0 % of frames stay valid, 89.8 % of them on the fish, where
+            the hand-set map kept all at 89.2 %).
         label_radius_fraction: the calibration's "on the fish": within this fraction of
             the fish's image length of its body centre (0.25 L: inside the body).
     """
@@ -411,14 +411,15 @@ class ConfidenceConfig:
                                         2.1428, 4.1164, -38.5473, -2.0927)
     gabor_bias: float = -5.6712
     # fitted by `python -m benchmarks.calibrate_confidence ROOT --only-sift` (round 18: every
-    # scenario with the fish, seeds 100-103, 1403 valid frames; benchmarks/results/
-    # confidence_sift.json; held-out seeds 200-202: ECE 0.015 over 1075 valid frames, where
-    # the first, hand-set mapping (6, 0, 0, 0, -4; -2.1) had 0.083). The lost cue's weight is
-    # 0: a lost frame is never valid, so no calibration frame carries it.
-    sift_weights: tuple[float, ...] = (5.3937, 1.3847, -4.2712, 1.9751, 0.0)
-    sift_bias: float = -3.4446
+    # scenario with the fish, seeds 100-103, 1418 valid frames, the SIFT stage's own OpenCV
+    # window detector; benchmarks/results/confidence_sift.json; held-out seeds 200-202: ECE
+    # 0.030 over 1080 valid frames, where the first, hand-set mapping (6, 0, 0, 0, -4; -2.1)
+    # had 0.081). The lost cue's weight is 0: a lost frame is never valid, so no calibration
+    # frame carries it.
+    sift_weights: tuple[float, ...] = (6.6319, 1.2768, -2.794, 1.4022, 0.0)
+    sift_bias: float = -4.5952
     gabor_threshold: float = 0.7
-    sift_threshold: float = 0.8
+    sift_threshold: float = 0.7
     label_radius_fraction: float = 0.25
 
     def __post_init__(self) -> None:
