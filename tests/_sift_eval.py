@@ -8,7 +8,8 @@ Backend-neutral numpy helpers, shared by the JAX and torch SIFT tests:
   the region visible in both images) that have a one-to-one partner in the other image
   within ``tol`` px after reprojection;
 * :func:`matching_score`: nearest-neighbour descriptor matches (Lowe ratio ≤ 0.8) that are
-  correct (reprojection error ≤ ``tol`` px), over the same denominator.
+  correct (reprojection error ≤ ``tol`` px), over the same denominator;
+* :func:`centre_square_photo`: a scikit-image photograph as the SIFT tests' uint8 input.
 """
 
 from __future__ import annotations
@@ -98,3 +99,18 @@ def matching_score(xy1, d1, xy2, d2, h, shape1, shape2, tol: float = 3.0,
     keep = best <= ratio * second
     err = np.linalg.norm(project(h, a) - b[nn[:, 0]], axis=-1)
     return float(np.sum(keep & (err <= tol))) / min(len(a), len(b))
+
+
+def centre_square_photo(name: str, size: int) -> np.ndarray:
+    """scikit-image's photograph ``name`` in gray, its centre square resized to size×size
+    (uint8; area interpolation)."""
+    import cv2
+    import skimage.data
+
+    img = getattr(skimage.data, name)()
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
+    h, w = img.shape
+    s = min(h, w)
+    img = img[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
+    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)

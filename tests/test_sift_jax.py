@@ -15,7 +15,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import skimage.data
 
 from fishtrack.core.config import SiftConfig
 from fishtrack.keypoints import (from_cv2_descriptors, from_cv2_keypoints, stack_keypoints,
@@ -24,7 +23,7 @@ from fishtrack_jax.sift import (Keypoints, compute_descriptors, detect_and_compu
                                 gaussian_blur, normalize_descriptors, upsample2x)
 from fishtrack_jax.sift._detect import _detect_and_compute
 
-from _sift_eval import matching_score, random_pair, repeatability
+from _sift_eval import centre_square_photo, matching_score, random_pair, repeatability
 
 SIZE = 160
 K = 512
@@ -32,13 +31,7 @@ CFG = SiftConfig.opencv_matched()
 
 
 def _gray(name: str) -> np.ndarray:
-    img = getattr(skimage.data, name)()
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
-    h, w = img.shape
-    s = min(h, w)
-    img = img[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
-    return cv2.resize(img, (SIZE, SIZE), interpolation=cv2.INTER_AREA)
+    return centre_square_photo(name, SIZE)
 
 
 @pytest.fixture(scope="module")

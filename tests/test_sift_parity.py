@@ -18,12 +18,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import skimage.data
 
 import jax.numpy as jnp
 
 import fishtrack_jax.sift as js
 from _optional import torch_module
+from _sift_eval import centre_square_photo
 from fishtrack.core.config.sift import SiftConfig
 
 pytestmark = pytest.mark.torch
@@ -36,14 +36,8 @@ CFG = SiftConfig.opencv_matched()
 
 
 def _photo(name: str) -> np.ndarray:
-    """Centre square, resized (as test_sift_jax.py)."""
-    img = getattr(skimage.data, name)()
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_RGB2GRAY)
-    h, w = img.shape
-    s = min(h, w)
-    img = img[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
-    return cv2.resize(img, (SIZE, SIZE), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
+    """Centre square, resized (as test_sift_jax.py), in [0, 1]."""
+    return centre_square_photo(name, SIZE).astype(np.float32) / 255
 
 
 @pytest.fixture(scope="module")
