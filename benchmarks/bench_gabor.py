@@ -10,9 +10,10 @@ one warm-up call, which also compiles; JAX results ``block_until_ready``).
 
 Two operations, each against its OpenCV peer in the same process on the same frames/kernels:
 
-* ``filter2d``: all K responses of every frame, (B, K, H, W). Peer: ``cv2.filter2D``
-  (correlation, BORDER_REFLECT_101, float32 out; OpenCV switches to its DFT path for kernels of
-  this size) looping over frames and kernels.
+* ``filter2d``: all K responses of every frame, (B, K, H, W) float32 on the host. Peer:
+  ``cv2.filter2D`` (correlation, BORDER_REFLECT_101, float32 out; OpenCV switches to its DFT
+  path for kernels of this size) looping over frames and kernels, each response written into
+  its slice of a new (B, K, H, W) array (``dst=``; until round 18 a list of B·K arrays).
 * ``bank_max``: the bank's response as the feature path uses it, the maximum over the filters
   of the inverted frame (``gabor_filter``). Peer: the same ``cv2.filter2D`` calls combined with
   ``np.maximum``.
@@ -21,9 +22,17 @@ fishtrack: ``fishtrack_jax.gabor`` on one CPU device (``jax``, one ``jax.jit`` c
 the frames split over ``--cpu-devices`` CPU devices (``jax_split``: frames from
 ``fishtrack_jax.sharding.shard_frames`` passed to ``filter2d``/``gabor_filter`` unjitted, which
 run one compiled ``shard_map`` program; XLA's FFT runs on one thread a device, OpenCV and torch
-use every core); ``fishtrack_torch.gabor``. Each row records the wall time and the process's
-CPU time (median over the repeats): on a loaded machine the CPU-time ratio is the figure that
-still means something.
+use every core); ``jax_lanes`` (``filter2d`` only, round 18): a stream of ``STREAM`` batches
+through ``fishtrack_jax.gabor.filter2d_stream``, each batch whole on one CPU device, the devices
+alternating, two batches in flight — its figures are per batch of the stream (both cores busy),
+against the same per-batch peer; ``fishtrack_torch.gabor``. Every JAX row's timed call ends
+with the result as a host numpy array (``np.asarray``: free for a one-device CPU array, a copy
+for a split one). Each row records the wall time and the process's CPU time (median over the
+repeats): on a loaded machine the CPU-time ratio is the figure that still means something.
+``--hugetlb`` re-runs the benchmark in a child process with glibc's
+``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (transparent huge pages for malloc's large blocks,
+OpenCV's and XLA's alike: XLA:CPU's 79 MB output and 43 MB of temporaries a batch otherwise
+cost ≈ 30,000 page faults a call) and writes ``gabor_hugetlb.json``.
 OpenCV and torch get the same number of threads (``cv2.getNumThreads()``,
 ``torch.get_num_threads()``, recorded). Outputs are checked against ``cv2.filter2D`` in float64
 before timing (target: max abs error ≤ 1e-5).
@@ -39,6 +48,8 @@ import jax
 W, H = 640, 480
 BATCHES = (1, 8)
 REPEATS = 5
+STREAM = 4  # batches a jax_lanes call
+HUGETLB = "glibc.malloc.hugetlb=1"
 
 
 def frames(b: int):
@@ -70,7 +81,8 @@ def cpu_seconds(fn, repeats: int, block=None) -> float:
     return statistics.median(samples)
 
 
-def main() -> None:
+def main(hugetlb: bool = False) -> None:
+    import json
     import cv2
     import numpy as np
     import torch
@@ -104,8 +116,14 @@ def main() -> None:
                                     for j in range(k)], axis=0) for i in range(b)])
 
         def cv2_filter2d():
-            return [[cv2.filter2D(x[i], cv2.CV_32F, kernels[j]) for j in range(k)]
-                    for i in range(b)]
+            out = np.empty((b, k, H, W), np.float32)
+            for i in range(b):
+                for j in range(k):
+                    cv2.filter2D(x[i], cv2.CV_32F, kernels[j], dst=out[i, j])
+            return out
+
+        def jax_lanes():  # STREAM batches, two in flight, each whole on one device
+            return list(gj.filter2d_stream((x for _ in range(STREAM)), kernels))
 
         def cv2_bank_max():
             out = []
@@ -133,6 +151,7 @@ def main() -> None:
                 # unjitted: an outer jit hides the split from filter2d (XLA's partitioner
                 # then has each device filter the whole batch)
                 "jax_split": (lambda: gj.filter2d(xs, kj)) if xs is not None else None,
+                "jax_lanes": jax_lanes if n_dev > 1 else None,
                 "torch": torch_filter2d,
             },
             "bank_max": {
@@ -145,16 +164,23 @@ def main() -> None:
         }
         for op, fns in ops.items():
             errs, secs, cpu = {}, {}, {}
-            for name in ("cv2", "jax", "jax_split", "torch"):
-                fn = fns[name]
+            for name in ("cv2", "jax", "jax_split", "jax_lanes", "torch"):
+                fn = fns.get(name)
                 if fn is None:
                     continue
                 out = fn()
-                arr = (np.asarray(out) if not hasattr(out, "numpy") else out.numpy())
-                errs[name] = float(np.abs(arr.reshape(fns["ref"].shape) - fns["ref"]).max())
-                block = jax.block_until_ready if name.startswith("jax") else None
+                outs = out if name == "jax_lanes" else [out]
+                errs[name] = max(float(np.abs(
+                    (np.asarray(o) if not hasattr(o, "numpy") else o.numpy()).reshape(
+                        fns["ref"].shape) - fns["ref"]).max()) for o in outs)
+                block = _to_host if name.startswith("jax") else None
                 secs[name] = time_call(fn, repeats=REPEATS, block=block)
                 cpu[name] = cpu_seconds(fn, REPEATS, block)
+                if name == "jax_lanes":  # per batch of the stream
+                    secs[name] = {**{kk: v / STREAM for kk, v in secs[name].items()
+                                     if kk != "repeats"},
+                                  "repeats": REPEATS, "stream_batches": STREAM}
+                    cpu[name] /= STREAM
             n = b * k
             fps = {name: n / t["median_s"] for name, t in secs.items()}
             row = {
@@ -173,7 +199,14 @@ def main() -> None:
                   {kk: f"{v:.1e}" for kk, v in errs.items()}, flush=True)
             results.append(row)
     load = os.getloadavg()
-    write_result("gabor", {
+    name = "gabor_hugetlb" if hugetlb else "gabor"
+    from benchmarks._common import RESULTS
+    old = RESULTS / f"{name}.json"  # keep the rounds' own entries (round18_gaborall, ...)
+    kept = ({kk: v for kk, v in json.loads(old.read_text()).items() if kk.startswith("round")}
+            if old.exists() else {})
+    write_result(name, {
+        "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "what": "Gabor bank (8 orientations, 31x31) over 640x480 float32 frames",
         "cv2_threads": cv2.getNumThreads(),
         "torch_threads": torch.get_num_threads(),
@@ -182,13 +215,31 @@ def main() -> None:
         "load_average_at_end": list(load),
         "target": "ratio_vs_cv2 >= 2.0 at batch 8, max abs error <= 1e-5 (issue 16)",
         "results": results,
+        **kept,
     })
+
+
+def _to_host(out) -> list:
+    """The JAX rows' result as host numpy arrays (what the OpenCV peer returns)."""
+    import numpy as np
+
+    return [np.asarray(o) for o in (out if isinstance(out, list) else [out])]
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
                         help="CPU devices for the jax_split rows (default: the cores)")
+    parser.add_argument("--hugetlb", action="store_true",
+                        help=f"run in a child with GLIBC_TUNABLES={HUGETLB} (gabor_hugetlb.json)")
     args = parser.parse_args()
+    tunables = os.environ.get("GLIBC_TUNABLES", "")
+    if args.hugetlb and HUGETLB not in tunables:  # glibc reads its tunables at start only
+        import subprocess
+        import sys
+
+        env = dict(os.environ, GLIBC_TUNABLES=":".join(t for t in (tunables, HUGETLB) if t))
+        raise SystemExit(subprocess.call([sys.executable, "-m", "benchmarks.bench_gabor",
+                                          *sys.argv[1:]], env=env))
     jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))  # before JAX runs
-    main()
+    main(hugetlb=HUGETLB in tunables)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
 
 import cv2
 import jax
@@ -43,6 +45,7 @@ __all__ = [
     "gabor_bank",
     "fft_sizes",
     "filter2d",
+    "filter2d_stream",
     "gabor_filter",
     "normalize_response",
     "hard_threshold",
@@ -348,6 +351,69 @@ def filter2d(
     """
     _check_filter_args(images, kernels, border, method)
     return _split_over_devices(_filter2d, (border, method), images, jnp.asarray(kernels))
+
+
+def filter2d_stream(
+    batches: Iterable,
+    kernels,
+    border: str = "reflect",
+    method: str = "fft",
+    devices: Sequence[jax.Device] | None = None,
+) -> Iterator[np.ndarray]:
+    """``filter2d`` of each batch of a stream, batches in flight on several devices at once:
+    yields each batch's (B, K, H, W) responses as a host numpy array, in the stream's order.
+
+    Batch i goes whole to ``devices[i % L]`` (L = ``len(devices)``, default every local device:
+    on a CPU, one per ``jax_num_cpu_devices``) as a one-device program, and is read back only
+    once batch i + L is queued behind it, so every device has work queued while the host takes
+    a result. This is the way to fill two CPU cores with this op: a batch split over both CPU
+    devices (``filter2d`` of ``shard_frames(x)``) is one ``shard_map`` program, which XLA's CPU
+    client launches on every device together and waits on (the dispatch blocks until the last
+    device is done, so no second batch is queued, and the device that finishes its half first
+    idles), and its result is a split array that becomes one host array only by a copy. The
+    lanes of ``fishtrack run``'s Gabor stage do the same (``fishtrack.tracker``). Measured
+    against the split in docs/batch.md ("Round 18").
+
+    Args:
+        batches: an iterable of (B, H, W) float arrays (numpy or JAX); shapes may vary
+            (each shape compiles once).
+        kernels: (K, kh, kw) float, odd sides; put on each device once.
+        border, method: as in ``filter2d``.
+        devices: the devices (lanes) to alternate over; a device may be repeated.
+
+    Yields:
+        (B, K, H, W) numpy arrays, one per batch, in order; each the same values as
+        ``filter2d`` of that batch on one device (the same compiled program).
+
+    Raises:
+        ValueError: a bad batch (its index named) or bad kernels, when that batch is reached.
+    """
+    devices = list(devices) if devices is not None else list(jax.local_devices())
+    if not devices:
+        raise ValueError("filter2d_stream: no devices given")
+    kernels_host = np.asarray(kernels)
+    on_device = {}
+    pending: deque = deque()
+    for i, batch in enumerate(batches):
+        try:
+            _check_filter_args(batch, kernels_host, border, method)
+        except ValueError as exc:
+            raise ValueError(f"filter2d_stream: batch {i}: {exc}") from None
+        dev = devices[i % len(devices)]
+        if dev not in on_device:
+            on_device[dev] = jax.device_put(kernels_host, dev)
+        pending.append(_stream_program(border, method)(jax.device_put(batch, dev),
+                                                       on_device[dev]))
+        while len(pending) > len(devices):
+            yield np.asarray(pending.popleft())
+    while pending:
+        yield np.asarray(pending.popleft())
+
+
+@functools.lru_cache(maxsize=16)
+def _stream_program(border: str, method: str):
+    """``filter2d``'s one-device program (runs where its inputs are committed)."""
+    return jax.jit(lambda x, k: _filter2d(x, k, border, method))
 
 
 def _filter2d(images, kernels, border: str, method: str) -> jax.Array:

@@ -419,6 +419,15 @@ _TWO_DEVICES = textwrap.dedent("""
     resp = be.gabor_response(x, cfg)
     ref = np.asarray(gj.normalize_response(gj.gabor_filter(jnp.asarray(x), cfg))[0])
     np.testing.assert_allclose(np.asarray(resp[0]), ref, atol=5e-6)
+    # filter2d_stream over both devices (a batch whole on each, alternating): the one-device
+    # result of each batch, as host arrays, in order.
+    batches = [x, x[::-1].copy(), x[:, ::-1].copy()]
+    outs = list(gj.filter2d_stream(batches, kernels))
+    assert len(outs) == 3
+    for xb, out in zip(batches, outs):
+        assert isinstance(out, np.ndarray)
+        np.testing.assert_allclose(out, np.asarray(gj.filter2d(jnp.asarray(xb), kernels)),
+                                   atol=5e-6)
     print("OK")
 """)
 
@@ -440,3 +449,39 @@ def test_bad_bank_input_messages():
         gj.gabor_filter(jnp.zeros((40, 40)), GaborConfig())
     with pytest.raises(ValueError, match="method must be 'fft' or 'direct'"):
         gj.filter2d(jnp.zeros((1, 40, 40)), jnp.zeros((1, 3, 3)), method="svd")
+
+
+# --- filter2d_stream (round 18): batches in flight, each whole on one device (a lane).
+
+@pytest.mark.parametrize("border", ["reflect", "constant"])
+def test_filter2d_stream_equals_cv2_and_filter2d_batch_by_batch(photographs, border):
+    # Three batches of odd and even sides (shapes the tests above compile already) over two
+    # lanes (the one CPU device of the test run, twice: the alternation and the read-back
+    # order are what is under test); each batch against cv2.filter2D in float64 (the bank's
+    # 1e-5) and against filter2d of the same batch (the same program: float32 rounding).
+    cvb = cv2.BORDER_REFLECT_101 if border == "reflect" else cv2.BORDER_CONSTANT
+    kernels = np.asarray(gj.gabor_bank(BANKS["tuned"]))
+    a, b = photographs[(48, 64)], photographs[(61, 77)]
+    batches = [np.stack([a, a[::-1]]), b[None], np.stack([1.0 - a, a[:, ::-1]])]
+    dev = jax.local_devices()[0]
+    outs = list(gj.filter2d_stream(iter(batches), kernels, border, devices=[dev, dev]))
+    assert len(outs) == 3
+    for i, (x, out) in enumerate(zip(batches, outs)):
+        assert isinstance(out, np.ndarray) and out.shape == (len(x), 4) + x.shape[1:], i
+        ref = np.asarray(gj.filter2d(jnp.asarray(x), jnp.asarray(kernels), border))
+        assert float(np.abs(out - ref).max()) <= 4e-6, i
+        for f in range(len(x)):
+            err = float(np.abs(out[f] - _cv2_float64(x[f], kernels, cvb)).max())
+            assert err <= 1e-5, (i, f, err)
+
+
+def test_filter2d_stream_names_the_bad_batch():
+    good = np.zeros((1, 48, 64), np.float32)
+    kernels = np.asarray(gj.gabor_bank(BANKS["tuned"]))
+    stream = gj.filter2d_stream([good, np.zeros((48, 64), np.float32)], kernels)
+    with pytest.raises(ValueError, match=r"filter2d_stream: batch 1: filter2d: expected \(B, H, W\)"):
+        list(stream)
+    with pytest.raises(ValueError, match="no devices given"):
+        list(gj.filter2d_stream([good], kernels, devices=[]))
+    with pytest.raises(ValueError, match="batch 0: .*border must be"):
+        list(gj.filter2d_stream([good], kernels, border="wrap"))
