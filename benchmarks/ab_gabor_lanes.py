@@ -11,6 +11,8 @@ with two CPU devices. A child times, in ``--rounds`` rounds of one call each, in
 * ``cv2``: ``cv2.filter2D`` (its threads: ``cv2.getNumThreads()``) over the B·K (frame, filter)
   pairs of each batch, written into a new (B, K, H, W) float32 array (``dst=``);
 * ``jax_1dev``: ``filter2d`` jitted, the batch on one CPU device, the result as numpy;
+* ``jax_1dev_main``: the same with main's ``fishtrack_jax/gabor.py`` (``--main``, default
+  /work/main; loaded beside this tree's as ``fishtrack_jax._gabor_main``);
 * ``jax_split``: ``filter2d(shard_frames(batch))``, one ``shard_map`` program over both CPU
   devices, the result as one numpy array (a copy: the split result is two buffers);
 * ``jax_lanes``: ``filter2d_stream``, the batches alternating between the two devices, each
@@ -19,7 +21,7 @@ with two CPU devices. A child times, in ``--rounds`` rounds of one call each, in
 each over a stream of ``--stream`` batches (640×480, batch 8, the benchmark's frames; 8
 kernels 31×31). Figures: frames × filters per wall second and per CPU second (the process's
 user + system time, every thread), system CPU and minor page faults a batch; medians over the
-rounds. The filter2d program is the one of main (2689dc2): the same compiled HLO.
+rounds.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import sys
 HUGETLB = "glibc.malloc.hugetlb=1"
 
 
-def child(rounds: int, stream: int) -> dict:
+def child(rounds: int, stream: int, main_tree: str) -> dict:
     import jax
 
     jax.config.update("jax_num_cpu_devices", 2)
@@ -49,11 +51,19 @@ def child(rounds: int, stream: int) -> dict:
     from fishtrack_jax import gabor as gj
     from fishtrack_jax.sharding import shard_frames
 
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location(
+        "fishtrack_jax._gabor_main", pathlib.Path(main_tree) / "fishtrack_jax" / "gabor.py")
+    gm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gm)
     kernels = np.array(gj.gabor_bank(GaborConfig(n_orientations=8)))
     b, k, (h, w) = 8, len(kernels), (480, 640)
     x = frames(b)
     dev = jax.devices()
     f2d = jax.jit(lambda a, kk: gj.filter2d(a, kk))
+    f2d_main = jax.jit(lambda a, kk: gm.filter2d(a, kk))
     k0 = jax.device_put(kernels, dev[0])
 
     def cv():
@@ -70,6 +80,8 @@ def child(rounds: int, stream: int) -> dict:
         "cv2": cv,
         "jax_1dev": lambda: [np.asarray(f2d(jax.device_put(x, dev[0]), k0))
                              for _ in range(stream)],
+        "jax_1dev_main": lambda: [np.asarray(f2d_main(jax.device_put(x, dev[0]), k0))
+                                  for _ in range(stream)],
         "jax_split": lambda: [np.asarray(gj.filter2d(shard_frames(x), kernels))
                               for _ in range(stream)],
         "jax_lanes": lambda: list(gj.filter2d_stream((x for _ in range(stream)), kernels)),
@@ -126,10 +138,11 @@ def main() -> None:
     ap.add_argument("--sittings", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--stream", type=int, default=4)
+    ap.add_argument("--main", default="/work/main", help="main's checkout (jax_1dev_main)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print("RESULT " + json.dumps(child(args.rounds, args.stream)), flush=True)
+        print("RESULT " + json.dumps(child(args.rounds, args.stream, args.main)), flush=True)
         return
     from benchmarks._common import RESULTS, machine_info
 
@@ -141,7 +154,8 @@ def main() -> None:
             if tun:
                 env["GLIBC_TUNABLES"] = tun
             run = subprocess.run([sys.executable, "-m", "benchmarks.ab_gabor_lanes", "--child",
-                                  "--rounds", str(args.rounds), "--stream", str(args.stream)],
+                                  "--rounds", str(args.rounds), "--stream", str(args.stream),
+                                  "--main", args.main],
                                  env=env, capture_output=True, text=True, check=True)
             res = json.loads(run.stdout.split("RESULT ", 1)[1])
             res["sitting"] = s

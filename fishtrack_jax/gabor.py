@@ -203,14 +203,16 @@ def _kernel_spectra(kernels, ny: int, nx: int) -> jax.Array:
     return jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))
 
 
-def _correlate_frames(images, kernels, border: str, combine, pair: bool | None = None) -> jax.Array:
+def _correlate_frames(images, kernels, border: str, combine, pair: bool | None = None,
+                      spectra: jax.Array | None = None) -> jax.Array:
     """``combine(full, offset)`` for each frame, where ``full`` (n, K, ny, nx) is the circular
     correlation at the FFT size of n frames with the bank and ``offset`` (n, K) the constant
     to add to it (``full[..., :h, :w] + offset`` is ``filter2d``); frames go through
     ``lax.map`` in chunks of ``_frames_per_fft_chunk(K)``.
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
-    once per call), a real inverse FFT per (frame, filter) (or, with ``pair``, a complex one per
+    once per call, or given: ``spectra``, ``_kernel_spectra`` of ``kernels`` at this FFT size,
+    used when no filters are paired), a real inverse FFT per (frame, filter) (or, with ``pair``, a complex one per
     (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
 
@@ -244,7 +246,10 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     images = images.astype(dt)
     kernels = kernels.astype(dt)
     pairs = k // 2 if (_PAIR_FILTERS if pair is None else pair) else 0
-    fk = _kernel_spectra(kernels[2 * pairs:], ny, nx)  # the filters of real inverses
+    if spectra is not None and not pairs:
+        fk = spectra.astype(jnp.result_type(dt, jnp.complex64))
+    else:
+        fk = _kernel_spectra(kernels[2 * pairs:], ny, nx)  # the filters of real inverses
     if pairs:  # (pairs, ny, nx): conj(F(K₁)) + i·conj(F(K₂)), the full (two-sided) spectra
         full_k = jnp.conj(jnp.fft.fft2(kernels[: 2 * pairs], s=(ny, nx)))
         fk2 = full_k[0::2] + 1j * full_k[1::2]
@@ -274,8 +279,16 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     per = _frames_per_fft_chunk(k)
     if b <= per:
         return chunk(images)
+    if per == 1:  # a frame a step: scan the frames as they are (round 18)
+        # ``batch_size=1`` reshaped them to (B, 1, H, W) in a layout of XLA's choosing, a copy
+        # of the batch into the loop (9.8 MB at 640×480, batch 8) which kept the scratch above
+        # glibc's 32 MB mmap ceiling: 29,700 page faults a call against 19,200 now, ``filter2d``
+        # (8 filters) 130.5 → 121.3 CPU-ms a batch, the bank's maximum 109.4 → 102.7, the same
+        # bits (docs/batch.md, "Round 18").
+        return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images)
     # lax.map's batch_size vmaps ``chunk`` over ``per`` frames a step (and the remainder).
     return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images, batch_size=per)
+
 
 
 #: ``GaborFftConfig.pair_filters``: read when a program is traced.
@@ -377,7 +390,9 @@ def filter2d_stream(
     Args:
         batches: an iterable of (B, H, W) float arrays (numpy or JAX); shapes may vary
             (each shape compiles once).
-        kernels: (K, kh, kw) float, odd sides; put on each device once.
+        kernels: (K, kh, kw) float, odd sides; put on each device once, and their FFT
+            spectra taken once a (device, frame size) instead of once a batch (16 forward
+            FFTs a batch of 8 frames and 8 filters become 8, and 22 MB less scratch).
         border, method: as in ``filter2d``.
         devices: the devices (lanes) to alternate over; a device may be repeated.
 
@@ -402,8 +417,15 @@ def filter2d_stream(
         dev = devices[i % len(devices)]
         if dev not in on_device:
             on_device[dev] = jax.device_put(kernels_host, dev)
-        pending.append(_stream_program(border, method)(jax.device_put(batch, dev),
-                                                       on_device[dev]))
+        kern = on_device[dev]
+        x = jax.device_put(batch, dev)
+        if method == "fft" and not _PAIR_FILTERS:  # the bank's spectra once a (device, size)
+            key = (dev, x.shape[1], x.shape[2], np.result_type(x.dtype, kern.dtype).str)
+            if key not in on_device:
+                on_device[key] = _stream_spectra(x.shape[1], x.shape[2])(x, kern)
+            pending.append(_stream_program(border, method)(x, kern, on_device[key]))
+        else:
+            pending.append(_stream_program(border, method)(x, kern, None))
         while len(pending) > len(devices):
             yield np.asarray(pending.popleft())
     while pending:
@@ -412,16 +434,27 @@ def filter2d_stream(
 
 @functools.lru_cache(maxsize=16)
 def _stream_program(border: str, method: str):
-    """``filter2d``'s one-device program (runs where its inputs are committed)."""
-    return jax.jit(lambda x, k: _filter2d(x, k, border, method))
+    """``filter2d``'s one-device program (runs where its inputs are committed), given the
+    bank's spectra (or None)."""
+    return jax.jit(lambda x, k, fk: _filter2d(x, k, border, method, fk))
 
 
-def _filter2d(images, kernels, border: str, method: str) -> jax.Array:
+@functools.lru_cache(maxsize=16)
+def _stream_spectra(h: int, w: int):
+    """The bank's spectra for h × w frames, as ``_correlate_frames`` takes them itself."""
+    def spectra(x, k):
+        dt = jnp.result_type(x.dtype, k.dtype, jnp.float32)
+        return _kernel_spectra(k.astype(dt), *fft_sizes(h, w, k.shape[1], k.shape[2]))
+
+    return jax.jit(spectra)
+
+
+def _filter2d(images, kernels, border: str, method: str, spectra=None) -> jax.Array:
     h, w = images.shape[1], images.shape[2]
     if method == "fft":
         return _correlate_frames(
             images, kernels, border,
-            lambda full, offset: full[:, :, :h, :w] + offset[:, :, None, None])
+            lambda full, offset: full[:, :, :h, :w] + offset[:, :, None, None], spectra=spectra)
     _, kh, kw = kernels.shape
     ry, rx = kh // 2, kw // 2
     padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)),
