@@ -4,9 +4,9 @@ interleaved in one job, with and without huge pages for malloc's large blocks.
 Run: ``python -m benchmarks.ab_gabor_lanes [--sittings 2] [--rounds 5]``. Writes the
 ``round18_gaborall`` entry of ``benchmarks/results/gabor.json`` (the file's other entries kept).
 
-Each sitting starts two child processes in turn, one with the environment as it is and one
-with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (glibc reads its tunables at start only), each
-with two CPU devices. A child times, in ``--rounds`` rounds of one call each, interleaved:
+Each sitting starts three child processes in turn, one with the environment as it is, one
+with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (glibc reads its tunables at start only) and one
+that calls ``fishtrack.batch.malloc.keep_freed_memory()`` first, each with two CPU devices. A child times, in ``--rounds`` rounds of one call each, interleaved:
 
 * ``cv2``: ``cv2.filter2D`` (its threads: ``cv2.getNumThreads()``) over the B·K (frame, filter)
   pairs of each batch, written into a new (B, K, H, W) float32 array (``dst=``);
@@ -35,7 +35,11 @@ import sys
 HUGETLB = "glibc.malloc.hugetlb=1"
 
 
-def child(rounds: int, stream: int, main_tree: str) -> dict:
+def child(rounds: int, stream: int, main_tree: str, keep: bool) -> dict:
+    if keep:
+        from fishtrack.batch.malloc import keep_freed_memory
+
+        assert keep_freed_memory()
     import jax
 
     jax.config.update("jax_num_cpu_devices", 2)
@@ -127,7 +131,8 @@ def child(rounds: int, stream: int, main_tree: str) -> dict:
                                                / rows["cv2"]["frames_x_filters_per_wall_s"])
             rows[name]["cpu_ratio_vs_cv2"] = (rows["cv2"]["cpu_ms_a_batch"]
                                               / rows[name]["cpu_ms_a_batch"])
-    return {"glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
+    return {"glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""), "keep_freed_memory": keep,
+            "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "load_average_at_start": list(load0), "load_average_at_end": list(os.getloadavg()),
             "cv2_threads": cv2.getNumThreads(), "rounds": rounds, "stream_batches": stream,
             "rows": rows}
@@ -140,27 +145,28 @@ def main() -> None:
     ap.add_argument("--stream", type=int, default=4)
     ap.add_argument("--main", default="/work/main", help="main's checkout (jax_1dev_main)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--keep", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print("RESULT " + json.dumps(child(args.rounds, args.stream, args.main)), flush=True)
+        print("RESULT " + json.dumps(child(args.rounds, args.stream, args.main, args.keep)), flush=True)
         return
     from benchmarks._common import RESULTS, machine_info
 
     sittings = []
     for s in range(args.sittings):
-        for tun in ("", HUGETLB):
+        for tun in ("", HUGETLB, "keep"):
             env = dict(os.environ, JAX_PLATFORMS="cpu")
             env.pop("GLIBC_TUNABLES", None)
-            if tun:
+            if tun == HUGETLB:
                 env["GLIBC_TUNABLES"] = tun
             run = subprocess.run([sys.executable, "-m", "benchmarks.ab_gabor_lanes", "--child",
                                   "--rounds", str(args.rounds), "--stream", str(args.stream),
-                                  "--main", args.main],
+                                  "--main", args.main] + (["--keep"] if tun == "keep" else []),
                                  env=env, capture_output=True, text=True, check=True)
             res = json.loads(run.stdout.split("RESULT ", 1)[1])
             res["sitting"] = s
             sittings.append(res)
-            print(f"sitting {s} tunables={tun or '-'} load {res['load_average_at_start'][0]:.1f}"
+            print(f"sitting {s} malloc={tun or 'default'} max RSS {res['max_rss_mib']:.0f} MiB load {res['load_average_at_start'][0]:.1f}"
                   f"-{res['load_average_at_end'][0]:.1f}", flush=True)
             for name, r in res["rows"].items():
                 print(f"  {name:10s} {r['frames_x_filters_per_wall_s']:7.1f} /wall-s "

@@ -32,7 +32,9 @@ repeats): on a loaded machine the CPU-time ratio is the figure that still means 
 ``--hugetlb`` re-runs the benchmark in a child process with glibc's
 ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (transparent huge pages for malloc's large blocks,
 OpenCV's and XLA's alike: XLA:CPU's 79 MB output and 43 MB of temporaries a batch otherwise
-cost ≈ 30,000 page faults a call) and writes ``gabor_hugetlb.json``.
+cost ≈ 30,000 page faults a call) and writes ``gabor_hugetlb.json``; ``--keep-freed-memory``
+calls ``fishtrack.batch.malloc.keep_freed_memory()`` first (glibc keeps and reuses freed
+blocks: no fresh mmaps at all) and writes ``gabor_keep.json``.
 OpenCV and torch get the same number of threads (``cv2.getNumThreads()``,
 ``torch.get_num_threads()``, recorded). Outputs are checked against ``cv2.filter2D`` in float64
 before timing (target: max abs error ≤ 1e-5).
@@ -81,7 +83,7 @@ def cpu_seconds(fn, repeats: int, block=None) -> float:
     return statistics.median(samples)
 
 
-def main(hugetlb: bool = False) -> None:
+def main(hugetlb: bool = False, keep: bool = False) -> None:
     import json
     import cv2
     import numpy as np
@@ -199,13 +201,14 @@ def main(hugetlb: bool = False) -> None:
                   {kk: f"{v:.1e}" for kk, v in errs.items()}, flush=True)
             results.append(row)
     load = os.getloadavg()
-    name = "gabor_hugetlb" if hugetlb else "gabor"
+    name = "gabor_keep" if keep else "gabor_hugetlb" if hugetlb else "gabor"
     from benchmarks._common import RESULTS
     old = RESULTS / f"{name}.json"  # keep the rounds' own entries (round18_gaborall, ...)
     kept = ({kk: v for kk, v in json.loads(old.read_text()).items() if kk.startswith("round")}
             if old.exists() else {})
     write_result(name, {
         "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
+        "keep_freed_memory": keep,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "what": "Gabor bank (8 orientations, 31x31) over 640x480 float32 frames",
         "cv2_threads": cv2.getNumThreads(),
@@ -232,7 +235,13 @@ if __name__ == "__main__":
                         help="CPU devices for the jax_split rows (default: the cores)")
     parser.add_argument("--hugetlb", action="store_true",
                         help=f"run in a child with GLIBC_TUNABLES={HUGETLB} (gabor_hugetlb.json)")
+    parser.add_argument("--keep-freed-memory", action="store_true",
+                        help="glibc keeps freed blocks (fishtrack.batch.malloc; gabor_keep.json)")
     args = parser.parse_args()
+    if args.keep_freed_memory:
+        from fishtrack.batch.malloc import keep_freed_memory
+
+        keep_freed_memory()  # before JAX starts its threads
     tunables = os.environ.get("GLIBC_TUNABLES", "")
     if args.hugetlb and HUGETLB not in tunables:  # glibc reads its tunables at start only
         import subprocess
@@ -242,4 +251,4 @@ if __name__ == "__main__":
         raise SystemExit(subprocess.call([sys.executable, "-m", "benchmarks.bench_gabor",
                                           *sys.argv[1:]], env=env))
     jax.config.update("jax_num_cpu_devices", max(1, args.cpu_devices))  # before JAX runs
-    main(hugetlb=HUGETLB in tunables)
+    main(hugetlb=HUGETLB in tunables, keep=args.keep_freed_memory)

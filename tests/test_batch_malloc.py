@@ -66,3 +66,40 @@ def test_a_threshold_glibc_would_refuse_is_an_error(bad):
 
     with pytest.raises(ValueError, match=f"malloc_mmap_threshold_bytes must be 0 .* got {bad}"):
         BatchConfig(malloc_mmap_threshold_bytes=bad)
+
+
+KEEP = textwrap.dedent("""
+    import ctypes, ctypes.util, resource, sys
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    libc.memset.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
+    if sys.argv[1] == "keep":
+        from fishtrack.batch.malloc import keep_freed_memory
+        assert keep_freed_memory() and keep_freed_memory()
+    n = 48 << 20  # above glibc's 32 MiB mmap ceiling
+    p = libc.malloc(n); libc.memset(p, 1, n); libc.free(p)
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    p = libc.malloc(n); libc.memset(p, 1, n); libc.free(p)
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+""")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_keep_freed_memory_reuses_a_large_block_without_page_faults():
+    # Reference: the kernel's count of minor page faults (getrusage) while a 48 MiB block is
+    # allocated, written and freed a second time: by default it is a fresh mmap (≈ 12,000
+    # faults of 4 KiB, fewer with transparent huge pages); kept, the freed block is reused.
+    def faults(mode):
+        r = subprocess.run([sys.executable, "-c", KEEP, mode], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 0, r.stderr
+        return int(r.stdout.strip())
+
+    default = faults("default")
+    kept = faults("keep")
+    assert kept < 100, kept
+    if default < 1000:  # transparent huge pages for every mapping (THP "always")
+        pytest.skip(f"a fresh 48 MiB mmap took only {default} faults here (huge pages)")
+    assert default > 10 * max(kept, 10), (default, kept)
