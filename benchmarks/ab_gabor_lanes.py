@@ -175,11 +175,14 @@ def main() -> None:
                       f"  err {r['max_abs_err_vs_cv2_float64']:.1e}", flush=True)
     path = RESULTS / "gabor.json"
     doc = json.loads(path.read_text()) if path.exists() else {"benchmark": "gabor"}
+    kept = {k: v for k, v in doc.get("round18_gaborall", {}).items()  # the profile's figures
+            if k not in ("what", "command", "machine", "sittings")}
     doc["round18_gaborall"] = {
         "what": __doc__.split("\n\n")[0].replace("\n", " "),
         "command": "python -m benchmarks.ab_gabor_lanes " + " ".join(sys.argv[1:]),
         "machine": machine_info(),
         "sittings": sittings,
+        **kept,
     }
     path.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"wrote {path}")

@@ -16,7 +16,8 @@ Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels
 convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
 forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
 maximum fused with the crop, a few frames an inverse-FFT call (what was measured and kept,
-and what not: ``_correlate_frames``).
+and what not: ``_correlate_frames``). ``filter2d_stream`` keeps batches in flight on several
+devices, each batch whole on one (the way to fill two CPU cores with this op).
 """
 
 from __future__ import annotations
@@ -385,7 +386,10 @@ def filter2d_stream(
     device is done, so no second batch is queued, and the device that finishes its half first
     idles), and its result is a split array that becomes one host array only by a copy. The
     lanes of ``fishtrack run``'s Gabor stage do the same (``fishtrack.tracker``). Measured
-    against the split in docs/batch.md ("Round 18").
+    against the split in docs/batch.md ("Round 18"): the same CPU time a batch as one device,
+    the split 1.7–2.2× more. A third of what is left is the kernel zero-filling each result's
+    freshly mapped 79 MB (at 640×480, 8 frames, 8 filters); a process that runs this for long
+    can have glibc keep freed memory instead (``fishtrack.batch.malloc.keep_freed_memory``).
 
     Args:
         batches: an iterable of (B, H, W) float arrays (numpy or JAX); shapes may vary
