@@ -9,8 +9,10 @@ for 31×31 kernels) is the same batched real-FFT correlation as the JAX twin.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator, Sequence
 
 import cv2
+import numpy as np
 import kornia
 import torch
 import torch.nn.functional as F
@@ -25,6 +27,7 @@ __all__ = [
     "gabor_bank",
     "fft_sizes",
     "filter2d",
+    "filter2d_stream",
     "gabor_filter",
     "normalize_response",
     "hard_threshold",
@@ -149,6 +152,49 @@ def filter2d(
             dim=1,
         )
     return _correlate_uncropped(images, kernels, border)[:, :, :h, :w].contiguous()
+
+
+def filter2d_stream(
+    batches: Iterable,
+    kernels,
+    border: str = "reflect",
+    method: str = "fft",
+    devices: Sequence[torch.device | str] | None = None,
+) -> Iterator[np.ndarray]:
+    """``filter2d`` of each (B, 1, H, W) batch of a stream, yielded in order as host numpy
+    (B, K, H, W) float32 arrays: twin of :func:`fishtrack_jax.gabor.filter2d_stream`.
+
+    Torch spreads each batch over its own threads (``torch.get_num_threads()``), so there are
+    no lanes to fill on a CPU: batch i runs on ``devices[i % len(devices)]`` (default the
+    kernels' device, or the CPU), one batch at a time.
+
+    Raises:
+        ValueError: a bad batch (its index named) or bad kernels, when that batch is reached.
+    """
+    kernels = _as_tensor(kernels)
+    devices = list(devices) if devices is not None else [kernels.device]
+    if not devices:
+        raise ValueError("filter2d_stream: no devices given")
+    on_device = {}
+    for i, batch in enumerate(batches):
+        x = _as_tensor(batch)
+        try:
+            _check_filter_args(x, kernels, border, method)
+        except ValueError as exc:
+            raise ValueError(f"filter2d_stream: batch {i}: {exc}") from None
+        dev = torch.device(devices[i % len(devices)])
+        if dev not in on_device:
+            on_device[dev] = kernels.to(dev)
+        with torch.no_grad():
+            out = filter2d(x.to(dev), on_device[dev], border, method)
+        yield out.cpu().numpy()
+
+
+def _as_tensor(a) -> torch.Tensor:
+    """A tensor of ``a``; a read-only numpy array (a JAX result's view, say) is copied first."""
+    if isinstance(a, np.ndarray) and not a.flags.writeable:
+        a = a.copy()
+    return torch.as_tensor(a)
 
 
 def gabor_filter(

@@ -485,3 +485,22 @@ def test_filter2d_stream_names_the_bad_batch():
         list(gj.filter2d_stream([good], kernels, devices=[]))
     with pytest.raises(ValueError, match="batch 0: .*border must be"):
         list(gj.filter2d_stream([good], kernels, border="wrap"))
+
+
+@pytest.mark.torch
+def test_torch_filter2d_stream_equals_cv2_and_the_jax_stream(photographs):
+    # The twin: (B, 1, H, W) batches in order, as numpy; against cv2.filter2D in float64 and
+    # the JAX stream of the same frames.
+    kernels = np.asarray(gj.gabor_bank(BANKS["tuned"]))
+    a, b = photographs[(48, 64)], photographs[(61, 77)]
+    batches = [np.stack([a, a[::-1]]), b[None]]
+    outs = list(gt.filter2d_stream((x[:, None] for x in batches), kernels))  # read-only numpy
+    jouts = list(gj.filter2d_stream(batches, kernels))
+    assert len(outs) == 2
+    for x, out, jout in zip(batches, outs, jouts):
+        assert isinstance(out, np.ndarray) and out.shape == jout.shape == (len(x), 4) + x.shape[1:]
+        for f in range(len(x)):
+            assert float(np.abs(out[f] - _cv2_float64(x[f], kernels)).max()) <= 1e-5
+        assert float(np.abs(out - jout).max()) <= 1e-5
+    with pytest.raises(ValueError, match=r"batch 0: filter2d: expected \(B, 1, H, W\)"):
+        list(gt.filter2d_stream([a[None]], kernels))
