@@ -148,7 +148,8 @@ def main() -> None:
     ap.add_argument("--keep", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print("RESULT " + json.dumps(child(args.rounds, args.stream, args.main, args.keep)), flush=True)
+        res = child(args.rounds, args.stream, args.main, args.keep)
+        print("RESULT " + json.dumps(res), flush=True)
         return
     from benchmarks._common import RESULTS, machine_info
 
@@ -166,7 +167,8 @@ def main() -> None:
             res = json.loads(run.stdout.split("RESULT ", 1)[1])
             res["sitting"] = s
             sittings.append(res)
-            print(f"sitting {s} malloc={tun or 'default'} max RSS {res['max_rss_mib']:.0f} MiB load {res['load_average_at_start'][0]:.1f}"
+            print(f"sitting {s} malloc={tun or 'default'} max RSS {res['max_rss_mib']:.0f} "
+                  f"MiB load {res['load_average_at_start'][0]:.1f}"
                   f"-{res['load_average_at_end'][0]:.1f}", flush=True)
             for name, r in res["rows"].items():
                 print(f"  {name:10s} {r['frames_x_filters_per_wall_s']:7.1f} /wall-s "

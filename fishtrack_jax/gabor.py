@@ -213,8 +213,8 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
     once per call, or given: ``spectra``, ``_kernel_spectra`` of ``kernels`` at this FFT size,
-    used when no filters are paired), a real inverse FFT per (frame, filter) (or, with ``pair``, a complex one per
-    (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
+    used when no filters are paired), a real inverse FFT per (frame, filter) (or, with
+    ``pair``, a complex one per (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
 
     Why chunks: ducc's multi-axis inverse transforms the whole batch along one axis before
@@ -289,7 +289,6 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
         return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images)
     # lax.map's batch_size vmaps ``chunk`` over ``per`` frames a step (and the remainder).
     return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images, batch_size=per)
-
 
 
 #: ``GaborFftConfig.pair_filters``: read when a program is traced.
@@ -387,7 +386,7 @@ def filter2d_stream(
     idles), and its result is a split array that becomes one host array only by a copy. The
     lanes of ``fishtrack run``'s Gabor stage do the same (``fishtrack.tracker``). Measured
     against the split in docs/batch.md ("Round 18"): the same CPU time a batch as one device,
-    the split 1.7–2.2× more. A third of what is left is the kernel zero-filling each result's
+    the split 1.7–2.4× more (glibc's default malloc). A third of what is left is the kernel zero-filling each result's
     freshly mapped 79 MB (at 640×480, 8 frames, 8 filters); a process that runs this for long
     can have glibc keep freed memory instead (``fishtrack.batch.malloc.keep_freed_memory``).
 
@@ -414,6 +413,7 @@ def filter2d_stream(
     on_device = {}
     pending: deque = deque()
     for i, batch in enumerate(batches):
+        batch = batch if hasattr(batch, "ndim") else np.asarray(batch)
         try:
             _check_filter_args(batch, kernels_host, border, method)
         except ValueError as exc:

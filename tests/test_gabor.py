@@ -479,7 +479,8 @@ def test_filter2d_stream_names_the_bad_batch():
     good = np.zeros((1, 48, 64), np.float32)
     kernels = np.asarray(gj.gabor_bank(BANKS["tuned"]))
     stream = gj.filter2d_stream([good, np.zeros((48, 64), np.float32)], kernels)
-    with pytest.raises(ValueError, match=r"filter2d_stream: batch 1: filter2d: expected \(B, H, W\)"):
+    msg = r"filter2d_stream: batch 1: filter2d: expected \(B, H, W\)"
+    with pytest.raises(ValueError, match=msg):
         list(stream)
     with pytest.raises(ValueError, match="no devices given"):
         list(gj.filter2d_stream([good], kernels, devices=[]))
