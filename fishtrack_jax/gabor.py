@@ -16,13 +16,16 @@ Filtering is correlation (as ``cv2.filter2D``; for these point-symmetric kernels
 convolution) with a reflect-101 border (OpenCV's default), by FFT over the batch and bank: one
 forward real FFT a frame shared by the bank, one real inverse a (frame, filter), the bank's
 maximum fused with the crop, a few frames an inverse-FFT call (what was measured and kept,
-and what not: ``_correlate_frames``).
+and what not: ``_correlate_frames``). ``filter2d_stream`` keeps batches in flight on several
+devices, each batch whole on one (the way to fill two CPU cores with this op).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
 
 import cv2
 import jax
@@ -43,6 +46,7 @@ __all__ = [
     "gabor_bank",
     "fft_sizes",
     "filter2d",
+    "filter2d_stream",
     "gabor_filter",
     "normalize_response",
     "hard_threshold",
@@ -200,15 +204,17 @@ def _kernel_spectra(kernels, ny: int, nx: int) -> jax.Array:
     return jnp.conj(jnp.fft.rfft2(kernels, s=(ny, nx)))
 
 
-def _correlate_frames(images, kernels, border: str, combine, pair: bool | None = None) -> jax.Array:
+def _correlate_frames(images, kernels, border: str, combine, pair: bool | None = None,
+                      spectra: jax.Array | None = None) -> jax.Array:
     """``combine(full, offset)`` for each frame, where ``full`` (n, K, ny, nx) is the circular
     correlation at the FFT size of n frames with the bank and ``offset`` (n, K) the constant
     to add to it (``full[..., :h, :w] + offset`` is ``filter2d``); frames go through
     ``lax.map`` in chunks of ``_frames_per_fft_chunk(K)``.
 
     One forward real FFT per frame, shared by every filter (the bank's K spectra are taken
-    once per call), a real inverse FFT per (frame, filter) (or, with ``pair``, a complex one per
-    (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
+    once per call, or given: ``spectra``, ``_kernel_spectra`` of ``kernels`` at this FFT size,
+    used when no filters are paired), a real inverse FFT per (frame, filter) (or, with
+    ``pair``, a complex one per (frame, pair of filters)). Correlation: IFFT(F(P)·conj(F(K)));
     indices i + u stay below h + kh − 1 ≤ ny, so the wrap never reaches the kept corner.
 
     Why chunks: ducc's multi-axis inverse transforms the whole batch along one axis before
@@ -241,7 +247,10 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     images = images.astype(dt)
     kernels = kernels.astype(dt)
     pairs = k // 2 if (_PAIR_FILTERS if pair is None else pair) else 0
-    fk = _kernel_spectra(kernels[2 * pairs:], ny, nx)  # the filters of real inverses
+    if spectra is not None and not pairs:
+        fk = spectra.astype(jnp.result_type(dt, jnp.complex64))
+    else:
+        fk = _kernel_spectra(kernels[2 * pairs:], ny, nx)  # the filters of real inverses
     if pairs:  # (pairs, ny, nx): conj(F(K₁)) + i·conj(F(K₂)), the full (two-sided) spectra
         full_k = jnp.conj(jnp.fft.fft2(kernels[: 2 * pairs], s=(ny, nx)))
         fk2 = full_k[0::2] + 1j * full_k[1::2]
@@ -271,6 +280,13 @@ def _correlate_frames(images, kernels, border: str, combine, pair: bool | None =
     per = _frames_per_fft_chunk(k)
     if b <= per:
         return chunk(images)
+    if per == 1:  # a frame a step: scan the frames as they are (round 18)
+        # ``batch_size=1`` reshaped them to (B, 1, H, W) in a layout of XLA's choosing, a copy
+        # of the batch into the loop (9.8 MB at 640×480, batch 8) which kept the scratch above
+        # glibc's 32 MB mmap ceiling: 29,700 page faults a call against 19,200 now, ``filter2d``
+        # (8 filters) 130.5 → 121.3 CPU-ms a batch, the bank's maximum 109.4 → 102.7, the same
+        # bits (docs/batch.md, "Round 18").
+        return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images)
     # lax.map's batch_size vmaps ``chunk`` over ``per`` frames a step (and the remainder).
     return jax.lax.map(lambda f: _squeeze0(chunk(f[None])), images, batch_size=per)
 
@@ -350,12 +366,99 @@ def filter2d(
     return _split_over_devices(_filter2d, (border, method), images, jnp.asarray(kernels))
 
 
-def _filter2d(images, kernels, border: str, method: str) -> jax.Array:
+def filter2d_stream(
+    batches: Iterable,
+    kernels,
+    border: str = "reflect",
+    method: str = "fft",
+    devices: Sequence[jax.Device] | None = None,
+) -> Iterator[np.ndarray]:
+    """``filter2d`` of each batch of a stream, batches in flight on several devices at once:
+    yields each batch's (B, K, H, W) responses as a host numpy array, in the stream's order.
+
+    Batch i goes whole to ``devices[i % L]`` (L = ``len(devices)``, default every local device:
+    on a CPU, one per ``jax_num_cpu_devices``) as a one-device program, and is read back only
+    once batch i + L is queued behind it, so every device has work queued while the host takes
+    a result. This is the way to fill two CPU cores with this op: a batch split over both CPU
+    devices (``filter2d`` of ``shard_frames(x)``) is one ``shard_map`` program, which XLA's CPU
+    client launches on every device together and waits on (the dispatch blocks until the last
+    device is done, so no second batch is queued, and the device that finishes its half first
+    idles), and its result is a split array that becomes one host array only by a copy. The
+    lanes of ``fishtrack run``'s Gabor stage do the same (``fishtrack.tracker``). Measured
+    against the split in docs/batch.md ("Round 18"): the same CPU time a batch as one device,
+    the split 1.7–2.4× more (glibc's default malloc). A third of what is left is the kernel zero-filling each result's
+    freshly mapped 79 MB (at 640×480, 8 frames, 8 filters); a process that runs this for long
+    can have glibc keep freed memory instead (``fishtrack.batch.malloc.keep_freed_memory``).
+
+    Args:
+        batches: an iterable of (B, H, W) float arrays (numpy or JAX); shapes may vary
+            (each shape compiles once).
+        kernels: (K, kh, kw) float, odd sides; put on each device once, and their FFT
+            spectra taken once a (device, frame size) instead of once a batch (16 forward
+            FFTs a batch of 8 frames and 8 filters become 8, and 22 MB less scratch).
+        border, method: as in ``filter2d``.
+        devices: the devices (lanes) to alternate over; a device may be repeated.
+
+    Yields:
+        (B, K, H, W) numpy arrays, one per batch, in order; each the same values as
+        ``filter2d`` of that batch on one device (the same compiled program).
+
+    Raises:
+        ValueError: a bad batch (its index named) or bad kernels, when that batch is reached.
+    """
+    devices = list(devices) if devices is not None else list(jax.local_devices())
+    if not devices:
+        raise ValueError("filter2d_stream: no devices given")
+    kernels_host = np.asarray(kernels)
+    on_device = {}
+    pending: deque = deque()
+    for i, batch in enumerate(batches):
+        batch = batch if hasattr(batch, "ndim") else np.asarray(batch)
+        try:
+            _check_filter_args(batch, kernels_host, border, method)
+        except ValueError as exc:
+            raise ValueError(f"filter2d_stream: batch {i}: {exc}") from None
+        dev = devices[i % len(devices)]
+        if dev not in on_device:
+            on_device[dev] = jax.device_put(kernels_host, dev)
+        kern = on_device[dev]
+        x = jax.device_put(batch, dev)
+        if method == "fft" and not _PAIR_FILTERS:  # the bank's spectra once a (device, size)
+            key = (dev, x.shape[1], x.shape[2], np.result_type(x.dtype, kern.dtype).str)
+            if key not in on_device:
+                on_device[key] = _stream_spectra(x.shape[1], x.shape[2])(x, kern)
+            pending.append(_stream_program(border, method)(x, kern, on_device[key]))
+        else:
+            pending.append(_stream_program(border, method)(x, kern, None))
+        while len(pending) > len(devices):
+            yield np.asarray(pending.popleft())
+    while pending:
+        yield np.asarray(pending.popleft())
+
+
+@functools.lru_cache(maxsize=16)
+def _stream_program(border: str, method: str):
+    """``filter2d``'s one-device program (runs where its inputs are committed), given the
+    bank's spectra (or None)."""
+    return jax.jit(lambda x, k, fk: _filter2d(x, k, border, method, fk))
+
+
+@functools.lru_cache(maxsize=16)
+def _stream_spectra(h: int, w: int):
+    """The bank's spectra for h × w frames, as ``_correlate_frames`` takes them itself."""
+    def spectra(x, k):
+        dt = jnp.result_type(x.dtype, k.dtype, jnp.float32)
+        return _kernel_spectra(k.astype(dt), *fft_sizes(h, w, k.shape[1], k.shape[2]))
+
+    return jax.jit(spectra)
+
+
+def _filter2d(images, kernels, border: str, method: str, spectra=None) -> jax.Array:
     h, w = images.shape[1], images.shape[2]
     if method == "fft":
         return _correlate_frames(
             images, kernels, border,
-            lambda full, offset: full[:, :, :h, :w] + offset[:, :, None, None])
+            lambda full, offset: full[:, :, :h, :w] + offset[:, :, None, None], spectra=spectra)
     _, kh, kw = kernels.shape
     ry, rx = kh // 2, kw // 2
     padded = jnp.pad(images, ((0, 0), (ry, ry), (rx, rx)),
