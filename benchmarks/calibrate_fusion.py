@@ -821,9 +821,94 @@ def coverage_scale(dives: list[CalibrationDive], fitted, targets: list[str], *,
     return _smallest_reaching(min_cov, bracket, steps, target)
 
 
+#: Round 18: a dive's 2σ coverage of a quantity is "in band" inside this range (the issue's
+#: second criterion: inside 80–100 % on ≥ 90 % of the dives).
+PER_DIVE_BAND = (0.80, 1.00)
+#: Round 18: the pooled calibration coverage a scale chosen for the per-dive band may not exceed
+#: (the top of the issue's pooled band, 90–98 %).
+POOLED_MAX = 0.98
+
+
+def share_lower_bound(inside: int, n: int, confidence: float = 0.0) -> float:
+    """The share ``inside / n`` of dives in band, or with ``confidence`` in (0, 1) its one-sided
+    Wilson score lower bound at that confidence (round 18: the share of *new* dives in band is
+    then at least the bound with that confidence, if the calibration dives are a random draw of
+    them). NaN without dives."""
+    n, inside = int(n), int(inside)
+    if n <= 0:
+        return float("nan")
+    if not 0 <= inside <= n:
+        raise ValueError(f"share_lower_bound: inside must be in [0, n], got {inside} of {n}")
+    p = inside / n
+    if not confidence:
+        return p
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"share_lower_bound: confidence must be in (0, 1) or 0, got {confidence}")
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(confidence)
+    z2 = z * z
+    return (p + z2 / (2 * n) - z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))) / (1 + z2 / n)
+
+
+def scale_criterion(p: dict, q: str, *, target: float = TARGET_COVERAGE, per_dive_share: float | None = None,
+                    per_dive_confidence: float = 0.0, band=PER_DIVE_BAND) -> dict:
+    """One quantity's coverage criterion on a ``pooled`` result: its pooled 2σ coverage, the
+    dives (with scored frames) whose own coverage lies in ``band``, their share and its lower
+    bound (``share_lower_bound``), and ``met``: pooled ≥ ``target`` and, with
+    ``per_dive_share``, the bound ≥ it (round 18)."""
+    per = np.array([e.get(f"{q}_within_2sd", np.nan) for e in p["per_dive"]], float)
+    per = per[np.isfinite(per)]
+    inside = int(np.sum((per >= band[0]) & (per <= band[1])))
+    bound = share_lower_bound(inside, per.size, per_dive_confidence)
+    cov = float(p[q]["coverage_2sd"])
+    met = cov >= target and (per_dive_share is None or (per.size > 0 and bound >= per_dive_share))
+    return {"coverage": cov, "dives": int(per.size), "inside": inside,
+            "share": inside / per.size if per.size else float("nan"), "share_bound": bound, "met": bool(met)}
+
+
+def _smallest_meeting(check, bracket, steps: int) -> tuple[float, list]:
+    # bisection in log k for the smallest k with check(k)["met"] (met rising with k); the top
+    # of the bracket is taken, unevaluated, where nothing below it meets (as _smallest_reaching)
+    lo, hi = bracket
+    first = check(lo)
+    tried = [{"k": lo, **first}]
+    if first["met"]:
+        return lo, tried
+    for _ in range(int(steps)):
+        mid = math.sqrt(lo * hi)
+        c = check(mid)
+        tried.append({"k": mid, **c})
+        print(f"  k={mid:.3f}: calibration coverage {c['coverage']:.3f}, dives in band {c['inside']}/{c['dives']}"
+              f" (bound {c['share_bound']:.3f}){' met' if c['met'] else ''}", flush=True)
+        if c["met"]:
+            hi = mid
+        else:
+            lo = mid
+    return hi, tried
+
+
+def _largest_within(check, bracket, steps: int, cap: float) -> tuple[float, list]:
+    # bisection in log k for the largest k in bracket with check(k)["coverage"] <= cap (the
+    # bottom of the bracket within it, the top above it)
+    lo, hi = bracket
+    tried = []
+    for _ in range(int(steps)):
+        mid = math.sqrt(lo * hi)
+        c = check(mid)
+        tried.append({"k": mid, **c})
+        print(f"  k={mid:.3f}: calibration coverage {c['coverage']:.3f} (cap {cap:.3f})", flush=True)
+        if c["coverage"] <= cap:
+            lo = mid
+        else:
+            hi = mid
+    return lo, tried
+
+
 def coverage_scales(dives: list[CalibrationDive], fitted, targets: list[str], *,
                     bracket=K_BRACKET, steps: int = 8, target: float = TARGET_COVERAGE,
-                    passes: int = 1) -> tuple[dict, dict]:
+                    passes: int = 1, per_dive_share: float | None = None, per_dive_confidence: float = 0.0,
+                    pooled_max: float = POOLED_MAX, band=PER_DIVE_BAND, score_fn=None):
     """Per-sensor scales: for each target quantity in ``SCALE_OF`` order (bearing, range,
     depth), the smallest factor in ``bracket`` on the noise that sets it (``SCALE_OF``) at
     which its pooled smoothed with-sonar 2σ coverage on ``dives`` is ≥ ``target``, the
@@ -831,28 +916,85 @@ def coverage_scales(dives: list[CalibrationDive], fitted, targets: list[str], *,
     ``passes`` > 1, each later pass raises (bisection between its value and the bracket's
     top) every scale whose quantity the scales set after it have brought back under
     ``target``, until none is or the passes run out.
-    Returns ({scale: k}, {scale: [(k tried, coverage)]})."""
+
+    Round 18, with ``per_dive_share``: the smallest factor at which, as well, the dives whose
+    own coverage lies in ``band`` (80–100 %) make a share whose lower bound
+    (``share_lower_bound`` at ``per_dive_confidence``; 0: the share itself) is ≥
+    ``per_dive_share`` — the issue's second criterion — unless that factor takes the pooled
+    coverage above ``pooled_max``: then the largest factor keeping it within (bisection between
+    the pooled-only factor and that one), the scale marked ``capped``. ``score_fn(dive,
+    config)`` replaces ``score`` (tests).
+
+    Returns ({scale: k}, {scale: [(k tried, coverage)]}) without ``per_dive_share`` (the rule of
+    rounds 12–17), else ({scale: k}, {scale: [criterion records]}, {quantity: the final
+    criterion with "capped"}) (``scale_criterion``'s records with their "k")."""
+    score_fn = score if score_fn is None else score_fn
+    per_dive = per_dive_share is not None
     k = {"pixel_u": 1.0, "pixel_v": 1.0, "mono": 1.0}
-    tried = {}
+    tried: dict = {}
+    capped: dict = {}
     for p in range(int(passes)):
         raised = False
         for q, name in SCALE_OF.items():
             if q not in targets:
                 continue
 
-            def cov(x, q=q, name=name):
-                return pooled([score(d, inflated(fitted, {**k, name: x})) for d in dives])[q]["coverage_2sd"]
+            def run(x, q=q, name=name):
+                return pooled([score_fn(d, inflated(fitted, {**k, name: x})) for d in dives])
+
+            if not per_dive:
+                def cov(x, q=q):
+                    return run(x)[q]["coverage_2sd"]
+
+                lo = bracket[0] if p == 0 else k[name]
+                if p > 0 and cov(lo) >= target:
+                    continue
+                print(f"coverage scale {name} ({q}), pass {p + 1}:", flush=True)
+                k[name], t = _smallest_reaching(cov, (lo, bracket[1]), steps, target)
+                tried[name] = tried.get(name, []) + t
+                raised = True
+                continue
+
+            def check(x, q=q, crit=None):
+                return scale_criterion(run(x), q, target=target, per_dive_share=crit if crit is not None
+                                       else per_dive_share, per_dive_confidence=per_dive_confidence, band=band)
 
             lo = bracket[0] if p == 0 else k[name]
-            if p > 0 and cov(lo) >= target:
-                continue
-            print(f"coverage scale {name} ({q}), pass {p + 1}:", flush=True)
-            k[name], t = _smallest_reaching(cov, (lo, bracket[1]), steps, target)
+            if p > 0:
+                if lo >= bracket[1]:
+                    continue  # at the bracket's top already: nothing left to raise
+                c = check(lo)
+                # a capped scale stays where the pooled coverage is still inside [target, cap]
+                if c["met"] or (capped.get(name) and target <= c["coverage"] <= pooled_max):
+                    continue
+            print(f"coverage scale {name} ({q}), pass {p + 1}, per-dive band:", flush=True)
+            k_need, t = _smallest_meeting(check, (lo, bracket[1]), steps)
+            capped[name] = False
+            at = next((r for r in t if r["k"] == k_need), None)
+            if at is None:
+                at = check(k_need)
+                t.append({"k": k_need, **at})
+            if at["coverage"] > pooled_max:
+                # the per-dive share would need more than the pooled band allows: the pooled
+                # target alone, then the largest k up to k_need keeping pooled <= pooled_max
+                print(f"  pooled {at['coverage']:.3f} > {pooled_max}: capped", flush=True)
+                k_pool, t2 = _smallest_meeting(lambda x: check(x, crit=-1.0), (lo, k_need), steps)
+                k_cap, t3 = _largest_within(lambda x: check(x), (k_pool, k_need), steps, pooled_max)
+                t += t2 + t3
+                k_need, capped[name] = k_cap, True
+            k[name] = k_need
             tried[name] = tried.get(name, []) + t
             raised = True
         if p > 0 and not raised:
             break
-    return k, tried
+    if not per_dive:
+        return k, tried
+    final_p = pooled([score_fn(d, inflated(fitted, k)) for d in dives])
+    final = {q: {**scale_criterion(final_p, q, target=target, per_dive_share=per_dive_share,
+                                   per_dive_confidence=per_dive_confidence, band=band),
+                 "capped": bool(capped.get(name, False))}
+             for q, name in SCALE_OF.items() if q in targets}
+    return k, tried, final
 
 
 def heading_figures(dives: list[CalibrationDive], cfg) -> dict:
@@ -906,11 +1048,15 @@ def held_out_figures(dives: list[CalibrationDive], cfg, subsets: dict | None = N
 def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               targets=("bearing_rad", "range_m", "depth_m"), noise_models=NOISE_MODELS, max_steps: int = 60,
               bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
-              scale_passes: int = 1, bracket=K_BRACKET, held_subsets: dict | None = None) -> dict:
+              scale_passes: int = 1, bracket=K_BRACKET, held_subsets: dict | None = None,
+              per_dive_share: float | None = None, per_dive_confidence: float = 0.0,
+              pooled_max: float = POOLED_MAX) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
-    (``coverage_scales``) or "common" (one k, ``coverage_scale``)."""
+    (``coverage_scales``) or "common" (one k, ``coverage_scale``). ``per_dive_share``,
+    ``per_dive_confidence``, ``pooled_max``: the per-sensor scales also for the per-dive band
+    (round 18; ``coverage_scales``)."""
     if scales not in ("per_sensor", "common"):
         raise ValueError(f"calibrate: scales must be 'per_sensor' or 'common', got {scales!r}")
     if not cal or not held:
@@ -926,20 +1072,35 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               if m != "confidence" or v[1].video_confidence_noise_exponent > 0}
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
+    if per_dive_share is not None and scales != "per_sensor":
+        raise ValueError("calibrate: per_dive_share needs scales='per_sensor'")
+    if per_dive_share is not None and not 0.0 < per_dive_share <= 1.0:
+        raise ValueError(f"calibrate: per_dive_share must be in (0, 1], got {per_dive_share}")
+    if not TARGET_COVERAGE <= pooled_max <= 1.0:
+        raise ValueError(f"calibrate: pooled_max must be in [{TARGET_COVERAGE}, 1], got {pooled_max}")
+    per_dive = None
     if scales == "common":
         k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps, bracket=tuple(bracket))
         reached = bool(max(c for _, c in tried) >= TARGET_COVERAGE)
-    else:
+    elif per_dive_share is None:
         k, tried = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes,
                                    bracket=tuple(bracket))
         reached = {n: bool(max(c for _, c in t) >= TARGET_COVERAGE) for n, t in tried.items()}
+    else:
+        k, tried, final = coverage_scales(cal, fitted, list(targets), steps=bisect_steps, passes=scale_passes,
+                                          bracket=tuple(bracket), per_dive_share=per_dive_share,
+                                          per_dive_confidence=per_dive_confidence, pooled_max=pooled_max)
+        # "reached": the pooled target, as before; the per-dive criterion beside it
+        reached = {SCALE_OF[q]: bool(c["coverage"] >= TARGET_COVERAGE) for q, c in final.items()}
+        per_dive = {"share": per_dive_share, "confidence": per_dive_confidence, "band": list(PER_DIVE_BAND),
+                    "pooled_max": pooled_max, "final": final}
     preset = inflated(fitted, k)
     return {
         "pooled_fits": {m: v[0] for m, v in fits.items()}, "noise_model": chosen, "pooled_fit": fit,
         "inflation": {"scales": scales, "k": k, "targets": list(targets), "bisection": tried,
                       "bracket": list(bracket),
                       "passes": scale_passes,
-                      "reached": reached},
+                      "reached": reached, "per_dive": per_dive},
         "preset": {n: getattr(preset, n) for n in ("pixel_sd_u_px", "pixel_sd_v_px", "mono_range_var_scale",
                                                    "video_confidence_noise_exponent", "video_outlier_model",
                                                    "video_outlier_prob", "video_outlier_sd_ratio",
@@ -992,6 +1153,17 @@ def main(argv=None) -> int:
     ap.add_argument("--k-max", type=float, default=K_BRACKET[1],
                     help="top of the coverage scales' bracket (a scale that reaches it without 95 %% "
                          "coverage is reported as not reached)")
+    ap.add_argument("--per-dive-share", type=float, default=None,
+                    help="round 18: each per-sensor scale also the smallest at which the calibration dives "
+                         "whose own 2-sigma coverage lies in 80-100 %% make at least this share (the issue: 0.9), "
+                         "or its lower bound at --per-dive-confidence does; capped where the pooled coverage "
+                         "would pass --pooled-max (default: off, the pooled target alone, rounds 12-17)")
+    ap.add_argument("--per-dive-confidence", type=float, default=0.0,
+                    help="round 18: the one-sided confidence of the Wilson lower bound that --per-dive-share "
+                         "applies to (0: the calibration share itself)")
+    ap.add_argument("--pooled-max", type=float, default=POOLED_MAX,
+                    help="round 18: the pooled calibration coverage a scale chosen for the per-dive share may "
+                         "not pass (the issue's pooled band's top)")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
@@ -1103,7 +1275,8 @@ def main(argv=None) -> int:
                      max_steps=args.max_steps, bisect_steps=args.bisect_steps,
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
                      scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max),
-                     held_subsets=held_subsets)
+                     held_subsets=held_subsets, per_dive_share=args.per_dive_share,
+                     per_dive_confidence=args.per_dive_confidence, pooled_max=args.pooled_max)
     # the shipped preset as it is (its own step-2b values, so its own monocular ranges), on both
     # sets: the comparison the refit must be judged against (round 16)
     shipped_sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], shipped) for x in ss]
@@ -1115,7 +1288,11 @@ def main(argv=None) -> int:
         "procedure": "benchmarks/calibrate_fusion.py docstring: pooled innovation-likelihood fit of "
                      "pixel_sd_u/v and mono_range_var_scale (and the confidence exponent) on the calibration "
                      "set, the noise model with the lower calibration NLL, then the smallest common scale k "
-                     "with pooled calibration 2-sigma coverage >= 95 % in each target quantity",
+                     "with pooled calibration 2-sigma coverage >= 95 % in each target quantity"
+                     + ("" if args.per_dive_share is None else
+                        f"; round 18: and the dives inside 80-100 % a share whose one-sided "
+                        f"{args.per_dive_confidence:g} Wilson lower bound is >= {args.per_dive_share:g}, "
+                        f"the pooled coverage at most {args.pooled_max:g}"),
         "method": "gabor",
         "sizes": {"full": bool(args.full), "seeds": args.seeds, "held_seeds": args.held_seeds,
                   "more_seeds": args.more_seeds,
