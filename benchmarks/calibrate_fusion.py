@@ -54,6 +54,17 @@
    targeted: a first run that targeted it too ran k to the bound (20, pixel sd 416 px) with
    depth stuck at 94 %, its misses coming from dives where the path is fooled, which no
    white-noise sd covers.
+   **Round 18, the per-dive band** (``--per-dive-share S``, off by default): the issue's
+   second criterion is each quantity inside 80–100 % on ≥ 90 % of the dives, and a scale for
+   the pooled 95 % alone left it short held out (the misses gather on a few two-fish dives).
+   With it each per-sensor scale is the smallest at which, as well, the calibration dives
+   (with scored frames) whose own 2σ coverage lies in 80–100 % make a share ≥ S — or, with
+   ``--per-dive-confidence C``, whose one-sided Wilson lower bound at confidence C is ≥ S
+   (``share_lower_bound``: the share of *new* dives in band is then ≥ S with confidence C,
+   the calibration dives taken as a random draw of them) — unless that takes the pooled
+   coverage above ``--pooled-max`` (0.98, the pooled band's top): then the largest scale
+   keeping it there, marked ``capped`` (``coverage_scales``; the json's
+   ``inflation.per_dive``). docs/uncertainty.md "Round 18".
 5. **Held-out figures** with the resulting preset, and with the shipped one: pooled 2σ
    coverage of range / bearing / depth, its spread over dives (min, 10th percentile, median;
    share of dives inside 80–100 %), RMSE, tracked frames; smoothed and online, with and
@@ -1059,6 +1070,12 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
     (round 18; ``coverage_scales``)."""
     if scales not in ("per_sensor", "common"):
         raise ValueError(f"calibrate: scales must be 'per_sensor' or 'common', got {scales!r}")
+    if per_dive_share is not None and scales != "per_sensor":
+        raise ValueError("calibrate: per_dive_share needs scales='per_sensor'")
+    if per_dive_share is not None and not 0.0 < per_dive_share <= 1.0:
+        raise ValueError(f"calibrate: per_dive_share must be in (0, 1], got {per_dive_share}")
+    if not TARGET_COVERAGE <= pooled_max <= 1.0:
+        raise ValueError(f"calibrate: pooled_max must be in [{TARGET_COVERAGE}, 1], got {pooled_max}")
     if not cal or not held:
         raise ValueError(f"calibrate: needs calibration and held-out dives, got {len(cal)} and {len(held)}")
     shared = {d.name for d in cal} & {d.name for d in held}
@@ -1072,12 +1089,6 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               if m != "confidence" or v[1].video_confidence_noise_exponent > 0}
     chosen = min(usable or fits, key=lambda m: fits[m][0]["nll"])
     fit, fitted = fits[chosen]
-    if per_dive_share is not None and scales != "per_sensor":
-        raise ValueError("calibrate: per_dive_share needs scales='per_sensor'")
-    if per_dive_share is not None and not 0.0 < per_dive_share <= 1.0:
-        raise ValueError(f"calibrate: per_dive_share must be in (0, 1], got {per_dive_share}")
-    if not TARGET_COVERAGE <= pooled_max <= 1.0:
-        raise ValueError(f"calibrate: pooled_max must be in [{TARGET_COVERAGE}, 1], got {pooled_max}")
     per_dive = None
     if scales == "common":
         k, tried = coverage_scale(cal, fitted, list(targets), steps=bisect_steps, bracket=tuple(bracket))

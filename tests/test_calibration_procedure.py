@@ -341,3 +341,105 @@ def test_theil_sen_gives_scipys_numbers_in_less_memory(n, step):
     assert cf.theil_sen(y, x) == (want[0], want[2], want[3])
     with pytest.raises(ValueError, match="theil_sen: all x are identical"):
         cf.theil_sen(y[:5], np.ones(5))
+
+
+# Round 18: the per-sensor coverage scale chosen for the per-dive band as well. A fake scorer
+# gives each dive a known coverage as a function of the scale, so the right scale is known
+# exactly: dive i covers a quantity in all its frames from the scale THRESH[i] on, in half of
+# them below it (outside 80-100 %).
+FRAMES = 100
+#: 17 dives in band from k = 1 on, then one each from 2, 3 and 5 (the bracket is 0.5-8).
+THRESH = [1.0] * 17 + [2.0, 3.0, 5.0]
+UNIT = FusionConfig(pixel_sd_u_px=1.0, pixel_sd_v_px=1.0, mono_range_var_scale=1.0)
+
+
+def _fake_score(d, config):
+    k = {"bearing_rad": config.pixel_sd_u_px, "depth_m": config.pixel_sd_v_px,
+         "range_m": math.sqrt(config.mono_range_var_scale)}
+    name, thresh = d
+    ev, hits = {"name": name, "tracked_frames": FRAMES, "frames": FRAMES}, {}
+    for q, kq in k.items():
+        h = np.ones(FRAMES, bool) if kq >= thresh else np.arange(FRAMES) % 2 == 0
+        hits[q] = (h, np.zeros(FRAMES))
+        ev[f"{q}_within_2sd"] = float(h.mean())
+        ev[f"{q}_rmse"] = 0.0
+    hits["range_rel"] = (np.zeros(FRAMES, bool), np.zeros(FRAMES))
+    return {"eval": ev, "hits": hits}
+
+
+FAKE_DIVES = [(f"d{i}", t) for i, t in enumerate(THRESH)]
+
+
+def _pooled_at(k):
+    # the exact pooled coverage and dives in band of the fake set at scale k
+    inside = sum(k >= t for t in THRESH)
+    return (inside * FRAMES + (len(THRESH) - inside) * FRAMES // 2) / (len(THRESH) * FRAMES), inside
+
+
+@pytest.mark.parametrize("share, confidence, want, capped", [
+    (None, 0.0, 2.0, False),    # the pooled 95 % alone: 18 dives in from k = 2 (pooled 95.0 %)
+    (0.90, 0.0, 2.0, False),    # 18 of 20 = 90 % in band at the same k
+    (0.95, 0.0, 3.0, False),    # 19 of 20 from k = 3 (pooled 97.5 %, under the 98 % cap)
+    (0.60, 0.95, 2.0, False),   # Wilson 95 % lower bounds: 17/20 0.68, 18/20 0.74 (pooled 95 % from k = 2 anyway)
+    (0.70, 0.95, 2.0, False),
+    (0.75, 0.95, 3.0, False),   # 18/20 0.74 < 0.75 <= 19/20 0.80
+    (1.00, 0.0, 5.0, True),     # all 20 only from k = 5, where pooled is 100 % > 98 %: capped just below 5
+])
+def test_per_dive_scale_is_the_smallest_meeting_both_criteria(share, confidence, want, capped):
+    steps = 14  # the bisection's resolution on [0.5, 8]: ×16^(1/2^14), ~0.02 %
+    if share is None:
+        k, tried = cf.coverage_scales(FAKE_DIVES, UNIT, ["bearing_rad"], bracket=(0.5, 8.0), steps=steps,
+                                      score_fn=_fake_score)
+        assert k["pixel_u"] == pytest.approx(want, rel=1e-3) and k["pixel_u"] >= want
+        return
+    k, tried, final = cf.coverage_scales(FAKE_DIVES, UNIT, ["bearing_rad"], bracket=(0.5, 8.0), steps=steps,
+                                         per_dive_share=share, per_dive_confidence=confidence, score_fn=_fake_score)
+    assert (k["pixel_v"], k["mono"]) == (1.0, 1.0)  # not targets
+    f = final["bearing_rad"]
+    assert f["capped"] == capped
+    if capped:
+        # the largest k keeping pooled <= 98 %: just under the threshold at which it jumps to 100 %
+        assert k["pixel_u"] < want and k["pixel_u"] == pytest.approx(want, rel=1e-3)
+        assert f["coverage"] <= cf.POOLED_MAX and not f["met"]
+    else:
+        assert k["pixel_u"] >= want and k["pixel_u"] == pytest.approx(want, rel=1e-3)
+        assert f["met"]
+        # every k tried below the chosen one fails a criterion, the chosen one meets both
+        assert all(not r["met"] for r in tried["pixel_u"] if r["k"] < k["pixel_u"] - 1e-12)
+    cov, inside = _pooled_at(k["pixel_u"])
+    assert (f["coverage"], f["inside"], f["dives"]) == (pytest.approx(cov), inside, len(THRESH))
+    assert f["share_bound"] == pytest.approx(cf.share_lower_bound(inside, len(THRESH), confidence))
+
+
+def test_per_dive_scale_passes_keep_every_target_met():
+    # three targets, each scale its own quantity; the second pass finds nothing to raise
+    k, tried, final = cf.coverage_scales(FAKE_DIVES, UNIT, ["bearing_rad", "range_m", "depth_m"], bracket=(0.5, 8.0),
+                                         steps=12, passes=3, per_dive_share=0.95, score_fn=_fake_score)
+    for name in ("pixel_u", "pixel_v", "mono"):
+        assert k[name] == pytest.approx(3.0, rel=1e-3) and k[name] >= 3.0, name
+    assert all(f["met"] and not f["capped"] and f["inside"] == 19 for f in final.values())
+
+
+@pytest.mark.parametrize("inside, n", [(90, 100), (18, 20), (195, 208), (0, 7), (7, 7)])
+def test_share_lower_bound_is_the_one_sided_wilson_bound(inside, n):
+    # scipy's two-sided Wilson interval at 90 % has the one-sided 95 % bound as its low end
+    from scipy.stats import binomtest
+
+    want = binomtest(inside, n).proportion_ci(confidence_level=0.90, method="wilson").low
+    assert cf.share_lower_bound(inside, n, 0.95) == pytest.approx(want, abs=1e-12)
+    assert cf.share_lower_bound(inside, n) == inside / n
+    assert math.isnan(cf.share_lower_bound(0, 0, 0.95))
+
+
+def test_bad_per_dive_options_are_refused():
+    d = _dive(1)
+    with pytest.raises(ValueError, match=r"per_dive_share must be in \(0, 1\], got 1.5"):
+        cf.calibrate([d], [_dive(2)], BASE, per_dive_share=1.5)
+    with pytest.raises(ValueError, match="per_dive_share needs scales='per_sensor'"):
+        cf.calibrate([d], [_dive(2)], BASE, per_dive_share=0.9, scales="common")
+    with pytest.raises(ValueError, match=r"pooled_max must be in \[0.95, 1\], got 0.9"):
+        cf.calibrate([d], [_dive(2)], BASE, pooled_max=0.9)
+    with pytest.raises(ValueError, match=r"confidence must be in \(0, 1\) or 0, got 1.0"):
+        cf.share_lower_bound(9, 10, 1.0)
+    with pytest.raises(ValueError, match=r"inside must be in \[0, n\], got 11 of 10"):
+        cf.share_lower_bound(11, 10)
