@@ -392,3 +392,69 @@ def test_round17_reach_calibration_against_round16s_values_with_the_check(doc):
         assert new["bearing_rad"]["rmse"] < off["bearing_rad"]["rmse"]
         assert new["depth_m"]["rmse"] < off["depth_m"]["rmse"]
         assert new["range_m"]["rmse"] <= 1.01 * off["range_m"]["rmse"]
+
+
+ROUND18 = RESULTS.parent / "calibrate_fusion_round18_perdive.json"
+
+
+@pytest.fixture(scope="module")
+def round18():
+    if not ROUND18.exists():
+        pytest.skip(f"{ROUND18} not written (docs/uncertainty.md 'Round 18' has its command)")
+    return json.loads(ROUND18.read_text())
+
+
+def _wilson_low(inside, n, confidence):
+    # the one-sided Wilson score bound, from scipy's two-sided interval (independent of the
+    # procedure's own share_lower_bound)
+    from scipy.stats import binomtest
+
+    return binomtest(inside, n).proportion_ci(confidence_level=2 * confidence - 1, method="wilson").low
+
+
+def test_round18_steps_before_the_scale_are_round_17s_but_the_mixture_optimum_moved(round18, doc):
+    # round 18 changed step 4 only: the same 246 + 78 dives, the same step 2b and white fit as the
+    # committed round-17 run (calibrate_fusion.json), the same base structure (the reachability
+    # check on). The mixture fit starts from the base preset's ε and ratio, and the base is now
+    # round 17's output (ε 0.086, ratio 9.5; round 17 started from calset20's 0.038, 10.5): it
+    # ends at another point of a flat likelihood, NLL per row 3.2236 against 3.2247, with ε 0.33
+    # and ratio 6.5 (stopped at the 150-step cap)
+    assert round18["base_overrides"] == doc["base_overrides"] == {"sonar_veto_reach_speed_mps": 0.1}
+    assert [d["name"] for d in round18["calibration_set"]] == [d["name"] for d in doc["calibration_set"]]
+    assert [d["name"] for d in round18["held_out_set"]] == [d["name"] for d in doc["held_out_set"]]
+    for name in ("tail_length_offset_px", "tail_length_per_span_px"):
+        assert round18["tail_span_model"][name] == pytest.approx(doc["tail_span_model"][name], rel=1e-9), name
+    white, white17 = round18["pooled_fits"]["white"], doc["pooled_fits"]["white"]
+    for name, v in white17["values"].items():
+        assert white["values"][name] == pytest.approx(v, rel=1e-4), name
+    assert round18["noise_model"] == doc["noise_model"] == "mixture"
+    new, old = round18["pooled_fit"], doc["pooled_fit"]
+    assert new["nll"] <= old["nll"] * 1.001 and new["nll"] >= old["nll"] * 0.999
+    assert new["values"]["video_outlier_prob"] > 2 * old["values"]["video_outlier_prob"]
+
+
+def test_round18_preset_is_the_fit_times_its_scales(round18):
+    k, fit, p = round18["inflation"]["k"], round18["pooled_fit"]["values"], round18["preset"]
+    assert p["pixel_sd_u_px"] == pytest.approx(math.sqrt(fit["pixel_var_u"]) * k["pixel_u"], rel=1e-4)
+    assert p["pixel_sd_v_px"] == pytest.approx(math.sqrt(fit["pixel_var_v"]) * k["pixel_v"], rel=1e-4)
+    assert p["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k["mono"] ** 2, rel=1e-4)
+
+
+def test_round18_scales_meet_both_criteria_on_the_calibration_set(round18, doc):
+    # the procedure's output on the calibration dives: each quantity's pooled coverage inside
+    # 95-98 % and the dives inside 80-100 % a share whose one-sided 95 % Wilson bound is >= 90 %,
+    # recounted here from the per-dive rows
+    per_dive = round18["inflation"]["per_dive"]
+    assert (per_dive["share"], per_dive["confidence"], per_dive["pooled_max"]) == (0.9, 0.95, 0.98)
+    cal = round18["calibration"]
+    for q in ("range_m", "bearing_rad", "depth_m"):
+        f = per_dive["final"][q]
+        per = [e[f"{q}_within_2sd"] for e in cal["per_dive"] if math.isfinite(e[f"{q}_within_2sd"])]
+        inside = sum(0.8 <= c <= 1.0 for c in per)
+        assert (f["inside"], f["dives"]) == (inside, len(per)), q
+        assert 0.95 <= cal[q]["coverage_2sd"] <= 0.98, q
+        assert f["met"] and not f["capped"], q
+        assert _wilson_low(inside, len(per), 0.95) >= 0.90, q
+        # the round-17 scale (pooled 95 % alone) stopped short of it
+        old = [e[f"{q}_within_2sd"] for e in doc["calibration"]["per_dive"] if math.isfinite(e[f"{q}_within_2sd"])]
+        assert _wilson_low(sum(0.8 <= c <= 1.0 for c in old), len(old), 0.95) < 0.90, q
