@@ -784,6 +784,40 @@ def pooled_fit(dives: list[CalibrationDive], base, *, noise_model: str = "white"
             "steps": int(sol.stats["num_steps"])}, cfg
 
 
+def fitted_config(base, noise_model: str, values: dict):
+    """The fitted ``FusionConfig`` of a ``pooled_fit`` report's ``values`` for ``noise_model``,
+    built as ``pooled_fit`` builds it (the base's other parameters through the same
+    ``FusionParams`` round trip). Round 18's ``--pooled-fits-from`` takes a finished fit this
+    way instead of repeating its BFGS (the fit is deterministic for a given base and set)."""
+    from fishtrack_jax import estimation as est
+    from fishtrack_jax.estimation.fitting import config_with_params
+
+    if noise_model not in NOISE_MODELS:
+        raise ValueError(f"fitted_config: noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
+    mixture, markov = noise_model in ("mixture", "markov"), noise_model == "markov"
+    clutter = markov or bool(base.video_outlier_clutter)
+    need = ["pixel_var_u", "pixel_var_v", "mono_var_scale"] + (["video_outlier_prob", "video_outlier_sd_ratio"]
+                                                                if mixture else [])
+    missing = [n for n in need + (["video_outlier_persistence"] if markov else []) if n not in values]
+    if missing:
+        raise ValueError(f"fitted_config: the {noise_model} fit's values lack {missing}")
+    p = list(est.params_from_config(base))
+    if not markov:
+        p[est.PARAM_NAMES.index("video_outlier_persistence")] = 0.0
+    for n in ("pixel_var_u", "pixel_var_v", "mono_var_scale", "mono_bias_var", "mono_bias_tau"):
+        if n in values:
+            p[est.PARAM_NAMES.index(n)] = float(values[n])
+    if mixture:
+        p[est.PARAM_NAMES.index("video_outlier_prob")] = float(values["video_outlier_prob"])
+        p[est.PARAM_NAMES.index("video_outlier_var_ratio")] = float(values["video_outlier_sd_ratio"]) ** 2
+    if markov:
+        p[est.PARAM_NAMES.index("video_outlier_persistence")] = float(values["video_outlier_persistence"])
+    cfg = config_with_params(dataclasses.replace(base, video_outlier_model=mixture, video_outlier_clutter=clutter),
+                             est.FusionParams(*[float(v) for v in p]))
+    gamma = float(values.get("video_confidence_noise_exponent", 0.0))
+    return dataclasses.replace(cfg, video_confidence_noise_exponent=max(gamma, 0.0))
+
+
 #: The fitted noise whose scale sets each target quantity's coverage (issue 12, "structure
 #: before scale"): the column sd the bearing, the row sd the depth, the monocular variance the
 #: range (with the sonar's contacts between).
@@ -1061,13 +1095,14 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
               bisect_steps: int = 8, heading_anchor: bool = True, scales: str = "per_sensor",
               scale_passes: int = 1, bracket=K_BRACKET, held_subsets: dict | None = None,
               per_dive_share: float | None = None, per_dive_confidence: float = 0.0,
-              pooled_max: float = POOLED_MAX) -> dict:
+              pooled_max: float = POOLED_MAX, fits_from: dict | None = None) -> dict:
     """Steps 3–5 of the module docstring on the records; the json's body (no machine info).
     ``heading_anchor``: also the held-out figures of the preset with
     ``FusionConfig.video_heading_anchor`` on (step 6). ``scales``: "per_sensor"
     (``coverage_scales``) or "common" (one k, ``coverage_scale``). ``per_dive_share``,
     ``per_dive_confidence``, ``pooled_max``: the per-sensor scales also for the per-dive band
-    (round 18; ``coverage_scales``)."""
+    (round 18; ``coverage_scales``). ``fits_from`` ({model: a ``pooled_fit`` report}): those
+    models' fits taken as they are (``fitted_config``), not refitted."""
     if scales not in ("per_sensor", "common"):
         raise ValueError(f"calibrate: scales must be 'per_sensor' or 'common', got {scales!r}")
     if per_dive_share is not None and scales != "per_sensor":
@@ -1083,6 +1118,11 @@ def calibrate(cal: list[CalibrationDive], held: list[CalibrationDive], base, *,
         raise ValueError(f"calibrate: dives in both sets: {sorted(shared)}")
     fits = {}
     for model in noise_models:
+        if fits_from and model in fits_from:
+            rep = {**fits_from[model], "taken_from": "fits_from"}
+            fits[model] = (rep, fitted_config(base, model, rep["values"]))
+            print(f"pooled fit ({model}), taken as given: {rep}", flush=True)
+            continue
         fits[model] = pooled_fit(cal, base, noise_model=model, max_steps=max_steps)
         print(f"pooled fit ({model}): {fits[model][0]}", flush=True)
     usable = {m: v for m, v in fits.items()
@@ -1175,6 +1215,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pooled-max", type=float, default=POOLED_MAX,
                     help="round 18: the pooled calibration coverage a scale chosen for the per-dive share may "
                          "not pass (the issue's pooled band's top)")
+    ap.add_argument("--pooled-fits-from", type=pathlib.Path, default=None,
+                    help="round 18: a json with 'pooled_fits' ({model: report}, as this script writes) whose "
+                         "fits are taken as they are instead of refitting those models (the BFGS is "
+                         "deterministic for a given base preset and set, and the slow part)")
     ap.add_argument("--no-heading-anchor", action="store_true",
                     help="skip step 6 (the preset with the heading-dependent image anchor, held out)")
     ap.add_argument("--cached-only", action="store_true",
@@ -1287,7 +1331,9 @@ def main(argv=None) -> int:
                      heading_anchor=not args.no_heading_anchor, scales=args.scales,
                      scale_passes=args.scale_passes, bracket=(K_BRACKET[0], args.k_max),
                      held_subsets=held_subsets, per_dive_share=args.per_dive_share,
-                     per_dive_confidence=args.per_dive_confidence, pooled_max=args.pooled_max)
+                     per_dive_confidence=args.per_dive_confidence, pooled_max=args.pooled_max,
+                     fits_from=(json.loads(args.pooled_fits_from.read_text())["pooled_fits"]
+                                if args.pooled_fits_from else None))
     # the shipped preset as it is (its own step-2b values, so its own monocular ranges), on both
     # sets: the comparison the refit must be judged against (round 16)
     shipped_sets = {label: [from_stage1(x["name"], loaded[x["name"]][1], loaded[x["name"]][0], shipped) for x in ss]
