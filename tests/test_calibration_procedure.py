@@ -443,3 +443,28 @@ def test_bad_per_dive_options_are_refused():
         cf.share_lower_bound(9, 10, 1.0)
     with pytest.raises(ValueError, match=r"inside must be in \[0, n\], got 11 of 10"):
         cf.share_lower_bound(11, 10)
+
+
+@pytest.mark.slow
+def test_fitted_config_rebuilds_the_pooled_fit_the_run_scaled(run):
+    # round 18's --pooled-fits-from: a finished fit taken as pooled_fit built it; the run's preset
+    # is that config times the chosen scales, exactly
+    _, _, doc = run
+    cfg = cf.inflated(cf.fitted_config(BASE, doc["noise_model"], doc["pooled_fit"]["values"]), doc["inflation"]["k"])
+    for name, value in doc["preset"].items():
+        assert getattr(cfg, name) == value, name
+
+
+def test_fitted_config_takes_the_mixtures_values_and_refuses_missing_ones():
+    values = {"pixel_var_u": 4.0, "pixel_var_v": 2.25, "mono_var_scale": 0.5, "video_outlier_prob": 0.25,
+              "video_outlier_sd_ratio": 6.0}
+    cfg = cf.fitted_config(BASE, "mixture", values)
+    assert (cfg.pixel_sd_u_px, cfg.pixel_sd_v_px, cfg.mono_range_var_scale) == (2.0, 1.5, 0.5)
+    assert cfg.video_outlier_model and not cfg.video_outlier_clutter and cfg.video_outlier_persistence == 0.0
+    assert cfg.video_outlier_prob == 0.25 and cfg.video_outlier_sd_ratio == pytest.approx(6.0, rel=1e-12)
+    white = cf.fitted_config(BASE, "white", {k: values[k] for k in ("pixel_var_u", "pixel_var_v", "mono_var_scale")})
+    assert not white.video_outlier_model and white.pixel_sd_u_px == 2.0
+    with pytest.raises(ValueError, match=r"the mixture fit's values lack \['video_outlier_prob'\]"):
+        cf.fitted_config(BASE, "mixture", {k: v for k, v in values.items() if k != "video_outlier_prob"})
+    with pytest.raises(ValueError, match="noise_model must be one of"):
+        cf.fitted_config(BASE, "pink", values)
