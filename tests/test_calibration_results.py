@@ -413,8 +413,8 @@ def _wilson_low(inside, n, confidence):
 
 
 def test_round18_steps_before_the_scale_are_round_17s_but_the_mixture_optimum_moved(round18, doc):
-    # round 18 changed step 4 only: the same 246 + 78 dives, the same step 2b and white fit as the
-    # committed round-17 run (calibrate_fusion.json), the same base structure (the reachability
+    # round 18 changed step 4 only: the same 246 + 78 dives, the same step 2b as the committed
+    # round-17 run (calibrate_fusion.json), the same base structure (the reachability
     # check on). The mixture fit starts from the base preset's ε and ratio, and the base is now
     # round 17's output (ε 0.086, ratio 9.5; round 17 started from calset20's 0.038, 10.5): it
     # ends at another point of a flat likelihood, NLL per row 3.2236 against 3.2247, with ε 0.33
@@ -424,9 +424,11 @@ def test_round18_steps_before_the_scale_are_round_17s_but_the_mixture_optimum_mo
     assert [d["name"] for d in round18["held_out_set"]] == [d["name"] for d in doc["held_out_set"]]
     for name in ("tail_length_offset_px", "tail_length_per_span_px"):
         assert round18["tail_span_model"][name] == pytest.approx(doc["tail_span_model"][name], rel=1e-9), name
+    # the white fit from the new start too: within 1 % of round 17's (NLL per row 4.47079 against 4.47072)
     white, white17 = round18["pooled_fits"]["white"], doc["pooled_fits"]["white"]
     for name, v in white17["values"].items():
-        assert white["values"][name] == pytest.approx(v, rel=1e-4), name
+        assert white["values"][name] == pytest.approx(v, rel=0.01), name
+    assert white["nll"] == pytest.approx(white17["nll"], rel=1e-4)
     assert round18["noise_model"] == doc["noise_model"] == "mixture"
     new, old = round18["pooled_fit"], doc["pooled_fit"]
     assert new["nll"] <= old["nll"] * 1.001 and new["nll"] >= old["nll"] * 0.999
@@ -458,3 +460,41 @@ def test_round18_scales_meet_both_criteria_on_the_calibration_set(round18, doc):
         # the round-17 scale (pooled 95 % alone) stopped short of it
         old = [e[f"{q}_within_2sd"] for e in doc["calibration"]["per_dive"] if math.isfinite(e[f"{q}_within_2sd"])]
         assert _wilson_low(sum(0.8 <= c <= 1.0 for c in old), len(old), 0.95) < 0.90, q
+
+
+def test_round18_held_out_meets_both_coverage_criteria_where_round_17s_did_not(round18):
+    # the held-out dives scored once with the preset the round-18 procedure chose (78 dives, 67
+    # scored): smoothed + sonar pooled 91.8 / 95.7 / 97.1 %, inside 80-100 % on 61 / 63 / 63 of
+    # 67 dives (91.0 / 94.0 / 94.0 %); round 17's shipped preset on the same dives 92.1 / 94.6 /
+    # 95.6 %, 62 / 60 / 58 (bearing and depth short of 90 %). Online + sonar too (92.4 / 95.5 /
+    # 93.9 % of 66 dives). The price: wider bands (pixel sds 35.6 / 29.4 px against 23.3 / 13.9,
+    # monocular x526 against x235) and RMSE range +6 %, depth +5 %, bearing -2 %
+    new, old = round18["held_out"], round18["held_out_shipped_preset"]
+    assert round18["shipped_preset"]["pixel_sd_u_px"] == pytest.approx(23.34, rel=1e-3)  # round 17's
+    for run in ("smoothed_with_sonar", "online_with_sonar"):
+        for q in ("range_m", "bearing_rad", "depth_m"):
+            assert 0.90 <= new[run][q]["coverage_2sd"] <= 0.98, (run, q)
+            assert new[run][q]["per_dive_coverage"]["share_in_80_100"] >= 0.90, (run, q)
+    s, s_old = new["smoothed_with_sonar"], old["smoothed_with_sonar"]
+    for q in ("bearing_rad", "depth_m"):
+        assert s_old[q]["per_dive_coverage"]["share_in_80_100"] < 0.90, q
+    assert s["bearing_rad"]["rmse"] < s_old["bearing_rad"]["rmse"]
+    assert s_old["range_m"]["rmse"] < s["range_m"]["rmse"] <= 1.07 * s_old["range_m"]["rmse"]
+    assert s_old["depth_m"]["rmse"] < s["depth_m"]["rmse"] <= 1.05 * s_old["depth_m"]["rmse"]
+    # monocular-only range error still inside the issue's 15 %, narrowly (14.8 % smoothed, 12.0 % online)
+    assert new["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
+    assert new["online_without_sonar"]["range_rel_error"]["median"] <= 0.15
+
+
+@pytest.mark.xfail(strict=True, reason="round 18's preset, smoothed without sonar: inside 80-100 % on 46 / 45 / 43 "
+                                       "of 52 held-out dives (88.5 / 86.5 / 82.7 %; round 17's 81.8 / 81.8 / 80.0 %)")
+def test_round18_held_out_per_dive_band_without_sonar(round18):
+    s = round18["held_out"]["smoothed_without_sonar"]
+    assert all(s[q]["per_dive_coverage"]["share_in_80_100"] >= 0.90 for q in ("range_m", "bearing_rad", "depth_m"))
+
+
+def test_round18_13_to_15_contact_dives_still_under_cover_the_range(round18):
+    # the wider monocular band does not reach them: range 72.8 % pooled, 0 of 6 dives in band
+    # (round 17's preset 74.6 %, 1 of 6); their range is the sonar's between contacts 3.7 s apart
+    s = round18["held_out"]["subsets"]["contacts_13_15"]["smoothed_with_sonar"]
+    assert s["range_m"]["coverage_2sd"] < 0.80 and s["range_m"]["per_dive_coverage"]["share_in_80_100"] < 0.5
