@@ -133,22 +133,16 @@ def test_the_coverage_scale_reaches_95_percent_on_the_calibration_set(doc):
         assert doc["calibration"][q]["coverage_2sd"] >= 0.95, q
 
 
-# (quantity, xfail reason or None): the committed run (round 17: 246 calibration dives, seeds
+# (quantity, xfail reason or None): the committed run (round 18: 246 calibration dives, seeds
 # 1000-1019 x every scenario x 160x120 and 320x240 plus the contact-dense seed 1020 at 160x120,
-# 1-15 contacts; 78 held-out dives, seeds 2000-2006, 67 scored), the procedure of rounds 12-16
-# unchanged, with the veto's reachability check on (the preset's structure since round 17).
-# Pooled held-out coverage 92.1 / 94.6 / 95.6 % (the check off, calibrate_fusion_round17_noreach:
-# 92.5 / 95.3 / 95.7 %)
+# 1-15 contacts; 78 held-out dives, seeds 2000-2006, 67 scored), the veto's reachability check
+# on, the coverage scales chosen for the per-dive band as well (round 18's step 4).
+# Pooled held-out coverage 91.8 / 95.7 / 97.1 % (round 17's run, calibrate_fusion_round17.json:
+# 92.1 / 94.6 / 95.6 %)
 POOLED = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
-# range 62, bearing 60, depth 58 of 67 dives inside 80-100 % (92.5 / 89.6 / 86.6 %; the check
-# off 62 / 61 / 60; round 16's values with the check on 61 / 64 / 62). Bearing and depth miss the
-# issue's 90 %: two-fish dives (bearing 0.03-0.76, depth 0.31-0.78), a seaweed and an occluded
-# dive, the dense seaweed dive's depth (0.65)
-PER_DIVE = [("range_m", None),
-            ("bearing_rad", "bearing inside 80-100 % on 60 of 67 held-out dives (89.6 %): five two-fish dives "
-                            "(two-fish 320x240 seed 2005 0.03), seaweed 160x120 seed 2003, occluded 320x240 seed 2004"),
-            ("depth_m", "depth inside 80-100 % on 58 of 67 held-out dives (86.6 %): seven two-fish and head-on "
-                        "dives, seaweed 160x120 seed 2003 and the contact-dense seaweed dive")]
+# range 61, bearing 63, depth 63 of 67 dives inside 80-100 % (91.0 / 94.0 / 94.0 %; round 17's
+# run 62 / 60 / 58, bearing and depth short of the issue's 90 %)
+PER_DIVE = [("range_m", None), ("bearing_rad", None), ("depth_m", None)]
 
 
 def _case(name, reason):
@@ -168,22 +162,22 @@ def test_held_out_per_dive_coverage_in_80_100_on_90_percent_of_dives(doc, name):
     assert share >= 0.90, share
 
 
-@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 15.1 cm on the 67 scored dives (the issue "
-                   "asks <= 5 cm; the check off 14.9 cm; per dive median 11.3, 90th percentile 24.3 cm: the "
-                   "contact-dense seaweed dive alone 59.9 cm)")
+@pytest.mark.xfail(strict=True, reason="held-out range RMSE with sonar 16.0 cm on the 67 scored dives (the issue "
+                   "asks <= 5 cm; round 17's preset 15.1 cm; per dive median 12.3, 90th percentile 25.0 cm, "
+                   "the worst 59.9 cm)")
 def test_held_out_range_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["range_m"]["rmse"] <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.52 deg on the 67 scored dives (the "
-                   "issue asks <= 1 deg; the check off 3.66; per dive median 1.67, 90th percentile 5.0: two-fish "
-                   "320x240 seed 2005 alone 15.4 deg)")
+@pytest.mark.xfail(strict=True, reason="held-out bearing RMSE with sonar 3.44 deg on the 67 scored dives (the "
+                   "issue asks <= 1 deg; round 17's preset 3.52; per dive median 1.58, 90th percentile 5.0, "
+                   "the worst 14.8 deg)")
 def test_held_out_bearing_rmse_with_sonar(doc):
     assert doc["held_out"]["smoothed_with_sonar"]["bearing_rad"]["rmse"] <= math.radians(1.0)
 
 
 def test_held_out_monocular_only_range_error(doc):
-    # round 17: 14.1 % smoothed, 11.3 % online on the 78 dives (round 16's preset 13.8 / 11.0 %;
+    # round 18: 14.8 % smoothed, 12.0 % online (round 17: 14.1 / 11.3 %) on the 78 dives (round 16's preset 13.8 / 11.0 %;
     # round 16 on its 72 dives 11.1 / 8.6 %, round 15 on its 20 dives 10.0 / 8.0 %)
     assert doc["held_out"]["smoothed_without_sonar"]["range_rel_error"]["median"] <= 0.15
     assert doc["held_out"]["online_without_sonar"]["range_rel_error"]["median"] <= 0.15
@@ -314,6 +308,14 @@ def round16():
 
 
 ROUND17_NOREACH = RESULTS.parent / "calibrate_fusion_round17_noreach.json"
+ROUND17 = RESULTS.parent / "calibrate_fusion_round17.json"
+
+
+@pytest.fixture(scope="module")
+def round17():
+    if not ROUND17.exists():
+        pytest.skip(f"{ROUND17} not written")
+    return json.loads(ROUND17.read_text())
 
 
 @pytest.fixture(scope="module")
@@ -338,7 +340,8 @@ def test_round17_preset_against_round16s_on_the_same_held_out_dives(round17_nore
         assert old[q]["rmse"] <= new[q]["rmse"] <= 1.05 * old[q]["rmse"], q
 
 
-def test_round17_13_to_15_contact_dives_under_cover_the_range(doc):
+def test_round17_13_to_15_contact_dives_under_cover_the_range(round17):
+    doc = round17
     # the 6 held-out dives with 13-15 contacts (all of seed 2006, 46.8-60 s at 160x120): the
     # bearing covered (98.9 %), the range not (75.7 % pooled, 1 of 6 dives inside 80-100 %; round
     # 16's preset 75.5 %, 1 of 6): a weakness the short dives of rounds 12-16 did not show
@@ -369,8 +372,9 @@ def test_round16_preset_reaches_the_coverage_bands_where_round15s_did_not(round1
     assert old["depth_m"]["per_dive_coverage"]["share_in_80_100"] < 0.90
 
 
-def test_round17_reach_calibration_against_round16s_values_with_the_check(doc):
-    # the committed run: the 246 dives with the reachability check on (the procedure's answer,
+def test_round17_reach_calibration_against_round16s_values_with_the_check(round17):
+    doc = round17
+    # round 17's committed run: the 246 dives with the reachability check on (the procedure's answer,
     # shipped) against round 16's noise values with the check on (branch wrongfish's preset),
     # both on the same 78 held-out dives once each. Both inside 90-98 % pooled; the procedure's
     # preset 1-6 % worse in RMSE (range 15.06 / 14.89 cm, bearing 3.52 / 3.31 deg, depth 10.05 /
@@ -394,14 +398,10 @@ def test_round17_reach_calibration_against_round16s_values_with_the_check(doc):
         assert new["range_m"]["rmse"] <= 1.01 * off["range_m"]["rmse"]
 
 
-ROUND18 = RESULTS.parent / "calibrate_fusion_round18_perdive.json"
-
-
 @pytest.fixture(scope="module")
-def round18():
-    if not ROUND18.exists():
-        pytest.skip(f"{ROUND18} not written (docs/uncertainty.md 'Round 18' has its command)")
-    return json.loads(ROUND18.read_text())
+def round18(doc):
+    # round 18's run is the committed one (calibrate_fusion.json)
+    return doc
 
 
 def _wilson_low(inside, n, confidence):
@@ -412,9 +412,10 @@ def _wilson_low(inside, n, confidence):
     return binomtest(inside, n).proportion_ci(confidence_level=2 * confidence - 1, method="wilson").low
 
 
-def test_round18_steps_before_the_scale_are_round_17s_but_the_mixture_optimum_moved(round18, doc):
+def test_round18_steps_before_the_scale_are_round_17s_but_the_mixture_optimum_moved(round18, round17):
+    doc = round17
     # round 18 changed step 4 only: the same 246 + 78 dives, the same step 2b as the committed
-    # round-17 run (calibrate_fusion.json), the same base structure (the reachability
+    # round-17 run (calibrate_fusion_round17.json), the same base structure (the reachability
     # check on). The mixture fit starts from the base preset's ε and ratio, and the base is now
     # round 17's output (ε 0.086, ratio 9.5; round 17 started from calset20's 0.038, 10.5): it
     # ends at another point of a flat likelihood, NLL per row 3.2236 against 3.2247, with ε 0.33
@@ -442,7 +443,8 @@ def test_round18_preset_is_the_fit_times_its_scales(round18):
     assert p["mono_range_var_scale"] == pytest.approx(fit["mono_var_scale"] * k["mono"] ** 2, rel=1e-4)
 
 
-def test_round18_scales_meet_both_criteria_on_the_calibration_set(round18, doc):
+def test_round18_scales_meet_both_criteria_on_the_calibration_set(round18, round17):
+    doc = round17
     # the procedure's output on the calibration dives: each quantity's pooled coverage inside
     # 95-98 % and the dives inside 80-100 % a share whose one-sided 95 % Wilson bound is >= 90 %,
     # recounted here from the per-dive rows

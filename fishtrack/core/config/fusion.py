@@ -657,10 +657,25 @@ class FusionConfig:
         gave 14.89 cm / 3.31° / 9.97 cm and 91.0 / 95.5 / 92.5 % of dives in band on the same
         held-out dives; it was not chosen because that choice would be made on the held-out
         set. docs/uncertainty.md "Round 17".
+
+        Round 18 (the values below): the procedure's coverage scales target the issue's
+        per-dive band as well as the pooled 95 % (``--per-dive-share 0.9
+        --per-dive-confidence 0.95``: the smallest scale whose pooled calibration coverage is
+        ≥ 95 % and whose one-sided 95 % Wilson bound on the share of calibration dives inside
+        80–100 % is ≥ 90 %, pooled capped at 98 %). The same 246 dives, the same step 2b and
+        reachability check; the mixture fit, started from round 17's output, ended at another
+        point of a flat likelihood (NLL per row 3.2236 against 3.2247): on-fish σ 0.99 / 0.50
+        px, ε = 32.8 % with 6.5× that sd, monocular ×0.119; scales bearing 36.0, depth 58.4,
+        range 66.4: pixel sds 35.58 / 29.37 px, monocular ×526.2. Held out once (78 dives,
+        67 scored), smoothed with sonar: coverage 91.8 / 95.7 / 97.1 % pooled, inside 80–100 %
+        on 91.0 / 94.0 / 94.0 % of the dives (both of the issue's coverage criteria; online
+        with sonar too), RMSE 15.99 cm / 3.44° / 10.52 cm (range +6 %, depth +5 % against
+        round 17's on the same dives); monocular-only 14.8 % smoothed, 12.0 % online.
+        docs/uncertainty.md "Round 18".
         """
-        values = dict(pixel_sd_u_px=23.34, pixel_sd_v_px=13.89, tail_length_sd_px=4.3,
-                      body_line_width_sd_px=1.5, mono_range_var_scale=234.8, video_outlier_model=True,
-                      video_outlier_prob=0.08635, video_outlier_sd_ratio=9.525, video_sonar_veto=True,
+        values = dict(pixel_sd_u_px=35.578, pixel_sd_v_px=29.366, tail_length_sd_px=4.3,
+                      body_line_width_sd_px=1.5, mono_range_var_scale=526.23, video_outlier_model=True,
+                      video_outlier_prob=0.32773, video_outlier_sd_ratio=6.5107, video_sonar_veto=True,
                       tail_length_offset_px=2.026, tail_length_per_span_px=0.8328,
                       sonar_veto_whole_window=True, mono_length_cue="tail+extent",
                       extent_length_fraction=0.7992, extent_rel_sd=0.06849, extent_weight=0.8,
