@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import glob
 import gzip
 import json
@@ -82,6 +83,103 @@ def _op_modules(hlo: str) -> dict[str, str]:
     return out
 
 
+#: Pipeline stage of an op: the innermost SIFT function (or ``(function, line text)``) on
+#: its stack. Scale-space ops are split further by the octave their output's shape belongs to.
+_STAGE_OF_FUNCTION = {
+    "upsample2x": "1 upsample x2",
+    "_flat_mask": "3 extrema: 26-neighbour mask",
+    "find_extrema_flat": "3b extrema: slot compaction",
+    "find_extrema_flat.<locals>.one": "3b extrema: slot compaction",
+    "refine_slots": "4 refine (Taylor, contrast, edge)",
+    "refine_slots.<locals>.step": "4 refine (Taylor, contrast, edge)",
+    "refine_slots.<locals>.sample": "4 refine (Taylor, contrast, edge)",
+    "remove_duplicates": "4b refine: duplicate removal (sort)",
+    "_top_k_stable": "5 top-K selections",
+    "_flatten_levels": "6 level buffer (levels 1..S, flat)",
+    "orientation_histograms_from_levels": "7 orientation histograms",
+    "_histogram": "7 orientation histograms",
+    "orientation_peaks": "7b orientation peaks",
+    "descriptor_histograms_from_levels": "8 descriptors: sample grid + gradients",
+    "_grid": "8 descriptors: sample grid + gradients",
+    "descriptor_histograms_from_levels.<locals>.corner": "8 descriptors: sample grid + gradients",
+    "_vote": "8b descriptors: trilinear votes",
+    "normalize_descriptors": "8c descriptors: normalise",
+    "_sanitize": "0 sanitize input",
+}
+
+
+def _op_stages(hlo: str, octave_hw: list[tuple[int, int]]) -> dict[str, str]:
+    """HLO instruction name → pipeline stage (see ``_STAGE_OF_FUNCTION``); the Gaussian
+    blurs and the DoG are split by octave (the output's element count per frame)."""
+    def table(title: str) -> dict[int, str]:
+        m = re.search(rf"^{title}\n(.*?)(?:\n\n|\n(?=[A-Z]\w+\n))", hlo, re.S | re.M)
+        rows = {}
+        for line in (m.group(1).splitlines() if m else []):
+            k, _, v = line.partition(" ")
+            if k.isdigit():
+                rows[int(k)] = v
+        return rows
+
+    files = {k: v.strip('"') for k, v in table("FileNames").items()}
+    funcs = {k: v.strip('"') for k, v in table("FunctionNames").items()}
+    locs = {k: (int(re.search(r"file_name_id=(\d+)", v).group(1)),
+                int(re.search(r"function_name_id=(\d+)", v).group(1)),
+                int(re.search(r"line=(\d+)", v).group(1)))
+            for k, v in table("FileLocations").items()}
+    frames = {k: (int(re.search(r"file_location_id=(\d+)", v).group(1)),
+                  int(re.search(r"parent_frame_id=(\d+)", v).group(1)))
+              for k, v in table("StackFrames").items()}
+
+    def octave_of(shape: str) -> str:
+        # The first octave (largest first) whose height or width is one of the output's
+        # dimensions (the blurs' padded and blocked intermediates keep one of the two).
+        dims = {int(v) for v in re.findall(r"\d+", shape.split("{")[0].split("[", 1)[-1])}
+        for o, (h, w) in enumerate(octave_hw):
+            if h in dims or w in dims:
+                return f"octave {o}" if o < 2 else "octaves 2+"
+        return "octave ?"
+
+    def stage(frame: int, shape: str) -> str:
+        seen = set()
+        chain = []
+        while frame in frames and frame not in seen:
+            seen.add(frame)
+            loc, parent = frames[frame]
+            fid, fn, line = locs.get(loc, (-1, -1, -1))
+            chain.append((files.get(fid, ""), funcs.get(fn, ""), line))
+            frame = parent
+        for path, fn, line in chain:
+            if "fishtrack_jax/sift/" not in path:
+                continue
+            if fn in ("gaussian_levels", "gaussian_blur", "_blur_axis"):
+                return f"2 Gaussian levels, {octave_of(shape)}"
+            if fn == "_pipeline" and path.endswith("_detect.py"):
+                text = _source_line(path, line)
+                if "dog_flat" in text or "lv[i + 1] - lv[i]" in text:
+                    return "2b DoG (flat buffer)"
+            if fn in _STAGE_OF_FUNCTION:
+                return _STAGE_OF_FUNCTION[fn]
+        return "9 glue (selection gathers, chunk loops, outputs)"
+
+    out = {}
+    for m in re.finditer(r"%([\w.\-]+) = (\S+) .*?stack_frame_id=(\d+)", hlo):
+        out[m.group(1)] = stage(int(m.group(3)), m.group(2))
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _source_lines(path: str) -> list[str]:
+    try:
+        return open(path).read().splitlines()
+    except OSError:
+        return []
+
+
+def _source_line(path: str, line: int) -> str:
+    lines = _source_lines(path)
+    return lines[line - 1] if 0 < line <= len(lines) else ""
+
+
 def _trace_op_times(fn, runs: int) -> dict[str, float]:
     """Summed duration (s) per op name over ``runs`` calls of ``fn`` under the profiler."""
     import jax
@@ -104,6 +202,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--size", choices=list(SIZES), default="640x480")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--out", default="sift_profile",
+                    help="result name: benchmarks/results/<out>.json")
     args = ap.parse_args(argv)
 
     import cv2
@@ -132,7 +232,11 @@ def main(argv=None) -> dict:
             sift.detectAndCompute(f, None)
         cv_walls.append(time.perf_counter() - t0)
 
-    modules = _op_modules(_detect_and_compute.lower(x, cfg, K).compile().as_text())
+    from fishtrack.core.plans import octave_shapes
+
+    hlo = _detect_and_compute.lower(x, cfg, K).compile().as_text()
+    modules = _op_modules(hlo)
+    stages = _op_stages(hlo, octave_shapes(*SIZES[args.size], cfg))
     times = _trace_op_times(call, args.runs)
     per_frame = args.runs * args.batch
     by_module: collections.Counter = collections.Counter()
@@ -143,6 +247,10 @@ def main(argv=None) -> dict:
         if name in modules and not _CONTAINER.match(name):
             by_module[modules[name]] += t / per_frame
             ops.append((t / per_frame, name, modules[name]))
+    by_stage: collections.Counter = collections.Counter()
+    for name, t in times.items():
+        if name in stages and not _CONTAINER.match(name):
+            by_stage[stages[name]] += t / per_frame
     ops.sort(reverse=True)
     wall = min(walls) / args.batch
     cv = min(cv_walls) / args.batch
@@ -151,6 +259,7 @@ def main(argv=None) -> dict:
         "wall_per_frame_s": wall, "opencv_per_frame_s": cv, "ratio_vs_opencv": wall / cv,
         "op_time_per_frame_s_by_module": dict(by_module.most_common()),
         "op_time_per_frame_s_total": sum(by_module.values()),
+        "op_time_per_frame_s_by_stage": dict(sorted(by_stage.items())),
         "top_ops": [{"op": n, "module": m, "per_frame_s": t} for t, n, m in ops[:25]],
         "note": "op times are summed over XLA's threads (their total exceeds the wall time)",
     }
@@ -158,7 +267,10 @@ def main(argv=None) -> dict:
           f"({wall / cv:.2f}x); op time per frame by module:")
     for mod, t in by_module.most_common():
         print(f"  {mod:30s} {t * 1e3:7.1f} ms")
-    write_result("sift_profile", result)
+    print("op time per frame by stage:")
+    for st, t in sorted(by_stage.items()):
+        print(f"  {st:45s} {t * 1e3:7.2f} ms")
+    write_result(args.out, result)
     return result
 
 

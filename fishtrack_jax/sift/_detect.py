@@ -42,7 +42,7 @@ from fishtrack_jax import executables
 from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
-from ._extrema import find_extrema_flat
+from ._extrema import find_extrema_flat, mask_margin
 from fishtrack.core.plans import flat_layout
 from fishtrack.core.types import Keypoints  # one definition for both backends
 from ._orientation import max_octave_sigma, orientation_histograms_from_levels, orientation_peaks
@@ -243,15 +243,20 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     levels = gaussian_levels(images, config)
     # The DoG is written once, straight into the flat buffer that the extrema search and
     # the refinement read.
+    dog_layout = flat_layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
+    dog_octaves = [tuple(int(v) for v in t) for t in zip(
+        dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)]
+    # The zeros after the octaves let the extrema search's last mask chunk read past the
+    # last octave (``find_extrema_flat`` would otherwise pad, i.e. copy, the buffer).
+    total = int(sum(l * h * w for _, l, h, w in dog_octaves))
+    tail = [jnp.zeros((b, mask_margin(dog_octaves, total)), jnp.float32)]
     dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
-                                for lv in levels for i in range(len(lv) - 1)], axis=1)
+                                for lv in levels for i in range(len(lv) - 1)] + tail, axis=1)
     # The barrier keeps XLA from rewriting the extrema search's shifted slices of the buffer
     # into concatenations of slices of the DoG layers, which it then materialised (three
     # octave-sized copies; ~6 % of the 640×480 detector).
     dog_flat = lax.optimization_barrier(dog_flat)
-    dog_layout = flat_layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
-    cand = find_extrema_flat(dog_flat, [tuple(int(v) for v in t) for t in zip(
-        dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)], config)
+    cand = find_extrema_flat(dog_flat, dog_octaves, config)
     valid = cand.valid & frame_ok[:, None]
     # Refinement is per slot: only the chunks holding candidates (valid slots come first)
     # are refined; the capacity is typically ~10× the number found.
