@@ -87,12 +87,10 @@ def _op_modules(hlo: str) -> dict[str, str]:
 #: its stack. Scale-space ops are split further by the octave their output's shape belongs to.
 _STAGE_OF_FUNCTION = {
     "upsample2x": "1 upsample x2",
-    "_flat_mask": "3 extrema: 26-neighbour mask",
-    "find_extrema_flat": "3b extrema: slot compaction",
-    "find_extrema_flat.<locals>.one": "3b extrema: slot compaction",
+    "_flat_mask": "3 extrema: 26-neighbour mask + chunk counts",
+    "find_extrema_flat": "3 extrema: 26-neighbour mask + chunk counts",
+    "find_extrema_flat.<locals>.one": "3b extrema: slot compaction (search)",
     "refine_slots": "4 refine (Taylor, contrast, edge)",
-    "refine_slots.<locals>.step": "4 refine (Taylor, contrast, edge)",
-    "refine_slots.<locals>.sample": "4 refine (Taylor, contrast, edge)",
     "remove_duplicates": "4b refine: duplicate removal (sort)",
     "_top_k_stable": "5 top-K selections",
     "_flatten_levels": "6 level buffer (levels 1..S, flat)",
@@ -101,7 +99,6 @@ _STAGE_OF_FUNCTION = {
     "orientation_peaks": "7b orientation peaks",
     "descriptor_histograms_from_levels": "8 descriptors: sample grid + gradients",
     "_grid": "8 descriptors: sample grid + gradients",
-    "descriptor_histograms_from_levels.<locals>.corner": "8 descriptors: sample grid + gradients",
     "_vote": "8b descriptors: trilinear votes",
     "normalize_descriptors": "8c descriptors: normalise",
     "_sanitize": "0 sanitize input",
@@ -151,12 +148,14 @@ def _op_stages(hlo: str, octave_hw: list[tuple[int, int]]) -> dict[str, str]:
         for path, fn, line in chain:
             if "fishtrack_jax/sift/" not in path:
                 continue
-            if fn in ("gaussian_levels", "gaussian_blur", "_blur_axis"):
+            if fn in _STAGE_OF_FUNCTION:
+                return _STAGE_OF_FUNCTION[fn]
+            fn = fn.split(".<locals>")[0]
+            if fn in ("gaussian_levels", "gaussian_blur", "_blur_axis", "_reflect_pad_minor"):
                 return f"2 Gaussian levels, {octave_of(shape)}"
-            if fn == "_pipeline" and path.endswith("_detect.py"):
-                text = _source_line(path, line)
-                if "dog_flat" in text or "lv[i + 1] - lv[i]" in text:
-                    return "2b DoG (flat buffer)"
+            if fn == "_dog_buffer" or (fn == "_pipeline" and "lv[i + 1] - lv[i]"
+                                       in _source_line(path, line)):
+                return "2b DoG (flat buffer)"
             if fn in _STAGE_OF_FUNCTION:
                 return _STAGE_OF_FUNCTION[fn]
         return "9 glue (selection gathers, chunk loops, outputs)"
@@ -237,6 +236,7 @@ def main(argv=None) -> dict:
     hlo = _detect_and_compute.lower(x, cfg, K).compile().as_text()
     modules = _op_modules(hlo)
     stages = _op_stages(hlo, octave_shapes(*SIZES[args.size], cfg))
+    shapes = dict(re.findall(r"%([\w.\-]+) = (\S+) ", hlo))
     times = _trace_op_times(call, args.runs)
     per_frame = args.runs * args.batch
     by_module: collections.Counter = collections.Counter()
@@ -248,9 +248,11 @@ def main(argv=None) -> dict:
             by_module[modules[name]] += t / per_frame
             ops.append((t / per_frame, name, modules[name]))
     by_stage: collections.Counter = collections.Counter()
+    stage_ops: dict[str, list] = collections.defaultdict(list)
     for name, t in times.items():
         if name in stages and not _CONTAINER.match(name):
             by_stage[stages[name]] += t / per_frame
+            stage_ops[stages[name]].append((t / per_frame, name))
     ops.sort(reverse=True)
     wall = min(walls) / args.batch
     cv = min(cv_walls) / args.batch
@@ -261,6 +263,9 @@ def main(argv=None) -> dict:
         "op_time_per_frame_s_total": sum(by_module.values()),
         "op_time_per_frame_s_by_stage": dict(sorted(by_stage.items())),
         "top_ops": [{"op": n, "module": m, "per_frame_s": t} for t, n, m in ops[:25]],
+        "top_ops_by_stage": {st: [{"op": n, "shape": shapes.get(n, ""), "per_frame_s": t}
+                                  for t, n in sorted(v, reverse=True)[:6]]
+                             for st, v in sorted(stage_ops.items())},
         "note": "op times are summed over XLA's threads (their total exceeds the wall time)",
     }
     print(f"{args.size} batch {args.batch}: {wall * 1e3:.1f} ms/frame, OpenCV {cv * 1e3:.1f} "

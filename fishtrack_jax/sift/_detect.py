@@ -189,6 +189,11 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     return jax.tree_util.tree_map(lambda a: a[:, :k], out)
 
 
+#: The detector's descriptors reduce angle differences without a float remainder (same
+#: bits; module-level so the A/B benchmark can switch it).
+_BOUNDED_ANGLES = True
+
+
 def _describe(level_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config,
               differentiable: bool = True):
     """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K.
@@ -200,7 +205,10 @@ def _describe(level_flat, layout, octave, layer, pos, sigma_oct, angle, valid, c
     ch = min(_CHUNK, k)
 
     def fn(o, l, p, s, a, v):
-        h = descriptor_histograms_from_levels(level_flat, layout, o, l, p, s, a, v, config)
+        # The detector's angles come from ``orientation_peaks`` (in [0, 2π]); a caller's
+        # (``compute_descriptors``) may be any value.
+        h = descriptor_histograms_from_levels(level_flat, layout, o, l, p, s, a, v, config,
+                                              bounded_angles=_BOUNDED_ANGLES and not differentiable)
         return normalize_descriptors(h, config)
 
     like = jax.ShapeDtypeStruct((b, ch, config.descriptor_size), jnp.float32)
@@ -234,6 +242,17 @@ def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypo
     return _pipeline(images, config, max_keypoints)
 
 
+def _dog_buffer(levels, length: int):
+    """The DoG of every octave, layer after layer, in one flat ``(B, length)`` buffer (zeros
+    after the last octave). One concatenation of the differences: writing each into a zero
+    buffer in place (``dynamic_update_slice``) measured slower (87 vs 75 CPU-ms a 640×480
+    frame, interleaved in one process, round 18)."""
+    b = levels[0][0].shape[0]
+    diffs = [(lv[i + 1] - lv[i]).reshape(b, -1) for lv in levels for i in range(len(lv) - 1)]
+    total = sum(d.shape[1] for d in diffs)
+    return jnp.concatenate(diffs + [jnp.zeros((b, length - total), jnp.float32)], axis=1)
+
+
 def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     """The batched pipeline (stages 1-6 of the module docstring)."""
     b = images.shape[0]
@@ -249,9 +268,7 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     # The zeros after the octaves let the extrema search's last mask chunk read past the
     # last octave (``find_extrema_flat`` would otherwise pad, i.e. copy, the buffer).
     total = int(sum(l * h * w for _, l, h, w in dog_octaves))
-    tail = [jnp.zeros((b, mask_margin(dog_octaves, total)), jnp.float32)]
-    dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
-                                for lv in levels for i in range(len(lv) - 1)] + tail, axis=1)
+    dog_flat = _dog_buffer(levels, total + mask_margin(dog_octaves, total))
     # The barrier keeps XLA from rewriting the extrema search's shifted slices of the buffer
     # into concatenations of slices of the DoG layers, which it then materialised (three
     # octave-sized copies; ~6 % of the 640×480 detector).
@@ -360,8 +377,43 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
         return _empty(images.shape[0], k, config)
     split = frame_mesh(images)
     if split is not None:
+        if SPLIT_AS_LANES and _lane_shards(images) is not None:
+            return _detect_and_compute_lanes(images, config, k, *split)
         return _detect_and_compute_sharded(images, config, k, *split)
     return _detect_and_compute_persistent(images, config, k)
+
+
+#: A batch split over several devices runs as one single-device program per device, all
+#: dispatched before any is waited on (the batch runner's stage-1 "lanes", round 17),
+#: instead of one ``shard_map`` program: XLA's CPU client launches a multi-device program's
+#: per-device parts as one collective launch. Same per-frame outputs (the same
+#: single-device program on each device's frames). Off: ``shard_map``.
+SPLIT_AS_LANES = True
+
+
+def _lane_shards(images):
+    """The shards of a batch split along frames, one per device in frame order, or None
+    where the layout is not that (replicas, shards on other processes)."""
+    if not images.is_fully_addressable:
+        return None
+    shards = [sh for sh in images.addressable_shards if sh.replica_id == 0]
+    starts = [sh.index[0].start or 0 for sh in shards]
+    if len(set(starts)) != len(shards) or len({sh.device for sh in shards}) != len(shards):
+        return None
+    return [sh for _, sh in sorted(zip(starts, shards), key=lambda t: t[0])]
+
+
+def _detect_and_compute_lanes(images, config: SiftConfig, k: int, mesh, axis) -> Keypoints:
+    shards = _lane_shards(images)
+    # Dispatch is asynchronous: every device's program is queued before any result is read.
+    outs = [_detect_and_compute_persistent(sh.data, config, k) for sh in shards]
+    sharding = jax.sharding.NamedSharding(mesh, PartitionSpec(axis))
+
+    def assemble(*parts):
+        shape = (images.shape[0],) + parts[0].shape[1:]
+        return jax.make_array_from_single_device_arrays(shape, sharding, list(parts))
+
+    return jax.tree_util.tree_map(assemble, *outs)
 
 
 #: ``_detect_and_compute`` with its compiled programs kept on disk when the command line asks

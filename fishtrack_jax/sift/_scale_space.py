@@ -67,6 +67,33 @@ def _toeplitz_block(k: np.ndarray, block: int) -> np.ndarray:
     return t
 
 
+#: Reflect-pad the x pass's rows by a concatenation of slices (the same samples as the
+#: ``take`` of reflected indices; module-level so the A/B benchmark can switch it).
+_PAD_BY_SLICES = True
+
+
+def _reflect_pad_minor(x: Array, r: int, extra: int) -> Array:
+    """``x`` reflect-101 padded by ``r`` samples on both ends of the last axis, then ``extra``
+    zeros after: ``(..., r + n + r + extra)``.
+
+    Where the reflection stays inside the row (r < n), it is the concatenation of the
+    reversed border slices, the row and the zeros: copies of contiguous runs. The ``take``
+    of reflected indices (the general form, any r) gives the same samples, but XLA CPU ran
+    it as a per-sample gather fused with the zero padding: the octave-0 pads were ~12 of
+    the 640×480 detector's op-ms a frame.
+    """
+    n = x.shape[-1]
+    zeros = jnp.zeros(x.shape[:-1] + (extra,), x.dtype)
+    if not _PAD_BY_SLICES or r >= n or n < 2:
+        xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=-1)
+        return jnp.concatenate([xp, zeros], axis=-1)
+    if r == 0:
+        return jnp.concatenate([x, zeros], axis=-1)
+    left = lax.rev(lax.slice_in_dim(x, 1, r + 1, axis=-1), (x.ndim - 1,))
+    right = lax.rev(lax.slice_in_dim(x, n - 1 - r, n - 1, axis=-1), (x.ndim - 1,))
+    return jnp.concatenate([left, x, right, zeros], axis=-1)
+
+
 def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     """1-D convolution along ``axis`` (one of the last two), reflect-101 borders.
 
@@ -84,8 +111,8 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     """
     r = len(k) // 2
     n = x.shape[axis]
-    xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
     if axis in (-2, x.ndim - 2):
+        xp = jnp.take(x, jnp.asarray(_reflect101_index(n, r)), axis=axis)
         kf = k.astype(np.float32)
         acc = float(kf[r]) * lax.slice_in_dim(xp, r, r + n, axis=-2)
         for t in range(1, r + 1):
@@ -100,7 +127,7 @@ def _blur_axis(x: Array, k: np.ndarray, axis: int) -> Array:
     block = max(16, -(-2 * r // 8) * 8)
     t = jnp.asarray(_toeplitz_block(k.astype(np.float32), block))
     nb = -(-n // block)
-    xp = jnp.pad(xp, [(0, 0)] * (x.ndim - 1) + [(0, (nb + 1) * block - xp.shape[-1])])
+    xp = _reflect_pad_minor(x, r, (nb + 1) * block - (n + 2 * r))
     a = xp.reshape(x.shape[:-1] + (nb + 1, block))
     pairs = jnp.concatenate([a[..., :-1, :], a[..., 1:, :]], axis=-1)
     out = pairs @ t
