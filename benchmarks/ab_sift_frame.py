@@ -66,6 +66,15 @@ def _child(sizes: list[str], repeats: int) -> dict:
         def lanes():
             return [detect_and_compute(h, cfg, K) for h in halves]  # both dispatched, then waited
 
+        from fishtrack_jax.sift import _detect
+
+        def shard_map():  # the split as one shard_map program (trees with the switch)
+            _detect.SPLIT_AS_LANES = False
+            try:
+                return detect_and_compute(xs, cfg, K)
+            finally:
+                _detect.SPLIT_AS_LANES = True
+
         def opencv():
             return [sift.detectAndCompute(f, None) for f in frames]
 
@@ -81,9 +90,12 @@ def _child(sizes: list[str], repeats: int) -> dict:
         r = {"digest": digest, "split_and_lanes_equal_one_device": bool(same),
              "keypoints_mean": float(np.asarray(kp.valid).sum(1).mean()),
              "opencv_keypoints_mean": float(np.mean([len(sift.detect(f, None)) for f in frames]))}
-        for label, fn, block in (("opencv", opencv, None), ("jax_b16", one, jax.block_until_ready),
-                                 ("jax_b16_split", split, jax.block_until_ready),
-                                 ("jax_b16_lanes", lanes, jax.block_until_ready)):
+        cases = [("opencv", opencv, None), ("jax_b16", one, jax.block_until_ready),
+                 ("jax_b16_split", split, jax.block_until_ready),
+                 ("jax_b16_lanes", lanes, jax.block_until_ready)]
+        if hasattr(_detect, "SPLIT_AS_LANES"):
+            cases.append(("jax_b16_shard_map", shard_map, jax.block_until_ready))
+        for label, fn, block in cases:
             res = fn()
             if block:
                 block(res)

@@ -3,7 +3,7 @@
 ``--switch module:NAME`` (e.g. ``_detect:_DOG_IN_PLACE``) is set False, then True, and the
 batch-16 detector (``SiftConfig.opencv_matched()``, K = 2048, one CPU device, the frames of
 ``bench_sift.make_frames``) is compiled for each value; the two programs then run
-alternately ``--pairs`` times. Per program: the process CPU ms and wall ms a frame of each
+alternately ``--pairs`` times (ABBA order). Per program: the process CPU ms and wall ms a frame of each
 call (its median), the load average; and whether the two programs' outputs are equal bit
 for bit (or their largest difference per field).
 
@@ -55,8 +55,10 @@ def main(argv=None) -> dict:
         a, b = np.asarray(getattr(outs[False], f)), np.asarray(getattr(outs[True], f))
         diff[f] = 0.0 if np.array_equal(a, b) else float(np.max(np.abs(a.astype(np.float64) - b)))
     runs: dict[str, list] = {"False": [], "True": []}
-    for _ in range(args.pairs):
-        for value, fn in progs.items():
+    for i in range(args.pairs):
+        # ABBA order: an A/A run (a switch nothing reads) showed the program run second
+        # ~8 % slower under a load of 13.
+        for value, fn in (list(progs.items()) if i % 2 == 0 else list(progs.items())[::-1]):
             c0, t0 = time.process_time(), time.perf_counter()
             jax.block_until_ready(fn(x))
             runs[str(value)].append((1e3 * (time.process_time() - c0) / args.batch,

@@ -1,10 +1,9 @@
 """Round 18's faster forms of JAX SIFT steps give the same bits as the forms they replace.
 
-* ``_mod_bounded``: ``jnp.mod`` without a float remainder on the open interval (−m, 2m);
 * ``_reflect_pad_minor``: the x pass's reflect-101 padding as slices instead of a ``take``;
-* the detector with both module switches off (the former forms) against the defaults, on
-  real photographs: every field bit for bit but the descriptors, which are equal to
-  float32 rounding (the programs fuse differently; see the test).
+* the detector with the switch off (the former form) against the default, on real
+  photographs: every field bit for bit but the descriptors, which are equal to float32
+  rounding (the programs may fuse differently; see the test).
 
 The extrema search's chunking is checked against numpy in ``test_sift_extrema.py``; the
 split over devices as one program per device ("lanes") against one device and against the
@@ -12,8 +11,6 @@ split over devices as one program per device ("lanes") against one device and ag
 """
 
 from __future__ import annotations
-
-import math
 
 import cv2
 import jax
@@ -23,26 +20,7 @@ import pytest
 import skimage.data
 
 from fishtrack.core.config import SiftConfig
-from fishtrack_jax.sift import _descriptor, _detect, _scale_space
-
-
-def _bits(a) -> np.ndarray:
-    return np.asarray(a).view(np.int32)
-
-
-@pytest.mark.parametrize("m", [np.float32(2 * math.pi), np.float32(8.0)])
-def test_mod_bounded_equals_jnp_mod_bit_for_bit(m):
-    rng = np.random.default_rng(0)
-    x = rng.uniform(-m, 2 * m, 200_000).astype(np.float32)
-    edges = np.array([0.0, -0.0, m, np.nextafter(m, 0), np.nextafter(m, 3 * m),
-                      np.nextafter(-m, 0), np.nextafter(2 * m, 0), 1e-30, -1e-30, -1e-45],
-                     np.float32)
-    x = np.concatenate([x, edges, -edges[edges > -m]])
-    # Subnormals excluded: XLA CPU flushes them, so jnp.mod returns a signed zero where
-    # _mod_bounded passes the subnormal through (later float ops flush it alike).
-    x = x[(x > -m) & (x < 2 * m) & ((x == 0) | (np.abs(x) >= np.finfo(np.float32).tiny))]
-    fast, ref = jax.jit(lambda v: (_descriptor._mod_bounded(v, m), jnp.mod(v, m)))(x)
-    np.testing.assert_array_equal(_bits(fast), _bits(ref))
+from fishtrack_jax.sift import _detect, _scale_space
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 17, 40])
@@ -55,7 +33,7 @@ def test_reflect_pad_by_slices_equals_take(n, r):
     np.testing.assert_array_equal(out, ref)
 
 
-def test_detector_former_forms_give_the_same_bits(monkeypatch):
+def test_detector_with_the_former_padding_gives_the_same_outputs(monkeypatch):
     cfg = SiftConfig.opencv_matched()
     frames = np.stack([cv2.resize(img, (120, 96), interpolation=cv2.INTER_AREA)
                        for img in (skimage.data.camera(), skimage.data.coins())])
@@ -68,7 +46,6 @@ def test_detector_former_forms_give_the_same_bits(monkeypatch):
 
     new = run()
     monkeypatch.setattr(_scale_space, "_PAD_BY_SLICES", False)
-    monkeypatch.setattr(_detect, "_BOUNDED_ANGLES", False)
     old = run()
     assert int(np.asarray(new.valid).sum()) > 40
     for name in new._fields:

@@ -26,7 +26,6 @@ import math
 
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from fishtrack.core.config.sift import SiftConfig
@@ -75,8 +74,7 @@ def descriptor_histograms_from_levels(level_flat: Float[Array, "B T"], layout: F
                                       octave: Int[Array, "B K"], layer: Int[Array, "B K"],
                                       pos: Float[Array, "B K 2"], sigma_oct: Float[Array, "B K"],
                                       angle: Float[Array, "B K"], valid: Bool[Array, "B K"],
-                                      config: SiftConfig,
-                                      bounded_angles: bool = False) -> Float[Array, "B K D"]:
+                                      config: SiftConfig) -> Float[Array, "B K D"]:
     """:func:`descriptor_histograms` from the Gaussian levels 1 … S themselves.
 
     Bilinear interpolation commutes with the central differences, so the interpolated
@@ -92,8 +90,6 @@ def descriptor_histograms_from_levels(level_flat: Float[Array, "B T"], layout: F
             after (``_detect._flatten_levels``).
         layout: its layout (bases include the margin).
         octave, layer, pos, sigma_oct, angle, valid: as :func:`descriptor_histograms`.
-        bounded_angles: every ``angle`` is in [0, 2π] (the detector's): the angle
-            differences are reduced without a float remainder, same bits (``_vote``).
     """
     x0, y0, fx, fy, inside, i00, wq, hq = _grid(layout, octave, layer, pos, sigma_oct, angle,
                                                  valid, config)
@@ -112,7 +108,7 @@ def descriptor_histograms_from_levels(level_flat: Float[Array, "B T"], layout: F
     (gx10, gy10), (gx11, gy11) = corner(1, 0), corner(1, 1)
     gx = (gx00 * (1 - fx) + gx01 * fx) * (1 - fy) + (gx10 * (1 - fx) + gx11 * fx) * fy
     gy = (gy00 * (1 - fx) + gy01 * fx) * (1 - fy) + (gy10 * (1 - fx) + gy11 * fx) * fy
-    return _vote(gx, gy, inside, angle, config, bounded_angles)
+    return _vote(gx, gy, inside, angle, config)
 
 
 def _grid(layout, octave, layer, pos, sigma_oct, angle, valid, config: SiftConfig):
@@ -145,32 +141,8 @@ def _grid(layout, octave, layer, pos, sigma_oct, angle, valid, config: SiftConfi
     return x0, y0, fx, fy, inside, i00, wq, hq
 
 
-_TWO_PI = np.float32(2 * math.pi)
-
-
-def _mod_bounded(x, m):
-    """``jnp.mod(x, m)`` for ``x`` in the open interval (−m, 2m), bit for bit, without a
-    remainder (at −m and 2m themselves it differs: +0 for −0, m for 0).
-
-    XLA CPU computes a float remainder by a scalar ``fmod`` call per sample (the
-    descriptor's costliest elementwise loop). On [m, 2m) the remainder is x − m, which is
-    exact in floating point (Sterbenz: m/2 ≤ x ≤ 2m), as is ``fmod``'s; on (−m, 0) it is
-    x + m rounded, the same addition ``jnp.mod`` does after ``fmod`` returns x; −0 stays −0.
-    (A subnormal x, which XLA CPU flushes to a signed zero in ``jnp.mod``, is passed through
-    here; the next multiplication flushes it alike.)
-    """
-    r = jnp.where(x >= m, x - m, x)
-    return jnp.where(r < 0, r + m, r)
-
-
-def _vote(gx, gy, inside, angle, config: SiftConfig, bounded_angles: bool = False):
-    """Trilinear votes of the sample gradients ``(B, K, n, n)`` into ``(B, K, d·d·bins)``.
-
-    ``bounded_angles``: the keypoint angles are known to lie in [0, 2π] (the detector's, from
-    ``orientation_peaks``), so the angle differences (gradient angles in [−π, π]) lie in
-    [−π, 3π] and are reduced without a float remainder (:func:`_mod_bounded`; the same
-    bits).
-    """
+def _vote(gx, gy, inside, angle, config: SiftConfig):
+    """Trilinear votes of the sample gradients ``(B, K, n, n)`` into ``(B, K, d·d·bins)``."""
     d = config.desc_width
     nb = config.desc_bins
     _, w1 = spatial_weights(config)
@@ -186,22 +158,13 @@ def _vote(gx, gy, inside, angle, config: SiftConfig, bounded_angles: bool = Fals
     # interpolation) once per orientation bin: 8× the work.
     mag = jnp.sqrt(sq + _TINY) - _SQRT_TINY
     theta_g = fast_atan2(gy, gx)
-    diff = angle[..., None, None] - theta_g
-    rel = _mod_bounded(diff, _TWO_PI) if bounded_angles else jnp.mod(diff, 2 * math.pi)
+    rel = jnp.mod(angle[..., None, None] - theta_g, 2 * math.pi)
     obin = rel * (nb / (2 * math.pi))
-    if bounded_angles:
-        # Without the remainder the sample loop is cheap enough that XLA fused it into the
-        # (…, n, bins, n) tent below, recomputing the whole sample grid once per bin
-        # (measured 25 % slower than the remainder form): the barrier keeps it one loop.
-        mag, obin = lax.optimization_barrier((mag, obin))
     # Circular tent over the orientation bins, laid out (…, i, o, j) so that the
     # contraction over the sample column j is on the last axis (no transpose of the big
     # intermediate).
     bins = jnp.arange(nb, dtype=jnp.float32).reshape(1, 1, 1, nb, 1)
-    # obin is in [0, nb] (rel in [0, 2π], one rounding above nb at most), so the argument
-    # of the mod is in [1 − nb/2, 3nb/2 + ε], inside (−nb, 2nb): reduced bit for bit
-    # without a remainder.
-    dist = jnp.abs(_mod_bounded(obin[..., :, None, :] - bins + nb / 2, np.float32(nb)) - nb / 2)
+    dist = jnp.abs(jnp.mod(obin[..., :, None, :] - bins + nb / 2, nb) - nb / 2)
     # ``where``, not ``jnp.maximum``: max's JVP tests ``x == max(x, 0)`` exactly, which fails
     # under jit when XLA recomputes x in differently-rounded fused kernels (see fast_atan2).
     m_o = mag[..., :, None, :] * jnp.where(dist < 1.0, 1.0 - dist, 0.0)  # (B, K, n, nb, n)

@@ -189,11 +189,6 @@ def _chunked_forward(fn, args, valid, out_like, chunk: int = _CHUNK):
     return jax.tree_util.tree_map(lambda a: a[:, :k], out)
 
 
-#: The detector's descriptors reduce angle differences without a float remainder (same
-#: bits; module-level so the A/B benchmark can switch it).
-_BOUNDED_ANGLES = True
-
-
 def _describe(level_flat, layout, octave, layer, pos, sigma_oct, angle, valid, config,
               differentiable: bool = True):
     """Normalised descriptors ``(B, K, 128)`` of the given slots, chunked over K.
@@ -205,10 +200,7 @@ def _describe(level_flat, layout, octave, layer, pos, sigma_oct, angle, valid, c
     ch = min(_CHUNK, k)
 
     def fn(o, l, p, s, a, v):
-        # The detector's angles come from ``orientation_peaks`` (in [0, 2π]); a caller's
-        # (``compute_descriptors``) may be any value.
-        h = descriptor_histograms_from_levels(level_flat, layout, o, l, p, s, a, v, config,
-                                              bounded_angles=_BOUNDED_ANGLES and not differentiable)
+        h = descriptor_histograms_from_levels(level_flat, layout, o, l, p, s, a, v, config)
         return normalize_descriptors(h, config)
 
     like = jax.ShapeDtypeStruct((b, ch, config.descriptor_size), jnp.float32)
