@@ -11,7 +11,9 @@ On a CPU the process gets ``--cpu-devices`` JAX CPU devices (default: one per co
 batch of 16 is timed twice: on one device (``jax_b16``) and split over all of them with
 ``fishtrack_jax.sharding.shard_frames`` (``jax_b16_split``). OpenCV uses every core too.
 
-Run: ``python -m benchmarks.bench_sift`` → ``benchmarks/results/sift.json``.
+Run: ``python -m benchmarks.bench_sift`` → ``benchmarks/results/sift.json``; with
+``--label NAME`` the run is added under ``sittings_by_label[NAME]`` and the file's other
+entries stay.
 Target (issue 3): JAX per-frame time in batches of 16 ≤ 1.5 × OpenCV's one-frame time.
 """
 
@@ -127,6 +129,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sizes", nargs="*", default=list(SIZES))
     ap.add_argument("--no-kornia", action="store_true")
+    ap.add_argument("--no-torch", action="store_true", help="skip the torch twin")
+    ap.add_argument("--label", default="",
+                    help="keep the file's other entries: this run goes under "
+                         "sittings_by_label[LABEL] of sift.json")
     ap.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
                     help="JAX CPU devices to split the batch of 16 over (jax_b16_split)")
     args = ap.parse_args(argv)
@@ -149,7 +155,7 @@ def main(argv=None) -> dict:
             r["jax_b16_split"] = bench_jax(frames, 16, max(1, args.repeats - 1), split=True)
         if not args.no_kornia:
             r["kornia_b1"] = bench_kornia(frames, max(1, args.repeats - 1))
-        for b in (1, 16):
+        for b in (() if args.no_torch else (1, 16)):
             tw = bench_torch_twin(frames, b, max(1, args.repeats - 1))
             if tw is not None:
                 r[f"torch_b{b}"] = tw
@@ -173,6 +179,19 @@ def main(argv=None) -> dict:
                        "process CPU time (all threads) per frame, less sensitive to other "
                        "users of the shared machine; ratios are against OpenCV in the same run; "
                        "jax_b16_split: the batch split over `devices` JAX CPU devices"}
+    if args.label:
+        import json
+
+        from benchmarks._common import RESULTS
+
+        path = RESULTS / "sift.json"
+        doc = json.loads(path.read_text()) if path.exists() else {"benchmark": "sift"}
+        doc.setdefault("sittings_by_label", {})[args.label] = {
+            "machine": machine_info(), "load_average": os.getloadavg(), **payload}
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {path} (sittings_by_label[{args.label!r}])")
+        return payload
     write_result("sift", payload)
     return payload
 

@@ -17,8 +17,14 @@ so their total can exceed the wall time; the wall time per frame and
 OpenCV's, on the same frames in the same run, are reported beside them. Use it to see which
 stage a change moved: wall times on a shared 2-core machine drift by ±5 %.
 
-Run: ``python -m benchmarks.profile_sift [--size 640x480] [--batch 16]`` →
-``benchmarks/results/sift_profile.json``.
+Beside the modules, every op is charged to a pipeline stage (``op_time_per_frame_s_by_stage``:
+the innermost SIFT function on its stack, the Gaussian levels split by octave from the op's
+shape; ``top_ops_by_stage`` lists each stage's costliest ops).
+
+Run: ``python -m benchmarks.profile_sift [--size 640x480] [--batch 16] [--out NAME|PATH]`` →
+``benchmarks/results/sift_profile.json``. Another tree's package with this script:
+``PYTHONPATH=/other/tree python benchmarks/profile_sift.py --out /tmp/x.json`` (a path, so
+nothing is written into that tree).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import functools
 import glob
 import gzip
 import json
+import pathlib
 import re
 import tempfile
 import time
@@ -202,7 +209,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--out", default="sift_profile",
-                    help="result name: benchmarks/results/<out>.json")
+                    help="result name: benchmarks/results/<out>.json, or a path to write")
     args = ap.parse_args(argv)
 
     import cv2
@@ -275,7 +282,14 @@ def main(argv=None) -> dict:
     print("op time per frame by stage:")
     for st, t in sorted(by_stage.items()):
         print(f"  {st:45s} {t * 1e3:7.2f} ms")
-    write_result(args.out, result)
+    if "/" in args.out:  # a path: e.g. another tree's profile, kept out of that tree
+        from benchmarks._common import machine_info
+
+        pathlib.Path(args.out).write_text(json.dumps(
+            {"benchmark": "sift_profile", "machine": machine_info(), **result}, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    else:
+        write_result(args.out, result)
     return result
 
 
