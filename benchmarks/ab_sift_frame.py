@@ -68,12 +68,13 @@ def _child(sizes: list[str], repeats: int) -> dict:
 
         from fishtrack_jax.sift import _detect
 
-        def shard_map():  # the split as one shard_map program (trees with the switch)
-            _detect.SPLIT_AS_LANES = False
+        def other_split():  # the split's other schedule (trees with the switch)
+            default = _detect.SPLIT_AS_LANES
+            _detect.SPLIT_AS_LANES = not default
             try:
                 return detect_and_compute(xs, cfg, K)
             finally:
-                _detect.SPLIT_AS_LANES = True
+                _detect.SPLIT_AS_LANES = default
 
         def opencv():
             return [sift.detectAndCompute(f, None) for f in frames]
@@ -94,7 +95,8 @@ def _child(sizes: list[str], repeats: int) -> dict:
                  ("jax_b16_split", split, jax.block_until_ready),
                  ("jax_b16_lanes", lanes, jax.block_until_ready)]
         if hasattr(_detect, "SPLIT_AS_LANES"):
-            cases.append(("jax_b16_shard_map", shard_map, jax.block_until_ready))
+            cases.append(("jax_b16_shard_map" if _detect.SPLIT_AS_LANES else
+                          "jax_b16_split_as_lanes", other_split, jax.block_until_ready))
         for label, fn, block in cases:
             res = fn()
             if block:

@@ -43,17 +43,18 @@ _CHILD = textwrap.dedent("""
     for name, a, b in zip(ref._fields, ref, out):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     assert int(ref.valid.sum()) > 20, int(ref.valid.sum())
-    # The default runs one single-device program per device ("lanes"); the shard_map
-    # program (the switch off) gives the same outputs.
+    # The other schedule of the split (shard_map by default; with SPLIT_AS_LANES one
+    # single-device program per device) gives the same outputs, sharded the same way.
     import fishtrack_jax.sift._detect as sift_detect
-    assert sift_detect.SPLIT_AS_LANES
-    sift_detect.SPLIT_AS_LANES = False
+    default = sift_detect.SPLIT_AS_LANES
+    sift_detect.SPLIT_AS_LANES = not default
     try:
-        out_sm = detect_and_compute(x, cfg, 128)
+        out_other = detect_and_compute(x, cfg, 128)
     finally:
-        sift_detect.SPLIT_AS_LANES = True
-    assert out_sm.valid.sharding.spec == P("frames"), out_sm.valid.sharding
-    for name, a, b in zip(ref._fields, ref, out_sm):
+        sift_detect.SPLIT_AS_LANES = default
+    assert out_other.valid.sharding.spec == P("frames"), out_other.valid.sharding
+    assert len(out_other.descriptors.sharding.device_set) == 2
+    for name, a, b in zip(ref._fields, ref, out_other):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     with pytest.raises(ValueError, match="does not split evenly over 2 devices"):
         shard_frames(frames[:3])

@@ -42,7 +42,7 @@ from fishtrack_jax import executables
 from fishtrack_jax.sharding import frame_mesh
 
 from ._descriptor import descriptor_histograms_from_levels, normalize_descriptors
-from ._extrema import find_extrema_flat, mask_margin
+from ._extrema import find_extrema_flat
 from fishtrack.core.plans import flat_layout
 from fishtrack.core.types import Keypoints  # one definition for both backends
 from ._orientation import max_octave_sigma, orientation_histograms_from_levels, orientation_peaks
@@ -234,17 +234,6 @@ def _detect_and_compute(images, config: SiftConfig, max_keypoints: int) -> Keypo
     return _pipeline(images, config, max_keypoints)
 
 
-def _dog_buffer(levels, length: int):
-    """The DoG of every octave, layer after layer, in one flat ``(B, length)`` buffer (zeros
-    after the last octave). One concatenation of the differences: writing each into a zero
-    buffer in place (``dynamic_update_slice``) measured slower (87 vs 75 CPU-ms a 640×480
-    frame, interleaved in one process, round 18)."""
-    b = levels[0][0].shape[0]
-    diffs = [(lv[i + 1] - lv[i]).reshape(b, -1) for lv in levels for i in range(len(lv) - 1)]
-    total = sum(d.shape[1] for d in diffs)
-    return jnp.concatenate(diffs + [jnp.zeros((b, length - total), jnp.float32)], axis=1)
-
-
 def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     """The batched pipeline (stages 1-6 of the module docstring)."""
     b = images.shape[0]
@@ -254,18 +243,15 @@ def _pipeline(images, config: SiftConfig, max_keypoints: int) -> Keypoints:
     levels = gaussian_levels(images, config)
     # The DoG is written once, straight into the flat buffer that the extrema search and
     # the refinement read.
-    dog_layout = flat_layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
-    dog_octaves = [tuple(int(v) for v in t) for t in zip(
-        dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)]
-    # The zeros after the octaves let the extrema search's last mask chunk read past the
-    # last octave (``find_extrema_flat`` would otherwise pad, i.e. copy, the buffer).
-    total = int(sum(l * h * w for _, l, h, w in dog_octaves))
-    dog_flat = _dog_buffer(levels, total + mask_margin(dog_octaves, total))
+    dog_flat = jnp.concatenate([(lv[i + 1] - lv[i]).reshape(b, -1)
+                                for lv in levels for i in range(len(lv) - 1)], axis=1)
     # The barrier keeps XLA from rewriting the extrema search's shifted slices of the buffer
     # into concatenations of slices of the DoG layers, which it then materialised (three
     # octave-sized copies; ~6 % of the 640×480 detector).
     dog_flat = lax.optimization_barrier(dog_flat)
-    cand = find_extrema_flat(dog_flat, dog_octaves, config)
+    dog_layout = flat_layout([(len(lv) - 1,) + lv[0].shape[1:] for lv in levels])
+    cand = find_extrema_flat(dog_flat, [tuple(int(v) for v in t) for t in zip(
+        dog_layout.base, dog_layout.levels, dog_layout.heights, dog_layout.widths)], config)
     valid = cand.valid & frame_ok[:, None]
     # Refinement is per slot: only the chunks holding candidates (valid slots come first)
     # are refined; the capacity is typically ~10× the number found.
@@ -375,12 +361,13 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
     return _detect_and_compute_persistent(images, config, k)
 
 
-#: A batch split over several devices runs as one single-device program per device, all
+#: On: a batch split over several devices runs as one single-device program per device, all
 #: dispatched before any is waited on (the batch runner's stage-1 "lanes", round 17),
-#: instead of one ``shard_map`` program: XLA's CPU client launches a multi-device program's
-#: per-device parts as one collective launch. Same per-frame outputs (the same
-#: single-device program on each device's frames). Off: ``shard_map``.
-SPLIT_AS_LANES = True
+#: instead of one ``shard_map`` program (XLA's CPU client launches a multi-device program's
+#: per-device parts as one collective launch). Same per-frame outputs (the same
+#: single-device program on each device's frames). Off by default: round 18's interleaved
+#: runs at load 9-14 did not separate the two (docs/batch.md "Round 18").
+SPLIT_AS_LANES = False
 
 
 def _lane_shards(images):

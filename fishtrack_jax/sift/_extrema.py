@@ -66,43 +66,24 @@ def extrema_mask(dog: Float[Array, "B L H W"], config: SiftConfig) -> Bool[Array
     return is_ext & jnp.asarray(inside)[None, None]
 
 
-def _mask_chunks(h: int, w: int, s: int) -> int:
-    """Chunks of ``_CHUNK`` centres that cover an octave's candidate centres (raster
-    positions w + 1 … s·h·w − w − 2 of layers 1 … S)."""
-    return -(-(s * h * w - 2 * (w + 1)) // _CHUNK)
-
-
-def _mask_end(start: int, levels: int, h: int, w: int) -> int:
-    """One past the last buffer sample ``_flat_mask`` reads for the octave at ``start``."""
-    s = levels - 2
-    return start + h * w + w + 1 + _mask_chunks(h, w, s) * _CHUNK + h * w + w + 1
-
-
 def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w: int,
-               config: SiftConfig) -> Bool[Array, "B NC CHUNK"]:
-    """Candidate mask of one octave's layers 1 … S, read straight from the flat DoG buffer,
-    in chunks of ``_CHUNK`` centres: ``(B, _mask_chunks(h, w, S), _CHUNK)``.
+               config: SiftConfig) -> Bool[Array, "B N"]:
+    """Candidate mask of one octave's layers 1 … S, read straight from the flat DoG buffer.
 
     In the flat (layer, row, col) order the 26 neighbours sit at offsets ±1, ±W and ±H·W, so
     the comparisons read 1-D shifted slices of the buffer: no padding copy of the octave,
     and the mask comes out in raster order. Samples whose neighbourhood would wrap
     across a row or layer are within ``border`` ≥ 1 of an edge and are excluded.
-
-    Chunk j holds the centres at raster positions w + 1 + 32·j … of layers 1 … S. The last
-    chunk runs up to 31 centres past the octave's last candidate (into layer S + 1's first
-    row, excluded by the border): the buffer must extend ``_mask_end`` − its start
-    samples from ``start``. Cut this way the mask needs no padding: padded inside the
-    comparisons' fusion (the former form), XLA CPU computed the octave-0 mask with
-    bounds-checked scalar code (18 of the 640×480 detector's ~125 op-ms a frame).
     """
     hw = h * w
     s = levels - 2
     bd = config.border
-    nc = _mask_chunks(h, w, s) * _CHUNK
-    # Centres from the second row of layer 1 (everything before is within the border): all
-    # their neighbours lie inside the buffer.
-    a = start + hw + w + 1
-    centre = lax.slice_in_dim(dog_flat, a, a + nc, axis=1)
+    # Centres from the second row of layer 1 to the second-last row of layer S (everything
+    # else is within the border): all their neighbours lie inside this octave's buffer.
+    a, e = start + hw + w + 1, start + (s + 1) * hw - w - 1
+    nc = e - a
+    x = lax.slice_in_dim(dog_flat, start, start + levels * hw, axis=1)
+    centre = lax.slice_in_dim(x, a - start, e - start, axis=1)
     # Minima are maxima of −D: with σ = sign(D), a sample is kept when σ·D > threshold and
     # σ·D ≥ σ·D(n) for all 26 neighbours n. One chain of 26 comparisons against shifted
     # slices of the buffer, instead of a separable cube max and min, which XLA recomputed
@@ -116,19 +97,13 @@ def _flat_mask(dog_flat: Float[Array, "B T"], start: int, levels: int, h: int, w
             for dc in (-1, 0, 1):
                 o = dl + dr + dc
                 if o:
-                    nb = lax.slice_in_dim(dog_flat, a + o, a + o + nc, axis=1)
+                    nb = lax.slice_in_dim(x, a - start + o, e - start + o, axis=1)
                     is_ext = is_ext & (folded >= sign * nb)
     i = lax.broadcasted_iota(jnp.int32, (1, nc), 1) + (w + 1)  # raster index in layers 1 … S
     r = (i % hw) // w
     c = i % w
-    inside = (r >= bd) & (r < h - bd) & (c >= bd) & (c < w - bd) & (i < s * hw)
-    return (is_ext & inside).reshape(dog_flat.shape[0], -1, _CHUNK)
-
-
-def mask_margin(octaves: list[tuple[int, int, int, int]], total: int) -> int:
-    """Zeros ``find_extrema_flat`` needs after a flat DoG buffer of ``total`` samples with
-    these octaves (callers that build the buffer append them, which costs nothing there)."""
-    return max(0, max(_mask_end(*o) for o in octaves) - total)
+    inside = (r >= bd) & (r < h - bd) & (c >= bd) & (c < w - bd)
+    return is_ext & inside  # raster positions w + 1 … s·h·w − w − 2
 
 
 def find_extrema(dogs: list[Float[Array, "B L Ho Wo"]], config: SiftConfig,
@@ -174,14 +149,13 @@ def find_extrema_flat(dog_flat: Float[Array, "B T"], octaves: list[tuple[int, in
     shapes = [(h, w) for _, _, h, w in octaves]
     cap = capacity if capacity is not None else sum(extrema_capacity(h, w, config)
                                                     for h, w in shapes)
-    nchunks = np.array([_mask_chunks(h, w, s) for h, w in shapes], np.int64)
+    sizes = [s * h * w for h, w in shapes]
+    nchunks = np.array([-(-n // _CHUNK) for n in sizes], np.int64)
     starts = np.concatenate([[0], np.cumsum(nchunks)[:-1]])
-    margin = mask_margin(octaves, dog_flat.shape[1])
-    if margin:  # the detector appends the margin itself (no copy of the buffer)
-        dog_flat = jnp.pad(dog_flat, ((0, 0), (0, margin)))
     bits, counts = [], []
-    for o0, levels, h, w in octaves:
+    for (o0, levels, h, w), n, nc in zip(octaves, sizes, nchunks):
         m = _flat_mask(dog_flat, o0, levels, h, w, config)
+        m = jnp.pad(m, ((0, 0), (w + 1, int(nc) * _CHUNK - n + w + 1))).reshape(b, -1, _CHUNK)
         bits.append(m)
         counts.append(jnp.sum(m, axis=-1, dtype=jnp.int32))
     bits = jnp.concatenate(bits, axis=1)  # (B, NC, CHUNK)
@@ -203,10 +177,9 @@ def find_extrema_flat(dog_flat: Float[Array, "B T"], octaves: list[tuple[int, in
     valid = slots[None, :] < count[:, None]
     octave = (jnp.searchsorted(jnp.asarray(starts[1:], jnp.int32), chunk, side="right")
               .astype(jnp.int32))
+    local = (chunk - jnp.asarray(starts, jnp.int32)[octave]) * _CHUNK + pos  # raster index
     hs = jnp.asarray([h for h, _ in shapes], jnp.int32)[octave]
     ws = jnp.asarray([w for _, w in shapes], jnp.int32)[octave]
-    # raster index in layers 1 … S (chunks start at the octave's position w + 1)
-    local = (chunk - jnp.asarray(starts, jnp.int32)[octave]) * _CHUNK + pos + ws + 1
     layer = local // (hs * ws) + 1
     rem = local % (hs * ws)
     bd = config.border
