@@ -365,8 +365,9 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
 #: dispatched before any is waited on (the batch runner's stage-1 "lanes", round 17),
 #: instead of one ``shard_map`` program (XLA's CPU client launches a multi-device program's
 #: per-device parts as one collective launch). Same per-frame outputs (the same
-#: single-device program on each device's frames). Off by default: round 18's interleaved
-#: runs at load 9-14 did not separate the two (docs/batch.md "Round 18").
+#: single-device program on each device's frames). Off by default: on this 2-core CPU the
+#: lanes were slower than or tied with shard_map in round 18's runs (docs/batch.md, "SIFT
+#: detect + describe per frame, round 18").
 SPLIT_AS_LANES = False
 
 

@@ -79,8 +79,10 @@ def _reflect_pad_minor(x: Array, r: int, extra: int) -> Array:
     Where the reflection stays inside the row (r < n), it is the concatenation of the
     reversed border slices, the row and the zeros: copies of contiguous runs. The ``take``
     of reflected indices (the general form, any r) gives the same samples, but XLA CPU ran
-    it as a per-sample gather fused with the zero padding: the octave-0 pads were ~12 of
-    the 640×480 detector's op-ms a frame.
+    it as a per-sample gather fused with the zero padding (octave 0's pads ≈ 12 of the
+    640×480 detector's ≈ 165 op-ms a frame at load 10). As slices the detector took 78.1
+    instead of 80.4 CPU-ms a frame (batch 16, interleaved in one process, outputs
+    bit-identical; docs/batch.md, round 18).
     """
     n = x.shape[-1]
     zeros = jnp.zeros(x.shape[:-1] + (extra,), x.dtype)
