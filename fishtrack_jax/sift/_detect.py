@@ -355,8 +355,45 @@ def detect_and_compute(images: Float[Array, "B H W"], config: SiftConfig | None 
         return _empty(images.shape[0], k, config)
     split = frame_mesh(images)
     if split is not None:
+        if SPLIT_AS_LANES and _lane_shards(images) is not None:
+            return _detect_and_compute_lanes(images, config, k, *split)
         return _detect_and_compute_sharded(images, config, k, *split)
     return _detect_and_compute_persistent(images, config, k)
+
+
+#: On: a batch split over several devices runs as one single-device program per device, all
+#: dispatched before any is waited on (the batch runner's stage-1 "lanes", round 17),
+#: instead of one ``shard_map`` program (XLA's CPU client launches a multi-device program's
+#: per-device parts as one collective launch). Same per-frame outputs (the same
+#: single-device program on each device's frames). Off by default: on this 2-core CPU the
+#: lanes were slower than or tied with shard_map in round 18's runs (docs/batch.md, "SIFT
+#: detect + describe per frame, round 18").
+SPLIT_AS_LANES = False
+
+
+def _lane_shards(images):
+    """The shards of a batch split along frames, one per device in frame order, or None
+    where the layout is not that (replicas, shards on other processes)."""
+    if not images.is_fully_addressable:
+        return None
+    shards = [sh for sh in images.addressable_shards if sh.replica_id == 0]
+    starts = [sh.index[0].start or 0 for sh in shards]
+    if len(set(starts)) != len(shards) or len({sh.device for sh in shards}) != len(shards):
+        return None
+    return [sh for _, sh in sorted(zip(starts, shards), key=lambda t: t[0])]
+
+
+def _detect_and_compute_lanes(images, config: SiftConfig, k: int, mesh, axis) -> Keypoints:
+    shards = _lane_shards(images)
+    # Dispatch is asynchronous: every device's program is queued before any result is read.
+    outs = [_detect_and_compute_persistent(sh.data, config, k) for sh in shards]
+    sharding = jax.sharding.NamedSharding(mesh, PartitionSpec(axis))
+
+    def assemble(*parts):
+        shape = (images.shape[0],) + parts[0].shape[1:]
+        return jax.make_array_from_single_device_arrays(shape, sharding, list(parts))
+
+    return jax.tree_util.tree_map(assemble, *outs)
 
 
 #: ``_detect_and_compute`` with its compiled programs kept on disk when the command line asks
