@@ -355,6 +355,31 @@ class DiveMetadata:
 # --------------------------------------------------------------------------- frames
 
 
+#: A frame batch of at least this many bytes gets an anonymous memory mapping of its own
+#: (:func:`_stack_mapped`).
+MAPPED_BATCH_BYTES = 1 << 20
+
+
+def _stack_mapped(frames: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(frames)``, the same values, in an anonymous ``mmap`` of its own when the
+    batch has at least :data:`MAPPED_BATCH_BYTES`: unmapped when the last reference goes,
+    whatever malloc's thresholds. A batch is made by the decode thread and freed by the
+    perception loop; from malloc's arenas, that cross-thread traffic fragmented them and
+    the peak RSS rose in steps over a long dive (docs/batch.md, "Streaming"). Mapping the
+    batches themselves keeps that away from malloc, which lets a batch run raise glibc's
+    mmap threshold above XLA's per-call buffers (``BatchConfig.malloc_mmap_threshold_bytes``:
+    at 128 KiB they were mmapped and page-faulted afresh on every call)."""
+    import mmap
+
+    first = frames[0]
+    shape = (len(frames), *first.shape)
+    nbytes = int(np.prod(shape)) * first.dtype.itemsize
+    if nbytes < MAPPED_BATCH_BYTES:
+        return np.stack(frames)
+    out = np.frombuffer(mmap.mmap(-1, nbytes), dtype=first.dtype).reshape(shape)
+    return np.stack(frames, out=out)
+
+
 @dataclass(frozen=True, eq=False)
 class FrameBatch:
     """A batch of consecutive frames from a dive.
@@ -585,7 +610,7 @@ class Dive:
         def make(buf_frames, buf_index, buf_ok):
             index = np.asarray(buf_index, dtype=np.int64)
             return FrameBatch(times=index.astype(np.float64) / meta.fps,
-                              frames=np.stack(buf_frames) if buf_frames
+                              frames=_stack_mapped(buf_frames) if buf_frames
                               else np.zeros((0, *shape), np.uint8),
                               index=index, ok=np.asarray(buf_ok, dtype=bool))
 

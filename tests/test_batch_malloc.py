@@ -26,22 +26,23 @@ CODE = textwrap.dedent("""
     libc.malloc.restype = ctypes.c_void_p
     libc.malloc.argtypes = [ctypes.c_size_t]
     libc.free.argtypes = [ctypes.c_void_p]
+    threshold, big_bytes, mid_bytes = (int(v) for v in sys.argv[2:5])
     if sys.argv[1] == "fixed":
         from fishtrack.batch.malloc import fix_mmap_threshold
-        assert fix_mmap_threshold(128 * 1024)
-    big = libc.malloc(1 << 20)
+        assert fix_mmap_threshold(threshold)
+    big = libc.malloc(big_bytes)
     libc.free(big)
     before = libc.mallinfo2().hblks
-    mid = libc.malloc(512 * 1024)
+    mid = libc.malloc(mid_bytes)
     print(libc.mallinfo2().hblks - before)
     libc.free(mid)
 """)
 
 
-def _mmapped_blocks(mode):
+def _mmapped_blocks(mode, threshold=128 * 1024, big=1 << 20, mid=512 * 1024):
     try:
-        r = subprocess.run([sys.executable, "-c", CODE, mode], capture_output=True, text=True,
-                           timeout=60)
+        r = subprocess.run([sys.executable, "-c", CODE, mode, str(threshold), str(big), str(mid)],
+                           capture_output=True, text=True, timeout=60)
     except OSError as exc:  # pragma: no cover
         pytest.skip(f"cannot start a subprocess: {exc}")
     if r.returncode != 0 and "mallinfo2" in r.stderr:
@@ -54,6 +55,20 @@ def _mmapped_blocks(mode):
 def test_fixed_threshold_keeps_large_blocks_on_mmap():
     assert _mmapped_blocks("default") == 0  # the dynamic threshold rose to 1 MiB
     assert _mmapped_blocks("fixed") == 1
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_the_batch_default_keeps_xla_sized_buffers_off_mmap():
+    """The run's default (32 MiB) serves blocks of XLA's per-call sizes at 320×240 (1–5 MiB)
+    from the heap, also the first time after a larger one was freed: at 128 KiB each was a
+    fresh mapping, page-faulted again on every call (docs/batch.md, round 18)."""
+    from fishtrack.core.config.batch import BatchConfig
+
+    t = BatchConfig().malloc_mmap_threshold_bytes
+    assert t == 32 * 1024 * 1024
+    assert _mmapped_blocks("fixed", t, 8 << 20, 4 << 20) == 0
+    assert _mmapped_blocks("fixed", t, 2 << 20, 1 << 20) == 0
+    assert _mmapped_blocks("fixed", 128 * 1024, 8 << 20, 4 << 20) == 1  # the old default
 
 
 def test_zero_leaves_malloc_alone():

@@ -326,6 +326,38 @@ def test_frames_batching_exact(known_dive, known_video):
         next(dive.frames(batch_size=0))
 
 
+def test_batches_in_their_own_mapping_hold_the_decoded_frames(known_dive, known_video,
+                                                               monkeypatch):
+    """A batch of at least ``MAPPED_BATCH_BYTES`` is stacked into an anonymous mmap of its own
+    (off malloc's arenas, docs/batch.md round 18): the same frames as the written ones, a
+    writable C-contiguous uint8 array; a smaller batch is a plain ``np.stack``."""
+    import mmap
+
+    import fishtrack.dive as dive_mod
+
+    _, frames = known_video
+    dive = open_dive(known_dive)
+    monkeypatch.setattr(dive_mod, "MAPPED_BATCH_BYTES", 6 * H * W * 3)  # 6-frame batches
+    batches = list(dive.frames(batch_size=6))
+    assert [len(b) for b in batches] == [6, 6, 6, 2]
+
+    def mapped(a):
+        while a is not None and not isinstance(a, mmap.mmap):
+            a = getattr(a, "base", None) if isinstance(a, np.ndarray) else getattr(a, "obj", None)
+        return a is not None
+
+    assert [mapped(b.frames) for b in batches] == [True, True, True, False]
+    for b in batches:
+        assert b.frames.dtype == np.uint8 and b.frames.flags.c_contiguous
+        assert b.frames.flags.writeable
+    np.testing.assert_array_equal(np.concatenate([b.frames for b in batches]), frames)
+    monkeypatch.setattr(dive_mod, "MAPPED_BATCH_BYTES", 1 << 62)  # never mapped: same frames
+    plain = list(dive.frames(batch_size=6))
+    assert not any(mapped(b.frames) for b in plain)
+    for a, b in zip(batches, plain):
+        np.testing.assert_array_equal(a.frames, b.frames)
+
+
 def test_frames_start_stop(known_dive, known_video):
     _, frames = known_video
     dive = open_dive(known_dive)

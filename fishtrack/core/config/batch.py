@@ -38,11 +38,15 @@ class BatchConfig:
     #: never sits in memory and a killed stage 2 loses at most one chunk.
     stage2_chunk_rows: int = 4096
     #: glibc malloc's mmap (and trim) threshold for the run's process, bytes; 0 leaves malloc
-    #: alone. 128 KiB is glibc's own starting value, fixed so that it stops rising to the
-    #: frame batches' size: then they come from the arenas and fragmentation there raised the
-    #: peak RSS in steps (+11 % after stage 1 from a 1- to a 10-minute dive at 160×120;
-    #: ``fishtrack.batch.malloc``).
-    malloc_mmap_threshold_bytes: int = 131072
+    #: alone. Fixed, so that it stops moving with what was last freed; at 32 MiB (glibc's
+    #: largest) XLA's per-call buffers (1–5 MiB at 320×240) are reused from the arenas instead
+    #: of being mmapped, page-faulted and unmapped on every call: at 128 KiB (glibc's
+    #: starting value, rounds 10–17) that cost ≈ 1,350 page faults and 2.3–2.6 CPU-ms of
+    #: kernel time a 320×240 frame, ≈ 40 % of the feature program's CPU (docs/batch.md,
+    #: round 18). The frame batches, whose cross-thread churn in the arenas once raised the
+    #: peak RSS in steps (+11 % after stage 1 from a 1- to a 10-minute dive at 160×120), get
+    #: a mapping of their own (``fishtrack.dive._stack_mapped``) whatever this is.
+    malloc_mmap_threshold_bytes: int = 32 * 1024 * 1024
     #: Run the sonar stage (capture → contacts) in a thread of its own from the start of
     #: stage 1, collected in stage 2: its compile and host labelling overlap the video's
     #: decoding and the feature path (the same contacts and problem lines as in stage 2).
