@@ -80,7 +80,40 @@ def _use_compile_cache(enabled: bool) -> None:
                           else str(compile_cache_dir().parent / "executables"))
 
 
+def _fast_exit_wanted(as_program: bool, args: argparse.Namespace) -> bool:
+    """Whether ``fishtrack run`` ends its process with :func:`_fast_exit`: only when ``main``
+    is the program (the console script, ``python -m fishtrack``; ``argv`` not given), for a
+    run in this process (no ``--scheduler``/``--workers``: a Dask client and cluster are
+    left to their own shutdown), and unless ``FISHTRACK_FAST_EXIT=0``."""
+    return (as_program and getattr(args, "command", None) == "run"
+            and getattr(args, "scheduler", None) is None and not getattr(args, "workers", None)
+            and os.environ.get("FISHTRACK_FAST_EXIT", "1") != "0")
+
+
+def _fast_exit(rc: int) -> None:
+    """End the process now with status *rc*, without the interpreter's teardown.
+
+    After a run every output is already written, checksummed and renamed into place
+    (write-then-rename, fsynced: :mod:`fishtrack.atomic`) and no thread of the run is left;
+    what the teardown would still do is free memory object by object, run the atexit
+    handlers (JAX's backend clean-up among them) and destroy XLA's clients: 1.1–2.2 s of
+    a 10 s dive's 18 s at load 15 (docs/batch.md, round 18). The standard streams and the
+    logging handlers are flushed first, so nothing printed is lost."""
+    import logging
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken (a pipe whose reader went)
+            pass
+    logging.shutdown()
+    os._exit(rc)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; ``argv`` None: this process's own (``sys.argv[1:]``), and then a
+    ``fishtrack run`` ends the process itself when done (:func:`_fast_exit_wanted`)."""
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     # Before the parser imports the subcommands' modules: JAX reads these at its import.
     _use_compile_cache("--no-compile-cache" not in argv)
@@ -90,6 +123,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:  # pragma: no cover - argparse enforces a subcommand
         parser.print_help()
         return 2
+    rc = _run_handler(handler, args)
+    if _fast_exit_wanted(as_program, args):
+        _fast_exit(rc)
+    return rc
+
+
+def _run_handler(handler: Callable[[argparse.Namespace], int | None],
+                 args: argparse.Namespace) -> int:
     try:
         rc = handler(args)
     except KeyboardInterrupt:
