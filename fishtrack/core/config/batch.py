@@ -45,7 +45,8 @@ class BatchConfig:
     #: kernel time a 320×240 frame, ≈ 40 % of the feature program's CPU (docs/batch.md,
     #: round 18). The frame batches, whose cross-thread churn in the arenas once raised the
     #: peak RSS in steps (+11 % after stage 1 from a 1- to a 10-minute dive at 160×120), get
-    #: a mapping of their own (``fishtrack.dive._stack_mapped``) whatever this is.
+    #: a mapping of their own (``fishtrack.dive._stack_mapped``) whatever this is: peak RSS
+    #: 851 MiB for both a 1- and a 10-minute 320×240 dive (``tests/test_batch_memory.py``).
     malloc_mmap_threshold_bytes: int = 32 * 1024 * 1024
     #: Run the sonar stage (capture → contacts) in a thread of its own from the start of
     #: stage 1, collected in stage 2: its compile and host labelling overlap the video's
