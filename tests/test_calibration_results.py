@@ -19,6 +19,13 @@ import pytest
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "calibrate_fusion.json"
 
 
+def _stored_run(path: pathlib.Path) -> dict:
+    """A stored calibration run, or a skip naming the file where it is not written."""
+    if not path.exists():
+        pytest.skip(f"{path} not written")
+    return json.loads(path.read_text())
+
+
 @pytest.fixture(scope="module")
 def doc():
     if not RESULTS.exists():
@@ -207,9 +214,7 @@ ROUND14 = RESULTS.parent / "calibrate_fusion_round14_extent.json"
 
 @pytest.fixture(scope="module")
 def round14():
-    if not ROUND14.exists():
-        pytest.skip(f"{ROUND14} not written")
-    return json.loads(ROUND14.read_text())
+    return _stored_run(ROUND14)
 
 
 def test_round14_extent_cue_paid_on_the_calibration_dives(round14):
@@ -274,9 +279,7 @@ ROUND15 = RESULTS.parent / "calibrate_fusion_round15_veto_range.json"
 
 @pytest.fixture(scope="module")
 def round15():
-    if not ROUND15.exists():
-        pytest.skip(f"{ROUND15} not written")
-    return json.loads(ROUND15.read_text())
+    return _stored_run(ROUND15)
 
 
 def test_round15_range_check_paid_on_the_calibration_dives(round15, round14):
@@ -302,9 +305,7 @@ ROUND16 = RESULTS.parent / "calibrate_fusion_round16.json"
 
 @pytest.fixture(scope="module")
 def round16():
-    if not ROUND16.exists():
-        pytest.skip(f"{ROUND16} not written")
-    return json.loads(ROUND16.read_text())
+    return _stored_run(ROUND16)
 
 
 ROUND17_NOREACH = RESULTS.parent / "calibrate_fusion_round17_noreach.json"
@@ -313,16 +314,12 @@ ROUND17 = RESULTS.parent / "calibrate_fusion_round17.json"
 
 @pytest.fixture(scope="module")
 def round17():
-    if not ROUND17.exists():
-        pytest.skip(f"{ROUND17} not written")
-    return json.loads(ROUND17.read_text())
+    return _stored_run(ROUND17)
 
 
 @pytest.fixture(scope="module")
 def round17_noreach():
-    if not ROUND17_NOREACH.exists():
-        pytest.skip(f"{ROUND17_NOREACH} not written")
-    return json.loads(ROUND17_NOREACH.read_text())
+    return _stored_run(ROUND17_NOREACH)
 
 
 def test_round17_preset_against_round16s_on_the_same_held_out_dives(round17_noreach):
