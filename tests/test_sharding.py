@@ -43,19 +43,22 @@ _CHILD = textwrap.dedent("""
     for name, a, b in zip(ref._fields, ref, out):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     assert int(ref.valid.sum()) > 20, int(ref.valid.sum())
-    # The other schedule of the split (shard_map by default; with SPLIT_AS_LANES one
-    # single-device program per device) gives the same outputs, sharded the same way.
-    import fishtrack_jax.sift._detect as sift_detect
-    default = sift_detect.SPLIT_AS_LANES
-    sift_detect.SPLIT_AS_LANES = not default
-    try:
-        out_other = detect_and_compute(x, cfg, 128)
-    finally:
-        sift_detect.SPLIT_AS_LANES = default
-    assert out_other.valid.sharding.spec == P("frames"), out_other.valid.sharding
-    assert len(out_other.descriptors.sharding.device_set) == 2
-    for name, a, b in zip(ref._fields, ref, out_other):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    # The other schedule of the split (shard_map by default; with SPLIT_AS_LANES, an option
+    # that is off, one single-device program per device) gives the same outputs, sharded the
+    # same way: its own compile, so only in the slow test (FISHTRACK_CHECK_OTHER_SPLIT=1).
+    import os
+    if os.environ.get("FISHTRACK_CHECK_OTHER_SPLIT") == "1":
+        import fishtrack_jax.sift._detect as sift_detect
+        default = sift_detect.SPLIT_AS_LANES
+        sift_detect.SPLIT_AS_LANES = not default
+        try:
+            out_other = detect_and_compute(x, cfg, 128)
+        finally:
+            sift_detect.SPLIT_AS_LANES = default
+        assert out_other.valid.sharding.spec == P("frames"), out_other.valid.sharding
+        assert len(out_other.descriptors.sharding.device_set) == 2
+        for name, a, b in zip(ref._fields, ref, out_other):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     with pytest.raises(ValueError, match="does not split evenly over 2 devices"):
         shard_frames(frames[:3])
     rows = jax.device_put(frames, NamedSharding(mesh, P(None, "frames")))
@@ -65,12 +68,21 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-def test_two_cpu_devices_match_one_device():
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+def _run_child(**extra_env):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra_env)
     run = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True,
                          env=env, timeout=600)
     assert run.returncode == 0, run.stderr[-4000:]
     assert run.stdout.startswith("OK"), run.stdout
+
+
+def test_two_cpu_devices_match_one_device():
+    _run_child()
+
+
+@pytest.mark.slow
+def test_the_splits_other_schedule_matches_too():
+    _run_child(FISHTRACK_CHECK_OTHER_SPLIT="1")
 
 
 def test_single_device_is_not_split():

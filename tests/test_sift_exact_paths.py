@@ -33,6 +33,9 @@ def test_reflect_pad_by_slices_equals_take(n, r):
     np.testing.assert_array_equal(out, ref)
 
 
+# slow: a detector compile at its own shape (≈ 15 s); the padding's own equality above is
+# exact for every (n, r), which is what makes the detector's outputs the same
+@pytest.mark.slow
 def test_detector_with_the_former_padding_gives_the_same_outputs(monkeypatch):
     cfg = SiftConfig.opencv_matched()
     frames = np.stack([cv2.resize(img, (120, 96), interpolation=cv2.INTER_AREA)
