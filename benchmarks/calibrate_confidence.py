@@ -13,11 +13,12 @@
    picks each path's threshold there by the rule (the smallest of 0.5, 0.55, … 0.95 whose
    kept frames are on the fish in ≥ 90 % of cases, ``rule_threshold``) and prints them as
    ``ConfidenceConfig`` fields;
-4. on the held-out set only: the reliability diagram (numbers and
-   ``benchmarks/results/confidence_reliability.png``), the share of no-fish frames left
-   valid, and the image-position error table of the Gabor path (side-on, fully visible
-   frames; median |error| / length and the mean error vector per heading bin), written to
-   ``benchmarks/results/confidence.json``.
+4. on the held-out set: the reliability diagram (numbers and
+   ``benchmarks/results/confidence_reliability_<method><tag>.png``), the share of no-fish
+   frames left valid, and the image-position error table of the Gabor path (side-on, fully
+   visible frames; median |error| / length and the mean error vector per heading bin), with
+   the calibration set's reliability table and threshold grid beside them for comparison,
+   written to ``benchmarks/results/confidence<_sift with --only-sift><tag>.json``.
 
 ``--weights current`` judges the weights already in ``ConfidenceConfig`` instead of the
 freshly fitted ones (to re-check a committed calibration).
